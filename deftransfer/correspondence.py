@@ -1,0 +1,372 @@
+"""Triangle correspondence: deform the source into the target's shape, then match.
+
+Paper Sec. 5. The source is deformed by minimising
+``w_S E_S + w_I E_I + w_C E_C`` subject to the markers (source marker vertex =
+target marker vertex), with progressive closest-point iterations (w_C from 0 up
+the schedule). Triangles of the deformed source and the target are then matched
+by centroid distance with compatible normals, both ways.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from .errors import MarkerError
+from .geometry import (
+    bbox_diagonal,
+    closest_points_on_triangles,
+    degenerate_triangles,
+    face_normals,
+    frame_inverses,
+    triangle_adjacency,
+    triangle_centroids,
+    vertex_components,
+    vertex_normals,
+)
+from .linalg import Factor
+from .operators import expand3, frame_operator, pair_laplacian, stacked_transposes
+from .settings import Settings
+from .validate import checked_markers, checked_mesh
+
+#: Progress callback: ``(done, total, message)``.
+Progress = Callable[[int, int, str], None]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Correspondence:
+    """The result of :func:`correspond`.
+
+    Attributes
+    ----------
+    pairs : (k, 2) int64 array
+        ``(source triangle, target triangle)`` pairs, many-to-many, sorted.
+    V_source_deformed : (n_s, 3) float array
+        The source after the last closest-point iteration (in the target's shape).
+    markers : (j, 2) int64 array
+        The ``(source vertex, target vertex)`` markers used.
+    settings : Settings
+    stats : dict
+        Per-iteration closest-point distances and the matching counts.
+    """
+
+    pairs: np.ndarray
+    V_source_deformed: np.ndarray
+    markers: np.ndarray
+    settings: Settings
+    stats: dict
+
+    def unmatched_target_triangles(self, m_target: int) -> np.ndarray:
+        """Indices of target triangles in no pair."""
+        covered = np.zeros(m_target, bool)
+        covered[self.pairs[:, 1]] = True
+        return np.flatnonzero(~covered)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Surface:
+    """The target's valid triangles with what the closest-point search needs."""
+
+    V: np.ndarray
+    F: np.ndarray
+    normals: np.ndarray
+    vertex_normals: np.ndarray
+    tree: cKDTree  # of the vertices
+    centroid_tree: cKDTree  # of the triangle centroids
+
+
+def _surface(V: np.ndarray, F: np.ndarray) -> _Surface:
+    return _Surface(
+        V=V,
+        F=F,
+        normals=face_normals(V, F),
+        vertex_normals=vertex_normals(V, F),
+        tree=cKDTree(V),
+        centroid_tree=cKDTree(triangle_centroids(V, F)),
+    )
+
+
+def closest_valid_points(
+    P: np.ndarray,
+    N: np.ndarray,
+    surface: _Surface,
+    *,
+    mode: str = "surface",
+    neighbours: int = 8,
+    min_cos: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Closest points on the target with a compatible normal, for points ``P``.
+
+    Parameters
+    ----------
+    P, N : (k, 3) float arrays
+        Query points and their unit normals.
+    mode : {"surface", "vertex"}
+        "surface": candidates are the ``neighbours`` target triangles with the
+        nearest centroids (KD-tree); each is tested with its normal and the closest
+        point on it is computed exactly (the slides' appendix, seeded by centroids
+        rather than vertices: as exact on the paper's meshes at a third of the
+        cost). "vertex": the nearest compatible target vertex (the original).
+    min_cos : float
+        A candidate is valid if ``dot(normal, N) > min_cos``.
+
+    Returns
+    -------
+    C : (k, 3) float array
+        The closest valid points (the query point itself where there is none).
+    ok : (k,) bool array
+        Where a valid point was found.
+    """
+    if mode == "vertex":
+        k = min(neighbours, len(surface.V))
+        _, nearest = surface.tree.query(P, k=k)
+        nearest = nearest.reshape(len(P), k)
+        cos = np.einsum("ikj,ij->ik", surface.vertex_normals[nearest], N)
+        good = cos > min_cos
+        first = np.argmax(good, axis=1)
+        ok = good[np.arange(len(P)), first]
+        C = np.where(ok[:, None], surface.V[nearest[np.arange(len(P)), first]], P)
+        return C, ok
+    # Candidates: the k triangles with the nearest centroids, tested exactly.
+    k = min(neighbours, len(surface.F))
+    _, faces = surface.centroid_tree.query(P, k=k)
+    faces = faces.reshape(len(P), k)
+    good = np.einsum("ikj,ij->ik", surface.normals[faces], N) > min_cos
+    tri = surface.F[faces.ravel()]
+    Q = closest_points_on_triangles(
+        np.repeat(P, k, axis=0), surface.V[tri[:, 0]], surface.V[tri[:, 1]], surface.V[tri[:, 2]]
+    ).reshape(len(P), k, 3)
+    d2 = np.where(good, ((Q - P[:, None, :]) ** 2).sum(axis=2), np.inf)
+    best = np.argmin(d2, axis=1)
+    rows = np.arange(len(P))
+    ok = good[rows, best]
+    C = np.where(ok[:, None], Q[rows, best], P)
+    return C, ok
+
+
+def match_triangles(
+    *,
+    V_source: np.ndarray,
+    F_source: np.ndarray,
+    V_target: np.ndarray,
+    F_target: np.ndarray,
+    max_distance: float,
+    min_cos: float = 0.0,
+    candidates: int = 16,
+) -> np.ndarray:
+    """Match triangles by closest centroid with compatible normals, both ways (paper Sec. 5).
+
+    Every source triangle is paired with the nearest target triangle whose
+    normal is compatible (``dot > min_cos``) and whose centroid is within
+    ``max_distance``, and every target triangle likewise with a source triangle.
+
+    Returns
+    -------
+    (k, 2) int64 array
+        Unique ``(source triangle, target triangle)`` pairs, sorted.
+    """
+
+    def one_way(Ca, Na, Cb, Nb, tree_b):
+        kk = min(candidates, len(Cb))
+        dist, idx = tree_b.query(Ca, k=kk, distance_upper_bound=max_distance)
+        dist, idx = dist.reshape(len(Ca), kk), idx.reshape(len(Ca), kk)
+        found = np.isfinite(dist)
+        idx_safe = np.where(found, idx, 0)
+        cos = np.einsum("ikj,ij->ik", Nb[idx_safe], Na)
+        good = found & (cos > min_cos)
+        first = np.argmax(good, axis=1)
+        rows = np.flatnonzero(good[np.arange(len(Ca)), first])
+        return rows, idx_safe[rows, first[rows]]
+
+    Cs, Ns = triangle_centroids(V_source, F_source), face_normals(V_source, F_source)
+    Ct, Nt = triangle_centroids(V_target, F_target), face_normals(V_target, F_target)
+    s1, t1 = one_way(Cs, Ns, Ct, Nt, cKDTree(Ct))
+    t2, s2 = one_way(Ct, Nt, Cs, Ns, cKDTree(Cs))
+    pairs = np.stack([np.r_[s1, s2], np.r_[t1, t2]], axis=1).astype(np.int64)
+    return np.unique(pairs, axis=0) if len(pairs) else pairs.reshape(0, 2)
+
+
+def correspond(
+    *,
+    V_source: np.ndarray,
+    F_source: np.ndarray,
+    V_target: np.ndarray,
+    F_target: np.ndarray,
+    markers: np.ndarray,
+    settings: Settings | None = None,
+    progress: Progress | None = None,
+) -> Correspondence:
+    """Compute the triangle correspondence between a source and a target mesh.
+
+    Parameters
+    ----------
+    V_source : (n_s, 3) float array
+    F_source : (m_s, 3) int array
+    V_target : (n_t, 3) float array
+    F_target : (m_t, 3) int array
+    markers : (k, 2) int array
+        ``(source vertex, target vertex)`` pairs, 0-based.
+    settings : Settings, optional
+    progress : callable, optional
+        Called as ``progress(done, total, message)`` after each iteration.
+
+    Returns
+    -------
+    Correspondence
+
+    Raises
+    ------
+    MeshError, MarkerError
+        Malformed arrays, markers out of range, or a part of the source mesh
+        without any marker (it could not be placed).
+
+    Notes
+    -----
+    Paper Sec. 5, Eq. 11-14. Markers are hard constraints, eliminated from the
+    unknowns. The matrix changes between iterations only on its diagonal (the
+    closest-point weights), so its sparsity pattern is fixed and CHOLMOD reuses
+    its symbolic factorisation.
+    """
+    settings = settings or Settings()
+    V_source, F_source = checked_mesh(V_source, F_source, "source")
+    V_target, F_target = checked_mesh(V_target, F_target, "target")
+    markers = checked_markers(markers, n_source=len(V_source), n_target=len(V_target))
+    t0 = time.perf_counter()
+
+    keep_s = np.flatnonzero(~degenerate_triangles(V_source, F_source))
+    keep_t = np.flatnonzero(~degenerate_triangles(V_target, F_target))
+    Fs, Ft = F_source[keep_s], F_target[keep_t]
+    n, m = len(V_source), len(Fs)
+    _check_markers_anchor(n, Fs, markers)
+
+    # E_S + E_I as a quadratic form over all unknowns (vertices, then fourth vertices).
+    W = frame_inverses(V_source, Fs)
+    G = frame_operator(Fs, W, n)
+    smooth = pair_laplacian(triangle_adjacency(Fs), m)
+    inner = settings.w_smooth * expand3(smooth) + settings.w_identity * sp.identity(3 * m)
+    Q = (G.T @ inner @ G).tocsr()
+    b_identity = settings.w_identity * (G.T @ stacked_transposes(np.broadcast_to(np.eye(3), (m, 3, 3))))
+
+    used = np.zeros(n + m, bool)
+    used[Fs.ravel()] = True
+    used[n:] = True
+    fixed = np.zeros(n + m, bool)
+    fixed[markers[:, 0]] = True
+    free = np.flatnonzero(used & ~fixed)
+    fixed_idx = markers[:, 0][used[markers[:, 0]]]
+    X_fixed = V_target[markers[:, 1]][used[markers[:, 0]]]
+    Q_ff = Q[free][:, free].tocsc()
+    Q_ff.sort_indices()
+    rhs0 = b_identity[free] - Q[free][:, fixed_idx] @ X_fixed
+    # Where the diagonal of the free original vertices sits in Q_ff.data, to add w_C in place.
+    free_vertex = free < n
+    cols = np.flatnonzero(free_vertex)
+    diag_pos = _diagonal_positions(Q_ff, cols)
+
+    surface = _surface(V_target, Ft)
+    scale = 1.0 / bbox_diagonal(V_target) ** 2  # E_C in units of the target's size
+    min_cos = float(np.cos(np.radians(settings.max_normal_angle)))
+
+    X = np.zeros((n + m, 3))
+    X[:n] = V_source
+    X[fixed_idx] = X_fixed
+    schedule = settings.w_closest
+    factor: Factor | None = None
+    history = []
+    for it, w_c in enumerate(schedule):
+        M = Q_ff.copy()
+        rhs = rhs0.copy()
+        if w_c > 0:
+            Vd = X[:n]
+            C, ok = closest_valid_points(
+                Vd[free[cols]],
+                vertex_normals(Vd, Fs)[free[cols]],
+                surface,
+                mode=settings.closest_point,
+                neighbours=settings.closest_point_neighbours,
+                min_cos=min_cos,
+            )
+            weight = w_c * scale * ok
+            M.data[diag_pos] += weight
+            rhs[cols] += weight[:, None] * C
+            dist = np.linalg.norm(C - Vd[free[cols]], axis=1)[ok]
+            history.append(
+                {
+                    "w_closest": w_c,
+                    "valid_fraction": float(ok.mean()) if len(ok) else 1.0,
+                    "mean_distance": float(dist.mean() / bbox_diagonal(V_target)) if len(dist) else 0.0,
+                }
+            )
+        if factor is None:
+            factor = Factor(M, settings.solver)
+        else:
+            factor.refactor(M)
+        X[free] = factor.solve(rhs)
+        if progress is not None:
+            progress(it + 1, len(schedule), f"closest-point iteration {it + 1}/{len(schedule)}")
+
+    V_deformed = X[:n].copy()
+    pairs_kept = match_triangles(
+        V_source=V_deformed,
+        F_source=Fs,
+        V_target=V_target,
+        F_target=Ft,
+        max_distance=settings.match_max_distance * bbox_diagonal(V_target),
+        min_cos=min_cos,
+    )
+    pairs = np.stack([keep_s[pairs_kept[:, 0]], keep_t[pairs_kept[:, 1]]], axis=1)
+    covered_t = np.unique(pairs[:, 1])
+    covered_s = np.unique(pairs[:, 0])
+    stats = {
+        "iterations": history,
+        "pairs": len(pairs),
+        "source_triangles_matched": len(covered_s),
+        "target_triangles_matched": len(covered_t),
+        "source_triangles": len(F_source),
+        "target_triangles": len(F_target),
+        "degenerate_source_triangles": len(F_source) - m,
+        "degenerate_target_triangles": len(F_target) - len(Ft),
+        "backend": factor.backend if factor else settings.solver,
+        "seconds": time.perf_counter() - t0,
+    }
+    return Correspondence(
+        pairs=pairs, V_source_deformed=V_deformed, markers=markers, settings=settings,
+        stats=stats,
+    )
+
+
+def _diagonal_positions(M: sp.csc_matrix, cols: np.ndarray) -> np.ndarray:
+    """Index into ``M.data`` of the diagonal entries ``M[j, j]`` for ``j`` in ``cols``."""
+    starts, ends = M.indptr[cols], M.indptr[cols + 1]
+    lengths = ends - starts
+    pos = np.repeat(starts, lengths) + (
+        np.arange(lengths.sum()) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+    )
+    hit = M.indices[pos] == np.repeat(cols, lengths)
+    out = pos[hit]
+    if len(out) != len(cols):  # pragma: no cover - every used vertex has a diagonal entry
+        raise RuntimeError("missing diagonal entries in the correspondence matrix")
+    return out
+
+
+def _check_markers_anchor(n: int, F: np.ndarray, markers: np.ndarray) -> None:
+    """Every connected part of the source needs a marker, or it floats (singular system)."""
+    count, labels = vertex_components(n, F)
+    in_faces = np.zeros(n, bool)
+    in_faces[F.ravel()] = True
+    has_marker = np.zeros(count, bool)
+    has_marker[labels[markers[:, 0]]] = True
+    orphan = np.unique(labels[in_faces][~has_marker[labels[in_faces]]])
+    if len(orphan):
+        part = labels == orphan[0]
+        example = int(np.flatnonzero(part & in_faces)[0])
+        raise MarkerError(
+            f"markers: {len(orphan)} of the source mesh's {len(np.unique(labels[in_faces]))} "
+            f"connected parts have no marker (e.g. the part with {int(part.sum())} vertices "
+            f"around vertex {example}); add at least one marker on every part"
+        )

@@ -1,0 +1,223 @@
+"""Geometry on plain arrays ``V (n, 3)`` and ``F (m, 3)``; no files, no solves.
+
+Everything here is vectorised over triangles or vertices.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from .settings import DEGENERATE_AREA
+
+
+def bbox_diagonal(V: np.ndarray) -> float:
+    """Length of the diagonal of the axis-aligned bounding box of ``V``.
+
+    Examples
+    --------
+    >>> bbox_diagonal(np.array([[0.0, 0, 0], [3, 4, 0]]))
+    5.0
+    """
+    V = np.asarray(V, np.float64)
+    return float(np.linalg.norm(V.max(axis=0) - V.min(axis=0))) if len(V) else 0.0
+
+
+def face_normals(V: np.ndarray, F: np.ndarray, *, unit: bool = True) -> np.ndarray:
+    """Normals of the triangles ``F``: (m, 3), unit length (zero for degenerate ones).
+
+    With ``unit=False`` the cross products ``(b - a) x (c - a)`` (length = twice the area).
+    """
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    n = np.cross(b - a, c - a)
+    if not unit:
+        return n
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+
+def triangle_centroids(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Centroids of the triangles ``F``: (m, 3)."""
+    return V[F].mean(axis=1)
+
+
+def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals: (n, 3); zero for vertices in no triangle."""
+    n = face_normals(V, F, unit=False)
+    out = np.zeros_like(V, dtype=np.float64)
+    for k in range(3):
+        out += np.stack(
+            [np.bincount(F[:, k], weights=n[:, d], minlength=len(V)) for d in range(3)], axis=1
+        )
+    length = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
+
+
+def degenerate_triangles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Mask (m,) of triangles whose area is zero relative to their longest edge.
+
+    A triangle is degenerate when ``2 * area < DEGENERATE_AREA * longest_edge**2``
+    (repeated vertex indices included). Such triangles have no frame (paper Sec. 3:
+    ``V`` is singular) and are left out of every energy; the measure is scale-free.
+    """
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    twice_area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    longest2 = np.max(
+        [((b - a) ** 2).sum(1), ((c - b) ** 2).sum(1), ((a - c) ** 2).sum(1)], axis=0
+    )
+    repeated = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
+    return repeated | ~(twice_area > DEGENERATE_AREA * longest2)
+
+
+def triangle_frames(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Frames ``[b - a, c - a, d - a]`` as columns: (m, 3, 3).
+
+    ``d = a + n / sqrt(|n|)`` with ``n = (b - a) x (c - a)`` (paper Eq. 1; the
+    square root makes the frame scale like its edges, so a similarity map gives
+    deformation gradients equal to it).
+    """
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e1, e2 = b - a, c - a
+    n = np.cross(e1, e2)
+    length = np.sqrt(np.linalg.norm(n, axis=1, keepdims=True))
+    e3 = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+    return np.stack([e1, e2, e3], axis=2)
+
+
+def frame_inverses(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Inverses of :func:`triangle_frames`: (m, 3, 3); identity for degenerate triangles.
+
+    Callers leave degenerate triangles (:func:`degenerate_triangles`) out; the
+    identity only keeps the arrays finite.
+    """
+    frames = triangle_frames(V, F)
+    bad = degenerate_triangles(V, F)
+    frames[bad] = np.eye(3)
+    return np.linalg.inv(frames)
+
+
+def deformation_gradients(
+    V_deformed: np.ndarray, F: np.ndarray, inverse_frames: np.ndarray
+) -> np.ndarray:
+    """Per-triangle deformation gradients ``T_i = Ṽ_i V_i^-1`` (paper Eq. 3): (m, 3, 3).
+
+    Parameters
+    ----------
+    V_deformed : (n, 3) float array
+        Deformed vertex positions.
+    F : (m, 3) int array
+    inverse_frames : (m, 3, 3) float array
+        ``frame_inverses(V_reference, F)``.
+    """
+    return np.matmul(triangle_frames(V_deformed, F), inverse_frames)
+
+
+def triangle_adjacency(F: np.ndarray) -> np.ndarray:
+    """Pairs ``(i, j)``, ``i < j``, of triangles sharing an edge: (k, 2) int array.
+
+    At a non-manifold edge every pair of its triangles is listed once; two
+    triangles sharing several edges (e.g. a face duplicated with the opposite
+    orientation) are listed once.
+    """
+    m = len(F)
+    if m == 0:
+        return np.zeros((0, 2), np.int64)
+    edges = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    edges.sort(axis=1)
+    tri = np.tile(np.arange(m), 3)
+    key = edges[:, 0].astype(np.int64) * (int(F.max()) + 1) + edges[:, 1]
+    order = np.argsort(key, kind="stable")
+    key, tri = key[order], tri[order]
+    pairs = []
+    # An edge shared by k triangles appears k times in a row; pair entries d apart.
+    for d in range(1, m):
+        same = key[d:] == key[:-d]
+        if not same.any():
+            break
+        pairs.append(np.stack([tri[:-d][same], tri[d:][same]], axis=1))
+    if not pairs:
+        return np.zeros((0, 2), np.int64)
+    P = np.concatenate(pairs)
+    P.sort(axis=1)
+    P = P[P[:, 0] != P[:, 1]]
+    return np.unique(P, axis=0)
+
+
+def vertex_components(n: int, F: np.ndarray) -> tuple[int, np.ndarray]:
+    """Connected components of the vertices through the triangles ``F``.
+
+    Returns
+    -------
+    count : int
+    labels : (n,) int array
+        Component of every vertex; vertices in no triangle get their own.
+    """
+    if len(F) == 0:
+        return n, np.arange(n)
+    rows = np.concatenate([F[:, 0], F[:, 1]])
+    cols = np.concatenate([F[:, 1], F[:, 2]])
+    A = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    return connected_components(A, directed=False)
+
+
+def vertex_adjacency(n: int, F: np.ndarray) -> sp.csr_matrix:
+    """Symmetric 0/1 vertex adjacency (n, n) through the edges of ``F``."""
+    rows = np.concatenate([F[:, 0], F[:, 1], F[:, 2]])
+    cols = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
+    A = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n)).tocsr()
+    A = ((A + A.T) > 0).astype(np.float64)
+    A.setdiag(0)
+    A.eliminate_zeros()
+    return A
+
+
+def closest_points_on_triangles(
+    P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray
+) -> np.ndarray:
+    """Closest point to ``P[k]`` on triangle ``(A[k], B[k], C[k])``, for every k: (k, 3).
+
+    The Voronoi-region test of Ericson, Real-Time Collision Detection, Sec. 5.1.5,
+    evaluated for all rows at once. Degenerate triangles give one of their points.
+    """
+    ab, ac, ap = B - A, C - A, P - A
+    d1 = np.einsum("ij,ij->i", ab, ap)
+    d2 = np.einsum("ij,ij->i", ac, ap)
+    bp = P - B
+    d3 = np.einsum("ij,ij->i", ab, bp)
+    d4 = np.einsum("ij,ij->i", ac, bp)
+    cp = P - C
+    d5 = np.einsum("ij,ij->i", ab, cp)
+    d6 = np.einsum("ij,ij->i", ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_ab = d1 / (d1 - d3)
+        t_ac = d2 / (d2 - d6)
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        denom = va + vb + vc
+        v = vb / denom
+        w = vc / denom
+    regions = [
+        (d1 <= 0) & (d2 <= 0),
+        (d3 >= 0) & (d4 <= d3),
+        (vc <= 0) & (d1 >= 0) & (d3 <= 0),
+        (d6 >= 0) & (d5 <= d6),
+        (vb <= 0) & (d2 >= 0) & (d6 <= 0),
+        (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0),
+    ]
+    region = np.select(regions, np.arange(6), 6)
+    out = A + ab * np.where(region == 6, v, 0)[:, None] + ac * np.where(region == 6, w, 0)[:, None]
+    out[region == 0] = A[region == 0]
+    out[region == 1] = B[region == 1]
+    out[region == 3] = C[region == 3]
+    r = region == 2
+    out[r] = A[r] + ab[r] * t_ab[r, None]
+    r = region == 4
+    out[r] = A[r] + ac[r] * t_ac[r, None]
+    r = region == 5
+    out[r] = B[r] + (C[r] - B[r]) * t_bc[r, None]
+    bad = ~np.isfinite(out).all(axis=1)
+    out[bad] = A[bad]
+    return out

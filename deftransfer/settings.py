@@ -1,0 +1,115 @@
+"""Every default weight, tolerance and solver choice, in one place.
+
+A :class:`Settings` is recorded in each correspondence file, so a result can be
+reproduced. Override it from a YAML ``settings:`` mapping (a config's or a
+``--settings`` file's) or from command-line flags.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+from .errors import ConfigError
+
+#: A triangle with ``2 * area < DEGENERATE_AREA * longest_edge**2`` has no frame
+#: and is left out of every energy (relative, so it does not depend on units).
+DEGENERATE_AREA = 1e-12
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """Solver settings. The defaults are the paper's and the original implementation's.
+
+    Attributes
+    ----------
+    w_smooth : float
+        w_S, weight of the smoothness energy E_S (paper Eq. 11; 1.0).
+    w_identity : float
+        w_I, weight of the identity energy E_I (paper Eq. 12; 0.001).
+    w_closest : tuple of float
+        The w_C schedule of the progressive closest-point iterations (paper Sec. 5:
+        0 first, then increasing). The original's 8 steps are the default.
+        Distances in E_C are measured in units of the target's bounding-box
+        diagonal, so the weights do not depend on the meshes' units.
+    closest_point : {"surface", "vertex"}
+        "surface": the closest valid point on the target surface (target normal
+        within ``max_normal_angle`` of the deformed source vertex normal);
+        "vertex": the closest valid target vertex (the original implementation).
+    closest_point_neighbours : int
+        How many candidates the closest-point search tests: the target triangles
+        with the nearest centroids ("surface"), or the nearest vertices ("vertex").
+    match_max_distance : float
+        Triangle matching cut-off, as a fraction of the target's bounding-box diagonal.
+    max_normal_angle : float
+        Degrees; closest points and matched triangles need normals closer than this.
+    solver : {"auto", "splu", "cholmod"}
+        Sparse factorisation: scipy's SuperLU, or CHOLMOD (scikit-sparse). "auto"
+        takes CHOLMOD when it is importable.
+    """
+
+    w_smooth: float = 1.0
+    w_identity: float = 0.001
+    w_closest: tuple[float, ...] = (0.0, 10.0, 50.0, 250.0, 1000.0, 2000.0, 3000.0, 5000.0)
+    closest_point: str = "surface"
+    closest_point_neighbours: int = 16
+    match_max_distance: float = 0.05
+    max_normal_angle: float = 90.0
+    solver: str = "auto"
+
+    def __post_init__(self) -> None:
+        def bad(name: str, expected: str) -> ConfigError:
+            return ConfigError(
+                f"setting {name}: expected {expected}, found {getattr(self, name)!r}"
+            )
+
+        for name in ("w_smooth", "w_identity", "match_max_distance"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+                raise bad(name, "a positive number")
+            object.__setattr__(self, name, float(value))
+        schedule = self.w_closest
+        if isinstance(schedule, (int, float)) and not isinstance(schedule, bool):
+            schedule = (schedule,)
+        try:
+            schedule = tuple(float(w) for w in schedule)
+        except (TypeError, ValueError):
+            raise bad("w_closest", "a list of non-negative numbers") from None
+        if not schedule or any(not (w >= 0) or w == float("inf") for w in schedule):
+            raise bad("w_closest", "a non-empty list of non-negative numbers")
+        object.__setattr__(self, "w_closest", schedule)
+        if self.closest_point not in ("surface", "vertex"):
+            raise bad("closest_point", "'surface' or 'vertex'")
+        if self.solver not in ("auto", "splu", "cholmod"):
+            raise bad("solver", "'auto', 'splu' or 'cholmod'")
+        k = self.closest_point_neighbours
+        if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= 64:
+            raise bad("closest_point_neighbours", "a whole number from 1 to 64")
+        a = self.max_normal_angle
+        if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0 < a <= 180:
+            raise bad("max_normal_angle", "degrees, more than 0 and at most 180")
+        object.__setattr__(self, "max_normal_angle", float(a))
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any], where: str = "settings") -> Settings:
+        """Settings from a mapping (e.g. parsed YAML); unknown keys are an error."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(
+                f"{where}: unknown setting {unknown[0]!r} (known: {', '.join(sorted(known))})"
+            )
+        try:
+            return cls(**dict(values))
+        except ConfigError as err:
+            raise ConfigError(f"{where}: {err}") from None
+
+    def replace(self, **changes: Any) -> Settings:
+        """A copy with some fields changed (``None`` values are ignored)."""
+        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["w_closest"] = list(self.w_closest)
+        return d

@@ -1,0 +1,87 @@
+"""The one shared checker for arrays entering the library (meshes, markers, poses)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import MarkerError, MeshError, PoseError
+
+
+def checked_mesh(V: np.ndarray, F: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """``V`` as (n, 3) float64 and ``F`` as (m, 3) int64, or a :class:`MeshError`.
+
+    Parameters
+    ----------
+    name : str
+        What the mesh is ("source", "target", or a file name), for messages.
+    """
+    V = np.asarray(V)
+    F = np.asarray(F)
+    if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0:
+        raise MeshError(f"{name}: vertices must be an (n, 3) array, got shape {V.shape}")
+    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
+        raise MeshError(f"{name}: faces must be an (m, 3) array of triangles, got shape {F.shape}")
+    if not np.issubdtype(F.dtype, np.integer):
+        if not np.issubdtype(F.dtype, np.floating) or not np.all(F == np.round(F)):
+            raise MeshError(f"{name}: face indices must be whole numbers")
+    V = V.astype(np.float64, copy=False)
+    F = F.astype(np.int64, copy=False)
+    if not np.isfinite(V).all():
+        i = int(np.flatnonzero(~np.isfinite(V).all(axis=1))[0])
+        raise MeshError(f"{name}: vertex {i} has a non-finite coordinate {V[i].tolist()}")
+    if F.min() < 0 or F.max() >= len(V):
+        bad = int(F[(F < 0) | (F >= len(V))][0])
+        raise MeshError(
+            f"{name}: face index {bad} is out of range (the mesh has {len(V)} vertices, "
+            "indices are 0-based)"
+        )
+    return V, F
+
+
+def checked_markers(
+    markers: np.ndarray, *, n_source: int, n_target: int, where: str = "markers"
+) -> np.ndarray:
+    """Markers as a (k, 2) int64 array whose indices fit both meshes, or a :class:`MarkerError`."""
+    M = np.asarray(markers)
+    if M.size == 0:
+        raise MarkerError(f"{where}: no markers; give at least one source:target vertex pair")
+    if M.ndim != 2 or M.shape[1] != 2:
+        raise MarkerError(f"{where}: expected (k, 2) source/target index pairs, got {M.shape}")
+    if not np.issubdtype(M.dtype, np.integer):
+        if not np.issubdtype(M.dtype, np.floating) or not np.all(M == np.round(M)):
+            raise MarkerError(f"{where}: vertex indices must be whole numbers")
+    M = M.astype(np.int64)
+    for col, side, n in ((0, "source", n_source), (1, "target", n_target)):
+        bad = (M[:, col] < 0) | (M[:, col] >= n)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise MarkerError(
+                f"{where}[{k}]: {side} vertex {int(M[k, col])} is out of range (the {side} "
+                f"mesh has {n} vertices; indices are 0-based)"
+            )
+    src, count = np.unique(M[:, 0], return_counts=True)
+    if (count > 1).any():
+        s = int(src[count > 1][0])
+        targets = sorted(set(M[M[:, 0] == s, 1].tolist()))
+        if len(targets) > 1:
+            raise MarkerError(
+                f"{where}: source vertex {s} is given {len(targets)} different targets "
+                f"{targets}; keep one"
+            )
+        _, first = np.unique(M, axis=0, return_index=True)
+        M = M[np.sort(first)]
+    return M
+
+
+def checked_pose(V_pose: np.ndarray, n: int, name: str) -> np.ndarray:
+    """A pose as an (n, 3) float64 array, or a :class:`PoseError`."""
+    P = np.asarray(V_pose, dtype=np.float64)
+    if P.ndim != 2 or P.shape != (n, 3):
+        raise PoseError(
+            f"{name}: has {P.shape[0] if P.ndim == 2 else '?'} vertices, the source reference "
+            f"has {n}; a pose must be the reference mesh re-posed"
+        )
+    if not np.isfinite(P).all():
+        i = int(np.flatnonzero(~np.isfinite(P).all(axis=1))[0])
+        raise PoseError(f"{name}: vertex {i} has a non-finite coordinate {P[i].tolist()}")
+    return P
