@@ -10,7 +10,6 @@ by centroid distance with compatible normals, both ways.
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Callable
 
 import numpy as np
@@ -236,7 +235,6 @@ def correspond(
     V_source, F_source = checked_mesh(V_source, F_source, "source")
     V_target, F_target = checked_mesh(V_target, F_target, "target")
     markers = checked_markers(markers, n_source=len(V_source), n_target=len(V_target))
-    t0 = time.perf_counter()
 
     keep_s = np.flatnonzero(~degenerate_triangles(V_source, F_source))
     keep_t = np.flatnonzero(~degenerate_triangles(V_target, F_target))
@@ -332,7 +330,6 @@ def correspond(
         "degenerate_source_triangles": len(F_source) - m,
         "degenerate_target_triangles": len(F_target) - len(Ft),
         "backend": factor.backend if factor else settings.solver,
-        "seconds": time.perf_counter() - t0,
     }
     return Correspondence(
         pairs=pairs, V_source_deformed=V_deformed, markers=markers, settings=settings,

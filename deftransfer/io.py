@@ -16,9 +16,11 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
+import io
 import os
 import re
 import tempfile
+import zipfile
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -79,6 +81,79 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
         tmp.write_bytes(data)
 
 
+class Staging:
+    """Write several result files all-or-nothing.
+
+    ``add`` writes each file under a temporary name beside its destination;
+    ``commit`` renames them all into place. Leaving the ``with`` block without
+    committing (an error anywhere) removes the temporary files, so no result is
+    left half-written and earlier results in the folder stay as they were.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> with Staging() as stage:
+    ...     stage.add(d / "a.txt", b"hello")
+    ...     written = stage.commit()
+    >>> (d / "a.txt").read_bytes()
+    b'hello'
+    """
+
+    def __init__(self) -> None:
+        self._temps: dict[Path, Path] = {}
+        self._writers: dict[Path, Any] = {}
+
+    def __enter__(self) -> Staging:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for tmp in self._temps.values():
+            tmp.unlink(missing_ok=True)
+        self._temps.clear()
+
+    def has(self, path: str | os.PathLike) -> bool:
+        return Path(path) in self._temps or Path(path) in self._writers
+
+    def add(self, path: str | os.PathLike, data: bytes | None, writer: Any = None) -> None:
+        """Stage ``data`` for ``path``; or, with ``writer``, call ``writer(folder)`` on commit."""
+        path = Path(path)
+        if writer is not None:
+            self._writers[path] = writer
+            return
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(
+                prefix=f".{path.stem}-", suffix=path.suffix + ".part", dir=path.parent
+            )
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+        except OSError as err:
+            raise OutputError(
+                f"{path.parent}: cannot write to this folder ({err.strerror or err}); "
+                "choose another one with --out"
+            ) from err
+        old = self._temps.pop(path, None)
+        if old is not None:
+            old.unlink(missing_ok=True)
+        self._temps[path] = Path(tmp)
+
+    def commit(self) -> list[Path]:
+        """Rename every staged file into place; returns the destinations."""
+        done = []
+        try:
+            for path, tmp in list(self._temps.items()):
+                os.replace(tmp, path)
+                del self._temps[path]
+                done.append(path)
+            for path, writer in self._writers.items():
+                writer(path.parent)
+                done.append(path)
+        except OSError as err:
+            raise OutputError(f"cannot write results ({err.strerror or err})") from err
+        return done
+
+
 def _read_bytes(path: Path, error: type[Exception], what: str) -> bytes:
     try:
         return path.read_bytes()
@@ -126,6 +201,7 @@ class ObjMesh:
     n_normals: int
     path: Path | None
     faces_digest: str = ""
+    sha256: str = ""
     _lines: np.ndarray | None = dataclasses.field(repr=False, default=None)
     _v_lines: np.ndarray | None = dataclasses.field(repr=False, default=None)
     _vn_lines: np.ndarray | None = dataclasses.field(repr=False, default=None)
@@ -148,6 +224,7 @@ class _ObjLines:
     lines: np.ndarray  # object array of bytes, one per line (without "\n")
     kind: np.ndarray  # 1 v, 2 vn, 3 f, 0 anything else
     cr: bool
+    sha256: str
 
     def numbers(self, k: int) -> np.ndarray:
         return np.flatnonzero(self.kind == k)
@@ -173,7 +250,8 @@ def _split_obj(path: Path) -> _ObjLines:
     kind[(c0 == ord("v")) & blank1] = 1
     kind[(c0 == ord("v")) & (c1 == ord("n")) & ((c2 == 32) | (c2 == 9))] = 2
     kind[(c0 == ord("f")) & blank1] = 3
-    return _ObjLines(path, lines, kind, cr=b"\r\n" in data[:65536])
+    return _ObjLines(path, lines, kind, cr=b"\r\n" in data[:65536],
+                     sha256=hashlib.sha256(data).hexdigest())
 
 
 def _floats(records: list[bytes], path: Path, what: str, lines: np.ndarray) -> np.ndarray:
@@ -339,7 +417,7 @@ def read_obj(path: str | os.PathLike) -> ObjMesh:
     return ObjMesh(
         V=V, F=F, polygon_of_triangle=poly, polygon_sizes=sizes, corner_vn=corner_vn,
         n_normals=len(vn_lines), path=path,
-        faces_digest=hashlib.sha1(b"\n".join(f_rec)).hexdigest(),
+        faces_digest=hashlib.sha1(b"\n".join(f_rec)).hexdigest(), sha256=obj.sha256,
         _lines=obj.lines, _v_lines=v_lines, _vn_lines=vn_lines, _cr=obj.cr,
     )
 
@@ -388,22 +466,68 @@ def mesh_from_arrays(V: np.ndarray, F: np.ndarray) -> ObjMesh:
     )
 
 
+#: Significant digits written for coordinates, relative to the largest one in the file.
+SIGNIFICANT_DIGITS = 9
+
+
 def _format_rows(prefix: str, X: np.ndarray) -> list[bytes]:
-    """``prefix x y z`` lines for every row of X, formatted in one C-level call."""
+    """``prefix x y z`` lines for the rows of X, as bytes.
+
+    Fixed-point with ``SIGNIFICANT_DIGITS`` digits relative to the largest
+    magnitude (so the precision follows the mesh's size, not its units), built
+    digit by digit with numpy: five times faster than ``%``-formatting.
+    """
+    X = np.asarray(X, np.float64)
     if len(X) == 0:
         return []
-    X = np.where(X == 0, 0.0, X)  # no "-0" in files: keeps outputs byte-stable
-    fmt = (prefix + " %.9g %.9g %.9g\n") * len(X)
-    return (fmt % tuple(X.ravel().tolist())).encode().split(b"\n")[:-1]
+    top = float(np.abs(X).max())
+    int_digits = len(str(int(top))) if top >= 1 else 1
+    decimals = max(SIGNIFICANT_DIGITS - (int(np.floor(np.log10(top))) + 1 if top > 0 else 0), 1)
+    decimals = min(decimals, 15)
+    if int_digits + decimals > 17:  # beyond int64: astronomically large coordinates
+        fmt = (prefix + " %.9g %.9g %.9g\n") * len(X)
+        return (fmt % tuple(np.where(X == 0, 0.0, X).ravel().tolist())).encode().split(b"\n")[:-1]
+    q = np.rint(np.abs(X) * 10.0**decimals).astype(np.int64)
+    int_digits = max(int_digits, len(str(int(q.max() // 10**decimals))))
+    n_digits = int_digits + decimals
+    powers = 10 ** np.arange(n_digits - 1, -1, -1, dtype=np.int64)
+    digits = (q[..., None] // powers) % 10  # (N, 3, n_digits), most significant first
+    # Field: " " + sign slot + integer digits + "." + decimals; leading zeros -> spaces.
+    width = 2 + n_digits + 1
+    field = np.full(X.shape + (width,), ord(" "), np.uint8)
+    field[..., 2 : 2 + int_digits] = digits[..., :int_digits] + ord("0")
+    field[..., 2 + int_digits] = ord(".")
+    field[..., 3 + int_digits :] = digits[..., int_digits:] + ord("0")
+    int_part = q // 10**decimals
+    used = np.maximum(np.floor(np.log10(np.maximum(int_part, 1))).astype(np.int64) + 1, 1)
+    lead = int_digits - used  # leading zeros to blank
+    cols = np.arange(int_digits)
+    blank = cols < lead[..., None]
+    field[..., 2 : 2 + int_digits][blank] = ord(" ")
+    negative = (X < 0) & (q > 0)
+    sign_at = 1 + lead
+    np.put_along_axis(
+        field, sign_at[..., None], np.where(negative, ord("-"), ord(" "))[..., None].astype(
+            np.uint8), axis=2
+    )
+    head = np.frombuffer(prefix.encode(), np.uint8)
+    line = np.empty((len(X), len(head) + 3 * width + 1), np.uint8)
+    line[:, : len(head)] = head
+    line[:, len(head) : -1] = field.reshape(len(X), 3 * width)
+    line[:, -1] = ord("\n")
+    return line.tobytes().split(b"\n")[:-1]
 
 
 def _polygon_normals(mesh: ObjMesh, V: np.ndarray) -> np.ndarray:
     """Area-weighted normal of every polygon (sum of its fan triangles' cross products)."""
     a, b, c = V[mesh.F[:, 0]], V[mesh.F[:, 1]], V[mesh.F[:, 2]]
     tri_n = np.cross(b - a, c - a)
-    out = np.zeros((len(mesh.polygon_sizes), 3))
-    np.add.at(out, mesh.polygon_of_triangle, tri_n)
-    return out
+    if not mesh.has_polygons:
+        return tri_n
+    p = len(mesh.polygon_sizes)
+    return np.stack(
+        [np.bincount(mesh.polygon_of_triangle, tri_n[:, d], minlength=p) for d in range(3)], 1
+    )
 
 
 def recomputed_normals(mesh: ObjMesh, V: np.ndarray) -> np.ndarray:
@@ -419,8 +543,11 @@ def recomputed_normals(mesh: ObjMesh, V: np.ndarray) -> np.ndarray:
     if not used.any():
         return out
     corner_poly = np.repeat(np.arange(len(mesh.polygon_sizes)), mesh.polygon_sizes)
-    pn = _polygon_normals(mesh, V)
-    np.add.at(out, mesh.corner_vn[used], pn[corner_poly[used]])
+    pn = _polygon_normals(mesh, V)[corner_poly[used]]
+    out = np.stack(
+        [np.bincount(mesh.corner_vn[used], pn[:, d], minlength=mesh.n_normals) for d in range(3)],
+        axis=1,
+    )
     length = np.linalg.norm(out, axis=1, keepdims=True)
     return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
 
@@ -454,6 +581,21 @@ def obj_bytes(mesh: ObjMesh, V: np.ndarray, header: str = "") -> bytes:
 def write_obj(path: str | os.PathLike, mesh: ObjMesh, V: np.ndarray, header: str = "") -> None:
     """Write ``mesh`` with vertex positions ``V`` to ``path`` atomically (see :func:`obj_bytes`)."""
     write_bytes_atomic(path, obj_bytes(mesh, V, header))
+
+
+def npz_bytes(**arrays: np.ndarray) -> bytes:
+    """An ``.npz`` archive (readable by ``np.load``) that is byte-identical for equal inputs.
+
+    ``np.savez`` stamps every member with the current time; this writes fixed stamps.
+    """
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
+        for name, value in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
+            zf.writestr(info, member.getvalue())
+    return buf.getvalue()
 
 
 # --------------------------------------------------------------------------------------

@@ -110,25 +110,33 @@ class Transfer:
         Ft = F_target[keep_t]
         m_t = len(Ft)
         tgt_local = np.searchsorted(keep_t, pairs[:, 1])
-        self._pair_sum = sp.csr_matrix(
+        pair_sum = sp.csr_matrix(
             (np.ones(len(pairs)), (tgt_local, src_local)), shape=(m_t, len(self._src_tris))
         )
-        count = np.asarray(self._pair_sum.sum(axis=1)).ravel()
+        pair_sum.sum_duplicates()
+        count = np.asarray(pair_sum.sum(axis=1)).ravel()
         covered = count > 0
-        self._covered = covered
-        self._count = count
+        # Mean source gradient of each covered target triangle's pairs.
+        mean = (sp.diags(np.where(covered, 1.0 / np.maximum(count, 1), 0.0)) @ pair_sum).tocsr()
+
+        # The system matrix: sum_i k_i || G_i x - S_i ||^2 (k_i = 1 for uncovered triangles).
+        weight = np.where(covered, count, 1.0)
+        G = gradient_operator(Ft, frame_inverses(V_target, Ft), n_t)
+        GtK = (G.T @ sp.diags(np.repeat(weight, 3))).tocsr()
+        M = (GtK @ G).tocsr()
+        # Right-hand side from the stacked source gradients, in one sparse product.
+        self._rhs_covered = (GtK @ sp.kron(mean, sp.identity(3))).tocsr()
 
         # Uncovered triangles: harmonic interpolation of gradients from covered neighbours.
-        adj = triangle_adjacency(Ft)
-        L = pair_laplacian(adj, m_t)
         uncovered = np.flatnonzero(~covered)
-        self._uncovered = uncovered
+        self.uncovered_target_triangles = keep_t[uncovered]
         self._fill = None
         self.isolated_uncovered = 0
         if len(uncovered):
+            L = pair_laplacian(triangle_adjacency(Ft), m_t)
             L_uu = L[uncovered][:, uncovered].tocsc()
-            L_uc = L[uncovered][:, np.flatnonzero(covered)]
-            # Regions of uncovered triangles touching no covered one: keep their shape.
+            L_uc = L[uncovered][:, covered]
+            # Regions of uncovered triangles touching no covered one keep their shape.
             n_comp, lab = connected_components(L_uu, directed=False)
             touches = np.zeros(n_comp, bool)
             touches[lab[np.asarray(abs(L_uc).sum(axis=1)).ravel() > 0]] = True
@@ -136,13 +144,13 @@ class Transfer:
             self.isolated_uncovered = int(isolated.sum())
             if isolated.any():
                 L_uu = (L_uu + sp.diags(isolated.astype(float))).tocsc()
-            self._fill = (Factor(L_uu, solver), -L_uc, isolated)
-
-        # The system matrix: sum_i k_i || G_i x - S_i ||^2 (k_i = 1 for uncovered triangles).
-        weight = np.where(covered, count, 1.0)
-        G = gradient_operator(Ft, frame_inverses(V_target, Ft), n_t)
-        self._GtK = (G.T @ sp.diags(np.repeat(weight, 3))).tocsr()
-        M = (self._GtK @ G).tocsr()
+            rows3 = (3 * uncovered[:, None] + np.arange(3)).ravel()
+            self._fill = (
+                Factor(L_uu, solver),
+                (-L_uc @ mean[covered]).tocsr(),
+                GtK[:, rows3].tocsr(),
+                isolated,
+            )
 
         # One fixed vertex per connected part removes the translation freedom exactly.
         in_faces = np.zeros(n_t, bool)
@@ -208,18 +216,17 @@ class Transfer:
 
     def _rhs(self, S: np.ndarray) -> np.ndarray:
         """Right-hand sides for gradients ``S`` of shape (P, k, 3, 3) -> (n_t, 3P)."""
-        P = len(S)
-        St = np.transpose(S, (1, 3, 2, 0)).reshape(S.shape[1], 9 * P)  # rows: S^T, per pose
-        B = self._pair_sum @ St  # (m_t, 9P): sums over the pairs of each target triangle
-        B[self._covered] /= self._count[self._covered, None]  # -> means (k_i is in G^T K)
+        P, k = S.shape[:2]
+        # Rows 3 s + r hold row r of S_s^T; columns are (coordinate, pose).
+        stacked = np.ascontiguousarray(np.transpose(S, (1, 3, 2, 0))).reshape(3 * k, 3 * P)
+        rhs = self._rhs_covered @ stacked
         if self._fill is not None:
-            factor, L_uc, isolated = self._fill
-            S_u = factor.solve(L_uc @ B[self._covered])
-            S_u[isolated] = np.tile(np.eye(3).ravel(), P)
-            B[self._uncovered] = S_u
-        # (m_t, 3, 3, P) -> rows 3i + r, columns (coordinate, pose).
-        B = B.reshape(len(B), 3, 3, P).reshape(3 * len(B), 3 * P)
-        return self._GtK @ B
+            factor, from_covered, GtK_u, isolated = self._fill
+            S_u = factor.solve(from_covered @ stacked.reshape(k, 9 * P))
+            # Columns are (row j of S^T, coordinate i, pose): the identity is j == i.
+            S_u[isolated] = np.broadcast_to(np.eye(3)[:, :, None], (3, 3, P)).reshape(1, 9 * P)
+            rhs += GtK_u @ S_u.reshape(3 * len(S_u), 3 * P)
+        return rhs
 
     def transfer(self, V_pose: np.ndarray) -> np.ndarray:
         """The target in the source's pose ``V_pose`` (n_s, 3) -> (n_t, 3)."""

@@ -1,0 +1,266 @@
+"""The ``deftransfer`` command line: argparse -> pipeline.
+
+Results go to stdout (one summary line per command), progress and warnings to
+stderr. A user error prints one line ``deftransfer: error: ...`` and exits 2;
+``--debug`` shows the traceback too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import time
+import traceback
+import warnings
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+from . import __version__
+from .errors import ConfigError, DeftransferError, DeftransferWarning
+
+DEFAULT_OUT = "deftransfer-out"
+
+
+def _pose_scale(value: str) -> float | str:
+    if value == "auto":
+        return value
+    try:
+        scale = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number or 'auto', got {value!r}")
+    if not scale > 0 or scale == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number or 'auto', got {value!r}")
+    return scale
+
+
+def _positive(value: str) -> float:
+    try:
+        x = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {value!r}")
+    if not x > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {value!r}")
+    return x
+
+
+def _schedule(value: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in value.replace(" ", "").split(",") if v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated weights like 0,10,50,250, got {value!r}"
+        )
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports usage errors in our one-line format (exit 2)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.print_usage(sys.stderr)
+        self.exit(2, f"deftransfer: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    common.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    out = argparse.ArgumentParser(add_help=False)
+    out.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
+                     help=f"output folder (default: ./{DEFAULT_OUT})")
+    html = argparse.ArgumentParser(add_help=False)
+    html.add_argument("--no-html", action="store_true", help="do not write the HTML previews")
+    solve = argparse.ArgumentParser(add_help=False)
+    solve.add_argument("--settings", metavar="FILE", help="YAML file of solver settings")
+    solve.add_argument("--closest-point", choices=("surface", "vertex"),
+                       help="closest points on the target surface (default) or its vertices")
+    solve.add_argument("--solver", choices=("auto", "splu", "cholmod"),
+                       help="sparse factorisation (default auto: CHOLMOD if installed)")
+    solve.add_argument("--w-closest", type=_schedule, metavar="W0,W1,...",
+                       help="closest-point weight schedule (default 0,10,50,250,1000,2000,3000,5000)")
+    solve.add_argument("--match-max-distance", type=_positive, metavar="FRACTION",
+                       help="matching cut-off, fraction of the target's bbox diagonal (0.05)")
+    scale = argparse.ArgumentParser(add_help=False)
+    scale.add_argument("--pose-scale", type=_pose_scale, metavar="S|auto",
+                       help="multiply the poses by S before transferring ('auto' estimates it)")
+
+    parser = _Parser(
+        prog="deftransfer",
+        description="Deformation transfer for triangle meshes (Sumner & Popovic 2004).",
+    )
+    parser.add_argument("--version", action="version", version=f"deftransfer {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    p = sub.add_parser("correspond", parents=[common, out, html, solve],
+                       help="triangle correspondence between a source and a target mesh",
+                       description="Compute the triangle correspondence; writes "
+                       "DIR/correspondence.npz (and DIR/correspondence.html).")
+    p.add_argument("source", help="source reference mesh (OBJ)")
+    p.add_argument("target", help="target reference mesh (OBJ)")
+    p.add_argument("markers", help="marker file: YAML, .txt or .cons (0-based source:target)")
+
+    p = sub.add_parser("transfer", parents=[common, out, html, scale],
+                       help="transfer source poses to the target",
+                       description="Write DIR/<pose>.obj (and HTML previews) for every pose.")
+    p.add_argument("--poses", nargs="+", required=True, metavar="POSE",
+                   help="source pose OBJ files (the source reference re-posed)")
+    p.add_argument("--correspondence", metavar="FILE",
+                   help="correspondence file (default: DIR/correspondence.npz)")
+    p.add_argument("--solver", choices=("auto", "splu", "cholmod"),
+                   help="sparse factorisation (default: as recorded in the correspondence)")
+
+    p = sub.add_parser("run", parents=[common, out, html, solve, scale],
+                       help="correspond and transfer a config's poses in one go",
+                       description="Run a config (source/target/markers/poses, paths relative "
+                       "to it).")
+    p.add_argument("config", help="YAML config")
+
+    p = sub.add_parser("demo", parents=[common, html],
+                       help="run the bundled demo (two generated creatures, a walk cycle)")
+    p.add_argument("--out", default="deftransfer-demo", metavar="DIR",
+                   help="output folder (default: ./deftransfer-demo)")
+
+    p = sub.add_parser("view", parents=[common], help="print (and open) DIR/index.html")
+    p.add_argument("dir", nargs="?", default=DEFAULT_OUT, help=f"output folder ({DEFAULT_OUT})")
+    p.add_argument("--open", action="store_true", help="open it in the default browser")
+    return parser
+
+
+@contextlib.contextmanager
+def _warnings_to_stderr() -> Iterator[None]:
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"deftransfer: warning: {message}", file=sys.stderr)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", DeftransferWarning)
+        warnings.showwarning = show
+        yield
+
+
+def _overrides(args: argparse.Namespace) -> dict:
+    return {
+        "closest_point": args.closest_point,
+        "solver": args.solver,
+        "w_closest": args.w_closest,
+        "match_max_distance": args.match_max_distance,
+    }
+
+
+def _files_summary(report) -> str:
+    return f"{len(report.files)} files in {report.out_dir}"
+
+
+def _cmd_correspond(args: argparse.Namespace) -> int:
+    from .pipeline import load_settings, run_correspond
+
+    settings = load_settings(args.settings, **_overrides(args))
+    report, _ = run_correspond(args.source, args.target, args.markers, out_dir=args.out,
+                               settings=settings, html=not args.no_html, quiet=args.quiet)
+    c, t = report.counts, report.timings
+    print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "
+          f"{c['target_triangles']} target triangles unmatched, {c['markers']} markers; "
+          f"{t['correspondence']:.2f} s; {report.out_dir / 'correspondence.npz'}")
+    return 0
+
+
+def _print_transfer(report) -> None:
+    c, t = report.counts, report.timings
+    per_pose = 1e3 * t["transfer"] / max(c["poses"], 1)
+    scale = f", poses scaled by {c['pose_scale']:.4g}" if c.get("pose_scale", 1.0) != 1.0 else ""
+    where = report.index if report.index else report.out_dir
+    print(f"transfer: {c['poses']} poses, factorisation {t['factorisation']:.2f} s "
+          f"({c['backend']}), {per_pose:.1f} ms per pose{scale}; {_files_summary(report)}; "
+          f"{where}")
+
+
+def _cmd_transfer(args: argparse.Namespace) -> int:
+    from .pipeline import run_transfer
+
+    report, _ = run_transfer(args.poses, out_dir=args.out, correspondence=args.correspondence,
+                             pose_scale=args.pose_scale, solver=args.solver,
+                             html=not args.no_html, quiet=args.quiet)
+    _print_transfer(report)
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace, config: str | Path | None = None) -> int:
+    from .pipeline import run_config
+
+    t0 = time.perf_counter()
+    rep_c, rep_t, comparison = run_config(
+        config or args.config, out_dir=args.out, settings_file=getattr(args, "settings", None),
+        overrides=_overrides(args) if hasattr(args, "closest_point") else {},
+        pose_scale=getattr(args, "pose_scale", None), html=not args.no_html, quiet=args.quiet,
+    )
+    c = rep_c.counts
+    print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "
+          f"{c['target_triangles']} target triangles unmatched; "
+          f"{rep_c.timings['correspondence']:.2f} s")
+    if comparison:
+        print(f"compared with the config's target poses: mean RMS "
+              f"{comparison['mean_rms_percent']:.2f} %, mean max "
+              f"{comparison['mean_max_percent']:.2f} %, max {comparison['max_percent']:.2f} % "
+              "of the target's bbox diagonal")
+    _print_transfer(rep_t)
+    print(f"done in {time.perf_counter() - t0:.2f} s")
+    return 0
+
+
+def _repo_root() -> Path:
+    return Path(__file__).resolve().parent.parent
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    config = _repo_root() / "configs" / "demo.yaml"
+    if not config.is_file():
+        raise ConfigError(
+            f"{config}: the demo config is missing; the demo runs from a source checkout "
+            "(git clone, then pip install -e .)"
+        )
+    return _cmd_run(args, config=config)
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    index = Path(args.dir).resolve() / "index.html"
+    if not index.is_file():
+        raise ConfigError(
+            f"{index}: no results page here; run deftransfer transfer (or run) with --out "
+            f"{args.dir} first"
+        )
+    print(index)
+    if args.open:
+        import webbrowser
+
+        webbrowser.open(index.as_uri())
+    return 0
+
+
+_COMMANDS = {
+    "correspond": _cmd_correspond,
+    "transfer": _cmd_transfer,
+    "run": _cmd_run,
+    "demo": _cmd_demo,
+    "view": _cmd_view,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the exit code (0 success, 2 user error)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        with _warnings_to_stderr():
+            return _COMMANDS[args.command](args)
+    except DeftransferError as err:
+        if args.debug:
+            traceback.print_exc()
+        print(f"deftransfer: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("deftransfer: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

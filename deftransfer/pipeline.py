@@ -1,0 +1,517 @@
+"""The one place that chains the steps, reports progress and writes outputs.
+
+Every command reads and checks all its inputs first, computes, then stages all
+its outputs as temporary files and renames them into place together: a failure
+leaves no result behind and never destroys an earlier one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import time
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .correspondence import Correspondence, correspond
+from .errors import ConfigError, CorrespondenceError, DeftransferWarning, MeshError, OutputError
+from .geometry import bbox_diagonal
+from .io import (
+    ObjMesh,
+    Staging,
+    mesh_from_arrays,
+    npz_bytes,
+    obj_bytes,
+    read_config,
+    read_markers,
+    read_obj,
+    read_obj_pose,
+    read_yaml_mapping,
+)
+from .settings import Settings
+from .transfer import Transfer
+
+FORMAT = "deftransfer-correspondence"
+FORMAT_VERSION = 1
+CORRESPONDENCE_NAME = "correspondence.npz"
+
+#: Poses whose best-fit scale to the reference is outside this range get a warning.
+POSE_SCALE_TOLERANCE = (0.8, 1.25)
+
+
+@dataclasses.dataclass
+class Report:
+    """What a command did: files written, counts and timings (seconds)."""
+
+    out_dir: Path
+    files: list[Path] = dataclasses.field(default_factory=list)
+    timings: dict[str, float] = dataclasses.field(default_factory=dict)
+    counts: dict[str, float] = dataclasses.field(default_factory=dict)
+    index: Path | None = None
+
+
+class _Progress:
+    """tqdm bars on stderr for steps that take more than a second (none when quiet)."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+
+    def bar(self, total: int, desc: str):
+        from tqdm import tqdm
+
+        return tqdm(total=total, desc=desc, disable=self.quiet, delay=1.0, leave=False,
+                    unit="step", dynamic_ncols=True)
+
+
+# --------------------------------------------------------------------------------------
+# Correspondence files
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def correspondence_meta(corr: Correspondence, *, source: ObjMesh, target: ObjMesh) -> dict:
+    """What a correspondence file records besides arrays: inputs, settings, statistics."""
+    meta = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "deftransfer_version": __version__,
+        "source_path": str(source.path) if source.path else "",
+        "target_path": str(target.path) if target.path else "",
+        "target_sha256": target.sha256,
+        "source_faces_digest": source.faces_digest,
+        "settings": corr.settings.to_dict(),
+        "stats": corr.stats,
+    }
+    return json.loads(json.dumps(meta, sort_keys=True))
+
+
+def correspondence_bytes(
+    corr: Correspondence, *, source: ObjMesh, target: ObjMesh
+) -> bytes:
+    """The ``.npz`` file of a correspondence (with what ``transfer`` needs and checks)."""
+    meta = correspondence_meta(corr, source=source, target=target)
+    return npz_bytes(
+        meta=np.array(json.dumps(meta, sort_keys=True)),
+        V_source=source.V,
+        F_source=source.F,
+        V_target=target.V,
+        F_target=target.F,
+        pairs=corr.pairs,
+        markers=corr.markers,
+        V_source_deformed=corr.V_source_deformed,
+    )
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class StoredCorrespondence:
+    """A correspondence file, loaded and checked."""
+
+    path: Path
+    meta: dict
+    V_source: np.ndarray
+    F_source: np.ndarray
+    V_target: np.ndarray
+    F_target: np.ndarray
+    pairs: np.ndarray
+    markers: np.ndarray
+    V_source_deformed: np.ndarray
+
+    @property
+    def settings(self) -> Settings:
+        return Settings.from_mapping(self.meta["settings"], f"{self.path}: settings")
+
+
+def load_correspondence(path: str | os.PathLike) -> StoredCorrespondence:
+    """Load a correspondence file written by ``deftransfer correspond``.
+
+    Raises
+    ------
+    CorrespondenceError
+        Missing, truncated or corrupt, or written by another format version.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CorrespondenceError(
+            f"{path}: no correspondence file; run deftransfer correspond first "
+            "(or pass --correspondence FILE)"
+        )
+    names = ("V_source", "F_source", "V_target", "F_target", "pairs", "markers",
+             "V_source_deformed")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"][()]))
+            arrays = {k: z[k] for k in names}
+    except Exception as err:  # zipfile, pickle, key and value errors alike: all "corrupt"
+        raise CorrespondenceError(
+            f"{path}: not a readable correspondence file ({type(err).__name__}: {err}); "
+            "it may be truncated: run deftransfer correspond again"
+        ) from err
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise CorrespondenceError(f"{path}: not a deftransfer correspondence file")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise CorrespondenceError(
+            f"{path}: written by deftransfer {meta.get('deftransfer_version', '?')} in format "
+            f"{meta.get('format_version')!r}; this version reads format {FORMAT_VERSION}: "
+            "run deftransfer correspond again"
+        )
+    return StoredCorrespondence(path=path, meta=meta, **arrays)
+
+
+# --------------------------------------------------------------------------------------
+# Settings
+
+
+def load_settings(
+    settings_file: str | os.PathLike | None = None,
+    base: Settings | None = None,
+    **overrides,
+) -> Settings:
+    """Defaults <- a YAML settings file (bare or under ``settings:``) <- flags."""
+    settings = base or Settings()
+    if settings_file is not None:
+        obj = read_yaml_mapping(settings_file)
+        obj = obj.get("settings", obj) if isinstance(obj.get("settings"), dict) else obj
+        settings = Settings.from_mapping({**settings.to_dict(), **obj}, str(settings_file))
+    return settings.replace(**overrides)
+
+
+# --------------------------------------------------------------------------------------
+# Poses
+
+
+def _best_fit_scale(X: np.ndarray, Y: np.ndarray) -> float:
+    """Scale ``s`` of the best similarity ``Y ~ s R X + t`` (least squares, Umeyama 1991)."""
+    Xc, Yc = X - X.mean(0), Y - Y.mean(0)
+    U, S, Vt = np.linalg.svd(Yc.T @ Xc)
+    S[-1] *= np.sign(np.linalg.det(U @ Vt))
+    spread = float((Xc**2).sum())
+    return float(S.sum() / spread) if spread > 0 else 1.0
+
+
+def pose_scale_estimate(V_reference: np.ndarray, poses: np.ndarray) -> float:
+    """The factor that brings ``poses`` to the reference's size: median best-fit scale."""
+    return float(np.median([_best_fit_scale(p, V_reference) for p in poses]))
+
+
+def read_poses(
+    paths: Sequence[Path], reference: ObjMesh, progress: _Progress
+) -> np.ndarray:
+    """Read and check every pose against the source reference: (P, n, 3)."""
+    stems = [Path(p).stem for p in paths]
+    seen: dict[str, Path] = {}
+    for p, s in zip(paths, stems):
+        if s in seen:
+            raise ConfigError(
+                f"{p}: has the same name as {seen[s]}; outputs are named after the pose "
+                "files, so rename one"
+            )
+        seen[s] = Path(p)
+    out = np.empty((len(paths), len(reference.V), 3))
+    with progress.bar(len(paths), "reading poses") as bar:
+        for i, p in enumerate(paths):
+            out[i] = read_obj_pose(p, reference)
+            bar.update()
+    return out
+
+
+def _scaled_poses(
+    poses: np.ndarray, V_reference: np.ndarray, pose_scale: float | str | None, where: str
+) -> tuple[np.ndarray, float]:
+    estimate = pose_scale_estimate(V_reference, poses)
+    if pose_scale == "auto":
+        return poses * estimate, estimate
+    if pose_scale is not None:
+        return poses * float(pose_scale), float(pose_scale)
+    lo, hi = POSE_SCALE_TOLERANCE
+    if not lo <= estimate <= hi:
+        warnings.warn(
+            f"{where}: the poses are about {1 / estimate:.3g} times the size of the source "
+            f"reference (best-fit scale {estimate:.3g}); if they were exported at another "
+            f"scale, pass --pose-scale {estimate:.3g} (or auto), or set source: pose_scale: "
+            "in the config",
+            DeftransferWarning,
+            stacklevel=2,
+        )
+    return poses, 1.0
+
+
+# --------------------------------------------------------------------------------------
+# Commands
+
+
+def _target_mesh(stored: StoredCorrespondence) -> ObjMesh:
+    """Re-read the target OBJ (for its layout) and check it is the one corresponded."""
+    path = Path(stored.meta.get("target_path") or "")
+    if not stored.meta.get("target_path"):
+        return mesh_from_arrays(stored.V_target, stored.F_target)
+    try:
+        target = read_obj(path)
+    except MeshError as err:
+        raise CorrespondenceError(
+            f"{stored.path}: cannot read its target mesh ({err}); put the target back or run "
+            "deftransfer correspond again"
+        ) from err
+    if target.sha256 != stored.meta.get("target_sha256"):
+        raise CorrespondenceError(
+            f"{path}: the target changed since {stored.path.name} was made; run deftransfer "
+            "correspond again"
+        )
+    return target
+
+
+def _source_reference(stored: StoredCorrespondence) -> ObjMesh:
+    mesh = mesh_from_arrays(stored.V_source, stored.F_source)
+    name = Path(stored.meta.get("source_path") or "source reference")
+    return dataclasses.replace(
+        mesh, faces_digest=stored.meta.get("source_faces_digest", ""), path=name
+    )
+
+
+def _obj_header(target: ObjMesh, pose: Path, corr_path: Path) -> str:
+    name = target.path.name if target.path else "target"
+    return (
+        f"deftransfer {__version__}: {name} in the pose of {pose.name}\n"
+        f"correspondence: {corr_path.name}; only vertex positions (and normals) differ "
+        "from the target file"
+    )
+
+
+def run_correspond(
+    source_path: str | os.PathLike,
+    target_path: str | os.PathLike,
+    markers: str | os.PathLike | np.ndarray,
+    *,
+    out_dir: str | os.PathLike,
+    settings: Settings | None = None,
+    html: bool = True,
+    quiet: bool = True,
+) -> tuple[Report, StoredCorrespondence]:
+    """``deftransfer correspond``: write ``out_dir/correspondence.npz`` (and its page)."""
+    progress = _Progress(quiet)
+    out_dir = Path(out_dir)
+    report = Report(out_dir=out_dir)
+    t0 = time.perf_counter()
+    source, target = read_obj(source_path), read_obj(target_path)
+    M = markers if isinstance(markers, np.ndarray) else read_markers(markers)
+    report.timings["load"] = time.perf_counter() - t0
+    settings = settings or Settings()
+
+    t0 = time.perf_counter()
+    with progress.bar(len(settings.w_closest), "correspondence") as bar:
+        corr = correspond(
+            V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F,
+            markers=M, settings=settings, progress=lambda done, total, msg: bar.update(),
+        )
+    report.timings["correspondence"] = time.perf_counter() - t0
+    report.counts.update(
+        pairs=len(corr.pairs),
+        target_unmatched=corr.stats["target_triangles"] - corr.stats["target_triangles_matched"],
+        target_triangles=corr.stats["target_triangles"],
+        markers=len(corr.markers),
+    )
+    data = correspondence_bytes(corr, source=source, target=target)
+    stored = StoredCorrespondence(
+        path=out_dir / CORRESPONDENCE_NAME,
+        meta=correspondence_meta(corr, source=source, target=target),
+        V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F,
+        pairs=corr.pairs, markers=corr.markers, V_source_deformed=corr.V_source_deformed,
+    )
+    with Staging() as stage:
+        stage.add(out_dir / CORRESPONDENCE_NAME, data)
+        if html:
+            t0 = time.perf_counter()
+            _stage_correspondence_page(stage, out_dir, stored)
+            report.timings["html"] = time.perf_counter() - t0
+        report.files = stage.commit()
+    return report, stored
+
+
+def run_transfer(
+    poses: Sequence[str | os.PathLike],
+    *,
+    out_dir: str | os.PathLike,
+    correspondence: str | os.PathLike | StoredCorrespondence | None = None,
+    pose_scale: float | str | None = None,
+    solver: str | None = None,
+    html: bool = True,
+    quiet: bool = True,
+) -> tuple[Report, np.ndarray]:
+    """``deftransfer transfer``: write ``out_dir/<pose>.obj`` for every pose (and pages)."""
+    progress = _Progress(quiet)
+    out_dir = Path(out_dir)
+    report = Report(out_dir=out_dir)
+    if not poses:
+        raise ConfigError("no poses given; pass --poses FILE [FILE ...]")
+    t0 = time.perf_counter()
+    if isinstance(correspondence, StoredCorrespondence):
+        stored = correspondence
+    else:
+        stored = load_correspondence(correspondence or out_dir / CORRESPONDENCE_NAME)
+    target = _target_mesh(stored)
+    source = _source_reference(stored)
+    pose_paths = [Path(p).resolve() for p in poses]
+    V_poses = read_poses(pose_paths, source, progress)
+    V_poses, scale = _scaled_poses(V_poses, source.V, pose_scale, str(pose_paths[0].parent))
+    report.timings["load"] = time.perf_counter() - t0
+    report.counts["pose_scale"] = scale
+
+    t0 = time.perf_counter()
+    backend = solver or stored.settings.solver
+    solver_ = Transfer(
+        V_source=stored.V_source, F_source=stored.F_source, V_target=target.V,
+        F_target=target.F, pairs=stored.pairs, markers=stored.markers, solver=backend,
+    )
+    report.timings["factorisation"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    results = np.empty((len(V_poses), len(target.V), 3))
+    batch = 16
+    with progress.bar(len(V_poses), "transferring") as bar:
+        for i in range(0, len(V_poses), batch):
+            results[i : i + batch] = solver_.transfer_many(V_poses[i : i + batch])
+            bar.update(len(V_poses[i : i + batch]))
+    report.timings["transfer"] = time.perf_counter() - t0
+    report.counts.update(poses=len(V_poses), backend=solver_.backend)
+
+    corr_path = stored.path
+    with Staging() as stage:
+        t0 = time.perf_counter()
+        with progress.bar(len(V_poses), "writing OBJ") as bar:
+            for path, V in zip(pose_paths, results):
+                stage.add(out_dir / f"{path.stem}.obj",
+                          obj_bytes(target, V, _obj_header(target, path, corr_path)))
+                bar.update()
+        report.timings["write"] = time.perf_counter() - t0
+        if html:
+            t0 = time.perf_counter()
+            report.index = _stage_pose_pages(stage, out_dir, stored, pose_paths, V_poses,
+                                             results, progress)
+            report.timings["html"] = time.perf_counter() - t0
+        report.files = stage.commit()
+    return report, results
+
+
+def run_config(
+    config_path: str | os.PathLike,
+    *,
+    out_dir: str | os.PathLike,
+    settings_file: str | os.PathLike | None = None,
+    overrides: dict | None = None,
+    pose_scale: float | str | None = None,
+    html: bool = True,
+    quiet: bool = True,
+) -> tuple[Report, Report, dict]:
+    """``deftransfer run``: correspond and transfer a config's poses in one go."""
+    config = read_config(config_path)
+    if not config.source_poses:
+        raise ConfigError(f"{config.path}: source.poses is empty; list the poses to transfer")
+    try:
+        base = Settings.from_mapping(config.settings, f"{config.path}: settings")
+    except ConfigError:
+        raise
+    settings = load_settings(settings_file, base=base, **(overrides or {}))
+    rep_c, stored = run_correspond(
+        config.source_reference, config.target_reference, config.markers,
+        out_dir=out_dir, settings=settings, html=html, quiet=quiet,
+    )
+    rep_t, results = run_transfer(
+        config.source_poses, out_dir=out_dir, correspondence=stored,
+        pose_scale=pose_scale if pose_scale is not None else config.pose_scale,
+        html=html, quiet=quiet,
+    )
+    comparison = _compare_with_target_poses(config.target_poses, results, stored)
+    return rep_c, rep_t, comparison
+
+
+def _compare_with_target_poses(
+    paths: Sequence[Path], results: np.ndarray, stored: StoredCorrespondence
+) -> dict:
+    """Per-vertex distance to reference results (e.g. the paper's lion poses), if given."""
+    if not paths or len(paths) != len(results):
+        return {}
+    diag = bbox_diagonal(stored.V_target)
+    rms, worst = [], []
+    for p, V in zip(paths, results):
+        try:
+            R = read_obj(p).V
+        except MeshError:
+            return {}
+        if R.shape != V.shape:
+            return {}
+        d = V - R
+        d -= d.mean(0)
+        e = np.linalg.norm(d, axis=1) / diag * 100
+        rms.append(float(np.sqrt((e**2).mean())))
+        worst.append(float(e.max()))
+    return {"mean_rms_percent": float(np.mean(rms)), "mean_max_percent": float(np.mean(worst)),
+            "max_percent": float(np.max(worst))}
+
+
+# --------------------------------------------------------------------------------------
+# HTML pages (the viewer turns arrays into pages; this decides which and where)
+
+
+def _stage_correspondence_page(stage: Staging, out_dir: Path, stored: StoredCorrespondence):
+    from . import viewer
+
+    stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js)
+    html = viewer.correspondence_html(
+        V_source_deformed=stored.V_source_deformed, F_source=stored.F_source,
+        V_target=stored.V_target, F_target=stored.F_target, pairs=stored.pairs,
+        markers=stored.markers,
+    )
+    stage.add(out_dir / "correspondence.html", html.encode())
+
+
+def _stage_pose_pages(
+    stage: Staging,
+    out_dir: Path,
+    stored: StoredCorrespondence,
+    pose_paths: Sequence[Path],
+    V_poses: np.ndarray,
+    results: np.ndarray,
+    progress: _Progress,
+) -> Path:
+    from . import viewer
+
+    stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js)
+    links = [("Reference pair", "reference.html")]
+    stage.add(out_dir / "reference.html", viewer.pose_html(
+        V_source=stored.V_source, F_source=stored.F_source, V_target=stored.V_target,
+        F_target=stored.F_target, title="Reference pair").encode())
+    if (out_dir / "correspondence.html").exists() or stage.has(out_dir / "correspondence.html"):
+        links.append(("Correspondence", "correspondence.html"))
+    links.append(("Animation of all poses", "animation.html"))
+    names = [p.stem for p in pose_paths]
+    with progress.bar(len(names) + 1, "writing HTML") as bar:
+        stage.add(out_dir / "animation.html", viewer.animation_html(
+            F_source=stored.F_source, F_target=stored.F_target, source_frames=V_poses,
+            target_frames=results, names=names).encode())
+        bar.update()
+        for name, Vs, Vt in zip(names, V_poses, results):
+            stage.add(out_dir / f"{name}.html", viewer.pose_html(
+                V_source=Vs, F_source=stored.F_source, V_target=Vt, F_target=stored.F_target,
+                title=name).encode())
+            links.append((name, f"{name}.html"))
+            bar.update()
+    summary = (f"{len(names)} poses transferred; target {len(stored.V_target)} vertices, "
+               f"{len(stored.F_target)} triangles")
+    index = out_dir / "index.html"
+    stage.add(index, viewer.index_html(title="deftransfer results", links=links,
+                                       summary=summary).encode())
+    return index
+
+
+def check_out_dir(out_dir: str | os.PathLike) -> Path:
+    """The output folder, created if needed; a clear error if it cannot be."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: exists and is not a folder; choose another --out")
+    return out

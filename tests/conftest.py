@@ -1,0 +1,98 @@
+"""Small meshes built in code, and access to the reference data in ../shared/data."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = Path(os.environ.get("DEFTRANSFER_DATA", ROOT.parent / "shared" / "data"))
+
+
+def icosphere(subdivisions: int = 2, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """A closed, outward-oriented triangulated sphere."""
+    t = (1 + 5**0.5) / 2
+    V = np.array(
+        [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
+         [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], float
+    )
+    F = np.array(
+        [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
+         [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
+         [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]]
+    )
+    for _ in range(subdivisions):
+        edges = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+        uniq, inv = np.unique(edges, axis=0, return_inverse=True)
+        mid = len(V) + inv.reshape(3, -1).T  # midpoints of edges (01, 12, 20)
+        V = np.vstack([V, V[uniq].mean(axis=1)])
+        a, b, c = F.T
+        ab, bc, ca = mid.T
+        F = np.concatenate(
+            [np.stack(x, 1) for x in ([a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca])]
+        )
+    V = V / np.linalg.norm(V, axis=1, keepdims=True) * radius
+    return V, F
+
+
+def cylinder(rings: int = 8, segments: int = 12, height: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+    """An open tube along y (boundary at both ends)."""
+    ang = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    ys = np.linspace(0, height, rings)
+    V = np.array([[np.cos(a), y, np.sin(a)] for y in ys for a in ang])
+    F = []
+    for r in range(rings - 1):
+        for s in range(segments):
+            a, b = r * segments + s, r * segments + (s + 1) % segments
+            c, d = a + segments, b + segments
+            F += [[a, c, b], [b, c, d]]
+    return V, np.array(F)
+
+
+def bend(V: np.ndarray, amount: float) -> np.ndarray:
+    """A smooth non-rigid deformation: bend about z with a y-dependent angle, plus a bulge."""
+    y = V[:, 1]
+    ang = amount * y / max(np.ptp(y), 1e-9)
+    out = V.copy()
+    out[:, 0] = V[:, 0] * np.cos(ang) - V[:, 1] * np.sin(ang)
+    out[:, 1] = V[:, 0] * np.sin(ang) + V[:, 1] * np.cos(ang)
+    out *= (1 + 0.1 * amount * np.sin(2 * V[:, [2]]))
+    return out
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    Q, R = np.linalg.qr(rng.standard_normal((3, 3)))
+    Q = Q * np.sign(np.diag(R))
+    if np.linalg.det(Q) < 0:
+        Q[:, 0] = -Q[:, 0]
+    return Q
+
+
+@pytest.fixture
+def sphere():
+    return icosphere(2)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
+
+
+def write_obj_text(path: Path, V: np.ndarray, F: np.ndarray, extra: str = "") -> Path:
+    lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in V]
+    lines += ["f " + " ".join(str(i + 1) for i in f) for f in F]
+    path.write_text(extra + "\n".join(lines) + "\n")
+    return path
+
+
+def needs_data(*relative: str):
+    """Skip unless the reference data (../shared/data) has these files."""
+    missing = [r for r in relative if not (DATA / r).exists()]
+    return pytest.mark.skipif(
+        bool(missing),
+        reason=f"reference data not found: {DATA / missing[0]} (the ../shared/data folder "
+        "beside the project; set DEFTRANSFER_DATA to its path)" if missing else "",
+    )

@@ -1,0 +1,131 @@
+import numpy as np
+import pytest
+from conftest import bend, icosphere, write_obj_text
+
+from deftransfer.cli import main
+from deftransfer.io import read_obj
+
+
+@pytest.fixture
+def job(tmp_path):
+    """A sphere source with two poses, an ellipsoid target, markers; files in tmp_path/in."""
+    d = tmp_path / "in"
+    d.mkdir()
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(3)
+    Vt = Vt * [1.0, 1.6, 0.7]
+    write_obj_text(d / "src.obj", Vs, Fs)
+    write_obj_text(d / "tgt.obj", Vt, Ft, extra="# target\n")
+    (d / "poses").mkdir()
+    for i in (1, 2):
+        write_obj_text(d / "poses" / f"p{i}.obj", bend(Vs, 0.4 * i), Fs)
+    idx = [0, 1, 2, 3, 7]
+    (d / "markers.yml").write_text("markers:\n" + "".join(f'  - "{i}:{i}"\n' for i in idx))
+    (d / "markers.txt").write_text("".join(f"{i} {i}  # m\n" for i in idx))
+    (d / "markers.cons").write_text(f"{len(idx)}\n" + "".join(f"{i}, {i}\n" for i in idx))
+    (d / "job.yml").write_text(
+        "source:\n  reference: src.obj\n  poses: [poses/p1.obj, poses/p2.obj]\n"
+        "target:\n  reference: tgt.obj\nmarkers: markers.yml\n"
+    )
+    return d
+
+
+def run(argv, capsys):
+    code = main(argv)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize("markers", ["markers.yml", "markers.txt", "markers.cons"])
+def test_correspond_then_transfer(job, tmp_path, capsys, monkeypatch, markers):
+    out = tmp_path / "out"
+    code, stdout, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+                             str(job / markers), "--out", str(out), "--no-html", "-q"], capsys)
+    assert code == 0, err
+    assert "triangle pairs" in stdout and (out / "correspondence.npz").is_file()
+    monkeypatch.chdir(tmp_path)  # works from any working directory
+    code, stdout, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"),
+                             str(job / "poses" / "p2.obj"), "--out", str(out), "--no-html",
+                             "-q"], capsys)
+    assert code == 0, err
+    assert "2 poses" in stdout
+    for name in ("p1", "p2"):
+        mesh = read_obj(out / f"{name}.obj")
+        assert mesh.V.shape == (642, 3) and np.isfinite(mesh.V).all()
+        assert (out / f"{name}.obj").read_text().startswith("# deftransfer")
+
+
+def test_run_config_and_determinism(job, tmp_path, capsys):
+    outs = []
+    for k in (1, 2):
+        code, stdout, err = run(["run", str(job / "job.yml"), "--out", str(tmp_path / f"o{k}"),
+                                 "--no-html", "-q"], capsys)
+        assert code == 0, err
+        assert "done in" in stdout
+        outs.append({p.name: p.read_bytes() for p in (tmp_path / f"o{k}").iterdir()})
+    assert outs[0].keys() == {"correspondence.npz", "p1.obj", "p2.obj"}
+    assert outs[0] == outs[1]  # byte-identical, the correspondence file included
+
+
+def test_changed_target_is_refused(job, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+                 str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"]) == 0
+    with open(job / "tgt.obj", "a") as fh:
+        fh.write("# edited\n")
+    capsys.readouterr()
+    code, stdout, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
+                             str(out), "--no-html", "-q"], capsys)
+    assert code == 2
+    assert "tgt.obj: the target changed since correspondence.npz was made" in err
+    assert "Traceback" not in err and not (out / "p1.obj").exists()
+
+
+def test_wrong_pose_is_refused(job, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+                 str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"]) == 0
+    Vt, Ft = icosphere(1)
+    write_obj_text(job / "poses" / "other.obj", Vt, Ft)
+    capsys.readouterr()
+    code, _, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"),
+                        str(job / "poses" / "other.obj"), "--out", str(out), "--no-html", "-q"],
+                       capsys)
+    assert code == 2
+    assert err.count("\n") == 1 and "other.obj: has 42 vertices, the source reference" in err
+    assert not (out / "p1.obj").exists()  # nothing half-written
+
+
+def test_usage_errors_are_one_line(capsys, tmp_path):
+    with pytest.raises(SystemExit) as exc:
+        main(["transfer"])
+    assert exc.value.code == 2
+    assert "deftransfer: error:" in capsys.readouterr().err
+    code, _, err = run(["correspond", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"),
+                        str(tmp_path / "m.yml"), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and err.startswith("deftransfer: error:") and "no such mesh file" in err
+
+
+def test_debug_shows_traceback(tmp_path, capsys):
+    code, _, err = run(["correspond", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"),
+                        str(tmp_path / "m.yml"), "--debug"], capsys)
+    assert code == 2 and "Traceback" in err
+
+
+def test_settings_file_and_flags_are_recorded(job, tmp_path, capsys):
+    (job / "s.yml").write_text("settings:\n  w_identity: 0.01\n  closest_point: vertex\n")
+    out = tmp_path / "out"
+    assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"), str(job / "markers.yml"),
+                 "--out", str(out), "--no-html", "-q", "--settings", str(job / "s.yml"),
+                 "--solver", "splu"]) == 0
+    from deftransfer.pipeline import load_correspondence
+
+    settings = load_correspondence(out / "correspondence.npz").settings
+    assert settings.w_identity == 0.01 and settings.closest_point == "vertex"
+    assert settings.solver == "splu"
+    (job / "bad.yml").write_text("settings:\n  w_idnetity: 0.01\n")
+    capsys.readouterr()
+    code, _, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+                        str(job / "markers.yml"), "--out", str(out), "--settings",
+                        str(job / "bad.yml")], capsys)
+    assert code == 2 and "unknown setting 'w_idnetity'" in err

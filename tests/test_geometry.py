@@ -1,0 +1,109 @@
+import numpy as np
+import pytest
+from conftest import cylinder, icosphere, random_rotation
+
+from deftransfer.geometry import (
+    bbox_diagonal,
+    closest_points_on_triangles,
+    deformation_gradients,
+    degenerate_triangles,
+    face_normals,
+    frame_inverses,
+    triangle_adjacency,
+    triangle_frames,
+    vertex_components,
+    vertex_normals,
+)
+
+
+def test_similarity_gives_gradients_equal_to_it(sphere, rng):
+    V, F = sphere
+    for _ in range(5):
+        A = rng.uniform(0.1, 10) * random_rotation(rng)
+        t = rng.standard_normal(3)
+        T = deformation_gradients(V @ A.T + t, F, frame_inverses(V, F))
+        assert np.abs(T - A).max() < 1e-10 * np.abs(A).max()
+
+
+def test_general_affine_map_is_not_reproduced(sphere, rng):
+    # The sqrt-scaled normal makes frames exact for similarities only (STYLE.md).
+    V, F = sphere
+    A = np.diag([1.0, 2.0, 3.0])
+    T = deformation_gradients(V @ A.T, F, frame_inverses(V, F))
+    assert np.abs(T - A).max() > 0.1
+
+
+def test_frame_fourth_vertex_is_sqrt_scaled_normal():
+    V = np.array([[0.0, 0, 0], [2, 0, 0], [0, 2, 0]])
+    F = np.array([[0, 1, 2]])
+    frame = triangle_frames(V, F)[0]
+    np.testing.assert_allclose(frame[:, 2], [0, 0, 2.0])  # n = (0,0,4), |n|^0.5 = 2
+
+
+def test_adjacency_lists_nonmanifold_pairs_once():
+    # Three triangles on one edge (0, 1), plus a duplicate of the first, reversed.
+    F = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4], [2, 1, 0]])
+    P = triangle_adjacency(F)
+    assert {tuple(p) for p in P} == {(0, 1), (0, 2), (1, 2), (0, 3), (1, 3), (2, 3)}
+    assert len(P) == 6
+
+
+def test_adjacency_of_closed_sphere(sphere):
+    _, F = sphere
+    P = triangle_adjacency(F)
+    assert len(P) == 3 * len(F) // 2
+    assert np.bincount(P.ravel(), minlength=len(F)).tolist() == [3] * len(F)
+
+
+def test_closest_points_match_brute_force(rng):
+    A, B, C = (rng.standard_normal((2000, 3)) for _ in range(3))
+    P = rng.standard_normal((2000, 3)) * 2
+    Q = closest_points_on_triangles(P, A, B, C)
+    # Brute force over a dense barycentric grid: Q must be at least as close.
+    u, v = np.meshgrid(np.linspace(0, 1, 61), np.linspace(0, 1, 61))
+    keep = u + v <= 1
+    u, v = u[keep], v[keep]
+    grid = A[:, None] + (B - A)[:, None] * u[None, :, None] + (C - A)[:, None] * v[None, :, None]
+    brute = np.linalg.norm(grid - P[:, None], axis=2).min(axis=1)
+    mine = np.linalg.norm(Q - P, axis=1)
+    assert (mine <= brute + 1e-12).all()
+    assert np.abs(mine - brute).max() < 0.05
+    # Q lies in the triangle: barycentric coordinates within [0, 1].
+    n = np.cross(B - A, C - A)
+    for w, (X, Y) in enumerate([(B, C), (C, A), (A, B)]):
+        sub = np.einsum("ij,ij->i", np.cross(Y - X, Q - X), n)
+        assert (sub >= -1e-9 * np.einsum("ij,ij->i", n, n)).all(), w
+
+
+def test_closest_point_of_point_on_triangle_is_itself(rng):
+    A, B, C = (rng.standard_normal((100, 3)) for _ in range(3))
+    w = rng.dirichlet([1, 1, 1], 100)
+    P = w[:, [0]] * A + w[:, [1]] * B + w[:, [2]] * C
+    np.testing.assert_allclose(closest_points_on_triangles(P, A, B, C), P, atol=1e-12)
+
+
+def test_degenerate_triangles_found_and_scale_free():
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0]])
+    F = np.array([[0, 1, 2], [0, 1, 3], [0, 0, 3]])
+    for s in (1e-6, 1.0, 1e6):
+        assert degenerate_triangles(V * s, F).tolist() == [True, False, True]
+    inv = frame_inverses(V, F)
+    assert np.isfinite(inv).all()
+
+
+def test_vertex_normals_point_outward(sphere):
+    V, F = sphere
+    N = vertex_normals(V, F)
+    assert (np.einsum("ij,ij->i", N, V) > 0.99).all()
+    assert np.allclose(np.linalg.norm(face_normals(V, F), axis=1), 1)
+
+
+def test_components_and_bbox():
+    V1, F1 = icosphere(1)
+    V2, F2 = cylinder()
+    V = np.vstack([V1, V2 + 5, [[9, 9, 9]]])
+    F = np.vstack([F1, F2 + len(V1)])
+    count, labels = vertex_components(len(V), F)
+    assert count == 3
+    assert len(set(labels[: len(V1)])) == 1 and labels[0] != labels[len(V1)]
+    assert bbox_diagonal(np.array([[0.0, 0, 0], [1, 2, 2]])) == pytest.approx(3.0)

@@ -1,0 +1,229 @@
+import numpy as np
+import pytest
+from conftest import icosphere, write_obj_text
+
+from deftransfer.errors import ConfigError, MarkerError, MeshError, PoseError
+from deftransfer.io import (
+    Staging,
+    obj_bytes,
+    parse_markers,
+    read_config,
+    read_markers,
+    read_obj,
+    read_obj_pose,
+    recomputed_normals,
+    write_obj,
+)
+
+QUAD_OBJ = """\
+# a unit cube with quads, texture coordinates, normals and a material
+mtllib cube.mtl
+o cube
+v 0 0 0
+v 1 0 0
+v 1 1 0
+v 0 1 0
+v 0 0 1
+v 1 0 1
+v 1 1 1
+v 0 1 1
+vt 0 0
+vt 1 0
+vt 1 1
+vt 0 1
+vn 0 0 -1
+vn 0 0 1
+vn 0 -1 0
+vn 1 0 0
+vn 0 1 0
+vn -1 0 0
+usemtl skin
+s off
+f 1/1/1 4/4/1 3/3/1 2/2/1
+f 5/1/2 6/2/2 7/3/2 8/4/2
+f 1/1/3 2/2/3 6/3/3 5/4/3
+g side
+f 2/1/4 3/2/4 7/3/4 6/4/4
+f 3/1/5 4/2/5 8/3/5 7/4/5
+f -8/1/6 -4/2/6 -1/3/6 -5/4/6
+"""
+
+
+def test_quads_with_vt_vn_and_negative_indices(tmp_path):
+    path = tmp_path / "cube.obj"
+    path.write_text(QUAD_OBJ)
+    mesh = read_obj(path)
+    assert mesh.V.shape == (8, 3) and mesh.F.shape == (12, 3)
+    assert mesh.has_polygons and mesh.polygon_sizes.tolist() == [4] * 6
+    assert mesh.F[-2:].tolist() == [[0, 4, 7], [0, 7, 3]]  # negative indices resolved
+    # Every triangle of the closed cube faces outward.
+    c = mesh.V[mesh.F].mean(1) - 0.5
+    n = np.cross(mesh.V[mesh.F[:, 1]] - mesh.V[mesh.F[:, 0]], mesh.V[mesh.F[:, 2]] - mesh.V[mesh.F[:, 0]])
+    assert (np.einsum("ij,ij->i", n, c) > 0).all()
+
+
+def test_writer_keeps_layout_and_recomputes_normals(tmp_path):
+    path = tmp_path / "cube.obj"
+    path.write_text(QUAD_OBJ)
+    mesh = read_obj(path)
+    V2 = mesh.V * 2 + [1, 2, 3]
+    out = tmp_path / "out.obj"
+    write_obj(out, mesh, V2, header="made by a test")
+    text = out.read_text()
+    assert text.startswith("# made by a test\n# a unit cube")
+    src_lines = [ln for ln in QUAD_OBJ.splitlines() if not ln.startswith(("v ", "vn "))]
+    out_lines = [ln for ln in text.splitlines()[1:] if not ln.startswith(("v ", "vn "))]
+    assert out_lines == src_lines  # faces, vt, materials, groups kept as written
+    again = read_obj(out)
+    np.testing.assert_allclose(again.V, V2, atol=1e-7)
+    np.testing.assert_array_equal(again.F, mesh.F)
+    N = recomputed_normals(mesh, V2)  # flat-shaded cube: one normal per face, unchanged
+    np.testing.assert_allclose(N, [[0, 0, -1], [0, 0, 1], [0, -1, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0]],
+                               atol=1e-12)
+
+
+def test_round_trip_precision_is_relative(tmp_path):
+    V, F = icosphere(1)
+    for scale in (1e-4, 1.0, 1e5):
+        p = write_obj_text(tmp_path / "s.obj", V * scale, F)
+        mesh = read_obj(p)
+        out = tmp_path / "o.obj"
+        write_obj(out, mesh, mesh.V)
+        np.testing.assert_allclose(read_obj(out).V, V * scale, rtol=0, atol=1e-8 * scale)
+
+
+def test_output_is_deterministic(tmp_path, sphere):
+    V, F = sphere
+    mesh = read_obj(write_obj_text(tmp_path / "s.obj", V, F))
+    assert obj_bytes(mesh, V * 1.5) == obj_bytes(mesh, V * 1.5)
+    assert b"-0.000" not in obj_bytes(mesh, np.zeros_like(V) * -1.0)
+
+
+def test_crlf_files_stay_crlf(tmp_path):
+    path = tmp_path / "crlf.obj"
+    path.write_bytes(b"v 0 0 0\r\nv 1 0 0\r\nv 0 1 0\r\nf 1 2 3\r\n")
+    mesh = read_obj(path)
+    data = obj_bytes(mesh, mesh.V + 1)
+    assert data.count(b"\r\n") == 4 and b"\n" not in data.replace(b"\r\n", b"")
+
+
+def test_pose_reader_checks_connectivity(tmp_path, sphere):
+    V, F = sphere
+    ref = read_obj(write_obj_text(tmp_path / "ref.obj", V, F))
+    pose = read_obj_pose(write_obj_text(tmp_path / "p.obj", V * 2, F), ref)
+    np.testing.assert_allclose(pose, V * 2)
+    with pytest.raises(PoseError, match=r"bad\.obj: its faces differ from the source reference"):
+        read_obj_pose(write_obj_text(tmp_path / "bad.obj", V, F[:, [0, 2, 1]]), ref)
+    with pytest.raises(PoseError, match=r"few\.obj: has 161 vertices, the source reference"):
+        read_obj_pose(write_obj_text(tmp_path / "few.obj", V[:-1], F[F.max(1) < 161]), ref)
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("", "the file is empty"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\n", "no faces"),
+        ("f 1 2 3\n", "no vertices"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n", r"line 4: vertex index 4 is out of range"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 0\n", r"vertex index 0 is out of range"),
+        ("v 0 0 0\nv 1 0 x\nv 0 1 0\nf 1 2 3\n", r"line 2: a vertex needs three numbers"),
+        ("v 0 0 0\nv 1 0 nan\nv 0 1 0\nf 1 2 3\n", r"line 2: a vertex coordinate is not finite"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n", r"line 4: a face needs at least 3 vertices"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1/a 2 3\n", r"malformed face corner '1/a'"),
+    ],
+)
+def test_bad_obj_files(tmp_path, text, match):
+    path = tmp_path / "bad.obj"
+    path.write_text(text)
+    with pytest.raises(MeshError, match=match):
+        read_obj(path)
+
+
+def test_missing_and_binary_obj(tmp_path):
+    with pytest.raises(MeshError, match=r"nope\.obj: no such mesh file"):
+        read_obj(tmp_path / "nope.obj")
+    (tmp_path / "bin.obj").write_bytes(b"\x89PNG\0\0\x01")
+    with pytest.raises(MeshError, match="binary file"):
+        read_obj(tmp_path / "bin.obj")
+
+
+@pytest.mark.parametrize(
+    ("name", "text"),
+    [
+        ("m.yml", 'markers:\n  - "1:2"\n  - "3:4"\n'),
+        ("m.yaml", "markers:\n  - [1, 2]\n  - [3, 4]\n"),
+        ("m.yml", "markers:\n  - {1: 2}\n  - {3: 4}\n"),
+        ("m.yml", "markers: {1: 2, 3: 4}\n"),
+        ("m.yml", '- "1:2"\n- "3:4"\n'),
+        ("m.yml", "1: 2\n3: 4\n"),
+        ("m.txt", "# source target\n1 2  # a comment\n\n3 4\n"),
+        ("m.cons", "2\n1, 2\n3, 4\n"),
+    ],
+)
+def test_marker_formats(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text)
+    np.testing.assert_array_equal(read_markers(path), [[1, 2], [3, 4]])
+
+
+@pytest.mark.parametrize(
+    ("obj", "match"),
+    [
+        ([], "no markers"),
+        (["1:2", "1:3"], r"source vertex 1 is given 2 different targets \[2, 3\]"),
+        (["1:-2"], r"markers\[0\]: '-2' is not a vertex index|negative"),
+        ([[1.5, 2]], r"markers\[0\]: 1.5 is not a vertex index"),
+        (["12"], r"markers\[0\]: '12' is not a marker"),
+        ([[1, 2, 3]], r"is not a \[source, target\] pair"),
+        ("nonsense", "expected a list of markers"),
+    ],
+)
+def test_bad_markers(obj, match):
+    with pytest.raises(MarkerError, match=match):
+        parse_markers(obj, "markers")
+
+
+def test_marker_repeats_dropped():
+    np.testing.assert_array_equal(parse_markers(["1:2", "1:2", "3:4"], "m"), [[1, 2], [3, 4]])
+
+
+def test_bad_marker_files(tmp_path):
+    (tmp_path / "bad.yml").write_text("markers: [1:2\n")
+    with pytest.raises(MarkerError, match=r"bad\.yml: not valid YAML"):
+        read_markers(tmp_path / "bad.yml")
+    (tmp_path / "count.cons").write_text("3\n1, 2\n")
+    with pytest.raises(MarkerError, match="says 3 markers but 1 follow"):
+        read_markers(tmp_path / "count.cons")
+    with pytest.raises(MarkerError, match="no such marker file"):
+        read_markers(tmp_path / "missing.yml")
+
+
+def test_config_paths_relative_to_config(tmp_path):
+    sub = tmp_path / "cfg"
+    sub.mkdir()
+    (sub / "c.yml").write_text(
+        "source:\n  reference: ../a/src.obj\n  poses: [../a/p1.obj, ../a/p2.obj]\n"
+        "  pose_scale: 2\ntarget:\n  reference: ../a/tgt.obj\nmarkers: ['0:1']\n"
+        "settings:\n  w_identity: 0.01\n"
+    )
+    cfg = read_config(sub / "c.yml")
+    assert cfg.source_reference == tmp_path / "a" / "src.obj"
+    assert [p.name for p in cfg.source_poses] == ["p1.obj", "p2.obj"]
+    assert cfg.pose_scale == 2.0 and cfg.settings == {"w_identity": 0.01}
+    (sub / "m.txt").write_text("0 1\n")
+    (sub / "d.yml").write_text("source: {reference: s.obj}\ntarget: {reference: t.obj}\n"
+                               "markers: m.txt\n")
+    np.testing.assert_array_equal(read_config(sub / "d.yml").markers, [[0, 1]])
+    (sub / "e.yml").write_text("source: {reference: s.obj}\nmarkers: ['0:1']\n")
+    with pytest.raises(ConfigError, match="needs a 'target:' mapping"):
+        read_config(sub / "e.yml")
+
+
+def test_staging_is_all_or_nothing(tmp_path):
+    (tmp_path / "old.obj").write_text("earlier result")
+    with pytest.raises(RuntimeError), Staging() as stage:
+        stage.add(tmp_path / "old.obj", b"new")
+        stage.add(tmp_path / "other.obj", b"new")
+        raise RuntimeError("boom")
+    assert (tmp_path / "old.obj").read_text() == "earlier result"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.obj"]

@@ -1,0 +1,198 @@
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from conftest import bend, cylinder, icosphere, random_rotation
+from scipy.sparse.linalg import spsolve
+
+from deftransfer import Settings, Transfer, correspond
+from deftransfer.geometry import bbox_diagonal, deformation_gradients, frame_inverses
+from deftransfer.linalg import cholmod_available
+from deftransfer.operators import frame_operator, gradient_operator, stacked_transposes
+
+needs_cholmod = pytest.mark.skipif(not cholmod_available(), reason="scikit-sparse not installed")
+
+
+def two_parts():
+    V1, F1 = icosphere(2)
+    V2, F2 = cylinder()
+    return np.vstack([V1, V2 * 0.5 + [3, 0, 0]]), np.vstack([F1, F2 + len(V1)])
+
+
+def identity_markers(V, k=12, seed=0):
+    idx = np.random.default_rng(seed).choice(len(V), k, replace=False)
+    return np.stack([idx, idx], axis=1)
+
+
+def poses_of(V, rng, count=4):
+    out = []
+    for i in range(count):
+        R = random_rotation(rng)
+        out.append(bend(V, 0.3 * (i + 1)) @ R.T * (1 + 0.2 * i) + rng.standard_normal(3))
+    return np.stack(out)
+
+
+@pytest.mark.parametrize("solver", ["splu", pytest.param("cholmod", marks=needs_cholmod)])
+def test_identity_transfer_reproduces_every_pose(rng, solver):
+    V, F = two_parts()
+    markers = identity_markers(V)
+    markers = np.vstack([markers, [[170, 170]]])  # one on the cylinder too
+    corr = correspond(V_source=V, F_source=F, V_target=V, F_target=F, markers=markers,
+                      settings=Settings(solver=solver))
+    assert np.abs(corr.V_source_deformed - V).max() < 1e-9 * bbox_diagonal(V)
+    same = corr.pairs[corr.pairs[:, 0] == corr.pairs[:, 1]]
+    assert len(same) == len(F)
+    solver_ = Transfer(V_source=V, F_source=F, V_target=V, F_target=F, pairs=corr.pairs,
+                       markers=markers, solver=solver)
+    poses = poses_of(V, rng)
+    out = solver_.transfer_many(poses)
+    for pose, got in zip(poses, out):
+        # Per part a pose is reproduced up to a translation; placement fixes that too
+        # where the part's markers move rigidly with it (all markers are identities here).
+        assert np.abs(got - pose).max() < 1e-9 * bbox_diagonal(pose)
+
+
+def test_reference_pose_gives_target_reference():
+    Vs, Fs = icosphere(2)
+    Vt, Ft = cylinder(10, 16)
+    Vt = Vt * [0.8, 0.6, 0.8] - [0, 0.9, 0]
+    markers = np.array([[0, 0], [3, 150], [5, 8], [11, 100]])
+    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
+    solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
+                      markers=markers)
+    out = solver.transfer(Vs)
+    assert np.abs(out - Vt).max() < 1e-9 * bbox_diagonal(Vt)
+
+
+def test_similarity_pose_transfers_as_similarity(rng):
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(3)
+    Vt = Vt * [1.0, 1.5, 0.7]
+    markers = np.array([[0, 0], [1, 1], [2, 2], [3, 3], [7, 7]])
+    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
+    solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
+                      markers=markers)
+    A = 1.7 * random_rotation(rng)
+    t = np.array([0.3, -2.0, 5.0])
+    out = solver.transfer(Vs @ A.T + t)
+    expected = Vt @ A.T
+    got = out - out.mean(0)
+    assert np.abs(got - (expected - expected.mean(0))).max() < 1e-8 * bbox_diagonal(expected)
+    # Placed: the target's markers move on average as the source's markers do.
+    moved_s = (Vs[markers[:, 0]] @ A.T + t - Vs[markers[:, 0]]).mean(0)
+    moved_t = (out[markers[:, 1]] - Vt[markers[:, 1]]).mean(0)
+    np.testing.assert_allclose(moved_t, moved_s, atol=1e-9)
+
+
+def test_factor_once_equals_fresh_solve(rng):
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(2)
+    Vt = Vt * [1.2, 0.8, 1.0]
+    markers = identity_markers(Vs, 6)
+    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
+    pairs = corr.pairs[::2]  # leave target triangles uncovered on purpose
+    solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=pairs,
+                      markers=markers, solver="splu")
+    assert len(solver.uncovered_target_triangles) > 0
+    pose = bend(Vs, 0.7)
+    got = solver.transfer(pose)
+
+    # The paper's system, assembled directly with fourth vertices as unknowns.
+    n, m = len(Vt), len(Ft)
+    S = deformation_gradients(pose, Fs, frame_inverses(Vs, Fs))
+    # Uncovered triangles: the harmonic fill of the covered ones' mean gradients.
+    count = np.bincount(pairs[:, 1], minlength=m)
+    mean = np.zeros((m, 3, 3))
+    np.add.at(mean, pairs[:, 1], S[pairs[:, 0]])
+    covered = count > 0
+    mean[covered] /= count[covered, None, None]
+    from deftransfer.geometry import triangle_adjacency
+    from deftransfer.operators import pair_laplacian
+
+    L = pair_laplacian(triangle_adjacency(Ft), m).toarray()
+    U, C = np.flatnonzero(~covered), np.flatnonzero(covered)
+    mean[U] = np.linalg.solve(L[np.ix_(U, U)], -L[np.ix_(U, C)] @ mean[C].reshape(len(C), 9)).reshape(-1, 3, 3)
+    rows_pairs = np.r_[pairs[:, 1], U]
+    targets = np.r_[S[pairs[:, 0]], mean[U]] if len(U) else S[pairs[:, 0]]
+    G = frame_operator(Ft, frame_inverses(Vt, Ft), n)
+    sel = sp.csr_matrix((np.ones(3 * len(rows_pairs)), (np.arange(3 * len(rows_pairs)),
+                         (3 * rows_pairs[:, None] + np.arange(3)).ravel())),
+                        shape=(3 * len(rows_pairs), 3 * m))
+    A = (sel @ G).tocsc()
+    b = stacked_transposes(targets)
+    fixed = markers[0, 1]
+    keep = np.r_[np.arange(n) != fixed, np.ones(m, bool)]
+    A_f = A[:, keep]
+    x = np.zeros((n + m, 3))
+    x[keep] = np.column_stack([spsolve((A_f.T @ A_f).tocsc(), A_f.T @ b[:, c]) for c in range(3)])
+    x = x[:n]
+    shift = (Vt[markers[:, 1]] + pose[markers[:, 0]] - Vs[markers[:, 0]]).mean(0) - x[markers[:, 1]].mean(0)
+    np.testing.assert_allclose(got, x + shift, atol=1e-9 * bbox_diagonal(Vt))
+
+
+def test_gradient_operator_is_frame_operator_with_fourth_vertex_eliminated(rng):
+    # For the optimal fourth vertex, the frame operator's residual equals the
+    # tangential operator's residual: minimise over d for one triangle by hand.
+    V, F = icosphere(1)
+    W = frame_inverses(V, F)
+    G4 = frame_operator(F, W, len(V))
+    G3 = gradient_operator(F, W, len(V))
+    X = bend(V, 0.8)
+    B = stacked_transposes(rng.standard_normal((len(F), 3, 3)))
+    m, n = len(F), len(V)
+    # Optimal fourth vertices: each appears in its own three rows only.
+    D = G4[:, n:].tocsc()
+    r = B - G4[:, :n] @ X
+    d = np.stack([np.linalg.lstsq(D[3 * i : 3 * i + 3, [i]].toarray(), r[3 * i : 3 * i + 3],
+                                  rcond=None)[0][0] for i in range(m)])
+    full = ((G4 @ np.vstack([X, d]) - B) ** 2).sum()
+    reduced_rows = G3 @ X - B
+    # Project out the normal direction (W's third row) per triangle from the residual.
+    g3 = W[:, 2, :]
+    g3 = g3 / np.linalg.norm(g3, axis=1, keepdims=True)
+    R = reduced_rows.reshape(m, 3, 3)
+    R = R - g3[:, :, None] * np.einsum("ij,ijk->ik", g3, R)[:, None, :]
+    np.testing.assert_allclose(full, (R**2).sum(), rtol=1e-10)
+
+
+@needs_cholmod
+def test_splu_and_cholmod_agree(rng):
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(3)
+    # Noise breaks mirror symmetries, whose exact ties in the closest-point search
+    # either backend may resolve either way.
+    Vt = Vt * [1.3, 1.0, 0.8] + 0.01 * rng.standard_normal(Vt.shape)
+    markers = identity_markers(Vs, 8)
+    results = []
+    for solver in ("splu", "cholmod"):
+        corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
+                          settings=Settings(solver=solver))
+        t = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
+                     markers=markers, solver=solver)
+        results.append((corr.V_source_deformed, t.transfer(bend(Vs, 0.5))))
+    np.testing.assert_allclose(results[0][0], results[1][0], atol=1e-9)
+    np.testing.assert_allclose(results[0][1], results[1][1], atol=1e-9)
+
+
+def test_walking_forward_moves_the_target_forward():
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(2)
+    Vt = Vt * 2
+    markers = identity_markers(Vs, 6)
+    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
+    solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
+                      markers=markers)
+    out = solver.transfer_many(np.stack([Vs + [0, 0, z] for z in (0.0, 1.0, 2.0)]))
+    np.testing.assert_allclose(out[1] - out[0], np.broadcast_to([0, 0, 1.0], Vt.shape), atol=1e-9)
+    np.testing.assert_allclose(out[2] - out[0], np.broadcast_to([0, 0, 2.0], Vt.shape), atol=1e-9)
+
+
+def test_batch_equals_one_by_one(rng):
+    Vs, Fs = icosphere(2)
+    markers = identity_markers(Vs, 6)
+    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vs * 1.5, F_target=Fs, markers=markers)
+    solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vs * 1.5, F_target=Fs,
+                      pairs=corr.pairs, markers=markers)
+    poses = poses_of(Vs, rng, 3)
+    batch = solver.transfer_many(poses)
+    for pose, b in zip(poses, batch):
+        np.testing.assert_allclose(solver.transfer(pose), b, atol=1e-12)
