@@ -10,6 +10,7 @@ by centroid distance with compatible normals, both ways.
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -52,6 +53,9 @@ class Correspondence:
     settings : Settings
     stats : dict
         Per-iteration closest-point distances and the matching counts.
+    timings : dict
+        Seconds spent deforming and matching (not recorded in files, which stay
+        byte-identical for equal inputs).
     """
 
     pairs: np.ndarray
@@ -59,6 +63,7 @@ class Correspondence:
     markers: np.ndarray
     settings: Settings
     stats: dict
+    timings: dict = dataclasses.field(default_factory=dict)
 
     def unmatched_target_triangles(self, m_target: int) -> np.ndarray:
         """Indices of target triangles in no pair."""
@@ -235,6 +240,7 @@ def correspond(
     V_source, F_source = checked_mesh(V_source, F_source, "source")
     V_target, F_target = checked_mesh(V_target, F_target, "target")
     markers = checked_markers(markers, n_source=len(V_source), n_target=len(V_target))
+    t0 = time.perf_counter()
 
     keep_s = np.flatnonzero(~degenerate_triangles(V_source, F_source))
     keep_t = np.flatnonzero(~degenerate_triangles(V_target, F_target))
@@ -309,6 +315,7 @@ def correspond(
             progress(it + 1, len(schedule), f"closest-point iteration {it + 1}/{len(schedule)}")
 
     V_deformed = X[:n].copy()
+    t_match = time.perf_counter()
     pairs_kept = match_triangles(
         V_source=V_deformed,
         F_source=Fs,
@@ -318,6 +325,7 @@ def correspond(
         min_cos=min_cos,
     )
     pairs = np.stack([keep_s[pairs_kept[:, 0]], keep_t[pairs_kept[:, 1]]], axis=1)
+    timings = {"deformation": t_match - t0, "matching": time.perf_counter() - t_match}
     covered_t = np.unique(pairs[:, 1])
     covered_s = np.unique(pairs[:, 0])
     stats = {
@@ -333,7 +341,7 @@ def correspond(
     }
     return Correspondence(
         pairs=pairs, V_source_deformed=V_deformed, markers=markers, settings=settings,
-        stats=stats,
+        stats=stats, timings=timings,
     )
 
 

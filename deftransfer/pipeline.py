@@ -36,6 +36,7 @@ from .io import (
 )
 from .settings import Settings
 from .transfer import Transfer
+from .validate import checked_markers
 
 FORMAT = "deftransfer-correspondence"
 FORMAT_VERSION = 1
@@ -187,18 +188,22 @@ def load_settings(
 # Poses
 
 
-def _best_fit_scale(X: np.ndarray, Y: np.ndarray) -> float:
-    """Scale ``s`` of the best similarity ``Y ~ s R X + t`` (least squares, Umeyama 1991)."""
-    Xc, Yc = X - X.mean(0), Y - Y.mean(0)
-    U, S, Vt = np.linalg.svd(Yc.T @ Xc)
-    S[-1] *= np.sign(np.linalg.det(U @ Vt))
-    spread = float((Xc**2).sum())
-    return float(S.sum() / spread) if spread > 0 else 1.0
+def pose_scale_estimate(V_reference: np.ndarray, F: np.ndarray, poses: np.ndarray) -> float:
+    """The factor that brings ``poses`` to the reference's size.
 
-
-def pose_scale_estimate(V_reference: np.ndarray, poses: np.ndarray) -> float:
-    """The factor that brings ``poses`` to the reference's size: median best-fit scale."""
-    return float(np.median([_best_fit_scale(p, V_reference) for p in poses]))
+    The median, over every edge of every pose, of the reference edge length over
+    the pose's: articulation bends a mesh but hardly stretches its edges, so this
+    finds an export scale even when every pose differs from the reference (for
+    the low-poly cat's run cycle it gives 10.00, where best-fit similarities
+    give 7.1 to 10.7 depending on the frame).
+    """
+    E = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), 1), axis=0)
+    ref = np.linalg.norm(V_reference[E[:, 0]] - V_reference[E[:, 1]], axis=1)
+    posed = np.linalg.norm(poses[:, E[:, 0]] - poses[:, E[:, 1]], axis=2)
+    ok = (posed > 0) & (ref > 0)[None, :]
+    if not ok.any():
+        return 1.0
+    return float(np.median((ref[None, :] / np.where(ok, posed, 1.0))[ok]))
 
 
 def read_poses(
@@ -223,9 +228,9 @@ def read_poses(
 
 
 def _scaled_poses(
-    poses: np.ndarray, V_reference: np.ndarray, pose_scale: float | str | None, where: str
+    poses: np.ndarray, reference: ObjMesh, pose_scale: float | str | None, where: str
 ) -> tuple[np.ndarray, float]:
-    estimate = pose_scale_estimate(V_reference, poses)
+    estimate = pose_scale_estimate(reference.V, reference.F, poses)
     if pose_scale == "auto":
         return poses * estimate, estimate
     if pose_scale is not None:
@@ -234,7 +239,7 @@ def _scaled_poses(
     if not lo <= estimate <= hi:
         warnings.warn(
             f"{where}: the poses are about {1 / estimate:.3g} times the size of the source "
-            f"reference (best-fit scale {estimate:.3g}); if they were exported at another "
+            f"reference (median edge-length ratio {estimate:.3g}); if they were exported at another "
             f"scale, pass --pose-scale {estimate:.3g} (or auto), or set source: pose_scale: "
             "in the config",
             DeftransferWarning,
@@ -293,6 +298,7 @@ def run_correspond(
     settings: Settings | None = None,
     html: bool = True,
     quiet: bool = True,
+    markers_name: str | None = None,
 ) -> tuple[Report, StoredCorrespondence]:
     """``deftransfer correspond``: write ``out_dir/correspondence.npz`` (and its page)."""
     progress = _Progress(quiet)
@@ -300,7 +306,11 @@ def run_correspond(
     report = Report(out_dir=out_dir)
     t0 = time.perf_counter()
     source, target = read_obj(source_path), read_obj(target_path)
-    M = markers if isinstance(markers, np.ndarray) else read_markers(markers)
+    if isinstance(markers, np.ndarray):
+        M, where = markers, markers_name or "markers"
+    else:
+        M, where = read_markers(markers), f"{markers}: markers"
+    M = checked_markers(M, n_source=len(source.V), n_target=len(target.V), where=where)
     report.timings["load"] = time.perf_counter() - t0
     settings = settings or Settings()
 
@@ -311,6 +321,7 @@ def run_correspond(
             markers=M, settings=settings, progress=lambda done, total, msg: bar.update(),
         )
     report.timings["correspondence"] = time.perf_counter() - t0
+    report.timings.update(corr.timings)
     report.counts.update(
         pairs=len(corr.pairs),
         target_unmatched=corr.stats["target_triangles"] - corr.stats["target_triangles_matched"],
@@ -359,7 +370,7 @@ def run_transfer(
     source = _source_reference(stored)
     pose_paths = [Path(p).resolve() for p in poses]
     V_poses = read_poses(pose_paths, source, progress)
-    V_poses, scale = _scaled_poses(V_poses, source.V, pose_scale, str(pose_paths[0].parent))
+    V_poses, scale = _scaled_poses(V_poses, source, pose_scale, str(pose_paths[0].parent))
     report.timings["load"] = time.perf_counter() - t0
     report.counts["pose_scale"] = scale
 
@@ -420,6 +431,7 @@ def run_config(
     rep_c, stored = run_correspond(
         config.source_reference, config.target_reference, config.markers,
         out_dir=out_dir, settings=settings, html=html, quiet=quiet,
+        markers_name=f"{config.path}: markers",
     )
     rep_t, results = run_transfer(
         config.source_poses, out_dir=out_dir, correspondence=stored,

@@ -1,0 +1,181 @@
+"""Benchmark deftransfer on the reference data: stage timings, whole CLI jobs, memory, error.
+
+    python scripts/bench.py [--data ../shared/data] [--solvers splu,cholmod] [--html]
+
+Runs with one BLAS thread (OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=1), as the README's
+figures do. Stage timings are measured in-process (best of 3 for the per-pose time);
+"whole job" is ``deftransfer correspond`` + ``deftransfer transfer`` as two CLI
+processes with OBJ output (wall time, and the larger of the two peak RSS).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import platform  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from deftransfer import Settings, Transfer, correspond  # noqa: E402
+from deftransfer.geometry import bbox_diagonal  # noqa: E402
+from deftransfer.io import obj_bytes, read_config, read_obj, read_obj_pose  # noqa: E402
+from deftransfer.linalg import cholmod_available  # noqa: E402
+from deftransfer.pipeline import pose_scale_estimate  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def datasets(data: Path) -> list[tuple[str, Path, str | None]]:
+    """(name, config, pose scale) of every dataset whose files exist."""
+    found = [
+        ("horse → camel", data / "sumner" / "markers-horse-camel.yml", None),
+        ("cat → lion", data / "sumner" / "markers-cat-lion.yml", None),
+        ("low-poly cat → dog", data / "lowpoly" / "markers-cat-dog.yml", "auto"),
+        ("demo", ROOT / "configs" / "demo.yaml", None),
+    ]
+    return [d for d in found if d[1].is_file()]
+
+
+def run_cli(args: list[str]) -> tuple[float, float]:
+    """Run ``python -m deftransfer ARGS``; returns (wall seconds, peak RSS in MiB)."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "deftransfer", *args],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    err = proc.stderr.read().decode()
+    proc.stderr.close()
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"deftransfer {' '.join(args)} failed:\n{err}")
+    return wall, usage.ru_maxrss / 1024
+
+
+def folder_size(path: Path) -> float:
+    return sum(p.stat().st_size for p in path.iterdir() if p.is_file()) / 2**20
+
+
+def error_against(config, results: np.ndarray) -> str:
+    """Mean RMS / mean max / max distance to the config's target poses, % of bbox diagonal."""
+    if len(config.target_poses) != len(results):
+        return ""
+    target = read_obj(config.target_reference)
+    diag = bbox_diagonal(target.V)
+    rms, worst = [], []
+    for path, V in zip(config.target_poses, results, strict=True):
+        d = V - read_obj_pose(path, target)
+        d -= d.mean(0)
+        e = np.linalg.norm(d, axis=1) / diag * 100
+        rms.append(np.sqrt((e**2).mean()))
+        worst.append(e.max())
+    return f"{np.mean(rms):.2f} / {np.mean(worst):.2f} / {np.max(worst):.2f}"
+
+
+def bench(name: str, config_path: Path, pose_scale: str | None, solver: str, html: bool) -> dict:
+    row: dict = {"dataset": name, "solver": solver}
+    t0 = time.perf_counter()
+    config = read_config(config_path)
+    source, target = read_obj(config.source_reference), read_obj(config.target_reference)
+    poses = np.stack([read_obj_pose(p, source) for p in config.source_poses])
+    row["load"] = time.perf_counter() - t0
+    if pose_scale == "auto":
+        poses = poses * pose_scale_estimate(source.V, source.F, poses)
+    row["size"] = (f"{len(source.V)}/{len(target.V)} v, {len(config.markers)} markers, "
+                   f"{len(poses)} poses")
+    settings = Settings.from_mapping(config.settings).replace(solver=solver)
+    corr = correspond(V_source=source.V, F_source=source.F, V_target=target.V,
+                      F_target=target.F, markers=config.markers, settings=settings)
+    row["correspondence"] = corr.timings["deformation"]
+    row["matching"] = corr.timings["matching"]
+    t0 = time.perf_counter()
+    solver_ = Transfer(V_source=source.V, F_source=source.F, V_target=target.V,
+                       F_target=target.F, pairs=corr.pairs, markers=corr.markers, solver=solver)
+    row["factorisation"] = time.perf_counter() - t0
+    per_pose = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        results = solver_.transfer_many(poses)
+        per_pose.append((time.perf_counter() - t0) / len(poses))
+    row["per pose"] = min(per_pose)
+    t0 = time.perf_counter()
+    for V in results:
+        obj_bytes(target, V)
+    row["write per pose"] = (time.perf_counter() - t0) / len(poses)
+    row["error"] = error_against(config, results)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        flags = ["-q", "--out", tmp] + ([] if html else ["--no-html"])
+        scale = ["--pose-scale", pose_scale] if pose_scale else []
+        settings_file = Path(tmp) / "settings.yml"
+        import yaml
+
+        settings_file.write_text(yaml.safe_dump({"settings": config.settings or {}}))
+        w1, rss1 = run_cli(["correspond", str(config.source_reference),
+                            str(config.target_reference), str(config_path), "--solver", solver,
+                            "--settings", str(settings_file), *flags])
+        w2, rss2 = run_cli(["transfer", "--poses", *map(str, config.source_poses), *scale,
+                            *flags])
+        row["whole job"] = w1 + w2
+        row["peak RSS"] = max(rss1, rss2)
+        if html:
+            row["output MB"] = folder_size(Path(tmp))
+    return row
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
+    parser.add_argument("--solvers", default="splu,cholmod")
+    parser.add_argument("--html", action="store_true", help="also time the HTML pages")
+    parser.add_argument("--only", help="run only datasets whose name contains this")
+    args = parser.parse_args()
+    solvers = [s for s in args.solvers.split(",") if s != "cholmod" or cholmod_available()]
+    rows = []
+    for name, config, scale in datasets(args.data):
+        if args.only and args.only not in name:
+            continue
+        for solver in solvers:
+            rows.append(bench(name, config, scale, solver, html=False))
+            if args.html:
+                with_html = bench(name, config, scale, solver, html=True)
+                rows[-1]["whole job + HTML"] = with_html["whole job"]
+                rows[-1]["output MB"] = with_html["output MB"]
+            print(f"  {name} ({solver}) done", file=sys.stderr)
+    cols = ["dataset", "solver", "size", "load", "correspondence", "matching", "factorisation",
+            "per pose", "write per pose", "whole job", "peak RSS", "error"]
+    if args.html:
+        cols[-1:-1] = ["whole job + HTML", "output MB"]
+    units = {"per pose": 1e3, "write per pose": 1e3}
+
+    def cell(row, c):
+        v = row.get(c, "")
+        if isinstance(v, float):
+            if c in units:
+                return f"{v * units[c]:.1f} ms"
+            if c == "peak RSS":
+                return f"{v:.0f} MiB"
+            if c == "output MB":
+                return f"{v:.1f} MB"
+            return f"{v:.2f} s"
+        return str(v)
+
+    print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}, numpy {np.__version__}, one BLAS thread")
+    print("error: distance to the config's target poses (mean RMS / mean max / max, % of bbox "
+          "diagonal)\n")
+    print("| " + " | ".join(cols) + " |")
+    print("|" + "---|" * len(cols))
+    for row in rows:
+        print("| " + " | ".join(cell(row, c) for c in cols) + " |")
+
+
+if __name__ == "__main__":
+    main()
