@@ -1,0 +1,19 @@
+# Horse -> camel, the paper's Figure 1 (Sumner & Popovic 2004).
+# Fill models/sumner/ first: python scripts/get_data.py --from ../shared/data
+# Paths are relative to this file.
+source:
+  reference: ../models/sumner/horse-poses/horse-reference.obj
+  poses:
+    - ../models/sumner/horse-poses/horse-01.obj
+    - ../models/sumner/horse-poses/horse-02.obj
+    - ../models/sumner/horse-poses/horse-03.obj
+    - ../models/sumner/horse-poses/horse-04.obj
+    - ../models/sumner/horse-poses/horse-05.obj
+    - ../models/sumner/horse-poses/horse-06.obj
+    - ../models/sumner/horse-poses/horse-07.obj
+    - ../models/sumner/horse-poses/horse-08.obj
+    - ../models/sumner/horse-poses/horse-09.obj
+    - ../models/sumner/horse-poses/horse-10.obj
+target:
+  reference: ../models/sumner/camel-poses/camel-reference.obj
+markers: ../models/sumner/markers-horse-camel.yml
