@@ -28,7 +28,9 @@ def _pose_scale(value: str) -> float | str:
     try:
         scale = float(value)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number or 'auto', got {value!r}")
+        raise argparse.ArgumentTypeError(
+            f"expected a positive number or 'auto', got {value!r}"
+        ) from None
     if not scale > 0 or scale == float("inf"):
         raise argparse.ArgumentTypeError(f"expected a positive number or 'auto', got {value!r}")
     return scale
@@ -38,7 +40,7 @@ def _positive(value: str) -> float:
     try:
         x = float(value)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {value!r}")
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {value!r}") from None
     if not x > 0:
         raise argparse.ArgumentTypeError(f"expected a positive number, got {value!r}")
     return x
@@ -50,7 +52,7 @@ def _schedule(value: str) -> tuple[float, ...]:
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"expected comma-separated weights like 0,10,50,250, got {value!r}"
-        )
+        ) from None
 
 
 class _Parser(argparse.ArgumentParser):
@@ -77,7 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--solver", choices=("auto", "splu", "cholmod"),
                        help="sparse factorisation (default auto: CHOLMOD if installed)")
     solve.add_argument("--w-closest", type=_schedule, metavar="W0,W1,...",
-                       help="closest-point weight schedule (default 0,10,50,250,1000,2000,3000,5000)")
+                       help="closest-point weight schedule "
+                       "(default 0,10,50,250,1000,2000,3000,5000)")
     solve.add_argument("--match-max-distance", type=_positive, metavar="FRACTION",
                        help="matching cut-off, fraction of the target's bbox diagonal (0.05)")
     scale = argparse.ArgumentParser(add_help=False)

@@ -254,7 +254,8 @@ def correspond(
     smooth = pair_laplacian(triangle_adjacency(Fs), m)
     inner = settings.w_smooth * expand3(smooth) + settings.w_identity * sp.identity(3 * m)
     Q = (G.T @ inner @ G).tocsr()
-    b_identity = settings.w_identity * (G.T @ stacked_transposes(np.broadcast_to(np.eye(3), (m, 3, 3))))
+    identities = stacked_transposes(np.broadcast_to(np.eye(3), (m, 3, 3)))
+    b_identity = settings.w_identity * (G.T @ identities)
 
     used = np.zeros(n + m, bool)
     used[Fs.ravel()] = True
@@ -303,7 +304,7 @@ def correspond(
                 {
                     "w_closest": w_c,
                     "valid_fraction": float(ok.mean()) if len(ok) else 1.0,
-                    "mean_distance": float(dist.mean() / bbox_diagonal(V_target)) if len(dist) else 0.0,
+                    "mean_distance": float(dist.mean()) * np.sqrt(scale) if len(dist) else 0.0,
                 }
             )
         if factor is None:

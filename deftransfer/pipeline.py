@@ -212,7 +212,7 @@ def read_poses(
     """Read and check every pose against the source reference: (P, n, 3)."""
     stems = [Path(p).stem for p in paths]
     seen: dict[str, Path] = {}
-    for p, s in zip(paths, stems):
+    for p, s in zip(paths, stems, strict=True):
         if s in seen:
             raise ConfigError(
                 f"{p}: has the same name as {seen[s]}; outputs are named after the pose "
@@ -239,9 +239,9 @@ def _scaled_poses(
     if not lo <= estimate <= hi:
         warnings.warn(
             f"{where}: the poses are about {1 / estimate:.3g} times the size of the source "
-            f"reference (median edge-length ratio {estimate:.3g}); if they were exported at another "
-            f"scale, pass --pose-scale {estimate:.3g} (or auto), or set source: pose_scale: "
-            "in the config",
+            f"reference (median edge-length ratio {estimate:.3g}); if they were exported at "
+            f"another scale, pass --pose-scale {estimate:.3g} (or auto), or set "
+            "source: pose_scale: in the config",
             DeftransferWarning,
             stacklevel=2,
         )
@@ -395,7 +395,7 @@ def run_transfer(
     with Staging() as stage:
         t0 = time.perf_counter()
         with progress.bar(len(V_poses), "writing OBJ") as bar:
-            for path, V in zip(pose_paths, results):
+            for path, V in zip(pose_paths, results, strict=True):
                 stage.add(out_dir / f"{path.stem}.obj",
                           obj_bytes(target, V, _obj_header(target, path, corr_path)))
                 bar.update()
@@ -450,7 +450,7 @@ def _compare_with_target_poses(
         return {}
     diag = bbox_diagonal(stored.V_target)
     rms, worst = [], []
-    for p, V in zip(paths, results):
+    for p, V in zip(paths, results, strict=True):
         try:
             R = read_obj(p).V
         except MeshError:
@@ -507,7 +507,7 @@ def _stage_pose_pages(
             F_source=stored.F_source, F_target=stored.F_target, source_frames=V_poses,
             target_frames=results, names=names).encode())
         bar.update()
-        for name, Vs, Vt in zip(names, V_poses, results):
+        for name, Vs, Vt in zip(names, V_poses, results, strict=True):
             stage.add(out_dir / f"{name}.html", viewer.pose_html(
                 V_source=Vs, F_source=stored.F_source, V_target=Vt, F_target=stored.F_target,
                 title=name).encode())

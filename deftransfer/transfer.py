@@ -17,11 +17,10 @@ from scipy.sparse.csgraph import connected_components
 
 from .errors import CorrespondenceError, DeftransferWarning
 from .geometry import (
-    degenerate_triangles,
     deformation_gradients,
+    degenerate_triangles,
     frame_inverses,
     triangle_adjacency,
-    triangle_centroids,
     vertex_adjacency,
     vertex_components,
 )
@@ -245,7 +244,7 @@ class Transfer:
         X = np.zeros((len(self.V_target), 3 * P))
         X[self._free] = self.factor.solve(rhs[self._free])
         X = X.reshape(len(self.V_target), 3, P).transpose(2, 0, 1)  # (P, n_t, 3)
-        return np.stack([self._placed(x, pose) for x, pose in zip(X, poses)])
+        return np.stack([self._placed(x, pose) for x, pose in zip(X, poses, strict=True)])
 
     def _placed(self, X: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """Translate every part of the solved target ``X`` to where the source moved."""

@@ -38,7 +38,9 @@ def icosphere(subdivisions: int = 2, radius: float = 1.0) -> tuple[np.ndarray, n
     return V, F
 
 
-def cylinder(rings: int = 8, segments: int = 12, height: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+def cylinder(
+    rings: int = 8, segments: int = 12, height: float = 3.0
+) -> tuple[np.ndarray, np.ndarray]:
     """An open tube along y (boundary at both ends)."""
     ang = np.linspace(0, 2 * np.pi, segments, endpoint=False)
     ys = np.linspace(0, height, rings)

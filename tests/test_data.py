@@ -21,7 +21,7 @@ def test_cat_to_lion_matches_the_papers_lion_poses(tmp_path):
     lion = read_obj(config.target_reference)
     diag = bbox_diagonal(lion.V)
     rms, worst = [], []
-    for pose, reference in zip(config.source_poses, config.target_poses):
+    for pose, reference in zip(config.source_poses, config.target_poses, strict=True):
         ours = read_obj(tmp_path / f"{pose.stem}.obj").V
         theirs = read_obj_pose(reference, lion)
         d = ours - theirs

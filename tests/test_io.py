@@ -58,7 +58,8 @@ def test_quads_with_vt_vn_and_negative_indices(tmp_path):
     assert mesh.F[-2:].tolist() == [[0, 4, 7], [0, 7, 3]]  # negative indices resolved
     # Every triangle of the closed cube faces outward.
     c = mesh.V[mesh.F].mean(1) - 0.5
-    n = np.cross(mesh.V[mesh.F[:, 1]] - mesh.V[mesh.F[:, 0]], mesh.V[mesh.F[:, 2]] - mesh.V[mesh.F[:, 0]])
+    a, b, d = (mesh.V[mesh.F[:, k]] for k in range(3))
+    n = np.cross(b - a, d - a)
     assert (np.einsum("ij,ij->i", n, c) > 0).all()
 
 
@@ -78,8 +79,8 @@ def test_writer_keeps_layout_and_recomputes_normals(tmp_path):
     np.testing.assert_allclose(again.V, V2, atol=1e-7)
     np.testing.assert_array_equal(again.F, mesh.F)
     N = recomputed_normals(mesh, V2)  # flat-shaded cube: one normal per face, unchanged
-    np.testing.assert_allclose(N, [[0, 0, -1], [0, 0, 1], [0, -1, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0]],
-                               atol=1e-12)
+    expected = [[0, 0, -1], [0, 0, 1], [0, -1, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0]]
+    np.testing.assert_allclose(N, expected, atol=1e-12)
 
 
 def test_round_trip_precision_is_relative(tmp_path):

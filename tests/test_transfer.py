@@ -45,7 +45,7 @@ def test_identity_transfer_reproduces_every_pose(rng, solver):
                        markers=markers, solver=solver)
     poses = poses_of(V, rng)
     out = solver_.transfer_many(poses)
-    for pose, got in zip(poses, out):
+    for pose, got in zip(poses, out, strict=True):
         # Per part a pose is reproduced up to a translation; placement fixes that too
         # where the part's markers move rigidly with it (all markers are identities here).
         assert np.abs(got - pose).max() < 1e-9 * bbox_diagonal(pose)
@@ -110,7 +110,8 @@ def test_factor_once_equals_fresh_solve(rng):
 
     L = pair_laplacian(triangle_adjacency(Ft), m).toarray()
     U, C = np.flatnonzero(~covered), np.flatnonzero(covered)
-    mean[U] = np.linalg.solve(L[np.ix_(U, U)], -L[np.ix_(U, C)] @ mean[C].reshape(len(C), 9)).reshape(-1, 3, 3)
+    fill = np.linalg.solve(L[np.ix_(U, U)], -L[np.ix_(U, C)] @ mean[C].reshape(len(C), 9))
+    mean[U] = fill.reshape(-1, 3, 3)
     rows_pairs = np.r_[pairs[:, 1], U]
     targets = np.r_[S[pairs[:, 0]], mean[U]] if len(U) else S[pairs[:, 0]]
     G = frame_operator(Ft, frame_inverses(Vt, Ft), n)
@@ -125,7 +126,8 @@ def test_factor_once_equals_fresh_solve(rng):
     x = np.zeros((n + m, 3))
     x[keep] = np.column_stack([spsolve((A_f.T @ A_f).tocsc(), A_f.T @ b[:, c]) for c in range(3)])
     x = x[:n]
-    shift = (Vt[markers[:, 1]] + pose[markers[:, 0]] - Vs[markers[:, 0]]).mean(0) - x[markers[:, 1]].mean(0)
+    want = Vt[markers[:, 1]] + pose[markers[:, 0]] - Vs[markers[:, 0]]
+    shift = want.mean(0) - x[markers[:, 1]].mean(0)
     np.testing.assert_allclose(got, x + shift, atol=1e-9 * bbox_diagonal(Vt))
 
 
@@ -194,5 +196,5 @@ def test_batch_equals_one_by_one(rng):
                       pairs=corr.pairs, markers=markers)
     poses = poses_of(Vs, rng, 3)
     batch = solver.transfer_many(poses)
-    for pose, b in zip(poses, batch):
+    for pose, b in zip(poses, batch, strict=True):
         np.testing.assert_allclose(solver.transfer(pose), b, atol=1e-12)
