@@ -84,8 +84,9 @@ def correspondence_meta(corr: Correspondence, *, source: ObjMesh, target: ObjMes
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "deftransfer_version": __version__,
-        "source_path": str(source.path) if source.path else "",
-        "target_path": str(target.path) if target.path else "",
+        # Absolute, so transfer works from any folder.
+        "source_path": os.path.abspath(source.path) if source.path else "",
+        "target_path": os.path.abspath(target.path) if target.path else "",
         "target_sha256": target.sha256,
         "source_faces_digest": source.faces_digest,
         "settings": corr.settings.to_dict(),
@@ -368,7 +369,7 @@ def run_transfer(
         stored = load_correspondence(correspondence or out_dir / CORRESPONDENCE_NAME)
     target = _target_mesh(stored)
     source = _source_reference(stored)
-    pose_paths = [Path(p).resolve() for p in poses]
+    pose_paths = [Path(os.path.abspath(p)) for p in poses]
     V_poses = read_poses(pose_paths, source, progress)
     V_poses, scale = _scaled_poses(V_poses, source, pose_scale, str(pose_paths[0].parent))
     report.timings["load"] = time.perf_counter() - t0

@@ -39,8 +39,9 @@ def run(argv, capsys):
 @pytest.mark.parametrize("markers", ["markers.yml", "markers.txt", "markers.cons"])
 def test_correspond_then_transfer(job, tmp_path, capsys, monkeypatch, markers):
     out = tmp_path / "out"
-    code, stdout, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
-                             str(job / markers), "--out", str(out), "--no-html", "-q"], capsys)
+    monkeypatch.chdir(job)  # relative paths in, then transfer from elsewhere
+    code, stdout, err = run(["correspond", "src.obj", "tgt.obj", markers, "--out", str(out),
+                             "--no-html", "-q"], capsys)
     assert code == 0, err
     assert "triangle pairs" in stdout and (out / "correspondence.npz").is_file()
     monkeypatch.chdir(tmp_path)  # works from any working directory
@@ -129,3 +130,26 @@ def test_settings_file_and_flags_are_recorded(job, tmp_path, capsys):
                         str(job / "markers.yml"), "--out", str(out), "--settings",
                         str(job / "bad.yml")], capsys)
     assert code == 2 and "unknown setting 'w_idnetity'" in err
+
+
+def test_configs_point_into_models():
+    from conftest import ROOT
+
+    from deftransfer.io import read_config
+
+    for path in sorted((ROOT / "configs").glob("*.yaml")):
+        cfg = read_config(path)
+        for p in (cfg.source_reference, cfg.target_reference, *cfg.source_poses):
+            assert (ROOT / "models") in p.parents, (path.name, p)
+    demo = read_config(ROOT / "configs" / "demo.yaml")
+    assert demo.source_reference.is_file() and len(demo.source_poses) >= 12
+    assert all(p.is_file() for p in demo.source_poses) and len(demo.markers) >= 20
+
+
+def test_demo_runs_from_any_folder_and_view_finds_it(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, stdout, err = run(["demo", "--out", "d", "-q", "--no-html"], capsys)
+    assert code == 0, err
+    assert len(list((tmp_path / "d").glob("walk_*.obj"))) == 16
+    code, _, err = run(["view", "d"], capsys)
+    assert code == 2 and "no results page here" in err
