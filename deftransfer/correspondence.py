@@ -17,7 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from .errors import MarkerError
+from .errors import MarkerError, MeshError
 from .geometry import (
     bbox_diagonal,
     closest_points_on_triangles,
@@ -31,7 +31,7 @@ from .geometry import (
 )
 from .linalg import Factor
 from .operators import expand3, frame_operator, pair_laplacian, stacked_transposes
-from .settings import Settings
+from .settings import DEGENERATE_AREA, Settings
 from .validate import checked_markers, checked_mesh
 
 #: Progress callback: ``(done, total, message)``.
@@ -204,6 +204,7 @@ def correspond(
     markers: np.ndarray,
     settings: Settings | None = None,
     progress: Progress | None = None,
+    names: tuple[str, str] = ("source", "target"),
 ) -> Correspondence:
     """Compute the triangle correspondence between a source and a target mesh.
 
@@ -218,6 +219,8 @@ def correspond(
     settings : Settings, optional
     progress : callable, optional
         Called as ``progress(done, total, message)`` after each iteration.
+    names : (str, str)
+        What to call the meshes in error messages (e.g. their file names).
 
     Returns
     -------
@@ -237,13 +240,19 @@ def correspond(
     its symbolic factorisation.
     """
     settings = settings or Settings()
-    V_source, F_source = checked_mesh(V_source, F_source, "source")
-    V_target, F_target = checked_mesh(V_target, F_target, "target")
+    V_source, F_source = checked_mesh(V_source, F_source, names[0])
+    V_target, F_target = checked_mesh(V_target, F_target, names[1])
     markers = checked_markers(markers, n_source=len(V_source), n_target=len(V_target))
     t0 = time.perf_counter()
 
     keep_s = np.flatnonzero(~degenerate_triangles(V_source, F_source))
     keep_t = np.flatnonzero(~degenerate_triangles(V_target, F_target))
+    for name, keep in zip(names, (keep_s, keep_t), strict=True):
+        if len(keep) == 0:
+            raise MeshError(
+                f"{name}: every triangle has zero area (or is a sliver flatter than "
+                f"{DEGENERATE_AREA:g} of its longest edge); deftransfer needs a surface"
+            )
     Fs, Ft = F_source[keep_s], F_target[keep_t]
     n, m = len(V_source), len(Fs)
     _check_markers_anchor(n, Fs, markers)

@@ -54,12 +54,11 @@ def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
 
 
-def degenerate_triangles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Mask (m,) of triangles whose area is zero relative to their longest edge.
+def relative_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``2 * area / longest_edge**2`` of every triangle: (m,), scale-free.
 
-    A triangle is degenerate when ``2 * area < DEGENERATE_AREA * longest_edge**2``
-    (repeated vertex indices included). Such triangles have no frame (paper Sec. 3:
-    ``V`` is singular) and are left out of every energy; the measure is scale-free.
+    0.87 for an equilateral triangle, about the relative height for a sliver, 0
+    for a degenerate one (repeated vertex indices or coincident points included).
     """
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     twice_area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
@@ -67,7 +66,18 @@ def degenerate_triangles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
         [((b - a) ** 2).sum(1), ((c - b) ** 2).sum(1), ((a - c) ** 2).sum(1)], axis=0
     )
     repeated = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
-    return repeated | ~(twice_area > DEGENERATE_AREA * longest2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(longest2 > 0, twice_area / longest2, 0.0)
+    return np.where(repeated | ~np.isfinite(r), 0.0, r)
+
+
+def degenerate_triangles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Mask (m,) of triangles too flat to have a usable frame.
+
+    ``relative_areas(V, F) < DEGENERATE_AREA``. Such triangles (paper Sec. 3: ``V``
+    is singular or nearly so) are left out of every energy.
+    """
+    return relative_areas(V, F) < DEGENERATE_AREA
 
 
 def triangle_frames(V: np.ndarray, F: np.ndarray) -> np.ndarray:

@@ -33,6 +33,53 @@ from .errors import ConfigError, MarkerError, MeshError, OutputError, PoseError
 # Atomic writes
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _publish_mode(tmp: str | os.PathLike) -> None:
+    """Give a temporary file (0600 from mkstemp) the mode a plain open() would have."""
+    os.chmod(tmp, 0o666 & ~_umask())
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+#: Mode of written results: what ``open()`` would give (0o666 less the umask), not
+#: the 0o600 of :func:`tempfile.mkstemp`, so results stay readable by others.
+_FILE_MODE = 0o666 & ~_umask()
+
+
+def _temp_beside(path: Path) -> tuple[int, Path]:
+    """Create (open) a temporary file beside ``path``, creating its folder if needed."""
+    folder = path.parent
+    blocker = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    if blocker is not None and not blocker.is_dir():
+        inside = "" if blocker == folder else f" cannot be created: {blocker}"
+        raise OutputError(
+            f"{folder}:{inside} is a file, not a folder; choose another output folder with --out"
+        )
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=path.suffix + ".part",
+                                   dir=folder)
+    except OSError as err:
+        raise OutputError(
+            f"{folder}: cannot write to this folder ({err.strerror or err}); "
+            "choose another one with --out"
+        ) from err
+    try:
+        os.fchmod(fd, _FILE_MODE)
+    except (OSError, AttributeError):  # pragma: no cover - Windows has no fchmod
+        pass
+    return fd, Path(tmp)
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` on success.
@@ -46,18 +93,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         If the folder cannot be created or written.
     """
     path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(
-            prefix=f".{path.stem}-", suffix=path.suffix + ".part", dir=path.parent
-        )
-        os.close(fd)
-    except OSError as err:
-        raise OutputError(
-            f"{path.parent}: cannot write to this folder ({err.strerror or err}); "
-            "choose another one with --out"
-        ) from err
-    tmp_path = Path(tmp)
+    fd, tmp_path = _temp_beside(path)
+    os.close(fd)
     try:
         yield tmp_path
         os.replace(tmp_path, path)
@@ -121,33 +158,31 @@ class Staging:
         if writer is not None:
             self._writers[path] = writer
             return
+        fd, tmp = _temp_beside(path)
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(
-                prefix=f".{path.stem}-", suffix=path.suffix + ".part", dir=path.parent
-            )
             with os.fdopen(fd, "wb") as fh:
                 fh.write(data)
+            _publish_mode(tmp)
         except OSError as err:
-            raise OutputError(
-                f"{path.parent}: cannot write to this folder ({err.strerror or err}); "
-                "choose another one with --out"
-            ) from err
+            tmp.unlink(missing_ok=True)
+            raise OutputError(f"{path}: cannot write ({err.strerror or err})") from err
         old = self._temps.pop(path, None)
         if old is not None:
             old.unlink(missing_ok=True)
-        self._temps[path] = Path(tmp)
+        self._temps[path] = tmp
 
     def commit(self) -> list[Path]:
         """Rename every staged file into place; returns the destinations."""
         done = []
         try:
+            # Writers first (shared assets such as plotly.min.js): if one fails, no
+            # result has been renamed into place yet.
+            for path, writer in self._writers.items():
+                writer(path.parent)
+                done.append(path)
             for path, tmp in list(self._temps.items()):
                 os.replace(tmp, path)
                 del self._temps[path]
-                done.append(path)
-            for path, writer in self._writers.items():
-                writer(path.parent)
                 done.append(path)
         except OSError as err:
             raise OutputError(f"cannot write results ({err.strerror or err})") from err
@@ -160,9 +195,13 @@ def _read_bytes(path: Path, error: type[Exception], what: str) -> bytes:
     except FileNotFoundError as err:
         raise error(f"{path}: no such {what} file; check the path") from err
     except IsADirectoryError as err:
-        raise error(f"{path}: is a folder, not a {what} file") from err
+        raise error(f"{path}: is a folder, not a {what} file; give the path of the file") from err
     except OSError as err:
-        raise error(f"{path}: cannot read ({err.strerror or err})") from err
+        raise error(
+            f"{path}: cannot read ({err.strerror or err}); check the file's permissions"
+        ) from err
+    except ValueError as err:  # e.g. a NUL byte in a path that came from a config file
+        raise error(f"{str(path)!r}: not a valid file path ({err})") from err
 
 
 # --------------------------------------------------------------------------------------
@@ -236,9 +275,11 @@ class _ObjLines:
 def _split_obj(path: Path) -> _ObjLines:
     data = _read_bytes(path, MeshError, "mesh")
     if not data.strip():
-        raise MeshError(f"{path}: the file is empty")
+        raise MeshError(f"{path}: the file is empty; an OBJ mesh needs 'v' and 'f' lines")
     if b"\0" in data[:65536]:
-        raise MeshError(f"{path}: is a binary file, not a text OBJ mesh")
+        raise MeshError(
+            f"{path}: is a binary file, not a text OBJ mesh; export the mesh as OBJ"
+        )
     lines = np.array(data.split(b"\n"), dtype=object)
     buf = np.frombuffer(data, np.uint8)
     # Line kinds from the first three bytes of every line, without a Python loop.
@@ -273,7 +314,7 @@ def _floats(records: list[bytes], path: Path, what: str, lines: np.ndarray) -> n
         for i, r in enumerate(records):
             parts = r.split()[1:4]
             try:
-                ok = len(parts) == 3 and [float(p) for p in parts] is not None
+                ok = len(parts) == 3 and all(isinstance(float(p), float) for p in parts)
             except ValueError:
                 ok = False
             if not ok:
@@ -320,9 +361,13 @@ def _corner_indices(
             table = np.array(fields, dtype=np.int64).reshape(n_corners, width)
             vn = table[:, 2] if width == 3 else np.zeros(n_corners, np.int64)
             return sizes, table[:, 0], vn
-    except ValueError:
+    except (ValueError, OverflowError):  # malformed or huge: the slow path says where
         pass
     return (sizes, *_corner_indices_slow(records, path, lines))
+
+
+#: Larger OBJ indices cannot be valid (and would overflow int64 arithmetic).
+_MAX_OBJ_INDEX = 2**62
 
 
 def _corner_indices_slow(
@@ -346,6 +391,12 @@ def _corner_indices_slow(
                     f"{path}: line {lines[i] + 1}: malformed face corner "
                     f"{tok.decode(errors='replace')!r} (expected v, v/vt, v//vn or v/vt/vn)"
                 ) from None
+            if max(abs(v[-1]), abs(vn[-1])) > _MAX_OBJ_INDEX:
+                raise MeshError(
+                    f"{path}: line {lines[i] + 1}: face corner {tok.decode(errors='replace')!r} "
+                    "has an index out of range (far more than the file's records; OBJ indices "
+                    "start at 1)"
+                )
     return np.array(v, np.int64), np.array(vn, np.int64)
 
 
@@ -483,8 +534,7 @@ def _format_rows(prefix: str, X: np.ndarray) -> list[bytes]:
     top = float(np.abs(X).max())
     int_digits = len(str(int(top))) if top >= 1 else 1
     decimals = max(SIGNIFICANT_DIGITS - (int(np.floor(np.log10(top))) + 1 if top > 0 else 0), 1)
-    decimals = min(decimals, 15)
-    if int_digits + decimals > 17:  # beyond int64: astronomically large coordinates
+    if int_digits + decimals > 17:  # beyond int64: astronomically large or tiny coordinates
         fmt = (prefix + " %.9g %.9g %.9g\n") * len(X)
         return (fmt % tuple(np.where(X == 0, 0.0, X).ravel().tolist())).encode().split(b"\n")[:-1]
     q = np.rint(np.abs(X) * 10.0**decimals).astype(np.int64)
@@ -602,6 +652,9 @@ def npz_bytes(**arrays: np.ndarray) -> bytes:
 # Markers
 
 
+_MAX_INDEX = np.iinfo(np.int64).max
+
+
 def _marker_index(value: Any, where: str) -> int:
     if isinstance(value, bool):
         raise MarkerError(f"{where}: {value!r} is not a vertex index")
@@ -609,7 +662,7 @@ def _marker_index(value: Any, where: str) -> int:
         out = int(value)
     elif isinstance(value, float) and value.is_integer():
         out = int(value)
-    elif isinstance(value, str) and re.fullmatch(r"\s*[+-]?\d+\s*", value):
+    elif isinstance(value, str) and re.fullmatch(r"\s*[+-]?[0-9]{1,30}\s*", value):
         out = int(value)
     else:
         raise MarkerError(
@@ -617,6 +670,11 @@ def _marker_index(value: Any, where: str) -> int:
         )
     if out < 0:
         raise MarkerError(f"{where}: vertex index {out} is negative (indices are 0-based)")
+    if out > _MAX_INDEX:  # would overflow int64 arrays; no mesh has that many vertices
+        raise MarkerError(
+            f"{where}: vertex index {out} is out of range (far more than any mesh's vertex "
+            "count; indices are 0-based)"
+        )
     return out
 
 
@@ -762,6 +820,12 @@ def _load_yaml(text: str, path: Path, error: type[Exception]) -> Any:
         at = f" (line {mark.line + 1})" if mark is not None else ""
         problem = getattr(err, "problem", None) or str(err).splitlines()[0]
         raise error(f"{path}: not valid YAML{at}: {problem}") from err
+    except (ValueError, TypeError, OverflowError) as err:
+        # PyYAML's constructors raise these for well-formed but impossible values
+        # ("!!int 1.5", "2001-02-30", integers of more than 4300 digits).
+        raise error(f"{path}: not valid YAML: {err}; fix the value") from err
+    except RecursionError as err:
+        raise error(f"{path}: not valid YAML: nested too deeply") from err
 
 
 # --------------------------------------------------------------------------------------
@@ -808,7 +872,7 @@ def read_config(path: str | os.PathLike) -> Config:
     ------
     ConfigError, MarkerError
     """
-    path = Path(path).resolve()
+    path = Path(os.path.abspath(path))
     obj = read_yaml_mapping(path)
     base = path.parent
 
@@ -821,7 +885,13 @@ def read_config(path: str | os.PathLike) -> Config:
     def one_path(value: Any, where: str) -> Path:
         if not isinstance(value, (str, os.PathLike)) or not str(value).strip():
             raise ConfigError(f"{path}: {where}: expected a file path, found {value!r}")
-        return (base / Path(value).expanduser()).resolve()
+        if "\0" in str(value):
+            raise ConfigError(f"{path}: {where}: {value!r} is not a usable path (a NUL byte)")
+        try:
+            # abspath, not resolve: a linked data folder keeps the names the config uses
+            return Path(os.path.abspath(base / Path(value).expanduser()))
+        except (RuntimeError, ValueError, OSError) as err:  # "~nobody/x", NUL bytes, loops
+            raise ConfigError(f"{path}: {where}: {value!r} is not a usable path ({err})") from err
 
     def path_list(value: Any, where: str) -> tuple[Path, ...]:
         if value is None:
@@ -838,7 +908,8 @@ def read_config(path: str | os.PathLike) -> Config:
     if "markers" not in obj:
         raise ConfigError(f"{path}: needs a 'markers:' list of source:target vertex pairs")
     markers_value = obj["markers"]
-    if isinstance(markers_value, str) and not re.fullmatch(r"\s*\d+\s*[:,]\s*\d+\s*", markers_value):
+    one_marker = r"\s*\d+\s*[:,]\s*\d+\s*"
+    if isinstance(markers_value, str) and not re.fullmatch(one_marker, markers_value):
         markers = read_markers(one_path(markers_value, "markers"))
     else:
         markers = parse_markers(markers_value, f"{path}: markers")
@@ -847,7 +918,8 @@ def read_config(path: str | os.PathLike) -> Config:
         raise ConfigError(f"{path}: settings: expected a mapping of setting: value")
     scale = src.get("pose_scale")
     if scale is not None and scale != "auto":
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not scale > 0:
+        if (isinstance(scale, bool) or not isinstance(scale, (int, float))
+                or not 0 < scale < float("inf")):
             raise ConfigError(
                 f"{path}: source.pose_scale: expected a positive number or 'auto', found {scale!r}"
             )

@@ -7,6 +7,7 @@ leaves no result behind and never destroys an earlier one.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -148,7 +149,8 @@ def load_correspondence(path: str | os.PathLike) -> StoredCorrespondence:
     names = ("V_source", "F_source", "V_target", "F_target", "pairs", "markers",
              "V_source_deformed")
     try:
-        with np.load(path, allow_pickle=False) as z:
+        # Our own handle: np.load leaks its file when the archive is corrupt.
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"][()]))
             arrays = {k: z[k] for k in names}
     except Exception as err:  # zipfile, pickle, key and value errors alike: all "corrupt"
@@ -291,7 +293,7 @@ def _obj_header(target: ObjMesh, pose: Path, corr_path: Path) -> str:
 
 
 def run_correspond(
-    source_path: str | os.PathLike,
+    source_path: str | os.PathLike | ObjMesh,
     target_path: str | os.PathLike,
     markers: str | os.PathLike | np.ndarray,
     *,
@@ -300,13 +302,18 @@ def run_correspond(
     html: bool = True,
     quiet: bool = True,
     markers_name: str | None = None,
+    shared: Staging | None = None,
 ) -> tuple[Report, StoredCorrespondence]:
-    """``deftransfer correspond``: write ``out_dir/correspondence.npz`` (and its page)."""
+    """``deftransfer correspond``: write ``out_dir/correspondence.npz`` (and its page).
+
+    With ``shared``, outputs are staged there and committed by the caller.
+    """
     progress = _Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
     t0 = time.perf_counter()
-    source, target = read_obj(source_path), read_obj(target_path)
+    source = source_path if isinstance(source_path, ObjMesh) else read_obj(source_path)
+    target = read_obj(target_path)
     if isinstance(markers, np.ndarray):
         M, where = markers, markers_name or "markers"
     else:
@@ -320,6 +327,7 @@ def run_correspond(
         corr = correspond(
             V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F,
             markers=M, settings=settings, progress=lambda done, total, msg: bar.update(),
+            names=(str(source.path or "source"), str(target.path or "target")),
         )
     report.timings["correspondence"] = time.perf_counter() - t0
     report.timings.update(corr.timings)
@@ -336,13 +344,15 @@ def run_correspond(
         V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F,
         pairs=corr.pairs, markers=corr.markers, V_source_deformed=corr.V_source_deformed,
     )
-    with Staging() as stage:
+    with contextlib.ExitStack() as stack:
+        stage = shared if shared is not None else stack.enter_context(Staging())
         stage.add(out_dir / CORRESPONDENCE_NAME, data)
         if html:
             t0 = time.perf_counter()
             _stage_correspondence_page(stage, out_dir, stored)
             report.timings["html"] = time.perf_counter() - t0
-        report.files = stage.commit()
+        if shared is None:
+            report.files = stage.commit()
     return report, stored
 
 
@@ -355,8 +365,14 @@ def run_transfer(
     solver: str | None = None,
     html: bool = True,
     quiet: bool = True,
+    shared: Staging | None = None,
+    pose_arrays: np.ndarray | None = None,
 ) -> tuple[Report, np.ndarray]:
-    """``deftransfer transfer``: write ``out_dir/<pose>.obj`` for every pose (and pages)."""
+    """``deftransfer transfer``: write ``out_dir/<pose>.obj`` for every pose (and pages).
+
+    With ``shared``, outputs are staged there and committed by the caller;
+    ``pose_arrays`` are the poses already read (and checked) by the caller.
+    """
     progress = _Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
@@ -370,7 +386,7 @@ def run_transfer(
     target = _target_mesh(stored)
     source = _source_reference(stored)
     pose_paths = [Path(os.path.abspath(p)) for p in poses]
-    V_poses = read_poses(pose_paths, source, progress)
+    V_poses = read_poses(pose_paths, source, progress) if pose_arrays is None else pose_arrays
     V_poses, scale = _scaled_poses(V_poses, source, pose_scale, str(pose_paths[0].parent))
     report.timings["load"] = time.perf_counter() - t0
     report.counts["pose_scale"] = scale
@@ -393,7 +409,8 @@ def run_transfer(
     report.counts.update(poses=len(V_poses), backend=solver_.backend)
 
     corr_path = stored.path
-    with Staging() as stage:
+    with contextlib.ExitStack() as stack:
+        stage = shared if shared is not None else stack.enter_context(Staging())
         t0 = time.perf_counter()
         with progress.bar(len(V_poses), "writing OBJ") as bar:
             for path, V in zip(pose_paths, results, strict=True):
@@ -406,7 +423,8 @@ def run_transfer(
             report.index = _stage_pose_pages(stage, out_dir, stored, pose_paths, V_poses,
                                              results, progress)
             report.timings["html"] = time.perf_counter() - t0
-        report.files = stage.commit()
+        if shared is None:
+            report.files = stage.commit()
     return report, results
 
 
@@ -424,21 +442,25 @@ def run_config(
     config = read_config(config_path)
     if not config.source_poses:
         raise ConfigError(f"{config.path}: source.poses is empty; list the poses to transfer")
-    try:
-        base = Settings.from_mapping(config.settings, f"{config.path}: settings")
-    except ConfigError:
-        raise
+    base = Settings.from_mapping(config.settings, f"{config.path}: settings")
     settings = load_settings(settings_file, base=base, **(overrides or {}))
-    rep_c, stored = run_correspond(
-        config.source_reference, config.target_reference, config.markers,
-        out_dir=out_dir, settings=settings, html=html, quiet=quiet,
-        markers_name=f"{config.path}: markers",
-    )
-    rep_t, results = run_transfer(
-        config.source_poses, out_dir=out_dir, correspondence=stored,
-        pose_scale=pose_scale if pose_scale is not None else config.pose_scale,
-        html=html, quiet=quiet,
-    )
+    # Check the poses before the expensive step; commit nothing until all is done.
+    source = read_obj(config.source_reference)
+    poses = read_poses(config.source_poses, source, _Progress(quiet))
+    with Staging() as stage:
+        rep_c, stored = run_correspond(
+            source, config.target_reference, config.markers,
+            out_dir=out_dir, settings=settings, html=html, quiet=quiet,
+            markers_name=f"{config.path}: markers", shared=stage,
+        )
+        rep_t, results = run_transfer(
+            config.source_poses, out_dir=out_dir, correspondence=stored,
+            pose_scale=pose_scale if pose_scale is not None else config.pose_scale,
+            html=html, quiet=quiet, shared=stage, pose_arrays=poses,
+        )
+        files = stage.commit()
+    rep_c.files = [f for f in files if f.name.startswith("correspondence")]
+    rep_t.files = [f for f in files if f not in rep_c.files]
     comparison = _compare_with_target_poses(config.target_poses, results, stored)
     return rep_c, rep_t, comparison
 
@@ -498,7 +520,7 @@ def _stage_pose_pages(
     links = [("Reference pair", "reference.html")]
     stage.add(out_dir / "reference.html", viewer.pose_html(
         V_source=stored.V_source, F_source=stored.F_source, V_target=stored.V_target,
-        F_target=stored.F_target, title="Reference pair").encode())
+        F_target=stored.F_target, title="Reference pair", markers=stored.markers).encode())
     if (out_dir / "correspondence.html").exists() or stage.has(out_dir / "correspondence.html"):
         links.append(("Correspondence", "correspondence.html"))
     links.append(("Animation of all poses", "animation.html"))

@@ -13,9 +13,17 @@ from typing import Any
 
 from .errors import ConfigError
 
-#: A triangle with ``2 * area < DEGENERATE_AREA * longest_edge**2`` has no frame
-#: and is left out of every energy (relative, so it does not depend on units).
-DEGENERATE_AREA = 1e-12
+#: A triangle with ``2 * area < DEGENERATE_AREA * longest_edge**2`` has no usable
+#: frame and is left out of every energy (relative, so it does not depend on units).
+#: Below this its frame's condition number passes 1e6 and the transfer matrix
+#: would lose every digit to it; real meshes stay far above (the paper's meshes
+#: have at least 3.6e-3, an equilateral triangle 0.87).
+DEGENERATE_AREA = 1e-6
+
+#: A source triangle flatter than this (but not degenerate) has a deformation
+#: gradient dominated by the non-affine part of the pose (its error grows like
+#: 1 / height): in the transfer it takes the mean gradient of its regular neighbours.
+SLIVER_AREA = 1e-2
 
 
 @dataclasses.dataclass(frozen=True)

@@ -20,12 +20,14 @@ from .geometry import (
     deformation_gradients,
     degenerate_triangles,
     frame_inverses,
+    relative_areas,
     triangle_adjacency,
     vertex_adjacency,
     vertex_components,
 )
 from .linalg import Factor
 from .operators import gradient_operator, pair_laplacian
+from .settings import DEGENERATE_AREA, SLIVER_AREA
 from .validate import checked_markers, checked_mesh, checked_pose
 
 
@@ -94,15 +96,21 @@ class Transfer:
         self.V_target, self.F_target = V_target, F_target
         n_t = len(V_target)
 
-        # Source side: frames of the non-degenerate triangles.
-        ok_s = ~degenerate_triangles(V_source, F_source)
+        # Source side: frames of the non-degenerate triangles; slivers borrow gradients.
+        rel_s = relative_areas(V_source, F_source)
+        ok_s = rel_s >= DEGENERATE_AREA
         ok_t = ~degenerate_triangles(V_target, F_target)
         pairs = pairs[ok_s[pairs[:, 0]] & ok_t[pairs[:, 1]]]
         if len(pairs) == 0:
             raise CorrespondenceError("every correspondence pair has a degenerate triangle")
-        self._src_tris = np.unique(pairs[:, 0])
+        used = np.unique(pairs[:, 0])
+        borrow = _sliver_borrowing(F_source, used, ok_s, ok_s & (rel_s < SLIVER_AREA))
+        self._src_tris = np.unique(borrow.indices)  # triangles whose gradients are computed
         self._W_source = frame_inverses(V_source, F_source[self._src_tris])
-        src_local = np.searchsorted(self._src_tris, pairs[:, 0])
+        borrow.indices = np.searchsorted(self._src_tris, borrow.indices)
+        borrow = sp.csr_matrix((borrow.data, borrow.indices, borrow.indptr),
+                               shape=(len(used), len(self._src_tris)))
+        src_local = np.searchsorted(used, pairs[:, 0])
 
         # Target side: kept triangles, their pair counts, and the pair-sum operator.
         keep_t = np.flatnonzero(ok_t)
@@ -110,10 +118,11 @@ class Transfer:
         m_t = len(Ft)
         tgt_local = np.searchsorted(keep_t, pairs[:, 1])
         pair_sum = sp.csr_matrix(
-            (np.ones(len(pairs)), (tgt_local, src_local)), shape=(m_t, len(self._src_tris))
+            (np.ones(len(pairs)), (tgt_local, src_local)), shape=(m_t, len(used))
         )
         pair_sum.sum_duplicates()
         count = np.asarray(pair_sum.sum(axis=1)).ravel()
+        pair_sum = (pair_sum @ borrow).tocsr()
         covered = count > 0
         # Mean source gradient of each covered target triangle's pairs.
         mean = (sp.diags(np.where(covered, 1.0 / np.maximum(count, 1), 0.0)) @ pair_sum).tocsr()
@@ -284,6 +293,35 @@ class Transfer:
             )
             out[self._orphans] = self.V_target[self._orphans] + orphan_disp
         return out
+
+
+def _sliver_borrowing(
+    F: np.ndarray, used: np.ndarray, ok: np.ndarray, sliver: np.ndarray
+) -> sp.csr_matrix:
+    """Which source gradients stand for each used source triangle: (len(used), m) rows.
+
+    A regular triangle stands for itself; a sliver for the mean of its regular
+    edge neighbours (itself if it has none).
+    """
+    rows = np.arange(len(used))
+    cols = used.copy()
+    vals = np.ones(len(used))
+    is_sliver = sliver[used]
+    if is_sliver.any():
+        adj = triangle_adjacency(F)
+        adj = np.vstack([adj, adj[:, ::-1]])
+        regular = ok & ~sliver
+        adj = adj[sliver[adj[:, 0]] & regular[adj[:, 1]]]
+        where = np.searchsorted(used, adj[:, 0])
+        hit = (where < len(used)) & (used[np.minimum(where, len(used) - 1)] == adj[:, 0])
+        adj, where = adj[hit], where[hit]
+        deg = np.bincount(where, minlength=len(used))
+        lonely = is_sliver & (deg == 0)
+        keep = ~is_sliver | lonely
+        rows = np.r_[rows[keep], where]
+        cols = np.r_[cols[keep], adj[:, 1]]
+        vals = np.r_[vals[keep], 1.0 / deg[where]]
+    return sp.csr_matrix((vals, (rows, cols)), shape=(len(used), len(F)))
 
 
 def transfer(

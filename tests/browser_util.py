@@ -1,0 +1,204 @@
+"""Headless Chromium helpers for the viewer's pages: launch, open, screenshot, decode PNG.
+
+Playwright drives the system Chromium (no ``playwright install``: no downloads);
+WebGL renders through SwiftShader there. The PNG decoder uses only zlib and
+numpy, so the browser tests need no imaging library.
+
+``screenshot(html_path, png_path)`` is the one-call entry point for scripts, e.g.
+for the README pictures::
+
+    from tests.browser_util import screenshot
+    screenshot("out/correspondence.html", "docs/correspondence.png")
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+#: Chromium flags that work headless in a container without a GPU. WebGL falls
+#: back to SwiftShader (software) with these; no extra GL flag is needed.
+LAUNCH_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    # Chromium deprecates the silent software-WebGL fallback; opting in keeps
+    # WebGL available (and the console free of the deprecation notice).
+    "--enable-unsafe-swiftshader",
+]
+PLOT_ID = "deftransfer-plot"
+
+
+def chromium_path() -> str | None:
+    """The Chromium binary to drive, or None when there is none."""
+    for candidate in ("/usr/bin/chromium", shutil.which("chromium"),
+                      shutil.which("chromium-browser")):
+        if candidate and os.access(candidate, os.X_OK):
+            return candidate
+    return None
+
+
+def missing_reason() -> str | None:
+    """Why the browser tests cannot run here, or None when they can."""
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        return "the playwright package is not installed (pip install playwright)"
+    if chromium_path() is None:
+        return "no Chromium binary (/usr/bin/chromium or chromium on PATH)"
+    return None
+
+
+def launch(playwright):
+    """Launch headless Chromium with :data:`LAUNCH_ARGS`."""
+    return playwright.chromium.launch(executable_path=chromium_path(), args=LAUNCH_ARGS)
+
+
+class OpenedPage:
+    """A page opened from a file, with the console errors and page errors it raised."""
+
+    def __init__(self, browser, html_path: str | os.PathLike, *, width: int = 1000,
+                 height: int = 600, timeout_ms: float = 15000) -> None:
+        self.errors: list[str] = []
+        self.page = browser.new_page(viewport={"width": width, "height": height})
+        self.page.on("console", self._console)
+        self.page.on("pageerror", lambda err: self.errors.append(f"pageerror: {err}"))
+        self.page.goto(Path(html_path).resolve().as_uri())
+        # A plot page (with plotly.js loaded) draws asynchronously: wait for it.
+        if self.page.evaluate("id => !!(window.Plotly && document.getElementById(id))", PLOT_ID):
+            wait_for_plot(self.page, timeout_ms=timeout_ms)
+
+    def _console(self, msg) -> None:
+        if msg.type == "error":
+            self.errors.append(f"console.error: {msg.text}")
+
+    def close(self) -> None:
+        self.page.close()
+
+
+def wait_for_plot(page, *, timeout_ms: float = 15000) -> None:
+    """Wait until plotly has drawn the plot (and its WebGL scenes) in ``page``."""
+    page.wait_for_function(
+        """id => {
+            const gd = document.getElementById(id);
+            return gd && gd._fullLayout && gd._fullLayout._size
+                && (!gd._fullLayout._has('gl3d') || gd.querySelector('canvas'));
+        }""",
+        arg=PLOT_ID,
+        timeout=timeout_ms,
+    )
+    wait_frames(page)
+
+
+def wait_frames(page, n: int = 3) -> None:
+    """Let the browser draw ``n`` animation frames (WebGL draws on requestAnimationFrame)."""
+    page.evaluate(
+        """n => new Promise(done => {
+            const step = k => k ? requestAnimationFrame(() => step(k - 1)) : done();
+            step(n);
+        })""",
+        n,
+    )
+
+
+def screenshot(html_path: str | os.PathLike, png_path: str | os.PathLike, width: int = 1000,
+               height: int = 600) -> Path:
+    """Open a page in headless Chromium and save a PNG of its viewport.
+
+    Raises
+    ------
+    RuntimeError
+        If Playwright or Chromium is missing, or the page raised errors.
+    """
+    from playwright.sync_api import sync_playwright
+
+    from deftransfer.io import write_bytes_atomic
+
+    reason = missing_reason()
+    if reason:
+        raise RuntimeError(f"cannot take screenshots: {reason}")
+    with sync_playwright() as p:
+        browser = launch(p)
+        try:
+            opened = OpenedPage(browser, html_path, width=width, height=height)
+            data = opened.page.screenshot(type="png")
+            if opened.errors:
+                raise RuntimeError(f"{html_path}: " + "; ".join(opened.errors))
+        finally:
+            browser.close()
+    write_bytes_atomic(png_path, data)
+    return Path(png_path)
+
+
+def png_pixels(data: bytes) -> np.ndarray:
+    """Decode an 8-bit RGB or RGBA, non-interlaced PNG into an (h, w, 3 or 4) uint8 array.
+
+    Enough for browser screenshots; raises ValueError on anything else.
+    """
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        raise ValueError("not a PNG file")
+    pos, idat = 8, []
+    width = height = channels = 0
+    while pos < len(data):
+        (length,), kind = struct.unpack(">I", data[pos:pos + 4]), data[pos + 4:pos + 8]
+        body = data[pos + 8:pos + 8 + length]
+        pos += 12 + length
+        if kind == b"IHDR":
+            width, height, depth, color, _, _, interlace = struct.unpack(">IIBBBBB", body)
+            if depth != 8 or color not in (2, 6) or interlace:
+                raise ValueError(f"unsupported PNG (depth {depth}, colour type {color})")
+            channels = 3 if color == 2 else 4
+        elif kind == b"IDAT":
+            idat.append(body)
+        elif kind == b"IEND":
+            break
+    raw = np.frombuffer(zlib.decompress(b"".join(idat)), np.uint8)
+    stride = width * channels
+    rows = raw.reshape(height, stride + 1)
+    out = np.zeros((height, stride), np.uint8)
+    prev = np.zeros(stride, np.int32)
+    for y in range(height):
+        kind, line = rows[y, 0], rows[y, 1:].astype(np.int32)
+        if kind == 0:
+            cur = line
+        elif kind == 2:  # up
+            cur = (line + prev) & 0xFF
+        elif kind == 1:  # sub: a running sum per channel
+            cur = np.cumsum(line.reshape(width, channels), axis=0).reshape(-1) & 0xFF
+        else:
+            cur = _unfilter_sequential(kind, line, prev, channels)
+        out[y] = cur
+        prev = cur.astype(np.int32)
+    return out.reshape(height, width, channels)
+
+
+def _unfilter_sequential(kind: int, line: np.ndarray, prev: np.ndarray, bpp: int) -> np.ndarray:
+    """Undo the average (3) or Paeth (4) filter of one row (each byte needs its left neighbour)."""
+    x = line.tolist()
+    b = prev.tolist()
+    n = len(x)
+    if kind == 3:
+        for i in range(n):
+            a = x[i - bpp] if i >= bpp else 0
+            x[i] = (x[i] + ((a + b[i]) >> 1)) & 0xFF
+    elif kind == 4:
+        for i in range(n):
+            if i >= bpp:
+                a, c = x[i - bpp], b[i - bpp]
+            else:
+                a = c = 0
+            p = a + b[i] - c
+            pa, pb, pc = abs(p - a), abs(p - b[i]), abs(p - c)
+            pred = a if (pa <= pb and pa <= pc) else (b[i] if pb <= pc else c)
+            x[i] = (x[i] + pred) & 0xFF
+    else:
+        raise ValueError(f"bad PNG filter type {kind}")
+    return np.array(x, np.int32)

@@ -1,0 +1,213 @@
+"""The HTML previews in headless Chromium: they load offline, draw with WebGL, hover, play."""
+
+from __future__ import annotations
+
+import re
+import shutil
+
+import numpy as np
+import pytest
+from browser_util import OpenedPage, launch, missing_reason, png_pixels, wait_frames
+from conftest import icosphere
+
+from deftransfer import viewer
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(missing_reason() is not None, reason=f"browser tests: {missing_reason()}"),
+]
+
+WIDTH, HEIGHT = 900, 560
+GD = "document.getElementById('deftransfer-plot')"
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = launch(p)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    """A results folder written the way the pipeline writes one, from small meshes."""
+    out = tmp_path_factory.mktemp("site")
+    Vs, Fs = icosphere(3)
+    Vt, Ft = icosphere(3)
+    Vs = Vs * [0.35, 0.8, 1.0] + [0, 1, 0]
+    Vt = Vt * [0.45, 0.9, 1.2] + [0, 1.1, 0]
+    P = 3
+    t = np.linspace(0, 1, P)[:, None, None]
+    S = Vs[None] * (1 + 0.3 * t)
+    T = Vt[None] * (1 + 0.3 * t)
+    names = [f"pose-{k}" for k in range(P)]
+    keep = Vt[Ft].mean(1)[:, 1] < 1.6  # the top of the target stays unpaired
+    pairs = np.stack([np.flatnonzero(keep), np.flatnonzero(keep)], 1)
+    V_def = (Vs - Vs.mean(0)) / np.ptp(Vs, 0) * np.ptp(Vt, 0) + Vt.mean(0)
+    viewer.write_plotly_js(out)
+    pages = {
+        "reference.html": viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
+                                           title="Reference pair"),
+        "correspondence.html": viewer.correspondence_html(
+            V_source_deformed=V_def, F_source=Fs, V_target=Vt, F_target=Ft, pairs=pairs,
+            markers=np.array([[0, 0], [100, 120]])),
+        "animation.html": viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S,
+                                                target_frames=T, names=names),
+    }
+    links = [("Reference pair", "reference.html"), ("Correspondence", "correspondence.html"),
+             ("Animation", "animation.html")]
+    pages["index.html"] = viewer.index_html(title="Results", links=links, summary="3 poses")
+    for name, html in pages.items():
+        viewer.write_page(out / name, html)
+    return {"dir": out, "Vt": Vt, "names": names}
+
+
+@pytest.fixture(scope="module")
+def open_page(browser, site):
+    """Open a page of the site once per module (loading plotly.js takes about a second)."""
+    opened: dict[str, OpenedPage] = {}
+
+    def _open(name: str) -> OpenedPage:
+        if name not in opened:
+            opened[name] = OpenedPage(browser, site["dir"] / name, width=WIDTH, height=HEIGHT)
+        return opened[name]
+
+    yield _open
+    for page in opened.values():
+        page.close()
+
+
+def pixels(page) -> np.ndarray:
+    return png_pixels(page.screenshot(type="png"))[..., :3].astype(int)
+
+
+def mask_target(px: np.ndarray) -> np.ndarray:
+    """Pixels of the orange target (any shade): red well above blue."""
+    r, g, b = px[..., 0], px[..., 1], px[..., 2]
+    return (r > b + 45) & (r > 60) & (g > b)
+
+
+def mask_source(px: np.ndarray) -> np.ndarray:
+    """Pixels of the blue-grey source: blue well above red."""
+    r, b = px[..., 0], px[..., 2]
+    return (b > r + 25) & (b > 60)
+
+
+def mask_magenta(px: np.ndarray) -> np.ndarray:
+    r, g, b = px[..., 0], px[..., 1], px[..., 2]
+    return (r > 90) & (b > 90) & (g < 25) & (np.abs(r - b) < 40)
+
+
+@pytest.mark.parametrize("name", ["reference.html", "correspondence.html", "animation.html"])
+def test_page_draws_with_webgl_and_no_errors(open_page, name):
+    opened = open_page(name)
+    info = opened.page.evaluate(f"""() => {{
+        const gd = {GD};
+        const canvases = Array.from(gd.querySelectorAll('canvas'));
+        const gl = canvases.map(c => c.getContext('webgl') || c.getContext('experimental-webgl'));
+        const scene = gd._fullLayout.scene._scene;
+        return {{
+            canvases: canvases.length,
+            webgl: gl.filter(g => g && !g.isContextLost()).length,
+            sceneCanvasInPlot: gd.contains(scene.glplot.canvas),
+            meshes: gd._fullData.filter(t => t.type === 'mesh3d').length,
+        }};
+    }}""")
+    assert info["canvases"] >= 1 and info["webgl"] >= 1, info
+    assert info["sceneCanvasInPlot"] and info["meshes"] >= 2
+    px = pixels(opened.page)
+    colours = np.unique(px.reshape(-1, 3), axis=0)
+    assert len(colours) > 200, "the screenshot looks blank"
+    assert mask_target(px).mean() > 0.01, "no target mesh pixels"
+    assert opened.errors == []
+
+
+def test_pose_page_shows_source_left_of_target(open_page):
+    opened = open_page("reference.html")
+    px = pixels(opened.page)
+    src, tgt = mask_source(px), mask_target(px)
+    assert src.mean() > 0.01 and tgt.mean() > 0.01
+    cols = np.arange(px.shape[1])
+    src_x = (src.sum(0) * cols).sum() / src.sum()
+    tgt_x = (tgt.sum(0) * cols).sum() / tgt.sum()
+    assert src_x < WIDTH / 2 < tgt_x
+
+
+def test_hover_shows_the_vertex_index_and_position(open_page, site):
+    opened = open_page("reference.html")
+    page = opened.page
+    px = pixels(page)
+    ys, xs = np.nonzero(mask_target(px))
+    order = np.argsort(np.hypot(ys - ys.mean(), xs - xs.mean()))
+    text = ""
+    for k in order[:: max(1, len(order) // 15)][:15]:
+        page.mouse.move(float(xs[k]), float(ys[k]), steps=2)
+        wait_frames(page, 2)
+        text = page.evaluate("() => Array.from(document.querySelectorAll('.hovertext'))"
+                             ".map(e => e.textContent).join(' ')")
+        if "target v" in text:
+            break
+    page.mouse.move(1, 1)
+    m = re.search(r"target v (\d+)x (-?[\d.]+)y (-?[\d.]+)z (-?[\d.]+)", text)
+    assert m, f"no target hover label: {text!r}"
+    v = int(m.group(1))
+    np.testing.assert_allclose([float(m.group(i)) for i in (2, 3, 4)], site["Vt"][v],
+                               atol=1.5e-4)
+    assert opened.errors == []
+
+
+def test_correspondence_highlights_unpaired_triangles_and_toggles_overlay(open_page):
+    opened = open_page("correspondence.html")
+    page = opened.page
+    side = pixels(page)
+    assert mask_magenta(side).sum() > 100, "no unpaired (magenta) target triangles drawn"
+    page.get_by_text("Overlay", exact=True).click()
+    wait_frames(page, 3)
+    visible = page.evaluate(f"() => {GD}.data.map(t => t.visible !== false)")
+    names = page.evaluate(f"() => {GD}.data.map(t => t.name)")
+    shown = dict(zip(names, visible, strict=True))
+    assert shown["deformed source (overlay)"] and not shown["deformed source"]
+    over = pixels(page)
+    assert np.abs(over - side).sum(-1).astype(bool).mean() > 0.05, "the view did not change"
+    page.get_by_text("Side by side", exact=True).click()
+    wait_frames(page, 3)
+    assert page.evaluate(f"() => {GD}.data[2].visible") is True
+    assert opened.errors == []
+
+
+def test_animation_has_a_frame_per_pose_and_plays(open_page, site):
+    opened = open_page("animation.html")
+    page = opened.page
+    frames = page.evaluate(f"() => {GD}._transitionData._frames.map(f => f.name)")
+    assert frames == site["names"]
+    x0 = page.evaluate(f"() => Array.from({GD}._fullData[1].x.slice(0, 5))")
+    page.get_by_text("Play").click()
+    page.wait_for_function(f"() => {GD}._fullLayout.sliders[0].active > 0", timeout=10_000)
+    page.get_by_text("Pause").click()
+    x1 = page.evaluate(f"() => Array.from({GD}._fullData[1].x.slice(0, 5))")
+    assert not np.allclose(x0, x1), "the target did not move"
+    assert opened.errors == []
+
+
+def test_index_links_reach_the_pages(open_page, site):
+    opened = open_page("index.html")
+    hrefs = opened.page.evaluate("() => Array.from(document.querySelectorAll('a'))"
+                                 ".map(a => a.getAttribute('href'))")
+    assert hrefs == ["reference.html", "correspondence.html", "animation.html"]
+    assert all((site["dir"] / h).is_file() for h in hrefs)
+    opened.page.get_by_text("Animation").click()
+    opened.page.wait_for_url("**/animation.html", wait_until="commit")
+    assert opened.errors == []
+
+
+def test_page_without_plotly_js_says_what_is_missing(browser, site, tmp_path):
+    shutil.copy(site["dir"] / "reference.html", tmp_path / "reference.html")
+    opened = OpenedPage(browser, tmp_path / "reference.html", width=WIDTH, height=HEIGHT)
+    try:
+        assert "needs plotly.min.js" in opened.page.inner_text("body")
+        assert any("Plotly is not defined" in e for e in opened.errors)
+    finally:
+        opened.close()
