@@ -166,7 +166,41 @@ def load_correspondence(path: str | os.PathLike) -> StoredCorrespondence:
             f"{meta.get('format_version')!r}; this version reads format {FORMAT_VERSION}: "
             "run deftransfer correspond again"
         )
+    _check_stored(path, meta, arrays)
     return StoredCorrespondence(path=path, meta=meta, **arrays)
+
+
+def _check_stored(path: Path, meta: dict, a: dict) -> None:
+    """Shapes, index ranges and metadata types of a loaded correspondence file."""
+
+    def bad(what: str) -> CorrespondenceError:
+        return CorrespondenceError(
+            f"{path}: {what}; the file is damaged: run deftransfer correspond again"
+        )
+
+    for key in ("source_path", "target_path", "target_sha256", "source_faces_digest"):
+        if not isinstance(meta.get(key, ""), str):
+            raise bad(f"its {key} is not text")
+    if not isinstance(meta.get("settings"), dict):
+        raise bad("it has no settings")
+    for name, dims, kind in (("V_source", 3, "f"), ("V_target", 3, "f"),
+                             ("V_source_deformed", 3, "f"), ("F_source", 3, "i"),
+                             ("F_target", 3, "i"), ("pairs", 2, "i"), ("markers", 2, "i")):
+        x = a[name]
+        if x.ndim != 2 or x.shape[1] != dims or x.dtype.kind != kind or len(x) == 0:
+            raise bad(f"its {name} array has shape {x.shape} and type {x.dtype}")
+    n_s, n_t = len(a["V_source"]), len(a["V_target"])
+    if a["V_source_deformed"].shape != a["V_source"].shape:
+        raise bad("its deformed source does not fit its source mesh")
+    for name, n in (("F_source", n_s), ("F_target", n_t)):
+        if a[name].min() < 0 or a[name].max() >= n:
+            raise bad(f"its {name} refers to vertices its mesh does not have")
+    pairs, markers = a["pairs"], a["markers"]
+    if (pairs.min() < 0 or pairs[:, 0].max() >= len(a["F_source"])
+            or pairs[:, 1].max() >= len(a["F_target"])):
+        raise bad("its triangle pairs refer to triangles the meshes do not have")
+    if markers.min() < 0 or markers[:, 0].max() >= n_s or markers[:, 1].max() >= n_t:
+        raise bad("its markers refer to vertices the meshes do not have")
 
 
 # --------------------------------------------------------------------------------------
@@ -505,6 +539,10 @@ def _stage_correspondence_page(stage: Staging, out_dir: Path, stored: StoredCorr
     stage.add(out_dir / "correspondence.html", html.encode())
 
 
+#: Pages of the results site; a pose with one of these names gets "<name>-pose.html".
+_SITE_PAGES = frozenset({"index", "correspondence", "animation", "reference"})
+
+
 def _stage_pose_pages(
     stage: Staging,
     out_dir: Path,
@@ -531,10 +569,11 @@ def _stage_pose_pages(
             target_frames=results, names=names).encode())
         bar.update()
         for name, Vs, Vt in zip(names, V_poses, results, strict=True):
-            stage.add(out_dir / f"{name}.html", viewer.pose_html(
+            page = f"{name}-pose.html" if name in _SITE_PAGES else f"{name}.html"
+            stage.add(out_dir / page, viewer.pose_html(
                 V_source=Vs, F_source=stored.F_source, V_target=Vt, F_target=stored.F_target,
                 title=name).encode())
-            links.append((name, f"{name}.html"))
+            links.append((name, page))
             bar.update()
     summary = (f"{len(names)} poses transferred; target {len(stored.V_target)} vertices, "
                f"{len(stored.F_target)} triangles")

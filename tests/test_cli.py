@@ -153,3 +153,48 @@ def test_demo_runs_from_any_folder_and_view_finds_it(tmp_path, capsys, monkeypat
     assert len(list((tmp_path / "d").glob("walk_*.obj"))) == 16
     code, _, err = run(["view", "d"], capsys)
     assert code == 2 and "no results page here" in err
+
+
+def test_pose_named_like_a_site_page_gets_its_own_page(job, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+                 str(job / "markers.yml"), "--out", str(out), "-q"]) == 0
+    import shutil
+
+    for name in ("index", "correspondence"):
+        shutil.copy(job / "poses" / "p1.obj", job / "poses" / f"{name}.obj")
+    assert main(["transfer", "--poses", str(job / "poses" / "index.obj"),
+                 str(job / "poses" / "correspondence.obj"), "--out", str(out), "-q"]) == 0
+    names = {p.name for p in out.iterdir()}
+    assert {"index-pose.html", "correspondence-pose.html", "index.obj"} <= names
+    assert "Correspondence" in (out / "correspondence.html").read_text()[:4000]
+    assert "index-pose.html" in (out / "index.html").read_text()
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        (lambda a, m: a.update(pairs=a["pairs"][:, :1]), "pairs array has shape"),
+        (lambda a, m: a.update(pairs=a["pairs"] + 100000), "pairs refer to triangles"),
+        (lambda a, m: a.update(V_source=a["V_source"][:5]), "deformed source does not fit"),
+        (lambda a, m: m.update(target_path=5), "target_path is not text"),
+    ],
+)
+def test_damaged_correspondence_is_refused(job, tmp_path, capsys, change, match):
+    import json
+
+    from deftransfer.io import npz_bytes
+
+    out = tmp_path / "out"
+    assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+                 str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"]) == 0
+    with np.load(out / "correspondence.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays.pop("meta")[()]))
+    change(arrays, meta)
+    (out / "correspondence.npz").write_bytes(npz_bytes(meta=np.array(json.dumps(meta)), **arrays))
+    capsys.readouterr()
+    code, _, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out", str(out),
+                        "--no-html", "-q"], capsys)
+    assert code == 2 and "correspondence.npz: " in err and match in err
+    assert not (out / "p1.obj").exists()

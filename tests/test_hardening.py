@@ -1,0 +1,1052 @@
+"""Hardening: bad input fails cleanly, and the meshes people actually have work.
+
+Every user error must end in one line ``deftransfer: error: <file or item>: ...``
+(exit code 2, no traceback) and leave no result behind, nor touch an earlier
+result in the same folder. Odd but valid meshes (degenerate and sliver
+triangles, duplicated faces, non-manifold and boundary edges, unreferenced
+vertices, several parts, polygons, ``v/vt/vn`` and negative indices, any units)
+must transfer sensibly.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ROOT, bend, cylinder, icosphere, random_rotation, write_obj_text
+
+from deftransfer.cli import main
+from deftransfer.errors import (
+    ConfigError,
+    CorrespondenceError,
+    DeftransferWarning,
+    MarkerError,
+    MeshError,
+    OutputError,
+    PoseError,
+)
+from deftransfer.geometry import bbox_diagonal
+from deftransfer.io import npz_bytes, read_obj
+from deftransfer.pipeline import load_correspondence, run_config, run_correspond, run_transfer
+from deftransfer.validate import checked_markers, checked_mesh, checked_pose
+
+RESULT_SUFFIXES = (".obj", ".npz", ".html")
+MARKERS = [0, 1, 2, 3, 7]  # icosahedron corners: the same places on every icosphere
+
+
+# --------------------------------------------------------------------------------------
+# Inputs and helpers
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory) -> Path:
+    """A sphere source (162 vertices) with two poses, an ellipsoid target, markers, a
+    config, and a good correspondence in ``corr/``."""
+    d = tmp_path_factory.mktemp("inputs")
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(2)
+    write_obj_text(d / "src.obj", Vs, Fs)
+    write_obj_text(d / "tgt.obj", Vt * [1.0, 1.6, 0.7], Ft)
+    for i in (1, 2):
+        write_obj_text(d / f"p{i}.obj", bend(Vs, 0.4 * i), Fs)
+    (d / "m.yml").write_text("markers:\n" + "".join(f'  - "{i}:{i}"\n' for i in MARKERS))
+    (d / "job.yml").write_text(
+        "source:\n  reference: src.obj\n  poses: [p1.obj, p2.obj]\n"
+        "target:\n  reference: tgt.obj\nmarkers: m.yml\n"
+    )
+    run_correspond(d / "src.obj", d / "tgt.obj", d / "m.yml", out_dir=d / "corr", html=False)
+    return d
+
+
+@pytest.fixture(scope="module")
+def earlier(inputs, tmp_path_factory) -> Path:
+    """A folder holding a complete earlier result (correspondence, poses, pages)."""
+    out = tmp_path_factory.mktemp("earlier")
+    run_correspond(inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml", out_dir=out)
+    run_transfer([inputs / "p1.obj", inputs / "p2.obj"], out_dir=out)
+    return out
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` (hidden temporary files included) -> its bytes."""
+    return {p.relative_to(folder).as_posix(): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def run_cli(argv: list[str], capsys) -> tuple[int, str, str]:
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_one_line_error(code: int, stdout: str, stderr: str, match: str) -> None:
+    assert code == 2, stderr
+    assert "Traceback" not in stderr
+    lines = stderr.splitlines()
+    assert len(lines) == 1 and stderr.endswith("\n"), stderr
+    assert lines[0].startswith("deftransfer: error: "), stderr
+    assert re.search(match, lines[0]), f"{match!r} not in {lines[0]!r}"
+    assert stdout == ""
+
+
+def assert_fails_cleanly(argv: list, match: str, capsys, tmp_path: Path, earlier: Path) -> None:
+    """``argv`` fails with one line matching ``match``: into a fresh folder (which gets
+    no file at all) and into a folder holding an earlier result (left byte-identical)."""
+    fresh = tmp_path / "fresh"
+    assert_one_line_error(*run_cli([*argv, "--out", fresh, "-q"], capsys), match)
+    assert not fresh.exists() or not any(fresh.rglob("*")), sorted(fresh.rglob("*"))
+
+    kept = tmp_path / "kept"
+    shutil.copytree(earlier, kept)
+    before = snapshot(kept)
+    assert any(name.endswith(RESULT_SUFFIXES) for name in before)
+    assert_one_line_error(*run_cli([*argv, "--out", kept, "-q"], capsys), match)
+    assert snapshot(kept) == before  # nothing replaced, nothing added, no temporary files
+
+
+FOLDER = object()  # "make this path a folder"
+
+
+def put(path: Path, content) -> Path:
+    """Write ``content`` (str, bytes, FOLDER, or None for "leave it missing") at ``path``."""
+    if content is FOLDER:
+        path.mkdir()
+    elif isinstance(content, bytes):
+        path.write_bytes(content)
+    elif content is not None:
+        path.write_text(content)
+    return path
+
+
+def obj_text(V, polygons, *, vt: bool = False, vn: bool = False, negative: bool = False) -> str:
+    """An OBJ file of vertices and polygons, optionally with v/vt/vn corners and
+    negative (relative) indices."""
+    n = len(V)
+    lines = ["# written by test_hardening", "o mesh"]
+    lines += [f"v {x!r} {y!r} {z!r}" for x, y, z in np.asarray(V, float).tolist()]
+    if vt:
+        lines += [f"vt {i / n:.6f} {1 - i / n:.6f}" for i in range(n)]
+    if vn:
+        lines += ["vn 0 0 1"] * n
+    lines.append("usemtl skin")
+    for poly in polygons:
+        corners = []
+        for v in poly:
+            i = str(int(v) - n if negative else int(v) + 1)
+            corners.append("/".join([i, i if vt else "", i]) if vn else f"{i}/{i}" if vt else i)
+        lines.append("f " + " ".join(corners))
+    return "\n".join(lines) + "\n"
+
+
+def transfer_files(
+    folder: Path,
+    *,
+    source: tuple,
+    target: tuple,
+    markers,
+    poses: list,
+    source_text: str | None = None,
+    target_text: str | None = None,
+) -> tuple[np.ndarray, list[str]]:
+    """Write the meshes as OBJ files, correspond and transfer them through the pipeline.
+
+    Returns the transferred poses (P, n_t, 3) and the DeftransferWarning messages;
+    any other warning (a numpy RuntimeWarning from a division by zero, say) fails.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    src = put(folder / "src.obj", source_text or obj_text(*source))
+    tgt = put(folder / "tgt.obj", target_text or obj_text(*target))
+    (folder / "m.txt").write_text("".join(f"{s} {t}\n" for s, t in markers))
+    pose_paths = [put(folder / f"pose{i}.obj", obj_text(P, source[1])) for i, P in enumerate(poses)]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run_correspond(src, tgt, folder / "m.txt", out_dir=folder / "out", html=False)
+        _, results = run_transfer(pose_paths, out_dir=folder / "out", html=False)
+    other = [w for w in caught if not issubclass(w.category, DeftransferWarning)]
+    assert not other, [str(w.message) for w in other]
+    assert np.isfinite(results).all()
+    return results, [str(w.message) for w in caught]
+
+
+def rel_error(A: np.ndarray, B: np.ndarray, scale_of: np.ndarray | None = None) -> float:
+    """Largest vertex difference, relative to the bounding-box diagonal."""
+    return float(np.abs(A - B).max() / bbox_diagonal(B if scale_of is None else scale_of))
+
+
+# --------------------------------------------------------------------------------------
+# Must fail cleanly: mesh files
+
+V3 = "v 0 0 0\nv 1 0 0\nv 0 1 0\n"
+BAD_MESHES = [
+    pytest.param(None, r"bad\.obj: no such mesh file; check the path", id="missing"),
+    pytest.param(FOLDER, r"bad\.obj: is a folder, not a mesh file", id="a-folder"),
+    pytest.param("", r"bad\.obj: the file is empty", id="empty"),
+    pytest.param(" \n\t\n", r"bad\.obj: the file is empty", id="blank"),
+    pytest.param(b"\x89PNG\r\n\x1a\n\0\0\0\rIHDR" + bytes(range(256)),
+                 r"bad\.obj: is a binary file, not a text OBJ mesh", id="binary-garbage"),
+    pytest.param(bytes(range(1, 256)) * 3, r"bad\.obj: no vertices \('v' lines\)",
+                 id="garbage-without-nul"),
+    pytest.param(V3, r"bad\.obj: no faces \('f' lines\); deftransfer needs a surface mesh",
+                 id="no-faces"),
+    pytest.param(V3 + "f 1 2 4\n", r"bad\.obj: line 4: vertex index 4 is out of range \(the "
+                 r"file has 3 vertex records; OBJ indices start at 1\)", id="index-out-of-range"),
+    pytest.param(V3 + "f 1 2 -4\n", r"bad\.obj: line 4: vertex index -4 is out of range",
+                 id="negative-index-out-of-range"),
+    pytest.param(V3 + "f 0 1 2\n", r"bad\.obj: line 4: vertex index 0 is out of range",
+                 id="index-zero"),
+    pytest.param(V3 + "f 1 2 99999999999999999999999\n",
+                 r"bad\.obj: line 4: face corner '9+' has an index out of range", id="huge-index"),
+    pytest.param("v 0 0 0\nv 1 0 zero\nv 0 1 0\nf 1 2 3\n",
+                 r"bad\.obj: line 2: a vertex needs three numbers, found 'v 1 0 zero'",
+                 id="non-numeric"),
+    pytest.param("v 0 0 0\nv 1 0\nv 0 1 0\nf 1 2 3\n",
+                 r"bad\.obj: line 2: a vertex needs three numbers", id="two-coordinates"),
+    pytest.param("v 0 0 0\nv 1 0 nan\nv 0 1 0\nf 1 2 3\n",
+                 r"bad\.obj: line 2: a vertex coordinate is not finite \('v 1 0 nan'\)", id="nan"),
+    pytest.param("v 0 0 0\nv 1 0 0\nv 0 -inf 0\nf 1 2 3\n",
+                 r"bad\.obj: line 3: a vertex coordinate is not finite", id="inf"),
+    pytest.param("v 0 0 0\nv 1e999 0 0\nv 0 1 0\nf 1 2 3\n",
+                 r"bad\.obj: line 2: a vertex coordinate is not finite", id="overflow"),
+    pytest.param(V3 + "f 1 2 3\nf 1 2\n", r"bad\.obj: line 5: a face needs at least 3 vertices, "
+                 r"found 2 \('f 1 2'\)", id="two-corner-face"),
+    pytest.param(V3 + "f 1 2 3/x\n", r"bad\.obj: line 4: malformed face corner '3/x'",
+                 id="bad-corner"),
+]
+
+
+@pytest.mark.parametrize(("content", "match"), BAD_MESHES)
+def test_bad_mesh_library(tmp_path, content, match):
+    with pytest.raises(MeshError, match=match):
+        read_obj(put(tmp_path / "bad.obj", content))
+
+
+@pytest.mark.parametrize("role", ["source", "target"])
+@pytest.mark.parametrize(("content", "match"), BAD_MESHES)
+def test_bad_mesh_cli(inputs, earlier, tmp_path, capsys, content, match, role):
+    bad = put(tmp_path / "bad.obj", content)
+    meshes = [bad, inputs / "tgt.obj"] if role == "source" else [inputs / "src.obj", bad]
+    assert_fails_cleanly(["correspond", *meshes, inputs / "m.yml"], match, capsys, tmp_path,
+                         earlier)
+
+
+def test_unreadable_mesh(inputs, earlier, tmp_path, capsys):
+    bad = put(tmp_path / "locked.obj", (inputs / "src.obj").read_text())
+    bad.chmod(0)
+    try:
+        if os.access(bad, os.R_OK):
+            pytest.skip("running as root: chmod 000 does not stop reading (see a-folder)")
+        match = r"locked\.obj: cannot read \(Permission denied\); check the file's permissions"
+        with pytest.raises(MeshError, match=match):
+            read_obj(bad)
+        assert_fails_cleanly(["correspond", bad, inputs / "tgt.obj", inputs / "m.yml"], match,
+                             capsys, tmp_path, earlier)
+    finally:
+        bad.chmod(0o644)
+
+
+@pytest.mark.parametrize("role", ["source", "target"])
+def test_mesh_with_only_zero_area_triangles(inputs, earlier, tmp_path, capsys, role):
+    """Once a bare ValueError from an empty KD-tree query."""
+    flat = put(tmp_path / "flat.obj", "v 0 0 0\nv 1 0 0\nv 2 0 0\nv 3 0 0\nf 1 2 3\nf 2 3 4\n")
+    good = put(tmp_path / "tri.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\n")
+    (tmp_path / "m.txt").write_text("0 0\n")
+    meshes = [flat, good] if role == "source" else [good, flat]
+    match = r"flat\.obj: every triangle has zero area"
+    with pytest.raises(MeshError, match=match):
+        run_correspond(*meshes, tmp_path / "m.txt", out_dir=tmp_path / "o", html=False)
+    assert_fails_cleanly(["correspond", *meshes, tmp_path / "m.txt"], match, capsys, tmp_path,
+                         earlier)
+
+
+def test_checked_mesh_arrays():
+    V, F = icosphere(0)
+    with pytest.raises(MeshError, match=r"source: face index 12 is out of range \(the mesh has "
+                       r"12 vertices, indices are 0-based\)"):
+        checked_mesh(V, np.vstack([F, [[0, 1, 12]]]), "source")
+    with pytest.raises(MeshError, match=r"target: vertex 3 has a non-finite coordinate"):
+        checked_mesh(np.where(np.arange(12)[:, None] == 3, np.nan, V), F, "target")
+    with pytest.raises(MeshError, match=r"source: faces must be an \(m, 3\) array"):
+        checked_mesh(V, F[:0], "source")
+
+
+# --------------------------------------------------------------------------------------
+# Must fail cleanly: marker files
+
+BAD_MARKERS = [
+    pytest.param("m.yml", None, r"m\.yml: no such marker file; check the path", id="missing"),
+    pytest.param("m.yml", FOLDER, r"m\.yml: is a folder, not a marker file", id="a-folder"),
+    pytest.param("m.yml", "markers: ['0:0', '1:1'\n", r"m\.yml: not valid YAML \(line 2\)",
+                 id="invalid-yaml"),
+    pytest.param("m.yml", "markers:\n\t- 0:0\n", r"m\.yml: not valid YAML \(line 2\): found "
+                 r"character '\\t'", id="tab-in-yaml"),
+    pytest.param("m.yml", b"markers: ['0:0'\xff\xfe]\n", r"m\.yml: not a text file",
+                 id="not-utf8"),
+    pytest.param("m.yml", "markers: ['0:0', '1:1', '900:2']\n",
+                 r"m\.yml: markers\[2\]: source vertex 900 is out of range \(the source mesh has "
+                 r"162 vertices; indices are 0-based\)", id="source-out-of-range"),
+    pytest.param("m.yml", "markers: ['0:0', '1:162']\n",
+                 r"m\.yml: markers\[1\]: target vertex 162 is out of range \(the target mesh has "
+                 r"162 vertices; indices are 0-based\)", id="target-out-of-range"),
+    pytest.param("m.txt", "0 0\n1 1\n2 5000\n",
+                 r"m\.txt: markers\[2\]: target vertex 5000 is out of range \(the target mesh "
+                 r"has 162 vertices; indices are 0-based\)", id="txt-target-out-of-range"),
+    pytest.param("m.cons", "2\n0, 0\n999, 1\n",
+                 r"m\.cons: markers\[1\]: source vertex 999 is out of range", id="cons-source"),
+    pytest.param("m.yml", "markers: ['0:0', '-3:1']\n",
+                 r"m\.yml: markers\[1\]: vertex index -3 is negative \(indices are 0-based\)",
+                 id="negative"),
+    pytest.param("m.yml", "markers: [[0, 0], [1, -1]]\n",
+                 r"m\.yml: markers\[1\]: vertex index -1 is negative", id="negative-pair"),
+    pytest.param("m.txt", "0 0\n-1 4\n", r"m\.txt: line 2: vertex index -1 is negative",
+                 id="txt-negative"),
+    pytest.param("m.yml", "markers: [[0, 0], [1.5, 2]]\n",
+                 r"m\.yml: markers\[1\]: 1\.5 is not a vertex index \(expected a whole number, "
+                 r"0-based\)", id="non-integer"),
+    pytest.param("m.yml", "markers: ['0:0', 'nose:tip']\n",
+                 r"m\.yml: markers\[1\]: 'nose' is not a vertex index", id="names-not-indices"),
+    pytest.param("m.yml", "markers: [{0: 0}, {1: 2}, {1: 3}]\n",
+                 r"m\.yml: markers: source vertex 1 is given 2 different targets \[2, 3\]; "
+                 r"keep one", id="two-targets"),
+    pytest.param("m.yml", "markers: []\n", r"m\.yml: markers: no markers; give at least one "
+                 r"source:target vertex pair", id="no-markers"),
+    pytest.param("m.yml", "", r"m\.yml: no markers; give at least one", id="empty-file"),
+    pytest.param("m.txt", "# only a comment\n", r"m\.txt: no markers", id="empty-txt"),
+    pytest.param("m.yml", "source: a.obj\n", r"m\.yml: has no 'markers:' list", id="no-key"),
+    pytest.param("m.yml", "markers: [['" + "9" * 5000 + "', 1]]\n",
+                 r"m\.yml: markers\[0\]: '9+' is not a vertex index", id="5000-digits"),
+    pytest.param("m.yml", "markers: [!!int 1.5]\n", r"m\.yml: not valid YAML", id="yaml-tag"),
+]
+
+
+@pytest.mark.parametrize(("name", "content", "match"), BAD_MARKERS)
+def test_bad_markers_library(inputs, tmp_path, name, content, match):
+    path = put(tmp_path / name, content)
+    with pytest.raises(MarkerError, match=match):
+        run_correspond(inputs / "src.obj", inputs / "tgt.obj", path, out_dir=tmp_path / "o",
+                       html=False)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(("name", "content", "match"), BAD_MARKERS)
+def test_bad_markers_cli(inputs, earlier, tmp_path, capsys, name, content, match):
+    path = put(tmp_path / name, content)
+    assert_fails_cleanly(["correspond", inputs / "src.obj", inputs / "tgt.obj", path], match,
+                         capsys, tmp_path, earlier)
+
+
+def test_checked_markers_names_the_side():
+    with pytest.raises(MarkerError, match=r"m\.yml: markers\[1\]: target vertex 50 is out of "
+                       r"range \(the target mesh has 50 vertices; indices are 0-based\)"):
+        checked_markers([[0, 0], [1, 50]], n_source=100, n_target=50, where="m.yml: markers")
+    with pytest.raises(MarkerError, match=r"markers\[0\]: source vertex 100 is out of range "
+                       r"\(the source mesh has 100 vertices"):
+        checked_markers([[100, 0]], n_source=100, n_target=50)
+
+
+@pytest.fixture
+def two_spheres(tmp_path):
+    """A source and a target of two separate spheres each; markers on the first only."""
+    V, F = icosphere(1)
+    V2, F2 = np.vstack([V, V + [4, 0, 0]]), np.vstack([F, F + len(V)])
+    write_obj_text(tmp_path / "src2.obj", V2, F2)
+    write_obj_text(tmp_path / "tgt2.obj", V2 * [1, 1.2, 1], F2)
+    (tmp_path / "one-part.yml").write_text("markers: ['0:0', '1:1', '2:2']\n")
+    return tmp_path
+
+
+PART_WITHOUT_MARKER = (r"markers: 1 of the source mesh's 2 connected parts have no marker \(e\.g\. "
+                       r"the part with 42 vertices around vertex 42\); add at least one marker on "
+                       r"every part")
+
+
+def test_part_without_marker_library(two_spheres):
+    d = two_spheres
+    with pytest.raises(MarkerError, match=PART_WITHOUT_MARKER):
+        run_correspond(d / "src2.obj", d / "tgt2.obj", d / "one-part.yml", out_dir=d / "o",
+                       html=False)
+
+
+def test_part_without_marker_cli(two_spheres, earlier, tmp_path, capsys):
+    d = two_spheres
+    assert_fails_cleanly(["correspond", d / "src2.obj", d / "tgt2.obj", d / "one-part.yml"],
+                         PART_WITHOUT_MARKER, capsys, tmp_path, earlier)
+
+
+# --------------------------------------------------------------------------------------
+# Must fail cleanly: poses
+
+
+def bad_pose(inputs: Path, tmp: Path, kind: str) -> Path:
+    path = tmp / f"{kind}.obj"
+    V, F = icosphere(2)
+    P = bend(V, 0.3)
+    if kind == "fewer":
+        V1, F1 = icosphere(1)
+        write_obj_text(path, V1, F1)
+    elif kind == "more":
+        write_obj_text(path, np.vstack([P, [[0.0, 0.0, 0.0]]]), F)
+    elif kind == "flipped":
+        write_obj_text(path, P, F[:, [0, 2, 1]])
+    elif kind == "nan":
+        P[5, 1] = np.nan
+        write_obj_text(path, P, F)  # same face lines: only the vertex records are parsed
+    elif kind == "inf-rewritten":
+        P[0, 0] = np.inf
+        text = obj_text(P, F, vt=True)  # other face lines: parsed in full
+        path.write_text(text)
+    elif kind == "empty":
+        path.write_text("")
+    elif kind == "folder":
+        path.mkdir()
+    return path
+
+
+BAD_POSES = [
+    pytest.param("missing", MeshError, r"missing\.obj: no such mesh file", id="missing"),
+    pytest.param("empty", MeshError, r"empty\.obj: the file is empty", id="empty"),
+    pytest.param("folder", MeshError, r"folder\.obj: is a folder", id="a-folder"),
+    pytest.param("fewer", PoseError, r"fewer\.obj: has 42 vertices, the source reference "
+                 r"\(src\.obj\) has 162; a pose must be the reference mesh re-posed", id="fewer"),
+    pytest.param("more", PoseError, r"more\.obj: has 163 vertices, the source reference "
+                 r"\(src\.obj\) has 162", id="more"),
+    pytest.param("flipped", PoseError, r"flipped\.obj: its faces differ from the source "
+                 r"reference \(src\.obj\); a pose must keep the reference's connectivity",
+                 id="connectivity"),
+    pytest.param("nan", MeshError, r"nan\.obj: line 6: a vertex coordinate is not finite",
+                 id="nan"),
+    pytest.param("inf-rewritten", MeshError, r"inf-rewritten\.obj: line 3: a vertex coordinate "
+                 r"is not finite", id="inf"),
+]
+
+
+@pytest.mark.parametrize(("kind", "error", "match"), BAD_POSES)
+def test_bad_pose_library(inputs, tmp_path, kind, error, match):
+    bad = bad_pose(inputs, tmp_path, kind)
+    with pytest.raises(error, match=match):
+        run_transfer([inputs / "p1.obj", bad], out_dir=tmp_path / "o", html=False,
+                     correspondence=inputs / "corr" / "correspondence.npz")
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(("kind", "error", "match"), BAD_POSES)
+def test_bad_pose_cli(inputs, earlier, tmp_path, capsys, kind, error, match):
+    bad = bad_pose(inputs, tmp_path, kind)
+    # p1 comes first and is fine: its result must not be written (nor replace p1.obj).
+    assert_fails_cleanly(["transfer", "--poses", inputs / "p1.obj", bad, "--correspondence",
+                          inputs / "corr" / "correspondence.npz"], match, capsys, tmp_path,
+                         earlier)
+
+
+def test_checked_pose_arrays():
+    V, _ = icosphere(1)
+    with pytest.raises(PoseError, match=r"walk\.obj: has 41 vertices, the source reference has "
+                       r"42"):
+        checked_pose(V[:-1], 42, "walk.obj")
+    P = V.copy()
+    P[7, 2] = np.nan
+    with pytest.raises(PoseError, match=r"walk\.obj: vertex 7 has a non-finite coordinate"):
+        checked_pose(P, 42, "walk.obj")
+
+
+# --------------------------------------------------------------------------------------
+# Must fail cleanly: correspondence files
+
+
+def rewritten(path: Path, out: Path, **changes) -> Path:
+    """``path``'s arrays with some replaced (``meta_*`` keys edit the metadata)."""
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays["meta"][()]))
+    for key in [k for k in changes if k.startswith("meta_")]:
+        meta[key[5:]] = changes.pop(key)
+    arrays.update(changes, meta=np.array(json.dumps(meta)))
+    out.write_bytes(npz_bytes(**arrays))
+    return out
+
+
+def bad_correspondence(inputs: Path, tmp: Path, kind: str) -> Path:
+    good = inputs / "corr" / "correspondence.npz"
+    path = tmp / f"{kind}.npz"
+    data = good.read_bytes()
+    if kind == "truncated":
+        path.write_bytes(data[: len(data) // 2])
+    elif kind == "cut-end":
+        path.write_bytes(data[:-30])
+    elif kind == "random-bytes":
+        path.write_bytes(np.random.default_rng(7).bytes(len(data)))
+    elif kind == "empty":
+        path.write_bytes(b"")
+    elif kind == "text":
+        path.write_text("pairs: 1 2 3\n")
+    elif kind == "other-version":
+        rewritten(good, path, meta_format_version=99, meta_deftransfer_version="9.9")
+    elif kind == "not-ours":
+        rewritten(good, path, meta_format="something-else")
+    elif kind == "folder":
+        path.mkdir()
+    return path
+
+
+BAD_CORRESPONDENCES = [
+    pytest.param("missing", r"missing\.npz: no correspondence file; run deftransfer correspond "
+                 r"first", id="missing"),
+    pytest.param("folder", r"folder\.npz: no correspondence file", id="a-folder"),
+    pytest.param("truncated", r"truncated\.npz: not a readable correspondence file .*; it may be "
+                 r"truncated: run deftransfer correspond again", id="truncated"),
+    pytest.param("cut-end", r"cut-end\.npz: not a readable correspondence file", id="cut-end"),
+    pytest.param("random-bytes", r"random-bytes\.npz: not a readable correspondence file",
+                 id="random-bytes"),
+    pytest.param("empty", r"empty\.npz: not a readable correspondence file", id="empty"),
+    pytest.param("text", r"text\.npz: not a readable correspondence file", id="text"),
+    pytest.param("other-version", r"other-version\.npz: written by deftransfer 9\.9 in format "
+                 r"99; this version reads format 1: run deftransfer correspond again",
+                 id="other-version"),
+    pytest.param("not-ours", r"not-ours\.npz: not a deftransfer correspondence file",
+                 id="not-ours"),
+]
+
+
+@pytest.mark.parametrize(("kind", "match"), BAD_CORRESPONDENCES)
+def test_bad_correspondence_library(inputs, tmp_path, kind, match):
+    bad = bad_correspondence(inputs, tmp_path, kind)
+    with pytest.raises(CorrespondenceError, match=match):
+        load_correspondence(bad)
+    with pytest.raises(CorrespondenceError, match=match):
+        run_transfer([inputs / "p1.obj"], out_dir=tmp_path / "o", correspondence=bad,
+                     html=False)
+    assert not (tmp_path / "o").exists()
+    gc.collect()  # a leaked file handle would warn (an error) here, in this test
+
+
+@pytest.mark.parametrize(("kind", "match"), BAD_CORRESPONDENCES)
+def test_bad_correspondence_cli(inputs, earlier, tmp_path, capsys, kind, match):
+    bad = bad_correspondence(inputs, tmp_path, kind)
+    assert_fails_cleanly(["transfer", "--poses", inputs / "p1.obj", "--correspondence", bad],
+                         match, capsys, tmp_path, earlier)
+    gc.collect()
+
+
+def test_corrupt_correspondence_is_closed(inputs, tmp_path):
+    """np.load drops its file handle when the archive is corrupt; ours is closed."""
+    bad = bad_correspondence(inputs, tmp_path, "truncated")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            load_correspondence(bad)
+        except CorrespondenceError:
+            pass
+        gc.collect()
+    assert not [w for w in caught if issubclass(w.category, ResourceWarning)]
+
+
+def test_no_correspondence_in_out_folder(inputs, tmp_path, capsys):
+    out = tmp_path / "empty-out"
+    code, stdout, err = run_cli(["transfer", "--poses", inputs / "p1.obj", "--out", out, "-q"],
+                                capsys)
+    assert_one_line_error(code, stdout, err, r"empty-out/correspondence\.npz: no correspondence "
+                          r"file; run deftransfer correspond first")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("edit", ["moved-vertex", "appended-comment", "deleted"])
+def test_correspondence_for_another_target(inputs, earlier, tmp_path, capsys, edit):
+    """The target OBJ is edited (or removed) after ``correspond``."""
+    side = tmp_path / "side"
+    side.mkdir()
+    tgt = shutil.copy(inputs / "tgt.obj", side / "tgt.obj")
+    run_correspond(inputs / "src.obj", tgt, inputs / "m.yml", out_dir=side, html=False)
+    if edit == "moved-vertex":
+        mesh = read_obj(tgt)
+        write_obj_text(Path(tgt), mesh.V * 1.01, mesh.F)
+        match = r"tgt\.obj: the target changed since correspondence\.npz was made; run " \
+                r"deftransfer correspond again"
+    elif edit == "appended-comment":
+        with open(tgt, "a") as fh:
+            fh.write("# edited\n")
+        match = r"tgt\.obj: the target changed since correspondence\.npz was made"
+    else:
+        os.remove(tgt)
+        match = (r"correspondence\.npz: cannot read its target mesh \(.*tgt\.obj: no such mesh "
+                 r"file; check the path\); put the target back or run deftransfer correspond "
+                 r"again")
+    corr = side / "correspondence.npz"
+    with pytest.raises(CorrespondenceError, match=match):
+        run_transfer([inputs / "p1.obj"], out_dir=tmp_path / "o", correspondence=corr,
+                     html=False)
+    assert_fails_cleanly(["transfer", "--poses", inputs / "p1.obj", "--correspondence", corr],
+                         match, capsys, tmp_path, earlier)
+
+
+# --------------------------------------------------------------------------------------
+# Must fail cleanly: configs
+
+
+BAD_CONFIGS = [
+    pytest.param(None, ConfigError, r"job\.yml: no such YAML file", id="missing"),
+    pytest.param("source: [a\n", ConfigError, r"job\.yml: not valid YAML", id="invalid-yaml"),
+    pytest.param("- a\n- b\n", ConfigError, r"job\.yml: expected a YAML mapping at the top "
+                 r"level, found list", id="not-a-mapping"),
+    pytest.param("source: {reference: src.obj, poses: [p1.obj]}\nmarkers: m.yml\n", ConfigError,
+                 r"job\.yml: needs a 'target:' mapping", id="no-target"),
+    pytest.param("source: {reference: nope.obj, poses: [p1.obj]}\ntarget: {reference: tgt.obj}"
+                 "\nmarkers: m.yml\n", MeshError, r"nope\.obj: no such mesh file", id="no-mesh"),
+    pytest.param("source: {reference: src.obj, poses: [p1.obj, gone.obj]}\ntarget: {reference: "
+                 "tgt.obj}\nmarkers: m.yml\n", MeshError, r"gone\.obj: no such mesh file",
+                 id="no-pose"),  # run reads every pose before corresponding
+    pytest.param("source: {reference: src.obj, poses: [p1.obj, src2.obj]}\ntarget: {reference: "
+                 "tgt.obj}\nmarkers: m.yml\n", PoseError, r"src2\.obj: has 42 vertices, the "
+                 r"source reference \(src\.obj\) has 162", id="bad-pose"),
+    pytest.param("source: {reference: src.obj, poses: [p1.obj]}\ntarget: {reference: tgt.obj}\n"
+                 "markers: ['0:0', '1:999']\n", MarkerError, r"job\.yml: markers\[1\]: target "
+                 r"vertex 999 is out of range \(the target mesh has 162 vertices; indices are "
+                 r"0-based\)", id="marker-out-of-range"),
+    pytest.param("source: {reference: src.obj, poses: [p1.obj], pose_scale: -1}\ntarget: "
+                 "{reference: tgt.obj}\nmarkers: m.yml\n", ConfigError, r"job\.yml: "
+                 r"source\.pose_scale: expected a positive number or 'auto', found -1",
+                 id="bad-pose-scale"),
+    pytest.param("source: {reference: src.obj, poses: [p1.obj]}\ntarget: {reference: tgt.obj}\n"
+                 "markers: m.yml\nsettings: {w_smoth: 2}\n", ConfigError,
+                 r"job\.yml: settings: unknown setting 'w_smoth'", id="unknown-setting"),
+    pytest.param("source: {reference: '~nosuchuser/src.obj', poses: [p1.obj]}\ntarget: "
+                 "{reference: tgt.obj}\nmarkers: m.yml\n", ConfigError,
+                 r"job\.yml: source\.reference: '~nosuchuser/src\.obj' is not a usable path",
+                 id="unknown-home"),
+    pytest.param("source: {reference: \"src\\0.obj\", poses: [p1.obj]}\ntarget: {reference: "
+                 "tgt.obj}\nmarkers: m.yml\n", ConfigError,
+                 r"job\.yml: source\.reference: 'src\\x00\.obj' is not a usable path",
+                 id="nul-in-path"),
+]
+
+
+def bad_config(inputs: Path, tmp: Path, content) -> Path:
+    for name in ("src.obj", "tgt.obj", "p1.obj", "m.yml"):
+        shutil.copy(inputs / name, tmp / name)
+    write_obj_text(tmp / "src2.obj", *icosphere(1))
+    return put(tmp / "job.yml", content)
+
+
+@pytest.mark.parametrize(("content", "error", "match"), BAD_CONFIGS)
+def test_bad_config_library(inputs, tmp_path, content, error, match):
+    with pytest.raises(error, match=match):
+        run_config(bad_config(inputs, tmp_path, content), out_dir=tmp_path / "o", html=False)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(("content", "error", "match"), BAD_CONFIGS)
+def test_bad_config_cli(inputs, earlier, tmp_path, capsys, content, error, match):
+    assert_fails_cleanly(["run", bad_config(inputs, tmp_path, content)], match, capsys,
+                         tmp_path, earlier)
+
+
+# --------------------------------------------------------------------------------------
+# Must fail cleanly: output folders
+
+
+def commands(inputs: Path) -> dict[str, list]:
+    return {
+        "correspond": ["correspond", inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml"],
+        "transfer": ["transfer", "--poses", inputs / "p1.obj", "--correspondence",
+                     inputs / "corr" / "correspondence.npz"],
+        "run": ["run", inputs / "job.yml"],
+    }
+
+
+@pytest.mark.parametrize("command", ["correspond", "transfer", "run"])
+@pytest.mark.parametrize("where", ["is-a-file", "under-a-file"])
+def test_output_folder_cannot_be_created(inputs, tmp_path, capsys, command, where):
+    blocker = tmp_path / "results"
+    blocker.write_text("a regular file, not a folder\n")
+    out = blocker if where == "is-a-file" else blocker / "sub" / "dir"
+    match = (r"results: is a file, not a folder; choose another output folder with --out"
+             if where == "is-a-file" else
+             r"results/sub/dir: cannot be created: .*results is a file, not a folder; choose "
+             r"another output folder with --out")
+    code, stdout, err = run_cli([*commands(inputs)[command], "--out", out, "-q"], capsys)
+    assert_one_line_error(code, stdout, err, match)
+    assert blocker.read_text() == "a regular file, not a folder\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]  # no stray temp files
+
+
+def test_output_folder_library(inputs, tmp_path):
+    blocker = tmp_path / "results"
+    blocker.write_text("x")
+    with pytest.raises(OutputError, match=r"results: is a file, not a folder"):
+        run_correspond(inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml",
+                       out_dir=blocker, html=False)
+    with pytest.raises(OutputError, match=r"results/o: cannot be created"):
+        run_transfer([inputs / "p1.obj"], out_dir=blocker / "o", html=False,
+                     correspondence=inputs / "corr" / "correspondence.npz")
+
+
+def test_read_only_output_folder(inputs, earlier, tmp_path, capsys):
+    kept = tmp_path / "kept"
+    shutil.copytree(earlier, kept)
+    before = snapshot(kept)
+    kept.chmod(0o555)
+    try:
+        if os.access(kept, os.W_OK):
+            pytest.skip("running as root: a read-only folder is still writable")
+        code, stdout, err = run_cli([*commands(inputs)["transfer"], "--out", kept, "-q"], capsys)
+        assert_one_line_error(code, stdout, err, r"kept: cannot write to this folder \("
+                              r"Permission denied\); choose another one with --out")
+    finally:
+        kept.chmod(0o755)
+    assert snapshot(kept) == before
+
+
+@pytest.mark.parametrize("failing", ["pose_html", "index_html", "write_plotly_js"])
+def test_failure_while_writing_leaves_earlier_results(inputs, earlier, tmp_path, capsys,
+                                                      monkeypatch, failing):
+    """An error after some results are staged (a page, the shared plotly.js) writes nothing."""
+    from deftransfer import viewer
+
+    calls = []
+
+    def broken(*args, **kwargs):
+        calls.append(failing)
+        if failing != "pose_html" or len(calls) == 2:  # the second pose page fails
+            raise OutputError("disk full (simulated)")
+        return original(*args, **kwargs)
+
+    original = getattr(viewer, failing)
+    monkeypatch.setattr(viewer, failing, broken)
+    kept = tmp_path / "kept"
+    shutil.copytree(earlier, kept)
+    before = snapshot(kept)
+    # New names, so any result that got through would show up as a new file.
+    poses = [shutil.copy(inputs / p, tmp_path / q) for p, q in (("p2.obj", "q1.obj"),
+                                                                ("p1.obj", "q2.obj"))]
+    code, stdout, err = run_cli(["transfer", "--poses", *poses, "--out", kept, "-q"], capsys)
+    assert_one_line_error(code, stdout, err, r"disk full \(simulated\)")
+    assert calls and snapshot(kept) == before
+
+
+def test_results_are_readable_by_others(inputs, tmp_path):
+    """Results get the usual permissions (0o666 less the umask), not mkstemp's 0o600."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    out = tmp_path / "o"
+    run_transfer([inputs / "p1.obj"], out_dir=out, html=False,
+                 correspondence=inputs / "corr" / "correspondence.npz")
+    assert (out / "p1.obj").stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+# --------------------------------------------------------------------------------------
+# Must work: odd meshes
+
+
+def sphere_with_split_face(height: float, *, face: int = 10):
+    """The icosphere with triangle ``face`` split at a new vertex ``height`` (relative)
+    above the midpoint of one edge: the piece on that edge is a sliver (zero-area for 0).
+    A face with a repeated index is added too. Returns V, F (the new vertex is last)."""
+    V, F = icosphere(2)
+    a, b, c = F[face]
+    mid = (V[a] + V[b]) / 2
+    m = len(V)
+    V2 = np.vstack([V, mid + height * (V[c] - mid)])
+    F2 = np.vstack([np.delete(F, face, 0), [[a, b, m], [b, c, m], [c, a, m], [a, a, b]]])
+    return V2, F2
+
+
+def defect_case(where: str, defective: tuple, clean: tuple):
+    """(source, target) meshes with the defect on one side or both."""
+    return {"both": (defective, defective), "source": (defective, clean),
+            "target": (clean, defective)}[where]
+
+
+def check_defect_transfer(tmp_path, where, defective, clean, *, tol, tol_extra):
+    """Transfer a bend with the defective mesh as source, target or both.
+
+    The clean mesh's vertices are a prefix of the defective one's, so identity
+    markers apply and the result must reproduce the pose (exactly with no defect):
+    vertices of the clean mesh within ``tol``, the defect's extra vertices within
+    ``tol_extra`` (relative to the bounding-box diagonal).
+    """
+    source, target = defect_case(where, defective, clean)
+    n = len(clean[0])
+    P = bend(source[0], 0.8)
+    (R,), messages = transfer_files(tmp_path, source=source, target=target,
+                                    markers=[(i, i) for i in MARKERS], poses=[P])
+    expected = bend(target[0], 0.8)
+    assert rel_error(R[:n], expected[:n]) < tol
+    assert rel_error(R, expected) < tol_extra
+    return R
+
+
+@pytest.mark.parametrize("where", ["both", "source", "target"])
+@pytest.mark.parametrize("height", [0.0, 1e-13])
+def test_zero_area_triangles(tmp_path, where, height):
+    """Exactly and numerically zero-area triangles (and a repeated index) are left out."""
+    check_defect_transfer(tmp_path, where, sphere_with_split_face(height), icosphere(2),
+                          tol=1e-3, tol_extra=1e-2)
+
+
+@pytest.mark.parametrize("where", ["both", "source", "target"])
+@pytest.mark.parametrize("height", [1e-3, 1e-6, 1e-10])
+def test_sliver_triangles(tmp_path, where, height):
+    check_defect_transfer(tmp_path, where, sphere_with_split_face(height), icosphere(2),
+                          tol=1e-3, tol_extra=1e-2)
+
+
+def sphere_with_duplicate_and_fin(face: int = 10):
+    """The icosphere plus a copy of one face with the opposite orientation, and a fin
+    triangle on one of its edges (an edge with three faces: non-manifold)."""
+    V, F = icosphere(2)
+    a, b, c = F[face]
+    normal = np.cross(V[b] - V[a], V[c] - V[a])
+    tip = (V[a] + V[b]) / 2 + 0.3 * normal / np.linalg.norm(normal)
+    return np.vstack([V, tip]), np.vstack([F, [[a, c, b], [a, b, len(V)]]])
+
+
+@pytest.mark.parametrize("where", ["both", "source", "target"])
+def test_duplicate_faces_and_non_manifold_edges(tmp_path, where):
+    check_defect_transfer(tmp_path, where, sphere_with_duplicate_and_fin(), icosphere(2),
+                          tol=1e-2, tol_extra=0.1)
+
+
+def test_open_mesh_with_boundary_edges(tmp_path):
+    """Tubes open at both ends: to itself exactly, and to a wider, finer tube."""
+    Vs, Fs = cylinder(6, 10)
+    P = bend(Vs, 0.8)
+    ends = [(0, 0), (5, 5), (50, 50), (55, 55)]
+    (R,), messages = transfer_files(tmp_path / "same", source=(Vs, Fs), target=(Vs, Fs),
+                                    markers=ends, poses=[P])
+    assert rel_error(R, P) < 1e-9 and not messages
+    Vt, Ft = cylinder(9, 14)
+    Vt = Vt * [1.2, 1.0, 1.2]
+    # Rings 0 and 5 (resp. 8) are the ends; segments 0 and 5 (resp. 7) are opposite.
+    (R,), messages = transfer_files(tmp_path / "other", source=(Vs, Fs), target=(Vt, Ft),
+                                    markers=[(0, 0), (5, 7), (50, 112), (55, 119)], poses=[P])
+    expected = bend(Vt, 0.8)  # the same bend of the wider tube
+    assert rel_error(Vt, expected) > 0.3  # the bend is large...
+    assert rel_error(R, expected) < 0.05  # ...and the result follows it closely
+    assert not messages
+
+
+def with_unreferenced(V, F, at: int, point):
+    """Insert a vertex used by no face at index ``at``."""
+    V2 = np.insert(V, at, point, axis=0)
+    return V2, np.where(F >= at, F + 1, F)
+
+
+def test_unreferenced_vertices(tmp_path):
+    """Vertices in no face, in source and target, get finite positions that move along."""
+    V, F = icosphere(2)
+    Vs, Fs = with_unreferenced(V, F, 100, [0.0, 0.0, 0.0])  # the sphere's centre
+    Vt, Ft = with_unreferenced(V * [1.0, 1.6, 0.7], F, 20, [0.0, 3.0, 0.0])  # above the top
+    markers = [(i if i < 100 else i + 1, i if i < 20 else i + 1) for i in MARKERS]
+    shift = np.array([2.0, -1.0, 0.5])
+    poses = [Vs + shift, bend(Vs, 0.8)]
+    R, _ = transfer_files(tmp_path, source=(Vs, Fs), target=(Vt, Ft), markers=markers,
+                          poses=poses)
+    # A translation moves everything, the unreferenced vertex included, by the same amount.
+    assert rel_error(R[0], Vt + shift) < 1e-9
+    # A bend: the loose vertex moves within the range of the mesh's own displacements.
+    moved = R[1] - Vt
+    used = np.ones(len(Vt), bool)
+    used[20] = False
+    lo, hi = moved[used].min(0), moved[used].max(0)
+    assert (moved[20] >= lo - 1e-9).all() and (moved[20] <= hi + 1e-9).all()
+    assert np.linalg.norm(moved[20]) > 0
+
+
+def two_parts(V, F, offset):
+    return np.vstack([V, V + offset]), np.vstack([F, F + len(V)])
+
+
+def test_several_parts_in_source_and_target(tmp_path):
+    """Two spheres (target: coarser ones); each target part follows its source part."""
+    VA, FA = icosphere(2)
+    VB, FB = icosphere(1)
+    offset = np.array([4.0, 0.0, 0.0])
+    source, target = two_parts(VA, FA, offset), two_parts(VB, FB, offset)
+    markers = [(i, i) for i in MARKERS] + [(len(VA) + i, len(VB) + i) for i in MARKERS]
+    R = random_rotation(np.random.default_rng(3))
+    move_a, move_b = np.array([0.0, 2.0, 0.0]), np.array([0.0, 0.0, -3.0])
+    pose = np.vstack([VA + move_a, VA @ R.T + offset + move_b])  # each part moves rigidly
+    (res,), messages = transfer_files(tmp_path, source=source, target=target, markers=markers,
+                                      poses=[pose])
+    expected = np.vstack([VB + move_a, VB @ R.T + offset + move_b])
+    assert rel_error(res, expected) < 1e-9 and not messages
+
+
+@pytest.mark.parametrize("marked", ["both-parts", "one-part"])
+def test_target_cut_in_two_parts(tmp_path, marked):
+    """A tube source and the same tube cut in two (the middle ring doubled) as target.
+
+    With markers on both target parts each is placed by its markers; with markers on
+    one only, the other is placed by its matched triangles, with a warning.
+    """
+    Vs, Fs = cylinder(8, 10)
+    cut = 4 * 10  # first vertex of ring 4
+    lower = Fs[(Fs < cut + 10).all(1)]
+    upper = Fs[(Fs >= cut).all(1)]
+    Vt = np.vstack([Vs, Vs[cut : cut + 10]])  # ring 4 again, for the upper part
+    upper = np.where(upper < cut + 10, upper - cut + len(Vs), upper)
+    Ft = np.vstack([lower, upper])
+    assert len(np.unique(Ft)) == len(Vt)
+    source_of = np.r_[np.arange(len(Vs)), np.arange(cut, cut + 10)]  # target -> source vertex
+    markers = [(0, 0), (5, 5)] + ([(75, 75), (79, 79)] if marked == "both-parts" else [])
+    P = bend(Vs, 0.8)
+    (R,), messages = transfer_files(tmp_path, source=(Vs, Fs), target=(Vt, Ft),
+                                    markers=markers, poses=[P])
+    if marked == "both-parts":
+        assert rel_error(R, P[source_of]) < 1e-9 and not messages
+    else:
+        assert len(messages) == 1 and "1 of the target's 2 connected parts have no marker" in \
+            messages[0]
+        assert rel_error(R, P[source_of]) < 1e-2
+
+
+def tube_polygons(rings: int = 6, segments: int = 8):
+    """A closed tube of quads with an n-gon cap at each end."""
+    V, _ = cylinder(rings, segments)
+    quads = [[r * segments + s, (r + 1) * segments + s, (r + 1) * segments + (s + 1) % segments,
+              r * segments + (s + 1) % segments] for r in range(rings - 1) for s in range(segments)]
+    bottom = list(range(segments))
+    top = list(range((rings - 1) * segments, rings * segments))[::-1]
+    return V, quads + [bottom, top]
+
+
+def test_quads_and_ngons(tmp_path):
+    """Polygon files transfer like their fan triangulation, and stay polygons."""
+    V, polygons = tube_polygons()
+    P = bend(V, 0.8)
+    markers = [(0, 0), (4, 4), (40, 40), (44, 44)]
+    poly_dir, tri_dir = tmp_path / "poly", tmp_path / "tri"
+    (Rp,), messages = transfer_files(poly_dir, source=(V, polygons), target=(V, polygons),
+                                     markers=markers, poses=[P])
+    assert not messages
+    F = read_obj(poly_dir / "src.obj").F
+    assert len(F) == 5 * 8 * 2 + 2 * 6  # quads -> 2 triangles, octagons -> 6
+    (Rt,), _ = transfer_files(tri_dir, source=(V, F), target=(V, F), markers=markers, poses=[P])
+    np.testing.assert_allclose(Rp, Rt, rtol=0, atol=1e-12)
+    assert rel_error(Rp, P) < 1e-9  # to itself: the pose comes back
+    out = (poly_dir / "out" / "pose0.obj").read_text().splitlines()
+    faces = [ln for ln in out if ln.startswith("f ")]
+    assert faces == [ln for ln in (poly_dir / "tgt.obj").read_text().splitlines()
+                     if ln.startswith("f ")]
+    assert {len(f.split()) - 1 for f in faces} == {4, 8}
+
+
+def test_vt_vn_and_negative_indices(tmp_path):
+    """``v/vt/vn`` corners and negative indices read (and transfer) like plain ones."""
+    Vs, Fs = icosphere(2)
+    Vt = Vs * [1.0, 1.6, 0.7]
+    P = bend(Vs, 0.8)
+    markers = [(i, i) for i in MARKERS]
+    (plain,), _ = transfer_files(tmp_path / "plain", source=(Vs, Fs), target=(Vt, Fs),
+                                 markers=markers, poses=[P])
+    fancy_src = obj_text(Vs, Fs, vt=True, vn=True, negative=True)
+    fancy_tgt = obj_text(Vt, Fs, vt=True, vn=True, negative=True)
+    assert re.search(r"^f -\d+/-\d+/-\d+ -\d+/-\d+/-\d+ ", fancy_src, re.M)
+    (fancy,), messages = transfer_files(tmp_path / "fancy", source=(Vs, Fs), target=(Vt, Fs),
+                                        markers=markers, poses=[P], source_text=fancy_src,
+                                        target_text=fancy_tgt)
+    np.testing.assert_array_equal(fancy, plain)
+    assert not messages
+    out = (tmp_path / "fancy" / "out" / "pose0.obj").read_text().splitlines()
+    kept = [ln for ln in fancy_tgt.splitlines() if ln.startswith(("vt ", "f ", "usemtl"))]
+    assert [ln for ln in out if ln.startswith(("vt ", "f ", "usemtl"))] == kept
+    # The normals are recomputed for the new shape: unit length, pointing outward.
+    mesh = read_obj(tmp_path / "fancy" / "out" / "pose0.obj")
+    N = np.array([[float(x) for x in ln.split()[1:]] for ln in out if ln.startswith("vn ")])
+    assert len(N) == len(Vt)
+    np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1, atol=1e-6)
+    outward = mesh.V - mesh.V.mean(0)
+    assert (np.einsum("ij,ij->i", N, outward) > 0).mean() > 0.9
+
+
+def units_job(folder: Path, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """A sphere -> (finer, offset) ellipsoid job with every input scaled by ``scale``."""
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(3)
+    Vt = Vt * [1.0, 1.6, 0.7] + [3.0, -2.0, 1.0]
+    poses = [bend(Vs, 0.5), bend(Vs, -0.9) + [0.5, 0.0, 0.0]]
+    results, messages = transfer_files(
+        folder, source=(Vs * scale, Fs), target=(Vt * scale, Ft),
+        markers=[(i, i) for i in MARKERS], poses=[P * scale for P in poses],
+    )
+    assert not messages
+    return results, load_correspondence(folder / "out" / "correspondence.npz").pairs
+
+
+@pytest.mark.parametrize("scale", [1000.0, 0.001])
+def test_units_do_not_matter(tmp_path, scale):
+    """Scaling every input by 1000 or 1/1000 scales the result and changes nothing else."""
+    base, base_pairs = units_job(tmp_path / "one", 1.0)
+    scaled, pairs = units_job(tmp_path / "scaled", scale)
+    np.testing.assert_array_equal(pairs, base_pairs)
+    diag = bbox_diagonal(base[0])
+    assert float(np.abs(scaled / scale - base).max()) < 1e-6 * diag
+    # And through the written files (9 significant digits).
+    for i in range(2):
+        written = read_obj(tmp_path / "scaled" / "out" / f"pose{i}.obj").V
+        assert float(np.abs(written / scale - base[i]).max()) < 1e-6 * diag
+
+
+def test_pose_scale_mismatch_warns_and_auto_fixes(inputs, tmp_path, capsys):
+    """Poses exported at 1/10 the reference's size: a warning naming --pose-scale, and
+    ``--pose-scale auto`` (or 10) gives results of the right size."""
+    Vs, Fs = icosphere(2)
+    small = [write_obj_text(tmp_path / f"s{i}.obj", bend(Vs, 0.4 * i) / 10, Fs) for i in (1, 2)]
+    corr = inputs / "corr" / "correspondence.npz"
+    base = ["transfer", "--correspondence", corr, "--no-html", "-q"]
+
+    code, _, err = run_cli([*base, "--poses", inputs / "p1.obj", inputs / "p2.obj", "--out",
+                            tmp_path / "ref"], capsys)
+    assert code == 0 and err == ""
+    ref = [read_obj(tmp_path / "ref" / f"p{i}.obj").V for i in (1, 2)]
+    diag = bbox_diagonal(ref[0])
+
+    code, _, err = run_cli([*base, "--poses", *small, "--out", tmp_path / "warned"], capsys)
+    assert code == 0
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("deftransfer: warning: "), err
+    assert "--pose-scale" in lines[0] and "about 0.1 times the size" in lines[0]
+    shrunk = read_obj(tmp_path / "warned" / "s1.obj").V
+    assert 0.08 < bbox_diagonal(shrunk) / diag < 0.12  # without the fix: a tiny target
+
+    code, _, err = run_cli([*base, "--poses", *small, "--out", tmp_path / "auto",
+                            "--pose-scale", "auto"], capsys)
+    assert code == 0 and err == ""
+    for i in (1, 2):
+        fixed = read_obj(tmp_path / "auto" / f"s{i}.obj").V
+        assert abs(bbox_diagonal(fixed) / bbox_diagonal(ref[i - 1]) - 1) < 0.05
+        assert rel_error(fixed, ref[i - 1]) < 0.05
+
+    code, _, err = run_cli([*base, "--poses", *small, "--out", tmp_path / "ten",
+                            "--pose-scale", "10"], capsys)
+    assert code == 0 and err == ""
+    for i in (1, 2):
+        assert rel_error(read_obj(tmp_path / "ten" / f"s{i}.obj").V, ref[i - 1]) < 1e-6
+
+
+def test_outputs_are_deterministic(inputs, tmp_path, capsys):
+    """Same inputs, byte-identical OBJ and npz: twice in this process and once in another
+    (another hash seed)."""
+    def job(out: Path) -> list[list]:
+        return [["correspond", inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml", "--out",
+                 out, "--no-html", "-q"],
+                ["transfer", "--poses", inputs / "p1.obj", inputs / "p2.obj", "--out", out,
+                 "--no-html", "-q"]]
+
+    for name in ("a", "b"):
+        for argv in job(tmp_path / name):
+            assert run_cli(argv, capsys)[0] == 0
+    env = {**os.environ, "PYTHONHASHSEED": "12345"}
+    for argv in job(tmp_path / "c"):
+        subprocess.run([sys.executable, "-m", "deftransfer", *map(str, argv)], check=True,
+                       env=env, cwd=ROOT, capture_output=True)
+    runs = [snapshot(tmp_path / name) for name in ("a", "b", "c")]
+    assert sorted(runs[0]) == ["correspondence.npz", "p1.obj", "p2.obj"]
+    assert runs[0] == runs[1] == runs[2]
