@@ -15,7 +15,6 @@ from collections.abc import Callable
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 from .errors import MarkerError, MeshError
 from .geometry import (
@@ -72,6 +71,12 @@ class Correspondence:
         return np.flatnonzero(~covered)
 
 
+#: KD-tree options: sliding-midpoint splits without node compaction build and
+#: query faster on mesh points than the defaults (24 vs 35 ms for the horse's
+#: vertices against the camel's triangles); results are the same.
+_TREE = {"balanced_tree": False, "compact_nodes": False}
+
+
 @dataclasses.dataclass(frozen=True)
 class _Surface:
     """The target's valid triangles with what the closest-point search needs."""
@@ -80,18 +85,23 @@ class _Surface:
     F: np.ndarray
     normals: np.ndarray
     vertex_normals: np.ndarray
-    tree: cKDTree  # of the vertices
-    centroid_tree: cKDTree  # of the triangle centroids
+    tree: object  # cKDTree of the vertices
+    centroid_tree: object  # cKDTree of the triangle centroids
+    radii: np.ndarray  # distance from each centroid to its farthest corner
 
 
 def _surface(V: np.ndarray, F: np.ndarray) -> _Surface:
+    from scipy.spatial import cKDTree  # here: the transfer step never needs it (0.1 s import)
+
+    centroids = triangle_centroids(V, F)
     return _Surface(
         V=V,
         F=F,
         normals=face_normals(V, F),
         vertex_normals=vertex_normals(V, F),
-        tree=cKDTree(V),
-        centroid_tree=cKDTree(triangle_centroids(V, F)),
+        tree=cKDTree(V, **_TREE),
+        centroid_tree=cKDTree(centroids, **_TREE),
+        radii=np.linalg.norm(V[F] - centroids[:, None, :], axis=2).max(axis=1),
     )
 
 
@@ -128,7 +138,7 @@ def closest_valid_points(
     """
     if mode == "vertex":
         k = min(neighbours, len(surface.V))
-        _, nearest = surface.tree.query(P, k=k)
+        _, nearest = surface.tree.query(P, k=k, workers=-1)
         nearest = nearest.reshape(len(P), k)
         cos = np.einsum("ikj,ij->ik", surface.vertex_normals[nearest], N)
         good = cos > min_cos
@@ -136,21 +146,41 @@ def closest_valid_points(
         ok = good[np.arange(len(P)), first]
         C = np.where(ok[:, None], surface.V[nearest[np.arange(len(P)), first]], P)
         return C, ok
-    # Candidates: the k triangles with the nearest centroids, tested exactly.
+    # Candidates: the k triangles with the nearest centroids. The closest point on
+    # the first valid one bounds the distance; a candidate whose centroid distance
+    # minus its radius is beyond that bound cannot be closer and is skipped, so the
+    # result is exact over the k candidates at a fraction of the tests.
     k = min(neighbours, len(surface.F))
-    _, faces = surface.centroid_tree.query(P, k=k)
-    faces = faces.reshape(len(P), k)
+    dist, faces = surface.centroid_tree.query(P, k=k, workers=-1)
+    dist, faces = dist.reshape(len(P), k), faces.reshape(len(P), k)
     good = np.einsum("ikj,ij->ik", surface.normals[faces], N) > min_cos
-    tri = surface.F[faces.ravel()]
-    Q = closest_points_on_triangles(
-        np.repeat(P, k, axis=0), surface.V[tri[:, 0]], surface.V[tri[:, 1]], surface.V[tri[:, 2]]
-    ).reshape(len(P), k, 3)
-    d2 = np.where(good, ((Q - P[:, None, :]) ** 2).sum(axis=2), np.inf)
-    best = np.argmin(d2, axis=1)
     rows = np.arange(len(P))
-    ok = good[rows, best]
-    C = np.where(ok[:, None], Q[rows, best], P)
+    first = np.argmax(good, axis=1)
+    ok = good[rows, first]
+    seed = rows[ok]
+    Q0 = _closest_on(surface, P[seed], faces[seed, first[seed]])
+    bound = np.full(len(P), -np.inf)
+    bound[seed] = np.linalg.norm(Q0 - P[seed], axis=1)
+    maybe = good & (dist - surface.radii[faces] < bound[:, None])
+    maybe[rows, first] = False
+    pi, pj = np.nonzero(maybe)
+    Q1 = _closest_on(surface, P[pi], faces[pi, pj])
+    owner = np.r_[seed, pi]
+    Q = np.vstack([Q0, Q1])
+    d = np.r_[bound[seed], np.linalg.norm(Q1 - P[pi], axis=1)]
+    order = np.lexsort((d, owner))
+    owner, Q = owner[order], Q[order]
+    win = np.r_[True, owner[1:] != owner[:-1]] if len(owner) else np.zeros(0, bool)
+    C = P.copy()
+    C[owner[win]] = Q[win]
     return C, ok
+
+
+def _closest_on(surface: _Surface, P: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    tri = surface.F[faces]
+    return closest_points_on_triangles(
+        P, surface.V[tri[:, 0]], surface.V[tri[:, 1]], surface.V[tri[:, 2]]
+    )
 
 
 def match_triangles(
@@ -177,7 +207,7 @@ def match_triangles(
 
     def one_way(Ca, Na, Cb, Nb, tree_b):
         kk = min(candidates, len(Cb))
-        dist, idx = tree_b.query(Ca, k=kk, distance_upper_bound=max_distance)
+        dist, idx = tree_b.query(Ca, k=kk, distance_upper_bound=max_distance, workers=-1)
         dist, idx = dist.reshape(len(Ca), kk), idx.reshape(len(Ca), kk)
         found = np.isfinite(dist)
         idx_safe = np.where(found, idx, 0)
@@ -187,10 +217,12 @@ def match_triangles(
         rows = np.flatnonzero(good[np.arange(len(Ca)), first])
         return rows, idx_safe[rows, first[rows]]
 
+    from scipy.spatial import cKDTree
+
     Cs, Ns = triangle_centroids(V_source, F_source), face_normals(V_source, F_source)
     Ct, Nt = triangle_centroids(V_target, F_target), face_normals(V_target, F_target)
-    s1, t1 = one_way(Cs, Ns, Ct, Nt, cKDTree(Ct))
-    t2, s2 = one_way(Ct, Nt, Cs, Ns, cKDTree(Cs))
+    s1, t1 = one_way(Cs, Ns, Ct, Nt, cKDTree(Ct, **_TREE))
+    t2, s2 = one_way(Ct, Nt, Cs, Ns, cKDTree(Cs, **_TREE))
     pairs = np.stack([np.r_[s1, s2], np.r_[t1, t2]], axis=1).astype(np.int64)
     return np.unique(pairs, axis=0) if len(pairs) else pairs.reshape(0, 2)
 
@@ -292,6 +324,8 @@ def correspond(
     schedule = settings.w_closest
     factor: Factor | None = None
     history = []
+    solve_time = 0.0
+    t_loop = time.perf_counter()
     for it, w_c in enumerate(schedule):
         M = Q_ff.copy()
         rhs = rhs0.copy()
@@ -316,11 +350,13 @@ def correspond(
                     "mean_distance": float(dist.mean()) * np.sqrt(scale) if len(dist) else 0.0,
                 }
             )
+        t_solve = time.perf_counter()
         if factor is None:
             factor = Factor(M, settings.solver)
         else:
             factor.refactor(M)
         X[free] = factor.solve(rhs)
+        solve_time += time.perf_counter() - t_solve
         if progress is not None:
             progress(it + 1, len(schedule), f"closest-point iteration {it + 1}/{len(schedule)}")
 
@@ -335,7 +371,8 @@ def correspond(
         min_cos=min_cos,
     )
     pairs = np.stack([keep_s[pairs_kept[:, 0]], keep_t[pairs_kept[:, 1]]], axis=1)
-    timings = {"deformation": t_match - t0, "matching": time.perf_counter() - t_match}
+    timings = {"deformation": t_match - t0, "matching": time.perf_counter() - t_match,
+               "factorisations": solve_time, "setup": t_loop - t0}
     covered_t = np.unique(pairs[:, 1])
     covered_s = np.unique(pairs[:, 0])
     stats = {

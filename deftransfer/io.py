@@ -539,32 +539,35 @@ def _format_rows(prefix: str, X: np.ndarray) -> list[bytes]:
         return (fmt % tuple(np.where(X == 0, 0.0, X).ravel().tolist())).encode().split(b"\n")[:-1]
     q = np.rint(np.abs(X) * 10.0**decimals).astype(np.int64)
     int_digits = max(int_digits, len(str(int(q.max() // 10**decimals))))
-    n_digits = int_digits + decimals
-    powers = 10 ** np.arange(n_digits - 1, -1, -1, dtype=np.int64)
-    digits = (q[..., None] // powers) % 10  # (N, 3, n_digits), most significant first
-    # Field: " " + sign slot + integer digits + "." + decimals; leading zeros -> spaces.
-    width = 2 + n_digits + 1
-    field = np.full(X.shape + (width,), ord(" "), np.uint8)
-    field[..., 2 : 2 + int_digits] = digits[..., :int_digits] + ord("0")
-    field[..., 2 + int_digits] = ord(".")
-    field[..., 3 + int_digits :] = digits[..., int_digits:] + ord("0")
-    int_part = q // 10**decimals
-    used = np.maximum(np.floor(np.log10(np.maximum(int_part, 1))).astype(np.int64) + 1, 1)
-    lead = int_digits - used  # leading zeros to blank
-    cols = np.arange(int_digits)
-    blank = cols < lead[..., None]
-    field[..., 2 : 2 + int_digits][blank] = ord(" ")
-    negative = (X < 0) & (q > 0)
-    sign_at = 1 + lead
-    np.put_along_axis(
-        field, sign_at[..., None], np.where(negative, ord("-"), ord(" "))[..., None].astype(
-            np.uint8), axis=2
-    )
-    head = np.frombuffer(prefix.encode(), np.uint8)
-    line = np.empty((len(X), len(head) + 3 * width + 1), np.uint8)
-    line[:, : len(head)] = head
-    line[:, len(head) : -1] = field.reshape(len(X), 3 * width)
+    # Each field: " ", a sign slot, the integer digits, ".", the decimals. Written
+    # straight into the output buffer, least significant digit first, one scalar
+    # division per digit (numpy's fast path); leading zeros become spaces and the
+    # sign sits just left of the first digit.
+    width = 3 + int_digits + decimals
+    head = prefix.encode()
+    line = np.full((len(X), len(head) + 3 * width + 1), ord(" "), np.uint8)
+    line[:, : len(head)] = np.frombuffer(head, np.uint8)
     line[:, -1] = ord("\n")
+    field = line[:, len(head) : -1].reshape(len(X), 3, width)
+    negative = (X < 0) & (q > 0)
+    placed = np.zeros(X.shape, bool)
+    rest = q
+    point = 2 + int_digits
+    field[..., point] = ord(".")
+    columns = [*range(width - 1, point, -1), *range(point - 1, 0, -1)]
+    for i, col in enumerate(columns):
+        quotient = rest // 10
+        digit = (rest - quotient * 10).astype(np.uint8) + ord("0")
+        if i <= decimals:  # decimals and the units digit are always written
+            field[..., col] = digit
+        else:
+            done = rest == 0
+            field[..., col] = np.where(
+                done, np.where(negative & ~placed, ord("-"), ord(" ")), digit
+            )
+            placed |= done
+        rest = quotient
+    field[..., 1] = np.where(negative & ~placed, ord("-"), field[..., 1])
     return line.tobytes().split(b"\n")[:-1]
 
 
