@@ -205,17 +205,28 @@ def match_triangles(
         Unique ``(source triangle, target triangle)`` pairs, sorted.
     """
 
-    def one_way(Ca, Na, Cb, Nb, tree_b):
-        kk = min(candidates, len(Cb))
-        dist, idx = tree_b.query(Ca, k=kk, distance_upper_bound=max_distance, workers=-1)
-        dist, idx = dist.reshape(len(Ca), kk), idx.reshape(len(Ca), kk)
+    def nearest_compatible(Ca, Na, Cb, Nb, tree_b, k):
+        """Per row of Ca: index into Cb of the first compatible candidate (-1: none),
+        and whether all k candidates were in range (more may exist beyond them)."""
+        k = min(k, len(Cb))
+        dist, idx = tree_b.query(Ca, k=k, distance_upper_bound=max_distance, workers=-1)
+        dist, idx = dist.reshape(len(Ca), k), idx.reshape(len(Ca), k)
         found = np.isfinite(dist)
-        idx_safe = np.where(found, idx, 0)
-        cos = np.einsum("ikj,ij->ik", Nb[idx_safe], Na)
-        good = found & (cos > min_cos)
+        idx = np.where(found, idx, 0)
+        good = found & (np.einsum("ikj,ij->ik", Nb[idx], Na) > min_cos)
         first = np.argmax(good, axis=1)
-        rows = np.flatnonzero(good[np.arange(len(Ca)), first])
-        return rows, idx_safe[rows, first[rows]]
+        rows = np.arange(len(Ca))
+        return np.where(good[rows, first], idx[rows, first], -1), found[:, -1]
+
+    def one_way(Ca, Na, Cb, Nb, tree_b):
+        # Four candidates settle almost every triangle; the rest are asked again with
+        # all of them, which gives exactly the result of asking everyone for all.
+        best, more = nearest_compatible(Ca, Na, Cb, Nb, tree_b, 4)
+        again = np.flatnonzero((best < 0) & more)
+        if len(again) and candidates > 4:
+            best[again], _ = nearest_compatible(Ca[again], Na[again], Cb, Nb, tree_b, candidates)
+        rows = np.flatnonzero(best >= 0)
+        return rows, best[rows]
 
     from scipy.spatial import cKDTree
 

@@ -658,6 +658,10 @@ def npz_bytes(**arrays: np.ndarray) -> bytes:
 _MAX_INDEX = np.iinfo(np.int64).max
 
 
+#: A single "source:target" marker written as a bare string (not a file name).
+_ONE_MARKER = r"\s*\d+\s*[:,]\s*\d+\s*"
+
+
 def _marker_index(value: Any, where: str) -> int:
     if isinstance(value, bool):
         raise MarkerError(f"{where}: {value!r} is not a vertex index")
@@ -770,7 +774,14 @@ def read_markers(path: str | os.PathLike) -> np.ndarray:
         return _markers_cons(text, path)
     obj = _load_yaml(text, path, MarkerError)
     if isinstance(obj, Mapping) and "markers" in obj:
-        return parse_markers(obj["markers"], f"{path}: markers")
+        value = obj["markers"]
+        if isinstance(value, str) and not re.fullmatch(_ONE_MARKER, value):
+            # A config whose markers live in another file, relative to it.
+            inner = path.parent / value
+            if inner.resolve() == path.resolve():
+                raise MarkerError(f"{path}: markers: refers to itself")
+            return read_markers(inner)
+        return parse_markers(value, f"{path}: markers")
     if isinstance(obj, Mapping) and ("source" in obj or "target" in obj):
         raise MarkerError(f"{path}: has no 'markers:' list")
     return parse_markers(obj, str(path))
@@ -911,8 +922,7 @@ def read_config(path: str | os.PathLike) -> Config:
     if "markers" not in obj:
         raise ConfigError(f"{path}: needs a 'markers:' list of source:target vertex pairs")
     markers_value = obj["markers"]
-    one_marker = r"\s*\d+\s*[:,]\s*\d+\s*"
-    if isinstance(markers_value, str) and not re.fullmatch(one_marker, markers_value):
+    if isinstance(markers_value, str) and not re.fullmatch(_ONE_MARKER, markers_value):
         markers = read_markers(one_path(markers_value, "markers"))
     else:
         markers = parse_markers(markers_value, f"{path}: markers")

@@ -3,9 +3,10 @@
     python scripts/bench.py [--data ../shared/data] [--solvers splu,cholmod] [--html]
 
 Runs with one BLAS thread (OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=1), as the README's
-figures do. Stage timings are measured in-process (best of 3 for the per-pose time);
-"whole job" is ``deftransfer correspond`` + ``deftransfer transfer`` as two CLI
-processes with OBJ output (wall time, and the larger of the two peak RSS).
+figures do. Stage timings are measured in-process (best of --repeat for the per-pose
+time); "whole job" is ``deftransfer correspond`` + ``deftransfer transfer`` as two CLI
+processes with OBJ output: the best wall time of --repeat runs (shared machines are
+noisy; the best run is the reproducible one), and the largest peak RSS.
 """
 
 from __future__ import annotations
@@ -79,7 +80,8 @@ def error_against(config, results: np.ndarray) -> str:
     return f"{np.mean(rms):.2f} / {np.mean(worst):.2f} / {np.max(worst):.2f}"
 
 
-def bench(name: str, config_path: Path, pose_scale: str | None, solver: str, html: bool) -> dict:
+def bench(name: str, config_path: Path, pose_scale: str | None, solver: str, html: bool,
+          repeat: int) -> dict:
     row: dict = {"dataset": name, "solver": solver}
     t0 = time.perf_counter()
     config = read_config(config_path)
@@ -100,7 +102,7 @@ def bench(name: str, config_path: Path, pose_scale: str | None, solver: str, htm
                        F_target=target.F, pairs=corr.pairs, markers=corr.markers, solver=solver)
     row["factorisation"] = time.perf_counter() - t0
     per_pose = []
-    for _ in range(3):
+    for _ in range(repeat):
         t0 = time.perf_counter()
         results = solver_.transfer_many(poses)
         per_pose.append((time.perf_counter() - t0) / len(poses))
@@ -111,22 +113,29 @@ def bench(name: str, config_path: Path, pose_scale: str | None, solver: str, htm
     row["write per pose"] = (time.perf_counter() - t0) / len(poses)
     row["error"] = error_against(config, results)
 
+    scale = ["--pose-scale", pose_scale] if pose_scale else []
     with tempfile.TemporaryDirectory() as tmp:
-        flags = ["-q", "--out", tmp] + ([] if html else ["--no-html"])
-        scale = ["--pose-scale", pose_scale] if pose_scale else []
-        settings_file = Path(tmp) / "settings.yml"
         import yaml
 
+        settings_file = Path(tmp) / "settings.yml"
         settings_file.write_text(yaml.safe_dump({"settings": config.settings or {}}))
-        w1, rss1 = run_cli(["correspond", str(config.source_reference),
-                            str(config.target_reference), str(config_path), "--solver", solver,
-                            "--settings", str(settings_file), *flags])
-        w2, rss2 = run_cli(["transfer", "--poses", *map(str, config.source_poses), *scale,
-                            *flags])
-        row["whole job"] = w1 + w2
-        row["peak RSS"] = max(rss1, rss2)
+
+        def job(out: Path, html: bool) -> tuple[float, float]:
+            flags = ["-q", "--out", str(out)] + ([] if html else ["--no-html"])
+            w1, rss1 = run_cli(["correspond", str(config.source_reference),
+                                str(config.target_reference), str(config_path), "--solver",
+                                solver, "--settings", str(settings_file), *flags])
+            w2, rss2 = run_cli(["transfer", "--poses", *map(str, config.source_poses), *scale,
+                                *flags])
+            return w1 + w2, max(rss1, rss2)
+
+        runs = [job(Path(tmp) / f"run{i}", html=False) for i in range(repeat)]
+        row["whole job"] = min(w for w, _ in runs)
+        row["peak RSS"] = max(r for _, r in runs)
         if html:
-            row["output MB"] = folder_size(Path(tmp))
+            html_runs = [job(Path(tmp) / f"html{i}", html=True) for i in range(repeat)]
+            row["whole job + HTML"] = min(w for w, _ in html_runs)
+            row["output MB"] = folder_size(Path(tmp) / "html0")
     return row
 
 
@@ -136,6 +145,8 @@ def main() -> None:
     parser.add_argument("--solvers", default="splu,cholmod")
     parser.add_argument("--html", action="store_true", help="also time the HTML pages")
     parser.add_argument("--only", help="run only datasets whose name contains this")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="whole jobs per dataset; the best time is reported (default 3)")
     args = parser.parse_args()
     solvers = [s for s in args.solvers.split(",") if s != "cholmod" or cholmod_available()]
     rows = []
@@ -143,11 +154,7 @@ def main() -> None:
         if args.only and args.only not in name:
             continue
         for solver in solvers:
-            rows.append(bench(name, config, scale, solver, html=False))
-            if args.html:
-                with_html = bench(name, config, scale, solver, html=True)
-                rows[-1]["whole job + HTML"] = with_html["whole job"]
-                rows[-1]["output MB"] = with_html["output MB"]
+            rows.append(bench(name, config, scale, solver, html=args.html, repeat=args.repeat))
             print(f"  {name} ({solver}) done", file=sys.stderr)
     cols = ["dataset", "solver", "size", "load", "correspondence", "matching", "factorisation",
             "per pose", "write per pose", "whole job", "peak RSS", "error"]

@@ -228,3 +228,13 @@ def test_staging_is_all_or_nothing(tmp_path):
         raise RuntimeError("boom")
     assert (tmp_path / "old.obj").read_text() == "earlier result"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old.obj"]
+
+
+def test_config_can_serve_as_marker_file(tmp_path):
+    (tmp_path / "m.txt").write_text("4 5\n")
+    (tmp_path / "c.yml").write_text("source: {reference: s.obj}\ntarget: {reference: t.obj}\n"
+                                    "markers: m.txt\n")
+    np.testing.assert_array_equal(read_markers(tmp_path / "c.yml"), [[4, 5]])
+    (tmp_path / "loop.yml").write_text("markers: loop.yml\n")
+    with pytest.raises(MarkerError, match="refers to itself"):
+        read_markers(tmp_path / "loop.yml")
