@@ -473,6 +473,42 @@ def read_obj(path: str | os.PathLike) -> ObjMesh:
     )
 
 
+def obj_layout(mesh: ObjMesh) -> dict[str, np.ndarray]:
+    """The arrays besides ``V`` and ``F`` that :func:`reread_obj` needs to rebuild ``mesh``."""
+    return {
+        "polygon_sizes": mesh.polygon_sizes,
+        "polygon_of_triangle": mesh.polygon_of_triangle,
+        "corner_vn": mesh.corner_vn,
+    }
+
+
+def reread_obj(
+    path: str | os.PathLike, *, V: np.ndarray, F: np.ndarray, sha256: str,
+    layout: dict[str, np.ndarray],
+) -> ObjMesh | None:
+    """The mesh of an OBJ file read before, if the file is unchanged (else None).
+
+    Only the line structure is read again (for writing results in the file's
+    layout); vertices, faces and corner normals come from the earlier read,
+    which saves parsing every number (0.09 s of the camel's 0.1 s).
+
+    Raises
+    ------
+    MeshError
+        The file cannot be read.
+    """
+    path = Path(path)
+    obj = _split_obj(path)
+    if obj.sha256 != sha256:
+        return None
+    return ObjMesh(
+        V=V, F=F, polygon_of_triangle=layout["polygon_of_triangle"],
+        polygon_sizes=layout["polygon_sizes"], corner_vn=layout["corner_vn"],
+        n_normals=int((obj.kind == 2).sum()), path=path, sha256=obj.sha256,
+        _lines=obj.lines, _v_lines=obj.numbers(1), _vn_lines=obj.numbers(2), _cr=obj.cr,
+    )
+
+
 def read_obj_pose(path: str | os.PathLike, reference: ObjMesh) -> np.ndarray:
     """Vertex positions of a pose of ``reference`` -> (n, 3) array.
 

@@ -29,11 +29,13 @@ from .io import (
     mesh_from_arrays,
     npz_bytes,
     obj_bytes,
+    obj_layout,
     read_config,
     read_markers,
     read_obj,
     read_obj_pose,
     read_yaml_mapping,
+    reread_obj,
 )
 from .settings import Settings
 from .transfer import Transfer
@@ -110,6 +112,7 @@ def correspondence_bytes(
         pairs=corr.pairs,
         markers=corr.markers,
         V_source_deformed=corr.V_source_deformed,
+        **{f"target_{k}": v for k, v in obj_layout(target).items()},
     )
 
 
@@ -126,6 +129,7 @@ class StoredCorrespondence:
     pairs: np.ndarray
     markers: np.ndarray
     V_source_deformed: np.ndarray
+    layout: dict = dataclasses.field(default_factory=dict)
 
     @property
     def settings(self) -> Settings:
@@ -153,6 +157,7 @@ def load_correspondence(path: str | os.PathLike) -> StoredCorrespondence:
         with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"][()]))
             arrays = {k: z[k] for k in names}
+            layout = {k: z[f"target_{k}"] for k in _LAYOUT}
     except Exception as err:  # zipfile, pickle, key and value errors alike: all "corrupt"
         raise CorrespondenceError(
             f"{path}: not a readable correspondence file ({type(err).__name__}: {err}); "
@@ -167,7 +172,26 @@ def load_correspondence(path: str | os.PathLike) -> StoredCorrespondence:
             "run deftransfer correspond again"
         )
     _check_stored(path, meta, arrays)
-    return StoredCorrespondence(path=path, meta=meta, **arrays)
+    _check_layout(path, layout, len(arrays["F_target"]))
+    return StoredCorrespondence(path=path, meta=meta, layout=layout, **arrays)
+
+
+_LAYOUT = ("polygon_sizes", "polygon_of_triangle", "corner_vn")
+
+
+def _check_layout(path: Path, layout: dict, m: int) -> None:
+    sizes, poly, corner_vn = (layout[k] for k in _LAYOUT)
+    ok = (
+        all(a.ndim == 1 and a.dtype.kind == "i" for a in (sizes, poly, corner_vn))
+        and len(poly) == m and len(corner_vn) == int(sizes.sum()) and (sizes >= 3).all()
+        and int((sizes - 2).sum()) == m and (len(poly) == 0 or 0 <= poly.min())
+        and (len(poly) == 0 or poly.max() < len(sizes))
+    )
+    if not ok:
+        raise CorrespondenceError(
+            f"{path}: its target layout arrays are inconsistent; the file is damaged: run "
+            "deftransfer correspond again"
+        )
 
 
 def _check_stored(path: Path, meta: dict, a: dict) -> None:
@@ -299,18 +323,19 @@ def _in_threads(fn, items):
 
 
 def _target_mesh(stored: StoredCorrespondence) -> ObjMesh:
-    """Re-read the target OBJ (for its layout) and check it is the one corresponded."""
+    """The target OBJ (for its layout), checked to be the one corresponded."""
     path = Path(stored.meta.get("target_path") or "")
     if not stored.meta.get("target_path"):
         return mesh_from_arrays(stored.V_target, stored.F_target)
     try:
-        target = read_obj(path)
+        target = reread_obj(path, V=stored.V_target, F=stored.F_target,
+                            sha256=stored.meta.get("target_sha256", ""), layout=stored.layout)
     except MeshError as err:
         raise CorrespondenceError(
             f"{stored.path}: cannot read its target mesh ({err}); put the target back or run "
             "deftransfer correspond again"
         ) from err
-    if target.sha256 != stored.meta.get("target_sha256"):
+    if target is None:
         raise CorrespondenceError(
             f"{path}: the target changed since {stored.path.name} was made; run deftransfer "
             "correspond again"
@@ -386,6 +411,7 @@ def run_correspond(
         meta=correspondence_meta(corr, source=source, target=target),
         V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F,
         pairs=corr.pairs, markers=corr.markers, V_source_deformed=corr.V_source_deformed,
+        layout=obj_layout(target),
     )
     with contextlib.ExitStack() as stack:
         stage = shared if shared is not None else stack.enter_context(Staging())
