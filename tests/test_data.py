@@ -7,17 +7,21 @@ from conftest import DATA, needs_data
 from deftransfer.cli import main
 from deftransfer.geometry import bbox_diagonal
 from deftransfer.io import read_config, read_markers, read_obj, read_obj_pose
+from deftransfer.linalg import cholmod_available
 from deftransfer.pipeline import run_config
 
 pytestmark = pytest.mark.data
 
 SUMNER = DATA / "sumner"
+needs_cholmod = pytest.mark.skipif(not cholmod_available(), reason="scikit-sparse not installed")
 
 
 @needs_data("sumner/markers-cat-lion.yml", "sumner/lion-poses/lion-09.obj")
-def test_cat_to_lion_matches_the_papers_lion_poses(tmp_path):
+@pytest.mark.parametrize("solver", ["splu", pytest.param("cholmod", marks=needs_cholmod)])
+def test_cat_to_lion_matches_the_papers_lion_poses(tmp_path, solver):
     config = read_config(SUMNER / "markers-cat-lion.yml")
-    _, _, comparison = run_config(SUMNER / "markers-cat-lion.yml", out_dir=tmp_path, html=False)
+    _, _, comparison = run_config(SUMNER / "markers-cat-lion.yml", out_dir=tmp_path, html=False,
+                                  overrides={"solver": solver})
     lion = read_obj(config.target_reference)
     diag = bbox_diagonal(lion.V)
     rms, worst = [], []

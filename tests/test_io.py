@@ -238,3 +238,37 @@ def test_config_can_serve_as_marker_file(tmp_path):
     (tmp_path / "loop.yml").write_text("markers: loop.yml\n")
     with pytest.raises(MarkerError, match="refers to itself"):
         read_markers(tmp_path / "loop.yml")
+
+
+def _pywavefront_mesh(path):
+    import logging
+
+    pywavefront = pytest.importorskip("pywavefront")
+    logging.getLogger("pywavefront").setLevel(logging.ERROR)
+    scene = pywavefront.Wavefront(str(path), collect_faces=True, create_materials=True)
+    F = np.concatenate([np.array(m.faces, np.int64) for m in scene.mesh_list])
+    return np.array(scene.vertices), F
+
+
+def _triangle_set(F):
+    F = np.sort(F, axis=1)
+    return F[np.lexsort(F.T[::-1])]
+
+
+@pytest.mark.parametrize(
+    "relative",
+    ["models/demo/source.obj", "models/demo/target.obj",
+     "../shared/data/lowpoly/cat/cat_reference.obj",
+     "../shared/data/lowpoly/dog/dog_reference.obj"],
+)
+def test_reader_agrees_with_pywavefront(relative):
+    """pywavefront (the design card's loader) as an independent oracle for our reader."""
+    from conftest import ROOT
+
+    path = ROOT / relative
+    if not path.exists():
+        pytest.skip(f"{path} not found")
+    V, F = _pywavefront_mesh(path)
+    mesh = read_obj(path)
+    np.testing.assert_array_equal(mesh.V, V)
+    np.testing.assert_array_equal(_triangle_set(mesh.F), _triangle_set(F))
