@@ -4,11 +4,11 @@ Only this module parses files. Everything it returns is plain numpy arrays or
 small frozen dataclasses; every problem is raised as a :mod:`deftransfer.errors`
 kind whose message names the file and the entry.
 
-The OBJ reader is vectorised (numpy over the file's bytes, one regular
-expression per record kind) rather than built on pywavefront: pywavefront
-re-parses every line in Python (about 40x slower on the camel), drops the
-corner-level ``v/vt/vn`` indices the writer needs to keep a file's layout, and
-raises untyped exceptions on bad input.
+The OBJ reader is vectorised (numpy over the file's lines and bytes) rather
+than built on pywavefront: pywavefront parses every line in Python (0.40 s for
+the camel against 0.14 s here), drops the corner-level ``v/vt/vn`` indices the
+writer needs to keep a file's layout, and raises untyped exceptions on bad
+input. The tests use it as an independent check of this reader.
 """
 
 from __future__ import annotations
