@@ -133,14 +133,21 @@ def test_settings_file_and_flags_are_recorded(job, tmp_path, capsys):
 
 
 def test_configs_point_into_models():
+    import os
+
+    import yaml
     from conftest import ROOT
 
     from deftransfer.io import read_config
 
+    # The data configs' files exist only after scripts/get_data.py: check their paths only.
     for path in sorted((ROOT / "configs").glob("*.yaml")):
-        cfg = read_config(path)
-        for p in (cfg.source_reference, cfg.target_reference, *cfg.source_poses):
-            assert (ROOT / "models") in p.parents, (path.name, p)
+        cfg = yaml.safe_load(path.read_text())
+        paths = [cfg["source"]["reference"], cfg["target"]["reference"], cfg["markers"],
+                 *cfg["source"]["poses"], *(cfg["target"].get("poses") or [])]
+        for p in paths:
+            full = os.path.normpath(path.parent / p)
+            assert full.startswith(str(ROOT / "models") + os.sep), (path.name, p)
     demo = read_config(ROOT / "configs" / "demo.yaml")
     assert demo.source_reference.is_file() and len(demo.source_poses) >= 12
     assert all(p.is_file() for p in demo.source_poses) and len(demo.markers) >= 20
