@@ -257,15 +257,14 @@ def _triangle_set(F):
 
 @pytest.mark.parametrize(
     "relative",
-    ["models/demo/source.obj", "models/demo/target.obj",
-     "../shared/data/lowpoly/cat/cat_reference.obj",
-     "../shared/data/lowpoly/dog/dog_reference.obj"],
+    ["models/demo/source.obj", "models/demo/target.obj", "data:lowpoly/cat/cat_reference.obj",
+     "data:lowpoly/dog/dog_reference.obj"],
 )
 def test_reader_agrees_with_pywavefront(relative):
     """pywavefront (the design card's loader) as an independent oracle for our reader."""
-    from conftest import ROOT
+    from conftest import DATA, ROOT
 
-    path = ROOT / relative
+    path = DATA / relative[5:] if relative.startswith("data:") else ROOT / relative
     if not path.exists():
         pytest.skip(f"{path} not found")
     V, F = _pywavefront_mesh(path)
