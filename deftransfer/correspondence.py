@@ -30,7 +30,7 @@ from .geometry import (
 )
 from .linalg import Factor
 from .operators import expand3, frame_operator, pair_laplacian, stacked_transposes
-from .settings import DEGENERATE_AREA, Settings
+from .settings import DEGENERATE_AREA, MATCH_CANDIDATES, Settings
 from .validate import checked_markers, checked_mesh
 
 #: Progress callback: ``(done, total, message)``.
@@ -70,6 +70,9 @@ class Correspondence:
         covered[self.pairs[:, 1]] = True
         return np.flatnonzero(~covered)
 
+
+#: The closest-point search looks no further than this many triangles for a point.
+_MAX_CANDIDATES = 1024
 
 #: KD-tree options: sliding-midpoint splits without node compaction build and
 #: query faster on mesh points than the defaults (24 vs 35 ms for the horse's
@@ -111,7 +114,7 @@ def closest_valid_points(
     surface: _Surface,
     *,
     mode: str = "surface",
-    neighbours: int = 8,
+    neighbours: int = Settings.closest_point_neighbours,
     min_cos: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Closest points on the target with a compatible normal, for points ``P``.
@@ -173,6 +176,13 @@ def closest_valid_points(
     win = np.r_[True, owner[1:] != owner[:-1]] if len(owner) else np.zeros(0, bool)
     C = P.copy()
     C[owner[win]] = Q[win]
+    # No valid candidate (e.g. near a thin part whose nearest side faces away): look
+    # further, four times as many candidates at a time.
+    lost = np.flatnonzero(~ok)
+    if len(lost) and k < min(len(surface.F), _MAX_CANDIDATES):
+        C[lost], ok[lost] = closest_valid_points(
+            P[lost], N[lost], surface, mode=mode, neighbours=4 * k, min_cos=min_cos
+        )
     return C, ok
 
 
@@ -191,13 +201,14 @@ def match_triangles(
     F_target: np.ndarray,
     max_distance: float,
     min_cos: float = 0.0,
-    candidates: int = 16,
+    candidates: int = MATCH_CANDIDATES,
 ) -> np.ndarray:
     """Match triangles by closest centroid with compatible normals, both ways (paper Sec. 5).
 
     Every source triangle is paired with the nearest target triangle whose
     normal is compatible (``dot > min_cos``) and whose centroid is within
     ``max_distance``, and every target triangle likewise with a source triangle.
+    The search is exact: ``candidates`` is only where it starts.
 
     Returns
     -------
@@ -219,12 +230,17 @@ def match_triangles(
         return np.where(good[rows, first], idx[rows, first], -1), found[:, -1]
 
     def one_way(Ca, Na, Cb, Nb, tree_b):
-        # Four candidates settle almost every triangle; the rest are asked again with
-        # all of them, which gives exactly the result of asking everyone for all.
-        best, more = nearest_compatible(Ca, Na, Cb, Nb, tree_b, 4)
+        # Few candidates settle almost every triangle; the rest are asked again with
+        # four times as many until a compatible one is found or the candidates leave
+        # the cut-off: exactly the nearest compatible triangle within it.
+        k = min(candidates, len(Cb))
+        best, more = nearest_compatible(Ca, Na, Cb, Nb, tree_b, k)
         again = np.flatnonzero((best < 0) & more)
-        if len(again) and candidates > 4:
-            best[again], _ = nearest_compatible(Ca[again], Na[again], Cb, Nb, tree_b, candidates)
+        while len(again) and k < len(Cb):
+            k = min(4 * k, len(Cb))
+            found, still = nearest_compatible(Ca[again], Na[again], Cb, Nb, tree_b, k)
+            best[again] = found
+            again = again[(found < 0) & still]
         rows = np.flatnonzero(best >= 0)
         return rows, best[rows]
 

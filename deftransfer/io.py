@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigError, MarkerError, MeshError, OutputError, PoseError
+from .validate import unique_markers
 
 # --------------------------------------------------------------------------------------
 # Atomic writes
@@ -35,17 +36,6 @@ from .errors import ConfigError, MarkerError, MeshError, OutputError, PoseError
 
 def _umask() -> int:
     mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _publish_mode(tmp: str | os.PathLike) -> None:
-    """Give a temporary file (0600 from mkstemp) the mode a plain open() would have."""
-    os.chmod(tmp, 0o666 & ~_umask())
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
     os.umask(mask)
     return mask
 
@@ -140,6 +130,7 @@ class Staging:
     def __init__(self) -> None:
         self._temps: dict[Path, Path] = {}
         self._writers: dict[Path, Any] = {}
+        self._made: list[Path] = []  # folders this staging created, deepest last
 
     def __enter__(self) -> Staging:
         return self
@@ -148,6 +139,10 @@ class Staging:
         for tmp in self._temps.values():
             tmp.unlink(missing_ok=True)
         self._temps.clear()
+        if exc[0] is not None:  # failed: remove the folders made for nothing
+            for folder in reversed(self._made):
+                with contextlib.suppress(OSError):
+                    folder.rmdir()
 
     def has(self, path: str | os.PathLike) -> bool:
         return Path(path) in self._temps or Path(path) in self._writers
@@ -158,11 +153,12 @@ class Staging:
         if writer is not None:
             self._writers[path] = writer
             return
+        missing = [p for p in (path.parent, *path.parent.parents) if not p.exists()]
         fd, tmp = _temp_beside(path)
+        self._made += [p for p in reversed(missing) if p not in self._made]
         try:
             with os.fdopen(fd, "wb") as fh:
                 fh.write(data)
-            _publish_mode(tmp)
         except OSError as err:
             tmp.unlink(missing_ok=True)
             raise OutputError(f"{path}: cannot write ({err.strerror or err})") from err
@@ -772,18 +768,7 @@ def parse_markers(obj: Any, where: str) -> np.ndarray:
 def _checked_markers(items: list[tuple[int, int]], where: str) -> np.ndarray:
     if not items:
         raise MarkerError(f"{where}: no markers; give at least one source:target vertex pair")
-    M = np.array(items, np.int64).reshape(-1, 2)
-    _, first = np.unique(M, axis=0, return_index=True)
-    M = M[np.sort(first)]
-    src, count = np.unique(M[:, 0], return_counts=True)
-    if (count > 1).any():
-        s = int(src[count > 1][0])
-        targets = M[M[:, 0] == s, 1].tolist()
-        raise MarkerError(
-            f"{where}: source vertex {s} is given {len(targets)} different targets {targets}; "
-            "keep one"
-        )
-    return M
+    return unique_markers(np.array(items, np.int64), where)
 
 
 def read_markers(path: str | os.PathLike) -> np.ndarray:

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import __version__
 from .correspondence import Correspondence, correspond
-from .errors import ConfigError, CorrespondenceError, DeftransferWarning, MeshError, OutputError
+from .errors import ConfigError, CorrespondenceError, DeftransferWarning, MeshError
 from .geometry import bbox_diagonal
 from .io import (
     ObjMesh,
@@ -37,7 +37,7 @@ from .io import (
     read_yaml_mapping,
     reread_obj,
 )
-from .settings import Settings
+from .settings import POSE_BATCH, Settings
 from .transfer import Transfer
 from .validate import checked_markers
 
@@ -56,7 +56,7 @@ class Report:
     out_dir: Path
     files: list[Path] = dataclasses.field(default_factory=list)
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
-    counts: dict[str, float] = dataclasses.field(default_factory=dict)
+    counts: dict[str, float | str] = dataclasses.field(default_factory=dict)
     index: Path | None = None
 
 
@@ -469,7 +469,7 @@ def run_transfer(
     report.timings["factorisation"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     results = np.empty((len(V_poses), len(target.V), 3))
-    batch = 16
+    batch = POSE_BATCH
     with progress.bar(len(V_poses), "transferring") as bar:
         for i in range(0, len(V_poses), batch):
             results[i : i + batch] = solver_.transfer_many(V_poses[i : i + batch])
@@ -613,17 +613,20 @@ def _stage_pose_pages(
                 title=name).encode())
             links.append((name, page))
             bar.update()
+    # Poses an earlier transfer wrote into this folder keep their links.
+    earlier = []
+    for obj in sorted(out_dir.glob("*.obj")):
+        if obj.stem in names:
+            continue
+        page = f"{obj.stem}-pose.html" if obj.stem in _SITE_PAGES else f"{obj.stem}.html"
+        if (out_dir / page).is_file():
+            earlier.append((f"{obj.stem} (earlier transfer)", page))
+    links += earlier
     summary = (f"{len(names)} poses transferred; target {len(stored.V_target)} vertices, "
                f"{len(stored.F_target)} triangles")
+    if earlier:
+        summary += f"; {len(earlier)} poses from earlier transfers into this folder"
     index = out_dir / "index.html"
     stage.add(index, viewer.index_html(title="deftransfer results", links=links,
                                        summary=summary).encode())
     return index
-
-
-def check_out_dir(out_dir: str | os.PathLike) -> Path:
-    """The output folder, created if needed; a clear error if it cannot be."""
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{out}: exists and is not a folder; choose another --out")
-    return out

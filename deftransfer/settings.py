@@ -25,6 +25,13 @@ DEGENERATE_AREA = 1e-6
 #: 1 / height): in the transfer it takes the mean gradient of its regular neighbours.
 SLIVER_AREA = 1e-2
 
+#: Triangle matching asks this many nearest centroids first, and more only for
+#: the triangles none of them fits (the result does not depend on it).
+MATCH_CANDIDATES = 4
+
+#: Poses transferred per batch (one sparse solve with 3 x this many right-hand sides).
+POSE_BATCH = 16
+
 
 @dataclasses.dataclass(frozen=True)
 class Settings:

@@ -58,7 +58,9 @@ class Transfer:
       triangle adjacency graph, of the covered triangles' mean gradients (the
       minimiser of ``sum ||T_i - T_j||^2`` over adjacent triangles with the covered
       ones fixed). Without this their vertices could be singular; with it the
-      reference pose and any similarity of it still transfer exactly.
+      reference pose and any similarity of it still transfer exactly. A region of
+      uncovered triangles that touches no covered one keeps the identity
+      gradient: it keeps its shape (and orientation) while its part moves.
     * The energy is invariant to translating each connected part of the target;
       that freedom is removed exactly by fixing one vertex per part (no
       regulariser), and each part is then placed where the source moved: its
@@ -189,7 +191,7 @@ class Transfer:
     # ----------------------------------------------------------------------------------
 
     def _placement_setup(self, pairs: np.ndarray, keep_t: np.ndarray, tgt_local: np.ndarray):
-        mk = self.markers[self.in_faces_mask(self.markers[:, 1])]
+        mk = self.markers[self._in_faces[self.markers[:, 1]]]
         self._mk = mk
         mk_part = self._part[mk[:, 1]]
         has_marker = np.zeros(self._n_parts, bool)
@@ -214,9 +216,6 @@ class Transfer:
                 DeftransferWarning,
                 stacklevel=3,
             )
-
-    def in_faces_mask(self, idx: np.ndarray) -> np.ndarray:
-        return self._in_faces[idx]
 
     def gradients(self, V_pose: np.ndarray) -> np.ndarray:
         """Deformation gradients of the source triangles used by the pairs: (k, 3, 3)."""

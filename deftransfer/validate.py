@@ -59,17 +59,23 @@ def checked_markers(
                 f"{where}[{k}]: {side} vertex {int(M[k, col])} is out of range (the {side} "
                 f"mesh has {n} vertices; indices are 0-based)"
             )
+    return unique_markers(M, where)
+
+
+def unique_markers(M: np.ndarray, where: str) -> np.ndarray:
+    """Markers with exact repeats dropped (first kept, order kept), or a :class:`MarkerError`
+    when one source vertex is given two different targets."""
+    M = np.asarray(M, np.int64).reshape(-1, 2)
+    _, first = np.unique(M, axis=0, return_index=True)
+    M = M[np.sort(first)]
     src, count = np.unique(M[:, 0], return_counts=True)
     if (count > 1).any():
         s = int(src[count > 1][0])
-        targets = sorted(set(M[M[:, 0] == s, 1].tolist()))
-        if len(targets) > 1:
-            raise MarkerError(
-                f"{where}: source vertex {s} is given {len(targets)} different targets "
-                f"{targets}; keep one"
-            )
-        _, first = np.unique(M, axis=0, return_index=True)
-        M = M[np.sort(first)]
+        targets = M[M[:, 0] == s, 1].tolist()
+        raise MarkerError(
+            f"{where}: source vertex {s} is given {len(targets)} different targets {targets}; "
+            "keep one"
+        )
     return M
 
 

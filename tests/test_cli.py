@@ -205,3 +205,15 @@ def test_damaged_correspondence_is_refused(job, tmp_path, capsys, change, match)
                         "--no-html", "-q"], capsys)
     assert code == 2 and "correspondence.npz: " in err and match in err
     assert not (out / "p1.obj").exists()
+
+
+def test_index_keeps_poses_of_earlier_transfers(job, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+                 str(job / "markers.yml"), "--out", str(out), "-q"]) == 0
+    for pose in ("p1", "p2"):
+        assert main(["transfer", "--poses", str(job / "poses" / f"{pose}.obj"), "--out",
+                     str(out), "-q"]) == 0
+    index = (out / "index.html").read_text()
+    assert 'href="p2.html"' in index and 'href="p1.html"' in index
+    assert "p1 (earlier transfer)" in index

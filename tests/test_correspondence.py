@@ -1,0 +1,115 @@
+import numpy as np
+import pytest
+from conftest import bend, cylinder, icosphere
+
+from deftransfer import Settings, correspond
+from deftransfer.correspondence import _surface, closest_valid_points, match_triangles
+from deftransfer.errors import MarkerError, MeshError
+from deftransfer.geometry import (
+    bbox_diagonal,
+    closest_points_on_triangles,
+    face_normals,
+    triangle_centroids,
+    vertex_normals,
+)
+
+
+def brute_force_matches(Vs, Fs, Vt, Ft, max_distance):
+    """Nearest compatible centroid within the cut-off, both ways, by comparing all pairs."""
+    Cs, Ct = triangle_centroids(Vs, Fs), triangle_centroids(Vt, Ft)
+    Ns, Nt = face_normals(Vs, Fs), face_normals(Vt, Ft)
+    D = np.linalg.norm(Cs[:, None] - Ct[None], axis=2)
+    ok = (Ns @ Nt.T > 0) & (D <= max_distance)
+    D = np.where(ok, D, np.inf)
+    pairs = set()
+    for s in np.flatnonzero(ok.any(1)):
+        pairs.add((s, int(np.argmin(D[s]))))
+    for t in np.flatnonzero(ok.any(0)):
+        pairs.add((int(np.argmin(D[:, t])), t))
+    return pairs
+
+
+@pytest.mark.parametrize("cut", [0.02, 0.1, 1.0])
+def test_matching_equals_brute_force(rng, cut):
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(3)
+    Vs = bend(Vs, 0.6) + 0.02 * rng.standard_normal(Vs.shape)  # normals disagree in places
+    Vt = Vt * [1.1, 0.9, 1.0]
+    max_distance = cut * bbox_diagonal(Vt)
+    got = match_triangles(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
+                          max_distance=max_distance)
+    assert {tuple(p) for p in got.tolist()} == brute_force_matches(Vs, Fs, Vt, Ft, max_distance)
+
+
+def test_closest_valid_points_against_brute_force(rng):
+    Vt, Ft = icosphere(3)
+    Vt = Vt * [1.0, 1.4, 0.8]
+    P = rng.standard_normal((300, 3)) * 0.8
+    N = P / np.linalg.norm(P, axis=1, keepdims=True)
+    N[::7] *= -1  # some points look inward: their valid points are on the far side
+    C, ok = closest_valid_points(P, N, _surface(Vt, Ft))
+    A, B, Cc = (Vt[Ft[:, k]] for k in range(3))
+    normals = face_normals(Vt, Ft)
+    exact = 0
+    for i in range(len(P)):
+        valid = normals @ N[i] > 0
+        Q = closest_points_on_triangles(np.broadcast_to(P[i], (valid.sum(), 3)), A[valid],
+                                        B[valid], Cc[valid])
+        d = np.linalg.norm(Q - P[i], axis=1).min()
+        assert ok[i]
+        got = np.linalg.norm(C[i] - P[i])
+        assert got >= d - 1e-12  # never closer than the truth: C is on a valid triangle
+        exact += got <= d + 1e-12
+    assert exact >= 0.95 * len(P)
+
+
+def test_correspondence_of_a_mesh_with_itself_is_the_identity():
+    V, F = icosphere(2)
+    markers = np.stack([np.arange(0, 162, 20)] * 2, axis=1)
+    corr = correspond(V_source=V, F_source=F, V_target=V, F_target=F, markers=markers)
+    assert np.abs(corr.V_source_deformed - V).max() < 1e-10
+    assert {tuple(p) for p in corr.pairs.tolist()} == {(i, i) for i in range(len(F))}
+    assert len(corr.stats["iterations"]) == len(Settings().w_closest) - 1
+
+
+def test_deformed_source_reaches_the_target():
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(3)
+    Vt = Vt * [1.5, 0.8, 1.0]
+    markers = np.array([[0, 0], [1, 1], [2, 2], [3, 3], [4, 4], [5, 5]])
+    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
+    # Every deformed source vertex ends up on the ellipsoid (to a fraction of an edge).
+    Vd = corr.V_source_deformed
+    r = np.linalg.norm(Vd / [1.5, 0.8, 1.0], axis=1)
+    assert np.abs(r - 1).max() < 0.02
+    assert corr.stats["iterations"][-1]["mean_distance"] < 1e-3
+
+
+def test_every_source_part_needs_a_marker():
+    V1, F1 = icosphere(1)
+    V2, F2 = cylinder()
+    V = np.vstack([V1, V2 + 4])
+    F = np.vstack([F1, F2 + len(V1)])
+    with pytest.raises(MarkerError, match=r"1 of the source mesh's 2 connected parts have no "
+                       r"marker .*add at least one marker on every part"):
+        correspond(V_source=V, F_source=F, V_target=V, F_target=F, markers=[[0, 0]])
+
+
+def test_all_zero_area_mesh_is_refused():
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])
+    F = np.array([[0, 1, 2]])
+    Vt, Ft = icosphere(1)
+    with pytest.raises(MeshError, match=r"flat\.obj: every triangle has zero area"):
+        correspond(V_source=V, F_source=F, V_target=Vt, F_target=Ft, markers=[[0, 0]],
+                   names=("flat.obj", "t.obj"))
+
+
+def test_vertex_mode_uses_target_vertices():
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(2)
+    Vt = Vt * 1.3
+    markers = np.stack([np.arange(0, 162, 30)] * 2, axis=1)
+    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
+                      settings=Settings(closest_point="vertex"))
+    np.testing.assert_allclose(corr.V_source_deformed, Vt, atol=1e-3)
+    assert vertex_normals(corr.V_source_deformed, Fs).shape == Vs.shape
