@@ -71,6 +71,12 @@ class Correspondence:
         return np.flatnonzero(~covered)
 
 
+def _workers(n_queries: int) -> int:
+    """KD-tree query threads: both cores for large batches; one for small ones, where
+    starting threads costs more than it saves."""
+    return -1 if n_queries >= 2000 else 1
+
+
 #: The closest-point search looks no further than this many triangles for a point.
 _MAX_CANDIDATES = 1024
 
@@ -141,7 +147,7 @@ def closest_valid_points(
     """
     if mode == "vertex":
         k = min(neighbours, len(surface.V))
-        _, nearest = surface.tree.query(P, k=k, workers=-1)
+        _, nearest = surface.tree.query(P, k=k, workers=_workers(len(P)))
         nearest = nearest.reshape(len(P), k)
         cos = np.einsum("ikj,ij->ik", surface.vertex_normals[nearest], N)
         good = cos > min_cos
@@ -154,7 +160,7 @@ def closest_valid_points(
     # minus its radius is beyond that bound cannot be closer and is skipped, so the
     # result is exact over the k candidates at a fraction of the tests.
     k = min(neighbours, len(surface.F))
-    dist, faces = surface.centroid_tree.query(P, k=k, workers=-1)
+    dist, faces = surface.centroid_tree.query(P, k=k, workers=_workers(len(P)))
     dist, faces = dist.reshape(len(P), k), faces.reshape(len(P), k)
     good = np.einsum("ikj,ij->ik", surface.normals[faces], N) > min_cos
     rows = np.arange(len(P))
@@ -220,7 +226,8 @@ def match_triangles(
         """Per row of Ca: index into Cb of the first compatible candidate (-1: none),
         and whether all k candidates were in range (more may exist beyond them)."""
         k = min(k, len(Cb))
-        dist, idx = tree_b.query(Ca, k=k, distance_upper_bound=max_distance, workers=-1)
+        dist, idx = tree_b.query(Ca, k=k, distance_upper_bound=max_distance,
+                                 workers=_workers(len(Ca)))
         dist, idx = dist.reshape(len(Ca), k), idx.reshape(len(Ca), k)
         found = np.isfinite(dist)
         idx = np.where(found, idx, 0)
