@@ -7,22 +7,33 @@ The library works on plain arrays ``V (n, 3)`` and ``F (m, 3)``::
     solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
                       pairs=corr.pairs, markers=corr.markers)
     V_target_posed = solver.transfer(V_source_posed)
+
+The names below are imported on first use, so ``deftransfer --help`` and
+``--version`` answer without loading SciPy.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __version__ = "0.1.0"
 
-from .correspondence import Correspondence, correspond  # noqa: E402
-from .errors import DeftransferError, DeftransferWarning  # noqa: E402
-from .settings import Settings  # noqa: E402
-from .transfer import Transfer, transfer  # noqa: E402
+_LAZY = {
+    "Correspondence": "correspondence",
+    "correspond": "correspondence",
+    "DeftransferError": "errors",
+    "DeftransferWarning": "errors",
+    "Settings": "settings",
+    "Transfer": "transfer",
+    "transfer_poses": "transfer",
+}
 
-__all__ = [
-    "Correspondence",
-    "DeftransferError",
-    "DeftransferWarning",
-    "Settings",
-    "Transfer",
-    "correspond",
-    "transfer",
-    "__version__",
-]
+__all__ = [*_LAZY, "__version__"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        module = importlib.import_module(f".{_LAZY[name]}", __name__)
+        return getattr(module, name)
+    raise AttributeError(f"module 'deftransfer' has no attribute {name!r}")

@@ -323,7 +323,7 @@ def _sliver_borrowing(
     return sp.csr_matrix((vals, (rows, cols)), shape=(len(used), len(F)))
 
 
-def transfer(
+def transfer_poses(
     *,
     V_source: np.ndarray,
     F_source: np.ndarray,

@@ -217,3 +217,14 @@ def test_index_keeps_poses_of_earlier_transfers(job, tmp_path, capsys):
     index = (out / "index.html").read_text()
     assert 'href="p2.html"' in index and 'href="p1.html"' in index
     assert "p1 (earlier transfer)" in index
+
+
+def test_version_and_help_do_not_load_scipy():
+    import subprocess
+    import sys
+
+    code = ("import sys; from deftransfer.cli import build_parser; build_parser(); "
+            "print('scipy' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False"

@@ -198,3 +198,19 @@ def test_batch_equals_one_by_one(rng):
     batch = solver.transfer_many(poses)
     for pose, b in zip(poses, batch, strict=True):
         np.testing.assert_allclose(solver.transfer(pose), b, atol=1e-12)
+
+
+def test_one_shot_function_equals_the_solver(rng):
+    from deftransfer import transfer_poses
+
+    Vs, Fs = icosphere(2)
+    markers = identity_markers(Vs, 6)
+    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vs * 2, F_target=Fs, markers=markers)
+    poses = poses_of(Vs, rng, 2)
+    solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vs * 2, F_target=Fs,
+                      pairs=corr.pairs, markers=markers)
+    np.testing.assert_array_equal(
+        transfer_poses(V_source=Vs, F_source=Fs, V_target=Vs * 2, F_target=Fs,
+                       pairs=corr.pairs, markers=markers, poses=poses),
+        solver.transfer_many(poses),
+    )
