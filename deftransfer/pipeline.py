@@ -67,10 +67,25 @@ class _Progress:
         self.quiet = quiet
 
     def bar(self, total: int, desc: str):
+        if self.quiet:  # not even imported: tqdm costs 70 ms of start-up
+            return _NoBar()
         from tqdm import tqdm
 
-        return tqdm(total=total, desc=desc, disable=self.quiet, delay=1.0, leave=False,
-                    unit="step", dynamic_ncols=True)
+        return tqdm(total=total, desc=desc, delay=1.0, leave=False, unit="step",
+                    dynamic_ncols=True)
+
+
+class _NoBar:
+    """What a tqdm bar offers the pipeline, doing nothing."""
+
+    def __enter__(self) -> _NoBar:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+    def update(self, n: int = 1) -> None:
+        pass
 
 
 # --------------------------------------------------------------------------------------
