@@ -64,11 +64,6 @@ class Correspondence:
     stats: dict
     timings: dict = dataclasses.field(default_factory=dict)
 
-    def unmatched_target_triangles(self, m_target: int) -> np.ndarray:
-        """Indices of target triangles in no pair."""
-        covered = np.zeros(m_target, bool)
-        covered[self.pairs[:, 1]] = True
-        return np.flatnonzero(~covered)
 
 
 def _workers(n_queries: int) -> int:

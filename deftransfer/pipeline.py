@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import json
 import os
 import time
@@ -90,10 +89,6 @@ class _NoBar:
 
 # --------------------------------------------------------------------------------------
 # Correspondence files
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def correspondence_meta(corr: Correspondence, *, source: ObjMesh, target: ObjMesh) -> dict:
