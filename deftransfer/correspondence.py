@@ -65,7 +65,6 @@ class Correspondence:
     timings: dict = dataclasses.field(default_factory=dict)
 
 
-
 def _workers(n_queries: int) -> int:
     """KD-tree query threads: both cores for large batches; one for small ones, where
     starting threads costs more than it saves."""
