@@ -18,19 +18,20 @@ import scipy.sparse as sp
 
 from .errors import MarkerError, MeshError
 from .geometry import (
-    bbox_diagonal,
     closest_points_on_triangles,
     degenerate_triangles,
     face_normals,
     frame_inverses,
+    surface_size,
     triangle_adjacency,
     triangle_centroids,
     vertex_components,
     vertex_normals,
 )
-from .linalg import Factor
+from .linalg import FixedSolver
 from .operators import expand3, frame_operator, pair_laplacian, stacked_transposes
 from .settings import DEGENERATE_AREA, MATCH_CANDIDATES, Settings
+from .similarity import Similarity, fit_similarity
 from .validate import checked_markers, checked_mesh
 
 #: Progress callback: ``(done, total, message)``.
@@ -50,6 +51,8 @@ class Correspondence:
     markers : (j, 2) int64 array
         The ``(source vertex, target vertex)`` markers used.
     settings : Settings
+    similarity : Similarity
+        The rest-pose similarity fitted to the markers, source -> target.
     stats : dict
         Per-iteration closest-point distances and the matching counts.
     timings : dict
@@ -62,6 +65,7 @@ class Correspondence:
     markers: np.ndarray
     settings: Settings
     stats: dict
+    similarity: Similarity = dataclasses.field(default_factory=Similarity)
     timings: dict = dataclasses.field(default_factory=dict)
 
 
@@ -275,7 +279,7 @@ def correspond(
     V_target : (n_t, 3) float array
     F_target : (m_t, 3) int array
     markers : (k, 2) int array
-        ``(source vertex, target vertex)`` pairs, 0-based.
+        ``(source vertex, target vertex)`` pairs, 0-based; at least 3, not all on a line.
     settings : Settings, optional
     progress : callable, optional
         Called as ``progress(done, total, message)`` after each iteration.
@@ -289,15 +293,17 @@ def correspond(
     Raises
     ------
     MeshError, MarkerError
-        Malformed arrays, markers out of range, or a part of the source mesh
-        without any marker (it could not be placed).
+        Malformed arrays, markers out of range or degenerate (fewer than 3, or on
+        one line), or a part of the source mesh without any marker.
 
     Notes
     -----
-    Paper Sec. 5, Eq. 11-14. Markers are hard constraints, eliminated from the
-    unknowns. The matrix changes between iterations only on its diagonal (the
-    closest-point weights), so its sparsity pattern is fixed and CHOLMOD reuses
-    its symbolic factorisation.
+    Paper Sec. 5, Eq. 11-14, in three steps: the rest-pose similarity fitted to
+    the markers maps the source into the target's frame and size (so E_I means
+    "no deformation beyond the similarity", and the result does not depend on
+    either mesh's frame or units); :func:`deformed_source` then runs the
+    progressive closest-point iterations; :func:`match_triangles` pairs the
+    triangles. Markers are hard constraints, eliminated from the unknowns.
     """
     settings = settings or Settings()
     V_source, F_source = checked_mesh(V_source, F_source, names[0])
@@ -314,63 +320,147 @@ def correspond(
                 f"{DEGENERATE_AREA:g} of its longest edge); deftransfer needs a surface"
             )
     Fs, Ft = F_source[keep_s], F_target[keep_t]
-    n, m = len(V_source), len(Fs)
-    _check_markers_anchor(n, Fs, markers)
+    _check_markers_anchor(len(V_source), Fs, markers)
+    similarity = fit_similarity(V_source[markers[:, 0]], V_target[markers[:, 1]])
 
-    # E_S + E_I as a quadratic form over all unknowns (vertices, then fourth vertices).
-    W = frame_inverses(V_source, Fs)
-    G = frame_operator(Fs, W, n)
-    smooth = pair_laplacian(triangle_adjacency(Fs), m)
+    V_deformed, history, timings = deformed_source(
+        V_source=similarity.apply(V_source), F_source=Fs, V_target=V_target, F_target=Ft,
+        markers=markers, settings=settings, progress=progress,
+    )
+    t_match = time.perf_counter()
+    pairs_kept = match_triangles(
+        V_source=V_deformed,
+        F_source=Fs,
+        V_target=V_target,
+        F_target=Ft,
+        max_distance=settings.match_max_distance * surface_size(V_target, Ft),
+        min_cos=float(np.cos(np.radians(settings.max_normal_angle))),
+    )
+    pairs = np.stack([keep_s[pairs_kept[:, 0]], keep_t[pairs_kept[:, 1]]], axis=1)
+    timings.update(deformation=t_match - t0, matching=time.perf_counter() - t_match)
+    stats = {
+        "iterations": history,
+        "pairs": len(pairs),
+        "source_triangles_matched": len(np.unique(pairs[:, 0])),
+        "target_triangles_matched": len(np.unique(pairs[:, 1])),
+        "source_triangles": len(F_source),
+        "target_triangles": len(F_target),
+        "degenerate_source_triangles": len(F_source) - len(Fs),
+        "degenerate_target_triangles": len(F_target) - len(Ft),
+        "backend": timings.pop("backend"),
+        "similarity": {"scale": similarity.scale, "rotation_degrees": similarity.angle_degrees},
+    }
+    return Correspondence(
+        pairs=pairs, V_source_deformed=V_deformed, markers=markers, settings=settings,
+        stats=stats, similarity=similarity, timings=timings,
+    )
+
+
+def correspondence_energy(
+    V: np.ndarray, F: np.ndarray, settings: Settings
+) -> tuple[sp.csr_matrix, np.ndarray]:
+    """``w_S E_S + w_I E_I`` as ``x^T Q x - 2 x^T b + const`` over vertices and fourth vertices.
+
+    Parameters
+    ----------
+    V : (n, 3) float array
+        The (aligned) source reference.
+    F : (m, 3) int array
+        Its non-degenerate triangles.
+
+    Returns
+    -------
+    Q : (n + m, n + m) sparse matrix
+    b : (n + m, 3) float array
+
+    Notes
+    -----
+    Paper Eq. 11 (E_S over edge-adjacent triangles) and Eq. 12 (E_I); unknown
+    ``n + i`` is triangle ``i``'s fourth vertex.
+    """
+    n, m = len(V), len(F)
+    G = frame_operator(F, frame_inverses(V, F), n)
+    smooth = pair_laplacian(triangle_adjacency(F), m)
     inner = settings.w_smooth * expand3(smooth) + settings.w_identity * sp.identity(3 * m)
     Q = (G.T @ inner @ G).tocsr()
     identities = stacked_transposes(np.broadcast_to(np.eye(3), (m, 3, 3)))
-    b_identity = settings.w_identity * (G.T @ identities)
+    return Q, settings.w_identity * (G.T @ identities)
 
-    used = np.zeros(n + m, bool)
-    used[Fs.ravel()] = True
-    used[n:] = True
-    fixed = np.zeros(n + m, bool)
-    fixed[markers[:, 0]] = True
-    free = np.flatnonzero(used & ~fixed)
-    fixed_idx = markers[:, 0][used[markers[:, 0]]]
-    X_fixed = V_target[markers[:, 1]][used[markers[:, 0]]]
-    Q_ff = Q[free][:, free].tocsc()
-    Q_ff.sort_indices()
-    rhs0 = b_identity[free] - Q[free][:, fixed_idx] @ X_fixed
-    # Where the diagonal of the free original vertices sits in Q_ff.data, to add w_C in place.
-    free_vertex = free < n
-    cols = np.flatnonzero(free_vertex)
-    diag_pos = _diagonal_positions(Q_ff, cols)
 
-    surface = _surface(V_target, Ft)
-    scale = 1.0 / bbox_diagonal(V_target) ** 2  # E_C in units of the target's size
+def deformed_source(
+    *,
+    V_source: np.ndarray,
+    F_source: np.ndarray,
+    V_target: np.ndarray,
+    F_target: np.ndarray,
+    markers: np.ndarray,
+    settings: Settings,
+    progress: Progress | None = None,
+) -> tuple[np.ndarray, list[dict], dict]:
+    """The source deformed into the target's shape: progressive closest points (paper Sec. 5).
+
+    Parameters
+    ----------
+    V_source : (n, 3) float array
+        The source reference, already in the target's frame (see :func:`correspond`).
+    F_source, F_target : int arrays
+        Non-degenerate triangles only.
+    markers : (k, 2) int array
+
+    Returns
+    -------
+    V_deformed : (n, 3) float array
+    history : list of dict
+        Per closest-point iteration: its weight, the fraction of vertices with a
+        valid closest point and their mean distance (in units of the target's size).
+    timings : dict
+        ``factorisations`` and ``setup`` seconds, and the ``backend`` used.
+
+    Notes
+    -----
+    Between iterations only the diagonal changes (the closest-point weights), so
+    the pattern is fixed and a backend that can reuses its symbolic analysis.
+    """
+    t0 = time.perf_counter()
+    n, m = len(V_source), len(F_source)
+    Q, b = correspondence_energy(V_source, F_source, settings)
+    active = np.ones(n + m, bool)
+    active[:n] = False
+    active[F_source.ravel()] = True
+    is_marker = np.zeros(n, bool)
+    is_marker[markers[:, 0]] = True
+    moving = np.flatnonzero(active[:n] & ~is_marker)  # the vertices E_C pulls
+    values = np.zeros((n + m, 3))
+    values[markers[:, 0]] = V_target[markers[:, 1]]
+
+    surface = _surface(V_target, F_target)
+    scale = 1.0 / surface_size(V_target, F_target) ** 2  # E_C in units of the target's size
     min_cos = float(np.cos(np.radians(settings.max_normal_angle)))
-
     X = np.zeros((n + m, 3))
     X[:n] = V_source
-    X[fixed_idx] = X_fixed
-    schedule = settings.w_closest
-    factor: Factor | None = None
+    solver: FixedSolver | None = None
     history = []
     solve_time = 0.0
     t_loop = time.perf_counter()
+    schedule = settings.w_closest
     for it, w_c in enumerate(schedule):
-        M = Q_ff.copy()
-        rhs = rhs0.copy()
+        diagonal, rhs = None, b
         if w_c > 0:
             Vd = X[:n]
             C, ok = closest_valid_points(
-                Vd[free[cols]],
-                vertex_normals(Vd, Fs)[free[cols]],
+                Vd[moving],
+                vertex_normals(Vd, F_source)[moving],
                 surface,
                 mode=settings.closest_point,
                 neighbours=settings.closest_point_neighbours,
                 min_cos=min_cos,
             )
             weight = w_c * scale * ok
-            M.data[diag_pos] += weight
-            rhs[cols] += weight[:, None] * C
-            dist = np.linalg.norm(C - Vd[free[cols]], axis=1)[ok]
+            diagonal = np.zeros(n + m)
+            diagonal[moving] = weight
+            rhs = b.copy()
+            rhs[moving] += weight[:, None] * C
+            dist = np.linalg.norm(C - Vd[moving], axis=1)[ok]
             history.append(
                 {
                     "w_closest": w_c,
@@ -379,59 +469,20 @@ def correspond(
                 }
             )
         t_solve = time.perf_counter()
-        if factor is None:
-            factor = Factor(M, settings.solver)
+        if solver is None:
+            solver = FixedSolver(Q, markers[:, 0], active=active, diagonal=diagonal,
+                                 backend=settings.solver)
         else:
-            factor.refactor(M)
-        X[free] = factor.solve(rhs)
+            solver.refactor(diagonal)
+        solved = solver.solve(rhs, values[solver.known])
+        X[solver.free] = solved[solver.free]
+        X[solver.known] = solved[solver.known]
         solve_time += time.perf_counter() - t_solve
         if progress is not None:
             progress(it + 1, len(schedule), f"closest-point iteration {it + 1}/{len(schedule)}")
-
-    V_deformed = X[:n].copy()
-    t_match = time.perf_counter()
-    pairs_kept = match_triangles(
-        V_source=V_deformed,
-        F_source=Fs,
-        V_target=V_target,
-        F_target=Ft,
-        max_distance=settings.match_max_distance * bbox_diagonal(V_target),
-        min_cos=min_cos,
-    )
-    pairs = np.stack([keep_s[pairs_kept[:, 0]], keep_t[pairs_kept[:, 1]]], axis=1)
-    timings = {"deformation": t_match - t0, "matching": time.perf_counter() - t_match,
-               "factorisations": solve_time, "setup": t_loop - t0}
-    covered_t = np.unique(pairs[:, 1])
-    covered_s = np.unique(pairs[:, 0])
-    stats = {
-        "iterations": history,
-        "pairs": len(pairs),
-        "source_triangles_matched": len(covered_s),
-        "target_triangles_matched": len(covered_t),
-        "source_triangles": len(F_source),
-        "target_triangles": len(F_target),
-        "degenerate_source_triangles": len(F_source) - m,
-        "degenerate_target_triangles": len(F_target) - len(Ft),
-        "backend": factor.backend if factor else settings.solver,
-    }
-    return Correspondence(
-        pairs=pairs, V_source_deformed=V_deformed, markers=markers, settings=settings,
-        stats=stats, timings=timings,
-    )
-
-
-def _diagonal_positions(M: sp.csc_matrix, cols: np.ndarray) -> np.ndarray:
-    """Index into ``M.data`` of the diagonal entries ``M[j, j]`` for ``j`` in ``cols``."""
-    starts, ends = M.indptr[cols], M.indptr[cols + 1]
-    lengths = ends - starts
-    pos = np.repeat(starts, lengths) + (
-        np.arange(lengths.sum()) - np.repeat(np.cumsum(lengths) - lengths, lengths)
-    )
-    hit = M.indices[pos] == np.repeat(cols, lengths)
-    out = pos[hit]
-    if len(out) != len(cols):  # pragma: no cover - every used vertex has a diagonal entry
-        raise RuntimeError("missing diagonal entries in the correspondence matrix")
-    return out
+    timings = {"factorisations": solve_time, "setup": t_loop - t0,
+               "backend": solver.backend if solver else settings.solver}
+    return X[:n].copy(), history, timings
 
 
 def _check_markers_anchor(n: int, F: np.ndarray, markers: np.ndarray) -> None:

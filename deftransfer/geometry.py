@@ -24,6 +24,35 @@ def bbox_diagonal(V: np.ndarray) -> float:
     return float(np.linalg.norm(V.max(axis=0) - V.min(axis=0))) if len(V) else 0.0
 
 
+def surface_size(V: np.ndarray, F: np.ndarray) -> float:
+    """A length for the surface's size that does not depend on its frame: ``2 sqrt(3) r``.
+
+    ``r`` is the area-weighted RMS distance of the surface from its centroid (of the
+    triangles ``F``), so the size is unchanged by rotations and moves, scales with
+    the mesh, and does not depend on how densely it is meshed. The factor makes it
+    the diagonal for a filled box or rectangle; for the paper's animals it is 0.78-0.88 of the
+    axis-aligned bounding box's diagonal. Used wherever a tolerance or weight is
+    relative to the target's size.
+
+    Examples
+    --------
+    >>> V = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+    >>> round(surface_size(V, np.array([[0, 1, 2], [0, 2, 3]])), 12)  # the unit square
+    1.414213562373
+    """
+    V = np.asarray(V, np.float64)
+    area = np.linalg.norm(face_normals(V, F, unit=False), axis=1)
+    if not area.sum() > 0:
+        return bbox_diagonal(V)
+    # The second moment of each triangle about the centroid, exactly: for a triangle
+    # with corners p_k, the mean of |x|^2 over its area is (|sum p|^2 + sum |p|^2) / 12.
+    P = V[F]
+    mu = (area[:, None] * P.mean(axis=1)).sum(axis=0) / area.sum()
+    P = P - mu
+    second = ((P.sum(axis=1) ** 2).sum(axis=1) + (P**2).sum(axis=(1, 2))) / 12.0
+    return float(2.0 * np.sqrt(3.0 * (area * second).sum() / area.sum()))
+
+
 def face_normals(V: np.ndarray, F: np.ndarray, *, unit: bool = True) -> np.ndarray:
     """Normals of the triangles ``F``: (m, 3), unit length (zero for degenerate ones).
 

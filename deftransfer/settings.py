@@ -11,6 +11,8 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+
 from .errors import ConfigError
 
 #: A triangle with ``2 * area < DEGENERATE_AREA * longest_edge**2`` has no usable
@@ -28,6 +30,12 @@ SLIVER_AREA = 1e-2
 #: Triangle matching asks this many nearest centroids first, and more only for
 #: the triangles none of them fits (the result does not depend on it).
 MATCH_CANDIDATES = 4
+
+#: ``still: true`` means source vertices that move less than this fraction of the
+#: source's size (:func:`deftransfer.geometry.surface_size`) stand still: it takes in
+#: the round-off of exported blendshapes (ICT FaceKit: 1e-18 to 1e-12 units on a
+#: 42-unit face) and nothing a viewer could see.
+STILL_TOLERANCE = 1e-6
 
 #: Poses transferred per batch (one sparse solve with 3 x this many right-hand sides).
 POSE_BATCH = 16
@@ -128,3 +136,53 @@ class Settings:
         d = dataclasses.asdict(self)
         d["w_closest"] = list(self.w_closest)
         return d
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Constraints:
+    """Vertex constraints of a transfer (paper Sec. 6), solved exactly.
+
+    Attributes
+    ----------
+    follow : (k, 2) int array
+        ``(source vertex, target vertex)``: the target vertex moves as the source
+        vertex does, mapped by the rest-pose similarity (a foot that stands still
+        in the source stands still in the target: no foot sliding).
+    fixed : (j,) int array
+        Target vertices kept at rest in every pose.
+    still : float or None
+        When set, in each pose the target vertices whose matched source triangles
+        all stay still (no vertex moving more than this fraction of the source's
+        size) stay exactly at rest: a blendshape that closes one eye moves
+        nothing else. ``None``: off.
+    """
+
+    follow: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    fixed: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
+    still: float | None = None
+
+    def __post_init__(self) -> None:
+        for name, shape in (("follow", (-1, 2)), ("fixed", (-1,))):
+            value = np.asarray(getattr(self, name))
+            if value.size and not np.issubdtype(value.dtype, np.integer):
+                raise ConfigError(f"constraints {name}: vertex indices must be whole numbers")
+            object.__setattr__(self, name, value.astype(np.int64).reshape(shape))
+        still = self.still
+        if still is True:
+            still = STILL_TOLERANCE
+        elif still is False:
+            still = None
+        if still is not None and (
+            isinstance(still, bool) or not isinstance(still, (int, float)) or not still >= 0
+        ):
+            raise ConfigError(
+                f"constraints still: expected true, false or a tolerance >= 0, found {still!r}"
+            )
+        object.__setattr__(self, "still", None if still is None else float(still))
+
+    def __bool__(self) -> bool:
+        return bool(len(self.follow) or len(self.fixed) or self.still is not None)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"follow": self.follow.tolist(), "fixed": self.fixed.tolist(),
+                "still": self.still}

@@ -69,8 +69,10 @@ class Similarity:
     @property
     def angle_degrees(self) -> float:
         """The rotation's angle about its axis, in degrees (0 to 180)."""
-        cos = np.clip((np.trace(self.rotation) - 1.0) / 2.0, -1.0, 1.0)
-        return float(np.degrees(np.arccos(cos)))
+        R = self.rotation
+        # atan2 of sine and cosine: arccos alone loses half the digits near 0.
+        sin = np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2.0
+        return float(np.degrees(np.arctan2(sin, (np.trace(R) - 1.0) / 2.0)))
 
     def summary(self) -> str:
         """``scale 1.7, rotation 93.4 deg`` (for progress lines and pages)."""

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import MarkerError, MeshError, PoseError
+from .errors import ConfigError, MarkerError, MeshError, PoseError
+from .settings import Constraints
 
 
 def checked_mesh(V: np.ndarray, F: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -91,3 +92,30 @@ def checked_pose(V_pose: np.ndarray, n: int, name: str) -> np.ndarray:
         i = int(np.flatnonzero(~np.isfinite(P).all(axis=1))[0])
         raise PoseError(f"{name}: vertex {i} has a non-finite coordinate {P[i].tolist()}")
     return P
+
+
+def checked_constraints(
+    constraints: Constraints, *, n_source: int, n_target: int, where: str = "constraints"
+) -> Constraints:
+    """Constraints whose indices fit both meshes and do not contradict each other, or a
+    :class:`ConfigError`."""
+    follow, fixed = constraints.follow, constraints.fixed
+    for name, idx, side, n in (("follow", follow[:, 0], "source", n_source),
+                               ("follow", follow[:, 1], "target", n_target),
+                               ("fixed", fixed, "target", n_target)):
+        bad = (idx < 0) | (idx >= n)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise ConfigError(
+                f"{where} {name}[{k}]: {side} vertex {int(idx[k])} is out of range (the {side} "
+                f"mesh has {n} vertices; indices are 0-based)"
+            )
+    targets, count = np.unique(np.r_[np.unique(follow, axis=0)[:, 1], np.unique(fixed)],
+                               return_counts=True)
+    if (count > 1).any():
+        t = int(targets[count > 1][0])
+        raise ConfigError(
+            f"{where}: target vertex {t} is constrained twice (in follow and fixed, or following "
+            "two source vertices); keep one"
+        )
+    return constraints

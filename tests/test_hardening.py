@@ -37,6 +37,7 @@ from deftransfer.errors import (
 from deftransfer.geometry import bbox_diagonal
 from deftransfer.io import npz_bytes, read_obj
 from deftransfer.pipeline import load_correspondence, run_config, run_correspond, run_transfer
+from deftransfer.similarity import fit_similarity
 from deftransfer.validate import checked_markers, checked_mesh, checked_pose
 
 RESULT_SUFFIXES = (".obj", ".npz", ".html")
@@ -848,8 +849,11 @@ def test_unreferenced_vertices(tmp_path):
     poses = [Vs + shift, bend(Vs, 0.8)]
     R, _ = transfer_files(tmp_path, source=(Vs, Fs), target=(Vt, Ft), markers=markers,
                           poses=poses)
-    # A translation moves everything, the unreferenced vertex included, by the same amount.
-    assert rel_error(R[0], Vt + shift) < 1e-9
+    # A translation moves everything, the unreferenced vertex included, by the same amount
+    # (mapped into the target's frame and size by the markers' similarity).
+    M = np.array(markers)
+    moved = fit_similarity(Vs[M[:, 0]], Vt[M[:, 1]]).apply_vectors(shift)
+    assert rel_error(R[0], Vt + moved) < 1e-9
     # A bend: the loose vertex moves within the range of the mesh's own displacements.
     moved = R[1] - Vt
     used = np.ones(len(Vt), bool)
@@ -895,7 +899,7 @@ def test_target_cut_in_two_parts(tmp_path, marked):
     Ft = np.vstack([lower, upper])
     assert len(np.unique(Ft)) == len(Vt)
     source_of = np.r_[np.arange(len(Vs)), np.arange(cut, cut + 10)]  # target -> source vertex
-    markers = [(0, 0), (5, 5)] + ([(75, 75), (79, 79)] if marked == "both-parts" else [])
+    markers = [(0, 0), (5, 5), (22, 22)] + ([(75, 75), (79, 79)] if marked == "both-parts" else [])
     P = bend(Vs, 0.8)
     (R,), messages = transfer_files(tmp_path, source=(Vs, Fs), target=(Vt, Ft),
                                     markers=markers, poses=[P])

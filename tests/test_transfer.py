@@ -74,13 +74,15 @@ def test_similarity_pose_transfers_as_similarity(rng):
     A = 1.7 * random_rotation(rng)
     t = np.array([0.3, -2.0, 5.0])
     out = solver.transfer(Vs @ A.T + t)
-    expected = Vt @ A.T
+    # In the target's frame the map is R A R^T, R the rest-pose similarity's rotation.
+    sim = solver.similarity
+    expected = Vt @ (sim.rotation @ A @ sim.rotation.T).T
     got = out - out.mean(0)
     assert np.abs(got - (expected - expected.mean(0))).max() < 1e-8 * bbox_diagonal(expected)
-    # Placed: the target's markers move on average as the source's markers do.
+    # Placed: the target's markers move on average as s R times the source's markers do.
     moved_s = (Vs[markers[:, 0]] @ A.T + t - Vs[markers[:, 0]]).mean(0)
     moved_t = (out[markers[:, 1]] - Vt[markers[:, 1]]).mean(0)
-    np.testing.assert_allclose(moved_t, moved_s, atol=1e-9)
+    np.testing.assert_allclose(moved_t, sim.apply_vectors(moved_s), atol=1e-9)
 
 
 def test_factor_once_equals_fresh_solve(rng):
@@ -96,9 +98,11 @@ def test_factor_once_equals_fresh_solve(rng):
     pose = bend(Vs, 0.7)
     got = solver.transfer(pose)
 
-    # The paper's system, assembled directly with fourth vertices as unknowns.
+    # The paper's system, assembled directly with fourth vertices as unknowns, with the
+    # source gradients taken in the target's frame (source and pose mapped by the similarity).
     n, m = len(Vt), len(Ft)
-    S = deformation_gradients(pose, Fs, frame_inverses(Vs, Fs))
+    sim = solver.similarity
+    S = deformation_gradients(sim.apply(pose), Fs, frame_inverses(sim.apply(Vs), Fs))
     # Uncovered triangles: the harmonic fill of the covered ones' mean gradients.
     count = np.bincount(pairs[:, 1], minlength=m)
     mean = np.zeros((m, 3, 3))
@@ -126,7 +130,7 @@ def test_factor_once_equals_fresh_solve(rng):
     x = np.zeros((n + m, 3))
     x[keep] = np.column_stack([spsolve((A_f.T @ A_f).tocsc(), A_f.T @ b[:, c]) for c in range(3)])
     x = x[:n]
-    want = Vt[markers[:, 1]] + pose[markers[:, 0]] - Vs[markers[:, 0]]
+    want = Vt[markers[:, 1]] + sim.apply_vectors(pose[markers[:, 0]] - Vs[markers[:, 0]])
     shift = want.mean(0) - x[markers[:, 1]].mean(0)
     np.testing.assert_allclose(got, x + shift, atol=1e-9 * bbox_diagonal(Vt))
 
@@ -184,8 +188,9 @@ def test_walking_forward_moves_the_target_forward():
     solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
                       markers=markers)
     out = solver.transfer_many(np.stack([Vs + [0, 0, z] for z in (0.0, 1.0, 2.0)]))
-    np.testing.assert_allclose(out[1] - out[0], np.broadcast_to([0, 0, 1.0], Vt.shape), atol=1e-9)
-    np.testing.assert_allclose(out[2] - out[0], np.broadcast_to([0, 0, 2.0], Vt.shape), atol=1e-9)
+    # A target twice the source's size walks twice as far.
+    np.testing.assert_allclose(out[1] - out[0], np.broadcast_to([0, 0, 2.0], Vt.shape), atol=1e-9)
+    np.testing.assert_allclose(out[2] - out[0], np.broadcast_to([0, 0, 4.0], Vt.shape), atol=1e-9)
 
 
 def test_batch_equals_one_by_one(rng):
