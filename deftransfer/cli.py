@@ -239,6 +239,20 @@ def _cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+#: What the CLI adds to a library error about a parameter: the flag that sets it.
+_FLAG_HINTS = {
+    "out_dir": " with --out",
+    "correspondence": " (or pass --correspondence FILE)",
+    "poses": " with --poses FILE [FILE ...]",
+    "formats": " (--format)",
+}
+
+
+def _message(err: DeftransferError) -> str:
+    """The library's message, with the flag that fixes it where the CLI has one."""
+    return f"{err}{_FLAG_HINTS.get(getattr(err, 'parameter', None) or '', '')}"
+
+
 _COMMANDS = {
     "correspond": _cmd_correspond,
     "transfer": _cmd_transfer,
@@ -258,7 +272,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DeftransferError as err:
         if args.debug:
             traceback.print_exc()
-        print(f"deftransfer: error: {err}", file=sys.stderr)
+        print(f"deftransfer: error: {_message(err)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("deftransfer: interrupted", file=sys.stderr)

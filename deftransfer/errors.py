@@ -9,7 +9,16 @@ from __future__ import annotations
 
 
 class DeftransferError(ValueError):
-    """Base class of all errors caused by input (files, arguments, settings)."""
+    """Base class of all errors caused by input (files, arguments, settings).
+
+    ``parameter`` names the library argument that the user can change to fix the
+    problem (e.g. ``"out_dir"``); the message itself never names a command-line
+    flag, the CLI adds its own (``--out``) from this.
+    """
+
+    def __init__(self, *args: object, parameter: str | None = None) -> None:
+        super().__init__(*args)
+        self.parameter = parameter
 
 
 class MeshError(DeftransferError):

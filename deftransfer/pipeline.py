@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import os
 import time
 import warnings
@@ -19,30 +18,30 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .correspondence import Correspondence, correspond
+from .correspondence import correspond
 from .errors import ConfigError, CorrespondenceError, DeftransferWarning, MeshError
 from .geometry import bbox_diagonal
 from .io import (
+    CORRESPONDENCE_NAME,
     ObjMesh,
+    PoseSet,
     Staging,
+    StoredCorrespondence,
+    correspondence_bytes,
+    load_correspondence,
     mesh_from_arrays,
-    npz_bytes,
-    obj_bytes,
-    obj_layout,
+    output_format,
+    pose_format,
     read_config,
     read_markers,
     read_obj,
-    read_obj_pose,
     read_yaml_mapping,
     reread_obj,
+    stored_correspondence,
 )
 from .settings import POSE_BATCH, Settings
 from .transfer import Transfer
 from .validate import checked_markers
-
-FORMAT = "deftransfer-correspondence"
-FORMAT_VERSION = 1
-CORRESPONDENCE_NAME = "correspondence.npz"
 
 #: Poses whose best-fit scale to the reference is outside this range get a warning.
 POSE_SCALE_TOLERANCE = (0.8, 1.25)
@@ -85,156 +84,6 @@ class _NoBar:
 
     def update(self, n: int = 1) -> None:
         pass
-
-
-# --------------------------------------------------------------------------------------
-# Correspondence files
-
-
-def correspondence_meta(corr: Correspondence, *, source: ObjMesh, target: ObjMesh) -> dict:
-    """What a correspondence file records besides arrays: inputs, settings, statistics."""
-    meta = {
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
-        "deftransfer_version": __version__,
-        # Absolute, so transfer works from any folder.
-        "source_path": os.path.abspath(source.path) if source.path else "",
-        "target_path": os.path.abspath(target.path) if target.path else "",
-        "target_sha256": target.sha256,
-        "source_faces_digest": source.faces_digest,
-        "settings": corr.settings.to_dict(),
-        "stats": corr.stats,
-    }
-    return json.loads(json.dumps(meta, sort_keys=True))
-
-
-def correspondence_bytes(
-    corr: Correspondence, *, source: ObjMesh, target: ObjMesh
-) -> bytes:
-    """The ``.npz`` file of a correspondence (with what ``transfer`` needs and checks)."""
-    meta = correspondence_meta(corr, source=source, target=target)
-    return npz_bytes(
-        meta=np.array(json.dumps(meta, sort_keys=True)),
-        V_source=source.V,
-        F_source=source.F,
-        V_target=target.V,
-        F_target=target.F,
-        pairs=corr.pairs,
-        markers=corr.markers,
-        V_source_deformed=corr.V_source_deformed,
-        **{f"target_{k}": v for k, v in obj_layout(target).items()},
-    )
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class StoredCorrespondence:
-    """A correspondence file, loaded and checked."""
-
-    path: Path
-    meta: dict
-    V_source: np.ndarray
-    F_source: np.ndarray
-    V_target: np.ndarray
-    F_target: np.ndarray
-    pairs: np.ndarray
-    markers: np.ndarray
-    V_source_deformed: np.ndarray
-    layout: dict = dataclasses.field(default_factory=dict)
-
-    @property
-    def settings(self) -> Settings:
-        return Settings.from_mapping(self.meta["settings"], f"{self.path}: settings")
-
-
-def load_correspondence(path: str | os.PathLike) -> StoredCorrespondence:
-    """Load a correspondence file written by ``deftransfer correspond``.
-
-    Raises
-    ------
-    CorrespondenceError
-        Missing, truncated or corrupt, or written by another format version.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise CorrespondenceError(
-            f"{path}: no correspondence file; run deftransfer correspond first "
-            "(or pass --correspondence FILE)"
-        )
-    names = ("V_source", "F_source", "V_target", "F_target", "pairs", "markers",
-             "V_source_deformed")
-    try:
-        # Our own handle: np.load leaks its file when the archive is corrupt.
-        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"][()]))
-            arrays = {k: z[k] for k in names}
-            layout = {k: z[f"target_{k}"] for k in _LAYOUT}
-    except Exception as err:  # zipfile, pickle, key and value errors alike: all "corrupt"
-        raise CorrespondenceError(
-            f"{path}: not a readable correspondence file ({type(err).__name__}: {err}); "
-            "it may be truncated: run deftransfer correspond again"
-        ) from err
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise CorrespondenceError(f"{path}: not a deftransfer correspondence file")
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise CorrespondenceError(
-            f"{path}: written by deftransfer {meta.get('deftransfer_version', '?')} in format "
-            f"{meta.get('format_version')!r}; this version reads format {FORMAT_VERSION}: "
-            "run deftransfer correspond again"
-        )
-    _check_stored(path, meta, arrays)
-    _check_layout(path, layout, len(arrays["F_target"]))
-    return StoredCorrespondence(path=path, meta=meta, layout=layout, **arrays)
-
-
-_LAYOUT = ("polygon_sizes", "polygon_of_triangle", "corner_vn")
-
-
-def _check_layout(path: Path, layout: dict, m: int) -> None:
-    sizes, poly, corner_vn = (layout[k] for k in _LAYOUT)
-    ok = (
-        all(a.ndim == 1 and a.dtype.kind == "i" for a in (sizes, poly, corner_vn))
-        and len(poly) == m and len(corner_vn) == int(sizes.sum()) and (sizes >= 3).all()
-        and int((sizes - 2).sum()) == m and (len(poly) == 0 or 0 <= poly.min())
-        and (len(poly) == 0 or poly.max() < len(sizes))
-    )
-    if not ok:
-        raise CorrespondenceError(
-            f"{path}: its target layout arrays are inconsistent; the file is damaged: run "
-            "deftransfer correspond again"
-        )
-
-
-def _check_stored(path: Path, meta: dict, a: dict) -> None:
-    """Shapes, index ranges and metadata types of a loaded correspondence file."""
-
-    def bad(what: str) -> CorrespondenceError:
-        return CorrespondenceError(
-            f"{path}: {what}; the file is damaged: run deftransfer correspond again"
-        )
-
-    for key in ("source_path", "target_path", "target_sha256", "source_faces_digest"):
-        if not isinstance(meta.get(key, ""), str):
-            raise bad(f"its {key} is not text")
-    if not isinstance(meta.get("settings"), dict):
-        raise bad("it has no settings")
-    for name, dims, kind in (("V_source", 3, "f"), ("V_target", 3, "f"),
-                             ("V_source_deformed", 3, "f"), ("F_source", 3, "i"),
-                             ("F_target", 3, "i"), ("pairs", 2, "i"), ("markers", 2, "i")):
-        x = a[name]
-        if x.ndim != 2 or x.shape[1] != dims or x.dtype.kind != kind or len(x) == 0:
-            raise bad(f"its {name} array has shape {x.shape} and type {x.dtype}")
-    n_s, n_t = len(a["V_source"]), len(a["V_target"])
-    if a["V_source_deformed"].shape != a["V_source"].shape:
-        raise bad("its deformed source does not fit its source mesh")
-    for name, n in (("F_source", n_s), ("F_target", n_t)):
-        if a[name].min() < 0 or a[name].max() >= n:
-            raise bad(f"its {name} refers to vertices its mesh does not have")
-    pairs, markers = a["pairs"], a["markers"]
-    if (pairs.min() < 0 or pairs[:, 0].max() >= len(a["F_source"])
-            or pairs[:, 1].max() >= len(a["F_target"])):
-        raise bad("its triangle pairs refer to triangles the meshes do not have")
-    if markers.min() < 0 or markers[:, 0].max() >= n_s or markers[:, 1].max() >= n_t:
-        raise bad("its markers refer to vertices the meshes do not have")
 
 
 # --------------------------------------------------------------------------------------
@@ -293,7 +142,7 @@ def read_poses(
     out = np.empty((len(paths), len(reference.V), 3))
     with progress.bar(len(paths), "reading poses") as bar:
         for i, p in enumerate(paths):
-            out[i] = read_obj_pose(p, reference)
+            _, out[i] = pose_format(p).read(p, reference)
             bar.update()
     return out
 
@@ -321,15 +170,6 @@ def _scaled_poses(
 
 # --------------------------------------------------------------------------------------
 # Commands
-
-
-def _in_threads(fn, items):
-    """``map(fn, items)`` on up to two threads, in order (numpy releases the GIL in
-    most of the formatting: 10 camel OBJs take 0.19 s instead of 0.28 s)."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
-        yield from pool.map(fn, items)
 
 
 def _target_mesh(stored: StoredCorrespondence) -> ObjMesh:
@@ -415,14 +255,12 @@ def run_correspond(
         target_triangles=corr.stats["target_triangles"],
         markers=len(corr.markers),
     )
-    data = correspondence_bytes(corr, source=source, target=target)
-    stored = StoredCorrespondence(
-        path=out_dir / CORRESPONDENCE_NAME,
-        meta=correspondence_meta(corr, source=source, target=target),
-        V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F,
-        pairs=corr.pairs, markers=corr.markers, V_source_deformed=corr.V_source_deformed,
-        layout=obj_layout(target),
+    stored = stored_correspondence(
+        out_dir / CORRESPONDENCE_NAME, source=source, target=target, pairs=corr.pairs,
+        markers=corr.markers, V_source_deformed=corr.V_source_deformed,
+        settings=corr.settings.to_dict(), stats=corr.stats,
     )
+    data = correspondence_bytes(stored)
     with contextlib.ExitStack() as stack:
         stage = shared if shared is not None else stack.enter_context(Staging())
         stage.add(out_dir / CORRESPONDENCE_NAME, data)
@@ -456,7 +294,7 @@ def run_transfer(
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
     if not poses:
-        raise ConfigError("no poses given; pass --poses FILE [FILE ...]")
+        raise ConfigError("no poses given; give the source poses to transfer", parameter="poses")
     t0 = time.perf_counter()
     if isinstance(correspondence, StoredCorrespondence):
         stored = correspondence
@@ -491,13 +329,11 @@ def run_transfer(
     with contextlib.ExitStack() as stack:
         stage = shared if shared is not None else stack.enter_context(Staging())
         t0 = time.perf_counter()
+        posed = PoseSet(mesh=target, V_poses=results, names=tuple(p.stem for p in pose_paths),
+                        comments=tuple(_obj_header(target, p, corr_path) for p in pose_paths))
         with progress.bar(len(V_poses), "writing OBJ") as bar:
-            texts = _in_threads(
-                lambda item: obj_bytes(target, item[1], _obj_header(target, item[0], corr_path)),
-                zip(pose_paths, results, strict=True),
-            )
-            for path, text in zip(pose_paths, texts, strict=True):
-                stage.add(out_dir / f"{path.stem}.obj", text)
+            for name, data in output_format("obj").write(posed):
+                stage.add(out_dir / name, data)
                 bar.update()
         report.timings["write"] = time.perf_counter() - t0
         if html:

@@ -2,18 +2,8 @@ import numpy as np
 import pytest
 from conftest import icosphere, write_obj_text
 
-from deftransfer.errors import ConfigError, MarkerError, MeshError, PoseError
-from deftransfer.io import (
-    Staging,
-    obj_bytes,
-    parse_markers,
-    read_config,
-    read_markers,
-    read_obj,
-    read_obj_pose,
-    recomputed_normals,
-    write_obj,
-)
+from deftransfer.errors import MeshError, PoseError
+from deftransfer.io import obj_bytes, read_obj, read_obj_pose, recomputed_normals, write_obj
 
 QUAD_OBJ = """\
 # a unit cube with quads, texture coordinates, normals and a material
@@ -146,98 +136,6 @@ def test_missing_and_binary_obj(tmp_path):
     (tmp_path / "bin.obj").write_bytes(b"\x89PNG\0\0\x01")
     with pytest.raises(MeshError, match="binary file"):
         read_obj(tmp_path / "bin.obj")
-
-
-@pytest.mark.parametrize(
-    ("name", "text"),
-    [
-        ("m.yml", 'markers:\n  - "1:2"\n  - "3:4"\n'),
-        ("m.yaml", "markers:\n  - [1, 2]\n  - [3, 4]\n"),
-        ("m.yml", "markers:\n  - {1: 2}\n  - {3: 4}\n"),
-        ("m.yml", "markers: {1: 2, 3: 4}\n"),
-        ("m.yml", '- "1:2"\n- "3:4"\n'),
-        ("m.yml", "1: 2\n3: 4\n"),
-        ("m.txt", "# source target\n1 2  # a comment\n\n3 4\n"),
-        ("m.cons", "2\n1, 2\n3, 4\n"),
-    ],
-)
-def test_marker_formats(tmp_path, name, text):
-    path = tmp_path / name
-    path.write_text(text)
-    np.testing.assert_array_equal(read_markers(path), [[1, 2], [3, 4]])
-
-
-@pytest.mark.parametrize(
-    ("obj", "match"),
-    [
-        ([], "no markers"),
-        (["1:2", "1:3"], r"source vertex 1 is given 2 different targets \[2, 3\]"),
-        (["1:-2"], r"markers\[0\]: '-2' is not a vertex index|negative"),
-        ([[1.5, 2]], r"markers\[0\]: 1.5 is not a vertex index"),
-        (["12"], r"markers\[0\]: '12' is not a marker"),
-        ([[1, 2, 3]], r"is not a \[source, target\] pair"),
-        ("nonsense", "expected a list of markers"),
-    ],
-)
-def test_bad_markers(obj, match):
-    with pytest.raises(MarkerError, match=match):
-        parse_markers(obj, "markers")
-
-
-def test_marker_repeats_dropped():
-    np.testing.assert_array_equal(parse_markers(["1:2", "1:2", "3:4"], "m"), [[1, 2], [3, 4]])
-
-
-def test_bad_marker_files(tmp_path):
-    (tmp_path / "bad.yml").write_text("markers: [1:2\n")
-    with pytest.raises(MarkerError, match=r"bad\.yml: not valid YAML"):
-        read_markers(tmp_path / "bad.yml")
-    (tmp_path / "count.cons").write_text("3\n1, 2\n")
-    with pytest.raises(MarkerError, match="says 3 markers but 1 follow"):
-        read_markers(tmp_path / "count.cons")
-    with pytest.raises(MarkerError, match="no such marker file"):
-        read_markers(tmp_path / "missing.yml")
-
-
-def test_config_paths_relative_to_config(tmp_path):
-    sub = tmp_path / "cfg"
-    sub.mkdir()
-    (sub / "c.yml").write_text(
-        "source:\n  reference: ../a/src.obj\n  poses: [../a/p1.obj, ../a/p2.obj]\n"
-        "  pose_scale: 2\ntarget:\n  reference: ../a/tgt.obj\nmarkers: ['0:1']\n"
-        "settings:\n  w_identity: 0.01\n"
-    )
-    cfg = read_config(sub / "c.yml")
-    assert cfg.source_reference == tmp_path / "a" / "src.obj"
-    assert [p.name for p in cfg.source_poses] == ["p1.obj", "p2.obj"]
-    assert cfg.pose_scale == 2.0 and cfg.settings == {"w_identity": 0.01}
-    (sub / "m.txt").write_text("0 1\n")
-    (sub / "d.yml").write_text("source: {reference: s.obj}\ntarget: {reference: t.obj}\n"
-                               "markers: m.txt\n")
-    np.testing.assert_array_equal(read_config(sub / "d.yml").markers, [[0, 1]])
-    (sub / "e.yml").write_text("source: {reference: s.obj}\nmarkers: ['0:1']\n")
-    with pytest.raises(ConfigError, match="needs a 'target:' mapping"):
-        read_config(sub / "e.yml")
-
-
-def test_staging_is_all_or_nothing(tmp_path):
-    (tmp_path / "old.obj").write_text("earlier result")
-    with pytest.raises(RuntimeError), Staging() as stage:
-        stage.add(tmp_path / "old.obj", b"new")
-        stage.add(tmp_path / "other.obj", b"new")
-        raise RuntimeError("boom")
-    assert (tmp_path / "old.obj").read_text() == "earlier result"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.obj"]
-
-
-def test_config_can_serve_as_marker_file(tmp_path):
-    (tmp_path / "m.txt").write_text("4 5\n")
-    (tmp_path / "c.yml").write_text("source: {reference: s.obj}\ntarget: {reference: t.obj}\n"
-                                    "markers: m.txt\n")
-    np.testing.assert_array_equal(read_markers(tmp_path / "c.yml"), [[4, 5]])
-    (tmp_path / "loop.yml").write_text("markers: loop.yml\n")
-    with pytest.raises(MarkerError, match="refers to itself"):
-        read_markers(tmp_path / "loop.yml")
 
 
 def _pywavefront_mesh(path):

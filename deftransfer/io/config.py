@@ -1,0 +1,118 @@
+"""Job configs (source, target, markers, poses, settings) and YAML settings files."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigError
+from .files import read_bytes, yaml_value
+from .markers import names_marker_file, parse_markers, read_markers
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """A job: source reference and poses, target reference, markers, settings.
+
+    Paths are absolute (resolved relative to the config file).
+    """
+
+    path: Path
+    source_reference: Path
+    source_poses: tuple[Path, ...]
+    target_reference: Path
+    target_poses: tuple[Path, ...]
+    markers: np.ndarray
+    settings: Mapping[str, Any]
+    pose_scale: float | str | None
+
+
+def read_yaml_mapping(path: str | os.PathLike, error: type[Exception] = ConfigError) -> dict:
+    """Read a YAML file whose top level must be a mapping."""
+    path = Path(path)
+    data = read_bytes(path, error, "YAML")
+    obj = yaml_value(data.decode("utf-8", errors="replace"), path, error)
+    if obj is None:
+        obj = {}
+    if not isinstance(obj, Mapping):
+        raise error(f"{path}: expected a YAML mapping at the top level, found {type(obj).__name__}")
+    return dict(obj)
+
+
+def read_config(path: str | os.PathLike) -> Config:
+    """Read a job config (the layout of ``../shared/data/*/markers-*.yml``).
+
+    ``source: {reference, poses, pose_scale}``, ``target: {reference, poses}``,
+    ``markers: [...]`` and an optional ``settings: {...}`` mapping. Relative paths
+    are relative to the config file.
+
+    Raises
+    ------
+    ConfigError, MarkerError
+    """
+    path = Path(os.path.abspath(path))
+    obj = read_yaml_mapping(path)
+    base = path.parent
+
+    def section(name: str) -> Mapping:
+        sec = obj.get(name)
+        if not isinstance(sec, Mapping):
+            raise ConfigError(f"{path}: needs a '{name}:' mapping with a 'reference:' mesh")
+        return sec
+
+    def one_path(value: Any, where: str) -> Path:
+        if not isinstance(value, (str, os.PathLike)) or not str(value).strip():
+            raise ConfigError(f"{path}: {where}: expected a file path, found {value!r}")
+        if "\0" in str(value):
+            raise ConfigError(f"{path}: {where}: {value!r} is not a usable path (a NUL byte)")
+        try:
+            # abspath, not resolve: a linked data folder keeps the names the config uses
+            return Path(os.path.abspath(base / Path(value).expanduser()))
+        except (RuntimeError, ValueError, OSError) as err:  # "~nobody/x", NUL bytes, loops
+            raise ConfigError(f"{path}: {where}: {value!r} is not a usable path ({err})") from err
+
+    def path_list(value: Any, where: str) -> tuple[Path, ...]:
+        if value is None:
+            return ()
+        if isinstance(value, (str, os.PathLike)):
+            value = [value]
+        if not isinstance(value, Sequence):
+            raise ConfigError(f"{path}: {where}: expected a list of file paths")
+        return tuple(one_path(v, f"{where}[{i}]") for i, v in enumerate(value))
+
+    src, tgt = section("source"), section("target")
+    if "reference" not in src or "reference" not in tgt:
+        raise ConfigError(f"{path}: 'source:' and 'target:' each need a 'reference:' mesh path")
+    if "markers" not in obj:
+        raise ConfigError(f"{path}: needs a 'markers:' list of source:target vertex pairs")
+    markers_value = obj["markers"]
+    if names_marker_file(markers_value):
+        markers = read_markers(one_path(markers_value, "markers"))
+    else:
+        markers = parse_markers(markers_value, f"{path}: markers")
+    settings = obj.get("settings") or {}
+    if not isinstance(settings, Mapping):
+        raise ConfigError(f"{path}: settings: expected a mapping of setting: value")
+    scale = src.get("pose_scale")
+    if scale is not None and scale != "auto":
+        if (isinstance(scale, bool) or not isinstance(scale, (int, float))
+                or not 0 < scale < float("inf")):
+            raise ConfigError(
+                f"{path}: source.pose_scale: expected a positive number or 'auto', found {scale!r}"
+            )
+        scale = float(scale)
+    return Config(
+        path=path,
+        source_reference=one_path(src["reference"], "source.reference"),
+        source_poses=path_list(src.get("poses"), "source.poses"),
+        target_reference=one_path(tgt["reference"], "target.reference"),
+        target_poses=path_list(tgt.get("poses"), "target.poses"),
+        markers=markers,
+        settings=dict(settings),
+        pose_scale=scale,
+    )

@@ -1,0 +1,189 @@
+"""The correspondence file (``correspondence.npz``): written by correspond, read by transfer.
+
+An ``.npz`` archive of named arrays (:data:`ARRAYS`, and the target's polygon
+layout as ``target_<name>``) plus ``meta``, a JSON text of what made it: the
+inputs' paths and hashes, the settings and statistics. To store something new,
+add a row to :data:`ARRAYS` (its shape is then checked on load) and a field to
+:class:`StoredCorrespondence`, or a key to the meta dict; bump
+:data:`FORMAT_VERSION` if older files can no longer be read.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..errors import CorrespondenceError
+from ..settings import Settings
+from .npz import npz_bytes
+from .obj import ObjMesh, obj_polygon_arrays
+
+FORMAT = "deftransfer-correspondence"
+FORMAT_VERSION = 1
+CORRESPONDENCE_NAME = "correspondence.npz"
+
+#: The arrays of a correspondence file: name -> (number of columns, dtype kind).
+ARRAYS: dict[str, tuple[int, str]] = {
+    "V_source": (3, "f"),
+    "F_source": (3, "i"),
+    "V_target": (3, "f"),
+    "F_target": (3, "i"),
+    "pairs": (2, "i"),
+    "markers": (2, "i"),
+    "V_source_deformed": (3, "f"),
+}
+
+#: The target's polygon layout (see :func:`obj_polygon_arrays`), stored as ``target_<name>``.
+_LAYOUT = ("polygon_sizes", "polygon_of_triangle", "corner_vn")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class StoredCorrespondence:
+    """A correspondence file, loaded and checked (or about to be written)."""
+
+    path: Path
+    meta: dict
+    V_source: np.ndarray
+    F_source: np.ndarray
+    V_target: np.ndarray
+    F_target: np.ndarray
+    pairs: np.ndarray
+    markers: np.ndarray
+    V_source_deformed: np.ndarray
+    layout: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def settings(self) -> Settings:
+        return Settings.from_mapping(self.meta["settings"], f"{self.path}: settings")
+
+
+def correspondence_meta(
+    *, source: ObjMesh, target: ObjMesh, settings: Mapping, stats: Mapping
+) -> dict:
+    """What a correspondence file records besides arrays: inputs, settings, statistics."""
+    meta = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "deftransfer_version": __version__,
+        # Absolute, so transfer works from any folder.
+        "source_path": os.path.abspath(source.path) if source.path else "",
+        "target_path": os.path.abspath(target.path) if target.path else "",
+        "target_sha256": target.sha256,
+        "source_faces_digest": source.faces_digest,
+        "settings": dict(settings),
+        "stats": dict(stats),
+    }
+    return json.loads(json.dumps(meta, sort_keys=True))
+
+
+def stored_correspondence(
+    path: str | os.PathLike, *, source: ObjMesh, target: ObjMesh, pairs: np.ndarray,
+    markers: np.ndarray, V_source_deformed: np.ndarray, settings: Mapping, stats: Mapping,
+) -> StoredCorrespondence:
+    """The correspondence file for ``path`` of a correspondence just computed."""
+    return StoredCorrespondence(
+        path=Path(path),
+        meta=correspondence_meta(source=source, target=target, settings=settings, stats=stats),
+        V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F,
+        pairs=pairs, markers=markers, V_source_deformed=V_source_deformed,
+        layout=obj_polygon_arrays(target),
+    )
+
+
+def correspondence_bytes(stored: StoredCorrespondence) -> bytes:
+    """The ``.npz`` file of a correspondence (with what ``transfer`` needs and checks)."""
+    return npz_bytes(
+        meta=np.array(json.dumps(stored.meta, sort_keys=True)),
+        **{name: getattr(stored, name) for name in ARRAYS},
+        **{f"target_{k}": stored.layout[k] for k in _LAYOUT},
+    )
+
+
+def load_correspondence(path: str | os.PathLike) -> StoredCorrespondence:
+    """Load a correspondence file written by ``deftransfer correspond``.
+
+    Raises
+    ------
+    CorrespondenceError
+        Missing, truncated or corrupt, or written by another format version.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CorrespondenceError(
+            f"{path}: no correspondence file; run deftransfer correspond first",
+            parameter="correspondence",
+        )
+    try:
+        # Our own handle: np.load leaks its file when the archive is corrupt.
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"][()]))
+            arrays = {k: z[k] for k in ARRAYS}
+            layout = {k: z[f"target_{k}"] for k in _LAYOUT}
+    except Exception as err:  # zipfile, pickle, key and value errors alike: all "corrupt"
+        raise CorrespondenceError(
+            f"{path}: not a readable correspondence file ({type(err).__name__}: {err}); "
+            "it may be truncated: run deftransfer correspond again"
+        ) from err
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise CorrespondenceError(f"{path}: not a deftransfer correspondence file")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise CorrespondenceError(
+            f"{path}: written by deftransfer {meta.get('deftransfer_version', '?')} in format "
+            f"{meta.get('format_version')!r}; this version reads format {FORMAT_VERSION}: "
+            "run deftransfer correspond again"
+        )
+    _check_stored(path, meta, arrays)
+    _check_layout(path, layout, len(arrays["F_target"]))
+    return StoredCorrespondence(path=path, meta=meta, layout=layout, **arrays)
+
+
+def _check_layout(path: Path, layout: dict, m: int) -> None:
+    sizes, poly, corner_vn = (layout[k] for k in _LAYOUT)
+    ok = (
+        all(a.ndim == 1 and a.dtype.kind == "i" for a in (sizes, poly, corner_vn))
+        and len(poly) == m and len(corner_vn) == int(sizes.sum()) and (sizes >= 3).all()
+        and int((sizes - 2).sum()) == m and (len(poly) == 0 or 0 <= poly.min())
+        and (len(poly) == 0 or poly.max() < len(sizes))
+    )
+    if not ok:
+        raise CorrespondenceError(
+            f"{path}: its target layout arrays are inconsistent; the file is damaged: run "
+            "deftransfer correspond again"
+        )
+
+
+def _check_stored(path: Path, meta: dict, a: dict) -> None:
+    """Shapes, index ranges and metadata types of a loaded correspondence file."""
+
+    def bad(what: str) -> CorrespondenceError:
+        return CorrespondenceError(
+            f"{path}: {what}; the file is damaged: run deftransfer correspond again"
+        )
+
+    for key in ("source_path", "target_path", "target_sha256", "source_faces_digest"):
+        if not isinstance(meta.get(key, ""), str):
+            raise bad(f"its {key} is not text")
+    if not isinstance(meta.get("settings"), dict):
+        raise bad("it has no settings")
+    for name, (dims, kind) in ARRAYS.items():
+        x = a[name]
+        if x.ndim != 2 or x.shape[1] != dims or x.dtype.kind != kind or len(x) == 0:
+            raise bad(f"its {name} array has shape {x.shape} and type {x.dtype}")
+    n_s, n_t = len(a["V_source"]), len(a["V_target"])
+    if a["V_source_deformed"].shape != a["V_source"].shape:
+        raise bad("its deformed source does not fit its source mesh")
+    for name, n in (("F_source", n_s), ("F_target", n_t)):
+        if a[name].min() < 0 or a[name].max() >= n:
+            raise bad(f"its {name} refers to vertices its mesh does not have")
+    pairs, markers = a["pairs"], a["markers"]
+    if (pairs.min() < 0 or pairs[:, 0].max() >= len(a["F_source"])
+            or pairs[:, 1].max() >= len(a["F_target"])):
+        raise bad("its triangle pairs refer to triangles the meshes do not have")
+    if markers.min() < 0 or markers[:, 0].max() >= n_s or markers[:, 1].max() >= n_t:
+        raise bad("its markers refer to vertices the meshes do not have")

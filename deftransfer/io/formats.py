@@ -1,0 +1,98 @@
+"""The registry of result and pose file formats, by name.
+
+A format is one module of this package that ends with ``register(Format(...))``:
+a writer turns the transferred poses (:class:`PoseSet`) into files, a reader
+turns a pose file into named poses of a reference mesh. The pipeline and the
+CLI only look formats up here, so adding one is adding its module (and its
+import in ``io/__init__.py``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..errors import ConfigError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .obj import ObjMesh
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PoseSet:
+    """Poses of one mesh, as every writer gets them.
+
+    Attributes
+    ----------
+    mesh : ObjMesh
+        The mesh posed (its connectivity, and the layout of the file it came from).
+    V_poses : (P, n, 3) float array
+        Vertex positions of every pose, in the mesh's vertex order.
+    names : tuple of str
+        One name per pose (output files and morph targets are named after them).
+    comments : tuple of str
+        One comment per pose (written where a format has room for it), or empty.
+    """
+
+    mesh: ObjMesh
+    V_poses: np.ndarray
+    names: tuple[str, ...]
+    comments: tuple[str, ...] = ()
+
+
+#: ``writer(poses)`` yields ``(file name, bytes)`` for every file of a result.
+Writer = Callable[[PoseSet], Iterator[tuple[str, bytes]]]
+#: ``reader(path, reference)`` returns the pose names and a (P, n, 3) array.
+Reader = Callable[[Path, "ObjMesh"], tuple[list[str], np.ndarray]]
+
+
+@dataclasses.dataclass(frozen=True)
+class Format:
+    """A file format: its name, file suffix, and a writer and/or a reader."""
+
+    name: str
+    suffix: str
+    description: str
+    write: Writer | None = None
+    read: Reader | None = None
+
+
+_FORMATS: dict[str, Format] = {}
+
+#: Format of results and pose files when none is named.
+DEFAULT_FORMAT = "obj"
+
+
+def register(fmt: Format) -> Format:
+    """Add ``fmt`` to the registry (a later registration of a name replaces it)."""
+    _FORMATS[fmt.name] = fmt
+    return fmt
+
+
+def output_format(name: str) -> Format:
+    """The format called ``name`` that can write results.
+
+    Raises
+    ------
+    ConfigError
+        No format of that name writes results.
+    """
+    fmt = _FORMATS.get(name.strip().lower())
+    if fmt is None or fmt.write is None:
+        known = ", ".join(n for n, f in _FORMATS.items() if f.write is not None)
+        raise ConfigError(f"unknown output format {name!r}; choose from {known}",
+                          parameter="formats")
+    return fmt
+
+
+def pose_format(path: str | Path) -> Format:
+    """The format that reads the pose file ``path``, by its suffix (OBJ for any other)."""
+    suffix = Path(path).suffix.lower()
+    for fmt in _FORMATS.values():
+        if fmt.read is not None and fmt.suffix == suffix:
+            return fmt
+    return _FORMATS[DEFAULT_FORMAT]

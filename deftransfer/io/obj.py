@@ -1,0 +1,543 @@
+"""OBJ meshes: a vectorised reader that keeps the file's layout, and a writer that uses it.
+
+The reader is vectorised (numpy over the file's lines and bytes) rather than
+built on pywavefront: pywavefront parses every line in Python (0.40 s for the
+camel against 0.14 s here), drops the corner-level ``v/vt/vn`` indices the
+writer needs to keep a file's layout, and raises untyped exceptions on bad
+input. The tests use it as an independent check of this reader.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import MeshError, PoseError
+from .atomic import write_bytes_atomic
+from .files import read_bytes
+from .formats import Format, PoseSet, register
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ObjLayout:
+    """An OBJ file's lines as written: the template results are written into.
+
+    A writer replaces the ``v`` (and ``vn``) lines and keeps everything else
+    (faces as written, ``vt``, materials, groups, comments, line endings).
+
+    Attributes
+    ----------
+    lines : (k,) object array of bytes
+        Every line of the file, without its ``\\n`` (a ``\\r`` is kept).
+    v_lines : (n,) int64 array
+        Index in ``lines`` of every ``v`` record, in file order.
+    vn_lines : (n_normals,) int64 array
+        Index in ``lines`` of every ``vn`` record, in file order.
+    crlf : bool
+        True if the file's lines end in ``\\r\\n``.
+    """
+
+    lines: np.ndarray
+    v_lines: np.ndarray
+    vn_lines: np.ndarray
+    crlf: bool = False
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ObjMesh:
+    """A mesh read from an OBJ file, with what is needed to write it back.
+
+    Attributes
+    ----------
+    V : (n, 3) float64 array
+        Vertex positions, in file order (marker indices refer to this order).
+    F : (m, 3) int64 array
+        Triangles (polygons fan-triangulated), 0-based vertex indices.
+    polygon_of_triangle : (m,) int64 array
+        For each triangle, the index of the polygon (``f`` line) it came from.
+    polygon_sizes : (p,) int64 array
+        Corner count of every polygon, in file order.
+    corner_vn : (c,) int64 array
+        Normal index of every polygon corner (0-based, -1 where none is given).
+    n_normals : int
+        Number of ``vn`` records.
+    path : Path or None
+        Where it was read from.
+    faces_digest : str
+        Hash of the face records as written; equal digests mean equal connectivity.
+    sha256 : str
+        Hash of the whole file.
+    layout : ObjLayout or None
+        The file's lines, to write results in its layout; None for a mesh made from
+        arrays (written as plain ``v`` and ``f`` lines).
+    """
+
+    V: np.ndarray
+    F: np.ndarray
+    polygon_of_triangle: np.ndarray
+    polygon_sizes: np.ndarray
+    corner_vn: np.ndarray
+    n_normals: int
+    path: Path | None
+    faces_digest: str = ""
+    sha256: str = ""
+    layout: ObjLayout | None = dataclasses.field(repr=False, default=None)
+
+    @property
+    def has_polygons(self) -> bool:
+        """True if any face has more than three corners."""
+        return bool(len(self.polygon_sizes) and self.polygon_sizes.max() > 3)
+
+
+_WS = (ord(" "), ord("\t"), ord("\r"), ord("\v"), ord("\f"))
+
+
+@dataclasses.dataclass(frozen=True)
+class _ObjLines:
+    """An OBJ file split into lines, with the line numbers of each record kind."""
+
+    path: Path
+    lines: np.ndarray  # object array of bytes, one per line (without "\n")
+    kind: np.ndarray  # 1 v, 2 vn, 3 f, 0 anything else
+    cr: bool
+    sha256: str
+
+    def numbers(self, k: int) -> np.ndarray:
+        return np.flatnonzero(self.kind == k)
+
+    def records(self, k: int) -> list[bytes]:
+        return self.lines[self.kind == k].tolist()
+
+
+def _split_obj(path: Path) -> _ObjLines:
+    data = read_bytes(path, MeshError, "mesh")
+    if not data.strip():
+        raise MeshError(f"{path}: the file is empty; an OBJ mesh needs 'v' and 'f' lines")
+    if b"\0" in data[:65536]:
+        raise MeshError(
+            f"{path}: is a binary file, not a text OBJ mesh; export the mesh as OBJ"
+        )
+    lines = np.array(data.split(b"\n"), dtype=object)
+    buf = np.frombuffer(data, np.uint8)
+    # Line kinds from the first three bytes of every line, without a Python loop.
+    starts = np.r_[0, np.flatnonzero(buf == 10) + 1]
+    padded = np.r_[buf, np.zeros(3, np.uint8)]
+    c0, c1, c2 = padded[starts], padded[starts + 1], padded[starts + 2]
+    blank1 = (c1 == 32) | (c1 == 9)
+    kind = np.zeros(len(starts), np.int8)
+    kind[(c0 == ord("v")) & blank1] = 1
+    kind[(c0 == ord("v")) & (c1 == ord("n")) & ((c2 == 32) | (c2 == 9))] = 2
+    kind[(c0 == ord("f")) & blank1] = 3
+    return _ObjLines(path, lines, kind, cr=b"\r\n" in data[:65536],
+                     sha256=hashlib.sha256(data).hexdigest())
+
+
+def _floats(records: list[bytes], path: Path, what: str, lines: np.ndarray) -> np.ndarray:
+    """The three numbers after the keyword of every record -> (k, 3) array."""
+    if not records:
+        return np.zeros((0, 3))
+    tokens = b" ".join(records).split()
+    X = None
+    try:
+        if len(tokens) == 4 * len(records):
+            X = np.array(tokens, dtype=object).reshape(-1, 4)[:, 1:].astype(np.float64)
+        else:  # extra fields (v x y z w, vertex colours): take the first three
+            rows = [r.split()[1:4] for r in records]
+            if all(len(r) == 3 for r in rows):
+                X = np.array(rows, dtype=np.float64)
+    except ValueError:
+        X = None
+    if X is None:
+        for i, r in enumerate(records):
+            parts = r.split()[1:4]
+            try:
+                ok = len(parts) == 3 and all(isinstance(float(p), float) for p in parts)
+            except ValueError:
+                ok = False
+            if not ok:
+                raise MeshError(
+                    f"{path}: line {lines[i] + 1}: a {what} needs three numbers, "
+                    f"found {r.decode(errors='replace').strip()!r}"
+                )
+        raise MeshError(f"{path}: malformed {what} records")  # pragma: no cover
+    bad = ~np.isfinite(X).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise MeshError(
+            f"{path}: line {lines[i] + 1}: a {what} coordinate is not finite "
+            f"({records[i].decode(errors='replace').strip()!r}); fix or remove it"
+        )
+    return X
+
+
+def _corner_indices(
+    records: list[bytes], path: Path, lines: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Corner count per face, and per corner the raw v and vn index (0 = none)."""
+    joined = b"\n".join(r[2:] for r in records)
+    buf = np.frombuffer(joined, np.uint8)
+    newline = buf == 10
+    sep = np.isin(buf, _WS) | newline
+    token_start = ~sep & np.r_[True, sep[:-1]]
+    sizes = np.bincount(np.cumsum(newline)[token_start], minlength=len(records))
+    if (sizes < 3).any():
+        i = int(np.flatnonzero(sizes < 3)[0])
+        raise MeshError(
+            f"{path}: line {lines[i] + 1}: a face needs at least 3 vertices, found "
+            f"{int(sizes[i])} ({records[i].decode(errors='replace').strip()!r})"
+        )
+    n_corners = int(sizes.sum())
+    try:
+        if b"/" not in joined:
+            v = np.array(joined.split(), dtype=np.int64)
+            return sizes, v, np.zeros(n_corners, np.int64)
+        # "a//c" -> "a/0/c" so every corner has the same field count; 0 is no valid index.
+        fields = joined.replace(b"//", b"/0/").replace(b"/", b" ").split()
+        width, rest = divmod(len(fields), n_corners)
+        if rest == 0 and width in (2, 3) and joined.count(b"/") == (width - 1) * n_corners:
+            table = np.array(fields, dtype=np.int64).reshape(n_corners, width)
+            vn = table[:, 2] if width == 3 else np.zeros(n_corners, np.int64)
+            return sizes, table[:, 0], vn
+    except (ValueError, OverflowError):  # malformed or huge: the slow path says where
+        pass
+    return (sizes, *_corner_indices_slow(records, path, lines))
+
+
+#: Larger OBJ indices cannot be valid (and would overflow int64 arithmetic).
+_MAX_OBJ_INDEX = 2**62
+
+
+def _corner_indices_slow(
+    records: list[bytes], path: Path, lines: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-token parse for faces that mix ``v``, ``v/vt``, ``v//vn`` forms or are malformed."""
+    v: list[int] = []
+    vn: list[int] = []
+    for i, rec in enumerate(records):
+        for tok in rec.split()[1:]:
+            parts = tok.split(b"/")
+            try:
+                if len(parts) > 3:
+                    raise ValueError
+                v.append(int(parts[0]))
+                vn.append(int(parts[2]) if len(parts) > 2 and parts[2] else 0)
+                if len(parts) > 1 and parts[1]:
+                    int(parts[1])
+            except ValueError:
+                raise MeshError(
+                    f"{path}: line {lines[i] + 1}: malformed face corner "
+                    f"{tok.decode(errors='replace')!r} (expected v, v/vt, v//vn or v/vt/vn)"
+                ) from None
+            if max(abs(v[-1]), abs(vn[-1])) > _MAX_OBJ_INDEX:
+                raise MeshError(
+                    f"{path}: line {lines[i] + 1}: face corner {tok.decode(errors='replace')!r} "
+                    "has an index out of range (far more than the file's records; OBJ indices "
+                    "start at 1)"
+                )
+    return np.array(v, np.int64), np.array(vn, np.int64)
+
+
+def _resolve(
+    raw: np.ndarray, defined_before: np.ndarray, total: int, path: Path, what: str,
+    corner_line: np.ndarray,
+) -> np.ndarray:
+    """OBJ indices (1-based, negative = relative to what is defined so far) -> 0-based."""
+    idx = np.where(raw < 0, defined_before + raw, raw - 1)
+    bad = (raw == 0) | (idx < 0) | (idx >= total)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise MeshError(
+            f"{path}: line {corner_line[i] + 1}: {what} index {int(raw[i])} is out of range "
+            f"(the file has {total} {what} records; OBJ indices start at 1)"
+        )
+    return idx
+
+
+def read_obj(path: str | os.PathLike) -> ObjMesh:
+    """Read an OBJ file, keeping its vertex order; polygons are fan-triangulated.
+
+    Parameters
+    ----------
+    path : str or path-like
+
+    Returns
+    -------
+    ObjMesh
+
+    Raises
+    ------
+    MeshError
+        Missing, unreadable, empty or binary file, no vertices, no faces, an index
+        out of range, a face with fewer than three corners, a non-numeric or
+        non-finite coordinate.
+    """
+    path = Path(path)
+    obj = _split_obj(path)
+    v_lines, vn_lines, f_lines = obj.numbers(1), obj.numbers(2), obj.numbers(3)
+    if not len(v_lines):
+        raise MeshError(f"{path}: no vertices ('v' lines); is this an OBJ mesh?")
+    if not len(f_lines):
+        raise MeshError(
+            f"{path}: no faces ('f' lines); deftransfer needs a surface mesh, not a point cloud"
+        )
+    V = _floats(obj.records(1), path, "vertex", v_lines)
+    if len(vn_lines):
+        _floats(obj.records(2), path, "normal", vn_lines)
+    f_rec = obj.records(3)
+    sizes, raw_v, raw_vn = _corner_indices(f_rec, path, f_lines)
+    corner_line = np.repeat(f_lines, sizes)
+    corner_v = _resolve(raw_v, np.cumsum(obj.kind == 1)[corner_line], len(V), path, "vertex",
+                        corner_line)
+    has_vn = raw_vn != 0
+    corner_vn = np.full(len(raw_vn), -1, np.int64)
+    if has_vn.any():
+        corner_vn[has_vn] = _resolve(
+            raw_vn[has_vn], np.cumsum(obj.kind == 2)[corner_line[has_vn]], len(vn_lines), path,
+            "normal", corner_line[has_vn],
+        )
+    # Fan triangulation: polygon with k corners at offset o -> (o, o+j, o+j+1), j = 1..k-2.
+    offsets = np.r_[0, np.cumsum(sizes)[:-1]]
+    n_tri = sizes - 2
+    poly = np.repeat(np.arange(len(sizes)), n_tri)
+    j = np.arange(int(n_tri.sum())) - np.repeat(np.r_[0, np.cumsum(n_tri)[:-1]], n_tri) + 1
+    o = offsets[poly]
+    F = np.stack([corner_v[o], corner_v[o + j], corner_v[o + j + 1]], axis=1)
+    return ObjMesh(
+        V=V, F=F, polygon_of_triangle=poly, polygon_sizes=sizes, corner_vn=corner_vn,
+        n_normals=len(vn_lines), path=path,
+        faces_digest=hashlib.sha1(b"\n".join(f_rec)).hexdigest(), sha256=obj.sha256,
+        layout=ObjLayout(obj.lines, v_lines, vn_lines, obj.cr),
+    )
+
+
+def obj_polygon_arrays(mesh: ObjMesh) -> dict[str, np.ndarray]:
+    """The arrays besides ``V`` and ``F`` that :func:`reread_obj` needs to rebuild ``mesh``."""
+    return {
+        "polygon_sizes": mesh.polygon_sizes,
+        "polygon_of_triangle": mesh.polygon_of_triangle,
+        "corner_vn": mesh.corner_vn,
+    }
+
+
+def reread_obj(
+    path: str | os.PathLike, *, V: np.ndarray, F: np.ndarray, sha256: str,
+    layout: dict[str, np.ndarray],
+) -> ObjMesh | None:
+    """The mesh of an OBJ file read before, if the file is unchanged (else None).
+
+    Only the line structure is read again (for writing results in the file's
+    layout); vertices, faces and corner normals come from the earlier read,
+    which saves parsing every number (0.09 s of the camel's 0.1 s).
+
+    Raises
+    ------
+    MeshError
+        The file cannot be read.
+    """
+    path = Path(path)
+    obj = _split_obj(path)
+    if obj.sha256 != sha256:
+        return None
+    return ObjMesh(
+        V=V, F=F, polygon_of_triangle=layout["polygon_of_triangle"],
+        polygon_sizes=layout["polygon_sizes"], corner_vn=layout["corner_vn"],
+        n_normals=int((obj.kind == 2).sum()), path=path, sha256=obj.sha256,
+        layout=ObjLayout(obj.lines, obj.numbers(1), obj.numbers(2), obj.cr),
+    )
+
+
+def read_obj_pose(path: str | os.PathLike, reference: ObjMesh) -> np.ndarray:
+    """Vertex positions of a pose of ``reference`` -> (n, 3) array.
+
+    Face records byte-identical to the reference's are accepted without parsing
+    them (the common case: one exporter wrote all poses); otherwise the pose is
+    read in full and its triangles compared.
+
+    Raises
+    ------
+    MeshError, PoseError
+        Unreadable file, or a vertex count or connectivity that differs from the reference.
+    """
+    path = Path(path)
+    obj = _split_obj(path)
+    v_lines = obj.numbers(1)
+    f_rec = obj.records(3)
+    where = f" ({reference.path.name})" if reference.path else ""
+    if len(v_lines) != len(reference.V):
+        raise PoseError(
+            f"{path}: has {len(v_lines)} vertices, the source reference{where} has "
+            f"{len(reference.V)}; a pose must be the reference mesh re-posed"
+        )
+    if hashlib.sha1(b"\n".join(f_rec)).hexdigest() != reference.faces_digest:
+        mesh = read_obj(path)
+        if mesh.F.shape != reference.F.shape or not np.array_equal(mesh.F, reference.F):
+            raise PoseError(
+                f"{path}: its faces differ from the source reference{where}; a pose must "
+                "keep the reference's connectivity (same faces, same vertex order)"
+            )
+        return mesh.V
+    return _floats(obj.records(1), path, "vertex", v_lines)
+
+
+def mesh_from_arrays(V: np.ndarray, F: np.ndarray) -> ObjMesh:
+    """An :class:`ObjMesh` for arrays that came from no file (written as plain v/f lines)."""
+    V = np.asarray(V, np.float64)
+    F = np.asarray(F, np.int64)
+    m = len(F)
+    return ObjMesh(
+        V=V, F=F, polygon_of_triangle=np.arange(m), polygon_sizes=np.full(m, 3),
+        corner_vn=np.full(3 * m, -1), n_normals=0, path=None,
+    )
+
+
+#: Significant digits written for coordinates, relative to the largest one in the file.
+SIGNIFICANT_DIGITS = 9
+
+
+def _format_rows(prefix: str, X: np.ndarray) -> list[bytes]:
+    """``prefix x y z`` lines for the rows of X, as bytes.
+
+    Fixed-point with ``SIGNIFICANT_DIGITS`` digits relative to the largest
+    magnitude (so the precision follows the mesh's size, not its units), built
+    digit by digit with numpy: five times faster than ``%``-formatting.
+    """
+    X = np.asarray(X, np.float64)
+    if len(X) == 0:
+        return []
+    top = float(np.abs(X).max())
+    int_digits = len(str(int(top))) if top >= 1 else 1
+    decimals = max(SIGNIFICANT_DIGITS - (int(np.floor(np.log10(top))) + 1 if top > 0 else 0), 1)
+    if int_digits + decimals > 17:  # beyond int64: astronomically large or tiny coordinates
+        fmt = (prefix + " %.9g %.9g %.9g\n") * len(X)
+        return (fmt % tuple(np.where(X == 0, 0.0, X).ravel().tolist())).encode().split(b"\n")[:-1]
+    q = np.rint(np.abs(X) * 10.0**decimals).astype(np.int64)
+    int_digits = max(int_digits, len(str(int(q.max() // 10**decimals))))
+    # Each field: " ", a sign slot, the integer digits, ".", the decimals. Written
+    # straight into the output buffer, least significant digit first, one scalar
+    # division per digit (numpy's fast path); leading zeros become spaces and the
+    # sign sits just left of the first digit.
+    width = 3 + int_digits + decimals
+    head = prefix.encode()
+    line = np.full((len(X), len(head) + 3 * width + 1), ord(" "), np.uint8)
+    line[:, : len(head)] = np.frombuffer(head, np.uint8)
+    line[:, -1] = ord("\n")
+    field = line[:, len(head) : -1].reshape(len(X), 3, width)
+    negative = (X < 0) & (q > 0)
+    placed = np.zeros(X.shape, bool)
+    rest = q
+    point = 2 + int_digits
+    field[..., point] = ord(".")
+    columns = [*range(width - 1, point, -1), *range(point - 1, 0, -1)]
+    for i, col in enumerate(columns):
+        quotient = rest // 10
+        digit = (rest - quotient * 10).astype(np.uint8) + ord("0")
+        if i <= decimals:  # decimals and the units digit are always written
+            field[..., col] = digit
+        else:
+            done = rest == 0
+            field[..., col] = np.where(
+                done, np.where(negative & ~placed, ord("-"), ord(" ")), digit
+            )
+            placed |= done
+        rest = quotient
+    field[..., 1] = np.where(negative & ~placed, ord("-"), field[..., 1])
+    return line.tobytes().split(b"\n")[:-1]
+
+
+def _polygon_normals(mesh: ObjMesh, V: np.ndarray) -> np.ndarray:
+    """Area-weighted normal of every polygon (sum of its fan triangles' cross products)."""
+    a, b, c = V[mesh.F[:, 0]], V[mesh.F[:, 1]], V[mesh.F[:, 2]]
+    tri_n = np.cross(b - a, c - a)
+    if not mesh.has_polygons:
+        return tri_n
+    p = len(mesh.polygon_sizes)
+    return np.stack(
+        [np.bincount(mesh.polygon_of_triangle, tri_n[:, d], minlength=p) for d in range(3)], 1
+    )
+
+
+def recomputed_normals(mesh: ObjMesh, V: np.ndarray) -> np.ndarray:
+    """New ``vn`` records for vertex positions ``V``, keeping the file's normal layout.
+
+    Each normal record gets the area-weighted sum of the normals of the polygons
+    whose corners use it: a smooth-shaded file (one record per vertex) gets vertex
+    normals, a flat-shaded one (one record per face) face normals, and hard edges
+    (split records) stay hard.
+    """
+    out = np.zeros((mesh.n_normals, 3))
+    used = mesh.corner_vn >= 0
+    if not used.any():
+        return out
+    corner_poly = np.repeat(np.arange(len(mesh.polygon_sizes)), mesh.polygon_sizes)
+    pn = _polygon_normals(mesh, V)[corner_poly[used]]
+    out = np.stack(
+        [np.bincount(mesh.corner_vn[used], pn[:, d], minlength=mesh.n_normals) for d in range(3)],
+        axis=1,
+    )
+    length = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
+
+
+def obj_bytes(mesh: ObjMesh, V: np.ndarray, header: str = "") -> bytes:
+    """The bytes of ``mesh``'s OBJ file with vertex positions ``V`` (and normals) replaced.
+
+    Everything else (faces as written, ``vt``, materials, groups, comments, line
+    endings) is kept. ``header`` lines are prepended as ``#`` comments.
+    """
+    V = np.asarray(V, np.float64)
+    if V.shape != mesh.V.shape:
+        raise ValueError(f"V has shape {V.shape}, the mesh has {mesh.V.shape}")
+    layout = mesh.layout
+    eol = b"\r\n" if layout is not None and layout.crlf else b"\n"
+    head = b"".join(b"# " + h.encode() + eol for h in header.splitlines())
+    if layout is None:
+        faces = ("f %d %d %d\n" * len(mesh.F)) % tuple((mesh.F + 1).ravel().tolist())
+        return head + b"\n".join(_format_rows("v", V)) + b"\n" + faces.encode()
+    lines = layout.lines.copy()
+    new_v = _format_rows("v", V)
+    new_n = _format_rows("vn", recomputed_normals(mesh, V)) if mesh.n_normals else []
+    if layout.crlf:
+        new_v = [s + b"\r" for s in new_v]
+        new_n = [s + b"\r" for s in new_n]
+    lines[layout.v_lines] = new_v
+    if new_n:
+        lines[layout.vn_lines] = new_n
+    return head + b"\n".join(lines.tolist())
+
+
+def write_obj(path: str | os.PathLike, mesh: ObjMesh, V: np.ndarray, header: str = "") -> None:
+    """Write ``mesh`` with vertex positions ``V`` to ``path`` atomically (see :func:`obj_bytes`)."""
+    write_bytes_atomic(path, obj_bytes(mesh, V, header))
+
+
+def _in_threads(fn, items):
+    """``map(fn, items)`` on up to two threads, in order (numpy releases the GIL in
+    most of the formatting: 10 camel OBJs take 0.19 s instead of 0.28 s)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
+        yield from pool.map(fn, items)
+
+
+def obj_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
+    """``<name>.obj`` for every pose, in the layout of the posed mesh's file."""
+    comments = poses.comments or ("",) * len(poses.names)
+    texts = _in_threads(lambda item: obj_bytes(poses.mesh, item[0], item[1]),
+                        zip(poses.V_poses, comments, strict=True))
+    for name, text in zip(poses.names, texts, strict=True):
+        yield f"{name}.obj", text
+
+
+def obj_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
+    """One pose, named after the file: ``([stem], (1, n, 3) array)``."""
+    return [Path(path).stem], read_obj_pose(path, reference)[None]
+
+
+register(Format(name="obj", suffix=".obj", description="one Wavefront OBJ file per pose, in "
+                "the target file's layout (materials, UVs, groups kept; normals recomputed)",
+                write=obj_files, read=obj_poses))

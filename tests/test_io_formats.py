@@ -1,0 +1,31 @@
+import numpy as np
+import pytest
+from conftest import write_obj_text
+
+from deftransfer.errors import ConfigError
+from deftransfer.io import PoseSet, output_format, pose_format, read_obj
+
+
+def test_unknown_output_format_lists_the_known_ones():
+    with pytest.raises(ConfigError, match=r"unknown output format 'fbx'; choose from obj") as e:
+        output_format("fbx")
+    assert e.value.parameter == "formats"
+
+
+def test_pose_files_are_read_by_suffix_obj_otherwise(tmp_path, sphere):
+    V, F = sphere
+    ref = read_obj(write_obj_text(tmp_path / "ref.obj", V, F))
+    assert pose_format("a/b.OBJ").name == "obj"
+    assert pose_format("a/b.mesh").name == "obj"
+    names, poses = pose_format("p.obj").read(write_obj_text(tmp_path / "p.obj", 2 * V, F), ref)
+    assert names == ["p"] and poses.shape == (1, len(V), 3)
+    np.testing.assert_allclose(poses[0], 2 * V)
+
+
+def test_obj_writer_names_files_after_the_poses(tmp_path, sphere):
+    V, F = sphere
+    ref = read_obj(write_obj_text(tmp_path / "ref.obj", V, F))
+    files = dict(output_format("obj").write(PoseSet(
+        mesh=ref, V_poses=np.stack([V, 2 * V]), names=("a", "b"), comments=("one", "two"))))
+    assert list(files) == ["a.obj", "b.obj"]
+    assert files["b.obj"].startswith(b"# two\n")
