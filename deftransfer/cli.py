@@ -46,6 +46,33 @@ def _positive(value: str) -> float:
     return x
 
 
+def _vertex(value: str) -> int:
+    try:
+        out = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a vertex index") from None
+    if out < 0:
+        raise argparse.ArgumentTypeError(f"{value!r}: vertex indices are 0-based, not negative")
+    return out
+
+
+def _vertex_pair(value: str) -> tuple[int, int]:
+    parts = value.split(":")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"{value!r}: expected SOURCE:TARGET vertex indices")
+    return _vertex(parts[0]), _vertex(parts[1])
+
+
+def _tolerance(value: str) -> float:
+    try:
+        out = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
+    if not 0 <= out < float("inf"):
+        raise argparse.ArgumentTypeError(f"{value!r}: expected a tolerance >= 0")
+    return out
+
+
 def _schedule(value: str) -> tuple[float, ...]:
     try:
         return tuple(float(v) for v in value.replace(" ", "").split(",") if v)
@@ -83,6 +110,17 @@ def build_parser() -> argparse.ArgumentParser:
                        "(default 0,10,50,250,1000,2000,3000,5000)")
     solve.add_argument("--match-max-distance", type=_positive, metavar="FRACTION",
                        help="matching cut-off, fraction of the target's bbox diagonal (0.05)")
+    solve.add_argument("--rotation", choices=("markers", "none"),
+                       help="rotation from source to target frame: the markers' fit (default), "
+                       "or none for characters modeled facing the same way")
+    constrain = argparse.ArgumentParser(add_help=False)
+    constrain.add_argument("--follow", nargs="+", type=_vertex_pair, metavar="S:T",
+                           help="target vertex T moves as source vertex S (e.g. a foot)")
+    constrain.add_argument("--fixed", nargs="+", type=_vertex, metavar="T",
+                           help="target vertices kept at rest in every pose")
+    constrain.add_argument("--still", nargs="?", const=True, type=_tolerance, metavar="TOL",
+                           help="keep target vertices at rest where the matched source does not "
+                           "move (more than TOL of its size; default 1e-6)")
     scale = argparse.ArgumentParser(add_help=False)
     scale.add_argument("--pose-scale", type=_pose_scale, metavar="S|auto",
                        help="multiply the poses by S before transferring ('auto' estimates it)")
@@ -103,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("target", help="target reference mesh (OBJ)")
     p.add_argument("markers", help="marker file: YAML, .txt or .cons (0-based source:target)")
 
-    p = sub.add_parser("transfer", parents=[common, out, html, scale],
+    p = sub.add_parser("transfer", parents=[common, out, html, scale, constrain],
                        help="transfer source poses to the target",
                        description="Write DIR/<pose>.obj (and HTML previews) for every pose.")
     p.add_argument("--poses", nargs="+", required=True, metavar="POSE",
@@ -113,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solver", choices=("auto", "splu", "cholmod"),
                    help="sparse factorisation (default: as recorded in the correspondence)")
 
-    p = sub.add_parser("run", parents=[common, out, html, solve, scale],
+    p = sub.add_parser("run", parents=[common, out, html, solve, scale, constrain],
                        help="correspond and transfer a config's poses in one go",
                        description="Run a config (source/target/markers/poses, paths relative "
                        "to it).")
@@ -147,7 +185,17 @@ def _overrides(args: argparse.Namespace) -> dict:
         "solver": args.solver,
         "w_closest": args.w_closest,
         "match_max_distance": args.match_max_distance,
+        "rotation": args.rotation,
     }
+
+
+def _constraints(args: argparse.Namespace):
+    """The constraints the flags give (None: no flag)."""
+    from .settings import Constraints
+
+    if not (args.follow or args.fixed or args.still is not None):
+        return None
+    return Constraints(follow=args.follow or [], fixed=args.fixed or [], still=args.still)
 
 
 def _files_summary(report) -> str:
@@ -162,8 +210,9 @@ def _cmd_correspond(args: argparse.Namespace) -> int:
                                settings=settings, html=not args.no_html, quiet=args.quiet)
     c, t = report.counts, report.timings
     print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "
-          f"{c['target_triangles']} target triangles unmatched, {c['markers']} markers; "
-          f"{t['correspondence']:.2f} s; {report.out_dir / 'correspondence.npz'}")
+          f"{c['target_triangles']} target triangles unmatched, {c['markers']} markers, "
+          f"target = source x {c['similarity']}; {t['correspondence']:.2f} s; "
+          f"{report.out_dir / 'correspondence.npz'}")
     return 0
 
 
@@ -182,7 +231,8 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
 
     report, _ = run_transfer(args.poses, out_dir=args.out, correspondence=args.correspondence,
                              pose_scale=args.pose_scale, solver=args.solver,
-                             html=not args.no_html, quiet=args.quiet)
+                             html=not args.no_html, quiet=args.quiet,
+                             constraints=_constraints(args))
     _print_transfer(report)
     return 0
 
@@ -195,11 +245,12 @@ def _cmd_run(args: argparse.Namespace, config: str | Path | None = None) -> int:
         config or args.config, out_dir=args.out, settings_file=getattr(args, "settings", None),
         overrides=_overrides(args) if hasattr(args, "closest_point") else {},
         pose_scale=getattr(args, "pose_scale", None), html=not args.no_html, quiet=args.quiet,
+        constraints=_constraints(args) if hasattr(args, "follow") else None,
     )
     c = rep_c.counts
     print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "
-          f"{c['target_triangles']} target triangles unmatched; "
-          f"{rep_c.timings['correspondence']:.2f} s")
+          f"{c['target_triangles']} target triangles unmatched, target = source x "
+          f"{c['similarity']}; {rep_c.timings['correspondence']:.2f} s")
     if comparison:
         print(f"compared with the config's target poses: mean RMS "
               f"{comparison['mean_rms_percent']:.2f} %, mean max "

@@ -321,7 +321,8 @@ def correspond(
             )
     Fs, Ft = F_source[keep_s], F_target[keep_t]
     _check_markers_anchor(len(V_source), Fs, markers)
-    similarity = fit_similarity(V_source[markers[:, 0]], V_target[markers[:, 1]])
+    similarity = fit_similarity(V_source[markers[:, 0]], V_target[markers[:, 1]],
+                                rotation=settings.rotation == "markers")
 
     V_deformed, history, timings = deformed_source(
         V_source=similarity.apply(V_source), F_source=Fs, V_target=V_target, F_target=Ft,

@@ -25,20 +25,21 @@ def bbox_diagonal(V: np.ndarray) -> float:
 
 
 def surface_size(V: np.ndarray, F: np.ndarray) -> float:
-    """A length for the surface's size that does not depend on its frame: ``2 sqrt(3) r``.
+    """A length for the surface's size that does not depend on its frame: ``4.5 r``.
 
-    ``r`` is the area-weighted RMS distance of the surface from its centroid (of the
-    triangles ``F``), so the size is unchanged by rotations and moves, scales with
-    the mesh, and does not depend on how densely it is meshed. The factor makes it
-    the diagonal for a filled box or rectangle; for the paper's animals it is 0.78-0.88 of the
-    axis-aligned bounding box's diagonal. Used wherever a tolerance or weight is
-    relative to the target's size.
+    ``r`` is the area-weighted RMS distance of the surface (the triangles ``F``)
+    from its centroid, so the size is unchanged by rotations and moves, scales
+    with the mesh, and does not depend on how densely it is meshed. The factor
+    keeps it near the axis-aligned bounding box's diagonal for characters (lion
+    1.01, cat 1.00, dog 1.00, horse 1.08, camel 1.15, ICT face 1.14 times it), so
+    the default weights and cut-offs, chosen with that diagonal, keep their
+    meaning. Every tolerance or weight relative to "the target's size" uses it.
 
     Examples
     --------
     >>> V = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
     >>> round(surface_size(V, np.array([[0, 1, 2], [0, 2, 3]])), 12)  # the unit square
-    1.414213562373
+    1.837117307087
     """
     V = np.asarray(V, np.float64)
     area = np.linalg.norm(face_normals(V, F, unit=False), axis=1)
@@ -50,7 +51,7 @@ def surface_size(V: np.ndarray, F: np.ndarray) -> float:
     mu = (area[:, None] * P.mean(axis=1)).sum(axis=0) / area.sum()
     P = P - mu
     second = ((P.sum(axis=1) ** 2).sum(axis=1) + (P**2).sum(axis=(1, 2))) / 12.0
-    return float(2.0 * np.sqrt(3.0 * (area * second).sum() / area.sum()))
+    return float(4.5 * np.sqrt((area * second).sum() / area.sum()))
 
 
 def face_normals(V: np.ndarray, F: np.ndarray, *, unit: bool = True) -> np.ndarray:

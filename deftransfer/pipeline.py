@@ -39,7 +39,7 @@ from .io import (
     reread_obj,
     stored_correspondence,
 )
-from .settings import POSE_BATCH, Settings
+from .settings import POSE_BATCH, Constraints, Settings
 from .transfer import Transfer
 from .validate import checked_markers
 
@@ -254,11 +254,12 @@ def run_correspond(
         target_unmatched=corr.stats["target_triangles"] - corr.stats["target_triangles_matched"],
         target_triangles=corr.stats["target_triangles"],
         markers=len(corr.markers),
+        similarity=corr.similarity.summary(),
     )
     stored = stored_correspondence(
         out_dir / CORRESPONDENCE_NAME, source=source, target=target, pairs=corr.pairs,
         markers=corr.markers, V_source_deformed=corr.V_source_deformed,
-        settings=corr.settings.to_dict(), stats=corr.stats,
+        settings=corr.settings.to_dict(), stats=corr.stats, similarity=corr.similarity,
     )
     data = correspondence_bytes(stored)
     with contextlib.ExitStack() as stack:
@@ -284,6 +285,7 @@ def run_transfer(
     quiet: bool = True,
     shared: Staging | None = None,
     pose_arrays: np.ndarray | None = None,
+    constraints: Constraints | None = None,
 ) -> tuple[Report, np.ndarray]:
     """``deftransfer transfer``: write ``out_dir/<pose>.obj`` for every pose (and pages).
 
@@ -312,7 +314,8 @@ def run_transfer(
     backend = solver or stored.settings.solver
     solver_ = Transfer(
         V_source=stored.V_source, F_source=stored.F_source, V_target=target.V,
-        F_target=target.F, pairs=stored.pairs, markers=stored.markers, solver=backend,
+        F_target=target.F, pairs=stored.pairs, markers=stored.markers,
+        similarity=stored.similarity, constraints=constraints, solver=backend,
     )
     report.timings["factorisation"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -355,8 +358,12 @@ def run_config(
     pose_scale: float | str | None = None,
     html: bool = True,
     quiet: bool = True,
+    constraints: Constraints | None = None,
 ) -> tuple[Report, Report, dict]:
-    """``deftransfer run``: correspond and transfer a config's poses in one go."""
+    """``deftransfer run``: correspond and transfer a config's poses in one go.
+
+    ``constraints`` replace the config's ``constraints:`` where given (its fields that
+    are set: follow, fixed, still)."""
     config = read_config(config_path)
     if not config.source_poses:
         raise ConfigError(f"{config.path}: source.poses is empty; list the poses to transfer")
@@ -375,12 +382,24 @@ def run_config(
             config.source_poses, out_dir=out_dir, correspondence=stored,
             pose_scale=pose_scale if pose_scale is not None else config.pose_scale,
             html=html, quiet=quiet, shared=stage, pose_arrays=poses,
+            constraints=merged_constraints(config.constraints, constraints),
         )
         files = stage.commit()
     rep_c.files = [f for f in files if f.name.startswith("correspondence")]
     rep_t.files = [f for f in files if f not in rep_c.files]
     comparison = _compare_with_target_poses(config.target_poses, results, stored)
     return rep_c, rep_t, comparison
+
+
+def merged_constraints(base: Constraints, override: Constraints | None) -> Constraints:
+    """``base`` with the fields ``override`` sets (non-empty follow or fixed, a still tolerance)."""
+    if override is None:
+        return base
+    return Constraints(
+        follow=override.follow if len(override.follow) else base.follow,
+        fixed=override.fixed if len(override.fixed) else base.fixed,
+        still=override.still if override.still is not None else base.still,
+    )
 
 
 def _compare_with_target_poses(

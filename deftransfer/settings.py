@@ -70,6 +70,13 @@ class Settings:
     solver : {"auto", "splu", "cholmod"}
         Sparse factorisation: scipy's SuperLU, or CHOLMOD (scikit-sparse). "auto"
         takes CHOLMOD when it is importable.
+    rotation : {"markers", "none"}
+        The rotation of the rest-pose similarity (source -> target frame): the
+        markers' least-squares fit, so the result does not depend on either mesh's
+        orientation; or "none", for characters modeled in one frame (same up and
+        forward axes), where the fit's small error (1.4 deg for the paper's cat and
+        lion, whose proportions differ) is better left out. Scale and placement
+        come from the markers either way.
     """
 
     w_smooth: float = 1.0
@@ -80,6 +87,7 @@ class Settings:
     match_max_distance: float = 0.05
     max_normal_angle: float = 90.0
     solver: str = "auto"
+    rotation: str = "markers"
 
     def __post_init__(self) -> None:
         def bad(name: str, expected: str) -> ConfigError:
@@ -104,6 +112,8 @@ class Settings:
         object.__setattr__(self, "w_closest", schedule)
         if self.closest_point not in ("surface", "vertex"):
             raise bad("closest_point", "'surface' or 'vertex'")
+        if self.rotation not in ("markers", "none"):
+            raise bad("rotation", "'markers' or 'none'")
         if self.solver not in ("auto", "splu", "cholmod"):
             raise bad("solver", "'auto', 'splu' or 'cholmod'")
         k = self.closest_point_neighbours

@@ -91,7 +91,8 @@ class Similarity:
 
 
 def fit_similarity(
-    P_source: np.ndarray, P_target: np.ndarray, *, where: str = "markers"
+    P_source: np.ndarray, P_target: np.ndarray, *, rotation: bool = True,
+    where: str = "markers",
 ) -> Similarity:
     """The similarity minimising ``sum |s R p_i + t - q_i|^2`` (Umeyama 1991).
 
@@ -99,6 +100,9 @@ def fit_similarity(
     ----------
     P_source, P_target : (k, 3) float arrays
         Corresponding points (the marker vertices of the source and the target).
+    rotation : bool
+        False: ``R`` is the identity (both point sets are in one frame); only the
+        scale and the translation are fitted.
     where : str
         What the points are, for messages.
 
@@ -130,7 +134,7 @@ def fit_similarity(
     Q = np.asarray(P_target, np.float64).reshape(-1, 3)
     if len(P) != len(Q):
         raise ValueError(f"{len(P)} source points but {len(Q)} target points")
-    if len(P) < 3:
+    if len(P) < (3 if rotation else 2):
         raise MarkerError(
             f"{where}: {len(P)} marker(s) cannot fix the target's scale and orientation; "
             "give at least 3 markers, not all on one line"
@@ -139,21 +143,27 @@ def fit_similarity(
     Pc, Qc = P - mu_p, Q - mu_q
     for side, X in (("source", Pc), ("target", Qc)):
         sv = np.linalg.svd(X, compute_uv=False)
-        if not sv[0] > 0 or sv[1] < COLLINEAR * sv[0]:
+        if not sv[0] > 0 or (rotation and sv[1] < COLLINEAR * sv[0]):
             raise MarkerError(
                 f"{where}: the {len(P)} {side} marker vertices lie (nearly) on one line, so the "
                 "rotation about it is undetermined; add markers away from that line"
             )
-    U, D, Vt = np.linalg.svd(Qc.T @ Pc / len(P))
-    E = np.ones(3)
-    E[2] = np.sign(np.linalg.det(U @ Vt)) or 1.0
-    R = (U * E) @ Vt
-    s = float((D * E).sum() / (Pc**2).sum(axis=1).mean())
+    if rotation:
+        U, D, Vt = np.linalg.svd(Qc.T @ Pc / len(P))
+        E = np.ones(3)
+        E[2] = np.sign(np.linalg.det(U @ Vt)) or 1.0
+        R = (U * E) @ Vt
+        s = float((D * E).sum() / (Pc**2).sum(axis=1).mean())
+    else:
+        R = np.eye(3)
+        s = float((Pc * Qc).sum() / (Pc**2).sum())
     if not s > 0:
+        hint = ("the two characters do not face the same way: use rotation 'markers'"
+                if not rotation else "the markers do not describe one shape (check that they "
+                "are not shuffled)")
         raise MarkerError(
             f"{where}: the best similarity from source to target markers has scale {s:.3g}; "
-            "the markers do not describe one shape (check that source and target are not swapped "
-            "or shuffled)"
+            + hint
         )
     return Similarity(s, R, mu_q - s * R @ mu_p)
 

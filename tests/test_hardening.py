@@ -509,7 +509,7 @@ BAD_CORRESPONDENCES = [
     pytest.param("empty", r"empty\.npz: not a readable correspondence file", id="empty"),
     pytest.param("text", r"text\.npz: not a readable correspondence file", id="text"),
     pytest.param("other-version", r"other-version\.npz: written by deftransfer 9\.9 in format "
-                 r"99; this version reads format 1: run deftransfer correspond again",
+                 r"99; this version reads format 2: run deftransfer correspond again",
                  id="other-version"),
     pytest.param("not-ours", r"not-ours\.npz: not a deftransfer correspondence file",
                  id="not-ours"),

@@ -72,3 +72,18 @@ def test_angle_and_summary():
     sim = Similarity(1.7, quarter, np.zeros(3))
     assert sim.angle_degrees == pytest.approx(90.0)
     assert sim.summary() == "scale 1.7, rotation 90.0 deg"
+
+
+def test_fit_without_rotation_fits_scale_and_translation_only(rng):
+    P = rng.normal(size=(6, 3))
+    turn = Rotation.from_rotvec([0, 0, np.radians(10)]).as_matrix()
+    fit = fit_similarity(P, Similarity(2.5, turn, [1.0, 2, 3]).apply(P), rotation=False)
+    np.testing.assert_array_equal(fit.rotation, np.eye(3))
+    plain = fit_similarity(P, 2.5 * P + [1.0, 2, 3], rotation=False)
+    assert plain.scale == pytest.approx(2.5) and fit.scale < 2.5
+    np.testing.assert_allclose(plain.translation, [1.0, 2, 3], atol=1e-12)
+    # Two markers fix a scale and a translation (not a rotation).
+    fit_similarity(P[:2], P[:2] * 3, rotation=False)
+    half_turn = Similarity(1.0, np.diag([-1.0, -1, 1])).apply(P)
+    with pytest.raises(MarkerError, match="do not face the same way: use rotation 'markers'"):
+        fit_similarity(P, half_turn, rotation=False)

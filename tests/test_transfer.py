@@ -8,6 +8,7 @@ from deftransfer import Settings, Transfer, correspond
 from deftransfer.geometry import bbox_diagonal, deformation_gradients, frame_inverses
 from deftransfer.linalg import cholmod_available
 from deftransfer.operators import frame_operator, gradient_operator, stacked_transposes
+from deftransfer.similarity import Similarity
 
 needs_cholmod = pytest.mark.skipif(not cholmod_available(), reason="scikit-sparse not installed")
 
@@ -219,3 +220,61 @@ def test_one_shot_function_equals_the_solver(rng):
                        pairs=corr.pairs, markers=markers, poses=poses),
         solver.transfer_many(poses),
     )
+
+
+# --------------------------------------------------------------------------------------
+# Frame, size and placement invariance (the rest-pose similarity)
+
+
+def _case(rng):
+    """A bent sphere as source, a coarser stretched sphere as target, 8 markers, 3 poses."""
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(3)
+    Vt = Vt * [1.3, 0.9, 0.7] + 0.01 * rng.standard_normal(Vt.shape)
+    markers = np.stack([np.arange(0, 12), np.arange(0, 12)], axis=1)
+    poses = np.stack([bend(Vs, a) for a in (0.3, 0.6, 0.9)])
+    return Vs, Fs, Vt, Ft, markers, poses
+
+
+def _run(Vs, Fs, Vt, Ft, markers, poses):
+    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
+    solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
+                      markers=markers, similarity=corr.similarity)
+    return corr, solver.transfer_many(poses)
+
+
+def _similarity(rng, scale):
+    return Similarity(scale, random_rotation(rng), rng.normal(size=3) * 10)
+
+
+@pytest.mark.parametrize("scale", [1.7, 100.0, 0.01])
+def test_moving_the_target_by_a_similarity_moves_every_result_by_it(rng, scale):
+    Vs, Fs, Vt, Ft, markers, poses = _case(rng)
+    corr, out = _run(Vs, Fs, Vt, Ft, markers, poses)
+    B = _similarity(rng, scale)
+    corr_b, out_b = _run(Vs, Fs, B.apply(Vt), Ft, markers, poses)
+    np.testing.assert_array_equal(corr_b.pairs, corr.pairs)
+    size = bbox_diagonal(B.apply(Vt))
+    assert np.abs(out_b - B.apply(out)).max() < 1e-9 * size
+    assert corr_b.similarity.scale == pytest.approx(scale * corr.similarity.scale, rel=1e-12)
+
+
+def test_moving_the_source_and_its_poses_by_a_similarity_changes_nothing(rng):
+    Vs, Fs, Vt, Ft, markers, poses = _case(rng)
+    corr, out = _run(Vs, Fs, Vt, Ft, markers, poses)
+    C = _similarity(rng, 0.2)
+    corr_c, out_c = _run(C.apply(Vs), Fs, Vt, Ft, markers, C.apply(poses))
+    np.testing.assert_array_equal(corr_c.pairs, corr.pairs)
+    assert np.abs(out_c - out).max() < 1e-9 * bbox_diagonal(Vt)
+
+
+def test_a_similar_copy_with_identity_pairs_takes_exactly_the_mapped_poses(rng):
+    V, F = two_parts()
+    B = _similarity(rng, 1.7)
+    markers = np.vstack([identity_markers(V), [[170, 170], [180, 180], [190, 190]]])
+    pairs = np.stack([np.arange(len(F))] * 2, axis=1)
+    solver = Transfer(V_source=V, F_source=F, V_target=B.apply(V), F_target=F, pairs=pairs,
+                      markers=markers)
+    poses = poses_of(V, rng)
+    out = solver.transfer_many(poses)
+    assert np.abs(out - B.apply(poses)).max() < 1e-9 * bbox_diagonal(B.apply(V))

@@ -10,9 +10,10 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, MarkerError
+from ..settings import Constraints
 from .files import read_bytes, yaml_value
-from .markers import names_marker_file, parse_markers, read_markers
+from .markers import _marker_index, names_marker_file, parse_markers, read_markers
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,6 +31,7 @@ class Config:
     markers: np.ndarray
     settings: Mapping[str, Any]
     pose_scale: float | str | None
+    constraints: Constraints = dataclasses.field(default_factory=Constraints)
 
 
 def read_yaml_mapping(path: str | os.PathLike, error: type[Exception] = ConfigError) -> dict:
@@ -115,4 +117,38 @@ def read_config(path: str | os.PathLike) -> Config:
         markers=markers,
         settings=dict(settings),
         pose_scale=scale,
+        constraints=parse_constraints(obj.get("constraints"), f"{path}: constraints"),
     )
+
+
+def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
+    """Vertex constraints from a parsed YAML value (a config's ``constraints:``).
+
+    ``follow: ["s:t", ...]`` (source vertex s, target vertex t; any marker entry
+    form), ``fixed: [t, ...]``, ``still: true | false | tolerance``.
+
+    Raises
+    ------
+    ConfigError
+    """
+    if obj is None:
+        return Constraints()
+    if not isinstance(obj, Mapping):
+        raise ConfigError(f"{where}: expected a mapping with follow:, fixed: or still:")
+    unknown = sorted(set(map(str, obj)) - {"follow", "fixed", "still"})
+    if unknown:
+        raise ConfigError(f"{where}: unknown key {unknown[0]!r} (known: fixed, follow, still)")
+    try:
+        follow = (parse_markers(obj["follow"], f"{where}.follow") if obj.get("follow")
+                  else np.zeros((0, 2), np.int64))
+        fixed = obj.get("fixed") or []
+        if not isinstance(fixed, Sequence) or isinstance(fixed, (str, bytes)):
+            raise ConfigError(f"{where}.fixed: expected a list of target vertex indices")
+        fixed = np.array([_marker_index(v, f"{where}.fixed[{i}]") for i, v in enumerate(fixed)],
+                         np.int64)
+    except MarkerError as err:
+        raise ConfigError(str(err)) from None
+    try:
+        return Constraints(follow=follow, fixed=fixed, still=obj.get("still"))
+    except ConfigError as err:
+        raise ConfigError(f"{where}: {err}") from None

@@ -21,11 +21,12 @@ import numpy as np
 from .. import __version__
 from ..errors import CorrespondenceError
 from ..settings import Settings
+from ..similarity import Similarity
 from .npz import npz_bytes
 from .obj import ObjMesh, obj_polygon_arrays
 
 FORMAT = "deftransfer-correspondence"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the rest-pose similarity (gradients in the target's frame)
 CORRESPONDENCE_NAME = "correspondence.npz"
 
 #: The arrays of a correspondence file: name -> (number of columns, dtype kind).
@@ -62,9 +63,15 @@ class StoredCorrespondence:
     def settings(self) -> Settings:
         return Settings.from_mapping(self.meta["settings"], f"{self.path}: settings")
 
+    @property
+    def similarity(self) -> Similarity:
+        """The rest-pose similarity, source -> target, that the correspondence used."""
+        return Similarity.from_dict(self.meta["similarity"])
+
 
 def correspondence_meta(
-    *, source: ObjMesh, target: ObjMesh, settings: Mapping, stats: Mapping
+    *, source: ObjMesh, target: ObjMesh, settings: Mapping, stats: Mapping,
+    similarity: Similarity,
 ) -> dict:
     """What a correspondence file records besides arrays: inputs, settings, statistics."""
     meta = {
@@ -78,6 +85,7 @@ def correspondence_meta(
         "source_faces_digest": source.faces_digest,
         "settings": dict(settings),
         "stats": dict(stats),
+        "similarity": similarity.to_dict(),
     }
     return json.loads(json.dumps(meta, sort_keys=True))
 
@@ -85,11 +93,13 @@ def correspondence_meta(
 def stored_correspondence(
     path: str | os.PathLike, *, source: ObjMesh, target: ObjMesh, pairs: np.ndarray,
     markers: np.ndarray, V_source_deformed: np.ndarray, settings: Mapping, stats: Mapping,
+    similarity: Similarity,
 ) -> StoredCorrespondence:
     """The correspondence file for ``path`` of a correspondence just computed."""
     return StoredCorrespondence(
         path=Path(path),
-        meta=correspondence_meta(source=source, target=target, settings=settings, stats=stats),
+        meta=correspondence_meta(source=source, target=target, settings=settings, stats=stats,
+                                 similarity=similarity),
         V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F,
         pairs=pairs, markers=markers, V_source_deformed=V_source_deformed,
         layout=obj_polygon_arrays(target),
@@ -171,6 +181,13 @@ def _check_stored(path: Path, meta: dict, a: dict) -> None:
             raise bad(f"its {key} is not text")
     if not isinstance(meta.get("settings"), dict):
         raise bad("it has no settings")
+    try:
+        sim = Similarity.from_dict(meta["similarity"])
+        ok = sim.scale > 0 and all(np.isfinite(x).all() for x in (sim.rotation, sim.translation))
+    except (KeyError, TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise bad("its rest-pose similarity is missing or malformed")
     for name, (dims, kind) in ARRAYS.items():
         x = a[name]
         if x.ndim != 2 or x.shape[1] != dims or x.dtype.kind != kind or len(x) == 0:
