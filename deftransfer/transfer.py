@@ -137,6 +137,8 @@ class Transfer:
         self._base = FixedSolver(self._M, self._known(np.zeros(len(V_target), bool))[0],
                                  active=self._in_faces, backend=solver)
         self._cache: OrderedDict[bytes, FixedSolver] = OrderedDict()
+        #: Factorisations of the target's system so far (1, plus one per new `still` set).
+        self.factorisations = 1
         self.factor = self._base.factor
         self.backend = self._base.backend
 
@@ -263,6 +265,7 @@ class Transfer:
         if key not in self._cache:
             self._cache[key] = FixedSolver(self._M, known, active=self._in_faces,
                                            backend=self._solver_name)
+            self.factorisations += 1
             if len(self._cache) > _SOLVER_CACHE:
                 self._cache.popitem(last=False)
         self._cache.move_to_end(key)

@@ -228,3 +228,20 @@ def test_version_and_help_do_not_load_scipy():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_transfer_with_vertex_constraints(job, tmp_path, capsys):
+    out = tmp_path / "out"
+    code, _, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+                        str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"], capsys)
+    assert code == 0, err
+    code, _, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out", str(out),
+                        "--no-html", "-q", "--follow", "4:9", "--fixed", "11", "12", "--still"],
+                       capsys)
+    assert code == 0, err
+    target = read_obj(job / "tgt.obj").V
+    result = read_obj(out / "p1.obj").V
+    np.testing.assert_allclose(result[[11, 12]], target[[11, 12]], atol=1e-12)
+    with pytest.raises(SystemExit) as exc:
+        main(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--follow", "4-9"])
+    assert exc.value.code == 2 and "expected SOURCE:TARGET" in capsys.readouterr().err

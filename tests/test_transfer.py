@@ -5,9 +5,11 @@ from conftest import bend, cylinder, icosphere, random_rotation
 from scipy.sparse.linalg import spsolve
 
 from deftransfer import Settings, Transfer, correspond
+from deftransfer.errors import ConfigError
 from deftransfer.geometry import bbox_diagonal, deformation_gradients, frame_inverses
 from deftransfer.linalg import cholmod_available
 from deftransfer.operators import frame_operator, gradient_operator, stacked_transposes
+from deftransfer.settings import Constraints
 from deftransfer.similarity import Similarity
 
 needs_cholmod = pytest.mark.skipif(not cholmod_available(), reason="scikit-sparse not installed")
@@ -278,3 +280,76 @@ def test_a_similar_copy_with_identity_pairs_takes_exactly_the_mapped_poses(rng):
     poses = poses_of(V, rng)
     out = solver.transfer_many(poses)
     assert np.abs(out - B.apply(poses)).max() < 1e-9 * bbox_diagonal(B.apply(V))
+
+
+# --------------------------------------------------------------------------------------
+# Vertex constraints (paper Sec. 6)
+
+
+def _constrained(rng, constraints):
+    Vs, Fs, Vt, Ft, markers, poses = _case(rng)
+    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
+    solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
+                      markers=markers, similarity=corr.similarity, constraints=constraints)
+    return solver, Vs, Vt, poses
+
+
+def test_follow_and_fixed_hold_exactly_with_one_factorisation(rng):
+    follow = np.array([[20, 30], [40, 50]])
+    fixed = np.array([100, 101])
+    solver, Vs, Vt, poses = _constrained(rng, Constraints(follow=follow, fixed=fixed))
+    out = solver.transfer_many(poses)
+    motion = solver.similarity.apply_vectors(poses[:, follow[:, 0]] - Vs[follow[:, 0]])
+    np.testing.assert_allclose(out[:, follow[:, 1]], Vt[follow[:, 1]] + motion, atol=1e-12)
+    np.testing.assert_array_equal(out[:, fixed], np.broadcast_to(Vt[fixed], (3, 2, 3)))
+    assert solver.factorisations == 1
+    free = solver.transfer_many(poses)  # the same set again: still one factorisation
+    np.testing.assert_array_equal(free, out)
+    assert solver.factorisations == 1
+
+
+def test_follow_keeps_a_standing_foot_standing(rng):
+    # The source's vertex 20 stands still while the rest bends: its target stays put.
+    solver, Vs, Vt, poses = _constrained(rng, Constraints(follow=[[20, 30]]))
+    poses = poses - (poses[:, 20] - Vs[20])[:, None, :]
+    out = solver.transfer_many(poses)
+    np.testing.assert_allclose(out[:, 30], np.broadcast_to(Vt[30], (3, 3)), atol=1e-12)
+
+
+def test_still_leaves_vertices_whose_source_does_not_move_exactly_at_rest(rng):
+    Vs, Fs, Vt, Ft, markers, _ = _case(rng)
+    # A pose that only moves the cap around +y (like a blendshape that moves one eye).
+    cap = Vs[:, 1] > 0.6
+    pose = Vs.copy()
+    pose[cap] += [0.0, 0.2, 0.05]
+    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
+    kw = dict(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
+              markers=markers, similarity=corr.similarity)
+    plain = Transfer(**kw).transfer(pose)
+    solver = Transfer(**kw, constraints=Constraints(still=True))
+    still = solver.still_vertices(pose)
+    out = solver.transfer(pose)
+    assert 0.3 * len(Vt) < still.sum() < len(Vt)
+    np.testing.assert_array_equal(out[still], Vt[still])
+    assert np.abs(plain[still] - Vt[still]).max() > 1e-4  # without it the rest drifts
+    moved = np.linalg.norm(out - Vt, axis=1)
+    assert moved[Vt[:, 1] > 0.9 * Vt[:, 1].max()].min() > 0.1  # the cap still moves
+    # The reference pose: everything is still, one more factorisation.
+    np.testing.assert_array_equal(solver.transfer(Vs), Vt)
+    assert solver.factorisations == 3
+
+
+@pytest.mark.parametrize(
+    "constraints, match",
+    [
+        (Constraints(follow=[[0, 10**6]]), r"follow\[0\]: target vertex 1000000 is out of range"),
+        (Constraints(fixed=[-1]), r"fixed\[0\]: target vertex -1 is out of range"),
+        (Constraints(follow=[[0, 5]], fixed=[5]), "target vertex 5 is constrained twice"),
+    ],
+)
+def test_bad_constraints_are_refused(constraints, match):
+    V, F = icosphere(1)
+    with pytest.raises(ConfigError, match=match):
+        Transfer(V_source=V, F_source=F, V_target=V, F_target=F,
+                 pairs=np.stack([np.arange(len(F))] * 2, 1), markers=identity_markers(V, 5),
+                 constraints=constraints)
