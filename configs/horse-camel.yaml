@@ -17,3 +17,7 @@ source:
 target:
   reference: ../models/sumner/camel-poses/camel-reference.obj
 markers: ../models/sumner/markers-horse-camel.yml
+constraints:
+  # One vertex under each hoof follows the horse's (the paper's Sec. 6 constrains a vertex on
+  # each camel foot): feet that stand still in the gallop stand still on the camel.
+  follow: ["7553:12719", "2763:7990", "6521:11533", "2122:8640"]

@@ -5,7 +5,7 @@ The library works on plain arrays ``V (n, 3)`` and ``F (m, 3)``::
     from deftransfer import correspond, Transfer
     corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=M)
     solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
-                      pairs=corr.pairs, markers=corr.markers)
+                      pairs=corr.pairs, markers=corr.markers, similarity=corr.similarity)
     V_target_posed = solver.transfer(V_source_posed)
 
 The names below are imported on first use, so ``deftransfer --help`` and

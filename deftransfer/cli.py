@@ -221,9 +221,11 @@ def _print_transfer(report) -> None:
     per_pose = 1e3 * t["transfer"] / max(c["poses"], 1)
     scale = f", poses scaled by {c['pose_scale']:.4g}" if c.get("pose_scale", 1.0) != 1.0 else ""
     where = report.index if report.index else report.out_dir
+    extra = (f" (+{c['factorisations'] - 1} for poses' still vertices)"
+             if c.get("factorisations", 1) > 1 else "")
     print(f"transfer: {c['poses']} poses, factorisation {t['factorisation']:.2f} s "
-          f"({c['backend']}), {per_pose:.1f} ms per pose{scale}; {_files_summary(report)}; "
-          f"{where}")
+          f"({c['backend']}){extra}, {per_pose:.1f} ms per pose{scale}; "
+          f"{_files_summary(report)}; {where}")
 
 
 def _cmd_transfer(args: argparse.Namespace) -> int:

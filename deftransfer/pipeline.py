@@ -326,7 +326,8 @@ def run_transfer(
             results[i : i + batch] = solver_.transfer_many(V_poses[i : i + batch])
             bar.update(len(V_poses[i : i + batch]))
     report.timings["transfer"] = time.perf_counter() - t0
-    report.counts.update(poses=len(V_poses), backend=solver_.backend)
+    report.counts.update(poses=len(V_poses), backend=solver_.backend,
+                         factorisations=solver_.factorisations)
 
     corr_path = stored.path
     with contextlib.ExitStack() as stack:
@@ -437,7 +438,7 @@ def _stage_correspondence_page(stage: Staging, out_dir: Path, stored: StoredCorr
     html = viewer.correspondence_html(
         V_source_deformed=stored.V_source_deformed, F_source=stored.F_source,
         V_target=stored.V_target, F_target=stored.F_target, pairs=stored.pairs,
-        markers=stored.markers,
+        markers=stored.markers, similarity=stored.similarity.summary(),
     )
     stage.add(out_dir / "correspondence.html", html.encode())
 

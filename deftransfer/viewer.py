@@ -528,6 +528,8 @@ def correspondence_colors(
         ``(source triangle, target triangle)`` pairs.
     unmatched_color : str
         Colour of target triangles without a pair.
+    similarity : str
+        The rest-pose similarity in words (``Similarity.summary()``), for the subtitle.
 
     Returns
     -------
@@ -579,6 +581,7 @@ def correspondence_html(
     markers: np.ndarray,
     title: str = "Correspondence",
     unmatched_color: str = UNMATCHED_COLOR,
+    similarity: str = "",
 ) -> str:
     """A page showing the triangle correspondence between source and target.
 
@@ -608,6 +611,8 @@ def correspondence_html(
         Page and plot title.
     unmatched_color : str
         Colour of target triangles without a pair.
+    similarity : str
+        The rest-pose similarity in words (``Similarity.summary()``), for the subtitle.
 
     Returns
     -------
@@ -656,6 +661,7 @@ def correspondence_html(
         f"{_count(len(Fs), 'triangle')}; target {len(Vt):,} vertices, "
         f"{_count(len(Ft), 'triangle')}; {_count(len(pairs), 'triangle pair')}, "
         f"{_count(len(markers), 'marker')}"
+        + (f"; target = source × {_escape(similarity)}" if similarity else "")
     )
     # Buttons and the note sit in the bottom margin, below the scene.
     layout = _layout(title, subtitle, _scene(side), bottom=64)

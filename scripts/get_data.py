@@ -38,6 +38,14 @@ SETS = {
         "shepherd; personal use only), with the marker file markers-cat-dog.yml from the "
         "project's shared data folder.",
     },
+    "ict-face": {
+        "files": ["generic_neutral_mesh.obj", "identity004.obj", "mouthSmile_R.obj",
+                  "vertex_indices.json"],
+        "source": "the ICT FaceKit (MIT), github.com/ICT-VGL/ICT-FaceKit, FaceXModel/: the "
+        "skin's neutral, expressions and identity components as in the project's shared data "
+        "folder (ict-face/). models/face-target/ (the other face with its truth) is then "
+        "built from it by scripts/face_case.py.",
+    },
 }
 
 
@@ -80,6 +88,10 @@ def main() -> int:
         print(f"get_data: {args.src}: no such folder", file=sys.stderr)
         return 2
     done = install(args.src, args.copy)
+    if (MODELS / "ict-face").exists():
+        from face_case import write_face_case
+
+        done.append(write_face_case(MODELS / "ict-face", MODELS / "face-target"))
     for line in done:
         print(line)
     return 0 if done else 2

@@ -1,14 +1,27 @@
 """The paper's own meshes and results (../shared/data); skipped when absent."""
 
+import sys
+
 import numpy as np
 import pytest
-from conftest import DATA, needs_data
+from conftest import DATA, ROOT, needs_data
 
+from deftransfer import Transfer, correspond
 from deftransfer.cli import main
 from deftransfer.geometry import bbox_diagonal
-from deftransfer.io import read_config, read_markers, read_obj, read_obj_pose
+from deftransfer.io import (
+    load_correspondence,
+    read_config,
+    read_markers,
+    read_obj,
+    read_obj_pose,
+)
 from deftransfer.linalg import cholmod_available
 from deftransfer.pipeline import run_config
+from deftransfer.settings import Constraints
+
+sys.path.insert(0, str(ROOT / "scripts"))
+from face_case import build_face_case, face_errors  # noqa: E402
 
 pytestmark = pytest.mark.data
 
@@ -17,11 +30,23 @@ needs_cholmod = pytest.mark.skipif(not cholmod_available(), reason="scikit-spars
 
 
 @needs_data("sumner/markers-cat-lion.yml", "sumner/lion-poses/lion-09.obj")
-@pytest.mark.parametrize("solver", ["splu", pytest.param("cholmod", marks=needs_cholmod)])
-def test_cat_to_lion_matches_the_papers_lion_poses(tmp_path, solver):
+@pytest.mark.parametrize(
+    "solver, rotation, bounds",
+    [
+        # The markers' rotation (1.4 deg: the two differ in proportions) turns every source
+        # gradient by it; the paper's own results were made without, so they sit a little
+        # further: 1.02 / 4.53 / 7.16 %. Modeled facing the same way, "none" is right: 0.96 /
+        # 4.51 / 7.07 %. Before the similarity, 0.96 / 4.54 / 7.14; the original 1.48 / 6.06 /
+        # 10.1.
+        ("splu", "markers", (1.03, 4.55, 7.20)),
+        pytest.param("cholmod", "markers", (1.03, 4.55, 7.20), marks=needs_cholmod),
+        ("splu", "none", (0.96, 4.52, 7.08)),
+    ],
+)
+def test_cat_to_lion_matches_the_papers_lion_poses(tmp_path, solver, rotation, bounds):
     config = read_config(SUMNER / "markers-cat-lion.yml")
     _, _, comparison = run_config(SUMNER / "markers-cat-lion.yml", out_dir=tmp_path, html=False,
-                                  overrides={"solver": solver})
+                                  overrides={"solver": solver, "rotation": rotation})
     lion = read_obj(config.target_reference)
     diag = bbox_diagonal(lion.V)
     rms, worst = [], []
@@ -33,10 +58,9 @@ def test_cat_to_lion_matches_the_papers_lion_poses(tmp_path, solver):
         e = np.linalg.norm(d, axis=1) / diag * 100
         rms.append(np.sqrt((e**2).mean()))
         worst.append(e.max())
-    # The original implementation: 1.48 %, 6.06 % and 10.1 %.
-    assert np.mean(rms) <= 1.2, rms
-    assert np.mean(worst) <= 6.0, worst
-    assert np.max(worst) <= 9.5, worst
+    assert np.mean(rms) <= bounds[0], rms
+    assert np.mean(worst) <= bounds[1], worst
+    assert np.max(worst) <= bounds[2], worst
     assert comparison["mean_rms_percent"] == pytest.approx(np.mean(rms))
 
 
@@ -84,3 +108,49 @@ def test_lowpoly_cat_to_dog_with_pose_scale(tmp_path, capsys):
     # The dog keeps its materials and texture coordinates.
     text = frames[0].read_text()
     assert "usemtl" in text and "\nvt " in text
+
+
+#: One vertex under each hoof, horse -> camel (the lowest marker of each leg).
+HOOVES = [[7553, 12719], [2763, 7990], [6521, 11533], [2122, 8640]]
+
+
+@needs_data("sumner/markers-horse-camel.yml", "sumner/camel-poses/camel-reference.obj")
+def test_camel_feet_follow_the_horses_without_sliding(tmp_path):
+    config = read_config(SUMNER / "markers-horse-camel.yml")
+    _, rep, _ = run_config(SUMNER / "markers-horse-camel.yml", out_dir=tmp_path, html=False,
+                           constraints=Constraints(follow=HOOVES))
+    stored = load_correspondence(tmp_path / "correspondence.npz")
+    horse = read_obj(config.source_reference)
+    poses = np.stack([read_obj_pose(p, horse) for p in config.source_poses])
+    camel = np.stack([read_obj(tmp_path / f"{p.stem}.obj").V for p in config.source_poses])
+    s, t = np.array(HOOVES).T
+    # Between two frames a camel hoof moves exactly as the horse's, scaled and turned.
+    step_horse = stored.similarity.apply_vectors(np.diff(poses[:, s], axis=0))
+    np.testing.assert_allclose(np.diff(camel[:, t], axis=0), step_horse, atol=1e-9)
+    assert rep.counts["factorisations"] == 1
+
+
+@needs_data("ict-face/generic_neutral_mesh.obj", "ict-face/vertex_indices.json")
+def test_face_blendshapes_onto_another_identity():
+    case = build_face_case(DATA / "ict-face")
+    corr = correspond(V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
+                      F_target=case.F_target, markers=case.markers)
+    assert corr.similarity.scale == pytest.approx(1.7, rel=0.03)
+    errors = {}
+    for still in (None, True):
+        solver = Transfer(V_source=case.V_source, F_source=case.F_source,
+                          V_target=case.V_target, F_target=case.F_target, pairs=corr.pairs,
+                          markers=corr.markers, similarity=corr.similarity,
+                          constraints=Constraints(still=still))
+        results = solver.transfer_many(case.source_poses)
+        errors[still] = face_errors(results, case)
+        if still:
+            for pose, result in zip(case.source_poses, results, strict=True):
+                at_rest = solver.still_vertices(pose)
+                np.testing.assert_array_equal(result[at_rest], case.V_target[at_rest])
+    # Measured: 14.3 % of the expressions' motion without `still`, 12.4 % with (a perfect
+    # correspondence on the same topology gives 11.9 and 10.0 %: the method's own error for
+    # another identity); what should stay still drifts 0.19 % / 0.027 % of the face's size.
+    assert errors[None]["motion_error_percent"] < 15.0
+    assert errors[True]["motion_error_percent"] < 13.0
+    assert errors[True]["still_drift_max_percent"] < 0.2 * errors[None]["still_drift_max_percent"]

@@ -600,3 +600,8 @@ def test_bad_arrays_are_reported(meshes, corr, poses):
     with pytest.raises(PoseError, match=r"expected \(P, n, 3\) arrays"):
         viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S[0], target_frames=T,
                               names=names)
+
+
+def test_correspondence_page_names_the_similarity(corr):
+    fig = figure(viewer.correspondence_html(**corr[0], similarity="scale 1.7, rotation <90> deg"))
+    assert "target = source × scale 1.7, rotation &lt;90&gt; deg" in fig["layout"]["title"]["text"]
