@@ -56,6 +56,15 @@ def _vertex(value: str) -> int:
     return out
 
 
+def _list(item):
+    """An argparse type: a comma-separated list of ``item``."""
+
+    def parse(value: str) -> list:
+        return [item(v.strip()) for v in value.split(",") if v.strip()]
+
+    return parse
+
+
 def _vertex_pair(value: str) -> tuple[int, int]:
     parts = value.split(":")
     if len(parts) != 2:
@@ -114,13 +123,21 @@ def build_parser() -> argparse.ArgumentParser:
                        help="rotation from source to target frame: the markers' fit (default), "
                        "or none for characters modeled facing the same way")
     constrain = argparse.ArgumentParser(add_help=False)
-    constrain.add_argument("--follow", nargs="+", type=_vertex_pair, metavar="S:T",
+    # Comma-separated lists, repeatable: a flag that took several words would swallow
+    # `run`'s CONFIG.
+    constrain.add_argument("--follow", action="extend", type=_list(_vertex_pair),
+                           metavar="S:T[,S:T...]",
                            help="target vertex T moves as source vertex S (e.g. a foot)")
-    constrain.add_argument("--fixed", nargs="+", type=_vertex, metavar="T",
+    constrain.add_argument("--fixed", action="extend", type=_list(_vertex), metavar="T[,T...]",
                            help="target vertices kept at rest in every pose")
-    constrain.add_argument("--still", nargs="?", const=True, type=_tolerance, metavar="TOL",
-                           help="keep target vertices at rest where the matched source does not "
-                           "move (more than TOL of its size; default 1e-6)")
+    constrain.add_argument("--still", action="store_true",
+                           help="keep target vertices at rest where the matched source does "
+                           "not move")
+    constrain.add_argument("--still-tolerance", type=_tolerance, metavar="TOL",
+                           help="--still, with source vertices moving less than TOL of its "
+                           "size taken as still (default 1e-6)")
+    constrain.add_argument("--no-constraints", action="store_true",
+                           help="ignore the config's constraints: (flags given still apply)")
     scale = argparse.ArgumentParser(add_help=False)
     scale.add_argument("--pose-scale", type=_pose_scale, metavar="S|auto",
                        help="multiply the poses by S before transferring ('auto' estimates it)")
@@ -193,9 +210,10 @@ def _constraints(args: argparse.Namespace):
     """The constraints the flags give (None: no flag)."""
     from .settings import Constraints
 
-    if not (args.follow or args.fixed or args.still is not None):
+    still = args.still_tolerance if args.still_tolerance is not None else (args.still or None)
+    if not (args.follow or args.fixed or still is not None or args.no_constraints):
         return None
-    return Constraints(follow=args.follow or [], fixed=args.fixed or [], still=args.still)
+    return Constraints(follow=args.follow or [], fixed=args.fixed or [], still=still)
 
 
 def _files_summary(report) -> str:
@@ -248,6 +266,7 @@ def _cmd_run(args: argparse.Namespace, config: str | Path | None = None) -> int:
         overrides=_overrides(args) if hasattr(args, "closest_point") else {},
         pose_scale=getattr(args, "pose_scale", None), html=not args.no_html, quiet=args.quiet,
         constraints=_constraints(args) if hasattr(args, "follow") else None,
+        replace_constraints=getattr(args, "no_constraints", False),
     )
     c = rep_c.counts
     print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "

@@ -360,11 +360,12 @@ def run_config(
     html: bool = True,
     quiet: bool = True,
     constraints: Constraints | None = None,
+    replace_constraints: bool = False,
 ) -> tuple[Report, Report, dict]:
     """``deftransfer run``: correspond and transfer a config's poses in one go.
 
-    ``constraints`` replace the config's ``constraints:`` where given (its fields that
-    are set: follow, fixed, still)."""
+    ``constraints`` replace the config's ``constraints:`` fields they set (follow,
+    fixed, still), or all of them with ``replace_constraints``."""
     config = read_config(config_path)
     if not config.source_poses:
         raise ConfigError(f"{config.path}: source.poses is empty; list the poses to transfer")
@@ -383,7 +384,8 @@ def run_config(
             config.source_poses, out_dir=out_dir, correspondence=stored,
             pose_scale=pose_scale if pose_scale is not None else config.pose_scale,
             html=html, quiet=quiet, shared=stage, pose_arrays=poses,
-            constraints=merged_constraints(config.constraints, constraints),
+            constraints=(constraints or Constraints()) if replace_constraints
+            else merged_constraints(config.constraints, constraints),
         )
         files = stage.commit()
     rep_c.files = [f for f in files if f.name.startswith("correspondence")]

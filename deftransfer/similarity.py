@@ -136,14 +136,19 @@ def fit_similarity(
         raise ValueError(f"{len(P)} source points but {len(Q)} target points")
     if len(P) < (3 if rotation else 2):
         raise MarkerError(
-            f"{where}: {len(P)} marker(s) cannot fix the target's scale and orientation; "
-            "give at least 3 markers, not all on one line"
+            f"{where}: {len(P)} marker(s) cannot fix the target's scale and orientation; give "
+            + ("at least 3 markers, not all on one line" if rotation else "at least 2 markers")
         )
     mu_p, mu_q = P.mean(axis=0), Q.mean(axis=0)
     Pc, Qc = P - mu_p, Q - mu_q
     for side, X in (("source", Pc), ("target", Qc)):
         sv = np.linalg.svd(X, compute_uv=False)
-        if not sv[0] > 0 or (rotation and sv[1] < COLLINEAR * sv[0]):
+        if not sv[0] > 0:
+            raise MarkerError(
+                f"{where}: the {len(P)} {side} marker vertices are all at one spot, so the "
+                "scale is undetermined; spread the markers over the body"
+            )
+        if rotation and sv[1] < COLLINEAR * sv[0]:
             raise MarkerError(
                 f"{where}: the {len(P)} {side} marker vertices lie (nearly) on one line, so the "
                 "rotation about it is undetermined; add markers away from that line"

@@ -228,11 +228,7 @@ class Transfer:
         use = ~has_marker[pair_part]
         self._pp = pairs[use]
         self._pp_part = pair_part[use]
-        has_pairs = np.zeros(self._n_parts, bool)
-        has_pairs[self._pp_part] = True
         parts_with_faces = np.unique(self._part[self._in_faces])
-        self._unplaced = parts_with_faces[~has_marker[parts_with_faces]
-                                          & ~has_pairs[parts_with_faces]]
         held = np.zeros(self._n_parts, bool)
         held[self._part[self._static & self._in_faces]] = True
         no_marker = parts_with_faces[~has_marker[parts_with_faces] & ~held[parts_with_faces]]
@@ -263,9 +259,10 @@ class Transfer:
             return self._base
         key = known.tobytes()
         if key not in self._cache:
-            self._cache[key] = FixedSolver(self._M, known, active=self._in_faces,
-                                           backend=self._solver_name)
-            self.factorisations += 1
+            solver = FixedSolver(self._M, known, active=self._in_faces,
+                                 backend=self._solver_name)
+            self._cache[key] = solver
+            self.factorisations += solver.factor is not None  # none if nothing is free
             if len(self._cache) > _SOLVER_CACHE:
                 self._cache.popitem(last=False)
         self._cache.move_to_end(key)
@@ -371,10 +368,8 @@ class Transfer:
             delta = (self.V_target[Ft] - X[Ft]).mean(1) + motion[Fs].mean(1)
             np.add.at(shift, self._pp_part, delta)
             np.add.at(counts, self._pp_part, 1)
-        for p in self._unplaced:  # no information at all: stay where the reference is
-            sel = part == p
-            shift[p] = (self.V_target[sel] - X[sel]).mean(0)
-            counts[p] = 1
+        # A part with neither markers nor pairs is all uncovered: it keeps the identity
+        # gradient and its anchor's rest position, so it stays where the reference is.
         shift /= np.maximum(counts, 1)[:, None]
         shift[held] = 0.0  # parts that constraints hold are where they must be
         out = X + shift[part]

@@ -236,12 +236,32 @@ def test_transfer_with_vertex_constraints(job, tmp_path, capsys):
                         str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"], capsys)
     assert code == 0, err
     code, _, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out", str(out),
-                        "--no-html", "-q", "--follow", "4:9", "--fixed", "11", "12", "--still"],
+                        "--no-html", "-q", "--follow", "4:9", "--fixed", "11,12", "--still"],
                        capsys)
     assert code == 0, err
     target = read_obj(job / "tgt.obj").V
     result = read_obj(out / "p1.obj").V
-    np.testing.assert_allclose(result[[11, 12]], target[[11, 12]], atol=1e-12)
+    np.testing.assert_allclose(result[[11, 12]], target[[11, 12]], atol=1e-7)
     with pytest.raises(SystemExit) as exc:
         main(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--follow", "4-9"])
     assert exc.value.code == 2 and "expected SOURCE:TARGET" in capsys.readouterr().err
+
+
+def test_run_constraint_flags_before_the_config_and_switching_them_off(job, tmp_path, capsys):
+    config = job / "job.yml"
+    config.write_text(config.read_text() + "constraints: {fixed: [11]}\n")
+    target = read_obj(job / "tgt.obj").V
+    code, out, err = run(["run", "--still", "--fixed", "12", str(config), "--out",
+                          str(tmp_path / "a"), "--no-html", "-q"], capsys)
+    assert code == 0, err
+    result = read_obj(tmp_path / "a" / "p1.obj").V
+    close = dict(atol=1e-7)  # OBJ files keep 8 significant digits here
+    np.testing.assert_allclose(result[12], target[12], **close)  # the flag replaces the config's
+    assert not np.allclose(result[11], target[11], **close)
+    code, out, err = run(["run", "--no-constraints", str(config), "--out",
+                          str(tmp_path / "b"), "--no-html", "-q"], capsys)
+    assert code == 0, err
+    assert not np.allclose(read_obj(tmp_path / "b" / "p1.obj").V[11], target[11], **close)
+    code, out, err = run(["run", str(config), "--out", str(tmp_path / "c"), "--no-html", "-q"],
+                         capsys)
+    np.testing.assert_allclose(read_obj(tmp_path / "c" / "p1.obj").V[11], target[11], **close)

@@ -50,7 +50,7 @@ def test_coplanar_markers_fit(rng):
     [
         (np.array([[0.0, 0, 0], [1, 0, 0]]), "2 marker"),
         (np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 1e-6, 0]]), "one line"),
-        (np.zeros((5, 3)), "one line"),
+        (np.zeros((5, 3)), "all at one spot, so the scale is undetermined"),
     ],
 )
 def test_degenerate_markers_are_refused(P, match):

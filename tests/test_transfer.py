@@ -334,9 +334,9 @@ def test_still_leaves_vertices_whose_source_does_not_move_exactly_at_rest(rng):
     assert np.abs(plain[still] - Vt[still]).max() > 1e-4  # without it the rest drifts
     moved = np.linalg.norm(out - Vt, axis=1)
     assert moved[Vt[:, 1] > 0.9 * Vt[:, 1].max()].min() > 0.1  # the cap still moves
-    # The reference pose: everything is still, one more factorisation.
+    # The reference pose: everything is still, nothing left to factorise.
     np.testing.assert_array_equal(solver.transfer(Vs), Vt)
-    assert solver.factorisations == 3
+    assert solver.factorisations == 2
 
 
 @pytest.mark.parametrize(
