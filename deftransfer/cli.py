@@ -138,6 +138,15 @@ def build_parser() -> argparse.ArgumentParser:
                            "size taken as still (default 1e-6)")
     constrain.add_argument("--no-constraints", action="store_true",
                            help="ignore the config's constraints: (flags given still apply)")
+    fmt = argparse.ArgumentParser(add_help=False)
+    fmt.add_argument("--format", action="append", metavar="FMT[,FMT]", dest="formats",
+                     help="result formats, repeatable or comma-separated: obj (default), glb, "
+                     "pc2, mdd, npz")
+    fmt.add_argument("--fps", type=_positive, metavar="N",
+                     help="frame rate of the glb animation and the MDD times (default 30)")
+    fmt.add_argument("--shapes", action="store_true", default=None,
+                     help="the poses are independent shapes (blendshapes), not frames: no "
+                     "animation, and a page with a weight slider per shape")
     scale = argparse.ArgumentParser(add_help=False)
     scale.add_argument("--pose-scale", type=_pose_scale, metavar="S|auto",
                        help="multiply the poses by S before transferring ('auto' estimates it)")
@@ -158,17 +167,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("target", help="target reference mesh (OBJ)")
     p.add_argument("markers", help="marker file: YAML, .txt or .cons (0-based source:target)")
 
-    p = sub.add_parser("transfer", parents=[common, out, html, scale, constrain],
+    p = sub.add_parser("transfer", parents=[common, out, html, scale, constrain, fmt],
                        help="transfer source poses to the target",
                        description="Write DIR/<pose>.obj (and HTML previews) for every pose.")
     p.add_argument("--poses", nargs="+", required=True, metavar="POSE",
-                   help="source pose OBJ files (the source reference re-posed)")
+                   help="source pose files (the source reference re-posed): OBJ, or glb "
+                   "morph targets, pc2, mdd or npz holding several poses")
     p.add_argument("--correspondence", metavar="FILE",
                    help="correspondence file (default: DIR/correspondence.npz)")
     p.add_argument("--solver", choices=("auto", "splu", "cholmod"),
                    help="sparse factorisation (default: as recorded in the correspondence)")
 
-    p = sub.add_parser("run", parents=[common, out, html, solve, scale, constrain],
+    p = sub.add_parser("run", parents=[common, out, html, solve, scale, constrain, fmt],
                        help="correspond and transfer a config's poses in one go",
                        description="Run a config (source/target/markers/poses, paths relative "
                        "to it).")
@@ -252,7 +262,8 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
     report, _ = run_transfer(args.poses, out_dir=args.out, correspondence=args.correspondence,
                              pose_scale=args.pose_scale, solver=args.solver,
                              html=not args.no_html, quiet=args.quiet,
-                             constraints=_constraints(args))
+                             constraints=_constraints(args), formats=args.formats,
+                             fps=args.fps, shapes=bool(args.shapes))
     _print_transfer(report)
     return 0
 
@@ -267,6 +278,8 @@ def _cmd_run(args: argparse.Namespace, config: str | Path | None = None) -> int:
         pose_scale=getattr(args, "pose_scale", None), html=not args.no_html, quiet=args.quiet,
         constraints=_constraints(args) if hasattr(args, "follow") else None,
         replace_constraints=getattr(args, "no_constraints", False),
+        formats=getattr(args, "formats", None), fps=getattr(args, "fps", None),
+        shapes=getattr(args, "shapes", None),
     )
     c = rep_c.counts
     print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "
@@ -317,6 +330,7 @@ _FLAG_HINTS = {
     "correspondence": " (or pass --correspondence FILE)",
     "poses": " with --poses FILE [FILE ...]",
     "formats": " (--format)",
+    "fps": " (--fps)",
 }
 
 

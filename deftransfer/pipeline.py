@@ -23,6 +23,7 @@ from .errors import ConfigError, CorrespondenceError, DeftransferWarning, MeshEr
 from .geometry import bbox_diagonal
 from .io import (
     CORRESPONDENCE_NAME,
+    DEFAULT_FPS,
     ObjMesh,
     PoseSet,
     Staging,
@@ -30,7 +31,7 @@ from .io import (
     correspondence_bytes,
     load_correspondence,
     mesh_from_arrays,
-    output_format,
+    output_formats,
     pose_format,
     read_config,
     read_markers,
@@ -126,25 +127,46 @@ def pose_scale_estimate(V_reference: np.ndarray, F: np.ndarray, poses: np.ndarra
     return float(np.median((ref[None, :] / np.where(ok, posed, 1.0))[ok]))
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class SourcePoses:
+    """The source poses of a transfer, read and checked against the source reference."""
+
+    V: np.ndarray  # (P, n, 3)
+    names: tuple[str, ...]  # output files and morph targets are named after these
+    labels: tuple[str, ...]  # where each came from ("walk_03.obj", "run.pc2 (run-0003)")
+
+
 def read_poses(
     paths: Sequence[Path], reference: ObjMesh, progress: _Progress
-) -> np.ndarray:
-    """Read and check every pose against the source reference: (P, n, 3)."""
-    stems = [Path(p).stem for p in paths]
+) -> SourcePoses:
+    """Read and check every pose file against the source reference.
+
+    A file holds one pose (OBJ) or several (glb, pc2, mdd, npz: see
+    :mod:`deftransfer.io.formats`); pose names must be unique.
+    """
+    names: list[str] = []
+    labels: list[str] = []
+    blocks: list[np.ndarray] = []
     seen: dict[str, Path] = {}
-    for p, s in zip(paths, stems, strict=True):
-        if s in seen:
-            raise ConfigError(
-                f"{p}: has the same name as {seen[s]}; outputs are named after the pose "
-                "files, so rename one"
-            )
-        seen[s] = Path(p)
-    out = np.empty((len(paths), len(reference.V), 3))
     with progress.bar(len(paths), "reading poses") as bar:
-        for i, p in enumerate(paths):
-            _, out[i] = pose_format(p).read(p, reference)
+        for p in paths:
+            p = Path(p)
+            got, V = pose_format(p).read(p, reference)
+            for name in got:
+                if name in seen:
+                    raise ConfigError(
+                        f"{p}: has the same name as {seen[name]}; outputs are named after the "
+                        "pose files, so rename one" if got == [p.stem] else
+                        f"{p}: pose {name!r} has the same name as one of {seen[name]}; outputs "
+                        "are named after the poses, so rename one"
+                    )
+                seen[name] = p
+            names += got
+            labels += [p.name] if len(got) == 1 else [f"{p.name} ({n})" for n in got]
+            blocks.append(V)
             bar.update()
-    return out
+    return SourcePoses(V=np.concatenate(blocks) if blocks else np.empty(
+        (0, len(reference.V), 3)), names=tuple(names), labels=tuple(labels))
 
 
 def _scaled_poses(
@@ -201,10 +223,10 @@ def _source_reference(stored: StoredCorrespondence) -> ObjMesh:
     )
 
 
-def _obj_header(target: ObjMesh, pose: Path, corr_path: Path) -> str:
+def _obj_header(target: ObjMesh, pose: str, corr_path: Path) -> str:
     name = target.path.name if target.path else "target"
     return (
-        f"deftransfer {__version__}: {name} in the pose of {pose.name}\n"
+        f"deftransfer {__version__}: {name} in the pose of {pose}\n"
         f"correspondence: {corr_path.name}; only vertex positions (and normals) differ "
         "from the target file"
     )
@@ -284,11 +306,19 @@ def run_transfer(
     html: bool = True,
     quiet: bool = True,
     shared: Staging | None = None,
-    pose_arrays: np.ndarray | None = None,
+    pose_arrays: SourcePoses | None = None,
     constraints: Constraints | None = None,
+    formats: str | Sequence[str] | None = None,
+    fps: float | None = None,
+    shapes: bool = False,
 ) -> tuple[Report, np.ndarray]:
     """``deftransfer transfer``: write ``out_dir/<pose>.obj`` for every pose (and pages).
 
+    ``formats`` names the result formats (default OBJ; see
+    :func:`deftransfer.io.output_formats`): ``glb``, ``pc2``, ``mdd`` and ``npz``
+    write one file, named after the target, for all poses. The poses are frames
+    of a sequence played at ``fps`` (default 30), or with ``shapes`` independent
+    shapes (blendshapes: no animation, and a page with a weight slider per shape).
     With ``shared``, outputs are staged there and committed by the caller;
     ``pose_arrays`` are the poses already read (and checked) by the caller.
     """
@@ -297,6 +327,7 @@ def run_transfer(
     report = Report(out_dir=out_dir)
     if not poses:
         raise ConfigError("no poses given; give the source poses to transfer", parameter="poses")
+    writers = output_formats(formats)
     t0 = time.perf_counter()
     if isinstance(correspondence, StoredCorrespondence):
         stored = correspondence
@@ -305,8 +336,8 @@ def run_transfer(
     target = _target_mesh(stored)
     source = _source_reference(stored)
     pose_paths = [Path(os.path.abspath(p)) for p in poses]
-    V_poses = read_poses(pose_paths, source, progress) if pose_arrays is None else pose_arrays
-    V_poses, scale = _scaled_poses(V_poses, source, pose_scale, str(pose_paths[0].parent))
+    read = read_poses(pose_paths, source, progress) if pose_arrays is None else pose_arrays
+    V_poses, scale = _scaled_poses(read.V, source, pose_scale, str(pose_paths[0].parent))
     report.timings["load"] = time.perf_counter() - t0
     report.counts["pose_scale"] = scale
 
@@ -333,21 +364,31 @@ def run_transfer(
     with contextlib.ExitStack() as stack:
         stage = shared if shared is not None else stack.enter_context(Staging())
         t0 = time.perf_counter()
-        posed = PoseSet(mesh=target, V_poses=results, names=tuple(p.stem for p in pose_paths),
-                        comments=tuple(_obj_header(target, p, corr_path) for p in pose_paths))
-        with progress.bar(len(V_poses), "writing OBJ") as bar:
-            for name, data in output_format("obj").write(posed):
-                stage.add(out_dir / name, data)
-                bar.update()
+        posed = PoseSet(
+            mesh=target, V_poses=results, names=read.names,
+            comments=tuple(_obj_header(target, label, corr_path) for label in read.labels),
+            name=_results_name(target), fps=None if shapes else (fps or DEFAULT_FPS),
+        )
+        for fmt in writers:
+            with progress.bar(len(V_poses), f"writing {fmt.name}") as bar:
+                for name, data in fmt.write(posed):
+                    stage.add(out_dir / name, data)
+                    bar.update()
         report.timings["write"] = time.perf_counter() - t0
         if html:
             t0 = time.perf_counter()
-            report.index = _stage_pose_pages(stage, out_dir, stored, pose_paths, V_poses,
+            report.index = _stage_pose_pages(stage, out_dir, stored, list(read.names), V_poses,
                                              results, progress)
             report.timings["html"] = time.perf_counter() - t0
         if shared is None:
             report.files = stage.commit()
     return report, results
+
+
+def _results_name(target: ObjMesh) -> str:
+    """File name (no suffix) of the one-file formats: the target's, or "poses"."""
+    stem = target.path.stem if target.path else "poses"
+    return f"{stem}-poses" if stem == Path(CORRESPONDENCE_NAME).stem else stem
 
 
 def run_config(
@@ -361,11 +402,16 @@ def run_config(
     quiet: bool = True,
     constraints: Constraints | None = None,
     replace_constraints: bool = False,
+    formats: str | Sequence[str] | None = None,
+    fps: float | None = None,
+    shapes: bool | None = None,
 ) -> tuple[Report, Report, dict]:
     """``deftransfer run``: correspond and transfer a config's poses in one go.
 
     ``constraints`` replace the config's ``constraints:`` fields they set (follow,
-    fixed, still), or all of them with ``replace_constraints``."""
+    fixed, still), or all of them with ``replace_constraints``. ``formats``, ``fps``
+    and ``shapes`` (see :func:`run_transfer`) override the config's ``output:`` section.
+    """
     config = read_config(config_path)
     if not config.source_poses:
         raise ConfigError(f"{config.path}: source.poses is empty; list the poses to transfer")
@@ -386,6 +432,8 @@ def run_config(
             html=html, quiet=quiet, shared=stage, pose_arrays=poses,
             constraints=(constraints or Constraints()) if replace_constraints
             else merged_constraints(config.constraints, constraints),
+            formats=formats or config.formats, fps=fps or config.fps,
+            shapes=config.shapes if shapes is None else shapes,
         )
         files = stage.commit()
     rep_c.files = [f for f in files if f.name.startswith("correspondence")]
@@ -453,7 +501,7 @@ def _stage_pose_pages(
     stage: Staging,
     out_dir: Path,
     stored: StoredCorrespondence,
-    pose_paths: Sequence[Path],
+    names: list[str],
     V_poses: np.ndarray,
     results: np.ndarray,
     progress: _Progress,
@@ -468,7 +516,6 @@ def _stage_pose_pages(
     if (out_dir / "correspondence.html").exists() or stage.has(out_dir / "correspondence.html"):
         links.append(("Correspondence", "correspondence.html"))
     links.append(("Animation of all poses", "animation.html"))
-    names = [p.stem for p in pose_paths]
     with progress.bar(len(names) + 1, "writing HTML") as bar:
         stage.add(out_dir / "animation.html", viewer.animation_html(
             F_source=stored.F_source, F_target=stored.F_target, source_frames=V_poses,

@@ -11,8 +11,11 @@ file and the entry.
 ``markers``                marker files and lists
 ``config``                 job configs and YAML settings files
 ``correspondence_file``    the ``correspondence.npz`` format
-``npz``                    deterministic ``.npz`` archives
+``npz``                    deterministic ``.npz`` archives; the ``npz`` poses format
 ``formats``                the registry of result and pose formats by name
+``glb``                    binary glTF: morph targets, weights animation, materials
+``pointcache``             the ``pc2`` and ``mdd`` point caches
+``mtl``                    material libraries (base colours)
 =========================  =====================================================
 """
 
@@ -31,22 +34,36 @@ from .correspondence_file import (
     load_correspondence,
     stored_correspondence,
 )
-from .formats import DEFAULT_FORMAT, Format, PoseSet, output_format, pose_format, register
+from .formats import (
+    DEFAULT_FORMAT,
+    DEFAULT_FPS,
+    Format,
+    PoseSet,
+    output_format,
+    output_formats,
+    pose_format,
+    register,
+)
+from .glb import glb_bytes, glb_poses
 from .markers import parse_markers, read_markers
-from .npz import npz_bytes
+from .mtl import read_mtl
+from .npz import npz_bytes, npz_pose_bytes, npz_poses
 from .obj import (
     SIGNIFICANT_DIGITS,
     ObjLayout,
     ObjMesh,
+    ObjSurface,
     mesh_from_arrays,
     obj_bytes,
     obj_polygon_arrays,
+    obj_surface,
     read_obj,
     read_obj_pose,
     recomputed_normals,
     reread_obj,
     write_obj,
 )
+from .pointcache import mdd_bytes, mdd_poses, pc2_bytes, pc2_poses
 
 #: The name this function had before ``io`` became a package.
 obj_layout = obj_polygon_arrays
@@ -55,6 +72,7 @@ __all__ = [
     "ARRAYS",
     "CORRESPONDENCE_NAME",
     "DEFAULT_FORMAT",
+    "DEFAULT_FPS",
     "FORMAT",
     "FORMAT_VERSION",
     "SIGNIFICANT_DIGITS",
@@ -62,23 +80,35 @@ __all__ = [
     "Format",
     "ObjLayout",
     "ObjMesh",
+    "ObjSurface",
     "PoseSet",
     "Staging",
     "StoredCorrespondence",
     "atomic_path",
     "correspondence_bytes",
     "correspondence_meta",
+    "glb_bytes",
+    "glb_poses",
     "load_correspondence",
+    "mdd_bytes",
+    "mdd_poses",
     "mesh_from_arrays",
     "npz_bytes",
+    "npz_pose_bytes",
+    "npz_poses",
     "obj_bytes",
     "obj_layout",
     "obj_polygon_arrays",
+    "obj_surface",
     "output_format",
+    "output_formats",
     "parse_markers",
+    "pc2_bytes",
+    "pc2_poses",
     "pose_format",
     "read_config",
     "read_markers",
+    "read_mtl",
     "read_obj",
     "read_obj_pose",
     "read_yaml_mapping",

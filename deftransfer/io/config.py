@@ -13,6 +13,7 @@ import numpy as np
 from ..errors import ConfigError, MarkerError
 from ..settings import Constraints
 from .files import read_bytes, yaml_value
+from .formats import output_formats
 from .markers import _marker_index, names_marker_file, parse_markers, read_markers
 
 
@@ -32,6 +33,12 @@ class Config:
     settings: Mapping[str, Any]
     pose_scale: float | str | None
     constraints: Constraints = dataclasses.field(default_factory=Constraints)
+    #: ``output: {formats, fps, shapes}``: result formats (None: the default), frame
+    #: rate of a sequence (None: the default), and whether the poses are independent
+    #: shapes (blendshapes) rather than frames.
+    formats: tuple[str, ...] | None = None
+    fps: float | None = None
+    shapes: bool = False
 
 
 def read_yaml_mapping(path: str | os.PathLike, error: type[Exception] = ConfigError) -> dict:
@@ -108,6 +115,7 @@ def read_config(path: str | os.PathLike) -> Config:
                 f"{path}: source.pose_scale: expected a positive number or 'auto', found {scale!r}"
             )
         scale = float(scale)
+    formats, fps, shapes = _output_section(obj.get("output"), path)
     return Config(
         path=path,
         source_reference=one_path(src["reference"], "source.reference"),
@@ -118,6 +126,9 @@ def read_config(path: str | os.PathLike) -> Config:
         settings=dict(settings),
         pose_scale=scale,
         constraints=parse_constraints(obj.get("constraints"), f"{path}: constraints"),
+        formats=formats,
+        fps=fps,
+        shapes=shapes,
     )
 
 
@@ -152,3 +163,31 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
         return Constraints(follow=follow, fixed=fixed, still=obj.get("still"))
     except ConfigError as err:
         raise ConfigError(f"{where}: {err}") from None
+
+
+def _output_section(value: Any, path: Path) -> tuple[tuple[str, ...] | None, float | None, bool]:
+    """The config's ``output:`` mapping -> (formats, fps, shapes), checked."""
+    if value is None:
+        return None, None, False
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{path}: output: expected a mapping (formats, fps, shapes)")
+    unknown = sorted(set(map(str, value)) - {"formats", "fps", "shapes"})
+    if unknown:
+        raise ConfigError(f"{path}: output: unknown key {unknown[0]!r}; the keys are formats, "
+                          "fps and shapes")
+    formats = value.get("formats")
+    if formats is not None:
+        try:
+            formats = tuple(f.name for f in output_formats(formats))
+        except ConfigError as err:
+            raise ConfigError(f"{path}: output.formats: {err}") from err
+    fps = value.get("fps")
+    if fps is not None:
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps < 1e6:
+            raise ConfigError(f"{path}: output.fps: expected a positive number of frames per "
+                              f"second, found {fps!r}")
+        fps = float(fps)
+    shapes = value.get("shapes", False)
+    if not isinstance(shapes, bool):
+        raise ConfigError(f"{path}: output.shapes: expected true or false, found {shapes!r}")
+    return formats, fps, shapes

@@ -10,7 +10,7 @@ import in ``io/__init__.py``).
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -20,6 +20,10 @@ from ..errors import ConfigError
 
 if TYPE_CHECKING:  # pragma: no cover
     from .obj import ObjMesh
+
+
+#: Frame rate of sequences (poses played as an animation) when none is given.
+DEFAULT_FPS = 30.0
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -36,12 +40,30 @@ class PoseSet:
         One name per pose (output files and morph targets are named after them).
     comments : tuple of str
         One comment per pose (written where a format has room for it), or empty.
+    name : str
+        File name (without suffix) of formats that write all poses into one file.
+    fps : float or None
+        Frame rate of a sequence (an animation, one pose per frame); None when the
+        poses are independent shapes (blendshapes), which formats keep unanimated.
     """
 
     mesh: ObjMesh
     V_poses: np.ndarray
     names: tuple[str, ...]
     comments: tuple[str, ...] = ()
+    name: str = "poses"
+    fps: float | None = DEFAULT_FPS
+
+    def __post_init__(self) -> None:
+        P = len(self.names)
+        if self.V_poses.ndim != 3 or self.V_poses.shape[1:] != self.mesh.V.shape:
+            raise ValueError(f"V_poses has shape {self.V_poses.shape}, expected (P, "
+                             f"{len(self.mesh.V)}, 3) for the mesh")
+        if len(self.V_poses) != P or (self.comments and len(self.comments) != P):
+            raise ValueError("one name (and comment) per pose is needed")
+        if self.fps is not None and not 0 < self.fps < float("inf"):
+            raise ConfigError(f"the frame rate must be a positive number, not {self.fps!r}",
+                              parameter="fps")
 
 
 #: ``writer(poses)`` yields ``(file name, bytes)`` for every file of a result.
@@ -83,7 +105,8 @@ def output_format(name: str) -> Format:
     """
     fmt = _FORMATS.get(name.strip().lower())
     if fmt is None or fmt.write is None:
-        known = ", ".join(n for n, f in _FORMATS.items() if f.write is not None)
+        known = ", ".join(sorted((n for n, f in _FORMATS.items() if f.write is not None),
+                                 key=lambda n: (n != DEFAULT_FORMAT, n)))
         raise ConfigError(f"unknown output format {name!r}; choose from {known}",
                           parameter="formats")
     return fmt
@@ -96,3 +119,24 @@ def pose_format(path: str | Path) -> Format:
         if fmt.read is not None and fmt.suffix == suffix:
             return fmt
     return _FORMATS[DEFAULT_FORMAT]
+
+
+def output_formats(names: str | Sequence[str] | None) -> tuple[Format, ...]:
+    """The formats named in ``names`` (a list, comma-separated, or both), each once.
+
+    None or empty gives the default (OBJ).
+
+    Raises
+    ------
+    ConfigError
+        An unknown format.
+    """
+    if names is None:
+        names = [DEFAULT_FORMAT]
+    if isinstance(names, str):
+        names = [names]
+    if not isinstance(names, Sequence) or not all(isinstance(n, str) for n in names):
+        raise ConfigError(f"formats: expected format names like 'obj,glb', found {names!r}",
+                          parameter="formats")
+    split = [n for item in names for n in item.split(",") if n.strip()]
+    return tuple(dict.fromkeys(output_format(n) for n in split or [DEFAULT_FORMAT]))

@@ -1,11 +1,21 @@
-"""NumPy ``.npz`` archives, written byte-identically for equal inputs."""
+"""NumPy ``.npz`` archives, written byte-identically for equal inputs; the poses format."""
 
 from __future__ import annotations
 
 import io
 import zipfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+from ..errors import PoseError
+from .files import read_bytes
+from .formats import Format, PoseSet, register
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .obj import ObjMesh
 
 
 def npz_bytes(**arrays: np.ndarray) -> bytes:
@@ -22,3 +32,45 @@ def npz_bytes(**arrays: np.ndarray) -> bytes:
             zf.writestr(info, member.getvalue())
     return buf.getvalue()
 
+
+
+def npz_pose_bytes(poses: PoseSet) -> bytes:
+    """The ``.npz`` of ``poses``: ``poses`` (P, n, 3) float64, ``names`` (P,), ``F``, ``fps``.
+
+    ``fps`` is 0 for independent shapes. Read with ``np.load(path)`` (no pickles).
+    """
+    return npz_bytes(poses=np.asarray(poses.V_poses, np.float64),
+                     names=np.array(poses.names, dtype=str), F=poses.mesh.F,
+                     fps=np.array(poses.fps or 0.0))
+
+
+def npz_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
+    """The ``poses`` and ``names`` of an ``.npz`` written by :func:`npz_pose_bytes`.
+
+    Raises
+    ------
+    PoseError
+        Not such an archive, or poses of another vertex count.
+    """
+    path = Path(path)
+    data = read_bytes(path, PoseError, "npz")
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            V, names = z["poses"], z["names"]
+    except Exception as err:  # zipfile, key and value errors alike
+        raise PoseError(f"{path}: not a deftransfer poses archive ({type(err).__name__}: "
+                        f"{err}); it needs 'poses' (P, n, 3) and 'names' (P,)") from err
+    n = len(reference.V)
+    if (V.ndim != 3 or V.shape[1:] != (n, 3) or V.dtype.kind != "f" or names.shape != (len(V),)
+            or names.dtype.kind != "U" or not np.isfinite(V).all()):
+        raise PoseError(f"{path}: its poses have shape {V.shape} and its names {names.shape}; "
+                        f"expected (P, {n}, 3) finite numbers and P names")
+    return [str(s) for s in names], V.astype(np.float64)
+
+
+def _npz_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
+    yield f"{poses.name}.npz", npz_pose_bytes(poses)
+
+
+register(Format(name="npz", suffix=".npz", description="a NumPy archive: poses (P, n, 3), "
+                "names (P,), F, fps", write=_npz_files, read=npz_poses))

@@ -114,6 +114,21 @@ class _ObjLines:
         return self.lines[self.kind == k].tolist()
 
 
+def _keyword_lines(data: bytes, keyword: bytes) -> np.ndarray:
+    """Which lines of ``data`` start with ``keyword`` and a blank: a (lines,) bool array.
+
+    From the first bytes of every line, without a Python loop over the lines.
+    """
+    buf = np.frombuffer(data, np.uint8)
+    starts = np.r_[0, np.flatnonzero(buf == 10) + 1]
+    padded = np.r_[buf, np.zeros(len(keyword) + 1, np.uint8)]
+    hit = np.ones(len(starts), bool)
+    for i, byte in enumerate(keyword):
+        hit &= padded[starts + i] == byte
+    after = padded[starts + len(keyword)]
+    return hit & ((after == 32) | (after == 9))
+
+
 def _split_obj(path: Path) -> _ObjLines:
     data = read_bytes(path, MeshError, "mesh")
     if not data.strip():
@@ -123,16 +138,9 @@ def _split_obj(path: Path) -> _ObjLines:
             f"{path}: is a binary file, not a text OBJ mesh; export the mesh as OBJ"
         )
     lines = np.array(data.split(b"\n"), dtype=object)
-    buf = np.frombuffer(data, np.uint8)
-    # Line kinds from the first three bytes of every line, without a Python loop.
-    starts = np.r_[0, np.flatnonzero(buf == 10) + 1]
-    padded = np.r_[buf, np.zeros(3, np.uint8)]
-    c0, c1, c2 = padded[starts], padded[starts + 1], padded[starts + 2]
-    blank1 = (c1 == 32) | (c1 == 9)
-    kind = np.zeros(len(starts), np.int8)
-    kind[(c0 == ord("v")) & blank1] = 1
-    kind[(c0 == ord("v")) & (c1 == ord("n")) & ((c2 == 32) | (c2 == 9))] = 2
-    kind[(c0 == ord("f")) & blank1] = 3
+    kind = np.zeros(len(lines), np.int8)
+    for k, keyword in ((1, b"v"), (2, b"vn"), (3, b"f")):
+        kind[_keyword_lines(data, keyword)] = k
     return _ObjLines(path, lines, kind, cr=b"\r\n" in data[:65536],
                      sha256=hashlib.sha256(data).hexdigest())
 
@@ -177,8 +185,8 @@ def _floats(records: list[bytes], path: Path, what: str, lines: np.ndarray) -> n
 
 def _corner_indices(
     records: list[bytes], path: Path, lines: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Corner count per face, and per corner the raw v and vn index (0 = none)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Corner count per face, and per corner the raw v, vn and vt index (0 = none)."""
     joined = b"\n".join(r[2:] for r in records)
     buf = np.frombuffer(joined, np.uint8)
     newline = buf == 10
@@ -195,14 +203,15 @@ def _corner_indices(
     try:
         if b"/" not in joined:
             v = np.array(joined.split(), dtype=np.int64)
-            return sizes, v, np.zeros(n_corners, np.int64)
+            none = np.zeros(n_corners, np.int64)
+            return sizes, v, none, none
         # "a//c" -> "a/0/c" so every corner has the same field count; 0 is no valid index.
         fields = joined.replace(b"//", b"/0/").replace(b"/", b" ").split()
         width, rest = divmod(len(fields), n_corners)
         if rest == 0 and width in (2, 3) and joined.count(b"/") == (width - 1) * n_corners:
             table = np.array(fields, dtype=np.int64).reshape(n_corners, width)
             vn = table[:, 2] if width == 3 else np.zeros(n_corners, np.int64)
-            return sizes, table[:, 0], vn
+            return sizes, table[:, 0], vn, table[:, 1]
     except (ValueError, OverflowError):  # malformed or huge: the slow path says where
         pass
     return (sizes, *_corner_indices_slow(records, path, lines))
@@ -214,10 +223,11 @@ _MAX_OBJ_INDEX = 2**62
 
 def _corner_indices_slow(
     records: list[bytes], path: Path, lines: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-token parse for faces that mix ``v``, ``v/vt``, ``v//vn`` forms or are malformed."""
     v: list[int] = []
     vn: list[int] = []
+    vt: list[int] = []
     for i, rec in enumerate(records):
         for tok in rec.split()[1:]:
             parts = tok.split(b"/")
@@ -226,8 +236,7 @@ def _corner_indices_slow(
                     raise ValueError
                 v.append(int(parts[0]))
                 vn.append(int(parts[2]) if len(parts) > 2 and parts[2] else 0)
-                if len(parts) > 1 and parts[1]:
-                    int(parts[1])
+                vt.append(int(parts[1]) if len(parts) > 1 and parts[1] else 0)
             except ValueError:
                 raise MeshError(
                     f"{path}: line {lines[i] + 1}: malformed face corner "
@@ -239,7 +248,7 @@ def _corner_indices_slow(
                     "has an index out of range (far more than the file's records; OBJ indices "
                     "start at 1)"
                 )
-    return np.array(v, np.int64), np.array(vn, np.int64)
+    return np.array(v, np.int64), np.array(vn, np.int64), np.array(vt, np.int64)
 
 
 def _resolve(
@@ -256,6 +265,21 @@ def _resolve(
             f"(the file has {total} {what} records; OBJ indices start at 1)"
         )
     return idx
+
+
+def fan_corners(sizes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fan triangulation of polygons with ``sizes`` corners, in corner numbers.
+
+    Returns the polygon of every triangle, (m,), and its three corners, (m, 3),
+    numbered over all polygons' corners in file order: the polygon with k corners
+    at offset o gives (o, o+j, o+j+1), j = 1..k-2.
+    """
+    offsets = np.r_[0, np.cumsum(sizes)[:-1]]
+    n_tri = sizes - 2
+    poly = np.repeat(np.arange(len(sizes)), n_tri)
+    j = np.arange(int(n_tri.sum())) - np.repeat(np.r_[0, np.cumsum(n_tri)[:-1]], n_tri) + 1
+    o = offsets[poly]
+    return poly, np.stack([o, o + j, o + j + 1], axis=1)
 
 
 def read_obj(path: str | os.PathLike) -> ObjMesh:
@@ -289,7 +313,7 @@ def read_obj(path: str | os.PathLike) -> ObjMesh:
     if len(vn_lines):
         _floats(obj.records(2), path, "normal", vn_lines)
     f_rec = obj.records(3)
-    sizes, raw_v, raw_vn = _corner_indices(f_rec, path, f_lines)
+    sizes, raw_v, raw_vn, _ = _corner_indices(f_rec, path, f_lines)
     corner_line = np.repeat(f_lines, sizes)
     corner_v = _resolve(raw_v, np.cumsum(obj.kind == 1)[corner_line], len(V), path, "vertex",
                         corner_line)
@@ -300,13 +324,8 @@ def read_obj(path: str | os.PathLike) -> ObjMesh:
             raw_vn[has_vn], np.cumsum(obj.kind == 2)[corner_line[has_vn]], len(vn_lines), path,
             "normal", corner_line[has_vn],
         )
-    # Fan triangulation: polygon with k corners at offset o -> (o, o+j, o+j+1), j = 1..k-2.
-    offsets = np.r_[0, np.cumsum(sizes)[:-1]]
-    n_tri = sizes - 2
-    poly = np.repeat(np.arange(len(sizes)), n_tri)
-    j = np.arange(int(n_tri.sum())) - np.repeat(np.r_[0, np.cumsum(n_tri)[:-1]], n_tri) + 1
-    o = offsets[poly]
-    F = np.stack([corner_v[o], corner_v[o + j], corner_v[o + j + 1]], axis=1)
+    poly, corners = fan_corners(sizes)
+    F = corner_v[corners]
     return ObjMesh(
         V=V, F=F, polygon_of_triangle=poly, polygon_sizes=sizes, corner_vn=corner_vn,
         n_normals=len(vn_lines), path=path,
@@ -541,3 +560,87 @@ def obj_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
 register(Format(name="obj", suffix=".obj", description="one Wavefront OBJ file per pose, in "
                 "the target file's layout (materials, UVs, groups kept; normals recomputed)",
                 write=obj_files, read=obj_poses))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ObjSurface:
+    """What a renderer needs from an OBJ file besides positions: UVs and materials.
+
+    Attributes
+    ----------
+    uv : (t, 2) float64 array
+        The ``vt`` records (u, v), in file order.
+    corner_vt : (c,) int64 array
+        UV index of every polygon corner (0-based, -1 where none is given).
+    polygon_material : (p,) int64 array
+        Index into ``material_names`` of every polygon's ``usemtl`` (-1 for none).
+    material_names : tuple of str
+        The materials used, in order of first use.
+    material_libraries : tuple of Path
+        The ``mtllib`` files named, resolved relative to the OBJ file.
+    """
+
+    uv: np.ndarray
+    corner_vt: np.ndarray
+    polygon_material: np.ndarray
+    material_names: tuple[str, ...]
+    material_libraries: tuple[Path, ...]
+
+
+def _uv_floats(records: list[bytes], path: Path, lines: np.ndarray) -> np.ndarray:
+    """The first two numbers of every ``vt`` record -> (t, 2) array."""
+    tokens = b" ".join(records).split()
+    for width in (3, 4):
+        if len(tokens) == width * len(records):
+            try:
+                X = np.array(tokens, dtype=object).reshape(-1, width)[:, 1:3].astype(np.float64)
+            except ValueError:
+                break
+            if np.isfinite(X).all():
+                return X
+    for i, r in enumerate(records):
+        try:
+            np.array(r.split()[1:3], dtype=np.float64).reshape(2)
+        except ValueError:
+            raise MeshError(f"{path}: line {lines[i] + 1}: a texture coordinate needs two "
+                            f"numbers, found {r.decode(errors='replace').strip()!r}") from None
+    return np.array([r.split()[1:3] for r in records], dtype=np.float64)
+
+
+def obj_surface(mesh: ObjMesh) -> ObjSurface:
+    """The UVs and materials of the OBJ file ``mesh`` was read from (none without a file).
+
+    Raises
+    ------
+    MeshError
+        A malformed ``vt`` record or UV index.
+    """
+    layout = mesh.layout
+    n_corners = int(mesh.polygon_sizes.sum())
+    if layout is None:
+        return ObjSurface(np.zeros((0, 2)), np.full(n_corners, -1), np.full(
+            len(mesh.polygon_sizes), -1), (), ())
+    path = mesh.path or Path("mesh.obj")
+    data = b"\n".join(layout.lines.tolist())
+    f_lines = np.flatnonzero(_keyword_lines(data, b"f"))
+    is_vt = _keyword_lines(data, b"vt")
+    vt_lines = np.flatnonzero(is_vt)
+    uv = _uv_floats(layout.lines[vt_lines].tolist(), path, vt_lines)
+    sizes, _, _, raw_vt = _corner_indices(layout.lines[f_lines].tolist(), path, f_lines)
+    corner_vt = np.full(n_corners, -1, np.int64)
+    has_vt = raw_vt != 0
+    if has_vt.any():
+        corner_line = np.repeat(f_lines, sizes)[has_vt]
+        corner_vt[has_vt] = _resolve(raw_vt[has_vt], np.cumsum(is_vt)[corner_line], len(uv),
+                                     path, "texture coordinate", corner_line)
+    use_lines = np.flatnonzero(_keyword_lines(data, b"usemtl"))
+    used = [ln.split(maxsplit=1)[1].strip().decode(errors="replace")
+            if len(ln.split()) > 1 else "" for ln in layout.lines[use_lines].tolist()]
+    names = tuple(dict.fromkeys(n for n in used if n))
+    number = {n: i for i, n in enumerate(names)}
+    of_use = np.array([number.get(n, -1) for n in used] + [-1], np.int64)
+    polygon_material = of_use[np.searchsorted(use_lines, f_lines) - 1]
+    libraries = []
+    for ln in layout.lines[np.flatnonzero(_keyword_lines(data, b"mtllib"))].tolist():
+        libraries += [path.parent / n.decode(errors="replace") for n in ln.split()[1:]]
+    return ObjSurface(uv, corner_vt, polygon_material, names, tuple(dict.fromkeys(libraries)))

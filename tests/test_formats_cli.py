@@ -1,0 +1,112 @@
+"""--format, --fps, --shapes and pose files holding several poses, end to end."""
+
+import numpy as np
+import pytest
+from test_cli import job, run  # noqa: F401  (the fixture)
+
+from deftransfer.io import (
+    PoseSet,
+    glb_bytes,
+    glb_poses,
+    mdd_bytes,
+    mdd_poses,
+    npz_pose_bytes,
+    npz_poses,
+    pc2_bytes,
+    pc2_poses,
+    read_obj,
+)
+
+READERS = {"glb": glb_poses, "pc2": pc2_poses, "mdd": mdd_poses, "npz": npz_poses}
+WRITERS = {"glb": glb_bytes, "pc2": pc2_bytes, "mdd": mdd_bytes, "npz": npz_pose_bytes}
+
+
+@pytest.fixture
+def corresponded(job, tmp_path, capsys):  # noqa: F811
+    out = tmp_path / "out"
+    code, _, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+                        str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"], capsys)
+    assert code == 0, err
+    return out
+
+
+def test_every_format_reads_back_as_the_obj_results(job, corresponded, capsys):  # noqa: F811
+    out = corresponded
+    code, stdout, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"),
+                             str(job / "poses" / "p2.obj"), "--out", str(out), "--no-html", "-q",
+                             "--format", "glb,pc2", "--format", "mdd", "--format", "npz,obj",
+                             "--fps", "12"], capsys)
+    assert code == 0, err
+    target = read_obj(job / "tgt.obj")
+    obj = np.stack([read_obj(out / f"{p}.obj").V for p in ("p1", "p2")])
+    for fmt, read in READERS.items():
+        names, V = read(out / f"tgt.{fmt}", target)
+        expected = ["p1", "p2"] if fmt in ("glb", "npz") else ["tgt-0001", "tgt-0002"]
+        assert names == expected, fmt
+        # float32 formats: within float32 rounding of the coordinates (|x| < 2)
+        np.testing.assert_allclose(V, obj, rtol=0, atol=2e-6 if fmt != "npz" else 1e-8)
+
+
+def test_default_is_obj_only(job, corresponded, capsys):  # noqa: F811
+    code, _, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
+                        str(corresponded), "--no-html", "-q"], capsys)
+    assert code == 0, err
+    assert sorted(p.name for p in corresponded.iterdir()) == ["correspondence.npz", "p1.obj"]
+
+
+@pytest.mark.parametrize("fmt", ["glb", "pc2", "mdd", "npz"])
+def test_source_poses_from_one_file(job, corresponded, tmp_path, capsys, fmt):  # noqa: F811
+    """A source animation in one glb/pc2/mdd/npz transfers as its OBJ frames do."""
+    source = read_obj(job / "src.obj")
+    frames = np.stack([read_obj(job / "poses" / f"p{i}.obj").V for i in (1, 2)])
+    cache = tmp_path / f"walk.{fmt}"
+    cache.write_bytes(WRITERS[fmt](PoseSet(mesh=source, V_poses=frames, names=("p1", "p2"))))
+    code, _, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"),
+                        str(job / "poses" / "p2.obj"), "--out", str(corresponded), "--no-html",
+                        "-q", "--format", "npz"], capsys)
+    assert code == 0, err
+    _, expected = npz_poses(corresponded / "tgt.npz", read_obj(job / "tgt.obj"))
+    out = tmp_path / "from-cache"
+    code, stdout, err = run(["transfer", "--poses", str(cache), "--correspondence",
+                             str(corresponded / "correspondence.npz"), "--out", str(out),
+                             "--no-html", "-q", "--format", "npz"], capsys)
+    assert code == 0, err
+    assert "2 poses" in stdout
+    names, V = npz_poses(out / "tgt.npz", read_obj(job / "tgt.obj"))
+    assert names == (["p1", "p2"] if fmt in ("glb", "npz") else ["walk-0001", "walk-0002"])
+    np.testing.assert_allclose(V, expected, rtol=0, atol=1e-5)
+
+
+def test_unknown_format_names_the_flag(job, corresponded, capsys):  # noqa: F811
+    code, stdout, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
+                             str(corresponded), "-q", "--format", "obj,fbx"], capsys)
+    assert code == 2 and stdout == ""
+    assert err.strip() == ("deftransfer: error: unknown output format 'fbx'; choose from obj, "
+                           "glb, mdd, npz, pc2 (--format)")
+    assert not (corresponded / "p1.obj").exists()
+
+
+def test_pose_names_must_be_unique_across_files(job, corresponded, tmp_path, capsys):  # noqa: F811
+    source = read_obj(job / "src.obj")
+    cache = tmp_path / "both.npz"
+    cache.write_bytes(npz_pose_bytes(PoseSet(mesh=source, V_poses=source.V[None],
+                                             names=("p1",))))
+    code, _, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), str(cache),
+                        "--out", str(corresponded), "-q"], capsys)
+    assert code == 2
+    assert "both.npz: pose 'p1' has the same name as one of" in err
+
+
+def test_config_output_section(job, tmp_path, capsys):  # noqa: F811
+    (job / "job.yml").write_text((job / "job.yml").read_text()
+                                 + "output:\n  formats: [glb, obj]\n  fps: 10\n")
+    out = tmp_path / "o"
+    code, _, err = run(["run", str(job / "job.yml"), "--out", str(out), "--no-html", "-q"],
+                       capsys)
+    assert code == 0, err
+    assert {"tgt.glb", "p1.obj", "p2.obj"} <= {p.name for p in out.iterdir()}
+    code, _, err = run(["run", str(job / "job.yml"), "--out", str(tmp_path / "o2"),
+                        "--no-html", "-q", "--format", "pc2"], capsys)
+    assert code == 0, err
+    assert sorted(p.name for p in (tmp_path / "o2").iterdir()) == ["correspondence.npz",
+                                                                    "tgt.pc2"]

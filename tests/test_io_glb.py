@@ -1,0 +1,150 @@
+import json
+import struct
+
+import numpy as np
+import pytest
+from conftest import bend, write_obj_text
+from test_io_obj import QUAD_OBJ
+
+from deftransfer.errors import PoseError
+from deftransfer.io import PoseSet, glb_bytes, glb_poses, read_obj
+
+
+def glb_json(data: bytes) -> dict:
+    size, _ = struct.unpack_from("<II", data, 12)
+    return json.loads(data[20 : 20 + size])
+
+
+def with_json(data: bytes, doc: dict) -> bytes:
+    """The glb ``data`` with its JSON chunk replaced by ``doc``."""
+    size, _ = struct.unpack_from("<II", data, 12)
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    rest = data[20 + size :]
+    return b"glTF" + struct.pack("<III", 2, 20 + len(text) + len(rest), len(text)) + \
+        data[16:20] + text + rest
+
+
+@pytest.fixture
+def sphere_poses(tmp_path, sphere):
+    V, F = sphere
+    mesh = read_obj(write_obj_text(tmp_path / "ball.obj", V, F))
+    return PoseSet(mesh=mesh, V_poses=np.stack([bend(V, a) for a in (0.3, -0.5, 1.0)]),
+                   names=("bend", "back", "far"), fps=24)
+
+
+@pytest.fixture
+def cube(tmp_path):
+    """A cube with quads, UV and normal seams and a material (Kd 0.2 0.4 0.6, d 0.5)."""
+    (tmp_path / "cube.mtl").write_text("newmtl skin\nKd 0.2 0.4 0.6\nd 0.5\n")
+    path = tmp_path / "cube.obj"
+    path.write_text(QUAD_OBJ)
+    return read_obj(path)
+
+
+def test_round_trip_gives_the_poses_names_and_order(tmp_path, sphere_poses):
+    path = tmp_path / "ball.glb"
+    path.write_bytes(glb_bytes(sphere_poses))
+    names, V = glb_poses(path, sphere_poses.mesh)
+    assert names == ["bend", "back", "far"]
+    np.testing.assert_allclose(V, sphere_poses.V_poses, rtol=0, atol=4e-7)
+
+
+def test_seams_are_split_and_read_back_in_obj_order(tmp_path, cube):
+    V_poses = np.stack([cube.V * [1, 2, 1], cube.V + [0, 0, 1]])
+    data = glb_bytes(PoseSet(mesh=cube, V_poses=V_poses, names=("tall", "up")))
+    doc = glb_json(data)
+    prim = doc["meshes"][0]["primitives"][0]
+    # Every cube corner has its own face normal: 6 faces x 4 corners glTF vertices.
+    assert doc["accessors"][prim["attributes"]["POSITION"]]["count"] == 24
+    assert doc["accessors"][prim["attributes"]["TEXCOORD_0"]]["count"] == 24
+    (tmp_path / "c.glb").write_bytes(data)
+    names, V = glb_poses(tmp_path / "c.glb", cube)
+    np.testing.assert_allclose(V, V_poses, rtol=0, atol=1e-6)
+
+
+def test_materials_get_the_mtl_base_colour(cube):
+    doc = glb_json(glb_bytes(PoseSet(mesh=cube, V_poses=cube.V[None], names=("rest",))))
+    (material,) = doc["materials"]
+    assert material["name"] == "skin" and material["alphaMode"] == "BLEND"
+    assert material["pbrMetallicRoughness"]["baseColorFactor"] == [0.2, 0.4, 0.6, 0.5]
+    assert all(p["material"] == 0 for p in doc["meshes"][0]["primitives"])
+
+
+def test_missing_material_library_warns_and_uses_a_default(tmp_path, cube):
+    from deftransfer.errors import DeftransferWarning
+
+    (tmp_path / "cube.mtl").unlink()
+    with pytest.warns(DeftransferWarning, match=r"cube\.mtl: material library not found"):
+        doc = glb_json(glb_bytes(PoseSet(mesh=cube, V_poses=cube.V[None], names=("rest",))))
+    assert doc["materials"][0]["pbrMetallicRoughness"]["baseColorFactor"] == [0.8] * 3 + [1]
+
+
+def test_normal_deltas_give_the_poses_unit_normals(tmp_path, sphere_poses):
+    from deftransfer.io.glb import _accessor, _chunks_of
+
+    data = glb_bytes(sphere_poses)
+    doc, binary = _chunks_of(data, tmp_path / "x.glb")
+    prim = doc["meshes"][0]["primitives"][0]
+    N0 = _accessor(doc, binary, prim["attributes"]["NORMAL"], tmp_path)
+    np.testing.assert_allclose(np.linalg.norm(N0, axis=1), 1, atol=1e-6)
+    V = sphere_poses.V_poses[2]
+    N = N0 + _accessor(doc, binary, prim["targets"][2]["NORMAL"], tmp_path)
+    np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1, atol=1e-6)
+    # The sphere's normals point away from its centre; bent, still outward overall.
+    assert (np.einsum("ij,ij->i", N, V - V.mean(0)) > 0).mean() > 0.9
+
+
+def test_a_sequence_gets_a_step_animation_and_shapes_none(sphere_poses):
+    import dataclasses
+
+    from deftransfer.io.glb import _accessor
+
+    data = glb_bytes(sphere_poses)
+    doc = glb_json(data)
+    (anim,) = doc["animations"]
+    sampler = anim["samplers"][0]
+    assert sampler["interpolation"] == "STEP"
+    assert anim["channels"][0]["target"] == {"node": 0, "path": "weights"}
+    binary = data[20 + struct.unpack_from("<I", data, 12)[0] + 8 :]
+    times = _accessor(doc, binary, sampler["input"], None)[:, 0]
+    np.testing.assert_allclose(times, np.arange(3) / 24, rtol=1e-7)
+    weights = _accessor(doc, binary, sampler["output"], None).reshape(3, 3)
+    np.testing.assert_array_equal(weights, np.eye(3))  # pose i alone from frame i on
+    shapes = glb_json(glb_bytes(dataclasses.replace(sphere_poses, fps=None)))
+    assert "animations" not in shapes
+    assert shapes["meshes"][0]["extras"]["targetNames"] == ["bend", "back", "far"]
+
+
+def test_a_glb_without_vertex_ids_is_matched_by_position(tmp_path, cube):
+    """As exported by Blender: no _OBJ_VERTEX attribute, so rest positions decide."""
+    V_poses = np.stack([cube.V * 3])
+    data = glb_bytes(PoseSet(mesh=cube, V_poses=V_poses, names=("big",)))
+    doc = glb_json(data)
+    for prim in doc["meshes"][0]["primitives"]:
+        del prim["attributes"]["_OBJ_VERTEX"]
+    (tmp_path / "b.glb").write_bytes(with_json(data, doc))
+    names, V = glb_poses(tmp_path / "b.glb", cube)
+    np.testing.assert_allclose(V, V_poses, rtol=0, atol=1e-6)
+
+
+def test_bad_glb_files(tmp_path, sphere_poses, cube):
+    mesh = sphere_poses.mesh
+    (tmp_path / "text.glb").write_text("not a glb")
+    with pytest.raises(PoseError, match=r"text\.glb: not a binary glTF file"):
+        glb_poses(tmp_path / "text.glb", mesh)
+    data = glb_bytes(sphere_poses)
+    (tmp_path / "cut.glb").write_bytes(data[: len(data) // 2])
+    with pytest.raises(PoseError, match=r"cut\.glb: truncated or damaged glb"):
+        glb_poses(tmp_path / "cut.glb", mesh)
+    doc = glb_json(data)
+    for prim in doc["meshes"][0]["primitives"]:
+        del prim["targets"]
+    (tmp_path / "rest.glb").write_bytes(with_json(data, doc))
+    with pytest.raises(PoseError, match=r"rest\.glb: has no mesh with morph targets"):
+        glb_poses(tmp_path / "rest.glb", mesh)
+    (tmp_path / "cube.glb").write_bytes(glb_bytes(PoseSet(mesh=cube, V_poses=cube.V[None],
+                                                          names=("r",))))
+    with pytest.raises(PoseError, match=r"cube\.glb: its rest mesh does not match the source "
+                       r"reference \(ball\.obj\) \(154 of 162 reference vertices"):
+        glb_poses(tmp_path / "cube.glb", mesh)

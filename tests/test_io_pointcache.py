@@ -1,0 +1,62 @@
+import struct
+
+import numpy as np
+import pytest
+from conftest import bend, write_obj_text
+
+from deftransfer.errors import PoseError
+from deftransfer.io import PoseSet, mdd_bytes, mdd_poses, pc2_bytes, pc2_poses, read_obj
+
+
+@pytest.fixture
+def poses(tmp_path, sphere):
+    V, F = sphere
+    mesh = read_obj(write_obj_text(tmp_path / "ball.obj", V, F))
+    return PoseSet(mesh=mesh, V_poses=np.stack([bend(V, a) for a in (0.2, 0.6, 1.2, -0.4)]),
+                   names=("a", "b", "c", "d"), fps=25)
+
+
+@pytest.mark.parametrize(("write", "read", "suffix"), [(pc2_bytes, pc2_poses, "pc2"),
+                                                        (mdd_bytes, mdd_poses, "mdd")])
+def test_round_trip_in_frame_order(tmp_path, poses, write, read, suffix):
+    path = tmp_path / f"walk.{suffix}"
+    path.write_bytes(write(poses))
+    names, V = read(path, poses.mesh)
+    assert names == ["walk-0001", "walk-0002", "walk-0003", "walk-0004"]
+    np.testing.assert_allclose(V, poses.V_poses, rtol=0, atol=4e-7)
+
+
+def test_pc2_header_starts_at_frame_one(poses):
+    data = pc2_bytes(poses)
+    magic, version, n, start, rate, samples = struct.unpack_from("<12siiffi", data)
+    assert (magic, version, n, start, rate, samples) == (b"POINTCACHE2\0", 1, 162, 1.0, 1.0, 4)
+    assert len(data) == 32 + 4 * 162 * 12
+
+
+def test_mdd_times_follow_the_frame_rate(poses):
+    data = mdd_bytes(poses)
+    assert struct.unpack_from(">ii", data) == (4, 162)
+    np.testing.assert_allclose(np.frombuffer(data, ">f4", 4, 8), np.arange(4) / 25, rtol=1e-7)
+
+
+@pytest.mark.parametrize(("write", "read", "suffix"), [(pc2_bytes, pc2_poses, "pc2"),
+                                                        (mdd_bytes, mdd_poses, "mdd")])
+def test_bad_point_caches(tmp_path, poses, sphere, write, read, suffix):
+    V, _ = sphere
+    data = write(poses)
+    (tmp_path / f"cut.{suffix}").write_bytes(data[:-12])
+    with pytest.raises(PoseError, match=rf"cut\.{suffix}: .* bytes, but its header says 4 "
+                       r"frames of 162 vertices; the file is truncated"):
+        read(tmp_path / f"cut.{suffix}", poses.mesh)
+    tetrahedron = [[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]]
+    other = read_obj(write_obj_text(tmp_path / "small.obj", V[:4], np.array(tetrahedron)))
+    (tmp_path / f"ok.{suffix}").write_bytes(data)
+    with pytest.raises(PoseError, match=rf"ok\.{suffix}: has 162 vertices, the source "
+                       r"reference \(small\.obj\) has 4"):
+        read(tmp_path / f"ok.{suffix}", other)
+
+
+def test_pc2_needs_its_header(tmp_path, poses):
+    (tmp_path / "x.pc2").write_bytes(b"\0" * 64)
+    with pytest.raises(PoseError, match=r"x\.pc2: not a PC2 point cache"):
+        pc2_poses(tmp_path / "x.pc2", poses.mesh)
