@@ -1,0 +1,79 @@
+"""Run inside Blender (``blender -b --factory-startup --python check_formats.py -- ARGS``).
+
+Imports a glb with Blender's own glTF importer and plays a PC2 and an MDD file
+through the Mesh Cache modifier on a mesh built from given vertices and faces,
+then saves what Blender sees to an .npz for the test to compare:
+
+* ``key_names``, ``key_co`` (K, n, 3): the shape keys of the imported mesh;
+* ``fcurve_paths``, ``fcurve_frames`` (K-1, P): the keyframes of its action;
+* ``glb_frames`` (P, n, 3): the evaluated mesh at each keyframe's frame;
+* ``pc2`` and ``mdd`` (P, m, 3): the evaluated cache mesh at scene frames 1..P.
+
+ARGS: in.npz (V, F, fps, glb, pc2, mdd paths) out.npz
+"""
+
+import sys
+
+import numpy as np
+
+# Debian's Blender 3.4 glTF importer uses np.bool, which NumPy 1.24 removed
+# (NumPy 2 has it again): alias it before the add-on is imported.
+if not hasattr(np, "bool"):
+    np.bool = bool
+
+import bpy  # noqa: E402
+
+
+def evaluated(obj):
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    mesh = obj.evaluated_get(depsgraph).to_mesh()
+    co = np.empty(3 * len(mesh.vertices))
+    mesh.vertices.foreach_get("co", co)
+    obj.evaluated_get(depsgraph).to_mesh_clear()
+    return co.reshape(-1, 3)
+
+
+def main(args):
+    inp = np.load(args[0])
+    out = {}
+    scene = bpy.context.scene
+    scene.render.fps = int(inp["fps"])
+    bpy.ops.import_scene.gltf(filepath=str(inp["glb"]))
+    obj = next(o for o in scene.objects if o.type == "MESH")
+    keys = obj.data.shape_keys.key_blocks
+    out["key_names"] = np.array([k.name for k in keys])
+    co = np.empty((len(keys), 3 * len(obj.data.vertices)))
+    for i, k in enumerate(keys):
+        k.data.foreach_get("co", co[i])
+    out["key_co"] = co.reshape(len(keys), -1, 3)
+    action = obj.data.shape_keys.animation_data.action
+    out["fcurve_paths"] = np.array([fc.data_path for fc in action.fcurves])
+    out["fcurve_frames"] = np.array([[kp.co[0] for kp in fc.keyframe_points]
+                                     for fc in action.fcurves])
+    frames = sorted({float(f) for f in out["fcurve_frames"].ravel()})
+    glb_frames = []
+    for f in frames:
+        scene.frame_set(int(round(f)))
+        glb_frames.append(evaluated(obj))
+    out["glb_frames"] = np.array(glb_frames)
+    out["glb_frame_numbers"] = np.array(frames)
+
+    V, F = inp["V"], inp["F"]
+    for fmt in ("pc2", "mdd"):
+        mesh = bpy.data.meshes.new(fmt)
+        mesh.from_pydata(V.tolist(), [], F.tolist())
+        cached = bpy.data.objects.new(fmt, mesh)
+        scene.collection.objects.link(cached)
+        mod = cached.modifiers.new("cache", "MESH_CACHE")
+        mod.cache_format = fmt.upper()
+        mod.filepath = str(inp[fmt])
+        mod.frame_start = 1.0
+        got = []
+        for f in range(1, int(inp["poses"]) + 1):
+            scene.frame_set(f)
+            got.append(evaluated(cached))
+        out[fmt] = np.array(got)
+    np.savez(args[1], **out)
+
+
+main(sys.argv[sys.argv.index("--") + 1 :])

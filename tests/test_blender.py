@@ -1,0 +1,85 @@
+"""A real client: Blender imports the glb and plays the PC2 and MDD point caches.
+
+Needs Blender (Debian: ``apt-get install blender python3-numpy``; .ci/run installs
+them) and runs it headless on tests/blender/check_formats.py. Debian's Blender
+3.4 glTF importer uses ``np.bool``, which NumPy 1.24 removed: that script
+aliases it before the importer loads. Skipped with the reason without Blender.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from deftransfer.io import read_obj
+from deftransfer.pipeline import run_config
+
+BLENDER = shutil.which("blender")
+SCRIPT = ROOT / "tests" / "blender" / "check_formats.py"
+
+pytestmark = pytest.mark.skipif(
+    BLENDER is None, reason="Blender is not installed (apt-get install blender python3-numpy)")
+
+
+def blender_z_up(X: np.ndarray) -> np.ndarray:
+    """glTF's y-up coordinates as Blender's importer turns them (x, -z, y)."""
+    return np.stack([X[..., 0], -X[..., 2], X[..., 1]], axis=-1)
+
+
+@pytest.fixture(scope="module")
+def seen(tmp_path_factory):
+    """Blender's view of the demo's glb, pc2 and mdd (and the OBJ results)."""
+    out = tmp_path_factory.mktemp("demo")
+    _, _, _ = run_config(ROOT / "configs" / "demo.yaml", out_dir=out, html=False,
+                         formats=["obj", "glb", "pc2", "mdd"], fps=30)
+    target = read_obj(ROOT / "models" / "demo" / "target.obj")
+    names = [f"walk_{i:02d}" for i in range(16)]
+    results = np.stack([read_obj(out / f"{n}.obj").V for n in names])
+    np.savez(out / "in.npz", V=target.V, F=target.F, fps=30, poses=len(names),
+             glb=str(out / "target.glb"), pc2=str(out / "target.pc2"),
+             mdd=str(out / "target.mdd"))
+    # Debian's Blender embeds the system Python and finds its home through PATH: a
+    # pyenv or venv python3 first on PATH would hide the system's NumPy from it.
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
+    env["PATH"] = os.pathsep.join([os.path.dirname(BLENDER), "/usr/bin", "/bin"])
+    done = subprocess.run([BLENDER, "-b", "--factory-startup", "--python", str(SCRIPT), "--",
+                           str(out / "in.npz"), str(out / "seen.npz")],
+                          capture_output=True, text=True, timeout=600, env=env)
+    assert done.returncode == 0 and (out / "seen.npz").is_file(), done.stdout + done.stderr
+    with np.load(out / "seen.npz") as z:
+        return {k: z[k] for k in z.files}, target, names, results
+
+
+def test_glb_shape_keys_are_named_after_the_poses(seen):
+    from scipy.spatial import cKDTree
+
+    got, target, names, results = seen
+    assert got["key_names"].tolist() == ["Basis", *names]
+    # Blender keeps the vertices its primitives use; match them by rest position.
+    dist, vertex = cKDTree(blender_z_up(target.V)).query(got["key_co"][0])
+    assert dist.max() < 1e-6
+    np.testing.assert_allclose(got["key_co"][1:], blender_z_up(results)[:, vertex], atol=1e-6)
+
+
+def test_glb_action_has_one_key_per_frame_and_plays_the_poses(seen):
+    from scipy.spatial import cKDTree
+
+    got, target, names, results = seen
+    assert got["fcurve_paths"].tolist() == [f'key_blocks["{n}"].value' for n in names]
+    # glTF time 0 is Blender's frame 0: pose k (from 0) at frame k, at 30 fps.
+    np.testing.assert_array_equal(got["fcurve_frames"],
+                                  np.tile(np.arange(16.0), (16, 1)))
+    _, vertex = cKDTree(blender_z_up(target.V)).query(got["key_co"][0])
+    np.testing.assert_allclose(got["glb_frames"], blender_z_up(results)[:, vertex], atol=1e-6)
+
+
+@pytest.mark.parametrize("fmt", ["pc2", "mdd"])
+def test_mesh_cache_plays_pose_k_at_frame_k(seen, fmt):
+    """Mesh Cache modifier, Frame Start 1: scene frame k shows pose k (from 1)."""
+    got, _, _, results = seen
+    np.testing.assert_allclose(got[fmt], results, rtol=0, atol=1e-6)
