@@ -364,6 +364,7 @@ def run_transfer(
     with contextlib.ExitStack() as stack:
         stage = shared if shared is not None else stack.enter_context(Staging())
         t0 = time.perf_counter()
+        downloads = []
         posed = PoseSet(
             mesh=target, V_poses=results, names=read.names,
             comments=tuple(_obj_header(target, label, corr_path) for label in read.labels),
@@ -373,12 +374,15 @@ def run_transfer(
             with progress.bar(len(V_poses), f"writing {fmt.name}") as bar:
                 for name, data in fmt.write(posed):
                     stage.add(out_dir / name, data)
+                    if fmt.name != "obj":
+                        downloads.append((f"{name} ({len(data) / 1e6:.2f} MB)", name))
                     bar.update()
         report.timings["write"] = time.perf_counter() - t0
         if html:
             t0 = time.perf_counter()
             report.index = _stage_pose_pages(stage, out_dir, stored, list(read.names), V_poses,
-                                             results, progress)
+                                             results, progress, downloads=downloads,
+                                             shapes=shapes)
             report.timings["html"] = time.perf_counter() - t0
         if shared is None:
             report.files = stage.commit()
@@ -505,6 +509,8 @@ def _stage_pose_pages(
     V_poses: np.ndarray,
     results: np.ndarray,
     progress: _Progress,
+    downloads: Sequence[tuple[str, str]] = (),
+    shapes: bool = False,
 ) -> Path:
     from . import viewer
 
@@ -537,11 +543,18 @@ def _stage_pose_pages(
         if (out_dir / page).is_file():
             earlier.append((f"{obj.stem} (earlier transfer)", page))
     links += earlier
-    summary = (f"{len(names)} poses transferred; target {len(stored.V_target)} vertices, "
+    kind = "shapes" if shapes else "poses"
+    summary = (f"{len(names)} {kind} transferred; target {len(stored.V_target)} vertices, "
                f"{len(stored.F_target)} triangles")
     if earlier:
         summary += f"; {len(earlier)} poses from earlier transfers into this folder"
+    links += list(downloads)
     index = out_dir / "index.html"
-    stage.add(index, viewer.index_html(title="deftransfer results", links=links,
-                                       summary=summary).encode())
+    if shapes:  # independent shapes: the index mixes them, a weight slider per shape
+        page = viewer.blendshapes_html(V_target=stored.V_target, F_target=stored.F_target,
+                                       shapes=results, names=names, title="deftransfer "
+                                       "blendshapes", links=links, summary=summary)
+    else:
+        page = viewer.index_html(title="deftransfer results", links=links, summary=summary)
+    stage.add(index, page.encode())
     return index

@@ -64,6 +64,7 @@ __all__ = [
     "PLOTLY_JS",
     "UNMATCHED_COLOR",
     "animation_html",
+    "blendshapes_html",
     "correspondence_colors",
     "correspondence_html",
     "index_html",
@@ -435,8 +436,11 @@ _QUIET_INTERRUPTS = (
 
 
 def _html(title: str, data: list[dict], layout: dict, *,
-          frames: list[dict] | None = None) -> str:
-    """A full page around the figure; plotly.js comes from ``plotly.min.js`` beside it."""
+          frames: list[dict] | None = None, panel: str = "") -> str:
+    """A full page around the figure; plotly.js comes from ``plotly.min.js`` beside it.
+
+    ``panel`` is HTML shown in a column right of the figure (with its scripts).
+    """
     import plotly.graph_objects as go
     import plotly.io as pio
 
@@ -466,6 +470,15 @@ def _html(title: str, data: list[dict], layout: dict, *,
         head.append(_QUIET_INTERRUPTS)
     fallback = (f"<script>if(!window.Plotly){{document.body.insertAdjacentHTML('afterbegin',"
                 f"{json.dumps(missing)});}}</script>")
+    if panel:
+        # The panel comes first, so the figure's width is known when plotly sizes it.
+        head.append("<style>.dt-page{display:flex;flex-direction:row-reverse;height:100%}"
+                    ".dt-plot{flex:1;min-width:0}"
+                    ".dt-panel{width:min(30rem,42%);overflow:auto;padding:.75rem 1rem;"
+                    "box-sizing:border-box;border-left:1px solid #e4e6ea;font:13px system-ui,"
+                    "-apple-system,'Segoe UI',Roboto,sans-serif;color:#222}</style>")
+        div = (f'<div class="dt-page"><aside class="dt-panel">{panel}</aside>'
+               f'<div class="dt-plot">{div}</div></div>')
     return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n" + "\n".join(head)
             + f"\n</head>\n<body>\n{div}\n{fallback}\n</body>\n</html>\n")
 
@@ -892,6 +905,128 @@ def animation_html(
                   for name in names],
     }]
     return _html(title, data, layout, frames=frames)
+
+
+_BLENDSHAPE_SCRIPT = """
+(function () {
+  function floats(b64) {
+    var s = atob(b64), u = new Uint8Array(s.length);
+    for (var i = 0; i < s.length; i++) u[i] = s.charCodeAt(i);
+    return new Float32Array(u.buffer);
+  }
+  var n = %(n)d, base = floats(%(base)s), delta = floats(%(delta)s);
+  var cur = Float64Array.from(base), weight = new Float64Array(%(count)d), pending = false;
+  function draw() {
+    pending = false;
+    var x = new Float32Array(n), y = new Float32Array(n), z = new Float32Array(n);
+    for (var i = 0; i < n; i++) { x[i] = cur[3*i]; y[i] = cur[3*i+1]; z[i] = cur[3*i+2]; }
+    var div = document.getElementById(%(div)s);
+    if (window.Plotly && div) Plotly.restyle(div, {x: [x], y: [y], z: [z]}, [0]);
+  }
+  function set(k, w) {
+    var d = w - weight[k], o = 3 * n * k;
+    weight[k] = w;
+    for (var i = 0; i < 3 * n; i++) cur[i] += d * delta[o + i];
+    document.getElementById("dt-w" + k).textContent = w.toFixed(2);
+    if (!pending) { pending = true; requestAnimationFrame(draw); }
+  }
+  var sliders = document.querySelectorAll("input.dt-shape");
+  sliders.forEach(function (el) {
+    el.addEventListener("input", function () { set(+el.dataset.k, el.value / 100); });
+  });
+  document.getElementById("dt-reset").addEventListener("click", function () {
+    sliders.forEach(function (el) { el.value = 0; set(+el.dataset.k, 0); });
+  });
+})();
+"""
+
+
+def blendshapes_html(
+    *,
+    V_target: np.ndarray,
+    F_target: np.ndarray,
+    shapes: np.ndarray,
+    names: Sequence[str],
+    title: str = "Blendshapes",
+    links: Sequence[tuple[str, str]] = (),
+    summary: str = "",
+) -> str:
+    """A page to mix independent shapes: the target, and a grid with a weight slider per shape.
+
+    The mesh shown is ``V_target + sum_k w_k (shapes[k] - V_target)`` for the
+    weights ``w_k`` in [0, 1] of the sliders (the blendshape model a glb's morph
+    targets follow); the axes cover every shape at full weight. ``links`` (label,
+    href) and ``summary`` are listed under the grid, so the page can be a
+    results folder's index.
+
+    Parameters
+    ----------
+    V_target : (n, 3) float array
+        The neutral target (all weights 0).
+    F_target : (m, 3) int array
+        Its triangles.
+    shapes : (P, n, 3) float array
+        The target in every shape.
+    names : sequence of P str
+        Shape names, shown on the sliders.
+
+    Returns
+    -------
+    str
+        The HTML page; write it beside ``plotly.min.js`` (:func:`write_plotly_js`).
+
+    Raises
+    ------
+    PoseError
+        If the shapes and names do not agree in count or vertex count.
+    MeshError
+        If an array is malformed.
+    """
+    import base64
+
+    V = _vertices(V_target, "V_target")
+    F = _faces(F_target, len(V), "F_target")
+    S = np.asarray(shapes)
+    names = [str(n) for n in names]
+    if S.ndim != 3 or S.shape[1:] != V.shape or len(S) != len(names) or not len(S):
+        raise PoseError(f"shapes: expected a (P, {len(V)}, 3) array and P names (P >= 1), "
+                        f"got shape {S.shape} and {len(names)} names")
+    S = _vertices(S.reshape(-1, 3), "shapes").reshape(S.shape)
+    P0 = _plot_coords(V).astype(np.float32)
+    D = (_plot_coords(S).astype(np.float32) - P0[None]).astype("<f4")
+    side = _Side([P0], [P0])
+    lo, hi = _extent(P0, *(P0 + D))
+    pad = 0.03 * max(float(np.max(hi - lo)), 1e-12)
+    data = [_mesh(P0, F, name="target", color=TARGET_COLOR, light=side.light(),
+                  hovertemplate=side.hover("target"))]
+    layout = _layout(title, f"{_count(len(names), 'shape')}; {len(V):,} vertices, "
+                     f"{_count(len(F), 'triangle')}", _scene(side, (lo - pad, hi + pad)))
+    sliders = "".join(
+        f'<label class="dt-cell"><span class="dt-name">{_escape(name)}</span>'
+        f'<input class="dt-shape" type="range" min="0" max="100" value="0" data-k="{k}" '
+        f'aria-label="{_escape(name)}"><span class="dt-val" id="dt-w{k}">0.00</span></label>'
+        for k, name in enumerate(names)
+    )
+    paragraphs = "".join(f"<p>{_escape(p.strip())}</p>" for p in summary.split("\n\n")
+                         if p.strip())
+    items = "".join(f'<li><a href="{_escape(h)}">{_escape(label)}</a></li>' for label, h in links)
+    script = _BLENDSHAPE_SCRIPT % {
+        "div": json.dumps(DIV_ID), "n": len(V), "count": len(names),
+        "base": json.dumps(base64.b64encode(P0.astype("<f4").tobytes()).decode()),
+        "delta": json.dumps(base64.b64encode(D.tobytes()).decode()),
+    }
+    panel = (
+        "<style>.dt-grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(9.5rem,1fr));"
+        "gap:.35rem .75rem}.dt-cell{display:flex;flex-direction:column;font-size:12px}"
+        ".dt-name{overflow:hidden;text-overflow:ellipsis;white-space:nowrap}"
+        ".dt-cell input{width:100%}.dt-val{color:#777;font-variant-numeric:tabular-nums}"
+        ".dt-panel ul{list-style:none;padding:0}.dt-panel li a{color:#1f5fb4}</style>"
+        f"<h2 style=\"font-size:1rem;margin:.2rem 0 .6rem\">Shape weights</h2>"
+        f'<div class="dt-grid">{sliders}</div>'
+        '<p><button id="dt-reset" type="button">Reset all to 0</button></p>'
+        f"{paragraphs}<ul>{items}</ul><script>{script}</script>"
+    )
+    return _html(title, data, layout, panel=panel)
 
 
 def _unique(names: list[str]) -> list[str]:
