@@ -117,14 +117,25 @@ def _gl_vertices(mesh: ObjMesh, corner_vt: np.ndarray) -> tuple[np.ndarray, np.n
     keys = np.stack([corner_v, corner_vt, mesh.corner_vn], axis=1)
     unused = np.setdiff1d(np.arange(len(mesh.V)), corner_v)
     spare = np.stack([unused, np.full(len(unused), -1), np.full(len(unused), -1)], axis=1)
-    rows, inverse = np.unique(np.vstack([keys, spare]), axis=0, return_inverse=True)
-    return rows, inverse.reshape(-1)[: len(keys)]
+    rows = np.vstack([keys, spare])
+    # One int64 per row, ordered as the rows are lexicographically (v, then vt, then vn):
+    # np.unique on it is ten times faster than on rows (axis=0).
+    radix = rows.max(axis=0) + 2
+    if float(np.prod(radix.astype(float))) < 2.0**62:
+        key = ((rows[:, 0] + 1) * radix[1] + rows[:, 1] + 1) * radix[2] + rows[:, 2] + 1
+        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+        unique_rows = rows[first]
+    else:  # pragma: no cover - more than 2**62 combinations
+        unique_rows, inverse = np.unique(rows, axis=0, return_inverse=True)
+    return unique_rows, inverse.reshape(-1)[: len(keys)]
 
 
 def _gl_normals(mesh: ObjMesh, V: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """Unit normals of the glTF vertices for positions V: the file's where it has them."""
-    N = _vertex_normals(mesh, V)[rows[:, 0]]
     has_vn = rows[:, 2] >= 0
+    if has_vn.all():
+        return _unit(recomputed_normals(mesh, V)[rows[:, 2]])
+    N = _vertex_normals(mesh, V)[rows[:, 0]]
     if has_vn.any():
         N[has_vn] = recomputed_normals(mesh, V)[rows[has_vn, 2]]
     return _unit(N)

@@ -626,10 +626,10 @@ def obj_surface(mesh: ObjMesh) -> ObjSurface:
     is_vt = _keyword_lines(data, b"vt")
     vt_lines = np.flatnonzero(is_vt)
     uv = _uv_floats(layout.lines[vt_lines].tolist(), path, vt_lines)
-    sizes, _, _, raw_vt = _corner_indices(layout.lines[f_lines].tolist(), path, f_lines)
     corner_vt = np.full(n_corners, -1, np.int64)
-    has_vt = raw_vt != 0
-    if has_vt.any():
+    if len(uv):  # the faces are parsed again only for their UV indices
+        sizes, _, _, raw_vt = _corner_indices(layout.lines[f_lines].tolist(), path, f_lines)
+        has_vt = raw_vt != 0
         corner_line = np.repeat(f_lines, sizes)[has_vt]
         corner_vt[has_vt] = _resolve(raw_vt[has_vt], np.cumsum(is_vt)[corner_line], len(uv),
                                      path, "texture coordinate", corner_line)
