@@ -169,3 +169,26 @@ def test_reader_agrees_with_pywavefront(relative):
     mesh = read_obj(path)
     np.testing.assert_array_equal(mesh.V, V)
     np.testing.assert_array_equal(_triangle_set(mesh.F), _triangle_set(F))
+
+
+def test_surface_has_the_uvs_and_materials(tmp_path):
+    from deftransfer.io import obj_surface
+
+    path = tmp_path / "cube.obj"
+    path.write_text(QUAD_OBJ.replace("usemtl skin\ns off\n", "s off\n")
+                    .replace("g side\n", "usemtl skin\ng side\n"))
+    surface = obj_surface(read_obj(path))
+    np.testing.assert_array_equal(surface.uv, [[0, 0], [1, 0], [1, 1], [0, 1]])
+    assert surface.corner_vt.tolist() == [0, 3, 2, 1] + [0, 1, 2, 3] * 5
+    assert surface.material_names == ("skin",)
+    assert surface.polygon_material.tolist() == [-1, -1, -1, 0, 0, 0]  # none before usemtl
+    assert surface.material_libraries == (tmp_path / "cube.mtl",)
+
+
+def test_surface_of_a_bad_uv_index(tmp_path):
+    from deftransfer.io import obj_surface
+
+    path = tmp_path / "bad.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/1 2/1 3/2\n")
+    with pytest.raises(MeshError, match=r"line 5: texture coordinate index 2 is out of range"):
+        obj_surface(read_obj(path))
