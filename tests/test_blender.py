@@ -40,7 +40,8 @@ def seen(tmp_path_factory):
     target = read_obj(ROOT / "models" / "demo" / "target.obj")
     names = [f"walk_{i:02d}" for i in range(16)]
     results = np.stack([read_obj(out / f"{n}.obj").V for n in names])
-    np.savez(out / "in.npz", V=target.V, F=target.F, fps=30, poses=len(names),
+    np.savez(out / "in.npz", obj=str(ROOT / "models" / "demo" / "target.obj"), fps=30,
+             poses=len(names),
              glb=str(out / "target.glb"), pc2=str(out / "target.pc2"),
              mdd=str(out / "target.mdd"))
     # Debian's Blender embeds the system Python and finds its home through PATH: a
@@ -80,6 +81,6 @@ def test_glb_action_has_one_key_per_frame_and_plays_the_poses(seen):
 
 @pytest.mark.parametrize("fmt", ["pc2", "mdd"])
 def test_mesh_cache_plays_pose_k_at_frame_k(seen, fmt):
-    """Mesh Cache modifier, Frame Start 1: scene frame k shows pose k (from 1)."""
+    """On the imported target OBJ, Mesh Cache with Frame Start 1: frame k shows pose k."""
     got, _, _, results = seen
     np.testing.assert_allclose(got[fmt], results, rtol=0, atol=1e-6)

@@ -1,15 +1,16 @@
 """Run inside Blender (``blender -b --factory-startup --python check_formats.py -- ARGS``).
 
 Imports a glb with Blender's own glTF importer and plays a PC2 and an MDD file
-through the Mesh Cache modifier on a mesh built from given vertices and faces,
-then saves what Blender sees to an .npz for the test to compare:
+through the Mesh Cache modifier on the imported target OBJ, then saves what
+Blender sees to an .npz for the test to compare:
 
 * ``key_names``, ``key_co`` (K, n, 3): the shape keys of the imported mesh;
 * ``fcurve_paths``, ``fcurve_frames`` (K-1, P): the keyframes of its action;
 * ``glb_frames`` (P, n, 3): the evaluated mesh at each keyframe's frame;
-* ``pc2`` and ``mdd`` (P, m, 3): the evaluated cache mesh at scene frames 1..P.
+* ``pc2`` and ``mdd`` (P, n, 3): the target OBJ, imported by Blender's OBJ importer,
+  with a Mesh Cache modifier (Frame Start 1), evaluated at scene frames 1..P.
 
-ARGS: in.npz (V, F, fps, glb, pc2, mdd paths) out.npz
+ARGS: in.npz (fps, poses, and the obj, glb, pc2, mdd paths) out.npz
 """
 
 import sys
@@ -58,12 +59,12 @@ def main(args):
     out["glb_frames"] = np.array(glb_frames)
     out["glb_frame_numbers"] = np.array(frames)
 
-    V, F = inp["V"], inp["F"]
     for fmt in ("pc2", "mdd"):
-        mesh = bpy.data.meshes.new(fmt)
-        mesh.from_pydata(V.tolist(), [], F.tolist())
-        cached = bpy.data.objects.new(fmt, mesh)
-        scene.collection.objects.link(cached)
+        # The target OBJ as a user imports it: Blender's importer keeps the vertex order
+        # of a one-object file (and turns y-up into z-up with the object's rotation).
+        before = set(scene.objects)
+        bpy.ops.wm.obj_import(filepath=str(inp["obj"]))
+        (cached,) = set(scene.objects) - before
         mod = cached.modifiers.new("cache", "MESH_CACHE")
         mod.cache_format = fmt.upper()
         mod.filepath = str(inp[fmt])
