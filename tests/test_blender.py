@@ -43,7 +43,7 @@ def seen(tmp_path_factory):
     np.savez(out / "in.npz", obj=str(ROOT / "models" / "demo" / "target.obj"), fps=30,
              poses=len(names),
              glb=str(out / "target.glb"), pc2=str(out / "target.pc2"),
-             mdd=str(out / "target.mdd"))
+             mdd=str(out / "target.mdd"), exported=str(out / "exported.glb"))
     # Debian's Blender embeds the system Python and finds its home through PATH: a
     # pyenv or venv python3 first on PATH would hide the system's NumPy from it.
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
@@ -53,7 +53,9 @@ def seen(tmp_path_factory):
                           capture_output=True, text=True, timeout=600, env=env)
     assert done.returncode == 0 and (out / "seen.npz").is_file(), done.stdout + done.stderr
     with np.load(out / "seen.npz") as z:
-        return {k: z[k] for k in z.files}, target, names, results
+        got = {k: z[k] for k in z.files}
+    got["exported"] = out / "exported.glb"
+    return got, target, names, results
 
 
 def test_glb_shape_keys_are_named_after_the_poses(seen):
@@ -84,3 +86,13 @@ def test_mesh_cache_plays_pose_k_at_frame_k(seen, fmt):
     """On the imported target OBJ, Mesh Cache with Frame Start 1: frame k shows pose k."""
     got, _, _, results = seen
     np.testing.assert_allclose(got[fmt], results, rtol=0, atol=1e-6)
+
+
+def test_shape_keys_exported_by_blender_read_back_as_poses(seen):
+    """Blender's own glb (its vertex order, no _OBJ_VERTEX) as a pose file of the target."""
+    from deftransfer.io import glb_poses
+
+    got, target, names, results = seen
+    read_names, V = glb_poses(got["exported"], target)
+    assert read_names == names
+    np.testing.assert_allclose(V, results, rtol=0, atol=1e-6)

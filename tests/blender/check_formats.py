@@ -7,10 +7,11 @@ Blender sees to an .npz for the test to compare:
 * ``key_names``, ``key_co`` (K, n, 3): the shape keys of the imported mesh;
 * ``fcurve_paths``, ``fcurve_frames`` (K-1, P): the keyframes of its action;
 * ``glb_frames`` (P, n, 3): the evaluated mesh at each keyframe's frame;
+* the imported mesh exported again by Blender's glTF exporter, to ``exported``;
 * ``pc2`` and ``mdd`` (P, n, 3): the target OBJ, imported by Blender's OBJ importer,
   with a Mesh Cache modifier (Frame Start 1), evaluated at scene frames 1..P.
 
-ARGS: in.npz (fps, poses, and the obj, glb, pc2, mdd paths) out.npz
+ARGS: in.npz (fps, poses, and the obj, glb, pc2, mdd, exported paths) out.npz
 """
 
 import sys
@@ -58,6 +59,12 @@ def main(args):
         glb_frames.append(evaluated(obj))
     out["glb_frames"] = np.array(glb_frames)
     out["glb_frame_numbers"] = np.array(frames)
+    # And back out, as a user exports shape keys from Blender (deftransfer reads it).
+    scene.frame_set(0)
+    bpy.ops.object.select_all(action="DESELECT")
+    obj.select_set(True)
+    bpy.ops.export_scene.gltf(filepath=str(inp["exported"]), export_format="GLB",
+                              use_selection=True, export_morph=True, export_animations=False)
 
     for fmt in ("pc2", "mdd"):
         # The target OBJ as a user imports it: Blender's importer keeps the vertex order
