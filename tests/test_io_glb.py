@@ -143,8 +143,52 @@ def test_bad_glb_files(tmp_path, sphere_poses, cube):
     (tmp_path / "rest.glb").write_bytes(with_json(data, doc))
     with pytest.raises(PoseError, match=r"rest\.glb: has no mesh with morph targets"):
         glb_poses(tmp_path / "rest.glb", mesh)
+    doc = glb_json(data)
+    doc["meshes"][0]["primitives"][0]["targets"] = [7] * 3
+    (tmp_path / "odd.glb").write_bytes(with_json(data, doc))
+    with pytest.raises(PoseError, match=r"odd\.glb: its glTF mesh is malformed \(TypeError"):
+        glb_poses(tmp_path / "odd.glb", mesh)
     (tmp_path / "cube.glb").write_bytes(glb_bytes(PoseSet(mesh=cube, V_poses=cube.V[None],
                                                           names=("r",))))
     with pytest.raises(PoseError, match=r"cube\.glb: its rest mesh does not match the source "
-                       r"reference \(ball\.obj\) \(154 of 162 reference vertices"):
+                       r"reference \(ball\.obj\) \(24 of 24 glb vertices are not at a "
+                       r"reference vertex, 154 of 162 reference vertices have no glb vertex\)"):
         glb_poses(tmp_path / "cube.glb", mesh)
+
+
+def test_sparse_and_strided_accessors_are_read(tmp_path):
+    """Newer Blender exporters write shape keys as sparse accessors; strides are allowed."""
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    ref = read_obj(write_obj_text(tmp_path / "tet.obj", V, F))
+    # Positions interleaved with a padding float (stride 16); vertex 3 moves by (0, 0, 2).
+    interleaved = np.hstack([V, np.zeros((4, 1))]).astype("<f4").tobytes()
+    indices = np.array([3], "<u4").tobytes()
+    values = np.array([[0, 0, 2]], "<f4").tobytes()
+    tris = F.astype("<u4").tobytes()
+    binary = interleaved + indices + values + tris
+    views = [{"buffer": 0, "byteOffset": 0, "byteLength": 64, "byteStride": 16},
+             {"buffer": 0, "byteOffset": 64, "byteLength": 4},
+             {"buffer": 0, "byteOffset": 68, "byteLength": 12},
+             {"buffer": 0, "byteOffset": 80, "byteLength": 48}]
+    accessors = [
+        {"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3"},
+        {"componentType": 5126, "count": 4, "type": "VEC3", "sparse": {
+            "count": 1, "indices": {"bufferView": 1, "componentType": 5125},
+            "values": {"bufferView": 2}}},
+        {"bufferView": 3, "componentType": 5125, "count": 12, "type": "SCALAR"},
+    ]
+    doc = {"asset": {"version": "2.0"}, "buffers": [{"byteLength": len(binary)}],
+           "bufferViews": views, "accessors": accessors,
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 2,
+                                       "targets": [{"POSITION": 1}]}],
+                       "extras": {"targetNames": ["stretch"]}}]}
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    data = (b"glTF" + struct.pack("<II", 2, 28 + len(text) + len(binary))
+            + struct.pack("<II", len(text), 0x4E4F534A) + text
+            + struct.pack("<II", len(binary), 0x004E4942) + binary)
+    (tmp_path / "sparse.glb").write_bytes(data)
+    names, poses = glb_poses(tmp_path / "sparse.glb", ref)
+    assert names == ["stretch"]
+    np.testing.assert_allclose(poses[0], V + np.array([[0, 0, 0]] * 3 + [[0, 0, 2]]))

@@ -271,7 +271,23 @@ def _chunks_of(data: bytes, path: Path) -> tuple[dict, bytes]:
     return doc, binary
 
 
-def _accessor(doc: dict, binary: bytes, index: int, path: Path) -> np.ndarray:
+def _view_rows(doc: dict, binary: bytes, view_index: int, offset: int, dtype: np.dtype,
+               count: int, width: int) -> np.ndarray:
+    """``count`` rows of ``width`` ``dtype`` values from a buffer view (strided or not)."""
+    view = doc["bufferViews"][view_index]
+    if view.get("buffer", 0) != 0:
+        raise KeyError("an external buffer")
+    start = int(view.get("byteOffset", 0)) + int(offset)
+    row = dtype.itemsize * width
+    stride = int(view.get("byteStride", 0)) or row
+    if count == 0:
+        return np.zeros((0, width))
+    raw = np.frombuffer(binary, np.uint8, count=(count - 1) * stride + row, offset=start)
+    rows = np.lib.stride_tricks.as_strided(raw, (count, row), (stride, 1))
+    return np.ascontiguousarray(rows).view(dtype).reshape(count, width).astype(np.float64)
+
+
+def _accessor(doc: dict, binary: bytes, index: int, path: Path | None) -> np.ndarray:
     """The accessor's data as a float64 (count, components) array (sparse ones too)."""
     try:
         acc = doc["accessors"][index]
@@ -282,47 +298,24 @@ def _accessor(doc: dict, binary: bytes, index: int, path: Path) -> np.ndarray:
             raise KeyError("normalized integers")
         out = np.zeros((count, width))
         if "bufferView" in acc:
-            view = doc["bufferViews"][acc["bufferView"]]
-            if view.get("buffer", 0) != 0:
-                raise KeyError("an external buffer")
-            start = int(view.get("byteOffset", 0)) + int(acc.get("byteOffset", 0))
-            stride = int(view.get("byteStride", 0)) or dtype.itemsize * width
-            raw = np.frombuffer(binary, np.uint8, count=(count - 1) * stride
-                                + dtype.itemsize * width if count else 0, offset=start)
-            rows = np.lib.stride_tricks.as_strided(raw, (count, dtype.itemsize * width),
-                                                   (stride, 1)) if count else raw[:0]
-            out[:] = np.ascontiguousarray(rows).view(dtype).reshape(count, width)
+            out[:] = _view_rows(doc, binary, acc["bufferView"], acc.get("byteOffset", 0),
+                                dtype, count, width)
         sparse = acc.get("sparse")
         if sparse:
             k = int(sparse["count"])
-            idx_acc = {"bufferView": sparse["indices"]["bufferView"], "type": "SCALAR",
-                       "byteOffset": sparse["indices"].get("byteOffset", 0),
-                       "componentType": sparse["indices"]["componentType"], "count": k}
-            val_acc = {"bufferView": sparse["values"]["bufferView"], "type": acc["type"],
-                       "byteOffset": sparse["values"].get("byteOffset", 0),
-                       "componentType": acc["componentType"], "count": k}
-            doc_k = {"accessors": [idx_acc, val_acc], "bufferViews": doc["bufferViews"]}
-            idx = _accessor(doc_k, binary, 0, path)[:, 0].astype(np.int64)
-            out[idx] = _accessor(doc_k, binary, 1, path)
+            idx, val = sparse["indices"], sparse["values"]
+            rows = _view_rows(doc, binary, idx["bufferView"], idx.get("byteOffset", 0),
+                              np.dtype(_DTYPES[idx["componentType"]]), k, 1)
+            out[rows[:, 0].astype(np.int64)] = _view_rows(
+                doc, binary, val["bufferView"], val.get("byteOffset", 0), dtype, k, width)
         return out
     except (KeyError, IndexError, TypeError, ValueError) as err:
         raise PoseError(f"{path}: accessor {index} cannot be read ({err}); export the glb "
                         "with plain float positions (no compression or quantization)") from err
 
 
-def glb_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
-    """The morph targets of the first mesh of a glb that has them, as poses of ``reference``.
-
-    Returns the target names (``extras.targetNames``, else ``<file>-<k>``) and the
-    poses, (P, n, 3), in the reference's vertex order.
-
-    Raises
-    ------
-    PoseError
-        Not a glb, no morph targets, or a mesh that does not match the reference.
-    """
-    path = Path(path)
-    doc, binary = _chunks_of(read_bytes(path, PoseError, "glb"), path)
+def _morph_targets(doc: dict, binary: bytes, path: Path):
+    """The first mesh with morph targets: (mesh, rest (g, 3), deltas (P, g, 3), ids or None)."""
     meshes = [m for m in doc.get("meshes", []) if isinstance(m, dict)
               and m.get("primitives") and all(p.get("targets") for p in m["primitives"])]
     if not meshes:
@@ -346,13 +339,38 @@ def glb_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
         deltas.append(np.stack([
             _accessor(doc, binary, t["POSITION"], path) if "POSITION" in t
             else np.zeros_like(base[-1]) for t in prim["targets"]]))
-    B = np.concatenate(base)
-    D = np.concatenate(deltas, axis=1)
+    if not base:
+        raise PoseError(f"{path}: its mesh has no POSITION attribute")
+    ids_all = np.concatenate(ids) if len(ids) == len(base) else None
+    return mesh, np.concatenate(base), np.concatenate(deltas, axis=1), ids_all
+
+
+def glb_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
+    """The morph targets of the first mesh of a glb that has them, as poses of ``reference``.
+
+    Returns the target names (``extras.targetNames``, else ``<file>-<k>``) and the
+    poses, (P, n, 3), in the reference's vertex order.
+
+    Raises
+    ------
+    PoseError
+        Not a glb, no morph targets, or a mesh that does not match the reference.
+    """
+    path = Path(path)
+    doc, binary = _chunks_of(read_bytes(path, PoseError, "glb"), path)
+    try:
+        mesh, B, D, ids = _morph_targets(doc, binary, path)
+    except PoseError:  # a ValueError too, but already says what is wrong
+        raise
+    except (AttributeError, KeyError, TypeError, IndexError, ValueError) as err:
+        raise PoseError(f"{path}: its glTF mesh is malformed ({type(err).__name__}: {err}); "
+                        "export it again") from err
+    P = len(D)
     n = len(reference.V)
     diag = float(np.linalg.norm(np.ptp(reference.V, axis=0))) or 1.0
     where = f" ({reference.path.name})" if reference.path else ""
-    if len(ids) == len(base):
-        vertex = np.rint(np.concatenate(ids)).astype(np.int64)
+    if ids is not None:
+        vertex = np.rint(ids).astype(np.int64)
         if vertex.min(initial=0) < 0 or vertex.max(initial=0) >= n:
             raise PoseError(f"{path}: its {VERTEX_ATTRIBUTE} refers to vertex "
                             f"{int(vertex.max())}; the source reference{where} has {n}")
@@ -363,16 +381,20 @@ def glb_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
     dist = np.linalg.norm(B - reference.V[vertex], axis=1)
     covered = np.zeros(n, bool)
     covered[vertex] = True
-    if (dist > MATCH_TOLERANCE * diag).any() or not covered.all():
+    far = int((dist > MATCH_TOLERANCE * diag).sum())
+    if far or not covered.all():
         raise PoseError(
-            f"{path}: its rest mesh does not match the source reference{where} "
-            f"({int((~covered).sum())} of {n} reference vertices have no glb vertex at "
-            "their position); export the glb from the reference mesh, with its shape keys"
+            f"{path}: its rest mesh does not match the source reference{where} ({far} of "
+            f"{len(B)} glb vertices are not at a reference vertex, {int((~covered).sum())} of "
+            f"{n} reference vertices have no glb vertex); export the glb from the reference "
+            "mesh, with its shape keys"
         )
     first = np.full(n, -1)
     first[vertex[::-1]] = np.arange(len(vertex))[::-1]
     # Where the file has the rest positions at float32 precision, so do the poses.
     poses = B[first][None] + D[:, first]
+    if not np.isfinite(poses).all():
+        raise PoseError(f"{path}: its morph targets have coordinates that are not finite")
     names = mesh.get("extras", {}).get("targetNames") if isinstance(
         mesh.get("extras"), dict) else None
     if not (isinstance(names, list) and len(names) == P and all(isinstance(s, str) and s
