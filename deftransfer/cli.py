@@ -184,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "to it).")
     p.add_argument("config", help="YAML config")
 
-    p = sub.add_parser("demo", parents=[common, html],
+    p = sub.add_parser("demo", parents=[common, html, fmt],
                        help="run the bundled demo (two generated creatures, a walk cycle)")
     p.add_argument("--out", default="deftransfer-demo", metavar="DIR",
                    help="output folder (default: ./deftransfer-demo)")

@@ -192,3 +192,23 @@ def test_sparse_and_strided_accessors_are_read(tmp_path):
     names, poses = glb_poses(tmp_path / "sparse.glb", ref)
     assert names == ["stretch"]
     np.testing.assert_allclose(poses[0], V + np.array([[0, 0, 0]] * 3 + [[0, 0, 2]]))
+
+
+def test_damaged_glb_raises_pose_errors_only(tmp_path, sphere_poses):
+    """Bytes flipped or cut anywhere, JSON included: the poses, or a PoseError."""
+    rng = np.random.default_rng(5)
+    data = glb_bytes(sphere_poses)
+    json_end = 20 + struct.unpack_from("<I", data, 12)[0]
+    for trial in range(300):
+        bad = bytearray(data)
+        if trial % 2:
+            at = int(rng.integers(0, json_end + 200))  # the header, the JSON, the first arrays
+            bad[at] = int(rng.integers(0, 256))
+        else:
+            bad = bad[: int(rng.integers(0, len(bad)))]
+        (tmp_path / "bad.glb").write_bytes(bytes(bad))
+        try:
+            names, V = glb_poses(tmp_path / "bad.glb", sphere_poses.mesh)
+        except PoseError:
+            continue
+        assert V.shape == (len(names), 162, 3)

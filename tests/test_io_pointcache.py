@@ -60,3 +60,27 @@ def test_pc2_needs_its_header(tmp_path, poses):
     (tmp_path / "x.pc2").write_bytes(b"\0" * 64)
     with pytest.raises(PoseError, match=r"x\.pc2: not a PC2 point cache"):
         pc2_poses(tmp_path / "x.pc2", poses.mesh)
+
+
+@pytest.mark.parametrize(("write", "read"), [(pc2_bytes, pc2_poses), (mdd_bytes, mdd_poses)])
+def test_damaged_caches_raise_pose_errors_only(tmp_path, poses, write, read):
+    """Bytes flipped, cut or appended anywhere: the poses, or a PoseError, nothing else."""
+    rng = np.random.default_rng(3)
+    data = bytearray(write(poses))
+    for trial in range(200):
+        bad = bytearray(data)
+        kind = trial % 3
+        if kind == 0:
+            at = rng.integers(0, 64, size=4)  # mostly the header
+            bad[at[0]] = int(rng.integers(0, 256))
+        elif kind == 1:
+            bad = bad[: int(rng.integers(0, len(bad)))]
+        else:
+            bad += bytes(rng.integers(0, 256, size=int(rng.integers(1, 40)), dtype=np.uint8))
+        path = tmp_path / f"bad.{read.__name__[:3]}"
+        path.write_bytes(bytes(bad))
+        try:
+            names, V = read(path, poses.mesh)
+        except PoseError:
+            continue
+        assert V.shape == (len(names), 162, 3) and np.isfinite(V).all()

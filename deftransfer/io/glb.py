@@ -296,6 +296,8 @@ def _accessor(doc: dict, binary: bytes, index: int, path: Path | None) -> np.nda
         count = int(acc["count"])
         if acc.get("normalized"):
             raise KeyError("normalized integers")
+        if not 0 <= count * width <= len(binary):  # no real mesh stores fewer bytes
+            raise ValueError(f"{count} elements, more than the file holds")
         out = np.zeros((count, width))
         if "bufferView" in acc:
             out[:] = _view_rows(doc, binary, acc["bufferView"], acc.get("byteOffset", 0),
