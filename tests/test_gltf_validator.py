@@ -13,7 +13,6 @@ import shutil
 import subprocess
 from pathlib import Path
 
-import numpy as np
 import pytest
 from conftest import DATA, ROOT, needs_data
 
@@ -72,31 +71,57 @@ def test_lowpoly_dog_glb_with_materials_is_valid(tmp_path):
 
 @needs_validator
 @pytest.mark.data
-@needs_data("ict-face/generic_neutral_mesh.obj", "ict-face/jawForward.obj")
-def test_ict_expressions_as_blendshapes_are_valid(tmp_path):
-    """The writer on the face case itself: ICT's 12 expressions as shapes of its neutral."""
-    from deftransfer.io import PoseSet, glb_bytes, read_obj, read_obj_pose
+@needs_data("ict-face/generic_neutral_mesh.obj", "ict-face/vertex_indices.json")
+def test_face_blendshapes_glb_is_valid(tmp_path):
+    """The ICT FaceKit's expressions transferred to another face (scripts/face_case.py)."""
+    import sys
 
-    face = DATA / "ict-face"
-    neutral = read_obj(face / "generic_neutral_mesh.obj")
-    paths = sorted(p for p in face.glob("*.obj") if p.stem[0].islower() and p.stem not in
-                   ("generic_neutral_mesh",) and not p.stem.startswith("identity"))
-    V = np.stack([read_obj_pose(p, neutral) for p in paths])
+    from deftransfer import Transfer, correspond
+    from deftransfer.io import PoseSet, glb_bytes, mesh_from_arrays
+    from deftransfer.settings import Constraints
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from face_case import build_face_case
+
+    case = build_face_case(DATA / "ict-face")
+    corr = correspond(V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
+                      F_target=case.F_target, markers=case.markers)
+    results = Transfer(V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
+                       F_target=case.F_target, pairs=corr.pairs, markers=corr.markers,
+                       similarity=corr.similarity, constraints=Constraints(still=True),
+                       ).transfer_many(case.source_poses)
     glb = tmp_path / "face.glb"
-    glb.write_bytes(glb_bytes(PoseSet(mesh=neutral, V_poses=V, names=tuple(p.stem for p in paths),
-                                      fps=None)))
-    assert len(paths) == 12
+    glb.write_bytes(glb_bytes(PoseSet(mesh=mesh_from_arrays(case.V_target, case.F_target),
+                                      V_poses=results, names=tuple(case.names), fps=None)))
     assert_clean(glb)
 
 
 FACE_CONFIG = ROOT / "configs" / "face-blendshapes.yaml"
 
 
+def _config_inputs_missing(config: Path) -> str | None:
+    """Why ``config`` cannot run here (its models/ not filled), or None."""
+    if not config.is_file():
+        return f"{config} not found"
+    from deftransfer.errors import DeftransferError
+    from deftransfer.io import read_config
+
+    try:
+        cfg = read_config(config)
+    except DeftransferError as err:
+        return str(err)
+    missing = [p for p in (cfg.source_reference, cfg.target_reference, *cfg.source_poses)
+               if not p.is_file()]
+    return (f"{missing[0]} not found (fill models/: python scripts/get_data.py --from "
+            "../shared/data)") if missing else None
+
+
 @needs_validator
 @pytest.mark.data
-@pytest.mark.skipif(not FACE_CONFIG.is_file(), reason=f"{FACE_CONFIG} not written yet (issue #8)")
-@needs_data("ict-face/generic_neutral_mesh.obj")
-def test_face_blendshapes_glb_is_valid(tmp_path):
-    run_config(FACE_CONFIG, out_dir=tmp_path, html=False, formats=["glb"], shapes=True)
+@pytest.mark.skipif(_config_inputs_missing(FACE_CONFIG) is not None,
+                    reason=f"{_config_inputs_missing(FACE_CONFIG)}")
+def test_face_config_writes_a_valid_blendshape_glb(tmp_path):
+    run_config(FACE_CONFIG, out_dir=tmp_path, html=True, formats=["glb"], shapes=True)
     (glb,) = tmp_path.glob("*.glb")
     assert_clean(glb)
+    assert "dt-shape" in (tmp_path / "index.html").read_text()  # the slider grid
