@@ -3,7 +3,8 @@
     python scripts/format_sizes.py [--data ../shared/data] [--repeat 3]
 
 Transfers the reference data's jobs (horse -> camel, 10 poses; the low-poly cat ->
-dog, 36 frames, 13 materials; the demo, 16 frames) once, then writes the results in
+dog, 36 frames, 13 materials; the demo, 16 frames; the ICT face's 12 blendshapes when
+models/ is filled) once, then writes the results in
 every registered format and reports the bytes and the best of --repeat writing
 times (the machine is shared and noisy: the best run is the reproducible one).
 """
@@ -38,8 +39,18 @@ def jobs(data: Path) -> list[tuple[str, Path, str | None]]:
         ("horse → camel", data / "sumner" / "markers-horse-camel.yml", None),
         ("low-poly cat → dog", data / "lowpoly" / "markers-cat-dog.yml", "auto"),
         ("demo", ROOT / "configs" / "demo.yaml", None),
+        # Needs models/ filled (python scripts/get_data.py --from ../shared/data).
+        ("ICT face, 12 blendshapes", ROOT / "configs" / "face-blendshapes.yaml", None),
     ]
-    return [j for j in found if j[1].is_file()]
+
+    def runnable(config: Path) -> bool:
+        if not config.is_file():
+            return False
+        cfg = read_config(config)
+        return all(p.is_file() for p in (cfg.source_reference, cfg.target_reference,
+                                         *cfg.source_poses))
+
+    return [j for j in found if runnable(j[1])]
 
 
 def main() -> int:

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from deftransfer.io import read_obj
+from deftransfer.io import PoseSet, glb_bytes, read_obj
 from deftransfer.pipeline import run_config
 
 BLENDER = shutil.which("blender")
@@ -40,7 +40,14 @@ def seen(tmp_path_factory):
     target = read_obj(ROOT / "models" / "demo" / "target.obj")
     names = [f"walk_{i:02d}" for i in range(16)]
     results = np.stack([read_obj(out / f"{n}.obj").V for n in names])
+    # The same poses with the target's lower half at rest: the glb stores sparse deltas.
+    rest = target.V[:, 1] < np.median(target.V[:, 1])
+    sparse = results.copy()
+    sparse[:, rest] = target.V[rest]
+    (out / "sparse.glb").write_bytes(glb_bytes(PoseSet(mesh=target, V_poses=sparse,
+                                                        names=tuple(names), fps=None)))
     np.savez(out / "in.npz", obj=str(ROOT / "models" / "demo" / "target.obj"), fps=30,
+             sparse_glb=str(out / "sparse.glb"),
              poses=len(names),
              glb=str(out / "target.glb"), pc2=str(out / "target.pc2"),
              mdd=str(out / "target.mdd"), exported=str(out / "exported.glb"))
@@ -55,6 +62,7 @@ def seen(tmp_path_factory):
     with np.load(out / "seen.npz") as z:
         got = {k: z[k] for k in z.files}
     got["exported"] = out / "exported.glb"
+    got["sparse"] = sparse
     return got, target, names, results
 
 
@@ -96,3 +104,19 @@ def test_shape_keys_exported_by_blender_read_back_as_poses(seen):
     read_names, V = glb_poses(got["exported"], target)
     assert read_names == names
     np.testing.assert_allclose(V, results, rtol=0, atol=1e-6)
+
+
+def test_sparse_morph_targets_import_as_shape_keys(seen):
+    import json
+    import struct
+
+    from scipy.spatial import cKDTree
+
+    got, target, names, _ = seen
+    data = (got["exported"].parent / "sparse.glb").read_bytes()
+    doc = json.loads(data[20 : 20 + struct.unpack_from("<I", data, 12)[0]])
+    assert sum("sparse" in a for a in doc["accessors"]) >= len(names)  # the case is tested
+    assert got["sparse_key_names"].tolist() == ["Basis", *names]
+    _, vertex = cKDTree(blender_z_up(target.V)).query(got["sparse_key_co"][0])
+    np.testing.assert_allclose(got["sparse_key_co"][1:], blender_z_up(got["sparse"])[:, vertex],
+                               atol=1e-6)

@@ -50,6 +50,26 @@ def test_round_trip_gives_the_poses_names_and_order(tmp_path, sphere_poses):
     np.testing.assert_allclose(V, sphere_poses.V_poses, rtol=0, atol=4e-7)
 
 
+def test_deltas_of_vertices_at_rest_are_left_out(tmp_path, sphere_poses):
+    import dataclasses
+
+    V = sphere_poses.V_poses.copy()
+    rest = sphere_poses.mesh.V[:, 1] < 0.2  # most of the sphere stays where it is
+    V[:, rest] = sphere_poses.mesh.V[rest]
+    V[1] = sphere_poses.mesh.V  # and one pose is the rest shape itself
+    poses = dataclasses.replace(sphere_poses, V_poses=V)
+    data = glb_bytes(poses)
+    targets = glb_json(data)["meshes"][0]["primitives"][0]["targets"]
+    accessors = glb_json(data)["accessors"]
+    position = [accessors[t["POSITION"]] for t in targets]
+    assert position[0]["sparse"]["count"] == int((~rest).sum())
+    assert "sparse" not in position[1] and "bufferView" not in position[1]  # all zeros
+    assert len(data) < len(glb_bytes(sphere_poses))
+    (tmp_path / "s.glb").write_bytes(data)
+    _, back = glb_poses(tmp_path / "s.glb", poses.mesh)
+    np.testing.assert_allclose(back, V, rtol=0, atol=4e-7)
+
+
 def test_seams_are_split_and_read_back_in_obj_order(tmp_path, cube):
     V_poses = np.stack([cube.V * [1, 2, 1], cube.V + [0, 0, 1]])
     data = glb_bytes(PoseSet(mesh=cube, V_poses=V_poses, names=("tall", "up")))

@@ -10,7 +10,8 @@ What is written:
   material with the material's base colour (``Kd``, ``d``) from its ``.mtl``;
 * one morph target per pose (POSITION and NORMAL deltas), named after the pose
   in ``mesh.extras.targetNames`` (the convention Blender, three.js and Babylon
-  read);
+  read); a delta is a sparse accessor (only the vertices that move) when that is
+  smaller, as for blendshapes that leave most of a face at rest;
 * for a sequence, an animation of the weights: pose ``i`` has weight 1 from
   time ``i / fps`` on (STEP interpolation), so any viewer plays it;
 * the OBJ vertex of every glTF vertex as an application-specific attribute
@@ -68,19 +69,35 @@ class _Chunks:
         self.views: list[dict] = []
         self.accessors: list[dict] = []
 
-    def accessor(self, X: np.ndarray, kind: str, *, target: int | None = None,
-                 bounds: bool = False) -> int:
-        data = np.ascontiguousarray(X, "<u4" if X.dtype.kind in "iu" else "<f4")
+    def view(self, data: np.ndarray, target: int | None = None) -> int:
         view = {"buffer": 0, "byteOffset": self.length, "byteLength": data.nbytes}
         if target is not None:
             view["target"] = target
         self.parts.append(data.tobytes())
         self.length += data.nbytes  # 4-byte elements: every view stays aligned
         self.views.append(view)
-        acc = {"bufferView": len(self.views) - 1, "componentType":
-               _UINT if data.dtype.kind == "u" else _FLOAT, "count": len(data), "type": kind}
+        return len(self.views) - 1
+
+    def accessor(self, X: np.ndarray, kind: str, *, target: int | None = None,
+                 bounds: bool = False, sparse: bool = False) -> int:
+        """An accessor of the rows of X; with ``sparse``, only its non-zero rows are
+        stored (a sparse accessor) when that is smaller, none at all when there are none."""
+        data = np.ascontiguousarray(X, "<u4" if X.dtype.kind in "iu" else "<f4")
+        flat = data.reshape(len(data), -1)
+        acc: dict = {"componentType": _UINT if data.dtype.kind == "u" else _FLOAT,
+                     "count": len(data), "type": kind}
+        moved = np.flatnonzero((flat != 0).any(axis=1)) if sparse else None
+        if moved is not None and len(moved) * (4 + flat.shape[1] * 4) < data.nbytes:
+            if len(moved):  # none: an accessor without data is all zeros
+                acc["sparse"] = {
+                    "count": len(moved),
+                    "indices": {"bufferView": self.view(moved.astype("<u4")),
+                                "componentType": _UINT},
+                    "values": {"bufferView": self.view(np.ascontiguousarray(flat[moved]))},
+                }
+        else:
+            acc["bufferView"] = self.view(data, target)
         if bounds:
-            flat = data.reshape(len(data), -1)
             acc["min"] = flat.min(0).tolist()
             acc["max"] = flat.max(0).tolist()
         self.accessors.append(acc)
@@ -189,9 +206,11 @@ def glb_bytes(poses: PoseSet) -> bytes:
     for V in poses.V_poses:
         dV = V[rows[:, 0]].astype(np.float32) - V0
         dN = _gl_normals(mesh, V, rows).astype(np.float32) - N0
+        # Sparse where a pose leaves vertices exactly at rest (blendshapes, `still`).
         targets.append({"POSITION": chunks.accessor(dV, "VEC3", target=_ARRAY_BUFFER,
-                                                    bounds=True),
-                        "NORMAL": chunks.accessor(dN, "VEC3", target=_ARRAY_BUFFER)})
+                                                    bounds=True, sparse=True),
+                        "NORMAL": chunks.accessor(dN, "VEC3", target=_ARRAY_BUFFER,
+                                                  sparse=True)})
     _, tri_corners = fan_corners(mesh.polygon_sizes)
     triangles = corner_gl[tri_corners].astype(np.uint32)
     material_of = surface.polygon_material[mesh.polygon_of_triangle]

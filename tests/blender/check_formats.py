@@ -8,10 +8,11 @@ Blender sees to an .npz for the test to compare:
 * ``fcurve_paths``, ``fcurve_frames`` (K-1, P): the keyframes of its action;
 * ``glb_frames`` (P, n, 3): the evaluated mesh at each keyframe's frame;
 * the imported mesh exported again by Blender's glTF exporter, to ``exported``;
+* ``sparse_key_names``, ``sparse_key_co``: the shape keys of ``sparse_glb``;
 * ``pc2`` and ``mdd`` (P, n, 3): the target OBJ, imported by Blender's OBJ importer,
   with a Mesh Cache modifier (Frame Start 1), evaluated at scene frames 1..P.
 
-ARGS: in.npz (fps, poses, and the obj, glb, pc2, mdd, exported paths) out.npz
+ARGS: in.npz (fps, poses, and the obj, glb, sparse_glb, pc2, mdd, exported paths) out.npz
 """
 
 import sys
@@ -65,6 +66,17 @@ def main(args):
     obj.select_set(True)
     bpy.ops.export_scene.gltf(filepath=str(inp["exported"]), export_format="GLB",
                               use_selection=True, export_morph=True, export_animations=False)
+
+    # A glb whose deltas are sparse accessors (poses that leave vertices at rest).
+    before = set(scene.objects)
+    bpy.ops.import_scene.gltf(filepath=str(inp["sparse_glb"]))
+    (sparse,) = [o for o in set(scene.objects) - before if o.type == "MESH"]
+    keys = sparse.data.shape_keys.key_blocks
+    out["sparse_key_names"] = np.array([k.name for k in keys])
+    co = np.empty((len(keys), 3 * len(sparse.data.vertices)))
+    for i, k in enumerate(keys):
+        k.data.foreach_get("co", co[i])
+    out["sparse_key_co"] = co.reshape(len(keys), -1, 3)
 
     for fmt in ("pc2", "mdd"):
         # The target OBJ as a user imports it: Blender's importer keeps the vertex order
