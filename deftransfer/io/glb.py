@@ -200,8 +200,9 @@ def glb_bytes(poses: PoseSet) -> bytes:
         uv[has] = surface.uv[rows[has, 1]]
         uv[:, 1] = 1.0 - uv[:, 1]  # OBJ's v runs up from the bottom, glTF's down from the top
         attributes["TEXCOORD_0"] = chunks.accessor(uv, "VEC2", target=_ARRAY_BUFFER)
-    attributes[VERTEX_ATTRIBUTE] = chunks.accessor(
-        rows[:, 0].astype(np.float32), "SCALAR", target=_ARRAY_BUFFER)
+    if len(mesh.V) <= 2**24:  # float32 holds every index exactly; else match by position
+        attributes[VERTEX_ATTRIBUTE] = chunks.accessor(
+            rows[:, 0].astype(np.float32), "SCALAR", target=_ARRAY_BUFFER)
     targets = []
     for V in poses.V_poses:
         dV = V[rows[:, 0]].astype(np.float32) - V0
