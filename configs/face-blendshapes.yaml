@@ -24,3 +24,7 @@ markers: ../models/face-target/markers.yml
 constraints:
   # What an expression leaves still stays exactly still (the back of the head, the neck).
   still: true
+output:
+  # One glb with a morph target per expression (named after it) and a slider page.
+  formats: [glb, obj]
+  shapes: true
