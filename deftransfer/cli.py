@@ -2,14 +2,19 @@
 
 Results go to stdout (one summary line per command), progress and warnings to
 stderr. A user error prints one line ``deftransfer: error: ...`` and exits 2;
-``--debug`` shows the traceback too.
+``--debug`` shows the traceback too. SIGINT and SIGTERM stop the run cleanly
+(temporary files removed, results committed whole or not at all) with one line
+on stderr and exit status 130 and 143. Every name printed has its control
+characters escaped (:func:`deftransfer.errors.printable`).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import signal
 import sys
+import threading
 import time
 import traceback
 import warnings
@@ -17,7 +22,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from . import __version__
-from .errors import ConfigError, DeftransferError, DeftransferWarning
+from .errors import ConfigError, DeftransferError, DeftransferWarning, printable
 
 DEFAULT_OUT = "deftransfer-out"
 
@@ -96,7 +101,7 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.print_usage(sys.stderr)
-        self.exit(2, f"deftransfer: error: {message}\n")
+        self.exit(2, f"deftransfer: error: {printable(message)}\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -198,7 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
 @contextlib.contextmanager
 def _warnings_to_stderr() -> Iterator[None]:
     def show(message, category, filename, lineno, file=None, line=None):
-        print(f"deftransfer: warning: {message}", file=sys.stderr)
+        print(f"deftransfer: warning: {printable(message)}", file=sys.stderr)
 
     with warnings.catch_warnings():
         warnings.simplefilter("always", DeftransferWarning)
@@ -227,7 +232,7 @@ def _constraints(args: argparse.Namespace):
 
 
 def _files_summary(report) -> str:
-    return f"{len(report.files)} files in {report.out_dir}"
+    return f"{len(report.files)} files in {printable(report.out_dir)}"
 
 
 def _cmd_correspond(args: argparse.Namespace) -> int:
@@ -240,7 +245,7 @@ def _cmd_correspond(args: argparse.Namespace) -> int:
     print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "
           f"{c['target_triangles']} target triangles unmatched, {c['markers']} markers, "
           f"target = source x {c['similarity']}; {t['correspondence']:.2f} s; "
-          f"{report.out_dir / 'correspondence.npz'}")
+          f"{printable(report.out_dir / 'correspondence.npz')}")
     return 0
 
 
@@ -253,7 +258,7 @@ def _print_transfer(report) -> None:
              if c.get("factorisations", 1) > 1 else "")
     print(f"transfer: {c['poses']} poses, factorisation {t['factorisation']:.2f} s "
           f"({c['backend']}){extra}, {per_pose:.1f} ms per pose{scale}; "
-          f"{_files_summary(report)}; {where}")
+          f"{_files_summary(report)}; {printable(where)}")
 
 
 def _cmd_transfer(args: argparse.Namespace) -> int:
@@ -316,7 +321,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
             f"{index}: no results page here; run deftransfer transfer (or run) with --out "
             f"{args.dir} first"
         )
-    print(index)
+    print(printable(index))
     if args.open:
         import webbrowser
 
@@ -348,21 +353,59 @@ _COMMANDS = {
 }
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; returns the exit code (0 success, 2 user error)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+class _Stopped(BaseException):
+    """Raised in the main thread by SIGTERM or SIGINT, so that every ``finally`` and
+    ``with`` on the way out runs (staged temporary files are removed)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+#: Exit status and message per signal (128 + the signal number, as shells report it).
+_STOPS = {signal.SIGINT: (130, "interrupted"), signal.SIGTERM: (143, "terminated")}
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[None]:
+    """SIGINT and SIGTERM raise :class:`_Stopped` (once: a repeat while cleaning up is
+    ignored, so the clean-up finishes); the previous handlers come back afterwards."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signals go to the main thread; a CLI run from another one keeps the defaults
+        return
+    stopped: list[int] = []
+
+    def handler(signum: int, frame: object) -> None:
+        if not stopped:
+            stopped.append(signum)
+            raise _Stopped(signum)
+
+    previous = {s: signal.signal(s, handler) for s in _STOPS}
     try:
-        with _warnings_to_stderr():
-            return _COMMANDS[args.command](args)
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the exit code (0 success, 2 user error, 130/143 on SIGINT/SIGTERM)."""
+    args = None
+    try:
+        with _stop_on_signals():
+            args = build_parser().parse_args(argv)
+            with _warnings_to_stderr():
+                return _COMMANDS[args.command](args)
     except DeftransferError as err:
-        if args.debug:
+        if args is not None and args.debug:
             traceback.print_exc()
         print(f"deftransfer: error: {_message(err)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("deftransfer: interrupted", file=sys.stderr)
-        return 130
+    except (_Stopped, KeyboardInterrupt) as err:
+        signum = err.signum if isinstance(err, _Stopped) else signal.SIGINT
+        code, what = _STOPS[signum]
+        print(f"deftransfer: {what} ({signal.Signals(signum).name})", file=sys.stderr)
+        return code
 
 
 if __name__ == "__main__":  # pragma: no cover

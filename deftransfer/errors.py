@@ -7,18 +7,88 @@ these and nothing else; any other exception is a bug and keeps its traceback.
 
 from __future__ import annotations
 
+import re
+
+# Characters that would act on a terminal or reorder text instead of showing:
+# C0 and C1 controls (escape sequences, carriage return, newline, tab), DEL,
+# bidirectional overrides and isolates, line and paragraph separators, and the
+# lone surrogates that stand for undecodable bytes in file names.
+_UNPRINTABLE = re.compile(
+    "[\x00-\x1f\x7f-\x9f\u061c\u200e\u200f\u2028-\u202e\u2066-\u2069\ud800-\udfff]"
+)
+
+#: Quoted input (a line of a file, a value) is cut to this many characters in messages.
+QUOTE_LIMIT = 80
+
+
+_NAMED = {"\n": "\\n", "\r": "\\r", "\t": "\\t"}
+
+
+def _escaped(match: re.Match) -> str:
+    char = match.group()
+    code = ord(char)
+    if char in _NAMED:
+        return _NAMED[char]
+    if 0xDC80 <= code <= 0xDCFF:  # an undecodable byte of a file name (surrogateescape)
+        return f"\\x{code - 0xDC00:02x}"
+    return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}"
+
+
+def printable(text: object) -> str:
+    r"""``text`` with every control character shown as an escape, on one line.
+
+    File names and input quoted in messages pass through this, so a name holding
+    a terminal escape sequence, a newline or a bidirectional override prints as
+    what it is instead of acting on the terminal.
+
+    Examples
+    --------
+    >>> print(printable("pose\x1b[2J\n.obj"))
+    pose\x1b[2J\n.obj
+    """
+    return _UNPRINTABLE.sub(_escaped, str(text))
+
+
+def quoted(value: object, limit: int = QUOTE_LIMIT) -> str:
+    """Input quoted for a message: in quotes if text, escaped, cut to ``limit`` characters.
+
+    Examples
+    --------
+    >>> print(quoted("v 1 2"))
+    'v 1 2'
+    >>> print(quoted("f" + " 1" * 100, limit=20))
+    'f 1 1 1 1 1 1 1 1 1 …' (201 characters)
+    >>> print(quoted([1, 2]))
+    [1, 2]
+    """
+    is_text = isinstance(value, (str, bytes, bytearray))
+    if isinstance(value, (bytes, bytearray)):
+        size = len(value)
+        text = bytes(value[: limit + 1]).decode("utf-8", "replace")
+    else:
+        text = value if isinstance(value, str) else repr(value)
+        size = len(text)
+    text = printable(text[:limit] + ("…" if size > limit else ""))
+    if is_text:
+        text = "'" + text.replace("'", "\\'") + "'"
+    return text + (f" ({size} characters)" if size > limit else "")
+
 
 class DeftransferError(ValueError):
     """Base class of all errors caused by input (files, arguments, settings).
 
     ``parameter`` names the library argument that the user can change to fix the
     problem (e.g. ``"out_dir"``); the message itself never names a command-line
-    flag, the CLI adds its own (``--out``) from this.
+    flag, the CLI adds its own (``--out``) from this. The message is shown with
+    control characters escaped (see :func:`printable`).
     """
 
     def __init__(self, *args: object, parameter: str | None = None) -> None:
         super().__init__(*args)
         self.parameter = parameter
+
+    def __str__(self) -> str:
+        return printable(super().__str__())
 
 
 class MeshError(DeftransferError):

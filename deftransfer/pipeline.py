@@ -497,10 +497,6 @@ def _stage_correspondence_page(stage: Staging, out_dir: Path, stored: StoredCorr
     stage.add(out_dir / "correspondence.html", html.encode())
 
 
-#: Pages of the results site; a pose with one of these names gets "<name>-pose.html".
-_SITE_PAGES = frozenset({"index", "correspondence", "animation", "reference"})
-
-
 def _stage_pose_pages(
     stage: Staging,
     out_dir: Path,
@@ -528,7 +524,7 @@ def _stage_pose_pages(
             target_frames=results, names=names).encode())
         bar.update()
         for name, Vs, Vt in zip(names, V_poses, results, strict=True):
-            page = f"{name}-pose.html" if name in _SITE_PAGES else f"{name}.html"
+            page = viewer.page_name(name)
             stage.add(out_dir / page, viewer.pose_html(
                 V_source=Vs, F_source=stored.F_source, V_target=Vt, F_target=stored.F_target,
                 title=name).encode())
@@ -539,7 +535,7 @@ def _stage_pose_pages(
     for obj in sorted(out_dir.glob("*.obj")):
         if obj.stem in names:
             continue
-        page = f"{obj.stem}-pose.html" if obj.stem in _SITE_PAGES else f"{obj.stem}.html"
+        page = viewer.page_name(obj.stem)
         if (out_dir / page).is_file():
             earlier.append((f"{obj.stem} (earlier transfer)", page))
     links += earlier

@@ -49,8 +49,10 @@ id, no time stamps).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -68,6 +70,7 @@ __all__ = [
     "correspondence_colors",
     "correspondence_html",
     "index_html",
+    "page_name",
     "pose_html",
     "write_page",
     "write_plotly_js",
@@ -1039,6 +1042,61 @@ def _unique(names: list[str]) -> list[str]:
     return out
 
 
+#: Pages of a results site; a pose page never takes one of these names.
+SITE_PAGES = ("index", "correspondence", "animation", "reference")
+_SITE_PAGE_LIKE = re.compile("(?:" + "|".join(SITE_PAGES) + ")(?:-pose)*", re.IGNORECASE)
+#: Longest page name kept as it is (file systems allow 255 bytes, with room for ".html").
+_MAX_PAGE_STEM = 120
+
+
+def page_name(name: str) -> str:
+    """The file name of the page of a pose called ``name``: a safe, relative link.
+
+    Letters, digits, ``-`` and ``_`` (and ``.`` after the first character) are kept;
+    every other character becomes ``~`` and two hex digits per UTF-8 byte, so the
+    name can form no URL scheme (``javascript:``), query (``?``), fragment (``#``) or
+    escape (``%``), and no hidden file. Distinct names give distinct pages, and no
+    pose page takes a site page's name: ``index`` gets ``index-pose.html``,
+    ``index-pose`` gets ``index-pose-pose.html``. Very long names are shortened
+    and end in a hash of the whole name.
+
+    Examples
+    --------
+    >>> page_name("horse-01")
+    'horse-01.html'
+    >>> page_name("javascript:alert(1)")
+    'javascript~3aalert~281~29.html'
+    >>> page_name("index"), page_name("index-pose")
+    ('index-pose.html', 'index-pose-pose.html')
+    """
+    out = []
+    for i, ch in enumerate(str(name)):
+        if ch.isascii() and (ch.isalnum() or ch in "-_" or (ch == "." and i > 0)):
+            out.append(ch)
+        else:
+            out.append("".join(f"~{b:02x}" for b in ch.encode("utf-8", "surrogatepass")))
+    stem = "".join(out) or "~"
+    if _SITE_PAGE_LIKE.fullmatch(stem):
+        stem += "-pose"
+    if len(stem) > _MAX_PAGE_STEM:  # "~h" cannot come from the escapes above
+        digest = hashlib.sha1(str(name).encode("utf-8", "surrogatepass")).hexdigest()[:16]
+        stem = stem[: _MAX_PAGE_STEM - 18] + "~h" + digest
+    return stem + ".html"
+
+
+_SCHEME = re.compile(r"[A-Za-z][A-Za-z0-9+.-]*:")
+
+
+def _relative_link(href: str) -> str:
+    """``href`` if it is a relative file path (no scheme, query, fragment, escape)."""
+    href = str(href)
+    parts = href.replace("\\", "/").split("/")
+    if (not href or _SCHEME.match(href) or href.startswith("/") or any(c in href for c in "?#%\\")
+            or ".." in parts or any(ord(c) < 32 for c in href)):
+        raise ValueError(f"{href!r} is not a relative file path; links must name a file")
+    return href
+
+
 def index_html(*, title: str, links: Sequence[tuple[str, str]], summary: str = "") -> str:
     """A small hub page linking the other pages of a results folder.
 
@@ -1057,6 +1115,11 @@ def index_html(*, title: str, links: Sequence[tuple[str, str]], summary: str = "
     str
         The HTML page (self-contained; no scripts, no external CSS).
 
+    Raises
+    ------
+    ValueError
+        If a link is not a relative file path (see :func:`page_name`).
+
     Examples
     --------
     >>> page = index_html(title="Results", links=[("Pose 1", "pose-1.html")])
@@ -1069,7 +1132,8 @@ def index_html(*, title: str, links: Sequence[tuple[str, str]], summary: str = "
         for p in paragraphs
     )
     items = "".join(
-        f'<li><a href="{_escape(href)}">{_escape(label)}</a></li>\n' for label, href in links
+        f'<li><a href="{_escape(_relative_link(href))}">{_escape(label)}</a></li>\n'
+        for label, href in links
     )
     return (
         "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
