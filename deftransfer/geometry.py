@@ -158,12 +158,19 @@ def deformation_gradients(
     return np.matmul(triangle_frames(V_deformed, F), inverse_frames)
 
 
+#: Up to this many triangles on one edge, every pair of them is adjacent; an edge
+#: with more (a polygon fan over repeated vertices, a degenerate file) chains them
+#: in order instead, so adjacency stays linear in the number of triangles.
+MAX_EDGE_FAN = 8
+
+
 def triangle_adjacency(F: np.ndarray) -> np.ndarray:
     """Pairs ``(i, j)``, ``i < j``, of triangles sharing an edge: (k, 2) int array.
 
-    At a non-manifold edge every pair of its triangles is listed once; two
-    triangles sharing several edges (e.g. a face duplicated with the opposite
-    orientation) are listed once.
+    At a non-manifold edge every pair of its triangles is listed once (up to
+    :data:`MAX_EDGE_FAN` triangles on the edge; beyond that each is paired with the
+    next, which keeps them connected at linear cost); two triangles sharing several
+    edges (e.g. a face duplicated with the opposite orientation) are listed once.
     """
     m = len(F)
     if m == 0:
@@ -172,12 +179,17 @@ def triangle_adjacency(F: np.ndarray) -> np.ndarray:
     edges.sort(axis=1)
     tri = np.tile(np.arange(m), 3)
     key = edges[:, 0].astype(np.int64) * (int(F.max()) + 1) + edges[:, 1]
-    order = np.argsort(key)
+    order = np.argsort(key, kind="stable")
     key, tri = key[order], tri[order]
-    pairs = []
     # An edge shared by k triangles appears k times in a row; pair entries d apart.
-    for d in range(1, m):
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    run = np.diff(np.r_[starts, len(key)])
+    small = np.repeat(run <= MAX_EDGE_FAN, run)
+    pairs = []
+    for d in range(1, min(MAX_EDGE_FAN, len(key))):
         same = key[d:] == key[:-d]
+        if d > 1:
+            same &= small[d:]
         if not same.any():
             break
         pairs.append(np.stack([tri[:-d][same], tri[d:][same]], axis=1))
