@@ -19,7 +19,13 @@ import numpy as np
 
 from . import __version__
 from .correspondence import correspond
-from .errors import ConfigError, CorrespondenceError, DeftransferWarning, MeshError
+from .errors import (
+    ConfigError,
+    CorrespondenceError,
+    DeftransferError,
+    DeftransferWarning,
+    MeshError,
+)
 from .geometry import bbox_diagonal
 from .io import (
     CORRESPONDENCE_NAME,
@@ -29,6 +35,7 @@ from .io import (
     Staging,
     StoredCorrespondence,
     correspondence_bytes,
+    correspondence_target,
     load_correspondence,
     mesh_from_arrays,
     output_formats,
@@ -38,8 +45,11 @@ from .io import (
     read_obj,
     read_yaml_mapping,
     reread_obj,
+    result_header,
+    result_target,
     stored_correspondence,
 )
+from .io.atomic import previous_result
 from .settings import POSE_BATCH, Constraints, Settings
 from .transfer import Transfer
 from .validate import checked_markers
@@ -224,12 +234,65 @@ def _source_reference(stored: StoredCorrespondence) -> ObjMesh:
 
 
 def _obj_header(target: ObjMesh, pose: str, corr_path: Path) -> str:
-    name = target.path.name if target.path else "target"
-    return (
-        f"deftransfer {__version__}: {name} in the pose of {pose}\n"
-        f"correspondence: {corr_path.name}; only vertex positions (and normals) differ "
-        "from the target file"
-    )
+    return result_header(target=target.path, pose=pose, correspondence=corr_path.name,
+                         version=__version__)
+
+
+# What an output may replace: a previous result of this tool for the same target
+# (the staging layer refuses inputs and everything else).
+
+
+def _result_for(target_path: Path | None):
+    """``replaces`` for result OBJs: the header names the same target."""
+    from .errors import printable
+
+    def replaces(path: Path) -> bool:
+        named = result_target(path)
+        if named is None:
+            return False
+        if target_path is None:
+            return True
+        if named.startswith("/"):
+            return named == printable(os.path.abspath(target_path))
+        return named == printable(Path(target_path).name)  # written by an older version
+
+    return replaces
+
+
+def _correspondence_for(target_path: Path | None):
+    """``replaces`` for correspondence files: one made for the same target (or a damaged
+    one of this tool, whose target cannot be read)."""
+    want = os.path.abspath(target_path) if target_path else ""
+
+    def replaces(path: Path) -> bool:
+        recorded = correspondence_target(path)
+        return previous_result(path) if recorded is None else recorded == want
+
+    return replaces
+
+
+def _format_result_for(fmt, target: ObjMesh, obj_replaces):
+    """``replaces`` for the files of result format ``fmt``: OBJs by their header; a
+    one-file format if its own reader reads it as poses of this target."""
+    if fmt.name == "obj":
+        return obj_replaces
+    if fmt.read is None:
+        return None  # the staging layer's default: the file says "deftransfer"
+
+    def replaces(path: Path) -> bool:
+        try:
+            fmt.read(path, target)
+        except DeftransferError:
+            return False
+        return True
+
+    return replaces
+
+
+def _refuse_early(stage: Staging, checks) -> None:
+    """Refuse outputs that may not be written before the long computation, not after."""
+    for path, replaces in checks:
+        stage.check(path, replaces)
 
 
 def run_correspond(
@@ -260,6 +323,9 @@ def run_correspond(
         M, where = read_markers(markers), f"{markers}: markers"
     M = checked_markers(M, n_source=len(source.V), n_target=len(target.V), where=where)
     report.timings["load"] = time.perf_counter() - t0
+    inputs = [("source mesh", source.path), ("target mesh", target.path),
+              ("marker file", None if isinstance(markers, np.ndarray) else markers)]
+    corr_replaces = _correspondence_for(target.path)
     settings = settings or Settings()
 
     t0 = time.perf_counter()
@@ -286,7 +352,8 @@ def run_correspond(
     data = correspondence_bytes(stored)
     with contextlib.ExitStack() as stack:
         stage = shared if shared is not None else stack.enter_context(Staging())
-        stage.add(out_dir / CORRESPONDENCE_NAME, data)
+        stage.protect(*inputs)
+        stage.add(out_dir / CORRESPONDENCE_NAME, data, replaces=corr_replaces)
         if html:
             t0 = time.perf_counter()
             _stage_correspondence_page(stage, out_dir, stored)
@@ -337,6 +404,14 @@ def run_transfer(
     source = _source_reference(stored)
     pose_paths = [Path(os.path.abspath(p)) for p in poses]
     read = read_poses(pose_paths, source, progress) if pose_arrays is None else pose_arrays
+    loaded = None if isinstance(correspondence, StoredCorrespondence) else stored.path
+    inputs = [("correspondence file", loaded), ("target mesh", target.path),
+              ("source mesh", stored.meta.get("source_path") or None),
+              *(("pose", p) for p in pose_paths)]
+    obj_replaces = _result_for(target.path)
+    if any(fmt.name == "obj" for fmt in writers):
+        _refuse_early(shared or Staging(inputs),
+                      [(out_dir / f"{name}.obj", obj_replaces) for name in read.names])
     V_poses, scale = _scaled_poses(read.V, source, pose_scale, str(pose_paths[0].parent))
     report.timings["load"] = time.perf_counter() - t0
     report.counts["pose_scale"] = scale
@@ -363,6 +438,7 @@ def run_transfer(
     corr_path = stored.path
     with contextlib.ExitStack() as stack:
         stage = shared if shared is not None else stack.enter_context(Staging())
+        stage.protect(*inputs)
         t0 = time.perf_counter()
         downloads = []
         posed = PoseSet(
@@ -371,9 +447,11 @@ def run_transfer(
             name=_results_name(target), fps=None if shapes else (fps or DEFAULT_FPS),
         )
         for fmt in writers:
+            replaces = _format_result_for(fmt, target, obj_replaces)
             with progress.bar(len(V_poses), f"writing {fmt.name}") as bar:
-                for name, data in fmt.write(posed):
-                    stage.add(out_dir / name, data)
+                files = stack.enter_context(contextlib.closing(fmt.write(posed)))
+                for name, data in files:
+                    stage.add(out_dir / name, data, replaces=replaces)
                     if fmt.name != "obj":
                         downloads.append((f"{name} ({len(data) / 1e6:.2f} MB)", name))
                     bar.update()
@@ -390,9 +468,13 @@ def run_transfer(
 
 
 def _results_name(target: ObjMesh) -> str:
-    """File name (no suffix) of the one-file formats: the target's, or "poses"."""
+    """File name (no suffix) of the one-file formats: the target's, or "poses" (made safe
+    as a link of the index, as page names are)."""
+    from .viewer import page_name
+
     stem = target.path.stem if target.path else "poses"
-    return f"{stem}-poses" if stem == Path(CORRESPONDENCE_NAME).stem else stem
+    stem = f"{stem}-poses" if stem == Path(CORRESPONDENCE_NAME).stem else stem
+    return page_name(stem)[: -len(".html")]
 
 
 def run_config(
@@ -424,7 +506,12 @@ def run_config(
     # Check the poses before the expensive step; commit nothing until all is done.
     source = read_obj(config.source_reference)
     poses = read_poses(config.source_poses, source, _Progress(quiet))
-    with Staging() as stage:
+    inputs = [("config", config.path), ("source mesh", config.source_reference),
+              ("target mesh", config.target_reference), ("marker file", config.markers_path),
+              ("settings file", settings_file),
+              *(("pose", p) for p in config.source_poses),
+              *(("target pose", p) for p in config.target_poses)]
+    with Staging(inputs) as stage:
         rep_c, stored = run_correspond(
             source, config.target_reference, config.markers,
             out_dir=out_dir, settings=settings, html=html, quiet=quiet,
@@ -488,7 +575,8 @@ def _compare_with_target_poses(
 def _stage_correspondence_page(stage: Staging, out_dir: Path, stored: StoredCorrespondence):
     from . import viewer
 
-    stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js)
+    stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js,
+              replaces=viewer.is_plotly_js)
     html = viewer.correspondence_html(
         V_source_deformed=stored.V_source_deformed, F_source=stored.F_source,
         V_target=stored.V_target, F_target=stored.F_target, pairs=stored.pairs,
@@ -510,13 +598,13 @@ def _stage_pose_pages(
 ) -> Path:
     from . import viewer
 
-    stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js)
+    stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js,
+              replaces=viewer.is_plotly_js)
     links = [("Reference pair", "reference.html")]
     stage.add(out_dir / "reference.html", viewer.pose_html(
         V_source=stored.V_source, F_source=stored.F_source, V_target=stored.V_target,
         F_target=stored.F_target, title="Reference pair", markers=stored.markers).encode())
-    if (out_dir / "correspondence.html").exists() or stage.has(out_dir / "correspondence.html"):
-        links.append(("Correspondence", "correspondence.html"))
+    with_correspondence = stage.has(out_dir / "correspondence.html")
     links.append(("Animation of all poses", "animation.html"))
     with progress.bar(len(names) + 1, "writing HTML") as bar:
         stage.add(out_dir / "animation.html", viewer.animation_html(
@@ -530,27 +618,32 @@ def _stage_pose_pages(
                 title=name).encode())
             links.append((name, page))
             bar.update()
-    # Poses an earlier transfer wrote into this folder keep their links.
-    earlier = []
-    for obj in sorted(out_dir.glob("*.obj")):
-        if obj.stem in names:
-            continue
-        page = viewer.page_name(obj.stem)
-        if (out_dir / page).is_file():
-            earlier.append((f"{obj.stem} (earlier transfer)", page))
-    links += earlier
-    kind = "shapes" if shapes else "poses"
-    summary = (f"{len(names)} {kind} transferred; target {len(stored.V_target)} vertices, "
-               f"{len(stored.F_target)} triangles")
-    if earlier:
-        summary += f"; {len(earlier)} poses from earlier transfers into this folder"
-    links += list(downloads)
-    index = out_dir / "index.html"
-    if shapes:  # independent shapes: the index mixes them, a weight slider per shape
-        page = viewer.blendshapes_html(V_target=stored.V_target, F_target=stored.F_target,
-                                       shapes=results, names=names, title="deftransfer "
-                                       "blendshapes", links=links, summary=summary)
-    else:
-        page = viewer.index_html(title="deftransfer results", links=links, summary=summary)
-    stage.add(index, page.encode())
-    return index
+
+    def index() -> bytes:
+        """Built at commit time, under the folder lock: it links this run's pages and
+        what is in the folder, including what other runs wrote meanwhile."""
+        have = links[:1]
+        if with_correspondence or (out_dir / "correspondence.html").is_file():
+            have.append(("Correspondence", "correspondence.html"))
+        have += links[1:]
+        earlier = []  # poses that earlier (or concurrent) transfers wrote into this folder
+        for obj in sorted(out_dir.glob("*.obj")):
+            page = viewer.page_name(obj.stem)
+            if obj.stem not in names and (out_dir / page).is_file():
+                earlier.append((f"{obj.stem} (earlier transfer)", page))
+        kind = "shapes" if shapes else "poses"
+        summary = (f"{len(names)} {kind} transferred; target {len(stored.V_target)} vertices, "
+                   f"{len(stored.F_target)} triangles")
+        if earlier:
+            summary += f"; {len(earlier)} poses from earlier transfers into this folder"
+        every = have + earlier + list(downloads)
+        if shapes:  # independent shapes: the index mixes them, a weight slider per shape
+            page = viewer.blendshapes_html(
+                V_target=stored.V_target, F_target=stored.F_target, shapes=results,
+                names=names, title="deftransfer blendshapes", links=every, summary=summary)
+        else:
+            page = viewer.index_html(title="deftransfer results", links=every, summary=summary)
+        return page.encode()
+
+    stage.add(out_dir / "index.html", None, last=index)
+    return out_dir / "index.html"

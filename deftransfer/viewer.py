@@ -70,12 +70,15 @@ __all__ = [
     "correspondence_colors",
     "correspondence_html",
     "index_html",
+    "is_plotly_js",
     "page_name",
     "pose_html",
     "write_page",
     "write_plotly_js",
 ]
 
+#: Marks every page as made by deftransfer (a later run may replace such a page).
+_GENERATOR = '<meta name="generator" content="deftransfer">'
 #: File name of plotly.js beside the pages; pages load it with a relative ``src``.
 PLOTLY_JS = "plotly.min.js"
 #: Id of the plot ``<div>`` in every page (fixed, so output is deterministic).
@@ -138,6 +141,16 @@ def write_plotly_js(out_dir: str | os.PathLike) -> Path:
         raise OutputError(f"{path}: cannot read ({err.strerror or err})") from err
     write_bytes_atomic(path, data)
     return path
+
+
+def is_plotly_js(path: str | os.PathLike) -> bool:
+    """True if the file at ``path`` is a plotly.js bundle (which may be replaced by the
+    installed one)."""
+    try:
+        with open(path, "rb") as fh:
+            return b"plotly.js" in fh.read(512)
+    except OSError:
+        return False
 
 
 def write_page(path: str | os.PathLike, html: str) -> None:
@@ -465,6 +478,7 @@ def _html(title: str, data: list[dict], layout: dict, *,
     )
     head = [
         '<meta charset="utf-8">',
+        _GENERATOR,
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
         f"<title>{_escape(title)}</title>",
         "<style>html,body{margin:0;height:100%;overflow:hidden;background:#fff}</style>",
@@ -1137,6 +1151,7 @@ def index_html(*, title: str, links: Sequence[tuple[str, str]], summary: str = "
     )
     return (
         "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
+        f"{_GENERATOR}\n"
         '<meta name="viewport" content="width=device-width, initial-scale=1">\n'
         f"<title>{_escape(title)}</title>\n"
         "<style>\n"

@@ -4,12 +4,12 @@ from deftransfer.io import Staging
 
 
 def test_staging_is_all_or_nothing(tmp_path):
-    (tmp_path / "old.obj").write_text("earlier result")
+    (tmp_path / "old.obj").write_text("# deftransfer: earlier result")
     with pytest.raises(RuntimeError), Staging() as stage:
         stage.add(tmp_path / "old.obj", b"new")
         stage.add(tmp_path / "other.obj", b"new")
         raise RuntimeError("boom")
-    assert (tmp_path / "old.obj").read_text() == "earlier result"
+    assert (tmp_path / "old.obj").read_text() == "# deftransfer: earlier result"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old.obj"]
 
 

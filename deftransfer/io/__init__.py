@@ -31,6 +31,7 @@ from .correspondence_file import (
     StoredCorrespondence,
     correspondence_bytes,
     correspondence_meta,
+    correspondence_target,
     load_correspondence,
     stored_correspondence,
 )
@@ -61,6 +62,8 @@ from .obj import (
     read_obj_pose,
     recomputed_normals,
     reread_obj,
+    result_header,
+    result_target,
     write_obj,
 )
 from .pointcache import mdd_bytes, mdd_poses, pc2_bytes, pc2_poses
@@ -87,6 +90,7 @@ __all__ = [
     "atomic_path",
     "correspondence_bytes",
     "correspondence_meta",
+    "correspondence_target",
     "glb_bytes",
     "glb_poses",
     "load_correspondence",
@@ -115,6 +119,8 @@ __all__ = [
     "recomputed_normals",
     "register",
     "reread_obj",
+    "result_header",
+    "result_target",
     "stored_correspondence",
     "write_bytes_atomic",
     "write_obj",

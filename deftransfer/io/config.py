@@ -39,6 +39,8 @@ class Config:
     formats: tuple[str, ...] | None = None
     fps: float | None = None
     shapes: bool = False
+    #: The marker file the config names (None when the markers are listed in it).
+    markers_path: Path | None = None
 
 
 def read_yaml_mapping(path: str | os.PathLike, error: type[Exception] = ConfigError) -> dict:
@@ -100,8 +102,10 @@ def read_config(path: str | os.PathLike) -> Config:
     if "markers" not in obj:
         raise ConfigError(f"{path}: needs a 'markers:' list of source:target vertex pairs")
     markers_value = obj["markers"]
+    markers_path = None
     if names_marker_file(markers_value):
-        markers = read_markers(one_path(markers_value, "markers"))
+        markers_path = one_path(markers_value, "markers")
+        markers = read_markers(markers_path)
     else:
         markers = parse_markers(markers_value, f"{path}: markers")
     settings = obj.get("settings") or {}
@@ -129,6 +133,7 @@ def read_config(path: str | os.PathLike) -> Config:
         formats=formats,
         fps=fps,
         shapes=shapes,
+        markers_path=markers_path,
     )
 
 

@@ -115,6 +115,20 @@ def correspondence_bytes(stored: StoredCorrespondence) -> bytes:
     )
 
 
+def correspondence_target(path: str | os.PathLike) -> str | None:
+    """The target path recorded in a correspondence file ("" if it came from arrays);
+    None if the file is not a readable correspondence file."""
+    try:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"][()]))
+    except Exception:  # anything unreadable is "not a correspondence file" here
+        return None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        return None
+    target = meta.get("target_path", "")
+    return target if isinstance(target, str) else None
+
+
 def load_correspondence(path: str | os.PathLike) -> StoredCorrespondence:
     """Load a correspondence file written by ``deftransfer correspond``.
 

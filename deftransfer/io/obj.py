@@ -12,12 +12,13 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import os
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import MeshError, PoseError
+from ..errors import MeshError, PoseError, printable
 from .atomic import write_bytes_atomic
 from .files import read_bytes
 from .formats import Format, PoseSet, register
@@ -539,8 +540,52 @@ def _in_threads(fn, items):
     most of the formatting: 10 camel OBJs take 0.19 s instead of 0.28 s)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
+    pool = ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1))
+    try:
         yield from pool.map(fn, items)
+    finally:  # stopped early (an error, a signal): drop the items not started
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+#: The first comment line of a result OBJ: "deftransfer <version>: <target> in the pose of ...".
+_RESULT_LINE = re.compile(rb"#\s*deftransfer [^:\n]*: (.+) in the pose of ")
+_TARGET_LINE = re.compile(rb"#\s*target: (.+)")
+
+
+def result_header(*, target: Path | None, pose: str, correspondence: str, version: str) -> str:
+    """The header comment of a result OBJ: what made it, from which target and pose.
+
+    :func:`result_target` reads it back, so a later run knows the file is a result
+    it may replace.
+    """
+    # Names are escaped: a newline in a file name must not end the comment.
+    name = printable(target.name) if target else "target"
+    lines = [f"deftransfer {version}: {name} in the pose of {printable(pose)}",
+             f"correspondence: {printable(correspondence)}; only vertex positions (and "
+             "normals) differ from the target file"]
+    if target is not None:
+        lines.append(f"target: {printable(os.path.abspath(target))}")
+    return "\n".join(lines)
+
+
+def result_target(path: str | os.PathLike) -> str | None:
+    """The target named by a result OBJ's header (its absolute path, or for results of
+    older versions its file name, as :func:`~deftransfer.errors.printable` shows it);
+    None if the file is not a result of deftransfer."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4096)
+    except OSError:
+        return None
+    lines = head.replace(b"\r", b"").split(b"\n")[:4]
+    first = _RESULT_LINE.match(lines[0]) if lines else None
+    if first is None:
+        return None
+    for line in lines[1:]:
+        found = _TARGET_LINE.fullmatch(line)
+        if found:
+            return found.group(1).decode("utf-8", "replace")
+    return first.group(1).decode("utf-8", "replace")
 
 
 def obj_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
