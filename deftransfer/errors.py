@@ -8,6 +8,7 @@ these and nothing else; any other exception is a bug and keeps its traceback.
 from __future__ import annotations
 
 import re
+import reprlib
 
 # Characters that would act on a terminal or reorder text instead of showing:
 # C0 and C1 controls (escape sequences, carriage return, newline, tab), DEL,
@@ -52,26 +53,33 @@ def printable(text: object) -> str:
 def quoted(value: object, limit: int = QUOTE_LIMIT) -> str:
     """Input quoted for a message: in quotes if text, escaped, cut to ``limit`` characters.
 
+    Structures are shown by :mod:`reprlib` (a few items per level, a few levels),
+    so quoting a huge or self-similar YAML value costs next to nothing.
+
     Examples
     --------
     >>> print(quoted("v 1 2"))
     'v 1 2'
     >>> print(quoted("f" + " 1" * 100, limit=20))
     'f 1 1 1 1 1 1 1 1 1 …' (201 characters)
-    >>> print(quoted([1, 2]))
-    [1, 2]
+    >>> print(quoted([[1, 2]] * 100))
+    [[1, 2], [1, 2], [1, 2], [1, 2], [1, 2], [1, 2], ...]
     """
-    is_text = isinstance(value, (str, bytes, bytearray))
     if isinstance(value, (bytes, bytearray)):
-        size = len(value)
-        text = bytes(value[: limit + 1]).decode("utf-8", "replace")
+        size, text = len(value), bytes(value[: limit + 1]).decode("utf-8", "replace")
+    elif isinstance(value, str):
+        size, text = len(value), value[: limit + 1]
     else:
-        text = value if isinstance(value, str) else repr(value)
-        size = len(text)
+        text = _REPR.repr(value)
+        return printable(text[:limit] + ("…" if len(text) > limit else ""))
     text = printable(text[:limit] + ("…" if size > limit else ""))
-    if is_text:
-        text = "'" + text.replace("'", "\\'") + "'"
+    text = "'" + text.replace("'", "\\'") + "'"
     return text + (f" ({size} characters)" if size > limit else "")
+
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxtuple, _REPR.maxdict, _REPR.maxset = 3, 6, 6, 6, 6
+_REPR.maxstring = _REPR.maxother = _REPR.maxlong = QUOTE_LIMIT
 
 
 class DeftransferError(ValueError):

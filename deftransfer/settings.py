@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, quoted
 
 #: A triangle with ``2 * area < DEGENERATE_AREA * longest_edge**2`` has no usable
 #: frame and is left out of every energy (relative, so it does not depend on units).
@@ -92,7 +92,7 @@ class Settings:
     def __post_init__(self) -> None:
         def bad(name: str, expected: str) -> ConfigError:
             return ConfigError(
-                f"setting {name}: expected {expected}, found {getattr(self, name)!r}"
+                f"setting {name}: expected {expected}, found {quoted(getattr(self, name))}"
             )
 
         for name in ("w_smooth", "w_identity", "match_max_distance"):
@@ -131,7 +131,7 @@ class Settings:
         unknown = sorted(set(values) - known)
         if unknown:
             raise ConfigError(
-                f"{where}: unknown setting {unknown[0]!r} (known: {', '.join(sorted(known))})"
+                f"{where}: unknown setting {quoted(unknown[0])} (known: {', '.join(sorted(known))})"
             )
         try:
             return cls(**dict(values))
@@ -186,7 +186,8 @@ class Constraints:
             isinstance(still, bool) or not isinstance(still, (int, float)) or not still >= 0
         ):
             raise ConfigError(
-                f"constraints still: expected true, false or a tolerance >= 0, found {still!r}"
+                "constraints still: expected true, false or a tolerance >= 0, "
+                f"found {quoted(still)}"
             )
         object.__setattr__(self, "still", None if still is None else float(still))
 

@@ -323,7 +323,8 @@ BAD_MARKERS = [
     pytest.param("m.txt", "# only a comment\n", r"m\.txt: no markers", id="empty-txt"),
     pytest.param("m.yml", "source: a.obj\n", r"m\.yml: has no 'markers:' list", id="no-key"),
     pytest.param("m.yml", "markers: [['" + "9" * 5000 + "', 1]]\n",
-                 r"m\.yml: markers\[0\]: '9+' is not a vertex index", id="5000-digits"),
+                 r"m\.yml: markers\[0\]: '9{80}…' \(5000 characters\) is not a vertex index",
+                 id="5000-digits"),
     pytest.param("m.yml", "markers: [!!int 1.5]\n", r"m\.yml: not valid YAML", id="yaml-tag"),
 ]
 

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError, MarkerError
+from ..errors import ConfigError, MarkerError, quoted
 from ..settings import Constraints
 from .files import read_bytes, yaml_value
 from .formats import output_formats
@@ -78,14 +78,15 @@ def read_config(path: str | os.PathLike) -> Config:
 
     def one_path(value: Any, where: str) -> Path:
         if not isinstance(value, (str, os.PathLike)) or not str(value).strip():
-            raise ConfigError(f"{path}: {where}: expected a file path, found {value!r}")
+            raise ConfigError(f"{path}: {where}: expected a file path, found {quoted(value)}")
         if "\0" in str(value):
-            raise ConfigError(f"{path}: {where}: {value!r} is not a usable path (a NUL byte)")
+            raise ConfigError(f"{path}: {where}: {quoted(value)} is not a usable path (a NUL byte)")
         try:
             # abspath, not resolve: a linked data folder keeps the names the config uses
             return Path(os.path.abspath(base / Path(value).expanduser()))
         except (RuntimeError, ValueError, OSError) as err:  # "~nobody/x", NUL bytes, loops
-            raise ConfigError(f"{path}: {where}: {value!r} is not a usable path ({err})") from err
+            raise ConfigError(
+                f"{path}: {where}: {quoted(value)} is not a usable path ({err})") from err
 
     def path_list(value: Any, where: str) -> tuple[Path, ...]:
         if value is None:
@@ -116,7 +117,8 @@ def read_config(path: str | os.PathLike) -> Config:
         if (isinstance(scale, bool) or not isinstance(scale, (int, float))
                 or not 0 < scale < float("inf")):
             raise ConfigError(
-                f"{path}: source.pose_scale: expected a positive number or 'auto', found {scale!r}"
+                f"{path}: source.pose_scale: expected a positive number or 'auto', "
+                f"found {quoted(scale)}"
             )
         scale = float(scale)
     formats, fps, shapes = _output_section(obj.get("output"), path)
@@ -153,7 +155,8 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
         raise ConfigError(f"{where}: expected a mapping with follow:, fixed: or still:")
     unknown = sorted(set(map(str, obj)) - {"follow", "fixed", "still"})
     if unknown:
-        raise ConfigError(f"{where}: unknown key {unknown[0]!r} (known: fixed, follow, still)")
+        raise ConfigError(
+            f"{where}: unknown key {quoted(unknown[0])} (known: fixed, follow, still)")
     try:
         follow = (parse_markers(obj["follow"], f"{where}.follow") if obj.get("follow")
                   else np.zeros((0, 2), np.int64))

@@ -1,18 +1,58 @@
-"""Reading a file's bytes or YAML, with errors that name the file and the fix."""
+"""Reading a file's bytes or YAML, with errors that name the file and the fix.
+
+Input limits live here: only regular files are read (a FIFO, a device such as
+``/dev/zero`` or a socket is refused at once instead of hanging or reading
+forever), each file at most :data:`MAX_INPUT_BYTES` for its kind, and a YAML
+file may stand for at most :data:`MAX_YAML_VALUES` values once its aliases
+(``*name``) are expanded, so a few lines cannot expand into gigabytes (the
+"billion laughs"), in memory or in an error message.
+"""
 
 from __future__ import annotations
 
+import os
+import stat
 from pathlib import Path
 from typing import Any
 
+from ..errors import QUOTE_LIMIT, printable, quoted
+
+#: Largest file read, by kind (bytes). A mesh of ten million triangles is about
+#: 0.6 GiB of OBJ; marker, config and settings files are a few kilobytes, and
+#: PyYAML needs about 5 s and 90 MiB per MiB of YAML. ``DEFTRANSFER_MAX_INPUT_MB``
+#: (a size in MiB) replaces every limit.
+MAX_INPUT_BYTES = {"mesh": 1 << 30, "marker": 1 << 20, "YAML": 1 << 20}
+_DEFAULT_LIMIT = 1 << 20
+LIMIT_VARIABLE = "DEFTRANSFER_MAX_INPUT_MB"
+
+_KINDS = {stat.S_IFIFO: "a FIFO (named pipe)", stat.S_IFCHR: "a character device",
+          stat.S_IFBLK: "a block device", stat.S_IFSOCK: "a socket"}
+
+
+def input_limit(what: str) -> int:
+    """The size limit (bytes) for input files of kind ``what``."""
+    override = os.environ.get(LIMIT_VARIABLE, "").strip()
+    if override:
+        try:
+            return int(float(override) * (1 << 20))
+        except ValueError:
+            pass
+    return MAX_INPUT_BYTES.get(what, _DEFAULT_LIMIT)
+
+
+def _size(n: int) -> str:
+    return f"{n / (1 << 30):.1f} GiB" if n >= 1 << 30 else f"{n / (1 << 20):.1f} MiB"
+
 
 def read_bytes(path: Path, error: type[Exception], what: str) -> bytes:
-    """The bytes of ``path``; a missing, unreadable or odd path raises ``error``.
+    """The bytes of ``path``; a missing, unreadable, odd or oversized file raises ``error``.
 
-    ``what`` is the kind of file expected ("mesh", "marker", ...), used in the message.
+    ``what`` is the kind of file expected ("mesh", "marker", ...), used in the message
+    and for the size limit (:func:`input_limit`).
     """
     try:
-        return path.read_bytes()
+        # O_NONBLOCK: opening a FIFO must not wait for a writer (it is refused below).
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except FileNotFoundError as err:
         raise error(f"{path}: no such {what} file; check the path") from err
     except IsADirectoryError as err:
@@ -22,23 +62,128 @@ def read_bytes(path: Path, error: type[Exception], what: str) -> bytes:
             f"{path}: cannot read ({err.strerror or err}); check the file's permissions"
         ) from err
     except ValueError as err:  # e.g. a NUL byte in a path that came from a config file
-        raise error(f"{str(path)!r}: not a valid file path ({err})") from err
+        raise error(f"{quoted(str(path))}: not a valid file path ({err})") from err
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise error(f"{path}: is a folder, not a {what} file; give the path of the file")
+        if not stat.S_ISREG(st.st_mode):
+            kind = _KINDS.get(stat.S_IFMT(st.st_mode), "not a regular file")
+            raise error(f"{path}: is {kind}, not a {what} file; deftransfer reads only regular "
+                        "files: save the data to a file and give its path")
+        limit = input_limit(what)
+        too_big = (f"{path}: is larger than the {_size(limit)} deftransfer reads from a {what} "
+                   f"file; if it is right, set {LIMIT_VARIABLE} to a larger size in MiB")
+        if st.st_size > limit:
+            raise error(too_big.replace("is larger than", f"is {_size(st.st_size)}, more than"))
+        fh = os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+    with fh:
+        try:
+            data = fh.read(limit + 1)
+        except OSError as err:
+            raise error(f"{path}: cannot read ({err.strerror or err})") from err
+        if len(data) > limit:  # it grew while being read
+            raise error(too_big)
+    return data
 
 
-def yaml_value(text: str, path: Path, error: type[Exception]) -> Any:
-    """The value of a YAML document; malformed YAML raises ``error`` naming the line."""
+def _clip(text: str) -> str:
+    """A library's message about input, escaped and cut (it may quote the input)."""
+    return printable(text[:QUOTE_LIMIT] + ("…" if len(text) > QUOTE_LIMIT else ""))
+
+
+#: Most values (scalars and collections) a YAML file may stand for once its aliases
+#: are expanded. A marker file of 10,000 pairs is 30,000; a "billion laughs" of ten
+#: lines is a billion.
+MAX_YAML_VALUES = 1_000_000
+#: Deepest nesting of YAML collections accepted (deftransfer's files need four).
+MAX_YAML_DEPTH = 100
+
+
+class _TooLarge(Exception):
+    def __init__(self, event: Any) -> None:
+        super().__init__()
+        self.event = event
+
+
+def _expanded_size_checked(text: str, loader: Any) -> None:
+    """Count the values the YAML stands for with every alias expanded (on the event
+    stream, before anything is built) and raise :class:`_TooLarge` past the limit."""
+    import yaml
+
+    sizes: dict[str, int] = {}  # anchor -> size of the value it names
+    stack: list[list] = [[None, 0]]
+    for event in yaml.parse(text, Loader=loader):
+        if isinstance(event, (yaml.SequenceStartEvent, yaml.MappingStartEvent)):
+            stack.append([event.anchor, 1])
+            if len(stack) > MAX_YAML_DEPTH:
+                raise RecursionError
+            continue
+        if isinstance(event, yaml.ScalarEvent):
+            size = 1
+            if event.anchor:
+                sizes[event.anchor] = 1
+        elif isinstance(event, yaml.AliasEvent):
+            size = sizes.get(event.anchor, 1)
+        elif isinstance(event, (yaml.SequenceEndEvent, yaml.MappingEndEvent)):
+            anchor, size = stack.pop()
+            if anchor:
+                sizes[anchor] = size
+        else:
+            continue
+        stack[-1][1] += size
+        if stack[-1][1] > MAX_YAML_VALUES:
+            raise _TooLarge(event)
+
+
+def _python_error(text: str) -> Exception | None:
+    """The pure-Python parser's error for ``text`` (None if it parses)."""
     import yaml
 
     try:
-        return yaml.safe_load(text)
+        for _ in yaml.parse(text, Loader=yaml.SafeLoader):
+            pass
     except yaml.YAMLError as err:
+        return err
+    return None
+
+
+def _loader():
+    import yaml
+
+    return getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def yaml_value(text: str, path: Path, error: type[Exception]) -> Any:
+    """The value of a YAML document; malformed YAML, or YAML whose aliases expand past
+    :data:`MAX_YAML_VALUES` values, raises ``error`` naming the line."""
+    import yaml
+
+    loader = _loader()
+    try:
+        _expanded_size_checked(text, loader)
+        return yaml.load(text, Loader=loader)  # noqa: S506 - a safe loader
+    except _TooLarge as big:
+        mark = big.event.start_mark
+        at = f" (line {mark.line + 1})" if mark is not None else ""
+        raise error(
+            f"{path}: the YAML stands for more than {MAX_YAML_VALUES:,} values once its "
+            f"aliases (*name) are expanded{at}; write the values out instead of aliasing "
+            "them over and over"
+        ) from None
+    except yaml.YAMLError as err:
+        if loader is not yaml.SafeLoader:  # the pure-Python parser says more (which character)
+            err = _python_error(text) or err
         mark = getattr(err, "problem_mark", None)
         at = f" (line {mark.line + 1})" if mark is not None else ""
         problem = getattr(err, "problem", None) or str(err).splitlines()[0]
-        raise error(f"{path}: not valid YAML{at}: {problem}") from err
+        raise error(f"{path}: not valid YAML{at}: {_clip(problem)}") from err
     except (ValueError, TypeError, OverflowError) as err:
         # PyYAML's constructors raise these for well-formed but impossible values
         # ("!!int 1.5", "2001-02-30", integers of more than 4300 digits).
-        raise error(f"{path}: not valid YAML: {err}; fix the value") from err
+        raise error(f"{path}: not valid YAML: {_clip(str(err))}; fix the value") from err
     except RecursionError as err:
         raise error(f"{path}: not valid YAML: nested too deeply") from err

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, quoted
 
 if TYPE_CHECKING:  # pragma: no cover
     from .obj import ObjMesh
@@ -107,7 +107,7 @@ def output_format(name: str) -> Format:
     if fmt is None or fmt.write is None:
         known = ", ".join(sorted((n for n, f in _FORMATS.items() if f.write is not None),
                                  key=lambda n: (n != DEFAULT_FORMAT, n)))
-        raise ConfigError(f"unknown output format {name!r}; choose from {known}",
+        raise ConfigError(f"unknown output format {quoted(name)}; choose from {known}",
                           parameter="formats")
     return fmt
 

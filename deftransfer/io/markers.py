@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import MarkerError
+from ..errors import MarkerError, quoted
 from ..validate import unique_markers
 from .files import read_bytes, yaml_value
 
@@ -33,7 +33,7 @@ def names_marker_file(value: Any) -> bool:
 
 def _marker_index(value: Any, where: str) -> int:
     if isinstance(value, bool):
-        raise MarkerError(f"{where}: {value!r} is not a vertex index")
+        raise MarkerError(f"{where}: {quoted(value)} is not a vertex index")
     if isinstance(value, (int, np.integer)):
         out = int(value)
     elif isinstance(value, float) and value.is_integer():
@@ -42,7 +42,7 @@ def _marker_index(value: Any, where: str) -> int:
         out = int(value)
     else:
         raise MarkerError(
-            f"{where}: {value!r} is not a vertex index (expected a whole number, 0-based)"
+            f"{where}: {quoted(value)} is not a vertex index (expected a whole number, 0-based)"
         )
     if out < 0:
         raise MarkerError(f"{where}: vertex index {out} is negative (indices are 0-based)")
@@ -59,22 +59,24 @@ def _marker_entry(entry: Any, where: str) -> tuple[int, int]:
         parts = re.split(r"\s*[:,\s]\s*", entry.strip())
         if len(parts) != 2 or not all(parts):
             raise MarkerError(
-                f"{where}: {entry!r} is not a marker (expected \"source:target\", e.g. \"12:40\")"
+                f"{where}: {quoted(entry)} is not a marker (expected \"source:target\", "
+                "e.g. \"12:40\")"
             )
         return _marker_index(parts[0], where), _marker_index(parts[1], where)
     if isinstance(entry, Mapping):
         if len(entry) != 1:
             raise MarkerError(
-                f"{where}: {dict(entry)!r} is not a marker (expected one {{source: target}} pair)"
+                f"{where}: {quoted(dict(entry))} is not a marker (expected one "
+                "{source: target} pair)"
             )
         ((s, t),) = entry.items()
         return _marker_index(s, where), _marker_index(t, where)
     if isinstance(entry, Sequence) and not isinstance(entry, (bytes, bytearray)):
         if len(entry) != 2:
-            raise MarkerError(f"{where}: {list(entry)!r} is not a [source, target] pair")
+            raise MarkerError(f"{where}: {quoted(list(entry))} is not a [source, target] pair")
         return _marker_index(entry[0], where), _marker_index(entry[1], where)
     raise MarkerError(
-        f"{where}: {entry!r} is not a marker (use \"source:target\", [source, target] "
+        f"{where}: {quoted(entry)} is not a marker (use \"source:target\", [source, target] "
         "or {source: target})"
     )
 
@@ -92,7 +94,7 @@ def parse_markers(obj: Any, where: str) -> np.ndarray:
         two targets, or no markers at all.
     """
     if isinstance(obj, Mapping):
-        items = [_marker_entry({k: v}, f"{where}[{k!r}]") for k, v in obj.items()]
+        items = [_marker_entry({k: v}, f"{where}[{quoted(k)}]") for k, v in obj.items()]
     elif isinstance(obj, Sequence) and not isinstance(obj, (str, bytes)):
         items = [_marker_entry(e, f"{where}[{i}]") for i, e in enumerate(obj)]
     elif obj is None:
@@ -154,7 +156,7 @@ def _markers_txt(text: str, path: Path) -> np.ndarray:
         parts = re.split(r"[\s,:]+", body)
         if len(parts) != 2:
             raise MarkerError(
-                f"{path}: line {i + 1}: expected 'source target', found {line.strip()!r}"
+                f"{path}: line {i + 1}: expected 'source target', found {quoted(line.strip())}"
             )
         where = f"{path}: line {i + 1}"
         items.append((_marker_index(parts[0], where), _marker_index(parts[1], where)))
@@ -172,7 +174,8 @@ def _markers_cons(text: str, path: Path) -> np.ndarray:
     for i, ln in numbered[1:]:
         parts = [p for p in re.split(r"[\s,]+", ln) if p]
         if len(parts) != 2:
-            raise MarkerError(f"{path}: line {i + 1}: expected 'source, target', found {ln!r}")
+            raise MarkerError(
+                f"{path}: line {i + 1}: expected 'source, target', found {quoted(ln)}")
         where = f"{path}: line {i + 1}"
         items.append((_marker_index(parts[0], where), _marker_index(parts[1], where)))
     if len(items) != count:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import MeshError, PoseError, printable
+from ..errors import MeshError, PoseError, printable, quoted
 from .atomic import write_bytes_atomic
 from .files import read_bytes
 from .formats import Format, PoseSet, register
@@ -171,7 +171,7 @@ def _floats(records: list[bytes], path: Path, what: str, lines: np.ndarray) -> n
             if not ok:
                 raise MeshError(
                     f"{path}: line {lines[i] + 1}: a {what} needs three numbers, "
-                    f"found {r.decode(errors='replace').strip()!r}"
+                    f"found {quoted(r.decode(errors='replace').strip())}"
                 )
         raise MeshError(f"{path}: malformed {what} records")  # pragma: no cover
     bad = ~np.isfinite(X).all(axis=1)
@@ -179,7 +179,7 @@ def _floats(records: list[bytes], path: Path, what: str, lines: np.ndarray) -> n
         i = int(np.flatnonzero(bad)[0])
         raise MeshError(
             f"{path}: line {lines[i] + 1}: a {what} coordinate is not finite "
-            f"({records[i].decode(errors='replace').strip()!r}); fix or remove it"
+            f"({quoted(records[i].decode(errors='replace').strip())}); fix or remove it"
         )
     return X
 
@@ -198,7 +198,7 @@ def _corner_indices(
         i = int(np.flatnonzero(sizes < 3)[0])
         raise MeshError(
             f"{path}: line {lines[i] + 1}: a face needs at least 3 vertices, found "
-            f"{int(sizes[i])} ({records[i].decode(errors='replace').strip()!r})"
+            f"{int(sizes[i])} ({quoted(records[i].decode(errors='replace').strip())})"
         )
     n_corners = int(sizes.sum())
     try:
@@ -241,11 +241,11 @@ def _corner_indices_slow(
             except ValueError:
                 raise MeshError(
                     f"{path}: line {lines[i] + 1}: malformed face corner "
-                    f"{tok.decode(errors='replace')!r} (expected v, v/vt, v//vn or v/vt/vn)"
+                    f"{quoted(tok.decode(errors='replace'))} (expected v, v/vt, v//vn or v/vt/vn)"
                 ) from None
             if max(abs(v[-1]), abs(vn[-1])) > _MAX_OBJ_INDEX:
                 raise MeshError(
-                    f"{path}: line {lines[i] + 1}: face corner {tok.decode(errors='replace')!r} "
+                    f"{path}: line {lines[i] + 1}: face corner {quoted(tok)} "
                     "has an index out of range (far more than the file's records; OBJ indices "
                     "start at 1)"
                 )
