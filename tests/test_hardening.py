@@ -10,6 +10,7 @@ must transfer sensibly.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import os
@@ -17,6 +18,8 @@ import re
 import shutil
 import subprocess
 import sys
+import threading
+import time
 import warnings
 from pathlib import Path
 
@@ -1191,3 +1194,291 @@ def test_printed_names_escape_control_characters(inputs, tmp_path, capsys):
                                  inputs / "corr" / "correspondence.npz", "--out", out, "-q",
                                  "--pose-scale", "1"], capsys)
     assert code == 0 and "out\\x1b[0m" in stdout and "\x1b" not in stdout + err
+
+
+# --------------------------------------------------------------------------------------
+# Input limits: alias bombs, devices, FIFOs, sizes, huge polygons
+
+LAUGHS = "".join(
+    f"{k}: &{k} [{', '.join(['*' + p] * 9) if p else ', '.join(['0'] * 9)}]\n"
+    for p, k in zip(["", *"abcdefgh"], "abcdefghi", strict=True)
+)  # nine lines that stand for 9**9 values
+
+
+def bomb_files(inputs: Path, tmp: Path) -> dict[str, list]:
+    """The CLI runs that once expanded a "billion laughs" (markers, settings, w_closest,
+    config paths and inline markers)."""
+    put(tmp / "markers.yml", LAUGHS + "markers: *i\n")
+    put(tmp / "settings.yml", LAUGHS + "settings: {w_closest: *i}\n")
+    put(tmp / "paths.yml", LAUGHS + f"source: {{reference: {inputs / 'src.obj'}, poses: *i}}\n"
+        f"target: {{reference: {inputs / 'tgt.obj'}}}\nmarkers: {inputs / 'm.yml'}\n")
+    put(tmp / "inline.yml", LAUGHS + f"source: {{reference: {inputs / 'src.obj'}}}\n"
+        f"target: {{reference: {inputs / 'tgt.obj'}}}\nmarkers: *i\n")
+    src, tgt = inputs / "src.obj", inputs / "tgt.obj"
+    return {"markers": ["correspond", src, tgt, tmp / "markers.yml"],
+            "settings": ["correspond", src, tgt, inputs / "m.yml", "--settings",
+                         tmp / "settings.yml"],
+            "config paths": ["run", tmp / "paths.yml"],
+            "config markers": ["run", tmp / "inline.yml"]}
+
+
+def test_yaml_alias_bombs_fail_fast_in_little_memory(inputs, tmp_path):
+    """Each bomb: one short error line; the whole child stays under 500 MiB."""
+    runs = bomb_files(inputs, tmp_path)
+    code = (
+        "import json, resource, sys, contextlib, io\n"
+        "from deftransfer.cli import main\n"
+        "out = []\n"
+        "for argv in json.loads(sys.argv[1]):\n"
+        "    err = io.StringIO()\n"
+        "    with contextlib.redirect_stderr(err):\n"
+        "        out.append([main(argv + ['--out', sys.argv[2], '-q']), err.getvalue()])\n"
+        "print(json.dumps([out, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss]))\n"
+    )
+    argv = json.dumps([[str(a) for a in run] for run in runs.values()])
+    done = subprocess.run([sys.executable, "-c", code, argv, str(tmp_path / "o")], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    results, peak_kib = json.loads(done.stdout)
+    for what, (status, err) in zip(runs, results, strict=True):
+        assert status == 2 and err.count("\n") == 1 and len(err) < 400, (what, err[:500])
+        assert re.search(r"\.yml: the YAML stands for more than 1,000,000 values once its "
+                         r"aliases \(\*name\) are expanded \(line \d+\)", err), (what, err)
+    assert peak_kib / 1024 < 500, f"peak {peak_kib / 1024:.0f} MiB"
+    assert not (tmp_path / "o").exists()
+
+
+def test_yaml_aliases_of_a_normal_size_are_accepted(tmp_path):
+    """PyYAML writes aliases for shared objects; a few are fine."""
+    from deftransfer.io import read_markers
+
+    path = put(tmp_path / "m.yml", "pair: &p [1, 2]\nmarkers: [*p, [3, 4], {5: 6}]\n")
+    assert read_markers(path).tolist() == [[1, 2], [3, 4], [5, 6]]
+
+
+@pytest.mark.parametrize("kind", ["character device", "FIFO"])
+@pytest.mark.parametrize("role", ["pose", "source", "markers", "config", "settings"])
+def test_only_regular_files_are_read(inputs, tmp_path, capsys, kind, role):
+    """/dev/zero once read forever and a FIFO hung: both are refused at once."""
+    if kind == "FIFO":
+        special = tmp_path / "pipe.obj"
+        os.mkfifo(special)
+        # If a regression blocks on the FIFO, open it for writing so the test fails
+        # instead of hanging.
+        def unblock():
+            time.sleep(20)
+            with contextlib.suppress(OSError):
+                os.close(os.open(special, os.O_WRONLY | os.O_NONBLOCK))
+        threading.Thread(target=unblock, daemon=True).start()
+        match = r"pipe\.obj: is a FIFO \(named pipe\), not a \w+ file; deftransfer reads only"
+    else:
+        special = Path("/dev/zero")
+        match = r"/dev/zero: is a character device, not a \w+ file; deftransfer reads only"
+    corr = inputs / "corr" / "correspondence.npz"
+    argv = {
+        "pose": ["transfer", "--poses", special, "--correspondence", corr],
+        "source": ["correspond", special, inputs / "tgt.obj", inputs / "m.yml"],
+        "markers": ["correspond", inputs / "src.obj", inputs / "tgt.obj", special],
+        "config": ["run", special],
+        "settings": ["correspond", inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml",
+                     "--settings", special],
+    }[role]
+    t0 = time.perf_counter()
+    code, stdout, err = run_cli([*argv, "--out", tmp_path / "o", "-q"], capsys)
+    assert_one_line_error(code, stdout, err, match)
+    assert time.perf_counter() - t0 < 15
+
+
+def test_input_size_limit(inputs, tmp_path, capsys, monkeypatch):
+    big = put(tmp_path / "m.txt", "".join(f"{i} {i}\n" for i in range(300)))  # 2.7 KiB
+    monkeypatch.setenv("DEFTRANSFER_MAX_INPUT_MB", "0.001")
+    code, stdout, err = run_cli(["correspond", inputs / "src.obj", inputs / "src.obj", big,
+                                 "--out", tmp_path / "o", "-q"], capsys)
+    assert_one_line_error(code, stdout, err, r"src\.obj: is 0\.0 MiB, more than the 0\.0 MiB "
+                          r"deftransfer reads from a mesh file; if it is right, set "
+                          r"DEFTRANSFER_MAX_INPUT_MB to a larger size in MiB")
+    from deftransfer.io.files import MAX_INPUT_BYTES, input_limit
+
+    monkeypatch.delenv("DEFTRANSFER_MAX_INPUT_MB")
+    assert input_limit("mesh") == MAX_INPUT_BYTES["mesh"] == 1 << 30
+    assert input_limit("marker") == 1 << 20
+
+
+def test_quoted_input_is_cut_in_messages(tmp_path):
+    line = "v 1 2 " + "x" * 100_000
+    with pytest.raises(MeshError) as caught:
+        read_obj(put(tmp_path / "m.obj", f"v 0 0 0\n{line}\nv 0 1 0\nf 1 2 3\n"))
+    message = str(caught.value)
+    assert len(message) < 300 and "(100006 characters)" in message, message
+
+
+def fan_obj(path: Path, corners: int, *, cycle: int | None) -> Path:
+    """One polygon of ``corners`` corners: a disk (distinct vertices), or cycling over
+    the first ``cycle`` vertices of a sphere written before it."""
+    if cycle is None:
+        t = np.linspace(0, 2 * np.pi, corners, endpoint=False)
+        V, idx = np.stack([np.cos(t), np.sin(t), 0 * t], 1), np.arange(corners)
+        head = "".join(f"v {x:.9f} {y:.9f} {z:.1f}\n" for x, y, z in V.tolist())
+    else:
+        V, F = icosphere(2)
+        head = "".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in V.tolist())
+        head += "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F)
+        idx = F[0][np.arange(corners) % cycle]
+    path.write_text(head + "f " + " ".join(str(i + 1) for i in idx) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("cycle", [None, 3], ids=["disk", "repeated-vertices"])
+def test_a_100000_corner_face_is_linear(tmp_path, cycle):
+    import tracemalloc
+
+    from deftransfer.geometry import MAX_EDGE_FAN, triangle_adjacency
+
+    path = fan_obj(tmp_path / "fan.obj", 100_000, cycle=cycle)
+    tracemalloc.start()
+    try:
+        mesh = read_obj(path)
+        pairs = triangle_adjacency(mesh.F)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert mesh.polygon_sizes.max() == 100_000
+    m = len(mesh.F)
+    assert len(pairs) <= MAX_EDGE_FAN * (MAX_EDGE_FAN - 1) // 2 * 3 * m
+    assert peak < 200 * 2**20, f"{peak / 2**20:.0f} MiB"
+
+
+def test_a_100000_corner_face_transfers(inputs, tmp_path, capsys):
+    """The fan over repeated vertices in the source: correspond and transfer work."""
+    src = fan_obj(tmp_path / "src.obj", 100_000, cycle=3)
+    out = tmp_path / "o"
+    assert run_cli(["correspond", src, inputs / "tgt.obj", inputs / "m.yml", "--out", out,
+                    "--no-html", "-q"], capsys)[0] == 0
+    code, _, err = run_cli(["transfer", "--poses", src, "--out", out, "--no-html", "-q"], capsys)
+    assert code == 0, err
+    assert np.isfinite(read_obj(out / "src.obj").V).all()
+
+
+# --------------------------------------------------------------------------------------
+# Never destroy a user's file: outputs that are inputs, files of others
+
+
+@pytest.fixture
+def spread(tmp_path) -> dict[str, Path]:
+    """A job whose inputs sit in separate folders, and a pose named like the target."""
+    Vs, Fs = icosphere(2)
+    folders = {k: tmp_path / k for k in ("src", "tgt", "poses", "mk", "cfg")}
+    for f in folders.values():
+        f.mkdir()
+    write_obj_text(folders["src"] / "src.obj", Vs, Fs)
+    write_obj_text(folders["tgt"] / "tgt.obj", Vs * [1.0, 1.6, 0.7], Fs)
+    for name, amount in (("p1", 0.4), ("tgt", 0.8)):
+        write_obj_text(folders["poses"] / f"{name}.obj", bend(Vs, amount), Fs)
+    (folders["mk"] / "m.yml").write_text("markers: [" + ", ".join(f'"{i}:{i}"' for i in MARKERS)
+                                         + "]\n")
+    (folders["cfg"] / "job.yml").write_text(
+        "source:\n  reference: ../src/src.obj\n  poses: [../poses/p1.obj, ../poses/tgt.obj]\n"
+        "target:\n  reference: ../tgt/tgt.obj\nmarkers: ../mk/m.yml\n")
+    return folders
+
+
+@pytest.mark.parametrize("command", ["run", "correspond+transfer"])
+@pytest.mark.parametrize("folder", ["src", "tgt", "poses", "mk", "cfg"])
+def test_out_in_an_input_folder_never_replaces_an_input(spread, capsys, command, folder):
+    before = {role: snapshot(f) for role, f in spread.items()}
+    out = spread[folder]
+    poses = [spread["poses"] / "p1.obj", spread["poses"] / "tgt.obj"]
+    if command == "run":
+        runs = [["run", spread["cfg"] / "job.yml"]]
+    else:
+        runs = [["correspond", spread["src"] / "src.obj", spread["tgt"] / "tgt.obj",
+                 spread["mk"] / "m.yml"], ["transfer", "--poses", *poses]]
+    for argv in runs:
+        code, stdout, err = run_cli([*argv, "--out", out, "-q"], capsys)
+        if code:
+            break
+    for role, files in before.items():  # no input changed, whatever happened
+        now = snapshot(spread[role])
+        assert {k: now[k] for k in files} == files, role
+    clash = {"poses": "poses/p1.obj: is the input pose .*poses/p1.obj",
+             "tgt": "tgt/tgt.obj: is the input target mesh .*tgt/tgt.obj"}.get(folder)
+    if clash:
+        assert_one_line_error(code, stdout, err, clash + "; writing the result there would "
+                              "replace it: choose another output folder with --out")
+        assert not (out / "index.html").exists()  # refused before anything was written
+    else:
+        assert code == 0, err
+        assert (out / "p1.obj").is_file() and (out / "index.html").is_file()
+
+
+def test_a_hard_link_to_an_input_is_refused(inputs, tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    os.link(inputs / "p1.obj", out / "walk.obj")
+    pose = shutil.copy(inputs / "p2.obj", tmp_path / "walk.obj")
+    before = (inputs / "p1.obj").read_bytes()
+    code, stdout, err = run_cli(["transfer", "--poses", pose, "--correspondence",
+                                 inputs / "corr" / "correspondence.npz", "--out", out, "-q"],
+                                capsys)
+    # out/walk.obj is a hard link to p1.obj: while p1.obj is no input of the run, it is
+    # just a file the user put there; once p1.obj is an input, it is that input.
+    assert_one_line_error(code, stdout, err, r"o/walk\.obj: exists and is not a result of "
+                          r"deftransfer for this target")
+    code, stdout, err = run_cli(["transfer", "--poses", pose, inputs / "p1.obj",
+                                 "--correspondence", inputs / "corr" / "correspondence.npz",
+                                 "--out", out, "-q"], capsys)
+    assert_one_line_error(code, stdout, err, r"o/walk\.obj: is the input pose .*inputs\d*/"
+                          r"p1\.obj \(the same file\)")
+    assert (inputs / "p1.obj").read_bytes() == before
+
+
+@pytest.mark.parametrize("name", ["index.html", "p1.obj", "plotly.min.js", "reference.html"])
+def test_files_not_written_by_deftransfer_are_not_replaced(inputs, tmp_path, capsys, name):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / name).write_text("the user's own file\n")
+    code, stdout, err = run_cli(["transfer", "--poses", inputs / "p1.obj", "--correspondence",
+                                 inputs / "corr" / "correspondence.npz", "--out", out, "-q"],
+                                capsys)
+    assert_one_line_error(code, stdout, err, rf"o/{re.escape(name)}: exists and is not a result "
+                          r"of deftransfer for this target; move it away or choose another "
+                          r"output folder with --out")
+    assert sorted(os.listdir(out)) == [name]
+    assert (out / name).read_text() == "the user's own file\n"
+
+
+def test_results_for_another_target_are_not_replaced(inputs, earlier, tmp_path, capsys):
+    kept = tmp_path / "kept"
+    shutil.copytree(earlier, kept)
+    before = snapshot(kept)
+    other = shutil.copy(inputs / "tgt.obj", tmp_path / "other-target.obj")
+    # correspond: the folder's correspondence is for tgt.obj
+    code, stdout, err = run_cli(["correspond", inputs / "src.obj", other, inputs / "m.yml",
+                                 "--out", kept, "-q"], capsys)
+    assert_one_line_error(code, stdout, err, r"kept/correspondence\.npz: exists and is not a "
+                          r"result of deftransfer for this target")
+    # transfer with another target's correspondence: p1.obj there is a result for tgt.obj
+    run_correspond(inputs / "src.obj", other, inputs / "m.yml", out_dir=tmp_path / "c2",
+                   html=False)
+    code, stdout, err = run_cli(["transfer", "--poses", inputs / "p1.obj", "--correspondence",
+                                 tmp_path / "c2" / "correspondence.npz", "--out", kept, "-q"],
+                                capsys)
+    assert_one_line_error(code, stdout, err, r"kept/p1\.obj: exists and is not a result of "
+                          r"deftransfer for this target")
+    assert snapshot(kept) == before
+    # the same target again: results are replaced
+    assert run_cli(["transfer", "--poses", inputs / "p1.obj", "--out", kept, "-q"],
+                   capsys)[0] == 0
+
+
+def test_result_header_names_the_target_and_escapes_names(inputs, tmp_path):
+    pose = shutil.copy(inputs / "p1.obj", tmp_path / "x\nv 9 9 9.obj")
+    run_transfer([pose], out_dir=tmp_path / "o", html=False,
+                 correspondence=inputs / "corr" / "correspondence.npz")
+    from deftransfer.io import result_target
+
+    result = tmp_path / "o" / "x\nv 9 9 9.obj"
+    head = result.read_text().splitlines()[:4]
+    assert head[0].endswith("in the pose of x\\nv 9 9 9.obj"), head  # still one comment
+    assert result_target(result) == str(inputs / "tgt.obj")
+    assert len(read_obj(result).V) == 162  # no vertex smuggled in through the name

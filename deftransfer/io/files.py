@@ -82,12 +82,21 @@ def read_bytes(path: Path, error: type[Exception], what: str) -> bytes:
         raise
     with fh:
         try:
-            data = fh.read(limit + 1)
+            # read(n) allocates n bytes up front: ask for the size the file has, then
+            # for the rest in pieces (a file that grows, or one that reports no size).
+            chunks = [fh.read(st.st_size + 1)]
+            total = len(chunks[0])
+            while total > st.st_size and total <= limit:
+                chunk = fh.read(min(1 << 20, limit + 1 - total))
+                if not chunk:
+                    break
+                chunks.append(chunk)
+                total += len(chunk)
         except OSError as err:
             raise error(f"{path}: cannot read ({err.strerror or err})") from err
-        if len(data) > limit:  # it grew while being read
+        if total > limit:
             raise error(too_big)
-    return data
+    return chunks[0] if len(chunks) == 1 else b"".join(chunks)
 
 
 def _clip(text: str) -> str:
