@@ -260,15 +260,16 @@ def test_folder_lock_serialises_processes(tmp_path):
     from deftransfer.io.atomic import folder_lock
 
     code = ("import sys, time; from deftransfer.io.atomic import folder_lock\n"
-            "t = time.perf_counter()\n"
+            "print('waiting', flush=True); t = time.perf_counter()\n"
             "with folder_lock(sys.argv[1]): print(time.perf_counter() - t)\n")
     with folder_lock(tmp_path):
         child = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], cwd=ROOT,
                                  stdout=subprocess.PIPE, text=True)
-        time.sleep(1.0)
+        assert child.stdout.readline() == "waiting\n"
+        time.sleep(0.8)
         assert child.poll() is None  # still waiting
     waited = float(child.communicate(timeout=30)[0])
-    assert waited > 0.5
+    assert waited > 0.4
     assert sorted(os.listdir(tmp_path)) == []  # the lock file goes with the last holder
 
 

@@ -1236,15 +1236,23 @@ def test_yaml_alias_bombs_fail_fast_in_little_memory(inputs, tmp_path):
         "print(json.dumps([out, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss]))\n"
     )
     argv = json.dumps([[str(a) for a in run] for run in runs.values()])
-    done = subprocess.run([sys.executable, "-c", code, argv, str(tmp_path / "o")], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr
-    results, peak_kib = json.loads(done.stdout)
+    # Through a small parent: Linux keeps ru_maxrss across exec, so a child forked
+    # straight from pytest (hundreds of MiB by now) would report pytest's size.
+    parent = ("import resource, subprocess, sys\n"
+              "done = subprocess.run(sys.argv[1:], capture_output=True, text=True)\n"
+              "print(done.returncode, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n"
+              "print(done.stdout, done.stderr, end='')\n")
+    done = subprocess.run([sys.executable, "-c", parent, sys.executable, "-c", code, argv,
+                           str(tmp_path / "o")], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120)
+    status, peak_kib = map(int, done.stdout.splitlines()[0].split())
+    assert status == 0, done.stdout
+    results, _ = json.loads(done.stdout.splitlines()[1])
     for what, (status, err) in zip(runs, results, strict=True):
         assert status == 2 and err.count("\n") == 1 and len(err) < 400, (what, err[:500])
         assert re.search(r"\.yml: the YAML stands for more than 1,000,000 values once its "
                          r"aliases \(\*name\) are expanded \(line \d+\)", err), (what, err)
-    assert peak_kib / 1024 < 500, f"peak {peak_kib / 1024:.0f} MiB"
+    assert peak_kib / 1024 < 500, f"peak {peak_kib / 1024:.0f} MiB"  # 64 MiB here
     assert not (tmp_path / "o").exists()
 
 
