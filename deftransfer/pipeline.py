@@ -512,6 +512,11 @@ def run_config(
               *(("pose", p) for p in config.source_poses),
               *(("target pose", p) for p in config.target_poses)]
     with Staging(inputs) as stage:
+        # A result that would replace an input (--out in the poses' folder) is refused
+        # before the correspondence, not after it.
+        _refuse_early(stage, [(Path(out_dir) / f"{p.stem}.obj",
+                               _result_for(config.target_reference))
+                              for p in config.source_poses])
         rep_c, stored = run_correspond(
             source, config.target_reference, config.markers,
             out_dir=out_dir, settings=settings, html=html, quiet=quiet,
