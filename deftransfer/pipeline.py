@@ -513,9 +513,9 @@ def run_config(
               *(("target pose", p) for p in config.target_poses)]
     with Staging(inputs) as stage:
         # A result that would replace an input (--out in the poses' folder) is refused
-        # before the correspondence, not after it.
-        _refuse_early(stage, [(Path(out_dir) / f"{p.stem}.obj",
-                               _result_for(config.target_reference))
+        # before the correspondence, not after it (whether other files there may be
+        # replaced is checked once the inputs are known to be good).
+        _refuse_early(stage, [(Path(out_dir) / f"{p.stem}.obj", lambda path: True)
                               for p in config.source_poses])
         rep_c, stored = run_correspond(
             source, config.target_reference, config.markers,
