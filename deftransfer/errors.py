@@ -128,4 +128,10 @@ class SolverError(DeftransferError):
 
 
 class DeftransferWarning(UserWarning):
-    """Something the user should know; the result is still written (e.g. a pose scale mismatch)."""
+    """Something the user should know; the result is still written (e.g. a pose scale mismatch).
+
+    Its message is shown with control characters escaped, as errors' are.
+    """
+
+    def __str__(self) -> str:
+        return printable(super().__str__())
