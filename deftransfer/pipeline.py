@@ -515,8 +515,8 @@ def run_config(
         # A result that would replace an input (--out in the poses' folder) is refused
         # before the correspondence, not after it (whether other files there may be
         # replaced is checked once the inputs are known to be good).
-        _refuse_early(stage, [(Path(out_dir) / f"{p.stem}.obj", lambda path: True)
-                              for p in config.source_poses])
+        _refuse_early(stage, [(Path(out_dir) / f"{name}.obj", lambda path: True)
+                              for name in poses.names])
         rep_c, stored = run_correspond(
             source, config.target_reference, config.markers,
             out_dir=out_dir, settings=settings, html=html, quiet=quiet,

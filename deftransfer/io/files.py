@@ -17,12 +17,12 @@ from typing import Any
 
 from ..errors import QUOTE_LIMIT, printable, quoted
 
-#: Largest file read, by kind (bytes). A mesh of ten million triangles is about
-#: 0.6 GiB of OBJ; marker, config and settings files are a few kilobytes, and
-#: PyYAML needs about 5 s and 90 MiB per MiB of YAML. ``DEFTRANSFER_MAX_INPUT_MB``
-#: (a size in MiB) replaces every limit.
-MAX_INPUT_BYTES = {"mesh": 1 << 30, "marker": 1 << 20, "YAML": 1 << 20}
-_DEFAULT_LIMIT = 1 << 20
+#: Largest file read, by kind (bytes; other kinds: 1 GiB). A mesh of ten million
+#: triangles is about 0.6 GiB of OBJ; marker, config, settings and material files
+#: are a few kilobytes, and PyYAML needs about 5 s and 90 MiB per MiB of YAML.
+#: ``DEFTRANSFER_MAX_INPUT_MB`` (a size in MiB) replaces every limit.
+MAX_INPUT_BYTES = {"mesh": 1 << 30, "marker": 1 << 20, "YAML": 1 << 20, "material": 1 << 20}
+_DEFAULT_LIMIT = 1 << 30  # pose caches (glb, PC2, MDD, npz) are mesh-sized
 LIMIT_VARIABLE = "DEFTRANSFER_MAX_INPUT_MB"
 
 _KINDS = {stat.S_IFIFO: "a FIFO (named pipe)", stat.S_IFCHR: "a character device",

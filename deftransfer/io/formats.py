@@ -62,7 +62,7 @@ class PoseSet:
         if len(self.V_poses) != P or (self.comments and len(self.comments) != P):
             raise ValueError("one name (and comment) per pose is needed")
         if self.fps is not None and not 0 < self.fps < float("inf"):
-            raise ConfigError(f"the frame rate must be a positive number, not {self.fps!r}",
+            raise ConfigError(f"the frame rate must be a positive number, not {quoted(self.fps)}",
                               parameter="fps")
 
 
@@ -136,7 +136,7 @@ def output_formats(names: str | Sequence[str] | None) -> tuple[Format, ...]:
     if isinstance(names, str):
         names = [names]
     if not isinstance(names, Sequence) or not all(isinstance(n, str) for n in names):
-        raise ConfigError(f"formats: expected format names like 'obj,glb', found {names!r}",
+        raise ConfigError(f"formats: expected format names like 'obj,glb', found {quoted(names)}",
                           parameter="formats")
     split = [n for item in names for n in item.split(",") if n.strip()]
     return tuple(dict.fromkeys(output_format(n) for n in split or [DEFAULT_FORMAT]))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import MeshError
+from ..errors import MeshError, quoted
 from .files import read_bytes
 
 #: Base colour (RGBA) of a material that names no ``Kd``, or that no library defines.
@@ -44,7 +44,7 @@ def read_mtl(path: str | os.PathLike) -> dict[str, np.ndarray]:
             x = np.zeros(0)
         if len(x) != want or not np.isfinite(x).all():
             raise MeshError(f"{path}: line {number}: {parts[0]} needs {want} number"
-                            f"{'s' if want > 1 else ''}, found {line.strip()!r}")
+                            f"{'s' if want > 1 else ''}, found {quoted(line.strip())}")
         x = np.clip(x, 0.0, 1.0)
         if key == "kd":
             colors[current][:3] = x
