@@ -1490,3 +1490,24 @@ def test_result_header_names_the_target_and_escapes_names(inputs, tmp_path):
     assert head[0].endswith("in the pose of x\\nv 9 9 9.obj"), head  # still one comment
     assert result_target(result) == str(inputs / "tgt.obj")
     assert len(read_obj(result).V) == 162  # no vertex smuggled in through the name
+
+
+def test_one_file_results_are_replaced_by_a_rerun_but_not_a_users_file(inputs, tmp_path):
+    """glb, PC2, MDD and npz results are recognised by their own readers as poses of
+    the target (a PC2 header says nothing about its maker)."""
+    out = tmp_path / "o"
+    corr = inputs / "corr" / "correspondence.npz"
+    formats = "obj,glb,pc2,mdd,npz"
+    run_transfer([inputs / "p1.obj", inputs / "p2.obj"], out_dir=out, correspondence=corr,
+                 formats=formats, html=False)
+    names = sorted(p.name for p in out.iterdir())
+    assert {"tgt.glb", "tgt.pc2", "tgt.mdd", "tgt.npz"} <= set(names)
+    run_transfer([inputs / "p2.obj", inputs / "p1.obj"], out_dir=out, correspondence=corr,
+                 formats=formats, html=False)  # a rerun replaces them
+    assert sorted(p.name for p in out.iterdir()) == names
+    (out / "tgt.pc2").write_bytes(b"someone else's point cache")
+    with pytest.raises(OutputError, match=r"o/tgt\.pc2: exists and is not a result of "
+                       r"deftransfer for this target"):
+        run_transfer([inputs / "p1.obj"], out_dir=out, correspondence=corr, formats="pc2",
+                     html=False)
+    assert (out / "tgt.pc2").read_bytes() == b"someone else's point cache"
