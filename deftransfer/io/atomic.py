@@ -59,7 +59,7 @@ STAGING_PREFIX = ".deftransfer-tmp-"
 _NEW_PREFIX = ".deftransfer-new-"  # a staging folder before its owner holds its lock
 _OWNER_LOCK = ".lock"
 #: Temporary files of earlier versions (written beside the result, no owner lock).
-_LEGACY_TEMP = re.compile(r"\..+-[0-9a-z_]{8}\.(?:obj|html|npz|js)\.part")
+_LEGACY_TEMP = re.compile(r"\..+-[0-9a-z_]{8}\.(?:obj|html|npz|js|glb|pc2|mdd|png)\.part")
 #: Unowned leftovers (legacy temporary files, half-made staging folders) older than
 #: this (seconds) are removed; a younger one may belong to a run that is starting.
 _LEFTOVER_AGE = 60.0
