@@ -418,7 +418,7 @@ class Staging:
 
     ``add`` writes each file to a staging folder inside its destination folder;
     ``add(..., last=build)`` asks for a file built at commit time, under the folder
-    lock, after every other file is in place (an index of the folder);
+    lock, and renamed after every other file is in place (an index of the folder);
     ``commit`` takes the folder lock, checks again that no destination is an input
     or a user's file, and renames everything into place, the ``last`` files last.
     Leaving the ``with`` block without committing (an error anywhere) removes the
