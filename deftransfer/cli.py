@@ -189,6 +189,19 @@ def build_parser() -> argparse.ArgumentParser:
                        "to it).")
     p.add_argument("config", help="YAML config")
 
+    p = sub.add_parser("markers", parents=[common],
+                       help="pick marker pairs in the browser (writes DIR/markers.html)",
+                       description="Write DIR/markers.html: the two rest meshes side by side; "
+                       "click a vertex on each to add a marker pair, then Save downloads "
+                       "markers.yml. Works offline (plotly.min.js is written beside it).")
+    p.add_argument("source", help="source reference mesh (OBJ)")
+    p.add_argument("target", help="target reference mesh (OBJ)")
+    p.add_argument("--markers", metavar="FILE",
+                   help="start from this marker file (YAML, .txt or .cons) to fix or extend it")
+    p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
+                   help=f"output folder (default: ./{DEFAULT_OUT})")
+    p.add_argument("--open", action="store_true", help="open the page in the default browser")
+
     p = sub.add_parser("demo", parents=[common, html, fmt],
                        help="run the bundled demo (two generated creatures, a walk cycle)")
     p.add_argument("--out", default="deftransfer-demo", metavar="DIR",
@@ -246,6 +259,20 @@ def _cmd_correspond(args: argparse.Namespace) -> int:
           f"{c['target_triangles']} target triangles unmatched, {c['markers']} markers, "
           f"target = source x {c['similarity']}; {t['correspondence']:.2f} s; "
           f"{printable(report.out_dir / 'correspondence.npz')}")
+    return 0
+
+
+def _cmd_markers(args: argparse.Namespace) -> int:
+    from .pipeline import run_markers
+
+    report = run_markers(args.source, args.target, args.markers, out_dir=args.out)
+    c = report.counts
+    mirror = "mirror helper on" if c["mirror"] else "no plane of symmetry on both meshes"
+    print(f"markers: {c['markers']} pairs loaded, {mirror}; open {report.index.resolve()}")
+    if args.open:
+        import webbrowser
+
+        webbrowser.open(report.index.resolve().as_uri())
     return 0
 
 
@@ -348,6 +375,7 @@ _COMMANDS = {
     "correspond": _cmd_correspond,
     "transfer": _cmd_transfer,
     "run": _cmd_run,
+    "markers": _cmd_markers,
     "demo": _cmd_demo,
     "view": _cmd_view,
 }

@@ -1,0 +1,362 @@
+"""The marker picker page: built from arrays, then driven in headless Chromium."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+from browser_util import OpenedPage, launch, missing_reason, wait_frames
+from conftest import ROOT, icosphere, write_obj_text
+
+from deftransfer import picker
+from deftransfer.cli import main
+from deftransfer.errors import MarkerError, MeshError
+from deftransfer.io import read_markers, read_obj
+from deftransfer.symmetry import mirror_symmetry
+
+DEMO = ROOT / "models" / "demo"
+GD = "document.getElementById('deftransfer-plot')"
+browser_only = [
+    pytest.mark.browser,
+    pytest.mark.skipif(missing_reason() is not None, reason=f"browser tests: {missing_reason()}"),
+]
+
+
+def payload(html: str, name: str) -> dict:
+    return json.loads(re.search(rf"const {name} = (.*);\n", html).group(1))
+
+
+# --------------------------------------------------------------------------------------
+# The page as HTML
+
+
+def test_saved_text_reads_back_as_the_same_markers(tmp_path):
+    M = np.array([[3, 7], [12, 40], [0, 0]])
+    path = tmp_path / "markers.yml"
+    path.write_text(picker.markers_yaml(M, header=["made by a test"]))
+    np.testing.assert_array_equal(read_markers(path), M)
+
+
+def test_page_embeds_meshes_markers_and_mirror_maps(sphere):
+    V, F = sphere
+    M = np.array([[1, 2], [5, 6]])
+    html = picker.markers_html(V_source=V, F_source=F, V_target=2 * V, F_target=F, markers=M,
+                               mirror_source=np.arange(len(V)), mirror_target=np.arange(len(V)),
+                               source_name="a<b>.obj", save_hint="put it in ./x")
+    fig, data = payload(html, "FIGURE"), payload(html, "PICKER")
+    assert data["markers"] == M.tolist() and data["mirror"]["source"] == list(range(len(V)))
+    meshes = [t for t in fig["data"] if t["type"] == "mesh3d"]
+    assert [t["scene"] for t in meshes] == ["scene", "scene2"]
+    # One colour per mesh: plotly then hovers vertices, not triangles.
+    assert all("facecolor" not in t and "vertexcolor" not in t for t in meshes)
+    assert "a&lt;b&gt;.obj" in html and "<b>.obj" not in html
+    assert '<script src="plotly.min.js">' in html and "put it in ./x" in html
+    assert fig["layout"]["scene"]["domain"]["x"][1] <= fig["layout"]["scene2"]["domain"]["x"][0]
+
+
+def test_page_without_symmetry_disables_the_mirror_button(sphere):
+    V, F = sphere
+    html = picker.markers_html(V_source=V, F_source=F, V_target=V, F_target=F)
+    assert payload(html, "PICKER")["mirror"] is None
+    assert re.search(r'<button id="mirror"[^>]*disabled>', html)
+
+
+def test_bad_arrays_are_reported(sphere):
+    V, F = sphere
+    with pytest.raises(MarkerError, match=r"markers\[1\]: target vertex 999 is out of range"):
+        picker.markers_html(V_source=V, F_source=F, V_target=V, F_target=F,
+                            markers=np.array([[0, 0], [1, 999]]))
+    with pytest.raises(MeshError, match="mirror_source"):
+        picker.markers_html(V_source=V, F_source=F, V_target=V, F_target=F,
+                            mirror_source=np.arange(3), mirror_target=np.arange(len(V)))
+
+
+def test_markers_command_writes_the_page_beside_plotly(tmp_path, capsys):
+    assert main(["markers", str(DEMO / "source.obj"), str(DEMO / "target.obj"),
+                 "--markers", str(DEMO / "markers.yml"), "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "40 pairs loaded, mirror helper on" in out and str(tmp_path / "markers.html") in out
+    assert (tmp_path / "plotly.min.js").is_file()
+    data = payload((tmp_path / "markers.html").read_text(), "PICKER")
+    np.testing.assert_array_equal(data["markers"], read_markers(DEMO / "markers.yml"))
+    assert not (tmp_path / "markers.yml").exists()  # the page saves; the command does not
+
+
+def test_markers_command_reports_a_bad_marker_file(tmp_path, capsys):
+    bad = tmp_path / "m.txt"
+    bad.write_text("0 99999\n")
+    assert main(["markers", str(DEMO / "source.obj"), str(DEMO / "target.obj"),
+                 "--markers", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "m.txt: markers[0]: target vertex 99999 is out of range" in err
+    assert not (tmp_path / "o").exists()
+
+
+# --------------------------------------------------------------------------------------
+# In the browser
+
+# For a cursor position: the front-most triangle under it (the smallest depth among
+# the triangles that contain it on screen) and that triangle's corner nearest the
+# cursor, worked out from the scene's camera, independently of plotly's picking.
+# Also how far the cursor is from the triangle's edges and how clear the nearest
+# corner and the front-most triangle are, so that ambiguous positions can be skipped.
+ORACLE = """([scene, trace, cx, cy]) => {
+    const gd = document.getElementById('deftransfer-plot');
+    const sc = gd._fullLayout[scene]._scene, cam = sc.glplot.cameraParams, s = sc.dataScale;
+    const t = gd._fullData[trace], r = sc.glplot.canvas.getBoundingClientRect();
+    const mul = (M, p) => [0, 1, 2, 3].map(i => M[i] * p[0] + M[4 + i] * p[1] + M[8 + i] * p[2]
+                                               + M[12 + i] * p[3]);
+    const n = t.x.length, X = [], Y = [], Z = [];
+    for (let v = 0; v < n; ++v) {
+        let p = [t.x[v] * s[0], t.y[v] * s[1], t.z[v] * s[2], 1];
+        p = mul(cam.projection, mul(cam.view, mul(cam.model, p)));
+        X.push(r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width);
+        Y.push(r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height);
+        Z.push(p[2] / p[3]);
+    }
+    let best = null, second = Infinity;
+    for (let f = 0; f < t.i.length; ++f) {
+        const c = [t.i[f], t.j[f], t.k[f]];
+        const [a, b, d] = c;
+        const det = (Y[b] - Y[d]) * (X[a] - X[d]) + (X[d] - X[b]) * (Y[a] - Y[d]);
+        if (Math.abs(det) < 1e-9) continue;
+        const w0 = ((Y[b] - Y[d]) * (cx - X[d]) + (X[d] - X[b]) * (cy - Y[d])) / det;
+        const w1 = ((Y[d] - Y[a]) * (cx - X[d]) + (X[a] - X[d]) * (cy - Y[d])) / det;
+        const w = [w0, w1, 1 - w0 - w1];
+        if (Math.min(...w) < 0) continue;
+        const depth = w[0] * Z[a] + w[1] * Z[b] + w[2] * Z[d];
+        let margin = Infinity;
+        for (let e = 0; e < 3; ++e) {
+            const p = c[e], q = c[(e + 1) % 3];
+            const len = Math.hypot(X[q] - X[p], Y[q] - Y[p]);
+            margin = Math.min(margin,
+                Math.abs((X[q] - X[p]) * (Y[p] - cy) - (X[p] - cx) * (Y[q] - Y[p])) / len);
+        }
+        const dist = c.map(v => Math.hypot(X[v] - cx, Y[v] - cy));
+        const order = [0, 1, 2].sort((u, v) => dist[u] - dist[v]);
+        const cand = {face: f, vertex: c[order[0]], depth, margin,
+                      cornerGap: dist[order[1]] - dist[order[0]]};
+        if (!best || depth < best.depth) {
+            if (best) second = best.depth;
+            best = cand;
+        } else second = Math.min(second, depth);
+    }
+    if (best) best.depthGap = second - best.depth;
+    return best;
+}"""
+
+# Screen points inside front-facing triangles of a mesh, away from their corners.
+SAMPLES = """([scene, trace, count, seed]) => {
+    const gd = document.getElementById('deftransfer-plot');
+    const sc = gd._fullLayout[scene]._scene, cam = sc.glplot.cameraParams, s = sc.dataScale;
+    const t = gd._fullData[trace], r = sc.glplot.canvas.getBoundingClientRect();
+    const mul = (M, p) => [0, 1, 2, 3].map(i => M[i] * p[0] + M[4 + i] * p[1] + M[8 + i] * p[2]
+                                               + M[12 + i] * p[3]);
+    const xy = v => {
+        let p = [t.x[v] * s[0], t.y[v] * s[1], t.z[v] * s[2], 1];
+        p = mul(cam.projection, mul(cam.view, mul(cam.model, p)));
+        return [r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width,
+                r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height];
+    };
+    let state = seed;
+    const rand = () => (state = (state * 1103515245 + 12345) % 2147483648) / 2147483648;
+    const out = [];
+    for (let tries = 0; out.length < count && tries < 50 * count; ++tries) {
+        const f = Math.floor(rand() * t.i.length);
+        const [a, b, c] = [t.i[f], t.j[f], t.k[f]].map(xy);
+        const area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+        if (Math.abs(area) < 60) continue;  // too small on screen to aim at
+        const w = [0.6, 0.25, 0.15];
+        const x = w[0] * a[0] + w[1] * b[0] + w[2] * c[0];
+        const y = w[0] * a[1] + w[1] * b[1] + w[2] * c[1];
+        if (x < r.left + 5 || x > r.right - 5 || y < r.top + 5 || y > r.bottom - 5) continue;
+        out.push([x, y]);
+    }
+    return out;
+}"""
+
+LISTEN = f"""() => {{
+    window.__hovered = null;
+    {GD}.on('plotly_hover', e => {{
+        window.__hovered = {{curve: e.points[0].curveNumber, point: e.points[0].pointNumber}};
+    }});
+    {GD}.on('plotly_unhover', () => {{ window.__hovered = null; }});
+}}"""
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if missing_reason() is not None:
+        pytest.skip(f"browser tests: {missing_reason()}")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = launch(p)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def coarse(tmp_path_factory):
+    """Meshes with triangles large enough on screen to aim inside them: a body with a
+    head in front of part of it (so surfaces hide surfaces), and a stretched sphere."""
+    d = tmp_path_factory.mktemp("coarse")
+    V, F = icosphere(2)
+    body = np.vstack([V * [0.8, 0.7, 1.4], V * 0.45 + [0.7, 0.3, 1.2]])
+    write_obj_text(d / "source.obj", body, np.vstack([F, F + len(V)]))
+    write_obj_text(d / "target.obj", V * [0.9, 1.0, 1.3] + [0, 1, 0], F)
+    return d
+
+
+def open_picker(browser, tmp_path, *extra: str, meshes=DEMO) -> OpenedPage:
+    out = tmp_path / "picker"
+    assert main(["markers", str(meshes / "source.obj"), str(meshes / "target.obj"), *extra,
+                 "--out", str(out), "-q"]) == 0
+    opened = OpenedPage(browser, out / "markers.html", width=1200, height=700)
+    opened.page.wait_for_function(f"() => {GD}.dataset.ready === '1'")
+    opened.page.evaluate(LISTEN)
+    wait_frames(opened.page, 3)
+    return opened
+
+
+def hovered(page, x: float, y: float) -> dict | None:
+    """Move the mouse to (x, y) and return what plotly reports hovering there."""
+    page.mouse.move(x - 3, y - 3)
+    page.evaluate("() => { window.__hovered = undefined; }")
+    page.mouse.move(x, y)
+    for _ in range(40):
+        wait_frames(page, 1)
+        h = page.evaluate("() => window.__hovered")
+        if h is not None:
+            return h
+    return None
+
+
+def clear_points(page, scene: str, trace: int, count: int, seed: int) -> list[tuple]:
+    """Cursor positions whose front-most triangle and nearest corner are unambiguous
+    (each at a different vertex)."""
+    points = []
+    for x, y in page.evaluate(SAMPLES, [scene, trace, 4 * count, seed]):
+        best = page.evaluate(ORACLE, [scene, trace, x, y])
+        if (best and best["margin"] > 2 and best["cornerGap"] > 2 and best["depthGap"] > 1e-4
+                and all(p[2]["vertex"] != best["vertex"] for p in points)):
+            points.append((x, y, best))
+        if len(points) == count:
+            break
+    assert len(points) == count, "too few clear points to aim at"
+    return points
+
+
+@pytest.mark.parametrize(("scene", "trace"), [("scene", 0), ("scene2", 1)])
+def test_hover_gives_the_nearest_corner_of_the_front_most_triangle(browser, tmp_path, coarse,
+                                                                   scene, trace):
+    opened = open_picker(browser, tmp_path, meshes=coarse)
+    page = opened.page
+    try:
+        n = len(read_obj(coarse / ("source.obj" if trace == 0 else "target.obj")).V)
+        points = clear_points(page, scene, trace, 20, seed=7 + trace)
+        behind = 0
+        for x, y, best in points:
+            h = hovered(page, x, y)
+            assert h == {"curve": trace, "point": best["vertex"]}, (x, y, best, h)
+            assert best["vertex"] < n
+            behind += best["depthGap"] < np.inf  # another surface lies behind this one
+        assert behind > 0, "no sample had a surface behind it: the test proves nothing"
+        label = page.evaluate("() => Array.from(document.querySelectorAll('.hovertext'))"
+                              ".map(e => e.textContent).join(' ')")
+        assert re.search(rf"{'source' if trace == 0 else 'target'} v {points[-1][2]['vertex']}x",
+                         label), label
+        assert page.evaluate("() => getComputedStyle(document.getElementById('ring')).display")\
+            == "block"
+        assert opened.errors == []
+    finally:
+        opened.close()
+
+
+def click_at(page, x: float, y: float, trace: int, vertex: int) -> None:
+    assert hovered(page, x, y) == {"curve": trace, "point": vertex}
+    page.mouse.down()
+    page.mouse.up()
+    wait_frames(page, 2)
+
+
+def rows(page) -> list[str]:
+    return page.evaluate("() => Array.from(document.querySelectorAll('#pairs li .pair'))"
+                         ".map(e => e.textContent)")
+
+
+def test_click_pairs_edit_them_and_save(browser, tmp_path, coarse):
+    opened = open_picker(browser, tmp_path, meshes=coarse)
+    page = opened.page
+    try:
+        src = clear_points(page, "scene", 0, 4, seed=3)
+        tgt = clear_points(page, "scene2", 1, 4, seed=4)
+        expected = []
+        for k in range(3):
+            # Either order: source first for pairs 0 and 2, target first for pair 1.
+            if k == 1:
+                click_at(page, *tgt[k][:2], 1, tgt[k][2]["vertex"])
+                click_at(page, *src[k][:2], 0, src[k][2]["vertex"])
+            else:
+                click_at(page, *src[k][:2], 0, src[k][2]["vertex"])
+                assert "picked: now click its target vertex" in page.inner_text("#status")
+                click_at(page, *tgt[k][:2], 1, tgt[k][2]["vertex"])
+            expected.append([src[k][2]["vertex"], tgt[k][2]["vertex"]])
+        assert rows(page) == [f"{s} → {t}" for s, t in expected]
+        labels = page.evaluate(f"() => [{GD}.data[2].text, {GD}.data[3].text]")
+        assert labels == [["0", "1", "2"]] * 2
+        # Select pair 1 in the list and re-pick its target.
+        page.locator("#pairs li").nth(1).click()
+        assert "pair 1" in page.inner_text("#status")
+        click_at(page, *tgt[3][:2], 1, tgt[3][2]["vertex"])
+        expected[1][1] = tgt[3][2]["vertex"]
+        # Select pair 0 with the keyboard and delete it; undo brings it back; delete again.
+        page.keyboard.press("ArrowDown")
+        page.keyboard.press("Delete")
+        assert rows(page) == [f"{s} → {t}" for s, t in expected[1:]]
+        page.keyboard.press("Control+z")
+        assert len(rows(page)) == 3
+        page.locator("#pairs li").nth(0).click()
+        page.keyboard.press("Delete")
+        expected = expected[1:]
+        with page.expect_download() as info:
+            page.get_by_text("Save markers.yml").click()
+        download = info.value
+        assert download.suggested_filename == "markers.yml"
+        path = tmp_path / "saved.yml"
+        download.save_as(path)
+        np.testing.assert_array_equal(read_markers(path), expected)
+        assert "0-based vertex indices, source first" in path.read_text()
+        assert "move it to" in page.inner_text("#hint")
+        assert opened.errors == []
+    finally:
+        opened.close()
+
+
+def test_loaded_markers_are_shown_and_mirrored(browser, tmp_path):
+    M = read_markers(DEMO / "markers.yml")
+    opened = open_picker(browser, tmp_path, "--markers", str(DEMO / "markers.yml"))
+    page = opened.page
+    try:
+        assert rows(page)[:3] == [f"{s} → {t}" for s, t in M[:3].tolist()]
+        assert len(rows(page)) == len(M)
+        Vs = read_obj(DEMO / "source.obj").V
+        xyz = page.evaluate(f"() => [{GD}.data[2].x, {GD}.data[2].y, {GD}.data[2].z]")
+        # Plot axes (x, y, z) show data (z, x, y).
+        np.testing.assert_allclose(np.array(xyz).T, Vs[M[:, 0]][:, [2, 0, 1]], atol=1e-5)
+        # The mirror helper proposes the symmetric pair of the selected one.
+        k = 5
+        page.locator("#pairs li").nth(k).click()
+        page.keyboard.press("m")
+        s_mirror = mirror_symmetry(Vs).mirror[M[k, 0]]
+        t_mirror = mirror_symmetry(read_obj(DEMO / "target.obj").V).mirror[M[k, 1]]
+        already = [j for j, (s, _) in enumerate(M.tolist()) if s == s_mirror]
+        if already:
+            assert f"already in pair {already[0]}" in page.inner_text("#status")
+        else:
+            assert rows(page)[-1] == f"{s_mirror} → {t_mirror}"
+        assert opened.errors == []
+    finally:
+        opened.close()
