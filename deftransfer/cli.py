@@ -171,6 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("source", help="source reference mesh (OBJ)")
     p.add_argument("target", help="target reference mesh (OBJ)")
     p.add_argument("markers", help="marker file: YAML, .txt or .cons (0-based source:target)")
+    p.add_argument("--strict", action="store_true",
+                   help="make the marker warnings errors (nothing is written)")
 
     p = sub.add_parser("transfer", parents=[common, out, html, scale, constrain, fmt],
                        help="transfer source poses to the target",
@@ -188,6 +190,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run a config (source/target/markers/poses, paths relative "
                        "to it).")
     p.add_argument("config", help="YAML config")
+    p.add_argument("--strict", action="store_true",
+                   help="make the marker warnings errors (nothing is written)")
 
     p = sub.add_parser("markers", parents=[common],
                        help="pick marker pairs in the browser (writes DIR/markers.html)",
@@ -253,7 +257,8 @@ def _cmd_correspond(args: argparse.Namespace) -> int:
 
     settings = load_settings(args.settings, **_overrides(args))
     report, _ = run_correspond(args.source, args.target, args.markers, out_dir=args.out,
-                               settings=settings, html=not args.no_html, quiet=args.quiet)
+                               settings=settings, html=not args.no_html, quiet=args.quiet,
+                               strict=args.strict)
     c, t = report.counts, report.timings
     print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "
           f"{c['target_triangles']} target triangles unmatched, {c['markers']} markers, "
@@ -312,6 +317,7 @@ def _cmd_run(args: argparse.Namespace, config: str | Path | None = None) -> int:
         replace_constraints=getattr(args, "no_constraints", False),
         formats=getattr(args, "formats", None), fps=getattr(args, "fps", None),
         shapes=getattr(args, "shapes", None),
+        strict=getattr(args, "strict", False),
     )
     c = rep_c.counts
     print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "

@@ -17,16 +17,17 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from . import __version__, diagnostics
 from .correspondence import correspond
 from .errors import (
     ConfigError,
     CorrespondenceError,
     DeftransferError,
     DeftransferWarning,
+    MarkerError,
     MeshError,
 )
-from .geometry import bbox_diagonal
+from .geometry import bbox_diagonal, surface_size
 from .io import (
     CORRESPONDENCE_NAME,
     DEFAULT_FPS,
@@ -306,10 +307,13 @@ def run_correspond(
     quiet: bool = True,
     markers_name: str | None = None,
     shared: Staging | None = None,
+    strict: bool = False,
 ) -> tuple[Report, StoredCorrespondence]:
     """``deftransfer correspond``: write ``out_dir/correspondence.npz`` (and its page).
 
-    With ``shared``, outputs are staged there and committed by the caller.
+    With ``shared``, outputs are staged there and committed by the caller. The
+    marker checks (:mod:`deftransfer.diagnostics`) warn (DeftransferWarning); with
+    ``strict`` they raise a MarkerError instead and nothing is written.
     """
     progress = _Progress(quiet)
     out_dir = Path(out_dir)
@@ -321,12 +325,23 @@ def run_correspond(
         M, where = markers, markers_name or "markers"
     else:
         M, where = read_markers(markers), f"{markers}: markers"
-    M = checked_markers(M, n_source=len(source.V), n_target=len(target.V), where=where)
+    try:
+        M = checked_markers(M, n_source=len(source.V), n_target=len(target.V), where=where)
+    except MarkerError as err:
+        hint = diagnostics.out_of_range_hint(M, n_source=len(source.V), n_target=len(target.V))
+        if hint:
+            raise MarkerError(f"{err}; {hint}") from err
+        raise
     report.timings["load"] = time.perf_counter() - t0
     inputs = [("source mesh", source.path), ("target mesh", target.path),
               ("marker file", None if isinstance(markers, np.ndarray) else markers)]
     corr_replaces = _correspondence_for(target.path)
     settings = settings or Settings()
+    t0 = time.perf_counter()
+    findings = diagnostics.marker_findings(V_source=source.V, F_source=source.F,
+                                           V_target=target.V, F_target=target.F, markers=M,
+                                           where=where)
+    _warn_findings(findings, strict, where)
 
     t0 = time.perf_counter()
     with progress.bar(len(settings.w_closest), "correspondence") as bar:
@@ -337,6 +352,15 @@ def run_correspond(
         )
     report.timings["correspondence"] = time.perf_counter() - t0
     report.timings.update(corr.timings)
+    t0 = time.perf_counter()
+    fit = diagnostics.fit_findings(V_source_deformed=corr.V_source_deformed, F_source=source.F,
+                                   V_target=target.V, F_target=target.F, pairs=corr.pairs,
+                                   where=str(target.path or "target"))
+    _warn_findings(fit.findings, strict, where)
+    marker_fit = diagnostics.marker_fit(V_source=source.V, V_target=target.V, markers=corr.markers,
+                                        size=surface_size(target.V, target.F))
+    report.timings["checks"] = time.perf_counter() - t0
+    report.counts["warnings"] = len(findings) + len(fit.findings)
     report.counts.update(
         pairs=len(corr.pairs),
         target_unmatched=corr.stats["target_triangles"] - corr.stats["target_triangles_matched"],
@@ -356,11 +380,19 @@ def run_correspond(
         stage.add(out_dir / CORRESPONDENCE_NAME, data, replaces=corr_replaces)
         if html:
             t0 = time.perf_counter()
-            _stage_correspondence_page(stage, out_dir, stored)
+            _stage_correspondence_page(stage, out_dir, stored, fit, marker_fit)
             report.timings["html"] = time.perf_counter() - t0
         if shared is None:
             report.files = stage.commit()
     return report, stored
+
+
+def _warn_findings(findings: list[diagnostics.Finding], strict: bool, where: str) -> None:
+    """Each finding as a DeftransferWarning; with ``strict``, then an error."""
+    for finding in findings:
+        warnings.warn(finding.message, DeftransferWarning, stacklevel=3)
+    if strict and findings:
+        raise diagnostics.strict_error(findings, where)
 
 
 def run_markers(
@@ -543,6 +575,7 @@ def run_config(
     formats: str | Sequence[str] | None = None,
     fps: float | None = None,
     shapes: bool | None = None,
+    strict: bool = False,
 ) -> tuple[Report, Report, dict]:
     """``deftransfer run``: correspond and transfer a config's poses in one go.
 
@@ -572,7 +605,7 @@ def run_config(
         rep_c, stored = run_correspond(
             source, config.target_reference, config.markers,
             out_dir=out_dir, settings=settings, html=html, quiet=quiet,
-            markers_name=f"{config.path}: markers", shared=stage,
+            markers_name=f"{config.path}: markers", shared=stage, strict=strict,
         )
         rep_t, results = run_transfer(
             config.source_poses, out_dir=out_dir, correspondence=stored,
@@ -629,15 +662,23 @@ def _compare_with_target_poses(
 # HTML pages (the viewer turns arrays into pages; this decides which and where)
 
 
-def _stage_correspondence_page(stage: Staging, out_dir: Path, stored: StoredCorrespondence):
+def _stage_correspondence_page(stage: Staging, out_dir: Path, stored: StoredCorrespondence,
+                               fit: diagnostics.FitReport | None = None,
+                               marker_fit: diagnostics.MarkerFit | None = None):
     from . import viewer
 
     stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js,
               replaces=viewer.is_plotly_js)
+    worst = None
+    if marker_fit is not None:
+        ks = marker_fit.worst(5)
+        worst = [(int(k), *map(int, stored.markers[k]), float(marker_fit.residuals[k]))
+                 for k in ks]
     html = viewer.correspondence_html(
         V_source_deformed=stored.V_source_deformed, F_source=stored.F_source,
         V_target=stored.V_target, F_target=stored.F_target, pairs=stored.pairs,
         markers=stored.markers, similarity=stored.similarity.summary(),
+        target_distance=None if fit is None else fit.target_distance, worst_markers=worst,
     )
     stage.add(out_dir / "correspondence.html", html.encode())
 

@@ -40,6 +40,29 @@ STILL_TOLERANCE = 1e-6
 #: Poses transferred per batch (one sparse solve with 3 x this many right-hand sides).
 POSE_BATCH = 16
 
+# Marker checks (deftransfer.diagnostics). Distances are fractions of the target's
+# size (geometry.surface_size); the figures they were set from are in the README.
+
+#: Warn when more than this fraction of the target's triangles has no source partner.
+UNMATCHED_WARN = 0.01
+#: Warn when the deformed source's mean (or 95th percentile) closest-point distance
+#: to the target is above these.
+FAR_MEAN_WARN = 0.005
+FAR_P95_WARN = 0.015
+#: A marker pair is an outlier when its rest-pose residual is above both the
+#: others' median + OUTLIER_MAD robust deviations and OUTLIER_RATIO times their median.
+OUTLIER_MAD = 7.0
+OUTLIER_RATIO = 3.0
+#: Indices shifted by one, or the columns swapped, are named as the mistake when
+#: the markers read that way fit this many times better (RMS rest-pose residual).
+ALTERNATIVE_FIT_RATIO = 1.25
+#: Fewer markers than this on a source part leave its size or orientation loose.
+MIN_PART_MARKERS = 3
+#: A source part has too few markers when more than COVERAGE_WARN of its vertices are
+#: farther than COVERAGE_DISTANCE (a fraction of the part's size) from all its markers.
+COVERAGE_DISTANCE = 0.15
+COVERAGE_WARN = 0.10
+
 
 @dataclasses.dataclass(frozen=True)
 class Settings:

@@ -68,6 +68,7 @@ __all__ = [
     "animation_html",
     "blendshapes_html",
     "correspondence_colors",
+    "correspondence_vertex_colors",
     "correspondence_html",
     "index_html",
     "is_plotly_js",
@@ -384,6 +385,7 @@ def _layout(title: str, subtitle: str, scene: dict, *, bottom: int = 0) -> dict:
 
 def _mesh(V: np.ndarray, F: np.ndarray, *, name: str, hovertemplate: str, light: dict,
           color: str | None = None, facecolor: list[str] | None = None,
+          vertexcolor: list[str] | None = None, intensity: dict | None = None,
           customdata: np.ndarray | None = None, opacity: float = 1.0,
           visible: bool = True) -> dict:
     trace = {
@@ -402,10 +404,15 @@ def _mesh(V: np.ndarray, F: np.ndarray, *, name: str, hovertemplate: str, light:
         "showlegend": True,
         "showscale": False,
     }
-    # With facecolor, color only paints the legend swatch: keep it neutral.
-    trace["color"] = color if facecolor is None else "#9a9a9a"
+    # With per-face or per-vertex colours, color only paints the legend swatch.
+    per_element = facecolor is not None or vertexcolor is not None or intensity is not None
+    trace["color"] = "#9a9a9a" if per_element else color
     if facecolor is not None:
         trace["facecolor"] = facecolor
+    if vertexcolor is not None:
+        trace["vertexcolor"] = vertexcolor
+    if intensity is not None:  # {"intensity": values, "colorscale": ..., "colorbar": ...}
+        trace.update(intensity, showscale=True)
     if customdata is not None:
         trace["customdata"] = customdata
     if opacity < 1.0:
@@ -601,6 +608,63 @@ def correspondence_colors(
     return _hex(rgb_s), target, unmatched
 
 
+def correspondence_vertex_colors(
+    *, V_source_deformed: np.ndarray, F_source: np.ndarray, n_target: int,
+    F_target: np.ndarray, pairs: np.ndarray, unmatched_color: str = UNMATCHED_COLOR,
+) -> tuple[list[str], list[str]]:
+    """The colours of :func:`correspondence_colors`, per vertex.
+
+    plotly's hover reports the picked *triangle* of a mesh coloured per face, but
+    the vertex under the cursor (the nearest corner of the front-most triangle)
+    of a mesh coloured per vertex, so the correspondence page colours vertices:
+    a source vertex by its position in the box of the deformed source's
+    centroids (as its triangles are coloured), a target vertex by the mean colour
+    of its matched triangles, or ``unmatched_color`` when any of its triangles has
+    no pair (so every unmatched triangle is drawn entirely in it).
+
+    Returns
+    -------
+    source_colors : list of n_s str
+    target_colors : list of n_target str
+
+    Examples
+    --------
+    >>> V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
+    >>> F = np.array([[0, 1, 2], [0, 1, 3]])
+    >>> src, tgt = correspondence_vertex_colors(
+    ...     V_source_deformed=V, F_source=F, n_target=4, F_target=F, pairs=np.array([[1, 1]]))
+    >>> tgt[3] != '#ff00ff', tgt[0] == tgt[2] == '#ff00ff'
+    (True, True)
+    """
+    V = np.asarray(V_source_deformed, dtype=np.float64)
+    F_source = np.asarray(F_source)
+    F_target = np.asarray(F_target, np.int64)
+    m_t = len(F_target)
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    centroids = V[F_source].mean(axis=1)
+    lo, hi = centroids.min(0), centroids.max(0)
+    t = np.clip((V - lo) / np.where(hi > lo, hi - lo, 1.0), 0.0, 1.0)
+    rgb_v = _COLOR_RANGE[0] + (_COLOR_RANGE[1] - _COLOR_RANGE[0]) * t
+    tc = (V[F_source] - lo) / np.where(hi > lo, hi - lo, 1.0)
+    rgb_f = _COLOR_RANGE[0] + (_COLOR_RANGE[1] - _COLOR_RANGE[0]) * tc.mean(axis=1)
+    counts = np.bincount(pairs[:, 1], minlength=m_t).astype(np.float64)
+    face = np.stack([np.bincount(pairs[:, 1], weights=rgb_f[pairs[:, 0], c], minlength=m_t)
+                     for c in range(3)], axis=1) / np.maximum(counts, 1.0)[:, None]
+    matched = counts > 0
+    corners = F_target[matched].ravel()
+    weight = np.bincount(corners, minlength=n_target).astype(np.float64)
+    sums = np.stack([np.bincount(corners, weights=np.repeat(face[matched, c], 3),
+                                 minlength=n_target) for c in range(3)], axis=1)
+    rgb_t = sums / np.maximum(weight, 1.0)[:, None]
+    target = _hex(rgb_t)
+    bad = np.zeros(n_target, bool)
+    bad[F_target[~matched].ravel()] = True
+    bad |= weight == 0
+    for v in np.flatnonzero(bad):
+        target[v] = unmatched_color
+    return _hex(rgb_v), target
+
+
 def correspondence_html(
     *,
     V_source_deformed: np.ndarray,
@@ -612,6 +676,8 @@ def correspondence_html(
     title: str = "Correspondence",
     unmatched_color: str = UNMATCHED_COLOR,
     similarity: str = "",
+    target_distance: np.ndarray | None = None,
+    worst_markers: Sequence[tuple[int, int, int, float]] | None = None,
 ) -> str:
     """A page showing the triangle correspondence between source and target.
 
@@ -643,6 +709,13 @@ def correspondence_html(
         Colour of target triangles without a pair.
     similarity : str
         The rest-pose similarity in words (``Similarity.summary()``), for the subtitle.
+    target_distance : (n_t,) float array, optional
+        Each target vertex's distance to the deformed source, as a fraction of the
+        target's size (:func:`deftransfer.diagnostics.fit_findings`): a "Fit
+        distance" button shows the target as a heat map of it, with a colour bar.
+    worst_markers : sequence of (k, source vertex, target vertex, residual), optional
+        The markers that fit the rest-pose similarity worst (residual as a fraction
+        of the target's size), listed in the page's note.
 
     Returns
     -------
@@ -653,6 +726,11 @@ def correspondence_html(
     ------
     MeshError, CorrespondenceError, MarkerError
         If an array has the wrong shape or an index is out of range.
+
+    Notes
+    -----
+    The meshes are coloured per vertex (:func:`correspondence_vertex_colors`), so
+    hovering shows the vertex under the cursor, not a triangle number.
     """
     Vs = _vertices(V_source_deformed, "V_source_deformed")
     Fs = _faces(F_source, len(Vs), "F_source")
@@ -662,8 +740,12 @@ def correspondence_html(
                          ("source triangle", "target triangle"))
     markers = _index_pairs(markers, (len(Vs), len(Vt)), "markers", MarkerError,
                            ("source vertex", "target vertex"))
-    src_colors, tgt_colors, unmatched = correspondence_colors(
+    _, _, unmatched = correspondence_colors(
         V_source_deformed=Vs, F_source=Fs, F_target=Ft, pairs=pairs,
+        unmatched_color=unmatched_color,
+    )
+    src_colors, tgt_colors = correspondence_vertex_colors(
+        V_source_deformed=Vs, F_source=Fs, n_target=len(Vt), F_target=Ft, pairs=pairs,
         unmatched_color=unmatched_color,
     )
     Ps, Pt = _plot_coords(Vs), _plot_coords(Vt)
@@ -672,10 +754,10 @@ def correspondence_html(
     labels = [f"{k}: {s}→{t}" for k, (s, t) in enumerate(markers.tolist())]
     Ms, Mt = Ps[markers[:, 0]], Pt[markers[:, 1]]
     data = [
-        _mesh(Pt, Ft, name="target", facecolor=tgt_colors, light=light,
+        _mesh(Pt, Ft, name="target", vertexcolor=tgt_colors, light=light,
               hovertemplate=side.hover("target")),
         _markers(Mt, labels, name="target markers", color=_TARGET_MARKER_COLOR, side=side),
-        _mesh(side.shifted(Ps), Fs, name="deformed source", facecolor=src_colors, light=light,
+        _mesh(side.shifted(Ps), Fs, name="deformed source", vertexcolor=src_colors, light=light,
               customdata=Ps[:, side.axis],
               hovertemplate=side.hover("deformed source", true_axis=True)),
         _markers(side.shifted(Ms), labels, name="source markers", color=_SOURCE_MARKER_COLOR,
@@ -685,6 +767,34 @@ def correspondence_html(
         _markers(Ms, labels, name="source markers (overlay)", color=_SOURCE_MARKER_COLOR,
                  side=side, visible=False),
     ]
+    views = [
+        {"label": "Side by side", "method": "restyle",
+         "args": [{"visible": [True, True, True, True, False, False]}]},
+        {"label": "Overlay", "method": "restyle",
+         "args": [{"visible": [True, True, False, False, True, True]}]},
+    ]
+    if target_distance is not None:
+        d = np.asarray(target_distance, np.float64).reshape(-1)
+        if d.shape != (len(Vt),) or not np.isfinite(d).all():
+            raise MeshError(f"target_distance: expected {len(Vt)} finite distances, got {d.shape}")
+        percent = (100.0 * d).astype(np.float32)
+        top = float(max(np.percentile(percent, 99), 1.5))
+        data.append(_mesh(Pt, Ft, name="target (fit distance)", light=light, visible=False,
+                          customdata=percent,
+                          hovertemplate=side.hover(
+                              "target", note="<br>fit distance %{customdata:.2f} %"),
+                          intensity={
+                              "intensity": percent, "cmin": 0.0, "cmax": round(top, 2),
+                              "colorscale": "YlOrRd",
+                              "colorbar": {"title": {"text": "distance to the<br>deformed "
+                                                     "source<br>(% of target size)"},
+                                           "len": 0.6, "thickness": 14, "x": 0.99,
+                                           "xanchor": "right"},
+                          }))
+        for view in views:
+            view["args"][0]["visible"].append(False)
+        views.append({"label": "Fit distance", "method": "restyle",
+                      "args": [{"visible": [False, True, True, True, False, False, True]}]})
     n_un = int(unmatched.sum())
     subtitle = (
         f"source {len(Vs):,} vertices, "
@@ -694,7 +804,7 @@ def correspondence_html(
         + (f"; target = source × {_escape(similarity)}" if similarity else "")
     )
     # Buttons and the note sit in the bottom margin, below the scene.
-    layout = _layout(title, subtitle, _scene(side), bottom=64)
+    layout = _layout(title, subtitle, _scene(side), bottom=80 if worst_markers else 64)
     layout["updatemenus"] = [{
         "type": "buttons",
         "direction": "right",
@@ -702,13 +812,12 @@ def correspondence_html(
         "x": 0.01, "xanchor": "left", "y": 0.0, "yanchor": "top",
         "pad": {"t": 14},
         "bgcolor": "#ffffff",
-        "buttons": [
-            {"label": "Side by side", "method": "restyle",
-             "args": [{"visible": [True, True, True, True, False, False]}]},
-            {"label": "Overlay", "method": "restyle",
-             "args": [{"visible": [True, True, False, False, True, True]}]},
-        ],
+        "buttons": views,
     }]
+    worst = ""
+    if worst_markers:
+        worst = ("<br>markers that fit the rest pose worst (residual, % of target size): "
+                 + ", ".join(f"{k}: {s}→{t} {100 * r:.1f} %" for k, s, t, r in worst_markers))
     layout["annotations"] = [{
         "xref": "paper", "yref": "paper", "x": 0.99, "y": 0.0,
         "xanchor": "right", "yanchor": "top", "align": "right", "showarrow": False,
@@ -720,6 +829,7 @@ def correspondence_html(
             "colour of its source partners<br>"
             + ("markers: k: source vertex → target vertex" if len(markers) <= _FULL_MARKER_LABELS
                else "markers: k (hover one for k: source vertex → target vertex)")
+            + worst
         ),
     }]
     return _html(title, data, layout)

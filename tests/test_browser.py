@@ -62,7 +62,7 @@ def site(tmp_path_factory):
     pages["index.html"] = viewer.index_html(title="Results", links=links, summary="3 poses")
     for name, html in pages.items():
         viewer.write_page(out / name, html)
-    return {"dir": out, "Vt": Vt, "names": names}
+    return {"dir": out, "Vt": Vt, "V_def": V_def, "names": names}
 
 
 @pytest.fixture(scope="module")
@@ -156,6 +156,33 @@ def test_hover_shows_the_vertex_index_and_position(open_page, site):
     v = int(m.group(1))
     np.testing.assert_allclose([float(m.group(i)) for i in (2, 3, 4)], site["Vt"][v],
                                atol=1.5e-4)
+    assert opened.errors == []
+
+
+def test_correspondence_hover_shows_true_vertex_indices(open_page, site):
+    """Hovered indices are vertices (plotly reports triangles on meshes coloured per face):
+    below the vertex count, and the label's position is that vertex's."""
+    opened = open_page("correspondence.html")
+    page = opened.page
+    truth = {"target": site["Vt"], "deformed source": site["V_def"]}
+    seen = {"target": set(), "deformed source": set()}
+    pattern = re.compile(r"(target|deformed source) v (\d+)x (-?[\d.]+)y (-?[\d.]+)z (-?[\d.]+)")
+    for y in np.linspace(0.2, 0.8, 6) * HEIGHT:
+        for x in np.linspace(0.08, 0.92, 11) * WIDTH:
+            page.mouse.move(float(x), float(y), steps=2)
+            wait_frames(page, 2)
+            text = page.evaluate("() => Array.from(document.querySelectorAll('.hovertext'))"
+                                 ".map(e => e.textContent).join(' ')")
+            m = pattern.search(text)
+            if not m:
+                continue
+            name, v = m.group(1), int(m.group(2))
+            assert v < len(truth[name]), f"{name} v {v}: not a vertex index"
+            np.testing.assert_allclose([float(m.group(i)) for i in (3, 4, 5)], truth[name][v],
+                                       atol=1.5e-4)
+            seen[name].add(v)
+    page.mouse.move(1, 1)
+    assert len(seen["target"]) >= 8 and len(seen["deformed source"]) >= 4, seen
     assert opened.errors == []
 
 

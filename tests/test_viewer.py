@@ -272,10 +272,16 @@ def test_wide_meshes_are_laid_out_along_x(meshes):
 def test_unmatched_target_triangles_get_the_highlight_colour(pages, corr):
     fig = figure(pages["correspondence"])
     keep = corr[1]
-    colors = np.array(traces(fig, "target")["facecolor"])
-    assert len(colors) == len(keep)
-    assert (colors[~keep] == viewer.UNMATCHED_COLOR).all()
-    assert (colors[keep] != viewer.UNMATCHED_COLOR).all()
+    Ft = corr[0]["F_target"]
+    # Per vertex (so that hover picks vertices): every corner of an unmatched triangle
+    # is in the highlight colour, and no vertex whose triangles are all matched is.
+    target = traces(fig, "target")
+    assert "facecolor" not in target
+    colors = np.array(target["vertexcolor"])
+    assert len(colors) == len(corr[0]["V_target"])
+    assert (colors[Ft[~keep].ravel()] == viewer.UNMATCHED_COLOR).all()
+    clean = np.setdiff1d(Ft[keep].ravel(), Ft[~keep].ravel())
+    assert len(clean) and (colors[clean] != viewer.UNMATCHED_COLOR).all()
     note = fig["layout"]["annotations"][0]["text"]
     assert viewer.UNMATCHED_COLOR in note
     assert f"{int((~keep).sum()):,} of {len(keep):,}" in note
@@ -605,3 +611,51 @@ def test_bad_arrays_are_reported(meshes, corr, poses):
 def test_correspondence_page_names_the_similarity(corr):
     fig = figure(viewer.correspondence_html(**corr[0], similarity="scale 1.7, rotation <90> deg"))
     assert "target = source × scale 1.7, rotation &lt;90&gt; deg" in fig["layout"]["title"]["text"]
+
+
+def test_fit_distance_view_is_a_heat_map_with_a_legend(corr):
+    kw = corr[0]
+    d = np.linspace(0, 0.04, len(kw["V_target"]))
+    worst = [(2, 11, 40, 0.231), (0, 0, 0, 0.05)]
+    fig = figure(viewer.correspondence_html(**kw, target_distance=d, worst_markers=worst))
+    heat = traces(fig, "target (fit distance)")
+    np.testing.assert_allclose(array(heat["intensity"]), 100 * d, rtol=1e-6)
+    assert heat["showscale"] and "% of target size" in heat["colorbar"]["title"]["text"]
+    assert heat["cmin"] == 0 and heat["cmax"] >= np.percentile(100 * d, 99) - 1e-6
+    assert "fit distance %{customdata:.2f} %" in heat["hovertemplate"]
+    (menu,) = fig["layout"]["updatemenus"]
+    assert [b["label"] for b in menu["buttons"]] == ["Side by side", "Overlay", "Fit distance"]
+    names = [t["name"] for t in fig["data"]]
+    for button in menu["buttons"]:
+        shown = dict(zip(names, button["args"][0]["visible"], strict=True))
+        assert shown["target (fit distance)"] == (button["label"] == "Fit distance")
+        assert shown["target"] != shown["target (fit distance)"]
+    assert [t.get("visible", True) for t in fig["data"]] == menu["buttons"][0]["args"][0]["visible"]
+    note = fig["layout"]["annotations"][0]["text"]
+    assert "fit the rest pose worst" in note and "2: 11→40 23.1 %" in note
+    with pytest.raises(MeshError, match="target_distance"):
+        viewer.correspondence_html(**kw, target_distance=d[:3])
+
+
+def test_vertex_colours_follow_the_face_colours(corr):
+    kw = corr[0]
+    src_f, tgt_f, unmatched = viewer.correspondence_colors(
+        V_source_deformed=kw["V_source_deformed"], F_source=kw["F_source"],
+        F_target=kw["F_target"], pairs=kw["pairs"])
+    src_v, tgt_v = viewer.correspondence_vertex_colors(
+        V_source_deformed=kw["V_source_deformed"], F_source=kw["F_source"],
+        n_target=len(kw["V_target"]), F_target=kw["F_target"], pairs=kw["pairs"])
+
+    def rgb(colors):
+        return np.array([[int(h[i:i + 2], 16) for i in (1, 3, 5)] for h in colors], float)
+
+    # A source triangle's colour is about the mean of its corners' (the map is affine, up
+    # to the clipping of corners just outside the box of the centroids).
+    Fs = kw["F_source"]
+    assert np.abs(rgb(src_v)[Fs].mean(1) - rgb(src_f)).max() <= 1.5  # hex rounding
+    # A target vertex inside the matched region is the mean of its triangles' colours.
+    Ft = kw["F_target"]
+    clean = np.setdiff1d(Ft[~unmatched].ravel(), Ft[unmatched].ravel())
+    v = int(clean[0])
+    around = np.flatnonzero((Ft == v).any(1))
+    assert np.abs(rgb([tgt_v[v]])[0] - rgb([tgt_f[f] for f in around]).mean(0)).max() <= 1.0

@@ -1,0 +1,381 @@
+"""Checks that catch wrong markers, on plain arrays: what to warn about, and why.
+
+Wrong markers do not make the correspondence fail: they make it quietly bad
+(1-based indices left 151 of the low-poly dog's 960 triangles without a partner,
+swapped columns 243). These checks say so, one line each, with what to check.
+
+Two groups, cheapest first:
+
+- :func:`marker_findings`, before the correspondence, on the markers and the rest
+  meshes only: a target vertex used twice, a source part with too few markers,
+  and the mistakes recognised by the rest-pose similarity fit
+  (:func:`deftransfer.similarity.fit_similarity`) of the markers: indices that
+  look 1-based (the markers shifted by one fit far better), source and target
+  columns swapped (read the other way round they fit far better), and marker
+  pairs whose residual is an outlier among the others';
+- :func:`fit_findings`, after it, on its result: target triangles without a
+  partner, and how far the deformed source stays from the target.
+
+Distances are fractions of the target's size (:func:`deftransfer.geometry.surface_size`),
+so no threshold depends on units. The thresholds are in :mod:`deftransfer.settings`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .errors import MarkerError
+from .geometry import closest_points_on_triangles, surface_size, vertex_components
+from .settings import (
+    ALTERNATIVE_FIT_RATIO,
+    COVERAGE_DISTANCE,
+    COVERAGE_WARN,
+    FAR_MEAN_WARN,
+    FAR_P95_WARN,
+    MIN_PART_MARKERS,
+    OUTLIER_MAD,
+    OUTLIER_RATIO,
+    UNMATCHED_WARN,
+)
+from .similarity import COLLINEAR, fit_similarity, similarity_residuals
+
+#: Warnings, by the mistake they name.
+KINDS = ("one-based", "swapped", "duplicate-target", "few-markers", "outlier", "unmatched",
+         "far")
+
+#: Candidate triangles (nearest centroids) per point for surface distances.
+_CANDIDATES = 16
+
+
+@dataclasses.dataclass(frozen=True)
+class Finding:
+    """One warning: which mistake (one of :data:`KINDS`) and a one-line message."""
+
+    kind: str
+    message: str
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MarkerFit:
+    """The markers' rest-pose similarity fit, made robust to a few wrong pairs.
+
+    Attributes
+    ----------
+    residuals : (k,) float array
+        Distance of each target marker from where the fit puts its source marker,
+        as a fraction of the target's size.
+    inliers : (k,) bool array
+        The pairs the final fit was made from (the others are outliers).
+    typical : float
+        The inliers' median residual (fraction of the target's size).
+    outliers : (j,) int array
+        Indices of the outlier pairs, worst first.
+    """
+
+    residuals: np.ndarray
+    inliers: np.ndarray
+    typical: float
+    outliers: np.ndarray
+
+    def worst(self, count: int = 5) -> np.ndarray:
+        """Indices of the ``count`` pairs with the largest residuals, worst first."""
+        return np.argsort(-self.residuals, kind="stable")[:count]
+
+
+def _fits(P: np.ndarray) -> bool:
+    """Whether a similarity can be fitted to these points (3 or more, not on a line)."""
+    if len(P) < 3:
+        return False
+    sv = np.linalg.svd(P - P.mean(axis=0), compute_uv=False)
+    return bool(sv[0] > 0 and sv[1] >= COLLINEAR * sv[0])
+
+
+def marker_fit(*, V_source: np.ndarray, V_target: np.ndarray, markers: np.ndarray,
+               size: float) -> MarkerFit | None:
+    """The rest-pose fit of the markers and each pair's residual (None if it cannot be fitted).
+
+    A least-squares fit is pulled towards wrong pairs, so the fit is made again
+    from the pairs within ``median + OUTLIER_MAD * MAD`` of the first (twice).
+    A pair is an outlier when its residual is beyond that bound and more than
+    ``OUTLIER_RATIO`` times the inliers' median.
+    """
+    M = np.asarray(markers, np.int64).reshape(-1, 2)
+    P, Q = V_source[M[:, 0]], V_target[M[:, 1]]
+    if not (_fits(P) and _fits(Q)):
+        return None
+    inliers = np.ones(len(M), bool)
+    for _ in range(4):
+        r = similarity_residuals(fit_similarity(P[inliers], Q[inliers]), P, Q) / size
+        median = float(np.median(r[inliers]))
+        mad = 1.4826 * float(np.median(np.abs(r[inliers] - median)))
+        bound = max(median + OUTLIER_MAD * mad, OUTLIER_RATIO * median)
+        new = r <= bound
+        if np.array_equal(new, inliers) or not (_fits(P[new]) and _fits(Q[new])):
+            break
+        inliers = new
+    outliers = np.flatnonzero(r > bound)
+    inliers = r <= bound
+    return MarkerFit(residuals=r, inliers=inliers, typical=median,
+                     outliers=outliers[np.argsort(-r[outliers], kind="stable")])
+
+
+def _rms_residual(V_source: np.ndarray, V_target: np.ndarray, M: np.ndarray) -> float:
+    P, Q = V_source[M[:, 0]], V_target[M[:, 1]]
+    if not (_fits(P) and _fits(Q)):
+        return np.inf
+    return float(np.sqrt(np.mean(similarity_residuals(fit_similarity(P, Q), P, Q) ** 2)))
+
+
+def _pairs_text(M: np.ndarray, ks: np.ndarray, r: np.ndarray | None = None, limit: int = 4) -> str:
+    items = []
+    for k in ks[:limit]:
+        text = f"markers[{int(k)}] {int(M[k, 0])}:{int(M[k, 1])}"
+        if r is not None:
+            text += f" ({100 * r[k]:.1f} %)"
+        items.append(text)
+    more = f" and {len(ks) - limit} more" if len(ks) > limit else ""
+    return ", ".join(items) + more
+
+
+def marker_findings(
+    *,
+    V_source: np.ndarray,
+    F_source: np.ndarray,
+    V_target: np.ndarray,
+    F_target: np.ndarray,
+    markers: np.ndarray,
+    where: str = "markers",
+) -> list[Finding]:
+    """The mistakes visible in the markers and the rest meshes alone (cheap).
+
+    Parameters
+    ----------
+    V_source : (n_s, 3) float array
+    F_source : (m_s, 3) int array
+    V_target : (n_t, 3) float array
+    F_target : (m_t, 3) int array
+    markers : (k, 2) int array
+        ``(source vertex, target vertex)``, checked to be in range.
+    where : str
+        What the markers are (e.g. ``"markers.yml: markers"``), for messages.
+
+    Returns
+    -------
+    list of Finding
+        In the order of :data:`KINDS`; empty for good markers.
+    """
+    V_source = np.asarray(V_source, np.float64)
+    V_target = np.asarray(V_target, np.float64)
+    M = np.asarray(markers, np.int64).reshape(-1, 2)
+    n_s, n_t = len(V_source), len(V_target)
+    size = surface_size(V_target, np.asarray(F_target))
+    out: list[Finding] = []
+    as_given = _rms_residual(V_source, V_target, M)
+
+    # 1-based: nothing is 0, and one less fits far better.
+    if M.min() >= 1:
+        shifted = _rms_residual(V_source, V_target, M - 1)
+        if shifted * ALTERNATIVE_FIT_RATIO < as_given:
+            out.append(Finding("one-based", (
+                f"{where}: the indices look 1-based: with 1 subtracted from each, the markers fit "
+                f"{as_given / max(shifted, 1e-300):.1f} times better (rest-pose residual "
+                f"{100 * as_given / size:.1f} % -> {100 * shifted / size:.1f} % of the target's "
+                "size); deftransfer counts vertices from 0: subtract 1 from every index"
+            )))
+    # Swapped: read as target:source (when that is in range) they fit far better.
+    S = M[:, ::-1]
+    if S[:, 0].max() < n_s and S[:, 1].max() < n_t:
+        swapped = _rms_residual(V_source, V_target, S)
+        if swapped * ALTERNATIVE_FIT_RATIO < as_given:
+            out.append(Finding("swapped", (
+                f"{where}: the source and target columns look swapped: read as target:source, "
+                f"the markers fit {as_given / max(swapped, 1e-300):.1f} times better (rest-pose "
+                f"residual {100 * as_given / size:.1f} % -> {100 * swapped / size:.1f} % of the "
+                "target's size); a marker file gives the source vertex first"
+            )))
+    # One target vertex for several source vertices.
+    t, first, count = np.unique(M[:, 1], return_index=True, return_counts=True)
+    for v in t[count > 1][np.argsort(first[count > 1])]:
+        ks = np.flatnonzero(M[:, 1] == v)
+        out.append(Finding("duplicate-target", (
+            f"{where}: target vertex {int(v)} is the partner of {len(ks)} source vertices "
+            f"({_pairs_text(M, ks)}); pinning several source points to one target point "
+            "squashes the mesh between them: check those pairs"
+        )))
+    # Source parts with too few markers to fix their size and orientation, or to reach
+    # all of the part.
+    F_source = np.asarray(F_source, np.int64)
+    _, labels = vertex_components(n_s, F_source)
+    used = np.zeros(n_s, bool)
+    used[F_source.ravel()] = True
+    for part in np.unique(labels[used]):
+        mine = np.flatnonzero(labels[M[:, 0]] == part)
+        if len(mine) == 0:
+            continue  # a part without any marker is an error, raised by correspond
+        vertices = np.flatnonzero((labels == part) & used)
+        head = f"{where}: the source part of {len(vertices)} vertices around vertex {vertices[0]}"
+        if len(mine) < MIN_PART_MARKERS or not _fits(V_source[M[mine, 0]]):
+            what = (f"only {len(mine)} marker{'s' if len(mine) > 1 else ''}"
+                    if len(mine) < MIN_PART_MARKERS else f"{len(mine)} markers on one line")
+            out.append(Finding("few-markers", (
+                f"{head} has {what}; a part needs {MIN_PART_MARKERS} or more, not on one line, "
+                "to fix its size and orientation: add markers on it"
+            )))
+            continue
+        faces = F_source[labels[F_source[:, 0]] == part]
+        d, _ = cKDTree(V_source[M[mine, 0]]).query(V_source[vertices])
+        d /= surface_size(V_source, faces)
+        bare = d > COVERAGE_DISTANCE
+        if bare.mean() > COVERAGE_WARN:
+            out.append(Finding("few-markers", (
+                f"{head} has too few markers ({len(mine)}): {100 * bare.mean():.0f} % of its "
+                f"vertices are farther than {100 * COVERAGE_DISTANCE:g} % of its size from every "
+                f"marker (the farthest is vertex {vertices[np.argmax(d)]}); add markers there"
+            )))
+    # Pairs that do not fit the others.
+    if not any(f.kind in ("one-based", "swapped") for f in out):
+        fit = marker_fit(V_source=V_source, V_target=V_target, markers=M, size=size)
+        if fit is not None and len(fit.outliers):
+            ks = fit.outliers
+            out.append(Finding("outlier", (
+                f"{where}: {len(ks)} marker pair{'s do' if len(ks) > 1 else ' does'} not fit the "
+                f"others: {_pairs_text(M, ks, fit.residuals)} of the target's size from where "
+                f"the rest-pose fit puts {'them' if len(ks) > 1 else 'it'} (typical "
+                f"{100 * fit.typical:.1f} %); check {'them' if len(ks) > 1 else 'it'} with "
+                "deftransfer markers SOURCE TARGET --markers FILE"
+            )))
+    return out
+
+
+def surface_distances(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Distance from each point ``P (k, 3)`` to the surface ``(V, F)``: (k,).
+
+    The closest point among the triangles with the ``_CANDIDATES`` nearest
+    centroids (exact for points near the surface, an upper bound otherwise).
+    """
+    P = np.asarray(P, np.float64)
+    V = np.asarray(V, np.float64)
+    F = np.asarray(F, np.int64)
+    tree = cKDTree(V[F].mean(axis=1))
+    k = min(_CANDIDATES, len(F))
+    _, cand = tree.query(P, k=k)
+    cand = cand.reshape(len(P), k)
+    A, B, C = (V[F[cand.ravel(), c]] for c in range(3))
+    Q = closest_points_on_triangles(np.repeat(P, k, axis=0), A, B, C)
+    d = np.linalg.norm(Q - np.repeat(P, k, axis=0), axis=1).reshape(len(P), k)
+    return d.min(axis=1)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class FitReport:
+    """How well the deformed source fits the target.
+
+    Attributes
+    ----------
+    target_distance : (n_t,) float array
+        Each target vertex's distance to the deformed source's surface (fraction of
+        the target's size): the correspondence page's heat map.
+    source_mean, source_p95 : float
+        Mean and 95th percentile of the deformed source vertices' distance to the
+        target's surface (fractions of the target's size).
+    unmatched : int
+        Target triangles without a source partner.
+    findings : list of Finding
+    """
+
+    target_distance: np.ndarray
+    source_mean: float
+    source_p95: float
+    unmatched: int
+    findings: list[Finding]
+
+
+def fit_findings(
+    *,
+    V_source_deformed: np.ndarray,
+    F_source: np.ndarray,
+    V_target: np.ndarray,
+    F_target: np.ndarray,
+    pairs: np.ndarray,
+    where: str = "target",
+) -> FitReport:
+    """The correspondence's result checked: unmatched target triangles, distances.
+
+    Parameters
+    ----------
+    V_source_deformed : (n_s, 3) float array
+        The source after the correspondence's deformation (in the target's frame).
+    F_source : (m_s, 3) int array
+    V_target : (n_t, 3) float array
+    F_target : (m_t, 3) int array
+    pairs : (p, 2) int array
+        ``(source triangle, target triangle)`` pairs.
+    where : str
+        What the target is (its file name), for messages.
+
+    Returns
+    -------
+    FitReport
+    """
+    Vd = np.asarray(V_source_deformed, np.float64)
+    Vt = np.asarray(V_target, np.float64)
+    Fs, Ft = np.asarray(F_source, np.int64), np.asarray(F_target, np.int64)
+    size = surface_size(Vt, Ft)
+    used_s = np.unique(Fs)
+    d_source = surface_distances(Vd[used_s], Vt, Ft) / size
+    d_target = surface_distances(Vt, Vd, Fs) / size
+    mean, p95 = float(d_source.mean()), float(np.percentile(d_source, 95))
+    pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+    unmatched = len(Ft) - len(np.unique(pairs[:, 1]))
+    out: list[Finding] = []
+    if unmatched > UNMATCHED_WARN * len(Ft):
+        out.append(Finding("unmatched", (
+            f"{where}: {unmatched} of {len(Ft)} target triangles ({100 * unmatched / len(Ft):.1f}"
+            " %) have no source partner: the deformed source does not reach them; check the "
+            "markers near them (magenta on correspondence.html) or add markers there"
+        )))
+    if mean > FAR_MEAN_WARN or p95 > FAR_P95_WARN:
+        out.append(Finding("far", (
+            f"{where}: the deformed source stays far from the target: closest-point distance "
+            f"mean {100 * mean:.2f} %, 95th percentile {100 * p95:.2f} % of the target's size "
+            f"(good markers give under {100 * FAR_MEAN_WARN:g} % and {100 * FAR_P95_WARN:g} %); "
+            "check the markers (correspondence.html colours the target by this distance)"
+        )))
+    return FitReport(target_distance=d_target, source_mean=mean, source_p95=p95,
+                     unmatched=unmatched, findings=out)
+
+
+def out_of_range_hint(markers: np.ndarray, *, n_source: int, n_target: int) -> str:
+    """What out-of-range markers look like they are: swapped columns or 1-based indices
+    (when read that way every index is in range), or ``""``.
+
+    Examples
+    --------
+    >>> out_of_range_hint(np.array([[3, 9], [1, 2]]), n_source=5, n_target=10)
+    ''
+    >>> out_of_range_hint(np.array([[9, 3], [1, 2]]), n_source=5, n_target=10)
+    'the columns look swapped: read as target:source every index is in range (a marker file gives the source vertex first)'
+    """  # noqa: E501
+    M = np.asarray(markers)
+    if M.ndim != 2 or M.shape[1] != 2 or M.dtype.kind not in "iu" or not M.size:
+        return ""
+    M = M.astype(np.int64)
+    if M.min() >= 0 and M[:, 1].max() < n_source and M[:, 0].max() < n_target:
+        return ("the columns look swapped: read as target:source every index is in range "
+                "(a marker file gives the source vertex first)")
+    if M.min() >= 1 and M[:, 0].max() <= n_source and M[:, 1].max() <= n_target:
+        return ("the indices look 1-based: with 1 subtracted every index is in range "
+                "(deftransfer counts vertices from 0)")
+    return ""
+
+
+def strict_error(findings: list[Finding], where: str) -> MarkerError:
+    """The error ``--strict`` raises for warnings (each printed as a warning first)."""
+    kinds = ", ".join(dict.fromkeys(f.kind for f in findings))
+    return MarkerError(
+        f"{where}: {len(findings)} marker warning{'s' if len(findings) > 1 else ''} ({kinds}) "
+        "and --strict: nothing written; fix the markers, or run without --strict"
+    )
