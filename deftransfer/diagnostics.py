@@ -47,7 +47,7 @@ KINDS = ("one-based", "swapped", "duplicate-target", "few-markers", "outlier", "
          "far")
 
 #: Candidate triangles (nearest centroids) per point for surface distances.
-_CANDIDATES = 16
+_CANDIDATES = 8
 
 
 @dataclasses.dataclass(frozen=True)

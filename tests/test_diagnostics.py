@@ -1,0 +1,237 @@
+"""The marker checks: each common mistake gets its named warning, good markers none."""
+
+from __future__ import annotations
+
+import importlib.util
+import warnings
+
+import numpy as np
+import pytest
+from conftest import DATA, ROOT, icosphere, needs_data, random_rotation
+
+from deftransfer import diagnostics
+from deftransfer.cli import main
+from deftransfer.correspondence import correspond
+from deftransfer.errors import DeftransferWarning, MarkerError
+from deftransfer.io import read_markers, read_obj
+from deftransfer.similarity import fit_similarity
+
+
+def kinds(findings) -> list[str]:
+    return [f.kind for f in findings]
+
+
+@pytest.fixture(scope="module")
+def pair():
+    """A lumpy source and a target that is the source moved, scaled and bent a little
+    (so markers have a small, nonzero rest-pose residual), with 30 markers at random
+    vertices. Each mesh's vertices are in its own random order, as two unrelated
+    files' would be (otherwise shifted or swapped indices would pair the same points)."""
+    rng = np.random.default_rng(5)
+    V, F = icosphere(3)
+    V = V * [1.0, 0.6, 1.8]
+    R = random_rotation(rng)
+    Vt = 2.5 * (V + 0.03 * np.sin(3 * V[:, [1, 2, 0]])) @ R.T + [4.0, -1.0, 2.0]
+    idx = rng.choice(len(V), 30, replace=False)
+    order_s, order_t = rng.permutation(len(V)), rng.permutation(len(V))
+    new_s, new_t = np.argsort(order_s), np.argsort(order_t)  # old index -> new index
+    M = np.stack([new_s[idx], new_t[idx]], axis=1)
+    return V[order_s], new_s[F], Vt[order_t], new_t[F], M
+
+
+def findings(pair, M):
+    V, F, Vt, Ft, _ = pair
+    return diagnostics.marker_findings(V_source=V, F_source=F, V_target=Vt, F_target=Ft,
+                                       markers=M, where="m.yml: markers")
+
+
+def test_good_markers_give_no_warning(pair):
+    assert findings(pair, pair[4]) == []
+
+
+def test_one_based_indices_are_named(pair):
+    (found,) = findings(pair, pair[4] + 1)
+    assert found.kind == "one-based"
+    assert found.message.startswith("m.yml: markers: the indices look 1-based")
+    assert "subtract 1 from every index" in found.message
+
+
+def test_a_marker_at_vertex_0_is_never_called_1_based(pair):
+    M = pair[4].copy() + 1
+    M[0] = [0, 0]
+    assert "one-based" not in kinds(findings(pair, M))
+
+
+def test_swapped_columns_are_named(pair):
+    found = findings(pair, pair[4][:, ::-1])
+    assert kinds(found) == ["swapped"]
+    assert "columns look swapped" in found[0].message
+
+
+def test_a_target_vertex_used_twice_is_named(pair):
+    M = pair[4].copy()
+    M[7, 1] = M[2, 1]
+    found = findings(pair, M)
+    assert "duplicate-target" in kinds(found)
+    msg = next(f.message for f in found if f.kind == "duplicate-target")
+    assert f"target vertex {M[2, 1]} is the partner of 2 source vertices" in msg
+    assert "markers[2]" in msg and "markers[7]" in msg
+
+
+def test_an_outlier_pair_is_named_with_its_residual(pair):
+    V, F, Vt, Ft, M = pair
+    M = M.copy()
+    far = np.argmax(np.linalg.norm(Vt - Vt[M[4, 1]], axis=1))
+    M[4, 1] = far
+    found = findings(pair, M)
+    assert kinds(found) == ["outlier"]
+    assert f"markers[4] {M[4, 0]}:{far}" in found[0].message
+    assert "1 marker pair does not fit the others" in found[0].message
+
+
+def test_too_few_markers_on_a_part(pair):
+    V, F, Vt, Ft, M = pair
+    # A second part (an ear) with 2 markers, and a mesh whose markers all sit at one end.
+    ear = V * 0.3 + [0, 2, 0]
+    V2, F2 = np.vstack([V, ear]), np.vstack([F, F + len(V)])
+    on_target = fit_similarity(V[M[:, 0]], Vt[M[:, 1]]).apply(ear)  # where the fit puts it
+    Vt2, Ft2 = np.vstack([Vt, on_target]), np.vstack([Ft, F + len(V)])
+    M2 = np.vstack([M, [[len(V), len(V)], [len(V) + 5, len(V) + 5]]])
+    found = diagnostics.marker_findings(V_source=V2, F_source=F2, V_target=Vt2, F_target=Ft2,
+                                        markers=M2)
+    assert kinds(found) == ["few-markers"]
+    assert f"part of {len(V)} vertices around vertex {len(V)} has only 2 markers" in \
+        found[0].message
+    end = M[np.argsort(V[M[:, 0], 2])[:8]]
+    found = findings(pair, end)
+    assert kinds(found) == ["few-markers"] and "too few markers (8)" in found[0].message
+
+
+def test_out_of_range_markers_say_what_they_look_like():
+    hint = diagnostics.out_of_range_hint
+    assert "swapped" in hint(np.array([[900, 3]]), n_source=500, n_target=1000)
+    assert "1-based" in hint(np.array([[500, 3], [1, 1000]]), n_source=500, n_target=1000)
+    assert hint(np.array([[0, 3], [5000, 1]]), n_source=500, n_target=1000) == ""
+
+
+def test_surface_distances_are_exact_near_the_surface():
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0.0]])
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    P = np.array([[0.5, 0.5, 0.2], [2, 0.5, 0], [0.2, 0.7, -0.3]])
+    np.testing.assert_allclose(diagnostics.surface_distances(P, V, F), [0.2, 1.0, 0.3])
+
+
+def test_fit_findings_name_unmatched_triangles_and_a_far_fit(sphere):
+    V, F = sphere
+    pairs = np.stack([np.arange(len(F))] * 2, axis=1)
+    good = diagnostics.fit_findings(V_source_deformed=V, F_source=F, V_target=V, F_target=F,
+                                    pairs=pairs, where="t.obj")
+    assert good.findings == [] and good.unmatched == 0
+    assert good.source_mean < 1e-12 and np.abs(good.target_distance).max() < 1e-12
+    bad = diagnostics.fit_findings(V_source_deformed=V * 1.1, F_source=F, V_target=V,
+                                   F_target=F, pairs=pairs[: len(F) // 2], where="t.obj")
+    assert kinds(bad.findings) == ["unmatched", "far"]
+    assert bad.unmatched == len(F) - len(F) // 2
+    assert f"t.obj: {bad.unmatched} of {len(F)} target triangles" in bad.findings[0].message
+    assert "mean" in bad.findings[1].message and "95th percentile" in bad.findings[1].message
+    # Target vertices are 0.1 from the scaled sphere (radius 1): 0.1 / size of the target.
+    size = diagnostics.surface_size(V, F)
+    assert np.abs(bad.target_distance - 0.1 / size).max() < 0.01 / size
+
+
+# --------------------------------------------------------------------------------------
+# The command line
+
+
+def test_correspond_warns_and_strict_refuses(tmp_path, capsys, pair):
+    from conftest import write_obj_text
+
+    V, F, Vt, Ft, M = pair
+    src = write_obj_text(tmp_path / "s.obj", V, F)
+    tgt = write_obj_text(tmp_path / "t.obj", Vt, Ft)
+    one = tmp_path / "one.txt"
+    one.write_text("".join(f"{s + 1} {t + 1}\n" for s, t in M))
+    assert main(["correspond", str(src), str(tgt), str(one), "--out", str(tmp_path / "a"),
+                 "-q", "--no-html"]) == 0
+    err = capsys.readouterr().err
+    assert "deftransfer: warning: " + str(one) + ": markers: the indices look 1-based" in err
+    assert len([line for line in err.splitlines() if "look 1-based" in line]) == 1
+    assert (tmp_path / "a" / "correspondence.npz").is_file()
+    assert main(["correspond", str(src), str(tgt), str(one), "--out", str(tmp_path / "b"),
+                 "-q", "--strict"]) == 2
+    err = capsys.readouterr().err
+    assert "look 1-based" in err
+    assert err.strip().splitlines()[-1].startswith(
+        f"deftransfer: error: {one}: markers: 1 marker warning (one-based) and --strict")
+    assert not (tmp_path / "b").exists()
+
+
+# --------------------------------------------------------------------------------------
+# The reference data: every mistake on every pair
+
+
+def _mistakes():
+    spec = importlib.util.spec_from_file_location("marker_mistakes",
+                                                  ROOT / "scripts" / "marker_mistakes.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+PAIRS = {
+    "cat-dog": ("lowpoly/cat/cat_reference.obj", "lowpoly/dog/dog_reference.obj",
+                "lowpoly/markers-cat-dog.yml"),
+    "cat-lion": ("sumner/cat-poses/cat-reference.obj", "sumner/lion-poses/lion-reference.obj",
+                 "sumner/markers-cat-lion.yml"),
+    "horse-camel": ("sumner/horse-poses/horse-reference.obj",
+                    "sumner/camel-poses/camel-reference.obj", "sumner/markers-horse-camel.yml"),
+}
+
+
+@pytest.mark.data
+@pytest.mark.parametrize("name", list(PAIRS))
+def test_each_mistake_on_the_data_gets_its_named_warning(name):
+    files = PAIRS[name]
+    if not all((DATA / f).exists() for f in files):
+        pytest.skip(f"reference data not found: {DATA / files[0]}")
+    src, tgt = read_obj(DATA / files[0]), read_obj(DATA / files[1])
+    made = _mistakes().mistakes(read_markers(DATA / files[2]), len(src.V), len(tgt.V))
+    for mistake, M in made.items():
+        found = kinds(diagnostics.marker_findings(V_source=src.V, F_source=src.F,
+                                                  V_target=tgt.V, F_target=tgt.F, markers=M))
+        if mistake == "good":
+            assert found == [], name
+        else:
+            assert found[0] == mistake, (name, mistake, found)
+
+
+@pytest.mark.data
+@pytest.mark.parametrize("name", ["cat-dog", "cat-lion"])
+def test_good_markers_on_the_data_give_no_warning_after_correspond(name):
+    files = PAIRS[name]
+    if not all((DATA / f).exists() for f in files):
+        pytest.skip(f"reference data not found: {DATA / files[0]}")
+    src, tgt = read_obj(DATA / files[0]), read_obj(DATA / files[1])
+    corr = correspond(V_source=src.V, F_source=src.F, V_target=tgt.V, F_target=tgt.F,
+                      markers=read_markers(DATA / files[2]))
+    report = diagnostics.fit_findings(V_source_deformed=corr.V_source_deformed, F_source=src.F,
+                                      V_target=tgt.V, F_target=tgt.F, pairs=corr.pairs)
+    assert report.findings == []
+    assert report.source_p95 < 0.5 * diagnostics.FAR_P95_WARN
+
+
+@needs_data("lowpoly/cat/cat_reference.obj", "lowpoly/dog/dog_reference.obj",
+            "lowpoly/markers-cat-dog.yml")
+@pytest.mark.data
+def test_one_based_cat_dog_warns_about_its_consequences_too(tmp_path):
+    src, tgt = read_obj(DATA / PAIRS["cat-dog"][0]), read_obj(DATA / PAIRS["cat-dog"][1])
+    M = read_markers(DATA / PAIRS["cat-dog"][2]) + 1
+    corr = correspond(V_source=src.V, F_source=src.F, V_target=tgt.V, F_target=tgt.F,
+                      markers=M)
+    report = diagnostics.fit_findings(V_source_deformed=corr.V_source_deformed, F_source=src.F,
+                                      V_target=tgt.V, F_target=tgt.F, pairs=corr.pairs)
+    assert kinds(report.findings) == ["unmatched", "far"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeftransferWarning)
+        with pytest.raises(MarkerError):
+            raise diagnostics.strict_error(report.findings, "m")
