@@ -459,10 +459,11 @@ _QUIET_INTERRUPTS = (
 
 
 def _html(title: str, data: list[dict], layout: dict, *,
-          frames: list[dict] | None = None, panel: str = "") -> str:
+          frames: list[dict] | None = None, panel: str = "", extra: str = "") -> str:
     """A full page around the figure; plotly.js comes from ``plotly.min.js`` beside it.
 
-    ``panel`` is HTML shown in a column right of the figure (with its scripts).
+    ``panel`` is HTML shown in a column right of the figure (with its scripts);
+    ``extra`` is HTML added at the end of the page (controls with their scripts).
     """
     import plotly.graph_objects as go
     import plotly.io as pio
@@ -504,7 +505,7 @@ def _html(title: str, data: list[dict], layout: dict, *,
         div = (f'<div class="dt-page"><aside class="dt-panel">{panel}</aside>'
                f'<div class="dt-plot">{div}</div></div>')
     return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n" + "\n".join(head)
-            + f"\n</head>\n<body>\n{div}\n{fallback}\n</body>\n</html>\n")
+            + f"\n</head>\n<body>\n{div}\n{fallback}\n{extra}</body>\n</html>\n")
 
 
 def _unescape_base64(div: str) -> str:
@@ -916,6 +917,7 @@ def animation_html(
     names: Sequence[str],
     title: str = "Animation",
     frame_ms: int = _FRAME_MS,
+    fps: float | None = None,
 ) -> str:
     """A page that plays all poses: source and transferred target side by side.
 
@@ -939,7 +941,15 @@ def animation_html(
     title : str
         Page and plot title.
     frame_ms : int
-        Time each pose is shown when playing, in milliseconds.
+        Time each pose is shown when playing, in milliseconds, when ``fps`` is not given.
+    fps : float, optional
+        The poses' own frame rate (an animation's), when known: the page plays at it.
+
+    Notes
+    -----
+    Below the plot, a frame-rate box sets the playing speed (it starts at ``fps``,
+    or at ``1000 / frame_ms``) and a "loop" box (on) starts again from the first
+    pose at the end.
 
     Returns
     -------
@@ -956,6 +966,10 @@ def animation_html(
     S = np.asarray(source_frames)
     T = np.asarray(target_frames)
     names = [str(n) for n in names]
+    if fps is not None:
+        if not 0 < fps <= _MAX_FPS:
+            raise PoseError(f"fps: expected a frame rate above 0 and up to {_MAX_FPS}, got {fps}")
+        frame_ms = 1000.0 / fps
     if S.ndim != 3 or S.shape[2] != 3 or T.ndim != 3 or T.shape[2] != 3:
         raise PoseError(
             "source_frames and target_frames: expected (P, n, 3) arrays, got shapes "
@@ -1000,7 +1014,8 @@ def animation_html(
         for name, Sp, Tp in zip(names, S, T, strict=True)
     ]
     subtitle = (f"{_count(len(names), 'pose')}; source (left) {S.shape[1]:,} vertices, "
-                f"target (right) {T.shape[1]:,} vertices")
+                f"target (right) {T.shape[1]:,} vertices"
+                + (f"; {fps:g} fps, the poses' own rate" if fps is not None else ""))
     # Play/pause and the slider sit in the bottom margin, below the scene.
     layout = _layout(title, subtitle, _scene(side, (lo - pad, hi + pad)), bottom=84)
     still = {"mode": "immediate", "frame": {"duration": 0, "redraw": True},
@@ -1014,7 +1029,7 @@ def animation_html(
         "bgcolor": "#ffffff",
         "buttons": [
             {"label": "▶ Play", "method": "animate",
-             "args": [None, {"frame": {"duration": int(frame_ms), "redraw": True},
+             "args": [None, {"frame": {"duration": round(float(frame_ms), 3), "redraw": True},
                              "transition": {"duration": 0}, "fromcurrent": True,
                              "mode": "immediate"}]},
             {"label": "❚❚ Pause", "method": "animate",
@@ -1031,7 +1046,54 @@ def animation_html(
         "steps": [{"label": _escape(name), "method": "animate", "args": [[name], still]}
                   for name in names],
     }]
-    return _html(title, data, layout, frames=frames)
+    controls = _ANIMATION_CONTROLS.format(
+        fps=f"{1000.0 / frame_ms:.3g}", names=json.dumps(names).replace("<", "\\u003c"))
+    return _html(title, data, layout, frames=frames, extra=controls)
+
+
+#: The frame-rate box accepts up to this many poses per second.
+_MAX_FPS = 120
+
+# The speed box and the loop switch of the animation page. plotly's own Play button
+# plays once at the duration in its arguments: a new rate is written there; at the
+# end of a play (not after a pause or a slider step) the loop starts again.
+_ANIMATION_CONTROLS = """<div id="deftransfer-controls" style="position:fixed;right:12px;bottom:8px;
+font:13px system-ui,-apple-system,'Segoe UI',Roboto,sans-serif;color:#333;
+background:rgba(255,255,255,.9);padding:2px 6px;border-radius:4px">
+<label title="poses per second when playing">speed <input id="deftransfer-fps" type="number"
+min="0.1" max="{max_fps}" step="any" value="{fps}" style="width:4.5em"> fps</label>
+<label style="margin-left:.6em"><input id="deftransfer-loop" type="checkbox" checked> loop</label>
+</div>
+<script>
+(function () {{
+  if (!window.Plotly) return;
+  const gd = document.getElementById('deftransfer-plot');
+  const names = {names};
+  const fps = document.getElementById('deftransfer-fps');
+  const loop = document.getElementById('deftransfer-loop');
+  let playing = false;
+  const ms = () => {{
+    const f = parseFloat(fps.value);
+    return 1000 / (f > 0 ? Math.min(f, {max_fps}) : {fps});
+  }};
+  const options = from => ({{frame: {{duration: ms(), redraw: true}}, transition: {{duration: 0}},
+                            mode: 'immediate', fromcurrent: from}});
+  fps.addEventListener('change', () => {{
+    Plotly.relayout(gd, {{'updatemenus[0].buttons[0].args[1].frame.duration': ms()}});
+    if (playing) Plotly.animate(gd, null, options(true)).catch(() => {{}});
+  }});
+  gd.on('plotly_buttonclicked', e => {{ playing = e.button.label.indexOf('Play') >= 0; }});
+  gd.on('plotly_sliderchange', e => {{ if (e.interaction) playing = false; }});
+  gd.on('plotly_animated', () => {{
+    // (after plotly has finished this animation: a new one started from its
+    // 'animated' event is dropped)
+    if (playing && loop.checked) {{
+      setTimeout(() => Plotly.animate(gd, names, options(false)).catch(() => {{}}), 0);
+    }}
+    else playing = false;
+  }});
+}})();
+</script>""".replace("{max_fps}", str(_MAX_FPS))
 
 
 _BLENDSHAPE_SCRIPT = """

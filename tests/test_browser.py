@@ -219,6 +219,33 @@ def test_animation_has_a_frame_per_pose_and_plays(open_page, site):
     assert opened.errors == []
 
 
+def test_animation_speed_box_sets_the_rate_and_loops(open_page, site):
+    opened = open_page("animation.html")
+    page = opened.page
+    page.evaluate(f"""() => {{
+        window.__frames = [];
+        {GD}.on('plotly_animatingframe', e => window.__frames.push(
+            [e.name, performance.now()]));
+    }}""")
+    page.fill("#deftransfer-fps", "8")
+    page.dispatch_event("#deftransfer-fps", "change")
+    duration = page.evaluate(f"() => {GD}.layout.updatemenus[0].buttons[0].args[1].frame.duration")
+    assert duration == pytest.approx(125)
+    assert page.is_checked("#deftransfer-loop")
+    page.get_by_text("Play").click()
+    # Three poses at 8 fps: a loop takes 0.375 s; wait for the first pose to come round again.
+    page.wait_for_function("() => window.__frames.filter(f => f[0] === 'pose-0').length >= 2",
+                           timeout=15_000)
+    page.get_by_text("Pause").click()
+    frames = page.evaluate("() => window.__frames")
+    names = [f[0] for f in frames]
+    first = names.index(site["names"][-1])
+    assert names[first + 1] == site["names"][0], names  # after the last pose, the first
+    steps = np.diff([f[1] for f in frames[: first + 1]])
+    assert np.median(steps) >= 125 * 0.9, steps  # not faster than asked
+    assert opened.errors == []
+
+
 def test_index_links_reach_the_pages(open_page, site):
     opened = open_page("index.html")
     hrefs = opened.page.evaluate("() => Array.from(document.querySelectorAll('a'))"
