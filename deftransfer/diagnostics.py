@@ -14,7 +14,9 @@ Two groups, cheapest first:
   columns swapped (read the other way round they fit far better), and marker
   pairs whose residual is an outlier among the others';
 - :func:`fit_findings`, after it, on its result: target triangles without a
-  partner, and how far the deformed source stays from the target.
+  partner, and how far the deformed source stays from the target; when it finds
+  something, :func:`coverage_findings` says whether the markers leave much of
+  the source far from every marker (too few markers for a part).
 
 Distances are fractions of the target's size (:func:`deftransfer.geometry.surface_size`),
 so no threshold depends on units. The thresholds are in :mod:`deftransfer.settings`.
@@ -165,11 +167,14 @@ def marker_findings(
     Returns
     -------
     list of Finding
-        In the order of :data:`KINDS`; empty for good markers.
+        In the order of :data:`KINDS`; empty for good markers, and for markers the
+        correspondence refuses anyway (fewer than 3, or all on one line).
     """
     V_source = np.asarray(V_source, np.float64)
     V_target = np.asarray(V_target, np.float64)
     M = np.asarray(markers, np.int64).reshape(-1, 2)
+    if not (_fits(V_source[M[:, 0]]) and _fits(V_target[M[:, 1]])):
+        return []
     n_s, n_t = len(V_source), len(V_target)
     size = surface_size(V_target, np.asarray(F_target))
     out: list[Finding] = []
@@ -224,17 +229,6 @@ def marker_findings(
                 f"{head} has {what}; a part needs {MIN_PART_MARKERS} or more, not on one line, "
                 "to fix its size and orientation: add markers on it"
             )))
-            continue
-        faces = F_source[labels[F_source[:, 0]] == part]
-        d, _ = cKDTree(V_source[M[mine, 0]]).query(V_source[vertices])
-        d /= surface_size(V_source, faces)
-        bare = d > COVERAGE_DISTANCE
-        if bare.mean() > COVERAGE_WARN:
-            out.append(Finding("few-markers", (
-                f"{head} has too few markers ({len(mine)}): {100 * bare.mean():.0f} % of its "
-                f"vertices are farther than {100 * COVERAGE_DISTANCE:g} % of its size from every "
-                f"marker (the farthest is vertex {vertices[np.argmax(d)]}); add markers there"
-            )))
     # Pairs that do not fit the others.
     if not any(f.kind in ("one-based", "swapped") for f in out):
         fit = marker_fit(V_source=V_source, V_target=V_target, markers=M, size=size)
@@ -246,6 +240,47 @@ def marker_findings(
                 f"the rest-pose fit puts {'them' if len(ks) > 1 else 'it'} (typical "
                 f"{100 * fit.typical:.1f} %); check {'them' if len(ks) > 1 else 'it'} with "
                 "deftransfer markers SOURCE TARGET --markers FILE"
+            )))
+    return out
+
+
+def coverage_findings(
+    *, V_source: np.ndarray, F_source: np.ndarray, markers: np.ndarray, where: str = "markers"
+) -> list[Finding]:
+    """Source parts whose markers leave much of them far from every marker.
+
+    A part has too few markers when more than ``COVERAGE_WARN`` of its vertices are
+    farther than ``COVERAGE_DISTANCE`` of its size from all of its markers. Few
+    markers are enough for a simple shape, so the pipeline asks this only to name
+    the cause of a poor fit (:func:`fit_findings` found something).
+
+    Returns
+    -------
+    list of Finding
+        Of kind ``"few-markers"``; empty when every part is covered.
+    """
+    V = np.asarray(V_source, np.float64)
+    F = np.asarray(F_source, np.int64)
+    M = np.asarray(markers, np.int64).reshape(-1, 2)
+    _, labels = vertex_components(len(V), F)
+    used = np.zeros(len(V), bool)
+    used[F.ravel()] = True
+    out = []
+    for part in np.unique(labels[used]):
+        mine = np.flatnonzero(labels[M[:, 0]] == part)
+        if len(mine) == 0:
+            continue
+        vertices = np.flatnonzero((labels == part) & used)
+        d, _ = cKDTree(V[M[mine, 0]]).query(V[vertices])
+        d /= surface_size(V, F[labels[F[:, 0]] == part])
+        bare = d > COVERAGE_DISTANCE
+        if bare.mean() > COVERAGE_WARN:
+            out.append(Finding("few-markers", (
+                f"{where}: the source part of {len(vertices)} vertices around vertex "
+                f"{vertices[0]} has too few markers ({len(mine)}): {100 * bare.mean():.0f} % of "
+                f"its vertices are farther than {100 * COVERAGE_DISTANCE:g} % of its size from "
+                f"every marker (the farthest is vertex {vertices[np.argmax(d)]}); add markers "
+                "there"
             )))
     return out
 

@@ -356,11 +356,15 @@ def run_correspond(
     fit = diagnostics.fit_findings(V_source_deformed=corr.V_source_deformed, F_source=source.F,
                                    V_target=target.V, F_target=target.F, pairs=corr.pairs,
                                    where=str(target.path or "target"))
-    _warn_findings(fit.findings, strict, where)
+    after = fit.findings
+    if after:  # name the cause, if it is too few markers
+        after = after + diagnostics.coverage_findings(V_source=source.V, F_source=source.F,
+                                                      markers=corr.markers, where=where)
+    _warn_findings(after, strict, where)
     marker_fit = diagnostics.marker_fit(V_source=source.V, V_target=target.V, markers=corr.markers,
                                         size=surface_size(target.V, target.F))
     report.timings["checks"] = time.perf_counter() - t0
-    report.counts["warnings"] = len(findings) + len(fit.findings)
+    report.counts["warnings"] = len(findings) + len(after)
     report.counts.update(
         pairs=len(corr.pairs),
         target_unmatched=corr.stats["target_triangles"] - corr.stats["target_triangles_matched"],
@@ -471,7 +475,8 @@ def run_transfer(
     of a sequence played at ``fps`` (default 30), or with ``shapes`` independent
     shapes (blendshapes: no animation, and a page with a weight slider per shape).
     With ``shared``, outputs are staged there and committed by the caller;
-    ``pose_arrays`` are the poses already read (and checked) by the caller.
+    ``pose_arrays`` are the poses already read (and checked) by the caller;
+    ``fps``, the poses' frame rate when known, is the animation page's speed.
     """
     progress = _Progress(quiet)
     out_dir = Path(out_dir)
@@ -544,7 +549,7 @@ def run_transfer(
             t0 = time.perf_counter()
             report.index = _stage_pose_pages(stage, out_dir, stored, list(read.names), V_poses,
                                              results, progress, downloads=downloads,
-                                             shapes=shapes)
+                                             shapes=shapes, fps=fps)
             report.timings["html"] = time.perf_counter() - t0
         if shared is None:
             report.files = stage.commit()
@@ -693,6 +698,7 @@ def _stage_pose_pages(
     progress: _Progress,
     downloads: Sequence[tuple[str, str]] = (),
     shapes: bool = False,
+    fps: float | None = None,
 ) -> Path:
     from . import viewer
 
@@ -707,7 +713,7 @@ def _stage_pose_pages(
     with progress.bar(len(names) + 1, "writing HTML") as bar:
         stage.add(out_dir / "animation.html", viewer.animation_html(
             F_source=stored.F_source, F_target=stored.F_target, source_frames=V_poses,
-            target_frames=results, names=names).encode())
+            target_frames=results, names=names, fps=fps).encode())
         bar.update()
         for name, Vs, Vt in zip(names, V_poses, results, strict=True):
             page = viewer.page_name(name)

@@ -90,8 +90,12 @@ def main() -> int:
             fit = diagnostics.fit_findings(V_source_deformed=corr.V_source_deformed,
                                            F_source=src.F, V_target=tgt.V, F_target=tgt.F,
                                            pairs=corr.pairs)
+            after = fit.findings
+            if after:  # as the pipeline does: name the cause, if it is too few markers
+                after = after + diagnostics.coverage_findings(V_source=src.V, F_source=src.F,
+                                                              markers=M)
             t_after = time.perf_counter() - t0
-            kinds = ", ".join(f.kind for f in found + fit.findings) or "none"
+            kinds = ", ".join(f.kind for f in found + after) or "none"
             print(f"| {name} | {mistake} ({len(M)}) | {kinds} | "
                   f"{100 * fit.unmatched / len(tgt.F):.1f} % | "
                   f"{100 * fit.source_mean:.2f} / {100 * fit.source_p95:.2f} % | "

@@ -103,8 +103,10 @@ def test_too_few_markers_on_a_part(pair):
     assert f"part of {len(V)} vertices around vertex {len(V)} has only 2 markers" in \
         found[0].message
     end = M[np.argsort(V[M[:, 0], 2])[:8]]
-    found = findings(pair, end)
+    assert "few-markers" not in kinds(findings(pair, end))  # enough to fit: asked after a poor fit
+    found = diagnostics.coverage_findings(V_source=V, F_source=F, markers=end, where="m")
     assert kinds(found) == ["few-markers"] and "too few markers (8)" in found[0].message
+    assert diagnostics.coverage_findings(V_source=V, F_source=F, markers=M) == []
 
 
 def test_out_of_range_markers_say_what_they_look_like():
@@ -199,6 +201,9 @@ def test_each_mistake_on_the_data_gets_its_named_warning(name):
     for mistake, M in made.items():
         found = kinds(diagnostics.marker_findings(V_source=src.V, F_source=src.F,
                                                   V_target=tgt.V, F_target=tgt.F, markers=M))
+        if mistake == "few-markers":  # named after a poor fit, which the next test checks
+            found += kinds(diagnostics.coverage_findings(V_source=src.V, F_source=src.F,
+                                                         markers=M))
         if mistake == "good":
             assert found == [], name
         else:

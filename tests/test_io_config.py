@@ -57,3 +57,51 @@ def test_bad_constraints_section(tmp_path, section, match):
     )
     with pytest.raises(ConfigError, match=match):
         read_config(tmp_path / "c.yml")
+
+
+def test_pose_globs_expand_in_natural_order(tmp_path):
+    job = tmp_path / "job [take 1]"  # glob characters in the config's folder stay literal
+    (job / "anim").mkdir(parents=True)
+    for k in (10, 2, 1):
+        (job / "anim" / f"walk_{k}.obj").write_text("")
+    (job / "anim" / "notes.txt").write_text("")
+    (job / "c.yml").write_text(
+        "source:\n  reference: s.obj\n  poses: [anim/walk_*.obj, extra.obj]\n"
+        "target:\n  reference: t.obj\nmarkers: ['0:1']\n")
+    cfg = read_config(job / "c.yml")
+    assert [p.name for p in cfg.source_poses] == ["walk_1.obj", "walk_2.obj", "walk_10.obj",
+                                                  "extra.obj"]
+    assert cfg.source_poses[0] == job / "anim" / "walk_1.obj"
+
+
+def test_a_glob_that_matches_nothing_is_an_error(tmp_path):
+    (tmp_path / "c.yml").write_text("source:\n  reference: s.obj\n  poses: [anim/*.obj]\n"
+                                    "target:\n  reference: t.obj\nmarkers: ['0:1']\n")
+    with pytest.raises(ConfigError, match=r"c\.yml: source\.poses\[0\]: 'anim/\*\.obj' matches "
+                                          r"no file \(looked in .*\); check the pattern"):
+        read_config(tmp_path / "c.yml")
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ("setting:\n  w_identity: 0.1\n",
+     r"c\.yml: unknown key 'setting'; the keys are source, target, markers, settings, constraints"),
+    ("source:\n  reference: s.obj\n  pose: [a.obj]\n",
+     r"c\.yml: source: unknown key 'pose'; the keys are reference, poses, pose_scale, fps"),
+])
+def test_unknown_config_keys_are_refused_with_the_known_ones(tmp_path, text, match):
+    base = {"source": "source:\n  reference: s.obj\n", "target": "target:\n  reference: t.obj\n",
+            "markers": "markers: ['0:1']\n"}
+    if text.startswith("source"):
+        base.pop("source")
+    (tmp_path / "c.yml").write_text("".join(base.values()) + text)
+    with pytest.raises(ConfigError, match=match):
+        read_config(tmp_path / "c.yml")
+
+
+def test_the_poses_frame_rate(tmp_path):
+    text = "source:\n  reference: s.obj\n  fps: {}\ntarget:\n  reference: t.obj\nmarkers: ['0:1']\n"
+    (tmp_path / "c.yml").write_text(text.format(24))
+    assert read_config(tmp_path / "c.yml").fps == 24.0
+    (tmp_path / "c.yml").write_text(text.format("fast"))
+    with pytest.raises(ConfigError, match=r"source\.fps: expected the poses' frame rate"):
+        read_config(tmp_path / "c.yml")

@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 
@@ -64,3 +66,18 @@ def test_config_can_serve_as_marker_file(tmp_path):
     (tmp_path / "loop.yml").write_text("markers: loop.yml\n")
     with pytest.raises(MarkerError, match="refers to itself"):
         read_markers(tmp_path / "loop.yml")
+
+
+@pytest.mark.parametrize(("name", "text"), [
+    ("markers.csv", "source,target\n0,1\n2,3\n"),
+    ("markers.yml", "just a sentence\n"),
+    ("markers.dat", "0 1\n2 3\n"),
+    ("markers.json", "{not json: [\n"),
+])
+def test_a_marker_file_in_an_unknown_format_lists_the_formats(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(MarkerError, match=rf"{re.escape(name)}: not a marker (list|file)") as err:
+        read_markers(path)
+    assert ".txt" in str(err.value) and ".cons" in str(err.value) and "YAML" in str(err.value)
+    assert "\n" not in str(err.value)

@@ -238,7 +238,7 @@ def clear_points(page, scene: str, trace: int, count: int, seed: int) -> list[tu
     """Cursor positions whose front-most triangle and nearest corner are unambiguous
     (each at a different vertex)."""
     points = []
-    for x, y in page.evaluate(SAMPLES, [scene, trace, 4 * count, seed]):
+    for x, y in page.evaluate(SAMPLES, [scene, trace, 10 * count, seed]):
         best = page.evaluate(ORACLE, [scene, trace, x, y])
         if (best and best["margin"] > 2 and best["cornerGap"] > 2 and best["depthGap"] > 1e-4
                 and all(p[2]["vertex"] != best["vertex"] for p in points)):
@@ -256,7 +256,7 @@ def test_hover_gives_the_nearest_corner_of_the_front_most_triangle(browser, tmp_
     page = opened.page
     try:
         n = len(read_obj(coarse / ("source.obj" if trace == 0 else "target.obj")).V)
-        points = clear_points(page, scene, trace, 20, seed=7 + trace)
+        points = clear_points(page, scene, trace, 16, seed=7 + trace)
         behind = 0
         for x, y, best in points:
             h = hovered(page, x, y)

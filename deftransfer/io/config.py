@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import glob
 import os
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -43,6 +45,25 @@ class Config:
     markers_path: Path | None = None
 
 
+#: The keys a config may have, at the top and in its sections (anything else is a typo).
+CONFIG_KEYS = ("source", "target", "markers", "settings", "constraints", "output")
+SECTION_KEYS = {"source": ("reference", "poses", "pose_scale"),
+                "target": ("reference", "poses")}
+
+
+def _natural_key(path: str) -> list:
+    """``walk_2`` before ``walk_10``: digit runs compare as numbers."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path)]
+
+
+def _unknown_keys(obj: Mapping, known: Sequence[str], where: str) -> None:
+    unknown = [k for k in obj if k not in known]
+    if unknown:
+        raise ConfigError(
+            f"{where}: unknown key {unknown[0]!r}; the keys are {', '.join(known)}"
+        )
+
+
 def read_yaml_mapping(path: str | os.PathLike, error: type[Exception] = ConfigError) -> dict:
     """Read a YAML file whose top level must be a mapping."""
     path = Path(path)
@@ -69,11 +90,13 @@ def read_config(path: str | os.PathLike) -> Config:
     path = Path(os.path.abspath(path))
     obj = read_yaml_mapping(path)
     base = path.parent
+    _unknown_keys(obj, CONFIG_KEYS, str(path))
 
     def section(name: str) -> Mapping:
         sec = obj.get(name)
         if not isinstance(sec, Mapping):
             raise ConfigError(f"{path}: needs a '{name}:' mapping with a 'reference:' mesh")
+        _unknown_keys(sec, SECTION_KEYS[name], f"{path}: {name}")
         return sec
 
     def one_path(value: Any, where: str) -> Path:
@@ -95,7 +118,22 @@ def read_config(path: str | os.PathLike) -> Config:
             value = [value]
         if not isinstance(value, Sequence):
             raise ConfigError(f"{path}: {where}: expected a list of file paths")
-        return tuple(one_path(v, f"{where}[{i}]") for i, v in enumerate(value))
+        out: list[Path] = []
+        for i, v in enumerate(value):
+            p = one_path(v, f"{where}[{i}]")
+            if isinstance(v, str) and glob.has_magic(v):
+                # A glob (animation/*.obj): its files in natural order (frame_2 before frame_10).
+                pattern = os.path.expanduser(v)
+                if not os.path.isabs(pattern):
+                    pattern = os.path.join(glob.escape(str(base)), pattern)
+                found = sorted(glob.glob(pattern), key=_natural_key)
+                if not found:
+                    raise ConfigError(f"{path}: {where}[{i}]: {v!r} matches no file (looked in "
+                                      f"{base}); check the pattern")
+                out += [Path(os.path.abspath(f)) for f in found]
+            else:
+                out.append(p)
+        return tuple(out)
 
     src, tgt = section("source"), section("target")
     if "reference" not in src or "reference" not in tgt:

@@ -22,6 +22,14 @@ from .files import read_bytes, yaml_value
 _MAX_INDEX = np.iinfo(np.int64).max
 
 
+#: What read_markers accepts, for messages about files it cannot read.
+FORMATS = (
+    "YAML (.yml/.yaml: a 'markers:' list of \"source:target\" strings, [source, target] pairs "
+    "or {source: target} mappings), .txt ('source target' per line) or .cons (a count line, "
+    "then 'source, target' per line); indices 0-based, source first"
+)
+_YAML_SUFFIXES = (".yml", ".yaml")
+
 #: A single "source:target" marker written as a bare string (not a file name).
 _ONE_MARKER = r"\s*\d+\s*[:,]\s*\d+\s*"
 
@@ -132,7 +140,16 @@ def read_markers(path: str | os.PathLike) -> np.ndarray:
         return _markers_txt(text, path)
     if suffix == ".cons":
         return _markers_cons(text, path)
-    obj = yaml_value(text, path, MarkerError)
+    try:
+        obj = yaml_value(text, path, MarkerError)
+    except MarkerError as err:
+        if suffix in _YAML_SUFFIXES:
+            raise
+        raise MarkerError(f"{path}: not a marker file deftransfer reads; the formats are "
+                          f"{FORMATS}") from err
+    if isinstance(obj, (str, bytes, int, float, bool)):
+        raise MarkerError(f"{path}: not a marker list (the file is one {type(obj).__name__} "
+                          f"value); the formats are {FORMATS}")
     if isinstance(obj, Mapping) and "markers" in obj:
         value = obj["markers"]
         if names_marker_file(value):
