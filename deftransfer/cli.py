@@ -207,11 +207,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--open", action="store_true", help="open the page in the default browser")
 
     p = sub.add_parser("demo", parents=[common, html, fmt],
-                       help="run the bundled demo (two generated creatures, a walk cycle)")
+                       help="run the bundled demo (two generated creatures, a walk cycle)",
+                       description="Transfer the bundled demo's 16-pose walk from a long, low "
+                       "creature to a tall, long-necked one (models shipped with deftransfer) "
+                       "and write the results with their pages; prints DIR/index.html.")
     p.add_argument("--out", default="deftransfer-demo", metavar="DIR",
                    help="output folder (default: ./deftransfer-demo)")
 
-    p = sub.add_parser("view", parents=[common], help="print (and open) DIR/index.html")
+    p = sub.add_parser("view", parents=[common], help="print (and open) DIR/index.html",
+                       description="Print the path of a results folder's DIR/index.html (the "
+                       "page linking the reference pair, the correspondence, the animation "
+                       "and every pose); --open opens it in the default browser.")
     p.add_argument("dir", nargs="?", default=DEFAULT_OUT, help=f"output folder ({DEFAULT_OUT})")
     p.add_argument("--open", action="store_true", help="open it in the default browser")
     return parser
@@ -333,18 +339,17 @@ def _cmd_run(args: argparse.Namespace, config: str | Path | None = None) -> int:
     return 0
 
 
-def _repo_root() -> Path:
-    return Path(__file__).resolve().parent.parent
+#: The bundled demo (models, walk and config), shipped inside the package.
+DEMO_CONFIG = Path(__file__).resolve().parent / "demo" / "demo.yaml"
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    config = _repo_root() / "configs" / "demo.yaml"
-    if not config.is_file():
+    if not DEMO_CONFIG.is_file():
         raise ConfigError(
-            f"{config}: the demo config is missing; the demo runs from a source checkout "
-            "(git clone, then pip install -e .)"
+            f"{DEMO_CONFIG}: the demo files are missing from this installation of deftransfer; "
+            "reinstall it (pip install --force-reinstall deftransfer)"
         )
-    return _cmd_run(args, config=config)
+    return _cmd_run(args, config=DEMO_CONFIG)
 
 
 def _cmd_view(args: argparse.Namespace) -> int:

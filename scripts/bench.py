@@ -41,7 +41,7 @@ def datasets(data: Path) -> list[tuple[str, Path, str | None]]:
         ("horse → camel", data / "sumner" / "markers-horse-camel.yml", None),
         ("cat → lion", data / "sumner" / "markers-cat-lion.yml", None),
         ("low-poly cat → dog", data / "lowpoly" / "markers-cat-dog.yml", "auto"),
-        ("demo", ROOT / "configs" / "demo.yaml", None),
+        ("demo", ROOT / "deftransfer" / "demo" / "demo.yaml", None),
     ]
     return [d for d in found if d[1].is_file()]
 

@@ -1,4 +1,4 @@
-"""Generate the embedded demo models of deftransfer into ``models/demo/`` and ``configs/``.
+"""Generate the embedded demo of deftransfer (models and config) into ``deftransfer/demo/``.
 
 Two stylised four-legged creatures are built from the same named skeleton: a long, low
 source (dachshund-like) and a tall, long-necked target (giraffe-like). Each body is the
@@ -864,26 +864,29 @@ def markers_text(pairs: Sequence[tuple[int, int, str, float]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def config_text(pose_names: Sequence[str]) -> str:
-    """``configs/demo.yaml``: the demo job, with paths relative to the config."""
+#: The walk's frame rate: a 16-frame stride in 1.3 s.
+WALK_FPS = 12
+
+
+def config_text() -> str:
+    """``demo.yaml``: the demo job, with paths relative to it (inside the package)."""
     lines = [
         "# The embedded demo: transfer the source's walk cycle to the target.",
         "# Made by scripts/make_demo_models.py; paths are relative to this file.",
         "source:",
-        "  reference: ../models/demo/source.obj",
-        "  poses:",
-    ]
-    lines += [f"    - ../models/demo/source-walk/{name}" for name in pose_names]
-    lines += [
+        "  reference: source.obj",
+        "  poses: [source-walk/walk_*.obj]",
         "target:",
-        "  reference: ../models/demo/target.obj",
-        "markers: ../models/demo/markers.yml",
+        "  reference: target.obj",
+        "markers: markers.yml",
+        "output:",
+        f"  fps: {WALK_FPS}                 # the walk's frame rate",
     ]
     return "\n".join(lines) + "\n"
 
 
 def readme_text(*, n_source: int, n_target: int, n_frames: int, n_markers: int) -> str:
-    """``models/demo/README.md``: what the files are, how they were made, the license."""
+    """``deftransfer/demo/README.md``: what the files are, how they were made, the license."""
     return f"""\
 # Demo models
 
@@ -898,7 +901,7 @@ License: public domain (CC0 1.0).
   the target.
 - `markers.yml` - {n_markers} source:target vertex pairs (0-based) at landmarks both creatures
   share, each with a comment naming it.
-- `../../configs/demo.yaml` ties them together.
+- `demo.yaml` ties them together (`deftransfer demo` runs it).
 
 Both bodies are smooth unions of tapered capsules along the same named skeleton,
 polygonised with marching cubes (scikit-image) at different resolutions, cleaned and
@@ -927,7 +930,7 @@ def write_demo(root: Path, log: Callable[[str], None] = print) -> None:
     RuntimeError
         A mesh fails its checks or the landmarks are ambiguous.
     """
-    demo = root / "models" / "demo"
+    demo = root / "deftransfer" / "demo"
     source, target = source_creature(), target_creature()
     meshes = {}
     for creature in (source, target):
@@ -958,7 +961,7 @@ def write_demo(root: Path, log: Callable[[str], None] = print) -> None:
         n_source=len(V_source), n_target=len(meshes["target"][0]), n_frames=len(frames),
         n_markers=len(pairs),
     ))
-    write_text(root / "configs" / "demo.yaml", config_text(names))
+    write_text(demo / "demo.yaml", config_text())
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -966,7 +969,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--root", type=Path, default=Path(__file__).resolve().parent.parent,
-        help="project root to write models/demo/ and configs/ under (default: this repo)",
+        help="project root to write deftransfer/demo/ under (default: this repo)",
     )
     args = parser.parse_args(argv)
     write_demo(args.root)

@@ -28,7 +28,7 @@ from deftransfer.io import read_markers, read_obj  # noqa: E402
 
 
 def pairs(data: Path) -> dict[str, tuple[Path, Path, Path]]:
-    demo = ROOT / "models" / "demo"
+    demo = ROOT / "deftransfer" / "demo"
     out = {"demo": (demo / "source.obj", demo / "target.obj", demo / "markers.yml")}
     low, su = data / "lowpoly", data / "sumner"
     out["cat-dog"] = (low / "cat/cat_reference.obj", low / "dog/dog_reference.obj",

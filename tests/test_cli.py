@@ -148,9 +148,11 @@ def test_configs_point_into_models():
         for p in paths:
             full = os.path.normpath(path.parent / p)
             assert full.startswith(str(ROOT / "models") + os.sep), (path.name, p)
-    demo = read_config(ROOT / "configs" / "demo.yaml")
+    demo = read_config(ROOT / "deftransfer" / "demo" / "demo.yaml")
     assert demo.source_reference.is_file() and len(demo.source_poses) >= 12
     assert all(p.is_file() for p in demo.source_poses) and len(demo.markers) >= 20
+    assert [p.name for p in demo.source_poses][:3] == ["walk_00.obj", "walk_01.obj",
+                                                        "walk_02.obj"]
 
 
 def test_demo_runs_from_any_folder_and_view_finds_it(tmp_path, capsys, monkeypatch):
@@ -265,3 +267,48 @@ def test_run_constraint_flags_before_the_config_and_switching_them_off(job, tmp_
     code, out, err = run(["run", str(config), "--out", str(tmp_path / "c"), "--no-html", "-q"],
                          capsys)
     np.testing.assert_allclose(read_obj(tmp_path / "c" / "p1.obj").V[11], target[11], **close)
+
+
+def test_demo_runs_after_a_plain_install(tmp_path):
+    """``pip install .`` (not editable) ships the demo's models and config in the package."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    src = tmp_path / "src"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
+        ".git", "build", "*.egg-info", "__pycache__", "models", "docs", ".pytest_cache"))
+    site = tmp_path / "site"
+    # pip builds in an isolated environment, fetching the build backend from the index.
+    built = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
+                            "--target", str(site), str(src)], capture_output=True, text=True)
+    if built.returncode != 0:
+        if "setuptools" in built.stderr and ("connection" in built.stderr.lower()
+                                             or "No matching distribution" in built.stderr):
+            pytest.skip("pip cannot fetch setuptools to build the package (no network)")
+        raise AssertionError(built.stderr)
+    shutil.rmtree(src)  # nothing may be read from the source tree
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    done = subprocess.run([sys.executable, "-m", "deftransfer", "demo", "--out", "d", "-q"],
+                          cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert str(site) in subprocess.run(
+        [sys.executable, "-c", "import deftransfer; print(deftransfer.__file__)"],
+        cwd=tmp_path, env=env, capture_output=True, text=True, check=True).stdout
+    assert len(list((tmp_path / "d").glob("walk_*.obj"))) == 16
+    assert "12 fps" in (tmp_path / "d" / "animation.html").read_text()
+
+
+@pytest.mark.parametrize(("command", "says"), [
+    ("demo", "Transfer the bundled demo's 16-pose walk"),
+    ("view", "Print the path of a results folder's DIR/index.html"),
+    ("markers", "click a vertex on each to add a marker pair"),
+])
+def test_every_command_help_has_a_description(capsys, command, says):
+    with pytest.raises(SystemExit) as done:
+        main([command, "--help"])
+    assert done.value.code == 0
+    assert says in " ".join(capsys.readouterr().out.split())

@@ -155,8 +155,8 @@ def _triangle_set(F):
 
 @pytest.mark.parametrize(
     "relative",
-    ["models/demo/source.obj", "models/demo/target.obj", "data:lowpoly/cat/cat_reference.obj",
-     "data:lowpoly/dog/dog_reference.obj"],
+    ["deftransfer/demo/source.obj", "deftransfer/demo/target.obj",
+     "data:lowpoly/cat/cat_reference.obj", "data:lowpoly/dog/dog_reference.obj"],
 )
 def test_reader_agrees_with_pywavefront(relative):
     """pywavefront (the design card's loader) as an independent oracle for our reader."""

@@ -16,7 +16,7 @@ from deftransfer.errors import MarkerError, MeshError
 from deftransfer.io import read_markers, read_obj
 from deftransfer.symmetry import mirror_symmetry
 
-DEMO = ROOT / "models" / "demo"
+DEMO = ROOT / "deftransfer" / "demo"
 GD = "document.getElementById('deftransfer-plot')"
 browser_only = [
     pytest.mark.browser,
