@@ -49,6 +49,7 @@ from .io import (
     result_header,
     result_target,
     stored_correspondence,
+    with_materials_for,
 )
 from .io.atomic import previous_result
 from .settings import POSE_BATCH, Constraints, Settings
@@ -535,10 +536,12 @@ def run_transfer(
             comments=tuple(_obj_header(target, label, corr_path) for label in read.labels),
             name=_results_name(target), fps=None if shapes else (fps or DEFAULT_FPS),
         )
+        # OBJ files name the target's material files from the results folder.
+        posed_obj = dataclasses.replace(posed, mesh=with_materials_for(target, out_dir))
         for fmt in writers:
             replaces = _format_result_for(fmt, target, obj_replaces)
             with progress.bar(len(V_poses), f"writing {fmt.name}") as bar:
-                files = stack.enter_context(contextlib.closing(fmt.write(posed)))
+                files = stack.enter_context(contextlib.closing(fmt.write(posed_obj if fmt.name == "obj" else posed)))
                 for name, data in files:
                     stage.add(out_dir / name, data, replaces=replaces)
                     if fmt.name != "obj":

@@ -192,3 +192,25 @@ def test_surface_of_a_bad_uv_index(tmp_path):
     path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/1 2/1 3/2\n")
     with pytest.raises(MeshError, match=r"line 5: texture coordinate index 2 is out of range"):
         obj_surface(read_obj(path))
+
+
+def test_results_name_the_targets_material_files_from_their_folder(tmp_path):
+    from deftransfer.io import with_materials_for
+
+    (tmp_path / "tgt").mkdir()
+    (tmp_path / "tgt" / "t.mtl").write_text("newmtl red\nmap_Kd tex.png\n")
+    (tmp_path / "tgt" / "other.mtl").write_text("newmtl blue\n")
+    path = tmp_path / "tgt" / "t.obj"
+    path.write_bytes(b"# a target\r\nmtllib t.mtl other.mtl\r\nmtllib missing.mtl\r\n"
+                     b"mtllib /abs/x.mtl\r\nusemtl red\r\nv 0 0 0\r\nv 1 0 0\r\nv 0 1 0\r\n"
+                     b"f 1 2 3\r\n")
+    mesh = read_obj(path)
+    out = tmp_path / "results" / "run 1"
+    moved = with_materials_for(mesh, out)
+    text = obj_bytes(moved, mesh.V).decode()
+    assert "mtllib ../../tgt/t.mtl ../../tgt/other.mtl\r\n" in text
+    assert "mtllib missing.mtl\r\n" in text and "mtllib /abs/x.mtl\r\n" in text
+    for name in ("../../tgt/t.mtl", "../../tgt/other.mtl"):
+        assert (out / name).resolve().is_file()
+    assert b"\r\nmtllib t.mtl other.mtl\r\n" in obj_bytes(mesh, mesh.V)  # mesh unchanged
+    assert with_materials_for(mesh, tmp_path / "tgt") is mesh  # beside the target: as written

@@ -64,6 +64,7 @@ from .obj import (
     reread_obj,
     result_header,
     result_target,
+    with_materials_for,
     write_obj,
 )
 from .pointcache import mdd_bytes, mdd_poses, pc2_bytes, pc2_poses
@@ -122,6 +123,7 @@ __all__ = [
     "result_header",
     "result_target",
     "stored_correspondence",
+    "with_materials_for",
     "write_bytes_atomic",
     "write_obj",
     "write_text_atomic",

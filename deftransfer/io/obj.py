@@ -530,6 +530,59 @@ def obj_bytes(mesh: ObjMesh, V: np.ndarray, header: str = "") -> bytes:
     return head + b"\n".join(lines.tolist())
 
 
+def with_materials_for(mesh: ObjMesh, out_dir: str | os.PathLike) -> ObjMesh:
+    """``mesh`` with its ``mtllib`` lines naming the material files for OBJ files in ``out_dir``.
+
+    A result keeps its target's ``mtllib x.mtl``, which names a file beside the
+    target: written into another folder, it would find no ``x.mtl`` there (Blender
+    then shows every material grey). So each relative material file that exists
+    beside the target is named by its path relative to ``out_dir`` (absolute where
+    there is none, e.g. on another drive). Nothing is copied: the ``.mtl`` names its
+    textures relative to itself, so they are found too, no file is written beside
+    the results (none of the user's can be overwritten), and edits to the
+    materials show in every result. Lines naming a missing file are left as written.
+
+    Returns
+    -------
+    ObjMesh
+        ``mesh`` itself when nothing changes.
+    """
+    layout = mesh.layout
+    if layout is None or mesh.path is None:
+        return mesh
+    base = Path(os.path.abspath(mesh.path)).parent
+    out = Path(os.path.abspath(out_dir))
+    lines = layout.lines
+    starts = np.char.startswith(lines.astype(bytes), b"mtllib")
+    changed = None
+    for i in np.flatnonzero(starts):
+        line = lines[i]
+        cr = line.endswith(b"\r")
+        words = line.rstrip(b"\r").split()
+        if words[0] != b"mtllib" or len(words) < 2:
+            continue
+        names = []
+        for word in words[1:]:
+            name = word.decode("utf-8", errors="surrogateescape")
+            original = base / name
+            if Path(name).is_absolute() or not original.is_file():
+                names.append(name)
+                continue
+            try:
+                names.append(Path(os.path.relpath(original, out)).as_posix())
+            except ValueError:  # another drive: no relative path
+                names.append(original.as_posix())
+        new = ("mtllib " + " ".join(names)).encode("utf-8", errors="surrogateescape")
+        new += b"\r" if cr else b""
+        if new != line:
+            if changed is None:
+                changed = lines.copy()
+            changed[i] = new
+    if changed is None:
+        return mesh
+    return dataclasses.replace(mesh, layout=dataclasses.replace(layout, lines=changed))
+
+
 def write_obj(path: str | os.PathLike, mesh: ObjMesh, V: np.ndarray, header: str = "") -> None:
     """Write ``mesh`` with vertex positions ``V`` to ``path`` atomically (see :func:`obj_bytes`)."""
     write_bytes_atomic(path, obj_bytes(mesh, V, header))
