@@ -679,7 +679,7 @@ def _stage_correspondence_page(stage: Staging, out_dir: Path, stored: StoredCorr
               replaces=viewer.is_plotly_js)
     worst = None
     if marker_fit is not None:
-        ks = marker_fit.worst(5)
+        ks = marker_fit.worst(3)
         worst = [(int(k), *map(int, stored.markers[k]), float(marker_fit.residuals[k]))
                  for k in ks]
     html = viewer.correspondence_html(

@@ -29,7 +29,13 @@ SYMMETRY_TOLERANCE = 0.01
 _REFINE_STEPS = 6
 #: Planes are fitted on at most this many vertices (a fixed, evenly spread subset);
 #: the mirror map is then computed for all of them.
-_FIT_POINTS = 3000
+_FIT_POINTS = 2000
+#: Candidate normals closer than this (|cos|) to one already tried are not tried again.
+_SAME_DIRECTION = 0.985
+#: Reflections are paired with vertices within this fraction of the bounding-box diagonal.
+_REACH = 0.1
+#: A candidate whose first reflection lands this many tolerances away (median) is dropped.
+_HOPELESS = 20.0
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -94,27 +100,38 @@ def mirror_symmetry(V: np.ndarray, *, tolerance: float = SYMMETRY_TOLERANCE) -> 
     centre = V.mean(axis=0)
     P = V[:: max(1, len(V) // _FIT_POINTS)]
     _, axes = np.linalg.eigh(np.cov((V - centre).T))
-    candidates = np.concatenate([axes.T, np.eye(3)])
-    best: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
+    candidates: list[np.ndarray] = []
+    for c in np.concatenate([axes.T, np.eye(3)]):
+        if all(abs(c @ d) < _SAME_DIRECTION for d in candidates):
+            candidates.append(c)
+    # Reflections farther than this from every vertex pair with nothing (and are cheap
+    # to query): a plane that sends most vertices that far is not the one.
+    reach = _REACH * diag
+    best: tuple[float, np.ndarray, np.ndarray] | None = None
     for normal in candidates:
         point = centre.copy()
-        for _ in range(_REFINE_STEPS):
-            _, mirror = tree.query(_reflect(P, point, normal))
+        for step in range(_REFINE_STEPS):
+            dist, mirror = tree.query(_reflect(P, point, normal), distance_upper_bound=reach)
+            found = np.isfinite(dist)
+            if found.mean() < 0.5 or (step == 0 and np.median(dist) > _HOPELESS * tolerance
+                                      * diag):
+                break
             # Pairs (i, mirror[i]) straddle the plane: their differences are along the
             # normal, their midpoints on the plane. Vertices on the plane pair with
             # themselves and say nothing about the normal.
-            D = P - V[mirror]
+            Q, partner = P[found], V[mirror[found]]
+            D = Q - partner
             D *= np.sign(D @ normal)[:, None]
             if not np.any(D):
                 break
             new = D.sum(axis=0)
             new /= np.linalg.norm(new)
-            point = 0.5 * (P + V[mirror]).mean(axis=0)
+            point = 0.5 * (Q + partner).mean(axis=0)
             if np.allclose(new, normal, atol=1e-12):
                 break
             normal = new
-        dist, _ = tree.query(_reflect(P, point, normal))
-        error = float(dist.mean()) / diag
+        dist, _ = tree.query(_reflect(P, point, normal), distance_upper_bound=reach)
+        error = float(np.where(np.isfinite(dist), dist, reach).mean()) / diag
         if best is None or error < best[0]:
             best = (error, point, normal)
     _, point, normal = best

@@ -817,7 +817,7 @@ def correspondence_html(
     }]
     worst = ""
     if worst_markers:
-        worst = ("<br>markers that fit the rest pose worst (residual, % of target size): "
+        worst = ("<br>worst rest-pose fit (% of target size): "
                  + ", ".join(f"{k}: {s}→{t} {100 * r:.1f} %" for k, s, t, r in worst_markers))
     layout["annotations"] = [{
         "xref": "paper", "yref": "paper", "x": 0.99, "y": 0.0,
@@ -1057,7 +1057,7 @@ _MAX_FPS = 120
 # The speed box and the loop switch of the animation page. plotly's own Play button
 # plays once at the duration in its arguments: a new rate is written there; at the
 # end of a play (not after a pause or a slider step) the loop starts again.
-_ANIMATION_CONTROLS = """<div id="deftransfer-controls" style="position:fixed;right:12px;bottom:8px;
+_ANIMATION_CONTROLS = """<div id="deftransfer-controls" style="position:fixed;right:12px;top:10px;
 font:13px system-ui,-apple-system,'Segoe UI',Roboto,sans-serif;color:#333;
 background:rgba(255,255,255,.9);padding:2px 6px;border-radius:4px">
 <label title="poses per second when playing">speed <input id="deftransfer-fps" type="number"

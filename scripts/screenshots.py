@@ -3,7 +3,8 @@
     python scripts/screenshots.py
 
 Runs the demo into a temporary folder and photographs its correspondence and
-animation pages in headless Chromium (needs the ``test`` extra and Debian's chromium).
+animation pages, and the marker picker on the demo's models and markers, in headless
+Chromium (needs the ``test`` extra and Debian's chromium).
 """
 
 from __future__ import annotations
@@ -31,6 +32,13 @@ def main() -> int:
             out = ROOT / "docs" / f"{page}.png"
             screenshot(Path(tmp) / f"{page}.html", out, width=900, height=520)
             print(out)
+        demo = ROOT / "deftransfer" / "demo"
+        subprocess.run([sys.executable, "-m", "deftransfer", "markers", str(demo / "source.obj"),
+                        str(demo / "target.obj"), "--markers", str(demo / "markers.yml"),
+                        "--out", tmp, "-q"], check=True, stdout=subprocess.DEVNULL)
+        out = ROOT / "docs" / "markers.png"
+        screenshot(Path(tmp) / "markers.html", out, width=1100, height=600)
+        print(out)
     return 0
 
 

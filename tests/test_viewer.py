@@ -632,7 +632,7 @@ def test_fit_distance_view_is_a_heat_map_with_a_legend(corr):
         assert shown["target"] != shown["target (fit distance)"]
     assert [t.get("visible", True) for t in fig["data"]] == menu["buttons"][0]["args"][0]["visible"]
     note = fig["layout"]["annotations"][0]["text"]
-    assert "fit the rest pose worst" in note and "2: 11→40 23.1 %" in note
+    assert "worst rest-pose fit" in note and "2: 11→40 23.1 %" in note
     with pytest.raises(MeshError, match="target_distance"):
         viewer.correspondence_html(**kw, target_distance=d[:3])
 
