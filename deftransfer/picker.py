@@ -131,6 +131,7 @@ def markers_html(
     source_name: str = "source",
     target_name: str = "target",
     save_hint: str = "",
+    warnings: Sequence[str] = (),
     title: str = "Pick markers",
 ) -> str:
     """The marker picker page for a source and a target rest mesh.
@@ -150,6 +151,9 @@ def markers_html(
         Shown above the meshes and written into the saved file's header.
     save_hint : str
         Where to put the saved file and what to run next, shown beside Save.
+    warnings : sequence of str
+        What looks wrong in the given markers (:func:`deftransfer.diagnostics.marker_findings`),
+        shown above the meshes.
     title : str
         Page title.
 
@@ -243,9 +247,11 @@ def markers_html(
               + _SCRIPT)
     mirror_note = ("" if mirror is not None else
                    " title=\"no plane of mirror symmetry found on both meshes\" disabled")
+    notes = "".join(f"<div>⚠ {_escape(w)}</div>" for w in warnings)
     return _PAGE.format(
         title=_escape(title), plotly=PLOTLY_JS, div=DIV_ID, script=script,
         save_hint=_escape(save_hint), mirror_disabled=mirror_note,
+        warnings=f'<div id="warnings">{notes}</div>' if notes else "",
     )
 
 
@@ -289,6 +295,8 @@ footer{{padding:.35rem .8rem;border-top:1px solid #e4e6ea;color:#555;font-size:1
 footer kbd{{font:11px ui-monospace,monospace;border:1px solid #c5c9d0;border-radius:3px;
   padding:0 .25rem;background:#f7f7f9}}
 #hint{{color:#444}}
+#warnings{{padding:.3rem .8rem;background:#fff4e5;color:#7a3e00;border-bottom:1px solid #f0d9b5;
+  font-size:12px}}
 </style>
 </head>
 <body>
@@ -300,6 +308,7 @@ footer kbd{{font:11px ui-monospace,monospace;border:1px solid #c5c9d0;border-rad
 <button id="undo" disabled>Undo (Ctrl+Z)</button>
 <button id="save" class="primary" disabled>Save markers.yml (S)</button>
 </header>
+{warnings}
 <main>
 <div id="{div}"></div>
 <aside><h2 id="count">Pairs</h2><ol id="pairs"></ol></aside>

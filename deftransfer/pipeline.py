@@ -425,6 +425,11 @@ def run_markers(
         M = checked_markers(read_markers(markers), n_source=len(source.V),
                             n_target=len(target.V), where=f"{markers}: markers")
     report.timings["load"] = time.perf_counter() - t0
+    # A file to fix: say what looks wrong in it, here and on the page.
+    findings = [] if M is None else diagnostics.marker_findings(
+        V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F, markers=M,
+        where=f"{markers}: markers")
+    _warn_findings(findings, False, "")
     t0 = time.perf_counter()
     sym_s, sym_t = mirror_symmetry(source.V), mirror_symmetry(target.V)
     report.timings["symmetry"] = time.perf_counter() - t0
@@ -441,7 +446,7 @@ def run_markers(
         markers=M, mirror_source=None if sym_s is None or sym_t is None else sym_s.mirror,
         mirror_target=None if sym_s is None or sym_t is None else sym_t.mirror,
         source_name=Path(source_path).name, target_name=Path(target_path).name,
-        save_hint=hint,
+        save_hint=hint, warnings=[f.message for f in findings],
     )
     with Staging() as stage:
         stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js)

@@ -360,3 +360,16 @@ def test_loaded_markers_are_shown_and_mirrored(browser, tmp_path):
         assert opened.errors == []
     finally:
         opened.close()
+
+
+def test_a_loaded_file_with_a_mistake_is_flagged_on_the_page_and_stderr(tmp_path, capsys):
+    one = tmp_path / "one.txt"
+    M = read_markers(DEMO / "markers.yml") + 1
+    M = M[(M[:, 0] < len(read_obj(DEMO / "source.obj").V))
+          & (M[:, 1] < len(read_obj(DEMO / "target.obj").V))]
+    one.write_text("".join(f"{s} {t}\n" for s, t in M))
+    assert main(["markers", str(DEMO / "source.obj"), str(DEMO / "target.obj"),
+                 "--markers", str(one), "--out", str(tmp_path / "o")]) == 0
+    assert "look 1-based" in capsys.readouterr().err
+    html = (tmp_path / "o" / "markers.html").read_text()
+    assert '<div id="warnings"><div>⚠ ' in html and "look 1-based" in html
