@@ -834,10 +834,7 @@ def test_open_mesh_with_boundary_edges(tmp_path):
     expected = bend(Vt, 0.8)  # the same bend of the wider tube
     assert rel_error(Vt, expected) > 0.3  # the bend is large...
     assert rel_error(R, expected) < 0.05  # ...and the result follows it closely
-    # The coarse tube's triangles miss a quarter of the finer one's (they take their
-    # neighbours' deformation): the marker checks say so, and nothing else is reported.
-    assert messages and all("no source partner" in m or "too few markers" in m
-                            for m in messages), messages
+    assert not messages
 
 
 def with_unreferenced(V, F, at: int, point):
