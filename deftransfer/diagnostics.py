@@ -312,7 +312,7 @@ class FitReport:
     ----------
     target_distance : (n_t,) float array
         Each target vertex's distance to the deformed source's surface (fraction of
-        the target's size): the correspondence page's heat map.
+        the target's size): the correspondence page's heat map (empty if not asked for).
     source_mean, source_p95 : float
         Mean and 95th percentile of the deformed source vertices' distance to the
         target's surface (fractions of the target's size).
@@ -336,6 +336,7 @@ def fit_findings(
     F_target: np.ndarray,
     pairs: np.ndarray,
     where: str = "target",
+    target_distance: bool = True,
 ) -> FitReport:
     """The correspondence's result checked: unmatched target triangles, distances.
 
@@ -350,6 +351,9 @@ def fit_findings(
         ``(source triangle, target triangle)`` pairs.
     where : str
         What the target is (its file name), for messages.
+    target_distance : bool
+        Whether to measure :attr:`FitReport.target_distance` (the heat map; it is the
+        larger part of the work, and is left empty when not asked for).
 
     Returns
     -------
@@ -361,7 +365,7 @@ def fit_findings(
     size = surface_size(Vt, Ft)
     used_s = np.unique(Fs)
     d_source = surface_distances(Vd[used_s], Vt, Ft) / size
-    d_target = surface_distances(Vt, Vd, Fs) / size
+    d_target = surface_distances(Vt, Vd, Fs) / size if target_distance else np.zeros(0)
     mean, p95 = float(d_source.mean()), float(np.percentile(d_source, 95))
     pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
     unmatched = len(Ft) - len(np.unique(pairs[:, 1]))

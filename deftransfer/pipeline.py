@@ -356,7 +356,7 @@ def run_correspond(
     t0 = time.perf_counter()
     fit = diagnostics.fit_findings(V_source_deformed=corr.V_source_deformed, F_source=source.F,
                                    V_target=target.V, F_target=target.F, pairs=corr.pairs,
-                                   where=str(target.path or "target"))
+                                   where=str(target.path or "target"), target_distance=html)
     after = fit.findings
     if after:  # name the cause, if it is too few markers
         after = after + diagnostics.coverage_findings(V_source=source.V, F_source=source.F,
