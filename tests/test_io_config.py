@@ -84,9 +84,9 @@ def test_a_glob_that_matches_nothing_is_an_error(tmp_path):
 
 @pytest.mark.parametrize(("text", "match"), [
     ("setting:\n  w_identity: 0.1\n",
-     r"c\.yml: unknown key 'setting'; the keys are source, target, markers, settings, constraints"),
+     r"c\.yml: unknown key 'setting'; the keys are source, target, markers, settings, constraints, output"),
     ("source:\n  reference: s.obj\n  pose: [a.obj]\n",
-     r"c\.yml: source: unknown key 'pose'; the keys are reference, poses, pose_scale, fps"),
+     r"c\.yml: source: unknown key 'pose'; the keys are reference, poses, pose_scale"),
 ])
 def test_unknown_config_keys_are_refused_with_the_known_ones(tmp_path, text, match):
     base = {"source": "source:\n  reference: s.obj\n", "target": "target:\n  reference: t.obj\n",
@@ -95,13 +95,4 @@ def test_unknown_config_keys_are_refused_with_the_known_ones(tmp_path, text, mat
         base.pop("source")
     (tmp_path / "c.yml").write_text("".join(base.values()) + text)
     with pytest.raises(ConfigError, match=match):
-        read_config(tmp_path / "c.yml")
-
-
-def test_the_poses_frame_rate(tmp_path):
-    text = "source:\n  reference: s.obj\n  fps: {}\ntarget:\n  reference: t.obj\nmarkers: ['0:1']\n"
-    (tmp_path / "c.yml").write_text(text.format(24))
-    assert read_config(tmp_path / "c.yml").fps == 24.0
-    (tmp_path / "c.yml").write_text(text.format("fast"))
-    with pytest.raises(ConfigError, match=r"source\.fps: expected the poses' frame rate"):
         read_config(tmp_path / "c.yml")
