@@ -148,7 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="result formats, repeatable or comma-separated: obj (default), glb, "
                      "pc2, mdd, npz")
     fmt.add_argument("--fps", type=_positive, metavar="N",
-                     help="frame rate of the glb animation and the MDD times (default 30)")
+                     help="frame rate of the glb animation and the MDD times (default 30), "
+                     "and the animation page's speed")
     fmt.add_argument("--shapes", action="store_true", default=None,
                      help="the poses are independent shapes (blendshapes), not frames: no "
                      "animation, and a page with a weight slider per shape")

@@ -38,7 +38,7 @@ def jobs(data: Path) -> list[tuple[str, Path, str | None]]:
     found = [
         ("horse → camel", data / "sumner" / "markers-horse-camel.yml", None),
         ("low-poly cat → dog", data / "lowpoly" / "markers-cat-dog.yml", "auto"),
-        ("demo", ROOT / "configs" / "demo.yaml", None),
+        ("demo", ROOT / "deftransfer" / "demo" / "demo.yaml", None),
         # Needs models/ filled (python scripts/get_data.py --from ../shared/data).
         ("ICT face, 12 blendshapes", ROOT / "configs" / "face-blendshapes.yaml", None),
     ]

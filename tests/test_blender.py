@@ -35,9 +35,9 @@ def blender_z_up(X: np.ndarray) -> np.ndarray:
 def seen(tmp_path_factory):
     """Blender's view of the demo's glb, pc2 and mdd (and the OBJ results)."""
     out = tmp_path_factory.mktemp("demo")
-    _, _, _ = run_config(ROOT / "configs" / "demo.yaml", out_dir=out, html=False,
+    _, _, _ = run_config(ROOT / "deftransfer" / "demo" / "demo.yaml", out_dir=out, html=False,
                          formats=["obj", "glb", "pc2", "mdd"], fps=30)
-    target = read_obj(ROOT / "models" / "demo" / "target.obj")
+    target = read_obj(ROOT / "deftransfer" / "demo" / "target.obj")
     names = [f"walk_{i:02d}" for i in range(16)]
     results = np.stack([read_obj(out / f"{n}.obj").V for n in names])
     # The same poses with the target's lower half at rest: the glb stores sparse deltas.
@@ -46,7 +46,7 @@ def seen(tmp_path_factory):
     sparse[:, rest] = target.V[rest]
     (out / "sparse.glb").write_bytes(glb_bytes(PoseSet(mesh=target, V_poses=sparse,
                                                         names=tuple(names), fps=None)))
-    np.savez(out / "in.npz", obj=str(ROOT / "models" / "demo" / "target.obj"), fps=30,
+    np.savez(out / "in.npz", obj=str(ROOT / "deftransfer" / "demo" / "target.obj"), fps=30,
              sparse_glb=str(out / "sparse.glb"),
              poses=len(names),
              glb=str(out / "target.glb"), pc2=str(out / "target.pc2"),

@@ -53,7 +53,8 @@ def assert_clean(path: Path) -> None:
 
 @needs_validator
 def test_demo_glb_is_valid(tmp_path):
-    run_config(ROOT / "configs" / "demo.yaml", out_dir=tmp_path, html=False, formats=["glb"])
+    run_config(ROOT / "deftransfer" / "demo" / "demo.yaml", out_dir=tmp_path, html=False,
+               formats=["glb"])
     assert_clean(tmp_path / "target.glb")
 
 

@@ -84,7 +84,8 @@ def test_a_glob_that_matches_nothing_is_an_error(tmp_path):
 
 @pytest.mark.parametrize(("text", "match"), [
     ("setting:\n  w_identity: 0.1\n",
-     r"c\.yml: unknown key 'setting'; the keys are source, target, markers, settings, constraints, output"),
+     r"c\.yml: unknown key 'setting'; the keys are source, target, markers, settings, "
+     r"constraints, output"),
     ("source:\n  reference: s.obj\n  pose: [a.obj]\n",
      r"c\.yml: source: unknown key 'pose'; the keys are reference, poses, pose_scale"),
 ])
