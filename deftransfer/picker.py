@@ -34,6 +34,7 @@ import numpy as np
 from .errors import MarkerError, MeshError
 from .viewer import (
     _DATA_NAMES,
+    _GENERATOR,
     _LIGHTING,
     _PLOT_LETTER,
     DIV_ID,
@@ -249,7 +250,7 @@ def markers_html(
                    " title=\"no plane of mirror symmetry found on both meshes\" disabled")
     notes = "".join(f"<div>⚠ {_escape(w)}</div>" for w in warnings)
     return _PAGE.format(
-        title=_escape(title), plotly=PLOTLY_JS, div=DIV_ID, script=script,
+        title=_escape(title), plotly=PLOTLY_JS, div=DIV_ID, script=script, generator=_GENERATOR,
         save_hint=_escape(save_hint), mirror_disabled=mirror_note,
         warnings=f'<div id="warnings">{notes}</div>' if notes else "",
     )
@@ -260,6 +261,7 @@ _PAGE = """<!DOCTYPE html>
 <head>
 <meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
+{generator}
 <title>{title}</title>
 <style>
 html,body{{margin:0;height:100%;overflow:hidden;background:#fff;color:#222;

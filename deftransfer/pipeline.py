@@ -449,7 +449,8 @@ def run_markers(
         save_hint=hint, warnings=[f.message for f in findings],
     )
     with Staging() as stage:
-        stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js)
+        stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js,
+                  replaces=viewer.is_plotly_js)
         stage.add(out_dir / "markers.html", html.encode())
         report.files = stage.commit()
     report.timings["html"] = time.perf_counter() - t0
@@ -546,7 +547,8 @@ def run_transfer(
         for fmt in writers:
             replaces = _format_result_for(fmt, target, obj_replaces)
             with progress.bar(len(V_poses), f"writing {fmt.name}") as bar:
-                files = stack.enter_context(contextlib.closing(fmt.write(posed_obj if fmt.name == "obj" else posed)))
+                files = stack.enter_context(contextlib.closing(
+                    fmt.write(posed_obj if fmt.name == "obj" else posed)))
                 for name, data in files:
                     stage.add(out_dir / name, data, replaces=replaces)
                     if fmt.name != "obj":

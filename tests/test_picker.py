@@ -373,3 +373,15 @@ def test_a_loaded_file_with_a_mistake_is_flagged_on_the_page_and_stderr(tmp_path
     assert "look 1-based" in capsys.readouterr().err
     html = (tmp_path / "o" / "markers.html").read_text()
     assert '<div id="warnings"><div>⚠ ' in html and "look 1-based" in html
+
+
+def test_markers_command_replaces_its_page_but_not_a_users_file(tmp_path, capsys):
+    args = ["markers", str(DEMO / "source.obj"), str(DEMO / "target.obj"), "--out",
+            str(tmp_path), "-q"]
+    assert main(args) == 0 and main(args) == 0  # a rerun replaces its own page
+    page = (tmp_path / "markers.html").read_text()
+    assert '<meta name="generator" content="deftransfer">' in page
+    (tmp_path / "markers.html").write_text("my notes")
+    assert main(args) == 2
+    assert "markers.html" in capsys.readouterr().err
+    assert (tmp_path / "markers.html").read_text() == "my notes"
