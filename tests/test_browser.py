@@ -211,6 +211,7 @@ def test_animation_has_a_frame_per_pose_and_plays(open_page, site):
     frames = page.evaluate(f"() => {GD}._transitionData._frames.map(f => f.name)")
     assert frames == site["names"]
     x0 = page.evaluate(f"() => Array.from({GD}._fullData[1].x.slice(0, 5))")
+    page.uncheck("#deftransfer-loop")  # play once (a loop could be back at the start)
     page.get_by_text("Play").click()
     page.wait_for_function(f"() => {GD}._fullLayout.sliders[0].active > 0", timeout=10_000)
     page.get_by_text("Pause").click()
@@ -231,18 +232,19 @@ def test_animation_speed_box_sets_the_rate_and_loops(open_page, site):
     page.dispatch_event("#deftransfer-fps", "change")
     duration = page.evaluate(f"() => {GD}.layout.updatemenus[0].buttons[0].args[1].frame.duration")
     assert duration == pytest.approx(125)
-    assert page.is_checked("#deftransfer-loop")
+    page.check("#deftransfer-loop")
     page.get_by_text("Play").click()
     # Three poses at 8 fps: a loop takes 0.375 s; wait for the first pose to come round again.
     page.wait_for_function("() => window.__frames.filter(f => f[0] === 'pose-0').length >= 2",
                            timeout=15_000)
     page.get_by_text("Pause").click()
     frames = page.evaluate("() => window.__frames")
-    names = [f[0] for f in frames]
-    first = names.index(site["names"][-1])
-    assert names[first + 1] == site["names"][0], names  # after the last pose, the first
-    steps = np.diff([f[1] for f in frames[: first + 1]])
-    assert np.median(steps) >= 125 * 0.9, steps  # not faster than asked
+    order = [site["names"].index(f[0]) for f in frames]
+    pairs = list(zip(order[:-1], order[1:], strict=True))
+    assert (len(site["names"]) - 1, 0) in pairs, order  # after the last pose, the first
+    steps = [b[1] - a[1] for a, b, (i, j) in zip(frames[:-1], frames[1:], pairs, strict=True)
+             if j == i + 1]
+    assert steps and np.median(steps) >= 125 * 0.9, steps  # not faster than asked
     assert opened.errors == []
 
 

@@ -659,3 +659,21 @@ def test_vertex_colours_follow_the_face_colours(corr):
     v = int(clean[0])
     around = np.flatnonzero((Ft == v).any(1))
     assert np.abs(rgb([tgt_v[v]])[0] - rgb([tgt_f[f] for f in around]).mean(0)).max() <= 1.0
+
+
+def test_animation_page_has_a_speed_box_and_loops_by_default(poses, meshes):
+    S, T, names = poses
+    Fs, Ft = meshes[1], meshes[3]
+    page = viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S, target_frames=T,
+                                 names=names, fps=24)
+    assert re.search(r'id="deftransfer-fps"[^>]*value="24"', page)
+    assert '<input id="deftransfer-loop" type="checkbox" checked>' in page
+    assert "24 fps, the poses' own rate" in page
+    frame = figure(page)["layout"]["updatemenus"][0]["buttons"][0]["args"][1]["frame"]
+    assert frame["duration"] == pytest.approx(1000 / 24, abs=1e-3)
+    unknown = viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S, target_frames=T,
+                                    names=names)
+    assert re.search(r'id="deftransfer-fps"[^>]*value="1.43"', unknown)
+    with pytest.raises(PoseError, match="fps"):
+        viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S, target_frames=T,
+                              names=names, fps=0)
