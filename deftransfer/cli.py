@@ -23,6 +23,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import ConfigError, DeftransferError, DeftransferWarning, printable
+from .settings import SOLVERS
 
 DEFAULT_OUT = "deftransfer-out"
 
@@ -117,8 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--settings", metavar="FILE", help="YAML file of solver settings")
     solve.add_argument("--closest-point", choices=("surface", "vertex"),
                        help="closest points on the target surface (default) or its vertices")
-    solve.add_argument("--solver", choices=("auto", "splu", "cholmod"),
-                       help="sparse factorisation (default auto: CHOLMOD if installed)")
+    solve.add_argument("--solver", choices=SOLVERS,
+                       help="sparse factorisation (default auto: CHOLMOD if installed, else "
+                       "SuperLU, on a METIS ordering for large meshes)")
     solve.add_argument("--w-closest", type=_schedule, metavar="W0,W1,...",
                        help="closest-point weight schedule "
                        "(default 0,10,50,250,1000,2000,3000,5000)")
@@ -180,7 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "morph targets, pc2, mdd or npz holding several poses")
     p.add_argument("--correspondence", metavar="FILE",
                    help="correspondence file (default: DIR/correspondence.npz)")
-    p.add_argument("--solver", choices=("auto", "splu", "cholmod"),
+    p.add_argument("--solver", choices=SOLVERS,
                    help="sparse factorisation (default: as recorded in the correspondence)")
 
     p = sub.add_parser("run", parents=[common, out, html, solve, scale, constrain, fmt],

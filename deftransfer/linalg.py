@@ -1,8 +1,29 @@
 """Sparse symmetric positive definite factorisations behind one small interface.
 
-Two backends: scipy's SuperLU (``splu``, always there; the design card's LU) and
-CHOLMOD through scikit-sparse (optional, faster, and able to reuse its symbolic
-analysis when only the values of a matrix change).
+:class:`Factor` factorises a matrix once and refactorises matrices with the same
+sparsity pattern, reusing whatever each backend can (the fill-reducing ordering,
+the symbolic analysis, the index maps of the pattern). Backends (``solver``):
+
+``splu``
+    SciPy's SuperLU with its own ordering (minimum degree on ``A + A^T``). Always
+    there; its ordering fills badly past ~100k unknowns (502 s for the 701k-triangle
+    camel's 350k unknowns).
+``splu-metis``
+    SuperLU on the matrix symmetrically permuted by a METIS nested-dissection
+    ordering (``pymetis``, a wheel), computed once. The default without CHOLMOD for
+    matrices of :data:`METIS_MIN_SIZE` unknowns or more: 4 s for the same 350k.
+``qdldl``
+    LDLᵀ with AMD (``qdldl``, a wheel); numeric refactorisation on the fixed pattern.
+``cholespy``
+    CHOLMOD in a wheel (``cholespy``); it cannot refactorise, so each matrix is
+    analysed again.
+``cholmod``, ``cholmod-supernodal``, ``cholmod-simplicial``
+    CHOLMOD through scikit-sparse (needs SuiteSparse to build). ``cholmod`` lets
+    CHOLMOD choose supernodal or simplicial from the matrix (its flops per
+    nonzero of the factor), which picked the faster mode on every matrix measured.
+
+``auto`` takes CHOLMOD when it is importable, else ``splu-metis`` for large matrices
+when pymetis is, else ``splu``. The README's performance section has the figures.
 """
 
 from __future__ import annotations
@@ -11,33 +32,66 @@ import importlib.util
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import splu
 
 from .errors import ConfigError, SolverError
+from .settings import SOLVERS as BACKENDS
+
+#: ``auto`` orders with METIS from this many unknowns: below it SuperLU's own
+#: ordering is as good and METIS's run costs more than it saves (0.13 s of ordering
+#: for a 0.08 s factorisation of the camel's 22k unknowns).
+METIS_MIN_SIZE = 50_000
+
+#: The Python module each optional backend imports, and how to install it.
+_NEEDS = {
+    "splu-metis": ("pymetis", "pip install pymetis"),
+    "qdldl": ("qdldl", "pip install qdldl"),
+    "cholespy": ("cholespy", "pip install cholespy"),
+    "cholmod": ("sksparse", "pip install -e \".[cholmod]\" (needs libsuitesparse-dev)"),
+}
+
+
+def _module_of(name: str) -> str | None:
+    need = _NEEDS.get("cholmod" if name.startswith("cholmod") else name)
+    return need[0] if need else None
+
+
+def backend_available(name: str) -> bool:
+    """True if backend ``name`` (one of :data:`BACKENDS`) can be used here."""
+    module = _module_of(name)
+    return module is None or importlib.util.find_spec(module) is not None
 
 
 def cholmod_available() -> bool:
     """True if scikit-sparse's CHOLMOD can be imported."""
-    return importlib.util.find_spec("sksparse") is not None
+    return backend_available("cholmod")
 
 
-def resolve_backend(name: str) -> str:
-    """``"auto"`` -> ``"cholmod"`` when importable, else ``"splu"``; checks the others.
+def resolve_backend(name: str, n: int | None = None) -> str:
+    """The backend that ``name`` means for an ``n``-unknown matrix.
+
+    ``"auto"`` -> ``"cholmod"`` when scikit-sparse is importable, else
+    ``"splu-metis"`` when pymetis is and ``n`` is at least :data:`METIS_MIN_SIZE`
+    (or not given), else ``"splu"``. Any other name is checked and returned.
 
     Raises
     ------
     ConfigError
-        ``"cholmod"`` asked for but scikit-sparse is not installed.
+        An unknown name, or a backend whose package is not installed.
     """
+    if name not in BACKENDS:
+        raise ConfigError(f"solver {name!r}: expected one of {', '.join(BACKENDS)}")
     if name == "auto":
-        return "cholmod" if cholmod_available() else "splu"
-    if name == "cholmod" and not cholmod_available():
+        if cholmod_available():
+            return "cholmod"
+        if backend_available("splu-metis") and (n is None or n >= METIS_MIN_SIZE):
+            return "splu-metis"
+        return "splu"
+    if not backend_available(name):
+        module, install = _NEEDS["cholmod" if name.startswith("cholmod") else name]
         raise ConfigError(
-            "solver cholmod: scikit-sparse is not installed; "
-            "run pip install -e \".[cholmod]\" (needs libsuitesparse-dev) or use --solver splu"
+            f"solver {name}: the Python package {module} is not installed; run {install}, "
+            "or use --solver auto (SciPy's SuperLU is always there)"
         )
-    if name not in ("splu", "cholmod"):
-        raise ConfigError(f"solver {name!r}: expected auto, splu or cholmod")
     return name
 
 
@@ -48,75 +102,60 @@ class Factor:
     ----------
     M : (n, n) sparse matrix
         Symmetric positive definite.
-    backend : {"auto", "splu", "cholmod"}
+    backend : str
+        One of :data:`BACKENDS`; ``backend`` then holds the one used.
 
     Notes
     -----
-    :meth:`refactor` takes a matrix with the same sparsity pattern: CHOLMOD then
-    reuses its fill-reducing ordering and symbolic analysis.
+    :meth:`refactor` takes a matrix with the same sparsity pattern and reuses the
+    backend's ordering and symbolic analysis (all but ``cholespy``'s).
     """
 
     def __init__(self, M: sp.spmatrix, backend: str = "auto") -> None:
-        self.backend = resolve_backend(backend)
+        M = _canonical(M)
         self.shape = M.shape
-        self._chol = None
-        self._lu = None
-        self._perm: np.ndarray | None = None
-        self._lu_permuted = False
-        self.refactor(M)
+        self.backend = resolve_backend(backend, M.shape[0])
+        self._indptr, self._indices = M.indptr, M.indices
+        self._impl = _IMPLEMENTATIONS[self.backend](M)
+        self._factorise(M)
 
     def refactor(self, M: sp.spmatrix) -> None:
         """Factorise a new matrix with the same sparsity pattern."""
-        M = sp.csc_matrix(M, dtype=np.float64)
+        M = _canonical(M)
         if M.shape != self.shape:
             raise ValueError(f"matrix shape {M.shape} differs from {self.shape}")
+        if not (np.array_equal(M.indptr, self._indptr)
+                and np.array_equal(M.indices, self._indices)):
+            raise ValueError("the matrix's sparsity pattern differs from the factorised one")
+        self._factorise(M)
+
+    def _factorise(self, M: sp.csc_matrix) -> None:
         try:
-            if self.backend == "cholmod":
-                self._cholmod(M)
-            else:
-                self._splu(M)
-        except RuntimeError as err:  # SuperLU: "Factor is exactly singular"
-            raise SolverError(f"the system is singular ({err})") from err
-
-    def _cholmod(self, M: sp.csc_matrix) -> None:
-        from sksparse.cholmod import CholmodNotPositiveDefiniteError, analyze
-
-        try:
-            if self._chol is None:
-                # Simplicial beats supernodal here: with one BLAS thread the
-                # supernodal kernels cost 2.8x more on the horse's 25k unknowns.
-                self._chol = analyze(M, mode="simplicial")
-            self._chol.cholesky_inplace(M)
-        except CholmodNotPositiveDefiniteError as err:
-            raise SolverError(f"the system is singular ({err})") from err
-
-    def _splu(self, M: sp.csc_matrix) -> None:
-        # SPD: no pivoting (diag_pivot_thresh=0) keeps the symmetric ordering. SuperLU
-        # cannot reuse a symbolic factorisation, but its ordering can be: a refactor
-        # permutes the matrix itself and asks for no ordering (a third faster).
-        opts = {"diag_pivot_thresh": 0.0, "options": {"SymmetricMode": True}}
-        if self._perm is None:
-            self._lu = splu(M, permc_spec="MMD_AT_PLUS_A", **opts)
-            self._perm = np.argsort(self._lu.perm_c)
-            self._lu_permuted = False
-        else:
-            p = self._perm
-            self._lu = splu(M[p][:, p].tocsc(), permc_spec="NATURAL", **opts)
-            self._lu_permuted = True
+            self._impl.factorise(M.data)
+        except (RuntimeError, ValueError) as err:  # each backend's "not positive definite"
+            raise SolverError(f"the system is singular or not positive definite ({err})") \
+                from err
 
     def solve(self, B: np.ndarray) -> np.ndarray:
         """Solve ``M X = B`` for ``B`` of shape (n,) or (n, k)."""
         B = np.asarray(B, np.float64)
-        if self.backend == "cholmod":
-            X = self._chol(B)
-        elif self._lu_permuted:
-            X = np.empty_like(B)
-            X[self._perm] = self._lu.solve(np.asfortranarray(B[self._perm]))
-        else:
-            X = self._lu.solve(np.asfortranarray(B))
+        if B.shape[:1] != self.shape[:1]:
+            raise ValueError(f"right-hand side of shape {B.shape} for a {self.shape} matrix")
+        X = self._impl.solve(B.reshape(len(B), -1)).reshape(B.shape)
         if not np.isfinite(X).all():
             raise SolverError("the linear solve produced non-finite values (singular system)")
         return X
+
+
+def _canonical(M: sp.spmatrix) -> sp.csc_matrix:
+    """CSC float64 with sorted, unique indices (the form patterns are compared in)."""
+    M = sp.csc_matrix(M, dtype=np.float64)
+    if M.shape[0] != M.shape[1]:
+        raise ValueError(f"expected a square matrix, got shape {M.shape}")
+    if not M.has_canonical_format:
+        M = M.copy()
+        M.sum_duplicates()
+    return M
 
 
 class FixedSolver:
@@ -133,7 +172,8 @@ class FixedSolver:
         Symmetric; positive definite on the free unknowns.
     known : (k,) int array
         Indices of the known unknowns (repeats are ignored).
-    backend : {"auto", "splu", "cholmod"}
+    backend : str
+        One of :data:`BACKENDS`.
     active : (n,) bool array, optional
         Unknowns that take part; the others (e.g. vertices in no triangle) are
         neither solved nor fixed and come back as zero. Default: all.
@@ -168,7 +208,8 @@ class FixedSolver:
 
     @property
     def backend(self) -> str:
-        return self.factor.backend if self.factor else resolve_backend(self._backend)
+        return self.factor.backend if self.factor else resolve_backend(self._backend,
+                                                                       len(self.free))
 
     def refactor(self, diagonal: np.ndarray | None = None) -> None:
         """Factorise ``Q + diag(diagonal)`` (restricted to the free unknowns) anew.
@@ -218,3 +259,167 @@ def _diagonal_positions(M: sp.csc_matrix) -> np.ndarray:
     if len(pos) != n:
         raise SolverError("a free unknown takes part in no equation (singular system)")
     return pos
+
+
+# --------------------------------------------------------------------------------------
+# Backends: built from the first matrix (its pattern), then ``factorise(data)`` with
+# the values of any matrix of that pattern, and ``solve(B)`` for B of shape (n, k).
+
+
+class _SuperLU:
+    """SuperLU without pivoting (SPD: the symmetric ordering stays) on ``P M P^T``.
+
+    The ordering is computed once: SuperLU's own minimum degree (taken from the
+    first factorisation) or METIS nested dissection. Every factorisation after it
+    asks SuperLU for no ordering, and the permuted matrix's values are gathered
+    through an index map of the pattern.
+    """
+
+    _OPTIONS = {"diag_pivot_thresh": 0.0, "options": {"SymmetricMode": True}}
+
+    def __init__(self, M: sp.csc_matrix, ordering: str) -> None:
+        self._pattern = (M.indices, M.indptr)
+        self._shape = M.shape
+        self._lu = None
+        self._unpermuted = None
+        self._perm: np.ndarray | None = None
+        if ordering == "metis":
+            self._set_permutation(_metis_ordering(M))
+
+    def _set_permutation(self, perm: np.ndarray) -> None:
+        indices, indptr = self._pattern
+        self._perm = perm
+        # Where each value of P M P^T comes from in M.data.
+        positions = sp.csc_matrix((np.arange(1, len(indices) + 1, dtype=np.float64), indices,
+                                   indptr), shape=self._shape)
+        P = positions[perm][:, perm].tocsc()
+        P.sort_indices()
+        self._gather = P.data.astype(np.int64) - 1
+        self._permuted_pattern = (P.indices, P.indptr)
+
+    def factorise(self, data: np.ndarray) -> None:
+        from scipy.sparse.linalg import splu
+
+        self._lu = self._unpermuted = None  # free the old factor before the new one
+        if self._perm is None:  # first factorisation: SuperLU's ordering, kept
+            M = sp.csc_matrix((data, *self._pattern), shape=self._shape)
+            lu = splu(M, permc_spec="MMD_AT_PLUS_A", **self._OPTIONS)
+            self._set_permutation(np.argsort(lu.perm_c))
+            self._unpermuted = lu
+            return
+        Mp = sp.csc_matrix((data[self._gather], *self._permuted_pattern), shape=self._shape)
+        self._lu = splu(Mp, permc_spec="NATURAL", **self._OPTIONS)
+
+    def solve(self, B: np.ndarray) -> np.ndarray:
+        if self._unpermuted is not None:
+            return self._unpermuted.solve(np.asfortranarray(B))
+        buffer = np.empty(B.shape, order="F")
+        np.take(B, self._perm, axis=0, out=buffer)
+        Y = self._lu.solve(buffer)  # SuperLU solves a copy of its argument
+        buffer[self._perm] = Y
+        return buffer
+
+
+class _QDLDL:
+    """qdldl's LDLᵀ (AMD ordering) of the upper triangle; ``update`` refactorises
+    numerically on the symbolic analysis of the first matrix."""
+
+    def __init__(self, M: sp.csc_matrix) -> None:
+        rows = M.indices
+        cols = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
+        self._upper = np.flatnonzero(rows <= cols)
+        U = sp.triu(M, format="csc")
+        U.sort_indices()
+        self._U = U
+        self._solver = None
+
+    def factorise(self, data: np.ndarray) -> None:
+        import qdldl
+
+        self._U.data = data[self._upper]
+        if self._solver is None:
+            self._solver = qdldl.Solver(self._U, upper=True)
+        else:
+            self._solver.update(self._U, upper=True)
+
+    def solve(self, B: np.ndarray) -> np.ndarray:
+        X = np.empty_like(B)
+        for j in range(B.shape[1]):  # qdldl solves one right-hand side at a time
+            X[:, j] = self._solver.solve(B[:, j])
+        return X
+
+
+class _Cholespy:
+    """cholespy's CHOLMOD: no refactorisation, so every matrix is analysed anew."""
+
+    def __init__(self, M: sp.csc_matrix) -> None:
+        self._indptr = M.indptr.astype(np.int32)
+        self._indices = M.indices.astype(np.int32)
+        self._solver = None
+        self._n = M.shape[0]
+
+    def factorise(self, data: np.ndarray) -> None:
+        from cholespy import CholeskySolverD, MatrixType
+
+        self._solver = None
+        self._solver = CholeskySolverD(self._n, self._indptr, self._indices,
+                                       np.ascontiguousarray(data), MatrixType.CSC)
+
+    def solve(self, B: np.ndarray) -> np.ndarray:
+        B = np.ascontiguousarray(B)
+        X = np.empty_like(B)
+        self._solver.solve(B, X)
+        return X
+
+
+class _Cholmod:
+    """scikit-sparse's CHOLMOD: one symbolic analysis (ordering, supernodes), then
+    numeric factorisations in place."""
+
+    def __init__(self, M: sp.csc_matrix, mode: str) -> None:
+        from sksparse.cholmod import analyze
+
+        self._pattern = (M.indices, M.indptr)
+        self._shape = M.shape
+        self._factor = analyze(M, mode=mode)
+
+    def factorise(self, data: np.ndarray) -> None:
+        from sksparse.cholmod import CholmodNotPositiveDefiniteError
+
+        M = sp.csc_matrix((data, *self._pattern), shape=self._shape)
+        try:
+            self._factor.cholesky_inplace(M)
+        except CholmodNotPositiveDefiniteError as err:
+            raise ValueError(str(err)) from err
+
+    def solve(self, B: np.ndarray) -> np.ndarray:
+        return self._factor(B)
+
+
+def _metis_ordering(M: sp.csc_matrix) -> np.ndarray:
+    """METIS nested-dissection fill-reducing ordering of the symmetric pattern of M
+    (deterministic: METIS seeds its own generator)."""
+    import pymetis
+
+    n = M.shape[0]
+    rows = M.indices
+    cols = np.repeat(np.arange(n, dtype=rows.dtype), np.diff(M.indptr))
+    off = rows != cols
+    # The pattern is symmetric (SPD), so its columns are the adjacency lists.
+    counts = np.bincount(cols[off], minlength=n)
+    starts = np.r_[0, np.cumsum(counts)]
+    perm, _ = pymetis.nested_dissection(
+        pymetis.CSRAdjacency(adj_starts=starts, adjacent=rows[off])
+    )
+    return np.asarray(perm, np.int64)
+
+
+_IMPLEMENTATIONS = {
+    "splu": lambda M: _SuperLU(M, "mmd"),
+    "splu-metis": lambda M: _SuperLU(M, "metis"),
+    "qdldl": _QDLDL,
+    "cholespy": _Cholespy,
+    "cholmod": lambda M: _Cholmod(M, "auto"),
+    "cholmod-supernodal": lambda M: _Cholmod(M, "supernodal"),
+    "cholmod-simplicial": lambda M: _Cholmod(M, "simplicial"),
+}

@@ -37,6 +37,12 @@ MATCH_CANDIDATES = 4
 #: 42-unit face) and nothing a viewer could see.
 STILL_TOLERANCE = 1e-6
 
+#: The sparse factorisations ``solver`` and ``--solver`` accept (see :mod:`deftransfer.linalg`).
+SOLVERS = (
+    "auto", "splu", "splu-metis", "qdldl", "cholespy",
+    "cholmod", "cholmod-supernodal", "cholmod-simplicial",
+)
+
 #: Poses transferred per batch (one sparse solve with 3 x this many right-hand sides).
 POSE_BATCH = 16
 
@@ -67,9 +73,10 @@ class Settings:
         Triangle matching cut-off, as a fraction of the target's bounding-box diagonal.
     max_normal_angle : float
         Degrees; closest points and matched triangles need normals closer than this.
-    solver : {"auto", "splu", "cholmod"}
-        Sparse factorisation: scipy's SuperLU, or CHOLMOD (scikit-sparse). "auto"
-        takes CHOLMOD when it is importable.
+    solver : str
+        Sparse factorisation, one of :data:`SOLVERS` (see :mod:`deftransfer.linalg`).
+        "auto" takes CHOLMOD when scikit-sparse is importable, else SuperLU on a
+        METIS ordering for large systems when pymetis is, else SciPy's SuperLU.
     rotation : {"markers", "none"}
         The rotation of the rest-pose similarity (source -> target frame): the
         markers' least-squares fit, so the result does not depend on either mesh's
@@ -114,8 +121,8 @@ class Settings:
             raise bad("closest_point", "'surface' or 'vertex'")
         if self.rotation not in ("markers", "none"):
             raise bad("rotation", "'markers' or 'none'")
-        if self.solver not in ("auto", "splu", "cholmod"):
-            raise bad("solver", "'auto', 'splu' or 'cholmod'")
+        if self.solver not in SOLVERS:
+            raise bad("solver", "one of " + ", ".join(SOLVERS))
         k = self.closest_point_neighbours
         if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= 64:
             raise bad("closest_point_neighbours", "a whole number from 1 to 64")

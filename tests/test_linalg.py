@@ -1,14 +1,100 @@
-"""The factorisation seam: FixedSolver (eliminated known unknowns) over Factor."""
+"""The factorisation seam: Factor's backends; FixedSolver (known unknowns eliminated)."""
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from conftest import icosphere
+from scipy.sparse.linalg import spsolve
 
-from deftransfer.errors import SolverError
-from deftransfer.linalg import FixedSolver, cholmod_available
+from deftransfer import linalg
+from deftransfer.errors import ConfigError, SolverError
+from deftransfer.geometry import triangle_adjacency
+from deftransfer.linalg import (
+    BACKENDS,
+    Factor,
+    FixedSolver,
+    backend_available,
+    resolve_backend,
+)
+from deftransfer.operators import pair_laplacian
 
-BACKENDS = ["splu", pytest.param("cholmod", marks=pytest.mark.skipif(
-    not cholmod_available(), reason="scikit-sparse not installed"))]
+
+def backend_params():
+    """Every backend but auto, skipped with the reason where its package is missing."""
+    return [
+        pytest.param(b, marks=pytest.mark.skipif(
+            not backend_available(b), reason=f"{b}: its Python package is not installed"))
+        for b in BACKENDS if b != "auto"
+    ]
+
+
+def mesh_matrix(rng, subdivisions=3, shift=0.1):
+    """An SPD matrix with a mesh's pattern: the triangle-adjacency Laplacian of an
+    icosphere plus a random positive diagonal (like the correspondence matrix)."""
+    _, F = icosphere(subdivisions)
+    L = pair_laplacian(triangle_adjacency(F), len(F))
+    return (L + sp.diags(shift + rng.random(len(F)))).tocsc()
+
+
+@pytest.mark.parametrize("backend", backend_params())
+def test_every_backend_solves_and_refactors_to_1e_9(rng, backend):
+    M = mesh_matrix(rng)
+    B = rng.standard_normal((M.shape[0], 3))
+    factor = Factor(M, backend)
+    assert factor.backend == backend
+    np.testing.assert_allclose(factor.solve(B), spsolve(M, B), atol=1e-9, rtol=0)
+    # Same pattern, other values (what the closest-point iterations do).
+    M2 = M + sp.diags(5 * rng.random(M.shape[0]))
+    factor.refactor(M2)
+    X = factor.solve(B)
+    np.testing.assert_allclose(X, spsolve(M2, B), atol=1e-9, rtol=0)
+    np.testing.assert_allclose(factor.solve(B[:, 1]), X[:, 1], atol=1e-12, rtol=0)
+    assert factor.solve(B[:, :1]).shape == (M.shape[0], 1)
+
+
+@pytest.mark.parametrize("backend", backend_params())
+def test_singular_matrix_is_a_solver_error(rng, backend):
+    M = mesh_matrix(rng, subdivisions=1)
+    M = sp.block_diag([M, sp.csc_matrix(([0.0], ([0], [0])), shape=(1, 1))], format="csc")
+    with pytest.raises(SolverError, match="singular"):
+        Factor(M, backend).solve(np.ones(M.shape[0]))
+
+
+def test_refactor_needs_the_same_pattern(rng):
+    M = mesh_matrix(rng, subdivisions=1)
+    factor = Factor(M, "splu")
+    other = M + sp.csc_matrix(([1.0, 1.0], ([0, 5], [5, 0])), shape=M.shape)
+    with pytest.raises(ValueError, match="pattern"):
+        factor.refactor(other)
+    with pytest.raises(ValueError, match="shape"):
+        factor.refactor(M[:-1, :-1])
+
+
+def test_auto_prefers_cholmod_then_metis_for_large_systems(monkeypatch):
+    have = set(BACKENDS)
+    monkeypatch.setattr(linalg, "backend_available", lambda name: name in have)
+    assert resolve_backend("auto", 10) == "cholmod"
+    have -= {"cholmod", "cholmod-supernodal", "cholmod-simplicial"}
+    assert resolve_backend("auto", linalg.METIS_MIN_SIZE) == "splu-metis"
+    assert resolve_backend("auto", linalg.METIS_MIN_SIZE - 1) == "splu"
+    have.discard("splu-metis")
+    assert resolve_backend("auto", 10**6) == "splu"
+    with pytest.raises(ConfigError, match=r"qdldl.*pip install qdldl"):
+        have.discard("qdldl")
+        resolve_backend("qdldl")
+    with pytest.raises(ConfigError, match="expected one of auto, splu"):
+        resolve_backend("umfpack")
+
+
+def test_metis_ordering_is_a_deterministic_permutation(rng):
+    pytest.importorskip("pymetis", reason="pymetis is not installed")
+    M = mesh_matrix(rng)
+    perm = linalg._metis_ordering(M)
+    np.testing.assert_array_equal(np.sort(perm), np.arange(M.shape[0]))
+    np.testing.assert_array_equal(perm, linalg._metis_ordering(M))
+
+
+# FixedSolver
 
 
 def spd(rng, n=40):
@@ -26,7 +112,7 @@ def eliminated(Q, b, known, values):
     return x
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", backend_params())
 def test_equals_the_dense_elimination(rng, backend):
     Q = spd(rng)
     known = np.array([3, 7, 21])
