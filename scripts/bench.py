@@ -1,6 +1,12 @@
 """Benchmark deftransfer on the reference data: stage timings, whole CLI jobs, memory, error.
 
     python scripts/bench.py [--data ../shared/data] [--solvers splu,cholmod] [--html]
+    python scripts/bench.py --scale [--solvers auto,cholmod] [--cases 1,2,3,4] [--timeout 600]
+
+``--scale`` builds scan-sized meshes from the horse and camel by midpoint subdivision
+(markers kept: the original vertices keep their indices) and prints, per solver, the
+correspondence and the transfer of three poses with peak memory, each step in its own
+process (killed after --timeout seconds), and the growth exponents between sizes.
 
 Runs with one BLAS thread (OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=1), as the README's
 figures do. Stage timings are measured in-process (best of --repeat for the per-pose
@@ -139,15 +145,170 @@ def bench(name: str, config_path: Path, pose_scale: str | None, solver: str, htm
     return row
 
 
+# --------------------------------------------------------------------------------------
+# --scale: subdivided horse and camel
+
+#: (source subdivision levels, target subdivision levels): 16.8k -> 43.8k, 175k, 701k
+#: triangles, and 269k -> 43.8k.
+SCALE_CASES = {1: (0, 0), 2: (0, 1), 3: (0, 2), 4: (2, 0)}
+
+
+def subdivide(V: np.ndarray, F: np.ndarray, levels: int) -> tuple[np.ndarray, np.ndarray]:
+    """Midpoint subdivision (each triangle into four), ``levels`` times; deterministic.
+
+    ``V`` is (n, 3) or a stack of poses (P, n, 3) of one mesh. The original vertices
+    keep their indices (so markers stay valid); edge midpoints follow, in sorted edge order.
+    """
+    for _ in range(levels):
+        n = V.shape[-2]
+        edges, inverse = np.unique(np.sort(F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1),
+                                   axis=0, return_inverse=True)
+        ab, bc, ca = (inverse.reshape(-1, 3) + n).T
+        a, b, c = F.T
+        V = np.concatenate([V, V[..., edges, :].mean(axis=-2)], axis=-2)
+        F = np.concatenate([np.stack(t, axis=1) for t in
+                            ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
+    return V, F
+
+
+def scale_case(data: Path, case: int, poses: int = 3):
+    """(source V, F, poses, target V, F, markers) of a --scale case."""
+    config = read_config(data / "sumner" / "markers-horse-camel.yml")
+    source, target = read_obj(config.source_reference), read_obj(config.target_reference)
+    P = np.stack([read_obj_pose(p, source) for p in config.source_poses[:poses]])
+    ls, lt = SCALE_CASES[case]
+    (Vs, Fs), (Ps, _) = subdivide(source.V, source.F, ls), subdivide(P, source.F, ls)
+    Vt, Ft = subdivide(target.V, target.F, lt)
+    return Vs, Fs, Ps, Vt, Ft, config.markers
+
+
+def scale_worker(args: argparse.Namespace) -> None:
+    """One step of one case in this process; prints its figures as JSON on stdout."""
+    import json
+
+    step, case, solver, pairs_file = args.scale_worker
+    Vs, Fs, poses, Vt, Ft, markers = scale_case(args.data, int(case))
+    out: dict = {"source": len(Fs), "target": len(Ft)}
+    if step == "correspond":
+        t0 = time.perf_counter()
+        corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
+                          settings=Settings(solver=solver))
+        out.update(time=time.perf_counter() - t0, backend=corr.stats["backend"],
+                   factorisations=corr.timings["factorisations"])
+        np.save(pairs_file, corr.pairs)
+    else:
+        pairs = np.load(pairs_file)
+        t0 = time.perf_counter()
+        solver_ = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=pairs,
+                           markers=markers, solver=solver)
+        t1 = time.perf_counter()
+        solver_.transfer_many(poses)
+        t2 = time.perf_counter()
+        out.update(time=t2 - t0, setup=t1 - t0, per_pose=(t2 - t1) / len(poses),
+                   backend=solver_.backend)
+    import resource
+
+    out["rss"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # peak, MiB
+    print(json.dumps(out))
+
+
+def run_worker(data: Path, step: str, case: int, solver: str, pairs: Path,
+               timeout: float) -> dict:
+    """Run a scale step in a child process: its figures (with its peak RSS), or a failure."""
+    import json
+
+    proc = subprocess.Popen(
+        [sys.executable, __file__, "--data", str(data), "--scale-worker", step, str(case),
+         solver, str(pairs)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        return {"failed": f"> {timeout:.0f} s"}
+    if proc.returncode != 0:
+        return {"failed": err.decode().strip().splitlines()[-1] if err else "failed"}
+    return json.loads(out.decode().strip().splitlines()[-1])
+
+
+#: Growth exponents are measured from the previous size of the same series.
+SCALE_PREVIOUS = {2: 1, 3: 2, 4: 1}
+
+
+def scale_cell(r: dict, base: dict | None, prev: dict | None, solver: str) -> str:
+    """A table cell: time, peak memory, details, and growth (time against case 1, and
+    the exponent ``log(time ratio) / log(size ratio)`` from the previous size)."""
+    if "failed" in r:
+        return f"failed: {r['failed']}"
+    base = None if base is None or "failed" in base else base
+    prev = None if prev is None or "failed" in prev else prev
+    text = f"{r['time']:.1f} s, {r['rss']:.0f} MiB"
+    if "setup" in r:
+        text += f"; setup {r['setup']:.2f} s, {r['per_pose'] * 1e3:.0f} ms/pose"
+    else:
+        text += f"; factorisations {r['factorisations']:.1f} s"
+    if base:
+        text += f"; {r['time'] / base['time']:.1f}x case 1"
+    if prev:
+        grown = (r["source"] / prev["source"]) * (r["target"] / prev["target"])
+        text += f", exponent {np.log(r['time'] / prev['time']) / np.log(grown):.2f}"
+    return text + ("" if r.get("backend") == solver else f" ({r.get('backend')})")
+
+
+def scale_main(args: argparse.Namespace) -> None:
+    cases = [int(c) for c in args.cases.split(",")]
+    solvers = args.solvers.split(",")
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for solver in solvers:
+            for case in cases:
+                pairs = Path(tmp) / f"pairs-{case}-{solver}.npy"
+                c = run_worker(args.data, "correspond", case, solver, pairs, args.timeout)
+                t = (run_worker(args.data, "transfer", case, solver, pairs, args.timeout)
+                     if "failed" not in c else {"failed": "no correspondence"})
+                rows.append((solver, case, c, t))
+                print(f"  case {case} ({solver}) done", file=sys.stderr)
+    print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}, numpy {np.__version__}, one BLAS thread\n")
+    print("| solver | case (source -> target triangles) | correspond | transfer of 3 poses |")
+    print("|---|---|---|---|")
+    base: dict = {}
+    for solver, case, c, t in rows:
+        sizes = (c.get("source"), c.get("target"))
+        name = (f"{sizes[0] / 1e3:.1f}k -> {sizes[1] / 1e3:.1f}k" if sizes[0] else
+                f"case {case}")
+        if case == 1 and "failed" not in c and "failed" not in t:
+            base[solver] = (c, t)
+
+        b = base.get(solver) if case != 1 else None
+        print(f"| {solver} | {name} | {scale_cell(c, b and b[0], solver)} | "
+              f"{scale_cell(t, b and b[1], solver)} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
-    parser.add_argument("--solvers", default="splu,cholmod")
+    parser.add_argument("--solvers", default=None,
+                        help="comma-separated (default splu,cholmod; with --scale auto,cholmod)")
+    parser.add_argument("--scale", action="store_true",
+                        help="the scan-sized cases (subdivided horse and camel) instead")
+    parser.add_argument("--cases", default="1,2,3,4",
+                        help="--scale cases: 1 16.8k->43.8k, 2 16.8k->175k, 3 16.8k->701k, "
+                        "4 269k->43.8k triangles")
+    parser.add_argument("--timeout", type=float, default=600,
+                        help="--scale: seconds before a step is stopped (default 600)")
+    parser.add_argument("--scale-worker", nargs=4, help=argparse.SUPPRESS)
     parser.add_argument("--html", action="store_true", help="also time the HTML pages")
     parser.add_argument("--only", help="run only datasets whose name contains this")
     parser.add_argument("--repeat", type=int, default=3,
                         help="whole jobs per dataset; the best time is reported (default 3)")
     args = parser.parse_args()
+    if args.scale_worker:
+        return scale_worker(args)
+    if args.scale:
+        args.solvers = args.solvers or ("auto,cholmod" if cholmod_available() else "auto")
+        return scale_main(args)
+    args.solvers = args.solvers or "splu,cholmod"
     solvers = [s for s in args.solvers.split(",") if s != "cholmod" or cholmod_available()]
     rows = []
     for name, config, scale in datasets(args.data):
