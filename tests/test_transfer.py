@@ -7,7 +7,7 @@ from scipy.sparse.linalg import spsolve
 from deftransfer import Settings, Transfer, correspond
 from deftransfer.errors import ConfigError
 from deftransfer.geometry import bbox_diagonal, deformation_gradients, frame_inverses
-from deftransfer.linalg import cholmod_available
+from deftransfer.linalg import BACKENDS, backend_available, cholmod_available
 from deftransfer.operators import frame_operator, gradient_operator, stacked_transposes
 from deftransfer.settings import Constraints
 from deftransfer.similarity import Similarity
@@ -163,8 +163,7 @@ def test_gradient_operator_is_frame_operator_with_fourth_vertex_eliminated(rng):
     np.testing.assert_allclose(full, (R**2).sum(), rtol=1e-10)
 
 
-@needs_cholmod
-def test_splu_and_cholmod_agree(rng):
+def test_every_installed_backend_gives_the_same_result(rng):
     Vs, Fs = icosphere(2)
     Vt, Ft = icosphere(3)
     # Noise breaks mirror symmetries, whose exact ties in the closest-point search
@@ -172,14 +171,16 @@ def test_splu_and_cholmod_agree(rng):
     Vt = Vt * [1.3, 1.0, 0.8] + 0.01 * rng.standard_normal(Vt.shape)
     markers = identity_markers(Vs, 8)
     results = []
-    for solver in ("splu", "cholmod"):
+    solvers = [b for b in BACKENDS if b != "auto" and backend_available(b)]
+    for solver in solvers:
         corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
                           settings=Settings(solver=solver))
         t = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
                      markers=markers, solver=solver)
         results.append((corr.V_source_deformed, t.transfer(bend(Vs, 0.5))))
-    np.testing.assert_allclose(results[0][0], results[1][0], atol=1e-9)
-    np.testing.assert_allclose(results[0][1], results[1][1], atol=1e-9)
+    for solver, (deformed, posed) in zip(solvers[1:], results[1:], strict=True):
+        np.testing.assert_allclose(deformed, results[0][0], atol=1e-9, err_msg=solver)
+        np.testing.assert_allclose(posed, results[0][1], atol=1e-9, err_msg=solver)
 
 
 def test_walking_forward_moves_the_target_forward():
