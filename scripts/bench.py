@@ -258,7 +258,11 @@ def scale_cell(r: dict, base: dict | None, prev: dict | None, solver: str) -> st
 def scale_main(args: argparse.Namespace) -> None:
     cases = [int(c) for c in args.cases.split(",")]
     solvers = args.solvers.split(",")
-    rows = []
+    print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}, numpy {np.__version__}, one BLAS thread\n")
+    print("| solver | case (source -> target triangles) | correspond | transfer of 3 poses |")
+    print("|---|---|---|---|", flush=True)
+    done: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         for solver in solvers:
             for case in cases:
@@ -266,23 +270,16 @@ def scale_main(args: argparse.Namespace) -> None:
                 c = run_worker(args.data, "correspond", case, solver, pairs, args.timeout)
                 t = (run_worker(args.data, "transfer", case, solver, pairs, args.timeout)
                      if "failed" not in c else {"failed": "no correspondence"})
-                rows.append((solver, case, c, t))
-                print(f"  case {case} ({solver}) done", file=sys.stderr)
-    print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"Python {platform.python_version()}, numpy {np.__version__}, one BLAS thread\n")
-    print("| solver | case (source -> target triangles) | correspond | transfer of 3 poses |")
-    print("|---|---|---|---|")
-    base: dict = {}
-    for solver, case, c, t in rows:
-        sizes = (c.get("source"), c.get("target"))
-        name = (f"{sizes[0] / 1e3:.1f}k -> {sizes[1] / 1e3:.1f}k" if sizes[0] else
-                f"case {case}")
-        if case == 1 and "failed" not in c and "failed" not in t:
-            base[solver] = (c, t)
-
-        b = base.get(solver) if case != 1 else None
-        print(f"| {solver} | {name} | {scale_cell(c, b and b[0], solver)} | "
-              f"{scale_cell(t, b and b[1], solver)} |")
+                done[solver, case] = (c, t)
+                first = done.get((solver, 1)) if case != 1 else None
+                prev = done.get((solver, SCALE_PREVIOUS.get(case)))
+                sizes = (c.get("source"), c.get("target"))
+                name = (f"{sizes[0] / 1e3:.1f}k -> {sizes[1] / 1e3:.1f}k" if sizes[0] else
+                        f"case {case}")
+                print(f"| {solver} | {name} | "
+                      f"{scale_cell(c, first and first[0], prev and prev[0], solver)} | "
+                      f"{scale_cell(t, first and first[1], prev and prev[1], solver)} |",
+                      flush=True)
 
 
 def main() -> None:
