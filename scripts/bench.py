@@ -4,9 +4,10 @@
     python scripts/bench.py --scale [--solvers auto,cholmod] [--cases 1,2,3,4] [--timeout 600]
 
 ``--scale`` builds scan-sized meshes from the horse and camel by midpoint subdivision
-(markers kept: the original vertices keep their indices) and prints, per solver, the
-correspondence and the transfer of three poses with peak memory, each step in its own
-process (killed after --timeout seconds), and the growth exponents between sizes.
+(markers kept: the original vertices keep their indices), writes them as OBJ files and
+times, per solver, ``deftransfer correspond`` and ``deftransfer transfer`` of three poses
+as CLI processes (wall time and peak RSS; stopped after --timeout seconds), with the
+growth exponents between sizes.
 
 Runs with one BLAS thread (OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=1), as the README's
 figures do. Stage timings are measured in-process (best of --repeat for the per-pose
@@ -24,6 +25,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import platform  # noqa: E402
+import shutil  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -182,77 +184,69 @@ def scale_case(data: Path, case: int, poses: int = 3):
     return Vs, Fs, Ps, Vt, Ft, config.markers
 
 
-def scale_worker(args: argparse.Namespace) -> None:
-    """One step of one case in this process; prints its figures as JSON on stdout."""
-    import json
+def write_scale_case(data: Path, case: int, folder: Path) -> tuple[list[str], int, int]:
+    """Write a --scale case's meshes, markers and 3 poses as files: (their paths, source
+    triangles, target triangles)."""
+    from deftransfer.io import mesh_from_arrays, write_obj
 
-    step, case, solver, pairs_file = args.scale_worker
-    Vs, Fs, poses, Vt, Ft, markers = scale_case(args.data, int(case))
-    out: dict = {"source": len(Fs), "target": len(Ft)}
-    if step == "correspond":
-        t0 = time.perf_counter()
-        corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
-                          settings=Settings(solver=solver))
-        out.update(time=time.perf_counter() - t0, backend=corr.stats["backend"],
-                   factorisations=corr.timings["factorisations"])
-        np.save(pairs_file, corr.pairs)
-    else:
-        pairs = np.load(pairs_file)
-        t0 = time.perf_counter()
-        solver_ = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=pairs,
-                           markers=markers, solver=solver)
-        t1 = time.perf_counter()
-        solver_.transfer_many(poses)
-        t2 = time.perf_counter()
-        out.update(time=t2 - t0, setup=t1 - t0, per_pose=(t2 - t1) / len(poses),
-                   backend=solver_.backend)
-    import resource
-
-    out["rss"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # peak, MiB
-    print(json.dumps(out))
+    Vs, Fs, poses, Vt, Ft, markers = scale_case(data, case)
+    folder.mkdir(parents=True)
+    paths = [folder / "source.obj", folder / "target.obj", folder / "markers.txt"]
+    write_obj(paths[0], mesh_from_arrays(Vs, Fs), Vs)
+    write_obj(paths[1], mesh_from_arrays(Vt, Ft), Vt)
+    paths[2].write_text("".join(f"{s} {t}\n" for s, t in markers))
+    for i, V in enumerate(poses):
+        paths.append(folder / f"pose-{i + 1}.obj")
+        write_obj(paths[-1], mesh_from_arrays(V, Fs), V)
+    return [str(p) for p in paths], len(Fs), len(Ft)
 
 
-def run_worker(data: Path, step: str, case: int, solver: str, pairs: Path,
-               timeout: float) -> dict:
-    """Run a scale step in a child process: its figures (with its peak RSS), or a failure."""
-    import json
+def run_job(args: list[str], timeout: float) -> dict:
+    """``deftransfer ARGS`` as a process: wall time, peak RSS (MiB) and stdout, or why it
+    failed (stopped after ``timeout`` seconds). Its output is quiet and short, so the
+    pipes are read after it ends, as in :func:`run_cli`."""
+    import threading
 
-    proc = subprocess.Popen(
-        [sys.executable, __file__, "--data", str(data), "--scale-worker", step, str(case),
-         solver, str(pairs)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.communicate()
-        return {"failed": f"> {timeout:.0f} s"}
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "deftransfer", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    timer = threading.Timer(timeout, proc.kill)
+    timer.start()
+    _, status, usage = os.wait4(proc.pid, 0)
+    timer.cancel()
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    out, err = proc.stdout.read().decode(), proc.stderr.read().decode()
+    proc.stdout.close()
+    proc.stderr.close()
+    if proc.returncode < 0:
+        return {"failed": f"stopped after {timeout:.0f} s"}
     if proc.returncode != 0:
-        return {"failed": err.decode().strip().splitlines()[-1] if err else "failed"}
-    return json.loads(out.decode().strip().splitlines()[-1])
+        return {"failed": (err.strip().splitlines() or ["failed"])[-1]}
+    return {"time": wall, "rss": usage.ru_maxrss / 1024, "out": out}
 
 
 #: Growth exponents are measured from the previous size of the same series.
 SCALE_PREVIOUS = {2: 1, 3: 2, 4: 1}
 
 
-def scale_cell(r: dict, base: dict | None, prev: dict | None, solver: str) -> str:
-    """A table cell: time, peak memory, details, and growth (time against case 1, and
-    the exponent ``log(time ratio) / log(size ratio)`` from the previous size)."""
+def scale_cell(r: dict, base: dict | None, prev: dict | None, grown: float) -> str:
+    """A table cell: wall time and peak memory, the transfer's factorisation and time per
+    pose, and growth: time against case 1, and the exponent ``log(time ratio) /
+    log(size ratio)`` from the previous size of the series."""
+    import re
+
     if "failed" in r:
         return f"failed: {r['failed']}"
-    base = None if base is None or "failed" in base else base
-    prev = None if prev is None or "failed" in prev else prev
     text = f"{r['time']:.1f} s, {r['rss']:.0f} MiB"
-    if "setup" in r:
-        text += f"; setup {r['setup']:.2f} s, {r['per_pose'] * 1e3:.0f} ms/pose"
-    else:
-        text += f"; factorisations {r['factorisations']:.1f} s"
-    if base:
+    found = re.search(r"factorisation ([\d.]+) s \(([\w-]+)\), ([\d.]+) ms per pose", r["out"])
+    if found:
+        text += f"; factorisation {found[1]} s ({found[2]}), {found[3]} ms/pose"
+    if base and "failed" not in base:
         text += f"; {r['time'] / base['time']:.1f}x case 1"
-    if prev:
-        grown = (r["source"] / prev["source"]) * (r["target"] / prev["target"])
+    if prev and "failed" not in prev:
         text += f", exponent {np.log(r['time'] / prev['time']) / np.log(grown):.2f}"
-    return text + ("" if r.get("backend") == solver else f" ({r.get('backend')})")
+    return text
 
 
 def scale_main(args: argparse.Namespace) -> None:
@@ -260,26 +254,31 @@ def scale_main(args: argparse.Namespace) -> None:
     solvers = args.solvers.split(",")
     print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"Python {platform.python_version()}, numpy {np.__version__}, one BLAS thread\n")
-    print("| solver | case (source -> target triangles) | correspond | transfer of 3 poses |")
+    print("| case (source -> target triangles) | solver | correspond | transfer of 3 poses |")
     print("|---|---|---|---|", flush=True)
     done: dict = {}
+    sizes: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for solver in solvers:
-            for case in cases:
-                pairs = Path(tmp) / f"pairs-{case}-{solver}.npy"
-                c = run_worker(args.data, "correspond", case, solver, pairs, args.timeout)
-                t = (run_worker(args.data, "transfer", case, solver, pairs, args.timeout)
+        for case in cases:
+            paths, n_s, n_t = write_scale_case(args.data, case, Path(tmp) / f"case-{case}")
+            sizes[case] = n_s * n_t
+            source, target, markers, *poses = paths
+            for solver in solvers:
+                out = ["--out", str(Path(tmp) / f"case-{case}" / solver), "-q", "--no-html",
+                       "--solver", solver]
+                c = run_job(["correspond", source, target, markers, *out], args.timeout)
+                t = (run_job(["transfer", "--poses", *poses, *out], args.timeout)
                      if "failed" not in c else {"failed": "no correspondence"})
                 done[solver, case] = (c, t)
                 first = done.get((solver, 1)) if case != 1 else None
-                prev = done.get((solver, SCALE_PREVIOUS.get(case)))
-                sizes = (c.get("source"), c.get("target"))
-                name = (f"{sizes[0] / 1e3:.1f}k -> {sizes[1] / 1e3:.1f}k" if sizes[0] else
-                        f"case {case}")
-                print(f"| {solver} | {name} | "
-                      f"{scale_cell(c, first and first[0], prev and prev[0], solver)} | "
-                      f"{scale_cell(t, first and first[1], prev and prev[1], solver)} |",
+                before = SCALE_PREVIOUS.get(case)
+                prev = done.get((solver, before))
+                grown = sizes[case] / sizes[before] if prev else 1.0
+                print(f"| {n_s / 1e3:.1f}k -> {n_t / 1e3:.1f}k | {solver} | "
+                      f"{scale_cell(c, first and first[0], prev and prev[0], grown)} | "
+                      f"{scale_cell(t, first and first[1], prev and prev[1], grown)} |",
                       flush=True)
+            shutil.rmtree(Path(tmp) / f"case-{case}")
 
 
 def main() -> None:
@@ -294,14 +293,11 @@ def main() -> None:
                         "4 269k->43.8k triangles")
     parser.add_argument("--timeout", type=float, default=600,
                         help="--scale: seconds before a step is stopped (default 600)")
-    parser.add_argument("--scale-worker", nargs=4, help=argparse.SUPPRESS)
     parser.add_argument("--html", action="store_true", help="also time the HTML pages")
     parser.add_argument("--only", help="run only datasets whose name contains this")
     parser.add_argument("--repeat", type=int, default=3,
                         help="whole jobs per dataset; the best time is reported (default 3)")
     args = parser.parse_args()
-    if args.scale_worker:
-        return scale_worker(args)
     if args.scale:
         args.solvers = args.solvers or ("auto,cholmod" if cholmod_available() else "auto")
         return scale_main(args)
