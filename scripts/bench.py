@@ -1,6 +1,13 @@
 """Benchmark deftransfer on the reference data: stage timings, whole CLI jobs, memory, error.
 
     python scripts/bench.py [--data ../shared/data] [--solvers splu,cholmod] [--html]
+    python scripts/bench.py --scale [--solvers auto,cholmod] [--cases 1,2,3,4] [--timeout 600]
+
+``--scale`` builds scan-sized meshes from the horse and camel by midpoint subdivision
+(markers kept: the original vertices keep their indices), writes them as OBJ files and
+times, per solver, ``deftransfer correspond`` and ``deftransfer transfer`` of three poses
+as CLI processes (wall time and peak RSS; stopped after --timeout seconds), with the
+growth exponents between sizes.
 
 Runs with one BLAS thread (OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=1), as the README's
 figures do. Stage timings are measured in-process (best of --repeat for the per-pose
@@ -18,6 +25,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import platform  # noqa: E402
+import shutil  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -139,15 +147,161 @@ def bench(name: str, config_path: Path, pose_scale: str | None, solver: str, htm
     return row
 
 
+# --------------------------------------------------------------------------------------
+# --scale: subdivided horse and camel
+
+#: (source subdivision levels, target subdivision levels): 16.8k -> 43.8k, 175k, 701k
+#: triangles, and 269k -> 43.8k.
+SCALE_CASES = {1: (0, 0), 2: (0, 1), 3: (0, 2), 4: (2, 0)}
+
+
+def subdivide(V: np.ndarray, F: np.ndarray, levels: int) -> tuple[np.ndarray, np.ndarray]:
+    """Midpoint subdivision (each triangle into four), ``levels`` times; deterministic.
+
+    ``V`` is (n, 3) or a stack of poses (P, n, 3) of one mesh. The original vertices
+    keep their indices (so markers stay valid); edge midpoints follow, in sorted edge order.
+    """
+    for _ in range(levels):
+        n = V.shape[-2]
+        edges, inverse = np.unique(np.sort(F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1),
+                                   axis=0, return_inverse=True)
+        ab, bc, ca = (inverse.reshape(-1, 3) + n).T
+        a, b, c = F.T
+        V = np.concatenate([V, V[..., edges, :].mean(axis=-2)], axis=-2)
+        F = np.concatenate([np.stack(t, axis=1) for t in
+                            ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
+    return V, F
+
+
+def scale_case(data: Path, case: int, poses: int = 3):
+    """(source V, F, poses, target V, F, markers) of a --scale case."""
+    config = read_config(data / "sumner" / "markers-horse-camel.yml")
+    source, target = read_obj(config.source_reference), read_obj(config.target_reference)
+    P = np.stack([read_obj_pose(p, source) for p in config.source_poses[:poses]])
+    ls, lt = SCALE_CASES[case]
+    (Vs, Fs), (Ps, _) = subdivide(source.V, source.F, ls), subdivide(P, source.F, ls)
+    Vt, Ft = subdivide(target.V, target.F, lt)
+    return Vs, Fs, Ps, Vt, Ft, config.markers
+
+
+def write_scale_case(data: Path, case: int, folder: Path) -> tuple[list[str], int, int]:
+    """Write a --scale case's meshes, markers and 3 poses as files: (their paths, source
+    triangles, target triangles)."""
+    from deftransfer.io import mesh_from_arrays, write_obj
+
+    Vs, Fs, poses, Vt, Ft, markers = scale_case(data, case)
+    folder.mkdir(parents=True)
+    paths = [folder / "source.obj", folder / "target.obj", folder / "markers.txt"]
+    write_obj(paths[0], mesh_from_arrays(Vs, Fs), Vs)
+    write_obj(paths[1], mesh_from_arrays(Vt, Ft), Vt)
+    paths[2].write_text("".join(f"{s} {t}\n" for s, t in markers))
+    for i, V in enumerate(poses):
+        paths.append(folder / f"pose-{i + 1}.obj")
+        write_obj(paths[-1], mesh_from_arrays(V, Fs), V)
+    return [str(p) for p in paths], len(Fs), len(Ft)
+
+
+def run_job(args: list[str], timeout: float) -> dict:
+    """``deftransfer ARGS`` as a process: wall time, peak RSS (MiB) and stdout, or why it
+    failed (stopped after ``timeout`` seconds). Its output is quiet and short, so the
+    pipes are read after it ends, as in :func:`run_cli`."""
+    import threading
+
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "deftransfer", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    timer = threading.Timer(timeout, proc.kill)
+    timer.start()
+    _, status, usage = os.wait4(proc.pid, 0)
+    timer.cancel()
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    out, err = proc.stdout.read().decode(), proc.stderr.read().decode()
+    proc.stdout.close()
+    proc.stderr.close()
+    if proc.returncode < 0:
+        return {"failed": f"stopped after {timeout:.0f} s"}
+    if proc.returncode != 0:
+        return {"failed": (err.strip().splitlines() or ["failed"])[-1]}
+    return {"time": wall, "rss": usage.ru_maxrss / 1024, "out": out}
+
+
+#: Growth exponents are measured from the previous size of the same series.
+SCALE_PREVIOUS = {2: 1, 3: 2, 4: 1}
+
+
+def scale_cell(r: dict, base: dict | None, prev: dict | None, grown: float) -> str:
+    """A table cell: wall time and peak memory, the transfer's factorisation and time per
+    pose, and growth: time against case 1, and the exponent ``log(time ratio) /
+    log(size ratio)`` from the previous size of the series."""
+    import re
+
+    if "failed" in r:
+        return f"failed: {r['failed']}"
+    text = f"{r['time']:.1f} s, {r['rss']:.0f} MiB"
+    found = re.search(r"factorisation ([\d.]+) s \(([\w-]+)\), ([\d.]+) ms per pose", r["out"])
+    if found:
+        text += f"; factorisation {found[1]} s ({found[2]}), {found[3]} ms/pose"
+    if base and "failed" not in base:
+        text += f"; {r['time'] / base['time']:.1f}x case 1"
+    if prev and "failed" not in prev:
+        text += f", exponent {np.log(r['time'] / prev['time']) / np.log(grown):.2f}"
+    return text
+
+
+def scale_main(args: argparse.Namespace) -> None:
+    cases = [int(c) for c in args.cases.split(",")]
+    solvers = args.solvers.split(",")
+    print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}, numpy {np.__version__}, one BLAS thread\n")
+    print("| case (source -> target triangles) | solver | correspond | transfer of 3 poses |")
+    print("|---|---|---|---|", flush=True)
+    done: dict = {}
+    sizes: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for case in cases:
+            paths, n_s, n_t = write_scale_case(args.data, case, Path(tmp) / f"case-{case}")
+            sizes[case] = n_s * n_t
+            source, target, markers, *poses = paths
+            for solver in solvers:
+                out = ["--out", str(Path(tmp) / f"case-{case}" / solver), "-q", "--no-html",
+                       "--solver", solver]
+                c = run_job(["correspond", source, target, markers, *out], args.timeout)
+                t = (run_job(["transfer", "--poses", *poses, *out], args.timeout)
+                     if "failed" not in c else {"failed": "no correspondence"})
+                done[solver, case] = (c, t)
+                first = done.get((solver, 1)) if case != 1 else None
+                before = SCALE_PREVIOUS.get(case)
+                prev = done.get((solver, before))
+                grown = sizes[case] / sizes[before] if prev else 1.0
+                print(f"| {n_s / 1e3:.1f}k -> {n_t / 1e3:.1f}k | {solver} | "
+                      f"{scale_cell(c, first and first[0], prev and prev[0], grown)} | "
+                      f"{scale_cell(t, first and first[1], prev and prev[1], grown)} |",
+                      flush=True)
+            shutil.rmtree(Path(tmp) / f"case-{case}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
-    parser.add_argument("--solvers", default="splu,cholmod")
+    parser.add_argument("--solvers", default=None,
+                        help="comma-separated (default splu,cholmod; with --scale auto,cholmod)")
+    parser.add_argument("--scale", action="store_true",
+                        help="the scan-sized cases (subdivided horse and camel) instead")
+    parser.add_argument("--cases", default="1,2,3,4",
+                        help="--scale cases: 1 16.8k->43.8k, 2 16.8k->175k, 3 16.8k->701k, "
+                        "4 269k->43.8k triangles")
+    parser.add_argument("--timeout", type=float, default=600,
+                        help="--scale: seconds before a step is stopped (default 600)")
     parser.add_argument("--html", action="store_true", help="also time the HTML pages")
     parser.add_argument("--only", help="run only datasets whose name contains this")
     parser.add_argument("--repeat", type=int, default=3,
                         help="whole jobs per dataset; the best time is reported (default 3)")
     args = parser.parse_args()
+    if args.scale:
+        args.solvers = args.solvers or ("auto,cholmod" if cholmod_available() else "auto")
+        return scale_main(args)
+    args.solvers = args.solvers or "splu,cholmod"
     solvers = [s for s in args.solvers.split(",") if s != "cholmod" or cholmod_available()]
     rows = []
     for name, config, scale in datasets(args.data):
