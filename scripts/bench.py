@@ -2,6 +2,7 @@
 
     python scripts/bench.py [--data ../shared/data] [--solvers splu,cholmod] [--html]
     python scripts/bench.py --scale [--solvers auto,cholmod] [--cases 1,2,3,4] [--timeout 600]
+    python scripts/bench.py --face [--solvers splu,cholmod]
 
 ``--scale`` builds scan-sized meshes from the horse and camel by midpoint subdivision
 (markers kept: the original vertices keep their indices), writes them as OBJ files and
@@ -107,7 +108,8 @@ def bench(name: str, config_path: Path, pose_scale: str | None, solver: str, htm
     row["matching"] = corr.timings["matching"]
     t0 = time.perf_counter()
     solver_ = Transfer(V_source=source.V, F_source=source.F, V_target=target.V,
-                       F_target=target.F, pairs=corr.pairs, markers=corr.markers, solver=solver)
+                       F_target=target.F, pairs=corr.pairs, markers=corr.markers,
+                       similarity=corr.similarity, solver=solver)
     row["factorisation"] = time.perf_counter() - t0
     per_pose = []
     for _ in range(repeat):
@@ -281,6 +283,51 @@ def scale_main(args: argparse.Namespace) -> None:
             shutil.rmtree(Path(tmp) / f"case-{case}")
 
 
+# --face: the ICT blendshapes onto another face (scripts/face_case.py), with exact truth
+
+
+def face_main(args) -> None:
+    """Correspondence, and transfer without and with ``still``: times, factorisations, errors."""
+    from face_case import build_face_case, face_errors
+
+    from deftransfer.settings import Constraints
+
+    case = build_face_case(args.data / "ict-face")
+    print(f"ICT face: {len(case.V_source)} v generic -> {len(case.V_target)} v other identity "
+          f"(re-meshed, x1.7, turned, moved), {len(case.markers)} markers, "
+          f"{len(case.names)} expressions; one BLAS thread\n")
+    cols = ["solver", "constraints", "correspondence", "factorisation", "factorisations",
+            "per pose", "motion error", "still drift max / rms"]
+    print("| " + " | ".join(cols) + " |")
+    print("|" + "---|" * len(cols))
+    for solver in args.solvers.split(","):
+        if solver == "cholmod" and not cholmod_available():
+            continue
+        t0 = time.perf_counter()
+        corr = correspond(V_source=case.V_source, F_source=case.F_source,
+                          V_target=case.V_target, F_target=case.F_target,
+                          markers=case.markers, settings=Settings(solver=solver))
+        t_corr = time.perf_counter() - t0
+        for still in (None, True):
+            t0 = time.perf_counter()
+            tr = Transfer(V_source=case.V_source, F_source=case.F_source,
+                          V_target=case.V_target, F_target=case.F_target, pairs=corr.pairs,
+                          markers=corr.markers, similarity=corr.similarity,
+                          constraints=Constraints(still=still), solver=solver)
+            t_fact = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            results = tr.transfer_many(case.source_poses)
+            per_pose = (time.perf_counter() - t0) / len(results)
+            e = face_errors(results, case)
+            print(f"| {solver} | {'still' if still else 'none'} | {t_corr:.2f} s | "
+                  f"{t_fact:.2f} s | {tr.factorisations} | {1e3 * per_pose:.0f} ms | "
+                  f"{e['motion_error_percent']:.1f} % (worst {e['worst_motion_error_percent']:.1f}"
+                  f" %) | {e['still_drift_max_percent']:.3f} / {e['still_drift_rms_percent']:.4f}"
+                  " % |")
+    print("\nmotion error: rms |result - truth| / rms |truth - rest| (no alignment), mean over "
+          "the expressions; still drift: vertices the truth leaves at rest, % of the face's size")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
@@ -293,6 +340,8 @@ def main() -> None:
                         "4 269k->43.8k triangles")
     parser.add_argument("--timeout", type=float, default=600,
                         help="--scale: seconds before a step is stopped (default 600)")
+    parser.add_argument("--face", action="store_true",
+                        help="the ICT blendshapes onto another face (scripts/face_case.py)")
     parser.add_argument("--html", action="store_true", help="also time the HTML pages")
     parser.add_argument("--only", help="run only datasets whose name contains this")
     parser.add_argument("--repeat", type=int, default=3,
@@ -302,6 +351,8 @@ def main() -> None:
         args.solvers = args.solvers or ("auto,cholmod" if cholmod_available() else "auto")
         return scale_main(args)
     args.solvers = args.solvers or "splu,cholmod"
+    if args.face:
+        return face_main(args)
     solvers = [s for s in args.solvers.split(",") if s != "cholmod" or cholmod_available()]
     rows = []
     for name, config, scale in datasets(args.data):
