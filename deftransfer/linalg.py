@@ -17,13 +17,20 @@ the symbolic analysis, the index maps of the pattern). Backends (``solver``):
 ``cholespy``
     CHOLMOD in a wheel (``cholespy``); it cannot refactorise, so each matrix is
     analysed again.
+``cvxopt``
+    CHOLMOD as cvxopt's wheels bundle it (with their own OpenBLAS): one symbolic
+    analysis (CHOLMOD's ordering, supernodal or simplicial chosen by CHOLMOD), then
+    numeric refactorisations in place. The fastest here by far: 1.9 s against
+    SuperLU's 6.4 s for the 404k unknowns of the 269k-triangle horse's
+    correspondence, 0.05 s against 0.26 s for the 16.8k-triangle horse's.
 ``cholmod``, ``cholmod-supernodal``, ``cholmod-simplicial``
     CHOLMOD through scikit-sparse (needs SuiteSparse to build). ``cholmod`` lets
     CHOLMOD choose supernodal or simplicial from the matrix (its flops per
     nonzero of the factor), which picked the faster mode on every matrix measured.
 
-``auto`` takes CHOLMOD when it is importable, else ``splu-metis`` for large matrices
-when pymetis is, else ``splu``. The README's performance section has the figures.
+``auto`` takes ``cvxopt`` when it is importable, else scikit-sparse's CHOLMOD, else
+``splu-metis`` for large matrices when pymetis is, else ``splu``. The README's
+performance section has the figures.
 """
 
 from __future__ import annotations
@@ -43,6 +50,7 @@ METIS_MIN_SIZE = 50_000
 
 #: The Python module each optional backend imports, and how to install it.
 _NEEDS = {
+    "cvxopt": ("cvxopt", "pip install cvxopt"),
     "splu-metis": ("pymetis", "pip install pymetis"),
     "qdldl": ("qdldl", "pip install qdldl"),
     "cholespy": ("cholespy", "pip install cholespy"),
@@ -69,9 +77,9 @@ def cholmod_available() -> bool:
 def resolve_backend(name: str, n: int | None = None) -> str:
     """The backend that ``name`` means for an ``n``-unknown matrix.
 
-    ``"auto"`` -> ``"cholmod"`` when scikit-sparse is importable, else
-    ``"splu-metis"`` when pymetis is and ``n`` is at least :data:`METIS_MIN_SIZE`
-    (or not given), else ``"splu"``. Any other name is checked and returned.
+    ``"auto"`` -> ``"cvxopt"`` when cvxopt is importable, else ``"cholmod"`` when
+    scikit-sparse is, else ``"splu-metis"`` when pymetis is and ``n`` is at least
+    :data:`METIS_MIN_SIZE` (or not given), else ``"splu"``. Any other name is checked and returned.
 
     Raises
     ------
@@ -81,6 +89,8 @@ def resolve_backend(name: str, n: int | None = None) -> str:
     if name not in BACKENDS:
         raise ConfigError(f"solver {name!r}: expected one of {', '.join(BACKENDS)}")
     if name == "auto":
+        if backend_available("cvxopt"):
+            return "cvxopt"
         if cholmod_available():
             return "cholmod"
         if backend_available("splu-metis") and (n is None or n >= METIS_MIN_SIZE):
@@ -396,6 +406,40 @@ class _Cholmod:
         return self._factor(B)
 
 
+class _CvxoptCholmod:
+    """cvxopt's CHOLMOD on the lower triangle: the symbolic analysis of the first
+    matrix (CHOLMOD's own ordering and mode), then numeric factorisations in place
+    with the values swapped in (cvxopt keeps explicit zeros, so the pattern stays)."""
+
+    def __init__(self, M: sp.csc_matrix) -> None:
+        from cvxopt import matrix, spmatrix
+
+        rows = M.indices
+        cols = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
+        self._lower = np.flatnonzero(rows >= cols)  # CSC order is cvxopt's order
+        self._A = spmatrix(matrix(M.data[self._lower]), matrix(rows[self._lower].astype(np.int64)),
+                           matrix(cols[self._lower].astype(np.int64)), M.shape)
+        self._symbolic = None
+
+    def factorise(self, data: np.ndarray) -> None:
+        from cvxopt import cholmod, matrix
+
+        self._A.V = matrix(np.ascontiguousarray(data[self._lower]))
+        if self._symbolic is None:
+            self._symbolic = cholmod.symbolic(self._A, uplo="L")
+        try:
+            cholmod.numeric(self._A, self._symbolic)
+        except ArithmeticError as err:  # cvxopt's "not positive definite"
+            raise ValueError(f"CHOLMOD stopped at column {err}") from err
+
+    def solve(self, B: np.ndarray) -> np.ndarray:
+        from cvxopt import cholmod, matrix
+
+        X = matrix(np.asfortranarray(B))
+        cholmod.solve(self._symbolic, X)
+        return np.array(X).reshape(B.shape)
+
+
 def _metis_ordering(M: sp.csc_matrix) -> np.ndarray:
     """METIS nested-dissection fill-reducing ordering of the symmetric pattern of M
     (deterministic: METIS seeds its own generator)."""
@@ -415,6 +459,7 @@ def _metis_ordering(M: sp.csc_matrix) -> np.ndarray:
 
 
 _IMPLEMENTATIONS = {
+    "cvxopt": _CvxoptCholmod,
     "splu": lambda M: _SuperLU(M, "mmd"),
     "splu-metis": lambda M: _SuperLU(M, "metis"),
     "qdldl": _QDLDL,

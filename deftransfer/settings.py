@@ -39,7 +39,7 @@ STILL_TOLERANCE = 1e-6
 
 #: The sparse factorisations ``solver`` and ``--solver`` accept (see :mod:`deftransfer.linalg`).
 SOLVERS = (
-    "auto", "splu", "splu-metis", "qdldl", "cholespy",
+    "auto", "cvxopt", "splu", "splu-metis", "qdldl", "cholespy",
     "cholmod", "cholmod-supernodal", "cholmod-simplicial",
 )
 

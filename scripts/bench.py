@@ -1,8 +1,9 @@
 """Benchmark deftransfer on the reference data: stage timings, whole CLI jobs, memory, error.
 
-    python scripts/bench.py [--data ../shared/data] [--solvers splu,cholmod] [--html]
-    python scripts/bench.py --scale [--solvers auto,cholmod] [--cases 1,2,3,4] [--timeout 600]
-    python scripts/bench.py --face [--solvers splu,cholmod]
+    python scripts/bench.py [--data ../shared/data] [--solvers cvxopt,splu,cholmod] [--html]
+    python scripts/bench.py --scale [--solvers auto,auto-without-cholmod] [--cases 1,2,3,4]
+                                    [--timeout 600]
+    python scripts/bench.py --face [--solvers cvxopt,splu,cholmod]
 
 ``--scale`` builds scan-sized meshes from the horse and camel by midpoint subdivision
 (markers kept: the original vertices keep their indices), writes them as OBJ files and
@@ -38,7 +39,7 @@ import numpy as np  # noqa: E402
 from deftransfer import Settings, Transfer, correspond  # noqa: E402
 from deftransfer.geometry import bbox_diagonal  # noqa: E402
 from deftransfer.io import obj_bytes, read_config, read_obj, read_obj_pose  # noqa: E402
-from deftransfer.linalg import cholmod_available  # noqa: E402
+from deftransfer.linalg import backend_available  # noqa: E402
 from deftransfer.pipeline import pose_scale_estimate  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -203,14 +204,29 @@ def write_scale_case(data: Path, case: int, folder: Path) -> tuple[list[str], in
     return [str(p) for p in paths], len(Fs), len(Ft)
 
 
-def run_job(args: list[str], timeout: float) -> dict:
-    """``deftransfer ARGS`` as a process: wall time, peak RSS (MiB) and stdout, or why it
-    failed (stopped after ``timeout`` seconds). Its output is quiet and short, so the
-    pipes are read after it ends, as in :func:`run_cli`."""
+#: ``--solvers`` pseudo-name: ``auto`` in a process where cvxopt and scikit-sparse cannot
+#: be imported, i.e. what an installation without them (``pip uninstall cvxopt``) runs.
+FALLBACK = "auto-without-cholmod"
+
+
+def cli_command(solver: str) -> list[str]:
+    """The command that runs deftransfer for a ``--solvers`` entry, and its --solver."""
+    if solver == FALLBACK:
+        hide = "import runpy, sys; sys.modules['cvxopt'] = sys.modules['sksparse'] = None; "
+        return [sys.executable, "-c", hide + "runpy.run_module('deftransfer', "
+                "run_name='__main__', alter_sys=True)"], "auto"
+    return [sys.executable, "-m", "deftransfer"], solver
+
+
+def run_job(args: list[str], timeout: float, solver: str = "auto") -> dict:
+    """``deftransfer ARGS --solver SOLVER`` as a process: wall time, peak RSS (MiB) and
+    stdout, or why it failed (stopped after ``timeout`` seconds). Its output is quiet and
+    short, so the pipes are read after it ends, as in :func:`run_cli`."""
     import threading
 
+    command, solver = cli_command(solver)
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "deftransfer", *args],
+    proc = subprocess.Popen([*command, *args, "--solver", solver],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     timer = threading.Timer(timeout, proc.kill)
     timer.start()
@@ -266,10 +282,9 @@ def scale_main(args: argparse.Namespace) -> None:
             sizes[case] = n_s * n_t
             source, target, markers, *poses = paths
             for solver in solvers:
-                out = ["--out", str(Path(tmp) / f"case-{case}" / solver), "-q", "--no-html",
-                       "--solver", solver]
-                c = run_job(["correspond", source, target, markers, *out], args.timeout)
-                t = (run_job(["transfer", "--poses", *poses, *out], args.timeout)
+                out = ["--out", str(Path(tmp) / f"case-{case}" / solver), "-q", "--no-html"]
+                c = run_job(["correspond", source, target, markers, *out], args.timeout, solver)
+                t = (run_job(["transfer", "--poses", *poses, *out], args.timeout, solver)
                      if "failed" not in c else {"failed": "no correspondence"})
                 done[solver, case] = (c, t)
                 first = done.get((solver, 1)) if case != 1 else None
@@ -301,8 +316,6 @@ def face_main(args) -> None:
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
     for solver in args.solvers.split(","):
-        if solver == "cholmod" and not cholmod_available():
-            continue
         t0 = time.perf_counter()
         corr = correspond(V_source=case.V_source, F_source=case.F_source,
                           V_target=case.V_target, F_target=case.F_target,
@@ -332,7 +345,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     parser.add_argument("--solvers", default=None,
-                        help="comma-separated (default splu,cholmod; with --scale auto,cholmod)")
+                        help="comma-separated backends (default cvxopt,splu,cholmod, those "
+                        "installed); with --scale also auto-without-cholmod, auto in processes "
+                        "that cannot import cvxopt or scikit-sparse (default "
+                        "auto,auto-without-cholmod)")
     parser.add_argument("--scale", action="store_true",
                         help="the scan-sized cases (subdivided horse and camel) instead")
     parser.add_argument("--cases", default="1,2,3,4",
@@ -348,12 +364,14 @@ def main() -> None:
                         help="whole jobs per dataset; the best time is reported (default 3)")
     args = parser.parse_args()
     if args.scale:
-        args.solvers = args.solvers or ("auto,cholmod" if cholmod_available() else "auto")
+        args.solvers = args.solvers or f"auto,{FALLBACK}"
         return scale_main(args)
-    args.solvers = args.solvers or "splu,cholmod"
+    # In-process stages: real backends only, those installed.
+    args.solvers = ",".join(s for s in (args.solvers or "cvxopt,splu,cholmod").split(",")
+                            if s != FALLBACK and backend_available(s))
     if args.face:
         return face_main(args)
-    solvers = [s for s in args.solvers.split(",") if s != "cholmod" or cholmod_available()]
+    solvers = args.solvers.split(",")
     rows = []
     for name, config, scale in datasets(args.data):
         if args.only and args.only not in name:

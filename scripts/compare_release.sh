@@ -34,4 +34,5 @@ for _ in $(seq "$rounds"); do
         job "$rev" "$old" "$solver"
         job this "$root" "$solver"
     done
+    job this "$root" auto  # this tree's default (cvxopt's CHOLMOD when installed)
 done

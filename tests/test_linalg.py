@@ -70,9 +70,11 @@ def test_refactor_needs_the_same_pattern(rng):
         factor.refactor(M[:-1, :-1])
 
 
-def test_auto_prefers_cholmod_then_metis_for_large_systems(monkeypatch):
+def test_auto_prefers_cvxopt_then_cholmod_then_metis_for_large_systems(monkeypatch):
     have = set(BACKENDS)
     monkeypatch.setattr(linalg, "backend_available", lambda name: name in have)
+    assert resolve_backend("auto", 10) == "cvxopt"
+    have.discard("cvxopt")
     assert resolve_backend("auto", 10) == "cholmod"
     have -= {"cholmod", "cholmod-supernodal", "cholmod-simplicial"}
     assert resolve_backend("auto", linalg.METIS_MIN_SIZE) == "splu-metis"
@@ -82,7 +84,7 @@ def test_auto_prefers_cholmod_then_metis_for_large_systems(monkeypatch):
     with pytest.raises(ConfigError, match=r"qdldl.*pip install qdldl"):
         have.discard("qdldl")
         resolve_backend("qdldl")
-    with pytest.raises(ConfigError, match="expected one of auto, splu"):
+    with pytest.raises(ConfigError, match="expected one of auto, cvxopt, splu"):
         resolve_backend("umfpack")
 
 
