@@ -27,7 +27,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .errors import MarkerError
 from .geometry import closest_points_on_triangles, surface_size, vertex_components
@@ -266,6 +265,8 @@ def coverage_findings(
     used = np.zeros(len(V), bool)
     used[F.ravel()] = True
     out = []
+    from scipy.spatial import cKDTree  # here: transfer never needs it (0.12 s of import)
+
     for part in np.unique(labels[used]):
         mine = np.flatnonzero(labels[M[:, 0]] == part)
         if len(mine) == 0:
@@ -294,6 +295,8 @@ def surface_distances(P: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray
     P = np.asarray(P, np.float64)
     V = np.asarray(V, np.float64)
     F = np.asarray(F, np.int64)
+    from scipy.spatial import cKDTree
+
     tree = cKDTree(V[F].mean(axis=1))
     k = min(_CANDIDATES, len(F))
     _, cand = tree.query(P, k=k)
