@@ -74,12 +74,16 @@ def cholmod_available() -> bool:
     return backend_available("cholmod")
 
 
-def resolve_backend(name: str, n: int | None = None) -> str:
+def resolve_backend(name: str, n: int | None = None, *, many_solves: bool = False) -> str:
     """The backend that ``name`` means for an ``n``-unknown matrix.
 
     ``"auto"`` -> ``"cvxopt"`` when cvxopt is importable, else ``"cholmod"`` when
     scikit-sparse is, else ``"splu-metis"`` when pymetis is and ``n`` is at least
-    :data:`METIS_MIN_SIZE` (or not given), else ``"splu"``. Any other name is checked and returned.
+    :data:`METIS_MIN_SIZE` (or not given), else ``"splu"``. With ``many_solves`` (a
+    factorisation that serves many right-hand sides, like the transfer's poses)
+    scikit-sparse's ``"cholmod"`` comes first: cvxopt solves one column at a time, 1.5x
+    slower per pose on the camel and 2.5x on the 701k-triangle camel. Any other name is
+    checked and returned.
 
     Raises
     ------
@@ -89,6 +93,8 @@ def resolve_backend(name: str, n: int | None = None) -> str:
     if name not in BACKENDS:
         raise ConfigError(f"solver {name!r}: expected one of {', '.join(BACKENDS)}")
     if name == "auto":
+        if many_solves and cholmod_available():
+            return "cholmod"
         if backend_available("cvxopt"):
             return "cvxopt"
         if cholmod_available():
@@ -114,6 +120,8 @@ class Factor:
         Symmetric positive definite.
     backend : str
         One of :data:`BACKENDS`; ``backend`` then holds the one used.
+    many_solves : bool
+        The factorisation will serve many right-hand sides (see :func:`resolve_backend`).
 
     Notes
     -----
@@ -121,10 +129,11 @@ class Factor:
     backend's ordering and symbolic analysis (all but ``cholespy``'s).
     """
 
-    def __init__(self, M: sp.spmatrix, backend: str = "auto") -> None:
+    def __init__(self, M: sp.spmatrix, backend: str = "auto", *,
+                 many_solves: bool = False) -> None:
         M = _canonical(M)
         self.shape = M.shape
-        self.backend = resolve_backend(backend, M.shape[0])
+        self.backend = resolve_backend(backend, M.shape[0], many_solves=many_solves)
         self._indptr, self._indices = M.indptr, M.indices
         self._impl = _IMPLEMENTATIONS[self.backend](M)
         self._factorise(M)
@@ -189,6 +198,8 @@ class FixedSolver:
         neither solved nor fixed and come back as zero. Default: all.
     diagonal : (n,) float array, optional
         Added to the diagonal of ``Q`` before factorising (see :meth:`refactor`).
+    many_solves : bool
+        Each factorisation will serve many right-hand sides (see :func:`resolve_backend`).
     """
 
     def __init__(
@@ -199,6 +210,7 @@ class FixedSolver:
         backend: str = "auto",
         active: np.ndarray | None = None,
         diagonal: np.ndarray | None = None,
+        many_solves: bool = False,
     ) -> None:
         Q = sp.csr_matrix(Q, dtype=np.float64)
         n = Q.shape[0]
@@ -214,12 +226,14 @@ class FixedSolver:
         self._diag = _diagonal_positions(self._Q_ff)
         self.factor: Factor | None = None
         self._backend = backend
+        self._many_solves = many_solves
         self.refactor(diagonal)
 
     @property
     def backend(self) -> str:
-        return self.factor.backend if self.factor else resolve_backend(self._backend,
-                                                                       len(self.free))
+        if self.factor:
+            return self.factor.backend
+        return resolve_backend(self._backend, len(self.free), many_solves=self._many_solves)
 
     def refactor(self, diagonal: np.ndarray | None = None) -> None:
         """Factorise ``Q + diag(diagonal)`` (restricted to the free unknowns) anew.
@@ -235,7 +249,7 @@ class FixedSolver:
         if not len(self.free):
             return
         if self.factor is None:
-            self.factor = Factor(M, self._backend)
+            self.factor = Factor(M, self._backend, many_solves=self._many_solves)
         else:
             self.factor.refactor(M)
 

@@ -65,7 +65,9 @@ class Transfer:
     constraints : Constraints, optional
         Target vertices that follow source vertices, stay fixed, or stay at rest
         where the source does not move (paper Sec. 6's vertex constraints).
-    solver : {"auto", "splu", "cholmod"}
+    solver : str
+        A backend of :mod:`deftransfer.linalg`; ``"auto"`` picks one for many solves
+        (scikit-sparse's CHOLMOD where installed, else cvxopt's).
 
     Notes
     -----
@@ -135,7 +137,7 @@ class Transfer:
         self._size_source = surface_size(V_source, F_source)
         # The factorisation for the pose-independent constraints, and a few for `still`.
         self._base = FixedSolver(self._M, self._known(np.zeros(len(V_target), bool))[0],
-                                 active=self._in_faces, backend=solver)
+                                 active=self._in_faces, backend=solver, many_solves=True)
         self._cache: OrderedDict[bytes, FixedSolver] = OrderedDict()
         #: Factorisations of the target's system so far (1, plus one per new `still` set).
         self.factorisations = 1
@@ -260,7 +262,7 @@ class Transfer:
         key = known.tobytes()
         if key not in self._cache:
             solver = FixedSolver(self._M, known, active=self._in_faces,
-                                 backend=self._solver_name)
+                                 backend=self._solver_name, many_solves=True)
             self._cache[key] = solver
             self.factorisations += solver.factor is not None  # none if nothing is free
             if len(self._cache) > _SOLVER_CACHE:

@@ -1,8 +1,8 @@
 """Benchmark deftransfer on the reference data: stage timings, whole CLI jobs, memory, error.
 
     python scripts/bench.py [--data ../shared/data] [--solvers cvxopt,splu,cholmod] [--html]
-    python scripts/bench.py --scale [--solvers auto,auto-without-cholmod] [--cases 1,2,3,4]
-                                    [--timeout 600]
+    python scripts/bench.py --scale [--solvers auto-default-install,auto-without-cholmod]
+                                    [--cases 1,2,3,4] [--timeout 600]
     python scripts/bench.py --face [--solvers cvxopt,splu,cholmod]
 
 ``--scale`` builds scan-sized meshes from the horse and camel by midpoint subdivision
@@ -204,17 +204,18 @@ def write_scale_case(data: Path, case: int, folder: Path) -> tuple[list[str], in
     return [str(p) for p in paths], len(Fs), len(Ft)
 
 
-#: ``--solvers`` pseudo-name: ``auto`` in a process where cvxopt and scikit-sparse cannot
-#: be imported, i.e. what an installation without them (``pip uninstall cvxopt``) runs.
-FALLBACK = "auto-without-cholmod"
+#: ``--scale`` pseudo-solvers: ``auto`` in a process that cannot import these modules.
+#: ``auto-default-install`` is what ``pip install deftransfer`` runs (no scikit-sparse);
+#: ``auto-without-cholmod`` what an installation without cvxopt runs (SuperLU).
+HIDDEN = {"auto-default-install": ("sksparse",), "auto-without-cholmod": ("cvxopt", "sksparse")}
 
 
-def cli_command(solver: str) -> list[str]:
+def cli_command(solver: str) -> tuple[list[str], str]:
     """The command that runs deftransfer for a ``--solvers`` entry, and its --solver."""
-    if solver == FALLBACK:
-        hide = "import runpy, sys; sys.modules['cvxopt'] = sys.modules['sksparse'] = None; "
-        return [sys.executable, "-c", hide + "runpy.run_module('deftransfer', "
-                "run_name='__main__', alter_sys=True)"], "auto"
+    if solver in HIDDEN:
+        hide = "".join(f"sys.modules[{m!r}] = None; " for m in HIDDEN[solver])
+        return [sys.executable, "-c", f"import runpy, sys; {hide}runpy.run_module("
+                "'deftransfer', run_name='__main__', alter_sys=True)"], "auto"
     return [sys.executable, "-m", "deftransfer"], solver
 
 
@@ -346,9 +347,8 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     parser.add_argument("--solvers", default=None,
                         help="comma-separated backends (default cvxopt,splu,cholmod, those "
-                        "installed); with --scale also auto-without-cholmod, auto in processes "
-                        "that cannot import cvxopt or scikit-sparse (default "
-                        "auto,auto-without-cholmod)")
+                        "installed); with --scale also auto-default-install (auto without "
+                        "scikit-sparse) and auto-without-cholmod (nor cvxopt), the default")
     parser.add_argument("--scale", action="store_true",
                         help="the scan-sized cases (subdivided horse and camel) instead")
     parser.add_argument("--cases", default="1,2,3,4",
@@ -364,11 +364,11 @@ def main() -> None:
                         help="whole jobs per dataset; the best time is reported (default 3)")
     args = parser.parse_args()
     if args.scale:
-        args.solvers = args.solvers or f"auto,{FALLBACK}"
+        args.solvers = args.solvers or ",".join(HIDDEN)
         return scale_main(args)
     # In-process stages: real backends only, those installed.
     args.solvers = ",".join(s for s in (args.solvers or "cvxopt,splu,cholmod").split(",")
-                            if s != FALLBACK and backend_available(s))
+                            if s not in HIDDEN and backend_available(s))
     if args.face:
         return face_main(args)
     solvers = args.solvers.split(",")

@@ -74,6 +74,7 @@ def test_auto_prefers_cvxopt_then_cholmod_then_metis_for_large_systems(monkeypat
     have = set(BACKENDS)
     monkeypatch.setattr(linalg, "backend_available", lambda name: name in have)
     assert resolve_backend("auto", 10) == "cvxopt"
+    assert resolve_backend("auto", 10, many_solves=True) == "cholmod"  # block solves
     have.discard("cvxopt")
     assert resolve_backend("auto", 10) == "cholmod"
     have -= {"cholmod", "cholmod-supernodal", "cholmod-simplicial"}
