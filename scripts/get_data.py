@@ -58,6 +58,7 @@ def install(src: Path, copy: bool) -> list[str]:
             print(f"skipped models/{name}: {origin / missing[0]} not found", file=sys.stderr)
             continue
         dest = MODELS / name
+        MODELS.mkdir(exist_ok=True)  # a fresh clone has only models/README.md, or nothing
         if dest.is_symlink() or dest.is_file():
             dest.unlink()
         elif dest.is_dir():
