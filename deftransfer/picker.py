@@ -45,6 +45,7 @@ from .viewer import (
     _escape,
     _faces,
     _floor_extent,
+    _index_pairs,
     _plot_coords,
     _unescape_base64,
     _vertices,
@@ -175,15 +176,8 @@ def markers_html(
     Fs = _faces(F_source, len(Vs), "F_source")
     Vt = _vertices(V_target, "V_target")
     Ft = _faces(F_target, len(Vt), "F_target")
-    M = np.zeros((0, 2), np.int64) if markers is None else np.asarray(markers)
-    if M.size and (M.ndim != 2 or M.shape[1] != 2 or M.dtype.kind not in "iu"):
-        raise MarkerError(f"markers: expected a (k, 2) integer array, got {M.dtype} {M.shape}")
-    M = M.reshape(-1, 2).astype(np.int64)
-    for col, (side, n) in enumerate((("source", len(Vs)), ("target", len(Vt)))):
-        bad = np.flatnonzero((M[:, col] < 0) | (M[:, col] >= n))
-        if len(bad):
-            raise MarkerError(f"markers[{int(bad[0])}]: {side} vertex {int(M[bad[0], col])} is "
-                              f"out of range (the {side} mesh has {n} vertices)")
+    M = _index_pairs(markers, (len(Vs), len(Vt)), "markers", MarkerError,
+                     ("source vertex", "target vertex"))
     mirror = None
     if mirror_source is not None and mirror_target is not None:
         mirror = {"source": _mirror(mirror_source, len(Vs), "mirror_source"),

@@ -210,7 +210,7 @@ def _index_pairs(A: np.ndarray, bounds: tuple[int, int], name: str, error: type[
             r = int(bad[0])
             raise error(
                 f"{name}[{r}]: {what[col]} {int(A[r, col])} is out of range "
-                f"({bounds[col]} {what[col]}s; indices are 0-based)"
+                f"({what[col]} indices are 0-based, below {bounds[col]})"
             )
     return A
 
