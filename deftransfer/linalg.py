@@ -93,12 +93,9 @@ def resolve_backend(name: str, n: int | None = None, *, many_solves: bool = Fals
     if name not in BACKENDS:
         raise ConfigError(f"solver {name!r}: expected one of {', '.join(BACKENDS)}")
     if name == "auto":
-        if many_solves and cholmod_available():
-            return "cholmod"
-        if backend_available("cvxopt"):
-            return "cvxopt"
-        if cholmod_available():
-            return "cholmod"
+        for cholesky in ("cholmod", "cvxopt") if many_solves else ("cvxopt", "cholmod"):
+            if backend_available(cholesky):
+                return cholesky
         if backend_available("splu-metis") and (n is None or n >= METIS_MIN_SIZE):
             return "splu-metis"
         return "splu"
@@ -274,12 +271,16 @@ class FixedSolver:
         return X
 
 
+def _entry_columns(M: sp.csc_matrix) -> np.ndarray:
+    """The column of each stored entry of a CSC matrix (its ``indices`` are the rows)."""
+    return np.repeat(np.arange(M.shape[1], dtype=M.indices.dtype), np.diff(M.indptr))
+
+
 def _diagonal_positions(M: sp.csc_matrix) -> np.ndarray:
     """Index into ``M.data`` of the diagonal entries of a square CSC matrix (every
     column must have one: an unknown in no equation makes the system singular)."""
     n = M.shape[0]
-    cols = np.repeat(np.arange(n), np.diff(M.indptr))
-    pos = np.flatnonzero(M.indices == cols)
+    pos = np.flatnonzero(M.indices == _entry_columns(M))
     if len(pos) != n:
         raise SolverError("a free unknown takes part in no equation (singular system)")
     return pos
@@ -349,9 +350,7 @@ class _QDLDL:
     numerically on the symbolic analysis of the first matrix."""
 
     def __init__(self, M: sp.csc_matrix) -> None:
-        rows = M.indices
-        cols = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
-        self._upper = np.flatnonzero(rows <= cols)
+        self._upper = np.flatnonzero(M.indices <= _entry_columns(M))
         U = sp.triu(M, format="csc")
         U.sort_indices()
         self._U = U
@@ -428,8 +427,7 @@ class _CvxoptCholmod:
     def __init__(self, M: sp.csc_matrix) -> None:
         from cvxopt import matrix, spmatrix
 
-        rows = M.indices
-        cols = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
+        rows, cols = M.indices, _entry_columns(M)
         self._lower = np.flatnonzero(rows >= cols)  # CSC order is cvxopt's order
         self._A = spmatrix(matrix(M.data[self._lower]), matrix(rows[self._lower].astype(np.int64)),
                            matrix(cols[self._lower].astype(np.int64)), M.shape)
@@ -460,8 +458,7 @@ def _metis_ordering(M: sp.csc_matrix) -> np.ndarray:
     import pymetis
 
     n = M.shape[0]
-    rows = M.indices
-    cols = np.repeat(np.arange(n, dtype=rows.dtype), np.diff(M.indptr))
+    rows, cols = M.indices, _entry_columns(M)
     off = rows != cols
     # The pattern is symmetric (SPD), so its columns are the adjacency lists.
     counts = np.bincount(cols[off], minlength=n)
