@@ -28,8 +28,3 @@ target:
     - ../models/sumner/lion-poses/lion-08.obj
     - ../models/sumner/lion-poses/lion-09.obj
 markers: ../models/sumner/markers-cat-lion.yml
-settings:
-  # Both were modeled in one frame (Poser): the markers' rotation fit would add its own
-  # 1.4 deg error (the two differ in proportions). 0.96 / 4.51 / 7.07 % from the paper's
-  # lion poses with this, 1.02 / 4.53 / 7.16 % without.
-  rotation: none

@@ -24,6 +24,7 @@ from pathlib import Path
 from . import __version__
 from .errors import ConfigError, DeftransferError, DeftransferWarning, printable
 from .settings import SOLVERS
+from .similarity import AXIS_SNAP_DEGREES
 
 DEFAULT_OUT = "deftransfer-out"
 
@@ -126,9 +127,11 @@ def build_parser() -> argparse.ArgumentParser:
                        "(default 0,10,50,250,1000,2000,3000,5000)")
     solve.add_argument("--match-max-distance", type=_positive, metavar="FRACTION",
                        help="matching cut-off, fraction of the target's bbox diagonal (0.05)")
-    solve.add_argument("--rotation", choices=("markers", "none"),
-                       help="rotation from source to target frame: the markers' fit (default), "
-                       "or none for characters modeled facing the same way")
+    solve.add_argument("--rotation", metavar="auto|markers|none|x90,...",
+                       help="rotation from source to target frame: auto (default) takes the "
+                       "markers' fit, snapped to the nearest axis-aligned rotation within "
+                       f"{AXIS_SNAP_DEGREES:g} deg; markers: the fit as it is (a target in "
+                       "any orientation); none; or turns about axes such as x90 or x90,y180")
     constrain = argparse.ArgumentParser(add_help=False)
     # Comma-separated lists, repeatable: a flag that took several words would swallow
     # `run`'s CONFIG.
@@ -140,6 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
     constrain.add_argument("--still", action="store_true",
                            help="keep target vertices at rest where the matched source does "
                            "not move")
+    constrain.add_argument("--no-still", action="store_true",
+                           help="no still vertices, even for --shapes (which turns --still on)")
     constrain.add_argument("--still-tolerance", type=_tolerance, metavar="TOL",
                            help="--still, with source vertices moving less than TOL of its "
                            "size taken as still (default 1e-6)")
@@ -154,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "and the animation page's speed")
     fmt.add_argument("--shapes", action="store_true", default=None,
                      help="the poses are independent shapes (blendshapes), not frames: no "
-                     "animation, and a page with a weight slider per shape")
+                     "animation, a page with a weight slider per shape, and --still on")
     scale = argparse.ArgumentParser(add_help=False)
     scale.add_argument("--pose-scale", type=_pose_scale, metavar="S|auto",
                        help="multiply the poses by S before transferring ('auto' estimates it)")
@@ -252,13 +257,24 @@ def _constraints(args: argparse.Namespace):
     from .settings import Constraints
 
     still = args.still_tolerance if args.still_tolerance is not None else (args.still or None)
+    if args.no_still:
+        if still is not None:
+            raise ConfigError("--no-still and --still (or --still-tolerance) contradict each "
+                              "other; give one")
+        still = False
     if not (args.follow or args.fixed or still is not None or args.no_constraints):
         return None
     return Constraints(follow=args.follow or [], fixed=args.fixed or [], still=still)
 
 
+def _print_notes(report) -> None:
+    for note in report.notes:
+        print(f"deftransfer: note: {printable(note)}", file=sys.stderr)
+
+
 def _files_summary(report) -> str:
-    return f"{len(report.files)} files in {printable(report.out_dir)}"
+    n = len(report.files)
+    return f"{n} file{'' if n == 1 else 's'} in {printable(report.out_dir)}"
 
 
 def _cmd_correspond(args: argparse.Namespace) -> int:
@@ -268,6 +284,7 @@ def _cmd_correspond(args: argparse.Namespace) -> int:
     report, _ = run_correspond(args.source, args.target, args.markers, out_dir=args.out,
                                settings=settings, html=not args.no_html, quiet=args.quiet,
                                strict=args.strict)
+    _print_notes(report)
     c, t = report.counts, report.timings
     print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "
           f"{c['target_triangles']} target triangles unmatched, {c['markers']} markers, "
@@ -328,6 +345,7 @@ def _cmd_run(args: argparse.Namespace, config: str | Path | None = None) -> int:
         shapes=getattr(args, "shapes", None),
         strict=getattr(args, "strict", False),
     )
+    _print_notes(rep_c)
     c = rep_c.counts
     print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "
           f"{c['target_triangles']} target triangles unmatched, target = source x "

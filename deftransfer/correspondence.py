@@ -31,7 +31,7 @@ from .geometry import (
 from .linalg import FixedSolver
 from .operators import expand3, frame_operator, pair_laplacian, stacked_transposes
 from .settings import DEGENERATE_AREA, MATCH_CANDIDATES, Settings
-from .similarity import Similarity, fit_similarity
+from .similarity import Similarity, rest_similarity
 from .validate import checked_markers, checked_mesh
 
 #: Progress callback: ``(done, total, message)``.
@@ -321,8 +321,9 @@ def correspond(
             )
     Fs, Ft = F_source[keep_s], F_target[keep_t]
     _check_markers_anchor(len(V_source), Fs, markers)
-    similarity = fit_similarity(V_source[markers[:, 0]], V_target[markers[:, 1]],
-                                rotation=settings.rotation == "markers")
+    rest = rest_similarity(V_source[markers[:, 0]], V_target[markers[:, 1]],
+                           rotation=settings.rotation)
+    similarity = rest.similarity
 
     V_deformed, history, timings = deformed_source(
         V_source=similarity.apply(V_source), F_source=Fs, V_target=V_target, F_target=Ft,
@@ -350,6 +351,7 @@ def correspond(
         "degenerate_target_triangles": len(F_target) - len(Ft),
         "backend": timings.pop("backend"),
         "similarity": {"scale": similarity.scale, "rotation_degrees": similarity.angle_degrees},
+        "rotation": rest.to_dict(),
     }
     return Correspondence(
         pairs=pairs, V_source_deformed=V_deformed, markers=markers, settings=settings,

@@ -53,6 +53,7 @@ from .io import (
 )
 from .io.atomic import previous_result
 from .settings import POSE_BATCH, Constraints, Settings
+from .similarity import SNAP_NOTE_DEGREES, Similarity, rotation_text
 from .transfer import Transfer
 from .validate import checked_markers
 
@@ -69,6 +70,8 @@ class Report:
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
     counts: dict[str, float | str] = dataclasses.field(default_factory=dict)
     index: Path | None = None
+    #: What the user should know that is no warning (``--strict`` passes): one line each.
+    notes: list[str] = dataclasses.field(default_factory=list)
 
 
 class _Progress:
@@ -480,8 +483,9 @@ def run_correspond(
         target_unmatched=corr.stats["target_triangles"] - corr.stats["target_triangles_matched"],
         target_triangles=corr.stats["target_triangles"],
         markers=len(corr.markers),
-        similarity=corr.similarity.summary(),
+        similarity=corr.stats["rotation"]["summary"],
     )
+    report.notes += _rotation_notes(corr.stats["rotation"], corr.similarity, where)
     stored = stored_correspondence(
         out_dir / CORRESPONDENCE_NAME, source=source, target=target, pairs=corr.pairs,
         markers=corr.markers, V_source_deformed=corr.V_source_deformed,
@@ -499,6 +503,18 @@ def run_correspond(
         if shared is None:
             report.files = stage.commit()
     return report, stored
+
+
+def _rotation_notes(rotation: dict, used: Similarity, where: str) -> list[str]:
+    """A line when ``rotation: auto`` snapped the markers' fit by more than a few degrees."""
+    if rotation["choice"] != "axis-aligned" or rotation["moved_degrees"] <= SNAP_NOTE_DEGREES:
+        return []
+    fit = Similarity.from_dict(rotation["fit"])
+    return [f"{where}: rotation {rotation_text(used.rotation)} is used, the axis-aligned "
+            f"rotation nearest the markers' fit ({rotation_text(fit.rotation)}, "
+            f"{rotation['moved_degrees']:.1f} deg away): right for characters of other "
+            "proportions modelled in one frame; if the target is truly turned, keep the fit "
+            "with rotation: markers (--rotation markers)"]
 
 
 def _warn_findings(findings: list[diagnostics.Finding], strict: bool, where: str) -> None:
@@ -618,6 +634,8 @@ def run_transfer(
         _refuse_early(shared or Staging(inputs),
                       [(out_dir / f"{name}.obj", obj_replaces) for name in read.names])
     V_poses, scale = _scaled_poses(read.V, source, pose_scale, str(pose_paths[0].parent))
+    if shapes:
+        constraints = (Constraints() if constraints is None else constraints).for_shapes()
     report.timings["load"] = time.perf_counter() - t0
     report.counts["pose_scale"] = scale
 
@@ -736,8 +754,8 @@ def run_config(
             config.source_poses, out_dir=out_dir, correspondence=stored,
             pose_scale=pose_scale if pose_scale is not None else config.pose_scale,
             html=html, quiet=quiet, shared=stage, pose_arrays=poses,
-            constraints=(constraints or Constraints()) if replace_constraints
-            else merged_constraints(config.constraints, constraints),
+            constraints=merged_constraints(Constraints() if replace_constraints
+                                           else config.constraints, constraints),
             formats=formats or config.formats, fps=fps or config.fps,
             shapes=config.shapes if shapes is None else shapes,
         )
@@ -802,8 +820,11 @@ def _stage_correspondence_page(stage: Staging, out_dir: Path, stored: StoredCorr
     html = viewer.correspondence_html(
         V_source_deformed=stored.V_source_deformed, F_source=stored.F_source,
         V_target=stored.V_target, F_target=stored.F_target, pairs=stored.pairs,
-        markers=stored.markers, similarity=stored.similarity.summary(),
+        markers=stored.markers,
+        similarity=stored.meta["stats"].get("rotation", {}).get("summary")
+        or stored.similarity.summary(),
         target_distance=None if fit is None else fit.target_distance, worst_markers=worst,
+        frame=stored.similarity.rotation,
     )
     stage.add(out_dir / "correspondence.html", html.encode())
 
@@ -824,22 +845,25 @@ def _stage_pose_pages(
 
     stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js,
               replaces=viewer.is_plotly_js)
+    frame = stored.similarity.rotation
     links = [("Reference pair", "reference.html")]
     stage.add(out_dir / "reference.html", viewer.pose_html(
         V_source=stored.V_source, F_source=stored.F_source, V_target=stored.V_target,
-        F_target=stored.F_target, title="Reference pair", markers=stored.markers).encode())
+        F_target=stored.F_target, title="Reference pair", markers=stored.markers,
+        frame=frame).encode())
     with_correspondence = stage.has(out_dir / "correspondence.html")
-    links.append(("Animation of all poses", "animation.html"))
-    with progress.bar(len(names) + 1, "writing HTML") as bar:
-        stage.add(out_dir / "animation.html", viewer.animation_html(
-            F_source=stored.F_source, F_target=stored.F_target, source_frames=V_poses,
-            target_frames=results, names=names, fps=fps).encode())
-        bar.update()
+    with progress.bar(len(names) + (not shapes), "writing HTML") as bar:
+        if not shapes:  # independent shapes are no sequence to play
+            links.append(("Animation of all poses", "animation.html"))
+            stage.add(out_dir / "animation.html", viewer.animation_html(
+                F_source=stored.F_source, F_target=stored.F_target, source_frames=V_poses,
+                target_frames=results, names=names, fps=fps, frame=frame).encode())
+            bar.update()
         for name, Vs, Vt in zip(names, V_poses, results, strict=True):
             page = viewer.page_name(name)
             stage.add(out_dir / page, viewer.pose_html(
                 V_source=Vs, F_source=stored.F_source, V_target=Vt, F_target=stored.F_target,
-                title=name).encode())
+                title=name, frame=frame).encode())
             links.append((name, page))
             bar.update()
 
@@ -864,7 +888,8 @@ def _stage_pose_pages(
         if shapes:  # independent shapes: the index mixes them, a weight slider per shape
             page = viewer.blendshapes_html(
                 V_target=stored.V_target, F_target=stored.F_target, shapes=results,
-                names=names, title="deftransfer blendshapes", links=every, summary=summary)
+                names=names, title="deftransfer blendshapes", links=every, summary=summary,
+                frame=frame)
         else:
             page = viewer.index_html(title="deftransfer results", links=every, summary=summary)
         return page.encode()

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigError, quoted
+from .similarity import axis_rotation
 
 #: A triangle with ``2 * area < DEGENERATE_AREA * longest_edge**2`` has no usable
 #: frame and is left out of every energy (relative, so it does not depend on units).
@@ -100,13 +101,17 @@ class Settings:
         Sparse factorisation, one of :data:`SOLVERS` (see :mod:`deftransfer.linalg`).
         "auto" takes CHOLMOD when scikit-sparse is importable, else SuperLU on a
         METIS ordering for large systems when pymetis is, else SciPy's SuperLU.
-    rotation : {"markers", "none"}
-        The rotation of the rest-pose similarity (source -> target frame): the
-        markers' least-squares fit, so the result does not depend on either mesh's
-        orientation; or "none", for characters modeled in one frame (same up and
-        forward axes), where the fit's small error (1.4 deg for the paper's cat and
-        lion, whose proportions differ) is better left out. Scale and placement
-        come from the markers either way.
+    rotation : str
+        The rotation of the rest-pose similarity (source -> target frame), see
+        :func:`deftransfer.similarity.rest_similarity`. "auto": the markers'
+        least-squares fit, snapped to the nearest axis-aligned rotation (same
+        frame, Y-up against Z-up, facing another axis) when within
+        ``AXIS_SNAP_DEGREES`` of it: a fit between characters of other
+        proportions is off by some degrees (8.4 for the paper's horse and camel),
+        which would tilt every result. "markers": the fit as it is, for a target
+        in an arbitrary orientation (a scan). "none": no rotation. Or turns about
+        axes, such as "x90" or "x90,y180", for a pair whose fit misleads. Scale
+        and placement come from the markers in every case.
     """
 
     w_smooth: float = 1.0
@@ -117,7 +122,7 @@ class Settings:
     match_max_distance: float = 0.05
     max_normal_angle: float = 90.0
     solver: str = "auto"
-    rotation: str = "markers"
+    rotation: str = "auto"
 
     def __post_init__(self) -> None:
         def bad(name: str, expected: str) -> ConfigError:
@@ -142,8 +147,14 @@ class Settings:
         object.__setattr__(self, "w_closest", schedule)
         if self.closest_point not in ("surface", "vertex"):
             raise bad("closest_point", "'surface' or 'vertex'")
-        if self.rotation not in ("markers", "none"):
-            raise bad("rotation", "'markers' or 'none'")
+        if not isinstance(self.rotation, str):
+            raise bad("rotation", "'auto', 'markers', 'none' or turns such as 'x90'")
+        if self.rotation not in ("auto", "markers", "none"):
+            try:
+                axis_rotation(self.rotation)
+            except ConfigError:
+                raise bad("rotation", "'auto', 'markers', 'none' or turns such as 'x90' or "
+                          "'x90,y180'") from None
         if self.solver not in SOLVERS:
             raise bad("solver", "one of " + ", ".join(SOLVERS))
         k = self.closest_point_neighbours
@@ -190,11 +201,13 @@ class Constraints:
         in the source stands still in the target: no foot sliding).
     fixed : (j,) int array
         Target vertices kept at rest in every pose.
-    still : float or None
-        When set, in each pose the target vertices whose matched source triangles
-        all stay still (no vertex moving more than this fraction of the source's
-        size) stay exactly at rest: a blendshape that closes one eye moves
-        nothing else. ``None``: off.
+    still : float, False or None
+        A tolerance: in each pose the target vertices whose matched source
+        triangles all stay still (no vertex moving more than this fraction of the
+        source's size) stay exactly at rest, so a blendshape that closes one eye
+        moves nothing else (``True`` gives :data:`STILL_TOLERANCE`). ``False``:
+        off. ``None``: not set, so off, except for blendshapes
+        (:meth:`for_shapes`).
     """
 
     follow: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2), np.int64))
@@ -210,20 +223,31 @@ class Constraints:
         still = self.still
         if still is True:
             still = STILL_TOLERANCE
-        elif still is False:
-            still = None
-        if still is not None and (
+        if still is not None and still is not False and (
             isinstance(still, bool) or not isinstance(still, (int, float)) or not still >= 0
         ):
             raise ConfigError(
                 "constraints still: expected true, false or a tolerance >= 0, "
                 f"found {quoted(still)}"
             )
-        object.__setattr__(self, "still", None if still is None else float(still))
+        object.__setattr__(self, "still", still if still is None or still is False
+                           else float(still))
+
+    @property
+    def still_tolerance(self) -> float | None:
+        """The ``still`` tolerance when on, else None."""
+        return None if self.still is None or self.still is False else self.still
+
+    def for_shapes(self) -> Constraints:
+        """These constraints for blendshapes: ``still`` on unless set (a shape that moves
+        one eye moves nothing else)."""
+        if self.still is not None:
+            return self
+        return dataclasses.replace(self, still=STILL_TOLERANCE)
 
     def __bool__(self) -> bool:
-        return bool(len(self.follow) or len(self.fixed) or self.still is not None)
+        return bool(len(self.follow) or len(self.fixed) or self.still_tolerance is not None)
 
     def to_dict(self) -> dict[str, Any]:
         return {"follow": self.follow.tolist(), "fixed": self.fixed.tolist(),
-                "still": self.still}
+                "still": self.still_tolerance}

@@ -36,7 +36,7 @@ from .geometry import (
 from .linalg import Factor, FixedSolver
 from .operators import gradient_operator, pair_laplacian
 from .settings import DEGENERATE_AREA, SLIVER_AREA, STILL_TOLERANCE, Constraints
-from .similarity import Similarity, fit_similarity
+from .similarity import Similarity, rest_similarity
 from .validate import checked_constraints, checked_markers, checked_mesh, checked_pose
 
 #: Factorisations kept for pose-dependent constraint sets (``still``); each is one
@@ -61,7 +61,7 @@ class Transfer:
         ``(source vertex, target vertex)`` markers; they place the result.
     similarity : Similarity, optional
         The rest-pose similarity from source to target (the correspondence's);
-        fitted to the markers when not given.
+        fitted to the markers (``rotation: auto``) when not given.
     constraints : Constraints, optional
         Target vertices that follow source vertices, stay fixed, or stay at rest
         where the source does not move (paper Sec. 6's vertex constraints).
@@ -114,8 +114,8 @@ class Transfer:
                 "it was made for other meshes: run deftransfer correspond again"
             )
         if similarity is None:
-            similarity = fit_similarity(V_source[self.markers[:, 0]],
-                                        V_target[self.markers[:, 1]])
+            similarity = rest_similarity(V_source[self.markers[:, 0]],
+                                         V_target[self.markers[:, 1]]).similarity
         self.similarity = similarity
         self.constraints = checked_constraints(
             constraints or Constraints(), n_source=len(V_source), n_target=len(V_target)
@@ -317,8 +317,8 @@ class Transfer:
         rhs = self._rhs(S).reshape(n_t, 3, P)
         c = self.constraints
         still = np.zeros((P, n_t), bool)
-        if c.still is not None:
-            still = np.stack([self.still_vertices(pose, c.still) for pose in poses])
+        if c.still_tolerance is not None:
+            still = np.stack([self.still_vertices(pose, c.still_tolerance) for pose in poses])
         # Source motion in the target's frame, per pose: s R (pose - reference).
         motion = self.similarity.apply_vectors(poses - self.V_source)
         known_sets = [self._known(s) for s in still]

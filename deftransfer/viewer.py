@@ -316,20 +316,41 @@ class _Side:
         pos *= 1e5 / np.abs(pos).max()
         return {c: round(float(v), 1) for c, v in zip("xyz", pos, strict=True)}
 
-    def hover(self, label: str, *, true_axis: bool = False, note: str = "") -> str:
-        """A vertex hover template; ``true_axis`` reads the shifted coordinate from customdata."""
-        return (f"<b>{label}</b> v %{{pointNumber}}<br>" + self.coords(true_axis) + note
-                + "<extra></extra>")
+    def hover(self, label: str, *, true_axis: bool = False, true_all: bool = False,
+              note: str = "") -> str:
+        """A vertex hover template; ``true_axis`` reads the shifted coordinate from customdata,
+        ``true_all`` every coordinate (``customdata[0..2]``, of a mesh drawn turned)."""
+        return (f"<b>{label}</b> v %{{pointNumber}}<br>" + self.coords(true_axis, true_all)
+                + note + "<extra></extra>")
 
-    def coords(self, true_axis: bool = False) -> str:
+    def coords(self, true_axis: bool = False, true_all: bool = False) -> str:
         """``x …<br>y …<br>z …`` in data coordinates, read from the plot's axes."""
         f = f":.{self.decimals}f"
         parts = []
         for d, name in enumerate("xyz"):
             letter = _PLOT_LETTER[d]
-            src = "customdata" if (true_axis and d == self.data_axis) else letter
+            if true_all:
+                src = f"customdata[{d}]"
+            else:
+                src = "customdata" if (true_axis and d == self.data_axis) else letter
             parts.append(f"{name} %{{{src}{f}}}")
         return "<br>".join(parts)
+
+
+def _frame(frame: np.ndarray | None) -> np.ndarray | None:
+    """The rotation target-frame meshes are drawn turned back by (None: the identity)."""
+    if frame is None:
+        return None
+    R = np.asarray(frame, np.float64)
+    if R.shape != (3, 3) or not np.isfinite(R).all() or not np.allclose(
+            R @ R.T, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
+        raise MeshError(f"frame: expected a 3 x 3 rotation matrix, got shape {R.shape}")
+    return None if np.array_equal(R, np.eye(3)) else R
+
+
+def _turned(V: np.ndarray, frame: np.ndarray | None) -> np.ndarray:
+    """Target-frame positions ``(..., 3)`` in the source's frame: ``R^T x`` for each."""
+    return V if frame is None else (V @ frame).astype(V.dtype)
 
 
 def _axis(title: str, rng: Sequence[float] | None = None) -> dict:
@@ -423,7 +444,8 @@ def _mesh(V: np.ndarray, F: np.ndarray, *, name: str, hovertemplate: str, light:
 
 
 def _markers(P: np.ndarray, labels: list[str], *, name: str, color: str, side: _Side,
-             true_axis: np.ndarray | None = None, visible: bool = True) -> dict:
+             true_axis: np.ndarray | None = None, true_all: np.ndarray | None = None,
+             visible: bool = True) -> dict:
     shown = labels if len(labels) <= _FULL_MARKER_LABELS else [str(k) for k in range(len(labels))]
     trace = {
         "type": "scatter3d",
@@ -438,11 +460,11 @@ def _markers(P: np.ndarray, labels: list[str], *, name: str, color: str, side: _
         "textfont": {"size": 11, "color": color},
         "marker": {"size": 4, "color": color, "opacity": 1.0},
         "hovertemplate": "<b>marker %{hovertext}</b> (source v → target v)<br>"
-        + side.coords(true_axis is not None) + "<extra></extra>",
+        + side.coords(true_axis is not None, true_all is not None) + "<extra></extra>",
         "showlegend": True,
     }
-    if true_axis is not None:
-        trace["customdata"] = np.ascontiguousarray(true_axis)
+    if true_axis is not None or true_all is not None:
+        trace["customdata"] = np.ascontiguousarray(true_axis if true_all is None else true_all)
     if not visible:
         trace["visible"] = False
     return trace
@@ -679,6 +701,7 @@ def correspondence_html(
     similarity: str = "",
     target_distance: np.ndarray | None = None,
     worst_markers: Sequence[tuple[int, int, int, float]] | None = None,
+    frame: np.ndarray | None = None,
 ) -> str:
     """A page showing the triangle correspondence between source and target.
 
@@ -717,6 +740,11 @@ def correspondence_html(
     worst_markers : sequence of (k, source vertex, target vertex, residual), optional
         The markers that fit the rest-pose similarity worst (residual as a fraction
         of the target's size), listed in the page's note.
+    frame : (3, 3) float array, optional
+        The rotation of the rest-pose similarity (source -> target frame). Both
+        meshes (in the target's frame) are drawn turned back by it, so the page looks at the
+        target from the source's front (a Z-up target is not seen from below);
+        hovering shows their true coordinates.
 
     Returns
     -------
@@ -749,24 +777,33 @@ def correspondence_html(
         V_source_deformed=Vs, F_source=Fs, n_target=len(Vt), F_target=Ft, pairs=pairs,
         unmatched_color=unmatched_color,
     )
-    Ps, Pt = _plot_coords(Vs), _plot_coords(Vt)
+    R = _frame(frame)
+    turned = R is not None
+    Ps, Pt = _plot_coords(_turned(Vs, R)), _plot_coords(_turned(Vt, R))
     side = _Side([Ps], [Pt])
     light = side.light()
     labels = [f"{k}: {s}→{t}" for k, (s, t) in enumerate(markers.tolist())]
     Ms, Mt = Ps[markers[:, 0]], Pt[markers[:, 1]]
+    # Hover shows true positions: of the shifted axis, or all three when drawn turned.
+    true_s, true_ms = (Vs, Vs[markers[:, 0]]) if turned else (Ps[:, side.axis],
+                                                              Ms[:, side.axis])
     data = [
         _mesh(Pt, Ft, name="target", vertexcolor=tgt_colors, light=light,
-              hovertemplate=side.hover("target")),
-        _markers(Mt, labels, name="target markers", color=_TARGET_MARKER_COLOR, side=side),
+              customdata=Vt if turned else None,
+              hovertemplate=side.hover("target", true_all=turned)),
+        _markers(Mt, labels, name="target markers", color=_TARGET_MARKER_COLOR, side=side,
+                 true_all=Vt[markers[:, 1]] if turned else None),
         _mesh(side.shifted(Ps), Fs, name="deformed source", vertexcolor=src_colors, light=light,
-              customdata=Ps[:, side.axis],
-              hovertemplate=side.hover("deformed source", true_axis=True)),
+              customdata=true_s,
+              hovertemplate=side.hover("deformed source", true_axis=True, true_all=turned)),
         _markers(side.shifted(Ms), labels, name="source markers", color=_SOURCE_MARKER_COLOR,
-                 side=side, true_axis=Ms[:, side.axis]),
+                 side=side, true_axis=None if turned else true_ms,
+                 true_all=true_ms if turned else None),
         _mesh(Ps, Fs, name="deformed source (overlay)", color=_OVERLAY_COLOR, opacity=0.35,
-              light=light, hovertemplate=side.hover("deformed source"), visible=False),
+              light=light, customdata=Vs if turned else None,
+              hovertemplate=side.hover("deformed source", true_all=turned), visible=False),
         _markers(Ms, labels, name="source markers (overlay)", color=_SOURCE_MARKER_COLOR,
-                 side=side, visible=False),
+                 side=side, true_all=true_ms if turned else None, visible=False),
     ]
     views = [
         {"label": "Side by side", "method": "restyle",
@@ -781,9 +818,10 @@ def correspondence_html(
         percent = (100.0 * d).astype(np.float32)
         top = float(max(np.percentile(percent, 99), 1.5))
         data.append(_mesh(Pt, Ft, name="target (fit distance)", light=light, visible=False,
-                          customdata=percent,
+                          customdata=np.column_stack([Vt, percent]) if turned else percent,
                           hovertemplate=side.hover(
-                              "target", note="<br>fit distance %{customdata:.2f} %"),
+                              "target", true_all=turned, note="<br>fit distance %{customdata"
+                              + ("[3]" if turned else "") + ":.2f} %"),
                           intensity={
                               "intensity": percent, "cmin": 0.0, "cmax": round(top, 2),
                               "colorscale": "YlOrRd",
@@ -844,6 +882,7 @@ def pose_html(
     F_target: np.ndarray,
     title: str,
     markers: np.ndarray | None = None,
+    frame: np.ndarray | None = None,
 ) -> str:
     """A page showing one source pose and its transfer to the target, side by side.
 
@@ -867,6 +906,11 @@ def pose_html(
     markers : (j, 2) int array, optional
         ``(source vertex, target vertex)`` marker pairs to show as labelled points
         ``"k: s→t"`` on both meshes (only meaningful in the reference pose).
+    frame : (3, 3) float array, optional
+        The rotation of the rest-pose similarity (source -> target frame). The
+        target-frame meshes are drawn turned back by it, so the page looks at the
+        target from the source's front (a Z-up target is not seen from below);
+        hovering shows their true coordinates.
 
     Returns
     -------
@@ -882,14 +926,16 @@ def pose_html(
     Fs = _faces(F_source, len(Vs), "F_source")
     Vt = _vertices(V_target, "V_target")
     Ft = _faces(F_target, len(Vt), "F_target")
-    Ps, Pt = _plot_coords(Vs), _plot_coords(Vt)
+    R = _frame(frame)
+    Ps, Pt = _plot_coords(Vs), _plot_coords(_turned(Vt, R))
     side = _Side([Ps], [Pt])
     light = side.light()
     data = [
         _mesh(side.shifted(Ps), Fs, name="source", color=SOURCE_COLOR, light=light,
               customdata=Ps[:, side.axis], hovertemplate=side.hover("source", true_axis=True)),
         _mesh(Pt, Ft, name="target", color=TARGET_COLOR, light=light,
-              hovertemplate=side.hover("target")),
+              customdata=None if R is None else Vt,
+              hovertemplate=side.hover("target", true_all=R is not None)),
     ]
     subtitle = (f"source (left) {len(Vs):,} vertices, {_count(len(Fs), 'triangle')}; "
                 f"target (right) {len(Vt):,} vertices, {_count(len(Ft), 'triangle')}")
@@ -902,7 +948,8 @@ def pose_html(
             _markers(side.shifted(Ms), labels, name="source markers",
                      color=_SOURCE_MARKER_COLOR, side=side, true_axis=Ms[:, side.axis]),
             _markers(Pt[markers[:, 1]], labels, name="target markers",
-                     color=_TARGET_MARKER_COLOR, side=side),
+                     color=_TARGET_MARKER_COLOR, side=side,
+                     true_all=None if R is None else Vt[markers[:, 1]]),
         ]
         subtitle += f"; {_count(len(markers), 'marker')}"
     return _html(title, data, _layout(title, subtitle, _scene(side)))
@@ -918,6 +965,7 @@ def animation_html(
     title: str = "Animation",
     frame_ms: int = _FRAME_MS,
     fps: float | None = None,
+    frame: np.ndarray | None = None,
 ) -> str:
     """A page that plays all poses: source and transferred target side by side.
 
@@ -944,6 +992,10 @@ def animation_html(
         Time each pose is shown when playing, in milliseconds, when ``fps`` is not given.
     fps : float, optional
         The poses' own frame rate (an animation's), when known: the page plays at it.
+    frame : (3, 3) float array, optional
+        The rotation of the rest-pose similarity (source -> target frame): the
+        target is drawn turned back by it, so it is seen from the source's front
+        (its hover then gives positions in the source's frame, and says so).
 
     Notes
     -----
@@ -985,7 +1037,8 @@ def animation_html(
     Fs = _faces(F_source, S.shape[1], "F_source")
     Ft = _faces(F_target, T.shape[1], "F_target")
     names = _unique(names)
-    S, T = _plot_coords(S), _plot_coords(T)
+    R = _frame(frame)
+    S, T = _plot_coords(S), _plot_coords(_turned(T, R))
     side = _Side([S], [T])
     S = side.shifted(S)
     lo, hi = _extent(S, T)
@@ -998,7 +1051,8 @@ def animation_html(
         _mesh(S[0], Fs, name="source", color=SOURCE_COLOR, light=light,
               hovertemplate=side.hover("source", note=note)),
         _mesh(T[0], Ft, name="target", color=TARGET_COLOR, light=light,
-              hovertemplate=side.hover("target")),
+              hovertemplate=side.hover("target", note="" if R is None else
+                                       "<br><i>drawn turned into the source's frame</i>")),
     ]
     frames = [
         {
@@ -1139,6 +1193,7 @@ def blendshapes_html(
     title: str = "Blendshapes",
     links: Sequence[tuple[str, str]] = (),
     summary: str = "",
+    frame: np.ndarray | None = None,
 ) -> str:
     """A page to mix independent shapes: the target, and a grid with a weight slider per shape.
 
@@ -1158,6 +1213,10 @@ def blendshapes_html(
         The target in every shape.
     names : sequence of P str
         Shape names, shown on the sliders.
+    frame : (3, 3) float array, optional
+        The rotation of the rest-pose similarity (source -> target frame): the
+        target is drawn turned back by it, so it is seen from the source's front;
+        hovering gives the neutral target's true coordinates.
 
     Returns
     -------
@@ -1181,13 +1240,16 @@ def blendshapes_html(
         raise PoseError(f"shapes: expected a (P, {len(V)}, 3) array and P names (P >= 1), "
                         f"got shape {S.shape} and {len(names)} names")
     S = _vertices(S.reshape(-1, 3), "shapes").reshape(S.shape)
-    P0 = _plot_coords(V).astype(np.float32)
-    D = (_plot_coords(S).astype(np.float32) - P0[None]).astype("<f4")
+    R = _frame(frame)
+    P0 = _plot_coords(_turned(V, R)).astype(np.float32)
+    D = (_plot_coords(_turned(S, R)).astype(np.float32) - P0[None]).astype("<f4")
     side = _Side([P0], [P0])
     lo, hi = _extent(P0, *(P0 + D))
     pad = 0.03 * max(float(np.max(hi - lo)), 1e-12)
     data = [_mesh(P0, F, name="target", color=TARGET_COLOR, light=side.light(),
-                  hovertemplate=side.hover("target"))]
+                  customdata=None if R is None else V,
+                  hovertemplate=side.hover("target", true_all=R is not None,
+                                           note="" if R is None else "<br><i>neutral</i>"))]
     layout = _layout(title, f"{_count(len(names), 'shape')}; {len(V):,} vertices, "
                      f"{_count(len(F), 'triangle')}", _scene(side, (lo - pad, hi + pad)))
     sliders = "".join(

@@ -4,6 +4,7 @@ from conftest import bend, icosphere, write_obj_text
 
 from deftransfer.cli import main
 from deftransfer.io import read_obj
+from deftransfer.similarity import axis_rotation
 
 
 @pytest.fixture
@@ -312,3 +313,28 @@ def test_every_command_help_has_a_description(capsys, command, says):
         main([command, "--help"])
     assert done.value.code == 0
     assert says in " ".join(capsys.readouterr().out.split())
+
+
+def test_correspond_says_when_it_snaps_the_rotation_and_how_to_keep_the_fit(job, tmp_path,
+                                                                           capsys):
+    tgt = read_obj(job / "tgt.obj")
+    turn = axis_rotation("x90") @ axis_rotation("z10")  # a Z-up export, tilted 10 deg
+    write_obj_text(job / "turned.obj", tgt.V @ turn.T, tgt.F)
+    args = ["correspond", str(job / "src.obj"), str(job / "turned.obj"), str(job / "markers.yml"),
+            "--out", str(tmp_path / "o"), "--no-html", "-q"]
+    code, out, err = run([*args, "--strict"], capsys)  # a note is no warning
+    assert code == 0, err
+    assert "rotation 90.0 deg about x (axis-aligned; the markers' fit" in out
+    (note,) = err.splitlines()
+    assert note.startswith("deftransfer: note: ") and "deg away" in note
+    assert note.endswith("keep the fit with rotation: markers (--rotation markers)")
+    code, out, err = run([*args, "--rotation", "markers"], capsys)
+    assert code == 0 and err == ""
+    assert "(the markers' fit)" in out
+    code, out, err = run([*args, "--rotation", "z10,x90"], capsys)
+    assert code == 0 and err == ""
+    assert "(given as z10,x90; the markers' fit" in out
+    code, out, err = run([*args, "--rotation", "up"], capsys)
+    assert code == 2 and out == ""
+    assert err.startswith("deftransfer: error: setting rotation: expected 'auto', 'markers', "
+                          "'none' or turns such as 'x90'")

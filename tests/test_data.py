@@ -18,7 +18,8 @@ from deftransfer.io import (
 )
 from deftransfer.linalg import cholmod_available
 from deftransfer.pipeline import run_config
-from deftransfer.settings import Constraints
+from deftransfer.settings import Constraints, Settings
+from deftransfer.similarity import Similarity, axis_rotation, rest_similarity
 
 sys.path.insert(0, str(ROOT / "scripts"))
 from face_case import build_face_case, face_errors  # noqa: E402
@@ -33,14 +34,14 @@ needs_cholmod = pytest.mark.skipif(not cholmod_available(), reason="scikit-spars
 @pytest.mark.parametrize(
     "solver, rotation, bounds",
     [
-        # The markers' rotation (1.4 deg: the two differ in proportions) turns every source
-        # gradient by it; the paper's own results were made without, so they sit a little
-        # further: 1.02 / 4.53 / 7.16 %. Modeled facing the same way, "none" is right: 0.96 /
-        # 4.51 / 7.07 %. Before the similarity, 0.96 / 4.54 / 7.14; the original 1.48 / 6.06 /
-        # 10.1.
+        # By default the markers' rotation (1.4 deg: the two differ in proportions) is
+        # snapped to none, as the two were modelled in one frame: 0.95 / 4.51 / 7.07 %.
+        # The fit as it is turns every source gradient by it; the paper's own results were
+        # made without, so they sit a little further: 1.02 / 4.53 / 7.16 %. Before the
+        # similarity, 0.96 / 4.54 / 7.14; the original 1.48 / 6.06 / 10.1.
+        ("splu", None, (0.96, 4.52, 7.08)),
+        pytest.param("cholmod", None, (0.96, 4.52, 7.08), marks=needs_cholmod),
         ("splu", "markers", (1.03, 4.55, 7.20)),
-        pytest.param("cholmod", "markers", (1.03, 4.55, 7.20), marks=needs_cholmod),
-        ("splu", "none", (0.96, 4.52, 7.08)),
     ],
 )
 def test_cat_to_lion_matches_the_papers_lion_poses(tmp_path, solver, rotation, bounds):
@@ -154,3 +155,51 @@ def test_face_blendshapes_onto_another_identity():
     assert errors[None]["motion_error_percent"] < 15.0
     assert errors[True]["motion_error_percent"] < 13.0
     assert errors[True]["still_drift_max_percent"] < 0.2 * errors[None]["still_drift_max_percent"]
+
+
+#: Every pair in the repository whose characters were modelled in one frame, and the
+#: angle of the markers' rotation fit, a difference of proportions only.
+SAME_FRAME = [("sumner/markers-horse-camel.yml", 8.37), ("sumner/markers-cat-lion.yml", 1.38),
+              ("lowpoly/markers-cat-dog.yml", 12.25), ("demo", 18.48)]
+
+
+@pytest.mark.parametrize("config, fit_degrees", SAME_FRAME)
+def test_same_frame_pairs_are_not_tilted_by_default(config, fit_degrees):
+    path = ROOT / "deftransfer" / "demo" / "demo.yaml" if config == "demo" else DATA / config
+    if not path.is_file():
+        pytest.skip(f"{path} not found (the reference data in ../shared/data)")
+    job = read_config(path)
+    P = read_obj(job.source_reference).V[job.markers[:, 0]]
+    Q = read_obj(job.target_reference).V[job.markers[:, 1]]
+    rest = rest_similarity(P, Q, rotation=Settings().rotation)
+    assert rest.choice == "axis-aligned"
+    assert rest.fit.angle_degrees == pytest.approx(fit_degrees, abs=0.01)
+    none = rest_similarity(P, Q, rotation="none").similarity
+    # Exactly the similarity of rotation none: every later step is then the same.
+    np.testing.assert_array_equal(rest.similarity.rotation, np.eye(3))
+    assert rest.similarity.scale == none.scale
+    np.testing.assert_array_equal(rest.similarity.translation, none.translation)
+
+
+@needs_data("sumner/markers-cat-lion.yml", "sumner/lion-poses/lion-09.obj")
+def test_a_z_up_lion_gives_the_y_up_results_turned():
+    """A copy of the lion turned exactly 90 deg about x, scaled and moved (a Z-up export)
+    gives, by default, the Y-up run's results mapped by that similarity."""
+    config = read_config(SUMNER / "markers-cat-lion.yml")
+    cat, lion = read_obj(config.source_reference), read_obj(config.target_reference)
+    export = Similarity(1.7, axis_rotation("x90"), [3.0, -40.0, 12.5])
+    poses = np.stack([read_obj_pose(p, cat) for p in config.source_poses[:3]])
+    results = []
+    for V_target in (lion.V, export.apply(lion.V)):
+        corr = correspond(V_source=cat.V, F_source=cat.F, V_target=V_target, F_target=lion.F,
+                          markers=config.markers)
+        solver = Transfer(V_source=cat.V, F_source=cat.F, V_target=V_target, F_target=lion.F,
+                          pairs=corr.pairs, markers=corr.markers, similarity=corr.similarity)
+        results.append((corr, solver.transfer_many(poses)))
+    (y_up, T_y), (z_up, T_z) = results
+    assert z_up.stats["rotation"]["choice"] == "axis-aligned"
+    np.testing.assert_array_equal(z_up.pairs, y_up.pairs)
+    size = bbox_diagonal(export.apply(lion.V))
+    np.testing.assert_allclose(z_up.V_source_deformed, export.apply(y_up.V_source_deformed),
+                               rtol=0, atol=1e-9 * size)
+    np.testing.assert_allclose(T_z, export.apply(T_y), rtol=0, atol=1e-9 * size)

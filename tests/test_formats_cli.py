@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import write_obj_text
 from test_cli import job, run  # noqa: F401  (the fixture)
 
 from deftransfer.io import (
@@ -110,3 +111,54 @@ def test_config_output_section(job, tmp_path, capsys):  # noqa: F811
     assert code == 0, err
     assert sorted(p.name for p in (tmp_path / "o2").iterdir()) == ["correspondence.npz",
                                                                     "tgt.pc2"]
+
+
+def _one_sided_shape(job, tmp_path):  # noqa: F811
+    """A blendshape that moves the top of the source sphere only (y > 0.3)."""
+    source = read_obj(job / "src.obj")
+    V = source.V.copy()
+    V[V[:, 1] > 0.3] += [0.0, 0.15, 0.05]
+    write_obj_text(tmp_path / "raise.obj", V, source.F)
+    return tmp_path / "raise.obj"
+
+
+@pytest.mark.parametrize("flags, still", [([], True), (["--no-still"], False)])
+def test_shapes_turn_still_on_and_write_no_animation(job, corresponded, tmp_path, capsys,  # noqa: F811
+                                                     flags, still):
+    shape = _one_sided_shape(job, tmp_path)
+    code, stdout, err = run(["transfer", "--poses", str(shape), "--out", str(corresponded),
+                             "-q", "--shapes", *flags], capsys)
+    assert code == 0, err
+    target = read_obj(job / "tgt.obj")
+    # OBJ results are exact to their printed precision (9 significant digits).
+    at_rest = (np.abs(read_obj(corresponded / "raise.obj").V - target.V) < 1e-8).all(axis=1)
+    # With still, the bottom of the target stays at rest; without, nothing but the
+    # pinned vertex does.
+    assert (at_rest.mean() > 0.3) if still else (at_rest.mean() < 0.05), at_rest.mean()
+    assert not (corresponded / "animation.html").exists()
+    assert (corresponded / "raise.html").exists()
+    assert "animation.html" not in (corresponded / "index.html").read_text()
+
+
+def test_config_shapes_turn_still_on_unless_the_config_says_false(job, tmp_path, capsys):  # noqa: F811
+    shape = _one_sided_shape(job, tmp_path)
+    base = (f"source:\n  reference: src.obj\n  poses: [{shape}]\n"
+            "target:\n  reference: tgt.obj\nmarkers: markers.yml\noutput:\n  shapes: true\n")
+    target = read_obj(job / "tgt.obj")
+    for extra, still in (("", True), ("constraints:\n  still: false\n", False)):
+        (job / "shapes.yml").write_text(base + extra)
+        out = tmp_path / f"out-{still}"
+        code, stdout, err = run(["run", str(job / "shapes.yml"), "--out", str(out), "-q",
+                                 "--no-html", "--format", "glb"], capsys)
+        assert code == 0, err
+        assert "1 file in" in stdout  # the glb alone (the correspondence is counted apart)
+        _, V = glb_poses(out / "tgt.glb", target)
+        at_rest = (np.abs(V[0] - target.V) < 1e-6).all(axis=1)  # float32 in a glb
+        assert (at_rest.mean() > 0.3) if still else (at_rest.mean() < 0.05), at_rest.mean()
+
+
+def test_no_still_contradicts_still(job, corresponded, capsys):  # noqa: F811
+    code, stdout, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
+                             str(corresponded), "-q", "--still", "--no-still"], capsys)
+    assert code == 2 and stdout == ""
+    assert "--no-still and --still (or --still-tolerance) contradict" in err

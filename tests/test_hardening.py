@@ -40,7 +40,7 @@ from deftransfer.errors import (
 from deftransfer.geometry import bbox_diagonal
 from deftransfer.io import npz_bytes, read_obj
 from deftransfer.pipeline import load_correspondence, run_config, run_correspond, run_transfer
-from deftransfer.similarity import fit_similarity
+from deftransfer.similarity import rest_similarity
 from deftransfer.validate import checked_markers, checked_mesh, checked_pose
 
 RESULT_SUFFIXES = (".obj", ".npz", ".html")
@@ -856,7 +856,7 @@ def test_unreferenced_vertices(tmp_path):
     # A translation moves everything, the unreferenced vertex included, by the same amount
     # (mapped into the target's frame and size by the markers' similarity).
     M = np.array(markers)
-    moved = fit_similarity(Vs[M[:, 0]], Vt[M[:, 1]]).apply_vectors(shift)
+    moved = rest_similarity(Vs[M[:, 0]], Vt[M[:, 1]]).similarity.apply_vectors(shift)
     assert rel_error(R[0], Vt + moved) < 1e-9
     # A bend: the loose vertex moves within the range of the mesh's own displacements.
     moved = R[1] - Vt

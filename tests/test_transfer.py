@@ -240,7 +240,10 @@ def _case(rng):
 
 
 def _run(Vs, Fs, Vt, Ft, markers, poses):
-    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
+    """Correspond and transfer with the markers' rotation fit as it is (``auto`` snaps it, so
+    only axis-aligned turns are followed exactly by default)."""
+    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
+                      settings=Settings(rotation="markers"))
     solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
                       markers=markers, similarity=corr.similarity)
     return corr, solver.transfer_many(poses)

@@ -50,7 +50,10 @@ def array(value) -> np.ndarray:
     if isinstance(value, dict) and "bdata" in value:
         dtype = {"f4": np.float32, "f8": np.float64, "u1": np.uint8, "u2": np.uint16,
                  "u4": np.uint32, "i1": np.int8, "i2": np.int16, "i4": np.int32}[value["dtype"]]
-        return np.frombuffer(base64.b64decode(value["bdata"]), dtype)
+        flat = np.frombuffer(base64.b64decode(value["bdata"]), dtype)
+        if "shape" in value:
+            return flat.reshape([int(n) for n in str(value["shape"]).split(",")])
+        return flat
     return np.asarray(value)
 
 
@@ -63,14 +66,16 @@ def hover_text(trace: dict, index: int) -> str:
     """What plotly shows when hovering point ``index``: the template filled in."""
 
     def fill(m: re.Match) -> str:
-        name, decimals = m.group(1), m.group(2)
+        name, column, decimals = m.group(1), m.group(2), m.group(3)
         if name == "pointNumber":
             return str(index)
         value = array(trace[name])[index]
+        if column is not None:
+            value = value[int(column)]
         return f"{float(value):.{decimals}f}" if decimals else str(value)
 
     template = trace["hovertemplate"].replace("<extra></extra>", "")
-    return re.sub(r"%\{(\w+)(?::\.(\d+)f)?\}", fill, template)
+    return re.sub(r"%\{(\w+)(?:\[(\d)\])?(?::\.(\d+)f)?\}", fill, template)
 
 
 def hover_position(text: str) -> np.ndarray:
@@ -169,6 +174,11 @@ def test_every_mesh_hover_shows_vertex_index_and_true_position(pages, page, mesh
                            "deformed source (overlay)": corr[0]["V_source_deformed"]},
         "animation": {"target": poses[1][0]},
     }[page]
+    _assert_hover_shows(fig, truth)
+
+
+def _assert_hover_shows(fig: dict, truth: dict) -> None:
+    """Every mesh's hover gives the vertex index, and the positions ``truth`` has by name."""
     meshes_seen = [t for t in fig["data"] if t["type"] == "mesh3d"]
     assert len(meshes_seen) >= 2
     for trace in meshes_seen:
@@ -677,3 +687,37 @@ def test_animation_page_has_a_speed_box_and_loops_by_default(poses, meshes):
     with pytest.raises(PoseError, match="fps"):
         viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S, target_frames=T,
                               names=names, fps=0)
+
+
+#: A target exported Z-up: the rest-pose rotation from the source's frame is 90 deg about x.
+Z_UP = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+
+
+def test_a_target_in_another_frame_is_drawn_turned_into_the_sources(meshes, corr):
+    Vs, Fs, Vt, Ft = meshes
+    Vt_z = Vt @ Z_UP.T  # the target as a Z-up export holds it
+    kwargs = dict(corr[0], V_target=Vt_z, V_source_deformed=corr[0]["V_source_deformed"] @ Z_UP.T)
+    pages = {
+        "pose": viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt_z, F_target=Ft,
+                                 title="Reference pair", frame=Z_UP),
+        "correspondence": viewer.correspondence_html(**kwargs, frame=Z_UP),
+    }
+    plain = {
+        "pose": viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
+                                 title="Reference pair"),
+        "correspondence": viewer.correspondence_html(**corr[0]),
+    }
+    for page, html in pages.items():
+        fig, same_frame = figure(html), figure(plain[page])
+        # Drawn as the same-frame target is, so seen from the same front, by the same camera...
+        np.testing.assert_allclose(data_positions(traces(fig, "target")),
+                                   data_positions(traces(same_frame, "target")), atol=1e-6)
+        assert fig["layout"]["scene"]["camera"] == same_frame["layout"]["scene"]["camera"]
+        # ... while hovering gives the Z-up file's own coordinates.
+        truth = {"target": Vt_z}
+        if page == "correspondence":
+            truth["deformed source"] = kwargs["V_source_deformed"]
+        _assert_hover_shows(fig, truth)
+    with pytest.raises(MeshError, match="frame: expected a 3 x 3 rotation"):
+        viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, title="t",
+                         frame=np.diag([1.0, 1, -1]))
