@@ -65,6 +65,36 @@ def bend(V: np.ndarray, amount: float) -> np.ndarray:
     return out
 
 
+def split_face(V: np.ndarray, F: np.ndarray, face: int, height: float):
+    """Triangle ``face`` (a, b, c) split at the point ``height`` of the way from the middle
+    of ab to c: the piece on ab is a sliver (its relative area ``height`` times the face's;
+    zero-area for 0), the two others are regular. The surface and its orientation are
+    unchanged; the new vertex is appended."""
+    a, b, c = F[face]
+    mid = (V[a] + V[b]) / 2
+    d = len(V)
+    split = np.array([[a, b, d], [b, c, d], [c, a, d]])
+    return np.vstack([V, mid + height * (V[c] - mid)]), np.vstack([np.delete(F, face, 0), split])
+
+
+def sphere_to_ellipsoid(rng: np.random.Generator, *, sliver: float | None = None):
+    """A sphere as source, a finer stretched and roughened sphere as target, 12 markers
+    (the icosahedron's corners, the same places on both), 3 bent poses.
+
+    With ``sliver``, one face of each mesh is split with :func:`split_face` at that height
+    first (the markers stay where they are).
+    """
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(3)
+    Vt = Vt * [1.3, 0.9, 0.7] + 0.01 * rng.standard_normal(Vt.shape)
+    if sliver is not None:
+        Vs, Fs = split_face(Vs, Fs, 5, sliver)
+        Vt, Ft = split_face(Vt, Ft, 0, sliver)
+    markers = np.stack([np.arange(0, 12), np.arange(0, 12)], axis=1)
+    poses = np.stack([bend(Vs, a) for a in (0.3, 0.6, 0.9)])
+    return Vs, Fs, Vt, Ft, markers, poses
+
+
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
     Q, R = np.linalg.qr(rng.standard_normal((3, 3)))
     Q = Q * np.sign(np.diag(R))

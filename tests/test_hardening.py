@@ -25,7 +25,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, bend, cylinder, icosphere, random_rotation, write_obj_text
+from conftest import (
+    ROOT,
+    bend,
+    cylinder,
+    icosphere,
+    random_rotation,
+    split_face,
+    write_obj_text,
+)
 
 from deftransfer.cli import main
 from deftransfer.errors import (
@@ -754,12 +762,9 @@ def sphere_with_split_face(height: float, *, face: int = 10):
     above the midpoint of one edge: the piece on that edge is a sliver (zero-area for 0).
     A face with a repeated index is added too. Returns V, F (the new vertex is last)."""
     V, F = icosphere(2)
-    a, b, c = F[face]
-    mid = (V[a] + V[b]) / 2
-    m = len(V)
-    V2 = np.vstack([V, mid + height * (V[c] - mid)])
-    F2 = np.vstack([np.delete(F, face, 0), [[a, b, m], [b, c, m], [c, a, m], [a, a, b]]])
-    return V2, F2
+    a, b, _ = F[face]
+    V2, F2 = split_face(V, F, face, height)
+    return V2, np.vstack([F2, [[a, a, b]]])
 
 
 def defect_case(where: str, defective: tuple, clean: tuple):

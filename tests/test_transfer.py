@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from conftest import bend, cylinder, icosphere, random_rotation
+from conftest import bend, cylinder, icosphere, random_rotation, sphere_to_ellipsoid
 from scipy.sparse.linalg import spsolve
 
 from deftransfer import Settings, Transfer, correspond
@@ -229,16 +229,6 @@ def test_one_shot_function_equals_the_solver(rng):
 # Frame, size and placement invariance (the rest-pose similarity)
 
 
-def _case(rng):
-    """A bent sphere as source, a coarser stretched sphere as target, 8 markers, 3 poses."""
-    Vs, Fs = icosphere(2)
-    Vt, Ft = icosphere(3)
-    Vt = Vt * [1.3, 0.9, 0.7] + 0.01 * rng.standard_normal(Vt.shape)
-    markers = np.stack([np.arange(0, 12), np.arange(0, 12)], axis=1)
-    poses = np.stack([bend(Vs, a) for a in (0.3, 0.6, 0.9)])
-    return Vs, Fs, Vt, Ft, markers, poses
-
-
 def _run(Vs, Fs, Vt, Ft, markers, poses):
     corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
     solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
@@ -252,7 +242,7 @@ def _similarity(rng, scale):
 
 @pytest.mark.parametrize("scale", [1.7, 100.0, 0.01])
 def test_moving_the_target_by_a_similarity_moves_every_result_by_it(rng, scale):
-    Vs, Fs, Vt, Ft, markers, poses = _case(rng)
+    Vs, Fs, Vt, Ft, markers, poses = sphere_to_ellipsoid(rng)
     corr, out = _run(Vs, Fs, Vt, Ft, markers, poses)
     B = _similarity(rng, scale)
     corr_b, out_b = _run(Vs, Fs, B.apply(Vt), Ft, markers, poses)
@@ -263,7 +253,7 @@ def test_moving_the_target_by_a_similarity_moves_every_result_by_it(rng, scale):
 
 
 def test_moving_the_source_and_its_poses_by_a_similarity_changes_nothing(rng):
-    Vs, Fs, Vt, Ft, markers, poses = _case(rng)
+    Vs, Fs, Vt, Ft, markers, poses = sphere_to_ellipsoid(rng)
     corr, out = _run(Vs, Fs, Vt, Ft, markers, poses)
     C = _similarity(rng, 0.2)
     corr_c, out_c = _run(C.apply(Vs), Fs, Vt, Ft, markers, C.apply(poses))
@@ -288,7 +278,7 @@ def test_a_similar_copy_with_identity_pairs_takes_exactly_the_mapped_poses(rng):
 
 
 def _constrained(rng, constraints):
-    Vs, Fs, Vt, Ft, markers, poses = _case(rng)
+    Vs, Fs, Vt, Ft, markers, poses = sphere_to_ellipsoid(rng)
     corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
     solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
                       markers=markers, similarity=corr.similarity, constraints=constraints)
@@ -318,7 +308,7 @@ def test_follow_keeps_a_standing_foot_standing(rng):
 
 
 def test_still_leaves_vertices_whose_source_does_not_move_exactly_at_rest(rng):
-    Vs, Fs, Vt, Ft, markers, _ = _case(rng)
+    Vs, Fs, Vt, Ft, markers, _ = sphere_to_ellipsoid(rng)
     # A pose that only moves the cap around +y (like a blendshape that moves one eye).
     cap = Vs[:, 1] > 0.6
     pose = Vs.copy()
