@@ -17,10 +17,16 @@ from .errors import ConfigError, quoted
 
 #: A triangle with ``2 * area < DEGENERATE_AREA * longest_edge**2`` has no usable
 #: frame and is left out of every energy (relative, so it does not depend on units).
-#: Below this its frame's condition number passes 1e6 and the transfer matrix
-#: would lose every digit to it; real meshes stay far above (the paper's meshes
-#: have at least 3.6e-3, an equilateral triangle 0.87).
-DEGENERATE_AREA = 1e-6
+#: A frame's condition number is about the inverse of this ratio and a solve's grows
+#: faster still, so any round-off in such a triangle's shape, down to the rounding of
+#: a change of units, moves the result: with the low-poly dog's two slivers (3.8e-6)
+#: in the transfer, scaling every input by 1000 moved its poses by 5e-6 of its size
+#: (by 0.001: 4e-5; 1e-5 and 5e-5 with SuperLU), and a source sliver of 1e-5 moved the
+#: deformed source by 4e-8 to 2e-7. Just above this bound it is at most 3e-10 (the dog
+#: with a sliver added on either side). Real meshes stay above it: the paper's have
+#: at least 3.6e-3 (an equilateral triangle 0.87); of the reference data only the
+#: dog's two slivers are below.
+DEGENERATE_AREA = 1e-3
 
 #: A source triangle flatter than this (but not degenerate) has a deformation
 #: gradient dominated by the non-affine part of the pose (its error grows like
