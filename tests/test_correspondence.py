@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import bend, cylinder, icosphere
+from conftest import bend, cylinder, icosphere, sphere_to_ellipsoid
 
 from deftransfer import Settings, correspond
 from deftransfer.correspondence import _surface, closest_valid_points, match_triangles
@@ -83,6 +83,27 @@ def test_deformed_source_reaches_the_target():
     r = np.linalg.norm(Vd / [1.5, 0.8, 1.0], axis=1)
     assert np.abs(r - 1).max() < 0.02
     assert corr.stats["iterations"][-1]["mean_distance"] < 1e-3
+
+
+@pytest.mark.parametrize("closest_point", ["surface", "vertex"])
+@pytest.mark.parametrize("units", [1000.0, 0.001])
+def test_changing_the_units_of_every_input_scales_the_correspondence(rng, units,
+                                                                     closest_point):
+    # While a source sliver (relative area 1e-5) took part in the deformation, the change
+    # of units moved the deformed source by up to 2e-7 of the size.
+    Vs, Fs, Vt, Ft, markers, _ = sphere_to_ellipsoid(rng, sliver=1e-5)
+    settings = Settings(closest_point=closest_point)
+    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
+                      settings=settings)
+    corr_u = correspond(V_source=Vs * units, F_source=Fs, V_target=Vt * units, F_target=Ft,
+                        markers=markers, settings=settings)
+    np.testing.assert_array_equal(corr_u.pairs, corr.pairs)
+    deformed = corr_u.V_source_deformed / units
+    assert np.abs(deformed - corr.V_source_deformed).max() < 1e-9 * bbox_diagonal(Vt)
+    assert corr_u.similarity.scale == pytest.approx(corr.similarity.scale, rel=1e-12)
+    for got, expected in zip(corr_u.stats["iterations"], corr.stats["iterations"], strict=True):
+        assert got["valid_fraction"] == expected["valid_fraction"]
+        assert got["mean_distance"] == pytest.approx(expected["mean_distance"], rel=1e-9)
 
 
 def test_every_source_part_needs_a_marker():

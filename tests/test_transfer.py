@@ -1,12 +1,21 @@
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from conftest import bend, cylinder, icosphere, random_rotation, sphere_to_ellipsoid
+from conftest import (
+    DATA,
+    bend,
+    cylinder,
+    icosphere,
+    needs_data,
+    random_rotation,
+    sphere_to_ellipsoid,
+)
 from scipy.sparse.linalg import spsolve
 
 from deftransfer import Settings, Transfer, correspond
 from deftransfer.errors import ConfigError
 from deftransfer.geometry import bbox_diagonal, deformation_gradients, frame_inverses
+from deftransfer.io import read_config, read_obj, read_obj_pose
 from deftransfer.linalg import BACKENDS, backend_available, cholmod_available
 from deftransfer.operators import frame_operator, gradient_operator, stacked_transposes
 from deftransfer.settings import Constraints
@@ -229,10 +238,10 @@ def test_one_shot_function_equals_the_solver(rng):
 # Frame, size and placement invariance (the rest-pose similarity)
 
 
-def _run(Vs, Fs, Vt, Ft, markers, poses):
+def _run(Vs, Fs, Vt, Ft, markers, poses, constraints=None):
     corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
     solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
-                      markers=markers, similarity=corr.similarity)
+                      markers=markers, similarity=corr.similarity, constraints=constraints)
     return corr, solver.transfer_many(poses)
 
 
@@ -259,6 +268,59 @@ def test_moving_the_source_and_its_poses_by_a_similarity_changes_nothing(rng):
     corr_c, out_c = _run(C.apply(Vs), Fs, Vt, Ft, markers, C.apply(poses))
     np.testing.assert_array_equal(corr_c.pairs, corr.pairs)
     assert np.abs(out_c - out).max() < 1e-9 * bbox_diagonal(Vt)
+
+
+#: Every input in millimetres instead of metres, or the reverse.
+UNITS = [1000.0, 0.001]
+
+
+def _cap_pose(V):
+    """``V`` with only the cap around +y moved (like a blendshape that moves one eye)."""
+    pose = V.copy()
+    pose[V[:, 1] > 0.6] += [0.0, 0.2, 0.05]
+    return pose
+
+
+@pytest.mark.parametrize(
+    "constraints",
+    [None, Constraints(follow=[[20, 30], [40, 50]]), Constraints(fixed=[100, 101]),
+     Constraints(still=True)],
+    ids=["none", "follow", "fixed", "still"],
+)
+@pytest.mark.parametrize("units", UNITS)
+def test_changing_the_units_of_every_input_scales_every_transferred_pose(rng, units,
+                                                                          constraints):
+    # Slivers (relative area 1e-5) are what made the rounding of the change of units show:
+    # while they took part in the solves, it moved the poses by up to 9e-7 of the size.
+    Vs, Fs, Vt, Ft, markers, poses = sphere_to_ellipsoid(rng, sliver=1e-5)
+    # The cap pose with round-off on every vertex, as exported blendshapes have: `still`
+    # must take it in at every scale.
+    cap = _cap_pose(Vs) + 1e-8 * rng.standard_normal(Vs.shape)
+    poses = np.vstack([poses, cap[None]])
+    _, out = _run(Vs, Fs, Vt, Ft, markers, poses, constraints)
+    _, out_u = _run(Vs * units, Fs, Vt * units, Ft, markers, poses * units, constraints)
+    assert np.abs(out_u / units - out).max() < 1e-9 * bbox_diagonal(Vt)
+    if constraints is not None and constraints.still is not None:  # the case is not empty
+        assert (out[-1] == Vt).all(axis=1).sum() > len(Vt) // 3
+
+
+@pytest.mark.data
+@needs_data("lowpoly/markers-cat-dog.yml", "lowpoly/dog/dog_reference.obj")
+@pytest.mark.parametrize("units", UNITS)
+def test_changing_the_units_of_the_lowpoly_cat_and_dog_scales_every_result(units):
+    # The dog has two slivers (relative area 3.8e-6): while they took part in the
+    # transfer, x1000 moved its poses by 5e-6 of its size and x0.001 by 4e-5.
+    config = read_config(DATA / "lowpoly" / "markers-cat-dog.yml")
+    cat, dog = read_obj(config.source_reference), read_obj(config.target_reference)
+    # Every ninth frame of the run, at the reference's scale (exported at 1/10 of it).
+    poses = 10 * np.stack([read_obj_pose(p, cat) for p in config.source_poses[::9]])
+    corr, out = _run(cat.V, cat.F, dog.V, dog.F, config.markers, poses)
+    corr_u, out_u = _run(cat.V * units, cat.F, dog.V * units, dog.F, config.markers,
+                         poses * units)
+    size = bbox_diagonal(dog.V)
+    np.testing.assert_array_equal(corr_u.pairs, corr.pairs)
+    assert np.abs(corr_u.V_source_deformed / units - corr.V_source_deformed).max() < 1e-9 * size
+    assert np.abs(out_u / units - out).max() < 1e-9 * size
 
 
 def test_a_similar_copy_with_identity_pairs_takes_exactly_the_mapped_poses(rng):
@@ -309,10 +371,7 @@ def test_follow_keeps_a_standing_foot_standing(rng):
 
 def test_still_leaves_vertices_whose_source_does_not_move_exactly_at_rest(rng):
     Vs, Fs, Vt, Ft, markers, _ = sphere_to_ellipsoid(rng)
-    # A pose that only moves the cap around +y (like a blendshape that moves one eye).
-    cap = Vs[:, 1] > 0.6
-    pose = Vs.copy()
-    pose[cap] += [0.0, 0.2, 0.05]
+    pose = _cap_pose(Vs)
     corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
     kw = dict(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
               markers=markers, similarity=corr.similarity)
