@@ -43,6 +43,9 @@ SOLVERS = (
     "cholmod", "cholmod-supernodal", "cholmod-simplicial",
 )
 
+#: How the transfer weighs its correspondence pairs (``pair_weight``; see :class:`Settings`).
+PAIR_WEIGHTS = ("count", "area")
+
 #: Poses transferred per batch (one sparse solve with 3 x this many right-hand sides).
 POSE_BATCH = 16
 
@@ -96,6 +99,13 @@ class Settings:
         Triangle matching cut-off, as a fraction of the target's bounding-box diagonal.
     max_normal_angle : float
         Degrees; closest points and matched triangles need normals closer than this.
+    pair_weight : {"count", "area"}
+        How the transfer (paper Sec. 4) weighs each target triangle's term:
+        "count", once per correspondence pair (the paper's sum over pairs); "area",
+        by the triangle's area over the mean area, shared among its pairs, so the
+        energy is an integral over the target's surface and does not depend on
+        how finely each region is meshed. Only the transfer matrix changes: a
+        transfer may override it (see :func:`deftransfer.transfer.triangle_weights`).
     solver : str
         Sparse factorisation, one of :data:`SOLVERS` (see :mod:`deftransfer.linalg`).
         "auto" takes CHOLMOD when scikit-sparse is importable, else SuperLU on a
@@ -116,6 +126,7 @@ class Settings:
     closest_point_neighbours: int = 16
     match_max_distance: float = 0.05
     max_normal_angle: float = 90.0
+    pair_weight: str = "count"
     solver: str = "auto"
     rotation: str = "markers"
 
@@ -153,6 +164,8 @@ class Settings:
         if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0 < a <= 180:
             raise bad("max_normal_angle", "degrees, more than 0 and at most 180")
         object.__setattr__(self, "max_normal_angle", float(a))
+        if self.pair_weight not in PAIR_WEIGHTS:
+            raise bad("pair_weight", "'count' or 'area'")
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any], where: str = "settings") -> Settings:

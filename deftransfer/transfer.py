@@ -5,6 +5,9 @@ target vertices, where ``S`` are the source pose's deformation gradients and
 ``(s_j, t_j)`` the correspondence pairs. The matrix depends only on the target
 and the pairs, so :class:`Transfer` builds and factorises it once; each pose
 then costs one sparse product for the right-hand side and a back-substitution.
+With ``pair_weight="area"`` each target triangle's terms weigh its area instead
+of one per pair (:func:`triangle_weights`): the same factor-once system, other
+weights in both its matrix and its right-hand side.
 
 Source gradients are taken in the target's frame: the source and its poses are
 first mapped by the rest-pose similarity ``x -> s R x + t`` fitted to the markers,
@@ -22,10 +25,11 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .errors import CorrespondenceError, DeftransferWarning
+from .errors import ConfigError, CorrespondenceError, DeftransferWarning, quoted
 from .geometry import (
     deformation_gradients,
     degenerate_triangles,
+    face_normals,
     frame_inverses,
     relative_areas,
     surface_size,
@@ -35,7 +39,7 @@ from .geometry import (
 )
 from .linalg import Factor, FixedSolver
 from .operators import gradient_operator, pair_laplacian
-from .settings import DEGENERATE_AREA, SLIVER_AREA, STILL_TOLERANCE, Constraints
+from .settings import DEGENERATE_AREA, PAIR_WEIGHTS, SLIVER_AREA, STILL_TOLERANCE, Constraints
 from .similarity import Similarity, fit_similarity
 from .validate import checked_constraints, checked_markers, checked_mesh, checked_pose
 
@@ -68,6 +72,9 @@ class Transfer:
     solver : str
         A backend of :mod:`deftransfer.linalg`; ``"auto"`` picks one for many solves
         (scikit-sparse's CHOLMOD where installed, else cvxopt's).
+    pair_weight : {"count", "area"}
+        How each target triangle's term is weighted (:func:`triangle_weights`,
+        :class:`deftransfer.settings.Settings`): once per pair, or by its area.
 
     Notes
     -----
@@ -76,6 +83,9 @@ class Transfer:
       target's vertices only.
     * Target triangles that no pair covers take the deformation of their
       neighbours (:class:`HarmonicFill`).
+    * Every triangle's pairs enter as one term, ``k_i || T_i - mean_i ||^2``, with
+      ``k_i`` from :func:`triangle_weights`: the matrix and the right-hand side
+      share one weighted operator.
     * The energy is invariant to translating each connected part of the target;
       that freedom is removed exactly by fixing one vertex per part that no
       constraint holds, and each such part is then placed where the source moved:
@@ -99,7 +109,13 @@ class Transfer:
         similarity: Similarity | None = None,
         constraints: Constraints | None = None,
         solver: str = "auto",
+        pair_weight: str = "count",
     ) -> None:
+        if pair_weight not in PAIR_WEIGHTS:
+            raise ConfigError(
+                f"pair_weight: expected 'count' or 'area', found {quoted(pair_weight)}"
+            )
+        self.pair_weight = pair_weight
         V_source, F_source = checked_mesh(V_source, F_source, "source")
         V_target, F_target = checked_mesh(V_target, F_target, "target")
         self.markers = checked_markers(markers, n_source=len(V_source), n_target=len(V_target))
@@ -179,8 +195,8 @@ class Transfer:
         # Mean source gradient of each covered target triangle's pairs.
         mean = (sp.diags(np.where(covered, 1.0 / np.maximum(count, 1), 0.0)) @ pair_sum).tocsr()
 
-        # sum_i k_i || G_i x - S_i ||^2, with k_i = 1 for uncovered triangles.
-        weight = np.where(covered, count, 1.0)
+        # sum_i k_i || G_i x - mean_i ||^2: k_i its pairs' count, or its relative area.
+        weight = triangle_weights(self.V_target, Ft, count, self.pair_weight)
         G = gradient_operator(Ft, frame_inverses(self.V_target, Ft), n_t)
         GtK = (G.T @ sp.diags(np.repeat(weight, 3))).tocsr()
         self._M = (GtK @ G).tocsr()
@@ -444,6 +460,50 @@ class HarmonicFill:
         return self._GtK_u @ S_u.reshape(3 * len(S_u), 3 * P)
 
 
+def triangle_weights(
+    V: np.ndarray, F: np.ndarray, count: np.ndarray, pair_weight: str = "count"
+) -> np.ndarray:
+    """The weight of each target triangle's term in the transfer energy: (m,).
+
+    Parameters
+    ----------
+    V : (n, 3) float array
+    F : (m, 3) int array
+        The target's kept (non-degenerate) triangles.
+    count : (m,) float array
+        Correspondence pairs per triangle (0: uncovered).
+    pair_weight : {"count", "area"}
+        "count": each pair counts once, so a triangle weighs its number of pairs
+        (paper Sec. 4); "area": a triangle weighs its area over the mean area of
+        ``F``, divided equally among its pairs.
+
+    Notes
+    -----
+    The energy is ``sum_i k_i || T_i - mean_i ||_F^2`` (plus a constant), with
+    ``mean_i`` the mean of triangle i's pairs' source gradients and ``k_i`` these
+    weights: the pairs of one triangle weigh the same, so the mean is the same
+    under either weighting. Under "area" it is a sum of area times squared error,
+    an integral over the target's surface: a region meshed finely weighs what it
+    would meshed coarsely, and a triangle matched to many small source triangles
+    weighs no more than one matched once. An uncovered triangle (filled from its
+    neighbours) weighs what a one-pair triangle of its size does. On a mesh of
+    equal-area triangles each paired once the two weightings agree.
+
+    Examples
+    --------
+    >>> V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0], [0, 2, 0.0]])
+    >>> F = np.array([[0, 1, 2], [0, 3, 4]])  # areas 1/2 and 2
+    >>> triangle_weights(V, F, np.array([2.0, 1.0]), "count").tolist()
+    [2.0, 1.0]
+    >>> triangle_weights(V, F, np.array([2.0, 1.0]), "area").tolist()
+    [0.4, 1.6]
+    """
+    if pair_weight == "count":
+        return np.where(count > 0, count, 1.0)
+    area = np.linalg.norm(face_normals(V, F, unit=False), axis=1)
+    return area / area.mean()
+
+
 def _sliver_borrowing(
     F: np.ndarray, used: np.ndarray, ok: np.ndarray, sliver: np.ndarray
 ) -> sp.csr_matrix:
@@ -485,11 +545,12 @@ def transfer_poses(
     similarity: Similarity | None = None,
     constraints: Constraints | None = None,
     solver: str = "auto",
+    pair_weight: str = "count",
 ) -> np.ndarray:
     """One-shot convenience: build a :class:`Transfer` and transfer ``poses`` (P, n_s, 3)."""
     solver_ = Transfer(
         V_source=V_source, F_source=F_source, V_target=V_target, F_target=F_target,
         pairs=pairs, markers=markers, similarity=similarity, constraints=constraints,
-        solver=solver,
+        solver=solver, pair_weight=pair_weight,
     )
     return solver_.transfer_many(poses)
