@@ -34,8 +34,9 @@ def poses_of(V, rng, count=4):
     return np.stack(out)
 
 
+@pytest.mark.parametrize("pair_weight", ["count", "area"])
 @pytest.mark.parametrize("solver", ["splu", pytest.param("cholmod", marks=needs_cholmod)])
-def test_identity_transfer_reproduces_every_pose(rng, solver):
+def test_identity_transfer_reproduces_every_pose(rng, solver, pair_weight):
     V, F = two_parts()
     markers = identity_markers(V)
     markers = np.vstack([markers, [[170, 170]]])  # one on the cylinder too
@@ -45,7 +46,7 @@ def test_identity_transfer_reproduces_every_pose(rng, solver):
     same = corr.pairs[corr.pairs[:, 0] == corr.pairs[:, 1]]
     assert len(same) == len(F)
     solver_ = Transfer(V_source=V, F_source=F, V_target=V, F_target=F, pairs=corr.pairs,
-                       markers=markers, solver=solver)
+                       markers=markers, solver=solver, pair_weight=pair_weight)
     poses = poses_of(V, rng)
     out = solver_.transfer_many(poses)
     for pose, got in zip(poses, out, strict=True):
@@ -66,14 +67,15 @@ def test_reference_pose_gives_target_reference():
     assert np.abs(out - Vt).max() < 1e-9 * bbox_diagonal(Vt)
 
 
-def test_similarity_pose_transfers_as_similarity(rng):
+@pytest.mark.parametrize("pair_weight", ["count", "area"])
+def test_similarity_pose_transfers_as_similarity(rng, pair_weight):
     Vs, Fs = icosphere(2)
     Vt, Ft = icosphere(3)
     Vt = Vt * [1.0, 1.5, 0.7]
     markers = np.array([[0, 0], [1, 1], [2, 2], [3, 3], [7, 7]])
     corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
     solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
-                      markers=markers)
+                      markers=markers, pair_weight=pair_weight)
     A = 1.7 * random_rotation(rng)
     t = np.array([0.3, -2.0, 5.0])
     out = solver.transfer(Vs @ A.T + t)
@@ -88,15 +90,19 @@ def test_similarity_pose_transfers_as_similarity(rng):
     np.testing.assert_allclose(moved_t, sim.apply_vectors(moved_s), atol=1e-9)
 
 
-def test_factor_once_equals_fresh_solve(rng):
+@pytest.mark.parametrize("pair_weight", ["count", "area"])
+def test_factor_once_equals_fresh_solve(rng, pair_weight):
     Vs, Fs = icosphere(2)
     Vt, Ft = icosphere(2)
     Vt = Vt * [1.2, 0.8, 1.0]
     markers = identity_markers(Vs, 6)
     corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
     pairs = corr.pairs[::2]  # leave target triangles uncovered on purpose
+    extra = pairs[::3].copy()  # and give some a second pair, with another source triangle
+    extra[:, 0] = (extra[:, 0] + 1) % len(Fs)
+    pairs = np.vstack([pairs, extra])
     solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=pairs,
-                      markers=markers, solver="splu")
+                      markers=markers, solver="splu", pair_weight=pair_weight)
     assert len(solver.uncovered_target_triangles) > 0
     pose = bend(Vs, 0.7)
     got = solver.transfer(pose)
@@ -125,8 +131,16 @@ def test_factor_once_equals_fresh_solve(rng):
     sel = sp.csr_matrix((np.ones(3 * len(rows_pairs)), (np.arange(3 * len(rows_pairs)),
                          (3 * rows_pairs[:, None] + np.arange(3)).ravel())),
                         shape=(3 * len(rows_pairs), 3 * m))
+    # Row weights: 1 per pair and per uncovered triangle ("count"), or the triangle's
+    # area shared equally among its pairs ("area"; the areas' scale does not matter).
+    area = np.linalg.norm(np.cross(Vt[Ft[:, 1]] - Vt[Ft[:, 0]], Vt[Ft[:, 2]] - Vt[Ft[:, 0]]),
+                          axis=1)
+    w = np.ones(len(rows_pairs))
+    if pair_weight == "area":
+        w = area[rows_pairs] / np.maximum(count[rows_pairs], 1)
+    sel = sp.diags(np.repeat(np.sqrt(w), 3)) @ sel
     A = (sel @ G).tocsc()
-    b = stacked_transposes(targets)
+    b = np.repeat(np.sqrt(w), 3)[:, None] * stacked_transposes(targets)
     fixed = markers[0, 1]
     keep = np.r_[np.arange(n) != fixed, np.ones(m, bool)]
     A_f = A[:, keep]
@@ -223,6 +237,109 @@ def test_one_shot_function_equals_the_solver(rng):
                        pairs=corr.pairs, markers=markers, poses=poses),
         solver.transfer_many(poses),
     )
+
+
+# --------------------------------------------------------------------------------------
+# Pair weights: once per pair (the paper's) or by the target triangle's area
+
+
+def _wide_tube():
+    """The test cylinder (all triangles congruent) as source, and as target 1.5 times as
+    wide (still all one area, but not similar: the transfer has residuals to weigh)."""
+    V, F = cylinder(8, 12)
+    return V, F, V * [1.5, 1.0, 1.5], F
+
+
+def centroid_split(V, F, region):
+    """Each triangle of ``region`` split in three at its centroid (appended vertices)."""
+    r = np.flatnonzero(region)
+    g = len(V) + np.arange(len(r))
+    a, b, c = F[r].T
+    children = np.concatenate([np.stack(t, axis=1) for t in ((a, b, g), (b, c, g), (c, a, g))])
+    return np.vstack([V, V[F[r]].mean(axis=1)]), np.vstack([F[~region], children]), r
+
+
+def _weighted(pair_weight, **kw):
+    return Transfer(pair_weight=pair_weight, solver="splu", **kw)
+
+
+@pytest.mark.parametrize("pairs_per_triangle", [1, 2])
+def test_area_equals_count_where_every_triangle_has_one_area_and_as_many_pairs(
+    rng, pairs_per_triangle
+):
+    Vs, Fs, Vt, Ft = _wide_tube()
+    same = np.stack([np.arange(len(Ft))] * 2, axis=1)
+    nxt = same.copy()
+    nxt[:, 0] = (nxt[:, 0] + 1) % len(Fs)  # a second source triangle for each
+    pairs = same if pairs_per_triangle == 1 else np.vstack([same, nxt])
+    kw = dict(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=pairs,
+              markers=identity_markers(Vs, 8))
+    poses = poses_of(Vs, rng, 2)
+    count = _weighted("count", **kw).transfer_many(poses)
+    area = _weighted("area", **kw).transfer_many(poses)
+    np.testing.assert_allclose(area, count, atol=1e-10 * bbox_diagonal(Vt))
+
+
+def test_area_does_not_weigh_a_triangle_more_for_repeating_its_pairs(rng):
+    # The upper half's pairs twice: "count" weighs that half double, "area" keeps each
+    # triangle's weight its area (divided among its pairs), so nothing changes.
+    Vs, Fs, Vt, Ft = _wide_tube()
+    once = np.stack([np.arange(len(Ft))] * 2, axis=1)
+    upper = once[Vt[Ft].mean(axis=1)[:, 1] > 1.5]
+    kw = dict(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
+              markers=identity_markers(Vs, 8))
+    pose = bend(Vs, 0.9)
+    for weight, changes in (("count", True), ("area", False)):
+        plain = _weighted(weight, pairs=once, **kw).transfer(pose)
+        twice = _weighted(weight, pairs=np.vstack([once, upper]), **kw).transfer(pose)
+        moved = np.abs(twice - plain).max() / bbox_diagonal(Vt)
+        assert (moved > 1e-4) if changes else (moved < 1e-10), (weight, moved)
+
+
+def test_area_makes_refining_a_region_of_the_target_change_nothing(rng):
+    # The upper half split at its centroids (three times as many triangles there, the
+    # same surface): under "area" its integral, hence the result, is the same as on the
+    # unrefined target; "count" weighs the refined half three times as much as before.
+    Vs, Fs, Vt, Ft = _wide_tube()
+    markers = identity_markers(Vs, 8)
+    region = Vt[Ft].mean(axis=1)[:, 1] > 1.5
+    V_fine, F_fine, split = centroid_split(Vt, Ft, region)
+    # Each child triangle pairs with its parent's source triangle.
+    parent = np.r_[np.flatnonzero(~region), np.tile(split, 3)]
+    fine_pairs = np.stack([parent, np.arange(len(F_fine))], axis=1)
+    coarse_pairs = np.stack([np.arange(len(Ft))] * 2, axis=1)
+    poses = poses_of(Vs, rng, 3)
+    n, size = len(Vt), bbox_diagonal(Vt)
+    fine = {}
+    for weight, changes in (("count", True), ("area", False)):
+        coarse = _weighted(weight, V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
+                           pairs=coarse_pairs, markers=markers).transfer_many(poses)
+        fine[weight] = _weighted(weight, V_source=Vs, F_source=Fs, V_target=V_fine,
+                                 F_target=F_fine, pairs=fine_pairs,
+                                 markers=markers).transfer_many(poses)
+        moved = np.abs(fine[weight][:, :n] - coarse).max() / size
+        assert (moved > 1e-4) if changes else (moved < 1e-9), (weight, moved)
+    # Under "area" the new vertices sit at their posed parents' centroids.
+    np.testing.assert_allclose(fine["area"][:, n:], fine["area"][:, Ft[split]].mean(axis=2),
+                               atol=1e-9 * size)
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: Settings(pair_weight="areas"),
+         r"setting pair_weight: expected 'count' or 'area', found 'areas'"),
+        (lambda: Settings.from_mapping({"pair_weight": 1}, "job.yml: settings"),
+         r"job\.yml: settings: setting pair_weight: expected 'count' or 'area', found 1"),
+        (lambda: Transfer(V_source=np.eye(3), F_source=[[0, 1, 2]], V_target=np.eye(3),
+                          F_target=[[0, 1, 2]], pairs=[[0, 0]], markers=[[0, 0]],
+                          pair_weight="volume"),
+         r"pair_weight: expected 'count' or 'area', found 'volume'"),
+    ],
+)
+def test_a_bad_pair_weight_is_refused(make, match):
+    with pytest.raises(ConfigError, match=match):
+        make()
 
 
 # --------------------------------------------------------------------------------------
