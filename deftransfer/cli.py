@@ -23,7 +23,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import ConfigError, DeftransferError, DeftransferWarning, printable
-from .settings import SOLVERS
+from .settings import PAIR_WEIGHTS, SOLVERS
 
 DEFAULT_OUT = "deftransfer-out"
 
@@ -121,6 +121,10 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--solver", choices=SOLVERS,
                        help="sparse factorisation (default auto: CHOLMOD if installed, else "
                        "SuperLU, on a METIS ordering for large meshes)")
+    solve.add_argument("--pair-weight", choices=PAIR_WEIGHTS,
+                       help="the transfer weighs each target triangle by its number of pairs "
+                       "(count, the paper's; default) or by its area; recorded in the "
+                       "correspondence")
     solve.add_argument("--w-closest", type=_schedule, metavar="W0,W1,...",
                        help="closest-point weight schedule "
                        "(default 0,10,50,250,1000,2000,3000,5000)")
@@ -187,6 +191,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="correspondence file (default: DIR/correspondence.npz)")
     p.add_argument("--solver", choices=SOLVERS,
                    help="sparse factorisation (default: as recorded in the correspondence)")
+    p.add_argument("--pair-weight", choices=PAIR_WEIGHTS,
+                   help="weigh each target triangle by its pairs' count or by its area "
+                   "(default: as recorded in the correspondence)")
 
     p = sub.add_parser("run", parents=[common, out, html, solve, scale, constrain, fmt],
                        help="correspond and transfer a config's poses in one go",
@@ -241,6 +248,7 @@ def _overrides(args: argparse.Namespace) -> dict:
     return {
         "closest_point": args.closest_point,
         "solver": args.solver,
+        "pair_weight": args.pair_weight,
         "w_closest": args.w_closest,
         "match_max_distance": args.match_max_distance,
         "rotation": args.rotation,
@@ -297,8 +305,9 @@ def _print_transfer(report) -> None:
     where = report.index if report.index else report.out_dir
     extra = (f" (+{c['factorisations'] - 1} for poses' still vertices)"
              if c.get("factorisations", 1) > 1 else "")
+    weight = ", pairs weighted by area" if c.get("pair_weight") == "area" else ""
     print(f"transfer: {c['poses']} poses, factorisation {t['factorisation']:.2f} s "
-          f"({c['backend']}){extra}, {per_pose:.1f} ms per pose{scale}; "
+          f"({c['backend']}){extra}, {per_pose:.1f} ms per pose{scale}{weight}; "
           f"{_files_summary(report)}; {printable(where)}")
 
 
@@ -309,7 +318,8 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
                              pose_scale=args.pose_scale, solver=args.solver,
                              html=not args.no_html, quiet=args.quiet,
                              constraints=_constraints(args), formats=args.formats,
-                             fps=args.fps, shapes=bool(args.shapes))
+                             fps=args.fps, shapes=bool(args.shapes),
+                             pair_weight=args.pair_weight)
     _print_transfer(report)
     return 0
 

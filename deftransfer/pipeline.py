@@ -582,6 +582,7 @@ def run_transfer(
     formats: str | Sequence[str] | None = None,
     fps: float | None = None,
     shapes: bool = False,
+    pair_weight: str | None = None,
 ) -> tuple[Report, np.ndarray]:
     """``deftransfer transfer``: write ``out_dir/<pose>.obj`` for every pose (and pages).
 
@@ -593,6 +594,8 @@ def run_transfer(
     With ``shared``, outputs are staged there and committed by the caller;
     ``pose_arrays`` are the poses already read (and checked) by the caller;
     ``fps``, the poses' frame rate when known, is the animation page's speed.
+    ``solver`` and ``pair_weight`` override the correspondence's settings (neither
+    changes the pairs: the one the factorisation, the other the transfer's matrix).
     """
     progress = _Progress(quiet)
     out_dir = Path(out_dir)
@@ -623,11 +626,13 @@ def run_transfer(
 
     t0 = time.perf_counter()
     backend = solver or stored.settings.solver
+    weighting = pair_weight or stored.settings.pair_weight
     with progress.step(f"factorising ({len(target.V)} vertices)"):
         solver_ = Transfer(
             V_source=stored.V_source, F_source=stored.F_source, V_target=target.V,
             F_target=target.F, pairs=stored.pairs, markers=stored.markers,
             similarity=stored.similarity, constraints=constraints, solver=backend,
+            pair_weight=weighting,
         )
     report.timings["factorisation"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -639,7 +644,7 @@ def run_transfer(
             bar.update(len(V_poses[i : i + batch]))
     report.timings["transfer"] = time.perf_counter() - t0
     report.counts.update(poses=len(V_poses), backend=solver_.backend,
-                         factorisations=solver_.factorisations)
+                         factorisations=solver_.factorisations, pair_weight=weighting)
 
     corr_path = stored.path
     with contextlib.ExitStack() as stack:

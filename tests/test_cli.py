@@ -132,6 +132,54 @@ def test_settings_file_and_flags_are_recorded(job, tmp_path, capsys):
     assert code == 2 and "unknown setting 'w_idnetity'" in err
 
 
+def test_pair_weight_is_recorded_and_transfer_uses_it_unless_overridden(job, tmp_path, capsys):
+    from deftransfer import Transfer
+    from deftransfer.pipeline import load_correspondence
+
+    out = tmp_path / "out"
+    (job / "s.yml").write_text("settings:\n  pair_weight: area\n")
+    pose = job / "poses" / "p1.obj"
+    for how in (["--settings", str(job / "s.yml")], ["--pair-weight", "area"]):
+        code, _, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+                            str(job / "markers.yml"), "--out", str(out), "--no-html", "-q",
+                            *how], capsys)
+        assert code == 0, err
+        stored = load_correspondence(out / "correspondence.npz")
+        assert stored.settings.pair_weight == "area"
+    expected = {}
+    for weight in ("count", "area"):
+        expected[weight] = Transfer(
+            V_source=stored.V_source, F_source=stored.F_source, V_target=stored.V_target,
+            F_target=stored.F_target, pairs=stored.pairs, markers=stored.markers,
+            similarity=stored.similarity, pair_weight=weight,
+        ).transfer(read_obj(pose).V)
+    assert np.abs(expected["area"] - expected["count"]).max() > 1e-4
+    for flag, weight in (([], "area"), (["--pair-weight", "count"], "count")):
+        code, stdout, err = run(["transfer", "--poses", str(pose), "--out", str(out),
+                                 "--no-html", "-q", *flag], capsys)
+        assert code == 0, err
+        assert ("pairs weighted by area" in stdout) == (weight == "area")
+        np.testing.assert_allclose(read_obj(out / "p1.obj").V, expected[weight], atol=1e-6)
+    code, _, err = run(["run", str(job / "job.yml"), "--out", str(tmp_path / "run"),
+                        "--no-html", "-q", "--pair-weight", "area"], capsys)
+    assert code == 0, err
+    assert load_correspondence(tmp_path / "run" / "correspondence.npz").settings.pair_weight \
+        == "area"
+    np.testing.assert_allclose(read_obj(tmp_path / "run" / "p1.obj").V, expected["area"],
+                               atol=1e-6)
+
+
+def test_a_bad_pair_weight_is_one_line(job, tmp_path, capsys):
+    (job / "bad.yml").write_text("settings:\n  pair_weight: volume\n")
+    code, _, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+                        str(job / "markers.yml"), "--out", str(tmp_path / "out"), "--settings",
+                        str(job / "bad.yml")], capsys)
+    assert code == 2 and "setting pair_weight: expected 'count' or 'area', found 'volume'" in err
+    with pytest.raises(SystemExit) as exc:
+        main(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--pair-weight", "volume"])
+    assert exc.value.code == 2 and "invalid choice: 'volume'" in capsys.readouterr().err
+
+
 def test_configs_point_into_models():
     import os
 
