@@ -3,13 +3,18 @@
     python scripts/bench.py [--data ../shared/data] [--solvers cvxopt,splu,cholmod] [--html]
     python scripts/bench.py --scale [--solvers auto-default-install,auto-without-cholmod]
                                     [--cases 1,2,3,4] [--timeout 600]
-    python scripts/bench.py --face [--solvers cvxopt,splu,cholmod]
+    python scripts/bench.py --face [--solvers cvxopt,splu,cholmod] [--pair-weights count,area]
+    python scripts/bench.py --horse [--solvers cholmod] [--pair-weights count,area]
 
 ``--scale`` builds scan-sized meshes from the horse and camel by midpoint subdivision
 (markers kept: the original vertices keep their indices), writes them as OBJ files and
 times, per solver, ``deftransfer correspond`` and ``deftransfer transfer`` of three poses
 as CLI processes (wall time and peak RSS; stopped after --timeout seconds), with the
 growth exponents between sizes.
+
+``--pair-weights count,area`` transfers with each ``pair_weight`` setting: an error column
+per weighting (reference data), a row per weighting (``--face``, ``--horse``: the horse onto
+itself re-meshed, scripts/horse_case.py, with exact truth).
 
 Runs with one BLAS thread (OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=1), as the README's
 figures do. Stage timings are measured in-process (best of --repeat for the per-pose
@@ -21,6 +26,7 @@ noisy; the best run is the reproducible one), and the largest peak RSS.
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -90,8 +96,13 @@ def error_against(config, results: np.ndarray) -> str:
     return f"{np.mean(rms):.2f} / {np.mean(worst):.2f} / {np.max(worst):.2f}"
 
 
+def error_column(weight: str, pair_weights: tuple[str, ...]) -> str:
+    """The error column of a weighting: "error", or "error (area)" beside others."""
+    return "error" if pair_weights == ("count",) else f"error ({weight})"
+
+
 def bench(name: str, config_path: Path, pose_scale: str | None, solver: str, html: bool,
-          repeat: int) -> dict:
+          repeat: int, pair_weights: tuple[str, ...] = ("count",)) -> dict:
     row: dict = {"dataset": name, "solver": solver}
     t0 = time.perf_counter()
     config = read_config(config_path)
@@ -107,22 +118,23 @@ def bench(name: str, config_path: Path, pose_scale: str | None, solver: str, htm
                       F_target=target.F, markers=config.markers, settings=settings)
     row["correspondence"] = corr.timings["deformation"]
     row["matching"] = corr.timings["matching"]
-    t0 = time.perf_counter()
-    solver_ = Transfer(V_source=source.V, F_source=source.F, V_target=target.V,
-                       F_target=target.F, pairs=corr.pairs, markers=corr.markers,
-                       similarity=corr.similarity, solver=solver)
-    row["factorisation"] = time.perf_counter() - t0
-    per_pose = []
-    for _ in range(repeat):
+    for weight in pair_weights:  # timings of the first, an error per weighting
         t0 = time.perf_counter()
-        results = solver_.transfer_many(poses)
-        per_pose.append((time.perf_counter() - t0) / len(poses))
-    row["per pose"] = min(per_pose)
+        solver_ = Transfer(V_source=source.V, F_source=source.F, V_target=target.V,
+                           F_target=target.F, pairs=corr.pairs, markers=corr.markers,
+                           similarity=corr.similarity, solver=solver, pair_weight=weight)
+        row.setdefault("factorisation", time.perf_counter() - t0)
+        per_pose = []
+        for _ in range(repeat if "per pose" not in row else 1):
+            t0 = time.perf_counter()
+            results = solver_.transfer_many(poses)
+            per_pose.append((time.perf_counter() - t0) / len(poses))
+        row.setdefault("per pose", min(per_pose))
+        row[error_column(weight, pair_weights)] = error_against(config, results)
     t0 = time.perf_counter()
     for V in results:
         obj_bytes(target, V)
     row["write per pose"] = (time.perf_counter() - t0) / len(poses)
-    row["error"] = error_against(config, results)
 
     scale = ["--pose-scale", pose_scale] if pose_scale else []
     with tempfile.TemporaryDirectory() as tmp:
@@ -135,7 +147,8 @@ def bench(name: str, config_path: Path, pose_scale: str | None, solver: str, htm
             flags = ["-q", "--out", str(out)] + ([] if html else ["--no-html"])
             w1, rss1 = run_cli(["correspond", str(config.source_reference),
                                 str(config.target_reference), str(config_path), "--solver",
-                                solver, "--settings", str(settings_file), *flags])
+                                solver, "--settings", str(settings_file),
+                                "--pair-weight", pair_weights[0], *flags])
             w2, rss2 = run_cli(["transfer", "--poses", *map(str, config.source_poses), *scale,
                                 *flags])
             return w1 + w2, max(rss1, rss2)
@@ -312,8 +325,8 @@ def face_main(args) -> None:
     print(f"ICT face: {len(case.V_source)} v generic -> {len(case.V_target)} v other identity "
           f"(re-meshed, x1.7, turned, moved), {len(case.markers)} markers, "
           f"{len(case.names)} expressions; one BLAS thread\n")
-    cols = ["solver", "constraints", "correspondence", "factorisation", "factorisations",
-            "per pose", "motion error", "still drift max / rms"]
+    cols = ["solver", "constraints", "pair weight", "correspondence", "factorisation",
+            "factorisations", "per pose", "motion error", "still drift max / rms"]
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
     for solver in args.solvers.split(","):
@@ -322,24 +335,82 @@ def face_main(args) -> None:
                           V_target=case.V_target, F_target=case.F_target,
                           markers=case.markers, settings=Settings(solver=solver))
         t_corr = time.perf_counter() - t0
-        for still in (None, True):
+        for still, weight in itertools.product((None, True), args.pair_weights):
             t0 = time.perf_counter()
             tr = Transfer(V_source=case.V_source, F_source=case.F_source,
                           V_target=case.V_target, F_target=case.F_target, pairs=corr.pairs,
                           markers=corr.markers, similarity=corr.similarity,
-                          constraints=Constraints(still=still), solver=solver)
+                          constraints=Constraints(still=still), solver=solver,
+                          pair_weight=weight)
             t_fact = time.perf_counter() - t0
             t0 = time.perf_counter()
             results = tr.transfer_many(case.source_poses)
             per_pose = (time.perf_counter() - t0) / len(results)
             e = face_errors(results, case)
-            print(f"| {solver} | {'still' if still else 'none'} | {t_corr:.2f} s | "
+            print(f"| {solver} | {'still' if still else 'none'} | {weight} | {t_corr:.2f} s | "
                   f"{t_fact:.2f} s | {tr.factorisations} | {1e3 * per_pose:.0f} ms | "
                   f"{e['motion_error_percent']:.1f} % (worst {e['worst_motion_error_percent']:.1f}"
                   f" %) | {e['still_drift_max_percent']:.3f} / {e['still_drift_rms_percent']:.4f}"
                   " % |")
     print("\nmotion error: rms |result - truth| / rms |truth - rest| (no alignment), mean over "
           "the expressions; still drift: vertices the truth leaves at rest, % of the face's size")
+
+
+# --horse: the horse onto itself re-meshed (scripts/horse_case.py), with exact truth
+
+#: (name, sqrt(3) rounds in the head and neck, reversed: the re-meshed horse is the source).
+HORSE_CASES = (
+    ("horse -> re-meshed", 0, False),
+    ("horse -> re-meshed, head x3 finer", 1, False),
+    ("re-meshed, head x3 finer -> horse", 1, True),
+)
+
+
+def horse_main(args) -> None:
+    """Correspondence, then a transfer per pair weighting: distance to the exact truth."""
+    from face_case import FaceCase
+    from horse_case import build_horse_case, truth_errors
+
+    print("The horse's 10 poses onto the horse re-meshed on its edge midpoints (x1.3, turned, "
+          "moved; the head and neck finer by sqrt(3) subdivision), and back; one BLAS thread\n")
+    cols = ["case", "solver", "pair weight", "triangles", "pairs per target triangle",
+            "correspondence", "factorisation", "per pose", "error", "motion error"]
+    print("| " + " | ".join(cols) + " |")
+    print("|" + "---|" * len(cols))
+    for name, levels, reverse in HORSE_CASES:
+        c = build_horse_case(args.data / "sumner", levels)
+        if reverse:
+            c = FaceCase(V_source=c.V_target, F_source=c.F_target, source_poses=c.truth,
+                         V_target=c.V_source, F_target=c.F_source, truth=c.source_poses,
+                         markers=c.markers[:, ::-1].copy(), names=c.names)
+        for solver in args.solvers.split(","):
+            t0 = time.perf_counter()
+            corr = correspond(V_source=c.V_source, F_source=c.F_source, V_target=c.V_target,
+                              F_target=c.F_target, markers=c.markers,
+                              settings=Settings(solver=solver))
+            t_corr = time.perf_counter() - t0
+            per_target = len(corr.pairs) / len(c.F_target)
+            for weight in args.pair_weights:
+                t0 = time.perf_counter()
+                tr = Transfer(V_source=c.V_source, F_source=c.F_source, V_target=c.V_target,
+                              F_target=c.F_target, pairs=corr.pairs, markers=corr.markers,
+                              similarity=corr.similarity, solver=solver, pair_weight=weight)
+                t_fact = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                results = tr.transfer_many(c.source_poses)
+                per_pose = (time.perf_counter() - t0) / len(results)
+                e = truth_errors(results, c)
+                motion = c.truth - c.V_target
+                rel = (np.sqrt(((results - c.truth) ** 2).sum(-1).mean(-1))
+                       / np.sqrt((motion**2).sum(-1).mean(-1)))
+                print(f"| {name} | {solver} | {weight} | {len(c.F_source)} -> "
+                      f"{len(c.F_target)} | {per_target:.2f} | {t_corr:.2f} s | {t_fact:.2f} s | "
+                      f"{1e3 * per_pose:.0f} ms | {e['rms_percent']:.3f} / "
+                      f"{e['mean_max_percent']:.2f} / {e['max_percent']:.2f} % | "
+                      f"{100 * rel.mean():.2f} % |", flush=True)
+    print("\nerror: distance to the truth, mean RMS / mean max / max over the poses, % of the "
+          "target's bbox diagonal (each pose's mean difference taken out); motion error: as "
+          "--face's")
 
 
 def main() -> None:
@@ -358,6 +429,11 @@ def main() -> None:
                         help="--scale: seconds before a step is stopped (default 600)")
     parser.add_argument("--face", action="store_true",
                         help="the ICT blendshapes onto another face (scripts/face_case.py)")
+    parser.add_argument("--horse", action="store_true",
+                        help="the horse onto itself re-meshed, and back (scripts/horse_case.py)")
+    parser.add_argument("--pair-weights", default="count",
+                        help="comma-separated pair_weight settings to transfer with (count, "
+                        "area; default count)")
     parser.add_argument("--html", action="store_true", help="also time the HTML pages")
     parser.add_argument("--only", help="run only datasets whose name contains this")
     parser.add_argument("--repeat", type=int, default=3,
@@ -369,20 +445,28 @@ def main() -> None:
     # In-process stages: real backends only, those installed.
     args.solvers = ",".join(s for s in (args.solvers or "cvxopt,splu,cholmod").split(",")
                             if s not in HIDDEN and backend_available(s))
+    args.pair_weights = tuple(w.strip() for w in args.pair_weights.split(",") if w.strip())
+    for weight in args.pair_weights:  # a bad name fails here, not after a run
+        Settings(pair_weight=weight)
     if args.face:
         return face_main(args)
+    if args.horse:
+        return horse_main(args)
     solvers = args.solvers.split(",")
     rows = []
     for name, config, scale in datasets(args.data):
         if args.only and args.only not in name:
             continue
         for solver in solvers:
-            rows.append(bench(name, config, scale, solver, html=args.html, repeat=args.repeat))
+            rows.append(bench(name, config, scale, solver, html=args.html, repeat=args.repeat,
+                              pair_weights=args.pair_weights))
             print(f"  {name} ({solver}) done", file=sys.stderr)
     cols = ["dataset", "solver", "size", "load", "correspondence", "matching", "factorisation",
-            "per pose", "write per pose", "whole job", "peak RSS", "error"]
+            "per pose", "write per pose", "whole job", "peak RSS",
+            *(error_column(w, args.pair_weights) for w in args.pair_weights)]
     if args.html:
-        cols[-1:-1] = ["whole job + HTML", "output MB"]
+        at = cols.index("peak RSS") + 1
+        cols[at:at] = ["whole job + HTML", "output MB"]
     units = {"per pose": 1e3, "write per pose": 1e3}
 
     def cell(row, c):

@@ -65,18 +65,20 @@ class FaceCase:
 
 
 def edge_midpoint_remesh(quads: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """The midpoint mesh of a quad mesh: (edges (e, 2), triangles (m, 3) over edge indices).
+    """The midpoint mesh of a quad (or triangle) mesh: (edges (e, 2), triangles (m, 3)
+    over edge indices).
 
-    Each quad ``a b c d`` gives the diamond of its edge midpoints (two triangles);
-    each interior vertex gives the polygon of the midpoints of its edges, fan
-    triangulated from one of them (boundary vertices give none: the border is
-    notched). Orientation follows the quads'.
+    Each quad ``a b c d`` gives the diamond of its edge midpoints (two triangles; a
+    triangle gives its midpoint triangle); each interior vertex gives the polygon of
+    the midpoints of its edges, fan triangulated from one of them (boundary vertices
+    give none: the border is notched). Orientation follows the polygons'.
     """
-    corners = np.stack([quads, np.roll(quads, -1, axis=1)], axis=2)  # (q, 4, 2) edges in order
+    k = quads.shape[1]
+    corners = np.stack([quads, np.roll(quads, -1, axis=1)], axis=2)  # (q, k, 2) edges in order
     keys = np.sort(corners, axis=2).reshape(-1, 2)
     edges, edge_of = np.unique(keys, axis=0, return_inverse=True)
-    edge_of = edge_of.reshape(-1, 4)  # edge index of (a b), (b c), (c d), (d a)
-    diamonds = np.concatenate([edge_of[:, [0, 1, 2]], edge_of[:, [0, 2, 3]]])
+    edge_of = edge_of.reshape(-1, k)  # edge index of (a b), (b c), (c d), (d a)
+    diamonds = np.concatenate([edge_of[:, [0, i, i + 1]] for i in range(1, k - 1)])
     # Around vertex v = quads[:, k]: its quad's edges k-1 (into v) and k (out of v).
     # The diamond runs m_in -> m_out, so the polygon around v runs m_out -> m_in.
     v = quads.ravel()
