@@ -1,5 +1,6 @@
 """The paper's own meshes and results (../shared/data); skipped when absent."""
 
+import itertools
 import sys
 
 import numpy as np
@@ -22,6 +23,7 @@ from deftransfer.settings import Constraints
 
 sys.path.insert(0, str(ROOT / "scripts"))
 from face_case import build_face_case, face_errors  # noqa: E402
+from horse_case import build_horse_case, truth_errors  # noqa: E402
 
 pytestmark = pytest.mark.data
 
@@ -137,13 +139,13 @@ def test_face_blendshapes_onto_another_identity():
                       F_target=case.F_target, markers=case.markers)
     assert corr.similarity.scale == pytest.approx(1.7, rel=0.03)
     errors = {}
-    for still in (None, True):
+    for still, weight in itertools.product((None, True), ("count", "area")):
         solver = Transfer(V_source=case.V_source, F_source=case.F_source,
                           V_target=case.V_target, F_target=case.F_target, pairs=corr.pairs,
                           markers=corr.markers, similarity=corr.similarity,
-                          constraints=Constraints(still=still))
+                          constraints=Constraints(still=still), pair_weight=weight)
         results = solver.transfer_many(case.source_poses)
-        errors[still] = face_errors(results, case)
+        errors[still, weight] = face_errors(results, case)
         if still:
             for pose, result in zip(case.source_poses, results, strict=True):
                 at_rest = solver.still_vertices(pose)
@@ -151,6 +153,34 @@ def test_face_blendshapes_onto_another_identity():
     # Measured: 14.3 % of the expressions' motion without `still`, 12.4 % with (a perfect
     # correspondence on the same topology gives 11.9 and 10.0 %: the method's own error for
     # another identity); what should stay still drifts 0.19 % / 0.027 % of the face's size.
-    assert errors[None]["motion_error_percent"] < 15.0
-    assert errors[True]["motion_error_percent"] < 13.0
-    assert errors[True]["still_drift_max_percent"] < 0.2 * errors[None]["still_drift_max_percent"]
+    # With pair_weight "area" (the ICT mesh is fine around the eyes and lips, coarse on the
+    # skull and neck): 12.1 % and 11.0 %, drifting 0.11 % / 0.025 % without `still`.
+    for weight, bounds in (("count", (15.0, 13.0)), ("area", (12.5, 11.5))):
+        assert errors[None, weight]["motion_error_percent"] < bounds[0]
+        assert errors[True, weight]["motion_error_percent"] < bounds[1]
+        assert errors[True, weight]["still_drift_max_percent"] < 0.03
+    assert (errors[True, "count"]["still_drift_max_percent"]
+            < 0.2 * errors[None, "count"]["still_drift_max_percent"])
+    assert (errors[None, "area"]["still_drift_max_percent"]
+            < 0.7 * errors[None, "count"]["still_drift_max_percent"])
+
+
+@needs_data("sumner/markers-horse-camel.yml", "sumner/horse-poses/horse-10.obj")
+def test_horse_onto_itself_re_meshed_is_closer_to_the_truth_weighted_by_area():
+    # The horse's triangles range over 400x in area: "count" lets its small ones outweigh
+    # its large ones. Measured RMS / max: 0.323 / 2.25 % with count, 0.292 / 2.51 % with
+    # area (the worst vertex is worse; see the README).
+    case = build_horse_case(SUMNER, levels=0)
+    corr = correspond(V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
+                      F_target=case.F_target, markers=case.markers)
+    errors = {
+        weight: truth_errors(Transfer(
+            V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
+            F_target=case.F_target, pairs=corr.pairs, markers=corr.markers,
+            similarity=corr.similarity, pair_weight=weight,
+        ).transfer_many(case.source_poses), case)
+        for weight in ("count", "area")
+    }
+    assert errors["count"]["rms_percent"] < 0.33
+    assert errors["area"]["rms_percent"] < 0.95 * errors["count"]["rms_percent"]
+    assert errors["area"]["max_percent"] < 3.0
