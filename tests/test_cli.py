@@ -3,7 +3,7 @@ import pytest
 from conftest import bend, icosphere, write_obj_text
 
 from deftransfer.cli import main
-from deftransfer.io import read_obj
+from deftransfer.io import load_correspondence, read_obj
 from deftransfer.similarity import axis_rotation
 
 
@@ -286,13 +286,26 @@ def test_transfer_with_vertex_constraints(job, tmp_path, capsys):
     code, _, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
                         str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"], capsys)
     assert code == 0, err
-    code, _, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out", str(out),
-                        "--no-html", "-q", "--follow", "4:9", "--fixed", "11,12", "--still"],
-                       capsys)
+    source = read_obj(job / "src.obj")
+    pose = source.V.copy()
+    pose[source.V[:, 1] > 0.3] += [0.0, 0.15, 0.05]  # the top moves, the bottom stays
+    write_obj_text(job / "top.obj", pose, source.F)
+    code, stdout, err = run(["transfer", "--poses", str(job / "top.obj"), "--out", str(out),
+                             "--no-html", "-q", "--follow", "4:9", "--fixed", "11,12",
+                             "--still"], capsys)
     assert code == 0, err
     target = read_obj(job / "tgt.obj").V
-    result = read_obj(out / "p1.obj").V
+    result = read_obj(out / "top.obj").V
+    # fixed: at rest; follow: target vertex 9 moves as source vertex 4, scaled and turned;
+    # still: the bottom stays at rest (OBJ results to their printed precision).
     np.testing.assert_allclose(result[[11, 12]], target[[11, 12]], atol=1e-7)
+    similarity = load_correspondence(out / "correspondence.npz").similarity
+    np.testing.assert_allclose(result[9] - target[9],
+                               similarity.apply_vectors(pose[4] - source.V[4]), atol=1e-7)
+    assert "(+1 for poses' still vertices)" in stdout
+    at_rest = (np.abs(result - target) < 1e-7).all(axis=1)
+    at_rest[[11, 12]] = False  # fixed, wherever they are
+    assert at_rest[target[:, 1] < -0.8].all() and not at_rest[target[:, 1] > 1.2].any()
     with pytest.raises(SystemExit) as exc:
         main(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--follow", "4-9"])
     assert exc.value.code == 2 and "expected SOURCE:TARGET" in capsys.readouterr().err

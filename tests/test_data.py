@@ -74,14 +74,23 @@ def test_horse_to_camel_runs_and_stays_finite(tmp_path, capsys):
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert "warning" not in captured.err  # the camel's quirks are handled silently
+    config = read_config(SUMNER / "markers-horse-camel.yml")
+    horse = read_obj(config.source_reference)
     camel = read_obj(SUMNER / "camel-poses" / "camel-reference.obj")
     outs = sorted(tmp_path.glob("horse-*.obj"))
-    assert len(outs) == 10
-    for p in outs:
+    assert [p.stem for p in outs] == [p.stem for p in config.source_poses]
+    for p, pose in zip(outs, config.source_poses, strict=True):
         V = read_obj(p).V
         assert V.shape == camel.V.shape and np.isfinite(V).all()
-        # A plausible camel: same size as the reference, not exploded.
+        # A plausible camel: same size as the reference, not exploded...
         assert 0.7 < bbox_diagonal(V) / bbox_diagonal(camel.V) < 1.4
+        # ... that moves as much as the horse (RMS displacement, relative to each one's
+        # size: 0.08 to 0.32 against the horse's 0.08 to 0.28), the same way on average.
+        d_horse = (read_obj_pose(pose, horse) - horse.V) / bbox_diagonal(horse.V)
+        d_camel = (V - camel.V) / bbox_diagonal(camel.V)
+        ratio = np.sqrt((d_camel**2).sum(1).mean() / (d_horse**2).sum(1).mean())
+        assert 0.9 < ratio < 1.3, (p.stem, ratio)
+        assert np.linalg.norm(d_camel.mean(0) - d_horse.mean(0)) < 0.08, p.stem
 
 
 @needs_data("sumner/horse-camel.cons", "sumner/horse-poses/horse-reference.obj")

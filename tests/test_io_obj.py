@@ -83,11 +83,19 @@ def test_round_trip_precision_is_relative(tmp_path):
         np.testing.assert_allclose(read_obj(out).V, V * scale, rtol=0, atol=1e-8 * scale)
 
 
-def test_output_is_deterministic(tmp_path, sphere):
+def test_output_depends_on_the_values_only(tmp_path, sphere):
     V, F = sphere
     mesh = read_obj(write_obj_text(tmp_path / "s.obj", V, F))
-    assert obj_bytes(mesh, V * 1.5) == obj_bytes(mesh, V * 1.5)
+    # The same values in another memory layout give the same bytes.
+    assert obj_bytes(mesh, np.asfortranarray(V * 1.5)) == obj_bytes(mesh, V * 1.5)
     assert b"-0.000" not in obj_bytes(mesh, np.zeros_like(V) * -1.0)
+    # Pinned: one decimal places count for the whole file, from its largest coordinate.
+    path = tmp_path / "t.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    values = np.array([[0.1, -2.5, 1e-7], [1 / 3, 0, -0.0], [123456.789, 2, 3]])
+    assert obj_bytes(read_obj(path), values) == (
+        b"v       0.100      -2.500       0.000\nv       0.333       0.000       0.000\n"
+        b"v  123456.789       2.000       3.000\nf 1 2 3\n")
 
 
 def test_crlf_files_stay_crlf(tmp_path):

@@ -186,24 +186,30 @@ def test_gradient_operator_is_frame_operator_with_fourth_vertex_eliminated(rng):
     np.testing.assert_allclose(full, (R**2).sum(), rtol=1e-10)
 
 
-def test_every_installed_backend_gives_the_same_result(rng):
+def _backend_results(solver: str, rng) -> tuple[np.ndarray, np.ndarray]:
+    """The deformed source and one transferred pose, solved with ``solver``."""
     Vs, Fs = icosphere(2)
     Vt, Ft = icosphere(3)
     # Noise breaks mirror symmetries, whose exact ties in the closest-point search
     # either backend may resolve either way.
     Vt = Vt * [1.3, 1.0, 0.8] + 0.01 * rng.standard_normal(Vt.shape)
     markers = identity_markers(Vs, 8)
-    results = []
-    solvers = [b for b in BACKENDS if b != "auto" and backend_available(b)]
-    for solver in solvers:
-        corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
-                          settings=Settings(solver=solver))
-        t = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
-                     markers=markers, solver=solver)
-        results.append((corr.V_source_deformed, t.transfer(bend(Vs, 0.5))))
-    for solver, (deformed, posed) in zip(solvers[1:], results[1:], strict=True):
-        np.testing.assert_allclose(deformed, results[0][0], atol=1e-9, err_msg=solver)
-        np.testing.assert_allclose(posed, results[0][1], atol=1e-9, err_msg=solver)
+    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
+                      settings=Settings(solver=solver))
+    t = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
+                 markers=markers, solver=solver)
+    return corr.V_source_deformed, t.transfer(bend(Vs, 0.5))
+
+
+@pytest.mark.parametrize("solver", [b for b in BACKENDS if b not in ("auto", "splu")])
+def test_every_backend_gives_superlus_result(solver):
+    if not backend_available(solver):
+        pytest.skip(f"backend {solver} is not installed")
+    # SuperLU (always there) is the reference; the same seed gives the same meshes.
+    deformed, posed = _backend_results(solver, np.random.default_rng(7))
+    deformed_lu, posed_lu = _backend_results("splu", np.random.default_rng(7))
+    np.testing.assert_allclose(deformed, deformed_lu, atol=1e-9)
+    np.testing.assert_allclose(posed, posed_lu, atol=1e-9)
 
 
 def test_walking_forward_moves_the_target_forward():
