@@ -31,7 +31,7 @@ from .geometry import bbox_diagonal, surface_size
 from .io import (
     CORRESPONDENCE_NAME,
     DEFAULT_FPS,
-    ObjMesh,
+    Mesh,
     PoseSet,
     Staging,
     StoredCorrespondence,
@@ -261,7 +261,7 @@ class SourcePoses:
 
 
 def read_poses(
-    paths: Sequence[Path], reference: ObjMesh, progress: _Progress
+    paths: Sequence[Path], reference: Mesh, progress: _Progress
 ) -> SourcePoses:
     """Read and check every pose file against the source reference.
 
@@ -294,7 +294,7 @@ def read_poses(
 
 
 def _scaled_poses(
-    poses: np.ndarray, reference: ObjMesh, pose_scale: float | str | None, where: str
+    poses: np.ndarray, reference: Mesh, pose_scale: float | str | None, where: str
 ) -> tuple[np.ndarray, float]:
     estimate = pose_scale_estimate(reference.V, reference.F, poses)
     if pose_scale == "auto":
@@ -318,7 +318,7 @@ def _scaled_poses(
 # Commands
 
 
-def _target_mesh(stored: StoredCorrespondence) -> ObjMesh:
+def _target_mesh(stored: StoredCorrespondence) -> Mesh:
     """The target OBJ (for its layout), checked to be the one corresponded."""
     path = Path(stored.meta.get("target_path") or "")
     if not stored.meta.get("target_path"):
@@ -339,7 +339,7 @@ def _target_mesh(stored: StoredCorrespondence) -> ObjMesh:
     return target
 
 
-def _source_reference(stored: StoredCorrespondence) -> ObjMesh:
+def _source_reference(stored: StoredCorrespondence) -> Mesh:
     mesh = mesh_from_arrays(stored.V_source, stored.F_source)
     name = Path(stored.meta.get("source_path") or "source reference")
     return dataclasses.replace(
@@ -347,7 +347,7 @@ def _source_reference(stored: StoredCorrespondence) -> ObjMesh:
     )
 
 
-def _obj_header(target: ObjMesh, pose: str, corr_path: Path) -> str:
+def _obj_header(target: Mesh, pose: str, corr_path: Path) -> str:
     return result_header(target=target.path, pose=pose, correspondence=corr_path.name,
                          version=__version__)
 
@@ -385,7 +385,7 @@ def _correspondence_for(target_path: Path | None):
     return replaces
 
 
-def _format_result_for(fmt, target: ObjMesh, obj_replaces):
+def _format_result_for(fmt, target: Mesh, obj_replaces):
     """``replaces`` for the files of result format ``fmt``: OBJs by their header; a
     one-file format if its own reader reads it as poses of this target."""
     if fmt.name == "obj":
@@ -410,7 +410,7 @@ def _refuse_early(stage: Staging, checks) -> None:
 
 
 def run_correspond(
-    source_path: str | os.PathLike | ObjMesh,
+    source_path: str | os.PathLike | Mesh,
     target_path: str | os.PathLike,
     markers: str | os.PathLike | np.ndarray,
     *,
@@ -432,7 +432,7 @@ def run_correspond(
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
     t0 = time.perf_counter()
-    source = source_path if isinstance(source_path, ObjMesh) else read_obj(source_path)
+    source = source_path if isinstance(source_path, Mesh) else read_obj(source_path)
     target = read_obj(target_path)
     if isinstance(markers, np.ndarray):
         M, where = markers, markers_name or "markers"
@@ -694,7 +694,7 @@ def run_transfer(
     return report, results
 
 
-def _results_name(target: ObjMesh) -> str:
+def _results_name(target: Mesh) -> str:
     """File name (no suffix) of the one-file formats: the target's, or "poses" (made safe
     as a link of the index, as page names are)."""
     from .viewer import page_name

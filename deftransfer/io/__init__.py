@@ -21,6 +21,7 @@ file and the entry.
 
 from __future__ import annotations
 
+from ..mesh import DEFAULT_FPS, Mesh, ObjLayout, PoseSet, mesh_from_arrays
 from .atomic import Staging, atomic_path, write_bytes_atomic, write_text_atomic
 from .config import Config, read_config, read_yaml_mapping
 from .correspondence_file import (
@@ -37,9 +38,7 @@ from .correspondence_file import (
 )
 from .formats import (
     DEFAULT_FORMAT,
-    DEFAULT_FPS,
     Format,
-    PoseSet,
     output_format,
     output_formats,
     pose_format,
@@ -51,10 +50,7 @@ from .mtl import read_mtl
 from .npz import npz_bytes, npz_pose_bytes, npz_poses
 from .obj import (
     SIGNIFICANT_DIGITS,
-    ObjLayout,
-    ObjMesh,
     ObjSurface,
-    mesh_from_arrays,
     obj_bytes,
     obj_polygon_arrays,
     obj_surface,
@@ -82,8 +78,8 @@ __all__ = [
     "SIGNIFICANT_DIGITS",
     "Config",
     "Format",
+    "Mesh",
     "ObjLayout",
-    "ObjMesh",
     "ObjSurface",
     "PoseSet",
     "Staging",

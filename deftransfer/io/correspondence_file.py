@@ -20,10 +20,11 @@ import numpy as np
 
 from .. import __version__
 from ..errors import CorrespondenceError
+from ..mesh import Mesh
 from ..settings import Settings
 from ..similarity import Similarity
 from .npz import npz_bytes
-from .obj import ObjMesh, obj_polygon_arrays
+from .obj import obj_polygon_arrays
 
 FORMAT = "deftransfer-correspondence"
 FORMAT_VERSION = 2  # 2: the rest-pose similarity (gradients in the target's frame)
@@ -70,7 +71,7 @@ class StoredCorrespondence:
 
 
 def correspondence_meta(
-    *, source: ObjMesh, target: ObjMesh, settings: Mapping, stats: Mapping,
+    *, source: Mesh, target: Mesh, settings: Mapping, stats: Mapping,
     similarity: Similarity,
 ) -> dict:
     """What a correspondence file records besides arrays: inputs, settings, statistics."""
@@ -91,7 +92,7 @@ def correspondence_meta(
 
 
 def stored_correspondence(
-    path: str | os.PathLike, *, source: ObjMesh, target: ObjMesh, pairs: np.ndarray,
+    path: str | os.PathLike, *, source: Mesh, target: Mesh, pairs: np.ndarray,
     markers: np.ndarray, V_source_deformed: np.ndarray, settings: Mapping, stats: Mapping,
     similarity: Similarity,
 ) -> StoredCorrespondence:

@@ -12,64 +12,16 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import ConfigError, quoted
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .obj import ObjMesh
-
-
-#: Frame rate of sequences (poses played as an animation) when none is given.
-DEFAULT_FPS = 30.0
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class PoseSet:
-    """Poses of one mesh, as every writer gets them.
-
-    Attributes
-    ----------
-    mesh : ObjMesh
-        The mesh posed (its connectivity, and the layout of the file it came from).
-    V_poses : (P, n, 3) float array
-        Vertex positions of every pose, in the mesh's vertex order.
-    names : tuple of str
-        One name per pose (output files and morph targets are named after them).
-    comments : tuple of str
-        One comment per pose (written where a format has room for it), or empty.
-    name : str
-        File name (without suffix) of formats that write all poses into one file.
-    fps : float or None
-        Frame rate of a sequence (an animation, one pose per frame); None when the
-        poses are independent shapes (blendshapes), which formats keep unanimated.
-    """
-
-    mesh: ObjMesh
-    V_poses: np.ndarray
-    names: tuple[str, ...]
-    comments: tuple[str, ...] = ()
-    name: str = "poses"
-    fps: float | None = DEFAULT_FPS
-
-    def __post_init__(self) -> None:
-        P = len(self.names)
-        if self.V_poses.ndim != 3 or self.V_poses.shape[1:] != self.mesh.V.shape:
-            raise ValueError(f"V_poses has shape {self.V_poses.shape}, expected (P, "
-                             f"{len(self.mesh.V)}, 3) for the mesh")
-        if len(self.V_poses) != P or (self.comments and len(self.comments) != P):
-            raise ValueError("one name (and comment) per pose is needed")
-        if self.fps is not None and not 0 < self.fps < float("inf"):
-            raise ConfigError(f"the frame rate must be a positive number, not {quoted(self.fps)}",
-                              parameter="fps")
-
+from ..mesh import Mesh, PoseSet
 
 #: ``writer(poses)`` yields ``(file name, bytes)`` for every file of a result.
 Writer = Callable[[PoseSet], Iterator[tuple[str, bytes]]]
 #: ``reader(path, reference)`` returns the pose names and a (P, n, 3) array.
-Reader = Callable[[Path, "ObjMesh"], tuple[list[str], np.ndarray]]
+Reader = Callable[[Path, Mesh], tuple[list[str], np.ndarray]]
 
 
 @dataclasses.dataclass(frozen=True)

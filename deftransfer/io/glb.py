@@ -36,10 +36,11 @@ import numpy as np
 
 from .. import __version__
 from ..errors import DeftransferWarning, PoseError
+from ..mesh import Mesh, PoseSet
 from .files import read_bytes
-from .formats import Format, PoseSet, register
+from .formats import Format, register
 from .mtl import DEFAULT_COLOR, read_mtl
-from .obj import ObjMesh, fan_corners, obj_surface, recomputed_normals
+from .obj import fan_corners, obj_surface, recomputed_normals
 
 _MAGIC = b"glTF"
 _JSON, _BIN = 0x4E4F534A, 0x004E4942
@@ -112,7 +113,7 @@ def _unit(N: np.ndarray) -> np.ndarray:
     return out
 
 
-def _vertex_normals(mesh: ObjMesh, V: np.ndarray) -> np.ndarray:
+def _vertex_normals(mesh: Mesh, V: np.ndarray) -> np.ndarray:
     """Area-weighted vertex normals (sum of the adjacent triangles' cross products)."""
     a, b, c = (V[mesh.F[:, k]] for k in range(3))
     tri_n = np.cross(b - a, c - a)
@@ -121,7 +122,7 @@ def _vertex_normals(mesh: ObjMesh, V: np.ndarray) -> np.ndarray:
     return np.stack([np.bincount(idx, w[:, d], minlength=len(V)) for d in range(3)], axis=1)
 
 
-def _gl_vertices(mesh: ObjMesh, corner_vt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _gl_vertices(mesh: Mesh, corner_vt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """glTF vertices (one per distinct OBJ vertex, UV and normal at a corner).
 
     Returns the (v, vt, vn) index rows of the glTF vertices, (g, 3), sorted by OBJ
@@ -147,7 +148,7 @@ def _gl_vertices(mesh: ObjMesh, corner_vt: np.ndarray) -> tuple[np.ndarray, np.n
     return unique_rows, inverse.reshape(-1)[: len(keys)]
 
 
-def _gl_normals(mesh: ObjMesh, V: np.ndarray, rows: np.ndarray) -> np.ndarray:
+def _gl_normals(mesh: Mesh, V: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """Unit normals of the glTF vertices for positions V: the file's where it has them."""
     has_vn = rows[:, 2] >= 0
     if has_vn.all():
@@ -158,7 +159,7 @@ def _gl_normals(mesh: ObjMesh, V: np.ndarray, rows: np.ndarray) -> np.ndarray:
     return _unit(N)
 
 
-def _materials(mesh: ObjMesh, names: tuple[str, ...], libraries) -> list[dict]:
+def _materials(mesh: Mesh, names: tuple[str, ...], libraries) -> list[dict]:
     colors: dict[str, np.ndarray] = {}
     for lib in libraries:
         if not lib.is_file():
@@ -367,7 +368,7 @@ def _morph_targets(doc: dict, binary: bytes, path: Path):
     return mesh, np.concatenate(base), np.concatenate(deltas, axis=1), ids_all
 
 
-def glb_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
+def glb_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
     """The morph targets of the first mesh of a glb that has them, as poses of ``reference``.
 
     Returns the target names (``extras.targetNames``, else ``<file>-<k>``) and the

@@ -6,16 +6,13 @@ import io
 import zipfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import PoseError
+from ..mesh import Mesh, PoseSet
 from .files import read_bytes
-from .formats import Format, PoseSet, register
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .obj import ObjMesh
+from .formats import Format, register
 
 
 def npz_bytes(**arrays: np.ndarray) -> bytes:
@@ -44,7 +41,7 @@ def npz_pose_bytes(poses: PoseSet) -> bytes:
                      fps=np.array(poses.fps or 0.0))
 
 
-def npz_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
+def npz_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
     """The ``poses`` and ``names`` of an ``.npz`` written by :func:`npz_pose_bytes`.
 
     Raises

@@ -1,5 +1,9 @@
 """OBJ meshes: a vectorised reader that keeps the file's layout, and a writer that uses it.
 
+:func:`read_obj` gives a :class:`~deftransfer.mesh.Mesh` whose ``layout`` (an
+:class:`~deftransfer.mesh.ObjLayout`) holds the file's polygons, corner normals and
+lines; :func:`obj_bytes` writes new positions into them.
+
 The reader is vectorised (numpy over the file's lines and bytes) rather than
 built on pywavefront: pywavefront parses every line in Python (0.40 s for the
 camel against 0.14 s here), drops the corner-level ``v/vt/vn`` indices the
@@ -19,81 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import MeshError, PoseError, printable, quoted
+from ..mesh import Mesh, ObjLayout, PoseSet
 from .atomic import write_bytes_atomic
 from .files import read_bytes
-from .formats import Format, PoseSet, register
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class ObjLayout:
-    """An OBJ file's lines as written: the template results are written into.
-
-    A writer replaces the ``v`` (and ``vn``) lines and keeps everything else
-    (faces as written, ``vt``, materials, groups, comments, line endings).
-
-    Attributes
-    ----------
-    lines : (k,) object array of bytes
-        Every line of the file, without its ``\\n`` (a ``\\r`` is kept).
-    v_lines : (n,) int64 array
-        Index in ``lines`` of every ``v`` record, in file order.
-    vn_lines : (n_normals,) int64 array
-        Index in ``lines`` of every ``vn`` record, in file order.
-    crlf : bool
-        True if the file's lines end in ``\\r\\n``.
-    """
-
-    lines: np.ndarray
-    v_lines: np.ndarray
-    vn_lines: np.ndarray
-    crlf: bool = False
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class ObjMesh:
-    """A mesh read from an OBJ file, with what is needed to write it back.
-
-    Attributes
-    ----------
-    V : (n, 3) float64 array
-        Vertex positions, in file order (marker indices refer to this order).
-    F : (m, 3) int64 array
-        Triangles (polygons fan-triangulated), 0-based vertex indices.
-    polygon_of_triangle : (m,) int64 array
-        For each triangle, the index of the polygon (``f`` line) it came from.
-    polygon_sizes : (p,) int64 array
-        Corner count of every polygon, in file order.
-    corner_vn : (c,) int64 array
-        Normal index of every polygon corner (0-based, -1 where none is given).
-    n_normals : int
-        Number of ``vn`` records.
-    path : Path or None
-        Where it was read from.
-    faces_digest : str
-        Hash of the face records as written; equal digests mean equal connectivity.
-    sha256 : str
-        Hash of the whole file.
-    layout : ObjLayout or None
-        The file's lines, to write results in its layout; None for a mesh made from
-        arrays (written as plain ``v`` and ``f`` lines).
-    """
-
-    V: np.ndarray
-    F: np.ndarray
-    polygon_of_triangle: np.ndarray
-    polygon_sizes: np.ndarray
-    corner_vn: np.ndarray
-    n_normals: int
-    path: Path | None
-    faces_digest: str = ""
-    sha256: str = ""
-    layout: ObjLayout | None = dataclasses.field(repr=False, default=None)
-
-    @property
-    def has_polygons(self) -> bool:
-        """True if any face has more than three corners."""
-        return bool(len(self.polygon_sizes) and self.polygon_sizes.max() > 3)
-
+from .formats import Format, register
 
 _WS = (ord(" "), ord("\t"), ord("\r"), ord("\v"), ord("\f"))
 
@@ -283,7 +216,7 @@ def fan_corners(sizes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return poly, np.stack([o, o + j, o + j + 1], axis=1)
 
 
-def read_obj(path: str | os.PathLike) -> ObjMesh:
+def read_obj(path: str | os.PathLike) -> Mesh:
     """Read an OBJ file, keeping its vertex order; polygons are fan-triangulated.
 
     Parameters
@@ -292,7 +225,8 @@ def read_obj(path: str | os.PathLike) -> ObjMesh:
 
     Returns
     -------
-    ObjMesh
+    Mesh
+        With the file's :class:`~deftransfer.mesh.ObjLayout`.
 
     Raises
     ------
@@ -327,15 +261,15 @@ def read_obj(path: str | os.PathLike) -> ObjMesh:
         )
     poly, corners = fan_corners(sizes)
     F = corner_v[corners]
-    return ObjMesh(
-        V=V, F=F, polygon_of_triangle=poly, polygon_sizes=sizes, corner_vn=corner_vn,
-        n_normals=len(vn_lines), path=path,
-        faces_digest=hashlib.sha1(b"\n".join(f_rec)).hexdigest(), sha256=obj.sha256,
-        layout=ObjLayout(obj.lines, v_lines, vn_lines, obj.cr),
+    return Mesh(
+        V, F, path=path, faces_digest=hashlib.sha1(b"\n".join(f_rec)).hexdigest(),
+        sha256=obj.sha256,
+        layout=ObjLayout(polygon_sizes=sizes, polygon_of_triangle=poly, corner_vn=corner_vn,
+                         lines=obj.lines, v_lines=v_lines, vn_lines=vn_lines, crlf=obj.cr),
     )
 
 
-def obj_polygon_arrays(mesh: ObjMesh) -> dict[str, np.ndarray]:
+def obj_polygon_arrays(mesh: Mesh) -> dict[str, np.ndarray]:
     """The arrays besides ``V`` and ``F`` that :func:`reread_obj` needs to rebuild ``mesh``."""
     return {
         "polygon_sizes": mesh.polygon_sizes,
@@ -347,7 +281,7 @@ def obj_polygon_arrays(mesh: ObjMesh) -> dict[str, np.ndarray]:
 def reread_obj(
     path: str | os.PathLike, *, V: np.ndarray, F: np.ndarray, sha256: str,
     layout: dict[str, np.ndarray],
-) -> ObjMesh | None:
+) -> Mesh | None:
     """The mesh of an OBJ file read before, if the file is unchanged (else None).
 
     Only the line structure is read again (for writing results in the file's
@@ -363,15 +297,16 @@ def reread_obj(
     obj = _split_obj(path)
     if obj.sha256 != sha256:
         return None
-    return ObjMesh(
-        V=V, F=F, polygon_of_triangle=layout["polygon_of_triangle"],
-        polygon_sizes=layout["polygon_sizes"], corner_vn=layout["corner_vn"],
-        n_normals=int((obj.kind == 2).sum()), path=path, sha256=obj.sha256,
-        layout=ObjLayout(obj.lines, obj.numbers(1), obj.numbers(2), obj.cr),
+    return Mesh(
+        V, F, path=path, sha256=obj.sha256,
+        layout=ObjLayout(polygon_sizes=layout["polygon_sizes"],
+                         polygon_of_triangle=layout["polygon_of_triangle"],
+                         corner_vn=layout["corner_vn"], lines=obj.lines,
+                         v_lines=obj.numbers(1), vn_lines=obj.numbers(2), crlf=obj.cr),
     )
 
 
-def read_obj_pose(path: str | os.PathLike, reference: ObjMesh) -> np.ndarray:
+def read_obj_pose(path: str | os.PathLike, reference: Mesh) -> np.ndarray:
     """Vertex positions of a pose of ``reference`` -> (n, 3) array.
 
     Face records byte-identical to the reference's are accepted without parsing
@@ -402,17 +337,6 @@ def read_obj_pose(path: str | os.PathLike, reference: ObjMesh) -> np.ndarray:
             )
         return mesh.V
     return _floats(obj.records(1), path, "vertex", v_lines)
-
-
-def mesh_from_arrays(V: np.ndarray, F: np.ndarray) -> ObjMesh:
-    """An :class:`ObjMesh` for arrays that came from no file (written as plain v/f lines)."""
-    V = np.asarray(V, np.float64)
-    F = np.asarray(F, np.int64)
-    m = len(F)
-    return ObjMesh(
-        V=V, F=F, polygon_of_triangle=np.arange(m), polygon_sizes=np.full(m, 3),
-        corner_vn=np.full(3 * m, -1), n_normals=0, path=None,
-    )
 
 
 #: Significant digits written for coordinates, relative to the largest one in the file.
@@ -469,7 +393,7 @@ def _format_rows(prefix: str, X: np.ndarray) -> list[bytes]:
     return line.tobytes().split(b"\n")[:-1]
 
 
-def _polygon_normals(mesh: ObjMesh, V: np.ndarray) -> np.ndarray:
+def _polygon_normals(mesh: Mesh, V: np.ndarray) -> np.ndarray:
     """Area-weighted normal of every polygon (sum of its fan triangles' cross products)."""
     a, b, c = V[mesh.F[:, 0]], V[mesh.F[:, 1]], V[mesh.F[:, 2]]
     tri_n = np.cross(b - a, c - a)
@@ -481,7 +405,7 @@ def _polygon_normals(mesh: ObjMesh, V: np.ndarray) -> np.ndarray:
     )
 
 
-def recomputed_normals(mesh: ObjMesh, V: np.ndarray) -> np.ndarray:
+def recomputed_normals(mesh: Mesh, V: np.ndarray) -> np.ndarray:
     """New ``vn`` records for vertex positions ``V``, keeping the file's normal layout.
 
     Each normal record gets the area-weighted sum of the normals of the polygons
@@ -503,7 +427,7 @@ def recomputed_normals(mesh: ObjMesh, V: np.ndarray) -> np.ndarray:
     return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
 
 
-def obj_bytes(mesh: ObjMesh, V: np.ndarray, header: str = "") -> bytes:
+def obj_bytes(mesh: Mesh, V: np.ndarray, header: str = "") -> bytes:
     """The bytes of ``mesh``'s OBJ file with vertex positions ``V`` (and normals) replaced.
 
     Everything else (faces as written, ``vt``, materials, groups, comments, line
@@ -530,7 +454,7 @@ def obj_bytes(mesh: ObjMesh, V: np.ndarray, header: str = "") -> bytes:
     return head + b"\n".join(lines.tolist())
 
 
-def with_materials_for(mesh: ObjMesh, out_dir: str | os.PathLike) -> ObjMesh:
+def with_materials_for(mesh: Mesh, out_dir: str | os.PathLike) -> Mesh:
     """``mesh`` with its ``mtllib`` lines naming the material files for OBJ files in ``out_dir``.
 
     A result keeps its target's ``mtllib x.mtl``, which names a file beside the
@@ -544,7 +468,7 @@ def with_materials_for(mesh: ObjMesh, out_dir: str | os.PathLike) -> ObjMesh:
 
     Returns
     -------
-    ObjMesh
+    Mesh
         ``mesh`` itself when nothing changes.
     """
     layout = mesh.layout
@@ -583,7 +507,7 @@ def with_materials_for(mesh: ObjMesh, out_dir: str | os.PathLike) -> ObjMesh:
     return dataclasses.replace(mesh, layout=dataclasses.replace(layout, lines=changed))
 
 
-def write_obj(path: str | os.PathLike, mesh: ObjMesh, V: np.ndarray, header: str = "") -> None:
+def write_obj(path: str | os.PathLike, mesh: Mesh, V: np.ndarray, header: str = "") -> None:
     """Write ``mesh`` with vertex positions ``V`` to ``path`` atomically (see :func:`obj_bytes`)."""
     write_bytes_atomic(path, obj_bytes(mesh, V, header))
 
@@ -650,7 +574,7 @@ def obj_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
         yield f"{name}.obj", text
 
 
-def obj_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
+def obj_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
     """One pose, named after the file: ``([stem], (1, n, 3) array)``."""
     return [Path(path).stem], read_obj_pose(path, reference)[None]
 
@@ -705,7 +629,7 @@ def _uv_floats(records: list[bytes], path: Path, lines: np.ndarray) -> np.ndarra
     return np.array([r.split()[1:3] for r in records], dtype=np.float64)
 
 
-def obj_surface(mesh: ObjMesh) -> ObjSurface:
+def obj_surface(mesh: Mesh) -> ObjSurface:
     """The UVs and materials of the OBJ file ``mesh`` was read from (none without a file).
 
     Raises

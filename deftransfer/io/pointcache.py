@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PoseError
+from ..mesh import DEFAULT_FPS, Mesh, PoseSet
 from .files import read_bytes
-from .formats import DEFAULT_FPS, Format, PoseSet, register
-from .obj import ObjMesh
+from .formats import Format, register
 
 _PC2_MAGIC = b"POINTCACHE2\0"
 _PC2_HEADER = struct.Struct("<12siiffi")
@@ -44,7 +44,7 @@ def mdd_bytes(poses: PoseSet) -> bytes:
 
 
 def _frames(path: Path, data: bytes, offset: int, P: int, n: int, dtype: str,
-            reference: ObjMesh) -> tuple[list[str], np.ndarray]:
+            reference: Mesh) -> tuple[list[str], np.ndarray]:
     where = f" ({reference.path.name})" if reference.path else ""
     if n != len(reference.V):
         raise PoseError(f"{path}: has {n} vertices, the source reference{where} has "
@@ -58,7 +58,7 @@ def _frames(path: Path, data: bytes, offset: int, P: int, n: int, dtype: str,
     return [f"{path.stem}-{k + 1:04d}" for k in range(P)], V.astype(np.float64)
 
 
-def pc2_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
+def pc2_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
     """The samples of a ``.pc2`` file as poses ``<stem>-0001``, ... of ``reference``.
 
     Raises
@@ -74,7 +74,7 @@ def pc2_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
     return _frames(path, data, _PC2_HEADER.size, P, n, "<f4", reference)
 
 
-def mdd_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
+def mdd_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
     """The frames of an ``.mdd`` file as poses ``<stem>-0001``, ... of ``reference``.
 
     Raises
