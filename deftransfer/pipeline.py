@@ -266,7 +266,7 @@ def read_poses(
     """Read and check every pose file against the source reference.
 
     A file holds one pose (OBJ) or several (glb, pc2, mdd, npz: see
-    :mod:`deftransfer.io.formats`); pose names must be unique.
+    :mod:`deftransfer.io.registry`); pose names must be unique.
     """
     names: list[str] = []
     labels: list[str] = []

@@ -22,13 +22,13 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from deftransfer.io import (  # noqa: E402
+    FORMATS,
     PoseSet,
     npz_poses,
     output_format,
     read_config,
     read_obj,
 )
-from deftransfer.io.formats import _FORMATS  # noqa: E402
 from deftransfer.pipeline import run_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -58,7 +58,7 @@ def main() -> int:
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
-    names = sorted(_FORMATS, key=lambda n: (n != "obj", n))
+    names = sorted(FORMATS, key=lambda n: (n != "obj", n))
     print("| job | poses | " + " | ".join(names) + " |")
     print("|---|---:|" + "---:|" * len(names))
     for label, config, scale in jobs(args.data):

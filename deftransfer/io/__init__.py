@@ -1,8 +1,8 @@
 """Files in and out: every file deftransfer reads or writes is parsed or made here.
 
-Everything returned is plain numpy arrays or small frozen dataclasses; every
-problem is raised as a :mod:`deftransfer.errors` kind whose message names the
-file and the entry.
+Everything returned is plain numpy arrays, a :class:`~deftransfer.mesh.Mesh`, or
+small frozen dataclasses; every problem is raised as a :mod:`deftransfer.errors`
+kind whose message names the file and the entry.
 
 =========================  =====================================================
 ``atomic``                 atomic writes and all-or-nothing :class:`Staging`
@@ -12,11 +12,15 @@ file and the entry.
 ``config``                 job configs and YAML settings files
 ``correspondence_file``    the ``correspondence.npz`` format
 ``npz``                    deterministic ``.npz`` archives; the ``npz`` poses format
-``formats``                the registry of result and pose formats by name
 ``glb``                    binary glTF: morph targets, weights animation, materials
 ``pointcache``             the ``pc2`` and ``mdd`` point caches
 ``mtl``                    material libraries (base colours)
+``registry``               the table of result and pose formats by name (imports the
+                           format modules; none of them imports it)
 =========================  =====================================================
+
+This package only re-exports the modules' public names: importing it registers
+nothing and runs nothing.
 """
 
 from __future__ import annotations
@@ -35,14 +39,6 @@ from .correspondence_file import (
     correspondence_target,
     load_correspondence,
     stored_correspondence,
-)
-from .formats import (
-    DEFAULT_FORMAT,
-    Format,
-    output_format,
-    output_formats,
-    pose_format,
-    register,
 )
 from .glb import glb_bytes, glb_poses
 from .markers import parse_markers, read_markers
@@ -64,6 +60,15 @@ from .obj import (
     write_obj,
 )
 from .pointcache import mdd_bytes, mdd_poses, pc2_bytes, pc2_poses
+from .registry import (
+    DEFAULT_FORMAT,
+    FORMATS,
+    Format,
+    output_format,
+    output_formats,
+    pose_format,
+    register,
+)
 
 #: The name this function had before ``io`` became a package.
 obj_layout = obj_polygon_arrays
@@ -71,17 +76,18 @@ obj_layout = obj_polygon_arrays
 __all__ = [
     "ARRAYS",
     "CORRESPONDENCE_NAME",
+    "Config",
     "DEFAULT_FORMAT",
     "DEFAULT_FPS",
     "FORMAT",
+    "FORMATS",
     "FORMAT_VERSION",
-    "SIGNIFICANT_DIGITS",
-    "Config",
     "Format",
     "Mesh",
     "ObjLayout",
     "ObjSurface",
     "PoseSet",
+    "SIGNIFICANT_DIGITS",
     "Staging",
     "StoredCorrespondence",
     "atomic_path",

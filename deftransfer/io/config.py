@@ -15,8 +15,8 @@ import numpy as np
 from ..errors import ConfigError, MarkerError, quoted
 from ..settings import Constraints
 from .files import read_bytes, yaml_value
-from .formats import output_formats
 from .markers import _marker_index, names_marker_file, parse_markers, read_markers
+from .registry import output_formats
 
 
 @dataclasses.dataclass(frozen=True)

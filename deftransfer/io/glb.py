@@ -38,7 +38,6 @@ from .. import __version__
 from ..errors import DeftransferWarning, PoseError
 from ..mesh import Mesh, PoseSet
 from .files import read_bytes
-from .formats import Format, register
 from .mtl import DEFAULT_COLOR, read_mtl
 from .obj import fan_corners, obj_surface, recomputed_normals
 
@@ -260,6 +259,7 @@ def glb_bytes(poses: PoseSet) -> bytes:
 
 
 def glb_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
+    """``<name>.glb``: the writer of the ``glb`` format (see :func:`glb_bytes`)."""
     yield f"{poses.name}.glb", glb_bytes(poses)
 
 
@@ -424,8 +424,3 @@ def glb_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
                                                                 for s in names)):
         names = [f"{path.stem}-{k + 1:04d}" for k in range(P)]
     return list(names), poses
-
-
-register(Format(name="glb", suffix=".glb", description="one binary glTF 2.0 file: the target "
-                "with a morph target per pose (named after it) and, for a sequence, a weights "
-                "animation", write=glb_files, read=glb_poses))

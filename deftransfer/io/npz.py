@@ -12,7 +12,6 @@ import numpy as np
 from ..errors import PoseError
 from ..mesh import Mesh, PoseSet
 from .files import read_bytes
-from .formats import Format, register
 
 
 def npz_bytes(**arrays: np.ndarray) -> bytes:
@@ -65,9 +64,6 @@ def npz_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
     return [str(s) for s in names], V.astype(np.float64)
 
 
-def _npz_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
+def npz_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
+    """``<name>.npz``: the writer of the ``npz`` format (see :func:`npz_pose_bytes`)."""
     yield f"{poses.name}.npz", npz_pose_bytes(poses)
-
-
-register(Format(name="npz", suffix=".npz", description="a NumPy archive: poses (P, n, 3), "
-                "names (P,), F, fps", write=_npz_files, read=npz_poses))

@@ -26,7 +26,6 @@ from ..errors import MeshError, PoseError, printable, quoted
 from ..mesh import Mesh, ObjLayout, PoseSet
 from .atomic import write_bytes_atomic
 from .files import read_bytes
-from .formats import Format, register
 
 _WS = (ord(" "), ord("\t"), ord("\r"), ord("\v"), ord("\f"))
 
@@ -577,11 +576,6 @@ def obj_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
 def obj_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
     """One pose, named after the file: ``([stem], (1, n, 3) array)``."""
     return [Path(path).stem], read_obj_pose(path, reference)[None]
-
-
-register(Format(name="obj", suffix=".obj", description="one Wavefront OBJ file per pose, in "
-                "the target file's layout (materials, UVs, groups kept; normals recomputed)",
-                write=obj_files, read=obj_poses))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

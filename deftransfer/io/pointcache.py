@@ -22,7 +22,6 @@ import numpy as np
 from ..errors import PoseError
 from ..mesh import DEFAULT_FPS, Mesh, PoseSet
 from .files import read_bytes
-from .formats import Format, register
 
 _PC2_MAGIC = b"POINTCACHE2\0"
 _PC2_HEADER = struct.Struct("<12siiffi")
@@ -93,17 +92,11 @@ def mdd_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
     return _frames(path, data, 8 + 4 * P, P, n, ">f4", reference)
 
 
-def _pc2_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
+def pc2_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
+    """``<name>.pc2``: the writer of the ``pc2`` format (see :func:`pc2_bytes`)."""
     yield f"{poses.name}.pc2", pc2_bytes(poses)
 
 
-def _mdd_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
+def mdd_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
+    """``<name>.mdd``: the writer of the ``mdd`` format (see :func:`mdd_bytes`)."""
     yield f"{poses.name}.mdd", mdd_bytes(poses)
-
-
-register(Format(name="pc2", suffix=".pc2", description="a PC2 point cache of the sequence "
-                "(Blender: Mesh Cache modifier, frame start 1)", write=_pc2_files,
-                read=pc2_poses))
-register(Format(name="mdd", suffix=".mdd", description="an MDD point cache of the sequence "
-                "(Blender: Mesh Cache modifier or the MDD importer)", write=_mdd_files,
-                read=mdd_poses))

@@ -1,10 +1,19 @@
-"""The registry of result and pose file formats, by name.
+"""The table of result and pose file formats, by name.
 
-A format is one module of this package that ends with ``register(Format(...))``:
-a writer turns the transferred poses (:class:`PoseSet`) into files, a reader
-turns a pose file into named poses of a reference mesh. The pipeline and the
-CLI only look formats up here, so adding one is adding its module (and its
-import in ``io/__init__.py``).
+A format is one module of this package with a writer, that turns the
+transferred poses (a :class:`~deftransfer.mesh.PoseSet`) into files, and/or a
+reader, that turns a pose file into named poses of a reference
+:class:`~deftransfer.mesh.Mesh`. This module imports those modules and lists
+them in :data:`FORMATS` (trimesh's ``exchange`` shape): the format modules know
+nothing of it, and the pipeline and the CLI only look formats up here. Adding a
+format is adding its module and a row to :data:`FORMATS`.
+
+Examples
+--------
+>>> [f.name for f in output_formats("glb,obj")]
+['glb', 'obj']
+>>> pose_format("walk/frame_01.pc2").name
+'pc2'
 """
 
 from __future__ import annotations
@@ -17,6 +26,7 @@ import numpy as np
 
 from ..errors import ConfigError, quoted
 from ..mesh import Mesh, PoseSet
+from . import glb, npz, obj, pointcache
 
 #: ``writer(poses)`` yields ``(file name, bytes)`` for every file of a result.
 Writer = Callable[[PoseSet], Iterator[tuple[str, bytes]]]
@@ -35,15 +45,32 @@ class Format:
     read: Reader | None = None
 
 
-_FORMATS: dict[str, Format] = {}
-
 #: Format of results and pose files when none is named.
 DEFAULT_FORMAT = "obj"
 
+#: Every format, by name.
+FORMATS: dict[str, Format] = {fmt.name: fmt for fmt in (
+    Format(name="obj", suffix=".obj", description="one Wavefront OBJ file per pose, in the "
+           "target file's layout (materials, UVs, groups kept; normals recomputed)",
+           write=obj.obj_files, read=obj.obj_poses),
+    Format(name="glb", suffix=".glb", description="one binary glTF 2.0 file: the target with a "
+           "morph target per pose (named after it) and, for a sequence, a weights animation",
+           write=glb.glb_files, read=glb.glb_poses),
+    Format(name="npz", suffix=".npz", description="a NumPy archive: poses (P, n, 3), names "
+           "(P,), F, fps", write=npz.npz_files, read=npz.npz_poses),
+    Format(name="pc2", suffix=".pc2", description="a PC2 point cache of the sequence "
+           "(Blender: Mesh Cache modifier, frame start 1)", write=pointcache.pc2_files,
+           read=pointcache.pc2_poses),
+    Format(name="mdd", suffix=".mdd", description="an MDD point cache of the sequence "
+           "(Blender: Mesh Cache modifier or the MDD importer)", write=pointcache.mdd_files,
+           read=pointcache.mdd_poses),
+)}
+
 
 def register(fmt: Format) -> Format:
-    """Add ``fmt`` to the registry (a later registration of a name replaces it)."""
-    _FORMATS[fmt.name] = fmt
+    """Add ``fmt`` to :data:`FORMATS`, for a format defined outside deftransfer (a later
+    registration of a name replaces it)."""
+    FORMATS[fmt.name] = fmt
     return fmt
 
 
@@ -55,9 +82,9 @@ def output_format(name: str) -> Format:
     ConfigError
         No format of that name writes results.
     """
-    fmt = _FORMATS.get(name.strip().lower())
+    fmt = FORMATS.get(name.strip().lower())
     if fmt is None or fmt.write is None:
-        known = ", ".join(sorted((n for n, f in _FORMATS.items() if f.write is not None),
+        known = ", ".join(sorted((n for n, f in FORMATS.items() if f.write is not None),
                                  key=lambda n: (n != DEFAULT_FORMAT, n)))
         raise ConfigError(f"unknown output format {quoted(name)}; choose from {known}",
                           parameter="formats")
@@ -67,10 +94,10 @@ def output_format(name: str) -> Format:
 def pose_format(path: str | Path) -> Format:
     """The format that reads the pose file ``path``, by its suffix (OBJ for any other)."""
     suffix = Path(path).suffix.lower()
-    for fmt in _FORMATS.values():
+    for fmt in FORMATS.values():
         if fmt.read is not None and fmt.suffix == suffix:
             return fmt
-    return _FORMATS[DEFAULT_FORMAT]
+    return FORMATS[DEFAULT_FORMAT]
 
 
 def output_formats(names: str | Sequence[str] | None) -> tuple[Format, ...]:
