@@ -1,15 +1,21 @@
 """Geometry on plain arrays ``V (n, 3)`` and ``F (m, 3)``; no files, no solves.
 
-Everything here is vectorised over triangles or vertices.
+Everything here is vectorised over triangles or vertices. It is the one home of
+normals (:func:`face_normals`, :func:`vertex_normals`): the file writers in
+:mod:`deftransfer.io` use them too, so SciPy is imported only by the functions
+that build sparse matrices (``deftransfer.io`` loads without it).
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from .settings import DEGENERATE_AREA
+
+if TYPE_CHECKING:  # pragma: no cover
+    import scipy.sparse as sp
 
 
 def bbox_diagonal(V: np.ndarray) -> float:
@@ -58,6 +64,11 @@ def face_normals(V: np.ndarray, F: np.ndarray, *, unit: bool = True) -> np.ndarr
     """Normals of the triangles ``F``: (m, 3), unit length (zero for degenerate ones).
 
     With ``unit=False`` the cross products ``(b - a) x (c - a)`` (length = twice the area).
+
+    Examples
+    --------
+    >>> face_normals(np.eye(3), np.array([[0, 1, 2]]), unit=False).tolist()
+    [[1.0, 1.0, 1.0]]
     """
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     n = np.cross(b - a, c - a)
@@ -72,14 +83,92 @@ def triangle_centroids(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return V[F].mean(axis=1)
 
 
-def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals: (n, 3); zero for vertices in no triangle."""
-    n = face_normals(V, F, unit=False)
-    out = np.zeros_like(V, dtype=np.float64)
-    for k in range(3):
-        out += np.stack(
-            [np.bincount(F[:, k], weights=n[:, d], minlength=len(V)) for d in range(3)], axis=1
-        )
+def vertex_normals(
+    V: np.ndarray,
+    F: np.ndarray,
+    *,
+    unit: bool = True,
+    polygon_sizes: np.ndarray | None = None,
+    polygon_of_triangle: np.ndarray | None = None,
+    corner_vertex: np.ndarray | None = None,
+    n: int | None = None,
+) -> np.ndarray:
+    """Area-weighted vertex normals: (n, 3), unit length (zero where no face adds one).
+
+    Every vertex gets the sum of the cross products ``(b - a) x (c - a)`` of its
+    triangles (:func:`face_normals` with ``unit=False``: each unit normal times twice
+    the triangle's area), normalised.
+
+    The optional arrays give the normals of a polygon file's normal records (the
+    ``vn`` lines of an OBJ file, one per vertex for smooth shading, one per face for
+    flat shading, split at hard edges): the triangles ``F`` were fanned from
+    polygons of ``polygon_sizes`` corners, a polygon's normal is the sum of its
+    triangles', and every polygon corner adds its polygon's normal to the record
+    ``corner_vertex`` names. So hard edges stay hard and flat faces flat.
+
+    Parameters
+    ----------
+    V : (n_V, 3) float array
+    F : (m, 3) int array
+    unit : bool
+        False: the sums, not normalised.
+    polygon_sizes : (p,) int array, optional
+        Corner count of every polygon, in order; default: each triangle is one.
+    polygon_of_triangle : (m,) int array, optional
+        The polygon every triangle was fanned from (with ``polygon_sizes``).
+    corner_vertex : (c,) int array, optional
+        The output row every polygon corner adds to, corners in polygon order
+        (``c = polygon_sizes.sum()``), -1 for none; default ``F.ravel()``.
+    n : int, optional
+        Number of outputs; default ``len(V)``.
+
+    Returns
+    -------
+    (n, 3) float64 array
+
+    Raises
+    ------
+    ValueError
+        ``polygon_sizes`` without ``polygon_of_triangle`` and ``corner_vertex``.
+
+    Examples
+    --------
+    A unit square as two triangles, and as one quad whose corners share a record:
+
+    >>> V = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+    >>> F = np.array([[0, 1, 2], [0, 2, 3]])
+    >>> vertex_normals(V, F)[:, 2].tolist()
+    [1.0, 1.0, 1.0, 1.0]
+    >>> vertex_normals(V, F, unit=False, polygon_sizes=np.array([4]),
+    ...                polygon_of_triangle=np.array([0, 0]),
+    ...                corner_vertex=np.array([0, 0, 0, 0]), n=1).tolist()
+    [[0.0, 0.0, 8.0]]
+    """
+    N = face_normals(V, F, unit=False)
+    if polygon_sizes is None:
+        corner_face = np.repeat(np.arange(len(F)), 3)
+    else:
+        if polygon_of_triangle is None or corner_vertex is None:
+            raise ValueError("polygon_sizes needs polygon_of_triangle and corner_vertex")
+        p = len(polygon_sizes)
+        if p and polygon_sizes.max() > 3:  # else one triangle per polygon, in order
+            N = np.stack(
+                [np.bincount(polygon_of_triangle, N[:, d], minlength=p) for d in range(3)], 1
+            )
+        corner_face = np.repeat(np.arange(p), polygon_sizes)
+    target = F.ravel() if corner_vertex is None else corner_vertex
+    used = target >= 0
+    count = len(V) if n is None else n
+    if not used.any():  # (bincount would give integers)
+        return np.zeros((count, 3))
+    if not used.all():
+        target, corner_face = target[used], corner_face[used]
+    # Corners in order, one bincount per axis: the sum at each vertex runs over its
+    # corners in face order (the order the written files were made with).
+    W = N[corner_face]
+    out = np.stack([np.bincount(target, W[:, d], minlength=count) for d in range(3)], 1)
+    if not unit:
+        return out
     length = np.linalg.norm(out, axis=1, keepdims=True)
     return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
 
@@ -211,6 +300,9 @@ def vertex_components(n: int, F: np.ndarray) -> tuple[int, np.ndarray]:
     labels : (n,) int array
         Component of every vertex; vertices in no triangle get their own.
     """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
     if len(F) == 0:
         return n, np.arange(n)
     rows = np.concatenate([F[:, 0], F[:, 1]])
@@ -221,6 +313,8 @@ def vertex_components(n: int, F: np.ndarray) -> tuple[int, np.ndarray]:
 
 def vertex_adjacency(n: int, F: np.ndarray) -> sp.csr_matrix:
     """Symmetric 0/1 vertex adjacency (n, n) through the edges of ``F``."""
+    import scipy.sparse as sp
+
     rows = np.concatenate([F[:, 0], F[:, 1], F[:, 2]])
     cols = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
     A = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n)).tocsr()

@@ -98,6 +98,50 @@ def test_vertex_normals_point_outward(sphere):
     assert np.allclose(np.linalg.norm(face_normals(V, F), axis=1), 1)
 
 
+def test_vertex_normals_are_area_weighted_and_zero_off_the_surface():
+    # Vertex 0 is in a triangle of area 2 facing +z and one of area 1/2 facing +x.
+    V = np.array([[0.0, 0, 0], [2, 0, 0], [0, 2, 0], [0, 1, 0], [0, 0, 1], [5, 5, 5]])
+    F = np.array([[0, 1, 2], [0, 3, 4]])
+    sums = vertex_normals(V, F, unit=False)
+    np.testing.assert_allclose(sums[0], [1, 0, 4])  # twice each area along each normal
+    np.testing.assert_allclose(vertex_normals(V, F)[0], np.array([1, 0, 4]) / np.sqrt(17))
+    assert vertex_normals(V, F)[5].tolist() == [0, 0, 0]  # in no triangle
+
+
+def test_vertex_normals_of_triangles_as_polygons_are_the_same_bits(sphere, rng):
+    # The glb writer (vertices) and the OBJ writer (a file's corners) share one sum.
+    V, F = sphere
+    V = V + 0.01 * rng.standard_normal(V.shape)
+    m = len(F)
+    corners = vertex_normals(V, F, polygon_sizes=np.full(m, 3), polygon_of_triangle=np.arange(m),
+                             corner_vertex=F.ravel(), n=len(V))
+    np.testing.assert_array_equal(corners, vertex_normals(V, F))
+
+
+def test_corner_normals_keep_a_flat_face_flat():
+    # A bent strip of two quads: one normal record per quad (flat) or per vertex (smooth).
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 1], [2, 1, 1]])
+    quads = np.array([[0, 1, 2, 3], [1, 4, 5, 2]])
+    F = np.array([[0, 1, 2], [0, 2, 3], [1, 4, 5], [1, 5, 2]])
+    layout = {"polygon_sizes": np.array([4, 4]), "polygon_of_triangle": np.array([0, 0, 1, 1])}
+    flat = vertex_normals(V, F, corner_vertex=np.repeat([0, 1], 4), n=2, **layout)
+    np.testing.assert_allclose(flat, [[0, 0, 1], np.array([-1, 0, 1]) / np.sqrt(2)])
+    smooth = vertex_normals(V, F, corner_vertex=quads.ravel(), n=len(V), **layout)
+    np.testing.assert_allclose(smooth[[0, 4]], flat)
+    # Where they meet, by area: (0, 0, 2) from the first, (-2, 0, 2) from the second.
+    np.testing.assert_allclose(smooth[1], np.array([-1, 0, 2]) / np.sqrt(5))
+    # A corner without a record (-1) adds nothing.
+    none = vertex_normals(V, F, corner_vertex=np.full(8, -1), n=2, **layout)
+    assert none.tolist() == [[0, 0, 0], [0, 0, 0]]
+
+
+def test_polygon_normals_need_their_corners():
+    V, F = np.eye(3), np.array([[0, 1, 2]])
+    with pytest.raises(ValueError, match="polygon_sizes needs polygon_of_triangle and "
+                       "corner_vertex"):
+        vertex_normals(V, F, polygon_sizes=np.array([3]))
+
+
 def test_components_and_bbox():
     V1, F1 = icosphere(1)
     V2, F2 = cylinder()

@@ -73,6 +73,19 @@ def test_writer_keeps_layout_and_recomputes_normals(tmp_path):
     np.testing.assert_allclose(N, expected, atol=1e-12)
 
 
+def test_smooth_normals_are_the_vertex_normals(tmp_path, rng):
+    from deftransfer.geometry import vertex_normals
+
+    V, F = icosphere(1)
+    normals = "".join(f"vn {x} {y} {z}\n" for x, y, z in V)
+    faces = "".join(f"f {a}//{a} {b}//{b} {c}//{c}\n" for a, b, c in F + 1)
+    path = tmp_path / "smooth.obj"
+    path.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in V) + normals + faces)
+    mesh = read_obj(path)
+    V2 = V + 0.05 * rng.standard_normal(V.shape)
+    np.testing.assert_array_equal(recomputed_normals(mesh, V2), vertex_normals(V2, F))
+
+
 def test_round_trip_precision_is_relative(tmp_path):
     V, F = icosphere(1)
     for scale in (1e-4, 1.0, 1e5):

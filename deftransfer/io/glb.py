@@ -36,6 +36,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import DeftransferWarning, PoseError
+from ..geometry import vertex_normals
 from ..mesh import Mesh, PoseSet
 from .files import read_bytes
 from .mtl import DEFAULT_COLOR, read_mtl
@@ -112,15 +113,6 @@ def _unit(N: np.ndarray) -> np.ndarray:
     return out
 
 
-def _vertex_normals(mesh: Mesh, V: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals (sum of the adjacent triangles' cross products)."""
-    a, b, c = (V[mesh.F[:, k]] for k in range(3))
-    tri_n = np.cross(b - a, c - a)
-    idx = mesh.F.ravel()
-    w = np.repeat(tri_n, 3, axis=0)
-    return np.stack([np.bincount(idx, w[:, d], minlength=len(V)) for d in range(3)], axis=1)
-
-
 def _gl_vertices(mesh: Mesh, corner_vt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """glTF vertices (one per distinct OBJ vertex, UV and normal at a corner).
 
@@ -152,7 +144,7 @@ def _gl_normals(mesh: Mesh, V: np.ndarray, rows: np.ndarray) -> np.ndarray:
     has_vn = rows[:, 2] >= 0
     if has_vn.all():
         return _unit(recomputed_normals(mesh, V)[rows[:, 2]])
-    N = _vertex_normals(mesh, V)[rows[:, 0]]
+    N = vertex_normals(V, mesh.F, unit=False)[rows[:, 0]]
     if has_vn.any():
         N[has_vn] = recomputed_normals(mesh, V)[rows[has_vn, 2]]
     return _unit(N)

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import MeshError, PoseError, printable, quoted
+from ..geometry import vertex_normals
 from ..mesh import Mesh, ObjLayout, PoseSet
 from .atomic import write_bytes_atomic
 from .files import read_bytes
@@ -392,38 +393,18 @@ def _format_rows(prefix: str, X: np.ndarray) -> list[bytes]:
     return line.tobytes().split(b"\n")[:-1]
 
 
-def _polygon_normals(mesh: Mesh, V: np.ndarray) -> np.ndarray:
-    """Area-weighted normal of every polygon (sum of its fan triangles' cross products)."""
-    a, b, c = V[mesh.F[:, 0]], V[mesh.F[:, 1]], V[mesh.F[:, 2]]
-    tri_n = np.cross(b - a, c - a)
-    if not mesh.has_polygons:
-        return tri_n
-    p = len(mesh.polygon_sizes)
-    return np.stack(
-        [np.bincount(mesh.polygon_of_triangle, tri_n[:, d], minlength=p) for d in range(3)], 1
-    )
-
-
 def recomputed_normals(mesh: Mesh, V: np.ndarray) -> np.ndarray:
     """New ``vn`` records for vertex positions ``V``, keeping the file's normal layout.
 
     Each normal record gets the area-weighted sum of the normals of the polygons
-    whose corners use it: a smooth-shaded file (one record per vertex) gets vertex
+    whose corners use it (:func:`~deftransfer.geometry.vertex_normals` over the
+    file's corners): a smooth-shaded file (one record per vertex) gets vertex
     normals, a flat-shaded one (one record per face) face normals, and hard edges
     (split records) stay hard.
     """
-    out = np.zeros((mesh.n_normals, 3))
-    used = mesh.corner_vn >= 0
-    if not used.any():
-        return out
-    corner_poly = np.repeat(np.arange(len(mesh.polygon_sizes)), mesh.polygon_sizes)
-    pn = _polygon_normals(mesh, V)[corner_poly[used]]
-    out = np.stack(
-        [np.bincount(mesh.corner_vn[used], pn[:, d], minlength=mesh.n_normals) for d in range(3)],
-        axis=1,
-    )
-    length = np.linalg.norm(out, axis=1, keepdims=True)
-    return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
+    return vertex_normals(V, mesh.F, polygon_sizes=mesh.polygon_sizes,
+                          polygon_of_triangle=mesh.polygon_of_triangle,
+                          corner_vertex=mesh.corner_vn, n=mesh.n_normals)
 
 
 def obj_bytes(mesh: Mesh, V: np.ndarray, header: str = "") -> bytes:
