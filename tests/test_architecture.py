@@ -1,0 +1,133 @@
+"""The package's shape (STYLE.md): imports point one way, private names stay home.
+
+Read from the source with :mod:`ast`, so nothing is imported and every import
+counts: at module level, inside functions, and under ``if TYPE_CHECKING``.
+"""
+
+from __future__ import annotations
+
+import ast
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGE = "deftransfer"
+
+
+def module_files(folder: Path, prefix: tuple[str, ...] = ()) -> dict[str, Path]:
+    """Dotted module name -> file, for every ``.py`` under ``folder``."""
+    found = {}
+    for path in sorted(folder.rglob("*.py")):
+        parts = prefix + path.relative_to(folder).with_suffix("").parts
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        found[".".join(parts)] = path
+    return found
+
+
+def imports(module: str, path: Path) -> Iterator[tuple[str, list[str], int]]:
+    """``(module imported, names taken from it, line)`` for every import in ``path``."""
+    base = module.split(".") if path.name == "__init__.py" else module.split(".")[:-1]
+    for node in ast.walk(ast.parse(path.read_bytes(), str(path))):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield alias.name, [], node.lineno
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative: from the package, one level up per extra dot
+                parent = base[: len(base) - node.level + 1]
+                name = ".".join(parent + ([node.module] if node.module else []))
+            else:
+                name = node.module or ""
+            yield name, [alias.name for alias in node.names], node.lineno
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module -> the package's modules it imports (``from p import m`` imports ``p.m``).
+
+    A submodule's implicit import of its parent package is left out: Python
+    initialises the parent first, so it closes no cycle.
+    """
+    modules = module_files(ROOT / PACKAGE, (PACKAGE,))
+    graph: dict[str, set[str]] = {name: set() for name in modules}
+    for module, path in modules.items():
+        for name, names, _ in imports(module, path):
+            targets = [f"{name}.{n}" for n in names if f"{name}.{n}" in modules]
+            if len(targets) < len(names) or not names:
+                targets.append(name)
+            graph[module] |= {t for t in targets if t in modules and t != module}
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """One cycle (as a path that ends where it starts) per back edge of a depth-first search."""
+    found, state, stack = [], dict.fromkeys(graph, 0), []  # 0 new, 1 on the stack, 2 done
+
+    def visit(node: str) -> None:
+        state[node] = 1
+        stack.append(node)
+        for nxt in sorted(graph[node]):
+            if state[nxt] == 1:
+                found.append(stack[stack.index(nxt):] + [nxt])
+            elif state[nxt] == 0:
+                visit(nxt)
+        stack.pop()
+        state[node] = 2
+
+    for node in sorted(graph):
+        if state[node] == 0:
+            visit(node)
+    return found
+
+
+def test_the_graph_sees_every_kind_of_import():
+    graph = import_graph()
+    assert "deftransfer.io.obj" in graph["deftransfer.io.registry"]  # from . import obj
+    assert "deftransfer.mesh" in graph["deftransfer.io.obj"]  # from ..mesh import Mesh
+    assert "deftransfer.pipeline" in graph["deftransfer.cli"]  # inside a function
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]
+
+
+def test_no_import_cycle_in_the_package():
+    found = cycles(import_graph())
+    assert not found, "import cycles: " + "; ".join(" -> ".join(c) for c in found)
+
+
+def test_mesh_and_geometry_import_no_io():
+    graph = import_graph()
+    for module in ("deftransfer.mesh", "deftransfer.geometry"):
+        assert not {m for m in graph[module] if m.startswith("deftransfer.io")}, module
+
+
+def private_names(module: str, path: Path) -> list[str]:
+    """``file:line: from X import _name`` for every private name ``path`` imports from
+    another module (``__dunder__`` names such as ``__version__`` are not private)."""
+    found = []
+    for name, names, line in imports(module, path):
+        private = [n for n in names if n.startswith("_") and not n.endswith("__")]
+        found += [f"{path.name}:{line}: from {name} import {n}" for n in private]
+    return found
+
+
+def private_imports() -> list[str]:
+    """:func:`private_names` of every module of the package and of the tests."""
+    local = {**module_files(ROOT / PACKAGE, (PACKAGE,)), **module_files(ROOT / "tests")}
+    return [f"{path.parent.relative_to(ROOT)}/{entry}" for module, path in local.items()
+            for entry in private_names(module, path)]
+
+
+def test_private_imports_are_found(tmp_path):
+    path = tmp_path / "user.py"
+    path.write_text("from __future__ import annotations\nfrom . import __version__, _a\n"
+                    "def f():\n    from .io.glb import _chunks_of, glb_bytes\n")
+    assert private_names("deftransfer.user", path) == [
+        "user.py:2: from deftransfer import _a",
+        "user.py:4: from deftransfer.io.glb import _chunks_of",
+    ]
+
+
+@pytest.mark.xfail(strict=False, reason="other branches are removing the rest")
+def test_no_private_name_is_imported_from_another_module():
+    found = private_imports()
+    assert not found, "private names imported across modules:\n" + "\n".join(found)
