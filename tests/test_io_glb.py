@@ -101,24 +101,39 @@ def test_missing_material_library_warns_and_uses_a_default(tmp_path, cube):
 
 
 def test_normal_deltas_give_the_poses_unit_normals(tmp_path, sphere_poses):
-    from deftransfer.io.glb import _accessor, _chunks_of
+    from deftransfer.io.glb import glb_accessor, glb_chunks
 
     data = glb_bytes(sphere_poses)
-    doc, binary = _chunks_of(data, tmp_path / "x.glb")
+    doc, binary = glb_chunks(data, tmp_path / "x.glb")
     prim = doc["meshes"][0]["primitives"][0]
-    N0 = _accessor(doc, binary, prim["attributes"]["NORMAL"], tmp_path)
+    N0 = glb_accessor(doc, binary, prim["attributes"]["NORMAL"], tmp_path)
     np.testing.assert_allclose(np.linalg.norm(N0, axis=1), 1, atol=1e-6)
     V = sphere_poses.V_poses[2]
-    N = N0 + _accessor(doc, binary, prim["targets"][2]["NORMAL"], tmp_path)
+    N = N0 + glb_accessor(doc, binary, prim["targets"][2]["NORMAL"], tmp_path)
     np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1, atol=1e-6)
     # The sphere's normals point away from its centre; bent, still outward overall.
     assert (np.einsum("ij,ij->i", N, V - V.mean(0)) > 0).mean() > 0.9
 
 
+def test_normals_without_vn_are_the_vertex_normals(tmp_path, sphere, rng):
+    from deftransfer.geometry import vertex_normals
+    from deftransfer.io import mesh_from_arrays
+    from deftransfer.io.glb import glb_accessor, glb_chunks
+
+    V, F = sphere
+    V = V + 0.05 * rng.standard_normal(V.shape)
+    mesh = mesh_from_arrays(V, F)  # no vn, no UVs: one glTF vertex per vertex, in order
+    doc, binary = glb_chunks(glb_bytes(PoseSet(mesh=mesh, V_poses=V[None], names=("a",))),
+                             tmp_path / "x.glb")
+    N = glb_accessor(doc, binary, doc["meshes"][0]["primitives"][0]["attributes"]["NORMAL"],
+                     None)
+    np.testing.assert_array_equal(N, vertex_normals(V, F).astype(np.float32))
+
+
 def test_a_sequence_gets_a_step_animation_and_shapes_none(sphere_poses):
     import dataclasses
 
-    from deftransfer.io.glb import _accessor
+    from deftransfer.io.glb import glb_accessor
 
     data = glb_bytes(sphere_poses)
     doc = glb_json(data)
@@ -127,9 +142,9 @@ def test_a_sequence_gets_a_step_animation_and_shapes_none(sphere_poses):
     assert sampler["interpolation"] == "STEP"
     assert anim["channels"][0]["target"] == {"node": 0, "path": "weights"}
     binary = data[20 + struct.unpack_from("<I", data, 12)[0] + 8 :]
-    times = _accessor(doc, binary, sampler["input"], None)[:, 0]
+    times = glb_accessor(doc, binary, sampler["input"], None)[:, 0]
     np.testing.assert_allclose(times, np.arange(3) / 24, rtol=1e-7)
-    weights = _accessor(doc, binary, sampler["output"], None).reshape(3, 3)
+    weights = glb_accessor(doc, binary, sampler["output"], None).reshape(3, 3)
     np.testing.assert_array_equal(weights, np.eye(3))  # pose i alone from frame i on
     shapes = glb_json(glb_bytes(dataclasses.replace(sphere_poses, fps=None)))
     assert "animations" not in shapes

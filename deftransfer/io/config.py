@@ -15,7 +15,7 @@ import numpy as np
 from ..errors import ConfigError, MarkerError, quoted
 from ..settings import Constraints
 from .files import read_bytes, yaml_value
-from .markers import _marker_index, names_marker_file, parse_markers, read_markers
+from .markers import names_marker_file, parse_markers, read_markers, vertex_index
 from .registry import output_formats
 
 
@@ -201,7 +201,7 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
         fixed = obj.get("fixed") or []
         if not isinstance(fixed, Sequence) or isinstance(fixed, (str, bytes)):
             raise ConfigError(f"{where}.fixed: expected a list of target vertex indices")
-        fixed = np.array([_marker_index(v, f"{where}.fixed[{i}]") for i, v in enumerate(fixed)],
+        fixed = np.array([vertex_index(v, f"{where}.fixed[{i}]") for i, v in enumerate(fixed)],
                          np.int64)
     except MarkerError as err:
         raise ConfigError(str(err)) from None

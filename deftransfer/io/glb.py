@@ -259,7 +259,14 @@ def glb_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
 # Reading
 
 
-def _chunks_of(data: bytes, path: Path) -> tuple[dict, bytes]:
+def glb_chunks(data: bytes, path: Path) -> tuple[dict, bytes]:
+    """The JSON document and the binary chunk of the glb file ``data`` (read from ``path``).
+
+    Raises
+    ------
+    PoseError
+        Not a glb, another glTF version, invalid JSON, or truncated.
+    """
     if len(data) < 20 or data[:4] != _MAGIC:
         raise PoseError(f"{path}: not a binary glTF file (.glb); export the poses as glb")
     version, total = struct.unpack_from("<II", data, 4)
@@ -300,8 +307,15 @@ def _view_rows(doc: dict, binary: bytes, view_index: int, offset: int, dtype: np
     return np.ascontiguousarray(rows).view(dtype).reshape(count, width).astype(np.float64)
 
 
-def _accessor(doc: dict, binary: bytes, index: int, path: Path | None) -> np.ndarray:
-    """The accessor's data as a float64 (count, components) array (sparse ones too)."""
+def glb_accessor(doc: dict, binary: bytes, index: int, path: Path | None) -> np.ndarray:
+    """Accessor ``index`` of a glb's :func:`glb_chunks` as a float64 (count, components)
+    array (sparse ones too).
+
+    Raises
+    ------
+    PoseError
+        An accessor this reader cannot decode (external, compressed or out of range).
+    """
     try:
         acc = doc["accessors"][index]
         width = _COMPONENTS[acc["type"]]
@@ -348,11 +362,11 @@ def _morph_targets(doc: dict, binary: bytes, path: Path):
         if "POSITION" not in attrs or attrs["POSITION"] in seen:
             continue
         seen[attrs["POSITION"]] = None
-        base.append(_accessor(doc, binary, attrs["POSITION"], path))
+        base.append(glb_accessor(doc, binary, attrs["POSITION"], path))
         if VERTEX_ATTRIBUTE in attrs:
-            ids.append(_accessor(doc, binary, attrs[VERTEX_ATTRIBUTE], path)[:, 0])
+            ids.append(glb_accessor(doc, binary, attrs[VERTEX_ATTRIBUTE], path)[:, 0])
         deltas.append(np.stack([
-            _accessor(doc, binary, t["POSITION"], path) if "POSITION" in t
+            glb_accessor(doc, binary, t["POSITION"], path) if "POSITION" in t
             else np.zeros_like(base[-1]) for t in prim["targets"]]))
     if not base:
         raise PoseError(f"{path}: its mesh has no POSITION attribute")
@@ -372,7 +386,7 @@ def glb_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
         Not a glb, no morph targets, or a mesh that does not match the reference.
     """
     path = Path(path)
-    doc, binary = _chunks_of(read_bytes(path, PoseError, "glb"), path)
+    doc, binary = glb_chunks(read_bytes(path, PoseError, "glb"), path)
     try:
         mesh, B, D, ids = _morph_targets(doc, binary, path)
     except PoseError:  # a ValueError too, but already says what is wrong

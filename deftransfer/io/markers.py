@@ -39,7 +39,14 @@ def names_marker_file(value: Any) -> bool:
     return isinstance(value, str) and not re.fullmatch(_ONE_MARKER, value)
 
 
-def _marker_index(value: Any, where: str) -> int:
+def vertex_index(value: Any, where: str) -> int:
+    """A 0-based vertex index written as ``value`` (a whole number, or text of one).
+
+    Raises
+    ------
+    MarkerError
+        Not a whole number, negative, or too large for any mesh; named by ``where``.
+    """
     if isinstance(value, bool):
         raise MarkerError(f"{where}: {quoted(value)} is not a vertex index")
     if isinstance(value, (int, np.integer)):
@@ -70,7 +77,7 @@ def _marker_entry(entry: Any, where: str) -> tuple[int, int]:
                 f"{where}: {quoted(entry)} is not a marker (expected \"source:target\", "
                 "e.g. \"12:40\")"
             )
-        return _marker_index(parts[0], where), _marker_index(parts[1], where)
+        return vertex_index(parts[0], where), vertex_index(parts[1], where)
     if isinstance(entry, Mapping):
         if len(entry) != 1:
             raise MarkerError(
@@ -78,11 +85,11 @@ def _marker_entry(entry: Any, where: str) -> tuple[int, int]:
                 "{source: target} pair)"
             )
         ((s, t),) = entry.items()
-        return _marker_index(s, where), _marker_index(t, where)
+        return vertex_index(s, where), vertex_index(t, where)
     if isinstance(entry, Sequence) and not isinstance(entry, (bytes, bytearray)):
         if len(entry) != 2:
             raise MarkerError(f"{where}: {quoted(list(entry))} is not a [source, target] pair")
-        return _marker_index(entry[0], where), _marker_index(entry[1], where)
+        return vertex_index(entry[0], where), vertex_index(entry[1], where)
     raise MarkerError(
         f"{where}: {quoted(entry)} is not a marker (use \"source:target\", [source, target] "
         "or {source: target})"
@@ -176,7 +183,7 @@ def _markers_txt(text: str, path: Path) -> np.ndarray:
                 f"{path}: line {i + 1}: expected 'source target', found {quoted(line.strip())}"
             )
         where = f"{path}: line {i + 1}"
-        items.append((_marker_index(parts[0], where), _marker_index(parts[1], where)))
+        items.append((vertex_index(parts[0], where), vertex_index(parts[1], where)))
     return _checked_markers(items, str(path))
 
 
@@ -186,7 +193,7 @@ def _markers_cons(text: str, path: Path) -> np.ndarray:
     if not numbered:
         raise MarkerError(f"{path}: empty; expected a count line, then 'source, target' lines")
     i0, first = numbered[0]
-    count = _marker_index(first, f"{path}: line {i0 + 1} (the marker count)")
+    count = vertex_index(first, f"{path}: line {i0 + 1} (the marker count)")
     items = []
     for i, ln in numbered[1:]:
         parts = [p for p in re.split(r"[\s,]+", ln) if p]
@@ -194,7 +201,7 @@ def _markers_cons(text: str, path: Path) -> np.ndarray:
             raise MarkerError(
                 f"{path}: line {i + 1}: expected 'source, target', found {quoted(ln)}")
         where = f"{path}: line {i + 1}"
-        items.append((_marker_index(parts[0], where), _marker_index(parts[1], where)))
+        items.append((vertex_index(parts[0], where), vertex_index(parts[1], where)))
     if len(items) != count:
         raise MarkerError(
             f"{path}: the first line says {count} markers but {len(items)} follow; fix the count"
