@@ -1,8 +1,8 @@
 """Files in and out: every file deftransfer reads or writes is parsed or made here.
 
-Everything returned is plain numpy arrays or small frozen dataclasses; every
-problem is raised as a :mod:`deftransfer.errors` kind whose message names the
-file and the entry.
+Everything returned is plain numpy arrays, a :class:`~deftransfer.mesh.Mesh`, or
+small frozen dataclasses; every problem is raised as a :mod:`deftransfer.errors`
+kind whose message names the file and the entry.
 
 =========================  =====================================================
 ``atomic``                 atomic writes and all-or-nothing :class:`Staging`
@@ -12,15 +12,20 @@ file and the entry.
 ``config``                 job configs and YAML settings files
 ``correspondence_file``    the ``correspondence.npz`` format
 ``npz``                    deterministic ``.npz`` archives; the ``npz`` poses format
-``formats``                the registry of result and pose formats by name
 ``glb``                    binary glTF: morph targets, weights animation, materials
 ``pointcache``             the ``pc2`` and ``mdd`` point caches
 ``mtl``                    material libraries (base colours)
+``registry``               the table of result and pose formats by name (imports the
+                           format modules; none of them imports it)
 =========================  =====================================================
+
+This package only re-exports the modules' public names: importing it registers
+nothing and runs nothing.
 """
 
 from __future__ import annotations
 
+from ..mesh import DEFAULT_FPS, Mesh, ObjLayout, PoseSet, mesh_from_arrays
 from .atomic import Staging, atomic_path, write_bytes_atomic, write_text_atomic
 from .config import Config, read_config, read_yaml_mapping
 from .correspondence_file import (
@@ -35,26 +40,13 @@ from .correspondence_file import (
     load_correspondence,
     stored_correspondence,
 )
-from .formats import (
-    DEFAULT_FORMAT,
-    DEFAULT_FPS,
-    Format,
-    PoseSet,
-    output_format,
-    output_formats,
-    pose_format,
-    register,
-)
 from .glb import glb_bytes, glb_poses
 from .markers import parse_markers, read_markers
 from .mtl import read_mtl
 from .npz import npz_bytes, npz_pose_bytes, npz_poses
 from .obj import (
     SIGNIFICANT_DIGITS,
-    ObjLayout,
-    ObjMesh,
     ObjSurface,
-    mesh_from_arrays,
     obj_bytes,
     obj_polygon_arrays,
     obj_surface,
@@ -68,6 +60,15 @@ from .obj import (
     write_obj,
 )
 from .pointcache import mdd_bytes, mdd_poses, pc2_bytes, pc2_poses
+from .registry import (
+    DEFAULT_FORMAT,
+    FORMATS,
+    Format,
+    output_format,
+    output_formats,
+    pose_format,
+    register,
+)
 
 #: The name this function had before ``io`` became a package.
 obj_layout = obj_polygon_arrays
@@ -75,17 +76,18 @@ obj_layout = obj_polygon_arrays
 __all__ = [
     "ARRAYS",
     "CORRESPONDENCE_NAME",
+    "Config",
     "DEFAULT_FORMAT",
     "DEFAULT_FPS",
     "FORMAT",
+    "FORMATS",
     "FORMAT_VERSION",
-    "SIGNIFICANT_DIGITS",
-    "Config",
     "Format",
+    "Mesh",
     "ObjLayout",
-    "ObjMesh",
     "ObjSurface",
     "PoseSet",
+    "SIGNIFICANT_DIGITS",
     "Staging",
     "StoredCorrespondence",
     "atomic_path",

@@ -36,10 +36,11 @@ import numpy as np
 
 from .. import __version__
 from ..errors import DeftransferWarning, PoseError
+from ..geometry import vertex_normals
+from ..mesh import Mesh, PoseSet
 from .files import read_bytes
-from .formats import Format, PoseSet, register
 from .mtl import DEFAULT_COLOR, read_mtl
-from .obj import ObjMesh, fan_corners, obj_surface, recomputed_normals
+from .obj import fan_corners, obj_surface, recomputed_normals
 
 _MAGIC = b"glTF"
 _JSON, _BIN = 0x4E4F534A, 0x004E4942
@@ -112,16 +113,7 @@ def _unit(N: np.ndarray) -> np.ndarray:
     return out
 
 
-def _vertex_normals(mesh: ObjMesh, V: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals (sum of the adjacent triangles' cross products)."""
-    a, b, c = (V[mesh.F[:, k]] for k in range(3))
-    tri_n = np.cross(b - a, c - a)
-    idx = mesh.F.ravel()
-    w = np.repeat(tri_n, 3, axis=0)
-    return np.stack([np.bincount(idx, w[:, d], minlength=len(V)) for d in range(3)], axis=1)
-
-
-def _gl_vertices(mesh: ObjMesh, corner_vt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _gl_vertices(mesh: Mesh, corner_vt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """glTF vertices (one per distinct OBJ vertex, UV and normal at a corner).
 
     Returns the (v, vt, vn) index rows of the glTF vertices, (g, 3), sorted by OBJ
@@ -147,18 +139,18 @@ def _gl_vertices(mesh: ObjMesh, corner_vt: np.ndarray) -> tuple[np.ndarray, np.n
     return unique_rows, inverse.reshape(-1)[: len(keys)]
 
 
-def _gl_normals(mesh: ObjMesh, V: np.ndarray, rows: np.ndarray) -> np.ndarray:
+def _gl_normals(mesh: Mesh, V: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """Unit normals of the glTF vertices for positions V: the file's where it has them."""
     has_vn = rows[:, 2] >= 0
     if has_vn.all():
         return _unit(recomputed_normals(mesh, V)[rows[:, 2]])
-    N = _vertex_normals(mesh, V)[rows[:, 0]]
+    N = vertex_normals(V, mesh.F, unit=False)[rows[:, 0]]
     if has_vn.any():
         N[has_vn] = recomputed_normals(mesh, V)[rows[has_vn, 2]]
     return _unit(N)
 
 
-def _materials(mesh: ObjMesh, names: tuple[str, ...], libraries) -> list[dict]:
+def _materials(mesh: Mesh, names: tuple[str, ...], libraries) -> list[dict]:
     colors: dict[str, np.ndarray] = {}
     for lib in libraries:
         if not lib.is_file():
@@ -259,6 +251,7 @@ def glb_bytes(poses: PoseSet) -> bytes:
 
 
 def glb_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
+    """``<name>.glb``: the writer of the ``glb`` format (see :func:`glb_bytes`)."""
     yield f"{poses.name}.glb", glb_bytes(poses)
 
 
@@ -266,7 +259,14 @@ def glb_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
 # Reading
 
 
-def _chunks_of(data: bytes, path: Path) -> tuple[dict, bytes]:
+def glb_chunks(data: bytes, path: Path) -> tuple[dict, bytes]:
+    """The JSON document and the binary chunk of the glb file ``data`` (read from ``path``).
+
+    Raises
+    ------
+    PoseError
+        Not a glb, another glTF version, invalid JSON, or truncated.
+    """
     if len(data) < 20 or data[:4] != _MAGIC:
         raise PoseError(f"{path}: not a binary glTF file (.glb); export the poses as glb")
     version, total = struct.unpack_from("<II", data, 4)
@@ -307,8 +307,15 @@ def _view_rows(doc: dict, binary: bytes, view_index: int, offset: int, dtype: np
     return np.ascontiguousarray(rows).view(dtype).reshape(count, width).astype(np.float64)
 
 
-def _accessor(doc: dict, binary: bytes, index: int, path: Path | None) -> np.ndarray:
-    """The accessor's data as a float64 (count, components) array (sparse ones too)."""
+def glb_accessor(doc: dict, binary: bytes, index: int, path: Path | None) -> np.ndarray:
+    """Accessor ``index`` of a glb's :func:`glb_chunks` as a float64 (count, components)
+    array (sparse ones too).
+
+    Raises
+    ------
+    PoseError
+        An accessor this reader cannot decode (external, compressed or out of range).
+    """
     try:
         acc = doc["accessors"][index]
         width = _COMPONENTS[acc["type"]]
@@ -355,11 +362,11 @@ def _morph_targets(doc: dict, binary: bytes, path: Path):
         if "POSITION" not in attrs or attrs["POSITION"] in seen:
             continue
         seen[attrs["POSITION"]] = None
-        base.append(_accessor(doc, binary, attrs["POSITION"], path))
+        base.append(glb_accessor(doc, binary, attrs["POSITION"], path))
         if VERTEX_ATTRIBUTE in attrs:
-            ids.append(_accessor(doc, binary, attrs[VERTEX_ATTRIBUTE], path)[:, 0])
+            ids.append(glb_accessor(doc, binary, attrs[VERTEX_ATTRIBUTE], path)[:, 0])
         deltas.append(np.stack([
-            _accessor(doc, binary, t["POSITION"], path) if "POSITION" in t
+            glb_accessor(doc, binary, t["POSITION"], path) if "POSITION" in t
             else np.zeros_like(base[-1]) for t in prim["targets"]]))
     if not base:
         raise PoseError(f"{path}: its mesh has no POSITION attribute")
@@ -367,7 +374,7 @@ def _morph_targets(doc: dict, binary: bytes, path: Path):
     return mesh, np.concatenate(base), np.concatenate(deltas, axis=1), ids_all
 
 
-def glb_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
+def glb_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
     """The morph targets of the first mesh of a glb that has them, as poses of ``reference``.
 
     Returns the target names (``extras.targetNames``, else ``<file>-<k>``) and the
@@ -379,7 +386,7 @@ def glb_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
         Not a glb, no morph targets, or a mesh that does not match the reference.
     """
     path = Path(path)
-    doc, binary = _chunks_of(read_bytes(path, PoseError, "glb"), path)
+    doc, binary = glb_chunks(read_bytes(path, PoseError, "glb"), path)
     try:
         mesh, B, D, ids = _morph_targets(doc, binary, path)
     except PoseError:  # a ValueError too, but already says what is wrong
@@ -423,8 +430,3 @@ def glb_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
                                                                 for s in names)):
         names = [f"{path.stem}-{k + 1:04d}" for k in range(P)]
     return list(names), poses
-
-
-register(Format(name="glb", suffix=".glb", description="one binary glTF 2.0 file: the target "
-                "with a morph target per pose (named after it) and, for a sequence, a weights "
-                "animation", write=glb_files, read=glb_poses))

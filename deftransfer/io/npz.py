@@ -6,16 +6,12 @@ import io
 import zipfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import PoseError
+from ..mesh import Mesh, PoseSet
 from .files import read_bytes
-from .formats import Format, PoseSet, register
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .obj import ObjMesh
 
 
 def npz_bytes(**arrays: np.ndarray) -> bytes:
@@ -44,7 +40,7 @@ def npz_pose_bytes(poses: PoseSet) -> bytes:
                      fps=np.array(poses.fps or 0.0))
 
 
-def npz_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
+def npz_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
     """The ``poses`` and ``names`` of an ``.npz`` written by :func:`npz_pose_bytes`.
 
     Raises
@@ -68,9 +64,6 @@ def npz_poses(path: Path, reference: ObjMesh) -> tuple[list[str], np.ndarray]:
     return [str(s) for s in names], V.astype(np.float64)
 
 
-def _npz_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
+def npz_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
+    """``<name>.npz``: the writer of the ``npz`` format (see :func:`npz_pose_bytes`)."""
     yield f"{poses.name}.npz", npz_pose_bytes(poses)
-
-
-register(Format(name="npz", suffix=".npz", description="a NumPy archive: poses (P, n, 3), "
-                "names (P,), F, fps", write=_npz_files, read=npz_poses))
