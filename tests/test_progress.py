@@ -2,7 +2,7 @@ import io
 import re
 import time
 
-from deftransfer.pipeline import _Progress
+from deftransfer.progress import Progress
 
 
 class Terminal(io.StringIO):
@@ -12,7 +12,7 @@ class Terminal(io.StringIO):
 
 def test_progress_off_a_terminal_is_plain_lines_with_rate_and_time_left():
     log = io.StringIO()
-    progress = _Progress(False, stream=log, delay=0.0, interval=0.0)
+    progress = Progress(False, stream=log, delay=0.0, interval=0.0)
     with progress.bar(4, "correspondence") as bar:
         for _ in range(4):
             time.sleep(0.01)
@@ -32,11 +32,11 @@ def test_progress_off_a_terminal_is_plain_lines_with_rate_and_time_left():
 
 def test_progress_off_a_terminal_is_silent_for_short_steps_and_throttled():
     log = io.StringIO()
-    progress = _Progress(False, stream=log, delay=60.0)
+    progress = Progress(False, stream=log, delay=60.0)
     with progress.bar(3, "poses") as bar, progress.step("factorising"):
         bar.update(3)
     assert log.getvalue() == ""
-    progress = _Progress(False, stream=log, delay=0.0, interval=3600.0)
+    progress = Progress(False, stream=log, delay=0.0, interval=3600.0)
     with progress.bar(100, "poses", unit="pose") as bar:
         for _ in range(100):
             bar.update()
@@ -46,7 +46,7 @@ def test_progress_off_a_terminal_is_silent_for_short_steps_and_throttled():
 
 def test_progress_on_a_terminal_is_a_bar_with_rate_and_time_left():
     tty = Terminal()
-    progress = _Progress(False, stream=tty, delay=0.0)
+    progress = Progress(False, stream=tty, delay=0.0)
     with progress.bar(3, "correspondence") as bar:
         for _ in range(3):
             time.sleep(0.15)  # past tqdm's redraw interval
@@ -55,14 +55,14 @@ def test_progress_on_a_terminal_is_a_bar_with_rate_and_time_left():
     assert "\r" in text and "2/3" in text
     assert re.search(r"00:00 elapsed, 00:00 left,\s+[\d.]+ ?(step/s|s/step)", text), text
     tty = Terminal()
-    with _Progress(False, stream=tty, delay=0.0).step("factorising"):
+    with Progress(False, stream=tty, delay=0.0).step("factorising"):
         time.sleep(0.7)
     assert "factorising: 00:00 elapsed" in tty.getvalue()
 
 
 def test_quiet_progress_writes_nothing():
     log = Terminal()
-    progress = _Progress(True, stream=log, delay=0.0)
+    progress = Progress(True, stream=log, delay=0.0)
     with progress.bar(2, "x") as bar, progress.step("y"):
         bar.update(2)
     assert log.getvalue() == ""
