@@ -40,7 +40,6 @@ from .io import (
     load_correspondence,
     mesh_from_arrays,
     output_formats,
-    pose_format,
     read_config,
     read_markers,
     read_obj,
@@ -52,14 +51,12 @@ from .io import (
     with_materials_for,
 )
 from .io.atomic import previous_result
+from .poses import SourcePoses, read_poses, scaled_poses
 from .progress import Progress
 from .settings import POSE_BATCH, Constraints, Settings
 from .similarity import SNAP_NOTE_DEGREES, Similarity, rotation_text
 from .transfer import Transfer
 from .validate import checked_markers
-
-#: Poses whose best-fit scale to the reference is outside this range get a warning.
-POSE_SCALE_TOLERANCE = (0.8, 1.25)
 
 
 @dataclasses.dataclass
@@ -91,91 +88,6 @@ def load_settings(
         obj = obj.get("settings", obj) if isinstance(obj.get("settings"), dict) else obj
         settings = Settings.from_mapping({**settings.to_dict(), **obj}, str(settings_file))
     return settings.replace(**overrides)
-
-
-# --------------------------------------------------------------------------------------
-# Poses
-
-
-def pose_scale_estimate(V_reference: np.ndarray, F: np.ndarray, poses: np.ndarray) -> float:
-    """The factor that brings ``poses`` to the reference's size.
-
-    The median, over every edge of every pose, of the reference edge length over
-    the pose's: articulation bends a mesh but hardly stretches its edges, so this
-    finds an export scale even when every pose differs from the reference (for
-    the low-poly cat's run cycle it gives 10.00, where best-fit similarities
-    give 7.1 to 10.7 depending on the frame).
-    """
-    E = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), 1), axis=0)
-    ref = np.linalg.norm(V_reference[E[:, 0]] - V_reference[E[:, 1]], axis=1)
-    posed = np.linalg.norm(poses[:, E[:, 0]] - poses[:, E[:, 1]], axis=2)
-    ok = (posed > 0) & (ref > 0)[None, :]
-    if not ok.any():
-        return 1.0
-    return float(np.median((ref[None, :] / np.where(ok, posed, 1.0))[ok]))
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class SourcePoses:
-    """The source poses of a transfer, read and checked against the source reference."""
-
-    V: np.ndarray  # (P, n, 3)
-    names: tuple[str, ...]  # output files and morph targets are named after these
-    labels: tuple[str, ...]  # where each came from ("walk_03.obj", "run.pc2 (run-0003)")
-
-
-def read_poses(
-    paths: Sequence[Path], reference: ObjMesh, progress: Progress
-) -> SourcePoses:
-    """Read and check every pose file against the source reference.
-
-    A file holds one pose (OBJ) or several (glb, pc2, mdd, npz: see
-    :mod:`deftransfer.io.formats`); pose names must be unique.
-    """
-    names: list[str] = []
-    labels: list[str] = []
-    blocks: list[np.ndarray] = []
-    seen: dict[str, Path] = {}
-    with progress.bar(len(paths), "reading poses") as bar:
-        for p in paths:
-            p = Path(p)
-            got, V = pose_format(p).read(p, reference)
-            for name in got:
-                if name in seen:
-                    raise ConfigError(
-                        f"{p}: has the same name as {seen[name]}; outputs are named after the "
-                        "pose files, so rename one" if got == [p.stem] else
-                        f"{p}: pose {name!r} has the same name as one of {seen[name]}; outputs "
-                        "are named after the poses, so rename one"
-                    )
-                seen[name] = p
-            names += got
-            labels += [p.name] if len(got) == 1 else [f"{p.name} ({n})" for n in got]
-            blocks.append(V)
-            bar.update()
-    return SourcePoses(V=np.concatenate(blocks) if blocks else np.empty(
-        (0, len(reference.V), 3)), names=tuple(names), labels=tuple(labels))
-
-
-def _scaled_poses(
-    poses: np.ndarray, reference: ObjMesh, pose_scale: float | str | None, where: str
-) -> tuple[np.ndarray, float]:
-    estimate = pose_scale_estimate(reference.V, reference.F, poses)
-    if pose_scale == "auto":
-        return poses * estimate, estimate
-    if pose_scale is not None:
-        return poses * float(pose_scale), float(pose_scale)
-    lo, hi = POSE_SCALE_TOLERANCE
-    if not lo <= estimate <= hi:
-        warnings.warn(
-            f"{where}: the poses are about {1 / estimate:.3g} times the size of the source "
-            f"reference (median edge-length ratio {estimate:.3g}); if they were exported at "
-            f"another scale, pass --pose-scale {estimate:.3g} (or auto), or set "
-            "source: pose_scale: in the config",
-            DeftransferWarning,
-            stacklevel=2,
-        )
-    return poses, 1.0
 
 
 # --------------------------------------------------------------------------------------
@@ -497,7 +409,7 @@ def run_transfer(
     if any(fmt.name == "obj" for fmt in writers):
         _refuse_early(shared or Staging(inputs),
                       [(out_dir / f"{name}.obj", obj_replaces) for name in read.names])
-    V_poses, scale = _scaled_poses(read.V, source, pose_scale, str(pose_paths[0].parent))
+    V_poses, scale = scaled_poses(read.V, source, pose_scale, str(pose_paths[0].parent))
     if shapes:
         constraints = (Constraints() if constraints is None else constraints).for_shapes()
     report.timings["load"] = time.perf_counter() - t0

@@ -40,7 +40,7 @@ from deftransfer import Settings, Transfer, correspond  # noqa: E402
 from deftransfer.geometry import bbox_diagonal  # noqa: E402
 from deftransfer.io import obj_bytes, read_config, read_obj, read_obj_pose  # noqa: E402
 from deftransfer.linalg import backend_available  # noqa: E402
-from deftransfer.pipeline import pose_scale_estimate  # noqa: E402
+from deftransfer.poses import pose_scale_estimate  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -1,0 +1,53 @@
+import warnings
+
+import numpy as np
+import pytest
+from conftest import bend, icosphere, random_rotation, write_obj_text
+
+from deftransfer.errors import ConfigError, DeftransferWarning
+from deftransfer.io import mesh_from_arrays, read_obj
+from deftransfer.poses import pose_scale_estimate, read_poses, scaled_poses
+from deftransfer.progress import Progress
+
+
+def test_pose_scale_estimate_undoes_an_export_scale_of_moved_poses(rng):
+    V, F = icosphere(2)
+    poses = np.stack([0.1 * V @ random_rotation(rng).T + rng.standard_normal(3)
+                      for _ in range(3)])
+    assert pose_scale_estimate(V, F, poses) == pytest.approx(10.0, rel=1e-12)
+    assert pose_scale_estimate(V, F, np.zeros((2, *V.shape))) == 1.0  # no edge to measure
+
+
+def test_scaled_poses_by_a_factor_by_the_estimate_or_kept_with_a_warning():
+    V, F = icosphere(2)
+    reference = mesh_from_arrays(V, F)
+    poses = np.stack([bend(V, 0.3), bend(V, 0.6)]) * 0.01
+    estimate = pose_scale_estimate(V, F, poses)
+    got, used = scaled_poses(poses, reference, "auto", "poses")
+    assert used == estimate and np.array_equal(got, poses * estimate)
+    got, used = scaled_poses(poses, reference, 2, "poses")
+    assert used == 2.0 and np.array_equal(got, poses * 2)
+    with pytest.warns(DeftransferWarning, match=r"^poses: the poses are about 0\.0\d+ times the "
+                      r"size of the source reference .*pass --pose-scale \d+"):
+        got, used = scaled_poses(poses, reference, None, "poses")
+    assert used == 1.0 and got is poses
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        scaled_poses(poses * estimate, reference, None, "poses")  # the right size: no warning
+
+
+def test_read_poses_names_labels_and_refuses_a_name_twice(tmp_path):
+    V, F = icosphere(1)
+    reference = read_obj(write_obj_text(tmp_path / "ref.obj", V, F))
+    (tmp_path / "b").mkdir()
+    paths = [write_obj_text(tmp_path / "walk_01.obj", bend(V, 0.2), F),
+             write_obj_text(tmp_path / "walk_02.obj", bend(V, 0.4), F)]
+    read = read_poses(paths, reference, Progress(True))
+    assert read.names == ("walk_01", "walk_02") and read.labels == ("walk_01.obj", "walk_02.obj")
+    assert read.V.shape == (2, len(V), 3)
+    assert np.allclose(read.V[1], bend(V, 0.4), rtol=0, atol=1e-12)
+    again = write_obj_text(tmp_path / "b" / "walk_01.obj", V, F)
+    with pytest.raises(ConfigError, match=r"b/walk_01\.obj: has the same name as .*/walk_01\.obj; "
+                       "outputs are named after the pose files, so rename one"):
+        read_poses([*paths, again], reference, Progress(True))
+    assert read_poses([], reference, Progress(True)).V.shape == (0, len(V), 3)
