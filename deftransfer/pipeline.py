@@ -22,7 +22,6 @@ from .correspondence import correspond
 from .errors import (
     ConfigError,
     CorrespondenceError,
-    DeftransferError,
     DeftransferWarning,
     MarkerError,
     MeshError,
@@ -36,7 +35,6 @@ from .io import (
     Staging,
     StoredCorrespondence,
     correspondence_bytes,
-    correspondence_target,
     load_correspondence,
     mesh_from_arrays,
     output_formats,
@@ -46,11 +44,10 @@ from .io import (
     read_yaml_mapping,
     reread_obj,
     result_header,
-    result_target,
     stored_correspondence,
     with_materials_for,
 )
-from .io.atomic import previous_result
+from .io.commit import correspondence_for, format_result_for, refuse_early, result_for
 from .poses import SourcePoses, read_poses, scaled_poses
 from .progress import Progress
 from .settings import POSE_BATCH, Constraints, Settings
@@ -128,63 +125,6 @@ def _obj_header(target: ObjMesh, pose: str, corr_path: Path) -> str:
                          version=__version__)
 
 
-# What an output may replace: a previous result of this tool for the same target
-# (the staging layer refuses inputs and everything else).
-
-
-def _result_for(target_path: Path | None):
-    """``replaces`` for result OBJs: the header names the same target."""
-    from .errors import printable
-
-    def replaces(path: Path) -> bool:
-        named = result_target(path)
-        if named is None:
-            return False
-        if target_path is None:
-            return True
-        if named.startswith("/"):
-            return named == printable(os.path.abspath(target_path))
-        return named == printable(Path(target_path).name)  # written by an older version
-
-    return replaces
-
-
-def _correspondence_for(target_path: Path | None):
-    """``replaces`` for correspondence files: one made for the same target (or a damaged
-    one of this tool, whose target cannot be read)."""
-    want = os.path.abspath(target_path) if target_path else ""
-
-    def replaces(path: Path) -> bool:
-        recorded = correspondence_target(path)
-        return previous_result(path) if recorded is None else recorded == want
-
-    return replaces
-
-
-def _format_result_for(fmt, target: ObjMesh, obj_replaces):
-    """``replaces`` for the files of result format ``fmt``: OBJs by their header; a
-    one-file format if its own reader reads it as poses of this target."""
-    if fmt.name == "obj":
-        return obj_replaces
-    if fmt.read is None:
-        return None  # the staging layer's default: the file says "deftransfer"
-
-    def replaces(path: Path) -> bool:
-        try:
-            fmt.read(path, target)
-        except DeftransferError:
-            return False
-        return True
-
-    return replaces
-
-
-def _refuse_early(stage: Staging, checks) -> None:
-    """Refuse outputs that may not be written before the long computation, not after."""
-    for path, replaces in checks:
-        stage.check(path, replaces)
-
-
 def run_correspond(
     source_path: str | os.PathLike | ObjMesh,
     target_path: str | os.PathLike,
@@ -224,7 +164,7 @@ def run_correspond(
     report.timings["load"] = time.perf_counter() - t0
     inputs = [("source mesh", source.path), ("target mesh", target.path),
               ("marker file", None if isinstance(markers, np.ndarray) else markers)]
-    corr_replaces = _correspondence_for(target.path)
+    corr_replaces = correspondence_for(target.path)
     settings = settings or Settings()
     t0 = time.perf_counter()
     findings = diagnostics.marker_findings(V_source=source.V, F_source=source.F,
@@ -405,9 +345,9 @@ def run_transfer(
     inputs = [("correspondence file", loaded), ("target mesh", target.path),
               ("source mesh", stored.meta.get("source_path") or None),
               *(("pose", p) for p in pose_paths)]
-    obj_replaces = _result_for(target.path)
+    obj_replaces = result_for(target.path)
     if any(fmt.name == "obj" for fmt in writers):
-        _refuse_early(shared or Staging(inputs),
+        refuse_early(shared or Staging(inputs),
                       [(out_dir / f"{name}.obj", obj_replaces) for name in read.names])
     V_poses, scale = scaled_poses(read.V, source, pose_scale, str(pose_paths[0].parent))
     if shapes:
@@ -449,7 +389,7 @@ def run_transfer(
         # OBJ files name the target's material files from the results folder.
         posed_obj = dataclasses.replace(posed, mesh=with_materials_for(target, out_dir))
         for fmt in writers:
-            replaces = _format_result_for(fmt, target, obj_replaces)
+            replaces = format_result_for(fmt, target, obj_replaces)
             with progress.bar(len(V_poses), f"writing {fmt.name}") as bar:
                 files = stack.enter_context(contextlib.closing(
                     fmt.write(posed_obj if fmt.name == "obj" else posed)))
@@ -519,7 +459,7 @@ def run_config(
         # A result that would replace an input (--out in the poses' folder) is refused
         # before the correspondence, not after it (whether other files there may be
         # replaced is checked once the inputs are known to be good).
-        _refuse_early(stage, [(Path(out_dir) / f"{name}.obj", lambda path: True)
+        refuse_early(stage, [(Path(out_dir) / f"{name}.obj", lambda path: True)
                               for name in poses.names])
         rep_c, stored = run_correspond(
             source, config.target_reference, config.markers,

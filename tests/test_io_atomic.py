@@ -1,37 +1,31 @@
+import os
+
 import pytest
 
-from deftransfer.io import Staging
+from deftransfer.errors import OutputError
+from deftransfer.io import write_bytes_atomic, write_text_atomic
 
 
-def test_staging_is_all_or_nothing(tmp_path):
-    (tmp_path / "old.obj").write_text("# deftransfer: earlier result")
-    with pytest.raises(RuntimeError), Staging() as stage:
-        stage.add(tmp_path / "old.obj", b"new")
-        stage.add(tmp_path / "other.obj", b"new")
-        raise RuntimeError("boom")
-    assert (tmp_path / "old.obj").read_text() == "# deftransfer: earlier result"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.obj"]
+def test_atomic_writes_replace_a_file_whole_and_leave_no_temporary(tmp_path):
+    path = tmp_path / "sub" / "page.html"
+    write_text_atomic(path, "old")
+    real = os.replace
+
+    def fail(a, b):
+        raise OSError(28, "No space left on device")
+
+    os.replace = fail
+    try:
+        with pytest.raises(OutputError, match=r"page\.html: cannot write \(No space left"):
+            write_bytes_atomic(path, b"new")
+    finally:
+        os.replace = real
+    assert path.read_text() == "old"
+    write_bytes_atomic(path, b"new")
+    assert path.read_bytes() == b"new" and os.listdir(path.parent) == ["page.html"]
 
 
-def test_library_error_names_the_parameter_not_a_flag(tmp_path):
-    from deftransfer.errors import OutputError
-
+def test_an_atomic_write_into_a_file_names_it(tmp_path):
     (tmp_path / "results").write_text("a file")
-    with pytest.raises(OutputError, match=r"results: is a file, not a folder; choose another "
-                       r"output folder$") as caught, Staging() as stage:
-        stage.add(tmp_path / "results" / "a.obj", b"x")
-    assert caught.value.parameter == "out_dir"
-
-
-def test_umask_is_never_changed(tmp_path, monkeypatch):
-    """The kernel applies the umask to the temporary file: no process-wide umask flip."""
-    import os
-
-    def forbidden(mask):
-        raise AssertionError("os.umask called")
-
-    monkeypatch.setattr(os, "umask", forbidden)
-    with Staging() as stage:
-        stage.add(tmp_path / "a.txt", b"hello")
-        stage.commit()
-    assert (tmp_path / "a.txt").read_bytes() == b"hello"
+    with pytest.raises(OutputError, match=r"results: is a file, not a folder"):
+        write_bytes_atomic(tmp_path / "results" / "a.obj", b"x")

@@ -5,7 +5,9 @@ problem is raised as a :mod:`deftransfer.errors` kind whose message names the
 file and the entry.
 
 =========================  =====================================================
-``atomic``                 atomic writes and all-or-nothing :class:`Staging`
+``atomic``                 atomic writes of single files (temporary file, then rename)
+``commit``                 all-or-nothing :class:`Staging` of a command's results into
+                           its output folder, and what they may replace
 ``files``                  reading bytes and YAML with errors that name the file
 ``obj``                    OBJ meshes (reader, layout-keeping writer)
 ``markers``                marker files and lists
@@ -21,7 +23,8 @@ file and the entry.
 
 from __future__ import annotations
 
-from .atomic import Staging, atomic_path, write_bytes_atomic, write_text_atomic
+from .atomic import write_bytes_atomic, write_text_atomic
+from .commit import Staging
 from .config import Config, read_config, read_yaml_mapping
 from .correspondence_file import (
     ARRAYS,
@@ -88,7 +91,6 @@ __all__ = [
     "PoseSet",
     "Staging",
     "StoredCorrespondence",
-    "atomic_path",
     "correspondence_bytes",
     "correspondence_meta",
     "correspondence_target",
