@@ -12,13 +12,13 @@ import dataclasses
 import os
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__, diagnostics
-from .correspondence import correspond
+from .correspondence import Correspondence, correspond
 from .errors import (
     ConfigError,
     CorrespondenceError,
@@ -30,6 +30,7 @@ from .geometry import bbox_diagonal, surface_size
 from .io import (
     CORRESPONDENCE_NAME,
     DEFAULT_FPS,
+    Format,
     ObjMesh,
     PoseSet,
     Staging,
@@ -47,7 +48,13 @@ from .io import (
     stored_correspondence,
     with_materials_for,
 )
-from .io.commit import correspondence_for, format_result_for, refuse_early, result_for
+from .io.commit import (
+    Replaces,
+    correspondence_for,
+    format_result_for,
+    refuse_early,
+    result_for,
+)
 from .poses import SourcePoses, read_poses, scaled_poses
 from .progress import Progress
 from .settings import POSE_BATCH, Constraints, Settings
@@ -89,6 +96,32 @@ def load_settings(
 
 # --------------------------------------------------------------------------------------
 # Commands
+
+
+@contextlib.contextmanager
+def _timed(report: Report, step: str) -> Iterator[None]:
+    """Add the seconds the block takes to ``report.timings[step]`` (a step timed in
+    parts, such as the checks before and after the correspondence, adds up)."""
+    t0 = time.perf_counter()
+    yield
+    report.timings[step] = report.timings.get(step, 0.0) + time.perf_counter() - t0
+
+
+@contextlib.contextmanager
+def _staging(
+    shared: Staging | None, inputs: Sequence[tuple[str, str | os.PathLike | None]],
+    report: Report,
+) -> Iterator[Staging]:
+    """Where a command stages its outputs: ``shared`` (its caller commits), or a new
+    staging committed when the block ends, the files it wrote into ``report.files``.
+    No output may replace one of the ``(role, path)`` ``inputs``."""
+    if shared is not None:
+        shared.protect(*inputs)
+        yield shared
+        return
+    with Staging(inputs) as stage:
+        yield stage
+        report.files = stage.commit()
 
 
 def _target_mesh(stored: StoredCorrespondence) -> ObjMesh:
@@ -147,9 +180,52 @@ def run_correspond(
     progress = Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
-    t0 = time.perf_counter()
-    source = source_path if isinstance(source_path, ObjMesh) else read_obj(source_path)
-    target = read_obj(target_path)
+    with _timed(report, "load"):
+        source = source_path if isinstance(source_path, ObjMesh) else read_obj(source_path)
+        target = read_obj(target_path)
+        M, where = _input_markers(markers, markers_name, source=source, target=target)
+    inputs = [("source mesh", source.path), ("target mesh", target.path),
+              ("marker file", None if isinstance(markers, np.ndarray) else markers)]
+    settings = settings or Settings()
+    with _timed(report, "checks"):
+        findings = diagnostics.marker_findings(V_source=source.V, F_source=source.F,
+                                               V_target=target.V, F_target=target.F, markers=M,
+                                               where=where)
+        _warn_findings(findings, strict, where)
+    with (_timed(report, "correspondence"),
+          progress.bar(len(settings.w_closest), "correspondence") as bar):
+        corr = correspond(
+            V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F,
+            markers=M, settings=settings, progress=lambda done, total, msg: bar.update(),
+            names=(str(source.path or "source"), str(target.path or "target")),
+        )
+    report.timings.update(corr.timings)
+    with _timed(report, "checks"):
+        fit, after, marker_fit = _fit_checks(corr, source=source, target=target, where=where,
+                                             target_distance=html)
+        _warn_findings(after, strict, where)
+    report.counts.update(warnings=len(findings) + len(after), **_correspondence_counts(corr))
+    report.notes += _rotation_notes(corr.stats["rotation"], corr.similarity, where)
+    stored = stored_correspondence(
+        out_dir / CORRESPONDENCE_NAME, source=source, target=target, pairs=corr.pairs,
+        markers=corr.markers, V_source_deformed=corr.V_source_deformed,
+        settings=corr.settings.to_dict(), stats=corr.stats, similarity=corr.similarity,
+    )
+    data = correspondence_bytes(stored)
+    with _staging(shared, inputs, report) as stage:
+        stage.add(out_dir / CORRESPONDENCE_NAME, data, replaces=correspondence_for(target.path))
+        if html:
+            with _timed(report, "html"):
+                _stage_correspondence_page(stage, out_dir, stored, fit, marker_fit)
+    return report, stored
+
+
+def _input_markers(
+    markers: str | os.PathLike | np.ndarray, markers_name: str | None, *, source: ObjMesh,
+    target: ObjMesh
+) -> tuple[np.ndarray, str]:
+    """The markers (a marker file, or an array that messages call ``markers_name``)
+    checked against both meshes, and what messages call them."""
     if isinstance(markers, np.ndarray):
         M, where = markers, markers_name or "markers"
     else:
@@ -161,64 +237,37 @@ def run_correspond(
         if hint:
             raise MarkerError(f"{err}; {hint}") from err
         raise
-    report.timings["load"] = time.perf_counter() - t0
-    inputs = [("source mesh", source.path), ("target mesh", target.path),
-              ("marker file", None if isinstance(markers, np.ndarray) else markers)]
-    corr_replaces = correspondence_for(target.path)
-    settings = settings or Settings()
-    t0 = time.perf_counter()
-    findings = diagnostics.marker_findings(V_source=source.V, F_source=source.F,
-                                           V_target=target.V, F_target=target.F, markers=M,
-                                           where=where)
-    _warn_findings(findings, strict, where)
+    return M, where
 
-    t0 = time.perf_counter()
-    with progress.bar(len(settings.w_closest), "correspondence") as bar:
-        corr = correspond(
-            V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F,
-            markers=M, settings=settings, progress=lambda done, total, msg: bar.update(),
-            names=(str(source.path or "source"), str(target.path or "target")),
-        )
-    report.timings["correspondence"] = time.perf_counter() - t0
-    report.timings.update(corr.timings)
-    t0 = time.perf_counter()
+
+def _fit_checks(
+    corr: Correspondence, *, source: ObjMesh, target: ObjMesh, where: str, target_distance: bool
+) -> tuple[diagnostics.FitReport, list[diagnostics.Finding], diagnostics.MarkerFit]:
+    """How well the deformed source fits the target, what looks wrong in it (with the
+    cause, if it is too few markers), and how well the markers fit a similarity."""
     fit = diagnostics.fit_findings(V_source_deformed=corr.V_source_deformed, F_source=source.F,
                                    V_target=target.V, F_target=target.F, pairs=corr.pairs,
-                                   where=str(target.path or "target"), target_distance=html)
+                                   where=str(target.path or "target"),
+                                   target_distance=target_distance)
     after = fit.findings
     if after:  # name the cause, if it is too few markers
         after = after + diagnostics.coverage_findings(V_source=source.V, F_source=source.F,
                                                       markers=corr.markers, where=where)
-    _warn_findings(after, strict, where)
     marker_fit = diagnostics.marker_fit(V_source=source.V, V_target=target.V, markers=corr.markers,
                                         size=surface_size(target.V, target.F))
-    report.timings["checks"] = time.perf_counter() - t0
-    report.counts["warnings"] = len(findings) + len(after)
-    report.counts.update(
-        pairs=len(corr.pairs),
-        target_unmatched=corr.stats["target_triangles"] - corr.stats["target_triangles_matched"],
-        target_triangles=corr.stats["target_triangles"],
-        markers=len(corr.markers),
-        similarity=corr.stats["rotation"]["summary"],
-    )
-    report.notes += _rotation_notes(corr.stats["rotation"], corr.similarity, where)
-    stored = stored_correspondence(
-        out_dir / CORRESPONDENCE_NAME, source=source, target=target, pairs=corr.pairs,
-        markers=corr.markers, V_source_deformed=corr.V_source_deformed,
-        settings=corr.settings.to_dict(), stats=corr.stats, similarity=corr.similarity,
-    )
-    data = correspondence_bytes(stored)
-    with contextlib.ExitStack() as stack:
-        stage = shared if shared is not None else stack.enter_context(Staging())
-        stage.protect(*inputs)
-        stage.add(out_dir / CORRESPONDENCE_NAME, data, replaces=corr_replaces)
-        if html:
-            t0 = time.perf_counter()
-            _stage_correspondence_page(stage, out_dir, stored, fit, marker_fit)
-            report.timings["html"] = time.perf_counter() - t0
-        if shared is None:
-            report.files = stage.commit()
-    return report, stored
+    return fit, after, marker_fit
+
+
+def _correspondence_counts(corr: Correspondence) -> dict[str, float | str]:
+    """What the command's summary line says of a correspondence."""
+    return {
+        "pairs": len(corr.pairs),
+        "target_unmatched": (corr.stats["target_triangles"]
+                             - corr.stats["target_triangles_matched"]),
+        "target_triangles": corr.stats["target_triangles"],
+        "markers": len(corr.markers),
+        "similarity": corr.stats["rotation"]["summary"],
+    }
 
 
 def _rotation_notes(rotation: dict, used: Similarity, where: str) -> list[str]:
@@ -332,82 +381,112 @@ def run_transfer(
     if not poses:
         raise ConfigError("no poses given; give the source poses to transfer", parameter="poses")
     writers = output_formats(formats)
-    t0 = time.perf_counter()
-    if isinstance(correspondence, StoredCorrespondence):
-        stored = correspondence
-    else:
-        stored = load_correspondence(correspondence or out_dir / CORRESPONDENCE_NAME)
-    target = _target_mesh(stored)
-    source = _source_reference(stored)
-    pose_paths = [Path(os.path.abspath(p)) for p in poses]
-    read = read_poses(pose_paths, source, progress) if pose_arrays is None else pose_arrays
-    loaded = None if isinstance(correspondence, StoredCorrespondence) else stored.path
-    inputs = [("correspondence file", loaded), ("target mesh", target.path),
-              ("source mesh", stored.meta.get("source_path") or None),
-              *(("pose", p) for p in pose_paths)]
-    obj_replaces = result_for(target.path)
-    if any(fmt.name == "obj" for fmt in writers):
-        refuse_early(shared or Staging(inputs),
-                      [(out_dir / f"{name}.obj", obj_replaces) for name in read.names])
-    V_poses, scale = scaled_poses(read.V, source, pose_scale, str(pose_paths[0].parent))
-    if shapes:
-        constraints = (Constraints() if constraints is None else constraints).for_shapes()
-    report.timings["load"] = time.perf_counter() - t0
+    with _timed(report, "load"):
+        stored = _given_correspondence(correspondence, out_dir)
+        target, source = _target_mesh(stored), _source_reference(stored)
+        pose_paths = [Path(os.path.abspath(p)) for p in poses]
+        read = read_poses(pose_paths, source, progress) if pose_arrays is None else pose_arrays
+        inputs = _transfer_inputs(correspondence, stored, target, pose_paths)
+        obj_replaces = result_for(target.path)
+        if any(fmt.name == "obj" for fmt in writers):
+            refuse_early(shared or Staging(inputs),
+                         [(out_dir / f"{name}.obj", obj_replaces) for name in read.names])
+        V_poses, scale = scaled_poses(read.V, source, pose_scale, str(pose_paths[0].parent))
+        if shapes:
+            constraints = (Constraints() if constraints is None else constraints).for_shapes()
     report.counts["pose_scale"] = scale
+    results = _transferred(stored, target, V_poses, constraints=constraints, solver=solver,
+                           progress=progress, report=report)
+    posed = _posed_target(target, results, read, stored.path,
+                          fps=None if shapes else (fps or DEFAULT_FPS))
+    with _staging(shared, inputs, report) as stage:
+        with _timed(report, "write"):
+            downloads = _stage_results(stage, out_dir, writers, posed, obj_replaces, progress)
+        if html:
+            with _timed(report, "html"):
+                report.index = _stage_pose_pages(stage, out_dir, stored, list(read.names),
+                                                 V_poses, results, progress,
+                                                 downloads=downloads, shapes=shapes, fps=fps)
+    return report, results
 
-    t0 = time.perf_counter()
+
+def _given_correspondence(
+    correspondence: str | os.PathLike | StoredCorrespondence | None, out_dir: Path
+) -> StoredCorrespondence:
+    """The correspondence given, or read from its file (by default ``out_dir``'s)."""
+    if isinstance(correspondence, StoredCorrespondence):
+        return correspondence
+    return load_correspondence(correspondence or out_dir / CORRESPONDENCE_NAME)
+
+
+def _transfer_inputs(
+    correspondence: str | os.PathLike | StoredCorrespondence | None,
+    stored: StoredCorrespondence,
+    target: ObjMesh,
+    pose_paths: Sequence[Path],
+) -> list[tuple[str, str | os.PathLike | None]]:
+    """A transfer's input files, as ``(role, path)``: no output may replace one."""
+    loaded = None if isinstance(correspondence, StoredCorrespondence) else stored.path
+    return [("correspondence file", loaded), ("target mesh", target.path),
+            ("source mesh", stored.meta.get("source_path") or None),
+            *(("pose", p) for p in pose_paths)]
+
+
+def _transferred(
+    stored: StoredCorrespondence, target: ObjMesh, V_poses: np.ndarray, *,
+    constraints: Constraints | None, solver: str | None, progress: Progress, report: Report,
+) -> np.ndarray:
+    """The target in every pose: the transfer is factorised once, the poses are solved
+    in batches (their timings and counts go into ``report``)."""
     backend = solver or stored.settings.solver
-    with progress.step(f"factorising ({len(target.V)} vertices)"):
+    with (_timed(report, "factorisation"),
+          progress.step(f"factorising ({len(target.V)} vertices)")):
         solver_ = Transfer(
             V_source=stored.V_source, F_source=stored.F_source, V_target=target.V,
             F_target=target.F, pairs=stored.pairs, markers=stored.markers,
             similarity=stored.similarity, constraints=constraints, solver=backend,
         )
-    report.timings["factorisation"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
     results = np.empty((len(V_poses), len(target.V), 3))
     batch = POSE_BATCH
-    with progress.bar(len(V_poses), "transferring") as bar:
+    with _timed(report, "transfer"), progress.bar(len(V_poses), "transferring") as bar:
         for i in range(0, len(V_poses), batch):
             results[i : i + batch] = solver_.transfer_many(V_poses[i : i + batch])
             bar.update(len(V_poses[i : i + batch]))
-    report.timings["transfer"] = time.perf_counter() - t0
     report.counts.update(poses=len(V_poses), backend=solver_.backend,
                          factorisations=solver_.factorisations)
+    return results
 
-    corr_path = stored.path
-    with contextlib.ExitStack() as stack:
-        stage = shared if shared is not None else stack.enter_context(Staging())
-        stage.protect(*inputs)
-        t0 = time.perf_counter()
-        downloads = []
-        posed = PoseSet(
-            mesh=target, V_poses=results, names=read.names,
-            comments=tuple(_obj_header(target, label, corr_path) for label in read.labels),
-            name=_results_name(target), fps=None if shapes else (fps or DEFAULT_FPS),
-        )
-        # OBJ files name the target's material files from the results folder.
-        posed_obj = dataclasses.replace(posed, mesh=with_materials_for(target, out_dir))
-        for fmt in writers:
-            replaces = format_result_for(fmt, target, obj_replaces)
-            with progress.bar(len(V_poses), f"writing {fmt.name}") as bar:
-                files = stack.enter_context(contextlib.closing(
-                    fmt.write(posed_obj if fmt.name == "obj" else posed)))
-                for name, data in files:
-                    stage.add(out_dir / name, data, replaces=replaces)
-                    if fmt.name != "obj":
-                        downloads.append((f"{name} ({len(data) / 1e6:.2f} MB)", name))
-                    bar.update()
-        report.timings["write"] = time.perf_counter() - t0
-        if html:
-            t0 = time.perf_counter()
-            report.index = _stage_pose_pages(stage, out_dir, stored, list(read.names), V_poses,
-                                             results, progress, downloads=downloads,
-                                             shapes=shapes, fps=fps)
-            report.timings["html"] = time.perf_counter() - t0
-        if shared is None:
-            report.files = stage.commit()
-    return report, results
+
+def _posed_target(
+    target: ObjMesh, results: np.ndarray, read: SourcePoses, corr_path: Path, *,
+    fps: float | None
+) -> PoseSet:
+    """The results as poses of the target, named after the source poses, each one's
+    OBJ header naming the pose and the correspondence it came from."""
+    return PoseSet(
+        mesh=target, V_poses=results, names=read.names,
+        comments=tuple(_obj_header(target, label, corr_path) for label in read.labels),
+        name=_results_name(target), fps=fps,
+    )
+
+
+def _stage_results(stage: Staging, out_dir: Path, writers: Sequence[Format], posed: PoseSet,
+                   obj_replaces: Replaces, progress: Progress) -> list[tuple[str, str]]:
+    """Stage the results in every format; returns the index's links to the one-file
+    formats' files."""
+    downloads = []
+    # OBJ files name the target's material files from the results folder.
+    posed_obj = dataclasses.replace(posed, mesh=with_materials_for(posed.mesh, out_dir))
+    for fmt in writers:
+        replaces = format_result_for(fmt, posed.mesh, obj_replaces)
+        with (progress.bar(len(posed.V_poses), f"writing {fmt.name}") as bar,
+              contextlib.closing(fmt.write(posed_obj if fmt.name == "obj" else posed)) as files):
+            for name, data in files:
+                stage.add(out_dir / name, data, replaces=replaces)
+                if fmt.name != "obj":
+                    downloads.append((f"{name} ({len(data) / 1e6:.2f} MB)", name))
+                bar.update()
+    return downloads
 
 
 def _results_name(target: ObjMesh) -> str:
@@ -460,7 +539,7 @@ def run_config(
         # before the correspondence, not after it (whether other files there may be
         # replaced is checked once the inputs are known to be good).
         refuse_early(stage, [(Path(out_dir) / f"{name}.obj", lambda path: True)
-                              for name in poses.names])
+                             for name in poses.names])
         rep_c, stored = run_correspond(
             source, config.target_reference, config.markers,
             out_dir=out_dir, settings=settings, html=html, quiet=quiet,
