@@ -636,6 +636,8 @@ def _stage_pose_pages(
     shapes: bool = False,
     fps: float | None = None,
 ) -> Path:
+    """Stage the reference pair's page, the animation (not for independent shapes) and a
+    page per pose; the index, linking them, is built at commit time. Returns its path."""
     from . import viewer
 
     stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js,
@@ -662,32 +664,43 @@ def _stage_pose_pages(
             links.append((name, page))
             bar.update()
 
-    def index() -> bytes:
-        """Built at commit time, under the folder lock: it links this run's pages and
-        what is in the folder, including what other runs wrote meanwhile."""
-        have = links[:1]
-        if with_correspondence or (out_dir / "correspondence.html").is_file():
-            have.append(("Correspondence", "correspondence.html"))
-        have += links[1:]
-        earlier = []  # poses that earlier (or concurrent) transfers wrote into this folder
-        for obj in sorted(out_dir.glob("*.obj")):
-            page = viewer.page_name(obj.stem)
-            if obj.stem not in names and (out_dir / page).is_file():
-                earlier.append((f"{obj.stem} (earlier transfer)", page))
-        kind = "shapes" if shapes else "poses"
-        summary = (f"{len(names)} {kind} transferred; target {len(stored.V_target)} vertices, "
-                   f"{len(stored.F_target)} triangles")
-        if earlier:
-            summary += f"; {len(earlier)} poses from earlier transfers into this folder"
-        every = have + earlier + list(downloads)
-        if shapes:  # independent shapes: the index mixes them, a weight slider per shape
-            page = viewer.blendshapes_html(
-                V_target=stored.V_target, F_target=stored.F_target, shapes=results,
-                names=names, title="deftransfer blendshapes", links=every, summary=summary,
-                frame=frame)
-        else:
-            page = viewer.index_html(title="deftransfer results", links=every, summary=summary)
-        return page.encode()
-
-    stage.add(out_dir / "index.html", None, last=index)
+    stage.add(out_dir / "index.html", None, last=lambda: _index_page(
+        out_dir, stored, names, links, with_correspondence=with_correspondence,
+        downloads=downloads, shapes=shapes, results=results))
     return out_dir / "index.html"
+
+
+def _index_page(
+    out_dir: Path, stored: StoredCorrespondence, names: list[str],
+    links: list[tuple[str, str]], *, with_correspondence: bool,
+    downloads: Sequence[tuple[str, str]], shapes: bool, results: np.ndarray,
+) -> bytes:
+    """The index, built at commit time, under the folder lock: it links this run's pages
+    (``links``, the reference pair's first) and what is in the folder, including what
+    other runs wrote meanwhile; for independent shapes, it shows them (``results``)."""
+    from . import viewer
+
+    frame = stored.similarity.rotation
+    have = links[:1]
+    if with_correspondence or (out_dir / "correspondence.html").is_file():
+        have.append(("Correspondence", "correspondence.html"))
+    have += links[1:]
+    earlier = []  # poses that earlier (or concurrent) transfers wrote into this folder
+    for obj in sorted(out_dir.glob("*.obj")):
+        page = viewer.page_name(obj.stem)
+        if obj.stem not in names and (out_dir / page).is_file():
+            earlier.append((f"{obj.stem} (earlier transfer)", page))
+    kind = "shapes" if shapes else "poses"
+    summary = (f"{len(names)} {kind} transferred; target {len(stored.V_target)} vertices, "
+               f"{len(stored.F_target)} triangles")
+    if earlier:
+        summary += f"; {len(earlier)} poses from earlier transfers into this folder"
+    every = have + earlier + list(downloads)
+    if shapes:  # independent shapes: the index mixes them, a weight slider per shape
+        page = viewer.blendshapes_html(
+            V_target=stored.V_target, F_target=stored.F_target, shapes=results,
+            names=names, title="deftransfer blendshapes", links=every, summary=summary,
+            frame=frame)
+    else:
+        page = viewer.index_html(title="deftransfer results", links=every, summary=summary)
+    return page.encode()
