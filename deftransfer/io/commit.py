@@ -41,7 +41,6 @@ from .correspondence_file import correspondence_target
 from .obj import result_target
 
 if TYPE_CHECKING:
-    from .formats import Format
     from .obj import ObjMesh
 
 #: The lock file :func:`folder_lock` keeps in an output folder while it is held.
@@ -139,9 +138,10 @@ def correspondence_for(target_path: Path | None) -> Replaces:
     return replaces
 
 
-def format_result_for(fmt: Format, target: ObjMesh, obj_replaces: Replaces) -> Replaces | None:
-    """``replaces`` for the files of result format ``fmt``: OBJs by their header; a
-    one-file format if its own reader reads it as poses of this target."""
+def format_result_for(fmt, target: ObjMesh, obj_replaces: Replaces) -> Replaces | None:
+    """``replaces`` for the files of result format ``fmt`` (a :class:`~deftransfer.io.Format`):
+    OBJs by their header; a one-file format if its own reader reads it as poses of this
+    target."""
     if fmt.name == "obj":
         return obj_replaces
     if fmt.read is None:
