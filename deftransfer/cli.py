@@ -18,7 +18,7 @@ import threading
 import time
 import traceback
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 from . import __version__
@@ -107,14 +107,51 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``deftransfer`` parser: a subcommand per command, each with its flag groups."""
+    parser = _Parser(
+        prog="deftransfer",
+        description="Deformation transfer for triangle meshes (Sumner & Popovic 2004).",
+    )
+    parser.add_argument("--version", action="version", version=f"deftransfer {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    common, out, html = _common_flags(), _out_flag(), _html_flag()
+    solve, scale = _solve_flags(), _pose_scale_flag()
+    constrain, fmt = _constraint_flags(), _format_flags()
+    _add_correspond(sub.add_parser, [common, out, html, solve])
+    _add_transfer(sub.add_parser, [common, out, html, scale, constrain, fmt])
+    _add_run(sub.add_parser, [common, out, html, solve, scale, constrain, fmt])
+    _add_markers(sub.add_parser, [common])
+    _add_demo(sub.add_parser, [common, html, fmt])
+    _add_view(sub.add_parser, [common])
+    return parser
+
+
+# Flag groups (parents of the subcommands' parsers)
+
+
+def _common_flags() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     common.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    return common
+
+
+def _out_flag() -> argparse.ArgumentParser:
     out = argparse.ArgumentParser(add_help=False)
     out.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
                      help=f"output folder (default: ./{DEFAULT_OUT})")
+    return out
+
+
+def _html_flag() -> argparse.ArgumentParser:
     html = argparse.ArgumentParser(add_help=False)
     html.add_argument("--no-html", action="store_true", help="do not write the HTML previews")
+    return html
+
+
+def _solve_flags() -> argparse.ArgumentParser:
+    """The correspondence's settings (they override a --settings file's)."""
     solve = argparse.ArgumentParser(add_help=False)
     solve.add_argument("--settings", metavar="FILE", help="YAML file of solver settings")
     solve.add_argument("--closest-point", choices=("surface", "vertex"),
@@ -132,6 +169,11 @@ def build_parser() -> argparse.ArgumentParser:
                        "markers' fit, snapped to the nearest axis-aligned rotation within "
                        f"{AXIS_SNAP_DEGREES:g} deg; markers: the fit as it is (a target in "
                        "any orientation); none; or turns about axes such as x90 or x90,y180")
+    return solve
+
+
+def _constraint_flags() -> argparse.ArgumentParser:
+    """Vertex constraints of the transfer (they replace the config's fields they set)."""
     constrain = argparse.ArgumentParser(add_help=False)
     # Comma-separated lists, repeatable: a flag that took several words would swallow
     # `run`'s CONFIG.
@@ -150,6 +192,11 @@ def build_parser() -> argparse.ArgumentParser:
                            "size taken as still (default 1e-6)")
     constrain.add_argument("--no-constraints", action="store_true",
                            help="ignore the config's constraints: (flags given still apply)")
+    return constrain
+
+
+def _format_flags() -> argparse.ArgumentParser:
+    """What the results are written as."""
     fmt = argparse.ArgumentParser(add_help=False)
     fmt.add_argument("--format", action="append", metavar="FMT[,FMT]", dest="formats",
                      help="result formats, repeatable or comma-separated: obj (default), glb, "
@@ -160,31 +207,39 @@ def build_parser() -> argparse.ArgumentParser:
     fmt.add_argument("--shapes", action="store_true", default=None,
                      help="the poses are independent shapes (blendshapes), not frames: no "
                      "animation, a page with a weight slider per shape, and --still on")
+    return fmt
+
+
+def _pose_scale_flag() -> argparse.ArgumentParser:
     scale = argparse.ArgumentParser(add_help=False)
     scale.add_argument("--pose-scale", type=_pose_scale, metavar="S|auto",
                        help="multiply the poses by S before transferring ('auto' estimates it)")
+    return scale
 
-    parser = _Parser(
-        prog="deftransfer",
-        description="Deformation transfer for triangle meshes (Sumner & Popovic 2004).",
-    )
-    parser.add_argument("--version", action="version", version=f"deftransfer {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    sub.required = True
 
-    p = sub.add_parser("correspond", parents=[common, out, html, solve],
-                       help="triangle correspondence between a source and a target mesh",
-                       description="Compute the triangle correspondence; writes "
-                       "DIR/correspondence.npz (and DIR/correspondence.html).")
+# Subcommands
+
+#: ``add_parser`` of the subcommands (name and options -> the subcommand's parser).
+AddParser = Callable[..., argparse.ArgumentParser]
+Parents = list[argparse.ArgumentParser]
+
+
+def _add_correspond(add: AddParser, parents: Parents) -> None:
+    p = add("correspond", parents=parents,
+            help="triangle correspondence between a source and a target mesh",
+            description="Compute the triangle correspondence; writes "
+            "DIR/correspondence.npz (and DIR/correspondence.html).")
     p.add_argument("source", help="source reference mesh (OBJ)")
     p.add_argument("target", help="target reference mesh (OBJ)")
     p.add_argument("markers", help="marker file: YAML, .txt or .cons (0-based source:target)")
     p.add_argument("--strict", action="store_true",
                    help="make the marker warnings errors (nothing is written)")
 
-    p = sub.add_parser("transfer", parents=[common, out, html, scale, constrain, fmt],
-                       help="transfer source poses to the target",
-                       description="Write DIR/<pose>.obj (and HTML previews) for every pose.")
+
+def _add_transfer(add: AddParser, parents: Parents) -> None:
+    p = add("transfer", parents=parents,
+            help="transfer source poses to the target",
+            description="Write DIR/<pose>.obj (and HTML previews) for every pose.")
     p.add_argument("--poses", nargs="+", required=True, metavar="POSE",
                    help="source pose files (the source reference re-posed): OBJ, or glb "
                    "morph targets, pc2, mdd or npz holding several poses")
@@ -193,19 +248,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solver", choices=SOLVERS,
                    help="sparse factorisation (default: as recorded in the correspondence)")
 
-    p = sub.add_parser("run", parents=[common, out, html, solve, scale, constrain, fmt],
-                       help="correspond and transfer a config's poses in one go",
-                       description="Run a config (source/target/markers/poses, paths relative "
-                       "to it).")
+
+def _add_run(add: AddParser, parents: Parents) -> None:
+    p = add("run", parents=parents,
+            help="correspond and transfer a config's poses in one go",
+            description="Run a config (source/target/markers/poses, paths relative "
+            "to it).")
     p.add_argument("config", help="YAML config")
     p.add_argument("--strict", action="store_true",
                    help="make the marker warnings errors (nothing is written)")
 
-    p = sub.add_parser("markers", parents=[common],
-                       help="pick marker pairs in the browser (writes DIR/markers.html)",
-                       description="Write DIR/markers.html: the two rest meshes side by side; "
-                       "click a vertex on each to add a marker pair, then Save downloads "
-                       "markers.yml. Works offline (plotly.min.js is written beside it).")
+
+def _add_markers(add: AddParser, parents: Parents) -> None:
+    p = add("markers", parents=parents,
+            help="pick marker pairs in the browser (writes DIR/markers.html)",
+            description="Write DIR/markers.html: the two rest meshes side by side; "
+            "click a vertex on each to add a marker pair, then Save downloads "
+            "markers.yml. Works offline (plotly.min.js is written beside it).")
     p.add_argument("source", help="source reference mesh (OBJ)")
     p.add_argument("target", help="target reference mesh (OBJ)")
     p.add_argument("--markers", metavar="FILE",
@@ -214,21 +273,24 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"output folder (default: ./{DEFAULT_OUT})")
     p.add_argument("--open", action="store_true", help="open the page in the default browser")
 
-    p = sub.add_parser("demo", parents=[common, html, fmt],
-                       help="run the bundled demo (two generated creatures, a walk cycle)",
-                       description="Transfer the bundled demo's 16-pose walk from a long, low "
-                       "creature to a tall, long-necked one (models shipped with deftransfer) "
-                       "and write the results with their pages; prints DIR/index.html.")
+
+def _add_demo(add: AddParser, parents: Parents) -> None:
+    p = add("demo", parents=parents,
+            help="run the bundled demo (two generated creatures, a walk cycle)",
+            description="Transfer the bundled demo's 16-pose walk from a long, low "
+            "creature to a tall, long-necked one (models shipped with deftransfer) "
+            "and write the results with their pages; prints DIR/index.html.")
     p.add_argument("--out", default="deftransfer-demo", metavar="DIR",
                    help="output folder (default: ./deftransfer-demo)")
 
-    p = sub.add_parser("view", parents=[common], help="print (and open) DIR/index.html",
-                       description="Print the path of a results folder's DIR/index.html (the "
-                       "page linking the reference pair, the correspondence, the animation "
-                       "and every pose); --open opens it in the default browser.")
+
+def _add_view(add: AddParser, parents: Parents) -> None:
+    p = add("view", parents=parents, help="print (and open) DIR/index.html",
+            description="Print the path of a results folder's DIR/index.html (the "
+            "page linking the reference pair, the correspondence, the animation "
+            "and every pose); --open opens it in the default browser.")
     p.add_argument("dir", nargs="?", default=DEFAULT_OUT, help=f"output folder ({DEFAULT_OUT})")
     p.add_argument("--open", action="store_true", help="open it in the default browser")
-    return parser
 
 
 @contextlib.contextmanager
