@@ -174,34 +174,28 @@ def test_sigterm_and_sigint_exit_cleanly(job, tmp_path, sig, code, line):
     assert stopped >= 2, stopped  # the run takes longer than most delays
 
 
-def test_signals_wait_for_the_renames_of_a_commit(tmp_path):
+def test_signals_wait_for_the_renames_of_a_commit(job, tmp_path, capsys, monkeypatch):
     """SIGTERM during the renames takes effect after the last one (all or nothing)."""
-    from deftransfer.cli import _stop_on_signals
-
+    out = tmp_path / "out"
+    shutil.copytree(job["earlier"], out)
+    poses = job["poses"][2:7]
     renamed = []
     real = os.replace
 
     def replace(a, b):
         if not renamed:
             os.kill(os.getpid(), signal.SIGTERM)  # arrives at the first rename
-        renamed.append(b)
+        renamed.append(Path(b).name)
         return real(a, b)
 
-    stopped = False
-    with _stop_on_signals():
-        try:
-            with Staging() as stage:
-                for i in range(5):
-                    stage.add(tmp_path / f"f{i}.txt", b"deftransfer %d" % i)
-                os.replace = replace
-                try:
-                    stage.commit()
-                finally:
-                    os.replace = real
-        except BaseException as err:  # the CLI's stop exception, after the commit
-            stopped = type(err).__name__ == "_Stopped"
-    assert stopped and len(renamed) == 5
-    assert sorted(p.name for p in tmp_path.iterdir()) == [f"f{i}.txt" for i in range(5)]
+    monkeypatch.setattr(os, "replace", replace)
+    code = main(["transfer", "--poses", *map(str, poses), "--out", str(out), "-q", "--no-html"])
+    monkeypatch.undo()
+    assert code == 143
+    assert capsys.readouterr() == ("", "deftransfer: terminated (SIGTERM)\n")
+    assert sorted(renamed) == [f"{p.stem}.obj" for p in poses]
+    assert all(len(read_obj(out / name).V) == 162 for name in renamed)
+    assert temporaries(out) == []
 
 
 # --------------------------------------------------------------------------------------
