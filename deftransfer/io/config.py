@@ -89,83 +89,24 @@ def read_config(path: str | os.PathLike) -> Config:
     """
     path = Path(os.path.abspath(path))
     obj = read_yaml_mapping(path)
-    base = path.parent
     _unknown_keys(obj, CONFIG_KEYS, str(path))
-
-    def section(name: str) -> Mapping:
-        sec = obj.get(name)
-        if not isinstance(sec, Mapping):
-            raise ConfigError(f"{path}: needs a '{name}:' mapping with a 'reference:' mesh")
-        _unknown_keys(sec, SECTION_KEYS[name], f"{path}: {name}")
-        return sec
-
-    def one_path(value: Any, where: str) -> Path:
-        if not isinstance(value, (str, os.PathLike)) or not str(value).strip():
-            raise ConfigError(f"{path}: {where}: expected a file path, found {quoted(value)}")
-        if "\0" in str(value):
-            raise ConfigError(f"{path}: {where}: {quoted(value)} is not a usable path (a NUL byte)")
-        try:
-            # abspath, not resolve: a linked data folder keeps the names the config uses
-            return Path(os.path.abspath(base / Path(value).expanduser()))
-        except (RuntimeError, ValueError, OSError) as err:  # "~nobody/x", NUL bytes, loops
-            raise ConfigError(
-                f"{path}: {where}: {quoted(value)} is not a usable path ({err})") from err
-
-    def path_list(value: Any, where: str) -> tuple[Path, ...]:
-        if value is None:
-            return ()
-        if isinstance(value, (str, os.PathLike)):
-            value = [value]
-        if not isinstance(value, Sequence):
-            raise ConfigError(f"{path}: {where}: expected a list of file paths")
-        out: list[Path] = []
-        for i, v in enumerate(value):
-            p = one_path(v, f"{where}[{i}]")
-            if isinstance(v, str) and glob.has_magic(v):
-                # A glob (animation/*.obj): its files in natural order (frame_2 before frame_10).
-                pattern = os.path.expanduser(v)
-                if not os.path.isabs(pattern):
-                    pattern = os.path.join(glob.escape(str(base)), pattern)
-                found = sorted(glob.glob(pattern), key=_natural_key)
-                if not found:
-                    raise ConfigError(f"{path}: {where}[{i}]: {v!r} matches no file (looked in "
-                                      f"{base}); check the pattern")
-                out += [Path(os.path.abspath(f)) for f in found]
-            else:
-                out.append(p)
-        return tuple(out)
-
-    src, tgt = section("source"), section("target")
+    src, tgt = _section(obj, "source", path), _section(obj, "target", path)
     if "reference" not in src or "reference" not in tgt:
         raise ConfigError(f"{path}: 'source:' and 'target:' each need a 'reference:' mesh path")
     if "markers" not in obj:
         raise ConfigError(f"{path}: needs a 'markers:' list of source:target vertex pairs")
-    markers_value = obj["markers"]
-    markers_path = None
-    if names_marker_file(markers_value):
-        markers_path = one_path(markers_value, "markers")
-        markers = read_markers(markers_path)
-    else:
-        markers = parse_markers(markers_value, f"{path}: markers")
+    markers, markers_path = _config_markers(obj["markers"], path)
     settings = obj.get("settings") or {}
     if not isinstance(settings, Mapping):
         raise ConfigError(f"{path}: settings: expected a mapping of setting: value")
-    scale = src.get("pose_scale")
-    if scale is not None and scale != "auto":
-        if (isinstance(scale, bool) or not isinstance(scale, (int, float))
-                or not 0 < scale < float("inf")):
-            raise ConfigError(
-                f"{path}: source.pose_scale: expected a positive number or 'auto', "
-                f"found {quoted(scale)}"
-            )
-        scale = float(scale)
+    scale = _pose_scale(src.get("pose_scale"), path)
     formats, fps, shapes = _output_section(obj.get("output"), path)
     return Config(
         path=path,
-        source_reference=one_path(src["reference"], "source.reference"),
-        source_poses=path_list(src.get("poses"), "source.poses"),
-        target_reference=one_path(tgt["reference"], "target.reference"),
-        target_poses=path_list(tgt.get("poses"), "target.poses"),
+        source_reference=_file_path(src["reference"], "source.reference", path),
+        source_poses=_file_paths(src.get("poses"), "source.poses", path),
+        target_reference=_file_path(tgt["reference"], "target.reference", path),
+        target_poses=_file_paths(tgt.get("poses"), "target.poses", path),
         markers=markers,
         settings=dict(settings),
         pose_scale=scale,
@@ -175,6 +116,84 @@ def read_config(path: str | os.PathLike) -> Config:
         shapes=shapes,
         markers_path=markers_path,
     )
+
+
+def _section(obj: Mapping, name: str, path: Path) -> Mapping:
+    """The config's ``source:`` or ``target:`` mapping, its keys checked."""
+    sec = obj.get(name)
+    if not isinstance(sec, Mapping):
+        raise ConfigError(f"{path}: needs a '{name}:' mapping with a 'reference:' mesh")
+    _unknown_keys(sec, SECTION_KEYS[name], f"{path}: {name}")
+    return sec
+
+
+def _file_path(value: Any, where: str, path: Path) -> Path:
+    """The absolute path of a file the config at ``path`` names (relative to its folder)."""
+    base = path.parent
+    if not isinstance(value, (str, os.PathLike)) or not str(value).strip():
+        raise ConfigError(f"{path}: {where}: expected a file path, found {quoted(value)}")
+    if "\0" in str(value):
+        raise ConfigError(f"{path}: {where}: {quoted(value)} is not a usable path (a NUL byte)")
+    try:
+        # abspath, not resolve: a linked data folder keeps the names the config uses
+        return Path(os.path.abspath(base / Path(value).expanduser()))
+    except (RuntimeError, ValueError, OSError) as err:  # "~nobody/x", NUL bytes, loops
+        raise ConfigError(
+            f"{path}: {where}: {quoted(value)} is not a usable path ({err})") from err
+
+
+def _file_paths(value: Any, where: str, path: Path) -> tuple[Path, ...]:
+    """The files a config's list names (one path is a list of one); a glob pattern
+    (``animation/*.obj``) names its files in natural order (frame_2 before frame_10)."""
+    if value is None:
+        return ()
+    if isinstance(value, (str, os.PathLike)):
+        value = [value]
+    if not isinstance(value, Sequence):
+        raise ConfigError(f"{path}: {where}: expected a list of file paths")
+    out: list[Path] = []
+    for i, v in enumerate(value):
+        p = _file_path(v, f"{where}[{i}]", path)
+        if isinstance(v, str) and glob.has_magic(v):
+            out += _glob_paths(v, f"{where}[{i}]", path)
+        else:
+            out.append(p)
+    return tuple(out)
+
+
+def _glob_paths(pattern: str, where: str, path: Path) -> list[Path]:
+    """The files matching a config's glob ``pattern``, in natural order."""
+    base = path.parent
+    full = os.path.expanduser(pattern)
+    if not os.path.isabs(full):
+        full = os.path.join(glob.escape(str(base)), full)
+    found = sorted(glob.glob(full), key=_natural_key)
+    if not found:
+        raise ConfigError(f"{path}: {where}: {pattern!r} matches no file (looked in "
+                          f"{base}); check the pattern")
+    return [Path(os.path.abspath(f)) for f in found]
+
+
+def _config_markers(value: Any, path: Path) -> tuple[np.ndarray, Path | None]:
+    """The config's ``markers:`` (a marker list, or the name of a marker file), and the
+    marker file's path (None for a list)."""
+    if names_marker_file(value):
+        markers_path = _file_path(value, "markers", path)
+        return read_markers(markers_path), markers_path
+    return parse_markers(value, f"{path}: markers"), None
+
+
+def _pose_scale(scale: Any, path: Path) -> float | str | None:
+    """``source.pose_scale``: a positive number, ``auto`` or None (not given), checked."""
+    if scale is not None and scale != "auto":
+        if (isinstance(scale, bool) or not isinstance(scale, (int, float))
+                or not 0 < scale < float("inf")):
+            raise ConfigError(
+                f"{path}: source.pose_scale: expected a positive number or 'auto', "
+                f"found {quoted(scale)}"
+            )
+        scale = float(scale)
+    return scale
 
 
 def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
