@@ -85,7 +85,7 @@ _TREE = {"balanced_tree": False, "compact_nodes": False}
 
 
 @dataclasses.dataclass(frozen=True)
-class _Surface:
+class ClosestPointSurface:
     """The target's valid triangles with what the closest-point search needs."""
 
     V: np.ndarray
@@ -97,11 +97,12 @@ class _Surface:
     radii: np.ndarray  # distance from each centroid to its farthest corner
 
 
-def _surface(V: np.ndarray, F: np.ndarray) -> _Surface:
+def closest_point_surface(V: np.ndarray, F: np.ndarray) -> ClosestPointSurface:
+    """The target (its valid triangles ``F``) made ready for :func:`closest_valid_points`."""
     from scipy.spatial import cKDTree  # here: the transfer step never needs it (0.1 s import)
 
     centroids = triangle_centroids(V, F)
-    return _Surface(
+    return ClosestPointSurface(
         V=V,
         F=F,
         normals=face_normals(V, F),
@@ -115,7 +116,7 @@ def _surface(V: np.ndarray, F: np.ndarray) -> _Surface:
 def closest_valid_points(
     P: np.ndarray,
     N: np.ndarray,
-    surface: _Surface,
+    surface: ClosestPointSurface,
     *,
     mode: str = "surface",
     neighbours: int = Settings.closest_point_neighbours,
@@ -190,7 +191,7 @@ def closest_valid_points(
     return C, ok
 
 
-def _closest_on(surface: _Surface, P: np.ndarray, faces: np.ndarray) -> np.ndarray:
+def _closest_on(surface: ClosestPointSurface, P: np.ndarray, faces: np.ndarray) -> np.ndarray:
     tri = surface.F[faces]
     return closest_points_on_triangles(
         P, surface.V[tri[:, 0]], surface.V[tri[:, 1]], surface.V[tri[:, 2]]
@@ -425,22 +426,10 @@ def deformed_source(
     the pattern is fixed and a backend that can reuses its symbolic analysis.
     """
     t0 = time.perf_counter()
-    n, m = len(V_source), len(F_source)
+    n = len(V_source)
     Q, b = correspondence_energy(V_source, F_source, settings)
-    active = np.ones(n + m, bool)
-    active[:n] = False
-    active[F_source.ravel()] = True
-    is_marker = np.zeros(n, bool)
-    is_marker[markers[:, 0]] = True
-    moving = np.flatnonzero(active[:n] & ~is_marker)  # the vertices E_C pulls
-    values = np.zeros((n + m, 3))
-    values[markers[:, 0]] = V_target[markers[:, 1]]
-
-    surface = _surface(V_target, F_target)
-    scale = 1.0 / surface_size(V_target, F_target) ** 2  # E_C in units of the target's size
-    min_cos = float(np.cos(np.radians(settings.max_normal_angle)))
-    X = np.zeros((n + m, 3))
-    X[:n] = V_source
+    active, moving, values, X = _deformation_unknowns(V_source, F_source, V_target, markers)
+    surface = closest_point_surface(V_target, F_target)
     solver: FixedSolver | None = None
     history = []
     solve_time = 0.0
@@ -449,34 +438,12 @@ def deformed_source(
     for it, w_c in enumerate(schedule):
         diagonal, rhs = None, b
         if w_c > 0:
-            Vd = X[:n]
-            C, ok = closest_valid_points(
-                Vd[moving],
-                vertex_normals(Vd, F_source)[moving],
-                surface,
-                mode=settings.closest_point,
-                neighbours=settings.closest_point_neighbours,
-                min_cos=min_cos,
-            )
-            weight = w_c * scale * ok
-            diagonal = np.zeros(n + m)
-            diagonal[moving] = weight
-            rhs = b.copy()
-            rhs[moving] += weight[:, None] * C
-            dist = np.linalg.norm(C - Vd[moving], axis=1)[ok]
-            history.append(
-                {
-                    "w_closest": w_c,
-                    "valid_fraction": float(ok.mean()) if len(ok) else 1.0,
-                    "mean_distance": float(dist.mean()) * np.sqrt(scale) if len(dist) else 0.0,
-                }
-            )
+            diagonal, rhs, record = _closest_point_term(X[:n], F_source, b, moving, surface,
+                                                        w_closest=w_c, settings=settings)
+            history.append(record)
         t_solve = time.perf_counter()
-        if solver is None:
-            solver = FixedSolver(Q, markers[:, 0], active=active, diagonal=diagonal,
-                                 backend=settings.solver)
-        else:
-            solver.refactor(diagonal)
+        solver = _refactored(solver, Q, markers[:, 0], active=active, diagonal=diagonal,
+                             backend=settings.solver)
         solved = solver.solve(rhs, values[solver.known])
         X[solver.free] = solved[solver.free]
         X[solver.known] = solved[solver.known]
@@ -486,6 +453,88 @@ def deformed_source(
     timings = {"factorisations": solve_time, "setup": t_loop - t0,
                "backend": solver.backend if solver else settings.solver}
     return X[:n].copy(), history, timings
+
+
+def _deformation_unknowns(
+    V_source: np.ndarray, F_source: np.ndarray, V_target: np.ndarray, markers: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The unknowns of the deformation: the vertices and fourth vertices.
+
+    Returns
+    -------
+    active : (n + m,) bool array
+        The unknowns solved for: every vertex of a triangle, every fourth vertex.
+    moving : int array
+        The active vertices that are no markers: those E_C pulls.
+    values : (n + m, 3) float array
+        The markers' known positions (their target vertices).
+    X : (n + m, 3) float array
+        Where the iterations start: the source, fourth vertices at 0.
+    """
+    n, m = len(V_source), len(F_source)
+    active = np.ones(n + m, bool)
+    active[:n] = False
+    active[F_source.ravel()] = True
+    is_marker = np.zeros(n, bool)
+    is_marker[markers[:, 0]] = True
+    moving = np.flatnonzero(active[:n] & ~is_marker)  # the vertices E_C pulls
+    values = np.zeros((n + m, 3))
+    values[markers[:, 0]] = V_target[markers[:, 1]]
+    X = np.zeros((n + m, 3))
+    X[:n] = V_source
+    return active, moving, values, X
+
+
+def _refactored(
+    solver: FixedSolver | None, Q: sp.spmatrix, known: np.ndarray, *, active: np.ndarray,
+    diagonal: np.ndarray | None, backend: str,
+) -> FixedSolver:
+    """The system factorised with E_C's ``diagonal``: ``solver`` refactorised (the pattern
+    is the same), or the first factorisation when there is none yet."""
+    if solver is None:
+        return FixedSolver(Q, known, active=active, diagonal=diagonal, backend=backend)
+    solver.refactor(diagonal)
+    return solver
+
+
+def _closest_point_term(
+    V: np.ndarray, F: np.ndarray, b: np.ndarray, moving: np.ndarray,
+    surface: ClosestPointSurface, *, w_closest: float, settings: Settings,
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """E_C at weight ``w_closest`` for the deformed source ``V``: each moving vertex pulled
+    to its closest valid point on the target (paper Eq. 13).
+
+    Returns
+    -------
+    diagonal : (n + m,) float array
+        The weights E_C adds to the system's diagonal (0 where no valid point was found).
+    rhs : (n + m, 3) float array
+        ``b`` plus the weighted closest points.
+    record : dict
+        The iteration's weight, the fraction of vertices with a valid closest point and
+        their mean distance, in units of the target's size.
+    """
+    scale = 1.0 / surface_size(surface.V, surface.F) ** 2  # E_C in units of the target's size
+    C, ok = closest_valid_points(
+        V[moving],
+        vertex_normals(V, F)[moving],
+        surface,
+        mode=settings.closest_point,
+        neighbours=settings.closest_point_neighbours,
+        min_cos=float(np.cos(np.radians(settings.max_normal_angle))),
+    )
+    weight = w_closest * scale * ok
+    diagonal = np.zeros(len(b))
+    diagonal[moving] = weight
+    rhs = b.copy()
+    rhs[moving] += weight[:, None] * C
+    dist = np.linalg.norm(C - V[moving], axis=1)[ok]
+    record = {
+        "w_closest": w_closest,
+        "valid_fraction": float(ok.mean()) if len(ok) else 1.0,
+        "mean_distance": float(dist.mean()) * np.sqrt(scale) if len(dist) else 0.0,
+    }
+    return diagonal, rhs, record
 
 
 def _check_markers_anchor(n: int, F: np.ndarray, markers: np.ndarray) -> None:

@@ -3,7 +3,11 @@ import pytest
 from conftest import bend, cylinder, icosphere, sphere_to_ellipsoid
 
 from deftransfer import Settings, correspond
-from deftransfer.correspondence import _surface, closest_valid_points, match_triangles
+from deftransfer.correspondence import (
+    closest_point_surface,
+    closest_valid_points,
+    match_triangles,
+)
 from deftransfer.errors import MarkerError, MeshError
 from deftransfer.geometry import (
     bbox_diagonal,
@@ -47,7 +51,7 @@ def test_closest_valid_points_against_brute_force(rng):
     P = rng.standard_normal((300, 3)) * 0.8
     N = P / np.linalg.norm(P, axis=1, keepdims=True)
     N[::7] *= -1  # some points look inward: their valid points are on the far side
-    C, ok = closest_valid_points(P, N, _surface(Vt, Ft))
+    C, ok = closest_valid_points(P, N, closest_point_surface(Vt, Ft))
     A, B, Cc = (Vt[Ft[:, k]] for k in range(3))
     normals = face_normals(Vt, Ft)
     exact = 0
