@@ -1,8 +1,9 @@
 """The one place that chains the steps, reports progress and writes outputs.
 
 Every command reads and checks all its inputs first, computes, then stages all
-its outputs as temporary files and renames them into place together: a failure
-leaves no result behind and never destroys an earlier one.
+its outputs as temporary files and renames them into place together
+(:mod:`deftransfer.io.commit`): a failure leaves no result behind and never
+destroys an earlier one. Progress goes to :mod:`deftransfer.progress`.
 """
 
 from __future__ import annotations
