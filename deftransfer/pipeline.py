@@ -398,10 +398,10 @@ def run_transfer(
     report.counts["pose_scale"] = scale
     results = _transferred(stored, target, V_poses, constraints=constraints, solver=solver,
                            progress=progress, report=report)
-    posed = _posed_target(target, results, read, stored.path,
-                          fps=None if shapes else (fps or DEFAULT_FPS))
     with _staging(shared, inputs, report) as stage:
         with _timed(report, "write"):
+            posed = _posed_target(target, results, read, stored.path,
+                                  fps=None if shapes else (fps or DEFAULT_FPS))
             downloads = _stage_results(stage, out_dir, writers, posed, obj_replaces, progress)
         if html:
             with _timed(report, "html"):
