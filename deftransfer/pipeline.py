@@ -1,8 +1,9 @@
 """The one place that chains the steps, reports progress and writes outputs.
 
 Every command reads and checks all its inputs first, computes, then stages all
-its outputs as temporary files and renames them into place together: a failure
-leaves no result behind and never destroys an earlier one.
+its outputs as temporary files and renames them into place together
+(:mod:`deftransfer.io.commit`): a failure leaves no result behind and never
+destroys an earlier one. Progress goes to :mod:`deftransfer.progress`.
 """
 
 from __future__ import annotations
@@ -12,17 +13,16 @@ import dataclasses
 import os
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__, diagnostics
-from .correspondence import correspond
+from .correspondence import Correspondence, correspond
 from .errors import (
     ConfigError,
     CorrespondenceError,
-    DeftransferError,
     DeftransferWarning,
     MarkerError,
     MeshError,
@@ -31,34 +31,37 @@ from .geometry import bbox_diagonal, surface_size
 from .io import (
     CORRESPONDENCE_NAME,
     DEFAULT_FPS,
+    Format,
     Mesh,
     PoseSet,
     Staging,
     StoredCorrespondence,
     correspondence_bytes,
-    correspondence_target,
     load_correspondence,
     mesh_from_arrays,
     output_formats,
-    pose_format,
     read_config,
     read_markers,
     read_obj,
     read_yaml_mapping,
     reread_obj,
     result_header,
-    result_target,
     stored_correspondence,
     with_materials_for,
 )
-from .io.atomic import previous_result
+from .io.commit import (
+    Replaces,
+    correspondence_for,
+    format_result_for,
+    refuse_early,
+    result_for,
+)
+from .poses import SourcePoses, read_poses, scaled_poses
+from .progress import Progress
 from .settings import POSE_BATCH, Constraints, Settings
 from .similarity import SNAP_NOTE_DEGREES, Similarity, rotation_text
 from .transfer import Transfer
 from .validate import checked_markers
-
-#: Poses whose best-fit scale to the reference is outside this range get a warning.
-POSE_SCALE_TOLERANCE = (0.8, 1.25)
 
 
 @dataclasses.dataclass
@@ -72,143 +75,6 @@ class Report:
     index: Path | None = None
     #: What the user should know that is no warning (``--strict`` passes): one line each.
     notes: list[str] = dataclasses.field(default_factory=list)
-
-
-class _Progress:
-    """Progress on stderr for steps that take more than ``delay`` seconds (none when quiet).
-
-    On a terminal: tqdm bars with the rate and the time left. Elsewhere (a log file,
-    a pipe, CI): plain lines, at most one every ``interval`` seconds and a last one
-    when the step ends, never ``\\r`` redraws.
-    """
-
-    def __init__(self, quiet: bool, *, stream=None, delay: float = 1.0,
-                 interval: float = 10.0) -> None:
-        self.quiet = quiet
-        self.stream = stream
-        self.delay = delay
-        self.interval = interval
-
-    def _stream(self):
-        import sys
-
-        return self.stream if self.stream is not None else sys.stderr
-
-    def _terminal(self) -> bool:
-        isatty = getattr(self._stream(), "isatty", None)
-        return bool(isatty and isatty())
-
-    def bar(self, total: int, desc: str, unit: str = "step"):
-        if self.quiet:  # not even imported: tqdm costs 70 ms of start-up
-            return _NoBar()
-        if not self._terminal():
-            return _LineBar(self._stream(), total, desc, unit, self.delay, self.interval)
-        from tqdm import tqdm
-
-        return tqdm(total=total, desc=desc, delay=self.delay, leave=False, unit=unit,
-                    dynamic_ncols=True, file=self._stream(),
-                    bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} "
-                    "[{elapsed} elapsed, {remaining} left, {rate_fmt}]")
-
-    @contextlib.contextmanager
-    def step(self, desc: str):
-        """One long call with no steps to count (a factorisation): its elapsed time, on
-        a terminal redrawn every half second once it passes ``delay``; elsewhere one
-        line when it ends."""
-        if self.quiet:
-            yield
-            return
-        t0 = time.perf_counter()
-        if not self._terminal():
-            yield
-            elapsed = time.perf_counter() - t0
-            if elapsed >= self.delay:
-                _write_line(self._stream(), f"{desc}: done in {_duration(elapsed)}")
-            return
-        import threading
-
-        from tqdm import tqdm
-
-        done = threading.Event()
-        bar = tqdm(total=None, desc=desc, delay=self.delay, leave=False, file=self._stream(),
-                   dynamic_ncols=True, bar_format="{desc}: {elapsed} elapsed")
-
-        def redraw() -> None:
-            if not done.wait(self.delay):
-                while not done.wait(0.5):
-                    bar.refresh()
-
-        thread = threading.Thread(target=redraw, daemon=True)
-        thread.start()
-        try:
-            yield
-        finally:
-            done.set()
-            thread.join()
-            bar.close()
-
-
-def _write_line(stream, text: str) -> None:
-    stream.write(text + "\n")
-    stream.flush()
-
-
-def _duration(seconds: float) -> str:
-    return f"{seconds:.1f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
-
-
-class _LineBar:
-    """A progress bar as plain lines: ``desc: 3/8 steps, 1.2 s/step, about 6 s left``."""
-
-    def __init__(self, stream, total: int, desc: str, unit: str, delay: float,
-                 interval: float) -> None:
-        self.stream, self.total, self.desc, self.unit = stream, total, desc, unit
-        self.delay, self.interval = delay, interval
-        self.n = 0
-        self.t0 = time.perf_counter()
-        self.last: float | None = None  # when the last line was written
-        self.last_n = 0
-
-    def __enter__(self) -> _LineBar:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self.last is not None and self.n != self.last_n:
-            self._line(time.perf_counter())
-
-    def update(self, n: int = 1) -> None:
-        self.n += n
-        now = time.perf_counter()
-        if now - self.t0 < self.delay:
-            return
-        if self.last is None or now - self.last >= self.interval or self.n >= self.total:
-            self._line(now)
-
-    def _line(self, now: float) -> None:
-        elapsed = now - self.t0
-        text = f"{self.desc}: {self.n}/{self.total} {self.unit}s"
-        if self.n:
-            per = elapsed / self.n
-            text += f", {_duration(per)}/{self.unit}" if per >= 1 else \
-                f", {1 / per:.1f} {self.unit}s/s"
-            left = (self.total - self.n) * per
-            text += f", about {_duration(left)} left" if self.n < self.total else \
-                f", done in {_duration(elapsed)}"
-        _write_line(self.stream, text)
-        self.last, self.last_n = now, self.n
-
-
-class _NoBar:
-    """What a tqdm bar offers the pipeline, doing nothing."""
-
-    def __enter__(self) -> _NoBar:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        pass
-
-    def update(self, n: int = 1) -> None:
-        pass
 
 
 # --------------------------------------------------------------------------------------
@@ -230,92 +96,33 @@ def load_settings(
 
 
 # --------------------------------------------------------------------------------------
-# Poses
-
-
-def pose_scale_estimate(V_reference: np.ndarray, F: np.ndarray, poses: np.ndarray) -> float:
-    """The factor that brings ``poses`` to the reference's size.
-
-    The median, over every edge of every pose, of the reference edge length over
-    the pose's: articulation bends a mesh but hardly stretches its edges, so this
-    finds an export scale even when every pose differs from the reference (for
-    the low-poly cat's run cycle it gives 10.00, where best-fit similarities
-    give 7.1 to 10.7 depending on the frame).
-    """
-    E = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), 1), axis=0)
-    ref = np.linalg.norm(V_reference[E[:, 0]] - V_reference[E[:, 1]], axis=1)
-    posed = np.linalg.norm(poses[:, E[:, 0]] - poses[:, E[:, 1]], axis=2)
-    ok = (posed > 0) & (ref > 0)[None, :]
-    if not ok.any():
-        return 1.0
-    return float(np.median((ref[None, :] / np.where(ok, posed, 1.0))[ok]))
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class SourcePoses:
-    """The source poses of a transfer, read and checked against the source reference."""
-
-    V: np.ndarray  # (P, n, 3)
-    names: tuple[str, ...]  # output files and morph targets are named after these
-    labels: tuple[str, ...]  # where each came from ("walk_03.obj", "run.pc2 (run-0003)")
-
-
-def read_poses(
-    paths: Sequence[Path], reference: Mesh, progress: _Progress
-) -> SourcePoses:
-    """Read and check every pose file against the source reference.
-
-    A file holds one pose (OBJ) or several (glb, pc2, mdd, npz: see
-    :mod:`deftransfer.io.registry`); pose names must be unique.
-    """
-    names: list[str] = []
-    labels: list[str] = []
-    blocks: list[np.ndarray] = []
-    seen: dict[str, Path] = {}
-    with progress.bar(len(paths), "reading poses") as bar:
-        for p in paths:
-            p = Path(p)
-            got, V = pose_format(p).read(p, reference)
-            for name in got:
-                if name in seen:
-                    raise ConfigError(
-                        f"{p}: has the same name as {seen[name]}; outputs are named after the "
-                        "pose files, so rename one" if got == [p.stem] else
-                        f"{p}: pose {name!r} has the same name as one of {seen[name]}; outputs "
-                        "are named after the poses, so rename one"
-                    )
-                seen[name] = p
-            names += got
-            labels += [p.name] if len(got) == 1 else [f"{p.name} ({n})" for n in got]
-            blocks.append(V)
-            bar.update()
-    return SourcePoses(V=np.concatenate(blocks) if blocks else np.empty(
-        (0, len(reference.V), 3)), names=tuple(names), labels=tuple(labels))
-
-
-def _scaled_poses(
-    poses: np.ndarray, reference: Mesh, pose_scale: float | str | None, where: str
-) -> tuple[np.ndarray, float]:
-    estimate = pose_scale_estimate(reference.V, reference.F, poses)
-    if pose_scale == "auto":
-        return poses * estimate, estimate
-    if pose_scale is not None:
-        return poses * float(pose_scale), float(pose_scale)
-    lo, hi = POSE_SCALE_TOLERANCE
-    if not lo <= estimate <= hi:
-        warnings.warn(
-            f"{where}: the poses are about {1 / estimate:.3g} times the size of the source "
-            f"reference (median edge-length ratio {estimate:.3g}); if they were exported at "
-            f"another scale, pass --pose-scale {estimate:.3g} (or auto), or set "
-            "source: pose_scale: in the config",
-            DeftransferWarning,
-            stacklevel=2,
-        )
-    return poses, 1.0
-
-
-# --------------------------------------------------------------------------------------
 # Commands
+
+
+@contextlib.contextmanager
+def _timed(report: Report, step: str) -> Iterator[None]:
+    """Add the seconds the block takes to ``report.timings[step]`` (a step timed in
+    parts, such as the checks before and after the correspondence, adds up)."""
+    t0 = time.perf_counter()
+    yield
+    report.timings[step] = report.timings.get(step, 0.0) + time.perf_counter() - t0
+
+
+@contextlib.contextmanager
+def _staging(
+    shared: Staging | None, inputs: Sequence[tuple[str, str | os.PathLike | None]],
+    report: Report,
+) -> Iterator[Staging]:
+    """Where a command stages its outputs: ``shared`` (its caller commits), or a new
+    staging committed when the block ends, the files it wrote into ``report.files``.
+    No output may replace one of the ``(role, path)`` ``inputs``."""
+    if shared is not None:
+        shared.protect(*inputs)
+        yield shared
+        return
+    with Staging(inputs) as stage:
+        yield stage
+        report.files = stage.commit()
 
 
 def _target_mesh(stored: StoredCorrespondence) -> Mesh:
@@ -352,63 +159,6 @@ def _obj_header(target: Mesh, pose: str, corr_path: Path) -> str:
                          version=__version__)
 
 
-# What an output may replace: a previous result of this tool for the same target
-# (the staging layer refuses inputs and everything else).
-
-
-def _result_for(target_path: Path | None):
-    """``replaces`` for result OBJs: the header names the same target."""
-    from .errors import printable
-
-    def replaces(path: Path) -> bool:
-        named = result_target(path)
-        if named is None:
-            return False
-        if target_path is None:
-            return True
-        if named.startswith("/"):
-            return named == printable(os.path.abspath(target_path))
-        return named == printable(Path(target_path).name)  # written by an older version
-
-    return replaces
-
-
-def _correspondence_for(target_path: Path | None):
-    """``replaces`` for correspondence files: one made for the same target (or a damaged
-    one of this tool, whose target cannot be read)."""
-    want = os.path.abspath(target_path) if target_path else ""
-
-    def replaces(path: Path) -> bool:
-        recorded = correspondence_target(path)
-        return previous_result(path) if recorded is None else recorded == want
-
-    return replaces
-
-
-def _format_result_for(fmt, target: Mesh, obj_replaces):
-    """``replaces`` for the files of result format ``fmt``: OBJs by their header; a
-    one-file format if its own reader reads it as poses of this target."""
-    if fmt.name == "obj":
-        return obj_replaces
-    if fmt.read is None:
-        return None  # the staging layer's default: the file says "deftransfer"
-
-    def replaces(path: Path) -> bool:
-        try:
-            fmt.read(path, target)
-        except DeftransferError:
-            return False
-        return True
-
-    return replaces
-
-
-def _refuse_early(stage: Staging, checks) -> None:
-    """Refuse outputs that may not be written before the long computation, not after."""
-    for path, replaces in checks:
-        stage.check(path, replaces)
-
-
 def run_correspond(
     source_path: str | os.PathLike | Mesh,
     target_path: str | os.PathLike,
@@ -428,12 +178,55 @@ def run_correspond(
     marker checks (:mod:`deftransfer.diagnostics`) warn (DeftransferWarning); with
     ``strict`` they raise a MarkerError instead and nothing is written.
     """
-    progress = _Progress(quiet)
+    progress = Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
-    t0 = time.perf_counter()
-    source = source_path if isinstance(source_path, Mesh) else read_obj(source_path)
-    target = read_obj(target_path)
+    with _timed(report, "load"):
+        source = source_path if isinstance(source_path, Mesh) else read_obj(source_path)
+        target = read_obj(target_path)
+        M, where = _input_markers(markers, markers_name, source=source, target=target)
+    inputs = [("source mesh", source.path), ("target mesh", target.path),
+              ("marker file", None if isinstance(markers, np.ndarray) else markers)]
+    settings = settings or Settings()
+    with _timed(report, "checks"):
+        findings = diagnostics.marker_findings(V_source=source.V, F_source=source.F,
+                                               V_target=target.V, F_target=target.F, markers=M,
+                                               where=where)
+        _warn_findings(findings, strict, where)
+    with (_timed(report, "correspondence"),
+          progress.bar(len(settings.w_closest), "correspondence") as bar):
+        corr = correspond(
+            V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F,
+            markers=M, settings=settings, progress=lambda done, total, msg: bar.update(),
+            names=(str(source.path or "source"), str(target.path or "target")),
+        )
+    report.timings.update(corr.timings)
+    with _timed(report, "checks"):
+        fit, after, marker_fit = _fit_checks(corr, source=source, target=target, where=where,
+                                             target_distance=html)
+        _warn_findings(after, strict, where)
+    report.counts.update(warnings=len(findings) + len(after), **_correspondence_counts(corr))
+    report.notes += _rotation_notes(corr.stats["rotation"], corr.similarity, where)
+    stored = stored_correspondence(
+        out_dir / CORRESPONDENCE_NAME, source=source, target=target, pairs=corr.pairs,
+        markers=corr.markers, V_source_deformed=corr.V_source_deformed,
+        settings=corr.settings.to_dict(), stats=corr.stats, similarity=corr.similarity,
+    )
+    data = correspondence_bytes(stored)
+    with _staging(shared, inputs, report) as stage:
+        stage.add(out_dir / CORRESPONDENCE_NAME, data, replaces=correspondence_for(target.path))
+        if html:
+            with _timed(report, "html"):
+                _stage_correspondence_page(stage, out_dir, stored, fit, marker_fit)
+    return report, stored
+
+
+def _input_markers(
+    markers: str | os.PathLike | np.ndarray, markers_name: str | None, *, source: Mesh,
+    target: Mesh
+) -> tuple[np.ndarray, str]:
+    """The markers (a marker file, or an array that messages call ``markers_name``)
+    checked against both meshes, and what messages call them."""
     if isinstance(markers, np.ndarray):
         M, where = markers, markers_name or "markers"
     else:
@@ -445,64 +238,37 @@ def run_correspond(
         if hint:
             raise MarkerError(f"{err}; {hint}") from err
         raise
-    report.timings["load"] = time.perf_counter() - t0
-    inputs = [("source mesh", source.path), ("target mesh", target.path),
-              ("marker file", None if isinstance(markers, np.ndarray) else markers)]
-    corr_replaces = _correspondence_for(target.path)
-    settings = settings or Settings()
-    t0 = time.perf_counter()
-    findings = diagnostics.marker_findings(V_source=source.V, F_source=source.F,
-                                           V_target=target.V, F_target=target.F, markers=M,
-                                           where=where)
-    _warn_findings(findings, strict, where)
+    return M, where
 
-    t0 = time.perf_counter()
-    with progress.bar(len(settings.w_closest), "correspondence") as bar:
-        corr = correspond(
-            V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F,
-            markers=M, settings=settings, progress=lambda done, total, msg: bar.update(),
-            names=(str(source.path or "source"), str(target.path or "target")),
-        )
-    report.timings["correspondence"] = time.perf_counter() - t0
-    report.timings.update(corr.timings)
-    t0 = time.perf_counter()
+
+def _fit_checks(
+    corr: Correspondence, *, source: Mesh, target: Mesh, where: str, target_distance: bool
+) -> tuple[diagnostics.FitReport, list[diagnostics.Finding], diagnostics.MarkerFit]:
+    """How well the deformed source fits the target, what looks wrong in it (with the
+    cause, if it is too few markers), and how well the markers fit a similarity."""
     fit = diagnostics.fit_findings(V_source_deformed=corr.V_source_deformed, F_source=source.F,
                                    V_target=target.V, F_target=target.F, pairs=corr.pairs,
-                                   where=str(target.path or "target"), target_distance=html)
+                                   where=str(target.path or "target"),
+                                   target_distance=target_distance)
     after = fit.findings
     if after:  # name the cause, if it is too few markers
         after = after + diagnostics.coverage_findings(V_source=source.V, F_source=source.F,
                                                       markers=corr.markers, where=where)
-    _warn_findings(after, strict, where)
     marker_fit = diagnostics.marker_fit(V_source=source.V, V_target=target.V, markers=corr.markers,
                                         size=surface_size(target.V, target.F))
-    report.timings["checks"] = time.perf_counter() - t0
-    report.counts["warnings"] = len(findings) + len(after)
-    report.counts.update(
-        pairs=len(corr.pairs),
-        target_unmatched=corr.stats["target_triangles"] - corr.stats["target_triangles_matched"],
-        target_triangles=corr.stats["target_triangles"],
-        markers=len(corr.markers),
-        similarity=corr.stats["rotation"]["summary"],
-    )
-    report.notes += _rotation_notes(corr.stats["rotation"], corr.similarity, where)
-    stored = stored_correspondence(
-        out_dir / CORRESPONDENCE_NAME, source=source, target=target, pairs=corr.pairs,
-        markers=corr.markers, V_source_deformed=corr.V_source_deformed,
-        settings=corr.settings.to_dict(), stats=corr.stats, similarity=corr.similarity,
-    )
-    data = correspondence_bytes(stored)
-    with contextlib.ExitStack() as stack:
-        stage = shared if shared is not None else stack.enter_context(Staging())
-        stage.protect(*inputs)
-        stage.add(out_dir / CORRESPONDENCE_NAME, data, replaces=corr_replaces)
-        if html:
-            t0 = time.perf_counter()
-            _stage_correspondence_page(stage, out_dir, stored, fit, marker_fit)
-            report.timings["html"] = time.perf_counter() - t0
-        if shared is None:
-            report.files = stage.commit()
-    return report, stored
+    return fit, after, marker_fit
+
+
+def _correspondence_counts(corr: Correspondence) -> dict[str, float | str]:
+    """What the command's summary line says of a correspondence."""
+    return {
+        "pairs": len(corr.pairs),
+        "target_unmatched": (corr.stats["target_triangles"]
+                             - corr.stats["target_triangles_matched"]),
+        "target_triangles": corr.stats["target_triangles"],
+        "markers": len(corr.markers),
+        "similarity": corr.stats["rotation"]["summary"],
+    }
 
 
 def _rotation_notes(rotation: dict, used: Similarity, where: str) -> list[str]:
@@ -613,90 +379,122 @@ def run_transfer(
     ``solver`` and ``pair_weight`` override the correspondence's settings (neither
     changes the pairs: the one the factorisation, the other the transfer's matrix).
     """
-    progress = _Progress(quiet)
+    progress = Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
     if not poses:
         raise ConfigError("no poses given; give the source poses to transfer", parameter="poses")
     writers = output_formats(formats)
-    t0 = time.perf_counter()
-    if isinstance(correspondence, StoredCorrespondence):
-        stored = correspondence
-    else:
-        stored = load_correspondence(correspondence or out_dir / CORRESPONDENCE_NAME)
-    target = _target_mesh(stored)
-    source = _source_reference(stored)
-    pose_paths = [Path(os.path.abspath(p)) for p in poses]
-    read = read_poses(pose_paths, source, progress) if pose_arrays is None else pose_arrays
-    loaded = None if isinstance(correspondence, StoredCorrespondence) else stored.path
-    inputs = [("correspondence file", loaded), ("target mesh", target.path),
-              ("source mesh", stored.meta.get("source_path") or None),
-              *(("pose", p) for p in pose_paths)]
-    obj_replaces = _result_for(target.path)
-    if any(fmt.name == "obj" for fmt in writers):
-        _refuse_early(shared or Staging(inputs),
-                      [(out_dir / f"{name}.obj", obj_replaces) for name in read.names])
-    V_poses, scale = _scaled_poses(read.V, source, pose_scale, str(pose_paths[0].parent))
-    if shapes:
-        constraints = (Constraints() if constraints is None else constraints).for_shapes()
-    report.timings["load"] = time.perf_counter() - t0
+    with _timed(report, "load"):
+        stored = _given_correspondence(correspondence, out_dir)
+        target, source = _target_mesh(stored), _source_reference(stored)
+        pose_paths = [Path(os.path.abspath(p)) for p in poses]
+        read = read_poses(pose_paths, source, progress) if pose_arrays is None else pose_arrays
+        inputs = _transfer_inputs(correspondence, stored, target, pose_paths)
+        obj_replaces = result_for(target.path)
+        if any(fmt.name == "obj" for fmt in writers):
+            refuse_early(shared or Staging(inputs),
+                         [(out_dir / f"{name}.obj", obj_replaces) for name in read.names])
+        V_poses, scale = scaled_poses(read.V, source, pose_scale, str(pose_paths[0].parent))
+        if shapes:
+            constraints = (Constraints() if constraints is None else constraints).for_shapes()
     report.counts["pose_scale"] = scale
+    results = _transferred(stored, target, V_poses, constraints=constraints, solver=solver,
+                           pair_weight=pair_weight,
+                           progress=progress, report=report)
+    with _staging(shared, inputs, report) as stage:
+        with _timed(report, "write"):
+            posed = _posed_target(target, results, read, stored.path,
+                                  fps=None if shapes else (fps or DEFAULT_FPS))
+            downloads = _stage_results(stage, out_dir, writers, posed, obj_replaces, progress)
+        if html:
+            with _timed(report, "html"):
+                report.index = _stage_pose_pages(stage, out_dir, stored, list(read.names),
+                                                 V_poses, results, progress,
+                                                 downloads=downloads, shapes=shapes, fps=fps)
+    return report, results
 
-    t0 = time.perf_counter()
+
+def _given_correspondence(
+    correspondence: str | os.PathLike | StoredCorrespondence | None, out_dir: Path
+) -> StoredCorrespondence:
+    """The correspondence given, or read from its file (by default ``out_dir``'s)."""
+    if isinstance(correspondence, StoredCorrespondence):
+        return correspondence
+    return load_correspondence(correspondence or out_dir / CORRESPONDENCE_NAME)
+
+
+def _transfer_inputs(
+    correspondence: str | os.PathLike | StoredCorrespondence | None,
+    stored: StoredCorrespondence,
+    target: Mesh,
+    pose_paths: Sequence[Path],
+) -> list[tuple[str, str | os.PathLike | None]]:
+    """A transfer's input files, as ``(role, path)``: no output may replace one."""
+    loaded = None if isinstance(correspondence, StoredCorrespondence) else stored.path
+    return [("correspondence file", loaded), ("target mesh", target.path),
+            ("source mesh", stored.meta.get("source_path") or None),
+            *(("pose", p) for p in pose_paths)]
+
+
+def _transferred(
+    stored: StoredCorrespondence, target: Mesh, V_poses: np.ndarray, *,
+    constraints: Constraints | None, solver: str | None, pair_weight: str | None,
+    progress: Progress, report: Report,
+) -> np.ndarray:
+    """The target in every pose: the transfer is factorised once, the poses are solved
+    in batches (their timings and counts go into ``report``)."""
     backend = solver or stored.settings.solver
     weighting = pair_weight or stored.settings.pair_weight
-    with progress.step(f"factorising ({len(target.V)} vertices)"):
+    with (_timed(report, "factorisation"),
+          progress.step(f"factorising ({len(target.V)} vertices)")):
         solver_ = Transfer(
             V_source=stored.V_source, F_source=stored.F_source, V_target=target.V,
             F_target=target.F, pairs=stored.pairs, markers=stored.markers,
             similarity=stored.similarity, constraints=constraints, solver=backend,
             pair_weight=weighting,
         )
-    report.timings["factorisation"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
     results = np.empty((len(V_poses), len(target.V), 3))
     batch = POSE_BATCH
-    with progress.bar(len(V_poses), "transferring") as bar:
+    with _timed(report, "transfer"), progress.bar(len(V_poses), "transferring") as bar:
         for i in range(0, len(V_poses), batch):
             results[i : i + batch] = solver_.transfer_many(V_poses[i : i + batch])
             bar.update(len(V_poses[i : i + batch]))
-    report.timings["transfer"] = time.perf_counter() - t0
     report.counts.update(poses=len(V_poses), backend=solver_.backend,
                          factorisations=solver_.factorisations, pair_weight=weighting)
+    return results
 
-    corr_path = stored.path
-    with contextlib.ExitStack() as stack:
-        stage = shared if shared is not None else stack.enter_context(Staging())
-        stage.protect(*inputs)
-        t0 = time.perf_counter()
-        downloads = []
-        posed = PoseSet(
-            mesh=target, V_poses=results, names=read.names,
-            comments=tuple(_obj_header(target, label, corr_path) for label in read.labels),
-            name=_results_name(target), fps=None if shapes else (fps or DEFAULT_FPS),
-        )
-        # OBJ files name the target's material files from the results folder.
-        posed_obj = dataclasses.replace(posed, mesh=with_materials_for(target, out_dir))
-        for fmt in writers:
-            replaces = _format_result_for(fmt, target, obj_replaces)
-            with progress.bar(len(V_poses), f"writing {fmt.name}") as bar:
-                files = stack.enter_context(contextlib.closing(
-                    fmt.write(posed_obj if fmt.name == "obj" else posed)))
-                for name, data in files:
-                    stage.add(out_dir / name, data, replaces=replaces)
-                    if fmt.name != "obj":
-                        downloads.append((f"{name} ({len(data) / 1e6:.2f} MB)", name))
-                    bar.update()
-        report.timings["write"] = time.perf_counter() - t0
-        if html:
-            t0 = time.perf_counter()
-            report.index = _stage_pose_pages(stage, out_dir, stored, list(read.names), V_poses,
-                                             results, progress, downloads=downloads,
-                                             shapes=shapes, fps=fps)
-            report.timings["html"] = time.perf_counter() - t0
-        if shared is None:
-            report.files = stage.commit()
-    return report, results
+
+def _posed_target(
+    target: Mesh, results: np.ndarray, read: SourcePoses, corr_path: Path, *,
+    fps: float | None
+) -> PoseSet:
+    """The results as poses of the target, named after the source poses, each one's
+    OBJ header naming the pose and the correspondence it came from."""
+    return PoseSet(
+        mesh=target, V_poses=results, names=read.names,
+        comments=tuple(_obj_header(target, label, corr_path) for label in read.labels),
+        name=_results_name(target), fps=fps,
+    )
+
+
+def _stage_results(stage: Staging, out_dir: Path, writers: Sequence[Format], posed: PoseSet,
+                   obj_replaces: Replaces, progress: Progress) -> list[tuple[str, str]]:
+    """Stage the results in every format; returns the index's links to the one-file
+    formats' files."""
+    downloads = []
+    # OBJ files name the target's material files from the results folder.
+    posed_obj = dataclasses.replace(posed, mesh=with_materials_for(posed.mesh, out_dir))
+    for fmt in writers:
+        replaces = format_result_for(fmt, posed.mesh, obj_replaces)
+        with (progress.bar(len(posed.V_poses), f"writing {fmt.name}") as bar,
+              contextlib.closing(fmt.write(posed_obj if fmt.name == "obj" else posed)) as files):
+            for name, data in files:
+                stage.add(out_dir / name, data, replaces=replaces)
+                if fmt.name != "obj":
+                    downloads.append((f"{name} ({len(data) / 1e6:.2f} MB)", name))
+                bar.update()
+    return downloads
 
 
 def _results_name(target: Mesh) -> str:
@@ -738,7 +536,7 @@ def run_config(
     settings = load_settings(settings_file, base=base, **(overrides or {}))
     # Check the poses before the expensive step; commit nothing until all is done.
     source = read_obj(config.source_reference)
-    poses = read_poses(config.source_poses, source, _Progress(quiet))
+    poses = read_poses(config.source_poses, source, Progress(quiet))
     inputs = [("config", config.path), ("source mesh", config.source_reference),
               ("target mesh", config.target_reference), ("marker file", config.markers_path),
               ("settings file", settings_file),
@@ -748,8 +546,8 @@ def run_config(
         # A result that would replace an input (--out in the poses' folder) is refused
         # before the correspondence, not after it (whether other files there may be
         # replaced is checked once the inputs are known to be good).
-        _refuse_early(stage, [(Path(out_dir) / f"{name}.obj", lambda path: True)
-                              for name in poses.names])
+        refuse_early(stage, [(Path(out_dir) / f"{name}.obj", lambda path: True)
+                             for name in poses.names])
         rep_c, stored = run_correspond(
             source, config.target_reference, config.markers,
             out_dir=out_dir, settings=settings, html=html, quiet=quiet,
@@ -841,11 +639,13 @@ def _stage_pose_pages(
     names: list[str],
     V_poses: np.ndarray,
     results: np.ndarray,
-    progress: _Progress,
+    progress: Progress,
     downloads: Sequence[tuple[str, str]] = (),
     shapes: bool = False,
     fps: float | None = None,
 ) -> Path:
+    """Stage the reference pair's page, the animation (not for independent shapes) and a
+    page per pose; the index, linking them, is built at commit time. Returns its path."""
     from . import viewer
 
     stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js,
@@ -872,32 +672,43 @@ def _stage_pose_pages(
             links.append((name, page))
             bar.update()
 
-    def index() -> bytes:
-        """Built at commit time, under the folder lock: it links this run's pages and
-        what is in the folder, including what other runs wrote meanwhile."""
-        have = links[:1]
-        if with_correspondence or (out_dir / "correspondence.html").is_file():
-            have.append(("Correspondence", "correspondence.html"))
-        have += links[1:]
-        earlier = []  # poses that earlier (or concurrent) transfers wrote into this folder
-        for obj in sorted(out_dir.glob("*.obj")):
-            page = viewer.page_name(obj.stem)
-            if obj.stem not in names and (out_dir / page).is_file():
-                earlier.append((f"{obj.stem} (earlier transfer)", page))
-        kind = "shapes" if shapes else "poses"
-        summary = (f"{len(names)} {kind} transferred; target {len(stored.V_target)} vertices, "
-                   f"{len(stored.F_target)} triangles")
-        if earlier:
-            summary += f"; {len(earlier)} poses from earlier transfers into this folder"
-        every = have + earlier + list(downloads)
-        if shapes:  # independent shapes: the index mixes them, a weight slider per shape
-            page = viewer.blendshapes_html(
-                V_target=stored.V_target, F_target=stored.F_target, shapes=results,
-                names=names, title="deftransfer blendshapes", links=every, summary=summary,
-                frame=frame)
-        else:
-            page = viewer.index_html(title="deftransfer results", links=every, summary=summary)
-        return page.encode()
-
-    stage.add(out_dir / "index.html", None, last=index)
+    stage.add(out_dir / "index.html", None, last=lambda: _index_page(
+        out_dir, stored, names, links, with_correspondence=with_correspondence,
+        downloads=downloads, shapes=shapes, results=results))
     return out_dir / "index.html"
+
+
+def _index_page(
+    out_dir: Path, stored: StoredCorrespondence, names: list[str],
+    links: list[tuple[str, str]], *, with_correspondence: bool,
+    downloads: Sequence[tuple[str, str]], shapes: bool, results: np.ndarray,
+) -> bytes:
+    """The index, built at commit time, under the folder lock: it links this run's pages
+    (``links``, the reference pair's first) and what is in the folder, including what
+    other runs wrote meanwhile; for independent shapes, it shows them (``results``)."""
+    from . import viewer
+
+    frame = stored.similarity.rotation
+    have = links[:1]
+    if with_correspondence or (out_dir / "correspondence.html").is_file():
+        have.append(("Correspondence", "correspondence.html"))
+    have += links[1:]
+    earlier = []  # poses that earlier (or concurrent) transfers wrote into this folder
+    for obj in sorted(out_dir.glob("*.obj")):
+        page = viewer.page_name(obj.stem)
+        if obj.stem not in names and (out_dir / page).is_file():
+            earlier.append((f"{obj.stem} (earlier transfer)", page))
+    kind = "shapes" if shapes else "poses"
+    summary = (f"{len(names)} {kind} transferred; target {len(stored.V_target)} vertices, "
+               f"{len(stored.F_target)} triangles")
+    if earlier:
+        summary += f"; {len(earlier)} poses from earlier transfers into this folder"
+    every = have + earlier + list(downloads)
+    if shapes:  # independent shapes: the index mixes them, a weight slider per shape
+        page = viewer.blendshapes_html(
+            V_target=stored.V_target, F_target=stored.F_target, shapes=results,
+            names=names, title="deftransfer blendshapes", links=every, summary=summary,
+            frame=frame)
+    else:
+        page = viewer.index_html(title="deftransfer results", links=every, summary=summary)
+    return page.encode()

@@ -28,7 +28,8 @@ from conftest import ROOT, bend, icosphere, write_obj_text
 
 from deftransfer.cli import main
 from deftransfer.io import read_obj
-from deftransfer.io.atomic import STAGING_PREFIX, Staging, remove_stale_temporaries
+from deftransfer.io.atomic import STAGING_PREFIX, remove_stale_temporaries
+from deftransfer.io.commit import Staging
 from deftransfer.pipeline import run_correspond, run_transfer
 
 SEED = 20261216
@@ -173,34 +174,28 @@ def test_sigterm_and_sigint_exit_cleanly(job, tmp_path, sig, code, line):
     assert stopped >= 2, stopped  # the run takes longer than most delays
 
 
-def test_signals_wait_for_the_renames_of_a_commit(tmp_path):
+def test_signals_wait_for_the_renames_of_a_commit(job, tmp_path, capsys, monkeypatch):
     """SIGTERM during the renames takes effect after the last one (all or nothing)."""
-    from deftransfer.cli import _stop_on_signals
-
+    out = tmp_path / "out"
+    shutil.copytree(job["earlier"], out)
+    poses = job["poses"][2:7]
     renamed = []
     real = os.replace
 
     def replace(a, b):
         if not renamed:
             os.kill(os.getpid(), signal.SIGTERM)  # arrives at the first rename
-        renamed.append(b)
+        renamed.append(Path(b).name)
         return real(a, b)
 
-    stopped = False
-    with _stop_on_signals():
-        try:
-            with Staging() as stage:
-                for i in range(5):
-                    stage.add(tmp_path / f"f{i}.txt", b"deftransfer %d" % i)
-                os.replace = replace
-                try:
-                    stage.commit()
-                finally:
-                    os.replace = real
-        except BaseException as err:  # the CLI's stop exception, after the commit
-            stopped = type(err).__name__ == "_Stopped"
-    assert stopped and len(renamed) == 5
-    assert sorted(p.name for p in tmp_path.iterdir()) == [f"f{i}.txt" for i in range(5)]
+    monkeypatch.setattr(os, "replace", replace)
+    code = main(["transfer", "--poses", *map(str, poses), "--out", str(out), "-q", "--no-html"])
+    monkeypatch.undo()
+    assert code == 143
+    assert capsys.readouterr() == ("", "deftransfer: terminated (SIGTERM)\n")
+    assert sorted(renamed) == [f"{p.stem}.obj" for p in poses]
+    assert all(len(read_obj(out / name).V) == 162 for name in renamed)
+    assert temporaries(out) == []
 
 
 # --------------------------------------------------------------------------------------
@@ -257,9 +252,9 @@ def test_index_merges_a_run_that_committed_while_another_was_computing(job, tmp_
 
 def test_folder_lock_serialises_processes(tmp_path):
     """A second process waits for the lock the first holds."""
-    from deftransfer.io.atomic import folder_lock
+    from deftransfer.io.commit import folder_lock
 
-    code = ("import sys, time; from deftransfer.io.atomic import folder_lock\n"
+    code = ("import sys, time; from deftransfer.io.commit import folder_lock\n"
             "print('waiting', flush=True); t = time.perf_counter()\n"
             "with folder_lock(sys.argv[1]): print(time.perf_counter() - t)\n")
     with folder_lock(tmp_path):

@@ -5,7 +5,9 @@ small frozen dataclasses; every problem is raised as a :mod:`deftransfer.errors`
 kind whose message names the file and the entry.
 
 =========================  =====================================================
-``atomic``                 atomic writes and all-or-nothing :class:`Staging`
+``atomic``                 atomic writes of single files (temporary file, then rename)
+``commit``                 all-or-nothing :class:`Staging` of a command's results into
+                           its output folder, and what they may replace
 ``files``                  reading bytes and YAML with errors that name the file
 ``obj``                    OBJ meshes (reader, layout-keeping writer)
 ``markers``                marker files and lists
@@ -26,7 +28,8 @@ nothing and runs nothing.
 from __future__ import annotations
 
 from ..mesh import DEFAULT_FPS, Mesh, ObjLayout, PoseSet, mesh_from_arrays
-from .atomic import Staging, atomic_path, write_bytes_atomic, write_text_atomic
+from .atomic import write_bytes_atomic, write_text_atomic
+from .commit import Staging
 from .config import Config, read_config, read_yaml_mapping
 from .correspondence_file import (
     ARRAYS,
@@ -90,7 +93,6 @@ __all__ = [
     "SIGNIFICANT_DIGITS",
     "Staging",
     "StoredCorrespondence",
-    "atomic_path",
     "correspondence_bytes",
     "correspondence_meta",
     "correspondence_target",
