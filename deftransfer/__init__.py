@@ -24,6 +24,7 @@ _LAZY = {
     "correspond": "correspondence",
     "DeftransferError": "errors",
     "DeftransferWarning": "errors",
+    "DeftransferNote": "errors",
     "Settings": "settings",
     "Transfer": "transfer",
     "transfer_poses": "transfer",

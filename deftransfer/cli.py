@@ -22,7 +22,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from . import __version__
-from .errors import ConfigError, DeftransferError, DeftransferWarning, printable
+from .errors import ConfigError, DeftransferError, DeftransferNote, DeftransferWarning, printable
 from .settings import SOLVERS
 
 DEFAULT_OUT = "deftransfer-out"
@@ -229,7 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
 @contextlib.contextmanager
 def _warnings_to_stderr() -> Iterator[None]:
     def show(message, category, filename, lineno, file=None, line=None):
-        print(f"deftransfer: warning: {printable(message)}", file=sys.stderr)
+        label = "note" if issubclass(category, DeftransferNote) else "warning"
+        print(f"deftransfer: {label}: {printable(message)}", file=sys.stderr)
 
     with warnings.catch_warnings():
         warnings.simplefilter("always", DeftransferWarning)

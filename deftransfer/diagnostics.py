@@ -12,7 +12,9 @@ Two groups, cheapest first:
   (:func:`deftransfer.similarity.fit_similarity`) of the markers: indices that
   look 1-based (the markers shifted by one fit far better), source and target
   columns swapped (read the other way round they fit far better), and marker
-  pairs whose residual is an outlier among the others';
+  pairs whose residual is an outlier among the others'. A file of few pairs is
+  not compared with its other readings (two fits of a handful of points differ
+  by chance): a note (:data:`NOTES`) says so, which ``--strict`` lets pass;
 - :func:`fit_findings`, after it, on its result: target triangles without a
   partner, and how far the deformed source stays from the target; when it finds
   something, :func:`coverage_findings` says whether the markers leave much of
@@ -32,10 +34,12 @@ from .errors import MarkerError
 from .geometry import closest_points_on_triangles, surface_size, vertex_components
 from .settings import (
     ALTERNATIVE_FIT_RATIO,
+    ALTERNATIVE_FIT_SPREAD,
     COVERAGE_DISTANCE,
     COVERAGE_WARN,
     FAR_MEAN_WARN,
     FAR_P95_WARN,
+    MIN_CHECKED_PAIRS,
     MIN_PART_MARKERS,
     OUTLIER_MAD,
     OUTLIER_RATIO,
@@ -46,6 +50,9 @@ from .similarity import COLLINEAR, fit_similarity, similarity_residuals
 #: Warnings, by the mistake they name.
 KINDS = ("one-based", "swapped", "duplicate-target", "few-markers", "outlier", "unmatched",
          "far")
+#: Notes: information, not a mistake (``--strict`` does not fail on them). "unchecked":
+#: too few pairs to compare the markers with their 1-based or swapped reading.
+NOTES = ("unchecked",)
 
 #: Candidate triangles (nearest centroids) per point for surface distances.
 _CANDIDATES = 8
@@ -53,10 +60,16 @@ _CANDIDATES = 8
 
 @dataclasses.dataclass(frozen=True)
 class Finding:
-    """One warning: which mistake (one of :data:`KINDS`) and a one-line message."""
+    """One warning: which mistake (one of :data:`KINDS`) and a one-line message; or a note
+    (one of :data:`NOTES`)."""
 
     kind: str
     message: str
+
+    @property
+    def note(self) -> bool:
+        """Whether this is information (a note), not a warning about a mistake."""
+        return self.kind in NOTES
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -166,8 +179,19 @@ def marker_findings(
     Returns
     -------
     list of Finding
-        In the order of :data:`KINDS`; empty for good markers, and for markers the
-        correspondence refuses anyway (fewer than 3, or all on one line).
+        In the order of :data:`KINDS`, then the notes (:data:`NOTES`); empty for good
+        markers (of :data:`~deftransfer.settings.MIN_CHECKED_PAIRS` or more, or that
+        cannot be read 1-based or swapped), and for markers the correspondence refuses
+        anyway (fewer than 3, or all on one line).
+
+    Notes
+    -----
+    The 1-based (or swapped) reading is named when it fits
+    ``max(ALTERNATIVE_FIT_RATIO, 1 + ALTERNATIVE_FIT_SPREAD / k)`` times better than
+    the file as given (RMS rest-pose residual of its ``k`` pairs), and only for
+    ``k >= MIN_CHECKED_PAIRS``: the residuals of a few pairs scatter so much that
+    correct files of 3 to 9 pairs (random subsets of the reference files) fit their
+    shifted reading up to 50 times better, and of 10 to 15 up to 1.5 times.
     """
     V_source = np.asarray(V_source, np.float64)
     V_target = np.asarray(V_target, np.float64)
@@ -177,12 +201,28 @@ def marker_findings(
     n_s, n_t = len(V_source), len(V_target)
     size = surface_size(V_target, np.asarray(F_target))
     out: list[Finding] = []
-    as_given = _rms_residual(V_source, V_target, M)
-
+    notes: list[Finding] = []
+    # The other readings of the file: 1-based (nothing is 0) and swapped (in range, and
+    # not the same pairs: "i:i" markers of meshes with the same vertices).
+    S = M[:, ::-1]
+    one_based = bool(M.min() >= 1)
+    swappable = bool(S[:, 0].max() < n_s and S[:, 1].max() < n_t and not np.array_equal(S, M))
+    if (one_based or swappable) and len(M) < MIN_CHECKED_PAIRS:
+        what = " or ".join(w for w, x in (("whether the indices are 1-based", one_based),
+                                          ("the columns swapped", swappable)) if x)
+        notes.append(Finding("unchecked", (
+            f"{where}: too few pairs to check {what} ({len(M)}; the comparison needs "
+            f"{MIN_CHECKED_PAIRS} or more); look at them with deftransfer markers SOURCE "
+            "TARGET --markers FILE"
+        )))
+        one_based = swappable = False
+    if one_based or swappable:
+        as_given = _rms_residual(V_source, V_target, M)
+        needed = max(ALTERNATIVE_FIT_RATIO, 1.0 + ALTERNATIVE_FIT_SPREAD / len(M))
     # 1-based: nothing is 0, and one less fits far better.
-    if M.min() >= 1:
+    if one_based:
         shifted = _rms_residual(V_source, V_target, M - 1)
-        if shifted * ALTERNATIVE_FIT_RATIO < as_given:
+        if shifted * needed < as_given:
             out.append(Finding("one-based", (
                 f"{where}: the indices look 1-based: with 1 subtracted from each, the markers fit "
                 f"{as_given / max(shifted, 1e-300):.1f} times better (rest-pose residual "
@@ -190,10 +230,9 @@ def marker_findings(
                 "size); deftransfer counts vertices from 0: subtract 1 from every index"
             )))
     # Swapped: read as target:source (when that is in range) they fit far better.
-    S = M[:, ::-1]
-    if S[:, 0].max() < n_s and S[:, 1].max() < n_t:
+    if swappable:
         swapped = _rms_residual(V_source, V_target, S)
-        if swapped * ALTERNATIVE_FIT_RATIO < as_given:
+        if swapped * needed < as_given:
             out.append(Finding("swapped", (
                 f"{where}: the source and target columns look swapped: read as target:source, "
                 f"the markers fit {as_given / max(swapped, 1e-300):.1f} times better (rest-pose "
@@ -240,7 +279,7 @@ def marker_findings(
                 f"{100 * fit.typical:.1f} %); check {'them' if len(ks) > 1 else 'it'} with "
                 "deftransfer markers SOURCE TARGET --markers FILE"
             )))
-    return out
+    return out + notes
 
 
 def coverage_findings(

@@ -135,3 +135,10 @@ class DeftransferWarning(UserWarning):
 
     def __str__(self) -> str:
         return printable(super().__str__())
+
+
+class DeftransferNote(DeftransferWarning):
+    """Information, not a problem (e.g. a marker file too small for some checks).
+
+    The command line shows it as ``deftransfer: note: ...``; ``--strict`` lets it pass.
+    """

@@ -23,6 +23,7 @@ from .errors import (
     ConfigError,
     CorrespondenceError,
     DeftransferError,
+    DeftransferNote,
     DeftransferWarning,
     MarkerError,
     MeshError,
@@ -423,7 +424,8 @@ def run_correspond(
 
     With ``shared``, outputs are staged there and committed by the caller. The
     marker checks (:mod:`deftransfer.diagnostics`) warn (DeftransferWarning); with
-    ``strict`` they raise a MarkerError instead and nothing is written.
+    ``strict`` they raise a MarkerError instead and nothing is written (their notes,
+    DeftransferNote, stay notes).
     """
     progress = _Progress(quiet)
     out_dir = Path(out_dir)
@@ -474,7 +476,7 @@ def run_correspond(
     marker_fit = diagnostics.marker_fit(V_source=source.V, V_target=target.V, markers=corr.markers,
                                         size=surface_size(target.V, target.F))
     report.timings["checks"] = time.perf_counter() - t0
-    report.counts["warnings"] = len(findings) + len(after)
+    report.counts["warnings"] = sum(not f.note for f in findings + after)
     report.counts.update(
         pairs=len(corr.pairs),
         target_unmatched=corr.stats["target_triangles"] - corr.stats["target_triangles_matched"],
@@ -502,11 +504,14 @@ def run_correspond(
 
 
 def _warn_findings(findings: list[diagnostics.Finding], strict: bool, where: str) -> None:
-    """Each finding as a DeftransferWarning; with ``strict``, then an error."""
+    """Each finding as a DeftransferWarning (a note as a DeftransferNote); with ``strict``,
+    then an error if there were warnings (notes are not mistakes)."""
     for finding in findings:
-        warnings.warn(finding.message, DeftransferWarning, stacklevel=3)
-    if strict and findings:
-        raise diagnostics.strict_error(findings, where)
+        warnings.warn(finding.message, DeftransferNote if finding.note else DeftransferWarning,
+                      stacklevel=3)
+    problems = [f for f in findings if not f.note]
+    if strict and problems:
+        raise diagnostics.strict_error(problems, where)
 
 
 def run_markers(
@@ -555,7 +560,7 @@ def run_markers(
         markers=M, mirror_source=None if sym_s is None or sym_t is None else sym_s.mirror,
         mirror_target=None if sym_s is None or sym_t is None else sym_t.mirror,
         source_name=Path(source_path).name, target_name=Path(target_path).name,
-        save_hint=hint, warnings=[f.message for f in findings],
+        save_hint=hint, warnings=[f.message for f in findings if not f.note],
     )
     with Staging() as stage:
         stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js,

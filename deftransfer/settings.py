@@ -60,8 +60,15 @@ FAR_P95_WARN = 0.015
 OUTLIER_MAD = 7.0
 OUTLIER_RATIO = 3.0
 #: Indices shifted by one, or the columns swapped, are named as the mistake when
-#: the markers read that way fit this many times better (RMS rest-pose residual).
+#: the markers read that way fit max(ALTERNATIVE_FIT_RATIO, 1 + ALTERNATIVE_FIT_SPREAD / k)
+#: times better (RMS rest-pose residual of k pairs): the ratio of two fits of few pairs
+#: scatters widely (correct files of 10 to 15 pairs read wrongly fit up to 1.5 times
+#: better), so a small file needs a wider margin.
 ALTERNATIVE_FIT_RATIO = 1.25
+ALTERNATIVE_FIT_SPREAD = 8.0
+#: Files of fewer pairs are not compared with their 1-based or swapped reading (correct
+#: ones of 3 to 9 pairs fit those up to 50 times better); a note says so instead.
+MIN_CHECKED_PAIRS = 10
 #: Fewer markers than this on a source part leave its size or orientation loose.
 MIN_PART_MARKERS = 3
 #: A source part has too few markers when more than COVERAGE_WARN of its vertices are

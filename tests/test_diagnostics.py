@@ -14,6 +14,7 @@ from deftransfer.cli import main
 from deftransfer.correspondence import correspond
 from deftransfer.errors import DeftransferWarning, MarkerError
 from deftransfer.io import read_markers, read_obj
+from deftransfer.settings import MIN_CHECKED_PAIRS
 from deftransfer.similarity import fit_similarity
 
 
@@ -109,6 +110,25 @@ def test_too_few_markers_on_a_part(pair):
     assert diagnostics.coverage_findings(V_source=V, F_source=F, markers=M) == []
 
 
+@pytest.mark.parametrize("k", [3, 5, MIN_CHECKED_PAIRS - 1])
+def test_a_small_good_file_gets_a_too_few_pairs_note_and_no_warning(pair, k):
+    M = pair[4][:k]
+    assert M.min() >= 1  # so it could be 1-based
+    (found,) = findings(pair, M)
+    assert found.kind == "unchecked" and found.note
+    assert found.message.startswith(
+        f"m.yml: markers: too few pairs to check whether the indices are 1-based or the "
+        f"columns swapped ({k}; the comparison needs {MIN_CHECKED_PAIRS} or more)")
+
+
+@pytest.mark.parametrize("mistake", ["one-based", "swapped"])
+def test_a_mistake_is_caught_from_the_required_count_of_pairs(pair, mistake):
+    M = pair[4] + 1 if mistake == "one-based" else pair[4][:, ::-1]
+    assert kinds(findings(pair, M[:MIN_CHECKED_PAIRS - 1])) == ["unchecked"]
+    for k in (MIN_CHECKED_PAIRS, 20):
+        assert kinds(findings(pair, M[:k])) == [mistake], k
+
+
 def test_out_of_range_markers_say_what_they_look_like():
     hint = diagnostics.out_of_range_hint
     assert "swapped" in hint(np.array([[900, 3]]), n_source=500, n_target=1000)
@@ -168,6 +188,21 @@ def test_correspond_warns_and_strict_refuses(tmp_path, capsys, pair):
     assert not (tmp_path / "b").exists()
 
 
+def test_strict_lets_a_small_good_file_pass_with_a_note(tmp_path, capsys, pair):
+    from conftest import write_obj_text
+
+    V, F, Vt, Ft, M = pair
+    src = write_obj_text(tmp_path / "s.obj", V, F)
+    tgt = write_obj_text(tmp_path / "t.obj", Vt, Ft)
+    small = tmp_path / "small.txt"
+    small.write_text("".join(f"{s} {t}\n" for s, t in M[:5]))
+    assert main(["correspond", str(src), str(tgt), str(small), "--out", str(tmp_path / "a"),
+                 "-q", "--no-html", "--strict"]) == 0
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith(f"deftransfer: note: {small}: markers: too few pairs to check")
+    assert (tmp_path / "a" / "correspondence.npz").is_file()
+
+
 # --------------------------------------------------------------------------------------
 # The reference data: every mistake on every pair
 
@@ -199,8 +234,9 @@ def test_each_mistake_on_the_data_gets_its_named_warning(name):
     src, tgt = read_obj(DATA / files[0]), read_obj(DATA / files[1])
     made = _mistakes().mistakes(read_markers(DATA / files[2]), len(src.V), len(tgt.V))
     for mistake, M in made.items():
-        found = kinds(diagnostics.marker_findings(V_source=src.V, F_source=src.F,
-                                                  V_target=tgt.V, F_target=tgt.F, markers=M))
+        found = kinds(f for f in diagnostics.marker_findings(
+            V_source=src.V, F_source=src.F, V_target=tgt.V, F_target=tgt.F, markers=M)
+            if not f.note)  # the 6 few-markers pairs are too few to compare readings
         if mistake == "few-markers":  # named after a poor fit, which the next test checks
             found += kinds(diagnostics.coverage_findings(V_source=src.V, F_source=src.F,
                                                          markers=M))
@@ -223,6 +259,40 @@ def test_good_markers_on_the_data_give_no_warning_after_correspond(name):
                                       V_target=tgt.V, F_target=tgt.F, pairs=corr.pairs)
     assert report.findings == []
     assert report.source_p95 < 0.5 * diagnostics.FAR_P95_WARN
+
+
+#: Every marker file: the pairs above, the other files of the same meshes, and the demo's.
+FILES = {
+    **PAIRS,
+    "cat-dog (txt)": (*PAIRS["cat-dog"][:2], "lowpoly/markers.txt"),
+    "horse-camel (cons)": (*PAIRS["horse-camel"][:2], "sumner/horse-camel.cons"),
+    "demo": tuple(str(ROOT / "deftransfer" / "demo" / f)
+                  for f in ("source.obj", "target.obj", "markers.yml")),
+}
+
+
+def marker_file(name):
+    """Source, target and markers of one of FILES (skipped when the data is absent)."""
+    paths = [DATA / f for f in FILES[name]]  # the demo's are absolute
+    if not all(p.exists() for p in paths):
+        pytest.skip(f"reference data not found: {paths[0]}")
+    return read_obj(paths[0]), read_obj(paths[1]), read_markers(paths[2])
+
+
+@pytest.mark.data
+@pytest.mark.parametrize("name", list(FILES))
+def test_small_subsets_of_the_real_files_are_noted_never_called_1_based_or_swapped(name):
+    src, tgt, M = marker_file(name)
+    rng = np.random.default_rng(11)
+    for k in range(3, MIN_CHECKED_PAIRS + 1):
+        for _ in range(20):
+            S = M[rng.choice(len(M), k, replace=False)]
+            found = kinds(diagnostics.marker_findings(V_source=src.V, F_source=src.F,
+                                                      V_target=tgt.V, F_target=tgt.F,
+                                                      markers=S))
+            assert not {"one-based", "swapped"} & set(found), (name, S.tolist(), found)
+            if S.min() >= 1:  # could be 1-based: too few to say below the count
+                assert ("unchecked" in found) == (k < MIN_CHECKED_PAIRS), (name, k)
 
 
 @needs_data("lowpoly/cat/cat_reference.obj", "lowpoly/dog/dog_reference.obj",
