@@ -12,7 +12,9 @@ Two groups, cheapest first:
   (:func:`deftransfer.similarity.fit_similarity`) of the markers: indices that
   look 1-based (the markers shifted by one fit far better), source and target
   columns swapped (read the other way round they fit far better), and marker
-  pairs whose residual is an outlier among the others'. A file of few pairs is
+  pairs whose residual is an outlier among the others'; when both meshes have a
+  plane of mirror symmetry (:func:`deftransfer.symmetry.mirror_symmetry`), pairs
+  whose ends lie on opposite sides (left and right mixed up). A file of few pairs is
   not compared with its other readings (two fits of a handful of points differ
   by chance): a note (:data:`NOTES`) says so, which ``--strict`` lets pass;
 - :func:`fit_findings`, after it, on its result: target triangles without a
@@ -27,6 +29,7 @@ so no threshold depends on units. The thresholds are in :mod:`deftransfer.settin
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -41,15 +44,21 @@ from .settings import (
     FAR_P95_WARN,
     MIN_CHECKED_PAIRS,
     MIN_PART_MARKERS,
+    MIRROR_AGREE,
+    MIRROR_PLANE_ANGLE,
+    MIRROR_SIDE,
     OUTLIER_MAD,
     OUTLIER_RATIO,
     UNMATCHED_WARN,
 )
-from .similarity import COLLINEAR, fit_similarity, similarity_residuals
+from .similarity import COLLINEAR, Similarity, fit_similarity, similarity_residuals
+
+if TYPE_CHECKING:
+    from .symmetry import Symmetry
 
 #: Warnings, by the mistake they name.
-KINDS = ("one-based", "swapped", "duplicate-target", "few-markers", "outlier", "unmatched",
-         "far")
+KINDS = ("one-based", "swapped", "duplicate-target", "few-markers", "left-right", "outlier",
+         "unmatched", "far")
 #: Notes: information, not a mistake (``--strict`` does not fail on them). "unchecked":
 #: too few pairs to compare the markers with their 1-based or swapped reading.
 NOTES = ("unchecked",)
@@ -87,12 +96,21 @@ class MarkerFit:
         The inliers' median residual (fraction of the target's size).
     outliers : (j,) int array
         Indices of the outlier pairs, worst first.
+    similarity : Similarity
+        The fit, made from the inliers.
+    bound : float
+        The residual beyond which a pair is an outlier (fraction of the target's size).
+    size : float
+        The target's size (the unit of the residuals).
     """
 
     residuals: np.ndarray
     inliers: np.ndarray
     typical: float
     outliers: np.ndarray
+    similarity: Similarity
+    bound: float
+    size: float
 
     def worst(self, count: int = 5) -> np.ndarray:
         """Indices of the ``count`` pairs with the largest residuals, worst first."""
@@ -122,7 +140,8 @@ def marker_fit(*, V_source: np.ndarray, V_target: np.ndarray, markers: np.ndarra
         return None
     inliers = np.ones(len(M), bool)
     for _ in range(4):
-        r = similarity_residuals(fit_similarity(P[inliers], Q[inliers]), P, Q) / size
+        fit = fit_similarity(P[inliers], Q[inliers])
+        r = similarity_residuals(fit, P, Q) / size
         median = float(np.median(r[inliers]))
         mad = 1.4826 * float(np.median(np.abs(r[inliers] - median)))
         bound = max(median + OUTLIER_MAD * mad, OUTLIER_RATIO * median)
@@ -133,7 +152,90 @@ def marker_fit(*, V_source: np.ndarray, V_target: np.ndarray, markers: np.ndarra
     outliers = np.flatnonzero(r > bound)
     inliers = r <= bound
     return MarkerFit(residuals=r, inliers=inliers, typical=median,
-                     outliers=outliers[np.argsort(-r[outliers], kind="stable")])
+                     outliers=outliers[np.argsort(-r[outliers], kind="stable")],
+                     similarity=fit, bound=bound, size=size)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LeftRight:
+    """Marker pairs whose ends lie on opposite sides of the meshes' mirror planes.
+
+    Attributes
+    ----------
+    pairs : (j,) int array
+        Indices of the mixed-up pairs.
+    mirror : (j,) int array
+        The target vertex mirroring each one's target vertex.
+    residuals : (j,) float array
+        Its residual: distance from where the fit puts the source vertex (fraction
+        of the target's size).
+    """
+
+    pairs: np.ndarray
+    mirror: np.ndarray
+    residuals: np.ndarray
+
+
+def left_right_mixups(
+    *,
+    V_source: np.ndarray,
+    F_source: np.ndarray,
+    V_target: np.ndarray,
+    markers: np.ndarray,
+    fit: MarkerFit,
+    symmetry_source: Symmetry | None,
+    symmetry_target: Symmetry | None,
+) -> LeftRight:
+    """The pairs with left and right mixed up, given both meshes' mirror planes.
+
+    The source plane's normal mapped by the fit's rotation must lie within
+    ``MIRROR_PLANE_ANGLE`` degrees of the target's (up to sign), and orients it.
+    A pair is mixed up when its ends lie on opposite sides, each farther from
+    its plane than ``MIRROR_SIDE`` of its mesh's size, while more than
+    ``MIRROR_AGREE`` of the pairs that far from both planes lie on one side, and
+    its target's mirror vertex fits: within ``fit.bound`` and better than the
+    target itself.
+
+    Parameters
+    ----------
+    V_source : (n_s, 3) float array
+    F_source : (m_s, 3) int array
+    V_target : (n_t, 3) float array
+    markers : (k, 2) int array
+    fit : MarkerFit
+        The markers' fit (:func:`marker_fit`).
+    symmetry_source, symmetry_target : Symmetry or None
+        The meshes' planes (:func:`deftransfer.symmetry.mirror_symmetry`); nothing is
+        found unless both are given.
+
+    Returns
+    -------
+    LeftRight
+    """
+    M = np.asarray(markers, np.int64).reshape(-1, 2)
+    none = LeftRight(pairs=np.zeros(0, np.int64), mirror=np.zeros(0, np.int64),
+                     residuals=np.zeros(0))
+    if symmetry_source is None or symmetry_target is None:
+        return none
+    n_s = fit.similarity.rotation @ symmetry_source.normal
+    cos = float(n_s @ symmetry_target.normal)
+    if abs(cos) < np.cos(np.radians(MIRROR_PLANE_ANGLE)):
+        return none  # the planes do not correspond
+    n_t = np.sign(cos) * symmetry_target.normal
+    P, Q = V_source[M[:, 0]], V_target[M[:, 1]]
+    side_s = (P - symmetry_source.point) @ symmetry_source.normal
+    side_s /= surface_size(V_source, np.asarray(F_source))
+    side_t = (Q - symmetry_target.point) @ n_t / fit.size
+    clear = (np.abs(side_s) > MIRROR_SIDE) & (np.abs(side_t) > MIRROR_SIDE)
+    crossed = clear & (np.sign(side_s) != np.sign(side_t))
+    if not (clear & ~crossed).sum() > MIRROR_AGREE * clear.sum():
+        return none
+    ks = np.flatnonzero(crossed)
+    mirror = symmetry_target.mirror[M[ks, 1]]
+    r = similarity_residuals(fit.similarity, P[ks], V_target[mirror]) / fit.size
+    fits = (r <= fit.bound) & (r < fit.residuals[ks])
+    return LeftRight(pairs=ks[fits], mirror=mirror[fits], residuals=r[fits])
+
 
 
 def _rms_residual(V_source: np.ndarray, V_target: np.ndarray, M: np.ndarray) -> float:
@@ -162,6 +264,7 @@ def marker_findings(
     F_target: np.ndarray,
     markers: np.ndarray,
     where: str = "markers",
+    symmetries: tuple[Symmetry | None, Symmetry | None] | None = None,
 ) -> list[Finding]:
     """The mistakes visible in the markers and the rest meshes alone (cheap).
 
@@ -175,6 +278,10 @@ def marker_findings(
         ``(source vertex, target vertex)``, checked to be in range.
     where : str
         What the markers are (e.g. ``"markers.yml: markers"``), for messages.
+    symmetries : (Symmetry or None, Symmetry or None), optional
+        The source's and the target's planes of mirror symmetry
+        (:func:`deftransfer.symmetry.mirror_symmetry`), when the caller has them;
+        found here otherwise.
 
     Returns
     -------
@@ -267,11 +374,26 @@ def marker_findings(
                 f"{head} has {what}; a part needs {MIN_PART_MARKERS} or more, not on one line, "
                 "to fix its size and orientation: add markers on it"
             )))
-    # Pairs that do not fit the others.
+    # Pairs with left and right mixed up, and pairs that do not fit the others.
     if not any(f.kind in ("one-based", "swapped") for f in out):
         fit = marker_fit(V_source=V_source, V_target=V_target, markers=M, size=size)
-        if fit is not None and len(fit.outliers):
-            ks = fit.outliers
+    else:
+        fit = None
+    if fit is not None:
+        if symmetries is None:
+            symmetries = _symmetries(V_source, V_target)
+        mixed = left_right_mixups(V_source=V_source, F_source=F_source, V_target=V_target,
+                                  markers=M, fit=fit, symmetry_source=symmetries[0],
+                                  symmetry_target=symmetries[1])
+        for k, j, r in zip(mixed.pairs, mixed.mirror, mixed.residuals, strict=True):
+            out.append(Finding("left-right", (
+                f"{where}[{k}] {M[k, 0]}:{M[k, 1]}: the target is on the other side (left and "
+                f"right mixed up?); its mirror vertex {j} fits ({100 * r:.1f} % of the "
+                f"target's size from where the rest-pose fit puts the source vertex, instead "
+                f"of {100 * fit.residuals[k]:.1f} %)"
+            )))
+        ks = fit.outliers[~np.isin(fit.outliers, mixed.pairs)]
+        if len(ks):
             out.append(Finding("outlier", (
                 f"{where}: {len(ks)} marker pair{'s do' if len(ks) > 1 else ' does'} not fit the "
                 f"others: {_pairs_text(M, ks, fit.residuals)} of the target's size from where "
@@ -280,6 +402,21 @@ def marker_findings(
                 "deftransfer markers SOURCE TARGET --markers FILE"
             )))
     return out + notes
+
+
+def _symmetries(V_source: np.ndarray, V_target: np.ndarray) -> tuple[Symmetry | None,
+                                                                      Symmetry | None]:
+    """Both meshes' planes of mirror symmetry (the target's only if the source has one)."""
+    from .symmetry import SYMMETRY_TOLERANCE, mirror_symmetry  # here: scipy.spatial
+
+    # The first candidate plane within half the tolerance: on the reference meshes the
+    # plane the full search finds, 5 to 10 times faster (0.03 s instead of 0.14 s on
+    # the camel's 21887 vertices).
+    good_enough = SYMMETRY_TOLERANCE / 2
+    source = mirror_symmetry(V_source, good_enough=good_enough)
+    if source is None:
+        return None, None
+    return source, mirror_symmetry(V_target, good_enough=good_enough)
 
 
 def coverage_findings(

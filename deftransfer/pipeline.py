@@ -539,14 +539,14 @@ def run_markers(
         M = checked_markers(read_markers(markers), n_source=len(source.V),
                             n_target=len(target.V), where=f"{markers}: markers")
     report.timings["load"] = time.perf_counter() - t0
-    # A file to fix: say what looks wrong in it, here and on the page.
-    findings = [] if M is None else diagnostics.marker_findings(
-        V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F, markers=M,
-        where=f"{markers}: markers")
-    _warn_findings(findings, False, "")
     t0 = time.perf_counter()
     sym_s, sym_t = mirror_symmetry(source.V), mirror_symmetry(target.V)
     report.timings["symmetry"] = time.perf_counter() - t0
+    # A file to fix: say what looks wrong in it, here and on the page.
+    findings = [] if M is None else diagnostics.marker_findings(
+        V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F, markers=M,
+        where=f"{markers}: markers", symmetries=(sym_s, sym_t))
+    _warn_findings(findings, False, "")
     report.counts.update(markers=0 if M is None else len(M),
                          mirror=bool(sym_s is not None and sym_t is not None))
     dest = Path(os.path.abspath(markers)) if markers is not None else (

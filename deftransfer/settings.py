@@ -69,6 +69,16 @@ ALTERNATIVE_FIT_SPREAD = 8.0
 #: Files of fewer pairs are not compared with their 1-based or swapped reading (correct
 #: ones of 3 to 9 pairs fit those up to 50 times better); a note says so instead.
 MIN_CHECKED_PAIRS = 10
+#: Left and right mixed up, when both meshes have a mirror plane (deftransfer.symmetry;
+#: the source's mapped by the markers' rotation, within MIRROR_PLANE_ANGLE degrees of
+#: the target's, orients it): a pair whose ends lie on opposite sides, each farther than
+#: MIRROR_SIDE of its mesh's size from the plane, while more than MIRROR_AGREE of the
+#: pairs that far on both meshes lie on one side, and whose target's mirror vertex fits
+#: (better, and within the outlier bound). Good pairs cross the planes by at most 0.6 %
+#: (the demo's; the reference files' 0.1 %); a half-width is 6 to 8 %.
+MIRROR_SIDE = 0.015
+MIRROR_AGREE = 0.5
+MIRROR_PLANE_ANGLE = 20.0
 #: Fewer markers than this on a source part leave its size or orientation loose.
 MIN_PART_MARKERS = 3
 #: A source part has too few markers when more than COVERAGE_WARN of its vertices are

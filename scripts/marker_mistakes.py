@@ -6,11 +6,18 @@ fraction of target triangles left without a partner, and how far the deformed
 source stays from the target (mean and 95th percentile, % of the target's size).
 The thresholds in ``deftransfer/settings.py`` were set from this table.
 
+``--mirror N``: left-right mix-ups instead, on every marker file: 1, 3 and several
+pairs with their targets mirrored (``deftransfer.symmetry``), near the plane (1 to
+3 % of the size) or far from it (4 % or more), N seeded draws each; the unmodified
+file, N random subsets of each size and subsets with one pair mirrored; the check's
+time, with the search for the planes.
+
 ``--subsets N``: small files instead, on every marker file: N seeded random subsets of
 3 to 10, 15 and 20 pairs (and the whole file), each as it is (a warning about the
 1-based or swapped reading is a false alarm) and made 1-based or swapped (caught or not).
 
-    python scripts/marker_mistakes.py [--data ../shared/data] [--only cat-dog] [--subsets 200]
+    python scripts/marker_mistakes.py [--data ../shared/data] [--only cat-dog]
+        [--subsets 200 | --mirror 50]
 """
 
 from __future__ import annotations
@@ -28,7 +35,9 @@ sys.path.insert(0, str(ROOT))
 from deftransfer import diagnostics  # noqa: E402
 from deftransfer.correspondence import correspond  # noqa: E402
 from deftransfer.errors import DeftransferError  # noqa: E402
+from deftransfer.geometry import surface_size  # noqa: E402
 from deftransfer.io import read_markers, read_obj  # noqa: E402
+from deftransfer.symmetry import SYMMETRY_TOLERANCE, mirror_symmetry  # noqa: E402
 
 
 def pairs(data: Path) -> dict[str, tuple[Path, Path, Path]]:
@@ -138,13 +147,121 @@ def subsets_table(files: dict[str, tuple[Path, Path, Path]], trials: int,
         row("all files", k or "all", total[k])
 
 
+def best_time(f, runs: int = 3) -> float:
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        f()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def mirror_table(files: dict[str, tuple[Path, Path, Path]], trials: int) -> None:
+    """Left-right mix-ups made on every file: named or not, and good files quiet."""
+    print("| file | mirrored pairs | named left-right | its mirror vertex the original "
+          "| other pairs named | also outliers | before: outliers |")
+    print("|---|---|---|---|---|---|---|")
+    quiet = [mirror_rows(name, *paths, trials) for name, paths in files.items()]
+    print()
+    print("| file | left-right on good files: whole file, subsets of 3 to 10 / 15 / 20 pairs "
+          "| one far pair mirrored in a subset of 5 / 10 / 20: named | checks (planes; full "
+          "search) |")
+    print("|---|---|---|---|")
+    for name, alarms, t_check, t_fast, t_full in quiet:
+        whole = alarms[max(alarms)]
+        small = [alarms[k] for k in alarms if k <= 10]
+        rest = [alarms[k] for k in (15, 20) if k in alarms and k != max(alarms)]
+        text = f"{whole[0]} / {sum(a[0] for a in small)} of {sum(a[1] for a in small)}"
+        text += "".join(f" / {a[0]} of {a[1]}" for a in rest)
+        named = " / ".join(f"{100 * alarms[k][2] / alarms[k][3]:.0f} %"
+                           if k in alarms and alarms[k][3] else "-" for k in (5, 10, 20))
+        print(f"| {name} | {text} | {named} | {1e3 * t_check:.0f} ms ({1e3 * t_fast:.0f} ms; "
+              f"{1e3 * t_full:.0f} ms) |", flush=True)
+
+
+def mirror_rows(name: str, s: Path, t: Path, m: Path, trials: int):
+    """One file's rows of :func:`mirror_table`; returns its good-file figures and times."""
+    src, tgt = read_obj(s), read_obj(t)
+    M = read_markers(m)
+    planes = (mirror_symmetry(src.V), mirror_symmetry(tgt.V))
+    sym_s, sym_t = planes
+    size_t = surface_size(tgt.V, tgt.F)
+    side = np.minimum(
+        np.abs((src.V[M[:, 0]] - sym_s.point) @ sym_s.normal) / surface_size(src.V, src.F),
+        np.abs((tgt.V[M[:, 1]] - sym_t.point) @ sym_t.normal) / size_t)
+    bands = {"near": np.flatnonzero((side >= 0.01) & (side < 0.03)),
+             "far": np.flatnonzero(side >= 0.04)}
+    rng = np.random.default_rng(0)
+
+    def check(W):
+        return diagnostics.marker_findings(V_source=src.V, F_source=src.F, V_target=tgt.V,
+                                           F_target=tgt.F, markers=W, symmetries=planes)
+
+    for band, where in bands.items():
+        for count in sorted({1, 3, min(len(where), max(5, len(M) // 6))}):
+            if count > len(where):
+                continue
+            c = np.zeros(6, np.int64)  # mirrored, named, original, others, outliers, before
+            for _ in range(trials):
+                ks = rng.choice(where, count, replace=False)
+                W = M.copy()
+                W[ks, 1] = sym_t.mirror[M[ks, 1]]
+                found = check(W)
+                named = {}
+                for f in found:
+                    if f.kind == "left-right":
+                        k = int(f.message.split("[", 1)[1].split("]", 1)[0])
+                        named[k] = int(f.message.split("mirror vertex ", 1)[1].split()[0])
+                outliers = diagnostics.marker_fit(V_source=src.V, V_target=tgt.V,
+                                                  markers=W, size=size_t).outliers
+                told = " ".join(f.message for f in found if f.kind == "outlier")
+                c += [count, sum(k in named for k in ks),
+                      sum(named.get(k) == M[k, 1] for k in ks),
+                      sum(k not in ks for k in named),
+                      sum(f"markers[{k}] " in told for k in ks), np.isin(ks, outliers).sum()]
+            pct = [f"{100 * x / c[0]:.0f} %" for x in c[1:3]]
+            print(f"| {name} | {count} {band} | {pct[0]} | {pct[1]} | {c[3]} | "
+                  f"{100 * c[4] / c[0]:.0f} % | {100 * c[5] / c[0]:.0f} % |", flush=True)
+    # Good files: the whole file, random subsets; and one far pair mirrored in subsets.
+    alarms = {}
+    for k in (3, 4, 5, 6, 7, 8, 9, 10, 15, 20, len(M)):
+        if k > len(M):
+            continue
+        runs = trials if k < len(M) else 1
+        bad = caught = made = 0
+        for _ in range(runs):
+            S = rng.choice(len(M), k, replace=False) if k < len(M) else np.arange(len(M))
+            bad += any(f.kind == "left-right" for f in check(M[S]))
+            far = np.flatnonzero(np.isin(S, bands["far"]))  # positions in the subset
+            if len(far):
+                W = M[S]
+                W[far[0], 1] = sym_t.mirror[W[far[0], 1]]
+                made += 1
+                caught += any(f.kind == "left-right" and f.message.startswith(
+                    f"markers[{far[0]}] ") for f in check(W))
+        alarms[k] = (bad, runs, caught, made)
+    t_check = best_time(lambda: diagnostics.marker_findings(
+        V_source=src.V, F_source=src.F, V_target=tgt.V, F_target=tgt.F, markers=M))
+    t_fast = best_time(lambda: [mirror_symmetry(V, good_enough=SYMMETRY_TOLERANCE / 2)
+                                for V in (src.V, tgt.V)])
+    t_full = best_time(lambda: [mirror_symmetry(V) for V in (src.V, tgt.V)])
+    return name, alarms, t_check, t_fast, t_full
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
     parser.add_argument("--only", help="one pair: demo, cat-dog, cat-lion or horse-camel")
     parser.add_argument("--subsets", type=int, metavar="N",
                         help="N random subsets of 3 to 10, 15 and 20 pairs of every file")
+    parser.add_argument("--mirror", type=int, metavar="N",
+                        help="N draws of each left-right mix-up on every file")
     args = parser.parse_args()
+    if args.mirror:
+        files = marker_files(Path(args.data))
+        mirror_table({k: v for k, v in files.items()
+                      if not args.only or k.split(" ")[0] == args.only}, args.mirror)
+        return 0
     if args.subsets:
         files = marker_files(Path(args.data))
         subsets_table({k: v for k, v in files.items()

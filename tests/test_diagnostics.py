@@ -8,14 +8,17 @@ import warnings
 import numpy as np
 import pytest
 from conftest import DATA, ROOT, icosphere, needs_data, random_rotation
+from scipy.spatial import cKDTree
 
 from deftransfer import diagnostics
 from deftransfer.cli import main
 from deftransfer.correspondence import correspond
 from deftransfer.errors import DeftransferWarning, MarkerError
+from deftransfer.geometry import surface_size
 from deftransfer.io import read_markers, read_obj
-from deftransfer.settings import MIN_CHECKED_PAIRS
+from deftransfer.settings import MIN_CHECKED_PAIRS, MIRROR_SIDE
 from deftransfer.similarity import fit_similarity
+from deftransfer.symmetry import mirror_symmetry
 
 
 def kinds(findings) -> list[str]:
@@ -41,7 +44,7 @@ def pair():
 
 
 def findings(pair, M):
-    V, F, Vt, Ft, _ = pair
+    V, F, Vt, Ft = pair[:4]
     return diagnostics.marker_findings(V_source=V, F_source=F, V_target=Vt, F_target=Ft,
                                        markers=M, where="m.yml: markers")
 
@@ -127,6 +130,68 @@ def test_a_mistake_is_caught_from_the_required_count_of_pairs(pair, mistake):
     assert kinds(findings(pair, M[:MIN_CHECKED_PAIRS - 1])) == ["unchecked"]
     for k in (MIN_CHECKED_PAIRS, 20):
         assert kinds(findings(pair, M[:k])) == [mistake], k
+
+
+@pytest.fixture(scope="module")
+def mirrored():
+    """A lumpy source with one plane of mirror symmetry (x = 0: every bump is even in x),
+    a target that is the source bent symmetrically, scaled, turned and moved, each in its
+    own vertex order; 30 markers, the vertex mirroring each target vertex, and each
+    marker's distance from the plane (a fraction of the size)."""
+    rng = np.random.default_rng(8)
+    V, F = icosphere(3)  # its vertices are symmetric in x = 0
+    x, y, z = V.T
+    V = np.stack([x * (1 + 0.2 * z), 0.6 * y + 0.3 * z**2, 1.8 * z + 0.2 * y], axis=1)
+    x, y, z = V.T
+    Vt = np.stack([1.2 * x, y + 0.1 * x**2, z - 0.05 * y**2], axis=1)
+    Vt = 2.5 * Vt @ random_rotation(rng).T + [4.0, -1.0, 2.0]
+    mirror = cKDTree(V).query(V * [-1, 1, 1])[1]  # x -> -x, exact
+    order_s, order_t = rng.permutation(len(V)), rng.permutation(len(V))
+    new_s, new_t = np.argsort(order_s), np.argsort(order_t)
+    idx = rng.choice(len(V), 30, replace=False)
+    M = np.stack([new_s[idx], new_t[idx]], axis=1)
+    mirror_t = new_t[mirror[order_t]]  # in the target's order
+    side = np.abs(V[idx, 0]) / diagnostics.surface_size(V, F)
+    return V[order_s], new_s[F], Vt[order_t], new_t[F], M, mirror_t, side
+
+
+def test_a_left_right_mix_up_is_named_with_its_mirror_vertex(mirrored):
+    V, F, Vt, Ft, M, mirror_t, side = mirrored
+    far = np.argsort(-side)[:2]  # the two pairs farthest from the plane
+    W = M.copy()
+    W[far, 1] = mirror_t[M[far, 1]]
+    found = findings(mirrored, W)
+    assert kinds(found) == ["left-right", "left-right"]
+    for f, k in zip(found, np.sort(far), strict=True):
+        assert f.message.startswith(
+            f"m.yml: markers[{k}] {W[k, 0]}:{W[k, 1]}: the target is on the other side (left "
+            f"and right mixed up?); its mirror vertex {M[k, 1]} fits")
+    # The fit alone calls them outliers: named as the mix-up instead, not also.
+    fit = diagnostics.marker_fit(V_source=V, V_target=Vt, markers=W,
+                                 size=diagnostics.surface_size(Vt, Ft))
+    assert set(fit.outliers) == set(far)
+
+
+def test_a_good_file_on_a_symmetric_mesh_has_no_left_right_mix_up(mirrored):
+    V, F, Vt, Ft, M, _, side = mirrored
+    assert (side > 2 * MIRROR_SIDE).sum() >= 10  # most pairs clearly on one side
+    fit = diagnostics.marker_fit(V_source=V, V_target=Vt, markers=M,
+                                 size=diagnostics.surface_size(Vt, Ft))
+    found = diagnostics.left_right_mixups(V_source=V, F_source=F, V_target=Vt, markers=M,
+                                          fit=fit, symmetry_source=mirror_symmetry(V),
+                                          symmetry_target=mirror_symmetry(Vt))
+    assert len(found.pairs) == 0
+    assert findings(mirrored, M) == []
+
+
+def test_only_a_mix_up_clearly_off_the_plane_is_named(mirrored):
+    V, F, Vt, Ft, M, mirror_t, side = mirrored
+    (near,) = np.flatnonzero((side < MIRROR_SIDE) & (mirror_t[M[:, 1]] != M[:, 1]))[:1]
+    far = np.argmax(side)
+    W = M.copy()
+    W[[near, far], 1] = mirror_t[M[[near, far], 1]]
+    named = [f.message for f in findings(mirrored, W) if f.kind == "left-right"]
+    assert len(named) == 1 and named[0].startswith(f"m.yml: markers[{far}] ")
 
 
 def test_out_of_range_markers_say_what_they_look_like():
@@ -293,6 +358,34 @@ def test_small_subsets_of_the_real_files_are_noted_never_called_1_based_or_swapp
             assert not {"one-based", "swapped"} & set(found), (name, S.tolist(), found)
             if S.min() >= 1:  # could be 1-based: too few to say below the count
                 assert ("unchecked" in found) == (k < MIN_CHECKED_PAIRS), (name, k)
+
+
+@pytest.mark.data
+@pytest.mark.parametrize("name", list(FILES))
+def test_the_real_files_have_no_left_right_mix_up_until_one_is_made(name):
+    src, tgt, M = marker_file(name)
+
+    def left_right(W, planes=None):
+        return sorted(int(f.message.split("[", 1)[1].split("]", 1)[0])
+                      for f in diagnostics.marker_findings(
+                          V_source=src.V, F_source=src.F, V_target=tgt.V, F_target=tgt.F,
+                          markers=W, symmetries=planes) if f.kind == "left-right")
+
+    assert left_right(M) == []  # the planes found by the check itself
+    planes = sym_s, sym_t = mirror_symmetry(src.V), mirror_symmetry(tgt.V)
+    rng = np.random.default_rng(12)
+    for k in (3, 5, 10, 20):
+        for _ in range(10):
+            assert left_right(M[rng.choice(len(M), k, replace=False)], planes) == [], k
+    # Three pairs far from the plane (4 % of the size) with their targets mirrored.
+    side = np.minimum(
+        np.abs((src.V[M[:, 0]] - sym_s.point) @ sym_s.normal) / surface_size(src.V, src.F),
+        np.abs((tgt.V[M[:, 1]] - sym_t.point) @ sym_t.normal) / surface_size(tgt.V, tgt.F))
+    for _ in range(5):
+        far = rng.choice(np.flatnonzero(side > 0.04), 3, replace=False)
+        W = M.copy()
+        W[far, 1] = sym_t.mirror[M[far, 1]]
+        assert left_right(W, planes) == sorted(far), far
 
 
 @needs_data("lowpoly/cat/cat_reference.obj", "lowpoly/dog/dog_reference.obj",

@@ -47,3 +47,12 @@ def test_the_characters_planes_are_found():
         # The plane splits the character into two halves of about equal size.
         side = (V - s.point) @ s.normal
         assert 0.4 < (side > 0).mean() < 0.6, name
+
+
+def test_good_enough_finds_the_plane_the_full_search_finds(rng):
+    P, h, k = half_and_mirror(rng)
+    R, t = random_rotation(rng), rng.standard_normal(3)
+    full = mirror_symmetry(P @ R.T + t)
+    fast = mirror_symmetry(P @ R.T + t, good_enough=0.005)
+    assert abs(fast.normal @ full.normal) > 1 - 1e-12
+    np.testing.assert_array_equal(fast.mirror, full.mirror)
