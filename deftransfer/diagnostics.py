@@ -237,7 +237,6 @@ def left_right_mixups(
     return LeftRight(pairs=ks[fits], mirror=mirror[fits], residuals=r[fits])
 
 
-
 def _rms_residual(V_source: np.ndarray, V_target: np.ndarray, M: np.ndarray) -> float:
     P, Q = V_source[M[:, 0]], V_target[M[:, 1]]
     if not (_fits(P) and _fits(Q)):

@@ -126,19 +126,21 @@ def subsets_table(files: dict[str, tuple[Path, Path, Path]], trials: int,
         src, tgt = read_obj(s), read_obj(t)
         M = read_markers(m)
         n_s, n_t = len(src.V), len(tgt.V)
+        # Found once (the check would find the same planes for each file).
+        planes = (mirror_symmetry(src.V), mirror_symmetry(tgt.V))
         rng = np.random.default_rng(0)
         for k in [k for k in sizes if k < len(M)] + [len(M)]:
             c = np.zeros(11, np.int64)
             for _ in range(trials if k < len(M) else 1):
                 S = M[rng.choice(len(M), k, replace=False)] if k < len(M) else M
-                good = kinds_found(src, tgt, S)
+                good = kinds_found(src, tgt, S, symmetries=planes)
                 c[:5] += [1, "one-based" in good, "swapped" in good, bool(good - notes),
                           bool(good & notes)]
                 for at, kind, W in ((5, "one-based", S + 1), (8, "swapped", S[:, ::-1])):
                     if k == len(M):
                         W = W[(W[:, 0] < n_s) & (W[:, 1] < n_t)]
                     if in_range(W, n_s, n_t):
-                        bad = kinds_found(src, tgt, W)
+                        bad = kinds_found(src, tgt, W, symmetries=planes)
                         c[at:at + 3] += [1, kind in bad, bool(bad & notes)]
             key = k if k < len(M) else 0
             total[key] = total.get(key, 0) + c
