@@ -367,6 +367,7 @@ def _cmd_markers(args: argparse.Namespace) -> int:
     from .pipeline import run_markers
 
     report = run_markers(args.source, args.target, args.markers, out_dir=args.out)
+    _print_notes(report)
     c = report.counts
     mirror = "mirror helper on" if c["mirror"] else "no plane of symmetry on both meshes"
     print(f"markers: {c['markers']} pairs loaded, {mirror}; open {report.index.resolve()}")

@@ -135,3 +135,4 @@ class DeftransferWarning(UserWarning):
 
     def __str__(self) -> str:
         return printable(super().__str__())
+

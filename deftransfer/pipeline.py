@@ -176,7 +176,9 @@ def run_correspond(
 
     With ``shared``, outputs are staged there and committed by the caller. The
     marker checks (:mod:`deftransfer.diagnostics`) warn (DeftransferWarning); with
-    ``strict`` they raise a MarkerError instead and nothing is written.
+    ``strict`` they raise a MarkerError instead and nothing is written. Their notes (too
+    few pairs to check), like the rotation's, go into ``Report.notes``; ``strict`` lets
+    them pass.
     """
     progress = Progress(quiet)
     out_dir = Path(out_dir)
@@ -192,7 +194,7 @@ def run_correspond(
         findings = diagnostics.marker_findings(V_source=source.V, F_source=source.F,
                                                V_target=target.V, F_target=target.F, markers=M,
                                                where=where)
-        _warn_findings(findings, strict, where)
+        report.notes += _warn_findings(findings, strict, where)
     with (_timed(report, "correspondence"),
           progress.bar(len(settings.w_closest), "correspondence") as bar):
         corr = correspond(
@@ -204,8 +206,9 @@ def run_correspond(
     with _timed(report, "checks"):
         fit, after, marker_fit = _fit_checks(corr, source=source, target=target, where=where,
                                              target_distance=html)
-        _warn_findings(after, strict, where)
-    report.counts.update(warnings=len(findings) + len(after), **_correspondence_counts(corr))
+        report.notes += _warn_findings(after, strict, where)
+    report.counts.update(warnings=sum(not f.note for f in findings + after),
+                         **_correspondence_counts(corr))
     report.notes += _rotation_notes(corr.stats["rotation"], corr.similarity, where)
     stored = stored_correspondence(
         out_dir / CORRESPONDENCE_NAME, source=source, target=target, pairs=corr.pairs,
@@ -283,12 +286,15 @@ def _rotation_notes(rotation: dict, used: Similarity, where: str) -> list[str]:
             "with rotation: markers (--rotation markers)"]
 
 
-def _warn_findings(findings: list[diagnostics.Finding], strict: bool, where: str) -> None:
-    """Each finding as a DeftransferWarning; with ``strict``, then an error."""
-    for finding in findings:
+def _warn_findings(findings: list[diagnostics.Finding], strict: bool, where: str) -> list[str]:
+    """Each finding that is a mistake as a DeftransferWarning, then, with ``strict``, an
+    error; the notes (not mistakes: ``--strict`` passes) are returned, for ``Report.notes``."""
+    problems = [f for f in findings if not f.note]
+    for finding in problems:
         warnings.warn(finding.message, DeftransferWarning, stacklevel=3)
-    if strict and findings:
-        raise diagnostics.strict_error(findings, where)
+    if strict and problems:
+        raise diagnostics.strict_error(problems, where)
+    return [f.message for f in findings if f.note]
 
 
 def run_markers(
@@ -316,14 +322,14 @@ def run_markers(
         M = checked_markers(read_markers(markers), n_source=len(source.V),
                             n_target=len(target.V), where=f"{markers}: markers")
     report.timings["load"] = time.perf_counter() - t0
-    # A file to fix: say what looks wrong in it, here and on the page.
-    findings = [] if M is None else diagnostics.marker_findings(
-        V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F, markers=M,
-        where=f"{markers}: markers")
-    _warn_findings(findings, False, "")
     t0 = time.perf_counter()
     sym_s, sym_t = mirror_symmetry(source.V), mirror_symmetry(target.V)
     report.timings["symmetry"] = time.perf_counter() - t0
+    # A file to fix: say what looks wrong in it, here and on the page.
+    findings = [] if M is None else diagnostics.marker_findings(
+        V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F, markers=M,
+        where=f"{markers}: markers", symmetries=(sym_s, sym_t))
+    report.notes += _warn_findings(findings, False, "")
     report.counts.update(markers=0 if M is None else len(M),
                          mirror=bool(sym_s is not None and sym_t is not None))
     dest = Path(os.path.abspath(markers)) if markers is not None else (
@@ -337,7 +343,7 @@ def run_markers(
         markers=M, mirror_source=None if sym_s is None or sym_t is None else sym_s.mirror,
         mirror_target=None if sym_s is None or sym_t is None else sym_t.mirror,
         source_name=Path(source_path).name, target_name=Path(target_path).name,
-        save_hint=hint, warnings=[f.message for f in findings],
+        save_hint=hint, warnings=[f.message for f in findings if not f.note],
     )
     with Staging() as stage:
         stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js,
