@@ -399,6 +399,7 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
                              constraints=_constraints(args), formats=args.formats,
                              fps=args.fps, shapes=bool(args.shapes),
                              pair_weight=args.pair_weight)
+    _print_notes(report)
     _print_transfer(report)
     return 0
 
@@ -427,6 +428,7 @@ def _cmd_run(args: argparse.Namespace, config: str | Path | None = None) -> int:
               f"{comparison['mean_rms_percent']:.2f} %, mean max "
               f"{comparison['mean_max_percent']:.2f} %, max {comparison['max_percent']:.2f} % "
               "of the target's bbox diagonal")
+    _print_notes(rep_t)
     _print_transfer(rep_t)
     print(f"done in {time.perf_counter() - t0:.2f} s")
     return 0

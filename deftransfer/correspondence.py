@@ -418,7 +418,8 @@ def deformed_source(
         Per closest-point iteration: its weight, the fraction of vertices with a
         valid closest point and their mean distance (in units of the target's size).
     timings : dict
-        ``factorisations`` and ``setup`` seconds, and the ``backend`` used.
+        ``factorisations`` (with their solves), ``slowest_factorisation`` and ``setup``
+        seconds, and the ``backend`` used.
 
     Notes
     -----
@@ -432,7 +433,7 @@ def deformed_source(
     surface = closest_point_surface(V_target, F_target)
     solver: FixedSolver | None = None
     history = []
-    solve_time = 0.0
+    solve_time = slowest = 0.0
     t_loop = time.perf_counter()
     schedule = settings.w_closest
     for it, w_c in enumerate(schedule):
@@ -444,14 +445,15 @@ def deformed_source(
         t_solve = time.perf_counter()
         solver = _refactored(solver, Q, markers[:, 0], active=active, diagonal=diagonal,
                              backend=settings.solver)
+        slowest = max(slowest, time.perf_counter() - t_solve)
         solved = solver.solve(rhs, values[solver.known])
         X[solver.free] = solved[solver.free]
         X[solver.known] = solved[solver.known]
         solve_time += time.perf_counter() - t_solve
         if progress is not None:
             progress(it + 1, len(schedule), f"closest-point iteration {it + 1}/{len(schedule)}")
-    timings = {"factorisations": solve_time, "setup": t_loop - t0,
-               "backend": solver.backend if solver else settings.solver}
+    timings = {"factorisations": solve_time, "slowest_factorisation": slowest,
+               "setup": t_loop - t0, "backend": solver.backend if solver else settings.solver}
     return X[:n].copy(), history, timings
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, diagnostics
+from . import __version__, diagnostics, linalg
 from .correspondence import Correspondence, correspond
 from .errors import (
     ConfigError,
@@ -58,7 +58,7 @@ from .io.commit import (
 )
 from .poses import SourcePoses, read_poses, scaled_poses
 from .progress import Progress
-from .settings import POSE_BATCH, Constraints, Settings
+from .settings import POSE_BATCH, SLOW_FACTORISATION_SECONDS, Constraints, Settings
 from .similarity import SNAP_NOTE_DEGREES, Similarity, rotation_text
 from .transfer import Transfer
 from .validate import checked_markers
@@ -207,6 +207,8 @@ def run_correspond(
         _warn_findings(after, strict, where)
     report.counts.update(warnings=len(findings) + len(after), **_correspondence_counts(corr))
     report.notes += _rotation_notes(corr.stats["rotation"], corr.similarity, where)
+    report.notes += slow_factorisation_notes(corr.timings["slowest_factorisation"],
+                                             corr.stats["backend"])
     stored = stored_correspondence(
         out_dir / CORRESPONDENCE_NAME, source=source, target=target, pairs=corr.pairs,
         markers=corr.markers, V_source_deformed=corr.V_source_deformed,
@@ -281,6 +283,21 @@ def _rotation_notes(rotation: dict, used: Similarity, where: str) -> list[str]:
             f"{rotation['moved_degrees']:.1f} deg away): right for characters of other "
             "proportions modelled in one frame; if the target is truly turned, keep the fit "
             "with rotation: markers (--rotation markers)"]
+
+
+_FAST_HINT = 'pip install "deftransfer[fast]"'
+
+
+def slow_factorisation_notes(seconds: float, backend: str) -> list[str]:
+    """The one line that says how to factorise faster: SuperLU took more than
+    :data:`~deftransfer.settings.SLOW_FACTORISATION_SECONDS` and cvxopt is not installed."""
+    if (backend not in ("splu", "splu-metis")
+            or seconds <= SLOW_FACTORISATION_SECONDS
+            or linalg.backend_available("cvxopt")):
+        return []
+    return [f"the factorisation took {seconds:.1f} s with SciPy's SuperLU ({backend}); "
+            f"{_FAST_HINT} adds cvxopt's CHOLMOD, 4-5x faster on large meshes (cvxopt is "
+            "GPL-3 licensed: README, Licenses and data)"]
 
 
 def _warn_findings(findings: list[diagnostics.Finding], strict: bool, where: str) -> None:
@@ -462,6 +479,7 @@ def _transferred(
             bar.update(len(V_poses[i : i + batch]))
     report.counts.update(poses=len(V_poses), backend=solver_.backend,
                          factorisations=solver_.factorisations, pair_weight=weighting)
+    report.notes += slow_factorisation_notes(report.timings["factorisation"], solver_.backend)
     return results
 
 
@@ -563,6 +581,8 @@ def run_config(
             shapes=config.shapes if shapes is None else shapes,
         )
         files = stage.commit()
+    if any(_FAST_HINT in note for note in rep_c.notes):  # one hint for both steps
+        rep_t.notes = [note for note in rep_t.notes if _FAST_HINT not in note]
     rep_c.files = [f for f in files if f.name.startswith("correspondence")]
     rep_t.files = [f for f in files if f not in rep_c.files]
     comparison = _compare_with_target_poses(config.target_poses, results, stored)

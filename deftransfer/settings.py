@@ -53,6 +53,11 @@ SOLVERS = (
 #: How the transfer weighs its correspondence pairs (``pair_weight``; see :class:`Settings`).
 PAIR_WEIGHTS = ("count", "area")
 
+#: A factorisation with SciPy's SuperLU slower than this (seconds) while cvxopt is not
+#: installed gets one note saying that ``pip install "deftransfer[fast]"`` (cvxopt's
+#: CHOLMOD, 4-5x faster on scan-sized meshes; GPL-3) would speed it up.
+SLOW_FACTORISATION_SECONDS = 5.0
+
 #: Poses transferred per batch (one sparse solve with 3 x this many right-hand sides).
 POSE_BATCH = 16
 

@@ -1,7 +1,7 @@
 """Benchmark deftransfer on the reference data: stage timings, whole CLI jobs, memory, error.
 
     python scripts/bench.py [--data ../shared/data] [--solvers cvxopt,splu,cholmod] [--html]
-    python scripts/bench.py --scale [--solvers auto-default-install,auto-without-cholmod]
+    python scripts/bench.py --scale [--solvers auto-fast,auto-default-install]
                                     [--cases 1,2,3,4] [--timeout 600]
     python scripts/bench.py --face [--solvers cvxopt,splu,cholmod] [--pair-weights count,area]
     python scripts/bench.py --horse [--solvers cholmod] [--pair-weights count,area]
@@ -218,9 +218,11 @@ def write_scale_case(data: Path, case: int, folder: Path) -> tuple[list[str], in
 
 
 #: ``--scale`` pseudo-solvers: ``auto`` in a process that cannot import these modules.
-#: ``auto-default-install`` is what ``pip install deftransfer`` runs (no scikit-sparse);
-#: ``auto-without-cholmod`` what an installation without cvxopt runs (SuperLU).
-HIDDEN = {"auto-default-install": ("sksparse",), "auto-without-cholmod": ("cvxopt", "sksparse")}
+#: ``auto-fast`` is what ``pip install "deftransfer[fast]"`` runs (cvxopt, no scikit-sparse);
+#: ``auto-default-install`` what ``pip install deftransfer`` runs (neither: SuperLU).
+#: ``auto-without-cholmod``, the same as the default install, is its name of earlier tables.
+HIDDEN = {"auto-fast": ("sksparse",), "auto-default-install": ("cvxopt", "sksparse"),
+          "auto-without-cholmod": ("cvxopt", "sksparse")}
 
 
 def cli_command(solver: str) -> tuple[list[str], str]:
@@ -418,8 +420,8 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     parser.add_argument("--solvers", default=None,
                         help="comma-separated backends (default cvxopt,splu,cholmod, those "
-                        "installed); with --scale also auto-default-install (auto without "
-                        "scikit-sparse) and auto-without-cholmod (nor cvxopt), the default")
+                        "installed); with --scale also auto-fast (auto without scikit-sparse) "
+                        "and auto-default-install (nor cvxopt), the default")
     parser.add_argument("--scale", action="store_true",
                         help="the scan-sized cases (subdivided horse and camel) instead")
     parser.add_argument("--cases", default="1,2,3,4",
@@ -440,7 +442,7 @@ def main() -> None:
                         help="whole jobs per dataset; the best time is reported (default 3)")
     args = parser.parse_args()
     if args.scale:
-        args.solvers = args.solvers or ",".join(HIDDEN)
+        args.solvers = args.solvers or "auto-fast,auto-default-install"
         return scale_main(args)
     # In-process stages: real backends only, those installed.
     args.solvers = ",".join(s for s in (args.solvers or "cvxopt,splu,cholmod").split(",")
