@@ -367,6 +367,7 @@ def _cmd_markers(args: argparse.Namespace) -> int:
     from .pipeline import run_markers
 
     report = run_markers(args.source, args.target, args.markers, out_dir=args.out)
+    _print_notes(report)
     c = report.counts
     mirror = "mirror helper on" if c["mirror"] else "no plane of symmetry on both meshes"
     print(f"markers: {c['markers']} pairs loaded, {mirror}; open {report.index.resolve()}")
@@ -448,17 +449,15 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    index = Path(args.dir).resolve() / "index.html"
-    if not index.is_file():
-        raise ConfigError(
-            f"{index}: no results page here; run deftransfer transfer (or run) with --out "
-            f"{args.dir} first"
-        )
-    print(printable(index))
+    from .pipeline import run_view
+
+    report = run_view(args.dir)
+    _print_notes(report)
+    print(printable(report.index))
     if args.open:
         import webbrowser
 
-        webbrowser.open(index.as_uri())
+        webbrowser.open(report.index.as_uri())
     return 0
 
 
@@ -496,8 +495,11 @@ class _Stopped(BaseException):
         self.signum = signum
 
 
-#: Exit status and message per signal (128 + the signal number, as shells report it).
-_STOPS = {signal.SIGINT: (130, "interrupted"), signal.SIGTERM: (143, "terminated")}
+#: Exit status and message per signal (128 + the signal number, as shells report it);
+#: SIGTERM only where the system has it. Ctrl-C is SIGINT everywhere (exit 130).
+_STOPS = {getattr(signal, name): stop for name, stop in
+          (("SIGINT", (130, "interrupted")), ("SIGTERM", (143, "terminated")))
+          if hasattr(signal, name)}
 
 
 @contextlib.contextmanager
@@ -522,8 +524,34 @@ def _stop_on_signals() -> Iterator[None]:
             signal.signal(s, h)
 
 
+@contextlib.contextmanager
+def _tolerant_streams() -> Iterator[None]:
+    """Characters stdout or stderr cannot encode (``→`` or a name's ``é`` on a console
+    without UTF-8, such as Windows' cp1252 or a POSIX locale) are written as escapes
+    (``\\u2192``) instead of failing the command; the error handlers come back after."""
+    changed = []
+    for stream in (sys.stdout, sys.stderr):
+        if getattr(stream, "errors", None) == "strict" and hasattr(stream, "reconfigure"):
+            try:
+                stream.reconfigure(errors="backslashreplace")
+            except (ValueError, OSError):  # a closed or detached stream: leave it
+                continue
+            changed.append(stream)
+    try:
+        yield
+    finally:
+        for stream in changed:
+            with contextlib.suppress(ValueError, OSError):
+                stream.reconfigure(errors="strict")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 success, 2 user error, 130/143 on SIGINT/SIGTERM)."""
+    with _tolerant_streams():
+        return _main(argv)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args = None
     try:
         with _stop_on_signals():

@@ -52,6 +52,7 @@ from .io import (
 from .io.commit import (
     Replaces,
     correspondence_for,
+    finish_interrupted_commits,
     format_result_for,
     refuse_early,
     result_for,
@@ -106,6 +107,15 @@ def _timed(report: Report, step: str) -> Iterator[None]:
     t0 = time.perf_counter()
     yield
     report.timings[step] = report.timings.get(step, 0.0) + time.perf_counter() - t0
+
+
+def _finish_interrupted(out_dir: Path, report: Report) -> None:
+    """Before a command reads or writes its output folder: finish the commit a killed run
+    left there half done (:func:`~deftransfer.io.commit.finish_interrupted_commits`)."""
+    done = finish_interrupted_commits(out_dir)
+    if done:
+        report.notes.append(f"{out_dir}: finished putting in place {len(done)} files of an "
+                            "earlier run that was stopped while it wrote them")
 
 
 @contextlib.contextmanager
@@ -181,6 +191,7 @@ def run_correspond(
     progress = Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
+    _finish_interrupted(out_dir, report)
     with _timed(report, "load"):
         source = source_path if isinstance(source_path, Mesh) else read_obj(source_path)
         target = read_obj(target_path)
@@ -326,6 +337,7 @@ def run_markers(
 
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
+    _finish_interrupted(out_dir, report)
     t0 = time.perf_counter()
     source, target = read_obj(source_path), read_obj(target_path)
     M = None
@@ -399,6 +411,7 @@ def run_transfer(
     progress = Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
+    _finish_interrupted(out_dir, report)  # before correspondence.npz is read from there
     if not poses:
         raise ConfigError("no poses given; give the source poses to transfer", parameter="poses")
     writers = output_formats(formats)
@@ -547,6 +560,8 @@ def run_config(
     fixed, still), or all of them with ``replace_constraints``. ``formats``, ``fps``
     and ``shapes`` (see :func:`run_transfer`) override the config's ``output:`` section.
     """
+    finished = Report(out_dir=Path(out_dir))
+    _finish_interrupted(Path(out_dir), finished)
     config = read_config(config_path)
     if not config.source_poses:
         raise ConfigError(f"{config.path}: source.poses is empty; list the poses to transfer")
@@ -581,12 +596,34 @@ def run_config(
             shapes=config.shapes if shapes is None else shapes,
         )
         files = stage.commit()
+    rep_c.notes[:0] = finished.notes
     if any(_FAST_HINT in note for note in rep_c.notes):  # one hint for both steps
         rep_t.notes = [note for note in rep_t.notes if _FAST_HINT not in note]
     rep_c.files = [f for f in files if f.name.startswith("correspondence")]
     rep_t.files = [f for f in files if f not in rep_c.files]
     comparison = _compare_with_target_poses(config.target_poses, results, stored)
     return rep_c, rep_t, comparison
+
+
+def run_view(out_dir: str | os.PathLike) -> Report:
+    """``deftransfer view``: the results page of ``out_dir`` (``report.index``), after
+    finishing what a run stopped during its commit left there.
+
+    Raises
+    ------
+    ConfigError
+        The folder has no ``index.html``.
+    """
+    report = Report(out_dir=Path(out_dir))
+    _finish_interrupted(report.out_dir, report)
+    index = report.out_dir.resolve() / "index.html"
+    if not index.is_file():
+        raise ConfigError(
+            f"{index}: no results page here; run deftransfer transfer (or run) with --out "
+            f"{out_dir} first"
+        )
+    report.index = index
+    return report
 
 
 def merged_constraints(base: Constraints, override: Constraints | None) -> Constraints:

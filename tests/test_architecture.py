@@ -131,3 +131,43 @@ def test_private_imports_are_found(tmp_path):
 def test_no_private_name_is_imported_from_another_module():
     found = private_imports()
     assert not found, "private names imported across modules:\n" + "\n".join(found)
+
+
+#: Modules that exist on only one family of systems: none may be imported when a module
+#: of the package is (Windows has no fcntl, termios, pwd, grp or resource; POSIX no
+#: msvcrt or winreg). Import them inside the function that needs them, with a fallback.
+ONE_SYSTEM_ONLY = {"fcntl", "termios", "tty", "pty", "pwd", "grp", "resource", "posix",
+                   "syslog", "msvcrt", "winreg", "winsound", "_winapi"}
+
+
+def module_level_imports(path: Path) -> Iterator[tuple[str, int]]:
+    """``(module, line)`` of the imports that run when ``path`` is imported: at module
+    level, in class bodies and under ``if``/``try`` there, not inside functions."""
+    todo = list(ast.parse(path.read_bytes(), str(path)).body)
+    while todo:
+        node = todo.pop()
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            continue
+        if isinstance(node, ast.Import):
+            yield from ((alias.name, node.lineno) for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and not node.level:
+            yield node.module or "", node.lineno
+        todo += list(ast.iter_child_nodes(node))
+
+
+def test_module_level_imports_are_found(tmp_path):
+    path = tmp_path / "m.py"
+    path.write_text("import os, fcntl\ntry:\n    import termios\nexcept ImportError:\n    pass\n"
+                    "class A:\n    from resource import getrusage\n"
+                    "def f():\n    import msvcrt\n")
+    assert sorted(module_level_imports(path)) == [("fcntl", 1), ("os", 1), ("resource", 7),
+                                                  ("termios", 3)]
+
+
+def test_no_module_imports_what_only_one_system_has():
+    found = [f"{path.relative_to(ROOT)}:{line}: import {name}"
+             for path in module_files(ROOT / PACKAGE).values()
+             for name, line in module_level_imports(path)
+             if name.split(".")[0] in ONE_SYSTEM_ONLY]
+    assert not found, ("modules importing what only one system has (import it inside the "
+                       "function that needs it):\n" + "\n".join(found))

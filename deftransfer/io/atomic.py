@@ -3,10 +3,16 @@ renamed into place, so no file is ever half-written.
 
 Temporary files are made in a hidden staging folder inside the destination folder
 (``.deftransfer-tmp-<token>/``, so on the same file system), flushed to disk, then
-renamed. A staging folder is owned by a running process while it holds an
-``fcntl.flock`` lock on the folder's ``.lock`` file; the next staging into the same
-folder removes every staging folder whose lock it can take (its owner died), and
-the ``.<name>-<hex>.<ext>.part`` files of older versions of this tool.
+renamed. A staging folder is owned by a running process while it holds a lock on
+the folder's ``.lock`` file (:func:`lock_file`); the next staging into the same folder
+removes every staging folder whose lock it can take (its owner died), and the
+``.<name>-<hex>.<ext>.part`` files of older versions of this tool.
+
+Portable to Windows: nothing POSIX-only is imported at module level; locks are
+``fcntl.flock`` where it exists (Linux, macOS) and ``msvcrt.locking`` elsewhere
+(Windows); folders are flushed to disk only where the system can open them
+(:func:`sync_folder`); a destination that another program holds open (Windows
+refuses to replace it) is tried again for a moment (:func:`replace_file`).
 
 :func:`write_bytes_atomic` writes one file this way (the format writers'
 ``write_*`` functions use it). A command's output folder is written only through
@@ -18,12 +24,13 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import fcntl
+import json
 import os
 import re
 import secrets
 import shutil
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from ..errors import OutputError
@@ -42,6 +49,11 @@ _NEW_PREFIX = ".deftransfer-new-"  # a staging folder before its owner holds its
 _OWNER_LOCK = ".lock"
 #: Temporary files of earlier versions (written beside the result, no owner lock).
 _LEGACY_TEMP = re.compile(r"\..+-[0-9a-z_]{8}\.(?:obj|html|npz|js|glb|pc2|mdd|png)\.part")
+#: The commit record a staging folder holds from just before its commit's first rename
+#: (see :meth:`StagingFolder.write_record`), and its format tag.
+COMMIT_RECORD = "commit.json"
+COMMIT_FORMAT = "deftransfer-commit-1"
+_RECORD_LIMIT = 64 << 20  # bytes read of a record (a rename is a few dozen)
 #: Unowned leftovers (legacy temporary files, half-made staging folders) older than
 #: this (seconds) are removed; a younger one may belong to a run that is starting.
 _LEFTOVER_AGE = 60.0
@@ -76,14 +88,48 @@ def unwritable(folder: Path, err: OSError) -> OutputError:
 # Staging folders and their clean-up
 
 
-def _try_lock(fd: int) -> bool:
+def lock_file(fd: int, *, wait: bool = True) -> bool:
+    """Take an exclusive lock on the open file ``fd``, held until it is closed; with
+    ``wait=False`` return False at once if another holder has it.
+
+    ``fcntl.flock`` where it exists (Linux, macOS); else ``msvcrt.locking`` of the
+    file's first byte (Windows), polled while it is held elsewhere; else (a system with
+    neither) no lock: one run at a time into a folder is then up to the user.
+    """
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError as err:
-        if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+        import fcntl
+    except ImportError:
+        fcntl = None
+    if fcntl is not None:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except OSError as err:
+            if not wait and err.errno in _HELD_ERRNOS:
+                return False
+            raise
+        return True
+    try:
+        import msvcrt
+    except ImportError:  # pragma: no cover - neither POSIX nor Windows
+        return True
+    while True:
+        os.lseek(fd, 0, os.SEEK_SET)  # msvcrt locks bytes from the current position
+        try:
+            msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
+            return True
+        except OSError as err:
+            if err.errno not in _HELD_ERRNOS:
+                raise
+        if not wait:
             return False
-        raise
-    return True
+        time.sleep(_LOCK_POLL)
+
+
+#: What a lock held elsewhere raises (flock: EWOULDBLOCK; msvcrt: EACCES or EDEADLOCK).
+_HELD_ERRNOS = {errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES,
+                getattr(errno, "EDEADLOCK", errno.EDEADLK)}
+#: Seconds between tries of a lock that ``msvcrt`` cannot wait for.
+_LOCK_POLL = 0.05
 
 
 def remove_stale_temporaries(folder: str | os.PathLike) -> int:
@@ -106,13 +152,15 @@ def remove_stale_temporaries(folder: str | os.PathLike) -> int:
                     fd = os.open(os.path.join(entry.path, _OWNER_LOCK), os.O_RDWR)
                 except FileNotFoundError:
                     fd = None  # cannot happen for a live one (it is locked before renaming)
-                try:
-                    if fd is None or _try_lock(fd):
-                        shutil.rmtree(entry.path, ignore_errors=True)
-                        removed += 1
-                finally:
-                    if fd is not None:
-                        os.close(fd)
+                if fd is not None:
+                    free = lock_file(fd, wait=False)
+                    os.close(fd)  # before removing: Windows removes no open file
+                    if not free:
+                        continue
+                if os.path.exists(os.path.join(entry.path, COMMIT_RECORD)):
+                    continue  # an interrupted commit: io.commit finishes it, under its lock
+                shutil.rmtree(entry.path, ignore_errors=True)
+                removed += 1
             elif ((name.startswith(_NEW_PREFIX) and entry.is_dir(follow_symlinks=False))
                   or (_LEGACY_TEMP.fullmatch(name) and entry.is_file(follow_symlinks=False))):
                 if now - entry.stat(follow_symlinks=False).st_mtime > _LEFTOVER_AGE:
@@ -132,24 +180,55 @@ class StagingFolder:
 
     def __init__(self, folder: Path) -> None:
         remove_stale_temporaries(folder)
+        for _ in range(10):
+            new = self._new_folder(folder)
+            self.path = folder / f"{STAGING_PREFIX}{new.name[len(_NEW_PREFIX):]}"
+            fd = self._owned(new, folder)
+            if fd is not None:
+                break
+        else:  # pragma: no cover
+            raise OutputError(f"{folder}: cannot create a temporary folder here")
+        self._fd = fd
+        self._count = 0
+
+    @staticmethod
+    def _new_folder(folder: Path) -> Path:
         for _ in range(100):
-            token = secrets.token_hex(6)
-            new = folder / f"{_NEW_PREFIX}{token}"
+            new = folder / f"{_NEW_PREFIX}{secrets.token_hex(6)}"
             try:
                 os.mkdir(new, 0o700)
-                break
+                return new
             except FileExistsError:
                 continue
             except OSError as err:
                 raise unwritable(folder, err) from err
-        else:  # pragma: no cover
-            raise OutputError(f"{folder}: cannot create a temporary folder here")
+        raise OutputError(f"{folder}: cannot create a temporary folder here")  # pragma: no cover
+
+    def _owned(self, new: Path, folder: Path) -> int | None:
+        """Lock ``new``'s owner lock and rename it to :attr:`path`; the lock's descriptor,
+        or None if a clean-up removed the folder meanwhile (only on Windows)."""
         fd = None
         try:
             fd = os.open(new / _OWNER_LOCK, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
-            fcntl.flock(fd, fcntl.LOCK_EX)
-            self.path = folder / f"{STAGING_PREFIX}{token}"
-            os.rename(new, self.path)  # only now can a clean-up see it, and it is locked
+            lock_file(fd)
+            try:
+                os.rename(new, self.path)  # only now can a clean-up see it, and it is locked
+            except PermissionError:
+                # Windows renames no folder holding an open file: let go of the lock for
+                # the rename, then take it again. A clean-up may remove the folder in
+                # between (it looks dead): then the caller starts again.
+                os.close(fd)
+                fd = None
+                os.rename(new, self.path)
+                try:
+                    fd = os.open(self.path / _OWNER_LOCK, os.O_RDWR)
+                except FileNotFoundError:
+                    return None
+                lock_file(fd)
+                if not (self.path / _OWNER_LOCK).exists():
+                    os.close(fd)
+                    return None
+            return fd
         except BaseException as err:
             if fd is not None:
                 os.close(fd)
@@ -157,8 +236,6 @@ class StagingFolder:
             if isinstance(err, OSError):
                 raise unwritable(folder, err) from err
             raise
-        self._fd = fd
-        self._count = 0
 
     def new_file(self, name: str) -> tuple[int, Path]:
         """Create (open for writing) a new temporary file for a result called ``name``."""
@@ -169,10 +246,74 @@ class StagingFolder:
         except OSError as err:
             raise unwritable(self.path.parent, err) from err
 
+    def write_record(self, renames: list[tuple[Path, Path]]) -> None:
+        """Write (atomically, flushed to disk) the commit record: the renames, staged file
+        to destination in the folder, that a commit is about to do. From then on the
+        commit is decided: if this process dies before it has done them, the next
+        command that touches the folder does them (:mod:`deftransfer.io.commit`)."""
+        record = {"format": COMMIT_FORMAT,
+                  "renames": [[tmp.name, dest.name] for tmp, dest in renames]}
+        fd, tmp = self.new_file(COMMIT_RECORD)
+        write_synced(fd, json.dumps(record).encode(), self.path.parent / COMMIT_RECORD)
+        try:
+            os.rename(tmp, self.path / COMMIT_RECORD)  # new name: os.rename, as os.replace
+        except OSError as err:
+            raise unwritable(self.path.parent, err) from err
+        sync_folder(self.path)
+
     def remove(self) -> None:
+        with contextlib.suppress(OSError):
+            os.close(self._fd)  # first: Windows removes no open file
         shutil.rmtree(self.path, ignore_errors=True)
+
+    def release(self) -> None:
+        """Let go of the folder without removing it (a commit record in it is left for
+        the next command to finish)."""
         with contextlib.suppress(OSError):
             os.close(self._fd)
+
+
+def commit_record(staging: Path) -> list[tuple[str, str]] | None:
+    """The renames (staged file name, destination name) that the commit record in the
+    staging folder ``staging`` lists; None if it has none (or it is not one)."""
+    try:
+        with open(staging / COMMIT_RECORD, "rb") as fh:
+            record = json.loads(fh.read(_RECORD_LIMIT))
+        renames = record["renames"] if record.get("format") == COMMIT_FORMAT else None
+        if not all(isinstance(r, list) and len(r) == 2 and all(
+                isinstance(n, str) and n and os.path.basename(n) == n and n not in (".", "..")
+                for n in r) for r in renames):
+            return None
+        return [(a, b) for a, b in renames]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+
+
+def staging_folders(folder: str | os.PathLike) -> list[Path]:
+    """The staging folders in ``folder`` (of running or dead runs)."""
+    try:
+        return sorted(Path(e.path) for e in os.scandir(folder)
+                      if e.name.startswith(STAGING_PREFIX) and e.is_dir(follow_symlinks=False))
+    except OSError:
+        return []
+
+
+@contextlib.contextmanager
+def taken_over(staging: Path) -> Iterator[bool]:
+    """Whether the staging folder ``staging`` belongs to no running process; while the
+    block runs, this process holds its owner lock (so nobody else takes it over)."""
+    try:
+        fd = os.open(staging / _OWNER_LOCK, os.O_RDWR)
+    except FileNotFoundError:  # never locked, or being removed
+        yield True
+        return
+    except OSError:
+        yield False
+        return
+    try:
+        yield lock_file(fd, wait=False)
+    finally:
+        os.close(fd)
 
 
 def write_synced(fd: int, data: bytes, path: Path) -> None:
@@ -186,8 +327,15 @@ def write_synced(fd: int, data: bytes, path: Path) -> None:
         raise OutputError(f"{path}: cannot write ({err.strerror or err})") from err
 
 
+#: Whether a folder can be opened to flush its entries (Windows opens no folder with
+#: ``os.open``, and its file systems need no such flush).
+FOLDER_SYNC = os.name != "nt"
+
+
 def sync_folder(folder: Path) -> None:
-    """Make the renames in ``folder`` durable (where the file system allows it)."""
+    """Make the renames in ``folder`` durable (where the system allows it)."""
+    if not FOLDER_SYNC:
+        return
     try:
         fd = os.open(folder, os.O_RDONLY)
     except OSError:
@@ -198,6 +346,38 @@ def sync_folder(folder: Path) -> None:
         pass
     finally:
         os.close(fd)
+
+
+#: How long (seconds) :func:`replace_file` keeps trying a destination another program
+#: holds open, and the pause between tries.
+REPLACE_PATIENCE = 2.0
+_REPLACE_PAUSE = 0.1
+
+
+def replace_file(tmp: Path, path: Path) -> None:
+    """``os.replace(tmp, path)``; a destination that another program has open (Windows
+    refuses to replace it: PermissionError) is tried again for up to
+    :data:`REPLACE_PATIENCE` seconds.
+
+    Raises
+    ------
+    OutputError
+        One line naming ``path``, the problem and the fix.
+    """
+    deadline = time.monotonic() + REPLACE_PATIENCE
+    while True:
+        try:
+            os.replace(tmp, path)
+            return
+        except PermissionError as err:
+            if time.monotonic() >= deadline:
+                raise OutputError(
+                    f"{path}: cannot be replaced ({err.strerror or err}); if another program "
+                    "has it open (a viewer, an editor, a file sync), close it and run the "
+                    "command again, else check the folder's permissions") from err
+            time.sleep(_REPLACE_PAUSE)
+        except OSError as err:
+            raise OutputError(f"{path}: cannot write ({err.strerror or err})") from err
 
 
 # --------------------------------------------------------------------------------------
@@ -216,9 +396,6 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
     try:
         fd, tmp = staging.new_file(path.name)
         write_synced(fd, data, path)
-        try:
-            os.replace(tmp, path)
-        except OSError as err:
-            raise OutputError(f"{path}: cannot write ({err.strerror or err})") from err
+        replace_file(tmp, path)
     finally:
         staging.remove()

@@ -11,11 +11,21 @@ live here too. :class:`Staging` does this for a whole run:
   one whose every link exists: results are renamed first, files built ``last``
   (the index) after them; a rename is atomic, so no file is ever half-written.
   SIGINT and SIGTERM are held back during the renames and take effect after them.
+- **Commits finish.** Before its first rename a commit writes a record of its
+  renames into its staging folder (flushed to disk). If it dies during them (kill -9,
+  a power cut) or a rename fails (Windows: another program has the file open), the
+  next command that touches the folder finds the record and does the rest of the
+  renames, under the folder lock and before anything else
+  (:func:`finish_interrupted_commits`), so the folder holds all of the run's results,
+  pages and index. A staging folder without a record is removed, as a failed run's.
+  ``DEFTRANSFER_TEST_KILL_AFTER_RENAME=k`` (for tests only) makes a committing process
+  kill itself (SIGKILL) right after its k-th rename, or after writing the record for 0.
 - **Stale temporary files are removed** (those of dead runs: see
   :mod:`deftransfer.io.atomic`).
-- **Concurrent runs serialise their commits** on ``fcntl.flock`` of the folder's
-  ``.deftransfer.lock`` (there only while a commit holds it); files built ``last``
-  are built under that lock, so an index can list what every run wrote.
+- **Concurrent runs serialise their commits** on a lock of the folder's
+  ``.deftransfer.lock`` (``fcntl.flock``; ``msvcrt.locking`` on Windows; the file is
+  there only while a commit holds it); files built ``last`` are built under that
+  lock, so an index can list what every run wrote.
 - **Never destroy a user's file.** A destination that is one of the run's inputs
   (by identity: the same device and inode, so hard links and symbolic links count)
   is refused, naming both; an existing destination is replaced only if it is a
@@ -26,8 +36,8 @@ live here too. :class:`Staging` does this for a whole run:
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import os
+import shutil
 import signal
 import stat
 import threading
@@ -36,7 +46,19 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..errors import DeftransferError, OutputError, printable
-from .atomic import REQUESTED_MODE, StagingFolder, folder_for, sync_folder, unwritable, write_synced
+from .atomic import (
+    REQUESTED_MODE,
+    StagingFolder,
+    commit_record,
+    folder_for,
+    lock_file,
+    replace_file,
+    staging_folders,
+    sync_folder,
+    taken_over,
+    unwritable,
+    write_synced,
+)
 from .correspondence_file import correspondence_target
 from .obj import result_target
 
@@ -45,6 +67,10 @@ if TYPE_CHECKING:
 
 #: The lock file :func:`folder_lock` keeps in an output folder while it is held.
 LOCK_NAME = ".deftransfer.lock"
+
+#: Test only: a committing process kills itself after this many renames (0: after
+#: writing its commit record), so tests can crash it at an exact point.
+KILL_VARIABLE = "DEFTRANSFER_TEST_KILL_AFTER_RENAME"
 
 #: How much of an existing file :func:`previous_result` reads.
 _HEAD_BYTES = 64 * 1024
@@ -119,7 +145,7 @@ def result_for(target_path: Path | None) -> Replaces:
             return False
         if target_path is None:
             return True
-        if named.startswith("/"):
+        if os.path.isabs(named):  # "/…" here, "C:\\…" on Windows
             return named == printable(os.path.abspath(target_path))
         return named == printable(Path(target_path).name)  # written by an older version
 
@@ -168,7 +194,8 @@ _HELD: dict[str, list] = {}  # real path of a folder -> [fd, depth]
 
 @contextlib.contextmanager
 def folder_lock(folder: str | os.PathLike) -> Iterator[None]:
-    """Hold the output folder's lock (``fcntl.flock`` of ``folder/.deftransfer.lock``).
+    """Hold the output folder's lock (:func:`~deftransfer.io.atomic.lock_file` of
+    ``folder/.deftransfer.lock``).
 
     Waits while another process (or thread) holds it; re-entrant in one thread. The
     holder removes the lock file when it lets go, so no lock file stays behind; a
@@ -195,9 +222,21 @@ def folder_lock(folder: str | os.PathLike) -> Iterator[None]:
             held[1] -= 1
             if held[1] == 0:
                 del _HELD[key]
-                with contextlib.suppress(OSError):
-                    os.unlink(lock_path)  # still ours: nobody else holds it
-                os.close(held[0])  # releases the flock
+                _release(held[0], lock_path)
+
+
+def _release(fd: int, lock_path: str) -> None:
+    """Let go of a folder lock and remove its file."""
+    if os.name == "nt":
+        # Windows removes no open file: close first. The removal then fails if another
+        # process opened the file meanwhile (to wait for the lock), and the file stays.
+        os.close(fd)
+        with contextlib.suppress(OSError):
+            os.unlink(lock_path)
+        return
+    with contextlib.suppress(OSError):
+        os.unlink(lock_path)  # still ours: nobody else holds it
+    os.close(fd)  # releases the lock; a waiter sees the file gone and locks a new one
 
 
 def _locked_file(lock_path: str, folder: Path) -> int:
@@ -207,7 +246,7 @@ def _locked_file(lock_path: str, folder: Path) -> int:
         except OSError as err:
             raise unwritable(folder, err) from err
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX)
+            lock_file(fd)
             try:
                 same = _identity(os.stat(lock_path)) == _identity(os.fstat(fd))
             except FileNotFoundError:
@@ -220,6 +259,11 @@ def _locked_file(lock_path: str, folder: Path) -> int:
         os.close(fd)  # the file was removed by the holder we waited for: lock the new one
 
 
+#: The stop signals a commit holds back (SIGTERM only where the system has it).
+HELD_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM")
+                     if hasattr(signal, name))
+
+
 @contextlib.contextmanager
 def _signals_held() -> Iterator[None]:
     """Hold SIGINT and SIGTERM back (in the main thread) until the block ends, then
@@ -229,7 +273,7 @@ def _signals_held() -> Iterator[None]:
         return
     pending: list[int] = []
     previous = {}
-    for s in (signal.SIGINT, signal.SIGTERM):
+    for s in HELD_SIGNALS:
         previous[s] = signal.signal(s, lambda signum, frame: pending.append(signum))
     try:
         yield
@@ -280,14 +324,18 @@ class Staging:
         self._staging: dict[Path, StagingFolder] = {}
         self._inputs: dict[tuple[int, int], tuple[str, Path]] = {}
         self._made: list[Path] = []  # folders this staging created, deepest last
+        self._decided: set[Path] = set()  # folders whose commit record is written
         self.protect(*inputs)
 
     def __enter__(self) -> Staging:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        for staging in self._staging.values():
-            staging.remove()
+        for folder, staging in self._staging.items():
+            if folder in self._decided:
+                staging.release()  # its record stays: the next command finishes the commit
+            else:
+                staging.remove()
         self._staging.clear()
         self._temps.clear()
         if exc[0] is not None:  # failed: remove the folders made for nothing
@@ -360,7 +408,8 @@ class Staging:
         Raises
         ------
         OutputError
-            A destination became an input or a user's file, or a rename failed.
+            A destination became an input or a user's file, or a rename failed (then
+            the commit record stays, and the next command on the folder finishes it).
         """
         folders = sorted({p.parent for p in (*self._temps, *self._writers, *self._last)})
         done = []
@@ -368,6 +417,7 @@ class Staging:
             for folder in folders:
                 folder_for(folder / "x")
                 locks.enter_context(folder_lock(folder))
+                _finish_commits(folder)  # a dead run's first: it was decided before ours
             for group in (self._writers, self._temps, self._last):
                 for path, (_, replaces) in group.items():
                     self.check(path, replaces)
@@ -379,28 +429,89 @@ class Staging:
                 fd, tmp = self._folder(path).new_file(path.name)
                 write_synced(fd, build(), path)
                 built.append((path, tmp))
-            try:
-                with _signals_held():
-                    # Writers first (shared assets such as plotly.min.js): if one fails,
-                    # no result has been renamed into place yet.
-                    for path, (writer, _) in self._writers.items():
+            with _signals_held():
+                # Writers first (shared assets such as plotly.min.js): if one fails,
+                # no result has been renamed into place yet.
+                for path, (writer, _) in self._writers.items():
+                    try:
                         writer(path.parent)
+                    except OSError as err:
+                        raise OutputError(f"{path}: cannot write ({err.strerror or err})") \
+                            from err
+                    done.append(path)
+                temps = [(path, tmp) for path, (tmp, _) in self._temps.items()]
+                renames: dict[Path, list[tuple[Path, Path]]] = {}
+                for path, tmp in temps + built:
+                    renames.setdefault(path.parent, []).append((tmp, path))
+                # The record: from here on the commit is decided, and finished by the
+                # next command on the folder if this process dies before it is done.
+                for folder, planned in renames.items():
+                    self._staging[folder].write_record(planned)
+                    self._decided.add(folder)
+                kill_after = _kill_after()
+                if kill_after == 0:
+                    _kill_self()
+                for group, staged in ((temps, self._temps), (built, self._last)):
+                    for path, tmp in group:
+                        replace_file(tmp, path)
+                        del staged[path]
                         done.append(path)
-                    for path, (tmp, _) in list(self._temps.items()):
-                        os.replace(tmp, path)
-                        del self._temps[path]
-                        done.append(path)
+                        if len(done) - len(self._writers) == kill_after:
+                            _kill_self()
+                    # the results are on disk before the index that links them
                     for folder in folders:
                         sync_folder(folder)
-                    for path, tmp in built:  # the index last: every file it links is there
-                        os.replace(tmp, path)
-                        del self._last[path]
-                        done.append(path)
-                    for folder in folders:
-                        sync_folder(folder)
-            except OSError as err:
-                raise OutputError(f"cannot write results ({err.strerror or err})") from err
+                self._decided.clear()  # done: nothing left to finish
         return done
+
+
+def _kill_after() -> int | None:
+    value = os.environ.get(KILL_VARIABLE, "").strip()
+    return int(value) if value.isdigit() else None
+
+
+def _kill_self() -> None:  # pragma: no cover - the process ends here
+    os.kill(os.getpid(), getattr(signal, "SIGKILL", signal.SIGTERM))
+
+
+def finish_interrupted_commits(folder: str | os.PathLike) -> list[Path]:
+    """Finish the commits that died in ``folder`` (their records list renames not done);
+    returns the files put in place. Every command calls it before it reads or writes
+    its output folder.
+
+    It looks first without the folder lock, so a folder with nothing to finish is only
+    read (``view`` of a read-only folder works); otherwise it takes the lock.
+
+    Raises
+    ------
+    OutputError
+        A rename failed (see :func:`~deftransfer.io.atomic.replace_file`).
+    """
+    if not any(commit_record(staging) is not None for staging in staging_folders(folder)):
+        return []
+    with folder_lock(folder):
+        return _finish_commits(Path(folder))
+
+
+def _finish_commits(folder: Path) -> list[Path]:
+    """:func:`finish_interrupted_commits`, for a caller that holds the folder lock."""
+    done = []
+    for staging in staging_folders(folder):
+        renames = commit_record(staging)
+        if renames is None:
+            continue
+        with taken_over(staging) as dead:
+            if not dead:
+                continue  # its owner runs (it let go of the folder lock after failing)
+            with _signals_held():
+                for tmp_name, name in renames:
+                    tmp = staging / tmp_name
+                    if os.path.lexists(tmp):  # not renamed yet
+                        replace_file(tmp, folder / name)
+                        sync_folder(folder)  # in order: the index after what it links
+                        done.append(folder / name)
+        shutil.rmtree(staging, ignore_errors=True)
+    return done
 
 
 def refuse_early(stage: Staging, checks: Iterable[tuple[Path, Replaces | None]]) -> None:

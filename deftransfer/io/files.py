@@ -44,15 +44,39 @@ def _size(n: int) -> str:
     return f"{n / (1 << 30):.1f} GiB" if n >= 1 << 30 else f"{n / (1 << 20):.1f} MiB"
 
 
+#: O_NONBLOCK: opening a FIFO must not wait for a writer (it is refused after opening).
+#: Windows has no such flag (nor FIFOs that block an open): there the file is looked at
+#: (``stat``) before it is opened, then again (``fstat``) once it is. O_BINARY: no
+#: newline translation on Windows. Descriptors are not inherited (PEP 446) everywhere.
+_NONBLOCK = getattr(os, "O_NONBLOCK", 0)
+_READ_FLAGS = os.O_RDONLY | _NONBLOCK | getattr(os, "O_BINARY", 0)
+
+
+def _check_kind(st: os.stat_result, path: Path, error: type[Exception], what: str) -> None:
+    """Refuse anything but a regular file (a folder, a FIFO, a device, a socket)."""
+    if stat.S_ISDIR(st.st_mode):
+        raise error(f"{path}: is a folder, not a {what} file; give the path of the file")
+    if not stat.S_ISREG(st.st_mode):
+        kind = _KINDS.get(stat.S_IFMT(st.st_mode), "not a regular file")
+        raise error(f"{path}: is {kind}, not a {what} file; deftransfer reads only regular "
+                    "files: save the data to a file and give its path")
+
+
 def read_bytes(path: Path, error: type[Exception], what: str) -> bytes:
     """The bytes of ``path``; a missing, unreadable, odd or oversized file raises ``error``.
 
     ``what`` is the kind of file expected ("mesh", "marker", ...), used in the message
     and for the size limit (:func:`input_limit`).
     """
+    if not _NONBLOCK:  # Windows: what is no regular file is refused before opening it
+        try:
+            before = os.stat(path)
+        except (OSError, ValueError):
+            pass  # opening it says what is wrong
+        else:
+            _check_kind(before, path, error, what)
     try:
-        # O_NONBLOCK: opening a FIFO must not wait for a writer (it is refused below).
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+        fd = os.open(path, _READ_FLAGS)
     except FileNotFoundError as err:
         raise error(f"{path}: no such {what} file; check the path") from err
     except IsADirectoryError as err:
@@ -65,12 +89,7 @@ def read_bytes(path: Path, error: type[Exception], what: str) -> bytes:
         raise error(f"{quoted(str(path))}: not a valid file path ({err})") from err
     try:
         st = os.fstat(fd)
-        if stat.S_ISDIR(st.st_mode):
-            raise error(f"{path}: is a folder, not a {what} file; give the path of the file")
-        if not stat.S_ISREG(st.st_mode):
-            kind = _KINDS.get(stat.S_IFMT(st.st_mode), "not a regular file")
-            raise error(f"{path}: is {kind}, not a {what} file; deftransfer reads only regular "
-                        "files: save the data to a file and give its path")
+        _check_kind(st, path, error, what)
         limit = input_limit(what)
         too_big = (f"{path}: is larger than the {_size(limit)} deftransfer reads from a {what} "
                    f"file; if it is right, set {LIMIT_VARIABLE} to a larger size in MiB")

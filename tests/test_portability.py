@@ -1,0 +1,321 @@
+"""Windows and macOS: nothing POSIX-only is needed to import or run deftransfer.
+
+No Windows machine runs these tests, so a child Python stands in for one: a
+``sitecustomize`` on its PYTHONPATH blocks ``fcntl`` (``import fcntl`` raises
+ImportError), deletes ``os.O_NONBLOCK`` and ``os.O_CLOEXEC``, makes ``os.open`` of a
+folder fail with PermissionError as Windows does, makes ``shutil.rmtree`` work without
+folder descriptors as on Windows, and provides an ``msvcrt`` whose ``locking`` conflicts
+between open files as Windows' locks do (built on ``flock``). The CLI then runs every
+command there. Text inputs with CRLF line ends, consoles that cannot encode every
+character, a destination another program holds open and a folder that cannot be
+renamed while a file in it is open are tested in this process.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ROOT, bend, icosphere, write_obj_text
+
+from deftransfer.cli import main
+from deftransfer.errors import OutputError
+from deftransfer.io import atomic, read_obj
+from deftransfer.io.commit import Staging, finish_interrupted_commits
+
+WINDOWS_LIKE = textwrap.dedent('''
+    """Stands in for Windows (tests/test_portability.py)."""
+    import errno, os, shutil, subprocess, sys, types  # subprocess: before msvcrt exists
+    import fcntl as _fcntl
+
+    def _locking(fd, mode, nbytes):
+        if mode == 0:  # LK_UNLCK
+            _fcntl.flock(fd, _fcntl.LOCK_UN)
+            return
+        try:
+            _fcntl.flock(fd, _fcntl.LOCK_EX | _fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise PermissionError(errno.EACCES, "Permission denied") from None
+
+    msvcrt = types.ModuleType("msvcrt")
+    msvcrt.LK_UNLCK, msvcrt.LK_LOCK, msvcrt.LK_NBLCK = 0, 1, 2
+    msvcrt.locking = _locking
+    sys.modules["msvcrt"] = msvcrt
+    sys.modules["fcntl"] = None
+    del os.O_NONBLOCK, os.O_CLOEXEC
+    _open = os.open
+
+    def _open_no_folder(path, flags, mode=0o777, *, dir_fd=None):
+        if dir_fd is None and os.path.isdir(path):
+            raise PermissionError(errno.EACCES, "Permission denied", os.fspath(path))
+        return _open(path, flags, mode, dir_fd=dir_fd)
+
+    os.open = _open_no_folder
+    shutil._use_fd_functions = False
+''')
+
+
+@pytest.fixture(scope="module")
+def windows_like(tmp_path_factory) -> dict:
+    """The environment of a child Python that stands in for Windows."""
+    shim = tmp_path_factory.mktemp("windows-like")
+    (shim / "sitecustomize.py").write_text(WINDOWS_LIKE)
+    path = os.pathsep.join([str(shim), str(ROOT), os.environ.get("PYTHONPATH", "")])
+    return {**os.environ, "PYTHONPATH": path}
+
+
+def python(env: dict, *args: str, cwd: Path = ROOT, timeout: float = 120,
+           **extra: str) -> subprocess.CompletedProcess:
+    """Run the child Python; its output is decoded as its console's encoding."""
+    encoding = extra.get("PYTHONIOENCODING", "utf-8")
+    return subprocess.run([sys.executable, *args], cwd=cwd, env={**env, **extra},
+                          capture_output=True, encoding=encoding, timeout=timeout)
+
+
+def cli(env: dict, *argv, **extra) -> subprocess.CompletedProcess:
+    return python(env, "-m", "deftransfer", *map(str, argv), **extra)
+
+
+@pytest.fixture(scope="module")
+def job(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("job")
+    Vs, Fs = icosphere(2)
+    write_obj_text(d / "src.obj", Vs, Fs)
+    write_obj_text(d / "tgt.obj", Vs * [1.0, 1.6, 0.7], Fs)
+    (d / "m.txt").write_text("".join(f"{i} {i}\n" for i in (0, 1, 2, 3, 7)))
+    for i in range(3):
+        write_obj_text(d / f"p{i}.obj", bend(Vs, 0.2 * i), Fs)
+    return d
+
+
+# --------------------------------------------------------------------------------------
+# The stand-in
+
+
+def test_the_stand_in_has_what_windows_has_and_lacks_what_it_lacks(windows_like, tmp_path):
+    probe = ("import os, sys\n"
+             "try:\n    import fcntl\nexcept ImportError:\n    print('no fcntl')\n"
+             "print(hasattr(os, 'O_NONBLOCK'), hasattr(os, 'O_CLOEXEC'))\n"
+             "try:\n    os.open(sys.argv[1], os.O_RDONLY)\n"
+             "except PermissionError:\n    print('no folder opens')\n"
+             "import msvcrt; print(msvcrt.LK_NBLCK)\n")
+    done = python(windows_like, "-c", probe, str(tmp_path))
+    assert done.stdout.split("\n")[:4] == ["no fcntl", "False False", "no folder opens", "2"]
+
+
+def test_the_package_imports_without_posix(windows_like):
+    done = python(windows_like, "-c", "import deftransfer.io, deftransfer.io.commit, "
+                  "deftransfer.io.atomic, deftransfer.cli, deftransfer.pipeline; print('ok')")
+    assert (done.returncode, done.stdout, done.stderr) == (0, "ok\n", "")
+
+
+# --------------------------------------------------------------------------------------
+# The CLI there
+
+
+def test_demo_runs_twice_into_one_folder(windows_like, tmp_path):
+    for _ in range(2):  # the second replaces the first's results
+        done = cli(windows_like, "demo", "--out", tmp_path / "d", "-q")
+        assert done.returncode == 0, done.stderr
+        assert [line for line in done.stderr.splitlines()
+                if not line.startswith("deftransfer: note:")] == []
+    assert (tmp_path / "d" / "index.html").is_file()
+    assert not [p for p in (tmp_path / "d").iterdir() if p.name.startswith(".deftransfer")]
+
+
+def test_correspond_transfer_and_view(windows_like, job, tmp_path):
+    out = tmp_path / "out"
+    done = cli(windows_like, "correspond", job / "src.obj", job / "tgt.obj", job / "m.txt",
+               "--out", out, "-q")
+    assert done.returncode == 0, done.stderr
+    for _ in range(2):
+        done = cli(windows_like, "transfer", "--poses", job / "p0.obj", job / "p1.obj",
+                   job / "p2.obj", "--out", out, "--format", "obj,glb,pc2", "-q")
+        assert done.returncode == 0, done.stderr
+    assert {p.name for p in out.iterdir() if p.suffix in (".obj", ".glb", ".pc2")} == {
+        "p0.obj", "p1.obj", "p2.obj", "tgt.glb", "tgt.pc2"}
+    assert len(read_obj(out / "p2.obj").V) == 162
+    done = cli(windows_like, "view", out)
+    assert (done.returncode, done.stdout) == (0, f"{out.resolve() / 'index.html'}\n")
+    assert not [p for p in out.iterdir() if p.name.startswith(".deftransfer")]
+
+
+def test_concurrent_transfers_take_turns_on_the_msvcrt_lock(windows_like, job, tmp_path):
+    out = tmp_path / "out"
+    assert cli(windows_like, "correspond", job / "src.obj", job / "tgt.obj", job / "m.txt",
+               "--out", out, "-q", "--no-html").returncode == 0
+    children = [subprocess.Popen(
+        [sys.executable, "-m", "deftransfer", "transfer", "--poses", str(job / pose), "--out",
+         str(out), "-q"], cwd=ROOT, env=windows_like, stderr=subprocess.PIPE, text=True)
+        for pose in ("p1.obj", "p2.obj")]
+    for child in children:
+        assert child.wait(timeout=120) == 0, child.stderr.read()
+        child.stderr.close()
+    index = (out / "index.html").read_text()
+    assert "p1.html" in index and "p2.html" in index
+
+
+def test_a_commit_killed_there_is_finished_by_view(windows_like, job, tmp_path):
+    out = tmp_path / "out"
+    assert cli(windows_like, "correspond", job / "src.obj", job / "tgt.obj", job / "m.txt",
+               "--out", out, "-q", "--no-html").returncode == 0
+    done = cli(windows_like, "transfer", "--poses", job / "p1.obj", "--out", out, "-q",
+               DEFTRANSFER_TEST_KILL_AFTER_RENAME="1")
+    assert done.returncode == -9
+    assert not (out / "index.html").exists()
+    done = cli(windows_like, "view", out)
+    assert done.returncode == 0, done.stderr
+    assert "finished putting in place" in done.stderr
+    assert (out / "index.html").is_file() and (out / "p1.html").is_file()
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs os.mkfifo")
+def test_a_fifo_or_a_folder_is_refused_without_o_nonblock(windows_like, job, tmp_path):
+    os.mkfifo(tmp_path / "markers.txt")  # opening it would wait for a writer
+    done = cli(windows_like, "correspond", job / "src.obj", job / "tgt.obj",
+               tmp_path / "markers.txt", "--out", tmp_path / "out", timeout=60)
+    assert done.returncode == 2
+    assert done.stderr.endswith("is a FIFO (named pipe), not a marker file; deftransfer "
+                                "reads only regular files: save the data to a file and give "
+                                "its path\n")
+    done = cli(windows_like, "correspond", tmp_path, job / "tgt.obj", job / "m.txt")
+    assert done.returncode == 2
+    assert done.stderr == (f"deftransfer: error: {tmp_path}: is a folder, not a mesh file; "
+                           "give the path of the file\n")
+
+
+# --------------------------------------------------------------------------------------
+# Consoles without UTF-8
+
+
+def test_a_console_without_utf8_gets_escapes_not_a_crash(windows_like, tmp_path):
+    out = tmp_path / "démo → ×"
+    done = cli(windows_like, "demo", "--out", out, "-q", "--no-html",
+               PYTHONIOENCODING="ascii")
+    assert done.returncode == 0, done.stderr
+    assert "d\\xe9mo \\u2192 \\xd7" in done.stdout
+    done = cli(windows_like, "view", tmp_path / "nowhere → ×", PYTHONIOENCODING="cp1252")
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "nowhere \\u2192 ×" in done.stderr
+
+
+def test_main_restores_the_streams_error_handler(capsys):
+    before = (sys.stdout.errors, sys.stderr.errors)
+    assert main(["view", "/nonexistent-folder → here"]) == 2
+    assert (sys.stdout.errors, sys.stderr.errors) == before
+    assert "→ here" in capsys.readouterr().err  # a UTF-8 stream writes it as it is
+
+
+# --------------------------------------------------------------------------------------
+# CRLF line ends in every text input
+
+
+def crlf(path: Path) -> Path:
+    path.write_bytes(path.read_bytes().replace(b"\r\n", b"\n").replace(b"\n", b"\r\n"))
+    return path
+
+
+def test_crlf_inputs_read_as_lf_ones(tmp_path, capsys):
+    Vs, Fs = icosphere(2)
+    lf, cr = tmp_path / "lf", tmp_path / "crlf"
+    for d in (lf, cr):
+        d.mkdir()
+        write_obj_text(d / "src.obj", Vs, Fs, extra="mtllib src.mtl\nusemtl skin\n")
+        write_obj_text(d / "tgt.obj", Vs * [1.0, 1.6, 0.7], Fs,
+                       extra="mtllib tgt.mtl\nusemtl skin\n")
+        for name in ("src", "tgt"):
+            (d / f"{name}.mtl").write_text("newmtl skin\nKd 0.8 0.5 0.3\n")
+        write_obj_text(d / "p1.obj", bend(Vs, 0.3), Fs)
+        (d / "m.yml").write_text("markers:\n" + "".join(f'  - "{i}:{i}"\n' for i in (0, 1, 2,
+                                                                                      3, 7)))
+        (d / "m.txt").write_text("# source target\n0 0\n1 1\n2 2\n3 3\n7 7\n")
+        (d / "m.cons").write_text("5\n0, 0\n1, 1\n2, 2\n3, 3\n7, 7\n")
+        (d / "job.yaml").write_text("# a job\nsource:\n  reference: src.obj\n  poses: "
+                                    "[p1.obj]\ntarget:\n  reference: tgt.obj\nmarkers: m.yml\n"
+                                    "settings:\n  w_closest: [0, 10, 100]\n")
+    for path in cr.iterdir():
+        crlf(path)
+    assert b"\r\n" in (cr / "src.obj").read_bytes() and b"\r\n" in (cr / "m.cons").read_bytes()
+    for d in (lf, cr):
+        for markers in ("m.txt", "m.cons"):
+            assert main(["correspond", str(d / "src.obj"), str(d / "tgt.obj"), str(d / markers),
+                         "--out", str(d / "o"), "--no-html", "-q"]) == 0
+        assert main(["run", str(d / "job.yaml"), "--out", str(d / "o"), "-q",
+                     "--format", "obj,glb"]) == 0
+        assert main(["run", str(d / "job.yaml"), "--out", str(d / "o"), "-q"]) == 0  # replaces
+    capsys.readouterr()
+    np.testing.assert_array_equal(read_obj(cr / "o" / "p1.obj").V, read_obj(lf / "o" / "p1.obj").V)
+    assert b"\r\n" in (cr / "o" / "p1.obj").read_bytes()  # the target's line ends are kept
+
+
+# --------------------------------------------------------------------------------------
+# What Windows refuses: replacing an open file, renaming a folder with an open file
+
+
+def test_a_destination_held_open_is_tried_again_then_named(tmp_path, monkeypatch):
+    real, calls = os.replace, []
+
+    def busy_twice(a, b):
+        calls.append(b)
+        if len(calls) <= 2:
+            raise PermissionError(13, "Permission denied")
+        return real(a, b)
+
+    monkeypatch.setattr(os, "replace", busy_twice)
+    with Staging() as stage:
+        stage.add(tmp_path / "a.obj", b"# deftransfer a")
+        stage.commit()
+    assert (tmp_path / "a.obj").read_bytes() == b"# deftransfer a" and len(calls) == 3
+
+    monkeypatch.setattr(atomic, "REPLACE_PATIENCE", 0.2)
+    monkeypatch.setattr(os, "replace", lambda a, b: (_ for _ in ()).throw(
+        PermissionError(13, "Permission denied")))
+    with pytest.raises(OutputError) as caught, Staging() as stage:
+        stage.add(tmp_path / "b.obj", b"# deftransfer b")
+        stage.add(tmp_path / "index.html", None, last=lambda: b"deftransfer index")
+        stage.commit()
+    message = str(caught.value)
+    assert message == (f"{tmp_path / 'b.obj'}: cannot be replaced (Permission denied); if "
+                       "another program has it open (a viewer, an editor, a file sync), close "
+                       "it and run the command again, else check the folder's permissions")
+    monkeypatch.setattr(os, "replace", real)  # the program let go of the file
+    assert finish_interrupted_commits(tmp_path) == [tmp_path / "b.obj", tmp_path / "index.html"]
+    assert (tmp_path / "index.html").read_bytes() == b"deftransfer index"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.obj", "b.obj", "index.html"]
+
+
+def test_a_staging_folder_that_cannot_be_renamed_while_locked(tmp_path, monkeypatch):
+    real, refused = os.rename, []
+
+    def windows_rename(a, b):
+        if Path(a).name.startswith(".deftransfer-new-") and not refused:
+            refused.append(a)  # the first time: its lock file is open
+            raise PermissionError(13, "Access is denied")
+        return real(a, b)
+
+    monkeypatch.setattr(os, "rename", windows_rename)
+    with Staging() as stage:
+        stage.add(tmp_path / "a.obj", b"# deftransfer a")
+        (staging,) = atomic.staging_folders(tmp_path)
+        with atomic.taken_over(staging) as dead:
+            assert not dead  # locked again after the rename
+        stage.commit()
+    assert refused and (tmp_path / "a.obj").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.obj"]
+
+
+def test_no_folder_sync_where_folders_cannot_be_opened(tmp_path, monkeypatch):
+    opened = []
+    real = os.open
+    monkeypatch.setattr(os, "open", lambda path, *a, **k: (opened.append(path),
+                                                           real(path, *a, **k))[1])
+    monkeypatch.setattr(atomic, "FOLDER_SYNC", False)
+    atomic.sync_folder(tmp_path)
+    assert opened == []
+    shutil.rmtree(tmp_path, ignore_errors=True)
