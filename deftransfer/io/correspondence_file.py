@@ -2,9 +2,11 @@
 
 An ``.npz`` archive of named arrays (:data:`ARRAYS`, and the target's polygon
 layout as ``target_<name>``) plus ``meta``, a JSON text of what made it: the
-inputs' paths and hashes, the settings and statistics. To store something new,
-add a row to :data:`ARRAYS` (its shape is then checked on load) and a field to
-:class:`StoredCorrespondence`, or a key to the meta dict; bump
+inputs' paths and hashes, the settings and statistics. It is read within the input
+limit of its kind (1 GiB, or ``DEFTRANSFER_MAX_INPUT_MB``), for the file and for its
+arrays once decompressed together, so a zip bomb is refused before it is inflated.
+To store something new, add a row to :data:`ARRAYS` (its shape is then checked on
+load) and a field to :class:`StoredCorrespondence`, or a key to the meta dict; bump
 :data:`FORMAT_VERSION` if older files can no longer be read.
 """
 
@@ -23,7 +25,8 @@ from ..errors import CorrespondenceError
 from ..mesh import Mesh
 from ..settings import Settings
 from ..similarity import Similarity
-from .npz import npz_bytes
+from .files import input_limit, open_input
+from .npz import NpzTooLarge, npz_arrays, npz_bytes
 from .obj import obj_polygon_arrays
 
 FORMAT = "deftransfer-correspondence"
@@ -40,6 +43,9 @@ ARRAYS: dict[str, tuple[int, str]] = {
     "markers": (2, "i"),
     "V_source_deformed": (3, "f"),
 }
+
+#: The kind of input file (its size limit, and what messages call it).
+_KIND = "correspondence"
 
 #: The target's polygon layout (see :func:`obj_polygon_arrays`), stored as ``target_<name>``.
 _LAYOUT = ("polygon_sizes", "polygon_of_triangle", "corner_vn")
@@ -120,8 +126,8 @@ def correspondence_target(path: str | os.PathLike) -> str | None:
     """The target path recorded in a correspondence file ("" if it came from arrays);
     None if the file is not a readable correspondence file."""
     try:
-        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"][()]))
+        with open_input(Path(path), CorrespondenceError, _KIND) as fh:
+            meta = json.loads(str(npz_arrays(fh, ["meta"], limit=input_limit(_KIND))["meta"][()]))
     except Exception:  # anything unreadable is "not a correspondence file" here
         return None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
@@ -145,11 +151,18 @@ def load_correspondence(path: str | os.PathLike) -> StoredCorrespondence:
             parameter="correspondence",
         )
     try:
-        # Our own handle: np.load leaks its file when the archive is corrupt.
-        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"][()]))
-            arrays = {k: z[k] for k in ARRAYS}
-            layout = {k: z[f"target_{k}"] for k in _LAYOUT}
+        with open_input(path, CorrespondenceError, _KIND) as fh:
+            z = npz_arrays(fh, ["meta", *ARRAYS, *(f"target_{k}" for k in _LAYOUT)],
+                           limit=input_limit(_KIND))
+        meta = json.loads(str(z["meta"][()]))
+        arrays = {k: z[k] for k in ARRAYS}
+        layout = {k: z[f"target_{k}"] for k in _LAYOUT}
+    except CorrespondenceError:
+        raise
+    except NpzTooLarge as big:
+        raise CorrespondenceError(big.message(
+            path, "a correspondence", "the file is damaged or not deftransfer's: run "
+            "deftransfer correspond again")) from None
     except Exception as err:  # zipfile, pickle, key and value errors alike: all "corrupt"
         raise CorrespondenceError(
             f"{path}: not a readable correspondence file ({type(err).__name__}: {err}); "

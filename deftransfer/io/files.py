@@ -13,14 +13,15 @@ from __future__ import annotations
 import os
 import stat
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from ..errors import QUOTE_LIMIT, printable, quoted
 
 #: Largest file read, by kind (bytes; other kinds: 1 GiB). A mesh of ten million
 #: triangles is about 0.6 GiB of OBJ; marker, config, settings and material files
 #: are a few kilobytes, and PyYAML needs about 5 s and 90 MiB per MiB of YAML.
-#: ``DEFTRANSFER_MAX_INPUT_MB`` (a size in MiB) replaces every limit.
+#: ``DEFTRANSFER_MAX_INPUT_MB`` (a size in MiB) replaces every limit. An npz archive's
+#: arrays, decompressed, are held to its kind's limit too (:func:`deftransfer.io.npz.npz_arrays`).
 MAX_INPUT_BYTES = {"mesh": 1 << 30, "marker": 1 << 20, "YAML": 1 << 20, "material": 1 << 20}
 _DEFAULT_LIMIT = 1 << 30  # pose caches (glb, PC2, MDD, npz) are mesh-sized
 LIMIT_VARIABLE = "DEFTRANSFER_MAX_INPUT_MB"
@@ -62,8 +63,9 @@ def _check_kind(st: os.stat_result, path: Path, error: type[Exception], what: st
                     "files: save the data to a file and give its path")
 
 
-def read_bytes(path: Path, error: type[Exception], what: str) -> bytes:
-    """The bytes of ``path``; a missing, unreadable, odd or oversized file raises ``error``.
+def open_input(path: Path, error: type[Exception], what: str) -> BinaryIO:
+    """``path`` opened for reading (binary), checked to be a regular file within the size
+    limit of its kind; a missing, unreadable, odd or oversized file raises ``error``.
 
     ``what`` is the kind of file expected ("mesh", "marker", ...), used in the message
     and for the size limit (:func:`input_limit`).
@@ -91,21 +93,31 @@ def read_bytes(path: Path, error: type[Exception], what: str) -> bytes:
         st = os.fstat(fd)
         _check_kind(st, path, error, what)
         limit = input_limit(what)
-        too_big = (f"{path}: is larger than the {_size(limit)} deftransfer reads from a {what} "
-                   f"file; if it is right, set {LIMIT_VARIABLE} to a larger size in MiB")
         if st.st_size > limit:
-            raise error(too_big.replace("is larger than", f"is {_size(st.st_size)}, more than"))
-        fh = os.fdopen(fd, "rb")
+            raise error(_too_big(path, what, limit).replace(
+                "is larger than", f"is {_size(st.st_size)}, more than"))
+        return os.fdopen(fd, "rb")
     except BaseException:
         os.close(fd)
         raise
-    with fh:
+
+
+def _too_big(path: Path, what: str, limit: int) -> str:
+    return (f"{path}: is larger than the {_size(limit)} deftransfer reads from a {what} "
+            f"file; if it is right, set {LIMIT_VARIABLE} to a larger size in MiB")
+
+
+def read_bytes(path: Path, error: type[Exception], what: str) -> bytes:
+    """The bytes of ``path``, opened by :func:`open_input` (which says what it raises)."""
+    limit = input_limit(what)
+    with open_input(path, error, what) as fh:
+        size = os.fstat(fh.fileno()).st_size
         try:
             # read(n) allocates n bytes up front: ask for the size the file has, then
             # for the rest in pieces (a file that grows, or one that reports no size).
-            chunks = [fh.read(st.st_size + 1)]
+            chunks = [fh.read(size + 1)]
             total = len(chunks[0])
-            while total > st.st_size and total <= limit:
+            while total > size and total <= limit:
                 chunk = fh.read(min(1 << 20, limit + 1 - total))
                 if not chunk:
                     break
@@ -114,7 +126,7 @@ def read_bytes(path: Path, error: type[Exception], what: str) -> bytes:
         except OSError as err:
             raise error(f"{path}: cannot read ({err.strerror or err})") from err
         if total > limit:
-            raise error(too_big)
+            raise error(_too_big(path, what, limit))
     return chunks[0] if len(chunks) == 1 else b"".join(chunks)
 
 
