@@ -400,6 +400,7 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
                              constraints=_constraints(args), formats=args.formats,
                              fps=args.fps, shapes=bool(args.shapes),
                              pair_weight=args.pair_weight)
+    _print_notes(report)
     _print_transfer(report)
     return 0
 
@@ -428,6 +429,7 @@ def _cmd_run(args: argparse.Namespace, config: str | Path | None = None) -> int:
               f"{comparison['mean_rms_percent']:.2f} %, mean max "
               f"{comparison['mean_max_percent']:.2f} %, max {comparison['max_percent']:.2f} % "
               "of the target's bbox diagonal")
+    _print_notes(rep_t)
     _print_transfer(rep_t)
     print(f"done in {time.perf_counter() - t0:.2f} s")
     return 0
@@ -447,17 +449,15 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    index = Path(args.dir).resolve() / "index.html"
-    if not index.is_file():
-        raise ConfigError(
-            f"{index}: no results page here; run deftransfer transfer (or run) with --out "
-            f"{args.dir} first"
-        )
-    print(printable(index))
+    from .pipeline import run_view
+
+    report = run_view(args.dir)
+    _print_notes(report)
+    print(printable(report.index))
     if args.open:
         import webbrowser
 
-        webbrowser.open(index.as_uri())
+        webbrowser.open(report.index.as_uri())
     return 0
 
 
@@ -495,8 +495,11 @@ class _Stopped(BaseException):
         self.signum = signum
 
 
-#: Exit status and message per signal (128 + the signal number, as shells report it).
-_STOPS = {signal.SIGINT: (130, "interrupted"), signal.SIGTERM: (143, "terminated")}
+#: Exit status and message per signal (128 + the signal number, as shells report it);
+#: SIGTERM only where the system has it. Ctrl-C is SIGINT everywhere (exit 130).
+_STOPS = {getattr(signal, name): stop for name, stop in
+          (("SIGINT", (130, "interrupted")), ("SIGTERM", (143, "terminated")))
+          if hasattr(signal, name)}
 
 
 @contextlib.contextmanager
@@ -521,8 +524,34 @@ def _stop_on_signals() -> Iterator[None]:
             signal.signal(s, h)
 
 
+@contextlib.contextmanager
+def _tolerant_streams() -> Iterator[None]:
+    """Characters stdout or stderr cannot encode (``→`` or a name's ``é`` on a console
+    without UTF-8, such as Windows' cp1252 or a POSIX locale) are written as escapes
+    (``\\u2192``) instead of failing the command; the error handlers come back after."""
+    changed = []
+    for stream in (sys.stdout, sys.stderr):
+        if getattr(stream, "errors", None) == "strict" and hasattr(stream, "reconfigure"):
+            try:
+                stream.reconfigure(errors="backslashreplace")
+            except (ValueError, OSError):  # a closed or detached stream: leave it
+                continue
+            changed.append(stream)
+    try:
+        yield
+    finally:
+        for stream in changed:
+            with contextlib.suppress(ValueError, OSError):
+                stream.reconfigure(errors="strict")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 success, 2 user error, 130/143 on SIGINT/SIGTERM)."""
+    with _tolerant_streams():
+        return _main(argv)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args = None
     try:
         with _stop_on_signals():

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, diagnostics
+from . import __version__, diagnostics, linalg
 from .correspondence import Correspondence, correspond
 from .errors import (
     ConfigError,
@@ -52,13 +52,14 @@ from .io import (
 from .io.commit import (
     Replaces,
     correspondence_for,
+    finish_interrupted_commits,
     format_result_for,
     refuse_early,
     result_for,
 )
 from .poses import SourcePoses, read_poses, scaled_poses
 from .progress import Progress
-from .settings import POSE_BATCH, Constraints, Settings
+from .settings import POSE_BATCH, SLOW_FACTORISATION_SECONDS, Constraints, Settings
 from .similarity import SNAP_NOTE_DEGREES, Similarity, rotation_text
 from .transfer import Transfer
 from .validate import checked_markers
@@ -106,6 +107,15 @@ def _timed(report: Report, step: str) -> Iterator[None]:
     t0 = time.perf_counter()
     yield
     report.timings[step] = report.timings.get(step, 0.0) + time.perf_counter() - t0
+
+
+def _finish_interrupted(out_dir: Path, report: Report) -> None:
+    """Before a command reads or writes its output folder: finish the commit a killed run
+    left there half done (:func:`~deftransfer.io.commit.finish_interrupted_commits`)."""
+    done = finish_interrupted_commits(out_dir)
+    if done:
+        report.notes.append(f"{out_dir}: finished putting in place {len(done)} files of an "
+                            "earlier run that was stopped while it wrote them")
 
 
 @contextlib.contextmanager
@@ -183,6 +193,7 @@ def run_correspond(
     progress = Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
+    _finish_interrupted(out_dir, report)
     with _timed(report, "load"):
         source = source_path if isinstance(source_path, Mesh) else read_obj(source_path)
         target = read_obj(target_path)
@@ -210,6 +221,8 @@ def run_correspond(
     report.counts.update(warnings=sum(not f.note for f in findings + after),
                          **_correspondence_counts(corr))
     report.notes += _rotation_notes(corr.stats["rotation"], corr.similarity, where)
+    report.notes += slow_factorisation_notes(corr.timings["slowest_factorisation"],
+                                             corr.stats["backend"])
     stored = stored_correspondence(
         out_dir / CORRESPONDENCE_NAME, source=source, target=target, pairs=corr.pairs,
         markers=corr.markers, V_source_deformed=corr.V_source_deformed,
@@ -286,6 +299,21 @@ def _rotation_notes(rotation: dict, used: Similarity, where: str) -> list[str]:
             "with rotation: markers (--rotation markers)"]
 
 
+_FAST_HINT = 'pip install "deftransfer[fast]"'
+
+
+def slow_factorisation_notes(seconds: float, backend: str) -> list[str]:
+    """The one line that says how to factorise faster: SuperLU took more than
+    :data:`~deftransfer.settings.SLOW_FACTORISATION_SECONDS` and cvxopt is not installed."""
+    if (backend not in ("splu", "splu-metis")
+            or seconds <= SLOW_FACTORISATION_SECONDS
+            or linalg.backend_available("cvxopt")):
+        return []
+    return [f"the factorisation took {seconds:.1f} s with SciPy's SuperLU ({backend}); "
+            f"{_FAST_HINT} adds cvxopt's CHOLMOD, 4-5x faster on large meshes (cvxopt is "
+            "GPL-3 licensed: README, Licenses and data)"]
+
+
 def _warn_findings(findings: list[diagnostics.Finding], strict: bool, where: str) -> list[str]:
     """Each finding that is a mistake as a DeftransferWarning, then, with ``strict``, an
     error; the notes (not mistakes: ``--strict`` passes) are returned, for ``Report.notes``."""
@@ -315,6 +343,7 @@ def run_markers(
 
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
+    _finish_interrupted(out_dir, report)
     t0 = time.perf_counter()
     source, target = read_obj(source_path), read_obj(target_path)
     M = None
@@ -388,6 +417,7 @@ def run_transfer(
     progress = Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
+    _finish_interrupted(out_dir, report)  # before correspondence.npz is read from there
     if not poses:
         raise ConfigError("no poses given; give the source poses to transfer", parameter="poses")
     writers = output_formats(formats)
@@ -468,6 +498,7 @@ def _transferred(
             bar.update(len(V_poses[i : i + batch]))
     report.counts.update(poses=len(V_poses), backend=solver_.backend,
                          factorisations=solver_.factorisations, pair_weight=weighting)
+    report.notes += slow_factorisation_notes(report.timings["factorisation"], solver_.backend)
     return results
 
 
@@ -535,6 +566,8 @@ def run_config(
     fixed, still), or all of them with ``replace_constraints``. ``formats``, ``fps``
     and ``shapes`` (see :func:`run_transfer`) override the config's ``output:`` section.
     """
+    finished = Report(out_dir=Path(out_dir))
+    _finish_interrupted(Path(out_dir), finished)
     config = read_config(config_path)
     if not config.source_poses:
         raise ConfigError(f"{config.path}: source.poses is empty; list the poses to transfer")
@@ -569,10 +602,34 @@ def run_config(
             shapes=config.shapes if shapes is None else shapes,
         )
         files = stage.commit()
+    rep_c.notes[:0] = finished.notes
+    if any(_FAST_HINT in note for note in rep_c.notes):  # one hint for both steps
+        rep_t.notes = [note for note in rep_t.notes if _FAST_HINT not in note]
     rep_c.files = [f for f in files if f.name.startswith("correspondence")]
     rep_t.files = [f for f in files if f not in rep_c.files]
     comparison = _compare_with_target_poses(config.target_poses, results, stored)
     return rep_c, rep_t, comparison
+
+
+def run_view(out_dir: str | os.PathLike) -> Report:
+    """``deftransfer view``: the results page of ``out_dir`` (``report.index``), after
+    finishing what a run stopped during its commit left there.
+
+    Raises
+    ------
+    ConfigError
+        The folder has no ``index.html``.
+    """
+    report = Report(out_dir=Path(out_dir))
+    _finish_interrupted(report.out_dir, report)
+    index = report.out_dir.resolve() / "index.html"
+    if not index.is_file():
+        raise ConfigError(
+            f"{index}: no results page here; run deftransfer transfer (or run) with --out "
+            f"{out_dir} first"
+        )
+    report.index = index
+    return report
 
 
 def merged_constraints(base: Constraints, override: Constraints | None) -> Constraints:
