@@ -538,7 +538,7 @@ def run_markers(
     its pairs. The mirror helper is offered when both meshes have a plane of
     mirror symmetry.
     """
-    from . import picker, viewer
+    from . import web
     from .symmetry import mirror_symmetry
 
     out_dir = Path(out_dir)
@@ -566,7 +566,7 @@ def run_markers(
             f"{dest}{' (replacing the file you loaded, if you mean to)' if markers else ''}, "
             f"then run: deftransfer correspond {source_path} {target_path} {dest}")
     t0 = time.perf_counter()
-    html = picker.markers_html(
+    html = web.markers_html(
         V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F,
         markers=M, mirror_source=None if sym_s is None or sym_t is None else sym_s.mirror,
         mirror_target=None if sym_s is None or sym_t is None else sym_t.mirror,
@@ -574,8 +574,8 @@ def run_markers(
         save_hint=hint, warnings=[f.message for f in findings],
     )
     with Staging() as stage:
-        stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js,
-                  replaces=viewer.is_plotly_js)
+        stage.add(out_dir / "plotly.min.js", None, writer=web.write_plotly_js,
+                  replaces=web.is_plotly_js)
         stage.add(out_dir / "markers.html", html.encode())
         report.files = stage.commit()
     report.timings["html"] = time.perf_counter() - t0
@@ -697,7 +697,7 @@ def run_transfer(
 def _results_name(target: ObjMesh) -> str:
     """File name (no suffix) of the one-file formats: the target's, or "poses" (made safe
     as a link of the index, as page names are)."""
-    from .viewer import page_name
+    from .web import page_name
 
     stem = target.path.stem if target.path else "poses"
     stem = f"{stem}-poses" if stem == Path(CORRESPONDENCE_NAME).stem else stem
@@ -802,22 +802,22 @@ def _compare_with_target_poses(
 
 
 # --------------------------------------------------------------------------------------
-# HTML pages (the viewer turns arrays into pages; this decides which and where)
+# HTML pages (web turns arrays into pages; this decides which and where)
 
 
 def _stage_correspondence_page(stage: Staging, out_dir: Path, stored: StoredCorrespondence,
                                fit: diagnostics.FitReport | None = None,
                                marker_fit: diagnostics.MarkerFit | None = None):
-    from . import viewer
+    from . import web
 
-    stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js,
-              replaces=viewer.is_plotly_js)
+    stage.add(out_dir / "plotly.min.js", None, writer=web.write_plotly_js,
+              replaces=web.is_plotly_js)
     worst = None
     if marker_fit is not None:
         ks = marker_fit.worst(3)
         worst = [(int(k), *map(int, stored.markers[k]), float(marker_fit.residuals[k]))
                  for k in ks]
-    html = viewer.correspondence_html(
+    html = web.correspondence_html(
         V_source_deformed=stored.V_source_deformed, F_source=stored.F_source,
         V_target=stored.V_target, F_target=stored.F_target, pairs=stored.pairs,
         markers=stored.markers,
@@ -841,13 +841,13 @@ def _stage_pose_pages(
     shapes: bool = False,
     fps: float | None = None,
 ) -> Path:
-    from . import viewer
+    from . import web
 
-    stage.add(out_dir / "plotly.min.js", None, writer=viewer.write_plotly_js,
-              replaces=viewer.is_plotly_js)
+    stage.add(out_dir / "plotly.min.js", None, writer=web.write_plotly_js,
+              replaces=web.is_plotly_js)
     frame = stored.similarity.rotation
     links = [("Reference pair", "reference.html")]
-    stage.add(out_dir / "reference.html", viewer.pose_html(
+    stage.add(out_dir / "reference.html", web.pose_html(
         V_source=stored.V_source, F_source=stored.F_source, V_target=stored.V_target,
         F_target=stored.F_target, title="Reference pair", markers=stored.markers,
         frame=frame).encode())
@@ -855,13 +855,13 @@ def _stage_pose_pages(
     with progress.bar(len(names) + (not shapes), "writing HTML") as bar:
         if not shapes:  # independent shapes are no sequence to play
             links.append(("Animation of all poses", "animation.html"))
-            stage.add(out_dir / "animation.html", viewer.animation_html(
+            stage.add(out_dir / "animation.html", web.animation_html(
                 F_source=stored.F_source, F_target=stored.F_target, source_frames=V_poses,
                 target_frames=results, names=names, fps=fps, frame=frame).encode())
             bar.update()
         for name, Vs, Vt in zip(names, V_poses, results, strict=True):
-            page = viewer.page_name(name)
-            stage.add(out_dir / page, viewer.pose_html(
+            page = web.page_name(name)
+            stage.add(out_dir / page, web.pose_html(
                 V_source=Vs, F_source=stored.F_source, V_target=Vt, F_target=stored.F_target,
                 title=name, frame=frame).encode())
             links.append((name, page))
@@ -876,7 +876,7 @@ def _stage_pose_pages(
         have += links[1:]
         earlier = []  # poses that earlier (or concurrent) transfers wrote into this folder
         for obj in sorted(out_dir.glob("*.obj")):
-            page = viewer.page_name(obj.stem)
+            page = web.page_name(obj.stem)
             if obj.stem not in names and (out_dir / page).is_file():
                 earlier.append((f"{obj.stem} (earlier transfer)", page))
         kind = "shapes" if shapes else "poses"
@@ -886,12 +886,12 @@ def _stage_pose_pages(
             summary += f"; {len(earlier)} poses from earlier transfers into this folder"
         every = have + earlier + list(downloads)
         if shapes:  # independent shapes: the index mixes them, a weight slider per shape
-            page = viewer.blendshapes_html(
+            page = web.blendshapes_html(
                 V_target=stored.V_target, F_target=stored.F_target, shapes=results,
                 names=names, title="deftransfer blendshapes", links=every, summary=summary,
                 frame=frame)
         else:
-            page = viewer.index_html(title="deftransfer results", links=every, summary=summary)
+            page = web.index_html(title="deftransfer results", links=every, summary=summary)
         return page.encode()
 
     stage.add(out_dir / "index.html", None, last=index)

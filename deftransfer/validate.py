@@ -119,3 +119,99 @@ def checked_constraints(
             "two source vertices); keep one"
         )
     return constraints
+
+
+def checked_vertices(V: np.ndarray, name: str, dtype: type = np.float64) -> np.ndarray:
+    """Positions as an (n, 3) array of ``dtype`` (n >= 1, all finite), or a :class:`MeshError`.
+
+    The finiteness check comes after the cast, so a value beyond ``dtype``'s range
+    (a float32 page's) is reported too.
+
+    Examples
+    --------
+    >>> checked_vertices([[0, 0, 0]], "V", np.float32).dtype
+    dtype('float32')
+    """
+    V = np.asarray(V)
+    if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0:
+        raise MeshError(f"{name}: expected an (n, 3) array of positions, got shape {V.shape}")
+    with np.errstate(over="ignore", invalid="ignore"):  # reported below instead
+        V = V.astype(dtype)
+    if not np.isfinite(V).all():
+        raise MeshError(f"{name}: positions must be finite (found NaN or inf)")
+    return V
+
+
+def checked_faces(F: np.ndarray, n: int, name: str) -> np.ndarray:
+    """Triangles as an (m, 3) int64 array (m >= 1) indexing ``n`` vertices, or a
+    :class:`MeshError`.
+
+    Unlike :func:`checked_mesh`, whole-number floats are not accepted: these are
+    arrays the library made, so a float here is a wiring mistake.
+    """
+    F = np.asarray(F)
+    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0 or F.dtype.kind not in "iu":
+        raise MeshError(
+            f"{name}: expected an (m, 3) integer array of triangles, got {F.dtype} {F.shape}"
+        )
+    if F.min() < 0 or F.max() >= n:
+        raise MeshError(
+            f"{name}: vertex index {int(F.max()) if F.max() >= n else int(F.min())} "
+            f"is out of range (the mesh has {n} vertices; indices are 0-based)"
+        )
+    return F.astype(np.int64)
+
+
+def checked_index_pairs(A: np.ndarray | None, bounds: tuple[int, int], name: str,
+                        error: type[Exception], what: tuple[str, str]) -> np.ndarray:
+    """Index pairs as a (k, 2) int64 array (k may be 0; None is no pairs) whose columns
+    are below ``bounds``, or ``error``.
+
+    Parameters
+    ----------
+    bounds : (int, int)
+        The exclusive upper bound of each column.
+    name : str
+        The array's name in messages (``markers``, ``pairs``).
+    error : exception class
+        What to raise (:class:`MarkerError`, :class:`CorrespondenceError`, ...).
+    what : (str, str)
+        What each column holds, for messages (``("source vertex", "target vertex")``).
+
+    Examples
+    --------
+    >>> checked_index_pairs(None, (3, 3), "markers", MarkerError, ("a", "b")).shape
+    (0, 2)
+    """
+    A = np.asarray([] if A is None else A)
+    if A.size == 0:
+        return np.zeros((0, 2), np.int64)
+    if A.ndim != 2 or A.shape[1] != 2 or A.dtype.kind not in "iu":
+        raise error(f"{name}: expected a (k, 2) integer array, got {A.dtype} {A.shape}")
+    A = A.astype(np.int64)
+    for col in (0, 1):
+        bad = np.flatnonzero((A[:, col] < 0) | (A[:, col] >= bounds[col]))
+        if len(bad):
+            r = int(bad[0])
+            raise error(
+                f"{name}[{r}]: {what[col]} {int(A[r, col])} is out of range "
+                f"({what[col]} indices are 0-based, below {bounds[col]})"
+            )
+    return A
+
+
+def checked_rotation(R: np.ndarray | None, name: str) -> np.ndarray | None:
+    """A proper rotation as a (3, 3) float64 array (None stays None), or a :class:`MeshError`.
+
+    Examples
+    --------
+    >>> checked_rotation(np.eye(3), "frame").shape
+    (3, 3)
+    """
+    if R is None:
+        return None
+    R = np.asarray(R, np.float64)
+    if R.shape != (3, 3) or not np.isfinite(R).all() or not np.allclose(
+            R @ R.T, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
+        raise MeshError(f"{name}: expected a 3 x 3 rotation matrix, got shape {R.shape}")
+    return R

@@ -1,4 +1,4 @@
-"""Headless Chromium helpers for the viewer's pages: launch, open, screenshot, decode PNG.
+"""Headless Chromium helpers for deftransfer's pages: launch, open, screenshot, decode PNG.
 
 Playwright drives the system Chromium (no ``playwright install``: no downloads);
 WebGL renders through SwiftShader there. The PNG decoder uses only zlib and
@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from deftransfer.web import DIV_ID as PLOT_ID
+
 #: Chromium flags that work headless in a container without a GPU. WebGL falls
 #: back to SwiftShader (software) with these; no extra GL flag is needed.
 LAUNCH_ARGS = [
@@ -34,7 +36,6 @@ LAUNCH_ARGS = [
     # WebGL available (and the console free of the deprecation notice).
     "--enable-unsafe-swiftshader",
 ]
-PLOT_ID = "deftransfer-plot"
 
 
 def chromium_path() -> str | None:

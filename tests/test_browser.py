@@ -10,7 +10,7 @@ import pytest
 from browser_util import OpenedPage, launch, missing_reason, png_pixels, wait_frames
 from conftest import icosphere
 
-from deftransfer import viewer
+from deftransfer import web
 
 pytestmark = [
     pytest.mark.browser,
@@ -47,21 +47,21 @@ def site(tmp_path_factory):
     keep = Vt[Ft].mean(1)[:, 1] < 1.6  # the top of the target stays unpaired
     pairs = np.stack([np.flatnonzero(keep), np.flatnonzero(keep)], 1)
     V_def = (Vs - Vs.mean(0)) / np.ptp(Vs, 0) * np.ptp(Vt, 0) + Vt.mean(0)
-    viewer.write_plotly_js(out)
+    web.write_plotly_js(out)
     pages = {
-        "reference.html": viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
+        "reference.html": web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
                                            title="Reference pair"),
-        "correspondence.html": viewer.correspondence_html(
+        "correspondence.html": web.correspondence_html(
             V_source_deformed=V_def, F_source=Fs, V_target=Vt, F_target=Ft, pairs=pairs,
             markers=np.array([[0, 0], [100, 120]])),
-        "animation.html": viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S,
+        "animation.html": web.animation_html(F_source=Fs, F_target=Ft, source_frames=S,
                                                 target_frames=T, names=names),
     }
     links = [("Reference pair", "reference.html"), ("Correspondence", "correspondence.html"),
              ("Animation", "animation.html")]
-    pages["index.html"] = viewer.index_html(title="Results", links=links, summary="3 poses")
+    pages["index.html"] = web.index_html(title="Results", links=links, summary="3 poses")
     for name, html in pages.items():
-        viewer.write_page(out / name, html)
+        web.write_page(out / name, html)
     return {"dir": out, "Vt": Vt, "V_def": V_def, "names": names}
 
 

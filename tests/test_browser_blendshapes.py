@@ -7,7 +7,7 @@ import pytest
 from browser_util import OpenedPage, launch, missing_reason, png_pixels, wait_frames
 from conftest import bend, icosphere
 
-from deftransfer import viewer
+from deftransfer import web
 
 pytestmark = [
     pytest.mark.browser,
@@ -24,8 +24,8 @@ def page(tmp_path_factory):
     out = tmp_path_factory.mktemp("shapes")
     V, F = icosphere(3)
     shapes = np.stack([bend(V, 0.8), V * [1.0, 1.5, 1.0], V + [0.0, 0.3, 0.0]])
-    viewer.write_plotly_js(out)
-    viewer.write_page(out / "index.html", viewer.blendshapes_html(
+    web.write_plotly_js(out)
+    web.write_page(out / "index.html", web.blendshapes_html(
         V_target=V, F_target=F, shapes=shapes, names=["bend", "tall", "up"],
         links=[("Animation", "animation.html")], summary="3 shapes"))
     with sync_playwright() as p:

@@ -720,7 +720,7 @@ def test_read_only_output_folder(inputs, earlier, tmp_path, capsys):
 def test_failure_while_writing_leaves_earlier_results(inputs, earlier, tmp_path, capsys,
                                                       monkeypatch, failing):
     """An error after some results are staged (a page, the shared plotly.js) writes nothing."""
-    from deftransfer import viewer
+    from deftransfer import web
 
     calls = []
 
@@ -730,8 +730,8 @@ def test_failure_while_writing_leaves_earlier_results(inputs, earlier, tmp_path,
             raise OutputError("disk full (simulated)")
         return original(*args, **kwargs)
 
-    original = getattr(viewer, failing)
-    monkeypatch.setattr(viewer, failing, broken)
+    original = getattr(web, failing)
+    monkeypatch.setattr(web, failing, broken)
     kept = tmp_path / "kept"
     shutil.copytree(earlier, kept)
     before = snapshot(kept)
@@ -1082,7 +1082,7 @@ def test_page_names_are_safe_unique_and_not_site_pages():
     from hypothesis import given, settings
     from hypothesis import strategies as st
 
-    from deftransfer.viewer import SITE_PAGES, page_name
+    from deftransfer.web import SITE_PAGES, page_name
 
     pages = [page_name(n) for n in HOSTILE_NAMES]
     assert all(SAFE_PAGE.fullmatch(p) and len(p) <= 125 for p in pages), pages
@@ -1100,7 +1100,7 @@ def test_page_names_are_safe_unique_and_not_site_pages():
 
 
 def test_index_page_refuses_links_that_are_not_relative_files():
-    from deftransfer.viewer import index_html
+    from deftransfer.web import index_html
 
     for href in ("javascript:alert(1)", "https://example.com/", "/etc/passwd", "a#b", "a?b",
                  "a%41.html", "../up.html", "C:\\x.html", "a\nb.html"):

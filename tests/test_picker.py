@@ -10,7 +10,7 @@ import pytest
 from browser_util import OpenedPage, launch, missing_reason, wait_frames
 from conftest import ROOT, icosphere, write_obj_text
 
-from deftransfer import picker
+from deftransfer import web
 from deftransfer.cli import main
 from deftransfer.errors import MarkerError, MeshError
 from deftransfer.io import read_markers, read_obj
@@ -25,27 +25,23 @@ browser_only = [
 
 
 def payload(html: str, name: str) -> dict:
-    return json.loads(re.search(rf"const {name} = (.*);\n", html).group(1))
+    """The ``figure`` or the ``picker`` part of the page's JSON blob."""
+    m = re.search(r'<script type="application/json" id="deftransfer-data">(.*?)</script>', html,
+                  re.S)
+    return json.loads(m.group(1))[name]
 
 
 # --------------------------------------------------------------------------------------
 # The page as HTML
 
 
-def test_saved_text_reads_back_as_the_same_markers(tmp_path):
-    M = np.array([[3, 7], [12, 40], [0, 0]])
-    path = tmp_path / "markers.yml"
-    path.write_text(picker.markers_yaml(M, header=["made by a test"]))
-    np.testing.assert_array_equal(read_markers(path), M)
-
-
 def test_page_embeds_meshes_markers_and_mirror_maps(sphere):
     V, F = sphere
     M = np.array([[1, 2], [5, 6]])
-    html = picker.markers_html(V_source=V, F_source=F, V_target=2 * V, F_target=F, markers=M,
+    html = web.markers_html(V_source=V, F_source=F, V_target=2 * V, F_target=F, markers=M,
                                mirror_source=np.arange(len(V)), mirror_target=np.arange(len(V)),
                                source_name="a<b>.obj", save_hint="put it in ./x")
-    fig, data = payload(html, "FIGURE"), payload(html, "PICKER")
+    fig, data = payload(html, "figure"), payload(html, "picker")
     assert data["markers"] == M.tolist() and data["mirror"]["source"] == list(range(len(V)))
     meshes = [t for t in fig["data"] if t["type"] == "mesh3d"]
     assert [t["scene"] for t in meshes] == ["scene", "scene2"]
@@ -58,18 +54,18 @@ def test_page_embeds_meshes_markers_and_mirror_maps(sphere):
 
 def test_page_without_symmetry_disables_the_mirror_button(sphere):
     V, F = sphere
-    html = picker.markers_html(V_source=V, F_source=F, V_target=V, F_target=F)
-    assert payload(html, "PICKER")["mirror"] is None
+    html = web.markers_html(V_source=V, F_source=F, V_target=V, F_target=F)
+    assert payload(html, "picker")["mirror"] is None
     assert re.search(r'<button id="mirror"[^>]*disabled>', html)
 
 
 def test_bad_arrays_are_reported(sphere):
     V, F = sphere
     with pytest.raises(MarkerError, match=r"markers\[1\]: target vertex 999 is out of range"):
-        picker.markers_html(V_source=V, F_source=F, V_target=V, F_target=F,
+        web.markers_html(V_source=V, F_source=F, V_target=V, F_target=F,
                             markers=np.array([[0, 0], [1, 999]]))
     with pytest.raises(MeshError, match="mirror_source"):
-        picker.markers_html(V_source=V, F_source=F, V_target=V, F_target=F,
+        web.markers_html(V_source=V, F_source=F, V_target=V, F_target=F,
                             mirror_source=np.arange(3), mirror_target=np.arange(len(V)))
 
 
@@ -79,7 +75,7 @@ def test_markers_command_writes_the_page_beside_plotly(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "40 pairs loaded, mirror helper on" in out and str(tmp_path / "markers.html") in out
     assert (tmp_path / "plotly.min.js").is_file()
-    data = payload((tmp_path / "markers.html").read_text(), "PICKER")
+    data = payload((tmp_path / "markers.html").read_text(), "picker")
     np.testing.assert_array_equal(data["markers"], read_markers(DEMO / "markers.yml"))
     assert not (tmp_path / "markers.yml").exists()  # the page saves; the command does not
 

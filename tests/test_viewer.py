@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from conftest import icosphere
 
-from deftransfer import viewer
+from deftransfer import web
 from deftransfer.errors import CorrespondenceError, MarkerError, MeshError, OutputError, PoseError
 
-# Plot axes show data (z, x, y): see the viewer's module docstring.
+# Plot axes show data (z, x, y): see deftransfer.web.figures.
 PLOT_OF_DATA = {"x": "y", "y": "z", "z": "x"}
 
 
@@ -25,24 +25,17 @@ PLOT_OF_DATA = {"x": "y", "y": "z", "z": "x"}
 # Reading a page back
 
 
+def blob(html: str) -> dict:
+    """The one JSON blob a page hands its scripts (the figure, config, page data)."""
+    m = re.search(r'<script type="application/json" id="deftransfer-data">(.*?)</script>', html,
+                  re.S)
+    return json.loads(m.group(1))
+
+
 def figure(html: str) -> dict:
     """The data, layout and frames a page hands to plotly.js."""
-    decoder = json.JSONDecoder()
-    start = html.index('Plotly.newPlot(') + len('Plotly.newPlot(')
-    pos = html.index('"deftransfer-plot",', start) + len('"deftransfer-plot",')
-    out = {}
-    for key in ("data", "layout"):
-        while html[pos] in " \n,":
-            pos += 1
-        out[key], pos = decoder.raw_decode(html, pos)
-    out["frames"] = []
-    if "Plotly.addFrames(" in html:
-        pos = html.index("Plotly.addFrames('deftransfer-plot',") + len(
-            "Plotly.addFrames('deftransfer-plot',")
-        while html[pos] in " \n":
-            pos += 1
-        out["frames"], _ = decoder.raw_decode(html, pos)
-    return out
+    fig = blob(html)["figure"]
+    return {"data": fig["data"], "layout": fig["layout"], "frames": fig.get("frames", [])}
 
 
 def array(value) -> np.ndarray:
@@ -137,10 +130,10 @@ def pages(meshes, corr, poses):
     Vs, Fs, Vt, Ft = meshes
     S, T, names = poses
     return {
-        "correspondence": viewer.correspondence_html(**corr[0]),
-        "pose": viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
+        "correspondence": web.correspondence_html(**corr[0]),
+        "pose": web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
                                  title="Reference pair"),
-        "animation": viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S,
+        "animation": web.animation_html(F_source=Fs, F_target=Ft, source_frames=S,
                                            target_frames=T, names=names),
     }
 
@@ -209,10 +202,10 @@ def test_pages_are_deterministic(pages, page, meshes, corr, poses):
     Vs, Fs, Vt, Ft = meshes
     S, T, names = poses
     again = {
-        "correspondence": lambda: viewer.correspondence_html(**corr[0]),
-        "pose": lambda: viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
+        "correspondence": lambda: web.correspondence_html(**corr[0]),
+        "pose": lambda: web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
                                          title="Reference pair"),
-        "animation": lambda: viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S,
+        "animation": lambda: web.animation_html(F_source=Fs, F_target=Ft, source_frames=S,
                                                    target_frames=T, names=names),
     }[page]()
     assert again == pages[page]
@@ -264,13 +257,13 @@ def test_pose_page_puts_source_beside_target_with_a_gap(pages, meshes):
 def test_wide_meshes_are_laid_out_along_x(meshes):
     Vs, Fs, Vt, Ft = meshes
     Vs, Vt = Vs[:, [2, 1, 0]], Vt[:, [2, 1, 0]]  # now long along x
-    fig = figure(viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, title="t"))
+    fig = figure(web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, title="t"))
     delta = data_positions(traces(fig, "source")) - Vs.astype(np.float32)
     np.testing.assert_allclose(delta[:, 1:], 0)
     assert np.abs(delta[:, 0]).min() > np.ptp(Vs[:, 0])
     # the source is drawn to the left: at smaller x, seen from +z
     assert delta[0, 0] < 0
-    eye = figure(viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
+    eye = figure(web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
                                   title="t"))["layout"]["scene"]["camera"]["eye"]
     assert abs(eye["x"]) > abs(eye["y"])  # plot x = data z: looking along data z
 
@@ -289,17 +282,17 @@ def test_unmatched_target_triangles_get_the_highlight_colour(pages, corr):
     assert "facecolor" not in target
     colors = np.array(target["vertexcolor"])
     assert len(colors) == len(corr[0]["V_target"])
-    assert (colors[Ft[~keep].ravel()] == viewer.UNMATCHED_COLOR).all()
+    assert (colors[Ft[~keep].ravel()] == web.UNMATCHED_COLOR).all()
     clean = np.setdiff1d(Ft[keep].ravel(), Ft[~keep].ravel())
-    assert len(clean) and (colors[clean] != viewer.UNMATCHED_COLOR).all()
+    assert len(clean) and (colors[clean] != web.UNMATCHED_COLOR).all()
     note = fig["layout"]["annotations"][0]["text"]
-    assert viewer.UNMATCHED_COLOR in note
+    assert web.UNMATCHED_COLOR in note
     assert f"{int((~keep).sum()):,} of {len(keep):,}" in note
 
 
 def test_corresponding_triangles_share_a_colour(corr):
     kw = corr[0]
-    src, tgt, unmatched = viewer.correspondence_colors(
+    src, tgt, unmatched = web.correspondence_colors(
         V_source_deformed=kw["V_source_deformed"], F_source=kw["F_source"],
         F_target=kw["F_target"], pairs=kw["pairs"])
     # a target triangle with a single partner takes exactly its colour
@@ -320,7 +313,7 @@ def test_corresponding_triangles_share_a_colour(corr):
 def test_mean_colour_of_several_partners():
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 1.0]])
     F = np.array([[0, 1, 2], [1, 3, 2]])
-    src, tgt, unmatched = viewer.correspondence_colors(
+    src, tgt, unmatched = web.correspondence_colors(
         V_source_deformed=V, F_source=F, F_target=F[:1], pairs=np.array([[0, 0], [1, 0]]))
     def rgb(h):
         return np.array([int(h[i:i + 2], 16) for i in (1, 3, 5)])
@@ -371,7 +364,7 @@ def test_markers_are_labelled_on_both_meshes(pages, corr):
 def test_many_markers_are_labelled_by_index_with_the_full_label_on_hover(corr):
     kw = corr[0]
     markers = np.stack([np.arange(40), np.arange(40) + 3], 1)
-    fig = figure(viewer.correspondence_html(**dict(kw, markers=markers)))
+    fig = figure(web.correspondence_html(**dict(kw, markers=markers)))
     tgt = traces(fig, "target markers")
     assert tgt["text"] == [str(k) for k in range(40)]
     assert tgt["hovertext"][7] == "7: 7→10"
@@ -381,7 +374,7 @@ def test_many_markers_are_labelled_by_index_with_the_full_label_on_hover(corr):
 def test_reference_page_can_show_the_markers(meshes):
     Vs, Fs, Vt, Ft = meshes
     markers = np.array([[3, 30], [7, 70]])
-    fig = figure(viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
+    fig = figure(web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
                                   title="Reference pair", markers=markers))
     src, tgt = traces(fig, "source markers"), traces(fig, "target markers")
     assert src["text"] == tgt["text"] == ["0: 3→30", "1: 7→70"]
@@ -391,15 +384,15 @@ def test_reference_page_can_show_the_markers(meshes):
     drawn = data_positions(traces(fig, "source"))
     np.testing.assert_allclose(data_positions(src), drawn[[3, 7]], atol=1e-6)
     with pytest.raises(MarkerError, match=r"markers\[0\]: source vertex 999"):
-        viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, title="t",
+        web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, title="t",
                          markers=np.array([[999, 0]]))
 
 
 def test_flat_meshes_get_a_sensible_scene():
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 0, 2], [1, 0, 2.0]])  # the y = 0 plane
     F = np.array([[0, 1, 2], [1, 3, 2]])
-    for html in (viewer.pose_html(V_source=V, F_source=F, V_target=V, F_target=F, title="t"),
-                 viewer.animation_html(F_source=F, F_target=F, source_frames=V[None],
+    for html in (web.pose_html(V_source=V, F_source=F, V_target=V, F_target=F, title="t"),
+                 web.animation_html(F_source=F, F_target=F, source_frames=V[None],
                                        target_frames=V[None], names=["a"])):
         scene = figure(html)["layout"]["scene"]
         eye = np.array([scene["camera"]["eye"][a] for a in "xyz"])
@@ -411,7 +404,7 @@ def test_flat_meshes_get_a_sensible_scene():
 
 def test_correspondence_without_markers(corr):
     kw = dict(corr[0], markers=np.zeros((0, 2), np.int64))
-    fig = figure(viewer.correspondence_html(**kw))
+    fig = figure(web.correspondence_html(**kw))
     assert traces(fig, "target markers")["text"] == []
 
 
@@ -460,7 +453,7 @@ def test_animation_axes_are_fixed_and_cover_every_frame(pages):
 def test_repeated_pose_names_get_unique_frames(meshes, poses):
     Vs, Fs, Vt, Ft = meshes
     S, T, _ = poses
-    fig = figure(viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S[:3],
+    fig = figure(web.animation_html(F_source=Fs, F_target=Ft, source_frames=S[:3],
                                        target_frames=T[:3], names=["a", "a", "b"]))
     assert [f["name"] for f in fig["frames"]] == ["a", "a #2", "b"]
 
@@ -471,7 +464,7 @@ def test_repeated_pose_names_get_unique_frames(meshes, poses):
 
 def test_pages_store_arrays_compactly(meshes):
     Vs, Fs = icosphere(4)
-    html = viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vs, F_target=Fs, title="t")
+    html = web.pose_html(V_source=Vs, F_source=Fs, V_target=Vs, F_target=Fs, title="t")
     n, m = len(Vs), len(Fs)
     # base64 of float32 positions (+ the source's true coordinate) and uint16 faces
     data = 2 * (4 / 3) * (12 * n + 6 * m) + (4 / 3) * 4 * n
@@ -490,7 +483,7 @@ def test_large_meshes_use_32_bit_faces():
     rng = np.random.default_rng(0)
     V = rng.random((70_000, 3))
     F = np.array([[0, 1, 69_999], [2, 69_998, 5]])
-    fig = figure(viewer.pose_html(V_source=V, F_source=F, V_target=V, F_target=F, title="t"))
+    fig = figure(web.pose_html(V_source=V, F_source=F, V_target=V, F_target=F, title="t"))
     t = traces(fig, "target")
     assert t["i"]["dtype"] == "u4"
     np.testing.assert_array_equal(np.stack([array(t[c]) for c in "ijk"], 1), F)
@@ -522,15 +515,15 @@ def test_a_full_job_fits_the_size_budget():
     names = [f"pose-{k:02d}" for k in range(P)]
     pairs = np.stack([rng.integers(0, len(Fs), len(Ft)), np.arange(len(Ft))], 1)
     markers = np.stack([rng.integers(0, len(Vs), 100), rng.integers(0, len(Vt), 100)], 1)
-    pages = [viewer.correspondence_html(V_source_deformed=Vs, F_source=Fs, V_target=Vt,
+    pages = [web.correspondence_html(V_source_deformed=Vs, F_source=Fs, V_target=Vt,
                                         F_target=Ft, pairs=pairs, markers=markers),
-             viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S,
+             web.animation_html(F_source=Fs, F_target=Ft, source_frames=S,
                                    target_frames=T, names=names),
-             viewer.index_html(title="results", links=[(n, n + ".html") for n in names])]
+             web.index_html(title="results", links=[(n, n + ".html") for n in names])]
     # the reference pair is one more pose page
-    pages += [viewer.pose_html(V_source=S[k], F_source=Fs, V_target=T[k], F_target=Ft,
+    pages += [web.pose_html(V_source=S[k], F_source=Fs, V_target=T[k], F_target=Ft,
                                title=names[k]) for k in range(P)]
-    pages.append(viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
+    pages.append(web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
                                   title="Reference pair"))
     from plotly.offline import get_plotlyjs
 
@@ -543,7 +536,7 @@ def test_a_full_job_fits_the_size_budget():
 
 
 def test_index_page_links_in_order_and_escapes():
-    page = viewer.index_html(
+    page = web.index_html(
         title="Results <1>",
         links=[("Reference pair", "reference.html"), ("a<b & c", "pose a.html")],
         summary="3 poses\ntarget 10 vertices\n\nsecond",
@@ -558,31 +551,31 @@ def test_index_page_links_in_order_and_escapes():
 def test_write_plotly_js_writes_once(tmp_path):
     from plotly.offline import get_plotlyjs
 
-    path = viewer.write_plotly_js(tmp_path / "out")
+    path = web.write_plotly_js(tmp_path / "out")
     assert path == tmp_path / "out" / "plotly.min.js"
     assert path.read_bytes() == get_plotlyjs().encode()
     before = path.stat()
-    assert viewer.write_plotly_js(tmp_path / "out") == path
+    assert web.write_plotly_js(tmp_path / "out") == path
     after = path.stat()
     assert (after.st_ino, after.st_mtime_ns) == (before.st_ino, before.st_mtime_ns)
     path.write_bytes(b"stale")
-    viewer.write_plotly_js(tmp_path / "out")
+    web.write_plotly_js(tmp_path / "out")
     assert path.read_bytes() == get_plotlyjs().encode()
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["plotly.min.js"]
 
 
 def test_write_page_is_atomic_and_reports_bad_folders(tmp_path):
-    viewer.write_page(tmp_path / "a" / "index.html", "<p>hi</p>")
+    web.write_page(tmp_path / "a" / "index.html", "<p>hi</p>")
     assert (tmp_path / "a" / "index.html").read_text() == "<p>hi</p>"
     (tmp_path / "file").write_text("x")
     with pytest.raises(OutputError, match="file"):
-        viewer.write_page(tmp_path / "file" / "page.html", "x")
+        web.write_page(tmp_path / "file" / "page.html", "x")
     with pytest.raises(OutputError):
-        viewer.write_plotly_js(tmp_path / "file")
+        web.write_plotly_js(tmp_path / "file")
 
 
-def test_importing_the_viewer_does_not_import_plotly():
-    code = "import sys, deftransfer.viewer; print('plotly' in sys.modules)"
+def test_importing_web_does_not_import_plotly():
+    code = "import sys, deftransfer.web; print('plotly' in sys.modules)"
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          env=env, check=True)
@@ -597,29 +590,29 @@ def test_bad_arrays_are_reported(meshes, corr, poses):
     Vs, Fs, Vt, Ft = meshes
     with pytest.raises(MeshError, match=r"F_target: vertex index 642 is out of range \(the mesh "
                                          r"has 642 vertices"):
-        viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft + 1, title="t")
+        web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft + 1, title="t")
     with pytest.raises(MeshError, match=r"V_source: expected an \(n, 3\) array"):
-        viewer.pose_html(V_source=Vs[:, :2], F_source=Fs, V_target=Vt, F_target=Ft, title="t")
+        web.pose_html(V_source=Vs[:, :2], F_source=Fs, V_target=Vt, F_target=Ft, title="t")
     with pytest.raises(MeshError, match="finite"):
         bad = Vs.copy()
         bad[3, 1] = np.nan
-        viewer.pose_html(V_source=bad, F_source=Fs, V_target=Vt, F_target=Ft, title="t")
+        web.pose_html(V_source=bad, F_source=Fs, V_target=Vt, F_target=Ft, title="t")
     kw = corr[0]
     with pytest.raises(MarkerError, match=r"markers\[1\]: target vertex 9999 is out of range"):
-        viewer.correspondence_html(**dict(kw, markers=np.array([[0, 0], [1, 9999]])))
+        web.correspondence_html(**dict(kw, markers=np.array([[0, 0], [1, 9999]])))
     with pytest.raises(CorrespondenceError, match=r"pairs\[0\]: source triangle -1"):
-        viewer.correspondence_html(**dict(kw, pairs=np.array([[-1, 0]])))
+        web.correspondence_html(**dict(kw, pairs=np.array([[-1, 0]])))
     S, T, names = poses
     with pytest.raises(PoseError, match="4 source frames, 4 target frames and 3 names"):
-        viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S, target_frames=T,
+        web.animation_html(F_source=Fs, F_target=Ft, source_frames=S, target_frames=T,
                               names=names[:3])
     with pytest.raises(PoseError, match=r"expected \(P, n, 3\) arrays"):
-        viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S[0], target_frames=T,
+        web.animation_html(F_source=Fs, F_target=Ft, source_frames=S[0], target_frames=T,
                               names=names)
 
 
 def test_correspondence_page_names_the_similarity(corr):
-    fig = figure(viewer.correspondence_html(**corr[0], similarity="scale 1.7, rotation <90> deg"))
+    fig = figure(web.correspondence_html(**corr[0], similarity="scale 1.7, rotation <90> deg"))
     assert "target = source × scale 1.7, rotation &lt;90&gt; deg" in fig["layout"]["title"]["text"]
 
 
@@ -627,7 +620,7 @@ def test_fit_distance_view_is_a_heat_map_with_a_legend(corr):
     kw = corr[0]
     d = np.linspace(0, 0.04, len(kw["V_target"]))
     worst = [(2, 11, 40, 0.231), (0, 0, 0, 0.05)]
-    fig = figure(viewer.correspondence_html(**kw, target_distance=d, worst_markers=worst))
+    fig = figure(web.correspondence_html(**kw, target_distance=d, worst_markers=worst))
     heat = traces(fig, "target (fit distance)")
     np.testing.assert_allclose(array(heat["intensity"]), 100 * d, rtol=1e-6)
     assert heat["showscale"] and "% of target size" in heat["colorbar"]["title"]["text"]
@@ -644,15 +637,15 @@ def test_fit_distance_view_is_a_heat_map_with_a_legend(corr):
     note = fig["layout"]["annotations"][0]["text"]
     assert "worst rest-pose fit" in note and "2: 11→40 23.1 %" in note
     with pytest.raises(MeshError, match="target_distance"):
-        viewer.correspondence_html(**kw, target_distance=d[:3])
+        web.correspondence_html(**kw, target_distance=d[:3])
 
 
 def test_vertex_colours_follow_the_face_colours(corr):
     kw = corr[0]
-    src_f, tgt_f, unmatched = viewer.correspondence_colors(
+    src_f, tgt_f, unmatched = web.correspondence_colors(
         V_source_deformed=kw["V_source_deformed"], F_source=kw["F_source"],
         F_target=kw["F_target"], pairs=kw["pairs"])
-    src_v, tgt_v = viewer.correspondence_vertex_colors(
+    src_v, tgt_v = web.correspondence_vertex_colors(
         V_source_deformed=kw["V_source_deformed"], F_source=kw["F_source"],
         n_target=len(kw["V_target"]), F_target=kw["F_target"], pairs=kw["pairs"])
 
@@ -674,18 +667,18 @@ def test_vertex_colours_follow_the_face_colours(corr):
 def test_animation_page_has_a_speed_box_and_loops_by_default(poses, meshes):
     S, T, names = poses
     Fs, Ft = meshes[1], meshes[3]
-    page = viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S, target_frames=T,
+    page = web.animation_html(F_source=Fs, F_target=Ft, source_frames=S, target_frames=T,
                                  names=names, fps=24)
     assert re.search(r'id="deftransfer-fps"[^>]*value="24"', page)
     assert '<input id="deftransfer-loop" type="checkbox" checked>' in page
     assert "24 fps, the poses' own rate" in page
     frame = figure(page)["layout"]["updatemenus"][0]["buttons"][0]["args"][1]["frame"]
     assert frame["duration"] == pytest.approx(1000 / 24, abs=1e-3)
-    unknown = viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S, target_frames=T,
+    unknown = web.animation_html(F_source=Fs, F_target=Ft, source_frames=S, target_frames=T,
                                     names=names)
     assert re.search(r'id="deftransfer-fps"[^>]*value="1.43"', unknown)
     with pytest.raises(PoseError, match="fps"):
-        viewer.animation_html(F_source=Fs, F_target=Ft, source_frames=S, target_frames=T,
+        web.animation_html(F_source=Fs, F_target=Ft, source_frames=S, target_frames=T,
                               names=names, fps=0)
 
 
@@ -698,14 +691,14 @@ def test_a_target_in_another_frame_is_drawn_turned_into_the_sources(meshes, corr
     Vt_z = Vt @ Z_UP.T  # the target as a Z-up export holds it
     kwargs = dict(corr[0], V_target=Vt_z, V_source_deformed=corr[0]["V_source_deformed"] @ Z_UP.T)
     pages = {
-        "pose": viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt_z, F_target=Ft,
+        "pose": web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt_z, F_target=Ft,
                                  title="Reference pair", frame=Z_UP),
-        "correspondence": viewer.correspondence_html(**kwargs, frame=Z_UP),
+        "correspondence": web.correspondence_html(**kwargs, frame=Z_UP),
     }
     plain = {
-        "pose": viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
+        "pose": web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
                                  title="Reference pair"),
-        "correspondence": viewer.correspondence_html(**corr[0]),
+        "correspondence": web.correspondence_html(**corr[0]),
     }
     for page, html in pages.items():
         fig, same_frame = figure(html), figure(plain[page])
@@ -719,5 +712,5 @@ def test_a_target_in_another_frame_is_drawn_turned_into_the_sources(meshes, corr
             truth["deformed source"] = kwargs["V_source_deformed"]
         _assert_hover_shows(fig, truth)
     with pytest.raises(MeshError, match="frame: expected a 3 x 3 rotation"):
-        viewer.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, title="t",
+        web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, title="t",
                          frame=np.diag([1.0, 1, -1]))

@@ -1,0 +1,43 @@
+"""Plotly HTML previews of a deformation transfer, from plain arrays.
+
+``figures`` makes the plotly parts (scenes, cameras, traces, colours); ``pages``
+the preview pages (correspondence, pose, animation, blendshapes); ``picker`` the
+marker picker; ``site`` the results folder (page names, links, the index page,
+plotly.js, writing); ``shell`` fills the templates of ``static/`` (HTML, CSS and
+JavaScript as files) with a page's one JSON blob. Importing this package does not
+import plotly.
+"""
+
+from .figures import UNMATCHED_COLOR, correspondence_colors, correspondence_vertex_colors
+from .pages import animation_html, blendshapes_html, correspondence_html, pose_html
+from .picker import markers_html
+from .shell import DIV_ID, PLOTLY_JS
+from .site import (
+    SITE_PAGES,
+    index_html,
+    is_plotly_js,
+    page_name,
+    relative_link,
+    write_page,
+    write_plotly_js,
+)
+
+__all__ = [
+    "DIV_ID",
+    "PLOTLY_JS",
+    "SITE_PAGES",
+    "UNMATCHED_COLOR",
+    "animation_html",
+    "blendshapes_html",
+    "correspondence_colors",
+    "correspondence_html",
+    "correspondence_vertex_colors",
+    "index_html",
+    "is_plotly_js",
+    "markers_html",
+    "page_name",
+    "pose_html",
+    "relative_link",
+    "write_page",
+    "write_plotly_js",
+]

@@ -1,0 +1,140 @@
+"""The HTML around a figure: the package's static files, filled in, with one JSON blob.
+
+Templating
+----------
+Every page comes from files in ``deftransfer/web/static`` (package data, read with
+:mod:`importlib.resources`), in one style: :class:`string.Template` with ``$name``
+placeholders. :func:`fill` escapes every value with :func:`html.escape` unless it
+is :class:`Markup` (a fragment that :func:`fill` made), so nothing reaches a page
+unescaped; a placeholder without a value is an error, not an empty string.
+
+A plot page is ``page.html`` with its page's body fragment (``plot.html``,
+``animation.html``, ``blendshapes.html``, ``picker.html``), its stylesheets and
+scripts inlined (so a page is one file beside ``plotly.min.js``), and its data as
+ONE JSON blob: ``<script type="application/json" id="deftransfer-data">``, read by
+``plot.js`` as ``PAGE``. The blob carries the id of the plot ``<div>``, the figure
+(``data``, ``layout``, ``frames``), plotly's ``config`` and what the page's own
+script needs. Inside it ``<`` and ``>`` are written as JSON escapes, so no
+``</script>`` can end it early (the text of a ``<script>`` element is not
+entity-decoded, so ``&`` needs nothing).
+
+Output is deterministic: the same arrays give byte-identical HTML (a fixed div id,
+no time stamps).
+"""
+
+from __future__ import annotations
+
+import string
+from functools import cache
+from html import escape
+from importlib import resources
+
+__all__ = ["DATA_ID", "DIV_ID", "Markup", "fill", "json_blob", "plot_page", "static_text"]
+
+#: Id of the plot ``<div>`` in every page (fixed, so output is deterministic).
+DIV_ID = "deftransfer-plot"
+#: Id of the ``<script type="application/json">`` element holding a page's data.
+DATA_ID = "deftransfer-data"
+#: plotly.js options of every plot page.
+CONFIG = {"displaylogo": False, "responsive": True, "scrollZoom": True}
+
+
+class Markup(str):
+    """Text that is HTML already (a filled fragment): :func:`fill` inserts it as it is."""
+
+
+@cache
+def static_text(name: str) -> str:
+    """The text of ``deftransfer/web/static/<name>``."""
+    return resources.files(__package__).joinpath("static", name).read_text(encoding="utf-8")
+
+
+def fill(name: str, **values: object) -> Markup:
+    """The static template ``name`` with its ``$placeholders`` replaced by ``values``.
+
+    Values are escaped with :func:`html.escape` (quotes too, so they are safe in
+    attributes) unless they are :class:`Markup`.
+
+    Raises
+    ------
+    KeyError
+        If the template has a placeholder that ``values`` lacks.
+
+    Examples
+    --------
+    >>> fill("index-link.html", href="a b.html", label="<1>")
+    '<li><a href="a b.html">&lt;1&gt;</a></li>\\n'
+    """
+    safe = {k: v if isinstance(v, Markup) else escape(str(v)) for k, v in values.items()}
+    return Markup(string.Template(static_text(name)).substitute(safe))
+
+
+def fill_each(name: str, rows: list[dict]) -> Markup:
+    """:func:`fill` once per row of values, joined."""
+    return Markup("".join(fill(name, **row) for row in rows))
+
+
+def json_blob(payload: dict) -> str:
+    """``payload`` as JSON that can sit inside a ``<script>`` element.
+
+    NumPy arrays become plotly's base64 typed arrays (``{"dtype", "bdata"}``).
+    plotly's encoder writes ``<``, ``>`` and ``/`` as ``\\u003c`` and so on; ``/``
+    is one of the 64 base64 digits, and escaping it makes a page about 16% larger,
+    so it is restored inside base64 strings (which hold no ``<``).
+    """
+    from plotly.io.json import to_json_plotly
+
+    text = to_json_plotly(payload)
+    key = '"bdata":"'
+    parts = text.split(key)
+    for n in range(1, len(parts)):
+        end = parts[n].index('"')
+        parts[n] = parts[n][:end].replace("\\u002f", "/") + parts[n][end:]
+    return key.join(parts)
+
+
+def figure_dict(data: list[dict], layout: dict, frames: list[dict] | None = None) -> dict:
+    """The figure as plotly.py validates it (named templates resolved, arrays checked)."""
+    import plotly.graph_objects as go
+
+    fig = go.Figure(data=data, layout=layout, frames=frames).to_plotly_json()
+    if not frames:
+        fig.pop("frames", None)
+    return fig
+
+
+def plot_page(*, title: str, kind: str, body: Markup, figure: dict, styles: list[str],
+              scripts: list[str], data: dict | None = None) -> str:
+    """A plot page: ``page.html`` around ``body`` with the blob of ``figure`` and ``data``.
+
+    Parameters
+    ----------
+    title : str
+        The page title (escaped here).
+    kind : str
+        The page kind, the ``<body>`` class (``dt-<kind>``) its stylesheet keys on.
+    body : Markup
+        The filled body fragment; it holds the ``<div id="deftransfer-plot">``.
+    figure : dict
+        ``data``, ``layout`` and optionally ``frames`` (:func:`figure_dict`).
+    styles, scripts : list of str
+        Static file names, inlined in this order (``plot.js`` comes first on its own).
+    data : dict, optional
+        What the page's own script reads from the blob besides the figure.
+    """
+    payload = {"div": DIV_ID, "config": CONFIG, "figure": figure, **(data or {})}
+    return fill(
+        "page.html",
+        title=title,
+        kind=kind,
+        style=Markup("\n".join(static_text(s) for s in styles)),
+        body=body,
+        data_id=DATA_ID,
+        data=Markup(json_blob(payload)),
+        plotly_js=PLOTLY_JS,
+        script=Markup("\n".join(static_text(s) for s in ["plot.js", *scripts])),
+    )
+
+
+#: File name of plotly.js beside the pages; pages load it with a relative ``src``.
+PLOTLY_JS = "plotly.min.js"
