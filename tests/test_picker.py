@@ -18,10 +18,8 @@ from deftransfer.symmetry import mirror_symmetry
 
 DEMO = ROOT / "deftransfer" / "demo"
 GD = "document.getElementById('deftransfer-plot')"
-browser_only = [
-    pytest.mark.browser,
-    pytest.mark.skipif(missing_reason() is not None, reason=f"browser tests: {missing_reason()}"),
-]
+# Tests that drive Chromium (the browser fixture skips them without it).
+browser_only = pytest.mark.browser
 
 
 def payload(html: str, name: str) -> dict:
@@ -245,6 +243,7 @@ def clear_points(page, scene: str, trace: int, count: int, seed: int) -> list[tu
     return points
 
 
+@browser_only
 @pytest.mark.parametrize(("scene", "trace"), [("scene", 0), ("scene2", 1)])
 def test_hover_gives_the_nearest_corner_of_the_front_most_triangle(browser, tmp_path, coarse,
                                                                    scene, trace):
@@ -283,6 +282,7 @@ def rows(page) -> list[str]:
                          ".map(e => e.textContent)")
 
 
+@browser_only
 def test_click_pairs_edit_them_and_save(browser, tmp_path, coarse):
     opened = open_picker(browser, tmp_path, meshes=coarse)
     page = opened.page
@@ -331,6 +331,7 @@ def test_click_pairs_edit_them_and_save(browser, tmp_path, coarse):
         opened.close()
 
 
+@browser_only
 def test_loaded_markers_are_shown_and_mirrored(browser, tmp_path):
     M = read_markers(DEMO / "markers.yml")
     opened = open_picker(browser, tmp_path, "--markers", str(DEMO / "markers.yml"))
@@ -381,3 +382,71 @@ def test_markers_command_replaces_its_page_but_not_a_users_file(tmp_path, capsys
     assert main(args) == 2
     assert "markers.html" in capsys.readouterr().err
     assert (tmp_path / "markers.html").read_text() == "my notes"
+
+
+# What the layout test measures: boxes of the page's parts, and each mesh's box on screen.
+BOXES = f"""() => {{
+    const box = el => {{ const r = el.getBoundingClientRect();
+                         return [r.left, r.top, r.right, r.bottom]; }};
+    const gd = {GD};
+    const meshes = [['scene', 0], ['scene2', 1]].map(([scene, trace]) => {{
+        const sc = gd._fullLayout[scene]._scene, cam = sc.glplot.cameraParams;
+        const s = sc.dataScale, t = gd._fullData[trace];
+        const r = sc.glplot.canvas.getBoundingClientRect();
+        const mul = (M, p) => [0, 1, 2, 3].map(i => M[i] * p[0] + M[4 + i] * p[1]
+                                                   + M[8 + i] * p[2] + M[12 + i] * p[3]);
+        let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
+        for (let v = 0; v < t.x.length; ++v) {{
+            let p = [t.x[v] * s[0], t.y[v] * s[1], t.z[v] * s[2], 1];
+            p = mul(cam.projection, mul(cam.view, mul(cam.model, p)));
+            const x = r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width;
+            const y = r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height;
+            x0 = Math.min(x0, x); x1 = Math.max(x1, x); y0 = Math.min(y0, y); y1 = Math.max(y1, y);
+        }}
+        return {{mesh: [x0, y0, x1, y1], scene: box(sc.glplot.canvas)}};
+    }});
+    return {{plot: box(gd), footer: box(document.querySelector('footer')),
+             titles: Array.from(document.querySelectorAll('.dt-title')).map(box),
+             modebar: Array.from(gd.querySelectorAll('.modebar')).map(box), meshes}};
+}}"""
+
+
+def overlap(a, b) -> bool:
+    return a[0] < b[2] - 1 and b[0] < a[2] - 1 and a[1] < b[3] - 1 and b[1] < a[3] - 1
+
+
+@browser_only
+@pytest.mark.parametrize(("width", "height"), [(1280, 800), (900, 600), (640, 800)])
+def test_layout_holds_in_narrow_windows(browser, tmp_path, width, height):
+    """Nothing moves when the status changes, the scenes end above the footer, titles and
+    the toolbar do not overlap, each mesh is whole in its scene (a narrow window stacks
+    the scenes)."""
+    opened = open_picker(browser, tmp_path, "--markers", str(DEMO / "markers.yml"))
+    page = opened.page
+    try:
+        page.set_viewport_size({"width": width, "height": height})
+        page.wait_for_function(f"""() => {{
+            const r = {GD}.getBoundingClientRect(), L = {GD}._fullLayout;
+            return Math.abs(r.width - L.width) < 1 && Math.abs(r.height - L.height) < 1;
+        }}""")
+        wait_frames(page, 8)
+        page.mouse.move(width * 0.3, height * 0.5)  # shows plotly's toolbar
+        before = page.evaluate(BOXES)
+        page.locator("#pairs li").nth(3).click()  # the longest status message
+        assert "selected: click a vertex to move that end" in page.inner_text("#status")
+        wait_frames(page, 3)
+        after = page.evaluate(BOXES)
+        assert after["plot"] == before["plot"] and after["titles"] == before["titles"]
+        assert after["plot"][3] <= after["footer"][1] + 1
+        (a, b), bar = after["titles"], after["modebar"]
+        assert not overlap(a, b) and not any(overlap(t, m) for t in (a, b) for m in bar)
+        stacked = width < 700
+        assert (a[3] <= b[1]) == stacked  # the target's title under the source's
+        for m in after["meshes"]:
+            x0, y0, x1, y1 = m["scene"]
+            assert m["scene"][3] <= after["footer"][1] + 1
+            assert x0 <= m["mesh"][0] and m["mesh"][2] <= x1 and y0 <= m["mesh"][1] \
+                and m["mesh"][3] <= y1, m
+        assert opened.errors == []
+    finally:
+        opened.close()

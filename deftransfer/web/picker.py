@@ -27,7 +27,6 @@ initial markers are given. Its behaviour is ``static/picker.js``.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from html import escape
 
 import numpy as np
 
@@ -109,11 +108,12 @@ def markers_html(
         "colors": {"source": fg.SOURCE_MARKER_COLOR, "target": fg.TARGET_MARKER_COLOR,
                    "selected": fg.SELECTED_MARKER_COLOR, "pending": fg.PENDING_MARKER_COLOR},
     }
-    figure = _picker_figure(fg.plot_coords(Vs), Fs, fg.plot_coords(Vt), Ft,
-                            (source_name, target_name))
+    figure = _picker_figure(fg.plot_coords(Vs), Fs, fg.plot_coords(Vt), Ft)
     notes = fill_each("picker-warning.html", [{"text": w} for w in warnings])
     body = fill("picker.html", title=title, div=DIV_ID, save_hint=save_hint,
-                warnings=fill("picker-warnings.html", items=notes) if notes else Markup(""))
+                warnings=fill("picker-warnings.html", items=notes) if notes else Markup(""),
+                source_name=source_name, source_count=f"{len(Vs):,}",
+                target_name=target_name, target_count=f"{len(Vt):,}")
     return plot_page(title=title, kind="picker", body=body,
                      figure=figure, styles=["picker.css"], scripts=["picker.js"],
                      data={"picker": picker})
@@ -126,10 +126,9 @@ def _mirror(mirror: np.ndarray, n: int, name: str) -> list[int]:
     return m.tolist()
 
 
-def _picker_figure(Ps: np.ndarray, Fs: np.ndarray, Pt: np.ndarray, Ft: np.ndarray,
-                   names: tuple[str, str]) -> dict:
+def _picker_figure(Ps: np.ndarray, Fs: np.ndarray, Pt: np.ndarray, Ft: np.ndarray) -> dict:
     """Two scenes, one mesh each (traces 0, 1), and their marker traces (2, 3), empty
-    until the page's script fills them."""
+    until the page's script fills them. (The scenes' titles are the page's, above them.)"""
     scene_s, light_s = fg.own_scene(Ps, (0.0, 0.495))
     scene_t, light_t = fg.own_scene(Pt, (0.505, 1.0))
     data = []
@@ -145,23 +144,18 @@ def _picker_figure(Ps: np.ndarray, Fs: np.ndarray, Pt: np.ndarray, Ft: np.ndarra
         data.append({
             "type": "scatter3d", "name": name, "scene": scene, "mode": "markers+text",
             "x": [], "y": [], "z": [], "text": [], "hovertext": [],
-            "textposition": "top center", "textfont": {"size": 12, "color": color},
-            "marker": {"size": 5, "color": color, "line": {"width": 0}},
+            "textposition": "top center",
+            "textfont": {"size": 12, "color": color},
+            # (plotly's default opacity for points of several sizes is 0.7, which sends
+            # the whole scene through its transparency pass: a second full draw)
+            "marker": {"size": 5, "color": color, "opacity": 1.0, "line": {"width": 0}},
             "hovertemplate": "<b>%{hovertext}</b><extra></extra>",
         })
-    heading = [
-        {"text": f"<b>source</b> {escape(names[0])}: {len(Ps):,} vertices",
-         "x": 0.01, "xanchor": "left"},
-        {"text": f"<b>target</b> {escape(names[1])}: {len(Pt):,} vertices",
-         "x": 0.515, "xanchor": "left"},
-    ]
     layout = {
         "template": "none", "showlegend": False, "uirevision": "keep",
-        "margin": {"l": 0, "r": 0, "t": 28, "b": 0},
+        "margin": {"l": 0, "r": 0, "t": 0, "b": 0},
         "font": {"family": fg.FONT, "size": 13, "color": "#222"},
         "hoverlabel": {"bgcolor": "#ffffff", "font": {"size": 12}},
         "scene": scene_s, "scene2": scene_t,
-        "annotations": [{**h, "xref": "paper", "yref": "paper", "y": 1.0, "yanchor": "bottom",
-                         "showarrow": False} for h in heading],
     }
     return figure_dict(data, layout)
