@@ -331,6 +331,48 @@ def test_click_pairs_edit_them_and_save(browser, tmp_path, coarse):
         opened.close()
 
 
+# Where vertex v of a mesh is drawn (client pixels).
+VERTEX_XY = """([scene, trace, v]) => {
+    const gd = document.getElementById('deftransfer-plot');
+    const sc = gd._fullLayout[scene]._scene, cam = sc.glplot.cameraParams, s = sc.dataScale;
+    const t = gd._fullData[trace], r = sc.glplot.canvas.getBoundingClientRect();
+    const mul = (M, p) => [0, 1, 2, 3].map(i => M[i] * p[0] + M[4 + i] * p[1] + M[8 + i] * p[2]
+                                               + M[12 + i] * p[3]);
+    let p = [t.x[v] * s[0], t.y[v] * s[1], t.z[v] * s[2], 1];
+    p = mul(cam.projection, mul(cam.view, mul(cam.model, p)));
+    return [r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width,
+            r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height];
+}"""
+
+
+@browser_only
+def test_a_picked_source_pairs_with_a_target_vertex_that_has_a_marker(browser, tmp_path,
+                                                                      coarse):
+    """With a source vertex picked, a click on a target vertex's marker (it is in a pair
+    already) adds the pair, which the list flags, instead of selecting the other pair."""
+    opened = open_picker(browser, tmp_path, meshes=coarse)
+    page = opened.page
+    try:
+        src = clear_points(page, "scene", 0, 2, seed=5)
+        (tgt,) = clear_points(page, "scene2", 1, 1, seed=6)
+        s0, s1, t = src[0][2]["vertex"], src[1][2]["vertex"], tgt[2]["vertex"]
+        click_at(page, *src[0][:2], 0, s0)
+        click_at(page, *tgt[:2], 1, t)
+        assert rows(page) == [f"{s0} → {t}"]
+        click_at(page, *src[1][:2], 0, s1)
+        # On the marker's point: pair 0's label is what is under the cursor.
+        x, y = page.evaluate(VERTEX_XY, ["scene2", 1, t])
+        click_at(page, x, y, 3, 0)
+        assert rows(page) == [f"{s0} → {t} ⚠", f"{s1} → {t} ⚠"]
+        assert f"pair 1 added; target v {t} is in pair 0 too" in page.inner_text("#status")
+        # Without a picked end, a click on a label selects its pair.
+        click_at(page, x, y, 3, 0)
+        assert "pair 0" in page.inner_text("#status") and "selected" in page.inner_text("#status")
+        assert opened.errors == []
+    finally:
+        opened.close()
+
+
 @browser_only
 def test_loaded_markers_are_shown_and_mirrored(browser, tmp_path):
     M = read_markers(DEMO / "markers.yml")

@@ -238,6 +238,16 @@ whenPlotted.push(gd => {
 
   // A click on `h`: a vertex {side, v}, or a marker label {side, pair, v}.
   function pick(h) {
+    // With one end of a new pair picked, a click on the other mesh completes the pair,
+    // also on a vertex that is in a pair already (its label is under the cursor): a
+    // target vertex may be in several pairs (the list flags it).
+    if (pending && pending.side !== h.side) {
+      const s = h.side === 'source' ? h.v : pending.v;
+      const t = h.side === 'target' ? h.v : pending.v;
+      pending = null;
+      add(s, t);
+      return;
+    }
     if (h.pair !== undefined) {
       if (h.pair < pairs.length) select(h.pair === selected ? -1 : h.pair);
       return;
@@ -255,13 +265,6 @@ whenPlotted.push(gd => {
       selected = -1;
       redraw();
       say(`pair ${k} is now ${pairs[k][0]} → ${pairs[k][1]}`);
-      return;
-    }
-    if (pending && pending.side !== side) {
-      const s = side === 'source' ? v : pending.v;
-      const t = side === 'target' ? v : pending.v;
-      pending = null;
-      add(s, t);
       return;
     }
     if (side === 'source' && usedBy('source', v, -1) >= 0) {
