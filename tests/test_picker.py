@@ -47,6 +47,10 @@ def test_page_embeds_meshes_markers_and_mirror_maps(sphere):
     assert all("facecolor" not in t and "vertexcolor" not in t for t in meshes)
     assert "a&lt;b&gt;.obj" in html and "<b>.obj" not in html
     assert '<script src="plotly.min.js">' in html and "put it in ./x" in html
+    # Pair numbers readable on small meshes (gl text of size 12 is 5-8 px tall).
+    marks = [t for t in fig["data"] if t["type"] == "scatter3d"]
+    assert [(t["textfont"]["size"], t["textfont"]["weight"]) for t in marks] == [(14, "bold")] * 2
+    assert all(t["marker"]["opacity"] == 1 for t in marks)  # opaque: no transparency pass
     assert fig["layout"]["scene"]["domain"]["x"][1] <= fig["layout"]["scene2"]["domain"]["x"][0]
 
 
@@ -396,6 +400,49 @@ def test_loaded_markers_are_shown_and_mirrored(browser, tmp_path):
             assert f"already in pair {already[0]}" in page.inner_text("#status")
         else:
             assert rows(page)[-1] == f"{s_mirror} → {t_mirror}"
+        assert opened.errors == []
+    finally:
+        opened.close()
+
+
+@browser_only
+def test_the_page_saves_what_read_markers_reads_back(browser, tmp_path):
+    """What Save downloads (the page writes the YAML itself) reads back as the same pairs."""
+    M = np.array([[3, 7], [12, 40], [0, 0]])
+    given = tmp_path / "given.txt"
+    given.write_text("".join(f"{s} {t}\n" for s, t in M))
+    opened = open_picker(browser, tmp_path, "--markers", str(given))
+    page = opened.page
+    try:
+        with page.expect_download() as info:
+            page.keyboard.press("s")
+        path = tmp_path / "saved.yml"
+        info.value.save_as(path)
+        np.testing.assert_array_equal(read_markers(path), M)
+        text = path.read_text()
+        assert text.startswith("# deftransfer markers: 0-based vertex indices, source first\n")
+        assert '  - "12:40"  # 1\n' in text
+        assert "saved 3 pairs as markers.yml" in page.inner_text("#status")
+        assert opened.errors == []
+    finally:
+        opened.close()
+
+
+@browser_only
+def test_mirror_all_counts_in_words(browser, tmp_path):
+    """Shift+M on one pair with no mirror image yet: "1 mirrored pair added (1)"."""
+    Vs = read_obj(DEMO / "source.obj").V
+    mirror = mirror_symmetry(Vs).mirror
+    M = read_markers(DEMO / "markers.yml")
+    s, t = next((s, t) for s, t in M.tolist() if mirror[s] != s)
+    one = tmp_path / "one.txt"
+    one.write_text(f"{s} {t}\n")
+    opened = open_picker(browser, tmp_path, "--markers", str(one))
+    page = opened.page
+    try:
+        page.keyboard.press("Shift+M")
+        assert "1 mirrored pair added (1): check them" in page.inner_text("#status")
+        assert len(rows(page)) == 2
         assert opened.errors == []
     finally:
         opened.close()

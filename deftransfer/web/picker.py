@@ -145,7 +145,8 @@ def _picker_figure(Ps: np.ndarray, Fs: np.ndarray, Pt: np.ndarray, Ft: np.ndarra
             "type": "scatter3d", "name": name, "scene": scene, "mode": "markers+text",
             "x": [], "y": [], "z": [], "text": [], "hovertext": [],
             "textposition": "top center",
-            "textfont": {"size": 12, "color": color},
+            # (gl text of size 12 came out 5-8 px tall: too small to read on a small mesh)
+            "textfont": {"size": 14, "weight": "bold", "color": color},
             # (plotly's default opacity for points of several sizes is 0.7, which sends
             # the whole scene through its transparency pass: a second full draw)
             "marker": {"size": 5, "color": color, "opacity": 1.0, "line": {"width": 0}},

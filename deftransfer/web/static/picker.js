@@ -299,8 +299,9 @@ whenPlotted.push(gd => {
       pairs = next;
       selected = -1;
       redraw();
-      say(`${pairs.length - before} mirrored pairs added (${before}–${pairs.length - 1}): ` +
-          'check them');
+      const added = pairs.length - before;
+      say(`${plural(added, 'mirrored pair')} added (` +
+          (added === 1 ? `${before}` : `${before}–${pairs.length - 1}`) + '): check them');
       return;
     }
     const k = selected >= 0 ? selected : pairs.length - 1;
@@ -349,7 +350,8 @@ whenPlotted.push(gd => {
     a.remove();
     setTimeout(() => URL.revokeObjectURL(url), 1000);
     saved = JSON.stringify(pairs);
-    say(`saved ${pairs.length} pairs as markers.yml (in your browser's downloads folder)`);
+    say(`saved ${plural(pairs.length, 'pair')} as markers.yml (in your browser's downloads ` +
+        'folder)');
   }
 
   // ------------------------------------------------------------------------------------
