@@ -68,9 +68,10 @@ def _markers(markers: np.ndarray | None, n_source: int, n_target: int) -> np.nda
                                ("source vertex", "target vertex"))
 
 
-def _page(title: str, data: list[dict], layout: dict, frames: list[dict] | None = None) -> str:
-    return plot_page(title=title, kind="plot", body=fill("plot.html", div=DIV_ID),
-                     figure=figure_dict(data, layout, frames), styles=["page.css"], scripts=[])
+def _page(kind: str, title: str, data: list[dict], layout: dict) -> str:
+    """A page that is its figure alone (plotly's own buttons, no script of its own)."""
+    return plot_page(title=title, kind=kind, body=fill("plot.html", div=DIV_ID),
+                     figure=figure_dict(data, layout), styles=["page.css"], scripts=[])
 
 
 # --------------------------------------------------------------------------------------
@@ -193,7 +194,7 @@ def correspondence_html(
     }]
     layout["annotations"] = [_correspondence_note(unmatched, len(markers), unmatched_color,
                                                   worst_markers)]
-    return _page(title, data, layout)
+    return _page("correspondence", title, data, layout)
 
 
 def _correspondence_traces(Vs, Fs, Vt, Ft, Ps, Pt, side: fg.Side, pairs, markers,
@@ -361,7 +362,7 @@ def pose_html(
                             true_all=None if R is None else Vt[markers[:, 1]]),
         ]
         subtitle += f"; {fg.count(len(markers), 'marker')}"
-    return _page(title, data, fg.layout(title, subtitle, fg.scene(side)))
+    return _page("pose", title, data, fg.layout(title, subtitle, fg.scene(side)))
 
 
 # --------------------------------------------------------------------------------------

@@ -5,11 +5,10 @@ every page of :mod:`deftransfer.web` does), so it works offline from ``file://``
 It shows the two rest meshes side by side, each in its own 3D scene with its own
 camera, and lets the user build the marker list by clicking:
 
-- hovering a mesh shows the vertex under the cursor and rings it. plotly picks
-  the front-most triangle under the cursor (its pick pass is depth-tested) and
-  reports the corner of that triangle nearest the cursor on screen, as long as
-  the mesh is coloured per vertex or uniformly (with per-face colours it reports
-  the triangle instead), so the meshes here have one colour each;
+- hovering a mesh shows the vertex under the cursor and rings it: the corner
+  nearest the cursor of the front-most triangle under it, which the page works
+  out from the scene's camera (as plotly's depth-tested pick buffer would, without
+  drawing the scene again on every move of the mouse);
 - a click on one mesh then on the other adds a pair (source first in the file,
   whichever was clicked first); pairs are numbered on both meshes and listed;
   a pair is selected by a click on its label or its row, and then a click on a
@@ -21,7 +20,9 @@ camera, and lets the user build the marker list by clicking:
   :func:`deftransfer.io.read_markers` reads); the page says where to put it.
 
 The page computes nothing but the display: positions, mirror maps and the
-initial markers are given. Its behaviour is ``static/picker.js``.
+initial markers are given. Its behaviour is ``static/picker.js`` (which also says
+how it keeps up on software WebGL), its layout ``static/picker.html`` and
+``picker.css``.
 """
 
 from __future__ import annotations

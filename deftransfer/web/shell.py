@@ -29,12 +29,15 @@ from functools import cache
 from html import escape
 from importlib import resources
 
-__all__ = ["DATA_ID", "DIV_ID", "Markup", "fill", "json_blob", "plot_page", "static_text"]
+__all__ = ["CONFIG", "DATA_ID", "DIV_ID", "PLOTLY_JS", "Markup", "figure_dict", "fill", "fill_each",
+           "json_blob", "plot_page", "static_text"]
 
 #: Id of the plot ``<div>`` in every page (fixed, so output is deterministic).
 DIV_ID = "deftransfer-plot"
 #: Id of the ``<script type="application/json">`` element holding a page's data.
 DATA_ID = "deftransfer-data"
+#: File name of plotly.js beside the pages; pages load it with a relative ``src``.
+PLOTLY_JS = "plotly.min.js"
 #: plotly.js options of every plot page.
 CONFIG = {"displaylogo": False, "responsive": True, "scrollZoom": True}
 
@@ -112,7 +115,8 @@ def plot_page(*, title: str, kind: str, body: Markup, figure: dict, styles: list
     title : str
         The page title (escaped here).
     kind : str
-        The page kind, the ``<body>`` class (``dt-<kind>``) its stylesheet keys on.
+        The page kind (``pose``, ``animation``, ``picker``, ...), the ``<body>`` class
+        ``dt-<kind>``.
     body : Markup
         The filled body fragment; it holds the ``<div id="deftransfer-plot">``.
     figure : dict
@@ -135,6 +139,3 @@ def plot_page(*, title: str, kind: str, body: Markup, figure: dict, styles: list
         script=Markup("\n".join(static_text(s) for s in ["plot.js", *scripts])),
     )
 
-
-#: File name of plotly.js beside the pages; pages load it with a relative ``src``.
-PLOTLY_JS = "plotly.min.js"
