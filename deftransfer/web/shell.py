@@ -11,10 +11,10 @@ unescaped; a placeholder without a value is an error, not an empty string.
 A plot page is ``page.html`` with its page's body fragment (``plot.html``,
 ``animation.html``, ``blendshapes.html``, ``picker.html``), its stylesheets and
 scripts inlined (so a page is one file beside ``plotly.min.js``), and its data as
-ONE JSON blob: ``<script type="application/json" id="deftransfer-data">``, read by
-``plot.js`` as ``PAGE``. The blob carries the id of the plot ``<div>``, the figure
-(``data``, ``layout``, ``frames``), plotly's ``config`` and what the page's own
-script needs. Inside it ``<`` and ``>`` are written as JSON escapes, so no
+ONE JSON blob: ``<script type="application/json" id="deftransfer-data">``, the page's
+only such element, read by ``plot.js`` as ``PAGE``. The blob carries the id of the
+plot ``<div>``, the figure (``data``, ``layout``, ``frames``), plotly's ``config``
+and what the page's own script needs. Inside it ``<`` and ``>`` are written as JSON escapes, so no
 ``</script>`` can end it early (the text of a ``<script>`` element is not
 entity-decoded, so ``&`` needs nothing).
 

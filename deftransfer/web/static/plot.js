@@ -7,7 +7,8 @@
 // them is called with the plot <div>.
 'use strict';
 
-const PAGE = JSON.parse(document.getElementById('deftransfer-data').textContent);
+// (the page's one <script type="application/json">)
+const PAGE = JSON.parse(document.querySelector('script[type="application/json"]').textContent);
 const whenPlotted = [];
 
 document.addEventListener('DOMContentLoaded', () => {
