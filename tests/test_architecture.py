@@ -127,7 +127,6 @@ def test_private_imports_are_found(tmp_path):
     ]
 
 
-@pytest.mark.xfail(strict=False, reason="other branches are removing the rest")
 def test_no_private_name_is_imported_from_another_module():
     found = private_imports()
     assert not found, "private names imported across modules:\n" + "\n".join(found)

@@ -10,7 +10,7 @@ import pytest
 from browser_util import OpenedPage, launch, missing_reason, wait_frames
 from conftest import ROOT, icosphere, write_obj_text
 
-from deftransfer import picker
+from deftransfer import web
 from deftransfer.cli import main
 from deftransfer.errors import MarkerError, MeshError
 from deftransfer.io import read_markers, read_obj
@@ -18,34 +18,28 @@ from deftransfer.symmetry import mirror_symmetry
 
 DEMO = ROOT / "deftransfer" / "demo"
 GD = "document.getElementById('deftransfer-plot')"
-browser_only = [
-    pytest.mark.browser,
-    pytest.mark.skipif(missing_reason() is not None, reason=f"browser tests: {missing_reason()}"),
-]
+# Tests that drive Chromium (the browser fixture skips them without it).
+browser_only = pytest.mark.browser
 
 
 def payload(html: str, name: str) -> dict:
-    return json.loads(re.search(rf"const {name} = (.*);\n", html).group(1))
+    """The ``figure`` or the ``picker`` part of the page's JSON blob."""
+    m = re.search(r'<script type="application/json" id="deftransfer-data">(.*?)</script>', html,
+                  re.S)
+    return json.loads(m.group(1))[name]
 
 
 # --------------------------------------------------------------------------------------
 # The page as HTML
 
 
-def test_saved_text_reads_back_as_the_same_markers(tmp_path):
-    M = np.array([[3, 7], [12, 40], [0, 0]])
-    path = tmp_path / "markers.yml"
-    path.write_text(picker.markers_yaml(M, header=["made by a test"]))
-    np.testing.assert_array_equal(read_markers(path), M)
-
-
 def test_page_embeds_meshes_markers_and_mirror_maps(sphere):
     V, F = sphere
     M = np.array([[1, 2], [5, 6]])
-    html = picker.markers_html(V_source=V, F_source=F, V_target=2 * V, F_target=F, markers=M,
+    html = web.markers_html(V_source=V, F_source=F, V_target=2 * V, F_target=F, markers=M,
                                mirror_source=np.arange(len(V)), mirror_target=np.arange(len(V)),
                                source_name="a<b>.obj", save_hint="put it in ./x")
-    fig, data = payload(html, "FIGURE"), payload(html, "PICKER")
+    fig, data = payload(html, "figure"), payload(html, "picker")
     assert data["markers"] == M.tolist() and data["mirror"]["source"] == list(range(len(V)))
     meshes = [t for t in fig["data"] if t["type"] == "mesh3d"]
     assert [t["scene"] for t in meshes] == ["scene", "scene2"]
@@ -53,23 +47,27 @@ def test_page_embeds_meshes_markers_and_mirror_maps(sphere):
     assert all("facecolor" not in t and "vertexcolor" not in t for t in meshes)
     assert "a&lt;b&gt;.obj" in html and "<b>.obj" not in html
     assert '<script src="plotly.min.js">' in html and "put it in ./x" in html
+    # Pair numbers readable on small meshes (gl text of size 12 is 5-8 px tall).
+    marks = [t for t in fig["data"] if t["type"] == "scatter3d"]
+    assert [(t["textfont"]["size"], t["textfont"]["weight"]) for t in marks] == [(14, "bold")] * 2
+    assert all(t["marker"]["opacity"] == 1 for t in marks)  # opaque: no transparency pass
     assert fig["layout"]["scene"]["domain"]["x"][1] <= fig["layout"]["scene2"]["domain"]["x"][0]
 
 
 def test_page_without_symmetry_disables_the_mirror_button(sphere):
     V, F = sphere
-    html = picker.markers_html(V_source=V, F_source=F, V_target=V, F_target=F)
-    assert payload(html, "PICKER")["mirror"] is None
+    html = web.markers_html(V_source=V, F_source=F, V_target=V, F_target=F)
+    assert payload(html, "picker")["mirror"] is None
     assert re.search(r'<button id="mirror"[^>]*disabled>', html)
 
 
 def test_bad_arrays_are_reported(sphere):
     V, F = sphere
     with pytest.raises(MarkerError, match=r"markers\[1\]: target vertex 999 is out of range"):
-        picker.markers_html(V_source=V, F_source=F, V_target=V, F_target=F,
+        web.markers_html(V_source=V, F_source=F, V_target=V, F_target=F,
                             markers=np.array([[0, 0], [1, 999]]))
     with pytest.raises(MeshError, match="mirror_source"):
-        picker.markers_html(V_source=V, F_source=F, V_target=V, F_target=F,
+        web.markers_html(V_source=V, F_source=F, V_target=V, F_target=F,
                             mirror_source=np.arange(3), mirror_target=np.arange(len(V)))
 
 
@@ -79,7 +77,7 @@ def test_markers_command_writes_the_page_beside_plotly(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "40 pairs loaded, mirror helper on" in out and str(tmp_path / "markers.html") in out
     assert (tmp_path / "plotly.min.js").is_file()
-    data = payload((tmp_path / "markers.html").read_text(), "PICKER")
+    data = payload((tmp_path / "markers.html").read_text(), "picker")
     np.testing.assert_array_equal(data["markers"], read_markers(DEMO / "markers.yml"))
     assert not (tmp_path / "markers.yml").exists()  # the page saves; the command does not
 
@@ -249,6 +247,7 @@ def clear_points(page, scene: str, trace: int, count: int, seed: int) -> list[tu
     return points
 
 
+@browser_only
 @pytest.mark.parametrize(("scene", "trace"), [("scene", 0), ("scene2", 1)])
 def test_hover_gives_the_nearest_corner_of_the_front_most_triangle(browser, tmp_path, coarse,
                                                                    scene, trace):
@@ -287,6 +286,7 @@ def rows(page) -> list[str]:
                          ".map(e => e.textContent)")
 
 
+@browser_only
 def test_click_pairs_edit_them_and_save(browser, tmp_path, coarse):
     opened = open_picker(browser, tmp_path, meshes=coarse)
     page = opened.page
@@ -335,6 +335,49 @@ def test_click_pairs_edit_them_and_save(browser, tmp_path, coarse):
         opened.close()
 
 
+# Where vertex v of a mesh is drawn (client pixels).
+VERTEX_XY = """([scene, trace, v]) => {
+    const gd = document.getElementById('deftransfer-plot');
+    const sc = gd._fullLayout[scene]._scene, cam = sc.glplot.cameraParams, s = sc.dataScale;
+    const t = gd._fullData[trace], r = sc.glplot.canvas.getBoundingClientRect();
+    const mul = (M, p) => [0, 1, 2, 3].map(i => M[i] * p[0] + M[4 + i] * p[1] + M[8 + i] * p[2]
+                                               + M[12 + i] * p[3]);
+    let p = [t.x[v] * s[0], t.y[v] * s[1], t.z[v] * s[2], 1];
+    p = mul(cam.projection, mul(cam.view, mul(cam.model, p)));
+    return [r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width,
+            r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height];
+}"""
+
+
+@browser_only
+def test_a_picked_source_pairs_with_a_target_vertex_that_has_a_marker(browser, tmp_path,
+                                                                      coarse):
+    """With a source vertex picked, a click on a target vertex's marker (it is in a pair
+    already) adds the pair, which the list flags, instead of selecting the other pair."""
+    opened = open_picker(browser, tmp_path, meshes=coarse)
+    page = opened.page
+    try:
+        src = clear_points(page, "scene", 0, 2, seed=5)
+        (tgt,) = clear_points(page, "scene2", 1, 1, seed=6)
+        s0, s1, t = src[0][2]["vertex"], src[1][2]["vertex"], tgt[2]["vertex"]
+        click_at(page, *src[0][:2], 0, s0)
+        click_at(page, *tgt[:2], 1, t)
+        assert rows(page) == [f"{s0} → {t}"]
+        click_at(page, *src[1][:2], 0, s1)
+        # On the marker's point: pair 0's label is what is under the cursor.
+        x, y = page.evaluate(VERTEX_XY, ["scene2", 1, t])
+        click_at(page, x, y, 3, 0)
+        assert rows(page) == [f"{s0} → {t} ⚠", f"{s1} → {t} ⚠"]
+        assert f"pair 1 added; target v {t} is in pair 0 too" in page.inner_text("#status")
+        # Without a picked end, a click on a label selects its pair.
+        click_at(page, x, y, 3, 0)
+        assert "pair 0" in page.inner_text("#status") and "selected" in page.inner_text("#status")
+        assert opened.errors == []
+    finally:
+        opened.close()
+
+
+@browser_only
 def test_loaded_markers_are_shown_and_mirrored(browser, tmp_path):
     M = read_markers(DEMO / "markers.yml")
     opened = open_picker(browser, tmp_path, "--markers", str(DEMO / "markers.yml"))
@@ -357,6 +400,49 @@ def test_loaded_markers_are_shown_and_mirrored(browser, tmp_path):
             assert f"already in pair {already[0]}" in page.inner_text("#status")
         else:
             assert rows(page)[-1] == f"{s_mirror} → {t_mirror}"
+        assert opened.errors == []
+    finally:
+        opened.close()
+
+
+@browser_only
+def test_the_page_saves_what_read_markers_reads_back(browser, tmp_path):
+    """What Save downloads (the page writes the YAML itself) reads back as the same pairs."""
+    M = np.array([[3, 7], [12, 40], [0, 0]])
+    given = tmp_path / "given.txt"
+    given.write_text("".join(f"{s} {t}\n" for s, t in M))
+    opened = open_picker(browser, tmp_path, "--markers", str(given))
+    page = opened.page
+    try:
+        with page.expect_download() as info:
+            page.keyboard.press("s")
+        path = tmp_path / "saved.yml"
+        info.value.save_as(path)
+        np.testing.assert_array_equal(read_markers(path), M)
+        text = path.read_text()
+        assert text.startswith("# deftransfer markers: 0-based vertex indices, source first\n")
+        assert '  - "12:40"  # 1\n' in text
+        assert "saved 3 pairs as markers.yml" in page.inner_text("#status")
+        assert opened.errors == []
+    finally:
+        opened.close()
+
+
+@browser_only
+def test_mirror_all_counts_in_words(browser, tmp_path):
+    """Shift+M on one pair with no mirror image yet: "1 mirrored pair added (1)"."""
+    Vs = read_obj(DEMO / "source.obj").V
+    mirror = mirror_symmetry(Vs).mirror
+    M = read_markers(DEMO / "markers.yml")
+    s, t = next((s, t) for s, t in M.tolist() if mirror[s] != s)
+    one = tmp_path / "one.txt"
+    one.write_text(f"{s} {t}\n")
+    opened = open_picker(browser, tmp_path, "--markers", str(one))
+    page = opened.page
+    try:
+        page.keyboard.press("Shift+M")
+        assert "1 mirrored pair added (1): check them" in page.inner_text("#status")
+        assert len(rows(page)) == 2
         assert opened.errors == []
     finally:
         opened.close()
@@ -385,3 +471,71 @@ def test_markers_command_replaces_its_page_but_not_a_users_file(tmp_path, capsys
     assert main(args) == 2
     assert "markers.html" in capsys.readouterr().err
     assert (tmp_path / "markers.html").read_text() == "my notes"
+
+
+# What the layout test measures: boxes of the page's parts, and each mesh's box on screen.
+BOXES = f"""() => {{
+    const box = el => {{ const r = el.getBoundingClientRect();
+                         return [r.left, r.top, r.right, r.bottom]; }};
+    const gd = {GD};
+    const meshes = [['scene', 0], ['scene2', 1]].map(([scene, trace]) => {{
+        const sc = gd._fullLayout[scene]._scene, cam = sc.glplot.cameraParams;
+        const s = sc.dataScale, t = gd._fullData[trace];
+        const r = sc.glplot.canvas.getBoundingClientRect();
+        const mul = (M, p) => [0, 1, 2, 3].map(i => M[i] * p[0] + M[4 + i] * p[1]
+                                                   + M[8 + i] * p[2] + M[12 + i] * p[3]);
+        let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
+        for (let v = 0; v < t.x.length; ++v) {{
+            let p = [t.x[v] * s[0], t.y[v] * s[1], t.z[v] * s[2], 1];
+            p = mul(cam.projection, mul(cam.view, mul(cam.model, p)));
+            const x = r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width;
+            const y = r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height;
+            x0 = Math.min(x0, x); x1 = Math.max(x1, x); y0 = Math.min(y0, y); y1 = Math.max(y1, y);
+        }}
+        return {{mesh: [x0, y0, x1, y1], scene: box(sc.glplot.canvas)}};
+    }});
+    return {{plot: box(gd), footer: box(document.querySelector('footer')),
+             titles: Array.from(document.querySelectorAll('.dt-title')).map(box),
+             modebar: Array.from(gd.querySelectorAll('.modebar')).map(box), meshes}};
+}}"""
+
+
+def overlap(a, b) -> bool:
+    return a[0] < b[2] - 1 and b[0] < a[2] - 1 and a[1] < b[3] - 1 and b[1] < a[3] - 1
+
+
+@browser_only
+@pytest.mark.parametrize(("width", "height"), [(1280, 800), (900, 600), (640, 800)])
+def test_layout_holds_in_narrow_windows(browser, tmp_path, width, height):
+    """Nothing moves when the status changes, the scenes end above the footer, titles and
+    the toolbar do not overlap, each mesh is whole in its scene (a narrow window stacks
+    the scenes)."""
+    opened = open_picker(browser, tmp_path, "--markers", str(DEMO / "markers.yml"))
+    page = opened.page
+    try:
+        page.set_viewport_size({"width": width, "height": height})
+        page.wait_for_function(f"""() => {{
+            const r = {GD}.getBoundingClientRect(), L = {GD}._fullLayout;
+            return Math.abs(r.width - L.width) < 1 && Math.abs(r.height - L.height) < 1;
+        }}""")
+        wait_frames(page, 8)
+        page.mouse.move(width * 0.3, height * 0.5)  # shows plotly's toolbar
+        before = page.evaluate(BOXES)
+        page.locator("#pairs li").nth(3).click()  # the longest status message
+        assert "selected: click a vertex to move that end" in page.inner_text("#status")
+        wait_frames(page, 3)
+        after = page.evaluate(BOXES)
+        assert after["plot"] == before["plot"] and after["titles"] == before["titles"]
+        assert after["plot"][3] <= after["footer"][1] + 1
+        (a, b), bar = after["titles"], after["modebar"]
+        assert not overlap(a, b) and not any(overlap(t, m) for t in (a, b) for m in bar)
+        stacked = width < 700
+        assert (a[3] <= b[1]) == stacked  # the target's title under the source's
+        for m in after["meshes"]:
+            x0, y0, x1, y1 = m["scene"]
+            assert m["scene"][3] <= after["footer"][1] + 1
+            assert x0 <= m["mesh"][0] and m["mesh"][2] <= x1 and y0 <= m["mesh"][1] \
+                and m["mesh"][3] <= y1, m
+        assert opened.errors == []
+    finally:
+        opened.close()
