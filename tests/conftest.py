@@ -1,4 +1,5 @@
-"""Small meshes built in code, and access to the reference data in ../shared/data."""
+"""Small meshes built in code, the CLI job they make, and access to the reference data in
+../shared/data."""
 
 from __future__ import annotations
 
@@ -10,6 +11,27 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = Path(os.environ.get("DEFTRANSFER_DATA", ROOT.parent / "shared" / "data"))
+
+# Blender runs this script itself (it imports bpy); pytest must not import it for doctests.
+collect_ignore = ["blender/check_formats.py"]
+
+#: Doctests known to be wrong whose module another branch is editing: (item name, the
+#: example's source). Marked xfail (strict) only while that very example is still there.
+WRONG_DOCTESTS = [
+    # [[3, 9], [1, 2]] is in range and read 1-based too: the hint is the 1-based one, not "".
+    ("deftransfer.diagnostics.out_of_range_hint",
+     "out_of_range_hint(np.array([[3, 9], [1, 2]]), n_source=5, n_target=10)"),
+]
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        examples = getattr(getattr(item, "dtest", None), "examples", ())
+        sources = {example.source.strip() for example in examples}
+        for name, source in WRONG_DOCTESTS:
+            if item.name == name and source in sources:
+                item.add_marker(pytest.mark.xfail(
+                    strict=True, reason=f"wrong example, to be fixed in its module: {source}"))
 
 
 def icosphere(subdivisions: int = 2, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -128,3 +150,37 @@ def needs_data(*relative: str):
         reason=f"reference data not found: {DATA / missing[0]} (the ../shared/data folder "
         "beside the project; set DEFTRANSFER_DATA to its path)" if missing else "",
     )
+
+
+def run_cli(argv: list, capsys) -> tuple[int, str, str]:
+    """``main(argv)`` (paths may be Path objects) -> exit code, stdout, stderr."""
+    from deftransfer.cli import main
+
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture
+def job(tmp_path):
+    """A sphere source with two poses, an ellipsoid target, markers in three formats and a
+    config; files in tmp_path/in."""
+    d = tmp_path / "in"
+    d.mkdir()
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(3)
+    Vt = Vt * [1.0, 1.6, 0.7]
+    write_obj_text(d / "src.obj", Vs, Fs)
+    write_obj_text(d / "tgt.obj", Vt, Ft, extra="# target\n")
+    (d / "poses").mkdir()
+    for i in (1, 2):
+        write_obj_text(d / "poses" / f"p{i}.obj", bend(Vs, 0.4 * i), Fs)
+    idx = [0, 1, 2, 3, 7]
+    (d / "markers.yml").write_text("markers:\n" + "".join(f'  - "{i}:{i}"\n' for i in idx))
+    (d / "markers.txt").write_text("".join(f"{i} {i}  # m\n" for i in idx))
+    (d / "markers.cons").write_text(f"{len(idx)}\n" + "".join(f"{i}, {i}\n" for i in idx))
+    (d / "job.yml").write_text(
+        "source:\n  reference: src.obj\n  poses: [poses/p1.obj, poses/p2.obj]\n"
+        "target:\n  reference: tgt.obj\nmarkers: markers.yml\n"
+    )
+    return d

@@ -1,52 +1,22 @@
 import numpy as np
 import pytest
-from conftest import bend, icosphere, write_obj_text
+from conftest import icosphere, run_cli, write_obj_text
 
 from deftransfer.cli import main
 from deftransfer.io import load_correspondence, read_obj
 from deftransfer.similarity import axis_rotation
 
 
-@pytest.fixture
-def job(tmp_path):
-    """A sphere source with two poses, an ellipsoid target, markers; files in tmp_path/in."""
-    d = tmp_path / "in"
-    d.mkdir()
-    Vs, Fs = icosphere(2)
-    Vt, Ft = icosphere(3)
-    Vt = Vt * [1.0, 1.6, 0.7]
-    write_obj_text(d / "src.obj", Vs, Fs)
-    write_obj_text(d / "tgt.obj", Vt, Ft, extra="# target\n")
-    (d / "poses").mkdir()
-    for i in (1, 2):
-        write_obj_text(d / "poses" / f"p{i}.obj", bend(Vs, 0.4 * i), Fs)
-    idx = [0, 1, 2, 3, 7]
-    (d / "markers.yml").write_text("markers:\n" + "".join(f'  - "{i}:{i}"\n' for i in idx))
-    (d / "markers.txt").write_text("".join(f"{i} {i}  # m\n" for i in idx))
-    (d / "markers.cons").write_text(f"{len(idx)}\n" + "".join(f"{i}, {i}\n" for i in idx))
-    (d / "job.yml").write_text(
-        "source:\n  reference: src.obj\n  poses: [poses/p1.obj, poses/p2.obj]\n"
-        "target:\n  reference: tgt.obj\nmarkers: markers.yml\n"
-    )
-    return d
-
-
-def run(argv, capsys):
-    code = main(argv)
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
 @pytest.mark.parametrize("markers", ["markers.yml", "markers.txt", "markers.cons"])
 def test_correspond_then_transfer(job, tmp_path, capsys, monkeypatch, markers):
     out = tmp_path / "out"
     monkeypatch.chdir(job)  # relative paths in, then transfer from elsewhere
-    code, stdout, err = run(["correspond", "src.obj", "tgt.obj", markers, "--out", str(out),
+    code, stdout, err = run_cli(["correspond", "src.obj", "tgt.obj", markers, "--out", str(out),
                              "--no-html", "-q"], capsys)
     assert code == 0, err
     assert "triangle pairs" in stdout and (out / "correspondence.npz").is_file()
     monkeypatch.chdir(tmp_path)  # works from any working directory
-    code, stdout, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"),
+    code, stdout, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"),
                              str(job / "poses" / "p2.obj"), "--out", str(out), "--no-html",
                              "-q"], capsys)
     assert code == 0, err
@@ -60,7 +30,7 @@ def test_correspond_then_transfer(job, tmp_path, capsys, monkeypatch, markers):
 def test_run_config_and_determinism(job, tmp_path, capsys):
     outs = []
     for k in (1, 2):
-        code, stdout, err = run(["run", str(job / "job.yml"), "--out", str(tmp_path / f"o{k}"),
+        code, stdout, err = run_cli(["run", str(job / "job.yml"), "--out", str(tmp_path / f"o{k}"),
                                  "--no-html", "-q"], capsys)
         assert code == 0, err
         assert "done in" in stdout
@@ -76,7 +46,7 @@ def test_changed_target_is_refused(job, tmp_path, capsys):
     with open(job / "tgt.obj", "a") as fh:
         fh.write("# edited\n")
     capsys.readouterr()
-    code, stdout, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
+    code, stdout, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
                              str(out), "--no-html", "-q"], capsys)
     assert code == 2
     assert "tgt.obj: the target changed since correspondence.npz was made" in err
@@ -90,7 +60,7 @@ def test_wrong_pose_is_refused(job, tmp_path, capsys):
     Vt, Ft = icosphere(1)
     write_obj_text(job / "poses" / "other.obj", Vt, Ft)
     capsys.readouterr()
-    code, _, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"),
+    code, _, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"),
                         str(job / "poses" / "other.obj"), "--out", str(out), "--no-html", "-q"],
                        capsys)
     assert code == 2
@@ -103,13 +73,13 @@ def test_usage_errors_are_one_line(capsys, tmp_path):
         main(["transfer"])
     assert exc.value.code == 2
     assert "deftransfer: error:" in capsys.readouterr().err
-    code, _, err = run(["correspond", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"),
+    code, _, err = run_cli(["correspond", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"),
                         str(tmp_path / "m.yml"), "--out", str(tmp_path / "o")], capsys)
     assert code == 2 and err.startswith("deftransfer: error:") and "no such mesh file" in err
 
 
 def test_debug_shows_traceback(tmp_path, capsys):
-    code, _, err = run(["correspond", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"),
+    code, _, err = run_cli(["correspond", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"),
                         str(tmp_path / "m.yml"), "--debug"], capsys)
     assert code == 2 and "Traceback" in err
 
@@ -127,7 +97,7 @@ def test_settings_file_and_flags_are_recorded(job, tmp_path, capsys):
     assert settings.solver == "splu"
     (job / "bad.yml").write_text("settings:\n  w_idnetity: 0.01\n")
     capsys.readouterr()
-    code, _, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+    code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
                         str(job / "markers.yml"), "--out", str(out), "--settings",
                         str(job / "bad.yml")], capsys)
     assert code == 2 and "unknown setting 'w_idnetity'" in err
@@ -141,7 +111,7 @@ def test_pair_weight_is_recorded_and_transfer_uses_it_unless_overridden(job, tmp
     (job / "s.yml").write_text("settings:\n  pair_weight: area\n")
     pose = job / "poses" / "p1.obj"
     for how in (["--settings", str(job / "s.yml")], ["--pair-weight", "area"]):
-        code, _, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+        code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
                             str(job / "markers.yml"), "--out", str(out), "--no-html", "-q",
                             *how], capsys)
         assert code == 0, err
@@ -156,12 +126,12 @@ def test_pair_weight_is_recorded_and_transfer_uses_it_unless_overridden(job, tmp
         ).transfer(read_obj(pose).V)
     assert np.abs(expected["area"] - expected["count"]).max() > 1e-4
     for flag, weight in (([], "area"), (["--pair-weight", "count"], "count")):
-        code, stdout, err = run(["transfer", "--poses", str(pose), "--out", str(out),
+        code, stdout, err = run_cli(["transfer", "--poses", str(pose), "--out", str(out),
                                  "--no-html", "-q", *flag], capsys)
         assert code == 0, err
         assert ("pairs weighted by area" in stdout) == (weight == "area")
         np.testing.assert_allclose(read_obj(out / "p1.obj").V, expected[weight], atol=1e-6)
-    code, _, err = run(["run", str(job / "job.yml"), "--out", str(tmp_path / "run"),
+    code, _, err = run_cli(["run", str(job / "job.yml"), "--out", str(tmp_path / "run"),
                         "--no-html", "-q", "--pair-weight", "area"], capsys)
     assert code == 0, err
     assert load_correspondence(tmp_path / "run" / "correspondence.npz").settings.pair_weight \
@@ -172,7 +142,7 @@ def test_pair_weight_is_recorded_and_transfer_uses_it_unless_overridden(job, tmp
 
 def test_a_bad_pair_weight_is_one_line(job, tmp_path, capsys):
     (job / "bad.yml").write_text("settings:\n  pair_weight: volume\n")
-    code, _, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+    code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
                         str(job / "markers.yml"), "--out", str(tmp_path / "out"), "--settings",
                         str(job / "bad.yml")], capsys)
     assert code == 2 and "setting pair_weight: expected 'count' or 'area', found 'volume'" in err
@@ -206,10 +176,10 @@ def test_configs_point_into_models():
 
 def test_demo_runs_from_any_folder_and_view_finds_it(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    code, stdout, err = run(["demo", "--out", "d", "-q", "--no-html"], capsys)
+    code, stdout, err = run_cli(["demo", "--out", "d", "-q", "--no-html"], capsys)
     assert code == 0, err
     assert len(list((tmp_path / "d").glob("walk_*.obj"))) == 16
-    code, _, err = run(["view", "d"], capsys)
+    code, _, err = run_cli(["view", "d"], capsys)
     assert code == 2 and "no results page here" in err
 
 
@@ -252,7 +222,7 @@ def test_damaged_correspondence_is_refused(job, tmp_path, capsys, change, match)
     change(arrays, meta)
     (out / "correspondence.npz").write_bytes(npz_bytes(meta=np.array(json.dumps(meta)), **arrays))
     capsys.readouterr()
-    code, _, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out", str(out),
+    code, _, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out", str(out),
                         "--no-html", "-q"], capsys)
     assert code == 2 and "correspondence.npz: " in err and match in err
     assert not (out / "p1.obj").exists()
@@ -283,14 +253,14 @@ def test_version_and_help_do_not_load_scipy():
 
 def test_transfer_with_vertex_constraints(job, tmp_path, capsys):
     out = tmp_path / "out"
-    code, _, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+    code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
                         str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"], capsys)
     assert code == 0, err
     source = read_obj(job / "src.obj")
     pose = source.V.copy()
     pose[source.V[:, 1] > 0.3] += [0.0, 0.15, 0.05]  # the top moves, the bottom stays
     write_obj_text(job / "top.obj", pose, source.F)
-    code, stdout, err = run(["transfer", "--poses", str(job / "top.obj"), "--out", str(out),
+    code, stdout, err = run_cli(["transfer", "--poses", str(job / "top.obj"), "--out", str(out),
                              "--no-html", "-q", "--follow", "4:9", "--fixed", "11,12",
                              "--still"], capsys)
     assert code == 0, err
@@ -315,18 +285,18 @@ def test_run_constraint_flags_before_the_config_and_switching_them_off(job, tmp_
     config = job / "job.yml"
     config.write_text(config.read_text() + "constraints: {fixed: [11]}\n")
     target = read_obj(job / "tgt.obj").V
-    code, out, err = run(["run", "--still", "--fixed", "12", str(config), "--out",
+    code, out, err = run_cli(["run", "--still", "--fixed", "12", str(config), "--out",
                           str(tmp_path / "a"), "--no-html", "-q"], capsys)
     assert code == 0, err
     result = read_obj(tmp_path / "a" / "p1.obj").V
     close = dict(atol=1e-7)  # OBJ files keep 8 significant digits here
     np.testing.assert_allclose(result[12], target[12], **close)  # the flag replaces the config's
     assert not np.allclose(result[11], target[11], **close)
-    code, out, err = run(["run", "--no-constraints", str(config), "--out",
+    code, out, err = run_cli(["run", "--no-constraints", str(config), "--out",
                           str(tmp_path / "b"), "--no-html", "-q"], capsys)
     assert code == 0, err
     assert not np.allclose(read_obj(tmp_path / "b" / "p1.obj").V[11], target[11], **close)
-    code, out, err = run(["run", str(config), "--out", str(tmp_path / "c"), "--no-html", "-q"],
+    code, out, err = run_cli(["run", str(config), "--out", str(tmp_path / "c"), "--no-html", "-q"],
                          capsys)
     np.testing.assert_allclose(read_obj(tmp_path / "c" / "p1.obj").V[11], target[11], **close)
 
@@ -383,19 +353,19 @@ def test_correspond_says_when_it_snaps_the_rotation_and_how_to_keep_the_fit(job,
     write_obj_text(job / "turned.obj", tgt.V @ turn.T, tgt.F)
     args = ["correspond", str(job / "src.obj"), str(job / "turned.obj"), str(job / "markers.yml"),
             "--out", str(tmp_path / "o"), "--no-html", "-q"]
-    code, out, err = run([*args, "--strict"], capsys)  # a note is no warning
+    code, out, err = run_cli([*args, "--strict"], capsys)  # a note is no warning
     assert code == 0, err
     assert "rotation 90.0 deg about x (axis-aligned; the markers' fit" in out
     (note,) = err.splitlines()
     assert note.startswith("deftransfer: note: ") and "deg away" in note
     assert note.endswith("keep the fit with rotation: markers (--rotation markers)")
-    code, out, err = run([*args, "--rotation", "markers"], capsys)
+    code, out, err = run_cli([*args, "--rotation", "markers"], capsys)
     assert code == 0 and err == ""
     assert "(the markers' fit)" in out
-    code, out, err = run([*args, "--rotation", "z10,x90"], capsys)
+    code, out, err = run_cli([*args, "--rotation", "z10,x90"], capsys)
     assert code == 0 and err == ""
     assert "(given as z10,x90; the markers' fit" in out
-    code, out, err = run([*args, "--rotation", "up"], capsys)
+    code, out, err = run_cli([*args, "--rotation", "up"], capsys)
     assert code == 2 and out == ""
     assert err.startswith("deftransfer: error: setting rotation: expected 'auto', 'markers', "
                           "'none' or turns such as 'x90'")

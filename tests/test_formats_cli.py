@@ -2,8 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import write_obj_text
-from test_cli import job, run  # noqa: F401  (the fixture)
+from conftest import run_cli, write_obj_text
 
 from deftransfer.io import (
     PoseSet,
@@ -23,17 +22,17 @@ WRITERS = {"glb": glb_bytes, "pc2": pc2_bytes, "mdd": mdd_bytes, "npz": npz_pose
 
 
 @pytest.fixture
-def corresponded(job, tmp_path, capsys):  # noqa: F811
+def corresponded(job, tmp_path, capsys):
     out = tmp_path / "out"
-    code, _, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+    code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
                         str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"], capsys)
     assert code == 0, err
     return out
 
 
-def test_every_format_reads_back_as_the_obj_results(job, corresponded, capsys):  # noqa: F811
+def test_every_format_reads_back_as_the_obj_results(job, corresponded, capsys):
     out = corresponded
-    code, stdout, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"),
+    code, stdout, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"),
                              str(job / "poses" / "p2.obj"), "--out", str(out), "--no-html", "-q",
                              "--format", "glb,pc2", "--format", "mdd", "--format", "npz,obj",
                              "--fps", "12"], capsys)
@@ -48,27 +47,27 @@ def test_every_format_reads_back_as_the_obj_results(job, corresponded, capsys): 
         np.testing.assert_allclose(V, obj, rtol=0, atol=2e-6 if fmt != "npz" else 1e-8)
 
 
-def test_default_is_obj_only(job, corresponded, capsys):  # noqa: F811
-    code, _, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
+def test_default_is_obj_only(job, corresponded, capsys):
+    code, _, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
                         str(corresponded), "--no-html", "-q"], capsys)
     assert code == 0, err
     assert sorted(p.name for p in corresponded.iterdir()) == ["correspondence.npz", "p1.obj"]
 
 
 @pytest.mark.parametrize("fmt", ["glb", "pc2", "mdd", "npz"])
-def test_source_poses_from_one_file(job, corresponded, tmp_path, capsys, fmt):  # noqa: F811
+def test_source_poses_from_one_file(job, corresponded, tmp_path, capsys, fmt):
     """A source animation in one glb/pc2/mdd/npz transfers as its OBJ frames do."""
     source = read_obj(job / "src.obj")
     frames = np.stack([read_obj(job / "poses" / f"p{i}.obj").V for i in (1, 2)])
     cache = tmp_path / f"walk.{fmt}"
     cache.write_bytes(WRITERS[fmt](PoseSet(mesh=source, V_poses=frames, names=("p1", "p2"))))
-    code, _, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"),
+    code, _, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"),
                         str(job / "poses" / "p2.obj"), "--out", str(corresponded), "--no-html",
                         "-q", "--format", "npz"], capsys)
     assert code == 0, err
     _, expected = npz_poses(corresponded / "tgt.npz", read_obj(job / "tgt.obj"))
     out = tmp_path / "from-cache"
-    code, stdout, err = run(["transfer", "--poses", str(cache), "--correspondence",
+    code, stdout, err = run_cli(["transfer", "--poses", str(cache), "--correspondence",
                              str(corresponded / "correspondence.npz"), "--out", str(out),
                              "--no-html", "-q", "--format", "npz"], capsys)
     assert code == 0, err
@@ -78,8 +77,8 @@ def test_source_poses_from_one_file(job, corresponded, tmp_path, capsys, fmt):  
     np.testing.assert_allclose(V, expected, rtol=0, atol=1e-5)
 
 
-def test_unknown_format_names_the_flag(job, corresponded, capsys):  # noqa: F811
-    code, stdout, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
+def test_unknown_format_names_the_flag(job, corresponded, capsys):
+    code, stdout, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
                              str(corresponded), "-q", "--format", "obj,fbx"], capsys)
     assert code == 2 and stdout == ""
     assert err.strip() == ("deftransfer: error: unknown output format 'fbx'; choose from obj, "
@@ -87,33 +86,33 @@ def test_unknown_format_names_the_flag(job, corresponded, capsys):  # noqa: F811
     assert not (corresponded / "p1.obj").exists()
 
 
-def test_pose_names_must_be_unique_across_files(job, corresponded, tmp_path, capsys):  # noqa: F811
+def test_pose_names_must_be_unique_across_files(job, corresponded, tmp_path, capsys):
     source = read_obj(job / "src.obj")
     cache = tmp_path / "both.npz"
     cache.write_bytes(npz_pose_bytes(PoseSet(mesh=source, V_poses=source.V[None],
                                              names=("p1",))))
-    code, _, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), str(cache),
+    code, _, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"), str(cache),
                         "--out", str(corresponded), "-q"], capsys)
     assert code == 2
     assert "both.npz: pose 'p1' has the same name as one of" in err
 
 
-def test_config_output_section(job, tmp_path, capsys):  # noqa: F811
+def test_config_output_section(job, tmp_path, capsys):
     (job / "job.yml").write_text((job / "job.yml").read_text()
                                  + "output:\n  formats: [glb, obj]\n  fps: 10\n")
     out = tmp_path / "o"
-    code, _, err = run(["run", str(job / "job.yml"), "--out", str(out), "--no-html", "-q"],
+    code, _, err = run_cli(["run", str(job / "job.yml"), "--out", str(out), "--no-html", "-q"],
                        capsys)
     assert code == 0, err
     assert {"tgt.glb", "p1.obj", "p2.obj"} <= {p.name for p in out.iterdir()}
-    code, _, err = run(["run", str(job / "job.yml"), "--out", str(tmp_path / "o2"),
+    code, _, err = run_cli(["run", str(job / "job.yml"), "--out", str(tmp_path / "o2"),
                         "--no-html", "-q", "--format", "pc2"], capsys)
     assert code == 0, err
     assert sorted(p.name for p in (tmp_path / "o2").iterdir()) == ["correspondence.npz",
                                                                     "tgt.pc2"]
 
 
-def _one_sided_shape(job, tmp_path):  # noqa: F811
+def _one_sided_shape(job, tmp_path):
     """A blendshape that moves the top of the source sphere only (y > 0.3)."""
     source = read_obj(job / "src.obj")
     V = source.V.copy()
@@ -123,10 +122,10 @@ def _one_sided_shape(job, tmp_path):  # noqa: F811
 
 
 @pytest.mark.parametrize("flags, still", [([], True), (["--no-still"], False)])
-def test_shapes_turn_still_on_and_write_no_animation(job, corresponded, tmp_path, capsys,  # noqa: F811
+def test_shapes_turn_still_on_and_write_no_animation(job, corresponded, tmp_path, capsys,
                                                      flags, still):
     shape = _one_sided_shape(job, tmp_path)
-    code, stdout, err = run(["transfer", "--poses", str(shape), "--out", str(corresponded),
+    code, stdout, err = run_cli(["transfer", "--poses", str(shape), "--out", str(corresponded),
                              "-q", "--shapes", *flags], capsys)
     assert code == 0, err
     target = read_obj(job / "tgt.obj")
@@ -140,7 +139,7 @@ def test_shapes_turn_still_on_and_write_no_animation(job, corresponded, tmp_path
     assert "animation.html" not in (corresponded / "index.html").read_text()
 
 
-def test_config_shapes_turn_still_on_unless_the_config_says_false(job, tmp_path, capsys):  # noqa: F811
+def test_config_shapes_turn_still_on_unless_the_config_says_false(job, tmp_path, capsys):
     shape = _one_sided_shape(job, tmp_path)
     base = (f"source:\n  reference: src.obj\n  poses: [{shape}]\n"
             "target:\n  reference: tgt.obj\nmarkers: markers.yml\noutput:\n  shapes: true\n")
@@ -148,7 +147,7 @@ def test_config_shapes_turn_still_on_unless_the_config_says_false(job, tmp_path,
     for extra, still in (("", True), ("constraints:\n  still: false\n", False)):
         (job / "shapes.yml").write_text(base + extra)
         out = tmp_path / f"out-{still}"
-        code, stdout, err = run(["run", str(job / "shapes.yml"), "--out", str(out), "-q",
+        code, stdout, err = run_cli(["run", str(job / "shapes.yml"), "--out", str(out), "-q",
                                  "--no-html", "--format", "glb"], capsys)
         assert code == 0, err
         assert "1 file in" in stdout  # the glb alone (the correspondence is counted apart)
@@ -157,8 +156,8 @@ def test_config_shapes_turn_still_on_unless_the_config_says_false(job, tmp_path,
         assert (at_rest.mean() > 0.3) if still else (at_rest.mean() < 0.05), at_rest.mean()
 
 
-def test_no_still_contradicts_still(job, corresponded, capsys):  # noqa: F811
-    code, stdout, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
+def test_no_still_contradicts_still(job, corresponded, capsys):
+    code, stdout, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
                              str(corresponded), "-q", "--still", "--no-still"], capsys)
     assert code == 2 and stdout == ""
     assert "--no-still and --still (or --still-tolerance) contradict" in err
