@@ -135,6 +135,41 @@ def rng():
     return np.random.default_rng(12345)
 
 
+#: A unit cube with quads, texture coordinates, normals and a material.
+QUAD_OBJ = """\
+# a unit cube with quads, texture coordinates, normals and a material
+mtllib cube.mtl
+o cube
+v 0 0 0
+v 1 0 0
+v 1 1 0
+v 0 1 0
+v 0 0 1
+v 1 0 1
+v 1 1 1
+v 0 1 1
+vt 0 0
+vt 1 0
+vt 1 1
+vt 0 1
+vn 0 0 -1
+vn 0 0 1
+vn 0 -1 0
+vn 1 0 0
+vn 0 1 0
+vn -1 0 0
+usemtl skin
+s off
+f 1/1/1 4/4/1 3/3/1 2/2/1
+f 5/1/2 6/2/2 7/3/2 8/4/2
+f 1/1/3 2/2/3 6/3/3 5/4/3
+g side
+f 2/1/4 3/2/4 7/3/4 6/4/4
+f 3/1/5 4/2/5 8/3/5 7/4/5
+f -8/1/6 -4/2/6 -1/3/6 -5/4/6
+"""
+
+
 def write_obj_text(path: Path, V: np.ndarray, F: np.ndarray, extra: str = "") -> Path:
     lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in V]
     lines += ["f " + " ".join(str(i + 1) for i in f) for f in F]

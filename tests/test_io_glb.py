@@ -3,8 +3,7 @@ import struct
 
 import numpy as np
 import pytest
-from conftest import bend, write_obj_text
-from test_io_obj import QUAD_OBJ
+from conftest import QUAD_OBJ, bend, write_obj_text
 
 from deftransfer.errors import PoseError
 from deftransfer.io import PoseSet, glb_bytes, glb_poses, read_obj

@@ -1,42 +1,9 @@
 import numpy as np
 import pytest
-from conftest import icosphere, write_obj_text
+from conftest import QUAD_OBJ, icosphere, write_obj_text
 
 from deftransfer.errors import MeshError, PoseError
 from deftransfer.io import obj_bytes, read_obj, read_obj_pose, recomputed_normals, write_obj
-
-QUAD_OBJ = """\
-# a unit cube with quads, texture coordinates, normals and a material
-mtllib cube.mtl
-o cube
-v 0 0 0
-v 1 0 0
-v 1 1 0
-v 0 1 0
-v 0 0 1
-v 1 0 1
-v 1 1 1
-v 0 1 1
-vt 0 0
-vt 1 0
-vt 1 1
-vt 0 1
-vn 0 0 -1
-vn 0 0 1
-vn 0 -1 0
-vn 1 0 0
-vn 0 1 0
-vn -1 0 0
-usemtl skin
-s off
-f 1/1/1 4/4/1 3/3/1 2/2/1
-f 5/1/2 6/2/2 7/3/2 8/4/2
-f 1/1/3 2/2/3 6/3/3 5/4/3
-g side
-f 2/1/4 3/2/4 7/3/4 6/4/4
-f 3/1/5 4/2/5 8/3/5 7/4/5
-f -8/1/6 -4/2/6 -1/3/6 -5/4/6
-"""
 
 
 def test_quads_with_vt_vn_and_negative_indices(tmp_path):

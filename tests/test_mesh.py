@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
-from conftest import write_obj_text
-from test_io_obj import QUAD_OBJ
+from conftest import QUAD_OBJ, write_obj_text
 
 from deftransfer.errors import ConfigError
 from deftransfer.io import read_obj
