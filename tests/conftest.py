@@ -177,6 +177,20 @@ def write_obj_text(path: Path, V: np.ndarray, F: np.ndarray, extra: str = "") ->
     return path
 
 
+FOLDER = object()  #: for :func:`put`: "make this path a folder"
+
+
+def put(path: Path, content) -> Path:
+    """Write ``content`` (str, bytes, FOLDER, or None for "leave it missing") at ``path``."""
+    if content is FOLDER:
+        path.mkdir()
+    elif isinstance(content, bytes):
+        path.write_bytes(content)
+    elif content is not None:
+        path.write_text(content)
+    return path
+
+
 def needs_data(*relative: str):
     """Skip unless the reference data (../shared/data) has these files."""
     missing = [r for r in relative if not (DATA / r).exists()]
@@ -218,4 +232,29 @@ def job(tmp_path):
         "source:\n  reference: src.obj\n  poses: [poses/p1.obj, poses/p2.obj]\n"
         "target:\n  reference: tgt.obj\nmarkers: markers.yml\n"
     )
+    return d
+
+
+#: Icosahedron corners: the same places on every icosphere.
+MARKERS = [0, 1, 2, 3, 7]
+
+
+@pytest.fixture(scope="session")
+def inputs(tmp_path_factory) -> Path:
+    """A sphere source (162 vertices) with two poses, an ellipsoid target, markers, a
+    config, and a good correspondence in ``corr/``. Shared: tests copy what they change."""
+    from deftransfer.pipeline import run_correspond
+
+    d = tmp_path_factory.mktemp("inputs")
+    Vs, Fs = icosphere(2)
+    write_obj_text(d / "src.obj", Vs, Fs)
+    write_obj_text(d / "tgt.obj", Vs * [1.0, 1.6, 0.7], Fs)
+    for i in (1, 2):
+        write_obj_text(d / f"p{i}.obj", bend(Vs, 0.4 * i), Fs)
+    (d / "m.yml").write_text("markers:\n" + "".join(f'  - "{i}:{i}"\n' for i in MARKERS))
+    (d / "job.yml").write_text(
+        "source:\n  reference: src.obj\n  poses: [p1.obj, p2.obj]\n"
+        "target:\n  reference: tgt.obj\nmarkers: m.yml\n"
+    )
+    run_correspond(d / "src.obj", d / "tgt.obj", d / "m.yml", out_dir=d / "corr", html=False)
     return d

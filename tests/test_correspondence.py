@@ -120,13 +120,17 @@ def test_every_source_part_needs_a_marker():
         correspond(V_source=V, F_source=F, V_target=V, F_target=F, markers=[[0, 0]])
 
 
-def test_all_zero_area_mesh_is_refused():
-    V = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])
-    F = np.array([[0, 1, 2]])
-    Vt, Ft = icosphere(1)
+@pytest.mark.parametrize("role", ["source", "target"])
+def test_a_mesh_of_zero_area_triangles_only_is_refused(role):
+    """Once a bare ValueError from an empty KD-tree query."""
+    flat = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]]), np.array([[0, 1, 2],
+                                                                               [1, 2, 3]])
+    good = icosphere(1)
+    (Vs, Fs), (Vt, Ft) = (flat, good) if role == "source" else (good, flat)
+    names = ("flat.obj", "t.obj") if role == "source" else ("s.obj", "flat.obj")
     with pytest.raises(MeshError, match=r"flat\.obj: every triangle has zero area"):
-        correspond(V_source=V, F_source=F, V_target=Vt, F_target=Ft, markers=[[0, 0]],
-                   names=("flat.obj", "t.obj"))
+        correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=[[0, 0]],
+                   names=names)
 
 
 def test_vertex_mode_uses_target_vertices():

@@ -1,8 +1,11 @@
-"""Hardening: bad input fails cleanly, and the meshes people actually have work.
+"""Hardening: bad input fails cleanly through the CLI, and the meshes people actually have work.
 
 Every user error must end in one line ``deftransfer: error: <file or item>: ...``
 (exit code 2, no traceback) and leave no result behind, nor touch an earlier
-result in the same folder. Odd but valid meshes (degenerate and sliver
+result in the same folder. Each reader's own table of bad inputs is pinned once,
+through the library, in its module's test file (test_io_obj, test_io_markers,
+test_io_config, test_io_correspondence_file, test_pipeline); here each kind of
+message is run once through the CLI. Odd but valid meshes (degenerate and sliver
 triangles, duplicated faces, non-manifold and boundary edges, unreferenced
 vertices, several parts, polygons, ``v/vt/vn`` and negative indices, any units)
 must transfer sensibly.
@@ -11,7 +14,6 @@ must transfer sensibly.
 from __future__ import annotations
 
 import contextlib
-import gc
 import json
 import os
 import re
@@ -26,62 +28,38 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import (
+    MARKERS,
     ROOT,
     bend,
     cylinder,
     icosphere,
+    put,
     random_rotation,
+    run_cli,
     split_face,
     write_obj_text,
 )
 
-from deftransfer.cli import main
-from deftransfer.errors import (
-    ConfigError,
-    CorrespondenceError,
-    DeftransferWarning,
-    MarkerError,
-    MeshError,
-    OutputError,
-    PoseError,
-)
+from deftransfer.errors import DeftransferWarning, MeshError, OutputError
 from deftransfer.geometry import bbox_diagonal
 from deftransfer.io import npz_bytes, read_obj
-from deftransfer.pipeline import load_correspondence, run_config, run_correspond, run_transfer
+from deftransfer.pipeline import load_correspondence, run_correspond, run_transfer
 from deftransfer.similarity import rest_similarity
-from deftransfer.validate import checked_markers, checked_mesh, checked_pose
 
 RESULT_SUFFIXES = (".obj", ".npz", ".html")
-MARKERS = [0, 1, 2, 3, 7]  # icosahedron corners: the same places on every icosphere
 
 
 # --------------------------------------------------------------------------------------
-# Inputs and helpers
-
-
-@pytest.fixture(scope="module")
-def inputs(tmp_path_factory) -> Path:
-    """A sphere source (162 vertices) with two poses, an ellipsoid target, markers, a
-    config, and a good correspondence in ``corr/``."""
-    d = tmp_path_factory.mktemp("inputs")
-    Vs, Fs = icosphere(2)
-    Vt, Ft = icosphere(2)
-    write_obj_text(d / "src.obj", Vs, Fs)
-    write_obj_text(d / "tgt.obj", Vt * [1.0, 1.6, 0.7], Ft)
-    for i in (1, 2):
-        write_obj_text(d / f"p{i}.obj", bend(Vs, 0.4 * i), Fs)
-    (d / "m.yml").write_text("markers:\n" + "".join(f'  - "{i}:{i}"\n' for i in MARKERS))
-    (d / "job.yml").write_text(
-        "source:\n  reference: src.obj\n  poses: [p1.obj, p2.obj]\n"
-        "target:\n  reference: tgt.obj\nmarkers: m.yml\n"
-    )
-    run_correspond(d / "src.obj", d / "tgt.obj", d / "m.yml", out_dir=d / "corr", html=False)
-    return d
+# Helpers
 
 
 @pytest.fixture(scope="module")
 def earlier(inputs, tmp_path_factory) -> Path:
-    """A folder holding a complete earlier result (correspondence, poses, pages)."""
+    """A folder holding a complete earlier result (correspondence, poses, pages).
+
+    Shared by the tests that expect a run to leave it alone; a test that changes it
+    anyway puts it back (see :func:`assert_fails_cleanly`). Tests whose runs succeed
+    copy it first."""
     out = tmp_path_factory.mktemp("earlier")
     run_correspond(inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml", out_dir=out)
     run_transfer([inputs / "p1.obj", inputs / "p2.obj"], out_dir=out)
@@ -94,10 +72,12 @@ def snapshot(folder: Path) -> dict[str, bytes]:
             for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
-def run_cli(argv: list[str], capsys) -> tuple[int, str, str]:
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
+def restore(folder: Path, files: dict[str, bytes]) -> None:
+    """Make ``folder`` hold exactly ``files`` (a :func:`snapshot`) again."""
+    shutil.rmtree(folder)
+    for name, data in files.items():
+        (folder / name).parent.mkdir(parents=True, exist_ok=True)
+        (folder / name).write_bytes(data)
 
 
 def assert_one_line_error(code: int, stdout: str, stderr: str, match: str) -> None:
@@ -112,31 +92,20 @@ def assert_one_line_error(code: int, stdout: str, stderr: str, match: str) -> No
 
 def assert_fails_cleanly(argv: list, match: str, capsys, tmp_path: Path, earlier: Path) -> None:
     """``argv`` fails with one line matching ``match``: into a fresh folder (which gets
-    no file at all) and into a folder holding an earlier result (left byte-identical)."""
+    no file at all) and into the folder holding an earlier result (left byte-identical;
+    put back if it is not, so that the next test finds it whole)."""
     fresh = tmp_path / "fresh"
     assert_one_line_error(*run_cli([*argv, "--out", fresh, "-q"], capsys), match)
     assert not fresh.exists() or not any(fresh.rglob("*")), sorted(fresh.rglob("*"))
 
-    kept = tmp_path / "kept"
-    shutil.copytree(earlier, kept)
-    before = snapshot(kept)
+    before = snapshot(earlier)
     assert any(name.endswith(RESULT_SUFFIXES) for name in before)
-    assert_one_line_error(*run_cli([*argv, "--out", kept, "-q"], capsys), match)
-    assert snapshot(kept) == before  # nothing replaced, nothing added, no temporary files
-
-
-FOLDER = object()  # "make this path a folder"
-
-
-def put(path: Path, content) -> Path:
-    """Write ``content`` (str, bytes, FOLDER, or None for "leave it missing") at ``path``."""
-    if content is FOLDER:
-        path.mkdir()
-    elif isinstance(content, bytes):
-        path.write_bytes(content)
-    elif content is not None:
-        path.write_text(content)
-    return path
+    result = run_cli([*argv, "--out", earlier, "-q"], capsys)
+    after = snapshot(earlier)
+    if after != before:
+        restore(earlier, before)
+    assert_one_line_error(*result, match)
+    assert after == before  # nothing replaced, nothing added, no temporary files
 
 
 def obj_text(V, polygons, *, vt: bool = False, vn: bool = False, negative: bool = False) -> str:
@@ -195,59 +164,107 @@ def rel_error(A: np.ndarray, B: np.ndarray, scale_of: np.ndarray | None = None) 
 
 
 # --------------------------------------------------------------------------------------
-# Must fail cleanly: mesh files
+# Must fail cleanly: one CLI run per kind of message
 
-V3 = "v 0 0 0\nv 1 0 0\nv 0 1 0\n"
-BAD_MESHES = [
-    pytest.param(None, r"bad\.obj: no such mesh file; check the path", id="missing"),
-    pytest.param(FOLDER, r"bad\.obj: is a folder, not a mesh file", id="a-folder"),
-    pytest.param("", r"bad\.obj: the file is empty", id="empty"),
-    pytest.param(" \n\t\n", r"bad\.obj: the file is empty", id="blank"),
-    pytest.param(b"\x89PNG\r\n\x1a\n\0\0\0\rIHDR" + bytes(range(256)),
-                 r"bad\.obj: is a binary file, not a text OBJ mesh", id="binary-garbage"),
-    pytest.param(bytes(range(1, 256)) * 3, r"bad\.obj: no vertices \('v' lines\)",
-                 id="garbage-without-nul"),
-    pytest.param(V3, r"bad\.obj: no faces \('f' lines\); deftransfer needs a surface mesh",
-                 id="no-faces"),
-    pytest.param(V3 + "f 1 2 4\n", r"bad\.obj: line 4: vertex index 4 is out of range \(the "
-                 r"file has 3 vertex records; OBJ indices start at 1\)", id="index-out-of-range"),
-    pytest.param(V3 + "f 1 2 -4\n", r"bad\.obj: line 4: vertex index -4 is out of range",
-                 id="negative-index-out-of-range"),
-    pytest.param(V3 + "f 0 1 2\n", r"bad\.obj: line 4: vertex index 0 is out of range",
-                 id="index-zero"),
-    pytest.param(V3 + "f 1 2 99999999999999999999999\n",
-                 r"bad\.obj: line 4: face corner '9+' has an index out of range", id="huge-index"),
-    pytest.param("v 0 0 0\nv 1 0 zero\nv 0 1 0\nf 1 2 3\n",
-                 r"bad\.obj: line 2: a vertex needs three numbers, found 'v 1 0 zero'",
-                 id="non-numeric"),
-    pytest.param("v 0 0 0\nv 1 0\nv 0 1 0\nf 1 2 3\n",
-                 r"bad\.obj: line 2: a vertex needs three numbers", id="two-coordinates"),
-    pytest.param("v 0 0 0\nv 1 0 nan\nv 0 1 0\nf 1 2 3\n",
-                 r"bad\.obj: line 2: a vertex coordinate is not finite \('v 1 0 nan'\)", id="nan"),
-    pytest.param("v 0 0 0\nv 1 0 0\nv 0 -inf 0\nf 1 2 3\n",
-                 r"bad\.obj: line 3: a vertex coordinate is not finite", id="inf"),
-    pytest.param("v 0 0 0\nv 1e999 0 0\nv 0 1 0\nf 1 2 3\n",
-                 r"bad\.obj: line 2: a vertex coordinate is not finite", id="overflow"),
-    pytest.param(V3 + "f 1 2 3\nf 1 2\n", r"bad\.obj: line 5: a face needs at least 3 vertices, "
-                 r"found 2 \('f 1 2'\)", id="two-corner-face"),
-    pytest.param(V3 + "f 1 2 3/x\n", r"bad\.obj: line 4: malformed face corner '3/x'",
-                 id="bad-corner"),
+
+def stale_correspondence(inputs: Path, path: Path) -> Path:
+    """The good correspondence, recorded for a target whose bytes differ from tgt.obj's."""
+    with np.load(inputs / "corr" / "correspondence.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays["meta"][()]))
+    meta["target_sha256"] = "0" * 64
+    arrays["meta"] = np.array(json.dumps(meta))
+    path.write_bytes(npz_bytes(**arrays))
+    return path
+
+
+def failing_run(inputs: Path, tmp: Path, kind: str) -> list:
+    """The CLI arguments (all but --out) of a run that fails in the way ``kind`` says."""
+    src, tgt, markers = inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml"
+    corr = inputs / "corr" / "correspondence.npz"
+    if kind == "missing-source":
+        return ["correspond", tmp / "bad.obj", tgt, markers]
+    if kind == "bad-line-in-target":
+        return ["correspond", src, put(tmp / "bad.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n"),
+                markers]
+    if kind == "zero-area-source":
+        flat = put(tmp / "flat.obj", "v 0 0 0\nv 1 0 0\nv 2 0 0\nv 3 0 0\nf 1 2 3\nf 2 3 4\n")
+        return ["correspond", flat, tgt, put(tmp / "m.txt", "0 0\n")]
+    if kind == "marker-yaml":
+        return ["correspond", src, tgt, put(tmp / "m.yml", "markers: ['0:0', '1:1'\n")]
+    if kind == "marker-out-of-range":
+        return ["correspond", src, tgt, put(tmp / "m.yml", "markers: ['0:0', '1:1', '900:2']\n")]
+    if kind == "part-without-marker":
+        V, F = icosphere(1)
+        V2, F2 = np.vstack([V, V + [4, 0, 0]]), np.vstack([F, F + len(V)])
+        return ["correspond", write_obj_text(tmp / "src2.obj", V2, F2),
+                write_obj_text(tmp / "tgt2.obj", V2 * [1, 1.2, 1], F2),
+                put(tmp / "one-part.yml", "markers: ['0:0', '1:1', '2:2']\n")]
+    if kind == "second-pose-of-another-mesh":
+        # p1 comes first and is fine: its result must not be written (nor replace p1.obj).
+        return ["transfer", "--poses", inputs / "p1.obj",
+                write_obj_text(tmp / "fewer.obj", *icosphere(1)), "--correspondence", corr]
+    if kind == "truncated-correspondence":
+        data = corr.read_bytes()
+        return ["transfer", "--poses", inputs / "p1.obj", "--correspondence",
+                put(tmp / "truncated.npz", data[: len(data) // 2])]
+    if kind == "stale-correspondence":
+        return ["transfer", "--poses", inputs / "p1.obj", "--correspondence",
+                stale_correspondence(inputs, tmp / "correspondence.npz")]
+    if kind == "config-setting":
+        for name in ("src.obj", "tgt.obj", "p1.obj", "m.yml"):
+            shutil.copy(inputs / name, tmp / name)
+        return ["run", put(tmp / "job.yml", "source: {reference: src.obj, poses: [p1.obj]}\n"
+                           "target: {reference: tgt.obj}\nmarkers: m.yml\n"
+                           "settings: {w_smoth: 2}\n")]
+    raise AssertionError(kind)
+
+
+CLI_FAILURES = [
+    ("missing-source", r"bad\.obj: no such mesh file; check the path"),
+    ("bad-line-in-target", r"bad\.obj: line 4: vertex index 4 is out of range \(the file has 3 "
+     r"vertex records; OBJ indices start at 1\)"),
+    ("zero-area-source", r"flat\.obj: every triangle has zero area"),
+    ("marker-yaml", r"m\.yml: not valid YAML \(line 2\)"),
+    ("marker-out-of-range", r"m\.yml: markers\[2\]: source vertex 900 is out of range \(the "
+     r"source mesh has 162 vertices; indices are 0-based\)"),
+    ("part-without-marker", r"markers: 1 of the source mesh's 2 connected parts have no marker "
+     r"\(e\.g\. the part with 42 vertices around vertex 42\); add at least one marker on every "
+     r"part"),
+    ("second-pose-of-another-mesh", r"fewer\.obj: has 42 vertices, the source reference "
+     r"\(src\.obj\) has 162; a pose must be the reference mesh re-posed"),
+    ("truncated-correspondence", r"truncated\.npz: not a readable correspondence file .*; it "
+     r"may be truncated: run deftransfer correspond again"),
+    ("stale-correspondence", r"tgt\.obj: the target changed since correspondence\.npz was "
+     r"made; run deftransfer correspond again"),
+    ("config-setting", r"job\.yml: settings: unknown setting 'w_smoth'"),
 ]
 
 
-@pytest.mark.parametrize(("content", "match"), BAD_MESHES)
-def test_bad_mesh_library(tmp_path, content, match):
-    with pytest.raises(MeshError, match=match):
-        read_obj(put(tmp_path / "bad.obj", content))
+@pytest.mark.parametrize(("kind", "match"), CLI_FAILURES, ids=[k for k, _ in CLI_FAILURES])
+def test_a_user_error_is_one_line_exit_2_and_writes_nothing(inputs, earlier, tmp_path, capsys,
+                                                            kind, match):
+    assert_fails_cleanly(failing_run(inputs, tmp_path, kind), match, capsys, tmp_path, earlier)
 
 
-@pytest.mark.parametrize("role", ["source", "target"])
-@pytest.mark.parametrize(("content", "match"), BAD_MESHES)
-def test_bad_mesh_cli(inputs, earlier, tmp_path, capsys, content, match, role):
-    bad = put(tmp_path / "bad.obj", content)
-    meshes = [bad, inputs / "tgt.obj"] if role == "source" else [inputs / "src.obj", bad]
-    assert_fails_cleanly(["correspond", *meshes, inputs / "m.yml"], match, capsys, tmp_path,
-                         earlier)
+def test_a_user_error_that_changes_the_folder_is_caught_and_the_folder_put_back(
+        inputs, earlier, tmp_path, capsys, monkeypatch):
+    """The shared earlier folder is only safe to share if a run that wrongly writes into
+    it fails the test and is undone."""
+    import deftransfer.cli
+
+    before = snapshot(earlier)
+
+    def writes_then_fails(argv):
+        if argv[argv.index("--out") + 1] == str(earlier):
+            (earlier / "p1.obj").write_text("half-written\n")
+        sys.stderr.write("deftransfer: error: m.yml: simulated\n")
+        return 2
+
+    monkeypatch.setattr(deftransfer.cli, "main", writes_then_fails)
+    with pytest.raises(AssertionError):
+        assert_fails_cleanly(["correspond"], r"m\.yml: simulated", capsys, tmp_path, earlier)
+    assert snapshot(earlier) == before
 
 
 def test_unreadable_mesh(inputs, earlier, tmp_path, capsys):
@@ -265,302 +282,6 @@ def test_unreadable_mesh(inputs, earlier, tmp_path, capsys):
         bad.chmod(0o644)
 
 
-@pytest.mark.parametrize("role", ["source", "target"])
-def test_mesh_with_only_zero_area_triangles(inputs, earlier, tmp_path, capsys, role):
-    """Once a bare ValueError from an empty KD-tree query."""
-    flat = put(tmp_path / "flat.obj", "v 0 0 0\nv 1 0 0\nv 2 0 0\nv 3 0 0\nf 1 2 3\nf 2 3 4\n")
-    good = put(tmp_path / "tri.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\n")
-    (tmp_path / "m.txt").write_text("0 0\n")
-    meshes = [flat, good] if role == "source" else [good, flat]
-    match = r"flat\.obj: every triangle has zero area"
-    with pytest.raises(MeshError, match=match):
-        run_correspond(*meshes, tmp_path / "m.txt", out_dir=tmp_path / "o", html=False)
-    assert_fails_cleanly(["correspond", *meshes, tmp_path / "m.txt"], match, capsys, tmp_path,
-                         earlier)
-
-
-def test_checked_mesh_arrays():
-    V, F = icosphere(0)
-    with pytest.raises(MeshError, match=r"source: face index 12 is out of range \(the mesh has "
-                       r"12 vertices, indices are 0-based\)"):
-        checked_mesh(V, np.vstack([F, [[0, 1, 12]]]), "source")
-    with pytest.raises(MeshError, match=r"target: vertex 3 has a non-finite coordinate"):
-        checked_mesh(np.where(np.arange(12)[:, None] == 3, np.nan, V), F, "target")
-    with pytest.raises(MeshError, match=r"source: faces must be an \(m, 3\) array"):
-        checked_mesh(V, F[:0], "source")
-
-
-# --------------------------------------------------------------------------------------
-# Must fail cleanly: marker files
-
-BAD_MARKERS = [
-    pytest.param("m.yml", None, r"m\.yml: no such marker file; check the path", id="missing"),
-    pytest.param("m.yml", FOLDER, r"m\.yml: is a folder, not a marker file", id="a-folder"),
-    pytest.param("m.yml", "markers: ['0:0', '1:1'\n", r"m\.yml: not valid YAML \(line 2\)",
-                 id="invalid-yaml"),
-    pytest.param("m.yml", "markers:\n\t- 0:0\n", r"m\.yml: not valid YAML \(line 2\): found "
-                 r"character '\\t'", id="tab-in-yaml"),
-    pytest.param("m.yml", b"markers: ['0:0'\xff\xfe]\n", r"m\.yml: not a text file",
-                 id="not-utf8"),
-    pytest.param("m.yml", "markers: ['0:0', '1:1', '900:2']\n",
-                 r"m\.yml: markers\[2\]: source vertex 900 is out of range \(the source mesh has "
-                 r"162 vertices; indices are 0-based\)", id="source-out-of-range"),
-    pytest.param("m.yml", "markers: ['0:0', '1:162']\n",
-                 r"m\.yml: markers\[1\]: target vertex 162 is out of range \(the target mesh has "
-                 r"162 vertices; indices are 0-based\)", id="target-out-of-range"),
-    pytest.param("m.txt", "0 0\n1 1\n2 5000\n",
-                 r"m\.txt: markers\[2\]: target vertex 5000 is out of range \(the target mesh "
-                 r"has 162 vertices; indices are 0-based\)", id="txt-target-out-of-range"),
-    pytest.param("m.cons", "2\n0, 0\n999, 1\n",
-                 r"m\.cons: markers\[1\]: source vertex 999 is out of range", id="cons-source"),
-    pytest.param("m.yml", "markers: ['0:0', '-3:1']\n",
-                 r"m\.yml: markers\[1\]: vertex index -3 is negative \(indices are 0-based\)",
-                 id="negative"),
-    pytest.param("m.yml", "markers: [[0, 0], [1, -1]]\n",
-                 r"m\.yml: markers\[1\]: vertex index -1 is negative", id="negative-pair"),
-    pytest.param("m.txt", "0 0\n-1 4\n", r"m\.txt: line 2: vertex index -1 is negative",
-                 id="txt-negative"),
-    pytest.param("m.yml", "markers: [[0, 0], [1.5, 2]]\n",
-                 r"m\.yml: markers\[1\]: 1\.5 is not a vertex index \(expected a whole number, "
-                 r"0-based\)", id="non-integer"),
-    pytest.param("m.yml", "markers: ['0:0', 'nose:tip']\n",
-                 r"m\.yml: markers\[1\]: 'nose' is not a vertex index", id="names-not-indices"),
-    pytest.param("m.yml", "markers: [{0: 0}, {1: 2}, {1: 3}]\n",
-                 r"m\.yml: markers: source vertex 1 is given 2 different targets \[2, 3\]; "
-                 r"keep one", id="two-targets"),
-    pytest.param("m.yml", "markers: []\n", r"m\.yml: markers: no markers; give at least one "
-                 r"source:target vertex pair", id="no-markers"),
-    pytest.param("m.yml", "", r"m\.yml: no markers; give at least one", id="empty-file"),
-    pytest.param("m.txt", "# only a comment\n", r"m\.txt: no markers", id="empty-txt"),
-    pytest.param("m.yml", "source: a.obj\n", r"m\.yml: has no 'markers:' list", id="no-key"),
-    pytest.param("m.yml", "markers: [['" + "9" * 5000 + "', 1]]\n",
-                 r"m\.yml: markers\[0\]: '9{80}…' \(5000 characters\) is not a vertex index",
-                 id="5000-digits"),
-    pytest.param("m.yml", "markers: [!!int 1.5]\n", r"m\.yml: not valid YAML", id="yaml-tag"),
-]
-
-
-@pytest.mark.parametrize(("name", "content", "match"), BAD_MARKERS)
-def test_bad_markers_library(inputs, tmp_path, name, content, match):
-    path = put(tmp_path / name, content)
-    with pytest.raises(MarkerError, match=match):
-        run_correspond(inputs / "src.obj", inputs / "tgt.obj", path, out_dir=tmp_path / "o",
-                       html=False)
-    assert not (tmp_path / "o").exists()
-
-
-@pytest.mark.parametrize(("name", "content", "match"), BAD_MARKERS)
-def test_bad_markers_cli(inputs, earlier, tmp_path, capsys, name, content, match):
-    path = put(tmp_path / name, content)
-    assert_fails_cleanly(["correspond", inputs / "src.obj", inputs / "tgt.obj", path], match,
-                         capsys, tmp_path, earlier)
-
-
-def test_checked_markers_names_the_side():
-    with pytest.raises(MarkerError, match=r"m\.yml: markers\[1\]: target vertex 50 is out of "
-                       r"range \(the target mesh has 50 vertices; indices are 0-based\)"):
-        checked_markers([[0, 0], [1, 50]], n_source=100, n_target=50, where="m.yml: markers")
-    with pytest.raises(MarkerError, match=r"markers\[0\]: source vertex 100 is out of range "
-                       r"\(the source mesh has 100 vertices"):
-        checked_markers([[100, 0]], n_source=100, n_target=50)
-
-
-@pytest.fixture
-def two_spheres(tmp_path):
-    """A source and a target of two separate spheres each; markers on the first only."""
-    V, F = icosphere(1)
-    V2, F2 = np.vstack([V, V + [4, 0, 0]]), np.vstack([F, F + len(V)])
-    write_obj_text(tmp_path / "src2.obj", V2, F2)
-    write_obj_text(tmp_path / "tgt2.obj", V2 * [1, 1.2, 1], F2)
-    (tmp_path / "one-part.yml").write_text("markers: ['0:0', '1:1', '2:2']\n")
-    return tmp_path
-
-
-PART_WITHOUT_MARKER = (r"markers: 1 of the source mesh's 2 connected parts have no marker \(e\.g\. "
-                       r"the part with 42 vertices around vertex 42\); add at least one marker on "
-                       r"every part")
-
-
-def test_part_without_marker_library(two_spheres):
-    d = two_spheres
-    with pytest.raises(MarkerError, match=PART_WITHOUT_MARKER):
-        run_correspond(d / "src2.obj", d / "tgt2.obj", d / "one-part.yml", out_dir=d / "o",
-                       html=False)
-
-
-def test_part_without_marker_cli(two_spheres, earlier, tmp_path, capsys):
-    d = two_spheres
-    assert_fails_cleanly(["correspond", d / "src2.obj", d / "tgt2.obj", d / "one-part.yml"],
-                         PART_WITHOUT_MARKER, capsys, tmp_path, earlier)
-
-
-# --------------------------------------------------------------------------------------
-# Must fail cleanly: poses
-
-
-def bad_pose(inputs: Path, tmp: Path, kind: str) -> Path:
-    path = tmp / f"{kind}.obj"
-    V, F = icosphere(2)
-    P = bend(V, 0.3)
-    if kind == "fewer":
-        V1, F1 = icosphere(1)
-        write_obj_text(path, V1, F1)
-    elif kind == "more":
-        write_obj_text(path, np.vstack([P, [[0.0, 0.0, 0.0]]]), F)
-    elif kind == "flipped":
-        write_obj_text(path, P, F[:, [0, 2, 1]])
-    elif kind == "nan":
-        P[5, 1] = np.nan
-        write_obj_text(path, P, F)  # same face lines: only the vertex records are parsed
-    elif kind == "inf-rewritten":
-        P[0, 0] = np.inf
-        text = obj_text(P, F, vt=True)  # other face lines: parsed in full
-        path.write_text(text)
-    elif kind == "empty":
-        path.write_text("")
-    elif kind == "folder":
-        path.mkdir()
-    return path
-
-
-BAD_POSES = [
-    pytest.param("missing", MeshError, r"missing\.obj: no such mesh file", id="missing"),
-    pytest.param("empty", MeshError, r"empty\.obj: the file is empty", id="empty"),
-    pytest.param("folder", MeshError, r"folder\.obj: is a folder", id="a-folder"),
-    pytest.param("fewer", PoseError, r"fewer\.obj: has 42 vertices, the source reference "
-                 r"\(src\.obj\) has 162; a pose must be the reference mesh re-posed", id="fewer"),
-    pytest.param("more", PoseError, r"more\.obj: has 163 vertices, the source reference "
-                 r"\(src\.obj\) has 162", id="more"),
-    pytest.param("flipped", PoseError, r"flipped\.obj: its faces differ from the source "
-                 r"reference \(src\.obj\); a pose must keep the reference's connectivity",
-                 id="connectivity"),
-    pytest.param("nan", MeshError, r"nan\.obj: line 6: a vertex coordinate is not finite",
-                 id="nan"),
-    pytest.param("inf-rewritten", MeshError, r"inf-rewritten\.obj: line 3: a vertex coordinate "
-                 r"is not finite", id="inf"),
-]
-
-
-@pytest.mark.parametrize(("kind", "error", "match"), BAD_POSES)
-def test_bad_pose_library(inputs, tmp_path, kind, error, match):
-    bad = bad_pose(inputs, tmp_path, kind)
-    with pytest.raises(error, match=match):
-        run_transfer([inputs / "p1.obj", bad], out_dir=tmp_path / "o", html=False,
-                     correspondence=inputs / "corr" / "correspondence.npz")
-    assert not (tmp_path / "o").exists()
-
-
-@pytest.mark.parametrize(("kind", "error", "match"), BAD_POSES)
-def test_bad_pose_cli(inputs, earlier, tmp_path, capsys, kind, error, match):
-    bad = bad_pose(inputs, tmp_path, kind)
-    # p1 comes first and is fine: its result must not be written (nor replace p1.obj).
-    assert_fails_cleanly(["transfer", "--poses", inputs / "p1.obj", bad, "--correspondence",
-                          inputs / "corr" / "correspondence.npz"], match, capsys, tmp_path,
-                         earlier)
-
-
-def test_checked_pose_arrays():
-    V, _ = icosphere(1)
-    with pytest.raises(PoseError, match=r"walk\.obj: has 41 vertices, the source reference has "
-                       r"42"):
-        checked_pose(V[:-1], 42, "walk.obj")
-    P = V.copy()
-    P[7, 2] = np.nan
-    with pytest.raises(PoseError, match=r"walk\.obj: vertex 7 has a non-finite coordinate"):
-        checked_pose(P, 42, "walk.obj")
-
-
-# --------------------------------------------------------------------------------------
-# Must fail cleanly: correspondence files
-
-
-def rewritten(path: Path, out: Path, **changes) -> Path:
-    """``path``'s arrays with some replaced (``meta_*`` keys edit the metadata)."""
-    with np.load(path) as z:
-        arrays = {k: z[k] for k in z.files}
-    meta = json.loads(str(arrays["meta"][()]))
-    for key in [k for k in changes if k.startswith("meta_")]:
-        meta[key[5:]] = changes.pop(key)
-    arrays.update(changes, meta=np.array(json.dumps(meta)))
-    out.write_bytes(npz_bytes(**arrays))
-    return out
-
-
-def bad_correspondence(inputs: Path, tmp: Path, kind: str) -> Path:
-    good = inputs / "corr" / "correspondence.npz"
-    path = tmp / f"{kind}.npz"
-    data = good.read_bytes()
-    if kind == "truncated":
-        path.write_bytes(data[: len(data) // 2])
-    elif kind == "cut-end":
-        path.write_bytes(data[:-30])
-    elif kind == "random-bytes":
-        path.write_bytes(np.random.default_rng(7).bytes(len(data)))
-    elif kind == "empty":
-        path.write_bytes(b"")
-    elif kind == "text":
-        path.write_text("pairs: 1 2 3\n")
-    elif kind == "other-version":
-        rewritten(good, path, meta_format_version=99, meta_deftransfer_version="9.9")
-    elif kind == "not-ours":
-        rewritten(good, path, meta_format="something-else")
-    elif kind == "folder":
-        path.mkdir()
-    return path
-
-
-BAD_CORRESPONDENCES = [
-    pytest.param("missing", r"missing\.npz: no correspondence file; run deftransfer correspond "
-                 r"first", id="missing"),
-    pytest.param("folder", r"folder\.npz: no correspondence file", id="a-folder"),
-    pytest.param("truncated", r"truncated\.npz: not a readable correspondence file .*; it may be "
-                 r"truncated: run deftransfer correspond again", id="truncated"),
-    pytest.param("cut-end", r"cut-end\.npz: not a readable correspondence file", id="cut-end"),
-    pytest.param("random-bytes", r"random-bytes\.npz: not a readable correspondence file",
-                 id="random-bytes"),
-    pytest.param("empty", r"empty\.npz: not a readable correspondence file", id="empty"),
-    pytest.param("text", r"text\.npz: not a readable correspondence file", id="text"),
-    pytest.param("other-version", r"other-version\.npz: written by deftransfer 9\.9 in format "
-                 r"99; this version reads format 2: run deftransfer correspond again",
-                 id="other-version"),
-    pytest.param("not-ours", r"not-ours\.npz: not a deftransfer correspondence file",
-                 id="not-ours"),
-]
-
-
-@pytest.mark.parametrize(("kind", "match"), BAD_CORRESPONDENCES)
-def test_bad_correspondence_library(inputs, tmp_path, kind, match):
-    bad = bad_correspondence(inputs, tmp_path, kind)
-    with pytest.raises(CorrespondenceError, match=match):
-        load_correspondence(bad)
-    with pytest.raises(CorrespondenceError, match=match):
-        run_transfer([inputs / "p1.obj"], out_dir=tmp_path / "o", correspondence=bad,
-                     html=False)
-    assert not (tmp_path / "o").exists()
-    gc.collect()  # a leaked file handle would warn (an error) here, in this test
-
-
-@pytest.mark.parametrize(("kind", "match"), BAD_CORRESPONDENCES)
-def test_bad_correspondence_cli(inputs, earlier, tmp_path, capsys, kind, match):
-    bad = bad_correspondence(inputs, tmp_path, kind)
-    assert_fails_cleanly(["transfer", "--poses", inputs / "p1.obj", "--correspondence", bad],
-                         match, capsys, tmp_path, earlier)
-    gc.collect()
-
-
-def test_corrupt_correspondence_is_closed(inputs, tmp_path):
-    """np.load drops its file handle when the archive is corrupt; ours is closed."""
-    bad = bad_correspondence(inputs, tmp_path, "truncated")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
-            load_correspondence(bad)
-        except CorrespondenceError:
-            pass
-        gc.collect()
-    assert not [w for w in caught if issubclass(w.category, ResourceWarning)]
-
-
 def test_no_correspondence_in_out_folder(inputs, tmp_path, capsys):
     out = tmp_path / "empty-out"
     code, stdout, err = run_cli(["transfer", "--poses", inputs / "p1.obj", "--out", out, "-q"],
@@ -568,96 +289,6 @@ def test_no_correspondence_in_out_folder(inputs, tmp_path, capsys):
     assert_one_line_error(code, stdout, err, r"empty-out/correspondence\.npz: no correspondence "
                           r"file; run deftransfer correspond first")
     assert not out.exists()
-
-
-@pytest.mark.parametrize("edit", ["moved-vertex", "appended-comment", "deleted"])
-def test_correspondence_for_another_target(inputs, earlier, tmp_path, capsys, edit):
-    """The target OBJ is edited (or removed) after ``correspond``."""
-    side = tmp_path / "side"
-    side.mkdir()
-    tgt = shutil.copy(inputs / "tgt.obj", side / "tgt.obj")
-    run_correspond(inputs / "src.obj", tgt, inputs / "m.yml", out_dir=side, html=False)
-    if edit == "moved-vertex":
-        mesh = read_obj(tgt)
-        write_obj_text(Path(tgt), mesh.V * 1.01, mesh.F)
-        match = r"tgt\.obj: the target changed since correspondence\.npz was made; run " \
-                r"deftransfer correspond again"
-    elif edit == "appended-comment":
-        with open(tgt, "a") as fh:
-            fh.write("# edited\n")
-        match = r"tgt\.obj: the target changed since correspondence\.npz was made"
-    else:
-        os.remove(tgt)
-        match = (r"correspondence\.npz: cannot read its target mesh \(.*tgt\.obj: no such mesh "
-                 r"file; check the path\); put the target back or run deftransfer correspond "
-                 r"again")
-    corr = side / "correspondence.npz"
-    with pytest.raises(CorrespondenceError, match=match):
-        run_transfer([inputs / "p1.obj"], out_dir=tmp_path / "o", correspondence=corr,
-                     html=False)
-    assert_fails_cleanly(["transfer", "--poses", inputs / "p1.obj", "--correspondence", corr],
-                         match, capsys, tmp_path, earlier)
-
-
-# --------------------------------------------------------------------------------------
-# Must fail cleanly: configs
-
-
-BAD_CONFIGS = [
-    pytest.param(None, ConfigError, r"job\.yml: no such YAML file", id="missing"),
-    pytest.param("source: [a\n", ConfigError, r"job\.yml: not valid YAML", id="invalid-yaml"),
-    pytest.param("- a\n- b\n", ConfigError, r"job\.yml: expected a YAML mapping at the top "
-                 r"level, found list", id="not-a-mapping"),
-    pytest.param("source: {reference: src.obj, poses: [p1.obj]}\nmarkers: m.yml\n", ConfigError,
-                 r"job\.yml: needs a 'target:' mapping", id="no-target"),
-    pytest.param("source: {reference: nope.obj, poses: [p1.obj]}\ntarget: {reference: tgt.obj}"
-                 "\nmarkers: m.yml\n", MeshError, r"nope\.obj: no such mesh file", id="no-mesh"),
-    pytest.param("source: {reference: src.obj, poses: [p1.obj, gone.obj]}\ntarget: {reference: "
-                 "tgt.obj}\nmarkers: m.yml\n", MeshError, r"gone\.obj: no such mesh file",
-                 id="no-pose"),  # run reads every pose before corresponding
-    pytest.param("source: {reference: src.obj, poses: [p1.obj, src2.obj]}\ntarget: {reference: "
-                 "tgt.obj}\nmarkers: m.yml\n", PoseError, r"src2\.obj: has 42 vertices, the "
-                 r"source reference \(src\.obj\) has 162", id="bad-pose"),
-    pytest.param("source: {reference: src.obj, poses: [p1.obj]}\ntarget: {reference: tgt.obj}\n"
-                 "markers: ['0:0', '1:999']\n", MarkerError, r"job\.yml: markers\[1\]: target "
-                 r"vertex 999 is out of range \(the target mesh has 162 vertices; indices are "
-                 r"0-based\)", id="marker-out-of-range"),
-    pytest.param("source: {reference: src.obj, poses: [p1.obj], pose_scale: -1}\ntarget: "
-                 "{reference: tgt.obj}\nmarkers: m.yml\n", ConfigError, r"job\.yml: "
-                 r"source\.pose_scale: expected a positive number or 'auto', found -1",
-                 id="bad-pose-scale"),
-    pytest.param("source: {reference: src.obj, poses: [p1.obj]}\ntarget: {reference: tgt.obj}\n"
-                 "markers: m.yml\nsettings: {w_smoth: 2}\n", ConfigError,
-                 r"job\.yml: settings: unknown setting 'w_smoth'", id="unknown-setting"),
-    pytest.param("source: {reference: '~nosuchuser/src.obj', poses: [p1.obj]}\ntarget: "
-                 "{reference: tgt.obj}\nmarkers: m.yml\n", ConfigError,
-                 r"job\.yml: source\.reference: '~nosuchuser/src\.obj' is not a usable path",
-                 id="unknown-home"),
-    pytest.param("source: {reference: \"src\\0.obj\", poses: [p1.obj]}\ntarget: {reference: "
-                 "tgt.obj}\nmarkers: m.yml\n", ConfigError,
-                 r"job\.yml: source\.reference: 'src\\x00\.obj' is not a usable path",
-                 id="nul-in-path"),
-]
-
-
-def bad_config(inputs: Path, tmp: Path, content) -> Path:
-    for name in ("src.obj", "tgt.obj", "p1.obj", "m.yml"):
-        shutil.copy(inputs / name, tmp / name)
-    write_obj_text(tmp / "src2.obj", *icosphere(1))
-    return put(tmp / "job.yml", content)
-
-
-@pytest.mark.parametrize(("content", "error", "match"), BAD_CONFIGS)
-def test_bad_config_library(inputs, tmp_path, content, error, match):
-    with pytest.raises(error, match=match):
-        run_config(bad_config(inputs, tmp_path, content), out_dir=tmp_path / "o", html=False)
-    assert not (tmp_path / "o").exists()
-
-
-@pytest.mark.parametrize(("content", "error", "match"), BAD_CONFIGS)
-def test_bad_config_cli(inputs, earlier, tmp_path, capsys, content, error, match):
-    assert_fails_cleanly(["run", bad_config(inputs, tmp_path, content)], match, capsys,
-                         tmp_path, earlier)
 
 
 # --------------------------------------------------------------------------------------
@@ -673,8 +304,9 @@ def commands(inputs: Path) -> dict[str, list]:
     }
 
 
-@pytest.mark.parametrize("command", ["correspond", "transfer", "run"])
-@pytest.mark.parametrize("where", ["is-a-file", "under-a-file"])
+@pytest.mark.parametrize(("command", "where"), [("correspond", "is-a-file"),
+                                                ("transfer", "under-a-file"),
+                                                ("run", "is-a-file"), ("run", "under-a-file")])
 def test_output_folder_cannot_be_created(inputs, tmp_path, capsys, command, where):
     blocker = tmp_path / "results"
     blocker.write_text("a regular file, not a folder\n")
@@ -687,17 +319,6 @@ def test_output_folder_cannot_be_created(inputs, tmp_path, capsys, command, wher
     assert_one_line_error(code, stdout, err, match)
     assert blocker.read_text() == "a regular file, not a folder\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]  # no stray temp files
-
-
-def test_output_folder_library(inputs, tmp_path):
-    blocker = tmp_path / "results"
-    blocker.write_text("x")
-    with pytest.raises(OutputError, match=r"results: is a file, not a folder"):
-        run_correspond(inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml",
-                       out_dir=blocker, html=False)
-    with pytest.raises(OutputError, match=r"results/o: cannot be created"):
-        run_transfer([inputs / "p1.obj"], out_dir=blocker / "o", html=False,
-                     correspondence=inputs / "corr" / "correspondence.npz")
 
 
 def test_read_only_output_folder(inputs, earlier, tmp_path, capsys):
@@ -1047,19 +668,14 @@ def test_pose_scale_mismatch_warns_and_auto_fixes(inputs, tmp_path, capsys):
 def test_outputs_are_deterministic(inputs, tmp_path, capsys):
     """Same inputs, byte-identical OBJ and npz: twice in this process and once in another
     (another hash seed)."""
-    def job(out: Path) -> list[list]:
-        return [["correspond", inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml", "--out",
-                 out, "--no-html", "-q"],
-                ["transfer", "--poses", inputs / "p1.obj", inputs / "p2.obj", "--out", out,
-                 "--no-html", "-q"]]
+    def job(out: Path) -> list:
+        return ["run", inputs / "job.yml", "--out", out, "--no-html", "-q"]
 
     for name in ("a", "b"):
-        for argv in job(tmp_path / name):
-            assert run_cli(argv, capsys)[0] == 0
+        assert run_cli(job(tmp_path / name), capsys)[0] == 0
     env = {**os.environ, "PYTHONHASHSEED": "12345"}
-    for argv in job(tmp_path / "c"):
-        subprocess.run([sys.executable, "-m", "deftransfer", *map(str, argv)], check=True,
-                       env=env, cwd=ROOT, capture_output=True)
+    subprocess.run([sys.executable, "-m", "deftransfer", *map(str, job(tmp_path / "c"))],
+                   check=True, env=env, cwd=ROOT, capture_output=True)
     runs = [snapshot(tmp_path / name) for name in ("a", "b", "c")]
     assert sorted(runs[0]) == ["correspondence.npz", "p1.obj", "p2.obj"]
     assert runs[0] == runs[1] == runs[2]

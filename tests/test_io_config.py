@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from conftest import put
 
 from deftransfer.errors import ConfigError
 from deftransfer.io import read_config
@@ -22,9 +23,6 @@ def test_config_paths_relative_to_config(tmp_path):
     (sub / "d.yml").write_text("source: {reference: s.obj}\ntarget: {reference: t.obj}\n"
                                "markers: m.txt\n")
     np.testing.assert_array_equal(read_config(sub / "d.yml").markers, [[0, 1]])
-    (sub / "e.yml").write_text("source: {reference: s.obj}\nmarkers: ['0:1']\n")
-    with pytest.raises(ConfigError, match="needs a 'target:' mapping"):
-        read_config(sub / "e.yml")
 
 
 def test_constraints_section(tmp_path):
@@ -97,3 +95,33 @@ def test_unknown_config_keys_are_refused_with_the_known_ones(tmp_path, text, mat
     (tmp_path / "c.yml").write_text("".join(base.values()) + text)
     with pytest.raises(ConfigError, match=match):
         read_config(tmp_path / "c.yml")
+
+
+GOOD = "source: {reference: s.obj}\ntarget: {reference: t.obj}\nmarkers: ['0:1']\n"
+BAD_CONFIGS = [
+    pytest.param(None, r"job\.yml: no such YAML file", id="missing"),
+    pytest.param("source: [a\n", r"job\.yml: not valid YAML", id="invalid-yaml"),
+    pytest.param("- a\n- b\n", r"job\.yml: expected a YAML mapping at the top level, found list",
+                 id="not-a-mapping"),
+    pytest.param("source: {reference: s.obj}\nmarkers: ['0:1']\n",
+                 r"job\.yml: needs a 'target:' mapping", id="no-target"),
+    pytest.param(GOOD.replace("s.obj}", "s.obj, pose_scale: -1}"),
+                 r"job\.yml: source\.pose_scale: expected a positive number or 'auto', found -1",
+                 id="negative-pose-scale"),
+    pytest.param(GOOD.replace("s.obj}", "s.obj, pose_scale: .inf}"),  # accepted once
+                 r"job\.yml: source\.pose_scale: expected a positive number or 'auto', found inf",
+                 id="infinite-pose-scale"),
+    # Paths that escaped as RuntimeError or ValueError once.
+    pytest.param(GOOD.replace("s.obj", "'~nosuchuser/s.obj'"),
+                 r"job\.yml: source\.reference: '~nosuchuser/s\.obj' is not a usable path",
+                 id="unknown-home"),
+    pytest.param(GOOD.replace("s.obj", '"s\\0.obj"'),
+                 r"job\.yml: source\.reference: 's\\x00\.obj' is not a usable path",
+                 id="nul-in-path"),
+]
+
+
+@pytest.mark.parametrize(("content", "match"), BAD_CONFIGS)
+def test_a_bad_config_is_refused_naming_the_file_and_key(tmp_path, content, match):
+    with pytest.raises(ConfigError, match=match):
+        read_config(put(tmp_path / "job.yml", content))

@@ -2,6 +2,7 @@ import re
 
 import numpy as np
 import pytest
+from conftest import FOLDER, put
 
 from deftransfer.errors import MarkerError
 from deftransfer.io import parse_markers, read_markers
@@ -29,16 +30,12 @@ def test_marker_formats(tmp_path, name, text):
 @pytest.mark.parametrize(
     ("obj", "match"),
     [
-        ([], "no markers"),
-        (["1:2", "1:3"], r"source vertex 1 is given 2 different targets \[2, 3\]"),
-        (["1:-2"], r"markers\[0\]: '-2' is not a vertex index|negative"),
-        ([[1.5, 2]], r"markers\[0\]: 1.5 is not a vertex index"),
         (["12"], r"markers\[0\]: '12' is not a marker"),
         ([[1, 2, 3]], r"is not a \[source, target\] pair"),
         ("nonsense", "expected a list of markers"),
     ],
 )
-def test_bad_markers(obj, match):
+def test_a_marker_that_is_not_a_pair_is_refused(obj, match):
     with pytest.raises(MarkerError, match=match):
         parse_markers(obj, "markers")
 
@@ -47,15 +44,63 @@ def test_marker_repeats_dropped():
     np.testing.assert_array_equal(parse_markers(["1:2", "1:2", "3:4"], "m"), [[1, 2], [3, 4]])
 
 
-def test_bad_marker_files(tmp_path):
-    (tmp_path / "bad.yml").write_text("markers: [1:2\n")
-    with pytest.raises(MarkerError, match=r"bad\.yml: not valid YAML"):
-        read_markers(tmp_path / "bad.yml")
-    (tmp_path / "count.cons").write_text("3\n1, 2\n")
-    with pytest.raises(MarkerError, match="says 3 markers but 1 follow"):
-        read_markers(tmp_path / "count.cons")
-    with pytest.raises(MarkerError, match="no such marker file"):
-        read_markers(tmp_path / "missing.yml")
+BAD_MARKERS = [
+    pytest.param("m.yml", None, r"m\.yml: no such marker file; check the path", id="missing"),
+    pytest.param("m.yml", FOLDER, r"m\.yml: is a folder, not a marker file", id="a-folder"),
+    pytest.param("m.yml", "markers: ['0:0', '1:1'\n", r"m\.yml: not valid YAML \(line 2\)",
+                 id="invalid-yaml"),
+    pytest.param("m.yml", "markers:\n\t- 0:0\n", r"m\.yml: not valid YAML \(line 2\): found "
+                 r"character '\\t'", id="tab-in-yaml"),
+    pytest.param("m.yml", b"markers: ['0:0'\xff\xfe]\n", r"m\.yml: not a text file",
+                 id="not-utf8"),
+    pytest.param("m.yml", "markers: ['0:0', '-3:1']\n",
+                 r"m\.yml: markers\[1\]: vertex index -3 is negative \(indices are 0-based\)",
+                 id="negative"),
+    pytest.param("m.yml", "markers: [[0, 0], [1, -1]]\n",
+                 r"m\.yml: markers\[1\]: vertex index -1 is negative", id="negative-pair"),
+    pytest.param("m.txt", "0 0\n-1 4\n", r"m\.txt: line 2: vertex index -1 is negative",
+                 id="txt-negative"),
+    pytest.param("m.yml", "markers: [[0, 0], [1.5, 2]]\n",
+                 r"m\.yml: markers\[1\]: 1\.5 is not a vertex index \(expected a whole number, "
+                 r"0-based\)", id="non-integer"),
+    pytest.param("m.yml", "markers: ['0:0', 'nose:tip']\n",
+                 r"m\.yml: markers\[1\]: 'nose' is not a vertex index", id="names-not-indices"),
+    pytest.param("m.yml", "markers: [{0: 0}, {1: 2}, {1: 3}]\n",
+                 r"m\.yml: markers: source vertex 1 is given 2 different targets \[2, 3\]; "
+                 r"keep one", id="two-targets"),
+    pytest.param("m.yml", "markers: []\n", r"m\.yml: markers: no markers; give at least one "
+                 r"source:target vertex pair", id="no-markers"),
+    pytest.param("m.yml", "", r"m\.yml: no markers; give at least one", id="empty-file"),
+    pytest.param("m.txt", "# only a comment\n", r"m\.txt: no markers", id="empty-txt"),
+    pytest.param("m.cons", "3\n1, 2\n",
+                 r"m\.cons: the first line says 3 markers but 1 follow; fix the count",
+                 id="cons-count"),
+    pytest.param("m.yml", "source: a.obj\n", r"m\.yml: has no 'markers:' list", id="no-key"),
+    # Inputs that escaped as OverflowError, ValueError or RecursionError once.
+    pytest.param("m.yml", "markers: [['" + "9" * 5000 + "', 1]]\n",
+                 r"m\.yml: markers\[0\]: '9{80}…' \(5000 characters\) is not a vertex index",
+                 id="5000-digit-string"),
+    pytest.param("m.yml", "markers: [[" + "9" * 5000 + ", 1]]\n",
+                 r"m\.yml: not valid YAML: Exceeds the limit \(4300 digits\)",
+                 id="5000-digit-int"),
+    pytest.param("m.yml", "markers: [[99999999999999999999999, 1]]\n",
+                 r"m\.yml: markers\[0\]: vertex index 99999999999999999999999 is out of range "
+                 r"\(far more than any mesh's vertex count", id="beyond-int64"),
+    pytest.param("m.txt", "99999999999999999999999 1\n",
+                 r"m\.txt: line 1: vertex index 99999999999999999999999 is out of range",
+                 id="txt-beyond-int64"),
+    pytest.param("m.yml", "markers: [{2001-02-30: 1}]\n",
+                 r"m\.yml: not valid YAML: day is out of range for month", id="impossible-date"),
+    pytest.param("m.yml", "markers: [!!int 1.5]\n", r"m\.yml: not valid YAML", id="yaml-tag"),
+    pytest.param("m.yml", "[" * 3000 + "]" * 3000, r"m\.yml: not valid YAML: nested too deeply",
+                 id="nested-too-deep"),
+]
+
+
+@pytest.mark.parametrize(("name", "content", "match"), BAD_MARKERS)
+def test_a_bad_marker_file_is_refused_naming_the_file_and_entry(tmp_path, name, content, match):
+    with pytest.raises(MarkerError, match=match):
+        read_markers(put(tmp_path / name, content))
 
 
 def test_config_can_serve_as_marker_file(tmp_path):

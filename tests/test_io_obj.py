@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import QUAD_OBJ, icosphere, write_obj_text
+from conftest import FOLDER, QUAD_OBJ, bend, icosphere, put, write_obj_text
 
 from deftransfer.errors import MeshError, PoseError
 from deftransfer.io import obj_bytes, read_obj, read_obj_pose, recomputed_normals, write_obj
@@ -86,44 +86,111 @@ def test_crlf_files_stay_crlf(tmp_path):
     assert data.count(b"\r\n") == 4 and b"\n" not in data.replace(b"\r\n", b"")
 
 
-def test_pose_reader_checks_connectivity(tmp_path, sphere):
+def test_pose_reader_reads_the_positions_of_a_reposed_reference(tmp_path, sphere):
     V, F = sphere
     ref = read_obj(write_obj_text(tmp_path / "ref.obj", V, F))
     pose = read_obj_pose(write_obj_text(tmp_path / "p.obj", V * 2, F), ref)
     np.testing.assert_allclose(pose, V * 2)
-    with pytest.raises(PoseError, match=r"bad\.obj: its faces differ from the source reference"):
-        read_obj_pose(write_obj_text(tmp_path / "bad.obj", V, F[:, [0, 2, 1]]), ref)
-    with pytest.raises(PoseError, match=r"few\.obj: has 161 vertices, the source reference"):
-        read_obj_pose(write_obj_text(tmp_path / "few.obj", V[:-1], F[F.max(1) < 161]), ref)
 
 
-@pytest.mark.parametrize(
-    ("text", "match"),
-    [
-        ("", "the file is empty"),
-        ("v 0 0 0\nv 1 0 0\nv 0 1 0\n", "no faces"),
-        ("f 1 2 3\n", "no vertices"),
-        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n", r"line 4: vertex index 4 is out of range"),
-        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 0\n", r"vertex index 0 is out of range"),
-        ("v 0 0 0\nv 1 0 x\nv 0 1 0\nf 1 2 3\n", r"line 2: a vertex needs three numbers"),
-        ("v 0 0 0\nv 1 0 nan\nv 0 1 0\nf 1 2 3\n", r"line 2: a vertex coordinate is not finite"),
-        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n", r"line 4: a face needs at least 3 vertices"),
-        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1/a 2 3\n", r"malformed face corner '1/a'"),
-    ],
-)
-def test_bad_obj_files(tmp_path, text, match):
-    path = tmp_path / "bad.obj"
-    path.write_text(text)
+V3 = "v 0 0 0\nv 1 0 0\nv 0 1 0\n"
+VT_VN = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvn 0 0 1\n"
+BAD_MESHES = [
+    pytest.param(None, r"bad\.obj: no such mesh file; check the path", id="missing"),
+    pytest.param(FOLDER, r"bad\.obj: is a folder, not a mesh file", id="a-folder"),
+    pytest.param("", r"bad\.obj: the file is empty", id="empty"),
+    pytest.param(" \n\t\n", r"bad\.obj: the file is empty", id="blank"),
+    pytest.param(b"\x89PNG\r\n\x1a\n\0\0\0\rIHDR" + bytes(range(256)),
+                 r"bad\.obj: is a binary file, not a text OBJ mesh", id="binary-garbage"),
+    pytest.param(bytes(range(1, 256)) * 3, r"bad\.obj: no vertices \('v' lines\)",
+                 id="garbage-without-nul"),
+    pytest.param("f 1 2 3\n", r"bad\.obj: no vertices \('v' lines\); is this an OBJ mesh\?",
+                 id="faces-only"),
+    pytest.param(V3, r"bad\.obj: no faces \('f' lines\); deftransfer needs a surface mesh",
+                 id="no-faces"),
+    pytest.param(V3 + "f 1 2 4\n", r"bad\.obj: line 4: vertex index 4 is out of range \(the "
+                 r"file has 3 vertex records; OBJ indices start at 1\)", id="index-out-of-range"),
+    pytest.param(V3 + "f 1 2 -4\n", r"bad\.obj: line 4: vertex index -4 is out of range",
+                 id="negative-index-out-of-range"),
+    pytest.param(V3 + "f 0 1 2\n", r"bad\.obj: line 4: vertex index 0 is out of range",
+                 id="index-zero"),
+    # Indices beyond int64 escaped as OverflowError once, in each corner form.
+    pytest.param(V3 + "f 1 2 99999999999999999999999\n",
+                 r"bad\.obj: line 4: face corner '9+' has an index out of range \(far more than "
+                 r"the file's records; OBJ indices start at 1\)", id="huge-index"),
+    pytest.param(VT_VN + "f 1/1 2/1 -99999999999999999999999/1\n",
+                 r"bad\.obj: line 6: face corner '-9+/1' has an index out of range",
+                 id="huge-negative-index-v-vt"),
+    pytest.param(VT_VN + "f 1//1 2//1 3//99999999999999999999999\n",
+                 r"bad\.obj: line 6: face corner '3//9+' has an index out of range",
+                 id="huge-normal-index"),
+    pytest.param("v 0 0 0\nv 1 0 zero\nv 0 1 0\nf 1 2 3\n",
+                 r"bad\.obj: line 2: a vertex needs three numbers, found 'v 1 0 zero'",
+                 id="non-numeric"),
+    pytest.param("v 0 0 0\nv 1 0\nv 0 1 0\nf 1 2 3\n",
+                 r"bad\.obj: line 2: a vertex needs three numbers", id="two-coordinates"),
+    pytest.param("v 0 0 0\nv 1 0 nan\nv 0 1 0\nf 1 2 3\n",
+                 r"bad\.obj: line 2: a vertex coordinate is not finite \('v 1 0 nan'\)", id="nan"),
+    pytest.param("v 0 0 0\nv 1 0 0\nv 0 -inf 0\nf 1 2 3\n",
+                 r"bad\.obj: line 3: a vertex coordinate is not finite", id="inf"),
+    pytest.param("v 0 0 0\nv 1e999 0 0\nv 0 1 0\nf 1 2 3\n",
+                 r"bad\.obj: line 2: a vertex coordinate is not finite", id="overflow"),
+    pytest.param(V3 + "f 1 2 3\nf 1 2\n", r"bad\.obj: line 5: a face needs at least 3 vertices, "
+                 r"found 2 \('f 1 2'\)", id="two-corner-face"),
+    pytest.param(V3 + "f 1 2 3/x\n", r"bad\.obj: line 4: malformed face corner '3/x'",
+                 id="bad-corner"),
+]
+
+
+@pytest.mark.parametrize(("content", "match"), BAD_MESHES)
+def test_a_bad_mesh_file_is_refused_naming_the_file_and_line(tmp_path, content, match):
     with pytest.raises(MeshError, match=match):
-        read_obj(path)
+        read_obj(put(tmp_path / "bad.obj", content))
 
 
-def test_missing_and_binary_obj(tmp_path):
-    with pytest.raises(MeshError, match=r"nope\.obj: no such mesh file"):
-        read_obj(tmp_path / "nope.obj")
-    (tmp_path / "bin.obj").write_bytes(b"\x89PNG\0\0\x01")
-    with pytest.raises(MeshError, match="binary file"):
-        read_obj(tmp_path / "bin.obj")
+def bad_pose(path, V, F, kind: str):
+    """A pose file of the reference (V, F) broken in the way ``kind`` says."""
+    P = bend(V, 0.3)
+    if kind == "fewer":
+        write_obj_text(path, *icosphere(1))
+    elif kind == "more":
+        write_obj_text(path, np.vstack([P, [[0.0, 0.0, 0.0]]]), F)
+    elif kind == "flipped":
+        write_obj_text(path, P, F[:, [0, 2, 1]])
+    elif kind == "nan":
+        P[5, 1] = np.nan
+        write_obj_text(path, P, F)  # the reference's face lines: only the v records are parsed
+    elif kind == "inf-with-uvs":
+        P[0, 0] = np.inf
+        lines = [f"v {x!r} {y!r} {z!r}" for x, y, z in P.tolist()] + ["vt 0 0"]
+        lines += [f"f {a}/1 {b}/1 {c}/1" for a, b, c in F + 1]  # other face lines: parsed in full
+        path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+BAD_POSES = [
+    pytest.param("missing", MeshError, r"missing\.obj: no such mesh file", id="missing"),
+    pytest.param("fewer", PoseError, r"fewer\.obj: has 42 vertices, the source reference "
+                 r"\(src\.obj\) has 162; a pose must be the reference mesh re-posed", id="fewer"),
+    pytest.param("more", PoseError, r"more\.obj: has 163 vertices, the source reference "
+                 r"\(src\.obj\) has 162", id="more"),
+    pytest.param("flipped", PoseError, r"flipped\.obj: its faces differ from the source "
+                 r"reference \(src\.obj\); a pose must keep the reference's connectivity",
+                 id="connectivity"),
+    pytest.param("nan", MeshError, r"nan\.obj: line 6: a vertex coordinate is not finite",
+                 id="nan"),
+    pytest.param("inf-with-uvs", MeshError, r"inf-with-uvs\.obj: line 1: a vertex coordinate "
+                 r"is not finite", id="inf"),
+]
+
+
+@pytest.mark.parametrize(("kind", "error", "match"), BAD_POSES)
+def test_a_bad_pose_file_is_refused_naming_it_and_the_reference(tmp_path, sphere, kind, error,
+                                                                match):
+    V, F = sphere
+    reference = read_obj(write_obj_text(tmp_path / "src.obj", V, F))
+    with pytest.raises(error, match=match):
+        read_obj_pose(bad_pose(tmp_path / f"{kind}.obj", V, F, kind), reference)
 
 
 def _pywavefront_mesh(path):

@@ -1,10 +1,25 @@
+"""The commands as library calls: what they check before writing, and that a refusal
+writes nothing."""
+
+import os
+import shutil
 import time
 
 import numpy as np
-from conftest import icosphere, write_obj_text
+import pytest
+from conftest import icosphere, put, write_obj_text
 
 from deftransfer import diagnostics
-from deftransfer.pipeline import run_correspond
+from deftransfer.errors import (
+    ConfigError,
+    CorrespondenceError,
+    MarkerError,
+    MeshError,
+    OutputError,
+    PoseError,
+)
+from deftransfer.io import read_obj
+from deftransfer.pipeline import run_config, run_correspond, run_transfer
 
 
 def test_the_checks_time_counts_the_marker_checks_before_the_correspondence(
@@ -24,3 +39,104 @@ def test_the_checks_time_counts_the_marker_checks_before_the_correspondence(
     assert report.timings["checks"] >= 0.3
     assert set(report.timings) >= {"load", "checks", "correspondence", "deformation", "matching"}
     assert [p.name for p in report.files] == ["correspondence.npz"]
+
+
+@pytest.mark.parametrize(("name", "content", "match"), [
+    pytest.param("m.yml", "markers: ['0:0', '1:1', '900:2']\n",
+                 r"m\.yml: markers\[2\]: source vertex 900 is out of range \(the source mesh has "
+                 r"162 vertices; indices are 0-based\)", id="source"),
+    pytest.param("m.yml", "markers: ['0:0', '1:162']\n",
+                 r"m\.yml: markers\[1\]: target vertex 162 is out of range \(the target mesh has "
+                 r"162 vertices; indices are 0-based\)", id="target"),
+    pytest.param("m.txt", "0 0\n1 1\n2 5000\n",
+                 r"m\.txt: markers\[2\]: target vertex 5000 is out of range", id="txt"),
+    pytest.param("m.cons", "2\n0, 0\n999, 1\n",
+                 r"m\.cons: markers\[1\]: source vertex 999 is out of range", id="cons"),
+])
+def test_an_out_of_range_marker_names_its_file_and_entry_and_writes_nothing(
+        inputs, tmp_path, name, content, match):
+    with pytest.raises(MarkerError, match=match):
+        run_correspond(inputs / "src.obj", inputs / "tgt.obj", put(tmp_path / name, content),
+                       out_dir=tmp_path / "o", html=False)
+    assert not (tmp_path / "o").exists()
+
+
+def job_with(inputs, folder, config: str):
+    for name in ("src.obj", "tgt.obj", "p1.obj", "m.yml"):
+        shutil.copy(inputs / name, folder / name)
+    write_obj_text(folder / "src2.obj", *icosphere(1))
+    return put(folder / "job.yml", config)
+
+
+JOB = ("source: {reference: src.obj, poses: [p1.obj]}\ntarget: {reference: tgt.obj}\n"
+       "markers: m.yml\n")
+
+
+@pytest.mark.parametrize(("config", "error", "match"), [
+    pytest.param(JOB.replace("src.obj,", "nope.obj,"), MeshError,
+                 r"nope\.obj: no such mesh file", id="no-mesh"),
+    pytest.param(JOB.replace("[p1.obj]", "[p1.obj, gone.obj]"), MeshError,
+                 r"gone\.obj: no such mesh file", id="no-pose"),  # every pose read first
+    pytest.param(JOB.replace("[p1.obj]", "[p1.obj, src2.obj]"), PoseError,
+                 r"src2\.obj: has 42 vertices, the source reference \(src\.obj\) has 162",
+                 id="bad-pose"),
+    pytest.param(JOB.replace("markers: m.yml", "markers: ['0:0', '1:999']"), MarkerError,
+                 r"job\.yml: markers\[1\]: target vertex 999 is out of range \(the target mesh "
+                 r"has 162 vertices; indices are 0-based\)", id="marker-out-of-range"),
+    pytest.param(JOB + "settings: {w_smoth: 2}\n", ConfigError,
+                 r"job\.yml: settings: unknown setting 'w_smoth'", id="unknown-setting"),
+])
+def test_a_config_whose_files_do_not_fit_is_refused_before_anything_is_written(
+        inputs, tmp_path, config, error, match):
+    with pytest.raises(error, match=match):
+        run_config(job_with(inputs, tmp_path, config), out_dir=tmp_path / "o", html=False)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.fixture(scope="module")
+def side(inputs, tmp_path_factory):
+    """A correspondence made for a copy of the target (the tests edit that copy)."""
+    folder = tmp_path_factory.mktemp("side")
+    shutil.copy(inputs / "tgt.obj", folder / "tgt.obj")
+    run_correspond(inputs / "src.obj", folder / "tgt.obj", inputs / "m.yml", out_dir=folder,
+                   html=False)
+    return folder
+
+
+@pytest.mark.parametrize("edit", ["moved-vertex", "appended-comment", "deleted"])
+def test_a_correspondence_for_a_target_edited_since_is_refused(inputs, side, tmp_path, edit):
+    tgt = side / "tgt.obj"
+    original = tgt.read_bytes()
+    try:
+        if edit == "moved-vertex":
+            mesh = read_obj(tgt)
+            write_obj_text(tgt, mesh.V * 1.01, mesh.F)
+            match = (r"tgt\.obj: the target changed since correspondence\.npz was made; run "
+                     r"deftransfer correspond again")
+        elif edit == "appended-comment":
+            with open(tgt, "a") as fh:
+                fh.write("# edited\n")
+            match = r"tgt\.obj: the target changed since correspondence\.npz was made"
+        else:
+            os.remove(tgt)
+            match = (r"correspondence\.npz: cannot read its target mesh \(.*tgt\.obj: no such "
+                     r"mesh file; check the path\); put the target back or run deftransfer "
+                     r"correspond again")
+        with pytest.raises(CorrespondenceError, match=match):
+            run_transfer([inputs / "p1.obj"], out_dir=tmp_path / "o", html=False,
+                         correspondence=side / "correspondence.npz")
+    finally:
+        tgt.write_bytes(original)
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_output_folder_that_is_a_file_or_under_one_is_refused(inputs, tmp_path):
+    blocker = tmp_path / "results"
+    blocker.write_text("x")
+    with pytest.raises(OutputError, match=r"results: is a file, not a folder"):
+        run_correspond(inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml",
+                       out_dir=blocker, html=False)
+    with pytest.raises(OutputError, match=r"results/o: cannot be created"):
+        run_transfer([inputs / "p1.obj"], out_dir=blocker / "o", html=False,
+                     correspondence=inputs / "corr" / "correspondence.npz")
+    assert blocker.read_text() == "x" and os.listdir(tmp_path) == ["results"]
