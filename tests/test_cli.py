@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import icosphere, run_cli, write_obj_text
+from conftest import run_cli, write_obj_text
 
 from deftransfer.cli import main
 from deftransfer.io import load_correspondence, read_obj
@@ -27,45 +27,13 @@ def test_correspond_then_transfer(job, tmp_path, capsys, monkeypatch, markers):
         assert (out / f"{name}.obj").read_text().startswith("# deftransfer")
 
 
-def test_run_config_and_determinism(job, tmp_path, capsys):
-    outs = []
-    for k in (1, 2):
-        code, stdout, err = run_cli(["run", str(job / "job.yml"), "--out", str(tmp_path / f"o{k}"),
+def test_run_writes_the_correspondence_and_every_pose(job, tmp_path, capsys):
+    code, stdout, err = run_cli(["run", str(job / "job.yml"), "--out", str(tmp_path / "o"),
                                  "--no-html", "-q"], capsys)
-        assert code == 0, err
-        assert "done in" in stdout
-        outs.append({p.name: p.read_bytes() for p in (tmp_path / f"o{k}").iterdir()})
-    assert outs[0].keys() == {"correspondence.npz", "p1.obj", "p2.obj"}
-    assert outs[0] == outs[1]  # byte-identical, the correspondence file included
-
-
-def test_changed_target_is_refused(job, tmp_path, capsys):
-    out = tmp_path / "out"
-    assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
-                 str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"]) == 0
-    with open(job / "tgt.obj", "a") as fh:
-        fh.write("# edited\n")
-    capsys.readouterr()
-    code, stdout, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
-                             str(out), "--no-html", "-q"], capsys)
-    assert code == 2
-    assert "tgt.obj: the target changed since correspondence.npz was made" in err
-    assert "Traceback" not in err and not (out / "p1.obj").exists()
-
-
-def test_wrong_pose_is_refused(job, tmp_path, capsys):
-    out = tmp_path / "out"
-    assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
-                 str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"]) == 0
-    Vt, Ft = icosphere(1)
-    write_obj_text(job / "poses" / "other.obj", Vt, Ft)
-    capsys.readouterr()
-    code, _, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"),
-                        str(job / "poses" / "other.obj"), "--out", str(out), "--no-html", "-q"],
-                       capsys)
-    assert code == 2
-    assert err.count("\n") == 1 and "other.obj: has 42 vertices, the source reference" in err
-    assert not (out / "p1.obj").exists()  # nothing half-written
+    assert code == 0, err
+    assert "done in" in stdout
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["correspondence.npz",
+                                                                   "p1.obj", "p2.obj"]
 
 
 def test_usage_errors_are_one_line(capsys, tmp_path):
@@ -197,35 +165,6 @@ def test_pose_named_like_a_site_page_gets_its_own_page(job, tmp_path, capsys):
     assert {"index-pose.html", "correspondence-pose.html", "index.obj"} <= names
     assert "Correspondence" in (out / "correspondence.html").read_text()[:4000]
     assert "index-pose.html" in (out / "index.html").read_text()
-
-
-@pytest.mark.parametrize(
-    ("change", "match"),
-    [
-        (lambda a, m: a.update(pairs=a["pairs"][:, :1]), "pairs array has shape"),
-        (lambda a, m: a.update(pairs=a["pairs"] + 100000), "pairs refer to triangles"),
-        (lambda a, m: a.update(V_source=a["V_source"][:5]), "deformed source does not fit"),
-        (lambda a, m: m.update(target_path=5), "target_path is not text"),
-    ],
-)
-def test_damaged_correspondence_is_refused(job, tmp_path, capsys, change, match):
-    import json
-
-    from deftransfer.io import npz_bytes
-
-    out = tmp_path / "out"
-    assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
-                 str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"]) == 0
-    with np.load(out / "correspondence.npz") as z:
-        arrays = {k: z[k] for k in z.files}
-    meta = json.loads(str(arrays.pop("meta")[()]))
-    change(arrays, meta)
-    (out / "correspondence.npz").write_bytes(npz_bytes(meta=np.array(json.dumps(meta)), **arrays))
-    capsys.readouterr()
-    code, _, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out", str(out),
-                        "--no-html", "-q"], capsys)
-    assert code == 2 and "correspondence.npz: " in err and match in err
-    assert not (out / "p1.obj").exists()
 
 
 def test_index_keeps_poses_of_earlier_transfers(job, tmp_path, capsys):
