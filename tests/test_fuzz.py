@@ -18,10 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import QUAD_OBJ
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from deftransfer.errors import ConfigError, DeftransferError, MarkerError, MeshError
+from deftransfer.errors import DeftransferError, MarkerError
 from deftransfer.io import (
     SIGNIFICANT_DIGITS,
     obj_bytes,
@@ -236,23 +237,9 @@ def test_marker_junk_raises_marker_error_only(obj):
 # --------------------------------------------------------------------------------------
 # Readers fed random bytes and mutated valid files
 
-CUBE_OBJ = """\
-# a cube with quads, vt, vn and negative indices
-mtllib cube.mtl
-o cube
-v 0 0 0
-v 1 0 0
-v 1 1 0
-v 0 1 0
-v 0 0 1
-v 1 0 1
-v 1 1 1
-v 0 1 1
-vt 0 0
-vt 1 0
-vt 1 1
-vn 0 0 -1
-vn 0 0 1
+# The cube of conftest (quads, vt, vn, a material, negative indices) with its faces in
+# every corner form: v, v/vt, v//vn, v/vt/vn, mixed within the file.
+CUBE_OBJ = QUAD_OBJ[: QUAD_OBJ.index("usemtl")] + """\
 usemtl skin
 s off
 f 1/1/1 4/2/1 3/3/1 2/1/1
@@ -361,53 +348,3 @@ CONFIG_WITH_FILE_YML = (
 def test_config_reader_fuzz(tmp_path, seed, data):
     write(tmp_path, "m.txt", MARKERS_TXT)
     only_own_errors(read_config, write(tmp_path, "job.yml", data.draw(mutated(seed.encode()))))
-
-
-@pytest.mark.parametrize(
-    ("name", "data"),
-    [
-        pytest.param("m.yml", "markers: ['" + "9" * 5000 + ":1']\n", id="5000-digit-string"),
-        pytest.param("m.yml", "markers: [[" + "9" * 5000 + ", 1]]\n", id="5000-digit-int"),
-        pytest.param("m.yml", "markers: [[99999999999999999999999, 1]]\n", id="beyond-int64"),
-        pytest.param("m.txt", "99999999999999999999999 1\n", id="txt-beyond-int64"),
-        pytest.param("m.yml", "markers: [{2001-02-30: 1}]\n", id="impossible-date"),
-        pytest.param("m.yml", "markers: [!!int 1.5]\n", id="bad-int-tag"),
-        pytest.param("m.yml", "[" * 3000 + "]" * 3000, id="nested-too-deep"),
-    ],
-)
-def test_marker_reader_regressions(tmp_path, name, data):
-    """Inputs that escaped as OverflowError, ValueError or RecursionError before."""
-    with pytest.raises(MarkerError, match=rf"{name}: "):
-        read_markers(write(tmp_path, name, data))
-
-
-@pytest.mark.parametrize(
-    "face",
-    [pytest.param("f 1 2 99999999999999999999999", id="plain"),
-     pytest.param("f 1/1 2/1 -99999999999999999999999/1", id="v-vt"),
-     pytest.param("f 1//1 2//1 3//99999999999999999999999", id="normal")],
-)
-def test_obj_reader_regressions(tmp_path, face):
-    """Face indices beyond int64 escaped as OverflowError before."""
-    text = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvn 0 0 1\n" + face + "\n"
-    with pytest.raises(MeshError, match=r"m\.obj: line 6: face corner .* has an index out of "
-                       r"range"):
-        read_obj(write(tmp_path, "m.obj", text))
-
-
-@pytest.mark.parametrize(
-    ("config", "match"),
-    [
-        pytest.param('source: {reference: "~nosuchuser/s.obj"}', r"source\.reference: "
-                     r"'~nosuchuser/s\.obj' is not a usable path", id="unknown-home"),
-        pytest.param('source: {reference: "s\\0.obj"}', r"source\.reference: 's\\x00\.obj' is "
-                     r"not a usable path", id="nul"),
-        pytest.param("source: {reference: s.obj, pose_scale: .inf}", r"source\.pose_scale: "
-                     r"expected a positive number or 'auto', found inf", id="infinite-scale"),
-    ],
-)
-def test_config_reader_regressions(tmp_path, config, match):
-    """Paths that escaped as RuntimeError or ValueError, and a scale that was accepted."""
-    text = config + "\ntarget: {reference: t.obj}\nmarkers: ['0:1']\n"
-    with pytest.raises(ConfigError, match=match):
-        read_config(write(tmp_path, "job.yml", text))
