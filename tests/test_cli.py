@@ -14,7 +14,10 @@ def test_correspond_then_transfer(job, tmp_path, capsys, monkeypatch, markers):
     code, stdout, err = run_cli(["correspond", "src.obj", "tgt.obj", markers, "--out", str(out),
                              "--no-html", "-q"], capsys)
     assert code == 0, err
-    assert "triangle pairs" in stdout and (out / "correspondence.npz").is_file()
+    assert "triangle pairs" in stdout
+    # Every marker format gives the same pairs (the identity on the icosahedron's corners).
+    np.testing.assert_array_equal(load_correspondence(out / "correspondence.npz").markers,
+                                  [[i, i] for i in (0, 1, 2, 3, 7)])
     monkeypatch.chdir(tmp_path)  # works from any working directory
     code, stdout, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"),
                              str(job / "poses" / "p2.obj"), "--out", str(out), "--no-html",
@@ -128,7 +131,9 @@ def test_configs_point_into_models():
     from deftransfer.io import read_config
 
     # The data configs' files exist only after scripts/get_data.py: check their paths only.
-    for path in sorted((ROOT / "configs").glob("*.yaml")):
+    configs = sorted((ROOT / "configs").glob("*.yaml"))
+    assert configs, ROOT / "configs"
+    for path in configs:
         cfg = yaml.safe_load(path.read_text())
         paths = [cfg["source"]["reference"], cfg["target"]["reference"], cfg["markers"],
                  *cfg["source"]["poses"], *(cfg["target"].get("poses") or [])]
@@ -221,23 +226,34 @@ def test_transfer_with_vertex_constraints(job, tmp_path, capsys):
 
 
 def test_run_constraint_flags_before_the_config_and_switching_them_off(job, tmp_path, capsys):
+    source = read_obj(job / "src.obj")
+    top = source.V.copy()
+    top[source.V[:, 1] > 0.3] += [0.0, 0.15, 0.05]  # the top moves, the bottom stays
+    write_obj_text(job / "top.obj", top, source.F)
     config = job / "job.yml"
-    config.write_text(config.read_text() + "constraints: {fixed: [11]}\n")
+    config.write_text(config.read_text().replace("poses/p2.obj", "top.obj")
+                      + "constraints: {fixed: [11]}\n")
     target = read_obj(job / "tgt.obj").V
-    code, out, err = run_cli(["run", "--still", "--fixed", "12", str(config), "--out",
-                          str(tmp_path / "a"), "--no-html", "-q"], capsys)
-    assert code == 0, err
-    result = read_obj(tmp_path / "a" / "p1.obj").V
+    bottom = target[:, 1] < -0.8
     close = dict(atol=1e-7)  # OBJ files keep 8 significant digits here
-    np.testing.assert_allclose(result[12], target[12], **close)  # the flag replaces the config's
-    assert not np.allclose(result[11], target[11], **close)
-    code, out, err = run_cli(["run", "--no-constraints", str(config), "--out",
-                          str(tmp_path / "b"), "--no-html", "-q"], capsys)
-    assert code == 0, err
-    assert not np.allclose(read_obj(tmp_path / "b" / "p1.obj").V[11], target[11], **close)
-    code, out, err = run_cli(["run", str(config), "--out", str(tmp_path / "c"), "--no-html", "-q"],
-                         capsys)
-    np.testing.assert_allclose(read_obj(tmp_path / "c" / "p1.obj").V[11], target[11], **close)
+
+    def run(name, *flags):
+        """The results for p1 (a bend: every vertex moves) and for top."""
+        code, _, err = run_cli(["run", *flags, str(config), "--out", str(tmp_path / name),
+                                "--no-html", "-q"], capsys)
+        assert code == 0, err
+        return [read_obj(tmp_path / name / f"{pose}.obj").V for pose in ("p1", "top")]
+
+    bent, raised = run("a", "--still", "--fixed", "12")
+    np.testing.assert_allclose(bent[12], target[12], **close)  # the flag replaces the config's
+    assert not np.allclose(bent[11], target[11], **close)
+    np.testing.assert_allclose(raised[bottom], target[bottom], **close)  # --still is taken too
+    bent, raised = run("b", "--no-constraints")
+    assert not np.allclose(bent[11], target[11], **close)
+    assert not np.allclose(raised[bottom], target[bottom], **close)
+    bent, raised = run("c")
+    np.testing.assert_allclose(bent[11], target[11], **close)
+    assert not np.allclose(raised[bottom], target[bottom], **close)
 
 
 def test_demo_runs_after_a_plain_install(tmp_path):

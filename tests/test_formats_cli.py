@@ -1,5 +1,8 @@
 """--format, --fps, --shapes and pose files holding several poses, end to end."""
 
+import json
+import struct
+
 import numpy as np
 import pytest
 from conftest import run_cli, write_obj_text
@@ -16,6 +19,20 @@ from deftransfer.io import (
     pc2_poses,
     read_obj,
 )
+
+
+def glb_times(path) -> list[float]:
+    """The times of a glb's pose animation (its sampler input's bounds: first, last)."""
+    data = path.read_bytes()
+    doc = json.loads(data[20 : 20 + struct.unpack_from("<I", data, 12)[0]])
+    accessor = doc["accessors"][doc["animations"][0]["samplers"][0]["input"]]
+    return [accessor["min"][0], accessor["max"][0]]
+
+
+def mdd_times(path) -> np.ndarray:
+    frames = struct.unpack_from(">i", path.read_bytes())[0]
+    return np.frombuffer(path.read_bytes(), ">f4", frames, 8)
+
 
 READERS = {"glb": glb_poses, "pc2": pc2_poses, "mdd": mdd_poses, "npz": npz_poses}
 WRITERS = {"glb": glb_bytes, "pc2": pc2_bytes, "mdd": mdd_bytes, "npz": npz_pose_bytes}
@@ -45,6 +62,9 @@ def test_every_format_reads_back_as_the_obj_results(job, corresponded, capsys):
         assert names == expected, fmt
         # float32 formats: within float32 rounding of the coordinates (|x| < 2)
         np.testing.assert_allclose(V, obj, rtol=0, atol=2e-6 if fmt != "npz" else 1e-8)
+    # --fps: the glb's animation and the MDD's frame times (PC2 has frames, no times).
+    np.testing.assert_allclose(glb_times(out / "tgt.glb"), [0, 1 / 12], rtol=1e-6)
+    np.testing.assert_allclose(mdd_times(out / "tgt.mdd"), [0, 1 / 12], rtol=1e-6)
 
 
 def test_default_is_obj_only(job, corresponded, capsys):
@@ -105,6 +125,7 @@ def test_config_output_section(job, tmp_path, capsys):
                        capsys)
     assert code == 0, err
     assert {"tgt.glb", "p1.obj", "p2.obj"} <= {p.name for p in out.iterdir()}
+    np.testing.assert_allclose(glb_times(out / "tgt.glb"), [0, 1 / 10], rtol=1e-6)  # fps: 10
     code, _, err = run_cli(["run", str(job / "job.yml"), "--out", str(tmp_path / "o2"),
                         "--no-html", "-q", "--format", "pc2"], capsys)
     assert code == 0, err

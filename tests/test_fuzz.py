@@ -130,8 +130,9 @@ def test_obj_round_trip(tmp_path, case):
         return [ln for ln in b.split(b"\n") if not ln.startswith((b"v ", b"vn "))]
 
     assert rest(data) == rest(text.encode())
-    # Writing is a pure function of the positions: equal inputs, equal bytes.
-    assert obj_bytes(again, again.V) == obj_bytes(again, again.V)
+    # Writing depends on the positions given, not on the mesh's own: the mesh as first
+    # read and as read back (other positions, the same layout) write the same bytes.
+    assert obj_bytes(mesh, again.V) == obj_bytes(again, again.V)
 
 
 @FAST

@@ -776,7 +776,7 @@ def test_hostile_pose_names_in_chromium(hostile_site):
             index = (out / "index.html").resolve().as_uri()
             page.goto(index)
             hrefs = page.eval_on_selector_all("a", "els => els.map(e => e.href)")
-            assert len(hrefs) == len(index_links(out))
+            assert len(hrefs) == len(index_links(out)) > len(HOSTILE_NAMES) // 2
             for i in range(len(hrefs)):
                 page.goto(index)
                 link = page.locator("a").nth(i)

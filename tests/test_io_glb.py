@@ -233,6 +233,7 @@ def test_damaged_glb_raises_pose_errors_only(tmp_path, sphere_poses):
     rng = np.random.default_rng(5)
     data = glb_bytes(sphere_poses)
     json_end = 20 + struct.unpack_from("<I", data, 12)[0]
+    outcomes = set()
     for trial in range(300):
         bad = bytearray(data)
         if trial % 2:
@@ -244,5 +245,8 @@ def test_damaged_glb_raises_pose_errors_only(tmp_path, sphere_poses):
         try:
             names, V = glb_poses(tmp_path / "bad.glb", sphere_poses.mesh)
         except PoseError:
+            outcomes.add("refused")
             continue
+        outcomes.add("read")
         assert V.shape == (len(names), 162, 3)
+    assert outcomes == {"refused", "read"}  # both kinds of damage were met

@@ -67,6 +67,7 @@ def test_damaged_caches_raise_pose_errors_only(tmp_path, poses, write, read):
     """Bytes flipped, cut or appended anywhere: the poses, or a PoseError, nothing else."""
     rng = np.random.default_rng(3)
     data = bytearray(write(poses))
+    outcomes = set()
     for trial in range(200):
         bad = bytearray(data)
         kind = trial % 3
@@ -82,5 +83,8 @@ def test_damaged_caches_raise_pose_errors_only(tmp_path, poses, write, read):
         try:
             names, V = read(path, poses.mesh)
         except PoseError:
+            outcomes.add("refused")
             continue
+        outcomes.add("read")
         assert V.shape == (len(names), 162, 3) and np.isfinite(V).all()
+    assert outcomes == {"refused", "read"}  # both kinds of damage were met
