@@ -89,12 +89,14 @@ def test_auto_prefers_cvxopt_then_cholmod_then_metis_for_large_systems(monkeypat
         resolve_backend("umfpack")
 
 
-def test_metis_ordering_is_a_deterministic_permutation(rng):
+def test_splu_metis_solves_to_the_same_bits_every_time(rng):
+    """METIS seeds its own generator: its ordering, hence every rounding, is the same for
+    each factor of one matrix (the results are reproducible)."""
     pytest.importorskip("pymetis", reason="pymetis is not installed")
     M = mesh_matrix(rng)
-    perm = linalg._metis_ordering(M)
-    np.testing.assert_array_equal(np.sort(perm), np.arange(M.shape[0]))
-    np.testing.assert_array_equal(perm, linalg._metis_ordering(M))
+    B = rng.standard_normal((M.shape[0], 3))
+    first = Factor(M, "splu-metis").solve(B)
+    np.testing.assert_array_equal(Factor(M, "splu-metis").solve(B), first)
 
 
 # FixedSolver
