@@ -27,20 +27,24 @@ def module_files(folder: Path, prefix: tuple[str, ...] = ()) -> dict[str, Path]:
     return found
 
 
+def imported_from(module: str, path: Path, node: ast.ImportFrom) -> str:
+    """The absolute name of the module a ``from ... import`` in ``module`` reads."""
+    if not node.level:
+        return node.module or ""
+    base = module.split(".") if path.name == "__init__.py" else module.split(".")[:-1]
+    parent = base[: len(base) - node.level + 1]  # one level up per extra dot
+    return ".".join(parent + ([node.module] if node.module else []))
+
+
 def imports(module: str, path: Path) -> Iterator[tuple[str, list[str], int]]:
     """``(module imported, names taken from it, line)`` for every import in ``path``."""
-    base = module.split(".") if path.name == "__init__.py" else module.split(".")[:-1]
     for node in ast.walk(ast.parse(path.read_bytes(), str(path))):
         if isinstance(node, ast.Import):
             for alias in node.names:
                 yield alias.name, [], node.lineno
         elif isinstance(node, ast.ImportFrom):
-            if node.level:  # relative: from the package, one level up per extra dot
-                parent = base[: len(base) - node.level + 1]
-                name = ".".join(parent + ([node.module] if node.module else []))
-            else:
-                name = node.module or ""
-            yield name, [alias.name for alias in node.names], node.lineno
+            yield (imported_from(module, path, node), [alias.name for alias in node.names],
+                   node.lineno)
 
 
 def import_graph() -> dict[str, set[str]]:
@@ -110,11 +114,32 @@ def private_names(module: str, path: Path) -> list[str]:
     return found
 
 
+def private_attributes(module: str, path: Path) -> list[str]:
+    """``file:line: X._name`` for every private attribute ``path`` reads from something it
+    imported from the package (``from deftransfer import linalg`` ... ``linalg._solve``)."""
+    tree = ast.parse(path.read_bytes(), str(path))
+    bound: dict[str, str] = {}  # local name -> what it is in the package
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            source = imported_from(module, path, node)
+            if source.split(".")[0] == PACKAGE:
+                bound |= {a.asname or a.name: f"{source}.{a.name}" for a in node.names}
+        elif isinstance(node, ast.Import):
+            bound |= {a.asname: a.name for a in node.names
+                      if a.asname and a.name.split(".")[0] == PACKAGE}
+    return [f"{path.name}:{node.lineno}: {bound[node.value.id]}.{node.attr}"
+            for node in ast.walk(tree)
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+            and node.value.id in bound and node.attr.startswith("_")
+            and not node.attr.endswith("__")]
+
+
 def private_imports() -> list[str]:
-    """:func:`private_names` of every module of the package and of the tests."""
+    """:func:`private_names` and :func:`private_attributes` of every module of the package
+    and of the tests."""
     local = {**module_files(ROOT / PACKAGE, (PACKAGE,)), **module_files(ROOT / "tests")}
     return [f"{path.parent.relative_to(ROOT)}/{entry}" for module, path in local.items()
-            for entry in private_names(module, path)]
+            for entry in private_names(module, path) + private_attributes(module, path)]
 
 
 def test_private_imports_are_found(tmp_path):
@@ -124,6 +149,13 @@ def test_private_imports_are_found(tmp_path):
     assert private_names("deftransfer.user", path) == [
         "user.py:2: from deftransfer import _a",
         "user.py:4: from deftransfer.io.glb import _chunks_of",
+    ]
+    path.write_text("import numpy as np\nimport deftransfer.io.glb as g\n"
+                    "from deftransfer import linalg\n"
+                    "def f():\n    return linalg._order(g._chunks, np._core, linalg.__all__)\n")
+    assert private_attributes("tests.test_user", path) == [
+        "user.py:5: deftransfer.linalg._order",
+        "user.py:5: deftransfer.io.glb._chunks",
     ]
 
 
