@@ -6,15 +6,18 @@ every link of it is a file in the folder; every result file is complete (OBJs
 read back, pages end as pages); the next good run leaves no temporary file.
 
 Real processes are killed (SIGKILL at seeded random moments, and at seeded rename
-counts inside the commit), interrupted (SIGINT, SIGTERM) and run side by side.
+counts inside the commit), interrupted (SIGINT, SIGTERM) and run side by side: children
+forked from one parent that has imported the package (:data:`ZYGOTE`).
 """
 
 from __future__ import annotations
 
 import html
+import json
 import os
 import random
 import re
+import select
 import shutil
 import signal
 import subprocess
@@ -35,24 +38,127 @@ from deftransfer.pipeline import run_correspond, run_transfer
 SEED = 20261216
 MARKERS = [0, 1, 2, 3, 7]
 
-#: Runs the CLI in a child; with KILL_AT_RENAME=k it kills itself (SIGKILL) at the
-#: k-th os.replace, i.e. at an exact point inside the commit. Prints "ready" to
-#: stderr once main() is about to run, so signals are sent when the CLI handles them.
-DRIVER = r"""
-import os, signal, sys
-kill_at = int(os.environ.get("KILL_AT_RENAME") or 0)
-if kill_at:
-    real, count = os.replace, [0]
-    def replace(a, b):
-        count[0] += 1
-        if count[0] == kill_at:
-            os.kill(os.getpid(), signal.SIGKILL)
-        return real(a, b)
-    os.replace = replace
+#: A parent for the CLI runs that are killed: it imports everything a run needs once,
+#: then forks a child per run (a real process, started in milliseconds instead of an
+#: interpreter's second or so of imports, and so killed while it works, not while it
+#: imports). One JSON request a line on stdin, one JSON reply a line on stdout:
+#: {"argv", "stdout", "stderr", "kill_at_rename"} -> the child's pid, once main() is about
+#: to run; {"wait": pid} -> its exit status (negative: the signal that ended it). With
+#: kill_at_rename=k a child kills itself (SIGKILL) at its k-th os.replace, i.e. at an exact
+#: point inside the commit.
+ZYGOTE = r"""
+import contextlib, importlib, json, os, pkgutil, signal, sys, traceback
+import deftransfer
+for module in pkgutil.walk_packages(deftransfer.__path__, "deftransfer."):
+    if module.name != "deftransfer.__main__":
+        importlib.import_module(module.name)
+for name in ("concurrent.futures", "plotly.graph_objects", "plotly.io", "plotly.offline",
+             "scipy.sparse.linalg", "scipy.spatial", "cvxopt.cholmod"):
+    with contextlib.suppress(ImportError):
+        importlib.import_module(name)
 from deftransfer.cli import main
-print("ready", file=sys.stderr, flush=True)
-sys.exit(main(sys.argv[1:]))
+
+def child(request, ready):
+    for fd, path in ((1, request["stdout"]), (2, request["stderr"])):
+        os.dup2(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644), fd)
+    os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
+    kill_at = request["kill_at_rename"]
+    if kill_at:
+        real, count = os.replace, [0]
+        def replace(a, b):
+            count[0] += 1
+            if count[0] == kill_at:
+                os.kill(os.getpid(), signal.SIGKILL)
+            return real(a, b)
+        os.replace = replace
+    os.write(ready, b"ready")
+    os.close(ready)
+    try:
+        code = main(request["argv"])
+    except BaseException:
+        traceback.print_exc()
+        code = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+print("up", flush=True)
+for line in sys.stdin:
+    request = json.loads(line)
+    if "wait" in request:
+        _, status = os.waitpid(request["wait"], 0)
+        print(os.waitstatus_to_exitcode(status), flush=True)
+        continue
+    ready_r, ready_w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        os.close(ready_r)
+        child(request, ready_w)
+    os.close(ready_w)
+    assert os.read(ready_r, 5) == b"ready"
+    os.close(ready_r)
+    print(pid, flush=True)
 """
+
+
+class Child:
+    """A CLI run in a child of the zygote: signal it, then wait for its status."""
+
+    def __init__(self, zygote: Zygote, pid: int, stderr: Path) -> None:
+        self.zygote, self.pid, self.stderr_path = zygote, pid, stderr
+        self.returncode: int | None = None
+
+    def send_signal(self, sig: int) -> None:
+        os.kill(self.pid, sig)  # a child that has exited stays a zombie until waited for
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+    def communicate(self, timeout: float) -> tuple[str, str]:
+        """Wait for the child; returns ("", its stderr), as Popen.communicate would."""
+        if self.returncode is None:
+            self.returncode = int(self.zygote.ask({"wait": self.pid}, timeout))
+        return "", self.stderr_path.read_text()
+
+
+class Zygote:
+    def __init__(self, folder: Path) -> None:
+        self.folder, self.runs = folder, 0
+        self.process = subprocess.Popen([sys.executable, "-c", ZYGOTE], cwd=ROOT, text=True,
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        assert self.read(120) == "up"
+
+    def read(self, timeout: float) -> str:
+        ready, _, _ = select.select([self.process.stdout], [], [], timeout)
+        if not ready:
+            self.process.kill()
+            raise AssertionError(f"the zygote did not answer within {timeout} s")
+        return self.process.stdout.readline().strip()
+
+    def ask(self, request: dict, timeout: float = 60) -> str:
+        self.process.stdin.write(json.dumps(request) + "\n")
+        self.process.stdin.flush()
+        return self.read(timeout)
+
+    def spawn(self, argv: list, *, kill_at_rename: int = 0) -> Child:
+        """Start ``deftransfer argv`` in a child; returns once main() is about to run."""
+        self.runs += 1
+        out, err = self.folder / f"{self.runs}.out", self.folder / f"{self.runs}.err"
+        pid = int(self.ask({"argv": [str(a) for a in argv], "stdout": str(out),
+                            "stderr": str(err), "kill_at_rename": kill_at_rename}))
+        return Child(self, pid, err)
+
+    def close(self) -> None:
+        self.process.stdin.close()
+        self.process.wait(timeout=30)
+        self.process.stdout.close()
+
+
+@pytest.fixture(scope="module")
+def zygote(tmp_path_factory):
+    parent = Zygote(tmp_path_factory.mktemp("zygote"))
+    yield parent
+    parent.close()
 
 
 @pytest.fixture(scope="module")
@@ -98,15 +204,6 @@ def assert_consistent(out: Path, old_index: bytes, new_poses: list[str]) -> str:
     return which
 
 
-def spawn(argv: list, **env) -> subprocess.Popen:
-    child = subprocess.Popen(
-        [sys.executable, "-c", DRIVER, *map(str, argv)], cwd=ROOT, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True,
-        env={**os.environ, **{k: str(v) for k, v in env.items()}})
-    assert child.stderr.readline() == "ready\n"
-    return child
-
-
 def transfer_argv(job: dict, out: Path, poses: list[Path]) -> list[str]:
     return [str(a) for a in ["transfer", "--poses", *poses, "--out", out, "-q"]]
 
@@ -115,22 +212,38 @@ def transfer_argv(job: dict, out: Path, poses: list[Path]) -> list[str]:
 # kill -9
 
 
-def test_kill_9_at_random_moments_leaves_a_consistent_folder(job, tmp_path):
+@pytest.fixture(scope="module")
+def run_seconds(job, zygote, tmp_path_factory) -> float:
+    """How long a child takes to transfer the 16 poses, at the shortest of two runs (the
+    signals' moments are drawn as seeded fractions of it, to come while the run works)."""
+    times = []
+    for _ in range(2):
+        out = tmp_path_factory.mktemp("timed") / "out"
+        shutil.copytree(job["earlier"], out)
+        t0 = time.perf_counter()
+        child = zygote.spawn(transfer_argv(job, out, job["poses"]))
+        _, err = child.communicate(timeout=60)
+        assert child.returncode == 0, err
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def test_kill_9_at_random_moments_leaves_a_consistent_folder(job, zygote, run_seconds, tmp_path):
     """SIGKILL at seeded random renames of the commit and at seeded random times."""
     rng = random.Random(SEED)
     poses = job["poses"][2:10]
     n_renames = 2 * len(poses) + 3  # OBJs, pose pages, reference, animation, index
     cases = [("rename", k) for k in sorted(rng.sample(range(1, n_renames + 1), 4))]
-    cases += [("time", round(rng.uniform(0.05, 1.5), 2)) for _ in range(3)]
+    cases += [("time", rng.uniform(0.05, 0.9) * run_seconds) for _ in range(3)]
     seen = set()
     for i, (how, when) in enumerate(cases):
         out = tmp_path / f"o{i}"
         shutil.copytree(job["earlier"], out)
         old_index = (out / "index.html").read_bytes()
         if how == "rename":
-            child = spawn(transfer_argv(job, out, poses), KILL_AT_RENAME=when)
+            child = zygote.spawn(transfer_argv(job, out, poses), kill_at_rename=when)
         else:
-            child = spawn(transfer_argv(job, out, poses))
+            child = zygote.spawn(transfer_argv(job, out, poses))
             time.sleep(when)
             child.kill()
         child.communicate(timeout=60)
@@ -152,7 +265,7 @@ def test_kill_9_at_random_moments_leaves_a_consistent_folder(job, tmp_path):
     pytest.param(signal.SIGTERM, 143, "deftransfer: terminated (SIGTERM)", id="SIGTERM"),
     pytest.param(signal.SIGINT, 130, "deftransfer: interrupted (SIGINT)", id="SIGINT"),
 ])
-def test_sigterm_and_sigint_exit_cleanly(job, tmp_path, sig, code, line):
+def test_sigterm_and_sigint_exit_cleanly(job, zygote, run_seconds, tmp_path, sig, code, line):
     rng = random.Random(SEED + sig)
     poses = job["poses"]
     stopped = 0
@@ -160,8 +273,8 @@ def test_sigterm_and_sigint_exit_cleanly(job, tmp_path, sig, code, line):
         out = tmp_path / f"o{i}"
         shutil.copytree(job["earlier"], out)
         old_index = (out / "index.html").read_bytes()
-        child = spawn(transfer_argv(job, out, poses))
-        time.sleep(rng.uniform(0.05, 0.5))
+        child = zygote.spawn(transfer_argv(job, out, poses))
+        time.sleep(rng.uniform(0.05, 0.35) * run_seconds)
         child.send_signal(sig)
         _, stderr = child.communicate(timeout=60)
         if child.returncode == 0:  # finished before the signal came: nothing to check
@@ -171,7 +284,7 @@ def test_sigterm_and_sigint_exit_cleanly(job, tmp_path, sig, code, line):
         assert temporaries(out) == []
         assert_consistent(out, old_index, [p.stem for p in poses])
         stopped += 1
-    assert stopped >= 2, stopped  # the run takes longer than most delays
+    assert stopped >= 2, stopped  # the signal comes while the run works, most times
 
 
 def test_signals_wait_for_the_renames_of_a_commit(job, tmp_path, capsys, monkeypatch):
@@ -202,11 +315,11 @@ def test_signals_wait_for_the_renames_of_a_commit(job, tmp_path, capsys, monkeyp
 # Concurrent runs into one folder
 
 
-def test_two_concurrent_transfers_keep_each_other_in_the_index(job, tmp_path):
+def test_two_concurrent_transfers_keep_each_other_in_the_index(job, zygote, tmp_path):
     out = tmp_path / "out"
     shutil.copytree(job["earlier"], out)
     a, b = job["poses"][2:9], job["poses"][9:16]
-    children = [spawn(transfer_argv(job, out, a)), spawn(transfer_argv(job, out, b))]
+    children = [zygote.spawn(transfer_argv(job, out, a)), zygote.spawn(transfer_argv(job, out, b))]
     for child in children:
         _, err = child.communicate(timeout=60)
         assert child.returncode == 0, err
