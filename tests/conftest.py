@@ -258,3 +258,21 @@ def inputs(tmp_path_factory) -> Path:
     )
     run_correspond(d / "src.obj", d / "tgt.obj", d / "m.yml", out_dir=d / "corr", html=False)
     return d
+
+
+@pytest.fixture(scope="session")
+def face_job():
+    """The ICT FaceKit's expressions and another identity (scripts/face_case.py), and
+    their correspondence: made once for the tests that transfer them."""
+    import sys
+
+    from deftransfer import correspond
+
+    if str(ROOT / "scripts") not in sys.path:
+        sys.path.insert(0, str(ROOT / "scripts"))
+    from face_case import build_face_case
+
+    case = build_face_case(DATA / "ict-face")
+    corr = correspond(V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
+                      F_target=case.F_target, markers=case.markers)
+    return case, corr

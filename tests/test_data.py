@@ -1,5 +1,7 @@
 """The paper's own meshes and results (../shared/data); skipped when absent."""
 
+import contextlib
+import io
 import itertools
 import sys
 
@@ -17,19 +19,17 @@ from deftransfer.io import (
     read_obj,
     read_obj_pose,
 )
-from deftransfer.linalg import cholmod_available
-from deftransfer.pipeline import run_config
+from deftransfer.pipeline import run_config, run_transfer
 from deftransfer.settings import Constraints, Settings
 from deftransfer.similarity import Similarity, axis_rotation, rest_similarity
 
 sys.path.insert(0, str(ROOT / "scripts"))
-from face_case import build_face_case, face_errors  # noqa: E402
+from face_case import face_errors  # noqa: E402
 from horse_case import build_horse_case, truth_errors  # noqa: E402
 
 pytestmark = pytest.mark.data
 
 SUMNER = DATA / "sumner"
-needs_cholmod = pytest.mark.skipif(not cholmod_available(), reason="scikit-sparse not installed")
 
 
 @needs_data("sumner/markers-cat-lion.yml", "sumner/lion-poses/lion-09.obj")
@@ -40,16 +40,18 @@ needs_cholmod = pytest.mark.skipif(not cholmod_available(), reason="scikit-spars
         # snapped to none, as the two were modelled in one frame: 0.95 / 4.51 / 7.07 %.
         # The fit as it is turns every source gradient by it; the paper's own results were
         # made without, so they sit a little further: 1.02 / 4.53 / 7.16 %. Before the
-        # similarity, 0.96 / 4.54 / 7.14; the original 1.48 / 6.06 / 10.1.
-        ("splu", None, (0.96, 4.52, 7.08)),
-        pytest.param("cholmod", None, (0.96, 4.52, 7.08), marks=needs_cholmod),
+        # similarity, 0.96 / 4.54 / 7.14; the original 1.48 / 6.06 / 10.1. The default
+        # solver (auto) here, SuperLU with the fit: every backend gives SuperLU's result
+        # (test_transfer, test_linalg), so the pair covers both without a run per backend.
+        (None, None, (0.96, 4.52, 7.08)),
         ("splu", "markers", (1.03, 4.55, 7.20)),
     ],
 )
 def test_cat_to_lion_matches_the_papers_lion_poses(tmp_path, solver, rotation, bounds):
     config = read_config(SUMNER / "markers-cat-lion.yml")
+    overrides = {"solver": solver, "rotation": rotation} if solver else {}
     _, _, comparison = run_config(SUMNER / "markers-cat-lion.yml", out_dir=tmp_path, html=False,
-                                  overrides={"solver": solver, "rotation": rotation})
+                                  overrides=overrides)
     lion = read_obj(config.target_reference)
     diag = bbox_diagonal(lion.V)
     rms, worst = [], []
@@ -67,17 +69,26 @@ def test_cat_to_lion_matches_the_papers_lion_poses(tmp_path, solver, rotation, b
     assert comparison["mean_rms_percent"] == pytest.approx(np.mean(rms))
 
 
+@pytest.fixture(scope="module")
+def horse_camel(tmp_path_factory):
+    """``deftransfer run`` of the horse -> camel config: exit code, folder, stderr."""
+    out = tmp_path_factory.mktemp("horse-camel")
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        code = main(["run", str(SUMNER / "markers-horse-camel.yml"), "--out", str(out),
+                     "--no-html", "-q"])
+    return code, out, err.getvalue()
+
+
 @needs_data("sumner/markers-horse-camel.yml", "sumner/camel-poses/camel-reference.obj")
-def test_horse_to_camel_runs_and_stays_finite(tmp_path, capsys):
-    code = main(["run", str(SUMNER / "markers-horse-camel.yml"), "--out", str(tmp_path),
-                 "--no-html", "-q"])
-    captured = capsys.readouterr()
-    assert code == 0, captured.err
-    assert "warning" not in captured.err  # the camel's quirks are handled silently
+def test_horse_to_camel_runs_and_stays_finite(horse_camel):
+    code, out, err = horse_camel
+    assert code == 0, err
+    assert "warning" not in err  # the camel's quirks are handled silently
     config = read_config(SUMNER / "markers-horse-camel.yml")
     horse = read_obj(config.source_reference)
     camel = read_obj(SUMNER / "camel-poses" / "camel-reference.obj")
-    outs = sorted(tmp_path.glob("horse-*.obj"))
+    outs = sorted(out.glob("horse-*.obj"))
     assert [p.stem for p in outs] == [p.stem for p in config.source_poses]
     for p, pose in zip(outs, config.source_poses, strict=True):
         V = read_obj(p).V
@@ -127,14 +138,15 @@ HOOVES = [[7553, 12719], [2763, 7990], [6521, 11533], [2122, 8640]]
 
 
 @needs_data("sumner/markers-horse-camel.yml", "sumner/camel-poses/camel-reference.obj")
-def test_camel_feet_follow_the_horses_without_sliding(tmp_path):
+def test_camel_feet_follow_the_horses_without_sliding(horse_camel, tmp_path):
+    _, corresponded, _ = horse_camel
     config = read_config(SUMNER / "markers-horse-camel.yml")
-    _, rep, _ = run_config(SUMNER / "markers-horse-camel.yml", out_dir=tmp_path, html=False,
-                           constraints=Constraints(follow=HOOVES))
-    stored = load_correspondence(tmp_path / "correspondence.npz")
+    rep, camel = run_transfer(config.source_poses, out_dir=tmp_path, html=False,
+                              correspondence=corresponded / "correspondence.npz",
+                              constraints=Constraints(follow=HOOVES))
+    stored = load_correspondence(corresponded / "correspondence.npz")
     horse = read_obj(config.source_reference)
     poses = np.stack([read_obj_pose(p, horse) for p in config.source_poses])
-    camel = np.stack([read_obj(tmp_path / f"{p.stem}.obj").V for p in config.source_poses])
     s, t = np.array(HOOVES).T
     # Between two frames a camel hoof moves exactly as the horse's, scaled and turned.
     step_horse = stored.similarity.apply_vectors(np.diff(poses[:, s], axis=0))
@@ -143,10 +155,8 @@ def test_camel_feet_follow_the_horses_without_sliding(tmp_path):
 
 
 @needs_data("ict-face/generic_neutral_mesh.obj", "ict-face/vertex_indices.json")
-def test_face_blendshapes_onto_another_identity():
-    case = build_face_case(DATA / "ict-face")
-    corr = correspond(V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
-                      F_target=case.F_target, markers=case.markers)
+def test_face_blendshapes_onto_another_identity(face_job):
+    case, corr = face_job
     assert corr.similarity.scale == pytest.approx(1.7, rel=0.03)
     errors = {}
     for still, weight in itertools.product((None, True), ("count", "area")):

@@ -73,20 +73,13 @@ def test_lowpoly_dog_glb_with_materials_is_valid(tmp_path):
 @needs_validator
 @pytest.mark.data
 @needs_data("ict-face/generic_neutral_mesh.obj", "ict-face/vertex_indices.json")
-def test_face_blendshapes_glb_is_valid(tmp_path):
+def test_face_blendshapes_glb_is_valid(face_job, tmp_path):
     """The ICT FaceKit's expressions transferred to another face (scripts/face_case.py)."""
-    import sys
-
-    from deftransfer import Transfer, correspond
+    from deftransfer import Transfer
     from deftransfer.io import PoseSet, glb_bytes, mesh_from_arrays
     from deftransfer.settings import Constraints
 
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from face_case import build_face_case
-
-    case = build_face_case(DATA / "ict-face")
-    corr = correspond(V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
-                      F_target=case.F_target, markers=case.markers)
+    case, corr = face_job
     results = Transfer(V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
                        F_target=case.F_target, pairs=corr.pairs, markers=corr.markers,
                        similarity=corr.similarity, constraints=Constraints(still=True),
