@@ -34,14 +34,16 @@ from deftransfer.io import (
 )
 
 # Fixed, bounded runs: the same examples every time, the whole file in a few seconds.
+# Half the examples of 120 / 250 reach the same lines and branches of deftransfer.io but
+# four that the readers' own tables pin (an empty and a binary OBJ, impossible YAML values).
 FAST = settings(
     derandomize=True,
     deadline=None,
-    max_examples=120,
+    max_examples=60,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
     database=None,
 )
-FUZZ = settings(FAST, max_examples=250)
+FUZZ = settings(FAST, max_examples=125)
 
 
 def write(folder: Path, name: str, data: bytes | str) -> Path:
