@@ -1,4 +1,5 @@
-"""Small meshes built in code, and access to the reference data in ../shared/data."""
+"""Small meshes built in code, the CLI job they make, and access to the reference data in
+../shared/data."""
 
 from __future__ import annotations
 
@@ -10,6 +11,27 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = Path(os.environ.get("DEFTRANSFER_DATA", ROOT.parent / "shared" / "data"))
+
+# Blender runs this script itself (it imports bpy); pytest must not import it for doctests.
+collect_ignore = ["blender/check_formats.py"]
+
+#: Doctests known to be wrong whose module another branch is editing: (item name, the
+#: example's source). Marked xfail (strict) only while that very example is still there.
+WRONG_DOCTESTS = [
+    # [[3, 9], [1, 2]] is in range and read 1-based too: the hint is the 1-based one, not "".
+    ("deftransfer.diagnostics.out_of_range_hint",
+     "out_of_range_hint(np.array([[3, 9], [1, 2]]), n_source=5, n_target=10)"),
+]
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        examples = getattr(getattr(item, "dtest", None), "examples", ())
+        sources = {example.source.strip() for example in examples}
+        for name, source in WRONG_DOCTESTS:
+            if item.name == name and source in sources:
+                item.add_marker(pytest.mark.xfail(
+                    strict=True, reason=f"wrong example, to be fixed in its module: {source}"))
 
 
 def icosphere(subdivisions: int = 2, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -113,10 +135,59 @@ def rng():
     return np.random.default_rng(12345)
 
 
+#: A unit cube with quads, texture coordinates, normals and a material.
+QUAD_OBJ = """\
+# a unit cube with quads, texture coordinates, normals and a material
+mtllib cube.mtl
+o cube
+v 0 0 0
+v 1 0 0
+v 1 1 0
+v 0 1 0
+v 0 0 1
+v 1 0 1
+v 1 1 1
+v 0 1 1
+vt 0 0
+vt 1 0
+vt 1 1
+vt 0 1
+vn 0 0 -1
+vn 0 0 1
+vn 0 -1 0
+vn 1 0 0
+vn 0 1 0
+vn -1 0 0
+usemtl skin
+s off
+f 1/1/1 4/4/1 3/3/1 2/2/1
+f 5/1/2 6/2/2 7/3/2 8/4/2
+f 1/1/3 2/2/3 6/3/3 5/4/3
+g side
+f 2/1/4 3/2/4 7/3/4 6/4/4
+f 3/1/5 4/2/5 8/3/5 7/4/5
+f -8/1/6 -4/2/6 -1/3/6 -5/4/6
+"""
+
+
 def write_obj_text(path: Path, V: np.ndarray, F: np.ndarray, extra: str = "") -> Path:
     lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in V]
     lines += ["f " + " ".join(str(i + 1) for i in f) for f in F]
     path.write_text(extra + "\n".join(lines) + "\n")
+    return path
+
+
+FOLDER = object()  #: for :func:`put`: "make this path a folder"
+
+
+def put(path: Path, content) -> Path:
+    """Write ``content`` (str, bytes, FOLDER, or None for "leave it missing") at ``path``."""
+    if content is FOLDER:
+        path.mkdir()
+    elif isinstance(content, bytes):
+        path.write_bytes(content)
+    elif content is not None:
+        path.write_text(content)
     return path
 
 
@@ -128,3 +199,95 @@ def needs_data(*relative: str):
         reason=f"reference data not found: {DATA / missing[0]} (the ../shared/data folder "
         "beside the project; set DEFTRANSFER_DATA to its path)" if missing else "",
     )
+
+
+def run_cli(argv: list, capsys) -> tuple[int, str, str]:
+    """``main(argv)`` (paths may be Path objects) -> exit code, stdout, stderr."""
+    from deftransfer.cli import main
+
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture
+def job(tmp_path):
+    """A sphere source with two poses, an ellipsoid target, markers in three formats and a
+    config; files in tmp_path/in."""
+    d = tmp_path / "in"
+    d.mkdir()
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(3)
+    Vt = Vt * [1.0, 1.6, 0.7]
+    write_obj_text(d / "src.obj", Vs, Fs)
+    write_obj_text(d / "tgt.obj", Vt, Ft, extra="# target\n")
+    (d / "poses").mkdir()
+    for i in (1, 2):
+        write_obj_text(d / "poses" / f"p{i}.obj", bend(Vs, 0.4 * i), Fs)
+    idx = [0, 1, 2, 3, 7]
+    (d / "markers.yml").write_text("markers:\n" + "".join(f'  - "{i}:{i}"\n' for i in idx))
+    (d / "markers.txt").write_text("".join(f"{i} {i}  # m\n" for i in idx))
+    (d / "markers.cons").write_text(f"{len(idx)}\n" + "".join(f"{i}, {i}\n" for i in idx))
+    (d / "job.yml").write_text(
+        "source:\n  reference: src.obj\n  poses: [poses/p1.obj, poses/p2.obj]\n"
+        "target:\n  reference: tgt.obj\nmarkers: markers.yml\n"
+    )
+    return d
+
+
+#: Icosahedron corners: the same places on every icosphere.
+MARKERS = [0, 1, 2, 3, 7]
+
+
+@pytest.fixture(scope="session")
+def inputs(tmp_path_factory) -> Path:
+    """A sphere source (162 vertices) with two poses, an ellipsoid target, markers, a
+    config, and a good correspondence in ``corr/``. Shared: tests copy what they change."""
+    from deftransfer.pipeline import run_correspond
+
+    d = tmp_path_factory.mktemp("inputs")
+    Vs, Fs = icosphere(2)
+    write_obj_text(d / "src.obj", Vs, Fs)
+    write_obj_text(d / "tgt.obj", Vs * [1.0, 1.6, 0.7], Fs)
+    for i in (1, 2):
+        write_obj_text(d / f"p{i}.obj", bend(Vs, 0.4 * i), Fs)
+    (d / "m.yml").write_text("markers:\n" + "".join(f'  - "{i}:{i}"\n' for i in MARKERS))
+    (d / "job.yml").write_text(
+        "source:\n  reference: src.obj\n  poses: [p1.obj, p2.obj]\n"
+        "target:\n  reference: tgt.obj\nmarkers: m.yml\n"
+    )
+    run_correspond(d / "src.obj", d / "tgt.obj", d / "m.yml", out_dir=d / "corr", html=False)
+    return d
+
+
+@pytest.fixture(scope="session")
+def face_job():
+    """The ICT FaceKit's expressions and another identity (scripts/face_case.py), their
+    correspondence, and ``transferred(still, pair_weight) -> (solver, results)``: each
+    made once for the tests that use them."""
+    import sys
+    from types import SimpleNamespace
+
+    from deftransfer import Transfer, correspond
+    from deftransfer.settings import Constraints
+
+    if str(ROOT / "scripts") not in sys.path:
+        sys.path.insert(0, str(ROOT / "scripts"))
+    from face_case import build_face_case
+
+    case = build_face_case(DATA / "ict-face")
+    corr = correspond(V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
+                      F_target=case.F_target, markers=case.markers)
+    made = {}
+
+    def transferred(still, pair_weight):
+        if (still, pair_weight) not in made:
+            solver = Transfer(V_source=case.V_source, F_source=case.F_source,
+                              V_target=case.V_target, F_target=case.F_target,
+                              pairs=corr.pairs, markers=corr.markers,
+                              similarity=corr.similarity, constraints=Constraints(still=still),
+                              pair_weight=pair_weight)
+            made[still, pair_weight] = solver, solver.transfer_many(case.source_poses)
+        return made[still, pair_weight]
+
+    return SimpleNamespace(case=case, corr=corr, transferred=transferred)

@@ -1,52 +1,25 @@
 import numpy as np
 import pytest
-from conftest import bend, icosphere, write_obj_text
+from conftest import run_cli, write_obj_text
 
 from deftransfer.cli import main
 from deftransfer.io import load_correspondence, read_obj
 from deftransfer.similarity import axis_rotation
 
 
-@pytest.fixture
-def job(tmp_path):
-    """A sphere source with two poses, an ellipsoid target, markers; files in tmp_path/in."""
-    d = tmp_path / "in"
-    d.mkdir()
-    Vs, Fs = icosphere(2)
-    Vt, Ft = icosphere(3)
-    Vt = Vt * [1.0, 1.6, 0.7]
-    write_obj_text(d / "src.obj", Vs, Fs)
-    write_obj_text(d / "tgt.obj", Vt, Ft, extra="# target\n")
-    (d / "poses").mkdir()
-    for i in (1, 2):
-        write_obj_text(d / "poses" / f"p{i}.obj", bend(Vs, 0.4 * i), Fs)
-    idx = [0, 1, 2, 3, 7]
-    (d / "markers.yml").write_text("markers:\n" + "".join(f'  - "{i}:{i}"\n' for i in idx))
-    (d / "markers.txt").write_text("".join(f"{i} {i}  # m\n" for i in idx))
-    (d / "markers.cons").write_text(f"{len(idx)}\n" + "".join(f"{i}, {i}\n" for i in idx))
-    (d / "job.yml").write_text(
-        "source:\n  reference: src.obj\n  poses: [poses/p1.obj, poses/p2.obj]\n"
-        "target:\n  reference: tgt.obj\nmarkers: markers.yml\n"
-    )
-    return d
-
-
-def run(argv, capsys):
-    code = main(argv)
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
 @pytest.mark.parametrize("markers", ["markers.yml", "markers.txt", "markers.cons"])
 def test_correspond_then_transfer(job, tmp_path, capsys, monkeypatch, markers):
     out = tmp_path / "out"
     monkeypatch.chdir(job)  # relative paths in, then transfer from elsewhere
-    code, stdout, err = run(["correspond", "src.obj", "tgt.obj", markers, "--out", str(out),
+    code, stdout, err = run_cli(["correspond", "src.obj", "tgt.obj", markers, "--out", str(out),
                              "--no-html", "-q"], capsys)
     assert code == 0, err
-    assert "triangle pairs" in stdout and (out / "correspondence.npz").is_file()
+    assert "triangle pairs" in stdout
+    # Every marker format gives the same pairs (the identity on the icosahedron's corners).
+    np.testing.assert_array_equal(load_correspondence(out / "correspondence.npz").markers,
+                                  [[i, i] for i in (0, 1, 2, 3, 7)])
     monkeypatch.chdir(tmp_path)  # works from any working directory
-    code, stdout, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"),
+    code, stdout, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"),
                              str(job / "poses" / "p2.obj"), "--out", str(out), "--no-html",
                              "-q"], capsys)
     assert code == 0, err
@@ -57,59 +30,24 @@ def test_correspond_then_transfer(job, tmp_path, capsys, monkeypatch, markers):
         assert (out / f"{name}.obj").read_text().startswith("# deftransfer")
 
 
-def test_run_config_and_determinism(job, tmp_path, capsys):
-    outs = []
-    for k in (1, 2):
-        code, stdout, err = run(["run", str(job / "job.yml"), "--out", str(tmp_path / f"o{k}"),
+def test_run_writes_the_correspondence_and_every_pose(job, tmp_path, capsys):
+    code, stdout, err = run_cli(["run", str(job / "job.yml"), "--out", str(tmp_path / "o"),
                                  "--no-html", "-q"], capsys)
-        assert code == 0, err
-        assert "done in" in stdout
-        outs.append({p.name: p.read_bytes() for p in (tmp_path / f"o{k}").iterdir()})
-    assert outs[0].keys() == {"correspondence.npz", "p1.obj", "p2.obj"}
-    assert outs[0] == outs[1]  # byte-identical, the correspondence file included
+    assert code == 0, err
+    assert "done in" in stdout
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["correspondence.npz",
+                                                                   "p1.obj", "p2.obj"]
 
 
-def test_changed_target_is_refused(job, tmp_path, capsys):
-    out = tmp_path / "out"
-    assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
-                 str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"]) == 0
-    with open(job / "tgt.obj", "a") as fh:
-        fh.write("# edited\n")
-    capsys.readouterr()
-    code, stdout, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
-                             str(out), "--no-html", "-q"], capsys)
-    assert code == 2
-    assert "tgt.obj: the target changed since correspondence.npz was made" in err
-    assert "Traceback" not in err and not (out / "p1.obj").exists()
-
-
-def test_wrong_pose_is_refused(job, tmp_path, capsys):
-    out = tmp_path / "out"
-    assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
-                 str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"]) == 0
-    Vt, Ft = icosphere(1)
-    write_obj_text(job / "poses" / "other.obj", Vt, Ft)
-    capsys.readouterr()
-    code, _, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"),
-                        str(job / "poses" / "other.obj"), "--out", str(out), "--no-html", "-q"],
-                       capsys)
-    assert code == 2
-    assert err.count("\n") == 1 and "other.obj: has 42 vertices, the source reference" in err
-    assert not (out / "p1.obj").exists()  # nothing half-written
-
-
-def test_usage_errors_are_one_line(capsys, tmp_path):
+def test_usage_errors_are_argparse_errors_exit_2(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["transfer"])
     assert exc.value.code == 2
     assert "deftransfer: error:" in capsys.readouterr().err
-    code, _, err = run(["correspond", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"),
-                        str(tmp_path / "m.yml"), "--out", str(tmp_path / "o")], capsys)
-    assert code == 2 and err.startswith("deftransfer: error:") and "no such mesh file" in err
 
 
 def test_debug_shows_traceback(tmp_path, capsys):
-    code, _, err = run(["correspond", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"),
+    code, _, err = run_cli(["correspond", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"),
                         str(tmp_path / "m.yml"), "--debug"], capsys)
     assert code == 2 and "Traceback" in err
 
@@ -127,7 +65,7 @@ def test_settings_file_and_flags_are_recorded(job, tmp_path, capsys):
     assert settings.solver == "splu"
     (job / "bad.yml").write_text("settings:\n  w_idnetity: 0.01\n")
     capsys.readouterr()
-    code, _, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+    code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
                         str(job / "markers.yml"), "--out", str(out), "--settings",
                         str(job / "bad.yml")], capsys)
     assert code == 2 and "unknown setting 'w_idnetity'" in err
@@ -141,7 +79,7 @@ def test_pair_weight_is_recorded_and_transfer_uses_it_unless_overridden(job, tmp
     (job / "s.yml").write_text("settings:\n  pair_weight: area\n")
     pose = job / "poses" / "p1.obj"
     for how in (["--settings", str(job / "s.yml")], ["--pair-weight", "area"]):
-        code, _, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+        code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
                             str(job / "markers.yml"), "--out", str(out), "--no-html", "-q",
                             *how], capsys)
         assert code == 0, err
@@ -156,12 +94,12 @@ def test_pair_weight_is_recorded_and_transfer_uses_it_unless_overridden(job, tmp
         ).transfer(read_obj(pose).V)
     assert np.abs(expected["area"] - expected["count"]).max() > 1e-4
     for flag, weight in (([], "area"), (["--pair-weight", "count"], "count")):
-        code, stdout, err = run(["transfer", "--poses", str(pose), "--out", str(out),
+        code, stdout, err = run_cli(["transfer", "--poses", str(pose), "--out", str(out),
                                  "--no-html", "-q", *flag], capsys)
         assert code == 0, err
         assert ("pairs weighted by area" in stdout) == (weight == "area")
         np.testing.assert_allclose(read_obj(out / "p1.obj").V, expected[weight], atol=1e-6)
-    code, _, err = run(["run", str(job / "job.yml"), "--out", str(tmp_path / "run"),
+    code, _, err = run_cli(["run", str(job / "job.yml"), "--out", str(tmp_path / "run"),
                         "--no-html", "-q", "--pair-weight", "area"], capsys)
     assert code == 0, err
     assert load_correspondence(tmp_path / "run" / "correspondence.npz").settings.pair_weight \
@@ -172,7 +110,7 @@ def test_pair_weight_is_recorded_and_transfer_uses_it_unless_overridden(job, tmp
 
 def test_a_bad_pair_weight_is_one_line(job, tmp_path, capsys):
     (job / "bad.yml").write_text("settings:\n  pair_weight: volume\n")
-    code, _, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+    code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
                         str(job / "markers.yml"), "--out", str(tmp_path / "out"), "--settings",
                         str(job / "bad.yml")], capsys)
     assert code == 2 and "setting pair_weight: expected 'count' or 'area', found 'volume'" in err
@@ -190,7 +128,9 @@ def test_configs_point_into_models():
     from deftransfer.io import read_config
 
     # The data configs' files exist only after scripts/get_data.py: check their paths only.
-    for path in sorted((ROOT / "configs").glob("*.yaml")):
+    configs = sorted((ROOT / "configs").glob("*.yaml"))
+    assert configs, ROOT / "configs"
+    for path in configs:
         cfg = yaml.safe_load(path.read_text())
         paths = [cfg["source"]["reference"], cfg["target"]["reference"], cfg["markers"],
                  *cfg["source"]["poses"], *(cfg["target"].get("poses") or [])]
@@ -206,56 +146,11 @@ def test_configs_point_into_models():
 
 def test_demo_runs_from_any_folder_and_view_finds_it(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    code, stdout, err = run(["demo", "--out", "d", "-q", "--no-html"], capsys)
+    code, stdout, err = run_cli(["demo", "--out", "d", "-q", "--no-html"], capsys)
     assert code == 0, err
     assert len(list((tmp_path / "d").glob("walk_*.obj"))) == 16
-    code, _, err = run(["view", "d"], capsys)
+    code, _, err = run_cli(["view", "d"], capsys)
     assert code == 2 and "no results page here" in err
-
-
-def test_pose_named_like_a_site_page_gets_its_own_page(job, tmp_path, capsys):
-    out = tmp_path / "out"
-    assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
-                 str(job / "markers.yml"), "--out", str(out), "-q"]) == 0
-    import shutil
-
-    for name in ("index", "correspondence"):
-        shutil.copy(job / "poses" / "p1.obj", job / "poses" / f"{name}.obj")
-    assert main(["transfer", "--poses", str(job / "poses" / "index.obj"),
-                 str(job / "poses" / "correspondence.obj"), "--out", str(out), "-q"]) == 0
-    names = {p.name for p in out.iterdir()}
-    assert {"index-pose.html", "correspondence-pose.html", "index.obj"} <= names
-    assert "Correspondence" in (out / "correspondence.html").read_text()[:4000]
-    assert "index-pose.html" in (out / "index.html").read_text()
-
-
-@pytest.mark.parametrize(
-    ("change", "match"),
-    [
-        (lambda a, m: a.update(pairs=a["pairs"][:, :1]), "pairs array has shape"),
-        (lambda a, m: a.update(pairs=a["pairs"] + 100000), "pairs refer to triangles"),
-        (lambda a, m: a.update(V_source=a["V_source"][:5]), "deformed source does not fit"),
-        (lambda a, m: m.update(target_path=5), "target_path is not text"),
-    ],
-)
-def test_damaged_correspondence_is_refused(job, tmp_path, capsys, change, match):
-    import json
-
-    from deftransfer.io import npz_bytes
-
-    out = tmp_path / "out"
-    assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
-                 str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"]) == 0
-    with np.load(out / "correspondence.npz") as z:
-        arrays = {k: z[k] for k in z.files}
-    meta = json.loads(str(arrays.pop("meta")[()]))
-    change(arrays, meta)
-    (out / "correspondence.npz").write_bytes(npz_bytes(meta=np.array(json.dumps(meta)), **arrays))
-    capsys.readouterr()
-    code, _, err = run(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out", str(out),
-                        "--no-html", "-q"], capsys)
-    assert code == 2 and "correspondence.npz: " in err and match in err
-    assert not (out / "p1.obj").exists()
 
 
 def test_index_keeps_poses_of_earlier_transfers(job, tmp_path, capsys):
@@ -283,14 +178,14 @@ def test_version_and_help_do_not_load_scipy():
 
 def test_transfer_with_vertex_constraints(job, tmp_path, capsys):
     out = tmp_path / "out"
-    code, _, err = run(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+    code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
                         str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"], capsys)
     assert code == 0, err
     source = read_obj(job / "src.obj")
     pose = source.V.copy()
     pose[source.V[:, 1] > 0.3] += [0.0, 0.15, 0.05]  # the top moves, the bottom stays
     write_obj_text(job / "top.obj", pose, source.F)
-    code, stdout, err = run(["transfer", "--poses", str(job / "top.obj"), "--out", str(out),
+    code, stdout, err = run_cli(["transfer", "--poses", str(job / "top.obj"), "--out", str(out),
                              "--no-html", "-q", "--follow", "4:9", "--fixed", "11,12",
                              "--still"], capsys)
     assert code == 0, err
@@ -312,23 +207,34 @@ def test_transfer_with_vertex_constraints(job, tmp_path, capsys):
 
 
 def test_run_constraint_flags_before_the_config_and_switching_them_off(job, tmp_path, capsys):
+    source = read_obj(job / "src.obj")
+    top = source.V.copy()
+    top[source.V[:, 1] > 0.3] += [0.0, 0.15, 0.05]  # the top moves, the bottom stays
+    write_obj_text(job / "top.obj", top, source.F)
     config = job / "job.yml"
-    config.write_text(config.read_text() + "constraints: {fixed: [11]}\n")
+    config.write_text(config.read_text().replace("poses/p2.obj", "top.obj")
+                      + "constraints: {fixed: [11]}\n")
     target = read_obj(job / "tgt.obj").V
-    code, out, err = run(["run", "--still", "--fixed", "12", str(config), "--out",
-                          str(tmp_path / "a"), "--no-html", "-q"], capsys)
-    assert code == 0, err
-    result = read_obj(tmp_path / "a" / "p1.obj").V
+    bottom = target[:, 1] < -0.8
     close = dict(atol=1e-7)  # OBJ files keep 8 significant digits here
-    np.testing.assert_allclose(result[12], target[12], **close)  # the flag replaces the config's
-    assert not np.allclose(result[11], target[11], **close)
-    code, out, err = run(["run", "--no-constraints", str(config), "--out",
-                          str(tmp_path / "b"), "--no-html", "-q"], capsys)
-    assert code == 0, err
-    assert not np.allclose(read_obj(tmp_path / "b" / "p1.obj").V[11], target[11], **close)
-    code, out, err = run(["run", str(config), "--out", str(tmp_path / "c"), "--no-html", "-q"],
-                         capsys)
-    np.testing.assert_allclose(read_obj(tmp_path / "c" / "p1.obj").V[11], target[11], **close)
+
+    def run(name, *flags):
+        """The results for p1 (a bend: every vertex moves) and for top."""
+        code, _, err = run_cli(["run", *flags, str(config), "--out", str(tmp_path / name),
+                                "--no-html", "-q"], capsys)
+        assert code == 0, err
+        return [read_obj(tmp_path / name / f"{pose}.obj").V for pose in ("p1", "top")]
+
+    bent, raised = run("a", "--still", "--fixed", "12")
+    np.testing.assert_allclose(bent[12], target[12], **close)  # the flag replaces the config's
+    assert not np.allclose(bent[11], target[11], **close)
+    np.testing.assert_allclose(raised[bottom], target[bottom], **close)  # --still is taken too
+    bent, raised = run("b", "--no-constraints")
+    assert not np.allclose(bent[11], target[11], **close)
+    assert not np.allclose(raised[bottom], target[bottom], **close)
+    bent, raised = run("c")
+    np.testing.assert_allclose(bent[11], target[11], **close)
+    assert not np.allclose(raised[bottom], target[bottom], **close)
 
 
 def test_demo_runs_after_a_plain_install(tmp_path):
@@ -383,19 +289,19 @@ def test_correspond_says_when_it_snaps_the_rotation_and_how_to_keep_the_fit(job,
     write_obj_text(job / "turned.obj", tgt.V @ turn.T, tgt.F)
     args = ["correspond", str(job / "src.obj"), str(job / "turned.obj"), str(job / "markers.yml"),
             "--out", str(tmp_path / "o"), "--no-html", "-q"]
-    code, out, err = run([*args, "--strict"], capsys)  # a note is no warning
+    code, out, err = run_cli([*args, "--strict"], capsys)  # a note is no warning
     assert code == 0, err
     assert "rotation 90.0 deg about x (axis-aligned; the markers' fit" in out
     (note,) = err.splitlines()
     assert note.startswith("deftransfer: note: ") and "deg away" in note
     assert note.endswith("keep the fit with rotation: markers (--rotation markers)")
-    code, out, err = run([*args, "--rotation", "markers"], capsys)
+    code, out, err = run_cli([*args, "--rotation", "markers"], capsys)
     assert code == 0 and err == ""
     assert "(the markers' fit)" in out
-    code, out, err = run([*args, "--rotation", "z10,x90"], capsys)
+    code, out, err = run_cli([*args, "--rotation", "z10,x90"], capsys)
     assert code == 0 and err == ""
     assert "(given as z10,x90; the markers' fit" in out
-    code, out, err = run([*args, "--rotation", "up"], capsys)
+    code, out, err = run_cli([*args, "--rotation", "up"], capsys)
     assert code == 2 and out == ""
     assert err.startswith("deftransfer: error: setting rotation: expected 'auto', 'markers', "
                           "'none' or turns such as 'x90'")

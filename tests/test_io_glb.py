@@ -3,8 +3,7 @@ import struct
 
 import numpy as np
 import pytest
-from conftest import bend, write_obj_text
-from test_io_obj import QUAD_OBJ
+from conftest import QUAD_OBJ, bend, write_obj_text
 
 from deftransfer.errors import PoseError
 from deftransfer.io import PoseSet, glb_bytes, glb_poses, read_obj
@@ -234,6 +233,7 @@ def test_damaged_glb_raises_pose_errors_only(tmp_path, sphere_poses):
     rng = np.random.default_rng(5)
     data = glb_bytes(sphere_poses)
     json_end = 20 + struct.unpack_from("<I", data, 12)[0]
+    outcomes = set()
     for trial in range(300):
         bad = bytearray(data)
         if trial % 2:
@@ -245,5 +245,8 @@ def test_damaged_glb_raises_pose_errors_only(tmp_path, sphere_poses):
         try:
             names, V = glb_poses(tmp_path / "bad.glb", sphere_poses.mesh)
         except PoseError:
+            outcomes.add("refused")
             continue
+        outcomes.add("read")
         assert V.shape == (len(names), 162, 3)
+    assert outcomes == {"refused", "read"}  # both kinds of damage were met
