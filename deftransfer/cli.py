@@ -563,11 +563,35 @@ def _main(argv: Sequence[str] | None) -> int:
             traceback.print_exc()
         print(f"deftransfer: error: {_message(err)}", file=sys.stderr)
         return 2
+    except Exception as err:
+        # A signal that lands inside library code may come out wrapped: a class body
+        # being set up when it arrives turns it into a RuntimeError (narwhals, imported
+        # by plotly while a page is made, does this). A stop is a stop all the same.
+        stop = _stop_in_chain(err)
+        if stop is None:
+            raise
+        return _stopped(stop)
     except (_Stopped, KeyboardInterrupt) as err:
-        signum = err.signum if isinstance(err, _Stopped) else signal.SIGINT
-        code, what = _STOPS[signum]
-        print(f"deftransfer: {what} ({signal.Signals(signum).name})", file=sys.stderr)
-        return code
+        return _stopped(err)
+
+
+def _stop_in_chain(err: BaseException) -> BaseException | None:
+    """The :class:`_Stopped` or KeyboardInterrupt that caused ``err``, if one did."""
+    seen: set[int] = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, (_Stopped, KeyboardInterrupt)):
+            return err
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return None
+
+
+def _stopped(err: BaseException) -> int:
+    """One line on stderr and the exit status of a stop by SIGINT or SIGTERM."""
+    signum = err.signum if isinstance(err, _Stopped) else signal.SIGINT
+    code, what = _STOPS[signum]
+    print(f"deftransfer: {what} ({signal.Signals(signum).name})", file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover

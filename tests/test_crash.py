@@ -439,3 +439,23 @@ def test_interrupted_staging_leaves_nothing(tmp_path):
         stage.add(tmp_path / "out" / "a.obj", b"x")
         raise KeyboardInterrupt
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_signal_that_library_code_wraps_still_stops_cleanly(tmp_path, capsys, monkeypatch):
+    """SIGTERM landing while a class is set up (as when plotly imports narwhals for a
+    page) comes out as a RuntimeError on Python 3.11; it is a stop all the same."""
+    import deftransfer.pipeline
+
+    class Attribute:
+        def __set_name__(self, owner, name):
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    def correspond_while_a_class_is_made(*args, **kwargs):
+        class Owner:  # noqa: F841
+            value = Attribute()
+
+    monkeypatch.setattr(deftransfer.pipeline, "run_correspond", correspond_while_a_class_is_made)
+    code = main(["correspond", "src.obj", "tgt.obj", "markers.yml", "--out",
+                 str(tmp_path / "out"), "-q"])
+    assert code == 143
+    assert capsys.readouterr().err == "deftransfer: terminated (SIGTERM)\n"
