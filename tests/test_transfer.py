@@ -43,6 +43,23 @@ def poses_of(V, rng, count=4):
     return np.stack(out)
 
 
+@pytest.fixture(scope="module")
+def corresponded():
+    """``correspond(**inputs)``, computed once per distinct inputs in this module (several
+    tests start from the same meshes and markers)."""
+    made = {}
+
+    def get(**inputs):
+        key = tuple((name, repr(value) if isinstance(value, Settings) else
+                     (np.asarray(value).shape, np.asarray(value).tobytes()))
+                    for name, value in sorted(inputs.items()))
+        if key not in made:
+            made[key] = correspond(**inputs)
+        return made[key]
+
+    return get
+
+
 @pytest.mark.parametrize("pair_weight", ["count", "area"])
 @pytest.mark.parametrize("solver", ["splu", pytest.param("cholmod", marks=needs_cholmod)])
 def test_identity_transfer_reproduces_every_pose(rng, solver, pair_weight):
@@ -186,7 +203,7 @@ def test_gradient_operator_is_frame_operator_with_fourth_vertex_eliminated(rng):
     np.testing.assert_allclose(full, (R**2).sum(), rtol=1e-10)
 
 
-def _backend_results(solver: str, rng) -> tuple[np.ndarray, np.ndarray]:
+def _backend_results(corresponded, solver: str, rng) -> tuple[np.ndarray, np.ndarray]:
     """The deformed source and one transferred pose, solved with ``solver``."""
     Vs, Fs = icosphere(2)
     Vt, Ft = icosphere(3)
@@ -194,20 +211,20 @@ def _backend_results(solver: str, rng) -> tuple[np.ndarray, np.ndarray]:
     # either backend may resolve either way.
     Vt = Vt * [1.3, 1.0, 0.8] + 0.01 * rng.standard_normal(Vt.shape)
     markers = identity_markers(Vs, 8)
-    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
-                      settings=Settings(solver=solver))
+    corr = corresponded(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
+                        settings=Settings(solver=solver))
     t = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
                  markers=markers, solver=solver)
     return corr.V_source_deformed, t.transfer(bend(Vs, 0.5))
 
 
 @pytest.mark.parametrize("solver", [b for b in BACKENDS if b not in ("auto", "splu")])
-def test_every_backend_gives_superlus_result(solver):
+def test_every_backend_gives_superlus_result(corresponded, solver):
     if not backend_available(solver):
         pytest.skip(f"backend {solver} is not installed")
     # SuperLU (always there) is the reference; the same seed gives the same meshes.
-    deformed, posed = _backend_results(solver, np.random.default_rng(7))
-    deformed_lu, posed_lu = _backend_results("splu", np.random.default_rng(7))
+    deformed, posed = _backend_results(corresponded, solver, np.random.default_rng(7))
+    deformed_lu, posed_lu = _backend_results(corresponded, "splu", np.random.default_rng(7))
     np.testing.assert_allclose(deformed, deformed_lu, atol=1e-9)
     np.testing.assert_allclose(posed, posed_lu, atol=1e-9)
 
@@ -361,11 +378,11 @@ def test_a_bad_pair_weight_is_refused(make, match):
 # Frame, size and placement invariance (the rest-pose similarity)
 
 
-def _run(Vs, Fs, Vt, Ft, markers, poses, constraints=None):
+def _run(corresponded, Vs, Fs, Vt, Ft, markers, poses, constraints=None):
     """Correspond and transfer with the markers' rotation fit as it is (``auto`` snaps it, so
     only axis-aligned turns are followed exactly by default)."""
-    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
-                      settings=Settings(rotation="markers"))
+    corr = corresponded(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
+                        settings=Settings(rotation="markers"))
     solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
                       markers=markers, similarity=corr.similarity, constraints=constraints)
     return corr, solver.transfer_many(poses)
@@ -376,22 +393,22 @@ def _similarity(rng, scale):
 
 
 @pytest.mark.parametrize("scale", [1.7, 100.0, 0.01])
-def test_moving_the_target_by_a_similarity_moves_every_result_by_it(rng, scale):
+def test_moving_the_target_by_a_similarity_moves_every_result_by_it(corresponded, rng, scale):
     Vs, Fs, Vt, Ft, markers, poses = sphere_to_ellipsoid(rng)
-    corr, out = _run(Vs, Fs, Vt, Ft, markers, poses)
+    corr, out = _run(corresponded, Vs, Fs, Vt, Ft, markers, poses)
     B = _similarity(rng, scale)
-    corr_b, out_b = _run(Vs, Fs, B.apply(Vt), Ft, markers, poses)
+    corr_b, out_b = _run(corresponded, Vs, Fs, B.apply(Vt), Ft, markers, poses)
     np.testing.assert_array_equal(corr_b.pairs, corr.pairs)
     size = bbox_diagonal(B.apply(Vt))
     assert np.abs(out_b - B.apply(out)).max() < 1e-9 * size
     assert corr_b.similarity.scale == pytest.approx(scale * corr.similarity.scale, rel=1e-12)
 
 
-def test_moving_the_source_and_its_poses_by_a_similarity_changes_nothing(rng):
+def test_moving_the_source_and_its_poses_by_a_similarity_changes_nothing(corresponded, rng):
     Vs, Fs, Vt, Ft, markers, poses = sphere_to_ellipsoid(rng)
-    corr, out = _run(Vs, Fs, Vt, Ft, markers, poses)
+    corr, out = _run(corresponded, Vs, Fs, Vt, Ft, markers, poses)
     C = _similarity(rng, 0.2)
-    corr_c, out_c = _run(C.apply(Vs), Fs, Vt, Ft, markers, C.apply(poses))
+    corr_c, out_c = _run(corresponded, C.apply(Vs), Fs, Vt, Ft, markers, C.apply(poses))
     np.testing.assert_array_equal(corr_c.pairs, corr.pairs)
     assert np.abs(out_c - out).max() < 1e-9 * bbox_diagonal(Vt)
 
@@ -414,7 +431,7 @@ def _cap_pose(V):
     ids=["none", "follow", "fixed", "still"],
 )
 @pytest.mark.parametrize("units", UNITS)
-def test_changing_the_units_of_every_input_scales_every_transferred_pose(rng, units,
+def test_changing_the_units_of_every_input_scales_every_transferred_pose(corresponded, rng, units,
                                                                           constraints):
     # Slivers (relative area 1e-5) are what made the rounding of the change of units show:
     # while they took part in the solves, it moved the poses by up to 9e-7 of the size.
@@ -423,8 +440,9 @@ def test_changing_the_units_of_every_input_scales_every_transferred_pose(rng, un
     # must take it in at every scale.
     cap = _cap_pose(Vs) + 1e-8 * rng.standard_normal(Vs.shape)
     poses = np.vstack([poses, cap[None]])
-    _, out = _run(Vs, Fs, Vt, Ft, markers, poses, constraints)
-    _, out_u = _run(Vs * units, Fs, Vt * units, Ft, markers, poses * units, constraints)
+    _, out = _run(corresponded, Vs, Fs, Vt, Ft, markers, poses, constraints)
+    _, out_u = _run(corresponded, Vs * units, Fs, Vt * units, Ft, markers, poses * units,
+                    constraints)
     assert np.abs(out_u / units - out).max() < 1e-9 * bbox_diagonal(Vt)
     if constraints is not None and constraints.still is not None:  # the case is not empty
         assert (out[-1] == Vt).all(axis=1).sum() > len(Vt) // 3
@@ -433,15 +451,15 @@ def test_changing_the_units_of_every_input_scales_every_transferred_pose(rng, un
 @pytest.mark.data
 @needs_data("lowpoly/markers-cat-dog.yml", "lowpoly/dog/dog_reference.obj")
 @pytest.mark.parametrize("units", UNITS)
-def test_changing_the_units_of_the_lowpoly_cat_and_dog_scales_every_result(units):
+def test_changing_the_units_of_the_lowpoly_cat_and_dog_scales_every_result(corresponded, units):
     # The dog has two slivers (relative area 3.8e-6): while they took part in the
     # transfer, x1000 moved its poses by 5e-6 of its size and x0.001 by 4e-5.
     config = read_config(DATA / "lowpoly" / "markers-cat-dog.yml")
     cat, dog = read_obj(config.source_reference), read_obj(config.target_reference)
     # Every ninth frame of the run, at the reference's scale (exported at 1/10 of it).
     poses = 10 * np.stack([read_obj_pose(p, cat) for p in config.source_poses[::9]])
-    corr, out = _run(cat.V, cat.F, dog.V, dog.F, config.markers, poses)
-    corr_u, out_u = _run(cat.V * units, cat.F, dog.V * units, dog.F, config.markers,
+    corr, out = _run(corresponded, cat.V, cat.F, dog.V, dog.F, config.markers, poses)
+    corr_u, out_u = _run(corresponded, cat.V * units, cat.F, dog.V * units, dog.F, config.markers,
                          poses * units)
     size = bbox_diagonal(dog.V)
     np.testing.assert_array_equal(corr_u.pairs, corr.pairs)
@@ -465,18 +483,18 @@ def test_a_similar_copy_with_identity_pairs_takes_exactly_the_mapped_poses(rng):
 # Vertex constraints (paper Sec. 6)
 
 
-def _constrained(rng, constraints):
+def _constrained(corresponded, rng, constraints):
     Vs, Fs, Vt, Ft, markers, poses = sphere_to_ellipsoid(rng)
-    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
+    corr = corresponded(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
     solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
                       markers=markers, similarity=corr.similarity, constraints=constraints)
     return solver, Vs, Vt, poses
 
 
-def test_follow_and_fixed_hold_exactly_with_one_factorisation(rng):
+def test_follow_and_fixed_hold_exactly_with_one_factorisation(corresponded, rng):
     follow = np.array([[20, 30], [40, 50]])
     fixed = np.array([100, 101])
-    solver, Vs, Vt, poses = _constrained(rng, Constraints(follow=follow, fixed=fixed))
+    solver, Vs, Vt, poses = _constrained(corresponded, rng, Constraints(follow=follow, fixed=fixed))
     out = solver.transfer_many(poses)
     motion = solver.similarity.apply_vectors(poses[:, follow[:, 0]] - Vs[follow[:, 0]])
     np.testing.assert_allclose(out[:, follow[:, 1]], Vt[follow[:, 1]] + motion, atol=1e-12)
@@ -487,18 +505,18 @@ def test_follow_and_fixed_hold_exactly_with_one_factorisation(rng):
     assert solver.factorisations == 1
 
 
-def test_follow_keeps_a_standing_foot_standing(rng):
+def test_follow_keeps_a_standing_foot_standing(corresponded, rng):
     # The source's vertex 20 stands still while the rest bends: its target stays put.
-    solver, Vs, Vt, poses = _constrained(rng, Constraints(follow=[[20, 30]]))
+    solver, Vs, Vt, poses = _constrained(corresponded, rng, Constraints(follow=[[20, 30]]))
     poses = poses - (poses[:, 20] - Vs[20])[:, None, :]
     out = solver.transfer_many(poses)
     np.testing.assert_allclose(out[:, 30], np.broadcast_to(Vt[30], (3, 3)), atol=1e-12)
 
 
-def test_still_leaves_vertices_whose_source_does_not_move_exactly_at_rest(rng):
+def test_still_leaves_vertices_whose_source_does_not_move_exactly_at_rest(corresponded, rng):
     Vs, Fs, Vt, Ft, markers, _ = sphere_to_ellipsoid(rng)
     pose = _cap_pose(Vs)
-    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
+    corr = corresponded(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
     kw = dict(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
               markers=markers, similarity=corr.similarity)
     plain = Transfer(**kw).transfer(pose)
