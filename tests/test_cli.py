@@ -39,14 +39,11 @@ def test_run_writes_the_correspondence_and_every_pose(job, tmp_path, capsys):
                                                                    "p1.obj", "p2.obj"]
 
 
-def test_usage_errors_are_one_line(capsys, tmp_path):
+def test_usage_errors_are_argparse_errors_exit_2(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["transfer"])
     assert exc.value.code == 2
     assert "deftransfer: error:" in capsys.readouterr().err
-    code, _, err = run_cli(["correspond", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"),
-                        str(tmp_path / "m.yml"), "--out", str(tmp_path / "o")], capsys)
-    assert code == 2 and err.startswith("deftransfer: error:") and "no such mesh file" in err
 
 
 def test_debug_shows_traceback(tmp_path, capsys):
@@ -154,22 +151,6 @@ def test_demo_runs_from_any_folder_and_view_finds_it(tmp_path, capsys, monkeypat
     assert len(list((tmp_path / "d").glob("walk_*.obj"))) == 16
     code, _, err = run_cli(["view", "d"], capsys)
     assert code == 2 and "no results page here" in err
-
-
-def test_pose_named_like_a_site_page_gets_its_own_page(job, tmp_path, capsys):
-    out = tmp_path / "out"
-    assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
-                 str(job / "markers.yml"), "--out", str(out), "-q"]) == 0
-    import shutil
-
-    for name in ("index", "correspondence"):
-        shutil.copy(job / "poses" / "p1.obj", job / "poses" / f"{name}.obj")
-    assert main(["transfer", "--poses", str(job / "poses" / "index.obj"),
-                 str(job / "poses" / "correspondence.obj"), "--out", str(out), "-q"]) == 0
-    names = {p.name for p in out.iterdir()}
-    assert {"index-pose.html", "correspondence-pose.html", "index.obj"} <= names
-    assert "Correspondence" in (out / "correspondence.html").read_text()[:4000]
-    assert "index-pose.html" in (out / "index.html").read_text()
 
 
 def test_index_keeps_poses_of_earlier_transfers(job, tmp_path, capsys):

@@ -630,7 +630,7 @@ def test_units_do_not_matter(tmp_path, scale):
 
 def test_pose_scale_mismatch_warns_and_auto_fixes(inputs, tmp_path, capsys):
     """Poses exported at 1/10 the reference's size: a warning naming --pose-scale, and
-    ``--pose-scale auto`` (or 10) gives results of the right size."""
+    ``--pose-scale auto`` gives results of the right size (a given factor: test_poses)."""
     Vs, Fs = icosphere(2)
     small = [write_obj_text(tmp_path / f"s{i}.obj", bend(Vs, 0.4 * i) / 10, Fs) for i in (1, 2)]
     corr = inputs / "corr" / "correspondence.npz"
@@ -657,12 +657,6 @@ def test_pose_scale_mismatch_warns_and_auto_fixes(inputs, tmp_path, capsys):
         fixed = read_obj(tmp_path / "auto" / f"s{i}.obj").V
         assert abs(bbox_diagonal(fixed) / bbox_diagonal(ref[i - 1]) - 1) < 0.05
         assert rel_error(fixed, ref[i - 1]) < 0.05
-
-    code, _, err = run_cli([*base, "--poses", *small, "--out", tmp_path / "ten",
-                            "--pose-scale", "10"], capsys)
-    assert code == 0 and err == ""
-    for i in (1, 2):
-        assert rel_error(read_obj(tmp_path / "ten" / f"s{i}.obj").V, ref[i - 1]) < 1e-6
 
 
 def test_outputs_are_deterministic(inputs, tmp_path, capsys):
