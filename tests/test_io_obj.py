@@ -114,6 +114,9 @@ BAD_MESHES = [
                  id="negative-index-out-of-range"),
     pytest.param(V3 + "f 0 1 2\n", r"bad\.obj: line 4: vertex index 0 is out of range",
                  id="index-zero"),
+    pytest.param(V3 + "vn 0 0 1\nf 1//1 2//1 3//2\n", r"bad\.obj: line 5: normal index 2 is out "
+                 r"of range \(the file has 1 normal records; OBJ indices start at 1\)",
+                 id="normal-index-out-of-range"),
     # Indices beyond int64 escaped as OverflowError once, in each corner form.
     pytest.param(V3 + "f 1 2 99999999999999999999999\n",
                  r"bad\.obj: line 4: face corner '9+' has an index out of range \(far more than "
