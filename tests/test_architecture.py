@@ -7,6 +7,7 @@ counts: at module level, inside functions, and under ``if TYPE_CHECKING``.
 from __future__ import annotations
 
 import ast
+import functools
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -27,6 +28,16 @@ def module_files(folder: Path, prefix: tuple[str, ...] = ()) -> dict[str, Path]:
     return found
 
 
+def parsed(path: Path) -> ast.Module:
+    """The syntax tree of ``path`` (parsed once for all the checks while it is unchanged)."""
+    return syntax_tree(path.read_bytes(), str(path))
+
+
+@functools.cache
+def syntax_tree(source: bytes, name: str) -> ast.Module:
+    return ast.parse(source, name)
+
+
 def imported_from(module: str, path: Path, node: ast.ImportFrom) -> str:
     """The absolute name of the module a ``from ... import`` in ``module`` reads."""
     if not node.level:
@@ -38,7 +49,7 @@ def imported_from(module: str, path: Path, node: ast.ImportFrom) -> str:
 
 def imports(module: str, path: Path) -> Iterator[tuple[str, list[str], int]]:
     """``(module imported, names taken from it, line)`` for every import in ``path``."""
-    for node in ast.walk(ast.parse(path.read_bytes(), str(path))):
+    for node in ast.walk(parsed(path)):
         if isinstance(node, ast.Import):
             for alias in node.names:
                 yield alias.name, [], node.lineno
@@ -117,7 +128,7 @@ def private_names(module: str, path: Path) -> list[str]:
 def private_attributes(module: str, path: Path) -> list[str]:
     """``file:line: X._name`` for every private attribute ``path`` reads from something it
     imported from the package (``from deftransfer import linalg`` ... ``linalg._solve``)."""
-    tree = ast.parse(path.read_bytes(), str(path))
+    tree = parsed(path)
     bound: dict[str, str] = {}  # local name -> what it is in the package
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
