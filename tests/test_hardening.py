@@ -267,7 +267,7 @@ def test_a_user_error_that_changes_the_folder_is_caught_and_the_folder_put_back(
     assert snapshot(earlier) == before
 
 
-def test_unreadable_mesh(inputs, earlier, tmp_path, capsys):
+def test_an_unreadable_mesh_is_one_line_naming_the_permission(inputs, earlier, tmp_path, capsys):
     bad = put(tmp_path / "locked.obj", (inputs / "src.obj").read_text())
     bad.chmod(0)
     try:
@@ -282,7 +282,7 @@ def test_unreadable_mesh(inputs, earlier, tmp_path, capsys):
         bad.chmod(0o644)
 
 
-def test_no_correspondence_in_out_folder(inputs, tmp_path, capsys):
+def test_transfer_without_a_correspondence_says_to_run_correspond_first(inputs, tmp_path, capsys):
     out = tmp_path / "empty-out"
     code, stdout, err = run_cli(["transfer", "--poses", inputs / "p1.obj", "--out", out, "-q"],
                                 capsys)
