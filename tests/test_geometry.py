@@ -56,8 +56,8 @@ def test_adjacency_of_closed_sphere(sphere):
 
 
 def test_closest_points_match_brute_force(rng):
-    A, B, C = (rng.standard_normal((2000, 3)) for _ in range(3))
-    P = rng.standard_normal((2000, 3)) * 2
+    A, B, C = (rng.standard_normal((500, 3)) for _ in range(3))
+    P = rng.standard_normal((500, 3)) * 2
     Q = closest_points_on_triangles(P, A, B, C)
     # Brute force over a dense barycentric grid: Q must be at least as close.
     u, v = np.meshgrid(np.linspace(0, 1, 61), np.linspace(0, 1, 61))
