@@ -262,11 +262,14 @@ def inputs(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def face_job():
-    """The ICT FaceKit's expressions and another identity (scripts/face_case.py), and
-    their correspondence: made once for the tests that transfer them."""
+    """The ICT FaceKit's expressions and another identity (scripts/face_case.py), their
+    correspondence, and ``transferred(still, pair_weight) -> (solver, results)``: each
+    made once for the tests that use them."""
     import sys
+    from types import SimpleNamespace
 
-    from deftransfer import correspond
+    from deftransfer import Transfer, correspond
+    from deftransfer.settings import Constraints
 
     if str(ROOT / "scripts") not in sys.path:
         sys.path.insert(0, str(ROOT / "scripts"))
@@ -275,4 +278,16 @@ def face_job():
     case = build_face_case(DATA / "ict-face")
     corr = correspond(V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
                       F_target=case.F_target, markers=case.markers)
-    return case, corr
+    made = {}
+
+    def transferred(still, pair_weight):
+        if (still, pair_weight) not in made:
+            solver = Transfer(V_source=case.V_source, F_source=case.F_source,
+                              V_target=case.V_target, F_target=case.F_target,
+                              pairs=corr.pairs, markers=corr.markers,
+                              similarity=corr.similarity, constraints=Constraints(still=still),
+                              pair_weight=pair_weight)
+            made[still, pair_weight] = solver, solver.transfer_many(case.source_poses)
+        return made[still, pair_weight]
+
+    return SimpleNamespace(case=case, corr=corr, transferred=transferred)

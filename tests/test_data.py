@@ -156,15 +156,11 @@ def test_camel_feet_follow_the_horses_without_sliding(horse_camel, tmp_path):
 
 @needs_data("ict-face/generic_neutral_mesh.obj", "ict-face/vertex_indices.json")
 def test_face_blendshapes_onto_another_identity(face_job):
-    case, corr = face_job
-    assert corr.similarity.scale == pytest.approx(1.7, rel=0.03)
+    case = face_job.case
+    assert face_job.corr.similarity.scale == pytest.approx(1.7, rel=0.03)
     errors = {}
     for still, weight in itertools.product((None, True), ("count", "area")):
-        solver = Transfer(V_source=case.V_source, F_source=case.F_source,
-                          V_target=case.V_target, F_target=case.F_target, pairs=corr.pairs,
-                          markers=corr.markers, similarity=corr.similarity,
-                          constraints=Constraints(still=still), pair_weight=weight)
-        results = solver.transfer_many(case.source_poses)
+        solver, results = face_job.transferred(still, weight)
         errors[still, weight] = face_errors(results, case)
         if still:
             for pose, result in zip(case.source_poses, results, strict=True):

@@ -75,15 +75,10 @@ def test_lowpoly_dog_glb_with_materials_is_valid(tmp_path):
 @needs_data("ict-face/generic_neutral_mesh.obj", "ict-face/vertex_indices.json")
 def test_face_blendshapes_glb_is_valid(face_job, tmp_path):
     """The ICT FaceKit's expressions transferred to another face (scripts/face_case.py)."""
-    from deftransfer import Transfer
     from deftransfer.io import PoseSet, glb_bytes, mesh_from_arrays
-    from deftransfer.settings import Constraints
 
-    case, corr = face_job
-    results = Transfer(V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
-                       F_target=case.F_target, pairs=corr.pairs, markers=corr.markers,
-                       similarity=corr.similarity, constraints=Constraints(still=True),
-                       ).transfer_many(case.source_poses)
+    case = face_job.case
+    _, results = face_job.transferred(True, "count")  # the still expressions
     glb = tmp_path / "face.glb"
     glb.write_bytes(glb_bytes(PoseSet(mesh=mesh_from_arrays(case.V_target, case.F_target),
                                       V_poses=results, names=tuple(case.names), fps=None)))
