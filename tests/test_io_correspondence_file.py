@@ -46,6 +46,16 @@ def test_written_file_loads_back_the_same(tmp_path, sphere):
         np.testing.assert_array_equal(loaded.layout[name], value)
 
 
+@pytest.fixture(scope="module", autouse=True)
+def quick_gc():
+    """The tests' gc.collect() goes through what was made since this module started only:
+    late in a session a full collection takes 0.1 s, and every case here makes one."""
+    gc.collect()
+    gc.freeze()
+    yield
+    gc.unfreeze()
+
+
 @pytest.fixture(scope="module")
 def good(tmp_path_factory):
     """A correspondence file as written, and its arrays and metadata."""
