@@ -571,7 +571,7 @@ def out_of_range_hint(markers: np.ndarray, *, n_source: int, n_target: int) -> s
 
     Examples
     --------
-    >>> out_of_range_hint(np.array([[3, 9], [1, 2]]), n_source=5, n_target=10)
+    >>> out_of_range_hint(np.array([[3, 12], [0, 2]]), n_source=5, n_target=10)
     ''
     >>> out_of_range_hint(np.array([[9, 3], [1, 2]]), n_source=5, n_target=10)
     'the columns look swapped: read as target:source every index is in range (a marker file gives the source vertex first)'

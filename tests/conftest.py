@@ -15,25 +15,6 @@ DATA = Path(os.environ.get("DEFTRANSFER_DATA", ROOT.parent / "shared" / "data"))
 # Blender runs this script itself (it imports bpy); pytest must not import it for doctests.
 collect_ignore = ["blender/check_formats.py"]
 
-#: Doctests known to be wrong whose module another branch is editing: (item name, the
-#: example's source). Marked xfail (strict) only while that very example is still there.
-WRONG_DOCTESTS = [
-    # [[3, 9], [1, 2]] is in range and read 1-based too: the hint is the 1-based one, not "".
-    ("deftransfer.diagnostics.out_of_range_hint",
-     "out_of_range_hint(np.array([[3, 9], [1, 2]]), n_source=5, n_target=10)"),
-]
-
-
-def pytest_collection_modifyitems(config, items):
-    for item in items:
-        examples = getattr(getattr(item, "dtest", None), "examples", ())
-        sources = {example.source.strip() for example in examples}
-        for name, source in WRONG_DOCTESTS:
-            if item.name == name and source in sources:
-                item.add_marker(pytest.mark.xfail(
-                    strict=True, reason=f"wrong example, to be fixed in its module: {source}"))
-
-
 def icosphere(subdivisions: int = 2, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """A closed, outward-oriented triangulated sphere."""
     t = (1 + 5**0.5) / 2
