@@ -380,7 +380,7 @@ def marker_findings(
         fit = None
     if fit is not None:
         if symmetries is None:
-            symmetries = _symmetries(V_source, V_target)
+            symmetries = marker_symmetries(V_source, V_target)
         mixed = left_right_mixups(V_source=V_source, F_source=F_source, V_target=V_target,
                                   markers=M, fit=fit, symmetry_source=symmetries[0],
                                   symmetry_target=symmetries[1])
@@ -403,8 +403,9 @@ def marker_findings(
     return out + notes
 
 
-def _symmetries(V_source: np.ndarray, V_target: np.ndarray) -> tuple[Symmetry | None,
-                                                                      Symmetry | None]:
+def marker_symmetries(
+    V_source: np.ndarray, V_target: np.ndarray
+) -> tuple[Symmetry | None, Symmetry | None]:
     """Both meshes' planes of mirror symmetry (the target's only if the source has one)."""
     from .symmetry import SYMMETRY_TOLERANCE, mirror_symmetry  # here: scipy.spatial
 

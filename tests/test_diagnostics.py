@@ -348,13 +348,14 @@ def marker_file(name):
 @pytest.mark.parametrize("name", list(FILES))
 def test_small_subsets_of_the_real_files_are_noted_never_called_1_based_or_swapped(name):
     src, tgt, M = marker_file(name)
+    planes = diagnostics.marker_symmetries(src.V, tgt.V)  # the meshes' own: found once
     rng = np.random.default_rng(11)
     for k in range(3, MIN_CHECKED_PAIRS + 1):
         for _ in range(20):
             S = M[rng.choice(len(M), k, replace=False)]
             found = kinds(diagnostics.marker_findings(V_source=src.V, F_source=src.F,
                                                       V_target=tgt.V, F_target=tgt.F,
-                                                      markers=S))
+                                                      markers=S, symmetries=planes))
             assert not {"one-based", "swapped"} & set(found), (name, S.tolist(), found)
             if S.min() >= 1:  # could be 1-based: too few to say below the count
                 assert ("unchecked" in found) == (k < MIN_CHECKED_PAIRS), (name, k)
