@@ -301,13 +301,28 @@ def marker_findings(
     """
     V_source = np.asarray(V_source, np.float64)
     V_target = np.asarray(V_target, np.float64)
+    F_source = np.asarray(F_source, np.int64)
     M = np.asarray(markers, np.int64).reshape(-1, 2)
     if not (_fits(V_source[M[:, 0]]) and _fits(V_target[M[:, 1]])):
         return []
-    n_s, n_t = len(V_source), len(V_target)
     size = surface_size(V_target, np.asarray(F_target))
+    out, notes = _reading_findings(V_source, V_target, M, size, where)
+    out += _duplicate_target_findings(M, where)
+    out += _few_marker_findings(V_source, F_source, M, where)
+    if not any(f.kind in ("one-based", "swapped") for f in out):
+        # (a file read the wrong way has no meaningful residuals per pair)
+        out += _pair_fit_findings(V_source, F_source, V_target, M, size, where, symmetries)
+    return out + notes
+
+
+def _reading_findings(
+    V_source: np.ndarray, V_target: np.ndarray, M: np.ndarray, size: float, where: str
+) -> tuple[list[Finding], list[Finding]]:
+    """The file read 1-based or with its columns swapped, when that fits far better; or
+    the note that it has too few pairs to tell."""
     out: list[Finding] = []
     notes: list[Finding] = []
+    n_s, n_t = len(V_source), len(V_target)
     # The other readings of the file: 1-based (nothing is 0) and swapped (in range, and
     # not the same pairs: "i:i" markers of meshes with the same vertices).
     S = M[:, ::-1]
@@ -321,10 +336,11 @@ def marker_findings(
             f"{MIN_CHECKED_PAIRS} or more); look at them with deftransfer markers SOURCE "
             "TARGET --markers FILE"
         )))
-        one_based = swappable = False
-    if one_based or swappable:
-        as_given = _rms_residual(V_source, V_target, M)
-        needed = max(ALTERNATIVE_FIT_RATIO, 1.0 + ALTERNATIVE_FIT_SPREAD / len(M))
+        return out, notes
+    if not (one_based or swappable):
+        return out, notes
+    as_given = _rms_residual(V_source, V_target, M)
+    needed = max(ALTERNATIVE_FIT_RATIO, 1.0 + ALTERNATIVE_FIT_SPREAD / len(M))
     # 1-based: nothing is 0, and one less fits far better.
     if one_based:
         shifted = _rms_residual(V_source, V_target, M - 1)
@@ -345,7 +361,12 @@ def marker_findings(
                 f"residual {100 * as_given / size:.1f} % -> {100 * swapped / size:.1f} % of the "
                 "target's size); a marker file gives the source vertex first"
             )))
-    # One target vertex for several source vertices.
+    return out, notes
+
+
+def _duplicate_target_findings(M: np.ndarray, where: str) -> list[Finding]:
+    """One target vertex for several source vertices."""
+    out = []
     t, first, count = np.unique(M[:, 1], return_index=True, return_counts=True)
     for v in t[count > 1][np.argsort(first[count > 1])]:
         ks = np.flatnonzero(M[:, 1] == v)
@@ -354,9 +375,15 @@ def marker_findings(
             f"({_pairs_text(M, ks)}); pinning several source points to one target point "
             "squashes the mesh between them: check those pairs"
         )))
-    # Source parts with too few markers to fix their size and orientation, or to reach
-    # all of the part.
-    F_source = np.asarray(F_source, np.int64)
+    return out
+
+
+def _few_marker_findings(
+    V_source: np.ndarray, F_source: np.ndarray, M: np.ndarray, where: str
+) -> list[Finding]:
+    """Source parts with too few markers to fix their size and orientation."""
+    out = []
+    n_s = len(V_source)
     _, labels = vertex_components(n_s, F_source)
     used = np.zeros(n_s, bool)
     used[F_source.ravel()] = True
@@ -373,34 +400,41 @@ def marker_findings(
                 f"{head} has {what}; a part needs {MIN_PART_MARKERS} or more, not on one line, "
                 "to fix its size and orientation: add markers on it"
             )))
-    # Pairs with left and right mixed up, and pairs that do not fit the others.
-    if not any(f.kind in ("one-based", "swapped") for f in out):
-        fit = marker_fit(V_source=V_source, V_target=V_target, markers=M, size=size)
-    else:
-        fit = None
-    if fit is not None:
-        if symmetries is None:
-            symmetries = marker_symmetries(V_source, V_target)
-        mixed = left_right_mixups(V_source=V_source, F_source=F_source, V_target=V_target,
-                                  markers=M, fit=fit, symmetry_source=symmetries[0],
-                                  symmetry_target=symmetries[1])
-        for k, j, r in zip(mixed.pairs, mixed.mirror, mixed.residuals, strict=True):
-            out.append(Finding("left-right", (
-                f"{where}[{k}] {M[k, 0]}:{M[k, 1]}: the target is on the other side (left and "
-                f"right mixed up?); its mirror vertex {j} fits ({100 * r:.1f} % of the "
-                f"target's size from where the rest-pose fit puts the source vertex, instead "
-                f"of {100 * fit.residuals[k]:.1f} %)"
-            )))
-        ks = fit.outliers[~np.isin(fit.outliers, mixed.pairs)]
-        if len(ks):
-            out.append(Finding("outlier", (
-                f"{where}: {len(ks)} marker pair{'s do' if len(ks) > 1 else ' does'} not fit the "
-                f"others: {_pairs_text(M, ks, fit.residuals)} of the target's size from where "
-                f"the rest-pose fit puts {'them' if len(ks) > 1 else 'it'} (typical "
-                f"{100 * fit.typical:.1f} %); check {'them' if len(ks) > 1 else 'it'} with "
-                "deftransfer markers SOURCE TARGET --markers FILE"
-            )))
-    return out + notes
+    return out
+
+
+def _pair_fit_findings(
+    V_source: np.ndarray, F_source: np.ndarray, V_target: np.ndarray, M: np.ndarray,
+    size: float, where: str,
+    symmetries: tuple[Symmetry | None, Symmetry | None] | None,
+) -> list[Finding]:
+    """Pairs with left and right mixed up, and pairs that do not fit the others."""
+    fit = marker_fit(V_source=V_source, V_target=V_target, markers=M, size=size)
+    if fit is None:
+        return []
+    out = []
+    if symmetries is None:
+        symmetries = marker_symmetries(V_source, V_target)
+    mixed = left_right_mixups(V_source=V_source, F_source=F_source, V_target=V_target,
+                              markers=M, fit=fit, symmetry_source=symmetries[0],
+                              symmetry_target=symmetries[1])
+    for k, j, r in zip(mixed.pairs, mixed.mirror, mixed.residuals, strict=True):
+        out.append(Finding("left-right", (
+            f"{where}[{k}] {M[k, 0]}:{M[k, 1]}: the target is on the other side (left and "
+            f"right mixed up?); its mirror vertex {j} fits ({100 * r:.1f} % of the "
+            f"target's size from where the rest-pose fit puts the source vertex, instead "
+            f"of {100 * fit.residuals[k]:.1f} %)"
+        )))
+    ks = fit.outliers[~np.isin(fit.outliers, mixed.pairs)]
+    if len(ks):
+        out.append(Finding("outlier", (
+            f"{where}: {len(ks)} marker pair{'s do' if len(ks) > 1 else ' does'} not fit the "
+            f"others: {_pairs_text(M, ks, fit.residuals)} of the target's size from where "
+            f"the rest-pose fit puts {'them' if len(ks) > 1 else 'it'} (typical "
+            f"{100 * fit.typical:.1f} %); check {'them' if len(ks) > 1 else 'it'} with "
+            "deftransfer markers SOURCE TARGET --markers FILE"
+        )))
+    return out
 
 
 def marker_symmetries(
