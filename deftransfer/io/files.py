@@ -220,6 +220,8 @@ def yaml_value(text: str, path: Path, error: type[Exception]) -> Any:
         mark = getattr(err, "problem_mark", None)
         at = f" (line {mark.line + 1})" if mark is not None else ""
         problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        if "nesting depth" in problem:  # libyaml's limit; the Python parser recurses instead
+            raise error(f"{path}: not valid YAML: nested too deeply") from err
         raise error(f"{path}: not valid YAML{at}: {_clip(problem)}") from err
     except (ValueError, TypeError, OverflowError) as err:
         # PyYAML's constructors raise these for well-formed but impossible values
