@@ -399,7 +399,7 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
                              html=not args.no_html, quiet=args.quiet,
                              constraints=_constraints(args), formats=args.formats,
                              fps=args.fps, shapes=bool(args.shapes),
-                             pair_weight=args.pair_weight)
+                             pair_weight=args.pair_weight, keep_results=False)
     _print_notes(report)
     _print_transfer(report)
     return 0

@@ -138,15 +138,13 @@ def mesh_from_arrays(V: np.ndarray, F: np.ndarray) -> Mesh:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class PoseSet:
-    """Poses of one mesh, as every writer gets them.
+class PoseHeader:
+    """What a writer knows of poses before it gets their positions (a stream of them).
 
     Attributes
     ----------
     mesh : Mesh
         The mesh posed (its connectivity, and the layout of the file it came from).
-    V_poses : (P, n, 3) float array
-        Vertex positions of every pose, in the mesh's vertex order.
     names : tuple of str
         One name per pose (output files and morph targets are named after them).
     comments : tuple of str
@@ -156,6 +154,38 @@ class PoseSet:
     fps : float or None
         Frame rate of a sequence (an animation, one pose per frame); None when the
         poses are independent shapes (blendshapes), which formats keep unanimated.
+
+    Raises
+    ------
+    ValueError
+        Comments that are not one per pose.
+    ConfigError
+        A frame rate that is not a positive number.
+    """
+
+    mesh: Mesh
+    names: tuple[str, ...]
+    comments: tuple[str, ...] = ()
+    name: str = "poses"
+    fps: float | None = DEFAULT_FPS
+
+    def __post_init__(self) -> None:
+        if self.comments and len(self.comments) != len(self.names):
+            raise ValueError("one name (and comment) per pose is needed")
+        if self.fps is not None and not 0 < self.fps < float("inf"):
+            raise ConfigError(f"the frame rate must be a positive number, not {quoted(self.fps)}",
+                              parameter="fps")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PoseSet:
+    """Poses of one mesh, as every writer gets them: a :class:`PoseHeader` (see it for
+    the attributes other than ``V_poses``) with the positions.
+
+    Attributes
+    ----------
+    V_poses : (P, n, 3) float array
+        Vertex positions of every pose, in the mesh's vertex order.
 
     Raises
     ------
@@ -173,12 +203,15 @@ class PoseSet:
     fps: float | None = DEFAULT_FPS
 
     def __post_init__(self) -> None:
-        P = len(self.names)
         if self.V_poses.ndim != 3 or self.V_poses.shape[1:] != self.mesh.V.shape:
             raise ValueError(f"V_poses has shape {self.V_poses.shape}, expected (P, "
                              f"{len(self.mesh.V)}, 3) for the mesh")
-        if len(self.V_poses) != P or (self.comments and len(self.comments) != P):
+        if len(self.V_poses) != len(self.names):
             raise ValueError("one name (and comment) per pose is needed")
-        if self.fps is not None and not 0 < self.fps < float("inf"):
-            raise ConfigError(f"the frame rate must be a positive number, not {quoted(self.fps)}",
-                              parameter="fps")
+        self.header  # noqa: B018 - checks the comments and the frame rate
+
+    @property
+    def header(self) -> PoseHeader:
+        """The poses without their positions."""
+        return PoseHeader(mesh=self.mesh, names=tuple(self.names), comments=tuple(self.comments),
+                          name=self.name, fps=self.fps)

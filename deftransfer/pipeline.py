@@ -32,13 +32,16 @@ from .io import (
     CORRESPONDENCE_NAME,
     DEFAULT_FPS,
     Format,
+    Frames,
     Mesh,
-    PoseSet,
+    PoseHeader,
+    Sink,
     Staging,
     StoredCorrespondence,
     correspondence_bytes,
     load_correspondence,
     mesh_from_arrays,
+    opener,
     output_formats,
     read_config,
     read_markers,
@@ -51,6 +54,7 @@ from .io import (
 )
 from .io.commit import (
     Replaces,
+    StagedFile,
     correspondence_for,
     finish_interrupted_commits,
     format_result_for,
@@ -59,7 +63,13 @@ from .io.commit import (
 )
 from .poses import SourcePoses, read_poses, scaled_poses
 from .progress import Progress
-from .settings import POSE_BATCH, SLOW_FACTORISATION_SECONDS, Constraints, Settings
+from .settings import (
+    PAGE_FRAMES,
+    POSE_BATCH,
+    SLOW_FACTORISATION_SECONDS,
+    Constraints,
+    Settings,
+)
 from .similarity import SNAP_NOTE_DEGREES, Similarity, rotation_text
 from .transfer import Transfer
 from .validate import checked_markers
@@ -76,6 +86,8 @@ class Report:
     index: Path | None = None
     #: What the user should know that is no warning (``--strict`` passes): one line each.
     notes: list[str] = dataclasses.field(default_factory=list)
+    #: How far the results are from reference results (``target.poses`` of a config).
+    comparison: dict = dataclasses.field(default_factory=dict)
 
 
 # --------------------------------------------------------------------------------------
@@ -400,7 +412,10 @@ def run_transfer(
     fps: float | None = None,
     shapes: bool = False,
     pair_weight: str | None = None,
-) -> tuple[Report, np.ndarray]:
+    keep_results: bool = True,
+    batch: int = POSE_BATCH,
+    compare_with: Sequence[Path] = (),
+) -> tuple[Report, np.ndarray | None]:
     """``deftransfer transfer``: write ``out_dir/<pose>.obj`` for every pose (and pages).
 
     ``formats`` names the result formats (default OBJ; see
@@ -413,6 +428,12 @@ def run_transfer(
     ``fps``, the poses' frame rate when known, is the animation page's speed.
     ``solver`` and ``pair_weight`` override the correspondence's settings (neither
     changes the pairs: the one the factorisation, the other the transfer's matrix).
+
+    The poses are read, transferred and written ``batch`` at a time (into the staged
+    files), so memory does not grow with their number; the results are also returned,
+    as a (P, n, 3) array, with ``keep_results`` (else None). The pages show at most
+    :data:`~deftransfer.settings.PAGE_FRAMES` poses. ``compare_with``, reference
+    results (OBJ), one per pose, gives ``report.comparison``.
     """
     progress = Progress(quiet)
     out_dir = Path(out_dir)
@@ -435,20 +456,23 @@ def run_transfer(
         if shapes:
             constraints = (Constraints() if constraints is None else constraints).for_shapes()
     report.counts["pose_scale"] = scale
-    results = _transferred(stored, target, V_poses, constraints=constraints, solver=solver,
-                           pair_weight=pair_weight,
-                           progress=progress, report=report)
+    solver_ = _factorised(stored, target, constraints=constraints, solver=solver,
+                          pair_weight=pair_weight, progress=progress, report=report)
+    header = _posed_header(target, read, stored.path,
+                           fps=None if shapes else (fps or DEFAULT_FPS))
+    kept = _Kept(len(read.names), shown=html, keep_results=keep_results,
+                 compare_with=compare_with, V_target=stored.V_target)
     with _staging(shared, inputs, report) as stage:
-        with _timed(report, "write"):
-            posed = _posed_target(target, results, read, stored.path,
-                                  fps=None if shapes else (fps or DEFAULT_FPS))
-            downloads = _stage_results(stage, out_dir, writers, posed, obj_replaces, progress)
+        sinks = _opened_sinks(stage, out_dir, writers, header, obj_replaces)
+        downloads = _streamed(solver_, V_poses, header, sinks, kept, batch=batch,
+                              progress=progress, report=report)
         if html:
             with _timed(report, "html"):
                 report.index = _stage_pose_pages(stage, out_dir, stored, list(read.names),
-                                                 V_poses, results, progress,
-                                                 downloads=downloads, shapes=shapes, fps=fps)
-    return report, results
+                                                 kept, progress, downloads=downloads,
+                                                 shapes=shapes, fps=fps)
+    report.comparison = kept.comparison()
+    return report, kept.results
 
 
 def _given_correspondence(
@@ -473,13 +497,12 @@ def _transfer_inputs(
             *(("pose", p) for p in pose_paths)]
 
 
-def _transferred(
-    stored: StoredCorrespondence, target: Mesh, V_poses: np.ndarray, *,
-    constraints: Constraints | None, solver: str | None, pair_weight: str | None,
-    progress: Progress, report: Report,
-) -> np.ndarray:
-    """The target in every pose: the transfer is factorised once, the poses are solved
-    in batches (their timings and counts go into ``report``)."""
+def _factorised(
+    stored: StoredCorrespondence, target: Mesh, *, constraints: Constraints | None,
+    solver: str | None, pair_weight: str | None, progress: Progress, report: Report,
+) -> Transfer:
+    """The transfer of the correspondence onto ``target``, factorised once (its timing
+    and counts go into ``report``)."""
     backend = solver or stored.settings.solver
     weighting = pair_weight or stored.settings.pair_weight
     with (_timed(report, "factorisation"),
@@ -490,47 +513,138 @@ def _transferred(
             similarity=stored.similarity, constraints=constraints, solver=backend,
             pair_weight=weighting,
         )
-    results = np.empty((len(V_poses), len(target.V), 3))
-    batch = POSE_BATCH
-    with _timed(report, "transfer"), progress.bar(len(V_poses), "transferring") as bar:
-        for i in range(0, len(V_poses), batch):
-            results[i : i + batch] = solver_.transfer_many(V_poses[i : i + batch])
-            bar.update(len(V_poses[i : i + batch]))
-    report.counts.update(poses=len(V_poses), backend=solver_.backend,
-                         factorisations=solver_.factorisations, pair_weight=weighting)
+    report.counts.update(backend=solver_.backend, pair_weight=weighting)
     report.notes += slow_factorisation_notes(report.timings["factorisation"], solver_.backend)
-    return results
+    return solver_
 
 
-def _posed_target(
-    target: Mesh, results: np.ndarray, read: SourcePoses, corr_path: Path, *,
-    fps: float | None
-) -> PoseSet:
+class _Kept:
+    """What a streamed transfer keeps of its poses: the evenly spaced sample the pages
+    show (:func:`page_sample`), every result with ``keep_results``, and the distances
+    to reference results (``compare_with``), summed as the results come."""
+
+    def __init__(self, count: int, *, shown: bool, keep_results: bool,
+                 compare_with: Sequence[Path], V_target: np.ndarray) -> None:
+        self.count = count
+        self.sample = page_sample(count) if shown else np.zeros(0, np.int64)
+        self.source: np.ndarray | None = None
+        self.target: np.ndarray | None = None
+        self.results: np.ndarray | None = None
+        self.keep_results = keep_results
+        self.references = list(compare_with) if len(compare_with) == count else []
+        self.diag = bbox_diagonal(V_target) if self.references else 1.0
+        self.rms: list[float] = []
+        self.worst: list[float] = []
+
+    def add(self, start: int, V_source: np.ndarray, V_target: np.ndarray) -> None:
+        """Keep what is needed of poses ``start`` to ``start + len(V_target)``."""
+        stop = start + len(V_target)
+        if self.keep_results:
+            if self.results is None:
+                self.results = np.empty((self.count, *V_target.shape[1:]))
+            self.results[start:stop] = V_target
+        if self.source is None:
+            self.source = np.empty((len(self.sample), *V_source.shape[1:]))
+            self.target = np.empty((len(self.sample), *V_target.shape[1:]))
+        at = np.flatnonzero((self.sample >= start) & (self.sample < stop))
+        self.source[at] = V_source[self.sample[at] - start]
+        self.target[at] = V_target[self.sample[at] - start]
+        if self.references:
+            self._compare(start, V_target)
+
+    def _compare(self, start: int, V_target: np.ndarray) -> None:
+        """Per-vertex distance to the reference results (e.g. the paper's lion poses)."""
+        for path, V in zip(self.references[start : start + len(V_target)], V_target,
+                           strict=True):
+            try:
+                R = read_obj(path).V
+            except MeshError:
+                R = None
+            if R is None or R.shape != V.shape:
+                self.references = []  # no comparison, as for a missing reference
+                return
+            d = V - R
+            d -= d.mean(0)
+            e = np.linalg.norm(d, axis=1) / self.diag * 100
+            self.rms.append(float(np.sqrt((e**2).mean())))
+            self.worst.append(float(e.max()))
+
+    def comparison(self) -> dict:
+        if not self.references or len(self.rms) != self.count:
+            return {}
+        return {"mean_rms_percent": float(np.mean(self.rms)),
+                "mean_max_percent": float(np.mean(self.worst)),
+                "max_percent": float(np.max(self.worst))}
+
+
+def page_sample(count: int) -> np.ndarray:
+    """The poses the pages of a transfer of ``count`` poses show: all of them up to
+    :data:`~deftransfer.settings.PAGE_FRAMES`, else that many, evenly spaced (the
+    first and the last included).
+
+    >>> page_sample(4).tolist(), len(page_sample(2000)), page_sample(2000)[[0, -1]].tolist()
+    ([0, 1, 2, 3], 300, [0, 1999])
+    """
+    if count <= PAGE_FRAMES:
+        return np.arange(count)
+    return np.unique(np.linspace(0, count - 1, PAGE_FRAMES).round().astype(np.int64))
+
+
+def _posed_header(
+    target: Mesh, read: SourcePoses, corr_path: Path, *, fps: float | None
+) -> PoseHeader:
     """The results as poses of the target, named after the source poses, each one's
     OBJ header naming the pose and the correspondence it came from."""
-    return PoseSet(
-        mesh=target, V_poses=results, names=read.names,
+    return PoseHeader(
+        mesh=target, names=read.names,
         comments=tuple(_obj_header(target, label, corr_path) for label in read.labels),
         name=_results_name(target), fps=fps,
     )
 
 
-def _stage_results(stage: Staging, out_dir: Path, writers: Sequence[Format], posed: PoseSet,
-                   obj_replaces: Replaces, progress: Progress) -> list[tuple[str, str]]:
-    """Stage the results in every format; returns the index's links to the one-file
-    formats' files."""
-    downloads = []
-    # OBJ files name the target's material files from the results folder.
-    posed_obj = dataclasses.replace(posed, mesh=with_materials_for(posed.mesh, out_dir))
+def _opened_sinks(stage: Staging, out_dir: Path, writers: Sequence[Format], header: PoseHeader,
+                  obj_replaces: Replaces) -> list[tuple[Format, Sink]]:
+    """A streaming writer per format, writing into files staged in ``stage``."""
+    sinks = []
     for fmt in writers:
-        replaces = format_result_for(fmt, posed.mesh, obj_replaces)
-        with (progress.bar(len(posed.V_poses), f"writing {fmt.name}") as bar,
-              contextlib.closing(fmt.write(posed_obj if fmt.name == "obj" else posed)) as files):
-            for name, data in files:
-                stage.add(out_dir / name, data, replaces=replaces)
+        replaces = format_result_for(fmt, header.mesh, obj_replaces)
+        posed = header
+        if fmt.name == "obj":  # OBJ files name the target's material files from the folder
+            posed = dataclasses.replace(header, mesh=with_materials_for(header.mesh, out_dir))
+
+        def new_file(name: str, replaces: Replaces | None = replaces) -> StagedFile:
+            return stage.open(out_dir / name, replaces=replaces)
+
+        sinks.append((fmt, opener(fmt)(new_file, posed)))
+    return sinks
+
+
+def _streamed(solver_: Transfer, V_poses: np.ndarray | Frames, header: PoseHeader,
+              sinks: list[tuple[Format, Sink]], kept: _Kept, *, batch: int, progress: Progress,
+              report: Report) -> list[tuple[str, str]]:
+    """Transfer the poses ``batch`` at a time, each batch written by every sink as it is
+    done; returns the index's links to the one-file formats' files."""
+    comments = header.comments or ("",) * len(header.names)
+    P = len(header.names)
+    with progress.bar(P, "transferring") as bar:
+        for i in range(0, P, batch):
+            with _timed(report, "load"):
+                V = np.asarray(V_poses[i : i + batch], np.float64)
+            with _timed(report, "transfer"):
+                R = solver_.transfer_many(V)
+            with _timed(report, "write"):
+                for _, sink in sinks:
+                    sink.write(R, header.names[i : i + batch], comments[i : i + batch])
+            kept.add(i, V, R)
+            bar.update(len(V))
+    # after the poses: their still vertices may need factorisations of their own
+    report.counts.update(poses=P, factorisations=solver_.factorisations)
+    downloads = []
+    with _timed(report, "write"):
+        for fmt, sink in sinks:
+            for name, size in sink.close():
                 if fmt.name != "obj":
-                    downloads.append((f"{name} ({len(data) / 1e6:.2f} MB)", name))
-                bar.update()
+                    downloads.append((f"{name} ({size / 1e6:.2f} MB)", name))
     return downloads
 
 
@@ -592,14 +706,15 @@ def run_config(
             out_dir=out_dir, settings=settings, html=html, quiet=quiet,
             markers_name=f"{config.path}: markers", shared=stage, strict=strict,
         )
-        rep_t, results = run_transfer(
+        rep_t, _ = run_transfer(
             config.source_poses, out_dir=out_dir, correspondence=stored,
             pose_scale=pose_scale if pose_scale is not None else config.pose_scale,
             html=html, quiet=quiet, shared=stage, pose_arrays=poses,
             constraints=merged_constraints(Constraints() if replace_constraints
                                            else config.constraints, constraints),
             formats=formats or config.formats, fps=fps or config.fps,
-            shapes=config.shapes if shapes is None else shapes,
+            shapes=config.shapes if shapes is None else shapes, keep_results=False,
+            compare_with=config.target_poses,
         )
         files = stage.commit()
     rep_c.notes[:0] = finished.notes
@@ -607,8 +722,7 @@ def run_config(
         rep_t.notes = [note for note in rep_t.notes if _FAST_HINT not in note]
     rep_c.files = [f for f in files if f.name.startswith("correspondence")]
     rep_t.files = [f for f in files if f not in rep_c.files]
-    comparison = _compare_with_target_poses(config.target_poses, results, stored)
-    return rep_c, rep_t, comparison
+    return rep_c, rep_t, rep_t.comparison
 
 
 def run_view(out_dir: str | os.PathLike) -> Report:
@@ -641,30 +755,6 @@ def merged_constraints(base: Constraints, override: Constraints | None) -> Const
         fixed=override.fixed if len(override.fixed) else base.fixed,
         still=override.still if override.still is not None else base.still,
     )
-
-
-def _compare_with_target_poses(
-    paths: Sequence[Path], results: np.ndarray, stored: StoredCorrespondence
-) -> dict:
-    """Per-vertex distance to reference results (e.g. the paper's lion poses), if given."""
-    if not paths or len(paths) != len(results):
-        return {}
-    diag = bbox_diagonal(stored.V_target)
-    rms, worst = [], []
-    for p, V in zip(paths, results, strict=True):
-        try:
-            R = read_obj(p).V
-        except MeshError:
-            return {}
-        if R.shape != V.shape:
-            return {}
-        d = V - R
-        d -= d.mean(0)
-        e = np.linalg.norm(d, axis=1) / diag * 100
-        rms.append(float(np.sqrt((e**2).mean())))
-        worst.append(float(e.max()))
-    return {"mean_rms_percent": float(np.mean(rms)), "mean_max_percent": float(np.mean(worst)),
-            "max_percent": float(np.max(worst))}
 
 
 # --------------------------------------------------------------------------------------
@@ -700,15 +790,18 @@ def _stage_pose_pages(
     out_dir: Path,
     stored: StoredCorrespondence,
     names: list[str],
-    V_poses: np.ndarray,
-    results: np.ndarray,
+    kept: _Kept,
     progress: Progress,
     downloads: Sequence[tuple[str, str]] = (),
     shapes: bool = False,
     fps: float | None = None,
 ) -> Path:
     """Stage the reference pair's page, the animation (not for independent shapes) and a
-    page per pose; the index, linking them, is built at commit time. Returns its path."""
+    page per pose; the index, linking them, is built at commit time. Returns its path.
+
+    A clip of more than :data:`~deftransfer.settings.PAGE_FRAMES` poses gets an
+    animation of that many, evenly spaced (``kept.sample``; it says so and plays at the
+    clip's speed), and no page per pose (the index says so)."""
     from . import web
 
     stage.add(out_dir / "plotly.min.js", None, writer=web.write_plotly_js,
@@ -720,14 +813,24 @@ def _stage_pose_pages(
         F_target=stored.F_target, title="Reference pair", markers=stored.markers,
         frame=frame).encode())
     with_correspondence = stage.has(out_dir / "correspondence.html")
-    with progress.bar(len(names) + (not shapes), "writing HTML") as bar:
+    shown = [names[k] for k in kept.sample]
+    every = len(shown) == len(names)
+    with progress.bar(len(shown) * every + (not shapes), "writing HTML") as bar:
         if not shapes:  # independent shapes are no sequence to play
-            links.append(("Animation of all poses", "animation.html"))
+            title, speed = "Animation", fps
+            if not every:
+                title = f"Animation (showing {len(shown)} of {len(names)} frames, evenly spaced)"
+                speed = None if fps is None else fps * len(shown) / len(names)
+            links.append(("Animation of all poses" if every else
+                          f"Animation of {len(shown)} of the {len(names)} poses", "animation.html"))
             stage.add(out_dir / "animation.html", web.animation_html(
-                F_source=stored.F_source, F_target=stored.F_target, source_frames=V_poses,
-                target_frames=results, names=names, fps=fps, frame=frame).encode())
+                F_source=stored.F_source, F_target=stored.F_target, source_frames=kept.source,
+                target_frames=kept.target, names=shown, fps=speed, frame=frame,
+                title=title).encode())
             bar.update()
-        for name, Vs, Vt in zip(names, V_poses, results, strict=True):
+        for name, Vs, Vt in zip(shown, kept.source, kept.target, strict=True):
+            if not every:
+                break
             page = web.page_name(name)
             stage.add(out_dir / page, web.pose_html(
                 V_source=Vs, F_source=stored.F_source, V_target=Vt, F_target=stored.F_target,
@@ -737,7 +840,7 @@ def _stage_pose_pages(
 
     stage.add(out_dir / "index.html", None, last=lambda: _index_page(
         out_dir, stored, names, links, with_correspondence=with_correspondence,
-        downloads=downloads, shapes=shapes, results=results))
+        downloads=downloads, shapes=shapes, results=kept.target, shown=shown))
     return out_dir / "index.html"
 
 
@@ -745,10 +848,12 @@ def _index_page(
     out_dir: Path, stored: StoredCorrespondence, names: list[str],
     links: list[tuple[str, str]], *, with_correspondence: bool,
     downloads: Sequence[tuple[str, str]], shapes: bool, results: np.ndarray,
+    shown: list[str],
 ) -> bytes:
     """The index, built at commit time, under the folder lock: it links this run's pages
     (``links``, the reference pair's first) and what is in the folder, including what
-    other runs wrote meanwhile; for independent shapes, it shows them (``results``)."""
+    other runs wrote meanwhile; for independent shapes, it shows them (``results``, the
+    poses ``shown``)."""
     from . import web
 
     frame = stored.similarity.rotation
@@ -766,11 +871,15 @@ def _index_page(
                f"{len(stored.F_target)} triangles")
     if earlier:
         summary += f"; {len(earlier)} poses from earlier transfers into this folder"
+    if len(shown) < len(names):
+        summary += (f"; no page per pose for more than {PAGE_FRAMES} {kind} (the "
+                    f"{'page shows' if shapes else 'animation shows'} {len(shown)} of them, "
+                    "evenly spaced)")
     every = have + earlier + list(downloads)
     if shapes:  # independent shapes: the index mixes them, a weight slider per shape
         page = web.blendshapes_html(
             V_target=stored.V_target, F_target=stored.F_target, shapes=results,
-            names=names, title="deftransfer blendshapes", links=every, summary=summary,
+            names=shown, title="deftransfer blendshapes", links=every, summary=summary,
             frame=frame)
     else:
         page = web.index_html(title="deftransfer results", links=every, summary=summary)

@@ -58,8 +58,15 @@ PAIR_WEIGHTS = ("count", "area")
 #: CHOLMOD, 4-5x faster on scan-sized meshes; GPL-3) would speed it up.
 SLOW_FACTORISATION_SECONDS = 5.0
 
-#: Poses transferred per batch (one sparse solve with 3 x this many right-hand sides).
+#: Poses transferred per batch (one sparse solve with 3 x this many right-hand sides);
+#: a transfer reads, solves and writes its results a batch at a time, so its memory does
+#: not grow with the number of poses.
 POSE_BATCH = 16
+
+#: The most frames the animation page of a transfer shows (evenly spaced, the page says
+#: so), and the most poses that get a page each (a longer clip gets none, and its index
+#: says so): a Plotly page of thousands of frames of a 20k-vertex mesh does not load.
+PAGE_FRAMES = 300
 
 # Marker checks (deftransfer.diagnostics). Distances are fractions of the target's
 # size (geometry.surface_size); the figures they were set from are in the README.

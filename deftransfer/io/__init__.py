@@ -16,6 +16,8 @@ kind whose message names the file and the entry.
 ``npz``                    deterministic ``.npz`` archives; the ``npz`` poses format
 ``glb``                    binary glTF: morph targets, weights animation, materials
 ``pointcache``             the ``pc2`` and ``mdd`` point caches
+``frames``                 poses read lazily (a chunk of frames at a time)
+``sinks``                  the streaming writers' interface (a chunk of poses at a time)
 ``mtl``                    material libraries (base colours)
 ``registry``               the table of result and pose formats by name (imports the
                            format modules; none of them imports it)
@@ -27,7 +29,7 @@ nothing and runs nothing.
 
 from __future__ import annotations
 
-from ..mesh import DEFAULT_FPS, Mesh, ObjLayout, PoseSet, mesh_from_arrays
+from ..mesh import DEFAULT_FPS, Mesh, ObjLayout, PoseHeader, PoseSet, mesh_from_arrays
 from .atomic import write_bytes_atomic, write_text_atomic
 from .commit import Staging
 from .config import Config, read_config, read_yaml_mapping
@@ -43,6 +45,7 @@ from .correspondence_file import (
     load_correspondence,
     stored_correspondence,
 )
+from .frames import Frames
 from .glb import glb_bytes, glb_poses
 from .markers import parse_markers, read_markers
 from .mtl import read_mtl
@@ -67,11 +70,13 @@ from .registry import (
     DEFAULT_FORMAT,
     FORMATS,
     Format,
+    opener,
     output_format,
     output_formats,
     pose_format,
     register,
 )
+from .sinks import Sink
 
 #: The name this function had before ``io`` became a package.
 obj_layout = obj_polygon_arrays
@@ -89,7 +94,11 @@ __all__ = [
     "Mesh",
     "ObjLayout",
     "ObjSurface",
+    "PoseHeader",
     "PoseSet",
+    "Frames",
+    "Sink",
+    "opener",
     "SIGNIFICANT_DIGITS",
     "Staging",
     "StoredCorrespondence",

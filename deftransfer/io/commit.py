@@ -36,6 +36,7 @@ live here too. :class:`Staging` does this for a whole run:
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import shutil
 import signal
@@ -325,12 +326,16 @@ class Staging:
         self._inputs: dict[tuple[int, int], tuple[str, Path]] = {}
         self._made: list[Path] = []  # folders this staging created, deepest last
         self._decided: set[Path] = set()  # folders whose commit record is written
+        self._open: dict[Path, StagedFile] = {}  # files of open(), written a part at a time
         self.protect(*inputs)
 
     def __enter__(self) -> Staging:
         return self
 
     def __exit__(self, *exc: object) -> None:
+        for staged in self._open.values():  # first: Windows removes no open file
+            staged.discard()
+        self._open.clear()
         for folder, staging in self._staging.items():
             if folder in self._decided:
                 staging.release()  # its record stays: the next command finishes the commit
@@ -401,6 +406,21 @@ class Staging:
             old[0].unlink(missing_ok=True)
         self._temps[path] = (tmp, replaces)
 
+    def open(self, path: str | os.PathLike, *, replaces: Replaces | None = None) -> StagedFile:
+        """A file to write ``path``'s content into a part at a time (a long result); it
+        is staged as :meth:`add`'s data is (checked now, renamed into place by the
+        commit), and must be closed (which flushes it to disk) before the commit."""
+        path = Path(path)
+        self.check(path, replaces)
+        fd, tmp = self._folder(path).new_file(path.name)
+        old = self._temps.pop(path, None)
+        if old is not None:
+            old[0].unlink(missing_ok=True)
+        staged = StagedFile(fd, tmp, path)
+        self._temps[path] = (tmp, replaces)
+        self._open[path] = staged
+        return staged
+
     def commit(self) -> list[Path]:
         """Rename every staged file into place (``last`` files last); returns the
         destinations.
@@ -411,6 +431,9 @@ class Staging:
             A destination became an input or a user's file, or a rename failed (then
             the commit record stays, and the next command on the folder finishes it).
         """
+        unfinished = [str(p) for p, fh in self._open.items() if not fh.closed]
+        if unfinished:
+            raise RuntimeError(f"staged files still being written: {', '.join(unfinished)}")
         folders = sorted({p.parent for p in (*self._temps, *self._writers, *self._last)})
         done = []
         with contextlib.ExitStack() as locks:
@@ -463,6 +486,43 @@ class Staging:
                         sync_folder(folder)
                 self._decided.clear()  # done: nothing left to finish
         return done
+
+
+class StagedFile(io.BufferedWriter):
+    """A staged file of :meth:`Staging.open`, open for binary writing: ``close`` flushes
+    it to the disk; a failed write raises :class:`OutputError` naming the result.
+    ``name`` is the temporary file's path (in the staging folder)."""
+
+    def __init__(self, fd: int, tmp: Path, path: Path) -> None:
+        super().__init__(io.FileIO(fd, "wb"), buffer_size=1 << 20)
+        self.tmp, self.path = tmp, path
+
+    @property
+    def name(self) -> str:  # the FileIO's would be the descriptor
+        return str(self.tmp)
+
+    def write(self, data) -> int:
+        try:
+            return super().write(data)
+        except OSError as err:
+            raise OutputError(f"{self.path}: cannot write ({err.strerror or err})") from err
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        try:
+            self.flush()
+            os.fsync(self.fileno())
+        except OSError as err:
+            super().close()
+            raise OutputError(f"{self.path}: cannot write ({err.strerror or err})") from err
+        super().close()
+
+    def discard(self) -> None:
+        """Close without flushing to disk (the run failed: the file is removed)."""
+        if not self.closed:
+            with contextlib.suppress(OSError, ValueError):
+                super().close()
 
 
 def _kill_after() -> int | None:

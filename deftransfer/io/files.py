@@ -63,12 +63,15 @@ def _check_kind(st: os.stat_result, path: Path, error: type[Exception], what: st
                     "files: save the data to a file and give its path")
 
 
-def open_input(path: Path, error: type[Exception], what: str) -> BinaryIO:
+def open_input(path: Path, error: type[Exception], what: str, *,
+               limited: bool = True) -> BinaryIO:
     """``path`` opened for reading (binary), checked to be a regular file within the size
     limit of its kind; a missing, unreadable, odd or oversized file raises ``error``.
 
     ``what`` is the kind of file expected ("mesh", "marker", ...), used in the message
-    and for the size limit (:func:`input_limit`).
+    and for the size limit (:func:`input_limit`). ``limited=False`` is for files read a
+    block at a time (point caches: :mod:`deftransfer.io.frames`), which no size can make
+    take more memory, so they have no limit.
     """
     if not _NONBLOCK:  # Windows: what is no regular file is refused before opening it
         try:
@@ -93,7 +96,7 @@ def open_input(path: Path, error: type[Exception], what: str) -> BinaryIO:
         st = os.fstat(fd)
         _check_kind(st, path, error, what)
         limit = input_limit(what)
-        if st.st_size > limit:
+        if limited and st.st_size > limit:
             raise error(_too_big(path, what, limit).replace(
                 "is larger than", f"is {_size(st.st_size)}, more than"))
         return os.fdopen(fd, "rb")

@@ -26,21 +26,27 @@ with shape keys) as poses of a reference OBJ: vertices are matched through
 
 from __future__ import annotations
 
+import io
 import json
+import os
+import shutil
 import struct
+import tempfile
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
 from .. import __version__
 from ..errors import DeftransferWarning, PoseError
 from ..geometry import vertex_normals
-from ..mesh import Mesh, PoseSet
+from ..mesh import Mesh, PoseHeader, PoseSet
 from .files import read_bytes
 from .mtl import DEFAULT_COLOR, read_mtl
-from .obj import fan_corners, obj_surface, recomputed_normals
+from .obj import ObjSurface, fan_corners, obj_surface, recomputed_normals
+from .sinks import Counter, NewFile, Sink, written_files
 
 _MAGIC = b"glTF"
 _JSON, _BIN = 0x4E4F534A, 0x004E4942
@@ -62,20 +68,27 @@ MATCH_TOLERANCE = 1e-5
 
 
 class _Chunks:
-    """The binary chunk, its buffer views and accessors, built up one array at a time."""
+    """The binary chunk, its buffer views and accessors, built up one array at a time:
+    the bytes go to ``out`` as they come (a scratch file: see :class:`_GlbSink`)."""
 
-    def __init__(self) -> None:
-        self.parts: list[bytes] = []
+    def __init__(self, out: BinaryIO) -> None:
+        self.out = out
         self.length = 0
         self.views: list[dict] = []
         self.accessors: list[dict] = []
 
     def view(self, data: np.ndarray, target: int | None = None) -> int:
-        view = {"buffer": 0, "byteOffset": self.length, "byteLength": data.nbytes}
+        return self.view_of([data], data.nbytes, target)
+
+    def view_of(self, blocks: Iterable[np.ndarray], nbytes: int,
+                target: int | None = None) -> int:
+        """A buffer view of ``nbytes`` bytes written a block at a time."""
+        view = {"buffer": 0, "byteOffset": self.length, "byteLength": nbytes}
         if target is not None:
             view["target"] = target
-        self.parts.append(data.tobytes())
-        self.length += data.nbytes  # 4-byte elements: every view stays aligned
+        for block in blocks:
+            self.out.write(block.tobytes())
+        self.length += nbytes  # 4-byte elements: every view stays aligned
         self.views.append(view)
         return len(self.views) - 1
 
@@ -169,19 +182,80 @@ def _materials(mesh: Mesh, names: tuple[str, ...], libraries) -> list[dict]:
     return out
 
 
-def glb_bytes(poses: PoseSet) -> bytes:
-    """The ``.glb`` file of ``poses``: the mesh with a morph target per pose.
+class _GlbSink:
+    """The glb of poses written as they come (:mod:`deftransfer.io.sinks`): the rest
+    mesh's accessors first, then each pose's morph target, their bytes streamed to a
+    scratch file beside the result; on ``close`` the indices and the animation, then
+    the file: header, JSON, and the binary chunk copied from the scratch file."""
 
-    With ``poses.fps`` set, the poses are frames of a sequence and get a weights
-    animation at that rate; with ``fps=None`` they are independent shapes
-    (blendshapes) and get none.
-    """
-    mesh = poses.mesh
-    surface = obj_surface(mesh)
-    rows, corner_gl = _gl_vertices(mesh, surface.corner_vt)
-    chunks = _Chunks()
-    V0 = mesh.V[rows[:, 0]].astype(np.float32)
-    N0 = _gl_normals(mesh, mesh.V, rows).astype(np.float32)
+    def __init__(self, fh: BinaryIO, name: str, header: PoseHeader) -> None:
+        self.fh, self.name, self.header = fh, name, header
+        self.count = Counter(header)
+        self.surface = obj_surface(header.mesh)
+        self.rows, self.corner_gl = _gl_vertices(header.mesh, self.surface.corner_vt)
+        self.part = _scratch(fh)
+        self.chunks = _Chunks(self.part)
+        self.V0 = header.mesh.V[self.rows[:, 0]].astype(np.float32)
+        self.N0 = _gl_normals(header.mesh, header.mesh.V, self.rows).astype(np.float32)
+        self.attributes = _rest_attributes(self.chunks, self.surface, self.rows, self.V0,
+                                           self.N0, n=len(header.mesh.V))
+        self.targets: list[dict] = []
+
+    def write(self, V: np.ndarray, names: tuple[str, ...], comments: tuple[str, ...]) -> None:
+        self.count.add(V)
+        mesh, rows = self.header.mesh, self.rows
+        for Vk in V:
+            dV = Vk[rows[:, 0]].astype(np.float32) - self.V0
+            dN = _gl_normals(mesh, Vk, rows).astype(np.float32) - self.N0
+            # Sparse where a pose leaves vertices exactly at rest (blendshapes, `still`).
+            self.targets.append({
+                "POSITION": self.chunks.accessor(dV, "VEC3", target=_ARRAY_BUFFER,
+                                                 bounds=True, sparse=True),
+                "NORMAL": self.chunks.accessor(dN, "VEC3", target=_ARRAY_BUFFER,
+                                               sparse=True)})
+
+    def close(self) -> list[tuple[str, int]]:
+        self.count.check()
+        primitives = _primitives(self.chunks, self.header.mesh, self.surface, self.corner_gl,
+                                 self.attributes, self.targets)
+        doc = _document(self.header, self.surface, primitives)
+        if self.header.fps is not None and len(self.header.names):
+            doc["animations"] = [_weights_animation(self.chunks, len(self.header.names),
+                                                    self.header.fps)]
+        doc["buffers"] = [{"byteLength": self.chunks.length}]
+        doc["bufferViews"] = self.chunks.views
+        doc["accessors"] = self.chunks.accessors
+        text = json.dumps(doc, separators=(",", ":")).encode()
+        text += b" " * (-len(text) % 4)
+        length = self.chunks.length
+        total = 12 + 8 + len(text) + 8 + length
+        self.fh.write(b"".join([_MAGIC, struct.pack("<II", 2, total),
+                                struct.pack("<II", len(text), _JSON), text,
+                                struct.pack("<II", length, _BIN)]))
+        self.part.seek(0)
+        shutil.copyfileobj(self.part, self.fh, _COPY_BYTES)
+        self.part.close()
+        self.fh.close()
+        return [(self.name, total)]
+
+
+#: Bytes copied at a time from the scratch file into the glb.
+_COPY_BYTES = 1 << 22
+
+
+def _scratch(fh: BinaryIO) -> BinaryIO:
+    """A scratch file for the binary chunk: beside ``fh`` when it is a file on disk (in
+    the staging folder; removed when closed), else in memory."""
+    where = getattr(fh, "name", None)
+    if isinstance(where, (str, Path)):
+        return tempfile.TemporaryFile(dir=os.path.dirname(os.path.abspath(where)),
+                                      prefix=".glb-part-")
+    return io.BytesIO()
+
+
+def _rest_attributes(chunks: _Chunks, surface: ObjSurface, rows: np.ndarray, V0: np.ndarray,
+                     N0: np.ndarray, *, n: int) -> dict[str, int]:
+    """The rest mesh's vertex attributes (positions, normals, UVs, OBJ vertex)."""
     attributes = {
         "POSITION": chunks.accessor(V0, "VEC3", target=_ARRAY_BUFFER, bounds=True),
         "NORMAL": chunks.accessor(N0, "VEC3", target=_ARRAY_BUFFER),
@@ -192,18 +266,15 @@ def glb_bytes(poses: PoseSet) -> bytes:
         uv[has] = surface.uv[rows[has, 1]]
         uv[:, 1] = 1.0 - uv[:, 1]  # OBJ's v runs up from the bottom, glTF's down from the top
         attributes["TEXCOORD_0"] = chunks.accessor(uv, "VEC2", target=_ARRAY_BUFFER)
-    if len(mesh.V) <= 2**24:  # float32 holds every index exactly; else match by position
+    if n <= 2**24:  # float32 holds every index exactly; else match by position
         attributes[VERTEX_ATTRIBUTE] = chunks.accessor(
             rows[:, 0].astype(np.float32), "SCALAR", target=_ARRAY_BUFFER)
-    targets = []
-    for V in poses.V_poses:
-        dV = V[rows[:, 0]].astype(np.float32) - V0
-        dN = _gl_normals(mesh, V, rows).astype(np.float32) - N0
-        # Sparse where a pose leaves vertices exactly at rest (blendshapes, `still`).
-        targets.append({"POSITION": chunks.accessor(dV, "VEC3", target=_ARRAY_BUFFER,
-                                                    bounds=True, sparse=True),
-                        "NORMAL": chunks.accessor(dN, "VEC3", target=_ARRAY_BUFFER,
-                                                  sparse=True)})
+    return attributes
+
+
+def _primitives(chunks: _Chunks, mesh: Mesh, surface: ObjSurface, corner_gl: np.ndarray,
+                attributes: dict[str, int], targets: list[dict]) -> list[dict]:
+    """One primitive per material, its triangles' indices written now."""
     _, tri_corners = fan_corners(mesh.polygon_sizes)
     triangles = corner_gl[tri_corners].astype(np.uint32)
     material_of = surface.polygon_material[mesh.polygon_of_triangle]
@@ -215,6 +286,12 @@ def glb_bytes(poses: PoseSet) -> bytes:
         if m >= 0:
             prim["material"] = int(m)
         primitives.append(prim)
+    return primitives
+
+
+def _document(header: PoseHeader, surface: ObjSurface, primitives: list[dict]) -> dict:
+    """The glTF document but for its animation and buffers."""
+    mesh = header.mesh
     name = mesh.path.stem if mesh.path else "mesh"
     doc: dict = {
         "asset": {"version": "2.0", "generator": f"deftransfer {__version__}"},
@@ -222,37 +299,52 @@ def glb_bytes(poses: PoseSet) -> bytes:
         "scenes": [{"nodes": [0]}],
         "nodes": [{"name": name, "mesh": 0}],
         "meshes": [{"name": name, "primitives": primitives,
-                    "weights": [0.0] * len(poses.names),
-                    "extras": {"targetNames": list(poses.names)}}],
+                    "weights": [0.0] * len(header.names),
+                    "extras": {"targetNames": list(header.names)}}],
     }
     if surface.material_names:
         doc["materials"] = _materials(mesh, surface.material_names,
                                       surface.material_libraries)
-    if poses.fps is not None and len(poses.names):
-        P = len(poses.names)
-        times = np.arange(P, dtype=np.float32) / np.float32(poses.fps)
-        doc["animations"] = [{
-            "name": "poses",
-            "samplers": [{"input": chunks.accessor(times, "SCALAR", bounds=True),
-                          "output": chunks.accessor(np.eye(P, dtype=np.float32).ravel(),
-                                                    "SCALAR"),
-                          "interpolation": "STEP"}],
-            "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}],
-        }]
-    doc["buffers"] = [{"byteLength": chunks.length}]
-    doc["bufferViews"] = chunks.views
-    doc["accessors"] = chunks.accessors
-    text = json.dumps(doc, separators=(",", ":")).encode()
-    text += b" " * (-len(text) % 4)
-    binary = b"".join(chunks.parts)
-    total = 12 + 8 + len(text) + 8 + len(binary)
-    return b"".join([_MAGIC, struct.pack("<II", 2, total), struct.pack("<II", len(text), _JSON),
-                     text, struct.pack("<II", len(binary), _BIN), binary])
+    return doc
+
+
+def _weights_animation(chunks: _Chunks, P: int, fps: float) -> dict:
+    """Pose ``i`` at weight 1 from time ``i / fps`` on (STEP): the (P, P) identity of its
+    weights written a block of rows at a time."""
+    times = np.arange(P, dtype=np.float32) / np.float32(fps)
+    rows = max(1, _COPY_BYTES // (4 * P))
+    blocks = (np.eye(min(rows, P - i), P, i, dtype=np.float32) for i in range(0, P, rows))
+    inputs = chunks.accessor(times, "SCALAR", bounds=True)
+    view = chunks.view_of(blocks, 4 * P * P)
+    chunks.accessors.append({"componentType": _FLOAT, "count": P * P, "type": "SCALAR",
+                             "bufferView": view})
+    return {
+        "name": "poses",
+        "samplers": [{"input": inputs, "output": len(chunks.accessors) - 1,
+                      "interpolation": "STEP"}],
+        "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}],
+    }
+
+
+def glb_sink(new_file: NewFile, header: PoseHeader) -> Sink:
+    """The streaming writer of ``<name>.glb``: the mesh with a morph target per pose.
+
+    With ``header.fps`` set, the poses are frames of a sequence and get a weights
+    animation at that rate; with ``fps=None`` they are independent shapes
+    (blendshapes) and get none.
+    """
+    name = f"{header.name}.glb"
+    return _GlbSink(new_file(name), name, header)
+
+
+def glb_bytes(poses: PoseSet) -> bytes:
+    """The ``.glb`` file of ``poses`` (see :func:`glb_sink`)."""
+    return dict(written_files(glb_sink, poses))[f"{poses.name}.glb"]
 
 
 def glb_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
-    """``<name>.glb``: the writer of the ``glb`` format (see :func:`glb_bytes`)."""
-    yield f"{poses.name}.glb", glb_bytes(poses)
+    """``<name>.glb``: the writer of the ``glb`` format (see :func:`glb_sink`)."""
+    return written_files(glb_sink, poses)
 
 
 # --------------------------------------------------------------------------------------

@@ -24,9 +24,11 @@ import numpy as np
 
 from ..errors import MeshError, PoseError, printable, quoted
 from ..geometry import vertex_normals
-from ..mesh import Mesh, ObjLayout, PoseSet
+from ..mesh import Mesh, ObjLayout, PoseHeader, PoseSet
 from .atomic import write_bytes_atomic
 from .files import read_bytes
+from .frames import FileSequenceFrames
+from .sinks import Counter, NewFile, Sink, written_files
 
 _WS = (ord(" "), ord("\t"), ord("\r"), ord("\v"), ord("\f"))
 
@@ -545,18 +547,46 @@ def result_target(path: str | os.PathLike) -> str | None:
     return first.group(1).decode("utf-8", "replace")
 
 
+class _ObjSink:
+    """OBJ results written as they come: a file per pose (formatted on two threads)."""
+
+    def __init__(self, new_file: NewFile, header: PoseHeader) -> None:
+        self.new_file, self.mesh = new_file, header.mesh
+        self.count = Counter(header)
+        self.written: list[tuple[str, int]] = []
+
+    def write(self, V: np.ndarray, names: tuple[str, ...], comments: tuple[str, ...]) -> None:
+        self.count.add(V)
+        texts = _in_threads(lambda item: obj_bytes(self.mesh, item[0], item[1]),
+                            zip(V, comments, strict=True))
+        for name, text in zip(names, texts, strict=True):
+            with self.new_file(f"{name}.obj") as fh:
+                fh.write(text)
+            self.written.append((f"{name}.obj", len(text)))
+
+    def close(self) -> list[tuple[str, int]]:
+        self.count.check()
+        return self.written
+
+
+def obj_sink(new_file: NewFile, header: PoseHeader) -> Sink:
+    """The streaming writer of the ``obj`` format (:mod:`deftransfer.io.sinks`):
+    ``<pose name>.obj`` for every pose, in the layout of the posed mesh's file, each
+    with its comment as the header."""
+    return _ObjSink(new_file, header)
+
+
 def obj_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
     """``<name>.obj`` for every pose, in the layout of the posed mesh's file."""
-    comments = poses.comments or ("",) * len(poses.names)
-    texts = _in_threads(lambda item: obj_bytes(poses.mesh, item[0], item[1]),
-                        zip(poses.V_poses, comments, strict=True))
-    for name, text in zip(poses.names, texts, strict=True):
-        yield f"{name}.obj", text
+    return written_files(obj_sink, poses)
 
 
-def obj_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
-    """One pose, named after the file: ``([stem], (1, n, 3) array)``."""
-    return [Path(path).stem], read_obj_pose(path, reference)[None]
+def obj_poses(path: Path, reference: Mesh) -> tuple[list[str], FileSequenceFrames]:
+    """One pose, named after the file: ``([stem], (1, n, 3) frames)``, checked now and
+    read again when its frame is asked for (a sequence of OBJs is not held in memory)."""
+    read_obj_pose(path, reference)
+    return [Path(path).stem], FileSequenceFrames(
+        [Path(path)], len(reference.V), lambda p: read_obj_pose(p, reference))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

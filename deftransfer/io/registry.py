@@ -1,9 +1,11 @@
 """The table of result and pose file formats, by name.
 
 A format is one module of this package with a writer, that turns the
-transferred poses (a :class:`~deftransfer.mesh.PoseSet`) into files, and/or a
-reader, that turns a pose file into named poses of a reference
-:class:`~deftransfer.mesh.Mesh`. This module imports those modules and lists
+transferred poses (a :class:`~deftransfer.mesh.PoseSet`) into files, a streaming
+writer (an opener, :mod:`deftransfer.io.sinks`) that writes them a chunk of poses
+at a time, and/or a reader, that turns a pose file into named poses of a
+reference :class:`~deftransfer.mesh.Mesh`, read lazily
+(:class:`~deftransfer.io.frames.Frames`). This module imports those modules and lists
 them in :data:`FORMATS` (trimesh's ``exchange`` shape): the format modules know
 nothing of it, and the pipeline and the CLI only look formats up here. Adding a
 format is adding its module and a row to :data:`FORMATS`.
@@ -25,24 +27,33 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError, quoted
-from ..mesh import Mesh, PoseSet
+from ..mesh import Mesh, PoseHeader, PoseSet
 from . import glb, npz, obj, pointcache
+from .frames import Frames
+from .sinks import NewFile, Opener
 
 #: ``writer(poses)`` yields ``(file name, bytes)`` for every file of a result.
 Writer = Callable[[PoseSet], Iterator[tuple[str, bytes]]]
-#: ``reader(path, reference)`` returns the pose names and a (P, n, 3) array.
-Reader = Callable[[Path, Mesh], tuple[list[str], np.ndarray]]
+#: ``reader(path, reference)`` returns the pose names and the (P, n, 3) poses, as an
+#: array or lazy :class:`~deftransfer.io.frames.Frames` (``np.asarray`` reads them all).
+Reader = Callable[[Path, Mesh], tuple[list[str], "np.ndarray | Frames"]]
 
 
 @dataclasses.dataclass(frozen=True)
 class Format:
-    """A file format: its name, file suffix, and a writer and/or a reader."""
+    """A file format: its name, file suffix, and a writer and/or a reader.
+
+    ``open`` is the streaming writer (``open(new_file, header) -> Sink``, see
+    :mod:`deftransfer.io.sinks`); a format registered with only ``write`` is streamed
+    by collecting its poses (:func:`opener`).
+    """
 
     name: str
     suffix: str
     description: str
     write: Writer | None = None
     read: Reader | None = None
+    open: Opener | None = None
 
 
 #: Format of results and pose files when none is named.
@@ -52,19 +63,52 @@ DEFAULT_FORMAT = "obj"
 FORMATS: dict[str, Format] = {fmt.name: fmt for fmt in (
     Format(name="obj", suffix=".obj", description="one Wavefront OBJ file per pose, in the "
            "target file's layout (materials, UVs, groups kept; normals recomputed)",
-           write=obj.obj_files, read=obj.obj_poses),
+           write=obj.obj_files, read=obj.obj_poses, open=obj.obj_sink),
     Format(name="glb", suffix=".glb", description="one binary glTF 2.0 file: the target with a "
            "morph target per pose (named after it) and, for a sequence, a weights animation",
-           write=glb.glb_files, read=glb.glb_poses),
+           write=glb.glb_files, read=glb.glb_poses, open=glb.glb_sink),
     Format(name="npz", suffix=".npz", description="a NumPy archive: poses (P, n, 3), names "
-           "(P,), F, fps", write=npz.npz_files, read=npz.npz_poses),
+           "(P,), F, fps", write=npz.npz_files, read=npz.npz_poses, open=npz.npz_sink),
     Format(name="pc2", suffix=".pc2", description="a PC2 point cache of the sequence "
            "(Blender: Mesh Cache modifier, frame start 1)", write=pointcache.pc2_files,
-           read=pointcache.pc2_poses),
+           read=pointcache.pc2_poses, open=pointcache.pc2_sink),
     Format(name="mdd", suffix=".mdd", description="an MDD point cache of the sequence "
            "(Blender: Mesh Cache modifier or the MDD importer)", write=pointcache.mdd_files,
-           read=pointcache.mdd_poses),
+           read=pointcache.mdd_poses, open=pointcache.mdd_sink),
 )}
+
+
+class _Collected:
+    """The sink of a format with only a whole-file writer: it keeps the poses and
+    writes them all on ``close`` (memory grows with them)."""
+
+    def __init__(self, write: Writer, new_file: NewFile, header: PoseHeader) -> None:
+        self.write_all, self.new_file, self.header = write, new_file, header
+        self.blocks: list[np.ndarray] = []
+
+    def write(self, V: np.ndarray, names: tuple[str, ...], comments: tuple[str, ...]) -> None:
+        self.blocks.append(np.array(V))
+
+    def close(self) -> list[tuple[str, int]]:
+        h = self.header
+        V = np.concatenate(self.blocks) if self.blocks else np.empty((0, *h.mesh.V.shape))
+        poses = PoseSet(mesh=h.mesh, V_poses=V, names=h.names, comments=h.comments,
+                        name=h.name, fps=h.fps)
+        written = []
+        for name, data in self.write_all(poses):
+            with self.new_file(name) as fh:
+                fh.write(data)
+            written.append((name, len(data)))
+        return written
+
+
+def opener(fmt: Format) -> Opener:
+    """The streaming writer of ``fmt``: its own, or one made of its whole-file writer."""
+    if fmt.open is not None:
+        return fmt.open
+    if fmt.write is None:
+        raise ConfigError(f"format {fmt.name} writes no results", parameter="formats")
+    return lambda new_file, header: _Collected(fmt.write, new_file, header)
 
 
 def register(fmt: Format) -> Format:
