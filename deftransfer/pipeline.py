@@ -583,7 +583,7 @@ def page_sample(count: int) -> np.ndarray:
     first and the last included).
 
     >>> page_sample(4).tolist(), len(page_sample(2000)), page_sample(2000)[[0, -1]].tolist()
-    ([0, 1, 2, 3], 300, [0, 1999])
+    ([0, 1, 2, 3], 200, [0, 1999])
     """
     if count <= PAGE_FRAMES:
         return np.arange(count)

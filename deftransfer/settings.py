@@ -65,8 +65,10 @@ POSE_BATCH = 16
 
 #: The most frames the animation page of a transfer shows (evenly spaced, the page says
 #: so), and the most poses that get a page each (a longer clip gets none, and its index
-#: says so): a Plotly page of thousands of frames of a 20k-vertex mesh does not load.
-PAGE_FRAMES = 300
+#: says so): a Plotly page of thousands of frames of a 20k-vertex mesh does not load. The
+#: animation of 200 horse and camel frames is a 200 MB page that takes about 1 GB to
+#: build (most of a transfer's peak memory), so a longer clip's page is no larger.
+PAGE_FRAMES = 200
 
 # Marker checks (deftransfer.diagnostics). Distances are fractions of the target's
 # size (geometry.surface_size); the figures they were set from are in the README.
