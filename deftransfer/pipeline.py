@@ -464,8 +464,13 @@ def run_transfer(
                  compare_with=compare_with, V_target=stored.V_target)
     with _staging(shared, inputs, report) as stage:
         sinks = _opened_sinks(stage, out_dir, writers, header, obj_replaces)
-        downloads = _streamed(solver_, V_poses, header, sinks, kept, batch=batch,
-                              progress=progress, report=report)
+        try:
+            downloads = _streamed(solver_, V_poses, header, sinks, kept, batch=batch,
+                                  progress=progress, report=report)
+        except BaseException:
+            for _, sink in sinks:
+                sink.abort()
+            raise
         if html:
             with _timed(report, "html"):
                 report.index = _stage_pose_pages(stage, out_dir, stored, list(read.names),

@@ -86,3 +86,21 @@ def test_refuse_early_raises_before_anything_is_staged(tmp_path):
                            "deftransfer for this target"):
             refuse_early(stage, [(tmp_path / "new.obj", None), (tmp_path / "mine.obj", None)])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine.obj"]
+
+
+def test_a_file_written_in_parts_is_staged_and_must_be_finished(tmp_path):
+    with Staging() as stage:
+        fh = stage.open(tmp_path / "big.bin")
+        fh.write(b"first ")
+        assert not (tmp_path / "big.bin").exists() and fh.name.startswith(str(tmp_path))
+        with pytest.raises(RuntimeError, match="big.bin"):
+            stage.commit()  # still being written
+        fh.write(b"second deftransfer")
+        fh.close()
+        assert stage.commit() == [tmp_path / "big.bin"]
+    assert (tmp_path / "big.bin").read_bytes() == b"first second deftransfer"
+    with pytest.raises(ValueError, match="stop"), Staging() as stage:
+        stage.open(tmp_path / "big.bin").write(b"half")
+        raise ValueError("stop")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.bin"]  # as it was
+    assert (tmp_path / "big.bin").read_bytes() == b"first second deftransfer"

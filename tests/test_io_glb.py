@@ -250,3 +250,27 @@ def test_damaged_glb_raises_pose_errors_only(tmp_path, sphere_poses):
         outcomes.add("read")
         assert V.shape == (len(names), 162, 3)
     assert outcomes == {"refused", "read"}  # both kinds of damage were met
+
+
+def test_the_streamed_glb_is_the_same_whatever_the_chunk_and_its_scratch_goes(
+        tmp_path, cube):
+    """Sequence and shapes, with materials, seams and a pose partly at rest (sparse)."""
+    from deftransfer.io import Staging
+    from deftransfer.io.glb import glb_sink
+    from deftransfer.io.sinks import written_files
+
+    V = np.stack([cube.V * s for s in (1.0, 1.5, 0.5, 2.0, 1.2)])
+    V[2, :4] = cube.V[:4]
+    for fps in (24.0, None):
+        poses = PoseSet(mesh=cube, V_poses=V, names=tuple("abcde"), name="c", fps=fps)
+        files = {chunk: dict(written_files(glb_sink, poses, chunk)) for chunk in (1, 3, 64)}
+        assert files[1] == files[3] == files[64] and list(files[1]) == ["c.glb"]
+        assert glb_json(files[1]["c.glb"])["meshes"][0]["extras"]["targetNames"] == list("abcde")
+    with Staging() as stage:  # on disk: the binary chunk goes to a scratch file first
+        sink = glb_sink(lambda name: stage.open(tmp_path / "out" / name), poses.header)
+        sink.write(V[:2], ("a", "b"), ("", ""))
+        sink.write(V[2:], ("c", "d", "e"), ("", "", ""))
+        assert sink.close() == [("c.glb", len(files[1]["c.glb"]))]
+        stage.commit()
+    assert (tmp_path / "out" / "c.glb").read_bytes() == files[1]["c.glb"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["c.glb"]

@@ -272,3 +272,23 @@ def test_results_name_the_targets_material_files_from_their_folder(tmp_path):
         assert (out / name).resolve().is_file()
     assert b"\r\nmtllib t.mtl other.mtl\r\n" in obj_bytes(mesh, mesh.V)  # mesh unchanged
     assert with_materials_for(mesh, tmp_path / "tgt") is mesh  # beside the target: as written
+
+
+def test_streamed_objs_and_lazy_obj_poses(tmp_path, sphere):
+    from deftransfer.io import PoseSet
+    from deftransfer.io.obj import obj_poses, obj_sink
+    from deftransfer.io.sinks import written_files
+
+    V, F = sphere
+    mesh = read_obj(write_obj_text(tmp_path / "ball.obj", V, F))
+    poses = PoseSet(mesh=mesh, V_poses=np.stack([bend(V, a) for a in (0.1, 0.5, -0.7, 1.1)]),
+                    names=("a", "b", "c", "d"), comments=("1", "2", "3", "4"))
+    one_by_one = {f"{n}.obj": obj_bytes(mesh, X, c) for n, X, c in
+                  zip(poses.names, poses.V_poses, poses.comments, strict=True)}
+    for chunk in (1, 3):
+        assert dict(written_files(obj_sink, poses, chunk)) == one_by_one
+    pose = write_obj_text(tmp_path / "p.obj", bend(V, 0.5), F)
+    names, frames = obj_poses(pose, mesh)  # checked now, read again when asked for
+    write_obj_text(pose, bend(V, -0.5), F)
+    assert names == ["p"] and frames.shape == (1, len(V), 3)
+    np.testing.assert_allclose(frames[0], bend(V, -0.5), atol=1e-6)

@@ -6,6 +6,9 @@ from conftest import bend, write_obj_text
 
 from deftransfer.errors import PoseError
 from deftransfer.io import PoseSet, mdd_bytes, mdd_poses, pc2_bytes, pc2_poses, read_obj
+from deftransfer.io.frames import FileFrames
+from deftransfer.io.pointcache import mdd_sink, pc2_sink
+from deftransfer.io.sinks import written_files
 
 
 @pytest.fixture
@@ -88,3 +91,30 @@ def test_damaged_caches_raise_pose_errors_only(tmp_path, poses, write, read):
         outcomes.add("read")
         assert V.shape == (len(names), 162, 3) and np.isfinite(V).all()
     assert outcomes == {"refused", "read"}  # both kinds of damage were met
+
+
+@pytest.mark.parametrize(("sink", "dtype", "suffix"), [(pc2_sink, "<f4", "pc2"),
+                                                       (mdd_sink, ">f4", "mdd")])
+def test_streamed_caches_are_the_header_then_every_frame_whatever_the_chunk(
+        poses, sink, dtype, suffix):
+    P, n = poses.V_poses.shape[:2]
+    head = (struct.pack("<12siiffi", b"POINTCACHE2\0", 1, n, 1.0, 1.0, P) if suffix == "pc2"
+            else struct.pack(">ii", P, n) + (np.arange(P) / 25).astype(">f4").tobytes())
+    expected = head + poses.V_poses.astype(dtype).tobytes()  # the format, written out
+    for chunk in (1, 3, 64):
+        assert dict(written_files(sink, poses, chunk)) == {f"poses.{suffix}": expected}
+
+
+def test_point_caches_are_read_lazily_and_checked_in_one_pass(tmp_path, poses, monkeypatch):
+    path = tmp_path / "walk.pc2"
+    path.write_bytes(pc2_bytes(poses))
+    monkeypatch.setenv("DEFTRANSFER_MAX_INPUT_MB", "0.001")  # no limit: read a frame at a time
+    _, V = pc2_poses(path, poses.mesh)
+    assert isinstance(V, FileFrames) and V.shape == (4, 162, 3)
+    np.testing.assert_array_equal(V[1:3], poses.V_poses[1:3].astype("<f4"))
+    np.testing.assert_array_equal(V[[3, 0]], poses.V_poses[[3, 0]].astype("<f4"))
+    bad = bytearray(path.read_bytes())
+    bad[-4:] = np.array([np.nan], "<f4").tobytes()  # the last coordinate of the last frame
+    path.write_bytes(bytes(bad))
+    with pytest.raises(PoseError, match=r"walk\.pc2: has coordinates that are not finite"):
+        pc2_poses(path, poses.mesh)

@@ -29,3 +29,18 @@ def test_obj_writer_names_files_after_the_poses(tmp_path, sphere):
         mesh=ref, V_poses=np.stack([V, 2 * V]), names=("a", "b"), comments=("one", "two"))))
     assert list(files) == ["a.obj", "b.obj"]
     assert files["b.obj"].startswith(b"# two\n")
+
+
+def test_every_format_streams_and_a_whole_file_writer_is_streamed_too(tmp_path, sphere):
+    from deftransfer.io import FORMATS, Format, opener
+    from deftransfer.io.sinks import written_files
+
+    V, F = sphere
+    mesh = read_obj(write_obj_text(tmp_path / "ball.obj", V, F))
+    poses = PoseSet(mesh=mesh, V_poses=np.stack([V, V * 2, V * 3]), names=("a", "b", "c"))
+    assert all(fmt.open is not None for fmt in FORMATS.values())
+    only_write = Format(name="pc2-like", suffix=".x", description="", write=FORMATS["pc2"].write)
+    assert opener(only_write) is not FORMATS["pc2"].open
+    assert dict(written_files(opener(only_write), poses, 2)) == dict(FORMATS["pc2"].write(poses))
+    with pytest.raises(ConfigError, match="format reader-only writes no results"):
+        opener(Format(name="reader-only", suffix=".y", description=""))

@@ -45,3 +45,17 @@ def test_a_pose_set_checks_its_poses_names_and_rate(tmp_path, sphere):
         PoseSet(mesh=mesh, V_poses=V[None], names=("a",), fps=0)
     assert e.value.parameter == "fps"
     assert PoseSet(mesh=mesh, V_poses=V[None], names=("a",), fps=None).fps is None
+
+
+def test_a_pose_header_is_a_pose_set_without_positions():
+    from deftransfer.mesh import PoseHeader, PoseSet, mesh_from_arrays
+
+    mesh = mesh_from_arrays(np.eye(3), [[0, 1, 2]])
+    header = PoseSet(mesh=mesh, V_poses=np.stack([np.eye(3)] * 2), names=("a", "b"),
+                     comments=("x", "y"), name="n", fps=12).header
+    assert (header.names, header.comments, header.name, header.fps) == (
+        ("a", "b"), ("x", "y"), "n", 12)
+    with pytest.raises(ValueError, match="one name"):
+        PoseHeader(mesh=mesh, names=("a",), comments=("x", "y"))
+    with pytest.raises(ConfigError, match="positive"):
+        PoseHeader(mesh=mesh, names=("a",), fps=-1)

@@ -140,3 +140,81 @@ def test_an_output_folder_that_is_a_file_or_under_one_is_refused(inputs, tmp_pat
         run_transfer([inputs / "p1.obj"], out_dir=blocker / "o", html=False,
                      correspondence=inputs / "corr" / "correspondence.npz")
     assert blocker.read_text() == "x" and os.listdir(tmp_path) == ["results"]
+
+
+@pytest.fixture(scope="module")
+def clip(inputs, tmp_path_factory):
+    """A 13-frame pc2 clip of the shared sphere source."""
+    from conftest import bend
+
+    from deftransfer.io import PoseSet, pc2_bytes
+
+    d = tmp_path_factory.mktemp("clip")
+    source = read_obj(inputs / "src.obj")
+    V = np.stack([bend(source.V, a) for a in np.linspace(-0.8, 0.8, 13)])
+    (d / "walk.pc2").write_bytes(pc2_bytes(PoseSet(mesh=source, V_poses=V,
+                                                   names=tuple(map(str, range(13))))))
+    return d / "walk.pc2"
+
+
+def test_results_stream_byte_identical_whatever_the_batch(inputs, clip, tmp_path):
+    """Read, transferred and written 1, 3 or the default number of poses at a time: the
+    same files in every format, and the same results as kept in memory. (With SuperLU:
+    CHOLMOD's solve of several right-hand sides rounds a column differently, by an ulp,
+    with their number, so the default batch is what keeps its results as they were.)"""
+    formats = "obj,glb,pc2,mdd,npz"
+    got = {}
+    for batch in (1, 3, 16):
+        out = tmp_path / f"b{batch}"
+        report, results = run_transfer([clip], out_dir=out, html=False, formats=formats,
+                                       correspondence=inputs / "corr" / "correspondence.npz",
+                                       batch=batch, solver="splu")
+        got[batch] = {p.name: p.read_bytes() for p in report.files}
+        assert results.shape == (13, 162, 3)
+        np.testing.assert_array_equal(np.load(out / "tgt.npz")["poses"], results)
+    assert len(got[1]) == 13 + 4 and got[1] == got[3] == got[16]
+    assert not list(tmp_path.glob("b1/.deftransfer*"))  # nothing left of the staging
+    _, none = run_transfer([clip], out_dir=tmp_path / "n", html=False, formats="pc2",
+                           correspondence=inputs / "corr" / "correspondence.npz",
+                           keep_results=False, solver="splu")
+    assert none is None and (tmp_path / "n" / "tgt.pc2").read_bytes() == got[1]["tgt.pc2"]
+
+
+def test_a_long_clip_s_pages_show_an_even_sample_and_say_so(inputs, clip, tmp_path,
+                                                           monkeypatch):
+    from deftransfer import pipeline
+
+    monkeypatch.setattr(pipeline, "PAGE_FRAMES", 4)
+    report, _ = run_transfer([clip], out_dir=tmp_path / "o", fps=24, batch=5,
+                             correspondence=inputs / "corr" / "correspondence.npz")
+    assert pipeline.page_sample(13).tolist() == [0, 4, 8, 12]
+    names = {p.name for p in report.files}
+    assert not any(n.startswith("walk-") and n.endswith(".html") for n in names)
+    page = (tmp_path / "o" / "animation.html").read_text()
+    assert "Animation (showing 4 of 13 frames, evenly spaced)" in page
+    assert all(f"walk-{k:04d}" in page for k in (1, 5, 9, 13)) and "walk-0002" not in page
+    index = (tmp_path / "o" / "index.html").read_text()
+    assert "no page per pose for more than 4 poses (the animation shows 4 of them" in index
+    assert "Animation of 4 of the 13 poses" in index
+    short, _ = run_transfer([inputs / "p1.obj", inputs / "p2.obj"], out_dir=tmp_path / "s",
+                            correspondence=inputs / "corr" / "correspondence.npz")
+    assert {"p1.html", "p2.html", "animation.html"} <= {p.name for p in short.files}
+    assert "Animation of all poses" in (tmp_path / "s" / "index.html").read_text()
+
+
+def test_a_failed_stream_leaves_nothing(inputs, clip, tmp_path, monkeypatch):
+    from deftransfer.transfer import Transfer
+
+    real, calls = Transfer.transfer_many, []
+
+    def failing(self, V):
+        calls.append(len(V))
+        if len(calls) == 3:
+            raise PoseError("stopped")
+        return real(self, V)
+
+    monkeypatch.setattr(Transfer, "transfer_many", failing)
+    with pytest.raises(PoseError, match="stopped"):
+        run_transfer([clip], out_dir=tmp_path / "o", formats="obj,glb,npz", batch=2,
+                     correspondence=inputs / "corr" / "correspondence.npz")
+    assert calls == [2, 2, 2] and not (tmp_path / "o").exists()

@@ -51,3 +51,21 @@ def test_read_poses_names_labels_and_refuses_a_name_twice(tmp_path):
                        "outputs are named after the pose files, so rename one"):
         read_poses([*paths, again], reference, Progress(True))
     assert read_poses([], reference, Progress(True)).V.shape == (0, len(V), 3)
+
+
+def test_a_long_clip_s_scale_is_measured_on_an_even_sample_of_its_lazy_frames():
+    from deftransfer.io.frames import ArrayFrames
+    from deftransfer.poses import POSE_SCALE_SAMPLE, pose_scale_sample
+
+    V, F = icosphere(1)
+    poses = np.stack([bend(V, a) for a in np.linspace(-1, 1, 3 * POSE_SCALE_SAMPLE)]) * 0.5
+    poses[1] *= 100  # a frame off the sample changes nothing
+    sample = pose_scale_sample(len(poses))
+    assert len(sample) == POSE_SCALE_SAMPLE and 1 not in sample
+    assert sample[0] == 0 and sample[-1] == len(poses) - 1
+    assert pose_scale_estimate(V, F, ArrayFrames(poses)) == pose_scale_estimate(
+        V, F, poses[sample])
+    short = poses[2:12]  # up to the sample's size: every pose, as before
+    assert pose_scale_estimate(V, F, ArrayFrames(short)) == pose_scale_estimate(V, F, short)
+    got, used = scaled_poses(ArrayFrames(short), mesh_from_arrays(V, F), "auto", "poses")
+    assert used == pytest.approx(2.0, rel=0.01) and np.array_equal(got[3:5], short[3:5] * used)

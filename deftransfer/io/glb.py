@@ -46,7 +46,7 @@ from ..mesh import Mesh, PoseHeader, PoseSet
 from .files import read_bytes
 from .mtl import DEFAULT_COLOR, read_mtl
 from .obj import ObjSurface, fan_corners, obj_surface, recomputed_normals
-from .sinks import Counter, NewFile, Sink, written_files
+from .sinks import Counter, NewFile, Sink, aborted, written_files
 
 _MAGIC = b"glTF"
 _JSON, _BIN = 0x4E4F534A, 0x004E4942
@@ -237,6 +237,10 @@ class _GlbSink:
         self.part.close()
         self.fh.close()
         return [(self.name, total)]
+
+    def abort(self) -> None:
+        aborted(self.part)
+        aborted(self.fh)
 
 
 #: Bytes copied at a time from the scratch file into the glb.

@@ -17,7 +17,7 @@ from ..errors import PoseError
 from ..mesh import Mesh, PoseHeader, PoseSet
 from .files import LIMIT_VARIABLE, input_limit, open_input
 from .frames import ArrayFrames, FileFrames, Frames, ZipMemberFrames
-from .sinks import Counter, NewFile, Sink, file_size, written_files
+from .sinks import Counter, NewFile, Sink, aborted, file_size, written_files
 
 
 def npz_bytes(**arrays: np.ndarray) -> bytes:
@@ -166,6 +166,13 @@ class _NpzSink:
         size = file_size(self.fh)
         self.fh.close()
         return [(self.name, size)]
+
+    def abort(self) -> None:
+        # The zip's own clean-up would write to the closed file when collected: finish
+        # the archive (to be removed with the staging folder), then close it.
+        aborted(self.member)
+        aborted(self.zf)
+        aborted(self.fh)
 
 
 def _pose_arrays(header: PoseHeader) -> dict[str, np.ndarray]:

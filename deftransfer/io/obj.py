@@ -568,6 +568,9 @@ class _ObjSink:
         self.count.check()
         return self.written
 
+    def abort(self) -> None:
+        """Nothing is open between chunks."""
+
 
 def obj_sink(new_file: NewFile, header: PoseHeader) -> Sink:
     """The streaming writer of the ``obj`` format (:mod:`deftransfer.io.sinks`):

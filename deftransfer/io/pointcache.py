@@ -25,7 +25,7 @@ from ..errors import PoseError
 from ..mesh import DEFAULT_FPS, Mesh, PoseHeader, PoseSet
 from .files import open_input
 from .frames import FileFrames
-from .sinks import Counter, NewFile, Sink, file_size, written_files
+from .sinks import Counter, NewFile, Sink, aborted, file_size, written_files
 
 _PC2_MAGIC = b"POINTCACHE2\0"
 _PC2_HEADER = struct.Struct("<12siiffi")
@@ -50,6 +50,9 @@ class _CacheSink:
         size = file_size(self.fh)
         self.fh.close()
         return [(self.name, size)]
+
+    def abort(self) -> None:
+        aborted(self.fh)
 
 
 def pc2_sink(new_file: NewFile, header: PoseHeader) -> Sink:

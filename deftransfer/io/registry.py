@@ -101,6 +101,9 @@ class _Collected:
             written.append((name, len(data)))
         return written
 
+    def abort(self) -> None:
+        self.blocks.clear()
+
 
 def opener(fmt: Format) -> Opener:
     """The streaming writer of ``fmt``: its own, or one made of its whole-file writer."""

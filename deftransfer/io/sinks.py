@@ -15,6 +15,7 @@ writers (``Format.write``): the same bytes, whatever the chunk size.
 
 from __future__ import annotations
 
+import contextlib
 import io
 from collections.abc import Callable, Iterator
 from typing import BinaryIO, Protocol
@@ -46,6 +47,16 @@ class Sink(Protocol):
         ValueError
             Fewer (or more) poses were written than the header has.
         """
+
+    def abort(self) -> None:
+        """Close every file unfinished (the run failed: its staged files are removed)."""
+
+
+def aborted(fh: BinaryIO) -> None:
+    """Close ``fh`` after a failure, whatever state it is in."""
+    discard = getattr(fh, "discard", None)
+    with contextlib.suppress(OSError, ValueError):
+        discard() if discard is not None else fh.close()
 
 
 #: ``open_sink(new_file, header)``: the sink of a format, writing into ``new_file`` files.
