@@ -464,13 +464,8 @@ def run_transfer(
                  compare_with=compare_with, V_target=stored.V_target)
     with _staging(shared, inputs, report) as stage:
         sinks = _opened_sinks(stage, out_dir, writers, header, obj_replaces)
-        try:
-            downloads = _streamed(solver_, V_poses, header, sinks, kept, batch=batch,
-                                  progress=progress, report=report)
-        except BaseException:
-            for _, sink in sinks:
-                sink.abort()
-            raise
+        downloads = _streamed(solver_, V_poses, header, sinks, kept, batch=batch,
+                              progress=progress, report=report)
         if html:
             with _timed(report, "html"):
                 report.index = _stage_pose_pages(stage, out_dir, stored, list(read.names),
@@ -628,20 +623,25 @@ def _streamed(solver_: Transfer, V_poses: np.ndarray | Frames, header: PoseHeade
               sinks: list[tuple[Format, Sink]], kept: _Kept, *, batch: int, progress: Progress,
               report: Report) -> list[tuple[str, str]]:
     """Transfer the poses ``batch`` at a time, each batch written by every sink as it is
-    done; returns the index's links to the one-file formats' files."""
+    done (on a failure, the sinks are aborted); returns the index's links to the one-file
+    formats' files."""
     comments = header.comments or ("",) * len(header.names)
     P = len(header.names)
-    with progress.bar(P, "transferring") as bar:
-        for i in range(0, P, batch):
-            with _timed(report, "load"):
-                V = np.asarray(V_poses[i : i + batch], np.float64)
-            with _timed(report, "transfer"):
-                R = solver_.transfer_many(V)
-            with _timed(report, "write"):
-                for _, sink in sinks:
-                    sink.write(R, header.names[i : i + batch], comments[i : i + batch])
-            kept.add(i, V, R)
-            bar.update(len(V))
+    with contextlib.ExitStack() as failed:
+        for _, sink in sinks:
+            failed.callback(sink.abort)
+        with progress.bar(P, "transferring") as bar:
+            for i in range(0, P, batch):
+                with _timed(report, "load"):
+                    V = np.asarray(V_poses[i : i + batch], np.float64)
+                with _timed(report, "transfer"):
+                    R = solver_.transfer_many(V)
+                with _timed(report, "write"):
+                    for _, sink in sinks:
+                        sink.write(R, header.names[i : i + batch], comments[i : i + batch])
+                kept.add(i, V, R)
+                bar.update(len(V))
+        failed.pop_all()  # every pose written: the sinks are closed below
     # after the poses: their still vertices may need factorisations of their own
     report.counts.update(poses=P, factorisations=solver_.factorisations)
     downloads = []

@@ -60,8 +60,9 @@ def pose_scale_estimate(V_reference: np.ndarray, F: np.ndarray,
     A long clip is measured on :data:`POSE_SCALE_SAMPLE` evenly spaced poses
     (:func:`pose_scale_sample`), so its poses need not be in memory: for up to that
     many poses this is the median over all of them, and an export scale is the same
-    in every frame, so a sample finds it as well (on the horse gallop of 2000 frames,
-    the sample's median and the whole clip's agree to 1e-4).
+    in every frame, so a sample finds it as well (on a gallop of 2000 frames
+    interpolated from the horse's poses, ``scripts/bench_clip.py``, the sample gives
+    1.0163 and the whole clip 1.0167).
     """
     E = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), 1), axis=0)
     ref = np.linalg.norm(V_reference[E[:, 0]] - V_reference[E[:, 1]], axis=1)
