@@ -23,3 +23,14 @@ def test_frames_index_like_the_array_they_stand_for(tmp_path, rng):
         with pytest.raises(IndexError):
             frames[7]
     assert not StackedFrames([ArrayFrames(np.r_[V[:1], V[:1] * np.nan])]).all_finite()
+
+
+def test_a_file_cut_during_the_transfer_is_a_pose_error(tmp_path):
+    from deftransfer.errors import PoseError
+
+    (tmp_path / "v.bin").write_bytes(np.zeros((4, 2, 3), "<f4").tobytes())
+    frames = FileFrames(tmp_path / "v.bin", offset=0, count=4, n=2, dtype="<f4")
+    (tmp_path / "v.bin").write_bytes(bytes(40))
+    with pytest.raises(PoseError, match=r"v\.bin: cannot be read any more \(it ends early\); "
+                       "it changed while the poses were transferred"):
+        frames[2:4]

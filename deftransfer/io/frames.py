@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import PoseError
+
 #: Frames read at a time by :meth:`Frames.blocks` (a check of every frame, say).
 BLOCK_BYTES = 1 << 25
 
@@ -119,12 +121,22 @@ class FileFrames(Frames):
     def _read(self, start: int, stop: int) -> np.ndarray:
         k = stop - start
         frame = self._n * 3 * self.dtype_stored.itemsize
-        with open(self.path, "rb") as fh:
-            fh.seek(self.offset + start * frame)
-            V = np.fromfile(fh, self.dtype_stored, count=k * self._n * 3)
+        try:
+            with open(self.path, "rb") as fh:
+                fh.seek(self.offset + start * frame)
+                V = np.fromfile(fh, self.dtype_stored, count=k * self._n * 3)
+        except OSError as err:
+            raise changed(self.path, err) from err
         if V.size != k * self._n * 3:
-            raise OSError(f"{self.path}: ends early (it changed while it was read)")
+            raise changed(self.path, "it ends early")
         return V.reshape(k, self._n, 3).astype(np.float64)
+
+
+def changed(path: Path, why: object) -> PoseError:
+    """The error of a pose file that cannot be read again (moved, cut) during a transfer."""
+    why = getattr(why, "strerror", None) or why
+    return PoseError(f"{path}: cannot be read any more ({why}); it changed while the poses "
+                     "were transferred: leave it as it is until the transfer ends")
 
 
 class ZipMemberFrames(Frames):
@@ -141,10 +153,16 @@ class ZipMemberFrames(Frames):
 
     def _open(self) -> None:
         self.close()
-        self._zip = zipfile.ZipFile(self.path)
-        self._stream = self._zip.open(self.member)
+        try:
+            self._zip = zipfile.ZipFile(self.path)
+            self._stream = self._zip.open(self.member)
+        except (OSError, KeyError, zipfile.BadZipFile) as err:
+            raise changed(self.path, err) from err
         self._stream.read(self.data_offset)  # the .npy header
         self._at = 0
+
+    def __del__(self) -> None:
+        self.close()
 
     def close(self) -> None:
         if self._stream is not None:
@@ -160,9 +178,12 @@ class ZipMemberFrames(Frames):
             skip = min(start - self._at, max(1, BLOCK_BYTES // frame))
             self._stream.read(skip * frame)
             self._at += skip
-        data = self._stream.read((stop - start) * frame)
+        try:
+            data = self._stream.read((stop - start) * frame)
+        except (OSError, zipfile.BadZipFile) as err:
+            raise changed(self.path, err) from err
         if len(data) != (stop - start) * frame:
-            raise OSError(f"{self.path}: its {self.member} ends early")
+            raise changed(self.path, f"its {self.member} ends early")
         self._at = stop
         if stop >= self._count:
             self.close()
