@@ -233,8 +233,8 @@ def _add_correspond(add: AddParser, parents: Parents) -> None:
             help="triangle correspondence between a source and a target mesh",
             description="Compute the triangle correspondence; writes "
             "DIR/correspondence.npz (and DIR/correspondence.html).")
-    p.add_argument("source", help="source reference mesh (OBJ)")
-    p.add_argument("target", help="target reference mesh (OBJ)")
+    p.add_argument("source", help="source reference mesh (OBJ or glb)")
+    p.add_argument("target", help="target reference mesh (OBJ or glb)")
     p.add_argument("markers", help="marker file: YAML, .txt or .cons (0-based source:target)")
     p.add_argument("--strict", action="store_true",
                    help="make the marker warnings errors (nothing is written)")
@@ -244,9 +244,10 @@ def _add_transfer(add: AddParser, parents: Parents) -> None:
     p = add("transfer", parents=parents,
             help="transfer source poses to the target",
             description="Write DIR/<pose>.obj (and HTML previews) for every pose.")
-    p.add_argument("--poses", nargs="+", required=True, metavar="POSE",
+    p.add_argument("--poses", nargs="+", metavar="POSE",
                    help="source pose files (the source reference re-posed): OBJ, or glb "
-                   "morph targets, pc2, mdd or npz holding several poses")
+                   "morph targets, pc2, mdd or npz holding several poses (default: a glb "
+                   "source reference's own morph targets, as --shapes)")
     p.add_argument("--correspondence", metavar="FILE",
                    help="correspondence file (default: DIR/correspondence.npz)")
     p.add_argument("--solver", choices=SOLVERS,
@@ -272,8 +273,8 @@ def _add_markers(add: AddParser, parents: Parents) -> None:
             description="Write DIR/markers.html: the two rest meshes side by side; "
             "click a vertex on each to add a marker pair, then Save downloads "
             "markers.yml. Works offline (plotly.min.js is written beside it).")
-    p.add_argument("source", help="source reference mesh (OBJ)")
-    p.add_argument("target", help="target reference mesh (OBJ)")
+    p.add_argument("source", help="source reference mesh (OBJ or glb)")
+    p.add_argument("target", help="target reference mesh (OBJ or glb)")
     p.add_argument("--markers", metavar="FILE",
                    help="start from this marker file (YAML, .txt or .cons) to fix or extend it")
     p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",

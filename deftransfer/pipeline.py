@@ -40,11 +40,12 @@ from .io import (
     load_correspondence,
     mesh_from_arrays,
     output_formats,
+    pose_format,
     read_config,
     read_markers,
-    read_obj,
+    read_mesh,
     read_yaml_mapping,
-    reread_obj,
+    reread_mesh,
     result_header,
     stored_correspondence,
     with_materials_for,
@@ -136,12 +137,12 @@ def _staging(
 
 
 def _target_mesh(stored: StoredCorrespondence) -> Mesh:
-    """The target OBJ (for its layout), checked to be the one corresponded."""
+    """The target mesh file (for its layout), checked to be the one corresponded."""
     path = Path(stored.meta.get("target_path") or "")
     if not stored.meta.get("target_path"):
         return mesh_from_arrays(stored.V_target, stored.F_target)
     try:
-        target = reread_obj(path, V=stored.V_target, F=stored.F_target,
+        target = reread_mesh(path, V=stored.V_target, F=stored.F_target,
                             sha256=stored.meta.get("target_sha256", ""), layout=stored.layout)
     except MeshError as err:
         raise CorrespondenceError(
@@ -195,8 +196,8 @@ def run_correspond(
     report = Report(out_dir=out_dir)
     _finish_interrupted(out_dir, report)
     with _timed(report, "load"):
-        source = source_path if isinstance(source_path, Mesh) else read_obj(source_path)
-        target = read_obj(target_path)
+        source = source_path if isinstance(source_path, Mesh) else read_mesh(source_path)
+        target = read_mesh(target_path)
         M, where = _input_markers(markers, markers_name, source=source, target=target)
     inputs = [("source mesh", source.path), ("target mesh", target.path),
               ("marker file", None if isinstance(markers, np.ndarray) else markers)]
@@ -345,7 +346,7 @@ def run_markers(
     report = Report(out_dir=out_dir)
     _finish_interrupted(out_dir, report)
     t0 = time.perf_counter()
-    source, target = read_obj(source_path), read_obj(target_path)
+    source, target = read_mesh(source_path), read_mesh(target_path)
     M = None
     if markers is not None:
         M = checked_markers(read_markers(markers), n_source=len(source.V),
@@ -413,16 +414,21 @@ def run_transfer(
     ``fps``, the poses' frame rate when known, is the animation page's speed.
     ``solver`` and ``pair_weight`` override the correspondence's settings (neither
     changes the pairs: the one the factorisation, the other the transfer's matrix).
+    Without ``poses``, a glb source reference's morph targets (shape keys) are the
+    poses, as shapes (``shapes`` on).
     """
     progress = Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
     _finish_interrupted(out_dir, report)  # before correspondence.npz is read from there
-    if not poses:
-        raise ConfigError("no poses given; give the source poses to transfer", parameter="poses")
     writers = output_formats(formats)
     with _timed(report, "load"):
         stored = _given_correspondence(correspondence, out_dir)
+        if not poses:
+            poses = _source_shape_keys(Path(stored.meta.get("source_path") or ""))
+            shapes = True
+            report.notes.append(f"{poses[0]}: no poses given: the source's morph targets "
+                                "(shape keys) are the poses, as shapes (blendshapes, --still)")
         target, source = _target_mesh(stored), _source_reference(stored)
         pose_paths = [Path(os.path.abspath(p)) for p in poses]
         read = read_poses(pose_paths, source, progress) if pose_arrays is None else pose_arrays
@@ -449,6 +455,21 @@ def run_transfer(
                                                  V_poses, results, progress,
                                                  downloads=downloads, shapes=shapes, fps=fps)
     return report, results
+
+
+def _source_shape_keys(source: Path, where: str = "no poses given") -> list[Path]:
+    """The source reference as the pose file, when it holds morph targets (a glb).
+
+    Raises
+    ------
+    ConfigError
+        The source reference is of a format without morph targets (OBJ).
+    """
+    if source.name and pose_format(source).name == "glb":
+        return [source]
+    raise ConfigError(f"{where}; give the source poses to transfer (without poses, only a "
+                      "glb source reference's morph targets (shape keys) can be the poses)",
+                      parameter="poses")
 
 
 def _given_correspondence(
@@ -569,17 +590,20 @@ def run_config(
     finished = Report(out_dir=Path(out_dir))
     _finish_interrupted(Path(out_dir), finished)
     config = read_config(config_path)
-    if not config.source_poses:
-        raise ConfigError(f"{config.path}: source.poses is empty; list the poses to transfer")
+    source_poses = config.source_poses or _source_shape_keys(
+        config.source_reference, f"{config.path}: source.poses is empty")
+    # The source's own morph targets are shape keys: independent shapes.
+    as_shapes = True if not config.source_poses else (
+        config.shapes if shapes is None else shapes)
     base = Settings.from_mapping(config.settings, f"{config.path}: settings")
     settings = load_settings(settings_file, base=base, **(overrides or {}))
     # Check the poses before the expensive step; commit nothing until all is done.
-    source = read_obj(config.source_reference)
-    poses = read_poses(config.source_poses, source, Progress(quiet))
+    source = read_mesh(config.source_reference)
+    poses = read_poses(source_poses, source, Progress(quiet))
     inputs = [("config", config.path), ("source mesh", config.source_reference),
               ("target mesh", config.target_reference), ("marker file", config.markers_path),
               ("settings file", settings_file),
-              *(("pose", p) for p in config.source_poses),
+              *(("pose", p) for p in source_poses),
               *(("target pose", p) for p in config.target_poses)]
     with Staging(inputs) as stage:
         # A result that would replace an input (--out in the poses' folder) is refused
@@ -593,13 +617,13 @@ def run_config(
             markers_name=f"{config.path}: markers", shared=stage, strict=strict,
         )
         rep_t, results = run_transfer(
-            config.source_poses, out_dir=out_dir, correspondence=stored,
+            source_poses, out_dir=out_dir, correspondence=stored,
             pose_scale=pose_scale if pose_scale is not None else config.pose_scale,
             html=html, quiet=quiet, shared=stage, pose_arrays=poses,
             constraints=merged_constraints(Constraints() if replace_constraints
                                            else config.constraints, constraints),
             formats=formats or config.formats, fps=fps or config.fps,
-            shapes=config.shapes if shapes is None else shapes,
+            shapes=as_shapes,
         )
         files = stage.commit()
     rep_c.notes[:0] = finished.notes
@@ -653,7 +677,7 @@ def _compare_with_target_poses(
     rms, worst = [], []
     for p, V in zip(paths, results, strict=True):
         try:
-            R = read_obj(p).V
+            R = read_mesh(p).V
         except MeshError:
             return {}
         if R.shape != V.shape:

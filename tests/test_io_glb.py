@@ -186,7 +186,8 @@ def test_bad_glb_files(tmp_path, sphere_poses, cube):
                                                           names=("r",))))
     with pytest.raises(PoseError, match=r"cube\.glb: its rest mesh does not match the source "
                        r"reference \(ball\.obj\) \(24 of 24 glb vertices are not at a "
-                       r"reference vertex, 154 of 162 reference vertices have no glb vertex\)"):
+                       r"reference vertex, 154 of 162 reference vertices have no glb vertex; "
+                       r"compared the glb's positions in its scene frame"):
         glb_poses(tmp_path / "cube.glb", mesh)
 
 
@@ -250,3 +251,162 @@ def test_damaged_glb_raises_pose_errors_only(tmp_path, sphere_poses):
         outcomes.add("read")
         assert V.shape == (len(names), 162, 3)
     assert outcomes == {"refused", "read"}  # both kinds of damage were met
+
+
+# --------------------------------------------------------------------------------------
+# glb as a mesh: node transforms, welding, several meshes, results in the target's glb
+
+
+def placed(data: bytes, nodes: list[dict], roots: list[int], *, ids: bool = True) -> bytes:
+    """The glb ``data`` (one mesh) with its scene's ``nodes`` replaced (and, without
+    ``ids``, no _OBJ_VERTEX attribute: as a glTF exporter writes it)."""
+    doc = glb_json(data)
+    doc["nodes"], doc["scenes"] = nodes, [{"nodes": roots}]
+    doc.pop("animations", None)
+    if not ids:
+        for prim in doc["meshes"][0]["primitives"]:
+            del prim["attributes"]["_OBJ_VERTEX"]
+    return with_json(data, doc)
+
+
+def trs(rng, mesh=None) -> tuple[dict, np.ndarray]:
+    """A node with a random translation, rotation and scale, and its matrix (by scipy)."""
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.random(random_state=int(rng.integers(1 << 30)))
+    t, s = rng.standard_normal(3), rng.uniform(0.5, 2, 3)
+    M = np.eye(4)
+    M[:3, :3] = q.as_matrix() @ np.diag(s)
+    M[:3, 3] = t
+    node = {"translation": t.tolist(), "rotation": q.as_quat().tolist(), "scale": s.tolist()}
+    return ({**node, "mesh": mesh} if mesh is not None else node), M
+
+
+def affine(M: np.ndarray, X: np.ndarray) -> np.ndarray:
+    return X @ M[:3, :3].T + M[:3, 3]
+
+
+def test_node_transforms_compose_down_the_hierarchy(tmp_path, rng, sphere_poses):
+    """A TRS parent, a matrix child holding the mesh: mesh and poses are read in the
+    scene frame (parent @ child), rest and morph targets alike."""
+    from deftransfer.io import read_glb
+
+    parent, P = trs(rng)
+    _, C = trs(rng)
+    child = {"matrix": C.T.ravel().tolist(), "mesh": 0}  # glTF stores it column-major
+    data = placed(glb_bytes(sphere_poses), [{**parent, "children": [1]}, child], [0])
+    (tmp_path / "placed.glb").write_bytes(data)
+    mesh = read_glb(tmp_path / "placed.glb")
+    V0 = sphere_poses.mesh.V.astype(np.float32).astype(float)
+    np.testing.assert_allclose(mesh.V, affine(P @ C, V0), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(mesh.F, sphere_poses.mesh.F)
+    names, V = glb_poses(tmp_path / "placed.glb", mesh)
+    assert names == ["bend", "back", "far"]
+    np.testing.assert_allclose(V, affine(P @ C, sphere_poses.V_poses), rtol=0, atol=2e-6)
+
+
+def test_an_exported_glb_is_welded_at_its_seams(tmp_path, cube):
+    """Without _OBJ_VERTEX the 24 split corners of the cube are its 8 vertices again, in
+    order of first appearance, with the cube's triangles; with it, the OBJ's order."""
+    from deftransfer.io import read_glb
+
+    data = glb_bytes(PoseSet(mesh=cube, V_poses=cube.V[None] * 2, names=("big",)))
+    (tmp_path / "ids.glb").write_bytes(data)
+    (tmp_path / "bare.glb").write_bytes(placed(data, [{"mesh": 0}], [0], ids=False))
+    for name in ("ids.glb", "bare.glb"):
+        mesh = read_glb(tmp_path / name)
+        assert mesh.V.shape == (8, 3)
+        np.testing.assert_array_equal(mesh.V, cube.V)  # the cube's order here
+        np.testing.assert_array_equal(np.sort(mesh.F, 1), np.sort(cube.F, 1))
+
+
+def test_coincident_vertices_that_morph_apart_stay_apart(tmp_path, rng):
+    """Two triangles touching at a corner that one pose pulls apart: welded by rest
+    position and morph deltas, they keep 6 vertices (rest position alone would give 5)."""
+    from deftransfer.io import mesh_from_arrays, read_glb
+
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 0], [-1, 0, 0], [0, -1, 0.]])
+    F = np.array([[0, 1, 2], [3, 4, 5]])
+    pose = V.copy()
+    pose[3] += [0, 0, 0.5]
+    data = glb_bytes(PoseSet(mesh=mesh_from_arrays(V, F), V_poses=pose[None], names=("a",)))
+    (tmp_path / "two.glb").write_bytes(placed(data, [{"mesh": 0}], [0], ids=False))
+    mesh = read_glb(tmp_path / "two.glb")
+    np.testing.assert_array_equal(mesh.V, V)
+    _, back = glb_poses(tmp_path / "two.glb", mesh)
+    np.testing.assert_allclose(back[0], pose, atol=1e-7)
+
+
+def test_a_mismatch_names_the_frames_compared_and_the_likely_cause(tmp_path, rng,
+                                                                   sphere_poses):
+    node, _ = trs(rng, mesh=0)
+    (tmp_path / "moved.glb").write_bytes(placed(glb_bytes(sphere_poses), [node], [0],
+                                                ids=False))
+    with pytest.raises(PoseError, match=r"moved\.glb: its rest mesh does not match the source "
+                       r"reference \(ball\.obj\) .*compared the glb's positions in its scene "
+                       r"frame, node transforms applied, with the reference file's\); they "
+                       r"match without the node transforms"):
+        glb_poses(tmp_path / "moved.glb", sphere_poses.mesh)
+    # glTF's y-up frame against a reference written z-up (Blender's OBJ export, Up: Z).
+    import dataclasses
+
+    V = sphere_poses.mesh.V
+    z_up = dataclasses.replace(sphere_poses.mesh, V=np.stack([V[:, 0], -V[:, 2], V[:, 1]], 1))
+    (tmp_path / "yup.glb").write_bytes(placed(glb_bytes(sphere_poses), [{"mesh": 0}], [0],
+                                              ids=False))
+    with pytest.raises(PoseError, match=r"they match after glTF's Y-up to Z-up turn"):
+        glb_poses(tmp_path / "yup.glb", z_up)
+
+
+def test_of_several_meshes_the_one_with_morph_targets_is_read(tmp_path, sphere_poses, cube):
+    """Two mesh nodes: the morphing one is the mesh and the poses; two static ones, or two
+    morphing ones, are refused with the fix."""
+    from deftransfer.errors import MeshError
+    from deftransfer.io import read_glb
+
+    data = glb_bytes(sphere_poses)
+    doc = glb_json(data)
+    doc["meshes"].append({"name": "prop", "primitives": [
+        {"attributes": dict(doc["meshes"][0]["primitives"][0]["attributes"]),
+         "indices": doc["meshes"][0]["primitives"][0]["indices"]}]})
+    doc["nodes"] = [{"mesh": 1, "translation": [5, 0, 0]}, {"mesh": 0}]
+    doc["scenes"] = [{"nodes": [0, 1]}]
+    (tmp_path / "two.glb").write_bytes(with_json(data, doc))
+    np.testing.assert_array_equal(read_glb(tmp_path / "two.glb").F, sphere_poses.mesh.F)
+    assert glb_poses(tmp_path / "two.glb", sphere_poses.mesh)[0] == ["bend", "back", "far"]
+    for prim in doc["meshes"][0]["primitives"]:
+        del prim["targets"]
+    (tmp_path / "static.glb").write_bytes(with_json(data, doc))
+    with pytest.raises(MeshError, match=r"static\.glb: its scene has 2 meshes and none has "
+                       r"morph targets \('prop', 'ball'\); deftransfer reads one mesh: export "
+                       r"only that object"):
+        read_glb(tmp_path / "static.glb")
+
+
+def test_a_result_for_a_glb_target_keeps_its_structure(tmp_path, rng, cube):
+    """Nodes, transforms, materials and UVs of the target's glb are kept; the poses are
+    its morph targets, in the node's local frame, read back in the scene frame."""
+    from deftransfer.io import read_glb
+    from deftransfer.io.glb import glb_files
+
+    parent, P = trs(rng)
+    child, C = trs(rng, mesh=0)
+    source = glb_bytes(PoseSet(mesh=cube, V_poses=cube.V[None] + 1, names=("own",), fps=None))
+    (tmp_path / "tgt.glb").write_bytes(placed(source, [{**parent, "children": [1]}, child],
+                                              [0], ids=False))
+    target = read_glb(tmp_path / "tgt.glb")
+    V_poses = np.stack([target.V * 1.5, target.V + [0, 0, 2]])
+    (name, data), = glb_files(PoseSet(mesh=target, V_poses=V_poses, names=("wide", "up"),
+                                      fps=12))
+    assert name == "poses.glb"
+    before, after = glb_json((tmp_path / "tgt.glb").read_bytes()), glb_json(data)
+    assert after["nodes"] == before["nodes"] and after["materials"] == before["materials"]
+    prim_b, prim_a = before["meshes"][0]["primitives"][0], after["meshes"][0]["primitives"][0]
+    assert prim_a["attributes"]["TEXCOORD_0"] == prim_b["attributes"]["TEXCOORD_0"]
+    assert after["meshes"][0]["extras"]["targetNames"] == ["wide", "up"]
+    assert after["animations"][0]["channels"][0]["target"] == {"node": 1, "path": "weights"}
+    (tmp_path / "out.glb").write_bytes(data)
+    names, back = glb_poses(tmp_path / "out.glb", target)
+    assert names == ["wide", "up"]
+    np.testing.assert_allclose(back, V_poses, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(read_glb(tmp_path / "out.glb").V, target.V, rtol=0, atol=0)

@@ -14,7 +14,8 @@ kind whose message names the file and the entry.
 ``config``                 job configs and YAML settings files
 ``correspondence_file``    the ``correspondence.npz`` format
 ``npz``                    deterministic ``.npz`` archives; the ``npz`` poses format
-``glb``                    binary glTF: morph targets, weights animation, materials
+``glb``                    binary glTF: meshes (node transforms applied, welded), morph
+                           targets, weights animation, materials
 ``pointcache``             the ``pc2`` and ``mdd`` point caches
 ``mtl``                    material libraries (base colours)
 ``registry``               the table of result and pose formats by name (imports the
@@ -43,7 +44,7 @@ from .correspondence_file import (
     load_correspondence,
     stored_correspondence,
 )
-from .glb import glb_bytes, glb_poses
+from .glb import glb_bytes, glb_poses, read_glb, reread_glb
 from .markers import parse_markers, read_markers
 from .mtl import read_mtl
 from .npz import npz_bytes, npz_pose_bytes, npz_poses
@@ -67,10 +68,13 @@ from .registry import (
     DEFAULT_FORMAT,
     FORMATS,
     Format,
+    mesh_format,
     output_format,
     output_formats,
     pose_format,
+    read_mesh,
     register,
+    reread_mesh,
 )
 
 #: The name this function had before ``io`` became a package.
@@ -101,6 +105,7 @@ __all__ = [
     "load_correspondence",
     "mdd_bytes",
     "mdd_poses",
+    "mesh_format",
     "mesh_from_arrays",
     "npz_bytes",
     "npz_pose_bytes",
@@ -116,13 +121,17 @@ __all__ = [
     "pc2_poses",
     "pose_format",
     "read_config",
+    "read_glb",
     "read_markers",
+    "read_mesh",
     "read_mtl",
     "read_obj",
     "read_obj_pose",
     "read_yaml_mapping",
     "recomputed_normals",
     "register",
+    "reread_glb",
+    "reread_mesh",
     "reread_obj",
     "result_header",
     "result_target",

@@ -26,7 +26,10 @@ with shape keys) as poses of a reference OBJ: vertices are matched through
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
+import os
 import struct
 import warnings
 from collections.abc import Iterator
@@ -35,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..errors import DeftransferWarning, PoseError
+from ..errors import DeftransferError, DeftransferWarning, MeshError, PoseError
 from ..geometry import vertex_normals
 from ..mesh import Mesh, PoseSet
 from .files import read_bytes
@@ -229,19 +232,27 @@ def glb_bytes(poses: PoseSet) -> bytes:
         doc["materials"] = _materials(mesh, surface.material_names,
                                       surface.material_libraries)
     if poses.fps is not None and len(poses.names):
-        P = len(poses.names)
-        times = np.arange(P, dtype=np.float32) / np.float32(poses.fps)
-        doc["animations"] = [{
-            "name": "poses",
-            "samplers": [{"input": chunks.accessor(times, "SCALAR", bounds=True),
-                          "output": chunks.accessor(np.eye(P, dtype=np.float32).ravel(),
-                                                    "SCALAR"),
-                          "interpolation": "STEP"}],
-            "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}],
-        }]
+        doc["animations"] = [_weights_animation(chunks, len(poses.names), poses.fps, node=0)]
     doc["buffers"] = [{"byteLength": chunks.length}]
     doc["bufferViews"] = chunks.views
     doc["accessors"] = chunks.accessors
+    return _glb_container(doc, chunks)
+
+
+def _weights_animation(chunks: _Chunks, P: int, fps: float, *, node: int) -> dict:
+    """The animation of a sequence: pose ``i`` alone (weight 1) from time ``i / fps`` on."""
+    times = np.arange(P, dtype=np.float32) / np.float32(fps)
+    return {
+        "name": "poses",
+        "samplers": [{"input": chunks.accessor(times, "SCALAR", bounds=True),
+                      "output": chunks.accessor(np.eye(P, dtype=np.float32).ravel(), "SCALAR"),
+                      "interpolation": "STEP"}],
+        "channels": [{"sampler": 0, "target": {"node": node, "path": "weights"}}],
+    }
+
+
+def _glb_container(doc: dict, chunks: _Chunks) -> bytes:
+    """The glb file of the JSON document ``doc`` and the binary chunk ``chunks``."""
     text = json.dumps(doc, separators=(",", ":")).encode()
     text += b" " * (-len(text) % 4)
     binary = b"".join(chunks.parts)
@@ -251,27 +262,31 @@ def glb_bytes(poses: PoseSet) -> bytes:
 
 
 def glb_files(poses: PoseSet) -> Iterator[tuple[str, bytes]]:
-    """``<name>.glb``: the writer of the ``glb`` format (see :func:`glb_bytes`)."""
-    yield f"{poses.name}.glb", glb_bytes(poses)
+    """``<name>.glb``: the writer of the ``glb`` format (see :func:`glb_bytes`; for a target
+    read from a glb, :func:`glb_template_bytes` of its :func:`glb_template`)."""
+    template = glb_template(poses.mesh)
+    yield f"{poses.name}.glb", (glb_bytes(poses) if template is None
+                                else glb_template_bytes(template, poses))
 
 
 # --------------------------------------------------------------------------------------
 # Reading
 
 
-def glb_chunks(data: bytes, path: Path) -> tuple[dict, bytes]:
+def glb_chunks(data: bytes, path: Path,
+               error: type[DeftransferError] = PoseError) -> tuple[dict, bytes]:
     """The JSON document and the binary chunk of the glb file ``data`` (read from ``path``).
 
     Raises
     ------
     PoseError
-        Not a glb, another glTF version, invalid JSON, or truncated.
+        (or ``error``) Not a glb, another glTF version, invalid JSON, or truncated.
     """
     if len(data) < 20 or data[:4] != _MAGIC:
-        raise PoseError(f"{path}: not a binary glTF file (.glb); export the poses as glb")
+        raise error(f"{path}: not a binary glTF file (.glb); export it as glb")
     version, total = struct.unpack_from("<II", data, 4)
     if version != 2:
-        raise PoseError(f"{path}: glTF version {version}; deftransfer reads glTF 2.0")
+        raise error(f"{path}: glTF version {version}; deftransfer reads glTF 2.0")
     doc, binary, at = None, b"", 12
     while at + 8 <= min(total, len(data)):
         size, kind = struct.unpack_from("<II", data, at)
@@ -282,12 +297,12 @@ def glb_chunks(data: bytes, path: Path) -> tuple[dict, bytes]:
             try:
                 doc = json.loads(body)
             except (ValueError, UnicodeDecodeError) as err:
-                raise PoseError(f"{path}: its JSON chunk is not valid JSON ({err})") from err
+                raise error(f"{path}: its JSON chunk is not valid JSON ({err})") from err
         elif kind == _BIN and not binary:
             binary = body
         at += 8 + size
     if not isinstance(doc, dict) or total > len(data):
-        raise PoseError(f"{path}: truncated or damaged glb; export it again")
+        raise error(f"{path}: truncated or damaged glb; export it again")
     return doc, binary
 
 
@@ -307,14 +322,15 @@ def _view_rows(doc: dict, binary: bytes, view_index: int, offset: int, dtype: np
     return np.ascontiguousarray(rows).view(dtype).reshape(count, width).astype(np.float64)
 
 
-def glb_accessor(doc: dict, binary: bytes, index: int, path: Path | None) -> np.ndarray:
+def glb_accessor(doc: dict, binary: bytes, index: int, path: Path | None,
+                 error: type[DeftransferError] = PoseError) -> np.ndarray:
     """Accessor ``index`` of a glb's :func:`glb_chunks` as a float64 (count, components)
     array (sparse ones too).
 
     Raises
     ------
     PoseError
-        An accessor this reader cannot decode (external, compressed or out of range).
+        (or ``error``) An accessor this reader cannot decode (external, compressed or out of range).
     """
     try:
         acc = doc["accessors"][index]
@@ -339,94 +355,564 @@ def glb_accessor(doc: dict, binary: bytes, index: int, path: Path | None) -> np.
                 doc, binary, val["bufferView"], val.get("byteOffset", 0), dtype, k, width)
         return out
     except (KeyError, IndexError, TypeError, ValueError) as err:
-        raise PoseError(f"{path}: accessor {index} cannot be read ({err}); export the glb "
+        raise error(f"{path}: accessor {index} cannot be read ({err}); export the glb "
                         "with plain float positions (no compression or quantization)") from err
 
 
-def _morph_targets(doc: dict, binary: bytes, path: Path):
-    """The first mesh with morph targets: (mesh, rest (g, 3), deltas (P, g, 3), ids or None)."""
-    meshes = [m for m in doc.get("meshes", []) if isinstance(m, dict)
-              and m.get("primitives") and all(p.get("targets") for p in m["primitives"])]
-    if not meshes:
-        raise PoseError(f"{path}: has no mesh with morph targets (shape keys); export the "
-                        "poses as shape keys")
-    mesh = meshes[0]
-    prims = mesh["primitives"]
-    P = len(prims[0]["targets"])
-    if any(len(p["targets"]) != P for p in prims):
-        raise PoseError(f"{path}: its primitives have different numbers of morph targets")
-    seen: dict[int, None] = {}
-    base, ids, deltas = [], [], []
-    for prim in prims:  # primitives that share their vertex data are read once
-        attrs = prim.get("attributes", {})
-        if "POSITION" not in attrs or attrs["POSITION"] in seen:
-            continue
-        seen[attrs["POSITION"]] = None
-        base.append(glb_accessor(doc, binary, attrs["POSITION"], path))
-        if VERTEX_ATTRIBUTE in attrs:
-            ids.append(glb_accessor(doc, binary, attrs[VERTEX_ATTRIBUTE], path)[:, 0])
-        deltas.append(np.stack([
-            glb_accessor(doc, binary, t["POSITION"], path) if "POSITION" in t
-            else np.zeros_like(base[-1]) for t in prim["targets"]]))
-    if not base:
-        raise PoseError(f"{path}: its mesh has no POSITION attribute")
-    ids_all = np.concatenate(ids) if len(ids) == len(base) else None
-    return mesh, np.concatenate(base), np.concatenate(deltas, axis=1), ids_all
+
+
+# --------------------------------------------------------------------------------------
+# Reading: the scene's node transforms, the one mesh read, its welded vertices
+
+
+def node_matrix(node: dict) -> np.ndarray:
+    """The local transform of a glTF node, (4, 4): its ``matrix`` (stored column-major)
+    or ``translation`` T, ``rotation`` R (unit quaternion x, y, z, w) and ``scale`` S as T R S.
+
+    Examples
+    --------
+    >>> node_matrix({"rotation": [0, 0, 0.7071068, 0.7071068], "scale": [2, 2, 2]}
+    ...             )[:3, :3].round(6).tolist()
+    [[0.0, -2.0, 0.0], [2.0, 0.0, 0.0], [0.0, 0.0, 2.0]]
+    """
+    if "matrix" in node:
+        M = np.asarray(node["matrix"], np.float64)
+        if M.shape != (16,):
+            raise ValueError(f"a node matrix has {M.size} numbers, not 16")
+        return M.reshape(4, 4).T
+    t = np.asarray(node.get("translation", (0.0, 0.0, 0.0)), np.float64).reshape(3)
+    q = np.asarray(node.get("rotation", (0.0, 0.0, 0.0, 1.0)), np.float64).reshape(4)
+    s = np.asarray(node.get("scale", (1.0, 1.0, 1.0)), np.float64).reshape(3)
+    norm = float(np.linalg.norm(q))
+    x, y, z, w = q / norm if norm > 0 else (0.0, 0.0, 0.0, 1.0)
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    M = np.eye(4)
+    M[:3, :3] = R * s  # R @ diag(s)
+    M[:3, 3] = t
+    return M
+
+
+def node_world_matrices(doc: dict) -> dict[int, np.ndarray]:
+    """The world transform, (4, 4), of every node of a glb's scene, by node index.
+
+    A node's world transform is its parent's times its own (:func:`node_matrix`),
+    from the roots of the document's ``scene`` (the first scene when it names none;
+    without scenes, every node that is nobody's child is a root).
+
+    Raises
+    ------
+    ValueError, KeyError, IndexError, TypeError
+        A malformed node, or a node reached twice (a cycle or a shared child).
+    """
+    nodes = doc.get("nodes", [])
+    scenes = doc.get("scenes")
+    if scenes:
+        roots = scenes[int(doc.get("scene", 0))].get("nodes", [])
+    else:
+        children = {int(c) for n in nodes for c in n.get("children", [])}
+        roots = [i for i in range(len(nodes)) if i not in children]
+    world: dict[int, np.ndarray] = {}
+    stack = [(int(r), np.eye(4)) for r in roots]
+    while stack:  # one step per node, not per vertex
+        i, parent = stack.pop()
+        if i in world or i < 0:
+            raise ValueError(f"node {i} is reached twice (a cycle or a shared child)")
+        world[i] = parent @ node_matrix(nodes[i])
+        stack.extend((int(c), world[i]) for c in nodes[i].get("children", []))
+    return world
+
+
+def world_positions(M: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Points X (..., 3) mapped by the affine (4, 4) transform M."""
+    return X @ M[:3, :3].T + M[:3, 3]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Instance:
+    """The one mesh of a glb that is read, as stored (in its node's local frame)."""
+
+    node: int | None  # the node that places it (None: a mesh no node uses)
+    mesh: int
+    matrix: np.ndarray  # (4, 4) local -> scene (world) frame
+    local: np.ndarray  # (g, 3) rest positions of the glTF vertices, as stored
+    triangles: np.ndarray  # (t, 3) glTF vertex indices
+    deltas: np.ndarray  # (P, g, 3) morph target POSITION deltas (P may be 0)
+    ids: np.ndarray | None  # (g,) the _OBJ_VERTEX attribute, when every primitive has it
+    #: (POSITION accessor, first glTF vertex, vertex count, primitives that use it)
+    blocks: tuple[tuple[int, int, int, tuple[int, ...]], ...]
+    names: list[str] | None  # extras.targetNames
+
+
+def _morphing(mesh: dict) -> bool:
+    prims = mesh.get("primitives") if isinstance(mesh, dict) else None
+    return bool(prims) and all(isinstance(p, dict) and p.get("targets") for p in prims)
+
+
+def _mesh_node(doc: dict, binary: bytes, path: Path, error: type[DeftransferError], *,
+               morphs: bool) -> tuple[int | None, int, np.ndarray]:
+    """(node, mesh, world matrix) of the mesh a glb is read as (see docs/formats.md):
+    the scene's only mesh node; among several, the only one with morph targets."""
+    meshes = doc.get("meshes", [])
+    nodes = doc.get("nodes", [])
+    world = node_world_matrices(doc)
+    found = [(i, int(nodes[i]["mesh"]), world[i]) for i in sorted(world) if "mesh" in nodes[i]]
+    if not found and not any("mesh" in n for n in nodes):  # meshes that no node places
+        found = [(None, k, np.eye(4)) for k in range(len(meshes))]
+    for k, (node, m, M) in enumerate(found):
+        if node is not None and "skin" in nodes[node]:
+            # glTF ignores a skinned mesh node's transform: its bind pose is its first
+            # joint's world transform times that joint's inverse bind matrix.
+            skin = doc["skins"][int(nodes[node]["skin"])]
+            M = world[int(skin["joints"][0])]
+            if "inverseBindMatrices" in skin:
+                ibm = glb_accessor(doc, binary, skin["inverseBindMatrices"],
+                                   path, error)
+                M = M @ ibm[0].reshape(4, 4).T
+            found[k] = (node, m, M)
+    morphing = [f for f in found if _morphing(meshes[f[1]])]
+    if morphs and not morphing:
+        raise error(f"{path}: has no mesh with morph targets (shape keys); export the "
+                    "poses as shape keys")
+    chosen = morphing if morphs or len(found) > 1 else found
+    if len(chosen) == 1:
+        return chosen[0]
+    if not found:
+        raise error(f"{path}: has no mesh in its scene; export the mesh as glb")
+    names = ", ".join(repr(meshes[m].get("name") or f"mesh {m}") for _, m, _ in
+                      (chosen or found)[:5])
+    what = "with morph targets" if chosen else "and none has morph targets"
+    raise error(f"{path}: its scene has {len(chosen or found)} meshes {what} ({names}); "
+                "deftransfer reads one mesh: export only that object (Blender: glTF export, "
+                "Include > Selected Objects)")
+
+
+def _triangles(idx: np.ndarray, mode: int) -> np.ndarray:
+    """The triangles, (t, 3), of a primitive's vertex indices in glTF ``mode`` 4, 5 or 6."""
+    if mode == 4:
+        return idx[: len(idx) - len(idx) % 3].reshape(-1, 3)
+    i = np.arange(max(len(idx) - 2, 0))
+    if mode == 5:  # a strip: every other triangle turned to keep the winding
+        odd = i % 2 == 1
+        a, b = np.where(odd, idx[i + 1], idx[i]), np.where(odd, idx[i], idx[i + 1])
+        return np.stack([a, b, idx[i + 2]], axis=1)
+    if mode == 6:  # a fan
+        return np.stack([np.full(len(i), idx[0] if len(idx) else 0), idx[i + 1], idx[i + 2]],
+                        axis=1)
+    raise ValueError(f"primitive mode {mode}")
+
+
+def _read_instance(doc: dict, binary: bytes, path: Path, error: type[DeftransferError], *,
+                   morphs: bool) -> _Instance:
+    """The mesh a glb is read as, with its primitives' vertices one after another.
+
+    Primitives that share their POSITION accessor share their vertices (read once);
+    points and lines add no triangles.
+    """
+    try:
+        node, m, M = _mesh_node(doc, binary, path, error, morphs=morphs)
+        mesh = doc["meshes"][m]
+        prims = mesh["primitives"]
+        P = len(prims[0].get("targets") or [])
+        if any(len(p.get("targets") or []) != P for p in prims):
+            raise error(f"{path}: its primitives have different numbers of morph targets")
+        blocks: dict[int, list] = {}
+        local, ids, deltas, triangles = [], [], [], []
+        start = 0
+        for k, prim in enumerate(prims):
+            attrs = prim["attributes"]
+            pos = int(attrs["POSITION"])
+            if pos not in blocks:
+                X = glb_accessor(doc, binary, pos, path, error)
+                blocks[pos] = [pos, start, len(X), [k]]
+                start += len(X)
+                local.append(X)
+                if VERTEX_ATTRIBUTE in attrs:
+                    ids.append(glb_accessor(doc, binary, attrs[VERTEX_ATTRIBUTE], path,
+                                            error)[:, 0])
+                deltas.append(np.stack([
+                    glb_accessor(doc, binary, t["POSITION"], path, error) if "POSITION" in t
+                    else np.zeros_like(X) for t in prim.get("targets") or []]
+                ).reshape(P, len(X), 3))
+            else:
+                blocks[pos][3].append(k)
+            mode = int(prim.get("mode", 4))
+            if mode < 4:
+                continue
+            _, first, count, _ = blocks[pos]
+            idx = (glb_accessor(doc, binary, prim["indices"], path, error)[:, 0]
+                   if prim.get("indices") is not None else np.arange(count, dtype=float))
+            idx = idx.astype(np.int64)
+            if len(idx) and (idx.min() < 0 or idx.max() >= count):
+                raise ValueError(f"primitive {k} uses vertex {int(idx.max())} of {count}")
+            triangles.append(_triangles(idx, mode) + first)
+        names = mesh.get("extras", {}).get("targetNames") if isinstance(
+            mesh.get("extras"), dict) else None
+    except DeftransferError:
+        raise
+    except (AttributeError, KeyError, TypeError, IndexError, ValueError) as err:
+        raise error(f"{path}: its glTF mesh is malformed ({type(err).__name__}: {err}); "
+                    "export it again") from err
+    if not local:
+        raise error(f"{path}: its mesh has no POSITION attribute")
+    rest = np.concatenate(local)
+    D = np.concatenate(deltas, axis=1)
+    if not (np.isfinite(rest).all() and np.isfinite(D).all() and np.isfinite(M).all()):
+        raise error(f"{path}: its mesh has coordinates that are not finite; export it again")
+    if not (isinstance(names, list) and len(names) == P and all(isinstance(s, str) and s
+                                                                for s in names)):
+        names = None
+    return _Instance(
+        node=node, mesh=m, matrix=M, local=rest,
+        triangles=np.concatenate(triangles) if triangles else np.zeros((0, 3), np.int64),
+        deltas=D, ids=np.concatenate(ids) if len(ids) == len(local) else None,
+        blocks=tuple((b[0], b[1], b[2], tuple(b[3])) for b in blocks.values()), names=names)
+
+
+def _welded(inst: _Instance, path: Path, error: type[DeftransferError]) -> np.ndarray:
+    """The mesh vertex of every glTF vertex, (g,): vertices are numbered 0..n-1.
+
+    By ``_OBJ_VERTEX`` when the file has it (deftransfer wrote it: the OBJ's order);
+    else glTF vertices that coincide exactly, at rest and in every morph target, are
+    one vertex (a glTF exporter splits a vertex at UV and normal seams and between
+    primitives), numbered in order of first appearance.
+    """
+    if inst.ids is not None:
+        vertex = np.rint(inst.ids).astype(np.int64)
+        n = int(vertex.max(initial=-1)) + 1
+        used = np.zeros(n, bool)
+        used[vertex[vertex >= 0]] = True
+        if vertex.min(initial=0) < 0 or not used.all():
+            raise error(f"{path}: its {VERTEX_ATTRIBUTE} attribute does not number the vertices "
+                        f"0 to {n - 1}; export the glb again")
+        return vertex
+    g = len(inst.local)
+    # + 0.0 makes -0.0 and 0.0 the same key.
+    key = np.hstack([inst.local, inst.deltas.transpose(1, 0, 2).reshape(g, -1)]) + 0.0
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    rank = np.empty(len(first), np.int64)
+    rank[np.argsort(first)] = np.arange(len(first))
+    return rank[inverse.reshape(-1)]
+
+
+def _first_of(vertex: np.ndarray, n: int) -> np.ndarray:
+    """The first glTF vertex of every mesh vertex, (n,)."""
+    first = np.full(n, -1)
+    first[vertex[::-1]] = np.arange(len(vertex))[::-1]
+    return first
+
+
+def _glb_file(path: str | os.PathLike, error: type[DeftransferError],
+              kind: str) -> tuple[Path, bytes, dict, bytes]:
+    path = Path(path)
+    data = read_bytes(path, error, kind)
+    doc, binary = glb_chunks(data, path, error)
+    return path, data, doc, binary
+
+
+def read_glb(path: str | os.PathLike) -> Mesh:
+    """The mesh of a glb file: its scene's one mesh (see :func:`_mesh_node`), welded.
+
+    Positions are in the scene (world) frame: the node transforms down the scene's
+    hierarchy are applied. glTF vertices are welded into mesh vertices (by
+    ``_OBJ_VERTEX`` when deftransfer wrote the file, else by exact position and
+    morph deltas); the triangles are the primitives' (all materials), in file order.
+
+    Raises
+    ------
+    MeshError
+        Not a glb, damaged, no mesh or several (none of them with morph targets),
+        no triangles, or an accessor this reader cannot decode.
+    """
+    path, data, doc, binary = _glb_file(path, MeshError, "mesh")
+    inst = _read_instance(doc, binary, path, MeshError, morphs=False)
+    vertex = _welded(inst, path, MeshError)
+    F = vertex[inst.triangles]
+    if not len(F):
+        raise MeshError(f"{path}: its mesh has no triangles; deftransfer needs a surface mesh")
+    n = int(vertex.max()) + 1
+    V = world_positions(inst.matrix, inst.local[_first_of(vertex, n)])
+    return Mesh(V, F, path=path, faces_digest=hashlib.sha1(F.astype("<i8").tobytes()).hexdigest(),
+                sha256=hashlib.sha256(data).hexdigest())
+
+
+def reread_glb(path: str | os.PathLike, *, V: np.ndarray, F: np.ndarray, sha256: str,
+               layout: dict[str, np.ndarray]) -> Mesh | None:
+    """The mesh of a glb read before (V and F from then), if the file is unchanged (else
+    None); ``layout`` is unused (a glb's results keep the file's own structure).
+
+    Raises
+    ------
+    MeshError
+        The file cannot be read.
+    """
+    path = Path(path)
+    data = read_bytes(path, MeshError, "mesh")
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != sha256:
+        return None
+    return Mesh(V, F, path=path, faces_digest=hashlib.sha1(
+        np.asarray(F).astype("<i8").tobytes()).hexdigest(), sha256=digest)
+
+
+#: Frames a reference may have been written in, tried when a glb does not match it
+#: (to name the likely cause): (what, map from the glb's local and scene positions).
+_OTHER_FRAMES = (
+    ("they match without the node transforms: the reference was written in the "
+     "object's local frame; apply the object's transform before exporting the glb or the "
+     "reference (Blender: Object > Apply > All Transforms), or use the glb as the reference",
+     lambda local, world: local),
+    ("they match after glTF's Y-up to Z-up turn (x, -z, y): the reference was written "
+     "Z-up; export it Y-up (Blender's OBJ default: Up Y, Forward -Z), or use the glb as "
+     "the reference", lambda local, world: world[:, [0, 2, 1]] * [1, -1, 1]),
+)
 
 
 def glb_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
-    """The morph targets of the first mesh of a glb that has them, as poses of ``reference``.
+    """The morph targets of a glb's mesh as poses of ``reference``.
 
+    The mesh is the scene's one mesh with morph targets; positions are in the scene
+    (world) frame (node transforms applied), as :func:`read_glb` reads the rest mesh.
     Returns the target names (``extras.targetNames``, else ``<file>-<k>``) and the
-    poses, (P, n, 3), in the reference's vertex order.
+    poses, (P, n, 3), in the reference's vertex order: through ``_OBJ_VERTEX`` when
+    the file has it; else the welded vertices when they are the reference's (the glb
+    is the reference), else by rest position.
 
     Raises
     ------
     PoseError
-        Not a glb, no morph targets, or a mesh that does not match the reference.
+        Not a glb, no morph targets, or a mesh that does not match the reference (the
+        message says in which frames positions were compared and the likely cause).
     """
-    path = Path(path)
-    doc, binary = glb_chunks(read_bytes(path, PoseError, "glb"), path)
-    try:
-        mesh, B, D, ids = _morph_targets(doc, binary, path)
-    except PoseError:  # a ValueError too, but already says what is wrong
-        raise
-    except (AttributeError, KeyError, TypeError, IndexError, ValueError) as err:
-        raise PoseError(f"{path}: its glTF mesh is malformed ({type(err).__name__}: {err}); "
-                        "export it again") from err
-    P = len(D)
+    path, _, doc, binary = _glb_file(path, PoseError, "glb")
+    inst = _read_instance(doc, binary, path, PoseError, morphs=True)
+    P = len(inst.deltas)
     n = len(reference.V)
-    diag = float(np.linalg.norm(np.ptp(reference.V, axis=0))) or 1.0
+    B = world_positions(inst.matrix, inst.local)
     where = f" ({reference.path.name})" if reference.path else ""
-    if ids is not None:
-        vertex = np.rint(ids).astype(np.int64)
+    vertex = None
+    if inst.ids is not None:
+        vertex = np.rint(inst.ids).astype(np.int64)
         if vertex.min(initial=0) < 0 or vertex.max(initial=0) >= n:
             raise PoseError(f"{path}: its {VERTEX_ATTRIBUTE} refers to vertex "
                             f"{int(vertex.max())}; the source reference{where} has {n}")
     else:
-        from scipy.spatial import cKDTree
-
-        _, vertex = cKDTree(reference.V).query(B)
-    dist = np.linalg.norm(B - reference.V[vertex], axis=1)
-    covered = np.zeros(n, bool)
-    covered[vertex] = True
-    far = int((dist > MATCH_TOLERANCE * diag).sum())
-    if far or not covered.all():
+        welded = _welded(inst, path, PoseError)
+        if int(welded.max(initial=-1)) + 1 == n and np.array_equal(
+                B[_first_of(welded, n)], reference.V):
+            vertex = welded  # the reference is this glb's mesh
+    diag = float(np.linalg.norm(np.ptp(reference.V, axis=0))) or 1.0
+    vertex, far, uncovered = _matched(B, reference.V, diag, vertex)
+    if far or uncovered:
+        cause = next((why for why, frame in _OTHER_FRAMES
+                      if not any(_matched(frame(inst.local, B), reference.V, diag)[1:])),
+                     "export the glb from the reference mesh, with its shape keys, or use "
+                     "the glb itself as the source reference")
         raise PoseError(
             f"{path}: its rest mesh does not match the source reference{where} ({far} of "
-            f"{len(B)} glb vertices are not at a reference vertex, {int((~covered).sum())} of "
-            f"{n} reference vertices have no glb vertex); export the glb from the reference "
-            "mesh, with its shape keys"
-        )
-    first = np.full(n, -1)
-    first[vertex[::-1]] = np.arange(len(vertex))[::-1]
-    # Where the file has the rest positions at float32 precision, so do the poses.
-    poses = B[first][None] + D[:, first]
+            f"{len(B)} glb vertices are not at a reference vertex, {uncovered} of {n} "
+            "reference vertices have no glb vertex; compared the glb's positions in its "
+            "scene frame, node transforms applied, with the reference file's); "
+            f"{cause}")
+    first = _first_of(vertex, n)
+    poses = world_positions(inst.matrix, inst.local[first][None] + inst.deltas[:, first])
     if not np.isfinite(poses).all():
         raise PoseError(f"{path}: its morph targets have coordinates that are not finite")
-    names = mesh.get("extras", {}).get("targetNames") if isinstance(
-        mesh.get("extras"), dict) else None
-    if not (isinstance(names, list) and len(names) == P and all(isinstance(s, str) and s
-                                                                for s in names)):
-        names = [f"{path.stem}-{k + 1:04d}" for k in range(P)]
+    names = inst.names or [f"{path.stem}-{k + 1:04d}" for k in range(P)]
     return list(names), poses
+
+
+def _matched(B: np.ndarray, V_reference: np.ndarray, diag: float,
+             vertex: np.ndarray | None = None) -> tuple[np.ndarray, int, int]:
+    """The reference vertex of every glTF vertex (nearest by position when ``vertex`` is
+    None), how many are farther than MATCH_TOLERANCE of ``diag`` and how many reference
+    vertices have none."""
+    if vertex is None:
+        from scipy.spatial import cKDTree
+
+        _, vertex = cKDTree(V_reference).query(B)
+    far = int((np.linalg.norm(B - V_reference[vertex], axis=1) > MATCH_TOLERANCE * diag).sum())
+    covered = np.zeros(len(V_reference), bool)
+    covered[vertex] = True
+    return vertex, far, int((~covered).sum())
+
+
+# --------------------------------------------------------------------------------------
+# Results for a glb target: its own document, with the poses as morph targets
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GlbTemplate:
+    """What a result written for a glb target keeps of that glb.
+
+    The whole document (nodes and their transforms, materials, textures, UVs, skins,
+    every attribute) and its binary chunk; :func:`glb_template_bytes` replaces only
+    the morph targets of the mesh read (:func:`read_glb`) by the poses, and its
+    weights animation.
+
+    Attributes
+    ----------
+    doc : dict
+        The glb's JSON document.
+    binary : bytes
+        Its binary chunk (every buffer view stays valid: new data is appended).
+    node : int or None
+        The node that places the mesh (the weights animation targets it).
+    mesh : int
+        The mesh that gets the poses as morph targets.
+    matrix : (4, 4) float array
+        The node's world transform: results (scene frame) are stored in its local frame.
+    local : (g, 3) float array
+        The glTF vertices' rest positions, as stored.
+    vertex : (g,) int array
+        The mesh vertex (welded, :func:`read_glb`'s order) of every glTF vertex.
+    blocks : tuple
+        ``(POSITION accessor, first glTF vertex, count, primitives)`` of every vertex block.
+    """
+
+    doc: dict
+    binary: bytes
+    node: int | None
+    mesh: int
+    matrix: np.ndarray
+    local: np.ndarray
+    vertex: np.ndarray
+    blocks: tuple[tuple[int, int, int, tuple[int, ...]], ...]
+
+
+def glb_template(mesh: Mesh) -> GlbTemplate | None:
+    """The :class:`GlbTemplate` of results for ``mesh`` if it was read from a glb (None
+    for a mesh of another file or of arrays).
+
+    Raises
+    ------
+    MeshError
+        The glb no longer holds ``mesh`` (changed since it was read), keeps data outside
+        the file (external buffers), needs an extension to be read, or its mesh's node
+        transform cannot be inverted.
+    """
+    path = mesh.path
+    if path is None or mesh.layout is not None or Path(path).suffix.lower() != ".glb":
+        return None
+    path, _, doc, binary = _glb_file(path, MeshError, "mesh")
+    inst = _read_instance(doc, binary, path, MeshError, morphs=False)
+    vertex = _welded(inst, path, MeshError)
+    n = int(vertex.max()) + 1
+    if n != len(mesh.V) or not np.array_equal(
+            world_positions(inst.matrix, inst.local[_first_of(vertex, n)]), mesh.V):
+        raise MeshError(f"{path}: its mesh is not the target read before; run deftransfer "
+                        "correspond again")
+    if len(doc.get("buffers", [])) > 1 or any("uri" in b for b in doc.get("buffers", [])):
+        raise MeshError(f"{path}: keeps data in other files (buffer URIs); export it as one "
+                        "glb (glTF Binary) to have results written in its structure")
+    if doc.get("extensionsRequired"):
+        raise MeshError(f"{path}: needs the extensions {', '.join(doc['extensionsRequired'])}; "
+                        "export it without compression")
+    if abs(np.linalg.det(inst.matrix[:3, :3])) < 1e-12 * max(
+            float(np.abs(inst.matrix[:3, :3]).max()), 1e-300) ** 3:
+        raise MeshError(f"{path}: its mesh node has a transform that cannot be inverted (a "
+                        "zero scale); apply or fix the object's scale and export it again")
+    return GlbTemplate(doc=doc, binary=binary, node=inst.node, mesh=inst.mesh,
+                       matrix=inst.matrix, local=inst.local, vertex=vertex, blocks=inst.blocks)
+
+
+def _turned(N: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Unit vectors N (k, 3) turned by the least rotation taking unit a to unit b, row by
+    row (Rodrigues); where a and b are opposite, b."""
+    v = np.cross(a, b)
+    c = np.einsum("ij,ij->i", a, b)
+    ok = c > -1 + 1e-6
+    k = np.where(ok, 1 / np.where(ok, 1 + c, 1), 0.0)[:, None]
+    out = N * c[:, None] + np.cross(v, N) + v * np.einsum("ij,ij->i", v, N)[:, None] * k
+    out[~ok] = b[~ok]
+    return _unit(out)
+
+
+def glb_template_bytes(template: GlbTemplate, poses: PoseSet) -> bytes:
+    """The glb of ``poses`` of a glb target, in that glb's structure.
+
+    Everything in the target's glb is kept (nodes and their transforms, materials,
+    textures, UVs, other meshes and animations); its mesh (the one read) gets one
+    morph target per pose, named after it (``extras.targetNames``), in place of its
+    own, and the ``_OBJ_VERTEX`` attribute (the mesh vertex of every glTF vertex).
+    Poses are in the scene frame: they are stored in the mesh node's local frame, so
+    the object keeps its transform. The POSITION deltas are sparse where poses leave
+    vertices at rest; where the file has normals, every glTF vertex's normal is
+    turned as the welded mesh's vertex normal turns (hard edges stay hard). With
+    ``poses.fps``, the mesh's weights animation (if any) is replaced by the sequence's.
+    """
+    import copy
+
+    doc = copy.deepcopy(template.doc)
+    chunks = _Chunks()
+    base = template.binary + b"\0" * (-len(template.binary) % 4)
+    chunks.parts, chunks.length = [base], len(base)
+    chunks.views = doc.setdefault("bufferViews", [])
+    chunks.accessors = doc.setdefault("accessors", [])
+    mesh = poses.mesh
+    inverse = np.linalg.inv(template.matrix)
+    n = len(mesh.V)
+    rest = template.local[_first_of(template.vertex, n)]
+    N_rest = _unit(vertex_normals(rest, mesh.F, unit=False))
+    entry = doc["meshes"][template.mesh]
+    prims = entry["primitives"]
+    file_normals = {pos: (_unit(glb_accessor(doc, template.binary,
+                                             prims[ks[0]]["attributes"]["NORMAL"], mesh.path))
+                          if all("NORMAL" in prims[k]["attributes"] for k in ks) else None)
+                    for pos, _, _, ks in template.blocks}
+    targets: dict[int, list[dict]] = {pos: [] for pos, _, _, _ in template.blocks}
+    for V in poses.V_poses:
+        L = world_positions(inverse, V)
+        N_pose = _unit(vertex_normals(L, mesh.F, unit=False))
+        for pos, first, count, _ in template.blocks:
+            rows = template.vertex[first : first + count]
+            dV = L[rows].astype(np.float32) - template.local[first : first + count].astype(
+                np.float32)
+            target = {"POSITION": chunks.accessor(dV, "VEC3", target=_ARRAY_BUFFER,
+                                                  bounds=True, sparse=True)}
+            N0 = file_normals[pos]
+            if N0 is not None:
+                dN = _turned(N0, N_rest[rows], N_pose[rows]).astype(np.float32) - N0.astype(
+                    np.float32)
+                target["NORMAL"] = chunks.accessor(dN, "VEC3", target=_ARRAY_BUFFER,
+                                                   sparse=True)
+            targets[pos].append(target)
+    for pos, first, count, ks in template.blocks:
+        ids = None
+        if n <= 2**24 and not all(VERTEX_ATTRIBUTE in prims[k]["attributes"] for k in ks):
+            ids = chunks.accessor(template.vertex[first : first + count].astype(np.float32),
+                                  "SCALAR", target=_ARRAY_BUFFER)
+        for k in ks:
+            prims[k]["targets"] = targets[pos]
+            if ids is not None:
+                prims[k]["attributes"][VERTEX_ATTRIBUTE] = ids
+    entry["weights"] = [0.0] * len(poses.names)
+    extras = entry.get("extras") if isinstance(entry.get("extras"), dict) else {}
+    entry["extras"] = {**extras, "targetNames": list(poses.names)}
+    # The mesh's own weights animation is of its own morph targets: it goes.
+    users = {i for i, node in enumerate(doc.get("nodes", [])) if node.get("mesh") == template.mesh}
+    animations = []
+    for anim in doc.get("animations", []):
+        channels = [c for c in anim.get("channels", []) if not (
+            c.get("target", {}).get("path") == "weights"
+            and c.get("target", {}).get("node") in users)]
+        if channels:
+            used = sorted({int(c["sampler"]) for c in channels})
+            renumber = {old: new for new, old in enumerate(used)}
+            anim["samplers"] = [anim["samplers"][i] for i in used]
+            for c in channels:
+                c["sampler"] = renumber[int(c["sampler"])]
+            anim["channels"] = channels
+            animations.append(anim)
+    if poses.fps is not None and len(poses.names) and template.node is not None:
+        animations.append(_weights_animation(chunks, len(poses.names), poses.fps,
+                                             node=template.node))
+    if animations:
+        doc["animations"] = animations
+    else:
+        doc.pop("animations", None)
+    doc["asset"] = {**doc.get("asset", {}), "version": "2.0",
+                    "generator": f"deftransfer {__version__}"}
+    doc["buffers"] = [{**(doc.get("buffers") or [{}])[0], "byteLength": chunks.length}]
+    return _glb_container(doc, chunks)

@@ -14,11 +14,14 @@ Examples
 ['glb', 'obj']
 >>> pose_format("walk/frame_01.pc2").name
 'pc2'
+>>> mesh_format("face.GLB").name, mesh_format("face.obj").name
+('glb', 'obj')
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
@@ -32,17 +35,25 @@ from . import glb, npz, obj, pointcache
 Writer = Callable[[PoseSet], Iterator[tuple[str, bytes]]]
 #: ``reader(path, reference)`` returns the pose names and a (P, n, 3) array.
 Reader = Callable[[Path, Mesh], tuple[list[str], np.ndarray]]
+#: ``mesh_reader(path)`` returns the file's mesh (a source or target reference).
+MeshReader = Callable[[Path], Mesh]
+#: ``mesh_rereader(path, V=, F=, sha256=, layout=)``: the mesh read before from an
+#: unchanged file (its layout for writing results), or None if the file changed.
+MeshRereader = Callable[..., Mesh | None]
 
 
 @dataclasses.dataclass(frozen=True)
 class Format:
-    """A file format: its name, file suffix, and a writer and/or a reader."""
+    """A file format: its name, file suffix, and a writer and/or a reader (of poses, and
+    of meshes: references)."""
 
     name: str
     suffix: str
     description: str
     write: Writer | None = None
     read: Reader | None = None
+    read_mesh: MeshReader | None = None
+    reread_mesh: MeshRereader | None = None
 
 
 #: Format of results and pose files when none is named.
@@ -52,10 +63,12 @@ DEFAULT_FORMAT = "obj"
 FORMATS: dict[str, Format] = {fmt.name: fmt for fmt in (
     Format(name="obj", suffix=".obj", description="one Wavefront OBJ file per pose, in the "
            "target file's layout (materials, UVs, groups kept; normals recomputed)",
-           write=obj.obj_files, read=obj.obj_poses),
+           write=obj.obj_files, read=obj.obj_poses, read_mesh=obj.read_obj,
+           reread_mesh=obj.reread_obj),
     Format(name="glb", suffix=".glb", description="one binary glTF 2.0 file: the target with a "
            "morph target per pose (named after it) and, for a sequence, a weights animation",
-           write=glb.glb_files, read=glb.glb_poses),
+           write=glb.glb_files, read=glb.glb_poses, read_mesh=glb.read_glb,
+           reread_mesh=glb.reread_glb),
     Format(name="npz", suffix=".npz", description="a NumPy archive: poses (P, n, 3), names "
            "(P,), F, fps", write=npz.npz_files, read=npz.npz_poses),
     Format(name="pc2", suffix=".pc2", description="a PC2 point cache of the sequence "
@@ -98,6 +111,38 @@ def pose_format(path: str | Path) -> Format:
         if fmt.read is not None and fmt.suffix == suffix:
             return fmt
     return FORMATS[DEFAULT_FORMAT]
+
+
+def mesh_format(path: str | Path) -> Format:
+    """The format that reads the mesh file ``path``, by its suffix (OBJ for any other)."""
+    suffix = Path(path).suffix.lower()
+    for fmt in FORMATS.values():
+        if fmt.read_mesh is not None and fmt.suffix == suffix:
+            return fmt
+    return FORMATS[DEFAULT_FORMAT]
+
+
+def read_mesh(path: str | os.PathLike) -> Mesh:
+    """The mesh of a reference file (OBJ, or glb: see :func:`mesh_format`).
+
+    Raises
+    ------
+    MeshError
+        The file cannot be read as a mesh of its format.
+    """
+    return mesh_format(path).read_mesh(Path(path))
+
+
+def reread_mesh(path: str | os.PathLike, **known) -> Mesh | None:
+    """The mesh of a reference file read before (``V``, ``F``, ``sha256``, ``layout``
+    from then), if the file is unchanged; None if it changed.
+
+    Raises
+    ------
+    MeshError
+        The file cannot be read.
+    """
+    return mesh_format(path).reread_mesh(Path(path), **known)
 
 
 def output_formats(names: str | Sequence[str] | None) -> tuple[Format, ...]:
