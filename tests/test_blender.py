@@ -120,3 +120,112 @@ def test_sparse_morph_targets_import_as_shape_keys(seen):
     _, vertex = cKDTree(blender_z_up(target.V)).query(got["sparse_key_co"][0])
     np.testing.assert_allclose(got["sparse_key_co"][1:], blender_z_up(got["sparse"])[:, vertex],
                                atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """A sphere source with three shape keys and an ellipsoid target, as a Blender user
+    exports them: OBJs imported into Blender (the Y-up to Z-up turn in each object's
+    rotation), shape keys added, each object exported as glb; and the same as OBJs."""
+    from conftest import MARKERS, bend, icosphere, write_obj_text
+
+    d = tmp_path_factory.mktemp("exported")
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(3)
+    Vt = Vt * [1.0, 1.6, 0.7] + [0.3, 2.0, -0.5]
+    # A UV island per triangle and two materials, the +x half's first: Blender's glb
+    # splits every vertex at the seams, has a primitive per material, and numbers the
+    # glTF vertices its own way.
+    for name, V, F in (("src", Vs, Fs), ("tgt", Vt, Ft)):
+        corners = np.arange(3 * len(F)).reshape(-1, 3) + 1
+        faces = [f"f {a}/{i} {b}/{j} {c}/{k}\n" for (a, b, c), (i, j, k)
+                 in zip(F + 1, corners, strict=True)]
+        east = V[F].mean(1)[:, 0] > 0
+        (d / f"{name}.obj").write_text(
+            "".join(f"v {x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in V)
+            + "vt 0 0\nvt 1 0\nvt 0 1\n" * len(F)
+            + "".join(f"usemtl {'east' if e else 'west'}\n{f}" for e, f
+                      in zip(east, faces, strict=True)))
+    names = ["bend", "back", "far"]
+    poses = np.stack([bend(Vs, a) for a in (0.4, -0.6, 1.1)])
+    for name, V in zip(names, poses, strict=True):
+        write_obj_text(d / f"{name}.obj", V, Fs)
+    (d / "m.yml").write_text("markers:\n" + "".join(f'  - "{i}:{i}"\n' for i in MARKERS))
+    np.savez(d / "in.npz", source=str(d / "src.obj"), target=str(d / "tgt.obj"), poses=poses,
+             names=np.array(names), source_glb=str(d / "src.glb"),
+             target_glb=str(d / "tgt.glb"))
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
+    env["PATH"] = os.pathsep.join([os.path.dirname(BLENDER), "/usr/bin", "/bin"])
+    done = subprocess.run([BLENDER, "-b", "--factory-startup", "--python",
+                           str(ROOT / "tests" / "blender" / "export_glb.py"), "--",
+                           str(d / "in.npz"), str(d / "out.npz")],
+                          capture_output=True, text=True, timeout=600, env=env)
+    assert done.returncode == 0 and (d / "tgt.glb").is_file(), done.stdout + done.stderr
+    with np.load(d / "out.npz") as z:
+        rotation = z["rotation"]
+    return d, names, rotation
+
+
+def _reordered(mesh_from, V_to):
+    """The vertex of ``mesh_from`` at each row of V_to (the same points to float32)."""
+    from scipy.spatial import cKDTree
+
+    dist, vertex = cKDTree(mesh_from.V).query(V_to)
+    assert dist.max() < 1e-6 and len(np.unique(vertex)) == len(V_to)
+    assert (vertex != np.arange(len(vertex))).mean() > 0.2  # Blender's order is another
+    return vertex
+
+
+def test_a_rotated_objects_glb_is_the_source_reference_and_poses(exported, capsys):
+    """The source glb (object rotated 90 degrees, shape keys) alone, with no --poses,
+    gives the results of the OBJ run, to float32 precision of the target's size."""
+    from conftest import MARKERS, run_cli
+
+    from deftransfer.io import read_glb
+
+    d, names, rotation = exported
+    np.testing.assert_allclose(rotation, [np.pi / 2, 0, 0], atol=1e-6)  # not applied
+    assert run_cli(["correspond", d / "src.obj", d / "tgt.obj", d / "m.yml", "--out",
+                    d / "obj", "--no-html"], capsys)[0] == 0
+    assert run_cli(["transfer", "--out", d / "obj", "--poses",
+                    *(d / f"{n}.obj" for n in names), "--shapes", "--format", "npz",
+                    "--no-html"], capsys)[0] == 0
+    # The glb's vertex order is Blender's: the markers name the same points.
+    glb_vertex = _reordered(read_glb(d / "src.glb"), read_obj(d / "src.obj").V)
+    (d / "mg.yml").write_text("markers:\n" + "".join(
+        f'  - "{glb_vertex[i]}:{i}"\n' for i in MARKERS))
+    assert run_cli(["correspond", d / "src.glb", d / "tgt.obj", d / "mg.yml", "--out",
+                    d / "glb", "--no-html"], capsys)[0] == 0
+    code, out, err = run_cli(["transfer", "--out", d / "glb", "--format", "npz",
+                              "--no-html"], capsys)
+    assert code == 0 and "the source's morph targets (shape keys) are the poses" in err
+    with np.load(d / "obj" / "tgt.npz") as a, np.load(d / "glb" / "tgt.npz") as b:
+        assert b["names"].tolist() == a["names"].tolist() == names
+        diag = np.linalg.norm(np.ptp(a["poses"][0], axis=0))
+        assert np.abs(b["poses"] - a["poses"]).max() < 1e-6 * diag
+
+
+def test_a_glb_target_gives_the_obj_targets_results_in_its_glb(exported, capsys):
+    from conftest import MARKERS, run_cli
+
+    from deftransfer.io import glb_poses, read_glb
+
+    d, names, _ = exported
+    target = read_glb(d / "tgt.glb")
+    glb_vertex = _reordered(target, read_obj(d / "tgt.obj").V)
+    (d / "mt.yml").write_text("markers:\n" + "".join(
+        f'  - "{i}:{glb_vertex[i]}"\n' for i in MARKERS))
+    for out, tgt, markers in (("objt", "tgt.obj", "m.yml"), ("glbt", "tgt.glb", "mt.yml")):
+        assert run_cli(["correspond", d / "src.obj", d / tgt, d / markers, "--out", d / out,
+                        "--no-html"], capsys)[0] == 0
+        assert run_cli(["transfer", "--out", d / out, "--poses",
+                        *(d / f"{n}.obj" for n in names), "--shapes", "--format", "npz,glb",
+                        "--no-html"], capsys)[0] == 0
+    with np.load(d / "objt" / "tgt.npz") as a, np.load(d / "glbt" / "tgt.npz") as b:
+        expected = np.empty_like(a["poses"])
+        expected[:, glb_vertex] = a["poses"]
+        diag = np.linalg.norm(np.ptp(expected[0], axis=0))
+        np.testing.assert_allclose(b["poses"], expected, rtol=0, atol=1e-6 * diag)
+    read_names, V = glb_poses(d / "glbt" / "tgt.glb", target)
+    assert read_names == names
+    np.testing.assert_allclose(V, expected, rtol=0, atol=1e-5 * diag)

@@ -531,10 +531,11 @@ def _read_instance(doc: dict, binary: bytes, path: Path, error: type[Deftransfer
                 if VERTEX_ATTRIBUTE in attrs:
                     ids.append(glb_accessor(doc, binary, attrs[VERTEX_ATTRIBUTE], path,
                                             error)[:, 0])
-                deltas.append(np.stack([
-                    glb_accessor(doc, binary, t["POSITION"], path, error) if "POSITION" in t
-                    else np.zeros_like(X) for t in prim.get("targets") or []]
-                ).reshape(P, len(X), 3))
+                D = np.zeros((P, len(X), 3))
+                for j, t in enumerate(prim.get("targets") or []):
+                    if "POSITION" in t:
+                        D[j] = glb_accessor(doc, binary, t["POSITION"], path, error)
+                deltas.append(D)
             else:
                 blocks[pos][3].append(k)
             mode = int(prim.get("mode", 4))
