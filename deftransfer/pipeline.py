@@ -427,8 +427,7 @@ def run_transfer(
         if not poses:
             poses = _source_shape_keys(Path(stored.meta.get("source_path") or ""))
             shapes = True
-            report.notes.append(f"{poses[0]}: no poses given: the source's morph targets "
-                                "(shape keys) are the poses, as shapes (blendshapes, --still)")
+            report.notes.append(_shape_keys_note(poses[0]))
         target, source = _target_mesh(stored), _source_reference(stored)
         pose_paths = [Path(os.path.abspath(p)) for p in poses]
         read = read_poses(pose_paths, source, progress) if pose_arrays is None else pose_arrays
@@ -470,6 +469,11 @@ def _source_shape_keys(source: Path, where: str = "no poses given") -> list[Path
     raise ConfigError(f"{where}; give the source poses to transfer (without poses, only a "
                       "glb source reference's morph targets (shape keys) can be the poses)",
                       parameter="poses")
+
+
+def _shape_keys_note(source: Path) -> str:
+    return (f"{source}: no poses given: the source's morph targets (shape keys) are the "
+            "poses, as shapes (blendshapes, still vertices on)")
 
 
 def _given_correspondence(
@@ -626,6 +630,8 @@ def run_config(
             shapes=as_shapes,
         )
         files = stage.commit()
+    if not config.source_poses:
+        rep_t.notes.insert(0, _shape_keys_note(source_poses[0]))
     rep_c.notes[:0] = finished.notes
     if any(_FAST_HINT in note for note in rep_c.notes):  # one hint for both steps
         rep_t.notes = [note for note in rep_t.notes if _FAST_HINT not in note]

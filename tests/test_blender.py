@@ -154,16 +154,22 @@ def exported(tmp_path_factory):
     np.savez(d / "in.npz", source=str(d / "src.obj"), target=str(d / "tgt.obj"), poses=poses,
              names=np.array(names), source_glb=str(d / "src.glb"),
              target_glb=str(d / "tgt.glb"))
+    rotation = in_blender(d / "in.npz", d / "out.npz")["rotation"]
+    return d, names, rotation
+
+
+def in_blender(args: os.PathLike, out: os.PathLike) -> dict:
+    """What tests/blender/export_glb.py saves, run in Blender with ``args``."""
+    # Debian's Blender embeds the system Python and finds its home through PATH.
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
     env["PATH"] = os.pathsep.join([os.path.dirname(BLENDER), "/usr/bin", "/bin"])
     done = subprocess.run([BLENDER, "-b", "--factory-startup", "--python",
                            str(ROOT / "tests" / "blender" / "export_glb.py"), "--",
-                           str(d / "in.npz"), str(d / "out.npz")],
+                           str(args), str(out)],
                           capture_output=True, text=True, timeout=600, env=env)
-    assert done.returncode == 0 and (d / "tgt.glb").is_file(), done.stdout + done.stderr
-    with np.load(d / "out.npz") as z:
-        rotation = z["rotation"]
-    return d, names, rotation
+    assert done.returncode == 0 and os.path.isfile(out), done.stdout + done.stderr
+    with np.load(out) as z:
+        return {k: z[k] for k in z.files}
 
 
 def _reordered(mesh_from, V_to):
@@ -229,3 +235,16 @@ def test_a_glb_target_gives_the_obj_targets_results_in_its_glb(exported, capsys)
     read_names, V = glb_poses(d / "glbt" / "tgt.glb", target)
     assert read_names == names
     np.testing.assert_allclose(V, expected, rtol=0, atol=1e-5 * diag)
+    # Blender imports the result as the target object it exported: same rotation and
+    # materials, the poses as shape keys, in place in the world.
+    np.savez(d / "seen_in.npz", seen=str(d / "glbt" / "tgt.glb"))
+    got = in_blender(d / "seen_in.npz", d / "seen.npz")
+    assert got["key_names"].tolist() == ["Basis", *names] and int(got["materials"]) == 2
+    np.testing.assert_allclose(got["matrix"][:3, :3], [[1, 0, 0], [0, 0, -1], [0, 1, 0]],
+                               atol=1e-6)  # the object's 90 degrees about x, as exported
+    world = blender_z_up(np.concatenate([target.V[None], expected]))
+    from scipy.spatial import cKDTree
+
+    dist, at = cKDTree(world[0]).query(got["key_world"][0])
+    assert dist.max() < 1e-5 * diag
+    np.testing.assert_allclose(got["key_world"], world[:, at], rtol=0, atol=1e-5 * diag)

@@ -41,9 +41,20 @@ def test_run_writes_the_correspondence_and_every_pose(job, tmp_path, capsys):
 
 def test_usage_errors_are_argparse_errors_exit_2(capsys):
     with pytest.raises(SystemExit) as exc:
-        main(["transfer"])
+        main(["correspond", "src.obj"])
     assert exc.value.code == 2
     assert "deftransfer: error:" in capsys.readouterr().err
+
+
+def test_transfer_without_poses_of_an_obj_source_says_to_give_them(inputs, tmp_path, capsys):
+    import shutil
+
+    shutil.copytree(inputs / "corr", tmp_path / "corr")
+    code, _, err = run_cli(["transfer", "--out", tmp_path / "corr"], capsys)
+    assert code != 0 and err.count("\n") == 1
+    assert err.startswith("deftransfer: error: no poses given; give the source poses to "
+                          "transfer (without poses, only a glb source reference's morph "
+                          "targets (shape keys) can be the poses) with --poses FILE")
 
 
 def test_debug_shows_traceback(tmp_path, capsys):

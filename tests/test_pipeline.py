@@ -140,3 +140,54 @@ def test_an_output_folder_that_is_a_file_or_under_one_is_refused(inputs, tmp_pat
         run_transfer([inputs / "p1.obj"], out_dir=blocker / "o", html=False,
                      correspondence=inputs / "corr" / "correspondence.npz")
     assert blocker.read_text() == "x" and os.listdir(tmp_path) == ["results"]
+
+
+def test_a_glb_source_without_poses_gives_its_morph_targets_as_shapes(inputs, tmp_path):
+    """A config whose source reference is a glb (its node rotated, scaled and moved, no
+    _OBJ_VERTEX: as an exporter writes it) and lists no poses transfers the glb's morph
+    targets as shapes: the results of the OBJ run with those poses and output.shapes."""
+    import json
+    import struct
+
+    from deftransfer.io import PoseSet, glb_bytes, mesh_from_arrays
+
+    source = read_obj(inputs / "src.obj")
+    poses = np.stack([read_obj(inputs / f"p{i}.obj").V for i in (1, 2)])
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    node = {"mesh": 0, "rotation": [s, 0, 0, c], "scale": [2, 2, 2], "translation": [1, 2, 3]}
+    M = np.array([[2, 0, 0, 1], [0, 0, -2, 2], [0, 2, 0, 3], [0, 0, 0, 1.0]])
+    inv = np.linalg.inv(M)
+    local = mesh_from_arrays(source.V @ inv[:3, :3].T + inv[:3, 3], source.F)
+    data = glb_bytes(PoseSet(mesh=local, V_poses=poses @ inv[:3, :3].T + inv[:3, 3],
+                             names=("p1", "p2"), fps=None))
+    size = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20 : 20 + size])
+    doc["nodes"] = [node]
+    del doc["meshes"][0]["primitives"][0]["attributes"]["_OBJ_VERTEX"]
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    rest = data[20 + size :]
+    (tmp_path / "src.glb").write_bytes(b"glTF" + struct.pack(
+        "<III", 2, 20 + len(text) + len(rest), len(text)) + data[16:20] + text + rest)
+    common = f"target: {{reference: {inputs / 'tgt.obj'}}}\nmarkers: {inputs / 'm.yml'}\n"
+    (tmp_path / "obj.yml").write_text(
+        f"source: {{reference: {inputs / 'src.obj'}, poses: [{inputs / 'p1.obj'}, "
+        f"{inputs / 'p2.obj'}]}}\n{common}output: {{shapes: true, formats: [npz]}}\n")
+    (tmp_path / "glb.yml").write_text(
+        f"source: {{reference: {tmp_path / 'src.glb'}}}\n{common}output: {{formats: [npz]}}\n")
+    run_config(tmp_path / "obj.yml", out_dir=tmp_path / "obj", html=False)
+    _, rep, _ = run_config(tmp_path / "glb.yml", out_dir=tmp_path / "glb", html=False)
+    assert "are the poses, as shapes" in rep.notes[0]
+    with np.load(tmp_path / "obj" / "tgt.npz") as a, np.load(tmp_path / "glb" / "tgt.npz") as b:
+        assert b["names"].tolist() == a["names"].tolist() == ["p1", "p2"]
+        assert np.isnan(b["fps"]) == np.isnan(a["fps"])  # shapes: no frame rate
+        diag = np.linalg.norm(np.ptp(a["poses"][0], axis=0))
+        np.testing.assert_allclose(b["poses"], a["poses"], rtol=0, atol=1e-6 * diag)
+
+
+def test_transfer_without_poses_needs_a_glb_source(inputs, tmp_path):
+    shutil.copytree(inputs / "corr", tmp_path / "corr")
+    with pytest.raises(ConfigError, match=r"no poses given; give the source poses to "
+                       r"transfer \(without poses, only a glb source reference's morph "
+                       r"targets \(shape keys\) can be the poses\)"):
+        run_transfer([], out_dir=tmp_path / "corr", html=False)

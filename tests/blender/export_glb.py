@@ -6,14 +6,23 @@ Z-up turn into the object's rotation), adds a shape key per pose (the pose OBJs'
 positions, in the object's local frame like the basis), and exports the object as glb
 with its shape keys; imports the target OBJ and exports it as glb too. Saves to
 out.npz the source object's ``rotation`` (Euler XYZ) for the test to check.
+With ``seen`` in in.npz, imports that glb instead and saves what Blender sees of it
+(see :func:`seen`).
 
-ARGS: in.npz (source, target, poses (P, n, 3), names, source_glb, target_glb) out.npz
+ARGS: in.npz (source, target, poses (P, n, 3), names, source_glb, target_glb; or seen)
+out.npz
 """
 
 import sys
 
-import bpy
 import numpy as np
+
+# Debian's Blender 3.4 glTF importer uses np.bool, which NumPy 1.24 removed
+# (NumPy 2 has it again): alias it before the add-on is imported.
+if not hasattr(np, "bool"):
+    np.bool = bool
+
+import bpy  # noqa: E402
 
 
 def imported(path):
@@ -31,9 +40,26 @@ def export_only(obj, path):
                               export_morph=True, export_animations=False)
 
 
+def seen(path, out):
+    """What Blender's glTF importer makes of ``path``: the mesh object's world matrix,
+    material count, shape key names and shape keys in world coordinates (Blender's)."""
+    bpy.ops.import_scene.gltf(filepath=path)
+    (obj,) = [o for o in bpy.context.scene.objects if o.type == "MESH"]
+    keys = obj.data.shape_keys.key_blocks
+    co = np.empty((len(keys), 3 * len(obj.data.vertices)))
+    for i, k in enumerate(keys):
+        k.data.foreach_get("co", co[i])
+    M = np.array(obj.matrix_world)
+    co = co.reshape(len(keys), -1, 3) @ M[:3, :3].T + M[:3, 3]
+    np.savez(out, matrix=M, materials=len(obj.data.materials),
+             key_names=np.array([k.name for k in keys]), key_world=co)
+
+
 def main(args):
     inp = np.load(args[0])
     bpy.ops.wm.read_factory_settings(use_empty=True)
+    if "seen" in inp:
+        return seen(str(inp["seen"]), args[1])
     source = imported(str(inp["source"]))
     source.shape_key_add(name="Basis", from_mix=False)
     for name, V in zip(inp["names"].tolist(), inp["poses"], strict=True):
