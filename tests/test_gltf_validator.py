@@ -13,6 +13,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import DATA, ROOT, needs_data
 
@@ -114,3 +115,34 @@ def test_face_config_writes_a_valid_blendshape_glb(tmp_path):
     (glb,) = tmp_path.glob("*.glb")
     assert_clean(glb)
     assert "dt-shape" in (tmp_path / "index.html").read_text()  # the slider grid
+
+
+@needs_validator
+def test_a_result_in_a_glb_targets_structure_is_valid(tmp_path):
+    """The target's own glb (a moved, turned, scaled node, its own morph targets and their
+    animation) with the poses as its morph targets, sparse deltas and a new animation."""
+    import struct
+
+    from deftransfer.io import PoseSet, glb_bytes, read_glb, read_obj
+    from deftransfer.io.glb import glb_files
+
+    obj = read_obj(ROOT / "deftransfer" / "demo" / "target.obj")
+    data = glb_bytes(PoseSet(mesh=obj, V_poses=np.stack([obj.V * 1.1, obj.V * 0.9]),
+                             names=("own", "other"), fps=24))
+    size = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20 : 20 + size])
+    doc["nodes"] = [{"children": [1], "translation": [0, 1, 0], "scale": [2, 2, 2]},
+                    {"mesh": 0, "rotation": [0.5, 0.5, 0.5, 0.5]}]
+    doc["scenes"] = [{"nodes": [0]}]
+    doc["animations"][0]["channels"][0]["target"]["node"] = 1
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    rest = data[20 + size :]
+    (tmp_path / "t.glb").write_bytes(b"glTF" + struct.pack(
+        "<III", 2, 20 + len(text) + len(rest), len(text)) + data[16:20] + text + rest)
+    target = read_glb(tmp_path / "t.glb")
+    V = np.stack([target.V, target.V + [0, 0.1, 0]])
+    V[1, : len(V[1]) // 2] = target.V[: len(V[1]) // 2]  # half at rest: sparse deltas
+    ((name, out),) = glb_files(PoseSet(mesh=target, V_poses=V, names=("rest", "up"), fps=12))
+    (tmp_path / name).write_bytes(out)
+    assert_clean(tmp_path / name)
