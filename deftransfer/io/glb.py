@@ -1,4 +1,5 @@
-"""Binary glTF 2.0 (``.glb``): the target with one morph target per pose.
+"""Binary glTF 2.0 (``.glb``): meshes and poses in, the target with one morph target per
+pose out.
 
 Written here rather than with pygltflib or trimesh: a glb is a JSON chunk and
 a binary chunk, and the writer needs only numpy (pygltflib would add a
@@ -19,9 +20,14 @@ What is written:
   UV and normal seams, and this lets the reader give the poses back in the OBJ's
   vertex order.
 
-The reader takes the morph targets of a glb (ours, or one exported by Blender
-with shape keys) as poses of a reference OBJ: vertices are matched through
-``_OBJ_VERTEX`` or, without it, by their rest position.
+The readers take a glb (ours, or one exported by Blender) as a mesh
+(:func:`read_glb`: a source or target reference) and its morph targets as poses
+(:func:`glb_poses`), in the scene (world) frame: node transforms are composed down the
+scene's hierarchy (:func:`node_world_matrices`). glTF vertices are welded back into
+mesh vertices through ``_OBJ_VERTEX`` or, without it, by exact rest position and morph
+deltas; poses are matched to an OBJ reference by rest position. A result for a glb
+target is written into that glb's own document (:func:`glb_template`,
+:func:`glb_template_bytes`). docs/formats.md ("glb as a mesh") states the rules.
 """
 
 from __future__ import annotations
