@@ -377,8 +377,8 @@ def node_matrix(node: dict) -> np.ndarray:
 
     Examples
     --------
-    >>> node_matrix({"rotation": [0, 0, 0.7071068, 0.7071068], "scale": [2, 2, 2]}
-    ...             )[:3, :3].round(6).tolist()
+    >>> M = node_matrix({"rotation": [0, 0, 0.7071068, 0.7071068], "scale": [2, 2, 2]})
+    >>> (M[:3, :3].round(6) + 0.0).tolist()  # 90 degrees about z, times 2
     [[0.0, -2.0, 0.0], [2.0, 0.0, 0.0], [0.0, 0.0, 2.0]]
     """
     if "matrix" in node:
