@@ -594,13 +594,30 @@ def _welded(inst: _Instance, path: Path, error: type[DeftransferError]) -> np.nd
             raise error(f"{path}: its {VERTEX_ATTRIBUTE} attribute does not number the vertices "
                         f"0 to {n - 1}; export the glb again")
         return vertex
-    g = len(inst.local)
-    # + 0.0 makes -0.0 and 0.0 the same key.
-    key = np.hstack([inst.local, inst.deltas.transpose(1, 0, 2).reshape(g, -1)]) + 0.0
-    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    D = inst.deltas
+    first, label = _row_groups(inst.local)
+    # Only groups whose members morph differently are split by their deltas (rare: a
+    # full key of every delta would take 1.4 s for 60,000 vertices and 50 targets).
+    same = (D == D[:, first[label]]).all(axis=(0, 2))
+    if not same.all():
+        split = np.isin(label, label[~same])
+        key = np.hstack([inst.local[split], D[:, split].transpose(1, 0, 2).reshape(
+            int(split.sum()), -1)])
+        label = label.copy()
+        label[split] = len(first) + _row_groups(key)[1]
+    first, label = _row_groups(label[:, None].astype(np.float64))
     rank = np.empty(len(first), np.int64)
-    rank[np.argsort(first)] = np.arange(len(first))
-    return rank[inverse.reshape(-1)]
+    rank[np.argsort(first)] = np.arange(len(first))  # in order of first appearance
+    return rank[label]
+
+
+def _row_groups(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Groups of equal rows of the finite float array X: the first row of every group
+    and the group of every row (np.unique on the rows' bytes, 3x faster than axis=0)."""
+    rows = np.ascontiguousarray(X + 0.0)  # + 0.0: -0.0 and 0.0 are the same key
+    keys = rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    return first, inverse.reshape(-1)
 
 
 def _first_of(vertex: np.ndarray, n: int) -> np.ndarray:
