@@ -14,7 +14,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, needs_data
 
 from deftransfer.io import PoseSet, glb_bytes, read_obj
 from deftransfer.pipeline import run_config
@@ -248,3 +248,41 @@ def test_a_glb_target_gives_the_obj_targets_results_in_its_glb(exported, capsys)
     dist, at = cKDTree(world[0]).query(got["key_world"][0])
     assert dist.max() < 1e-5 * diag
     np.testing.assert_allclose(got["key_world"], world[:, at], rtol=0, atol=1e-5 * diag)
+
+
+@pytest.mark.data
+@needs_data("ict-face/generic_neutral_mesh.obj", "ict-face/browDown_L.obj",
+            "ict-face/eyeBlink_R.obj")
+def test_the_ict_faces_glb_from_blender_matches_its_obj(tmp_path):
+    """The case the glb reader refused (every vertex "not at a reference vertex"): the
+    ICT face imported into Blender (turned by the object's rotation), two expressions as
+    shape keys, exported as glb: its poses match the OBJ reference and, read as a mesh,
+    it welds back to the OBJ's vertices."""
+    from conftest import DATA
+    from scipy.spatial import cKDTree
+
+    from deftransfer.io import glb_poses, read_glb
+
+    face = DATA / "ict-face"
+    reference = read_obj(face / "generic_neutral_mesh.obj")
+    names = ["browDown_L", "eyeBlink_R"]
+    expected = np.stack([read_obj(face / f"{n}.obj").V for n in names])
+    np.savez(tmp_path / "in.npz", source=str(face / "generic_neutral_mesh.obj"),
+             target=str(face / "generic_neutral_mesh.obj"), poses=expected,
+             names=np.array(names), source_glb=str(tmp_path / "face.glb"),
+             target_glb=str(tmp_path / "same.glb"))
+    in_blender(tmp_path / "in.npz", tmp_path / "out.npz")
+    diag = np.linalg.norm(np.ptp(reference.V, axis=0))
+    read_names, V = glb_poses(tmp_path / "face.glb", reference)
+    assert read_names == names
+    np.testing.assert_allclose(V, expected, rtol=0, atol=1e-6 * diag)
+    mesh = read_glb(tmp_path / "face.glb")
+    dist, vertex = cKDTree(mesh.V).query(reference.V)
+    assert len(mesh.V) == len(reference.V) == len(np.unique(vertex))
+    assert dist.max() < 1e-6 * diag
+    # Blender cut the quads along the diagonal deftransfer's fan cuts them: same triangles.
+    obj_vertex = np.empty_like(vertex)
+    obj_vertex[vertex] = np.arange(len(vertex))
+    assert reference.has_polygons
+    np.testing.assert_array_equal(np.unique(np.sort(obj_vertex[mesh.F], 1), axis=0),
+                                  np.unique(np.sort(reference.F, 1), axis=0))
