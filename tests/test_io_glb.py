@@ -410,3 +410,20 @@ def test_a_result_for_a_glb_target_keeps_its_structure(tmp_path, rng, cube):
     assert names == ["wide", "up"]
     np.testing.assert_allclose(back, V_poses, rtol=0, atol=1e-5)
     np.testing.assert_allclose(read_glb(tmp_path / "out.glb").V, target.V, rtol=0, atol=0)
+
+
+def test_a_skinned_mesh_is_read_in_its_bind_pose(tmp_path, sphere_poses):
+    """glTF ignores a skinned mesh node's own transform: the joint's world transform
+    (times its inverse bind matrix, here none) places the mesh."""
+    from deftransfer.io import read_glb
+
+    data = glb_bytes(sphere_poses)
+    doc = glb_json(data)
+    doc["nodes"] = [{"mesh": 0, "skin": 0, "translation": [9, 9, 9]},
+                    {"translation": [1, 2, 3], "children": [2]}, {"scale": [2, 2, 2]}]
+    doc["scenes"], doc["skins"] = [{"nodes": [0, 1]}], [{"joints": [2]}]
+    doc.pop("animations")
+    (tmp_path / "skinned.glb").write_bytes(with_json(data, doc))
+    V0 = sphere_poses.mesh.V.astype(np.float32).astype(float)
+    np.testing.assert_allclose(read_glb(tmp_path / "skinned.glb").V, 2 * V0 + [1, 2, 3],
+                               rtol=0, atol=1e-12)

@@ -55,7 +55,7 @@ _MAGIC = b"glTF"
 _JSON, _BIN = 0x4E4F534A, 0x004E4942
 _FLOAT, _UINT = 5126, 5125
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
-_COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
+_COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
 _DTYPES = {5120: "i1", 5121: "u1", 5122: "<i2", 5123: "<u2", 5125: "<u4", 5126: "<f4"}
 
 #: The custom attribute that records the OBJ vertex of every glTF vertex.
@@ -882,7 +882,8 @@ def glb_template_bytes(template: GlbTemplate, poses: PoseSet) -> bytes:
     entry = doc["meshes"][template.mesh]
     prims = entry["primitives"]
     file_normals = {pos: (_unit(glb_accessor(doc, template.binary,
-                                             prims[ks[0]]["attributes"]["NORMAL"], mesh.path))
+                                             prims[ks[0]]["attributes"]["NORMAL"], mesh.path,
+                                             MeshError))
                           if all("NORMAL" in prims[k]["attributes"] for k in ks) else None)
                     for pos, _, _, ks in template.blocks}
     targets: dict[int, list[dict]] = {pos: [] for pos, _, _, _ in template.blocks}
