@@ -356,6 +356,22 @@ def test_a_mismatch_names_the_frames_compared_and_the_likely_cause(tmp_path, rng
                                               ids=False))
     with pytest.raises(PoseError, match=r"they match after glTF's Y-up to Z-up turn"):
         glb_poses(tmp_path / "yup.glb", z_up)
+    # A glb exported Z-up (Blender: +Y Up off) against a Y-up reference.
+    def blender(X):
+        return np.stack([X[..., 0], -X[..., 2], X[..., 1]], -1)
+
+    # (Moved off centre: the icosphere is symmetric under the half turn between the two.)
+    from deftransfer.io import mesh_from_arrays
+
+    off = sphere_poses.V_poses + [0, 0.5, 0.2]
+    turned = PoseSet(mesh=mesh_from_arrays(blender(V + [0, 0.5, 0.2]), sphere_poses.mesh.F),
+                     V_poses=blender(off), names=("a", "b", "c"))
+    (tmp_path / "zup.glb").write_bytes(placed(glb_bytes(turned), [{"mesh": 0}], [0],
+                                              ids=False))
+    with pytest.raises(PoseError, match=r"after a Z-up to Y-up turn \(x, z, -y\): the glb was "
+                       r"written Z-up; export it with \+Y Up"):
+        glb_poses(tmp_path / "zup.glb", mesh_from_arrays(V + [0, 0.5, 0.2],
+                                                        sphere_poses.mesh.F))
 
 
 def test_of_several_meshes_the_one_with_morph_targets_is_read(tmp_path, sphere_poses, cube):
@@ -427,3 +443,15 @@ def test_a_skinned_mesh_is_read_in_its_bind_pose(tmp_path, sphere_poses):
     V0 = sphere_poses.mesh.V.astype(np.float32).astype(float)
     np.testing.assert_allclose(read_glb(tmp_path / "skinned.glb").V, 2 * V0 + [1, 2, 3],
                                rtol=0, atol=1e-12)
+
+
+def test_a_mirroring_node_turns_the_triangles_to_face_out(tmp_path, sphere_poses):
+    from deftransfer.geometry import face_normals
+    from deftransfer.io import read_glb
+
+    data = placed(glb_bytes(sphere_poses), [{"mesh": 0, "scale": [-1, 1, 1]}], [0])
+    (tmp_path / "mirror.glb").write_bytes(data)
+    mesh = read_glb(tmp_path / "mirror.glb")
+    np.testing.assert_array_equal(mesh.F, sphere_poses.mesh.F[:, [0, 2, 1]])
+    outward = np.einsum("ij,ij->i", face_normals(mesh.V, mesh.F), mesh.V[mesh.F].mean(1))
+    assert (outward > 0).all()  # the sphere's faces point away from its centre

@@ -639,9 +639,10 @@ def read_glb(path: str | os.PathLike) -> Mesh:
     """The mesh of a glb file: its scene's one mesh (see :func:`_mesh_node`), welded.
 
     Positions are in the scene (world) frame: the node transforms down the scene's
-    hierarchy are applied. glTF vertices are welded into mesh vertices (by
-    ``_OBJ_VERTEX`` when deftransfer wrote the file, else by exact position and
-    morph deltas); the triangles are the primitives' (all materials), in file order.
+    hierarchy are applied (a mirroring one also turns the triangles, as glTF says).
+    glTF vertices are welded into mesh vertices (by ``_OBJ_VERTEX`` when deftransfer
+    wrote the file, else by exact position and morph deltas); the triangles are the
+    primitives' (all materials), in file order.
 
     Raises
     ------
@@ -653,6 +654,10 @@ def read_glb(path: str | os.PathLike) -> Mesh:
     inst = _read_instance(doc, binary, path, MeshError, morphs=False)
     vertex = _welded(inst, path, MeshError)
     F = vertex[inst.triangles]
+    if np.linalg.det(inst.matrix[:3, :3]) < 0:
+        # A mirroring transform turns the winding (glTF: clockwise is the front then):
+        # the triangles are turned so that they face out in the scene frame.
+        F = F[:, [0, 2, 1]]
     if not len(F):
         raise MeshError(f"{path}: its mesh has no triangles; deftransfer needs a surface mesh")
     n = int(vertex.max()) + 1
@@ -690,6 +695,9 @@ _OTHER_FRAMES = (
     ("they match after glTF's Y-up to Z-up turn (x, -z, y): the reference was written "
      "Z-up; export it Y-up (Blender's OBJ default: Up Y, Forward -Z), or use the glb as "
      "the reference", lambda local, world: world[:, [0, 2, 1]] * [1, -1, 1]),
+    ("they match after a Z-up to Y-up turn (x, z, -y): the glb was written Z-up; export "
+     "it with +Y Up (Blender's glTF export: Transform > +Y Up, the default)",
+     lambda local, world: world[:, [0, 2, 1]] * [1, 1, -1]),
 )
 
 
