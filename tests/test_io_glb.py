@@ -455,3 +455,28 @@ def test_a_mirroring_node_turns_the_triangles_to_face_out(tmp_path, sphere_poses
     np.testing.assert_array_equal(mesh.F, sphere_poses.mesh.F[:, [0, 2, 1]])
     outward = np.einsum("ij,ij->i", face_normals(mesh.V, mesh.F), mesh.V[mesh.F].mean(1))
     assert (outward > 0).all()  # the sphere's faces point away from its centre
+
+
+def test_a_glb_target_is_reread_only_while_unchanged(tmp_path, sphere_poses):
+    from deftransfer.io import read_glb, reread_glb
+
+    (tmp_path / "t.glb").write_bytes(glb_bytes(sphere_poses))
+    mesh = read_glb(tmp_path / "t.glb")
+    again = reread_glb(tmp_path / "t.glb", V=mesh.V, F=mesh.F, sha256=mesh.sha256, layout={})
+    assert again.sha256 == mesh.sha256 and again.faces_digest == mesh.faces_digest
+    (tmp_path / "t.glb").write_bytes(glb_bytes(sphere_poses) + b"\0" * 4)
+    assert reread_glb(tmp_path / "t.glb", V=mesh.V, F=mesh.F, sha256=mesh.sha256,
+                      layout={}) is None
+
+
+def test_a_glb_target_with_external_buffers_is_refused_for_results(tmp_path, sphere_poses):
+    from deftransfer.errors import MeshError
+    from deftransfer.io import read_glb
+    from deftransfer.io.glb import glb_template
+
+    doc = glb_json(glb_bytes(sphere_poses))
+    doc["buffers"].append({"uri": "more.bin", "byteLength": 4})
+    (tmp_path / "ext.glb").write_bytes(with_json(glb_bytes(sphere_poses), doc))
+    with pytest.raises(MeshError, match=r"ext\.glb: keeps data in other files \(buffer URIs\); "
+                       r"export it as one glb"):
+        glb_template(read_glb(tmp_path / "ext.glb"))
