@@ -199,19 +199,66 @@ def degenerate_triangles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return relative_areas(V, F) < DEGENERATE_AREA
 
 
+def frame_columns(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """The columns ``b - a``, ``c - a``, ``d - a`` of every triangle's frame, for one pose
+    or many at once: (m, 3, 3, ...).
+
+    ``d = a + n / sqrt(|n|)`` with ``n = (b - a) x (c - a)`` (paper Eq. 1; the
+    square root makes the frame scale like its edges, so a similarity map gives
+    deformation gradients equal to it); ``d - a`` is zero for a degenerate triangle.
+
+    Parameters
+    ----------
+    V : (n, 3, ...) float array
+        Vertex positions: ``(n, 3)`` for one pose, ``(n, 3, P)`` for P poses of one mesh
+        (a vertex's poses side by side, so each triangle's columns are gathered at once
+        and every coordinate is a contiguous run of poses).
+    F : (m, 3) int array
+
+    Returns
+    -------
+    (m, 3, 3, ...) float array
+        ``E[i, j, c]`` is coordinate ``c`` of column ``j`` of triangle ``i``'s frame.
+
+    Notes
+    -----
+    Every pose's columns come from the same element-wise operations, in the same order
+    as for that pose alone (the cross product as :func:`numpy.cross` computes it, its
+    length as :func:`numpy.linalg.norm`), so they do not depend on the poses beside it.
+
+    Examples
+    --------
+    >>> E = frame_columns(np.array([[0.0, 0, 0], [2, 0, 0], [0, 2, 0]]), np.array([[0, 1, 2]]))
+    >>> E[0].tolist()
+    [[2.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 2.0]]
+    """
+    V = np.asarray(V, np.float64)
+    a = V[F[:, 0]]
+    E = np.empty((len(F), 3) + V.shape[1:])
+    e1, e2, n = E[:, 0], E[:, 1], E[:, 2]
+    np.subtract(V[F[:, 1]], a, out=e1)
+    np.subtract(V[F[:, 2]], a, out=e2)
+    product = np.empty_like(a[:, 0])
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        np.multiply(e1[:, j], e2[:, k], out=n[:, i])
+        n[:, i] -= np.multiply(e1[:, k], e2[:, j], out=product)
+    length = np.sqrt(np.sqrt((n * n).sum(axis=1, keepdims=True)))
+    flat = ~(length > 0)
+    if flat.any():
+        length[flat] = 1.0
+        np.copyto(n, 0.0, where=flat)
+    n /= length
+    return E
+
+
 def triangle_frames(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Frames ``[b - a, c - a, d - a]`` as columns: (m, 3, 3).
+    """Frames ``[b - a, c - a, d - a]`` as columns: (m, 3, 3) (:func:`frame_columns`).
 
     ``d = a + n / sqrt(|n|)`` with ``n = (b - a) x (c - a)`` (paper Eq. 1; the
     square root makes the frame scale like its edges, so a similarity map gives
     deformation gradients equal to it).
     """
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    e1, e2 = b - a, c - a
-    n = np.cross(e1, e2)
-    length = np.sqrt(np.linalg.norm(n, axis=1, keepdims=True))
-    e3 = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
-    return np.stack([e1, e2, e3], axis=2)
+    return np.ascontiguousarray(frame_columns(V, F).transpose(0, 2, 1))
 
 
 def frame_inverses(V: np.ndarray, F: np.ndarray) -> np.ndarray:

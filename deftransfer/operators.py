@@ -63,6 +63,27 @@ def gradient_operator(F: np.ndarray, inverse_frames: np.ndarray, n: int) -> sp.c
     return sp.csr_matrix((coef.ravel(), (rows, cols.ravel())), shape=(3 * m, n))
 
 
+def frame_gradient_operator(inverse_frames: np.ndarray) -> sp.csr_matrix:
+    """Transposed gradients from frame columns: (3m, 3m), block ``i`` is ``W_i^T``.
+
+    With ``E`` the stacked columns ``[b - a; c - a; d - a]`` of each triangle's
+    deformed frame (:func:`deftransfer.geometry.frame_columns`, one row per column),
+    ``frame_gradient_operator(W) @ E`` holds the rows of ``T_i^T = (Ṽ_i W_i)^T``
+    (paper Eq. 3), ordered as :func:`stacked_transposes` orders them.
+
+    Parameters
+    ----------
+    inverse_frames : (m, 3, 3) float array
+        ``W_i = V_i^-1`` of the reference frames.
+    """
+    m = len(inverse_frames)
+    # Entry (3 i + r, 3 i + j) is W_i[j, r].
+    rows = np.broadcast_to((3 * np.arange(m))[:, None, None] + np.arange(3)[:, None], (m, 3, 3))
+    cols = np.broadcast_to((3 * np.arange(m))[:, None, None] + np.arange(3), (m, 3, 3))
+    vals = np.transpose(inverse_frames, (0, 2, 1))
+    return sp.csr_matrix((vals.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * m, 3 * m))
+
+
 def stacked_transposes(T: np.ndarray) -> np.ndarray:
     """(m, 3, 3) matrices -> (3m, 3) rows of their transposes, matching the operators."""
     return np.transpose(T, (0, 2, 1)).reshape(-1, 3)

@@ -18,6 +18,7 @@ placed, oriented or scaled.
 
 from __future__ import annotations
 
+import time
 import warnings
 from collections import OrderedDict
 
@@ -27,9 +28,9 @@ from scipy.sparse.csgraph import connected_components
 
 from .errors import ConfigError, CorrespondenceError, DeftransferWarning, quoted
 from .geometry import (
-    deformation_gradients,
     degenerate_triangles,
     face_normals,
+    frame_columns,
     frame_inverses,
     relative_areas,
     surface_size,
@@ -38,10 +39,10 @@ from .geometry import (
     vertex_components,
 )
 from .linalg import Factor, FixedSolver
-from .operators import gradient_operator, pair_laplacian
+from .operators import frame_gradient_operator, gradient_operator, pair_laplacian
 from .settings import DEGENERATE_AREA, PAIR_WEIGHTS, SLIVER_AREA, STILL_TOLERANCE, Constraints
 from .similarity import Similarity, rest_similarity
-from .validate import checked_constraints, checked_markers, checked_mesh, checked_pose
+from .validate import checked_constraints, checked_markers, checked_mesh, checked_poses
 
 #: Factorisations kept for pose-dependent constraint sets (``still``); each is one
 #: factor of the target's system, so this bounds the memory they take.
@@ -152,11 +153,15 @@ class Transfer:
         self._setup_parts()
         self._size_source = surface_size(V_source, F_source)
         # The factorisation for the pose-independent constraints, and a few for `still`.
-        self._base = FixedSolver(self._M, self._known(np.zeros(len(V_target), bool))[0],
+        self._base = FixedSolver(self._M, np.flatnonzero(self._base_known[0]),
                                  active=self._in_faces, backend=solver, many_solves=True)
         self._cache: OrderedDict[bytes, FixedSolver] = OrderedDict()
         #: Factorisations of the target's system so far (1, plus one per new `still` set).
         self.factorisations = 1
+        #: Seconds spent in each stage of :meth:`transfer_many` so far: "frames" (the
+        #: source's frames and gradients), "rhs" (right-hand sides), "still" (pose-dependent
+        #: constraint sets), "solve" (back-substitutions), "placement" (parts and orphans).
+        self.timings: dict[str, float] = {}
         self.factor = self._base.factor
         self.backend = self._base.backend
 
@@ -169,7 +174,9 @@ class Transfer:
         used = np.unique(pairs[:, 0])
         borrow = _sliver_borrowing(self.F_source, used, ok_s, ok_s & (rel_s < SLIVER_AREA))
         self._src_tris = np.unique(borrow.indices)  # triangles whose gradients are computed
-        self._W_source = frame_inverses(self._V_aligned, self.F_source[self._src_tris])
+        self._F_src = self.F_source[self._src_tris]
+        self._frames_to_gradients = frame_gradient_operator(
+            frame_inverses(self._V_aligned, self._F_src))
         borrow.indices = np.searchsorted(self._src_tris, borrow.indices)
         self._borrow = sp.csr_matrix((borrow.data, borrow.indices, borrow.indptr),
                                      shape=(len(used), len(self._src_tris)))
@@ -230,10 +237,24 @@ class Transfer:
             (np.ones(3 * m_t), (self._Ft.ravel(), np.repeat(np.arange(m_t), 3))),
             shape=(n_t, m_t),
         )
+        # Source-vertex incidence of the used source triangles, and the parts' vertices.
+        k = len(self._used_src)
+        self._src_incidence = sp.csr_matrix(
+            (np.ones(3 * k), (np.repeat(np.arange(k), 3), self.F_source[self._used_src].ravel())),
+            shape=(k, len(self.V_source)),
+        )
+        self._part_incidence = sp.csr_matrix(
+            (np.ones(n_t), (self._part, np.arange(n_t))), shape=(self._n_parts, n_t))
+        self._base_known, self._base_held = self._known(np.zeros((1, n_t), bool))
         self._placement_setup()
         A = vertex_adjacency(n_t, self.F_target)
         self._orphans = np.flatnonzero(~in_faces)
-        self._orphan_adj = A[self._orphans][:, in_faces]
+        orphan_adj = A[self._orphans][:, in_faces].tocsr()
+        # Only the orphans' neighbours are read; the columns keep their order.
+        near = np.unique(orphan_adj.indices)
+        self._orphan_adj = orphan_adj[:, near].tocsr()
+        self._orphan_near = np.flatnonzero(in_faces)[near]
+        self._orphan_degree = np.asarray(self._orphan_adj.sum(axis=1)).ravel()
 
     def _placement_setup(self) -> None:
         mk = self.markers[self._in_faces[self.markers[:, 1]]]
@@ -246,6 +267,11 @@ class Transfer:
         use = ~has_marker[pair_part]
         self._pp = pairs[use]
         self._pp_part = pair_part[use]
+        # Each part's shift sums its markers' and then its pairs' offsets, in order.
+        at = np.r_[self._mk_part, self._pp_part]
+        self._shift_sum = sp.csr_matrix(
+            (np.ones(len(at)), (at, np.arange(len(at)))), shape=(self._n_parts, len(at)))
+        self._shift_count = np.maximum(np.bincount(at, minlength=self._n_parts), 1).astype(float)
         parts_with_faces = np.unique(self._part[self._in_faces])
         held = np.zeros(self._n_parts, bool)
         held[self._part[self._static & self._in_faces]] = True
@@ -263,13 +289,15 @@ class Transfer:
     # Constraint sets and their factorisations.
 
     def _known(self, still: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Sorted known target vertices (constraints, ``still`` ones, and one anchor per
-        part that none of them holds) and the mask of parts they hold."""
+        """Known target vertices of each pose, from its ``still`` ones (P, n_t): the
+        constraints, the ``still`` vertices, and one anchor per part that none of them
+        holds, as a (P, n_t) mask; and the (P, n_parts) mask of parts they hold."""
         held = (self._static | still) & self._in_faces
-        held_part = np.zeros(self._n_parts, bool)
-        held_part[self._part[held]] = True
-        anchors = self._anchor[(self._anchor >= 0) & ~held_part]
-        return np.union1d(np.flatnonzero(held), anchors), held_part
+        held_part = (self._part_incidence @ held.T.astype(np.float64)).T > 0
+        known = held.copy()
+        pose, part = np.nonzero((self._anchor >= 0) & ~held_part)
+        known[pose, self._anchor[part]] = True
+        return known, held_part
 
     def _solver(self, known: np.ndarray) -> FixedSolver:
         """The factorisation for a known set: the base one, or one of a few recent ones."""
@@ -293,26 +321,36 @@ class Transfer:
         source's size; a target vertex is still when every triangle around it is
         matched, and matched only to source triangles whose vertices are all still.
         """
-        moving_v = np.linalg.norm(V_pose - self.V_source, axis=1) > tolerance * self._size_source
-        moving_s = moving_v[self.F_source[self._used_src]].any(axis=1).astype(np.float64)
-        bad_t = ((self._pair_incidence @ moving_s) > 0) | ~self._covered
-        return (self._vt @ bad_t.astype(np.float64) == 0) & self._in_faces
+        poses = checked_poses(np.asarray(V_pose)[None], len(self.V_source))
+        return self._still(poses - self.V_source, tolerance)[0]
+
+    def _still(self, moves: np.ndarray, tolerance: float) -> np.ndarray:
+        """:meth:`still_vertices` of every pose, from its moves ``pose - V_source``
+        (P, n_s, 3): (P, n_t) bool. Counts through incidence matrices, so exact."""
+        moving_v = np.sqrt((moves * moves).sum(axis=2)) > tolerance * self._size_source
+        moving_s = self._src_incidence @ moving_v.T.astype(np.float64)
+        bad_t = ((self._pair_incidence @ (moving_s > 0)) > 0) | ~self._covered[:, None]
+        return ((self._vt @ bad_t.astype(np.float64)) == 0).T & self._in_faces
 
     # ----------------------------------------------------------------------------------
-    # Per pose.
+    # Per pose: every step is one operation over all the poses of a call (and the same
+    # operations, in the same order, for each pose whatever its neighbours), except the
+    # back-substitution, which is one per pose: the solvers' multi-column kernels round
+    # differently with the number of columns, and one pose at a time is no slower.
 
     def gradients(self, V_pose: np.ndarray) -> np.ndarray:
         """Deformation gradients, in the target's frame, of the source triangles the pairs
         use: (k, 3, 3)."""
-        aligned = self.similarity.apply(V_pose)
-        return deformation_gradients(aligned, self.F_source[self._src_tris], self._W_source)
+        poses = checked_poses(np.asarray(V_pose)[None], len(self.V_source))
+        return np.transpose(self._stacked_gradients(poses).reshape(-1, 3, 3), (0, 2, 1))
 
-    def _rhs(self, S: np.ndarray) -> np.ndarray:
-        """Right-hand sides for gradients ``S`` of shape (P, k, 3, 3) -> (n_t, 3P)."""
-        P, k = S.shape[:2]
-        # Rows 3 s + r hold row r of S_s^T; columns are (coordinate, pose).
-        stacked = np.ascontiguousarray(np.transpose(S, (1, 3, 2, 0))).reshape(3 * k, 3 * P)
-        return self._rhs_covered @ stacked + self._fill.rhs(stacked, P)
+    def _stacked_gradients(self, poses: np.ndarray) -> np.ndarray:
+        """Transposed deformation gradients (3k, 3P) of ``poses`` (P, n_s, 3): row 3 s + r
+        holds row r of ``S_s^T``, column i P + p pose p's coordinate i. The source's
+        edges are taken in the target's frame (the similarity's translation cancels)."""
+        aligned = self.similarity.apply_vectors(poses)
+        columns = frame_columns(np.ascontiguousarray(aligned.transpose(1, 2, 0)), self._F_src)
+        return self._frames_to_gradients @ columns.reshape(3 * len(self._F_src), -1)
 
     def transfer(self, V_pose: np.ndarray) -> np.ndarray:
         """The target in the source's pose ``V_pose`` (n_s, 3) -> (n_t, 3)."""
@@ -321,85 +359,103 @@ class Transfer:
     def transfer_many(self, poses: np.ndarray) -> np.ndarray:
         """The target in each source pose: (P, n_s, 3) -> (P, n_t, 3).
 
-        Poses that share a constraint set share one solve.
+        Each pose's result is the same, bit for bit, whatever poses it is transferred
+        with (so a long clip can be transferred in chunks). Poses that share a
+        constraint set share one factorisation. The seconds each stage took add up in
+        :attr:`timings`.
         """
-        poses = np.asarray(poses, np.float64)
-        if poses.ndim != 3:
-            raise ValueError(f"poses must have shape (P, n, 3), got {poses.shape}")
-        for i, pose in enumerate(poses):
-            checked_pose(pose, len(self.V_source), f"pose {i}")
+        clock = time.perf_counter()
+        poses = checked_poses(poses, len(self.V_source))
         P, n_t = len(poses), len(self.V_target)
-        S = np.stack([self.gradients(pose) for pose in poses])
-        rhs = self._rhs(S).reshape(n_t, 3, P)
-        c = self.constraints
-        still = np.zeros((P, n_t), bool)
-        if c.still_tolerance is not None:
-            still = np.stack([self.still_vertices(pose, c.still_tolerance) for pose in poses])
+        moves = poses - self.V_source
         # Source motion in the target's frame, per pose: s R (pose - reference).
-        motion = self.similarity.apply_vectors(poses - self.V_source)
-        known_sets = [self._known(s) for s in still]
-        keys = [k.tobytes() for k, _ in known_sets]
-        X = np.zeros((n_t, 3, P))
-        for key in dict.fromkeys(keys):
-            group = [i for i, k in enumerate(keys) if k == key]
-            solver = self._solver(known_sets[group[0]][0])
-            values = self._values(solver.known, motion[group])
-            X[:, :, group] = solver.solve(
-                rhs[:, :, group].reshape(n_t, -1), values.reshape(len(values), -1)
-            ).reshape(n_t, 3, len(group))
-        X = X.transpose(2, 0, 1)  # (P, n_t, 3)
-        out = np.stack([self._placed(x, m, held) for x, m, (_, held) in zip(X, motion, known_sets,
-                                                                            strict=True)])
+        motion = self.similarity.apply_vectors(moves)
+        stacked = self._stacked_gradients(poses)
+        clock = self._lap("frames", clock)
+        rhs = self._rhs_covered @ stacked + self._fill.rhs(stacked, P)
+        rhs = _pose_major(rhs.reshape(n_t, 3, P))
+        clock = self._lap("rhs", clock)
+        tolerance = self.constraints.still_tolerance
+        if tolerance is None or P == 0:
+            group = np.zeros(P, np.int64)
+            known = self._base_known
+            held_part = np.broadcast_to(self._base_held, (P, self._n_parts))
+        else:
+            known, held_part = self._known(self._still(moves, tolerance))
+            _, first, group = np.unique(np.packbits(known, axis=1), axis=0,
+                                        return_index=True, return_inverse=True)
+            order = np.argsort(first)  # sets in the order of their first pose
+            group = np.argsort(order)[group.ravel()]
+            known = known[np.sort(first)]
+        clock = self._lap("still", clock)
+        X = np.empty((P, n_t, 3))
+        for g in range(len(known)):
+            solver = self._solver(np.flatnonzero(known[g]))
+            members = np.flatnonzero(group == g)
+            values = self._values(solver.known, motion[members])
+            for p, value in zip(members, values, strict=True):
+                X[p] = solver.solve(rhs[p], value)
+        clock = self._lap("solve", clock)
+        out = self._placed(X, motion, held_part)
         # Constrained vertices outside every kept triangle take their values too.
         outside = np.flatnonzero(self._static & ~self._in_faces)
         if len(outside):
-            out[:, outside] = np.transpose(self._values(outside, motion), (2, 0, 1))
+            out[:, outside] = self._values(outside, motion)
+        self._lap("placement", clock)
         return out
 
+    def _lap(self, stage: str, since: float) -> float:
+        now = time.perf_counter()
+        self.timings[stage] = self.timings.get(stage, 0.0) + now - since
+        return now
+
     def _values(self, known: np.ndarray, motion: np.ndarray) -> np.ndarray:
-        """Positions of the known vertices, (len(known), 3, P) for the poses' ``motion``:
-        at rest, except ``follow`` targets, which move as their source vertices.
-        (Anchors too start at rest; placement moves their parts.)"""
-        values = np.repeat(self.V_target[known][:, :, None], len(motion), axis=2)
+        """Positions of the known vertices, (P, len(known), 3) for the poses' ``motion``
+        (P, n_s, 3): at rest, except ``follow`` targets, which move as their source
+        vertices. (Anchors too start at rest; placement moves their parts.)"""
+        values = np.repeat(self.V_target[known][None], len(motion), axis=0)
         follow = self.constraints.follow
         where = np.searchsorted(known, follow[:, 1])
         hit = (where < len(known)) & (known[np.minimum(where, len(known) - 1)] == follow[:, 1])
-        values[where[hit]] += np.transpose(motion[:, follow[hit, 0]], (1, 2, 0))
+        values[:, where[hit]] += motion[:, follow[hit, 0]]
         return values
 
     def _placed(self, X: np.ndarray, motion: np.ndarray, held: np.ndarray) -> np.ndarray:
-        """Translate every part of the solved target ``X`` that no constraint holds to where
-        the source moved (``motion``: its displacement in the target's frame)."""
-        n_parts, part = self._n_parts, self._part
-        shift = np.zeros((n_parts, 3))
-        counts = np.zeros(n_parts)
+        """Translate every part of the solved targets ``X`` (P, n_t, 3) that no constraint
+        holds (``held``: (P, n_parts)) to where the source moved (``motion``: its
+        displacement in the target's frame, (P, n_s, 3))."""
+        P = len(X)
+        X_v, motion_v = X.transpose(1, 0, 2), motion.transpose(1, 0, 2)  # vertex-major views
+        offsets = []
         # Parts with markers: mean target marker = reference + mean source marker motion.
         mk = self._mk
         if len(mk):
-            delta = self.V_target[mk[:, 1]] + motion[mk[:, 0]] - X[mk[:, 1]]
-            np.add.at(shift, self._mk_part, delta)
-            np.add.at(counts, self._mk_part, 1)
+            offsets.append(self.V_target[mk[:, 1], None] + motion_v[mk[:, 0]] - X_v[mk[:, 1]])
         # Parts without: matched target centroids move as their source centroids.
         pp = self._pp
         if len(pp):
             Ft, Fs = self.F_target[pp[:, 1]], self.F_source[pp[:, 0]]
-            delta = (self.V_target[Ft] - X[Ft]).mean(1) + motion[Fs].mean(1)
-            np.add.at(shift, self._pp_part, delta)
-            np.add.at(counts, self._pp_part, 1)
+            offsets.append((self.V_target[Ft][:, :, None] - X_v[Ft]).mean(axis=1)
+                           + motion_v[Fs].mean(axis=1))
         # A part with neither markers nor pairs is all uncovered: it keeps the identity
         # gradient and its anchor's rest position, so it stays where the reference is.
-        shift /= np.maximum(counts, 1)[:, None]
+        shift = np.zeros((self._n_parts, P, 3))
+        if offsets:
+            offset = np.concatenate(offsets).reshape(-1, 3 * P)
+            shift = (self._shift_sum @ offset).reshape(self._n_parts, P, 3)
+            shift /= self._shift_count[:, None, None]
+        shift = np.ascontiguousarray(shift.transpose(1, 0, 2))
         shift[held] = 0.0  # parts that constraints hold are where they must be
-        out = X + shift[part]
+        out = X
+        out += shift[:, self._part] if self._n_parts > 1 else shift
         if len(self._orphans):
-            disp = out[self._in_faces] - self.V_target[self._in_faces]
-            deg = np.asarray(self._orphan_adj.sum(axis=1)).ravel()
-            moved = self._orphan_adj @ disp
-            fallback = motion[self.markers[:, 0]].mean(0)
-            orphan_disp = np.where(
-                deg[:, None] > 0, moved / np.maximum(deg, 1)[:, None], fallback
-            )
-            out[self._orphans] = self.V_target[self._orphans] + orphan_disp
+            near = self._orphan_near
+            disp = (out[:, near] - self.V_target[near]).transpose(1, 0, 2)
+            moved = (self._orphan_adj @ disp.reshape(len(near), 3 * P)).reshape(-1, P, 3)
+            fallback = motion[:, self.markers[:, 0]].mean(axis=1)
+            deg = self._orphan_degree[:, None, None]
+            orphan_disp = np.where(deg > 0, moved / np.maximum(deg, 1), fallback[None])
+            out[:, self._orphans] = self.V_target[self._orphans] + orphan_disp.transpose(1, 0, 2)
         return out
 
 
@@ -450,14 +506,34 @@ class HarmonicFill:
 
     def rhs(self, stacked: np.ndarray, P: int) -> np.ndarray | float:
         """The uncovered triangles' part of the right-hand side for stacked source gradients
-        (3k, 3P) of P poses: (n, 3P), or 0 when every triangle is covered."""
+        (3k, 3P) of P poses: (n, 3P), or 0 when every triangle is
+        covered. One solve per pose, so a pose's result does not depend on the others."""
         if self._factor is None:
             return 0.0
         k = stacked.shape[0] // 3
-        S_u = self._factor.solve(self._from_covered @ stacked.reshape(k, 9 * P))
-        # Columns are (row j of S^T, coordinate i, pose): the identity is j == i.
-        S_u[self._isolated] = np.broadcast_to(np.eye(3)[:, :, None], (3, 3, P)).reshape(1, 9 * P)
+        # Columns are (row r of S^T, coordinate i, pose): the identity is r == i.
+        mixed = (self._from_covered @ stacked.reshape(k, 9 * P)).reshape(-1, 9, P)
+        S_u = np.empty_like(mixed)
+        for p in range(P):
+            S_u[:, :, p] = self._factor.solve(np.ascontiguousarray(mixed[:, :, p]))
+        S_u[self._isolated] = np.eye(3).reshape(9, 1)
         return self._GtK_u @ S_u.reshape(3 * len(S_u), 3 * P)
+
+
+#: Rows per block of :func:`_pose_major`: its blocks stay in the cache.
+_TRANSPOSE_ROWS = 256
+
+
+def _pose_major(A: np.ndarray) -> np.ndarray:
+    """``A`` (n, 3, P) as a (P, n, 3) array, one pose's rows after the other.
+
+    Block by block: a plain transposed copy of the camel's 64 poses takes 3x longer,
+    each row landing in another cache line.
+    """
+    out = np.empty((A.shape[2], A.shape[0], A.shape[1]))
+    for start in range(0, len(A), _TRANSPOSE_ROWS):
+        out[:, start:start + _TRANSPOSE_ROWS] = A[start:start + _TRANSPOSE_ROWS].transpose(2, 0, 1)
+    return out
 
 
 def triangle_weights(

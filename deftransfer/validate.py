@@ -94,6 +94,26 @@ def checked_pose(V_pose: np.ndarray, n: int, name: str) -> np.ndarray:
     return P
 
 
+def checked_poses(poses: np.ndarray, n: int, name: str = "pose") -> np.ndarray:
+    """Poses as a (P, n, 3) float64 array, or a :class:`PoseError` naming the first bad
+    one (``pose 2: ...``), as :func:`checked_pose` would; one pass over the array.
+
+    Raises
+    ------
+    ValueError
+        ``poses`` is not 3-dimensional (a wiring mistake, not the user's).
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 3:
+        raise ValueError(f"poses must have shape (P, n, 3), got {poses.shape}")
+    if len(poses) and poses.shape[1:] != (n, 3):
+        checked_pose(poses[0], n, f"{name} 0")
+    bad = np.flatnonzero(~np.isfinite(poses).all(axis=2).all(axis=1))
+    if len(bad):
+        checked_pose(poses[bad[0]], n, f"{name} {bad[0]}")
+    return poses
+
+
 def checked_constraints(
     constraints: Constraints, *, n_source: int, n_target: int, where: str = "constraints"
 ) -> Constraints:
