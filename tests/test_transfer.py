@@ -13,7 +13,7 @@ from conftest import (
 from scipy.sparse.linalg import spsolve
 
 from deftransfer import Settings, Transfer, correspond
-from deftransfer.errors import ConfigError
+from deftransfer.errors import ConfigError, DeftransferWarning
 from deftransfer.geometry import bbox_diagonal, deformation_gradients, frame_inverses
 from deftransfer.io import read_config, read_obj, read_obj_pose
 from deftransfer.linalg import BACKENDS, backend_available, cholmod_available
@@ -243,16 +243,63 @@ def test_walking_forward_moves_the_target_forward():
     np.testing.assert_allclose(out[2] - out[0], np.broadcast_to([0, 0, 4.0], Vt.shape), atol=1e-9)
 
 
-def test_batch_equals_one_by_one(rng):
-    Vs, Fs = icosphere(2)
-    markers = identity_markers(Vs, 6)
-    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vs * 1.5, F_target=Fs, markers=markers)
-    solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vs * 1.5, F_target=Fs,
-                      pairs=corr.pairs, markers=markers)
-    poses = poses_of(Vs, rng, 3)
-    batch = solver.transfer_many(poses)
-    for pose, b in zip(poses, batch, strict=True):
-        np.testing.assert_allclose(solver.transfer(pose), b, atol=1e-12)
+def _every_path_case():
+    """A sphere with markers, a cylinder without (placed by its pairs), a small sphere no
+    pair covers (isolated: identity gradients), a third of the triangles uncovered, a few
+    paired twice, a lonely vertex and one in a degenerate triangle (orphans), every kind of
+    constraint, and poses that hold half of the sphere still."""
+    V1, F1 = icosphere(2)
+    V2, F2 = cylinder()
+    V3, F3 = icosphere(1)
+    Vs = np.vstack([V1, V2 * 0.5 + [3, 0, 0], V3 * 0.3 + [-3, 0, 0]])
+    Fs = np.vstack([F1, F2 + len(V1), F3 + len(V1) + len(V2)])
+    Vt = np.vstack([Vs * [1.2, 0.9, 1.0], [[5.0, 5, 5]], [(Vs[0] + Vs[1]) * [0.6, 0.45, 0.5]]])
+    Ft = np.vstack([Fs, [[0, 1, len(Vt) - 1]]])
+    paired = np.arange(len(F1) + len(F2))
+    pairs = np.stack([paired, paired], 1)
+    pairs = np.vstack([pairs[paired % 3 != 0], pairs[:40] + [1, 0]])
+    markers = np.stack([np.arange(0, len(V1), 15)] * 2, 1)
+    poses = np.stack([bend(Vs, 0.2 * (i + 1)) + 0.1 * i for i in range(9)])
+    poses[2:5, : len(V1) // 2] = Vs[: len(V1) // 2]
+    constraints = Constraints(follow=[[3, 3]], fixed=[7], still=True)
+    with pytest.warns(DeftransferWarning, match="no marker"):
+        solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=pairs,
+                          markers=markers, constraints=constraints, solver="splu")
+    assert solver.isolated_uncovered and len(solver.uncovered_target_triangles) > 80
+    return solver, poses
+
+
+@pytest.mark.data
+@needs_data("sumner/markers-horse-camel.yml", "sumner/camel-poses/camel-reference.obj")
+def test_horse_to_camel_poses_are_bit_identical_however_they_are_chunked(corresponded):
+    # The backends' multi-column solves round differently with the number of columns
+    # (CHOLMOD, SuperLU: 1.5e-15 here), so this needs the real factor and size.
+    config = read_config(DATA / "sumner" / "markers-horse-camel.yml")
+    horse, camel = read_obj(config.source_reference), read_obj(config.target_reference)
+    raw = np.stack([read_obj_pose(p, horse) for p in config.source_poses])
+    poses = raw[np.arange(70) % len(raw)] * (1 + 1e-3 * np.arange(70))[:, None, None]
+    corr = corresponded(V_source=horse.V, F_source=horse.F, V_target=camel.V,
+                        F_target=camel.F, markers=config.markers)
+    solver = Transfer(V_source=horse.V, F_source=horse.F, V_target=camel.V, F_target=camel.F,
+                      pairs=corr.pairs, markers=corr.markers, similarity=corr.similarity)
+    _assert_chunking_changes_nothing(solver, poses, (64,))
+    _assert_chunking_changes_nothing(solver, poses[:14], (1, 7))
+
+
+def test_every_constraint_and_fill_path_is_bit_identical_however_poses_are_chunked():
+    solver, poses = _every_path_case()
+    _assert_chunking_changes_nothing(solver, poses, (1, 2, 7))
+    assert solver.factorisations == 2  # poses 2-4 hold a still set of their own
+
+
+def _assert_chunking_changes_nothing(solver, poses, sizes):
+    whole = solver.transfer_many(poses)
+    assert np.isfinite(whole).all()
+    for size in sizes:
+        chunked = np.concatenate([solver.transfer_many(poses[i:i + size])
+                                  for i in range(0, len(poses), size)])
+        np.testing.assert_array_equal(chunked, whole)
+    np.testing.assert_array_equal(solver.transfer(poses[-1]), whole[-1])
 
 
 def test_one_shot_function_equals_the_solver(rng):
