@@ -5,12 +5,22 @@
                                     [--cases 1,2,3,4] [--timeout 600]
     python scripts/bench.py --face [--solvers cvxopt,splu,cholmod] [--pair-weights count,area]
     python scripts/bench.py --horse [--solvers cholmod] [--pair-weights count,area]
+    python scripts/bench.py --pose-stages [--pose-batch 64] [--rounds 3] [--against CHECKOUT]
 
 ``--scale`` builds scan-sized meshes from the horse and camel by midpoint subdivision
 (markers kept: the original vertices keep their indices), writes them as OBJ files and
 times, per solver, ``deftransfer correspond`` and ``deftransfer transfer`` of three poses
 as CLI processes (wall time and peak RSS; stopped after --timeout seconds), with the
 growth exponents between sizes.
+
+``--pose-stages`` splits the in-process transfer of 64 poses (interpolated from the clip's,
+in batches of --pose-batch) of horse -> camel and cat -> lion into its stages, in ms per
+pose of process CPU time (``Transfer.timings`` on ``time.process_time``: less sensitive
+to a shared machine's load than wall time), with the wall and CPU time per pose, best of
+--rounds runs. ``--against CHECKOUT``
+runs the same in a process per round for another checkout's ``deftransfer`` too,
+interleaved with this one's, and prints the two side by side (a checkout whose Transfer
+has no ``timings`` gives totals only).
 
 ``--pair-weights count,area`` transfers with each ``pair_weight`` setting: an error column
 per weighting (reference data), a row per weighting (``--face``, ``--horse``: the horse onto
@@ -31,6 +41,7 @@ import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import platform  # noqa: E402
 import shutil  # noqa: E402
@@ -415,6 +426,98 @@ def horse_main(args) -> None:
           "--face's")
 
 
+# --pose-stages: where a pose's time goes, per stage
+
+#: (name, config) of the --pose-stages cases, under --data.
+POSE_STAGE_CASES = (("horse → camel", "sumner/markers-horse-camel.yml"),
+                    ("cat → lion", "sumner/markers-cat-lion.yml"))
+POSE_STAGES = ("frames", "rhs", "still", "solve", "placement")
+
+
+def clip_poses(poses: np.ndarray, count: int) -> np.ndarray:
+    """``count`` poses evenly spaced along the clip ``poses`` (P, n, 3), looped, each
+    interpolated linearly between its two neighbours."""
+    t = np.arange(count) * len(poses) / count
+    i = np.floor(t).astype(int)
+    w = (t - i)[:, None, None]
+    return (1 - w) * poses[i] + w * poses[(i + 1) % len(poses)]
+
+
+def pose_stage_rows(data: Path, batch: int, repeat: int, count: int = 64) -> list[dict]:
+    """Per case: the best of ``repeat`` transfers of ``count`` poses in batches of
+    ``batch``: wall and CPU ms per pose, and each stage's CPU ms per pose."""
+    rows = []
+    for name, relative in POSE_STAGE_CASES:
+        config = read_config(data / relative)
+        source, target = read_obj(config.source_reference), read_obj(config.target_reference)
+        poses = clip_poses(np.stack([read_obj_pose(p, source) for p in config.source_poses]),
+                           count)
+        corr = correspond(V_source=source.V, F_source=source.F, V_target=target.V,
+                          F_target=target.F, markers=config.markers,
+                          settings=Settings.from_mapping(config.settings))
+        solver = Transfer(V_source=source.V, F_source=source.F, V_target=target.V,
+                          F_target=target.F, pairs=corr.pairs, markers=corr.markers,
+                          similarity=corr.similarity)
+        solver.clock = time.process_time  # stages in CPU time: less load-sensitive
+        solver.transfer_many(poses[:batch])  # warm: first-call allocations, imports
+        best: dict | None = None
+        for _ in range(repeat):
+            if hasattr(solver, "timings"):
+                solver.timings.clear()
+            wall, cpu = time.perf_counter(), time.process_time()
+            for i in range(0, count, batch):
+                solver.transfer_many(poses[i:i + batch])
+            row = {"wall": (time.perf_counter() - wall) / count * 1e3,
+                   "cpu": (time.process_time() - cpu) / count * 1e3}
+            row.update({k: v / count * 1e3 for k, v in getattr(solver, "timings", {}).items()})
+            if best is None or row["cpu"] < best["cpu"]:
+                best = row
+        rows.append({"case": name, "target vertices": len(target.V), "backend": solver.backend,
+                     **best})
+    return rows
+
+
+def pose_stages_main(args: argparse.Namespace) -> None:
+    import json
+
+    if args.json:  # one round, for --against's parent
+        print(json.dumps(pose_stage_rows(args.data, args.pose_batch, args.repeat)))
+        return
+    trees = {"this": ROOT} | ({"against": args.against.resolve()} if args.against else {})
+    runs: dict[tuple[str, str], list[dict]] = {}
+    for _ in range(args.rounds):
+        for label, tree in trees.items():  # interleaved: the load drifts alike for both
+            if args.against:
+                env = dict(os.environ, PYTHONPATH=str(tree))
+                out = subprocess.run(
+                    [sys.executable, str(Path(__file__).resolve()), "--pose-stages", "--json",
+                     "--data", str(args.data), "--pose-batch", str(args.pose_batch),
+                     "--repeat", "1"], env=env, check=True, capture_output=True, text=True)
+                rows = json.loads(out.stdout)
+            else:
+                rows = pose_stage_rows(args.data, args.pose_batch, 1)
+            for row in rows:
+                runs.setdefault((label, row["case"]), []).append(row)
+    print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}, numpy {np.__version__}, one BLAS thread; "
+          f"64 poses in batches of {args.pose_batch}, best of {args.rounds} rounds"
+          + (", interleaved" if args.against else "") + "\n")
+    cols = ["case", "code", "backend", *POSE_STAGES, "per pose (wall)", "per pose (CPU)"]
+    print("| " + " | ".join(cols) + " |")
+    print("|" + "---|" * len(cols))
+    for (label, case), rows in runs.items():
+        best = min(rows, key=lambda r: r["cpu"])
+        wall = min(r["wall"] for r in rows)
+        code = str(trees[label]) if args.against else "this"
+        cells = [f"{best[k]:.2f}" if k in best else "" for k in POSE_STAGES]
+        print(f"| {case} | {code} | {best['backend']} | " + " | ".join(cells)
+              + f" | {wall:.2f} ms | {best['cpu']:.2f} ms |")
+    print("\nms per pose; the stages are CPU time, of the round with the least: frames (pose "
+          "checks, the source's motion, frames and gradients), rhs (right-hand sides), still "
+          "(constraint sets), solve (back-substitutions), placement (parts and orphans); wall: "
+          "the best round's")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
@@ -437,10 +540,22 @@ def main() -> None:
                         help="comma-separated pair_weight settings to transfer with (count, "
                         "area; default count)")
     parser.add_argument("--html", action="store_true", help="also time the HTML pages")
+    parser.add_argument("--pose-stages", action="store_true",
+                        help="split the in-process transfer of a pose into its stages")
+    parser.add_argument("--pose-batch", type=int, default=64,
+                        help="--pose-stages: poses per transfer_many call (default 64)")
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="--pose-stages: rounds; the best is reported (default 3)")
+    parser.add_argument("--against", type=Path,
+                        help="--pose-stages: also measure this checkout's deftransfer, "
+                        "interleaved (a folder holding deftransfer/)")
+    parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--only", help="run only datasets whose name contains this")
     parser.add_argument("--repeat", type=int, default=3,
                         help="whole jobs per dataset; the best time is reported (default 3)")
     args = parser.parse_args()
+    if args.pose_stages:
+        return pose_stages_main(args)
     if args.scale:
         args.solvers = args.solvers or "auto-fast,auto-default-install"
         return scale_main(args)
