@@ -96,6 +96,10 @@ class Transfer:
     * Constrained vertices are eliminated unknowns too. A constraint set that is
       the same for every pose (``follow``, ``fixed``) keeps the one factorisation;
       ``still`` changes the set per pose, and each new set costs a factorisation.
+    * Everything that does not depend on the pose is built here, so the poses of a
+      :meth:`transfer_many` call cost a few array operations and sparse products
+      together and one back-substitution each; a pose's result is the same, bit for
+      bit, in any batch (a long clip can be streamed in chunks).
     """
 
     def __init__(
@@ -158,9 +162,10 @@ class Transfer:
         self._cache: OrderedDict[bytes, FixedSolver] = OrderedDict()
         #: Factorisations of the target's system so far (1, plus one per new `still` set).
         self.factorisations = 1
-        #: Seconds spent in each stage of :meth:`transfer_many` so far: "frames" (the
-        #: source's frames and gradients), "rhs" (right-hand sides), "still" (pose-dependent
-        #: constraint sets), "solve" (back-substitutions), "placement" (parts and orphans).
+        #: Seconds spent in each stage of :meth:`transfer_many` so far: "frames" (pose
+        #: checks, the source's motion, frames and gradients), "rhs" (right-hand sides),
+        #: "still" (pose-dependent constraint sets), "solve" (back-substitutions),
+        #: "placement" (parts and orphans).
         self.timings: dict[str, float] = {}
         #: The clock :attr:`timings` reads: wall time; ``time.process_time`` for CPU time.
         self.clock = time.perf_counter
@@ -377,6 +382,8 @@ class Transfer:
         clock = self.clock()
         poses = checked_poses(poses, len(self.V_source))
         P, n_t = len(poses), len(self.V_target)
+        if P == 0:
+            return np.zeros((0, n_t, 3))
         moves = poses - self.V_source
         # Source motion in the target's frame, per pose: s R (pose - reference).
         motion = self.similarity.apply_vectors(moves)
@@ -386,7 +393,7 @@ class Transfer:
         rhs = _pose_major(rhs.reshape(n_t, 3, P))
         clock = self._lap("rhs", clock)
         tolerance = self.constraints.still_tolerance
-        if tolerance is None or P == 0:
+        if tolerance is None:
             group = np.zeros(P, np.int64)
             known = self._base_known
             held_part = np.broadcast_to(self._base_held, (P, self._n_parts))
@@ -516,8 +523,8 @@ class HarmonicFill:
 
     def rhs(self, stacked: np.ndarray, P: int) -> np.ndarray | float:
         """The uncovered triangles' part of the right-hand side for stacked source gradients
-        (3k, 3P) of P poses: (n, 3P), or 0 when every triangle is
-        covered. One solve per pose, so a pose's result does not depend on the others."""
+        (3k, 3P) of P poses: (n, 3P), or 0 when every triangle is covered. One solve per
+        pose, so a pose's result does not depend on the others."""
         if self._factor is None:
             return 0.0
         k = stacked.shape[0] // 3

@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import cylinder, icosphere, random_rotation
+from conftest import bend, cylinder, icosphere, random_rotation
 
 from deftransfer.geometry import (
     bbox_diagonal,
@@ -8,6 +8,7 @@ from deftransfer.geometry import (
     deformation_gradients,
     degenerate_triangles,
     face_normals,
+    frame_columns,
     frame_inverses,
     triangle_adjacency,
     triangle_frames,
@@ -38,6 +39,24 @@ def test_frame_fourth_vertex_is_sqrt_scaled_normal():
     F = np.array([[0, 1, 2]])
     frame = triangle_frames(V, F)[0]
     np.testing.assert_allclose(frame[:, 2], [0, 0, 2.0])  # n = (0,0,4), |n|^0.5 = 2
+
+
+def test_frame_columns_of_many_poses_are_each_poses_frames_bit_for_bit(rng):
+    V, F = icosphere(2)
+    F = np.vstack([F, [[0, 0, 1]], [[0, 1, 1]]])  # degenerate: zero fourth column
+    poses = np.stack([bend(V, a) @ random_rotation(rng).T for a in (0.1, 0.5, 0.9, 1.3, 2.0)])
+    E = frame_columns(np.ascontiguousarray(poses.transpose(1, 2, 0)), F)  # (m, 3, 3, P)
+    for p, pose in enumerate(poses):
+        np.testing.assert_array_equal(E[..., p].transpose(0, 2, 1), triangle_frames(pose, F))
+    assert (E[-2:, 2] == 0).all()
+    # Bit for bit what np.cross and np.linalg.norm give (the frames before batching).
+    a, b, c = (poses[2][F[:-2, i]] for i in range(3))
+    n = np.cross(b - a, c - a)
+    want = np.stack([b - a, c - a, n / np.sqrt(np.linalg.norm(n, axis=1, keepdims=True))], 2)
+    np.testing.assert_array_equal(triangle_frames(poses[2], F[:-2]), want)
+    # The columns of a few poses are those of each pose alone, in any company.
+    np.testing.assert_array_equal(
+        frame_columns(np.ascontiguousarray(poses[1:3].transpose(1, 2, 0)), F), E[..., 1:3])
 
 
 def test_adjacency_lists_nonmanifold_pairs_once():

@@ -14,6 +14,7 @@ from deftransfer.validate import (
     checked_markers,
     checked_mesh,
     checked_pose,
+    checked_poses,
     checked_rotation,
     checked_vertices,
 )
@@ -48,6 +49,21 @@ def test_checked_pose_names_the_pose():
     P[7, 2] = np.nan
     with pytest.raises(PoseError, match=r"walk\.obj: vertex 7 has a non-finite coordinate"):
         checked_pose(P, 42, "walk.obj")
+
+
+def test_checked_poses_names_the_first_bad_pose_and_vertex():
+    V, _ = icosphere(1)
+    poses = np.stack([V] * 4)
+    poses[3, 2, 0] = np.inf
+    poses[1, 9, 1] = np.nan
+    poses[1, 30, 2] = np.nan
+    with pytest.raises(PoseError, match=r"^pose 1: vertex 9 has a non-finite coordinate"):
+        checked_poses(poses, 42)
+    with pytest.raises(PoseError, match=r"^pose 0: has 41 vertices, the source reference has 42"):
+        checked_poses(poses[:, :-1], 42)
+    with pytest.raises(ValueError, match=r"poses must have shape \(P, n, 3\)"):
+        checked_poses(V, 42)
+    assert checked_poses(poses[:1].astype(np.float32), 42).dtype == np.float64
 
 
 def test_vertices_are_cast_then_checked():
