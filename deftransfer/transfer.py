@@ -390,6 +390,7 @@ class Transfer:
         stacked = self._stacked_gradients(poses)
         clock = self._lap("frames", clock)
         rhs = self._rhs_covered @ stacked + self._fill.rhs(stacked, P)
+        del stacked  # the largest array of a call: 9 values per source triangle and pose
         rhs = _pose_major(rhs.reshape(n_t, 3, P))
         clock = self._lap("rhs", clock)
         tolerance = self.constraints.still_tolerance
