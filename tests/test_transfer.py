@@ -105,8 +105,11 @@ def test_similarity_pose_transfers_as_similarity(rng, pair_weight):
     A = 1.7 * random_rotation(rng)
     t = np.array([0.3, -2.0, 5.0])
     out = solver.transfer(Vs @ A.T + t)
-    # In the target's frame the map is R A R^T, R the rest-pose similarity's rotation.
+    # In the target's frame the map is R A R^T, R the rest-pose similarity's rotation:
+    # so is every source gradient.
     sim = solver.similarity
+    R_A_Rt = sim.rotation @ A @ sim.rotation.T
+    assert np.abs(solver.gradients(Vs @ A.T + t) - R_A_Rt).max() < 1e-10
     expected = Vt @ (sim.rotation @ A @ sim.rotation.T).T
     got = out - out.mean(0)
     assert np.abs(got - (expected - expected.mean(0))).max() < 1e-8 * bbox_diagonal(expected)
