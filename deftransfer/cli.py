@@ -124,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_markers(sub.add_parser, [common])
     _add_demo(sub.add_parser, [common, html, fmt])
     _add_view(sub.add_parser, [common])
+    _add_blender(sub.add_parser, [common])
     return parser
 
 
@@ -300,6 +301,14 @@ def _add_view(add: AddParser, parents: Parents) -> None:
     p.add_argument("--open", action="store_true", help="open it in the default browser")
 
 
+def _add_blender(add: AddParser, parents: Parents) -> None:
+    p = add("blender", parents=parents, help="write the Blender add-on's zip",
+            description="Write DIR/deftransfer_blender.zip, the add-on for Blender 4.2 to 5.x: "
+            "install it with Edit > Preferences > Add-ons > Install from Disk (docs/blender.md).")
+    p.add_argument("--out", default=".", metavar="DIR",
+                   help="output folder (default: the current folder)")
+
+
 @contextlib.contextmanager
 def _warnings_to_stderr() -> Iterator[None]:
     def show(message, category, filename, lineno, file=None, line=None):
@@ -448,6 +457,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return _cmd_run(args, config=DEMO_CONFIG)
 
 
+def _cmd_blender(args: argparse.Namespace) -> int:
+    from .pipeline import run_blender_addon
+
+    report = run_blender_addon(args.out)
+    _print_notes(report)
+    print(f"Blender add-on: {printable(report.files[0].resolve())}; install it in Blender "
+          "with Edit > Preferences > Add-ons > Install from Disk")
+    return 0
+
+
 def _cmd_view(args: argparse.Namespace) -> int:
     from .pipeline import run_view
 
@@ -483,6 +502,7 @@ _COMMANDS = {
     "markers": _cmd_markers,
     "demo": _cmd_demo,
     "view": _cmd_view,
+    "blender": _cmd_blender,
 }
 
 

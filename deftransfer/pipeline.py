@@ -26,6 +26,7 @@ from .errors import (
     DeftransferWarning,
     MarkerError,
     MeshError,
+    PoseError,
 )
 from .geometry import bbox_diagonal, surface_size
 from .io import (
@@ -171,7 +172,7 @@ def _obj_header(target: Mesh, pose: str, corr_path: Path) -> str:
 
 def run_correspond(
     source_path: str | os.PathLike | Mesh,
-    target_path: str | os.PathLike,
+    target_path: str | os.PathLike | Mesh,
     markers: str | os.PathLike | np.ndarray,
     *,
     out_dir: str | os.PathLike,
@@ -184,11 +185,12 @@ def run_correspond(
 ) -> tuple[Report, StoredCorrespondence]:
     """``deftransfer correspond``: write ``out_dir/correspondence.npz`` (and its page).
 
-    With ``shared``, outputs are staged there and committed by the caller. The
-    marker checks (:mod:`deftransfer.diagnostics`) warn (DeftransferWarning); with
-    ``strict`` they raise a MarkerError instead and nothing is written. Their notes (too
-    few pairs to check), like the rotation's, go into ``Report.notes``; ``strict`` lets
-    them pass.
+    The meshes are OBJ files or meshes already read (a mesh from arrays, e.g. the
+    Blender add-on's, corresponds as the same OBJ would). With ``shared``, outputs are
+    staged there and committed by the caller. The marker checks
+    (:mod:`deftransfer.diagnostics`) warn (DeftransferWarning); with ``strict`` they
+    raise a MarkerError instead and nothing is written. Their notes (too few pairs to
+    check), like the rotation's, go into ``Report.notes``; ``strict`` lets them pass.
     """
     progress = Progress(quiet)
     out_dir = Path(out_dir)
@@ -196,7 +198,7 @@ def run_correspond(
     _finish_interrupted(out_dir, report)
     with _timed(report, "load"):
         source = source_path if isinstance(source_path, Mesh) else read_obj(source_path)
-        target = read_obj(target_path)
+        target = target_path if isinstance(target_path, Mesh) else read_obj(target_path)
         M, where = _input_markers(markers, markers_name, source=source, target=target)
     inputs = [("source mesh", source.path), ("target mesh", target.path),
               ("marker file", None if isinstance(markers, np.ndarray) else markers)]
@@ -431,13 +433,10 @@ def run_transfer(
         if any(fmt.name == "obj" for fmt in writers):
             refuse_early(shared or Staging(inputs),
                          [(out_dir / f"{name}.obj", obj_replaces) for name in read.names])
-        V_poses, scale = scaled_poses(read.V, source, pose_scale, str(pose_paths[0].parent))
-        if shapes:
-            constraints = (Constraints() if constraints is None else constraints).for_shapes()
-    report.counts["pose_scale"] = scale
-    results = _transferred(stored, target, V_poses, constraints=constraints, solver=solver,
-                           pair_weight=pair_weight,
-                           progress=progress, report=report)
+    V_poses, results = _scaled_and_transferred(
+        stored, target, source, read.V, where=str(pose_paths[0].parent), pose_scale=pose_scale,
+        shapes=shapes, constraints=constraints, solver=solver, pair_weight=pair_weight,
+        progress=progress, report=report)
     with _staging(shared, inputs, report) as stage:
         with _timed(report, "write"):
             posed = _posed_target(target, results, read, stored.path,
@@ -449,6 +448,54 @@ def run_transfer(
                                                  V_poses, results, progress,
                                                  downloads=downloads, shapes=shapes, fps=fps)
     return report, results
+
+
+def transfer_arrays(
+    stored: StoredCorrespondence,
+    V_poses: np.ndarray,
+    *,
+    shapes: bool = False,
+    pose_scale: float | str | None = None,
+    constraints: Constraints | None = None,
+    solver: str | None = None,
+    pair_weight: str | None = None,
+    quiet: bool = True,
+    where: str = "poses",
+) -> tuple[Report, np.ndarray]:
+    """``deftransfer transfer`` of poses given as arrays, without files: the target in
+    every pose of ``V_poses`` (P, n, 3), in the source reference's vertex order.
+
+    The same steps as :func:`run_transfer` (the pose scale check, ``still`` on for
+    ``shapes``, one factorisation); ``where`` names the poses in warnings. The caller
+    writes the results (the Blender add-on: as shape keys or a point cache).
+    """
+    report = Report(out_dir=stored.path.parent)
+    target, source = _target_mesh(stored), _source_reference(stored)
+    V = np.asarray(V_poses, np.float64)
+    if V.ndim != 3 or V.shape[1:] != source.V.shape:
+        raise PoseError(f"{where}: {V.shape[1] if V.ndim == 3 else '?'} vertices per pose, "
+                          f"the source reference has {len(source.V)}; the poses must be of "
+                          "the source reference", parameter="poses")
+    _, results = _scaled_and_transferred(
+        stored, target, source, V, where=where, pose_scale=pose_scale, shapes=shapes,
+        constraints=constraints, solver=solver, pair_weight=pair_weight,
+        progress=Progress(quiet), report=report)
+    return report, results
+
+
+def _scaled_and_transferred(
+    stored: StoredCorrespondence, target: Mesh, source: Mesh, V: np.ndarray, *, where: str,
+    pose_scale: float | str | None, shapes: bool, constraints: Constraints | None,
+    solver: str | None, pair_weight: str | None, progress: Progress, report: Report,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The poses at the source's size and the target in each (``still`` on for shapes)."""
+    V_poses, scale = scaled_poses(V, source, pose_scale, where)
+    if shapes:
+        constraints = (Constraints() if constraints is None else constraints).for_shapes()
+    report.counts["pose_scale"] = scale
+    results = _transferred(stored, target, V_poses, constraints=constraints, solver=solver,
+                           pair_weight=pair_weight, progress=progress, report=report)
+    return V_poses, results
 
 
 def _given_correspondence(
@@ -775,3 +822,22 @@ def _index_page(
     else:
         page = web.index_html(title="deftransfer results", links=every, summary=summary)
     return page.encode()
+
+
+# --------------------------------------------------------------------------------------
+# The Blender add-on
+
+
+def run_blender_addon(out_dir: str | os.PathLike) -> Report:
+    """``deftransfer blender``: write ``out_dir/deftransfer_blender.zip``, the add-on to
+    install in Blender (Edit > Preferences > Add-ons > Install from Disk). It replaces
+    only an add-on zip this command wrote."""
+    from .io import ZIP_NAME, addon_zip_bytes, is_addon_zip
+
+    out_dir = Path(out_dir)
+    report = Report(out_dir=out_dir)
+    _finish_interrupted(out_dir, report)
+    with Staging() as stage:
+        stage.add(out_dir / ZIP_NAME, addon_zip_bytes(), replaces=is_addon_zip)
+        report.files = stage.commit()
+    return report

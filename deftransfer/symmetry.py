@@ -150,3 +150,24 @@ def mirror_symmetry(V: np.ndarray, *, tolerance: float = SYMMETRY_TOLERANCE,
     if error > tolerance:
         return None
     return Symmetry(point=point, normal=normal, error=error, mirror=mirror.astype(np.int64))
+
+
+def mirrored_pairs(markers: np.ndarray, source: Symmetry, target: Symmetry) -> np.ndarray:
+    """The mirror images of marker pairs that are not in ``markers`` yet, (j, 2): the pair
+    ``(s, t)`` mirrors to ``(source.mirror[s], target.mirror[t])``. Pairs on the plane
+    (their own image) and images whose source vertex is already used are left out, as
+    the marker picker's mirror-all does.
+
+    Examples
+    --------
+    >>> plane = Symmetry(point=np.zeros(3), normal=np.eye(3)[0], error=0.0,
+    ...                  mirror=np.array([1, 0, 2]))
+    >>> mirrored_pairs(np.array([[0, 0], [2, 2]]), plane, plane).tolist()
+    [[1, 1]]
+    """
+    M = np.asarray(markers, np.int64).reshape(-1, 2)
+    images = np.stack([source.mirror[M[:, 0]], target.mirror[M[:, 1]]], axis=1)
+    new = ~np.isin(images[:, 0], M[:, 0])
+    images = images[new]
+    _, first = np.unique(images[:, 0], return_index=True)
+    return images[np.sort(first)]

@@ -211,3 +211,27 @@ def test_no_module_imports_what_only_one_system_has():
              if name.split(".")[0] in ONE_SYSTEM_ONLY]
     assert not found, ("modules importing what only one system has (import it inside the "
                        "function that needs it):\n" + "\n".join(found))
+
+
+#: Modules only Blender's Python has: the add-on's modules (deftransfer.blender) import
+#: them, no other module of the package may.
+BLENDER_ONLY = {"bpy", "bmesh", "blf", "gpu", "gpu_extras", "mathutils", "bpy_extras",
+                "addon_utils"}
+
+
+def test_only_the_blender_add_on_imports_blender():
+    graph = import_graph()
+    modules = module_files(ROOT / PACKAGE, (PACKAGE,))
+    addon = {m for m in modules if m.startswith(f"{PACKAGE}.blender")}
+    found = [f"{module}:{line}: import {name}" for module in sorted(set(modules) - addon)
+             for name, _, line in imports(module, modules[module])
+             if name.split(".")[0] in BLENDER_ONLY]
+    found += [f"{module} imports {', '.join(sorted(graph[module] & addon))}"
+              for module in sorted(set(modules) - addon) if graph[module] & addon]
+    assert not found, "Blender's modules imported outside deftransfer.blender:\n" + "\n".join(
+        found)
+    # The add-on's package itself imports none at import time (Blender reads its
+    # bl_info, and `deftransfer blender` its files, outside Blender).
+    init = modules[f"{PACKAGE}.blender"]
+    assert not [name for name, _ in module_level_imports(init)
+                if name.split(".")[0] in BLENDER_ONLY]

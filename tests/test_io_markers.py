@@ -126,3 +126,13 @@ def test_a_marker_file_in_an_unknown_format_lists_the_formats(tmp_path, name, te
         read_markers(path)
     assert ".txt" in str(err.value) and ".cons" in str(err.value) and "YAML" in str(err.value)
     assert "\n" not in str(err.value)
+
+
+def test_markers_yaml_reads_back(tmp_path):
+    from deftransfer.io import markers_yaml
+
+    M = np.array([[5, 7], [0, 3], [12, 12]])
+    path = tmp_path / "m.yml"
+    path.write_text(markers_yaml(M, "two lines\nof header"))
+    np.testing.assert_array_equal(read_markers(path), M)
+    assert path.read_text().startswith("# two lines\n# of header\nmarkers:\n")

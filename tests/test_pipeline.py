@@ -140,3 +140,26 @@ def test_an_output_folder_that_is_a_file_or_under_one_is_refused(inputs, tmp_pat
         run_transfer([inputs / "p1.obj"], out_dir=blocker / "o", html=False,
                      correspondence=inputs / "corr" / "correspondence.npz")
     assert blocker.read_text() == "x" and os.listdir(tmp_path) == ["results"]
+
+
+def test_transfer_arrays_gives_the_files_transfer_and_its_checks(inputs, tmp_path):
+    from deftransfer.io import load_correspondence, mesh_from_arrays
+    from deftransfer.pipeline import transfer_arrays
+
+    poses = [inputs / "p1.obj", inputs / "p2.obj"]
+    _, from_files = run_transfer(poses, out_dir=tmp_path / "o", html=False, shapes=True,
+                                 correspondence=inputs / "corr" / "correspondence.npz")
+    stored = load_correspondence(inputs / "corr" / "correspondence.npz")
+    V = np.stack([read_obj(p).V for p in poses])
+    report, results = transfer_arrays(stored, V, shapes=True)
+    np.testing.assert_array_equal(results, from_files)
+    assert report.counts["poses"] == 2 and report.files == []
+    with pytest.raises(PoseError, match="the source reference has 162"):
+        transfer_arrays(stored, V[:, :100])
+    # A correspondence of meshes given as arrays (no files) is the same as of the OBJs.
+    source, target = read_obj(inputs / "src.obj"), read_obj(inputs / "tgt.obj")
+    _, arrays = run_correspond(mesh_from_arrays(source.V, source.F),
+                               mesh_from_arrays(target.V, target.F),
+                               np.stack([np.arange(12)] * 2, axis=1)[[0, 1, 2, 3, 7]],
+                               out_dir=tmp_path / "a", html=False)
+    np.testing.assert_array_equal(arrays.pairs, stored.pairs)

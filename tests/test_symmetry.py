@@ -56,3 +56,16 @@ def test_good_enough_finds_the_plane_the_full_search_finds(rng):
     fast = mirror_symmetry(P @ R.T + t, good_enough=0.005)
     assert abs(fast.normal @ full.normal) > 1 - 1e-12
     np.testing.assert_array_equal(fast.mirror, full.mirror)
+
+
+def test_mirrored_pairs_are_the_new_images_of_the_pairs():
+    from deftransfer.symmetry import mirrored_pairs
+
+    V, _ = icosphere(2)
+    V[:, 1:] += [0.3, 0.2] * V[:, 1:] ** 2  # the plane x = 0 only
+    s = mirror_symmetry(V)
+    assert np.abs(s.normal).round(6).tolist() == [1.0, 0.0, 0.0]
+    # The icosahedron's corners: 1 mirrors 0, 4 is on the plane, 10 mirrors 8.
+    M = np.array([[0, 0], [1, 1], [4, 4], [8, 8]])
+    assert mirrored_pairs(M, s, s).tolist() == [[10, 10]]
+    assert mirrored_pairs(M[[3, 3]], s, s).tolist() == [[10, 10]]  # images once

@@ -5,6 +5,7 @@ small frozen dataclasses; every problem is raised as a :mod:`deftransfer.errors`
 kind whose message names the file and the entry.
 
 =========================  =====================================================
+``addon``                  the Blender add-on's installable zip
 ``atomic``                 atomic writes of single files (temporary file, then rename)
 ``commit``                 all-or-nothing :class:`Staging` of a command's results into
                            its output folder, and what they may replace
@@ -28,6 +29,7 @@ nothing and runs nothing.
 from __future__ import annotations
 
 from ..mesh import DEFAULT_FPS, Mesh, ObjLayout, PoseSet, mesh_from_arrays
+from .addon import ADDON_NAME, ZIP_NAME, addon_zip_bytes, is_addon_zip
 from .atomic import write_bytes_atomic, write_text_atomic
 from .commit import Staging
 from .config import Config, read_config, read_yaml_mapping
@@ -44,7 +46,7 @@ from .correspondence_file import (
     stored_correspondence,
 )
 from .glb import glb_bytes, glb_poses
-from .markers import parse_markers, read_markers
+from .markers import markers_yaml, parse_markers, read_markers
 from .mtl import read_mtl
 from .npz import npz_bytes, npz_pose_bytes, npz_poses
 from .obj import (
@@ -77,6 +79,7 @@ from .registry import (
 obj_layout = obj_polygon_arrays
 
 __all__ = [
+    "ADDON_NAME",
     "ARRAYS",
     "CORRESPONDENCE_NAME",
     "Config",
@@ -93,12 +96,16 @@ __all__ = [
     "SIGNIFICANT_DIGITS",
     "Staging",
     "StoredCorrespondence",
+    "ZIP_NAME",
+    "addon_zip_bytes",
     "correspondence_bytes",
     "correspondence_meta",
     "correspondence_target",
     "glb_bytes",
     "glb_poses",
+    "is_addon_zip",
     "load_correspondence",
+    "markers_yaml",
     "mdd_bytes",
     "mdd_poses",
     "mesh_from_arrays",

@@ -207,3 +207,22 @@ def _markers_cons(text: str, path: Path) -> np.ndarray:
             f"{path}: the first line says {count} markers but {len(items)} follow; fix the count"
         )
     return _checked_markers(items, str(path))
+
+
+def markers_yaml(markers: np.ndarray, header: str = "") -> str:
+    """The YAML marker file of ``markers`` (k, 2), as the marker picker saves it: a
+    ``markers:`` list of ``"source:target"`` strings, 0-based, after ``header``'s lines
+    as comments. :func:`read_markers` reads it back.
+
+    Examples
+    --------
+    >>> print(markers_yaml(np.array([[12, 40], [3, 7]]), "made by hand"), end="")
+    # made by hand
+    markers:
+      - "12:40"
+      - "3:7"
+    """
+    M = np.asarray(markers, np.int64).reshape(-1, 2)
+    lines = [f"# {line}" for line in header.splitlines()]
+    lines += ["markers:"] + [f'  - "{s}:{t}"' for s, t in M.tolist()]
+    return "\n".join(lines) + "\n"

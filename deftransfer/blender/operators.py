@@ -1,0 +1,382 @@
+"""The add-on's operators (``bpy.ops.deftransfer.*``): edit the marker pairs, load and
+save them in the CLI's format, and transfer shape keys or animation.
+
+Each runs synchronously, with Blender's progress indicator (the numbers at the mouse
+cursor); in background mode (``bpy.app.background``) scripts call them as they are.
+Problems a user can fix are reported in the info area (``self.report``), the
+message naming the fix, and the operator is cancelled.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from pathlib import Path
+
+import bpy
+import numpy as np
+from bpy.props import IntProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper, ImportHelper
+
+from deftransfer.errors import DeftransferError
+from deftransfer.io import (
+    CORRESPONDENCE_NAME,
+    PoseSet,
+    Staging,
+    markers_yaml,
+    output_format,
+    read_markers,
+    write_text_atomic,
+)
+from deftransfer.io.commit import format_result_for
+from deftransfer.mesh import Mesh
+from deftransfer.validate import checked_markers, unique_markers
+
+from . import engine, meshdata, props
+
+#: The custom property of the target that names the correspondence it was given last.
+CACHE_PROPERTY = "deftransfer_correspondence"
+#: The name of the Mesh Cache modifier Transfer Animation adds to the target.
+MODIFIER_NAME = "deftransfer"
+
+
+def _settings(context):
+    return context.scene.deftransfer
+
+
+def _report_lines(op, messages: engine.Messages) -> None:
+    for level, text in messages.lines:
+        op.report({level}, text)
+
+
+@contextlib.contextmanager
+def _progress(context, total: int) -> Iterator:
+    wm = context.window_manager
+    wm.progress_begin(0, total)
+    try:
+        yield wm.progress_update
+    finally:
+        wm.progress_end()
+
+
+class _Reported:
+    """``execute`` runs ``run``; a :class:`DeftransferError` is reported, not raised."""
+
+    def execute(self, context):
+        try:
+            return self.run(context)
+        except DeftransferError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+
+
+def _active_vertex(obj) -> int:
+    """The active selected vertex of ``obj`` (edit mode), else its only selected one."""
+    import bmesh
+
+    if obj is None or obj.mode != "EDIT":
+        raise DeftransferError(f"{getattr(obj, 'name', 'no object')}: not in edit mode; select "
+                               "the source and the target, Tab into edit mode and click a "
+                               "vertex on each (or give the vertex indices)")
+    bm = bmesh.from_edit_mesh(obj.data)
+    active = bm.select_history.active
+    if isinstance(active, bmesh.types.BMVert) and active.select:
+        return active.index
+    chosen = [v.index for v in bm.verts if v.select]
+    if len(chosen) != 1:
+        raise DeftransferError(f"{obj.name}: {len(chosen)} vertices are selected and none is "
+                               "active; click the one vertex of the pair")
+    return chosen[0]
+
+
+class DEFTRANSFER_OT_add_pair(_Reported, bpy.types.Operator):
+    """Add a marker pair: the active vertex of the source and of the target (multi-object
+    edit mode), or the vertex indices given"""
+
+    bl_idname = "deftransfer.add_pair"
+    bl_label = "Add Pair"
+    bl_options = {"REGISTER", "UNDO"}
+
+    source_vertex: IntProperty(name="Source vertex", default=-1, min=-1,
+                               description="-1: the source's active selected vertex")
+    target_vertex: IntProperty(name="Target vertex", default=-1, min=-1,
+                               description="-1: the target's active selected vertex")
+
+    def run(self, context):
+        settings = _settings(context)
+        pair = []
+        for obj, index, role in ((settings.source, self.source_vertex, "source"),
+                                 (settings.target, self.target_vertex, "target")):
+            if obj is None:
+                raise DeftransferError(f"no {role} object; choose it in the deftransfer panel")
+            index = _active_vertex(obj) if index < 0 else index
+            if index >= len(obj.data.vertices):
+                raise DeftransferError(f"{obj.name}: has no vertex {index} (it has "
+                                       f"{len(obj.data.vertices)}, 0-based)")
+            pair.append(index)
+        M = props.marker_array(settings)
+        if (M == pair).all(axis=1).any():
+            self.report({"INFO"}, f"pair {pair[0]}:{pair[1]} is in the list already")
+            return {"CANCELLED"}
+        unique_markers(np.vstack([M, [pair]]), engine.MARKERS_NAME)
+        new = settings.markers.add()
+        new.source_vertex, new.target_vertex = pair
+        settings.active_marker = len(settings.markers) - 1
+        return {"FINISHED"}
+
+
+class DEFTRANSFER_OT_remove_pair(_Reported, bpy.types.Operator):
+    """Remove the selected marker pair"""
+
+    bl_idname = "deftransfer.remove_pair"
+    bl_label = "Remove Pair"
+    bl_options = {"REGISTER", "UNDO"}
+
+    index: IntProperty(name="Pair", default=-1, min=-1, description="-1: the selected pair")
+
+    def run(self, context):
+        settings = _settings(context)
+        k = settings.active_marker if self.index < 0 else self.index
+        if not 0 <= k < len(settings.markers):
+            raise DeftransferError("no marker pair selected; select one in the list")
+        settings.markers.remove(k)
+        settings.active_marker = max(0, min(k, len(settings.markers) - 1))
+        return {"FINISHED"}
+
+
+def _checked(M: np.ndarray, settings, where: str) -> np.ndarray:
+    """``M`` checked against the vertex counts of the panel's source and target."""
+    if settings.source is None or settings.target is None:
+        return M
+    return checked_markers(M, n_source=len(settings.source.data.vertices),
+                           n_target=len(settings.target.data.vertices), where=where)
+
+
+class DEFTRANSFER_OT_load_markers(_Reported, bpy.types.Operator, ImportHelper):
+    """Load marker pairs from a marker file of the CLI (YAML, .txt or .cons), replacing
+    the list"""
+
+    bl_idname = "deftransfer.load_markers"
+    bl_label = "Load Markers"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filter_glob: StringProperty(default="*.yml;*.yaml;*.txt;*.cons", options={"HIDDEN"})
+
+    def run(self, context):
+        M = read_markers(self.filepath)
+        M = _checked(M, _settings(context), f"{self.filepath}: markers")
+        props.set_markers(_settings(context), M)
+        self.report({"INFO"}, f"{len(M)} marker pairs loaded from {self.filepath}")
+        return {"FINISHED"}
+
+
+class DEFTRANSFER_OT_save_markers(_Reported, bpy.types.Operator, ExportHelper):
+    """Save the marker pairs as a YAML marker file for the CLI (deftransfer correspond)"""
+
+    bl_idname = "deftransfer.save_markers"
+    bl_label = "Save Markers"
+
+    filename_ext = ".yml"
+    filter_glob: StringProperty(default="*.yml;*.yaml", options={"HIDDEN"})
+
+    def run(self, context):
+        settings = _settings(context)
+        M = props.marker_array(settings)
+        if not len(M):
+            raise DeftransferError("no marker pairs to save; add some first")
+        names = [getattr(settings.source, "name", "?"), getattr(settings.target, "name", "?")]
+        write_text_atomic(self.filepath, markers_yaml(
+            M, f"deftransfer markers (Blender add-on): source {names[0]} : target "
+               f"{names[1]} vertex pairs, 0-based"))
+        self.report({"INFO"}, f"{len(M)} marker pairs saved to {self.filepath}")
+        return {"FINISHED"}
+
+
+def _source_target(settings) -> tuple[Mesh, Mesh]:
+    if settings.source is None or settings.target is None:
+        raise DeftransferError("choose the source and the target mesh in the deftransfer panel")
+    if settings.source == settings.target:
+        raise DeftransferError(f"{settings.source.name}: is both source and target; choose "
+                               "another target")
+    return meshdata.mesh_of(settings.source), meshdata.mesh_of(settings.target)
+
+
+class DEFTRANSFER_OT_mirror_pairs(_Reported, bpy.types.Operator):
+    """Add the mirror image of every pair (both meshes need a plane of mirror symmetry), as
+    the marker picker's mirror does"""
+
+    bl_idname = "deftransfer.mirror_pairs"
+    bl_label = "Mirror Pairs"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def run(self, context):
+        if not engine.library_available():
+            raise DeftransferError("mirroring needs the deftransfer library in Blender's Python "
+                                   "(SciPy); pip install deftransfer into it")
+        from deftransfer.diagnostics import marker_symmetries
+        from deftransfer.symmetry import mirrored_pairs
+
+        settings = _settings(context)
+        source, target = _source_target(settings)
+        M = _checked(props.marker_array(settings), settings, engine.MARKERS_NAME)
+        planes = marker_symmetries(source.V, target.V)
+        if planes[0] is None or planes[1] is None:
+            raise DeftransferError("no plane of mirror symmetry was found on both meshes; add "
+                                   "the pairs of the other side by hand")
+        new = mirrored_pairs(M, *planes)
+        if not len(new):
+            self.report({"INFO"}, "every pair has its mirror image already")
+            return {"CANCELLED"}
+        props.set_markers(settings, np.vstack([M, new]))
+        settings.active_marker = len(M)
+        self.report({"INFO"}, f"{len(new)} mirrored pairs added ({len(M)}-"
+                              f"{len(M) + len(new) - 1}): check them")
+        return {"FINISHED"}
+
+
+def _engine(context) -> engine.LibraryEngine | engine.ExecutableEngine:
+    prefs = props.preferences(context)
+    return engine.engine_for(prefs.engine if prefs else "AUTO",
+                             prefs.executable if prefs else "")
+
+
+def _corresponded(context, compute, messages: engine.Messages) -> tuple[Path, Mesh, Mesh]:
+    """The folder of the correspondence of the panel's meshes and markers: the target's
+    cached one while they are unchanged, else a new one."""
+    settings = _settings(context)
+    source, target = _source_target(settings)
+    M = props.marker_array(settings)
+    if not len(M):
+        raise DeftransferError("no marker pairs; add some (or Load Markers) in the deftransfer "
+                               "panel")
+    M = _checked(M, settings, engine.MARKERS_NAME)
+    key = engine.cache_key(source, target, M)
+    folder = Path(bpy.app.tempdir or bpy.utils.user_resource("SCRIPTS")) / "deftransfer" / key
+    cached = settings.target.get(CACHE_PROPERTY) == key and (
+        folder / CORRESPONDENCE_NAME).is_file()
+    if cached:
+        messages.info("correspondence: the target's, unchanged meshes and markers")
+    else:
+        compute.correspond(source, target, M, folder, messages)
+        settings.target[CACHE_PROPERTY] = key
+    return folder, source, target
+
+
+class DEFTRANSFER_OT_transfer_shape_keys(_Reported, bpy.types.Operator):
+    """Transfer every shape key of the source but its basis onto the target, as shape keys
+    of the same names (blendshapes: the vertices a shape does not move stay still)"""
+
+    bl_idname = "deftransfer.transfer_shape_keys"
+    bl_label = "Transfer Shape Keys"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def run(self, context):
+        settings = _settings(context)
+        compute, messages = _engine(context), engine.Messages()
+        if settings.source is None:
+            raise DeftransferError("choose the source mesh in the deftransfer panel")
+        names, V_poses = meshdata.shape_keys(settings.source)
+        with _progress(context, 3) as step:
+            folder, _, _ = _corresponded(context, compute, messages)
+            step(1)
+            results = compute.transfer(folder, V_poses, shapes=True, messages=messages)
+            step(2)
+            meshdata.set_shape_keys(settings.target, names, results)
+            step(3)
+        messages.info(f"{len(names)} shape keys transferred from {settings.source.name} onto "
+                      f"{settings.target.name} ({compute.name})")
+        _report_lines(self, messages)
+        return {"FINISHED"}
+
+
+class DEFTRANSFER_OT_transfer_animation(_Reported, bpy.types.Operator):
+    """Animate the target with the source's evaluated mesh of every frame (armature, shape
+    keys, modifiers): a PC2 point cache played by a Mesh Cache modifier on the target"""
+
+    bl_idname = "deftransfer.transfer_animation"
+    bl_label = "Transfer Animation"
+    bl_options = {"REGISTER", "UNDO"}
+
+    frame_start: IntProperty(name="Start", default=-1,
+                             description="First frame (-1: the scene's start)")
+    frame_end: IntProperty(name="End", default=-1,
+                           description="Last frame (-1: the scene's end)")
+    folder: StringProperty(name="Folder", subtype="DIR_PATH", default="",
+                           description="Where the PC2 goes (empty: the panel's point cache "
+                           "folder, else beside the .blend file)")
+
+    def run(self, context):
+        scene, settings = context.scene, _settings(context)
+        start = scene.frame_start if self.frame_start < 0 else self.frame_start
+        end = scene.frame_end if self.frame_end < 0 else self.frame_end
+        if end < start:
+            raise DeftransferError(f"frames {start} to {end}: the end is before the start")
+        out = self._folder(settings)
+        compute, messages = _engine(context), engine.Messages()
+        frames = range(start, end + 1)
+        with _progress(context, len(frames) + 2) as step:
+            folder, source, target = _corresponded(context, compute, messages)
+            V_frames = meshdata.evaluated_frames(context, settings.source, frames,
+                                                 len(source.V), step=step)
+            results = compute.transfer(folder, V_frames, shapes=False, messages=messages)
+            step(len(frames) + 1)
+            path = self._write(out, settings.target, target, results)
+        self._modifier(settings.target, path, start)
+        messages.info(f"{len(frames)} frames ({start}-{end}) of {settings.source.name} "
+                      f"transferred onto {settings.target.name}: {path} ({compute.name})")
+        _report_lines(self, messages)
+        return {"FINISHED"}
+
+    def _folder(self, settings) -> Path:
+        chosen = self.folder or settings.cache_folder
+        if chosen:
+            return Path(bpy.path.abspath(chosen))
+        if not bpy.data.filepath:
+            raise DeftransferError("the .blend file is not saved: save it (the PC2 goes beside "
+                                   "it) or choose a point cache folder")
+        return Path(bpy.path.abspath("//"))
+
+    @staticmethod
+    def _write(out: Path, obj, target: Mesh, results: np.ndarray) -> Path:
+        """Write ``<target>.pc2`` through the staged commit (it replaces only a point
+        cache of this target's vertex count)."""
+        name = bpy.path.clean_name(obj.name)
+        poses = PoseSet(mesh=target, V_poses=results, name=name,
+                        names=tuple(f"{name}-{k + 1:04d}" for k in range(len(results))))
+        fmt = output_format("pc2")
+        with Staging() as stage:
+            for file_name, data in fmt.write(poses):
+                stage.add(out / file_name, data, replaces=format_result_for(fmt, target, None))
+            (path,) = stage.commit()
+        return path
+
+    @staticmethod
+    def _modifier(obj, path: Path, start: int) -> None:
+        """A Mesh Cache modifier (first in the stack) playing ``path`` so that the target at
+        frame ``start + k`` is the source's: the modifier plays sample k at frame Frame
+        Start + k."""
+        mod = obj.modifiers.get(MODIFIER_NAME) or obj.modifiers.new(MODIFIER_NAME, "MESH_CACHE")
+        mod.cache_format = "PC2"
+        mod.filepath = bpy.path.relpath(str(path)) if bpy.data.filepath else str(path)
+        mod.time_mode, mod.play_mode = "FRAME", "SCENE"
+        mod.frame_scale = 1.0
+        mod.frame_start = start
+        mod.interpolation = "NONE"
+        index = list(obj.modifiers).index(mod)
+        if index:
+            obj.modifiers.move(index, 0)
+
+
+CLASSES = (DEFTRANSFER_OT_add_pair, DEFTRANSFER_OT_remove_pair, DEFTRANSFER_OT_load_markers,
+           DEFTRANSFER_OT_save_markers, DEFTRANSFER_OT_mirror_pairs,
+           DEFTRANSFER_OT_transfer_shape_keys, DEFTRANSFER_OT_transfer_animation)
+
+
+def register() -> None:
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+
+
+def unregister() -> None:
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

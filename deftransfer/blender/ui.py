@@ -1,0 +1,140 @@
+"""The panel in the 3D view's sidebar (N > deftransfer), the list of marker pairs and
+the viewport overlay that draws the pairs as numbered points (not in background
+mode: there is no viewport)."""
+
+from __future__ import annotations
+
+import bpy
+
+from . import engine, props
+
+
+class DEFTRANSFER_UL_markers(bpy.types.UIList):
+    """One row per marker pair: its number, source vertex -> target vertex."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_property,
+                  index=0, flt_flag=0):
+        row = layout.row(align=True)
+        row.label(text=f"{index}")
+        row.prop(item, "source_vertex", text="")
+        row.label(text="", icon="FORWARD")
+        row.prop(item, "target_vertex", text="")
+
+
+class DEFTRANSFER_PT_panel(bpy.types.Panel):
+    """Source, target, marker pairs and the transfers."""
+
+    bl_label = "deftransfer"
+    bl_idname = "DEFTRANSFER_PT_panel"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "deftransfer"
+
+    def draw(self, context):
+        settings = context.scene.deftransfer
+        layout = self.layout
+        col = layout.column(align=True)
+        col.prop(settings, "source")
+        col.prop(settings, "target")
+        layout.label(text=f"Marker pairs ({len(settings.markers)})")
+        row = layout.row()
+        row.template_list("DEFTRANSFER_UL_markers", "", settings, "markers", settings,
+                          "active_marker", rows=5)
+        side = row.column(align=True)
+        side.operator("deftransfer.add_pair", text="", icon="ADD")
+        side.operator("deftransfer.remove_pair", text="", icon="REMOVE")
+        side.separator()
+        side.operator("deftransfer.mirror_pairs", text="", icon="MOD_MIRROR")
+        row = layout.row(align=True)
+        row.operator("deftransfer.load_markers", icon="FILE_FOLDER")
+        row.operator("deftransfer.save_markers", icon="FILE_TICK")
+        layout.prop(settings, "show_markers")
+        layout.separator()
+        layout.operator("deftransfer.transfer_shape_keys", icon="SHAPEKEY_DATA")
+        col = layout.column(align=True)
+        col.prop(settings, "cache_folder", text="")
+        op = col.operator("deftransfer.transfer_animation", icon="MOD_MESHDEFORM")
+        op.frame_start, op.frame_end = context.scene.frame_start, context.scene.frame_end
+        prefs = props.preferences(context)
+        choice = prefs.engine if prefs else "AUTO"
+        uses = ("library" if choice != "EXECUTABLE" and engine.library_available()
+                else "executable")
+        layout.label(text=f"Computes with the deftransfer {uses}", icon="INFO")
+
+
+# The overlay -------------------------------------------------------------------------
+
+_SOURCE_COLOUR, _TARGET_COLOUR = (1.0, 0.45, 0.1, 1.0), (0.1, 0.7, 1.0, 1.0)
+_handles: list = []
+
+
+def _marker_points(context) -> list[tuple[list, tuple, object]]:
+    """``(world positions, colour, object)`` of each end of the pairs to draw."""
+    settings = getattr(context.scene, "deftransfer", None)
+    if settings is None or not settings.show_markers or not len(settings.markers):
+        return []
+    M = props.marker_array(settings)
+    out = []
+    for obj, column, colour in ((settings.source, 0, _SOURCE_COLOUR),
+                                (settings.target, 1, _TARGET_COLOUR)):
+        if obj is None or obj.type != "MESH" or not obj.visible_get():
+            continue
+        n = len(obj.data.vertices)
+        idx = M[:, column]
+        ok = (idx >= 0) & (idx < n)
+        matrix = obj.matrix_world
+        points = [matrix @ obj.data.vertices[int(i)].co if good else None
+                  for i, good in zip(idx, ok, strict=True)]
+        out.append((points, colour, obj))
+    return out
+
+
+def _draw_points() -> None:
+    import gpu
+    from gpu_extras.batch import batch_for_shader
+
+    shader = gpu.shader.from_builtin("POINT_UNIFORM_COLOR")
+    gpu.state.point_size_set(8.0)
+    gpu.state.depth_test_set("NONE")
+    for points, colour, _ in _marker_points(bpy.context):
+        coords = [tuple(p) for p in points if p is not None]
+        if coords:
+            batch = batch_for_shader(shader, "POINTS", {"pos": coords})
+            shader.uniform_float("color", colour)
+            batch.draw(shader)
+    gpu.state.point_size_set(1.0)
+
+
+def _draw_numbers() -> None:
+    import blf
+    from bpy_extras.view3d_utils import location_3d_to_region_2d
+
+    context = bpy.context
+    region, view = context.region, context.region_data
+    if region is None or view is None:
+        return
+    font = 0
+    blf.size(font, 14)
+    for points, colour, _ in _marker_points(context):
+        blf.color(font, *colour)
+        for k, p in enumerate(points):
+            xy = None if p is None else location_3d_to_region_2d(region, view, p)
+            if xy is not None:
+                blf.position(font, xy.x + 6, xy.y + 6, 0)
+                blf.draw(font, str(k))
+
+
+def register() -> None:
+    bpy.utils.register_class(DEFTRANSFER_UL_markers)
+    bpy.utils.register_class(DEFTRANSFER_PT_panel)
+    if not bpy.app.background:
+        space = bpy.types.SpaceView3D
+        _handles.append(space.draw_handler_add(_draw_points, (), "WINDOW", "POST_VIEW"))
+        _handles.append(space.draw_handler_add(_draw_numbers, (), "WINDOW", "POST_PIXEL"))
+
+
+def unregister() -> None:
+    while _handles:
+        bpy.types.SpaceView3D.draw_handler_remove(_handles.pop(), "WINDOW")
+    bpy.utils.unregister_class(DEFTRANSFER_PT_panel)
+    bpy.utils.unregister_class(DEFTRANSFER_UL_markers)

@@ -1,0 +1,184 @@
+"""Run by a Python that has the ``bpy`` module (tests/test_blender_addon.py): the add-on in
+a real Blender, every operator, and what Blender then holds saved to an .npz.
+
+ARGS: in.npz out.npz. ``in.npz`` holds ``Vs, Fs, Vt, Ft`` (the meshes), ``shapes``
+(K, n, 3) and ``shape_names``, ``markers`` (the marker file's path), ``folder`` (for
+the .blend, the PC2 and saved markers) and ``mode``:
+
+* ``repo``: :func:`deftransfer.blender.register`, then every operator: pairs added
+  (by index and by the vertices selected in multi-object edit mode) and removed, a
+  row selected, markers saved, three of them mirrored, then the markers loaded again, shape keys
+  transferred (twice, and again after a marker changed: the correspondences made are
+  counted), and the animation of frames 2-5 (shape key values and a twist modifier,
+  keyed) transferred; the target's shape keys and the source's and target's
+  evaluated frames are saved;
+* ``zip``: ``in.npz``'s ``zip`` installed with ``bpy.ops.preferences.addon_install``
+  and enabled with ``addon_utils``, its preferences set to the executable ``exe``;
+  the markers loaded and the shape keys transferred.
+"""
+
+import sys
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+
+def mesh_object(name, V, F):
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(V.tolist(), [], F.tolist())
+    me.update()
+    obj = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def key_positions(obj):
+    blocks = obj.data.shape_keys.key_blocks
+    out = np.empty((len(blocks), len(obj.data.vertices) * 3), np.float32)
+    for k, block in enumerate(blocks):
+        block.data.foreach_get("co", out[k])
+    return [b.name for b in blocks], out.reshape(len(blocks), -1, 3)
+
+
+def evaluated(obj):
+    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    me = ev.to_mesh()
+    co = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", co)
+    ev.to_mesh_clear()
+    return co.reshape(-1, 3)
+
+
+def build_scene(data):
+    source = mesh_object("source", data["Vs"], data["Fs"])
+    target = mesh_object("target", data["Vt"], data["Ft"])
+    # Object transforms play no part (mesh-local coordinates).
+    source.location, source.rotation_euler = (3.0, 0.0, 0.0), (0.3, 0.0, 1.2)
+    target.scale = (2.0, 2.0, 2.0)
+    source.shape_key_add(name="Basis", from_mix=False)
+    for name, V in zip(data["shape_names"], data["shapes"], strict=True):
+        key = source.shape_key_add(name=str(name), from_mix=False)
+        key.data.foreach_set("co", V.astype(np.float32).ravel())
+    settings = bpy.context.scene.deftransfer
+    settings.source, settings.target = source, target
+    return source, target, settings
+
+
+def finished(result):
+    assert result == {"FINISHED"}, result
+
+
+def edit_mode_pair(source, target, s, t):
+    """add_pair() with vertex s active on the source, t on the target (multi-object edit)."""
+    import bmesh
+
+    view_layer = bpy.context.view_layer
+    for obj in (source, target):
+        obj.select_set(True)
+    view_layer.objects.active = source
+    bpy.ops.object.mode_set(mode="EDIT")
+    for obj, index in ((source, s), (target, t)):
+        bm = bmesh.from_edit_mesh(obj.data)
+        bm.verts.ensure_lookup_table()
+        for v in bm.verts:
+            v.select = False
+        bm.verts[index].select = True
+        bm.select_history.add(bm.verts[index])
+        bmesh.update_edit_mesh(obj.data)
+    finished(bpy.ops.deftransfer.add_pair())
+    bpy.ops.object.mode_set(mode="OBJECT")
+
+
+def repo(data, folder, out):
+    import deftransfer.blender
+    from deftransfer.blender import engine
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    deftransfer.blender.register()
+    source, target, settings = build_scene(data)
+    calls = []
+    correspond = engine.LibraryEngine.correspond
+    engine.LibraryEngine.correspond = lambda self, *a, **k: (calls.append(1),
+                                                             correspond(self, *a, **k))[1]
+    markers = str(data["markers"])
+    finished(bpy.ops.deftransfer.load_markers(filepath=markers))
+    out["loaded"] = [(p.source_vertex, p.target_vertex) for p in settings.markers]
+    finished(bpy.ops.deftransfer.add_pair(source_vertex=100, target_vertex=300))
+    edit_mode_pair(source, target, 101, 301)
+    out["added"] = [(p.source_vertex, p.target_vertex) for p in settings.markers][-2:]
+    settings.active_marker = len(settings.markers) - 1
+    finished(bpy.ops.deftransfer.remove_pair())
+    finished(bpy.ops.deftransfer.remove_pair())
+    out["after_remove"] = [(p.source_vertex, p.target_vertex) for p in settings.markers]
+    settings.active_marker = 2
+    out["selected"] = [[v.index for v in obj.data.vertices if v.select]
+                       for obj in (source, target)]
+    finished(bpy.ops.deftransfer.save_markers(filepath=str(folder / "saved.yml")))
+    for k in sorted(set(range(len(settings.markers))) - {0, 4, 8}, reverse=True):
+        finished(bpy.ops.deftransfer.remove_pair(index=k))
+    finished(bpy.ops.deftransfer.mirror_pairs())
+    out["mirrored"] = [(p.source_vertex, p.target_vertex) for p in settings.markers]
+    finished(bpy.ops.deftransfer.load_markers(filepath=markers))
+
+    finished(bpy.ops.deftransfer.transfer_shape_keys())
+    out["key_names"], out["key_co"] = key_positions(target)
+    finished(bpy.ops.deftransfer.transfer_shape_keys())  # unchanged: the cached one
+    settings.markers[0].target_vertex += 1
+    finished(bpy.ops.deftransfer.transfer_shape_keys())  # a marker changed: a new one
+    out["correspondences"] = len(calls)
+    settings.markers[0].target_vertex -= 1
+
+    # Animation: the shape keys' values and a twist, keyed over frames 1-6.
+    blocks = source.data.shape_keys.key_blocks
+    for frame, values in ((1, (0, 0, 0)), (3, (1, 0, 0.5)), (6, (0, 1, 1))):
+        for block, value in zip(blocks[1:], values, strict=True):
+            block.value = value
+            block.keyframe_insert("value", frame=frame)
+    twist = source.modifiers.new("twist", "SIMPLE_DEFORM")
+    twist.deform_method, twist.deform_axis = "TWIST", "Y"
+    for frame, angle in ((1, 0.0), (6, 0.8)):
+        twist.angle = angle
+        twist.keyframe_insert("angle", frame=frame)
+    bpy.ops.wm.save_as_mainfile(filepath=str(folder / "scene.blend"))
+    finished(bpy.ops.deftransfer.transfer_animation(frame_start=2, frame_end=5))
+    frames = range(2, 6)
+    source_frames, target_frames = [], []
+    for frame in frames:
+        bpy.context.scene.frame_set(frame)
+        source_frames.append(evaluated(source))
+        target_frames.append(evaluated(target))
+    out["source_frames"], out["target_frames"] = source_frames, target_frames
+    mod = target.modifiers["deftransfer"]
+    out["pc2"] = bpy.path.abspath(mod.filepath)
+    out["modifier_first"] = target.modifiers[0].name == "deftransfer"
+
+
+def from_zip(data, folder, out):
+    import addon_utils
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    finished(bpy.ops.preferences.addon_install(filepath=str(data["zip"])))
+    addon_utils.enable("deftransfer_blender", default_set=True)
+    prefs = bpy.context.preferences.addons["deftransfer_blender"].preferences
+    prefs.engine, prefs.executable = "EXECUTABLE", str(data["exe"])
+    source, target, settings = build_scene(data)
+    finished(bpy.ops.deftransfer.load_markers(filepath=str(data["markers"])))
+    finished(bpy.ops.deftransfer.transfer_shape_keys())
+    out["key_names"], out["key_co"] = key_positions(target)
+    module = sys.modules["deftransfer_blender"]
+    out["module"] = module.__file__
+    out["vendored"] = (Path(module.__file__).parent / "vendor" / "deftransfer" / "io"
+                       / "markers.py").is_file()
+
+
+def main():
+    args = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    data = dict(np.load(args[0], allow_pickle=False))
+    folder = Path(str(data["folder"]))
+    out = {}
+    {"repo": repo, "zip": from_zip}[str(data["mode"])](data, folder, out)
+    np.savez(args[1], **{k: np.asarray(v) for k, v in out.items()})
+
+
+main()
