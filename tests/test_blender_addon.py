@@ -59,12 +59,18 @@ def cli(*args: str) -> str:
 
 @pytest.fixture(scope="module")
 def scene_data(tmp_path_factory) -> tuple[Path, dict]:
-    """An ellipsoid source with 3 shape keys, another ellipsoid target, 12 markers; as arrays for
+    """An ellipsoid source (triangles and quads) with 3 shape keys, another ellipsoid
+    target, 12 markers; as arrays for
     Blender and as OBJ files (and a marker file) for the CLI."""
     d = tmp_path_factory.mktemp("addon")
     Vs, Fs = icosphere(2)
     Vt, Ft = icosphere(3)
     Vs, Vt = Vs * [1.1, 1.0, 0.9], Vt * [1.3, 0.9, 0.7]
+    # A quarter of the source's triangles merged with their middle neighbours into quads
+    # (the last subdivision's corner triangle [a, ab, ca] and middle one [ab, bc, ca]):
+    # Blender and the OBJ reader must triangulate them alike.
+    quads = np.column_stack([Fs[:80, :2], Fs[240:, 1], Fs[:80, 2]])
+    Fs = [*quads.tolist(), *Fs[80:240].tolist()]
     shapes = np.stack([bend(Vs, 0.3), bend(Vs, -0.6), Vs * [1.0, 1.2, 1.0]])
     # Blender stores float32: the CLI gets the same numbers.
     Vs, Vt, shapes = (np.float32(X).astype(np.float64) for X in (Vs, Vt, shapes))
@@ -75,8 +81,8 @@ def scene_data(tmp_path_factory) -> tuple[Path, dict]:
         write_obj_text(d / f"{name}.obj", V, Fs)
     M = np.stack([np.arange(12), np.arange(12)], axis=1)
     (d / "markers.yml").write_text(markers_yaml(M))
-    data = dict(Vs=Vs, Fs=Fs, Vt=Vt, Ft=Ft, shapes=shapes, shape_names=names,
-                markers=str(d / "markers.yml"))
+    data = dict(Vs=Vs, Fs=np.concatenate(Fs), Fs_sizes=[len(f) for f in Fs], Vt=Vt, Ft=Ft,
+                shapes=shapes, shape_names=names, markers=str(d / "markers.yml"))
     return d, data
 
 
@@ -135,8 +141,8 @@ def test_transfer_animation_plays_the_cli_frames(scene_data, cli_shapes, in_blen
     frames = in_blender["source_frames"].astype(np.float64)
     # The source really moves (shape key values and a keyed twist modifier).
     assert np.abs(frames[-1] - frames[0]).max() > 0.1
-    paths = [write_obj_text(tmp_path / f"f{k}.obj", V, data["Fs"]) for k, V in
-             enumerate(frames)]
+    faces = np.split(data["Fs"], np.cumsum(data["Fs_sizes"])[:-1])
+    paths = [write_obj_text(tmp_path / f"f{k}.obj", V, faces) for k, V in enumerate(frames)]
     cli("transfer", "--poses", *map(str, paths), "--correspondence",
         str(cli_shapes[0] / "correspondence.npz"), "--out", str(tmp_path / "out"),
         "--no-html")

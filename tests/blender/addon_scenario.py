@@ -1,7 +1,8 @@
 """Run by a Python that has the ``bpy`` module (tests/test_blender_addon.py): the add-on in
 a real Blender, every operator, and what Blender then holds saved to an .npz.
 
-ARGS: in.npz out.npz. ``in.npz`` holds ``Vs, Fs, Vt, Ft`` (the meshes), ``shapes``
+ARGS: in.npz out.npz. ``in.npz`` holds ``Vs, Fs, Fs_sizes, Vt, Ft`` (the meshes; the
+source's polygons flat, with their sizes), ``shapes``
 (K, n, 3) and ``shape_names``, ``markers`` (the marker file's path), ``folder`` (for
 the .blend, the PC2 and saved markers) and ``mode``:
 
@@ -26,7 +27,7 @@ import numpy as np
 
 def mesh_object(name, V, F):
     me = bpy.data.meshes.new(name)
-    me.from_pydata(V.tolist(), [], F.tolist())
+    me.from_pydata(V.tolist(), [], [list(map(int, f)) for f in F])
     me.update()
     obj = bpy.data.objects.new(name, me)
     bpy.context.scene.collection.objects.link(obj)
@@ -51,7 +52,8 @@ def evaluated(obj):
 
 
 def build_scene(data):
-    source = mesh_object("source", data["Vs"], data["Fs"])
+    faces = np.split(data["Fs"], np.cumsum(data["Fs_sizes"])[:-1])
+    source = mesh_object("source", data["Vs"], faces)
     target = mesh_object("target", data["Vt"], data["Ft"])
     # Object transforms play no part (mesh-local coordinates).
     source.location, source.rotation_euler = (3.0, 0.0, 0.0), (0.3, 0.0, 1.2)
