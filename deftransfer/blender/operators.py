@@ -1,17 +1,21 @@
 """The add-on's operators (``bpy.ops.deftransfer.*``): edit the marker pairs, load and
 save them in the CLI's format, and transfer shape keys or animation.
 
-Each runs synchronously, with Blender's progress indicator (the numbers at the mouse
-cursor); in background mode (``bpy.app.background``) scripts call them as they are.
+The transfers show Blender's progress indicator (the numbers at the mouse cursor) and
+compute in a thread, Blender staying responsive; in background mode
+(``bpy.app.background``) every operator runs synchronously, so scripts call them as they
+are.
 Problems a user can fix are reported in the info area (``self.report``), the
 message naming the fix, and the operator is cancelled.
 """
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator
+import dataclasses
+import threading
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import bpy
 import numpy as np
@@ -47,16 +51,6 @@ def _settings(context):
 def _report_lines(op, messages: engine.Messages) -> None:
     for level, text in messages.lines:
         op.report({level}, text)
-
-
-@contextlib.contextmanager
-def _progress(context, total: int) -> Iterator:
-    wm = context.window_manager
-    wm.progress_begin(0, total)
-    try:
-        yield wm.progress_update
-    finally:
-        wm.progress_end()
 
 
 class _Reported:
@@ -240,9 +234,105 @@ def _engine(context) -> engine.LibraryEngine | engine.ExecutableEngine:
                              prefs.executable if prefs else "")
 
 
-def _corresponded(context, compute, messages: engine.Messages) -> tuple[Path, Mesh, Mesh]:
-    """The folder of the correspondence of the panel's meshes and markers: the target's
-    cached one while they are unchanged, else a new one."""
+@dataclasses.dataclass
+class _Job:
+    """A transfer split at what may run outside Blender's main thread: ``compute(step)``
+    touches no Blender data (it calls ``step(k)`` as it goes, up to ``steps``), and
+    ``finish(context, result)`` writes its ``result`` into Blender's data."""
+
+    steps: int
+    compute: Callable[[Callable[[int], None]], Any]
+    finish: Callable[[Any, Any], None]
+    messages: engine.Messages
+    done: int = 0
+
+
+class _Transfer(_Reported):
+    """A long operator: :meth:`job` reads Blender's data; the computing then runs in a
+    thread while a modal timer keeps Blender responsive and shows the progress, and the
+    result is written when it ends. In background mode (scripts, tests) it all runs
+    synchronously, in ``execute``."""
+
+    _thread: threading.Thread | None = None
+
+    def run(self, context):
+        job = self.job(context)
+        wm = context.window_manager
+        wm.progress_begin(0, job.steps)
+        if bpy.app.background or context.window is None:
+            try:
+                result = job.compute(wm.progress_update)
+                job.finish(context, result)
+            finally:
+                wm.progress_end()
+            _report_lines(self, job.messages)
+            return {"FINISHED"}
+        self._job, self._outcome = job, {}
+
+        def work() -> None:
+            try:
+                self._outcome["result"] = job.compute(lambda k: setattr(job, "done", k))
+            except Exception as err:  # reported in the main thread
+                self._outcome["error"] = err
+
+        self._thread = threading.Thread(target=work, daemon=True)
+        self._thread.start()
+        self._timer = wm.event_timer_add(0.2, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        wm = context.window_manager
+        wm.progress_update(self._job.done)
+        if self._thread.is_alive():
+            return {"RUNNING_MODAL"}
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        error = self._outcome.get("error")
+        try:
+            if error is not None:
+                raise error
+            self._job.finish(context, self._outcome["result"])
+        except DeftransferError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        _report_lines(self, self._job.messages)
+        return {"FINISHED"}
+
+
+@dataclasses.dataclass
+class _Planned:
+    """The correspondence a transfer needs: its folder, and whether it must be made."""
+
+    folder: Path
+    source: Mesh
+    target: Mesh
+    markers: np.ndarray
+    key: str
+    cached: bool
+    target_name: str
+
+    def make(self, compute, messages: engine.Messages) -> None:
+        """Make it unless cached (touches no Blender data)."""
+        if self.cached:
+            messages.info("correspondence: the target's, unchanged meshes and markers")
+        else:
+            compute.correspond(self.source, self.target, self.markers, self.folder, messages)
+
+    def remember(self) -> bpy.types.Object:
+        """The target object, told which correspondence it has now."""
+        obj = bpy.data.objects.get(self.target_name)
+        if obj is None:
+            raise DeftransferError(f"{self.target_name}: the target was deleted meanwhile")
+        obj[CACHE_PROPERTY] = self.key
+        return obj
+
+
+def _planned(context) -> _Planned:
+    """The correspondence of the panel's meshes and markers: the target's cached one
+    while they are unchanged, else a new one to make."""
     settings = _settings(context)
     source, target = _source_target(settings)
     M = props.marker_array(settings)
@@ -254,15 +344,11 @@ def _corresponded(context, compute, messages: engine.Messages) -> tuple[Path, Me
     folder = Path(bpy.app.tempdir or bpy.utils.user_resource("SCRIPTS")) / "deftransfer" / key
     cached = settings.target.get(CACHE_PROPERTY) == key and (
         folder / CORRESPONDENCE_NAME).is_file()
-    if cached:
-        messages.info("correspondence: the target's, unchanged meshes and markers")
-    else:
-        compute.correspond(source, target, M, folder, messages)
-        settings.target[CACHE_PROPERTY] = key
-    return folder, source, target
+    return _Planned(folder=folder, source=source, target=target, markers=M, key=key,
+                    cached=cached, target_name=settings.target.name)
 
 
-class DEFTRANSFER_OT_transfer_shape_keys(_Reported, bpy.types.Operator):
+class DEFTRANSFER_OT_transfer_shape_keys(_Transfer, bpy.types.Operator):
     """Transfer every shape key of the source but its basis onto the target, as shape keys
     of the same names (blendshapes: the vertices a shape does not move stay still)"""
 
@@ -270,26 +356,29 @@ class DEFTRANSFER_OT_transfer_shape_keys(_Reported, bpy.types.Operator):
     bl_label = "Transfer Shape Keys"
     bl_options = {"REGISTER", "UNDO"}
 
-    def run(self, context):
+    def job(self, context) -> _Job:
         settings = _settings(context)
-        compute, messages = _engine(context), engine.Messages()
         if settings.source is None:
             raise DeftransferError("choose the source mesh in the deftransfer panel")
         names, V_poses = meshdata.shape_keys(settings.source)
-        with _progress(context, 3) as step:
-            folder, _, _ = _corresponded(context, compute, messages)
+        source_name = settings.source.name
+        plan, compute, messages = _planned(context), _engine(context), engine.Messages()
+
+        def work(step):
+            plan.make(compute, messages)
             step(1)
-            results = compute.transfer(folder, V_poses, shapes=True, messages=messages)
-            step(2)
-            meshdata.set_shape_keys(settings.target, names, results)
-            step(3)
-        messages.info(f"{len(names)} shape keys transferred from {settings.source.name} onto "
-                      f"{settings.target.name} ({compute.name})")
-        _report_lines(self, messages)
-        return {"FINISHED"}
+            return compute.transfer(plan.folder, V_poses, shapes=True, messages=messages)
+
+        def finish(context, results):
+            target = plan.remember()
+            meshdata.set_shape_keys(target, names, results)
+            messages.info(f"{len(names)} shape keys transferred from {source_name} onto "
+                          f"{target.name} ({compute.name})")
+
+        return _Job(steps=2, compute=work, finish=finish, messages=messages)
 
 
-class DEFTRANSFER_OT_transfer_animation(_Reported, bpy.types.Operator):
+class DEFTRANSFER_OT_transfer_animation(_Transfer, bpy.types.Operator):
     """Animate the target with the source's evaluated mesh of every frame (armature, shape
     keys, modifiers): a PC2 point cache played by a Mesh Cache modifier on the target"""
 
@@ -305,27 +394,38 @@ class DEFTRANSFER_OT_transfer_animation(_Reported, bpy.types.Operator):
                            description="Where the PC2 goes (empty: the panel's point cache "
                            "folder, else beside the .blend file)")
 
-    def run(self, context):
+    def job(self, context) -> _Job:
         scene, settings = context.scene, _settings(context)
         start = scene.frame_start if self.frame_start < 0 else self.frame_start
         end = scene.frame_end if self.frame_end < 0 else self.frame_end
         if end < start:
             raise DeftransferError(f"frames {start} to {end}: the end is before the start")
         out = self._folder(settings)
-        compute, messages = _engine(context), engine.Messages()
+        plan, compute, messages = _planned(context), _engine(context), engine.Messages()
         frames = range(start, end + 1)
-        with _progress(context, len(frames) + 2) as step:
-            folder, source, target = _corresponded(context, compute, messages)
+        wm = context.window_manager
+        wm.progress_begin(0, len(frames))
+        try:
             V_frames = meshdata.evaluated_frames(context, settings.source, frames,
-                                                 len(source.V), step=step)
-            results = compute.transfer(folder, V_frames, shapes=False, messages=messages)
-            step(len(frames) + 1)
-            path = self._write(out, settings.target, target, results)
-        self._modifier(settings.target, path, start)
-        messages.info(f"{len(frames)} frames ({start}-{end}) of {settings.source.name} "
-                      f"transferred onto {settings.target.name}: {path} ({compute.name})")
-        _report_lines(self, messages)
-        return {"FINISHED"}
+                                                 len(plan.source.V), step=wm.progress_update)
+        finally:
+            wm.progress_end()
+        source_name, pc2_name = settings.source.name, bpy.path.clean_name(settings.target.name)
+
+        def work(step):
+            plan.make(compute, messages)
+            step(1)
+            results = compute.transfer(plan.folder, V_frames, shapes=False, messages=messages)
+            step(2)
+            return _write_pc2(out / f"{pc2_name}.pc2", plan.target, results)
+
+        def finish(context, path):
+            target = plan.remember()
+            _play(target, path, start)
+            messages.info(f"{len(frames)} frames ({start}-{end}) of {source_name} transferred "
+                          f"onto {target.name}: {path} ({compute.name})")
+
+        return _Job(steps=3, compute=work, finish=finish, messages=messages)
 
     def _folder(self, settings) -> Path:
         chosen = self.folder or settings.cache_folder
@@ -336,35 +436,34 @@ class DEFTRANSFER_OT_transfer_animation(_Reported, bpy.types.Operator):
                                    "it) or choose a point cache folder")
         return Path(bpy.path.abspath("//"))
 
-    @staticmethod
-    def _write(out: Path, obj, target: Mesh, results: np.ndarray) -> Path:
-        """Write ``<target>.pc2`` through the staged commit (it replaces only a point
-        cache of this target's vertex count)."""
-        name = bpy.path.clean_name(obj.name)
-        poses = PoseSet(mesh=target, V_poses=results, name=name,
-                        names=tuple(f"{name}-{k + 1:04d}" for k in range(len(results))))
-        fmt = output_format("pc2")
-        with Staging() as stage:
-            for file_name, data in fmt.write(poses):
-                stage.add(out / file_name, data, replaces=format_result_for(fmt, target, None))
-            (path,) = stage.commit()
-        return path
 
-    @staticmethod
-    def _modifier(obj, path: Path, start: int) -> None:
-        """A Mesh Cache modifier (first in the stack) playing ``path`` so that the target at
-        frame ``start + k`` is the source's: the modifier plays sample k at frame Frame
-        Start + k."""
-        mod = obj.modifiers.get(MODIFIER_NAME) or obj.modifiers.new(MODIFIER_NAME, "MESH_CACHE")
-        mod.cache_format = "PC2"
-        mod.filepath = bpy.path.relpath(str(path)) if bpy.data.filepath else str(path)
-        mod.time_mode, mod.play_mode = "FRAME", "SCENE"
-        mod.frame_scale = 1.0
-        mod.frame_start = start
-        mod.interpolation = "NONE"
-        index = list(obj.modifiers).index(mod)
-        if index:
-            obj.modifiers.move(index, 0)
+def _write_pc2(path: Path, target: Mesh, results: np.ndarray) -> Path:
+    """Write the frames to ``path`` through the staged commit (it replaces only a point
+    cache of this target's vertex count)."""
+    fmt = output_format("pc2")
+    poses = PoseSet(mesh=target, V_poses=results, name=path.stem,
+                    names=tuple(f"{path.stem}-{k + 1:04d}" for k in range(len(results))))
+    with Staging() as stage:
+        for _, data in fmt.write(poses):
+            stage.add(path, data, replaces=format_result_for(fmt, target, None))
+        (written,) = stage.commit()
+    return written
+
+
+def _play(obj, path: Path, start: int) -> None:
+    """A Mesh Cache modifier (first in the stack) playing ``path`` so that the target at
+    frame ``start + k`` is the source's: the modifier plays sample k at frame Frame
+    Start + k."""
+    mod = obj.modifiers.get(MODIFIER_NAME) or obj.modifiers.new(MODIFIER_NAME, "MESH_CACHE")
+    mod.cache_format = "PC2"
+    mod.filepath = bpy.path.relpath(str(path)) if bpy.data.filepath else str(path)
+    mod.time_mode, mod.play_mode = "FRAME", "SCENE"
+    mod.frame_scale = 1.0
+    mod.frame_start = start
+    mod.interpolation = "NONE"
+    index = list(obj.modifiers).index(mod)
+    if index:
+        obj.modifiers.move(index, 0)
 
 
 CLASSES = (DEFTRANSFER_OT_add_pair, DEFTRANSFER_OT_remove_pair, DEFTRANSFER_OT_load_markers,
