@@ -10,15 +10,14 @@ from . import engine, props
 
 
 class DEFTRANSFER_UL_markers(bpy.types.UIList):
-    """One row per marker pair: its number, source vertex -> target vertex."""
+    """One row per marker pair: its number, its source vertex -> its target vertex (the
+    selected pair's are edited below the list)."""
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_property,
                   index=0, flt_flag=0):
-        row = layout.row(align=True)
+        row = layout.split(factor=0.2)
         row.label(text=f"{index}")
-        row.prop(item, "source_vertex", text="")
-        row.label(text="", icon="FORWARD")
-        row.prop(item, "target_vertex", text="")
+        row.label(text=f"{item.source_vertex}  \u2192  {item.target_vertex}")
 
 
 class DEFTRANSFER_PT_panel(bpy.types.Panel):
@@ -45,21 +44,26 @@ class DEFTRANSFER_PT_panel(bpy.types.Panel):
         side.operator("deftransfer.remove_pair", text="", icon="REMOVE")
         side.separator()
         side.operator("deftransfer.mirror_pairs", text="", icon="MOD_MIRROR")
+        if 0 <= settings.active_marker < len(settings.markers):
+            pair = settings.markers[settings.active_marker]
+            col = layout.column(align=True)
+            col.prop(pair, "source_vertex")
+            col.prop(pair, "target_vertex")
         row = layout.row(align=True)
-        row.operator("deftransfer.load_markers", icon="FILE_FOLDER")
-        row.operator("deftransfer.save_markers", icon="FILE_TICK")
+        row.operator("deftransfer.load_markers", text="Load", icon="FILE_FOLDER")
+        row.operator("deftransfer.save_markers", text="Save", icon="FILE_TICK")
         layout.prop(settings, "show_markers")
         layout.separator()
         layout.operator("deftransfer.transfer_shape_keys", icon="SHAPEKEY_DATA")
         col = layout.column(align=True)
-        col.prop(settings, "cache_folder", text="")
+        col.prop(settings, "cache_folder", text="PC2")
         op = col.operator("deftransfer.transfer_animation", icon="MOD_MESHDEFORM")
         op.frame_start, op.frame_end = context.scene.frame_start, context.scene.frame_end
         prefs = props.preferences(context)
         choice = prefs.engine if prefs else "AUTO"
         uses = ("library" if choice != "EXECUTABLE" and engine.library_available()
                 else "executable")
-        layout.label(text=f"Computes with the deftransfer {uses}", icon="INFO")
+        layout.label(text=f"Engine: {uses}", icon="INFO")
 
 
 # The overlay -------------------------------------------------------------------------
@@ -93,15 +97,26 @@ def _draw_points() -> None:
     import gpu
     from gpu_extras.batch import batch_for_shader
 
-    shader = gpu.shader.from_builtin("POINT_UNIFORM_COLOR")
+    try:
+        shader = gpu.shader.from_builtin("POINT_UNIFORM_COLOR")
+    except ValueError:  # Blender before 4.0
+        shader = gpu.shader.from_builtin("3D_UNIFORM_COLOR")
     gpu.state.point_size_set(8.0)
     gpu.state.depth_test_set("NONE")
+    settings = bpy.context.scene.deftransfer
+    active = []
     for points, colour, _ in _marker_points(bpy.context):
         coords = [tuple(p) for p in points if p is not None]
         if coords:
             batch = batch_for_shader(shader, "POINTS", {"pos": coords})
             shader.uniform_float("color", colour)
             batch.draw(shader)
+        if 0 <= settings.active_marker < len(points) and points[settings.active_marker]:
+            active.append(tuple(points[settings.active_marker]))
+    if active:  # the selected pair: larger, white
+        gpu.state.point_size_set(14.0)
+        shader.uniform_float("color", (1.0, 1.0, 1.0, 1.0))
+        batch_for_shader(shader, "POINTS", {"pos": active}).draw(shader)
     gpu.state.point_size_set(1.0)
 
 
@@ -114,7 +129,10 @@ def _draw_numbers() -> None:
     if region is None or view is None:
         return
     font = 0
-    blf.size(font, 14)
+    try:
+        blf.size(font, 14)
+    except TypeError:  # Blender before 4.0 also wants the dpi
+        blf.size(font, 14, 72)
     for points, colour, _ in _marker_points(context):
         blf.color(font, *colour)
         for k, p in enumerate(points):
