@@ -89,8 +89,10 @@ def scene_data(tmp_path_factory) -> tuple[Path, dict]:
 def run_blender(folder: Path, data: dict, mode: str, **extra) -> dict:
     folder.mkdir(exist_ok=True)
     np.savez(folder / "in.npz", folder=str(folder), mode=mode, **data, **extra)
-    env = {**os.environ, "PYTHONPATH": str(ROOT),
-           "BLENDER_USER_RESOURCES": str(folder / "blender-user")}
+    env = {**os.environ, "BLENDER_USER_RESOURCES": str(folder / "blender-user")}
+    env.pop("PYTHONPATH", None)
+    if mode == "repo":  # the zip's add-on brings its own deftransfer
+        env["PYTHONPATH"] = str(ROOT)
     done = subprocess.run([bpy_python(), str(SCRIPT), str(folder / "in.npz"),
                            str(folder / "out.npz")], capture_output=True, text=True, env=env,
                           check=False, timeout=600)
@@ -165,6 +167,13 @@ def test_marker_operators(scene_data, in_blender):
     assert in_blender["added"].tolist() == [[100, 300], [101, 301]]
     np.testing.assert_array_equal(in_blender["after_remove"], loaded)
     assert in_blender["selected"].tolist() == [[2], [2]]  # the row's two vertices
+    assert in_blender["selected_in_edit_mode"].tolist() == [[3], [3]]
+    errors = in_blender["errors"].tolist()
+    assert "source vertex 0 is given 2 different targets [0, 5]; keep one" in errors[0]
+    assert "source: has no vertex 100000 (it has 162, 0-based)" in errors[1]
+    assert "source: not in edit mode; select the source and the target, Tab" in errors[2]
+    assert "frames 5 to 2: the end is before the start" in errors[3]
+    assert "target: has no shape keys but the basis; add the shapes" in errors[4]
     np.testing.assert_array_equal(read_markers(in_blender["folder"] / "saved.yml"), loaded)
     # mirror_pairs adds the mirror images of pairs 0, 4 and 8: both ellipsoids' planes
     # are alike, so the image of a pair (i, i) is a pair (j, j) (the target's first
@@ -188,8 +197,9 @@ def test_the_zip_installs_and_runs_the_executable(scene_data, cli_shapes, tmp_pa
     if not exe.is_file():
         pytest.skip(f"no deftransfer executable beside {bpy_python()}")
     got = run_blender(tmp_path / "zip", data, "zip", zip=str(tmp_path / ZIP_NAME), exe=str(exe))
-    assert Path(str(got["module"])).parent.name == ADDON_NAME
-    assert got["vendored"]
+    addon = Path(str(got["module"])).parent
+    assert addon.name == ADDON_NAME
+    assert Path(str(got["library"])) == addon / "vendor" / "deftransfer" / "__init__.py"
     assert_close_to_size(got["key_co"][1:], cli_shapes[1], data["Vt"])
 
 

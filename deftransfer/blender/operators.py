@@ -76,11 +76,11 @@ def _active_vertex(obj) -> int:
     active = bm.select_history.active
     if isinstance(active, bmesh.types.BMVert) and active.select:
         return active.index
-    chosen = [v.index for v in bm.verts if v.select]
+    chosen = props.selected_vertices(obj)
     if len(chosen) != 1:
         raise DeftransferError(f"{obj.name}: {len(chosen)} vertices are selected and none is "
                                "active; click the one vertex of the pair")
-    return chosen[0]
+    return int(chosen[0])
 
 
 class DEFTRANSFER_OT_add_pair(_Reported, bpy.types.Operator):

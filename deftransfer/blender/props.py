@@ -39,6 +39,15 @@ def set_markers(settings, M: np.ndarray) -> None:
     settings.active_marker = max(0, min(settings.active_marker, len(settings.markers) - 1))
 
 
+def selected_vertices(obj) -> np.ndarray:
+    """The indices of the selected vertices of a mesh object (in edit mode too)."""
+    if obj.mode == "EDIT":
+        obj.update_from_editmode()
+    selected = np.empty(len(obj.data.vertices), bool)
+    obj.data.vertices.foreach_get("select", selected)
+    return np.flatnonzero(selected)
+
+
 def select_vertex(obj, index: int) -> None:
     """Make vertex ``index`` of ``obj`` its only selected (and, in edit mode, active) one."""
     if obj is None or obj.type != "MESH" or not 0 <= index < len(obj.data.vertices):
@@ -46,10 +55,11 @@ def select_vertex(obj, index: int) -> None:
     if obj.mode == "EDIT":
         import bmesh
 
+        was = selected_vertices(obj)
         bm = bmesh.from_edit_mesh(obj.data)
-        for v in bm.verts:
-            v.select = False
         bm.verts.ensure_lookup_table()
+        for i in was:  # only those: no loop over every vertex
+            bm.verts[int(i)].select_set(False)
         bm.verts[index].select = True
         bm.select_history.clear()
         bm.select_history.add(bm.verts[index])

@@ -14,10 +14,12 @@ the .blend, the PC2 and saved markers) and ``mode``:
   keyed) transferred; the target's shape keys and the source's and target's
   evaluated frames are saved;
 * ``zip``: ``in.npz``'s ``zip`` installed with ``bpy.ops.preferences.addon_install``
-  and enabled with ``addon_utils``, its preferences set to the executable ``exe``;
-  the markers loaded and the shape keys transferred.
+  and enabled with ``addon_utils`` in a Python that cannot import deftransfer (so the
+  add-on uses the zip's copy), its preferences set to the executable ``exe``; the
+  markers loaded and the shape keys transferred.
 """
 
+import importlib.util
 import sys
 from pathlib import Path
 
@@ -92,6 +94,15 @@ def edit_mode_pair(source, target, s, t):
     bpy.ops.object.mode_set(mode="OBJECT")
 
 
+def refused(op, **kwargs):
+    """The error an operator reports (bpy.ops raises it in background mode)."""
+    try:
+        op(**kwargs)
+    except RuntimeError as err:
+        return str(err)
+    raise AssertionError(f"{op} did not refuse {kwargs}")
+
+
 def repo(data, folder, out):
     import deftransfer.blender
     from deftransfer.blender import engine
@@ -108,6 +119,12 @@ def repo(data, folder, out):
     out["loaded"] = [(p.source_vertex, p.target_vertex) for p in settings.markers]
     finished(bpy.ops.deftransfer.add_pair(source_vertex=100, target_vertex=300))
     edit_mode_pair(source, target, 101, 301)
+    out["errors"] = [
+        refused(bpy.ops.deftransfer.add_pair, source_vertex=0, target_vertex=5),
+        refused(bpy.ops.deftransfer.add_pair, source_vertex=100000, target_vertex=0),
+        refused(bpy.ops.deftransfer.add_pair),  # object mode: no active vertex
+        refused(bpy.ops.deftransfer.transfer_animation, frame_start=5, frame_end=2),
+    ]
     out["added"] = [(p.source_vertex, p.target_vertex) for p in settings.markers][-2:]
     settings.active_marker = len(settings.markers) - 1
     finished(bpy.ops.deftransfer.remove_pair())
@@ -116,6 +133,13 @@ def repo(data, folder, out):
     settings.active_marker = 2
     out["selected"] = [[v.index for v in obj.data.vertices if v.select]
                        for obj in (source, target)]
+    bpy.ops.object.mode_set(mode="EDIT")  # both objects, as selected above
+    settings.active_marker = 3
+    for obj in (source, target):
+        obj.update_from_editmode()
+    out["selected_in_edit_mode"] = [[v.index for v in obj.data.vertices if v.select]
+                                    for obj in (source, target)]
+    bpy.ops.object.mode_set(mode="OBJECT")
     finished(bpy.ops.deftransfer.save_markers(filepath=str(folder / "saved.yml")))
     for k in sorted(set(range(len(settings.markers))) - {0, 4, 8}, reverse=True):
         finished(bpy.ops.deftransfer.remove_pair(index=k))
@@ -123,6 +147,9 @@ def repo(data, folder, out):
     out["mirrored"] = [(p.source_vertex, p.target_vertex) for p in settings.markers]
     finished(bpy.ops.deftransfer.load_markers(filepath=markers))
 
+    settings.source = target  # no shape keys
+    out["errors"].append(refused(bpy.ops.deftransfer.transfer_shape_keys))
+    settings.source = source
     finished(bpy.ops.deftransfer.transfer_shape_keys())
     out["key_names"], out["key_co"] = key_positions(target)
     finished(bpy.ops.deftransfer.transfer_shape_keys())  # unchanged: the cached one
@@ -159,6 +186,11 @@ def repo(data, folder, out):
 def from_zip(data, folder, out):
     import addon_utils
 
+    # As in a Blender without deftransfer: the add-on must use its own copy.
+    sys.meta_path[:] = [f for f in sys.meta_path  # an editable install's finder (a class)
+                        if not str(getattr(f, "__module__", "")).startswith("__editable__")]
+    assert importlib.util.find_spec("deftransfer") is None, (
+        "deftransfer is installed here other than editable (pip install -e, as .ci/run does)")
     bpy.ops.wm.read_factory_settings(use_empty=True)
     finished(bpy.ops.preferences.addon_install(filepath=str(data["zip"])))
     addon_utils.enable("deftransfer_blender", default_set=True)
@@ -168,10 +200,8 @@ def from_zip(data, folder, out):
     finished(bpy.ops.deftransfer.load_markers(filepath=str(data["markers"])))
     finished(bpy.ops.deftransfer.transfer_shape_keys())
     out["key_names"], out["key_co"] = key_positions(target)
-    module = sys.modules["deftransfer_blender"]
-    out["module"] = module.__file__
-    out["vendored"] = (Path(module.__file__).parent / "vendor" / "deftransfer" / "io"
-                       / "markers.py").is_file()
+    out["module"] = sys.modules["deftransfer_blender"].__file__
+    out["library"] = sys.modules["deftransfer"].__file__
 
 
 def main():
