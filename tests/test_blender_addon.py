@@ -97,7 +97,7 @@ def run_blender(folder: Path, data: dict, mode: str, **extra) -> dict:
                            str(folder / "out.npz")], capture_output=True, text=True, env=env,
                           check=False, timeout=600)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    return {**np.load(folder / "out.npz"), "folder": folder}
+    return {**np.load(folder / "out.npz"), "folder": folder, "stdout": done.stdout}
 
 
 @pytest.fixture(scope="module")
@@ -134,6 +134,13 @@ def test_transfer_shape_keys_equals_the_cli(scene_data, cli_shapes, in_blender):
     # Transferred twice with the same meshes and markers, then after a marker changed:
     # the correspondence is made again only then.
     assert in_blender["correspondences"] == 2
+    # The summary and the marker checks' warnings (for the changed marker) are reported.
+    lines = in_blender["stdout"].splitlines()
+    assert lines.count("Info: 3 shape keys transferred from source onto target (the "
+                       "deftransfer library)") == 3
+    assert "Info: correspondence: the target's, unchanged meshes and markers" in lines
+    assert [line for line in lines if line.startswith(
+        "Warning: the panel's markers: target vertex 1 is the partner of 2 source vertices")]
 
 
 @needs_bpy
