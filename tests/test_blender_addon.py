@@ -148,8 +148,8 @@ def test_transfer_animation_plays_the_cli_frames(scene_data, cli_shapes, in_blen
                                                  tmp_path):
     d, data = scene_data
     frames = in_blender["source_frames"].astype(np.float64)
-    # The source really moves (shape key values and a keyed twist modifier).
-    assert np.abs(frames[-1] - frames[0]).max() > 0.1
+    # The source really moves (shape key values, a twist modifier and an armature, keyed).
+    assert np.abs(frames[-1] - frames[0]).max() > 0.1 and in_blender["rig_moves"] > 0.1
     faces = np.split(data["Fs"], np.cumsum(data["Fs_sizes"])[:-1])
     paths = [write_obj_text(tmp_path / f"f{k}.obj", V, faces) for k, V in enumerate(frames)]
     cli("transfer", "--poses", *map(str, paths), "--correspondence",

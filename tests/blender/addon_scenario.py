@@ -10,8 +10,8 @@ the .blend, the PC2 and saved markers) and ``mode``:
   (by index and by the vertices selected in multi-object edit mode) and removed, a
   row selected, markers saved, three of them mirrored, then the markers loaded again, shape keys
   transferred (twice, and again after a marker changed: the correspondences made are
-  counted), and the animation of frames 2-5 (shape key values and a twist modifier,
-  keyed) transferred; the target's shape keys and the source's and target's
+  counted), and the animation of frames 2-5 (shape key values, a twist modifier and
+  an armature, keyed) transferred; the target's shape keys and the source's and target's
   evaluated frames are saved;
 * ``zip``: ``in.npz``'s ``zip`` installed with ``bpy.ops.preferences.addon_install``
   and enabled with ``addon_utils`` in a Python that cannot import deftransfer (so the
@@ -94,6 +94,29 @@ def edit_mode_pair(source, target, s, t):
     bpy.ops.object.mode_set(mode="OBJECT")
 
 
+def rigged(obj):
+    """A two-bone armature deforming ``obj``: its upper half follows the upper bone, which
+    turns about z from frame 1 to frame 6."""
+    rig = bpy.data.objects.new("rig", bpy.data.armatures.new("rig"))
+    bpy.context.scene.collection.objects.link(rig)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="EDIT")
+    lower = rig.data.edit_bones.new("lower")
+    lower.head, lower.tail = (0, -1, 0), (0, 0, 0)
+    upper = rig.data.edit_bones.new("upper")
+    upper.head, upper.tail, upper.parent = (0, 0, 0), (0, 1, 0), lower
+    bpy.ops.object.mode_set(mode="OBJECT")
+    y = np.array([v.co.y for v in obj.data.vertices])
+    for name, chosen in (("lower", y <= 0), ("upper", y > 0)):
+        obj.vertex_groups.new(name=name).add(np.flatnonzero(chosen).tolist(), 1.0, "REPLACE")
+    obj.modifiers.new("rig", "ARMATURE").object = rig
+    bone = rig.pose.bones["upper"]
+    bone.rotation_mode = "XYZ"
+    for frame, angle in ((1, 0.0), (6, 0.6)):
+        bone.rotation_euler = (0.0, 0.0, angle)
+        bone.keyframe_insert("rotation_euler", frame=frame)
+
+
 def refused(op, **kwargs):
     """The error an operator reports (bpy.ops raises it in background mode)."""
     try:
@@ -169,6 +192,7 @@ def repo(data, folder, out):
     for frame, angle in ((1, 0.0), (6, 0.8)):
         twist.angle = angle
         twist.keyframe_insert("angle", frame=frame)
+    rigged(source)
     bpy.ops.wm.save_as_mainfile(filepath=str(folder / "scene.blend"))
     finished(bpy.ops.deftransfer.transfer_animation(frame_start=2, frame_end=5))
     frames = range(2, 6)
@@ -178,6 +202,8 @@ def repo(data, folder, out):
         source_frames.append(evaluated(source))
         target_frames.append(evaluated(target))
     out["source_frames"], out["target_frames"] = source_frames, target_frames
+    source.modifiers["rig"].show_viewport = False  # what the armature adds at frame 5
+    out["rig_moves"] = float(np.abs(evaluated(source) - source_frames[-1]).max())
     mod = target.modifiers["deftransfer"]
     out["pc2"] = bpy.path.abspath(mod.filepath)
     out["modifier_first"] = target.modifiers[0].name == "deftransfer"
