@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, bend, icosphere, write_obj_text
+from conftest import ROOT, bend, icosphere, run_cli, write_obj_text
 
 from deftransfer.geometry import bbox_diagonal
 from deftransfer.io import (
@@ -229,13 +229,12 @@ def test_the_zip_is_an_add_on_blender_can_read(tmp_path):
     assert info["blender"] == (4, 2, 0) and info["name"] == "deftransfer"
 
 
-def test_the_blender_command_replaces_only_its_own_zip(tmp_path):
-    from deftransfer.errors import OutputError
-    from deftransfer.pipeline import run_blender_addon
-
-    assert run_blender_addon(tmp_path).files == [tmp_path / ZIP_NAME]
-    assert run_blender_addon(tmp_path).files == [tmp_path / ZIP_NAME]  # its own: replaced
+def test_the_blender_command_replaces_only_its_own_zip(tmp_path, capsys):
+    code, out, _ = run_cli(["blender", "--out", str(tmp_path)], capsys)
+    assert code == 0 and f"{tmp_path / ZIP_NAME}; install it in Blender" in out
+    assert run_cli(["blender", "--out", str(tmp_path)], capsys)[0] == 0  # its own: replaced
     (tmp_path / ZIP_NAME).write_bytes(b"the user's own file")
-    with pytest.raises(OutputError, match="not a result of deftransfer"):
-        run_blender_addon(tmp_path)
+    code, _, err = run_cli(["blender", "--out", str(tmp_path)], capsys)
+    assert code == 2 and err.count("\n") == 1
+    assert "deftransfer_blender.zip: exists and is not a result of deftransfer" in err
     assert (tmp_path / ZIP_NAME).read_bytes() == b"the user's own file"
