@@ -5,8 +5,9 @@ The transfers show Blender's progress indicator (the numbers at the mouse cursor
 compute in a thread, Blender staying responsive; in background mode
 (``bpy.app.background``) every operator runs synchronously, so scripts call them as they
 are.
-Problems a user can fix are reported in the info area (``self.report``), the
-message naming the fix, and the operator is cancelled.
+
+Problems a user can fix are reported in the info area (``self.report``), the message
+naming the fix, and the operator is cancelled.
 """
 
 from __future__ import annotations
