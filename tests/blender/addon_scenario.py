@@ -1,0 +1,242 @@
+"""Run by a Python that has the ``bpy`` module (tests/test_blender_addon.py): the add-on in
+a real Blender, every operator, and what Blender then holds saved to an .npz.
+
+ARGS: in.npz out.npz. ``in.npz`` holds ``Vs, Fs, Fs_sizes, Vt, Ft`` (the meshes; the
+source's polygons flat, with their sizes), ``shapes``
+(K, n, 3) and ``shape_names``, ``markers`` (the marker file's path), ``folder`` (for
+the .blend, the PC2 and saved markers) and ``mode``:
+
+* ``repo``: :func:`deftransfer.blender.register`, then every operator: pairs added
+  (by index and by the vertices selected in multi-object edit mode) and removed, a
+  row selected, markers saved, three of them mirrored, then the markers loaded again, shape keys
+  transferred (twice, and again after a marker changed: the correspondences made are
+  counted), and the animation of frames 2-5 (shape key values, a twist modifier and
+  an armature, keyed) transferred; the target's shape keys and the source's and target's
+  evaluated frames are saved;
+* ``zip``: ``in.npz``'s ``zip`` installed with ``bpy.ops.preferences.addon_install``
+  and enabled with ``addon_utils`` in a Python that cannot import deftransfer (so the
+  add-on uses the zip's copy), its preferences set to the executable ``exe``; the
+  markers loaded and the shape keys transferred.
+"""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+
+def mesh_object(name, V, F):
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(V.tolist(), [], [list(map(int, f)) for f in F])
+    me.update()
+    obj = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def key_positions(obj):
+    blocks = obj.data.shape_keys.key_blocks
+    out = np.empty((len(blocks), len(obj.data.vertices) * 3), np.float32)
+    for k, block in enumerate(blocks):
+        block.data.foreach_get("co", out[k])
+    return [b.name for b in blocks], out.reshape(len(blocks), -1, 3)
+
+
+def evaluated(obj):
+    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    me = ev.to_mesh()
+    co = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", co)
+    ev.to_mesh_clear()
+    return co.reshape(-1, 3)
+
+
+def build_scene(data):
+    faces = np.split(data["Fs"], np.cumsum(data["Fs_sizes"])[:-1])
+    source = mesh_object("source", data["Vs"], faces)
+    target = mesh_object("target", data["Vt"], data["Ft"])
+    # Object transforms play no part (mesh-local coordinates).
+    source.location, source.rotation_euler = (3.0, 0.0, 0.0), (0.3, 0.0, 1.2)
+    target.scale = (2.0, 2.0, 2.0)
+    source.shape_key_add(name="Basis", from_mix=False)
+    for name, V in zip(data["shape_names"], data["shapes"], strict=True):
+        key = source.shape_key_add(name=str(name), from_mix=False)
+        key.data.foreach_set("co", V.astype(np.float32).ravel())
+    settings = bpy.context.scene.deftransfer
+    settings.source, settings.target = source, target
+    return source, target, settings
+
+
+def finished(result):
+    assert result == {"FINISHED"}, result
+
+
+def edit_mode_pair(source, target, s, t):
+    """add_pair() with vertex s active on the source, t on the target (multi-object edit)."""
+    import bmesh
+
+    view_layer = bpy.context.view_layer
+    for obj in (source, target):
+        obj.select_set(True)
+    view_layer.objects.active = source
+    bpy.ops.object.mode_set(mode="EDIT")
+    for obj, index in ((source, s), (target, t)):
+        bm = bmesh.from_edit_mesh(obj.data)
+        bm.verts.ensure_lookup_table()
+        for v in bm.verts:
+            v.select = False
+        bm.verts[index].select = True
+        bm.select_history.add(bm.verts[index])
+        bmesh.update_edit_mesh(obj.data)
+    finished(bpy.ops.deftransfer.add_pair())
+    bpy.ops.object.mode_set(mode="OBJECT")
+
+
+def rigged(obj):
+    """A two-bone armature deforming ``obj``: its upper half follows the upper bone, which
+    turns about z from frame 1 to frame 6."""
+    rig = bpy.data.objects.new("rig", bpy.data.armatures.new("rig"))
+    bpy.context.scene.collection.objects.link(rig)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="EDIT")
+    lower = rig.data.edit_bones.new("lower")
+    lower.head, lower.tail = (0, -1, 0), (0, 0, 0)
+    upper = rig.data.edit_bones.new("upper")
+    upper.head, upper.tail, upper.parent = (0, 0, 0), (0, 1, 0), lower
+    bpy.ops.object.mode_set(mode="OBJECT")
+    y = np.array([v.co.y for v in obj.data.vertices])
+    for name, chosen in (("lower", y <= 0), ("upper", y > 0)):
+        obj.vertex_groups.new(name=name).add(np.flatnonzero(chosen).tolist(), 1.0, "REPLACE")
+    obj.modifiers.new("rig", "ARMATURE").object = rig
+    bone = rig.pose.bones["upper"]
+    bone.rotation_mode = "XYZ"
+    for frame, angle in ((1, 0.0), (6, 0.6)):
+        bone.rotation_euler = (0.0, 0.0, angle)
+        bone.keyframe_insert("rotation_euler", frame=frame)
+
+
+def refused(op, **kwargs):
+    """The error an operator reports (bpy.ops raises it in background mode)."""
+    try:
+        op(**kwargs)
+    except RuntimeError as err:
+        return str(err)
+    raise AssertionError(f"{op} did not refuse {kwargs}")
+
+
+def repo(data, folder, out):
+    import deftransfer.blender
+    from deftransfer.blender import engine
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    deftransfer.blender.register()
+    source, target, settings = build_scene(data)
+    calls = []
+    correspond = engine.LibraryEngine.correspond
+    engine.LibraryEngine.correspond = lambda self, *a, **k: (calls.append(1),
+                                                             correspond(self, *a, **k))[1]
+    markers = str(data["markers"])
+    finished(bpy.ops.deftransfer.load_markers(filepath=markers))
+    out["loaded"] = [(p.source_vertex, p.target_vertex) for p in settings.markers]
+    finished(bpy.ops.deftransfer.add_pair(source_vertex=100, target_vertex=300))
+    edit_mode_pair(source, target, 101, 301)
+    out["errors"] = [
+        refused(bpy.ops.deftransfer.add_pair, source_vertex=0, target_vertex=5),
+        refused(bpy.ops.deftransfer.add_pair, source_vertex=100000, target_vertex=0),
+        refused(bpy.ops.deftransfer.add_pair),  # object mode: no active vertex
+        refused(bpy.ops.deftransfer.transfer_animation, frame_start=5, frame_end=2),
+    ]
+    out["added"] = [(p.source_vertex, p.target_vertex) for p in settings.markers][-2:]
+    settings.active_marker = len(settings.markers) - 1
+    finished(bpy.ops.deftransfer.remove_pair())
+    finished(bpy.ops.deftransfer.remove_pair())
+    out["after_remove"] = [(p.source_vertex, p.target_vertex) for p in settings.markers]
+    settings.active_marker = 2
+    out["selected"] = [[v.index for v in obj.data.vertices if v.select]
+                       for obj in (source, target)]
+    bpy.ops.object.mode_set(mode="EDIT")  # both objects, as selected above
+    settings.active_marker = 3
+    for obj in (source, target):
+        obj.update_from_editmode()
+    out["selected_in_edit_mode"] = [[v.index for v in obj.data.vertices if v.select]
+                                    for obj in (source, target)]
+    bpy.ops.object.mode_set(mode="OBJECT")
+    finished(bpy.ops.deftransfer.save_markers(filepath=str(folder / "saved.yml")))
+    for k in sorted(set(range(len(settings.markers))) - {0, 4, 8}, reverse=True):
+        finished(bpy.ops.deftransfer.remove_pair(index=k))
+    finished(bpy.ops.deftransfer.mirror_pairs())
+    out["mirrored"] = [(p.source_vertex, p.target_vertex) for p in settings.markers]
+    finished(bpy.ops.deftransfer.load_markers(filepath=markers))
+
+    settings.source = target  # no shape keys
+    out["errors"].append(refused(bpy.ops.deftransfer.transfer_shape_keys))
+    settings.source = source
+    finished(bpy.ops.deftransfer.transfer_shape_keys())
+    out["key_names"], out["key_co"] = key_positions(target)
+    finished(bpy.ops.deftransfer.transfer_shape_keys())  # unchanged: the cached one
+    settings.markers[0].target_vertex += 1
+    finished(bpy.ops.deftransfer.transfer_shape_keys())  # a marker changed: a new one
+    out["correspondences"] = len(calls)
+    settings.markers[0].target_vertex -= 1
+
+    # Animation: the shape keys' values and a twist, keyed over frames 1-6.
+    blocks = source.data.shape_keys.key_blocks
+    for frame, values in ((1, (0, 0, 0)), (3, (1, 0, 0.5)), (6, (0, 1, 1))):
+        for block, value in zip(blocks[1:], values, strict=True):
+            block.value = value
+            block.keyframe_insert("value", frame=frame)
+    twist = source.modifiers.new("twist", "SIMPLE_DEFORM")
+    twist.deform_method, twist.deform_axis = "TWIST", "Y"
+    for frame, angle in ((1, 0.0), (6, 0.8)):
+        twist.angle = angle
+        twist.keyframe_insert("angle", frame=frame)
+    rigged(source)
+    bpy.ops.wm.save_as_mainfile(filepath=str(folder / "scene.blend"))
+    finished(bpy.ops.deftransfer.transfer_animation(frame_start=2, frame_end=5))
+    frames = range(2, 6)
+    source_frames, target_frames = [], []
+    for frame in frames:
+        bpy.context.scene.frame_set(frame)
+        source_frames.append(evaluated(source))
+        target_frames.append(evaluated(target))
+    out["source_frames"], out["target_frames"] = source_frames, target_frames
+    source.modifiers["rig"].show_viewport = False  # what the armature adds at frame 5
+    out["rig_moves"] = float(np.abs(evaluated(source) - source_frames[-1]).max())
+    mod = target.modifiers["deftransfer"]
+    out["pc2"] = bpy.path.abspath(mod.filepath)
+    out["modifier_first"] = target.modifiers[0].name == "deftransfer"
+
+
+def from_zip(data, folder, out):
+    import addon_utils
+
+    # As in a Blender without deftransfer: the add-on must use its own copy.
+    sys.meta_path[:] = [f for f in sys.meta_path  # an editable install's finder (a class)
+                        if not str(getattr(f, "__module__", "")).startswith("__editable__")]
+    assert importlib.util.find_spec("deftransfer") is None, (
+        "deftransfer is installed here other than editable (pip install -e, as .ci/run does)")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    finished(bpy.ops.preferences.addon_install(filepath=str(data["zip"])))
+    addon_utils.enable("deftransfer_blender", default_set=True)
+    prefs = bpy.context.preferences.addons["deftransfer_blender"].preferences
+    prefs.engine, prefs.executable = "EXECUTABLE", str(data["exe"])
+    source, target, settings = build_scene(data)
+    finished(bpy.ops.deftransfer.load_markers(filepath=str(data["markers"])))
+    finished(bpy.ops.deftransfer.transfer_shape_keys())
+    out["key_names"], out["key_co"] = key_positions(target)
+    out["module"] = sys.modules["deftransfer_blender"].__file__
+    out["library"] = sys.modules["deftransfer"].__file__
+
+
+def main():
+    args = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    data = dict(np.load(args[0], allow_pickle=False))
+    folder = Path(str(data["folder"]))
+    out = {}
+    {"repo": repo, "zip": from_zip}[str(data["mode"])](data, folder, out)
+    np.savez(args[1], **{k: np.asarray(v) for k, v in out.items()})
+
+
+main()
