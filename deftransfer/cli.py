@@ -124,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_markers(sub.add_parser, [common])
     _add_demo(sub.add_parser, [common, html, fmt])
     _add_view(sub.add_parser, [common])
+    _add_blender(sub.add_parser, [common])
     return parser
 
 
@@ -233,8 +234,8 @@ def _add_correspond(add: AddParser, parents: Parents) -> None:
             help="triangle correspondence between a source and a target mesh",
             description="Compute the triangle correspondence; writes "
             "DIR/correspondence.npz (and DIR/correspondence.html).")
-    p.add_argument("source", help="source reference mesh (OBJ)")
-    p.add_argument("target", help="target reference mesh (OBJ)")
+    p.add_argument("source", help="source reference mesh (OBJ or glb)")
+    p.add_argument("target", help="target reference mesh (OBJ or glb)")
     p.add_argument("markers", help="marker file: YAML, .txt or .cons (0-based source:target)")
     p.add_argument("--strict", action="store_true",
                    help="make the marker warnings errors (nothing is written)")
@@ -244,9 +245,10 @@ def _add_transfer(add: AddParser, parents: Parents) -> None:
     p = add("transfer", parents=parents,
             help="transfer source poses to the target",
             description="Write DIR/<pose>.obj (and HTML previews) for every pose.")
-    p.add_argument("--poses", nargs="+", required=True, metavar="POSE",
+    p.add_argument("--poses", nargs="+", metavar="POSE",
                    help="source pose files (the source reference re-posed): OBJ, or glb "
-                   "morph targets, pc2, mdd or npz holding several poses")
+                   "morph targets, pc2, mdd or npz holding several poses (default: a glb "
+                   "source reference's own morph targets, as --shapes)")
     p.add_argument("--correspondence", metavar="FILE",
                    help="correspondence file (default: DIR/correspondence.npz)")
     p.add_argument("--solver", choices=SOLVERS,
@@ -272,8 +274,8 @@ def _add_markers(add: AddParser, parents: Parents) -> None:
             description="Write DIR/markers.html: the two rest meshes side by side; "
             "click a vertex on each to add a marker pair, then Save downloads "
             "markers.yml. Works offline (plotly.min.js is written beside it).")
-    p.add_argument("source", help="source reference mesh (OBJ)")
-    p.add_argument("target", help="target reference mesh (OBJ)")
+    p.add_argument("source", help="source reference mesh (OBJ or glb)")
+    p.add_argument("target", help="target reference mesh (OBJ or glb)")
     p.add_argument("--markers", metavar="FILE",
                    help="start from this marker file (YAML, .txt or .cons) to fix or extend it")
     p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
@@ -298,6 +300,14 @@ def _add_view(add: AddParser, parents: Parents) -> None:
             "and every pose); --open opens it in the default browser.")
     p.add_argument("dir", nargs="?", default=DEFAULT_OUT, help=f"output folder ({DEFAULT_OUT})")
     p.add_argument("--open", action="store_true", help="open it in the default browser")
+
+
+def _add_blender(add: AddParser, parents: Parents) -> None:
+    p = add("blender", parents=parents, help="write the Blender add-on's zip",
+            description="Write DIR/deftransfer_blender.zip, the add-on for Blender 4.2 to 5.x: "
+            "install it with Edit > Preferences > Add-ons > Install from Disk (docs/blender.md).")
+    p.add_argument("--out", default=".", metavar="DIR",
+                   help="output folder (default: the current folder)")
 
 
 @contextlib.contextmanager
@@ -448,6 +458,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return _cmd_run(args, config=DEMO_CONFIG)
 
 
+def _cmd_blender(args: argparse.Namespace) -> int:
+    from .pipeline import run_blender_addon
+
+    report = run_blender_addon(args.out)
+    _print_notes(report)
+    print(f"Blender add-on: {printable(report.files[0].resolve())}; install it in Blender "
+          "with Edit > Preferences > Add-ons > Install from Disk")
+    return 0
+
+
 def _cmd_view(args: argparse.Namespace) -> int:
     from .pipeline import run_view
 
@@ -483,6 +503,7 @@ _COMMANDS = {
     "markers": _cmd_markers,
     "demo": _cmd_demo,
     "view": _cmd_view,
+    "blender": _cmd_blender,
 }
 
 

@@ -26,6 +26,7 @@ from .errors import (
     DeftransferWarning,
     MarkerError,
     MeshError,
+    PoseError,
 )
 from .geometry import bbox_diagonal, surface_size
 from .io import (
@@ -43,11 +44,12 @@ from .io import (
     mesh_from_arrays,
     opener,
     output_formats,
+    pose_format,
     read_config,
     read_markers,
-    read_obj,
+    read_mesh,
     read_yaml_mapping,
-    reread_obj,
+    reread_mesh,
     result_header,
     stored_correspondence,
     with_materials_for,
@@ -148,12 +150,12 @@ def _staging(
 
 
 def _target_mesh(stored: StoredCorrespondence) -> Mesh:
-    """The target OBJ (for its layout), checked to be the one corresponded."""
+    """The target mesh file (for its layout), checked to be the one corresponded."""
     path = Path(stored.meta.get("target_path") or "")
     if not stored.meta.get("target_path"):
         return mesh_from_arrays(stored.V_target, stored.F_target)
     try:
-        target = reread_obj(path, V=stored.V_target, F=stored.F_target,
+        target = reread_mesh(path, V=stored.V_target, F=stored.F_target,
                             sha256=stored.meta.get("target_sha256", ""), layout=stored.layout)
     except MeshError as err:
         raise CorrespondenceError(
@@ -183,7 +185,7 @@ def _obj_header(target: Mesh, pose: str, corr_path: Path) -> str:
 
 def run_correspond(
     source_path: str | os.PathLike | Mesh,
-    target_path: str | os.PathLike,
+    target_path: str | os.PathLike | Mesh,
     markers: str | os.PathLike | np.ndarray,
     *,
     out_dir: str | os.PathLike,
@@ -196,19 +198,20 @@ def run_correspond(
 ) -> tuple[Report, StoredCorrespondence]:
     """``deftransfer correspond``: write ``out_dir/correspondence.npz`` (and its page).
 
-    With ``shared``, outputs are staged there and committed by the caller. The
-    marker checks (:mod:`deftransfer.diagnostics`) warn (DeftransferWarning); with
-    ``strict`` they raise a MarkerError instead and nothing is written. Their notes (too
-    few pairs to check), like the rotation's, go into ``Report.notes``; ``strict`` lets
-    them pass.
+    The meshes are OBJ files or meshes already read (a mesh from arrays, e.g. the
+    Blender add-on's, corresponds as the same OBJ would). With ``shared``, outputs are
+    staged there and committed by the caller. The marker checks
+    (:mod:`deftransfer.diagnostics`) warn (DeftransferWarning); with ``strict`` they
+    raise a MarkerError instead and nothing is written. Their notes (too few pairs to
+    check), like the rotation's, go into ``Report.notes``; ``strict`` lets them pass.
     """
     progress = Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
     _finish_interrupted(out_dir, report)
     with _timed(report, "load"):
-        source = source_path if isinstance(source_path, Mesh) else read_obj(source_path)
-        target = read_obj(target_path)
+        source = source_path if isinstance(source_path, Mesh) else read_mesh(source_path)
+        target = target_path if isinstance(target_path, Mesh) else read_mesh(target_path)
         M, where = _input_markers(markers, markers_name, source=source, target=target)
     inputs = [("source mesh", source.path), ("target mesh", target.path),
               ("marker file", None if isinstance(markers, np.ndarray) else markers)]
@@ -357,7 +360,7 @@ def run_markers(
     report = Report(out_dir=out_dir)
     _finish_interrupted(out_dir, report)
     t0 = time.perf_counter()
-    source, target = read_obj(source_path), read_obj(target_path)
+    source, target = read_mesh(source_path), read_mesh(target_path)
     M = None
     if markers is not None:
         M = checked_markers(read_markers(markers), n_source=len(source.V),
@@ -428,22 +431,26 @@ def run_transfer(
     ``fps``, the poses' frame rate when known, is the animation page's speed.
     ``solver`` and ``pair_weight`` override the correspondence's settings (neither
     changes the pairs: the one the factorisation, the other the transfer's matrix).
+    Without ``poses``, a glb source reference's morph targets (shape keys) are the
+    poses, as shapes (``shapes`` on).
 
     The poses are read, transferred and written ``batch`` at a time (into the staged
     files), so memory does not grow with their number; the results are also returned,
     as a (P, n, 3) array, with ``keep_results`` (else None). The pages show at most
     :data:`~deftransfer.settings.PAGE_FRAMES` poses. ``compare_with``, reference
-    results (OBJ), one per pose, gives ``report.comparison``.
+    results, one per pose, gives ``report.comparison``.
     """
     progress = Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
     _finish_interrupted(out_dir, report)  # before correspondence.npz is read from there
-    if not poses:
-        raise ConfigError("no poses given; give the source poses to transfer", parameter="poses")
     writers = output_formats(formats)
     with _timed(report, "load"):
         stored = _given_correspondence(correspondence, out_dir)
+        if not poses:
+            poses = _source_shape_keys(Path(stored.meta.get("source_path") or ""))
+            shapes = True
+            report.notes.append(_shape_keys_note(poses[0]))
         target, source = _target_mesh(stored), _source_reference(stored)
         pose_paths = [Path(os.path.abspath(p)) for p in poses]
         read = read_poses(pose_paths, source, progress) if pose_arrays is None else pose_arrays
@@ -452,12 +459,10 @@ def run_transfer(
         if any(fmt.name == "obj" for fmt in writers):
             refuse_early(shared or Staging(inputs),
                          [(out_dir / f"{name}.obj", obj_replaces) for name in read.names])
-        V_poses, scale = scaled_poses(read.V, source, pose_scale, str(pose_paths[0].parent))
-        if shapes:
-            constraints = (Constraints() if constraints is None else constraints).for_shapes()
-    report.counts["pose_scale"] = scale
-    solver_ = _factorised(stored, target, constraints=constraints, solver=solver,
-                          pair_weight=pair_weight, progress=progress, report=report)
+    V_poses, solver_ = _scaled_and_factorised(
+        stored, target, source, read.V, where=str(pose_paths[0].parent), pose_scale=pose_scale,
+        shapes=shapes, constraints=constraints, solver=solver, pair_weight=pair_weight,
+        progress=progress, report=report)
     header = _posed_header(target, read, stored.path,
                            fps=None if shapes else (fps or DEFAULT_FPS))
     kept = _Kept(len(read.names), shown=html, keep_results=keep_results,
@@ -473,6 +478,80 @@ def run_transfer(
                                                  shapes=shapes, fps=fps)
     report.comparison = kept.comparison()
     return report, kept.results
+
+
+def transfer_arrays(
+    stored: StoredCorrespondence,
+    V_poses: np.ndarray,
+    *,
+    shapes: bool = False,
+    pose_scale: float | str | None = None,
+    constraints: Constraints | None = None,
+    solver: str | None = None,
+    pair_weight: str | None = None,
+    quiet: bool = True,
+    where: str = "poses",
+) -> tuple[Report, np.ndarray]:
+    """``deftransfer transfer`` of poses given as arrays, without files: the target in
+    every pose of ``V_poses`` (P, n, 3), in the source reference's vertex order.
+
+    The same steps as :func:`run_transfer` (the pose scale check, ``still`` on for
+    ``shapes``, one factorisation); ``where`` names the poses in warnings. The caller
+    writes the results (the Blender add-on: as shape keys or a point cache).
+    """
+    report = Report(out_dir=stored.path.parent)
+    target, source = _target_mesh(stored), _source_reference(stored)
+    V = np.asarray(V_poses, np.float64)
+    if V.ndim != 3 or V.shape[1:] != source.V.shape:
+        raise PoseError(f"{where}: {V.shape[1] if V.ndim == 3 else '?'} vertices per pose, "
+                          f"the source reference has {len(source.V)}; the poses must be of "
+                          "the source reference", parameter="poses")
+    V_poses, solver_ = _scaled_and_factorised(
+        stored, target, source, V, where=where, pose_scale=pose_scale, shapes=shapes,
+        constraints=constraints, solver=solver, pair_weight=pair_weight,
+        progress=Progress(quiet), report=report)
+    results = np.empty((len(V_poses), len(target.V), 3))
+    with _timed(report, "transfer"):
+        for i in range(0, len(V_poses), POSE_BATCH):
+            results[i : i + POSE_BATCH] = solver_.transfer_many(V_poses[i : i + POSE_BATCH])
+    report.counts.update(poses=len(V_poses), factorisations=solver_.factorisations)
+    return report, results
+
+
+def _scaled_and_factorised(
+    stored: StoredCorrespondence, target: Mesh, source: Mesh, V: np.ndarray | Frames, *,
+    where: str, pose_scale: float | str | None, shapes: bool, constraints: Constraints | None,
+    solver: str | None, pair_weight: str | None, progress: Progress, report: Report,
+) -> tuple[np.ndarray | Frames, Transfer]:
+    """The poses at the source's size (lazy frames stay lazy) and the factorised
+    transfer onto ``target`` (``still`` on for shapes)."""
+    with _timed(report, "load"):
+        V_poses, scale = scaled_poses(V, source, pose_scale, where)
+    if shapes:
+        constraints = (Constraints() if constraints is None else constraints).for_shapes()
+    report.counts["pose_scale"] = scale
+    return V_poses, _factorised(stored, target, constraints=constraints, solver=solver,
+                                pair_weight=pair_weight, progress=progress, report=report)
+
+
+def _source_shape_keys(source: Path, where: str = "no poses given") -> list[Path]:
+    """The source reference as the pose file, when it holds morph targets (a glb).
+
+    Raises
+    ------
+    ConfigError
+        The source reference is of a format without morph targets (OBJ).
+    """
+    if source.name and pose_format(source).name == "glb":
+        return [source]
+    raise ConfigError(f"{where}; give the source poses to transfer (without poses, only a "
+                      "glb source reference's morph targets (shape keys) can be the poses)",
+                      parameter="poses")
+
+
+def _shape_keys_note(source: Path) -> str:
+    return (f"{source}: no poses given: the source's morph targets (shape keys) are the "
+            "poses, as shapes (blendshapes, still vertices on)")
 
 
 def _given_correspondence(
@@ -557,7 +636,7 @@ class _Kept:
         for path, V in zip(self.references[start : start + len(V_target)], V_target,
                            strict=True):
             try:
-                R = read_obj(path).V
+                R = read_mesh(path).V
             except MeshError:
                 R = None
             if R is None or R.shape != V.shape:
@@ -688,17 +767,20 @@ def run_config(
     finished = Report(out_dir=Path(out_dir))
     _finish_interrupted(Path(out_dir), finished)
     config = read_config(config_path)
-    if not config.source_poses:
-        raise ConfigError(f"{config.path}: source.poses is empty; list the poses to transfer")
+    source_poses = config.source_poses or _source_shape_keys(
+        config.source_reference, f"{config.path}: source.poses is empty")
+    # The source's own morph targets are shape keys: independent shapes.
+    as_shapes = True if not config.source_poses else (
+        config.shapes if shapes is None else shapes)
     base = Settings.from_mapping(config.settings, f"{config.path}: settings")
     settings = load_settings(settings_file, base=base, **(overrides or {}))
     # Check the poses before the expensive step; commit nothing until all is done.
-    source = read_obj(config.source_reference)
-    poses = read_poses(config.source_poses, source, Progress(quiet))
+    source = read_mesh(config.source_reference)
+    poses = read_poses(source_poses, source, Progress(quiet))
     inputs = [("config", config.path), ("source mesh", config.source_reference),
               ("target mesh", config.target_reference), ("marker file", config.markers_path),
               ("settings file", settings_file),
-              *(("pose", p) for p in config.source_poses),
+              *(("pose", p) for p in source_poses),
               *(("target pose", p) for p in config.target_poses)]
     with Staging(inputs) as stage:
         # A result that would replace an input (--out in the poses' folder) is refused
@@ -712,16 +794,17 @@ def run_config(
             markers_name=f"{config.path}: markers", shared=stage, strict=strict,
         )
         rep_t, _ = run_transfer(
-            config.source_poses, out_dir=out_dir, correspondence=stored,
+            source_poses, out_dir=out_dir, correspondence=stored,
             pose_scale=pose_scale if pose_scale is not None else config.pose_scale,
             html=html, quiet=quiet, shared=stage, pose_arrays=poses,
             constraints=merged_constraints(Constraints() if replace_constraints
                                            else config.constraints, constraints),
             formats=formats or config.formats, fps=fps or config.fps,
-            shapes=config.shapes if shapes is None else shapes, keep_results=False,
-            compare_with=config.target_poses,
+            shapes=as_shapes, keep_results=False, compare_with=config.target_poses,
         )
         files = stage.commit()
+    if not config.source_poses:
+        rep_t.notes.insert(0, _shape_keys_note(source_poses[0]))
     rep_c.notes[:0] = finished.notes
     if any(_FAST_HINT in note for note in rep_c.notes):  # one hint for both steps
         rep_t.notes = [note for note in rep_t.notes if _FAST_HINT not in note]
@@ -889,3 +972,22 @@ def _index_page(
     else:
         page = web.index_html(title="deftransfer results", links=every, summary=summary)
     return page.encode()
+
+
+# --------------------------------------------------------------------------------------
+# The Blender add-on
+
+
+def run_blender_addon(out_dir: str | os.PathLike) -> Report:
+    """``deftransfer blender``: write ``out_dir/deftransfer_blender.zip``, the add-on to
+    install in Blender (Edit > Preferences > Add-ons > Install from Disk). It replaces
+    only an add-on zip this command wrote."""
+    from .io import ZIP_NAME, addon_zip_bytes, is_addon_zip
+
+    out_dir = Path(out_dir)
+    report = Report(out_dir=out_dir)
+    _finish_interrupted(out_dir, report)
+    with Staging() as stage:
+        stage.add(out_dir / ZIP_NAME, addon_zip_bytes(), replaces=is_addon_zip)
+        report.files = stage.commit()
+    return report
