@@ -159,16 +159,14 @@ def clip(inputs, tmp_path_factory):
 
 def test_results_stream_byte_identical_whatever_the_batch(inputs, clip, tmp_path):
     """Read, transferred and written 1, 3 or the default number of poses at a time: the
-    same files in every format, and the same results as kept in memory. (With SuperLU:
-    CHOLMOD's solve of several right-hand sides rounds a column differently, by an ulp,
-    with their number, so the default batch is what keeps its results as they were.)"""
+    same files in every format, and the same results as kept in memory."""
     formats = "obj,glb,pc2,mdd,npz"
     got = {}
     for batch in (1, 3, 16):
         out = tmp_path / f"b{batch}"
         report, results = run_transfer([clip], out_dir=out, html=False, formats=formats,
                                        correspondence=inputs / "corr" / "correspondence.npz",
-                                       batch=batch, solver="splu")
+                                       batch=batch)
         got[batch] = {p.name: p.read_bytes() for p in report.files}
         assert results.shape == (13, 162, 3)
         np.testing.assert_array_equal(np.load(out / "tgt.npz")["poses"], results)
@@ -176,7 +174,7 @@ def test_results_stream_byte_identical_whatever_the_batch(inputs, clip, tmp_path
     assert not list(tmp_path.glob("b1/.deftransfer*"))  # nothing left of the staging
     _, none = run_transfer([clip], out_dir=tmp_path / "n", html=False, formats="pc2",
                            correspondence=inputs / "corr" / "correspondence.npz",
-                           keep_results=False, solver="splu")
+                           keep_results=False)
     assert none is None and (tmp_path / "n" / "tgt.pc2").read_bytes() == got[1]["tgt.pc2"]
 
 
