@@ -165,7 +165,7 @@ class ZipMemberFrames(Frames):
         self.close()
 
     def close(self) -> None:
-        if self._stream is not None:
+        if getattr(self, "_stream", None) is not None:
             self._stream.close()
             self._zip.close()
             self._stream = None
