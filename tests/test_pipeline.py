@@ -289,3 +289,32 @@ def test_transfer_without_poses_needs_a_glb_source(inputs, tmp_path):
                        r"transfer \(without poses, only a glb source reference's morph "
                        r"targets \(shape keys\) can be the poses\)"):
         run_transfer([], out_dir=tmp_path / "corr", html=False)
+
+
+def test_a_transfer_s_memory_does_not_grow_with_its_poses(inputs, tmp_path):
+    """Ten times the poses, streamed (keep_results off): the peak grows by far less than
+    the results would take (a poses' worth of allocations, traced by tracemalloc)."""
+    import tracemalloc
+
+    from conftest import bend
+
+    from deftransfer.io import PoseSet, pc2_bytes
+
+    source = read_obj(inputs / "src.obj")
+    peaks = {}
+    for P in (60, 600):
+        V = np.stack([bend(source.V, a) for a in np.linspace(-0.8, 0.8, P)])
+        clip = tmp_path / f"c{P}.pc2"
+        names = tuple(map(str, range(P)))
+        clip.write_bytes(pc2_bytes(PoseSet(mesh=source, V_poses=V, names=names)))
+        del V
+        tracemalloc.start()
+        try:
+            run_transfer([clip], out_dir=tmp_path / f"o{P}", html=False, formats="pc2,npz",
+                         correspondence=inputs / "corr" / "correspondence.npz",
+                         keep_results=False)
+            peaks[P] = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+    results = 600 * 162 * 3 * 8  # what holding every result of the long run would take
+    assert peaks[600] - peaks[60] < results / 4, peaks
