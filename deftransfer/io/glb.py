@@ -52,6 +52,7 @@ from ..errors import DeftransferError, DeftransferWarning, MeshError, PoseError
 from ..geometry import vertex_normals
 from ..mesh import Mesh, PoseHeader, PoseSet
 from .files import read_bytes
+from .frames import Frames
 from .mtl import DEFAULT_COLOR, read_mtl
 from .obj import ObjSurface, fan_corners, obj_surface, recomputed_normals
 from .sinks import Counter, NewFile, Sink, aborted, written_files
@@ -837,13 +838,14 @@ _OTHER_FRAMES = (
 )
 
 
-def glb_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
+def glb_poses(path: Path, reference: Mesh) -> tuple[list[str], Frames]:
     """The morph targets of a glb's mesh as poses of ``reference``.
 
     The mesh is the scene's one mesh with morph targets; positions are in the scene
     (world) frame (node transforms applied), as :func:`read_glb` reads the rest mesh.
     Returns the target names (``extras.targetNames``, else ``<file>-<k>``) and the
-    poses, (P, n, 3), in the reference's vertex order: through ``_OBJ_VERTEX`` when
+    poses, (P, n, 3) lazy :class:`~deftransfer.io.frames.Frames` (placed a chunk at a
+    time from the morph deltas), in the reference's vertex order: through ``_OBJ_VERTEX`` when
     the file has it; else the welded vertices when they are the reference's (the glb
     is the reference), else by rest position.
 
@@ -883,12 +885,25 @@ def glb_poses(path: Path, reference: Mesh) -> tuple[list[str], np.ndarray]:
             "reference vertices have no glb vertex; compared the glb's positions in its "
             "scene frame, node transforms applied, with the reference file's); "
             f"{cause}")
-    first = _first_of(vertex, n)
-    poses = world_positions(inst.matrix, inst.local[first][None] + inst.deltas[:, first])
-    if not np.isfinite(poses).all():
+    poses = _MorphFrames(inst, _first_of(vertex, n))
+    if not poses.all_finite():
         raise PoseError(f"{path}: its morph targets have coordinates that are not finite")
     names = inst.names or [f"{path.stem}-{k + 1:04d}" for k in range(P)]
     return list(names), poses
+
+
+class _MorphFrames(Frames):
+    """The poses of a glb's morph targets, placed in the scene frame a chunk at a time
+    (the deltas are read; the (P, n, 3) poses are never all made at once)."""
+
+    def __init__(self, inst: _Instance, first: np.ndarray) -> None:
+        super().__init__(len(inst.deltas), len(first))
+        self.inst, self.first = inst, first
+        self.rest = inst.local[first][None]
+
+    def _read(self, start: int, stop: int) -> np.ndarray:
+        return world_positions(self.inst.matrix,
+                               self.rest + self.inst.deltas[start:stop, self.first])
 
 
 def _matched(B: np.ndarray, V_reference: np.ndarray, diag: float,
