@@ -418,6 +418,8 @@ def run_transfer(
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
     _finish_interrupted(out_dir, report)  # before correspondence.npz is read from there
+    if isinstance(correspondence, (str, os.PathLike)):  # and from the folder it is in
+        _finish_interrupted(Path(correspondence).parent, report)
     if not poses:
         raise ConfigError("no poses given; give the source poses to transfer", parameter="poses")
     writers = output_formats(formats)

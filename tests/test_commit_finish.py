@@ -110,6 +110,25 @@ def test_a_transfer_after_a_killed_correspond_reads_the_new_correspondence(job, 
         assert len(z["markers"]) == 6
 
 
+def test_a_correspondence_in_another_folder_is_finished_before_it_is_read(job, tmp_path, capsys):
+    d, other = job["dir"], tmp_path / "other"
+    shutil.copytree(job["earlier"], other)
+    (d / "m3.txt").write_text("".join(f"{i} {i}\n" for i in (0, 1, 2, 3, 7, 11)))
+    killed = cli(["correspond", str(d / "src.obj"), str(d / "tgt.obj"), str(d / "m3.txt"),
+                  "--out", str(other), "-q"], **{KILL_VARIABLE: "0"})
+    assert killed.returncode == -signal.SIGKILL
+    old = (other / "correspondence.npz").read_bytes()
+    argv = transfer_argv(d, tmp_path / "out")
+    assert main([*argv, "--correspondence", str(other / "correspondence.npz")]) == 0
+    assert f"{other}: finished putting in place" in capsys.readouterr().err
+    assert (other / "correspondence.npz").read_bytes() != old
+    assert atomic.staging_folders(other) == []
+    # the transfer read the finished correspondence: a run on it now gives the same results
+    assert main([*transfer_argv(d, tmp_path / "again"), "--correspondence",
+                 str(other / "correspondence.npz")]) == 0
+    assert same_folders(tmp_path / "out", tmp_path / "again") == []
+
+
 def test_only_dead_recorded_commits_are_finished_and_unrecorded_ones_removed(tmp_path):
     def dead_staging(name: str, files: dict[str, bytes], record=None) -> Path:
         staging = tmp_path / f"{atomic.STAGING_PREFIX}{name}"
