@@ -57,11 +57,11 @@ def capture(data: Path, case: int, which: str, out: Path) -> None:
     class Recording(original):
         armed = which == "correspond"
 
-        def __init__(self, M, backend="auto"):
+        def __init__(self, M, backend="auto", **kwargs):
             if Recording.armed:
                 sp.save_npz(out, sp.csc_matrix(M))
                 raise _Captured
-            super().__init__(M, backend)
+            super().__init__(M, backend, **kwargs)
 
     linalg.Factor = Recording
     Vs, Fs, _, Vt, Ft, markers = scale_case(data, case)
