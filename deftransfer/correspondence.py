@@ -30,7 +30,13 @@ from .geometry import (
 )
 from .linalg import FixedSolver
 from .operators import expand3, frame_operator, pair_laplacian, stacked_transposes
-from .settings import DEGENERATE_AREA, MATCH_CANDIDATES, Settings
+from .settings import (
+    DEGENERATE_AREA,
+    MATCH_CANDIDATES,
+    WARM_START_BACKENDS,
+    WARM_START_RATIO,
+    Settings,
+)
 from .similarity import Similarity, rest_similarity
 from .validate import checked_markers, checked_mesh
 
@@ -54,7 +60,8 @@ class Correspondence:
     similarity : Similarity
         The rest-pose similarity fitted to the markers, source -> target.
     stats : dict
-        Per-iteration closest-point distances and the matching counts.
+        Per-iteration closest-point distances and the matching counts; the backend,
+        and per step the warm-started PCG iterations (None: the step was factorised).
     timings : dict
         Seconds spent deforming and matching (not recorded in files, which stay
         byte-identical for equal inputs).
@@ -270,6 +277,7 @@ def correspond(
     settings: Settings | None = None,
     progress: Progress | None = None,
     names: tuple[str, str] = ("source", "target"),
+    warm_start: bool | None = None,
 ) -> Correspondence:
     """Compute the triangle correspondence between a source and a target mesh.
 
@@ -286,6 +294,10 @@ def correspond(
         Called as ``progress(done, total, message)`` after each iteration.
     names : (str, str)
         What to call the meshes in error messages (e.g. their file names).
+    warm_start : bool, optional
+        Solve the later closest-point steps by warm-started PCG (see
+        :func:`deformed_source`); default: where the backend is one of
+        :data:`~deftransfer.settings.WARM_START_BACKENDS`.
 
     Returns
     -------
@@ -328,7 +340,7 @@ def correspond(
 
     V_deformed, history, timings = deformed_source(
         V_source=similarity.apply(V_source), F_source=Fs, V_target=V_target, F_target=Ft,
-        markers=markers, settings=settings, progress=progress,
+        markers=markers, settings=settings, progress=progress, warm_start=warm_start,
     )
     t_match = time.perf_counter()
     pairs_kept = match_triangles(
@@ -351,6 +363,7 @@ def correspond(
         "degenerate_source_triangles": len(F_source) - len(Fs),
         "degenerate_target_triangles": len(F_target) - len(Ft),
         "backend": timings.pop("backend"),
+        "pcg_iterations": timings.pop("pcg_iterations"),
         "similarity": {"scale": similarity.scale, "rotation_degrees": similarity.angle_degrees},
         "rotation": rest.to_dict(),
     }
@@ -400,6 +413,7 @@ def deformed_source(
     markers: np.ndarray,
     settings: Settings,
     progress: Progress | None = None,
+    warm_start: bool | None = None,
 ) -> tuple[np.ndarray, list[dict], dict]:
     """The source deformed into the target's shape: progressive closest points (paper Sec. 5).
 
@@ -410,6 +424,12 @@ def deformed_source(
     F_source, F_target : int arrays
         Non-degenerate triangles only.
     markers : (k, 2) int array
+    warm_start : bool, optional
+        Solve a step by PCG preconditioned with the last factorisation and started
+        from the previous step's solution, when its weight is at most
+        :data:`~deftransfer.settings.WARM_START_RATIO` times the factorised one's.
+        Default: where the backend is one of
+        :data:`~deftransfer.settings.WARM_START_BACKENDS`.
 
     Returns
     -------
@@ -419,12 +439,16 @@ def deformed_source(
         valid closest point and their mean distance (in units of the target's size).
     timings : dict
         ``factorisations`` (with their solves), ``slowest_factorisation`` and ``setup``
-        seconds, and the ``backend`` used.
+        seconds; the ``backend`` used and ``pcg_iterations`` (per step, the PCG
+        iterations; None where the step was factorised).
 
     Notes
     -----
     Between iterations only the diagonal changes (the closest-point weights), so
-    the pattern is fixed and a backend that can reuses its symbolic analysis.
+    the pattern is fixed and a backend that can reuses its symbolic analysis. A
+    step solved by PCG meets the relative residual
+    :data:`~deftransfer.settings.PCG_RTOL`, or is factorised after all
+    (:func:`deftransfer.linalg.preconditioned_cg`).
     """
     t0 = time.perf_counter()
     n = len(V_source)
@@ -432,8 +456,9 @@ def deformed_source(
     active, moving, values, X = _deformation_unknowns(V_source, F_source, V_target, markers)
     surface = closest_point_surface(V_target, F_target)
     solver: FixedSolver | None = None
-    history = []
+    history, iterations = [], []
     solve_time = slowest = 0.0
+    w_factored = 0.0  # the weight of the last factorised matrix
     t_loop = time.perf_counter()
     schedule = settings.w_closest
     for it, w_c in enumerate(schedule):
@@ -443,17 +468,24 @@ def deformed_source(
                                                         w_closest=w_c, settings=settings)
             history.append(record)
         t_solve = time.perf_counter()
+        lazily = (solver is not None and 0 < w_factored and w_c <= WARM_START_RATIO * w_factored
+                  and (solver.backend in WARM_START_BACKENDS if warm_start is None
+                       else warm_start))
         solver = _refactored(solver, Q, markers[:, 0], active=active, diagonal=diagonal,
-                             backend=settings.solver)
+                             backend=settings.solver, lazily=lazily)
         slowest = max(slowest, time.perf_counter() - t_solve)
-        solved = solver.solve(rhs, values[solver.known])
+        solved = solver.solve(rhs, values[solver.known], start=X if lazily else None)
+        iterations.append(solver.iterations)
+        if solver.iterations is None:
+            w_factored = w_c
         X[solver.free] = solved[solver.free]
         X[solver.known] = solved[solver.known]
         solve_time += time.perf_counter() - t_solve
         if progress is not None:
             progress(it + 1, len(schedule), f"closest-point iteration {it + 1}/{len(schedule)}")
     timings = {"factorisations": solve_time, "slowest_factorisation": slowest,
-               "setup": t_loop - t0, "backend": solver.backend if solver else settings.solver}
+               "setup": t_loop - t0, "backend": solver.backend if solver else settings.solver,
+               "pcg_iterations": iterations}
     return X[:n].copy(), history, timings
 
 
@@ -489,13 +521,14 @@ def _deformation_unknowns(
 
 def _refactored(
     solver: FixedSolver | None, Q: sp.spmatrix, known: np.ndarray, *, active: np.ndarray,
-    diagonal: np.ndarray | None, backend: str,
+    diagonal: np.ndarray | None, backend: str, lazily: bool = False,
 ) -> FixedSolver:
     """The system factorised with E_C's ``diagonal``: ``solver`` refactorised (the pattern
-    is the same), or the first factorisation when there is none yet."""
+    is the same; ``lazily``: see :meth:`FixedSolver.refactor`), or the first factorisation
+    when there is none yet."""
     if solver is None:
         return FixedSolver(Q, known, active=active, diagonal=diagonal, backend=backend)
-    solver.refactor(diagonal)
+    solver.refactor(diagonal, lazily=lazily)
     return solver
 
 

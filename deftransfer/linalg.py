@@ -23,24 +23,38 @@ the symbolic analysis, the index maps of the pattern). Backends (``solver``):
     numeric refactorisations in place. The fastest here by far: 1.9 s against
     SuperLU's 6.4 s for the 404k unknowns of the 269k-triangle horse's
     correspondence, 0.05 s against 0.26 s for the 16.8k-triangle horse's.
+``pardiso``
+    MKL PARDISO through ``pypardiso`` (the ``pardiso`` extra; x86-64 only; MKL is
+    under Intel's own licences, not an open-source one): LLᵀ of the upper triangle on
+    PARDISO's METIS ordering, one analysis, then numeric refactorisations. 4x faster
+    than SuperLU on METIS to refactorise the bench matrices, its solves 3x slower.
 ``cholmod``, ``cholmod-supernodal``, ``cholmod-simplicial``
     CHOLMOD through scikit-sparse (needs SuiteSparse to build). ``cholmod`` lets
     CHOLMOD choose supernodal or simplicial from the matrix (its flops per
     nonzero of the factor), which picked the faster mode on every matrix measured.
 
 ``auto`` takes ``cvxopt`` when it is importable, else scikit-sparse's CHOLMOD, else
-``splu-metis`` for large matrices when pymetis is, else ``splu``. The README's
+``pardiso`` (not for many right-hand sides), else ``splu-metis`` for large matrices when
+pymetis is, else ``splu``. The README's
 performance section has the figures.
+
+:meth:`FixedSolver.refactor` with ``lazily`` keeps the factorisation it has and lets the
+next :meth:`FixedSolver.solve` given a ``start`` run :func:`preconditioned_cg` with it:
+warm-started conjugate gradients, for a matrix close to the factorised one (the
+correspondence's later closest-point steps). PCG that has not converged in
+:data:`PCG_MAX_ITERATIONS` falls back to a fresh factorisation.
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 
 import numpy as np
 import scipy.sparse as sp
 
 from .errors import ConfigError, SolverError
+from .settings import PCG_MAX_ITERATIONS, PCG_RTOL
 from .settings import SOLVERS as BACKENDS
 
 #: ``auto`` orders with METIS from this many unknowns: below it SuperLU's own
@@ -54,6 +68,7 @@ _NEEDS = {
     "splu-metis": ("pymetis", "pip install pymetis"),
     "qdldl": ("qdldl", "pip install qdldl"),
     "cholespy": ("cholespy", "pip install cholespy"),
+    "pardiso": ("pypardiso", 'pip install "deftransfer[pardiso]"'),
     "cholmod": ("sksparse", "pip install -e \".[cholmod]\" (needs libsuitesparse-dev)"),
 }
 
@@ -78,12 +93,13 @@ def resolve_backend(name: str, n: int | None = None, *, many_solves: bool = Fals
     """The backend that ``name`` means for an ``n``-unknown matrix.
 
     ``"auto"`` -> ``"cvxopt"`` when cvxopt is importable, else ``"cholmod"`` when
-    scikit-sparse is, else ``"splu-metis"`` when pymetis is and ``n`` is at least
-    :data:`METIS_MIN_SIZE` (or not given), else ``"splu"``. With ``many_solves`` (a
-    factorisation that serves many right-hand sides, like the transfer's poses)
-    scikit-sparse's ``"cholmod"`` comes first: cvxopt solves one column at a time, 1.5x
-    slower per pose on the camel and 2.5x on the 701k-triangle camel. Any other name is
-    checked and returned.
+    scikit-sparse is, else ``"pardiso"`` when pypardiso is, else ``"splu-metis"`` when
+    pymetis is and ``n`` is at least :data:`METIS_MIN_SIZE` (or not given), else
+    ``"splu"``. With ``many_solves`` (a factorisation that serves many right-hand
+    sides, like the transfer's poses) scikit-sparse's ``"cholmod"`` comes first: cvxopt
+    solves one column at a time, 1.5x slower per pose on the camel and 2.5x on the
+    701k-triangle camel; and ``"pardiso"`` is not taken (its solves are 3x slower than
+    SuperLU's). Any other name is checked and returned.
 
     Raises
     ------
@@ -93,9 +109,10 @@ def resolve_backend(name: str, n: int | None = None, *, many_solves: bool = Fals
     if name not in BACKENDS:
         raise ConfigError(f"solver {name!r}: expected one of {', '.join(BACKENDS)}")
     if name == "auto":
-        for cholesky in ("cholmod", "cvxopt") if many_solves else ("cvxopt", "cholmod"):
-            if backend_available(cholesky):
-                return cholesky
+        order = ("cholmod", "cvxopt") if many_solves else ("cvxopt", "cholmod", "pardiso")
+        for fast in order:
+            if backend_available(fast):
+                return fast
         if backend_available("splu-metis") and (n is None or n >= METIS_MIN_SIZE):
             return "splu-metis"
         return "splu"
@@ -224,6 +241,9 @@ class FixedSolver:
         self.factor: Factor | None = None
         self._backend = backend
         self._many_solves = many_solves
+        self._pending: sp.csc_matrix | None = None  # the matrix a lazy refactor left
+        #: PCG iterations of the last :meth:`solve` (None: it back-substituted a factor).
+        self.iterations: int | None = None
         self.refactor(diagonal)
 
     @property
@@ -232,12 +252,15 @@ class FixedSolver:
             return self.factor.backend
         return resolve_backend(self._backend, len(self.free), many_solves=self._many_solves)
 
-    def refactor(self, diagonal: np.ndarray | None = None) -> None:
+    def refactor(self, diagonal: np.ndarray | None = None, *, lazily: bool = False) -> None:
         """Factorise ``Q + diag(diagonal)`` (restricted to the free unknowns) anew.
 
         The pattern does not change, so a backend that can reuse its symbolic
         analysis does (the correspondence's closest-point weights change only
-        the diagonal).
+        the diagonal). With ``lazily`` (and a factorisation to keep), the matrix is
+        only stored: the next :meth:`solve` with a ``start`` solves it by
+        :func:`preconditioned_cg`, the kept factorisation as preconditioner, and
+        factorises it only if PCG does not converge.
         """
         M = self._Q_ff
         if diagonal is not None:
@@ -245,16 +268,22 @@ class FixedSolver:
             M.data[self._diag] += np.asarray(diagonal, np.float64)[self.free]
         if not len(self.free):
             return
+        self._pending = None
         if self.factor is None:
             self.factor = Factor(M, self._backend, many_solves=self._many_solves)
+        elif lazily:
+            self._pending = M
         else:
             self.factor.refactor(M)
 
-    def solve(self, rhs: np.ndarray, values: np.ndarray | None = None) -> np.ndarray:
+    def solve(self, rhs: np.ndarray, values: np.ndarray | None = None, *,
+              start: np.ndarray | None = None) -> np.ndarray:
         """All unknowns ``x`` (n, ...) for ``b = rhs`` (n, ...) and ``x[known] = values``.
 
         ``values`` has one row per known unknown, in the order of :attr:`known`
-        (sorted). Rows of ``rhs`` that are known or inactive are ignored.
+        (sorted). Rows of ``rhs`` that are known or inactive are ignored. ``start``
+        (n, ...), where PCG starts after a lazy :meth:`refactor` (e.g. the previous
+        solution); without it the pending matrix is factorised.
         """
         rhs = np.asarray(rhs, np.float64)
         X = np.zeros(rhs.shape)
@@ -267,8 +296,88 @@ class FixedSolver:
             X[self.known] = fixed
             b = b - (self._Q_fk @ fixed.reshape(len(self.known), -1)).reshape(b.shape)
         if len(self.free):
-            X[self.free] = self.factor.solve(b)
+            X[self.free] = self._free_solution(b, None if start is None else start[self.free])
         return X
+
+    def _free_solution(self, b: np.ndarray, start: np.ndarray | None) -> np.ndarray:
+        self.iterations = None
+        if self._pending is not None:
+            if start is not None:
+                shape = b.shape
+                got = preconditioned_cg(self._pending, b.reshape(len(b), -1),
+                                        np.asarray(start, np.float64).reshape(len(b), -1),
+                                        self.factor.solve)
+                if got is not None:
+                    X, self.iterations = got
+                    return X.reshape(shape)
+            self.factor.refactor(self._pending)  # no start, or PCG did not converge
+            self._pending = None
+        return self.factor.solve(b)
+
+
+def preconditioned_cg(
+    A: sp.spmatrix,
+    B: np.ndarray,
+    X0: np.ndarray,
+    precondition,
+    *,
+    rtol: float = PCG_RTOL,
+    max_iterations: int = PCG_MAX_ITERATIONS,
+) -> tuple[np.ndarray, int] | None:
+    """Solve ``A X = B`` by conjugate gradients from ``X0``, each column on its own.
+
+    Parameters
+    ----------
+    A : (n, n) sparse matrix
+        Symmetric positive definite.
+    B, X0 : (n, k) float arrays
+        Right-hand sides and where to start (e.g. the previous step's solution).
+    precondition : callable
+        ``precondition(R)`` approximates ``A^-1 R`` for ``R`` (n, k): here the
+        solve of a factorisation of a nearby matrix.
+    rtol : float
+        Converged when every column has ``|B - A X| <= rtol |B|`` (2-norms).
+    max_iterations : int
+
+    Returns
+    -------
+    (X, iterations), or None when it has not converged in ``max_iterations`` (or
+    broke down): the caller then solves another way, so a worse solution is never
+    returned silently.
+
+    Notes
+    -----
+    With ``precondition`` the exact inverse of ``P`` and ``P <= A <= c P`` (the
+    correspondence's closest-point weight raised by ``c``), the preconditioned
+    system's condition number is at most ``c``, so CG needs about
+    ``sqrt(c) ln(2 / rtol) / 2`` iterations at most. Acceptance checks the true
+    residual, not the recurrence's.
+    """
+    X = np.array(X0, np.float64)
+    tolerance = rtol * np.linalg.norm(B, axis=0)
+    R = B - A @ X
+    if (np.linalg.norm(R, axis=0) <= tolerance).all():
+        return X, 0
+    Z = precondition(R)
+    P = Z.copy()
+    rz = np.einsum("ij,ij->j", R, Z)
+    for iteration in range(1, max_iterations + 1):
+        AP = A @ P
+        pap = np.einsum("ij,ij->j", P, AP)
+        alpha = np.divide(rz, pap, out=np.zeros_like(rz), where=pap > 0)
+        X += alpha * P
+        R -= alpha * AP
+        if (np.linalg.norm(R, axis=0) <= tolerance).all():
+            if (np.linalg.norm(B - A @ X, axis=0) <= tolerance).all():
+                return X, iteration
+            return None  # the recurrence drifted from the true residual
+        Z = precondition(R)
+        rz_new = np.einsum("ij,ij->j", R, Z)
+        if not np.isfinite(rz_new).all():
+            return None
+        P = Z + np.divide(rz_new, rz, out=np.zeros_like(rz), where=rz > 0) * P
+        rz = rz_new
+    return None
 
 
 def _entry_columns(M: sp.csc_matrix) -> np.ndarray:
@@ -452,6 +561,52 @@ class _CvxoptCholmod:
         return np.array(X).reshape(B.shape)
 
 
+class _Pardiso:
+    """MKL PARDISO (pypardiso) for a real SPD matrix (mtype 2) given by its upper triangle
+    in CSR: the analysis of the first matrix (phase 11: PARDISO's METIS ordering and
+    symbolic factorisation), then numeric factorisations on it (22) and solves (33)."""
+
+    def __init__(self, M: sp.csc_matrix) -> None:
+        from pypardiso import PyPardisoSolver
+
+        # Where each value of triu(M), in CSR order, comes from in M.data.
+        positions = sp.csc_matrix((np.arange(1, len(M.indices) + 1, dtype=np.float64),
+                                   M.indices, M.indptr), shape=M.shape)
+        U = sp.triu(positions, format="csr")
+        U.sort_indices()
+        self._gather = U.data.astype(np.int64) - 1
+        self._U = U
+        self._solver = PyPardisoSolver(mtype=2)
+        self._analysed = False
+
+    def _run(self, phase: int, B: np.ndarray) -> np.ndarray:
+        from pypardiso.pardiso_wrapper import PyPardisoError
+
+        self._solver.set_phase(phase)
+        try:
+            # pypardiso's own solve() runs analysis and factorisation again (phase 13)
+            # for a matrix it has not factorised; this runs the one phase asked for.
+            return self._solver._call_pardiso(self._U, np.asfortranarray(B))
+        except PyPardisoError as err:  # -4: a zero pivot (not positive definite)
+            raise ValueError(str(err)) from err
+
+    def factorise(self, data: np.ndarray) -> None:
+        self._U.data = np.ascontiguousarray(data[self._gather])
+        no_rhs = np.zeros((self._U.shape[0], 1))
+        if not self._analysed:
+            self._run(11, no_rhs)
+            self._analysed = True
+        self._run(22, no_rhs)
+
+    def solve(self, B: np.ndarray) -> np.ndarray:
+        return self._run(33, B)
+
+    def __del__(self) -> None:
+        # PARDISO's factor lives in MKL's memory until it is released (phase -1).
+        with contextlib.suppress(Exception):
+            self._solver.free_memory(everything=True)
+
+
 def _metis_ordering(M: sp.csc_matrix) -> np.ndarray:
     """METIS nested-dissection fill-reducing ordering of the symmetric pattern of M
     (deterministic: METIS seeds its own generator)."""
@@ -475,6 +630,7 @@ _IMPLEMENTATIONS = {
     "splu-metis": lambda M: _SuperLU(M, "metis"),
     "qdldl": _QDLDL,
     "cholespy": _Cholespy,
+    "pardiso": _Pardiso,
     "cholmod": lambda M: _Cholmod(M, "auto"),
     "cholmod-supernodal": lambda M: _Cholmod(M, "supernodal"),
     "cholmod-simplicial": lambda M: _Cholmod(M, "simplicial"),

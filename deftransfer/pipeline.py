@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import platform
 import time
 import warnings
 from collections.abc import Iterator, Sequence
@@ -302,16 +303,25 @@ def _rotation_notes(rotation: dict, used: Similarity, where: str) -> list[str]:
 _FAST_HINT = 'pip install "deftransfer[fast]"'
 
 
+_PARDISO_HINT = 'pip install "deftransfer[pardiso]"'
+
+
 def slow_factorisation_notes(seconds: float, backend: str) -> list[str]:
     """The one line that says how to factorise faster: SuperLU took more than
-    :data:`~deftransfer.settings.SLOW_FACTORISATION_SECONDS` and cvxopt is not installed."""
+    :data:`~deftransfer.settings.SLOW_FACTORISATION_SECONDS` and cvxopt is not installed.
+    It names the ``pardiso`` extra too where MKL has wheels (x86-64) and it is missing."""
     if (backend not in ("splu", "splu-metis")
             or seconds <= SLOW_FACTORISATION_SECONDS
             or linalg.backend_available("cvxopt")):
         return []
+    pardiso = ""
+    if (platform.machine().lower() in ("x86_64", "amd64")
+            and not linalg.backend_available("pardiso")):
+        pardiso = (f"; or {_PARDISO_HINT}, MKL's PARDISO, 4x faster to refactorise (not GPL: "
+                   "Intel's licences)")
     return [f"the factorisation took {seconds:.1f} s with SciPy's SuperLU ({backend}); "
             f"{_FAST_HINT} adds cvxopt's CHOLMOD, 4-5x faster on large meshes (cvxopt is "
-            "GPL-3 licensed: README, Licenses and data)"]
+            f"GPL-3 licensed){pardiso} (README, Licenses and data)"]
 
 
 def _warn_findings(findings: list[diagnostics.Finding], strict: bool, where: str) -> list[str]:

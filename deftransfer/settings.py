@@ -46,9 +46,29 @@ STILL_TOLERANCE = 1e-6
 
 #: The sparse factorisations ``solver`` and ``--solver`` accept (see :mod:`deftransfer.linalg`).
 SOLVERS = (
-    "auto", "cvxopt", "splu", "splu-metis", "qdldl", "cholespy",
+    "auto", "cvxopt", "splu", "splu-metis", "qdldl", "cholespy", "pardiso",
     "cholmod", "cholmod-supernodal", "cholmod-simplicial",
 )
+
+#: Warm-started PCG stops when every column's residual ``|b - A x|`` is at most this
+#: times ``|b|`` (the true residual, recomputed at the end). 1e-10 keeps the
+#: correspondence's matched pairs; 1e-6 changed them (docs/benchmarks.md).
+PCG_RTOL = 1e-10
+
+#: PCG iterations (one back-substitution each) before it gives up and factorises anew.
+PCG_MAX_ITERATIONS = 20
+
+#: The backends (:mod:`deftransfer.linalg`) for which a back-substitution is cheap enough
+#: next to a numeric refactorisation that warm-started PCG can pay (SuperLU: measured in
+#: docs/benchmarks.md; CHOLMOD refactorises in about six of its solves, so PCG cannot
+#: pay there).
+WARM_START_BACKENDS = ("splu", "splu-metis")
+
+#: A closest-point step is solved by warm-started PCG (where the backend is in
+#: :data:`WARM_START_BACKENDS`) when its weight ``w_C`` is at most this times the weight
+#: of the last factorised matrix: the preconditioned system's condition number is then
+#: at most about this ratio (see :func:`deftransfer.linalg.preconditioned_cg`).
+WARM_START_RATIO = 5.0
 
 #: How the transfer weighs its correspondence pairs (``pair_weight``; see :class:`Settings`).
 PAIR_WEIGHTS = ("count", "area")

@@ -16,9 +16,8 @@ time, best of ``--repeat``; extra peak memory (max RSS); and how far each backen
 solution is from the first backend's (max |X - X_ref| / max |X_ref|). One thread for
 every library (OMP/OpenBLAS/MKL), as deftransfer's benchmarks use.
 
-The candidates (not deftransfer backends; adapters here only):
-``pardiso``   MKL PARDISO through pypardiso, SPD (mtype 2) on the upper triangle, METIS
-              ordering (PARDISO's default); analysis once, numeric factorisation per matrix.
+The candidates that are not deftransfer backends (adapters here only; ``pardiso``, MKL
+PARDISO through pypardiso, was one and is now linalg's):
 ``sksparse-minimal``  CHOLMOD in a wheel (a fork of cholespy); no refactorisation, so each
               matrix is analysed anew.
 ``mumps``     MUMPS through python-mumps (an sdist: needs a system MUMPS, e.g. Debian's
@@ -50,38 +49,6 @@ from deftransfer import linalg  # noqa: E402
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from bench_solvers import MATRICES  # noqa: E402
-
-
-def _upper_gather(M: sp.csc_matrix) -> tuple[np.ndarray, sp.csr_matrix]:
-    """Index into M.data of each entry of triu(M) in CSR order, and that CSR pattern."""
-    positions = sp.csc_matrix((np.arange(1, M.nnz + 1, dtype=np.float64), M.indices, M.indptr),
-                              shape=M.shape)
-    U = sp.triu(positions, format="csr")
-    U.sort_indices()
-    return U.data.astype(np.int64) - 1, U
-
-
-class Pardiso:
-    def __init__(self, M: sp.csc_matrix) -> None:
-        from pypardiso import PyPardisoSolver
-
-        self._gather, self._U = _upper_gather(M)
-        self._solver = PyPardisoSolver(mtype=2)
-        self._analysed = False
-
-    def _call(self, phase: int, B: np.ndarray) -> np.ndarray:
-        self._solver.set_phase(phase)
-        return self._solver._call_pardiso(self._U, np.asfortranarray(B))
-
-    def factorise(self, data: np.ndarray) -> None:
-        self._U.data = np.ascontiguousarray(data[self._gather])
-        if not self._analysed:
-            self._call(11, np.zeros((self._U.shape[0], 1)))
-            self._analysed = True
-        self._call(22, np.zeros((self._U.shape[0], 1)))
-
-    def solve(self, B: np.ndarray) -> np.ndarray:
-        return self._call(33, B)
 
 
 class SksparseMinimal:
@@ -133,8 +100,8 @@ class Linalg:
         return self._factor.solve(B)
 
 
-CANDIDATES = {"pardiso": Pardiso, "sksparse-minimal": SksparseMinimal, "mumps": Mumps}
-MODULES = {"pardiso": "pypardiso", "sksparse-minimal": "sksparse_minimal", "mumps": "mumps"}
+CANDIDATES = {"sksparse-minimal": SksparseMinimal, "mumps": Mumps}
+MODULES = {"sksparse-minimal": "sksparse_minimal", "mumps": "mumps"}
 
 
 def available(name: str) -> bool:

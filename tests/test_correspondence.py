@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import bend, cylinder, icosphere, sphere_to_ellipsoid
+from conftest import DATA, ROOT, bend, cylinder, icosphere, needs_data, sphere_to_ellipsoid
 
 from deftransfer import Settings, correspond
 from deftransfer.correspondence import (
@@ -16,6 +16,7 @@ from deftransfer.geometry import (
     triangle_centroids,
     vertex_normals,
 )
+from deftransfer.io import read_config, read_obj
 
 
 def brute_force_matches(Vs, Fs, Vt, Ft, max_distance):
@@ -142,3 +143,38 @@ def test_vertex_mode_uses_target_vertices():
                       settings=Settings(closest_point="vertex"))
     np.testing.assert_allclose(corr.V_source_deformed, Vt, atol=1e-3)
     assert vertex_normals(corr.V_source_deformed, Fs).shape == Vs.shape
+
+
+def warm_and_cold(Vs, Fs, Vt, Ft, markers):
+    """The correspondence with and without warm-started PCG (SuperLU, which uses it)."""
+    kw = dict(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
+              settings=Settings(solver="splu"))
+    return correspond(**kw, warm_start=True), correspond(**kw, warm_start=False)
+
+
+def assert_same_correspondence(warm, cold, size):
+    assert any(warm.stats["pcg_iterations"])  # some steps were solved by PCG
+    assert not any(cold.stats["pcg_iterations"])
+    np.testing.assert_array_equal(warm.pairs, cold.pairs)
+    assert np.abs(warm.V_source_deformed - cold.V_source_deformed).max() < 1e-8 * size
+
+
+def test_warm_started_pcg_gives_the_same_correspondence(rng):
+    Vs, Fs, Vt, Ft, markers, _ = sphere_to_ellipsoid(rng)
+    warm, cold = warm_and_cold(Vs, Fs, Vt, Ft, markers)
+    assert_same_correspondence(warm, cold, bbox_diagonal(Vt))
+
+
+@pytest.mark.data
+@pytest.mark.parametrize("config", [
+    pytest.param(DATA / "sumner" / "markers-cat-lion.yml",
+                 marks=needs_data("sumner/markers-cat-lion.yml"), id="cat-lion"),
+    pytest.param(DATA / "sumner" / "markers-horse-camel.yml",
+                 marks=needs_data("sumner/markers-horse-camel.yml"), id="horse-camel"),
+    pytest.param(ROOT / "deftransfer" / "demo" / "demo.yaml", id="demo"),
+])
+def test_warm_started_pcg_gives_the_same_pairs_on_the_data(config):
+    config = read_config(config)
+    s, t = read_obj(config.source_reference), read_obj(config.target_reference)
+    warm, cold = warm_and_cold(s.V, s.F, t.V, t.F, config.markers)
+    assert_same_correspondence(warm, cold, bbox_diagonal(t.V))

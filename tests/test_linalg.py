@@ -70,7 +70,7 @@ def test_refactor_needs_the_same_pattern(rng):
         factor.refactor(M[:-1, :-1])
 
 
-def test_auto_prefers_cvxopt_then_cholmod_then_metis_for_large_systems(monkeypatch):
+def test_auto_prefers_cvxopt_cholmod_pardiso_then_metis_for_large_systems(monkeypatch):
     have = set(BACKENDS)
     monkeypatch.setattr(linalg, "backend_available", lambda name: name in have)
     assert resolve_backend("auto", 10) == "cvxopt"
@@ -78,6 +78,9 @@ def test_auto_prefers_cvxopt_then_cholmod_then_metis_for_large_systems(monkeypat
     have.discard("cvxopt")
     assert resolve_backend("auto", 10) == "cholmod"
     have -= {"cholmod", "cholmod-supernodal", "cholmod-simplicial"}
+    assert resolve_backend("auto", 10) == "pardiso"
+    assert resolve_backend("auto", 10**6, many_solves=True) == "splu-metis"  # slow solves
+    have.discard("pardiso")
     assert resolve_backend("auto", linalg.METIS_MIN_SIZE) == "splu-metis"
     assert resolve_backend("auto", linalg.METIS_MIN_SIZE - 1) == "splu"
     have.discard("splu-metis")
@@ -165,3 +168,54 @@ def test_values_must_fit_the_known_set(rng):
     solver = FixedSolver(spd(rng), [1, 2])
     with pytest.raises(ValueError, match="2 known unknowns need values of shape"):
         solver.solve(np.zeros((40, 3)), np.zeros((3, 3)))
+
+
+# Warm-started PCG (FixedSolver.refactor(lazily=True))
+
+
+def test_a_lazy_refactor_solves_by_pcg_to_a_fresh_factorisation(rng):
+    Q, known = mesh_matrix(rng), np.array([0, 9])
+    n = Q.shape[0]
+    b, values = rng.normal(size=(n, 3)), rng.normal(size=(2, 3))
+    d = rng.uniform(0, 1, n)
+    solver = FixedSolver(Q, known, backend="splu", diagonal=d)
+    previous = solver.solve(b, values)
+    solver.refactor(3 * d, lazily=True)  # the weight raised 3x: condition number <= 3
+    X = solver.solve(b, values, start=previous)
+    assert 0 < solver.iterations < 20
+    fresh = FixedSolver(Q, known, backend="splu", diagonal=3 * d).solve(b, values)
+    np.testing.assert_allclose(X, fresh, atol=1e-9 * np.abs(fresh).max(), rtol=0)
+    free = solver.free
+    M = (Q + sp.diags(3 * d)).tocsr()[free]
+    residual = b[free] - M[:, free] @ X[free] - M[:, known] @ values
+    assert (np.linalg.norm(residual, axis=0)
+            <= linalg.PCG_RTOL * np.linalg.norm(b[free] - M[:, known] @ values, axis=0)).all()
+
+
+def test_pcg_that_does_not_converge_factorises_the_matrix_after_all(rng, monkeypatch):
+    Q, known = mesh_matrix(rng), np.array([4])
+    b, values = rng.normal(size=(Q.shape[0], 2)), rng.normal(size=(1, 2))
+    d = rng.uniform(0, 1, Q.shape[0])
+    solver = FixedSolver(Q, known, backend="splu", diagonal=d)
+    previous = solver.solve(b, values)
+    fresh = FixedSolver(Q, known, backend="splu", diagonal=100 * d).solve(b, values)
+    monkeypatch.setattr(linalg, "preconditioned_cg", lambda *args, **kwargs: None)
+    solver.refactor(100 * d, lazily=True)
+    np.testing.assert_allclose(solver.solve(b, values, start=previous), fresh, atol=1e-12)
+    assert solver.iterations is None
+    monkeypatch.undo()
+    # factorised now: the next solve back-substitutes the new matrix, no PCG
+    np.testing.assert_allclose(solver.solve(b, values, start=previous), fresh, atol=1e-12)
+    assert solver.iterations is None
+
+
+def test_pcg_returns_nothing_unless_the_true_residual_meets_the_tolerance(rng):
+    P = mesh_matrix(rng)  # a Laplacian plus a diagonal of at least 0.1
+    B = rng.normal(size=(P.shape[0], 2))
+    A = P + sp.diags(rng.uniform(0, 0.1, P.shape[0]))  # P <= A <= 2P
+    P = Factor(P, "splu")
+    assert linalg.preconditioned_cg(A, B, np.zeros_like(B), P.solve, max_iterations=2) is None
+    X, iterations = linalg.preconditioned_cg(A, B, np.zeros_like(B), P.solve)
+    assert 2 < iterations <= linalg.PCG_MAX_ITERATIONS
+    assert (np.linalg.norm(B - A @ X, axis=0) <= 1e-10 * np.linalg.norm(B, axis=0)).all()
+    assert linalg.preconditioned_cg(A, B, X, P.solve)[1] == 0  # started at the solution

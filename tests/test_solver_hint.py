@@ -46,6 +46,18 @@ def test_the_note_names_the_extra_and_its_licence(monkeypatch):
     assert HINT in note and "GPL-3" in note
 
 
+@pytest.mark.parametrize(("machine", "named"), [("x86_64", True), ("AMD64", True),
+                                                ("arm64", False)])
+def test_the_note_names_the_pardiso_extra_where_mkl_has_wheels(monkeypatch, machine, named):
+    real = linalg.backend_available
+    monkeypatch.setattr(linalg, "backend_available",
+                        lambda name: name not in ("cvxopt", "pardiso") and real(name))
+    monkeypatch.setattr(pipeline.platform, "machine", lambda: machine)
+    (note,) = pipeline.slow_factorisation_notes(60.0, "splu")
+    assert ('pip install "deftransfer[pardiso]"' in note) == named
+    assert HINT in note
+
+
 def test_correspond_and_transfer_say_it_once(job, slow_without_cvxopt, capsys):
     out = job / "out"
     assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"), str(job / "m.txt"),
