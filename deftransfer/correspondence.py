@@ -34,6 +34,7 @@ from .settings import (
     DEGENERATE_AREA,
     MATCH_CANDIDATES,
     WARM_START_BACKENDS,
+    WARM_START_MIN_WEIGHT,
     WARM_START_RATIO,
     Settings,
 )
@@ -427,7 +428,8 @@ def deformed_source(
     warm_start : bool, optional
         Solve a step by PCG preconditioned with the last factorisation and started
         from the previous step's solution, when its weight is at most
-        :data:`~deftransfer.settings.WARM_START_RATIO` times the factorised one's.
+        :data:`~deftransfer.settings.WARM_START_RATIO` times the factorised one's, and
+        that is at least :data:`~deftransfer.settings.WARM_START_MIN_WEIGHT`.
         Default: where the backend is one of
         :data:`~deftransfer.settings.WARM_START_BACKENDS`.
 
@@ -468,7 +470,8 @@ def deformed_source(
                                                         w_closest=w_c, settings=settings)
             history.append(record)
         t_solve = time.perf_counter()
-        lazily = (solver is not None and 0 < w_factored and w_c <= WARM_START_RATIO * w_factored
+        lazily = (solver is not None and WARM_START_MIN_WEIGHT <= w_factored
+                  and w_c <= WARM_START_RATIO * w_factored
                   and (solver.backend in WARM_START_BACKENDS if warm_start is None
                        else warm_start))
         solver = _refactored(solver, Q, markers[:, 0], active=active, diagonal=diagonal,

@@ -70,6 +70,13 @@ WARM_START_BACKENDS = ("splu", "splu-metis")
 #: at most about this ratio (see :func:`deftransfer.linalg.preconditioned_cg`).
 WARM_START_RATIO = 5.0
 
+#: ... and when that factorised weight is at least this: the deformed source then lies on
+#: the target, and a step only refines it. Earlier steps move it far, so a difference of
+#: a solve at PCG_RTOL can change a later step's closest points: with PCG from the
+#: w_C = 50 step on, the 269k-triangle horse's correspondence lost 1 of its 282,449 pairs
+#: (deformed source 5e-5 apart); from this weight on, its pairs stay identical.
+WARM_START_MIN_WEIGHT = 1000.0
+
 #: How the transfer weighs its correspondence pairs (``pair_weight``; see :class:`Settings`).
 PAIR_WEIGHTS = ("count", "area")
 
