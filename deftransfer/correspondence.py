@@ -34,6 +34,7 @@ from .settings import (
     DEGENERATE_AREA,
     MATCH_CANDIDATES,
     WARM_START_BACKENDS,
+    WARM_START_MIN_SIZE,
     WARM_START_MIN_WEIGHT,
     WARM_START_RATIO,
     Settings,
@@ -297,8 +298,8 @@ def correspond(
         What to call the meshes in error messages (e.g. their file names).
     warm_start : bool, optional
         Solve the later closest-point steps by warm-started PCG (see
-        :func:`deformed_source`); default: where the backend is one of
-        :data:`~deftransfer.settings.WARM_START_BACKENDS`.
+        :func:`deformed_source`); default: where it pays (SuperLU, from
+        :data:`~deftransfer.settings.WARM_START_MIN_SIZE` unknowns).
 
     Returns
     -------
@@ -431,7 +432,8 @@ def deformed_source(
         :data:`~deftransfer.settings.WARM_START_RATIO` times the factorised one's, and
         that is at least :data:`~deftransfer.settings.WARM_START_MIN_WEIGHT`.
         Default: where the backend is one of
-        :data:`~deftransfer.settings.WARM_START_BACKENDS`.
+        :data:`~deftransfer.settings.WARM_START_BACKENDS` and the system has at least
+        :data:`~deftransfer.settings.WARM_START_MIN_SIZE` unknowns.
 
     Returns
     -------
@@ -472,8 +474,7 @@ def deformed_source(
         t_solve = time.perf_counter()
         lazily = (solver is not None and WARM_START_MIN_WEIGHT <= w_factored
                   and w_c <= WARM_START_RATIO * w_factored
-                  and (solver.backend in WARM_START_BACKENDS if warm_start is None
-                       else warm_start))
+                  and (_warm_start_pays(solver) if warm_start is None else warm_start))
         solver = _refactored(solver, Q, markers[:, 0], active=active, diagonal=diagonal,
                              backend=settings.solver, lazily=lazily)
         slowest = max(slowest, time.perf_counter() - t_solve)
@@ -520,6 +521,12 @@ def _deformation_unknowns(
     X = np.zeros((n + m, 3))
     X[:n] = V_source
     return active, moving, values, X
+
+
+def _warm_start_pays(solver: FixedSolver) -> bool:
+    """Whether warm-started PCG is worth it for this system by default (its backend and
+    size; see :data:`~deftransfer.settings.WARM_START_BACKENDS`)."""
+    return solver.backend in WARM_START_BACKENDS and len(solver.free) >= WARM_START_MIN_SIZE
 
 
 def _refactored(

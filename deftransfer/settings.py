@@ -77,6 +77,11 @@ WARM_START_RATIO = 5.0
 #: (deformed source 5e-5 apart); from this weight on, its pairs stay identical.
 WARM_START_MIN_WEIGHT = 1000.0
 
+#: ... and, by default, for systems of at least this many unknowns: below it a
+#: factorisation costs too little (the demo's 6.1k unknowns: 9 % more CPU with PCG; the
+#: cat's 21.6k: 7 % less, the horse's 25k: 9 % less, the 269k horse's 404k: 11 % less).
+WARM_START_MIN_SIZE = 20_000
+
 #: How the transfer weighs its correspondence pairs (``pair_weight``; see :class:`Settings`).
 PAIR_WEIGHTS = ("count", "area")
 

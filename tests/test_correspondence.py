@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from conftest import DATA, ROOT, bend, cylinder, icosphere, needs_data, sphere_to_ellipsoid
 
-from deftransfer import Settings, correspond
+from deftransfer import Settings, correspond, correspondence
 from deftransfer.correspondence import (
     closest_point_surface,
     closest_valid_points,
@@ -163,6 +163,21 @@ def test_warm_started_pcg_gives_the_same_correspondence(rng):
     Vs, Fs, Vt, Ft, markers, _ = sphere_to_ellipsoid(rng)
     warm, cold = warm_and_cold(Vs, Fs, Vt, Ft, markers)
     assert_same_correspondence(warm, cold, bbox_diagonal(Vt))
+
+
+def test_by_default_only_large_superlu_systems_are_warm_started(rng, monkeypatch):
+    Vs, Fs, Vt, Ft, markers, _ = sphere_to_ellipsoid(rng)
+
+    def pcg_steps():
+        corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
+                          settings=Settings(solver="splu"))
+        return [i for i, n in enumerate(corr.stats["pcg_iterations"]) if n is not None]
+
+    assert pcg_steps() == []  # a few hundred unknowns: below WARM_START_MIN_SIZE
+    monkeypatch.setattr(correspondence, "WARM_START_MIN_SIZE", 0)
+    assert pcg_steps() == [5, 6, 7]  # from the w_C = 1000 factorisation on
+    monkeypatch.setattr(correspondence, "WARM_START_BACKENDS", ("splu-metis",))
+    assert pcg_steps() == []
 
 
 @pytest.mark.data
