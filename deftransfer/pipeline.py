@@ -309,13 +309,14 @@ _PARDISO_HINT = 'pip install "deftransfer[pardiso]"'
 def slow_factorisation_notes(seconds: float, backend: str) -> list[str]:
     """The one line that says how to factorise faster: SuperLU took more than
     :data:`~deftransfer.settings.SLOW_FACTORISATION_SECONDS` and cvxopt is not installed.
-    It names the ``pardiso`` extra too where MKL has wheels (x86-64) and it is missing."""
+    It names the ``pardiso`` extra too where MKL has wheels (x86-64 Linux and Windows) and
+    it is missing."""
     if (backend not in ("splu", "splu-metis")
             or seconds <= SLOW_FACTORISATION_SECONDS
             or linalg.backend_available("cvxopt")):
         return []
     pardiso = ""
-    if (platform.machine().lower() in ("x86_64", "amd64")
+    if (platform.machine().lower() in ("x86_64", "amd64") and platform.system() != "Darwin"
             and not linalg.backend_available("pardiso")):
         pardiso = (f"; or {_PARDISO_HINT}, MKL's PARDISO, 4x faster to refactorise (not GPL: "
                    "Intel's licences)")
