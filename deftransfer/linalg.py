@@ -27,7 +27,7 @@ the symbolic analysis, the index maps of the pattern). Backends (``solver``):
     MKL PARDISO through ``pypardiso`` (the ``pardiso`` extra; x86-64 only; MKL is
     under Intel's own licences, not an open-source one): LLᵀ of the upper triangle on
     PARDISO's METIS ordering, one analysis, then numeric refactorisations. 4x faster
-    than SuperLU on METIS to refactorise the bench matrices, its solves 3x slower.
+    than SuperLU on METIS to refactorise the bench matrices, its solves 2-3x slower.
 ``cholmod``, ``cholmod-supernodal``, ``cholmod-simplicial``
     CHOLMOD through scikit-sparse (needs SuiteSparse to build). ``cholmod`` lets
     CHOLMOD choose supernodal or simplicial from the matrix (its flops per
@@ -98,7 +98,7 @@ def resolve_backend(name: str, n: int | None = None, *, many_solves: bool = Fals
     ``"splu"``. With ``many_solves`` (a factorisation that serves many right-hand
     sides, like the transfer's poses) scikit-sparse's ``"cholmod"`` comes first: cvxopt
     solves one column at a time, 1.5x slower per pose on the camel and 2.5x on the
-    701k-triangle camel; and ``"pardiso"`` is not taken (its solves are 3x slower than
+    701k-triangle camel; and ``"pardiso"`` is not taken (its solves are 2-3x slower than
     SuperLU's). Any other name is checked and returned.
 
     Raises
