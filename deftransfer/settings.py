@@ -46,9 +46,41 @@ STILL_TOLERANCE = 1e-6
 
 #: The sparse factorisations ``solver`` and ``--solver`` accept (see :mod:`deftransfer.linalg`).
 SOLVERS = (
-    "auto", "cvxopt", "splu", "splu-metis", "qdldl", "cholespy",
+    "auto", "cvxopt", "splu", "splu-metis", "qdldl", "cholespy", "pardiso",
     "cholmod", "cholmod-supernodal", "cholmod-simplicial",
 )
+
+#: Warm-started PCG stops when every column's residual ``|b - A x|`` is at most this
+#: times ``|b|`` (the true residual, recomputed at the end). 1e-10 keeps the
+#: correspondence's matched pairs; 1e-6 changed them (docs/benchmarks.md).
+PCG_RTOL = 1e-10
+
+#: PCG iterations (one back-substitution each) before it gives up and factorises anew.
+PCG_MAX_ITERATIONS = 20
+
+#: The backends (:mod:`deftransfer.linalg`) for which a back-substitution is cheap enough
+#: next to a numeric refactorisation that warm-started PCG can pay (SuperLU: measured in
+#: docs/benchmarks.md; CHOLMOD refactorises in about six of its solves, so PCG cannot
+#: pay there).
+WARM_START_BACKENDS = ("splu", "splu-metis")
+
+#: A closest-point step is solved by warm-started PCG (where the backend is in
+#: :data:`WARM_START_BACKENDS`) when its weight ``w_C`` is at most this times the weight
+#: of the last factorised matrix: the preconditioned system's condition number is then
+#: at most about this ratio (see :func:`deftransfer.linalg.preconditioned_cg`).
+WARM_START_RATIO = 5.0
+
+#: ... and when that factorised weight is at least this: the deformed source then lies on
+#: the target, and a step only refines it. Earlier steps move it far, so a difference of
+#: a solve at PCG_RTOL can change a later step's closest points: with PCG from the
+#: w_C = 50 step on, the 269k-triangle horse's correspondence lost 1 of its 282,449 pairs
+#: (deformed source 5e-5 apart); from this weight on, its pairs stay identical.
+WARM_START_MIN_WEIGHT = 1000.0
+
+#: ... and, by default, for systems of at least this many unknowns: below it a
+#: factorisation costs too little (the demo's 6.1k unknowns: 9 % more CPU with PCG; the
+#: cat's 21.6k: 7 % less, the horse's 25k: 9 % less, the 269k horse's 404k: 11 % less).
+WARM_START_MIN_SIZE = 20_000
 
 #: How the transfer weighs its correspondence pairs (``pair_weight``; see :class:`Settings`).
 PAIR_WEIGHTS = ("count", "area")
