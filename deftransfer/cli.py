@@ -43,6 +43,16 @@ def _pose_scale(value: str) -> float | str:
     return scale
 
 
+def _count(value: str) -> int:
+    try:
+        n = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value!r}")
+    return n
+
+
 def _positive(value: str) -> float:
     try:
         x = float(value)
@@ -124,6 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_markers(sub.add_parser, [common])
     _add_demo(sub.add_parser, [common, html, fmt])
     _add_view(sub.add_parser, [common])
+    _add_batch(sub.add_parser, [common, out])
     return parser
 
 
@@ -300,6 +311,23 @@ def _add_view(add: AddParser, parents: Parents) -> None:
     p.add_argument("--open", action="store_true", help="open it in the default browser")
 
 
+def _add_batch(add: AddParser, parents: Parents) -> None:
+    p = add("batch", parents=parents,
+            help="every clip of a manifest onto every target, on Dask",
+            description="Run a batch manifest (a source, its clips, the targets; paths "
+            "relative to it) on a Dask cluster: DIR/<target>/correspondence.npz once per "
+            "target, then DIR/<target>/<clip>.<suffix> (OBJs in DIR/<target>/<clip>/) per "
+            "clip. Up-to-date results are skipped. Needs pip install \"deftransfer[batch]\"; "
+            "docs/batch.md describes the manifest.")
+    p.add_argument("manifest", help="YAML batch manifest")
+    p.add_argument("--workers", type=_count, metavar="N",
+                   help="worker processes of the local cluster (default: one per core)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="use the running Dask cluster at ADDRESS (tcp://host:8786) instead of "
+                   "a local one; its workers need deftransfer and the same paths")
+    p.add_argument("--force", action="store_true", help="redo the results that are up to date")
+
+
 @contextlib.contextmanager
 def _warnings_to_stderr() -> Iterator[None]:
     def show(message, category, filename, lineno, file=None, line=None):
@@ -461,6 +489,30 @@ def _cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from .batch import run_batch
+
+    report = run_batch(args.manifest, out_dir=args.out, workers=args.workers,
+                       scheduler=args.scheduler, force=args.force, quiet=args.quiet)
+    _print_notes(report)
+    for row in report.failed:
+        print(f"deftransfer: error: {printable(row.target)}/{printable(row.clip)}: "
+              f"{printable(row.error)}", file=sys.stderr)
+    rows = [(row.target, row.clip, row.status, str(row.frames) if row.frames else "",
+             f"{row.seconds:.2f}" if row.seconds else "") for row in report.rows]
+    head = ("target", "clip", "status", "frames", "seconds")
+    widths = [max(len(printable(r[i])) for r in [head, *rows]) for i in range(len(head))]
+    for r in [head, *rows]:
+        print("  ".join(printable(c).ljust(w) if i < 3 else printable(c).rjust(w)
+                        for i, (c, w) in enumerate(zip(r, widths, strict=True))).rstrip())
+    done = sum(row.status == "done" for row in report.rows)
+    where = f"{report.workers} workers" if report.workers else "nothing to do"
+    print(f"batch: {done} done, {len(report.rows) - done - len(report.failed)} up to date, "
+          f"{len(report.failed)} failed ({where}); {report.seconds:.2f} s; "
+          f"{printable(report.out_dir)}")
+    return 2 if report.failed else 0
+
+
 #: What the CLI adds to a library error about a parameter: the flag that sets it.
 _FLAG_HINTS = {
     "out_dir": " with --out",
@@ -468,6 +520,7 @@ _FLAG_HINTS = {
     "poses": " with --poses FILE [FILE ...]",
     "formats": " (--format)",
     "fps": " (--fps)",
+    "scheduler": " (--scheduler)",
 }
 
 
@@ -483,6 +536,7 @@ _COMMANDS = {
     "markers": _cmd_markers,
     "demo": _cmd_demo,
     "view": _cmd_view,
+    "batch": _cmd_batch,
 }
 
 

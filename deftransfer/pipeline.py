@@ -400,6 +400,7 @@ def run_transfer(
     fps: float | None = None,
     shapes: bool = False,
     pair_weight: str | None = None,
+    name: str | None = None,
 ) -> tuple[Report, np.ndarray]:
     """``deftransfer transfer``: write ``out_dir/<pose>.obj`` for every pose (and pages).
 
@@ -413,11 +414,21 @@ def run_transfer(
     ``fps``, the poses' frame rate when known, is the animation page's speed.
     ``solver`` and ``pair_weight`` override the correspondence's settings (neither
     changes the pairs: the one the factorisation, the other the transfer's matrix).
+    With ``name``, the results are one clip among several in ``out_dir`` (the layout
+    of ``deftransfer batch``): the one-file formats are written as
+    ``out_dir/<name>.<suffix>`` and the OBJs into ``out_dir/<name>/``; such a run
+    makes no pages (``html`` must be False).
     """
+    if name is not None and html:
+        raise ValueError("run_transfer: the pages are made for a folder of one result; "
+                         "pass html=False with name")
     progress = Progress(quiet)
     out_dir = Path(out_dir)
+    obj_dir = out_dir if name is None else out_dir / name
     report = Report(out_dir=out_dir)
     _finish_interrupted(out_dir, report)  # before correspondence.npz is read from there
+    if obj_dir != out_dir:
+        _finish_interrupted(obj_dir, report)
     if not poses:
         raise ConfigError("no poses given; give the source poses to transfer", parameter="poses")
     writers = output_formats(formats)
@@ -430,7 +441,7 @@ def run_transfer(
         obj_replaces = result_for(target.path)
         if any(fmt.name == "obj" for fmt in writers):
             refuse_early(shared or Staging(inputs),
-                         [(out_dir / f"{name}.obj", obj_replaces) for name in read.names])
+                         [(obj_dir / f"{pose}.obj", obj_replaces) for pose in read.names])
         V_poses, scale = scaled_poses(read.V, source, pose_scale, str(pose_paths[0].parent))
         if shapes:
             constraints = (Constraints() if constraints is None else constraints).for_shapes()
@@ -441,8 +452,9 @@ def run_transfer(
     with _staging(shared, inputs, report) as stage:
         with _timed(report, "write"):
             posed = _posed_target(target, results, read, stored.path,
-                                  fps=None if shapes else (fps or DEFAULT_FPS))
-            downloads = _stage_results(stage, out_dir, writers, posed, obj_replaces, progress)
+                                  fps=None if shapes else (fps or DEFAULT_FPS), name=name)
+            downloads = _stage_results(stage, out_dir, writers, posed, obj_replaces, progress,
+                                       obj_dir=obj_dir)
         if html:
             with _timed(report, "html"):
                 report.index = _stage_pose_pages(stage, out_dir, stored, list(read.names),
@@ -504,30 +516,34 @@ def _transferred(
 
 def _posed_target(
     target: Mesh, results: np.ndarray, read: SourcePoses, corr_path: Path, *,
-    fps: float | None
+    fps: float | None, name: str | None = None
 ) -> PoseSet:
     """The results as poses of the target, named after the source poses, each one's
-    OBJ header naming the pose and the correspondence it came from."""
+    OBJ header naming the pose and the correspondence it came from; the one-file
+    formats' files are called ``name`` (default: after the target)."""
     return PoseSet(
         mesh=target, V_poses=results, names=read.names,
         comments=tuple(_obj_header(target, label, corr_path) for label in read.labels),
-        name=_results_name(target), fps=fps,
+        name=name or _results_name(target), fps=fps,
     )
 
 
 def _stage_results(stage: Staging, out_dir: Path, writers: Sequence[Format], posed: PoseSet,
-                   obj_replaces: Replaces, progress: Progress) -> list[tuple[str, str]]:
-    """Stage the results in every format; returns the index's links to the one-file
-    formats' files."""
+                   obj_replaces: Replaces, progress: Progress, *,
+                   obj_dir: Path | None = None) -> list[tuple[str, str]]:
+    """Stage the results in every format (the OBJs in ``obj_dir``, default ``out_dir``);
+    returns the index's links to the one-file formats' files."""
     downloads = []
+    obj_dir = obj_dir or out_dir
     # OBJ files name the target's material files from the results folder.
-    posed_obj = dataclasses.replace(posed, mesh=with_materials_for(posed.mesh, out_dir))
+    posed_obj = dataclasses.replace(posed, mesh=with_materials_for(posed.mesh, obj_dir))
     for fmt in writers:
         replaces = format_result_for(fmt, posed.mesh, obj_replaces)
+        folder = obj_dir if fmt.name == "obj" else out_dir
         with (progress.bar(len(posed.V_poses), f"writing {fmt.name}") as bar,
               contextlib.closing(fmt.write(posed_obj if fmt.name == "obj" else posed)) as files):
             for name, data in files:
-                stage.add(out_dir / name, data, replaces=replaces)
+                stage.add(folder / name, data, replaces=replaces)
                 if fmt.name != "obj":
                     downloads.append((f"{name} ({len(data) / 1e6:.2f} MB)", name))
                 bar.update()

@@ -56,7 +56,7 @@ def _natural_key(path: str) -> list:
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path)]
 
 
-def _unknown_keys(obj: Mapping, known: Sequence[str], where: str) -> None:
+def check_keys(obj: Mapping, known: Sequence[str], where: str) -> None:
     unknown = [k for k in obj if k not in known]
     if unknown:
         raise ConfigError(
@@ -89,24 +89,24 @@ def read_config(path: str | os.PathLike) -> Config:
     """
     path = Path(os.path.abspath(path))
     obj = read_yaml_mapping(path)
-    _unknown_keys(obj, CONFIG_KEYS, str(path))
+    check_keys(obj, CONFIG_KEYS, str(path))
     src, tgt = _section(obj, "source", path), _section(obj, "target", path)
     if "reference" not in src or "reference" not in tgt:
         raise ConfigError(f"{path}: 'source:' and 'target:' each need a 'reference:' mesh path")
     if "markers" not in obj:
         raise ConfigError(f"{path}: needs a 'markers:' list of source:target vertex pairs")
-    markers, markers_path = _config_markers(obj["markers"], path)
+    markers, markers_path = config_markers(obj["markers"], path)
     settings = obj.get("settings") or {}
     if not isinstance(settings, Mapping):
         raise ConfigError(f"{path}: settings: expected a mapping of setting: value")
-    scale = _pose_scale(src.get("pose_scale"), path)
-    formats, fps, shapes = _output_section(obj.get("output"), path)
+    scale = pose_scale_value(src.get("pose_scale"), path)
+    formats, fps, shapes = output_section(obj.get("output"), path)
     return Config(
         path=path,
-        source_reference=_file_path(src["reference"], "source.reference", path),
-        source_poses=_file_paths(src.get("poses"), "source.poses", path),
-        target_reference=_file_path(tgt["reference"], "target.reference", path),
-        target_poses=_file_paths(tgt.get("poses"), "target.poses", path),
+        source_reference=config_file_path(src["reference"], "source.reference", path),
+        source_poses=config_file_paths(src.get("poses"), "source.poses", path),
+        target_reference=config_file_path(tgt["reference"], "target.reference", path),
+        target_poses=config_file_paths(tgt.get("poses"), "target.poses", path),
         markers=markers,
         settings=dict(settings),
         pose_scale=scale,
@@ -123,11 +123,11 @@ def _section(obj: Mapping, name: str, path: Path) -> Mapping:
     sec = obj.get(name)
     if not isinstance(sec, Mapping):
         raise ConfigError(f"{path}: needs a '{name}:' mapping with a 'reference:' mesh")
-    _unknown_keys(sec, SECTION_KEYS[name], f"{path}: {name}")
+    check_keys(sec, SECTION_KEYS[name], f"{path}: {name}")
     return sec
 
 
-def _file_path(value: Any, where: str, path: Path) -> Path:
+def config_file_path(value: Any, where: str, path: Path) -> Path:
     """The absolute path of a file the config at ``path`` names (relative to its folder)."""
     base = path.parent
     if not isinstance(value, (str, os.PathLike)) or not str(value).strip():
@@ -142,7 +142,7 @@ def _file_path(value: Any, where: str, path: Path) -> Path:
             f"{path}: {where}: {quoted(value)} is not a usable path ({err})") from err
 
 
-def _file_paths(value: Any, where: str, path: Path) -> tuple[Path, ...]:
+def config_file_paths(value: Any, where: str, path: Path) -> tuple[Path, ...]:
     """The files a config's list names (one path is a list of one); a glob pattern
     (``animation/*.obj``) names its files in natural order (frame_2 before frame_10)."""
     if value is None:
@@ -153,7 +153,7 @@ def _file_paths(value: Any, where: str, path: Path) -> tuple[Path, ...]:
         raise ConfigError(f"{path}: {where}: expected a list of file paths")
     out: list[Path] = []
     for i, v in enumerate(value):
-        p = _file_path(v, f"{where}[{i}]", path)
+        p = config_file_path(v, f"{where}[{i}]", path)
         if isinstance(v, str) and glob.has_magic(v):
             out += _glob_paths(v, f"{where}[{i}]", path)
         else:
@@ -174,22 +174,25 @@ def _glob_paths(pattern: str, where: str, path: Path) -> list[Path]:
     return [Path(os.path.abspath(f)) for f in found]
 
 
-def _config_markers(value: Any, path: Path) -> tuple[np.ndarray, Path | None]:
+def config_markers(value: Any, path: Path, where: str = "markers"
+                   ) -> tuple[np.ndarray, Path | None]:
     """The config's ``markers:`` (a marker list, or the name of a marker file), and the
-    marker file's path (None for a list)."""
+    marker file's path (None for a list); ``where`` is the entry, for messages."""
     if names_marker_file(value):
-        markers_path = _file_path(value, "markers", path)
+        markers_path = config_file_path(value, where, path)
         return read_markers(markers_path), markers_path
-    return parse_markers(value, f"{path}: markers"), None
+    return parse_markers(value, f"{path}: {where}"), None
 
 
-def _pose_scale(scale: Any, path: Path) -> float | str | None:
-    """``source.pose_scale``: a positive number, ``auto`` or None (not given), checked."""
+def pose_scale_value(scale: Any, path: Path, where: str = "source.pose_scale"
+                     ) -> float | str | None:
+    """``source.pose_scale`` (or the entry ``where``): a positive number, ``auto`` or None
+    (not given), checked."""
     if scale is not None and scale != "auto":
         if (isinstance(scale, bool) or not isinstance(scale, (int, float))
                 or not 0 < scale < float("inf")):
             raise ConfigError(
-                f"{path}: source.pose_scale: expected a positive number or 'auto', "
+                f"{path}: {where}: expected a positive number or 'auto', "
                 f"found {quoted(scale)}"
             )
         scale = float(scale)
@@ -230,7 +233,7 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
         raise ConfigError(f"{where}: {err}") from None
 
 
-def _output_section(value: Any, path: Path) -> tuple[tuple[str, ...] | None, float | None, bool]:
+def output_section(value: Any, path: Path) -> tuple[tuple[str, ...] | None, float | None, bool]:
     """The config's ``output:`` mapping -> (formats, fps, shapes), checked."""
     if value is None:
         return None, None, False

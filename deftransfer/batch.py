@@ -1,0 +1,379 @@
+"""``deftransfer batch``: every clip of a manifest onto every target, as tasks on Dask.
+
+The task graph has one correspondence task per target, which writes
+``OUT/<target>/correspondence.npz``, and one transfer task per (target, clip),
+which depends on it and writes ``OUT/<target>/<clip>.<suffix>`` (OBJs in
+``OUT/<target>/<clip>/``): the same pipeline functions as ``deftransfer
+correspond`` and ``transfer``, with the same staged commit, so the results are
+the ones those commands write. Tasks get paths and small settings and return
+small :class:`Outcome` summaries: workers read the meshes themselves, and no mesh
+travels through the scheduler (a shared file system, the same paths everywhere).
+
+Each finished result gets a record (:mod:`deftransfer.io.batch_record`); a rerun
+skips a result whose record is current (same job, files as recorded, no input
+newer), and ``force`` redoes everything. A worker that dies mid-task is replaced
+and its task run again elsewhere (Dask's ``allowed-failures``, 3 by default): the
+staged commit leaves the folders whole, and the next commit into a folder
+finishes one that a dead worker had decided.
+
+Dask (``dask.distributed``) is imported only when a batch runs, so this module
+imports without it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import logging
+import os
+import time
+import uuid
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ConfigError, DeftransferError, DeftransferWarning
+from .io import CORRESPONDENCE_NAME, Staging
+from .io.batch_record import batch_record_bytes, comparable, read_batch_record, record_path
+from .io.commit import finish_interrupted_commits
+from .io.manifest import Manifest, read_manifest
+from .progress import Progress
+from .settings import Constraints, Settings
+
+#: The line that says how to get Dask.
+INSTALL_HINT = 'pip install "deftransfer[batch]"'
+
+#: What a correspondence's row says in place of a clip.
+CORRESPONDENCE_ROW = Path(CORRESPONDENCE_NAME).stem
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CorrespondenceJob:
+    """The correspondence of one target: paths and settings only."""
+
+    target: str
+    source: Path
+    reference: Path
+    markers: np.ndarray
+    markers_path: Path | None
+    markers_name: str  # what messages call listed markers
+    settings: Settings
+    folder: Path  # OUT/<target>
+    manifest: Path
+
+    def description(self) -> dict:
+        return {"kind": "correspondence", "source": str(self.source),
+                "target": str(self.reference), "markers": self.markers.tolist(),
+                "settings": self.settings.to_dict()}
+
+    def inputs(self) -> list[Path]:
+        return [self.source, self.reference, *([self.markers_path] if self.markers_path else [])]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TransferJob:
+    """The transfer of one clip onto one target: paths and settings only."""
+
+    target: str
+    clip: str
+    poses: tuple[Path, ...]
+    folder: Path  # OUT/<target>
+    pose_scale: float | str | None
+    fps: float | None
+    formats: tuple[str, ...] | None
+    shapes: bool
+    constraints: Constraints
+    manifest: Path
+
+    @property
+    def correspondence(self) -> Path:
+        return self.folder / CORRESPONDENCE_NAME
+
+    def description(self) -> dict:
+        return {"kind": "transfer", "poses": [str(p) for p in self.poses],
+                "correspondence": str(self.correspondence), "pose_scale": self.pose_scale,
+                "fps": self.fps, "formats": self.formats, "shapes": self.shapes,
+                "constraints": self.constraints.to_dict()}
+
+    def inputs(self) -> list[Path]:
+        return [*self.poses, self.correspondence]
+
+
+@dataclasses.dataclass(frozen=True)
+class Outcome:
+    """What a task did (a row of the summary): small, it comes back from a worker."""
+
+    target: str
+    clip: str  # CORRESPONDENCE_ROW for a target's correspondence
+    status: str  # "done", "up to date", "failed", "not run"
+    frames: int = 0
+    seconds: float = 0.0
+    error: str = ""
+    notes: tuple[str, ...] = ()
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def failed(self) -> bool:
+        return self.status in ("failed", "not run")
+
+
+@dataclasses.dataclass
+class BatchReport:
+    """A batch's rows (the correspondences first, then every (target, clip)), and notes."""
+
+    out_dir: Path
+    rows: list[Outcome]
+    seconds: float
+    workers: int  # 0: nothing to do, no cluster was used
+    notes: list[str] = dataclasses.field(default_factory=list)
+
+    @property
+    def failed(self) -> list[Outcome]:
+        return [row for row in self.rows if row.failed]
+
+
+def batch_jobs(manifest: Manifest, out_dir: str | os.PathLike
+               ) -> tuple[list[CorrespondenceJob], list[TransferJob]]:
+    """The manifest's jobs: a correspondence per target, a transfer per (target, clip)."""
+    out = Path(os.path.abspath(out_dir))
+    corr, transfers = [], []
+    for target in manifest.targets:
+        folder = out / target.name
+        corr.append(CorrespondenceJob(
+            target=target.name, source=manifest.source_reference, reference=target.reference,
+            markers=target.markers, markers_path=target.markers_path,
+            markers_name=f"{target.where}: markers", settings=target.settings, folder=folder,
+            manifest=manifest.path))
+        for clip in manifest.clips:
+            transfers.append(TransferJob(
+                target=target.name, clip=clip.name, poses=clip.poses, folder=folder,
+                pose_scale=clip.pose_scale, fps=clip.fps or manifest.fps,
+                formats=manifest.formats, shapes=manifest.shapes,
+                constraints=target.constraints, manifest=manifest.path))
+    return corr, transfers
+
+
+def up_to_date(job: CorrespondenceJob | TransferJob) -> bool:
+    """True if the job's result is finished and current: its record names the same job,
+    its files are there with the recorded sizes, and no input is newer than the record."""
+    name = job.clip if isinstance(job, TransferJob) else CORRESPONDENCE_ROW
+    path = record_path(job.folder, name)
+    record = read_batch_record(path)
+    if record is None or record["job"] != comparable(job.description()):
+        return False
+    try:
+        made = path.stat().st_mtime_ns
+        if any((job.folder / f).stat().st_size != size for f, size in record["files"].items()):
+            return False
+        return all(p.stat().st_mtime_ns <= made for p in job.inputs())
+    except OSError:  # a file gone: redo it (a missing input is then reported by the task)
+        return False
+
+
+# --------------------------------------------------------------------------------------
+# Tasks (run on the workers)
+
+
+@contextlib.contextmanager
+def _caught() -> Iterator[list[str]]:
+    """The DeftransferWarnings of the block, as messages (a worker's stderr is nobody's)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DeftransferWarning)
+        messages: list[str] = []
+        yield messages
+        messages += [str(w.message) for w in caught if issubclass(w.category,
+                                                                  DeftransferWarning)]
+
+
+def _commit_record(folder: Path, name: str, job: dict, files: list[Path], frames: int) -> None:
+    """Commit the record of a result whose files ``files`` are in place."""
+    sizes = {f.relative_to(folder).as_posix(): f.stat().st_size for f in files}
+    with Staging() as stage:
+        stage.add(record_path(folder, name), batch_record_bytes(job=job, files=sizes,
+                                                                frames=frames))
+        stage.commit()
+
+
+def correspondence_task(job: CorrespondenceJob) -> Outcome:
+    """Compute and commit a target's correspondence (a worker's task)."""
+    from .pipeline import run_correspond
+
+    t0 = time.perf_counter()
+    with _caught() as caught:
+        try:
+            with Staging([("manifest", job.manifest)]) as stage:
+                report, _ = run_correspond(
+                    job.source, job.reference,
+                    job.markers_path if job.markers_path else job.markers,
+                    out_dir=job.folder, settings=job.settings, html=False, quiet=True,
+                    markers_name=job.markers_name, shared=stage)
+                files = stage.commit()
+            _commit_record(job.folder, CORRESPONDENCE_ROW, job.description(), files, 0)
+        except DeftransferError as err:
+            failed = str(err)
+        else:
+            failed = ""
+    return Outcome(target=job.target, clip=CORRESPONDENCE_ROW,
+                   status="failed" if failed else "done", seconds=time.perf_counter() - t0,
+                   error=failed, notes=() if failed else tuple(report.notes),
+                   warnings=tuple(caught))
+
+
+def transfer_task(job: TransferJob, correspondence: Outcome) -> Outcome:
+    """Transfer a clip onto a target and commit the results (a worker's task), once the
+    target's correspondence is there (``correspondence``: its task's outcome)."""
+    from .pipeline import run_transfer
+
+    if correspondence.failed:
+        return Outcome(target=job.target, clip=job.clip, status="not run",
+                       error="its target's correspondence failed")
+    t0 = time.perf_counter()
+    frames = 0
+    with _caught() as caught:
+        try:
+            with Staging([("manifest", job.manifest)]) as stage:
+                report, _ = run_transfer(
+                    job.poses, out_dir=job.folder, correspondence=job.correspondence,
+                    pose_scale=job.pose_scale, html=False, quiet=True, shared=stage,
+                    constraints=job.constraints, formats=job.formats, fps=job.fps,
+                    shapes=job.shapes, name=job.clip)
+                files = stage.commit()
+            frames = int(report.counts["poses"])
+            _commit_record(job.folder, job.clip, job.description(), files, frames)
+        except DeftransferError as err:
+            failed = str(err)
+        else:
+            failed = ""
+    return Outcome(target=job.target, clip=job.clip, status="failed" if failed else "done",
+                   frames=frames, seconds=time.perf_counter() - t0, error=failed,
+                   notes=() if failed else tuple(report.notes), warnings=tuple(caught))
+
+
+# --------------------------------------------------------------------------------------
+# The client
+
+
+@contextlib.contextmanager
+def dask_client(workers: int | None = None, scheduler: str | None = None) -> Iterator:
+    """A ``distributed.Client``: of the cluster at ``scheduler`` (``tcp://host:8786``), or
+    of a local cluster of ``workers`` processes (default: one per core), one thread each.
+
+    Raises
+    ------
+    ConfigError
+        Dask is not installed, or the scheduler cannot be reached.
+    """
+    try:
+        import distributed
+    except ImportError as err:
+        raise ConfigError(f"deftransfer batch needs Dask (dask.distributed): {INSTALL_HINT}"
+                          ) from err
+    if scheduler is not None:
+        try:
+            client = distributed.Client(scheduler, timeout=10)
+        except (OSError, ValueError) as err:  # TimeoutError is an OSError
+            raise ConfigError(
+                f"{scheduler}: cannot reach the Dask scheduler ({err}); start one with "
+                "'dask scheduler' (and workers with 'dask worker ADDRESS'), or leave out the "
+                "scheduler to use a local cluster", parameter="scheduler") from err
+        with client:
+            yield client
+        return
+    # No memory limit: a worker stopped for using most of the machine would only fail
+    # the same task again elsewhere. No dashboard: nothing listens that nobody asked for.
+    with distributed.LocalCluster(
+            n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+            memory_limit=0, dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
+            distributed.Client(cluster) as client:
+        yield client
+
+
+def run_batch(
+    manifest_path: str | os.PathLike,
+    *,
+    out_dir: str | os.PathLike,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    force: bool = False,
+    quiet: bool = True,
+) -> BatchReport:
+    """``deftransfer batch``: run a manifest's correspondences and transfers on Dask.
+
+    The manifest is read and checked first (nothing runs if it is wrong). Results
+    that are up to date (:func:`up_to_date`) are skipped unless ``force``; a cluster
+    is started (or reached) only if something is left to do. A task that fails
+    (a bad clip) is a failed row of the report, with its one-line error, and the
+    others go on; the transfers of a target whose correspondence failed are not run.
+    The workers' DeftransferWarnings are warned again here, named after their task.
+
+    Raises
+    ------
+    ConfigError, MarkerError
+        The manifest is wrong, Dask is missing or the scheduler cannot be reached.
+    """
+    t0 = time.perf_counter()
+    manifest = read_manifest(manifest_path)
+    report = BatchReport(out_dir=Path(out_dir), rows=[], seconds=0.0, workers=0)
+    corr_jobs, transfer_jobs = batch_jobs(manifest, out_dir)
+    for job in transfer_jobs:  # what killed runs left half-committed comes first
+        for folder in (job.folder, job.folder / job.clip):
+            done = finish_interrupted_commits(folder)
+            if done:
+                report.notes.append(f"{folder}: finished putting in place {len(done)} files "
+                                    "of an earlier run that was stopped while it wrote them")
+    redo_corr = {job.target: force or not up_to_date(job) for job in corr_jobs}
+    todo_corr = [job for job in corr_jobs if redo_corr[job.target]]
+    todo = [job for job in transfer_jobs
+            if redo_corr[job.target] or force or not up_to_date(job)]
+    skipped = {(job.target, CORRESPONDENCE_ROW) for job in corr_jobs if job not in todo_corr}
+    skipped |= {(job.target, job.clip) for job in transfer_jobs if job not in todo}
+    outcomes: dict[tuple[str, str], Outcome] = {
+        key: Outcome(target=key[0], clip=key[1], status="up to date") for key in skipped}
+    if todo_corr or todo:
+        with dask_client(workers, scheduler) as client:
+            report.workers = len(client.scheduler_info()["workers"])
+            outcomes |= _run_tasks(client, todo_corr, todo, Progress(quiet))
+    order = [(job.target, CORRESPONDENCE_ROW) for job in corr_jobs]
+    order += [(job.target, job.clip) for job in transfer_jobs]
+    report.rows = [outcomes[key] for key in order]
+    for row in report.rows:
+        for message in row.warnings:
+            warnings.warn(f"{row.target}/{row.clip}: {message}", DeftransferWarning,
+                          stacklevel=2)
+    report.notes += dict.fromkeys(note for row in report.rows for note in row.notes)
+    report.seconds = time.perf_counter() - t0
+    return report
+
+
+def _run_tasks(client, corr_jobs: list[CorrespondenceJob], transfer_jobs: list[TransferJob],
+               progress: Progress) -> dict[tuple[str, str], Outcome]:
+    """Submit the tasks (each transfer after its target's correspondence, if that is
+    redone) and gather their outcomes as they finish, one bar step each."""
+    import distributed
+
+    run = uuid.uuid4().hex[:8]  # the keys name the task, and this run (two may share a cluster)
+    futures = {}
+    corr = {}
+    for job in corr_jobs:
+        corr[job.target] = futures[(job.target, CORRESPONDENCE_ROW)] = client.submit(
+            correspondence_task, job, pure=False, key=f"correspondence-{job.target}-{run}")
+    for job in transfer_jobs:
+        ready = corr.get(job.target) or Outcome(target=job.target, clip=CORRESPONDENCE_ROW,
+                                                status="up to date")
+        futures[(job.target, job.clip)] = client.submit(
+            transfer_task, job, ready, pure=False, key=f"transfer-{job.target}-{job.clip}-{run}")
+    keys = {future.key: key for key, future in futures.items()}
+    outcomes = {}
+    with progress.bar(len(futures), "batch", unit="task") as bar:
+        for future in distributed.as_completed(list(futures.values())):
+            target, clip = keys[future.key]
+            try:
+                outcomes[(target, clip)] = future.result()
+            except Exception as err:  # a worker died too often, or a bug: one line all the same
+                text = " ".join(str(err).split()) or type(err).__name__
+                outcomes[(target, clip)] = Outcome(target=target, clip=clip, status="failed",
+                                                   error=f"{type(err).__name__}: {text}")
+            bar.update()
+    return outcomes
