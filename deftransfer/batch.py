@@ -285,7 +285,9 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
     # the same task again elsewhere. No dashboard: nothing listens that nobody asked for.
     with distributed.LocalCluster(
             n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-            memory_limit=0, dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
+            memory_limit=0, dashboard_address=None, silence_logs=logging.ERROR,
+            # the scheduler's HTTP server (health checks) on a free port, not 8787
+            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster, \
             distributed.Client(cluster) as client:
         yield client
 

@@ -272,3 +272,100 @@ def face_job():
         return made[still, pair_weight]
 
     return SimpleNamespace(case=case, corr=corr, transferred=transferred)
+
+
+# --------------------------------------------------------------------------------------
+# deftransfer batch: the bundled demo as a small cast, and a real Dask cluster
+
+DEMO = ROOT / "deftransfer" / "demo"
+
+
+def write_clip(path: Path, frames: int, *, vertices: int | None = None) -> Path:
+    """A pc2 clip of ``frames`` poses of the demo's source: its walk, looped (with
+    ``vertices``, a clip of another mesh, which the source cannot take)."""
+    import glob
+
+    from deftransfer.io import PoseSet, mesh_from_arrays, pc2_bytes, read_obj
+
+    walk = np.stack([read_obj(p).V for p in sorted(glob.glob(str(DEMO / "source-walk/*.obj")))])
+    V = walk[np.arange(frames) % len(walk)]
+    if vertices is not None:
+        V = V[:, :vertices]
+    mesh = mesh_from_arrays(V[0], np.array([[0, 1, 2]]))
+    poses = PoseSet(mesh=mesh, V_poses=V, names=tuple(f"f{i}" for i in range(frames)),
+                    comments=("",) * frames, name=path.stem)
+    path.write_bytes(pc2_bytes(poses))
+    return path
+
+
+def write_manifest(folder: Path, clips: dict, *, targets=("tall", "still"),
+                   formats=("pc2", "obj")) -> Path:
+    """``folder/batch.yaml``: the demo's source and target (``still`` with
+    ``constraints: {still: true}``), the clips ``{name: frames}`` written as pc2 files
+    beside it (a negative count: a clip of the wrong mesh), and the walk's first four
+    OBJs as the clip ``walk`` when ``clips`` names it."""
+    import yaml
+
+    folder.mkdir(parents=True, exist_ok=True)
+    entries = []
+    for name, frames in clips.items():
+        if name == "walk":
+            entries.append({"name": "walk", "poses": str(DEMO / "source-walk/walk_0[0-3].obj")})
+            continue
+        write_clip(folder / f"{name}.pc2", abs(frames), vertices=10 if frames < 0 else None)
+        entries.append(f"{name}.pc2")
+    manifest = {
+        "source": {"reference": str(DEMO / "source.obj")},
+        "clips": entries,
+        "targets": [{"name": t, "reference": str(DEMO / "target.obj"),
+                     "markers": str(DEMO / "markers.yml"),
+                     **({"constraints": {"still": True}} if t == "still" else {})}
+                    for t in targets],
+        "output": {"formats": list(formats), "fps": 12},
+    }
+    path = folder / "batch.yaml"
+    path.write_text(yaml.safe_dump(manifest))
+    return path
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    """The address of a running Dask cluster: ``dask scheduler`` and two ``dask worker``
+    processes on localhost (one thread each, no dashboard), importing this checkout's
+    deftransfer; stopped after the module's tests."""
+    import subprocess
+    import sys
+
+    distributed = pytest.importorskip("distributed")
+    logs = tmp_path_factory.mktemp("dask")
+    address = f"tcp://127.0.0.1:{free_port()}"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    commands = [["scheduler", "--host", "127.0.0.1", "--port", address.rsplit(":", 1)[1]]]
+    commands += [["worker", address, "--nthreads", "1", "--host", "127.0.0.1",
+                  "--local-directory", str(logs / f"w{i}")] for i in range(2)]
+    procs = []
+    try:
+        for i, command in enumerate(commands):
+            with open(logs / f"{i}.log", "wb") as log:
+                procs.append(subprocess.Popen(
+                    [sys.executable, "-m", "dask", *command, "--no-dashboard"], env=env,
+                    stdout=log, stderr=subprocess.STDOUT, cwd=logs))
+        with distributed.Client(address, timeout=30) as client:
+            client.wait_for_workers(2, timeout=60)
+        yield address
+    finally:  # the workers first: without a scheduler they would wait for it to come back
+        for proc in reversed(procs):
+            proc.terminate()
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()

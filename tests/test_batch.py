@@ -1,0 +1,158 @@
+"""deftransfer batch on the real Dask engine: a scheduler and two worker processes on
+localhost (one cluster for the module), and the local-cluster path.
+
+Every batch result is compared byte for byte with ``deftransfer correspond`` and
+``deftransfer transfer`` run alone on the same target and clip.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import DEMO, ROOT, run_cli, write_manifest
+
+from deftransfer.batch import CORRESPONDENCE_ROW, run_batch
+from deftransfer.io.atomic import STAGING_PREFIX
+
+pytest.importorskip("distributed")
+
+
+def sequential(tmp_path: Path, manifest: Path, clips: dict, capsys) -> Path:
+    """The manifest's targets and clips run one by one with correspond and transfer, as
+    a user would: ``seq/<target>/`` with the correspondence, ``seq/<target>/<clip>/``
+    with that clip's results."""
+    seq = tmp_path / "seq"
+    for target in ("tall", "still"):
+        corr = seq / target
+        assert run_cli(["correspond", DEMO / "source.obj", DEMO / "target.obj",
+                        DEMO / "markers.yml", "--out", corr, "--no-html", "-q"], capsys)[0] == 0
+        for clip in clips:
+            poses = (sorted(DEMO.glob("source-walk/walk_0[0-3].obj")) if clip == "walk"
+                     else [manifest.parent / f"{clip}.pc2"])
+            still = ["--still"] if target == "still" else []
+            code, _, err = run_cli(["transfer", "--poses", *poses, "--correspondence",
+                                    corr / "correspondence.npz", "--out", corr / clip,
+                                    "--format", "pc2,obj", "--fps", "12", "--no-html", "-q",
+                                    *still], capsys)
+            assert code == 0, err
+    return seq
+
+
+def assert_same_results(out: Path, seq: Path, clips: dict) -> None:
+    """Every file of the batch equals the sequential run's, and nothing is missing."""
+    for target in ("tall", "still"):
+        assert (out / target / "correspondence.npz").read_bytes() == \
+            (seq / target / "correspondence.npz").read_bytes()
+        for clip in clips:
+            alone = seq / target / clip
+            assert (out / target / f"{clip}.pc2").read_bytes() == \
+                (alone / "target.pc2").read_bytes(), (target, clip)
+            objs = sorted(p.name for p in alone.glob("*.obj"))
+            assert objs and sorted(p.name for p in (out / target / clip).glob("*.obj")) == objs
+            for name in objs:
+                assert (out / target / clip / name).read_bytes() == \
+                    (alone / name).read_bytes(), (target, clip, name)
+        leftovers = [p for p in (out / target).rglob("*") if p.name.startswith(STAGING_PREFIX)]
+        assert not leftovers
+
+
+def statuses(report) -> dict:
+    return {(row.target, row.clip): row.status for row in report.rows}
+
+
+def test_batch_on_a_cluster_equals_the_commands_run_alone(tmp_path, dask_cluster, capsys):
+    clips = {"run": 5, "walk": 4}
+    manifest = write_manifest(tmp_path / "in", clips)
+    code, out, err = run_cli(["batch", manifest, "--out", tmp_path / "out", "--scheduler",
+                              dask_cluster, "-q"], capsys)
+    assert code == 0, err
+    assert out.splitlines()[0].split() == ["target", "clip", "status", "frames", "seconds"]
+    assert "tall    run             done         5" in out
+    assert "batch: 6 done, 0 up to date, 0 failed (2 workers)" in out
+    assert_same_results(tmp_path / "out", sequential(tmp_path, manifest, clips, capsys), clips)
+
+
+def test_rerun_skips_what_is_done_and_touching_an_input_redoes_it(tmp_path, dask_cluster):
+    manifest = write_manifest(tmp_path / "in", {"run": 3, "jump": 2}, targets=("tall",),
+                              formats=("pc2",))
+    out = tmp_path / "out"
+    first = run_batch(manifest, out_dir=out, scheduler=dask_cluster)
+    assert set(statuses(first).values()) == {"done"}
+    again = run_batch(manifest, out_dir=out, scheduler=dask_cluster)
+    assert set(statuses(again).values()) == {"up to date"} and again.workers == 0
+    os.utime(manifest.parent / "jump.pc2")  # newer than its result: redone alone
+    (out / "tall" / "run.pc2").unlink()  # a recorded file gone
+    redone = run_batch(manifest, out_dir=out, scheduler=dask_cluster)
+    assert statuses(redone) == {("tall", CORRESPONDENCE_ROW): "up to date",
+                                ("tall", "run"): "done", ("tall", "jump"): "done"}
+    forced = run_batch(manifest, out_dir=out, scheduler=dask_cluster, force=True)
+    assert set(statuses(forced).values()) == {"done"}
+
+
+def test_a_failing_clip_is_reported_and_the_others_go_on(tmp_path, dask_cluster, capsys):
+    manifest = write_manifest(tmp_path / "in", {"run": 2, "bad": -2}, targets=("tall",),
+                              formats=("pc2",))
+    code, out, err = run_cli(["batch", manifest, "--out", tmp_path / "out", "--scheduler",
+                              dask_cluster, "-q"], capsys)
+    assert code == 2
+    assert [line for line in err.splitlines() if "error" in line] == [
+        f"deftransfer: error: tall/bad: {manifest.parent / 'bad.pc2'}: has 10 vertices, "
+        "the source reference (source.obj) has 2036; a point cache must be of the reference mesh"]
+    assert "tall    bad             failed" in out and "tall    run             done" in out
+    assert (tmp_path / "out" / "tall" / "run.pc2").is_file()
+    assert not (tmp_path / "out" / "tall" / "bad.pc2").exists()
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="kills a worker with SIGKILL")
+def test_a_worker_killed_mid_task_is_survived(tmp_path, dask_cluster, capsys):
+    import distributed
+
+    clips = {"long": 400, "run": 3}
+    manifest = write_manifest(tmp_path / "in", clips)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    batch = subprocess.Popen(
+        [sys.executable, "-m", "deftransfer", "batch", str(manifest), "--out",
+         str(tmp_path / "out"), "--scheduler", dask_cluster, "-q"], env=env,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    with distributed.Client(dask_cluster) as client:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # a worker busy with the long clip
+            busy = [w for w, keys in client.processing().items()
+                    if any(str(k).startswith("transfer-tall-long-") for k in keys)]
+            if busy:
+                break
+            time.sleep(0.05)
+        assert busy, "the long clip never ran"
+        time.sleep(0.3)  # well into it
+        os.kill(client.run(os.getpid, workers=busy)[busy[0]], signal.SIGKILL)
+        out, err = batch.communicate(timeout=120)
+        assert batch.returncode == 0, err
+        client.wait_for_workers(2, timeout=60)  # the nanny restarts it, for the next tests
+    assert "tall    long            done       400" in out
+    assert_same_results(tmp_path / "out", sequential(tmp_path, manifest, clips, capsys), clips)
+
+
+def test_local_cluster(tmp_path):
+    manifest = write_manifest(tmp_path / "in", {"run": 2}, targets=("tall",), formats=("pc2",))
+    report = run_batch(manifest, out_dir=tmp_path / "out", workers=2)
+    assert report.workers == 2 and set(statuses(report).values()) == {"done"}
+    assert (tmp_path / "out" / "tall" / "run.pc2").is_file()
+
+
+def test_without_dask_batch_says_how_to_get_it(tmp_path):
+    manifest = write_manifest(tmp_path / "in", {"run": 2}, targets=("tall",))
+    code = ("import sys; sys.modules['distributed'] = sys.modules['dask'] = None; "
+            "from deftransfer.cli import main; sys.exit(main(sys.argv[1:]))")
+    done = subprocess.run([sys.executable, "-c", code, "batch", str(manifest), "--out",
+                           str(tmp_path / "out")], env={**os.environ, "PYTHONPATH": str(ROOT)},
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        'deftransfer: error: deftransfer batch needs Dask (dask.distributed): '
+        'pip install "deftransfer[batch]"']
