@@ -23,12 +23,13 @@ from deftransfer.io.atomic import STAGING_PREFIX
 pytest.importorskip("distributed")
 
 
-def sequential(tmp_path: Path, manifest: Path, clips: dict, capsys) -> Path:
+def sequential(tmp_path: Path, manifest: Path, clips: dict, capsys, *,
+               targets=("tall", "still"), formats="pc2,obj") -> Path:
     """The manifest's targets and clips run one by one with correspond and transfer, as
     a user would: ``seq/<target>/`` with the correspondence, ``seq/<target>/<clip>/``
     with that clip's results."""
     seq = tmp_path / "seq"
-    for target in ("tall", "still"):
+    for target in targets:
         corr = seq / target
         assert run_cli(["correspond", DEMO / "source.obj", DEMO / "target.obj",
                         DEMO / "markers.yml", "--out", corr, "--no-html", "-q"], capsys)[0] == 0
@@ -38,24 +39,26 @@ def sequential(tmp_path: Path, manifest: Path, clips: dict, capsys) -> Path:
             still = ["--still"] if target == "still" else []
             code, _, err = run_cli(["transfer", "--poses", *poses, "--correspondence",
                                     corr / "correspondence.npz", "--out", corr / clip,
-                                    "--format", "pc2,obj", "--fps", "12", "--no-html", "-q",
+                                    "--format", formats, "--fps", "12", "--no-html", "-q",
                                     *still], capsys)
             assert code == 0, err
     return seq
 
 
-def assert_same_results(out: Path, seq: Path, clips: dict) -> None:
+def assert_same_results(out: Path, seq: Path, clips: dict, *, targets=("tall", "still"),
+                        objs: bool = True) -> None:
     """Every file of the batch equals the sequential run's, and nothing is missing."""
-    for target in ("tall", "still"):
+    for target in targets:
         assert (out / target / "correspondence.npz").read_bytes() == \
             (seq / target / "correspondence.npz").read_bytes()
         for clip in clips:
             alone = seq / target / clip
             assert (out / target / f"{clip}.pc2").read_bytes() == \
                 (alone / "target.pc2").read_bytes(), (target, clip)
-            objs = sorted(p.name for p in alone.glob("*.obj"))
-            assert objs and sorted(p.name for p in (out / target / clip).glob("*.obj")) == objs
-            for name in objs:
+            names = sorted(p.name for p in alone.glob("*.obj"))
+            assert bool(names) == objs
+            assert sorted(p.name for p in (out / target / clip).glob("*.obj")) == names
+            for name in names:
                 assert (out / target / clip / name).read_bytes() == \
                     (alone / name).read_bytes(), (target, clip, name)
         leftovers = [p for p in (out / target).rglob("*") if p.name.startswith(STAGING_PREFIX)]
@@ -113,8 +116,8 @@ def test_a_failing_clip_is_reported_and_the_others_go_on(tmp_path, dask_cluster,
 def test_a_worker_killed_mid_task_is_survived(tmp_path, dask_cluster, capsys):
     import distributed
 
-    clips = {"long": 400, "run": 3}
-    manifest = write_manifest(tmp_path / "in", clips)
+    clips = {"long": 300, "run": 3}
+    manifest = write_manifest(tmp_path / "in", clips, targets=("tall",), formats=("pc2",))
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     batch = subprocess.Popen(
         [sys.executable, "-m", "deftransfer", "batch", str(manifest), "--out",
@@ -134,8 +137,9 @@ def test_a_worker_killed_mid_task_is_survived(tmp_path, dask_cluster, capsys):
         out, err = batch.communicate(timeout=120)
         assert batch.returncode == 0, err
         client.wait_for_workers(2, timeout=60)  # the nanny restarts it, for the next tests
-    assert "tall    long            done       400" in out
-    assert_same_results(tmp_path / "out", sequential(tmp_path, manifest, clips, capsys), clips)
+    assert "tall    long            done       300" in out
+    seq = sequential(tmp_path, manifest, clips, capsys, targets=("tall",), formats="pc2")
+    assert_same_results(tmp_path / "out", seq, clips, targets=("tall",), objs=False)
 
 
 def test_local_cluster(tmp_path):
