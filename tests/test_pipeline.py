@@ -140,3 +140,21 @@ def test_an_output_folder_that_is_a_file_or_under_one_is_refused(inputs, tmp_pat
         run_transfer([inputs / "p1.obj"], out_dir=blocker / "o", html=False,
                      correspondence=inputs / "corr" / "correspondence.npz")
     assert blocker.read_text() == "x" and os.listdir(tmp_path) == ["results"]
+
+
+def test_a_named_transfer_writes_one_clip_among_others(inputs, tmp_path):
+    """``name``: <name>.<suffix> and <name>/<pose>.obj in out_dir, the same bytes as a
+    transfer alone into its own folder."""
+    poses = [inputs / "p1.obj", inputs / "p2.obj"]
+    corr = inputs / "corr" / "correspondence.npz"
+    for out, name in ((tmp_path / "alone", None), (tmp_path / "cast", "walk")):
+        run_transfer(poses, out_dir=out, correspondence=corr, html=False, formats="npz,obj",
+                     name=name)
+    assert sorted(p.name for p in (tmp_path / "cast").iterdir()) == ["walk", "walk.npz"]
+    assert (tmp_path / "cast" / "walk.npz").read_bytes() == \
+        (tmp_path / "alone" / "tgt.npz").read_bytes()
+    for pose in ("p1.obj", "p2.obj"):
+        assert (tmp_path / "cast" / "walk" / pose).read_bytes() == \
+            (tmp_path / "alone" / pose).read_bytes()
+    with pytest.raises(ValueError, match="pass html=False with name"):
+        run_transfer(poses, out_dir=tmp_path / "x", correspondence=corr, name="walk")
