@@ -5,6 +5,7 @@
                                     [--cases 1,2,3,4] [--timeout 600]
     python scripts/bench.py --face [--solvers cvxopt,splu,cholmod] [--pair-weights count,area]
     python scripts/bench.py --horse [--solvers cholmod] [--pair-weights count,area]
+    python scripts/bench.py --batch [--frames 100] [--repeat 3]
 
 ``--scale`` builds scan-sized meshes from the horse and camel by midpoint subdivision
 (markers kept: the original vertices keep their indices), writes them as OBJ files and
@@ -15,6 +16,13 @@ growth exponents between sizes.
 ``--pair-weights count,area`` transfers with each ``pair_weight`` setting: an error column
 per weighting (reference data), a row per weighting (``--face``, ``--horse``: the horse onto
 itself re-meshed, scripts/horse_case.py, with exact truth).
+
+``--batch`` runs ``deftransfer batch`` (:func:`deftransfer.batch.run_batch`) of 2 targets
+x 4 clips on a local Dask cluster of 1 and then 2 worker processes, interleaved, --repeat
+rounds: the horse's ten poses looped into four pc2 clips of --frames frames, onto the
+camel twice (the second with ``pair_weight: area``), pc2 results. It reports the best
+wall time of each (the cluster already started), the speed-up, and each worker's peak RSS
+(``getrusage`` in the workers, asked through ``client.run``).
 
 Runs with one BLAS thread (OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=1), as the README's
 figures do. Stage timings are measured in-process (best of --repeat for the per-pose
@@ -415,6 +423,81 @@ def horse_main(args) -> None:
           "--face's")
 
 
+def write_batch_case(data: Path, folder: Path, frames: int) -> Path:
+    """The horse -> camel cast of ``--batch``: four pc2 clips and the manifest."""
+    import yaml
+
+    from deftransfer.io import PoseSet, mesh_from_arrays, pc2_bytes
+
+    config = read_config(data / "sumner" / "markers-horse-camel.yml")
+    source = read_obj(config.source_reference)
+    V = np.stack([read_obj_pose(p, source) for p in config.source_poses])
+    clips = []
+    for k in range(4):
+        order = (np.arange(frames) * (k + 1)) % len(V)
+        poses = PoseSet(mesh=mesh_from_arrays(source.V, source.F), V_poses=V[order],
+                        names=tuple(f"f{i}" for i in range(frames)), comments=("",) * frames,
+                        name=f"clip{k}")
+        (folder / f"clip{k}.pc2").write_bytes(pc2_bytes(poses))
+        clips.append(f"clip{k}.pc2")
+    camel = {"reference": str(config.target_reference), "markers": str(config.path)}
+    manifest = {"source": {"reference": str(config.source_reference)}, "clips": clips,
+                "targets": [{"name": "camel", **camel},
+                            {"name": "camel-area", **camel,
+                             "settings": {"pair_weight": "area"}}],
+                "output": {"formats": ["pc2"]}}
+    path = folder / "batch.yaml"
+    path.write_text(yaml.safe_dump(manifest))
+    return path
+
+
+def worker_peaks(client) -> list[float]:
+    """Each worker process's peak RSS so far, MiB (Linux reports ru_maxrss in KiB)."""
+
+    def peak() -> float:
+        import resource
+
+        kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        return kib / 1024 if sys.platform != "darwin" else kib / 2**20
+
+    return sorted(client.run(peak).values())
+
+
+def batch_main(args) -> None:
+    from deftransfer.batch import dask_client, run_batch
+
+    best: dict[int, float] = {}
+    peaks: dict[int, list[float]] = {}
+    idle: dict[int, list[float]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        manifest = write_batch_case(args.data, Path(tmp), args.frames)
+        for round_ in range(args.repeat):
+            for n in (1, 2):
+                with dask_client(workers=n) as client:
+                    idle[n] = worker_peaks(client)
+                    t0 = time.perf_counter()
+                    report = run_batch(manifest, out_dir=Path(tmp) / f"out-{round_}-{n}",
+                                       scheduler=client.scheduler.address)
+                    seconds = time.perf_counter() - t0
+                    assert not report.failed, report.failed
+                    if seconds < best.get(n, float("inf")):
+                        best[n] = seconds
+                    peaks[n] = [max(a, b) for a, b in zip(
+                        worker_peaks(client), peaks.get(n, [0.0] * n), strict=True)]
+                print(f"  round {round_ + 1}, {n} worker(s): {seconds:.2f} s", file=sys.stderr)
+    print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
+          "(shared with other jobs while measured), Python "
+          f"{platform.python_version()}, one BLAS thread per worker")
+    print(f"2 targets (horse -> camel, pair_weight count and area) x 4 clips of {args.frames} "
+          f"frames, pc2; best of {args.repeat}, interleaved\n")
+    print("| workers | wall time | speed-up | peak RSS per worker (idle worker) |")
+    print("|---|---|---|---|")
+    for n in (1, 2):
+        rss = ", ".join(f"{p:.0f} MiB" for p in peaks[n])
+        print(f"| {n} | {best[n]:.2f} s | {best[1] / best[n]:.2f}x | {rss} "
+              f"({max(idle[n]):.0f} MiB) |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
@@ -436,11 +519,17 @@ def main() -> None:
     parser.add_argument("--pair-weights", default="count",
                         help="comma-separated pair_weight settings to transfer with (count, "
                         "area; default count)")
+    parser.add_argument("--batch", action="store_true",
+                        help="deftransfer batch of 2 targets x 4 clips on 1 and 2 workers")
+    parser.add_argument("--frames", type=int, default=100,
+                        help="--batch: frames per clip (default 100)")
     parser.add_argument("--html", action="store_true", help="also time the HTML pages")
     parser.add_argument("--only", help="run only datasets whose name contains this")
     parser.add_argument("--repeat", type=int, default=3,
                         help="whole jobs per dataset; the best time is reported (default 3)")
     args = parser.parse_args()
+    if args.batch:
+        return batch_main(args)
     if args.scale:
         args.solvers = args.solvers or "auto-fast,auto-default-install"
         return scale_main(args)
