@@ -45,6 +45,9 @@ from .settings import Constraints, Settings
 #: The line that says how to get Dask.
 INSTALL_HINT = 'pip install "deftransfer[batch]"'
 
+#: Seconds to wait for a scheduler given by its address.
+CONNECT_TIMEOUT = 10.0
+
 #: What a correspondence's row says in place of a clip.
 CORRESPONDENCE_ROW = Path(CORRESPONDENCE_NAME).stem
 
@@ -172,6 +175,13 @@ def up_to_date(job: CorrespondenceJob | TransferJob) -> bool:
         return False
 
 
+def recorded_frames(job: TransferJob) -> int:
+    """The number of frames the record of ``job``'s result gives (0 without one)."""
+    record = read_batch_record(record_path(job.folder, job.clip)) or {}
+    frames = record.get("frames", 0)
+    return frames if isinstance(frames, int) else 0
+
+
 # --------------------------------------------------------------------------------------
 # Tasks (run on the workers)
 
@@ -272,7 +282,7 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
                           ) from err
     if scheduler is not None:
         try:
-            client = distributed.Client(scheduler, timeout=10)
+            client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT)
         except (OSError, ValueError) as err:  # TimeoutError is an OSError
             raise ConfigError(
                 f"{scheduler}: cannot reach the Dask scheduler ({err}); start one with "
@@ -316,6 +326,10 @@ def run_batch(
         The manifest is wrong, Dask is missing or the scheduler cannot be reached.
     """
     t0 = time.perf_counter()
+    if scheduler is not None and workers is not None:
+        raise ConfigError("the number of workers is for a local cluster; a cluster reached "
+                          "by its scheduler has its own workers: give one or the other",
+                          parameter="workers")
     manifest = read_manifest(manifest_path)
     report = BatchReport(out_dir=Path(out_dir), rows=[], seconds=0.0, workers=0)
     corr_jobs, transfer_jobs = batch_jobs(manifest, out_dir)
@@ -332,7 +346,11 @@ def run_batch(
     skipped = {(job.target, CORRESPONDENCE_ROW) for job in corr_jobs if job not in todo_corr}
     skipped |= {(job.target, job.clip) for job in transfer_jobs if job not in todo}
     outcomes: dict[tuple[str, str], Outcome] = {
-        key: Outcome(target=key[0], clip=key[1], status="up to date") for key in skipped}
+        (job.target, job.clip): Outcome(target=job.target, clip=job.clip, status="up to date",
+                                        frames=recorded_frames(job))
+        for job in transfer_jobs if (job.target, job.clip) in skipped}
+    outcomes |= {key: Outcome(target=key[0], clip=key[1], status="up to date")
+                 for key in skipped if key[1] == CORRESPONDENCE_ROW}
     if todo_corr or todo:
         with dask_client(workers, scheduler) as client:
             report.workers = len(client.scheduler_info()["workers"])

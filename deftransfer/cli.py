@@ -521,6 +521,7 @@ _FLAG_HINTS = {
     "formats": " (--format)",
     "fps": " (--fps)",
     "scheduler": " (--scheduler)",
+    "workers": " (--workers, --scheduler)",
 }
 
 

@@ -15,8 +15,9 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import DEMO, ROOT, run_cli, write_manifest
+from conftest import DEMO, ROOT, free_port, run_cli, write_manifest
 
+from deftransfer import batch
 from deftransfer.batch import CORRESPONDENCE_ROW, run_batch
 from deftransfer.io.atomic import STAGING_PREFIX
 
@@ -89,6 +90,7 @@ def test_rerun_skips_what_is_done_and_touching_an_input_redoes_it(tmp_path, dask
     assert set(statuses(first).values()) == {"done"}
     again = run_batch(manifest, out_dir=out, scheduler=dask_cluster)
     assert set(statuses(again).values()) == {"up to date"} and again.workers == 0
+    assert [row.frames for row in again.rows] == [0, 3, 2]  # from the records
     os.utime(manifest.parent / "jump.pc2")  # newer than its result: redone alone
     (out / "tall" / "run.pc2").unlink()  # a recorded file gone
     redone = run_batch(manifest, out_dir=out, scheduler=dask_cluster)
@@ -147,6 +149,24 @@ def test_local_cluster(tmp_path):
     report = run_batch(manifest, out_dir=tmp_path / "out", workers=2)
     assert report.workers == 2 and set(statuses(report).values()) == {"done"}
     assert (tmp_path / "out" / "tall" / "run.pc2").is_file()
+
+
+def test_workers_are_for_a_local_cluster_only(tmp_path, capsys):
+    manifest = write_manifest(tmp_path / "in", {"run": 2}, targets=("tall",))
+    code, _, err = run_cli(["batch", manifest, "--workers", "2", "--scheduler",
+                            "tcp://127.0.0.1:1"], capsys)
+    assert code == 2 and err.splitlines()[-1] == (
+        "deftransfer: error: the number of workers is for a local cluster; a cluster reached "
+        "by its scheduler has its own workers: give one or the other (--workers, --scheduler)")
+
+
+def test_an_unreachable_scheduler_is_one_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(batch, "CONNECT_TIMEOUT", 0.5)
+    manifest = write_manifest(tmp_path / "in", {"run": 2}, targets=("tall",))
+    code, _, err = run_cli(["batch", manifest, "--out", tmp_path / "out", "--scheduler",
+                            f"tcp://127.0.0.1:{free_port()}"], capsys)
+    assert code == 2 and len(err.splitlines()) == 1
+    assert "cannot reach the Dask scheduler" in err and err.endswith("(--scheduler)\n")
 
 
 def test_without_dask_batch_says_how_to_get_it(tmp_path):
