@@ -188,13 +188,17 @@ def recorded_frames(job: TransferJob) -> int:
 
 @contextlib.contextmanager
 def _caught() -> Iterator[list[str]]:
-    """The DeftransferWarnings of the block, as messages (a worker's stderr is nobody's)."""
+    """The DeftransferWarnings of the block, as messages for the client (a worker's
+    stderr is nobody's); other warnings are warned again as they came."""
+    messages: list[str] = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", DeftransferWarning)
-        messages: list[str] = []
         yield messages
-        messages += [str(w.message) for w in caught if issubclass(w.category,
-                                                                  DeftransferWarning)]
+    for w in caught:
+        if issubclass(w.category, DeftransferWarning):
+            messages.append(str(w.message))
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
 
 
 def _commit_record(folder: Path, name: str, job: dict, files: list[Path], frames: int) -> None:

@@ -136,6 +136,7 @@ def test_a_worker_killed_mid_task_is_survived(tmp_path, dask_cluster, capsys):
         assert busy, "the long clip never ran"
         time.sleep(0.3)  # well into it
         os.kill(client.run(os.getpid, workers=busy)[busy[0]], signal.SIGKILL)
+        assert not (tmp_path / "out" / "tall" / "long.pc2").exists()  # killed before its commit
         out, err = batch.communicate(timeout=120)
         assert batch.returncode == 0, err
         client.wait_for_workers(2, timeout=60)  # the nanny restarts it, for the next tests
