@@ -297,9 +297,11 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
         return
     # No memory limit: a worker stopped for using most of the machine would only fail
     # the same task again elsewhere. No dashboard: nothing listens that nobody asked for.
+    # Dask's own log lines (a heartbeat missed while the cluster closes) are silenced:
+    # what a task did comes back as its Outcome.
     with distributed.LocalCluster(
             n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-            memory_limit=0, dashboard_address=None, silence_logs=logging.ERROR,
+            memory_limit=0, dashboard_address=None, silence_logs=logging.CRITICAL,
             # the scheduler's HTTP server (health checks) on a free port, not 8787
             scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster, \
             distributed.Client(cluster) as client:

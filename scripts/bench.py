@@ -451,16 +451,18 @@ def write_batch_case(data: Path, folder: Path, frames: int) -> Path:
     return path
 
 
-def worker_peaks(client) -> list[float]:
-    """Each worker process's peak RSS so far, MiB (Linux reports ru_maxrss in KiB)."""
+def worker_usage(client) -> list[tuple[float, float]]:
+    """Each worker process's (peak RSS so far in MiB, CPU seconds so far); Linux reports
+    ru_maxrss in KiB, macOS in bytes."""
 
-    def peak() -> float:
+    def usage() -> tuple[float, float]:
         import resource
 
-        kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-        return kib / 1024 if sys.platform != "darwin" else kib / 2**20
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        rss = r.ru_maxrss / 1024 if sys.platform != "darwin" else r.ru_maxrss / 2**20
+        return rss, r.ru_utime + r.ru_stime
 
-    return sorted(client.run(peak).values())
+    return sorted(client.run(usage).values())
 
 
 def batch_main(args) -> None:
@@ -469,33 +471,40 @@ def batch_main(args) -> None:
     best: dict[int, float] = {}
     peaks: dict[int, list[float]] = {}
     idle: dict[int, list[float]] = {}
+    cpu: dict[int, float] = {}  # the workers' CPU seconds of the best run
+    busy: dict[int, float] = {}  # the tasks' own wall seconds, summed, of the best run
     with tempfile.TemporaryDirectory() as tmp:
         manifest = write_batch_case(args.data, Path(tmp), args.frames)
         for round_ in range(args.repeat):
             for n in (1, 2):
                 with dask_client(workers=n) as client:
-                    idle[n] = worker_peaks(client)
+                    before = worker_usage(client)
+                    idle[n] = [rss for rss, _ in before]
                     t0 = time.perf_counter()
                     report = run_batch(manifest, out_dir=Path(tmp) / f"out-{round_}-{n}",
                                        scheduler=client.scheduler.address)
                     seconds = time.perf_counter() - t0
                     assert not report.failed, report.failed
+                    after = worker_usage(client)
                     if seconds < best.get(n, float("inf")):
                         best[n] = seconds
+                        cpu[n] = sum(c for _, c in after) - sum(c for _, c in before)
+                        busy[n] = sum(row.seconds for row in report.rows)
                     peaks[n] = [max(a, b) for a, b in zip(
-                        worker_peaks(client), peaks.get(n, [0.0] * n), strict=True)]
+                        [rss for rss, _ in after], peaks.get(n, [0.0] * n), strict=True)]
                 print(f"  round {round_ + 1}, {n} worker(s): {seconds:.2f} s", file=sys.stderr)
     print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
           "(shared with other jobs while measured), Python "
           f"{platform.python_version()}, one BLAS thread per worker")
     print(f"2 targets (horse -> camel, pair_weight count and area) x 4 clips of {args.frames} "
           f"frames, pc2; best of {args.repeat}, interleaved\n")
-    print("| workers | wall time | speed-up | peak RSS per worker (idle worker) |")
-    print("|---|---|---|---|")
+    print("| workers | wall time | speed-up | tasks' seconds, summed | workers' CPU | "
+          "peak RSS per worker (idle worker) |")
+    print("|---|---|---|---|---|---|")
     for n in (1, 2):
         rss = ", ".join(f"{p:.0f} MiB" for p in peaks[n])
-        print(f"| {n} | {best[n]:.2f} s | {best[1] / best[n]:.2f}x | {rss} "
-              f"({max(idle[n]):.0f} MiB) |")
+        print(f"| {n} | {best[n]:.2f} s | {best[1] / best[n]:.2f}x | {busy[n]:.1f} s | "
+              f"{cpu[n]:.1f} s | {rss} ({max(idle[n]):.0f} MiB) |")
 
 
 def main() -> None:
