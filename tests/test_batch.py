@@ -125,11 +125,15 @@ def test_a_worker_killed_mid_task_is_survived(tmp_path, dask_cluster, capsys):
         [sys.executable, "-m", "deftransfer", "batch", str(manifest), "--out",
          str(tmp_path / "out"), "--scheduler", dask_cluster, "-q"], env=env,
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    def executing(dask_worker) -> list[str]:  # nested: sent by value, the workers run it
+        """The keys a worker runs now (not those queued on it)."""
+        return [str(task.key) for task in dask_worker.state.executing]
+
     with distributed.Client(dask_cluster) as client:
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:  # a worker busy with the long clip
-            busy = [w for w, keys in client.processing().items()
-                    if any(str(k).startswith("transfer-tall-long-") for k in keys)]
+        while time.monotonic() < deadline:  # a worker running the long clip
+            busy = [w for w, keys in client.run(executing).items()
+                    if any(k.startswith("transfer-tall-long-") for k in keys)]
             if busy:
                 break
             time.sleep(0.05)
