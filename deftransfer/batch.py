@@ -27,6 +27,7 @@ import dataclasses
 import logging
 import os
 import time
+import traceback
 import uuid
 import warnings
 from collections.abc import Iterator
@@ -116,6 +117,8 @@ class Outcome:
     error: str = ""
     notes: tuple[str, ...] = ()
     warnings: tuple[str, ...] = ()
+    #: The traceback of an error that is no DeftransferError (a bug, or Dask's KilledWorker).
+    traceback: str = ""
 
     @property
     def failed(self) -> bool:
@@ -399,7 +402,9 @@ def _run_tasks(client, corr_jobs: list[CorrespondenceJob], transfer_jobs: list[T
                 outcomes[(target, clip)] = future.result()
             except Exception as err:  # a worker died too often, or a bug: one line all the same
                 text = " ".join(str(err).split()) or type(err).__name__
-                outcomes[(target, clip)] = Outcome(target=target, clip=clip, status="failed",
-                                                   error=f"{type(err).__name__}: {text}")
+                outcomes[(target, clip)] = Outcome(
+                    target=target, clip=clip, status="failed",
+                    error=f"{type(err).__name__}: {text}",
+                    traceback="".join(traceback.format_exception(err)))
             bar.update()
     return outcomes

@@ -496,6 +496,8 @@ def _cmd_batch(args: argparse.Namespace) -> int:
                        scheduler=args.scheduler, force=args.force, quiet=args.quiet)
     _print_notes(report)
     for row in report.failed:
+        if args.debug and row.traceback:
+            print(row.traceback, end="", file=sys.stderr)
         print(f"deftransfer: error: {printable(row.target)}/{printable(row.clip)}: "
               f"{printable(row.error)}", file=sys.stderr)
     rows = [(row.target, row.clip, row.status, str(row.frames) if row.frames else "",
