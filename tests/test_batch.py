@@ -74,8 +74,9 @@ def test_batch_on_a_cluster_equals_the_commands_run_alone(tmp_path, dask_cluster
     clips = {"run": 5, "walk": 4}
     manifest = write_manifest(tmp_path / "in", clips)
     code, out, err = run_cli(["batch", manifest, "--out", tmp_path / "out", "--scheduler",
-                              dask_cluster, "-q"], capsys)
+                              dask_cluster], capsys)
     assert code == 0, err
+    assert "batch: 6/6 tasks" in err  # one bar over the tasks (plain lines off a terminal)
     assert out.splitlines()[0].split() == ["target", "clip", "status", "frames", "seconds"]
     assert "tall    run             done         5" in out
     assert "batch: 6 done, 0 up to date, 0 failed (2 workers)" in out
