@@ -285,6 +285,7 @@ def test_demo_runs_after_a_plain_install(tmp_path):
     ("demo", "Transfer the bundled demo's 16-pose walk"),
     ("view", "Print the path of a results folder's DIR/index.html"),
     ("markers", "click a vertex on each to add a marker pair"),
+    ("batch", "Run a batch manifest (a source, its clips, the targets; paths relative"),
 ])
 def test_every_command_help_has_a_description(capsys, command, says):
     with pytest.raises(SystemExit) as done:
