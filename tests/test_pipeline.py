@@ -214,3 +214,21 @@ def test_transfer_without_poses_needs_a_glb_source(inputs, tmp_path):
                        r"transfer \(without poses, only a glb source reference's morph "
                        r"targets \(shape keys\) can be the poses\)"):
         run_transfer([], out_dir=tmp_path / "corr", html=False)
+
+
+def test_a_named_transfer_writes_one_clip_among_others(inputs, tmp_path):
+    """``name``: <name>.<suffix> and <name>/<pose>.obj in out_dir, the same bytes as a
+    transfer alone into its own folder."""
+    poses = [inputs / "p1.obj", inputs / "p2.obj"]
+    corr = inputs / "corr" / "correspondence.npz"
+    for out, name in ((tmp_path / "alone", None), (tmp_path / "cast", "walk")):
+        run_transfer(poses, out_dir=out, correspondence=corr, html=False, formats="npz,obj",
+                     name=name)
+    assert sorted(p.name for p in (tmp_path / "cast").iterdir()) == ["walk", "walk.npz"]
+    assert (tmp_path / "cast" / "walk.npz").read_bytes() == \
+        (tmp_path / "alone" / "tgt.npz").read_bytes()
+    for pose in ("p1.obj", "p2.obj"):
+        assert (tmp_path / "cast" / "walk" / pose).read_bytes() == \
+            (tmp_path / "alone" / pose).read_bytes()
+    with pytest.raises(ValueError, match="pass html=False with name"):
+        run_transfer(poses, out_dir=tmp_path / "x", correspondence=corr, name="walk")
