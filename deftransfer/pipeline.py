@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import platform
 import time
 import warnings
 from collections.abc import Iterator, Sequence
@@ -317,16 +318,26 @@ def _rotation_notes(rotation: dict, used: Similarity, where: str) -> list[str]:
 _FAST_HINT = 'pip install "deftransfer[fast]"'
 
 
+_PARDISO_HINT = 'pip install "deftransfer[pardiso]"'
+
+
 def slow_factorisation_notes(seconds: float, backend: str) -> list[str]:
     """The one line that says how to factorise faster: SuperLU took more than
-    :data:`~deftransfer.settings.SLOW_FACTORISATION_SECONDS` and cvxopt is not installed."""
+    :data:`~deftransfer.settings.SLOW_FACTORISATION_SECONDS` and cvxopt is not installed.
+    It names the ``pardiso`` extra too where MKL has wheels (x86-64 Linux and Windows) and
+    it is missing."""
     if (backend not in ("splu", "splu-metis")
             or seconds <= SLOW_FACTORISATION_SECONDS
             or linalg.backend_available("cvxopt")):
         return []
+    pardiso = ""
+    if (platform.machine().lower() in ("x86_64", "amd64") and platform.system() != "Darwin"
+            and not linalg.backend_available("pardiso")):
+        pardiso = (f"; or {_PARDISO_HINT}, MKL's PARDISO, 4x faster to refactorise (not GPL: "
+                   "Intel's licences)")
     return [f"the factorisation took {seconds:.1f} s with SciPy's SuperLU ({backend}); "
             f"{_FAST_HINT} adds cvxopt's CHOLMOD, 4-5x faster on large meshes (cvxopt is "
-            "GPL-3 licensed: README, Licenses and data)"]
+            f"GPL-3 licensed){pardiso} (README, Licenses and data)"]
 
 
 def _warn_findings(findings: list[diagnostics.Finding], strict: bool, where: str) -> list[str]:
@@ -415,6 +426,7 @@ def run_transfer(
     fps: float | None = None,
     shapes: bool = False,
     pair_weight: str | None = None,
+    name: str | None = None,
     keep_results: bool = True,
     batch: int = POSE_BATCH,
     compare_with: Sequence[Path] = (),
@@ -433,6 +445,10 @@ def run_transfer(
     changes the pairs: the one the factorisation, the other the transfer's matrix).
     Without ``poses``, a glb source reference's morph targets (shape keys) are the
     poses, as shapes (``shapes`` on).
+    With ``name``, the results are one clip among several in ``out_dir`` (the layout
+    of ``deftransfer batch``): the one-file formats are written as
+    ``out_dir/<name>.<suffix>`` and the OBJs into ``out_dir/<name>/``; such a run
+    makes no pages (``html`` must be False).
 
     The poses are read, transferred and written ``batch`` at a time (into the staged
     files), so memory does not grow with their number; the results are also returned,
@@ -440,10 +456,18 @@ def run_transfer(
     :data:`~deftransfer.settings.PAGE_FRAMES` poses. ``compare_with``, reference
     results, one per pose, gives ``report.comparison``.
     """
+    if name is not None and html:
+        raise ValueError("run_transfer: the pages are made for a folder of one result; "
+                         "pass html=False with name")
     progress = Progress(quiet)
     out_dir = Path(out_dir)
+    obj_dir = out_dir if name is None else out_dir / name
     report = Report(out_dir=out_dir)
     _finish_interrupted(out_dir, report)  # before correspondence.npz is read from there
+    if isinstance(correspondence, (str, os.PathLike)):  # and from the folder it is in
+        _finish_interrupted(Path(correspondence).parent, report)
+    if obj_dir != out_dir:
+        _finish_interrupted(obj_dir, report)
     writers = output_formats(formats)
     with _timed(report, "load"):
         stored = _given_correspondence(correspondence, out_dir)
@@ -458,17 +482,17 @@ def run_transfer(
         obj_replaces = result_for(target.path)
         if any(fmt.name == "obj" for fmt in writers):
             refuse_early(shared or Staging(inputs),
-                         [(out_dir / f"{name}.obj", obj_replaces) for name in read.names])
+                         [(obj_dir / f"{pose}.obj", obj_replaces) for pose in read.names])
     V_poses, solver_ = _scaled_and_factorised(
         stored, target, source, read.V, where=str(pose_paths[0].parent), pose_scale=pose_scale,
         shapes=shapes, constraints=constraints, solver=solver, pair_weight=pair_weight,
         progress=progress, report=report)
     header = _posed_header(target, read, stored.path,
-                           fps=None if shapes else (fps or DEFAULT_FPS))
+                           fps=None if shapes else (fps or DEFAULT_FPS), name=name)
     kept = _Kept(len(read.names), shown=html, keep_results=keep_results,
                  compare_with=compare_with, V_target=stored.V_target)
     with _staging(shared, inputs, report) as stage:
-        sinks = _opened_sinks(stage, out_dir, writers, header, obj_replaces)
+        sinks = _opened_sinks(stage, out_dir, writers, header, obj_replaces, obj_dir=obj_dir)
         downloads = _streamed(solver_, V_poses, header, sinks, kept, batch=batch,
                               progress=progress, report=report)
         if html:
@@ -670,29 +694,36 @@ def page_sample(count: int) -> np.ndarray:
 
 
 def _posed_header(
-    target: Mesh, read: SourcePoses, corr_path: Path, *, fps: float | None
+    target: Mesh, read: SourcePoses, corr_path: Path, *, fps: float | None,
+    name: str | None = None
 ) -> PoseHeader:
     """The results as poses of the target, named after the source poses, each one's
-    OBJ header naming the pose and the correspondence it came from."""
+    OBJ header naming the pose and the correspondence it came from; the one-file
+    formats' files are called ``name`` (default: after the target)."""
     return PoseHeader(
         mesh=target, names=read.names,
         comments=tuple(_obj_header(target, label, corr_path) for label in read.labels),
-        name=_results_name(target), fps=fps,
+        name=name or _results_name(target), fps=fps,
     )
 
 
 def _opened_sinks(stage: Staging, out_dir: Path, writers: Sequence[Format], header: PoseHeader,
-                  obj_replaces: Replaces) -> list[tuple[Format, Sink]]:
-    """A streaming writer per format, writing into files staged in ``stage``."""
+                  obj_replaces: Replaces, *,
+                  obj_dir: Path | None = None) -> list[tuple[Format, Sink]]:
+    """A streaming writer per format, writing into files staged in ``stage`` (the OBJs
+    in ``obj_dir``, default ``out_dir``)."""
     sinks = []
+    obj_dir = obj_dir or out_dir
     for fmt in writers:
         replaces = format_result_for(fmt, header.mesh, obj_replaces)
-        posed = header
+        posed, folder = header, out_dir
         if fmt.name == "obj":  # OBJ files name the target's material files from the folder
-            posed = dataclasses.replace(header, mesh=with_materials_for(header.mesh, out_dir))
+            posed = dataclasses.replace(header, mesh=with_materials_for(header.mesh, obj_dir))
+            folder = obj_dir
 
-        def new_file(name: str, replaces: Replaces | None = replaces) -> StagedFile:
-            return stage.open(out_dir / name, replaces=replaces)
+        def new_file(name: str, replaces: Replaces | None = replaces,
+                     folder: Path = folder) -> StagedFile:
+            return stage.open(folder / name, replaces=replaces)
 
         sinks.append((fmt, opener(fmt)(new_file, posed)))
     return sinks
