@@ -12,8 +12,9 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 DATA = Path(os.environ.get("DEFTRANSFER_DATA", ROOT.parent / "shared" / "data"))
 
-# Blender runs this script itself (it imports bpy); pytest must not import it for doctests.
-collect_ignore = ["blender/check_formats.py", "blender/addon_scenario.py"]
+# Blender runs the scripts in tests/blender itself (they import bpy); pytest must not import
+# them for doctests.
+collect_ignore_glob = ["blender/*.py"]
 
 def icosphere(subdivisions: int = 2, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """A closed, outward-oriented triangulated sphere."""
