@@ -50,7 +50,8 @@ ZYGOTE = r"""
 import contextlib, importlib, json, os, pkgutil, signal, sys, traceback
 import deftransfer
 for module in pkgutil.walk_packages(deftransfer.__path__, "deftransfer."):
-    if module.name != "deftransfer.__main__":
+    # (the add-on's modules import bpy, which only Blender's Python has)
+    if module.name != "deftransfer.__main__" and not module.name.startswith("deftransfer.blender."):
         importlib.import_module(module.name)
 for name in ("concurrent.futures", "plotly.graph_objects", "plotly.io", "plotly.offline",
              "scipy.sparse.linalg", "scipy.spatial", "cvxopt.cholmod"):

@@ -181,8 +181,8 @@ class ExecutableEngine:
                        str(folder / CORRESPONDENCE_NAME), "--format", "pc2", "--no-html",
                        "--out", str(out), *(["--shapes"] if shapes else [])], messages)
             (cache,) = out.glob("*.pc2")
-            _, results = pc2_poses(cache, target)
-        return results
+            _, frames = pc2_poses(cache, target)
+            return np.asarray(frames)  # read now: the folder goes with the block
 
 
 def engine_for(choice: str, executable: str = "") -> LibraryEngine | ExecutableEngine:
