@@ -272,3 +272,21 @@ def face_job():
         return made[still, pair_weight]
 
     return SimpleNamespace(case=case, corr=corr, transferred=transferred)
+
+
+@pytest.fixture(scope="session")
+def chromium():
+    """One headless Chromium (browser_util.launch) for the session's browser tests; each
+    test opens its own pages, each page in a context of its own (``new_page``). Skips
+    without Playwright or Chromium."""
+    from browser_util import launch, missing_reason
+
+    reason = missing_reason()
+    if reason:
+        pytest.skip(f"browser tests: {reason}")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = launch(p)
+        yield browser
+        browser.close()

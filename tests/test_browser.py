@@ -7,7 +7,7 @@ import shutil
 
 import numpy as np
 import pytest
-from browser_util import OpenedPage, launch, missing_reason, png_pixels, wait_frames
+from browser_util import OpenedPage, missing_reason, png_pixels, wait_frames
 from conftest import icosphere
 
 from deftransfer import web
@@ -20,15 +20,6 @@ pytestmark = [
 WIDTH, HEIGHT = 900, 560
 GD = "document.getElementById('deftransfer-plot')"
 
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = launch(p)
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")
@@ -66,13 +57,13 @@ def site(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def open_page(browser, site):
+def open_page(chromium, site):
     """Open a page of the site once per module (loading plotly.js takes about a second)."""
     opened: dict[str, OpenedPage] = {}
 
     def _open(name: str) -> OpenedPage:
         if name not in opened:
-            opened[name] = OpenedPage(browser, site["dir"] / name, width=WIDTH, height=HEIGHT)
+            opened[name] = OpenedPage(chromium, site["dir"] / name, width=WIDTH, height=HEIGHT)
         return opened[name]
 
     yield _open
@@ -259,9 +250,9 @@ def test_index_links_reach_the_pages(open_page, site):
     assert opened.errors == []
 
 
-def test_page_without_plotly_js_says_what_is_missing(browser, site, tmp_path):
+def test_page_without_plotly_js_says_what_is_missing(chromium, site, tmp_path):
     shutil.copy(site["dir"] / "reference.html", tmp_path / "reference.html")
-    opened = OpenedPage(browser, tmp_path / "reference.html", width=WIDTH, height=HEIGHT)
+    opened = OpenedPage(chromium, tmp_path / "reference.html", width=WIDTH, height=HEIGHT)
     try:
         assert "needs plotly.min.js" in opened.page.inner_text("body")
         assert any("Plotly is not defined" in e for e in opened.errors)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from browser_util import OpenedPage, launch, missing_reason, png_pixels, wait_frames
+from browser_util import OpenedPage, missing_reason, png_pixels, wait_frames
 from conftest import bend, icosphere
 
 from deftransfer import web
@@ -18,9 +18,7 @@ GD = "document.getElementById('deftransfer-plot')"
 
 
 @pytest.fixture(scope="module")
-def page(tmp_path_factory):
-    from playwright.sync_api import sync_playwright
-
+def page(chromium, tmp_path_factory):
     out = tmp_path_factory.mktemp("shapes")
     V, F = icosphere(3)
     shapes = np.stack([bend(V, 0.8), V * [1.0, 1.5, 1.0], V + [0.0, 0.3, 0.0]])
@@ -28,12 +26,9 @@ def page(tmp_path_factory):
     web.write_page(out / "index.html", web.blendshapes_html(
         V_target=V, F_target=F, shapes=shapes, names=["bend", "tall", "up"],
         links=[("Animation", "animation.html")], summary="3 shapes"))
-    with sync_playwright() as p:
-        browser = launch(p)
-        opened = OpenedPage(browser, out / "index.html", width=1100, height=600)
-        yield opened, V, shapes
-        opened.close()
-        browser.close()
+    opened = OpenedPage(chromium, out / "index.html", width=1100, height=600)
+    yield opened, V, shapes
+    opened.close()
 
 
 def plotted(opened) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from browser_util import OpenedPage, launch, missing_reason, wait_frames
+from browser_util import OpenedPage, missing_reason, wait_frames
 from conftest import bend, icosphere
 
 from deftransfer import web
@@ -65,15 +65,6 @@ def site(tmp_path_factory):
     return out
 
 
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = launch(p)
-        yield b
-        b.close()
-
 
 # What shows that a page's own script ran, for each kind.
 RAN = {
@@ -89,8 +80,8 @@ RAN = {
 
 
 @pytest.mark.parametrize("name", sorted(pages()))
-def test_every_page_kind_loads_without_errors(browser, site, name):
-    opened = OpenedPage(browser, site / name, width=1000, height=640)
+def test_every_page_kind_loads_without_errors(chromium, site, name):
+    opened = OpenedPage(chromium, site / name, width=1000, height=640)
     page = opened.page
     try:
         if name != "index.html":

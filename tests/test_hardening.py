@@ -751,43 +751,35 @@ def test_hostile_pose_names_get_safe_pages_and_keep_the_site(hostile_site):
 
 
 @pytest.mark.browser
-def test_hostile_pose_names_in_chromium(hostile_site):
+def test_hostile_pose_names_in_chromium(hostile_site, chromium):
     """Click every link of index.html: no dialog opens, every link lands on its file."""
-    from browser_util import launch, missing_reason
-
-    if missing_reason():
-        pytest.skip(f"browser test: {missing_reason()}")
-    from playwright.sync_api import sync_playwright
+    from urllib.parse import unquote, urlparse
 
     out = hostile_site["dir"]
     dialogs: list[str] = []
-    with sync_playwright() as p:
-        browser = launch(p)
-        try:
-            page = browser.new_page()
-            page.route("**/plotly.min.js", lambda route: route.abort())  # not needed here
-            page.on("dialog", lambda d: (dialogs.append(d.message), d.dismiss()))
-            index = (out / "index.html").resolve().as_uri()
+    page = chromium.new_page()
+    try:
+        page.route("**/plotly.min.js", lambda route: route.abort())  # not needed here
+        page.on("dialog", lambda d: (dialogs.append(d.message), d.dismiss()))
+        index = (out / "index.html").resolve().as_uri()
+        page.goto(index)
+        hrefs = page.eval_on_selector_all("a", "els => els.map(e => e.href)")
+        assert len(hrefs) == len(index_links(out)) > len(HOSTILE_NAMES) // 2
+        for i in range(len(hrefs)):
             page.goto(index)
-            hrefs = page.eval_on_selector_all("a", "els => els.map(e => e.href)")
-            assert len(hrefs) == len(index_links(out)) > len(HOSTILE_NAMES) // 2
-            for i in range(len(hrefs)):
-                page.goto(index)
-                link = page.locator("a").nth(i)
-                try:
-                    with page.expect_navigation(wait_until="commit", timeout=5000):
-                        link.click()
-                except Exception as err:  # a script link opens a dialog instead of a page
-                    raise AssertionError(f"{hrefs[i]}: no page opened; dialogs {dialogs}") from err
-                url = page.url
-                assert url.startswith(out.resolve().as_uri() + "/"), url
-                from urllib.parse import unquote, urlparse
-
-                target = Path(unquote(urlparse(url).path))
-                assert target.parent == out.resolve() and target.is_file(), url
-                assert not urlparse(url).query and not urlparse(url).fragment, url
-        finally:
-            browser.close()
+            link = page.locator("a").nth(i)
+            try:
+                with page.expect_navigation(wait_until="commit", timeout=5000):
+                    link.click()
+            except Exception as err:  # a script link opens a dialog instead of a page
+                raise AssertionError(f"{hrefs[i]}: no page opened; dialogs {dialogs}") from err
+            url = page.url
+            assert url.startswith(out.resolve().as_uri() + "/"), url
+            target = Path(unquote(urlparse(url).path))
+            assert target.parent == out.resolve() and target.is_file(), url
+            assert not urlparse(url).query and not urlparse(url).fragment, url
+    finally:
+        page.close()
     assert dialogs == []
 
 

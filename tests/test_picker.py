@@ -7,7 +7,7 @@ import re
 
 import numpy as np
 import pytest
-from browser_util import OpenedPage, launch, missing_reason, wait_frames
+from browser_util import OpenedPage, wait_frames
 from conftest import ROOT, icosphere, write_obj_text
 
 from deftransfer import web
@@ -184,17 +184,6 @@ LISTEN = f"""() => {{
 }}"""
 
 
-@pytest.fixture(scope="module")
-def browser():
-    if missing_reason() is not None:
-        pytest.skip(f"browser tests: {missing_reason()}")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = launch(p)
-        yield b
-        b.close()
-
 
 @pytest.fixture(scope="module")
 def coarse(tmp_path_factory):
@@ -208,11 +197,11 @@ def coarse(tmp_path_factory):
     return d
 
 
-def open_picker(browser, tmp_path, *extra: str, meshes=DEMO) -> OpenedPage:
+def open_picker(chromium, tmp_path, *extra: str, meshes=DEMO) -> OpenedPage:
     out = tmp_path / "picker"
     assert main(["markers", str(meshes / "source.obj"), str(meshes / "target.obj"), *extra,
                  "--out", str(out), "-q"]) == 0
-    opened = OpenedPage(browser, out / "markers.html", width=1200, height=700)
+    opened = OpenedPage(chromium, out / "markers.html", width=1200, height=700)
     opened.page.wait_for_function(f"() => {GD}.dataset.ready === '1'")
     opened.page.evaluate(LISTEN)
     wait_frames(opened.page, 3)
@@ -247,31 +236,36 @@ def clear_points(page, scene: str, trace: int, count: int, seed: int) -> list[tu
     return points
 
 
+@pytest.fixture(scope="module")
+def coarse_page(chromium, tmp_path_factory, coarse):
+    """The picker of the coarse meshes, for tests that only hover (they change nothing)."""
+    opened = open_picker(chromium, tmp_path_factory.mktemp("coarse-page"), meshes=coarse)
+    yield opened
+    opened.close()
+
+
 @browser_only
 @pytest.mark.parametrize(("scene", "trace"), [("scene", 0), ("scene2", 1)])
-def test_hover_gives_the_nearest_corner_of_the_front_most_triangle(browser, tmp_path, coarse,
-                                                                   scene, trace):
-    opened = open_picker(browser, tmp_path, meshes=coarse)
+def test_hover_gives_the_nearest_corner_of_the_front_most_triangle(coarse_page, coarse, scene,
+                                                                   trace):
+    opened = coarse_page
     page = opened.page
-    try:
-        n = len(read_obj(coarse / ("source.obj" if trace == 0 else "target.obj")).V)
-        points = clear_points(page, scene, trace, 16, seed=7 + trace)
-        behind = 0
-        for x, y, best in points:
-            h = hovered(page, x, y)
-            assert h == {"curve": trace, "point": best["vertex"]}, (x, y, best, h)
-            assert best["vertex"] < n
-            behind += best["depthGap"] < np.inf  # another surface lies behind this one
-        assert behind > 0, "no sample had a surface behind it: the test proves nothing"
-        label = page.evaluate("() => Array.from(document.querySelectorAll('.hovertext'))"
-                              ".map(e => e.textContent).join(' ')")
-        assert re.search(rf"{'source' if trace == 0 else 'target'} v {points[-1][2]['vertex']}x",
-                         label), label
-        assert page.evaluate("() => getComputedStyle(document.getElementById('ring')).display")\
-            == "block"
-        assert opened.errors == []
-    finally:
-        opened.close()
+    n = len(read_obj(coarse / ("source.obj" if trace == 0 else "target.obj")).V)
+    points = clear_points(page, scene, trace, 16, seed=7 + trace)
+    behind = 0
+    for x, y, best in points:
+        h = hovered(page, x, y)
+        assert h == {"curve": trace, "point": best["vertex"]}, (x, y, best, h)
+        assert best["vertex"] < n
+        behind += best["depthGap"] < np.inf  # another surface lies behind this one
+    assert behind > 0, "no sample had a surface behind it: the test proves nothing"
+    label = page.evaluate("() => Array.from(document.querySelectorAll('.hovertext'))"
+                          ".map(e => e.textContent).join(' ')")
+    assert re.search(rf"{'source' if trace == 0 else 'target'} v {points[-1][2]['vertex']}x",
+                     label), label
+    assert page.evaluate("() => getComputedStyle(document.getElementById('ring')).display")\
+        == "block"
+    assert opened.errors == []
 
 
 def click_at(page, x: float, y: float, trace: int, vertex: int) -> None:
@@ -287,8 +281,8 @@ def rows(page) -> list[str]:
 
 
 @browser_only
-def test_click_pairs_edit_them_and_save(browser, tmp_path, coarse):
-    opened = open_picker(browser, tmp_path, meshes=coarse)
+def test_click_pairs_edit_them_and_save(chromium, tmp_path, coarse):
+    opened = open_picker(chromium, tmp_path, meshes=coarse)
     page = opened.page
     try:
         src = clear_points(page, "scene", 0, 4, seed=3)
@@ -350,11 +344,11 @@ VERTEX_XY = """([scene, trace, v]) => {
 
 
 @browser_only
-def test_a_picked_source_pairs_with_a_target_vertex_that_has_a_marker(browser, tmp_path,
+def test_a_picked_source_pairs_with_a_target_vertex_that_has_a_marker(chromium, tmp_path,
                                                                       coarse):
     """With a source vertex picked, a click on a target vertex's marker (it is in a pair
     already) adds the pair, which the list flags, instead of selecting the other pair."""
-    opened = open_picker(browser, tmp_path, meshes=coarse)
+    opened = open_picker(chromium, tmp_path, meshes=coarse)
     page = opened.page
     try:
         src = clear_points(page, "scene", 0, 2, seed=5)
@@ -377,41 +371,48 @@ def test_a_picked_source_pairs_with_a_target_vertex_that_has_a_marker(browser, t
         opened.close()
 
 
+@pytest.fixture(scope="module")
+def demo_page(chromium, tmp_path_factory):
+    """The picker of the demo with its markers: the layout test resizes it, the loaded
+    markers' test adds at most a mirrored pair (neither depends on the other's changes)."""
+    opened = open_picker(chromium, tmp_path_factory.mktemp("demo-page"), "--markers",
+                         str(DEMO / "markers.yml"))
+    yield opened
+    opened.close()
+
+
 @browser_only
-def test_loaded_markers_are_shown_and_mirrored(browser, tmp_path):
+def test_loaded_markers_are_shown_and_mirrored(demo_page):
     M = read_markers(DEMO / "markers.yml")
-    opened = open_picker(browser, tmp_path, "--markers", str(DEMO / "markers.yml"))
+    opened = demo_page
     page = opened.page
-    try:
-        assert rows(page)[:3] == [f"{s} → {t}" for s, t in M[:3].tolist()]
-        assert len(rows(page)) == len(M)
-        Vs = read_obj(DEMO / "source.obj").V
-        xyz = page.evaluate(f"() => [{GD}.data[2].x, {GD}.data[2].y, {GD}.data[2].z]")
-        # Plot axes (x, y, z) show data (z, x, y).
-        np.testing.assert_allclose(np.array(xyz).T, Vs[M[:, 0]][:, [2, 0, 1]], atol=1e-5)
-        # The mirror helper proposes the symmetric pair of the selected one.
-        k = 5
-        page.locator("#pairs li").nth(k).click()
-        page.keyboard.press("m")
-        s_mirror = mirror_symmetry(Vs).mirror[M[k, 0]]
-        t_mirror = mirror_symmetry(read_obj(DEMO / "target.obj").V).mirror[M[k, 1]]
-        already = [j for j, (s, _) in enumerate(M.tolist()) if s == s_mirror]
-        if already:
-            assert f"already in pair {already[0]}" in page.inner_text("#status")
-        else:
-            assert rows(page)[-1] == f"{s_mirror} → {t_mirror}"
-        assert opened.errors == []
-    finally:
-        opened.close()
+    assert rows(page)[:3] == [f"{s} → {t}" for s, t in M[:3].tolist()]
+    assert len(rows(page)) == len(M)
+    Vs = read_obj(DEMO / "source.obj").V
+    xyz = page.evaluate(f"() => [{GD}.data[2].x, {GD}.data[2].y, {GD}.data[2].z]")
+    # Plot axes (x, y, z) show data (z, x, y).
+    np.testing.assert_allclose(np.array(xyz).T, Vs[M[:, 0]][:, [2, 0, 1]], atol=1e-5)
+    # The mirror helper proposes the symmetric pair of the selected one.
+    k = 5
+    page.locator("#pairs li").nth(k).click()
+    page.keyboard.press("m")
+    s_mirror = mirror_symmetry(Vs).mirror[M[k, 0]]
+    t_mirror = mirror_symmetry(read_obj(DEMO / "target.obj").V).mirror[M[k, 1]]
+    already = [j for j, (s, _) in enumerate(M.tolist()) if s == s_mirror]
+    if already:
+        assert f"already in pair {already[0]}" in page.inner_text("#status")
+    else:
+        assert rows(page)[-1] == f"{s_mirror} → {t_mirror}"
+    assert opened.errors == []
 
 
 @browser_only
-def test_the_page_saves_what_read_markers_reads_back(browser, tmp_path):
+def test_the_page_saves_what_read_markers_reads_back(chromium, tmp_path):
     """What Save downloads (the page writes the YAML itself) reads back as the same pairs."""
     M = np.array([[3, 7], [12, 40], [0, 0]])
     given = tmp_path / "given.txt"
     given.write_text("".join(f"{s} {t}\n" for s, t in M))
-    opened = open_picker(browser, tmp_path, "--markers", str(given))
+    opened = open_picker(chromium, tmp_path, "--markers", str(given))
     page = opened.page
     try:
         with page.expect_download() as info:
@@ -429,7 +430,7 @@ def test_the_page_saves_what_read_markers_reads_back(browser, tmp_path):
 
 
 @browser_only
-def test_mirror_all_counts_in_words(browser, tmp_path):
+def test_mirror_all_counts_in_words(chromium, tmp_path):
     """Shift+M on one pair with no mirror image yet: "1 mirrored pair added (1)"."""
     Vs = read_obj(DEMO / "source.obj").V
     mirror = mirror_symmetry(Vs).mirror
@@ -437,7 +438,7 @@ def test_mirror_all_counts_in_words(browser, tmp_path):
     s, t = next((s, t) for s, t in M.tolist() if mirror[s] != s)
     one = tmp_path / "one.txt"
     one.write_text(f"{s} {t}\n")
-    opened = open_picker(browser, tmp_path, "--markers", str(one))
+    opened = open_picker(chromium, tmp_path, "--markers", str(one))
     page = opened.page
     try:
         page.keyboard.press("Shift+M")
@@ -506,36 +507,36 @@ def overlap(a, b) -> bool:
 
 @browser_only
 @pytest.mark.parametrize(("width", "height"), [(1280, 800), (900, 600), (640, 800)])
-def test_layout_holds_in_narrow_windows(browser, tmp_path, width, height):
+def test_layout_holds_in_narrow_windows(demo_page, width, height):
     """Nothing moves when the status changes, the scenes end above the footer, titles and
     the toolbar do not overlap, each mesh is whole in its scene (a narrow window stacks
-    the scenes)."""
-    opened = open_picker(browser, tmp_path, "--markers", str(DEMO / "markers.yml"))
+    the scenes). One page, resized for each window."""
+    opened = demo_page
     page = opened.page
-    try:
-        page.set_viewport_size({"width": width, "height": height})
-        page.wait_for_function(f"""() => {{
-            const r = {GD}.getBoundingClientRect(), L = {GD}._fullLayout;
-            return Math.abs(r.width - L.width) < 1 && Math.abs(r.height - L.height) < 1;
-        }}""")
-        wait_frames(page, 8)
-        page.mouse.move(width * 0.3, height * 0.5)  # shows plotly's toolbar
-        before = page.evaluate(BOXES)
-        page.locator("#pairs li").nth(3).click()  # the longest status message
-        assert "selected: click a vertex to move that end" in page.inner_text("#status")
-        wait_frames(page, 3)
-        after = page.evaluate(BOXES)
-        assert after["plot"] == before["plot"] and after["titles"] == before["titles"]
-        assert after["plot"][3] <= after["footer"][1] + 1
-        (a, b), bar = after["titles"], after["modebar"]
-        assert not overlap(a, b) and not any(overlap(t, m) for t in (a, b) for m in bar)
-        stacked = width < 700
-        assert (a[3] <= b[1]) == stacked  # the target's title under the source's
-        for m in after["meshes"]:
-            x0, y0, x1, y1 = m["scene"]
-            assert m["scene"][3] <= after["footer"][1] + 1
-            assert x0 <= m["mesh"][0] and m["mesh"][2] <= x1 and y0 <= m["mesh"][1] \
-                and m["mesh"][3] <= y1, m
-        assert opened.errors == []
-    finally:
-        opened.close()
+    page.keyboard.press("Escape")  # no pair selected: the status is short
+    page.set_viewport_size({"width": width, "height": height})
+    page.wait_for_function(f"""([w, h]) => {{
+        const r = {GD}.getBoundingClientRect(), L = {GD}._fullLayout;
+        return window.innerWidth === w && window.innerHeight === h
+            && Math.abs(r.width - L.width) < 1 && Math.abs(r.height - L.height) < 1;
+    }}""", arg=[width, height])
+    wait_frames(page, 8)
+    page.mouse.move(width * 0.3, height * 0.5)  # shows plotly's toolbar
+    assert "selected" not in page.inner_text("#status")
+    before = page.evaluate(BOXES)
+    page.locator("#pairs li").nth(3).click()  # the longest status message
+    assert "selected: click a vertex to move that end" in page.inner_text("#status")
+    wait_frames(page, 3)
+    after = page.evaluate(BOXES)
+    assert after["plot"] == before["plot"] and after["titles"] == before["titles"]
+    assert after["plot"][3] <= after["footer"][1] + 1
+    (a, b), bar = after["titles"], after["modebar"]
+    assert not overlap(a, b) and not any(overlap(t, m) for t in (a, b) for m in bar)
+    stacked = width < 700
+    assert (a[3] <= b[1]) == stacked  # the target's title under the source's
+    for m in after["meshes"]:
+        x0, y0, x1, y1 = m["scene"]
+        assert m["scene"][3] <= after["footer"][1] + 1
+        assert x0 <= m["mesh"][0] and m["mesh"][2] <= x1 and y0 <= m["mesh"][1] \
+            and m["mesh"][3] <= y1, m
+    assert opened.errors == []
