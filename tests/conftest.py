@@ -290,3 +290,13 @@ def chromium():
         browser = launch(p)
         yield browser
         browser.close()
+
+
+@pytest.fixture(scope="session")
+def zygote(tmp_path_factory):
+    """One pre-imported parent (tests/zygote.py) that forks the CLI runs tests kill."""
+    from zygote import Zygote
+
+    parent = Zygote(tmp_path_factory.mktemp("zygote"))
+    yield parent
+    parent.close()

@@ -172,6 +172,11 @@ def test_correspondence_hover_shows_true_vertex_indices(open_page, site):
             np.testing.assert_allclose([float(m.group(i)) for i in (3, 4, 5)], truth[name][v],
                                        atol=1.5e-4)
             seen[name].add(v)
+            if len(seen["target"]) >= 8 and len(seen["deformed source"]) >= 4:
+                break  # enough of both meshes checked
+        else:
+            continue
+        break
     page.mouse.move(1, 1)
     assert len(seen["target"]) >= 8 and len(seen["deformed source"]) >= 4, seen
     assert opened.errors == []

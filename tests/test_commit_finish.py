@@ -4,7 +4,9 @@ and index of that run, never a mix of two runs.
 
 The committing process kills itself (SIGKILL) right after its k-th rename
 (``DEFTRANSFER_TEST_KILL_AFTER_RENAME=k``, a test-only hook of :mod:`deftransfer.io.commit`;
-0: after writing the commit record, before any rename), for every k.
+0: after writing the commit record, before any rename), for every k. The runs are forked
+from the pre-imported parent of tests/zygote.py (real processes, without an interpreter's
+start-up each).
 """
 
 from __future__ import annotations
@@ -14,13 +16,11 @@ import json
 import os
 import shutil
 import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, bend, icosphere, write_obj_text
+from conftest import bend, icosphere, write_obj_text
 
 from deftransfer.cli import main
 from deftransfer.io import atomic
@@ -57,12 +57,6 @@ def transfer_argv(d: Path, out: Path) -> list[str]:
             str(out), "-q"]
 
 
-def cli(argv: list[str], **env: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "deftransfer", *argv], cwd=ROOT,
-                          env={**os.environ, **env}, capture_output=True, text=True,
-                          timeout=120)
-
-
 def same_folders(a: Path, b: Path) -> list[str]:
     """Names of the files that differ between the folders (or are in one only)."""
     names = {p.name for p in a.iterdir()} | {p.name for p in b.iterdir()}
@@ -76,32 +70,36 @@ def test_the_uninterrupted_run_replaces_every_old_file(job):
         changed)
 
 
-def test_kill_9_after_each_rename_then_view_gives_the_new_run(job, tmp_path):
+def test_kill_9_after_each_rename_then_view_gives_the_new_run(job, zygote, tmp_path):
     renames = 2 * len(POSES) + 3  # OBJs, pose pages, reference, animation, index
     for k in range(renames + 1):
         out = tmp_path / f"k{k}"
         shutil.copytree(job["earlier"], out)
-        killed = cli(transfer_argv(job["dir"], out), **{KILL_VARIABLE: str(k)})
-        assert killed.returncode == -signal.SIGKILL, (k, killed.stderr)
+        killed = zygote.spawn(transfer_argv(job["dir"], out), **{KILL_VARIABLE: str(k)})
+        killed.communicate(timeout=120)
+        assert killed.returncode == -signal.SIGKILL, (k, killed.stderr_path.read_text())
         (staging,) = atomic.staging_folders(out)
         assert len(atomic.commit_record(staging)) == renames
-        viewed = cli(["view", str(out)])
-        assert viewed.returncode == 0, (k, viewed.stderr)
-        assert viewed.stdout == f"{out.resolve() / 'index.html'}\n"
-        assert viewed.stderr == (f"deftransfer: note: {out}: finished putting in place "
-                                 f"{renames - k} files of an earlier run that was stopped "
-                                 "while it wrote them\n" if k < renames else "")
+        viewed = zygote.spawn(["view", str(out)])
+        stdout, stderr = viewed.communicate(timeout=120)
+        assert viewed.returncode == 0, (k, stderr)
+        assert stdout == f"{out.resolve() / 'index.html'}\n"
+        assert stderr == (f"deftransfer: note: {out}: finished putting in place "
+                          f"{renames - k} files of an earlier run that was stopped "
+                          "while it wrote them\n" if k < renames else "")
         assert same_folders(out, job["reference"]) == [], k
         assert atomic.staging_folders(out) == []
 
 
-def test_a_transfer_after_a_killed_correspond_reads_the_new_correspondence(job, tmp_path):
+def test_a_transfer_after_a_killed_correspond_reads_the_new_correspondence(job, zygote,
+                                                                           tmp_path):
     d, out = job["dir"], tmp_path / "out"
     shutil.copytree(job["earlier"], out)
     # another correspondence (other markers), killed before its first rename
     (d / "m2.txt").write_text("".join(f"{i} {i}\n" for i in (0, 1, 2, 3, 7, 9)))
-    killed = cli(["correspond", str(d / "src.obj"), str(d / "tgt.obj"), str(d / "m2.txt"),
-                  "--out", str(out), "-q"], **{KILL_VARIABLE: "0"})
+    killed = zygote.spawn(["correspond", d / "src.obj", d / "tgt.obj", d / "m2.txt", "--out",
+                           out, "-q"], **{KILL_VARIABLE: "0"})
+    killed.communicate(timeout=120)
     assert killed.returncode == -signal.SIGKILL
     old = (out / "correspondence.npz").read_bytes()
     assert main(transfer_argv(d, out)) == 0

@@ -7,17 +7,15 @@ read back, pages end as pages); the next good run leaves no temporary file.
 
 Real processes are killed (SIGKILL at seeded random moments, and at seeded rename
 counts inside the commit), interrupted (SIGINT, SIGTERM) and run side by side: children
-forked from one parent that has imported the package (:data:`ZYGOTE`).
+forked from one parent that has imported the package (tests/zygote.py).
 """
 
 from __future__ import annotations
 
 import html
-import json
 import os
 import random
 import re
-import select
 import shutil
 import signal
 import subprocess
@@ -37,131 +35,6 @@ from deftransfer.pipeline import run_correspond, run_transfer
 
 SEED = 20261216
 MARKERS = [0, 1, 2, 3, 7]
-
-#: A parent for the CLI runs that are killed: it imports everything a run needs once,
-#: then forks a child per run (a real process, started in milliseconds instead of an
-#: interpreter's second or so of imports, and so killed while it works, not while it
-#: imports). One JSON request a line on stdin, one JSON reply a line on stdout:
-#: {"argv", "stdout", "stderr", "kill_at_rename"} -> the child's pid, once main() is about
-#: to run; {"wait": pid} -> its exit status (negative: the signal that ended it). With
-#: kill_at_rename=k a child kills itself (SIGKILL) at its k-th os.replace, i.e. at an exact
-#: point inside the commit.
-ZYGOTE = r"""
-import contextlib, importlib, json, os, pkgutil, signal, sys, traceback
-import deftransfer
-for module in pkgutil.walk_packages(deftransfer.__path__, "deftransfer."):
-    if module.name != "deftransfer.__main__":
-        importlib.import_module(module.name)
-for name in ("concurrent.futures", "plotly.graph_objects", "plotly.io", "plotly.offline",
-             "scipy.sparse.linalg", "scipy.spatial", "cvxopt.cholmod"):
-    with contextlib.suppress(ImportError):
-        importlib.import_module(name)
-from deftransfer.cli import main
-
-def child(request, ready):
-    for fd, path in ((1, request["stdout"]), (2, request["stderr"])):
-        os.dup2(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644), fd)
-    os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
-    kill_at = request["kill_at_rename"]
-    if kill_at:
-        real, count = os.replace, [0]
-        def replace(a, b):
-            count[0] += 1
-            if count[0] == kill_at:
-                os.kill(os.getpid(), signal.SIGKILL)
-            return real(a, b)
-        os.replace = replace
-    os.write(ready, b"ready")
-    os.close(ready)
-    try:
-        code = main(request["argv"])
-    except BaseException:
-        traceback.print_exc()
-        code = 1
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
-
-print("up", flush=True)
-for line in sys.stdin:
-    request = json.loads(line)
-    if "wait" in request:
-        _, status = os.waitpid(request["wait"], 0)
-        print(os.waitstatus_to_exitcode(status), flush=True)
-        continue
-    ready_r, ready_w = os.pipe()
-    pid = os.fork()
-    if pid == 0:
-        os.close(ready_r)
-        child(request, ready_w)
-    os.close(ready_w)
-    assert os.read(ready_r, 5) == b"ready"
-    os.close(ready_r)
-    print(pid, flush=True)
-"""
-
-
-class Child:
-    """A CLI run in a child of the zygote: signal it, then wait for its status."""
-
-    def __init__(self, zygote: Zygote, pid: int, stderr: Path) -> None:
-        self.zygote, self.pid, self.stderr_path = zygote, pid, stderr
-        self.returncode: int | None = None
-
-    def send_signal(self, sig: int) -> None:
-        os.kill(self.pid, sig)  # a child that has exited stays a zombie until waited for
-
-    def kill(self) -> None:
-        self.send_signal(signal.SIGKILL)
-
-    def communicate(self, timeout: float) -> tuple[str, str]:
-        """Wait for the child; returns ("", its stderr), as Popen.communicate would."""
-        if self.returncode is None:
-            self.returncode = int(self.zygote.ask({"wait": self.pid}, timeout))
-        return "", self.stderr_path.read_text()
-
-
-class Zygote:
-    def __init__(self, folder: Path) -> None:
-        self.folder, self.runs = folder, 0
-        # One BLAS thread: the zygote forks, and a fork copies only the calling thread.
-        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-        self.process = subprocess.Popen([sys.executable, "-c", ZYGOTE], cwd=ROOT, text=True,
-                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
-        assert self.read(120) == "up"
-
-    def read(self, timeout: float) -> str:
-        ready, _, _ = select.select([self.process.stdout], [], [], timeout)
-        if not ready:
-            self.process.kill()
-            raise AssertionError(f"the zygote did not answer within {timeout} s")
-        return self.process.stdout.readline().strip()
-
-    def ask(self, request: dict, timeout: float = 60) -> str:
-        self.process.stdin.write(json.dumps(request) + "\n")
-        self.process.stdin.flush()
-        return self.read(timeout)
-
-    def spawn(self, argv: list, *, kill_at_rename: int = 0) -> Child:
-        """Start ``deftransfer argv`` in a child; returns once main() is about to run."""
-        self.runs += 1
-        out, err = self.folder / f"{self.runs}.out", self.folder / f"{self.runs}.err"
-        pid = int(self.ask({"argv": [str(a) for a in argv], "stdout": str(out),
-                            "stderr": str(err), "kill_at_rename": kill_at_rename}))
-        return Child(self, pid, err)
-
-    def close(self) -> None:
-        self.process.stdin.close()
-        self.process.wait(timeout=30)
-        self.process.stdout.close()
-
-
-@pytest.fixture(scope="module")
-def zygote(tmp_path_factory):
-    parent = Zygote(tmp_path_factory.mktemp("zygote"))
-    yield parent
-    parent.close()
-
 
 @pytest.fixture(scope="module")
 def job(tmp_path_factory) -> dict:
