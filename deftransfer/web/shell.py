@@ -8,7 +8,8 @@ placeholders. :func:`fill` escapes every value with :func:`html.escape` unless i
 is :class:`Markup` (a fragment that :func:`fill` made), so nothing reaches a page
 unescaped; a placeholder without a value is an error, not an empty string.
 
-A plot page is ``page.html`` with its page's body fragment (``plot.html``,
+Every page starts with ``head.html`` (its title and inlined style). A plot page is
+``page.html`` with its page's body fragment (``plot.html``,
 ``animation.html``, ``blendshapes.html``, ``picker.html``), its stylesheets and
 scripts inlined (so a page is one file beside ``plotly.min.js``), and its data as
 ONE JSON blob: ``<script type="application/json" id="deftransfer-data">``, the page's
@@ -129,9 +130,9 @@ def plot_page(*, title: str, kind: str, body: Markup, figure: dict, styles: list
     payload = {"div": DIV_ID, "config": CONFIG, "figure": figure, **(data or {})}
     return fill(
         "page.html",
-        title=title,
+        head=fill("head.html", title=title,
+                  style=Markup("\n".join(static_text(s) for s in styles))),
         kind=kind,
-        style=Markup("\n".join(static_text(s) for s in styles)),
         body=body,
         data_id=DATA_ID,
         data=Markup(json_blob(payload)),

@@ -125,8 +125,8 @@ def index_html(*, title: str, links: Sequence[tuple[str, str]], summary: str = "
     paragraphs = [p.strip() for p in str(summary).split("\n\n") if p.strip()]
     return fill(
         "index.html",
+        head=fill("head.html", title=title, style=Markup(static_text("index.css"))),
         title=title,
-        style=Markup(static_text("index.css")),
         # (a summary's line breaks: the one piece of markup made in Python)
         paragraphs=fill_each("index-paragraph.html", [
             {"lines": Markup("<br>".join(escape(line) for line in p.splitlines()))}
