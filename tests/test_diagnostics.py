@@ -351,7 +351,9 @@ def test_small_subsets_of_the_real_files_are_noted_never_called_1_based_or_swapp
     planes = diagnostics.marker_symmetries(src.V, tgt.V)  # the meshes' own: found once
     rng = np.random.default_rng(11)
     for k in range(3, MIN_CHECKED_PAIRS + 1):
-        for _ in range(20):
+        # Below the count nothing is compared (the note only): 5 draws show it; at the
+        # count the comparison runs, on 20.
+        for _ in range(20 if k == MIN_CHECKED_PAIRS else 5):
             S = M[rng.choice(len(M), k, replace=False)]
             found = kinds(diagnostics.marker_findings(V_source=src.V, F_source=src.F,
                                                       V_target=tgt.V, F_target=tgt.F,
