@@ -48,6 +48,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..validate import checked_rotation
+
 __all__ = [
     "COLOR_RANGE",
     "DATA_NAMES",
@@ -75,6 +77,7 @@ __all__ = [
     "decimals",
     "extent",
     "floor_extent",
+    "frame_rotation",
     "hex_colors",
     "layout",
     "marker_labels",
@@ -129,6 +132,18 @@ def plot_coords(V: np.ndarray) -> np.ndarray:
     [3.0, 1.0, 2.0]
     """
     return np.ascontiguousarray(V[..., PLOT_AXES])
+
+
+def frame_rotation(frame: np.ndarray | None) -> np.ndarray | None:
+    """The rotation target-frame meshes are drawn turned back by (None: the identity).
+
+    Raises
+    ------
+    MeshError
+        If ``frame`` is not a rotation matrix (:func:`deftransfer.validate.checked_rotation`).
+    """
+    R = checked_rotation(frame, "frame")
+    return None if R is None or np.array_equal(R, np.eye(3)) else R
 
 
 def turned(V: np.ndarray, R: np.ndarray | None) -> np.ndarray:

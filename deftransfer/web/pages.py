@@ -36,7 +36,7 @@ from html import escape
 import numpy as np
 
 from ..errors import CorrespondenceError, MarkerError, MeshError, PoseError
-from ..validate import checked_faces, checked_index_pairs, checked_rotation, checked_vertices
+from ..validate import checked_faces, checked_index_pairs, checked_vertices
 from . import figures as fg
 from .shell import DIV_ID, figure_dict, fill, plot_page
 from .site import relative_link
@@ -55,12 +55,6 @@ def _vertices(V: np.ndarray, name: str) -> np.ndarray:
 
 def _faces(F: np.ndarray, n: int, name: str) -> np.ndarray:
     return fg.compact_faces(checked_faces(F, n, name), n)
-
-
-def _rotation(frame: np.ndarray | None) -> np.ndarray | None:
-    """The rotation target-frame meshes are drawn turned back by (None: the identity)."""
-    R = checked_rotation(frame, "frame")
-    return None if R is None or np.array_equal(R, np.eye(3)) else R
 
 
 def _markers(markers: np.ndarray | None, n_source: int, n_target: int) -> np.ndarray:
@@ -159,7 +153,7 @@ def correspondence_html(
     pairs = checked_index_pairs(pairs, (len(Fs), len(Ft)), "pairs", CorrespondenceError,
                                 ("source triangle", "target triangle"))
     markers = _markers(markers, len(Vs), len(Vt))
-    R = _rotation(frame)
+    R = fg.frame_rotation(frame)
     Ps, Pt = fg.plot_coords(fg.turned(Vs, R)), fg.plot_coords(fg.turned(Vt, R))
     side = fg.Side([Ps], [Pt])
     data = _correspondence_traces(Vs, Fs, Vt, Ft, Ps, Pt, side, pairs, markers,
@@ -336,7 +330,7 @@ def pose_html(
     Fs = _faces(F_source, len(Vs), "F_source")
     Vt = _vertices(V_target, "V_target")
     Ft = _faces(F_target, len(Vt), "F_target")
-    R = _rotation(frame)
+    R = fg.frame_rotation(frame)
     Ps, Pt = fg.plot_coords(Vs), fg.plot_coords(fg.turned(Vt, R))
     side = fg.Side([Ps], [Pt])
     light = side.light()
@@ -436,7 +430,7 @@ def animation_html(
     S, T, names = _animation_input(source_frames, target_frames, names)
     Fs = _faces(F_source, S.shape[1], "F_source")
     Ft = _faces(F_target, T.shape[1], "F_target")
-    R = _rotation(frame)
+    R = fg.frame_rotation(frame)
     S, T = fg.plot_coords(S), fg.plot_coords(fg.turned(T, R))
     side = fg.Side([S], [T])
     S = side.shifted(S)
@@ -604,7 +598,7 @@ def blendshapes_html(
         raise PoseError(f"shapes: expected a (P, {len(V)}, 3) array and P names (P >= 1), "
                         f"got shape {S.shape} and {len(names)} names")
     S = _vertices(S.reshape(-1, 3), "shapes").reshape(S.shape)
-    R = _rotation(frame)
+    R = fg.frame_rotation(frame)
     P0 = fg.plot_coords(fg.turned(V, R)).astype(np.float32)
     D = (fg.plot_coords(fg.turned(S, R)).astype(np.float32) - P0[None]).astype("<f4")
     side = fg.Side([P0], [P0])

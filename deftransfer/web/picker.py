@@ -53,6 +53,7 @@ def markers_html(
     save_hint: str = "",
     warnings: Sequence[str] = (),
     title: str = "Pick markers",
+    frame: np.ndarray | None = None,
 ) -> str:
     """The marker picker page for a source and a target rest mesh.
 
@@ -76,6 +77,10 @@ def markers_html(
         shown above the meshes.
     title : str
         Page title.
+    frame : (3, 3) float array, optional
+        The rotation of the rest-pose similarity (source -> target frame), e.g. fitted to
+        the given markers: the target is drawn turned back by it, so both meshes are seen
+        from the source's front; its hover gives the file's own positions, and says so.
 
     Returns
     -------
@@ -109,7 +114,9 @@ def markers_html(
         "colors": {"source": fg.SOURCE_MARKER_COLOR, "target": fg.TARGET_MARKER_COLOR,
                    "selected": fg.SELECTED_MARKER_COLOR, "pending": fg.PENDING_MARKER_COLOR},
     }
-    figure = _picker_figure(fg.plot_coords(Vs), Fs, fg.plot_coords(Vt), Ft)
+    R = fg.frame_rotation(frame)
+    figure = _picker_figure(fg.plot_coords(Vs), Fs, fg.plot_coords(fg.turned(Vt, R)), Ft,
+                            true_target=None if R is None else Vt)
     notes = fill_each("picker-warning.html", [{"text": w} for w in warnings])
     body = fill("picker.html", title=title, div=DIV_ID, save_hint=save_hint,
                 warnings=fill("picker-warnings.html", items=notes) if notes else Markup(""),
@@ -127,9 +134,11 @@ def _mirror(mirror: np.ndarray, n: int, name: str) -> list[int]:
     return m.tolist()
 
 
-def _picker_figure(Ps: np.ndarray, Fs: np.ndarray, Pt: np.ndarray, Ft: np.ndarray) -> dict:
+def _picker_figure(Ps: np.ndarray, Fs: np.ndarray, Pt: np.ndarray, Ft: np.ndarray, *,
+                   true_target: np.ndarray | None = None) -> dict:
     """Two scenes, one mesh each (traces 0, 1), and their marker traces (2, 3), empty
-    until the page's script fills them. (The scenes' titles are the page's, above them.)"""
+    until the page's script fills them. (The scenes' titles are the page's, above them.)
+    With ``true_target`` (the target drawn turned), its hover reads those positions."""
     scene_s, light_s = fg.own_scene(Ps, (0.0, 0.495))
     scene_t, light_t = fg.own_scene(Pt, (0.505, 1.0))
     data = []
@@ -137,8 +146,12 @@ def _picker_figure(Ps: np.ndarray, Fs: np.ndarray, Pt: np.ndarray, Ft: np.ndarra
                                             (Pt, Ft, "target", "scene2", fg.TARGET_COLOR,
                                              light_t)):
         places = fg.decimals(float(np.linalg.norm(np.ptp(P, axis=0))))
-        trace = fg.mesh_trace(P, F, name=name, color=color, light=light,
-                              hovertemplate=fg.vertex_hover(name, places))
+        true = true_target if name == "target" else None
+        hover = fg.vertex_hover(name, places) if true is None else fg.vertex_hover(
+            name, places, [f"customdata[{d}]" for d in range(3)],
+            "<br><i>drawn turned into the source's frame</i>")
+        trace = fg.mesh_trace(P, F, name=name, color=color, light=light, customdata=true,
+                              hovertemplate=hover)
         data.append({**trace, "scene": scene})
     for name, scene, color in (("source markers", "scene", fg.SOURCE_MARKER_COLOR),
                                ("target markers", "scene2", fg.TARGET_MARKER_COLOR)):

@@ -555,6 +555,7 @@ whenPlotted.push(gd => {
     const pt = {curveNumber: curve, pointNumber: index, x: P.x[h.v], y: P.y[h.v], z: P.z[h.v],
                 data: trace._input, fullData: trace};
     if (h.pair !== undefined) pt.hovertext = trace.hovertext[index];
+    else if (trace.customdata) pt.customdata = trace.customdata[h.v];  // a target drawn turned
     return pt;
   }
 
