@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -95,85 +96,9 @@ def test_markers_command_reports_a_bad_marker_file(tmp_path, capsys):
 # --------------------------------------------------------------------------------------
 # In the browser
 
-# For a cursor position: the front-most triangle under it (the smallest depth among
-# the triangles that contain it on screen) and that triangle's corner nearest the
-# cursor, worked out from the scene's camera, independently of plotly's picking.
-# Also how far the cursor is from the triangle's edges and how clear the nearest
-# corner and the front-most triangle are, so that ambiguous positions can be skipped.
-ORACLE = """([scene, trace, cx, cy]) => {
-    const gd = document.getElementById('deftransfer-plot');
-    const sc = gd._fullLayout[scene]._scene, cam = sc.glplot.cameraParams, s = sc.dataScale;
-    const t = gd._fullData[trace], r = sc.glplot.canvas.getBoundingClientRect();
-    const mul = (M, p) => [0, 1, 2, 3].map(i => M[i] * p[0] + M[4 + i] * p[1] + M[8 + i] * p[2]
-                                               + M[12 + i] * p[3]);
-    const n = t.x.length, X = [], Y = [], Z = [];
-    for (let v = 0; v < n; ++v) {
-        let p = [t.x[v] * s[0], t.y[v] * s[1], t.z[v] * s[2], 1];
-        p = mul(cam.projection, mul(cam.view, mul(cam.model, p)));
-        X.push(r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width);
-        Y.push(r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height);
-        Z.push(p[2] / p[3]);
-    }
-    let best = null, second = Infinity;
-    for (let f = 0; f < t.i.length; ++f) {
-        const c = [t.i[f], t.j[f], t.k[f]];
-        const [a, b, d] = c;
-        const det = (Y[b] - Y[d]) * (X[a] - X[d]) + (X[d] - X[b]) * (Y[a] - Y[d]);
-        if (Math.abs(det) < 1e-9) continue;
-        const w0 = ((Y[b] - Y[d]) * (cx - X[d]) + (X[d] - X[b]) * (cy - Y[d])) / det;
-        const w1 = ((Y[d] - Y[a]) * (cx - X[d]) + (X[a] - X[d]) * (cy - Y[d])) / det;
-        const w = [w0, w1, 1 - w0 - w1];
-        if (Math.min(...w) < 0) continue;
-        const depth = w[0] * Z[a] + w[1] * Z[b] + w[2] * Z[d];
-        let margin = Infinity;
-        for (let e = 0; e < 3; ++e) {
-            const p = c[e], q = c[(e + 1) % 3];
-            const len = Math.hypot(X[q] - X[p], Y[q] - Y[p]);
-            margin = Math.min(margin,
-                Math.abs((X[q] - X[p]) * (Y[p] - cy) - (X[p] - cx) * (Y[q] - Y[p])) / len);
-        }
-        const dist = c.map(v => Math.hypot(X[v] - cx, Y[v] - cy));
-        const order = [0, 1, 2].sort((u, v) => dist[u] - dist[v]);
-        const cand = {face: f, vertex: c[order[0]], depth, margin,
-                      cornerGap: dist[order[1]] - dist[order[0]]};
-        if (!best || depth < best.depth) {
-            if (best) second = best.depth;
-            best = cand;
-        } else second = Math.min(second, depth);
-    }
-    if (best) best.depthGap = second - best.depth;
-    return best;
-}"""
-
-# Screen points inside front-facing triangles of a mesh, away from their corners.
-SAMPLES = """([scene, trace, count, seed]) => {
-    const gd = document.getElementById('deftransfer-plot');
-    const sc = gd._fullLayout[scene]._scene, cam = sc.glplot.cameraParams, s = sc.dataScale;
-    const t = gd._fullData[trace], r = sc.glplot.canvas.getBoundingClientRect();
-    const mul = (M, p) => [0, 1, 2, 3].map(i => M[i] * p[0] + M[4 + i] * p[1] + M[8 + i] * p[2]
-                                               + M[12 + i] * p[3]);
-    const xy = v => {
-        let p = [t.x[v] * s[0], t.y[v] * s[1], t.z[v] * s[2], 1];
-        p = mul(cam.projection, mul(cam.view, mul(cam.model, p)));
-        return [r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width,
-                r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height];
-    };
-    let state = seed;
-    const rand = () => (state = (state * 1103515245 + 12345) % 2147483648) / 2147483648;
-    const out = [];
-    for (let tries = 0; out.length < count && tries < 50 * count; ++tries) {
-        const f = Math.floor(rand() * t.i.length);
-        const [a, b, c] = [t.i[f], t.j[f], t.k[f]].map(xy);
-        const area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-        if (Math.abs(area) < 60) continue;  // too small on screen to aim at
-        const w = [0.6, 0.25, 0.15];
-        const x = w[0] * a[0] + w[1] * b[0] + w[2] * c[0];
-        const y = w[0] * a[1] + w[1] * b[1] + w[2] * c[1];
-        if (x < r.left + 5 || x > r.right - 5 || y < r.top + 5 || y > r.bottom - 5) continue;
-        out.push([x, y]);
-    }
-    return out;
-}"""
+#: Where the meshes are drawn, from each scene's camera (window.probe; shared with
+#: scripts/bench_picker.py): loaded into every picker page opened here.
+PROBE = Path(__file__).resolve().parent / "browser" / "probe.js"
 
 LISTEN = f"""() => {{
     window.__hovered = null;
@@ -198,12 +123,19 @@ def coarse(tmp_path_factory):
 
 
 def open_picker(chromium, tmp_path, *extra: str, meshes=DEMO) -> OpenedPage:
+    """The page ``deftransfer markers`` writes for ``meshes``, opened."""
     out = tmp_path / "picker"
     assert main(["markers", str(meshes / "source.obj"), str(meshes / "target.obj"), *extra,
                  "--out", str(out), "-q"]) == 0
-    opened = OpenedPage(chromium, out / "markers.html", width=1200, height=700)
+    return opened_picker(chromium, out / "markers.html")
+
+
+def opened_picker(chromium, html) -> OpenedPage:
+    """A picker page opened, once it has drawn, with the probe and a hover listener."""
+    opened = OpenedPage(chromium, html, width=1200, height=700)
     opened.page.wait_for_function(f"() => {GD}.dataset.ready === '1'")
     opened.page.evaluate(LISTEN)
+    opened.page.add_script_tag(path=PROBE)
     wait_frames(opened.page, 3)
     return opened
 
@@ -225,8 +157,8 @@ def clear_points(page, scene: str, trace: int, count: int, seed: int) -> list[tu
     """Cursor positions whose front-most triangle and nearest corner are unambiguous
     (each at a different vertex)."""
     points = []
-    for x, y in page.evaluate(SAMPLES, [scene, trace, 10 * count, seed]):
-        best = page.evaluate(ORACLE, [scene, trace, x, y])
+    for x, y in page.evaluate("a => probe.samples(...a)", [scene, trace, 10 * count, seed]):
+        best = page.evaluate("a => probe.frontCorner(...a)", [scene, trace, x, y])
         if (best and best["margin"] > 2 and best["cornerGap"] > 2 and best["depthGap"] > 1e-4
                 and all(p[2]["vertex"] != best["vertex"] for p in points)):
             points.append((x, y, best))
@@ -236,10 +168,22 @@ def clear_points(page, scene: str, trace: int, count: int, seed: int) -> list[tu
     return points
 
 
+#: The rotation of a target exported Z-up (the hover tests' target file is turned by it).
+Z_UP = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+
+
 @pytest.fixture(scope="module")
 def coarse_page(chromium, tmp_path_factory, coarse):
-    """The picker of the coarse meshes, for tests that only hover (they change nothing)."""
-    opened = open_picker(chromium, tmp_path_factory.mktemp("coarse-page"), meshes=coarse)
+    """The picker of the coarse meshes, for tests that only hover (they change nothing),
+    with the target's file in another frame (Z-up): the page draws it turned back by
+    ``frame``, so it is seen as the other pages of the coarse meshes see it."""
+    out = tmp_path_factory.mktemp("coarse-page")
+    source, target = read_obj(coarse / "source.obj"), read_obj(coarse / "target.obj")
+    web.write_plotly_js(out)
+    web.write_page(out / "markers.html", web.markers_html(
+        V_source=source.V, F_source=source.F, V_target=target.V @ Z_UP.T, F_target=target.F,
+        frame=Z_UP))
+    opened = opened_picker(chromium, out / "markers.html")
     yield opened
     opened.close()
 
@@ -261,8 +205,16 @@ def test_hover_gives_the_nearest_corner_of_the_front_most_triangle(coarse_page, 
     assert behind > 0, "no sample had a surface behind it: the test proves nothing"
     label = page.evaluate("() => Array.from(document.querySelectorAll('.hovertext'))"
                           ".map(e => e.textContent).join(' ')")
-    assert re.search(rf"{'source' if trace == 0 else 'target'} v {points[-1][2]['vertex']}x",
-                     label), label
+    v = points[-1][2]["vertex"]
+    number = r"(-?[\d.]+)"
+    m = re.search(rf"{'source' if trace == 0 else 'target'} v {v}x {number}y {number}z {number}",
+                  label)
+    assert m, label
+    # The file's own positions (the target's: in its frame, not as drawn).
+    V = read_obj(coarse / "source.obj").V if trace == 0 else \
+        read_obj(coarse / "target.obj").V @ Z_UP.T
+    np.testing.assert_allclose([float(g) for g in m.groups()], V[v], atol=1e-3)
+    assert ("drawn turned into the source's frame" in label) == (trace == 1), label
     assert page.evaluate("() => getComputedStyle(document.getElementById('ring')).display")\
         == "block"
     assert opened.errors == []
@@ -329,20 +281,6 @@ def test_click_pairs_edit_them_and_save(chromium, tmp_path, coarse):
         opened.close()
 
 
-# Where vertex v of a mesh is drawn (client pixels).
-VERTEX_XY = """([scene, trace, v]) => {
-    const gd = document.getElementById('deftransfer-plot');
-    const sc = gd._fullLayout[scene]._scene, cam = sc.glplot.cameraParams, s = sc.dataScale;
-    const t = gd._fullData[trace], r = sc.glplot.canvas.getBoundingClientRect();
-    const mul = (M, p) => [0, 1, 2, 3].map(i => M[i] * p[0] + M[4 + i] * p[1] + M[8 + i] * p[2]
-                                               + M[12 + i] * p[3]);
-    let p = [t.x[v] * s[0], t.y[v] * s[1], t.z[v] * s[2], 1];
-    p = mul(cam.projection, mul(cam.view, mul(cam.model, p)));
-    return [r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width,
-            r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height];
-}"""
-
-
 @browser_only
 def test_a_picked_source_pairs_with_a_target_vertex_that_has_a_marker(chromium, tmp_path,
                                                                       coarse):
@@ -359,7 +297,7 @@ def test_a_picked_source_pairs_with_a_target_vertex_that_has_a_marker(chromium, 
         assert rows(page) == [f"{s0} → {t}"]
         click_at(page, *src[1][:2], 0, s1)
         # On the marker's point: pair 0's label is what is under the cursor.
-        x, y = page.evaluate(VERTEX_XY, ["scene2", 1, t])
+        x, y = page.evaluate("a => probe.vertexXY(...a)", ["scene2", 1, t])
         click_at(page, x, y, 3, 0)
         assert rows(page) == [f"{s0} → {t} ⚠", f"{s1} → {t} ⚠"]
         assert f"pair 1 added; target v {t} is in pair 0 too" in page.inner_text("#status")
@@ -479,25 +417,10 @@ BOXES = f"""() => {{
     const box = el => {{ const r = el.getBoundingClientRect();
                          return [r.left, r.top, r.right, r.bottom]; }};
     const gd = {GD};
-    const meshes = [['scene', 0], ['scene2', 1]].map(([scene, trace]) => {{
-        const sc = gd._fullLayout[scene]._scene, cam = sc.glplot.cameraParams;
-        const s = sc.dataScale, t = gd._fullData[trace];
-        const r = sc.glplot.canvas.getBoundingClientRect();
-        const mul = (M, p) => [0, 1, 2, 3].map(i => M[i] * p[0] + M[4 + i] * p[1]
-                                                   + M[8 + i] * p[2] + M[12 + i] * p[3]);
-        let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
-        for (let v = 0; v < t.x.length; ++v) {{
-            let p = [t.x[v] * s[0], t.y[v] * s[1], t.z[v] * s[2], 1];
-            p = mul(cam.projection, mul(cam.view, mul(cam.model, p)));
-            const x = r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width;
-            const y = r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height;
-            x0 = Math.min(x0, x); x1 = Math.max(x1, x); y0 = Math.min(y0, y); y1 = Math.max(y1, y);
-        }}
-        return {{mesh: [x0, y0, x1, y1], scene: box(sc.glplot.canvas)}};
-    }});
     return {{plot: box(gd), footer: box(document.querySelector('footer')),
              titles: Array.from(document.querySelectorAll('.dt-title')).map(box),
-             modebar: Array.from(gd.querySelectorAll('.modebar')).map(box), meshes}};
+             modebar: Array.from(gd.querySelectorAll('.modebar')).map(box),
+             meshes: [['scene', 0], ['scene2', 1]].map(([s, t]) => probe.boxes(s, t))}};
 }}"""
 
 
