@@ -37,37 +37,9 @@ from browser_util import launch, missing_reason, wait_frames  # noqa: E402
 
 PLOT = "document.getElementById('deftransfer-plot')"
 
-# Screen positions of front-facing triangles' interiors (weights 0.6/0.25/0.15, so the
-# nearest corner is clear), from the scene's camera; one per triangle, shuffled by seed.
-SAMPLES = """([scene, trace, count, seed]) => {
-    const gd = document.getElementById('deftransfer-plot');
-    const sc = gd._fullLayout[scene]._scene, cam = sc.glplot.cameraParams, s = sc.dataScale;
-    const t = gd._fullData[trace], r = sc.glplot.canvas.getBoundingClientRect();
-    const mul = (M, p) => [0, 1, 2, 3].map(i => M[i] * p[0] + M[4 + i] * p[1] + M[8 + i] * p[2]
-                                               + M[12 + i] * p[3]);
-    const xy = v => {
-        let p = [t.x[v] * s[0], t.y[v] * s[1], t.z[v] * s[2], 1];
-        p = mul(cam.projection, mul(cam.view, mul(cam.model, p)));
-        return [r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width,
-                r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height];
-    };
-    let state = seed;
-    const rand = () => (state = (state * 1103515245 + 12345) % 2147483648) / 2147483648;
-    const out = [];
-    for (let tries = 0; out.length < count && tries < 200 * count; ++tries) {
-        const f = Math.floor(rand() * t.i.length);
-        const [a, b, c] = [t.i[f], t.j[f], t.k[f]].map(xy);
-        const area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-        if (area > -20) continue;  // back-facing (or too small to aim at)
-        const x = 0.6 * a[0] + 0.25 * b[0] + 0.15 * c[0];
-        const y = 0.6 * a[1] + 0.25 * b[1] + 0.15 * c[1];
-        const hit = document.elementFromPoint(x, y);
-        if (!hit || hit.tagName !== 'rect' && hit.tagName !== 'CANVAS') continue;
-        if (x < r.left + 10 || x > r.right - 10 || y < r.top + 10 || y > r.bottom - 10) continue;
-        out.push([x, y]);
-    }
-    return out;
-}"""
+#: Where the meshes are drawn, from each scene's camera (window.probe; the picker's
+#: browser tests use it too).
+PROBE = ROOT / "tests" / "browser" / "probe.js"
 
 # Timestamps: the last mousemove / pointerup, and the paint after plotly's hover / after
 # the page has handled the click (window's bubbling listener runs after the page's own).
@@ -130,7 +102,11 @@ def bench(browser, html: Path, clicks: int, hovers: int, size: tuple[int, int]) 
     page.wait_for_function(f"() => {PLOT} && {PLOT}.dataset.ready === '1'", timeout=120_000)
     wait_frames(page, 5)
     page.evaluate(LISTEN)
-    points = {side: page.evaluate(SAMPLES, [scene, trace, 4 * max(clicks, hovers), 11 + trace])
+    page.add_script_tag(path=PROBE)
+    # Front-facing triangles' interiors, not under another element, one per triangle.
+    options = {"minArea": 20, "frontFacing": True, "margin": 10, "onTop": True, "tries": 200}
+    points = {side: page.evaluate("a => probe.samples(...a)",
+                                  [scene, trace, 4 * max(clicks, hovers), 11 + trace, options])
               for side, scene, trace in (("source", "scene", 0), ("target", "scene2", 1))}
     hover_ms: list[float] = []
     for k in range(hovers):
