@@ -25,7 +25,8 @@ def page(chromium, tmp_path_factory):
     web.write_plotly_js(out)
     web.write_page(out / "index.html", web.blendshapes_html(
         V_target=V, F_target=F, shapes=shapes, names=["bend", "tall", "up"],
-        links=[("Animation", "animation.html")], summary="3 shapes"))
+        links=[("Animation", "animation.html"), ("Reference", "reference.html")],
+        summary="3 shapes\n\nsecond paragraph"))
     opened = OpenedPage(chromium, out / "index.html", width=1100, height=600)
     yield opened, V, shapes
     opened.close()
@@ -66,3 +67,5 @@ def test_page_draws_the_mesh_and_lists_the_links(page):
     r, g, b = px[..., 0], px[..., 1], px[..., 2]
     assert ((r > b + 45) & (r > 60) & (g > b)).mean() > 0.02  # the orange target is drawn
     assert opened.page.locator("aside a[href='animation.html']").count() == 1
+    assert opened.page.locator("#dt-links a").count() == 2
+    assert not opened.errors

@@ -1,5 +1,9 @@
 """Every kind of page in headless Chromium: it loads, its scripts run, nothing is logged as an
-error (a syntax error in a static script would stop the page and be reported here)."""
+error (a syntax error in a static script would stop the page and be reported here).
+
+Each kind once, with the options the other browser tests leave out (a target in another
+frame, markers, the fit distance); the blendshape page is test_browser_blendshapes's,
+a pose page without markers test_browser's."""
 
 from __future__ import annotations
 
@@ -33,8 +37,6 @@ def pages() -> dict[str, str]:
         "reference.html": web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt @ Z_UP.T,
                                         F_target=Ft, title="Reference pair", markers=markers,
                                         frame=Z_UP),
-        "pose.html": web.pose_html(V_source=S[1], F_source=Fs, V_target=T[1], F_target=Ft,
-                                   title="pose <1>", frame=Z_UP),
         "correspondence.html": web.correspondence_html(
             V_source_deformed=Vt[:len(Vs)] @ Z_UP.T, F_source=Fs, V_target=Vt @ Z_UP.T,
             F_target=Ft, pairs=pairs, markers=markers, similarity="scale 1.2",
@@ -43,9 +45,6 @@ def pages() -> dict[str, str]:
         "animation.html": web.animation_html(F_source=Fs, F_target=Ft, source_frames=S,
                                              target_frames=T, names=["a", "b", "c"], fps=12,
                                              frame=Z_UP),
-        "blendshapes.html": web.blendshapes_html(V_target=Vt, F_target=Ft, shapes=T @ Z_UP,
-                                                 names=["a", "b", "c"], links=links,
-                                                 summary="3 shapes\n\nsecond paragraph"),
         "index.html": web.index_html(title="Results", links=links, summary="3 poses"),
         "markers.html": web.markers_html(
             V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers,
@@ -70,8 +69,6 @@ def site(tmp_path_factory):
 RAN = {
     "animation.html": "() => document.getElementById('deftransfer-fps').value === '12'"
                       " && typeof PAGE === 'object' && PAGE.animation.names.length === 3",
-    "blendshapes.html": "() => document.querySelectorAll('input.dt-shape').length === 3"
-                        " && document.querySelectorAll('#dt-links a').length === 2",
     "markers.html": "() => document.getElementById('deftransfer-plot').dataset.ready === '1'"
                     " && !document.getElementById('mirror').disabled",
     "markers-plain.html": "() => document.getElementById('deftransfer-plot').dataset.ready"
