@@ -43,6 +43,16 @@ def _pose_scale(value: str) -> float | str:
     return scale
 
 
+def _count(value: str) -> int:
+    try:
+        n = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value!r}")
+    return n
+
+
 def _positive(value: str) -> float:
     try:
         x = float(value)
@@ -124,6 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_markers(sub.add_parser, [common])
     _add_demo(sub.add_parser, [common, html, fmt])
     _add_view(sub.add_parser, [common])
+    _add_blender(sub.add_parser, [common])
+    _add_batch(sub.add_parser, [common, out])
     return parser
 
 
@@ -233,8 +245,8 @@ def _add_correspond(add: AddParser, parents: Parents) -> None:
             help="triangle correspondence between a source and a target mesh",
             description="Compute the triangle correspondence; writes "
             "DIR/correspondence.npz (and DIR/correspondence.html).")
-    p.add_argument("source", help="source reference mesh (OBJ)")
-    p.add_argument("target", help="target reference mesh (OBJ)")
+    p.add_argument("source", help="source reference mesh (OBJ or glb)")
+    p.add_argument("target", help="target reference mesh (OBJ or glb)")
     p.add_argument("markers", help="marker file: YAML, .txt or .cons (0-based source:target)")
     p.add_argument("--strict", action="store_true",
                    help="make the marker warnings errors (nothing is written)")
@@ -244,9 +256,10 @@ def _add_transfer(add: AddParser, parents: Parents) -> None:
     p = add("transfer", parents=parents,
             help="transfer source poses to the target",
             description="Write DIR/<pose>.obj (and HTML previews) for every pose.")
-    p.add_argument("--poses", nargs="+", required=True, metavar="POSE",
+    p.add_argument("--poses", nargs="+", metavar="POSE",
                    help="source pose files (the source reference re-posed): OBJ, or glb "
-                   "morph targets, pc2, mdd or npz holding several poses")
+                   "morph targets, pc2, mdd or npz holding several poses (default: a glb "
+                   "source reference's own morph targets, as --shapes)")
     p.add_argument("--correspondence", metavar="FILE",
                    help="correspondence file (default: DIR/correspondence.npz)")
     p.add_argument("--solver", choices=SOLVERS,
@@ -272,8 +285,8 @@ def _add_markers(add: AddParser, parents: Parents) -> None:
             description="Write DIR/markers.html: the two rest meshes side by side; "
             "click a vertex on each to add a marker pair, then Save downloads "
             "markers.yml. Works offline (plotly.min.js is written beside it).")
-    p.add_argument("source", help="source reference mesh (OBJ)")
-    p.add_argument("target", help="target reference mesh (OBJ)")
+    p.add_argument("source", help="source reference mesh (OBJ or glb)")
+    p.add_argument("target", help="target reference mesh (OBJ or glb)")
     p.add_argument("--markers", metavar="FILE",
                    help="start from this marker file (YAML, .txt or .cons) to fix or extend it")
     p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
@@ -298,6 +311,29 @@ def _add_view(add: AddParser, parents: Parents) -> None:
             "and every pose); --open opens it in the default browser.")
     p.add_argument("dir", nargs="?", default=DEFAULT_OUT, help=f"output folder ({DEFAULT_OUT})")
     p.add_argument("--open", action="store_true", help="open it in the default browser")
+
+
+def _add_blender(add: AddParser, parents: Parents) -> None:
+    p = add("blender", parents=parents, help="write the Blender add-on's zip",
+            description="Write DIR/deftransfer_blender.zip, the add-on for Blender 4.2 to 5.x: "
+            "install it with Edit > Preferences > Add-ons > Install from Disk (docs/blender.md).")
+    p.add_argument("--out", default=".", metavar="DIR",
+                   help="output folder (default: the current folder)")
+def _add_batch(add: AddParser, parents: Parents) -> None:
+    p = add("batch", parents=parents,
+            help="every clip of a manifest onto every target, on Dask",
+            description="Run a batch manifest (a source, its clips, the targets; paths "
+            "relative to it) on a Dask cluster: DIR/<target>/correspondence.npz once per "
+            "target, then DIR/<target>/<clip>.<suffix> (OBJs in DIR/<target>/<clip>/) per "
+            "clip. Up-to-date results are skipped. Needs pip install \"deftransfer[batch]\"; "
+            "docs/batch.md describes the manifest.")
+    p.add_argument("manifest", help="YAML batch manifest")
+    p.add_argument("--workers", type=_count, metavar="N",
+                   help="worker processes of the local cluster (default: one per core)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="use the running Dask cluster at ADDRESS (tcp://host:8786) instead of "
+                   "a local one; its workers need deftransfer and the same paths")
+    p.add_argument("--force", action="store_true", help="redo the results that are up to date")
 
 
 @contextlib.contextmanager
@@ -399,7 +435,7 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
                              html=not args.no_html, quiet=args.quiet,
                              constraints=_constraints(args), formats=args.formats,
                              fps=args.fps, shapes=bool(args.shapes),
-                             pair_weight=args.pair_weight)
+                             pair_weight=args.pair_weight, keep_results=False)
     _print_notes(report)
     _print_transfer(report)
     return 0
@@ -448,6 +484,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return _cmd_run(args, config=DEMO_CONFIG)
 
 
+def _cmd_blender(args: argparse.Namespace) -> int:
+    from .pipeline import run_blender_addon
+
+    report = run_blender_addon(args.out)
+    _print_notes(report)
+    print(f"Blender add-on: {printable(report.files[0].resolve())}; install it in Blender "
+          "with Edit > Preferences > Add-ons > Install from Disk")
+    return 0
+
+
 def _cmd_view(args: argparse.Namespace) -> int:
     from .pipeline import run_view
 
@@ -461,6 +507,32 @@ def _cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from .batch import run_batch
+
+    report = run_batch(args.manifest, out_dir=args.out, workers=args.workers,
+                       scheduler=args.scheduler, force=args.force, quiet=args.quiet)
+    _print_notes(report)
+    for row in report.failed:
+        if args.debug and row.traceback:
+            print(row.traceback, end="", file=sys.stderr)
+        print(f"deftransfer: error: {printable(row.target)}/{printable(row.clip)}: "
+              f"{printable(row.error)}", file=sys.stderr)
+    rows = [(row.target, row.clip, row.status, str(row.frames) if row.frames else "",
+             f"{row.seconds:.2f}" if row.seconds else "") for row in report.rows]
+    head = ("target", "clip", "status", "frames", "seconds")
+    widths = [max(len(printable(r[i])) for r in [head, *rows]) for i in range(len(head))]
+    for r in [head, *rows]:
+        print("  ".join(printable(c).ljust(w) if i < 3 else printable(c).rjust(w)
+                        for i, (c, w) in enumerate(zip(r, widths, strict=True))).rstrip())
+    done = sum(row.status == "done" for row in report.rows)
+    where = f"{report.workers} workers" if report.workers else "nothing to do"
+    print(f"batch: {done} done, {len(report.rows) - done - len(report.failed)} up to date, "
+          f"{len(report.failed)} failed ({where}); {report.seconds:.2f} s; "
+          f"{printable(report.out_dir)}")
+    return 2 if report.failed else 0
+
+
 #: What the CLI adds to a library error about a parameter: the flag that sets it.
 _FLAG_HINTS = {
     "out_dir": " with --out",
@@ -468,6 +540,8 @@ _FLAG_HINTS = {
     "poses": " with --poses FILE [FILE ...]",
     "formats": " (--format)",
     "fps": " (--fps)",
+    "scheduler": " (--scheduler)",
+    "workers": " (--workers, --scheduler)",
 }
 
 
@@ -483,6 +557,8 @@ _COMMANDS = {
     "markers": _cmd_markers,
     "demo": _cmd_demo,
     "view": _cmd_view,
+    "blender": _cmd_blender,
+    "batch": _cmd_batch,
 }
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import platform
 import time
 import warnings
 from collections.abc import Iterator, Sequence
@@ -26,31 +27,37 @@ from .errors import (
     DeftransferWarning,
     MarkerError,
     MeshError,
+    PoseError,
 )
 from .geometry import bbox_diagonal, surface_size
 from .io import (
     CORRESPONDENCE_NAME,
     DEFAULT_FPS,
     Format,
+    Frames,
     Mesh,
-    PoseSet,
+    PoseHeader,
+    Sink,
     Staging,
     StoredCorrespondence,
     correspondence_bytes,
     load_correspondence,
     mesh_from_arrays,
+    opener,
     output_formats,
+    pose_format,
     read_config,
     read_markers,
-    read_obj,
+    read_mesh,
     read_yaml_mapping,
-    reread_obj,
+    reread_mesh,
     result_header,
     stored_correspondence,
     with_materials_for,
 )
 from .io.commit import (
     Replaces,
+    StagedFile,
     correspondence_for,
     finish_interrupted_commits,
     format_result_for,
@@ -59,7 +66,13 @@ from .io.commit import (
 )
 from .poses import SourcePoses, read_poses, scaled_poses
 from .progress import Progress
-from .settings import POSE_BATCH, SLOW_FACTORISATION_SECONDS, Constraints, Settings
+from .settings import (
+    PAGE_FRAMES,
+    POSE_BATCH,
+    SLOW_FACTORISATION_SECONDS,
+    Constraints,
+    Settings,
+)
 from .similarity import SNAP_NOTE_DEGREES, Similarity, rotation_text
 from .transfer import Transfer
 from .validate import checked_markers
@@ -76,6 +89,8 @@ class Report:
     index: Path | None = None
     #: What the user should know that is no warning (``--strict`` passes): one line each.
     notes: list[str] = dataclasses.field(default_factory=list)
+    #: How far the results are from reference results (``target.poses`` of a config).
+    comparison: dict = dataclasses.field(default_factory=dict)
 
 
 # --------------------------------------------------------------------------------------
@@ -136,12 +151,12 @@ def _staging(
 
 
 def _target_mesh(stored: StoredCorrespondence) -> Mesh:
-    """The target OBJ (for its layout), checked to be the one corresponded."""
+    """The target mesh file (for its layout), checked to be the one corresponded."""
     path = Path(stored.meta.get("target_path") or "")
     if not stored.meta.get("target_path"):
         return mesh_from_arrays(stored.V_target, stored.F_target)
     try:
-        target = reread_obj(path, V=stored.V_target, F=stored.F_target,
+        target = reread_mesh(path, V=stored.V_target, F=stored.F_target,
                             sha256=stored.meta.get("target_sha256", ""), layout=stored.layout)
     except MeshError as err:
         raise CorrespondenceError(
@@ -171,7 +186,7 @@ def _obj_header(target: Mesh, pose: str, corr_path: Path) -> str:
 
 def run_correspond(
     source_path: str | os.PathLike | Mesh,
-    target_path: str | os.PathLike,
+    target_path: str | os.PathLike | Mesh,
     markers: str | os.PathLike | np.ndarray,
     *,
     out_dir: str | os.PathLike,
@@ -184,19 +199,20 @@ def run_correspond(
 ) -> tuple[Report, StoredCorrespondence]:
     """``deftransfer correspond``: write ``out_dir/correspondence.npz`` (and its page).
 
-    With ``shared``, outputs are staged there and committed by the caller. The
-    marker checks (:mod:`deftransfer.diagnostics`) warn (DeftransferWarning); with
-    ``strict`` they raise a MarkerError instead and nothing is written. Their notes (too
-    few pairs to check), like the rotation's, go into ``Report.notes``; ``strict`` lets
-    them pass.
+    The meshes are OBJ files or meshes already read (a mesh from arrays, e.g. the
+    Blender add-on's, corresponds as the same OBJ would). With ``shared``, outputs are
+    staged there and committed by the caller. The marker checks
+    (:mod:`deftransfer.diagnostics`) warn (DeftransferWarning); with ``strict`` they
+    raise a MarkerError instead and nothing is written. Their notes (too few pairs to
+    check), like the rotation's, go into ``Report.notes``; ``strict`` lets them pass.
     """
     progress = Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
     _finish_interrupted(out_dir, report)
     with _timed(report, "load"):
-        source = source_path if isinstance(source_path, Mesh) else read_obj(source_path)
-        target = read_obj(target_path)
+        source = source_path if isinstance(source_path, Mesh) else read_mesh(source_path)
+        target = target_path if isinstance(target_path, Mesh) else read_mesh(target_path)
         M, where = _input_markers(markers, markers_name, source=source, target=target)
     inputs = [("source mesh", source.path), ("target mesh", target.path),
               ("marker file", None if isinstance(markers, np.ndarray) else markers)]
@@ -302,16 +318,26 @@ def _rotation_notes(rotation: dict, used: Similarity, where: str) -> list[str]:
 _FAST_HINT = 'pip install "deftransfer[fast]"'
 
 
+_PARDISO_HINT = 'pip install "deftransfer[pardiso]"'
+
+
 def slow_factorisation_notes(seconds: float, backend: str) -> list[str]:
     """The one line that says how to factorise faster: SuperLU took more than
-    :data:`~deftransfer.settings.SLOW_FACTORISATION_SECONDS` and cvxopt is not installed."""
+    :data:`~deftransfer.settings.SLOW_FACTORISATION_SECONDS` and cvxopt is not installed.
+    It names the ``pardiso`` extra too where MKL has wheels (x86-64 Linux and Windows) and
+    it is missing."""
     if (backend not in ("splu", "splu-metis")
             or seconds <= SLOW_FACTORISATION_SECONDS
             or linalg.backend_available("cvxopt")):
         return []
+    pardiso = ""
+    if (platform.machine().lower() in ("x86_64", "amd64") and platform.system() != "Darwin"
+            and not linalg.backend_available("pardiso")):
+        pardiso = (f"; or {_PARDISO_HINT}, MKL's PARDISO, 4x faster to refactorise (not GPL: "
+                   "Intel's licences)")
     return [f"the factorisation took {seconds:.1f} s with SciPy's SuperLU ({backend}); "
             f"{_FAST_HINT} adds cvxopt's CHOLMOD, 4-5x faster on large meshes (cvxopt is "
-            "GPL-3 licensed: README, Licenses and data)"]
+            f"GPL-3 licensed){pardiso} (README, Licenses and data)"]
 
 
 def _warn_findings(findings: list[diagnostics.Finding], strict: bool, where: str) -> list[str]:
@@ -345,7 +371,7 @@ def run_markers(
     report = Report(out_dir=out_dir)
     _finish_interrupted(out_dir, report)
     t0 = time.perf_counter()
-    source, target = read_obj(source_path), read_obj(target_path)
+    source, target = read_mesh(source_path), read_mesh(target_path)
     M = None
     if markers is not None:
         M = checked_markers(read_markers(markers), n_source=len(source.V),
@@ -400,7 +426,11 @@ def run_transfer(
     fps: float | None = None,
     shapes: bool = False,
     pair_weight: str | None = None,
-) -> tuple[Report, np.ndarray]:
+    name: str | None = None,
+    keep_results: bool = True,
+    batch: int = POSE_BATCH,
+    compare_with: Sequence[Path] = (),
+) -> tuple[Report, np.ndarray | None]:
     """``deftransfer transfer``: write ``out_dir/<pose>.obj`` for every pose (and pages).
 
     ``formats`` names the result formats (default OBJ; see
@@ -413,16 +443,38 @@ def run_transfer(
     ``fps``, the poses' frame rate when known, is the animation page's speed.
     ``solver`` and ``pair_weight`` override the correspondence's settings (neither
     changes the pairs: the one the factorisation, the other the transfer's matrix).
+    Without ``poses``, a glb source reference's morph targets (shape keys) are the
+    poses, as shapes (``shapes`` on).
+    With ``name``, the results are one clip among several in ``out_dir`` (the layout
+    of ``deftransfer batch``): the one-file formats are written as
+    ``out_dir/<name>.<suffix>`` and the OBJs into ``out_dir/<name>/``; such a run
+    makes no pages (``html`` must be False).
+
+    The poses are read, transferred and written ``batch`` at a time (into the staged
+    files), so memory does not grow with their number; the results are also returned,
+    as a (P, n, 3) array, with ``keep_results`` (else None). The pages show at most
+    :data:`~deftransfer.settings.PAGE_FRAMES` poses. ``compare_with``, reference
+    results, one per pose, gives ``report.comparison``.
     """
+    if name is not None and html:
+        raise ValueError("run_transfer: the pages are made for a folder of one result; "
+                         "pass html=False with name")
     progress = Progress(quiet)
     out_dir = Path(out_dir)
+    obj_dir = out_dir if name is None else out_dir / name
     report = Report(out_dir=out_dir)
     _finish_interrupted(out_dir, report)  # before correspondence.npz is read from there
-    if not poses:
-        raise ConfigError("no poses given; give the source poses to transfer", parameter="poses")
+    if isinstance(correspondence, (str, os.PathLike)):  # and from the folder it is in
+        _finish_interrupted(Path(correspondence).parent, report)
+    if obj_dir != out_dir:
+        _finish_interrupted(obj_dir, report)
     writers = output_formats(formats)
     with _timed(report, "load"):
         stored = _given_correspondence(correspondence, out_dir)
+        if not poses:
+            poses = _source_shape_keys(Path(stored.meta.get("source_path") or ""))
+            shapes = True
+            report.notes.append(_shape_keys_note(poses[0]))
         target, source = _target_mesh(stored), _source_reference(stored)
         pose_paths = [Path(os.path.abspath(p)) for p in poses]
         read = read_poses(pose_paths, source, progress) if pose_arrays is None else pose_arrays
@@ -430,25 +482,100 @@ def run_transfer(
         obj_replaces = result_for(target.path)
         if any(fmt.name == "obj" for fmt in writers):
             refuse_early(shared or Staging(inputs),
-                         [(out_dir / f"{name}.obj", obj_replaces) for name in read.names])
-        V_poses, scale = scaled_poses(read.V, source, pose_scale, str(pose_paths[0].parent))
-        if shapes:
-            constraints = (Constraints() if constraints is None else constraints).for_shapes()
-    report.counts["pose_scale"] = scale
-    results = _transferred(stored, target, V_poses, constraints=constraints, solver=solver,
-                           pair_weight=pair_weight,
-                           progress=progress, report=report)
+                         [(obj_dir / f"{pose}.obj", obj_replaces) for pose in read.names])
+    V_poses, solver_ = _scaled_and_factorised(
+        stored, target, source, read.V, where=str(pose_paths[0].parent), pose_scale=pose_scale,
+        shapes=shapes, constraints=constraints, solver=solver, pair_weight=pair_weight,
+        progress=progress, report=report)
+    header = _posed_header(target, read, stored.path,
+                           fps=None if shapes else (fps or DEFAULT_FPS), name=name)
+    kept = _Kept(len(read.names), shown=html, keep_results=keep_results,
+                 compare_with=compare_with, V_target=stored.V_target)
     with _staging(shared, inputs, report) as stage:
-        with _timed(report, "write"):
-            posed = _posed_target(target, results, read, stored.path,
-                                  fps=None if shapes else (fps or DEFAULT_FPS))
-            downloads = _stage_results(stage, out_dir, writers, posed, obj_replaces, progress)
+        sinks = _opened_sinks(stage, out_dir, writers, header, obj_replaces, obj_dir=obj_dir)
+        downloads = _streamed(solver_, V_poses, header, sinks, kept, batch=batch,
+                              progress=progress, report=report)
         if html:
             with _timed(report, "html"):
                 report.index = _stage_pose_pages(stage, out_dir, stored, list(read.names),
-                                                 V_poses, results, progress,
-                                                 downloads=downloads, shapes=shapes, fps=fps)
+                                                 kept, progress, downloads=downloads,
+                                                 shapes=shapes, fps=fps)
+    report.comparison = kept.comparison()
+    return report, kept.results
+
+
+def transfer_arrays(
+    stored: StoredCorrespondence,
+    V_poses: np.ndarray,
+    *,
+    shapes: bool = False,
+    pose_scale: float | str | None = None,
+    constraints: Constraints | None = None,
+    solver: str | None = None,
+    pair_weight: str | None = None,
+    quiet: bool = True,
+    where: str = "poses",
+) -> tuple[Report, np.ndarray]:
+    """``deftransfer transfer`` of poses given as arrays, without files: the target in
+    every pose of ``V_poses`` (P, n, 3), in the source reference's vertex order.
+
+    The same steps as :func:`run_transfer` (the pose scale check, ``still`` on for
+    ``shapes``, one factorisation); ``where`` names the poses in warnings. The caller
+    writes the results (the Blender add-on: as shape keys or a point cache).
+    """
+    report = Report(out_dir=stored.path.parent)
+    target, source = _target_mesh(stored), _source_reference(stored)
+    V = np.asarray(V_poses, np.float64)
+    if V.ndim != 3 or V.shape[1:] != source.V.shape:
+        raise PoseError(f"{where}: {V.shape[1] if V.ndim == 3 else '?'} vertices per pose, "
+                          f"the source reference has {len(source.V)}; the poses must be of "
+                          "the source reference", parameter="poses")
+    V_poses, solver_ = _scaled_and_factorised(
+        stored, target, source, V, where=where, pose_scale=pose_scale, shapes=shapes,
+        constraints=constraints, solver=solver, pair_weight=pair_weight,
+        progress=Progress(quiet), report=report)
+    results = np.empty((len(V_poses), len(target.V), 3))
+    with _timed(report, "transfer"):
+        for i in range(0, len(V_poses), POSE_BATCH):
+            results[i : i + POSE_BATCH] = solver_.transfer_many(V_poses[i : i + POSE_BATCH])
+    report.counts.update(poses=len(V_poses), factorisations=solver_.factorisations)
     return report, results
+
+
+def _scaled_and_factorised(
+    stored: StoredCorrespondence, target: Mesh, source: Mesh, V: np.ndarray | Frames, *,
+    where: str, pose_scale: float | str | None, shapes: bool, constraints: Constraints | None,
+    solver: str | None, pair_weight: str | None, progress: Progress, report: Report,
+) -> tuple[np.ndarray | Frames, Transfer]:
+    """The poses at the source's size (lazy frames stay lazy) and the factorised
+    transfer onto ``target`` (``still`` on for shapes)."""
+    with _timed(report, "load"):
+        V_poses, scale = scaled_poses(V, source, pose_scale, where)
+    if shapes:
+        constraints = (Constraints() if constraints is None else constraints).for_shapes()
+    report.counts["pose_scale"] = scale
+    return V_poses, _factorised(stored, target, constraints=constraints, solver=solver,
+                                pair_weight=pair_weight, progress=progress, report=report)
+
+
+def _source_shape_keys(source: Path, where: str = "no poses given") -> list[Path]:
+    """The source reference as the pose file, when it holds morph targets (a glb).
+
+    Raises
+    ------
+    ConfigError
+        The source reference is of a format without morph targets (OBJ).
+    """
+    if source.name and pose_format(source).name == "glb":
+        return [source]
+    raise ConfigError(f"{where}; give the source poses to transfer (without poses, only a "
+                      "glb source reference's morph targets (shape keys) can be the poses)",
+                      parameter="poses")
+
+
+def _shape_keys_note(source: Path) -> str:
+    return (f"{source}: no poses given: the source's morph targets (shape keys) are the "
+            "poses, as shapes (blendshapes, still vertices on)")
 
 
 def _given_correspondence(
@@ -473,13 +600,12 @@ def _transfer_inputs(
             *(("pose", p) for p in pose_paths)]
 
 
-def _transferred(
-    stored: StoredCorrespondence, target: Mesh, V_poses: np.ndarray, *,
-    constraints: Constraints | None, solver: str | None, pair_weight: str | None,
-    progress: Progress, report: Report,
-) -> np.ndarray:
-    """The target in every pose: the transfer is factorised once, the poses are solved
-    in batches (their timings and counts go into ``report``)."""
+def _factorised(
+    stored: StoredCorrespondence, target: Mesh, *, constraints: Constraints | None,
+    solver: str | None, pair_weight: str | None, progress: Progress, report: Report,
+) -> Transfer:
+    """The transfer of the correspondence onto ``target``, factorised once (its timing
+    and counts go into ``report``)."""
     backend = solver or stored.settings.solver
     weighting = pair_weight or stored.settings.pair_weight
     with (_timed(report, "factorisation"),
@@ -490,47 +616,150 @@ def _transferred(
             similarity=stored.similarity, constraints=constraints, solver=backend,
             pair_weight=weighting,
         )
-    results = np.empty((len(V_poses), len(target.V), 3))
-    batch = POSE_BATCH
-    with _timed(report, "transfer"), progress.bar(len(V_poses), "transferring") as bar:
-        for i in range(0, len(V_poses), batch):
-            results[i : i + batch] = solver_.transfer_many(V_poses[i : i + batch])
-            bar.update(len(V_poses[i : i + batch]))
-    report.counts.update(poses=len(V_poses), backend=solver_.backend,
-                         factorisations=solver_.factorisations, pair_weight=weighting)
+    report.counts.update(backend=solver_.backend, pair_weight=weighting)
     report.notes += slow_factorisation_notes(report.timings["factorisation"], solver_.backend)
-    return results
+    return solver_
 
 
-def _posed_target(
-    target: Mesh, results: np.ndarray, read: SourcePoses, corr_path: Path, *,
-    fps: float | None
-) -> PoseSet:
+class _Kept:
+    """What a streamed transfer keeps of its poses: the evenly spaced sample the pages
+    show (:func:`page_sample`), every result with ``keep_results``, and the distances
+    to reference results (``compare_with``), summed as the results come."""
+
+    def __init__(self, count: int, *, shown: bool, keep_results: bool,
+                 compare_with: Sequence[Path], V_target: np.ndarray) -> None:
+        self.count = count
+        self.sample = page_sample(count) if shown else np.zeros(0, np.int64)
+        self.source: np.ndarray | None = None
+        self.target: np.ndarray | None = None
+        self.results: np.ndarray | None = None
+        self.keep_results = keep_results
+        self.references = list(compare_with) if len(compare_with) == count else []
+        self.diag = bbox_diagonal(V_target) if self.references else 1.0
+        self.rms: list[float] = []
+        self.worst: list[float] = []
+
+    def add(self, start: int, V_source: np.ndarray, V_target: np.ndarray) -> None:
+        """Keep what is needed of poses ``start`` to ``start + len(V_target)``."""
+        stop = start + len(V_target)
+        if self.keep_results:
+            if self.results is None:
+                self.results = np.empty((self.count, *V_target.shape[1:]))
+            self.results[start:stop] = V_target
+        if self.source is None:
+            self.source = np.empty((len(self.sample), *V_source.shape[1:]))
+            self.target = np.empty((len(self.sample), *V_target.shape[1:]))
+        at = np.flatnonzero((self.sample >= start) & (self.sample < stop))
+        self.source[at] = V_source[self.sample[at] - start]
+        self.target[at] = V_target[self.sample[at] - start]
+        if self.references:
+            self._compare(start, V_target)
+
+    def _compare(self, start: int, V_target: np.ndarray) -> None:
+        """Per-vertex distance to the reference results (e.g. the paper's lion poses)."""
+        for path, V in zip(self.references[start : start + len(V_target)], V_target,
+                           strict=True):
+            try:
+                R = read_mesh(path).V
+            except MeshError:
+                R = None
+            if R is None or R.shape != V.shape:
+                self.references = []  # no comparison, as for a missing reference
+                return
+            d = V - R
+            d -= d.mean(0)
+            e = np.linalg.norm(d, axis=1) / self.diag * 100
+            self.rms.append(float(np.sqrt((e**2).mean())))
+            self.worst.append(float(e.max()))
+
+    def comparison(self) -> dict:
+        if not self.references or len(self.rms) != self.count:
+            return {}
+        return {"mean_rms_percent": float(np.mean(self.rms)),
+                "mean_max_percent": float(np.mean(self.worst)),
+                "max_percent": float(np.max(self.worst))}
+
+
+def page_sample(count: int) -> np.ndarray:
+    """The poses the pages of a transfer of ``count`` poses show: all of them up to
+    :data:`~deftransfer.settings.PAGE_FRAMES`, else that many, evenly spaced (the
+    first and the last included).
+
+    >>> page_sample(4).tolist(), len(page_sample(2000)), page_sample(2000)[[0, -1]].tolist()
+    ([0, 1, 2, 3], 200, [0, 1999])
+    """
+    if count <= PAGE_FRAMES:
+        return np.arange(count)
+    return np.unique(np.linspace(0, count - 1, PAGE_FRAMES).round().astype(np.int64))
+
+
+def _posed_header(
+    target: Mesh, read: SourcePoses, corr_path: Path, *, fps: float | None,
+    name: str | None = None
+) -> PoseHeader:
     """The results as poses of the target, named after the source poses, each one's
-    OBJ header naming the pose and the correspondence it came from."""
-    return PoseSet(
-        mesh=target, V_poses=results, names=read.names,
+    OBJ header naming the pose and the correspondence it came from; the one-file
+    formats' files are called ``name`` (default: after the target)."""
+    return PoseHeader(
+        mesh=target, names=read.names,
         comments=tuple(_obj_header(target, label, corr_path) for label in read.labels),
-        name=_results_name(target), fps=fps,
+        name=name or _results_name(target), fps=fps,
     )
 
 
-def _stage_results(stage: Staging, out_dir: Path, writers: Sequence[Format], posed: PoseSet,
-                   obj_replaces: Replaces, progress: Progress) -> list[tuple[str, str]]:
-    """Stage the results in every format; returns the index's links to the one-file
-    formats' files."""
-    downloads = []
-    # OBJ files name the target's material files from the results folder.
-    posed_obj = dataclasses.replace(posed, mesh=with_materials_for(posed.mesh, out_dir))
+def _opened_sinks(stage: Staging, out_dir: Path, writers: Sequence[Format], header: PoseHeader,
+                  obj_replaces: Replaces, *,
+                  obj_dir: Path | None = None) -> list[tuple[Format, Sink]]:
+    """A streaming writer per format, writing into files staged in ``stage`` (the OBJs
+    in ``obj_dir``, default ``out_dir``)."""
+    sinks = []
+    obj_dir = obj_dir or out_dir
     for fmt in writers:
-        replaces = format_result_for(fmt, posed.mesh, obj_replaces)
-        with (progress.bar(len(posed.V_poses), f"writing {fmt.name}") as bar,
-              contextlib.closing(fmt.write(posed_obj if fmt.name == "obj" else posed)) as files):
-            for name, data in files:
-                stage.add(out_dir / name, data, replaces=replaces)
+        replaces = format_result_for(fmt, header.mesh, obj_replaces)
+        posed, folder = header, out_dir
+        if fmt.name == "obj":  # OBJ files name the target's material files from the folder
+            posed = dataclasses.replace(header, mesh=with_materials_for(header.mesh, obj_dir))
+            folder = obj_dir
+
+        def new_file(name: str, replaces: Replaces | None = replaces,
+                     folder: Path = folder) -> StagedFile:
+            return stage.open(folder / name, replaces=replaces)
+
+        sinks.append((fmt, opener(fmt)(new_file, posed)))
+    return sinks
+
+
+def _streamed(solver_: Transfer, V_poses: np.ndarray | Frames, header: PoseHeader,
+              sinks: list[tuple[Format, Sink]], kept: _Kept, *, batch: int, progress: Progress,
+              report: Report) -> list[tuple[str, str]]:
+    """Transfer the poses ``batch`` at a time, each batch written by every sink as it is
+    done (on a failure, the sinks are aborted); returns the index's links to the one-file
+    formats' files."""
+    comments = header.comments or ("",) * len(header.names)
+    P = len(header.names)
+    with contextlib.ExitStack() as failed:
+        for _, sink in sinks:
+            failed.callback(sink.abort)
+        with progress.bar(P, "transferring") as bar:
+            for i in range(0, P, batch):
+                with _timed(report, "load"):
+                    V = np.asarray(V_poses[i : i + batch], np.float64)
+                with _timed(report, "transfer"):
+                    R = solver_.transfer_many(V)
+                with _timed(report, "write"):
+                    for _, sink in sinks:
+                        sink.write(R, header.names[i : i + batch], comments[i : i + batch])
+                kept.add(i, V, R)
+                bar.update(len(V))
+        failed.pop_all()  # every pose written: the sinks are closed below
+    # after the poses: their still vertices may need factorisations of their own
+    report.counts.update(poses=P, factorisations=solver_.factorisations)
+    downloads = []
+    with _timed(report, "write"):
+        for fmt, sink in sinks:
+            for name, size in sink.close():
                 if fmt.name != "obj":
-                    downloads.append((f"{name} ({len(data) / 1e6:.2f} MB)", name))
-                bar.update()
+                    downloads.append((f"{name} ({size / 1e6:.2f} MB)", name))
     return downloads
 
 
@@ -569,17 +798,20 @@ def run_config(
     finished = Report(out_dir=Path(out_dir))
     _finish_interrupted(Path(out_dir), finished)
     config = read_config(config_path)
-    if not config.source_poses:
-        raise ConfigError(f"{config.path}: source.poses is empty; list the poses to transfer")
+    source_poses = config.source_poses or _source_shape_keys(
+        config.source_reference, f"{config.path}: source.poses is empty")
+    # The source's own morph targets are shape keys: independent shapes.
+    as_shapes = True if not config.source_poses else (
+        config.shapes if shapes is None else shapes)
     base = Settings.from_mapping(config.settings, f"{config.path}: settings")
     settings = load_settings(settings_file, base=base, **(overrides or {}))
     # Check the poses before the expensive step; commit nothing until all is done.
-    source = read_obj(config.source_reference)
-    poses = read_poses(config.source_poses, source, Progress(quiet))
+    source = read_mesh(config.source_reference)
+    poses = read_poses(source_poses, source, Progress(quiet))
     inputs = [("config", config.path), ("source mesh", config.source_reference),
               ("target mesh", config.target_reference), ("marker file", config.markers_path),
               ("settings file", settings_file),
-              *(("pose", p) for p in config.source_poses),
+              *(("pose", p) for p in source_poses),
               *(("target pose", p) for p in config.target_poses)]
     with Staging(inputs) as stage:
         # A result that would replace an input (--out in the poses' folder) is refused
@@ -592,23 +824,24 @@ def run_config(
             out_dir=out_dir, settings=settings, html=html, quiet=quiet,
             markers_name=f"{config.path}: markers", shared=stage, strict=strict,
         )
-        rep_t, results = run_transfer(
-            config.source_poses, out_dir=out_dir, correspondence=stored,
+        rep_t, _ = run_transfer(
+            source_poses, out_dir=out_dir, correspondence=stored,
             pose_scale=pose_scale if pose_scale is not None else config.pose_scale,
             html=html, quiet=quiet, shared=stage, pose_arrays=poses,
             constraints=merged_constraints(Constraints() if replace_constraints
                                            else config.constraints, constraints),
             formats=formats or config.formats, fps=fps or config.fps,
-            shapes=config.shapes if shapes is None else shapes,
+            shapes=as_shapes, keep_results=False, compare_with=config.target_poses,
         )
         files = stage.commit()
+    if not config.source_poses:
+        rep_t.notes.insert(0, _shape_keys_note(source_poses[0]))
     rep_c.notes[:0] = finished.notes
     if any(_FAST_HINT in note for note in rep_c.notes):  # one hint for both steps
         rep_t.notes = [note for note in rep_t.notes if _FAST_HINT not in note]
     rep_c.files = [f for f in files if f.name.startswith("correspondence")]
     rep_t.files = [f for f in files if f not in rep_c.files]
-    comparison = _compare_with_target_poses(config.target_poses, results, stored)
-    return rep_c, rep_t, comparison
+    return rep_c, rep_t, rep_t.comparison
 
 
 def run_view(out_dir: str | os.PathLike) -> Report:
@@ -641,30 +874,6 @@ def merged_constraints(base: Constraints, override: Constraints | None) -> Const
         fixed=override.fixed if len(override.fixed) else base.fixed,
         still=override.still if override.still is not None else base.still,
     )
-
-
-def _compare_with_target_poses(
-    paths: Sequence[Path], results: np.ndarray, stored: StoredCorrespondence
-) -> dict:
-    """Per-vertex distance to reference results (e.g. the paper's lion poses), if given."""
-    if not paths or len(paths) != len(results):
-        return {}
-    diag = bbox_diagonal(stored.V_target)
-    rms, worst = [], []
-    for p, V in zip(paths, results, strict=True):
-        try:
-            R = read_obj(p).V
-        except MeshError:
-            return {}
-        if R.shape != V.shape:
-            return {}
-        d = V - R
-        d -= d.mean(0)
-        e = np.linalg.norm(d, axis=1) / diag * 100
-        rms.append(float(np.sqrt((e**2).mean())))
-        worst.append(float(e.max()))
-    return {"mean_rms_percent": float(np.mean(rms)), "mean_max_percent": float(np.mean(worst)),
-            "max_percent": float(np.max(worst))}
 
 
 # --------------------------------------------------------------------------------------
@@ -700,15 +909,18 @@ def _stage_pose_pages(
     out_dir: Path,
     stored: StoredCorrespondence,
     names: list[str],
-    V_poses: np.ndarray,
-    results: np.ndarray,
+    kept: _Kept,
     progress: Progress,
     downloads: Sequence[tuple[str, str]] = (),
     shapes: bool = False,
     fps: float | None = None,
 ) -> Path:
     """Stage the reference pair's page, the animation (not for independent shapes) and a
-    page per pose; the index, linking them, is built at commit time. Returns its path."""
+    page per pose; the index, linking them, is built at commit time. Returns its path.
+
+    A clip of more than :data:`~deftransfer.settings.PAGE_FRAMES` poses gets an
+    animation of that many, evenly spaced (``kept.sample``; it says so and plays at the
+    clip's speed), and no page per pose (the index says so)."""
     from . import web
 
     stage.add(out_dir / "plotly.min.js", None, writer=web.write_plotly_js,
@@ -720,14 +932,24 @@ def _stage_pose_pages(
         F_target=stored.F_target, title="Reference pair", markers=stored.markers,
         frame=frame).encode())
     with_correspondence = stage.has(out_dir / "correspondence.html")
-    with progress.bar(len(names) + (not shapes), "writing HTML") as bar:
+    shown = [names[k] for k in kept.sample]
+    every = len(shown) == len(names)
+    with progress.bar(len(shown) * every + (not shapes), "writing HTML") as bar:
         if not shapes:  # independent shapes are no sequence to play
-            links.append(("Animation of all poses", "animation.html"))
+            title, speed = "Animation", fps
+            if not every:
+                title = f"Animation (showing {len(shown)} of {len(names)} frames, evenly spaced)"
+                speed = None if fps is None else fps * len(shown) / len(names)
+            links.append(("Animation of all poses" if every else
+                          f"Animation of {len(shown)} of the {len(names)} poses", "animation.html"))
             stage.add(out_dir / "animation.html", web.animation_html(
-                F_source=stored.F_source, F_target=stored.F_target, source_frames=V_poses,
-                target_frames=results, names=names, fps=fps, frame=frame).encode())
+                F_source=stored.F_source, F_target=stored.F_target, source_frames=kept.source,
+                target_frames=kept.target, names=shown, fps=speed, frame=frame,
+                title=title).encode())
             bar.update()
-        for name, Vs, Vt in zip(names, V_poses, results, strict=True):
+        for name, Vs, Vt in zip(shown, kept.source, kept.target, strict=True):
+            if not every:
+                break
             page = web.page_name(name)
             stage.add(out_dir / page, web.pose_html(
                 V_source=Vs, F_source=stored.F_source, V_target=Vt, F_target=stored.F_target,
@@ -737,7 +959,7 @@ def _stage_pose_pages(
 
     stage.add(out_dir / "index.html", None, last=lambda: _index_page(
         out_dir, stored, names, links, with_correspondence=with_correspondence,
-        downloads=downloads, shapes=shapes, results=results))
+        downloads=downloads, shapes=shapes, results=kept.target, shown=shown))
     return out_dir / "index.html"
 
 
@@ -745,10 +967,12 @@ def _index_page(
     out_dir: Path, stored: StoredCorrespondence, names: list[str],
     links: list[tuple[str, str]], *, with_correspondence: bool,
     downloads: Sequence[tuple[str, str]], shapes: bool, results: np.ndarray,
+    shown: list[str],
 ) -> bytes:
     """The index, built at commit time, under the folder lock: it links this run's pages
     (``links``, the reference pair's first) and what is in the folder, including what
-    other runs wrote meanwhile; for independent shapes, it shows them (``results``)."""
+    other runs wrote meanwhile; for independent shapes, it shows them (``results``, the
+    poses ``shown``)."""
     from . import web
 
     frame = stored.similarity.rotation
@@ -766,12 +990,35 @@ def _index_page(
                f"{len(stored.F_target)} triangles")
     if earlier:
         summary += f"; {len(earlier)} poses from earlier transfers into this folder"
+    if len(shown) < len(names):
+        summary += (f"; no page per pose for more than {PAGE_FRAMES} {kind} (the "
+                    f"{'page shows' if shapes else 'animation shows'} {len(shown)} of them, "
+                    "evenly spaced)")
     every = have + earlier + list(downloads)
     if shapes:  # independent shapes: the index mixes them, a weight slider per shape
         page = web.blendshapes_html(
             V_target=stored.V_target, F_target=stored.F_target, shapes=results,
-            names=names, title="deftransfer blendshapes", links=every, summary=summary,
+            names=shown, title="deftransfer blendshapes", links=every, summary=summary,
             frame=frame)
     else:
         page = web.index_html(title="deftransfer results", links=every, summary=summary)
     return page.encode()
+
+
+# --------------------------------------------------------------------------------------
+# The Blender add-on
+
+
+def run_blender_addon(out_dir: str | os.PathLike) -> Report:
+    """``deftransfer blender``: write ``out_dir/deftransfer_blender.zip``, the add-on to
+    install in Blender (Edit > Preferences > Add-ons > Install from Disk). It replaces
+    only an add-on zip this command wrote."""
+    from .io import ZIP_NAME, addon_zip_bytes, is_addon_zip
+
+    out_dir = Path(out_dir)
+    report = Report(out_dir=out_dir)
+    _finish_interrupted(out_dir, report)
+    with Staging() as stage:
+        stage.add(out_dir / ZIP_NAME, addon_zip_bytes(), replaces=is_addon_zip)
+        report.files = stage.commit()
+    return report

@@ -5,6 +5,8 @@
                                     [--cases 1,2,3,4] [--timeout 600]
     python scripts/bench.py --face [--solvers cvxopt,splu,cholmod] [--pair-weights count,area]
     python scripts/bench.py --horse [--solvers cholmod] [--pair-weights count,area]
+    python scripts/bench.py --pose-stages [--pose-batch 64] [--rounds 3] [--against CHECKOUT]
+    python scripts/bench.py --batch [--frames 100] [--repeat 3]
 
 ``--scale`` builds scan-sized meshes from the horse and camel by midpoint subdivision
 (markers kept: the original vertices keep their indices), writes them as OBJ files and
@@ -12,9 +14,25 @@ times, per solver, ``deftransfer correspond`` and ``deftransfer transfer`` of th
 as CLI processes (wall time and peak RSS; stopped after --timeout seconds), with the
 growth exponents between sizes.
 
+``--pose-stages`` splits the in-process transfer of 64 poses (interpolated from the clip's,
+in batches of --pose-batch) of horse -> camel and cat -> lion into its stages, in ms per
+pose of process CPU time (``Transfer.timings`` on ``time.process_time``: less sensitive
+to a shared machine's load than wall time), with the wall and CPU time per pose, best of
+--rounds runs. ``--against CHECKOUT``
+runs the same in a process per round for another checkout's ``deftransfer`` too,
+interleaved with this one's, and prints the two side by side (a checkout whose Transfer
+has no ``timings`` gives totals only).
+
 ``--pair-weights count,area`` transfers with each ``pair_weight`` setting: an error column
 per weighting (reference data), a row per weighting (``--face``, ``--horse``: the horse onto
 itself re-meshed, scripts/horse_case.py, with exact truth).
+
+``--batch`` runs ``deftransfer batch`` (:func:`deftransfer.batch.run_batch`) of 2 targets
+x 4 clips on a local Dask cluster of 1 and then 2 worker processes, interleaved, --repeat
+rounds: the horse's ten poses looped into four pc2 clips of --frames frames, onto the
+camel twice (the second with ``pair_weight: area``), pc2 results. It reports the best
+wall time of each (the cluster already started), the speed-up, and each worker's peak RSS
+(``getrusage`` in the workers, asked through ``client.run``).
 
 Runs with one BLAS thread (OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=1), as the README's
 figures do. Stage timings are measured in-process (best of --repeat for the per-pose
@@ -31,6 +49,7 @@ import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import platform  # noqa: E402
 import shutil  # noqa: E402
@@ -415,6 +434,182 @@ def horse_main(args) -> None:
           "--face's")
 
 
+# --pose-stages: where a pose's time goes, per stage
+
+#: (name, config) of the --pose-stages cases, under --data.
+POSE_STAGE_CASES = (("horse → camel", "sumner/markers-horse-camel.yml"),
+                    ("cat → lion", "sumner/markers-cat-lion.yml"))
+POSE_STAGES = ("frames", "rhs", "still", "solve", "placement")
+
+
+def clip_poses(poses: np.ndarray, count: int) -> np.ndarray:
+    """``count`` poses evenly spaced along the clip ``poses`` (P, n, 3), looped, each
+    interpolated linearly between its two neighbours."""
+    t = np.arange(count) * len(poses) / count
+    i = np.floor(t).astype(int)
+    w = (t - i)[:, None, None]
+    return (1 - w) * poses[i] + w * poses[(i + 1) % len(poses)]
+
+
+def pose_stage_rows(data: Path, batch: int, repeat: int, count: int = 64) -> list[dict]:
+    """Per case: the best of ``repeat`` transfers of ``count`` poses in batches of
+    ``batch``: wall and CPU ms per pose, and each stage's CPU ms per pose."""
+    rows = []
+    for name, relative in POSE_STAGE_CASES:
+        config = read_config(data / relative)
+        source, target = read_obj(config.source_reference), read_obj(config.target_reference)
+        poses = clip_poses(np.stack([read_obj_pose(p, source) for p in config.source_poses]),
+                           count)
+        corr = correspond(V_source=source.V, F_source=source.F, V_target=target.V,
+                          F_target=target.F, markers=config.markers,
+                          settings=Settings.from_mapping(config.settings))
+        solver = Transfer(V_source=source.V, F_source=source.F, V_target=target.V,
+                          F_target=target.F, pairs=corr.pairs, markers=corr.markers,
+                          similarity=corr.similarity)
+        solver.clock = time.process_time  # stages in CPU time: less load-sensitive
+        solver.transfer_many(poses[:batch])  # warm: first-call allocations, imports
+        best: dict | None = None
+        for _ in range(repeat):
+            if hasattr(solver, "timings"):
+                solver.timings.clear()
+            wall, cpu = time.perf_counter(), time.process_time()
+            for i in range(0, count, batch):
+                solver.transfer_many(poses[i:i + batch])
+            row = {"wall": (time.perf_counter() - wall) / count * 1e3,
+                   "cpu": (time.process_time() - cpu) / count * 1e3}
+            row.update({k: v / count * 1e3 for k, v in getattr(solver, "timings", {}).items()})
+            if best is None or row["cpu"] < best["cpu"]:
+                best = row
+        rows.append({"case": name, "target vertices": len(target.V), "backend": solver.backend,
+                     **best})
+    return rows
+
+
+def pose_stages_main(args: argparse.Namespace) -> None:
+    import json
+
+    if args.json:  # one round, for --against's parent
+        print(json.dumps(pose_stage_rows(args.data, args.pose_batch, args.repeat)))
+        return
+    trees = {"this": ROOT} | ({"against": args.against.resolve()} if args.against else {})
+    runs: dict[tuple[str, str], list[dict]] = {}
+    for _ in range(args.rounds):
+        for label, tree in trees.items():  # interleaved: the load drifts alike for both
+            if args.against:
+                env = dict(os.environ, PYTHONPATH=str(tree))
+                out = subprocess.run(
+                    [sys.executable, str(Path(__file__).resolve()), "--pose-stages", "--json",
+                     "--data", str(args.data), "--pose-batch", str(args.pose_batch),
+                     "--repeat", "1"], env=env, check=True, capture_output=True, text=True)
+                rows = json.loads(out.stdout)
+            else:
+                rows = pose_stage_rows(args.data, args.pose_batch, 1)
+            for row in rows:
+                runs.setdefault((label, row["case"]), []).append(row)
+    print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}, numpy {np.__version__}, one BLAS thread; "
+          f"64 poses in batches of {args.pose_batch}, best of {args.rounds} rounds"
+          + (", interleaved" if args.against else "") + "\n")
+    cols = ["case", "code", "backend", *POSE_STAGES, "per pose (wall)", "per pose (CPU)"]
+    print("| " + " | ".join(cols) + " |")
+    print("|" + "---|" * len(cols))
+    for (label, case), rows in runs.items():
+        best = min(rows, key=lambda r: r["cpu"])
+        wall = min(r["wall"] for r in rows)
+        code = str(trees[label]) if args.against else "this"
+        cells = [f"{best[k]:.2f}" if k in best else "" for k in POSE_STAGES]
+        print(f"| {case} | {code} | {best['backend']} | " + " | ".join(cells)
+              + f" | {wall:.2f} ms | {best['cpu']:.2f} ms |")
+    print("\nms per pose; the stages are CPU time, of the round with the least: frames (pose "
+          "checks, the source's motion, frames and gradients), rhs (right-hand sides), still "
+          "(constraint sets), solve (back-substitutions), placement (parts and orphans); wall: "
+          "the best round's")
+
+
+def write_batch_case(data: Path, folder: Path, frames: int) -> Path:
+    """The horse -> camel cast of ``--batch``: four pc2 clips and the manifest."""
+    import yaml
+
+    from deftransfer.io import PoseSet, mesh_from_arrays, pc2_bytes
+
+    config = read_config(data / "sumner" / "markers-horse-camel.yml")
+    source = read_obj(config.source_reference)
+    V = np.stack([read_obj_pose(p, source) for p in config.source_poses])
+    clips = []
+    for k in range(4):
+        order = (np.arange(frames) * (k + 1)) % len(V)
+        poses = PoseSet(mesh=mesh_from_arrays(source.V, source.F), V_poses=V[order],
+                        names=tuple(f"f{i}" for i in range(frames)), comments=("",) * frames,
+                        name=f"clip{k}")
+        (folder / f"clip{k}.pc2").write_bytes(pc2_bytes(poses))
+        clips.append(f"clip{k}.pc2")
+    camel = {"reference": str(config.target_reference), "markers": str(config.path)}
+    manifest = {"source": {"reference": str(config.source_reference)}, "clips": clips,
+                "targets": [{"name": "camel", **camel},
+                            {"name": "camel-area", **camel,
+                             "settings": {"pair_weight": "area"}}],
+                "output": {"formats": ["pc2"]}}
+    path = folder / "batch.yaml"
+    path.write_text(yaml.safe_dump(manifest))
+    return path
+
+
+def worker_usage(client) -> list[tuple[float, float]]:
+    """Each worker process's (peak RSS so far in MiB, CPU seconds so far); Linux reports
+    ru_maxrss in KiB, macOS in bytes."""
+
+    def usage() -> tuple[float, float]:
+        import resource
+
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        rss = r.ru_maxrss / 1024 if sys.platform != "darwin" else r.ru_maxrss / 2**20
+        return rss, r.ru_utime + r.ru_stime
+
+    return sorted(client.run(usage).values())
+
+
+def batch_main(args) -> None:
+    from deftransfer.batch import dask_client, run_batch
+
+    best: dict[int, float] = {}
+    peaks: dict[int, list[float]] = {}
+    idle: dict[int, list[float]] = {}
+    cpu: dict[int, float] = {}  # the workers' CPU seconds of the best run
+    busy: dict[int, float] = {}  # the tasks' own wall seconds, summed, of the best run
+    with tempfile.TemporaryDirectory() as tmp:
+        manifest = write_batch_case(args.data, Path(tmp), args.frames)
+        for round_ in range(args.repeat):
+            for n in (1, 2):
+                with dask_client(workers=n) as client:
+                    before = worker_usage(client)
+                    idle[n] = [rss for rss, _ in before]
+                    t0 = time.perf_counter()
+                    report = run_batch(manifest, out_dir=Path(tmp) / f"out-{round_}-{n}",
+                                       scheduler=client.scheduler.address)
+                    seconds = time.perf_counter() - t0
+                    assert not report.failed, report.failed
+                    after = worker_usage(client)
+                    if seconds < best.get(n, float("inf")):
+                        best[n] = seconds
+                        cpu[n] = sum(c for _, c in after) - sum(c for _, c in before)
+                        busy[n] = sum(row.seconds for row in report.rows)
+                    peaks[n] = [max(a, b) for a, b in zip(
+                        [rss for rss, _ in after], peaks.get(n, [0.0] * n), strict=True)]
+                print(f"  round {round_ + 1}, {n} worker(s): {seconds:.2f} s", file=sys.stderr)
+    print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
+          "(shared with other jobs while measured), Python "
+          f"{platform.python_version()}, one BLAS thread per worker")
+    print(f"2 targets (horse -> camel, pair_weight count and area) x 4 clips of {args.frames} "
+          f"frames, pc2; best of {args.repeat}, interleaved\n")
+    print("| workers | wall time | speed-up | tasks' seconds, summed | workers' CPU | "
+          "peak RSS per worker (idle worker) |")
+    print("|---|---|---|---|---|---|")
+    for n in (1, 2):
+        rss = ", ".join(f"{p:.0f} MiB" for p in peaks[n])
+        print(f"| {n} | {best[n]:.2f} s | {best[1] / best[n]:.2f}x | {busy[n]:.1f} s | "
+              f"{cpu[n]:.1f} s | {rss} ({max(idle[n]):.0f} MiB) |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
@@ -436,11 +631,29 @@ def main() -> None:
     parser.add_argument("--pair-weights", default="count",
                         help="comma-separated pair_weight settings to transfer with (count, "
                         "area; default count)")
+    parser.add_argument("--batch", action="store_true",
+                        help="deftransfer batch of 2 targets x 4 clips on 1 and 2 workers")
+    parser.add_argument("--frames", type=int, default=100,
+                        help="--batch: frames per clip (default 100)")
     parser.add_argument("--html", action="store_true", help="also time the HTML pages")
+    parser.add_argument("--pose-stages", action="store_true",
+                        help="split the in-process transfer of a pose into its stages")
+    parser.add_argument("--pose-batch", type=int, default=64,
+                        help="--pose-stages: poses per transfer_many call (default 64)")
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="--pose-stages: rounds; the best is reported (default 3)")
+    parser.add_argument("--against", type=Path,
+                        help="--pose-stages: also measure this checkout's deftransfer, "
+                        "interleaved (a folder holding deftransfer/)")
+    parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--only", help="run only datasets whose name contains this")
     parser.add_argument("--repeat", type=int, default=3,
                         help="whole jobs per dataset; the best time is reported (default 3)")
     args = parser.parse_args()
+    if args.pose_stages:
+        return pose_stages_main(args)
+    if args.batch:
+        return batch_main(args)
     if args.scale:
         args.solvers = args.solvers or "auto-fast,auto-default-install"
         return scale_main(args)

@@ -140,3 +140,199 @@ def test_an_output_folder_that_is_a_file_or_under_one_is_refused(inputs, tmp_pat
         run_transfer([inputs / "p1.obj"], out_dir=blocker / "o", html=False,
                      correspondence=inputs / "corr" / "correspondence.npz")
     assert blocker.read_text() == "x" and os.listdir(tmp_path) == ["results"]
+
+
+@pytest.fixture(scope="module")
+def clip(inputs, tmp_path_factory):
+    """A 13-frame pc2 clip of the shared sphere source."""
+    from conftest import bend
+
+    from deftransfer.io import PoseSet, pc2_bytes
+
+    d = tmp_path_factory.mktemp("clip")
+    source = read_obj(inputs / "src.obj")
+    V = np.stack([bend(source.V, a) for a in np.linspace(-0.8, 0.8, 13)])
+    (d / "walk.pc2").write_bytes(pc2_bytes(PoseSet(mesh=source, V_poses=V,
+                                                   names=tuple(map(str, range(13))))))
+    return d / "walk.pc2"
+
+
+def test_results_stream_byte_identical_whatever_the_batch(inputs, clip, tmp_path):
+    """Read, transferred and written 1, 3 or the default number of poses at a time: the
+    same files in every format, and the same results as kept in memory."""
+    formats = "obj,glb,pc2,mdd,npz"
+    got = {}
+    for batch in (1, 3, 16):
+        out = tmp_path / f"b{batch}"
+        report, results = run_transfer([clip], out_dir=out, html=False, formats=formats,
+                                       correspondence=inputs / "corr" / "correspondence.npz",
+                                       batch=batch)
+        got[batch] = {p.name: p.read_bytes() for p in report.files}
+        assert results.shape == (13, 162, 3)
+        np.testing.assert_array_equal(np.load(out / "tgt.npz")["poses"], results)
+    assert len(got[1]) == 13 + 4 and got[1] == got[3] == got[16]
+    assert not list(tmp_path.glob("b1/.deftransfer*"))  # nothing left of the staging
+    _, none = run_transfer([clip], out_dir=tmp_path / "n", html=False, formats="pc2",
+                           correspondence=inputs / "corr" / "correspondence.npz",
+                           keep_results=False)
+    assert none is None and (tmp_path / "n" / "tgt.pc2").read_bytes() == got[1]["tgt.pc2"]
+
+
+def test_a_long_clip_s_pages_show_an_even_sample_and_say_so(inputs, clip, tmp_path,
+                                                           monkeypatch):
+    from deftransfer import pipeline
+
+    monkeypatch.setattr(pipeline, "PAGE_FRAMES", 4)
+    report, _ = run_transfer([clip], out_dir=tmp_path / "o", fps=24, batch=5,
+                             correspondence=inputs / "corr" / "correspondence.npz")
+    assert pipeline.page_sample(13).tolist() == [0, 4, 8, 12]
+    names = {p.name for p in report.files}
+    assert not any(n.startswith("walk-") and n.endswith(".html") for n in names)
+    page = (tmp_path / "o" / "animation.html").read_text()
+    assert "Animation (showing 4 of 13 frames, evenly spaced)" in page
+    assert all(f"walk-{k:04d}" in page for k in (1, 5, 9, 13)) and "walk-0002" not in page
+    index = (tmp_path / "o" / "index.html").read_text()
+    assert "no page per pose for more than 4 poses (the animation shows 4 of them" in index
+    assert "Animation of 4 of the 13 poses" in index
+    short, _ = run_transfer([inputs / "p1.obj", inputs / "p2.obj"], out_dir=tmp_path / "s",
+                            correspondence=inputs / "corr" / "correspondence.npz")
+    assert {"p1.html", "p2.html", "animation.html"} <= {p.name for p in short.files}
+    assert "Animation of all poses" in (tmp_path / "s" / "index.html").read_text()
+
+
+def test_a_failed_stream_leaves_nothing(inputs, clip, tmp_path, monkeypatch):
+    from deftransfer.transfer import Transfer
+
+    real, calls = Transfer.transfer_many, []
+
+    def failing(self, V):
+        calls.append(len(V))
+        if len(calls) == 3:
+            raise PoseError("stopped")
+        return real(self, V)
+
+    monkeypatch.setattr(Transfer, "transfer_many", failing)
+    with pytest.raises(PoseError, match="stopped"):
+        run_transfer([clip], out_dir=tmp_path / "o", formats="obj,glb,npz", batch=2,
+                     correspondence=inputs / "corr" / "correspondence.npz")
+    assert calls == [2, 2, 2] and not (tmp_path / "o").exists()
+
+def test_transfer_arrays_gives_the_files_transfer_and_its_checks(inputs, tmp_path):
+    from deftransfer.io import load_correspondence, mesh_from_arrays
+    from deftransfer.pipeline import transfer_arrays
+
+    poses = [inputs / "p1.obj", inputs / "p2.obj"]
+    _, from_files = run_transfer(poses, out_dir=tmp_path / "o", html=False, shapes=True,
+                                 correspondence=inputs / "corr" / "correspondence.npz")
+    stored = load_correspondence(inputs / "corr" / "correspondence.npz")
+    V = np.stack([read_obj(p).V for p in poses])
+    report, results = transfer_arrays(stored, V, shapes=True)
+    np.testing.assert_array_equal(results, from_files)
+    assert report.counts["poses"] == 2 and report.files == []
+    with pytest.raises(PoseError, match="the source reference has 162"):
+        transfer_arrays(stored, V[:, :100])
+    # A correspondence of meshes given as arrays (no files) is the same as of the OBJs.
+    source, target = read_obj(inputs / "src.obj"), read_obj(inputs / "tgt.obj")
+    _, arrays = run_correspond(mesh_from_arrays(source.V, source.F),
+                               mesh_from_arrays(target.V, target.F),
+                               np.stack([np.arange(12)] * 2, axis=1)[[0, 1, 2, 3, 7]],
+                               out_dir=tmp_path / "a", html=False)
+    np.testing.assert_array_equal(arrays.pairs, stored.pairs)
+
+
+def test_a_glb_source_without_poses_gives_its_morph_targets_as_shapes(inputs, tmp_path):
+    """A config whose source reference is a glb (its node rotated, scaled and moved, no
+    _OBJ_VERTEX: as an exporter writes it) and lists no poses transfers the glb's morph
+    targets as shapes: the results of the OBJ run with those poses and output.shapes."""
+    import json
+    import struct
+
+    from deftransfer.io import PoseSet, glb_bytes, mesh_from_arrays
+
+    source = read_obj(inputs / "src.obj")
+    poses = np.stack([read_obj(inputs / f"p{i}.obj").V for i in (1, 2)])
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    node = {"mesh": 0, "rotation": [s, 0, 0, c], "scale": [2, 2, 2], "translation": [1, 2, 3]}
+    M = np.array([[2, 0, 0, 1], [0, 0, -2, 2], [0, 2, 0, 3], [0, 0, 0, 1.0]])
+    inv = np.linalg.inv(M)
+    local = mesh_from_arrays(source.V @ inv[:3, :3].T + inv[:3, 3], source.F)
+    data = glb_bytes(PoseSet(mesh=local, V_poses=poses @ inv[:3, :3].T + inv[:3, 3],
+                             names=("p1", "p2"), fps=None))
+    size = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20 : 20 + size])
+    doc["nodes"] = [node]
+    del doc["meshes"][0]["primitives"][0]["attributes"]["_OBJ_VERTEX"]
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    rest = data[20 + size :]
+    (tmp_path / "src.glb").write_bytes(b"glTF" + struct.pack(
+        "<III", 2, 20 + len(text) + len(rest), len(text)) + data[16:20] + text + rest)
+    common = f"target: {{reference: {inputs / 'tgt.obj'}}}\nmarkers: {inputs / 'm.yml'}\n"
+    (tmp_path / "obj.yml").write_text(
+        f"source: {{reference: {inputs / 'src.obj'}, poses: [{inputs / 'p1.obj'}, "
+        f"{inputs / 'p2.obj'}]}}\n{common}output: {{shapes: true, formats: [npz]}}\n")
+    (tmp_path / "glb.yml").write_text(
+        f"source: {{reference: {tmp_path / 'src.glb'}}}\n{common}output: {{formats: [npz]}}\n")
+    run_config(tmp_path / "obj.yml", out_dir=tmp_path / "obj", html=False)
+    _, rep, _ = run_config(tmp_path / "glb.yml", out_dir=tmp_path / "glb", html=False)
+    assert "are the poses, as shapes" in rep.notes[0]
+    with np.load(tmp_path / "obj" / "tgt.npz") as a, np.load(tmp_path / "glb" / "tgt.npz") as b:
+        assert b["names"].tolist() == a["names"].tolist() == ["p1", "p2"]
+        assert np.isnan(b["fps"]) == np.isnan(a["fps"])  # shapes: no frame rate
+        diag = np.linalg.norm(np.ptp(a["poses"][0], axis=0))
+        np.testing.assert_allclose(b["poses"], a["poses"], rtol=0, atol=1e-6 * diag)
+
+
+def test_transfer_without_poses_needs_a_glb_source(inputs, tmp_path):
+    shutil.copytree(inputs / "corr", tmp_path / "corr")
+    with pytest.raises(ConfigError, match=r"no poses given; give the source poses to "
+                       r"transfer \(without poses, only a glb source reference's morph "
+                       r"targets \(shape keys\) can be the poses\)"):
+        run_transfer([], out_dir=tmp_path / "corr", html=False)
+
+
+def test_a_transfer_s_memory_does_not_grow_with_its_poses(inputs, tmp_path):
+    """Ten times the poses, streamed (keep_results off): the peak grows by far less than
+    the results would take (a poses' worth of allocations, traced by tracemalloc)."""
+    import tracemalloc
+
+    from conftest import bend
+
+    from deftransfer.io import PoseSet, pc2_bytes
+
+    source = read_obj(inputs / "src.obj")
+    peaks = {}
+    for P in (60, 600):
+        V = np.stack([bend(source.V, a) for a in np.linspace(-0.8, 0.8, P)])
+        clip = tmp_path / f"c{P}.pc2"
+        names = tuple(map(str, range(P)))
+        clip.write_bytes(pc2_bytes(PoseSet(mesh=source, V_poses=V, names=names)))
+        del V
+        tracemalloc.start()
+        try:
+            run_transfer([clip], out_dir=tmp_path / f"o{P}", html=False, formats="pc2,npz",
+                         correspondence=inputs / "corr" / "correspondence.npz",
+                         keep_results=False)
+            peaks[P] = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+    results = 600 * 162 * 3 * 8  # what holding every result of the long run would take
+    assert peaks[600] - peaks[60] < results / 4, peaks
+
+
+def test_a_named_transfer_writes_one_clip_among_others(inputs, tmp_path):
+    """``name``: <name>.<suffix> and <name>/<pose>.obj in out_dir, the same bytes as a
+    transfer alone into its own folder."""
+    poses = [inputs / "p1.obj", inputs / "p2.obj"]
+    corr = inputs / "corr" / "correspondence.npz"
+    for out, name in ((tmp_path / "alone", None), (tmp_path / "cast", "walk")):
+        run_transfer(poses, out_dir=out, correspondence=corr, html=False, formats="npz,obj",
+                     name=name)
+    assert sorted(p.name for p in (tmp_path / "cast").iterdir()) == ["walk", "walk.npz"]
+    assert (tmp_path / "cast" / "walk.npz").read_bytes() == \
+        (tmp_path / "alone" / "tgt.npz").read_bytes()
+    for pose in ("p1.obj", "p2.obj"):
+        assert (tmp_path / "cast" / "walk" / pose).read_bytes() == \
+            (tmp_path / "alone" / pose).read_bytes()
+    with pytest.raises(ValueError, match="pass html=False with name"):
+        run_transfer(poses, out_dir=tmp_path / "x", correspondence=corr, name="walk")

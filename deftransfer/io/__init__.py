@@ -5,6 +5,7 @@ small frozen dataclasses; every problem is raised as a :mod:`deftransfer.errors`
 kind whose message names the file and the entry.
 
 =========================  =====================================================
+``addon``                  the Blender add-on's installable zip
 ``atomic``                 atomic writes of single files (temporary file, then rename)
 ``commit``                 all-or-nothing :class:`Staging` of a command's results into
                            its output folder, and what they may replace
@@ -14,8 +15,11 @@ kind whose message names the file and the entry.
 ``config``                 job configs and YAML settings files
 ``correspondence_file``    the ``correspondence.npz`` format
 ``npz``                    deterministic ``.npz`` archives; the ``npz`` poses format
-``glb``                    binary glTF: morph targets, weights animation, materials
+``glb``                    binary glTF: meshes (node transforms applied, welded), morph
+                           targets, weights animation, materials
 ``pointcache``             the ``pc2`` and ``mdd`` point caches
+``frames``                 poses read lazily (a chunk of frames at a time)
+``sinks``                  the streaming writers' interface (a chunk of poses at a time)
 ``mtl``                    material libraries (base colours)
 ``registry``               the table of result and pose formats by name (imports the
                            format modules; none of them imports it)
@@ -27,7 +31,8 @@ nothing and runs nothing.
 
 from __future__ import annotations
 
-from ..mesh import DEFAULT_FPS, Mesh, ObjLayout, PoseSet, mesh_from_arrays
+from ..mesh import DEFAULT_FPS, Mesh, ObjLayout, PoseHeader, PoseSet, mesh_from_arrays
+from .addon import ADDON_NAME, ZIP_NAME, addon_zip_bytes, is_addon_zip
 from .atomic import write_bytes_atomic, write_text_atomic
 from .commit import Staging
 from .config import Config, read_config, read_yaml_mapping
@@ -43,8 +48,9 @@ from .correspondence_file import (
     load_correspondence,
     stored_correspondence,
 )
-from .glb import glb_bytes, glb_poses
-from .markers import parse_markers, read_markers
+from .frames import Frames
+from .glb import glb_bytes, glb_poses, read_glb, reread_glb
+from .markers import markers_yaml, parse_markers, read_markers
 from .mtl import read_mtl
 from .npz import npz_bytes, npz_pose_bytes, npz_poses
 from .obj import (
@@ -67,16 +73,22 @@ from .registry import (
     DEFAULT_FORMAT,
     FORMATS,
     Format,
+    mesh_format,
+    opener,
     output_format,
     output_formats,
     pose_format,
+    read_mesh,
     register,
+    reread_mesh,
 )
+from .sinks import Sink
 
 #: The name this function had before ``io`` became a package.
 obj_layout = obj_polygon_arrays
 
 __all__ = [
+    "ADDON_NAME",
     "ARRAYS",
     "CORRESPONDENCE_NAME",
     "Config",
@@ -89,18 +101,27 @@ __all__ = [
     "Mesh",
     "ObjLayout",
     "ObjSurface",
+    "PoseHeader",
     "PoseSet",
+    "Frames",
+    "Sink",
+    "opener",
     "SIGNIFICANT_DIGITS",
     "Staging",
     "StoredCorrespondence",
+    "ZIP_NAME",
+    "addon_zip_bytes",
     "correspondence_bytes",
     "correspondence_meta",
     "correspondence_target",
     "glb_bytes",
     "glb_poses",
+    "is_addon_zip",
     "load_correspondence",
+    "markers_yaml",
     "mdd_bytes",
     "mdd_poses",
+    "mesh_format",
     "mesh_from_arrays",
     "npz_bytes",
     "npz_pose_bytes",
@@ -116,13 +137,17 @@ __all__ = [
     "pc2_poses",
     "pose_format",
     "read_config",
+    "read_glb",
     "read_markers",
+    "read_mesh",
     "read_mtl",
     "read_obj",
     "read_obj_pose",
     "read_yaml_mapping",
     "recomputed_normals",
     "register",
+    "reread_glb",
+    "reread_mesh",
     "reread_obj",
     "result_header",
     "result_target",

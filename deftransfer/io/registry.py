@@ -1,9 +1,11 @@
 """The table of result and pose file formats, by name.
 
 A format is one module of this package with a writer, that turns the
-transferred poses (a :class:`~deftransfer.mesh.PoseSet`) into files, and/or a
-reader, that turns a pose file into named poses of a reference
-:class:`~deftransfer.mesh.Mesh`. This module imports those modules and lists
+transferred poses (a :class:`~deftransfer.mesh.PoseSet`) into files, a streaming
+writer (an opener, :mod:`deftransfer.io.sinks`) that writes them a chunk of poses
+at a time, and/or a reader, that turns a pose file into named poses of a
+reference :class:`~deftransfer.mesh.Mesh`, read lazily
+(:class:`~deftransfer.io.frames.Frames`). This module imports those modules and lists
 them in :data:`FORMATS` (trimesh's ``exchange`` shape): the format modules know
 nothing of it, and the pipeline and the CLI only look formats up here. Adding a
 format is adding its module and a row to :data:`FORMATS`.
@@ -14,35 +16,55 @@ Examples
 ['glb', 'obj']
 >>> pose_format("walk/frame_01.pc2").name
 'pc2'
+>>> mesh_format("face.GLB").name, mesh_format("face.obj").name
+('glb', 'obj')
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import ConfigError, quoted
-from ..mesh import Mesh, PoseSet
+from ..mesh import Mesh, PoseHeader, PoseSet
 from . import glb, npz, obj, pointcache
+from .frames import Frames
+from .sinks import NewFile, Opener
 
 #: ``writer(poses)`` yields ``(file name, bytes)`` for every file of a result.
 Writer = Callable[[PoseSet], Iterator[tuple[str, bytes]]]
-#: ``reader(path, reference)`` returns the pose names and a (P, n, 3) array.
-Reader = Callable[[Path, Mesh], tuple[list[str], np.ndarray]]
+#: ``reader(path, reference)`` returns the pose names and the (P, n, 3) poses, as an
+#: array or lazy :class:`~deftransfer.io.frames.Frames` (``np.asarray`` reads them all).
+Reader = Callable[[Path, Mesh], tuple[list[str], "np.ndarray | Frames"]]
+#: ``mesh_reader(path)`` returns the file's mesh (a source or target reference).
+MeshReader = Callable[[Path], Mesh]
+#: ``mesh_rereader(path, V=, F=, sha256=, layout=)``: the mesh read before from an
+#: unchanged file (its layout for writing results), or None if the file changed.
+MeshRereader = Callable[..., Mesh | None]
 
 
 @dataclasses.dataclass(frozen=True)
 class Format:
-    """A file format: its name, file suffix, and a writer and/or a reader."""
+    """A file format: its name, file suffix, and a writer and/or a reader (of poses, and
+    of meshes: references).
+
+    ``open`` is the streaming writer (``open(new_file, header) -> Sink``, see
+    :mod:`deftransfer.io.sinks`); a format registered with only ``write`` is streamed
+    by collecting its poses (:func:`opener`).
+    """
 
     name: str
     suffix: str
     description: str
     write: Writer | None = None
     read: Reader | None = None
+    read_mesh: MeshReader | None = None
+    reread_mesh: MeshRereader | None = None
+    open: Opener | None = None
 
 
 #: Format of results and pose files when none is named.
@@ -52,19 +74,57 @@ DEFAULT_FORMAT = "obj"
 FORMATS: dict[str, Format] = {fmt.name: fmt for fmt in (
     Format(name="obj", suffix=".obj", description="one Wavefront OBJ file per pose, in the "
            "target file's layout (materials, UVs, groups kept; normals recomputed)",
-           write=obj.obj_files, read=obj.obj_poses),
+           write=obj.obj_files, read=obj.obj_poses, read_mesh=obj.read_obj,
+           reread_mesh=obj.reread_obj, open=obj.obj_sink),
     Format(name="glb", suffix=".glb", description="one binary glTF 2.0 file: the target with a "
            "morph target per pose (named after it) and, for a sequence, a weights animation",
-           write=glb.glb_files, read=glb.glb_poses),
+           write=glb.glb_files, read=glb.glb_poses, read_mesh=glb.read_glb,
+           reread_mesh=glb.reread_glb, open=glb.glb_sink),
     Format(name="npz", suffix=".npz", description="a NumPy archive: poses (P, n, 3), names "
-           "(P,), F, fps", write=npz.npz_files, read=npz.npz_poses),
+           "(P,), F, fps", write=npz.npz_files, read=npz.npz_poses, open=npz.npz_sink),
     Format(name="pc2", suffix=".pc2", description="a PC2 point cache of the sequence "
            "(Blender: Mesh Cache modifier, frame start 1)", write=pointcache.pc2_files,
-           read=pointcache.pc2_poses),
+           read=pointcache.pc2_poses, open=pointcache.pc2_sink),
     Format(name="mdd", suffix=".mdd", description="an MDD point cache of the sequence "
            "(Blender: Mesh Cache modifier or the MDD importer)", write=pointcache.mdd_files,
-           read=pointcache.mdd_poses),
+           read=pointcache.mdd_poses, open=pointcache.mdd_sink),
 )}
+
+
+class _Collected:
+    """The sink of a format with only a whole-file writer: it keeps the poses and
+    writes them all on ``close`` (memory grows with them)."""
+
+    def __init__(self, write: Writer, new_file: NewFile, header: PoseHeader) -> None:
+        self.write_all, self.new_file, self.header = write, new_file, header
+        self.blocks: list[np.ndarray] = []
+
+    def write(self, V: np.ndarray, names: tuple[str, ...], comments: tuple[str, ...]) -> None:
+        self.blocks.append(np.array(V))
+
+    def close(self) -> list[tuple[str, int]]:
+        h = self.header
+        V = np.concatenate(self.blocks) if self.blocks else np.empty((0, *h.mesh.V.shape))
+        poses = PoseSet(mesh=h.mesh, V_poses=V, names=h.names, comments=h.comments,
+                        name=h.name, fps=h.fps)
+        written = []
+        for name, data in self.write_all(poses):
+            with self.new_file(name) as fh:
+                fh.write(data)
+            written.append((name, len(data)))
+        return written
+
+    def abort(self) -> None:
+        self.blocks.clear()
+
+
+def opener(fmt: Format) -> Opener:
+    """The streaming writer of ``fmt``: its own, or one made of its whole-file writer."""
+    if fmt.open is not None:
+        return fmt.open
+    if fmt.write is None:
+        raise ConfigError(f"format {fmt.name} writes no results", parameter="formats")
+    return lambda new_file, header: _Collected(fmt.write, new_file, header)
 
 
 def register(fmt: Format) -> Format:
@@ -98,6 +158,38 @@ def pose_format(path: str | Path) -> Format:
         if fmt.read is not None and fmt.suffix == suffix:
             return fmt
     return FORMATS[DEFAULT_FORMAT]
+
+
+def mesh_format(path: str | Path) -> Format:
+    """The format that reads the mesh file ``path``, by its suffix (OBJ for any other)."""
+    suffix = Path(path).suffix.lower()
+    for fmt in FORMATS.values():
+        if fmt.read_mesh is not None and fmt.suffix == suffix:
+            return fmt
+    return FORMATS[DEFAULT_FORMAT]
+
+
+def read_mesh(path: str | os.PathLike) -> Mesh:
+    """The mesh of a reference file (OBJ, or glb: see :func:`mesh_format`).
+
+    Raises
+    ------
+    MeshError
+        The file cannot be read as a mesh of its format.
+    """
+    return mesh_format(path).read_mesh(Path(path))
+
+
+def reread_mesh(path: str | os.PathLike, **known) -> Mesh | None:
+    """The mesh of a reference file read before (``V``, ``F``, ``sha256``, ``layout``
+    from then), if the file is unchanged; None if it changed.
+
+    Raises
+    ------
+    MeshError
+        The file cannot be read.
+    """
+    return mesh_format(path).reread_mesh(Path(path), **known)
 
 
 def output_formats(names: str | Sequence[str] | None) -> tuple[Format, ...]:
