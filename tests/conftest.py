@@ -275,6 +275,34 @@ def face_job():
     return SimpleNamespace(case=case, corr=corr, transferred=transferred)
 
 
+@pytest.fixture(scope="session")
+def chromium():
+    """One headless Chromium (browser_util.launch) for the session's browser tests; each
+    test opens its own pages, each page in a context of its own (``new_page``). Skips
+    without Playwright or Chromium."""
+    from browser_util import launch, missing_reason
+
+    reason = missing_reason()
+    if reason:
+        pytest.skip(f"browser tests: {reason}")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = launch(p)
+        yield browser
+        browser.close()
+
+
+@pytest.fixture(scope="session")
+def zygote(tmp_path_factory):
+    """One pre-imported parent (tests/zygote.py) that forks the CLI runs tests kill."""
+    from zygote import Zygote
+
+    parent = Zygote(tmp_path_factory.mktemp("zygote"))
+    yield parent
+    parent.close()
+
+
 # --------------------------------------------------------------------------------------
 # deftransfer batch: the bundled demo as a small cast, and a real Dask cluster
 

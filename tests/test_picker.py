@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
-from browser_util import OpenedPage, launch, missing_reason, wait_frames
+from browser_util import OpenedPage, wait_frames
 from conftest import ROOT, icosphere, write_obj_text
 
 from deftransfer import web
@@ -95,85 +96,9 @@ def test_markers_command_reports_a_bad_marker_file(tmp_path, capsys):
 # --------------------------------------------------------------------------------------
 # In the browser
 
-# For a cursor position: the front-most triangle under it (the smallest depth among
-# the triangles that contain it on screen) and that triangle's corner nearest the
-# cursor, worked out from the scene's camera, independently of plotly's picking.
-# Also how far the cursor is from the triangle's edges and how clear the nearest
-# corner and the front-most triangle are, so that ambiguous positions can be skipped.
-ORACLE = """([scene, trace, cx, cy]) => {
-    const gd = document.getElementById('deftransfer-plot');
-    const sc = gd._fullLayout[scene]._scene, cam = sc.glplot.cameraParams, s = sc.dataScale;
-    const t = gd._fullData[trace], r = sc.glplot.canvas.getBoundingClientRect();
-    const mul = (M, p) => [0, 1, 2, 3].map(i => M[i] * p[0] + M[4 + i] * p[1] + M[8 + i] * p[2]
-                                               + M[12 + i] * p[3]);
-    const n = t.x.length, X = [], Y = [], Z = [];
-    for (let v = 0; v < n; ++v) {
-        let p = [t.x[v] * s[0], t.y[v] * s[1], t.z[v] * s[2], 1];
-        p = mul(cam.projection, mul(cam.view, mul(cam.model, p)));
-        X.push(r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width);
-        Y.push(r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height);
-        Z.push(p[2] / p[3]);
-    }
-    let best = null, second = Infinity;
-    for (let f = 0; f < t.i.length; ++f) {
-        const c = [t.i[f], t.j[f], t.k[f]];
-        const [a, b, d] = c;
-        const det = (Y[b] - Y[d]) * (X[a] - X[d]) + (X[d] - X[b]) * (Y[a] - Y[d]);
-        if (Math.abs(det) < 1e-9) continue;
-        const w0 = ((Y[b] - Y[d]) * (cx - X[d]) + (X[d] - X[b]) * (cy - Y[d])) / det;
-        const w1 = ((Y[d] - Y[a]) * (cx - X[d]) + (X[a] - X[d]) * (cy - Y[d])) / det;
-        const w = [w0, w1, 1 - w0 - w1];
-        if (Math.min(...w) < 0) continue;
-        const depth = w[0] * Z[a] + w[1] * Z[b] + w[2] * Z[d];
-        let margin = Infinity;
-        for (let e = 0; e < 3; ++e) {
-            const p = c[e], q = c[(e + 1) % 3];
-            const len = Math.hypot(X[q] - X[p], Y[q] - Y[p]);
-            margin = Math.min(margin,
-                Math.abs((X[q] - X[p]) * (Y[p] - cy) - (X[p] - cx) * (Y[q] - Y[p])) / len);
-        }
-        const dist = c.map(v => Math.hypot(X[v] - cx, Y[v] - cy));
-        const order = [0, 1, 2].sort((u, v) => dist[u] - dist[v]);
-        const cand = {face: f, vertex: c[order[0]], depth, margin,
-                      cornerGap: dist[order[1]] - dist[order[0]]};
-        if (!best || depth < best.depth) {
-            if (best) second = best.depth;
-            best = cand;
-        } else second = Math.min(second, depth);
-    }
-    if (best) best.depthGap = second - best.depth;
-    return best;
-}"""
-
-# Screen points inside front-facing triangles of a mesh, away from their corners.
-SAMPLES = """([scene, trace, count, seed]) => {
-    const gd = document.getElementById('deftransfer-plot');
-    const sc = gd._fullLayout[scene]._scene, cam = sc.glplot.cameraParams, s = sc.dataScale;
-    const t = gd._fullData[trace], r = sc.glplot.canvas.getBoundingClientRect();
-    const mul = (M, p) => [0, 1, 2, 3].map(i => M[i] * p[0] + M[4 + i] * p[1] + M[8 + i] * p[2]
-                                               + M[12 + i] * p[3]);
-    const xy = v => {
-        let p = [t.x[v] * s[0], t.y[v] * s[1], t.z[v] * s[2], 1];
-        p = mul(cam.projection, mul(cam.view, mul(cam.model, p)));
-        return [r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width,
-                r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height];
-    };
-    let state = seed;
-    const rand = () => (state = (state * 1103515245 + 12345) % 2147483648) / 2147483648;
-    const out = [];
-    for (let tries = 0; out.length < count && tries < 50 * count; ++tries) {
-        const f = Math.floor(rand() * t.i.length);
-        const [a, b, c] = [t.i[f], t.j[f], t.k[f]].map(xy);
-        const area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-        if (Math.abs(area) < 60) continue;  // too small on screen to aim at
-        const w = [0.6, 0.25, 0.15];
-        const x = w[0] * a[0] + w[1] * b[0] + w[2] * c[0];
-        const y = w[0] * a[1] + w[1] * b[1] + w[2] * c[1];
-        if (x < r.left + 5 || x > r.right - 5 || y < r.top + 5 || y > r.bottom - 5) continue;
-        out.push([x, y]);
-    }
-    return out;
-}"""
+#: Where the meshes are drawn, from each scene's camera (window.probe; shared with
+#: scripts/bench_picker.py): loaded into every picker page opened here.
+PROBE = Path(__file__).resolve().parent / "browser" / "probe.js"
 
 LISTEN = f"""() => {{
     window.__hovered = null;
@@ -183,17 +108,6 @@ LISTEN = f"""() => {{
     {GD}.on('plotly_unhover', () => {{ window.__hovered = null; }});
 }}"""
 
-
-@pytest.fixture(scope="module")
-def browser():
-    if missing_reason() is not None:
-        pytest.skip(f"browser tests: {missing_reason()}")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = launch(p)
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")
@@ -208,13 +122,20 @@ def coarse(tmp_path_factory):
     return d
 
 
-def open_picker(browser, tmp_path, *extra: str, meshes=DEMO) -> OpenedPage:
+def open_picker(chromium, tmp_path, *extra: str, meshes=DEMO) -> OpenedPage:
+    """The page ``deftransfer markers`` writes for ``meshes``, opened."""
     out = tmp_path / "picker"
     assert main(["markers", str(meshes / "source.obj"), str(meshes / "target.obj"), *extra,
                  "--out", str(out), "-q"]) == 0
-    opened = OpenedPage(browser, out / "markers.html", width=1200, height=700)
+    return opened_picker(chromium, out / "markers.html")
+
+
+def opened_picker(chromium, html) -> OpenedPage:
+    """A picker page opened, once it has drawn, with the probe and a hover listener."""
+    opened = OpenedPage(chromium, html, width=1200, height=700)
     opened.page.wait_for_function(f"() => {GD}.dataset.ready === '1'")
     opened.page.evaluate(LISTEN)
+    opened.page.add_script_tag(path=PROBE)
     wait_frames(opened.page, 3)
     return opened
 
@@ -236,8 +157,8 @@ def clear_points(page, scene: str, trace: int, count: int, seed: int) -> list[tu
     """Cursor positions whose front-most triangle and nearest corner are unambiguous
     (each at a different vertex)."""
     points = []
-    for x, y in page.evaluate(SAMPLES, [scene, trace, 10 * count, seed]):
-        best = page.evaluate(ORACLE, [scene, trace, x, y])
+    for x, y in page.evaluate("a => probe.samples(...a)", [scene, trace, 10 * count, seed]):
+        best = page.evaluate("a => probe.frontCorner(...a)", [scene, trace, x, y])
         if (best and best["margin"] > 2 and best["cornerGap"] > 2 and best["depthGap"] > 1e-4
                 and all(p[2]["vertex"] != best["vertex"] for p in points)):
             points.append((x, y, best))
@@ -247,31 +168,56 @@ def clear_points(page, scene: str, trace: int, count: int, seed: int) -> list[tu
     return points
 
 
+#: The rotation of a target exported Z-up (the hover tests' target file is turned by it).
+Z_UP = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+
+
+@pytest.fixture(scope="module")
+def coarse_page(chromium, tmp_path_factory, coarse):
+    """The picker of the coarse meshes, for tests that only hover (they change nothing),
+    with the target's file in another frame (Z-up): the page draws it turned back by
+    ``frame``, so it is seen as the other pages of the coarse meshes see it."""
+    out = tmp_path_factory.mktemp("coarse-page")
+    source, target = read_obj(coarse / "source.obj"), read_obj(coarse / "target.obj")
+    web.write_plotly_js(out)
+    web.write_page(out / "markers.html", web.markers_html(
+        V_source=source.V, F_source=source.F, V_target=target.V @ Z_UP.T, F_target=target.F,
+        frame=Z_UP))
+    opened = opened_picker(chromium, out / "markers.html")
+    yield opened
+    opened.close()
+
+
 @browser_only
 @pytest.mark.parametrize(("scene", "trace"), [("scene", 0), ("scene2", 1)])
-def test_hover_gives_the_nearest_corner_of_the_front_most_triangle(browser, tmp_path, coarse,
-                                                                   scene, trace):
-    opened = open_picker(browser, tmp_path, meshes=coarse)
+def test_hover_gives_the_nearest_corner_of_the_front_most_triangle(coarse_page, coarse, scene,
+                                                                   trace):
+    opened = coarse_page
     page = opened.page
-    try:
-        n = len(read_obj(coarse / ("source.obj" if trace == 0 else "target.obj")).V)
-        points = clear_points(page, scene, trace, 16, seed=7 + trace)
-        behind = 0
-        for x, y, best in points:
-            h = hovered(page, x, y)
-            assert h == {"curve": trace, "point": best["vertex"]}, (x, y, best, h)
-            assert best["vertex"] < n
-            behind += best["depthGap"] < np.inf  # another surface lies behind this one
-        assert behind > 0, "no sample had a surface behind it: the test proves nothing"
-        label = page.evaluate("() => Array.from(document.querySelectorAll('.hovertext'))"
-                              ".map(e => e.textContent).join(' ')")
-        assert re.search(rf"{'source' if trace == 0 else 'target'} v {points[-1][2]['vertex']}x",
-                         label), label
-        assert page.evaluate("() => getComputedStyle(document.getElementById('ring')).display")\
-            == "block"
-        assert opened.errors == []
-    finally:
-        opened.close()
+    n = len(read_obj(coarse / ("source.obj" if trace == 0 else "target.obj")).V)
+    points = clear_points(page, scene, trace, 16, seed=7 + trace)
+    behind = 0
+    for x, y, best in points:
+        h = hovered(page, x, y)
+        assert h == {"curve": trace, "point": best["vertex"]}, (x, y, best, h)
+        assert best["vertex"] < n
+        behind += best["depthGap"] < np.inf  # another surface lies behind this one
+    assert behind > 0, "no sample had a surface behind it: the test proves nothing"
+    label = page.evaluate("() => Array.from(document.querySelectorAll('.hovertext'))"
+                          ".map(e => e.textContent).join(' ')")
+    v = points[-1][2]["vertex"]
+    number = r"(-?[\d.]+)"
+    m = re.search(rf"{'source' if trace == 0 else 'target'} v {v}x {number}y {number}z {number}",
+                  label)
+    assert m, label
+    # The file's own positions (the target's: in its frame, not as drawn).
+    V = read_obj(coarse / "source.obj").V if trace == 0 else \
+        read_obj(coarse / "target.obj").V @ Z_UP.T
+    np.testing.assert_allclose([float(g) for g in m.groups()], V[v], atol=1e-3)
+    assert ("drawn turned into the source's frame" in label) == (trace == 1), label
+    assert page.evaluate("() => getComputedStyle(document.getElementById('ring')).display")\
+        == "block"
+    assert opened.errors == []
 
 
 def click_at(page, x: float, y: float, trace: int, vertex: int) -> None:
@@ -287,8 +233,8 @@ def rows(page) -> list[str]:
 
 
 @browser_only
-def test_click_pairs_edit_them_and_save(browser, tmp_path, coarse):
-    opened = open_picker(browser, tmp_path, meshes=coarse)
+def test_click_pairs_edit_them_and_save(chromium, tmp_path, coarse):
+    opened = open_picker(chromium, tmp_path, meshes=coarse)
     page = opened.page
     try:
         src = clear_points(page, "scene", 0, 4, seed=3)
@@ -335,26 +281,12 @@ def test_click_pairs_edit_them_and_save(browser, tmp_path, coarse):
         opened.close()
 
 
-# Where vertex v of a mesh is drawn (client pixels).
-VERTEX_XY = """([scene, trace, v]) => {
-    const gd = document.getElementById('deftransfer-plot');
-    const sc = gd._fullLayout[scene]._scene, cam = sc.glplot.cameraParams, s = sc.dataScale;
-    const t = gd._fullData[trace], r = sc.glplot.canvas.getBoundingClientRect();
-    const mul = (M, p) => [0, 1, 2, 3].map(i => M[i] * p[0] + M[4 + i] * p[1] + M[8 + i] * p[2]
-                                               + M[12 + i] * p[3]);
-    let p = [t.x[v] * s[0], t.y[v] * s[1], t.z[v] * s[2], 1];
-    p = mul(cam.projection, mul(cam.view, mul(cam.model, p)));
-    return [r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width,
-            r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height];
-}"""
-
-
 @browser_only
-def test_a_picked_source_pairs_with_a_target_vertex_that_has_a_marker(browser, tmp_path,
+def test_a_picked_source_pairs_with_a_target_vertex_that_has_a_marker(chromium, tmp_path,
                                                                       coarse):
     """With a source vertex picked, a click on a target vertex's marker (it is in a pair
     already) adds the pair, which the list flags, instead of selecting the other pair."""
-    opened = open_picker(browser, tmp_path, meshes=coarse)
+    opened = open_picker(chromium, tmp_path, meshes=coarse)
     page = opened.page
     try:
         src = clear_points(page, "scene", 0, 2, seed=5)
@@ -365,7 +297,7 @@ def test_a_picked_source_pairs_with_a_target_vertex_that_has_a_marker(browser, t
         assert rows(page) == [f"{s0} → {t}"]
         click_at(page, *src[1][:2], 0, s1)
         # On the marker's point: pair 0's label is what is under the cursor.
-        x, y = page.evaluate(VERTEX_XY, ["scene2", 1, t])
+        x, y = page.evaluate("a => probe.vertexXY(...a)", ["scene2", 1, t])
         click_at(page, x, y, 3, 0)
         assert rows(page) == [f"{s0} → {t} ⚠", f"{s1} → {t} ⚠"]
         assert f"pair 1 added; target v {t} is in pair 0 too" in page.inner_text("#status")
@@ -377,41 +309,48 @@ def test_a_picked_source_pairs_with_a_target_vertex_that_has_a_marker(browser, t
         opened.close()
 
 
+@pytest.fixture(scope="module")
+def demo_page(chromium, tmp_path_factory):
+    """The picker of the demo with its markers: the layout test resizes it, the loaded
+    markers' test adds at most a mirrored pair (neither depends on the other's changes)."""
+    opened = open_picker(chromium, tmp_path_factory.mktemp("demo-page"), "--markers",
+                         str(DEMO / "markers.yml"))
+    yield opened
+    opened.close()
+
+
 @browser_only
-def test_loaded_markers_are_shown_and_mirrored(browser, tmp_path):
+def test_loaded_markers_are_shown_and_mirrored(demo_page):
     M = read_markers(DEMO / "markers.yml")
-    opened = open_picker(browser, tmp_path, "--markers", str(DEMO / "markers.yml"))
+    opened = demo_page
     page = opened.page
-    try:
-        assert rows(page)[:3] == [f"{s} → {t}" for s, t in M[:3].tolist()]
-        assert len(rows(page)) == len(M)
-        Vs = read_obj(DEMO / "source.obj").V
-        xyz = page.evaluate(f"() => [{GD}.data[2].x, {GD}.data[2].y, {GD}.data[2].z]")
-        # Plot axes (x, y, z) show data (z, x, y).
-        np.testing.assert_allclose(np.array(xyz).T, Vs[M[:, 0]][:, [2, 0, 1]], atol=1e-5)
-        # The mirror helper proposes the symmetric pair of the selected one.
-        k = 5
-        page.locator("#pairs li").nth(k).click()
-        page.keyboard.press("m")
-        s_mirror = mirror_symmetry(Vs).mirror[M[k, 0]]
-        t_mirror = mirror_symmetry(read_obj(DEMO / "target.obj").V).mirror[M[k, 1]]
-        already = [j for j, (s, _) in enumerate(M.tolist()) if s == s_mirror]
-        if already:
-            assert f"already in pair {already[0]}" in page.inner_text("#status")
-        else:
-            assert rows(page)[-1] == f"{s_mirror} → {t_mirror}"
-        assert opened.errors == []
-    finally:
-        opened.close()
+    assert rows(page)[:3] == [f"{s} → {t}" for s, t in M[:3].tolist()]
+    assert len(rows(page)) == len(M)
+    Vs = read_obj(DEMO / "source.obj").V
+    xyz = page.evaluate(f"() => [{GD}.data[2].x, {GD}.data[2].y, {GD}.data[2].z]")
+    # Plot axes (x, y, z) show data (z, x, y).
+    np.testing.assert_allclose(np.array(xyz).T, Vs[M[:, 0]][:, [2, 0, 1]], atol=1e-5)
+    # The mirror helper proposes the symmetric pair of the selected one.
+    k = 5
+    page.locator("#pairs li").nth(k).click()
+    page.keyboard.press("m")
+    s_mirror = mirror_symmetry(Vs).mirror[M[k, 0]]
+    t_mirror = mirror_symmetry(read_obj(DEMO / "target.obj").V).mirror[M[k, 1]]
+    already = [j for j, (s, _) in enumerate(M.tolist()) if s == s_mirror]
+    if already:
+        assert f"already in pair {already[0]}" in page.inner_text("#status")
+    else:
+        assert rows(page)[-1] == f"{s_mirror} → {t_mirror}"
+    assert opened.errors == []
 
 
 @browser_only
-def test_the_page_saves_what_read_markers_reads_back(browser, tmp_path):
+def test_the_page_saves_what_read_markers_reads_back(chromium, tmp_path):
     """What Save downloads (the page writes the YAML itself) reads back as the same pairs."""
     M = np.array([[3, 7], [12, 40], [0, 0]])
     given = tmp_path / "given.txt"
     given.write_text("".join(f"{s} {t}\n" for s, t in M))
-    opened = open_picker(browser, tmp_path, "--markers", str(given))
+    opened = open_picker(chromium, tmp_path, "--markers", str(given))
     page = opened.page
     try:
         with page.expect_download() as info:
@@ -429,7 +368,7 @@ def test_the_page_saves_what_read_markers_reads_back(browser, tmp_path):
 
 
 @browser_only
-def test_mirror_all_counts_in_words(browser, tmp_path):
+def test_mirror_all_counts_in_words(chromium, tmp_path):
     """Shift+M on one pair with no mirror image yet: "1 mirrored pair added (1)"."""
     Vs = read_obj(DEMO / "source.obj").V
     mirror = mirror_symmetry(Vs).mirror
@@ -437,7 +376,7 @@ def test_mirror_all_counts_in_words(browser, tmp_path):
     s, t = next((s, t) for s, t in M.tolist() if mirror[s] != s)
     one = tmp_path / "one.txt"
     one.write_text(f"{s} {t}\n")
-    opened = open_picker(browser, tmp_path, "--markers", str(one))
+    opened = open_picker(chromium, tmp_path, "--markers", str(one))
     page = opened.page
     try:
         page.keyboard.press("Shift+M")
@@ -478,25 +417,10 @@ BOXES = f"""() => {{
     const box = el => {{ const r = el.getBoundingClientRect();
                          return [r.left, r.top, r.right, r.bottom]; }};
     const gd = {GD};
-    const meshes = [['scene', 0], ['scene2', 1]].map(([scene, trace]) => {{
-        const sc = gd._fullLayout[scene]._scene, cam = sc.glplot.cameraParams;
-        const s = sc.dataScale, t = gd._fullData[trace];
-        const r = sc.glplot.canvas.getBoundingClientRect();
-        const mul = (M, p) => [0, 1, 2, 3].map(i => M[i] * p[0] + M[4 + i] * p[1]
-                                                   + M[8 + i] * p[2] + M[12 + i] * p[3]);
-        let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
-        for (let v = 0; v < t.x.length; ++v) {{
-            let p = [t.x[v] * s[0], t.y[v] * s[1], t.z[v] * s[2], 1];
-            p = mul(cam.projection, mul(cam.view, mul(cam.model, p)));
-            const x = r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width;
-            const y = r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height;
-            x0 = Math.min(x0, x); x1 = Math.max(x1, x); y0 = Math.min(y0, y); y1 = Math.max(y1, y);
-        }}
-        return {{mesh: [x0, y0, x1, y1], scene: box(sc.glplot.canvas)}};
-    }});
     return {{plot: box(gd), footer: box(document.querySelector('footer')),
              titles: Array.from(document.querySelectorAll('.dt-title')).map(box),
-             modebar: Array.from(gd.querySelectorAll('.modebar')).map(box), meshes}};
+             modebar: Array.from(gd.querySelectorAll('.modebar')).map(box),
+             meshes: [['scene', 0], ['scene2', 1]].map(([s, t]) => probe.boxes(s, t))}};
 }}"""
 
 
@@ -506,36 +430,36 @@ def overlap(a, b) -> bool:
 
 @browser_only
 @pytest.mark.parametrize(("width", "height"), [(1280, 800), (900, 600), (640, 800)])
-def test_layout_holds_in_narrow_windows(browser, tmp_path, width, height):
+def test_layout_holds_in_narrow_windows(demo_page, width, height):
     """Nothing moves when the status changes, the scenes end above the footer, titles and
     the toolbar do not overlap, each mesh is whole in its scene (a narrow window stacks
-    the scenes)."""
-    opened = open_picker(browser, tmp_path, "--markers", str(DEMO / "markers.yml"))
+    the scenes). One page, resized for each window."""
+    opened = demo_page
     page = opened.page
-    try:
-        page.set_viewport_size({"width": width, "height": height})
-        page.wait_for_function(f"""() => {{
-            const r = {GD}.getBoundingClientRect(), L = {GD}._fullLayout;
-            return Math.abs(r.width - L.width) < 1 && Math.abs(r.height - L.height) < 1;
-        }}""")
-        wait_frames(page, 8)
-        page.mouse.move(width * 0.3, height * 0.5)  # shows plotly's toolbar
-        before = page.evaluate(BOXES)
-        page.locator("#pairs li").nth(3).click()  # the longest status message
-        assert "selected: click a vertex to move that end" in page.inner_text("#status")
-        wait_frames(page, 3)
-        after = page.evaluate(BOXES)
-        assert after["plot"] == before["plot"] and after["titles"] == before["titles"]
-        assert after["plot"][3] <= after["footer"][1] + 1
-        (a, b), bar = after["titles"], after["modebar"]
-        assert not overlap(a, b) and not any(overlap(t, m) for t in (a, b) for m in bar)
-        stacked = width < 700
-        assert (a[3] <= b[1]) == stacked  # the target's title under the source's
-        for m in after["meshes"]:
-            x0, y0, x1, y1 = m["scene"]
-            assert m["scene"][3] <= after["footer"][1] + 1
-            assert x0 <= m["mesh"][0] and m["mesh"][2] <= x1 and y0 <= m["mesh"][1] \
-                and m["mesh"][3] <= y1, m
-        assert opened.errors == []
-    finally:
-        opened.close()
+    page.keyboard.press("Escape")  # no pair selected: the status is short
+    page.set_viewport_size({"width": width, "height": height})
+    page.wait_for_function(f"""([w, h]) => {{
+        const r = {GD}.getBoundingClientRect(), L = {GD}._fullLayout;
+        return window.innerWidth === w && window.innerHeight === h
+            && Math.abs(r.width - L.width) < 1 && Math.abs(r.height - L.height) < 1;
+    }}""", arg=[width, height])
+    wait_frames(page, 8)
+    page.mouse.move(width * 0.3, height * 0.5)  # shows plotly's toolbar
+    assert "selected" not in page.inner_text("#status")
+    before = page.evaluate(BOXES)
+    page.locator("#pairs li").nth(3).click()  # the longest status message
+    assert "selected: click a vertex to move that end" in page.inner_text("#status")
+    wait_frames(page, 3)
+    after = page.evaluate(BOXES)
+    assert after["plot"] == before["plot"] and after["titles"] == before["titles"]
+    assert after["plot"][3] <= after["footer"][1] + 1
+    (a, b), bar = after["titles"], after["modebar"]
+    assert not overlap(a, b) and not any(overlap(t, m) for t in (a, b) for m in bar)
+    stacked = width < 700
+    assert (a[3] <= b[1]) == stacked  # the target's title under the source's
+    for m in after["meshes"]:
+        x0, y0, x1, y1 = m["scene"]
+        assert m["scene"][3] <= after["footer"][1] + 1
+        assert x0 <= m["mesh"][0] and m["mesh"][2] <= x1 and y0 <= m["mesh"][1] \
+            and m["mesh"][3] <= y1, m
+    assert opened.errors == []
