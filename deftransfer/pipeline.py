@@ -73,7 +73,7 @@ from .settings import (
     Constraints,
     Settings,
 )
-from .similarity import SNAP_NOTE_DEGREES, Similarity, rotation_text
+from .similarity import SNAP_NOTE_DEGREES, Similarity, rest_similarity, rotation_text
 from .transfer import Transfer
 from .validate import checked_markers
 
@@ -399,6 +399,7 @@ def run_markers(
         mirror_target=None if sym_s is None or sym_t is None else sym_t.mirror,
         source_name=Path(source_path).name, target_name=Path(target_path).name,
         save_hint=hint, warnings=[f.message for f in findings if not f.note],
+        frame=_picker_frame(source, target, M),
     )
     with Staging() as stage:
         stage.add(out_dir / "plotly.min.js", None, writer=web.write_plotly_js,
@@ -408,6 +409,20 @@ def run_markers(
     report.timings["html"] = time.perf_counter() - t0
     report.index = out_dir / "markers.html"
     return report
+
+
+def _picker_frame(source: Mesh, target: Mesh, markers: np.ndarray | None) -> np.ndarray | None:
+    """The rotation the marker page draws the target turned back by, as the other pages
+    do: the rest-pose similarity's (``rotation: auto``) fitted to the loaded markers. None
+    without markers, or with markers that fix no rotation (the page is where they are
+    fixed)."""
+    if markers is None or len(markers) < 3:
+        return None
+    try:
+        rest = rest_similarity(source.V[markers[:, 0]], target.V[markers[:, 1]])
+    except MarkerError:
+        return None
+    return rest.similarity.rotation
 
 
 def run_transfer(

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import base64
 import os
 from pathlib import Path
 
@@ -398,3 +399,15 @@ def dask_cluster(tmp_path_factory):
                 proc.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 proc.kill()
+
+
+def plotly_array(value) -> np.ndarray:
+    """A plotly typed-array spec (or a list) as a numpy array."""
+    if isinstance(value, dict) and "bdata" in value:
+        dtype = {"f4": np.float32, "f8": np.float64, "u1": np.uint8, "u2": np.uint16,
+                 "u4": np.uint32, "i1": np.int8, "i2": np.int16, "i4": np.int32}[value["dtype"]]
+        flat = np.frombuffer(base64.b64decode(value["bdata"]), dtype)
+        if "shape" in value:
+            return flat.reshape([int(n) for n in str(value["shape"]).split(",")])
+        return flat
+    return np.asarray(value)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from browser_util import OpenedPage, wait_frames
-from conftest import ROOT, icosphere, write_obj_text
+from conftest import ROOT, icosphere, plotly_array, write_obj_text
 
 from deftransfer import web
 from deftransfer.cli import main
@@ -81,6 +81,26 @@ def test_markers_command_writes_the_page_beside_plotly(tmp_path, capsys):
     data = payload((tmp_path / "markers.html").read_text(), "picker")
     np.testing.assert_array_equal(data["markers"], read_markers(DEMO / "markers.yml"))
     assert not (tmp_path / "markers.yml").exists()  # the page saves; the command does not
+
+
+def test_markers_command_draws_a_z_up_target_turned_back_by_the_markers_fit(tmp_path):
+    """With a marker file, the page draws the target in the source's frame, as the other
+    pages do: the demo target written Z-up is drawn where the Y-up one is."""
+    target = read_obj(DEMO / "target.obj")
+    turn = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # x90: Y-up -> Z-up
+    write_obj_text(tmp_path / "target-z-up.obj", target.V @ turn.T, target.F)
+    pages = {}
+    for name in ("target.obj", "target-z-up.obj"):
+        folder = DEMO if name == "target.obj" else tmp_path
+        out = tmp_path / f"out-{name}"
+        assert main(["markers", str(DEMO / "source.obj"), str(folder / name), "--markers",
+                     str(DEMO / "markers.yml"), "--out", str(out)]) == 0
+        pages[name] = payload((out / "markers.html").read_text(), "figure")["data"][1]
+    drawn, plain = pages["target-z-up.obj"], pages["target.obj"]
+    for axis in "xyz":
+        np.testing.assert_allclose(plotly_array(drawn[axis]), plotly_array(plain[axis]),
+                                   atol=1e-4)
+    assert "customdata" in drawn and "customdata" not in plain  # hover: the file's own
 
 
 def test_markers_command_reports_a_bad_marker_file(tmp_path, capsys):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import base64
 import json
 import os
 import re
@@ -13,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import icosphere
+from conftest import plotly_array as array
 
 from deftransfer import web
 from deftransfer.errors import CorrespondenceError, MarkerError, MeshError, OutputError, PoseError
@@ -36,18 +36,6 @@ def figure(html: str) -> dict:
     """The data, layout and frames a page hands to plotly.js."""
     fig = blob(html)["figure"]
     return {"data": fig["data"], "layout": fig["layout"], "frames": fig.get("frames", [])}
-
-
-def array(value) -> np.ndarray:
-    """A plotly typed-array spec (or a list) as a numpy array."""
-    if isinstance(value, dict) and "bdata" in value:
-        dtype = {"f4": np.float32, "f8": np.float64, "u1": np.uint8, "u2": np.uint16,
-                 "u4": np.uint32, "i1": np.int8, "i2": np.int16, "i4": np.int32}[value["dtype"]]
-        flat = np.frombuffer(base64.b64decode(value["bdata"]), dtype)
-        if "shape" in value:
-            return flat.reshape([int(n) for n in str(value["shape"]).split(",")])
-        return flat
-    return np.asarray(value)
 
 
 def data_positions(trace: dict) -> np.ndarray:
