@@ -596,8 +596,8 @@ def batch_main(args) -> None:
                     peaks[n] = [max(a, b) for a, b in zip(
                         [rss for rss, _ in after], peaks.get(n, [0.0] * n), strict=True)]
                 print(f"  round {round_ + 1}, {n} worker(s): {seconds:.2f} s", file=sys.stderr)
-    print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
-          "(shared with other jobs while measured), Python "
+    print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"load average {os.getloadavg()[0]:.1f} at the end, Python "
           f"{platform.python_version()}, one BLAS thread per worker")
     print(f"2 targets (horse -> camel, pair_weight count and area) x 4 clips of {args.frames} "
           f"frames, pc2; best of {args.repeat}, interleaved\n")
