@@ -125,6 +125,11 @@ def test_kill_9_at_random_moments_leaves_a_consistent_folder(job, zygote, run_se
         if how == "rename":
             assert child.returncode == -signal.SIGKILL, (how, when, child.returncode)
         seen.add(assert_consistent(out, old_index, [p.stem for p in poses]))
+        # A kill between a staging folder's mkdir and its owner lock leaves a young
+        # .deftransfer-new-* that no run may take for dead before it is a minute old (its
+        # owner might be alive, about to lock it): let that minute pass.
+        for young in out.glob(".deftransfer-new-*"):
+            os.utime(young, (time.time() - 120, time.time() - 120))
         # the next good run completes the folder and removes what the killed one left
         assert main(transfer_argv(job, out, poses)) == 0
         assert assert_consistent(out, old_index, [p.stem for p in poses]) == "new"
