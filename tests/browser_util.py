@@ -63,15 +63,34 @@ def launch(playwright):
     return playwright.chromium.launch(executable_path=chromium_path(), args=LAUNCH_ARGS)
 
 
+#: Tabs that OpenedPage.close gave back, per browser, for the next OpenedPage: a tab that
+#: has run plotly.min.js once compiles it again from V8's cache of its renderer in 0.2 s
+#: instead of 1.3 s (a new tab is a new context, a new renderer and no cache), so a plot
+#: page opens in about 1.5 s instead of 3 s here.
+_FREE_TABS: dict[int, list] = {}
+
+
 class OpenedPage:
-    """A page opened from a file, with the console errors and page errors it raised."""
+    """A page opened from a file, with the console errors and page errors it raised.
+
+    The tab is a fresh one or one another OpenedPage closed (navigated to about:blank,
+    its listeners gone, resized): nothing of the earlier page is left but the compiled
+    scripts."""
 
     def __init__(self, browser, html_path: str | os.PathLike, *, width: int = 1000,
                  height: int = 600, timeout_ms: float = 15000) -> None:
         self.errors: list[str] = []
-        self.page = browser.new_page(viewport={"width": width, "height": height})
+        self._free = _FREE_TABS.setdefault(id(browser), [])
+        self.page = None
+        while self._free and self.page is None:
+            tab = self._free.pop()
+            self.page = None if tab.is_closed() else tab
+        if self.page is None:
+            self.page = browser.new_page(viewport={"width": width, "height": height})
+        else:
+            self.page.set_viewport_size({"width": width, "height": height})
         self.page.on("console", self._console)
-        self.page.on("pageerror", lambda err: self.errors.append(f"pageerror: {err}"))
+        self.page.on("pageerror", self._page_error)
         self.page.goto(Path(html_path).resolve().as_uri())
         # A plot page (with plotly.js loaded) draws asynchronously: wait for it.
         if self.page.evaluate("id => !!(window.Plotly && document.getElementById(id))", PLOT_ID):
@@ -81,8 +100,22 @@ class OpenedPage:
         if msg.type == "error":
             self.errors.append(f"console.error: {msg.text}")
 
+    def _page_error(self, err) -> None:
+        self.errors.append(f"pageerror: {err}")
+
     def close(self) -> None:
-        self.page.close()
+        """Give the tab back for the next page (its document unloaded)."""
+        page, self.page = self.page, None
+        if page is None or page.is_closed():
+            return
+        page.remove_listener("console", self._console)
+        page.remove_listener("pageerror", self._page_error)
+        try:
+            page.goto("about:blank")
+        except Exception:  # a tab that cannot navigate any more is not reused
+            page.close()
+            return
+        self._free.append(page)
 
 
 def wait_for_plot(page, *, timeout_ms: float = 15000) -> None:

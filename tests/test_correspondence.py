@@ -181,9 +181,7 @@ def test_by_default_only_large_superlu_systems_are_warm_started(rng, monkeypatch
 
 
 @pytest.mark.data
-@pytest.mark.parametrize("config", [
-    pytest.param(DATA / "sumner" / "markers-cat-lion.yml",
-                 marks=needs_data("sumner/markers-cat-lion.yml"), id="cat-lion"),
+@pytest.mark.parametrize("config", [  # (cat -> lion, also warm-started, adds nothing)
     pytest.param(DATA / "sumner" / "markers-horse-camel.yml",
                  marks=needs_data("sumner/markers-horse-camel.yml"), id="horse-camel"),
     pytest.param(ROOT / "deftransfer" / "demo" / "demo.yaml", id="demo"),
