@@ -43,24 +43,21 @@ def _pose_scale(value: str) -> float | str:
     return scale
 
 
-def _count(value: str) -> int:
-    try:
-        n = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value!r}")
-    return n
+def _checked(convert, ok, expected: str):
+    """An argparse type: ``convert(value)`` that ``ok`` accepts, else "expected ..."."""
+    def parse(value: str):
+        try:
+            x = convert(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {value!r}") from None
+        if not ok(x):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {value!r}")
+        return x
+    return parse
 
 
-def _positive(value: str) -> float:
-    try:
-        x = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {value!r}") from None
-    if not x > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {value!r}")
-    return x
+_count = _checked(int, lambda n: n >= 1, "a whole number >= 1")
+_positive = _checked(float, lambda x: x > 0, "a positive number")
 
 
 def _vertex(value: str) -> int:

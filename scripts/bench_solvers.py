@@ -96,8 +96,10 @@ def time_backend(matrix: Path, backend: str) -> dict:
             "residual": residual}
 
 
-def child(args: list[str], timeout: float) -> dict:
-    proc = subprocess.Popen([sys.executable, __file__, *args], stdout=subprocess.PIPE,
+def child(args: list[str], timeout: float, script: str = __file__) -> dict:
+    """Run ``script`` with ``args`` in a fresh process; its last stdout line (JSON), or
+    {"failed": why}."""
+    proc = subprocess.Popen([sys.executable, script, *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE)
     try:
         out, err = proc.communicate(timeout=timeout)

@@ -48,7 +48,7 @@ from deftransfer import linalg  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from bench_solvers import MATRICES  # noqa: E402
+from bench_solvers import MATRICES, child  # noqa: E402
 
 
 class SksparseMinimal:
@@ -143,20 +143,6 @@ def time_backend(matrix: Path, backend: str, out: Path) -> dict:
     return {"n": n, **phases, "peak": peak, "residual": residual}
 
 
-def child(args: list[str], timeout: float) -> dict:
-    proc = subprocess.Popen([sys.executable, __file__, *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.communicate()
-        return {"failed": f"> {timeout:.0f} s"}
-    if proc.returncode != 0:
-        return {"failed": (err.decode().strip().splitlines() or ["failed"])[-1]}
-    return json.loads(out.decode().strip().splitlines()[-1])
-
-
 def capture(data: Path, case: int, which: str, path: Path, timeout: float) -> None:
     cmd = [sys.executable, str(HERE / "bench_solvers.py"), "--data", str(data), "--capture",
            str(case), which, str(path)]
@@ -197,7 +183,7 @@ def main() -> None:
                 for backend in backends:
                     runs[backend].append(child(["--time", str(path), backend,
                                                 str(Path(tmp) / f"{backend}.npy")],
-                                               args.timeout))
+                                               args.timeout, __file__))
             reference = np.load(Path(tmp) / f"{backends[0]}.npy") \
                 if "failed" not in runs[backends[0]][-1] else None
             for backend in backends:
