@@ -38,7 +38,6 @@ import numpy as np
 from .errors import ConfigError, DeftransferError, DeftransferWarning
 from .io import CORRESPONDENCE_NAME, Staging
 from .io.batch_record import batch_record_bytes, comparable, read_batch_record, record_path
-from .io.commit import finish_interrupted_commits
 from .io.manifest import Manifest, read_manifest
 from .progress import Progress
 from .settings import Constraints, Settings
@@ -342,12 +341,12 @@ def run_batch(
     manifest = read_manifest(manifest_path)
     report = BatchReport(out_dir=Path(out_dir), rows=[], seconds=0.0, workers=0)
     corr_jobs, transfer_jobs = batch_jobs(manifest, out_dir)
-    for job in transfer_jobs:  # what killed runs left half-committed comes first
-        for folder in (job.folder, job.folder / job.clip):
-            done = finish_interrupted_commits(folder)
-            if done:
-                report.notes.append(f"{folder}: finished putting in place {len(done)} files "
-                                    "of an earlier run that was stopped while it wrote them")
+    from .pipeline import finish_interrupted
+
+    # what killed runs left half-committed comes first, once per folder
+    for folder in dict.fromkeys(f for job in transfer_jobs for f in (job.folder,
+                                                                     job.folder / job.clip)):
+        finish_interrupted(folder, report)
     redo_corr = {job.target: force or not up_to_date(job) for job in corr_jobs}
     todo_corr = [job for job in corr_jobs if redo_corr[job.target]]
     todo = [job for job in transfer_jobs

@@ -64,7 +64,7 @@ from .io.commit import (
     refuse_early,
     result_for,
 )
-from .poses import SourcePoses, read_poses, scaled_poses
+from .poses import SourcePoses, evenly_spaced, read_poses, scaled_poses
 from .progress import Progress
 from .settings import (
     PAGE_FRAMES,
@@ -124,9 +124,10 @@ def _timed(report: Report, step: str) -> Iterator[None]:
     report.timings[step] = report.timings.get(step, 0.0) + time.perf_counter() - t0
 
 
-def _finish_interrupted(out_dir: Path, report: Report) -> None:
+def finish_interrupted(out_dir: Path, report) -> None:
     """Before a command reads or writes its output folder: finish the commit a killed run
-    left there half done (:func:`~deftransfer.io.commit.finish_interrupted_commits`)."""
+    left there half done (:func:`~deftransfer.io.commit.finish_interrupted_commits`),
+    with a note in ``report.notes`` (a :class:`Report`'s or a batch's)."""
     done = finish_interrupted_commits(out_dir)
     if done:
         report.notes.append(f"{out_dir}: finished putting in place {len(done)} files of an "
@@ -209,7 +210,7 @@ def run_correspond(
     progress = Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
-    _finish_interrupted(out_dir, report)
+    finish_interrupted(out_dir, report)
     with _timed(report, "load"):
         source = source_path if isinstance(source_path, Mesh) else read_mesh(source_path)
         target = target_path if isinstance(target_path, Mesh) else read_mesh(target_path)
@@ -369,7 +370,7 @@ def run_markers(
 
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
-    _finish_interrupted(out_dir, report)
+    finish_interrupted(out_dir, report)
     t0 = time.perf_counter()
     source, target = read_mesh(source_path), read_mesh(target_path)
     M = None
@@ -478,11 +479,11 @@ def run_transfer(
     out_dir = Path(out_dir)
     obj_dir = out_dir if name is None else out_dir / name
     report = Report(out_dir=out_dir)
-    _finish_interrupted(out_dir, report)  # before correspondence.npz is read from there
+    finish_interrupted(out_dir, report)  # before correspondence.npz is read from there
     if isinstance(correspondence, (str, os.PathLike)):  # and from the folder it is in
-        _finish_interrupted(Path(correspondence).parent, report)
+        finish_interrupted(Path(correspondence).parent, report)
     if obj_dir != out_dir:
-        _finish_interrupted(obj_dir, report)
+        finish_interrupted(obj_dir, report)
     writers = output_formats(formats)
     with _timed(report, "load"):
         stored = _given_correspondence(correspondence, out_dir)
@@ -703,9 +704,7 @@ def page_sample(count: int) -> np.ndarray:
     >>> page_sample(4).tolist(), len(page_sample(2000)), page_sample(2000)[[0, -1]].tolist()
     ([0, 1, 2, 3], 200, [0, 1999])
     """
-    if count <= PAGE_FRAMES:
-        return np.arange(count)
-    return np.unique(np.linspace(0, count - 1, PAGE_FRAMES).round().astype(np.int64))
+    return evenly_spaced(count, PAGE_FRAMES)
 
 
 def _posed_header(
@@ -811,7 +810,7 @@ def run_config(
     and ``shapes`` (see :func:`run_transfer`) override the config's ``output:`` section.
     """
     finished = Report(out_dir=Path(out_dir))
-    _finish_interrupted(Path(out_dir), finished)
+    finish_interrupted(Path(out_dir), finished)
     config = read_config(config_path)
     source_poses = config.source_poses or _source_shape_keys(
         config.source_reference, f"{config.path}: source.poses is empty")
@@ -869,7 +868,7 @@ def run_view(out_dir: str | os.PathLike) -> Report:
         The folder has no ``index.html``.
     """
     report = Report(out_dir=Path(out_dir))
-    _finish_interrupted(report.out_dir, report)
+    finish_interrupted(report.out_dir, report)
     index = report.out_dir.resolve() / "index.html"
     if not index.is_file():
         raise ConfigError(
@@ -1032,7 +1031,7 @@ def run_blender_addon(out_dir: str | os.PathLike) -> Report:
 
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
-    _finish_interrupted(out_dir, report)
+    finish_interrupted(out_dir, report)
     with Staging() as stage:
         stage.add(out_dir / ZIP_NAME, addon_zip_bytes(), replaces=is_addon_zip)
         report.files = stage.commit()

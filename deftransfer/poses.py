@@ -33,9 +33,19 @@ def pose_scale_sample(count: int) -> np.ndarray:
     >>> pose_scale_sample(3).tolist(), pose_scale_sample(1000)[[0, 1, -1]].tolist()
     ([0, 1, 2], [0, 16, 999])
     """
-    if count <= POSE_SCALE_SAMPLE:
+    return evenly_spaced(count, POSE_SCALE_SAMPLE)
+
+
+def evenly_spaced(count: int, k: int) -> np.ndarray:
+    """Indices of ``k`` of ``count`` items, evenly spaced with the first and the last
+    (all of them when ``count <= k``).
+
+    >>> evenly_spaced(3, 5).tolist(), evenly_spaced(10, 4).tolist()
+    ([0, 1, 2], [0, 3, 6, 9])
+    """
+    if count <= k:
         return np.arange(count)
-    return np.unique(np.linspace(0, count - 1, POSE_SCALE_SAMPLE).round().astype(np.int64))
+    return np.unique(np.linspace(0, count - 1, k).round().astype(np.int64))
 
 
 def pose_scale_estimate(V_reference: np.ndarray, F: np.ndarray,

@@ -399,12 +399,18 @@ class Staging:
             self._folder(path)
             self._last[path] = (last, replaces)
             return
-        fd, tmp = self._folder(path).new_file(path.name)
+        fd, tmp = self._new_temp(path, replaces)
         write_synced(fd, data, path)
+
+    def _new_temp(self, path: Path, replaces: Replaces | None) -> tuple[int, Path]:
+        """A new temporary file for ``path`` in its staging folder, staged in place of an
+        earlier one (removed); its descriptor and path."""
+        fd, tmp = self._folder(path).new_file(path.name)
         old = self._temps.pop(path, None)
         if old is not None:
             old[0].unlink(missing_ok=True)
         self._temps[path] = (tmp, replaces)
+        return fd, tmp
 
     def open(self, path: str | os.PathLike, *, replaces: Replaces | None = None) -> StagedFile:
         """A file to write ``path``'s content into a part at a time (a long result); it
@@ -412,12 +418,8 @@ class Staging:
         commit), and must be closed (which flushes it to disk) before the commit."""
         path = Path(path)
         self.check(path, replaces)
-        fd, tmp = self._folder(path).new_file(path.name)
-        old = self._temps.pop(path, None)
-        if old is not None:
-            old[0].unlink(missing_ok=True)
+        fd, tmp = self._new_temp(path, replaces)
         staged = StagedFile(fd, tmp, path)
-        self._temps[path] = (tmp, replaces)
         self._open[path] = staged
         return staged
 

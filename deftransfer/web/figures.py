@@ -48,9 +48,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..validate import checked_rotation
+from ..errors import MarkerError
+from ..validate import checked_faces, checked_index_pairs, checked_rotation, checked_vertices
 
 __all__ = [
+    "page_faces",
+    "page_markers",
+    "page_vertices",
     "COLOR_RANGE",
     "DATA_NAMES",
     "FONT",
@@ -132,6 +136,23 @@ def plot_coords(V: np.ndarray) -> np.ndarray:
     [3.0, 1.0, 2.0]
     """
     return np.ascontiguousarray(V[..., PLOT_AXES])
+
+
+def page_vertices(V: np.ndarray, name: str) -> np.ndarray:
+    """Checked vertices ``V`` (:func:`~deftransfer.validate.checked_vertices`) as a page
+    draws them: float32."""
+    return checked_vertices(V, name, np.float32)
+
+
+def page_faces(F: np.ndarray, n: int, name: str) -> np.ndarray:
+    """Checked triangles of ``n`` vertices, as compact as a page can take them."""
+    return compact_faces(checked_faces(F, n, name), n)
+
+
+def page_markers(markers: np.ndarray | None, n_source: int, n_target: int) -> np.ndarray:
+    """Checked ``(source vertex, target vertex)`` marker pairs of a page, (k, 2)."""
+    return checked_index_pairs(markers, (n_source, n_target), "markers", MarkerError,
+                               ("source vertex", "target vertex"))
 
 
 def frame_rotation(frame: np.ndarray | None) -> np.ndarray | None:

@@ -35,8 +35,8 @@ from html import escape
 
 import numpy as np
 
-from ..errors import CorrespondenceError, MarkerError, MeshError, PoseError
-from ..validate import checked_faces, checked_index_pairs, checked_vertices
+from ..errors import CorrespondenceError, MeshError, PoseError
+from ..validate import checked_index_pairs
 from . import figures as fg
 from .shell import DIV_ID, figure_dict, fill, plot_page
 from .site import relative_link
@@ -47,19 +47,6 @@ __all__ = ["animation_html", "blendshapes_html", "correspondence_html", "pose_ht
 FRAME_MS = 700
 #: The frame-rate box accepts up to this many poses per second.
 MAX_FPS = 120
-
-
-def _vertices(V: np.ndarray, name: str) -> np.ndarray:
-    return checked_vertices(V, name, np.float32)
-
-
-def _faces(F: np.ndarray, n: int, name: str) -> np.ndarray:
-    return fg.compact_faces(checked_faces(F, n, name), n)
-
-
-def _markers(markers: np.ndarray | None, n_source: int, n_target: int) -> np.ndarray:
-    return checked_index_pairs(markers, (n_source, n_target), "markers", MarkerError,
-                               ("source vertex", "target vertex"))
 
 
 def _page(kind: str, title: str, data: list[dict], layout: dict) -> str:
@@ -146,13 +133,13 @@ def correspondence_html(
     (:func:`~deftransfer.web.figures.correspondence_vertex_colors`), so hovering shows
     the vertex under the cursor, not a triangle number.
     """
-    Vs = _vertices(V_source_deformed, "V_source_deformed")
-    Fs = _faces(F_source, len(Vs), "F_source")
-    Vt = _vertices(V_target, "V_target")
-    Ft = _faces(F_target, len(Vt), "F_target")
+    Vs = fg.page_vertices(V_source_deformed, "V_source_deformed")
+    Fs = fg.page_faces(F_source, len(Vs), "F_source")
+    Vt = fg.page_vertices(V_target, "V_target")
+    Ft = fg.page_faces(F_target, len(Vt), "F_target")
     pairs = checked_index_pairs(pairs, (len(Fs), len(Ft)), "pairs", CorrespondenceError,
                                 ("source triangle", "target triangle"))
-    markers = _markers(markers, len(Vs), len(Vt))
+    markers = fg.page_markers(markers, len(Vs), len(Vt))
     R = fg.frame_rotation(frame)
     Ps, Pt = fg.plot_coords(fg.turned(Vs, R)), fg.plot_coords(fg.turned(Vt, R))
     side = fg.Side([Ps], [Pt])
@@ -326,10 +313,10 @@ def pose_html(
     MeshError, MarkerError
         If an array has the wrong shape or an index is out of range.
     """
-    Vs = _vertices(V_source, "V_source")
-    Fs = _faces(F_source, len(Vs), "F_source")
-    Vt = _vertices(V_target, "V_target")
-    Ft = _faces(F_target, len(Vt), "F_target")
+    Vs = fg.page_vertices(V_source, "V_source")
+    Fs = fg.page_faces(F_source, len(Vs), "F_source")
+    Vt = fg.page_vertices(V_target, "V_target")
+    Ft = fg.page_faces(F_target, len(Vt), "F_target")
     R = fg.frame_rotation(frame)
     Ps, Pt = fg.plot_coords(Vs), fg.plot_coords(fg.turned(Vt, R))
     side = fg.Side([Ps], [Pt])
@@ -345,7 +332,7 @@ def pose_html(
     subtitle = (f"source (left) {len(Vs):,} vertices, {fg.count(len(Fs), 'triangle')}; "
                 f"target (right) {len(Vt):,} vertices, {fg.count(len(Ft), 'triangle')}")
     if markers is not None:
-        markers = _markers(markers, len(Vs), len(Vt))
+        markers = fg.page_markers(markers, len(Vs), len(Vt))
         labels = fg.marker_labels(markers)
         Ms = Ps[markers[:, 0]]
         data += [
@@ -428,8 +415,8 @@ def animation_html(
             raise PoseError(f"fps: expected a frame rate above 0 and up to {MAX_FPS}, got {fps}")
         frame_ms = 1000.0 / fps
     S, T, names = _animation_input(source_frames, target_frames, names)
-    Fs = _faces(F_source, S.shape[1], "F_source")
-    Ft = _faces(F_target, T.shape[1], "F_target")
+    Fs = fg.page_faces(F_source, S.shape[1], "F_source")
+    Ft = fg.page_faces(F_target, T.shape[1], "F_target")
     R = fg.frame_rotation(frame)
     S, T = fg.plot_coords(S), fg.plot_coords(fg.turned(T, R))
     side = fg.Side([S], [T])
@@ -479,8 +466,8 @@ def _animation_input(source_frames, target_frames, names) -> tuple[np.ndarray, n
             f"animation: {len(S)} source frames, {len(T)} target frames and {len(names)} "
             "names; expected the same number (at least 1) of each"
         )
-    S = _vertices(S.reshape(-1, 3), "source_frames").reshape(S.shape)
-    T = _vertices(T.reshape(-1, 3), "target_frames").reshape(T.shape)
+    S = fg.page_vertices(S.reshape(-1, 3), "source_frames").reshape(S.shape)
+    T = fg.page_vertices(T.reshape(-1, 3), "target_frames").reshape(T.shape)
     return S, T, _unique(names)
 
 
@@ -590,14 +577,14 @@ def blendshapes_html(
     ValueError
         If a link is not a relative file path.
     """
-    V = _vertices(V_target, "V_target")
-    F = _faces(F_target, len(V), "F_target")
+    V = fg.page_vertices(V_target, "V_target")
+    F = fg.page_faces(F_target, len(V), "F_target")
     S = np.asarray(shapes)
     names = [str(n) for n in names]
     if S.ndim != 3 or S.shape[1:] != V.shape or len(S) != len(names) or not len(S):
         raise PoseError(f"shapes: expected a (P, {len(V)}, 3) array and P names (P >= 1), "
                         f"got shape {S.shape} and {len(names)} names")
-    S = _vertices(S.reshape(-1, 3), "shapes").reshape(S.shape)
+    S = fg.page_vertices(S.reshape(-1, 3), "shapes").reshape(S.shape)
     R = fg.frame_rotation(frame)
     P0 = fg.plot_coords(fg.turned(V, R)).astype(np.float32)
     D = (fg.plot_coords(fg.turned(S, R)).astype(np.float32) - P0[None]).astype("<f4")

@@ -31,8 +31,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..errors import MarkerError, MeshError
-from ..validate import checked_faces, checked_index_pairs, checked_vertices
+from ..errors import MeshError
 from . import figures as fg
 from .shell import DIV_ID, Markup, figure_dict, fill, fill_each, plot_page
 
@@ -93,12 +92,11 @@ def markers_html(
     MeshError, MarkerError
         If an array has the wrong shape or an index is out of range.
     """
-    Vs = checked_vertices(V_source, "V_source", np.float32)
-    Fs = fg.compact_faces(checked_faces(F_source, len(Vs), "F_source"), len(Vs))
-    Vt = checked_vertices(V_target, "V_target", np.float32)
-    Ft = fg.compact_faces(checked_faces(F_target, len(Vt), "F_target"), len(Vt))
-    M = checked_index_pairs(markers, (len(Vs), len(Vt)), "markers", MarkerError,
-                            ("source vertex", "target vertex"))
+    Vs = fg.page_vertices(V_source, "V_source")
+    Fs = fg.page_faces(F_source, len(Vs), "F_source")
+    Vt = fg.page_vertices(V_target, "V_target")
+    Ft = fg.page_faces(F_target, len(Vt), "F_target")
+    M = fg.page_markers(markers, len(Vs), len(Vt))
     mirror = None
     if mirror_source is not None and mirror_target is not None:
         mirror = {"source": _mirror(mirror_source, len(Vs), "mirror_source"),
