@@ -376,7 +376,10 @@ class Staging:
             missing = [p for p in (folder, *folder.parents) if not p.exists()]
             folder_for(path)
             self._made += [p for p in reversed(missing) if p not in self._made]
-            staging = self._staging[folder] = StagingFolder(folder)
+            # (a signal between the folder's creation and its entry here would leave it
+            # behind, unknown to the clean-up of this run: hold signals for both)
+            with _signals_held():
+                staging = self._staging[folder] = StagingFolder(folder)
         return staging
 
     def add(self, path: str | os.PathLike, data: bytes | None, writer: Any = None, *,
