@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ConfigError, DeftransferError, DeftransferWarning
+from .errors import ConfigError, DeftransferError, DeftransferWarning, caught_warnings
 from .io import CORRESPONDENCE_NAME, Staging
 from .io.batch_record import batch_record_bytes, comparable, read_batch_record, record_path
 from .io.manifest import Manifest, read_manifest
@@ -160,47 +160,26 @@ def batch_jobs(manifest: Manifest, out_dir: str | os.PathLike
     return corr, transfers
 
 
-def up_to_date(job: CorrespondenceJob | TransferJob) -> bool:
-    """True if the job's result is finished and current: its record names the same job,
-    its files are there with the recorded sizes, and no input is newer than the record."""
+def current_record(job: CorrespondenceJob | TransferJob) -> dict | None:
+    """The record of the job's result if that result is finished and current (the record
+    names the same job, its files are there with the recorded sizes, and no input is
+    newer than the record), else None."""
     name = job.clip if isinstance(job, TransferJob) else CORRESPONDENCE_ROW
     path = record_path(job.folder, name)
     record = read_batch_record(path)
     if record is None or record["job"] != comparable(job.description()):
-        return False
+        return None
     try:
         made = path.stat().st_mtime_ns
         if any((job.folder / f).stat().st_size != size for f, size in record["files"].items()):
-            return False
-        return all(p.stat().st_mtime_ns <= made for p in job.inputs())
+            return None
+        return record if all(p.stat().st_mtime_ns <= made for p in job.inputs()) else None
     except OSError:  # a file gone: redo it (a missing input is then reported by the task)
-        return False
-
-
-def recorded_frames(job: TransferJob) -> int:
-    """The number of frames the record of ``job``'s result gives (0 without one)."""
-    record = read_batch_record(record_path(job.folder, job.clip)) or {}
-    frames = record.get("frames", 0)
-    return frames if isinstance(frames, int) else 0
+        return None
 
 
 # --------------------------------------------------------------------------------------
 # Tasks (run on the workers)
-
-
-@contextlib.contextmanager
-def _caught() -> Iterator[list[str]]:
-    """The DeftransferWarnings of the block, as messages for the client (a worker's
-    stderr is nobody's); other warnings are warned again as they came."""
-    messages: list[str] = []
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", DeftransferWarning)
-        yield messages
-    for w in caught:
-        if issubclass(w.category, DeftransferWarning):
-            messages.append(str(w.message))
-        else:
-            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
 
 
 def _commit_record(folder: Path, name: str, job: dict, files: list[Path], frames: int) -> None:
@@ -216,25 +195,14 @@ def correspondence_task(job: CorrespondenceJob) -> Outcome:
     """Compute and commit a target's correspondence (a worker's task)."""
     from .pipeline import run_correspond
 
-    t0 = time.perf_counter()
-    with _caught() as caught:
-        try:
-            with Staging([("manifest", job.manifest)]) as stage:
-                report, _ = run_correspond(
-                    job.source, job.reference,
-                    job.markers_path if job.markers_path else job.markers,
-                    out_dir=job.folder, settings=job.settings, html=False, quiet=True,
-                    markers_name=job.markers_name, shared=stage)
-                files = stage.commit()
-            _commit_record(job.folder, CORRESPONDENCE_ROW, job.description(), files, 0)
-        except DeftransferError as err:
-            failed = str(err)
-        else:
-            failed = ""
-    return Outcome(target=job.target, clip=CORRESPONDENCE_ROW,
-                   status="failed" if failed else "done", seconds=time.perf_counter() - t0,
-                   error=failed, notes=() if failed else tuple(report.notes),
-                   warnings=tuple(caught))
+    def run(stage: Staging):
+        report, _ = run_correspond(
+            job.source, job.reference, job.markers_path if job.markers_path else job.markers,
+            out_dir=job.folder, settings=job.settings, html=False, quiet=True,
+            markers_name=job.markers_name, shared=stage)
+        return report, 0
+
+    return _committed(job, CORRESPONDENCE_ROW, run)
 
 
 def transfer_task(job: TransferJob, correspondence: Outcome) -> Outcome:
@@ -245,26 +213,36 @@ def transfer_task(job: TransferJob, correspondence: Outcome) -> Outcome:
     if correspondence.failed:
         return Outcome(target=job.target, clip=job.clip, status="not run",
                        error="its target's correspondence failed")
+
+    def run(stage: Staging):
+        report, _ = run_transfer(
+            job.poses, out_dir=job.folder, correspondence=job.correspondence,
+            pose_scale=job.pose_scale, html=False, quiet=True, shared=stage,
+            constraints=job.constraints, formats=job.formats, fps=job.fps, shapes=job.shapes,
+            name=job.clip, keep_results=False)
+        return report, int(report.counts["poses"])
+
+    return _committed(job, job.clip, run)
+
+
+def _committed(job: CorrespondenceJob | TransferJob, row: str, run) -> Outcome:
+    """Run a pipeline command into one staging (``run(stage) -> (report, frames)``),
+    commit its files, then their record; the outcome says how it went, with the
+    command's warnings and notes."""
     t0 = time.perf_counter()
-    frames = 0
-    with _caught() as caught:
+    frames, failed, notes = 0, "", ()
+    with caught_warnings() as caught:
         try:
             with Staging([("manifest", job.manifest)]) as stage:
-                report, _ = run_transfer(
-                    job.poses, out_dir=job.folder, correspondence=job.correspondence,
-                    pose_scale=job.pose_scale, html=False, quiet=True, shared=stage,
-                    constraints=job.constraints, formats=job.formats, fps=job.fps,
-                    shapes=job.shapes, name=job.clip, keep_results=False)
+                report, frames = run(stage)
                 files = stage.commit()
-            frames = int(report.counts["poses"])
-            _commit_record(job.folder, job.clip, job.description(), files, frames)
+            _commit_record(job.folder, row, job.description(), files, frames)
+            notes = tuple(report.notes)
         except DeftransferError as err:
-            failed = str(err)
-        else:
-            failed = ""
-    return Outcome(target=job.target, clip=job.clip, status="failed" if failed else "done",
+            failed, frames = str(err), 0
+    return Outcome(target=job.target, clip=row, status="failed" if failed else "done",
                    frames=frames, seconds=time.perf_counter() - t0, error=failed,
-                   notes=() if failed else tuple(report.notes), warnings=tuple(caught))
+                   notes=notes, warnings=tuple(caught))
 
 
 # --------------------------------------------------------------------------------------
@@ -322,7 +300,7 @@ def run_batch(
     """``deftransfer batch``: run a manifest's correspondences and transfers on Dask.
 
     The manifest is read and checked first (nothing runs if it is wrong). Results
-    that are up to date (:func:`up_to_date`) are skipped unless ``force``; a cluster
+    that are up to date (:func:`current_record`) are skipped unless ``force``; a cluster
     is started (or reached) only if something is left to do. A task that fails
     (a bad clip) is a failed row of the report, with its one-line error, and the
     others go on; the transfers of a target whose correspondence failed are not run.
@@ -347,18 +325,24 @@ def run_batch(
     for folder in dict.fromkeys(f for job in transfer_jobs for f in (job.folder,
                                                                      job.folder / job.clip)):
         finish_interrupted(folder, report)
-    redo_corr = {job.target: force or not up_to_date(job) for job in corr_jobs}
-    todo_corr = [job for job in corr_jobs if redo_corr[job.target]]
-    todo = [job for job in transfer_jobs
-            if redo_corr[job.target] or force or not up_to_date(job)]
-    skipped = {(job.target, CORRESPONDENCE_ROW) for job in corr_jobs if job not in todo_corr}
-    skipped |= {(job.target, job.clip) for job in transfer_jobs if job not in todo}
-    outcomes: dict[tuple[str, str], Outcome] = {
-        (job.target, job.clip): Outcome(target=job.target, clip=job.clip, status="up to date",
-                                        frames=recorded_frames(job))
-        for job in transfer_jobs if (job.target, job.clip) in skipped}
-    outcomes |= {key: Outcome(target=key[0], clip=key[1], status="up to date")
-                 for key in skipped if key[1] == CORRESPONDENCE_ROW}
+    outcomes: dict[tuple[str, str], Outcome] = {}
+    todo_corr, todo = [], []
+    for job in corr_jobs:
+        if force or current_record(job) is None:
+            todo_corr.append(job)
+        else:
+            outcomes[(job.target, CORRESPONDENCE_ROW)] = Outcome(
+                target=job.target, clip=CORRESPONDENCE_ROW, status="up to date")
+    redone = {job.target for job in todo_corr}
+    for job in transfer_jobs:
+        record = None if force or job.target in redone else current_record(job)
+        if record is None:
+            todo.append(job)
+        else:
+            frames = record.get("frames", 0)
+            outcomes[(job.target, job.clip)] = Outcome(
+                target=job.target, clip=job.clip, status="up to date",
+                frames=frames if isinstance(frames, int) else 0)
     if todo_corr or todo:
         with dask_client(workers, scheduler) as client:
             report.workers = len(client.scheduler_info()["workers"])

@@ -7,8 +7,11 @@ these and nothing else; any other exception is a bug and keeps its traceback.
 
 from __future__ import annotations
 
+import contextlib
 import re
 import reprlib
+import warnings
+from collections.abc import Iterator
 
 # Characters that would act on a terminal or reorder text instead of showing:
 # C0 and C1 controls (escape sequences, carriage return, newline, tab), DEL,
@@ -136,3 +139,27 @@ class DeftransferWarning(UserWarning):
     def __str__(self) -> str:
         return printable(super().__str__())
 
+
+
+@contextlib.contextmanager
+def caught_warnings() -> Iterator[list[str]]:
+    """Collect the block's :class:`DeftransferWarning` messages, each time one is warned,
+    for a caller that shows them itself (a batch's summary, Blender's report); any other
+    warning is warned again as it came.
+
+    Examples
+    --------
+    >>> with caught_warnings() as messages:
+    ...     warnings.warn(DeftransferWarning("pose 3 is still"))
+    >>> messages
+    ['pose 3 is still']
+    """
+    messages: list[str] = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DeftransferWarning)
+        yield messages
+    for w in caught:
+        if issubclass(w.category, DeftransferWarning):
+            messages.append(str(w.message))
+        else:  # not ours: pass it on
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)

@@ -17,13 +17,12 @@ import os
 import shutil
 import subprocess
 import tempfile
-import warnings
 from pathlib import Path
 
 import numpy as np
 
 from deftransfer import __version__
-from deftransfer.errors import DeftransferError, DeftransferWarning
+from deftransfer.errors import DeftransferError, caught_warnings
 from deftransfer.io import (
     CORRESPONDENCE_NAME,
     markers_yaml,
@@ -87,11 +86,11 @@ class LibraryEngine:
         """Write ``folder/correspondence.npz``; warnings and notes go to ``messages``."""
         from deftransfer.pipeline import run_correspond
 
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", DeftransferWarning)
+        with caught_warnings() as caught:
             report, _ = run_correspond(source, target, markers, out_dir=folder, html=False,
                                        markers_name=MARKERS_NAME)
-        _caught_into(caught, messages)
+        for warning in caught:
+            messages.warning(warning)
         for note in report.notes:
             messages.info(note)
         c = report.counts
@@ -107,22 +106,14 @@ class LibraryEngine:
         from deftransfer.pipeline import transfer_arrays
 
         stored = load_correspondence(folder / CORRESPONDENCE_NAME)
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", DeftransferWarning)
+        with caught_warnings() as caught:
             report, results = transfer_arrays(stored, V_poses, shapes=shapes,
                                               where="the source's poses")
-        _caught_into(caught, messages)
+        for warning in caught:
+            messages.warning(warning)
         for note in report.notes:
             messages.info(note)
         return results
-
-
-def _caught_into(caught: list[warnings.WarningMessage], messages: Messages) -> None:
-    for w in caught:
-        if issubclass(w.category, DeftransferWarning):
-            messages.warning(str(w.message))
-        else:  # not ours: pass it on
-            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
 
 
 class ExecutableEngine:
