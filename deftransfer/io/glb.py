@@ -772,6 +772,17 @@ def _glb_file(path: str | os.PathLike, error: type[DeftransferError],
     return path, data, doc, binary
 
 
+def _welded_mesh(doc: dict, binary: bytes, path: Path
+                 ) -> tuple[_Instance, np.ndarray, np.ndarray]:
+    """The scene's one mesh of a glb (no morph targets read), the mesh vertex of each of
+    its glTF vertices (welded) and the mesh vertices' positions in the scene frame:
+    what :func:`read_glb` reads and :func:`glb_template` checks against."""
+    inst = _read_instance(doc, binary, path, MeshError, morphs=False)
+    vertex = _welded(inst, path, MeshError)
+    n = int(vertex.max(initial=-1)) + 1
+    return inst, vertex, world_positions(inst.matrix, inst.local[_first_of(vertex, n)])
+
+
 def read_glb(path: str | os.PathLike) -> Mesh:
     """The mesh of a glb file: its scene's one mesh (see :func:`_mesh_node`), welded.
 
@@ -788,8 +799,7 @@ def read_glb(path: str | os.PathLike) -> Mesh:
         no triangles, or an accessor this reader cannot decode.
     """
     path, data, doc, binary = _glb_file(path, MeshError, "mesh")
-    inst = _read_instance(doc, binary, path, MeshError, morphs=False)
-    vertex = _welded(inst, path, MeshError)
+    inst, vertex, V = _welded_mesh(doc, binary, path)
     F = vertex[inst.triangles]
     if np.linalg.det(inst.matrix[:3, :3]) < 0:
         # A mirroring transform turns the winding (glTF: clockwise is the front then):
@@ -797,8 +807,6 @@ def read_glb(path: str | os.PathLike) -> Mesh:
         F = F[:, [0, 2, 1]]
     if not len(F):
         raise MeshError(f"{path}: its mesh has no triangles; deftransfer needs a surface mesh")
-    n = int(vertex.max()) + 1
-    V = world_positions(inst.matrix, inst.local[_first_of(vertex, n)])
     return Mesh(V, F, path=path, faces_digest=hashlib.sha1(F.astype("<i8").tobytes()).hexdigest(),
                 sha256=hashlib.sha256(data).hexdigest())
 
@@ -979,11 +987,8 @@ def glb_template(mesh: Mesh) -> GlbTemplate | None:
     if path is None or mesh.layout is not None or Path(path).suffix.lower() != ".glb":
         return None
     path, _, doc, binary = _glb_file(path, MeshError, "mesh")
-    inst = _read_instance(doc, binary, path, MeshError, morphs=False)
-    vertex = _welded(inst, path, MeshError)
-    n = int(vertex.max()) + 1
-    if n != len(mesh.V) or not np.array_equal(
-            world_positions(inst.matrix, inst.local[_first_of(vertex, n)]), mesh.V):
+    inst, vertex, V = _welded_mesh(doc, binary, path)
+    if V.shape != mesh.V.shape or not np.array_equal(V, mesh.V):
         raise MeshError(f"{path}: its mesh is not the target read before; run deftransfer "
                         "correspond again")
     if len(doc.get("buffers", [])) > 1 or any("uri" in b for b in doc.get("buffers", [])):
