@@ -52,9 +52,6 @@ from ..errors import MarkerError
 from ..validate import checked_faces, checked_index_pairs, checked_rotation, checked_vertices
 
 __all__ = [
-    "page_faces",
-    "page_markers",
-    "page_vertices",
     "COLOR_RANGE",
     "DATA_NAMES",
     "FONT",
@@ -88,9 +85,13 @@ __all__ = [
     "marker_trace",
     "mesh_trace",
     "own_scene",
+    "page_faces",
+    "page_markers",
+    "page_vertices",
     "plot_coords",
     "scene",
     "turned",
+    "unmatched_triangles",
     "vertex_hover",
 ]
 
@@ -578,25 +579,43 @@ def correspondence_colors(
     >>> tgt[1] == src[1], tgt[0], unmatched.tolist()
     (True, '#ff00ff', [True, False])
     """
-    V = np.asarray(V_source_deformed, dtype=np.float64)
-    F_source = np.asarray(F_source)
-    m_t = len(F_target)
-    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    V, rgb_s, rgb_t, counts = _paired_colors(V_source_deformed, F_source, len(F_target), pairs)
+    unmatched = counts == 0
+    target = np.array(hex_colors(rgb_t), dtype=object)
+    target[unmatched] = unmatched_color
+    return hex_colors(rgb_s), target.tolist(), unmatched
+
+
+def unmatched_triangles(pairs: np.ndarray, m_t: int) -> np.ndarray:
+    """(m_t,) bool: True for target triangles in no ``(source, target)`` pair."""
+    return np.bincount(np.asarray(pairs, np.int64).reshape(-1, 2)[:, 1], minlength=m_t) == 0
+
+
+def _box(V: np.ndarray, F_source: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The corner and the sides (1 where flat) of the box of the source's centroids."""
     centroids = V[F_source].mean(axis=1)
     lo, hi = centroids.min(0), centroids.max(0)
-    t = (centroids - lo) / np.where(hi > lo, hi - lo, 1.0)
-    rgb_s = COLOR_RANGE[0] + (COLOR_RANGE[1] - COLOR_RANGE[0]) * t
+    return lo, np.where(hi > lo, hi - lo, 1.0)
+
+
+def _box_colors(t: np.ndarray) -> np.ndarray:
+    """RGB of positions ``t`` in the unit box, within COLOR_RANGE."""
+    return COLOR_RANGE[0] + (COLOR_RANGE[1] - COLOR_RANGE[0]) * t
+
+
+def _paired_colors(V_source_deformed, F_source, m_t: int, pairs):
+    """The source (as float), the RGB of every source triangle (its centroid in the
+    centroids' box), the mean RGB of the source triangles paired with every target
+    triangle (0 for none) and their count."""
+    V = np.asarray(V_source_deformed, dtype=np.float64)
+    F_source = np.asarray(F_source)
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    lo, span = _box(V, F_source)
+    rgb_s = _box_colors((V[F_source].mean(axis=1) - lo) / span)
     counts = np.bincount(pairs[:, 1], minlength=m_t).astype(np.float64)
-    sums = np.stack(
-        [np.bincount(pairs[:, 1], weights=rgb_s[pairs[:, 0], c], minlength=m_t) for c in range(3)],
-        axis=1,
-    )
-    unmatched = counts == 0
-    rgb_t = sums / np.maximum(counts, 1.0)[:, None]
-    target = hex_colors(rgb_t)
-    for f in np.flatnonzero(unmatched):
-        target[f] = unmatched_color
-    return hex_colors(rgb_s), target, unmatched
+    sums = np.stack([np.bincount(pairs[:, 1], weights=rgb_s[pairs[:, 0], c], minlength=m_t)
+                     for c in range(3)], axis=1)
+    return V, rgb_s, sums / np.maximum(counts, 1.0)[:, None], counts
 
 
 def correspondence_vertex_colors(
@@ -627,30 +646,18 @@ def correspondence_vertex_colors(
     >>> tgt[3] != '#ff00ff', tgt[0] == tgt[2] == '#ff00ff'
     (True, True)
     """
-    V = np.asarray(V_source_deformed, dtype=np.float64)
-    F_source = np.asarray(F_source)
     F_target = np.asarray(F_target, np.int64)
-    m_t = len(F_target)
-    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-    centroids = V[F_source].mean(axis=1)
-    lo, hi = centroids.min(0), centroids.max(0)
-    t = np.clip((V - lo) / np.where(hi > lo, hi - lo, 1.0), 0.0, 1.0)
-    rgb_v = COLOR_RANGE[0] + (COLOR_RANGE[1] - COLOR_RANGE[0]) * t
-    tc = (V[F_source] - lo) / np.where(hi > lo, hi - lo, 1.0)
-    rgb_f = COLOR_RANGE[0] + (COLOR_RANGE[1] - COLOR_RANGE[0]) * tc.mean(axis=1)
-    counts = np.bincount(pairs[:, 1], minlength=m_t).astype(np.float64)
-    face = np.stack([np.bincount(pairs[:, 1], weights=rgb_f[pairs[:, 0], c], minlength=m_t)
-                     for c in range(3)], axis=1) / np.maximum(counts, 1.0)[:, None]
+    V, _, face, counts = _paired_colors(V_source_deformed, F_source, len(F_target), pairs)
+    lo, span = _box(V, F_source)
+    rgb_v = _box_colors(np.clip((V - lo) / span, 0.0, 1.0))
     matched = counts > 0
     corners = F_target[matched].ravel()
     weight = np.bincount(corners, minlength=n_target).astype(np.float64)
     sums = np.stack([np.bincount(corners, weights=np.repeat(face[matched, c], 3),
                                  minlength=n_target) for c in range(3)], axis=1)
     rgb_t = sums / np.maximum(weight, 1.0)[:, None]
-    target = hex_colors(rgb_t)
-    bad = np.zeros(n_target, bool)
+    target = np.array(hex_colors(rgb_t), dtype=object)
+    bad = weight == 0
     bad[F_target[~matched].ravel()] = True
-    bad |= weight == 0
-    for v in np.flatnonzero(bad):
-        target[v] = unmatched_color
-    return hex_colors(rgb_v), target
+    target[bad] = unmatched_color
+    return hex_colors(rgb_v), target.tolist()

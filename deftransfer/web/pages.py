@@ -152,8 +152,7 @@ def correspondence_html(
         data.append(_fit_distance_trace(target_distance, Vt, Pt, Ft, side, turned=R is not None))
         views = [(label, [*shown, False]) for label, shown in views]
         views.append(("Fit distance", [False, True, True, True, False, False, True]))
-    _, _, unmatched = fg.correspondence_colors(V_source_deformed=Vs, F_source=Fs, F_target=Ft,
-                                               pairs=pairs, unmatched_color=unmatched_color)
+    unmatched = fg.unmatched_triangles(pairs, len(Ft))
     subtitle = (
         f"source {len(Vs):,} vertices, "
         f"{fg.count(len(Fs), 'triangle')}; target {len(Vt):,} vertices, "
