@@ -226,18 +226,23 @@ def transfer_task(job: TransferJob, correspondence: Outcome) -> Outcome:
 
 
 def _committed(job: CorrespondenceJob | TransferJob, row: str, run) -> Outcome:
-    """Run a pipeline command into one staging (``run(stage) -> (report, frames)``),
-    commit its files, then their record; the outcome says how it went, with the
-    command's warnings and notes."""
+    """Finish what a killed run left in the job's folders, run a pipeline command into
+    one staging (``run(stage) -> (report, frames)``), commit its files, then their
+    record; the outcome says how it went, with the command's warnings and notes."""
+    from .pipeline import finish_interrupted
+
     t0 = time.perf_counter()
     frames, failed, notes = 0, "", ()
     with caught_warnings() as caught:
         try:
+            # (again here: a worker that died in this folder's commit left it to its retry)
+            finished = finish_interrupted(job.folder, *(
+                [job.folder / job.clip] if isinstance(job, TransferJob) else []))
             with Staging([("manifest", job.manifest)]) as stage:
                 report, frames = run(stage)
                 files = stage.commit()
             _commit_record(job.folder, row, job.description(), files, frames)
-            notes = tuple(report.notes)
+            notes = (*finished, *report.notes)
         except DeftransferError as err:
             failed, frames = str(err), 0
     return Outcome(target=job.target, clip=row, status="failed" if failed else "done",
@@ -322,9 +327,8 @@ def run_batch(
     from .pipeline import finish_interrupted
 
     # what killed runs left half-committed comes first, once per folder
-    for folder in dict.fromkeys(f for job in transfer_jobs for f in (job.folder,
-                                                                     job.folder / job.clip)):
-        finish_interrupted(folder, report)
+    report.notes += finish_interrupted(*(f for job in transfer_jobs
+                                         for f in (job.folder, job.folder / job.clip)))
     outcomes: dict[tuple[str, str], Outcome] = {}
     todo_corr, todo = [], []
     for job in corr_jobs:

@@ -124,14 +124,17 @@ def _timed(report: Report, step: str) -> Iterator[None]:
     report.timings[step] = report.timings.get(step, 0.0) + time.perf_counter() - t0
 
 
-def finish_interrupted(out_dir: Path, report) -> None:
-    """Before a command reads or writes its output folder: finish the commit a killed run
-    left there half done (:func:`~deftransfer.io.commit.finish_interrupted_commits`),
-    with a note in ``report.notes`` (a :class:`Report`'s or a batch's)."""
-    done = finish_interrupted_commits(out_dir)
-    if done:
-        report.notes.append(f"{out_dir}: finished putting in place {len(done)} files of an "
-                            "earlier run that was stopped while it wrote them")
+def finish_interrupted(*folders: Path) -> list[str]:
+    """Before a command reads or writes its output folders: finish the commit a killed
+    run left half done in each (:func:`~deftransfer.io.commit.finish_interrupted_commits`);
+    returns a note per folder where there was one. A folder given twice is looked at once."""
+    notes = []
+    for folder in dict.fromkeys(Path(f) for f in folders):
+        done = finish_interrupted_commits(folder)
+        if done:
+            notes.append(f"{folder}: finished putting in place {len(done)} files of an "
+                         "earlier run that was stopped while it wrote them")
+    return notes
 
 
 @contextlib.contextmanager
@@ -202,7 +205,8 @@ def run_correspond(
 
     The meshes are OBJ files or meshes already read (a mesh from arrays, e.g. the
     Blender add-on's, corresponds as the same OBJ would). With ``shared``, outputs are
-    staged there and committed by the caller. The marker checks
+    staged there and committed by the caller, which has finished what a killed run left
+    in ``out_dir`` (:func:`finish_interrupted`). The marker checks
     (:mod:`deftransfer.diagnostics`) warn (DeftransferWarning); with ``strict`` they
     raise a MarkerError instead and nothing is written. Their notes (too few pairs to
     check), like the rotation's, go into ``Report.notes``; ``strict`` lets them pass.
@@ -210,7 +214,8 @@ def run_correspond(
     progress = Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
-    finish_interrupted(out_dir, report)
+    if shared is None:  # else the caller, who commits, has finished the folder
+        report.notes += finish_interrupted(out_dir)
     with _timed(report, "load"):
         source = source_path if isinstance(source_path, Mesh) else read_mesh(source_path)
         target = target_path if isinstance(target_path, Mesh) else read_mesh(target_path)
@@ -370,7 +375,7 @@ def run_markers(
 
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
-    finish_interrupted(out_dir, report)
+    report.notes += finish_interrupted(out_dir)
     t0 = time.perf_counter()
     source, target = read_mesh(source_path), read_mesh(target_path)
     M = None
@@ -454,7 +459,8 @@ def run_transfer(
     write one file, named after the target, for all poses. The poses are frames
     of a sequence played at ``fps`` (default 30), or with ``shapes`` independent
     shapes (blendshapes: no animation, and a page with a weight slider per shape).
-    With ``shared``, outputs are staged there and committed by the caller;
+    With ``shared``, outputs are staged there and committed by the caller, which has
+    finished what a killed run left in the folders (:func:`finish_interrupted`);
     ``pose_arrays`` are the poses already read (and checked) by the caller;
     ``fps``, the poses' frame rate when known, is the animation page's speed.
     ``solver`` and ``pair_weight`` override the correspondence's settings (neither
@@ -479,11 +485,11 @@ def run_transfer(
     out_dir = Path(out_dir)
     obj_dir = out_dir if name is None else out_dir / name
     report = Report(out_dir=out_dir)
-    finish_interrupted(out_dir, report)  # before correspondence.npz is read from there
-    if isinstance(correspondence, (str, os.PathLike)):  # and from the folder it is in
-        finish_interrupted(Path(correspondence).parent, report)
-    if obj_dir != out_dir:
-        finish_interrupted(obj_dir, report)
+    if shared is None:  # else the caller, who commits, has finished the folders
+        # (before correspondence.npz is read from there, and from the folder it is in)
+        given = [Path(correspondence).parent] if isinstance(correspondence,
+                                                            (str, os.PathLike)) else []
+        report.notes += finish_interrupted(out_dir, *given, obj_dir)
     writers = output_formats(formats)
     with _timed(report, "load"):
         stored = _given_correspondence(correspondence, out_dir)
@@ -809,8 +815,7 @@ def run_config(
     fixed, still), or all of them with ``replace_constraints``. ``formats``, ``fps``
     and ``shapes`` (see :func:`run_transfer`) override the config's ``output:`` section.
     """
-    finished = Report(out_dir=Path(out_dir))
-    finish_interrupted(Path(out_dir), finished)
+    finished = finish_interrupted(Path(out_dir))
     config = read_config(config_path)
     source_poses = config.source_poses or _source_shape_keys(
         config.source_reference, f"{config.path}: source.poses is empty")
@@ -850,7 +855,7 @@ def run_config(
         files = stage.commit()
     if not config.source_poses:
         rep_t.notes.insert(0, _shape_keys_note(source_poses[0]))
-    rep_c.notes[:0] = finished.notes
+    rep_c.notes[:0] = finished
     if any(_FAST_HINT in note for note in rep_c.notes):  # one hint for both steps
         rep_t.notes = [note for note in rep_t.notes if _FAST_HINT not in note]
     rep_c.files = [f for f in files if f.name.startswith("correspondence")]
@@ -868,7 +873,7 @@ def run_view(out_dir: str | os.PathLike) -> Report:
         The folder has no ``index.html``.
     """
     report = Report(out_dir=Path(out_dir))
-    finish_interrupted(report.out_dir, report)
+    report.notes += finish_interrupted(report.out_dir)
     index = report.out_dir.resolve() / "index.html"
     if not index.is_file():
         raise ConfigError(
@@ -1031,7 +1036,7 @@ def run_blender_addon(out_dir: str | os.PathLike) -> Report:
 
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
-    finish_interrupted(out_dir, report)
+    report.notes += finish_interrupted(out_dir)
     with Staging() as stage:
         stage.add(out_dir / ZIP_NAME, addon_zip_bytes(), replaces=is_addon_zip)
         report.files = stage.commit()
