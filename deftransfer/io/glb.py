@@ -345,41 +345,6 @@ def _glb_head(doc: dict, length: int) -> bytes:
                      text, struct.pack("<II", length, _BIN)])
 
 
-def _glb_container(doc: dict, chunks: _Chunks) -> bytes:
-    """The glb file of the JSON document ``doc`` and the binary chunk ``chunks`` (in memory)."""
-    binary = chunks.out.getvalue()
-    return _glb_head(doc, len(binary)) + binary
-
-
-class _TemplateSink:
-    """The glb of poses of a glb target (:func:`glb_template_bytes`): not streamed, the
-    poses are kept and the file is written on ``close`` (memory grows with them)."""
-
-    def __init__(self, fh: BinaryIO, name: str, header: PoseHeader,
-                 template: GlbTemplate) -> None:
-        self.fh, self.name, self.header, self.template = fh, name, header, template
-        self.count = Counter(header)
-        self.blocks: list[np.ndarray] = []
-
-    def write(self, V: np.ndarray, names: tuple[str, ...], comments: tuple[str, ...]) -> None:
-        self.count.add(V)
-        self.blocks.append(np.array(V))
-
-    def close(self) -> list[tuple[str, int]]:
-        self.count.check()
-        h = self.header
-        V = np.concatenate(self.blocks) if self.blocks else np.empty((0, *h.mesh.V.shape))
-        data = glb_template_bytes(self.template, PoseSet(
-            mesh=h.mesh, V_poses=V, names=h.names, comments=h.comments, name=h.name,
-            fps=h.fps))
-        self.fh.write(data)
-        self.fh.close()
-        return [(self.name, len(data))]
-
-    def abort(self) -> None:
-        aborted(self.fh)
-
-
 def glb_sink(new_file: NewFile, header: PoseHeader) -> Sink:
     """The streaming writer of ``<name>.glb``: the mesh with a morph target per pose
     (:func:`glb_bytes`); for a target read from a glb, :func:`glb_template_bytes` of its
@@ -1018,7 +983,16 @@ def _turned(N: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def glb_template_bytes(template: GlbTemplate, poses: PoseSet) -> bytes:
-    """The glb of ``poses`` of a glb target, in that glb's structure.
+    """The glb of ``poses`` of a glb target, in that glb's structure (see
+    :class:`_TemplateSink`, which writes it a batch of poses at a time)."""
+    name = f"{poses.name}.glb"
+    return dict(written_files(
+        lambda new_file, header: _TemplateSink(new_file(name), name, header, template),
+        poses))[name]
+
+
+class _TemplateSink:
+    """The glb of poses of a glb target, in that glb's structure.
 
     Everything in the target's glb is kept (nodes and their transforms, materials,
     textures, UVs, other meshes and animations); its mesh (the one read) gets one
@@ -1028,60 +1002,104 @@ def glb_template_bytes(template: GlbTemplate, poses: PoseSet) -> bytes:
     the object keeps its transform. The POSITION deltas are sparse where poses leave
     vertices at rest; where the file has normals, every glTF vertex's normal is
     turned as the welded mesh's vertex normal turns (hard edges stay hard). With
-    ``poses.fps``, the mesh's weights animation (if any) is replaced by the sequence's.
-    """
-    import copy
+    ``fps``, the mesh's weights animation (if any) is replaced by the sequence's.
 
-    doc = copy.deepcopy(template.doc)
-    chunks = _Chunks(io.BytesIO())
-    base = template.binary + b"\0" * (-len(template.binary) % 4)
-    chunks.out.write(base)
-    chunks.length = len(base)
-    chunks.views = doc.setdefault("bufferViews", [])
-    chunks.accessors = doc.setdefault("accessors", [])
-    mesh = poses.mesh
-    inverse = np.linalg.inv(template.matrix)
-    n = len(mesh.V)
-    rest = template.local[_first_of(template.vertex, n)]
-    N_rest = _unit(vertex_normals(rest, mesh.F, unit=False))
-    entry = doc["meshes"][template.mesh]
-    prims = entry["primitives"]
-    file_normals = {pos: (_unit(glb_accessor(doc, template.binary,
-                                             prims[ks[0]]["attributes"]["NORMAL"], mesh.path,
-                                             MeshError))
-                          if all("NORMAL" in prims[k]["attributes"] for k in ks) else None)
-                    for pos, _, _, ks in template.blocks}
-    targets: dict[int, list[dict]] = {pos: [] for pos, _, _, _ in template.blocks}
-    for V in poses.V_poses:
-        L = world_positions(inverse, V)
-        N_pose = _unit(vertex_normals(L, mesh.F, unit=False))
-        for pos, first, count, _ in template.blocks:
-            rows = template.vertex[first : first + count]
-            dV = L[rows].astype(np.float32) - template.local[first : first + count].astype(
-                np.float32)
-            target = {"POSITION": chunks.accessor(dV, "VEC3", target=_ARRAY_BUFFER,
-                                                  bounds=True, sparse=True)}
-            N0 = file_normals[pos]
-            if N0 is not None:
-                dN = _turned(N0, N_rest[rows], N_pose[rows]).astype(np.float32) - N0.astype(
+    Streamed as :class:`_GlbSink` is: the template's binary chunk, then every pose's
+    morph targets go to a scratch file as they come; ``close`` writes the document and
+    copies the chunk after it.
+    """
+
+    def __init__(self, fh: BinaryIO, name: str, header: PoseHeader,
+                 template: GlbTemplate) -> None:
+        import copy
+
+        self.fh, self.name, self.header, self.template = fh, name, header, template
+        self.count = Counter(header)
+        self.doc = doc = copy.deepcopy(template.doc)
+        self.part = _scratch(fh)
+        self.chunks = _Chunks(self.part)
+        base = template.binary + b"\0" * (-len(template.binary) % 4)
+        self.part.write(base)
+        self.chunks.length = len(base)
+        self.chunks.views = doc.setdefault("bufferViews", [])
+        self.chunks.accessors = doc.setdefault("accessors", [])
+        mesh = header.mesh
+        self.inverse = np.linalg.inv(template.matrix)
+        rest = template.local[_first_of(template.vertex, len(mesh.V))]
+        self.N_rest = _unit(vertex_normals(rest, mesh.F, unit=False))
+        self.prims = prims = doc["meshes"][template.mesh]["primitives"]
+        self.file_normals = {
+            pos: (_unit(glb_accessor(doc, template.binary, prims[ks[0]]["attributes"]["NORMAL"],
+                                     mesh.path, MeshError))
+                  if all("NORMAL" in prims[k]["attributes"] for k in ks) else None)
+            for pos, _, _, ks in template.blocks}
+        self.targets: dict[int, list[dict]] = {pos: [] for pos, _, _, _ in template.blocks}
+
+    def write(self, V: np.ndarray, names: tuple[str, ...], comments: tuple[str, ...]) -> None:
+        self.count.add(V)
+        template, chunks, F = self.template, self.chunks, self.header.mesh.F
+        for Vk in V:
+            L = world_positions(self.inverse, Vk)
+            N_pose = _unit(vertex_normals(L, F, unit=False))
+            for pos, first, count, _ in template.blocks:
+                rows = template.vertex[first : first + count]
+                dV = L[rows].astype(np.float32) - template.local[first : first + count].astype(
                     np.float32)
-                target["NORMAL"] = chunks.accessor(dN, "VEC3", target=_ARRAY_BUFFER,
-                                                   sparse=True)
-            targets[pos].append(target)
-    for pos, first, count, ks in template.blocks:
-        ids = None
-        if n <= 2**24 and not all(VERTEX_ATTRIBUTE in prims[k]["attributes"] for k in ks):
-            ids = chunks.accessor(template.vertex[first : first + count].astype(np.float32),
-                                  "SCALAR", target=_ARRAY_BUFFER)
-        for k in ks:
-            prims[k]["targets"] = targets[pos]
-            if ids is not None:
-                prims[k]["attributes"][VERTEX_ATTRIBUTE] = ids
-    entry["weights"] = [0.0] * len(poses.names)
-    extras = entry.get("extras") if isinstance(entry.get("extras"), dict) else {}
-    entry["extras"] = {**extras, "targetNames": list(poses.names)}
-    # The mesh's own weights animation is of its own morph targets: it goes.
-    users = {i for i, node in enumerate(doc.get("nodes", [])) if node.get("mesh") == template.mesh}
+                target = {"POSITION": chunks.accessor(dV, "VEC3", target=_ARRAY_BUFFER,
+                                                      bounds=True, sparse=True)}
+                N0 = self.file_normals[pos]
+                if N0 is not None:
+                    dN = _turned(N0, self.N_rest[rows], N_pose[rows]).astype(
+                        np.float32) - N0.astype(np.float32)
+                    target["NORMAL"] = chunks.accessor(dN, "VEC3", target=_ARRAY_BUFFER,
+                                                       sparse=True)
+                self.targets[pos].append(target)
+
+    def close(self) -> list[tuple[str, int]]:
+        self.count.check()
+        doc, template, chunks, prims = self.doc, self.template, self.chunks, self.prims
+        names, n = self.header.names, len(self.header.mesh.V)
+        for pos, first, count, ks in template.blocks:
+            ids = None
+            if n <= 2**24 and not all(VERTEX_ATTRIBUTE in prims[k]["attributes"] for k in ks):
+                ids = chunks.accessor(template.vertex[first : first + count].astype(np.float32),
+                                      "SCALAR", target=_ARRAY_BUFFER)
+            for k in ks:
+                prims[k]["targets"] = self.targets[pos]
+                if ids is not None:
+                    prims[k]["attributes"][VERTEX_ATTRIBUTE] = ids
+        entry = doc["meshes"][template.mesh]
+        entry["weights"] = [0.0] * len(names)
+        extras = entry.get("extras") if isinstance(entry.get("extras"), dict) else {}
+        entry["extras"] = {**extras, "targetNames": list(names)}
+        animations = _other_animations(doc, template.mesh)
+        if self.header.fps is not None and len(names) and template.node is not None:
+            animations.append(_weights_animation(chunks, len(names), self.header.fps,
+                                                 node=template.node))
+        if animations:
+            doc["animations"] = animations
+        else:
+            doc.pop("animations", None)
+        doc["asset"] = {**doc.get("asset", {}), "version": "2.0",
+                        "generator": f"deftransfer {__version__}"}
+        doc["buffers"] = [{**(doc.get("buffers") or [{}])[0], "byteLength": chunks.length}]
+        head = _glb_head(doc, chunks.length)
+        self.fh.write(head)
+        self.part.seek(0)
+        shutil.copyfileobj(self.part, self.fh, _COPY_BYTES)
+        self.part.close()
+        self.fh.close()
+        return [(self.name, len(head) + chunks.length)]
+
+    def abort(self) -> None:
+        aborted(self.part)
+        aborted(self.fh)
+
+
+def _other_animations(doc: dict, mesh: int) -> list[dict]:
+    """The document's animations without the weights channels of ``mesh``'s nodes (they
+    animate its own morph targets, which the poses replace)."""
+    users = {i for i, node in enumerate(doc.get("nodes", [])) if node.get("mesh") == mesh}
     animations = []
     for anim in doc.get("animations", []):
         channels = [c for c in anim.get("channels", []) if not (
@@ -1095,14 +1113,4 @@ def glb_template_bytes(template: GlbTemplate, poses: PoseSet) -> bytes:
                 c["sampler"] = renumber[int(c["sampler"])]
             anim["channels"] = channels
             animations.append(anim)
-    if poses.fps is not None and len(poses.names) and template.node is not None:
-        animations.append(_weights_animation(chunks, len(poses.names), poses.fps,
-                                             node=template.node))
-    if animations:
-        doc["animations"] = animations
-    else:
-        doc.pop("animations", None)
-    doc["asset"] = {**doc.get("asset", {}), "version": "2.0",
-                    "generator": f"deftransfer {__version__}"}
-    doc["buffers"] = [{**(doc.get("buffers") or [{}])[0], "byteLength": chunks.length}]
-    return _glb_container(doc, chunks)
+    return animations
