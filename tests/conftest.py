@@ -411,3 +411,44 @@ def plotly_array(value) -> np.ndarray:
             return flat.reshape([int(n) for n in str(value["shape"]).split(",")])
         return flat
     return np.asarray(value)
+
+
+# --------------------------------------------------------------------------------------
+# The reference data's expensive steps, made once per session (so once per xdist worker)
+# for the test files that share them
+
+
+@pytest.fixture(scope="session")
+def horse_camel_corr():
+    """Horse -> camel (../shared/data/sumner): its config, both meshes and their
+    correspondence with the default settings, every step solved directly (no warm-started
+    PCG, whichever backend ``auto`` picks). Request it from tests marked with
+    ``needs_data`` for these files."""
+    from types import SimpleNamespace
+
+    from deftransfer import correspond
+    from deftransfer.io import read_config, read_obj
+
+    config = read_config(DATA / "sumner" / "markers-horse-camel.yml")
+    horse, camel = read_obj(config.source_reference), read_obj(config.target_reference)
+    corr = correspond(V_source=horse.V, F_source=horse.F, V_target=camel.V, F_target=camel.F,
+                      markers=config.markers, warm_start=False)
+    return SimpleNamespace(config=config, horse=horse, camel=camel, corr=corr)
+
+
+@pytest.fixture(scope="session")
+def cat_lion_run(tmp_path_factory):
+    """``run_config`` of cat -> lion (../shared/data/sumner) with the default settings:
+    its folder ``out``, its ``comparison`` with the paper's lion poses, and the
+    correspondence it wrote (``stored``, a StoredCorrespondence). Request it from tests
+    marked with ``needs_data`` for these files."""
+    from types import SimpleNamespace
+
+    from deftransfer.io import load_correspondence
+    from deftransfer.pipeline import run_config
+
+    out = tmp_path_factory.mktemp("cat-lion")
+    _, _, comparison = run_config(DATA / "sumner" / "markers-cat-lion.yml", out_dir=out,
+                                  html=False)
+    return SimpleNamespace(out=out, comparison=comparison,
+                           stored=load_correspondence(out / "correspondence.npz"))

@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import DATA, ROOT, bend, cylinder, icosphere, needs_data, sphere_to_ellipsoid
+from conftest import ROOT, bend, cylinder, icosphere, needs_data, sphere_to_ellipsoid
 
 from deftransfer import Settings, correspond, correspondence
 from deftransfer.correspondence import (
@@ -181,13 +181,20 @@ def test_by_default_only_large_superlu_systems_are_warm_started(rng, monkeypatch
 
 
 @pytest.mark.data
-@pytest.mark.parametrize("config", [  # (cat -> lion, also warm-started, adds nothing)
-    pytest.param(DATA / "sumner" / "markers-horse-camel.yml",
-                 marks=needs_data("sumner/markers-horse-camel.yml"), id="horse-camel"),
-    pytest.param(ROOT / "deftransfer" / "demo" / "demo.yaml", id="demo"),
-])
-def test_warm_started_pcg_gives_the_same_pairs_on_the_data(config):
-    config = read_config(config)
+@needs_data("sumner/markers-horse-camel.yml", "sumner/camel-poses/camel-reference.obj")
+def test_warm_started_pcg_gives_the_pairs_of_a_direct_solve_on_horse_camel(horse_camel_corr):
+    # The direct solve is the session's shared one (conftest), of the default backend: every
+    # backend gives SuperLU's result (test_transfer, test_linalg). (Cat -> lion, also
+    # warm-started, adds nothing.)
+    case = horse_camel_corr
+    warm = correspond(V_source=case.horse.V, F_source=case.horse.F, V_target=case.camel.V,
+                      F_target=case.camel.F, markers=case.config.markers,
+                      settings=Settings(solver="splu"), warm_start=True)
+    assert_same_correspondence(warm, case.corr, bbox_diagonal(case.camel.V))
+
+
+def test_warm_started_pcg_gives_the_same_pairs_on_the_demo():
+    config = read_config(ROOT / "deftransfer" / "demo" / "demo.yaml")
     s, t = read_obj(config.source_reference), read_obj(config.target_reference)
     warm, cold = warm_and_cold(s.V, s.F, t.V, t.F, config.markers)
     assert_same_correspondence(warm, cold, bbox_diagonal(t.V))

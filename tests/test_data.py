@@ -47,16 +47,20 @@ SUMNER = DATA / "sumner"
         ("splu", "markers", (1.03, 4.55, 7.20)),
     ],
 )
-def test_cat_to_lion_matches_the_papers_lion_poses(tmp_path, solver, rotation, bounds):
+def test_cat_to_lion_matches_the_papers_lion_poses(cat_lion_run, tmp_path, solver, rotation,
+                                                   bounds):
     config = read_config(SUMNER / "markers-cat-lion.yml")
-    overrides = {"solver": solver, "rotation": rotation} if solver else {}
-    _, _, comparison = run_config(SUMNER / "markers-cat-lion.yml", out_dir=tmp_path, html=False,
-                                  overrides=overrides)
+    if solver:
+        out = tmp_path
+        _, _, comparison = run_config(SUMNER / "markers-cat-lion.yml", out_dir=out, html=False,
+                                      overrides={"solver": solver, "rotation": rotation})
+    else:  # the default run (conftest), whose correspondence other tests take up
+        out, comparison = cat_lion_run.out, cat_lion_run.comparison
     lion = read_obj(config.target_reference)
     diag = bbox_diagonal(lion.V)
     rms, worst = [], []
     for pose, reference in zip(config.source_poses, config.target_poses, strict=True):
-        ours = read_obj(tmp_path / f"{pose.stem}.obj").V
+        ours = read_obj_pose(out / f"{pose.stem}.obj", lion)
         theirs = read_obj_pose(reference, lion)
         d = ours - theirs
         d -= d.mean(axis=0)  # the paper's results sit at an arbitrary offset
@@ -91,7 +95,7 @@ def test_horse_to_camel_runs_and_stays_finite(horse_camel):
     outs = sorted(out.glob("horse-*.obj"))
     assert [p.stem for p in outs] == [p.stem for p in config.source_poses]
     for p, pose in zip(outs, config.source_poses, strict=True):
-        V = read_obj(p).V
+        V = read_obj_pose(p, camel)  # the camel's vertices and faces, else a PoseError
         assert V.shape == camel.V.shape and np.isfinite(V).all()
         # A plausible camel: same size as the reference, not exploded...
         assert 0.7 < bbox_diagonal(V) / bbox_diagonal(camel.V) < 1.4
@@ -141,9 +145,10 @@ HOOVES = [[7553, 12719], [2763, 7990], [6521, 11533], [2122, 8640]]
 def test_camel_feet_follow_the_horses_without_sliding(horse_camel, tmp_path):
     _, corresponded, _ = horse_camel
     config = read_config(SUMNER / "markers-horse-camel.yml")
+    # (One npz of the results, not ten OBJs: the results returned are what is checked.)
     rep, camel = run_transfer(config.source_poses, out_dir=tmp_path, html=False,
                               correspondence=corresponded / "correspondence.npz",
-                              constraints=Constraints(follow=HOOVES))
+                              constraints=Constraints(follow=HOOVES), formats="npz")
     stored = load_correspondence(corresponded / "correspondence.npz")
     horse = read_obj(config.source_reference)
     poses = np.stack([read_obj_pose(p, horse) for p in config.source_poses])
@@ -227,21 +232,20 @@ def test_same_frame_pairs_are_not_tilted_by_default(config, fit_degrees):
 
 
 @needs_data("sumner/markers-cat-lion.yml", "sumner/lion-poses/lion-09.obj")
-def test_a_z_up_lion_gives_the_y_up_results_turned():
+def test_a_z_up_lion_gives_the_y_up_results_turned(cat_lion_run):
     """A copy of the lion turned exactly 90 deg about x, scaled and moved (a Z-up export)
     gives, by default, the Y-up run's results mapped by that similarity."""
     config = read_config(SUMNER / "markers-cat-lion.yml")
     cat, lion = read_obj(config.source_reference), read_obj(config.target_reference)
     export = Similarity(1.7, axis_rotation("x90"), [3.0, -40.0, 12.5])
     poses = np.stack([read_obj_pose(p, cat) for p in config.source_poses[:3]])
-    results = []
-    for V_target in (lion.V, export.apply(lion.V)):
-        corr = correspond(V_source=cat.V, F_source=cat.F, V_target=V_target, F_target=lion.F,
-                          markers=config.markers)
-        solver = Transfer(V_source=cat.V, F_source=cat.F, V_target=V_target, F_target=lion.F,
-                          pairs=corr.pairs, markers=corr.markers, similarity=corr.similarity)
-        results.append((corr, solver.transfer_many(poses)))
-    (y_up, T_y), (z_up, T_z) = results
+    y_up = cat_lion_run.stored  # the Y-up run's correspondence, with the default settings
+    z_up = correspond(V_source=cat.V, F_source=cat.F, V_target=export.apply(lion.V),
+                      F_target=lion.F, markers=config.markers)
+    T_y, T_z = (Transfer(V_source=cat.V, F_source=cat.F, V_target=V_target, F_target=lion.F,
+                         pairs=corr.pairs, markers=corr.markers,
+                         similarity=corr.similarity).transfer_many(poses)
+                for V_target, corr in ((lion.V, y_up), (export.apply(lion.V), z_up)))
     assert z_up.stats["rotation"]["choice"] == "axis-aligned"
     np.testing.assert_array_equal(z_up.pairs, y_up.pairs)
     size = bbox_diagonal(export.apply(lion.V))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import warnings
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -290,14 +291,53 @@ PAIRS = {
 }
 
 
+#: Every marker file: the pairs above, the other files of the same meshes, and the demo's.
+FILES = {
+    **PAIRS,
+    "cat-dog (txt)": (*PAIRS["cat-dog"][:2], "lowpoly/markers.txt"),
+    "horse-camel (cons)": (*PAIRS["horse-camel"][:2], "sumner/horse-camel.cons"),
+    "demo": tuple(str(ROOT / "deftransfer" / "demo" / f)
+                  for f in ("source.obj", "target.obj", "markers.yml")),
+}
+
+
+@pytest.fixture(scope="module")
+def marker_file():
+    """``get(name)``: the source and target meshes and the markers of one of FILES, and
+    both meshes' planes of mirror symmetry (``planes``, found by ``mirror_symmetry``);
+    skipped when the data is absent. The files share meshes: each is read, and its plane
+    found, once for the module."""
+    meshes, planes = {}, {}
+
+    def mesh(path):
+        if path not in meshes:
+            meshes[path] = read_obj(path)
+        return meshes[path]
+
+    def plane(path):
+        if path not in planes:
+            planes[path] = mirror_symmetry(mesh(path).V)
+        return planes[path]
+
+    def get(name):
+        paths = [DATA / f for f in FILES[name]]  # the demo's are absolute
+        if not all(p.exists() for p in paths):
+            pytest.skip(f"reference data not found: {paths[0]}")
+        return SimpleNamespace(src=mesh(paths[0]), tgt=mesh(paths[1]),
+                               M=read_markers(paths[2]), planes=(plane(paths[0]),
+                                                                 plane(paths[1])))
+
+    return get
+
+
 @pytest.mark.data
 @pytest.mark.parametrize("name", list(PAIRS))
-def test_each_mistake_on_the_data_gets_its_named_warning(name):
-    files = PAIRS[name]
-    if not all((DATA / f).exists() for f in files):
-        pytest.skip(f"reference data not found: {DATA / files[0]}")
-    src, tgt = read_obj(DATA / files[0]), read_obj(DATA / files[1])
-    made = _mistakes().mistakes(read_markers(DATA / files[2]), len(src.V), len(tgt.V))
+def test_each_mistake_on_the_data_gets_its_named_warning(marker_file, name):
+    case = marker_file(name)
+    src, tgt = case.src, case.tgt
+    made = _mistakes().mistakes(case.M, len(src.V), len(tgt.V))
+    assert set(made) == {"good", "one-based", "swapped", "duplicate-target", "outlier",
+                         "few-markers"}, made.keys()
     for mistake, M in made.items():
         found = kinds(f for f in diagnostics.marker_findings(
             V_source=src.V, F_source=src.F, V_target=tgt.V, F_target=tgt.F, markers=M)
@@ -313,47 +353,34 @@ def test_each_mistake_on_the_data_gets_its_named_warning(name):
 
 @pytest.mark.data
 @pytest.mark.parametrize("name", ["cat-dog", "cat-lion"])
-def test_good_markers_on_the_data_give_no_warning_after_correspond(name):
-    files = PAIRS[name]
-    if not all((DATA / f).exists() for f in files):
-        pytest.skip(f"reference data not found: {DATA / files[0]}")
-    src, tgt = read_obj(DATA / files[0]), read_obj(DATA / files[1])
-    corr = correspond(V_source=src.V, F_source=src.F, V_target=tgt.V, F_target=tgt.F,
-                      markers=read_markers(DATA / files[2]))
+def test_good_markers_on_the_data_give_no_warning_after_correspond(marker_file, name, request):
+    case = marker_file(name)
+    src, tgt = case.src, case.tgt
+    if name == "cat-lion":  # the default run's correspondence, made once (conftest)
+        corr = request.getfixturevalue("cat_lion_run").stored
+    else:
+        corr = correspond(V_source=src.V, F_source=src.F, V_target=tgt.V, F_target=tgt.F,
+                          markers=case.M)
     report = diagnostics.fit_findings(V_source_deformed=corr.V_source_deformed, F_source=src.F,
                                       V_target=tgt.V, F_target=tgt.F, pairs=corr.pairs)
     assert report.findings == []
     assert report.source_p95 < 0.5 * diagnostics.FAR_P95_WARN
 
 
-#: Every marker file: the pairs above, the other files of the same meshes, and the demo's.
-FILES = {
-    **PAIRS,
-    "cat-dog (txt)": (*PAIRS["cat-dog"][:2], "lowpoly/markers.txt"),
-    "horse-camel (cons)": (*PAIRS["horse-camel"][:2], "sumner/horse-camel.cons"),
-    "demo": tuple(str(ROOT / "deftransfer" / "demo" / f)
-                  for f in ("source.obj", "target.obj", "markers.yml")),
-}
-
-
-def marker_file(name):
-    """Source, target and markers of one of FILES (skipped when the data is absent)."""
-    paths = [DATA / f for f in FILES[name]]  # the demo's are absolute
-    if not all(p.exists() for p in paths):
-        pytest.skip(f"reference data not found: {paths[0]}")
-    return read_obj(paths[0]), read_obj(paths[1]), read_markers(paths[2])
-
-
 @pytest.mark.data
 @pytest.mark.parametrize("name", list(FILES))
-def test_small_subsets_of_the_real_files_are_noted_never_called_1_based_or_swapped(name):
-    src, tgt, M = marker_file(name)
+def test_small_subsets_of_the_real_files_are_noted_never_called_1_based_or_swapped(marker_file,
+                                                                                  name):
+    case = marker_file(name)
+    src, tgt, M = case.src, case.tgt, case.M
     planes = diagnostics.marker_symmetries(src.V, tgt.V)  # the meshes' own: found once
     rng = np.random.default_rng(11)
+    noted = 0
     for k in range(3, MIN_CHECKED_PAIRS + 1):
-        # Below the count nothing is compared (the note only): 5 draws show it; at the
-        # count the comparison runs, on 20.
-        for _ in range(20 if k == MIN_CHECKED_PAIRS else 5):
+        # Below the count no reading is compared (the note only, whatever the draw): one
+        # draw per count shows it; at the count the comparison runs, on 20.
+        # (scripts/marker_mistakes.py --subsets draws hundreds.)
+        for _ in range(20 if k == MIN_CHECKED_PAIRS else 1):
             S = M[rng.choice(len(M), k, replace=False)]
             found = kinds(diagnostics.marker_findings(V_source=src.V, F_source=src.F,
                                                       V_target=tgt.V, F_target=tgt.F,
@@ -361,12 +388,15 @@ def test_small_subsets_of_the_real_files_are_noted_never_called_1_based_or_swapp
             assert not {"one-based", "swapped"} & set(found), (name, S.tolist(), found)
             if S.min() >= 1:  # could be 1-based: too few to say below the count
                 assert ("unchecked" in found) == (k < MIN_CHECKED_PAIRS), (name, k)
+                noted += k < MIN_CHECKED_PAIRS
+    assert noted >= 5, noted  # the note was asked of most counts below the count
 
 
 @pytest.mark.data
 @pytest.mark.parametrize("name", list(FILES))
-def test_the_real_files_have_no_left_right_mix_up_until_one_is_made(name):
-    src, tgt, M = marker_file(name)
+def test_the_real_files_have_no_left_right_mix_up_until_one_is_made(marker_file, name):
+    case = marker_file(name)
+    src, tgt, M = case.src, case.tgt, case.M
 
     def left_right(W, planes=None):
         return sorted(int(f.message.split("[", 1)[1].split("]", 1)[0])
@@ -375,7 +405,7 @@ def test_the_real_files_have_no_left_right_mix_up_until_one_is_made(name):
                           markers=W, symmetries=planes) if f.kind == "left-right")
 
     assert left_right(M) == []  # the planes found by the check itself
-    planes = sym_s, sym_t = mirror_symmetry(src.V), mirror_symmetry(tgt.V)
+    planes = sym_s, sym_t = case.planes
     rng = np.random.default_rng(12)
     for k in (3, 5, 10, 20):
         for _ in range(10):
@@ -394,9 +424,9 @@ def test_the_real_files_have_no_left_right_mix_up_until_one_is_made(name):
 @needs_data("lowpoly/cat/cat_reference.obj", "lowpoly/dog/dog_reference.obj",
             "lowpoly/markers-cat-dog.yml")
 @pytest.mark.data
-def test_one_based_cat_dog_warns_about_its_consequences_too(tmp_path):
-    src, tgt = read_obj(DATA / PAIRS["cat-dog"][0]), read_obj(DATA / PAIRS["cat-dog"][1])
-    M = read_markers(DATA / PAIRS["cat-dog"][2]) + 1
+def test_one_based_cat_dog_warns_about_its_consequences_too(marker_file):
+    case = marker_file("cat-dog")
+    src, tgt, M = case.src, case.tgt, case.M + 1
     corr = correspond(V_source=src.V, F_source=src.F, V_target=tgt.V, F_target=tgt.F,
                       markers=M)
     report = diagnostics.fit_findings(V_source_deformed=corr.V_source_deformed, F_source=src.F,

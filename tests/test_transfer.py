@@ -18,7 +18,7 @@ from deftransfer.geometry import bbox_diagonal, deformation_gradients, frame_inv
 from deftransfer.io import read_config, read_obj, read_obj_pose
 from deftransfer.linalg import BACKENDS, backend_available, cholmod_available
 from deftransfer.operators import frame_operator, gradient_operator, stacked_transposes
-from deftransfer.settings import Constraints
+from deftransfer.settings import POSE_BATCH, Constraints
 from deftransfer.similarity import Similarity
 
 needs_cholmod = pytest.mark.skipif(not cholmod_available(), reason="scikit-sparse not installed")
@@ -274,19 +274,18 @@ def _every_path_case():
 
 @pytest.mark.data
 @needs_data("sumner/markers-horse-camel.yml", "sumner/camel-poses/camel-reference.obj")
-def test_horse_to_camel_poses_are_bit_identical_however_they_are_chunked(corresponded):
+def test_horse_to_camel_poses_are_bit_identical_however_they_are_chunked(horse_camel_corr):
     # The backends' multi-column solves round differently with the number of columns
-    # (CHOLMOD, SuperLU: 1.5e-15 here), so this needs the real factor and size.
-    config = read_config(DATA / "sumner" / "markers-horse-camel.yml")
-    horse, camel = read_obj(config.source_reference), read_obj(config.target_reference)
-    raw = np.stack([read_obj_pose(p, horse) for p in config.source_poses])
-    poses = raw[np.arange(70) % len(raw)] * (1 + 1e-3 * np.arange(70))[:, None, None]
-    corr = corresponded(V_source=horse.V, F_source=horse.F, V_target=camel.V,
-                        F_target=camel.F, markers=config.markers)
+    # (CHOLMOD, SuperLU: 1.5e-15 here), so this needs the real factor and size. Chunks of
+    # 1, 7 and POSE_BATCH (what the pipeline streams) of 20 poses, each chunking with a
+    # short last chunk, and the poses' frames blocked differently for each length.
+    case = horse_camel_corr
+    horse, camel, corr = case.horse, case.camel, case.corr
+    raw = np.stack([read_obj_pose(p, horse) for p in case.config.source_poses])
+    poses = raw[np.arange(20) % len(raw)] * (1 + 1e-3 * np.arange(20))[:, None, None]
     solver = Transfer(V_source=horse.V, F_source=horse.F, V_target=camel.V, F_target=camel.F,
                       pairs=corr.pairs, markers=corr.markers, similarity=corr.similarity)
-    _assert_chunking_changes_nothing(solver, poses, (64,))
-    _assert_chunking_changes_nothing(solver, poses[:14], (1, 7))
+    _assert_chunking_changes_nothing(solver, poses, (1, 7, POSE_BATCH))
 
 
 def test_every_constraint_and_fill_path_is_bit_identical_however_poses_are_chunked():
