@@ -170,6 +170,7 @@ def test_face_blendshapes_onto_another_identity(face_job):
         if still:
             for pose, result in zip(case.source_poses, results, strict=True):
                 at_rest = solver.still_vertices(pose)
+                assert at_rest.mean() > 0.1  # each expression holds much of the face still
                 np.testing.assert_array_equal(result[at_rest], case.V_target[at_rest])
     # Measured: 14.3 % of the expressions' motion without `still`, 12.4 % with (a perfect
     # correspondence on the same topology gives 11.9 and 10.0 %: the method's own error for

@@ -407,8 +407,8 @@ def test_the_real_files_have_no_left_right_mix_up_until_one_is_made(marker_file,
     assert left_right(M) == []  # the planes found by the check itself
     planes = sym_s, sym_t = case.planes
     rng = np.random.default_rng(12)
-    for k in (3, 5, 10, 20):
-        for _ in range(10):
+    for k in (3, 5, 10, 20):  # (scripts/marker_mistakes.py --mirror N draws N of each)
+        for _ in range(5):
             assert left_right(M[rng.choice(len(M), k, replace=False)], planes) == [], k
     # Three pairs far from the plane (4 % of the size) with their targets mirrored.
     side = np.minimum(

@@ -218,6 +218,7 @@ def _backend_results(corresponded, solver: str, rng) -> tuple[np.ndarray, np.nda
                         settings=Settings(solver=solver))
     t = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
                  markers=markers, solver=solver)
+    assert corr.stats["backend"] == t.backend == solver  # not SuperLU compared with itself
     return corr.V_source_deformed, t.transfer(bend(Vs, 0.5))
 
 
