@@ -193,6 +193,7 @@ def test_warm_started_pcg_gives_the_pairs_of_a_direct_solve_on_horse_camel(horse
     assert_same_correspondence(warm, case.corr, bbox_diagonal(case.camel.V))
 
 
+@pytest.mark.data  # (as before: the slow warm-start comparisons are all marked data)
 def test_warm_started_pcg_gives_the_same_pairs_on_the_demo():
     config = read_config(ROOT / "deftransfer" / "demo" / "demo.yaml")
     s, t = read_obj(config.source_reference), read_obj(config.target_reference)
