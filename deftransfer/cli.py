@@ -10,6 +10,7 @@ characters escaped (:func:`deftransfer.errors.printable`).
 
 from __future__ import annotations
 
+import _thread
 import argparse
 import contextlib
 import signal
@@ -20,6 +21,7 @@ import traceback
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from types import FrameType
 
 from . import __version__
 from .errors import ConfigError, DeftransferError, DeftransferWarning, printable
@@ -575,26 +577,80 @@ _STOPS = {getattr(signal, name): stop for name, stop in
           if hasattr(signal, name)}
 
 
+#: How soon a stop that came inside an import is tried again (seconds).
+_RETRY_STOP = 0.02
+
+#: importlib's own modules (frozen ones are named so until ``importlib`` is imported).
+_IMPORT_SYSTEM = ("importlib._bootstrap", "importlib._bootstrap_external",
+                  "_frozen_importlib", "_frozen_importlib_external")
+
+
+def _importing(frame: FrameType | None) -> bool:
+    """True if ``frame`` runs inside an import (importlib's code is among its callers)."""
+    while frame is not None:
+        if frame.f_globals.get("__name__") in _IMPORT_SYSTEM:
+            return True
+        frame = frame.f_back
+    return False
+
+
 @contextlib.contextmanager
 def _stop_on_signals() -> Iterator[None]:
     """SIGINT and SIGTERM raise :class:`_Stopped` (once: a repeat while cleaning up is
-    ignored, so the clean-up finishes); the previous handlers come back afterwards."""
+    ignored, so the clean-up finishes); the previous handlers come back afterwards.
+
+    A signal that comes while a module is being imported is raised once the import is
+    over (tried again every :data:`_RETRY_STOP` seconds, and at the latest when the
+    block ends): an exception raised inside an import can crash the process. orjson's
+    module initialisation (plotly's JSON engine, imported as the first page is written)
+    does not check the imports it makes itself, and a stop raised inside its import of
+    zoneinfo made it read a null pointer (SIGSEGV, exit -11, no message); importlib's
+    module locks are not safe against it either (a run can hang).
+    """
     if threading.current_thread() is not threading.main_thread():
         yield  # signals go to the main thread; a CLI run from another one keeps the defaults
         return
     stopped: list[int] = []
+    waiting: list[int] = []  # the signal that came inside an import, not raised yet
+    timers: list[threading.Timer] = []
+    scheduled = threading.Event()  # a retry is on its way
+    closing = False
 
-    def handler(signum: int, frame: object) -> None:
-        if not stopped:
-            stopped.append(signum)
-            raise _Stopped(signum)
+    def retry() -> None:
+        scheduled.clear()
+        _thread.interrupt_main(waiting[0])  # runs the handler again, in the main thread
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        if stopped or closing:
+            return
+        if _importing(frame):
+            if not waiting:
+                waiting.append(signum)
+            if not scheduled.is_set():
+                scheduled.set()
+                timers.append(threading.Timer(_RETRY_STOP, retry))
+                timers[-1].daemon = True
+                timers[-1].start()
+            return
+        stopped.append(signum)
+        raise _Stopped(waiting[0] if waiting else signum)
 
     previous = {s: signal.signal(s, handler) for s in _STOPS}
+    ok = False
     try:
         yield
+        ok = True
     finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
+        try:
+            closing = True
+            for timer in timers:
+                timer.cancel()
+                timer.join()  # a retry that fired runs the handler here, which ignores it
+            if ok and waiting and not stopped:
+                raise _Stopped(waiting[0])
+        finally:
+            for s, h in previous.items():
+                signal.signal(s, h)
 
 
 @contextlib.contextmanager

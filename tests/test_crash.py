@@ -191,6 +191,37 @@ def test_signals_wait_for_the_renames_of_a_commit(job, tmp_path, capsys, monkeyp
     assert temporaries(out) == []
 
 
+def test_a_signal_during_an_import_stops_the_run_after_the_import(job, tmp_path, capsys,
+                                                                  monkeypatch):
+    """SIGTERM while a module is imported is raised once the import is over, never inside
+    it: orjson's initialisation (plotly's JSON engine, imported by the first page) reads a
+    null pointer if the import it makes of zoneinfo fails, and a stop raised there killed
+    the run with SIGSEGV (exit -11, no message)."""
+    from deftransfer import pipeline
+
+    (tmp_path / "stop_probe.py").write_text(
+        "import signal\nsignal.raise_signal(signal.SIGTERM)\nfinished = True\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "stop_probe", raising=False)
+    real = pipeline.run_transfer
+
+    def importing_first(*args, **kwargs):
+        __import__("stop_probe")  # the signal comes inside this import
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "run_transfer", importing_first)
+    out = tmp_path / "out"
+    shutil.copytree(job["earlier"], out)
+    old_index = (out / "index.html").read_bytes()
+    poses = job["poses"][2:7]
+    code = main(["transfer", "--poses", *map(str, poses), "--out", str(out), "-q", "--no-html"])
+    assert code == 143
+    assert capsys.readouterr() == ("", "deftransfer: terminated (SIGTERM)\n")
+    assert getattr(sys.modules.get("stop_probe"), "finished", False), "stopped inside the import"
+    assert temporaries(out) == []
+    assert_consistent(out, old_index, [p.stem for p in poses])
+
+
 # --------------------------------------------------------------------------------------
 # Concurrent runs into one folder
 
