@@ -604,8 +604,8 @@ def _stop_on_signals() -> Iterator[None]:
     block ends): an exception raised inside an import can crash the process. orjson's
     module initialisation (plotly's JSON engine, imported as the first page is written)
     does not check the imports it makes itself, and a stop raised inside its import of
-    zoneinfo made it read a null pointer (SIGSEGV, exit -11, no message); importlib's
-    module locks are not safe against it either (a run can hang).
+    zoneinfo made it read a null pointer (SIGSEGV, exit -11, no message) or, going on
+    importing with the exception set, wait forever for importlib's module lock.
     """
     if threading.current_thread() is not threading.main_thread():
         yield  # signals go to the main thread; a CLI run from another one keeps the defaults
