@@ -33,13 +33,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
-from browser_util import launch, missing_reason, wait_frames  # noqa: E402
+from browser_util import PROBE, launch, missing_reason, wait_frames  # noqa: E402
 
 PLOT = "document.getElementById('deftransfer-plot')"
-
-#: Where the meshes are drawn, from each scene's camera (window.probe; the picker's
-#: browser tests use it too).
-PROBE = ROOT / "tests" / "browser" / "probe.js"
 
 # Timestamps: the last mousemove / pointerup, and the paint after plotly's hover / after
 # the page has handled the click (window's bubbling listener runs after the page's own).

@@ -23,6 +23,10 @@ import numpy as np
 
 from deftransfer.web import DIV_ID as PLOT_ID
 
+#: Where a page draws its meshes, from each scene's camera, and what plotly hovers
+#: (window.probe): see :func:`add_probe`.
+PROBE = Path(__file__).resolve().parent / "browser" / "probe.js"
+
 #: Chromium flags that work headless in a container without a GPU. WebGL falls
 #: back to SwiftShader (software) with these; no extra GL flag is needed.
 LAUNCH_ARGS = [
@@ -141,6 +145,50 @@ def wait_frames(page, n: int = 3) -> None:
         })""",
         n,
     )
+
+
+def add_probe(page) -> None:
+    """Load tests/browser/probe.js into a page that has drawn (for :func:`hovered` and
+    :func:`clear_points`)."""
+    page.add_script_tag(path=PROBE)
+
+
+def hovered(page, x: float, y: float) -> dict | None:
+    """Move the mouse to (x, y) (from 3 px away) and return what plotly reports hovering
+    there, ``{"curve": trace, "point": index}``, or None (needs :func:`add_probe`)."""
+    page.mouse.move(x - 3, y - 3)
+    page.evaluate("() => { probe.hovered = undefined; }")
+    page.mouse.move(x, y)
+    for _ in range(40):
+        wait_frames(page, 1)
+        h = page.evaluate("() => probe.hovered")
+        if h is not None:
+            return h
+    return None
+
+
+def hover_text(page) -> str:
+    """The text of plotly's hover labels on the page."""
+    return page.evaluate("() => Array.from(document.querySelectorAll('.hovertext'))"
+                         ".map(e => e.textContent).join(' ')")
+
+
+def clear_points(page, scene: str, trace: int, count: int, seed: int,
+                 **options) -> list[tuple[float, float, dict]]:
+    """``count`` cursor positions on trace ``trace`` drawn in ``scene`` whose front-most
+    triangle and nearest corner are unambiguous, each at a different vertex: ``(x, y,
+    frontCorner)`` (probe.js; ``options`` go to probe.samples). Needs :func:`add_probe`."""
+    points: list[tuple[float, float, dict]] = []
+    for x, y in page.evaluate("a => probe.samples(...a)",
+                              [scene, trace, 10 * count, seed, options]):
+        best = page.evaluate("a => probe.frontCorner(...a)", [scene, trace, x, y])
+        if (best and best["margin"] > 2 and best["cornerGap"] > 2 and best["depthGap"] > 1e-4
+                and all(p[2]["vertex"] != best["vertex"] for p in points)):
+            points.append((x, y, best))
+        if len(points) == count:
+            break
+    assert len(points) == count, "too few clear points to aim at"
+    return points
 
 
 def screenshot(html_path: str | os.PathLike, png_path: str | os.PathLike, width: int = 1000,

@@ -1,4 +1,9 @@
-"""The HTML previews in headless Chromium: they load offline, draw with WebGL, hover, play."""
+"""The HTML previews in headless Chromium: they load offline, draw with WebGL, hover, play.
+
+Each kind of page is opened once in the suite, with every option it has (here the pose,
+correspondence, animation and index pages; the picker's in test_picker, the blendshape
+page's in test_browser_blendshapes), and every test that opens one asserts it logged no
+error: a syntax error in a static script would stop the page and show there."""
 
 from __future__ import annotations
 
@@ -7,7 +12,16 @@ import shutil
 
 import numpy as np
 import pytest
-from browser_util import OpenedPage, missing_reason, png_pixels, wait_frames
+from browser_util import (
+    OpenedPage,
+    add_probe,
+    clear_points,
+    hover_text,
+    hovered,
+    missing_reason,
+    png_pixels,
+    wait_frames,
+)
 from conftest import icosphere
 
 from deftransfer import web
@@ -19,12 +33,16 @@ pytestmark = [
 
 WIDTH, HEIGHT = 900, 560
 GD = "document.getElementById('deftransfer-plot')"
-
+#: The rest-pose rotation of a target exported Z-up (the pages draw it turned back).
+Z_UP = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
 
 
 @pytest.fixture(scope="module")
 def site(tmp_path_factory):
-    """A results folder written the way the pipeline writes one, from small meshes."""
+    """A results folder written the way the pipeline writes one, from small meshes, with a
+    target exported Z-up (the pages draw it turned back; hovering gives its file's
+    coordinates), markers, the fit distance, the worst markers and the poses' frame rate;
+    and ``bare/``, a page without plotly.min.js beside it."""
     out = tmp_path_factory.mktemp("site")
     Vs, Fs = icosphere(3)
     Vt, Ft = icosphere(3)
@@ -38,37 +56,45 @@ def site(tmp_path_factory):
     keep = Vt[Ft].mean(1)[:, 1] < 1.6  # the top of the target stays unpaired
     pairs = np.stack([np.flatnonzero(keep), np.flatnonzero(keep)], 1)
     V_def = (Vs - Vs.mean(0)) / np.ptp(Vs, 0) * np.ptp(Vt, 0) + Vt.mean(0)
+    markers = np.array([[0, 0], [100, 120]])
     web.write_plotly_js(out)
     pages = {
-        "reference.html": web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
-                                           title="Reference pair"),
+        "reference.html": web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt @ Z_UP.T,
+                                        F_target=Ft, title="Reference pair", markers=markers,
+                                        frame=Z_UP),
         "correspondence.html": web.correspondence_html(
-            V_source_deformed=V_def, F_source=Fs, V_target=Vt, F_target=Ft, pairs=pairs,
-            markers=np.array([[0, 0], [100, 120]])),
+            V_source_deformed=V_def @ Z_UP.T, F_source=Fs, V_target=Vt @ Z_UP.T, F_target=Ft,
+            pairs=pairs, markers=markers, similarity="scale 1.2",
+            target_distance=np.linspace(0, 0.03, len(Vt)),
+            worst_markers=[(1, 100, 120, 0.02)], frame=Z_UP),
         "animation.html": web.animation_html(F_source=Fs, F_target=Ft, source_frames=S,
-                                                target_frames=T, names=names),
+                                             target_frames=T @ Z_UP.T, names=names, fps=12,
+                                             frame=Z_UP),
     }
     links = [("Reference pair", "reference.html"), ("Correspondence", "correspondence.html"),
              ("Animation", "animation.html")]
     pages["index.html"] = web.index_html(title="Results", links=links, summary="3 poses")
     for name, html in pages.items():
         web.write_page(out / name, html)
-    return {"dir": out, "Vt": Vt, "V_def": V_def, "names": names}
+    (out / "bare").mkdir()
+    shutil.copy(out / "reference.html", out / "bare" / "reference.html")
+    return {"dir": out, "Vt": Vt @ Z_UP.T, "V_def": V_def @ Z_UP.T, "names": names}
 
 
 @pytest.fixture(scope="module")
-def open_page(chromium, site):
-    """Open a page of the site once per module (loading plotly.js takes about a second)."""
-    opened: dict[str, OpenedPage] = {}
+def opened(request, chromium, site):
+    """The site's page named by the test's parameter (``on(name)``), opened. The tests of
+    a page follow each other in this file; the page is closed when a test asks for
+    another, so each page opens once, one at a time, in a reused tab (a new tab costs
+    twice as much)."""
+    page = OpenedPage(chromium, site["dir"] / request.param, width=WIDTH, height=HEIGHT)
+    yield page
+    page.close()
 
-    def _open(name: str) -> OpenedPage:
-        if name not in opened:
-            opened[name] = OpenedPage(chromium, site["dir"] / name, width=WIDTH, height=HEIGHT)
-        return opened[name]
 
-    yield _open
-    for page in opened.values():
-        page.close()
+def on(name: str):
+    """Run the test on the site's page ``name`` (the ``opened`` fixture)."""
+    return pytest.mark.parametrize("opened", [name], indirect=True)
 
 
 def pixels(page) -> np.ndarray:
@@ -92,9 +118,8 @@ def mask_magenta(px: np.ndarray) -> np.ndarray:
     return (r > 90) & (b > 90) & (g < 25) & (np.abs(r - b) < 40)
 
 
-@pytest.mark.parametrize("name", ["reference.html", "correspondence.html", "animation.html"])
-def test_page_draws_with_webgl_and_no_errors(open_page, name):
-    opened = open_page(name)
+def assert_draws_with_webgl(opened: OpenedPage) -> None:
+    """The page drew its meshes with WebGL, in its plot, and logged no error."""
     info = opened.page.evaluate(f"""() => {{
         const gd = {GD};
         const canvases = Array.from(gd.querySelectorAll('canvas'));
@@ -116,8 +141,13 @@ def test_page_draws_with_webgl_and_no_errors(open_page, name):
     assert opened.errors == []
 
 
-def test_pose_page_shows_source_left_of_target(open_page):
-    opened = open_page("reference.html")
+@on("reference.html")
+def test_pose_page_draws_with_webgl_and_no_errors(opened):
+    assert_draws_with_webgl(opened)
+
+
+@on("reference.html")
+def test_pose_page_shows_source_left_of_target(opened):
     px = pixels(opened.page)
     src, tgt = mask_source(px), mask_target(px)
     assert src.mean() > 0.01 and tgt.mean() > 0.01
@@ -127,8 +157,9 @@ def test_pose_page_shows_source_left_of_target(open_page):
     assert src_x < WIDTH / 2 < tgt_x
 
 
-def test_hover_shows_the_vertex_index_and_position(open_page, site):
-    opened = open_page("reference.html")
+@on("reference.html")
+def test_hover_shows_the_vertex_index_and_position(opened, site):
+    """The label gives the vertex's position in its file (the target's, in its own frame)."""
     page = opened.page
     px = pixels(page)
     ys, xs = np.nonzero(mask_target(px))
@@ -137,8 +168,7 @@ def test_hover_shows_the_vertex_index_and_position(open_page, site):
     for k in order[:: max(1, len(order) // 15)][:15]:
         page.mouse.move(float(xs[k]), float(ys[k]), steps=2)
         wait_frames(page, 2)
-        text = page.evaluate("() => Array.from(document.querySelectorAll('.hovertext'))"
-                             ".map(e => e.textContent).join(' ')")
+        text = hover_text(page)
         if "target v" in text:
             break
     page.mouse.move(1, 1)
@@ -150,59 +180,67 @@ def test_hover_shows_the_vertex_index_and_position(open_page, site):
     assert opened.errors == []
 
 
-def test_correspondence_hover_shows_true_vertex_indices(open_page, site):
-    """Hovered indices are vertices (plotly reports triangles on meshes coloured per face):
-    below the vertex count, and the label's position is that vertex's."""
-    opened = open_page("correspondence.html")
+@on("correspondence.html")
+def test_correspondence_page_draws_with_webgl_and_no_errors(opened):
+    assert_draws_with_webgl(opened)
+
+
+@on("correspondence.html")
+def test_correspondence_hover_shows_true_vertex_indices(opened, site):
+    """Hovering a vertex names that vertex (plotly reports triangles on meshes coloured per
+    face) and its position in its file, on both meshes: aimed at clear corners of
+    triangles, worked out from the scene's camera (probe.js)."""
     page = opened.page
-    truth = {"target": site["Vt"], "deformed source": site["V_def"]}
-    seen = {"target": set(), "deformed source": set()}
+    add_probe(page)
     pattern = re.compile(r"(target|deformed source) v (\d+)x (-?[\d.]+)y (-?[\d.]+)z (-?[\d.]+)")
-    for y in np.linspace(0.2, 0.8, 6) * HEIGHT:
-        for x in np.linspace(0.08, 0.92, 11) * WIDTH:
-            page.mouse.move(float(x), float(y), steps=2)
-            wait_frames(page, 2)
-            text = page.evaluate("() => Array.from(document.querySelectorAll('.hovertext'))"
-                                 ".map(e => e.textContent).join(' ')")
-            m = pattern.search(text)
-            if not m:
-                continue
-            name, v = m.group(1), int(m.group(2))
-            assert v < len(truth[name]), f"{name} v {v}: not a vertex index"
-            np.testing.assert_allclose([float(m.group(i)) for i in (3, 4, 5)], truth[name][v],
+    for trace, name, count in ((0, "target", 8), (2, "deformed source", 4)):
+        truth = site["Vt" if name == "target" else "V_def"]
+        for x, y, best in clear_points(page, "scene", trace, count, seed=3 + trace):
+            v = best["vertex"]
+            assert hovered(page, x, y) == {"curve": trace, "point": v}, (x, y, best)
+            m = pattern.search(hover_text(page))
+            assert m and m.group(1) == name and int(m.group(2)) == v, (v, hover_text(page))
+            np.testing.assert_allclose([float(m.group(i)) for i in (3, 4, 5)], truth[v],
                                        atol=1.5e-4)
-            seen[name].add(v)
-            if len(seen["target"]) >= 8 and len(seen["deformed source"]) >= 4:
-                break  # enough of both meshes checked
-        else:
-            continue
-        break
     page.mouse.move(1, 1)
-    assert len(seen["target"]) >= 8 and len(seen["deformed source"]) >= 4, seen
     assert opened.errors == []
 
 
-def test_correspondence_highlights_unpaired_triangles_and_toggles_overlay(open_page):
-    opened = open_page("correspondence.html")
+@on("correspondence.html")
+def test_correspondence_highlights_unpaired_triangles_and_toggles_overlay(opened):
+    """The buttons switch between side by side, the overlay and the fit distance."""
     page = opened.page
     side = pixels(page)
     assert mask_magenta(side).sum() > 100, "no unpaired (magenta) target triangles drawn"
+
+    def shown() -> dict[str, bool]:
+        visible = page.evaluate(f"() => {GD}.data.map(t => t.visible !== false)")
+        names = page.evaluate(f"() => {GD}.data.map(t => t.name)")
+        return dict(zip(names, visible, strict=True))
+
     page.get_by_text("Overlay", exact=True).click()
     wait_frames(page, 3)
-    visible = page.evaluate(f"() => {GD}.data.map(t => t.visible !== false)")
-    names = page.evaluate(f"() => {GD}.data.map(t => t.name)")
-    shown = dict(zip(names, visible, strict=True))
-    assert shown["deformed source (overlay)"] and not shown["deformed source"]
+    assert shown()["deformed source (overlay)"] and not shown()["deformed source"]
     over = pixels(page)
     assert np.abs(over - side).sum(-1).astype(bool).mean() > 0.05, "the view did not change"
+    page.get_by_text("Fit distance", exact=True).click()
+    wait_frames(page, 3)
+    now = shown()
+    assert now["target (fit distance)"] and not now["target"] and now["deformed source"]
     page.get_by_text("Side by side", exact=True).click()
     wait_frames(page, 3)
     assert page.evaluate(f"() => {GD}.data[2].visible") is True
+    assert not shown()["target (fit distance)"]
     assert opened.errors == []
 
 
-def test_animation_has_a_frame_per_pose_and_plays(open_page, site):
-    opened = open_page("animation.html")
+@on("animation.html")
+def test_animation_page_draws_with_webgl_and_no_errors(opened):
+    assert_draws_with_webgl(opened)
+
+
+@on("animation.html")
+def test_animation_has_a_frame_per_pose_and_plays(opened, site):
     page = opened.page
     frames = page.evaluate(f"() => {GD}._transitionData._frames.map(f => f.name)")
     assert frames == site["names"]
@@ -216,9 +254,11 @@ def test_animation_has_a_frame_per_pose_and_plays(open_page, site):
     assert opened.errors == []
 
 
-def test_animation_speed_box_sets_the_rate_and_loops(open_page, site):
-    opened = open_page("animation.html")
+@on("animation.html")
+def test_animation_speed_box_sets_the_rate_and_loops(opened, site):
+    """The box starts at the poses' frame rate; a new rate sets the frame duration."""
     page = opened.page
+    assert page.input_value("#deftransfer-fps") == "12"
     page.evaluate(f"""() => {{
         window.__frames = [];
         {GD}.on('plotly_animatingframe', e => window.__frames.push(
@@ -244,8 +284,8 @@ def test_animation_speed_box_sets_the_rate_and_loops(open_page, site):
     assert opened.errors == []
 
 
-def test_index_links_reach_the_pages(open_page, site):
-    opened = open_page("index.html")
+@on("index.html")
+def test_index_links_reach_the_pages(opened, site):
     hrefs = opened.page.evaluate("() => Array.from(document.querySelectorAll('a'))"
                                  ".map(a => a.getAttribute('href'))")
     assert hrefs == ["reference.html", "correspondence.html", "animation.html"]
@@ -255,11 +295,7 @@ def test_index_links_reach_the_pages(open_page, site):
     assert opened.errors == []
 
 
-def test_page_without_plotly_js_says_what_is_missing(chromium, site, tmp_path):
-    shutil.copy(site["dir"] / "reference.html", tmp_path / "reference.html")
-    opened = OpenedPage(chromium, tmp_path / "reference.html", width=WIDTH, height=HEIGHT)
-    try:
-        assert "needs plotly.min.js" in opened.page.inner_text("body")
-        assert any("Plotly is not defined" in e for e in opened.errors)
-    finally:
-        opened.close()
+@on("bare/reference.html")
+def test_page_without_plotly_js_says_what_is_missing(opened):
+    assert "needs plotly.min.js" in opened.page.inner_text("body")
+    assert any("Plotly is not defined" in e for e in opened.errors)

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import json
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
-from browser_util import OpenedPage, wait_frames
+from browser_util import OpenedPage, add_probe, clear_points, hover_text, hovered, wait_frames
 from conftest import ROOT, icosphere, plotly_array, write_obj_text
 
 from deftransfer import web
@@ -114,20 +113,10 @@ def test_markers_command_reports_a_bad_marker_file(tmp_path, capsys):
 
 
 # --------------------------------------------------------------------------------------
-# In the browser
+# In the browser: two pages, one open at a time (the tests of each follow each other)
 
-#: Where the meshes are drawn, from each scene's camera (window.probe; shared with
-#: scripts/bench_picker.py): loaded into every picker page opened here.
-PROBE = Path(__file__).resolve().parent / "browser" / "probe.js"
-
-LISTEN = f"""() => {{
-    window.__hovered = null;
-    {GD}.on('plotly_hover', e => {{
-        window.__hovered = {{curve: e.points[0].curveNumber, point: e.points[0].pointNumber}};
-    }});
-    {GD}.on('plotly_unhover', () => {{ window.__hovered = null; }});
-}}"""
-
+#: The rotation of a target exported Z-up (the coarse page's target is turned by it).
+Z_UP = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
 
 
 @pytest.fixture(scope="module")
@@ -142,77 +131,77 @@ def coarse(tmp_path_factory):
     return d
 
 
-def open_picker(chromium, tmp_path, *extra: str, meshes=DEMO) -> OpenedPage:
-    """The page ``deftransfer markers`` writes for ``meshes``, opened."""
-    out = tmp_path / "picker"
-    assert main(["markers", str(meshes / "source.obj"), str(meshes / "target.obj"), *extra,
-                 "--out", str(out), "-q"]) == 0
-    return opened_picker(chromium, out / "markers.html")
-
-
-def opened_picker(chromium, html) -> OpenedPage:
-    """A picker page opened, once it has drawn, with the probe and a hover listener."""
-    opened = OpenedPage(chromium, html, width=1200, height=700)
-    opened.page.wait_for_function(f"() => {GD}.dataset.ready === '1'")
-    opened.page.evaluate(LISTEN)
-    opened.page.add_script_tag(path=PROBE)
-    wait_frames(opened.page, 3)
-    return opened
-
-
-def hovered(page, x: float, y: float) -> dict | None:
-    """Move the mouse to (x, y) and return what plotly reports hovering there."""
-    page.mouse.move(x - 3, y - 3)
-    page.evaluate("() => { window.__hovered = undefined; }")
-    page.mouse.move(x, y)
-    for _ in range(40):
-        wait_frames(page, 1)
-        h = page.evaluate("() => window.__hovered")
-        if h is not None:
-            return h
-    return None
-
-
-def clear_points(page, scene: str, trace: int, count: int, seed: int) -> list[tuple]:
-    """Cursor positions whose front-most triangle and nearest corner are unambiguous
-    (each at a different vertex)."""
-    points = []
-    for x, y in page.evaluate("a => probe.samples(...a)", [scene, trace, 10 * count, seed]):
-        best = page.evaluate("a => probe.frontCorner(...a)", [scene, trace, x, y])
-        if (best and best["margin"] > 2 and best["cornerGap"] > 2 and best["depthGap"] > 1e-4
-                and all(p[2]["vertex"] != best["vertex"] for p in points)):
-            points.append((x, y, best))
-        if len(points) == count:
-            break
-    assert len(points) == count, "too few clear points to aim at"
-    return points
-
-
-#: The rotation of a target exported Z-up (the hover tests' target file is turned by it).
-Z_UP = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+#: What the coarse page says about its files.
+HINT, WARNING = "Save downloads markers.yml: move it to ./x", "look <1>-based"
 
 
 @pytest.fixture(scope="module")
-def coarse_page(chromium, tmp_path_factory, coarse):
-    """The picker of the coarse meshes, for tests that only hover (they change nothing),
-    with the target's file in another frame (Z-up): the page draws it turned back by
-    ``frame``, so it is seen as the other pages of the coarse meshes see it."""
-    out = tmp_path_factory.mktemp("coarse-page")
-    source, target = read_obj(coarse / "source.obj"), read_obj(coarse / "target.obj")
-    web.write_plotly_js(out)
-    web.write_page(out / "markers.html", web.markers_html(
-        V_source=source.V, F_source=source.F, V_target=target.V @ Z_UP.T, F_target=target.F,
-        frame=Z_UP))
-    opened = opened_picker(chromium, out / "markers.html")
+def picker_page(request, chromium, tmp_path_factory, coarse):
+    """The picker page the test names (``on(name)``), opened, once it has drawn, with
+    tests/browser/probe.js; closed when a test asks for the other one.
+
+    ``coarse``: the coarse meshes with no pairs and no mirror maps, the target's file in
+    another frame (Z-up: the page draws it turned back by ``frame``), a source name to
+    escape, a save hint and a warning. ``demo``: what ``deftransfer markers`` writes for
+    the demo and its markers (the mirror helper on)."""
+    out = tmp_path_factory.mktemp(f"{request.param}-page")
+    if request.param == "coarse":
+        source, target = read_obj(coarse / "source.obj"), read_obj(coarse / "target.obj")
+        web.write_plotly_js(out)
+        web.write_page(out / "markers.html", web.markers_html(
+            V_source=source.V, F_source=source.F, V_target=target.V @ Z_UP.T,
+            F_target=target.F, frame=Z_UP, source_name="a<b>.obj", save_hint=HINT,
+            warnings=[WARNING]))
+    else:
+        assert main(["markers", str(DEMO / "source.obj"), str(DEMO / "target.obj"),
+                     "--markers", str(DEMO / "markers.yml"), "--out", str(out), "-q"]) == 0
+    opened = OpenedPage(chromium, out / "markers.html", width=1200, height=700)
+    ready(opened.page)
     yield opened
     opened.close()
 
 
+def ready(page) -> None:
+    """Wait until the picker has drawn; load the probe."""
+    page.wait_for_function(f"() => {GD}.dataset.ready === '1'")
+    add_probe(page)
+    wait_frames(page, 3)
+
+
+@pytest.fixture
+def picker(picker_page):
+    """The picker page; afterwards what the test changed is undone (and the page is
+    reloaded if that does not bring its pairs back), so no test sees another's pairs."""
+    page = picker_page.page
+    start = rows(page)
+    yield picker_page
+    for _ in range(100):
+        if page.is_disabled("#undo"):
+            break
+        page.keyboard.press("Control+z")
+    page.keyboard.press("Escape")
+    page.mouse.move(1, 1)
+    if rows(page) != start:
+        page.reload()
+        ready(page)
+
+
+def on(name: str):
+    """Run the test on the picker page ``name`` (the ``picker`` fixture)."""
+    return pytest.mark.parametrize("picker_page", [name], indirect=True)
+
+
+def rows(page) -> list[str]:
+    return page.evaluate("() => Array.from(document.querySelectorAll('#pairs li .pair'))"
+                         ".map(e => e.textContent)")
+
+
 @browser_only
+@on("coarse")
 @pytest.mark.parametrize(("scene", "trace"), [("scene", 0), ("scene2", 1)])
-def test_hover_gives_the_nearest_corner_of_the_front_most_triangle(coarse_page, coarse, scene,
+def test_hover_gives_the_nearest_corner_of_the_front_most_triangle(picker, coarse, scene,
                                                                    trace):
-    opened = coarse_page
+    opened = picker
     page = opened.page
     n = len(read_obj(coarse / ("source.obj" if trace == 0 else "target.obj")).V)
     points = clear_points(page, scene, trace, 16, seed=7 + trace)
@@ -223,8 +212,7 @@ def test_hover_gives_the_nearest_corner_of_the_front_most_triangle(coarse_page, 
         assert best["vertex"] < n
         behind += best["depthGap"] < np.inf  # another surface lies behind this one
     assert behind > 0, "no sample had a surface behind it: the test proves nothing"
-    label = page.evaluate("() => Array.from(document.querySelectorAll('.hovertext'))"
-                          ".map(e => e.textContent).join(' ')")
+    label = hover_text(page)
     v = points[-1][2]["vertex"]
     number = r"(-?[\d.]+)"
     m = re.search(rf"{'source' if trace == 0 else 'target'} v {v}x {number}y {number}z {number}",
@@ -247,102 +235,104 @@ def click_at(page, x: float, y: float, trace: int, vertex: int) -> None:
     wait_frames(page, 2)
 
 
-def rows(page) -> list[str]:
-    return page.evaluate("() => Array.from(document.querySelectorAll('#pairs li .pair'))"
-                         ".map(e => e.textContent)")
-
-
 @browser_only
-def test_click_pairs_edit_them_and_save(chromium, tmp_path, coarse):
-    opened = open_picker(chromium, tmp_path, meshes=coarse)
+@on("coarse")
+def test_click_pairs_edit_them_and_save(picker, tmp_path):
+    opened = picker
     page = opened.page
-    try:
-        src = clear_points(page, "scene", 0, 4, seed=3)
-        tgt = clear_points(page, "scene2", 1, 4, seed=4)
-        expected = []
-        for k in range(3):
-            # Either order: source first for pairs 0 and 2, target first for pair 1.
-            if k == 1:
-                click_at(page, *tgt[k][:2], 1, tgt[k][2]["vertex"])
-                click_at(page, *src[k][:2], 0, src[k][2]["vertex"])
-            else:
-                click_at(page, *src[k][:2], 0, src[k][2]["vertex"])
-                assert "picked: now click its target vertex" in page.inner_text("#status")
-                click_at(page, *tgt[k][:2], 1, tgt[k][2]["vertex"])
-            expected.append([src[k][2]["vertex"], tgt[k][2]["vertex"]])
-        assert rows(page) == [f"{s} → {t}" for s, t in expected]
-        labels = page.evaluate(f"() => [{GD}.data[2].text, {GD}.data[3].text]")
-        assert labels == [["0", "1", "2"]] * 2
-        # Select pair 1 in the list and re-pick its target.
-        page.locator("#pairs li").nth(1).click()
-        assert "pair 1" in page.inner_text("#status")
-        click_at(page, *tgt[3][:2], 1, tgt[3][2]["vertex"])
-        expected[1][1] = tgt[3][2]["vertex"]
-        # Select pair 0 with the keyboard and delete it; undo brings it back; delete again.
-        page.keyboard.press("ArrowDown")
-        page.keyboard.press("Delete")
-        assert rows(page) == [f"{s} → {t}" for s, t in expected[1:]]
-        page.keyboard.press("Control+z")
-        assert len(rows(page)) == 3
-        page.locator("#pairs li").nth(0).click()
-        page.keyboard.press("Delete")
-        expected = expected[1:]
-        with page.expect_download() as info:
-            page.get_by_text("Save markers.yml").click()
-        download = info.value
-        assert download.suggested_filename == "markers.yml"
-        path = tmp_path / "saved.yml"
-        download.save_as(path)
-        np.testing.assert_array_equal(read_markers(path), expected)
-        assert "0-based vertex indices, source first" in path.read_text()
-        assert "move it to" in page.inner_text("#hint")
-        assert opened.errors == []
-    finally:
-        opened.close()
+    src = clear_points(page, "scene", 0, 4, seed=3)
+    tgt = clear_points(page, "scene2", 1, 4, seed=4)
+    expected = []
+    for k in range(3):
+        # Either order: source first for pairs 0 and 2, target first for pair 1.
+        if k == 1:
+            click_at(page, *tgt[k][:2], 1, tgt[k][2]["vertex"])
+            click_at(page, *src[k][:2], 0, src[k][2]["vertex"])
+        else:
+            click_at(page, *src[k][:2], 0, src[k][2]["vertex"])
+            assert "picked: now click its target vertex" in page.inner_text("#status")
+            click_at(page, *tgt[k][:2], 1, tgt[k][2]["vertex"])
+        expected.append([src[k][2]["vertex"], tgt[k][2]["vertex"]])
+    assert rows(page) == [f"{s} → {t}" for s, t in expected]
+    labels = page.evaluate(f"() => [{GD}.data[2].text, {GD}.data[3].text]")
+    assert labels == [["0", "1", "2"]] * 2
+    # Select pair 1 in the list and re-pick its target.
+    page.locator("#pairs li").nth(1).click()
+    assert "pair 1" in page.inner_text("#status")
+    click_at(page, *tgt[3][:2], 1, tgt[3][2]["vertex"])
+    expected[1][1] = tgt[3][2]["vertex"]
+    # Select pair 0 with the keyboard and delete it; undo brings it back; delete again.
+    page.keyboard.press("ArrowDown")
+    page.keyboard.press("Delete")
+    assert rows(page) == [f"{s} → {t}" for s, t in expected[1:]]
+    page.keyboard.press("Control+z")
+    assert len(rows(page)) == 3
+    page.locator("#pairs li").nth(0).click()
+    page.keyboard.press("Delete")
+    expected = expected[1:]
+    with page.expect_download() as info:
+        page.get_by_text("Save markers.yml").click()
+    download = info.value
+    assert download.suggested_filename == "markers.yml"
+    path = tmp_path / "saved.yml"
+    download.save_as(path)
+    np.testing.assert_array_equal(read_markers(path), expected)
+    assert "0-based vertex indices, source first" in path.read_text()
+    assert "move it to" in page.inner_text("#hint")
+    assert opened.errors == []
 
 
 @browser_only
-def test_a_picked_source_pairs_with_a_target_vertex_that_has_a_marker(chromium, tmp_path,
-                                                                      coarse):
+@on("coarse")
+def test_a_picked_source_pairs_with_a_target_vertex_that_has_a_marker(picker):
     """With a source vertex picked, a click on a target vertex's marker (it is in a pair
     already) adds the pair, which the list flags, instead of selecting the other pair."""
-    opened = open_picker(chromium, tmp_path, meshes=coarse)
+    opened = picker
     page = opened.page
-    try:
-        src = clear_points(page, "scene", 0, 2, seed=5)
-        (tgt,) = clear_points(page, "scene2", 1, 1, seed=6)
-        s0, s1, t = src[0][2]["vertex"], src[1][2]["vertex"], tgt[2]["vertex"]
-        click_at(page, *src[0][:2], 0, s0)
-        click_at(page, *tgt[:2], 1, t)
-        assert rows(page) == [f"{s0} → {t}"]
-        click_at(page, *src[1][:2], 0, s1)
-        # On the marker's point: pair 0's label is what is under the cursor.
-        x, y = page.evaluate("a => probe.vertexXY(...a)", ["scene2", 1, t])
-        click_at(page, x, y, 3, 0)
-        assert rows(page) == [f"{s0} → {t} ⚠", f"{s1} → {t} ⚠"]
-        assert f"pair 1 added; target v {t} is in pair 0 too" in page.inner_text("#status")
-        # Without a picked end, a click on a label selects its pair.
-        click_at(page, x, y, 3, 0)
-        assert "pair 0" in page.inner_text("#status") and "selected" in page.inner_text("#status")
-        assert opened.errors == []
-    finally:
-        opened.close()
-
-
-@pytest.fixture(scope="module")
-def demo_page(chromium, tmp_path_factory):
-    """The picker of the demo with its markers: the layout test resizes it, the loaded
-    markers' test adds at most a mirrored pair (neither depends on the other's changes)."""
-    opened = open_picker(chromium, tmp_path_factory.mktemp("demo-page"), "--markers",
-                         str(DEMO / "markers.yml"))
-    yield opened
-    opened.close()
+    src = clear_points(page, "scene", 0, 2, seed=5)
+    (tgt,) = clear_points(page, "scene2", 1, 1, seed=6)
+    s0, s1, t = src[0][2]["vertex"], src[1][2]["vertex"], tgt[2]["vertex"]
+    click_at(page, *src[0][:2], 0, s0)
+    click_at(page, *tgt[:2], 1, t)
+    assert rows(page) == [f"{s0} → {t}"]
+    click_at(page, *src[1][:2], 0, s1)
+    # On the marker's point: pair 0's label is what is under the cursor.
+    x, y = page.evaluate("a => probe.vertexXY(...a)", ["scene2", 1, t])
+    click_at(page, x, y, 3, 0)
+    assert rows(page) == [f"{s0} → {t} ⚠", f"{s1} → {t} ⚠"]
+    assert f"pair 1 added; target v {t} is in pair 0 too" in page.inner_text("#status")
+    # Without a picked end, a click on a label selects its pair.
+    click_at(page, x, y, 3, 0)
+    assert "pair 0" in page.inner_text("#status") and "selected" in page.inner_text("#status")
+    assert opened.errors == []
 
 
 @browser_only
-def test_loaded_markers_are_shown_and_mirrored(demo_page):
+@on("coarse")
+def test_names_hint_and_warnings_read_as_written(picker):
+    page = picker.page
+    assert page.inner_text("#warnings") == f"⚠ {WARNING}"
+    assert page.inner_text("#hint") == HINT
+    assert "a<b>.obj" in page.inner_text(".dt-titles")
+    assert picker.errors == []
+
+
+@browser_only
+@on("coarse")
+def test_without_symmetry_the_mirror_helper_is_off_and_says_why(picker):
+    page = picker.page
+    assert page.is_disabled("#mirror")
+    for key in ("m", "Shift+M"):
+        page.keyboard.press(key)
+        assert "no plane of mirror symmetry was found" in page.inner_text("#status")
+    assert picker.errors == []
+
+
+@browser_only
+@on("demo")
+def test_loaded_markers_are_shown_and_mirrored(picker):
     M = read_markers(DEMO / "markers.yml")
-    opened = demo_page
+    opened = picker
     page = opened.page
     assert rows(page)[:3] == [f"{s} → {t}" for s, t in M[:3].tolist()]
     assert len(rows(page)) == len(M)
@@ -365,71 +355,53 @@ def test_loaded_markers_are_shown_and_mirrored(demo_page):
 
 
 @browser_only
-def test_the_page_saves_what_read_markers_reads_back(chromium, tmp_path):
-    """What Save downloads (the page writes the YAML itself) reads back as the same pairs."""
-    M = np.array([[3, 7], [12, 40], [0, 0]])
-    given = tmp_path / "given.txt"
-    given.write_text("".join(f"{s} {t}\n" for s, t in M))
-    opened = open_picker(chromium, tmp_path, "--markers", str(given))
-    page = opened.page
-    try:
-        with page.expect_download() as info:
-            page.keyboard.press("s")
-        path = tmp_path / "saved.yml"
-        info.value.save_as(path)
-        np.testing.assert_array_equal(read_markers(path), M)
-        text = path.read_text()
-        assert text.startswith("# deftransfer markers: 0-based vertex indices, source first\n")
-        assert '  - "12:40"  # 1\n' in text
-        assert "saved 3 pairs as markers.yml" in page.inner_text("#status")
-        assert opened.errors == []
-    finally:
-        opened.close()
+@on("demo")
+def test_the_page_saves_what_read_markers_reads_back(picker, tmp_path):
+    """What Save downloads (the page writes the YAML itself) reads back as the pairs the
+    page was given."""
+    M = read_markers(DEMO / "markers.yml")
+    page = picker.page
+    with page.expect_download() as info:
+        page.keyboard.press("s")
+    path = tmp_path / "saved.yml"
+    info.value.save_as(path)
+    np.testing.assert_array_equal(read_markers(path), M)
+    text = path.read_text()
+    assert text.startswith("# deftransfer markers: 0-based vertex indices, source first\n")
+    assert f'  - "{M[1, 0]}:{M[1, 1]}"  # 1\n' in text
+    assert f"saved {len(M)} pairs as markers.yml" in page.inner_text("#status")
+    assert picker.errors == []
 
 
 @browser_only
-def test_mirror_all_counts_in_words(chromium, tmp_path):
-    """Shift+M on one pair with no mirror image yet: "1 mirrored pair added (1)"."""
-    Vs = read_obj(DEMO / "source.obj").V
-    mirror = mirror_symmetry(Vs).mirror
-    M = read_markers(DEMO / "markers.yml")
-    s, t = next((s, t) for s, t in M.tolist() if mirror[s] != s)
-    one = tmp_path / "one.txt"
-    one.write_text(f"{s} {t}\n")
-    opened = open_picker(chromium, tmp_path, "--markers", str(one))
-    page = opened.page
-    try:
+@on("demo")
+def test_mirror_all_counts_in_words(picker):
+    """Shift+M adds the mirror image of every pair that lacks one and counts them in
+    words: "16 mirrored pairs added (40–55)"; once every pair has one, it says so; with
+    one missing, "1 mirrored pair added (57)"."""
+    page = picker.page
+    before = len(rows(page))
+    page.keyboard.press("Shift+M")
+    m = re.search(r"(\d+) mirrored pairs added \((\d+)–(\d+)\): check them",
+                  page.inner_text("#status"))
+    assert m, page.inner_text("#status")
+    n = int(m.group(1))
+    assert n > 1 and (int(m.group(2)), int(m.group(3))) == (before, before + n - 1)
+    assert len(rows(page)) == before + n
+    # (the images' images: the demo's mirror map is not an exact involution)
+    for _ in range(5):
         page.keyboard.press("Shift+M")
-        assert "1 mirrored pair added (1): check them" in page.inner_text("#status")
-        assert len(rows(page)) == 2
-        assert opened.errors == []
-    finally:
-        opened.close()
-
-
-def test_a_loaded_file_with_a_mistake_is_flagged_on_the_page_and_stderr(tmp_path, capsys):
-    one = tmp_path / "one.txt"
-    M = read_markers(DEMO / "markers.yml") + 1
-    M = M[(M[:, 0] < len(read_obj(DEMO / "source.obj").V))
-          & (M[:, 1] < len(read_obj(DEMO / "target.obj").V))]
-    one.write_text("".join(f"{s} {t}\n" for s, t in M))
-    assert main(["markers", str(DEMO / "source.obj"), str(DEMO / "target.obj"),
-                 "--markers", str(one), "--out", str(tmp_path / "o")]) == 0
-    assert "look 1-based" in capsys.readouterr().err
-    html = (tmp_path / "o" / "markers.html").read_text()
-    assert '<div id="warnings"><div>⚠ ' in html and "look 1-based" in html
-
-
-def test_markers_command_replaces_its_page_but_not_a_users_file(tmp_path, capsys):
-    args = ["markers", str(DEMO / "source.obj"), str(DEMO / "target.obj"), "--out",
-            str(tmp_path), "-q"]
-    assert main(args) == 0 and main(args) == 0  # a rerun replaces its own page
-    page = (tmp_path / "markers.html").read_text()
-    assert '<meta name="generator" content="deftransfer">' in page
-    (tmp_path / "markers.html").write_text("my notes")
-    assert main(args) == 2
-    assert "markers.html" in capsys.readouterr().err
-    assert (tmp_path / "markers.html").read_text() == "my notes"
+        if "every pair has its mirror image already" in page.inner_text("#status"):
+            break
+    else:
+        raise AssertionError(page.inner_text("#status"))
+    count = len(rows(page))
+    page.keyboard.press("ArrowUp")  # selects the last pair, a mirror image: delete it
+    page.keyboard.press("Delete")
+    page.keyboard.press("Shift+M")
+    assert f"1 mirrored pair added ({count - 1}): check them" in page.inner_text("#status")
+    assert len(rows(page)) == count
+    assert picker.errors == []
 
 
 # What the layout test measures: boxes of the page's parts, and each mesh's box on screen.
@@ -450,11 +422,12 @@ def overlap(a, b) -> bool:
 
 @browser_only
 @pytest.mark.parametrize(("width", "height"), [(1280, 800), (900, 600), (640, 800)])
-def test_layout_holds_in_narrow_windows(demo_page, width, height):
+@on("demo")
+def test_layout_holds_in_narrow_windows(picker, width, height):
     """Nothing moves when the status changes, the scenes end above the footer, titles and
     the toolbar do not overlap, each mesh is whole in its scene (a narrow window stacks
     the scenes). One page, resized for each window."""
-    opened = demo_page
+    opened = picker
     page = opened.page
     page.keyboard.press("Escape")  # no pair selected: the status is short
     page.set_viewport_size({"width": width, "height": height})
@@ -483,3 +456,28 @@ def test_layout_holds_in_narrow_windows(demo_page, width, height):
         assert x0 <= m["mesh"][0] and m["mesh"][2] <= x1 and y0 <= m["mesh"][1] \
             and m["mesh"][3] <= y1, m
     assert opened.errors == []
+
+
+def test_a_loaded_file_with_a_mistake_is_flagged_on_the_page_and_stderr(tmp_path, capsys):
+    one = tmp_path / "one.txt"
+    M = read_markers(DEMO / "markers.yml") + 1
+    M = M[(M[:, 0] < len(read_obj(DEMO / "source.obj").V))
+          & (M[:, 1] < len(read_obj(DEMO / "target.obj").V))]
+    one.write_text("".join(f"{s} {t}\n" for s, t in M))
+    assert main(["markers", str(DEMO / "source.obj"), str(DEMO / "target.obj"),
+                 "--markers", str(one), "--out", str(tmp_path / "o")]) == 0
+    assert "look 1-based" in capsys.readouterr().err
+    html = (tmp_path / "o" / "markers.html").read_text()
+    assert '<div id="warnings"><div>⚠ ' in html and "look 1-based" in html
+
+
+def test_markers_command_replaces_its_page_but_not_a_users_file(tmp_path, capsys):
+    args = ["markers", str(DEMO / "source.obj"), str(DEMO / "target.obj"), "--out",
+            str(tmp_path), "-q"]
+    assert main(args) == 0 and main(args) == 0  # a rerun replaces its own page
+    page = (tmp_path / "markers.html").read_text()
+    assert '<meta name="generator" content="deftransfer">' in page
+    (tmp_path / "markers.html").write_text("my notes")
+    assert main(args) == 2
+    assert "markers.html" in capsys.readouterr().err
+    assert (tmp_path / "markers.html").read_text() == "my notes"

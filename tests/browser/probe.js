@@ -1,7 +1,8 @@
-// Where a picker page draws its meshes, worked out from each scene's camera independently
-// of plotly's picking: for the browser tests (tests/test_picker.py) and the picker
+// Where a page draws its meshes, worked out from each scene's camera independently of
+// plotly's picking: for the browser tests (through tests/browser_util.py) and the picker
 // benchmark (scripts/bench_picker.py). Loaded into a page after it has drawn; defines
-// window.probe.
+// window.probe, whose `hovered` is what plotly hovers ({curve, point}; null after an
+// unhover).
 (() => {
   const gd = () => document.getElementById('deftransfer-plot');
 
@@ -105,5 +106,9 @@
     return best;
   }
 
-  window.probe = {screen, vertexXY, boxes, samples, frontCorner};
+  window.probe = {screen, vertexXY, boxes, samples, frontCorner, hovered: null};
+  gd().on('plotly_hover', e => {
+    window.probe.hovered = {curve: e.points[0].curveNumber, point: e.points[0].pointNumber};
+  });
+  gd().on('plotly_unhover', () => { window.probe.hovered = null; });
 })();
