@@ -752,34 +752,49 @@ def test_hostile_pose_names_get_safe_pages_and_keep_the_site(hostile_site):
 
 @pytest.mark.browser
 def test_hostile_pose_names_in_chromium(hostile_site, chromium):
-    """Click every link of index.html: no dialog opens, every link lands on its file."""
+    """Click every link of index.html: no dialog opens, every link goes to its file (each
+    navigation is stopped at its request, so the index stays open for the next click)."""
     from urllib.parse import unquote, urlparse
+
+    from browser_util import OpenedPage
 
     out = hostile_site["dir"]
     dialogs: list[str] = []
-    page = chromium.new_page()
+    opened = OpenedPage(chromium, out / "index.html")
+    page, index = opened.page, opened.page.url
+
+    def stop_navigation(route) -> None:
+        if route.request.is_navigation_request() and route.request.url != index:
+            route.abort("aborted")  # (no error page: the index stays)
+        else:
+            route.continue_()
+
+    def dismiss(dialog) -> None:
+        dialogs.append(dialog.message)
+        dialog.dismiss()
+
+    page.on("dialog", dismiss)
+    page.route("**/*", stop_navigation)
     try:
-        page.route("**/plotly.min.js", lambda route: route.abort())  # not needed here
-        page.on("dialog", lambda d: (dialogs.append(d.message), d.dismiss()))
-        index = (out / "index.html").resolve().as_uri()
-        page.goto(index)
         hrefs = page.eval_on_selector_all("a", "els => els.map(e => e.href)")
         assert len(hrefs) == len(index_links(out)) > len(HOSTILE_NAMES) // 2
         for i in range(len(hrefs)):
-            page.goto(index)
-            link = page.locator("a").nth(i)
             try:
-                with page.expect_navigation(wait_until="commit", timeout=5000):
-                    link.click()
+                with page.expect_request(lambda r: r.is_navigation_request(),
+                                         timeout=5000) as request:
+                    page.locator("a").nth(i).click()
             except Exception as err:  # a script link opens a dialog instead of a page
                 raise AssertionError(f"{hrefs[i]}: no page opened; dialogs {dialogs}") from err
-            url = page.url
+            url = request.value.url
             assert url.startswith(out.resolve().as_uri() + "/"), url
             target = Path(unquote(urlparse(url).path))
             assert target.parent == out.resolve() and target.is_file(), url
             assert not urlparse(url).query and not urlparse(url).fragment, url
+        assert page.url == index and opened.errors == []
     finally:
-        page.close()
+        page.unroute("**/*", stop_navigation)
+        page.remove_listener("dialog", dismiss)
+        opened.close()
     assert dialogs == []
 
 
