@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 import shutil
 import struct
+import weakref
 import zlib
 from pathlib import Path
 
@@ -153,12 +154,20 @@ def add_probe(page) -> None:
     page.add_script_tag(path=PROBE)
 
 
+#: Where hovered() left the mouse on each page.
+_MOUSE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def hovered(page, x: float, y: float) -> dict | None:
-    """Move the mouse to (x, y) (from 3 px away) and return what plotly reports hovering
-    there, ``{"curve": trace, "point": index}``, or None (needs :func:`add_probe`)."""
-    page.mouse.move(x - 3, y - 3)
+    """Move the mouse to (x, y) and return what plotly reports hovering there,
+    ``{"curve": trace, "point": index}``, or None (needs :func:`add_probe`). A move onto
+    where the mouse already is starts 3 px away, so that plotly sees a move."""
+    if _MOUSE.get(page) == (x, y):
+        page.mouse.move(x - 3, y - 3)
+        wait_frames(page, 2)
     page.evaluate("() => { probe.hovered = undefined; }")
     page.mouse.move(x, y)
+    _MOUSE[page] = (x, y)
     for _ in range(40):
         wait_frames(page, 1)
         h = page.evaluate("() => probe.hovered")
