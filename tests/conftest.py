@@ -278,8 +278,9 @@ def face_job():
 
 @pytest.fixture(scope="session")
 def chromium():
-    """One headless Chromium (browser_util.launch) for the session's browser tests; each
-    test opens its own pages, each page in a context of its own (``new_page``). Skips
+    """One headless Chromium (browser_util.launch) for the session's browser tests; they
+    open pages through browser_util.OpenedPage, which reuses the tabs closed pages gave
+    back (so a file that keeps one page open at a time opens a new tab once). Skips
     without Playwright or Chromium."""
     from browser_util import launch, missing_reason
 

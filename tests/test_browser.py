@@ -8,7 +8,6 @@ error: a syntax error in a static script would stop the page and show there."""
 from __future__ import annotations
 
 import re
-import shutil
 
 import numpy as np
 import pytest
@@ -76,8 +75,10 @@ def site(tmp_path_factory):
     pages["index.html"] = web.index_html(title="Results", links=links, summary="3 poses")
     for name, html in pages.items():
         web.write_page(out / name, html)
-    (out / "bare").mkdir()
-    shutil.copy(out / "reference.html", out / "bare" / "reference.html")
+    (out / "bare").mkdir()  # a page without its plotly.min.js (and without the options)
+    web.write_page(out / "bare" / "correspondence.html", web.correspondence_html(
+        V_source_deformed=V_def, F_source=Fs, V_target=Vt, F_target=Ft, pairs=pairs,
+        markers=markers))
     return {"dir": out, "Vt": Vt @ Z_UP.T, "V_def": V_def @ Z_UP.T, "names": names}
 
 
@@ -295,7 +296,7 @@ def test_index_links_reach_the_pages(opened, site):
     assert opened.errors == []
 
 
-@on("bare/reference.html")
+@on("bare/correspondence.html")
 def test_page_without_plotly_js_says_what_is_missing(opened):
     assert "needs plotly.min.js" in opened.page.inner_text("body")
     assert any("Plotly is not defined" in e for e in opened.errors)

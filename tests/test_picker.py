@@ -54,9 +54,13 @@ def test_page_embeds_meshes_markers_and_mirror_maps(sphere):
     assert fig["layout"]["scene"]["domain"]["x"][1] <= fig["layout"]["scene2"]["domain"]["x"][0]
 
 
-def test_page_without_symmetry_disables_the_mirror_button(sphere):
-    V, F = sphere
-    html = web.markers_html(V_source=V, F_source=F, V_target=V, F_target=F)
+def test_page_without_symmetry_disables_the_mirror_button(coarse, tmp_path, capsys):
+    """Meshes without a plane of mirror symmetry (the coarse body's head is to one side):
+    the command says so and the page's mirror button is off."""
+    assert main(["markers", str(coarse / "source.obj"), str(coarse / "target.obj"),
+                 "--out", str(tmp_path)]) == 0
+    assert "0 pairs loaded, no plane of symmetry on both meshes" in capsys.readouterr().out
+    html = (tmp_path / "markers.html").read_text()
     assert payload(html, "picker")["mirror"] is None
     assert re.search(r'<button id="mirror"[^>]*disabled>', html)
 
@@ -110,6 +114,23 @@ def test_markers_command_reports_a_bad_marker_file(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "m.txt: markers[0]: target vertex 99999 is out of range" in err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("pairs", [[[3, 7]], [[3, 7], [12, 40], [0, 0]]])
+def test_markers_command_takes_a_file_too_short_to_check(tmp_path, capsys, pairs):
+    """A file just begun: one pair is too few to fit, so nothing is said; three are too
+    few to check how the file reads, which a note says. The page starts from them."""
+    given = tmp_path / "given.txt"
+    given.write_text("".join(f"{s} {t}\n" for s, t in pairs))
+    assert main(["markers", str(DEMO / "source.obj"), str(DEMO / "target.obj"),
+                 "--markers", str(given), "--out", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    if len(pairs) == 1:
+        assert err == ""
+    else:
+        (line,) = err.splitlines()
+        assert line.startswith(f"deftransfer: note: {given}: markers: too few pairs to check")
+    assert payload((tmp_path / "o" / "markers.html").read_text(), "picker")["markers"] == pairs
 
 
 # --------------------------------------------------------------------------------------
