@@ -405,7 +405,8 @@ def _cmd_markers(args: argparse.Namespace) -> int:
     _print_notes(report)
     c = report.counts
     mirror = "mirror helper on" if c["mirror"] else "no plane of symmetry on both meshes"
-    print(f"markers: {c['markers']} pairs loaded, {mirror}; open {report.index.resolve()}")
+    pairs = f"{c['markers']} pair{'' if c['markers'] == 1 else 's'}"
+    print(f"markers: {pairs} loaded, {mirror}; open {report.index.resolve()}")
     if args.open:
         import webbrowser
 

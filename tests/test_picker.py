@@ -124,7 +124,8 @@ def test_markers_command_takes_a_file_too_short_to_check(tmp_path, capsys, pairs
     given.write_text("".join(f"{s} {t}\n" for s, t in pairs))
     assert main(["markers", str(DEMO / "source.obj"), str(DEMO / "target.obj"),
                  "--markers", str(given), "--out", str(tmp_path / "o")]) == 0
-    err = capsys.readouterr().err
+    out, err = capsys.readouterr()
+    assert f"markers: {len(pairs)} pair{'s' * (len(pairs) > 1)} loaded," in out
     if len(pairs) == 1:
         assert err == ""
     else:
