@@ -24,16 +24,31 @@ from deftransfer.io.atomic import STAGING_PREFIX
 pytest.importorskip("distributed")
 
 
-def sequential(tmp_path: Path, manifest: Path, clips: dict, capsys, *,
+@pytest.fixture(scope="module")
+def demo_correspondence(tmp_path_factory) -> bytes:
+    """``deftransfer correspond`` run alone on the demo's source, target and markers: the
+    correspondence.npz of every target of the manifests here (they differ only in their
+    constraints, which the correspondence does not see)."""
+    from deftransfer.cli import main
+
+    out = tmp_path_factory.mktemp("alone")
+    assert main([str(a) for a in ("correspond", DEMO / "source.obj", DEMO / "target.obj",
+                                  DEMO / "markers.yml", "--out", out, "--no-html",
+                                  "-q")]) == 0
+    return (out / "correspondence.npz").read_bytes()
+
+
+def sequential(tmp_path: Path, manifest: Path, clips: dict, capsys, correspondence: bytes, *,
                targets=("tall", "still"), formats="pc2,obj") -> Path:
     """The manifest's targets and clips run one by one with correspond and transfer, as
-    a user would: ``seq/<target>/`` with the correspondence, ``seq/<target>/<clip>/``
-    with that clip's results."""
+    a user would: ``seq/<target>/`` with the correspondence (``correspondence``, the
+    bytes of :func:`demo_correspondence`), ``seq/<target>/<clip>/`` with that clip's
+    results."""
     seq = tmp_path / "seq"
     for target in targets:
         corr = seq / target
-        assert run_cli(["correspond", DEMO / "source.obj", DEMO / "target.obj",
-                        DEMO / "markers.yml", "--out", corr, "--no-html", "-q"], capsys)[0] == 0
+        corr.mkdir(parents=True)
+        (corr / "correspondence.npz").write_bytes(correspondence)
         for clip in clips:
             poses = (sorted(DEMO.glob("source-walk/walk_0[0-3].obj")) if clip == "walk"
                      else [manifest.parent / f"{clip}.pc2"])
@@ -70,7 +85,8 @@ def statuses(report) -> dict:
     return {(row.target, row.clip): row.status for row in report.rows}
 
 
-def test_batch_on_a_cluster_equals_the_commands_run_alone(tmp_path, dask_cluster, capsys):
+def test_batch_on_a_cluster_equals_the_commands_run_alone(tmp_path, dask_cluster, capsys,
+                                                         demo_correspondence):
     clips = {"run": 5, "walk": 4}
     manifest = write_manifest(tmp_path / "in", clips)
     code, out, err = run_cli(["batch", manifest, "--out", tmp_path / "out", "--scheduler",
@@ -80,7 +96,8 @@ def test_batch_on_a_cluster_equals_the_commands_run_alone(tmp_path, dask_cluster
     assert out.splitlines()[0].split() == ["target", "clip", "status", "frames", "seconds"]
     assert "tall    run             done         5" in out
     assert "batch: 6 done, 0 up to date, 0 failed (2 workers)" in out
-    assert_same_results(tmp_path / "out", sequential(tmp_path, manifest, clips, capsys), clips)
+    assert_same_results(tmp_path / "out", sequential(tmp_path, manifest, clips, capsys,
+                                                       demo_correspondence), clips)
 
 
 def test_rerun_skips_what_is_done_and_touching_an_input_redoes_it(tmp_path, dask_cluster):
@@ -116,7 +133,8 @@ def test_a_failing_clip_is_reported_and_the_others_go_on(tmp_path, dask_cluster,
 
 
 @pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="kills a worker with SIGKILL")
-def test_a_worker_killed_mid_task_is_survived(tmp_path, dask_cluster, capsys):
+def test_a_worker_killed_mid_task_is_survived(tmp_path, dask_cluster, capsys,
+                                              demo_correspondence):
     import distributed
 
     clips = {"long": 300, "run": 3}
@@ -146,14 +164,16 @@ def test_a_worker_killed_mid_task_is_survived(tmp_path, dask_cluster, capsys):
         assert batch.returncode == 0, err
         client.wait_for_workers(2, timeout=60)  # the nanny restarts it, for the next tests
     assert "tall    long            done       300" in out
-    seq = sequential(tmp_path, manifest, clips, capsys, targets=("tall",), formats="pc2")
+    seq = sequential(tmp_path, manifest, clips, capsys, demo_correspondence,
+                     targets=("tall",), formats="pc2")
     assert_same_results(tmp_path / "out", seq, clips, targets=("tall",), objs=False)
 
 
 def test_local_cluster(tmp_path):
     manifest = write_manifest(tmp_path / "in", {"run": 2}, targets=("tall",), formats=("pc2",))
-    report = run_batch(manifest, out_dir=tmp_path / "out", workers=2)
-    assert report.workers == 2 and set(statuses(report).values()) == {"done"}
+    # One worker, not the default of one per core: the count is the one asked for.
+    report = run_batch(manifest, out_dir=tmp_path / "out", workers=1)
+    assert report.workers == 1 and set(statuses(report).values()) == {"done"}
     assert (tmp_path / "out" / "tall" / "run.pc2").is_file()
 
 

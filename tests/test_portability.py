@@ -119,21 +119,49 @@ def test_the_package_imports_without_posix(windows_like):
 # The CLI there
 
 
-def test_demo_runs_twice_into_one_folder(windows_like, tmp_path):
-    for _ in range(2):  # the second replaces the first's results
-        done = cli(windows_like, "demo", "--out", tmp_path / "d", "-q")
+@pytest.fixture(scope="module")
+def windows_demo(windows_like, tmp_path_factory) -> tuple[Path, list]:
+    """``deftransfer demo`` run twice there into one folder whose name is not ASCII: first
+    on a console that encodes only ASCII, then on a UTF-8 one (the second replaces the
+    first's results). The folder and the two runs."""
+    out = tmp_path_factory.mktemp("demo") / "démo → ×"
+    runs = [cli(windows_like, "demo", "--out", out, "-q", PYTHONIOENCODING=encoding)
+            for encoding in ("ascii", "utf-8")]
+    return out, runs
+
+
+def test_demo_runs_twice_into_one_folder(windows_demo):
+    out, runs = windows_demo
+    for done in runs:
         assert done.returncode == 0, done.stderr
         assert [line for line in done.stderr.splitlines()
                 if not line.startswith("deftransfer: note:")] == []
-    assert (tmp_path / "d" / "index.html").is_file()
-    assert not [p for p in (tmp_path / "d").iterdir() if p.name.startswith(".deftransfer")]
+    assert (out / "index.html").is_file()
+    assert not [p for p in out.iterdir() if p.name.startswith(".deftransfer")]
 
 
-def test_correspond_transfer_and_view(windows_like, job, tmp_path):
-    out = tmp_path / "out"
+@pytest.fixture(scope="module")
+def windows_corr(windows_like, job, tmp_path_factory) -> Path:
+    """A folder with ``deftransfer correspond``'s results on the job, made there."""
+    out = tmp_path_factory.mktemp("corr")
     done = cli(windows_like, "correspond", job / "src.obj", job / "tgt.obj", job / "m.txt",
                "--out", out, "-q")
     assert done.returncode == 0, done.stderr
+    assert (out / "correspondence.npz").is_file() and (out / "correspondence.html").is_file()
+    return out
+
+
+def with_correspondence(windows_corr: Path, out: Path) -> Path:
+    """``out``, a new folder holding the correspondence made there (as the user's earlier
+    ``correspond --no-html`` would have left it)."""
+    out.mkdir()
+    shutil.copy(windows_corr / "correspondence.npz", out)
+    return out
+
+
+def test_correspond_transfer_and_view(windows_like, job, windows_corr, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(windows_corr, out)
     for _ in range(2):
         done = cli(windows_like, "transfer", "--poses", job / "p0.obj", job / "p1.obj",
                    job / "p2.obj", "--out", out, "--format", "obj,glb,pc2", "-q")
@@ -146,10 +174,9 @@ def test_correspond_transfer_and_view(windows_like, job, tmp_path):
     assert not [p for p in out.iterdir() if p.name.startswith(".deftransfer")]
 
 
-def test_concurrent_transfers_take_turns_on_the_msvcrt_lock(windows_like, job, tmp_path):
-    out = tmp_path / "out"
-    assert cli(windows_like, "correspond", job / "src.obj", job / "tgt.obj", job / "m.txt",
-               "--out", out, "-q", "--no-html").returncode == 0
+def test_concurrent_transfers_take_turns_on_the_msvcrt_lock(windows_like, job, windows_corr,
+                                                             tmp_path):
+    out = with_correspondence(windows_corr, tmp_path / "out")
     children = [subprocess.Popen(
         [sys.executable, "-m", "deftransfer", "transfer", "--poses", str(job / pose), "--out",
          str(out), "-q"], cwd=ROOT, env=windows_like, stderr=subprocess.PIPE, text=True)
@@ -161,10 +188,8 @@ def test_concurrent_transfers_take_turns_on_the_msvcrt_lock(windows_like, job, t
     assert "p1.html" in index and "p2.html" in index
 
 
-def test_a_commit_killed_there_is_finished_by_view(windows_like, job, tmp_path):
-    out = tmp_path / "out"
-    assert cli(windows_like, "correspond", job / "src.obj", job / "tgt.obj", job / "m.txt",
-               "--out", out, "-q", "--no-html").returncode == 0
+def test_a_commit_killed_there_is_finished_by_view(windows_like, job, windows_corr, tmp_path):
+    out = with_correspondence(windows_corr, tmp_path / "out")
     done = cli(windows_like, "transfer", "--poses", job / "p1.obj", "--out", out, "-q",
                DEFTRANSFER_TEST_KILL_AFTER_RENAME="1")
     assert done.returncode == -9
@@ -194,12 +219,10 @@ def test_a_fifo_or_a_folder_is_refused_without_o_nonblock(windows_like, job, tmp
 # Consoles without UTF-8
 
 
-def test_a_console_without_utf8_gets_escapes_not_a_crash(windows_like, tmp_path):
-    out = tmp_path / "démo → ×"
-    done = cli(windows_like, "demo", "--out", out, "-q", "--no-html",
-               PYTHONIOENCODING="ascii")
-    assert done.returncode == 0, done.stderr
-    assert "d\\xe9mo \\u2192 \\xd7" in done.stdout
+def test_a_console_without_utf8_gets_escapes_not_a_crash(windows_like, windows_demo, tmp_path):
+    _, (ascii_console, _) = windows_demo
+    assert ascii_console.returncode == 0, ascii_console.stderr
+    assert "d\\xe9mo \\u2192 \\xd7" in ascii_console.stdout
     done = cli(windows_like, "view", tmp_path / "nowhere → ×", PYTHONIOENCODING="cp1252")
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1 and "nowhere \\u2192 ×" in done.stderr
