@@ -71,21 +71,6 @@ def test_lowpoly_dog_glb_with_materials_is_valid(tmp_path):
     assert doc_size < 0.6e6  # 36 morph targets of 13 materials' primitives
 
 
-@needs_validator
-@pytest.mark.data
-@needs_data("ict-face/generic_neutral_mesh.obj", "ict-face/vertex_indices.json")
-def test_face_blendshapes_glb_is_valid(face_job, tmp_path):
-    """The ICT FaceKit's expressions transferred to another face (scripts/face_case.py)."""
-    from deftransfer.io import PoseSet, glb_bytes, mesh_from_arrays
-
-    case = face_job.case
-    _, results = face_job.transferred(True, "count")  # the still expressions
-    glb = tmp_path / "face.glb"
-    glb.write_bytes(glb_bytes(PoseSet(mesh=mesh_from_arrays(case.V_target, case.F_target),
-                                      V_poses=results, names=tuple(case.names), fps=None)))
-    assert_clean(glb)
-
-
 FACE_CONFIG = ROOT / "configs" / "face-blendshapes.yaml"
 
 
@@ -111,9 +96,14 @@ def _config_inputs_missing(config: Path) -> str | None:
 @pytest.mark.skipif(_config_inputs_missing(FACE_CONFIG) is not None,
                     reason=f"{_config_inputs_missing(FACE_CONFIG)}")
 def test_face_config_writes_a_valid_blendshape_glb(tmp_path):
+    """The ICT FaceKit's 12 expressions transferred still to another face
+    (scripts/face_case.py), one morph target each."""
     run_config(FACE_CONFIG, out_dir=tmp_path, html=True, formats=["glb"], shapes=True)
     (glb,) = tmp_path.glob("*.glb")
     assert_clean(glb)
+    data = glb.read_bytes()
+    doc = json.loads(data[20 : 20 + int.from_bytes(data[12:16], "little")])
+    assert {len(p["targets"]) for m in doc["meshes"] for p in m["primitives"]} == {12}
     assert "dt-shape" in (tmp_path / "index.html").read_text()  # the slider grid
 
 
