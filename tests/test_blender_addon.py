@@ -49,12 +49,11 @@ needs_bpy = pytest.mark.skipif(
     "or set DEFTRANSFER_BPY_PYTHON to a Python that has it")
 
 
-def cli(*args: str) -> str:
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    done = subprocess.run([sys.executable, "-m", "deftransfer", *args, "--quiet"],
-                          capture_output=True, text=True, env=env, check=False)
-    assert done.returncode == 0, done.stderr
-    return done.stdout
+def cli(*args: str) -> None:
+    """``deftransfer ARGS --quiet``, in this process (module fixtures have no capsys)."""
+    from deftransfer.cli import main
+
+    assert main([*args, "--quiet"]) == 0
 
 
 @pytest.fixture(scope="module")
