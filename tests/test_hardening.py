@@ -323,12 +323,16 @@ def test_output_folder_cannot_be_created(inputs, tmp_path, capsys, command, wher
 
 def test_read_only_output_folder(inputs, earlier, tmp_path, capsys):
     kept = tmp_path / "kept"
-    shutil.copytree(earlier, kept)
+    kept.mkdir()
+    kept.chmod(0o555)
+    writable = os.access(kept, os.W_OK)
+    kept.chmod(0o755)
+    if writable:  # before copying the earlier results in
+        pytest.skip("running as root: a read-only folder is still writable")
+    shutil.copytree(earlier, kept, dirs_exist_ok=True)
     before = snapshot(kept)
     kept.chmod(0o555)
     try:
-        if os.access(kept, os.W_OK):
-            pytest.skip("running as root: a read-only folder is still writable")
         code, stdout, err = run_cli([*commands(inputs)["transfer"], "--out", kept, "-q"], capsys)
         assert_one_line_error(code, stdout, err, r"kept: cannot write to this folder \("
                               r"Permission denied\); choose another one with --out")
@@ -353,15 +357,16 @@ def test_failure_while_writing_leaves_earlier_results(inputs, earlier, tmp_path,
 
     original = getattr(web, failing)
     monkeypatch.setattr(web, failing, broken)
-    kept = tmp_path / "kept"
-    shutil.copytree(earlier, kept)
-    before = snapshot(kept)
+    before = snapshot(earlier)
     # New names, so any result that got through would show up as a new file.
     poses = [shutil.copy(inputs / p, tmp_path / q) for p, q in (("p2.obj", "q1.obj"),
                                                                 ("p1.obj", "q2.obj"))]
-    code, stdout, err = run_cli(["transfer", "--poses", *poses, "--out", kept, "-q"], capsys)
+    code, stdout, err = run_cli(["transfer", "--poses", *poses, "--out", earlier, "-q"], capsys)
+    after = snapshot(earlier)
+    if after != before:  # put back for the next tests, then fail
+        restore(earlier, before)
     assert_one_line_error(code, stdout, err, r"disk full \(simulated\)")
-    assert calls and snapshot(kept) == before
+    assert calls and after == before
 
 
 def test_results_are_readable_by_others(inputs, tmp_path):
