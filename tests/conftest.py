@@ -369,8 +369,10 @@ def free_port() -> int:
 @pytest.fixture(scope="module")
 def dask_cluster(tmp_path_factory):
     """The address of a running Dask cluster: ``dask scheduler`` and two ``dask worker``
-    processes on localhost (one thread each, no dashboard), importing this checkout's
-    deftransfer; stopped after the module's tests."""
+    processes on localhost (one thread each, no dashboard, no memory limit as in
+    batch's local cluster), importing this checkout's deftransfer; stopped after the
+    module's tests. Their event loops' health tick is 1 s, not 20 ms: idle, the three
+    processes then use about half the CPU (it only times warnings of a blocked loop)."""
     import subprocess
     import sys
 
@@ -378,10 +380,12 @@ def dask_cluster(tmp_path_factory):
     logs = tmp_path_factory.mktemp("dask")
     address = f"tcp://127.0.0.1:{free_port()}"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-        [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+        [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]),
+        "DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL": "1s"}
     commands = [["scheduler", "--host", "127.0.0.1", "--port", address.rsplit(":", 1)[1]]]
     commands += [["worker", address, "--nthreads", "1", "--host", "127.0.0.1",
-                  "--local-directory", str(logs / f"w{i}")] for i in range(2)]
+                  "--memory-limit", "0", "--local-directory", str(logs / f"w{i}")]
+                 for i in range(2)]
     procs = []
     try:
         for i, command in enumerate(commands):
