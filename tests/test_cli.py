@@ -164,12 +164,12 @@ def test_demo_runs_from_any_folder_and_view_finds_it(tmp_path, capsys, monkeypat
     assert code == 2 and "no results page here" in err
 
 
-def test_index_keeps_poses_of_earlier_transfers(job, tmp_path, capsys):
-    out = tmp_path / "out"
-    assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
-                 str(job / "markers.yml"), "--out", str(out), "-q"]) == 0
+def test_index_keeps_poses_of_earlier_transfers(inputs, tmp_path, capsys):
+    import shutil
+
+    out = shutil.copytree(inputs / "corr", tmp_path / "out")  # a correspondence, no pages
     for pose in ("p1", "p2"):
-        assert main(["transfer", "--poses", str(job / "poses" / f"{pose}.obj"), "--out",
+        assert main(["transfer", "--poses", str(inputs / f"{pose}.obj"), "--out",
                      str(out), "-q"]) == 0
     index = (out / "index.html").read_text()
     assert 'href="p2.html"' in index and 'href="p1.html"' in index
@@ -263,6 +263,7 @@ def test_demo_runs_after_a_plain_install(tmp_path):
     site = tmp_path / "site"
     # pip builds in an isolated environment, fetching the build backend from the index.
     built = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
+                            "--no-compile", "--disable-pip-version-check",
                             "--target", str(site), str(src)], capture_output=True, text=True)
     if built.returncode != 0:
         if "setuptools" in built.stderr and ("connection" in built.stderr.lower()
