@@ -122,12 +122,19 @@ def test_sparse_morph_targets_import_as_shape_keys(seen):
                                atol=1e-6)
 
 
+ICT_FACE = ("ict-face/generic_neutral_mesh.obj", "ict-face/browDown_L.obj",
+            "ict-face/eyeBlink_R.obj")
+ICT_EXPRESSIONS = ["browDown_L", "eyeBlink_R"]
+
+
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     """A sphere source with three shape keys and an ellipsoid target, as a Blender user
     exports them: OBJs imported into Blender (the Y-up to Z-up turn in each object's
-    rotation), shape keys added, each object exported as glb; and the same as OBJs."""
-    from conftest import MARKERS, bend, icosphere, write_obj_text
+    rotation), shape keys added, each object exported as glb; and the same as OBJs.
+    In the same Blender run, when the reference data has it, the ICT face with two
+    expressions as shape keys: ``ict/face.glb`` (None without the data)."""
+    from conftest import DATA, MARKERS, bend, icosphere, write_obj_text
 
     d = tmp_path_factory.mktemp("exported")
     Vs, Fs = icosphere(2)
@@ -154,22 +161,39 @@ def exported(tmp_path_factory):
     np.savez(d / "in.npz", source=str(d / "src.obj"), target=str(d / "tgt.obj"), poses=poses,
              names=np.array(names), source_glb=str(d / "src.glb"),
              target_glb=str(d / "tgt.glb"))
-    rotation = in_blender(d / "in.npz", d / "out.npz")["rotation"]
-    return d, names, rotation
+    jobs = [(d / "in.npz", d / "out.npz")]
+    face = DATA / "ict-face"
+    ict = None
+    if all((DATA / p).is_file() for p in ICT_FACE):
+        ict = d / "ict"
+        ict.mkdir()
+        np.savez(ict / "in.npz", source=str(face / "generic_neutral_mesh.obj"),
+                 target=str(face / "generic_neutral_mesh.obj"),
+                 poses=np.stack([read_obj(face / f"{n}.obj").V for n in ICT_EXPRESSIONS]),
+                 names=np.array(ICT_EXPRESSIONS), source_glb=str(ict / "face.glb"),
+                 target_glb=str(ict / "same.glb"))
+        jobs.append((ict / "in.npz", ict / "out.npz"))
+    rotation = in_blender(*jobs)[0]["rotation"]
+    return d, names, rotation, ict and ict / "face.glb"
 
 
-def in_blender(args: os.PathLike, out: os.PathLike) -> dict:
-    """What tests/blender/export_glb.py saves, run in Blender with ``args``."""
+def in_blender(*jobs: tuple[os.PathLike, os.PathLike]) -> list[dict]:
+    """What tests/blender/export_glb.py saves for each job (its arguments, the file it
+    saves), all run in one Blender."""
     # Debian's Blender embeds the system Python and finds its home through PATH.
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
     env["PATH"] = os.pathsep.join([os.path.dirname(BLENDER), "/usr/bin", "/bin"])
     done = subprocess.run([BLENDER, "-b", "--factory-startup", "--python",
                            str(ROOT / "tests" / "blender" / "export_glb.py"), "--",
-                           str(args), str(out)],
+                           *(str(p) for job in jobs for p in job)],
                           capture_output=True, text=True, timeout=600, env=env)
-    assert done.returncode == 0 and os.path.isfile(out), done.stdout + done.stderr
-    with np.load(out) as z:
-        return {k: z[k] for k in z.files}
+    assert done.returncode == 0 and all(os.path.isfile(out) for _, out in jobs), (
+        done.stdout + done.stderr)
+    saved = []
+    for _, out in jobs:
+        with np.load(out) as z:
+            saved.append({k: z[k] for k in z.files})
+    return saved
 
 
 def _reordered(mesh_from, V_to):
@@ -189,7 +213,7 @@ def test_a_rotated_objects_glb_is_the_source_reference_and_poses(exported, capsy
 
     from deftransfer.io import read_glb
 
-    d, names, rotation = exported
+    d, names, rotation, _ = exported
     np.testing.assert_allclose(rotation, [np.pi / 2, 0, 0], atol=1e-6)  # not applied
     assert run_cli(["correspond", d / "src.obj", d / "tgt.obj", d / "m.yml", "--out",
                     d / "obj", "--no-html"], capsys)[0] == 0
@@ -216,7 +240,7 @@ def test_a_glb_target_gives_the_obj_targets_results_in_its_glb(exported, capsys)
 
     from deftransfer.io import glb_poses, read_glb
 
-    d, names, _ = exported
+    d, names, _, _ = exported
     target = read_glb(d / "tgt.glb")
     glb_vertex = _reordered(target, read_obj(d / "tgt.obj").V)
     (d / "mt.yml").write_text("markers:\n" + "".join(
@@ -238,7 +262,7 @@ def test_a_glb_target_gives_the_obj_targets_results_in_its_glb(exported, capsys)
     # Blender imports the result as the target object it exported: same rotation and
     # materials, the poses as shape keys, in place in the world.
     np.savez(d / "seen_in.npz", seen=str(d / "glbt" / "tgt.glb"))
-    got = in_blender(d / "seen_in.npz", d / "seen.npz")
+    (got,) = in_blender((d / "seen_in.npz", d / "seen.npz"))
     assert got["key_names"].tolist() == ["Basis", *names] and int(got["materials"]) == 2
     np.testing.assert_allclose(got["matrix"][:3, :3], [[1, 0, 0], [0, 0, -1], [0, 1, 0]],
                                atol=1e-6)  # the object's 90 degrees about x, as exported
@@ -251,32 +275,27 @@ def test_a_glb_target_gives_the_obj_targets_results_in_its_glb(exported, capsys)
 
 
 @pytest.mark.data
-@needs_data("ict-face/generic_neutral_mesh.obj", "ict-face/browDown_L.obj",
-            "ict-face/eyeBlink_R.obj")
-def test_the_ict_faces_glb_from_blender_matches_its_obj(tmp_path):
+@needs_data(*ICT_FACE)
+def test_the_ict_faces_glb_from_blender_matches_its_obj(exported):
     """The case the glb reader refused (every vertex "not at a reference vertex"): the
     ICT face imported into Blender (turned by the object's rotation), two expressions as
-    shape keys, exported as glb: its poses match the OBJ reference and, read as a mesh,
-    it welds back to the OBJ's vertices."""
+    shape keys, exported as glb (by :func:`exported`): its poses match the OBJ reference
+    and, read as a mesh, it welds back to the OBJ's vertices."""
     from conftest import DATA
     from scipy.spatial import cKDTree
 
     from deftransfer.io import glb_poses, read_glb
 
+    glb = exported[3]
     face = DATA / "ict-face"
     reference = read_obj(face / "generic_neutral_mesh.obj")
-    names = ["browDown_L", "eyeBlink_R"]
+    names = ICT_EXPRESSIONS
     expected = np.stack([read_obj(face / f"{n}.obj").V for n in names])
-    np.savez(tmp_path / "in.npz", source=str(face / "generic_neutral_mesh.obj"),
-             target=str(face / "generic_neutral_mesh.obj"), poses=expected,
-             names=np.array(names), source_glb=str(tmp_path / "face.glb"),
-             target_glb=str(tmp_path / "same.glb"))
-    in_blender(tmp_path / "in.npz", tmp_path / "out.npz")
     diag = np.linalg.norm(np.ptp(reference.V, axis=0))
-    read_names, V = glb_poses(tmp_path / "face.glb", reference)
+    read_names, V = glb_poses(glb, reference)
     assert read_names == names
     np.testing.assert_allclose(V, expected, rtol=0, atol=1e-6 * diag)
-    mesh = read_glb(tmp_path / "face.glb")
+    mesh = read_glb(glb)
     dist, vertex = cKDTree(mesh.V).query(reference.V)
     assert len(mesh.V) == len(reference.V) == len(np.unique(vertex))
     assert dist.max() < 1e-6 * diag

@@ -10,7 +10,8 @@ With ``seen`` in in.npz, imports that glb instead and saves what Blender sees of
 (see :func:`seen`).
 
 ARGS: in.npz (source, target, poses (P, n, 3), names, source_glb, target_glb; or seen)
-out.npz
+out.npz, and more such pairs: each is done in turn from an empty scene (one Blender start
+for several jobs).
 """
 
 import sys
@@ -56,10 +57,15 @@ def seen(path, out):
 
 
 def main(args):
-    inp = np.load(args[0])
+    for job, out in zip(args[::2], args[1::2], strict=True):
+        export(job, out)
+
+
+def export(job, out):
+    inp = np.load(job)
     bpy.ops.wm.read_factory_settings(use_empty=True)
     if "seen" in inp:
-        return seen(str(inp["seen"]), args[1])
+        return seen(str(inp["seen"]), out)
     source = imported(str(inp["source"]))
     source.shape_key_add(name="Basis", from_mix=False)
     for name, V in zip(inp["names"].tolist(), inp["poses"], strict=True):
@@ -68,7 +74,7 @@ def main(args):
     export_only(source, str(inp["source_glb"]))
     target = imported(str(inp["target"]))
     export_only(target, str(inp["target_glb"]))
-    np.savez(args[1], rotation=np.array(source.rotation_euler))
+    np.savez(out, rotation=np.array(source.rotation_euler))
 
 
 main(sys.argv[sys.argv.index("--") + 1 :])
