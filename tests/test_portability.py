@@ -6,9 +6,10 @@ ImportError), deletes ``os.O_NONBLOCK`` and ``os.O_CLOEXEC``, makes ``os.open`` 
 folder fail with PermissionError as Windows does, makes ``shutil.rmtree`` work without
 folder descriptors as on Windows, and provides an ``msvcrt`` whose ``locking`` conflicts
 between open files as Windows' locks do (built on ``flock``). The CLI then runs every
-command there. Text inputs with CRLF line ends, consoles that cannot encode every
-character, a destination another program holds open and a folder that cannot be
-renamed while a file in it is open are tested in this process.
+command there: forked from one pre-imported stand-in (tests/zygote.py), but for the runs
+that need an interpreter of their own (the imports, the demo, the consoles). Text inputs
+with CRLF line ends, a destination another program holds open and a folder that cannot
+be renamed while a file in it is open are tested in this process.
 """
 
 from __future__ import annotations
@@ -83,6 +84,27 @@ def cli(env: dict, *argv, **extra) -> subprocess.CompletedProcess:
 
 
 @pytest.fixture(scope="module")
+def windows_zygote(windows_like, tmp_path_factory):
+    """The stand-in as a pre-imported parent (tests/zygote.py) that forks a process per
+    CLI run: for the runs that need no interpreter of their own (a console's encoding is
+    set when one starts, so those runs, and the imports, get a fresh Python)."""
+    from zygote import Zygote
+
+    if not hasattr(os, "fork"):
+        pytest.skip("the stand-in forks its runs")
+    parent = Zygote(tmp_path_factory.mktemp("zygote"), env=windows_like)
+    yield parent
+    parent.close()
+
+
+def forked(zygote, *argv, timeout: float = 120, **env: str) -> subprocess.CompletedProcess:
+    """``deftransfer argv`` in a process forked from the stand-in ``zygote``."""
+    child = zygote.spawn(list(argv), **env)
+    out, err = child.communicate(timeout=timeout)
+    return subprocess.CompletedProcess(argv, child.returncode, out, err)
+
+
+@pytest.fixture(scope="module")
 def job(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("job")
     Vs, Fs = icosphere(2)
@@ -141,10 +163,10 @@ def test_demo_runs_twice_into_one_folder(windows_demo):
 
 
 @pytest.fixture(scope="module")
-def windows_corr(windows_like, job, tmp_path_factory) -> Path:
+def windows_corr(windows_zygote, job, tmp_path_factory) -> Path:
     """A folder with ``deftransfer correspond``'s results on the job, made there."""
     out = tmp_path_factory.mktemp("corr")
-    done = cli(windows_like, "correspond", job / "src.obj", job / "tgt.obj", job / "m.txt",
+    done = forked(windows_zygote, "correspond", job / "src.obj", job / "tgt.obj", job / "m.txt",
                "--out", out, "-q")
     assert done.returncode == 0, done.stderr
     assert (out / "correspondence.npz").is_file() and (out / "correspondence.html").is_file()
@@ -159,57 +181,55 @@ def with_correspondence(windows_corr: Path, out: Path) -> Path:
     return out
 
 
-def test_correspond_transfer_and_view(windows_like, job, windows_corr, tmp_path):
+def test_correspond_transfer_and_view(windows_zygote, job, windows_corr, tmp_path):
     out = tmp_path / "out"
     shutil.copytree(windows_corr, out)
     for _ in range(2):
-        done = cli(windows_like, "transfer", "--poses", job / "p0.obj", job / "p1.obj",
+        done = forked(windows_zygote, "transfer", "--poses", job / "p0.obj", job / "p1.obj",
                    job / "p2.obj", "--out", out, "--format", "obj,glb,pc2", "-q")
         assert done.returncode == 0, done.stderr
     assert {p.name for p in out.iterdir() if p.suffix in (".obj", ".glb", ".pc2")} == {
         "p0.obj", "p1.obj", "p2.obj", "tgt.glb", "tgt.pc2"}
     assert len(read_obj(out / "p2.obj").V) == 162
-    done = cli(windows_like, "view", out)
+    done = forked(windows_zygote, "view", out)
     assert (done.returncode, done.stdout) == (0, f"{out.resolve() / 'index.html'}\n")
     assert not [p for p in out.iterdir() if p.name.startswith(".deftransfer")]
 
 
-def test_concurrent_transfers_take_turns_on_the_msvcrt_lock(windows_like, job, windows_corr,
+def test_concurrent_transfers_take_turns_on_the_msvcrt_lock(windows_zygote, job, windows_corr,
                                                              tmp_path):
     out = with_correspondence(windows_corr, tmp_path / "out")
-    children = [subprocess.Popen(
-        [sys.executable, "-m", "deftransfer", "transfer", "--poses", str(job / pose), "--out",
-         str(out), "-q"], cwd=ROOT, env=windows_like, stderr=subprocess.PIPE, text=True)
-        for pose in ("p1.obj", "p2.obj")]
+    children = [windows_zygote.spawn(["transfer", "--poses", job / pose, "--out", out, "-q"])
+                for pose in ("p1.obj", "p2.obj")]
     for child in children:
-        assert child.wait(timeout=120) == 0, child.stderr.read()
-        child.stderr.close()
+        _, err = child.communicate(timeout=120)
+        assert child.returncode == 0, err
     index = (out / "index.html").read_text()
     assert "p1.html" in index and "p2.html" in index
 
 
-def test_a_commit_killed_there_is_finished_by_view(windows_like, job, windows_corr, tmp_path):
+def test_a_commit_killed_there_is_finished_by_view(windows_zygote, job, windows_corr, tmp_path):
     out = with_correspondence(windows_corr, tmp_path / "out")
-    done = cli(windows_like, "transfer", "--poses", job / "p1.obj", "--out", out, "-q",
-               DEFTRANSFER_TEST_KILL_AFTER_RENAME="1")
+    done = forked(windows_zygote, "transfer", "--poses", job / "p1.obj", "--out", out, "-q",
+                  DEFTRANSFER_TEST_KILL_AFTER_RENAME="1")
     assert done.returncode == -9
     assert not (out / "index.html").exists()
-    done = cli(windows_like, "view", out)
+    done = forked(windows_zygote, "view", out)
     assert done.returncode == 0, done.stderr
     assert "finished putting in place" in done.stderr
     assert (out / "index.html").is_file() and (out / "p1.html").is_file()
 
 
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs os.mkfifo")
-def test_a_fifo_or_a_folder_is_refused_without_o_nonblock(windows_like, job, tmp_path):
+def test_a_fifo_or_a_folder_is_refused_without_o_nonblock(windows_zygote, job, tmp_path):
     os.mkfifo(tmp_path / "markers.txt")  # opening it would wait for a writer
-    done = cli(windows_like, "correspond", job / "src.obj", job / "tgt.obj",
-               tmp_path / "markers.txt", "--out", tmp_path / "out", timeout=60)
+    done = forked(windows_zygote, "correspond", job / "src.obj", job / "tgt.obj",
+                  tmp_path / "markers.txt", "--out", tmp_path / "out", timeout=60)
     assert done.returncode == 2
     assert done.stderr.endswith("is a FIFO (named pipe), not a marker file; deftransfer "
                                 "reads only regular files: save the data to a file and give "
                                 "its path\n")
-    done = cli(windows_like, "correspond", tmp_path, job / "tgt.obj", job / "m.txt")
+    done = forked(windows_zygote, "correspond", tmp_path, job / "tgt.obj", job / "m.txt")
     assert done.returncode == 2
     assert done.stderr == (f"deftransfer: error: {tmp_path}: is a folder, not a mesh file; "
                            "give the path of the file\n")

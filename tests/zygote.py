@@ -101,10 +101,12 @@ class Child:
 
 
 class Zygote:
-    def __init__(self, folder: Path) -> None:
+    def __init__(self, folder: Path, env: dict[str, str] | None = None) -> None:
+        """A zygote with ``env`` (default: this process's) as its environment."""
         self.folder, self.runs = folder, 0
         # One BLAS thread: the zygote forks, and a fork copies only the calling thread.
-        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+        env = {**(os.environ if env is None else env), "OPENBLAS_NUM_THREADS": "1",
+               "OMP_NUM_THREADS": "1"}
         self.process = subprocess.Popen([sys.executable, "-c", ZYGOTE], cwd=ROOT, text=True,
                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
         assert self.read(120) == "up"
