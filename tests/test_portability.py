@@ -142,13 +142,13 @@ def test_the_package_imports_without_posix(windows_like):
 
 
 @pytest.fixture(scope="module")
-def windows_demo(windows_like, tmp_path_factory) -> tuple[Path, list]:
+def windows_demo(windows_like, windows_zygote, tmp_path_factory) -> tuple[Path, list]:
     """``deftransfer demo`` run twice there into one folder whose name is not ASCII: first
-    on a console that encodes only ASCII, then on a UTF-8 one (the second replaces the
-    first's results). The folder and the two runs."""
+    by ``python -m deftransfer`` on a console that encodes only ASCII, then forked, on a
+    UTF-8 one (the second replaces the first's results). The folder and the two runs."""
     out = tmp_path_factory.mktemp("demo") / "démo → ×"
-    runs = [cli(windows_like, "demo", "--out", out, "-q", PYTHONIOENCODING=encoding)
-            for encoding in ("ascii", "utf-8")]
+    runs = [cli(windows_like, "demo", "--out", out, "-q", PYTHONIOENCODING="ascii"),
+            forked(windows_zygote, "demo", "--out", out, "-q")]
     return out, runs
 
 
