@@ -371,9 +371,7 @@ def dask_cluster(tmp_path_factory):
     """The address of a running Dask cluster: ``dask scheduler`` and two ``dask worker``
     processes on localhost (one thread each, no dashboard, no memory limit as in
     batch's local cluster), importing this checkout's deftransfer; stopped after the
-    module's tests. The workers have no nanny: a worker a test kills stays dead (the
-    scheduler gives its task to the other; a test that does so comes last), and no nanny
-    process idles beside each. Their event loops' health tick is 1 s, not 20 ms: idle, the
+    module's tests. Their event loops' health tick is 1 s, not 20 ms: idle, the three
     processes then use about half the CPU (it only times warnings of a blocked loop)."""
     import subprocess
     import sys
@@ -386,7 +384,7 @@ def dask_cluster(tmp_path_factory):
         "DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL": "1s"}
     commands = [["scheduler", "--host", "127.0.0.1", "--port", address.rsplit(":", 1)[1]]]
     commands += [["worker", address, "--nthreads", "1", "--host", "127.0.0.1",
-                  "--memory-limit", "0", "--no-nanny", "--local-directory", str(logs / f"w{i}")]
+                  "--memory-limit", "0", "--local-directory", str(logs / f"w{i}")]
                  for i in range(2)]
     procs = []
     try:

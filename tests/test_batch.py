@@ -132,7 +132,6 @@ def test_a_failing_clip_is_reported_and_the_others_go_on(tmp_path, dask_cluster,
     assert not (tmp_path / "out" / "tall" / "bad.pc2").exists()
 
 
-# The module's last test on dask_cluster: the worker it kills is not restarted.
 @pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="kills a worker with SIGKILL")
 def test_a_worker_killed_mid_task_is_survived(tmp_path, dask_cluster, capsys,
                                               demo_correspondence):
@@ -162,7 +161,8 @@ def test_a_worker_killed_mid_task_is_survived(tmp_path, dask_cluster, capsys,
         os.kill(client.run(os.getpid, workers=busy)[busy[0]], signal.SIGKILL)
         assert not (tmp_path / "out" / "tall" / "long.pc2").exists()  # killed before its commit
         out, err = batch.communicate(timeout=120)
-        assert batch.returncode == 0, err  # on the other worker (the cluster has no nannies)
+        assert batch.returncode == 0, err
+        client.wait_for_workers(2, timeout=60)  # the nanny restarts it, for the next tests
     assert "tall    long            done       300" in out
     seq = sequential(tmp_path, manifest, clips, capsys, demo_correspondence,
                      targets=("tall",), formats="pc2")
