@@ -191,7 +191,7 @@ def test_face_blendshapes_onto_another_identity(face_job):
 def test_horse_onto_itself_re_meshed_is_closer_to_the_truth_weighted_by_area():
     # The horse's triangle areas span 400x (1st to 99th percentile): under "count" its
     # finely meshed parts outweigh its coarse ones. Measured RMS / max: 0.323 / 2.25 % with
-    # count, 0.292 / 2.51 % with area (the worst vertex is worse; see the README).
+    # count, 0.292 / 2.51 % with area (the worst vertex is worse; see docs/settings.md).
     case = build_horse_case(SUMNER, levels=0)
     corr = correspond(V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
                       F_target=case.F_target, markers=case.markers)

@@ -30,7 +30,7 @@ PERMISSIVE = re.compile(
 #: loads it dynamically, and there is none).
 COPYLEFT = re.compile(r"\b(A?GPL|LGPL|GNU (Lesser |Affero )?General Public)", re.IGNORECASE)
 #: Licences outside :data:`PERMISSIVE` that were reviewed, with the reason they are fine
-#: (README, "Licenses and data").
+#: (docs/development.md, "Data and licenses").
 #: How much of a ``License`` field holding a whole licence text is its own grant.
 OPENING = 1500
 REVIEWED = {
