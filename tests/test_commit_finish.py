@@ -91,17 +91,25 @@ def test_kill_9_after_each_rename_then_view_gives_the_new_run(job, zygote, tmp_p
         assert atomic.staging_folders(out) == []
 
 
-def test_a_transfer_after_a_killed_correspond_reads_the_new_correspondence(job, zygote,
-                                                                           tmp_path):
-    d, out = job["dir"], tmp_path / "out"
+def killed_correspond(job, zygote, out: Path, markers: tuple[int, ...]) -> bytes:
+    """``out``: a copy of the earlier results into which another correspondence (with
+    ``markers``, i:i) was killed before its first rename; returns the correspondence file
+    that is still there."""
+    d = job["dir"]
     shutil.copytree(job["earlier"], out)
-    # another correspondence (other markers), killed before its first rename
-    (d / "m2.txt").write_text("".join(f"{i} {i}\n" for i in (0, 1, 2, 3, 7, 9)))
-    killed = zygote.spawn(["correspond", d / "src.obj", d / "tgt.obj", d / "m2.txt", "--out",
+    marker_file = d / f"m-{out.name}.txt"
+    marker_file.write_text("".join(f"{i} {i}\n" for i in markers))
+    killed = zygote.spawn(["correspond", d / "src.obj", d / "tgt.obj", marker_file, "--out",
                            out, "-q"], **{KILL_VARIABLE: "0"})
     killed.communicate(timeout=120)
     assert killed.returncode == -signal.SIGKILL
-    old = (out / "correspondence.npz").read_bytes()
+    return (out / "correspondence.npz").read_bytes()
+
+
+def test_a_transfer_after_a_killed_correspond_reads_the_new_correspondence(job, zygote,
+                                                                           tmp_path):
+    d, out = job["dir"], tmp_path / "out"
+    old = killed_correspond(job, zygote, out, (0, 1, 2, 3, 7, 9))
     assert main(transfer_argv(d, out)) == 0
     assert (out / "correspondence.npz").read_bytes() != old
     with np.load(out / "correspondence.npz") as z:
@@ -111,13 +119,7 @@ def test_a_transfer_after_a_killed_correspond_reads_the_new_correspondence(job, 
 def test_a_correspondence_in_another_folder_is_finished_before_it_is_read(job, zygote, tmp_path,
                                                                            capsys):
     d, other = job["dir"], tmp_path / "other"
-    shutil.copytree(job["earlier"], other)
-    (d / "m3.txt").write_text("".join(f"{i} {i}\n" for i in (0, 1, 2, 3, 7, 11)))
-    killed = zygote.spawn(["correspond", d / "src.obj", d / "tgt.obj", d / "m3.txt", "--out",
-                           other, "-q"], **{KILL_VARIABLE: "0"})
-    killed.communicate(timeout=120)
-    assert killed.returncode == -signal.SIGKILL
-    old = (other / "correspondence.npz").read_bytes()
+    old = killed_correspond(job, zygote, other, (0, 1, 2, 3, 7, 11))
     argv = transfer_argv(d, tmp_path / "out")
     assert main([*argv, "--correspondence", str(other / "correspondence.npz")]) == 0
     assert f"{other}: finished putting in place" in capsys.readouterr().err

@@ -153,18 +153,19 @@ def output_format(name: str) -> Format:
 
 def pose_format(path: str | Path) -> Format:
     """The format that reads the pose file ``path``, by its suffix (OBJ for any other)."""
-    suffix = Path(path).suffix.lower()
-    for fmt in FORMATS.values():
-        if fmt.read is not None and fmt.suffix == suffix:
-            return fmt
-    return FORMATS[DEFAULT_FORMAT]
+    return _reader_of(path, "read")
 
 
 def mesh_format(path: str | Path) -> Format:
     """The format that reads the mesh file ``path``, by its suffix (OBJ for any other)."""
+    return _reader_of(path, "read_mesh")
+
+
+def _reader_of(path: str | Path, reader: str) -> Format:
+    """The format of ``path``'s suffix that has ``reader``, else the default (OBJ)."""
     suffix = Path(path).suffix.lower()
     for fmt in FORMATS.values():
-        if fmt.read_mesh is not None and fmt.suffix == suffix:
+        if getattr(fmt, reader) is not None and fmt.suffix == suffix:
             return fmt
     return FORMATS[DEFAULT_FORMAT]
 
