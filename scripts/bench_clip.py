@@ -4,6 +4,7 @@
                                  [--formats obj,glb,pc2,mdd,npz] [--no-html] [--repeat 1]
     python scripts/bench_clip.py --frames 200,20000 --formats pc2,npz
     python scripts/bench_clip.py --scale --frames 1000 --formats pc2
+    python scripts/bench_clip.py --glb-target --formats glb --no-html
 
 A gallop of any length is made by interpolating the paper's ten horse poses in a loop
 (linearly, 25 frames between two poses; written a frame at a time as a ``.pc2``). The
@@ -11,8 +12,9 @@ horse -> camel correspondence is computed once (``deftransfer correspond``, the 
 markers); each (frames, format) is then one ``deftransfer transfer --poses clip.pc2``
 process: its wall time and its peak resident memory (``ru_maxrss`` of the child), and
 the ratio of that peak to the first frame count's. ``--scale`` uses the camel subdivided
-twice (701k triangles, as ``scripts/bench.py --scale`` case 3). One BLAS thread; the
-outputs are deleted after each run.
+twice (701k triangles, as ``scripts/bench.py --scale`` case 3); ``--glb-target`` a
+camel read from a glb (the camel written as one by deftransfer), whose glb results keep
+its structure. One BLAS thread; the outputs are deleted after each run.
 """
 
 from __future__ import annotations
@@ -37,7 +39,8 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench import write_scale_case  # noqa: E402
 
-from deftransfer.io import read_config, read_obj, read_obj_pose  # noqa: E402
+from deftransfer.io import glb_bytes, read_config, read_obj, read_obj_pose  # noqa: E402
+from deftransfer.mesh import PoseSet  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -74,8 +77,9 @@ def run(args: list[str]) -> dict:
     return {"time": wall, "rss": usage.ru_maxrss / 1024, "out": out}
 
 
-def correspondence(data: Path, folder: Path, scale: bool) -> Path:
-    """The horse -> camel correspondence (of the subdivided camel with ``scale``)."""
+def correspondence(data: Path, folder: Path, scale: bool, glb_target: bool) -> Path:
+    """The horse -> camel correspondence (of the subdivided camel with ``scale``, of the
+    camel as a glb with ``glb_target``)."""
     if scale:
         paths, _, _ = write_scale_case(data, 3, folder / "case")
         source, target, markers = paths[:3]
@@ -83,6 +87,12 @@ def correspondence(data: Path, folder: Path, scale: bool) -> Path:
         source = str(data / "sumner" / "horse-poses" / "horse-reference.obj")
         target = str(data / "sumner" / "camel-poses" / "camel-reference.obj")
         markers = str(data / "sumner" / "markers-horse-camel.yml")
+    if glb_target:
+        camel = read_obj(target)
+        target = str(folder / "camel.glb")
+        Path(target).write_bytes(glb_bytes(PoseSet(
+            mesh=camel, V_poses=camel.V[None], names=("rest",), comments=("",),
+            name="camel", fps=None)))
     run(["correspond", source, target, markers, "--out", str(folder / "corr"), "--no-html",
          "-q"])
     return folder / "corr" / "correspondence.npz"
@@ -95,6 +105,7 @@ def main() -> None:
     parser.add_argument("--formats", default="obj,glb,pc2,mdd,npz")
     parser.add_argument("--no-html", action="store_true", help="transfer with --no-html")
     parser.add_argument("--scale", action="store_true", help="the 701k-triangle camel")
+    parser.add_argument("--glb-target", action="store_true", help="the camel read from a glb")
     parser.add_argument("--repeat", type=int, default=1, help="runs per cell (best time, "
                         "largest peak)")
     parser.add_argument("--tmp", type=Path, default=None, help="where clips and outputs go")
@@ -104,10 +115,11 @@ def main() -> None:
     print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"Python {platform.python_version()}, numpy {np.__version__}, one BLAS thread; "
           f"html {'off' if args.no_html else 'on'}; target "
-          f"{'camel subdivided twice (701k triangles)' if args.scale else 'camel'}\n")
+          f"{'camel subdivided twice (701k triangles)' if args.scale else 'camel'}"
+          f"{' read from a glb' if args.glb_target else ''}\n")
     with tempfile.TemporaryDirectory(dir=args.tmp) as tmp:
         folder = Path(tmp)
-        corr = correspondence(args.data, folder, args.scale)
+        corr = correspondence(args.data, folder, args.scale, args.glb_target)
         rows: dict[tuple[int, str], dict] = {}
         for P in frames:
             clip = folder / f"gallop-{P}.pc2"
