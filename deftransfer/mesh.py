@@ -59,6 +59,56 @@ class ObjLayout:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
+class Parts:
+    """The named parts of a mesh: a name for every triangle, as the file gave them.
+
+    What a part is depends on the format: an OBJ file's objects (``o``), groups
+    (``g``) or materials (``usemtl``), a glTF scene's meshes or primitives, a
+    Blender object. A named part may hold several connected pieces (the ICT head's
+    ``M_Teeth`` holds 32 teeth), and one connected surface may span several
+    parts (its face and back of the head): the method works on connected pieces
+    and uses the names to report and to pair them.
+
+    Attributes
+    ----------
+    names : tuple of str
+        The parts' names, in order of first use ("" for triangles the file names
+        no part for).
+    of_triangle : (m,) int64 array
+        Index into ``names`` of every triangle's part.
+    kind : str
+        What the names name: "object", "group", "material", "mesh", "primitive"...
+
+    Raises
+    ------
+    ValueError
+        An index out of range of ``names``.
+
+    Examples
+    --------
+    >>> parts = Parts(("face", "teeth"), np.array([0, 0, 1]))
+    >>> parts.triangles("teeth").tolist()
+    [2]
+    """
+
+    names: tuple[str, ...]
+    of_triangle: np.ndarray
+    kind: str = "material"
+
+    def __post_init__(self) -> None:
+        of = np.asarray(self.of_triangle, np.int64)
+        if of.ndim != 1 or (len(of) and (of.min() < 0 or of.max() >= len(self.names))):
+            raise ValueError("every triangle's part must index the part names")
+        object.__setattr__(self, "of_triangle", of)
+
+    def triangles(self, name: str) -> np.ndarray:
+        """The triangles of the part ``name``, (k,) int64 (empty for an unknown name)."""
+        if name not in self.names:
+            return np.zeros(0, np.int64)
+        return np.flatnonzero(self.of_triangle == self.names.index(name))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
 class Mesh:
     """A triangle mesh, with where it came from and, read from OBJ, the file's layout.
 
@@ -77,6 +127,9 @@ class Mesh:
     layout : ObjLayout or None
         The OBJ file's polygons, normals and lines; None for a mesh from arrays
         (written as plain ``v`` and ``f`` lines).
+    parts : Parts or None
+        The file's named parts (one name per triangle); None where the file names
+        none (the mesh is then one part per connected piece).
 
     Examples
     --------
@@ -92,6 +145,12 @@ class Mesh:
     faces_digest: str = ""
     sha256: str = ""
     layout: ObjLayout | None = dataclasses.field(repr=False, default=None)
+    parts: Parts | None = dataclasses.field(repr=False, default=None)
+
+    def __post_init__(self) -> None:
+        if self.parts is not None and len(self.parts.of_triangle) != len(self.F):
+            raise ValueError(f"the mesh's parts name {len(self.parts.of_triangle)} triangles, "
+                             f"it has {len(self.F)}")
 
     @property
     def polygon_sizes(self) -> np.ndarray:

@@ -243,6 +243,32 @@ def test_surface_has_the_uvs_and_materials(tmp_path):
     assert surface.material_libraries == (tmp_path / "cube.mtl",)
 
 
+@pytest.mark.parametrize(("statements", "kind", "names", "of_polygon"), [
+    # objects win over groups and materials when the file names several
+    (["o head\ng skin\nusemtl a", "o eyes\ng eye\nusemtl a"], "object", ("head", "eyes"),
+     [0, 0, 0, 1, 1, 1]),
+    (["g skin\nusemtl a", "g eye\nusemtl a"], "group", ("skin", "eye"), [0, 0, 0, 1, 1, 1]),
+    # one object of several materials: the materials; faces before any statement are ""
+    (["o one", "usemtl b"], "material", ("", "b"), [0, 0, 0, 1, 1, 1]),
+    (["o one", ""], "object", ("one",), [0] * 6),
+])
+def test_parts_are_the_files_objects_groups_or_materials(tmp_path, statements, kind, names,
+                                                         of_polygon):
+    from deftransfer.io.obj import obj_polygon_arrays, reread_obj
+    text = QUAD_OBJ.replace("usemtl skin\n", "").replace("g side\n", "")
+    head, rest = text.split("\nf ", 1)
+    polys = ["f " + f for f in rest.split("\nf ")]
+    text = "\n".join([head, statements[0], *polys[:3], statements[1], *polys[3:]])
+    path = tmp_path / "parts.obj"
+    path.write_text(text)
+    mesh = read_obj(path)
+    assert mesh.parts.kind == kind and mesh.parts.names == names
+    np.testing.assert_array_equal(mesh.parts.of_triangle, np.repeat(of_polygon, 2))
+    again = reread_obj(path, V=mesh.V, F=mesh.F, sha256=mesh.sha256,
+                       layout=obj_polygon_arrays(mesh))
+    np.testing.assert_array_equal(again.parts.of_triangle, mesh.parts.of_triangle)
+
+
 def test_surface_of_a_bad_uv_index(tmp_path):
     from deftransfer.io import obj_surface
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import MeshError, PoseError, printable, quoted
 from ..geometry import vertex_normals
-from ..mesh import Mesh, ObjLayout, PoseHeader, PoseSet
+from ..mesh import Mesh, ObjLayout, Parts, PoseHeader, PoseSet
 from .atomic import write_bytes_atomic
 from .files import read_bytes
 from .frames import FileSequenceFrames
@@ -39,7 +39,7 @@ class _ObjLines:
 
     path: Path
     lines: np.ndarray  # object array of bytes, one per line (without "\n")
-    kind: np.ndarray  # 1 v, 2 vn, 3 f, 0 anything else
+    kind: np.ndarray  # 1 v, 2 vn, 3 f, 4 o, 5 g, 6 usemtl, 0 anything else
     cr: bool
     sha256: str
 
@@ -75,7 +75,7 @@ def _split_obj(path: Path) -> _ObjLines:
         )
     lines = np.array(data.split(b"\n"), dtype=object)
     kind = np.zeros(len(lines), np.int8)
-    for k, keyword in ((1, b"v"), (2, b"vn"), (3, b"f")):
+    for k, keyword in ((1, b"v"), (2, b"vn"), (3, b"f"), (4, b"o"), (5, b"g"), (6, b"usemtl")):
         kind[_keyword_lines(data, keyword)] = k
     return _ObjLines(path, lines, kind, cr=b"\r\n" in data[:65536],
                      sha256=hashlib.sha256(data).hexdigest())
@@ -268,7 +268,38 @@ def read_obj(path: str | os.PathLike) -> Mesh:
         sha256=obj.sha256,
         layout=ObjLayout(polygon_sizes=sizes, polygon_of_triangle=poly, corner_vn=corner_vn,
                          lines=obj.lines, v_lines=v_lines, vn_lines=vn_lines, crlf=obj.cr),
+        parts=_obj_parts(obj, f_lines, poly),
     )
+
+
+#: The statements that name an OBJ file's parts, most specific first.
+_PART_KINDS = ((4, "object"), (5, "group"), (6, "material"))
+
+
+def _obj_parts(obj: _ObjLines, f_lines: np.ndarray, poly: np.ndarray) -> Parts | None:
+    """The file's parts: its objects (``o``) if it names several, else its groups
+    (``g``), else its materials (``usemtl``); one of them if the file names only one
+    part; None if it names none. A face is in the part of the statement above it."""
+    found = []
+    for k, kind in _PART_KINDS:
+        lines = obj.numbers(k)
+        if not len(lines):
+            continue
+        words = [ln.split(maxsplit=1) for ln in obj.lines[lines].tolist()]
+        named = [w[1].strip().decode("utf-8", errors="replace") if len(w) > 1 else ""
+                 for w in words]
+        of_polygon = np.searchsorted(lines, f_lines) - 1  # -1: before the first one
+        used = np.unique(of_polygon)
+        names = tuple(dict.fromkeys(
+            ["" if i < 0 else named[i] for i in used.tolist()]))
+        number = {n: i for i, n in enumerate(names)}
+        of_statement = np.array([number.get(n, -1) for n in named] + [number.get("", -1)],
+                                np.int64)
+        parts = Parts(names, of_statement[of_polygon][poly], kind)
+        if len(names) > 1:
+            return parts
+        found.append(parts)
+    return found[0] if found else None
 
 
 def obj_polygon_arrays(mesh: Mesh) -> dict[str, np.ndarray]:
@@ -305,6 +336,7 @@ def reread_obj(
                          polygon_of_triangle=layout["polygon_of_triangle"],
                          corner_vn=layout["corner_vn"], lines=obj.lines,
                          v_lines=obj.numbers(1), vn_lines=obj.numbers(2), crlf=obj.cr),
+        parts=_obj_parts(obj, obj.numbers(3), layout["polygon_of_triangle"]),
     )
 
 
