@@ -130,6 +130,8 @@ class Mesh:
     parts : Parts or None
         The file's named parts (one name per triangle); None where the file names
         none (the mesh is then one part per connected piece).
+    materials : Parts or None
+        Every triangle's material (``kind`` "material"), where the file names any.
 
     Examples
     --------
@@ -146,11 +148,13 @@ class Mesh:
     sha256: str = ""
     layout: ObjLayout | None = dataclasses.field(repr=False, default=None)
     parts: Parts | None = dataclasses.field(repr=False, default=None)
+    materials: Parts | None = dataclasses.field(repr=False, default=None)
 
     def __post_init__(self) -> None:
-        if self.parts is not None and len(self.parts.of_triangle) != len(self.F):
-            raise ValueError(f"the mesh's parts name {len(self.parts.of_triangle)} triangles, "
-                             f"it has {len(self.F)}")
+        for named in (self.parts, self.materials):
+            if named is not None and len(named.of_triangle) != len(self.F):
+                raise ValueError(f"the mesh's parts name {len(named.of_triangle)} triangles, "
+                                 f"it has {len(self.F)}")
 
     @property
     def polygon_sizes(self) -> np.ndarray:

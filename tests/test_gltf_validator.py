@@ -114,7 +114,7 @@ def test_a_result_in_a_glb_targets_structure_is_valid(tmp_path):
     import struct
 
     from deftransfer.io import PoseSet, glb_bytes, read_glb, read_obj
-    from deftransfer.io.glb import glb_files
+    from deftransfer.io.gltf import glb_files
 
     obj = read_obj(ROOT / "deftransfer" / "demo" / "target.obj")
     data = glb_bytes(PoseSet(mesh=obj, V_poses=np.stack([obj.V * 1.1, obj.V * 0.9]),

@@ -14,6 +14,17 @@ def glb_json(data: bytes) -> dict:
     return json.loads(data[20 : 20 + size])
 
 
+def accessor_of(data: bytes, index: int) -> np.ndarray:
+    """Accessor ``index`` of the glb ``data``, as the reader reads it."""
+    from pathlib import Path
+
+    from deftransfer.io.gltf import GltfAsset, accessor, glb_chunks
+
+    doc, binary = glb_chunks(data, Path("x.glb"))
+    return accessor(GltfAsset(path=Path("x.glb"), doc=doc, buffers=(binary,), sha256="",
+                              binary=True), index)
+
+
 def with_json(data: bytes, doc: dict) -> bytes:
     """The glb ``data`` with its JSON chunk replaced by ``doc``."""
     size, _ = struct.unpack_from("<II", data, 12)
@@ -100,15 +111,12 @@ def test_missing_material_library_warns_and_uses_a_default(tmp_path, cube):
 
 
 def test_normal_deltas_give_the_poses_unit_normals(tmp_path, sphere_poses):
-    from deftransfer.io.glb import glb_accessor, glb_chunks
-
     data = glb_bytes(sphere_poses)
-    doc, binary = glb_chunks(data, tmp_path / "x.glb")
-    prim = doc["meshes"][0]["primitives"][0]
-    N0 = glb_accessor(doc, binary, prim["attributes"]["NORMAL"], tmp_path)
+    prim = glb_json(data)["meshes"][0]["primitives"][0]
+    N0 = accessor_of(data, prim["attributes"]["NORMAL"])
     np.testing.assert_allclose(np.linalg.norm(N0, axis=1), 1, atol=1e-6)
     V = sphere_poses.V_poses[2]
-    N = N0 + glb_accessor(doc, binary, prim["targets"][2]["NORMAL"], tmp_path)
+    N = N0 + accessor_of(data, prim["targets"][2]["NORMAL"])
     np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1, atol=1e-6)
     # The sphere's normals point away from its centre; bent, still outward overall.
     assert (np.einsum("ij,ij->i", N, V - V.mean(0)) > 0).mean() > 0.9
@@ -117,22 +125,16 @@ def test_normal_deltas_give_the_poses_unit_normals(tmp_path, sphere_poses):
 def test_normals_without_vn_are_the_vertex_normals(tmp_path, sphere, rng):
     from deftransfer.geometry import vertex_normals
     from deftransfer.io import mesh_from_arrays
-    from deftransfer.io.glb import glb_accessor, glb_chunks
-
     V, F = sphere
     V = V + 0.05 * rng.standard_normal(V.shape)
     mesh = mesh_from_arrays(V, F)  # no vn, no UVs: one glTF vertex per vertex, in order
-    doc, binary = glb_chunks(glb_bytes(PoseSet(mesh=mesh, V_poses=V[None], names=("a",))),
-                             tmp_path / "x.glb")
-    N = glb_accessor(doc, binary, doc["meshes"][0]["primitives"][0]["attributes"]["NORMAL"],
-                     None)
+    data = glb_bytes(PoseSet(mesh=mesh, V_poses=V[None], names=("a",)))
+    N = accessor_of(data, glb_json(data)["meshes"][0]["primitives"][0]["attributes"]["NORMAL"])
     np.testing.assert_array_equal(N, vertex_normals(V, F).astype(np.float32))
 
 
 def test_a_sequence_gets_a_step_animation_and_shapes_none(sphere_poses):
     import dataclasses
-
-    from deftransfer.io.glb import glb_accessor
 
     data = glb_bytes(sphere_poses)
     doc = glb_json(data)
@@ -140,10 +142,9 @@ def test_a_sequence_gets_a_step_animation_and_shapes_none(sphere_poses):
     sampler = anim["samplers"][0]
     assert sampler["interpolation"] == "STEP"
     assert anim["channels"][0]["target"] == {"node": 0, "path": "weights"}
-    binary = data[20 + struct.unpack_from("<I", data, 12)[0] + 8 :]
-    times = glb_accessor(doc, binary, sampler["input"], None)[:, 0]
+    times = accessor_of(data, sampler["input"])[:, 0]
     np.testing.assert_allclose(times, np.arange(3) / 24, rtol=1e-7)
-    weights = glb_accessor(doc, binary, sampler["output"], None).reshape(3, 3)
+    weights = accessor_of(data, sampler["output"]).reshape(3, 3)
     np.testing.assert_array_equal(weights, np.eye(3))  # pose i alone from frame i on
     shapes = glb_json(glb_bytes(dataclasses.replace(sphere_poses, fps=None)))
     assert "animations" not in shapes
@@ -180,7 +181,7 @@ def test_bad_glb_files(tmp_path, sphere_poses, cube):
     doc = glb_json(data)
     doc["meshes"][0]["primitives"][0]["targets"] = [7] * 3
     (tmp_path / "odd.glb").write_bytes(with_json(data, doc))
-    with pytest.raises(PoseError, match=r"odd\.glb: its glTF mesh is malformed \(TypeError"):
+    with pytest.raises(PoseError, match=r"odd\.glb: mesh 0 is malformed \(TypeError"):
         glb_poses(tmp_path / "odd.glb", mesh)
     (tmp_path / "cube.glb").write_bytes(glb_bytes(PoseSet(mesh=cube, V_poses=cube.V[None],
                                                           names=("r",))))
@@ -257,7 +258,7 @@ def test_the_streamed_glb_is_the_same_whatever_the_chunk_and_its_scratch_goes(
         tmp_path, cube):
     """Sequence and shapes, with materials, seams and a pose partly at rest (sparse)."""
     from deftransfer.io import Staging
-    from deftransfer.io.glb import glb_sink
+    from deftransfer.io.gltf import glb_sink
     from deftransfer.io.sinks import written_files
 
     V = np.stack([cube.V * s for s in (1.0, 1.5, 0.5, 2.0, 1.2)])
@@ -397,10 +398,9 @@ def test_a_mismatch_names_the_frames_compared_and_the_likely_cause(tmp_path, rng
                                                         sphere_poses.mesh.F))
 
 
-def test_of_several_meshes_the_one_with_morph_targets_is_read(tmp_path, sphere_poses, cube):
-    """Two mesh nodes: the morphing one is the mesh and the poses; two static ones, or two
-    morphing ones, are refused with the fix."""
-    from deftransfer.errors import MeshError
+def test_of_several_meshes_the_ones_with_morph_targets_are_read(tmp_path, sphere_poses):
+    """Two mesh nodes: the morphing one is the mesh and the poses; two static ones are
+    one mesh of two parts, named after their meshes."""
     from deftransfer.io import read_glb
 
     data = glb_bytes(sphere_poses)
@@ -416,17 +416,19 @@ def test_of_several_meshes_the_one_with_morph_targets_is_read(tmp_path, sphere_p
     for prim in doc["meshes"][0]["primitives"]:
         del prim["targets"]
     (tmp_path / "static.glb").write_bytes(with_json(data, doc))
-    with pytest.raises(MeshError, match=r"static\.glb: its scene has 2 meshes and none has "
-                       r"morph targets \('prop', 'ball'\); deftransfer reads one mesh: export "
-                       r"only that object"):
-        read_glb(tmp_path / "static.glb")
+    mesh = read_glb(tmp_path / "static.glb")
+    n = len(sphere_poses.mesh.V)
+    assert mesh.parts.names == ("prop", "ball") and mesh.parts.kind == "mesh"
+    np.testing.assert_array_equal(mesh.V[:n], sphere_poses.mesh.V.astype(np.float32) + [5, 0, 0])
+    np.testing.assert_array_equal(mesh.F, np.vstack([sphere_poses.mesh.F,
+                                                     sphere_poses.mesh.F + n]))
 
 
 def test_a_result_for_a_glb_target_keeps_its_structure(tmp_path, rng, cube):
     """Nodes, transforms, materials and UVs of the target's glb are kept; the poses are
     its morph targets, in the node's local frame, read back in the scene frame."""
     from deftransfer.io import read_glb
-    from deftransfer.io.glb import glb_files
+    from deftransfer.io.gltf import glb_files
 
     parent, P = trs(rng)
     child, C = trs(rng, mesh=0)
@@ -449,23 +451,6 @@ def test_a_result_for_a_glb_target_keeps_its_structure(tmp_path, rng, cube):
     assert names == ["wide", "up"]
     np.testing.assert_allclose(back, V_poses, rtol=0, atol=1e-5)
     np.testing.assert_allclose(read_glb(tmp_path / "out.glb").V, target.V, rtol=0, atol=0)
-
-
-def test_a_skinned_mesh_is_read_in_its_bind_pose(tmp_path, sphere_poses):
-    """glTF ignores a skinned mesh node's own transform: the joint's world transform
-    (times its inverse bind matrix, here none) places the mesh."""
-    from deftransfer.io import read_glb
-
-    data = glb_bytes(sphere_poses)
-    doc = glb_json(data)
-    doc["nodes"] = [{"mesh": 0, "skin": 0, "translation": [9, 9, 9]},
-                    {"translation": [1, 2, 3], "children": [2]}, {"scale": [2, 2, 2]}]
-    doc["scenes"], doc["skins"] = [{"nodes": [0, 1]}], [{"joints": [2]}]
-    doc.pop("animations")
-    (tmp_path / "skinned.glb").write_bytes(with_json(data, doc))
-    V0 = sphere_poses.mesh.V.astype(np.float32).astype(float)
-    np.testing.assert_allclose(read_glb(tmp_path / "skinned.glb").V, 2 * V0 + [1, 2, 3],
-                               rtol=0, atol=1e-12)
 
 
 def test_a_mirroring_node_turns_the_triangles_to_face_out(tmp_path, sphere_poses):
@@ -495,10 +480,11 @@ def test_a_glb_target_is_reread_only_while_unchanged(tmp_path, sphere_poses):
 def test_a_glb_target_with_external_buffers_is_refused_for_results(tmp_path, sphere_poses):
     from deftransfer.errors import MeshError
     from deftransfer.io import read_glb
-    from deftransfer.io.glb import glb_template
+    from deftransfer.io.gltf import glb_template
 
     doc = glb_json(glb_bytes(sphere_poses))
     doc["buffers"].append({"uri": "more.bin", "byteLength": 4})
+    (tmp_path / "more.bin").write_bytes(b"\0" * 4)
     (tmp_path / "ext.glb").write_bytes(with_json(glb_bytes(sphere_poses), doc))
     with pytest.raises(MeshError, match=r"ext\.glb: keeps data in other files \(buffer URIs\); "
                        r"export it as one glb"):

@@ -15,8 +15,9 @@ kind whose message names the file and the entry.
 ``config``                 job configs and YAML settings files
 ``correspondence_file``    the ``correspondence.npz`` format
 ``npz``                    deterministic ``.npz`` archives; the ``npz`` poses format
-``glb``                    binary glTF: meshes (node transforms applied, welded), morph
-                           targets, weights animation, materials
+``gltf``                   glTF 2.0 (.glb, .gltf): scenes as meshes of parts (node
+                           transforms, skins, extensions), morph targets, weights
+                           animation, materials
 ``pointcache``             the ``pc2`` and ``mdd`` point caches
 ``frames``                 poses read lazily (a chunk of frames at a time)
 ``sinks``                  the streaming writers' interface (a chunk of poses at a time)
@@ -49,7 +50,7 @@ from .correspondence_file import (
     stored_correspondence,
 )
 from .frames import Frames
-from .glb import glb_bytes, glb_poses, read_glb, reread_glb
+from .gltf import glb_bytes, glb_poses, gltf_poses, read_glb, read_gltf, reread_glb
 from .markers import markers_yaml, parse_markers, read_markers
 from .mtl import read_mtl
 from .npz import npz_bytes, npz_pose_bytes, npz_poses
@@ -116,6 +117,7 @@ __all__ = [
     "correspondence_target",
     "glb_bytes",
     "glb_poses",
+    "gltf_poses",
     "is_addon_zip",
     "load_correspondence",
     "markers_yaml",
@@ -138,6 +140,7 @@ __all__ = [
     "pose_format",
     "read_config",
     "read_glb",
+    "read_gltf",
     "read_markers",
     "read_mesh",
     "read_mtl",

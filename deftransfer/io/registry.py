@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import ConfigError, quoted
 from ..mesh import Mesh, PoseHeader, PoseSet
-from . import glb, npz, obj, pointcache
+from . import gltf, npz, obj, pointcache
 from .frames import Frames
 from .sinks import NewFile, Opener
 
@@ -78,8 +78,11 @@ FORMATS: dict[str, Format] = {fmt.name: fmt for fmt in (
            reread_mesh=obj.reread_obj, open=obj.obj_sink),
     Format(name="glb", suffix=".glb", description="one binary glTF 2.0 file: the target with a "
            "morph target per pose (named after it) and, for a sequence, a weights animation",
-           write=glb.glb_files, read=glb.glb_poses, read_mesh=glb.read_glb,
-           reread_mesh=glb.reread_glb, open=glb.glb_sink),
+           write=gltf.glb_files, read=gltf.gltf_poses, read_mesh=gltf.read_gltf,
+           reread_mesh=gltf.reread_gltf, open=gltf.glb_sink),
+    Format(name="gltf", suffix=".gltf", description="glTF 2.0 JSON with its .bin buffers or "
+           "data: URIs (read only: results are written as glb)", read=gltf.gltf_poses,
+           read_mesh=gltf.read_gltf, reread_mesh=gltf.reread_gltf),
     Format(name="npz", suffix=".npz", description="a NumPy archive: poses (P, n, 3), names "
            "(P,), F, fps", write=npz.npz_files, read=npz.npz_poses, open=npz.npz_sink),
     Format(name="pc2", suffix=".pc2", description="a PC2 point cache of the sequence "
