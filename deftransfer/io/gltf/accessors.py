@@ -89,7 +89,7 @@ def _rows(asset: GltfAsset, view: int, offset: int, dtype: np.dtype, count: int,
         return np.zeros((0, width), dtype)
     end = int(offset) + (count - 1) * stride + row
     if int(offset) < 0 or end > length:
-        raise ValueError(f"{what} needs {end} bytes of its bufferView {view}, which holds "
+        raise ValueError(f"{what} take {end} bytes of its bufferView {view}, which holds "
                          f"{length}")
     raw = np.frombuffer(data, np.uint8, count=end - int(offset), offset=start + int(offset))
     rows = np.lib.stride_tricks.as_strided(raw, (count, row), (stride, 1))
