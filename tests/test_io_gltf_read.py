@@ -292,8 +292,9 @@ def test_draco_compressed_positions_are_decoded(tmp_path):
     g.doc["extensionsUsed"] = g.doc["extensionsRequired"] = ["KHR_draco_mesh_compression"]
     g.doc["accessors"] = [{"componentType": 5126, "count": len(V), "type": "VEC3"},
                           {"componentType": 5125, "count": F.size, "type": "SCALAR"}]
-    g.doc["meshes"] = [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1, "extensions": {
-        "KHR_draco_mesh_compression": {"bufferView": g.view(data), "attributes": {"POSITION": uid}}}}]}]
+    draco = {"bufferView": g.view(data), "attributes": {"POSITION": uid}}
+    g.doc["meshes"] = [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1,
+                                        "extensions": {"KHR_draco_mesh_compression": draco}}]}]
     g.doc["nodes"], g.doc["scenes"] = [{"mesh": 0, "translation": [0, 5, 0]}], [{"nodes": [0]}]
     mesh = read_mesh(g.glb(tmp_path / "draco.glb"))
     np.testing.assert_allclose(mesh.V, V + [0, 5, 0], atol=2 / 2**16 * 2)

@@ -106,7 +106,8 @@ BAD_MESHES = [
                  id="garbage-without-nul"),
     pytest.param("f 1 2 3\n", r"bad\.obj: no vertices \('v' lines\); is this an OBJ mesh\?",
                  id="faces-only"),
-    pytest.param(V3, r"bad\.obj: no faces \('f' lines\); deftransfer needs a surface mesh",
+    pytest.param(V3, r"bad\.obj: no faces \('f' lines\): it holds 3 vertices; deftransfer "
+                 r"needs a surface mesh",
                  id="no-faces"),
     pytest.param(V3 + "f 1 2 4\n", r"bad\.obj: line 4: vertex index 4 is out of range \(the "
                  r"file has 3 vertex records; OBJ indices start at 1\)", id="index-out-of-range"),
@@ -318,3 +319,55 @@ def test_streamed_objs_and_lazy_obj_poses(tmp_path, sphere):
     write_obj_text(pose, bend(V, -0.5), F)
     assert names == ["p"] and frames.shape == (1, len(V), 3)
     np.testing.assert_allclose(frames[0], bend(V, -0.5), atol=1e-6)
+
+
+SQUARE = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nvn 0 0 1\n"
+
+
+@pytest.mark.parametrize("faces", [
+    pytest.param("f 1 2 \\\n  4 3\n", id="continued-line"),
+    pytest.param("f 1 2 \\\r\n4 3\r\n", id="continued-crlf-line"),
+    pytest.param("f 1 2 4 3 # a quad\n", id="inline-comment"),
+    pytest.param("f 1//1 2//1 4 3\n", id="mixed-corner-forms"),
+    pytest.param("f 1 2//1 4//1 3//1\n", id="mixed-corner-forms-equal-total"),
+    pytest.param("f -4 -3 -1 -2\n", id="negative-indices"),
+])
+def test_wild_face_syntax_reads_as_the_plain_quad(tmp_path, faces):
+    mesh = read_obj(put(tmp_path / "wild.obj", SQUARE + faces))
+    assert mesh.F.tolist() == [[0, 1, 3], [0, 3, 2]]
+    assert mesh.polygon_sizes.tolist() == [4]
+
+
+def test_an_inline_comment_after_a_vertex_is_a_comment(tmp_path):
+    mesh = read_obj(put(tmp_path / "c.obj", "v 0 0 0 # origin\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"))
+    assert mesh.V.tolist() == [[0, 0, 0], [1, 0, 0], [0, 1, 0]]
+
+
+@pytest.mark.parametrize("encoding", ["utf-8-sig", "utf-16", "utf-16-le", "utf-16-be"])
+def test_byte_order_marks_and_utf16_text_read(tmp_path, encoding):
+    text = "# ü\r\n" + SQUARE.replace("\n", "\r\n") + "usemtl Haut ü\r\nf 1 2 4 3\r\n"
+    data = text.encode(encoding)
+    if encoding == "utf-16-be":
+        data = b"\xfe\xff" + data
+    (tmp_path / "enc.obj").write_bytes(data)
+    mesh = read_obj(tmp_path / "enc.obj")
+    assert mesh.F.tolist() == [[0, 1, 3], [0, 3, 2]]
+    assert mesh.parts.names == ("Haut ü",)
+
+
+def test_a_material_library_name_with_spaces(tmp_path):
+    from deftransfer.io import obj_surface
+
+    (tmp_path / "my materials.mtl").write_text("newmtl skin\nKd 1 0 0\n")
+    path = put(tmp_path / "m.obj", "mtllib my materials.mtl\n" + SQUARE + "usemtl skin\n"
+               "f 1 2 4 3\n")
+    assert obj_surface(read_obj(path)).material_libraries == (tmp_path / "my materials.mtl",)
+    path = put(tmp_path / "two.obj", "mtllib a.mtl b.mtl\n" + SQUARE + "f 1 2 4 3\n")
+    assert obj_surface(read_obj(path)).material_libraries == (tmp_path / "a.mtl",
+                                                               tmp_path / "b.mtl")
+
+
+def test_a_file_of_points_and_lines_says_what_it_holds(tmp_path):
+    with pytest.raises(MeshError, match=r"curve\.obj: no faces \('f' lines\): it holds 4 "
+                       r"vertices and 2 polylines \('l' lines\); deftransfer needs a surface"):
+        read_obj(put(tmp_path / "curve.obj", SQUARE + "l 1 2\nl 3 4\n"))

@@ -65,8 +65,28 @@ def _keyword_lines(data: bytes, keyword: bytes) -> np.ndarray:
     return hit & ((after == 32) | (after == 9))
 
 
+def _text(data: bytes, path: Path) -> bytes:
+    """The file's text as UTF-8 bytes, one record a line: a UTF-8 byte-order mark
+    dropped, UTF-16 text (with a byte-order mark, or little-endian ASCII without one)
+    re-encoded, and continued lines (a ``\\`` at the end) joined."""
+    if data[:3] == b"\xef\xbb\xbf":
+        data = data[3:]
+    elif data[:2] in (b"\xff\xfe", b"\xfe\xff") or (
+            len(data) > 1 and not data[1:4096:2].strip(b"\0") and data[0:4096:2].strip(b"\0")):
+        try:
+            data = data.decode("utf-16" if data[:2] in (b"\xff\xfe", b"\xfe\xff")
+                               else "utf-16-le").encode("utf-8")
+        except UnicodeDecodeError as err:
+            raise MeshError(f"{path}: looks like UTF-16 text but does not decode ({err}); save "
+                            "it as UTF-8") from err
+    if data.find(b"\\") >= 0:  # one byte: as fast as memchr, the pair is 8x slower
+        data = re.sub(rb"\\[ \t]*\r?\n", b" ", data)
+    return data
+
+
 def _split_obj(path: Path) -> _ObjLines:
-    data = read_bytes(path, MeshError, "mesh")
+    raw = read_bytes(path, MeshError, "mesh")
+    data = _text(raw, path)
     if not data.strip():
         raise MeshError(f"{path}: the file is empty; an OBJ mesh needs 'v' and 'f' lines")
     if b"\0" in data[:65536]:
@@ -78,14 +98,24 @@ def _split_obj(path: Path) -> _ObjLines:
     for k, keyword in ((1, b"v"), (2, b"vn"), (3, b"f"), (4, b"o"), (5, b"g"), (6, b"usemtl")):
         kind[_keyword_lines(data, keyword)] = k
     return _ObjLines(path, lines, kind, cr=b"\r\n" in data[:65536],
-                     sha256=hashlib.sha256(data).hexdigest())
+                     sha256=hashlib.sha256(raw).hexdigest())
+
+
+def _uncommented(records: list[bytes], joined: bytes) -> tuple[list[bytes], bytes]:
+    """Records without their inline comments (``f 1 2 3 # a note``), and their ``joined``
+    bytes again (the records as they are when none has one)."""
+    if joined.find(b"#") < 0:
+        return records, joined
+    records = [r.split(b"#", 1)[0] if b"#" in r else r for r in records]
+    return records, None
 
 
 def _floats(records: list[bytes], path: Path, what: str, lines: np.ndarray) -> np.ndarray:
     """The three numbers after the keyword of every record -> (k, 3) array."""
     if not records:
         return np.zeros((0, 3))
-    tokens = b" ".join(records).split()
+    records, joined = _uncommented(records, b" ".join(records))
+    tokens = (joined if joined is not None else b" ".join(records)).split()
     X = None
     try:
         if len(tokens) == 4 * len(records):
@@ -123,7 +153,9 @@ def _corner_indices(
     records: list[bytes], path: Path, lines: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Corner count per face, and per corner the raw v, vn and vt index (0 = none)."""
-    joined = b"\n".join(r[2:] for r in records)
+    records, joined = _uncommented(records, b"\n".join(r[2:] for r in records))
+    if joined is None:
+        joined = b"\n".join(r[2:] for r in records)
     buf = np.frombuffer(joined, np.uint8)
     newline = buf == 10
     sep = np.isin(buf, _WS) | newline
@@ -144,13 +176,24 @@ def _corner_indices(
         # "a//c" -> "a/0/c" so every corner has the same field count; 0 is no valid index.
         fields = joined.replace(b"//", b"/0/").replace(b"/", b" ").split()
         width, rest = divmod(len(fields), n_corners)
-        if rest == 0 and width in (2, 3) and joined.count(b"/") == (width - 1) * n_corners:
+        if rest == 0 and width in (2, 3) and _uniform(buf, token_start, n_corners, width):
             table = np.array(fields, dtype=np.int64).reshape(n_corners, width)
             vn = table[:, 2] if width == 3 else np.zeros(n_corners, np.int64)
             return sizes, table[:, 0], vn, table[:, 1]
     except (ValueError, OverflowError):  # malformed or huge: the slow path says where
         pass
     return (sizes, *_corner_indices_slow(records, path, lines))
+
+
+def _uniform(buf: np.ndarray, token_start: np.ndarray, n_corners: int, width: int) -> bool:
+    """True if every face corner has ``width - 1`` slashes (one form: ``v/vt``, or
+    ``v/vt/vn`` and ``v//vn``): a file mixing forms (``1//1 2//2 3 4``) may have the
+    right total and still need the per-corner parse."""
+    slash = buf == ord("/")
+    if int(slash.sum()) != (width - 1) * n_corners:
+        return False
+    per_corner = np.bincount(np.cumsum(token_start)[slash] - 1, minlength=n_corners)
+    return bool((per_corner == width - 1).all())
 
 
 #: Larger OBJ indices cannot be valid (and would overflow int64 arithmetic).
@@ -243,8 +286,11 @@ def read_obj(path: str | os.PathLike) -> Mesh:
     if not len(v_lines):
         raise MeshError(f"{path}: no vertices ('v' lines); is this an OBJ mesh?")
     if not len(f_lines):
+        lines = int(_keyword_lines(b"\n".join(obj.lines.tolist()), b"l").sum())
+        holds = f" and {lines} polylines ('l' lines)" if lines else ""
         raise MeshError(
-            f"{path}: no faces ('f' lines); deftransfer needs a surface mesh, not a point cloud"
+            f"{path}: no faces ('f' lines): it holds {len(v_lines)} vertices{holds}; "
+            "deftransfer needs a surface mesh, not a point cloud or curves"
         )
     V = _floats(obj.records(1), path, "vertex", v_lines)
     if len(vn_lines):
@@ -669,6 +715,19 @@ def _uv_floats(records: list[bytes], path: Path, lines: np.ndarray) -> np.ndarra
     return np.array([r.split()[1:3] for r in records], dtype=np.float64)
 
 
+def _libraries(line: bytes, folder: Path) -> list[Path]:
+    """The material libraries an ``mtllib`` line names: the whole rest of the line when a
+    file has that name (``mtllib my materials.mtl``), else every word (the standard's
+    list of names)."""
+    rest = line.split(b"#", 1)[0].split(maxsplit=1)
+    if len(rest) < 2:
+        return []
+    whole = folder / rest[1].strip().decode(errors="replace")
+    if whole.is_file():
+        return [whole]
+    return [folder / n.decode(errors="replace") for n in rest[1].split()]
+
+
 def obj_surface(mesh: Mesh) -> ObjSurface:
     """The UVs and materials of the OBJ file ``mesh`` was read from (none without a file).
 
@@ -704,5 +763,5 @@ def obj_surface(mesh: Mesh) -> ObjSurface:
     polygon_material = of_use[np.searchsorted(use_lines, f_lines) - 1]
     libraries = []
     for ln in layout.lines[np.flatnonzero(_keyword_lines(data, b"mtllib"))].tolist():
-        libraries += [path.parent / n.decode(errors="replace") for n in ln.split()[1:]]
+        libraries += _libraries(ln, path.parent)
     return ObjSurface(uv, corner_vt, polygon_material, names, tuple(dict.fromkeys(libraries)))
