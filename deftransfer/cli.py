@@ -133,6 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_markers(sub.add_parser, [common])
     _add_demo(sub.add_parser, [common, html, fmt])
     _add_view(sub.add_parser, [common])
+    _add_inspect(sub.add_parser, [common])
     _add_blender(sub.add_parser, [common])
     _add_batch(sub.add_parser, [common, out])
     return parser
@@ -244,11 +245,14 @@ def _add_correspond(add: AddParser, parents: Parents) -> None:
             help="triangle correspondence between a source and a target mesh",
             description="Compute the triangle correspondence; writes "
             "DIR/correspondence.npz (and DIR/correspondence.html).")
-    p.add_argument("source", help="source reference mesh (OBJ or glb)")
-    p.add_argument("target", help="target reference mesh (OBJ or glb)")
+    p.add_argument("source", help="source reference mesh (OBJ, glb or gltf)")
+    p.add_argument("target", help="target reference mesh (OBJ, glb or gltf)")
     p.add_argument("markers", help="marker file: YAML, .txt or .cons (0-based source:target)")
     p.add_argument("--strict", action="store_true",
                    help="make the marker warnings errors (nothing is written)")
+    p.add_argument("--object", metavar="NAME",
+                   help="read only the mesh (or node) NAME of a glTF scene of several meshes "
+                   "(of each reference that has one), not the whole scene as parts")
 
 
 def _add_transfer(add: AddParser, parents: Parents) -> None:
@@ -284,13 +288,16 @@ def _add_markers(add: AddParser, parents: Parents) -> None:
             description="Write DIR/markers.html: the two rest meshes side by side; "
             "click a vertex on each to add a marker pair, then Save downloads "
             "markers.yml. Works offline (plotly.min.js is written beside it).")
-    p.add_argument("source", help="source reference mesh (OBJ or glb)")
-    p.add_argument("target", help="target reference mesh (OBJ or glb)")
+    p.add_argument("source", help="source reference mesh (OBJ, glb or gltf)")
+    p.add_argument("target", help="target reference mesh (OBJ, glb or gltf)")
     p.add_argument("--markers", metavar="FILE",
                    help="start from this marker file (YAML, .txt or .cons) to fix or extend it")
     p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
                    help=f"output folder (default: ./{DEFAULT_OUT})")
     p.add_argument("--open", action="store_true", help="open the page in the default browser")
+    p.add_argument("--object", metavar="NAME",
+                   help="read only the mesh (or node) NAME of a glTF scene of several meshes "
+                   "(of each reference that has one), not the whole scene as parts")
 
 
 def _add_demo(add: AddParser, parents: Parents) -> None:
@@ -310,6 +317,16 @@ def _add_view(add: AddParser, parents: Parents) -> None:
             "and every pose); --open opens it in the default browser.")
     p.add_argument("dir", nargs="?", default=DEFAULT_OUT, help=f"output folder ({DEFAULT_OUT})")
     p.add_argument("--open", action="store_true", help="open it in the default browser")
+
+
+def _add_inspect(add: AddParser, parents: Parents) -> None:
+    p = add("inspect", parents=parents, help="say what deftransfer reads of mesh files",
+            description="One paragraph per file: the mesh deftransfer will read (vertices, "
+            "triangles, parts with their counts, materials), morph targets, animations, "
+            "skins, up axis and units, extensions, and every warning; a file that would be "
+            "refused says why (exit status 1).")
+    p.add_argument("files", nargs="+", metavar="FILE", help="mesh files (OBJ, glb, gltf)")
+    p.add_argument("--object", metavar="NAME", help="describe only the mesh or node NAME")
 
 
 def _add_blender(add: AddParser, parents: Parents) -> None:
@@ -383,10 +400,11 @@ def _files_summary(report) -> str:
 
 
 def _cmd_correspond(args: argparse.Namespace) -> int:
-    from .pipeline import load_settings, run_correspond
+    from .pipeline import load_settings, picked_references, run_correspond
 
     settings = load_settings(args.settings, **_overrides(args))
-    report, _ = run_correspond(args.source, args.target, args.markers, out_dir=args.out,
+    source, target = picked_references(args.source, args.target, args.object)
+    report, _ = run_correspond(source, target, args.markers, out_dir=args.out,
                                settings=settings, html=not args.no_html, quiet=args.quiet,
                                strict=args.strict)
     _print_notes(report)
@@ -399,9 +417,10 @@ def _cmd_correspond(args: argparse.Namespace) -> int:
 
 
 def _cmd_markers(args: argparse.Namespace) -> int:
-    from .pipeline import run_markers
+    from .pipeline import picked_references, run_markers
 
-    report = run_markers(args.source, args.target, args.markers, out_dir=args.out)
+    source, target = picked_references(args.source, args.target, args.object)
+    report = run_markers(source, target, args.markers, out_dir=args.out)
     _print_notes(report)
     c = report.counts
     mirror = "mirror helper on" if c["mirror"] else "no plane of symmetry on both meshes"
@@ -484,6 +503,21 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return _cmd_run(args, config=DEMO_CONFIG)
 
 
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from .errors import MeshError
+    from .inspection import describe
+
+    refused = 0
+    for k, path in enumerate(args.files):
+        try:
+            text = describe(path, args.object)
+        except MeshError as err:
+            refused += 1
+            text = f"refused: {err}"
+        print(("\n" if k else "") + text)
+    return 1 if refused else 0
+
+
 def _cmd_blender(args: argparse.Namespace) -> int:
     from .pipeline import run_blender_addon
 
@@ -557,6 +591,7 @@ _COMMANDS = {
     "markers": _cmd_markers,
     "demo": _cmd_demo,
     "view": _cmd_view,
+    "inspect": _cmd_inspect,
     "blender": _cmd_blender,
     "batch": _cmd_batch,
 }

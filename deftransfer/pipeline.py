@@ -28,6 +28,8 @@ from .errors import (
     MarkerError,
     MeshError,
     PoseError,
+    printable,
+    quoted,
 )
 from .geometry import bbox_diagonal, surface_size
 from .io import (
@@ -43,6 +45,7 @@ from .io import (
     correspondence_bytes,
     load_correspondence,
     mesh_from_arrays,
+    mesh_objects,
     opener,
     output_formats,
     pose_format,
@@ -220,6 +223,7 @@ def run_correspond(
         source = source_path if isinstance(source_path, Mesh) else read_mesh(source_path)
         target = target_path if isinstance(target_path, Mesh) else read_mesh(target_path)
         M, where = _input_markers(markers, markers_name, source=source, target=target)
+    report.notes += parts_read(source=source, target=target)
     inputs = [("source mesh", source.path), ("target mesh", target.path),
               ("marker file", None if isinstance(markers, np.ndarray) else markers)]
     settings = settings or Settings()
@@ -357,9 +361,45 @@ def _warn_findings(findings: list[diagnostics.Finding], strict: bool, where: str
     return [f.message for f in findings if f.note]
 
 
+def parts_read(**meshes: Mesh) -> list[str]:
+    """One line per mesh read from a scene of several meshes: its parts' names."""
+    notes = []
+    for role, mesh in meshes.items():
+        if mesh.parts is not None and mesh.parts.kind == "mesh":
+            names = mesh.parts.names
+            shown = ", ".join(quoted(n or "(unnamed)") for n in names[:8])
+            more = f" and {len(names) - 8} more" if len(names) > 8 else ""
+            notes.append(f"{role} {printable(mesh.path.name if mesh.path else 'mesh')}: "
+                         f"{len(names)} parts by {mesh.parts.kind}: {shown}{more}")
+    return notes
+
+
+def picked_references(source_path: str | os.PathLike, target_path: str | os.PathLike,
+                      object: str | None) -> tuple[str | os.PathLike | Mesh, ...]:
+    """The source and target references as given, or with ``object`` (``--object``),
+    the mesh (or node) of that name read from each reference that has one.
+
+    Raises
+    ------
+    ConfigError
+        Neither reference has a mesh or node so named.
+    MeshError
+        A reference cannot be read.
+    """
+    if object is None:
+        return source_path, target_path
+    has = [object in mesh_objects(p) for p in (source_path, target_path)]
+    if not any(has):
+        raise ConfigError(f"--object {quoted(object)}: neither {printable(source_path)} nor "
+                          f"{printable(target_path)} has a mesh or node of that name; "
+                          "deftransfer inspect lists their parts", parameter="object")
+    return tuple(read_mesh(p, object) if h else p
+                 for p, h in zip((source_path, target_path), has, strict=True))
+
+
 def run_markers(
-    source_path: str | os.PathLike,
-    target_path: str | os.PathLike,
+    source_path: str | os.PathLike | Mesh,
+    target_path: str | os.PathLike | Mesh,
     markers: str | os.PathLike | None = None,
     *,
     out_dir: str | os.PathLike,
@@ -377,7 +417,8 @@ def run_markers(
     report = Report(out_dir=out_dir)
     report.notes += finish_interrupted(out_dir)
     t0 = time.perf_counter()
-    source, target = read_mesh(source_path), read_mesh(target_path)
+    source, target = (p if isinstance(p, Mesh) else read_mesh(p)
+                      for p in (source_path, target_path))
     M = None
     if markers is not None:
         M = checked_markers(read_markers(markers), n_source=len(source.V),
@@ -825,7 +866,9 @@ def run_config(
     base = Settings.from_mapping(config.settings, f"{config.path}: settings")
     settings = load_settings(settings_file, base=base, **(overrides or {}))
     # Check the poses before the expensive step; commit nothing until all is done.
-    source = read_mesh(config.source_reference)
+    source = read_mesh(config.source_reference, config.source_object)
+    target = (config.target_reference if config.target_object is None
+              else read_mesh(config.target_reference, config.target_object))
     poses = read_poses(source_poses, source, Progress(quiet))
     inputs = [("config", config.path), ("source mesh", config.source_reference),
               ("target mesh", config.target_reference), ("marker file", config.markers_path),
@@ -839,7 +882,7 @@ def run_config(
         refuse_early(stage, [(Path(out_dir) / f"{name}.obj", lambda path: True)
                              for name in poses.names])
         rep_c, stored = run_correspond(
-            source, config.target_reference, config.markers,
+            source, target, config.markers,
             out_dir=out_dir, settings=settings, html=html, quiet=quiet,
             markers_name=f"{config.path}: markers", shared=stage, strict=strict,
         )

@@ -85,7 +85,7 @@ def test_a_glob_that_matches_nothing_is_an_error(tmp_path):
      r"c\.yml: unknown key 'setting'; the keys are source, target, markers, settings, "
      r"constraints, output"),
     ("source:\n  reference: s.obj\n  pose: [a.obj]\n",
-     r"c\.yml: source: unknown key 'pose'; the keys are reference, poses, pose_scale"),
+     r"c\.yml: source: unknown key 'pose'; the keys are reference, object, poses, pose_scale"),
 ])
 def test_unknown_config_keys_are_refused_with_the_known_ones(tmp_path, text, match):
     base = {"source": "source:\n  reference: s.obj\n", "target": "target:\n  reference: t.obj\n",

@@ -463,3 +463,56 @@ def test_pose_errors_are_pose_errors(tmp_path):
     g = sphere_gltf()
     with pytest.raises(PoseError, match=r"has no mesh with morph targets"):
         glb_poses(g.gltf(tmp_path / "m.gltf"), read_mesh(tmp_path / "m.gltf"))
+
+
+# --------------------------------------------------------------------------------------
+# The commands: --object, object:, inspect
+
+
+def test_inspect_says_what_each_file_holds(tmp_path, capsys):
+    from conftest import run_cli
+
+    g = sphere_gltf()
+    g.doc["extensionsUsed"] = ["KHR_materials_unlit"]
+    path = g.gltf(tmp_path / "ball.gltf", "ball data.bin", "ball%20data.bin")
+    (tmp_path / "bad.glb").write_bytes(b"glTF" + b"\0" * 30)
+    code, out, _ = run_cli(["inspect", str(helmet(tmp_path)), str(path),
+                            str(skinned(tmp_path, joints=False)), str(tmp_path / "bad.glb")],
+                           capsys)
+    assert code == 1
+    helmet_text, ball, skin, bad = (" ".join(p.split()) for p in out.split("\n\n"))
+    assert "126 vertices, 240 triangles in 3 connected pieces; 3 parts by mesh: 'shell' 42 " \
+        "vertices, 80 triangles, 'visor' 42 vertices, 80 triangles, 'mesh-2'" in helmet_text
+    assert "materials 'metal', 'glass'; glTF binary (.glb); +Y up, metres" in helmet_text
+    assert "no morph targets; no animations" in helmet_text
+    assert "glTF JSON (.gltf) with its buffers in 'ball%20data.bin'" in ball
+    assert "extensions KHR_materials_unlit" in ball
+    assert "is skinned: not used: its vertices are not assigned to joints" in skin
+    assert "warning: " in skin and "'rig' cannot place its mesh" in skin
+    assert bad.startswith("refused: ") and "bad.glb" in bad
+
+
+def test_object_in_the_cli_and_the_config(tmp_path, capsys):
+    from conftest import run_cli, write_obj_text
+
+    path = helmet(tmp_path)
+    src = write_obj_text(tmp_path / "src.obj", *SPHERE)
+    (tmp_path / "m.yml").write_text("markers: [[0, 0], [5, 5], [9, 9], [20, 20]]\n")
+    code, out, err = run_cli(["correspond", str(src), str(path), str(tmp_path / "m.yml"),
+                              "--out", str(tmp_path / "out"), "--no-html", "-q"], capsys)
+    assert code == 0
+    assert "target helmet.glb: 3 parts by mesh: 'shell', 'visor', 'mesh-2'" in err
+    code, out, err = run_cli(["correspond", str(src), str(path), str(tmp_path / "m.yml"),
+                              "--out", str(tmp_path / "one"), "--no-html", "-q",
+                              "--object", "visor"], capsys)
+    assert code == 0 and "3 parts" not in err
+    code, _, err = run_cli(["correspond", str(src), str(path), str(tmp_path / "m.yml"),
+                            "--out", str(tmp_path / "x"), "--object", "chin"], capsys)
+    assert code != 0
+    assert "--object 'chin': neither" in err and "has a mesh or node of that name" in err
+    from deftransfer.io import read_config
+
+    (tmp_path / "job.yml").write_text(f"source: {{reference: {src.name}}}\n"
+                                      f"target: {{reference: {path.name}, object: visor}}\n"
+                                      "markers: [[0, 0], [5, 5]]\n")
+    assert read_config(tmp_path / "job.yml").target_object == "visor"

@@ -43,12 +43,16 @@ class Config:
     shapes: bool = False
     #: The marker file the config names (None when the markers are listed in it).
     markers_path: Path | None = None
+    #: ``source: {object}``, ``target: {object}``: the mesh (or node) of a glTF scene
+    #: read as the reference, instead of the whole scene as parts.
+    source_object: str | None = None
+    target_object: str | None = None
 
 
 #: The keys a config may have, at the top and in its sections (anything else is a typo).
 CONFIG_KEYS = ("source", "target", "markers", "settings", "constraints", "output")
-SECTION_KEYS = {"source": ("reference", "poses", "pose_scale"),
-                "target": ("reference", "poses")}
+SECTION_KEYS = {"source": ("reference", "object", "poses", "pose_scale"),
+                "target": ("reference", "object", "poses")}
 
 
 def _natural_key(path: str) -> list:
@@ -79,7 +83,8 @@ def read_yaml_mapping(path: str | os.PathLike, error: type[Exception] = ConfigEr
 def read_config(path: str | os.PathLike) -> Config:
     """Read a job config (the layout of ``../shared/data/*/markers-*.yml``).
 
-    ``source: {reference, poses, pose_scale}``, ``target: {reference, poses}``,
+    ``source: {reference, object, poses, pose_scale}``, ``target: {reference, object,
+    poses}``,
     ``markers: [...]`` and an optional ``settings: {...}`` mapping. Relative paths
     are relative to the config file.
 
@@ -115,7 +120,18 @@ def read_config(path: str | os.PathLike) -> Config:
         fps=fps,
         shapes=shapes,
         markers_path=markers_path,
+        source_object=_object(src, "source", path),
+        target_object=_object(tgt, "target", path),
     )
+
+
+def _object(section: Mapping, name: str, path: Path) -> str | None:
+    """A section's ``object:``, a mesh or node name (None when it names none)."""
+    value = section.get("object")
+    if value is not None and (not isinstance(value, str) or not value):
+        raise ConfigError(f"{path}: {name}.object: expected the name of a mesh or node of "
+                          f"the glTF scene, found {value!r}")
+    return value
 
 
 def _section(obj: Mapping, name: str, path: Path) -> Mapping:

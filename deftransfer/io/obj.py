@@ -309,12 +309,13 @@ def read_obj(path: str | os.PathLike) -> Mesh:
         )
     poly, corners = fan_corners(sizes)
     F = corner_v[corners]
+    parts, materials = _obj_parts(obj, f_lines, poly)
     return Mesh(
         V, F, path=path, faces_digest=hashlib.sha1(b"\n".join(f_rec)).hexdigest(),
         sha256=obj.sha256,
         layout=ObjLayout(polygon_sizes=sizes, polygon_of_triangle=poly, corner_vn=corner_vn,
                          lines=obj.lines, v_lines=v_lines, vn_lines=vn_lines, crlf=obj.cr),
-        parts=_obj_parts(obj, f_lines, poly),
+        parts=parts, materials=materials,
     )
 
 
@@ -322,16 +323,18 @@ def read_obj(path: str | os.PathLike) -> Mesh:
 _PART_KINDS = ((4, "object"), (5, "group"), (6, "material"))
 
 
-def _obj_parts(obj: _ObjLines, f_lines: np.ndarray, poly: np.ndarray) -> Parts | None:
+def _obj_parts(obj: _ObjLines, f_lines: np.ndarray, poly: np.ndarray
+               ) -> tuple[Parts | None, Parts | None]:
     """The file's parts: its objects (``o``) if it names several, else its groups
     (``g``), else its materials (``usemtl``); one of them if the file names only one
-    part; None if it names none. A face is in the part of the statement above it."""
-    found = []
+    part; None if it names none. And every triangle's material (None without
+    ``usemtl``). A face is in the part of the statement above it."""
+    found: dict[str, Parts] = {}
     for k, kind in _PART_KINDS:
         lines = obj.numbers(k)
         if not len(lines):
             continue
-        words = [ln.split(maxsplit=1) for ln in obj.lines[lines].tolist()]
+        words = [ln.split(b"#", 1)[0].split(maxsplit=1) for ln in obj.lines[lines].tolist()]
         named = [w[1].strip().decode("utf-8", errors="replace") if len(w) > 1 else ""
                  for w in words]
         of_polygon = np.searchsorted(lines, f_lines) - 1  # -1: before the first one
@@ -341,11 +344,10 @@ def _obj_parts(obj: _ObjLines, f_lines: np.ndarray, poly: np.ndarray) -> Parts |
         number = {n: i for i, n in enumerate(names)}
         of_statement = np.array([number.get(n, -1) for n in named] + [number.get("", -1)],
                                 np.int64)
-        parts = Parts(names, of_statement[of_polygon][poly], kind)
-        if len(names) > 1:
-            return parts
-        found.append(parts)
-    return found[0] if found else None
+        found[kind] = Parts(names, of_statement[of_polygon][poly], kind)
+    several = [p for p in found.values() if len(p.names) > 1]
+    parts = several[0] if several else next(iter(found.values()), None)
+    return parts, found.get("material")
 
 
 def obj_polygon_arrays(mesh: Mesh) -> dict[str, np.ndarray]:
@@ -376,13 +378,14 @@ def reread_obj(
     obj = _split_obj(path)
     if obj.sha256 != sha256:
         return None
+    parts, materials = _obj_parts(obj, obj.numbers(3), layout["polygon_of_triangle"])
     return Mesh(
         V, F, path=path, sha256=obj.sha256,
         layout=ObjLayout(polygon_sizes=layout["polygon_sizes"],
                          polygon_of_triangle=layout["polygon_of_triangle"],
                          corner_vn=layout["corner_vn"], lines=obj.lines,
                          v_lines=obj.numbers(1), vn_lines=obj.numbers(2), crlf=obj.cr),
-        parts=_obj_parts(obj, obj.numbers(3), layout["polygon_of_triangle"]),
+        parts=parts, materials=materials,
     )
 
 
@@ -765,3 +768,26 @@ def obj_surface(mesh: Mesh) -> ObjSurface:
     for ln in layout.lines[np.flatnonzero(_keyword_lines(data, b"mtllib"))].tolist():
         libraries += _libraries(ln, path.parent)
     return ObjSurface(uv, corner_vt, polygon_material, names, tuple(dict.fromkeys(libraries)))
+
+
+def obj_facts(path: str | os.PathLike, object: str | None = None) -> list[str]:
+    """Phrases on what an OBJ file holds beside the mesh :func:`read_obj` reads (for
+    ``deftransfer inspect``): its polygons, normals, UVs and material libraries.
+
+    Raises
+    ------
+    MeshError
+        The file cannot be read as a mesh.
+    """
+    mesh = read_obj(path)
+    sizes = mesh.polygon_sizes
+    polygons = f"{len(sizes)} polygons"
+    if mesh.has_polygons:
+        polygons += f" ({int((sizes == 4).sum())} quads, {int((sizes > 4).sum())} with more " \
+                    "corners, fan-triangulated)"
+    surface = obj_surface(mesh)
+    facts = [f"Wavefront OBJ: {polygons}, {mesh.n_normals} normals, {len(surface.uv)} UVs",
+             "no up axis or units (OBJ states none; read as written)"]
+    for lib in surface.material_libraries:
+        facts.append(f"material library {lib.name}" + ("" if lib.is_file() else " (missing)"))
+    return facts

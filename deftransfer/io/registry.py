@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError, quoted
+from ..errors import ConfigError, MeshError, quoted
 from ..mesh import Mesh, PoseHeader, PoseSet
 from . import gltf, npz, obj, pointcache
 from .frames import Frames
@@ -54,7 +54,10 @@ class Format:
 
     ``open`` is the streaming writer (``open(new_file, header) -> Sink``, see
     :mod:`deftransfer.io.sinks`); a format registered with only ``write`` is streamed
-    by collecting its poses (:func:`opener`).
+    by collecting its poses (:func:`opener`). ``objects`` names a file's meshes that
+    ``read_mesh(path, object=NAME)`` can read alone; ``facts`` says what a file holds
+    besides its mesh (``deftransfer inspect``): both take ``(path)``, ``read_mesh`` and
+    ``facts`` also ``object=``.
     """
 
     name: str
@@ -65,6 +68,8 @@ class Format:
     read_mesh: MeshReader | None = None
     reread_mesh: MeshRereader | None = None
     open: Opener | None = None
+    objects: Callable[[Path], tuple[str, ...]] | None = None
+    facts: Callable[..., list[str]] | None = None
 
 
 #: Format of results and pose files when none is named.
@@ -75,14 +80,16 @@ FORMATS: dict[str, Format] = {fmt.name: fmt for fmt in (
     Format(name="obj", suffix=".obj", description="one Wavefront OBJ file per pose, in the "
            "target file's layout (materials, UVs, groups kept; normals recomputed)",
            write=obj.obj_files, read=obj.obj_poses, read_mesh=obj.read_obj,
-           reread_mesh=obj.reread_obj, open=obj.obj_sink),
+           reread_mesh=obj.reread_obj, open=obj.obj_sink, facts=obj.obj_facts),
     Format(name="glb", suffix=".glb", description="one binary glTF 2.0 file: the target with a "
            "morph target per pose (named after it) and, for a sequence, a weights animation",
            write=gltf.glb_files, read=gltf.gltf_poses, read_mesh=gltf.read_gltf,
-           reread_mesh=gltf.reread_gltf, open=gltf.glb_sink),
+           reread_mesh=gltf.reread_gltf, open=gltf.glb_sink, objects=gltf.gltf_objects,
+           facts=gltf.gltf_facts),
     Format(name="gltf", suffix=".gltf", description="glTF 2.0 JSON with its .bin buffers or "
            "data: URIs (read only: results are written as glb)", read=gltf.gltf_poses,
-           read_mesh=gltf.read_gltf, reread_mesh=gltf.reread_gltf),
+           read_mesh=gltf.read_gltf, reread_mesh=gltf.reread_gltf, objects=gltf.gltf_objects,
+           facts=gltf.gltf_facts),
     Format(name="npz", suffix=".npz", description="a NumPy archive: poses (P, n, 3), names "
            "(P,), F, fps", write=npz.npz_files, read=npz.npz_poses, open=npz.npz_sink),
     Format(name="pc2", suffix=".pc2", description="a PC2 point cache of the sequence "
@@ -173,15 +180,48 @@ def _reader_of(path: str | Path, reader: str) -> Format:
     return FORMATS[DEFAULT_FORMAT]
 
 
-def read_mesh(path: str | os.PathLike) -> Mesh:
-    """The mesh of a reference file (OBJ, or glb: see :func:`mesh_format`).
+def read_mesh(path: str | os.PathLike, object: str | None = None) -> Mesh:
+    """The mesh of a reference file (OBJ, or glTF: see :func:`mesh_format`); with
+    ``object``, only its mesh (or node) of that name.
 
     Raises
     ------
     MeshError
-        The file cannot be read as a mesh of its format.
+        The file cannot be read as a mesh of its format, has no object of that name, or
+        its format names none.
     """
-    return mesh_format(path).read_mesh(Path(path))
+    fmt = mesh_format(path)
+    if object is None:
+        return fmt.read_mesh(Path(path))
+    if fmt.objects is None:
+        raise MeshError(f"{path}: a {fmt.name} file is one mesh; object: (--object) picks a "
+                        "mesh of a glTF scene")
+    return fmt.read_mesh(Path(path), object=object)
+
+
+def mesh_objects(path: str | os.PathLike) -> tuple[str, ...]:
+    """The names of the meshes (and mesh nodes) of a file that ``read_mesh(path,
+    object=NAME)`` reads alone (none for a format of one mesh).
+
+    Raises
+    ------
+    MeshError
+        The file cannot be read.
+    """
+    fmt = mesh_format(path)
+    return () if fmt.objects is None else fmt.objects(Path(path))
+
+
+def mesh_facts(path: str | os.PathLike, object: str | None = None) -> list[str]:
+    """What a mesh file holds besides the mesh read (its format's phrases).
+
+    Raises
+    ------
+    MeshError
+        The file cannot be read.
+    """
+    fmt = mesh_format(path)
+    return [] if fmt.facts is None else fmt.facts(Path(path), object=object)
 
 
 def reread_mesh(path: str | os.PathLike, **known) -> Mesh | None:

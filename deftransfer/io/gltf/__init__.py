@@ -19,7 +19,8 @@ from __future__ import annotations
 
 from .accessors import accessor
 from .asset import GltfAsset, glb_chunks, read_asset
-from .read import MATCH_TOLERANCE, gltf_poses, read_gltf, reread_gltf, scene_mesh
+from .describe import gltf_facts
+from .read import MATCH_TOLERANCE, gltf_objects, gltf_poses, read_gltf, reread_gltf, scene_mesh
 from .scene import VERTEX_ATTRIBUTE, node_matrix, node_world_matrices, world_positions
 from .template import GlbTemplate, glb_template, glb_template_bytes
 from .write import glb_bytes, glb_files, glb_sink
@@ -40,6 +41,8 @@ __all__ = [
     "glb_sink",
     "glb_template",
     "glb_template_bytes",
+    "gltf_facts",
+    "gltf_objects",
     "gltf_poses",
     "node_matrix",
     "node_world_matrices",

@@ -117,6 +117,28 @@ def _chosen(asset: GltfAsset, *, morphs: bool, object: str | None) -> tuple[list
     return chosen, [label(f) for f in found if f not in chosen]
 
 
+def gltf_objects(path: str | os.PathLike) -> tuple[str, ...]:
+    """The names ``read_gltf(path, object=NAME)`` takes: every mesh node's name and its
+    mesh's, in node order.
+
+    Raises
+    ------
+    MeshError
+        The file cannot be read.
+    """
+    asset = read_asset(path, MeshError, "mesh")
+    doc = asset.doc
+    try:
+        found = mesh_nodes(doc)
+        nodes, meshes = doc.get("nodes", []), doc.get("meshes", [])
+        names = [n for node, m, _ in found for n in (
+            nodes[node].get("name") if node is not None else None, meshes[m].get("name"))]
+    except (AttributeError, KeyError, TypeError, IndexError, ValueError) as err:
+        raise MeshError(f"{asset.path}: its glTF scene is malformed ({type(err).__name__}: "
+                        f"{err}); export it again") from err
+    return tuple(dict.fromkeys(str(n) for n in names if n))
+
+
 def scene_mesh(asset: GltfAsset, *, morphs: bool = False, object: str | None = None) -> SceneMesh:
     """The :class:`SceneMesh` a glTF asset is read as (see the module's docstring).
 
