@@ -17,6 +17,8 @@ from .settings import DEGENERATE_AREA
 if TYPE_CHECKING:  # pragma: no cover
     import scipy.sparse as sp
 
+    from .mesh import Mesh
+
 
 def bbox_diagonal(V: np.ndarray) -> float:
     """Length of the diagonal of the axis-aligned bounding box of ``V``.
@@ -171,6 +173,36 @@ def vertex_normals(
         return out
     length = np.linalg.norm(out, axis=1, keepdims=True)
     return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
+
+
+def fan_corners(sizes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fan triangulation of polygons with ``sizes`` corners, in corner numbers.
+
+    Returns the polygon of every triangle, (m,), and its three corners, (m, 3),
+    numbered over all polygons' corners in file order: the polygon with k corners
+    at offset o gives (o, o+j, o+j+1), j = 1..k-2.
+    """
+    offsets = np.r_[0, np.cumsum(sizes)[:-1]]
+    n_tri = sizes - 2
+    poly = np.repeat(np.arange(len(sizes)), n_tri)
+    j = np.arange(int(n_tri.sum())) - np.repeat(np.r_[0, np.cumsum(n_tri)[:-1]], n_tri) + 1
+    o = offsets[poly]
+    return poly, np.stack([o, o + j, o + j + 1], axis=1)
+
+
+def recomputed_normals(mesh: Mesh, V: np.ndarray) -> np.ndarray:
+    """New normal records for vertex positions ``V``, keeping the file's normal layout
+    (:attr:`~deftransfer.mesh.Mesh.polygons`).
+
+    Each normal record gets the area-weighted sum of the normals of the polygons
+    whose corners use it (:func:`~deftransfer.geometry.vertex_normals` over the
+    file's corners): a smooth-shaded file (one record per vertex) gets vertex
+    normals, a flat-shaded one (one record per face) face normals, and hard edges
+    (split records) stay hard.
+    """
+    return vertex_normals(V, mesh.F, polygon_sizes=mesh.polygon_sizes,
+                          polygon_of_triangle=mesh.polygon_of_triangle,
+                          corner_vertex=mesh.corner_vn, n=mesh.n_normals)
 
 
 def relative_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:

@@ -1,11 +1,11 @@
 """The mesh every format reads into and writes from, and the poses every writer gets.
 
 :class:`Mesh` is plain arrays, ``V (n, 3)`` and ``F (m, 3)``, with where it came
-from. A mesh read from an OBJ file also keeps the file's layout
-(:class:`ObjLayout`: its polygons, corner normals and lines, from which the
-``vt`` records and materials are read on demand), so results are written in it;
-a mesh made from arrays, or read from a format without one, has none and is
-treated as one triangle per polygon without normals.
+from, and what formats share: the file's polygons and normal records
+(:class:`Polygons`), its named parts and materials (:class:`Parts`), UVs and
+material colours (:class:`Surface`). What only the reading format needs to write
+results in its own file (OBJ: its lines) is its ``extra``, opaque to the rest; a mesh
+made from arrays has none of these and is one triangle per polygon without normals.
 
 Nothing here reads or writes files: that is :mod:`deftransfer.io`.
 """
@@ -24,38 +24,57 @@ DEFAULT_FPS = 30.0
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class ObjLayout:
-    """How an OBJ file wrote a mesh: the template its results are written into.
-
-    A writer replaces the ``v`` (and ``vn``) lines and keeps everything else
-    (faces as written, ``vt``, materials, groups, comments, line endings).
+class Polygons:
+    """The faces as the file wrote them, where they are not all triangles or carry
+    normal records (OBJ, FBX and USD write polygons): results are written in them.
 
     Attributes
     ----------
-    polygon_sizes : (p,) int64 array
-        Corner count of every polygon (``f`` line), in file order.
-    polygon_of_triangle : (m,) int64 array
+    sizes : (p,) int64 array
+        Corner count of every polygon, in file order.
+    of_triangle : (m,) int64 array
         For each triangle of the mesh, the polygon it was fanned from.
-    corner_vn : (c,) int64 array
+    corner_normal : (c,) int64 array
         Normal record of every polygon corner (0-based, -1 where none is given),
-        ``c = polygon_sizes.sum()``.
-    lines : (k,) object array of bytes
-        Every line of the file, without its ``\\n`` (a ``\\r`` is kept).
-    v_lines : (n,) int64 array
-        Index in ``lines`` of every ``v`` record, in file order.
-    vn_lines : (n_normals,) int64 array
-        Index in ``lines`` of every ``vn`` record, in file order.
-    crlf : bool
-        True if the file's lines end in ``\\r\\n``.
+        ``c = sizes.sum()``.
+    n_normals : int
+        Number of normal records (corners sharing one are smoothed together).
     """
 
-    polygon_sizes: np.ndarray
-    polygon_of_triangle: np.ndarray
-    corner_vn: np.ndarray
-    lines: np.ndarray = dataclasses.field(repr=False)
-    v_lines: np.ndarray = dataclasses.field(repr=False)
-    vn_lines: np.ndarray = dataclasses.field(repr=False)
-    crlf: bool = False
+    sizes: np.ndarray
+    of_triangle: np.ndarray
+    corner_normal: np.ndarray
+    n_normals: int = 0
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Surface:
+    """What a renderer needs of a mesh besides positions: UVs and materials, per
+    polygon corner and polygon (:attr:`Mesh.polygons`; one triangle each without).
+
+    Attributes
+    ----------
+    uv : (t, 2) float64 array
+        Texture coordinates (u, v; v up).
+    corner_uv : (c,) int64 array
+        UV of every polygon corner (-1 where none is given).
+    polygon_material : (p,) int64 array
+        Index into ``material_names`` of every polygon (-1 for none).
+    material_names : tuple of str
+        The materials, in order of first use.
+    material_colors : tuple of tuple of float
+        Base colour (r, g, b, a) of every material (a default grey where unknown).
+    """
+
+    uv: np.ndarray
+    corner_uv: np.ndarray
+    polygon_material: np.ndarray
+    material_names: tuple[str, ...] = ()
+    material_colors: tuple[tuple[float, float, float, float], ...] = ()
+
+
+#: Base colour of a material whose file gives none.
+DEFAULT_COLOR = (0.8, 0.8, 0.8, 1.0)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -110,7 +129,7 @@ class Parts:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Mesh:
-    """A triangle mesh, with where it came from and, read from OBJ, the file's layout.
+    """A triangle mesh, with where it came from, its polygons and named parts.
 
     Attributes
     ----------
@@ -124,19 +143,23 @@ class Mesh:
         Hash of the face records as written; equal digests mean equal connectivity.
     sha256 : str
         Hash of the whole file.
-    layout : ObjLayout or None
-        The OBJ file's polygons, normals and lines; None for a mesh from arrays
-        (written as plain ``v`` and ``f`` lines).
+    polygons : Polygons or None
+        The file's polygons and normal records; None for one triangle per polygon
+        without normals (a mesh from arrays, or from a format without polygons).
     parts : Parts or None
         The file's named parts (one name per triangle); None where the file names
         none (the mesh is then one part per connected piece).
     materials : Parts or None
         Every triangle's material (``kind`` "material"), where the file names any.
+    extra : object or None
+        What the format that read the mesh keeps for writing results in its own file
+        (OBJ: its lines), opaque to every other module. An ``extra`` with a
+        ``surface(mesh)`` method gives :attr:`surface`.
 
     Examples
     --------
     >>> mesh = Mesh(np.eye(3), np.array([[0, 1, 2]]))
-    >>> mesh.polygon_sizes.tolist(), mesh.n_normals, mesh.layout is None
+    >>> mesh.polygon_sizes.tolist(), mesh.n_normals, mesh.polygons is None
     ([3], 0, True)
     """
 
@@ -146,9 +169,10 @@ class Mesh:
     path: Path | None = None
     faces_digest: str = ""
     sha256: str = ""
-    layout: ObjLayout | None = dataclasses.field(repr=False, default=None)
+    polygons: Polygons | None = dataclasses.field(repr=False, default=None)
     parts: Parts | None = dataclasses.field(repr=False, default=None)
     materials: Parts | None = dataclasses.field(repr=False, default=None)
+    extra: object | None = dataclasses.field(repr=False, default=None)
 
     def __post_init__(self) -> None:
         for named in (self.parts, self.materials):
@@ -159,34 +183,51 @@ class Mesh:
     @property
     def polygon_sizes(self) -> np.ndarray:
         """Corner count of every polygon, (p,): the file's, else 3 for every triangle."""
-        if self.layout is None:
+        if self.polygons is None:
             return np.full(len(self.F), 3, np.int64)
-        return self.layout.polygon_sizes
+        return self.polygons.sizes
 
     @property
     def polygon_of_triangle(self) -> np.ndarray:
         """The polygon every triangle was fanned from, (m,): the file's, else itself."""
-        if self.layout is None:
+        if self.polygons is None:
             return np.arange(len(self.F), dtype=np.int64)
-        return self.layout.polygon_of_triangle
+        return self.polygons.of_triangle
 
     @property
     def corner_vn(self) -> np.ndarray:
         """Normal record of every polygon corner, (c,): the file's, else -1 (none)."""
-        if self.layout is None:
+        if self.polygons is None:
             return np.full(3 * len(self.F), -1, np.int64)
-        return self.layout.corner_vn
+        return self.polygons.corner_normal
 
     @property
     def n_normals(self) -> int:
-        """Number of normal (``vn``) records of the file, 0 without one."""
-        return 0 if self.layout is None else len(self.layout.vn_lines)
+        """Number of normal records of the file, 0 without one."""
+        return 0 if self.polygons is None else self.polygons.n_normals
 
     @property
     def has_polygons(self) -> bool:
         """True if any face has more than three corners."""
         sizes = self.polygon_sizes
         return bool(len(sizes) and sizes.max() > 3)
+
+    @property
+    def surface(self) -> Surface:
+        """UVs and materials: the reading format's (``extra.surface``), else the
+        materials named per triangle (:attr:`materials`), without UVs."""
+        read = getattr(self.extra, "surface", None)
+        if read is not None:
+            return read(self)
+        n = int(self.polygon_sizes.sum())
+        if self.materials is None:
+            return Surface(np.zeros((0, 2)), np.full(n, -1, np.int64),
+                           np.full(len(self.polygon_sizes), -1, np.int64))
+        names = self.materials.names
+        of_polygon = np.full(len(self.polygon_sizes), -1, np.int64)
+        of_polygon[self.polygon_of_triangle] = self.materials.of_triangle
+        return Surface(np.zeros((0, 2)), np.full(n, -1, np.int64), of_polygon, names,
+                       (DEFAULT_COLOR,) * len(names))
 
 
 def mesh_from_arrays(V: np.ndarray, F: np.ndarray) -> Mesh:

@@ -11,7 +11,8 @@ def test_a_mesh_from_arrays_has_no_file_layout(sphere):
     V, F = sphere
     mesh = mesh_from_arrays(V.astype(np.float32), F.astype(np.int32))
     assert mesh.V.dtype == np.float64 and mesh.F.dtype == np.int64
-    assert mesh.layout is None and mesh.path is None and mesh.n_normals == 0
+    assert mesh.polygons is None and mesh.extra is None
+    assert mesh.path is None and mesh.n_normals == 0
     assert mesh.polygon_sizes.tolist() == [3] * len(F) and not mesh.has_polygons
     assert mesh.polygon_of_triangle.tolist() == list(range(len(F)))
     assert mesh.corner_vn.tolist() == [-1] * (3 * len(F))
@@ -21,7 +22,7 @@ def test_an_obj_mesh_keeps_its_file_layout(tmp_path):
     path = tmp_path / "cube.obj"
     path.write_text(QUAD_OBJ)
     mesh = read_obj(path)
-    assert mesh.layout is not None and mesh.path == path
+    assert mesh.extra is not None and mesh.path == path
     assert mesh.polygon_sizes.tolist() == [4] * 6 and mesh.has_polygons
     assert mesh.polygon_of_triangle.tolist() == np.repeat(np.arange(6), 2).tolist()
     assert mesh.n_normals == 6 and mesh.corner_vn.tolist() == np.repeat(np.arange(6), 4).tolist()

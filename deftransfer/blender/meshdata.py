@@ -10,8 +10,8 @@ from collections.abc import Callable
 import numpy as np
 
 from deftransfer.errors import DeftransferError
+from deftransfer.geometry import fan_corners
 from deftransfer.io import mesh_from_arrays
-from deftransfer.io.obj import fan_corners
 from deftransfer.mesh import Mesh
 
 

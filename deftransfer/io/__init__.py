@@ -10,7 +10,7 @@ kind whose message names the file and the entry.
 ``commit``                 all-or-nothing :class:`Staging` of a command's results into
                            its output folder, and what they may replace
 ``files``                  reading bytes and YAML with errors that name the file
-``obj``                    OBJ meshes (reader, layout-keeping writer)
+``obj``                    OBJ meshes (reader, layout-keeping writer, parts, wild syntax)
 ``markers``                marker files and lists
 ``config``                 job configs and YAML settings files
 ``correspondence_file``    the ``correspondence.npz`` format
@@ -32,7 +32,16 @@ nothing and runs nothing.
 
 from __future__ import annotations
 
-from ..mesh import DEFAULT_FPS, Mesh, ObjLayout, PoseHeader, PoseSet, mesh_from_arrays
+from ..mesh import (
+    DEFAULT_FPS,
+    Mesh,
+    Parts,
+    Polygons,
+    PoseHeader,
+    PoseSet,
+    Surface,
+    mesh_from_arrays,
+)
 from .addon import ADDON_NAME, ZIP_NAME, addon_zip_bytes, is_addon_zip
 from .atomic import write_bytes_atomic, write_text_atomic
 from .commit import Staging
@@ -102,12 +111,14 @@ __all__ = [
     "FORMAT_VERSION",
     "Format",
     "Mesh",
-    "ObjLayout",
+    "Parts",
+    "Polygons",
     "ObjSurface",
     "PoseHeader",
     "PoseSet",
     "Frames",
     "Sink",
+    "Surface",
     "opener",
     "SIGNIFICANT_DIGITS",
     "Staging",

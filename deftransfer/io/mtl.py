@@ -8,10 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import MeshError, quoted
+from ..mesh import DEFAULT_COLOR
 from .files import read_bytes
-
-#: Base colour (RGBA) of a material that names no ``Kd``, or that no library defines.
-DEFAULT_COLOR = (0.8, 0.8, 0.8, 1.0)
 
 
 def read_mtl(path: str | os.PathLike) -> dict[str, np.ndarray]:

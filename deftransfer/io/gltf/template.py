@@ -79,7 +79,7 @@ def glb_template(mesh: Mesh) -> GlbTemplate | None:
         several buffers, or its mesh's node transform cannot be inverted.
     """
     path = mesh.path
-    if path is None or mesh.layout is not None or Path(path).suffix.lower() not in (
+    if path is None or mesh.extra is not None or Path(path).suffix.lower() not in (
             ".glb", ".gltf"):
         return None
     asset = read_asset(path, MeshError, "mesh")

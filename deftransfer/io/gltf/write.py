@@ -26,18 +26,14 @@ A result for a glb target is written into that glb's own document instead
 from __future__ import annotations
 
 import shutil
-import warnings
 from collections.abc import Iterator
 from typing import BinaryIO
 
 import numpy as np
 
 from ... import __version__
-from ...errors import DeftransferWarning
-from ...geometry import vertex_normals
-from ...mesh import Mesh, PoseHeader, PoseSet
-from ..mtl import DEFAULT_COLOR, read_mtl
-from ..obj import ObjSurface, fan_corners, obj_surface, recomputed_normals
+from ...geometry import fan_corners, recomputed_normals, vertex_normals
+from ...mesh import Mesh, PoseHeader, PoseSet, Surface
 from ..sinks import Counter, NewFile, Sink, aborted, written_files
 from .chunks import (
     ARRAY_BUFFER,
@@ -53,7 +49,7 @@ from .scene import VERTEX_ATTRIBUTE
 from .template import TemplateSink, glb_template
 
 
-def _gl_vertices(mesh: Mesh, corner_vt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _gl_vertices(mesh: Mesh, corner_uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """glTF vertices (one per distinct OBJ vertex, UV and normal at a corner).
 
     Returns the (v, vt, vn) index rows of the glTF vertices, (g, 3), sorted by OBJ
@@ -63,7 +59,7 @@ def _gl_vertices(mesh: Mesh, corner_vt: np.ndarray) -> tuple[np.ndarray, np.ndar
     _, tri_corners = fan_corners(mesh.polygon_sizes)
     corner_v = np.empty(int(mesh.polygon_sizes.sum()), np.int64)
     corner_v[tri_corners] = mesh.F
-    keys = np.stack([corner_v, corner_vt, mesh.corner_vn], axis=1)
+    keys = np.stack([corner_v, corner_uv, mesh.corner_vn], axis=1)
     unused = np.setdiff1d(np.arange(len(mesh.V)), corner_v)
     spare = np.stack([unused, np.full(len(unused), -1), np.full(len(unused), -1)], axis=1)
     rows = np.vstack([keys, spare])
@@ -90,17 +86,11 @@ def _gl_normals(mesh: Mesh, V: np.ndarray, rows: np.ndarray) -> np.ndarray:
     return unit(N)
 
 
-def _materials(mesh: Mesh, names: tuple[str, ...], libraries) -> list[dict]:
-    colors: dict[str, np.ndarray] = {}
-    for lib in libraries:
-        if not lib.is_file():
-            warnings.warn(f"{lib}: material library not found; the glb's materials get a "
-                          "default colour", DeftransferWarning, stacklevel=4)
-            continue
-        colors.update(read_mtl(lib))
+def _materials(surface: Surface) -> list[dict]:
+    """The glTF materials of the mesh's: names and base colours."""
     out = []
-    for name in names:
-        rgba = [round(float(x), 6) for x in colors.get(name, DEFAULT_COLOR)]
+    for name, color in zip(surface.material_names, surface.material_colors, strict=True):
+        rgba = [round(float(x), 6) for x in color]
         material = {"name": name, "pbrMetallicRoughness": {
             "baseColorFactor": rgba, "metallicFactor": 0.0, "roughnessFactor": 0.9}}
         if rgba[3] < 1:
@@ -118,8 +108,8 @@ class _GlbSink:
     def __init__(self, fh: BinaryIO, name: str, header: PoseHeader) -> None:
         self.fh, self.name, self.header = fh, name, header
         self.count = Counter(header)
-        self.surface = obj_surface(header.mesh)
-        self.rows, self.corner_gl = _gl_vertices(header.mesh, self.surface.corner_vt)
+        self.surface = header.mesh.surface
+        self.rows, self.corner_gl = _gl_vertices(header.mesh, self.surface.corner_uv)
         self.part = scratch(fh)
         self.chunks = Chunks(self.part)
         self.V0 = header.mesh.V[self.rows[:, 0]].astype(np.float32)
@@ -167,7 +157,7 @@ class _GlbSink:
 
 
 
-def _rest_attributes(chunks: Chunks, surface: ObjSurface, rows: np.ndarray, V0: np.ndarray,
+def _rest_attributes(chunks: Chunks, surface: Surface, rows: np.ndarray, V0: np.ndarray,
                      N0: np.ndarray, *, n: int) -> dict[str, int]:
     """The rest mesh's vertex attributes (positions, normals, UVs, OBJ vertex)."""
     attributes = {
@@ -186,7 +176,7 @@ def _rest_attributes(chunks: Chunks, surface: ObjSurface, rows: np.ndarray, V0: 
     return attributes
 
 
-def _primitives(chunks: Chunks, mesh: Mesh, surface: ObjSurface, corner_gl: np.ndarray,
+def _primitives(chunks: Chunks, mesh: Mesh, surface: Surface, corner_gl: np.ndarray,
                 attributes: dict[str, int], targets: list[dict]) -> list[dict]:
     """One primitive per material, its triangles' indices written now."""
     _, tri_corners = fan_corners(mesh.polygon_sizes)
@@ -203,7 +193,7 @@ def _primitives(chunks: Chunks, mesh: Mesh, surface: ObjSurface, corner_gl: np.n
     return primitives
 
 
-def _document(header: PoseHeader, surface: ObjSurface, primitives: list[dict]) -> dict:
+def _document(header: PoseHeader, surface: Surface, primitives: list[dict]) -> dict:
     """The glTF document but for its animation and buffers."""
     mesh = header.mesh
     name = mesh.path.stem if mesh.path else "mesh"
@@ -217,8 +207,7 @@ def _document(header: PoseHeader, surface: ObjSurface, primitives: list[dict]) -
                     "extras": {"targetNames": list(header.names)}}],
     }
     if surface.material_names:
-        doc["materials"] = _materials(mesh, surface.material_names,
-                                      surface.material_libraries)
+        doc["materials"] = _materials(surface)
     return doc
 
 
