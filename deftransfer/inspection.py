@@ -11,12 +11,13 @@ from __future__ import annotations
 import os
 import textwrap
 import warnings
+from pathlib import Path
 
 import numpy as np
 
-from .errors import DeftransferWarning, printable, quoted
+from .errors import DeftransferWarning, MeshError, printable, quoted
 from .geometry import vertex_components
-from .io import mesh_facts, read_mesh
+from .io import FORMATS, mesh_facts, read_mesh
 
 #: Parts listed by name before the rest are counted.
 LISTED_PARTS = 12
@@ -41,8 +42,16 @@ def describe(path: str | os.PathLike, object: str | None = None, width: int = 10
     Raises
     ------
     MeshError
-        The file is refused (the message says why and how to fix it).
+        The file is refused (the message says why and how to fix it), or holds poses,
+        not a mesh.
     """
+    suffix = Path(path).suffix.lower()
+    poses = [f.name for f in FORMATS.values() if f.suffix == suffix and f.read_mesh is None
+             and f.read is not None]
+    if poses:
+        raise MeshError(f"{printable(path)}: a pose file ({poses[0]}), not a mesh: its frames "
+                        "are poses of a source reference (--poses, or source: poses: in a "
+                        "config)")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", DeftransferWarning)
         mesh = read_mesh(path, object)

@@ -136,3 +136,15 @@ def test_a_result_in_a_glb_targets_structure_is_valid(tmp_path):
     ((name, out),) = glb_files(PoseSet(mesh=target, V_poses=V, names=("rest", "up"), fps=12))
     (tmp_path / name).write_bytes(out)
     assert_clean(tmp_path / name)
+
+
+@needs_validator
+def test_a_glb_of_a_mesh_of_parts_is_valid(tmp_path, sphere):
+    from test_io_glb import parts_mesh
+
+    from deftransfer.io import PoseSet, glb_bytes
+
+    mesh = parts_mesh(sphere)
+    (tmp_path / "parts.glb").write_bytes(glb_bytes(PoseSet(
+        mesh=mesh, V_poses=np.stack([mesh.V * 2, mesh.V + 1]), names=("big", "up"), fps=12)))
+    assert_clean(tmp_path / "parts.glb")

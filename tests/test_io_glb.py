@@ -489,3 +489,25 @@ def test_a_glb_target_with_external_buffers_is_refused_for_results(tmp_path, sph
     with pytest.raises(MeshError, match=r"ext\.glb: keeps data in other files \(buffer URIs\); "
                        r"export it as one glb"):
         glb_template(read_glb(tmp_path / "ext.glb"))
+
+
+def parts_mesh(sphere):
+    """Two spheres side by side, a material each, named parts (as a glTF scene reads)."""
+    from deftransfer.mesh import Mesh, Parts
+
+    V, F = sphere
+    of = np.repeat([0, 1], len(F))
+    return Mesh(np.vstack([V, V + [3, 0, 0]]), np.vstack([F, F + len(V)]),
+                parts=Parts(("left", "right"), of, "mesh"),
+                materials=Parts(("metal", "glass"), of, "material"))
+
+
+def test_a_mesh_of_parts_gets_a_primitive_per_material(tmp_path, sphere):
+    mesh = parts_mesh(sphere)
+    data = glb_bytes(PoseSet(mesh=mesh, V_poses=mesh.V[None] * 2, names=("big",)))
+    doc = glb_json(data)
+    assert [m["name"] for m in doc["materials"]] == ["metal", "glass"]
+    assert [p["material"] for p in doc["meshes"][0]["primitives"]] == [0, 1]
+    (tmp_path / "parts.glb").write_bytes(data)
+    np.testing.assert_allclose(glb_poses(tmp_path / "parts.glb", mesh)[1][0], mesh.V * 2,
+                               atol=1e-6)

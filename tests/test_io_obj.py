@@ -362,6 +362,11 @@ def test_a_material_library_name_with_spaces(tmp_path):
     path = put(tmp_path / "m.obj", "mtllib my materials.mtl\n" + SQUARE + "usemtl skin\n"
                "f 1 2 4 3\n")
     assert obj_surface(read_obj(path)).material_libraries == (tmp_path / "my materials.mtl",)
+    from deftransfer.io import with_materials_for
+
+    (tmp_path / "out").mkdir()
+    moved = with_materials_for(read_obj(path), tmp_path / "out")
+    assert moved.extra.lines[0] == b"mtllib ../my materials.mtl"  # found from out/
     path = put(tmp_path / "two.obj", "mtllib a.mtl b.mtl\n" + SQUARE + "f 1 2 4 3\n")
     assert obj_surface(read_obj(path)).material_libraries == (tmp_path / "a.mtl",
                                                                tmp_path / "b.mtl")

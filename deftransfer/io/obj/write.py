@@ -130,6 +130,9 @@ def with_materials_for(mesh: Mesh, out_dir: str | os.PathLike) -> Mesh:
         words = line.rstrip(b"\r").split()
         if words[0] != b"mtllib" or len(words) < 2:
             continue
+        whole = line.rstrip(b"\r").split(maxsplit=1)[1].strip()
+        if (base / whole.decode("utf-8", errors="surrogateescape")).is_file():
+            words = [b"mtllib", whole]  # one name with spaces (mtllib my materials.mtl)
         names = []
         for word in words[1:]:
             name = word.decode("utf-8", errors="surrogateescape")
