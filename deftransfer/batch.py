@@ -193,13 +193,13 @@ def _commit_record(folder: Path, name: str, job: dict, files: list[Path], frames
 
 def correspondence_task(job: CorrespondenceJob) -> Outcome:
     """Compute and commit a target's correspondence (a worker's task)."""
-    from .pipeline import run_correspond
+    from .pipeline import Within, run_correspond
 
     def run(stage: Staging):
         report, _ = run_correspond(
             job.source, job.reference, job.markers_path if job.markers_path else job.markers,
             out_dir=job.folder, settings=job.settings, html=False, quiet=True,
-            markers_name=job.markers_name, shared=stage)
+            markers_name=job.markers_name, within=Within(stage=stage))
         return report, 0
 
     return _committed(job, CORRESPONDENCE_ROW, run)
@@ -208,7 +208,8 @@ def correspondence_task(job: CorrespondenceJob) -> Outcome:
 def transfer_task(job: TransferJob, correspondence: Outcome) -> Outcome:
     """Transfer a clip onto a target and commit the results (a worker's task), once the
     target's correspondence is there (``correspondence``: its task's outcome)."""
-    from .pipeline import run_transfer
+    from .pipeline import Within, run_transfer
+    from .settings import OutputOptions, TransferOptions
 
     if correspondence.failed:
         return Outcome(target=job.target, clip=job.clip, status="not run",
@@ -217,9 +218,10 @@ def transfer_task(job: TransferJob, correspondence: Outcome) -> Outcome:
     def run(stage: Staging):
         report, _ = run_transfer(
             job.poses, out_dir=job.folder, correspondence=job.correspondence,
-            pose_scale=job.pose_scale, html=False, quiet=True, shared=stage,
-            constraints=job.constraints, formats=job.formats, fps=job.fps, shapes=job.shapes,
-            name=job.clip, keep_results=False)
+            options=TransferOptions(pose_scale=job.pose_scale), constraints=job.constraints,
+            output=OutputOptions(formats=job.formats, fps=job.fps, shapes=job.shapes,
+                                 html=False),
+            quiet=True, within=Within(stage=stage, clip=job.clip, keep_results=False))
         return report, int(report.counts["poses"])
 
     return _committed(job, job.clip, run)

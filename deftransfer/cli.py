@@ -25,86 +25,14 @@ from types import FrameType
 
 from . import __version__
 from .errors import ConfigError, DeftransferError, DeftransferWarning, printable
-from .settings import PAIR_WEIGHTS, SOLVERS
-from .similarity import AXIS_SNAP_DEGREES
+from .flags import argparse_type, given, option_flags
+from .options import count
+from .settings import Constraints, Given, OutputOptions, Settings, TransferOptions
 
 DEFAULT_OUT = "deftransfer-out"
 
 
-def _pose_scale(value: str) -> float | str:
-    if value == "auto":
-        return value
-    try:
-        scale = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected a positive number or 'auto', got {value!r}"
-        ) from None
-    if not scale > 0 or scale == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive number or 'auto', got {value!r}")
-    return scale
-
-
-def _checked(convert, ok, expected: str):
-    """An argparse type: ``convert(value)`` that ``ok`` accepts, else "expected ..."."""
-    def parse(value: str):
-        try:
-            x = convert(value)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {expected}, got {value!r}") from None
-        if not ok(x):
-            raise argparse.ArgumentTypeError(f"expected {expected}, got {value!r}")
-        return x
-    return parse
-
-
-_count = _checked(int, lambda n: n >= 1, "a whole number >= 1")
-_positive = _checked(float, lambda x: x > 0, "a positive number")
-
-
-def _vertex(value: str) -> int:
-    try:
-        out = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a vertex index") from None
-    if out < 0:
-        raise argparse.ArgumentTypeError(f"{value!r}: vertex indices are 0-based, not negative")
-    return out
-
-
-def _list(item):
-    """An argparse type: a comma-separated list of ``item``."""
-
-    def parse(value: str) -> list:
-        return [item(v.strip()) for v in value.split(",") if v.strip()]
-
-    return parse
-
-
-def _vertex_pair(value: str) -> tuple[int, int]:
-    parts = value.split(":")
-    if len(parts) != 2:
-        raise argparse.ArgumentTypeError(f"{value!r}: expected SOURCE:TARGET vertex indices")
-    return _vertex(parts[0]), _vertex(parts[1])
-
-
-def _tolerance(value: str) -> float:
-    try:
-        out = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
-    if not 0 <= out < float("inf"):
-        raise argparse.ArgumentTypeError(f"{value!r}: expected a tolerance >= 0")
-    return out
-
-
-def _schedule(value: str) -> tuple[float, ...]:
-    try:
-        return tuple(float(v) for v in value.replace(" ", "").split(",") if v)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated weights like 0,10,50,250, got {value!r}"
-        ) from None
+_count = argparse_type(count)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -116,7 +44,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``deftransfer`` parser: a subcommand per command, each with its flag groups."""
+    """The ``deftransfer`` parser: a subcommand per command, each with its flag groups
+    (the options' flags made from their declarations, :mod:`deftransfer.flags`)."""
     parser = _Parser(
         prog="deftransfer",
         description="Deformation transfer for triangle meshes (Sumner & Popovic 2004).",
@@ -124,13 +53,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"deftransfer {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    common, out, html = _common_flags(), _out_flag(), _html_flag()
-    solve, scale = _solve_flags(), _pose_scale_flag()
-    constrain, fmt = _constraint_flags(), _format_flags()
-    _add_correspond(sub.add_parser, [common, out, html, solve])
-    _add_transfer(sub.add_parser, [common, out, html, scale, constrain, fmt])
+    common, out, meshes = _common_flags(), _out_flag(), _meshes_args()
+    html = option_flags(OutputOptions, skip=("formats", "fps", "shapes"))
+    fmt = option_flags(OutputOptions, skip=("html",))
+    solve, constrain = _solve_flags(), _constraint_flags()
+    scale = option_flags(TransferOptions, skip=("solver", "pair_weight"))
+    _add_correspond(sub.add_parser, [common, out, html, meshes, solve])
+    _add_transfer(sub.add_parser, [common, out, html, option_flags(TransferOptions), constrain,
+                                   fmt])
     _add_run(sub.add_parser, [common, out, html, solve, scale, constrain, fmt])
-    _add_markers(sub.add_parser, [common])
+    _add_markers(sub.add_parser, [common, meshes])
     _add_demo(sub.add_parser, [common, html, fmt])
     _add_view(sub.add_parser, [common])
     _add_blender(sub.add_parser, [common])
@@ -155,81 +87,27 @@ def _out_flag() -> argparse.ArgumentParser:
     return out
 
 
-def _html_flag() -> argparse.ArgumentParser:
-    html = argparse.ArgumentParser(add_help=False)
-    html.add_argument("--no-html", action="store_true", help="do not write the HTML previews")
-    return html
+def _meshes_args() -> argparse.ArgumentParser:
+    meshes = argparse.ArgumentParser(add_help=False)
+    meshes.add_argument("source", help="source reference mesh (OBJ or glb)")
+    meshes.add_argument("target", help="target reference mesh (OBJ or glb)")
+    return meshes
 
 
 def _solve_flags() -> argparse.ArgumentParser:
     """The correspondence's settings (they override a --settings file's)."""
-    solve = argparse.ArgumentParser(add_help=False)
+    solve = option_flags(Settings)
     solve.add_argument("--settings", metavar="FILE", help="YAML file of solver settings")
-    solve.add_argument("--closest-point", choices=("surface", "vertex"),
-                       help="closest points on the target surface (default) or its vertices")
-    solve.add_argument("--solver", choices=SOLVERS,
-                       help="sparse factorisation (default auto: CHOLMOD if installed, else "
-                       "SuperLU, on a METIS ordering for large meshes)")
-    solve.add_argument("--pair-weight", choices=PAIR_WEIGHTS,
-                       help="the transfer weighs each target triangle by its number of pairs "
-                       "(count, the paper's; default) or by its area; recorded in the "
-                       "correspondence")
-    solve.add_argument("--w-closest", type=_schedule, metavar="W0,W1,...",
-                       help="closest-point weight schedule "
-                       "(default 0,10,50,250,1000,2000,3000,5000)")
-    solve.add_argument("--match-max-distance", type=_positive, metavar="FRACTION",
-                       help="matching cut-off, fraction of the target's bbox diagonal (0.05)")
-    solve.add_argument("--rotation", metavar="auto|markers|none|x90,...",
-                       help="rotation from source to target frame: auto (default) takes the "
-                       "markers' fit, snapped to the nearest axis-aligned rotation within "
-                       f"{AXIS_SNAP_DEGREES:g} deg; markers: the fit as it is (a target in "
-                       "any orientation); none; or turns about axes such as x90 or x90,y180")
     return solve
 
 
 def _constraint_flags() -> argparse.ArgumentParser:
     """Vertex constraints of the transfer (they replace the config's fields they set)."""
-    constrain = argparse.ArgumentParser(add_help=False)
-    # Comma-separated lists, repeatable: a flag that took several words would swallow
-    # `run`'s CONFIG.
-    constrain.add_argument("--follow", action="extend", type=_list(_vertex_pair),
-                           metavar="S:T[,S:T...]",
-                           help="target vertex T moves as source vertex S (e.g. a foot)")
-    constrain.add_argument("--fixed", action="extend", type=_list(_vertex), metavar="T[,T...]",
-                           help="target vertices kept at rest in every pose")
-    constrain.add_argument("--still", action="store_true",
-                           help="keep target vertices at rest where the matched source does "
-                           "not move")
-    constrain.add_argument("--no-still", action="store_true",
-                           help="no still vertices, even for --shapes (which turns --still on)")
-    constrain.add_argument("--still-tolerance", type=_tolerance, metavar="TOL",
-                           help="--still, with source vertices moving less than TOL of its "
-                           "size taken as still (default 1e-6)")
+    constrain = option_flags(Constraints)
+    # Not a constraint: how the flags' constraints combine with the config's.
     constrain.add_argument("--no-constraints", action="store_true",
                            help="ignore the config's constraints: (flags given still apply)")
     return constrain
-
-
-def _format_flags() -> argparse.ArgumentParser:
-    """What the results are written as."""
-    fmt = argparse.ArgumentParser(add_help=False)
-    fmt.add_argument("--format", action="append", metavar="FMT[,FMT]", dest="formats",
-                     help="result formats, repeatable or comma-separated: obj (default), glb, "
-                     "pc2, mdd, npz")
-    fmt.add_argument("--fps", type=_positive, metavar="N",
-                     help="frame rate of the glb animation and the MDD times (default 30), "
-                     "and the animation page's speed")
-    fmt.add_argument("--shapes", action="store_true", default=None,
-                     help="the poses are independent shapes (blendshapes), not frames: no "
-                     "animation, a page with a weight slider per shape, and --still on")
-    return fmt
-
-
-def _pose_scale_flag() -> argparse.ArgumentParser:
-    scale = argparse.ArgumentParser(add_help=False)
-    scale.add_argument("--pose-scale", type=_pose_scale, metavar="S|auto",
-                       help="multiply the poses by S before transferring ('auto' estimates it)")
-    return scale
 
 
 # Subcommands
@@ -244,8 +122,6 @@ def _add_correspond(add: AddParser, parents: Parents) -> None:
             help="triangle correspondence between a source and a target mesh",
             description="Compute the triangle correspondence; writes "
             "DIR/correspondence.npz (and DIR/correspondence.html).")
-    p.add_argument("source", help="source reference mesh (OBJ or glb)")
-    p.add_argument("target", help="target reference mesh (OBJ or glb)")
     p.add_argument("markers", help="marker file: YAML, .txt or .cons (0-based source:target)")
     p.add_argument("--strict", action="store_true",
                    help="make the marker warnings errors (nothing is written)")
@@ -261,11 +137,6 @@ def _add_transfer(add: AddParser, parents: Parents) -> None:
                    "source reference's own morph targets, as --shapes)")
     p.add_argument("--correspondence", metavar="FILE",
                    help="correspondence file (default: DIR/correspondence.npz)")
-    p.add_argument("--solver", choices=SOLVERS,
-                   help="sparse factorisation (default: as recorded in the correspondence)")
-    p.add_argument("--pair-weight", choices=PAIR_WEIGHTS,
-                   help="weigh each target triangle by its pairs' count or by its area "
-                   "(default: as recorded in the correspondence)")
 
 
 def _add_run(add: AddParser, parents: Parents) -> None:
@@ -284,8 +155,6 @@ def _add_markers(add: AddParser, parents: Parents) -> None:
             description="Write DIR/markers.html: the two rest meshes side by side; "
             "click a vertex on each to add a marker pair, then Save downloads "
             "markers.yml. Works offline (plotly.min.js is written beside it).")
-    p.add_argument("source", help="source reference mesh (OBJ or glb)")
-    p.add_argument("target", help="target reference mesh (OBJ or glb)")
     p.add_argument("--markers", metavar="FILE",
                    help="start from this marker file (YAML, .txt or .cons) to fix or extend it")
     p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
@@ -346,30 +215,17 @@ def _warnings_to_stderr() -> Iterator[None]:
         yield
 
 
-def _overrides(args: argparse.Namespace) -> dict:
-    return {
-        "closest_point": args.closest_point,
-        "solver": args.solver,
-        "pair_weight": args.pair_weight,
-        "w_closest": args.w_closest,
-        "match_max_distance": args.match_max_distance,
-        "rotation": args.rotation,
-    }
-
-
-def _constraints(args: argparse.Namespace):
+def _constraints(args: argparse.Namespace) -> Constraints | None:
     """The constraints the flags give (None: no flag)."""
-    from .settings import Constraints
+    set_ = given(args, Constraints)
+    return Constraints(**set_) if set_ else None
 
-    still = args.still_tolerance if args.still_tolerance is not None else (args.still or None)
-    if args.no_still:
-        if still is not None:
-            raise ConfigError("--no-still and --still (or --still-tolerance) contradict each "
-                              "other; give one")
-        still = False
-    if not (args.follow or args.fixed or still is not None or args.no_constraints):
-        return None
-    return Constraints(follow=args.follow or [], fixed=args.fixed or [], still=still)
+
+def _given(args: argparse.Namespace) -> Given:
+    """What the flags set over a config's options."""
+    return Given(settings=given(args, Settings), transfer=given(args, TransferOptions),
+                 output=given(args, OutputOptions), constraints=_constraints(args),
+                 replace_constraints=getattr(args, "no_constraints", False))
 
 
 def _print_notes(report) -> None:
@@ -385,9 +241,10 @@ def _files_summary(report) -> str:
 def _cmd_correspond(args: argparse.Namespace) -> int:
     from .pipeline import load_settings, run_correspond
 
-    settings = load_settings(args.settings, **_overrides(args))
+    settings = load_settings(args.settings, **given(args, Settings))
+    output = OutputOptions(**given(args, OutputOptions))
     report, _ = run_correspond(args.source, args.target, args.markers, out_dir=args.out,
-                               settings=settings, html=not args.no_html, quiet=args.quiet,
+                               settings=settings, html=output.html, quiet=args.quiet,
                                strict=args.strict)
     _print_notes(report)
     c, t = report.counts, report.timings
@@ -428,14 +285,13 @@ def _print_transfer(report) -> None:
 
 
 def _cmd_transfer(args: argparse.Namespace) -> int:
-    from .pipeline import run_transfer
+    from .pipeline import Within, run_transfer
 
     report, _ = run_transfer(args.poses, out_dir=args.out, correspondence=args.correspondence,
-                             pose_scale=args.pose_scale, solver=args.solver,
-                             html=not args.no_html, quiet=args.quiet,
-                             constraints=_constraints(args), formats=args.formats,
-                             fps=args.fps, shapes=bool(args.shapes),
-                             pair_weight=args.pair_weight, keep_results=False)
+                             options=TransferOptions(**given(args, TransferOptions)),
+                             constraints=_constraints(args),
+                             output=OutputOptions(**given(args, OutputOptions)),
+                             quiet=args.quiet, within=Within(keep_results=False))
     _print_notes(report)
     _print_transfer(report)
     return 0
@@ -447,14 +303,7 @@ def _cmd_run(args: argparse.Namespace, config: str | Path | None = None) -> int:
     t0 = time.perf_counter()
     rep_c, rep_t, comparison = run_config(
         config or args.config, out_dir=args.out, settings_file=getattr(args, "settings", None),
-        overrides=_overrides(args) if hasattr(args, "closest_point") else {},
-        pose_scale=getattr(args, "pose_scale", None), html=not args.no_html, quiet=args.quiet,
-        constraints=_constraints(args) if hasattr(args, "follow") else None,
-        replace_constraints=getattr(args, "no_constraints", False),
-        formats=getattr(args, "formats", None), fps=getattr(args, "fps", None),
-        shapes=getattr(args, "shapes", None),
-        strict=getattr(args, "strict", False),
-    )
+        given=_given(args), quiet=args.quiet, strict=getattr(args, "strict", False))
     _print_notes(rep_c)
     c = rep_c.counts
     print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "

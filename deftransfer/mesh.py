@@ -18,9 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError, quoted
-
-#: Frame rate of sequences (poses played as an animation) when none is given.
-DEFAULT_FPS = 30.0
+from .settings import DEFAULT_FPS
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

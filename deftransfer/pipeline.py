@@ -32,7 +32,6 @@ from .errors import (
 from .geometry import bbox_diagonal, surface_size
 from .io import (
     CORRESPONDENCE_NAME,
-    DEFAULT_FPS,
     Format,
     Frames,
     Mesh,
@@ -67,15 +66,53 @@ from .io.commit import (
 from .poses import SourcePoses, evenly_spaced, read_poses, scaled_poses
 from .progress import Progress
 from .settings import (
+    DEFAULT_FPS,
     PAGE_FRAMES,
     POSE_BATCH,
     SLOW_FACTORISATION_SECONDS,
     Constraints,
+    Given,
+    OutputOptions,
     Settings,
+    TransferOptions,
 )
 from .similarity import SNAP_NOTE_DEGREES, Similarity, rest_similarity, rotation_text
 from .transfer import Transfer
 from .validate import checked_markers
+
+
+@dataclasses.dataclass(frozen=True)
+class Within:
+    """A command run as one step of a larger one (``run``, ``batch``), and how a transfer
+    streams; the defaults are a command on its own.
+
+    Attributes
+    ----------
+    stage : Staging, optional
+        The caller's staging: outputs are staged there and committed by the caller,
+        which has finished what a killed run left in the folders (:func:`finish_interrupted`).
+    poses : SourcePoses, optional
+        The source poses, already read and checked by the caller.
+    clip : str, optional
+        The results are one clip among several in ``out_dir`` (the layout of
+        ``deftransfer batch``): the one-file formats are written as
+        ``out_dir/<clip>.<suffix>`` and the OBJs into ``out_dir/<clip>/``; such a run
+        makes no pages.
+    keep_results : bool
+        Return every result, as a (P, n, 3) array (else None: memory does not grow with
+        the number of poses).
+    compare_with : sequence of Path
+        Reference results, one per pose: they give ``report.comparison``.
+    batch : int
+        Poses read, transferred and written at a time.
+    """
+
+    stage: Staging | None = None
+    poses: SourcePoses | None = None
+    clip: str | None = None
+    keep_results: bool = True
+    compare_with: Sequence[Path] = ()
+    batch: int = POSE_BATCH
 
 
 @dataclasses.dataclass
@@ -188,7 +225,7 @@ def _obj_header(target: Mesh, pose: str, corr_path: Path) -> str:
                          version=__version__)
 
 
-def run_correspond(
+def run_correspond(  # 9 parameters: the three inputs, then where and how
     source_path: str | os.PathLike | Mesh,
     target_path: str | os.PathLike | Mesh,
     markers: str | os.PathLike | np.ndarray,
@@ -198,15 +235,15 @@ def run_correspond(
     html: bool = True,
     quiet: bool = True,
     markers_name: str | None = None,
-    shared: Staging | None = None,
     strict: bool = False,
+    within: Within | None = None,
 ) -> tuple[Report, StoredCorrespondence]:
     """``deftransfer correspond``: write ``out_dir/correspondence.npz`` (and its page).
 
     The meshes are OBJ files or meshes already read (a mesh from arrays, e.g. the
-    Blender add-on's, corresponds as the same OBJ would). With ``shared``, outputs are
-    staged there and committed by the caller, which has finished what a killed run left
-    in ``out_dir`` (:func:`finish_interrupted`). The marker checks
+    Blender add-on's, corresponds as the same OBJ would); ``markers_name`` is what
+    messages call markers given as an array. ``within.stage``: see :class:`Within`.
+    The marker checks
     (:mod:`deftransfer.diagnostics`) warn (DeftransferWarning); with ``strict`` they
     raise a MarkerError instead and nothing is written. Their notes (too few pairs to
     check), like the rotation's, go into ``Report.notes``; ``strict`` lets them pass.
@@ -214,6 +251,7 @@ def run_correspond(
     progress = Progress(quiet)
     out_dir = Path(out_dir)
     report = Report(out_dir=out_dir)
+    shared = (within or Within()).stage
     if shared is None:  # else the caller, who commits, has finished the folder
         report.notes += finish_interrupted(out_dir)
     with _timed(report, "load"):
@@ -436,92 +474,78 @@ def run_transfer(
     *,
     out_dir: str | os.PathLike,
     correspondence: str | os.PathLike | StoredCorrespondence | None = None,
-    pose_scale: float | str | None = None,
-    solver: str | None = None,
-    html: bool = True,
-    quiet: bool = True,
-    shared: Staging | None = None,
-    pose_arrays: SourcePoses | None = None,
+    options: TransferOptions | None = None,
     constraints: Constraints | None = None,
-    formats: str | Sequence[str] | None = None,
-    fps: float | None = None,
-    shapes: bool = False,
-    pair_weight: str | None = None,
-    name: str | None = None,
-    keep_results: bool = True,
-    batch: int = POSE_BATCH,
-    compare_with: Sequence[Path] = (),
+    output: OutputOptions | None = None,
+    quiet: bool = True,
+    within: Within | None = None,
 ) -> tuple[Report, np.ndarray | None]:
     """``deftransfer transfer``: write ``out_dir/<pose>.obj`` for every pose (and pages).
 
-    ``formats`` names the result formats (default OBJ; see
+    ``output.formats`` names the result formats (default OBJ; see
     :func:`deftransfer.io.output_formats`): ``glb``, ``pc2``, ``mdd`` and ``npz``
     write one file, named after the target, for all poses. The poses are frames
-    of a sequence played at ``fps`` (default 30), or with ``shapes`` independent
-    shapes (blendshapes: no animation, and a page with a weight slider per shape).
-    With ``shared``, outputs are staged there and committed by the caller, which has
-    finished what a killed run left in the folders (:func:`finish_interrupted`);
-    ``pose_arrays`` are the poses already read (and checked) by the caller;
-    ``fps``, the poses' frame rate when known, is the animation page's speed.
-    ``solver`` and ``pair_weight`` override the correspondence's settings (neither
-    changes the pairs: the one the factorisation, the other the transfer's matrix).
-    Without ``poses``, a glb source reference's morph targets (shape keys) are the
-    poses, as shapes (``shapes`` on).
-    With ``name``, the results are one clip among several in ``out_dir`` (the layout
-    of ``deftransfer batch``): the one-file formats are written as
-    ``out_dir/<name>.<suffix>`` and the OBJs into ``out_dir/<name>/``; such a run
-    makes no pages (``html`` must be False).
+    of a sequence played at ``output.fps`` (default 30), or with ``output.shapes``
+    independent shapes (blendshapes: no animation, and a page with a weight slider
+    per shape). ``options`` (:class:`~deftransfer.settings.TransferOptions`) scale the
+    poses and override the correspondence's solver and pair weight. Without ``poses``,
+    a glb source reference's morph targets (shape keys) are the poses, as shapes.
+    ``within`` (:class:`Within`): the caller's staging, the poses already read, the
+    batch layout, whether the results are returned.
 
-    The poses are read, transferred and written ``batch`` at a time (into the staged
-    files), so memory does not grow with their number; the results are also returned,
-    as a (P, n, 3) array, with ``keep_results`` (else None). The pages show at most
-    :data:`~deftransfer.settings.PAGE_FRAMES` poses. ``compare_with``, reference
-    results, one per pose, gives ``report.comparison``.
+    The poses are read, transferred and written ``within.batch`` at a time (into the
+    staged files), so memory does not grow with their number; the results are also
+    returned, as a (P, n, 3) array, with ``within.keep_results`` (else None). The pages
+    show at most :data:`~deftransfer.settings.PAGE_FRAMES` poses. ``within.compare_with``,
+    reference results, one per pose, gives ``report.comparison``.
     """
-    if name is not None and html:
+    output, within = output or OutputOptions(), within or Within()
+    if within.clip is not None and output.html:
         raise ValueError("run_transfer: the pages are made for a folder of one result; "
-                         "pass html=False with name")
+                         "pass OutputOptions(html=False) with a clip")
     progress = Progress(quiet)
     out_dir = Path(out_dir)
-    obj_dir = out_dir if name is None else out_dir / name
+    obj_dir = out_dir if within.clip is None else out_dir / within.clip
     report = Report(out_dir=out_dir)
+    shared = within.stage
     if shared is None:  # else the caller, who commits, has finished the folders
         # (before correspondence.npz is read from there, and from the folder it is in)
         given = [Path(correspondence).parent] if isinstance(correspondence,
                                                             (str, os.PathLike)) else []
         report.notes += finish_interrupted(out_dir, *given, obj_dir)
-    writers = output_formats(formats)
+    writers = output_formats(output.formats)
     with _timed(report, "load"):
         stored = _given_correspondence(correspondence, out_dir)
         if not poses:
             poses = _source_shape_keys(Path(stored.meta.get("source_path") or ""))
-            shapes = True
+            output = dataclasses.replace(output, shapes=True)
             report.notes.append(_shape_keys_note(poses[0]))
         target, source = _target_mesh(stored), _source_reference(stored)
         pose_paths = [Path(os.path.abspath(p)) for p in poses]
-        read = read_poses(pose_paths, source, progress) if pose_arrays is None else pose_arrays
+        read = within.poses or read_poses(pose_paths, source, progress)
         inputs = _transfer_inputs(correspondence, stored, target, pose_paths)
         obj_replaces = result_for(target.path)
         if any(fmt.name == "obj" for fmt in writers):
             refuse_early(shared or Staging(inputs),
                          [(obj_dir / f"{pose}.obj", obj_replaces) for pose in read.names])
     V_poses, solver_ = _scaled_and_factorised(
-        stored, target, source, read.V, where=str(pose_paths[0].parent), pose_scale=pose_scale,
-        shapes=shapes, constraints=constraints, solver=solver, pair_weight=pair_weight,
+        stored, target, source, read.V, where=str(pose_paths[0].parent),
+        options=options or TransferOptions(), constraints=constraints, shapes=output.shapes,
         progress=progress, report=report)
     header = _posed_header(target, read, stored.path,
-                           fps=None if shapes else (fps or DEFAULT_FPS), name=name)
-    kept = _Kept(len(read.names), shown=html, keep_results=keep_results,
-                 compare_with=compare_with, V_target=stored.V_target)
+                           fps=None if output.shapes else (output.fps or DEFAULT_FPS),
+                           name=within.clip)
+    kept = _Kept(len(read.names), shown=output.html, keep_results=within.keep_results,
+                 compare_with=within.compare_with, V_target=stored.V_target)
     with _staging(shared, inputs, report) as stage:
         sinks = _opened_sinks(stage, out_dir, writers, header, obj_replaces, obj_dir=obj_dir)
-        downloads = _streamed(solver_, V_poses, header, sinks, kept, batch=batch,
+        downloads = _streamed(solver_, V_poses, header, sinks, kept, batch=within.batch,
                               progress=progress, report=report)
-        if html:
+        if output.html:
             with _timed(report, "html"):
                 report.index = _stage_pose_pages(stage, out_dir, stored, list(read.names),
                                                  kept, progress, downloads=downloads,
-                                                 shapes=shapes, fps=fps)
+                                                 shapes=output.shapes, fps=output.fps)
     report.comparison = kept.comparison()
     return report, kept.results
 
@@ -531,10 +555,8 @@ def transfer_arrays(
     V_poses: np.ndarray,
     *,
     shapes: bool = False,
-    pose_scale: float | str | None = None,
+    options: TransferOptions | None = None,
     constraints: Constraints | None = None,
-    solver: str | None = None,
-    pair_weight: str | None = None,
     quiet: bool = True,
     where: str = "poses",
 ) -> tuple[Report, np.ndarray]:
@@ -553,9 +575,8 @@ def transfer_arrays(
                           f"the source reference has {len(source.V)}; the poses must be of "
                           "the source reference", parameter="poses")
     V_poses, solver_ = _scaled_and_factorised(
-        stored, target, source, V, where=where, pose_scale=pose_scale, shapes=shapes,
-        constraints=constraints, solver=solver, pair_weight=pair_weight,
-        progress=Progress(quiet), report=report)
+        stored, target, source, V, where=where, options=options or TransferOptions(),
+        constraints=constraints, shapes=shapes, progress=Progress(quiet), report=report)
     results = np.empty((len(V_poses), len(target.V), 3))
     with _timed(report, "transfer"):
         for i in range(0, len(V_poses), POSE_BATCH):
@@ -564,20 +585,20 @@ def transfer_arrays(
     return report, results
 
 
-def _scaled_and_factorised(
+def _scaled_and_factorised(  # 10 parameters: the meshes and poses, then how (options)
     stored: StoredCorrespondence, target: Mesh, source: Mesh, V: np.ndarray | Frames, *,
-    where: str, pose_scale: float | str | None, shapes: bool, constraints: Constraints | None,
-    solver: str | None, pair_weight: str | None, progress: Progress, report: Report,
+    where: str, options: TransferOptions, constraints: Constraints | None, shapes: bool,
+    progress: Progress, report: Report,
 ) -> tuple[np.ndarray | Frames, Transfer]:
     """The poses at the source's size (lazy frames stay lazy) and the factorised
     transfer onto ``target`` (``still`` on for shapes)."""
     with _timed(report, "load"):
-        V_poses, scale = scaled_poses(V, source, pose_scale, where)
+        V_poses, scale = scaled_poses(V, source, options.pose_scale, where)
     if shapes:
         constraints = (Constraints() if constraints is None else constraints).for_shapes()
     report.counts["pose_scale"] = scale
-    return V_poses, _factorised(stored, target, constraints=constraints, solver=solver,
-                                pair_weight=pair_weight, progress=progress, report=report)
+    return V_poses, _factorised(stored, target, constraints=constraints, options=options,
+                                progress=progress, report=report)
 
 
 def _source_shape_keys(source: Path, where: str = "no poses given") -> list[Path]:
@@ -624,12 +645,12 @@ def _transfer_inputs(
 
 def _factorised(
     stored: StoredCorrespondence, target: Mesh, *, constraints: Constraints | None,
-    solver: str | None, pair_weight: str | None, progress: Progress, report: Report,
+    options: TransferOptions, progress: Progress, report: Report,
 ) -> Transfer:
     """The transfer of the correspondence onto ``target``, factorised once (its timing
     and counts go into ``report``)."""
-    backend = solver or stored.settings.solver
-    weighting = pair_weight or stored.settings.pair_weight
+    backend = options.solver or stored.settings.solver
+    weighting = options.pair_weight or stored.settings.pair_weight
     with (_timed(report, "factorisation"),
           progress.step(f"factorising ({len(target.V)} vertices)")):
         solver_ = Transfer(
@@ -798,32 +819,27 @@ def run_config(
     *,
     out_dir: str | os.PathLike,
     settings_file: str | os.PathLike | None = None,
-    overrides: dict | None = None,
-    pose_scale: float | str | None = None,
-    html: bool = True,
+    given: Given | None = None,
     quiet: bool = True,
-    constraints: Constraints | None = None,
-    replace_constraints: bool = False,
-    formats: str | Sequence[str] | None = None,
-    fps: float | None = None,
-    shapes: bool | None = None,
     strict: bool = False,
 ) -> tuple[Report, Report, dict]:
     """``deftransfer run``: correspond and transfer a config's poses in one go.
 
-    ``constraints`` replace the config's ``constraints:`` fields they set (follow,
-    fixed, still), or all of them with ``replace_constraints``. ``formats``, ``fps``
-    and ``shapes`` (see :func:`run_transfer`) override the config's ``output:`` section.
+    The options are the config's (``settings:``, ``source.pose_scale``,
+    ``constraints:``, ``output:``), then a ``settings_file``'s settings, then the
+    ``given`` ones (:class:`~deftransfer.settings.Given`: a command line's flags).
     """
+    given = given or Given()
     finished = finish_interrupted(Path(out_dir))
     config = read_config(config_path)
     source_poses = config.source_poses or _source_shape_keys(
         config.source_reference, f"{config.path}: source.poses is empty")
-    # The source's own morph targets are shape keys: independent shapes.
-    as_shapes = True if not config.source_poses else (
-        config.shapes if shapes is None else shapes)
+    output = given.over(config.output)
+    if not config.source_poses:  # the source's own morph targets are shape keys
+        output = dataclasses.replace(output, shapes=True)
     base = Settings.from_mapping(config.settings, f"{config.path}: settings")
-    settings = load_settings(settings_file, base=base, **(overrides or {}))
+    settings = given.over(load_settings(settings_file, base=base))
+    options = given.over(TransferOptions(pose_scale=config.pose_scale))
     # Check the poses before the expensive step; commit nothing until all is done.
     source = read_mesh(config.source_reference)
     poses = read_poses(source_poses, source, Progress(quiet))
@@ -840,17 +856,14 @@ def run_config(
                              for name in poses.names])
         rep_c, stored = run_correspond(
             source, config.target_reference, config.markers,
-            out_dir=out_dir, settings=settings, html=html, quiet=quiet,
-            markers_name=f"{config.path}: markers", shared=stage, strict=strict,
+            out_dir=out_dir, settings=settings, html=output.html, quiet=quiet,
+            markers_name=f"{config.path}: markers", strict=strict, within=Within(stage=stage),
         )
         rep_t, _ = run_transfer(
-            source_poses, out_dir=out_dir, correspondence=stored,
-            pose_scale=pose_scale if pose_scale is not None else config.pose_scale,
-            html=html, quiet=quiet, shared=stage, pose_arrays=poses,
-            constraints=merged_constraints(Constraints() if replace_constraints
-                                           else config.constraints, constraints),
-            formats=formats or config.formats, fps=fps or config.fps,
-            shapes=as_shapes, keep_results=False, compare_with=config.target_poses,
+            source_poses, out_dir=out_dir, correspondence=stored, options=options,
+            constraints=given.constraints_over(config.constraints), output=output,
+            quiet=quiet, within=Within(stage=stage, poses=poses, keep_results=False,
+                                       compare_with=config.target_poses),
         )
         files = stage.commit()
     if not config.source_poses:
@@ -882,17 +895,6 @@ def run_view(out_dir: str | os.PathLike) -> Report:
         )
     report.index = index
     return report
-
-
-def merged_constraints(base: Constraints, override: Constraints | None) -> Constraints:
-    """``base`` with the fields ``override`` sets (non-empty follow or fixed, a still tolerance)."""
-    if override is None:
-        return base
-    return Constraints(
-        follow=override.follow if len(override.follow) else base.follow,
-        fixed=override.fixed if len(override.fixed) else base.fixed,
-        still=override.still if override.still is not None else base.still,
-    )
 
 
 # --------------------------------------------------------------------------------------

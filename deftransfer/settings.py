@@ -14,7 +14,22 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigError, quoted
-from .similarity import axis_rotation
+from .options import (
+    Flag,
+    count,
+    from_mapping,
+    listed,
+    option,
+    positive,
+    replaced,
+    scale_or_auto,
+    schedule,
+    tolerance,
+    vertex,
+    vertex_pair,
+    words,
+)
+from .similarity import AXIS_SNAP_DEGREES, axis_rotation
 
 #: A triangle with ``2 * area < DEGENERATE_AREA * longest_edge**2`` has no usable
 #: frame and is left out of every energy (relative, so it does not depend on units).
@@ -84,6 +99,10 @@ WARM_START_MIN_SIZE = 20_000
 
 #: How the transfer weighs its correspondence pairs (``pair_weight``; see :class:`Settings`).
 PAIR_WEIGHTS = ("count", "area")
+
+#: The frame rate of a sequence of poses when nothing says it (the glb animation's, the
+#: MDD times', the animation page's), frames per second.
+DEFAULT_FPS = 30.0
 
 #: A factorisation with SciPy's SuperLU slower than this (seconds) while cvxopt is not
 #: installed gets one note saying that ``pip install "deftransfer[fast]"`` (cvxopt's
@@ -193,16 +212,42 @@ class Settings:
         and placement come from the markers in every case.
     """
 
-    w_smooth: float = 1.0
-    w_identity: float = 0.001
-    w_closest: tuple[float, ...] = (0.0, 10.0, 50.0, 250.0, 1000.0, 2000.0, 3000.0, 5000.0)
-    closest_point: str = "surface"
-    closest_point_neighbours: int = 16
-    match_max_distance: float = 0.05
-    max_normal_angle: float = 90.0
-    pair_weight: str = "count"
-    solver: str = "auto"
-    rotation: str = "auto"
+    w_smooth: float = option(
+        1.0, "w_S, the weight of the smoothness energy E_S (paper Eq. 11)",
+        flags=(Flag("--w-smooth", parse=positive, metavar="W"),))
+    w_identity: float = option(
+        0.001, "w_I, the weight of the identity energy E_I (paper Eq. 12)",
+        flags=(Flag("--w-identity", parse=positive, metavar="W"),))
+    w_closest: tuple[float, ...] = option(
+        (0.0, 10.0, 50.0, 250.0, 1000.0, 2000.0, 3000.0, 5000.0),
+        "closest-point weight schedule (w_C of each iteration, paper Sec. 5)",
+        flags=(Flag("--w-closest", parse=schedule, metavar="W0,W1,..."),))
+    closest_point: str = option(
+        "surface", "closest points on the target surface or its vertices",
+        flags=(Flag("--closest-point", parse=str, choices=("surface", "vertex")),))
+    closest_point_neighbours: int = option(
+        16, "candidates the closest-point search tests (nearest centroids or vertices)",
+        flags=(Flag("--closest-point-neighbours", parse=count, metavar="N"),))
+    match_max_distance: float = option(
+        0.05, "matching cut-off", unit="fractions of the target's bbox diagonal",
+        flags=(Flag("--match-max-distance", parse=positive, metavar="FRACTION"),))
+    max_normal_angle: float = option(
+        90.0, "closest points and matched triangles need normals closer than this",
+        unit="degrees", flags=(Flag("--max-normal-angle", parse=positive, metavar="DEG"),))
+    pair_weight: str = option(
+        "count", "the transfer weighs each target triangle by its number of pairs (count, "
+        "the paper's) or by its area; recorded in the correspondence",
+        flags=(Flag("--pair-weight", parse=str, choices=PAIR_WEIGHTS),))
+    solver: str = option(
+        "auto", "sparse factorisation",
+        shown="auto: CHOLMOD if installed, else SuperLU, on a METIS ordering for large "
+        "meshes", flags=(Flag("--solver", parse=str, choices=SOLVERS),))
+    rotation: str = option(
+        "auto", "rotation from source to target frame: auto takes the markers' fit, "
+        f"snapped to the nearest axis-aligned rotation within {AXIS_SNAP_DEGREES:g} deg; "
+        "markers: the fit as it is (a target in any orientation); none; or turns about "
+        "axes such as x90 or x90,y180",
+        flags=(Flag("--rotation", parse=str, metavar="auto|markers|none|x90,..."),))
 
     def __post_init__(self) -> None:
         def bad(name: str, expected: str) -> ConfigError:
@@ -250,20 +295,11 @@ class Settings:
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any], where: str = "settings") -> Settings:
         """Settings from a mapping (e.g. parsed YAML); unknown keys are an error."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ConfigError(
-                f"{where}: unknown setting {quoted(unknown[0])} (known: {', '.join(sorted(known))})"
-            )
-        try:
-            return cls(**dict(values))
-        except ConfigError as err:
-            raise ConfigError(f"{where}: {err}") from None
+        return from_mapping(cls, values, where)
 
     def replace(self, **changes: Any) -> Settings:
         """A copy with some fields changed (``None`` values are ignored)."""
-        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
+        return replaced(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -292,9 +328,25 @@ class Constraints:
         (:meth:`for_shapes`).
     """
 
-    follow: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2), np.int64))
-    fixed: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
-    still: float | None = None
+    # Comma-separated lists, repeatable: a flag that took several words would swallow
+    # `run`'s CONFIG.
+    follow: np.ndarray = option(
+        help="target vertex T moves as source vertex S (e.g. a foot)",
+        factory=lambda: np.zeros((0, 2), np.int64),
+        flags=(Flag("--follow", parse=listed(vertex_pair), metavar="S:T[,S:T...]",
+                    repeat=True),))
+    fixed: np.ndarray = option(
+        help="target vertices kept at rest in every pose",
+        factory=lambda: np.zeros(0, np.int64),
+        flags=(Flag("--fixed", parse=listed(vertex), metavar="T[,T...]", repeat=True),))
+    still: float | None = option(
+        None, "keep target vertices at rest where the matched source does not move",
+        flags=(Flag("--still", const=True),
+               Flag("--no-still", const=False,
+                    help="no still vertices, even for --shapes (which turns --still on)"),
+               Flag("--still-tolerance", parse=tolerance, metavar="TOL",
+                    help="--still, with source vertices moving less than TOL of its size "
+                    f"taken as still (default {STILL_TOLERANCE:g})")))
 
     def __post_init__(self) -> None:
         for name, shape in (("follow", (-1, 2)), ("fixed", (-1,))):
@@ -333,3 +385,119 @@ class Constraints:
     def to_dict(self) -> dict[str, Any]:
         return {"follow": self.follow.tolist(), "fixed": self.fixed.tolist(),
                 "still": self.still_tolerance}
+
+
+@dataclasses.dataclass(frozen=True)
+class TransferOptions:
+    """How a transfer solves, over what its correspondence records.
+
+    A config sets ``pose_scale`` as ``source.pose_scale`` (a manifest also per clip);
+    ``solver`` and ``pair_weight`` override the correspondence's :class:`Settings`
+    (neither changes the pairs: the one the factorisation, the other the transfer's
+    matrix), which a config's ``settings:`` sets.
+    """
+
+    pose_scale: float | str | None = option(
+        None, "multiply the poses by S before transferring ('auto' estimates it)",
+        flags=(Flag("--pose-scale", parse=scale_or_auto, metavar="S|auto"),))
+    solver: str | None = option(
+        None, "sparse factorisation", shown="as recorded in the correspondence",
+        flags=(Flag("--solver", parse=str, choices=SOLVERS),))
+    pair_weight: str | None = option(
+        None, "weigh each target triangle by its pairs' count or by its area",
+        shown="as recorded in the correspondence",
+        flags=(Flag("--pair-weight", parse=str, choices=PAIR_WEIGHTS),))
+
+    def __post_init__(self) -> None:
+        scale = self.pose_scale
+        if scale is not None and scale != "auto" and (
+                isinstance(scale, bool) or not isinstance(scale, (int, float))
+                or not 0 < scale < float("inf")):
+            raise ConfigError(f"pose_scale: expected a positive number or 'auto', found "
+                              f"{quoted(scale)}")
+        if self.solver is not None and self.solver not in SOLVERS:
+            raise ConfigError(f"solver: expected one of {', '.join(SOLVERS)}, found "
+                              f"{quoted(self.solver)}")
+        if self.pair_weight is not None and self.pair_weight not in PAIR_WEIGHTS:
+            raise ConfigError(f"pair_weight: expected 'count' or 'area', found "
+                              f"{quoted(self.pair_weight)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class OutputOptions:
+    """What the results are written as: a config's ``output:`` section.
+
+    ``formats`` are checked by the format registry (:func:`deftransfer.io.output_formats`)
+    where they are used: a format may be registered after these options are made.
+    """
+
+    formats: tuple[str, ...] | None = option(
+        None, "result formats, repeatable or comma-separated: obj, glb, pc2, mdd, npz",
+        shown="obj", flags=(Flag("--format", parse=words, metavar="FMT[,FMT]", repeat=True),))
+    fps: float | None = option(
+        None, "frame rate of the glb animation and the MDD times, and the animation "
+        "page's speed", unit="frames per second", shown=f"{DEFAULT_FPS:g}",
+        flags=(Flag("--fps", parse=positive, metavar="N"),))
+    shapes: bool = option(
+        False, "the poses are independent shapes (blendshapes), not frames: no animation, "
+        "a page with a weight slider per shape, and --still on", shown="",
+        flags=(Flag("--shapes", const=True),))
+    html: bool = option(
+        True, "write the HTML previews",
+        flags=(Flag("--no-html", const=False, help="do not write the HTML previews"),))
+
+    def __post_init__(self) -> None:
+        formats = self.formats
+        if isinstance(formats, str):
+            formats = (formats,)
+        if formats is not None:
+            if not isinstance(formats, (list, tuple)) or not all(
+                    isinstance(f, str) for f in formats):
+                raise ConfigError(f"formats: expected a list of format names, found "
+                                  f"{quoted(self.formats)}")
+            object.__setattr__(self, "formats", tuple(formats))
+        fps = self.fps
+        if fps is not None:
+            if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps < 1e6:
+                raise ConfigError(f"fps: expected a positive number of frames per second, "
+                                  f"found {quoted(fps)}")
+            object.__setattr__(self, "fps", float(fps))
+        for name in ("shapes", "html"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name}: expected true or false, found "
+                                  f"{quoted(getattr(self, name))}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Given:
+    """Options given over a config's own (a command line's flags): per group, only the
+    options set, by name; :meth:`over` lays them over a group.
+
+    ``constraints`` replace the config's constraint fields they set (follow, fixed,
+    still), or all of them with ``replace_constraints``.
+    """
+
+    settings: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    transfer: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    output: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    constraints: Constraints | None = None
+    replace_constraints: bool = False
+
+    def over(self, options: Any) -> Any:
+        """``options`` (a Settings, TransferOptions or OutputOptions) with the given ones."""
+        group = {Settings: self.settings, TransferOptions: self.transfer,
+                 OutputOptions: self.output}[type(options)]
+        return replaced(options, **group)
+
+    def constraints_over(self, base: Constraints) -> Constraints:
+        """The config's constraints ``base`` with the given ones (see the class)."""
+        if self.replace_constraints:
+            base = Constraints()
+        override = self.constraints
+        if override is None:
+            return base
+        return Constraints(
+            follow=override.follow if len(override.follow) else base.follow,
+            fixed=override.fixed if len(override.fixed) else base.fixed,
+            still=override.still if override.still is not None else base.still,
+        )

@@ -631,24 +631,7 @@ def _sliver_borrowing(
     return sp.csr_matrix((vals, (rows, cols)), shape=(len(used), len(F)))
 
 
-def transfer_poses(
-    *,
-    V_source: np.ndarray,
-    F_source: np.ndarray,
-    V_target: np.ndarray,
-    F_target: np.ndarray,
-    pairs: np.ndarray,
-    markers: np.ndarray,
-    poses: np.ndarray,
-    similarity: Similarity | None = None,
-    constraints: Constraints | None = None,
-    solver: str = "auto",
-    pair_weight: str = "count",
-) -> np.ndarray:
-    """One-shot convenience: build a :class:`Transfer` and transfer ``poses`` (P, n_s, 3)."""
-    solver_ = Transfer(
-        V_source=V_source, F_source=F_source, V_target=V_target, F_target=F_target,
-        pairs=pairs, markers=markers, similarity=similarity, constraints=constraints,
-        solver=solver, pair_weight=pair_weight,
-    )
-    return solver_.transfer_many(poses)
+def transfer_poses(poses: np.ndarray, **transfer) -> np.ndarray:
+    """One-shot convenience: ``Transfer(**transfer).transfer_many(poses)``, the target in
+    every pose of ``poses`` (P, n_s, 3); ``transfer`` are :class:`Transfer`'s keywords."""
+    return Transfer(**transfer).transfer_many(poses)

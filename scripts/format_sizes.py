@@ -30,6 +30,7 @@ from deftransfer.io import (  # noqa: E402
     read_obj,
 )
 from deftransfer.pipeline import run_config  # noqa: E402
+from deftransfer.settings import Given
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -63,8 +64,9 @@ def main() -> int:
     print("|---|---:|" + "---:|" * len(names))
     for label, config, scale in jobs(args.data):
         with tempfile.TemporaryDirectory() as tmp:
-            _, _, _ = run_config(config, out_dir=tmp, html=False, pose_scale=scale,
-                                 formats=["npz"])
+            _, _, _ = run_config(config, out_dir=tmp,
+                                 given=Given(output={"html": False, "formats": ["npz"]},
+                                             transfer={"pose_scale": scale}))
             target = read_obj(read_config(config).target_reference)
             pose_names, V = npz_poses(Path(tmp) / f"{target.path.stem}.npz", target)
             poses = PoseSet(mesh=target, V_poses=V, names=tuple(pose_names),

@@ -451,9 +451,10 @@ def cat_lion_run(tmp_path_factory):
 
     from deftransfer.io import load_correspondence
     from deftransfer.pipeline import run_config
+    from deftransfer.settings import Given
 
     out = tmp_path_factory.mktemp("cat-lion")
     _, _, comparison = run_config(DATA / "sumner" / "markers-cat-lion.yml", out_dir=out,
-                                  html=False)
+                                  given=Given(output={"html": False}))
     return SimpleNamespace(out=out, comparison=comparison,
                            stored=load_correspondence(out / "correspondence.npz"))

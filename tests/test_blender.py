@@ -18,6 +18,7 @@ from conftest import ROOT, needs_data
 
 from deftransfer.io import PoseSet, glb_bytes, read_obj
 from deftransfer.pipeline import run_config
+from deftransfer.settings import Given
 
 BLENDER = shutil.which("blender")
 SCRIPT = ROOT / "tests" / "blender" / "check_formats.py"
@@ -35,8 +36,9 @@ def blender_z_up(X: np.ndarray) -> np.ndarray:
 def seen(tmp_path_factory):
     """Blender's view of the demo's glb, pc2 and mdd (and the OBJ results)."""
     out = tmp_path_factory.mktemp("demo")
-    _, _, _ = run_config(ROOT / "deftransfer" / "demo" / "demo.yaml", out_dir=out, html=False,
-                         formats=["obj", "glb", "pc2", "mdd"], fps=30)
+    _, _, _ = run_config(ROOT / "deftransfer" / "demo" / "demo.yaml", out_dir=out,
+                         given=Given(output={"html": False, "formats": ["obj", "glb", "pc2", "mdd"],
+                                             "fps": 30}))
     target = read_obj(ROOT / "deftransfer" / "demo" / "target.obj")
     names = [f"walk_{i:02d}" for i in range(16)]
     results = np.stack([read_obj(out / f"{n}.obj").V for n in names])

@@ -20,7 +20,7 @@ from deftransfer.io import (
     read_obj_pose,
 )
 from deftransfer.pipeline import run_config, run_transfer
-from deftransfer.settings import Constraints, Settings
+from deftransfer.settings import Constraints, Given, OutputOptions, Settings
 from deftransfer.similarity import Similarity, axis_rotation, rest_similarity
 
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -52,8 +52,9 @@ def test_cat_to_lion_matches_the_papers_lion_poses(cat_lion_run, tmp_path, solve
     config = read_config(SUMNER / "markers-cat-lion.yml")
     if solver:
         out = tmp_path
-        _, _, comparison = run_config(SUMNER / "markers-cat-lion.yml", out_dir=out, html=False,
-                                      overrides={"solver": solver, "rotation": rotation})
+        _, _, comparison = run_config(SUMNER / "markers-cat-lion.yml", out_dir=out,
+                                      given=Given(settings={"solver": solver, "rotation": rotation},
+                                                  output={"html": False}))
     else:  # the default run (conftest), whose correspondence other tests take up
         out, comparison = cat_lion_run.out, cat_lion_run.comparison
     lion = read_obj(config.target_reference)
@@ -146,9 +147,10 @@ def test_camel_feet_follow_the_horses_without_sliding(horse_camel, tmp_path):
     _, corresponded, _ = horse_camel
     config = read_config(SUMNER / "markers-horse-camel.yml")
     # (One npz of the results, not ten OBJs: the results returned are what is checked.)
-    rep, camel = run_transfer(config.source_poses, out_dir=tmp_path, html=False,
+    rep, camel = run_transfer(config.source_poses, out_dir=tmp_path,
                               correspondence=corresponded / "correspondence.npz",
-                              constraints=Constraints(follow=HOOVES), formats="npz")
+                              constraints=Constraints(follow=HOOVES),
+                              output=OutputOptions(html=False, formats="npz"))
     stored = load_correspondence(corresponded / "correspondence.npz")
     horse = read_obj(config.source_reference)
     poses = np.stack([read_obj_pose(p, horse) for p in config.source_poses])

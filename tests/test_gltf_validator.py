@@ -18,6 +18,7 @@ import pytest
 from conftest import DATA, ROOT, needs_data
 
 from deftransfer.pipeline import run_config
+from deftransfer.settings import Given
 
 SCRIPT = ROOT / "scripts" / "validate_gltf.js"
 
@@ -54,8 +55,8 @@ def assert_clean(path: Path) -> None:
 
 @needs_validator
 def test_demo_glb_is_valid(tmp_path):
-    run_config(ROOT / "deftransfer" / "demo" / "demo.yaml", out_dir=tmp_path, html=False,
-               formats=["glb"])
+    run_config(ROOT / "deftransfer" / "demo" / "demo.yaml", out_dir=tmp_path,
+               given=Given(output={"html": False, "formats": ["glb"]}))
     assert_clean(tmp_path / "target.glb")
 
 
@@ -63,8 +64,9 @@ def test_demo_glb_is_valid(tmp_path):
 @pytest.mark.data
 @needs_data("lowpoly/markers-cat-dog.yml", "lowpoly/dog/dog_reference.mtl")
 def test_lowpoly_dog_glb_with_materials_is_valid(tmp_path):
-    run_config(DATA / "lowpoly" / "markers-cat-dog.yml", out_dir=tmp_path, html=False,
-               pose_scale="auto", formats=["glb"])
+    run_config(DATA / "lowpoly" / "markers-cat-dog.yml", out_dir=tmp_path,
+               given=Given(output={"html": False, "formats": ["glb"]},
+                           transfer={"pose_scale": "auto"}))
     glb = tmp_path / "dog_reference.glb"
     doc_size = glb.stat().st_size
     assert_clean(glb)
@@ -98,7 +100,8 @@ def _config_inputs_missing(config: Path) -> str | None:
 def test_face_config_writes_a_valid_blendshape_glb(tmp_path):
     """The ICT FaceKit's 12 expressions transferred still to another face
     (scripts/face_case.py), one morph target each."""
-    run_config(FACE_CONFIG, out_dir=tmp_path, html=True, formats=["glb"], shapes=True)
+    run_config(FACE_CONFIG, out_dir=tmp_path,
+               given=Given(output={"html": True, "formats": ["glb"], "shapes": True}))
     (glb,) = tmp_path.glob("*.glb")
     assert_clean(glb)
     data = glb.read_bytes()

@@ -44,6 +44,7 @@ from deftransfer.errors import DeftransferWarning, MeshError, OutputError
 from deftransfer.geometry import bbox_diagonal
 from deftransfer.io import npz_bytes, read_obj
 from deftransfer.pipeline import load_correspondence, run_correspond, run_transfer
+from deftransfer.settings import OutputOptions
 from deftransfer.similarity import rest_similarity
 
 RESULT_SUFFIXES = (".obj", ".npz", ".html")
@@ -151,7 +152,8 @@ def transfer_files(
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         run_correspond(src, tgt, folder / "m.txt", out_dir=folder / "out", html=False)
-        _, results = run_transfer(pose_paths, out_dir=folder / "out", html=False)
+        _, results = run_transfer(pose_paths, out_dir=folder / "out",
+                                  output=OutputOptions(html=False))
     other = [w for w in caught if not issubclass(w.category, DeftransferWarning)]
     assert not other, [str(w.message) for w in other]
     assert np.isfinite(results).all()
@@ -374,8 +376,9 @@ def test_results_are_readable_by_others(inputs, tmp_path):
     mask = os.umask(0o022)
     os.umask(mask)
     out = tmp_path / "o"
-    run_transfer([inputs / "p1.obj"], out_dir=out, html=False,
-                 correspondence=inputs / "corr" / "correspondence.npz")
+    run_transfer([inputs / "p1.obj"], out_dir=out,
+                 correspondence=inputs / "corr" / "correspondence.npz",
+                 output=OutputOptions(html=False))
     assert (out / "p1.obj").stat().st_mode & 0o777 == 0o666 & ~mask
 
 
@@ -1108,8 +1111,9 @@ def test_results_for_another_target_are_not_replaced(inputs, earlier, tmp_path, 
 
 def test_result_header_names_the_target_and_escapes_names(inputs, tmp_path):
     pose = shutil.copy(inputs / "p1.obj", tmp_path / "x\nv 9 9 9.obj")
-    run_transfer([pose], out_dir=tmp_path / "o", html=False,
-                 correspondence=inputs / "corr" / "correspondence.npz")
+    run_transfer([pose], out_dir=tmp_path / "o",
+                 correspondence=inputs / "corr" / "correspondence.npz",
+                 output=OutputOptions(html=False))
     from deftransfer.io import result_target
 
     result = tmp_path / "o" / "x\nv 9 9 9.obj"
@@ -1126,15 +1130,15 @@ def test_one_file_results_are_replaced_by_a_rerun_but_not_a_users_file(inputs, t
     corr = inputs / "corr" / "correspondence.npz"
     formats = "obj,glb,pc2,mdd,npz"
     run_transfer([inputs / "p1.obj", inputs / "p2.obj"], out_dir=out, correspondence=corr,
-                 formats=formats, html=False)
+                 output=OutputOptions(formats=formats, html=False))
     names = sorted(p.name for p in out.iterdir())
     assert {"tgt.glb", "tgt.pc2", "tgt.mdd", "tgt.npz"} <= set(names)
     run_transfer([inputs / "p2.obj", inputs / "p1.obj"], out_dir=out, correspondence=corr,
-                 formats=formats, html=False)  # a rerun replaces them
+                 output=OutputOptions(formats=formats, html=False))  # a rerun replaces them
     assert sorted(p.name for p in out.iterdir()) == names
     (out / "tgt.pc2").write_bytes(b"someone else's point cache")
     with pytest.raises(OutputError, match=r"o/tgt\.pc2: exists and is not a result of "
                        r"deftransfer for this target"):
-        run_transfer([inputs / "p1.obj"], out_dir=out, correspondence=corr, formats="pc2",
-                     html=False)
+        run_transfer([inputs / "p1.obj"], out_dir=out, correspondence=corr,
+                     output=OutputOptions(formats="pc2", html=False))
     assert (out / "tgt.pc2").read_bytes() == b"someone else's point cache"

@@ -19,7 +19,8 @@ from deftransfer.errors import (
     PoseError,
 )
 from deftransfer.io import read_obj
-from deftransfer.pipeline import run_config, run_correspond, run_transfer
+from deftransfer.pipeline import Within, run_config, run_correspond, run_transfer
+from deftransfer.settings import Given, OutputOptions
 
 
 def test_the_checks_time_counts_the_marker_checks_before_the_correspondence(
@@ -89,7 +90,8 @@ JOB = ("source: {reference: src.obj, poses: [p1.obj]}\ntarget: {reference: tgt.o
 def test_a_config_whose_files_do_not_fit_is_refused_before_anything_is_written(
         inputs, tmp_path, config, error, match):
     with pytest.raises(error, match=match):
-        run_config(job_with(inputs, tmp_path, config), out_dir=tmp_path / "o", html=False)
+        run_config(job_with(inputs, tmp_path, config), out_dir=tmp_path / "o",
+                   given=Given(output={"html": False}))
     assert not (tmp_path / "o").exists()
 
 
@@ -123,8 +125,9 @@ def test_a_correspondence_for_a_target_edited_since_is_refused(inputs, side, tmp
                      r"mesh file; check the path\); put the target back or run deftransfer "
                      r"correspond again")
         with pytest.raises(CorrespondenceError, match=match):
-            run_transfer([inputs / "p1.obj"], out_dir=tmp_path / "o", html=False,
-                         correspondence=side / "correspondence.npz")
+            run_transfer([inputs / "p1.obj"], out_dir=tmp_path / "o",
+                         correspondence=side / "correspondence.npz",
+                         output=OutputOptions(html=False))
     finally:
         tgt.write_bytes(original)
     assert not (tmp_path / "o").exists()
@@ -137,8 +140,9 @@ def test_an_output_folder_that_is_a_file_or_under_one_is_refused(inputs, tmp_pat
         run_correspond(inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml",
                        out_dir=blocker, html=False)
     with pytest.raises(OutputError, match=r"results/o: cannot be created"):
-        run_transfer([inputs / "p1.obj"], out_dir=blocker / "o", html=False,
-                     correspondence=inputs / "corr" / "correspondence.npz")
+        run_transfer([inputs / "p1.obj"], out_dir=blocker / "o",
+                     correspondence=inputs / "corr" / "correspondence.npz",
+                     output=OutputOptions(html=False))
     assert blocker.read_text() == "x" and os.listdir(tmp_path) == ["results"]
 
 
@@ -164,17 +168,19 @@ def test_results_stream_byte_identical_whatever_the_batch(inputs, clip, tmp_path
     got = {}
     for batch in (1, 3, 16):
         out = tmp_path / f"b{batch}"
-        report, results = run_transfer([clip], out_dir=out, html=False, formats=formats,
+        report, results = run_transfer([clip], out_dir=out,
                                        correspondence=inputs / "corr" / "correspondence.npz",
-                                       batch=batch)
+                                       output=OutputOptions(html=False, formats=formats),
+                                       within=Within(batch=batch))
         got[batch] = {p.name: p.read_bytes() for p in report.files}
         assert results.shape == (13, 162, 3)
         np.testing.assert_array_equal(np.load(out / "tgt.npz")["poses"], results)
     assert len(got[1]) == 13 + 4 and got[1] == got[3] == got[16]
     assert not list(tmp_path.glob("b1/.deftransfer*"))  # nothing left of the staging
-    _, none = run_transfer([clip], out_dir=tmp_path / "n", html=False, formats="pc2",
+    _, none = run_transfer([clip], out_dir=tmp_path / "n",
                            correspondence=inputs / "corr" / "correspondence.npz",
-                           keep_results=False)
+                           output=OutputOptions(html=False, formats="pc2"),
+                           within=Within(keep_results=False))
     assert none is None and (tmp_path / "n" / "tgt.pc2").read_bytes() == got[1]["tgt.pc2"]
 
 
@@ -183,8 +189,9 @@ def test_a_long_clip_s_pages_show_an_even_sample_and_say_so(inputs, clip, tmp_pa
     from deftransfer import pipeline
 
     monkeypatch.setattr(pipeline, "PAGE_FRAMES", 4)
-    report, _ = run_transfer([clip], out_dir=tmp_path / "o", fps=24, batch=5,
-                             correspondence=inputs / "corr" / "correspondence.npz")
+    report, _ = run_transfer([clip], out_dir=tmp_path / "o",
+                             correspondence=inputs / "corr" / "correspondence.npz",
+                             output=OutputOptions(fps=24), within=Within(batch=5))
     assert pipeline.page_sample(13).tolist() == [0, 4, 8, 12]
     names = {p.name for p in report.files}
     assert not any(n.startswith("walk-") and n.endswith(".html") for n in names)
@@ -213,8 +220,9 @@ def test_a_failed_stream_leaves_nothing(inputs, clip, tmp_path, monkeypatch):
 
     monkeypatch.setattr(Transfer, "transfer_many", failing)
     with pytest.raises(PoseError, match="stopped"):
-        run_transfer([clip], out_dir=tmp_path / "o", formats="obj,glb,npz", batch=2,
-                     correspondence=inputs / "corr" / "correspondence.npz")
+        run_transfer([clip], out_dir=tmp_path / "o",
+                     correspondence=inputs / "corr" / "correspondence.npz",
+                     output=OutputOptions(formats="obj,glb,npz"), within=Within(batch=2))
     assert calls == [2, 2, 2] and not (tmp_path / "o").exists()
 
 def test_transfer_arrays_gives_the_files_transfer_and_its_checks(inputs, tmp_path):
@@ -222,8 +230,9 @@ def test_transfer_arrays_gives_the_files_transfer_and_its_checks(inputs, tmp_pat
     from deftransfer.pipeline import transfer_arrays
 
     poses = [inputs / "p1.obj", inputs / "p2.obj"]
-    _, from_files = run_transfer(poses, out_dir=tmp_path / "o", html=False, shapes=True,
-                                 correspondence=inputs / "corr" / "correspondence.npz")
+    _, from_files = run_transfer(poses, out_dir=tmp_path / "o",
+                                 correspondence=inputs / "corr" / "correspondence.npz",
+                                 output=OutputOptions(html=False, shapes=True))
     stored = load_correspondence(inputs / "corr" / "correspondence.npz")
     V = np.stack([read_obj(p).V for p in poses])
     report, results = transfer_arrays(stored, V, shapes=True)
@@ -273,8 +282,9 @@ def test_a_glb_source_without_poses_gives_its_morph_targets_as_shapes(inputs, tm
         f"{inputs / 'p2.obj'}]}}\n{common}output: {{shapes: true, formats: [npz]}}\n")
     (tmp_path / "glb.yml").write_text(
         f"source: {{reference: {tmp_path / 'src.glb'}}}\n{common}output: {{formats: [npz]}}\n")
-    run_config(tmp_path / "obj.yml", out_dir=tmp_path / "obj", html=False)
-    _, rep, _ = run_config(tmp_path / "glb.yml", out_dir=tmp_path / "glb", html=False)
+    run_config(tmp_path / "obj.yml", out_dir=tmp_path / "obj", given=Given(output={"html": False}))
+    _, rep, _ = run_config(tmp_path / "glb.yml", out_dir=tmp_path / "glb",
+                           given=Given(output={"html": False}))
     assert "are the poses, as shapes" in rep.notes[0]
     with np.load(tmp_path / "obj" / "tgt.npz") as a, np.load(tmp_path / "glb" / "tgt.npz") as b:
         assert b["names"].tolist() == a["names"].tolist() == ["p1", "p2"]
@@ -288,7 +298,7 @@ def test_transfer_without_poses_needs_a_glb_source(inputs, tmp_path):
     with pytest.raises(ConfigError, match=r"no poses given; give the source poses to "
                        r"transfer \(without poses, only a glb source reference's morph "
                        r"targets \(shape keys\) can be the poses\)"):
-        run_transfer([], out_dir=tmp_path / "corr", html=False)
+        run_transfer([], out_dir=tmp_path / "corr", output=OutputOptions(html=False))
 
 
 def test_a_transfer_s_memory_does_not_grow_with_its_poses(inputs, tmp_path):
@@ -310,9 +320,10 @@ def test_a_transfer_s_memory_does_not_grow_with_its_poses(inputs, tmp_path):
         del V
         tracemalloc.start()
         try:
-            run_transfer([clip], out_dir=tmp_path / f"o{P}", html=False, formats="pc2,npz",
+            run_transfer([clip], out_dir=tmp_path / f"o{P}",
                          correspondence=inputs / "corr" / "correspondence.npz",
-                         keep_results=False)
+                         output=OutputOptions(html=False, formats="pc2,npz"),
+                         within=Within(keep_results=False))
             peaks[P] = tracemalloc.get_traced_memory()[1]
         finally:
             tracemalloc.stop()
@@ -326,13 +337,14 @@ def test_a_named_transfer_writes_one_clip_among_others(inputs, tmp_path):
     poses = [inputs / "p1.obj", inputs / "p2.obj"]
     corr = inputs / "corr" / "correspondence.npz"
     for out, name in ((tmp_path / "alone", None), (tmp_path / "cast", "walk")):
-        run_transfer(poses, out_dir=out, correspondence=corr, html=False, formats="npz,obj",
-                     name=name)
+        run_transfer(poses, out_dir=out, correspondence=corr,
+                     output=OutputOptions(html=False, formats="npz,obj"), within=Within(clip=name))
     assert sorted(p.name for p in (tmp_path / "cast").iterdir()) == ["walk", "walk.npz"]
     assert (tmp_path / "cast" / "walk.npz").read_bytes() == \
         (tmp_path / "alone" / "tgt.npz").read_bytes()
     for pose in ("p1.obj", "p2.obj"):
         assert (tmp_path / "cast" / "walk" / pose).read_bytes() == \
             (tmp_path / "alone" / pose).read_bytes()
-    with pytest.raises(ValueError, match="pass html=False with name"):
-        run_transfer(poses, out_dir=tmp_path / "x", correspondence=corr, name="walk")
+    with pytest.raises(ValueError, match=r"pass OutputOptions\(html=False\) with a clip"):
+        run_transfer(poses, out_dir=tmp_path / "x", correspondence=corr,
+                     within=Within(clip="walk"))

@@ -13,7 +13,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, MarkerError, quoted
-from ..settings import Constraints
+from ..options import from_mapping, option_names
+from ..settings import Constraints, OutputOptions
 from .files import read_bytes, yaml_value
 from .markers import names_marker_file, parse_markers, read_markers, vertex_index
 from .registry import output_formats
@@ -35,12 +36,8 @@ class Config:
     settings: Mapping[str, Any]
     pose_scale: float | str | None
     constraints: Constraints = dataclasses.field(default_factory=Constraints)
-    #: ``output: {formats, fps, shapes}``: result formats (None: the default), frame
-    #: rate of a sequence (None: the default), and whether the poses are independent
-    #: shapes (blendshapes) rather than frames.
-    formats: tuple[str, ...] | None = None
-    fps: float | None = None
-    shapes: bool = False
+    #: ``output:``: result formats, frame rate, shapes rather than frames, pages.
+    output: OutputOptions = dataclasses.field(default_factory=OutputOptions)
     #: The marker file the config names (None when the markers are listed in it).
     markers_path: Path | None = None
 
@@ -100,7 +97,6 @@ def read_config(path: str | os.PathLike) -> Config:
     if not isinstance(settings, Mapping):
         raise ConfigError(f"{path}: settings: expected a mapping of setting: value")
     scale = pose_scale_value(src.get("pose_scale"), path)
-    formats, fps, shapes = output_section(obj.get("output"), path)
     return Config(
         path=path,
         source_reference=config_file_path(src["reference"], "source.reference", path),
@@ -111,9 +107,7 @@ def read_config(path: str | os.PathLike) -> Config:
         settings=dict(settings),
         pose_scale=scale,
         constraints=parse_constraints(obj.get("constraints"), f"{path}: constraints"),
-        formats=formats,
-        fps=fps,
-        shapes=shapes,
+        output=output_section(obj.get("output"), path),
         markers_path=markers_path,
     )
 
@@ -213,10 +207,11 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
         return Constraints()
     if not isinstance(obj, Mapping):
         raise ConfigError(f"{where}: expected a mapping with follow:, fixed: or still:")
-    unknown = sorted(set(map(str, obj)) - {"follow", "fixed", "still"})
+    known = option_names(Constraints, config=True)
+    unknown = sorted(set(map(str, obj)) - set(known))
     if unknown:
         raise ConfigError(
-            f"{where}: unknown key {quoted(unknown[0])} (known: fixed, follow, still)")
+            f"{where}: unknown key {quoted(unknown[0])} (known: {', '.join(sorted(known))})")
     try:
         follow = (parse_markers(obj["follow"], f"{where}.follow") if obj.get("follow")
                   else np.zeros((0, 2), np.int64))
@@ -233,29 +228,19 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
         raise ConfigError(f"{where}: {err}") from None
 
 
-def output_section(value: Any, path: Path) -> tuple[tuple[str, ...] | None, float | None, bool]:
-    """The config's ``output:`` mapping -> (formats, fps, shapes), checked."""
+def output_section(value: Any, path: Path) -> OutputOptions:
+    """The config's ``output:`` mapping (:class:`~deftransfer.settings.OutputOptions`'
+    keys), checked, its formats against the registry."""
     if value is None:
-        return None, None, False
+        return OutputOptions()
     if not isinstance(value, Mapping):
-        raise ConfigError(f"{path}: output: expected a mapping (formats, fps, shapes)")
-    unknown = sorted(set(map(str, value)) - {"formats", "fps", "shapes"})
-    if unknown:
-        raise ConfigError(f"{path}: output: unknown key {unknown[0]!r}; the keys are formats, "
-                          "fps and shapes")
-    formats = value.get("formats")
-    if formats is not None:
+        raise ConfigError(f"{path}: output: expected a mapping of "
+                          f"{', '.join(option_names(OutputOptions, config=True))}")
+    output = from_mapping(OutputOptions, value, f"{path}: output", what="key", sep=".")
+    if output.formats is not None:
         try:
-            formats = tuple(f.name for f in output_formats(formats))
+            formats = tuple(f.name for f in output_formats(output.formats))
         except ConfigError as err:
             raise ConfigError(f"{path}: output.formats: {err}") from err
-    fps = value.get("fps")
-    if fps is not None:
-        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps < 1e6:
-            raise ConfigError(f"{path}: output.fps: expected a positive number of frames per "
-                              f"second, found {fps!r}")
-        fps = float(fps)
-    shapes = value.get("shapes", False)
-    if not isinstance(shapes, bool):
-        raise ConfigError(f"{path}: output.shapes: expected true or false, found {shapes!r}")
-    return formats, fps, shapes
+        output = dataclasses.replace(output, formats=formats)
+    return output

@@ -118,7 +118,9 @@ def read_manifest(path: str | os.PathLike) -> Manifest:
     settings = obj.get("settings") or {}
     if not isinstance(settings, Mapping):
         raise ConfigError(f"{path}: settings: expected a mapping of setting: value")
-    formats, fps, shapes = output_section(obj.get("output"), path)
+    if isinstance(obj.get("output"), Mapping) and "html" in obj["output"]:
+        raise ConfigError(f"{path}: output.html: a batch writes no pages; leave it out")
+    output = output_section(obj.get("output"), path)
     clips = _entries(obj, "clips", path, "clips/gallop.pc2 or {name: walk, poses: 'walk/*.obj'}")
     targets = _entries(obj, "targets", path,
                        "{name: camel, reference: camel.obj, markers: horse-camel.yml}")
@@ -127,7 +129,7 @@ def read_manifest(path: str | os.PathLike) -> Manifest:
         clips=_unique([_clip(c, i, path, scale) for i, c in enumerate(clips)], "clips", path),
         targets=_unique([_target(t, i, path, dict(settings)) for i, t in enumerate(targets)],
                         "targets", path),
-        formats=formats, fps=fps, shapes=shapes,
+        formats=output.formats, fps=output.fps, shapes=output.shapes,
     )
 
 
@@ -179,7 +181,7 @@ def _clip(entry: Any, i: int, path: Path, scale: float | str | None) -> Clip:
         raise ConfigError(f"{path}: {where}.poses: lists no file; give the clip's pose files")
     for k, file in enumerate(poses):
         _existing(file, f"{where}.poses[{k}]", path)
-    fps = output_section({"fps": entry["fps"]}, path)[1] if "fps" in entry else None
+    fps = output_section({"fps": entry["fps"]}, path).fps if "fps" in entry else None
     clip_scale = (pose_scale_value(entry["pose_scale"], path, f"{where}.pose_scale")
                   if "pose_scale" in entry else scale)
     return Clip(name=name, poses=poses, pose_scale=clip_scale, fps=fps,

@@ -1,0 +1,102 @@
+"""Options declared once (deftransfer.options, deftransfer.flags): each option group's
+fields make the CLI's flags, the config's keys and the API's keywords."""
+
+import dataclasses
+
+import pytest
+
+from deftransfer.cli import build_parser
+from deftransfer.errors import ConfigError
+from deftransfer.flags import given, option_flags
+from deftransfer.options import Flag, declared, from_mapping, option, option_fields, positive
+from deftransfer.settings import Constraints, OutputOptions, Settings, TransferOptions
+
+GROUPS = (Settings, TransferOptions, OutputOptions, Constraints)
+
+
+@dataclasses.dataclass(frozen=True)
+class Example:
+    """An option group as a new feature would add one."""
+
+    size: float = option(2.0, "how big", unit="metres",
+                         flags=(Flag("--size", parse=positive, metavar="M"),))
+    loud: bool = option(False, "say more", flags=(Flag("--loud", const=True),
+                                                  Flag("--quiet-please", const=False)))
+
+
+def test_a_new_group_is_a_flag_a_config_key_and_a_keyword_at_once():
+    parser = option_flags(Example)
+    assert given(parser.parse_args([]), Example) == {}
+    args = parser.parse_args(["--size", "3.5", "--loud"])
+    assert Example(**given(args, Example)) == Example(size=3.5, loud=True)
+    assert from_mapping(Example, {"size": 4}, "job.yml: example") == Example(size=4)
+    with pytest.raises(ConfigError, match=r"job.yml: example: unknown setting 'siz' "
+                                          r"\(known: loud, size\)"):
+        from_mapping(Example, {"siz": 4}, "job.yml: example")
+    assert "how big, in metres (default 2)" in parser.format_help().replace("\n ", "")
+    with pytest.raises(ConfigError, match="--quiet-please and --loud contradict"):
+        given(parser.parse_args(["--loud", "--quiet-please"]), Example)
+
+
+@pytest.mark.parametrize("group", GROUPS)
+def test_every_option_has_help_and_a_flag_named_after_it(group):
+    for field in option_fields(group):
+        d = declared(field)
+        assert d.help and d.flags, field.name
+        # the first flag spells the option (--format: one format per flag, repeated)
+        assert d.flags[0].name.lstrip("-").replace("-", "_").removeprefix("no_") in (
+            field.name, field.name.rstrip("s")), field.name
+
+
+def _flags(command: str) -> set[str]:
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    return {s for a in sub.choices[command]._actions for s in a.option_strings}
+
+
+@pytest.mark.parametrize(("command", "groups", "skip"), [
+    ("correspond", (Settings,), ()),
+    ("transfer", (TransferOptions, Constraints, OutputOptions), ()),
+    ("run", (Settings, TransferOptions, Constraints, OutputOptions), ()),
+    ("demo", (OutputOptions,), ()),
+])
+def test_each_command_offers_every_flag_of_its_groups(command, groups, skip):
+    expected = {f.name for g in groups for field in option_fields(g)
+                for f in declared(field).flags}
+    assert expected <= _flags(command)
+
+
+def test_the_config_takes_every_option_of_its_sections(tmp_path):
+    from deftransfer.io import read_config
+    from deftransfer.options import option_names
+
+    assert "w_closest" in option_names(Settings, config=True)
+    (tmp_path / "m.yml").write_text("markers: ['0:0', '1:1', '2:2']\n")
+    (tmp_path / "c.yml").write_text(
+        "source: {reference: s.obj}\ntarget: {reference: t.obj}\nmarkers: m.yml\n"
+        "output: {formats: [glb], fps: 12, shapes: true, html: false}\n"
+        "constraints: {fixed: [1], still: 0.001}\n")
+    config = read_config(tmp_path / "c.yml")
+    assert config.output == OutputOptions(formats=("glb",), fps=12.0, shapes=True, html=False)
+    assert config.constraints.still == 0.001 and config.constraints.fixed.tolist() == [1]
+
+
+def test_still_takes_a_tolerance_over_the_switch():
+    from deftransfer.settings import STILL_TOLERANCE
+
+    parser = option_flags(Constraints)
+    assert given(parser.parse_args(["--still"]), Constraints) == {"still": True}
+    assert Constraints(**given(parser.parse_args(["--still"]), Constraints)).still \
+        == STILL_TOLERANCE
+    assert given(parser.parse_args(["--still", "--still-tolerance", "1e-4"]),
+                 Constraints) == {"still": 1e-4}
+
+
+@pytest.mark.parametrize(("group", "values", "message"), [
+    (TransferOptions, {"pose_scale": -1}, r"pose_scale: expected a positive number or 'auto'"),
+    (TransferOptions, {"solver": "fast"}, r"solver: expected one of auto, "),
+    (OutputOptions, {"fps": 0}, r"fps: expected a positive number of frames per second"),
+    (OutputOptions, {"shapes": "yes"}, r"shapes: expected true or false, found 'yes'"),
+])
+def test_the_groups_check_their_values(group, values, message):
+    with pytest.raises(ConfigError, match=message):
+        group(**values)
