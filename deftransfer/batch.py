@@ -193,7 +193,7 @@ def _commit_record(folder: Path, name: str, job: dict, files: list[Path], frames
 
 def correspondence_task(job: CorrespondenceJob) -> Outcome:
     """Compute and commit a target's correspondence (a worker's task)."""
-    from .pipeline import Within, run_correspond
+    from .commands import Within, run_correspond
 
     def run(stage: Staging):
         report, _ = run_correspond(
@@ -208,7 +208,7 @@ def correspondence_task(job: CorrespondenceJob) -> Outcome:
 def transfer_task(job: TransferJob, correspondence: Outcome) -> Outcome:
     """Transfer a clip onto a target and commit the results (a worker's task), once the
     target's correspondence is there (``correspondence``: its task's outcome)."""
-    from .pipeline import Within, run_transfer
+    from .commands import Within, run_transfer
     from .settings import OutputOptions, TransferOptions
 
     if correspondence.failed:
@@ -231,7 +231,7 @@ def _committed(job: CorrespondenceJob | TransferJob, row: str, run) -> Outcome:
     """Finish what a killed run left in the job's folders, run a pipeline command into
     one staging (``run(stage) -> (report, frames)``), commit its files, then their
     record; the outcome says how it went, with the command's warnings and notes."""
-    from .pipeline import finish_interrupted
+    from .commands import finish_interrupted
 
     t0 = time.perf_counter()
     frames, failed, notes = 0, "", ()
@@ -326,7 +326,7 @@ def run_batch(
     manifest = read_manifest(manifest_path)
     report = BatchReport(out_dir=Path(out_dir), rows=[], seconds=0.0, workers=0)
     corr_jobs, transfer_jobs = batch_jobs(manifest, out_dir)
-    from .pipeline import finish_interrupted
+    from .commands import finish_interrupted
 
     # what killed runs left half-committed comes first, once per folder
     report.notes += finish_interrupted(*(f for job in transfer_jobs

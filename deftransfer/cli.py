@@ -1,4 +1,4 @@
-"""The ``deftransfer`` command line: argparse -> pipeline.
+"""The ``deftransfer`` command line: argparse -> options -> :mod:`deftransfer.commands`.
 
 Results go to stdout (one summary line per command), progress and warnings to
 stderr. A user error prints one line ``deftransfer: error: ...`` and exits 2;
@@ -10,24 +10,20 @@ characters escaped (:func:`deftransfer.errors.printable`).
 
 from __future__ import annotations
 
-import _thread
 import argparse
 import contextlib
-import signal
 import sys
-import threading
 import time
 import traceback
 import warnings
 from collections.abc import Callable, Iterator, Sequence
-from pathlib import Path
-from types import FrameType
 
 from . import __version__
-from .errors import ConfigError, DeftransferError, DeftransferWarning, printable
+from .errors import DeftransferError, DeftransferWarning, printable
 from .flags import argparse_type, given, option_flags
 from .options import count
 from .settings import Constraints, Given, OutputOptions, Settings, TransferOptions
+from .signals import Stopped, stop_in_chain, stop_on_signals, stop_status
 
 DEFAULT_OUT = "deftransfer-out"
 
@@ -187,6 +183,8 @@ def _add_blender(add: AddParser, parents: Parents) -> None:
             "install it with Edit > Preferences > Add-ons > Install from Disk (docs/blender.md).")
     p.add_argument("--out", default=".", metavar="DIR",
                    help="output folder (default: the current folder)")
+
+
 def _add_batch(add: AddParser, parents: Parents) -> None:
     p = add("batch", parents=parents,
             help="every clip of a manifest onto every target, on Dask",
@@ -239,7 +237,7 @@ def _files_summary(report) -> str:
 
 
 def _cmd_correspond(args: argparse.Namespace) -> int:
-    from .pipeline import load_settings, run_correspond
+    from .commands import load_settings, run_correspond
 
     settings = load_settings(args.settings, **given(args, Settings))
     output = OutputOptions(**given(args, OutputOptions))
@@ -256,7 +254,7 @@ def _cmd_correspond(args: argparse.Namespace) -> int:
 
 
 def _cmd_markers(args: argparse.Namespace) -> int:
-    from .pipeline import run_markers
+    from .commands import run_markers
 
     report = run_markers(args.source, args.target, args.markers, out_dir=args.out)
     _print_notes(report)
@@ -285,7 +283,7 @@ def _print_transfer(report) -> None:
 
 
 def _cmd_transfer(args: argparse.Namespace) -> int:
-    from .pipeline import Within, run_transfer
+    from .commands import Within, run_transfer
 
     report, _ = run_transfer(args.poses, out_dir=args.out, correspondence=args.correspondence,
                              options=TransferOptions(**given(args, TransferOptions)),
@@ -297,13 +295,26 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_run(args: argparse.Namespace, config: str | Path | None = None) -> int:
-    from .pipeline import run_config
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .commands import run_config
 
     t0 = time.perf_counter()
-    rep_c, rep_t, comparison = run_config(
-        config or args.config, out_dir=args.out, settings_file=getattr(args, "settings", None),
-        given=_given(args), quiet=args.quiet, strict=getattr(args, "strict", False))
+    reports = run_config(args.config, out_dir=args.out, settings_file=args.settings,
+                         given=_given(args), quiet=args.quiet, strict=args.strict)
+    return _print_run(*reports, seconds=time.perf_counter() - t0)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .commands import run_demo
+
+    t0 = time.perf_counter()
+    reports = run_demo(out_dir=args.out, given=_given(args), quiet=args.quiet)
+    return _print_run(*reports, seconds=time.perf_counter() - t0)
+
+
+def _print_run(rep_c, rep_t, comparison: dict, *, seconds: float) -> int:
+    """What ``run`` and ``demo`` print: the correspondence, the comparison with the
+    config's target poses, the transfer."""
     _print_notes(rep_c)
     c = rep_c.counts
     print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "
@@ -316,25 +327,12 @@ def _cmd_run(args: argparse.Namespace, config: str | Path | None = None) -> int:
               "of the target's bbox diagonal")
     _print_notes(rep_t)
     _print_transfer(rep_t)
-    print(f"done in {time.perf_counter() - t0:.2f} s")
+    print(f"done in {seconds:.2f} s")
     return 0
 
 
-#: The bundled demo (models, walk and config), shipped inside the package.
-DEMO_CONFIG = Path(__file__).resolve().parent / "demo" / "demo.yaml"
-
-
-def _cmd_demo(args: argparse.Namespace) -> int:
-    if not DEMO_CONFIG.is_file():
-        raise ConfigError(
-            f"{DEMO_CONFIG}: the demo files are missing from this installation of deftransfer; "
-            "reinstall it (pip install --force-reinstall deftransfer)"
-        )
-    return _cmd_run(args, config=DEMO_CONFIG)
-
-
 def _cmd_blender(args: argparse.Namespace) -> int:
-    from .pipeline import run_blender_addon
+    from .commands import run_blender_addon
 
     report = run_blender_addon(args.out)
     _print_notes(report)
@@ -344,7 +342,7 @@ def _cmd_blender(args: argparse.Namespace) -> int:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    from .pipeline import run_view
+    from .commands import run_view
 
     report = run_view(args.dir)
     _print_notes(report)
@@ -411,96 +409,15 @@ _COMMANDS = {
 }
 
 
-class _Stopped(BaseException):
-    """Raised in the main thread by SIGTERM or SIGINT, so that every ``finally`` and
-    ``with`` on the way out runs (staged temporary files are removed)."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signum)
-        self.signum = signum
 
 
-#: Exit status and message per signal (128 + the signal number, as shells report it);
-#: SIGTERM only where the system has it. Ctrl-C is SIGINT everywhere (exit 130).
-_STOPS = {getattr(signal, name): stop for name, stop in
-          (("SIGINT", (130, "interrupted")), ("SIGTERM", (143, "terminated")))
-          if hasattr(signal, name)}
 
 
-#: How soon a stop that came inside an import is tried again (seconds).
-_RETRY_STOP = 0.02
-
-#: importlib's own modules (frozen ones are named so until ``importlib`` is imported).
-_IMPORT_SYSTEM = ("importlib._bootstrap", "importlib._bootstrap_external",
-                  "_frozen_importlib", "_frozen_importlib_external")
 
 
-def _importing(frame: FrameType | None) -> bool:
-    """True if ``frame`` runs inside an import (importlib's code is among its callers)."""
-    while frame is not None:
-        if frame.f_globals.get("__name__") in _IMPORT_SYSTEM:
-            return True
-        frame = frame.f_back
-    return False
 
 
-@contextlib.contextmanager
-def _stop_on_signals() -> Iterator[None]:
-    """SIGINT and SIGTERM raise :class:`_Stopped` (once: a repeat while cleaning up is
-    ignored, so the clean-up finishes); the previous handlers come back afterwards.
 
-    A signal that comes while a module is being imported is raised once the import is
-    over (tried again every :data:`_RETRY_STOP` seconds, and at the latest when the
-    block ends): an exception raised inside an import can crash the process. orjson's
-    module initialisation (plotly's JSON engine, imported as the first page is written)
-    does not check the imports it makes itself, and a stop raised inside its import of
-    zoneinfo made it read a null pointer (SIGSEGV, exit -11, no message) or, going on
-    importing with the exception set, wait forever for importlib's module lock.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield  # signals go to the main thread; a CLI run from another one keeps the defaults
-        return
-    stopped: list[int] = []
-    waiting: list[int] = []  # the signal that came inside an import, not raised yet
-    timers: list[threading.Timer] = []
-    scheduled = threading.Event()  # a retry is on its way
-    closing = False
-
-    def retry() -> None:
-        scheduled.clear()
-        _thread.interrupt_main(waiting[0])  # runs the handler again, in the main thread
-
-    def handler(signum: int, frame: FrameType | None) -> None:
-        if stopped or closing:
-            return
-        if _importing(frame):
-            if not waiting:
-                waiting.append(signum)
-            if not scheduled.is_set():
-                scheduled.set()
-                timers.append(threading.Timer(_RETRY_STOP, retry))
-                timers[-1].daemon = True
-                timers[-1].start()
-            return
-        stopped.append(signum)
-        raise _Stopped(waiting[0] if waiting else signum)
-
-    previous = {s: signal.signal(s, handler) for s in _STOPS}
-    ok = False
-    try:
-        yield
-        ok = True
-    finally:
-        try:
-            closing = True
-            for timer in timers:
-                timer.cancel()
-                timer.join()  # a retry that fired runs the handler here, which ignores it
-            if ok and waiting and not stopped:
-                raise _Stopped(waiting[0])
-        finally:
-            for s, h in previous.items():
-                signal.signal(s, h)
 
 
 @contextlib.contextmanager
@@ -533,7 +450,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _main(argv: Sequence[str] | None) -> int:
     args = None
     try:
-        with _stop_on_signals():
+        with stop_on_signals():
             args = build_parser().parse_args(argv)
             with _warnings_to_stderr():
                 return _COMMANDS[args.command](args)
@@ -546,30 +463,21 @@ def _main(argv: Sequence[str] | None) -> int:
         # A signal that lands inside library code may come out wrapped: a class body
         # being set up when it arrives turns it into a RuntimeError (narwhals, imported
         # by plotly while a page is made, does this). A stop is a stop all the same.
-        stop = _stop_in_chain(err)
+        stop = stop_in_chain(err)
         if stop is None:
             raise
         return _stopped(stop)
-    except (_Stopped, KeyboardInterrupt) as err:
+    except (Stopped, KeyboardInterrupt) as err:
         return _stopped(err)
 
 
-def _stop_in_chain(err: BaseException) -> BaseException | None:
-    """The :class:`_Stopped` or KeyboardInterrupt that caused ``err``, if one did."""
-    seen: set[int] = set()
-    while err is not None and id(err) not in seen:
-        if isinstance(err, (_Stopped, KeyboardInterrupt)):
-            return err
-        seen.add(id(err))
-        err = err.__cause__ or err.__context__
-    return None
+
+
 
 
 def _stopped(err: BaseException) -> int:
-    """One line on stderr and the exit status of a stop by SIGINT or SIGTERM."""
-    signum = err.signum if isinstance(err, _Stopped) else signal.SIGINT
-    code, what = _STOPS[signum]
-    print(f"deftransfer: {what} ({signal.Signals(signum).name})", file=sys.stderr)
+    code, line = stop_status(err)
+    print(line, file=sys.stderr)
     return code
 
 

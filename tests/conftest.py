@@ -226,7 +226,7 @@ MARKERS = [0, 1, 2, 3, 7]
 def inputs(tmp_path_factory) -> Path:
     """A sphere source (162 vertices) with two poses, an ellipsoid target, markers, a
     config, and a good correspondence in ``corr/``. Shared: tests copy what they change."""
-    from deftransfer.pipeline import run_correspond
+    from deftransfer.commands import run_correspond
 
     d = tmp_path_factory.mktemp("inputs")
     Vs, Fs = icosphere(2)
@@ -449,8 +449,8 @@ def cat_lion_run(tmp_path_factory):
     marked with ``needs_data`` for these files."""
     from types import SimpleNamespace
 
+    from deftransfer.commands import run_config
     from deftransfer.io import load_correspondence
-    from deftransfer.pipeline import run_config
     from deftransfer.settings import Given
 
     out = tmp_path_factory.mktemp("cat-lion")

@@ -98,7 +98,7 @@ def test_the_graph_sees_every_kind_of_import():
     graph = import_graph()
     assert "deftransfer.io.obj" in graph["deftransfer.io.registry"]  # from . import obj
     assert "deftransfer.mesh" in graph["deftransfer.io.obj"]  # from ..mesh import Mesh
-    assert "deftransfer.pipeline" in graph["deftransfer.cli"]  # inside a function
+    assert "deftransfer.commands" in graph["deftransfer.cli"]  # inside a function
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]
 
 

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from conftest import ROOT, needs_data
 
+from deftransfer.commands import run_config
 from deftransfer.io import PoseSet, glb_bytes, read_obj
-from deftransfer.pipeline import run_config
 from deftransfer.settings import Given
 
 BLENDER = shutil.which("blender")

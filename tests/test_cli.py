@@ -69,7 +69,7 @@ def test_settings_file_and_flags_are_recorded(job, tmp_path, capsys):
     assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"), str(job / "markers.yml"),
                  "--out", str(out), "--no-html", "-q", "--settings", str(job / "s.yml"),
                  "--solver", "splu"]) == 0
-    from deftransfer.pipeline import load_correspondence
+    from deftransfer.io import load_correspondence
 
     settings = load_correspondence(out / "correspondence.npz").settings
     assert settings.w_identity == 0.01 and settings.closest_point == "vertex"
@@ -84,7 +84,7 @@ def test_settings_file_and_flags_are_recorded(job, tmp_path, capsys):
 
 def test_pair_weight_is_recorded_and_transfer_uses_it_unless_overridden(job, tmp_path, capsys):
     from deftransfer import Transfer
-    from deftransfer.pipeline import load_correspondence
+    from deftransfer.io import load_correspondence
 
     out = tmp_path / "out"
     (job / "s.yml").write_text("settings:\n  pair_weight: area\n")

@@ -23,9 +23,9 @@ import pytest
 from conftest import bend, icosphere, write_obj_text
 
 from deftransfer.cli import main
+from deftransfer.commands import run_correspond, run_transfer
 from deftransfer.io import atomic
 from deftransfer.io.commit import KILL_VARIABLE, Staging, finish_interrupted_commits
-from deftransfer.pipeline import run_correspond, run_transfer
 
 POSES = ("p0", "p1", "p2", "p3")  # the earlier run had the first three
 

@@ -28,10 +28,10 @@ import pytest
 from conftest import ROOT, bend, icosphere, write_obj_text
 
 from deftransfer.cli import main
+from deftransfer.commands import run_correspond, run_transfer
 from deftransfer.io import read_obj
 from deftransfer.io.atomic import STAGING_PREFIX, remove_stale_temporaries
 from deftransfer.io.commit import Staging
-from deftransfer.pipeline import run_correspond, run_transfer
 
 SEED = 20261216
 MARKERS = [0, 1, 2, 3, 7]
@@ -197,19 +197,19 @@ def test_a_signal_during_an_import_stops_the_run_after_the_import(job, tmp_path,
     it: orjson's initialisation (plotly's JSON engine, imported by the first page) reads a
     null pointer if the import it makes of zoneinfo fails, and a stop raised there killed
     the run with SIGSEGV (exit -11, no message)."""
-    from deftransfer import pipeline
+    from deftransfer import commands
 
     (tmp_path / "stop_probe.py").write_text(
         "import signal\nsignal.raise_signal(signal.SIGTERM)\nfinished = True\n")
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.delitem(sys.modules, "stop_probe", raising=False)
-    real = pipeline.run_transfer
+    real = commands.run_transfer
 
     def importing_first(*args, **kwargs):
         __import__("stop_probe")  # the signal comes inside this import
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(pipeline, "run_transfer", importing_first)
+    monkeypatch.setattr(commands, "run_transfer", importing_first)
     out = tmp_path / "out"
     shutil.copytree(job["earlier"], out)
     old_index = (out / "index.html").read_bytes()
@@ -355,7 +355,7 @@ def test_interrupted_staging_leaves_nothing(tmp_path):
 def test_a_signal_that_library_code_wraps_still_stops_cleanly(tmp_path, capsys, monkeypatch):
     """SIGTERM landing while a class is set up (as when plotly imports narwhals for a
     page) comes out as a RuntimeError on Python 3.11; it is a stop all the same."""
-    import deftransfer.pipeline
+    import deftransfer.commands
 
     class Attribute:
         def __set_name__(self, owner, name):
@@ -365,7 +365,7 @@ def test_a_signal_that_library_code_wraps_still_stops_cleanly(tmp_path, capsys, 
         class Owner:  # noqa: F841
             value = Attribute()
 
-    monkeypatch.setattr(deftransfer.pipeline, "run_correspond", correspond_while_a_class_is_made)
+    monkeypatch.setattr(deftransfer.commands, "run_correspond", correspond_while_a_class_is_made)
     code = main(["correspond", "src.obj", "tgt.obj", "markers.yml", "--out",
                  str(tmp_path / "out"), "-q"])
     assert code == 143

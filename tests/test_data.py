@@ -11,6 +11,7 @@ from conftest import DATA, ROOT, needs_data
 
 from deftransfer import Transfer, correspond
 from deftransfer.cli import main
+from deftransfer.commands import run_config, run_transfer
 from deftransfer.geometry import bbox_diagonal
 from deftransfer.io import (
     load_correspondence,
@@ -19,7 +20,6 @@ from deftransfer.io import (
     read_obj,
     read_obj_pose,
 )
-from deftransfer.pipeline import run_config, run_transfer
 from deftransfer.settings import Constraints, Given, OutputOptions, Settings
 from deftransfer.similarity import Similarity, axis_rotation, rest_similarity
 

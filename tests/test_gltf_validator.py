@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from conftest import DATA, ROOT, needs_data
 
-from deftransfer.pipeline import run_config
+from deftransfer.commands import run_config
 from deftransfer.settings import Given
 
 SCRIPT = ROOT / "scripts" / "validate_gltf.js"

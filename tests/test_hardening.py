@@ -40,10 +40,10 @@ from conftest import (
     write_obj_text,
 )
 
+from deftransfer.commands import run_correspond, run_transfer
 from deftransfer.errors import DeftransferWarning, MeshError, OutputError
 from deftransfer.geometry import bbox_diagonal
-from deftransfer.io import npz_bytes, read_obj
-from deftransfer.pipeline import load_correspondence, run_correspond, run_transfer
+from deftransfer.io import load_correspondence, npz_bytes, read_obj
 from deftransfer.settings import OutputOptions
 from deftransfer.similarity import rest_similarity
 

@@ -17,11 +17,11 @@ import pytest
 from conftest import bend, icosphere, write_obj_text
 
 from deftransfer.cli import main
+from deftransfer.commands import run_correspond
 from deftransfer.errors import CorrespondenceError, PoseError
 from deftransfer.io import correspondence_target, load_correspondence, npz_pose_bytes, read_obj
 from deftransfer.io.npz import NpzTooLarge, npz_arrays, npz_poses
 from deftransfer.mesh import PoseSet
-from deftransfer.pipeline import run_correspond
 
 GIB2 = 2 << 30
 

@@ -10,6 +10,7 @@ import pytest
 from conftest import icosphere, put, write_obj_text
 
 from deftransfer import diagnostics
+from deftransfer.commands import run_config, run_correspond, run_transfer
 from deftransfer.errors import (
     ConfigError,
     CorrespondenceError,
@@ -19,7 +20,7 @@ from deftransfer.errors import (
     PoseError,
 )
 from deftransfer.io import read_obj
-from deftransfer.pipeline import Within, run_config, run_correspond, run_transfer
+from deftransfer.pipeline import Within
 from deftransfer.settings import Given, OutputOptions
 
 
@@ -226,8 +227,8 @@ def test_a_failed_stream_leaves_nothing(inputs, clip, tmp_path, monkeypatch):
     assert calls == [2, 2, 2] and not (tmp_path / "o").exists()
 
 def test_transfer_arrays_gives_the_files_transfer_and_its_checks(inputs, tmp_path):
+    from deftransfer.commands import transfer_arrays
     from deftransfer.io import load_correspondence, mesh_from_arrays
-    from deftransfer.pipeline import transfer_arrays
 
     poses = [inputs / "p1.obj", inputs / "p2.obj"]
     _, from_files = run_transfer(poses, out_dir=tmp_path / "o",

@@ -6,8 +6,9 @@ from __future__ import annotations
 import pytest
 from conftest import bend, icosphere, write_obj_text
 
-from deftransfer import linalg, pipeline
+from deftransfer import linalg
 from deftransfer.cli import main
+from deftransfer.commands import report
 
 HINT = 'pip install "deftransfer[fast]"'
 
@@ -25,7 +26,7 @@ def job(tmp_path):
 @pytest.fixture
 def slow_without_cvxopt(monkeypatch):
     """Every factorisation counts as slow, and cvxopt as not installed."""
-    monkeypatch.setattr(pipeline, "SLOW_FACTORISATION_SECONDS", 0.0)
+    monkeypatch.setattr(report, "SLOW_FACTORISATION_SECONDS", 0.0)
     real = linalg.backend_available
     monkeypatch.setattr(linalg, "backend_available",
                         lambda name: name != "cvxopt" and real(name))
@@ -39,9 +40,9 @@ def test_the_note_names_the_extra_and_its_licence(monkeypatch):
     real = linalg.backend_available
     monkeypatch.setattr(linalg, "backend_available",
                         lambda name: name != "cvxopt" and real(name))
-    assert pipeline.slow_factorisation_notes(1.0, "splu") == []  # fast enough
-    assert pipeline.slow_factorisation_notes(60.0, "cholmod") == []  # not SuperLU
-    (note,) = pipeline.slow_factorisation_notes(60.0, "splu-metis")
+    assert report.slow_factorisation_notes(1.0, "splu") == []  # fast enough
+    assert report.slow_factorisation_notes(60.0, "cholmod") == []  # not SuperLU
+    (note,) = report.slow_factorisation_notes(60.0, "splu-metis")
     assert note.startswith("the factorisation took 60.0 s with SciPy's SuperLU (splu-metis)")
     assert HINT in note and "GPL-3" in note
 
@@ -52,8 +53,8 @@ def test_the_note_names_the_pardiso_extra_where_mkl_has_wheels(monkeypatch, mach
     real = linalg.backend_available
     monkeypatch.setattr(linalg, "backend_available",
                         lambda name: name not in ("cvxopt", "pardiso") and real(name))
-    monkeypatch.setattr(pipeline.platform, "machine", lambda: machine)
-    (note,) = pipeline.slow_factorisation_notes(60.0, "splu")
+    monkeypatch.setattr(report.platform, "machine", lambda: machine)
+    (note,) = report.slow_factorisation_notes(60.0, "splu")
     assert ('pip install "deftransfer[pardiso]"' in note) == named
     assert HINT in note
 
@@ -79,7 +80,7 @@ def test_run_says_it_once_for_both_steps(job, slow_without_cvxopt, capsys):
 
 
 def test_no_note_when_cvxopt_is_there_or_the_backend_is_not_superlu(job, monkeypatch, capsys):
-    monkeypatch.setattr(pipeline, "SLOW_FACTORISATION_SECONDS", 0.0)
+    monkeypatch.setattr(report, "SLOW_FACTORISATION_SECONDS", 0.0)
     monkeypatch.setattr(linalg, "backend_available", lambda name: True)
     assert main(["correspond", str(job / "src.obj"), str(job / "tgt.obj"), str(job / "m.txt"),
                  "--out", str(job / "out"), "--solver", "splu", "--no-html", "-q"]) == 0

@@ -84,7 +84,7 @@ class LibraryEngine:
     def correspond(self, source: Mesh, target: Mesh, markers: np.ndarray, folder: Path,
                    messages: Messages) -> None:
         """Write ``folder/correspondence.npz``; warnings and notes go to ``messages``."""
-        from deftransfer.pipeline import run_correspond
+        from deftransfer.commands import run_correspond
 
         with caught_warnings() as caught:
             report, _ = run_correspond(source, target, markers, out_dir=folder, html=False,
@@ -102,8 +102,8 @@ class LibraryEngine:
                  messages: Messages) -> np.ndarray:
         """The target in every pose of ``V_poses`` (P, n, 3), by the correspondence in
         ``folder``; ``shapes``: independent shapes (``still`` on), else frames."""
+        from deftransfer.commands import transfer_arrays
         from deftransfer.io import load_correspondence
-        from deftransfer.pipeline import transfer_arrays
 
         stored = load_correspondence(folder / CORRESPONDENCE_NAME)
         with caught_warnings() as caught:

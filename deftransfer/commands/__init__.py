@@ -1,0 +1,53 @@
+"""The commands, one module each, on files: thin functions from options to a report.
+
+============  ==========================================  ================================
+command       function                                    module
+============  ==========================================  ================================
+correspond    :func:`run_correspond`                      :mod:`.correspond`
+transfer      :func:`run_transfer`, :func:`transfer_arrays`  :mod:`.transfer`
+run, demo     :func:`run_config`, :func:`run_demo`        :mod:`.run`, :mod:`.demo`
+markers       :func:`run_markers`                         :mod:`.markers`
+view          :func:`run_view`                            :mod:`.view`
+blender       :func:`run_blender_addon`                   :mod:`.addon`
+batch         :func:`deftransfer.batch.run_batch`         :mod:`deftransfer.batch`
+============  ==========================================  ================================
+
+Each reads and checks all its inputs first, computes, then stages all its outputs as
+temporary files and renames them into place together (:mod:`deftransfer.io.commit`): a
+failure leaves no result behind and never destroys an earlier one. What they share is
+below them: the report and its notes (:mod:`.report`), the staging, the streaming loop
+and the pages (:mod:`deftransfer.pipeline`). They take the option groups of
+:mod:`deftransfer.settings`; progress goes to :mod:`deftransfer.progress`.
+
+The names are imported on first use (``deftransfer --help`` loads none of them).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_LAZY = {
+    "run_correspond": "correspond",
+    "load_settings": "correspond",
+    "run_transfer": "transfer",
+    "transfer_arrays": "transfer",
+    "run_config": "run",
+    "run_demo": "demo",
+    "DEMO_CONFIG": "demo",
+    "run_markers": "markers",
+    "run_view": "view",
+    "run_blender_addon": "addon",
+    "Report": "report",
+    "Within": "transfer",
+    "finish_interrupted": "report",
+    "slow_factorisation_notes": "report",
+}
+
+__all__ = list(_LAZY)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
