@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DeftransferWarning, MeshError, printable, quoted
-from .geometry import vertex_components
-from .io import FORMATS, mesh_facts, read_mesh
+from ..errors import DeftransferWarning, MeshError, printable, quoted
+from ..geometry import vertex_components
+from ..io import FORMATS, mesh_facts, read_mesh
 
 #: Parts listed by name before the rest are counted.
 LISTED_PARTS = 12
