@@ -370,6 +370,18 @@ def test_a_scene_of_several_meshes_is_one_mesh_of_named_parts(tmp_path):
     np.testing.assert_array_equal(mesh.F[m : 2 * m], F + len(V))
 
 
+def test_a_scene_read_again_keeps_its_parts_and_materials(tmp_path):
+    """As the transfer reads its target again: the results get a primitive per material."""
+    from deftransfer.io import reread_mesh
+
+    mesh = read_mesh(helmet(tmp_path))
+    again = reread_mesh(mesh.path, V=mesh.V, F=mesh.F, sha256=mesh.sha256, layout={})
+    assert again.parts.names == mesh.parts.names and again.materials.names == ("metal", "glass")
+    visor = read_mesh(mesh.path, "visor")
+    picked = reread_mesh(mesh.path, V=visor.V, F=visor.F, sha256=visor.sha256, layout={})
+    assert picked.parts is None and np.array_equal(picked.V, visor.V)
+
+
 def test_object_picks_one_mesh_by_node_or_mesh_name(tmp_path):
     from deftransfer.io import read_gltf
 

@@ -16,11 +16,12 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from ...errors import DeftransferError, MeshError, PoseError, quoted
+from ...errors import DeftransferError, DeftransferWarning, MeshError, PoseError, quoted
 from ...mesh import Mesh, Parts
 from ..files import read_bytes
 from ..frames import Frames
@@ -318,7 +319,8 @@ def read_gltf(path: str | os.PathLike, *, object: str | None = None) -> Mesh:
 def reread_gltf(path: str | os.PathLike, *, V: np.ndarray, F: np.ndarray, sha256: str,
                 layout: dict[str, np.ndarray]) -> Mesh | None:
     """The mesh of a glTF file read before (V and F from then), if the file is unchanged
-    (else None); ``layout`` is unused (a glb's results keep the file's own structure).
+    (else None), with its parts and materials when it was read whole; ``layout`` is
+    unused (a glb's results keep the file's own structure).
 
     Raises
     ------
@@ -330,7 +332,13 @@ def reread_gltf(path: str | os.PathLike, *, V: np.ndarray, F: np.ndarray, sha256
     digest = hashlib.sha256(data).hexdigest()
     if digest != sha256:
         return None
-    return Mesh(V, F, path=path, faces_digest=hashlib.sha1(
+    with warnings.catch_warnings():  # they were shown when the file was first read
+        warnings.simplefilter("ignore", DeftransferWarning)
+        whole = read_gltf(path)
+    if whole.V.shape == np.shape(V) and np.array_equal(whole.V, V) and np.array_equal(
+            whole.F, F):
+        return whole  # with its parts and materials, for the results
+    return Mesh(V, F, path=path, faces_digest=hashlib.sha1(  # one object of it (--object)
         np.asarray(F).astype("<i8").tobytes()).hexdigest(), sha256=digest)
 
 
