@@ -5,6 +5,13 @@ Paper Sec. 5. The source is deformed by minimising
 target marker vertex), with progressive closest-point iterations (w_C from 0 up
 the schedule). Triangles of the deformed source and the target are then matched
 by centroid distance with compatible normals, both ways.
+
+A mesh of many connected pieces (a whole head: skin, eyeballs, teeth, lashes)
+needs markers only on the pieces the user chooses (commonly the face): the
+marked pieces are deformed with the markers, each pulled only towards the target
+pieces its markers land on; every other source piece is carried along with the
+marked surface around it, paired with a target piece (:mod:`deftransfer.pieces`),
+fitted to that piece alone and matched with its triangles only.
 """
 
 from __future__ import annotations
@@ -25,14 +32,25 @@ from .geometry import (
     surface_size,
     triangle_adjacency,
     triangle_centroids,
-    vertex_components,
     vertex_normals,
 )
 from .linalg import FixedSolver
+from .mesh import Parts
 from .operators import expand3, frame_operator, pair_laplacian, stacked_transposes
+from .pieces import (
+    MeshPieces,
+    PieceMap,
+    carried_pieces,
+    marked_pairs,
+    mesh_pieces,
+    piece_map,
+    piece_shapes,
+    single_piece_map,
+)
 from .settings import (
     DEGENERATE_AREA,
     MATCH_CANDIDATES,
+    PIECE_HOLD,
     WARM_START_BACKENDS,
     WARM_START_MIN_SIZE,
     WARM_START_MIN_WEIGHT,
@@ -67,6 +85,11 @@ class Correspondence:
     timings : dict
         Seconds spent deforming and matching (not recorded in files, which stay
         byte-identical for equal inputs).
+    pieces : PieceMap or None
+        Which connected piece of the source is which of the target
+        (:class:`deftransfer.pieces.PieceMap`: per-vertex piece labels on both
+        sides, the ``(source piece, target piece)`` pairs, names, warnings); every
+        triangle pair joins a source piece with its counterpart.
     """
 
     pairs: np.ndarray
@@ -76,6 +99,7 @@ class Correspondence:
     stats: dict
     similarity: Similarity = dataclasses.field(default_factory=Similarity)
     timings: dict = dataclasses.field(default_factory=dict)
+    pieces: PieceMap | None = None
 
 
 def _workers(n_queries: int) -> int:
@@ -280,6 +304,8 @@ def correspond(
     progress: Progress | None = None,
     names: tuple[str, str] = ("source", "target"),
     warm_start: bool | None = None,
+    parts_source: Parts | None = None,
+    parts_target: Parts | None = None,
 ) -> Correspondence:
     """Compute the triangle correspondence between a source and a target mesh.
 
@@ -291,6 +317,7 @@ def correspond(
     F_target : (m_t, 3) int array
     markers : (k, 2) int array
         ``(source vertex, target vertex)`` pairs, 0-based; at least 3, not all on a line.
+        They may all lie on one piece of a mesh of many (the face of a whole head).
     settings : Settings, optional
     progress : callable, optional
         Called as ``progress(done, total, message)`` after each iteration.
@@ -300,16 +327,21 @@ def correspond(
         Solve the later closest-point steps by warm-started PCG (see
         :func:`deformed_source`); default: where it pays (SuperLU, from
         :data:`~deftransfer.settings.WARM_START_MIN_SIZE` unknowns).
+    parts_source, parts_target : Parts, optional
+        The meshes' named parts (:attr:`deftransfer.mesh.Mesh.parts`): their names
+        pair the unmarked pieces where both sides use them.
 
     Returns
     -------
     Correspondence
+        With its :class:`~deftransfer.pieces.PieceMap`; the map's warnings (parts
+        without counterpart, ties) are the caller's to show.
 
     Raises
     ------
     MeshError, MarkerError
         Malformed arrays, markers out of range or degenerate (fewer than 3, or on
-        one line), or a part of the source mesh without any marker.
+        one line), or no marker on a triangle of the source.
 
     Notes
     -----
@@ -319,6 +351,16 @@ def correspond(
     either mesh's frame or units); :func:`deformed_source` then runs the
     progressive closest-point iterations; :func:`match_triangles` pairs the
     triangles. Markers are hard constraints, eliminated from the unknowns.
+
+    On a mesh of several connected pieces the source pieces holding markers are
+    deformed so, each pulled only towards the target pieces its markers land on.
+    Every other piece is then carried by the similarity of the marked surface
+    around it (:func:`deftransfer.pieces.carried_pieces`), paired with a target
+    piece (:func:`deftransfer.pieces.piece_map`), scaled and moved onto it, and
+    fitted to it alone by the same closest-point iterations (those with ``w_C > 0``;
+    its carried shape is E_I's reference). Triangles are matched within each pair
+    of pieces only: a tooth's with a tooth's. A single surface on both sides takes
+    exactly the one-surface path.
     """
     settings = settings or Settings()
     V_source, F_source = checked_mesh(V_source, F_source, names[0])
@@ -335,25 +377,42 @@ def correspond(
                 f"{DEGENERATE_AREA:g} of its longest edge); deftransfer needs a surface"
             )
     Fs, Ft = F_source[keep_s], F_target[keep_t]
-    _check_markers_anchor(len(V_source), Fs, markers)
+    src = mesh_pieces(len(V_source), F_source, keep_s, _checked_parts(parts_source, F_source))
+    tgt = mesh_pieces(len(V_target), F_target, keep_t, _checked_parts(parts_target, F_target))
+    if (src.labels[markers[:, 0]] < 0).all():
+        raise MarkerError(
+            f"markers: none of the {len(markers)} source marker vertices lies on a triangle of "
+            f"{names[0]}; put markers on the surface"
+        )
     rest = rest_similarity(V_source[markers[:, 0]], V_target[markers[:, 1]],
                            rotation=settings.rotation)
     similarity = rest.similarity
-
+    V_aligned = similarity.apply(V_source)
+    # The marked pieces, each with the target pieces its markers land on.
+    by_markers = marked_pairs(src, tgt, markers)
+    marked = np.zeros(src.count, bool)
+    marked[src.labels[markers[:, 0]][src.labels[markers[:, 0]] >= 0]] = True
+    single = src.count == 1 and tgt.count == 1
+    targets = None if single else _closest_targets(src, tgt, by_markers, marked, Ft)
+    on_marked = marked[src.of_triangle[keep_s]]
     V_deformed, history, timings = deformed_source(
-        V_source=similarity.apply(V_source), F_source=Fs, V_target=V_target, F_target=Ft,
-        markers=markers, settings=settings, progress=progress, warm_start=warm_start,
+        V_source=V_aligned, F_source=Fs[on_marked], V_target=V_target, F_target=Ft,
+        markers=markers[src.labels[markers[:, 0]] >= 0], settings=settings, progress=progress,
+        warm_start=warm_start, targets=targets,
     )
+    if single:
+        pieces = single_piece_map(src, tgt)
+    else:
+        V_deformed, pieces, fit_history = _fitted_pieces(
+            V_aligned=V_aligned, V_deformed=V_deformed, F_source=F_source, keep_s=keep_s,
+            V_target=V_target, F_target=F_target, keep_t=keep_t, src=src, tgt=tgt,
+            markers=markers, marked=marked, settings=settings,
+        )
+        history = history + fit_history
     t_match = time.perf_counter()
-    pairs_kept = match_triangles(
-        V_source=V_deformed,
-        F_source=Fs,
-        V_target=V_target,
-        F_target=Ft,
-        max_distance=settings.match_max_distance * surface_size(V_target, Ft),
-        min_cos=float(np.cos(np.radians(settings.max_normal_angle))),
-    )
-    pairs = np.stack([keep_s[pairs_kept[:, 0]], keep_t[pairs_kept[:, 1]]], axis=1)
+    pairs = _piece_triangle_pairs(pieces, V_deformed=V_deformed, F_source=F_source,
+                                  keep_s=keep_s, src=src, V_target=V_target, F_target=F_target,
+                                  keep_t=keep_t, tgt=tgt, settings=settings)
     timings.update(deformation=t_match - t0, matching=time.perf_counter() - t_match)
     stats = {
         "iterations": history,
@@ -369,10 +428,112 @@ def correspond(
         "similarity": {"scale": similarity.scale, "rotation_degrees": similarity.angle_degrees},
         "rotation": rest.to_dict(),
     }
+    if not single:
+        stats["pieces"] = {"summary": pieces.summary(), "source": src.count,
+                           "target": tgt.count, "warnings": list(pieces.warnings)}
     return Correspondence(
         pairs=pairs, V_source_deformed=V_deformed, markers=markers, settings=settings,
-        stats=stats, similarity=similarity, timings=timings,
+        stats=stats, similarity=similarity, timings=timings, pieces=pieces,
     )
+
+
+def _checked_parts(parts: Parts | None, F: np.ndarray) -> Parts | None:
+    if parts is not None and len(parts.of_triangle) != len(F):
+        raise MeshError(f"the parts name {len(parts.of_triangle)} triangles, the mesh has "
+                        f"{len(F)}")
+    return parts
+
+
+def _closest_targets(src: MeshPieces, tgt: MeshPieces, by_markers: np.ndarray,
+                     marked: np.ndarray, Ft: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per marked source piece, its vertices and the kept target triangles (indices into
+    ``Ft``) its closest points may lie on: those of the pieces its markers land on (all,
+    for a piece whose markers land on no target triangle)."""
+    t_of = tgt.labels[Ft[:, 0]]
+    out = []
+    for p in np.flatnonzero(marked).tolist():  # one entry per marked piece
+        on = by_markers[by_markers[:, 0] == p, 1]
+        tri = np.flatnonzero(np.isin(t_of, on)) if len(on) else np.arange(len(Ft))
+        out.append((np.flatnonzero(src.labels == p), tri))
+    return out
+
+
+def _fitted_pieces(
+    *, V_aligned: np.ndarray, V_deformed: np.ndarray, F_source: np.ndarray,
+    keep_s: np.ndarray, V_target: np.ndarray, F_target: np.ndarray, keep_t: np.ndarray,
+    src: MeshPieces, tgt: MeshPieces, markers: np.ndarray, marked: np.ndarray,
+    settings: Settings,
+) -> tuple[np.ndarray, PieceMap, list[dict]]:
+    """The unmarked source pieces carried, paired and fitted to their counterparts
+    (see :func:`correspond`'s Notes): the deformed source, the piece map, and the
+    fit's closest-point records."""
+    Fs, Ft = F_source[keep_s], F_target[keep_t]
+    on_marked = marked[src.of_triangle[keep_s]]
+    surface = np.unique(Fs[on_marked])
+    unmarked = np.flatnonzero(~marked)
+    V, _ = carried_pieces(V_rest=V_aligned, V_deformed=V_deformed, pieces=src,
+                          moving=unmarked, surface_vertices=surface, F=F_source)
+    pieces = piece_map(source=src, target=tgt, V_source=V, F_source=F_source,
+                       V_target=V_target, F_target=F_target, markers=markers)
+    fitted = pieces.pairs[~pieces.marked[pieces.pairs[:, 0]]]
+    if not len(fitted):
+        return V, pieces, []
+    # Each piece scaled and moved onto its counterpart (centroid and size), then fitted.
+    cs, rs = piece_shapes(V, F_source, src.of_triangle, src.count)
+    ct, rt = piece_shapes(V_target, F_target, tgt.of_triangle, tgt.count)
+    t_of = tgt.labels[Ft[:, 0]]
+    targets = []
+    for p, q in fitted.tolist():  # one per piece pair
+        at = np.flatnonzero(src.labels == p)
+        V[at] = ct[q] + (rt[q] / rs[p]) * (V[at] - cs[p])
+        targets.append((at, np.flatnonzero(t_of == q)))
+    on_fitted = np.isin(src.of_triangle[keep_s], fitted[:, 0])
+    schedule = tuple(w for w in settings.w_closest if w > 0)
+    V_fit, history, _ = deformed_source(
+        V_source=V, F_source=Fs[on_fitted], V_target=V_target, F_target=Ft,
+        markers=np.zeros((0, 2), np.int64), settings=settings, targets=targets,
+        schedule=schedule, warm_start=False,
+    )
+    moved = np.concatenate([t[0] for t in targets])
+    V[moved] = V_fit[moved]
+    for record in history:
+        record["pieces"] = True
+    return V, pieces, history
+
+
+def _piece_triangle_pairs(
+    pieces: PieceMap, *, V_deformed: np.ndarray, F_source: np.ndarray, keep_s: np.ndarray,
+    src: MeshPieces, V_target: np.ndarray, F_target: np.ndarray, keep_t: np.ndarray,
+    tgt: MeshPieces, settings: Settings,
+) -> np.ndarray:
+    """The triangle pairs, matched within each group of paired pieces (source pieces
+    that share a counterpart are matched together), as indices into the full meshes."""
+    from scipy.sparse.csgraph import connected_components
+
+    match = {
+        "max_distance": settings.match_max_distance * surface_size(V_target, F_target[keep_t]),
+        "min_cos": float(np.cos(np.radians(settings.max_normal_angle))),
+    }
+    p_s, p_t = len(pieces.source_names), len(pieces.target_names)
+    if len(pieces.pairs) == 0:
+        return np.zeros((0, 2), np.int64)
+    graph = sp.coo_matrix((np.ones(len(pieces.pairs)),
+                           (pieces.pairs[:, 0], p_s + pieces.pairs[:, 1])),
+                          shape=(p_s + p_t, p_s + p_t))
+    _, group = connected_components(graph, directed=False)
+    s_group = group[src.of_triangle[keep_s]]
+    t_group = group[p_s + tgt.of_triangle[keep_t]]
+    paired = np.unique(group[pieces.pairs[:, 0]])
+    out = []
+    for g in paired.tolist():  # one matching per group of pieces
+        s_tri, t_tri = keep_s[s_group == g], keep_t[t_group == g]
+        if not len(s_tri) or not len(t_tri):
+            continue
+        found = match_triangles(V_source=V_deformed, F_source=F_source[s_tri],
+                                V_target=V_target, F_target=F_target[t_tri], **match)
+        out.append(np.stack([s_tri[found[:, 0]], t_tri[found[:, 1]]], axis=1))
+    pairs = np.concatenate(out) if out else np.zeros((0, 2), np.int64)
+    return np.unique(pairs, axis=0) if len(pairs) else pairs.reshape(0, 2)
 
 
 def correspondence_energy(
@@ -416,6 +577,8 @@ def deformed_source(
     settings: Settings,
     progress: Progress | None = None,
     warm_start: bool | None = None,
+    targets: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    schedule: tuple[float, ...] | None = None,
 ) -> tuple[np.ndarray, list[dict], dict]:
     """The source deformed into the target's shape: progressive closest points (paper Sec. 5).
 
@@ -434,6 +597,15 @@ def deformed_source(
         Default: where the backend is one of
         :data:`~deftransfer.settings.WARM_START_BACKENDS` and the system has at least
         :data:`~deftransfer.settings.WARM_START_MIN_SIZE` unknowns.
+    targets : list of (vertices, triangles) int arrays, optional
+        Where closest points may lie: each entry's source vertices look only on the
+        target triangles (indices into ``F_target``) of its entry; default: every
+        vertex on the whole target. Vertices of no entry are not pulled.
+    schedule : tuple of float, optional
+        The closest-point weights, default ``settings.w_closest``. Without markers
+        (pieces fitted alone) it must start above 0, and a weak pull
+        (:data:`~deftransfer.settings.PIECE_HOLD`) to the start keeps a piece that
+        finds no closest point where it is.
 
     Returns
     -------
@@ -458,19 +630,34 @@ def deformed_source(
     n = len(V_source)
     Q, b = correspondence_energy(V_source, F_source, settings)
     active, moving, values, X = _deformation_unknowns(V_source, F_source, V_target, markers)
-    surface = closest_point_surface(V_target, F_target)
+    scale = 1.0 / surface_size(V_target, F_target) ** 2  # E_C in units of the target's size
+    if targets is None:
+        groups = [(moving, closest_point_surface(V_target, F_target))]
+    else:
+        is_moving = np.zeros(n, bool)
+        is_moving[moving] = True
+        groups = [(v[is_moving[v]], closest_point_surface(V_target, F_target[t]))
+                  for v, t in targets if len(t)]
+    hold = None
+    if not len(markers):  # nothing pins a piece that finds no closest point
+        hold = np.zeros(len(X))
+        hold[moving] = PIECE_HOLD * scale
     solver: FixedSolver | None = None
     history, iterations = [], []
     solve_time = slowest = 0.0
     w_factored = 0.0  # the weight of the last factorised matrix
     t_loop = time.perf_counter()
-    schedule = settings.w_closest
+    schedule = settings.w_closest if schedule is None else schedule
+    start = X.copy()
     for it, w_c in enumerate(schedule):
         diagonal, rhs = None, b
         if w_c > 0:
-            diagonal, rhs, record = _closest_point_term(X[:n], F_source, b, moving, surface,
+            diagonal, rhs, record = _closest_point_term(X[:n], F_source, b, groups, scale=scale,
                                                         w_closest=w_c, settings=settings)
             history.append(record)
+        if hold is not None:
+            diagonal = hold if diagonal is None else diagonal + hold
+            rhs = rhs + hold[:, None] * start
         t_solve = time.perf_counter()
         lazily = (solver is not None and WARM_START_MIN_WEIGHT <= w_factored
                   and w_c <= WARM_START_RATIO * w_factored
@@ -543,11 +730,20 @@ def _refactored(
 
 
 def _closest_point_term(
-    V: np.ndarray, F: np.ndarray, b: np.ndarray, moving: np.ndarray,
-    surface: ClosestPointSurface, *, w_closest: float, settings: Settings,
+    V: np.ndarray, F: np.ndarray, b: np.ndarray,
+    groups: list[tuple[np.ndarray, ClosestPointSurface]], *, scale: float, w_closest: float,
+    settings: Settings,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """E_C at weight ``w_closest`` for the deformed source ``V``: each moving vertex pulled
-    to its closest valid point on the target (paper Eq. 13).
+    to its closest valid point on the target (paper Eq. 13), a group's vertices on its
+    surface only.
+
+    Parameters
+    ----------
+    groups : list of (vertices, ClosestPointSurface)
+        The moving vertices, in groups, with the surface each group looks on.
+    scale : float
+        ``1 / size**2`` of the target (E_C in units of its size).
 
     Returns
     -------
@@ -559,42 +755,29 @@ def _closest_point_term(
         The iteration's weight, the fraction of vertices with a valid closest point and
         their mean distance, in units of the target's size.
     """
-    scale = 1.0 / surface_size(surface.V, surface.F) ** 2  # E_C in units of the target's size
-    C, ok = closest_valid_points(
-        V[moving],
-        vertex_normals(V, F)[moving],
-        surface,
-        mode=settings.closest_point,
-        neighbours=settings.closest_point_neighbours,
-        min_cos=float(np.cos(np.radians(settings.max_normal_angle))),
-    )
-    weight = w_closest * scale * ok
+    normals = vertex_normals(V, F)
     diagonal = np.zeros(len(b))
-    diagonal[moving] = weight
     rhs = b.copy()
-    rhs[moving] += weight[:, None] * C
-    dist = np.linalg.norm(C - V[moving], axis=1)[ok]
+    oks, dists = [], []
+    for moving, surface in groups:  # one search per piece pair (one for a single surface)
+        C, ok = closest_valid_points(
+            V[moving],
+            normals[moving],
+            surface,
+            mode=settings.closest_point,
+            neighbours=settings.closest_point_neighbours,
+            min_cos=float(np.cos(np.radians(settings.max_normal_angle))),
+        )
+        weight = w_closest * scale * ok
+        diagonal[moving] = weight
+        rhs[moving] += weight[:, None] * C
+        oks.append(ok)
+        dists.append(np.linalg.norm(C - V[moving], axis=1)[ok])
+    ok = np.concatenate(oks) if oks else np.zeros(0, bool)
+    dist = np.concatenate(dists) if dists else np.zeros(0)
     record = {
         "w_closest": w_closest,
         "valid_fraction": float(ok.mean()) if len(ok) else 1.0,
         "mean_distance": float(dist.mean()) * np.sqrt(scale) if len(dist) else 0.0,
     }
     return diagonal, rhs, record
-
-
-def _check_markers_anchor(n: int, F: np.ndarray, markers: np.ndarray) -> None:
-    """Every connected part of the source needs a marker, or it floats (singular system)."""
-    count, labels = vertex_components(n, F)
-    in_faces = np.zeros(n, bool)
-    in_faces[F.ravel()] = True
-    has_marker = np.zeros(count, bool)
-    has_marker[labels[markers[:, 0]]] = True
-    orphan = np.unique(labels[in_faces][~has_marker[labels[in_faces]]])
-    if len(orphan):
-        part = labels == orphan[0]
-        example = int(np.flatnonzero(part & in_faces)[0])
-        raise MarkerError(
-            f"markers: {len(orphan)} of the source mesh's {len(np.unique(labels[in_faces]))} "
-            f"connected parts have no marker (e.g. the part with {int(part.sum())} vertices "
-            f"around vertex {example}); add at least one marker on every part"
-        )

@@ -102,6 +102,28 @@ POSE_BATCH = 16
 #: build (most of a transfer's peak memory), so a longer clip's page is no larger.
 PAGE_FRAMES = 200
 
+# Meshes of many pieces (deftransfer.pieces): a whole head's eyeballs, teeth, lashes.
+
+#: An unmarked source piece is carried by the similarity that best maps the marked
+#: surface near it: the surface's vertices within this many piece diameters (beyond
+#: the nearest one) of the piece's centroid. 1 takes in a tooth's gums and lips, an
+#: eyeball's socket and lids (the ICT head: 40 to 400 vertices a piece).
+PIECE_CARRY_RADIUS = 1.0
+#: Pieces paired by size and place (no name pairs them) are no counterparts when their
+#: cost ``|c_s - c_t| / sqrt(r_s r_t) + |log(r_s / r_t)|`` (centroids c, RMS sizes r,
+#: after the carry) is above this: 1.5 is a centroid 1.5 sizes away, or one piece 4.5
+#: times the other's size. The ICT head's remeshed teeth pair at 0.02 to 0.3.
+PIECE_MATCH_MAX_COST = 1.5
+#: A source piece that could swap its target piece with another's (or take an unpaired
+#: one) for at most this fraction more cost matches both "equally well": a warning names
+#: both and the one chosen. (The ICT head's lash strips lie stacked, 3 to 5 % apart.)
+PIECE_TIE = 0.05
+#: A piece fitted to its counterpart without markers is also pulled to where its fit
+#: started with this weight (in the units of ``w_closest``, so 1e-3 of the first step's
+#: 10 and 2e-6 of the last's 5000): nothing else pins a piece none of whose vertices
+#: finds a closest point.
+PIECE_HOLD = 1e-2
+
 # Marker checks (deftransfer.diagnostics). Distances are fractions of the target's
 # size (geometry.surface_size); the figures they were set from are in the README.
 
