@@ -395,6 +395,8 @@ def _cmd_correspond(args: argparse.Namespace) -> int:
           f"{c['target_triangles']} target triangles unmatched, {c['markers']} markers, "
           f"target = source x {c['similarity']}; {t['correspondence']:.2f} s; "
           f"{printable(report.out_dir / 'correspondence.npz')}")
+    if c.get("part_map"):
+        print("\n".join(f"parts: {line}" for line in c["part_map"].splitlines()))
     return 0
 
 

@@ -185,6 +185,42 @@ class PieceMap:
                          "target_vertices": int(n_t[j]), "how": "none"})
         return rows
 
+    def by_name(self) -> list[str]:
+        """The map in short, one line per source part name (its pieces together):
+        ``"M_Teeth (32) -> M_Teeth (32), by name+place"``, ``"hat -> none"``; then the
+        target parts no source piece pairs with."""
+        lines = []
+        seen: dict[str, list[int]] = {}
+        for i, n in enumerate(self.source_names):
+            seen.setdefault(n, []).append(i)
+        t_text = self.labels("target")
+
+        def counted(name: str, k: int) -> str:
+            return (name or "unnamed") + (f" ({k})" if k > 1 else "")
+
+        for n, members in seen.items():
+            at = np.flatnonzero(np.isin(self.pairs[:, 0], members))
+            if not len(at):
+                lines.append(f"{counted(n, len(members))} -> none")
+                continue
+            targets = np.unique(self.pairs[at, 1])
+            t_names = dict.fromkeys(self.target_names[j] for j in targets.tolist())
+            if len(targets) == 1 or "" in t_names:
+                where = ", ".join(t_text[j] for j in targets.tolist()[:4])
+                where += ", ..." if len(targets) > 4 else ""
+            else:
+                where = ", ".join(counted(t, sum(self.target_names[j] == t for j in targets))
+                                  for t in t_names)
+            how = ", ".join(dict.fromkeys(self.how[k] for k in at.tolist()))
+            missing = len(members) - len(np.unique(self.pairs[at, 0]))
+            lines.append(f"{counted(n, len(members))} -> {where}, by {how}"
+                         + (f" ({missing} without counterpart)" if missing else ""))
+        lone = np.setdiff1d(np.arange(len(self.target_names)), self.pairs[:, 1])
+        if len(lone):
+            lines.append("none -> " + ", ".join(t_text[j] for j in lone.tolist())
+                         + " (target parts without counterpart)")
+        return lines
+
     def summary(self) -> str:
         """One line: how many pieces paired, and how."""
         how = {h: self.how.count(h) for h in dict.fromkeys(self.how)}

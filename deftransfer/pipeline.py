@@ -234,13 +234,17 @@ def run_correspond(
             V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F,
             markers=M, settings=settings, progress=lambda done, total, msg: bar.update(),
             names=(str(source.path or "source"), str(target.path or "target")),
+            parts_source=source.parts, parts_target=target.parts,
         )
     report.timings.update(corr.timings)
+    piece_notes = corr.pieces.warnings if corr.pieces is not None else ()
+    for message in piece_notes:
+        warnings.warn(f"parts: {message}", DeftransferWarning, stacklevel=2)
     with _timed(report, "checks"):
         fit, after, marker_fit = _fit_checks(corr, source=source, target=target, where=where,
                                              target_distance=html)
         report.notes += _warn_findings(after, strict, where)
-    report.counts.update(warnings=sum(not f.note for f in findings + after),
+    report.counts.update(warnings=sum(not f.note for f in findings + after) + len(piece_notes),
                          **_correspondence_counts(corr))
     report.notes += _rotation_notes(corr.stats["rotation"], corr.similarity, where)
     report.notes += slow_factorisation_notes(corr.timings["slowest_factorisation"],
@@ -249,6 +253,7 @@ def run_correspond(
         out_dir / CORRESPONDENCE_NAME, source=source, target=target, pairs=corr.pairs,
         markers=corr.markers, V_source_deformed=corr.V_source_deformed,
         settings=corr.settings.to_dict(), stats=corr.stats, similarity=corr.similarity,
+        pieces=corr.pieces,
     )
     data = correspondence_bytes(stored)
     with _staging(shared, inputs, report) as stage:
@@ -306,6 +311,9 @@ def _correspondence_counts(corr: Correspondence) -> dict[str, float | str]:
         "target_triangles": corr.stats["target_triangles"],
         "markers": len(corr.markers),
         "similarity": corr.stats["rotation"]["summary"],
+        "part_map": ("" if corr.pieces is None or len(corr.pieces.pairs) == 1
+                     and len(corr.pieces.source_names) == 1
+                     else corr.pieces.summary() + "\n" + "\n".join(corr.pieces.by_name())),
     }
 
 

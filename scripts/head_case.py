@@ -15,8 +15,9 @@ identity is
   32 teeth, 4 eyeball parts and 12 lash strips stay separate pieces; the truth of
   a midpoint is the mean of its edge's two truths (barycentric, exact: the model
   is linear);
-* another size and frame: scaled 1.25, turned to Z-up (90 degrees about x), then
-  20 degrees about z, and moved (:data:`PLACEMENT`).
+* another size and frame: scaled 1.25, turned to Z-up (90 degrees about x) and
+  moved (:data:`PLACEMENT`; axis-aligned, as heads are modelled, so the default
+  ``rotation: auto`` keeps the markers' fit's nearest axis turn, the right one).
 
 Besides the model's 12 expressions there is a look shape, :data:`LOOK`: the left
 eyeball (sclera and iris) turned rigidly by 15 degrees about its centre (the
@@ -68,9 +69,9 @@ LOOK_ROTATION = Rotation.from_euler("y", 15, degrees=True).as_matrix()
 LOOK_PARTS = ("M_ScleraLeft", "M_IrisLeft")
 #: The other identity: coefficients of identity008..011 (one unit each in the files).
 IDENTITY = {"identity008": 3.0, "identity009": -2.5, "identity010": 2.5, "identity011": 2.0}
-#: Where the other head stands: scale 1.25, Z-up (90 deg about x), 20 deg about z, moved.
+#: Where the other head stands: scale 1.25, Z-up (90 deg about x), moved.
 PLACEMENT = Similarity(
-    1.25, Rotation.from_euler("xz", [90, 20], degrees=True).as_matrix(), [4.0, -12.0, 30.0]
+    1.25, Rotation.from_euler("x", 90, degrees=True).as_matrix(), [4.0, -12.0, 30.0]
 )
 
 

@@ -68,9 +68,10 @@ def _size(n: int) -> str:
 _CHUNK = 1 << 24
 
 
-def npz_arrays(fh: BinaryIO, names: Sequence[str], *, limit: int) -> dict[str, np.ndarray]:
-    """The arrays ``names`` of the ``.npz`` archive open in ``fh``, decompressing at most
-    ``limit`` bytes in all.
+def npz_arrays(fh: BinaryIO, names: Sequence[str], *, limit: int,
+               optional: Sequence[str] = ()) -> dict[str, np.ndarray]:
+    """The arrays ``names`` of the ``.npz`` archive open in ``fh``, and those of
+    ``optional`` that it has, decompressing at most ``limit`` bytes in all.
 
     Each member's decompressed size, as its zip entry declares it and as its ``.npy``
     header implies it (shape x item size), is checked against what is left of ``limit``
@@ -87,7 +88,8 @@ def npz_arrays(fh: BinaryIO, names: Sequence[str], *, limit: int) -> dict[str, n
     out = {}
     left = limit
     with zipfile.ZipFile(fh) as zf:
-        for name in names:
+        present = {n for n in optional if f"{n}.npy" in zf.namelist()}
+        for name in [*names, *(n for n in optional if n in present)]:
             info = _member_info(zf, name, left, limit)
             with zf.open(info) as member:
                 shape, fortran, dtype, nbytes = _member_header(member, name, left, limit,
