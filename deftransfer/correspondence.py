@@ -394,11 +394,15 @@ def correspond(
     marked[src.labels[markers[:, 0]][src.labels[markers[:, 0]] >= 0]] = True
     single = src.count == 1 and tgt.count == 1
     targets = None if single else _closest_targets(src, tgt, by_markers, marked, Ft)
+    # Lengths are in units of the marked surface's counterpart (the whole target for one
+    # surface): a part the target has and the source lacks (a hat) changes nothing else.
+    size = surface_size(V_target, Ft if single else Ft[np.unique(np.concatenate(
+        [t for _, t in targets]))])
     on_marked = marked[src.of_triangle[keep_s]]
     V_deformed, history, timings = deformed_source(
         V_source=V_aligned, F_source=Fs[on_marked], V_target=V_target, F_target=Ft,
         markers=markers[src.labels[markers[:, 0]] >= 0], settings=settings, progress=progress,
-        warm_start=warm_start, targets=targets,
+        warm_start=warm_start, targets=targets, size=size,
     )
     if single:
         pieces = single_piece_map(src, tgt)
@@ -406,13 +410,13 @@ def correspond(
         V_deformed, pieces, fit_history = _fitted_pieces(
             V_aligned=V_aligned, V_deformed=V_deformed, F_source=F_source, keep_s=keep_s,
             V_target=V_target, F_target=F_target, keep_t=keep_t, src=src, tgt=tgt,
-            markers=markers, marked=marked, settings=settings,
+            markers=markers, marked=marked, settings=settings, size=size,
         )
         history = history + fit_history
     t_match = time.perf_counter()
     pairs = _piece_triangle_pairs(pieces, V_deformed=V_deformed, F_source=F_source,
                                   keep_s=keep_s, src=src, V_target=V_target, F_target=F_target,
-                                  keep_t=keep_t, tgt=tgt, settings=settings)
+                                  keep_t=keep_t, tgt=tgt, settings=settings, size=size)
     timings.update(deformation=t_match - t0, matching=time.perf_counter() - t_match)
     stats = {
         "iterations": history,
@@ -462,7 +466,7 @@ def _fitted_pieces(
     *, V_aligned: np.ndarray, V_deformed: np.ndarray, F_source: np.ndarray,
     keep_s: np.ndarray, V_target: np.ndarray, F_target: np.ndarray, keep_t: np.ndarray,
     src: MeshPieces, tgt: MeshPieces, markers: np.ndarray, marked: np.ndarray,
-    settings: Settings,
+    settings: Settings, size: float,
 ) -> tuple[np.ndarray, PieceMap, list[dict]]:
     """The unmarked source pieces carried, paired and fitted to their counterparts
     (see :func:`correspond`'s Notes): the deformed source, the piece map, and the
@@ -492,7 +496,7 @@ def _fitted_pieces(
     V_fit, history, _ = deformed_source(
         V_source=V, F_source=Fs[on_fitted], V_target=V_target, F_target=Ft,
         markers=np.zeros((0, 2), np.int64), settings=settings, targets=targets,
-        schedule=schedule, warm_start=False,
+        schedule=schedule, warm_start=False, size=size,
     )
     moved = np.concatenate([t[0] for t in targets])
     V[moved] = V_fit[moved]
@@ -504,14 +508,14 @@ def _fitted_pieces(
 def _piece_triangle_pairs(
     pieces: PieceMap, *, V_deformed: np.ndarray, F_source: np.ndarray, keep_s: np.ndarray,
     src: MeshPieces, V_target: np.ndarray, F_target: np.ndarray, keep_t: np.ndarray,
-    tgt: MeshPieces, settings: Settings,
+    tgt: MeshPieces, settings: Settings, size: float,
 ) -> np.ndarray:
     """The triangle pairs, matched within each group of paired pieces (source pieces
     that share a counterpart are matched together), as indices into the full meshes."""
     from scipy.sparse.csgraph import connected_components
 
     match = {
-        "max_distance": settings.match_max_distance * surface_size(V_target, F_target[keep_t]),
+        "max_distance": settings.match_max_distance * size,
         "min_cos": float(np.cos(np.radians(settings.max_normal_angle))),
     }
     p_s, p_t = len(pieces.source_names), len(pieces.target_names)
@@ -579,6 +583,7 @@ def deformed_source(
     warm_start: bool | None = None,
     targets: list[tuple[np.ndarray, np.ndarray]] | None = None,
     schedule: tuple[float, ...] | None = None,
+    size: float | None = None,
 ) -> tuple[np.ndarray, list[dict], dict]:
     """The source deformed into the target's shape: progressive closest points (paper Sec. 5).
 
@@ -606,6 +611,9 @@ def deformed_source(
         (pieces fitted alone) it must start above 0, and a weak pull
         (:data:`~deftransfer.settings.PIECE_HOLD`) to the start keeps a piece that
         finds no closest point where it is.
+    size : float, optional
+        The length E_C's weights are in units of; default: the target's size
+        (:func:`~deftransfer.geometry.surface_size`).
 
     Returns
     -------
@@ -630,7 +638,8 @@ def deformed_source(
     n = len(V_source)
     Q, b = correspondence_energy(V_source, F_source, settings)
     active, moving, values, X = _deformation_unknowns(V_source, F_source, V_target, markers)
-    scale = 1.0 / surface_size(V_target, F_target) ** 2  # E_C in units of the target's size
+    size = surface_size(V_target, F_target) if size is None else size
+    scale = 1.0 / size**2  # E_C in units of the target's size
     if targets is None:
         groups = [(moving, closest_point_surface(V_target, F_target))]
     else:

@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import ROOT, bend, cylinder, icosphere, needs_data, sphere_to_ellipsoid
+from conftest import ROOT, bend, icosphere, needs_data, sphere_to_ellipsoid
 
 from deftransfer import Settings, correspond, correspondence
 from deftransfer.correspondence import (
@@ -8,7 +8,7 @@ from deftransfer.correspondence import (
     closest_valid_points,
     match_triangles,
 )
-from deftransfer.errors import MarkerError, MeshError
+from deftransfer.errors import MeshError
 from deftransfer.geometry import (
     bbox_diagonal,
     closest_points_on_triangles,
@@ -109,16 +109,6 @@ def test_changing_the_units_of_every_input_scales_the_correspondence(rng, units,
     for got, expected in zip(corr_u.stats["iterations"], corr.stats["iterations"], strict=True):
         assert got["valid_fraction"] == expected["valid_fraction"]
         assert got["mean_distance"] == pytest.approx(expected["mean_distance"], rel=1e-9)
-
-
-def test_every_source_part_needs_a_marker():
-    V1, F1 = icosphere(1)
-    V2, F2 = cylinder()
-    V = np.vstack([V1, V2 + 4])
-    F = np.vstack([F1, F2 + len(V1)])
-    with pytest.raises(MarkerError, match=r"1 of the source mesh's 2 connected parts have no "
-                       r"marker .*add at least one marker on every part"):
-        correspond(V_source=V, F_source=F, V_target=V, F_target=F, markers=[[0, 0]])
 
 
 @pytest.mark.parametrize("role", ["source", "target"])

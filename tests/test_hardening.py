@@ -194,12 +194,6 @@ def failing_run(inputs: Path, tmp: Path, kind: str) -> list:
         return ["correspond", src, tgt, put(tmp / "m.yml", "markers: ['0:0', '1:1'\n")]
     if kind == "marker-out-of-range":
         return ["correspond", src, tgt, put(tmp / "m.yml", "markers: ['0:0', '1:1', '900:2']\n")]
-    if kind == "part-without-marker":
-        V, F = icosphere(1)
-        V2, F2 = np.vstack([V, V + [4, 0, 0]]), np.vstack([F, F + len(V)])
-        return ["correspond", write_obj_text(tmp / "src2.obj", V2, F2),
-                write_obj_text(tmp / "tgt2.obj", V2 * [1, 1.2, 1], F2),
-                put(tmp / "one-part.yml", "markers: ['0:0', '1:1', '2:2']\n")]
     if kind == "second-pose-of-another-mesh":
         # p1 comes first and is fine: its result must not be written (nor replace p1.obj).
         return ["transfer", "--poses", inputs / "p1.obj",
@@ -228,9 +222,6 @@ CLI_FAILURES = [
     ("marker-yaml", r"m\.yml: not valid YAML \(line 2\)"),
     ("marker-out-of-range", r"m\.yml: markers\[2\]: source vertex 900 is out of range \(the "
      r"source mesh has 162 vertices; indices are 0-based\)"),
-    ("part-without-marker", r"markers: 1 of the source mesh's 2 connected parts have no marker "
-     r"\(e\.g\. the part with 42 vertices around vertex 42\); add at least one marker on every "
-     r"part"),
     ("second-pose-of-another-mesh", r"fewer\.obj: has 42 vertices, the source reference "
      r"\(src\.obj\) has 162; a pose must be the reference mesh re-posed"),
     ("truncated-correspondence", r"truncated\.npz: not a readable correspondence file .*; it "

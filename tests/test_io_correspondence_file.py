@@ -46,6 +46,58 @@ def test_written_file_loads_back_the_same(tmp_path, sphere):
         np.testing.assert_array_equal(loaded.layout[name], value)
 
 
+def two_spheres(folder, V, F):
+    """A correspondence of two spheres with two spheres (a piece map of two pairs)."""
+    from deftransfer.pieces import PieceMap
+
+    V2, F2 = np.vstack([V, V + 3]), np.vstack([F, F + len(V)])
+    labels = np.repeat([0, 1], len(V))
+    pieces = PieceMap(source_labels=labels, target_labels=labels, source_names=("a", "b"),
+                      target_names=("a", "b"), pairs=np.array([[0, 0], [1, 1]]),
+                      how=("markers", "name"), marked=np.array([True, False]),
+                      warnings=("a note",))
+    source = read_obj(write_obj_text(folder / "s2.obj", V2, F2))
+    target = read_obj(write_obj_text(folder / "t2.obj", 2 * V2, F2))
+    return stored_correspondence(
+        folder / "c2.npz", source=source, target=target,
+        pairs=np.stack([np.arange(len(F2))] * 2, 1), markers=np.array([[0, 0], [5, 5]]),
+        V_source_deformed=2 * V2, settings={"solver": "splu"}, stats={"pairs": len(F2)},
+        similarity=Similarity(2.0, np.eye(3), [0, 0, 0]), pieces=pieces,
+    )
+
+
+def test_the_piece_map_loads_back_the_same(tmp_path, sphere):
+    written = two_spheres(tmp_path, *sphere)
+    written.path.write_bytes(correspondence_bytes(written))
+    loaded = load_correspondence(written.path).pieces
+    for name in ("source_labels", "target_labels", "pairs", "marked"):
+        np.testing.assert_array_equal(getattr(loaded, name), getattr(written.pieces, name))
+    assert (loaded.source_names, loaded.target_names, loaded.how, loaded.warnings) == (
+        ("a", "b"), ("a", "b"), ("markers", "name"), ("a note",))
+    # One surface on both sides stores no map.
+    one = stored(tmp_path, *sphere)
+    assert one.pieces is None and "pieces" not in one.meta
+
+
+def test_a_format_2_file_is_still_read(tmp_path, good):
+    path = edited(good, tmp_path / "v2.npz", format_version=2)
+    loaded = load_correspondence(path)
+    assert loaded.meta["format_version"] == 2 and loaded.pieces is None
+
+
+def test_an_inconsistent_piece_map_is_refused(tmp_path, sphere):
+    written = two_spheres(tmp_path, *sphere)
+    data = correspondence_bytes(written)
+    written.path.write_bytes(data)
+    with np.load(written.path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["piece_pairs"] = np.array([[0, 0], [1, 7]])
+    written.path.write_bytes(npz_bytes(**arrays))
+    with pytest.raises(CorrespondenceError, match=r"c2\.npz: its piece map is inconsistent; the "
+                       r"file is damaged: run deftransfer correspond again"):
+        load_correspondence(written.path)
+
+
 @pytest.fixture(scope="module", autouse=True)
 def quick_gc():
     """The tests' gc.collect() goes through what was made since this module started only:
@@ -122,7 +174,7 @@ BAD_CORRESPONDENCES = [
     pytest.param("empty", r"empty\.npz: not a readable correspondence file", id="empty"),
     pytest.param("text", r"text\.npz: not a readable correspondence file", id="text"),
     pytest.param("other-version", r"other-version\.npz: written by deftransfer 9\.9 in format "
-                 r"99; this version reads format 2: run deftransfer correspond again",
+                 r"99; this version reads formats 2, 3: run deftransfer correspond again",
                  id="other-version"),
     pytest.param("not-ours", r"not-ours\.npz: not a deftransfer correspondence file",
                  id="not-ours"),
