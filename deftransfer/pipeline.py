@@ -927,6 +927,7 @@ def _stage_correspondence_page(stage: Staging, out_dir: Path, stored: StoredCorr
         or stored.similarity.summary(),
         target_distance=None if fit is None else fit.target_distance, worst_markers=worst,
         frame=stored.similarity.rotation,
+        part_map=stored.pieces.by_name() if stored.pieces is not None else (),
     )
     stage.add(out_dir / "correspondence.html", html.encode())
 

@@ -172,8 +172,8 @@ def test_the_cli_takes_a_whole_head_with_face_markers_only(heads, tmp_path, caps
     tgt = with_materials(tmp_path / "tgt.obj", Vt, Ft, pt)
     markers = tmp_path / "m.yml"
     markers.write_text("markers:\n" + "".join(f'  - "{i}:{i}"\n' for i in range(10)))
-    code, out, err = run_cli(["correspond", src, tgt, markers, "--out", tmp_path / "out",
-                              "--no-html"], capsys)
+    code, out, err = run_cli(["correspond", src, tgt, markers, "--out", tmp_path / "out"],
+                             capsys)
     assert code == 0, err
     assert "parts: 5 source pieces -> 5 target pieces: 1 by markers, 1 by name, 3 by " \
            "name+place\nparts: face -> face, by markers\nparts: eye -> eye, by name\n" \
@@ -183,6 +183,9 @@ def test_the_cli_takes_a_whole_head_with_face_markers_only(heads, tmp_path, caps
     stored = load_correspondence(tmp_path / "out" / "correspondence.npz")
     assert {tuple(p) for p in stored.pieces.pairs.tolist()} == EXPECTED
     assert stored.pieces.target_names == ("face", "tooth", "tooth", "tooth", "eye")
+    page = (tmp_path / "out" / "correspondence.html").read_text(encoding="utf-8")
+    assert ("part map (source → target)\\u003cbr\\u003eface → face, by markers\\u003cbr\\u003e"
+            "eye → eye, by name\\u003cbr\\u003etooth (3) → tooth (3), by name+place") in page
 
 
 # ---------------------------------------------------------------------------------------

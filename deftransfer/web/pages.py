@@ -73,6 +73,7 @@ def correspondence_html(
     target_distance: np.ndarray | None = None,
     worst_markers: Sequence[tuple[int, int, int, float]] | None = None,
     frame: np.ndarray | None = None,
+    part_map: Sequence[str] = (),
 ) -> str:
     """A page showing the triangle correspondence between source and target.
 
@@ -116,6 +117,9 @@ def correspondence_html(
         meshes (in the target's frame) are drawn turned back by it, so the page looks at the
         target from the source's front (a Z-up target is not seen from below);
         hovering shows their true coordinates.
+    part_map : sequence of str
+        The part map of meshes of several pieces, a line per source part
+        (:meth:`deftransfer.pieces.PieceMap.by_name`), listed at the scene's top left.
 
     Returns
     -------
@@ -174,6 +178,14 @@ def correspondence_html(
     }]
     layout["annotations"] = [_correspondence_note(unmatched, len(markers), unmatched_color,
                                                   worst_markers)]
+    if part_map:
+        layout["annotations"].append({
+            "xref": "paper", "yref": "paper", "x": 0.0, "y": 1.0, "xanchor": "left",
+            "yanchor": "top", "align": "left", "showarrow": False, "font": {"size": 11},
+            "bgcolor": "rgba(255,255,255,0.85)",
+            "text": "part map (source → target)<br>" + "<br>".join(
+                escape(line.replace(" -> ", " → ")) for line in part_map),
+        })
     return _page("correspondence", title, data, layout)
 
 
@@ -301,6 +313,9 @@ def pose_html(
         target-frame meshes are drawn turned back by it, so the page looks at the
         target from the source's front (a Z-up target is not seen from below);
         hovering shows their true coordinates.
+    part_map : sequence of str
+        The part map of meshes of several pieces, a line per source part
+        (:meth:`deftransfer.pieces.PieceMap.by_name`), listed at the scene's top left.
 
     Returns
     -------
