@@ -128,13 +128,25 @@ class ClosestPointSurface:
     tree: object  # cKDTree of the vertices
     centroid_tree: object  # cKDTree of the triangle centroids
     radii: np.ndarray  # distance from each centroid to its farthest corner
+    #: Per triangle (and vertex) the group a query point must belong to, to find its
+    #: closest point there (pieces paired with pieces); None: any point anywhere.
+    groups: np.ndarray | None = None
+    vertex_groups: np.ndarray | None = None
 
 
-def closest_point_surface(V: np.ndarray, F: np.ndarray) -> ClosestPointSurface:
-    """The target (its valid triangles ``F``) made ready for :func:`closest_valid_points`."""
+def closest_point_surface(
+    V: np.ndarray, F: np.ndarray, groups: np.ndarray | None = None
+) -> ClosestPointSurface:
+    """The target (its valid triangles ``F``) made ready for :func:`closest_valid_points`;
+    ``groups`` (m,) int: each triangle's group (see :func:`closest_valid_points`)."""
     from scipy.spatial import cKDTree  # here: the transfer step never needs it (0.1 s import)
 
     centroids = triangle_centroids(V, F)
+    vertex_groups = None
+    if groups is not None:
+        groups = np.asarray(groups, np.int64)
+        vertex_groups = np.full(len(V), -2, np.int64)  # -2: in no triangle, no group
+        vertex_groups[F.ravel()] = np.repeat(groups, 3)
     return ClosestPointSurface(
         V=V,
         F=F,
@@ -143,6 +155,8 @@ def closest_point_surface(V: np.ndarray, F: np.ndarray) -> ClosestPointSurface:
         tree=cKDTree(V, **_TREE),
         centroid_tree=cKDTree(centroids, **_TREE),
         radii=np.linalg.norm(V[F] - centroids[:, None, :], axis=2).max(axis=1),
+        groups=groups,
+        vertex_groups=vertex_groups,
     )
 
 
@@ -154,6 +168,7 @@ def closest_valid_points(
     mode: str = "surface",
     neighbours: int = Settings.closest_point_neighbours,
     min_cos: float = 0.0,
+    groups: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Closest points on the target with a compatible normal, for points ``P``.
 
@@ -169,6 +184,10 @@ def closest_valid_points(
         cost). "vertex": the nearest compatible target vertex (the original).
     min_cos : float
         A candidate is valid if ``dot(normal, N) > min_cos``.
+    groups : (k,) int array, optional
+        Each point's group: a candidate is valid only in the same group (the
+        surface's ``groups``), so a tooth's points find their closest points on its
+        counterpart only. Needs a surface made with groups.
 
     Returns
     -------
@@ -183,6 +202,8 @@ def closest_valid_points(
         nearest = nearest.reshape(len(P), k)
         cos = np.einsum("ikj,ij->ik", surface.vertex_normals[nearest], N)
         good = cos > min_cos
+        if groups is not None:
+            good &= surface.vertex_groups[nearest] == groups[:, None]
         first = np.argmax(good, axis=1)
         ok = good[np.arange(len(P)), first]
         C = np.where(ok[:, None], surface.V[nearest[np.arange(len(P)), first]], P)
@@ -195,6 +216,8 @@ def closest_valid_points(
     dist, faces = surface.centroid_tree.query(P, k=k, workers=_workers(len(P)))
     dist, faces = dist.reshape(len(P), k), faces.reshape(len(P), k)
     good = np.einsum("ikj,ij->ik", surface.normals[faces], N) > min_cos
+    if groups is not None:
+        good &= surface.groups[faces] == groups[:, None]
     rows = np.arange(len(P))
     first = np.argmax(good, axis=1)
     ok = good[rows, first]
@@ -219,7 +242,8 @@ def closest_valid_points(
     lost = np.flatnonzero(~ok)
     if len(lost) and k < min(len(surface.F), _MAX_CANDIDATES):
         C[lost], ok[lost] = closest_valid_points(
-            P[lost], N[lost], surface, mode=mode, neighbours=4 * k, min_cos=min_cos
+            P[lost], N[lost], surface, mode=mode, neighbours=4 * k, min_cos=min_cos,
+            groups=None if groups is None else groups[lost],
         )
     return C, ok
 
@@ -393,16 +417,15 @@ def correspond(
     marked = np.zeros(src.count, bool)
     marked[src.labels[markers[:, 0]][src.labels[markers[:, 0]] >= 0]] = True
     single = src.count == 1 and tgt.count == 1
-    targets = None if single else _closest_targets(src, tgt, by_markers, marked, Ft)
+    groups = None if single else paired_groups(src, tgt, by_markers, Ft)
     # Lengths are in units of the marked surface's counterpart (the whole target for one
     # surface): a part the target has and the source lacks (a hat) changes nothing else.
-    size = surface_size(V_target, Ft if single else Ft[np.unique(np.concatenate(
-        [t for _, t in targets]))])
+    size = surface_size(V_target, Ft if single else Ft[groups[1] >= 0])
     on_marked = marked[src.of_triangle[keep_s]]
     V_deformed, history, timings = deformed_source(
         V_source=V_aligned, F_source=Fs[on_marked], V_target=V_target, F_target=Ft,
         markers=markers[src.labels[markers[:, 0]] >= 0], settings=settings, progress=progress,
-        warm_start=warm_start, targets=targets, size=size,
+        warm_start=warm_start, groups=groups, size=size,
     )
     if single:
         pieces = single_piece_map(src, tgt)
@@ -448,18 +471,24 @@ def _checked_parts(parts: Parts | None, F: np.ndarray) -> Parts | None:
     return parts
 
 
-def _closest_targets(src: MeshPieces, tgt: MeshPieces, by_markers: np.ndarray,
-                     marked: np.ndarray, Ft: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per marked source piece, its vertices and the kept target triangles (indices into
-    ``Ft``) its closest points may lie on: those of the pieces its markers land on (all,
-    for a piece whose markers land on no target triangle)."""
-    t_of = tgt.labels[Ft[:, 0]]
-    out = []
-    for p in np.flatnonzero(marked).tolist():  # one entry per marked piece
-        on = by_markers[by_markers[:, 0] == p, 1]
-        tri = np.flatnonzero(np.isin(t_of, on)) if len(on) else np.arange(len(Ft))
-        out.append((np.flatnonzero(src.labels == p), tri))
-    return out
+def paired_groups(src: MeshPieces, tgt: MeshPieces, pairs: np.ndarray, Ft: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Groups of paired pieces (the connected sets of the piece pairs ``pairs``): each
+    source vertex's and each target triangle's (of ``Ft``) group, -1 for pieces no pair
+    joins. A source vertex finds its closest points in its group only."""
+    from scipy.sparse.csgraph import connected_components
+
+    p_s = src.count
+    n = p_s + tgt.count
+    graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], p_s + pairs[:, 1])), shape=(n, n))
+    _, group = connected_components(graph, directed=False)
+    paired = np.zeros(n, bool)
+    paired[pairs[:, 0]] = True
+    paired[p_s + pairs[:, 1]] = True
+    group = np.where(paired, group, -1)
+    vertex = np.where(src.labels >= 0, group[np.maximum(src.labels, 0)], -1)
+    triangle = group[p_s + tgt.labels[Ft[:, 0]]]
+    return vertex, triangle
 
 
 def _fitted_pieces(
@@ -485,20 +514,18 @@ def _fitted_pieces(
     # Each piece scaled and moved onto its counterpart (centroid and size), then fitted.
     cs, rs = piece_shapes(V, F_source, src.of_triangle, src.count)
     ct, rt = piece_shapes(V_target, F_target, tgt.of_triangle, tgt.count)
-    t_of = tgt.labels[Ft[:, 0]]
-    targets = []
     for p, q in fitted.tolist():  # one per piece pair
-        at = np.flatnonzero(src.labels == p)
+        at = src.labels == p
         V[at] = ct[q] + (rt[q] / rs[p]) * (V[at] - cs[p])
-        targets.append((at, np.flatnonzero(t_of == q)))
     on_fitted = np.isin(src.of_triangle[keep_s], fitted[:, 0])
     schedule = tuple(w for w in settings.w_closest if w > 0)
     V_fit, history, _ = deformed_source(
         V_source=V, F_source=Fs[on_fitted], V_target=V_target, F_target=Ft,
-        markers=np.zeros((0, 2), np.int64), settings=settings, targets=targets,
-        schedule=schedule, warm_start=False, size=size,
+        markers=np.zeros((0, 2), np.int64), settings=settings,
+        groups=paired_groups(src, tgt, fitted, Ft), schedule=schedule, warm_start=False,
+        size=size,
     )
-    moved = np.concatenate([t[0] for t in targets])
+    moved = np.isin(src.labels, fitted[:, 0])
     V[moved] = V_fit[moved]
     for record in history:
         record["pieces"] = True
@@ -512,22 +539,15 @@ def _piece_triangle_pairs(
 ) -> np.ndarray:
     """The triangle pairs, matched within each group of paired pieces (source pieces
     that share a counterpart are matched together), as indices into the full meshes."""
-    from scipy.sparse.csgraph import connected_components
-
     match = {
         "max_distance": settings.match_max_distance * size,
         "min_cos": float(np.cos(np.radians(settings.max_normal_angle))),
     }
-    p_s, p_t = len(pieces.source_names), len(pieces.target_names)
     if len(pieces.pairs) == 0:
         return np.zeros((0, 2), np.int64)
-    graph = sp.coo_matrix((np.ones(len(pieces.pairs)),
-                           (pieces.pairs[:, 0], p_s + pieces.pairs[:, 1])),
-                          shape=(p_s + p_t, p_s + p_t))
-    _, group = connected_components(graph, directed=False)
-    s_group = group[src.of_triangle[keep_s]]
-    t_group = group[p_s + tgt.of_triangle[keep_t]]
-    paired = np.unique(group[pieces.pairs[:, 0]])
+    vertex_group, t_group = paired_groups(src, tgt, pieces.pairs, F_target[keep_t])
+    s_group = vertex_group[F_source[keep_s, 0]]
+    paired = np.unique(t_group[t_group >= 0])
     out = []
     for g in paired.tolist():  # one matching per group of pieces
         s_tri, t_tri = keep_s[s_group == g], keep_t[t_group == g]
@@ -581,7 +601,7 @@ def deformed_source(
     settings: Settings,
     progress: Progress | None = None,
     warm_start: bool | None = None,
-    targets: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    groups: tuple[np.ndarray, np.ndarray] | None = None,
     schedule: tuple[float, ...] | None = None,
     size: float | None = None,
 ) -> tuple[np.ndarray, list[dict], dict]:
@@ -602,10 +622,10 @@ def deformed_source(
         Default: where the backend is one of
         :data:`~deftransfer.settings.WARM_START_BACKENDS` and the system has at least
         :data:`~deftransfer.settings.WARM_START_MIN_SIZE` unknowns.
-    targets : list of (vertices, triangles) int arrays, optional
-        Where closest points may lie: each entry's source vertices look only on the
-        target triangles (indices into ``F_target``) of its entry; default: every
-        vertex on the whole target. Vertices of no entry are not pulled.
+    groups : ((n,), (len(F_target),)) int arrays, optional
+        Where closest points may lie: each source vertex's group and each target
+        triangle's (:func:`paired_groups`); a vertex looks only on its group's
+        triangles, one of group -1 is not pulled. Default: everywhere.
     schedule : tuple of float, optional
         The closest-point weights, default ``settings.w_closest``. Without markers
         (pieces fitted alone) it must start above 0, and a weak pull
@@ -640,13 +660,13 @@ def deformed_source(
     active, moving, values, X = _deformation_unknowns(V_source, F_source, V_target, markers)
     size = surface_size(V_target, F_target) if size is None else size
     scale = 1.0 / size**2  # E_C in units of the target's size
-    if targets is None:
-        groups = [(moving, closest_point_surface(V_target, F_target))]
+    if groups is None:
+        surface = closest_point_surface(V_target, F_target)
+        pulled, pulled_groups = moving, None
     else:
-        is_moving = np.zeros(n, bool)
-        is_moving[moving] = True
-        groups = [(v[is_moving[v]], closest_point_surface(V_target, F_target[t]))
-                  for v, t in targets if len(t)]
+        surface = closest_point_surface(V_target, F_target, groups[1])
+        pulled = moving[groups[0][moving] >= 0]
+        pulled_groups = groups[0][pulled]
     hold = None
     if not len(markers):  # nothing pins a piece that finds no closest point
         hold = np.zeros(len(X))
@@ -661,8 +681,9 @@ def deformed_source(
     for it, w_c in enumerate(schedule):
         diagonal, rhs = None, b
         if w_c > 0:
-            diagonal, rhs, record = _closest_point_term(X[:n], F_source, b, groups, scale=scale,
-                                                        w_closest=w_c, settings=settings)
+            diagonal, rhs, record = _closest_point_term(
+                X[:n], F_source, b, pulled, surface, groups=pulled_groups, scale=scale,
+                w_closest=w_c, settings=settings)
             history.append(record)
         if hold is not None:
             diagonal = hold if diagonal is None else diagonal + hold
@@ -739,18 +760,16 @@ def _refactored(
 
 
 def _closest_point_term(
-    V: np.ndarray, F: np.ndarray, b: np.ndarray,
-    groups: list[tuple[np.ndarray, ClosestPointSurface]], *, scale: float, w_closest: float,
-    settings: Settings,
+    V: np.ndarray, F: np.ndarray, b: np.ndarray, moving: np.ndarray,
+    surface: ClosestPointSurface, *, groups: np.ndarray | None, scale: float,
+    w_closest: float, settings: Settings,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """E_C at weight ``w_closest`` for the deformed source ``V``: each moving vertex pulled
-    to its closest valid point on the target (paper Eq. 13), a group's vertices on its
-    surface only.
+    to its closest valid point on the target (paper Eq. 13), in its group (``groups``,
+    per moving vertex) where there are groups.
 
     Parameters
     ----------
-    groups : list of (vertices, ClosestPointSurface)
-        The moving vertices, in groups, with the surface each group looks on.
     scale : float
         ``1 / size**2`` of the target (E_C in units of its size).
 
@@ -764,26 +783,21 @@ def _closest_point_term(
         The iteration's weight, the fraction of vertices with a valid closest point and
         their mean distance, in units of the target's size.
     """
-    normals = vertex_normals(V, F)
+    C, ok = closest_valid_points(
+        V[moving],
+        vertex_normals(V, F)[moving],
+        surface,
+        mode=settings.closest_point,
+        neighbours=settings.closest_point_neighbours,
+        min_cos=float(np.cos(np.radians(settings.max_normal_angle))),
+        groups=groups,
+    )
+    weight = w_closest * scale * ok
     diagonal = np.zeros(len(b))
+    diagonal[moving] = weight
     rhs = b.copy()
-    oks, dists = [], []
-    for moving, surface in groups:  # one search per piece pair (one for a single surface)
-        C, ok = closest_valid_points(
-            V[moving],
-            normals[moving],
-            surface,
-            mode=settings.closest_point,
-            neighbours=settings.closest_point_neighbours,
-            min_cos=float(np.cos(np.radians(settings.max_normal_angle))),
-        )
-        weight = w_closest * scale * ok
-        diagonal[moving] = weight
-        rhs[moving] += weight[:, None] * C
-        oks.append(ok)
-        dists.append(np.linalg.norm(C - V[moving], axis=1)[ok])
-    ok = np.concatenate(oks) if oks else np.zeros(0, bool)
-    dist = np.concatenate(dists) if dists else np.zeros(0)
+    rhs[moving] += weight[:, None] * C
+    dist = np.linalg.norm(C - V[moving], axis=1)[ok]
     record = {
         "w_closest": w_closest,
         "valid_fraction": float(ok.mean()) if len(ok) else 1.0,
