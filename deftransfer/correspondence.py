@@ -41,6 +41,7 @@ from .pieces import (
     MeshPieces,
     PieceMap,
     carried_pieces,
+    covered_pieces,
     marked_pairs,
     mesh_pieces,
     piece_map,
@@ -377,7 +378,10 @@ def correspond(
     triangles. Markers are hard constraints, eliminated from the unknowns.
 
     On a mesh of several connected pieces the source pieces holding markers are
-    deformed so, each pulled only towards the target pieces its markers land on.
+    deformed so, each pulled only towards the target pieces its markers land on (and
+    the target pieces left without counterpart that its surface covers,
+    :func:`deftransfer.pieces.covered_pieces`: a target cut in two where the source
+    is one surface; the deformation is then solved again with them).
     Every other piece is then carried by the similarity of the marked surface
     around it (:func:`deftransfer.pieces.carried_pieces`), paired with a target
     piece (:func:`deftransfer.pieces.piece_map`), scaled and moved onto it, and
@@ -417,25 +421,36 @@ def correspond(
     marked = np.zeros(src.count, bool)
     marked[src.labels[markers[:, 0]][src.labels[markers[:, 0]] >= 0]] = True
     single = src.count == 1 and tgt.count == 1
-    groups = None if single else paired_groups(src, tgt, by_markers, Ft)
-    # Lengths are in units of the marked surface's counterpart (the whole target for one
-    # surface): a part the target has and the source lacks (a hat) changes nothing else.
-    size = surface_size(V_target, Ft if single else Ft[groups[1] >= 0])
     on_marked = marked[src.of_triangle[keep_s]]
-    V_deformed, history, timings = deformed_source(
-        V_source=V_aligned, F_source=Fs[on_marked], V_target=V_target, F_target=Ft,
-        markers=markers[src.labels[markers[:, 0]] >= 0], settings=settings, progress=progress,
-        warm_start=warm_start, groups=groups, size=size,
-    )
-    if single:
-        pieces = single_piece_map(src, tgt)
-    else:
+    covered = np.zeros((0, 2), np.int64)
+    for attempt in range(2):  # again only if target pieces joined the marked surface
+        groups = (None if single
+                  else paired_groups(src, tgt, np.concatenate([by_markers, covered]), Ft))
+        # Lengths are in units of the marked surface's counterpart (the whole target for
+        # one surface): a part the target has and the source lacks (a hat) changes nothing
+        # else.
+        size = surface_size(V_target, Ft if single else Ft[groups[1] >= 0])
+        V_deformed, history, timings = deformed_source(
+            V_source=V_aligned, F_source=Fs[on_marked], V_target=V_target, F_target=Ft,
+            markers=markers[src.labels[markers[:, 0]] >= 0], settings=settings,
+            progress=progress if attempt == 0 else None, warm_start=warm_start, groups=groups,
+            size=size,
+        )
+        if single:
+            pieces = single_piece_map(src, tgt)
+            break
         V_deformed, pieces, fit_history = _fitted_pieces(
             V_aligned=V_aligned, V_deformed=V_deformed, F_source=F_source, keep_s=keep_s,
             V_target=V_target, F_target=F_target, keep_t=keep_t, src=src, tgt=tgt,
-            markers=markers, marked=marked, settings=settings, size=size,
+            markers=markers, marked=marked, settings=settings, size=size, covered=covered,
         )
         history = history + fit_history
+        if attempt == 0:
+            covered = covered_pieces(V_source=V_aligned, F_source=F_source, source=src,
+                                     marked=marked, V_target=V_target, F_target=F_target,
+                                     target=tgt, lone=np.flatnonzero(pieces.target_piece_map < 0))
+        if not len(covered):
+            break
     t_match = time.perf_counter()
     pairs = _piece_triangle_pairs(pieces, V_deformed=V_deformed, F_source=F_source,
                                   keep_s=keep_s, src=src, V_target=V_target, F_target=F_target,
@@ -495,7 +510,7 @@ def _fitted_pieces(
     *, V_aligned: np.ndarray, V_deformed: np.ndarray, F_source: np.ndarray,
     keep_s: np.ndarray, V_target: np.ndarray, F_target: np.ndarray, keep_t: np.ndarray,
     src: MeshPieces, tgt: MeshPieces, markers: np.ndarray, marked: np.ndarray,
-    settings: Settings, size: float,
+    settings: Settings, size: float, covered: np.ndarray,
 ) -> tuple[np.ndarray, PieceMap, list[dict]]:
     """The unmarked source pieces carried, paired and fitted to their counterparts
     (see :func:`correspond`'s Notes): the deformed source, the piece map, and the
@@ -507,7 +522,7 @@ def _fitted_pieces(
     V, _ = carried_pieces(V_rest=V_aligned, V_deformed=V_deformed, pieces=src,
                           moving=unmarked, surface_vertices=surface, F=F_source)
     pieces = piece_map(source=src, target=tgt, V_source=V, F_source=F_source,
-                       V_target=V_target, F_target=F_target, markers=markers)
+                       V_target=V_target, F_target=F_target, markers=markers, covered=covered)
     fitted = pieces.pairs[~pieces.marked[pieces.pairs[:, 0]]]
     if not len(fitted):
         return V, pieces, []

@@ -27,7 +27,7 @@ from .geometry import (
     vertex_components,
 )
 from .mesh import Parts
-from .settings import PIECE_CARRY_RADIUS, PIECE_MATCH_MAX_COST, PIECE_TIE
+from .settings import PIECE_CARRY_RADIUS, PIECE_COVER, PIECE_MATCH_MAX_COST, PIECE_TIE
 from .similarity import Similarity, fit_similarity
 
 
@@ -125,8 +125,9 @@ class PieceMap:
         ``(source piece, target piece)`` pairs, sorted. A marked source piece pairs
         with every target piece its markers land on; any other with at most one.
     how : tuple of str
-        Per pair, how it was made: "markers", "name" (the only pieces of that name on
-        both sides), "name+place" (a part of several pieces on both sides, such as the
+        Per pair, how it was made: "markers", "surface" (a target piece without
+        counterpart that a marked source surface covers), "name" (the only pieces of that
+        name on both sides), "name+place" (a part of several pieces on both sides, such as the
         teeth: paired by size and place within the name) or "place".
     marked : (p_s,) bool array
         Source pieces holding a marker (deformed with the markers).
@@ -246,6 +247,42 @@ def single_piece_map(source: MeshPieces, target: MeshPieces) -> PieceMap:
         source_names=source.names, target_names=target.names,
         pairs=np.zeros((1, 2), np.int64), how=("markers",), marked=np.ones(1, bool),
     )
+
+
+def covered_pieces(
+    *, V_source: np.ndarray, F_source: np.ndarray, source: MeshPieces, marked: np.ndarray,
+    V_target: np.ndarray, F_target: np.ndarray, target: MeshPieces, lone: np.ndarray,
+) -> np.ndarray:
+    """Target pieces without counterpart that a marked source surface covers.
+
+    A target piece ``lone`` is covered when the median distance of its vertices to
+    the nearest vertex of the marked source pieces (``V_source``: in the target's
+    frame, by the markers' similarity) is at most
+    :data:`~deftransfer.settings.PIECE_COVER` of its size (:func:`piece_shapes`): a
+    target cut in two where the source is one surface, a neck modelled apart from a
+    face. It pairs with the marked piece nearest most of its vertices. A hat or a
+    prop away from the surface is not covered.
+
+    Returns
+    -------
+    (k, 2) int64 array
+        ``(source piece, target piece)`` pairs, sorted.
+    """
+    from scipy.spatial import cKDTree
+
+    surface = np.flatnonzero(marked[np.maximum(source.labels, 0)] & (source.labels >= 0))
+    if not len(lone) or not len(surface):
+        return np.zeros((0, 2), np.int64)
+    _, size = piece_shapes(V_target, F_target, target.of_triangle, target.count)
+    tree = cKDTree(V_source[surface])
+    out = []
+    for q in np.asarray(lone).tolist():  # one query per lone piece
+        at = target.labels == q
+        d, nearest = tree.query(V_target[at])
+        if np.median(d) <= PIECE_COVER * size[q]:
+            owner = np.bincount(source.labels[surface[nearest]]).argmax()
+            out.append((int(owner), q))
+    return np.array(sorted(out), np.int64).reshape(-1, 2)
 
 
 def marked_pairs(source: MeshPieces, target: MeshPieces, markers: np.ndarray) -> np.ndarray:
@@ -404,6 +441,7 @@ def _rival(cost: np.ndarray, rows: np.ndarray, cols: np.ndarray, r: int, c: int)
 def piece_map(
     *, source: MeshPieces, target: MeshPieces, V_source: np.ndarray, F_source: np.ndarray,
     V_target: np.ndarray, F_target: np.ndarray, markers: np.ndarray,
+    covered: np.ndarray | None = None,
 ) -> PieceMap:
     """Pair the pieces: by the markers, then by name, then by size and place.
 
@@ -413,6 +451,9 @@ def piece_map(
         The source with its marked pieces deformed and the others carried
         (:func:`carried_pieces`), so place compares in the target's shape.
     markers : (k, 2) int array
+    covered : (j, 2) int array, optional
+        ``(marked source piece, target piece)`` pairs of target pieces the marked
+        surface covers (:func:`covered_pieces`), made with how "surface".
 
     Notes
     -----
@@ -429,10 +470,13 @@ def piece_map(
 
     s_text, t_text = source.labels_text, target.labels_text
     by_markers = marked_pairs(source, target, markers)
+    covered = np.zeros((0, 2), np.int64) if covered is None else np.asarray(covered, np.int64)
+    on = source.labels[markers[:, 0]]
     marked = np.zeros(source.count, bool)
-    marked[by_markers[:, 0]] = True
+    marked[on[on >= 0]] = True
     claimed = np.zeros(target.count, bool)
     claimed[by_markers[:, 1]] = True
+    claimed[covered[:, 1]] = True
     cs, rs = piece_shapes(V_source, F_source, source.of_triangle, source.count)
     ct, rt = piece_shapes(V_target, F_target, target.of_triangle, target.count)
     free_s = np.flatnonzero(~marked)
@@ -446,8 +490,8 @@ def piece_map(
     groups.append((np.array([i for i in free_s if source.names[i] not in shared], np.int64),
                    np.array([j for j in free_t if target.names[j] not in shared], np.int64),
                    ""))
-    pairs = [by_markers]
-    how = ["markers"] * len(by_markers)
+    pairs = [by_markers, covered]
+    how = ["markers"] * len(by_markers) + ["surface"] * len(covered)
     notes = []
     for gs, gt, name in groups:
         if not len(gs) or not len(gt):

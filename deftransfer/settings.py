@@ -118,6 +118,11 @@ PIECE_MATCH_MAX_COST = 1.5
 #: one) for at most this fraction more cost matches both "equally well": a warning names
 #: both and the one chosen. (The ICT head's lash strips lie stacked, 3 to 5 % apart.)
 PIECE_TIE = 0.05
+#: A target piece left without counterpart joins a marked source surface's counterpart
+#: when the median distance of its vertices to that surface (aligned by the markers) is
+#: at most this fraction of its RMS size: a target cut in two where the source is one
+#: surface. A hat 0.5 sizes off the head, or a prop, is not taken in.
+PIECE_COVER = 0.5
 #: A piece fitted to its counterpart without markers is also pulled to where its fit
 #: started with this weight (in the units of ``w_closest``, so 1e-3 of the first step's
 #: 10 and 2e-6 of the last's 5000): nothing else pins a piece none of whose vertices

@@ -219,3 +219,20 @@ def test_the_ict_head_pairs_every_part_with_its_own_from_the_68_landmarks(ict_he
     got = source_piece[corr.pairs[:, 0]]
     assert len(np.unique(corr.pairs[:, 1])) == len(case.F_target)
     assert (got == right[corr.pairs[:, 1]]).all()
+
+
+def test_a_target_piece_the_marked_surface_covers_joins_it():
+    # One tube on the source; the same tube cut in two on the target, markers on one half.
+    from conftest import cylinder
+
+    Vs, Fs = cylinder(8, 10)
+    cut = 40
+    upper = Fs[(Fs >= cut).all(1)]
+    Vt = np.vstack([Vs, Vs[cut : cut + 10]])
+    Ft = np.vstack([Fs[(Fs < cut + 10).all(1)],
+                    np.where(upper < cut + 10, upper - cut + len(Vs), upper)])
+    corr = correspond(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
+                      markers=[(0, 0), (5, 5), (22, 22)])
+    assert corr.pieces.pairs.tolist() == [[0, 0], [0, 1]]
+    assert corr.pieces.how == ("markers", "surface") and not corr.pieces.warnings
+    assert len(np.unique(corr.pairs[:, 1])) == len(Ft)
