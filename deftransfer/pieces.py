@@ -164,28 +164,6 @@ class PieceMap:
         names = self.source_names if side == "source" else self.target_names
         return MeshPieces(np.zeros(0, np.int64), np.zeros(0, np.int64), names).labels_text
 
-    def rows(self) -> list[dict]:
-        """The map for a reader: one row per source piece, then one per unpaired target
-        piece: ``source``, ``target`` (labels, "" for none), ``how``, vertex counts."""
-        s_text, t_text = self.labels("source"), self.labels("target")
-        n_s = np.bincount(self.source_labels[self.source_labels >= 0],
-                          minlength=len(s_text))
-        n_t = np.bincount(self.target_labels[self.target_labels >= 0],
-                          minlength=len(t_text))
-        rows = []
-        for i in range(len(s_text)):
-            at = np.flatnonzero(self.pairs[:, 0] == i)
-            rows.append({
-                "source": s_text[i], "source_vertices": int(n_s[i]),
-                "target": ", ".join(t_text[j] for j in self.pairs[at, 1].tolist()),
-                "target_vertices": int(n_t[self.pairs[at, 1]].sum()),
-                "how": self.how[at[0]] if len(at) else "none",
-            })
-        for j in np.setdiff1d(np.arange(len(t_text)), self.pairs[:, 1]).tolist():
-            rows.append({"source": "", "source_vertices": 0, "target": t_text[j],
-                         "target_vertices": int(n_t[j]), "how": "none"})
-        return rows
-
     def by_name(self) -> list[str]:
         """The map in short, one line per source part name (its pieces together):
         ``"M_Teeth (32) -> M_Teeth (32), by name+place"``, ``"hat -> none"``; then the

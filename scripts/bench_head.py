@@ -9,7 +9,8 @@ Then it transfers the 13 shapes with the ``Transfer`` solver as it is and measur
 against the truth:
 
 * skin / teeth motion error: RMS |result - truth| over RMS |truth - rest| on the
-  part's vertices (M_Face + M_BackHead; M_Teeth), mean over the shapes that move it;
+  part's vertices (M_Face + M_BackHead; M_Teeth), per shape that moves the part (by at
+  least 5 % of the most any shape does) and their mean;
 * eyelid margins in the blinks: the skin vertices whose true motion is at least 80 %
   of the blink's largest (the upper lid's margin), their motion projected on the true
   motion, in % of it (100 % closes the eye as the truth does);
@@ -90,17 +91,20 @@ def transfer_figures(case: HeadCase, results: np.ndarray) -> dict:
     diag = float(np.linalg.norm(np.ptp(rest, axis=0)))
 
     def motion_error(vertices):
-        errs = []
-        for p in range(len(names)):
-            m = np.sqrt((motion[p, vertices] ** 2).sum(-1).mean())
-            if m > 1e-9 * diag:
-                e = np.sqrt(((results[p, vertices] - case.truth[p, vertices]) ** 2).sum(-1).mean())
-                errs.append(e / m)
-        return float(np.mean(errs)) if errs else float("nan")
+        """Per shape that moves the part (RMS motion at least 5 % of the shape that moves
+        it most: a shape that barely touches it says little), and their mean."""
+        m = np.sqrt((motion[:, vertices] ** 2).sum(-1).mean(-1))
+        e = np.sqrt(((results[:, vertices] - case.truth[:, vertices]) ** 2).sum(-1).mean(-1))
+        moving = np.flatnonzero(m >= 0.05 * m.max())
+        per = {names[p]: round(float(e[p] / m[p]), 4) for p in moving.tolist()}
+        return float(np.mean(list(per.values()))), per
 
     skin = part_vertices(case, "M_Face", "M_BackHead")
     teeth = part_vertices(case, "M_Teeth")
-    figures = {"skin_motion_error": motion_error(skin), "teeth_motion_error": motion_error(teeth)}
+    figures = {}
+    for key, vertices in (("skin", skin), ("teeth", teeth)):
+        figures[f"{key}_motion_error"], figures[f"{key}_motion_error_per_shape"] = (
+            motion_error(vertices))
     lids = []
     for name in ("eyeBlink_L", "eyeBlink_R"):
         p = names.index(name)
@@ -185,7 +189,7 @@ def main() -> None:
     print(f"transfer ({len(case.names)} shapes, as transfer.py is): "
           f"{time.perf_counter() - t0:.1f} s, process peak {peak_mib():.0f} MiB")
     for key, value in transfer_figures(case, results).items():
-        print(f"  {key}: {np.round(value, 4).tolist()}")
+        print(f"  {key}: {value if isinstance(value, dict) else np.round(value, 4).tolist()}")
 
 
 if __name__ == "__main__":
