@@ -530,7 +530,7 @@ def _fitted_pieces(
     cs, rs = piece_shapes(V, F_source, src.of_triangle, src.count)
     ct, rt = piece_shapes(V_target, F_target, tgt.of_triangle, tgt.count)
     for p, q in fitted.tolist():  # one per piece pair
-        at = src.labels == p
+        at = src.vertices(p)
         V[at] = ct[q] + (rt[q] / rs[p]) * (V[at] - cs[p])
     on_fitted = np.isin(src.of_triangle[keep_s], fitted[:, 0])
     schedule = tuple(w for w in settings.w_closest if w > 0)

@@ -390,7 +390,7 @@ def _few_marker_findings(
     for part in np.unique(labels[used]):
         mine = np.flatnonzero(labels[M[:, 0]] == part)
         if len(mine) == 0:
-            continue  # a part without any marker is an error, raised by correspond
+            continue  # a part without any marker is carried by the surface around it
         vertices = np.flatnonzero((labels == part) & used)
         head = f"{where}: the source part of {len(vertices)} vertices around vertex {vertices[0]}"
         if len(mine) < MIN_PART_MARKERS or not _fits(V_source[M[mine, 0]]):

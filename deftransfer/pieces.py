@@ -16,6 +16,7 @@ group or material) most of its triangles belong to.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -52,6 +53,27 @@ class MeshPieces:
     @property
     def count(self) -> int:
         return len(self.names)
+
+    @functools.cached_property
+    def _vertex_lists(self) -> list[np.ndarray]:
+        order = np.argsort(self.labels, kind="stable")
+        ends = np.searchsorted(self.labels[order], np.arange(self.count + 1) - 0.5)
+        return [order[a:b] for a, b in zip(ends[:-1], ends[1:], strict=True)]
+
+    @functools.cached_property
+    def _triangle_lists(self) -> list[np.ndarray]:
+        order = np.argsort(self.of_triangle, kind="stable")
+        ends = np.searchsorted(self.of_triangle[order], np.arange(self.count + 1) - 0.5)
+        return [order[a:b] for a, b in zip(ends[:-1], ends[1:], strict=True)]
+
+    def vertices(self, piece: int) -> np.ndarray:
+        """The vertices of ``piece``, ascending (sorted once for all pieces: a mesh of
+        thousands of pieces costs no pass over every vertex per piece)."""
+        return self._vertex_lists[piece]
+
+    def triangles(self, piece: int) -> np.ndarray:
+        """The triangles of ``piece``, ascending."""
+        return self._triangle_lists[piece]
 
     @property
     def labels_text(self) -> tuple[str, ...]:
@@ -255,7 +277,7 @@ def covered_pieces(
     tree = cKDTree(V_source[surface])
     out = []
     for q in np.asarray(lone).tolist():  # one query per lone piece
-        at = target.labels == q
+        at = target.vertices(q)
         d, nearest = tree.query(V_target[at])
         if np.median(d) <= PIECE_COVER * size[q]:
             owner = np.bincount(source.labels[surface[nearest]]).argmax()
@@ -310,28 +332,27 @@ def place_costs(
     """
     from scipy.spatial import cKDTree
 
-    labels_source, labels_target = source.labels, target.labels
-    of_source, of_target = source.of_triangle, target.of_triangle
     (cs, ct), (rs, rt) = centre, size
     scale = np.sqrt(rs[gs][:, None] * rt[gt][None])
     ratio = np.abs(np.log(rs[gs][:, None] / rt[gt][None]))
     cost = np.linalg.norm(cs[gs][:, None] - ct[gt][None], axis=2) / scale + ratio
     near = cost < 2 * PIECE_MATCH_MAX_COST
     apart = np.zeros_like(cost)
-    for side, (V_a, F_a, of_a, ga), (V_b, lab_b, gb) in (
-            (0, (V_target, F_target, of_target, gt), (V_source, labels_source, gs)),
-            (1, (V_source, F_source, of_source, gs), (V_target, labels_target, gt))):
+    for side, (V_a, F_a, pieces_a, ga), (V_b, pieces_b, gb) in (
+            (0, (V_target, F_target, target, gt), (V_source, source, gs)),
+            (1, (V_source, F_source, source, gs), (V_target, target, gt))):
         # Per piece of a, one tree; the pieces of b near it ask it (one query each).
+        lab_b = pieces_b.labels
         index_b = np.full(max(lab_b.max() + 1, 1), -1)
         index_b[gb] = np.arange(len(gb))
         for k, p in enumerate(ga.tolist()):
             ask = np.flatnonzero(near[:, k] if side == 0 else near[k])
             if not len(ask):
                 continue
-            tri = F_a[of_a == p]
+            tri = F_a[pieces_a.triangles(p)]
             j = min(4, len(tri))  # nearest centroids, then the exact closest point on each
             tree = cKDTree(triangle_centroids(V_a, tri))
-            at = np.flatnonzero(np.isin(lab_b, gb[ask]))
+            at = np.concatenate([pieces_b.vertices(q) for q in gb[ask].tolist()])
             _, cand = tree.query(V_b[at], k=j)
             cand = tri[cand.reshape(len(at), j)]  # (q, j, 3) corners
             P = np.repeat(V_b[at], j, axis=0)
@@ -393,7 +414,7 @@ def carried_pieces(
             shift = (V_deformed[near] - V_rest[near]).mean(axis=0) if len(near) else 0.0
             fit = Similarity(1.0, np.eye(3), np.zeros(3) + shift)
         fits.append(fit)
-        at = pieces.labels == p
+        at = pieces.vertices(p)
         V[at] = fit.apply(V_rest[at])
     return V, fits
 
@@ -401,19 +422,16 @@ def carried_pieces(
 def _rival(cost: np.ndarray, rows: np.ndarray, cols: np.ndarray, r: int, c: int) -> int:
     """The column another row was given (or an unassigned one) that row ``r`` could take
     instead of ``c`` at almost no extra cost: swapping them costs at most
-    :data:`~deftransfer.settings.PIECE_TIE` of the two pairs' cost (-1: none)."""
+    :data:`~deftransfer.settings.PIECE_TIE` more than the two pairs do (-1: none)."""
     given = np.full(cost.shape[1], -1)
     given[cols] = rows
-    best, pick = np.inf, -1
-    for c2 in range(cost.shape[1]):  # the row's columns: a part's pieces, a few dozen
-        if c2 == c:
-            continue
-        r2 = given[c2]
-        now = cost[r, c] + (cost[r2, c2] if r2 >= 0 else 0.0)
-        swapped = cost[r, c2] + (cost[r2, c] if r2 >= 0 else 0.0)
-        if swapped <= now * (1 + PIECE_TIE) and swapped < best:
-            best, pick = swapped, c2
-    return pick
+    other = np.maximum(given, 0)
+    has = given >= 0
+    now = cost[r, c] + np.where(has, cost[other, np.arange(cost.shape[1])], 0.0)
+    swapped = cost[r] + np.where(has, cost[other, c], 0.0)
+    swapped[c] = np.inf
+    ok = swapped <= now * (1 + PIECE_TIE)
+    return int(np.argmin(np.where(ok, swapped, np.inf))) if ok.any() else -1
 
 
 def piece_map(
