@@ -43,6 +43,13 @@ from head_case import HeadCase, build_head_case  # noqa: E402
 from deftransfer.correspondence import correspond  # noqa: E402
 
 
+def cpu_seconds() -> float:
+    """User + system CPU time of the process so far (what wall time is, on a quiet machine
+    and one core; the shared machine's load inflates wall time, much less this)."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
 def peak_mib() -> float:
     """The process's peak resident memory so far (MiB; ru_maxrss is KiB on Linux)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -158,18 +165,18 @@ def main() -> None:
     args = parser.parse_args()
     case = build_head_case(args.src, same_topology=args.same_topology)
     before = peak_mib()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu_seconds()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         corr = correspond(V_source=case.V_source, F_source=case.F_source,
                           V_target=case.V_target, F_target=case.F_target, markers=case.markers,
                           parts_source=case.parts_source, parts_target=case.parts_target)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, cpu_seconds() - c0
     kind = "same topology" if args.same_topology else "re-meshed"
     print(f"head ({kind}): {len(case.V_source)} -> {len(case.V_target)} vertices, "
           f"{len(case.markers)} markers")
-    print(f"correspondence: {seconds:.1f} s, process peak {peak_mib():.0f} MiB (after the "
-          f"case: {before:.0f} MiB); {corr.pieces.summary()}")
+    print(f"correspondence: {seconds:.1f} s ({cpu:.1f} s CPU), process peak {peak_mib():.0f} "
+          f"MiB (after the case: {before:.0f} MiB); {corr.pieces.summary()}")
     for w in caught:
         print(f"  warning: {w.message}")
     for name, good, bad in pairing_by_part(case, corr):
