@@ -125,9 +125,13 @@ def mesh_pieces(n: int, F: np.ndarray, keep: np.ndarray, parts: Parts | None) ->
     if parts is None:
         names = ("",) * len(order)
     else:
-        counts = np.zeros((len(order), len(parts.names)), np.int64)
-        np.add.at(counts, (of_triangle[keep], parts.of_triangle[keep]), 1)
-        names = tuple(parts.names[i] for i in counts.argmax(axis=1).tolist())
+        # Each piece's most used part (ties: the first named), without a pieces x parts table.
+        combo, count = np.unique(of_triangle[keep] * len(parts.names)
+                                 + parts.of_triangle[keep], return_counts=True)
+        piece, part = np.divmod(combo, len(parts.names))
+        best = np.lexsort((part, -count, piece))
+        first = best[np.r_[True, piece[best][1:] != piece[best][:-1]]]
+        names = tuple(parts.names[i] for i in part[first].tolist())
     return MeshPieces(labels=labels, of_triangle=of_triangle, names=names)
 
 

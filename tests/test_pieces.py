@@ -236,3 +236,17 @@ def test_a_target_piece_the_marked_surface_covers_joins_it():
     assert corr.pieces.pairs.tolist() == [[0, 0], [0, 1]]
     assert corr.pieces.how == ("markers", "surface") and not corr.pieces.warnings
     assert len(np.unique(corr.pairs[:, 1])) == len(Ft)
+
+
+def test_a_piece_is_named_after_the_part_most_of_its_triangles_are_in():
+    from deftransfer.pieces import mesh_pieces
+
+    F = np.array([[4, 5, 6], [5, 6, 7], [6, 7, 8], [0, 1, 2], [1, 2, 3]])
+    parts = Parts(("a", "b", "c"), np.array([2, 2, 0, 1, 0]))
+    pieces = mesh_pieces(10, F, np.arange(5), parts)
+    # Numbered by lowest vertex; a tie goes to the part named first; vertex 9 is loose.
+    assert pieces.names == ("a", "c")
+    assert pieces.labels.tolist() == [0, 0, 0, 0, 1, 1, 1, 1, 1, -1]
+    assert pieces.of_triangle.tolist() == [1, 1, 1, 0, 0]
+    assert pieces.vertices(1).tolist() == [4, 5, 6, 7, 8]
+    assert pieces.labels_text == ("a", "c")
