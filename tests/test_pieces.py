@@ -250,3 +250,13 @@ def test_a_piece_is_named_after_the_part_most_of_its_triangles_are_in():
     assert pieces.of_triangle.tolist() == [1, 1, 1, 0, 0]
     assert pieces.vertices(1).tolist() == [4, 5, 6, 7, 8]
     assert pieces.labels_text == ("a", "c")
+
+
+def test_a_head_onto_itself_moved_gives_the_target_back_piece_by_piece(rng):
+    Vs, Fs, ps = synthetic_head()
+    R, s, t = random_rotation(rng), 0.3, np.array([1.0, 2.0, -3.0])
+    Vt = s * Vs @ R.T + t
+    corr = correspond_heads(Vs, Fs, ps, Vt, Fs, ps, face_markers(Vs), rotation="markers")
+    assert np.abs(corr.V_source_deformed - Vt).max() < 1e-9 * s
+    own = corr.pairs[corr.pairs[:, 0] == corr.pairs[:, 1]]
+    assert len(np.unique(own[:, 0])) == len(Fs)  # every triangle paired with itself
