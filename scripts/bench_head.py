@@ -5,8 +5,9 @@
 Builds the case (:mod:`head_case`), times the correspondence (and the process's peak
 memory after it), and says per part what fraction of the target's triangles are
 paired with the right part (the part they were made from) and with a wrong one.
-Then it transfers the 13 shapes with the ``Transfer`` solver as it is and measures
-against the truth:
+Then it transfers the 13 shapes with the ``Transfer`` solver as it is, as ``transfer
+--shapes`` would (``still`` on, and contacts and the parts' names where this version has
+them), and measures against the truth:
 
 * skin / teeth motion error: RMS |result - truth| over RMS |truth - rest| on the
   part's vertices (M_Face + M_BackHead; M_Teeth), per shape that moves the part (by at
@@ -184,16 +185,26 @@ def main() -> None:
               f", with a wrong part {100 * bad:5.2f} %")
     if args.no_transfer:
         return
+    import inspect
+
+    from deftransfer.settings import Constraints
     from deftransfer.transfer import Transfer
 
+    # As `transfer --shapes` transfers blendshapes: `still` on (and contacts, rigid parts
+    # by name, where this version's Transfer has them).
+    shapes = Constraints(still=True)
+    shapes = shapes.for_shapes() if hasattr(shapes, "for_shapes") else shapes
+    extra = ({"source_parts": case.parts_source, "target_parts": case.parts_target}
+             if "source_parts" in inspect.signature(Transfer).parameters else {})
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         solver = Transfer(V_source=case.V_source, F_source=case.F_source,
                           V_target=case.V_target, F_target=case.F_target, pairs=corr.pairs,
-                          markers=corr.markers, similarity=corr.similarity)
+                          markers=corr.markers, similarity=corr.similarity,
+                          constraints=shapes, **extra)
         results = solver.transfer_many(case.source_poses)
-    print(f"transfer ({len(case.names)} shapes, as transfer.py is): "
+    print(f"transfer ({len(case.names)} shapes, as transfer --shapes): "
           f"{time.perf_counter() - t0:.1f} s, process peak {peak_mib():.0f} MiB")
     for key, value in transfer_figures(case, results).items():
         print(f"  {key}: {value if isinstance(value, dict) else np.round(value, 4).tolist()}")
