@@ -182,13 +182,12 @@ def current_record(job: CorrespondenceJob | TransferJob) -> dict | None:
 # Tasks (run on the workers)
 
 
-def _commit_record(folder: Path, name: str, job: dict, files: list[Path], frames: int) -> None:
-    """Commit the record of a result whose files ``files`` are in place."""
-    sizes = {f.relative_to(folder).as_posix(): f.stat().st_size for f in files}
-    with Staging() as stage:
-        stage.add(record_path(folder, name), batch_record_bytes(job=job, files=sizes,
-                                                                frames=frames))
-        stage.commit()
+def _stage_record(stage: Staging, folder: Path, name: str, job: dict, frames: int) -> None:
+    """Stage the record of the result whose files ``stage`` holds, in the same commit,
+    renamed after every one of them (a record in place means its files are)."""
+    sizes = {f.relative_to(folder).as_posix(): size for f, size in stage.sizes().items()}
+    record = batch_record_bytes(job=job, files=sizes, frames=frames)
+    stage.add(record_path(folder, name), None, last=lambda: record)
 
 
 def correspondence_task(job: CorrespondenceJob) -> Outcome:
@@ -227,8 +226,8 @@ def transfer_task(job: TransferJob, correspondence: Outcome) -> Outcome:
 
 def _committed(job: CorrespondenceJob | TransferJob, row: str, run) -> Outcome:
     """Finish what a killed run left in the job's folders, run a pipeline command into
-    one staging (``run(stage) -> (report, frames)``), commit its files, then their
-    record; the outcome says how it went, with the command's warnings and notes."""
+    one staging (``run(stage) -> (report, frames)``), commit its files and their record
+    together; the outcome says how it went, with the command's warnings and notes."""
     from .pipeline import finish_interrupted
 
     t0 = time.perf_counter()
@@ -240,8 +239,8 @@ def _committed(job: CorrespondenceJob | TransferJob, row: str, run) -> Outcome:
                 [job.folder / job.clip] if isinstance(job, TransferJob) else []))
             with Staging([("manifest", job.manifest)]) as stage:
                 report, frames = run(stage)
-                files = stage.commit()
-            _commit_record(job.folder, row, job.description(), files, frames)
+                _stage_record(stage, job.folder, row, job.description(), frames)
+                stage.commit()
             notes = (*finished, *report.notes)
         except DeftransferError as err:
             failed, frames = str(err), 0

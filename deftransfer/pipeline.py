@@ -408,8 +408,8 @@ def run_markers(
         frame=_picker_frame(source, target, M),
     )
     with Staging() as stage:
-        stage.add(out_dir / "plotly.min.js", None, writer=web.write_plotly_js,
-                  replaces=web.is_plotly_js)
+        stage.add(out_dir / "plotly.min.js", web.plotly_js_bytes(),
+                  replaces=web.is_plotly_js, keep_same=True)
         stage.add(out_dir / "markers.html", html.encode())
         report.files = stage.commit()
     report.timings["html"] = time.perf_counter() - t0
@@ -904,8 +904,8 @@ def _stage_correspondence_page(stage: Staging, out_dir: Path, stored: StoredCorr
                                marker_fit: diagnostics.MarkerFit | None = None):
     from . import web
 
-    stage.add(out_dir / "plotly.min.js", None, writer=web.write_plotly_js,
-              replaces=web.is_plotly_js)
+    stage.add(out_dir / "plotly.min.js", web.plotly_js_bytes(), replaces=web.is_plotly_js,
+              keep_same=True)
     worst = None
     if marker_fit is not None:
         ks = marker_fit.worst(3)
@@ -942,8 +942,8 @@ def _stage_pose_pages(
     clip's speed), and no page per pose (the index says so)."""
     from . import web
 
-    stage.add(out_dir / "plotly.min.js", None, writer=web.write_plotly_js,
-              replaces=web.is_plotly_js)
+    stage.add(out_dir / "plotly.min.js", web.plotly_js_bytes(), replaces=web.is_plotly_js,
+              keep_same=True)
     frame = stored.similarity.rotation
     links = [("Reference pair", "reference.html")]
     stage.add(out_dir / "reference.html", web.pose_html(

@@ -107,7 +107,7 @@ def main() -> None:
     parser.add_argument("--scale", action="store_true", help="the 701k-triangle camel")
     parser.add_argument("--glb-target", action="store_true", help="the camel read from a glb")
     parser.add_argument("--repeat", type=int, default=1, help="runs per cell (best time, "
-                        "largest peak)")
+                        "largest peak; with more than one, the min and median of each)")
     parser.add_argument("--tmp", type=Path, default=None, help="where clips and outputs go")
     args = parser.parse_args()
     frames = [int(f) for f in args.frames.split(",")]
@@ -125,19 +125,26 @@ def main() -> None:
             clip = folder / f"gallop-{P}.pc2"
             write_gallop(args.data, P, clip)
             for fmt in formats:
-                best: dict = {}
+                runs = []
                 for _ in range(args.repeat):
                     out = folder / "out"
-                    got = run(["transfer", "--poses", str(clip), "--correspondence", str(corr),
-                               "--out", str(out), "--format", fmt, "-q",
-                               *(["--no-html"] if args.no_html else [])])
+                    runs.append(run(["transfer", "--poses", str(clip), "--correspondence",
+                                     str(corr), "--out", str(out), "--format", fmt, "-q",
+                                     *(["--no-html"] if args.no_html else [])]))
                     shutil.rmtree(out)
-                    best = {"time": min(best.get("time", np.inf), got["time"]),
-                            "rss": max(best.get("rss", 0.0), got["rss"])}
+                times = [r["time"] for r in runs]
+                peaks = [r["rss"] for r in runs]
+                best = {"time": min(times), "rss": max(peaks)}
                 rows[P, fmt] = best
                 base = rows[frames[0], fmt]
+                spread = ""
+                if args.repeat > 1:  # a shared machine: the spread says how firm they are
+                    spread = (f" min/median {min(times):.1f}/{np.median(times):.1f} s, "
+                              f"{1e3 * min(times) / P:.1f}/{1e3 * np.median(times) / P:.1f} ms "
+                              f"a pose; peak min/median {min(peaks):.0f}/"
+                              f"{np.median(peaks):.0f} MiB |")
                 print(f"| {P} frames | {fmt} | {best['time']:.1f} s | {best['rss']:.0f} MiB | "
-                      f"{best['rss'] / base['rss']:.2f}x |", flush=True)
+                      f"{best['rss'] / base['rss']:.2f}x |{spread}", flush=True)
             clip.unlink()
 
 

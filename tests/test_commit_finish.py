@@ -2,11 +2,11 @@
 next command on the folder (``view`` included), so the folder holds every result, page
 and index of that run, never a mix of two runs.
 
-The committing process kills itself (SIGKILL) right after its k-th rename
-(``DEFTRANSFER_TEST_KILL_AFTER_RENAME=k``, a test-only hook of :mod:`deftransfer.io.commit`;
-0: after writing the commit record, before any rename), for every k. The runs are forked
-from the pre-imported parent of tests/zygote.py (real processes, without an interpreter's
-start-up each).
+The committing process kills itself (SIGKILL) right after its k-th rename, for every k
+(0: once its commit record is written, before any rename), through the library's
+file-system seam (:data:`deftransfer.io.atomic.FILES`, replaced in the child). The runs are
+forked from the pre-imported parent of tests/zygote.py (real processes, without an
+interpreter's start-up each).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from conftest import bend, icosphere, write_obj_text
 
 from deftransfer.cli import main
 from deftransfer.io import atomic
-from deftransfer.io.commit import KILL_VARIABLE, Staging, finish_interrupted_commits
+from deftransfer.io.commit import Staging, finish_interrupted_commits
 from deftransfer.pipeline import run_correspond, run_transfer
 
 POSES = ("p0", "p1", "p2", "p3")  # the earlier run had the first three
@@ -75,7 +75,7 @@ def test_kill_9_after_each_rename_then_view_gives_the_new_run(job, zygote, tmp_p
     for k in range(renames + 1):
         out = tmp_path / f"k{k}"
         shutil.copytree(job["earlier"], out)
-        killed = zygote.spawn(transfer_argv(job["dir"], out), **{KILL_VARIABLE: str(k)})
+        killed = zygote.spawn(transfer_argv(job["dir"], out), kill={"renames": k})
         killed.communicate(timeout=120)
         assert killed.returncode == -signal.SIGKILL, (k, killed.stderr_path.read_text())
         (staging,) = atomic.staging_folders(out)
@@ -100,7 +100,7 @@ def killed_correspond(job, zygote, out: Path, markers: tuple[int, ...]) -> bytes
     marker_file = d / f"m-{out.name}.txt"
     marker_file.write_text("".join(f"{i} {i}\n" for i in markers))
     killed = zygote.spawn(["correspond", d / "src.obj", d / "tgt.obj", marker_file, "--out",
-                           out, "-q"], **{KILL_VARIABLE: "0"})
+                           out, "-q"], kill={"renames": 0})
     killed.communicate(timeout=120)
     assert killed.returncode == -signal.SIGKILL
     return (out / "correspondence.npz").read_bytes()

@@ -116,7 +116,7 @@ def test_kill_9_at_random_moments_leaves_a_consistent_folder(job, zygote, run_se
         shutil.copytree(job["earlier"], out)
         old_index = (out / "index.html").read_bytes()
         if how == "rename":
-            child = zygote.spawn(transfer_argv(job, out, poses), kill_at_rename=when)
+            child = zygote.spawn(transfer_argv(job, out, poses), kill={"renames": when})
         else:
             child = zygote.spawn(transfer_argv(job, out, poses))
             time.sleep(when)

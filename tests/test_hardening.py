@@ -341,7 +341,7 @@ def test_read_only_output_folder(inputs, earlier, tmp_path, capsys):
     assert snapshot(kept) == before
 
 
-@pytest.mark.parametrize("failing", ["pose_html", "index_html", "write_plotly_js"])
+@pytest.mark.parametrize("failing", ["pose_html", "index_html", "plotly_js_bytes"])
 def test_failure_while_writing_leaves_earlier_results(inputs, earlier, tmp_path, capsys,
                                                       monkeypatch, failing):
     """An error after some results are staged (a page, the shared plotly.js) writes nothing."""

@@ -97,9 +97,11 @@ def windows_zygote(windows_like, tmp_path_factory):
     parent.close()
 
 
-def forked(zygote, *argv, timeout: float = 120, **env: str) -> subprocess.CompletedProcess:
-    """``deftransfer argv`` in a process forked from the stand-in ``zygote``."""
-    child = zygote.spawn(list(argv), **env)
+def forked(zygote, *argv, timeout: float = 120, kill: dict | None = None,
+           **env: str) -> subprocess.CompletedProcess:
+    """``deftransfer argv`` in a process forked from the stand-in ``zygote`` (``kill``: where
+    it kills itself, see tests/zygote.py)."""
+    child = zygote.spawn(list(argv), kill=kill, **env)
     out, err = child.communicate(timeout=timeout)
     return subprocess.CompletedProcess(argv, child.returncode, out, err)
 
@@ -211,7 +213,7 @@ def test_concurrent_transfers_take_turns_on_the_msvcrt_lock(windows_zygote, job,
 def test_a_commit_killed_there_is_finished_by_view(windows_zygote, job, windows_corr, tmp_path):
     out = with_correspondence(windows_corr, tmp_path / "out")
     done = forked(windows_zygote, "transfer", "--poses", job / "p1.obj", "--out", out, "-q",
-                  DEFTRANSFER_TEST_KILL_AFTER_RENAME="1")
+                  kill={"renames": 1})
     assert done.returncode == -9
     assert not (out / "index.html").exists()
     done = forked(windows_zygote, "view", out)
@@ -327,9 +329,14 @@ def test_a_destination_held_open_is_tried_again_then_named(tmp_path, monkeypatch
     assert message == (f"{tmp_path / 'b.obj'}: cannot be replaced (Permission denied); if "
                        "another program has it open (a viewer, an editor, a file sync), close "
                        "it and run the command again, else check the folder's permissions")
-    monkeypatch.setattr(os, "replace", real)  # the program let go of the file
-    assert finish_interrupted_commits(tmp_path) == [tmp_path / "b.obj", tmp_path / "index.html"]
-    assert (tmp_path / "index.html").read_bytes() == b"deftransfer index"
+    # the commit is undone: the folder is as it was, and nothing is left to finish
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.obj"]
+    assert finish_interrupted_commits(tmp_path) == []
+    monkeypatch.setattr(os, "replace", real)  # the program let go of the file: run again
+    with Staging() as stage:
+        stage.add(tmp_path / "b.obj", b"# deftransfer b")
+        stage.add(tmp_path / "index.html", None, last=lambda: b"deftransfer index")
+        stage.commit()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.obj", "b.obj", "index.html"]
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import select
 import signal
 import subprocess
@@ -18,12 +19,15 @@ ROOT = Path(__file__).resolve().parent.parent
 #: then forks a child per run (a real process, started in milliseconds instead of an
 #: interpreter's second or so of imports, and so killed while it works, not while it
 #: imports). One JSON request a line on stdin, one JSON reply a line on stdout:
-#: {"argv", "stdout", "stderr", "env", "kill_at_rename"} -> the child's pid, once main() is about
-#: to run; {"wait": pid} -> its exit status (negative: the signal that ended it). With
-#: kill_at_rename=k a child kills itself (SIGKILL) at its k-th os.replace, i.e. at an exact
-#: point inside the commit.
+#: {"argv", "stdout", "stderr", "env", "kill", "call"} -> the child's pid, once main() is
+#: about to run; {"wait": pid} -> its exit status (negative: the signal that ended it).
+#: With "kill" {"renames": k} a child kills itself (SIGKILL) right after its commit's k-th
+#: rename of a result into place (0: once its commit records are written, before the
+#: first), with {"records": j} right after it wrote j commit records: exact points inside
+#: a commit, reached through the library's file-system seam (deftransfer.io.atomic.FILES).
+#: With "call", a pickle file of (function, args), the child calls that instead of main().
 ZYGOTE = r"""
-import contextlib, importlib, json, os, pkgutil, signal, sys, traceback
+import contextlib, importlib, json, os, pickle, pkgutil, signal, sys, traceback
 import deftransfer
 for module in pkgutil.walk_packages(deftransfer.__path__, "deftransfer."):
     # (the add-on's modules import bpy, which only Blender's Python has)
@@ -34,25 +38,45 @@ for name in ("concurrent.futures", "plotly.graph_objects", "plotly.io", "plotly.
     with contextlib.suppress(ImportError):
         importlib.import_module(name)
 from deftransfer.cli import main
+from deftransfer.io import atomic
+
+class Killing(atomic.FileSystem):
+    def __init__(self, renames=None, records=None):
+        self.renames, self.records, self.done, self.written = renames, records, 0, 0
+
+    def replace(self, src, dst):
+        staged = os.path.basename(os.path.dirname(src)).startswith(atomic.STAGING_PREFIX)
+        result = staged and not os.path.basename(os.path.dirname(dst)).startswith(
+            atomic.STAGING_PREFIX)
+        if result and self.renames == 0:
+            os.kill(os.getpid(), signal.SIGKILL)  # every record written, nothing renamed
+        super().replace(src, dst)
+        if os.path.basename(dst) == atomic.COMMIT_RECORD:
+            self.written += 1
+            if self.written == self.records:
+                os.kill(os.getpid(), signal.SIGKILL)
+        elif result:
+            self.done += 1
+            if self.done == self.renames:
+                os.kill(os.getpid(), signal.SIGKILL)
 
 def child(request, ready):
     for fd, path in ((1, request["stdout"]), (2, request["stderr"])):
         os.dup2(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644), fd)
     os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
     os.environ.update(request["env"])
-    kill_at = request["kill_at_rename"]
-    if kill_at:
-        real, count = os.replace, [0]
-        def replace(a, b):
-            count[0] += 1
-            if count[0] == kill_at:
-                os.kill(os.getpid(), signal.SIGKILL)
-            return real(a, b)
-        os.replace = replace
+    if request["kill"] is not None:
+        atomic.FILES = Killing(**request["kill"])
     os.write(ready, b"ready")
     os.close(ready)
     try:
-        code = main(request["argv"])
+        if request["call"]:
+            with open(request["call"], "rb") as fh:
+                function, args = pickle.load(fh)
+            function(*args)
+            code = 0
+        else:
+            code = main(request["argv"])
     except BaseException:
         traceback.print_exc()
         code = 1
@@ -123,13 +147,20 @@ class Zygote:
         self.process.stdin.flush()
         return self.read(timeout)
 
-    def spawn(self, argv: list, *, kill_at_rename: int = 0, **env: str) -> Child:
-        """Start ``deftransfer argv`` in a child (with ``env`` added to its environment);
-        returns once main() is about to run."""
+    def spawn(self, argv: list, *, kill: dict | None = None, call: tuple | None = None,
+              **env: str) -> Child:
+        """Start ``deftransfer argv`` in a child (with ``env`` added to its environment;
+        ``kill``: where it kills itself, see ZYGOTE; ``call``: (function, args) to run
+        instead of the CLI); returns once it is about to run."""
         self.runs += 1
         out, err = self.folder / f"{self.runs}.out", self.folder / f"{self.runs}.err"
+        called = ""
+        if call is not None:
+            called = str(self.folder / f"{self.runs}.call")
+            with open(called, "wb") as fh:
+                pickle.dump(call, fh)
         pid = int(self.ask({"argv": [str(a) for a in argv], "stdout": str(out),
-                            "stderr": str(err), "env": env, "kill_at_rename": kill_at_rename}))
+                            "stderr": str(err), "env": env, "kill": kill, "call": called}))
         return Child(self, pid, out, err)
 
     def close(self) -> None:

@@ -3,10 +3,11 @@
 ``OUT/<target>/<clip>.batch.json`` (and ``correspondence.batch.json`` for the
 target's correspondence) is JSON: the job that made the result (its input files
 and settings), the result's files with their sizes, and its number of frames. It
-is committed (:mod:`deftransfer.io.commit`) only after the result's own commit
-has put every file in place, so a record means a finished result: a run stopped
-at any point leaves no record for what it did not finish, or the record of the
-earlier, finished result. ``deftransfer batch`` skips a result whose record names
+is committed (:mod:`deftransfer.io.commit`) in the result's own commit, renamed
+into place after every file of it, so a record means a finished result: a run
+stopped at any point leaves no record for what it did not finish, or the record of
+the earlier, finished result (and a commit that dies half done is finished, record
+last, by the next command on the folder). ``deftransfer batch`` skips a result whose record names
 the same job and whose files are still there, with the recorded sizes, when no
 input is newer than the record.
 """

@@ -18,8 +18,13 @@ live here too. :class:`Staging` does this for a whole run:
   renames, under the folder lock and before anything else
   (:func:`finish_interrupted_commits`), so the folder holds all of the run's results,
   pages and index. A staging folder without a record is removed, as a failed run's.
-  ``DEFTRANSFER_TEST_KILL_AFTER_RENAME=k`` (for tests only) makes a committing process
-  kill itself (SIGKILL) right after its k-th rename, or after writing the record for 0.
+- **Write errors are one line, and undone.** A full disk (or a quota, a read-only or
+  failing disk, a file that cannot be flushed or closed) stops the run with an
+  :class:`~deftransfer.errors.OutputError` naming the file, the cause and the fix
+  (:func:`~deftransfer.io.atomic.write_error`). Before the record, the staging folder
+  is removed; a rename that fails after it is undone with the renames before it (the
+  files they replaced are kept as hard links until the commit is done), so the folder
+  is as it was before the run.
 - **Stale temporary files are removed** (those of dead runs: see
   :mod:`deftransfer.io.atomic`).
 - **Concurrent runs serialise their commits** on a lock of the folder's
@@ -36,7 +41,6 @@ live here too. :class:`Staging` does this for a whole run:
 from __future__ import annotations
 
 import contextlib
-import io
 import os
 import shutil
 import signal
@@ -44,20 +48,24 @@ import stat
 import threading
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from ..errors import DeftransferError, OutputError, printable
+from . import atomic
 from .atomic import (
     REQUESTED_MODE,
+    StagedFile,
     StagingFolder,
     commit_record,
     folder_for,
     lock_file,
+    read_record,
     replace_file,
     staging_folders,
     sync_folder,
     taken_over,
     unwritable,
+    write_error,
     write_synced,
 )
 from .correspondence_file import correspondence_target
@@ -68,10 +76,6 @@ if TYPE_CHECKING:
 
 #: The lock file :func:`folder_lock` keeps in an output folder while it is held.
 LOCK_NAME = ".deftransfer.lock"
-
-#: Test only: a committing process kills itself after this many renames (0: after
-#: writing its commit record), so tests can crash it at an exact point.
-KILL_VARIABLE = "DEFTRANSFER_TEST_KILL_AFTER_RENAME"
 
 #: How much of an existing file :func:`previous_result` reads.
 _HEAD_BYTES = 64 * 1024
@@ -292,14 +296,14 @@ def _signals_held() -> Iterator[None]:
 class Staging:
     """Write several result files all-or-nothing (see the module notes).
 
-    ``add`` writes each file to a staging folder inside its destination folder;
-    ``add(..., last=build)`` asks for a file built at commit time, under the folder
-    lock, and renamed after every other file is in place (an index of the folder);
-    ``commit`` takes the folder lock, checks again that no destination is an input
-    or a user's file, and renames everything into place, the ``last`` files last.
-    Leaving the ``with`` block without committing (an error anywhere) removes the
-    temporary files, so no result is left half-written and earlier results in the
-    folder stay as they were.
+    ``add`` writes each file to a staging folder inside its destination folder (and
+    ``open`` gives a file to write there a part at a time); ``add(..., last=build)``
+    asks for a file built at commit time, under the folder lock, and renamed after
+    every other file is in place (an index of the folder); ``commit`` takes the folder
+    lock, checks again that no destination is an input or a user's file, and renames
+    everything into place, the ``last`` files last. Leaving the ``with`` block without
+    committing (an error anywhere) removes the temporary files, so no result is left
+    half-written and earlier results in the folder stay as they were.
 
     Parameters
     ----------
@@ -320,13 +324,13 @@ class Staging:
 
     def __init__(self, inputs: Iterable[tuple[str, str | os.PathLike]] = ()) -> None:
         self._temps: dict[Path, tuple[Path, Replaces | None]] = {}
-        self._writers: dict[Path, tuple[Any, Replaces | None]] = {}
         self._last: dict[Path, tuple[Callable[[], bytes], Replaces | None]] = {}
         self._staging: dict[Path, StagingFolder] = {}
         self._inputs: dict[tuple[int, int], tuple[str, Path]] = {}
         self._made: list[Path] = []  # folders this staging created, deepest last
         self._decided: set[Path] = set()  # folders whose commit record is written
         self._open: dict[Path, StagedFile] = {}  # files of open(), written a part at a time
+        self._kept: dict[Path, None] = {}  # files add(keep_same=True) found already there
         self.protect(*inputs)
 
     def __enter__(self) -> Staging:
@@ -336,7 +340,8 @@ class Staging:
         for staged in self._open.values():  # first: Windows removes no open file
             staged.discard()
         self._open.clear()
-        for folder, staging in self._staging.items():
+        for folder in sorted(self._staging, reverse=True):  # a commit's primary last
+            staging = self._staging[folder]
             if folder in self._decided:
                 staging.release()  # its record stays: the next command finishes the commit
             else:
@@ -362,7 +367,7 @@ class Staging:
 
     def has(self, path: str | os.PathLike) -> bool:
         path = Path(path)
-        return path in self._temps or path in self._writers or path in self._last
+        return path in self._temps or path in self._last or path in self._kept
 
     def check(self, path: str | os.PathLike, replaces: Replaces | None = None) -> None:
         """Raise :class:`OutputError` now if ``path`` may not be written (see the notes);
@@ -382,25 +387,27 @@ class Staging:
                 staging = self._staging[folder] = StagingFolder(folder)
         return staging
 
-    def add(self, path: str | os.PathLike, data: bytes | None, writer: Any = None, *,
-            replaces: Replaces | None = None, last: Callable[[], bytes] | None = None) -> None:
+    def add(self, path: str | os.PathLike, data: bytes | None, *,
+            replaces: Replaces | None = None, last: Callable[[], bytes] | None = None,
+            keep_same: bool = False) -> None:
         """Stage ``data`` for ``path``.
 
-        With ``writer``, call ``writer(folder)`` on commit instead (before any rename;
-        it writes ``path`` itself, atomically). With ``last``, call ``last()`` on commit,
-        under the folder lock (before any rename: it sees the folder as other runs left
-        it), and rename what it returns onto ``path`` after every other file.
+        With ``last``, call ``last()`` on commit, under the folder lock (before any
+        rename: it sees the folder as other runs left it), and rename what it returns
+        onto ``path`` after every other file. With ``keep_same``, a file already at
+        ``path`` with exactly ``data`` is kept as it is (a shared asset such as
+        ``plotly.min.js``: no rewrite, the same modification time).
         ``replaces(path)`` says whether an existing file there may be replaced (default:
         :func:`previous_result`).
         """
         path = Path(path)
         self.check(path, replaces)
-        if writer is not None:
-            self._writers[path] = (writer, replaces)
-            return
         if last is not None:
             self._folder(path)
             self._last[path] = (last, replaces)
+            return
+        if keep_same and _holds(path, data):
+            self._kept[path] = None
             return
         fd, tmp = self._new_temp(path, replaces)
         write_synced(fd, data, path)
@@ -422,9 +429,14 @@ class Staging:
         path = Path(path)
         self.check(path, replaces)
         fd, tmp = self._new_temp(path, replaces)
-        staged = StagedFile(fd, tmp, path)
+        staged = StagedFile(fd, tmp, path, self._staging[path.parent])
         self._open[path] = staged
         return staged
+
+    def sizes(self) -> dict[Path, int]:
+        """The size in bytes of every staged file (not those built ``last``), by
+        destination: what the folder will hold once committed."""
+        return {path: tmp.stat().st_size for path, (tmp, _) in self._temps.items()}
 
     def commit(self) -> list[Path]:
         """Rename every staged file into place (``last`` files last); returns the
@@ -433,20 +445,23 @@ class Staging:
         Raises
         ------
         OutputError
-            A destination became an input or a user's file, or a rename failed (then
-            the commit record stays, and the next command on the folder finishes it).
+            A destination became an input or a user's file, or a write or a rename
+            failed. Before the first rename nothing has changed; a rename that fails
+            after it is undone, the renames done before it too (the files they
+            replaced were kept, as hard links in the staging folder), so the folder is
+            as it was. Where that cannot be (no hard links there), the commit record
+            stays and the next command on the folder finishes the commit.
         """
         unfinished = [str(p) for p, fh in self._open.items() if not fh.closed]
         if unfinished:
             raise RuntimeError(f"staged files still being written: {', '.join(unfinished)}")
-        folders = sorted({p.parent for p in (*self._temps, *self._writers, *self._last)})
-        done = []
+        folders = sorted({p.parent for p in (*self._temps, *self._last)})
         with contextlib.ExitStack() as locks:
             for folder in folders:
                 folder_for(folder / "x")
                 locks.enter_context(folder_lock(folder))
                 _finish_commits(folder)  # a dead run's first: it was decided before ours
-            for group in (self._writers, self._temps, self._last):
+            for group in (self._temps, self._last):
                 for path, (_, replaces) in group.items():
                     self.check(path, replaces)
             # Files built last are built now, under the lock and before any rename:
@@ -457,86 +472,78 @@ class Staging:
                 fd, tmp = self._folder(path).new_file(path.name)
                 write_synced(fd, build(), path)
                 built.append((path, tmp))
+            planned = [(path, tmp) for path, (tmp, _) in self._temps.items()] + built
             with _signals_held():
-                # Writers first (shared assets such as plotly.min.js): if one fails,
-                # no result has been renamed into place yet.
-                for path, (writer, _) in self._writers.items():
-                    try:
-                        writer(path.parent)
-                    except OSError as err:
-                        raise OutputError(f"{path}: cannot write ({err.strerror or err})") \
-                            from err
-                    done.append(path)
-                temps = [(path, tmp) for path, (tmp, _) in self._temps.items()]
                 renames: dict[Path, list[tuple[Path, Path]]] = {}
-                for path, tmp in temps + built:
+                for path, tmp in planned:
                     renames.setdefault(path.parent, []).append((tmp, path))
-                # The record: from here on the commit is decided, and finished by the
-                # next command on the folder if this process dies before it is done.
-                for folder, planned in renames.items():
-                    self._staging[folder].write_record(planned)
-                    self._decided.add(folder)
-                kill_after = _kill_after()
-                if kill_after == 0:
-                    _kill_self()
-                for group, staged in ((temps, self._temps), (built, self._last)):
-                    for path, tmp in group:
-                        replace_file(tmp, path)
-                        del staged[path]
-                        done.append(path)
-                        if len(done) - len(self._writers) == kill_after:
-                            _kill_self()
-                    # the results are on disk before the index that links them
-                    for folder in folders:
-                        sync_folder(folder)
+                kept: dict[Path, dict[Path, str] | None] = {}
+                moved: list[Path] = []
+                try:
+                    for folder, planned_here in renames.items():
+                        kept[folder] = self._staging[folder].keep_replaced(planned_here)
+                    # The records: from the primary's on, the commit is decided, and
+                    # finished by the next command on a folder if this process dies
+                    # before it is done.
+                    self._write_records(renames, kept)
+                    for group in (planned[: len(self._temps)], built):
+                        for path, tmp in group:
+                            replace_file(tmp, path)
+                            moved.append(path)
+                        # the results are on disk before the index that links them
+                        for folder in folders:
+                            sync_folder(folder)
+                except OutputError:
+                    self._undo(renames, kept, moved)
+                    raise
+                self._temps.clear()
+                self._last.clear()
                 self._decided.clear()  # done: nothing left to finish
-        return done
+        return [*self._kept, *moved]
 
+    def _write_records(self, renames: dict[Path, list[tuple[Path, Path]]],
+                       kept: dict[Path, dict[Path, str] | None], *, undo: bool = False) -> None:
+        """Write each folder's commit record, the primary's (the first folder's: the
+        decision) last (see :meth:`~deftransfer.io.atomic.StagingFolder.write_record`)."""
+        primary, *secondaries = sorted(renames)
+        for folder in secondaries if not undo else ():
+            self._staging[folder].write_record(renames[folder], replaced=kept[folder],
+                                               primary=self._staging[primary].path)
+            self._decided.add(folder)
+        self._staging[primary].write_record(
+            renames[primary], replaced=kept[primary], undo=undo,
+            secondaries=tuple(self._staging[f].path for f in secondaries))
+        self._decided.add(primary)
 
-class StagedFile(io.BufferedWriter):
-    """A staged file of :meth:`Staging.open`, open for binary writing: ``close`` flushes
-    it to the disk; a failed write raises :class:`OutputError` naming the result.
-    ``name`` is the temporary file's path (in the staging folder)."""
-
-    def __init__(self, fd: int, tmp: Path, path: Path) -> None:
-        super().__init__(io.FileIO(fd, "wb"), buffer_size=1 << 20)
-        self.tmp, self.path = tmp, path
-
-    @property
-    def name(self) -> str:  # the FileIO's would be the descriptor
-        return str(self.tmp)
-
-    def write(self, data) -> int:
-        try:
-            return super().write(data)
-        except OSError as err:
-            raise OutputError(f"{self.path}: cannot write ({err.strerror or err})") from err
-
-    def close(self) -> None:
-        if self.closed:
+    def _undo(self, renames: dict[Path, list[tuple[Path, Path]]],
+              kept: dict[Path, dict[Path, str] | None], moved: list[Path]) -> None:
+        """After a failed rename: put every folder back as it was before the commit (the
+        renames ``moved`` are done; the files they replaced were kept: ``kept``). The
+        undoing is decided first, in the primary's record, so a process that dies
+        during it leaves it to the next command. If a folder kept no copies (no hard
+        links there), nothing is undone: the records stay, and the next command on the
+        folders finishes the commit instead."""
+        if not moved:
+            self._decided.clear()  # nothing renamed: the staging folders go
+            return
+        if any(kept.get(folder) is None for folder in renames):
             return
         try:
-            self.flush()
-            os.fsync(self.fileno())
-        except OSError as err:
-            super().close()
-            raise OutputError(f"{self.path}: cannot write ({err.strerror or err})") from err
-        super().close()
-
-    def discard(self) -> None:
-        """Close without flushing to disk (the run failed: the file is removed)."""
-        if not self.closed:
-            with contextlib.suppress(OSError, ValueError):
-                super().close()
+            self._write_records(renames, kept, undo=True)
+            for folder in sorted(renames, reverse=True):  # the primary's last
+                staging = self._staging[folder].path
+                _apply(folder, staging, read_record(staging), undo=True)
+        except OutputError:
+            return  # the records stay: the next command on the folders undoes the rest
+        self._decided.clear()
 
 
-def _kill_after() -> int | None:
-    value = os.environ.get(KILL_VARIABLE, "").strip()
-    return int(value) if value.isdigit() else None
-
-
-def _kill_self() -> None:  # pragma: no cover - the process ends here
-    os.kill(os.getpid(), getattr(signal, "SIGKILL", signal.SIGTERM))
+def _holds(path: Path, data: bytes) -> bool:
+    """True if the file at ``path`` holds exactly ``data``."""
+    try:
+        return path.stat().st_size == len(data) and path.read_bytes() == data
+    except OSError:
+        return False
 
 
 def finish_interrupted_commits(folder: str | os.PathLike) -> list[Path]:
@@ -562,20 +569,54 @@ def _finish_commits(folder: Path) -> list[Path]:
     """:func:`finish_interrupted_commits`, for a caller that holds the folder lock."""
     done = []
     for staging in staging_folders(folder):
-        renames = commit_record(staging)
-        if renames is None:
+        record = read_record(staging)
+        if record is None:
             continue
         with taken_over(staging) as dead:
             if not dead:
                 continue  # its owner runs (it let go of the folder lock after failing)
-            with _signals_held():
-                for tmp_name, name in renames:
-                    tmp = staging / tmp_name
-                    if os.path.lexists(tmp):  # not renamed yet
-                        replace_file(tmp, folder / name)
-                        sync_folder(folder)  # in order: the index after what it links
-                        done.append(folder / name)
+            decision = record if record["primary"] is None else read_record(record["primary"])
+            if decision is not None:  # (else its primary never decided: a failed run's)
+                done += _apply(folder, staging, record, undo=decision["undo"])
+                for other in record["secondaries"]:  # the commit's other folders
+                    with folder_lock(other.parent), taken_over(other) as gone:
+                        secondary = read_record(other)
+                        if gone and secondary is not None:
+                            done += _apply(other.parent, other, secondary,
+                                           undo=decision["undo"])
+                            shutil.rmtree(other, ignore_errors=True)
         shutil.rmtree(staging, ignore_errors=True)
+    return done
+
+
+def _apply(folder: Path, staging: Path, record: dict, *, undo: bool) -> list[Path]:
+    """Do what the commit ``record`` of ``staging`` lists and is not done yet: its renames
+    in order (the index after what it links); or, with ``undo``, put back newest first
+    what those done replaced (the copies ``record["replaced"]`` names) and remove the
+    files they added. Returns the files put in place."""
+    done = []
+    with _signals_held():
+        for tmp_name, name in reversed(record["renames"]) if undo else record["renames"]:
+            if os.path.lexists(staging / tmp_name):  # not renamed yet
+                if not undo:
+                    replace_file(staging / tmp_name, folder / name)
+                    sync_folder(folder)
+                    done.append(folder / name)
+                continue
+            if not undo:
+                continue
+            copy = (record["replaced"] or {}).get(name)
+            if copy is None:  # a file the commit added
+                try:
+                    atomic.FILES.unlink(folder / name)
+                except FileNotFoundError:
+                    pass
+                except OSError as err:
+                    raise write_error(folder / name, err) from err
+            elif os.path.lexists(staging / copy):  # not put back yet
+                replace_file(staging / copy, folder / name)
+                done.append(folder / name)
+        sync_folder(folder)
     return done
 
 

@@ -253,8 +253,12 @@ _COPY_BYTES = 1 << 22
 
 
 def _scratch(fh: BinaryIO) -> BinaryIO:
-    """A scratch file for the binary chunk: beside ``fh`` when it is a file on disk (in
-    the staging folder; removed when closed), else in memory."""
+    """A scratch file for the binary chunk: the staged file's own (in its staging folder,
+    written as it is: see :meth:`~deftransfer.io.atomic.StagedFile.scratch`), beside ``fh``
+    when it is another file on disk (removed when closed), else in memory."""
+    scratch = getattr(fh, "scratch", None)
+    if callable(scratch):
+        return scratch()
     where = getattr(fh, "name", None)
     if isinstance(where, (str, Path)):
         return tempfile.TemporaryFile(dir=os.path.dirname(os.path.abspath(where)),

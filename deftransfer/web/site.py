@@ -22,6 +22,7 @@ __all__ = [
     "index_html",
     "is_plotly_js",
     "page_name",
+    "plotly_js_bytes",
     "relative_link",
     "write_page",
     "write_plotly_js",
@@ -158,10 +159,8 @@ def write_plotly_js(out_dir: str | os.PathLike) -> Path:
     OutputError
         If the folder or file cannot be written.
     """
-    from plotly.offline import get_plotlyjs
-
     path = Path(out_dir) / PLOTLY_JS
-    data = get_plotlyjs().encode("utf-8")
+    data = plotly_js_bytes()
     try:
         if path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data:
             return path
@@ -169,6 +168,13 @@ def write_plotly_js(out_dir: str | os.PathLike) -> Path:
         raise OutputError(f"{path}: cannot read ({err.strerror or err})") from err
     write_bytes_atomic(path, data)
     return path
+
+
+def plotly_js_bytes() -> bytes:
+    """The plotly.js shipped with the installed plotly package (``plotly.min.js``)."""
+    from plotly.offline import get_plotlyjs
+
+    return get_plotlyjs().encode("utf-8")
 
 
 def is_plotly_js(path: str | os.PathLike) -> bool:
