@@ -731,21 +731,25 @@ def _opened_sinks(stage: Staging, out_dir: Path, writers: Sequence[Format], head
                   obj_replaces: Replaces, *,
                   obj_dir: Path | None = None) -> list[tuple[Format, Sink]]:
     """A streaming writer per format, writing into files staged in ``stage`` (the OBJs
-    in ``obj_dir``, default ``out_dir``)."""
+    in ``obj_dir``, default ``out_dir``); one that fails to open aborts those before it."""
     sinks = []
     obj_dir = obj_dir or out_dir
-    for fmt in writers:
-        replaces = format_result_for(fmt, header.mesh, obj_replaces)
-        posed, folder = header, out_dir
-        if fmt.name == "obj":  # OBJ files name the target's material files from the folder
-            posed = dataclasses.replace(header, mesh=with_materials_for(header.mesh, obj_dir))
-            folder = obj_dir
+    with contextlib.ExitStack() as failed:
+        for fmt in writers:
+            replaces = format_result_for(fmt, header.mesh, obj_replaces)
+            posed, folder = header, out_dir
+            if fmt.name == "obj":  # OBJ files name the target's material files from the folder
+                posed = dataclasses.replace(header, mesh=with_materials_for(header.mesh,
+                                                                            obj_dir))
+                folder = obj_dir
 
-        def new_file(name: str, replaces: Replaces | None = replaces,
-                     folder: Path = folder) -> StagedFile:
-            return stage.open(folder / name, replaces=replaces)
+            def new_file(name: str, replaces: Replaces | None = replaces,
+                         folder: Path = folder) -> StagedFile:
+                return stage.open(folder / name, replaces=replaces)
 
-        sinks.append((fmt, opener(fmt)(new_file, posed)))
+            sinks.append((fmt, opener(fmt)(new_file, posed)))
+            failed.callback(sinks[-1][1].abort)
+        failed.pop_all()
     return sinks
 
 
@@ -771,15 +775,15 @@ def _streamed(solver_: Transfer, V_poses: np.ndarray | Frames, header: PoseHeade
                         sink.write(R, header.names[i : i + batch], comments[i : i + batch])
                 kept.add(i, V, R)
                 bar.update(len(V))
-        failed.pop_all()  # every pose written: the sinks are closed below
-    # after the poses: their still vertices may need factorisations of their own
-    report.counts.update(poses=P, factorisations=solver_.factorisations)
-    downloads = []
-    with _timed(report, "write"):
-        for fmt, sink in sinks:
-            for name, size in sink.close():
-                if fmt.name != "obj":
-                    downloads.append((f"{name} ({size / 1e6:.2f} MB)", name))
+        # after the poses: their still vertices may need factorisations of their own
+        report.counts.update(poses=P, factorisations=solver_.factorisations)
+        downloads = []
+        with _timed(report, "write"):
+            for fmt, sink in sinks:
+                for name, size in sink.close():
+                    if fmt.name != "obj":
+                        downloads.append((f"{name} ({size / 1e6:.2f} MB)", name))
+        failed.pop_all()  # every sink closed
     return downloads
 
 

@@ -37,7 +37,7 @@ import re
 import secrets
 import shutil
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import BinaryIO
 
@@ -516,8 +516,8 @@ def write_synced(fd: int, data: bytes, path: Path) -> None:
 class _Raw(io.RawIOBase):
     """An open file descriptor whose writes, reads and close go through :data:`FILES`."""
 
-    def __init__(self, fd: int) -> None:
-        self._fd = fd
+    def __init__(self, fd: int, close: Callable[[int], None] | None = None) -> None:
+        self._fd, self._close = fd, close
 
     def fileno(self) -> int:
         return self._fd
@@ -549,7 +549,7 @@ class _Raw(io.RawIOBase):
         if self.closed:
             return
         try:
-            FILES.close(self._fd)  # the descriptor is gone even if this fails
+            (self._close or FILES.close)(self._fd)  # the descriptor is gone even if this fails
         finally:
             super().close()
 
@@ -630,7 +630,9 @@ class ScratchFile(_Guarded, io.BufferedRandom):
     name the result it is for (``path``)."""
 
     def __init__(self, fd: int, tmp: Path, path: Path) -> None:
-        super().__init__(_Raw(fd), buffer_size=1 << 20)
+        # (closed by os.close: what it held is read back before, so a failing close
+        # loses nothing)
+        super().__init__(_Raw(fd, close=os.close), buffer_size=1 << 20)
         self.tmp, self.path = tmp, path
 
     def close(self) -> None:

@@ -151,8 +151,12 @@ class _NpzSink:
         info = _member("poses")
         info.file_size = len(head.getvalue()) + math.prod(shape) * 8  # as writestr sets it
         self.zf = zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_STORED)
-        self.member = self.zf.open(info, "w")
-        self.member.write(head.getvalue())
+        try:
+            self.member = self.zf.open(info, "w")
+            self.member.write(head.getvalue())
+        except BaseException:
+            self.zf.fp = None  # unfinished: its clean-up would write to the failed file
+            raise
 
     def write(self, V: np.ndarray, names: tuple[str, ...], comments: tuple[str, ...]) -> None:
         self.count.add(V)
@@ -168,11 +172,11 @@ class _NpzSink:
         return [(self.name, size)]
 
     def abort(self) -> None:
-        # The zip's own clean-up would write to the closed file when collected: finish
-        # the archive (to be removed with the staging folder), then close it.
-        aborted(self.member)
-        aborted(self.zf)
+        # The file is removed with the staging folder: close it, then let the archive go
+        # unfinished (its own clean-up would write to the closed file when collected).
         aborted(self.fh)
+        io.BufferedIOBase.close(self.member)
+        self.zf.fp = None
 
 
 def _pose_arrays(header: PoseHeader) -> dict[str, np.ndarray]:
