@@ -173,3 +173,96 @@ def test_a_damaged_record_is_no_record(tmp_path):
         (staging / atomic.COMMIT_RECORD).write_text(text)
         assert atomic.commit_record(staging) is None
     assert finish_interrupted_commits(tmp_path) == []
+
+
+# --------------------------------------------------------------------------------------
+# Every kill point of every kind of commit: one-file formats, a correspondence, a batch
+# record (a commit into two folders)
+
+
+def tree(folder: Path) -> dict[str, bytes]:
+    """The visible files under ``folder`` -> their bytes (staging folders left out)."""
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and not any(part.startswith(".deftransfer")
+                                       for part in p.relative_to(folder).parts)}
+
+
+def test_kill_9_in_a_commit_of_one_file_formats_then_view_gives_the_new_run(job, zygote,
+                                                                            tmp_path):
+    d = job["dir"]
+    argv = [*transfer_argv(d, Path("OUT")), "--format", "glb,pc2,npz"]
+    reference = tmp_path / "reference"
+    shutil.copytree(job["earlier"], reference)
+    assert main([str(reference) if a == "OUT" else a for a in argv]) == 0
+    renames = 3 + len(POSES) + 3  # glb, pc2, npz, pose pages, reference, animation, index
+    for k in range(renames + 1):
+        out = tmp_path / f"k{k}"
+        shutil.copytree(job["earlier"], out)
+        killed = zygote.spawn([out if a == "OUT" else a for a in argv], kill={"renames": k})
+        killed.communicate(timeout=120)
+        assert killed.returncode == -signal.SIGKILL, (k, killed.stderr_path.read_text())
+        (staging,) = atomic.staging_folders(out)
+        assert len(atomic.commit_record(staging)) == renames
+        viewed = zygote.spawn(["view", out])
+        assert viewed.communicate(timeout=120)[0] == f"{out.resolve() / 'index.html'}\n"
+        assert same_folders(out, reference) == [] and atomic.staging_folders(out) == [], k
+        assert main([str(out) if a == "OUT" else a for a in argv]) == 0  # a rerun completes
+        assert same_folders(out, reference) == [], k
+
+
+def test_kill_9_in_a_correspondence_commit_then_view_gives_the_new_one(job, zygote, tmp_path):
+    d = job["dir"]
+    (d / "m6.txt").write_text("".join(f"{i} {i}\n" for i in (0, 1, 2, 3, 7, 9)))
+    argv = ["correspond", d / "src.obj", d / "tgt.obj", d / "m6.txt", "--out", "OUT", "-q"]
+    reference = tmp_path / "reference"
+    shutil.copytree(job["earlier"], reference)
+    assert main([str(reference) if a == "OUT" else str(a) for a in argv]) == 0
+    assert {"correspondence.npz", "correspondence.html"} <= set(
+        same_folders(job["earlier"], reference))
+    for k in range(2 + 1):  # correspondence.npz, correspondence.html
+        out = tmp_path / f"k{k}"
+        shutil.copytree(job["earlier"], out)
+        killed = zygote.spawn([out if a == "OUT" else a for a in argv], kill={"renames": k})
+        killed.communicate(timeout=120)
+        assert killed.returncode == -signal.SIGKILL, (k, killed.stderr_path.read_text())
+        assert zygote.spawn(["view", out]).communicate(timeout=120)[0] == (
+            f"{out.resolve() / 'index.html'}\n")
+        assert same_folders(out, reference) == [] and atomic.staging_folders(out) == [], k
+        assert main([str(out) if a == "OUT" else str(a) for a in argv]) == 0
+        assert same_folders(out, reference) == [], k
+
+
+def test_kill_9_in_a_batch_commit_leaves_old_or_new_results_and_record(tmp_path, zygote):
+    """A batch transfer's commit spans two folders (``<clip>.pc2`` and its record in the
+    target's folder, the OBJs in ``<clip>/``), decided by one record: killed at any point,
+    then any command on the folder, it holds the old results and record or the new ones;
+    a rerun completes (and gives those new ones)."""
+    from conftest import write_manifest
+
+    from deftransfer.batch import Outcome, batch_jobs, correspondence_task, transfer_task
+    from deftransfer.io.manifest import read_manifest
+
+    manifest = write_manifest(tmp_path / "in", {"run": 3}, targets=("tall",))
+    (corr_job,), (first,) = batch_jobs(read_manifest(manifest), tmp_path / "earlier")
+    done = Outcome(target="tall", clip="correspondence", status="done")
+    assert correspondence_task(corr_job).status == "done"
+    assert transfer_task(first, done).status == "done"
+    write_manifest(tmp_path / "in", {"run": 4}, targets=("tall",))  # 4 frames now
+    # the kill points: the first folder's record written (the run/ folder's), not the
+    # deciding one; then all written, and after each rename: run.pc2, 4 OBJs, the record
+    points = [{"records": 1}] + [{"renames": k} for k in range(6 + 1)]
+    for i, point in enumerate(points):
+        out = tmp_path / f"o{i}"
+        shutil.copytree(tmp_path / "earlier", out)
+        old = tree(out)
+        (_,), (job,) = batch_jobs(read_manifest(manifest), out)
+        killed = zygote.spawn([], kill=point, call=(transfer_task, (job, done)))
+        killed.communicate(timeout=120)
+        assert killed.returncode == -signal.SIGKILL, (point, killed.stderr_path.read_text())
+        zygote.spawn(["view", out / "tall"]).communicate(timeout=120)  # (no index: exit 2)
+        after = tree(out)
+        assert transfer_task(job, done).status == "done"  # a rerun completes
+        new = tree(out)
+        assert not list(out.rglob(".deftransfer-*")), point
+        assert "tall/run/run-0004.obj" in new and "tall/run/run-0004.obj" not in old
+        assert after == (old if "records" in point else new), point

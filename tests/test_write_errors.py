@@ -267,3 +267,24 @@ def test_a_full_disk_is_one_line_and_changes_nothing(inputs, earlier, small_disk
     code, _, err = run_cli(argv, capsys)
     assert code == 0, err
     assert (out / "one.obj").is_file() and (out / "one.html").is_file()
+
+
+def test_the_blender_add_ons_engines_raise_one_line(inputs, tmp_path, monkeypatch):
+    """Both engines of the add-on (the library in process; the executable, whose input
+    files the engine writes first): the error the add-on reports is one line."""
+    from conftest import MARKERS
+
+    from deftransfer.blender.engine import ExecutableEngine, LibraryEngine, Messages
+    from deftransfer.errors import OutputError
+    from deftransfer.io import read_obj
+
+    source, target = read_obj(inputs / "src.obj"), read_obj(inputs / "tgt.obj")
+    markers = np.array([[i, i] for i in MARKERS])
+    for engine in (LibraryEngine(), ExecutableEngine(sys.executable)):
+        folder = tmp_path / type(engine).__name__
+        with seam(monkeypatch, Failing("write", 1, errno.ENOSPC)), pytest.raises(
+                OutputError, match=r"cannot write \(No space left on device\); free some "
+                "space") as caught:
+            engine.correspond(source, target, markers, folder, Messages())
+        assert "\n" not in str(caught.value)
+        assert not folder.exists() or not any(folder.rglob("*"))

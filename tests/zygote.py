@@ -60,6 +60,13 @@ class Killing(atomic.FileSystem):
             if self.done == self.renames:
                 os.kill(os.getpid(), signal.SIGKILL)
 
+    def rename(self, src, dst):  # a new record
+        super().rename(src, dst)
+        if os.path.basename(dst) == atomic.COMMIT_RECORD:
+            self.written += 1
+            if self.written == self.records:
+                os.kill(os.getpid(), signal.SIGKILL)
+
 def child(request, ready):
     for fd, path in ((1, request["stdout"]), (2, request["stderr"])):
         os.dup2(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644), fd)

@@ -10,6 +10,7 @@ finds its input OBJs and the marker file there.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import importlib.util
@@ -17,6 +18,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +34,7 @@ from deftransfer.io import (
     write_bytes_atomic,
     write_text_atomic,
 )
+from deftransfer.io.atomic import unwritable
 from deftransfer.mesh import Mesh
 
 #: What messages call the markers of the add-on's list.
@@ -148,7 +151,10 @@ class ExecutableEngine:
     def correspond(self, source: Mesh, target: Mesh, markers: np.ndarray, folder: Path,
                    messages: Messages) -> None:
         """Write ``folder/correspondence.npz`` (see :meth:`LibraryEngine.correspond`)."""
-        folder.mkdir(parents=True, exist_ok=True)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise unwritable(folder, err) from err
         files = folder / "source.obj", folder / "target.obj", folder / "markers.yml"
         write_bytes_atomic(files[0], obj_bytes(source, source.V, "deftransfer add-on: source"))
         write_bytes_atomic(files[1], obj_bytes(target, target.V, "deftransfer add-on: target"))
@@ -162,7 +168,7 @@ class ExecutableEngine:
                  messages: Messages) -> np.ndarray:
         """The target in every pose (see :meth:`LibraryEngine.transfer`)."""
         source, target = read_obj(folder / "source.obj"), read_obj(folder / "target.obj")
-        with tempfile.TemporaryDirectory(prefix="deftransfer-") as tmp:
+        with _scratch_folder() as tmp:
             poses = []
             for k, V in enumerate(V_poses):
                 poses.append(Path(tmp) / f"pose-{k + 1:04d}.obj")
@@ -174,6 +180,17 @@ class ExecutableEngine:
             (cache,) = out.glob("*.pc2")
             _, frames = pc2_poses(cache, target)
             return np.asarray(frames)  # read now: the folder goes with the block
+
+
+@contextlib.contextmanager
+def _scratch_folder() -> Iterator[str]:
+    """A temporary folder for the executable's poses and results, removed after."""
+    try:
+        scratch = tempfile.TemporaryDirectory(prefix="deftransfer-")
+    except OSError as err:
+        raise unwritable(Path(tempfile.gettempdir()), err) from err
+    with scratch as tmp:
+        yield tmp
 
 
 def engine_for(choice: str, executable: str = "") -> LibraryEngine | ExecutableEngine:
