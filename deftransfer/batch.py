@@ -192,13 +192,13 @@ def _stage_record(stage: Staging, folder: Path, name: str, job: dict, frames: in
 
 def correspondence_task(job: CorrespondenceJob) -> Outcome:
     """Compute and commit a target's correspondence (a worker's task)."""
-    from .pipeline import run_correspond
+    from .commands import Within, run_correspond
 
     def run(stage: Staging):
         report, _ = run_correspond(
             job.source, job.reference, job.markers_path if job.markers_path else job.markers,
             out_dir=job.folder, settings=job.settings, html=False, quiet=True,
-            markers_name=job.markers_name, shared=stage)
+            markers_name=job.markers_name, within=Within(stage=stage))
         return report, 0
 
     return _committed(job, CORRESPONDENCE_ROW, run)
@@ -207,7 +207,8 @@ def correspondence_task(job: CorrespondenceJob) -> Outcome:
 def transfer_task(job: TransferJob, correspondence: Outcome) -> Outcome:
     """Transfer a clip onto a target and commit the results (a worker's task), once the
     target's correspondence is there (``correspondence``: its task's outcome)."""
-    from .pipeline import run_transfer
+    from .commands import Within, run_transfer
+    from .settings import OutputOptions, TransferOptions
 
     if correspondence.failed:
         return Outcome(target=job.target, clip=job.clip, status="not run",
@@ -216,9 +217,10 @@ def transfer_task(job: TransferJob, correspondence: Outcome) -> Outcome:
     def run(stage: Staging):
         report, _ = run_transfer(
             job.poses, out_dir=job.folder, correspondence=job.correspondence,
-            pose_scale=job.pose_scale, html=False, quiet=True, shared=stage,
-            constraints=job.constraints, formats=job.formats, fps=job.fps, shapes=job.shapes,
-            name=job.clip, keep_results=False)
+            options=TransferOptions(pose_scale=job.pose_scale), constraints=job.constraints,
+            output=OutputOptions(formats=job.formats, fps=job.fps, shapes=job.shapes,
+                                 html=False),
+            quiet=True, within=Within(stage=stage, clip=job.clip, keep_results=False))
         return report, int(report.counts["poses"])
 
     return _committed(job, job.clip, run)
@@ -228,7 +230,7 @@ def _committed(job: CorrespondenceJob | TransferJob, row: str, run) -> Outcome:
     """Finish what a killed run left in the job's folders, run a pipeline command into
     one staging (``run(stage) -> (report, frames)``), commit its files and their record
     together; the outcome says how it went, with the command's warnings and notes."""
-    from .pipeline import finish_interrupted
+    from .commands import finish_interrupted
 
     t0 = time.perf_counter()
     frames, failed, notes = 0, "", ()
@@ -323,7 +325,7 @@ def run_batch(
     manifest = read_manifest(manifest_path)
     report = BatchReport(out_dir=Path(out_dir), rows=[], seconds=0.0, workers=0)
     corr_jobs, transfer_jobs = batch_jobs(manifest, out_dir)
-    from .pipeline import finish_interrupted
+    from .commands import finish_interrupted
 
     # what killed runs left half-committed comes first, once per folder
     report.notes += finish_interrupted(*(f for job in transfer_jobs

@@ -24,9 +24,10 @@ import pytest
 from conftest import bend, icosphere, run_cli, write_manifest, write_obj_text
 from faults import CAUSES, OPERATIONS, Counting, Failing
 
+from deftransfer.commands import run_correspond, run_transfer
 from deftransfer.io import atomic
 from deftransfer.io.commit import finish_interrupted_commits
-from deftransfer.pipeline import run_correspond, run_transfer
+from deftransfer.settings import OutputOptions
 
 ERRNOS = tuple(CAUSES)
 
@@ -38,7 +39,7 @@ def earlier(inputs, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("earlier")
     run_correspond(inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml", out_dir=out)
     run_transfer([inputs / "p1.obj", inputs / "p2.obj"], out_dir=out,
-                 formats="obj,glb,pc2,mdd,npz")
+                 output=OutputOptions(formats=("obj", "glb", "pc2", "mdd", "npz")))
     shutil.copy(inputs / "p2.obj", inputs.parent / "q2.obj")  # a new pose name
     return out
 
