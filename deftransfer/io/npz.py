@@ -68,9 +68,10 @@ def _size(n: int) -> str:
 _CHUNK = 1 << 24
 
 
-def npz_arrays(fh: BinaryIO, names: Sequence[str], *, limit: int) -> dict[str, np.ndarray]:
-    """The arrays ``names`` of the ``.npz`` archive open in ``fh``, decompressing at most
-    ``limit`` bytes in all.
+def npz_arrays(fh: BinaryIO, names: Sequence[str], *, limit: int,
+               optional: Sequence[str] = ()) -> dict[str, np.ndarray]:
+    """The arrays ``names`` of the ``.npz`` archive open in ``fh``, and those of
+    ``optional`` that it has, decompressing at most ``limit`` bytes in all.
 
     Each member's decompressed size, as its zip entry declares it and as its ``.npy``
     header implies it (shape x item size), is checked against what is left of ``limit``
@@ -87,7 +88,8 @@ def npz_arrays(fh: BinaryIO, names: Sequence[str], *, limit: int) -> dict[str, n
     out = {}
     left = limit
     with zipfile.ZipFile(fh) as zf:
-        for name in names:
+        present = {n for n in optional if f"{n}.npy" in zf.namelist()}
+        for name in [*names, *(n for n in optional if n in present)]:
             info = _member_info(zf, name, left, limit)
             with zf.open(info) as member:
                 shape, fortran, dtype, nbytes = _member_header(member, name, left, limit,
@@ -151,8 +153,12 @@ class _NpzSink:
         info = _member("poses")
         info.file_size = len(head.getvalue()) + math.prod(shape) * 8  # as writestr sets it
         self.zf = zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_STORED)
-        self.member = self.zf.open(info, "w")
-        self.member.write(head.getvalue())
+        try:
+            self.member = self.zf.open(info, "w")
+            self.member.write(head.getvalue())
+        except BaseException:
+            self.zf.fp = None  # unfinished: its clean-up would write to the failed file
+            raise
 
     def write(self, V: np.ndarray, names: tuple[str, ...], comments: tuple[str, ...]) -> None:
         self.count.add(V)
@@ -168,11 +174,11 @@ class _NpzSink:
         return [(self.name, size)]
 
     def abort(self) -> None:
-        # The zip's own clean-up would write to the closed file when collected: finish
-        # the archive (to be removed with the staging folder), then close it.
-        aborted(self.member)
-        aborted(self.zf)
+        # The file is removed with the staging folder: close it, then let the archive go
+        # unfinished (its own clean-up would write to the closed file when collected).
         aborted(self.fh)
+        io.BufferedIOBase.close(self.member)
+        self.zf.fp = None
 
 
 def _pose_arrays(header: PoseHeader) -> dict[str, np.ndarray]:
