@@ -892,6 +892,8 @@ def merged_constraints(base: Constraints, override: Constraints | None) -> Const
         follow=override.follow if len(override.follow) else base.follow,
         fixed=override.fixed if len(override.fixed) else base.fixed,
         still=override.still if override.still is not None else base.still,
+        rigid=override.rigid or base.rigid,
+        not_rigid=override.not_rigid or base.not_rigid,
     )
 
 

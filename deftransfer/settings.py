@@ -44,6 +44,19 @@ MATCH_CANDIDATES = 4
 #: 42-unit face) and nothing a viewer could see.
 STILL_TOLERANCE = 1e-6
 
+#: A piece of the source (a connected part: a tooth, an eyeball) moves rigidly in a pose
+#: when its best rigid motion leaves an RMS residual of at most this fraction of the
+#: piece's RMS radius (and of at most RIGID_SHARE of its RMS displacement); its target
+#: counterpart then moves rigidly too (:mod:`deftransfer.rigid`). The ICT head's lower
+#: teeth deviate 0.4 to 0.9 % of their radius in jawOpen (a linear blendshape of a
+#: turn), a turned eyeball 0; lash strips riding on a closing lid 8 %, a lid 10 % or more.
+RIGID_TOLERANCE = 0.02
+
+#: ... and the residual is at most this fraction of the piece's RMS displacement: a piece
+#: that barely moves, unevenly (the ICT lash strips in mouthSmile_R: residual 40 % of
+#: their motion), deforms rather than moves. The teeth in jawOpen: 0.3 %.
+RIGID_SHARE = 0.1
+
 #: The sparse factorisations ``solver`` and ``--solver`` accept (see :mod:`deftransfer.linalg`).
 SOLVERS = (
     "auto", "cvxopt", "splu", "splu-metis", "qdldl", "cholespy", "pardiso",
@@ -290,13 +303,25 @@ class Constraints:
         moves nothing else (``True`` gives :data:`STILL_TOLERANCE`). ``False``:
         off. ``None``: not set, so off, except for blendshapes
         (:meth:`for_shapes`).
+    rigid, not_rigid : tuple of str
+        Names of parts (``Mesh.parts`` of either mesh) whose pieces move rigidly in
+        every pose that moves them, or never do, whatever the detection says
+        (:mod:`deftransfer.rigid`, :data:`RIGID_TOLERANCE`).
     """
 
     follow: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2), np.int64))
     fixed: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
     still: float | None = None
+    rigid: tuple[str, ...] = ()
+    not_rigid: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        for name in ("rigid", "not_rigid"):
+            value = getattr(self, name)
+            if isinstance(value, str) or not all(isinstance(v, str) for v in value):
+                raise ConfigError(f"constraints {name}: expected a list of part names, "
+                                  f"found {quoted(value)}")
+            object.__setattr__(self, name, tuple(value))
         for name, shape in (("follow", (-1, 2)), ("fixed", (-1,))):
             value = np.asarray(getattr(self, name))
             if value.size and not np.issubdtype(value.dtype, np.integer):
@@ -328,8 +353,10 @@ class Constraints:
         return dataclasses.replace(self, still=STILL_TOLERANCE)
 
     def __bool__(self) -> bool:
-        return bool(len(self.follow) or len(self.fixed) or self.still_tolerance is not None)
+        return bool(len(self.follow) or len(self.fixed) or self.still_tolerance is not None
+                    or self.rigid or self.not_rigid)
 
     def to_dict(self) -> dict[str, Any]:
         return {"follow": self.follow.tolist(), "fixed": self.fixed.tolist(),
-                "still": self.still_tolerance}
+                "still": self.still_tolerance, "rigid": list(self.rigid),
+                "not_rigid": list(self.not_rigid)}

@@ -19,14 +19,13 @@ placed, oriented or scaled.
 from __future__ import annotations
 
 import time
-import warnings
 from collections import OrderedDict
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .errors import ConfigError, CorrespondenceError, DeftransferWarning, quoted
+from .errors import ConfigError, CorrespondenceError, quoted
 from .geometry import (
     degenerate_triangles,
     face_normals,
@@ -39,7 +38,9 @@ from .geometry import (
     vertex_components,
 )
 from .linalg import Factor, FixedSolver
+from .mesh import Parts
 from .operators import frame_gradient_operator, gradient_operator, pair_laplacian
+from .rigid import PieceReport, RigidPieces
 from .settings import DEGENERATE_AREA, PAIR_WEIGHTS, SLIVER_AREA, STILL_TOLERANCE, Constraints
 from .similarity import Similarity, rest_similarity
 from .validate import checked_constraints, checked_markers, checked_mesh, checked_poses
@@ -115,6 +116,8 @@ class Transfer:
         constraints: Constraints | None = None,
         solver: str = "auto",
         pair_weight: str = "count",
+        source_parts: Parts | None = None,
+        target_parts: Parts | None = None,
     ) -> None:
         if pair_weight not in PAIR_WEIGHTS:
             raise ConfigError(
@@ -156,6 +159,17 @@ class Transfer:
         self._setup_system(pairs, ok_t)
         self._setup_parts()
         self._size_source = surface_size(V_source, F_source)
+        marked = np.zeros(len(V_target), bool)
+        marked[self.markers[:, 1]] = True
+        still = self.constraints.still_tolerance
+        self._pieces = RigidPieces(
+            V_source=V_source, F_source=F_source, V_target=V_target, F_target=F_target,
+            pairs=pairs, rotation=similarity.rotation, held=self._static, marked=marked,
+            source_parts=source_parts, target_parts=target_parts,
+            rigid=self.constraints.rigid, not_rigid=self.constraints.not_rigid,
+            still_tolerance=(STILL_TOLERANCE if still is None else still) * self._size_source)
+        #: What :mod:`deftransfer.rigid` did in every pose transferred so far, in order.
+        self.piece_reports: list[PieceReport] = []
         # The factorisation for the pose-independent constraints, and a few for `still`.
         self._base = FixedSolver(self._M, np.flatnonzero(self._base_known[0]),
                                  active=self._in_faces, backend=solver, many_solves=True)
@@ -279,18 +293,6 @@ class Transfer:
         self._shift_sum = sp.csr_matrix(
             (np.ones(len(at)), (at, np.arange(len(at)))), shape=(self._n_parts, len(at)))
         self._shift_count = np.maximum(np.bincount(at, minlength=self._n_parts), 1).astype(float)
-        parts_with_faces = np.unique(self._part[self._in_faces])
-        held = np.zeros(self._n_parts, bool)
-        held[self._part[self._static & self._in_faces]] = True
-        no_marker = parts_with_faces[~has_marker[parts_with_faces] & ~held[parts_with_faces]]
-        if len(no_marker):
-            warnings.warn(
-                f"{len(no_marker)} of the target's {len(parts_with_faces)} connected parts have no "
-                "marker; they are placed by their matched triangles (add a marker on each part "
-                "to place it exactly)",
-                DeftransferWarning,
-                stacklevel=4,
-            )
 
     # ----------------------------------------------------------------------------------
     # Constraint sets and their factorisations.
@@ -419,6 +421,7 @@ class Transfer:
         outside = np.flatnonzero(self._static & ~self._in_faces)
         if len(outside):
             out[:, outside] = self._values(outside, motion)
+        self.piece_reports.extend(self._pieces.apply(out, poses))
         self._lap("placement", clock)
         return out
 
@@ -644,11 +647,14 @@ def transfer_poses(
     constraints: Constraints | None = None,
     solver: str = "auto",
     pair_weight: str = "count",
+    source_parts: Parts | None = None,
+    target_parts: Parts | None = None,
 ) -> np.ndarray:
     """One-shot convenience: build a :class:`Transfer` and transfer ``poses`` (P, n_s, 3)."""
     solver_ = Transfer(
         V_source=V_source, F_source=F_source, V_target=V_target, F_target=F_target,
         pairs=pairs, markers=markers, similarity=similarity, constraints=constraints,
-        solver=solver, pair_weight=pair_weight,
+        solver=solver, pair_weight=pair_weight, source_parts=source_parts,
+        target_parts=target_parts,
     )
     return solver_.transfer_many(poses)

@@ -523,7 +523,8 @@ def test_target_cut_in_two_parts(tmp_path, marked):
     """A tube source and the same tube cut in two (the middle ring doubled) as target.
 
     With markers on both target parts each is placed by its markers; with markers on
-    one only, the other is placed by its matched triangles, with a warning.
+    one only, the other is placed by its matched triangles (markers on the main surface
+    are enough: no warning).
     """
     Vs, Fs = cylinder(8, 10)
     cut = 4 * 10  # first vertex of ring 4
@@ -541,8 +542,7 @@ def test_target_cut_in_two_parts(tmp_path, marked):
     if marked == "both-parts":
         assert rel_error(R, P[source_of]) < 1e-9 and not messages
     else:
-        assert len(messages) == 1 and "1 of the target's 2 connected parts have no marker" in \
-            messages[0]
+        assert not messages
         assert rel_error(R, P[source_of]) < 1e-2
 
 

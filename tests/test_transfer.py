@@ -13,7 +13,7 @@ from conftest import (
 from scipy.sparse.linalg import spsolve
 
 from deftransfer import Settings, Transfer, correspond
-from deftransfer.errors import ConfigError, DeftransferWarning
+from deftransfer.errors import ConfigError
 from deftransfer.geometry import bbox_diagonal, deformation_gradients, frame_inverses
 from deftransfer.io import read_config, read_obj, read_obj_pose
 from deftransfer.linalg import BACKENDS, backend_available, cholmod_available
@@ -266,9 +266,8 @@ def _every_path_case():
     poses = np.stack([bend(Vs, 0.2 * (i + 1)) + 0.1 * i for i in range(9)])
     poses[2:5, : len(V1) // 2] = Vs[: len(V1) // 2]
     constraints = Constraints(follow=[[3, 3]], fixed=[7], still=True)
-    with pytest.warns(DeftransferWarning, match="no marker"):
-        solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=pairs,
-                          markers=markers, constraints=constraints, solver="splu")
+    solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=pairs,
+                      markers=markers, constraints=constraints, solver="splu")
     assert solver.isolated_uncovered and len(solver.uncovered_target_triangles) > 80
     return solver, poses
 

@@ -203,7 +203,8 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
     """Vertex constraints from a parsed YAML value (a config's ``constraints:``).
 
     ``follow: ["s:t", ...]`` (source vertex s, target vertex t; any marker entry
-    form), ``fixed: [t, ...]``, ``still: true | false | tolerance``.
+    form), ``fixed: [t, ...]``, ``still: true | false | tolerance``, ``rigid: [part, ...]``
+    and ``not_rigid: [part, ...]`` (part names, :mod:`deftransfer.rigid`).
 
     Raises
     ------
@@ -213,10 +214,11 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
         return Constraints()
     if not isinstance(obj, Mapping):
         raise ConfigError(f"{where}: expected a mapping with follow:, fixed: or still:")
-    unknown = sorted(set(map(str, obj)) - {"follow", "fixed", "still"})
+    keys = ("fixed", "follow", "not_rigid", "rigid", "still")
+    unknown = sorted(set(map(str, obj)) - set(keys))
     if unknown:
         raise ConfigError(
-            f"{where}: unknown key {quoted(unknown[0])} (known: fixed, follow, still)")
+            f"{where}: unknown key {quoted(unknown[0])} (known: {', '.join(keys)})")
     try:
         follow = (parse_markers(obj["follow"], f"{where}.follow") if obj.get("follow")
                   else np.zeros((0, 2), np.int64))
@@ -228,7 +230,8 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
     except MarkerError as err:
         raise ConfigError(str(err)) from None
     try:
-        return Constraints(follow=follow, fixed=fixed, still=obj.get("still"))
+        return Constraints(follow=follow, fixed=fixed, still=obj.get("still"),
+                           rigid=obj.get("rigid") or (), not_rigid=obj.get("not_rigid") or ())
     except ConfigError as err:
         raise ConfigError(f"{where}: {err}") from None
 

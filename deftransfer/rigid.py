@@ -1,0 +1,349 @@
+"""Rigid and still pieces: a tooth rides the jaw as a tooth, an eyeball turns as a ball.
+
+The transfer's energy asks each target triangle to deform like its source
+triangles; a separate piece of the target (a tooth, an eyeball, a lash strip)
+then bends wherever the correspondence pairs it with several source triangles
+that do not agree, and a rigid source motion comes out bent. The pieces are
+separate connected components, so their unknowns decouple from the rest of the
+system: after the solve, each target piece whose source counterpart moves rigidly
+is replaced by the rigid motion itself, with no factorisation.
+
+* A piece is the source vertices of the source pieces the correspondence pairs a
+  target piece with. In a pose it is *still* when none of its vertices moves more
+  than the still tolerance, and *rigid* when its best rigid motion (the least
+  squares fit, :func:`rigid_fits`) leaves an RMS residual of at most
+  :data:`deftransfer.settings.RIGID_TOLERANCE` of its RMS radius and at most
+  :data:`deftransfer.settings.RIGID_SHARE` of its RMS displacement (a piece that
+  barely moves, and moves unevenly, is not rigid).
+* A still piece's target stays at rest, exactly. A rigid piece's target turns by
+  the source's rotation conjugated by the rest similarity (``R_sim R R_sim^T``: the
+  scale cancels), about its own centroid, which goes where the solve put it (the
+  translation the surrounding correspondence gives it).
+* A target piece that no pair covers has no source counterpart: it follows the
+  surface it sits on (its nearest vertices on covered pieces), moved rigidly with it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from .errors import ConfigError, quoted
+from .mesh import Parts
+from .settings import RIGID_SHARE, RIGID_TOLERANCE
+
+#: Vertices of the covered pieces an orphan piece (one with no source counterpart)
+#: is carried by, at least: its nearest ones to each of its vertices, and this many
+#: nearest to its centroid, so a fit of a rigid motion to them is well posed.
+ORPHAN_SUPPORT = 8
+
+
+@dataclasses.dataclass(frozen=True)
+class RigidFits:
+    """The best rigid motions of groups of vertices in each pose.
+
+    Attributes
+    ----------
+    rotation : (P, G, 3, 3) float array
+        Each group's rotation (``x -> R x`` on offsets from its centroid).
+    centroid_rest : (G, 3) float array
+    centroid_pose : (P, G, 3) float array
+    residual : (P, G) float array
+        RMS distance of the fitted motion from the pose's vertices.
+    radius : (G,) float array
+        RMS distance of the group's vertices from their rest centroid.
+    displacement : (P, G) float array
+        RMS displacement of the group's vertices.
+    """
+
+    rotation: np.ndarray
+    centroid_rest: np.ndarray
+    centroid_pose: np.ndarray
+    residual: np.ndarray
+    radius: np.ndarray
+    displacement: np.ndarray
+
+
+def rigid_fits(W: sp.csr_matrix, V: np.ndarray, poses: np.ndarray) -> RigidFits:
+    """Least-squares rigid motions (Kabsch) of vertex groups from ``V`` to each pose.
+
+    Parameters
+    ----------
+    W : (G, n) sparse 0/1 matrix
+        Row g marks the vertices of group g (groups may overlap).
+    V : (n, 3) float array
+    poses : (P, n, 3) float array
+
+    Notes
+    -----
+    One sparse product per moment over all groups and poses, then a batched 3x3
+    SVD: no loop over groups. A reflection is never fitted (the sign of the
+    smallest singular value's axis is flipped instead).
+
+    Examples
+    --------
+    >>> V = np.eye(3)
+    >>> turn = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    >>> fits = rigid_fits(sp.csr_matrix(np.ones((1, 3))), V, (V @ turn.T + 2)[None])
+    >>> bool(np.allclose(fits.rotation[0, 0], turn)), bool(fits.residual[0, 0] < 1e-12)
+    (True, True)
+    """
+    W = sp.csr_matrix(W, dtype=np.float64)
+    used = np.unique(W.indices)  # only the vertices some group holds are read
+    W = W[:, used]
+    V, poses = np.asarray(V, np.float64)[used], np.asarray(poses, np.float64)[:, used]
+    P, n, G = poses.shape[0], len(V), W.shape[0]
+    weight = np.maximum(np.asarray(W.sum(axis=1)).ravel(), 1.0)
+    origin = V.mean(axis=0) if n else np.zeros(3)
+    A = V - origin  # offsets from one origin keep the moments well scaled
+    c_rest = (W @ A) / weight[:, None]
+    var_a = (W @ (A * A).sum(axis=1)) / weight - (c_rest * c_rest).sum(axis=1)
+    c_pose = np.empty((P, G, 3))
+    H = np.empty((P, G, 3, 3))
+    msd = np.empty((P, G))
+    for p in range(P):  # a pose at a time: its (n, 9) moments stay small
+        B = poses[p] - origin
+        c_pose[p] = (W @ B) / weight[:, None]
+        AB = (A[:, :, None] * B[:, None, :]).reshape(n, 9)
+        H[p] = ((W @ AB) / weight[:, None]).reshape(G, 3, 3) \
+            - c_rest[:, :, None] * c_pose[p][:, None, :]
+        D = B - A
+        msd[p] = (W @ (D * D).sum(axis=1)) / weight
+    U, s, Vt = np.linalg.svd(H)
+    Ut, Vtt = U.transpose(0, 1, 3, 2), Vt.transpose(0, 1, 3, 2)
+    d = np.sign(np.linalg.det(np.matmul(Vtt, Ut)))
+    D = np.ones(s.shape)
+    D[..., 2] = np.where(d == 0, 1.0, d)
+    R = np.matmul(Vtt * D[..., None, :], Ut)
+    # The residual directly, vertex by vertex (var_a + var_b - 2 tr(R H) cancels to
+    # sqrt(eps) of the radius): over W's entries, (group, vertex) pairs.
+    Wc = W.tocoo()
+    residual = np.empty((P, G))
+    offsets = A[Wc.col] - c_rest[Wc.row]
+    for p in range(P):
+        error = (np.einsum("kij,kj->ki", R[p][Wc.row], offsets)
+                 - (poses[p][Wc.col] - origin - c_pose[p][Wc.row]))
+        residual[p] = np.bincount(Wc.row, (error * error).sum(axis=1), minlength=G) / weight
+    residual = np.sqrt(residual)
+    displacement = np.sqrt(np.maximum(msd, 0.0))
+    return RigidFits(R, c_rest + origin, c_pose + origin, residual,
+                     np.sqrt(np.maximum(var_a, 0.0)), displacement)
+
+
+@dataclasses.dataclass(frozen=True)
+class PieceReport:
+    """What :class:`RigidPieces` did in one pose: names of the target's parts
+    (its named parts, else ``piece N``) with how many of their pieces were kept
+    still or moved rigidly, and the orphan pieces carried by their surface."""
+
+    still: dict[str, int]
+    rigid: dict[str, int]
+    carried: dict[str, int]
+
+
+class RigidPieces:
+    """The target pieces that move rigidly, or not at all, with their source counterparts.
+
+    Parameters
+    ----------
+    V_source, F_source, V_target, F_target : arrays
+        The meshes (the source and target references).
+    pairs : (k, 2) int array
+        The kept correspondence pairs ``(source triangle, target triangle)``.
+    rotation : (3, 3) float array
+        The rest similarity's rotation (source -> target frame).
+    held : (n_t,) bool array
+        Target vertices constraints hold (their pieces are left alone).
+    marked : (n_t,) bool array
+        Target marker vertices (a marked piece without pairs is placed by them).
+    source_parts, target_parts : Parts, optional
+        The meshes' named parts, for ``rigid``/``not_rigid`` and the reports.
+    rigid, not_rigid : sequence of str
+        Part names (of either mesh) whose pieces are always, or never, rigid.
+    still_tolerance : float
+        Source vertices moving less than this (absolute, source units) are still.
+
+    Raises
+    ------
+    ConfigError
+        A ``rigid``/``not_rigid`` name that neither mesh's parts have, or a name in both.
+    """
+
+    def __init__(
+        self,
+        *,
+        V_source: np.ndarray,
+        F_source: np.ndarray,
+        V_target: np.ndarray,
+        F_target: np.ndarray,
+        pairs: np.ndarray,
+        rotation: np.ndarray,
+        held: np.ndarray,
+        marked: np.ndarray,
+        source_parts: Parts | None = None,
+        target_parts: Parts | None = None,
+        rigid: tuple[str, ...] = (),
+        not_rigid: tuple[str, ...] = (),
+        still_tolerance: float,
+    ) -> None:
+        from .geometry import vertex_components
+
+        self.V_source, self.V_target = V_source, V_target
+        self._rotation = np.asarray(rotation, np.float64)
+        self._still_tolerance = still_tolerance
+        n_s, n_t = len(V_source), len(V_target)
+        n_sp, s_piece = vertex_components(n_s, F_source)
+        n_tp, t_piece = vertex_components(n_t, F_target)
+        self._t_piece = t_piece
+        has_faces = np.zeros(n_tp, bool)
+        has_faces[t_piece[F_target[:, 0]]] = True
+        # Which source pieces each target piece is paired with.
+        link = sp.csr_matrix((np.ones(len(pairs)), (t_piece[F_target[pairs[:, 1], 0]],
+                                                    s_piece[F_source[pairs[:, 0], 0]])),
+                             shape=(n_tp, n_sp))
+        link.data[:] = 1.0
+        s_members = sp.csr_matrix((np.ones(n_s), (s_piece, np.arange(n_s))), shape=(n_sp, n_s))
+        blocked = np.zeros(n_tp, bool)
+        blocked[t_piece[held]] = True
+        covered = np.asarray(link.sum(axis=1)).ravel() > 0
+        self.pieces = np.flatnonzero(covered & has_faces & ~blocked & (n_tp > 1))
+        W = (link[self.pieces] @ s_members).tocsr()
+        W.data[:] = 1.0
+        self._W = W
+        self._members = [np.flatnonzero(t_piece == g) for g in range(n_tp)]
+        if target_parts is not None or source_parts is None:
+            self.names = _piece_names(target_parts, t_piece[F_target[:, 0]], n_tp)
+        else:  # a target that names no parts: its pieces take their counterparts' names
+            self.names = _piece_names(
+                Parts(source_parts.names, source_parts.of_triangle[pairs[:, 0]]),
+                t_piece[F_target[pairs[:, 1], 0]], n_tp)
+        forced, never = self._overrides(rigid, not_rigid, source_parts, target_parts,
+                                        F_source, F_target, s_piece, t_piece, link)
+        self._forced, self._never = forced[self.pieces], never[self.pieces]
+        has_marker = np.zeros(n_tp, bool)
+        has_marker[t_piece[marked]] = True
+        orphans = np.flatnonzero(has_faces & ~covered & ~blocked & ~has_marker)
+        self._setup_orphans(orphans, covered & has_faces, F_target)
+
+    @staticmethod
+    def _overrides(rigid, not_rigid, source_parts, target_parts, F_source, F_target,
+                   s_piece, t_piece, link) -> tuple[np.ndarray, np.ndarray]:
+        """Target pieces forced rigid, and forced not rigid: (n_tp,) bool each."""
+        both = sorted(set(rigid) & set(not_rigid))
+        if both:
+            raise ConfigError(f"constraints: part {quoted(both[0])} is both rigid and not_rigid")
+        out = []
+        for key, names in (("rigid", rigid), ("not_rigid", not_rigid)):
+            mask = np.zeros(link.shape[0], bool)
+            for name in names:
+                hit = False
+                for parts, F, piece, to_target in ((source_parts, F_source, s_piece, True),
+                                                   (target_parts, F_target, t_piece, False)):
+                    if parts is None or name not in parts.names:
+                        continue
+                    hit = True
+                    pieces = np.zeros(piece.max() + 1, bool)
+                    pieces[piece[F[parts.triangles(name), 0]]] = True
+                    if to_target:  # target pieces paired with these source pieces
+                        pieces = np.asarray(link @ pieces.astype(float)).ravel() > 0
+                    mask |= pieces
+                if not hit:
+                    known = sorted({*(source_parts.names if source_parts else ()),
+                                    *(target_parts.names if target_parts else ())})
+                    raise ConfigError(
+                        f"constraints {key}: no part is named {quoted(name)} (the meshes' "
+                        f"parts: {', '.join(known) if known else 'none: they name no parts'})")
+            out.append(mask)
+        return out[0], out[1]
+
+    def _setup_orphans(self, orphans: np.ndarray, covered: np.ndarray,
+                       F_target: np.ndarray) -> None:
+        """Each orphan piece's support: its nearest vertices on covered pieces."""
+        self.orphans = orphans
+        on_covered = np.flatnonzero(covered[self._t_piece])
+        on_covered = np.intersect1d(on_covered, np.unique(F_target))
+        if not len(orphans) or len(on_covered) < 3:
+            self.orphans = orphans[:0]
+            self._support = sp.csr_matrix((0, len(self.V_target)))
+            return
+        tree = cKDTree(self.V_target[on_covered])
+        rows, cols = [], []
+        k = min(ORPHAN_SUPPORT, len(on_covered))
+        for row, g in enumerate(orphans):  # one query per piece, vectorised inside
+            members = self._members[g]
+            _, near = tree.query(self.V_target[members], k=1)
+            _, around = tree.query(self.V_target[members].mean(axis=0), k=k)
+            support = np.unique(np.r_[np.ravel(near), np.ravel(around)])
+            rows.append(np.full(len(support), row))
+            cols.append(on_covered[support])
+        self._support = sp.csr_matrix(
+            (np.ones(sum(map(len, rows))), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(len(orphans), len(self.V_target)))
+
+    def apply(self, X: np.ndarray, poses: np.ndarray) -> list[PieceReport]:
+        """Move the target pieces of the solved poses ``X`` (P, n_t, 3, changed in place)
+        rigidly, or keep them at rest, as their source counterparts move in ``poses``
+        (P, n_s, 3); then carry the orphan pieces. Returns one report per pose."""
+        P = len(X)
+        still = np.zeros((P, len(self.pieces)), bool)
+        rigid = np.zeros((P, len(self.pieces)), bool)
+        if len(self.pieces):
+            fits = rigid_fits(self._W, self.V_source, poses)
+            moves = np.linalg.norm(poses - self.V_source, axis=2)
+            moving = (moves > self._still_tolerance).astype(np.float64)
+            still = ((self._W @ moving.T) == 0).T
+            deviation = fits.residual <= RIGID_TOLERANCE * fits.radius
+            share = fits.residual <= RIGID_SHARE * fits.displacement
+            rigid = ~still & ~self._never & (self._forced | (deviation & share))
+            still &= ~self._never
+            R_sim = self._rotation
+            turn = np.matmul(np.matmul(R_sim, fits.rotation), R_sim.T)
+            for j, g in enumerate(self.pieces):
+                members = self._members[g]
+                at = np.flatnonzero(still[:, j])
+                if len(at):
+                    X[np.ix_(at, members)] = self.V_target[members]
+                at = np.flatnonzero(rigid[:, j])
+                if len(at):
+                    rest = self.V_target[members]
+                    pivot = rest.mean(axis=0)
+                    centre = X[np.ix_(at, members)].mean(axis=1)
+                    X[np.ix_(at, members)] = (np.einsum("pij,nj->pni", turn[at, j], rest - pivot)
+                                              + centre[:, None])
+        carried = self._carry_orphans(X)
+        return [PieceReport(self._count(self.pieces[still[p]]), self._count(self.pieces[rigid[p]]),
+                            carried) for p in range(P)]
+
+    def _carry_orphans(self, X: np.ndarray) -> dict[str, int]:
+        if not len(self.orphans):
+            return {}
+        fits = rigid_fits(self._support, self.V_target, X)
+        for j, g in enumerate(self.orphans):
+            members = self._members[g]
+            rest = self.V_target[members] - fits.centroid_rest[j]
+            X[:, members] = (np.einsum("pij,nj->pni", fits.rotation[:, j], rest)
+                             + fits.centroid_pose[:, j, None])
+        return self._count(self.orphans)
+
+    def _count(self, pieces: np.ndarray) -> dict[str, int]:
+        names, counts = np.unique(np.asarray([self.names[g] for g in pieces], object),
+                                  return_counts=True) if len(pieces) else ((), ())
+        return {str(n): int(c) for n, c in zip(names, counts, strict=True)}
+
+
+def _piece_names(parts: Parts | None, piece_of: np.ndarray, n: int) -> list[str]:
+    """Each piece's name: the most common part name of its triangles (``piece_of``: the
+    piece of each of the triangles ``parts`` names), else ``piece N``."""
+    names = [f"piece {g}" for g in range(n)]
+    if parts is None or not len(piece_of):
+        return names
+    counts = sp.csr_matrix((np.ones(len(piece_of)), (piece_of, parts.of_triangle)),
+                           shape=(n, len(parts.names))).toarray()
+    best = counts.argmax(axis=1)
+    for g in np.flatnonzero(counts.sum(axis=1) > 0):
+        if parts.names[best[g]]:
+            names[g] = parts.names[best[g]]
+    return names
