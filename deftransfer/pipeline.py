@@ -66,6 +66,7 @@ from .io.commit import (
 )
 from .poses import SourcePoses, evenly_spaced, read_poses, scaled_poses
 from .progress import Progress
+from .rigid import piece_notes
 from .settings import (
     PAGE_FRAMES,
     POSE_BATCH,
@@ -636,7 +637,7 @@ def _factorised(
             V_source=stored.V_source, F_source=stored.F_source, V_target=target.V,
             F_target=target.F, pairs=stored.pairs, markers=stored.markers,
             similarity=stored.similarity, constraints=constraints, solver=backend,
-            pair_weight=weighting,
+            pair_weight=weighting, target_parts=target.parts,
         )
     report.counts.update(backend=solver_.backend, pair_weight=weighting)
     report.notes += slow_factorisation_notes(report.timings["factorisation"], solver_.backend)
@@ -774,6 +775,7 @@ def _streamed(solver_: Transfer, V_poses: np.ndarray | Frames, header: PoseHeade
         failed.pop_all()  # every pose written: the sinks are closed below
     # after the poses: their still vertices may need factorisations of their own
     report.counts.update(poses=P, factorisations=solver_.factorisations)
+    report.notes += piece_notes(solver_.piece_reports[-P:], header.names)
     downloads = []
     with _timed(report, "write"):
         for fmt, sink in sinks:

@@ -347,3 +347,34 @@ def _piece_names(parts: Parts | None, piece_of: np.ndarray, n: int) -> list[str]
         if parts.names[best[g]]:
             names[g] = parts.names[best[g]]
     return names
+
+
+#: :func:`piece_notes` names at most this many poses (a clip's would fill the summary).
+NOTED_POSES = 12
+
+
+def piece_notes(reports: list[PieceReport], names: list[str] | tuple[str, ...]) -> list[str]:
+    """Summary lines: the poses that moved pieces rigidly, with what (at most
+    :data:`NOTED_POSES` of them), and how many poses kept pieces still or carried
+    pieces without a counterpart on their surface.
+
+    Examples
+    --------
+    >>> piece_notes([PieceReport({"eye": 2}, {"M_Teeth": 16}, {}),
+    ...              PieceReport({"eye": 2}, {}, {})], ["jawOpen", "smile"])
+    ['rigid pieces: jawOpen: M_Teeth (16)', 'still pieces (exactly at rest): in 2 of 2 poses']
+    """
+    rigid = [f"{name}: " + ", ".join(f"{k} ({v})" for k, v in r.rigid.items())
+             for name, r in zip(names, reports, strict=True) if r.rigid]
+    lines = []
+    if rigid:
+        more = len(rigid) - NOTED_POSES
+        lines.append("rigid pieces: " + "; ".join(rigid[:NOTED_POSES])
+                     + (f"; and in {more} more poses" if more > 0 else ""))
+    still = sum(bool(r.still) for r in reports)
+    if still:
+        lines.append(f"still pieces (exactly at rest): in {still} of {len(reports)} poses")
+    if reports and reports[0].carried:
+        lines.append("pieces with no source counterpart, carried by their surface: "
+                     + ", ".join(f"{k} ({v})" for k, v in reports[0].carried.items()))
+    return lines
