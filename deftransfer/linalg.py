@@ -136,6 +136,16 @@ class Factor:
         One of :data:`BACKENDS`; ``backend`` then holds the one used.
     many_solves : bool
         The factorisation will serve many right-hand sides (see :func:`resolve_backend`).
+    ordered : bool
+        ``M`` is already in a fill-reducing order (a sub-block of a matrix in the order
+        another factorisation chose, :attr:`ordering`): the backends of
+        :data:`ORDERED_BACKENDS` then factorise it as it is, without an ordering step.
+
+    Attributes
+    ----------
+    ordering : (n,) int array or None
+        The fill-reducing order the backend factorised ``M`` in (``M[o][:, o]`` was
+        factorised), where the backend tells it (:data:`ORDERED_BACKENDS`).
 
     Notes
     -----
@@ -144,13 +154,20 @@ class Factor:
     """
 
     def __init__(self, M: sp.spmatrix, backend: str = "auto", *,
-                 many_solves: bool = False) -> None:
+                 many_solves: bool = False, ordered: bool = False) -> None:
         M = _canonical(M)
         self.shape = M.shape
         self.backend = resolve_backend(backend, M.shape[0], many_solves=many_solves)
         self._indptr, self._indices = M.indptr, M.indices
-        self._impl = _IMPLEMENTATIONS[self.backend](M)
+        if ordered and self.backend in ORDERED_BACKENDS:
+            self._impl = _ORDERED[self.backend.split("-")[0]](M)
+        else:
+            self._impl = _IMPLEMENTATIONS[self.backend](M)
         self._factorise(M)
+
+    @property
+    def ordering(self) -> np.ndarray | None:
+        return self._impl.ordering() if hasattr(self._impl, "ordering") else None
 
     def refactor(self, M: sp.spmatrix) -> None:
         """Factorise a new matrix with the same sparsity pattern."""
@@ -214,6 +231,18 @@ class FixedSolver:
         Added to the diagonal of ``Q`` before factorising (see :meth:`refactor`).
     many_solves : bool
         Each factorisation will serve many right-hand sides (see :func:`resolve_backend`).
+    rank : (n,) int array, optional
+        A fill-reducing order of all the unknowns (their places in it), such as
+        :meth:`ranks` of a solver of the same ``Q`` with fewer known unknowns: the free
+        unknowns are factorised in this order, without an ordering step of their own
+        (backends of :data:`ORDERED_BACKENDS`). The result is the same to round-off.
+
+    Notes
+    -----
+    Known sets that change from solve to solve (the still vertices of blendshapes) each
+    need a factorisation of their free block. With the first solver's :meth:`ranks`
+    that costs only the block's numeric factorisation: CHOLMOD's ordering and analysis
+    of a new block cost as much again (the ICT head's shapes: 15 instead of 32 ms).
     """
 
     def __init__(
@@ -225,6 +254,7 @@ class FixedSolver:
         active: np.ndarray | None = None,
         diagonal: np.ndarray | None = None,
         many_solves: bool = False,
+        rank: np.ndarray | None = None,
     ) -> None:
         Q = sp.csr_matrix(Q, dtype=np.float64)
         n = Q.shape[0]
@@ -234,6 +264,9 @@ class FixedSolver:
         active = np.ones(n, bool) if active is None else np.asarray(active, bool)
         self.known = np.flatnonzero(is_known & active)
         self.free = np.flatnonzero(~is_known & active)
+        self._ordered = rank is not None
+        if rank is not None:  # the free unknowns in the given order
+            self.free = self.free[np.argsort(np.asarray(rank)[self.free], kind="stable")]
         self._Q_ff = Q[self.free][:, self.free].tocsc()
         self._Q_ff.sort_indices()
         self._Q_fk = Q[self.free][:, self.known].tocsr()
@@ -245,6 +278,17 @@ class FixedSolver:
         #: PCG iterations of the last :meth:`solve` (None: it back-substituted a factor).
         self.iterations: int | None = None
         self.refactor(diagonal)
+
+    def ranks(self) -> np.ndarray | None:
+        """Every unknown's place in the order the factorisation used (the known and
+        inactive ones after the free), for ``rank`` of another solver; None where the
+        backend does not tell its order."""
+        order = self.factor.ordering if self.factor else None
+        if order is None:
+            return None
+        rank = np.full(self.n, self.n, np.int64)
+        rank[self.free[order]] = np.arange(len(order))
+        return rank
 
     @property
     def backend(self) -> str:
@@ -270,7 +314,8 @@ class FixedSolver:
             return
         self._pending = None
         if self.factor is None:
-            self.factor = Factor(M, self._backend, many_solves=self._many_solves)
+            self.factor = Factor(M, self._backend, many_solves=self._many_solves,
+                                 ordered=self._ordered)
         elif lazily:
             self._pending = M
         else:
@@ -419,6 +464,11 @@ class _SuperLU:
         self._perm: np.ndarray | None = None
         if ordering == "metis":
             self._set_permutation(_metis_ordering(M))
+        elif ordering == "natural":
+            self._set_permutation(np.arange(M.shape[0]))
+
+    def ordering(self) -> np.ndarray | None:
+        return self._perm
 
     def _set_permutation(self, perm: np.ndarray) -> None:
         indices, indptr = self._pattern
@@ -508,12 +558,15 @@ class _Cholmod:
     """scikit-sparse's CHOLMOD: one symbolic analysis (ordering, supernodes), then
     numeric factorisations in place."""
 
-    def __init__(self, M: sp.csc_matrix, mode: str) -> None:
+    def __init__(self, M: sp.csc_matrix, mode: str, ordering: str = "default") -> None:
         from sksparse.cholmod import analyze
 
         self._pattern = (M.indices, M.indptr)
         self._shape = M.shape
-        self._factor = analyze(M, mode=mode)
+        self._factor = analyze(M, mode=mode, ordering_method=ordering)
+
+    def ordering(self) -> np.ndarray:
+        return self._factor.P()
 
     def factorise(self, data: np.ndarray) -> None:
         from sksparse.cholmod import CholmodNotPositiveDefiniteError
@@ -623,6 +676,19 @@ def _metis_ordering(M: sp.csc_matrix) -> np.ndarray:
     )
     return np.asarray(perm, np.int64)
 
+
+#: Backends that tell their ordering (:attr:`Factor.ordering`) and can factorise a
+#: matrix in the order given (``Factor(..., ordered=True)``).
+ORDERED_BACKENDS = ("splu", "splu-metis", "cholmod", "cholmod-supernodal",
+                    "cholmod-simplicial")
+
+#: ... and how they factorise in the given order: a sub-block of a factorised matrix
+#: has a thinner factor than the whole, so CHOLMOD's simplicial mode (the ICT head's
+#: shapes: 15 ms a block against 28 supernodal).
+_ORDERED = {
+    "splu": lambda M: _SuperLU(M, "natural"),
+    "cholmod": lambda M: _Cholmod(M, "simplicial", "natural"),
+}
 
 _IMPLEMENTATIONS = {
     "cvxopt": _CvxoptCholmod,

@@ -67,7 +67,8 @@ class RigidFits:
     displacement: np.ndarray
 
 
-def rigid_fits(W: sp.csr_matrix, V: np.ndarray, poses: np.ndarray) -> RigidFits:
+def rigid_fits(W: sp.csr_matrix, V: np.ndarray, poses: np.ndarray, *,
+               precise: bool = False) -> RigidFits:
     """Least-squares rigid motions (Kabsch) of vertex groups from ``V`` to each pose.
 
     Parameters
@@ -76,11 +77,15 @@ def rigid_fits(W: sp.csr_matrix, V: np.ndarray, poses: np.ndarray) -> RigidFits:
         Row g marks the vertices of group g (groups may overlap).
     V : (n, 3) float array
     poses : (P, n, 3) float array
+    precise : bool
+        Measure the residual vertex by vertex (to round-off) rather than from the
+        moments (``var_a + var_b - 2 tr(R H)``, which cancels to about 1e-8 of the
+        radius: enough to tell a rigid piece, not to measure one).
 
     Notes
     -----
-    One sparse product per moment over all groups and poses, then a batched 3x3
-    SVD: no loop over groups. A reflection is never fitted (the sign of the
+    One sparse product per moment over all groups, a pose at a time, then a batched
+    3x3 SVD: no loop over groups. A reflection is never fitted (the sign of the
     smallest singular value's axis is flipped instead).
 
     Examples
@@ -88,10 +93,9 @@ def rigid_fits(W: sp.csr_matrix, V: np.ndarray, poses: np.ndarray) -> RigidFits:
     >>> V = np.eye(3)
     >>> turn = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
     >>> fits = rigid_fits(sp.csr_matrix(np.ones((1, 3))), V, (V @ turn.T + 2)[None])
-    >>> bool(np.allclose(fits.rotation[0, 0], turn)), bool(fits.residual[0, 0] < 1e-12)
+    >>> bool(np.allclose(fits.rotation[0, 0], turn)), bool(fits.residual[0, 0] < 1e-7)
     (True, True)
     """
-    W = sp.csr_matrix(W, dtype=np.float64)
     used = np.unique(W.indices)  # only the vertices some group holds are read
     W = W[:, used]
     V, poses = np.asarray(V, np.float64)[used], np.asarray(poses, np.float64)[:, used]
@@ -104,12 +108,14 @@ def rigid_fits(W: sp.csr_matrix, V: np.ndarray, poses: np.ndarray) -> RigidFits:
     c_pose = np.empty((P, G, 3))
     H = np.empty((P, G, 3, 3))
     msd = np.empty((P, G))
+    var_b = np.empty((P, G))
     for p in range(P):  # a pose at a time: its (n, 9) moments stay small
         B = poses[p] - origin
         c_pose[p] = (W @ B) / weight[:, None]
         AB = (A[:, :, None] * B[:, None, :]).reshape(n, 9)
         H[p] = ((W @ AB) / weight[:, None]).reshape(G, 3, 3) \
             - c_rest[:, :, None] * c_pose[p][:, None, :]
+        var_b[p] = (W @ (B * B).sum(axis=1)) / weight - (c_pose[p] * c_pose[p]).sum(axis=1)
         D = B - A
         msd[p] = (W @ (D * D).sum(axis=1)) / weight
     U, s, Vt = np.linalg.svd(H)
@@ -118,16 +124,17 @@ def rigid_fits(W: sp.csr_matrix, V: np.ndarray, poses: np.ndarray) -> RigidFits:
     D = np.ones(s.shape)
     D[..., 2] = np.where(d == 0, 1.0, d)
     R = np.matmul(Vtt * D[..., None, :], Ut)
-    # The residual directly, vertex by vertex (var_a + var_b - 2 tr(R H) cancels to
-    # sqrt(eps) of the radius): over W's entries, (group, vertex) pairs.
-    Wc = W.tocoo()
-    residual = np.empty((P, G))
-    offsets = A[Wc.col] - c_rest[Wc.row]
-    for p in range(P):
-        error = (np.einsum("kij,kj->ki", R[p][Wc.row], offsets)
-                 - (poses[p][Wc.col] - origin - c_pose[p][Wc.row]))
-        residual[p] = np.bincount(Wc.row, (error * error).sum(axis=1), minlength=G) / weight
-    residual = np.sqrt(residual)
+    if precise:  # vertex by vertex, over W's (group, vertex) entries
+        Wc = W.tocoo()
+        residual = np.empty((P, G))
+        offsets = A[Wc.col] - c_rest[Wc.row]
+        for p in range(P):
+            error = (np.einsum("kij,kj->ki", R[p][Wc.row], offsets)
+                     - (poses[p][Wc.col] - origin - c_pose[p][Wc.row]))
+            residual[p] = np.bincount(Wc.row, (error * error).sum(axis=1), minlength=G) / weight
+    else:
+        residual = var_a + var_b - 2 * (s * D).sum(axis=2)
+    residual = np.sqrt(np.maximum(residual, 0.0))
     displacement = np.sqrt(np.maximum(msd, 0.0))
     return RigidFits(R, c_rest + origin, c_pose + origin, residual,
                      np.sqrt(np.maximum(var_a, 0.0)), displacement)
@@ -291,14 +298,15 @@ class RigidPieces:
         still = np.zeros((P, len(self.pieces)), bool)
         rigid = np.zeros((P, len(self.pieces)), bool)
         if len(self.pieces):
-            fits = rigid_fits(self._W, self.V_source, poses)
             moves = np.linalg.norm(poses - self.V_source, axis=2)
             moving = (moves > self._still_tolerance).astype(np.float64)
-            still = ((self._W @ moving.T) == 0).T
+            still = ((self._W @ moving.T) == 0).T & ~self._never
+            # Only the pieces that move in some pose are fitted (a shape moves few).
+            fitted = np.flatnonzero(~still.all(axis=0) & ~self._never)
+            fits = rigid_fits(self._W[fitted], self.V_source, poses)
             deviation = fits.residual <= RIGID_TOLERANCE * fits.radius
             share = fits.residual <= RIGID_SHARE * fits.displacement
-            rigid = ~still & ~self._never & (self._forced | (deviation & share))
-            still &= ~self._never
+            rigid[:, fitted] = ~still[:, fitted] & (self._forced[fitted] | (deviation & share))
             R_sim = self._rotation
             turn = np.matmul(np.matmul(R_sim, fits.rotation), R_sim.T)
             for j, g in enumerate(self.pieces):
@@ -306,13 +314,15 @@ class RigidPieces:
                 at = np.flatnonzero(still[:, j])
                 if len(at):
                     X[np.ix_(at, members)] = self.V_target[members]
+            for k, j in enumerate(fitted):
                 at = np.flatnonzero(rigid[:, j])
                 if len(at):
+                    members = self._members[self.pieces[j]]
                     rest = self.V_target[members]
-                    pivot = rest.mean(axis=0)
                     centre = X[np.ix_(at, members)].mean(axis=1)
-                    X[np.ix_(at, members)] = (np.einsum("pij,nj->pni", turn[at, j], rest - pivot)
-                                              + centre[:, None])
+                    X[np.ix_(at, members)] = (
+                        np.einsum("pij,nj->pni", turn[at, k], rest - rest.mean(axis=0))
+                        + centre[:, None])
         carried = self._carry_orphans(X)
         return [PieceReport(self._count(self.pieces[still[p]]), self._count(self.pieces[rigid[p]]),
                             carried) for p in range(P)]

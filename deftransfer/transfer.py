@@ -96,7 +96,9 @@ class Transfer:
       The reference pose gives back the target reference exactly.
     * Constrained vertices are eliminated unknowns too. A constraint set that is
       the same for every pose (``follow``, ``fixed``) keeps the one factorisation;
-      ``still`` changes the set per pose, and each new set costs a factorisation.
+      ``still`` changes the set per pose, and each new set costs a numeric
+      factorisation of its free block, in the base factorisation's order (no
+      ordering or analysis of its own: :meth:`deftransfer.linalg.FixedSolver.ranks`).
     * Everything that does not depend on the pose is built here, so the poses of a
       :meth:`transfer_many` call cost a few array operations and sparse products
       together and one back-substitution each; a pose's result is the same, bit for
@@ -174,6 +176,11 @@ class Transfer:
         self._base = FixedSolver(self._M, np.flatnonzero(self._base_known[0]),
                                  active=self._in_faces, backend=solver, many_solves=True)
         self._cache: OrderedDict[bytes, FixedSolver] = OrderedDict()
+        self._rank: np.ndarray | None = None  # the base factorisation's order, when needed
+        #: Factorise the pose-dependent constraint sets (``still``) in the base
+        #: factorisation's order (True), or each in an order of its own (False: the
+        #: same results to round-off, twice the time; for checks and benchmarks).
+        self.share_order = True
         #: Factorisations of the target's system so far (1, plus one per new `still` set).
         self.factorisations = 1
         #: Seconds spent in each stage of :meth:`transfer_many` so far: "frames" (pose
@@ -288,11 +295,21 @@ class Transfer:
         use = ~has_marker[pair_part]
         self._pp = pairs[use]
         self._pp_part = pair_part[use]
-        # Each part's shift sums its markers' and then its pairs' offsets, in order.
-        at = np.r_[self._mk_part, self._pp_part]
-        self._shift_sum = sp.csr_matrix(
-            (np.ones(len(at)), (at, np.arange(len(at)))), shape=(self._n_parts, len(at)))
-        self._shift_count = np.maximum(np.bincount(at, minlength=self._n_parts), 1).astype(float)
+        # Each part's shift is the mean of its markers' and pairs' offsets: a sparse
+        # average of target and source positions (a pair's centroid: a third of each
+        # corner), so the placement is two sparse products, not gathers of every pair.
+        n_t, n_s = len(self.V_target), len(self.V_source)
+        Ft, Fs = self.F_target[self._pp[:, 1]], self.F_source[self._pp[:, 0]]
+        count = np.maximum(np.bincount(np.r_[self._mk_part, self._pp_part],
+                                       minlength=self._n_parts), 1).astype(float)
+        rows = np.r_[self._mk_part, np.repeat(self._pp_part, 3)]
+        vals = np.r_[np.ones(len(mk)), np.full(3 * len(Ft), 1.0 / 3.0)] / count[rows]
+        self._shift_target = sp.csr_matrix((vals, (rows, np.r_[mk[:, 1], Ft.ravel()])),
+                                           shape=(self._n_parts, n_t))
+        self._shift_source = sp.csr_matrix((vals, (rows, np.r_[mk[:, 0], Fs.ravel()])),
+                                           shape=(self._n_parts, n_s))
+        self._shift_rest = self._shift_target @ self.V_target
+        self._placed_parts = len(rows) > 0
 
     # ----------------------------------------------------------------------------------
     # Constraint sets and their factorisations.
@@ -314,8 +331,11 @@ class Transfer:
             return self._base
         key = known.tobytes()
         if key not in self._cache:
+            # In the base factorisation's order: only the free block's numeric factorisation.
+            if self._rank is None and self.share_order:
+                self._rank = self._base.ranks()
             solver = FixedSolver(self._M, known, active=self._in_faces,
-                                 backend=self._solver_name, many_solves=True)
+                                 backend=self._solver_name, many_solves=True, rank=self._rank)
             self._cache[key] = solver
             self.factorisations += solver.factor is not None  # none if nothing is free
             if len(self._cache) > _SOLVER_CACHE:
@@ -446,25 +466,16 @@ class Transfer:
         holds (``held``: (P, n_parts)) to where the source moved (``motion``: its
         displacement in the target's frame, (P, n_s, 3))."""
         P = len(X)
-        X_v, motion_v = X.transpose(1, 0, 2), motion.transpose(1, 0, 2)  # vertex-major views
-        offsets = []
-        # Parts with markers: mean target marker = reference + mean source marker motion.
-        mk = self._mk
-        if len(mk):
-            offsets.append(self.V_target[mk[:, 1], None] + motion_v[mk[:, 0]] - X_v[mk[:, 1]])
-        # Parts without: matched target centroids move as their source centroids.
-        pp = self._pp
-        if len(pp):
-            Ft, Fs = self.F_target[pp[:, 1]], self.F_source[pp[:, 0]]
-            offsets.append((self.V_target[Ft][:, :, None] - X_v[Ft]).mean(axis=1)
-                           + motion_v[Fs].mean(axis=1))
-        # A part with neither markers nor pairs is all uncovered: it keeps the identity
-        # gradient and its anchor's rest position, so it stays where the reference is.
+        # Parts with markers: mean target marker = reference + mean source marker motion;
+        # parts without: matched target centroids move as their source centroids. A part
+        # with neither markers nor pairs is all uncovered: it keeps the identity gradient
+        # and its anchor's rest position, so it stays where the reference is.
         shift = np.zeros((self._n_parts, P, 3))
-        if offsets:
-            offset = np.concatenate(offsets).reshape(-1, 3 * P)
-            shift = (self._shift_sum @ offset).reshape(self._n_parts, P, 3)
-            shift /= self._shift_count[:, None, None]
+        if self._placed_parts:
+            X_v = np.ascontiguousarray(X.transpose(1, 0, 2)).reshape(len(self.V_target), 3 * P)
+            motion_v = np.ascontiguousarray(motion.transpose(1, 0, 2)).reshape(-1, 3 * P)
+            shift = (self._shift_source @ motion_v - self._shift_target @ X_v).reshape(-1, P, 3)
+            shift += self._shift_rest[:, None]
         shift = np.ascontiguousarray(shift.transpose(1, 0, 2))
         shift[held] = 0.0  # parts that constraints hold are where they must be
         out = X

@@ -131,6 +131,23 @@ def test_equals_the_dense_elimination(rng, backend):
                                atol=1e-10)
 
 
+@pytest.mark.parametrize("backend", backend_params())
+def test_a_known_set_in_another_solvers_order_equals_the_dense_elimination(rng, backend):
+    """Still sets of blendshapes: factorised in the first solver's order, no analysis."""
+    Q = mesh_matrix(rng, 2)
+    first = FixedSolver(Q, [0], backend=backend, many_solves=True)
+    rank = first.ranks()
+    ordered = backend in linalg.ORDERED_BACKENDS
+    assert (rank is not None) == ordered
+    known = np.unique(rng.integers(0, Q.shape[0], 60))
+    b, values = rng.normal(size=(Q.shape[0], 3)), rng.normal(size=(len(known), 3))
+    solver = FixedSolver(Q, known, backend=backend, many_solves=True, rank=rank)
+    np.testing.assert_allclose(solver.solve(b, values), eliminated(Q, b, known, values),
+                               atol=1e-10)
+    if ordered:  # the free unknowns are taken in the first solver's order
+        assert (np.diff(rank[solver.free]) > 0).all()
+
+
 def test_refactor_with_a_diagonal_equals_a_fresh_solver(rng):
     Q = spd(rng)
     known = np.array([0, 5])

@@ -79,7 +79,7 @@ def transferred(V_s, F, V_t, poses, markers, **kwargs):
 
 def residual_and_turn(V_rest, V_pose):
     W = sp.csr_matrix(np.ones((1, len(V_rest))))
-    fit = rigid_fits(W, V_rest, V_pose[None])
+    fit = rigid_fits(W, V_rest, V_pose[None], precise=True)
     return fit.residual[0, 0] / fit.radius[0], fit.rotation[0, 0]
 
 
@@ -94,9 +94,13 @@ def test_rigid_fits_find_a_turn_exactly_and_measure_a_bend(rng):
     V, _ = icosphere(1)
     R = random_rotation(rng)
     W = sp.csr_matrix(np.ones((1, len(V))))
-    fits = rigid_fits(W, V, np.stack([V @ R.T * 1 + 3.0, bend(V, 0.8)]))
+    poses = np.stack([V @ R.T + 3.0, bend(V, 0.8)])
+    fits = rigid_fits(W, V, poses)
+    precise = rigid_fits(W, V, poses, precise=True)
     assert np.allclose(fits.rotation[0, 0], R, atol=1e-12)
-    assert fits.residual[0, 0] < 1e-12 and fits.residual[1, 0] > 0.05
+    assert precise.residual[0, 0] < 1e-12 and fits.residual[0, 0] < 1e-7
+    assert fits.residual[1, 0] > 0.05
+    assert np.isclose(fits.residual[1, 0], precise.residual[1, 0], rtol=1e-9)
     assert np.allclose(fits.centroid_pose[0, 0], V.mean(0) + 3.0)
 
 

@@ -582,6 +582,25 @@ def test_still_leaves_vertices_whose_source_does_not_move_exactly_at_rest(corres
     assert solver.factorisations == 2
 
 
+def test_still_sets_in_the_shared_order_equal_a_fresh_factorisation_of_each(corresponded, rng):
+    """Blendshapes: each still set factorised in the base factorisation's order equals
+    its own fresh factorisation (and the `fixed` constraint of the same vertices) to 1e-9."""
+    Vs, Fs, Vt, Ft, markers, _ = sphere_to_ellipsoid(rng)
+    corr = corresponded(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
+    kw = dict(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
+              markers=markers, similarity=corr.similarity)
+    poses = np.stack([_cap_pose(Vs), bend(Vs, 0.3), _cap_pose(Vs @ np.diag([1, -1, 1]))])
+    shared = Transfer(**kw, constraints=Constraints(still=True))
+    own = Transfer(**kw, constraints=Constraints(still=True))
+    own.share_order = False
+    X = shared.transfer_many(poses)
+    np.testing.assert_allclose(X, own.transfer_many(poses), rtol=0, atol=1e-9)
+    for pose, result in zip(poses, X, strict=True):
+        still = np.flatnonzero(shared.still_vertices(pose))
+        fixed = Transfer(**kw, constraints=Constraints(fixed=still)).transfer(pose)
+        np.testing.assert_allclose(result, fixed, rtol=0, atol=1e-9)
+
+
 @pytest.mark.parametrize(
     "constraints, match",
     [
