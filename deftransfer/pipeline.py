@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, diagnostics, linalg
+from .contacts import contact_notes
 from .correspondence import Correspondence, correspond
 from .errors import (
     ConfigError,
@@ -776,6 +777,7 @@ def _streamed(solver_: Transfer, V_poses: np.ndarray | Frames, header: PoseHeade
     # after the poses: their still vertices may need factorisations of their own
     report.counts.update(poses=P, factorisations=solver_.factorisations)
     report.notes += piece_notes(solver_.piece_reports[-P:], header.names)
+    report.notes += contact_notes(solver_.contact_reports[-P:], header.names)
     downloads = []
     with _timed(report, "write"):
         for fmt, sink in sinks:
@@ -896,6 +898,7 @@ def merged_constraints(base: Constraints, override: Constraints | None) -> Const
         still=override.still if override.still is not None else base.still,
         rigid=override.rigid or base.rigid,
         not_rigid=override.not_rigid or base.not_rigid,
+        contacts=override.contacts if override.contacts is not None else base.contacts,
     )
 
 

@@ -57,6 +57,18 @@ RIGID_TOLERANCE = 0.02
 #: their motion), deforms rather than moves. The teeth in jawOpen: 0.3 %.
 RIGID_SHARE = 0.1
 
+#: Contacts (:mod:`deftransfer.contacts`): two source vertices of one piece are in
+#: contact in a pose when it brings them within this fraction of the source's size of
+#: each other (the ICT head's lids in a blink: 0.18 % median, 0.3 % at most) ...
+CONTACT_DISTANCE = 0.003
+
+#: ... having been at least this fraction of its size apart at rest (the ICT eye opens
+#: 0.5 to 2.2 %; less would take vertices a seam duplicates, or neighbours) ...
+CONTACT_MIN_WIDTH = 0.005
+
+#: ... and their gap has shrunk to at most this fraction of its rest width.
+CONTACT_GAP_RATIO = 0.2
+
 #: The sparse factorisations ``solver`` and ``--solver`` accept (see :mod:`deftransfer.linalg`).
 SOLVERS = (
     "auto", "cvxopt", "splu", "splu-metis", "qdldl", "cholespy", "pardiso",
@@ -307,6 +319,11 @@ class Constraints:
         Names of parts (``Mesh.parts`` of either mesh) whose pieces move rigidly in
         every pose that moves them, or never do, whatever the detection says
         (:mod:`deftransfer.rigid`, :data:`RIGID_TOLERANCE`).
+    contacts : bool or None
+        Where a source pose brings two places of a piece together (lids, lips), their
+        target counterparts meet too (:mod:`deftransfer.contacts`). ``None``: not set, so
+        off, except for blendshapes (:meth:`for_shapes`): in a body's animation, places
+        that come close (a hoof near a leg) need not touch on another character.
     """
 
     follow: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2), np.int64))
@@ -314,6 +331,7 @@ class Constraints:
     still: float | None = None
     rigid: tuple[str, ...] = ()
     not_rigid: tuple[str, ...] = ()
+    contacts: bool | None = None
 
     def __post_init__(self) -> None:
         for name in ("rigid", "not_rigid"):
@@ -322,6 +340,9 @@ class Constraints:
                 raise ConfigError(f"constraints {name}: expected a list of part names, "
                                   f"found {quoted(value)}")
             object.__setattr__(self, name, tuple(value))
+        if self.contacts is not None and not isinstance(self.contacts, bool):
+            raise ConfigError(f"constraints contacts: expected true or false, found "
+                              f"{quoted(self.contacts)}")
         for name, shape in (("follow", (-1, 2)), ("fixed", (-1,))):
             value = np.asarray(getattr(self, name))
             if value.size and not np.issubdtype(value.dtype, np.integer):
@@ -346,17 +367,17 @@ class Constraints:
         return None if self.still is None or self.still is False else self.still
 
     def for_shapes(self) -> Constraints:
-        """These constraints for blendshapes: ``still`` on unless set (a shape that moves
-        one eye moves nothing else)."""
-        if self.still is not None:
-            return self
-        return dataclasses.replace(self, still=STILL_TOLERANCE)
+        """These constraints for blendshapes: ``still`` and ``contacts`` on unless set (a
+        shape that moves one eye moves nothing else; a blink closes the eye)."""
+        return dataclasses.replace(
+            self, still=STILL_TOLERANCE if self.still is None else self.still,
+            contacts=True if self.contacts is None else self.contacts)
 
     def __bool__(self) -> bool:
         return bool(len(self.follow) or len(self.fixed) or self.still_tolerance is not None
-                    or self.rigid or self.not_rigid)
+                    or self.rigid or self.not_rigid or self.contacts is not None)
 
     def to_dict(self) -> dict[str, Any]:
         return {"follow": self.follow.tolist(), "fixed": self.fixed.tolist(),
                 "still": self.still_tolerance, "rigid": list(self.rigid),
-                "not_rigid": list(self.not_rigid)}
+                "not_rigid": list(self.not_rigid), "contacts": self.contacts}

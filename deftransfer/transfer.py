@@ -19,13 +19,15 @@ placed, oriented or scaled.
 from __future__ import annotations
 
 import time
+import warnings
 from collections import OrderedDict
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .errors import ConfigError, CorrespondenceError, quoted
+from .contacts import ContactReport, Contacts, closed_contacts
+from .errors import ConfigError, CorrespondenceError, DeftransferWarning, quoted
 from .geometry import (
     degenerate_triangles,
     face_normals,
@@ -41,7 +43,14 @@ from .linalg import Factor, FixedSolver
 from .mesh import Parts
 from .operators import frame_gradient_operator, gradient_operator, pair_laplacian
 from .rigid import PieceReport, RigidPieces
-from .settings import DEGENERATE_AREA, PAIR_WEIGHTS, SLIVER_AREA, STILL_TOLERANCE, Constraints
+from .settings import (
+    CONTACT_GAP_RATIO,
+    DEGENERATE_AREA,
+    PAIR_WEIGHTS,
+    SLIVER_AREA,
+    STILL_TOLERANCE,
+    Constraints,
+)
 from .similarity import Similarity, rest_similarity
 from .validate import checked_constraints, checked_markers, checked_mesh, checked_poses
 
@@ -172,6 +181,13 @@ class Transfer:
             still_tolerance=(STILL_TOLERANCE if still is None else still) * self._size_source)
         #: What :mod:`deftransfer.rigid` did in every pose transferred so far, in order.
         self.piece_reports: list[PieceReport] = []
+        self._contacts = Contacts(
+            V_source=V_source, F_source=F_source, V_target=V_target, F_target=F_target,
+            pairs=pairs, size_source=self._size_source,
+            still_tolerance=(STILL_TOLERANCE if still is None else still) * self._size_source,
+        ) if self.constraints.contacts else None  # off unless set (or blendshapes)
+        #: The contacts (:mod:`deftransfer.contacts`) of every pose transferred so far.
+        self.contact_reports: list[ContactReport] = []
         # The factorisation for the pose-independent constraints, and a few for `still`.
         self._base = FixedSolver(self._M, np.flatnonzero(self._base_known[0]),
                                  active=self._in_faces, backend=solver, many_solves=True)
@@ -429,12 +445,25 @@ class Transfer:
             known = known[np.sort(first)]
         clock = self._lap("still", clock)
         X = np.empty((P, n_t, 3))
+        reports: list[ContactReport] = [ContactReport(np.zeros((0, 2), np.int64))] * P
         for g in range(len(known)):
             solver = self._solver(np.flatnonzero(known[g]))
             members = np.flatnonzero(group == g)
             values = self._values(solver.known, motion[members])
             for p, value in zip(members, values, strict=True):
                 X[p] = solver.solve(rhs[p], value)
+                contact = self._closed(X[p], poses[p], solver)
+                reports[p] = contact
+        for p, report in enumerate(reports):
+            if report.count and report.closed.min() < 1.0:
+                worst = int(np.argmin(report.closed))
+                a, b = report.pairs[worst]
+                warnings.warn(
+                    f"pose {len(self.contact_reports) + p + 1}: a contact closes only "
+                    f"{100 * report.closed[worst]:.0f} % of the way on the target (at target "
+                    f"vertices {a} and {b}): closing it fully would fold a triangle",
+                    DeftransferWarning, stacklevel=2)
+        self.contact_reports.extend(reports)
         clock = self._lap("solve", clock)
         out = self._placed(X, motion, held_part)
         # Constrained vertices outside every kept triangle take their values too.
@@ -444,6 +473,32 @@ class Transfer:
         self.piece_reports.extend(self._pieces.apply(out, poses))
         self._lap("placement", clock)
         return out
+
+    def _closed(self, X: np.ndarray, pose: np.ndarray, solver: FixedSolver) -> ContactReport:
+        """Close the pose's contacts on the solved target ``X`` (n_t, 3; in place)."""
+        if self._contacts is None:
+            return ContactReport(np.zeros((0, 2), np.int64))
+        source_pairs = self._contacts.detect(pose)
+        target_pairs, which = self._contacts.counterparts(source_pairs)
+        if not len(target_pairs):
+            return ContactReport(target_pairs)
+        i, j = source_pairs[which, 0], source_pairs[which, 1]
+        gaps = self.similarity.apply_vectors(pose[i] - pose[j])
+        held = np.zeros(len(self.V_target), bool)
+        held[solver.known] = True
+        a, b = target_pairs[:, 0], target_pairs[:, 1]
+        # Pairs the solve has closed by itself (to CONTACT_GAP_RATIO / 2 of their opening on
+        # the target) need nothing, nor pairs whose two ends are both held.
+        width = np.linalg.norm(self.V_target[a] - self.V_target[b], axis=1)
+        error = np.linalg.norm(X[a] - X[b] - gaps, axis=1)
+        need = (error > CONTACT_GAP_RATIO / 2 * width) & ~(held[a] & held[b])
+        target_pairs, gaps = target_pairs[need], gaps[need]
+        if not len(target_pairs):
+            return ContactReport(target_pairs)
+        zeros = np.zeros((len(solver.known), len(target_pairs)))
+        X[:], closed = closed_contacts(X, target_pairs, gaps, lambda B: solver.solve(B, zeros),
+                                       self._Ft, self._part)
+        return ContactReport(target_pairs, closed)
 
     def _lap(self, stage: str, since: float) -> float:
         now = self.clock()

@@ -97,7 +97,7 @@ def main(argv=None) -> int:
     V, F, V_t, poses, names, markers, piece, eyeball, src = head_case(args.data, args.shapes)
     pairs = np.c_[np.arange(len(F)), np.arange(len(F))]
     kw = dict(V_source=V, F_source=F, V_target=V_t, F_target=F, pairs=pairs, markers=markers,
-              constraints=Constraints(still=True), solver=args.solver,
+              constraints=Constraints().for_shapes(), solver=args.solver,
               source_parts=src.parts, target_parts=src.parts)
     t = time.perf_counter()
     solver = Transfer(**kw)

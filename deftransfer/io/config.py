@@ -204,7 +204,8 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
 
     ``follow: ["s:t", ...]`` (source vertex s, target vertex t; any marker entry
     form), ``fixed: [t, ...]``, ``still: true | false | tolerance``, ``rigid: [part, ...]``
-    and ``not_rigid: [part, ...]`` (part names, :mod:`deftransfer.rigid`).
+    and ``not_rigid: [part, ...]`` (part names, :mod:`deftransfer.rigid`), ``contacts: true |
+    false`` (:mod:`deftransfer.contacts`).
 
     Raises
     ------
@@ -214,7 +215,7 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
         return Constraints()
     if not isinstance(obj, Mapping):
         raise ConfigError(f"{where}: expected a mapping with follow:, fixed: or still:")
-    keys = ("fixed", "follow", "not_rigid", "rigid", "still")
+    keys = ("fixed", "follow", "still", "rigid", "not_rigid", "contacts")
     unknown = sorted(set(map(str, obj)) - set(keys))
     if unknown:
         raise ConfigError(
@@ -231,7 +232,8 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
         raise ConfigError(str(err)) from None
     try:
         return Constraints(follow=follow, fixed=fixed, still=obj.get("still"),
-                           rigid=obj.get("rigid") or (), not_rigid=obj.get("not_rigid") or ())
+                           rigid=obj.get("rigid") or (), not_rigid=obj.get("not_rigid") or (),
+                           contacts=obj.get("contacts"))
     except ConfigError as err:
         raise ConfigError(f"{where}: {err}") from None
 

@@ -1,0 +1,200 @@
+"""Contacts: where a source pose brings two places of its surface together (the lids in
+a blink, the lips in mouthClose), the target's counterparts meet too.
+
+The transfer carries deformation gradients, not positions, so a gap the source closes
+closes on the target only as far as the target's own proportions let the gradients
+carry it: a target eye opened wider than the source's stays open by the difference.
+So contacts are detected from the source pose and imposed on the solve exactly.
+
+* **Detection** (:meth:`Contacts.detect`): source vertices of one piece that the pose
+  brings within :data:`~deftransfer.settings.CONTACT_DISTANCE` of the source's size of
+  each other, having been at least :data:`~deftransfer.settings.CONTACT_MIN_WIDTH`
+  apart at rest, with the gap shrunk to at most
+  :data:`~deftransfer.settings.CONTACT_GAP_RATIO` of its rest width (each vertex with
+  its nearest such partner).
+* **Counterparts**: each source vertex's target vertex is the one in most of the
+  target triangles paired with the source vertex's triangles (on one topology, the
+  vertex itself); a pair is kept when both ends lie in one target piece.
+* **Constraint**: ``x_a - x_b = s R (p_i - p_j)``, the source's remaining gap in the
+  target's frame, for the k pairs ``C x = d``. The solve's factorisation is kept: with
+  ``Z = Q^-1 C^T`` (k back-substitutions) the constrained solution is
+  ``x0 + Z (C Z)^-1 (d - C x0)``, a Schur complement on the k pairs (paper Sec. 4's
+  least squares, with Lagrange multipliers for the contacts).
+* **Folds**: if closing fully would turn a triangle over (its normal against the
+  unconstrained solution's), the correction is scaled to the largest fraction that
+  folds none, and the transfer warns with the pose and place.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from .geometry import face_normals, vertex_components
+from .settings import CONTACT_DISTANCE, CONTACT_GAP_RATIO, CONTACT_MIN_WIDTH
+
+#: Bisection steps for the fraction of a contact correction that folds no triangle.
+FOLD_STEPS = 12
+
+
+@dataclasses.dataclass(frozen=True)
+class ContactReport:
+    """The contacts of one pose: target vertex pairs ``(a, b)`` made to meet, and for
+    each the fraction of the way it was closed (1: fully; less where a triangle would
+    fold). Pairs the solve closes by itself are not among them."""
+
+    pairs: np.ndarray
+    closed: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def count(self) -> int:
+        return len(self.pairs)
+
+
+class Contacts:
+    """Contact detection on the source and its counterparts on the target.
+
+    Parameters
+    ----------
+    V_source, F_source, V_target, F_target : arrays
+    pairs : (k, 2) int array
+        Correspondence pairs ``(source triangle, target triangle)``.
+    size_source : float
+        The source's size (:func:`deftransfer.geometry.surface_size`).
+    still_tolerance : float
+        Source vertices moving less than this (absolute) take no part.
+    """
+
+    def __init__(self, *, V_source: np.ndarray, F_source: np.ndarray, V_target: np.ndarray,
+                 F_target: np.ndarray, pairs: np.ndarray, size_source: float,
+                 still_tolerance: float) -> None:
+        self.V_source, self.F_target = V_source, F_target
+        n_s, n_t = len(V_source), len(V_target)
+        self._size = size_source
+        self._still = still_tolerance
+        _, self._s_piece = vertex_components(n_s, F_source)
+        _, self._t_piece = vertex_components(n_t, F_target)
+        m_s = len(F_source)
+        vt_s = sp.csr_matrix((np.ones(3 * m_s), (F_source.ravel(), np.repeat(np.arange(m_s), 3))),
+                             shape=(n_s, m_s))
+        paired = sp.csr_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
+                               shape=(m_s, len(F_target)))
+        self._to_target_triangles = (vt_s @ paired).tocsr()  # (n_s, m_t) counts
+        m_t = len(F_target)
+        self._target_corners = sp.csr_matrix(
+            (np.ones(3 * m_t), (np.repeat(np.arange(m_t), 3), F_target.ravel())),
+            shape=(m_t, n_t))
+
+    def detect(self, pose: np.ndarray) -> np.ndarray:
+        """Source vertex pairs ``(i, j)`` the pose brings into contact: (k, 2)."""
+        moving = np.flatnonzero(np.linalg.norm(pose - self.V_source, axis=1) > self._still)
+        if not len(moving):
+            return np.zeros((0, 2), np.int64)
+        # Pairs with a moving end (a lid may close onto one that stays).
+        close = cKDTree(pose[moving]).sparse_distance_matrix(
+            cKDTree(pose), CONTACT_DISTANCE * self._size, output_type="ndarray")
+        i, j = moving[close["i"]], close["j"]
+        gap = np.linalg.norm(pose[i] - pose[j], axis=1)
+        width = np.linalg.norm(self.V_source[i] - self.V_source[j], axis=1)
+        keep = ((gap <= CONTACT_GAP_RATIO * width) & (width >= CONTACT_MIN_WIDTH * self._size)
+                & (self._s_piece[i] == self._s_piece[j]))
+        i, j, gap = i[keep], j[keep], gap[keep]
+        if not len(i):
+            return np.zeros((0, 2), np.int64)
+        # Each vertex with its nearest partner only.
+        ends = np.r_[i, j]
+        partner = np.r_[j, i]
+        order = np.lexsort((np.r_[gap, gap], ends))
+        first = np.r_[True, ends[order][1:] != ends[order][:-1]]
+        chosen = np.sort(np.c_[ends[order][first], partner[order][first]], axis=1)
+        return np.unique(chosen, axis=0)
+
+    def counterparts(self, source_pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Target vertex pairs for source vertex pairs, and which source pairs they are
+        (both ends in one target piece, two distinct vertices): ((k', 2), (k',))."""
+        if not len(source_pairs):
+            return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+        ends = np.unique(source_pairs)
+        counts = (self._to_target_triangles[ends] @ self._target_corners).tocsr()
+        target = np.full(len(ends), -1)
+        for row in range(len(ends)):  # the argmax of each sparse row
+            lo, hi = counts.indptr[row], counts.indptr[row + 1]
+            if hi > lo:
+                target[row] = counts.indices[lo + np.argmax(counts.data[lo:hi])]
+        a = target[np.searchsorted(ends, source_pairs[:, 0])]
+        b = target[np.searchsorted(ends, source_pairs[:, 1])]
+        ok = (a >= 0) & (b >= 0) & (a != b)
+        ok[ok] &= self._t_piece[a[ok]] == self._t_piece[b[ok]]
+        which = np.flatnonzero(ok)
+        target_pairs, first = np.unique(np.sort(np.c_[a[ok], b[ok]], axis=1), axis=0,
+                                        return_index=True)
+        return target_pairs, which[first]
+
+
+def closed_contacts(X: np.ndarray, target_pairs: np.ndarray, gaps: np.ndarray, solve,
+                    F: np.ndarray, piece: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The solution ``X`` (n, 3) with ``X[a] - X[b] = gaps`` for the ``target_pairs``
+    (k, 2), through the factorisation's ``solve(B)`` (``Q^-1 B`` for B (n, k) with the
+    known unknowns held: zero rows there), and the fraction of its correction each pair's
+    piece took (k,): 1, or less where the whole of it would fold one of the piece's
+    triangles ``F`` (pieces decouple, so each is scaled on its own).
+    """
+    a, b = target_pairs[:, 0], target_pairs[:, 1]
+    k, n = len(a), len(X)
+    C_t = np.zeros((n, k))
+    C_t[a, np.arange(k)] += 1.0
+    C_t[b, np.arange(k)] -= 1.0
+    Z = solve(C_t)
+    lam = np.linalg.lstsq(Z[a] - Z[b], gaps - (X[a] - X[b]), rcond=1e-12)[0]
+    out = X.copy()
+    closed = np.ones(k)
+    tri_piece = piece[F[:, 0]]
+    for g in np.unique(piece[a]):
+        cols = np.flatnonzero(piece[a] == g)
+        delta = Z[:, cols] @ lam[cols]
+        Fg = F[tri_piece == g]
+        before = face_normals(X, Fg, unit=False)
+
+        def folds(t: float, Fg=Fg, before=before, delta=delta) -> bool:
+            after = face_normals(X + t * delta, Fg, unit=False)
+            return bool((np.einsum("ij,ij->i", before, after) < 0).any())
+
+        t = 1.0
+        if folds(1.0):
+            lo, hi = 0.0, 1.0
+            for _ in range(FOLD_STEPS):
+                mid = (lo + hi) / 2
+                lo, hi = (lo, mid) if folds(mid) else (mid, hi)
+            t = lo
+        members = piece == g
+        out[members] += t * delta[members]
+        closed[cols] = t
+    return out, closed
+
+
+#: :func:`contact_notes` names at most this many poses.
+NOTED_POSES = 12
+
+
+def contact_notes(reports: list[ContactReport], names: list[str] | tuple[str, ...]) -> list[str]:
+    """A summary line naming the poses whose contacts the transfer closed, with how many
+    target vertex pairs (at most :data:`NOTED_POSES` poses).
+
+    Examples
+    --------
+    >>> contact_notes([ContactReport(np.zeros((24, 2), int), np.ones(24)),
+    ...                ContactReport(np.zeros((0, 2), int))], ["eyeBlink_L", "smile"])
+    ['contacts closed: eyeBlink_L (24 vertex pairs)']
+    """
+    said = [f"{name} ({report.count} vertex pairs"
+            + ("" if report.closed.min() == 1 else
+               f", {100 * report.closed.min():.0f} % of the way where it would fold") + ")"
+            for name, report in zip(names, reports, strict=True) if report.count]
+    if not said:
+        return []
+    more = len(said) - NOTED_POSES
+    return ["contacts closed: " + ", ".join(said[:NOTED_POSES])
+            + (f", and in {more} more poses" if more > 0 else "")]

@@ -1,0 +1,94 @@
+"""Contacts (deftransfer.contacts): a slit that the source pose closes closes on a target
+whose slit is twice as wide."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from deftransfer.errors import DeftransferWarning
+from deftransfer.settings import Constraints
+from deftransfer.transfer import Transfer
+
+ROWS, COLS, SLIT_ROW, SLIT_COLS = 12, 25, 5, (6, 18)
+
+
+def slit_sheet(opening: float):
+    """A sheet of ROWS x COLS vertices, spacing 0.1, with a slit between rows SLIT_ROW and
+    SLIT_ROW + 1 over SLIT_COLS (no triangles there): its width is ``opening``, the rows
+    above it are moved up by ``opening - 0.1``. A gentle wave in z keeps it curved."""
+    x, y = np.meshgrid(np.arange(COLS) * 0.1, np.arange(ROWS) * 0.1)
+    y = y + np.where(np.arange(ROWS)[:, None] > SLIT_ROW, opening - 0.1, 0.0)
+    V = np.c_[x.ravel(), y.ravel(), 0.2 * np.sin(x.ravel() * 1.2)]
+    F = []
+    for r in range(ROWS - 1):
+        for c in range(COLS - 1):
+            if r == SLIT_ROW and SLIT_COLS[0] <= c < SLIT_COLS[1]:
+                continue
+            a, b, d, e = r * COLS + c, r * COLS + c + 1, (r + 1) * COLS + c, (r + 1) * COLS + c + 1
+            F += [[a, b, e], [a, e, d]]
+    return V, np.array(F)
+
+
+def closing_pose(V: np.ndarray, opening: float) -> np.ndarray:
+    """The upper lip of the slit comes down onto the lower one in the middle, the rows
+    above follow less and less (a lid closing)."""
+    pose = V.copy()
+    col = np.arange(len(V)) % COLS
+    row = np.arange(len(V)) // COLS
+    mid = (SLIT_COLS[0] + SLIT_COLS[1] - 1) / 2
+    bump = np.clip(1.6 - ((col - mid) / ((SLIT_COLS[1] - SLIT_COLS[0]) / 2)) ** 2, 0, 1)
+    fade = np.clip(1 - (row - SLIT_ROW - 1) / 4, 0, 1) * (row > SLIT_ROW)
+    pose[:, 1] -= opening * bump * fade
+    return pose
+
+
+@pytest.fixture
+def slit():
+    V_s, F = slit_sheet(0.1)
+    V_t, _ = slit_sheet(0.2)
+    pairs = np.c_[np.arange(len(F)), np.arange(len(F))]
+    corners = [0, COLS - 1, (ROWS - 1) * COLS, ROWS * COLS - 1]
+    kw = dict(V_source=V_s, F_source=F, V_target=V_t, F_target=F, pairs=pairs,
+              markers=np.c_[corners, corners])
+    middle = SLIT_ROW * COLS + np.arange(SLIT_COLS[0] + 3, SLIT_COLS[1] - 2)
+    return kw, closing_pose(V_s, 0.1), middle
+
+
+def gaps(X: np.ndarray, middle: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(X[middle] - X[middle + COLS], axis=1)
+
+
+def test_a_contact_closes_on_a_target_whose_opening_is_twice_as_wide(slit):
+    kw, pose, middle = slit
+    source_gap = gaps(pose, middle).max()
+    assert source_gap < 1e-12  # the source closes its slit in the middle
+    plain = Transfer(**kw).transfer(pose)  # off unless set (on for blendshapes)
+    assert gaps(plain, middle).min() > 0.05  # by its gradients alone the target stays open
+    solver = Transfer(**kw, constraints=Constraints(contacts=True))
+    X = solver.transfer(pose)
+    # It meets with the source's remaining gap (the target's frame is the source's here).
+    assert gaps(X, middle).max() <= source_gap + 1e-9
+    report = solver.contact_reports[0]
+    assert report.count >= len(middle) and (report.closed == 1).all()
+    # Nothing but the slit's neighbourhood changes much; the rest pose stays the rest pose.
+    np.testing.assert_allclose(solver.transfer(kw["V_source"]), kw["V_target"], atol=1e-9)
+    assert solver.contact_reports[1].count == 0
+
+
+def test_a_contact_that_would_fold_a_triangle_closes_what_it_can_with_a_warning(slit):
+    """The target's lower lip, held in place, reaches over its upper one in the middle:
+    meeting it would pull the upper lip's edge past its next row, turning over the
+    triangles between."""
+    kw, pose, middle = slit
+    V_t = kw["V_target"].copy()
+    V_t[middle, 1] += 0.45  # the lower edge above the upper lip's second row
+    lower = SLIT_ROW * COLS + np.arange(COLS)
+    solver = Transfer(**{**kw, "V_target": V_t},
+                      constraints=Constraints(fixed=np.r_[lower, lower - COLS], contacts=True))
+    with pytest.warns(DeftransferWarning, match=r"pose 1: a contact closes only \d+ % of the "
+                      r"way on the target \(at target vertices \d+ and \d+\): closing it "
+                      "fully would fold a triangle"):
+        solver.transfer(pose)
+    closed = solver.contact_reports[0].closed
+    assert 0.5 < closed.min() < 1
