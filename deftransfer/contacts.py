@@ -34,7 +34,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .geometry import face_normals, vertex_components
-from .settings import CONTACT_DISTANCE, CONTACT_GAP_RATIO, CONTACT_MIN_WIDTH
+from .settings import CONTACT_DISTANCE, CONTACT_GAP_RATIO, CONTACT_MIN_WIDTH, CONTACT_SPACING
 
 #: Bisection steps for the fraction of a contact correction that folds no triangle.
 FOLD_STEPS = 12
@@ -109,51 +109,75 @@ class Contacts:
         partner = np.r_[j, i]
         order = np.lexsort((np.r_[gap, gap], ends))
         first = np.r_[True, ends[order][1:] != ends[order][:-1]]
-        chosen = np.sort(np.c_[ends[order][first], partner[order][first]], axis=1)
-        return np.unique(chosen, axis=0)
+        chosen, at = np.unique(np.sort(np.c_[ends[order][first], partner[order][first]], axis=1),
+                               axis=0, return_index=True)
+        return chosen[_spaced(pose[chosen].mean(axis=1), np.r_[gap, gap][order][first][at],
+                              CONTACT_SPACING * self._size)]
 
-    def counterparts(self, source_pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Target vertex pairs for source vertex pairs, and which source pairs they are
-        (both ends in one target piece, two distinct vertices): ((k', 2), (k',))."""
+    def counterparts(self, source_pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                               sp.csr_matrix, sp.csr_matrix]:
+        """The target counterparts of source vertex pairs ``(i, j)`` (k, 2).
+
+        Each source vertex's counterpart is the target vertex in most of the target
+        triangles paired with its triangles (on one topology, the vertex itself; a mean
+        of them would lie inside a lid, off its margin). Returns the pairs kept (both
+        ends in one target piece, and distinct): their vertices (k', 2), which source
+        pairs they are (k',), and the ends as weights ``W_a``, ``W_b`` (k', n_t) on the
+        target's vertices (the constraint takes any weights).
+        """
+        n_t = self._target_corners.shape[1]
+        empty = sp.csr_matrix((0, n_t))
         if not len(source_pairs):
-            return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
-        ends = np.unique(source_pairs)
-        counts = (self._to_target_triangles[ends] @ self._target_corners).tocsr()
-        target = np.full(len(ends), -1)
+            return np.zeros((0, 2), np.int64), np.zeros(0, np.int64), empty, empty
+        ends, at = np.unique(source_pairs, return_inverse=True)
+        weights = (self._to_target_triangles[ends] @ self._target_corners).tocsr()
+        heaviest = np.full(len(ends), -1)
         for row in range(len(ends)):  # the argmax of each sparse row
-            lo, hi = counts.indptr[row], counts.indptr[row + 1]
+            lo, hi = weights.indptr[row], weights.indptr[row + 1]
             if hi > lo:
-                target[row] = counts.indices[lo + np.argmax(counts.data[lo:hi])]
-        a = target[np.searchsorted(ends, source_pairs[:, 0])]
-        b = target[np.searchsorted(ends, source_pairs[:, 1])]
+                heaviest[row] = weights.indices[lo + np.argmax(weights.data[lo:hi])]
+        at = at.reshape(-1, 2)
+        a, b = heaviest[at[:, 0]], heaviest[at[:, 1]]
         ok = (a >= 0) & (b >= 0) & (a != b)
         ok[ok] &= self._t_piece[a[ok]] == self._t_piece[b[ok]]
         which = np.flatnonzero(ok)
-        target_pairs, first = np.unique(np.sort(np.c_[a[ok], b[ok]], axis=1), axis=0,
-                                        return_index=True)
-        return target_pairs, which[first]
+        k = len(which)
+        one = np.ones(k)
+        return (np.c_[a[which], b[which]], which,
+                sp.csr_matrix((one, (np.arange(k), a[which])), shape=(k, n_t)),
+                sp.csr_matrix((one, (np.arange(k), b[which])), shape=(k, n_t)))
 
 
-def closed_contacts(X: np.ndarray, target_pairs: np.ndarray, gaps: np.ndarray, solve,
-                    F: np.ndarray, piece: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The solution ``X`` (n, 3) with ``X[a] - X[b] = gaps`` for the ``target_pairs``
-    (k, 2), through the factorisation's ``solve(B)`` (``Q^-1 B`` for B (n, k) with the
-    known unknowns held: zero rows there), and the fraction of its correction each pair's
-    piece took (k,): 1, or less where the whole of it would fold one of the piece's
-    triangles ``F`` (pieces decouple, so each is scaled on its own).
+def _spaced(points: np.ndarray, gap: np.ndarray, spacing: float) -> np.ndarray:
+    """Indices of a subset of ``points`` at least ``spacing`` apart, the closest contacts
+    (smallest ``gap``) first: the constraints between them hold the rest closed."""
+    tree = cKDTree(points)
+    taken = np.zeros(len(points), bool)
+    blocked = np.zeros(len(points), bool)
+    for k in np.argsort(gap, kind="stable"):
+        if not blocked[k]:
+            taken[k] = True
+            blocked[tree.query_ball_point(points[k], spacing)] = True
+    return np.flatnonzero(taken)
+
+
+def closed_contacts(X: np.ndarray, W_a: sp.csr_matrix, W_b: sp.csr_matrix, gaps: np.ndarray,
+                    solve, F: np.ndarray, piece: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The solution ``X`` (n, 3) with ``(W_a - W_b) X = gaps`` (k, 3), through the
+    factorisation's ``solve(B)`` (``Q^-1 B`` for B (n, k) with the known unknowns held:
+    zero rows there), and the fraction of its correction each pair's piece took (k,): 1,
+    or less where the whole of it would fold one of the piece's triangles ``F`` (pieces
+    decouple, so each is scaled on its own; a pair's piece is its heaviest vertex's).
     """
-    a, b = target_pairs[:, 0], target_pairs[:, 1]
-    k, n = len(a), len(X)
-    C_t = np.zeros((n, k))
-    C_t[a, np.arange(k)] += 1.0
-    C_t[b, np.arange(k)] -= 1.0
-    Z = solve(C_t)
-    lam = np.linalg.lstsq(Z[a] - Z[b], gaps - (X[a] - X[b]), rcond=1e-12)[0]
+    C = (W_a - W_b).tocsr()
+    Z = solve(C.T.toarray())
+    lam = np.linalg.lstsq(C @ Z, gaps - C @ X, rcond=1e-12)[0]
     out = X.copy()
-    closed = np.ones(k)
+    closed = np.ones(C.shape[0])
+    of_pair = piece[np.asarray(abs(W_a).argmax(axis=1)).ravel()]
     tri_piece = piece[F[:, 0]]
-    for g in np.unique(piece[a]):
-        cols = np.flatnonzero(piece[a] == g)
+    for g in np.unique(of_pair):
+        cols = np.flatnonzero(of_pair == g)
         delta = Z[:, cols] @ lam[cols]
         Fg = F[tri_piece == g]
         before = face_normals(X, Fg, unit=False)

@@ -69,6 +69,11 @@ CONTACT_MIN_WIDTH = 0.005
 #: ... and their gap has shrunk to at most this fraction of its rest width.
 CONTACT_GAP_RATIO = 0.2
 
+#: Contacts closer together than this fraction of the source's size are constrained one
+#: for all (the closest first): the surface between them follows, and each costs a
+#: back-substitution (the ICT lid margin: 75 pairs, 12 at this spacing).
+CONTACT_SPACING = 0.004
+
 #: The sparse factorisations ``solver`` and ``--solver`` accept (see :mod:`deftransfer.linalg`).
 SOLVERS = (
     "auto", "cvxopt", "splu", "splu-metis", "qdldl", "cholespy", "pardiso",

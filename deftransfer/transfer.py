@@ -479,26 +479,25 @@ class Transfer:
         if self._contacts is None:
             return ContactReport(np.zeros((0, 2), np.int64))
         source_pairs = self._contacts.detect(pose)
-        target_pairs, which = self._contacts.counterparts(source_pairs)
+        target_pairs, which, W_a, W_b = self._contacts.counterparts(source_pairs)
         if not len(target_pairs):
             return ContactReport(target_pairs)
         i, j = source_pairs[which, 0], source_pairs[which, 1]
         gaps = self.similarity.apply_vectors(pose[i] - pose[j])
         held = np.zeros(len(self.V_target), bool)
         held[solver.known] = True
-        a, b = target_pairs[:, 0], target_pairs[:, 1]
         # Pairs the solve has closed by itself (to CONTACT_GAP_RATIO / 2 of their opening on
         # the target) need nothing, nor pairs whose two ends are both held.
-        width = np.linalg.norm(self.V_target[a] - self.V_target[b], axis=1)
-        error = np.linalg.norm(X[a] - X[b] - gaps, axis=1)
-        need = (error > CONTACT_GAP_RATIO / 2 * width) & ~(held[a] & held[b])
-        target_pairs, gaps = target_pairs[need], gaps[need]
-        if not len(target_pairs):
-            return ContactReport(target_pairs)
-        zeros = np.zeros((len(solver.known), len(target_pairs)))
-        X[:], closed = closed_contacts(X, target_pairs, gaps, lambda B: solver.solve(B, zeros),
-                                       self._Ft, self._part)
-        return ContactReport(target_pairs, closed)
+        width = np.linalg.norm((W_a - W_b) @ self.V_target, axis=1)
+        error = np.linalg.norm((W_a - W_b) @ X - gaps, axis=1)
+        moves = np.asarray(abs(W_a - W_b) @ ~held).ravel() > 0
+        need = np.flatnonzero((error > CONTACT_GAP_RATIO / 2 * width) & moves)
+        if not len(need):
+            return ContactReport(target_pairs[:0])
+        zeros = np.zeros((len(solver.known), len(need)))
+        X[:], closed = closed_contacts(X, W_a[need], W_b[need], gaps[need],
+                                       lambda B: solver.solve(B, zeros), self._Ft, self._part)
+        return ContactReport(target_pairs[need], closed)
 
     def _lap(self, stage: str, since: float) -> float:
         now = self.clock()
