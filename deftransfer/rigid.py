@@ -118,26 +118,40 @@ def rigid_fits(W: sp.csr_matrix, V: np.ndarray, poses: np.ndarray, *,
         var_b[p] = (W @ (B * B).sum(axis=1)) / weight - (c_pose[p] * c_pose[p]).sum(axis=1)
         D = B - A
         msd[p] = (W @ (D * D).sum(axis=1)) / weight
-    U, s, Vt = np.linalg.svd(H)
-    Ut, Vtt = U.transpose(0, 1, 3, 2), Vt.transpose(0, 1, 3, 2)
-    d = np.sign(np.linalg.det(np.matmul(Vtt, Ut)))
-    D = np.ones(s.shape)
-    D[..., 2] = np.where(d == 0, 1.0, d)
-    R = np.matmul(Vtt * D[..., None, :], Ut)
-    if precise:  # vertex by vertex, over W's (group, vertex) entries
-        Wc = W.tocoo()
-        residual = np.empty((P, G))
-        offsets = A[Wc.col] - c_rest[Wc.row]
-        for p in range(P):
-            error = (np.einsum("kij,kj->ki", R[p][Wc.row], offsets)
-                     - (poses[p][Wc.col] - origin - c_pose[p][Wc.row]))
-            residual[p] = np.bincount(Wc.row, (error * error).sum(axis=1), minlength=G) / weight
+    R, s, D = _rotations(H)
+    if precise:
+        residual = _residuals(W, R, A, c_rest, poses - origin, c_pose, weight)
     else:
         residual = var_a + var_b - 2 * (s * D).sum(axis=2)
     residual = np.sqrt(np.maximum(residual, 0.0))
     displacement = np.sqrt(np.maximum(msd, 0.0))
     return RigidFits(R, c_rest + origin, c_pose + origin, residual,
                      np.sqrt(np.maximum(var_a, 0.0)), displacement)
+
+
+def _rotations(H: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rotations maximising ``tr(R H)`` for cross moments H (..., 3, 3) (Kabsch),
+    with H's singular values and the signs that keep them rotations."""
+    U, s, Vt = np.linalg.svd(H)
+    Ut, Vtt = U.transpose(0, 1, 3, 2), Vt.transpose(0, 1, 3, 2)
+    d = np.sign(np.linalg.det(np.matmul(Vtt, Ut)))
+    D = np.ones(s.shape)
+    D[..., 2] = np.where(d == 0, 1.0, d)
+    return np.matmul(Vtt * D[..., None, :], Ut), s, D
+
+
+def _residuals(W: sp.csr_matrix, R: np.ndarray, A: np.ndarray, c_rest: np.ndarray,
+               B: np.ndarray, c_pose: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Mean squared residuals (P, G) of the fitted motions, vertex by vertex over W's
+    (group, vertex) entries, from rest ``A`` (n, 3) to poses ``B`` (P, n, 3)."""
+    Wc = W.tocoo()
+    offsets = A[Wc.col] - c_rest[Wc.row]
+    out = np.empty((len(B), W.shape[0]))
+    for p in range(len(B)):
+        error = (np.einsum("kij,kj->ki", R[p][Wc.row], offsets)
+                 - (B[p][Wc.col] - c_pose[p][Wc.row]))
+        out[p] = np.bincount(Wc.row, (error * error).sum(axis=1), minlength=W.shape[0]) / weight
+    return out
 
 
 @dataclasses.dataclass(frozen=True)

@@ -20,14 +20,14 @@ from __future__ import annotations
 
 import time
 import warnings
-from collections import OrderedDict
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
+from .constraint_sets import ConstraintSets
 from .contacts import ContactReport, Contacts, closed_contacts
 from .errors import ConfigError, CorrespondenceError, DeftransferWarning, quoted
+from .fill import HarmonicFill
 from .geometry import (
     degenerate_triangles,
     face_normals,
@@ -36,12 +36,12 @@ from .geometry import (
     relative_areas,
     surface_size,
     triangle_adjacency,
-    vertex_adjacency,
     vertex_components,
 )
-from .linalg import Factor, FixedSolver
+from .linalg import FixedSolver
 from .mesh import Parts
-from .operators import frame_gradient_operator, gradient_operator, pair_laplacian
+from .operators import frame_gradient_operator, gradient_operator
+from .placement import Placement
 from .rigid import PieceReport, RigidPieces
 from .settings import (
     CONTACT_GAP_RATIO,
@@ -53,10 +53,6 @@ from .settings import (
 )
 from .similarity import Similarity, rest_similarity
 from .validate import checked_constraints, checked_markers, checked_mesh, checked_poses
-
-#: Factorisations kept for pose-dependent constraint sets (``still``); each is one
-#: factor of the target's system, so this bounds the memory they take.
-_SOLVER_CACHE = 4
 
 
 class Transfer:
@@ -93,7 +89,7 @@ class Transfer:
       :func:`deftransfer.operators.gradient_operator`): the unknowns are the
       target's vertices only.
     * Target triangles that no pair covers take the deformation of their
-      neighbours (:class:`HarmonicFill`).
+      neighbours (:class:`deftransfer.fill.HarmonicFill`).
     * Every triangle's pairs enter as one term, ``k_i || T_i - mean_i ||^2``, with
       ``k_i`` from :func:`triangle_weights`: the matrix and the right-hand side
       share one weighted operator.
@@ -101,13 +97,17 @@ class Transfer:
       that freedom is removed exactly by fixing one vertex per part that no
       constraint holds, and each such part is then placed where the source moved:
       its marker vertices move on average as ``s R`` times the source's marker
-      motion. A part without markers follows the source triangles matched to it.
-      The reference pose gives back the target reference exactly.
+      motion. A part without markers follows the source triangles matched to it
+      (:mod:`deftransfer.placement`). The reference pose gives back the target
+      reference exactly.
     * Constrained vertices are eliminated unknowns too. A constraint set that is
       the same for every pose (``follow``, ``fixed``) keeps the one factorisation;
       ``still`` changes the set per pose, and each new set costs a numeric
-      factorisation of its free block, in the base factorisation's order (no
-      ordering or analysis of its own: :meth:`deftransfer.linalg.FixedSolver.ranks`).
+      factorisation of its free block, in the base factorisation's order
+      (:mod:`deftransfer.constraint_sets`).
+    * After the solve, pieces whose source moves rigidly move rigidly, pieces it
+      leaves still stay at rest (:mod:`deftransfer.rigid`); with ``contacts``, places
+      the source pose brings together meet (:mod:`deftransfer.contacts`).
     * Everything that does not depend on the pose is built here, so the poses of a
       :meth:`transfer_many` call cost a few array operations and sparse products
       together and one back-substitution each; a pose's result is the same, bit for
@@ -130,10 +130,62 @@ class Transfer:
         source_parts: Parts | None = None,
         target_parts: Parts | None = None,
     ) -> None:
+        pairs = self._checked(V_source, F_source, V_target, F_target, pairs, markers,
+                              similarity, constraints, pair_weight)
+        self._solver_name = solver
+        self._setup_source_gradients(pairs, self._ok_s)
+        self._setup_system(pairs, self._ok_t)
+        self._size_source = surface_size(self.V_source, self.F_source)
+        self._setup_parts(pairs)
+        still = self.constraints.still_tolerance
+        still = (STILL_TOLERANCE if still is None else still) * self._size_source
+        self._pieces = RigidPieces(
+            V_source=self.V_source, F_source=self.F_source, V_target=self.V_target,
+            F_target=self.F_target, pairs=pairs, rotation=self.similarity.rotation,
+            held=self._sets.static, marked=np.isin(np.arange(len(self.V_target)),
+                                                   self.markers[:, 1]),
+            source_parts=source_parts, target_parts=target_parts,
+            rigid=self.constraints.rigid, not_rigid=self.constraints.not_rigid,
+            still_tolerance=still)
+        #: What :mod:`deftransfer.rigid` did in every pose transferred so far, in order.
+        self.piece_reports: list[PieceReport] = []
+        self._contacts = Contacts(
+            V_source=self.V_source, F_source=self.F_source, V_target=self.V_target,
+            F_target=self.F_target, pairs=pairs, size_source=self._size_source,
+            still_tolerance=still) if self.constraints.contacts else None
+        #: The contacts (:mod:`deftransfer.contacts`) of every pose transferred so far.
+        self.contact_reports: list[ContactReport] = []
+        #: Seconds spent in each stage of :meth:`transfer_many` so far: "frames" (pose
+        #: checks, the source's motion, frames and gradients), "rhs" (right-hand sides),
+        #: "still" (pose-dependent constraint sets), "solve" (back-substitutions and
+        #: contacts), "placement" (parts, rigid pieces and orphans).
+        self.timings: dict[str, float] = {}
+        #: The clock :attr:`timings` reads: wall time; ``time.process_time`` for CPU time.
+        self.clock = time.perf_counter
+        self.factor = self._sets.base.factor
+        self.backend = self._sets.base.backend
+
+    @property
+    def factorisations(self) -> int:
+        """Factorisations of the target's system so far (1, plus one per new `still` set)."""
+        return self._sets.factorisations
+
+    @property
+    def share_order(self) -> bool:
+        """Factorise ``still`` sets in the base factorisation's order (True), or each in
+        one of its own (False: the same to round-off, twice the time; for checks)."""
+        return self._sets.share_order
+
+    @share_order.setter
+    def share_order(self, value: bool) -> None:
+        self._sets.share_order = bool(value)
+
+    def _checked(self, V_source, F_source, V_target, F_target, pairs, markers, similarity,
+                 constraints, pair_weight) -> np.ndarray:
+        """Check and keep the inputs; the pairs whose triangles both have frames."""
         if pair_weight not in PAIR_WEIGHTS:
             raise ConfigError(
-                f"pair_weight: expected 'count' or 'area', found {quoted(pair_weight)}"
-            )
+                f"pair_weight: expected 'count' or 'area', found {quoted(pair_weight)}")
         self.pair_weight = pair_weight
         V_source, F_source = checked_mesh(V_source, F_source, "source")
         V_target, F_target = checked_mesh(V_target, F_target, "target")
@@ -141,73 +193,26 @@ class Transfer:
         pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
         if len(pairs) == 0:
             raise CorrespondenceError("the correspondence has no triangle pairs")
-        if pairs.min() < 0 or pairs[:, 0].max() >= len(F_source) or pairs[:, 1].max() >= len(
-            F_target
-        ):
+        if (pairs.min() < 0 or pairs[:, 0].max() >= len(F_source)
+                or pairs[:, 1].max() >= len(F_target)):
             raise CorrespondenceError(
                 "correspondence pairs refer to triangles the meshes do not have; "
-                "it was made for other meshes: run deftransfer correspond again"
-            )
+                "it was made for other meshes: run deftransfer correspond again")
         if similarity is None:
             similarity = rest_similarity(V_source[self.markers[:, 0]],
                                          V_target[self.markers[:, 1]]).similarity
         self.similarity = similarity
         self.constraints = checked_constraints(
-            constraints or Constraints(), n_source=len(V_source), n_target=len(V_target)
-        )
+            constraints or Constraints(), n_source=len(V_source), n_target=len(V_target))
         self.V_source, self.F_source = V_source, F_source
         self.V_target, self.F_target = V_target, F_target
         self._V_aligned = similarity.apply(V_source)
-        self._solver_name = solver
-
-        ok_s = relative_areas(V_source, F_source) >= DEGENERATE_AREA
-        ok_t = ~degenerate_triangles(V_target, F_target)
-        pairs = pairs[ok_s[pairs[:, 0]] & ok_t[pairs[:, 1]]]
+        self._ok_s = relative_areas(V_source, F_source) >= DEGENERATE_AREA
+        self._ok_t = ~degenerate_triangles(V_target, F_target)
+        pairs = pairs[self._ok_s[pairs[:, 0]] & self._ok_t[pairs[:, 1]]]
         if len(pairs) == 0:
             raise CorrespondenceError("every correspondence pair has a degenerate triangle")
-        self._pairs = pairs
-        self._setup_source_gradients(pairs, ok_s)
-        self._setup_system(pairs, ok_t)
-        self._setup_parts()
-        self._size_source = surface_size(V_source, F_source)
-        marked = np.zeros(len(V_target), bool)
-        marked[self.markers[:, 1]] = True
-        still = self.constraints.still_tolerance
-        self._pieces = RigidPieces(
-            V_source=V_source, F_source=F_source, V_target=V_target, F_target=F_target,
-            pairs=pairs, rotation=similarity.rotation, held=self._static, marked=marked,
-            source_parts=source_parts, target_parts=target_parts,
-            rigid=self.constraints.rigid, not_rigid=self.constraints.not_rigid,
-            still_tolerance=(STILL_TOLERANCE if still is None else still) * self._size_source)
-        #: What :mod:`deftransfer.rigid` did in every pose transferred so far, in order.
-        self.piece_reports: list[PieceReport] = []
-        self._contacts = Contacts(
-            V_source=V_source, F_source=F_source, V_target=V_target, F_target=F_target,
-            pairs=pairs, size_source=self._size_source,
-            still_tolerance=(STILL_TOLERANCE if still is None else still) * self._size_source,
-        ) if self.constraints.contacts else None  # off unless set (or blendshapes)
-        #: The contacts (:mod:`deftransfer.contacts`) of every pose transferred so far.
-        self.contact_reports: list[ContactReport] = []
-        # The factorisation for the pose-independent constraints, and a few for `still`.
-        self._base = FixedSolver(self._M, np.flatnonzero(self._base_known[0]),
-                                 active=self._in_faces, backend=solver, many_solves=True)
-        self._cache: OrderedDict[bytes, FixedSolver] = OrderedDict()
-        self._rank: np.ndarray | None = None  # the base factorisation's order, when needed
-        #: Factorise the pose-dependent constraint sets (``still``) in the base
-        #: factorisation's order (True), or each in an order of its own (False: the
-        #: same results to round-off, twice the time; for checks and benchmarks).
-        self.share_order = True
-        #: Factorisations of the target's system so far (1, plus one per new `still` set).
-        self.factorisations = 1
-        #: Seconds spent in each stage of :meth:`transfer_many` so far: "frames" (pose
-        #: checks, the source's motion, frames and gradients), "rhs" (right-hand sides),
-        #: "still" (pose-dependent constraint sets), "solve" (back-substitutions),
-        #: "placement" (parts and orphans).
-        self.timings: dict[str, float] = {}
-        #: The clock :attr:`timings` reads: wall time; ``time.process_time`` for CPU time.
-        self.clock = time.perf_counter
-        self.factor = self._base.factor
-        self.backend = self._base.backend
+        return pairs
 
     # ----------------------------------------------------------------------------------
     # Set-up, in the order the constructor runs it.
@@ -258,8 +263,10 @@ class Transfer:
         self._keep_t, self._Ft, self._covered = keep_t, Ft, covered
         self._tgt_local = tgt_local
 
-    def _setup_parts(self) -> None:
-        """Parts, their anchors, how unconstrained parts are placed, and orphan vertices."""
+
+    def _setup_parts(self, pairs: np.ndarray) -> None:
+        """Parts and their anchors, the constraint sets and their factorisations, and
+        where unconstrained parts go."""
         n_t = len(self.V_target)
         in_faces = np.zeros(n_t, bool)
         in_faces[self._Ft.ravel()] = True
@@ -269,95 +276,22 @@ class Transfer:
         candidates = np.r_[self.markers[:, 1], np.flatnonzero(in_faces)]
         candidates = candidates[in_faces[candidates]]
         anchor[self._part[candidates[::-1]]] = candidates[::-1]  # first candidate per part wins
-        self._anchor = anchor
-
-        c = self.constraints
-        self._static = np.zeros(n_t, bool)  # held in every pose: follow and fixed
-        self._static[c.follow[:, 1]] = True
-        self._static[c.fixed] = True
-        # Vertex-triangle incidence of the kept target triangles, for `still`.
-        m_t = len(self._Ft)
-        self._vt = sp.csr_matrix(
-            (np.ones(3 * m_t), (self._Ft.ravel(), np.repeat(np.arange(m_t), 3))),
-            shape=(n_t, m_t),
-        )
-        # Source-vertex incidence of the used source triangles, and the parts' vertices.
-        k = len(self._used_src)
-        self._src_incidence = sp.csr_matrix(
+        # Incidences for `still`: kept target triangles' vertices, used source triangles'.
+        m_t, k = len(self._Ft), len(self._used_src)
+        vt = sp.csr_matrix((np.ones(3 * m_t), (self._Ft.ravel(), np.repeat(np.arange(m_t), 3))),
+                           shape=(n_t, m_t))
+        src_incidence = sp.csr_matrix(
             (np.ones(3 * k), (np.repeat(np.arange(k), 3), self.F_source[self._used_src].ravel())),
-            shape=(k, len(self.V_source)),
-        )
-        self._part_incidence = sp.csr_matrix(
-            (np.ones(n_t), (self._part, np.arange(n_t))), shape=(self._n_parts, n_t))
-        self._base_known, self._base_held = self._known(np.zeros((1, n_t), bool))
-        self._placement_setup()
-        A = vertex_adjacency(n_t, self.F_target)
-        self._orphans = np.flatnonzero(~in_faces)
-        orphan_adj = A[self._orphans][:, in_faces].tocsr()
-        # Only the orphans' neighbours are read; the columns keep their order.
-        near = np.unique(orphan_adj.indices)
-        self._orphan_adj = orphan_adj[:, near].tocsr()
-        self._orphan_near = np.flatnonzero(in_faces)[near]
-        self._orphan_degree = np.asarray(self._orphan_adj.sum(axis=1)).ravel()
-
-    def _placement_setup(self) -> None:
-        mk = self.markers[self._in_faces[self.markers[:, 1]]]
-        self._mk = mk
-        self._mk_part = self._part[mk[:, 1]]
-        has_marker = np.zeros(self._n_parts, bool)
-        has_marker[self._mk_part] = True
-        pairs = self._pairs
-        pair_part = self._part[self.F_target[pairs[:, 1], 0]]
-        use = ~has_marker[pair_part]
-        self._pp = pairs[use]
-        self._pp_part = pair_part[use]
-        # Each part's shift is the mean of its markers' and pairs' offsets: a sparse
-        # average of target and source positions (a pair's centroid: a third of each
-        # corner), so the placement is two sparse products, not gathers of every pair.
-        n_t, n_s = len(self.V_target), len(self.V_source)
-        Ft, Fs = self.F_target[self._pp[:, 1]], self.F_source[self._pp[:, 0]]
-        count = np.maximum(np.bincount(np.r_[self._mk_part, self._pp_part],
-                                       minlength=self._n_parts), 1).astype(float)
-        rows = np.r_[self._mk_part, np.repeat(self._pp_part, 3)]
-        vals = np.r_[np.ones(len(mk)), np.full(3 * len(Ft), 1.0 / 3.0)] / count[rows]
-        self._shift_target = sp.csr_matrix((vals, (rows, np.r_[mk[:, 1], Ft.ravel()])),
-                                           shape=(self._n_parts, n_t))
-        self._shift_source = sp.csr_matrix((vals, (rows, np.r_[mk[:, 0], Fs.ravel()])),
-                                           shape=(self._n_parts, n_s))
-        self._shift_rest = self._shift_target @ self.V_target
-        self._placed_parts = len(rows) > 0
-
-    # ----------------------------------------------------------------------------------
-    # Constraint sets and their factorisations.
-
-    def _known(self, still: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Known target vertices of each pose, from its ``still`` ones (P, n_t): the
-        constraints, the ``still`` vertices, and one anchor per part that none of them
-        holds, as a (P, n_t) mask; and the (P, n_parts) mask of parts they hold."""
-        held = (self._static | still) & self._in_faces
-        held_part = (self._part_incidence @ held.T.astype(np.float64)).T > 0
-        known = held.copy()
-        pose, part = np.nonzero((self._anchor >= 0) & ~held_part)
-        known[pose, self._anchor[part]] = True
-        return known, held_part
-
-    def _solver(self, known: np.ndarray) -> FixedSolver:
-        """The factorisation for a known set: the base one, or one of a few recent ones."""
-        if np.array_equal(known, self._base.known):
-            return self._base
-        key = known.tobytes()
-        if key not in self._cache:
-            # In the base factorisation's order: only the free block's numeric factorisation.
-            if self._rank is None and self.share_order:
-                self._rank = self._base.ranks()
-            solver = FixedSolver(self._M, known, active=self._in_faces,
-                                 backend=self._solver_name, many_solves=True, rank=self._rank)
-            self._cache[key] = solver
-            self.factorisations += solver.factor is not None  # none if nothing is free
-            if len(self._cache) > _SOLVER_CACHE:
-                self._cache.popitem(last=False)
-        self._cache.move_to_end(key)
-        return self._cache[key]
+            shape=(k, len(self.V_source)))
+        self._sets = ConstraintSets(
+            M=self._M, constraints=self.constraints, in_faces=in_faces, part=self._part,
+            anchor=anchor, still_incidence=(src_incidence, self._pair_incidence, vt,
+                                            self._covered),
+            size_source=self._size_source, backend=self._solver_name)
+        self._placement = Placement(
+            V_source=self.V_source, F_source=self.F_source, V_target=self.V_target,
+            F_target=self.F_target, markers=self.markers, pairs=pairs, part=self._part,
+            in_faces=in_faces)
 
     def still_vertices(self, V_pose: np.ndarray, tolerance: float = STILL_TOLERANCE) -> np.ndarray:
         """Target vertices that stay at rest in ``V_pose``: (n_t,) bool.
@@ -367,15 +301,7 @@ class Transfer:
         matched, and matched only to source triangles whose vertices are all still.
         """
         poses = checked_poses(np.asarray(V_pose)[None], len(self.V_source))
-        return self._still(poses - self.V_source, tolerance)[0]
-
-    def _still(self, moves: np.ndarray, tolerance: float) -> np.ndarray:
-        """:meth:`still_vertices` of every pose, from its moves ``pose - V_source``
-        (P, n_s, 3): (P, n_t) bool. Counts through incidence matrices, so exact."""
-        moving_v = np.sqrt((moves * moves).sum(axis=2)) > tolerance * self._size_source
-        moving_s = self._src_incidence @ moving_v.T.astype(np.float64)
-        bad_t = ((self._pair_incidence @ (moving_s > 0)) > 0) | ~self._covered[:, None]
-        return ((self._vt @ bad_t.astype(np.float64)) == 0).T & self._in_faces
+        return self._sets.still(poses - self.V_source, tolerance)[0]
 
     # ----------------------------------------------------------------------------------
     # Per pose: every step is one operation over all the poses of a call (and the same
@@ -409,6 +335,7 @@ class Transfer:
         """The target in the source's pose ``V_pose`` (n_s, 3) -> (n_t, 3)."""
         return self.transfer_many(np.asarray(V_pose)[None])[0]
 
+
     def transfer_many(self, poses: np.ndarray) -> np.ndarray:
         """The target in each source pose: (P, n_s, 3) -> (P, n_t, 3).
 
@@ -431,29 +358,33 @@ class Transfer:
         del stacked  # the largest array of a call: 9 values per source triangle and pose
         rhs = _pose_major(rhs.reshape(n_t, 3, P))
         clock = self._lap("rhs", clock)
-        tolerance = self.constraints.still_tolerance
-        if tolerance is None:
-            group = np.zeros(P, np.int64)
-            known = self._base_known
-            held_part = np.broadcast_to(self._base_held, (P, self._n_parts))
-        else:
-            known, held_part = self._known(self._still(moves, tolerance))
-            _, first, group = np.unique(np.packbits(known, axis=1), axis=0,
-                                        return_index=True, return_inverse=True)
-            order = np.argsort(first)  # sets in the order of their first pose
-            group = np.argsort(order)[group.ravel()]
-            known = known[np.sort(first)]
+        known, group, held_part = self._sets.per_pose(moves)
         clock = self._lap("still", clock)
-        X = np.empty((P, n_t, 3))
-        reports: list[ContactReport] = [ContactReport(np.zeros((0, 2), np.int64))] * P
+        X = self._solved(rhs, poses, motion, known, group)
+        clock = self._lap("solve", clock)
+        out = self._placement.placed(X, motion, held_part)
+        # Constrained vertices outside every kept triangle take their values too.
+        outside = np.flatnonzero(self._sets.static & ~self._in_faces)
+        if len(outside):
+            out[:, outside] = self._sets.values(outside, motion, self.V_target)
+        self.piece_reports.extend(self._pieces.apply(out, poses))
+        self._lap("placement", clock)
+        return out
+
+    def _solved(self, rhs: np.ndarray, poses: np.ndarray, motion: np.ndarray,
+                known: np.ndarray, group: np.ndarray) -> np.ndarray:
+        """Back-substitute each pose with its constraint set's factorisation, and close
+        its contacts: (P, n_t, 3)."""
+        P = len(poses)
+        X = np.empty((P, len(self.V_target), 3))
+        reports = [ContactReport(np.zeros((0, 2), np.int64))] * P
         for g in range(len(known)):
-            solver = self._solver(np.flatnonzero(known[g]))
+            solver = self._sets.solver(np.flatnonzero(known[g]))
             members = np.flatnonzero(group == g)
-            values = self._values(solver.known, motion[members])
+            values = self._sets.values(solver.known, motion[members], self.V_target)
             for p, value in zip(members, values, strict=True):
                 X[p] = solver.solve(rhs[p], value)
-                contact = self._closed(X[p], poses[p], solver)
-                reports[p] = contact
+                reports[p] = self._closed(X[p], poses[p], solver)
         for p, report in enumerate(reports):
             if report.count and report.closed.min() < 1.0:
                 worst = int(np.argmin(report.closed))
@@ -462,17 +393,9 @@ class Transfer:
                     f"pose {len(self.contact_reports) + p + 1}: a contact closes only "
                     f"{100 * report.closed[worst]:.0f} % of the way on the target (at target "
                     f"vertices {a} and {b}): closing it fully would fold a triangle",
-                    DeftransferWarning, stacklevel=2)
+                    DeftransferWarning, stacklevel=3)
         self.contact_reports.extend(reports)
-        clock = self._lap("solve", clock)
-        out = self._placed(X, motion, held_part)
-        # Constrained vertices outside every kept triangle take their values too.
-        outside = np.flatnonzero(self._static & ~self._in_faces)
-        if len(outside):
-            out[:, outside] = self._values(outside, motion)
-        self.piece_reports.extend(self._pieces.apply(out, poses))
-        self._lap("placement", clock)
-        return out
+        return X
 
     def _closed(self, X: np.ndarray, pose: np.ndarray, solver: FixedSolver) -> ContactReport:
         """Close the pose's contacts on the solved target ``X`` (n_t, 3; in place)."""
@@ -504,106 +427,6 @@ class Transfer:
         self.timings[stage] = self.timings.get(stage, 0.0) + now - since
         return now
 
-    def _values(self, known: np.ndarray, motion: np.ndarray) -> np.ndarray:
-        """Positions of the known vertices, (P, len(known), 3) for the poses' ``motion``
-        (P, n_s, 3): at rest, except ``follow`` targets, which move as their source
-        vertices. (Anchors too start at rest; placement moves their parts.)"""
-        values = np.repeat(self.V_target[known][None], len(motion), axis=0)
-        follow = self.constraints.follow
-        where = np.searchsorted(known, follow[:, 1])
-        hit = (where < len(known)) & (known[np.minimum(where, len(known) - 1)] == follow[:, 1])
-        values[:, where[hit]] += motion[:, follow[hit, 0]]
-        return values
-
-    def _placed(self, X: np.ndarray, motion: np.ndarray, held: np.ndarray) -> np.ndarray:
-        """Translate every part of the solved targets ``X`` (P, n_t, 3) that no constraint
-        holds (``held``: (P, n_parts)) to where the source moved (``motion``: its
-        displacement in the target's frame, (P, n_s, 3))."""
-        P = len(X)
-        # Parts with markers: mean target marker = reference + mean source marker motion;
-        # parts without: matched target centroids move as their source centroids. A part
-        # with neither markers nor pairs is all uncovered: it keeps the identity gradient
-        # and its anchor's rest position, so it stays where the reference is.
-        shift = np.zeros((self._n_parts, P, 3))
-        if self._placed_parts:
-            X_v = np.ascontiguousarray(X.transpose(1, 0, 2)).reshape(len(self.V_target), 3 * P)
-            motion_v = np.ascontiguousarray(motion.transpose(1, 0, 2)).reshape(-1, 3 * P)
-            shift = (self._shift_source @ motion_v - self._shift_target @ X_v).reshape(-1, P, 3)
-            shift += self._shift_rest[:, None]
-        shift = np.ascontiguousarray(shift.transpose(1, 0, 2))
-        shift[held] = 0.0  # parts that constraints hold are where they must be
-        out = X
-        out += shift[:, self._part] if self._n_parts > 1 else shift
-        if len(self._orphans):
-            near = self._orphan_near
-            disp = (out[:, near] - self.V_target[near]).transpose(1, 0, 2)
-            moved = (self._orphan_adj @ disp.reshape(len(near), 3 * P)).reshape(-1, P, 3)
-            fallback = motion[:, self.markers[:, 0]].mean(axis=1)
-            deg = self._orphan_degree[:, None, None]
-            orphan_disp = np.where(deg > 0, moved / np.maximum(deg, 1), fallback[None])
-            out[:, self._orphans] = self.V_target[self._orphans] + orphan_disp.transpose(1, 0, 2)
-        return out
-
-
-class HarmonicFill:
-    """Gradients for target triangles that no pair covers, from their covered neighbours.
-
-    Their gradients are the harmonic interpolation, over the triangle adjacency
-    graph, of the covered triangles' mean gradients (the minimiser of
-    ``sum ||T_i - T_j||^2`` over adjacent triangles with the covered ones fixed).
-    Without this their vertices could be singular; with it the reference pose and
-    any similarity of it still transfer exactly. A region of uncovered triangles
-    that touches no covered one keeps the identity gradient: it keeps its shape
-    (and orientation) while its part moves.
-
-    Parameters
-    ----------
-    F : (m, 3) int array
-        The target's kept triangles.
-    covered : (m,) bool array
-    mean : (m, k) sparse matrix
-        Each covered triangle's mean over its pairs' source gradients.
-    GtK : (n, 3m) sparse matrix
-        The weighted transposed gradient operator (right-hand-side side).
-    backend : str
-    """
-
-    def __init__(self, F: np.ndarray, covered: np.ndarray, mean: sp.csr_matrix,
-                 GtK: sp.csr_matrix, backend: str) -> None:
-        uncovered = np.flatnonzero(~covered)
-        self.isolated_count = 0
-        self._factor = None
-        if not len(uncovered):
-            return
-        L = pair_laplacian(triangle_adjacency(F), len(F))
-        L_uu = L[uncovered][:, uncovered].tocsc()
-        L_uc = L[uncovered][:, covered]
-        n_comp, lab = connected_components(L_uu, directed=False)
-        touches = np.zeros(n_comp, bool)
-        touches[lab[np.asarray(abs(L_uc).sum(axis=1)).ravel() > 0]] = True
-        self._isolated = ~touches[lab]
-        self.isolated_count = int(self._isolated.sum())
-        if self._isolated.any():
-            L_uu = (L_uu + sp.diags(self._isolated.astype(float))).tocsc()
-        rows3 = (3 * uncovered[:, None] + np.arange(3)).ravel()
-        self._factor = Factor(L_uu, backend)
-        self._from_covered = (-L_uc @ mean[covered]).tocsr()
-        self._GtK_u = GtK[:, rows3].tocsr()
-
-    def rhs(self, stacked: np.ndarray, P: int) -> np.ndarray | float:
-        """The uncovered triangles' part of the right-hand side for stacked source gradients
-        (3k, 3P) of P poses: (n, 3P), or 0 when every triangle is covered. One solve per
-        pose, so a pose's result does not depend on the others."""
-        if self._factor is None:
-            return 0.0
-        k = stacked.shape[0] // 3
-        # Columns are (row r of S^T, coordinate i, pose): the identity is r == i.
-        mixed = (self._from_covered @ stacked.reshape(k, 9 * P)).reshape(-1, 9, P)
-        S_u = np.empty_like(mixed)
-        for p in range(P):
-            S_u[:, :, p] = self._factor.solve(np.ascontiguousarray(mixed[:, :, p]))
-        S_u[self._isolated] = np.eye(3).reshape(9, 1)
-        return self._GtK_u @ S_u.reshape(3 * len(S_u), 3 * P)
 
 
 #: Values per block of :meth:`Transfer._stacked_gradients` (a block of triangles' frame
