@@ -128,8 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     solve, scale = _solve_flags(), _pose_scale_flag()
     constrain, fmt = _constraint_flags(), _format_flags()
     _add_correspond(sub.add_parser, [common, out, html, solve])
-    _add_transfer(sub.add_parser, [common, out, html, scale, constrain, fmt])
-    _add_run(sub.add_parser, [common, out, html, solve, scale, constrain, fmt])
+    rename = _rename_flag()
+    _add_transfer(sub.add_parser, [common, out, html, scale, constrain, fmt, rename])
+    _add_run(sub.add_parser, [common, out, html, solve, scale, constrain, fmt, rename])
     _add_markers(sub.add_parser, [common])
     _add_demo(sub.add_parser, [common, html, fmt])
     _add_view(sub.add_parser, [common])
@@ -223,6 +224,14 @@ def _format_flags() -> argparse.ArgumentParser:
                      help="the poses are independent shapes (blendshapes), not frames: no "
                      "animation, a page with a weight slider per shape, and --still on")
     return fmt
+
+
+def _rename_flag() -> argparse.ArgumentParser:
+    rename = argparse.ArgumentParser(add_help=False)
+    rename.add_argument("--rename", metavar="arkit|ict|FILE",
+                        help="rename the shapes in every output: arkit (eyeBlink_L -> "
+                        "eyeBlinkLeft), ict (the other way), or a YAML file of old: new names")
+    return rename
 
 
 def _pose_scale_flag() -> argparse.ArgumentParser:
@@ -435,7 +444,8 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
                              html=not args.no_html, quiet=args.quiet,
                              constraints=_constraints(args), formats=args.formats,
                              fps=args.fps, shapes=bool(args.shapes),
-                             pair_weight=args.pair_weight, keep_results=False)
+                             pair_weight=args.pair_weight, keep_results=False,
+                             rename=args.rename)
     _print_notes(report)
     _print_transfer(report)
     return 0
@@ -453,7 +463,7 @@ def _cmd_run(args: argparse.Namespace, config: str | Path | None = None) -> int:
         replace_constraints=getattr(args, "no_constraints", False),
         formats=getattr(args, "formats", None), fps=getattr(args, "fps", None),
         shapes=getattr(args, "shapes", None),
-        strict=getattr(args, "strict", False),
+        strict=getattr(args, "strict", False), rename=getattr(args, "rename", None),
     )
     _print_notes(rep_c)
     c = rep_c.counts

@@ -50,6 +50,7 @@ from .io import (
     read_config,
     read_markers,
     read_mesh,
+    read_rename,
     read_yaml_mapping,
     reread_mesh,
     result_header,
@@ -67,6 +68,7 @@ from .io.commit import (
 )
 from .poses import SourcePoses, evenly_spaced, read_poses, scaled_poses
 from .progress import Progress
+from .rename import RENAME_RULES, renamed_shapes
 from .rigid import piece_notes
 from .settings import (
     PAGE_FRAMES,
@@ -453,6 +455,7 @@ def run_transfer(
     keep_results: bool = True,
     batch: int = POSE_BATCH,
     compare_with: Sequence[Path] = (),
+    rename: str | os.PathLike | dict | None = None,
 ) -> tuple[Report, np.ndarray | None]:
     """``deftransfer transfer``: write ``out_dir/<pose>.obj`` for every pose (and pages).
 
@@ -478,7 +481,9 @@ def run_transfer(
     files), so memory does not grow with their number; the results are also returned,
     as a (P, n, 3) array, with ``keep_results`` (else None). The pages show at most
     :data:`~deftransfer.settings.PAGE_FRAMES` poses. ``compare_with``, reference
-    results, one per pose, gives ``report.comparison``.
+    results, one per pose, gives ``report.comparison``. ``rename`` renames the poses
+    (shapes) in every output: a rule of :data:`deftransfer.rename.RENAME_RULES`, a
+    mapping, or a YAML rename file (:func:`deftransfer.io.read_rename`).
     """
     if name is not None and html:
         raise ValueError("run_transfer: the pages are made for a folder of one result; "
@@ -502,6 +507,8 @@ def run_transfer(
         target, source = _target_mesh(stored), _source_reference(stored)
         pose_paths = [Path(os.path.abspath(p)) for p in poses]
         read = read_poses(pose_paths, source, progress) if pose_arrays is None else pose_arrays
+        if rename is not None:  # before anything is written: a bad mapping writes nothing
+            read = dataclasses.replace(read, names=_renamed(read.names, rename))
         inputs = _transfer_inputs(correspondence, stored, target, pose_paths)
         obj_replaces = result_for(target.path)
         if any(fmt.name == "obj" for fmt in writers):
@@ -715,6 +722,15 @@ def page_sample(count: int) -> np.ndarray:
     return evenly_spaced(count, PAGE_FRAMES)
 
 
+def _renamed(names: tuple[str, ...], rename: str | os.PathLike | dict) -> tuple[str, ...]:
+    """The poses' names renamed by a rule (``arkit``, ``ict``), a mapping or a rename file."""
+    if isinstance(rename, dict):
+        return renamed_shapes(names, rename)
+    if str(rename) in RENAME_RULES:
+        return renamed_shapes(names, str(rename))
+    return renamed_shapes(names, read_rename(rename), where=str(rename))
+
+
 def _posed_header(
     target: Mesh, read: SourcePoses, corr_path: Path, *, fps: float | None,
     name: str | None = None
@@ -812,12 +828,14 @@ def run_config(
     fps: float | None = None,
     shapes: bool | None = None,
     strict: bool = False,
+    rename: str | os.PathLike | dict | None = None,
 ) -> tuple[Report, Report, dict]:
     """``deftransfer run``: correspond and transfer a config's poses in one go.
 
     ``constraints`` replace the config's ``constraints:`` fields they set (follow,
     fixed, still), or all of them with ``replace_constraints``. ``formats``, ``fps``
-    and ``shapes`` (see :func:`run_transfer`) override the config's ``output:`` section.
+    and ``shapes`` (see :func:`run_transfer`) override the config's ``output:`` section;
+    ``rename`` renames the poses (see :func:`run_transfer`).
     """
     finished = finish_interrupted(Path(out_dir))
     config = read_config(config_path)
@@ -831,6 +849,8 @@ def run_config(
     # Check the poses before the expensive step; commit nothing until all is done.
     source = read_mesh(config.source_reference)
     poses = read_poses(source_poses, source, Progress(quiet))
+    if rename is not None:  # renamed before the expensive step, and before any check
+        poses = dataclasses.replace(poses, names=_renamed(poses.names, rename))
     inputs = [("config", config.path), ("source mesh", config.source_reference),
               ("target mesh", config.target_reference), ("marker file", config.markers_path),
               ("settings file", settings_file),

@@ -82,6 +82,7 @@ from .registry import (
     register,
     reread_mesh,
 )
+from .rename_file import read_rename
 from .sinks import Sink
 
 #: The name this function had before ``io`` became a package.
@@ -139,6 +140,7 @@ __all__ = [
     "read_config",
     "read_glb",
     "read_markers",
+    "read_rename",
     "read_mesh",
     "read_mtl",
     "read_obj",
