@@ -29,6 +29,7 @@ import dataclasses
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .errors import ConfigError, quoted
@@ -39,6 +40,9 @@ from .settings import RIGID_SHARE, RIGID_TOLERANCE
 #: is carried by, at least: its nearest ones to each of its vertices, and this many
 #: nearest to its centroid, so a fit of a rigid motion to them is well posed.
 ORPHAN_SUPPORT = 8
+
+#: Rigid pieces of a pose compared for a shared motion, at most (each with each).
+GROUPED_PIECES = 512
 
 
 @dataclasses.dataclass(frozen=True)
@@ -315,31 +319,46 @@ class RigidPieces:
             moves = np.linalg.norm(poses - self.V_source, axis=2)
             moving = (moves > self._still_tolerance).astype(np.float64)
             still = ((self._W @ moving.T) == 0).T & ~self._never
+            for j, g in enumerate(self.pieces):
+                at = np.flatnonzero(still[:, j])
+                if len(at):
+                    X[np.ix_(at, self._members[g])] = self.V_target[self._members[g]]
             # Only the pieces that move in some pose are fitted (a shape moves few).
             fitted = np.flatnonzero(~still.all(axis=0) & ~self._never)
             fits = rigid_fits(self._W[fitted], self.V_source, poses)
             deviation = fits.residual <= RIGID_TOLERANCE * fits.radius
             share = fits.residual <= RIGID_SHARE * fits.displacement
             rigid[:, fitted] = ~still[:, fitted] & (self._forced[fitted] | (deviation & share))
-            R_sim = self._rotation
-            turn = np.matmul(np.matmul(R_sim, fits.rotation), R_sim.T)
-            for j, g in enumerate(self.pieces):
-                members = self._members[g]
-                at = np.flatnonzero(still[:, j])
-                if len(at):
-                    X[np.ix_(at, members)] = self.V_target[members]
-            for k, j in enumerate(fitted):
-                at = np.flatnonzero(rigid[:, j])
-                if len(at):
-                    members = self._members[self.pieces[j]]
-                    rest = self.V_target[members]
-                    centre = X[np.ix_(at, members)].mean(axis=1)
-                    X[np.ix_(at, members)] = (
-                        np.einsum("pij,nj->pni", turn[at, k], rest - rest.mean(axis=0))
-                        + centre[:, None])
+            for p in range(P):
+                self._move_rigidly(X[p], fits, p, np.flatnonzero(rigid[p, fitted]), fitted)
         carried = self._carry_orphans(X)
         return [PieceReport(self._count(self.pieces[still[p]]), self._count(self.pieces[rigid[p]]),
                             carried) for p in range(P)]
+
+    def _move_rigidly(self, X: np.ndarray, fits: RigidFits, p: int, at: np.ndarray,
+                      fitted: np.ndarray) -> None:
+        """Move the rigid pieces ``fitted[at]`` of pose ``p`` on the solved target ``X``
+        (n_t, 3, in place). Pieces whose sources move by one rigid motion (the lower
+        teeth with the jaw, an iris with its sclera) move as one: about their joint
+        centroid, to where the solve put it, so they keep their places to each other."""
+        if not len(at):
+            return
+        R, c, c_pose = fits.rotation[p, at], fits.centroid_rest[at], fits.centroid_pose[p, at]
+        group = np.arange(len(at))
+        if 1 < len(at) <= GROUPED_PIECES:  # beyond, each on its own (this is quadratic)
+            # Piece i's motion at piece j's centroid against j's own motion there.
+            at_j = np.einsum("iab,jb->ija", R, c) - np.einsum("iab,ib->ia", R, c)[:, None] \
+                + c_pose[:, None]
+            apart = np.linalg.norm(at_j - c_pose[None], axis=2)
+            same = (apart <= RIGID_TOLERANCE * fits.radius[at][None]) & (
+                np.linalg.norm(R[:, None] - R[None], axis=(2, 3)) <= RIGID_TOLERANCE)
+            _, group = connected_components(sp.csr_matrix(same & same.T), directed=False)
+        turn = np.matmul(np.matmul(self._rotation, R), self._rotation.T)
+        for g in np.unique(group):
+            ids = np.flatnonzero(group == g)
+            members = np.concatenate([self._members[self.pieces[fitted[at[i]]]] for i in ids])
+            rest = self.V_target[members]
+            X[members] = (rest - rest.mean(axis=0)) @ turn[ids[0]].T + X[members].mean(axis=0)
 
     def _carry_orphans(self, X: np.ndarray) -> dict[str, int]:
         if not len(self.orphans):

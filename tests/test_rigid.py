@@ -185,3 +185,15 @@ def test_a_target_piece_without_a_counterpart_rides_its_surface_rigidly(case):
     moved = X_hat[0, len(V_t):].mean(0) - hat.mean(0)
     assert np.linalg.norm(moved - (X[0, top] - V_t[top])) < 0.1 * np.linalg.norm(moved)
     assert solver.piece_reports[0].carried == {"piece 3": 1}  # no names on either side
+
+
+def test_pieces_the_source_moves_by_one_motion_move_as_one(case):
+    """An iris and its sclera, a jaw's teeth: the eye and the tooth turned together about
+    one pivot stay rigid together on the target, not just each on its own."""
+    V, F, parts, pieces, V_t, markers = case
+    both = np.r_[pieces["eye"], pieces["tooth"]]
+    pose = V.copy()
+    pivot = V[both].mean(axis=0) + [0.0, 0.3, -0.4]
+    pose[both] = (V[both] - pivot) @ turn("x", 12).T + pivot
+    _, X = transferred(V, F, V_t, pose[None], markers, source_parts=parts)
+    assert residual_and_turn(V_t[both], X[0, both])[0] < 1e-9
