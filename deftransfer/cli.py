@@ -206,6 +206,14 @@ def _constraint_flags() -> argparse.ArgumentParser:
     constrain.add_argument("--still-tolerance", type=_tolerance, metavar="TOL",
                            help="--still, with source vertices moving less than TOL of its "
                            "size taken as still (default 1e-6)")
+    constrain.add_argument("--rigid", action="extend", type=_list(str), metavar="PART[,PART...]",
+                           help="these parts (material, group or object names) move rigidly "
+                           "in every pose that moves them")
+    constrain.add_argument("--not-rigid", action="extend", type=_list(str),
+                           metavar="PART[,PART...]", help="these parts never move rigidly")
+    constrain.add_argument("--contacts", action=argparse.BooleanOptionalAction, default=None,
+                           help="where a pose brings two places together (lids, lips), the "
+                           "target's meet too (default: on for --shapes)")
     constrain.add_argument("--no-constraints", action="store_true",
                            help="ignore the config's constraints: (flags given still apply)")
     return constrain
@@ -376,9 +384,12 @@ def _constraints(args: argparse.Namespace):
             raise ConfigError("--no-still and --still (or --still-tolerance) contradict each "
                               "other; give one")
         still = False
-    if not (args.follow or args.fixed or still is not None or args.no_constraints):
+    if not (args.follow or args.fixed or still is not None or args.no_constraints
+            or args.rigid or args.not_rigid or args.contacts is not None):
         return None
-    return Constraints(follow=args.follow or [], fixed=args.fixed or [], still=still)
+    return Constraints(follow=args.follow or [], fixed=args.fixed or [], still=still,
+                       rigid=tuple(args.rigid or ()), not_rigid=tuple(args.not_rigid or ()),
+                       contacts=args.contacts)
 
 
 def _print_notes(report) -> None:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from conftest import bend, icosphere, random_rotation
+from conftest import bend, icosphere, random_rotation, run_cli
 
 from deftransfer.errors import ConfigError
 from deftransfer.mesh import Parts
@@ -197,3 +197,15 @@ def test_pieces_the_source_moves_by_one_motion_move_as_one(case):
     pose[both] = (V[both] - pivot) @ turn("x", 12).T + pivot
     _, X = transferred(V, F, V_t, pose[None], markers, source_parts=parts)
     assert residual_and_turn(V_t[both], X[0, both])[0] < 1e-9
+
+
+def test_a_rigid_flag_naming_no_part_is_a_one_line_error(job, tmp_path, capsys):
+    out = tmp_path / "out"
+    code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+                            str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"],
+                           capsys)
+    assert code == 0, err
+    code, _, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
+                            str(out), "--no-html", "-q", "--rigid", "teeth"], capsys)
+    assert code == 2 and err.strip().count("\n") == 0
+    assert "constraints rigid: no part is named 'teeth' (the meshes' parts: none" in err
