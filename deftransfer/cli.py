@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     common, out, meshes = _common_flags(), _out_flag(), _meshes_args()
-    html = option_flags(OutputOptions, skip=("formats", "fps", "shapes"))
+    html = option_flags(OutputOptions, skip=("formats", "fps", "shapes", "rename"))
     fmt = option_flags(OutputOptions, skip=("html",))
     solve, constrain = _solve_flags(), _constraint_flags()
     scale = option_flags(TransferOptions, skip=("solver", "pair_weight"))

@@ -43,7 +43,8 @@ def test_constraints_section(tmp_path):
     "section, match",
     [
         ("constraints: [1, 2]", r"constraints: expected a mapping with follow:, fixed: or still:"),
-        ("constraints: {fix: [1]}", r"constraints: unknown key 'fix' \(known: fixed, follow, "),
+        ("constraints: {fix: [1]}",
+         r"constraints: unknown key 'fix' \(known: contacts, fixed, follow, "),
         ("constraints: {fixed: [1.5]}", r"constraints\.fixed\[0\]: 1\.5 is not a vertex index"),
         ("constraints: {follow: ['1-2']}", r"constraints\.follow\[0\]"),
         ("constraints: {still: maybe}", r"constraints: constraints still: expected true, false"),
