@@ -2,11 +2,11 @@
 next command on the folder (``view`` included), so the folder holds every result, page
 and index of that run, never a mix of two runs.
 
-The committing process kills itself (SIGKILL) right after its k-th rename
-(``DEFTRANSFER_TEST_KILL_AFTER_RENAME=k``, a test-only hook of :mod:`deftransfer.io.commit`;
-0: after writing the commit record, before any rename), for every k. The runs are forked
-from the pre-imported parent of tests/zygote.py (real processes, without an interpreter's
-start-up each).
+The committing process kills itself (SIGKILL) right after its k-th rename, for every k
+(0: once its commit record is written, before any rename), through the library's
+file-system seam (:data:`deftransfer.io.atomic.FILES`, replaced in the child). The runs are
+forked from the pre-imported parent of tests/zygote.py (real processes, without an
+interpreter's start-up each).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from conftest import bend, icosphere, write_obj_text
 from deftransfer.cli import main
 from deftransfer.commands import run_correspond, run_transfer
 from deftransfer.io import atomic
-from deftransfer.io.commit import KILL_VARIABLE, Staging, finish_interrupted_commits
+from deftransfer.io.commit import Staging, finish_interrupted_commits
 
 POSES = ("p0", "p1", "p2", "p3")  # the earlier run had the first three
 
@@ -75,7 +75,7 @@ def test_kill_9_after_each_rename_then_view_gives_the_new_run(job, zygote, tmp_p
     for k in range(renames + 1):
         out = tmp_path / f"k{k}"
         shutil.copytree(job["earlier"], out)
-        killed = zygote.spawn(transfer_argv(job["dir"], out), **{KILL_VARIABLE: str(k)})
+        killed = zygote.spawn(transfer_argv(job["dir"], out), kill={"renames": k})
         killed.communicate(timeout=120)
         assert killed.returncode == -signal.SIGKILL, (k, killed.stderr_path.read_text())
         (staging,) = atomic.staging_folders(out)
@@ -100,7 +100,7 @@ def killed_correspond(job, zygote, out: Path, markers: tuple[int, ...]) -> bytes
     marker_file = d / f"m-{out.name}.txt"
     marker_file.write_text("".join(f"{i} {i}\n" for i in markers))
     killed = zygote.spawn(["correspond", d / "src.obj", d / "tgt.obj", marker_file, "--out",
-                           out, "-q"], **{KILL_VARIABLE: "0"})
+                           out, "-q"], kill={"renames": 0})
     killed.communicate(timeout=120)
     assert killed.returncode == -signal.SIGKILL
     return (out / "correspondence.npz").read_bytes()
@@ -173,3 +173,96 @@ def test_a_damaged_record_is_no_record(tmp_path):
         (staging / atomic.COMMIT_RECORD).write_text(text)
         assert atomic.commit_record(staging) is None
     assert finish_interrupted_commits(tmp_path) == []
+
+
+# --------------------------------------------------------------------------------------
+# Every kill point of every kind of commit: one-file formats, a correspondence, a batch
+# record (a commit into two folders)
+
+
+def tree(folder: Path) -> dict[str, bytes]:
+    """The visible files under ``folder`` -> their bytes (staging folders left out)."""
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and not any(part.startswith(".deftransfer")
+                                       for part in p.relative_to(folder).parts)}
+
+
+def test_kill_9_in_a_commit_of_one_file_formats_then_view_gives_the_new_run(job, zygote,
+                                                                            tmp_path):
+    d = job["dir"]
+    argv = [*transfer_argv(d, Path("OUT")), "--format", "glb,pc2,npz"]
+    reference = tmp_path / "reference"
+    shutil.copytree(job["earlier"], reference)
+    assert main([str(reference) if a == "OUT" else a for a in argv]) == 0
+    renames = 3 + len(POSES) + 3  # glb, pc2, npz, pose pages, reference, animation, index
+    for k in range(renames + 1):
+        out = tmp_path / f"k{k}"
+        shutil.copytree(job["earlier"], out)
+        killed = zygote.spawn([out if a == "OUT" else a for a in argv], kill={"renames": k})
+        killed.communicate(timeout=120)
+        assert killed.returncode == -signal.SIGKILL, (k, killed.stderr_path.read_text())
+        (staging,) = atomic.staging_folders(out)
+        assert len(atomic.commit_record(staging)) == renames
+        viewed = zygote.spawn(["view", out])
+        assert viewed.communicate(timeout=120)[0] == f"{out.resolve() / 'index.html'}\n"
+        assert same_folders(out, reference) == [] and atomic.staging_folders(out) == [], k
+        assert main([str(out) if a == "OUT" else a for a in argv]) == 0  # a rerun completes
+        assert same_folders(out, reference) == [], k
+
+
+def test_kill_9_in_a_correspondence_commit_then_view_gives_the_new_one(job, zygote, tmp_path):
+    d = job["dir"]
+    (d / "m6.txt").write_text("".join(f"{i} {i}\n" for i in (0, 1, 2, 3, 7, 9)))
+    argv = ["correspond", d / "src.obj", d / "tgt.obj", d / "m6.txt", "--out", "OUT", "-q"]
+    reference = tmp_path / "reference"
+    shutil.copytree(job["earlier"], reference)
+    assert main([str(reference) if a == "OUT" else str(a) for a in argv]) == 0
+    assert {"correspondence.npz", "correspondence.html"} <= set(
+        same_folders(job["earlier"], reference))
+    for k in range(2 + 1):  # correspondence.npz, correspondence.html
+        out = tmp_path / f"k{k}"
+        shutil.copytree(job["earlier"], out)
+        killed = zygote.spawn([out if a == "OUT" else a for a in argv], kill={"renames": k})
+        killed.communicate(timeout=120)
+        assert killed.returncode == -signal.SIGKILL, (k, killed.stderr_path.read_text())
+        assert zygote.spawn(["view", out]).communicate(timeout=120)[0] == (
+            f"{out.resolve() / 'index.html'}\n")
+        assert same_folders(out, reference) == [] and atomic.staging_folders(out) == [], k
+        assert main([str(out) if a == "OUT" else str(a) for a in argv]) == 0
+        assert same_folders(out, reference) == [], k
+
+
+def test_kill_9_in_a_batch_commit_leaves_old_or_new_results_and_record(tmp_path, zygote):
+    """A batch transfer's commit spans two folders (``<clip>.pc2`` and its record in the
+    target's folder, the OBJs in ``<clip>/``), decided by one record: killed at any point,
+    then any command on the folder, it holds the old results and record or the new ones;
+    a rerun completes (and gives those new ones)."""
+    from conftest import write_manifest
+
+    from deftransfer.batch import Outcome, batch_jobs, correspondence_task, transfer_task
+    from deftransfer.io.manifest import read_manifest
+
+    manifest = write_manifest(tmp_path / "in", {"run": 3}, targets=("tall",))
+    (corr_job,), (first,) = batch_jobs(read_manifest(manifest), tmp_path / "earlier")
+    done = Outcome(target="tall", clip="correspondence", status="done")
+    assert correspondence_task(corr_job).status == "done"
+    assert transfer_task(first, done).status == "done"
+    write_manifest(tmp_path / "in", {"run": 4}, targets=("tall",))  # 4 frames now
+    # the kill points: the first folder's record written (the run/ folder's), not the
+    # deciding one; then all written, and after each rename: run.pc2, 4 OBJs, the record
+    points = [{"records": 1}] + [{"renames": k} for k in range(6 + 1)]
+    for i, point in enumerate(points):
+        out = tmp_path / f"o{i}"
+        shutil.copytree(tmp_path / "earlier", out)
+        old = tree(out)
+        (_,), (job,) = batch_jobs(read_manifest(manifest), out)
+        killed = zygote.spawn([], kill=point, call=(transfer_task, (job, done)))
+        killed.communicate(timeout=120)
+        assert killed.returncode == -signal.SIGKILL, (point, killed.stderr_path.read_text())
+        zygote.spawn(["view", out / "tall"]).communicate(timeout=120)  # (no index: exit 2)
+        after = tree(out)
+        assert transfer_task(job, done).status == "done"  # a rerun completes
+        new = tree(out)
+        assert not list(out.rglob(".deftransfer-*")), point
+        assert "tall/run/run-0004.obj" in new and "tall/run/run-0004.obj" not in old
+        assert after == (old if "records" in point else new), point
