@@ -14,7 +14,7 @@ from ..progress import Progress
 from ..settings import Given, Settings, TransferOptions
 from .correspond import load_settings, run_correspond
 from .report import FAST_HINT, Report, finish_interrupted
-from .transfer import run_transfer, shape_keys_note, source_shape_keys
+from .transfer import renamed_poses, run_transfer, shape_keys_note, source_shape_keys
 
 
 def run_config(
@@ -48,6 +48,9 @@ def run_config(
     target = (config.target_reference if config.target_object is None
               else read_mesh(config.target_reference, config.target_object))
     poses = read_poses(source_poses, source, Progress(quiet))
+    if output.rename is not None:  # before the expensive step, and only once
+        poses = renamed_poses(poses, output.rename)
+        output = dataclasses.replace(output, rename=None)
     inputs = [("config", config.path), ("source mesh", config.source_reference),
               ("target mesh", config.target_reference), ("marker file", config.markers_path),
               ("settings file", settings_file),

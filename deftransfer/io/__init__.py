@@ -94,6 +94,7 @@ from .registry import (
     register,
     reread_mesh,
 )
+from .rename_file import read_rename
 from .sinks import Sink
 
 #: The name this function had before ``io`` became a package.
@@ -157,6 +158,7 @@ __all__ = [
     "read_glb",
     "read_gltf",
     "read_markers",
+    "read_rename",
     "read_mesh",
     "read_mtl",
     "read_obj",

@@ -213,7 +213,9 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
     """Vertex constraints from a parsed YAML value (a config's ``constraints:``).
 
     ``follow: ["s:t", ...]`` (source vertex s, target vertex t; any marker entry
-    form), ``fixed: [t, ...]``, ``still: true | false | tolerance``.
+    form), ``fixed: [t, ...]``, ``still: true | false | tolerance``, ``rigid: [part, ...]``
+    and ``not_rigid: [part, ...]`` (part names, :mod:`deftransfer.rigid`), ``contacts: true |
+    false`` (:mod:`deftransfer.contacts`).
 
     Raises
     ------
@@ -239,7 +241,9 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
     except MarkerError as err:
         raise ConfigError(str(err)) from None
     try:
-        return Constraints(follow=follow, fixed=fixed, still=obj.get("still"))
+        return Constraints(follow=follow, fixed=fixed, still=obj.get("still"),
+                           rigid=obj.get("rigid") or (), not_rigid=obj.get("not_rigid") or (),
+                           contacts=obj.get("contacts"))
     except ConfigError as err:
         raise ConfigError(f"{where}: {err}") from None
 
