@@ -29,7 +29,6 @@ from .geometry import (
     vertex_normals,
 )
 from .linalg import FixedSolver
-from .operators import expand3, frame_operator, pair_laplacian, stacked_transposes
 from .settings import (
     DEGENERATE_AREA,
     MATCH_CANDIDATES,
@@ -40,6 +39,7 @@ from .settings import (
     Settings,
 )
 from .similarity import Similarity, rest_similarity
+from .sparse_operators import expand3, frame_operator, pair_laplacian, stacked_transposes
 from .validate import checked_markers, checked_mesh
 
 #: Progress callback: ``(done, total, message)``.

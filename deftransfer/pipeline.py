@@ -101,7 +101,7 @@ def _obj_header(target: Mesh, pose: str, corr_path: Path) -> str:
                          version=__version__)
 
 
-class Kept:
+class KeptPoses:
     """What a streamed transfer keeps of its poses: the evenly spaced sample the pages
     show (:func:`page_sample`), every result with ``keep_results``, and the distances
     to reference results (``compare_with``), summed as the results come."""
@@ -208,7 +208,7 @@ def opened_sinks(stage: Staging, out_dir: Path, writers: Sequence[Format], heade
 
 
 def streamed(solver_: Transfer, V_poses: np.ndarray | Frames, header: PoseHeader,
-              sinks: list[tuple[Format, Sink]], kept: Kept, *, batch: int, progress: Progress,
+              sinks: list[tuple[Format, Sink]], kept: KeptPoses, *, batch: int, progress: Progress,
               report: Report) -> list[tuple[str, str]]:
     """Transfer the poses ``batch`` at a time, each batch written by every sink as it is
     done (on a failure, the sinks are aborted); returns the index's links to the one-file
@@ -284,7 +284,7 @@ def stage_pose_pages(
     out_dir: Path,
     stored: StoredCorrespondence,
     names: list[str],
-    kept: Kept,
+    kept: KeptPoses,
     progress: Progress,
     downloads: Sequence[tuple[str, str]] = (),
     shapes: bool = False,

@@ -28,6 +28,7 @@ from .geometry import bbox_diagonal
 #: mesh's vertices on average (a fraction of the bounding-box diagonal).
 SYMMETRY_TOLERANCE = 0.01
 
+#: Each candidate plane is refitted to its mirror pairs this many times at most.
 _REFINE_STEPS = 6
 #: Planes are fitted on at most this many vertices (a fixed, evenly spread subset);
 #: the mirror map is then computed for all of them.

@@ -39,9 +39,9 @@ from .geometry import (
     vertex_components,
 )
 from .linalg import Factor, FixedSolver
-from .operators import frame_gradient_operator, gradient_operator, pair_laplacian
 from .settings import DEGENERATE_AREA, PAIR_WEIGHTS, SLIVER_AREA, STILL_TOLERANCE, Constraints
 from .similarity import Similarity, rest_similarity
+from .sparse_operators import frame_gradient_operator, gradient_operator, pair_laplacian
 from .validate import checked_constraints, checked_markers, checked_mesh, checked_poses
 
 #: Factorisations kept for pose-dependent constraint sets (``still``); each is one
@@ -80,7 +80,7 @@ class Transfer:
     Notes
     -----
     * Fourth vertices are eliminated exactly (see
-      :func:`deftransfer.operators.gradient_operator`): the unknowns are the
+      :func:`deftransfer.sparse_operators.gradient_operator`): the unknowns are the
       target's vertices only.
     * Target triangles that no pair covers take the deformation of their
       neighbours (:class:`HarmonicFill`).

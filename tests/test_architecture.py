@@ -235,3 +235,33 @@ def test_only_the_blender_add_on_imports_blender():
     init = modules[f"{PACKAGE}.blender"]
     assert not [name for name, _ in module_level_imports(init)
                 if name.split(".")[0] in BLENDER_ONLY]
+
+
+def numeric_constants(path: Path) -> Iterator[tuple[str, int, bool]]:
+    """``(name, line, documented)`` for every module-level UPPER_CASE number of ``path``;
+    documented: a comment on the line above (``#:``) or on its own line."""
+    lines = path.read_text().splitlines()
+    for node in parsed(path).body:
+        if not isinstance(node, (ast.Assign, ast.AnnAssign)) or node.value is None:
+            continue
+        target = node.targets[0] if isinstance(node, ast.Assign) else node.target
+        if not isinstance(target, ast.Name) or not target.id.lstrip("_").isupper():
+            continue
+        try:
+            value = eval(compile(ast.Expression(node.value), str(path), "eval"), {})
+        except Exception:  # not a literal expression: no number
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        above = lines[node.lineno - 2].lstrip() if node.lineno > 1 else ""
+        yield target.id, node.lineno, above.startswith("#") or "#" in lines[node.end_lineno - 1]
+
+
+def test_every_number_outside_settings_says_what_it_is():
+    """Defaults and tolerances live in settings.py; a number elsewhere is an
+    implementation detail (a buffer size, a poll interval, a format's version, a page's
+    layout) or a tolerance of one module only, and its comment says which."""
+    bare = [f"{path.relative_to(ROOT)}:{line} {name}"
+            for path in module_files(ROOT / PACKAGE).values() if path.name != "settings.py"
+            for name, line, documented in numeric_constants(path) if not documented]
+    assert not bare, "undocumented numeric constants: " + ", ".join(bare)

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import DEMO, ROOT, free_port, run_cli, write_manifest
+from helpers import DEMO, ROOT, free_port, run_cli, write_manifest
 
 from deftransfer import batch
 from deftransfer.batch import CORRESPONDENCE_ROW, run_batch

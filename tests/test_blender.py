@@ -14,7 +14,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from conftest import ROOT, needs_data
+from helpers import ROOT, needs_data
 
 from deftransfer.commands import run_config
 from deftransfer.io import PoseSet, glb_bytes, read_obj
@@ -136,7 +136,7 @@ def exported(tmp_path_factory):
     rotation), shape keys added, each object exported as glb; and the same as OBJs.
     In the same Blender run, when the reference data has it, the ICT face with two
     expressions as shape keys: ``ict/face.glb`` (None without the data)."""
-    from conftest import DATA, MARKERS, bend, icosphere, write_obj_text
+    from helpers import DATA, MARKERS, bend, icosphere, write_obj_text
 
     d = tmp_path_factory.mktemp("exported")
     Vs, Fs = icosphere(2)
@@ -211,7 +211,7 @@ def _reordered(mesh_from, V_to):
 def test_a_rotated_objects_glb_is_the_source_reference_and_poses(exported, capsys):
     """The source glb (object rotated 90 degrees, shape keys) alone, with no --poses,
     gives the results of the OBJ run, to float32 precision of the target's size."""
-    from conftest import MARKERS, run_cli
+    from helpers import MARKERS, run_cli
 
     from deftransfer.io import read_glb
 
@@ -238,7 +238,7 @@ def test_a_rotated_objects_glb_is_the_source_reference_and_poses(exported, capsy
 
 
 def test_a_glb_target_gives_the_obj_targets_results_in_its_glb(exported, capsys):
-    from conftest import MARKERS, run_cli
+    from helpers import MARKERS, run_cli
 
     from deftransfer.io import glb_poses, read_glb
 
@@ -283,7 +283,7 @@ def test_the_ict_faces_glb_from_blender_matches_its_obj(exported):
     ICT face imported into Blender (turned by the object's rotation), two expressions as
     shape keys, exported as glb (by :func:`exported`): its poses match the OBJ reference
     and, read as a mesh, it welds back to the OBJ's vertices."""
-    from conftest import DATA
+    from helpers import DATA
     from scipy.spatial import cKDTree
 
     from deftransfer.io import glb_poses, read_glb

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, bend, icosphere, run_cli, write_obj_text
+from helpers import ROOT, bend, icosphere, run_cli, write_obj_text
 
 from deftransfer.geometry import bbox_diagonal
 from deftransfer.io import (

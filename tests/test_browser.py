@@ -21,7 +21,7 @@ from browser_util import (
     png_pixels,
     wait_frames,
 )
-from conftest import icosphere
+from helpers import icosphere
 
 from deftransfer import web
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from browser_util import OpenedPage, missing_reason, png_pixels, wait_frames
-from conftest import bend, icosphere
+from helpers import bend, icosphere
 
 from deftransfer import web
 

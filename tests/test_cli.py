@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import run_cli, write_obj_text
+from helpers import run_cli, write_obj_text
 
 from deftransfer.cli import main
 from deftransfer.io import load_correspondence, read_obj
@@ -134,7 +134,7 @@ def test_configs_point_into_models():
     import os
 
     import yaml
-    from conftest import ROOT
+    from helpers import ROOT
 
     from deftransfer.io import read_config
 
@@ -255,7 +255,7 @@ def test_demo_runs_after_a_plain_install(tmp_path):
     import subprocess
     import sys
 
-    from conftest import ROOT
+    from helpers import ROOT
 
     src = tmp_path / "src"
     shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(

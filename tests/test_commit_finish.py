@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import bend, icosphere, write_obj_text
+from helpers import write_sphere_job
 
 from deftransfer.cli import main
 from deftransfer.commands import run_correspond, run_transfer
@@ -34,15 +34,9 @@ POSES = ("p0", "p1", "p2", "p3")  # the earlier run had the first three
 def job(tmp_path_factory) -> dict:
     """``earlier/``: a correspondence and the old results of POSES; ``new/``: other poses of
     the same names; ``reference/``: ``earlier/`` after the new run, uninterrupted."""
-    d = tmp_path_factory.mktemp("finish")
-    Vs, Fs = icosphere(2)
-    write_obj_text(d / "src.obj", Vs, Fs)
-    write_obj_text(d / "tgt.obj", Vs * [1.0, 1.6, 0.7], Fs)
-    (d / "m.txt").write_text("".join(f"{i} {i}\n" for i in (0, 1, 2, 3, 7)))
-    for folder, amount in (("old", 0.05), ("new", 0.3)):
-        (d / folder).mkdir()
-        for i, name in enumerate(POSES):
-            write_obj_text(d / folder / f"{name}.obj", bend(Vs, amount * (i + 1)), Fs)
+    d = write_sphere_job(tmp_path_factory.mktemp("finish"), poses={
+        f"{folder}/{name}": amount * (i + 1)
+        for folder, amount in (("old", 0.05), ("new", 0.3)) for i, name in enumerate(POSES)})
     earlier = d / "earlier"
     run_correspond(d / "src.obj", d / "tgt.obj", d / "m.txt", out_dir=earlier)
     run_transfer([d / "old" / f"{n}.obj" for n in POSES[:3]], out_dir=earlier)

@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import ROOT, bend, cylinder, icosphere, needs_data, sphere_to_ellipsoid
+from helpers import ROOT, bend, cylinder, icosphere, needs_data, sphere_to_ellipsoid
 
 from deftransfer import Settings, correspond, correspondence
 from deftransfer.correspondence import (

@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, bend, icosphere, write_obj_text
+from helpers import ROOT, write_sphere_job
 
 from deftransfer.cli import main
 from deftransfer.commands import run_correspond, run_transfer
@@ -39,14 +39,9 @@ MARKERS = [0, 1, 2, 3, 7]
 @pytest.fixture(scope="module")
 def job(tmp_path_factory) -> dict:
     """A sphere job: correspondence and two poses in ``earlier/``, 16 more poses."""
-    d = tmp_path_factory.mktemp("crash")
-    Vs, Fs = icosphere(2)
-    write_obj_text(d / "src.obj", Vs, Fs)
-    write_obj_text(d / "tgt.obj", Vs * [1.0, 1.6, 0.7], Fs)
-    (d / "m.txt").write_text("".join(f"{i} {i}\n" for i in MARKERS))
-    (d / "poses").mkdir()
-    poses = [write_obj_text(d / "poses" / f"k{i:02d}.obj", bend(Vs, 0.05 * i), Fs)
-             for i in range(16)]
+    d = write_sphere_job(tmp_path_factory.mktemp("crash"),
+                         poses={f"poses/k{i:02d}": 0.05 * i for i in range(16)})
+    poses = [d / "poses" / f"k{i:02d}.obj" for i in range(16)]
     earlier = d / "earlier"
     run_correspond(d / "src.obj", d / "tgt.obj", d / "m.txt", out_dir=earlier)
     run_transfer(poses[:2], out_dir=earlier)

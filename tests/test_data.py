@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import DATA, ROOT, needs_data
+from helpers import DATA, ROOT, needs_data
 
 from deftransfer import Transfer, correspond
 from deftransfer.cli import main

@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import DATA, ROOT, icosphere, needs_data, random_rotation
+from helpers import DATA, ROOT, icosphere, needs_data, random_rotation
 from scipy.spatial import cKDTree
 
 from deftransfer import diagnostics
@@ -232,7 +232,7 @@ def test_fit_findings_name_unmatched_triangles_and_a_far_fit(sphere):
 
 
 def test_correspond_warns_and_strict_refuses(tmp_path, capsys, pair):
-    from conftest import write_obj_text
+    from helpers import write_obj_text
 
     V, F, Vt, Ft, M = pair
     src = write_obj_text(tmp_path / "s.obj", V, F)
@@ -255,7 +255,7 @@ def test_correspond_warns_and_strict_refuses(tmp_path, capsys, pair):
 
 
 def test_strict_lets_a_small_good_file_pass_with_a_note(tmp_path, capsys, pair):
-    from conftest import write_obj_text
+    from helpers import write_obj_text
 
     V, F, Vt, Ft, M = pair
     src = write_obj_text(tmp_path / "s.obj", V, F)

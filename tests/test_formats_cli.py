@@ -5,7 +5,7 @@ import struct
 
 import numpy as np
 import pytest
-from conftest import run_cli, write_obj_text
+from helpers import run_cli, write_obj_text
 
 from deftransfer.io import (
     PoseSet,

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import QUAD_OBJ
+from helpers import QUAD_OBJ
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -240,7 +240,7 @@ def test_marker_junk_raises_marker_error_only(obj):
 # --------------------------------------------------------------------------------------
 # Readers fed random bytes and mutated valid files
 
-# The cube of conftest (quads, vt, vn, a material, negative indices) with its faces in
+# The cube of helpers.QUAD_OBJ (quads, vt, vn, a material, negative indices) with its faces in
 # every corner form: v, v/vt, v//vn, v/vt/vn, mixed within the file.
 CUBE_OBJ = QUAD_OBJ[: QUAD_OBJ.index("usemtl")] + """\
 usemtl skin

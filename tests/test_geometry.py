@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import bend, cylinder, icosphere, random_rotation
+from helpers import bend, cylinder, icosphere, random_rotation
 
 from deftransfer.geometry import (
     bbox_diagonal,

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import DATA, ROOT, needs_data
+from helpers import DATA, ROOT, needs_data
 
 from deftransfer.commands import run_config
 from deftransfer.settings import Given

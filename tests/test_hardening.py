@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import (
+from helpers import (
     MARKERS,
     ROOT,
     bend,
@@ -935,7 +935,7 @@ def test_input_size_limit(inputs, tmp_path, capsys, monkeypatch):
     assert_one_line_error(code, stdout, err, r"src\.obj: is 0\.0 MiB, more than the 0\.0 MiB "
                           r"deftransfer reads from a mesh file; if it is right, set "
                           r"DEFTRANSFER_MAX_INPUT_MB to a larger size in MiB")
-    from deftransfer.io.files import MAX_INPUT_BYTES, input_limit
+    from deftransfer.io.input_files import MAX_INPUT_BYTES, input_limit
 
     monkeypatch.delenv("DEFTRANSFER_MAX_INPUT_MB")
     assert input_limit("mesh") == MAX_INPUT_BYTES["mesh"] == 1 << 30

@@ -1,5 +1,5 @@
 import pytest
-from conftest import icosphere
+from helpers import icosphere
 
 from deftransfer.io import Staging
 

@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import put
+from helpers import put
 
 from deftransfer.errors import ConfigError
 from deftransfer.io import read_config

@@ -4,7 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
-from conftest import write_obj_text
+from helpers import write_obj_text
 
 from deftransfer.errors import CorrespondenceError
 from deftransfer.io import (
@@ -59,7 +59,7 @@ def quick_gc():
 @pytest.fixture(scope="module")
 def good(tmp_path_factory):
     """A correspondence file as written, and its arrays and metadata."""
-    from conftest import icosphere
+    from helpers import icosphere
 
     folder = tmp_path_factory.mktemp("good")
     path = folder / "c.npz"

@@ -3,7 +3,7 @@ import struct
 
 import numpy as np
 import pytest
-from conftest import QUAD_OBJ, bend, write_obj_text
+from helpers import QUAD_OBJ, bend, write_obj_text
 
 from deftransfer.errors import PoseError
 from deftransfer.io import PoseSet, glb_bytes, glb_poses, read_obj

@@ -6,7 +6,7 @@ from __future__ import annotations
 import re
 
 import pytest
-from conftest import DEMO
+from helpers import DEMO
 
 from deftransfer.errors import ConfigError
 from deftransfer.io.manifest import read_manifest

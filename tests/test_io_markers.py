@@ -2,7 +2,7 @@ import re
 
 import numpy as np
 import pytest
-from conftest import FOLDER, put
+from helpers import FOLDER, put
 
 from deftransfer.errors import MarkerError
 from deftransfer.io import parse_markers, read_markers

@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import bend, write_obj_text
+from helpers import bend, write_obj_text
 
 from deftransfer.errors import PoseError
 from deftransfer.io import PoseSet, npz_bytes, npz_pose_bytes, npz_poses, read_obj

@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import FOLDER, QUAD_OBJ, bend, icosphere, put, write_obj_text
+from helpers import FOLDER, QUAD_OBJ, bend, icosphere, put, write_obj_text
 
 from deftransfer.errors import MeshError, PoseError
 from deftransfer.io import obj_bytes, read_obj, read_obj_pose, recomputed_normals, write_obj
@@ -218,7 +218,7 @@ def _triangle_set(F):
 )
 def test_reader_agrees_with_pywavefront(relative):
     """pywavefront (the design card's loader) as an independent oracle for our reader."""
-    from conftest import DATA, ROOT
+    from helpers import DATA, ROOT
 
     path = DATA / relative[5:] if relative.startswith("data:") else ROOT / relative
     if not path.exists():

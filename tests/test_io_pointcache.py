@@ -2,7 +2,7 @@ import struct
 
 import numpy as np
 import pytest
-from conftest import bend, write_obj_text
+from helpers import bend, write_obj_text
 
 from deftransfer.errors import PoseError
 from deftransfer.io import PoseSet, mdd_bytes, mdd_poses, pc2_bytes, pc2_poses, read_obj

@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import write_obj_text
+from helpers import write_obj_text
 
 from deftransfer.errors import ConfigError
 from deftransfer.io import PoseSet, output_format, pose_format, read_obj

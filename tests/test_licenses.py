@@ -14,7 +14,7 @@ import importlib.metadata as md
 import re
 
 import pytest
-from conftest import ROOT
+from helpers import ROOT
 
 packaging_requirements = pytest.importorskip("packaging.requirements")
 try:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from conftest import icosphere
+from helpers import icosphere
 from scipy.sparse.linalg import spsolve
 
 from deftransfer import linalg
@@ -16,7 +16,7 @@ from deftransfer.linalg import (
     backend_available,
     resolve_backend,
 )
-from deftransfer.operators import pair_laplacian
+from deftransfer.sparse_operators import pair_laplacian
 
 
 def backend_params():

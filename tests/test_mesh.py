@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import QUAD_OBJ, write_obj_text
+from helpers import QUAD_OBJ, write_obj_text
 
 from deftransfer.errors import ConfigError
 from deftransfer.io import read_obj

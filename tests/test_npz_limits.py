@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import bend, icosphere, write_obj_text
+from helpers import write_sphere_job
 
 from deftransfer.cli import main
 from deftransfer.commands import run_correspond
@@ -57,12 +57,7 @@ def archive(members: dict[str, bytes], *, declare: dict[str, int] | None = None)
 @pytest.fixture(scope="module")
 def stored(tmp_path_factory) -> dict:
     """The members of a real correspondence file, and its folder."""
-    d = tmp_path_factory.mktemp("npz")
-    Vs, Fs = icosphere(2)
-    write_obj_text(d / "src.obj", Vs, Fs)
-    write_obj_text(d / "tgt.obj", Vs * [1.0, 1.6, 0.7], Fs)
-    write_obj_text(d / "p1.obj", bend(Vs, 0.3), Fs)
-    (d / "m.txt").write_text("".join(f"{i} {i}\n" for i in (0, 1, 2, 3, 7)))
+    d = write_sphere_job(tmp_path_factory.mktemp("npz"), poses={"p1": 0.3})
     run_correspond(d / "src.obj", d / "tgt.obj", d / "m.txt", out_dir=d / "out", html=False)
     with zipfile.ZipFile(d / "out" / "correspondence.npz") as zf:
         members = {name: zf.read(name) for name in zf.namelist()}

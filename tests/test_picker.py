@@ -8,7 +8,7 @@ import re
 import numpy as np
 import pytest
 from browser_util import OpenedPage, add_probe, clear_points, hover_text, hovered, wait_frames
-from conftest import ROOT, icosphere, plotly_array, write_obj_text
+from helpers import ROOT, icosphere, plotly_array, write_obj_text
 
 from deftransfer import web
 from deftransfer.cli import main

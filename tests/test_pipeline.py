@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import icosphere, put, write_obj_text
+from helpers import icosphere, put, write_obj_text
 
 from deftransfer import diagnostics
 from deftransfer.commands import run_config, run_correspond, run_transfer
@@ -150,7 +150,7 @@ def test_an_output_folder_that_is_a_file_or_under_one_is_refused(inputs, tmp_pat
 @pytest.fixture(scope="module")
 def clip(inputs, tmp_path_factory):
     """A 13-frame pc2 clip of the shared sphere source."""
-    from conftest import bend
+    from helpers import bend
 
     from deftransfer.io import PoseSet, pc2_bytes
 
@@ -307,7 +307,7 @@ def test_a_transfer_s_memory_does_not_grow_with_its_poses(inputs, tmp_path):
     the results would take (a poses' worth of allocations, traced by tracemalloc)."""
     import tracemalloc
 
-    from conftest import bend
+    from helpers import bend
 
     from deftransfer.io import PoseSet, pc2_bytes
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, bend, icosphere, write_obj_text
+from helpers import ROOT, bend, icosphere, write_obj_text, write_sphere_job
 
 from deftransfer.cli import main
 from deftransfer.errors import OutputError
@@ -106,14 +106,8 @@ def forked(zygote, *argv, timeout: float = 120, **env: str) -> subprocess.Comple
 
 @pytest.fixture(scope="module")
 def job(tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("job")
-    Vs, Fs = icosphere(2)
-    write_obj_text(d / "src.obj", Vs, Fs)
-    write_obj_text(d / "tgt.obj", Vs * [1.0, 1.6, 0.7], Fs)
-    (d / "m.txt").write_text("".join(f"{i} {i}\n" for i in (0, 1, 2, 3, 7)))
-    for i in range(3):
-        write_obj_text(d / f"p{i}.obj", bend(Vs, 0.2 * i), Fs)
-    return d
+    return write_sphere_job(tmp_path_factory.mktemp("job"),
+                            poses={f"p{i}": 0.2 * i for i in range(3)})
 
 
 # --------------------------------------------------------------------------------------

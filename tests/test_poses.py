@@ -2,7 +2,7 @@ import warnings
 
 import numpy as np
 import pytest
-from conftest import bend, icosphere, random_rotation, write_obj_text
+from helpers import bend, icosphere, random_rotation, write_obj_text
 
 from deftransfer.errors import ConfigError, DeftransferWarning
 from deftransfer.io import mesh_from_arrays, read_obj

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import random_rotation
+from helpers import random_rotation
 from scipy.spatial.transform import Rotation
 
 from deftransfer.errors import ConfigError, MarkerError

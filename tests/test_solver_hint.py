@@ -4,7 +4,7 @@ is not installed (cvxopt is an extra: it is GPL-3)."""
 from __future__ import annotations
 
 import pytest
-from conftest import bend, icosphere, write_obj_text
+from helpers import bend, icosphere, write_obj_text
 
 from deftransfer import linalg
 from deftransfer.cli import main

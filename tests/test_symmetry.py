@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from conftest import DATA, icosphere, needs_data, random_rotation
+from helpers import DATA, icosphere, needs_data, random_rotation
 
 from deftransfer.io import read_obj
 from deftransfer.symmetry import mirror_symmetry

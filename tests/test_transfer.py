@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from conftest import (
+from helpers import (
     DATA,
     bend,
     cylinder,
@@ -17,9 +17,9 @@ from deftransfer.errors import ConfigError, DeftransferWarning
 from deftransfer.geometry import bbox_diagonal, deformation_gradients, frame_inverses
 from deftransfer.io import read_config, read_obj, read_obj_pose
 from deftransfer.linalg import BACKENDS, backend_available, cholmod_available
-from deftransfer.operators import frame_operator, gradient_operator, stacked_transposes
 from deftransfer.settings import POSE_BATCH, Constraints
 from deftransfer.similarity import Similarity
+from deftransfer.sparse_operators import frame_operator, gradient_operator, stacked_transposes
 
 needs_cholmod = pytest.mark.skipif(not cholmod_available(), reason="scikit-sparse not installed")
 
@@ -148,7 +148,7 @@ def test_factor_once_equals_fresh_solve(rng, pair_weight):
     covered = count > 0
     mean[covered] /= count[covered, None, None]
     from deftransfer.geometry import triangle_adjacency
-    from deftransfer.operators import pair_laplacian
+    from deftransfer.sparse_operators import pair_laplacian
 
     L = pair_laplacian(triangle_adjacency(Ft), m).toarray()
     U, C = np.flatnonzero(~covered), np.flatnonzero(covered)

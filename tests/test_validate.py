@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import icosphere
+from helpers import icosphere
 
 from deftransfer.errors import CorrespondenceError, MarkerError, MeshError, PoseError
 from deftransfer.validate import (

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import icosphere
-from conftest import plotly_array as array
+from helpers import icosphere
+from helpers import plotly_array as array
 
 from deftransfer import web
 from deftransfer.errors import CorrespondenceError, MarkerError, MeshError, OutputError, PoseError

@@ -23,7 +23,15 @@ from ..io import (
     reread_mesh,
 )
 from ..io.commit import Replaces, refuse_early, result_for
-from ..pipeline import Kept, Within, opened_sinks, posed_header, stage_pose_pages, staging, streamed
+from ..pipeline import (
+    KeptPoses,
+    Within,
+    opened_sinks,
+    posed_header,
+    stage_pose_pages,
+    staging,
+    streamed,
+)
 from ..poses import SourcePoses, read_poses, scaled_poses
 from ..progress import Progress
 from ..settings import DEFAULT_FPS, POSE_BATCH, Constraints, OutputOptions, TransferOptions
@@ -78,7 +86,7 @@ def run_transfer(
     header = posed_header(got.target, got.read, got.stored.path,
                           fps=None if output.shapes else (output.fps or DEFAULT_FPS),
                           name=within.clip)
-    kept = Kept(len(got.read.names), shown=output.html, keep_results=within.keep_results,
+    kept = KeptPoses(len(got.read.names), shown=output.html, keep_results=within.keep_results,
                 compare_with=within.compare_with, V_target=got.stored.V_target)
     with staging(within.stage, got.inputs, report) as stage:
         sinks = opened_sinks(stage, out_dir, writers, header, got.obj_replaces, obj_dir=obj_dir)

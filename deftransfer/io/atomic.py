@@ -351,7 +351,7 @@ def sync_folder(folder: Path) -> None:
 #: How long (seconds) :func:`replace_file` keeps trying a destination another program
 #: holds open, and the pause between tries.
 REPLACE_PATIENCE = 2.0
-_REPLACE_PAUSE = 0.1
+_REPLACE_PAUSE = 0.1  # (seconds, see above)
 
 
 def replace_file(tmp: Path, path: Path) -> None:

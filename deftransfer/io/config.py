@@ -15,7 +15,7 @@ import numpy as np
 from ..errors import ConfigError, MarkerError, quoted
 from ..options import from_mapping, option_names
 from ..settings import Constraints, OutputOptions
-from .files import read_bytes, yaml_value
+from .input_files import read_bytes, yaml_value
 from .markers import names_marker_file, parse_markers, read_markers, vertex_index
 from .registry import output_formats
 

@@ -25,7 +25,7 @@ from ..errors import CorrespondenceError
 from ..mesh import Mesh
 from ..settings import Settings
 from ..similarity import Similarity
-from .files import input_limit, open_input
+from .input_files import input_limit, open_input
 from .npz import NpzTooLarge, npz_arrays, npz_bytes
 from .obj import obj_polygon_arrays
 

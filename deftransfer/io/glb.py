@@ -51,8 +51,8 @@ from .. import __version__
 from ..errors import DeftransferError, DeftransferWarning, MeshError, PoseError
 from ..geometry import vertex_normals
 from ..mesh import Mesh, PoseHeader, PoseSet
-from .files import read_bytes
 from .frames import Frames
+from .input_files import read_bytes
 from .mtl import DEFAULT_COLOR, read_mtl
 from .obj import ObjSurface, fan_corners, obj_surface, recomputed_normals
 from .sinks import Counter, NewFile, Sink, aborted, written_files

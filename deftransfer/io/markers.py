@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import MarkerError, quoted
 from ..validate import unique_markers
-from .files import read_bytes, yaml_value
+from .input_files import read_bytes, yaml_value
 
 _MAX_INDEX = np.iinfo(np.int64).max
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import MeshError, quoted
-from .files import read_bytes
+from .input_files import read_bytes
 
 #: Base colour (RGBA) of a material that names no ``Kd``, or that no library defines.
 DEFAULT_COLOR = (0.8, 0.8, 0.8, 1.0)

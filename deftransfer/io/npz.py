@@ -15,8 +15,8 @@ import numpy as np
 
 from ..errors import PoseError
 from ..mesh import Mesh, PoseHeader, PoseSet
-from .files import LIMIT_VARIABLE, input_limit, open_input
 from .frames import ArrayFrames, FileFrames, Frames, ZipMemberFrames
+from .input_files import LIMIT_VARIABLE, input_limit, open_input
 from .sinks import Counter, NewFile, Sink, aborted, file_size, written_files
 
 

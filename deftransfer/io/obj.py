@@ -26,8 +26,8 @@ from ..errors import MeshError, PoseError, printable, quoted
 from ..geometry import vertex_normals
 from ..mesh import Mesh, ObjLayout, Parts, PoseHeader, PoseSet
 from .atomic import write_bytes_atomic
-from .files import read_bytes
 from .frames import FileSequenceFrames
+from .input_files import read_bytes
 from .sinks import Counter, NewFile, Sink, written_files
 
 _WS = (ord(" "), ord("\t"), ord("\r"), ord("\v"), ord("\f"))

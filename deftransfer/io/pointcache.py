@@ -23,8 +23,8 @@ import numpy as np
 
 from ..errors import PoseError
 from ..mesh import DEFAULT_FPS, Mesh, PoseHeader, PoseSet
-from .files import open_input
 from .frames import FileFrames
+from .input_files import open_input
 from .sinks import Counter, NewFile, Sink, aborted, file_size, written_files
 
 _PC2_MAGIC = b"POINTCACHE2\0"

@@ -3,7 +3,7 @@
 ``figures`` makes the plotly parts (scenes, cameras, traces, colours); ``pages``
 the preview pages (correspondence, pose, animation, blendshapes); ``picker`` the
 marker picker; ``site`` the results folder (page names, links, the index page,
-plotly.js, writing); ``shell`` fills the templates of ``static/`` (HTML, CSS and
+plotly.js, writing); ``templates`` fills the templates of ``static/`` (HTML, CSS and
 JavaScript as files) with a page's one JSON blob. Importing this package does not
 import plotly.
 """
@@ -11,7 +11,6 @@ import plotly.
 from .figures import UNMATCHED_COLOR, correspondence_colors, correspondence_vertex_colors
 from .pages import animation_html, blendshapes_html, correspondence_html, pose_html
 from .picker import markers_html
-from .shell import DIV_ID, PLOTLY_JS
 from .site import (
     SITE_PAGES,
     index_html,
@@ -21,6 +20,7 @@ from .site import (
     write_page,
     write_plotly_js,
 )
+from .templates import DIV_ID, PLOTLY_JS
 
 __all__ = [
     "DIV_ID",

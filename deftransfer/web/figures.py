@@ -1,7 +1,7 @@
 """Plotly figure parts from plain arrays: scenes, cameras, traces, hover templates, colours.
 
 Everything here is a plain ``dict`` or ``list`` for plotly.js; the pages
-(:mod:`.pages`, :mod:`.picker`) assemble them and :mod:`.shell` writes them into
+(:mod:`.pages`, :mod:`.picker`) assemble them and :mod:`.templates` writes them into
 HTML. Nothing here imports plotly.
 
 Axes

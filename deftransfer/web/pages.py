@@ -4,7 +4,7 @@ blendshapes.
 Each function returns one standalone HTML page (write it beside ``plotly.min.js``,
 :func:`deftransfer.web.write_plotly_js`). The module computes nothing but what
 display needs: colours from given positions, a side-by-side offset, axis ranges
-(:mod:`.figures`); :mod:`.shell` wraps the figure in the page template.
+(:mod:`.figures`); :mod:`.templates` wraps the figure in the page template.
 
 Labels
 ------
@@ -38,8 +38,8 @@ import numpy as np
 from ..errors import CorrespondenceError, MeshError, PoseError
 from ..validate import checked_index_pairs
 from . import figures as fg
-from .shell import DIV_ID, figure_dict, fill, plot_page
 from .site import relative_link
+from .templates import DIV_ID, figure_dict, fill, plot_page
 
 __all__ = ["animation_html", "blendshapes_html", "correspondence_html", "pose_html"]
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from ..errors import MeshError
 from . import figures as fg
-from .shell import DIV_ID, Markup, figure_dict, fill, fill_each, plot_page
+from .templates import DIV_ID, Markup, figure_dict, fill, fill_each, plot_page
 
 __all__ = ["markers_html"]
 

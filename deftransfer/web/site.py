@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ..errors import OutputError
 from ..io import write_bytes_atomic, write_text_atomic
-from .shell import PLOTLY_JS, Markup, fill, fill_each, static_text
+from .templates import PLOTLY_JS, Markup, fill, fill_each, static_text
 
 __all__ = [
     "SITE_PAGES",

@@ -1,0 +1,276 @@
+"""What the tests build and share, as a plain module (``from helpers import ...``):
+small meshes made in code, the files of a job, the CLI run in process, the reference
+data's folder. Fixtures are in conftest.py, built from these."""
+
+from __future__ import annotations
+
+import base64
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = Path(os.environ.get("DEFTRANSFER_DATA", ROOT.parent / "shared" / "data"))
+
+
+def icosphere(subdivisions: int = 2, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """A closed, outward-oriented triangulated sphere."""
+    t = (1 + 5**0.5) / 2
+    V = np.array(
+        [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
+         [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], float
+    )
+    F = np.array(
+        [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
+         [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
+         [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]]
+    )
+    for _ in range(subdivisions):
+        edges = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+        uniq, inv = np.unique(edges, axis=0, return_inverse=True)
+        mid = len(V) + inv.reshape(3, -1).T  # midpoints of edges (01, 12, 20)
+        V = np.vstack([V, V[uniq].mean(axis=1)])
+        a, b, c = F.T
+        ab, bc, ca = mid.T
+        F = np.concatenate(
+            [np.stack(x, 1) for x in ([a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca])]
+        )
+    V = V / np.linalg.norm(V, axis=1, keepdims=True) * radius
+    return V, F
+
+
+def cylinder(
+    rings: int = 8, segments: int = 12, height: float = 3.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """An open tube along y (boundary at both ends)."""
+    ang = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    ys = np.linspace(0, height, rings)
+    V = np.array([[np.cos(a), y, np.sin(a)] for y in ys for a in ang])
+    F = []
+    for r in range(rings - 1):
+        for s in range(segments):
+            a, b = r * segments + s, r * segments + (s + 1) % segments
+            c, d = a + segments, b + segments
+            F += [[a, c, b], [b, c, d]]
+    return V, np.array(F)
+
+
+def bend(V: np.ndarray, amount: float) -> np.ndarray:
+    """A smooth non-rigid deformation: bend about z with a y-dependent angle, plus a bulge."""
+    y = V[:, 1]
+    ang = amount * y / max(np.ptp(y), 1e-9)
+    out = V.copy()
+    out[:, 0] = V[:, 0] * np.cos(ang) - V[:, 1] * np.sin(ang)
+    out[:, 1] = V[:, 0] * np.sin(ang) + V[:, 1] * np.cos(ang)
+    out *= (1 + 0.1 * amount * np.sin(2 * V[:, [2]]))
+    return out
+
+
+def split_face(V: np.ndarray, F: np.ndarray, face: int, height: float):
+    """Triangle ``face`` (a, b, c) split at the point ``height`` of the way from the middle
+    of ab to c: the piece on ab is a sliver (its relative area ``height`` times the face's;
+    zero-area for 0), the two others are regular. The surface and its orientation are
+    unchanged; the new vertex is appended."""
+    a, b, c = F[face]
+    mid = (V[a] + V[b]) / 2
+    d = len(V)
+    split = np.array([[a, b, d], [b, c, d], [c, a, d]])
+    return np.vstack([V, mid + height * (V[c] - mid)]), np.vstack([np.delete(F, face, 0), split])
+
+
+def sphere_to_ellipsoid(rng: np.random.Generator, *, sliver: float | None = None):
+    """A sphere as source, a finer stretched and roughened sphere as target, 12 markers
+    (the icosahedron's corners, the same places on both), 3 bent poses.
+
+    With ``sliver``, one face of each mesh is split with :func:`split_face` at that height
+    first (the markers stay where they are).
+    """
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(3)
+    Vt = Vt * [1.3, 0.9, 0.7] + 0.01 * rng.standard_normal(Vt.shape)
+    if sliver is not None:
+        Vs, Fs = split_face(Vs, Fs, 5, sliver)
+        Vt, Ft = split_face(Vt, Ft, 0, sliver)
+    markers = np.stack([np.arange(0, 12), np.arange(0, 12)], axis=1)
+    poses = np.stack([bend(Vs, a) for a in (0.3, 0.6, 0.9)])
+    return Vs, Fs, Vt, Ft, markers, poses
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    Q, R = np.linalg.qr(rng.standard_normal((3, 3)))
+    Q = Q * np.sign(np.diag(R))
+    if np.linalg.det(Q) < 0:
+        Q[:, 0] = -Q[:, 0]
+    return Q
+
+
+#: A unit cube with quads, texture coordinates, normals and a material.
+QUAD_OBJ = """\
+# a unit cube with quads, texture coordinates, normals and a material
+mtllib cube.mtl
+o cube
+v 0 0 0
+v 1 0 0
+v 1 1 0
+v 0 1 0
+v 0 0 1
+v 1 0 1
+v 1 1 1
+v 0 1 1
+vt 0 0
+vt 1 0
+vt 1 1
+vt 0 1
+vn 0 0 -1
+vn 0 0 1
+vn 0 -1 0
+vn 1 0 0
+vn 0 1 0
+vn -1 0 0
+usemtl skin
+s off
+f 1/1/1 4/4/1 3/3/1 2/2/1
+f 5/1/2 6/2/2 7/3/2 8/4/2
+f 1/1/3 2/2/3 6/3/3 5/4/3
+g side
+f 2/1/4 3/2/4 7/3/4 6/4/4
+f 3/1/5 4/2/5 8/3/5 7/4/5
+f -8/1/6 -4/2/6 -1/3/6 -5/4/6
+"""
+
+
+def write_obj_text(path: Path, V: np.ndarray, F: np.ndarray, extra: str = "") -> Path:
+    lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in V]
+    lines += ["f " + " ".join(str(i + 1) for i in f) for f in F]
+    path.write_text(extra + "\n".join(lines) + "\n")
+    return path
+
+
+FOLDER = object()  #: for :func:`put`: "make this path a folder"
+
+
+def put(path: Path, content) -> Path:
+    """Write ``content`` (str, bytes, FOLDER, or None for "leave it missing") at ``path``."""
+    if content is FOLDER:
+        path.mkdir()
+    elif isinstance(content, bytes):
+        path.write_bytes(content)
+    elif content is not None:
+        path.write_text(content)
+    return path
+
+
+def needs_data(*relative: str):
+    """Skip unless the reference data (../shared/data) has these files."""
+    missing = [r for r in relative if not (DATA / r).exists()]
+    return pytest.mark.skipif(
+        bool(missing),
+        reason=f"reference data not found: {DATA / missing[0]} (the ../shared/data folder "
+        "beside the project; set DEFTRANSFER_DATA to its path)" if missing else "",
+    )
+
+
+def run_cli(argv: list, capsys) -> tuple[int, str, str]:
+    """``main(argv)`` (paths may be Path objects) -> exit code, stdout, stderr."""
+    from deftransfer.cli import main
+
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+#: Icosahedron corners: the same places on every icosphere.
+MARKERS = [0, 1, 2, 3, 7]
+
+
+DEMO = ROOT / "deftransfer" / "demo"
+
+
+def write_clip(path: Path, frames: int, *, vertices: int | None = None) -> Path:
+    """A pc2 clip of ``frames`` poses of the demo's source: its walk, looped (with
+    ``vertices``, a clip of another mesh, which the source cannot take)."""
+    import glob
+
+    from deftransfer.io import PoseSet, mesh_from_arrays, pc2_bytes, read_obj
+
+    walk = np.stack([read_obj(p).V for p in sorted(glob.glob(str(DEMO / "source-walk/*.obj")))])
+    V = walk[np.arange(frames) % len(walk)]
+    if vertices is not None:
+        V = V[:, :vertices]
+    mesh = mesh_from_arrays(V[0], np.array([[0, 1, 2]]))
+    poses = PoseSet(mesh=mesh, V_poses=V, names=tuple(f"f{i}" for i in range(frames)),
+                    comments=("",) * frames, name=path.stem)
+    path.write_bytes(pc2_bytes(poses))
+    return path
+
+
+def write_manifest(folder: Path, clips: dict, *, targets=("tall", "still"),
+                   formats=("pc2", "obj")) -> Path:
+    """``folder/batch.yaml``: the demo's source and target (``still`` with
+    ``constraints: {still: true}``), the clips ``{name: frames}`` written as pc2 files
+    beside it (a negative count: a clip of the wrong mesh), and the walk's first four
+    OBJs as the clip ``walk`` when ``clips`` names it."""
+    import yaml
+
+    folder.mkdir(parents=True, exist_ok=True)
+    entries = []
+    for name, frames in clips.items():
+        if name == "walk":
+            entries.append({"name": "walk", "poses": str(DEMO / "source-walk/walk_0[0-3].obj")})
+            continue
+        write_clip(folder / f"{name}.pc2", abs(frames), vertices=10 if frames < 0 else None)
+        entries.append(f"{name}.pc2")
+    manifest = {
+        "source": {"reference": str(DEMO / "source.obj")},
+        "clips": entries,
+        "targets": [{"name": t, "reference": str(DEMO / "target.obj"),
+                     "markers": str(DEMO / "markers.yml"),
+                     **({"constraints": {"still": True}} if t == "still" else {})}
+                    for t in targets],
+        "output": {"formats": list(formats), "fps": 12},
+    }
+    path = folder / "batch.yaml"
+    path.write_text(yaml.safe_dump(manifest))
+    return path
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def plotly_array(value) -> np.ndarray:
+    """A plotly typed-array spec (or a list) as a numpy array."""
+    if isinstance(value, dict) and "bdata" in value:
+        dtype = {"f4": np.float32, "f8": np.float64, "u1": np.uint8, "u2": np.uint16,
+                 "u4": np.uint32, "i1": np.int8, "i2": np.int16, "i4": np.int32}[value["dtype"]]
+        flat = np.frombuffer(base64.b64decode(value["bdata"]), dtype)
+        if "shape" in value:
+            return flat.reshape([int(n) for n in str(value["shape"]).split(",")])
+        return flat
+    return np.asarray(value)
+
+
+def write_sphere_job(d: Path, *, markers: str = "m.txt",
+                     poses: dict[str, float] | None = None) -> Path:
+    """The sphere job's files in ``d``: the icosphere source ``src.obj``, an ellipsoid
+    target ``tgt.obj`` of the same connectivity, the identity markers on the icosahedron's
+    corners (:data:`MARKERS`) as ``markers`` (.txt or .yml), and a bent pose
+    ``<name>.obj`` per ``poses`` entry ``{name: amount}`` (a path relative to ``d``)."""
+    d.mkdir(parents=True, exist_ok=True)
+    Vs, Fs = icosphere(2)
+    write_obj_text(d / "src.obj", Vs, Fs)
+    write_obj_text(d / "tgt.obj", Vs * [1.0, 1.6, 0.7], Fs)
+    if markers.endswith(".txt"):
+        (d / markers).write_text("".join(f"{i} {i}\n" for i in MARKERS))
+    else:
+        (d / markers).write_text("markers:\n" + "".join(f'  - "{i}:{i}"\n' for i in MARKERS))
+    for name, amount in (poses or {}).items():
+        (d / name).parent.mkdir(parents=True, exist_ok=True)
+        write_obj_text(d / f"{name}.obj", bend(Vs, amount), Fs)
+    return d
