@@ -75,6 +75,21 @@ def inputs(tmp_path_factory) -> Path:
     return d
 
 
+@pytest.fixture(scope="module")
+def earlier(inputs, tmp_path_factory) -> Path:
+    """A folder holding a complete earlier result (correspondence, poses, pages).
+
+    Shared by the tests that expect a run to leave it alone; a test that changes it
+    anyway puts it back (see :func:`assert_fails_cleanly`). Tests whose runs succeed
+    copy it first."""
+    from deftransfer.commands import run_correspond, run_transfer
+
+    out = tmp_path_factory.mktemp("earlier")
+    run_correspond(inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml", out_dir=out)
+    run_transfer([inputs / "p1.obj", inputs / "p2.obj"], out_dir=out)
+    return out
+
+
 @pytest.fixture(scope="session")
 def face_job():
     """The ICT FaceKit's expressions and another identity (scripts/face_case.py), their

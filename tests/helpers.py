@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import base64
 import os
+import re
+import shutil
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -274,3 +277,114 @@ def write_sphere_job(d: Path, *, markers: str = "m.txt",
         (d / name).parent.mkdir(parents=True, exist_ok=True)
         write_obj_text(d / f"{name}.obj", bend(Vs, amount), Fs)
     return d
+
+
+# --------------------------------------------------------------------------------------
+# Runs that must fail cleanly, and odd meshes written as OBJ files
+
+#: The suffixes of the files a run writes into its folder.
+RESULT_SUFFIXES = (".obj", ".npz", ".html")
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` (hidden temporary files included) -> its bytes."""
+    return {p.relative_to(folder).as_posix(): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def restore(folder: Path, files: dict[str, bytes]) -> None:
+    """Make ``folder`` hold exactly ``files`` (a :func:`snapshot`) again."""
+    shutil.rmtree(folder)
+    for name, data in files.items():
+        (folder / name).parent.mkdir(parents=True, exist_ok=True)
+        (folder / name).write_bytes(data)
+
+
+def assert_one_line_error(code: int, stdout: str, stderr: str, match: str) -> None:
+    assert code == 2, stderr
+    assert "Traceback" not in stderr
+    lines = stderr.splitlines()
+    assert len(lines) == 1 and stderr.endswith("\n"), stderr
+    assert lines[0].startswith("deftransfer: error: "), stderr
+    assert re.search(match, lines[0]), f"{match!r} not in {lines[0]!r}"
+    assert stdout == ""
+
+
+def assert_fails_cleanly(argv: list, match: str, capsys, tmp_path: Path, earlier: Path) -> None:
+    """``argv`` fails with one line matching ``match``: into a fresh folder (which gets
+    no file at all) and into the folder holding an earlier result (left byte-identical;
+    put back if it is not, so that the next test finds it whole)."""
+    fresh = tmp_path / "fresh"
+    assert_one_line_error(*run_cli([*argv, "--out", fresh, "-q"], capsys), match)
+    assert not fresh.exists() or not any(fresh.rglob("*")), sorted(fresh.rglob("*"))
+
+    before = snapshot(earlier)
+    assert any(name.endswith(RESULT_SUFFIXES) for name in before)
+    result = run_cli([*argv, "--out", earlier, "-q"], capsys)
+    after = snapshot(earlier)
+    if after != before:
+        restore(earlier, before)
+    assert_one_line_error(*result, match)
+    assert after == before  # nothing replaced, nothing added, no temporary files
+
+
+def obj_text(V, polygons, *, vt: bool = False, vn: bool = False, negative: bool = False) -> str:
+    """An OBJ file of vertices and polygons, optionally with v/vt/vn corners and
+    negative (relative) indices."""
+    n = len(V)
+    lines = ["# written by tests/helpers.py", "o mesh"]
+    lines += [f"v {x!r} {y!r} {z!r}" for x, y, z in np.asarray(V, float).tolist()]
+    if vt:
+        lines += [f"vt {i / n:.6f} {1 - i / n:.6f}" for i in range(n)]
+    if vn:
+        lines += ["vn 0 0 1"] * n
+    lines.append("usemtl skin")
+    for poly in polygons:
+        corners = []
+        for v in poly:
+            i = str(int(v) - n if negative else int(v) + 1)
+            corners.append("/".join([i, i if vt else "", i]) if vn else f"{i}/{i}" if vt else i)
+        lines.append("f " + " ".join(corners))
+    return "\n".join(lines) + "\n"
+
+
+def transfer_files(
+    folder: Path,
+    *,
+    source: tuple,
+    target: tuple,
+    markers,
+    poses: list,
+    source_text: str | None = None,
+    target_text: str | None = None,
+) -> tuple[np.ndarray, list[str]]:
+    """Write the meshes as OBJ files, correspond and transfer them through the pipeline.
+
+    Returns the transferred poses (P, n_t, 3) and the DeftransferWarning messages;
+    any other warning (a numpy RuntimeWarning from a division by zero, say) fails.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    src = put(folder / "src.obj", source_text or obj_text(*source))
+    tgt = put(folder / "tgt.obj", target_text or obj_text(*target))
+    (folder / "m.txt").write_text("".join(f"{s} {t}\n" for s, t in markers))
+    pose_paths = [put(folder / f"pose{i}.obj", obj_text(P, source[1])) for i, P in enumerate(poses)]
+    from deftransfer.commands import run_correspond, run_transfer
+    from deftransfer.errors import DeftransferWarning
+    from deftransfer.settings import OutputOptions
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run_correspond(src, tgt, folder / "m.txt", out_dir=folder / "out", html=False)
+        _, results = run_transfer(pose_paths, out_dir=folder / "out",
+                                  output=OutputOptions(html=False))
+    other = [w for w in caught if not issubclass(w.category, DeftransferWarning)]
+    assert not other, [str(w.message) for w in other]
+    assert np.isfinite(results).all()
+    return results, [str(w.message) for w in caught]
+
+
+def rel_error(A: np.ndarray, B: np.ndarray, scale_of: np.ndarray | None = None) -> float:
+    """Largest vertex difference, relative to the bounding-box diagonal."""
+    from deftransfer.geometry import bbox_diagonal
+
+    return float(np.abs(A - B).max() / bbox_diagonal(B if scale_of is None else scale_of))

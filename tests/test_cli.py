@@ -1,9 +1,26 @@
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
-from helpers import run_cli, write_obj_text
+from helpers import (
+    ROOT,
+    assert_fails_cleanly,
+    assert_one_line_error,
+    icosphere,
+    put,
+    run_cli,
+    snapshot,
+    write_obj_text,
+)
 
 from deftransfer.cli import main
-from deftransfer.io import load_correspondence, read_obj
+from deftransfer.errors import MeshError
+from deftransfer.io import load_correspondence, npz_bytes, read_obj
 from deftransfer.similarity import axis_rotation
 
 
@@ -134,7 +151,6 @@ def test_configs_point_into_models():
     import os
 
     import yaml
-    from helpers import ROOT
 
     from deftransfer.io import read_config
 
@@ -177,7 +193,6 @@ def test_index_keeps_poses_of_earlier_transfers(inputs, tmp_path, capsys):
 
 
 def test_version_and_help_do_not_load_scipy():
-    import subprocess
     import sys
 
     code = ("import sys; from deftransfer.cli import build_parser; build_parser(); "
@@ -252,7 +267,6 @@ def test_demo_runs_after_a_plain_install(tmp_path):
     """``pip install .`` (not editable) ships the demo's models and config in the package."""
     import os
     import shutil
-    import subprocess
     import sys
 
     from helpers import ROOT
@@ -318,3 +332,134 @@ def test_correspond_says_when_it_snaps_the_rotation_and_how_to_keep_the_fit(job,
     assert code == 2 and out == ""
     assert err.startswith("deftransfer: error: setting rotation: expected 'auto', 'markers', "
                           "'none' or turns such as 'x90'")
+
+
+# --------------------------------------------------------------------------------------
+# Must fail cleanly: one CLI run per kind of message (each reader's own table of bad
+# inputs is pinned once, through the library, in its module's test file)
+
+
+def stale_correspondence(inputs: Path, path: Path) -> Path:
+    """The good correspondence, recorded for a target whose bytes differ from tgt.obj's."""
+    with np.load(inputs / "corr" / "correspondence.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays["meta"][()]))
+    meta["target_sha256"] = "0" * 64
+    arrays["meta"] = np.array(json.dumps(meta))
+    path.write_bytes(npz_bytes(**arrays))
+    return path
+
+
+def failing_run(inputs: Path, tmp: Path, kind: str) -> list:
+    """The CLI arguments (all but --out) of a run that fails in the way ``kind`` says."""
+    src, tgt, markers = inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml"
+    corr = inputs / "corr" / "correspondence.npz"
+    if kind == "missing-source":
+        return ["correspond", tmp / "bad.obj", tgt, markers]
+    if kind == "bad-line-in-target":
+        return ["correspond", src, put(tmp / "bad.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n"),
+                markers]
+    if kind == "zero-area-source":
+        flat = put(tmp / "flat.obj", "v 0 0 0\nv 1 0 0\nv 2 0 0\nv 3 0 0\nf 1 2 3\nf 2 3 4\n")
+        return ["correspond", flat, tgt, put(tmp / "m.txt", "0 0\n")]
+    if kind == "marker-yaml":
+        return ["correspond", src, tgt, put(tmp / "m.yml", "markers: ['0:0', '1:1'\n")]
+    if kind == "marker-out-of-range":
+        return ["correspond", src, tgt, put(tmp / "m.yml", "markers: ['0:0', '1:1', '900:2']\n")]
+    if kind == "part-without-marker":
+        V, F = icosphere(1)
+        V2, F2 = np.vstack([V, V + [4, 0, 0]]), np.vstack([F, F + len(V)])
+        return ["correspond", write_obj_text(tmp / "src2.obj", V2, F2),
+                write_obj_text(tmp / "tgt2.obj", V2 * [1, 1.2, 1], F2),
+                put(tmp / "one-part.yml", "markers: ['0:0', '1:1', '2:2']\n")]
+    if kind == "second-pose-of-another-mesh":
+        # p1 comes first and is fine: its result must not be written (nor replace p1.obj).
+        return ["transfer", "--poses", inputs / "p1.obj",
+                write_obj_text(tmp / "fewer.obj", *icosphere(1)), "--correspondence", corr]
+    if kind == "truncated-correspondence":
+        data = corr.read_bytes()
+        return ["transfer", "--poses", inputs / "p1.obj", "--correspondence",
+                put(tmp / "truncated.npz", data[: len(data) // 2])]
+    if kind == "stale-correspondence":
+        return ["transfer", "--poses", inputs / "p1.obj", "--correspondence",
+                stale_correspondence(inputs, tmp / "correspondence.npz")]
+    if kind == "config-setting":
+        for name in ("src.obj", "tgt.obj", "p1.obj", "m.yml"):
+            shutil.copy(inputs / name, tmp / name)
+        return ["run", put(tmp / "job.yml", "source: {reference: src.obj, poses: [p1.obj]}\n"
+                           "target: {reference: tgt.obj}\nmarkers: m.yml\n"
+                           "settings: {w_smoth: 2}\n")]
+    raise AssertionError(kind)
+
+
+CLI_FAILURES = [
+    ("missing-source", r"bad\.obj: no such mesh file; check the path"),
+    ("bad-line-in-target", r"bad\.obj: line 4: vertex index 4 is out of range \(the file has 3 "
+     r"vertex records; OBJ indices start at 1\)"),
+    ("zero-area-source", r"flat\.obj: every triangle has zero area"),
+    ("marker-yaml", r"m\.yml: not valid YAML \(line 2\)"),
+    ("marker-out-of-range", r"m\.yml: markers\[2\]: source vertex 900 is out of range \(the "
+     r"source mesh has 162 vertices; indices are 0-based\)"),
+    ("part-without-marker", r"markers: 1 of the source mesh's 2 connected parts have no marker "
+     r"\(e\.g\. the part with 42 vertices around vertex 42\); add at least one marker on every "
+     r"part"),
+    ("second-pose-of-another-mesh", r"fewer\.obj: has 42 vertices, the source reference "
+     r"\(src\.obj\) has 162; a pose must be the reference mesh re-posed"),
+    ("truncated-correspondence", r"truncated\.npz: not a readable correspondence file .*; it "
+     r"may be truncated: run deftransfer correspond again"),
+    ("stale-correspondence", r"tgt\.obj: the target changed since correspondence\.npz was "
+     r"made; run deftransfer correspond again"),
+    ("config-setting", r"job\.yml: settings: unknown setting 'w_smoth'"),
+]
+
+
+@pytest.mark.parametrize(("kind", "match"), CLI_FAILURES, ids=[k for k, _ in CLI_FAILURES])
+def test_a_user_error_is_one_line_exit_2_and_writes_nothing(inputs, earlier, tmp_path, capsys,
+                                                            kind, match):
+    assert_fails_cleanly(failing_run(inputs, tmp_path, kind), match, capsys, tmp_path, earlier)
+
+
+def test_a_user_error_that_changes_the_folder_is_caught_and_the_folder_put_back(
+        inputs, earlier, tmp_path, capsys, monkeypatch):
+    """The shared earlier folder is only safe to share if a run that wrongly writes into
+    it fails the test and is undone."""
+    import deftransfer.cli
+
+    before = snapshot(earlier)
+
+    def writes_then_fails(argv):
+        if argv[argv.index("--out") + 1] == str(earlier):
+            (earlier / "p1.obj").write_text("half-written\n")
+        sys.stderr.write("deftransfer: error: m.yml: simulated\n")
+        return 2
+
+    monkeypatch.setattr(deftransfer.cli, "main", writes_then_fails)
+    with pytest.raises(AssertionError):
+        assert_fails_cleanly(["correspond"], r"m\.yml: simulated", capsys, tmp_path, earlier)
+    assert snapshot(earlier) == before
+
+
+def test_an_unreadable_mesh_is_one_line_naming_the_permission(inputs, earlier, tmp_path, capsys):
+    bad = put(tmp_path / "locked.obj", (inputs / "src.obj").read_text())
+    bad.chmod(0)
+    try:
+        if os.access(bad, os.R_OK):
+            pytest.skip("running as root: chmod 000 does not stop reading (see a-folder)")
+        match = r"locked\.obj: cannot read \(Permission denied\); check the file's permissions"
+        with pytest.raises(MeshError, match=match):
+            read_obj(bad)
+        assert_fails_cleanly(["correspond", bad, inputs / "tgt.obj", inputs / "m.yml"], match,
+                             capsys, tmp_path, earlier)
+    finally:
+        bad.chmod(0o644)
+
+
+def test_transfer_without_a_correspondence_says_to_run_correspond_first(inputs, tmp_path, capsys):
+    out = tmp_path / "empty-out"
+    code, stdout, err = run_cli(["transfer", "--poses", inputs / "p1.obj", "--out", out, "-q"],
+                                capsys)
+    assert_one_line_error(code, stdout, err, r"empty-out/correspondence\.npz: no correspondence "
+                          r"file; run deftransfer correspond first")
+    assert not out.exists()
+
+
