@@ -331,6 +331,28 @@ def run_batch(
     # what killed runs left half-committed comes first, once per folder
     report.notes += finish_interrupted(*(f for job in transfer_jobs
                                          for f in (job.folder, job.folder / job.clip)))
+    todo_corr, todo, outcomes = _left_to_do(corr_jobs, transfer_jobs, force)
+    if todo_corr or todo:
+        with dask_client(workers, scheduler) as client:
+            report.workers = len(client.scheduler_info()["workers"])
+            outcomes |= _run_tasks(client, todo_corr, todo, Progress(quiet))
+    order = [(job.target, CORRESPONDENCE_ROW) for job in corr_jobs]
+    order += [(job.target, job.clip) for job in transfer_jobs]
+    report.rows = [outcomes[key] for key in order]
+    for row in report.rows:
+        for message in row.warnings:
+            warnings.warn(f"{row.target}/{row.clip}: {message}", DeftransferWarning,
+                          stacklevel=2)
+    report.notes += dict.fromkeys(note for row in report.rows for note in row.notes)
+    report.seconds = time.perf_counter() - t0
+    return report
+
+
+def _left_to_do(corr_jobs: list[CorrespondenceJob], transfer_jobs: list[TransferJob],
+                force: bool) -> tuple[list[CorrespondenceJob], list[TransferJob],
+                                      dict[tuple[str, str], Outcome]]:
+    """The jobs whose results are not up to date (all of them with ``force``; every
+    transfer of a target whose correspondence is redone), and the up-to-date rows."""
     outcomes: dict[tuple[str, str], Outcome] = {}
     todo_corr, todo = [], []
     for job in corr_jobs:
@@ -349,20 +371,7 @@ def run_batch(
             outcomes[(job.target, job.clip)] = Outcome(
                 target=job.target, clip=job.clip, status="up to date",
                 frames=frames if isinstance(frames, int) else 0)
-    if todo_corr or todo:
-        with dask_client(workers, scheduler) as client:
-            report.workers = len(client.scheduler_info()["workers"])
-            outcomes |= _run_tasks(client, todo_corr, todo, Progress(quiet))
-    order = [(job.target, CORRESPONDENCE_ROW) for job in corr_jobs]
-    order += [(job.target, job.clip) for job in transfer_jobs]
-    report.rows = [outcomes[key] for key in order]
-    for row in report.rows:
-        for message in row.warnings:
-            warnings.warn(f"{row.target}/{row.clip}: {message}", DeftransferWarning,
-                          stacklevel=2)
-    report.notes += dict.fromkeys(note for row in report.rows for note in row.notes)
-    report.seconds = time.perf_counter() - t0
-    return report
+    return todo_corr, todo, outcomes
 
 
 def _run_tasks(client, corr_jobs: list[CorrespondenceJob], transfer_jobs: list[TransferJob],

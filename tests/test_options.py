@@ -100,3 +100,25 @@ def test_still_takes_a_tolerance_over_the_switch():
 def test_the_groups_check_their_values(group, values, message):
     with pytest.raises(ConfigError, match=message):
         group(**values)
+
+
+def test_the_blender_engine_passes_only_declared_flags():
+    """The add-on's executable engine runs ``deftransfer correspond`` and ``transfer``
+    with flags: each must be one the command offers (made from the declarations)."""
+    import ast
+
+    from helpers import ROOT
+
+    tree = ast.parse((ROOT / "deftransfer" / "blender" / "engine.py").read_text())
+    used = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.List) and node.elts and isinstance(node.elts[0], ast.Constant) \
+                and node.elts[0].value in ("correspond", "transfer"):
+            flags = {n.value for n in ast.walk(node)
+                     if isinstance(n, ast.Constant) and isinstance(n.value, str)
+                     and n.value.startswith("--")}
+            used.setdefault(node.elts[0].value, set()).update(flags)
+    assert used.keys() == {"correspond", "transfer"}
+    assert "--shapes" in used["transfer"] and "--no-html" in used["correspond"]
+    for command, flags in used.items():
+        assert flags <= _flags(command), (command, flags - _flags(command))
