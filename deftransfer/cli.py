@@ -49,15 +49,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"deftransfer {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    common, out, meshes = _common_flags(), _out_flag(), _meshes_args()
+    common, out, meshes, strict = _common_flags(), _out_flag(), _meshes_args(), _strict_flag()
     html = option_flags(OutputOptions, skip=("formats", "fps", "shapes"))
     fmt = option_flags(OutputOptions, skip=("html",))
     solve, constrain = _solve_flags(), _constraint_flags()
     scale = option_flags(TransferOptions, skip=("solver", "pair_weight"))
-    _add_correspond(sub.add_parser, [common, out, html, meshes, solve])
+    _add_correspond(sub.add_parser, [common, out, html, meshes, solve, strict])
     _add_transfer(sub.add_parser, [common, out, html, option_flags(TransferOptions), constrain,
                                    fmt])
-    _add_run(sub.add_parser, [common, out, html, solve, scale, constrain, fmt])
+    _add_run(sub.add_parser, [common, out, html, solve, scale, constrain, fmt, strict])
     _add_markers(sub.add_parser, [common, meshes])
     _add_demo(sub.add_parser, [common, html, fmt])
     _add_view(sub.add_parser, [common])
@@ -90,6 +90,13 @@ def _meshes_args() -> argparse.ArgumentParser:
     return meshes
 
 
+def _strict_flag() -> argparse.ArgumentParser:
+    strict = argparse.ArgumentParser(add_help=False)
+    strict.add_argument("--strict", action="store_true",
+                        help="make the marker warnings errors (nothing is written)")
+    return strict
+
+
 def _solve_flags() -> argparse.ArgumentParser:
     """The correspondence's settings (they override a --settings file's)."""
     solve = option_flags(Settings)
@@ -119,8 +126,6 @@ def _add_correspond(add: AddParser, parents: Parents) -> None:
             description="Compute the triangle correspondence; writes "
             "DIR/correspondence.npz (and DIR/correspondence.html).")
     p.add_argument("markers", help="marker file: YAML, .txt or .cons (0-based source:target)")
-    p.add_argument("--strict", action="store_true",
-                   help="make the marker warnings errors (nothing is written)")
 
 
 def _add_transfer(add: AddParser, parents: Parents) -> None:
@@ -141,8 +146,6 @@ def _add_run(add: AddParser, parents: Parents) -> None:
             description="Run a config (source/target/markers/poses, paths relative "
             "to it).")
     p.add_argument("config", help="YAML config")
-    p.add_argument("--strict", action="store_true",
-                   help="make the marker warnings errors (nothing is written)")
 
 
 def _add_markers(add: AddParser, parents: Parents) -> None:
