@@ -18,7 +18,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from deftransfer.pipeline import run_markers  # noqa: E402
+from deftransfer.commands import run_markers  # noqa: E402
 
 
 def pairs(data: Path) -> dict[str, tuple[Path, Path, Path]]:

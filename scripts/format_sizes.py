@@ -21,6 +21,7 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+from deftransfer.commands import run_config  # noqa: E402
 from deftransfer.io import (  # noqa: E402
     FORMATS,
     PoseSet,
@@ -29,8 +30,7 @@ from deftransfer.io import (  # noqa: E402
     read_config,
     read_obj,
 )
-from deftransfer.pipeline import run_config  # noqa: E402
-from deftransfer.settings import Given
+from deftransfer.settings import Given  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
