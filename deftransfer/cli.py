@@ -253,7 +253,14 @@ def _cmd_correspond(args: argparse.Namespace) -> int:
           f"{c['target_triangles']} target triangles unmatched, {c['markers']} markers, "
           f"target = source x {c['similarity']}; {t['correspondence']:.2f} s; "
           f"{printable(report.out_dir / 'correspondence.npz')}")
+    _print_part_map(c)
     return 0
+
+
+def _print_part_map(counts: dict) -> None:
+    """The part map of meshes of several pieces, a ``parts:`` line per source part."""
+    if counts.get("part_map"):
+        print("\n".join(f"parts: {line}" for line in counts["part_map"].splitlines()))
 
 
 def _cmd_markers(args: argparse.Namespace) -> int:
@@ -323,6 +330,7 @@ def _print_run(rep_c, rep_t, comparison: dict, *, seconds: float) -> int:
     print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "
           f"{c['target_triangles']} target triangles unmatched, target = source x "
           f"{c['similarity']}; {rep_c.timings['correspondence']:.2f} s")
+    _print_part_map(c)
     if comparison:
         print(f"compared with the config's target poses: mean RMS "
               f"{comparison['mean_rms_percent']:.2f} %, mean max "
