@@ -231,7 +231,7 @@ def test_kill_9_in_a_batch_commit_leaves_old_or_new_results_and_record(tmp_path,
     target's folder, the OBJs in ``<clip>/``), decided by one record: killed at any point,
     then any command on the folder, it holds the old results and record or the new ones;
     a rerun completes (and gives those new ones)."""
-    from conftest import write_manifest
+    from helpers import write_manifest
 
     from deftransfer.batch import Outcome, batch_jobs, correspondence_task, transfer_task
     from deftransfer.io.manifest import read_manifest

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import bend, icosphere, run_cli, write_manifest, write_obj_text
 from faults import CAUSES, OPERATIONS, Counting, Failing
+from helpers import bend, icosphere, run_cli, write_manifest, write_obj_text
 
 from deftransfer.commands import run_correspond, run_transfer
 from deftransfer.io import atomic
@@ -273,7 +273,7 @@ def test_a_full_disk_is_one_line_and_changes_nothing(inputs, earlier, small_disk
 def test_the_blender_add_ons_engines_raise_one_line(inputs, tmp_path, monkeypatch):
     """Both engines of the add-on (the library in process; the executable, whose input
     files the engine writes first): the error the add-on reports is one line."""
-    from conftest import MARKERS
+    from helpers import MARKERS
 
     from deftransfer.blender.engine import ExecutableEngine, LibraryEngine, Messages
     from deftransfer.errors import OutputError
