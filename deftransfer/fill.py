@@ -15,7 +15,7 @@ from scipy.sparse.csgraph import connected_components
 
 from .geometry import triangle_adjacency
 from .linalg import Factor
-from .operators import pair_laplacian
+from .sparse_operators import pair_laplacian
 
 
 class HarmonicFill:

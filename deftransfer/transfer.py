@@ -40,7 +40,6 @@ from .geometry import (
 )
 from .linalg import FixedSolver
 from .mesh import Parts
-from .operators import frame_gradient_operator, gradient_operator
 from .placement import Placement
 from .rigid import PieceReport, RigidPieces
 from .settings import (
@@ -52,6 +51,7 @@ from .settings import (
     Constraints,
 )
 from .similarity import Similarity, rest_similarity
+from .sparse_operators import frame_gradient_operator, gradient_operator
 from .validate import checked_constraints, checked_markers, checked_mesh, checked_poses
 
 
@@ -86,7 +86,7 @@ class Transfer:
     Notes
     -----
     * Fourth vertices are eliminated exactly (see
-      :func:`deftransfer.operators.gradient_operator`): the unknowns are the
+      :func:`deftransfer.sparse_operators.gradient_operator`): the unknowns are the
       target's vertices only.
     * Target triangles that no pair covers take the deformation of their
       neighbours (:class:`deftransfer.fill.HarmonicFill`).

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from conftest import run_cli
+from helpers import run_cli
 from test_io_gltf_read import helmet, skinned, sphere_gltf
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import icosphere
+from helpers import icosphere
 
 from deftransfer.errors import DeftransferWarning, MeshError, PoseError
 from deftransfer.io import glb_poses, read_glb, read_mesh
@@ -482,7 +482,7 @@ def test_pose_errors_are_pose_errors(tmp_path):
 
 
 def test_object_in_the_cli_and_the_config(tmp_path, capsys):
-    from conftest import run_cli, write_obj_text
+    from helpers import run_cli, write_obj_text
 
     path = helmet(tmp_path)
     src = write_obj_text(tmp_path / "src.obj", *SPHERE)

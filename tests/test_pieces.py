@@ -5,7 +5,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import DATA, ROOT, icosphere, needs_data, random_rotation, run_cli
+from helpers import DATA, ROOT, icosphere, needs_data, random_rotation, run_cli
 
 from deftransfer import Settings, correspond
 from deftransfer.mesh import Parts
@@ -223,7 +223,7 @@ def test_the_ict_head_pairs_every_part_with_its_own_from_the_68_landmarks(ict_he
 
 def test_a_target_piece_the_marked_surface_covers_joins_it():
     # One tube on the source; the same tube cut in two on the target, markers on one half.
-    from conftest import cylinder
+    from helpers import cylinder
 
     Vs, Fs = cylinder(8, 10)
     cut = 40

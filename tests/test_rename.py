@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import bend, run_cli, write_obj_text
+from helpers import bend, run_cli, write_obj_text
 
 from deftransfer.errors import ConfigError
 from deftransfer.io import glb_poses, npz_poses, read_obj, read_rename

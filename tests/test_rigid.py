@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from conftest import bend, icosphere, random_rotation, run_cli
+from helpers import bend, icosphere, random_rotation, run_cli
 
 from deftransfer.errors import ConfigError
 from deftransfer.mesh import Parts

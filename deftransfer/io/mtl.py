@@ -9,7 +9,7 @@ import numpy as np
 
 from ..errors import MeshError, quoted
 from ..mesh import DEFAULT_COLOR
-from .files import read_bytes
+from .input_files import read_bytes
 
 
 def read_mtl(path: str | os.PathLike) -> dict[str, np.ndarray]:

@@ -22,7 +22,7 @@ import urllib.parse
 from pathlib import Path
 
 from ...errors import DeftransferError, PoseError, quoted
-from ..files import read_bytes
+from ..input_files import read_bytes
 
 MAGIC = b"glTF"
 JSON_CHUNK, BIN_CHUNK = 0x4E4F534A, 0x004E4942

@@ -23,8 +23,8 @@ import numpy as np
 
 from ...errors import DeftransferError, DeftransferWarning, MeshError, PoseError, quoted
 from ...mesh import Mesh, Parts
-from ..files import read_bytes
 from ..frames import Frames
+from ..input_files import read_bytes
 from .asset import GltfAsset, read_asset
 from .scene import (
     VERTEX_ATTRIBUTE,

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ...errors import MeshError, quoted
-from ..files import read_bytes
+from ..input_files import read_bytes
 
 _WS = (ord(" "), ord("\t"), ord("\r"), ord("\v"), ord("\f"))
 
