@@ -1,4 +1,5 @@
 import re
+import sys
 
 import numpy as np
 import pytest
@@ -6,6 +7,15 @@ from conftest import FOLDER, put
 
 from deftransfer.errors import MarkerError
 from deftransfer.io import parse_markers, read_markers
+
+
+@pytest.fixture(params=["PyYAML", "built-in"])
+def yaml_reader(request, monkeypatch):
+    """Each marker file test twice: read by PyYAML, then as in a Python without it (a
+    stock Blender's), by deftransfer's own reader (io/yaml_subset.py)."""
+    if request.param == "built-in":
+        monkeypatch.setitem(sys.modules, "yaml", None)  # import yaml: ImportError
+    return request.param
 
 
 @pytest.mark.parametrize(
@@ -21,7 +31,7 @@ from deftransfer.io import parse_markers, read_markers
         ("m.cons", "2\n1, 2\n3, 4\n"),
     ],
 )
-def test_marker_formats(tmp_path, name, text):
+def test_marker_formats(yaml_reader, tmp_path, name, text):
     path = tmp_path / name
     path.write_text(text)
     np.testing.assert_array_equal(read_markers(path), [[1, 2], [3, 4]])
@@ -98,12 +108,13 @@ BAD_MARKERS = [
 
 
 @pytest.mark.parametrize(("name", "content", "match"), BAD_MARKERS)
-def test_a_bad_marker_file_is_refused_naming_the_file_and_entry(tmp_path, name, content, match):
+def test_a_bad_marker_file_is_refused_naming_the_file_and_entry(yaml_reader, tmp_path, name,
+                                                                content, match):
     with pytest.raises(MarkerError, match=match):
         read_markers(put(tmp_path / name, content))
 
 
-def test_config_can_serve_as_marker_file(tmp_path):
+def test_config_can_serve_as_marker_file(yaml_reader, tmp_path):
     (tmp_path / "m.txt").write_text("4 5\n")
     (tmp_path / "c.yml").write_text("source: {reference: s.obj}\ntarget: {reference: t.obj}\n"
                                     "markers: m.txt\n")
@@ -119,7 +130,7 @@ def test_config_can_serve_as_marker_file(tmp_path):
     ("markers.dat", "0 1\n2 3\n"),
     ("markers.json", "{not json: [\n"),
 ])
-def test_a_marker_file_in_an_unknown_format_lists_the_formats(tmp_path, name, text):
+def test_a_marker_file_in_an_unknown_format_lists_the_formats(yaml_reader, tmp_path, name, text):
     path = tmp_path / name
     path.write_text(text)
     with pytest.raises(MarkerError, match=rf"{re.escape(name)}: not a marker (list|file)") as err:
@@ -128,7 +139,7 @@ def test_a_marker_file_in_an_unknown_format_lists_the_formats(tmp_path, name, te
     assert "\n" not in str(err.value)
 
 
-def test_markers_yaml_reads_back(tmp_path):
+def test_markers_yaml_reads_back(yaml_reader, tmp_path):
     from deftransfer.io import markers_yaml
 
     M = np.array([[5, 7], [0, 3], [12, 12]])

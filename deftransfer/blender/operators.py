@@ -158,13 +158,7 @@ class DEFTRANSFER_OT_load_markers(_Reported, bpy.types.Operator, ImportHelper):
     filter_glob: StringProperty(default="*.yml;*.yaml;*.txt;*.cons", options={"HIDDEN"})
 
     def run(self, context):
-        try:
-            M = read_markers(self.filepath)
-        except ModuleNotFoundError as err:  # a Blender without PyYAML, the zip's deftransfer
-            raise DeftransferError(
-                f"{self.filepath}: reading a YAML marker file needs PyYAML in Blender's "
-                f"Python ({err}); pip install pyyaml into it, or load a .txt marker file"
-            ) from err
+        M = read_markers(self.filepath)  # YAML too without PyYAML (io/yaml_subset.py)
         M = _checked(M, _settings(context), f"{self.filepath}: markers")
         props.set_markers(_settings(context), M)
         self.report({"INFO"}, f"{len(M)} marker pairs loaded from {self.filepath}")

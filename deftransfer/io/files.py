@@ -202,9 +202,46 @@ def _loader():
 
 def yaml_value(text: str, path: Path, error: type[Exception]) -> Any:
     """The value of a YAML document; malformed YAML, or YAML whose aliases expand past
-    :data:`MAX_YAML_VALUES` values, raises ``error`` naming the line."""
-    import yaml
+    :data:`MAX_YAML_VALUES` values, raises ``error`` naming the line.
 
+    Without PyYAML (a stock Blender's Python) the document is read by
+    :func:`deftransfer.io.yaml_subset.subset_yaml_value`, which reads the YAML of
+    deftransfer's files to the same values and refuses the rest (anchors, tags, block
+    scalars) naming the line; impossible values and deep nesting raise the same errors.
+    """
+    try:
+        import yaml
+    except ImportError:
+        yaml = None
+    try:
+        if yaml is None:
+            return _subset_value(text, path, error)
+        return _pyyaml_value(yaml, text, path, error)
+    except error:  # already the message (errors are ValueErrors too)
+        raise
+    except (ValueError, TypeError, OverflowError) as err:
+        # PyYAML's constructors raise these for well-formed but impossible values
+        # ("!!int 1.5", "2001-02-30", integers of more than 4300 digits).
+        raise error(f"{path}: not valid YAML: {_clip(str(err))}; fix the value") from err
+    except RecursionError as err:
+        raise error(f"{path}: not valid YAML: nested too deeply") from err
+
+
+def _not_valid(path: Path, line: int | None, problem: str) -> str:
+    at = f" (line {line + 1})" if line is not None else ""
+    return f"{path}: not valid YAML{at}: {_clip(problem)}"
+
+
+def _subset_value(text: str, path: Path, error: type[Exception]) -> Any:
+    from .yaml_subset import YamlSubsetError, subset_yaml_value
+
+    try:
+        return subset_yaml_value(text, MAX_YAML_DEPTH)
+    except YamlSubsetError as err:
+        raise error(_not_valid(path, err.line, err.problem)) from err
+
+
+def _pyyaml_value(yaml: Any, text: str, path: Path, error: type[Exception]) -> Any:
     loader = _loader()
     try:
         _expanded_size_checked(text, loader)
@@ -221,14 +258,7 @@ def yaml_value(text: str, path: Path, error: type[Exception]) -> Any:
         if loader is not yaml.SafeLoader:  # the pure-Python parser says more (which character)
             err = _python_error(text) or err
         mark = getattr(err, "problem_mark", None)
-        at = f" (line {mark.line + 1})" if mark is not None else ""
         problem = getattr(err, "problem", None) or str(err).splitlines()[0]
         if "nesting depth" in problem:  # libyaml's limit; the Python parser recurses instead
             raise error(f"{path}: not valid YAML: nested too deeply") from err
-        raise error(f"{path}: not valid YAML{at}: {_clip(problem)}") from err
-    except (ValueError, TypeError, OverflowError) as err:
-        # PyYAML's constructors raise these for well-formed but impossible values
-        # ("!!int 1.5", "2001-02-30", integers of more than 4300 digits).
-        raise error(f"{path}: not valid YAML: {_clip(str(err))}; fix the value") from err
-    except RecursionError as err:
-        raise error(f"{path}: not valid YAML: nested too deeply") from err
+        raise error(_not_valid(path, None if mark is None else mark.line, problem)) from err
