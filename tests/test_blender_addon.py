@@ -11,6 +11,7 @@ from __future__ import annotations
 import ast
 import importlib.util
 import os
+import re
 import subprocess
 import sys
 import zipfile
@@ -85,16 +86,17 @@ def scene_data(tmp_path_factory) -> tuple[Path, dict]:
     return d, data
 
 
-def run_blender(folder: Path, data: dict, mode: str, **extra) -> dict:
+def run_blender(folder: Path, data: dict, mode: str, *, python: str | None = None,
+                env: dict | None = None, **extra) -> dict:
     folder.mkdir(exist_ok=True)
     np.savez(folder / "in.npz", folder=str(folder), mode=mode, **data, **extra)
-    env = {**os.environ, "BLENDER_USER_RESOURCES": str(folder / "blender-user")}
+    env = {**os.environ, **(env or {}), "BLENDER_USER_RESOURCES": str(folder / "blender-user")}
     env.pop("PYTHONPATH", None)
     if mode == "repo":  # the zip's add-on brings its own deftransfer
         env["PYTHONPATH"] = str(ROOT)
-    done = subprocess.run([bpy_python(), str(SCRIPT), str(folder / "in.npz"),
+    done = subprocess.run([python or bpy_python(), str(SCRIPT), str(folder / "in.npz"),
                            str(folder / "out.npz")], capture_output=True, text=True, env=env,
-                          check=False, timeout=600)
+                          check=False, timeout=900)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     return {**np.load(folder / "out.npz"), "folder": folder, "stdout": done.stdout}
 
@@ -117,10 +119,22 @@ def in_blender(scene_data, tmp_path_factory) -> dict:
     return run_blender(tmp_path_factory.mktemp("repo"), data, "repo")
 
 
-def assert_close_to_size(got: np.ndarray, want: np.ndarray, V_target: np.ndarray) -> None:
-    """Equal to 1e-5 of the target's size (Blender stores float32)."""
+def assert_close_to_size(got: np.ndarray, want: np.ndarray, V_target: np.ndarray,
+                         tolerance: float = 1e-5) -> None:
+    """Equal to ``tolerance`` of the target's size (Blender stores float32)."""
     err = np.abs(np.asarray(got, np.float64) - want).max() / bbox_diagonal(V_target)
-    assert err < 1e-5, err
+    assert err < tolerance, err
+
+
+def cli_frames(folder: Path, data: dict, frames: np.ndarray, cli_dir: Path) -> np.ndarray:
+    """``deftransfer transfer`` of the source in each of ``frames`` (Blender's evaluated
+    source), by the CLI's correspondence."""
+    faces = np.split(data["Fs"], np.cumsum(data["Fs_sizes"])[:-1])
+    paths = [write_obj_text(folder / f"f{k}.obj", V, faces)
+             for k, V in enumerate(np.asarray(frames, np.float64))]
+    cli("transfer", "--poses", *map(str, paths), "--correspondence",
+        str(cli_dir / "correspondence.npz"), "--out", str(folder / "out"), "--no-html")
+    return np.stack([read_obj(folder / "out" / f"f{k}.obj").V for k in range(len(paths))])
 
 
 @needs_bpy
@@ -149,12 +163,7 @@ def test_transfer_animation_plays_the_cli_frames(scene_data, cli_shapes, in_blen
     frames = in_blender["source_frames"].astype(np.float64)
     # The source really moves (shape key values, a twist modifier and an armature, keyed).
     assert np.abs(frames[-1] - frames[0]).max() > 0.1 and in_blender["rig_moves"] > 0.1
-    faces = np.split(data["Fs"], np.cumsum(data["Fs_sizes"])[:-1])
-    paths = [write_obj_text(tmp_path / f"f{k}.obj", V, faces) for k, V in enumerate(frames)]
-    cli("transfer", "--poses", *map(str, paths), "--correspondence",
-        str(cli_shapes[0] / "correspondence.npz"), "--out", str(tmp_path / "out"),
-        "--no-html")
-    want = np.stack([read_obj(tmp_path / "out" / f"f{k}.obj").V for k in range(len(paths))])
+    want = cli_frames(tmp_path, data, frames, cli_shapes[0])
     assert_close_to_size(in_blender["target_frames"], want, data["Vt"])
     # The PC2 is beside the .blend file and holds exactly those frames.
     pc2 = Path(str(in_blender["pc2"]))
@@ -207,6 +216,60 @@ def test_the_zip_installs_and_runs_the_executable(scene_data, cli_shapes, tmp_pa
     assert addon.name == ADDON_NAME
     assert Path(str(got["library"])) == addon / "vendor" / "deftransfer" / "__init__.py"
     assert_close_to_size(got["key_co"][1:], cli_shapes[1], data["Vt"])
+
+
+def stock_python() -> str | None:
+    """A Python with nothing but the bpy module (and what pip installs with it), as a new
+    user's Blender has: ``DEFTRANSFER_STOCK_BPY_PYTHON`` (.ci/run makes one)."""
+    return os.environ.get("DEFTRANSFER_STOCK_BPY_PYTHON") or None
+
+
+@pytest.mark.skipif(stock_python() is None, reason="no Python with nothing but bpy: set "
+                    "DEFTRANSFER_STOCK_BPY_PYTHON to one (.ci/run makes it: a venv, then "
+                    "pip install bpy==5.0.1)")
+def test_a_new_user_transfers_in_a_stock_blender_after_one_install(scene_data, cli_shapes,
+                                                                   tmp_path):
+    d, data = scene_data
+    cli("blender", "--out", str(tmp_path))
+    home = tmp_path / "home"  # no deftransfer executable anywhere a new user has none
+    home.mkdir()
+    python = stock_python()
+    env = {"HOME": str(home), "USERPROFILE": str(home),
+           "PATH": os.pathsep.join([str(Path(python).parent), os.defpath]),
+           "PIP_CACHE_DIR": subprocess.run([python, "-m", "pip", "cache", "dir"],
+                                           capture_output=True, text=True,
+                                           check=False).stdout.strip() or str(home / "cache")}
+    for name in ("VIRTUAL_ENV", "CONDA_PREFIX", "PIPX_HOME", "PIPX_BIN_DIR", "XDG_BIN_HOME"):
+        env[name] = ""
+    got = run_blender(tmp_path / "stock", data, "stock", python=python, env=env,
+                      zip=str(tmp_path / ZIP_NAME))
+    error = str(got.get("install_error", ""))
+    if "could not reach the package index" in error:
+        pytest.skip(f"the package index cannot be reached: {error}")
+    assert not error, error
+    # Before: the panel says what is missing and how to fix it, and Transfer says so too.
+    missing = ("no engine: Blender's Python has no SciPy and no deftransfer executable was "
+               "found; press Install in the panel")
+    assert str(got["status_before"]).startswith(missing)
+    assert missing in str(got["refused_before"])
+    # The YAML markers loaded without PyYAML.
+    np.testing.assert_array_equal(got["loaded"], read_markers(data["markers"]))
+    # One step: the install's one line, the library engine active, Blender's own NumPy.
+    line = str(got["install_line"])
+    assert re.fullmatch(r"scipy \S+, pyyaml \S+, tqdm \S+, plotly \S+(, pymetis \S+)?( and "
+                        r"\d+ packages they need)? installed into \S+deftransfer-site-packages "
+                        r"in \d+ s", line), line
+    assert str(got["status_after"]).startswith("the deftransfer library (SciPy ")
+    site = set(got["site"].tolist())
+    assert "scipy" in site and "yaml" in site and not [n for n in site if "numpy" in n]
+    assert "deftransfer-site-packages" in str(got["scipy"])
+    # The transfers equal the CLI's.
+    assert_close_to_size(got["key_co"][1:], cli_shapes[1], data["Vt"], tolerance=1e-6)
+    want = cli_frames(tmp_path, data, got["source_frames"], cli_shapes[0])
+    assert_close_to_size(got["target_frames"], want, data["Vt"], tolerance=1e-6)
+    # Uninstall: the folder is gone, and the line says SciPy stays loaded until a restart.
+    assert not got["site_after"]
+    assert str(got["uninstall_line"]).endswith("SciPy stays loaded until Blender restarts")
 
 
 def test_the_zip_is_an_add_on_blender_can_read(tmp_path):

@@ -10,8 +10,9 @@ of deftransfer imports it. ``deftransfer blender --out DIR`` writes the installa
 zip (:mod:`deftransfer.io.addon`), whose ``vendor/`` folder holds a copy of the
 deftransfer package for a Blender that has no deftransfer of its own. The modules
 import the library by its absolute name for that reason. The computing is done by
-:mod:`.engine`: the library in Blender's Python when it can run there (SciPy), else
-a ``deftransfer`` executable (the add-on's preferences).
+:mod:`.engine`: the library in Blender's Python when it can run there (SciPy, which the
+add-on's Install button puts there: :mod:`.install`), else a ``deftransfer`` executable
+(found on PATH, in venvs, pipx's and uv's folders, or set in the add-on's preferences).
 
 In scripts (``bpy`` module or ``blender --background``)::
 
@@ -48,6 +49,13 @@ _library_on_path()
 
 
 def register() -> None:
+    import bpy
+
+    from . import install
+
+    # What the Install button put into Blender's Python (SciPy ...), before anything
+    # asks whether the library engine runs.
+    install.use_site(install.site_folder(bpy.utils.user_resource("SCRIPTS")))
     from . import operators, props, ui
 
     props.register()

@@ -17,6 +17,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -68,12 +69,123 @@ def library_available() -> bool:
     return importlib.util.find_spec("scipy") is not None
 
 
-def find_executable(setting: str = "") -> str | None:
-    """The ``deftransfer`` executable: ``setting`` when given, else the one on PATH."""
+def executable_candidates(home: Path | None = None,
+                          environ: dict[str, str] | None = None) -> list[Path]:
+    """Where a ``deftransfer`` executable may be, besides PATH (which Blender started
+    from a desktop menu often lacks): an active venv or conda environment, pipx's and
+    uv's tool folders (their bin folders and the tool's own venv), and the usual venvs
+    in the home folder, in that order."""
+    home = Path.home() if home is None else home
+    env = os.environ if environ is None else environ
+    windows = os.name == "nt"
+    name, bin_name = ("deftransfer.exe", "Scripts") if windows else ("deftransfer", "bin")
+    bins = [Path(env[k]) / bin_name for k in ("VIRTUAL_ENV", "CONDA_PREFIX") if env.get(k)]
+    bins += [Path(env[k]) for k in ("PIPX_BIN_DIR", "UV_TOOL_BIN_DIR", "XDG_BIN_HOME")
+             if env.get(k)]
+    bins.append(home / ".local" / "bin")  # pipx's and uv's default
+    tool_homes = [Path(env[k]) / sub for k, sub in (("PIPX_HOME", "venvs"),
+                                                    ("UV_TOOL_DIR", "")) if env.get(k)]
+    tool_homes += [home / ".local" / "share" / "pipx" / "venvs", home / ".local" / "pipx" /
+                   "venvs", home / "Library" / "Application Support" / "pipx" / "venvs",
+                   home / "pipx" / "venvs", home / ".local" / "share" / "uv" / "tools"]
+    for k in ("LOCALAPPDATA", "APPDATA"):
+        if env.get(k):
+            tool_homes += [Path(env[k]) / "pipx" / "pipx" / "venvs",
+                           Path(env[k]) / "uv" / "tools"]
+    bins += [h / "deftransfer" / bin_name for h in tool_homes]
+    bins += [home / v / bin_name for v in (".venv", "venv", ".venvs/deftransfer",
+                                           "venvs/deftransfer", ".virtualenvs/deftransfer")]
+    return [b / name for b in bins]
+
+
+def find_executable(setting: str = "", *, home: Path | None = None,
+                    environ: dict[str, str] | None = None) -> str | None:
+    """The ``deftransfer`` executable: ``setting`` when given, else the one on PATH, else
+    the first of :func:`executable_candidates` that is there."""
     if setting:
         path = Path(os.path.expanduser(setting))
         return str(path) if path.is_file() else None
-    return shutil.which("deftransfer")
+    env = os.environ if environ is None else environ
+    on_path = shutil.which("deftransfer", path=env.get("PATH"))
+    if on_path:
+        return on_path
+    for path in executable_candidates(home, env):
+        if path.is_file() and os.access(path, os.X_OK):
+            return str(path)
+    return None
+
+
+@dataclasses.dataclass(frozen=True)
+class EngineStatus:
+    """Which engine computes, or why none can: for the panel, before Transfer."""
+
+    engine: str  # "LIBRARY", "EXECUTABLE", or "" (none)
+    text: str  # one line: what computes, or what is missing
+    executable: str = ""
+
+    @property
+    def ready(self) -> bool:
+        return bool(self.engine)
+
+
+#: The fix the panel offers when neither engine runs.
+NO_ENGINE_FIX = ("press Install in the panel (SciPy into Blender's Python, about a minute), "
+                 "or pip install deftransfer and set its executable in the add-on's "
+                 "preferences")
+
+
+def engine_status(choice: str, executable: str = "") -> EngineStatus:
+    """The engine ``choice`` (``"AUTO"``, ``"LIBRARY"`` or ``"EXECUTABLE"``) gives with
+    the ``executable`` setting ("" to look for one), and why not when none."""
+    library = choice != "EXECUTABLE" and library_available()
+    if library:
+        return EngineStatus("LIBRARY", f"the deftransfer library (SciPy {_version('scipy')} "
+                                       "in Blender's Python)")
+    if choice == "LIBRARY":
+        return EngineStatus("", "the library engine needs SciPy in Blender's Python, which "
+                                "has none; press Install in the panel or the add-on's "
+                                "preferences")
+    found = find_executable(executable)
+    if found is not None:
+        return EngineStatus("EXECUTABLE", f"the deftransfer executable {found}", found)
+    if executable:
+        return EngineStatus("", f"no deftransfer executable at {executable} (the add-on's "
+                                "preferences); fix the path, or clear it to look for one")
+    if choice == "EXECUTABLE":
+        return EngineStatus("", "no deftransfer executable was found (PATH, venvs, pipx, "
+                                "uv); pip install deftransfer, or set its path in the "
+                                "add-on's preferences")
+    return EngineStatus("", "no engine: Blender's Python has no SciPy and no deftransfer "
+                            f"executable was found; {NO_ENGINE_FIX}")
+
+
+_cached: dict[tuple[str, str], tuple[float, EngineStatus]] = {}
+#: How long the panel's status is kept (seconds): the panel redraws often, and looking
+#: for an executable reads a dozen folders.
+STATUS_SECONDS = 2.0
+
+
+def cached_status(choice: str, executable: str = "") -> EngineStatus:
+    """:func:`engine_status`, kept :data:`STATUS_SECONDS` (:func:`forget_status` ends it)."""
+    now = time.monotonic()
+    kept = _cached.get((choice, executable))
+    if kept is None or now - kept[0] > STATUS_SECONDS:
+        kept = _cached[choice, executable] = now, engine_status(choice, executable)
+    return kept[1]
+
+
+def forget_status() -> None:
+    """After an install or an uninstall: the next status is looked up afresh."""
+    _cached.clear()
+
+
+def _version(name: str) -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return "?"
 
 
 class LibraryEngine:
@@ -179,23 +291,16 @@ class ExecutableEngine:
 def engine_for(choice: str, executable: str = "") -> LibraryEngine | ExecutableEngine:
     """The engine to use: ``choice`` ``"AUTO"`` (the library when it runs here, else
     the executable), ``"LIBRARY"`` or ``"EXECUTABLE"``; ``executable`` as set in the
-    preferences ("" for the one on PATH).
+    preferences ("" to look for one: :func:`find_executable`).
 
     Raises
     ------
     DeftransferError
-        The engine asked for is not there.
+        The engine asked for is not there (:func:`engine_status` says why).
     """
-    if choice in ("AUTO", "LIBRARY") and library_available():
+    status = engine_status(choice, executable)
+    if status.engine == "LIBRARY":
         return LibraryEngine()
-    if choice == "LIBRARY":
-        raise DeftransferError("the deftransfer library cannot run in Blender's Python (no "
-                               "SciPy); install deftransfer into it or choose the executable "
-                               "in the add-on's preferences")
-    found = find_executable(executable)
-    if found is None:
-        where = executable or "on PATH"
-        raise DeftransferError(f"no deftransfer executable {where}, and Blender's Python "
-                               "cannot run the library (no SciPy); pip install deftransfer, "
-                               "then set its executable in the add-on's preferences")
-    return ExecutableEngine(found)
+    if status.engine == "EXECUTABLE":
+        return ExecutableEngine(status.executable)
+    raise DeftransferError(status.text)

@@ -37,7 +37,7 @@ from deftransfer.io.commit import format_result_for
 from deftransfer.mesh import Mesh
 from deftransfer.validate import checked_markers, unique_markers
 
-from . import engine, meshdata, props
+from . import engine, install, meshdata, props
 
 #: The custom property of the target that names the correspondence it was given last.
 CACHE_PROPERTY = "deftransfer_correspondence"
@@ -207,7 +207,7 @@ class DEFTRANSFER_OT_mirror_pairs(_Reported, bpy.types.Operator):
     def run(self, context):
         if not engine.library_available():
             raise DeftransferError("mirroring needs the deftransfer library in Blender's Python "
-                                   "(SciPy); pip install deftransfer into it")
+                                   "(SciPy); press Install in the deftransfer panel")
         from deftransfer.diagnostics import marker_symmetries
         from deftransfer.symmetry import mirrored_pairs
 
@@ -467,7 +467,105 @@ def _play(obj, path: Path, start: int) -> None:
         obj.modifiers.move(index, 0)
 
 
-CLASSES = (DEFTRANSFER_OT_add_pair, DEFTRANSFER_OT_remove_pair, DEFTRANSFER_OT_load_markers,
+def site_folder() -> Path:
+    """Where the Install button puts SciPy and the rest (:mod:`.install`)."""
+    return install.site_folder(bpy.utils.user_resource("SCRIPTS"))
+
+
+def _redraw(context) -> None:
+    for window in context.window_manager.windows:
+        for area in window.screen.areas:
+            if area.type in ("PREFERENCES", "VIEW_3D"):
+                area.tag_redraw()
+
+
+class DEFTRANSFER_OT_install_solver(bpy.types.Operator):
+    """Install SciPy and the rest of what the deftransfer library needs into Blender's own
+    Python, for this user and this Blender version (from the package index: about a
+    minute, 150 MB), so that the add-on computes without anything else"""
+
+    bl_idname = "deftransfer.install_solver"
+    bl_label = "Install SciPy"
+
+    _thread: threading.Thread | None = None
+
+    def execute(self, context):
+        progress = install.progress
+        if progress.running:
+            self.report({"INFO"}, f"an install is running already: {progress.line}")
+            return {"CANCELLED"}
+        folder = site_folder()
+        progress.running, progress.line, progress.steps = True, "starting pip", 0
+        progress.result = ""
+        outcome: dict = {}
+
+        def work() -> None:
+            try:
+                outcome["line"] = install.install(folder, on_line=progress.saw)
+            except install.InstallError as err:
+                outcome["error"] = str(err)
+            except Exception as err:  # a bug: said in the panel and the info area
+                outcome["error"] = f"the install failed: {type(err).__name__}: {err}"
+
+        self._outcome, self._folder = outcome, folder
+        if bpy.app.background or context.window is None:
+            work()
+            return self._finish(context)
+        self._thread = threading.Thread(target=work, daemon=True)
+        self._thread.start()
+        wm = context.window_manager
+        wm.progress_begin(0, 40)
+        self._timer = wm.event_timer_add(0.25, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        wm = context.window_manager
+        wm.progress_update(min(install.progress.steps, 40))
+        _redraw(context)
+        if self._thread.is_alive():
+            return {"RUNNING_MODAL"}
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        return self._finish(context)
+
+    def _finish(self, context):
+        progress = install.progress
+        progress.running = False
+        engine.forget_status()
+        if context.window is not None:
+            _redraw(context)
+        if "error" in self._outcome:
+            progress.result = self._outcome["error"]
+            self.report({"ERROR"}, progress.result)
+            return {"CANCELLED"}
+        install.use_site(self._folder)
+        progress.result = self._outcome["line"]
+        self.report({"INFO"}, progress.result)
+        return {"FINISHED"}
+
+
+class DEFTRANSFER_OT_uninstall_solver(_Reported, bpy.types.Operator):
+    """Remove what Install put into Blender's Python (SciPy and the rest)"""
+
+    bl_idname = "deftransfer.uninstall_solver"
+    bl_label = "Uninstall"
+
+    def run(self, context):
+        try:
+            line = install.uninstall(site_folder())
+        except install.InstallError as err:
+            raise DeftransferError(str(err)) from err
+        install.progress.result = line
+        engine.forget_status()
+        self.report({"INFO"}, line)
+        return {"FINISHED"}
+
+
+CLASSES = (DEFTRANSFER_OT_install_solver, DEFTRANSFER_OT_uninstall_solver,
+           DEFTRANSFER_OT_add_pair, DEFTRANSFER_OT_remove_pair, DEFTRANSFER_OT_load_markers,
            DEFTRANSFER_OT_save_markers, DEFTRANSFER_OT_mirror_pairs,
            DEFTRANSFER_OT_transfer_shape_keys, DEFTRANSFER_OT_transfer_animation)
 

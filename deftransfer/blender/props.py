@@ -120,11 +120,15 @@ class DeftransferPreferences(bpy.types.AddonPreferences):
                 "temporary folder")])
     executable: StringProperty(
         name="deftransfer executable", subtype="FILE_PATH", default="",
-        description="The deftransfer command to run (empty: the one on PATH)")
+        description="The deftransfer command to run (empty: the one on PATH, else in an "
+                    "active venv, pipx's or uv's folders or a venv in the home folder)")
 
     def draw(self, context) -> None:
+        from . import ui
+
         self.layout.prop(self, "engine")
         self.layout.prop(self, "executable")
+        ui.draw_engine(self.layout, context)
 
 
 def preferences(context):

@@ -4,9 +4,50 @@ mode: there is no viewport)."""
 
 from __future__ import annotations
 
+import textwrap
+
 import bpy
 
-from . import engine, props
+from . import engine, install, props
+
+
+def _wrapped(layout, context, text: str, icon: str = "NONE") -> None:
+    """``text`` as labels of the width of the region (Blender's labels do not wrap)."""
+    region = context.region
+    scale = context.preferences.system.ui_scale if context.preferences else 1.0
+    width = max(24, int((region.width if region else 600) / (7.0 * scale)))
+    for k, line in enumerate(textwrap.wrap(text, width) or [""]):
+        layout.label(text=line, icon=icon if k == 0 else "BLANK1")
+
+
+def status(context) -> engine.EngineStatus:
+    """Which engine the preferences give now (kept a moment: the panel redraws often)."""
+    prefs = props.preferences(context)
+    return engine.cached_status(prefs.engine if prefs else "AUTO",
+                                prefs.executable if prefs else "")
+
+
+def draw_engine(layout, context) -> None:
+    """Which engine computes, or what is missing and the button that fixes it; an
+    install's progress and its result (the panel and the add-on's preferences)."""
+    now = status(context)
+    box = layout.box()
+    box.alert = not now.ready
+    _wrapped(box, context, f"Engine: {now.text}" if now.ready else now.text,
+             "CHECKMARK" if now.ready else "ERROR")
+    progress = install.progress
+    if progress.running:
+        _wrapped(box, context, f"Installing: {progress.line}", "TIME")
+        return
+    folder_there = install.site_folder(bpy.utils.user_resource("SCRIPTS")).is_dir()
+    if now.engine != "LIBRARY" or folder_there:
+        row = box.row(align=True)
+        row.operator("deftransfer.install_solver", icon="IMPORT",
+                     text="Reinstall SciPy" if folder_there else "Install SciPy")
+        if folder_there:
+            row.operator("deftransfer.uninstall_solver", icon="TRASH")
+    if progress.result:
+        _wrapped(box, context, progress.result, "INFO")
 
 
 class DEFTRANSFER_UL_markers(bpy.types.UIList):
@@ -54,16 +95,14 @@ class DEFTRANSFER_PT_panel(bpy.types.Panel):
         row.operator("deftransfer.save_markers", text="Save", icon="FILE_TICK")
         layout.prop(settings, "show_markers")
         layout.separator()
-        layout.operator("deftransfer.transfer_shape_keys", icon="SHAPEKEY_DATA")
-        col = layout.column(align=True)
+        draw_engine(layout, context)  # before Transfer: what computes, or what is missing
+        transfers = layout.column()
+        transfers.enabled = status(context).ready
+        transfers.operator("deftransfer.transfer_shape_keys", icon="SHAPEKEY_DATA")
+        col = transfers.column(align=True)
         col.prop(settings, "cache_folder", text="PC2")
         op = col.operator("deftransfer.transfer_animation", icon="MOD_MESHDEFORM")
         op.frame_start, op.frame_end = context.scene.frame_start, context.scene.frame_end
-        prefs = props.preferences(context)
-        choice = prefs.engine if prefs else "AUTO"
-        uses = ("library" if choice != "EXECUTABLE" and engine.library_available()
-                else "executable")
-        layout.label(text=f"Engine: {uses}", icon="INFO")
 
 
 # The overlay -------------------------------------------------------------------------

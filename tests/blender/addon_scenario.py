@@ -16,11 +16,16 @@ the .blend, the PC2 and saved markers) and ``mode``:
 * ``zip``: ``in.npz``'s ``zip`` installed with ``bpy.ops.preferences.addon_install``
   and enabled with ``addon_utils`` in a Python that cannot import deftransfer (so the
   add-on uses the zip's copy), its preferences set to the executable ``exe``; the
-  markers loaded and the shape keys transferred.
+  markers loaded and the shape keys transferred;
+* ``stock``: as a new user in a Python with nothing but bpy: the zip installed and
+  enabled, the YAML markers loaded, the Install button pressed (the package index),
+  shape keys and the animation transferred, and Uninstall pressed; the panel's engine
+  line before and after, the times and the install's one line are saved.
 """
 
 import importlib.util
 import sys
+import time
 from pathlib import Path
 
 import bpy
@@ -117,6 +122,39 @@ def rigged(obj):
         bone.keyframe_insert("rotation_euler", frame=frame)
 
 
+def transfer_animation(source, target, folder, out):
+    """Animate the source (its shape keys' values, a twist and an armature, keyed over
+    frames 1-6), transfer frames 2-5 and save both objects' evaluated frames."""
+    blocks = source.data.shape_keys.key_blocks
+    for frame, values in ((1, (0, 0, 0)), (3, (1, 0, 0.5)), (6, (0, 1, 1))):
+        for block, value in zip(blocks[1:], values, strict=True):
+            block.value = value
+            block.keyframe_insert("value", frame=frame)
+    twist = source.modifiers.new("twist", "SIMPLE_DEFORM")
+    twist.deform_method, twist.deform_axis = "TWIST", "Y"
+    for frame, angle in ((1, 0.0), (6, 0.8)):
+        twist.angle = angle
+        twist.keyframe_insert("angle", frame=frame)
+    rigged(source)
+    bpy.ops.wm.save_as_mainfile(filepath=str(folder / "scene.blend"))
+    start = time.perf_counter()
+    finished(bpy.ops.deftransfer.transfer_animation(frame_start=2, frame_end=5))
+    out["animation_seconds"] = time.perf_counter() - start
+    frames = range(2, 6)
+    source_frames, target_frames = [], []
+    for frame in frames:
+        bpy.context.scene.frame_set(frame)
+        source_frames.append(evaluated(source))
+        target_frames.append(evaluated(target))
+    out["source_frames"], out["target_frames"] = source_frames, target_frames
+    source.modifiers["rig"].show_viewport = False  # what the armature adds at frame 5
+    out["rig_moves"] = float(np.abs(evaluated(source) - source_frames[-1]).max())
+    source.modifiers["rig"].show_viewport = True
+    mod = target.modifiers["deftransfer"]
+    out["pc2"] = bpy.path.abspath(mod.filepath)
+    out["modifier_first"] = target.modifiers[0].name == "deftransfer"
+
+
 def refused(op, **kwargs):
     """The error an operator reports (bpy.ops raises it in background mode)."""
     try:
@@ -181,32 +219,7 @@ def repo(data, folder, out):
     out["correspondences"] = len(calls)
     settings.markers[0].target_vertex -= 1
 
-    # Animation: the shape keys' values and a twist, keyed over frames 1-6.
-    blocks = source.data.shape_keys.key_blocks
-    for frame, values in ((1, (0, 0, 0)), (3, (1, 0, 0.5)), (6, (0, 1, 1))):
-        for block, value in zip(blocks[1:], values, strict=True):
-            block.value = value
-            block.keyframe_insert("value", frame=frame)
-    twist = source.modifiers.new("twist", "SIMPLE_DEFORM")
-    twist.deform_method, twist.deform_axis = "TWIST", "Y"
-    for frame, angle in ((1, 0.0), (6, 0.8)):
-        twist.angle = angle
-        twist.keyframe_insert("angle", frame=frame)
-    rigged(source)
-    bpy.ops.wm.save_as_mainfile(filepath=str(folder / "scene.blend"))
-    finished(bpy.ops.deftransfer.transfer_animation(frame_start=2, frame_end=5))
-    frames = range(2, 6)
-    source_frames, target_frames = [], []
-    for frame in frames:
-        bpy.context.scene.frame_set(frame)
-        source_frames.append(evaluated(source))
-        target_frames.append(evaluated(target))
-    out["source_frames"], out["target_frames"] = source_frames, target_frames
-    source.modifiers["rig"].show_viewport = False  # what the armature adds at frame 5
-    out["rig_moves"] = float(np.abs(evaluated(source) - source_frames[-1]).max())
-    mod = target.modifiers["deftransfer"]
-    out["pc2"] = bpy.path.abspath(mod.filepath)
-    out["modifier_first"] = target.modifiers[0].name == "deftransfer"
+    transfer_animation(source, target, folder, out)
 
 
 def from_zip(data, folder, out):
@@ -230,12 +243,50 @@ def from_zip(data, folder, out):
     out["library"] = sys.modules["deftransfer"].__file__
 
 
+def stock(data, folder, out):
+    """As a new user in a stock Blender (nothing but bpy): install the zip, enable it, load
+    the YAML markers, press Install (the package index), transfer, uninstall."""
+    import addon_utils
+
+    assert importlib.util.find_spec("yaml") is None, "PyYAML is here: not a stock Blender"
+    assert importlib.util.find_spec("scipy") is None, "SciPy is here: not a stock Blender"
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    finished(bpy.ops.preferences.addon_install(filepath=str(data["zip"])))
+    addon_utils.enable("deftransfer_blender", default_set=True)
+    addon = sys.modules["deftransfer_blender"]
+    context = bpy.context
+    out["status_before"] = addon.ui.status(context).text
+    source, target, settings = build_scene(data)
+    finished(bpy.ops.deftransfer.load_markers(filepath=str(data["markers"])))
+    out["loaded"] = [(p.source_vertex, p.target_vertex) for p in settings.markers]
+    out["refused_before"] = refused(bpy.ops.deftransfer.transfer_shape_keys)
+    start = time.perf_counter()
+    try:
+        bpy.ops.deftransfer.install_solver()
+    except RuntimeError as err:  # the one line the button reports
+        out["install_error"] = str(err)
+        return
+    out["install_seconds"] = time.perf_counter() - start
+    out["install_line"] = addon.install.progress.result
+    out["status_after"] = addon.ui.status(context).text
+    out["site"] = [p.name for p in addon.operators.site_folder().iterdir()]
+    start = time.perf_counter()
+    finished(bpy.ops.deftransfer.transfer_shape_keys())
+    out["shape_keys_seconds"] = time.perf_counter() - start
+    out["key_names"], out["key_co"] = key_positions(target)
+    transfer_animation(source, target, folder, out)
+    out["scipy"] = sys.modules["scipy"].__file__
+    finished(bpy.ops.deftransfer.uninstall_solver())
+    out["uninstall_line"] = addon.install.progress.result
+    out["site_after"] = addon.operators.site_folder().exists()
+
+
 def main():
     args = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
     data = dict(np.load(args[0], allow_pickle=False))
     folder = Path(str(data["folder"]))
     out = {}
-    {"repo": repo, "zip": from_zip}[str(data["mode"])](data, folder, out)
+    {"repo": repo, "zip": from_zip, "stock": stock}[str(data["mode"])](data, folder, out)
     np.savez(args[1], **{k: np.asarray(v) for k, v in out.items()})
 
 
