@@ -21,6 +21,8 @@ import numpy as np
 import pytest
 from conftest import ROOT, bend, icosphere, run_cli, write_obj_text
 
+from deftransfer.blender import engine, install
+from deftransfer.errors import DeftransferError
 from deftransfer.geometry import bbox_diagonal
 from deftransfer.io import (
     ADDON_NAME,
@@ -300,3 +302,175 @@ def test_the_blender_command_replaces_only_its_own_zip(tmp_path, capsys):
     assert code == 2 and err.count("\n") == 1
     assert "deftransfer_blender.zip: exists and is not a result of deftransfer" in err
     assert (tmp_path / ZIP_NAME).read_bytes() == b"the user's own file"
+
+
+# The Install button and the engine's status, without Blender (install.py and engine.py
+# import no bpy). -------------------------------------------------------------------------
+
+
+def test_the_install_button_installs_deftransfers_requirements_but_numpy():
+    import tomllib
+
+    declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    assert list(install.REQUIREMENTS) == [r for r in declared if not r.startswith("numpy")]
+    names = {re.split(r"[<>=;! ]", r, maxsplit=1)[0] for r in install.REQUIREMENTS}
+    assert names == set(install.IMPORTS)
+    # Their markers decided for the platform (the command to run by hand stays plain).
+    assert install.requirements_here("linux")[-1] == "pymetis>=2025.2"
+    assert "pymetis" not in " ".join(install.requirements_here("win32"))
+
+
+@pytest.fixture
+def offline_pip(monkeypatch, tmp_path):
+    """pip with no configuration and no wheels at hand (find-links: an empty folder)."""
+    (tmp_path / "no-wheels").mkdir()
+    monkeypatch.setenv("PIP_CONFIG_FILE", os.devnull)
+    monkeypatch.setenv("PIP_FIND_LINKS", str(tmp_path / "no-wheels"))
+    monkeypatch.delenv("PIP_EXTRA_INDEX_URL", raising=False)
+    monkeypatch.delenv("PIP_CONSTRAINT", raising=False)
+
+
+def assert_nothing_left(parent: Path, *kept: str) -> None:
+    assert sorted(p.name for p in parent.iterdir()) == sorted(kept)
+
+
+@pytest.mark.parametrize(("env", "numpy_version", "said"), [
+    pytest.param({"PIP_INDEX_URL": "http://127.0.0.1:9/simple"}, None,
+                 r"pip could not reach the package index \(no network, or a proxy in the way\)",
+                 id="no-network"),
+    pytest.param({"PIP_NO_INDEX": "1"}, "0.0.1",
+                 r"no release fits Blender's NumPy 0\.0\.1 and Python 3\.\d+ \(.*requirement",
+                 id="version-conflict"),
+])
+def test_a_failed_install_says_why_and_the_command_and_keeps_what_was_there(
+        offline_pip, monkeypatch, tmp_path, env, numpy_version, said):
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    folder = tmp_path / "scripts" / install.SITE_NAME
+    folder.mkdir(parents=True)
+    (folder / "earlier.txt").write_text("an earlier install")
+    with pytest.raises(install.InstallError) as err:
+        install.install(folder, numpy_version=numpy_version)
+    message = str(err.value)
+    assert "\n" not in message
+    assert re.match(rf"installing SciPy failed: {said}.*; run by hand: \S+ -I -m pip install "
+                    rf"--target {re.escape(str(folder))} ", message), message
+    assert "'scipy>=1.9'" in message and "numpy==" in message  # the whole command, quoted
+    assert_nothing_left(folder.parent, install.SITE_NAME)  # no staging folder left
+    assert (folder / "earlier.txt").read_text() == "an earlier install"
+
+
+def test_a_site_folder_that_cannot_be_written_is_said_in_one_line(tmp_path):
+    (tmp_path / "scripts").write_text("a file where the folder should be")
+    with pytest.raises(install.InstallError, match=r"^cannot write \S+scripts \(.+\); make it "
+                                                   r"writable, or run by hand: \S+ -I -m pip "
+                                                   r"install --target "):
+        install.install(tmp_path / "scripts" / install.SITE_NAME, numpy_version="1.26.4")
+
+
+FAKE_PIP = '''#!{python}
+"""Blender's Python as the install sees it: ``-m pip install --target DIR`` puts {what}
+there (and a NumPy, as pip does); anything else runs the real Python without its
+site-packages (a Python whose only SciPy is the one installed)."""
+import os, sys
+args = sys.argv[1:]
+if args[:3] == ["-I", "-m", "pip"]:
+    target = args[args.index("--target") + 1]
+    print("Collecting scipy>=1.9")
+    print("Installing collected packages: numpy, scipy")
+    for name, version, body in [("scipy", "1.99.0", {body!r}), ("numpy", "1.26.4", ""),
+                                ("PyYAML", "6.0.9", "")]:
+        module = "yaml" if name == "PyYAML" else name
+        os.makedirs(os.path.join(target, f"{{name}}-{{version}}.dist-info"))
+        for sub in ("", "sparse", "sparse/linalg"):
+            os.makedirs(os.path.join(target, module, sub), exist_ok=True)
+            with open(os.path.join(target, module, sub, "__init__.py"), "w") as f:
+                f.write("" if sub else body)
+    sys.exit(0)
+os.execv(sys.executable, [sys.executable, "-S", *args])
+'''
+
+
+def fake_python(folder: Path, scipy_body: str = "") -> str:
+    path = folder / "python"
+    path.write_text(FAKE_PIP.format(python=sys.executable, what="a fake SciPy",
+                                    body=scipy_body))
+    path.chmod(0o755)
+    return str(path)
+
+
+def test_an_install_moves_in_whole_without_numpy_then_uninstalls(tmp_path, monkeypatch):
+    folder = tmp_path / "scripts" / install.SITE_NAME
+    folder.mkdir(parents=True)
+    (folder / "older.txt").write_text("the install before")
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    lines: list[str] = []
+    said = install.install(folder, python=fake_python(tmp_path), numpy_version="1.26.4",
+                           on_line=lines.append)
+    assert re.fullmatch(rf"scipy 1\.99\.0, pyyaml 6\.0\.9 installed into {re.escape(str(folder))}"
+                        r" in \d+ s", said), said
+    assert "Collecting scipy>=1.9\n" in lines
+    # Replaced whole: the older install gone, Blender's NumPy not shadowed.
+    assert sorted(p.name for p in folder.iterdir()) == [
+        "PyYAML-6.0.9.dist-info", "scipy", "scipy-1.99.0.dist-info", "yaml"]
+    assert (folder / "scipy" / "sparse" / "linalg" / "__init__.py").is_file()
+    assert_nothing_left(folder.parent, install.SITE_NAME)
+    assert install.use_site(folder) and sys.path[-1] == str(folder)
+    assert install.uninstall(folder) == f"removed {folder}" + (
+        "; SciPy stays loaded until Blender restarts" if "scipy" in sys.modules else "")
+    assert str(folder) not in sys.path and not folder.exists()
+    assert install.uninstall(folder) == f"nothing to uninstall: {folder} is not there"
+
+
+def test_an_install_that_does_not_import_is_not_moved_in(tmp_path):
+    folder = tmp_path / "scripts" / install.SITE_NAME
+    python = fake_python(tmp_path, "raise ImportError('numpy.core.multiarray failed to import')")
+    with pytest.raises(install.InstallError, match=r"SciPy was installed but does not import "
+                       r"beside Blender's NumPy 1\.26\.4 \(ImportError: numpy\.core\.multiarray "
+                       r"failed to import\); run by hand: "):
+        install.install(folder, python=python, numpy_version="1.26.4")
+    assert_nothing_left(folder.parent)
+
+
+@pytest.mark.parametrize("where", [
+    ".local/bin", ".local/share/pipx/venvs/deftransfer/bin", ".local/pipx/venvs/deftransfer/bin",
+    ".local/share/uv/tools/deftransfer/bin", ".venv/bin", ".virtualenvs/deftransfer/bin",
+    "$VIRTUAL_ENV/bin", "$PIPX_HOME/venvs/deftransfer/bin"])
+def test_the_executable_is_found_where_pipx_uv_and_venvs_put_it(tmp_path, where):
+    home = tmp_path / "home"
+    environ = {"PATH": str(tmp_path / "empty")}
+    if where.startswith("$"):
+        variable, _, where = where[1:].partition("/")
+        environ[variable] = str(tmp_path / variable)
+        folder = tmp_path / variable / where
+    else:
+        folder = home / where
+    folder.mkdir(parents=True)
+    exe = folder / ("deftransfer.exe" if os.name == "nt" else "deftransfer")
+    exe.write_text("#!/bin/sh\n")
+    assert engine.find_executable(home=home, environ=environ) is None  # not executable
+    exe.chmod(0o755)
+    assert engine.find_executable(home=home, environ=environ) == str(exe)
+    assert engine.find_executable(home=tmp_path / "elsewhere",
+                                  environ={"PATH": str(tmp_path / "empty")}) is None
+
+
+def test_the_status_says_which_engine_or_what_is_missing(monkeypatch, tmp_path):
+    monkeypatch.setattr(engine, "library_available", lambda: False)
+    monkeypatch.setattr(engine, "find_executable", lambda setting="": None)
+    none = engine.engine_status("AUTO")
+    assert not none.ready and none.text == (
+        "no engine: Blender's Python has no SciPy and no deftransfer executable was found; "
+        "press Install in the panel (SciPy into Blender's Python, about a minute), or pip "
+        "install deftransfer and set its executable in the add-on's preferences")
+    with pytest.raises(DeftransferError, match="^no engine: Blender's Python has no SciPy"):
+        engine.engine_for("AUTO")
+    assert engine.engine_status("LIBRARY").text.startswith("the library engine needs SciPy")
+    assert engine.engine_status("AUTO", "/no/such/deftransfer").text.startswith(
+        "no deftransfer executable at /no/such/deftransfer (the add-on's preferences)")
+    monkeypatch.setattr(engine, "find_executable", lambda setting="": "/opt/bin/deftransfer")
+    found = engine.engine_status("AUTO")
+    assert found.ready and found.text == "the deftransfer executable /opt/bin/deftransfer"
+    monkeypatch.setattr(engine, "library_available", lambda: True)
+    assert engine.engine_status("AUTO").text.startswith("the deftransfer library (SciPy ")
+    assert engine.engine_status("EXECUTABLE").engine == "EXECUTABLE"

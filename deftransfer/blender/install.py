@@ -100,13 +100,31 @@ def shell_command(args: list[str]) -> str:
     return shlex.join(args)
 
 
+def requirements_here(platform: str = sys.platform) -> list[str]:
+    """:data:`REQUIREMENTS` for ``platform``: their markers (``sys_platform`` only) decided
+    here, so that the command to run by hand needs no quoting beyond the specifiers'."""
+    out = []
+    for requirement in REQUIREMENTS:
+        spec, _, marker = (part.strip() for part in requirement.partition(";"))
+        if marker:
+            found = re.fullmatch(r"sys_platform\s*(==|!=)\s*'([^']*)'", marker)
+            if found is None:
+                raise ValueError(f"{requirement}: a marker this module does not decide")
+            if (platform == found[2]) != (found[1] == "=="):
+                continue
+        out.append(spec)
+    return out
+
+
 def pip_args(python: str, target: Path, numpy_version: str) -> list[str]:
     """The pip command that installs :data:`REQUIREMENTS` into ``target``, pinned to
     ``numpy_version`` (Blender's)."""
+    # --no-compile: Python compiles what is imported, when it is (the install takes half
+    # the time: 22 s instead of 43 s here, SciPy's 1,600 modules not compiled up front).
     return [python, "-I", "-m", "pip", "install", "--target", str(target), "--no-input",
-            "--disable-pip-version-check", "--no-warn-script-location", "--progress-bar",
-            "off", "--timeout", str(PIP_TIMEOUT), "--retries", str(PIP_RETRIES),
-            *REQUIREMENTS, f"numpy=={numpy_version}"]
+            "--disable-pip-version-check", "--no-warn-script-location", "--no-compile",
+            "--progress-bar", "off", "--timeout", str(PIP_TIMEOUT), "--retries",
+            str(PIP_RETRIES), *requirements_here(), f"numpy=={numpy_version}"]
 
 
 def installed(folder: Path) -> dict[str, str]:
