@@ -353,7 +353,7 @@ def test_a_failed_install_says_why_and_the_command_and_keeps_what_was_there(
         install.install(folder, numpy_version=numpy_version)
     message = str(err.value)
     assert "\n" not in message
-    assert re.match(rf"installing SciPy failed: {said}.*; run by hand: \S+ -I -m pip install "
+    assert re.match(rf"installing SciPy failed: {said}.*; run by hand: \S+ -I -u -m pip install "
                     rf"--target {re.escape(str(folder))} ", message), message
     assert "'scipy>=1.9'" in message and "numpy==" in message  # the whole command, quoted
     assert_nothing_left(folder.parent, install.SITE_NAME)  # no staging folder left
@@ -363,7 +363,7 @@ def test_a_failed_install_says_why_and_the_command_and_keeps_what_was_there(
 def test_a_site_folder_that_cannot_be_written_is_said_in_one_line(tmp_path):
     (tmp_path / "scripts").write_text("a file where the folder should be")
     with pytest.raises(install.InstallError, match=r"^cannot write \S+scripts \(.+\); make it "
-                                                   r"writable, or run by hand: \S+ -I -m pip "
+                                                   r"writable, or run by hand: \S+ -I -u -m pip "
                                                    r"install --target "):
         install.install(tmp_path / "scripts" / install.SITE_NAME, numpy_version="1.26.4")
 
@@ -374,7 +374,7 @@ there (and a NumPy, as pip does); anything else runs the real Python without its
 site-packages (a Python whose only SciPy is the one installed)."""
 import os, sys
 args = sys.argv[1:]
-if args[:3] == ["-I", "-m", "pip"]:
+if args[:4] == ["-I", "-u", "-m", "pip"]:
     target = args[args.index("--target") + 1]
     print("Collecting scipy>=1.9")
     print("Installing collected packages: numpy, scipy")

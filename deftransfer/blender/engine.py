@@ -120,7 +120,8 @@ class EngineStatus:
     """Which engine computes, or why none can: for the panel, before Transfer."""
 
     engine: str  # "LIBRARY", "EXECUTABLE", or "" (none)
-    text: str  # one line: what computes, or what is missing
+    text: str  # one line: what computes, or what is missing and the fix
+    brief: str  # the same, short, for the panel (its button is the fix)
     executable: str = ""
 
     @property
@@ -137,26 +138,33 @@ NO_ENGINE_FIX = ("press Install in the panel (SciPy into Blender's Python, about
 def engine_status(choice: str, executable: str = "") -> EngineStatus:
     """The engine ``choice`` (``"AUTO"``, ``"LIBRARY"`` or ``"EXECUTABLE"``) gives with
     the ``executable`` setting ("" to look for one), and why not when none."""
-    library = choice != "EXECUTABLE" and library_available()
-    if library:
-        return EngineStatus("LIBRARY", f"the deftransfer library (SciPy {_version('scipy')} "
-                                       "in Blender's Python)")
+    if choice != "EXECUTABLE" and library_available():
+        scipy = _version("scipy")
+        return EngineStatus("LIBRARY", f"the deftransfer library (SciPy {scipy} in Blender's "
+                                       "Python)", f"Engine: the library (SciPy {scipy})")
     if choice == "LIBRARY":
         return EngineStatus("", "the library engine needs SciPy in Blender's Python, which "
                                 "has none; press Install in the panel or the add-on's "
-                                "preferences")
+                                "preferences",
+                            "No engine: the library needs SciPy in Blender's Python")
     found = find_executable(executable)
     if found is not None:
-        return EngineStatus("EXECUTABLE", f"the deftransfer executable {found}", found)
+        return EngineStatus("EXECUTABLE", f"the deftransfer executable {found}",
+                            f"Engine: the executable {found}", found)
     if executable:
         return EngineStatus("", f"no deftransfer executable at {executable} (the add-on's "
-                                "preferences); fix the path, or clear it to look for one")
+                                "preferences); fix the path, or clear it to look for one",
+                            f"No engine: no deftransfer executable at {executable}")
     if choice == "EXECUTABLE":
         return EngineStatus("", "no deftransfer executable was found (PATH, venvs, pipx, "
                                 "uv); pip install deftransfer, or set its path in the "
-                                "add-on's preferences")
+                                "add-on's preferences",
+                            "No engine: no deftransfer executable was found; set it in the "
+                            "add-on's preferences")
     return EngineStatus("", "no engine: Blender's Python has no SciPy and no deftransfer "
-                            f"executable was found; {NO_ENGINE_FIX}")
+                            f"executable was found; {NO_ENGINE_FIX}",
+                        "No engine: Blender's Python has no SciPy, and no deftransfer "
+                        "executable was found")
 
 
 _cached: dict[tuple[str, str], tuple[float, EngineStatus]] = {}

@@ -62,6 +62,7 @@ class Progress:
     line: str = ""
     steps: int = 0
     result: str = ""
+    failed: bool = False
 
     def saw(self, line: str) -> None:
         line = line.strip()
@@ -116,12 +117,29 @@ def requirements_here(platform: str = sys.platform) -> list[str]:
     return out
 
 
+def blender_python() -> str:
+    """The executable of the Python running here. Not simply ``sys.executable``: in a
+    Blender built on the system's Python (Linux distributions' packages) that is
+    whatever ``python3.11`` comes first on PATH, maybe another Python; the one in
+    ``sys.prefix`` is this one (Blender's bundled Python, a venv's, the system's)."""
+    version = f"{sys.version_info[0]}.{sys.version_info[1]}"
+    prefix = Path(sys.prefix)
+    candidates = ([prefix / "python.exe", prefix / "bin" / "python.exe"] if os.name == "nt"
+                  else [prefix / "bin" / f"python{version}", prefix / "bin" / "python3"])
+    for path in candidates:
+        if path.is_file():
+            return str(path)
+    return sys.executable
+
+
 def pip_args(python: str, target: Path, numpy_version: str) -> list[str]:
     """The pip command that installs :data:`REQUIREMENTS` into ``target``, pinned to
     ``numpy_version`` (Blender's)."""
     # --no-compile: Python compiles what is imported, when it is (the install takes half
     # the time: 22 s instead of 43 s here, SciPy's 1,600 modules not compiled up front).
-    return [python, "-I", "-m", "pip", "install", "--target", str(target), "--no-input",
+    # -I: nothing of the environment (PYTHONPATH, the user's site); -u: pip's lines as it
+    # prints them (the panel shows them), not when its buffer fills.
+    return [python, "-I", "-u", "-m", "pip", "install", "--target", str(target), "--no-input",
             "--disable-pip-version-check", "--no-warn-script-location", "--no-compile",
             "--progress-bar", "off", "--timeout", str(PIP_TIMEOUT), "--retries",
             str(PIP_RETRIES), *requirements_here(), f"numpy=={numpy_version}"]
@@ -211,11 +229,12 @@ def _aside(folder: Path) -> Path:
     return folder.with_name(f".{SITE_NAME}-old-{os.getpid()}-{time.monotonic_ns()}")
 
 
-def install(folder: Path, *, python: str = sys.executable, numpy_version: str | None = None,
+def install(folder: Path, *, python: str | None = None, numpy_version: str | None = None,
             on_line: Callable[[str], None] = lambda line: None) -> str:
     """Install :data:`REQUIREMENTS` into ``folder`` (replacing what is there) by the pip of
-    ``python``, pinned to ``numpy_version`` (default: this Python's NumPy); returns the
-    one line that says what was installed and how long it took.
+    ``python`` (default: :func:`blender_python`), pinned to ``numpy_version`` (default:
+    this Python's NumPy); returns the one line that says what was installed and how long
+    it took.
 
     Raises
     ------
@@ -227,6 +246,7 @@ def install(folder: Path, *, python: str = sys.executable, numpy_version: str | 
         import numpy
 
         numpy_version = numpy.__version__
+    python = python or blender_python()
     python_version = ".".join(map(str, sys.version_info[:2]))
     start = time.perf_counter()
     try:

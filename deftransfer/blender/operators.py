@@ -496,7 +496,7 @@ class DEFTRANSFER_OT_install_solver(bpy.types.Operator):
             return {"CANCELLED"}
         folder = site_folder()
         progress.running, progress.line, progress.steps = True, "starting pip", 0
-        progress.result = ""
+        progress.result, progress.failed = "", False
         outcome: dict = {}
 
         def work() -> None:
@@ -538,7 +538,7 @@ class DEFTRANSFER_OT_install_solver(bpy.types.Operator):
         if context.window is not None:
             _redraw(context)
         if "error" in self._outcome:
-            progress.result = self._outcome["error"]
+            progress.result, progress.failed = self._outcome["error"], True
             self.report({"ERROR"}, progress.result)
             return {"CANCELLED"}
         install.use_site(self._folder)
@@ -558,7 +558,7 @@ class DEFTRANSFER_OT_uninstall_solver(_Reported, bpy.types.Operator):
             line = install.uninstall(site_folder())
         except install.InstallError as err:
             raise DeftransferError(str(err)) from err
-        install.progress.result = line
+        install.progress.result, install.progress.failed = line, False
         engine.forget_status()
         self.report({"INFO"}, line)
         return {"FINISHED"}

@@ -128,7 +128,7 @@ class DeftransferPreferences(bpy.types.AddonPreferences):
 
         self.layout.prop(self, "engine")
         self.layout.prop(self, "executable")
-        ui.draw_engine(self.layout, context)
+        ui.draw_engine(self.layout, context, full=True)
 
 
 def preferences(context):

@@ -15,9 +15,13 @@ def _wrapped(layout, context, text: str, icon: str = "NONE") -> None:
     """``text`` as labels of the width of the region (Blender's labels do not wrap)."""
     region = context.region
     scale = context.preferences.system.ui_scale if context.preferences else 1.0
-    width = max(24, int((region.width if region else 600) / (7.0 * scale)))
-    for k, line in enumerate(textwrap.wrap(text, width) or [""]):
-        layout.label(text=line, icon=icon if k == 0 else "BLANK1")
+    # About 7.6 pixels a character at scale 1 (Blender's interface font), less the icon's.
+    width = max(20, int(((region.width if region else 600) - 50 * scale) / (7.6 * scale)))
+    lines = textwrap.wrap(text, width, break_on_hyphens=False) or [""]
+    column = layout.column(align=True)
+    column.scale_y = 0.8  # the lines of one text, closer than separate labels
+    for k, line in enumerate(lines):
+        column.label(text=line, icon=icon if k == 0 else "BLANK1")
 
 
 def status(context) -> engine.EngineStatus:
@@ -27,13 +31,14 @@ def status(context) -> engine.EngineStatus:
                                 prefs.executable if prefs else "")
 
 
-def draw_engine(layout, context) -> None:
+def draw_engine(layout, context, *, full: bool = False) -> None:
     """Which engine computes, or what is missing and the button that fixes it; an
-    install's progress and its result (the panel and the add-on's preferences)."""
+    install's progress and its result: ``full`` (the add-on's preferences) the whole
+    line, else (the narrow panel) what failed, the engine's line saying what worked."""
     now = status(context)
     box = layout.box()
     box.alert = not now.ready
-    _wrapped(box, context, f"Engine: {now.text}" if now.ready else now.text,
+    _wrapped(box, context, now.text if full else now.brief,
              "CHECKMARK" if now.ready else "ERROR")
     progress = install.progress
     if progress.running:
@@ -43,11 +48,15 @@ def draw_engine(layout, context) -> None:
     if now.engine != "LIBRARY" or folder_there:
         row = box.row(align=True)
         row.operator("deftransfer.install_solver", icon="IMPORT",
-                     text="Reinstall SciPy" if folder_there else "Install SciPy")
+                     text="Reinstall" if folder_there else "Install SciPy")
         if folder_there:
             row.operator("deftransfer.uninstall_solver", icon="TRASH")
-    if progress.result:
-        _wrapped(box, context, progress.result, "INFO")
+    if progress.result and (full or progress.failed):  # what worked: the engine's line
+        text = progress.result
+        if not full and progress.failed:
+            text = (text.split("; run by hand")[0] + " (the command to run by hand: in the "
+                    "add-on's preferences)")
+        _wrapped(box, context, text, "ERROR" if progress.failed else "INFO")
 
 
 class DEFTRANSFER_UL_markers(bpy.types.UIList):
