@@ -6,7 +6,9 @@ Run inside Blender with a window (the bpy module has none); headless, under Xvfb
     xvfb-run -s "-screen 0 1600x1000x24" blender --factory-startup --enable-event-simulate \\
         --python scripts/blender_screenshot.py -- docs/blender.png
 
-with this checkout on PYTHONPATH. Debian's Blender 3.4 made the committed picture.
+with this checkout on PYTHONPATH. Debian's Blender 3.4 made the committed picture, as a
+new user first sees the panel: no engine yet, and the Install SciPy button (a PATH with
+no deftransfer on it, a HOME without one, a fresh BLENDER_USER_RESOURCES folder).
 """
 
 import sys

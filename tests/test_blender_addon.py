@@ -282,9 +282,10 @@ def test_the_zip_is_an_add_on_blender_can_read(tmp_path):
     with zipfile.ZipFile(path) as archive:
         names = archive.namelist()
         init = archive.read(f"{ADDON_NAME}/__init__.py")
-    assert {f"{ADDON_NAME}/{m}.py" for m in ("__init__", "operators", "props", "ui")} <= set(
-        names)
-    assert f"{ADDON_NAME}/vendor/deftransfer/io/markers.py" in names
+    assert {f"{ADDON_NAME}/{m}.py" for m in ("__init__", "operators", "props", "ui",
+                                              "install")} <= set(names)
+    assert {f"{ADDON_NAME}/vendor/deftransfer/io/{m}.py" for m in ("markers", "yaml_subset")
+            } <= set(names)
     assert not [n for n in names if "/vendor/deftransfer/blender/" in n or "__pycache__" in n]
     # Blender reads bl_info from the syntax tree, without importing the module.
     (info,) = [node.value for node in ast.parse(init).body if isinstance(node, ast.Assign)
@@ -430,6 +431,13 @@ def test_an_install_that_does_not_import_is_not_moved_in(tmp_path):
                        r"failed to import\); run by hand: "):
         install.install(folder, python=python, numpy_version="1.26.4")
     assert_nothing_left(folder.parent)
+
+
+def test_the_install_runs_this_python_not_the_first_on_path():
+    python = install.blender_python()
+    done = subprocess.run([python, "-I", "-c", "import sys; print(sys.prefix)"],
+                          capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == sys.prefix
 
 
 @pytest.mark.parametrize("where", [

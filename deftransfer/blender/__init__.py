@@ -49,13 +49,11 @@ _library_on_path()
 
 
 def register() -> None:
-    import bpy
-
     from . import install
 
     # What the Install button put into Blender's Python (SciPy ...), before anything
     # asks whether the library engine runs.
-    install.use_site(install.site_folder(bpy.utils.user_resource("SCRIPTS")))
+    install.use_site(install.blender_site_folder())
     from . import operators, props, ui
 
     props.register()

@@ -1,6 +1,7 @@
 """What the library engine needs, installed into Blender's own Python in one step (the
-add-on's Install button), and removed again; no bpy and nothing of deftransfer here
-(the standard library only), so it runs before the add-on can import anything else.
+add-on's Install button), and removed again; nothing of deftransfer here (the standard
+library only, and bpy in :func:`blender_site_folder`), so it runs before the add-on can
+import anything else, and outside Blender.
 
 Blender's Python has NumPy but not SciPy (nor the rest of deftransfer's requirements,
 :data:`REQUIREMENTS`). :func:`install` runs Blender's pip into a staging folder beside
@@ -77,6 +78,14 @@ progress = Progress()
 def site_folder(user_scripts: str | os.PathLike) -> Path:
     """The add-on's site folder in Blender's user scripts folder ``user_scripts``."""
     return Path(user_scripts) / SITE_NAME
+
+
+def blender_site_folder() -> Path:
+    """The add-on's site folder of the Blender running here (the one function here that
+    needs bpy, and imports it)."""
+    import bpy
+
+    return site_folder(bpy.utils.user_resource("SCRIPTS"))
 
 
 def use_site(folder: Path) -> bool:

@@ -467,11 +467,6 @@ def _play(obj, path: Path, start: int) -> None:
         obj.modifiers.move(index, 0)
 
 
-def site_folder() -> Path:
-    """Where the Install button puts SciPy and the rest (:mod:`.install`)."""
-    return install.site_folder(bpy.utils.user_resource("SCRIPTS"))
-
-
 def _redraw(context) -> None:
     for window in context.window_manager.windows:
         for area in window.screen.areas:
@@ -494,7 +489,7 @@ class DEFTRANSFER_OT_install_solver(bpy.types.Operator):
         if progress.running:
             self.report({"INFO"}, f"an install is running already: {progress.line}")
             return {"CANCELLED"}
-        folder = site_folder()
+        folder = install.blender_site_folder()
         progress.running, progress.line, progress.steps = True, "starting pip", 0
         progress.result, progress.failed = "", False
         outcome: dict = {}
@@ -555,7 +550,7 @@ class DEFTRANSFER_OT_uninstall_solver(_Reported, bpy.types.Operator):
 
     def run(self, context):
         try:
-            line = install.uninstall(site_folder())
+            line = install.uninstall(install.blender_site_folder())
         except install.InstallError as err:
             raise DeftransferError(str(err)) from err
         install.progress.result, install.progress.failed = line, False

@@ -14,6 +14,8 @@ from bpy.props import (
     StringProperty,
 )
 
+from . import engine_box
+
 
 def is_mesh(self, obj) -> bool:
     return obj.type == "MESH"
@@ -124,11 +126,9 @@ class DeftransferPreferences(bpy.types.AddonPreferences):
                     "active venv, pipx's or uv's folders or a venv in the home folder)")
 
     def draw(self, context) -> None:
-        from . import ui
-
         self.layout.prop(self, "engine")
         self.layout.prop(self, "executable")
-        ui.draw_engine(self.layout, context, full=True)
+        engine_box.draw_engine(self.layout, context, self, full=True)
 
 
 def preferences(context):

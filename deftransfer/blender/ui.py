@@ -4,59 +4,14 @@ mode: there is no viewport)."""
 
 from __future__ import annotations
 
-import textwrap
-
 import bpy
 
-from . import engine, install, props
-
-
-def _wrapped(layout, context, text: str, icon: str = "NONE") -> None:
-    """``text`` as labels of the width of the region (Blender's labels do not wrap)."""
-    region = context.region
-    scale = context.preferences.system.ui_scale if context.preferences else 1.0
-    # About 7.6 pixels a character at scale 1 (Blender's interface font), less the icon's.
-    width = max(20, int(((region.width if region else 600) - 50 * scale) / (7.6 * scale)))
-    lines = textwrap.wrap(text, width, break_on_hyphens=False) or [""]
-    column = layout.column(align=True)
-    column.scale_y = 0.8  # the lines of one text, closer than separate labels
-    for k, line in enumerate(lines):
-        column.label(text=line, icon=icon if k == 0 else "BLANK1")
+from . import engine, engine_box, props
 
 
 def status(context) -> engine.EngineStatus:
     """Which engine the preferences give now (kept a moment: the panel redraws often)."""
-    prefs = props.preferences(context)
-    return engine.cached_status(prefs.engine if prefs else "AUTO",
-                                prefs.executable if prefs else "")
-
-
-def draw_engine(layout, context, *, full: bool = False) -> None:
-    """Which engine computes, or what is missing and the button that fixes it; an
-    install's progress and its result: ``full`` (the add-on's preferences) the whole
-    line, else (the narrow panel) what failed, the engine's line saying what worked."""
-    now = status(context)
-    box = layout.box()
-    box.alert = not now.ready
-    _wrapped(box, context, now.text if full else now.brief,
-             "CHECKMARK" if now.ready else "ERROR")
-    progress = install.progress
-    if progress.running:
-        _wrapped(box, context, f"Installing: {progress.line}", "TIME")
-        return
-    folder_there = install.site_folder(bpy.utils.user_resource("SCRIPTS")).is_dir()
-    if now.engine != "LIBRARY" or folder_there:
-        row = box.row(align=True)
-        row.operator("deftransfer.install_solver", icon="IMPORT",
-                     text="Reinstall" if folder_there else "Install SciPy")
-        if folder_there:
-            row.operator("deftransfer.uninstall_solver", icon="TRASH")
-    if progress.result and (full or progress.failed):  # what worked: the engine's line
-        text = progress.result
-        if not full and progress.failed:
-            text = (text.split("; run by hand")[0] + " (the command to run by hand: in the "
-                    "add-on's preferences)")
-        _wrapped(box, context, text, "ERROR" if progress.failed else "INFO")
+    return engine_box.status(props.preferences(context))
 
 
 class DEFTRANSFER_UL_markers(bpy.types.UIList):
@@ -104,7 +59,8 @@ class DEFTRANSFER_PT_panel(bpy.types.Panel):
         row.operator("deftransfer.save_markers", text="Save", icon="FILE_TICK")
         layout.prop(settings, "show_markers")
         layout.separator()
-        draw_engine(layout, context)  # before Transfer: what computes, or what is missing
+        # Before Transfer: what computes, or what is missing and the button that fixes it.
+        engine_box.draw_engine(layout, context, props.preferences(context))
         transfers = layout.column()
         transfers.enabled = status(context).ready
         transfers.operator("deftransfer.transfer_shape_keys", icon="SHAPEKEY_DATA")

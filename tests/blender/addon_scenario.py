@@ -269,7 +269,7 @@ def stock(data, folder, out):
     out["install_seconds"] = time.perf_counter() - start
     out["install_line"] = addon.install.progress.result
     out["status_after"] = addon.ui.status(context).text
-    out["site"] = [p.name for p in addon.operators.site_folder().iterdir()]
+    out["site"] = [p.name for p in addon.install.blender_site_folder().iterdir()]
     start = time.perf_counter()
     finished(bpy.ops.deftransfer.transfer_shape_keys())
     out["shape_keys_seconds"] = time.perf_counter() - start
@@ -278,7 +278,7 @@ def stock(data, folder, out):
     out["scipy"] = sys.modules["scipy"].__file__
     finished(bpy.ops.deftransfer.uninstall_solver())
     out["uninstall_line"] = addon.install.progress.result
-    out["site_after"] = addon.operators.site_folder().exists()
+    out["site_after"] = addon.install.blender_site_folder().exists()
 
 
 def main():
