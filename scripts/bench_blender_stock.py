@@ -28,9 +28,9 @@ DEMO = ROOT / "deftransfer" / "demo"
 def inside(args: argparse.Namespace) -> None:
     """In the stock Blender: every step, timed, into ``args.out`` (JSON) and the
     target's results into ``args.out``.npz."""
-    import addon_utils
-    import bpy
+    import bpy  # noqa: I001 - first: importing it puts addon_utils on the path
     import numpy as np
+    import addon_utils
 
     times = {}
     start = time.perf_counter()
