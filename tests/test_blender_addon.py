@@ -14,6 +14,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 import zipfile
 from pathlib import Path
 
@@ -416,7 +417,15 @@ def test_an_install_moves_in_whole_without_numpy_then_uninstalls(tmp_path, monke
         "PyYAML-6.0.9.dist-info", "scipy", "scipy-1.99.0.dist-info", "yaml"]
     assert (folder / "scipy" / "sparse" / "linalg" / "__init__.py").is_file()
     assert_nothing_left(folder.parent, install.SITE_NAME)
+    # An install cut short a day ago and an uninstall Windows held are cleared; an
+    # install under way (another Blender's) is not.
+    cut_short, under_way = (folder.with_name(f".{install.SITE_NAME}-{k}") for k in "ab")
+    held = folder.with_name(f".{install.SITE_NAME}-old-1-2")
+    for leftover in (cut_short, under_way, held):
+        leftover.mkdir()
+    os.utime(cut_short, (time.time() - 2 * 86400,) * 2)
     assert install.use_site(folder) and sys.path[-1] == str(folder)
+    assert_nothing_left(folder.parent, install.SITE_NAME, under_way.name)
     assert install.uninstall(folder) == f"removed {folder}" + (
         "; SciPy stays loaded until Blender restarts" if "scipy" in sys.modules else "")
     assert str(folder) not in sys.path and not folder.exists()

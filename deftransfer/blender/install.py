@@ -88,11 +88,23 @@ def blender_site_folder() -> Path:
     return site_folder(bpy.utils.user_resource("SCRIPTS"))
 
 
+#: A staging folder older than this (seconds) is an install that Blender's end cut short.
+STALE_STAGING = 24 * 3600
+
+
 def use_site(folder: Path) -> bool:
     """Put ``folder`` on ``sys.path`` (after Blender's own packages) if it is there;
-    removes what an earlier uninstall could not (files Windows held). True if added."""
-    for leftover in folder.parent.glob(f".{SITE_NAME}-old-*"):
-        shutil.rmtree(leftover, ignore_errors=True)
+    removes what an earlier uninstall could not (files Windows held) and the staging
+    folders of installs cut short (Blender quit while pip ran). True if added."""
+    now = time.time()
+    for leftover in folder.parent.glob(f".{SITE_NAME}-*"):
+        old = leftover.name.startswith(f".{SITE_NAME}-old-")
+        try:
+            stale = now - leftover.stat().st_mtime > STALE_STAGING
+        except OSError:
+            continue
+        if old or stale:
+            shutil.rmtree(leftover, ignore_errors=True)
     if not folder.is_dir():
         return False
     if str(folder) not in sys.path:
