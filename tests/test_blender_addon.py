@@ -406,6 +406,7 @@ def test_an_install_moves_in_whole_without_numpy_then_uninstalls(tmp_path, monke
     folder.mkdir(parents=True)
     (folder / "older.txt").write_text("the install before")
     monkeypatch.setattr(sys, "path", list(sys.path))
+    monkeypatch.delitem(sys.modules, "scipy", raising=False)  # a first install
     lines: list[str] = []
     said = install.install(folder, python=fake_python(tmp_path), numpy_version="1.26.4",
                            on_line=lines.append)
@@ -426,9 +427,14 @@ def test_an_install_moves_in_whole_without_numpy_then_uninstalls(tmp_path, monke
     os.utime(cut_short, (time.time() - 2 * 86400,) * 2)
     assert install.use_site(folder) and sys.path[-1] == str(folder)
     assert_nothing_left(folder.parent, install.SITE_NAME, under_way.name)
-    assert install.uninstall(folder) == f"removed {folder}" + (
-        "; SciPy stays loaded until Blender restarts" if "scipy" in sys.modules else "")
+    assert install.uninstall(folder) == f"removed {folder}"  # SciPy was not loaded
     assert str(folder) not in sys.path and not folder.exists()
+    # A reinstall with SciPy loaded says to restart, as Uninstall does.
+    monkeypatch.setitem(sys.modules, "scipy", sys)
+    said = install.install(folder, python=fake_python(tmp_path), numpy_version="1.26.4")
+    assert said.endswith(" s; restart Blender to use them (the SciPy it loaded already stays "
+                         "until then)")
+    assert install.uninstall(folder).endswith("; SciPy stays loaded until Blender restarts")
     assert install.uninstall(folder) == f"nothing to uninstall: {folder} is not there"
 
 

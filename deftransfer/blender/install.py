@@ -67,7 +67,8 @@ class Progress:
 
     def saw(self, line: str) -> None:
         line = line.strip()
-        if line.startswith(("Collecting", "Downloading", "Using cached", "Installing")):
+        if line.startswith(("Collecting", "Downloading", "Using cached", "Processing",
+                            "Installing")):
             self.line, self.steps = line[:90], self.steps + 1
 
 
@@ -299,8 +300,10 @@ def install(folder: Path, *, python: str | None = None, numpy_version: str | Non
     named = [re.split(r"[<>=;! ]", r, maxsplit=1)[0] for r in REQUIREMENTS]
     listed = ", ".join(f"{name} {versions[name]}" for name in named if name in versions)
     more = len(versions) - sum(name in versions for name in named)
+    restart = ("; restart Blender to use them (the SciPy it loaded already stays until then)"
+               if "scipy" in sys.modules else "")
     return (f"{listed}{f' and {more} packages they need' if more else ''} installed into "
-            f"{folder} in {seconds:.0f} s")
+            f"{folder} in {seconds:.0f} s{restart}")
 
 
 def _move_in(staging: Path, folder: Path, python: str, numpy_version: str) -> None:
