@@ -458,10 +458,12 @@ def test_the_install_runs_this_python_not_the_first_on_path():
 @pytest.mark.parametrize("where", [
     ".local/bin", ".local/share/pipx/venvs/deftransfer/bin", ".local/pipx/venvs/deftransfer/bin",
     ".local/share/uv/tools/deftransfer/bin", ".venv/bin", ".virtualenvs/deftransfer/bin",
-    "$VIRTUAL_ENV/bin", "$PIPX_HOME/venvs/deftransfer/bin"])
+    "$VIRTUAL_ENV/bin", "$PIPX_HOME/venvs/deftransfer/bin", "$WORKON_HOME/deftransfer/bin"])
 def test_the_executable_is_found_where_pipx_uv_and_venvs_put_it(tmp_path, where):
     home = tmp_path / "home"
     environ = {"PATH": str(tmp_path / "empty")}
+    if os.name == "nt" and where != ".local/bin":  # a venv's bin folder there
+        where = where[:-len("bin")] + "Scripts"
     if where.startswith("$"):
         variable, _, where = where[1:].partition("/")
         environ[variable] = str(tmp_path / variable)

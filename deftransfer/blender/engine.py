@@ -73,8 +73,8 @@ def executable_candidates(home: Path | None = None,
                           environ: dict[str, str] | None = None) -> list[Path]:
     """Where a ``deftransfer`` executable may be, besides PATH (which Blender started
     from a desktop menu often lacks): an active venv or conda environment, pipx's and
-    uv's tool folders (their bin folders and the tool's own venv), and the usual venvs
-    in the home folder, in that order."""
+    uv's tool folders (their bin folders and the tool's own venv), virtualenvwrapper's
+    ``$WORKON_HOME/deftransfer``, and the usual venvs in the home folder, in that order."""
     home = Path.home() if home is None else home
     env = os.environ if environ is None else environ
     windows = os.name == "nt"
@@ -83,8 +83,8 @@ def executable_candidates(home: Path | None = None,
     bins += [Path(env[k]) for k in ("PIPX_BIN_DIR", "UV_TOOL_BIN_DIR", "XDG_BIN_HOME")
              if env.get(k)]
     bins.append(home / ".local" / "bin")  # pipx's and uv's default
-    tool_homes = [Path(env[k]) / sub for k, sub in (("PIPX_HOME", "venvs"),
-                                                    ("UV_TOOL_DIR", "")) if env.get(k)]
+    tool_homes = [Path(env[k]) / sub for k, sub in (("PIPX_HOME", "venvs"), ("UV_TOOL_DIR", ""),
+                                                    ("WORKON_HOME", "")) if env.get(k)]
     tool_homes += [home / ".local" / "share" / "pipx" / "venvs", home / ".local" / "pipx" /
                    "venvs", home / "Library" / "Application Support" / "pipx" / "venvs",
                    home / "pipx" / "venvs", home / ".local" / "share" / "uv" / "tools"]
