@@ -393,6 +393,10 @@ os.execv(sys.executable, [sys.executable, "-S", *args])
 '''
 
 
+posix_only = pytest.mark.skipif(os.name == "nt", reason="the stand-in Python is a script run "
+                                "by its #! line (POSIX only)")
+
+
 def fake_python(folder: Path, scipy_body: str = "") -> str:
     path = folder / "python"
     path.write_text(FAKE_PIP.format(python=sys.executable, what="a fake SciPy",
@@ -401,6 +405,7 @@ def fake_python(folder: Path, scipy_body: str = "") -> str:
     return str(path)
 
 
+@posix_only
 def test_an_install_moves_in_whole_without_numpy_then_uninstalls(tmp_path, monkeypatch):
     folder = tmp_path / "scripts" / install.SITE_NAME
     folder.mkdir(parents=True)
@@ -438,6 +443,7 @@ def test_an_install_moves_in_whole_without_numpy_then_uninstalls(tmp_path, monke
     assert install.uninstall(folder) == f"nothing to uninstall: {folder} is not there"
 
 
+@posix_only
 def test_an_install_that_does_not_import_is_not_moved_in(tmp_path):
     folder = tmp_path / "scripts" / install.SITE_NAME
     python = fake_python(tmp_path, "raise ImportError('numpy.core.multiarray failed to import')")
@@ -473,7 +479,8 @@ def test_the_executable_is_found_where_pipx_uv_and_venvs_put_it(tmp_path, where)
     folder.mkdir(parents=True)
     exe = folder / ("deftransfer.exe" if os.name == "nt" else "deftransfer")
     exe.write_text("#!/bin/sh\n")
-    assert engine.find_executable(home=home, environ=environ) is None  # not executable
+    if os.name != "nt":  # Windows has no executable bit
+        assert engine.find_executable(home=home, environ=environ) is None
     exe.chmod(0o755)
     assert engine.find_executable(home=home, environ=environ) == str(exe)
     assert engine.find_executable(home=tmp_path / "elsewhere",
