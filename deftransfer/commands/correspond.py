@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from .. import diagnostics
 from ..correspondence import Correspondence, correspond
-from ..errors import MarkerError
+from ..errors import DeftransferWarning, MarkerError
 from ..geometry import surface_size
 from ..io import (
     CORRESPONDENCE_NAME,
@@ -83,11 +84,14 @@ def run_correspond(  # 10 parameters: the three inputs, where, how, and two call
                                                where=where)
         report.notes += warn_findings(findings, strict, where)
     corr = _corresponded(source, target, M, settings, progress, report)
+    piece_notes = corr.pieces.warnings if corr.pieces is not None else ()
+    for message in piece_notes:
+        warnings.warn(f"parts: {message}", DeftransferWarning, stacklevel=2)
     with timed(report, "checks"):
         fit, after, marker_fit = _fit_checks(corr, source=source, target=target, where=where,
                                              target_distance=html)
         report.notes += warn_findings(after, strict, where)
-    report.counts.update(warnings=sum(not f.note for f in findings + after),
+    report.counts.update(warnings=sum(not f.note for f in findings + after) + len(piece_notes),
                          **_correspondence_counts(corr))
     report.notes += _rotation_notes(corr.stats["rotation"], corr.similarity, where)
     report.notes += slow_factorisation_notes(corr.timings["slowest_factorisation"],
@@ -95,7 +99,8 @@ def run_correspond(  # 10 parameters: the three inputs, where, how, and two call
     stored = stored_correspondence(
         out_dir / CORRESPONDENCE_NAME, source=source, target=target, pairs=corr.pairs,
         markers=corr.markers, V_source_deformed=corr.V_source_deformed,
-        settings=corr.settings.to_dict(), stats=corr.stats, similarity=corr.similarity)
+        settings=corr.settings.to_dict(), stats=corr.stats, similarity=corr.similarity,
+        pieces=corr.pieces)
     data = correspondence_bytes(stored)
     with staging(shared, inputs, report) as stage:
         stage.add(out_dir / CORRESPONDENCE_NAME, data, replaces=correspondence_for(target.path))
@@ -115,6 +120,7 @@ def _corresponded(source: Mesh, target: Mesh, M: np.ndarray, settings: Settings,
             V_source=source.V, F_source=source.F, V_target=target.V, F_target=target.F,
             markers=M, settings=settings, progress=lambda done, total, msg: bar.update(),
             names=(str(source.path or "source"), str(target.path or "target")),
+            parts_source=source.parts, parts_target=target.parts,
         )
     report.timings.update(corr.timings)
     return corr
@@ -167,6 +173,9 @@ def _correspondence_counts(corr: Correspondence) -> dict[str, float | str]:
         "target_triangles": corr.stats["target_triangles"],
         "markers": len(corr.markers),
         "similarity": corr.stats["rotation"]["summary"],
+        "part_map": ("" if corr.pieces is None or len(corr.pieces.pairs) == 1
+                     and len(corr.pieces.source_names) == 1
+                     else corr.pieces.summary() + "\n" + "\n".join(corr.pieces.by_name())),
     }
 
 
