@@ -28,6 +28,7 @@ from ..progress import Progress
 from ..settings import Settings
 from ..similarity import SNAP_NOTE_DEGREES, Similarity, rotation_text
 from ..validate import checked_markers
+from .references import parts_read
 from .report import Report, finish_interrupted, slow_factorisation_notes, timed, warn_findings
 
 
@@ -75,6 +76,7 @@ def run_correspond(  # 10 parameters: the three inputs, where, how, and two call
         source = source_path if isinstance(source_path, Mesh) else read_mesh(source_path)
         target = target_path if isinstance(target_path, Mesh) else read_mesh(target_path)
         M, where = _input_markers(markers, markers_name, source=source, target=target)
+    report.notes += parts_read(source=source, target=target)
     inputs = [("source mesh", source.path), ("target mesh", target.path),
               ("marker file", None if isinstance(markers, np.ndarray) else markers)]
     settings = settings or Settings()

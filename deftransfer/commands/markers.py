@@ -17,8 +17,8 @@ from .report import Report, finish_interrupted, warn_findings
 
 
 def run_markers(
-    source_path: str | os.PathLike,
-    target_path: str | os.PathLike,
+    source_path: str | os.PathLike | Mesh,
+    target_path: str | os.PathLike | Mesh,
     markers: str | os.PathLike | None = None,
     *,
     out_dir: str | os.PathLike,
@@ -36,7 +36,8 @@ def run_markers(
     report = Report(out_dir=out_dir)
     report.notes += finish_interrupted(out_dir)
     t0 = time.perf_counter()
-    source, target = read_mesh(source_path), read_mesh(target_path)
+    source, target = (p if isinstance(p, Mesh) else read_mesh(p)
+                      for p in (source_path, target_path))
     M = None
     if markers is not None:
         M = checked_markers(read_markers(markers), n_source=len(source.V),
@@ -67,8 +68,8 @@ def run_markers(
         frame=_picker_frame(source, target, M),
     )
     with Staging() as stage:
-        stage.add(out_dir / "plotly.min.js", None, writer=web.write_plotly_js,
-                  replaces=web.is_plotly_js)
+        stage.add(out_dir / "plotly.min.js", web.plotly_js_bytes(),
+                  replaces=web.is_plotly_js, keep_same=True)
         stage.add(out_dir / "markers.html", html.encode())
         report.files = stage.commit()
     report.timings["html"] = time.perf_counter() - t0

@@ -10,13 +10,14 @@ kind whose message names the file and the entry.
 ``commit``                 all-or-nothing :class:`Staging` of a command's results into
                            its output folder, and what they may replace
 ``files``                  reading bytes and YAML with errors that name the file
-``obj``                    OBJ meshes (reader, layout-keeping writer)
+``obj``                    OBJ meshes (reader, layout-keeping writer, parts, wild syntax)
 ``markers``                marker files and lists
 ``config``                 job configs and YAML settings files
 ``correspondence_file``    the ``correspondence.npz`` format
 ``npz``                    deterministic ``.npz`` archives; the ``npz`` poses format
-``glb``                    binary glTF: meshes (node transforms applied, welded), morph
-                           targets, weights animation, materials
+``gltf``                   glTF 2.0 (.glb, .gltf): scenes as meshes of parts (node
+                           transforms, skins, extensions), morph targets, weights
+                           animation, materials
 ``pointcache``             the ``pc2`` and ``mdd`` point caches
 ``frames``                 poses read lazily (a chunk of frames at a time)
 ``sinks``                  the streaming writers' interface (a chunk of poses at a time)
@@ -31,7 +32,16 @@ nothing and runs nothing.
 
 from __future__ import annotations
 
-from ..mesh import DEFAULT_FPS, Mesh, ObjLayout, PoseHeader, PoseSet, mesh_from_arrays
+from ..mesh import (
+    DEFAULT_FPS,
+    Mesh,
+    Parts,
+    Polygons,
+    PoseHeader,
+    PoseSet,
+    Surface,
+    mesh_from_arrays,
+)
 from .addon import ADDON_NAME, ZIP_NAME, addon_zip_bytes, is_addon_zip
 from .atomic import write_bytes_atomic, write_text_atomic
 from .commit import Staging
@@ -49,7 +59,7 @@ from .correspondence_file import (
     stored_correspondence,
 )
 from .frames import Frames
-from .glb import glb_bytes, glb_poses, read_glb, reread_glb
+from .gltf import glb_bytes, glb_poses, gltf_poses, read_glb, read_gltf, reread_glb
 from .markers import markers_yaml, parse_markers, read_markers
 from .mtl import read_mtl
 from .npz import npz_bytes, npz_pose_bytes, npz_poses
@@ -73,7 +83,9 @@ from .registry import (
     DEFAULT_FORMAT,
     FORMATS,
     Format,
+    mesh_facts,
     mesh_format,
+    mesh_objects,
     opener,
     output_format,
     output_formats,
@@ -82,6 +94,7 @@ from .registry import (
     register,
     reread_mesh,
 )
+from .rename_file import read_rename
 from .sinks import Sink
 
 #: The name this function had before ``io`` became a package.
@@ -99,12 +112,14 @@ __all__ = [
     "FORMAT_VERSION",
     "Format",
     "Mesh",
-    "ObjLayout",
+    "Parts",
+    "Polygons",
     "ObjSurface",
     "PoseHeader",
     "PoseSet",
     "Frames",
     "Sink",
+    "Surface",
     "opener",
     "SIGNIFICANT_DIGITS",
     "Staging",
@@ -116,12 +131,15 @@ __all__ = [
     "correspondence_target",
     "glb_bytes",
     "glb_poses",
+    "gltf_poses",
     "is_addon_zip",
     "load_correspondence",
     "markers_yaml",
     "mdd_bytes",
     "mdd_poses",
+    "mesh_facts",
     "mesh_format",
+    "mesh_objects",
     "mesh_from_arrays",
     "npz_bytes",
     "npz_pose_bytes",
@@ -138,7 +156,9 @@ __all__ = [
     "pose_format",
     "read_config",
     "read_glb",
+    "read_gltf",
     "read_markers",
+    "read_rename",
     "read_mesh",
     "read_mtl",
     "read_obj",
