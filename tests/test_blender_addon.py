@@ -11,8 +11,10 @@ from __future__ import annotations
 import ast
 import importlib.util
 import os
+import re
 import subprocess
 import sys
+import time
 import zipfile
 from pathlib import Path
 
@@ -20,6 +22,8 @@ import numpy as np
 import pytest
 from helpers import ROOT, bend, icosphere, run_cli, write_obj_text
 
+from deftransfer.blender import engine, install
+from deftransfer.errors import DeftransferError
 from deftransfer.geometry import bbox_diagonal
 from deftransfer.io import (
     ADDON_NAME,
@@ -85,16 +89,17 @@ def scene_data(tmp_path_factory) -> tuple[Path, dict]:
     return d, data
 
 
-def run_blender(folder: Path, data: dict, mode: str, **extra) -> dict:
+def run_blender(folder: Path, data: dict, mode: str, *, python: str | None = None,
+                env: dict | None = None, **extra) -> dict:
     folder.mkdir(exist_ok=True)
     np.savez(folder / "in.npz", folder=str(folder), mode=mode, **data, **extra)
-    env = {**os.environ, "BLENDER_USER_RESOURCES": str(folder / "blender-user")}
+    env = {**os.environ, **(env or {}), "BLENDER_USER_RESOURCES": str(folder / "blender-user")}
     env.pop("PYTHONPATH", None)
     if mode == "repo":  # the zip's add-on brings its own deftransfer
         env["PYTHONPATH"] = str(ROOT)
-    done = subprocess.run([bpy_python(), str(SCRIPT), str(folder / "in.npz"),
+    done = subprocess.run([python or bpy_python(), str(SCRIPT), str(folder / "in.npz"),
                            str(folder / "out.npz")], capture_output=True, text=True, env=env,
-                          check=False, timeout=600)
+                          check=False, timeout=900)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     return {**np.load(folder / "out.npz"), "folder": folder, "stdout": done.stdout}
 
@@ -117,10 +122,22 @@ def in_blender(scene_data, tmp_path_factory) -> dict:
     return run_blender(tmp_path_factory.mktemp("repo"), data, "repo")
 
 
-def assert_close_to_size(got: np.ndarray, want: np.ndarray, V_target: np.ndarray) -> None:
-    """Equal to 1e-5 of the target's size (Blender stores float32)."""
+def assert_close_to_size(got: np.ndarray, want: np.ndarray, V_target: np.ndarray,
+                         tolerance: float = 1e-5) -> None:
+    """Equal to ``tolerance`` of the target's size (Blender stores float32)."""
     err = np.abs(np.asarray(got, np.float64) - want).max() / bbox_diagonal(V_target)
-    assert err < 1e-5, err
+    assert err < tolerance, err
+
+
+def cli_frames(folder: Path, data: dict, frames: np.ndarray, cli_dir: Path) -> np.ndarray:
+    """``deftransfer transfer`` of the source in each of ``frames`` (Blender's evaluated
+    source), by the CLI's correspondence."""
+    faces = np.split(data["Fs"], np.cumsum(data["Fs_sizes"])[:-1])
+    paths = [write_obj_text(folder / f"f{k}.obj", V, faces)
+             for k, V in enumerate(np.asarray(frames, np.float64))]
+    cli("transfer", "--poses", *map(str, paths), "--correspondence",
+        str(cli_dir / "correspondence.npz"), "--out", str(folder / "out"), "--no-html")
+    return np.stack([read_obj(folder / "out" / f"f{k}.obj").V for k in range(len(paths))])
 
 
 @needs_bpy
@@ -149,12 +166,7 @@ def test_transfer_animation_plays_the_cli_frames(scene_data, cli_shapes, in_blen
     frames = in_blender["source_frames"].astype(np.float64)
     # The source really moves (shape key values, a twist modifier and an armature, keyed).
     assert np.abs(frames[-1] - frames[0]).max() > 0.1 and in_blender["rig_moves"] > 0.1
-    faces = np.split(data["Fs"], np.cumsum(data["Fs_sizes"])[:-1])
-    paths = [write_obj_text(tmp_path / f"f{k}.obj", V, faces) for k, V in enumerate(frames)]
-    cli("transfer", "--poses", *map(str, paths), "--correspondence",
-        str(cli_shapes[0] / "correspondence.npz"), "--out", str(tmp_path / "out"),
-        "--no-html")
-    want = np.stack([read_obj(tmp_path / "out" / f"f{k}.obj").V for k in range(len(paths))])
+    want = cli_frames(tmp_path, data, frames, cli_shapes[0])
     assert_close_to_size(in_blender["target_frames"], want, data["Vt"])
     # The PC2 is beside the .blend file and holds exactly those frames.
     pc2 = Path(str(in_blender["pc2"]))
@@ -209,6 +221,60 @@ def test_the_zip_installs_and_runs_the_executable(scene_data, cli_shapes, tmp_pa
     assert_close_to_size(got["key_co"][1:], cli_shapes[1], data["Vt"])
 
 
+def stock_python() -> str | None:
+    """A Python with nothing but the bpy module (and what pip installs with it), as a new
+    user's Blender has: ``DEFTRANSFER_STOCK_BPY_PYTHON`` (.ci/run makes one)."""
+    return os.environ.get("DEFTRANSFER_STOCK_BPY_PYTHON") or None
+
+
+@pytest.mark.skipif(stock_python() is None, reason="no Python with nothing but bpy: set "
+                    "DEFTRANSFER_STOCK_BPY_PYTHON to one (.ci/run makes it: a venv, then "
+                    "pip install bpy==5.0.1)")
+def test_a_new_user_transfers_in_a_stock_blender_after_one_install(scene_data, cli_shapes,
+                                                                   tmp_path):
+    d, data = scene_data
+    cli("blender", "--out", str(tmp_path))
+    home = tmp_path / "home"  # no deftransfer executable anywhere a new user has none
+    home.mkdir()
+    python = stock_python()
+    env = {"HOME": str(home), "USERPROFILE": str(home),
+           "PATH": os.pathsep.join([str(Path(python).parent), os.defpath]),
+           "PIP_CACHE_DIR": subprocess.run([python, "-m", "pip", "cache", "dir"],
+                                           capture_output=True, text=True,
+                                           check=False).stdout.strip() or str(home / "cache")}
+    for name in ("VIRTUAL_ENV", "CONDA_PREFIX", "PIPX_HOME", "PIPX_BIN_DIR", "XDG_BIN_HOME"):
+        env[name] = ""
+    got = run_blender(tmp_path / "stock", data, "stock", python=python, env=env,
+                      zip=str(tmp_path / ZIP_NAME))
+    error = str(got.get("install_error", ""))
+    if "could not reach the package index" in error:
+        pytest.skip(f"the package index cannot be reached: {error}")
+    assert not error, error
+    # Before: the panel says what is missing and how to fix it, and Transfer says so too.
+    missing = ("no engine: Blender's Python has no SciPy and no deftransfer executable was "
+               "found; press Install in the panel")
+    assert str(got["status_before"]).startswith(missing)
+    assert missing in str(got["refused_before"])
+    # The YAML markers loaded without PyYAML.
+    np.testing.assert_array_equal(got["loaded"], read_markers(data["markers"]))
+    # One step: the install's one line, the library engine active, Blender's own NumPy.
+    line = str(got["install_line"])
+    assert re.fullmatch(r"scipy \S+, pyyaml \S+, tqdm \S+, plotly \S+(, pymetis \S+)?( and "
+                        r"\d+ packages they need)? installed into \S+deftransfer-site-packages "
+                        r"in \d+ s", line), line
+    assert str(got["status_after"]).startswith("the deftransfer library (SciPy ")
+    site = set(got["site"].tolist())
+    assert "scipy" in site and "yaml" in site and not [n for n in site if "numpy" in n]
+    assert "deftransfer-site-packages" in str(got["scipy"])
+    # The transfers equal the CLI's.
+    assert_close_to_size(got["key_co"][1:], cli_shapes[1], data["Vt"], tolerance=1e-6)
+    want = cli_frames(tmp_path, data, got["source_frames"], cli_shapes[0])
+    assert_close_to_size(got["target_frames"], want, data["Vt"], tolerance=1e-6)
+    # Uninstall: the folder is gone, and the line says SciPy stays loaded until a restart.
+    assert not got["site_after"]
+    assert str(got["uninstall_line"]).endswith("SciPy stays loaded until Blender restarts")
+
+
 def test_the_zip_is_an_add_on_blender_can_read(tmp_path):
     data = addon_zip_bytes()
     assert data == addon_zip_bytes()  # deterministic
@@ -217,9 +283,10 @@ def test_the_zip_is_an_add_on_blender_can_read(tmp_path):
     with zipfile.ZipFile(path) as archive:
         names = archive.namelist()
         init = archive.read(f"{ADDON_NAME}/__init__.py")
-    assert {f"{ADDON_NAME}/{m}.py" for m in ("__init__", "operators", "props", "ui")} <= set(
-        names)
-    assert f"{ADDON_NAME}/vendor/deftransfer/io/markers.py" in names
+    assert {f"{ADDON_NAME}/{m}.py" for m in ("__init__", "operators", "props", "ui",
+                                              "install")} <= set(names)
+    assert {f"{ADDON_NAME}/vendor/deftransfer/io/{m}.py" for m in ("markers", "yaml_subset")
+            } <= set(names)
     assert not [n for n in names if "/vendor/deftransfer/blender/" in n or "__pycache__" in n]
     # Blender reads bl_info from the syntax tree, without importing the module.
     (info,) = [node.value for node in ast.parse(init).body if isinstance(node, ast.Assign)
@@ -237,3 +304,205 @@ def test_the_blender_command_replaces_only_its_own_zip(tmp_path, capsys):
     assert code == 2 and err.count("\n") == 1
     assert "deftransfer_blender.zip: exists and is not a result of deftransfer" in err
     assert (tmp_path / ZIP_NAME).read_bytes() == b"the user's own file"
+
+
+# The Install button and the engine's status, without Blender (install.py and engine.py
+# import no bpy). -------------------------------------------------------------------------
+
+
+def test_the_install_button_installs_deftransfers_requirements_but_numpy():
+    import tomllib
+
+    declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    assert list(install.REQUIREMENTS) == [r for r in declared if not r.startswith("numpy")]
+    names = {re.split(r"[<>=;! ]", r, maxsplit=1)[0] for r in install.REQUIREMENTS}
+    assert names == set(install.IMPORTS)
+    # Their markers decided for the platform (the command to run by hand stays plain).
+    assert install.requirements_here("linux")[-1] == "pymetis>=2025.2"
+    assert "pymetis" not in " ".join(install.requirements_here("win32"))
+
+
+@pytest.fixture
+def offline_pip(monkeypatch, tmp_path):
+    """pip with no configuration and no wheels at hand (find-links: an empty folder)."""
+    (tmp_path / "no-wheels").mkdir()
+    monkeypatch.setenv("PIP_CONFIG_FILE", os.devnull)
+    monkeypatch.setenv("PIP_FIND_LINKS", str(tmp_path / "no-wheels"))
+    monkeypatch.delenv("PIP_EXTRA_INDEX_URL", raising=False)
+    monkeypatch.delenv("PIP_CONSTRAINT", raising=False)
+
+
+def assert_nothing_left(parent: Path, *kept: str) -> None:
+    assert sorted(p.name for p in parent.iterdir()) == sorted(kept)
+
+
+@pytest.mark.parametrize(("env", "numpy_version", "said"), [
+    pytest.param({"PIP_INDEX_URL": "http://127.0.0.1:9/simple"}, None,
+                 r"pip could not reach the package index \(no network, or a proxy in the way\)",
+                 id="no-network"),
+    pytest.param({"PIP_NO_INDEX": "1"}, "0.0.1",
+                 r"no release fits Blender's NumPy 0\.0\.1 and Python 3\.\d+ \(.*requirement",
+                 id="version-conflict"),
+])
+def test_a_failed_install_says_why_and_the_command_and_keeps_what_was_there(
+        offline_pip, monkeypatch, tmp_path, env, numpy_version, said):
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    folder = tmp_path / "scripts" / install.SITE_NAME
+    folder.mkdir(parents=True)
+    (folder / "earlier.txt").write_text("an earlier install")
+    with pytest.raises(install.InstallError) as err:
+        install.install(folder, numpy_version=numpy_version)
+    message = str(err.value)
+    assert "\n" not in message
+    assert re.match(rf"installing SciPy failed: {said}.*; run by hand: \S+ -I -u -m pip install "
+                    rf"--target {re.escape(str(folder))} ", message), message
+    assert "'scipy>=1.9'" in message and "numpy==" in message  # the whole command, quoted
+    assert_nothing_left(folder.parent, install.SITE_NAME)  # no staging folder left
+    assert (folder / "earlier.txt").read_text() == "an earlier install"
+
+
+def test_a_site_folder_that_cannot_be_written_is_said_in_one_line(tmp_path):
+    (tmp_path / "scripts").write_text("a file where the folder should be")
+    with pytest.raises(install.InstallError, match=r"^cannot write \S+scripts \(.+\); make it "
+                                                   r"writable, or run by hand: \S+ -I -u -m pip "
+                                                   r"install --target "):
+        install.install(tmp_path / "scripts" / install.SITE_NAME, numpy_version="1.26.4")
+
+
+FAKE_PIP = '''#!{python}
+"""Blender's Python as the install sees it: ``-m pip install --target DIR`` puts {what}
+there (and a NumPy, as pip does); anything else runs the real Python without its
+site-packages (a Python whose only SciPy is the one installed)."""
+import os, sys
+args = sys.argv[1:]
+if args[:4] == ["-I", "-u", "-m", "pip"]:
+    target = args[args.index("--target") + 1]
+    print("Collecting scipy>=1.9")
+    print("Installing collected packages: numpy, scipy")
+    for name, version, body in [("scipy", "1.99.0", {body!r}), ("numpy", "1.26.4", ""),
+                                ("PyYAML", "6.0.9", "")]:
+        module = "yaml" if name == "PyYAML" else name
+        os.makedirs(os.path.join(target, f"{{name}}-{{version}}.dist-info"))
+        for sub in ("", "sparse", "sparse/linalg"):
+            os.makedirs(os.path.join(target, module, sub), exist_ok=True)
+            with open(os.path.join(target, module, sub, "__init__.py"), "w") as f:
+                f.write("" if sub else body)
+    sys.exit(0)
+os.execv(sys.executable, [sys.executable, "-S", *args])
+'''
+
+
+posix_only = pytest.mark.skipif(os.name == "nt", reason="the stand-in Python is a script run "
+                                "by its #! line (POSIX only)")
+
+
+def fake_python(folder: Path, scipy_body: str = "") -> str:
+    path = folder / "python"
+    path.write_text(FAKE_PIP.format(python=sys.executable, what="a fake SciPy",
+                                    body=scipy_body))
+    path.chmod(0o755)
+    return str(path)
+
+
+@posix_only
+def test_an_install_moves_in_whole_without_numpy_then_uninstalls(tmp_path, monkeypatch):
+    folder = tmp_path / "scripts" / install.SITE_NAME
+    folder.mkdir(parents=True)
+    (folder / "older.txt").write_text("the install before")
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    monkeypatch.delitem(sys.modules, "scipy", raising=False)  # a first install
+    lines: list[str] = []
+    said = install.install(folder, python=fake_python(tmp_path), numpy_version="1.26.4",
+                           on_line=lines.append)
+    assert re.fullmatch(rf"scipy 1\.99\.0, pyyaml 6\.0\.9 installed into {re.escape(str(folder))}"
+                        r" in \d+ s", said), said
+    assert "Collecting scipy>=1.9\n" in lines
+    # Replaced whole: the older install gone, Blender's NumPy not shadowed.
+    assert sorted(p.name for p in folder.iterdir()) == [
+        "PyYAML-6.0.9.dist-info", "scipy", "scipy-1.99.0.dist-info", "yaml"]
+    assert (folder / "scipy" / "sparse" / "linalg" / "__init__.py").is_file()
+    assert_nothing_left(folder.parent, install.SITE_NAME)
+    # An install cut short a day ago and an uninstall Windows held are cleared; an
+    # install under way (another Blender's) is not.
+    cut_short, under_way = (folder.with_name(f".{install.SITE_NAME}-{k}") for k in "ab")
+    held = folder.with_name(f".{install.SITE_NAME}-old-1-2")
+    for leftover in (cut_short, under_way, held):
+        leftover.mkdir()
+    os.utime(cut_short, (time.time() - 2 * 86400,) * 2)
+    assert install.use_site(folder) and sys.path[-1] == str(folder)
+    assert_nothing_left(folder.parent, install.SITE_NAME, under_way.name)
+    assert install.uninstall(folder) == f"removed {folder}"  # SciPy was not loaded
+    assert str(folder) not in sys.path and not folder.exists()
+    # A reinstall with SciPy loaded says to restart, as Uninstall does.
+    monkeypatch.setitem(sys.modules, "scipy", sys)
+    said = install.install(folder, python=fake_python(tmp_path), numpy_version="1.26.4")
+    assert said.endswith(" s; restart Blender to use them (the SciPy it loaded already stays "
+                         "until then)")
+    assert install.uninstall(folder).endswith("; SciPy stays loaded until Blender restarts")
+    assert install.uninstall(folder) == f"nothing to uninstall: {folder} is not there"
+
+
+@posix_only
+def test_an_install_that_does_not_import_is_not_moved_in(tmp_path):
+    folder = tmp_path / "scripts" / install.SITE_NAME
+    python = fake_python(tmp_path, "raise ImportError('numpy.core.multiarray failed to import')")
+    with pytest.raises(install.InstallError, match=r"SciPy was installed but does not import "
+                       r"beside Blender's NumPy 1\.26\.4 \(ImportError: numpy\.core\.multiarray "
+                       r"failed to import\); run by hand: "):
+        install.install(folder, python=python, numpy_version="1.26.4")
+    assert_nothing_left(folder.parent)
+
+
+def test_the_install_runs_this_python_not_the_first_on_path():
+    python = install.blender_python()
+    done = subprocess.run([python, "-I", "-c", "import sys; print(sys.prefix)"],
+                          capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == sys.prefix
+
+
+@pytest.mark.parametrize("where", [
+    ".local/bin", ".local/share/pipx/venvs/deftransfer/bin", ".local/pipx/venvs/deftransfer/bin",
+    ".local/share/uv/tools/deftransfer/bin", ".venv/bin", ".virtualenvs/deftransfer/bin",
+    "$VIRTUAL_ENV/bin", "$PIPX_HOME/venvs/deftransfer/bin", "$WORKON_HOME/deftransfer/bin"])
+def test_the_executable_is_found_where_pipx_uv_and_venvs_put_it(tmp_path, where):
+    home = tmp_path / "home"
+    environ = {"PATH": str(tmp_path / "empty")}
+    if os.name == "nt" and where != ".local/bin":  # a venv's bin folder there
+        where = where[:-len("bin")] + "Scripts"
+    if where.startswith("$"):
+        variable, _, where = where[1:].partition("/")
+        environ[variable] = str(tmp_path / variable)
+        folder = tmp_path / variable / where
+    else:
+        folder = home / where
+    folder.mkdir(parents=True)
+    exe = folder / ("deftransfer.exe" if os.name == "nt" else "deftransfer")
+    exe.write_text("#!/bin/sh\n")
+    if os.name != "nt":  # Windows has no executable bit
+        assert engine.find_executable(home=home, environ=environ) is None
+    exe.chmod(0o755)
+    assert engine.find_executable(home=home, environ=environ) == str(exe)
+    assert engine.find_executable(home=tmp_path / "elsewhere",
+                                  environ={"PATH": str(tmp_path / "empty")}) is None
+
+
+def test_the_status_says_which_engine_or_what_is_missing(monkeypatch, tmp_path):
+    monkeypatch.setattr(engine, "library_available", lambda: False)
+    monkeypatch.setattr(engine, "find_executable", lambda setting="": None)
+    none = engine.engine_status("AUTO")
+    assert not none.ready and none.text == (
+        "no engine: Blender's Python has no SciPy and no deftransfer executable was found; "
+        "press Install in the panel (SciPy into Blender's Python, about a minute), or pip "
+        "install deftransfer and set its executable in the add-on's preferences")
+    with pytest.raises(DeftransferError, match="^no engine: Blender's Python has no SciPy"):
+        engine.engine_for("AUTO")
+    assert engine.engine_status("LIBRARY").text.startswith("the library engine needs SciPy")
+    assert engine.engine_status("AUTO", "/no/such/deftransfer").text.startswith(
+        "no deftransfer executable at /no/such/deftransfer (the add-on's preferences)")
+    monkeypatch.setattr(engine, "find_executable", lambda setting="": "/opt/bin/deftransfer")
+    found = engine.engine_status("AUTO")
+    assert found.ready and found.text == "the deftransfer executable /opt/bin/deftransfer"
+    monkeypatch.setattr(engine, "library_available", lambda: True)
+    assert engine.engine_status("AUTO").text.startswith("the deftransfer library (SciPy ")
+    assert engine.engine_status("EXECUTABLE").engine == "EXECUTABLE"

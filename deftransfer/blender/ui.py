@@ -6,7 +6,12 @@ from __future__ import annotations
 
 import bpy
 
-from . import engine, props
+from . import engine, engine_box, props
+
+
+def status(context) -> engine.EngineStatus:
+    """Which engine the preferences give now (kept a moment: the panel redraws often)."""
+    return engine_box.status(props.preferences(context))
 
 
 class DEFTRANSFER_UL_markers(bpy.types.UIList):
@@ -54,16 +59,15 @@ class DEFTRANSFER_PT_panel(bpy.types.Panel):
         row.operator("deftransfer.save_markers", text="Save", icon="FILE_TICK")
         layout.prop(settings, "show_markers")
         layout.separator()
-        layout.operator("deftransfer.transfer_shape_keys", icon="SHAPEKEY_DATA")
-        col = layout.column(align=True)
+        # Before Transfer: what computes, or what is missing and the button that fixes it.
+        engine_box.draw_engine(layout, context, props.preferences(context))
+        transfers = layout.column()
+        transfers.enabled = status(context).ready
+        transfers.operator("deftransfer.transfer_shape_keys", icon="SHAPEKEY_DATA")
+        col = transfers.column(align=True)
         col.prop(settings, "cache_folder", text="PC2")
         op = col.operator("deftransfer.transfer_animation", icon="MOD_MESHDEFORM")
         op.frame_start, op.frame_end = context.scene.frame_start, context.scene.frame_end
-        prefs = props.preferences(context)
-        choice = prefs.engine if prefs else "AUTO"
-        uses = ("library" if choice != "EXECUTABLE" and engine.library_available()
-                else "executable")
-        layout.label(text=f"Engine: {uses}", icon="INFO")
 
 
 # The overlay -------------------------------------------------------------------------
