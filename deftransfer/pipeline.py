@@ -2,7 +2,7 @@
 the streaming loop that transfers and writes the poses a batch at a time, and the pages.
 
 Every command stages all its outputs as temporary files and renames them into place
-together (:mod:`deftransfer.io.commit`): a failure leaves no result behind and never
+together (:mod:`deftransfer.output.commit`): a failure leaves no result behind and never
 destroys an earlier one.
 """
 
@@ -27,14 +27,14 @@ from .io import (
     Mesh,
     PoseHeader,
     Sink,
-    Staging,
     StoredCorrespondence,
     opener,
     read_mesh,
     result_header,
     with_materials_for,
 )
-from .io.commit import Replaces, StagedFile, format_result_for
+from .output import Staging
+from .output.commit import Replaces, StagedFile, format_result_for
 from .poses import SourcePoses, evenly_spaced
 from .progress import Progress
 from .settings import PAGE_FRAMES, POSE_BATCH

@@ -222,17 +222,18 @@ def scale_case(data: Path, case: int, poses: int = 3):
 def write_scale_case(data: Path, case: int, folder: Path) -> tuple[list[str], int, int]:
     """Write a --scale case's meshes, markers and 3 poses as files: (their paths, source
     triangles, target triangles)."""
-    from deftransfer.io import mesh_from_arrays, write_obj
+    from deftransfer.io import mesh_from_arrays, obj_bytes
+    from deftransfer.output import write_bytes_atomic
 
     Vs, Fs, poses, Vt, Ft, markers = scale_case(data, case)
     folder.mkdir(parents=True)
     paths = [folder / "source.obj", folder / "target.obj", folder / "markers.txt"]
-    write_obj(paths[0], mesh_from_arrays(Vs, Fs), Vs)
-    write_obj(paths[1], mesh_from_arrays(Vt, Ft), Vt)
+    write_bytes_atomic(paths[0], obj_bytes(mesh_from_arrays(Vs, Fs), Vs))
+    write_bytes_atomic(paths[1], obj_bytes(mesh_from_arrays(Vt, Ft), Vt))
     paths[2].write_text("".join(f"{s} {t}\n" for s, t in markers))
     for i, V in enumerate(poses):
         paths.append(folder / f"pose-{i + 1}.obj")
-        write_obj(paths[-1], mesh_from_arrays(V, Fs), V)
+        write_bytes_atomic(paths[-1], obj_bytes(mesh_from_arrays(V, Fs), V))
     return [str(p) for p in paths], len(Fs), len(Ft)
 
 

@@ -16,7 +16,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from deftransfer.io.commit import Staging
+from deftransfer.output.commit import Staging
 
 
 def commit_time(folder: Path, files: int, size: int) -> float:

@@ -211,7 +211,7 @@ def screenshot(html_path: str | os.PathLike, png_path: str | os.PathLike, width:
     """
     from playwright.sync_api import sync_playwright
 
-    from deftransfer.io import write_bytes_atomic
+    from deftransfer.output import write_bytes_atomic
 
     reason = missing_reason()
     if reason:

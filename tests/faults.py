@@ -1,5 +1,5 @@
 """File systems that fail on purpose, put in place of the library's seam
-(:data:`deftransfer.io.atomic.FILES`) by the tests of write errors."""
+(:data:`deftransfer.output.atomic.FILES`) by the tests of write errors."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import collections
 import errno
 import os
 
-from deftransfer.io import atomic
+from deftransfer.output import atomic
 
 #: The calls of the seam that write (or rename) and can fail.
 OPERATIONS = ("open", "write", "fsync", "close", "mkdir", "link", "replace", "rename")

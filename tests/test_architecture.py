@@ -222,7 +222,9 @@ BLENDER_ONLY = {"bpy", "bmesh", "blf", "gpu", "gpu_extras", "mathutils", "bpy_ex
 def test_only_the_blender_add_on_imports_blender():
     graph = import_graph()
     modules = module_files(ROOT / PACKAGE, (PACKAGE,))
-    addon = {m for m in modules if m.startswith(f"{PACKAGE}.blender")}
+    # (its packaging, which imports nothing of Blender's, is for the blender command)
+    addon = {m for m in modules if m.startswith(f"{PACKAGE}.blender")} - {
+        f"{PACKAGE}.blender.packaging"}
     found = [f"{module}:{line}: import {name}" for module in sorted(set(modules) - addon)
              for name, _, line in imports(module, modules[module])
              if name.split(".")[0] in BLENDER_ONLY]
@@ -235,3 +237,29 @@ def test_only_the_blender_add_on_imports_blender():
     init = modules[f"{PACKAGE}.blender"]
     assert not [name for name, _ in module_level_imports(init)
                 if name.split(".")[0] in BLENDER_ONLY]
+
+
+#: The output transaction and what runs the commands: no file format imports them.
+ABOVE_THE_FORMATS = ("output", "commands", "pipeline", "batch", "cli", "blender", "web")
+#: The calls that put files into a folder: the output transaction's alone.
+WRITING_CALLS = {"replace", "rename", "fsync", "link", "mkstemp", "TemporaryFile"}
+
+
+def test_io_holds_only_formats():
+    """``io`` makes and reads bytes: it imports neither the output transaction nor what
+    uses it, and renames, syncs or links no file (that is :mod:`deftransfer.output`'s)."""
+    graph = import_graph()
+    modules = module_files(ROOT / PACKAGE, (PACKAGE,))
+    fmt = [m for m in modules if m == f"{PACKAGE}.io" or m.startswith(f"{PACKAGE}.io.")]
+    above = tuple(f"{PACKAGE}.{name}" for name in ABOVE_THE_FORMATS)
+    found = [f"{module} imports {other}" for module in sorted(fmt)
+             for other in sorted(graph[module]) if other.startswith(above)]
+    for module in fmt:
+        for node in ast.walk(parsed(modules[module])):
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                    and node.func.attr in WRITING_CALLS
+                    and isinstance(node.func.value, ast.Name)
+                    and node.func.value.id in ("os", "tempfile", "shutil")):
+                found.append(f"{module}:{node.lineno}: {node.func.value.id}.{node.func.attr}")
+    assert not found, "io is for formats only:\n" + "\n".join(found)
+    assert {f"{PACKAGE}.output.atomic", f"{PACKAGE}.output.commit"} <= set(modules)

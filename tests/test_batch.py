@@ -19,7 +19,7 @@ from conftest import DEMO, ROOT, free_port, run_cli, write_manifest
 
 from deftransfer import batch
 from deftransfer.batch import CORRESPONDENCE_ROW, run_batch
-from deftransfer.io.atomic import STAGING_PREFIX
+from deftransfer.output.atomic import STAGING_PREFIX
 
 pytest.importorskip("distributed")
 

@@ -20,11 +20,9 @@ import numpy as np
 import pytest
 from conftest import ROOT, bend, icosphere, run_cli, write_obj_text
 
+from deftransfer.blender.packaging import ADDON_NAME, ZIP_NAME, addon_zip_bytes
 from deftransfer.geometry import bbox_diagonal
 from deftransfer.io import (
-    ADDON_NAME,
-    ZIP_NAME,
-    addon_zip_bytes,
     markers_yaml,
     pc2_poses,
     read_markers,

@@ -4,7 +4,7 @@ and index of that run, never a mix of two runs.
 
 The committing process kills itself (SIGKILL) right after its k-th rename, for every k
 (0: once its commit record is written, before any rename), through the library's
-file-system seam (:data:`deftransfer.io.atomic.FILES`, replaced in the child). The runs are
+file-system seam (:data:`deftransfer.output.atomic.FILES`, replaced in the child). The runs are
 forked from the pre-imported parent of tests/zygote.py (real processes, without an
 interpreter's start-up each).
 """
@@ -24,8 +24,8 @@ from conftest import bend, icosphere, write_obj_text
 
 from deftransfer.cli import main
 from deftransfer.commands import run_correspond, run_transfer
-from deftransfer.io import atomic
-from deftransfer.io.commit import Staging, finish_interrupted_commits
+from deftransfer.output import atomic
+from deftransfer.output.commit import Staging, finish_interrupted_commits
 
 POSES = ("p0", "p1", "p2", "p3")  # the earlier run had the first three
 

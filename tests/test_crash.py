@@ -30,8 +30,8 @@ from conftest import ROOT, bend, icosphere, write_obj_text
 from deftransfer.cli import main
 from deftransfer.commands import run_correspond, run_transfer
 from deftransfer.io import read_obj
-from deftransfer.io.atomic import STAGING_PREFIX, remove_stale_temporaries
-from deftransfer.io.commit import Staging
+from deftransfer.output.atomic import STAGING_PREFIX, remove_stale_temporaries
+from deftransfer.output.commit import Staging
 
 SEED = 20261216
 MARKERS = [0, 1, 2, 3, 7]
@@ -276,9 +276,9 @@ def test_index_merges_a_run_that_committed_while_another_was_computing(job, tmp_
 
 def test_folder_lock_serialises_processes(tmp_path):
     """A second process waits for the lock the first holds."""
-    from deftransfer.io.commit import folder_lock
+    from deftransfer.output.commit import folder_lock
 
-    code = ("import sys, time; from deftransfer.io.commit import folder_lock\n"
+    code = ("import sys, time; from deftransfer.output.commit import folder_lock\n"
             "print('waiting', flush=True); t = time.perf_counter()\n"
             "with folder_lock(sys.argv[1]): print(time.perf_counter() - t)\n")
     with folder_lock(tmp_path):

@@ -256,9 +256,9 @@ def test_damaged_glb_raises_pose_errors_only(tmp_path, sphere_poses):
 def test_the_streamed_glb_is_the_same_whatever_the_chunk_and_its_scratch_goes(
         tmp_path, cube):
     """Sequence and shapes, with materials, seams and a pose partly at rest (sparse)."""
-    from deftransfer.io import Staging
     from deftransfer.io.glb import glb_sink
     from deftransfer.io.sinks import written_files
+    from deftransfer.output import Staging
 
     V = np.stack([cube.V * s for s in (1.0, 1.5, 0.5, 2.0, 1.2)])
     V[2, :4] = cube.V[:4]

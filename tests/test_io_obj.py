@@ -3,7 +3,13 @@ import pytest
 from conftest import FOLDER, QUAD_OBJ, bend, icosphere, put, write_obj_text
 
 from deftransfer.errors import MeshError, PoseError
-from deftransfer.io import obj_bytes, read_obj, read_obj_pose, recomputed_normals, write_obj
+from deftransfer.io import (
+    obj_bytes,
+    read_obj,
+    read_obj_pose,
+    recomputed_normals,
+)
+from deftransfer.output import write_bytes_atomic
 
 
 def test_quads_with_vt_vn_and_negative_indices(tmp_path):
@@ -26,7 +32,7 @@ def test_writer_keeps_layout_and_recomputes_normals(tmp_path):
     mesh = read_obj(path)
     V2 = mesh.V * 2 + [1, 2, 3]
     out = tmp_path / "out.obj"
-    write_obj(out, mesh, V2, header="made by a test")
+    write_bytes_atomic(out, obj_bytes(mesh, V2, header="made by a test"))
     text = out.read_text()
     assert text.startswith("# made by a test\n# a unit cube")
     src_lines = [ln for ln in QUAD_OBJ.splitlines() if not ln.startswith(("v ", "vn "))]
@@ -59,7 +65,7 @@ def test_round_trip_precision_is_relative(tmp_path):
         p = write_obj_text(tmp_path / "s.obj", V * scale, F)
         mesh = read_obj(p)
         out = tmp_path / "o.obj"
-        write_obj(out, mesh, mesh.V)
+        write_bytes_atomic(out, obj_bytes(mesh, mesh.V))
         np.testing.assert_allclose(read_obj(out).V, V * scale, rtol=0, atol=1e-8 * scale)
 
 

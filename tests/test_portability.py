@@ -27,8 +27,9 @@ from conftest import ROOT, bend, icosphere, write_obj_text
 
 from deftransfer.cli import main
 from deftransfer.errors import OutputError
-from deftransfer.io import atomic, read_obj
-from deftransfer.io.commit import Staging, finish_interrupted_commits
+from deftransfer.io import read_obj
+from deftransfer.output import atomic
+from deftransfer.output.commit import Staging, finish_interrupted_commits
 
 WINDOWS_LIKE = textwrap.dedent('''
     """Stands in for Windows (tests/test_portability.py)."""
@@ -134,8 +135,8 @@ def test_the_stand_in_has_what_windows_has_and_lacks_what_it_lacks(windows_like,
 
 
 def test_the_package_imports_without_posix(windows_like):
-    done = python(windows_like, "-c", "import deftransfer.io, deftransfer.io.commit, "
-                  "deftransfer.io.atomic, deftransfer.cli, deftransfer.pipeline; print('ok')")
+    done = python(windows_like, "-c", "import deftransfer.io, deftransfer.output.commit, "
+                  "deftransfer.output.atomic, deftransfer.cli, deftransfer.pipeline; print('ok')")
     assert (done.returncode, done.stdout, done.stderr) == (0, "ok\n", "")
 
 

@@ -2,7 +2,7 @@
 
 The faults are made real two ways: a small tmpfs really fills up (mounted by the test,
 when it runs as root and may mount), and the library's file-system seam
-(:data:`deftransfer.io.atomic.FILES`, see tests/faults.py) fails the n-th open, write,
+(:data:`deftransfer.output.atomic.FILES`, see tests/faults.py) fails the n-th open, write,
 fsync, close, mkdir, link, replace or rename of a run, for every n, in every command and
 every format's sink: ENOSPC, EDQUOT, EIO, EROFS and EACCES in turn. After each: exit
 status 2, one line ``deftransfer: error: <file>: cannot write (<cause>); <fix>``, the
@@ -25,8 +25,8 @@ from conftest import bend, icosphere, run_cli, write_manifest, write_obj_text
 from faults import CAUSES, OPERATIONS, Counting, Failing
 
 from deftransfer.commands import run_correspond, run_transfer
-from deftransfer.io import atomic
-from deftransfer.io.commit import finish_interrupted_commits
+from deftransfer.output import atomic
+from deftransfer.output.commit import finish_interrupted_commits
 from deftransfer.settings import OutputOptions
 
 ERRNOS = tuple(CAUSES)

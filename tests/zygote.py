@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 #: With "kill" {"renames": k} a child kills itself (SIGKILL) right after its commit's k-th
 #: rename of a result into place (0: once its commit records are written, before the
 #: first), with {"records": j} right after it wrote j commit records: exact points inside
-#: a commit, reached through the library's file-system seam (deftransfer.io.atomic.FILES).
+#: a commit, reached through the library's file-system seam (deftransfer.output.atomic.FILES).
 #: With "call", a pickle file of (function, args), the child calls that instead of main().
 ZYGOTE = r"""
 import contextlib, importlib, json, os, pickle, pkgutil, signal, sys, traceback
@@ -38,7 +38,7 @@ for name in ("concurrent.futures", "plotly.graph_objects", "plotly.io", "plotly.
     with contextlib.suppress(ImportError):
         importlib.import_module(name)
 from deftransfer.cli import main
-from deftransfer.io import atomic
+from deftransfer.output import atomic
 
 class Killing(atomic.FileSystem):
     def __init__(self, renames=None, records=None):

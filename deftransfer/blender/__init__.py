@@ -5,12 +5,12 @@ mesh objects and the marker pairs; operators transfer the source's shape keys on
 the target as shape keys, and its animation as a PC2 point cache played by a Mesh
 Cache modifier. Coordinates are mesh-local: object transforms are not applied.
 
-This package runs only inside Blender (its modules import ``bpy``); no other module
-of deftransfer imports it. ``deftransfer blender --out DIR`` writes the installable
-zip (:mod:`deftransfer.io.addon`), whose ``vendor/`` folder holds a copy of the
-deftransfer package for a Blender that has no deftransfer of its own. The modules
-import the library by its absolute name for that reason. The computing is done by
-:mod:`.engine`: the library in Blender's Python when it can run there (SciPy), else
+This package runs only inside Blender (its modules import ``bpy``); no other module of
+deftransfer imports it, but :mod:`.packaging` (no ``bpy``), with which ``deftransfer
+blender --out DIR`` writes the installable zip, whose ``vendor/`` folder holds a copy
+of the deftransfer package for a Blender that has no deftransfer of its own. The
+modules import the library by its absolute name for that reason. The computing is done
+by :mod:`.engine`: the library in Blender's Python when it can run there (SciPy), else
 a ``deftransfer`` executable (the add-on's preferences).
 
 In scripts (``bpy`` module or ``blender --background``)::

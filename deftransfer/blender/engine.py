@@ -31,11 +31,10 @@ from deftransfer.io import (
     obj_bytes,
     pc2_poses,
     read_obj,
-    write_bytes_atomic,
-    write_text_atomic,
 )
-from deftransfer.io.atomic import unwritable
 from deftransfer.mesh import Mesh
+from deftransfer.output import write_bytes_atomic, write_text_atomic
+from deftransfer.output.atomic import unwritable
 
 #: What messages call the markers of the add-on's list.
 MARKERS_NAME = "the panel's markers"

@@ -27,14 +27,13 @@ from deftransfer.errors import DeftransferError
 from deftransfer.io import (
     CORRESPONDENCE_NAME,
     PoseSet,
-    Staging,
     markers_yaml,
     output_format,
     read_markers,
-    write_text_atomic,
 )
-from deftransfer.io.commit import format_result_for
 from deftransfer.mesh import Mesh
+from deftransfer.output import Staging, write_text_atomic
+from deftransfer.output.commit import format_result_for
 from deftransfer.validate import checked_markers, unique_markers
 
 from . import engine, meshdata, props

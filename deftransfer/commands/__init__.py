@@ -13,7 +13,7 @@ batch         :func:`deftransfer.batch.run_batch`         :mod:`deftransfer.batc
 ============  ==========================================  ================================
 
 Each reads and checks all its inputs first, computes, then stages all its outputs as
-temporary files and renames them into place together (:mod:`deftransfer.io.commit`): a
+temporary files and renames them into place together (:mod:`deftransfer.output.commit`): a
 failure leaves no result behind and never destroys an earlier one. What they share is
 below them: the report and its notes (:mod:`.report`), the staging, the streaming loop
 and the pages (:mod:`deftransfer.pipeline`). They take the option groups of

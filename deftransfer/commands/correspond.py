@@ -21,7 +21,7 @@ from ..io import (
     read_yaml_mapping,
     stored_correspondence,
 )
-from ..io.commit import correspondence_for
+from ..output.commit import correspondence_for
 from ..pipeline import Within, stage_correspondence_page, staging
 from ..progress import Progress
 from ..settings import Settings

@@ -10,7 +10,8 @@ import numpy as np
 
 from .. import diagnostics
 from ..errors import MarkerError
-from ..io import Mesh, Staging, read_markers, read_mesh
+from ..io import Mesh, read_markers, read_mesh
+from ..output import Staging
 from ..similarity import rest_similarity
 from ..validate import checked_markers
 from .report import Report, finish_interrupted, warn_findings

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from .. import diagnostics, linalg
 from ..errors import DeftransferWarning
-from ..io.commit import finish_interrupted_commits
+from ..output.commit import finish_interrupted_commits
 from ..settings import SLOW_FACTORISATION_SECONDS
 
 
@@ -42,7 +42,7 @@ def timed(report: Report, step: str) -> Iterator[None]:
 
 def finish_interrupted(*folders: Path) -> list[str]:
     """Before a command reads or writes its output folders: finish the commit a killed
-    run left half done in each (:func:`~deftransfer.io.commit.finish_interrupted_commits`);
+    run left half done in each (:func:`~deftransfer.output.commit.finish_interrupted_commits`);
     returns a note per folder where there was one. A folder given twice is looked at once."""
     notes = []
     for folder in dict.fromkeys(Path(f) for f in folders):

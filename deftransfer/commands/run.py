@@ -6,8 +6,9 @@ import dataclasses
 import os
 from pathlib import Path
 
-from ..io import Staging, read_config, read_mesh
-from ..io.commit import refuse_early
+from ..io import read_config, read_mesh
+from ..output import Staging
+from ..output.commit import refuse_early
 from ..pipeline import Within
 from ..poses import read_poses
 from ..progress import Progress

@@ -14,7 +14,6 @@ from ..io import (
     CORRESPONDENCE_NAME,
     Frames,
     Mesh,
-    Staging,
     StoredCorrespondence,
     load_correspondence,
     mesh_from_arrays,
@@ -22,7 +21,8 @@ from ..io import (
     pose_format,
     reread_mesh,
 )
-from ..io.commit import Replaces, refuse_early, result_for
+from ..output import Staging
+from ..output.commit import Replaces, refuse_early, result_for
 from ..pipeline import Kept, Within, opened_sinks, posed_header, stage_pose_pages, staging, streamed
 from ..poses import SourcePoses, read_poses, scaled_poses
 from ..progress import Progress

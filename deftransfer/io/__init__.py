@@ -1,14 +1,11 @@
-"""Files in and out: every file deftransfer reads or writes is parsed or made here.
+"""File formats: every file deftransfer reads or writes is parsed or made here (as
+bytes: writing them into an output folder is :mod:`deftransfer.output`'s).
 
 Everything returned is plain numpy arrays, a :class:`~deftransfer.mesh.Mesh`, or
 small frozen dataclasses; every problem is raised as a :mod:`deftransfer.errors`
 kind whose message names the file and the entry.
 
 =========================  =====================================================
-``addon``                  the Blender add-on's installable zip
-``atomic``                 atomic writes of single files (temporary file, then rename)
-``commit``                 all-or-nothing :class:`Staging` of a command's results into
-                           its output folder, and what they may replace
 ``files``                  reading bytes and YAML with errors that name the file
 ``obj``                    OBJ meshes (reader, layout-keeping writer)
 ``markers``                marker files and lists
@@ -32,9 +29,6 @@ nothing and runs nothing.
 from __future__ import annotations
 
 from ..mesh import DEFAULT_FPS, Mesh, ObjLayout, PoseHeader, PoseSet, mesh_from_arrays
-from .addon import ADDON_NAME, ZIP_NAME, addon_zip_bytes, is_addon_zip
-from .atomic import write_bytes_atomic, write_text_atomic
-from .commit import Staging
 from .config import Config, read_config, read_yaml_mapping
 from .correspondence_file import (
     ARRAYS,
@@ -66,7 +60,6 @@ from .obj import (
     result_header,
     result_target,
     with_materials_for,
-    write_obj,
 )
 from .pointcache import mdd_bytes, mdd_poses, pc2_bytes, pc2_poses
 from .registry import (
@@ -88,7 +81,6 @@ from .sinks import Sink
 obj_layout = obj_polygon_arrays
 
 __all__ = [
-    "ADDON_NAME",
     "ARRAYS",
     "CORRESPONDENCE_NAME",
     "Config",
@@ -107,16 +99,12 @@ __all__ = [
     "Sink",
     "opener",
     "SIGNIFICANT_DIGITS",
-    "Staging",
     "StoredCorrespondence",
-    "ZIP_NAME",
-    "addon_zip_bytes",
     "correspondence_bytes",
     "correspondence_meta",
     "correspondence_target",
     "glb_bytes",
     "glb_poses",
-    "is_addon_zip",
     "load_correspondence",
     "markers_yaml",
     "mdd_bytes",
@@ -153,7 +141,4 @@ __all__ = [
     "result_target",
     "stored_correspondence",
     "with_materials_for",
-    "write_bytes_atomic",
-    "write_obj",
-    "write_text_atomic",
 ]

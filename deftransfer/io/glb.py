@@ -39,7 +39,6 @@ import json
 import os
 import shutil
 import struct
-import tempfile
 import warnings
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -254,16 +253,10 @@ _COPY_BYTES = 1 << 22
 
 def _scratch(fh: BinaryIO) -> BinaryIO:
     """A scratch file for the binary chunk: the staged file's own (in its staging folder,
-    written as it is: see :meth:`~deftransfer.io.atomic.StagedFile.scratch`), beside ``fh``
-    when it is another file on disk (removed when closed), else in memory."""
+    written as it is: see :meth:`~deftransfer.output.atomic.StagedFile.scratch`), else in
+    memory."""
     scratch = getattr(fh, "scratch", None)
-    if callable(scratch):
-        return scratch()
-    where = getattr(fh, "name", None)
-    if isinstance(where, (str, Path)):
-        return tempfile.TemporaryFile(dir=os.path.dirname(os.path.abspath(where)),
-                                      prefix=".glb-part-")
-    return io.BytesIO()
+    return scratch() if callable(scratch) else io.BytesIO()
 
 
 def _rest_attributes(chunks: _Chunks, surface: ObjSurface, rows: np.ndarray, V0: np.ndarray,

@@ -25,7 +25,6 @@ import numpy as np
 from ..errors import MeshError, PoseError, printable, quoted
 from ..geometry import vertex_normals
 from ..mesh import Mesh, ObjLayout, Parts, PoseHeader, PoseSet
-from .atomic import write_bytes_atomic
 from .files import read_bytes
 from .frames import FileSequenceFrames
 from .sinks import Counter, NewFile, Sink, written_files
@@ -519,11 +518,6 @@ def with_materials_for(mesh: Mesh, out_dir: str | os.PathLike) -> Mesh:
     if changed is None:
         return mesh
     return dataclasses.replace(mesh, layout=dataclasses.replace(layout, lines=changed))
-
-
-def write_obj(path: str | os.PathLike, mesh: Mesh, V: np.ndarray, header: str = "") -> None:
-    """Write ``mesh`` with vertex positions ``V`` to ``path`` atomically (see :func:`obj_bytes`)."""
-    write_bytes_atomic(path, obj_bytes(mesh, V, header))
 
 
 def _in_threads(fn, items):

@@ -4,7 +4,7 @@ Every result format has an *opener* (``open_sink(new_file, header)``, see
 :class:`Sink`): it is given the poses' :class:`~deftransfer.mesh.PoseHeader` (the
 mesh, every name, the frame rate: all but the positions) and a ``new_file(name)``
 that creates a file to write into (in the pipeline, a staged file of
-:meth:`deftransfer.io.commit.Staging.open`), and returns a sink that takes the poses
+:meth:`deftransfer.output.commit.Staging.open`), and returns a sink that takes the poses
 a chunk at a time. Memory then stays flat in the number of poses: a point cache
 appends its frames, OBJ writes a file per pose, npz streams its ``poses`` member,
 glb streams its binary chunk to a scratch file and writes its JSON at the end.

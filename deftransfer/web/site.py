@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ..errors import OutputError
-from ..io import write_bytes_atomic, write_text_atomic
+from ..output import write_bytes_atomic, write_text_atomic
 from .shell import PLOTLY_JS, Markup, fill, fill_each, static_text
 
 __all__ = [

@@ -1,11 +1,12 @@
 """The Blender add-on's installable zip (``deftransfer blender --out DIR``).
 
 The zip holds one folder, :data:`ADDON_NAME`: the add-on (the modules of
-:mod:`deftransfer.blender`) and, in ``vendor/``, this version of the deftransfer
-package's Python files. Blender's own Python lacks SciPy, so the vendored copy
-serves the file formats (NumPy only) while a ``deftransfer`` executable computes;
-a deftransfer installed into Blender's Python is used instead of the copy.
-The archive is deterministic: the same package gives the same bytes.
+:mod:`deftransfer.blender` but this one, which imports nothing of Blender's: the
+``deftransfer blender`` command uses it outside Blender) and, in ``vendor/``, this
+version of the deftransfer package's Python files. Blender's own Python lacks SciPy,
+so the vendored copy serves the file formats (NumPy only) while a ``deftransfer``
+executable computes; a deftransfer installed into Blender's Python is used instead of
+the copy. The archive is deterministic: the same package gives the same bytes.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ _EPOCH = (1980, 1, 1, 0, 0, 0)
 
 def _entries() -> Iterator[tuple[str, Path]]:
     for path in sorted((_PACKAGE / "blender").glob("*.py")):
-        yield f"{ADDON_NAME}/{path.name}", path
+        if path.name != Path(__file__).name:
+            yield f"{ADDON_NAME}/{path.name}", path
     for path in sorted(_PACKAGE.rglob("*.py")):
         rel = path.relative_to(_PACKAGE)
         if rel.parts[0] != "blender" and "__pycache__" not in rel.parts:

@@ -1,7 +1,7 @@
 """All-or-nothing commits of a command's results into its output folder (``--out``).
 
 This is the only code that touches the output folder: every command stages its
-files here (each written to a temporary file by :mod:`deftransfer.io.atomic`) and
+files here (each written to a temporary file by :mod:`deftransfer.output.atomic`) and
 commits them together, and the rules for which existing files a result may replace
 live here too. :class:`Staging` does this for a whole run:
 
@@ -21,12 +21,12 @@ live here too. :class:`Staging` does this for a whole run:
 - **Write errors are one line, and undone.** A full disk (or a quota, a read-only or
   failing disk, a file that cannot be flushed or closed) stops the run with an
   :class:`~deftransfer.errors.OutputError` naming the file, the cause and the fix
-  (:func:`~deftransfer.io.atomic.write_error`). Before the record, the staging folder
+  (:func:`~deftransfer.output.atomic.write_error`). Before the record, the staging folder
   is removed; a rename that fails after it is undone with the renames before it (the
   files they replaced are kept as hard links until the commit is done), so the folder
   is as it was before the run.
 - **Stale temporary files are removed** (those of dead runs: see
-  :mod:`deftransfer.io.atomic`).
+  :mod:`deftransfer.output.atomic`).
 - **Concurrent runs serialise their commits** on a lock of the folder's
   ``.deftransfer.lock`` (``fcntl.flock``; ``msvcrt.locking`` on Windows; the file is
   there only while a commit holds it); files built ``last`` are built under that
@@ -51,6 +51,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import DeftransferError, OutputError, printable
+from ..io.correspondence_file import correspondence_target
+from ..io.obj import result_target
 from . import atomic
 from .atomic import (
     REQUESTED_MODE,
@@ -68,8 +70,6 @@ from .atomic import (
     write_error,
     write_synced,
 )
-from .correspondence_file import correspondence_target
-from .obj import result_target
 
 if TYPE_CHECKING:
     from ..mesh import Mesh
@@ -199,7 +199,7 @@ _HELD: dict[str, list] = {}  # real path of a folder -> [fd, depth]
 
 @contextlib.contextmanager
 def folder_lock(folder: str | os.PathLike) -> Iterator[None]:
-    """Hold the output folder's lock (:func:`~deftransfer.io.atomic.lock_file` of
+    """Hold the output folder's lock (:func:`~deftransfer.output.atomic.lock_file` of
     ``folder/.deftransfer.lock``).
 
     Waits while another process (or thread) holds it; re-entrant in one thread. The
@@ -504,7 +504,7 @@ class Staging:
     def _write_records(self, renames: dict[Path, list[tuple[Path, Path]]],
                        kept: dict[Path, dict[Path, str] | None], *, undo: bool = False) -> None:
         """Write each folder's commit record, the primary's (the first folder's: the
-        decision) last (see :meth:`~deftransfer.io.atomic.StagingFolder.write_record`)."""
+        decision) last (see :meth:`~deftransfer.output.atomic.StagingFolder.write_record`)."""
         primary, *secondaries = sorted(renames)
         for folder in secondaries if not undo else ():
             self._staging[folder].write_record(renames[folder], replaced=kept[folder],
@@ -557,7 +557,7 @@ def finish_interrupted_commits(folder: str | os.PathLike) -> list[Path]:
     Raises
     ------
     OutputError
-        A rename failed (see :func:`~deftransfer.io.atomic.replace_file`).
+        A rename failed (see :func:`~deftransfer.output.atomic.replace_file`).
     """
     if not any(commit_record(staging) is not None for staging in staging_folders(folder)):
         return []

@@ -3,7 +3,7 @@ import os
 import pytest
 
 from deftransfer.errors import OutputError
-from deftransfer.io import write_bytes_atomic, write_text_atomic
+from deftransfer.output import write_bytes_atomic, write_text_atomic
 
 
 def test_atomic_writes_replace_a_file_whole_and_leave_no_temporary(tmp_path):

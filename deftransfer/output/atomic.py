@@ -16,7 +16,7 @@ refuses to replace it) is tried again for a moment (:func:`replace_file`).
 
 :func:`write_bytes_atomic` writes one file this way (the format writers'
 ``write_*`` functions use it). A command's output folder is written only through
-:mod:`deftransfer.io.commit`, which stages all of a run's files in these folders
+:mod:`deftransfer.output.commit`, which stages all of a run's files in these folders
 and commits them together.
 
 Every call that writes a file or renames one goes through :data:`FILES` (a
@@ -70,7 +70,7 @@ _LEFTOVER_AGE = 60.0
 class FileSystem:
     """The file-system calls that write results: those of :mod:`os`, one method each.
 
-    Everything this module and :mod:`deftransfer.io.commit` write, flush, close or rename
+    Everything this module and :mod:`deftransfer.output.commit` write, flush, close or rename
     goes through :data:`FILES`, an instance of this class, so that a test can put a
     subclass in its place (``monkeypatch.setattr(atomic, "FILES", ...)``) that fails the
     n-th write with ``ENOSPC`` or kills the process after a commit's k-th rename. Nothing
@@ -244,7 +244,7 @@ def remove_stale_temporaries(folder: str | os.PathLike) -> int:
                     if not free:
                         continue
                 if os.path.exists(os.path.join(entry.path, COMMIT_RECORD)):
-                    continue  # an interrupted commit: io.commit finishes it, under its lock
+                    continue  # an interrupted commit: output.commit finishes it, under its lock
                 shutil.rmtree(entry.path, ignore_errors=True)
                 removed += 1
             elif ((name.startswith(_NEW_PREFIX) and entry.is_dir(follow_symlinks=False))
@@ -352,7 +352,7 @@ class StagingFolder:
         and is written last: a secondary's record names its ``primary`` staging folder
         and counts only once that one has its record. From then on the commit is
         decided: if this process dies before it has done the renames, the next command
-        that touches the folder does them (:mod:`deftransfer.io.commit`); ``undo`` (in
+        that touches the folder does them (:mod:`deftransfer.output.commit`); ``undo`` (in
         the primary's record) says it is being undone instead."""
         record: dict = {"format": COMMIT_FORMAT,
                         "renames": [[tmp.name, dest.name] for tmp, dest in renames]}
@@ -597,7 +597,7 @@ class _Guarded:
 
 
 class StagedFile(_Guarded, io.BufferedWriter):
-    """A staged result file (:meth:`deftransfer.io.commit.Staging.open`), open for binary
+    """A staged result file (:meth:`deftransfer.output.commit.Staging.open`), open for binary
     writing: ``close`` flushes it to the disk; a failed write, flush or close raises
     :class:`OutputError` naming the result. ``name`` is the temporary file's path (in
     the staging folder); :meth:`scratch` gives a scratch file beside it."""
