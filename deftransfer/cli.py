@@ -50,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     common, out, meshes = _common_flags(), _out_flag(), _meshes_args()
-    html = option_flags(OutputOptions, skip=("formats", "fps", "shapes"))
+    html = option_flags(OutputOptions, skip=("formats", "fps", "shapes", "rename"))
     fmt = option_flags(OutputOptions, skip=("html",))
     solve, constrain = _solve_flags(), _constraint_flags()
     scale = option_flags(TransferOptions, skip=("solver", "pair_weight"))
@@ -61,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_markers(sub.add_parser, [common, meshes])
     _add_demo(sub.add_parser, [common, html, fmt])
     _add_view(sub.add_parser, [common])
+    _add_inspect(sub.add_parser, [common])
     _add_blender(sub.add_parser, [common])
     _add_batch(sub.add_parser, [common, out])
     return parser
@@ -85,8 +86,11 @@ def _out_flag() -> argparse.ArgumentParser:
 
 def _meshes_args() -> argparse.ArgumentParser:
     meshes = argparse.ArgumentParser(add_help=False)
-    meshes.add_argument("source", help="source reference mesh (OBJ or glb)")
-    meshes.add_argument("target", help="target reference mesh (OBJ or glb)")
+    meshes.add_argument("source", help="source reference mesh (OBJ, glb or gltf)")
+    meshes.add_argument("target", help="target reference mesh (OBJ, glb or gltf)")
+    meshes.add_argument("--object", metavar="NAME",
+                        help="read only the mesh (or node) NAME of a glTF scene of several "
+                        "meshes (of each reference that has one), not the whole scene as parts")
     return meshes
 
 
@@ -177,6 +181,16 @@ def _add_view(add: AddParser, parents: Parents) -> None:
     p.add_argument("--open", action="store_true", help="open it in the default browser")
 
 
+def _add_inspect(add: AddParser, parents: Parents) -> None:
+    p = add("inspect", parents=parents, help="say what deftransfer reads of mesh files",
+            description="One paragraph per file: the mesh deftransfer will read (vertices, "
+            "triangles, parts with their counts, materials), morph targets, animations, "
+            "skins, up axis and units, extensions, and every warning; a file that would be "
+            "refused says why (exit status 1).")
+    p.add_argument("files", nargs="+", metavar="FILE", help="mesh files (OBJ, glb, gltf)")
+    p.add_argument("--object", metavar="NAME", help="describe only the mesh or node NAME")
+
+
 def _add_blender(add: AddParser, parents: Parents) -> None:
     p = add("blender", parents=parents, help="write the Blender add-on's zip",
             description="Write DIR/deftransfer_blender.zip, the add-on for Blender 4.2 to 5.x: "
@@ -237,11 +251,12 @@ def _files_summary(report) -> str:
 
 
 def _cmd_correspond(args: argparse.Namespace) -> int:
-    from .commands import load_settings, run_correspond
+    from .commands import load_settings, picked_references, run_correspond
 
     settings = load_settings(args.settings, **given(args, Settings))
     output = OutputOptions(**given(args, OutputOptions))
-    report, _ = run_correspond(args.source, args.target, args.markers, out_dir=args.out,
+    source, target = picked_references(args.source, args.target, args.object)
+    report, _ = run_correspond(source, target, args.markers, out_dir=args.out,
                                settings=settings, html=output.html, quiet=args.quiet,
                                strict=args.strict)
     _print_notes(report)
@@ -250,13 +265,21 @@ def _cmd_correspond(args: argparse.Namespace) -> int:
           f"{c['target_triangles']} target triangles unmatched, {c['markers']} markers, "
           f"target = source x {c['similarity']}; {t['correspondence']:.2f} s; "
           f"{printable(report.out_dir / 'correspondence.npz')}")
+    _print_part_map(c)
     return 0
 
 
-def _cmd_markers(args: argparse.Namespace) -> int:
-    from .commands import run_markers
+def _print_part_map(counts: dict) -> None:
+    """The part map of meshes of several pieces, a ``parts:`` line per source part."""
+    if counts.get("part_map"):
+        print("\n".join(f"parts: {line}" for line in counts["part_map"].splitlines()))
 
-    report = run_markers(args.source, args.target, args.markers, out_dir=args.out)
+
+def _cmd_markers(args: argparse.Namespace) -> int:
+    from .commands import picked_references, run_markers
+
+    source, target = picked_references(args.source, args.target, args.object)
+    report = run_markers(source, target, args.markers, out_dir=args.out)
     _print_notes(report)
     c = report.counts
     mirror = "mirror helper on" if c["mirror"] else "no plane of symmetry on both meshes"
@@ -320,6 +343,7 @@ def _print_run(rep_c, rep_t, comparison: dict, *, seconds: float) -> int:
     print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "
           f"{c['target_triangles']} target triangles unmatched, target = source x "
           f"{c['similarity']}; {rep_c.timings['correspondence']:.2f} s")
+    _print_part_map(c)
     if comparison:
         print(f"compared with the config's target poses: mean RMS "
               f"{comparison['mean_rms_percent']:.2f} %, mean max "
@@ -339,6 +363,21 @@ def _cmd_blender(args: argparse.Namespace) -> int:
     print(f"Blender add-on: {printable(report.files[0].resolve())}; install it in Blender "
           "with Edit > Preferences > Add-ons > Install from Disk")
     return 0
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from .commands import describe
+    from .errors import MeshError
+
+    refused = 0
+    for k, path in enumerate(args.files):
+        try:
+            text = describe(path, args.object)
+        except MeshError as err:
+            refused += 1
+            text = f"refused: {err}"
+        print(("\n" if k else "") + text)
+    return 1 if refused else 0
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
@@ -404,6 +443,7 @@ _COMMANDS = {
     "markers": _cmd_markers,
     "demo": _cmd_demo,
     "view": _cmd_view,
+    "inspect": _cmd_inspect,
     "blender": _cmd_blender,
     "batch": _cmd_batch,
 }

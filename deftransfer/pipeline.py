@@ -18,6 +18,7 @@ import numpy as np
 
 from . import __version__, diagnostics
 from .commands.report import Report, timed
+from .contacts import contact_notes
 from .errors import MeshError
 from .geometry import bbox_diagonal
 from .io import (
@@ -37,6 +38,7 @@ from .output import Staging
 from .output.commit import Replaces, StagedFile, format_result_for
 from .poses import SourcePoses, evenly_spaced
 from .progress import Progress
+from .rigid import piece_notes
 from .settings import PAGE_FRAMES, POSE_BATCH
 from .transfer import Transfer
 
@@ -235,6 +237,8 @@ def streamed(solver_: Transfer, V_poses: np.ndarray | Frames, header: PoseHeader
                 bar.update(len(V))
         # after the poses: their still vertices may need factorisations of their own
         report.counts.update(poses=P, factorisations=solver_.factorisations)
+        report.notes += piece_notes(solver_.piece_reports[-P:], header.names)
+        report.notes += contact_notes(solver_.contact_reports[-P:], header.names)
         downloads = []
         with timed(report, "write"):
             for fmt, sink in sinks:
@@ -279,6 +283,7 @@ def stage_correspondence_page(stage: Staging, out_dir: Path, stored: StoredCorre
         or stored.similarity.summary(),
         target_distance=None if fit is None else fit.target_distance, worst_markers=worst,
         frame=stored.similarity.rotation,
+        part_map=stored.pieces.by_name() if stored.pieces is not None else (),
     )
     stage.add(out_dir / "correspondence.html", html.encode())
 

@@ -8,6 +8,7 @@ reproduced. Override it from a YAML ``settings:`` mapping (a config's or a
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Mapping
 from typing import Any
 
@@ -58,6 +59,36 @@ MATCH_CANDIDATES = 4
 #: the round-off of exported blendshapes (ICT FaceKit: 1e-18 to 1e-12 units on a
 #: 42-unit face) and nothing a viewer could see.
 STILL_TOLERANCE = 1e-6
+
+#: A piece of the source (a connected part: a tooth, an eyeball) moves rigidly in a pose
+#: when its best rigid motion leaves an RMS residual of at most this fraction of the
+#: piece's RMS radius (and of at most RIGID_SHARE of its RMS displacement); its target
+#: counterpart then moves rigidly too (:mod:`deftransfer.rigid`). The ICT head's lower
+#: teeth deviate 0.4 to 0.9 % of their radius in jawOpen (a linear blendshape of a
+#: turn), a turned eyeball 0; lash strips riding on a closing lid 8 %, a lid 10 % or more.
+RIGID_TOLERANCE = 0.02
+
+#: ... and the residual is at most this fraction of the piece's RMS displacement: a piece
+#: that barely moves, unevenly (the ICT lash strips in mouthSmile_R: residual 40 % of
+#: their motion), deforms rather than moves. The teeth in jawOpen: 0.3 %.
+RIGID_SHARE = 0.1
+
+#: Contacts (:mod:`deftransfer.contacts`): two source vertices of one piece are in
+#: contact in a pose when it brings them within this fraction of the source's size of
+#: each other (the ICT head's lids in a blink: 0.18 % median, 0.3 % at most) ...
+CONTACT_DISTANCE = 0.003
+
+#: ... having been at least this fraction of its size apart at rest (the ICT eye opens
+#: 0.5 to 2.2 %; less would take vertices a seam duplicates, or neighbours) ...
+CONTACT_MIN_WIDTH = 0.005
+
+#: ... and their gap has shrunk to at most this fraction of its rest width.
+CONTACT_GAP_RATIO = 0.2
+
+#: Contacts closer together than this fraction of the source's size are constrained one
+#: for all (the closest first): the surface between them follows, and each costs a
+#: back-substitution (the ICT lid margin: 75 pairs, 12 at this spacing).
+CONTACT_SPACING = 0.004
 
 #: The sparse factorisations ``solver`` and ``--solver`` accept (see :mod:`deftransfer.linalg`).
 SOLVERS = (
@@ -120,6 +151,33 @@ POSE_BATCH = 16
 #: animation of 200 horse and camel frames is a 200 MB page that takes about 1 GB to
 #: build (most of a transfer's peak memory), so a longer clip's page is no larger.
 PAGE_FRAMES = 200
+
+# Meshes of many pieces (deftransfer.pieces): a whole head's eyeballs, teeth, lashes.
+
+#: An unmarked source piece is carried by the similarity that best maps the marked
+#: surface near it: the surface's vertices within this many piece diameters (beyond
+#: the nearest one) of the piece's centroid. 1 takes in a tooth's gums and lips, an
+#: eyeball's socket and lids (the ICT head: 40 to 400 vertices a piece).
+PIECE_CARRY_RADIUS = 1.0
+#: Pieces paired by size and place (no name pairs them) are no counterparts when their
+#: cost ``|c_s - c_t| / sqrt(r_s r_t) + |log(r_s / r_t)|`` (centroids c, RMS sizes r,
+#: after the carry) is above this: 1.5 is a centroid 1.5 sizes away, or one piece 4.5
+#: times the other's size. The ICT head's remeshed teeth pair at 0.02 to 0.3.
+PIECE_MATCH_MAX_COST = 1.5
+#: A source piece that could swap its target piece with another's (or take an unpaired
+#: one) for at most this fraction more cost matches both "equally well": a warning names
+#: both and the one chosen. (The ICT head's lash strips lie stacked, 3 to 5 % apart.)
+PIECE_TIE = 0.05
+#: A target piece left without counterpart joins a marked source surface's counterpart
+#: when the median distance of its vertices to that surface (aligned by the markers) is
+#: at most this fraction of its RMS size: a target cut in two where the source is one
+#: surface. A hat 0.5 sizes off the head, or a prop, is not taken in.
+PIECE_COVER = 0.5
+#: A piece fitted to its counterpart without markers is also pulled to where its fit
+#: started with this weight (in the units of ``w_closest``, so 1e-3 of the first step's
+#: 10 and 2e-6 of the last's 5000): nothing else pins a piece none of whose vertices
+#: finds a closest point.
+PIECE_HOLD = 1e-2
 
 # Marker checks (deftransfer.diagnostics). Distances are fractions of the target's
 # size (geometry.surface_size); the figures they were set from are in the README.
@@ -326,6 +384,15 @@ class Constraints:
         moves nothing else (``True`` gives :data:`STILL_TOLERANCE`). ``False``:
         off. ``None``: not set, so off, except for blendshapes
         (:meth:`for_shapes`).
+    rigid, not_rigid : tuple of str
+        Names of parts (``Mesh.parts`` of either mesh) whose pieces move rigidly in
+        every pose that moves them, or never do, whatever the detection says
+        (:mod:`deftransfer.rigid`, :data:`RIGID_TOLERANCE`).
+    contacts : bool or None
+        Where a source pose brings two places of a piece together (lids, lips), their
+        target counterparts meet too (:mod:`deftransfer.contacts`). ``None``: not set, so
+        off, except for blendshapes (:meth:`for_shapes`): in a body's animation, places
+        that come close (a hoof near a leg) need not touch on another character.
     """
 
     # Comma-separated lists, repeatable: a flag that took several words would swallow
@@ -347,8 +414,29 @@ class Constraints:
                Flag("--still-tolerance", parse=tolerance, metavar="TOL",
                     help="--still, with source vertices moving less than TOL of its size "
                     f"taken as still (default {STILL_TOLERANCE:g})")))
+    rigid: tuple[str, ...] = option(
+        (), "these parts (material, group or object names) move rigidly in every pose "
+        "that moves them", shown="detected",
+        flags=(Flag("--rigid", parse=words, metavar="PART[,PART...]", repeat=True),))
+    not_rigid: tuple[str, ...] = option(
+        (), "these parts never move rigidly", shown="",
+        flags=(Flag("--not-rigid", parse=words, metavar="PART[,PART...]", repeat=True),))
+    contacts: bool | None = option(
+        None, "where a pose brings two places together (lids, lips), the target's meet "
+        "too", shown="on for --shapes",
+        flags=(Flag("--contacts", const=True),
+               Flag("--no-contacts", const=False, help="no contacts, even for --shapes")))
 
     def __post_init__(self) -> None:
+        for name in ("rigid", "not_rigid"):
+            value = getattr(self, name)
+            if isinstance(value, str) or not all(isinstance(v, str) for v in value):
+                raise ConfigError(f"constraints {name}: expected a list of part names, "
+                                  f"found {quoted(value)}")
+            object.__setattr__(self, name, tuple(value))
+        if self.contacts is not None and not isinstance(self.contacts, bool):
+            raise ConfigError(f"constraints contacts: expected true or false, found "
+                              f"{quoted(self.contacts)}")
         for name, shape in (("follow", (-1, 2)), ("fixed", (-1,))):
             value = np.asarray(getattr(self, name))
             if value.size and not np.issubdtype(value.dtype, np.integer):
@@ -373,18 +461,20 @@ class Constraints:
         return None if self.still is None or self.still is False else self.still
 
     def for_shapes(self) -> Constraints:
-        """These constraints for blendshapes: ``still`` on unless set (a shape that moves
-        one eye moves nothing else)."""
-        if self.still is not None:
-            return self
-        return dataclasses.replace(self, still=STILL_TOLERANCE)
+        """These constraints for blendshapes: ``still`` and ``contacts`` on unless set (a
+        shape that moves one eye moves nothing else; a blink closes the eye)."""
+        return dataclasses.replace(
+            self, still=STILL_TOLERANCE if self.still is None else self.still,
+            contacts=True if self.contacts is None else self.contacts)
 
     def __bool__(self) -> bool:
-        return bool(len(self.follow) or len(self.fixed) or self.still_tolerance is not None)
+        return bool(len(self.follow) or len(self.fixed) or self.still_tolerance is not None
+                    or self.rigid or self.not_rigid or self.contacts is not None)
 
     def to_dict(self) -> dict[str, Any]:
         return {"follow": self.follow.tolist(), "fixed": self.fixed.tolist(),
-                "still": self.still_tolerance}
+                "still": self.still_tolerance, "rigid": list(self.rigid),
+                "not_rigid": list(self.not_rigid), "contacts": self.contacts}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -445,6 +535,10 @@ class OutputOptions:
     html: bool = option(
         True, "write the HTML previews",
         flags=(Flag("--no-html", const=False, help="do not write the HTML previews"),))
+    rename: str | None = option(
+        None, "rename the shapes in every output: arkit (eyeBlink_L -> eyeBlinkLeft), ict "
+        "(the other way), or a YAML file of old: new names", shown="",
+        flags=(Flag("--rename", parse=str, metavar="arkit|ict|FILE"),))
 
     def __post_init__(self) -> None:
         formats = self.formats
@@ -462,6 +556,9 @@ class OutputOptions:
                 raise ConfigError(f"fps: expected a positive number of frames per second, "
                                   f"found {quoted(fps)}")
             object.__setattr__(self, "fps", float(fps))
+        if self.rename is not None and not isinstance(self.rename, (str, os.PathLike)):
+            raise ConfigError(f"rename: expected arkit, ict or a rename file, found "
+                              f"{quoted(self.rename)}")
         for name in ("shapes", "html"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name}: expected true or false, found "
@@ -500,4 +597,6 @@ class Given:
             follow=override.follow if len(override.follow) else base.follow,
             fixed=override.fixed if len(override.fixed) else base.fixed,
             still=override.still if override.still is not None else base.still,
+            rigid=override.rigid or base.rigid, not_rigid=override.not_rigid or base.not_rigid,
+            contacts=override.contacts if override.contacts is not None else base.contacts,
         )

@@ -13,7 +13,7 @@ from conftest import (
 from scipy.sparse.linalg import spsolve
 
 from deftransfer import Settings, Transfer, correspond
-from deftransfer.errors import ConfigError, DeftransferWarning
+from deftransfer.errors import ConfigError
 from deftransfer.geometry import bbox_diagonal, deformation_gradients, frame_inverses
 from deftransfer.io import read_config, read_obj, read_obj_pose
 from deftransfer.linalg import BACKENDS, backend_available, cholmod_available
@@ -266,9 +266,8 @@ def _every_path_case():
     poses = np.stack([bend(Vs, 0.2 * (i + 1)) + 0.1 * i for i in range(9)])
     poses[2:5, : len(V1) // 2] = Vs[: len(V1) // 2]
     constraints = Constraints(follow=[[3, 3]], fixed=[7], still=True)
-    with pytest.warns(DeftransferWarning, match="no marker"):
-        solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=pairs,
-                          markers=markers, constraints=constraints, solver="splu")
+    solver = Transfer(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=pairs,
+                      markers=markers, constraints=constraints, solver="splu")
     assert solver.isolated_uncovered and len(solver.uncovered_target_triangles) > 80
     return solver, poses
 
@@ -581,6 +580,25 @@ def test_still_leaves_vertices_whose_source_does_not_move_exactly_at_rest(corres
     # The reference pose: everything is still, nothing left to factorise.
     np.testing.assert_array_equal(solver.transfer(Vs), Vt)
     assert solver.factorisations == 2
+
+
+def test_still_sets_in_the_shared_order_equal_a_fresh_factorisation_of_each(corresponded, rng):
+    """Blendshapes: each still set factorised in the base factorisation's order equals
+    its own fresh factorisation (and the `fixed` constraint of the same vertices) to 1e-9."""
+    Vs, Fs, Vt, Ft, markers, _ = sphere_to_ellipsoid(rng)
+    corr = corresponded(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, markers=markers)
+    kw = dict(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft, pairs=corr.pairs,
+              markers=markers, similarity=corr.similarity)
+    poses = np.stack([_cap_pose(Vs), bend(Vs, 0.3), _cap_pose(Vs @ np.diag([1, -1, 1]))])
+    shared = Transfer(**kw, constraints=Constraints(still=True))
+    own = Transfer(**kw, constraints=Constraints(still=True))
+    own.share_order = False
+    X = shared.transfer_many(poses)
+    np.testing.assert_allclose(X, own.transfer_many(poses), rtol=0, atol=1e-9)
+    for pose, result in zip(poses, X, strict=True):
+        still = np.flatnonzero(shared.still_vertices(pose))
+        fixed = Transfer(**kw, constraints=Constraints(fixed=still)).transfer(pose)
+        np.testing.assert_allclose(result, fixed, rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize(
