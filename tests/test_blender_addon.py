@@ -23,12 +23,10 @@ import pytest
 from helpers import ROOT, bend, icosphere, run_cli, write_obj_text
 
 from deftransfer.blender import engine, install
+from deftransfer.blender.packaging import ADDON_NAME, ZIP_NAME, addon_zip_bytes
 from deftransfer.errors import DeftransferError
 from deftransfer.geometry import bbox_diagonal
 from deftransfer.io import (
-    ADDON_NAME,
-    ZIP_NAME,
-    addon_zip_bytes,
     markers_yaml,
     pc2_poses,
     read_markers,
