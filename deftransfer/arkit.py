@@ -1,0 +1,137 @@
+"""ARKit's 52 blendshape names and how the template's shapes make them.
+
+ARKit (Apple's face tracking, also Live Link Face, VRM, Unreal and Unity rigs) names 52
+shapes; the ICT FaceKit model that the bundled template comes from (:mod:`deftransfer.io.template`)
+names 53, the same set with ``_L``/``_R`` halves where ARKit has ``Left``/``Right``, and two
+halves (``browInnerUp``, ``cheekPuff``) where ARKit has one shape: those are summed. Both
+name the sides the character's own (ARKit's ``eyeBlinkLeft`` closes the face's own left eye,
+as ICT's ``eyeBlink_L`` does). ``tongueOut`` has no ICT shape.
+
+>>> len(ARKIT_NAMES), ARKIT_FROM_ICT["browInnerUp"], ARKIT_FROM_ICT["eyeBlinkLeft"]
+(52, ('browInnerUp_L', 'browInnerUp_R'), ('eyeBlink_L',))
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+#: ARKit's 52 blendshape names (ARFaceAnchor.BlendShapeLocation), alphabetical.
+ARKIT_NAMES: tuple[str, ...] = (
+    "browDownLeft", "browDownRight", "browInnerUp", "browOuterUpLeft", "browOuterUpRight",
+    "cheekPuff", "cheekSquintLeft", "cheekSquintRight", "eyeBlinkLeft", "eyeBlinkRight",
+    "eyeLookDownLeft", "eyeLookDownRight", "eyeLookInLeft", "eyeLookInRight", "eyeLookOutLeft",
+    "eyeLookOutRight", "eyeLookUpLeft", "eyeLookUpRight", "eyeSquintLeft", "eyeSquintRight",
+    "eyeWideLeft", "eyeWideRight", "jawForward", "jawLeft", "jawOpen", "jawRight", "mouthClose",
+    "mouthDimpleLeft", "mouthDimpleRight", "mouthFrownLeft", "mouthFrownRight", "mouthFunnel",
+    "mouthLeft", "mouthLowerDownLeft", "mouthLowerDownRight", "mouthPressLeft", "mouthPressRight",
+    "mouthPucker", "mouthRight", "mouthRollLower", "mouthRollUpper", "mouthShrugLower",
+    "mouthShrugUpper", "mouthSmileLeft", "mouthSmileRight", "mouthStretchLeft",
+    "mouthStretchRight", "mouthUpperUpLeft", "mouthUpperUpRight", "noseSneerLeft",
+    "noseSneerRight", "tongueOut",
+)
+
+#: Shapes that are one in ARKit and two halves in the ICT model (their sum is the shape).
+SUMMED = ("browInnerUp", "cheekPuff")
+
+
+def _ict_names(arkit: str) -> tuple[str, ...]:
+    if arkit == "tongueOut":
+        return ()
+    if arkit in SUMMED:
+        return (f"{arkit}_L", f"{arkit}_R")
+    for side, suffix in (("Left", "_L"), ("Right", "_R")):
+        # jawLeft/mouthLeft are motions to one side, not halves: ICT keeps their names.
+        if arkit.endswith(side) and arkit not in ("jawLeft", "jawRight", "mouthLeft",
+                                                   "mouthRight"):
+            return (arkit[: -len(side)] + suffix,)
+    return (arkit,)
+
+
+#: ARKit name -> the ICT model's shapes whose sum makes it (empty: the model has none).
+ARKIT_FROM_ICT: dict[str, tuple[str, ...]] = {name: _ict_names(name) for name in ARKIT_NAMES}
+
+
+@dataclasses.dataclass(frozen=True)
+class NamedShapes:
+    """Shapes as offsets from the neutral, named for output, with what is missing and derived.
+
+    Attributes
+    ----------
+    names : tuple of str
+        The output shapes' names, in order.
+    offsets : (k, n, 3) float64 array
+        Each shape's offsets from the neutral vertices.
+    missing : tuple of str
+        Names of the set that the template cannot make (its data lacks a part of them).
+    derived : dict of str to str
+        Output name -> how it was derived (mirrored halves), for the names that are.
+    """
+
+    names: tuple[str, ...]
+    offsets: np.ndarray
+    missing: tuple[str, ...]
+    derived: dict[str, str]
+
+
+def arkit_shapes(offsets: Mapping[str, np.ndarray], *, derived: Mapping[str, str] | None = None,
+                 names: str = "arkit") -> NamedShapes:
+    """The template's shapes named as ARKit's (``names="arkit"``) or as the ICT model's ("ict").
+
+    Parameters
+    ----------
+    offsets : mapping of str to (n, 3) float array
+        The template's shapes by ICT name, as offsets from the neutral.
+    derived : mapping of str to str, optional
+        ICT name -> how that shape was derived (it is not the model's own).
+    names : {"arkit", "ict"}
+        ARKit's 52 names (halves summed; shapes of which a half is missing are missing),
+        or the ICT names as they are (missing: the model's ARKit-set shapes not given).
+
+    Returns
+    -------
+    NamedShapes
+
+    Raises
+    ------
+    ValueError
+        ``names`` neither "arkit" nor "ict".
+
+    Examples
+    --------
+    >>> z = np.zeros((2, 3))
+    >>> s = arkit_shapes({"browInnerUp_L": z + 1, "browInnerUp_R": z + 2, "jawOpen": z})
+    >>> s.names, s.offsets[0, 0].tolist(), len(s.missing)
+    (('browInnerUp', 'jawOpen'), [3.0, 3.0, 3.0], 50)
+    """
+    derived = dict(derived or {})
+    if names == "ict":
+        order = tuple(sorted(offsets))
+        wanted = sorted({n for parts in ARKIT_FROM_ICT.values() for n in parts})
+        missing = tuple([n for n in wanted if n not in offsets] + ["tongueOut"])
+        return NamedShapes(order, _stacked([offsets[n] for n in order], offsets), missing,
+                           {n: derived[n] for n in order if n in derived})
+    if names != "arkit":
+        raise ValueError(f"names must be 'arkit' or 'ict', not {names!r}")
+    made: list[str] = []
+    stacks: list[np.ndarray] = []
+    notes: dict[str, str] = {}
+    for arkit, parts in ARKIT_FROM_ICT.items():
+        if not parts or any(p not in offsets for p in parts):
+            continue
+        made.append(arkit)
+        stacks.append(np.sum([np.asarray(offsets[p], np.float64) for p in parts], axis=0))
+        how = [f"{p} {derived[p]}" for p in parts if p in derived]
+        if how:
+            notes[arkit] = "; ".join(how)
+    missing = tuple(n for n in ARKIT_NAMES if n not in made)
+    return NamedShapes(tuple(made), _stacked(stacks, offsets), missing, notes)
+
+
+def _stacked(arrays: Sequence[np.ndarray], offsets: Mapping[str, np.ndarray]) -> np.ndarray:
+    if arrays:
+        return np.stack([np.asarray(a, np.float64) for a in arrays])
+    n = len(next(iter(offsets.values()))) if offsets else 0
+    return np.zeros((0, n, 3))

@@ -1,0 +1,45 @@
+"""ARKit's names and the template's shapes under them."""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import DATA, needs_data
+
+from deftransfer.arkit import ARKIT_FROM_ICT, ARKIT_NAMES, arkit_shapes
+
+
+def test_the_arkit_set_is_52_names_and_each_ict_shape_makes_exactly_one():
+    assert len(ARKIT_NAMES) == len(set(ARKIT_NAMES)) == 52 == len(ARKIT_FROM_ICT)
+    used = [p for parts in ARKIT_FROM_ICT.values() for p in parts]
+    assert len(used) == len(set(used)) == 53
+    assert [n for n, parts in ARKIT_FROM_ICT.items() if not parts] == ["tongueOut"]
+    assert ARKIT_FROM_ICT["mouthSmileLeft"] == ("mouthSmile_L",)
+    assert ARKIT_FROM_ICT["jawLeft"] == ("jawLeft",)
+    assert ARKIT_FROM_ICT["cheekPuff"] == ("cheekPuff_L", "cheekPuff_R")
+
+
+@needs_data("ict-head/vertex_indices.json")
+def test_the_mapping_covers_the_ict_models_53_expressions():
+    names = json.loads((DATA / "ict-head" / "vertex_indices.json").read_text())["expressions"]
+    assert sorted(p for parts in ARKIT_FROM_ICT.values() for p in parts) == sorted(names)
+
+
+def test_halves_are_summed_and_a_shape_with_a_missing_half_is_missing():
+    rng = np.random.default_rng(0)
+    L, R, J = (rng.normal(size=(5, 3)) for _ in range(3))
+    s = arkit_shapes({"browInnerUp_L": L, "browInnerUp_R": R, "cheekPuff_L": J,
+                      "jawOpen": J}, derived={"browInnerUp_R": "mirrored from browInnerUp_L"})
+    assert s.names == ("browInnerUp", "jawOpen")
+    assert np.array_equal(s.offsets[0], L + R)
+    assert "cheekPuff" in s.missing and "tongueOut" in s.missing and len(s.missing) == 50
+    assert s.derived == {"browInnerUp": "browInnerUp_R mirrored from browInnerUp_L"}
+
+
+def test_ict_names_keep_the_halves():
+    z = np.zeros((2, 3))
+    s = arkit_shapes({"eyeBlink_L": z, "jawOpen": z}, names="ict")
+    assert s.names == ("eyeBlink_L", "jawOpen")
+    assert len(s.missing) == 52 and "eyeBlink_R" in s.missing and s.missing[-1] == "tongueOut"
+    with pytest.raises(ValueError, match="'arkit' or 'ict'"):
+        arkit_shapes({}, names="mh")
