@@ -18,6 +18,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from .similarity import fit_similarity
+
 #: ARKit's 52 blendshape names (ARFaceAnchor.BlendShapeLocation), alphabetical.
 ARKIT_NAMES: tuple[str, ...] = (
     "browDownLeft", "browDownRight", "browInnerUp", "browOuterUpLeft", "browOuterUpRight",
@@ -135,3 +137,70 @@ def _stacked(arrays: Sequence[np.ndarray], offsets: Mapping[str, np.ndarray]) ->
         return np.stack([np.asarray(a, np.float64) for a in arrays])
     n = len(next(iter(offsets.values()))) if offsets else 0
     return np.zeros((0, n, 3))
+
+
+def marker_shortfall(M: np.ndarray, *, V_template: np.ndarray, landmarks: np.ndarray,
+                     landmark_names: Sequence[str], minimum: int) -> str | None:
+    """What a marker set lacks to place the template on a head, or None if nothing.
+
+    Parameters
+    ----------
+    M : (k, 2) int array
+        Marker pairs, template vertex first.
+    V_template : (n, 3) float array
+        The template's vertices (its own left is +x).
+    landmarks : (68,) int array
+        The template's landmark vertices.
+    landmark_names : sequence of str
+        Their names, for the message.
+    minimum : int
+        The fewest pairs accepted.
+
+    Returns
+    -------
+    str or None
+        "12 pairs, at least 20 are needed ..." or "none on the face's left ...", naming
+        landmarks not yet given.
+
+    Examples
+    --------
+    >>> V = np.array([[-1.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    >>> marker_shortfall(np.array([[0, 0], [2, 1]]), V_template=V, landmarks=np.arange(3),
+    ...                  landmark_names=["a", "b", "c"], minimum=2)
+    "none on the face's left (+x); give some of: b"
+    """
+    given = set(np.asarray(M, np.int64).reshape(-1, 2)[:, 0].tolist())
+    left_out = [name for v, name in zip(landmarks.tolist(), landmark_names, strict=True)
+                if v not in given]
+    x = V_template[sorted(given), 0] if given else np.zeros(0)
+    span = float(np.ptp(V_template[:, 0])) * 1e-3
+    for side, on in (("left (+x)", x > span), ("right (-x)", x < -span)):
+        if not on.any():
+            sided = [name for v, name in zip(landmarks.tolist(), landmark_names, strict=True)
+                     if v not in given and (V_template[v, 0] > span) == side.startswith("left")
+                     and abs(V_template[v, 0]) > span]
+            return f"none on the face's {side}; give some of: {_listed(sided)}"
+    if len(given) < minimum:
+        return (f"{len(given)} template vertices marked, at least {minimum} are needed "
+                f"(the 68 landmarks are best); not given: {_listed(left_out)}")
+    return None
+
+
+def _listed(names: Sequence[str], limit: int = 6) -> str:
+    more = f" and {len(names) - limit} more" if len(names) > limit else ""
+    return ", ".join(names[:limit]) + more
+
+
+def head_misfit(P_template: np.ndarray, P_target: np.ndarray) -> float:
+    """How far the marked target points are from the template's after the best similarity:
+    the rms residual over the template points' rms spread (0: the same shape, any frame).
+
+    >>> P = np.random.default_rng(0).normal(size=(10, 3))
+    >>> round(head_misfit(P, 3 * P + 1), 9)
+    0.0
+    """
+    P, Q = np.asarray(P_template, np.float64), np.asarray(P_target, np.float64)
+    fit = fit_similarity(Q, P)  # the target into the template's frame and size
+    moved = fit.apply(Q)
+    spread = np.sqrt(((P - P.mean(0)) ** 2).sum(1).mean())
+    return float(np.sqrt(((moved - P) ** 2).sum(1).mean()) / spread)

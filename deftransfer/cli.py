@@ -22,7 +22,14 @@ from . import __version__
 from .errors import DeftransferError, DeftransferWarning, printable
 from .flags import argparse_type, given, option_flags
 from .options import count
-from .settings import Constraints, Given, OutputOptions, Settings, TransferOptions
+from .settings import (
+    Constraints,
+    Given,
+    OutputOptions,
+    Settings,
+    TemplateOptions,
+    TransferOptions,
+)
 from .signals import Stopped, stop_in_chain, stop_on_signals, stop_status
 
 DEFAULT_OUT = "deftransfer-out"
@@ -59,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    fmt])
     _add_run(sub.add_parser, [common, out, html, solve, scale, constrain, fmt])
     _add_markers(sub.add_parser, [common, meshes])
+    _add_arkit(sub.add_parser, [common, out, html, solve, constrain, option_flags(TemplateOptions),
+                                option_flags(OutputOptions, skip=("html", "shapes", "fps"))])
     _add_demo(sub.add_parser, [common, html, fmt])
     _add_view(sub.add_parser, [common])
     _add_blender(sub.add_parser, [common])
@@ -143,6 +152,18 @@ def _add_run(add: AddParser, parents: Parents) -> None:
     p.add_argument("config", help="YAML config")
     p.add_argument("--strict", action="store_true",
                    help="make the marker warnings errors (nothing is written)")
+
+
+def _add_arkit(add: AddParser, parents: Parents) -> None:
+    p = add("arkit", parents=parents,
+            help="the bundled template head's shapes on a head, as ARKit blendshapes",
+            description="Correspond the bundled template head (the ICT FaceKit's, MIT) with "
+            "TARGET from the marker file's pairs (template vertex first: its 68 landmarks), "
+            "then write TARGET with every template shape as an ARKit-named blendshape "
+            "(glb morph targets by default) and the blendshapes page.")
+    p.add_argument("target", help="target head mesh (OBJ or glb)")
+    p.add_argument("--markers", metavar="FILE", required=True,
+                   help="marker file: template vertex, then target vertex (0-based)")
 
 
 def _add_markers(add: AddParser, parents: Parents) -> None:
@@ -274,6 +295,19 @@ def _cmd_markers(args: argparse.Namespace) -> int:
 
         webbrowser.open(report.index.resolve().as_uri())
     return 0
+
+
+def _cmd_arkit(args: argparse.Namespace) -> int:
+    from .commands import load_settings, run_arkit
+
+    t0 = time.perf_counter()
+    settings = load_settings(args.settings, **given(args, Settings))
+    rep_c, rep_t = run_arkit(args.target, args.markers, out_dir=args.out,
+                             template=TemplateOptions(**given(args, TemplateOptions)),
+                             settings=settings, constraints=_constraints(args),
+                             output=OutputOptions(**given(args, OutputOptions)),
+                             quiet=args.quiet)
+    return _print_run(rep_c, rep_t, {}, seconds=time.perf_counter() - t0)
 
 
 def _print_transfer(report) -> None:
@@ -410,6 +444,7 @@ _COMMANDS = {
     "transfer": _cmd_transfer,
     "run": _cmd_run,
     "markers": _cmd_markers,
+    "arkit": _cmd_arkit,
     "demo": _cmd_demo,
     "view": _cmd_view,
     "blender": _cmd_blender,

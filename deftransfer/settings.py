@@ -495,6 +495,30 @@ class OutputOptions:
                                   f"{quoted(getattr(self, name))}")
 
 
+#: ``deftransfer arkit``: the fewest marker pairs on the template, and the landmarks' misfit
+#: after a similarity (rms, as a share of the template landmarks' rms spread) above which
+#: the target is warned not to look like a head.
+TEMPLATE_MIN_MARKERS = 20
+TEMPLATE_HEAD_MISFIT = 0.25
+#: The shape name sets of ``deftransfer arkit --names``.
+TEMPLATE_NAMES = ("arkit", "ict")
+
+
+@dataclasses.dataclass(frozen=True)
+class TemplateOptions:
+    """What ``deftransfer arkit`` makes of the bundled template's shapes."""
+
+    names: str = option(
+        "arkit", "shape names: arkit (ARKit's 52; the template's two halves of browInnerUp "
+        "and cheekPuff summed) or ict (the template's own, _L/_R)",
+        flags=(Flag("--names", parse=str, choices=TEMPLATE_NAMES, metavar="SET"),))
+
+    def __post_init__(self) -> None:
+        if self.names not in TEMPLATE_NAMES:
+            raise ConfigError(f"names: expected one of {', '.join(TEMPLATE_NAMES)}, found "
+                              f"{quoted(self.names)}")
+
+
 @dataclasses.dataclass(frozen=True)
 class Given:
     """Options given over a config's own (a command line's flags): per group, only the

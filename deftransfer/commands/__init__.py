@@ -7,6 +7,7 @@ correspond    :func:`run_correspond`                      :mod:`.correspond`
 transfer      :func:`run_transfer`, :func:`transfer_arrays`  :mod:`.transfer`
 run, demo     :func:`run_config`, :func:`run_demo`        :mod:`.run`, :mod:`.demo`
 markers       :func:`run_markers`                         :mod:`.markers`
+arkit         :func:`run_arkit`                           :mod:`.arkit`
 view          :func:`run_view`                            :mod:`.view`
 blender       :func:`run_blender_addon`                   :mod:`.addon`
 batch         :func:`deftransfer.batch.run_batch`         :mod:`deftransfer.batch`
@@ -36,6 +37,7 @@ _LAZY = {
     "run_demo": "demo",
     "DEMO_CONFIG": "demo",
     "run_markers": "markers",
+    "run_arkit": "arkit",
     "run_view": "view",
     "run_blender_addon": "addon",
     "Report": "report",
