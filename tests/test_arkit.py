@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import DATA, needs_data
+from helpers import DATA, needs_data
 
 from deftransfer.arkit import ARKIT_FROM_ICT, ARKIT_NAMES, arkit_shapes
 

@@ -4,7 +4,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import DATA, ROOT, needs_data, run_cli
+from helpers import DATA, ROOT, needs_data, run_cli
 
 from deftransfer.arkit import ARKIT_FROM_ICT, head_misfit
 from deftransfer.io.template import read_template

@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import DATA, needs_data
+from helpers import DATA, needs_data
 
 from deftransfer.errors import MeshError
 from deftransfer.io.obj import read_obj, read_obj_pose

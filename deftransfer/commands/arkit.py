@@ -16,10 +16,11 @@ from pathlib import Path
 
 from ..arkit import arkit_shapes, head_misfit, marker_shortfall
 from ..errors import DeftransferWarning, MarkerError
-from ..io import Staging, read_mesh
+from ..io import read_mesh
 from ..io.frames import ArrayFrames
 from ..io.markers import read_markers
 from ..io.template import read_template
+from ..output import Staging
 from ..pipeline import Within
 from ..poses import SourcePoses
 from ..settings import (
