@@ -49,6 +49,7 @@ from .settings import (
     MIRROR_SIDE,
     OUTLIER_MAD,
     OUTLIER_RATIO,
+    OUTLIER_RATIO_SPREAD,
     UNMATCHED_WARN,
 )
 from .similarity import COLLINEAR, Similarity, fit_similarity, similarity_residuals
@@ -132,19 +133,22 @@ def marker_fit(*, V_source: np.ndarray, V_target: np.ndarray, markers: np.ndarra
     A least-squares fit is pulled towards wrong pairs, so the fit is made again
     from the pairs within ``median + OUTLIER_MAD * MAD`` of the first (twice).
     A pair is an outlier when its residual is beyond that bound and more than
-    ``OUTLIER_RATIO`` times the inliers' median.
+    ``OUTLIER_RATIO + OUTLIER_RATIO_SPREAD / k`` times the inliers' median (k pairs:
+    the median of few residuals scatters widely, so a small file needs a wider margin;
+    scripts/outlier_rates.py measures it).
     """
     M = np.asarray(markers, np.int64).reshape(-1, 2)
     P, Q = V_source[M[:, 0]], V_target[M[:, 1]]
     if not (_fits(P) and _fits(Q)):
         return None
+    ratio = OUTLIER_RATIO + OUTLIER_RATIO_SPREAD / len(M)
     inliers = np.ones(len(M), bool)
     for _ in range(4):
         fit = fit_similarity(P[inliers], Q[inliers])
         r = similarity_residuals(fit, P, Q) / size
         median = float(np.median(r[inliers]))
         mad = 1.4826 * float(np.median(np.abs(r[inliers] - median)))
-        bound = max(median + OUTLIER_MAD * mad, OUTLIER_RATIO * median)
+        bound = max(median + OUTLIER_MAD * mad, ratio * median)
         new = r <= bound
         if np.array_equal(new, inliers) or not (_fits(P[new]) and _fits(Q[new])):
             break

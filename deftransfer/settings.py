@@ -111,10 +111,24 @@ UNMATCHED_WARN = 0.01
 #: to the target is above these.
 FAR_MEAN_WARN = 0.005
 FAR_P95_WARN = 0.015
-#: A marker pair is an outlier when its rest-pose residual is above both the
-#: others' median + OUTLIER_MAD robust deviations and OUTLIER_RATIO times their median.
+#: A marker pair of k is an outlier when its rest-pose residual is above both the
+#: others' median + OUTLIER_MAD robust deviations and OUTLIER_RATIO + OUTLIER_RATIO_SPREAD / k
+#: times their median. Set from scripts/outlier_rates.py: random subsets of 6 to 40 pairs
+#: of every good marker file need up to 5.6 (40 pairs), 7.1 (20) and 8.9 (10, the demo's
+#: creatures of unlike proportions) times the median to pass 1000 of 1000 draws, while a
+#: target moved to a random vertex in the whole files is 6.8 (cat -> dog's 41 pairs) to 15
+#: times it (with 3 for any k, 1 to 3 % of such draws of good files warned).
 OUTLIER_MAD = 7.0
-OUTLIER_RATIO = 3.0
+OUTLIER_RATIO = 5.3
+OUTLIER_RATIO_SPREAD = 44.0
+
+# The marker picker (deftransfer.web.picker).
+
+#: A connected piece of a mesh starts unpickable in the picker (shown, but clicks go
+#: to the surface around it) when its centroid lies inside the convex hull of the largest
+#: piece and its RMS radius is under this fraction of that one's: the ICT head's eyes,
+#: teeth and lashes are 0.07 to 0.17 of its skin's, the gums and tongue 0.37.
+INNER_PART_SIZE = 0.4
 #: Indices shifted by one, or the columns swapped, are named as the mistake when
 #: the markers read that way fit max(ALTERNATIVE_FIT_RATIO, 1 + ALTERNATIVE_FIT_SPREAD / k)
 #: times better (RMS rest-pose residual of k pairs): the ratio of two fits of few pairs
