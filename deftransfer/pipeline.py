@@ -405,7 +405,8 @@ def run_markers(
         mirror_target=None if sym_s is None or sym_t is None else sym_t.mirror,
         source_name=Path(source_path).name, target_name=Path(target_path).name,
         save_hint=hint, warnings=[f.message for f in findings if not f.note],
-        frame=_picker_frame(source, target, M),
+        frame=_picker_frame(source, target, M), parts_source=source.parts,
+        parts_target=target.parts,
     )
     with Staging() as stage:
         stage.add(out_dir / "plotly.min.js", None, writer=web.write_plotly_js,

@@ -96,7 +96,9 @@ class OpenedPage:
             self.page.set_viewport_size({"width": width, "height": height})
         self.page.on("console", self._console)
         self.page.on("pageerror", self._page_error)
-        self.page.goto(Path(html_path).resolve().as_uri())
+        # (``timeout_ms`` above playwright's 30 s also waits that long for the load: a
+        # machine shared by many jobs can take longer to parse plotly.js)
+        self.page.goto(Path(html_path).resolve().as_uri(), timeout=max(30_000, timeout_ms))
         # A plot page (with plotly.js loaded) draws asynchronously: wait for it.
         if self.page.evaluate("id => !!(window.Plotly && document.getElementById(id))", PLOT_ID):
             wait_for_plot(self.page, timeout_ms=timeout_ms)

@@ -8,13 +8,23 @@ import re
 import numpy as np
 import pytest
 from browser_util import OpenedPage, add_probe, clear_points, hover_text, hovered, wait_frames
-from conftest import ROOT, icosphere, plotly_array, write_obj_text
+from conftest import (
+    DATA,
+    ROOT,
+    icosphere,
+    needs_data,
+    plotly_array,
+    random_rotation,
+    write_obj_text,
+)
 
 from deftransfer import web
 from deftransfer.cli import main
 from deftransfer.errors import MarkerError, MeshError
 from deftransfer.io import read_markers, read_obj
+from deftransfer.mesh import Parts
 from deftransfer.symmetry import mirror_symmetry
+from deftransfer.web.picker import picker_parts
 
 DEMO = ROOT / "deftransfer" / "demo"
 GD = "document.getElementById('deftransfer-plot')"
@@ -47,10 +57,15 @@ def test_page_embeds_meshes_markers_and_mirror_maps(sphere):
     assert all("facecolor" not in t and "vertexcolor" not in t for t in meshes)
     assert "a&lt;b&gt;.obj" in html and "<b>.obj" not in html
     assert '<script src="plotly.min.js">' in html and "put it in ./x" in html
-    # Pair numbers readable on small meshes (gl text of size 12 is 5-8 px tall).
+    # The points only: the pair numbers are the page's own labels (they take no click).
     marks = [t for t in fig["data"] if t["type"] == "scatter3d"]
-    assert [(t["textfont"]["size"], t["textfont"]["weight"]) for t in marks] == [(14, "bold")] * 2
+    assert [t["mode"] for t in marks] == ["markers"] * 2 and all("text" not in t for t in marks)
     assert all(t["marker"]["opacity"] == 1 for t in marks)  # opaque: no transparency pass
+    # A mesh that names no parts lists its connected pieces: here one.
+    assert data["parts"]["source"] | {"of_triangle": None} == {
+        "names": ["mesh"], "of_triangle": None, "kind": "piece", "pieces": [1],
+        "triangles": [len(F)], "inner": [False]}
+    assert data["parts"]["source"]["of_triangle"] == [0] * len(F)
     assert fig["layout"]["scene"]["domain"]["x"][1] <= fig["layout"]["scene2"]["domain"]["x"][0]
 
 
@@ -73,6 +88,50 @@ def test_bad_arrays_are_reported(sphere):
     with pytest.raises(MeshError, match="mirror_source"):
         web.markers_html(V_source=V, F_source=F, V_target=V, F_target=F,
                             mirror_source=np.arange(3), mirror_target=np.arange(len(V)))
+
+
+def head_like():
+    """A "head" (a big sphere) with two "eyes" and a "tongue" inside it and an "ear"
+    sticking out of it: (V, F, the piece each triangle is on: 0 head, 1-2 eyes, 3 tongue,
+    4 ear)."""
+    V, F = icosphere(2)
+    pieces = [(V, 1.0, [0, 0, 0]), (V, 0.15, [0.4, 0.5, 0.3]), (V, 0.15, [-0.4, 0.5, 0.3]),
+              (V, 0.3, [0, 0.2, -0.3]), (V, 0.3, [1.1, 0, 0])]
+    Vs = np.vstack([P * r + c for P, r, c in pieces])
+    Fs = np.vstack([F + k * len(V) for k in range(len(pieces))])
+    return Vs, Fs, np.repeat(np.arange(len(pieces)), len(F))
+
+
+def test_small_enclosed_parts_start_unpickable_in_any_frame():
+    """Eyes and a tongue inside a head start unpickable, an ear sticking out does not,
+    whether the parts are named or found as connected pieces, in any frame and units;
+    a part that carries a marker stays pickable."""
+    V, F, piece = head_like()
+    names = ("head", "eye L", "eye R", "tongue", "ear")
+    named = picker_parts(V, F, Parts(names, piece))
+    assert named.names == list(names) and named.kind == "material"
+    assert named.inner == [False, True, True, True, False]
+    R = random_rotation(np.random.default_rng(2))
+    pieces = picker_parts(7.0 * V @ R.T + [3, -2, 5], F)  # no names: largest first
+    assert pieces.kind == "piece" and pieces.names[0] == "piece 1"
+    assert sorted(pieces.inner) == sorted(named.inner)
+    np.testing.assert_array_equal(pieces.inner[pieces.of_triangle[0]], False)  # the head
+    marked = picker_parts(V, F, Parts(names, piece), marked=F[piece == 3][:1, 0])
+    assert marked.inner == [False, True, True, False, False]
+    # Parts of several pieces count them; one inner piece does not make the part inner.
+    two = picker_parts(V, F, Parts(("head", "eyes", "rest"), np.array([0, 1, 1, 2, 2])[piece]))
+    assert two.pieces == [1, 2, 2] and two.inner == [False, True, False]
+
+
+@needs_data("ict-head/generic_neutral_mesh.obj")
+def test_the_ict_heads_inner_parts_start_unpickable():
+    """The whole ICT head: every part but the skin (face and back of the head) starts
+    unpickable: its eyes, teeth, gums and tongue, lashes and eye fluids."""
+    head = read_obj(DATA / "ict-head" / "generic_neutral_mesh.obj")
+    parts = picker_parts(head.V, head.F, head.parts)
+    assert [n for n, inner in zip(parts.names, parts.inner, strict=True) if not inner] == \
+        ["M_Face", "M_BackHead"]
+    assert parts.pieces[parts.names.index("M_Teeth")] == 32
 
 
 def test_markers_command_writes_the_page_beside_plotly(tmp_path, capsys):
@@ -177,15 +236,22 @@ def picker_page(request, chromium, tmp_path_factory, coarse):
     else:
         assert main(["markers", str(DEMO / "source.obj"), str(DEMO / "target.obj"),
                      "--markers", str(DEMO / "markers.yml"), "--out", str(out), "-q"]) == 0
-    opened = OpenedPage(chromium, out / "markers.html", width=1200, height=700)
+    opened = OpenedPage(chromium, out / "markers.html", width=1200, height=700,
+                        timeout_ms=PATIENCE)
+    opened.page.set_default_timeout(PATIENCE)
     ready(opened.page)
     yield opened
     opened.close()
 
 
+#: How long the browser tests wait for a page (ms): a machine shared by many jobs takes
+#: far longer than a quiet one (a few seconds).
+PATIENCE = 120_000
+
+
 def ready(page) -> None:
     """Wait until the picker has drawn; load the probe."""
-    page.wait_for_function(f"() => {GD}.dataset.ready === '1'")
+    page.wait_for_function(f"() => {GD}.dataset.ready === '1'", timeout=PATIENCE)
     add_probe(page)
     wait_frames(page, 3)
 
@@ -276,8 +342,10 @@ def test_click_pairs_edit_them_and_save(picker, tmp_path):
             click_at(page, *tgt[k][:2], 1, tgt[k][2]["vertex"])
         expected.append([src[k][2]["vertex"], tgt[k][2]["vertex"]])
     assert rows(page) == [f"{s} → {t}" for s, t in expected]
-    labels = page.evaluate(f"() => [{GD}.data[2].text, {GD}.data[3].text]")
-    assert labels == [["0", "1", "2"]] * 2
+    told = page.evaluate(f"() => [{GD}.data[2].hovertext, {GD}.data[3].hovertext]")
+    assert told == [[f"{k}: {s} → {t}" for k, (s, t) in enumerate(expected)]] * 2
+    for side in ("source", "target"):
+        assert sorted(d["text"] for d in labels(page, side)) == ["0", "1", "2"]
     # Select pair 1 in the list and re-pick its target.
     page.locator("#pairs li").nth(1).click()
     assert "pair 1" in page.inner_text("#status")
@@ -318,15 +386,147 @@ def test_a_picked_source_pairs_with_a_target_vertex_that_has_a_marker(picker):
     click_at(page, *tgt[:2], 1, t)
     assert rows(page) == [f"{s0} → {t}"]
     click_at(page, *src[1][:2], 0, s1)
-    # On the marker's point: pair 0's label is what is under the cursor.
+    # On the marker's point: the vertex under it.
     x, y = page.evaluate("a => probe.vertexXY(...a)", ["scene2", 1, t])
-    click_at(page, x, y, 3, 0)
+    click_at(page, x, y, 1, t)
     assert rows(page) == [f"{s0} → {t} ⚠", f"{s1} → {t} ⚠"]
     assert f"pair 1 added; target v {t} is in pair 0 too" in page.inner_text("#status")
-    # Without a picked end, a click on a label selects its pair.
-    click_at(page, x, y, 3, 0)
-    assert "pair 0" in page.inner_text("#status") and "selected" in page.inner_text("#status")
+    # Without a picked end, Shift+click on a pair's point or label selects its pair.
+    page.keyboard.down("Shift")
+    click_at(page, x, y, 1, t)
+    page.keyboard.up("Shift")
+    assert re.search(r"pair [01] \(.*\) selected", page.inner_text("#status"))
     assert opened.errors == []
+
+
+def labels(page, side: str) -> list[dict]:
+    """The pair labels drawn over a side's scene: pair index, text and box."""
+    return page.evaluate("""side => Array.from(document.querySelectorAll(
+        `#marker-labels .dt-label[data-side="${side}"]`)).map(e => {
+            const r = e.getBoundingClientRect();
+            return {pair: Number(e.dataset.pair), text: e.textContent,
+                    box: [r.left, r.top, r.right, r.bottom],
+                    opacity: Number(getComputedStyle(e).opacity)};
+        })""", side)
+
+
+@browser_only
+@on("demo")
+def test_a_click_on_a_label_picks_the_vertex_under_it(picker):
+    """The 40 demo pairs' labels overlap none another and never take a click: a click on
+    one picks the mesh's vertex under the cursor; Shift+click selects its pair; the
+    label under the cursor shows the whole pair; L hides them."""
+    opened = picker
+    page = opened.page
+    clicked, last = 0, None
+    for side, scene, trace in (("source", "scene", 0), ("target", "scene2", 1)):
+        drawn = labels(page, side)
+        assert len(drawn) >= 15, drawn
+        boxes = [d["box"] for d in drawn]
+        assert not any(overlap(a, b) for j, a in enumerate(boxes) for b in boxes[j + 1:])
+        assert max(d["opacity"] for d in drawn) - min(d["opacity"] for d in drawn) > 0.1
+        over = 0
+        spots = [(d, (d["box"][0] * (1 - f) + d["box"][2] * f, (d["box"][1] + d["box"][3]) / 2))
+                 for d in drawn for f in (0.5, 0.25, 0.75)]
+        for d, (x, y) in spots:
+            if over and d["pair"] == last:
+                continue
+            best = page.evaluate("a => probe.frontCorner(...a)", [scene, trace, x, y])
+            if best is None or best["cornerGap"] < 1 or best["margin"] < 0.5:
+                continue  # off the mesh, or too near an edge to know the vertex
+            last = d["pair"]
+            page.mouse.move(x, y)
+            assert page.evaluate("() => document.querySelector('.dt-label.hot').textContent") \
+                == f"{d['pair']}: " + " → ".join(rows(page)[d["pair"]].split(" → "))
+            page.mouse.down()
+            page.mouse.up()
+            wait_frames(page, 2)
+            assert re.search(rf"\b{side} v {best['vertex']}\b", page.inner_text("#status")), \
+                (d, best, page.inner_text("#status"))
+            page.keyboard.press("Escape")
+            over += 1
+            if over == 6:
+                break
+        clicked += over
+        if side == "target":  # Shift+click on the last one selects its pair
+            page.keyboard.down("Shift")
+            page.mouse.move(x, y)
+            page.mouse.down()
+            page.mouse.up()
+            page.keyboard.up("Shift")
+            assert f"pair {d['pair']} (" in page.inner_text("#status")
+            page.keyboard.press("Escape")
+    assert clicked >= 6
+    page.keyboard.press("l")
+    assert page.evaluate("() => getComputedStyle(document.getElementById('marker-labels'))"
+                         ".display") == "none"
+    assert page.get_attribute("#labels", "aria-pressed") == "false"
+    page.keyboard.press("l")
+    assert len(labels(page, "source")) >= 15
+    assert opened.errors == []
+
+
+@browser_only
+@on("coarse")
+def test_a_hidden_part_is_not_pickable_and_the_pairs_stay(picker, tmp_path):
+    """The coarse source's smaller piece (a head in front of a body): hidden, a click
+    where it was picks the body or nothing, never the head; shown but unpickable, the
+    same; its pair stays in the list and in the saved file."""
+    page = picker.page
+    n_body = len(icosphere(2)[0])
+    on_head = [q for q in clear_points(page, "scene", 0, 30, seed=11) if q[2]["vertex"] >= n_body]
+    assert len(on_head) >= 4
+    (tgt,) = clear_points(page, "scene2", 1, 1, seed=6)
+    click_at(page, *on_head[0][:2], 0, on_head[0][2]["vertex"])
+    click_at(page, *tgt[:2], 1, tgt[2]["vertex"])
+    pair = [on_head[0][2]["vertex"], tgt[2]["vertex"]]
+    head = page.locator('.dt-part[data-side="source"]').nth(1)
+    assert "piece 2" in head.inner_text()
+    n_tris = page.evaluate(f"() => {GD}._fullData[0].i.length")
+    for box in (".pick", ".show"):
+        head.locator(box).uncheck()
+        wait_frames(page, 3)
+        for x, y, _ in on_head[1:]:
+            page.mouse.move(x, y)
+            page.mouse.down()
+            page.mouse.up()
+            wait_frames(page, 2)
+            m = re.search(r"source v (\d+)", page.inner_text("#status"))
+            assert m is None or int(m.group(1)) < n_body, page.inner_text("#status")
+            page.keyboard.press("Escape")
+        head = page.locator('.dt-part[data-side="source"]').nth(1)
+    assert page.evaluate(f"() => {GD}._fullData[0].i.length") == n_tris // 2
+    assert rows(page) == [f"{pair[0]} → {pair[1]}"]
+    with page.expect_download() as info:
+        page.get_by_text("Save markers.yml").click()
+    path = tmp_path / "hidden.yml"
+    info.value.save_as(path)
+    np.testing.assert_array_equal(read_markers(path), [pair])
+    head.locator(".show").check()
+    page.locator('.dt-part[data-side="source"]').nth(1).locator(".pick").check()
+    wait_frames(page, 3)
+    assert page.evaluate(f"() => {GD}._fullData[0].i.length") == n_tris
+    assert picker.errors == []
+
+
+@browser_only
+@on("coarse")
+def test_disabled_buttons_look_disabled(picker):
+    """On a page with no pairs, Save and Mirror are disabled and drawn so (Save is not the
+    blue primary); with a pair, Save is blue; Mirror stays off without a mirror plane."""
+    page = picker.page
+    look = """id => { const s = getComputedStyle(document.getElementById(id));
+                      return [s.backgroundColor, s.color]; }"""
+    assert page.is_disabled("#save") and page.is_disabled("#mirror")
+    assert page.evaluate(look, "save") == page.evaluate(look, "undo") == \
+        ["rgb(243, 244, 246)", "rgb(154, 160, 168)"]
+    src = clear_points(page, "scene", 0, 1, seed=3)
+    tgt = clear_points(page, "scene2", 1, 1, seed=4)
+    click_at(page, *src[0][:2], 0, src[0][2]["vertex"])
+    click_at(page, *tgt[0][:2], 1, tgt[0][2]["vertex"])
+    assert not page.is_disabled("#save") and page.is_disabled("#mirror")
+    assert page.evaluate(look, "save") == ["rgb(31, 95, 180)", "rgb(255, 255, 255)"]
+    assert picker.errors == []
 
 
 @browser_only
@@ -443,12 +643,13 @@ def overlap(a, b) -> bool:
 
 
 @browser_only
-@pytest.mark.parametrize(("width", "height"), [(1280, 800), (900, 600), (640, 800)])
+@pytest.mark.parametrize(("width", "height"), [(1280, 800), (800, 700), (700, 600), (640, 800)])
 @on("demo")
 def test_layout_holds_in_narrow_windows(picker, width, height):
-    """Nothing moves when the status changes, the scenes end above the footer, titles and
-    the toolbar do not overlap, each mesh is whole in its scene (a narrow window stacks
-    the scenes). One page, resized for each window."""
+    """Nothing moves when the status changes, the scenes end above the footer (a compact
+    one), titles and the toolbar do not overlap, each mesh and its axes' box are whole in
+    its scene (a narrow window stacks the scenes), and R fits them again after a turn and
+    a zoom. One page, resized for each window."""
     opened = picker
     page = opened.page
     page.keyboard.press("Escape")  # no pair selected: the status is short
@@ -470,14 +671,35 @@ def test_layout_holds_in_narrow_windows(picker, width, height):
     assert after["plot"][3] <= after["footer"][1] + 1
     (a, b), bar = after["titles"], after["modebar"]
     assert not overlap(a, b) and not any(overlap(t, m) for t in (a, b) for m in bar)
-    stacked = width < 700
+    stacked = page.evaluate("() => document.querySelector('.dt-work')"
+                            ".classList.contains('dt-stacked')")
+    if width / height >= 1.5 or width / height <= 0.8:  # (between, as the meshes fit best)
+        assert stacked == (width < height)
     assert (a[3] <= b[1]) == stacked  # the target's title under the source's
-    for m in after["meshes"]:
+    assert after["footer"][3] - after["footer"][1] <= 30
+    whole(after)
+    # Turned and zoomed in: R fits the views again.
+    page.mouse.move(width * 0.2, height * 0.5)
+    page.mouse.down()
+    page.mouse.move(width * 0.2 + 60, height * 0.5 + 20, steps=4)
+    page.mouse.up()
+    page.mouse.wheel(0, -600)
+    wait_frames(page, 10)
+    page.keyboard.press("r")
+    wait_frames(page, 10)
+    whole(page.evaluate(BOXES))
+    assert opened.errors == []
+
+
+def whole(boxes: dict) -> None:
+    """Each mesh, and the box its axes' ticks are drawn beside, is inside its scene."""
+    for m in boxes["meshes"]:
         x0, y0, x1, y1 = m["scene"]
-        assert m["scene"][3] <= after["footer"][1] + 1
+        assert m["scene"][3] <= boxes["footer"][1] + 1
         assert x0 <= m["mesh"][0] and m["mesh"][2] <= x1 and y0 <= m["mesh"][1] \
             and m["mesh"][3] <= y1, m
-    assert opened.errors == []
+        assert x0 + 10 <= m["axes"][0] and m["axes"][2] <= x1 - 10 \
+            and y0 + 10 <= m["axes"][1] and m["axes"][3] <= y1 - 10, m
 
 
 def test_a_loaded_file_with_a_mistake_is_flagged_on_the_page_and_stderr(tmp_path, capsys):

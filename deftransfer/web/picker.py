@@ -11,8 +11,14 @@ camera, and lets the user build the marker list by clicking:
   drawing the scene again on every move of the mouse);
 - a click on one mesh then on the other adds a pair (source first in the file,
   whichever was clicked first); pairs are numbered on both meshes and listed;
-  a pair is selected by a click on its label or its row, and then a click on a
-  vertex moves that end of it; Delete removes it; Ctrl+Z undoes;
+  a pair is selected by its row, by Shift+click on its label (or a plain click on a
+  label with no vertex under it: a click on a mesh always picks the vertex under
+  the cursor), and then a click on a vertex moves that end of it; Delete removes
+  it; Ctrl+Z undoes; the labels are placed so that none overlaps another;
+- each mesh's parts (:func:`picker_parts`: the file's named parts, else its connected
+  pieces) are listed with a toggle each for showing and for picking; small parts
+  enclosed by a larger surface (a head's eyes, teeth, tongue, lashes) start shown but
+  not pickable, so a click lands on the skin;
 - with a plane of mirror symmetry on both meshes (computed by the caller, see
   :func:`deftransfer.symmetry.mirror_symmetry`), M adds the mirror image of the
   selected pair and Shift+M of every pair that has none yet;
@@ -27,15 +33,19 @@ how it keeps up on software WebGL), its layout ``static/picker.html`` and
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
 
 from ..errors import MeshError
+from ..geometry import vertex_components
+from ..mesh import Parts
+from ..settings import INNER_PART_SIZE
 from . import figures as fg
 from .shell import DIV_ID, Markup, figure_dict, fill, fill_each, plot_page
 
-__all__ = ["markers_html"]
+__all__ = ["PickerParts", "markers_html", "picker_parts"]
 
 
 def markers_html(
@@ -53,6 +63,8 @@ def markers_html(
     warnings: Sequence[str] = (),
     title: str = "Pick markers",
     frame: np.ndarray | None = None,
+    parts_source: Parts | None = None,
+    parts_target: Parts | None = None,
 ) -> str:
     """The marker picker page for a source and a target rest mesh.
 
@@ -80,6 +92,9 @@ def markers_html(
         The rotation of the rest-pose similarity (source -> target frame), e.g. fitted to
         the given markers: the target is drawn turned back by it, so both meshes are seen
         from the source's front; its hover gives the file's own positions, and says so.
+    parts_source, parts_target : Parts, optional
+        The meshes' named parts (:attr:`deftransfer.mesh.Mesh.parts`); without them the
+        page lists each mesh's connected pieces (:func:`picker_parts`).
 
     Returns
     -------
@@ -106,8 +121,13 @@ def markers_html(
         f"source: {source_name} ({len(Vs)} vertices)",
         f"target: {target_name} ({len(Vt)} vertices)",
     ]
+    parts = {side: picker_parts(V, F, named, marked=M[:, c])
+             for side, V, F, named, c in (("source", Vs, Fs, parts_source, 0),
+                                          ("target", Vt, Ft, parts_target, 1))}
     picker = {
         "markers": M.tolist(), "mirror": mirror, "n": {"source": len(Vs), "target": len(Vt)},
+        "parts": {side: dataclasses.asdict(p) | {"of_triangle": p.of_triangle.tolist()}
+                  for side, p in parts.items()},
         "header": "".join(f"# {h}\n" for h in header),
         "colors": {"source": fg.SOURCE_MARKER_COLOR, "target": fg.TARGET_MARKER_COLOR,
                    "selected": fg.SELECTED_MARKER_COLOR, "pending": fg.PENDING_MARKER_COLOR},
@@ -123,6 +143,135 @@ def markers_html(
     return plot_page(title=title, kind="picker", body=body,
                      figure=figure, styles=["picker.css"], scripts=["picker.js"],
                      data={"picker": picker})
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PickerParts:
+    """The parts the picker lists for one mesh, and which start pickable.
+
+    Attributes
+    ----------
+    names : list of str
+        Each part's name (a named part's, or "piece 1", "piece 2"... by size).
+    of_triangle : (m,) int array
+        Every triangle's part.
+    kind : str
+        What the parts are: the file's "material", "group", "object"..., or "piece"
+        (connected pieces, for a file that names no parts).
+    pieces : list of int
+        How many connected pieces each part holds (the ICT head's teeth: 32).
+    triangles : list of int
+        Each part's number of triangles.
+    inner : list of bool
+        Whether the part is small and enclosed (see :func:`picker_parts`): shown, but
+        not pickable until the user ticks it.
+    """
+
+    names: list[str]
+    of_triangle: np.ndarray
+    kind: str
+    pieces: list[int]
+    triangles: list[int]
+    inner: list[bool]
+
+
+def picker_parts(V: np.ndarray, F: np.ndarray, parts: Parts | None = None, *,
+                 marked: np.ndarray | None = None) -> PickerParts:
+    """The parts of a mesh as the picker lists them, with the ones to start unpickable.
+
+    The parts are the file's named parts, or, when it names none (or only one),
+    its connected pieces, largest first. A connected piece is *inner* when it is
+    small and enclosed by the largest piece (by area): its centroid lies inside that
+    piece's convex hull and its RMS radius (about its centroid) is under
+    ``INNER_PART_SIZE`` (0.4) of that piece's. On a whole head these are the
+    eyeballs, teeth, tongue, lashes and eye fluids (the ICT head's: 0.07 to 0.17 of
+    its skin, the gums and tongue 0.37), not an ear, a horn or a head that sticks out
+    of a body. A part is inner when all its pieces are, unless a given marker
+    (``marked``: vertex indices) lies on it. Names play no part in the rule, and it
+    does not depend on the mesh's frame or units.
+
+    Parameters
+    ----------
+    V : (n, 3) float array
+    F : (m, 3) int array
+    parts : Parts, optional
+        The file's named parts.
+    marked : (k,) int array, optional
+        Vertices that carry markers already: their parts stay pickable.
+
+    Returns
+    -------
+    PickerParts
+
+    Examples
+    --------
+    >>> from deftransfer.mesh import Parts
+    >>> V = np.array([[0, 0, 0], [4, 0, 0], [0, 4, 0], [0, 0, 4],
+    ...               [1, 1, 1], [1.5, 1, 1], [1, 1.5, 1]], float)
+    >>> F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3], [4, 5, 6]])
+    >>> p = picker_parts(V, F, Parts(("skin", "eye"), np.array([0, 0, 0, 0, 1])))
+    >>> p.names, p.inner
+    (['skin', 'eye'], [False, True])
+    """
+    V = np.asarray(V, float)
+    F = np.asarray(F, np.int64).reshape(-1, 3)
+    _, of_vertex = vertex_components(len(V), F)
+    piece = np.unique(of_vertex[F[:, 0]], return_inverse=True)[1].ravel() if len(F) else \
+        np.zeros(0, np.int64)
+    n_pieces = int(piece.max()) + 1 if len(F) else 0
+    area = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]),
+                                axis=1)
+    piece_area = np.bincount(piece, area, n_pieces)
+    inner_piece = np.zeros(n_pieces, bool)
+    if n_pieces > 1:
+        inner_piece = _enclosed_pieces(V, F, piece, n_pieces, int(np.argmax(piece_area)))
+    if parts is not None and len(parts.names) > 1 and len(parts.of_triangle) == len(F):
+        names, of = list(parts.names), parts.of_triangle
+        kind = parts.kind
+    else:
+        order = np.argsort(-piece_area, kind="stable")  # largest first
+        rank = np.empty(n_pieces, np.int64)
+        rank[order] = np.arange(n_pieces)
+        names = [f"piece {k + 1}" for k in range(n_pieces)] if n_pieces > 1 else ["mesh"]
+        of, kind = rank[piece], "piece"
+    count = len(names)
+    # A part is inner when every one of its pieces is (an empty part is not).
+    outer_tris = np.bincount(of, ~inner_piece[piece], count)
+    tris = np.bincount(of, minlength=count)
+    inner = (tris > 0) & (outer_tris == 0)
+    if marked is not None and len(marked):
+        on = np.zeros(len(V), bool)
+        on[np.asarray(marked, np.int64)] = True
+        inner &= np.bincount(of, on[F].any(axis=1), count) == 0
+    pieces = np.bincount(np.unique(of * max(n_pieces, 1) + piece) // max(n_pieces, 1),
+                         minlength=count)
+    return PickerParts(names=names, of_triangle=of, kind=kind, pieces=pieces.tolist(),
+                       triangles=tris.tolist(), inner=inner.tolist())
+
+
+def _enclosed_pieces(V: np.ndarray, F: np.ndarray, piece: np.ndarray, count: int,
+                     main: int) -> np.ndarray:
+    """Which connected pieces are small and inside the convex hull of piece ``main``."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    of_vertex = np.full(len(V), -1, np.int64)
+    of_vertex[F.ravel()] = np.repeat(piece, 3)
+    used = np.flatnonzero(of_vertex >= 0)
+    which = of_vertex[used]
+    n = np.bincount(which, minlength=count)
+    centroid = np.stack([np.bincount(which, V[used, d], count) for d in range(3)], axis=1) \
+        / n[:, None]
+    radius = np.sqrt(np.bincount(which, ((V[used] - centroid[which]) ** 2).sum(axis=1), count)
+                     / n)
+    try:
+        hull = ConvexHull(V[used[which == main]])
+    except QhullError:  # a flat or degenerate largest piece encloses nothing
+        return np.zeros(count, bool)
+    inside = (centroid @ hull.equations[:, :3].T + hull.equations[:, 3]).max(axis=1) < 0
+    small = radius < INNER_PART_SIZE * radius[main]
+    out = inside & small
+    out[main] = False
+    return out
 
 
 def _mirror(mirror: np.ndarray, n: int, name: str) -> list[int]:
@@ -153,17 +302,22 @@ def _picker_figure(Ps: np.ndarray, Fs: np.ndarray, Pt: np.ndarray, Ft: np.ndarra
         data.append({**trace, "scene": scene})
     for name, scene, color in (("source markers", "scene", fg.SOURCE_MARKER_COLOR),
                                ("target markers", "scene2", fg.TARGET_MARKER_COLOR)):
+        # The pair numbers are the page's own labels (picker.js places them so that none
+        # overlaps another, and they never catch a click): the trace draws the points.
         data.append({
-            "type": "scatter3d", "name": name, "scene": scene, "mode": "markers+text",
-            "x": [], "y": [], "z": [], "text": [], "hovertext": [],
-            "textposition": "top center",
-            # (gl text of size 12 came out 5-8 px tall: too small to read on a small mesh)
-            "textfont": {"size": 14, "weight": "bold", "color": color},
+            "type": "scatter3d", "name": name, "scene": scene, "mode": "markers",
+            "x": [], "y": [], "z": [], "hovertext": [],
             # (plotly's default opacity for points of several sizes is 0.7, which sends
             # the whole scene through its transparency pass: a second full draw)
             "marker": {"size": 5, "color": color, "opacity": 1.0, "line": {"width": 0}},
             "hovertemplate": "<b>%{hovertext}</b><extra></extra>",
         })
+    for scene in (scene_s, scene_t):
+        # Few ticks, so that they stay apart in a small scene, and no axis titles (the
+        # hover names the coordinates), so that nothing is drawn far beyond the box the
+        # page fits each camera to (picker.js).
+        for c in "xyz":
+            scene[c + "axis"] |= {"nticks": 4, "tickfont": {"size": 10}, "title": {"text": ""}}
     layout = {
         "template": "none", "showlegend": False, "uirevision": "keep",
         "margin": {"l": 0, "r": 0, "t": 0, "b": 0},

@@ -31,11 +31,26 @@
     return [X[v], Y[v]];
   }
 
-  // The box of the mesh on screen and the box of its scene's canvas.
+  // The box of the mesh on screen, the box of its scene's canvas, and the screen box of
+  // the corners of the mesh's 3D box (the axes' box, whose ticks are drawn beside it).
   function boxes(scene, trace) {
     const {X, Y, rect: r} = screen(scene, trace);
+    const sc = gd()._fullLayout[scene]._scene, cam = sc.glplot.cameraParams;
+    const s = sc.dataScale, t = gd()._fullData[trace];
+    const M = [0, 1, 2].map(d => [t.x, t.y, t.z][d]);
+    const lo = M.map(a => Math.min(...a)), hi = M.map(a => Math.max(...a));
+    const mul = (A, p) => [0, 1, 2, 3].map(
+      i => A[i] * p[0] + A[4 + i] * p[1] + A[8 + i] * p[2] + A[12 + i] * p[3]);
+    const cx = [], cy = [];
+    for (let c = 0; c < 8; ++c) {
+      const q = [0, 1, 2].map(d => ((c >> d) & 1 ? hi[d] : lo[d]) * s[d]);
+      const p = mul(cam.projection, mul(cam.view, mul(cam.model, [...q, 1])));
+      cx.push(r.left + (0.5 + 0.5 * p[0] / p[3]) * r.width);
+      cy.push(r.top + (0.5 - 0.5 * p[1] / p[3]) * r.height);
+    }
     return {mesh: [Math.min(...X), Math.min(...Y), Math.max(...X), Math.max(...Y)],
-            scene: [r.left, r.top, r.right, r.bottom]};
+            scene: [r.left, r.top, r.right, r.bottom],
+            axes: [Math.min(...cx), Math.min(...cy), Math.max(...cx), Math.max(...cy)]};
   }
 
   // Up to `count` screen points inside triangles (weights 0.6 / 0.25 / 0.15 of the

@@ -1,9 +1,16 @@
 // The marker picker (deftransfer markers): click pairs of vertices on two meshes.
 //
 // PAGE.picker: {markers (the pairs to start from), mirror ({source, target}: the
-// vertex each vertex mirrors to, or null), n (vertex counts), header (of the saved
-// file), colors}. Traces: 0, 1 the source and target meshes (in scenes 'scene' and
-// 'scene2'), 2, 3 their marker points.
+// vertex each vertex mirrors to, or null), n (vertex counts), parts ({source, target}:
+// names, of_triangle, kind, pieces, triangles, inner: see deftransfer.web.picker_parts),
+// header (of the saved file), colors}. Traces: 0, 1 the source and target meshes (in
+// scenes 'scene' and 'scene2'), 2, 3 their marker points.
+//
+// A click on a mesh always picks the vertex under the cursor. The pair numbers are
+// HTML labels over the scenes (none catches the mouse): placed so that none overlaps
+// another, nearest first, faded with depth; the one under the cursor shows the whole
+// pair; Shift+click on it (or a click where it is the only thing under the cursor)
+// selects its pair.
 //
 // Keeping up on software WebGL (SwiftShader, headless and remote machines), where one
 // draw of a 44k-triangle scene takes a few hundred milliseconds:
@@ -20,8 +27,7 @@
 
 (function () {
   const $ = id => document.getElementById(id);
-  if (PAGE.picker.mirror) $('mirror').disabled = false;
-  else $('mirror').title = 'no plane of mirror symmetry found on both meshes';
+  if (!PAGE.picker.mirror) $('mirror').title = 'no plane of mirror symmetry found on both meshes';
   // The scenes at the screen's resolution: plotly draws 3D scenes at twice the CSS
   // pixels by default, four times the pixels to shade on a standard screen (the
   // canvases keep WebGL's antialiasing).
@@ -39,7 +45,7 @@ whenPlotted.push(gd => {
   let pairs = PICKER.markers.map(p => p.slice());
   let pending = null;      // {side, v}: one end of a new pair
   let selected = -1;       // index of the selected pair
-  let hover = null;        // {side, v} (a vertex) or {side, pair, v} (a marker label)
+  let hover = null;        // {side, v}: the vertex under the cursor
   let history = [];
   let saved = JSON.stringify(pairs);
   let down = null;         // where the left button went down: [x, y]
@@ -55,18 +61,26 @@ whenPlotted.push(gd => {
     s.className = warn ? 'warn' : '';
   }
 
+  // What to do next. This is the one place that decides it: a guided flow (a list of
+  // landmarks to place in order) replaces `nextStep` and reads the same state.
+  const steps = {
+    nextStep() {
+      if (pending) {
+        const other = pending.side === 'source' ? 'target' : 'source';
+        return `${pending.side} v ${pending.v} picked: now click its ${other} vertex (Esc cancels)`;
+      }
+      if (selected >= 0) {
+        const [s, t] = pairs[selected];
+        return `pair ${selected} (${s} → ${t}) selected: click a vertex to move that end; ` +
+               'Del deletes, M mirrors, Esc deselects';
+      }
+      return pairs.length ? 'Click a source or target vertex to start a new pair'
+                          : 'Click a source vertex, then its target vertex, to add the first pair';
+    },
+  };
+
   function prompt() {
-    if (pending) {
-      const other = pending.side === 'source' ? 'target' : 'source';
-      say(`${pending.side} v ${pending.v} picked: now click its ${other} vertex (Esc cancels)`);
-    } else if (selected >= 0) {
-      const [s, t] = pairs[selected];
-      say(`pair ${selected} (${s} → ${t}) selected: click a vertex to move that end; ` +
-          'Del deletes, M mirrors, Esc deselects');
-    } else {
-      say(pairs.length ? 'Click a source or target vertex to start a new pair'
-                       : 'Click a source vertex, then its target vertex, to add the first pair');
-    }
+    say(steps.nextStep());
   }
 
   function plural(n, what) {
@@ -111,9 +125,105 @@ whenPlotted.push(gd => {
     $('save').disabled = pairs.length === 0;
     $('delete').disabled = selected < 0;
     $('undo').disabled = history.length === 0;
+    $('mirror').disabled = !PICKER.mirror || pairs.length === 0;
     const sel = ol.querySelector('li.selected');
     if (sel) sel.scrollIntoView({block: 'nearest'});
   }
+
+  // ------------------------------------------------------------------------------------
+  // The parts: each mesh's list, shown and pickable, and what that makes of each
+  // triangle and vertex (the pairs do not change with them)
+
+  const PARTS = PICKER.parts;
+  const shown = {}, pickable = {};          // per part
+  const triState = {}, vertState = {};      // 0 hidden, 1 shown, 2 shown and pickable
+  for (const side of SIDES) {
+    shown[side] = PARTS[side].names.map(() => true);
+    pickable[side] = PARTS[side].inner.map(inner => !inner);
+  }
+
+  function partStates(side) {
+    const of = PARTS[side].of_triangle, T = triangles[side];
+    const tri = new Uint8Array(of.length), vert = new Uint8Array(positions[side].x.length);
+    for (let f = 0; f < of.length; ++f) {
+      const k = of[f];
+      const state = shown[side][k] ? (pickable[side][k] ? 2 : 1) : 0;
+      tri[f] = state;
+      for (const v of [T.i[f], T.j[f], T.k[f]]) if (state > vert[v]) vert[v] = state;
+    }
+    triState[side] = tri;
+    vertState[side] = vert;
+    delete projected[side];
+  }
+
+  // The mesh trace of a side without its hidden parts.
+  function drawParts(side) {
+    const T = triangles[side], tri = triState[side];
+    const I = [], J = [], K = [];
+    for (let f = 0; f < tri.length; ++f) {
+      if (tri[f]) { I.push(T.i[f]); J.push(T.j[f]); K.push(T.k[f]); }
+    }
+    restyle({i: [I], j: [J], k: [K]}, [MESH[side]]);
+  }
+
+  function partsList() {
+    const box = $('parts');
+    box.innerHTML = '';
+    for (const side of SIDES) {
+      const P = PARTS[side];
+      const d = document.createElement('details');
+      d.className = 'dt-side';
+      d.open = P.names.length <= 16;
+      const what = P.kind === 'piece' ? 'connected piece' : P.kind;
+      d.innerHTML = `<summary>${side}: ${plural(P.names.length, 'part')}` +
+        (P.names.length > 1 ? ` <span class="inner">(${what}s)</span>` : '') + '</summary>';
+      P.names.forEach((name, k) => {
+        const row = document.createElement('div');
+        row.className = 'dt-part' + (shown[side][k] ? '' : ' off');
+        row.dataset.side = side;
+        row.dataset.part = k;
+        const pieces = P.pieces[k] > 1 ? ` (${P.pieces[k]} pieces)` : '';
+        const title = `${name}: ${P.triangles[k].toLocaleString()} triangles${pieces}` +
+          (P.inner[k] ? '; small and enclosed: it starts shown but not pickable' : '');
+        row.innerHTML = '<input type="checkbox" class="show" title="show this part">' +
+          '<input type="checkbox" class="pick" title="clicks can land on this part">' +
+          `<span class="name" title="${title.replace(/"/g, '&quot;')}"></span>`;
+        row.querySelector('.name').textContent = name + pieces;
+        row.querySelector('.show').checked = shown[side][k];
+        const pick = row.querySelector('.pick');
+        pick.checked = pickable[side][k];
+        pick.disabled = !shown[side][k];
+        d.appendChild(row);
+      });
+      box.appendChild(d);
+    }
+  }
+
+  $('parts').addEventListener('change', ev => {
+    const row = ev.target.closest('.dt-part');
+    if (!row) return;
+    const side = row.dataset.side, k = Number(row.dataset.part);
+    ev.target.blur();  // (so that the keys go to the page again)
+    if (ev.target.classList.contains('show')) {
+      if (!ev.target.checked && shown[side].filter(Boolean).length === 1) {
+        ev.target.checked = true;
+        say(`${PARTS[side].names[k]} is the only part of the ${side} shown: show another first`,
+            true);
+        return;
+      }
+      shown[side][k] = ev.target.checked;
+      partStates(side);
+      drawParts(side);
+    } else {
+      pickable[side][k] = ev.target.checked;
+      partStates(side);
+    }
+    partsList();
+    hover = null;
+    label(null);
+    markers();
+    placeLabels();
+  });
 
   // ------------------------------------------------------------------------------------
   // The marker traces
@@ -121,9 +231,10 @@ whenPlotted.push(gd => {
   // Plotly.restyle plots every 3D scene again: gl3d's scene.plot calls update() on each
   // of the scene's trace objects (a mesh's rebuilds its WebGL buffers and normals) and
   // then draws the scene, so a click used to upload and draw both meshes again. Only
-  // the marker traces ever change here: while they are restyled, the trace objects of
-  // the other traces keep what they have, and a scene none of whose traces is restyled
-  // is not drawn. (The page's picking replaces plotly's, so no pick buffer is drawn.)
+  // the marker traces ever change here (and a mesh when a part is shown or hidden):
+  // while they are restyled, the trace objects of the other traces keep what they
+  // have, and a scene none of whose traces is restyled is not drawn. (The page's
+  // picking replaces plotly's, so no pick buffer is drawn.)
   let restyling = null;  // the indices of the traces being restyled
   const noop = () => {};
 
@@ -160,25 +271,32 @@ whenPlotted.push(gd => {
     guard();  // a marker trace's first points make new trace objects
   }
 
-  const none = JSON.stringify([[], [], [], [], []]);
+  const none = JSON.stringify([[], [], [], []]);
   const drawn = {source: none, target: none};  // what each marker trace shows
+
+  // The ends of the pairs on a side (and the pending end): [{k, v, text, full}], k the
+  // pair's index (-1: the pending end).
+  function ends(side) {
+    const c = side === 'source' ? 0 : 1;
+    const out = pairs.map((p, k) => ({k, v: p[c], text: String(k),
+                                      full: `${k}: ${p[0]} → ${p[1]}`}));
+    if (pending && pending.side === side) {
+      out.push({k: -1, v: pending.v, text: 'new', full: `new pair: ${side} v ${pending.v}`});
+    }
+    return out;
+  }
 
   function markers() {
     const changed = [];
-    const update = {x: [], y: [], z: [], text: [], hovertext: [], 'marker.color': [],
-                    'marker.size': []};
+    const update = {x: [], y: [], z: [], hovertext: [], 'marker.color': [], 'marker.size': []};
     for (const side of SIDES) {
-      const c = side === 'source' ? 0 : 1;
-      const vs = pairs.map(p => p[c]);
-      const text = pairs.map((p, k) => String(k));
-      const hov = pairs.map((p, k) => `pair ${k}: source v ${p[0]} → target v ${p[1]}`);
-      const col = pairs.map((p, k) => (k === selected ? C.selected : C[side]));
-      const size = pairs.map((p, k) => (k === selected ? 8 : 5));
-      if (pending && pending.side === side) {
-        vs.push(pending.v); text.push('new'); hov.push(`new pair: ${side} v ${pending.v}`);
-        col.push(C.pending); size.push(8);
-      }
-      const key = JSON.stringify([vs, text, hov, col, size]);
+      // (an end on a hidden part is not drawn; the pair stays)
+      const es = ends(side).filter(e => vertState[side][e.v] > 0);
+      const vs = es.map(e => e.v);
+      const hov = es.map(e => e.full);
+      const col = es.map(e => (e.k < 0 ? C.pending : e.k === selected ? C.selected : C[side]));
+      const size = es.map(e => (e.k < 0 || e.k === selected ? 8 : 5));
+      const key = JSON.stringify([vs, hov, col, size]);
       if (key === drawn[side]) continue;
       drawn[side] = key;
       changed.push(MARKS[side]);
@@ -186,7 +304,7 @@ whenPlotted.push(gd => {
       update.x.push(vs.map(v => P.x[v]));
       update.y.push(vs.map(v => P.y[v]));
       update.z.push(vs.map(v => P.z[v]));
-      update.text.push(text); update.hovertext.push(hov);
+      update.hovertext.push(hov);
       update['marker.color'].push(col); update['marker.size'].push(size);
     }
     if (changed.length) restyle(update, changed);
@@ -196,10 +314,12 @@ whenPlotted.push(gd => {
   function redraw(message) {
     markers();
     list();
+    placeLabels();
     if (message) say(message, true);
     else prompt();
     if (hover) hover = hit(hover.side, mouse);
     label(hover, true);
+    gd.dispatchEvent(new CustomEvent('dt-pairs', {detail: {pairs, selected, pending}}));
   }
 
   // ------------------------------------------------------------------------------------
@@ -236,20 +356,16 @@ whenPlotted.push(gd => {
     return true;
   }
 
-  // A click on `h`: a vertex {side, v}, or a marker label {side, pair, v}.
+  // A click on the vertex {side, v}.
   function pick(h) {
     // With one end of a new pair picked, a click on the other mesh completes the pair,
-    // also on a vertex that is in a pair already (its label is under the cursor): a
-    // target vertex may be in several pairs (the list flags it).
+    // also on a vertex that is in a pair already: a target vertex may be in several
+    // pairs (the list flags it).
     if (pending && pending.side !== h.side) {
       const s = h.side === 'source' ? h.v : pending.v;
       const t = h.side === 'target' ? h.v : pending.v;
       pending = null;
       add(s, t);
-      return;
-    }
-    if (h.pair !== undefined) {
-      if (h.pair < pairs.length) select(h.pair === selected ? -1 : h.pair);
       return;
     }
     const {side, v} = h;
@@ -268,8 +384,8 @@ whenPlotted.push(gd => {
       return;
     }
     if (side === 'source' && usedBy('source', v, -1) >= 0) {
-      say(`source v ${v} is already in pair ${usedBy('source', v, -1)}; select it to change it`,
-          true);
+      say(`source v ${v} is already in pair ${usedBy('source', v, -1)}; select it ` +
+          '(Shift+click its label or click its row) to change it', true);
       return;
     }
     pending = {side, v};
@@ -288,6 +404,7 @@ whenPlotted.push(gd => {
     }
     if (all) {
       const before = pairs.length;
+      if (!before) { say('add a pair to mirror first', true); return; }
       const next = pairs.map(p => p.slice());
       for (let k = 0; k < before; ++k) {
         const [ms, mt] = mirrorOf(k);
@@ -357,39 +474,49 @@ whenPlotted.push(gd => {
   // ------------------------------------------------------------------------------------
   // Picking: what is under the cursor, from the scene's camera
 
-  // Plot positions and triangles of each mesh, as plotly holds them.
+  // Plot positions and triangles of each mesh, as plotly holds them (the triangles
+  // copied: the trace's are restyled to the shown parts).
   const positions = {}, triangles = {};
   for (const side of SIDES) {
     const t = gd._fullData[MESH[side]];
     positions[side] = {x: t.x, y: t.y, z: t.z};
-    triangles[side] = {i: t.i, j: t.j, k: t.k};
+    triangles[side] = {i: Int32Array.from(t.i), j: Int32Array.from(t.j),
+                       k: Int32Array.from(t.k)};
   }
 
   // Each mesh's vertices on screen (X, Y in client pixels, 1/w for depth), kept until
   // the camera or the scene's place changes.
   const projected = {};
+  for (const side of SIDES) partStates(side);
+
+  function mul(A, B) {  // 4x4, column-major
+    const out = new Float64Array(16);
+    for (let c = 0; c < 4; ++c) {
+      for (let row = 0; row < 4; ++row) {
+        let sum = 0;
+        for (let k = 0; k < 4; ++k) sum += A[4 * k + row] * B[4 * c + k];
+        out[4 * c + row] = sum;
+      }
+    }
+    return out;
+  }
+
+  function cameraKey(side) {
+    const sc = gd._fullLayout[SCENE[side]]._scene;
+    const cam = sc.glplot.cameraParams, s = sc.dataScale;
+    const r = sc.glplot.canvas.getBoundingClientRect();
+    return [...cam.projection, ...cam.view, ...cam.model, ...s, r.left, r.top, r.width,
+            r.height].join(',');
+  }
 
   function projection(side) {
     const sc = gd._fullLayout[SCENE[side]]._scene;
     const cam = sc.glplot.cameraParams, s = sc.dataScale;
     const r = sc.glplot.canvas.getBoundingClientRect();
-    const key = [...cam.projection, ...cam.view, ...cam.model, ...s, r.left, r.top, r.width,
-                 r.height].join(',');
+    const key = cameraKey(side);
     if (projected[side] && projected[side].key === key) return projected[side];
     // M = projection . view . model (column-major), applied to (x s0, y s1, z s2, 1).
-    const M = new Float64Array(16);
-    const mul = (A, B) => {
-      const out = new Float64Array(16);
-      for (let c = 0; c < 4; ++c) {
-        for (let row = 0; row < 4; ++row) {
-          let sum = 0;
-          for (let k = 0; k < 4; ++k) sum += A[4 * k + row] * B[4 * c + k];
-          out[4 * c + row] = sum;
-        }
-      }
-      return out;
-    };
-    M.set(mul(cam.projection, mul(cam.view, cam.model)));
+    const M = mul(cam.projection, mul(cam.view, cam.model));
     const P = positions[side], n = P.x.length;
     const X = new Float32Array(n), Y = new Float32Array(n), iW = new Float32Array(n);
     for (let v = 0; v < n; ++v) {
@@ -401,15 +528,18 @@ whenPlotted.push(gd => {
     }
     let lo = Infinity, hi = -Infinity;
     for (let v = 0; v < n; ++v) { lo = Math.min(lo, 1 / iW[v]); hi = Math.max(hi, 1 / iW[v]); }
-    projected[side] = {key, X, Y, iW, rect: r, depthTolerance: 0.01 * (hi - lo) + 1e-9};
+    projected[side] = {key, X, Y, iW, rect: r, near: lo, far: hi,
+                       depthTolerance: 0.01 * (hi - lo) + 1e-9};
     return projected[side];
   }
 
-  // The front-most triangle under (x, y) ({f, iw}: its 1/w there), or null.
+  // The front-most shown triangle under (x, y) and the front-most pickable one
+  // ({f, iw}: its 1/w there, or null each).
   function frontMost(side, p, x, y) {
-    const T = triangles[side], X = p.X, Y = p.Y, iW = p.iW;
-    let best = null;
+    const T = triangles[side], X = p.X, Y = p.Y, iW = p.iW, tri = triState[side];
+    let front = null, pick = null;
     for (let f = 0, m = T.i.length; f < m; ++f) {
+      if (!tri[f]) continue;
       const a = T.i[f], b = T.j[f], c = T.k[f];
       const xa = X[a], xb = X[b], xc = X[c];
       if ((x < xa && x < xb && x < xc) || (x > xa && x > xb && x > xc)) continue;
@@ -423,75 +553,69 @@ whenPlotted.push(gd => {
       const w2 = 1 - w0 - w1;
       if (w0 < 0 || w1 < 0 || w2 < 0) continue;
       const iw = w0 * iW[a] + w1 * iW[b] + w2 * iW[c];  // 1/w is affine on screen
-      if (!best || iw > best.iw) best = {f, iw};
+      if (!front || iw > front.iw) front = {f, iw};
+      if (tri[f] === 2 && (!pick || iw > pick.iw)) pick = {f, iw};
     }
-    return best;
+    return {front, pick};
   }
 
-  // The vertex under (x, y): the corner of the front-most triangle nearest the cursor;
-  // off the mesh, the nearest vertex within 10 pixels (plotly's pick radius) that no
-  // triangle hides. Null if none.
+  // How far behind a part that is shown but not pickable (lashes over an eyelid) a
+  // click still reaches the pickable surface: a fraction of the mesh's depth on screen.
+  // Deeper (the socket behind an eyeball), the click picks nothing.
+  const THROUGH = 0.05;
+
+  // The vertex under (x, y): the corner nearest the cursor of the front-most pickable
+  // triangle (unless a part that is not pickable lies well in front of it); off the
+  // mesh, the nearest pickable vertex within 10 pixels (plotly's pick radius) that no
+  // triangle hides. {v} or {blocked: part} (a part that is not pickable is there), or
+  // null.
   function vertexAt(side, p, x, y) {
     const T = triangles[side];
-    const front = frontMost(side, p, x, y);
+    const {front, pick} = frontMost(side, p, x, y);
     if (front) {
-      const f = front.f;
+      if (!pick || 1 / pick.iw - 1 / front.iw > THROUGH * (p.far - p.near)) {
+        return {blocked: PARTS[side].of_triangle[front.f]};
+      }
+      const f = pick.f;
       let best = -1, dist = Infinity;
       for (const v of [T.i[f], T.j[f], T.k[f]]) {
         const d = Math.hypot(p.X[v] - x, p.Y[v] - y);
         if (d < dist) { dist = d; best = v; }
       }
-      return best;
+      return {v: best};
     }
     const near = [];
+    const vert = vertState[side];
     for (let v = 0, n = p.X.length; v < n; ++v) {
+      if (vert[v] !== 2) continue;
       const d = Math.hypot(p.X[v] - x, p.Y[v] - y);
       if (d < 10) near.push([d, v]);
     }
     near.sort((a, b) => a[0] - b[0]);
     const seen = near.find(([, v]) => visible(side, p, v));
-    return seen ? seen[1] : null;
+    return seen ? {v: seen[1]} : null;
   }
 
-  // Whether vertex v is on the front-most surface where it is drawn.
+  // Whether vertex v is on the front-most shown surface where it is drawn (kept with
+  // the projection: the labels ask again after every click).
   function visible(side, p, v) {
-    if (p.iW[v] <= 0) return false;
-    const front = frontMost(side, p, p.X[v], p.Y[v]);
-    return !front || 1 / p.iW[v] <= 1 / front.iw + p.depthTolerance;
+    if (p.iW[v] <= 0 || !vertState[side][v]) return false;
+    if (!p.seen) p.seen = new Map();
+    if (!p.seen.has(v)) {
+      const {front} = frontMost(side, p, p.X[v], p.Y[v]);
+      p.seen.set(v, !front || 1 / p.iW[v] <= 1 / front.iw + p.depthTolerance);
+    }
+    return p.seen.get(v);
   }
 
-  // The marker under (x, y) on a side: the pair's (or the pending end's) index k in the
-  // marker trace and its vertex, or null. Its point and its label (above it) count, as
-  // long as its vertex is not hidden by the mesh.
-  function markerAt(side, p, x, y) {
-    const c = side === 'source' ? 0 : 1;
-    const ends = pairs.map(q => q[c]);
-    if (pending && pending.side === side) ends.push(pending.v);
-    if (!ends.length) return null;
-    const font = PAGE.figure.data[MARKS[side]].textfont.size;
-    let best = null, dist = Infinity;
-    ends.forEach((v, k) => {
-      const dx = x - p.X[v], dy = y - p.Y[v];
-      const half = 0.32 * font * (k < pairs.length ? String(k).length : 3) + 3;
-      const onPoint = Math.hypot(dx, dy) <= 7;
-      const onLabel = Math.abs(dx) <= half && dy <= 0 && dy >= -(1.4 * font + 6);
-      if (!onPoint && !onLabel) return;
-      const d = Math.hypot(dx, dy);
-      if (d < dist && visible(side, p, v)) { dist = d; best = {k, v}; }
-    });
-    return best;
-  }
-
-  // What is under the client point xy on a side, as a pick: {side, v} or {side, pair, v}.
+  // What the client point xy picks on a side: {side, v}, {side, blocked: part}, or null.
   function hit(side, xy) {
     if (!xy) return null;
     const p = projection(side), r = p.rect;
     const [x, y] = xy;
     if (x < r.left || x > r.right || y < r.top || y > r.bottom) return null;
-    const m = markerAt(side, p, x, y);
-    if (m) return {side, pair: m.k, v: m.v};
-    const v = vertexAt(side, p, x, y);
-    return v === null ? null : {side, v};
+    const h = vertexAt(side, p, x, y);
+    return h && {side, ...h};
   }
 
   function sideAt(xy) {
@@ -505,16 +629,138 @@ whenPlotted.push(gd => {
   }
 
   // ------------------------------------------------------------------------------------
+  // The pair labels: placed over the scenes, nearest first, each where it overlaps no
+  // label placed before it (above its point, else right, left, below, or a corner);
+  // one that finds no place is left out (its point stays), and a far one is faded.
+
+  const overlay = $('marker-labels');
+  const placed = {source: [], target: []};  // [{k, v, box: [x0, y0, x1, y1], el, full}]
+  const LABEL_H = 14;
+  const measure = document.createElement('canvas').getContext('2d');
+  measure.font = 'bold 12px system-ui, sans-serif';
+  const widths = new Map();
+  const widthOf = text => {
+    if (!widths.has(text)) widths.set(text, Math.ceil(measure.measureText(text).width) + 4);
+    return widths.get(text);
+  };
+  let showLabels = true;
+
+  function placeLabels() {
+    overlay.textContent = '';
+    for (const side of SIDES) placed[side] = [];
+    if (!showLabels) return;
+    for (const side of SIDES) {
+      const p = projection(side), r = p.rect, boxes = [];
+      const es = ends(side).filter(e => e.v < p.X.length && visible(side, p, e.v) &&
+        p.X[e.v] >= r.left && p.X[e.v] <= r.right && p.Y[e.v] >= r.top && p.Y[e.v] <= r.bottom);
+      // the pending end and the selected pair first, then nearest first
+      const rank = e => (e.k < 0 ? 2 : e.k === selected ? 1 : 0);
+      es.sort((a, b) => rank(b) - rank(a) || p.iW[b.v] - p.iW[a.v]);
+      // (every point is kept clear too: a label does not cover another's point)
+      const dots = es.map(e => [p.X[e.v] - 3, p.Y[e.v] - 3, p.X[e.v] + 3, p.Y[e.v] + 3]);
+      const span = Math.max(p.far - p.near, 1e-9);
+      for (const e of es) {
+        const x = p.X[e.v], y = p.Y[e.v], w = widthOf(e.text), h = LABEL_H;
+        const tries = [[-w / 2, -h - 4], [5, -h / 2], [-w - 5, -h / 2], [-w / 2, 4],
+                       [4, -h - 2], [-w - 4, -h - 2], [4, 2], [-w - 4, 2]];
+        let box = null;
+        for (const [dx, dy] of tries) {
+          const b = [x + dx, y + dy, x + dx + w, y + dy + h];
+          if (b[0] < r.left || b[2] > r.right || b[1] < r.top || b[3] > r.bottom) continue;
+          const clash = q => b[0] < q[2] && q[0] < b[2] && b[1] < q[3] && q[1] < b[3];
+          if (boxes.some(clash) || dots.some((q, j) => es[j] !== e && clash(q))) continue;
+          box = b;
+          break;
+        }
+        if (!box) {  // (no label: its point still shows the whole pair on hover)
+          placed[side].push({side, k: e.k, v: e.v, box: null, el: null, text: e.text,
+                             full: e.full});
+          continue;
+        }
+        boxes.push(box);
+        const el = document.createElement('span');
+        el.className = 'dt-label' + (e.k === selected && e.k >= 0 ? ' sel' : '');
+        el.dataset.side = side;
+        el.dataset.pair = e.k;
+        el.textContent = e.text;
+        el.style.color = e.k < 0 ? C.pending : C[side];
+        el.style.transform = `translate(${box[0]}px, ${box[1]}px)`;
+        // nearest fully opaque, the far side of the mesh at 35 %
+        const depth = (1 / p.iW[e.v] - p.near) / span;
+        el.style.opacity = (1 - 0.65 * Math.min(1, Math.max(0, depth))).toFixed(2);
+        overlay.appendChild(el);
+        placed[side].push({side, k: e.k, v: e.v, box, el, text: e.text, full: e.full});
+      }
+    }
+    hot = null;
+  }
+
+  // The label (or a labelled point) under (x, y) on a side, or null.
+  function labelAt(side, x, y) {
+    for (const q of placed[side]) {
+      if (!q.box) continue;
+      const [x0, y0, x1, y1] = q.box;
+      if (x >= x0 && x <= x1 && y >= y0 && y <= y1) return q;
+    }
+    const p = projected[side];
+    if (!p) return null;
+    for (const q of placed[side]) {
+      if (Math.hypot(p.X[q.v] - x, p.Y[q.v] - y) <= 6) return q;
+    }
+    return null;
+  }
+
+  let hot = null;  // the label that shows its whole pair (under the cursor)
+
+  function heat(q) {
+    if (q === hot) return;
+    if (hot && hot.box) { hot.el.classList.remove('hot'); hot.el.textContent = hot.text; }
+    if (hot && !hot.box) { hot.el.remove(); hot.el = null; }
+    hot = q;
+    if (!q) return;
+    if (!q.box) {  // a point left without a label: its label, beside it, for now
+      const p = projected[q.side];
+      q.el = document.createElement('span');
+      q.el.className = 'dt-label';
+      q.el.style.color = q.k < 0 ? C.pending : C[q.side];
+      q.el.style.transform = `translate(${p.X[q.v] + 6}px, ${p.Y[q.v] - LABEL_H - 2}px)`;
+      overlay.appendChild(q.el);
+    }
+    q.el.classList.add('hot');
+    q.el.textContent = q.full;
+  }
+
+  // The labels follow the cameras: hidden while a view moves, placed again once it
+  // has stood still for a moment (a camera's matrices are compared on every frame).
+  const keys = {source: '', target: ''};
+  let still = 0;
+  function follow() {
+    let moved = false;
+    for (const side of SIDES) {
+      const key = cameraKey(side);
+      if (key !== keys[side]) { keys[side] = key; moved = true; }
+    }
+    if (moved) {
+      overlay.classList.add('dt-moving');
+      still = 0;
+    } else if (++still === 6 && overlay.classList.contains('dt-moving')) {
+      placeLabels();
+      overlay.classList.remove('dt-moving');
+    }
+    requestAnimationFrame(follow);
+  }
+
+  // ------------------------------------------------------------------------------------
   // The hover label (plotly's, with the trace's own template) and the ring
 
   let labelled = null;  // the pick the label and events are for
 
-  // Label `h` (or nothing), and tell plotly_hover listeners, on every move as plotly
-  // does; the label is made again only for another point or after a redraw (`force`:
-  // plotly clears a scene's labels when it draws it).
+  // Label `h` (a vertex, or nothing), and tell plotly_hover listeners, on every move as
+  // plotly does; the label is made again only for another vertex or after a redraw
+  // (`force`: plotly clears a scene's labels when it draws it).
   function label(h, force) {
-    const same = h && labelled && h.side === labelled.side && h.v === labelled.v &&
-                 h.pair === labelled.pair;
+    if (h && h.v === undefined) h = null;
+    const same = h && labelled && h.side === labelled.side && h.v === labelled.v;
     if (!h) {
       if (labelled) {
         for (const side of SIDES) {
@@ -547,21 +793,19 @@ whenPlotted.push(gd => {
     gd.emit('plotly_hover', {points: [pt]});
   }
 
-  // The hovered point as plotly describes one to its event listeners.
+  // The hovered vertex as plotly describes a point to its event listeners.
   function point(h) {
-    const curve = h.pair === undefined ? MESH[h.side] : MARKS[h.side];
-    const index = h.pair === undefined ? h.v : h.pair;
+    const curve = MESH[h.side];
     const trace = gd._fullData[curve], P = positions[h.side];
-    const pt = {curveNumber: curve, pointNumber: index, x: P.x[h.v], y: P.y[h.v], z: P.z[h.v],
+    const pt = {curveNumber: curve, pointNumber: h.v, x: P.x[h.v], y: P.y[h.v], z: P.z[h.v],
                 data: trace._input, fullData: trace};
-    if (h.pair !== undefined) pt.hovertext = trace.hovertext[index];
-    else if (trace.customdata) pt.customdata = trace.customdata[h.v];  // a target drawn turned
+    if (trace.customdata) pt.customdata = trace.customdata[h.v];  // a target drawn turned
     return pt;
   }
 
   function ring(h) {
     const el = $('ring');
-    if (!h || h.pair !== undefined) { el.style.display = 'none'; return; }
+    if (!h) { el.style.display = 'none'; return; }
     const p = projection(h.side);
     el.style.left = p.X[h.v] + 'px';
     el.style.top = p.Y[h.v] + 'px';
@@ -569,12 +813,123 @@ whenPlotted.push(gd => {
   }
 
   // ------------------------------------------------------------------------------------
+  // Fitting the views: each camera moves along its line of sight until the scene's box
+  // (the mesh and its axes' ticks) fills its scene, for the scene's own shape; below a
+  // width where the scenes side by side would show the meshes smaller than one under
+  // the other, they are stacked.
+
+  const initial = JSON.parse(JSON.stringify({scene: gd.layout.scene.camera,
+                                             scene2: gd.layout.scene2.camera}));
+  const domains = {
+    false: {'scene.domain': {x: [0, 0.495], y: [0, 1]}, 'scene2.domain': {x: [0.505, 1], y: [0, 1]}},
+    true: {'scene.domain': {x: [0, 1], y: [0.51, 1]}, 'scene2.domain': {x: [0, 1], y: [0, 0.49]}},
+  };
+  const TICKS = 34;  // pixels a box's tick labels take beyond it
+
+  function lookAt(eye, center, up) {  // gl-matrix's, column-major
+    const z = [eye.x - center.x, eye.y - center.y, eye.z - center.z];
+    const norm = a => { const l = Math.hypot(...a) || 1; return a.map(c => c / l); };
+    const cross = (a, b) => [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                             a[0] * b[1] - a[1] * b[0]];
+    const zn = norm(z), xn = norm(cross([up.x, up.y, up.z], zn)), yn = cross(zn, xn);
+    const e = [eye.x, eye.y, eye.z], dot = (a, b) => a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    return Float64Array.from([xn[0], yn[0], zn[0], 0, xn[1], yn[1], zn[1], 0,
+                              xn[2], yn[2], zn[2], 0, -dot(xn, e), -dot(yn, e), -dot(zn, e), 1]);
+  }
+
+  // The camera `cam` moved along its line of sight so that the box of the side's mesh
+  // fills a scene of w x h pixels, and the size the mesh is then drawn at (pixels).
+  function fitted(side, cam, w, h) {
+    const sc = gd._fullLayout[SCENE[side]]._scene, s = sc.dataScale;
+    const P = positions[side];
+    const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
+    for (let v = 0; v < P.x.length; ++v) {
+      if (!vertState[side][v]) continue;
+      const q = [P.x[v], P.y[v], P.z[v]];
+      for (let d = 0; d < 3; ++d) { lo[d] = Math.min(lo[d], q[d]); hi[d] = Math.max(hi[d], q[d]); }
+    }
+    const V = mul(lookAt(cam.eye, cam.center, cam.up), sc.glplot.cameraParams.model);
+    // perspective: x_ndc = f / aspect * x / -z, y_ndc = f * y / -z
+    const f = sc.glplot.cameraParams.projection[5], fx = f * h / w;
+    const ax = Math.max(0.2, 1 - 2 * TICKS / w), ay = Math.max(0.2, 1 - 2 * TICKS / h);
+    const D = Math.hypot(cam.eye.x - cam.center.x, cam.eye.y - cam.center.y,
+                         cam.eye.z - cam.center.z);
+    let need = -Infinity;  // how far the camera must move back (view units)
+    const corners = [];
+    for (let c = 0; c < 8; ++c) {
+      const q = [c & 1 ? hi[0] : lo[0], c & 2 ? hi[1] : lo[1], c & 4 ? hi[2] : lo[2]];
+      const x = q[0] * s[0], y = q[1] * s[1], z = q[2] * s[2];
+      const vx = V[0] * x + V[4] * y + V[8] * z + V[12];
+      const vy = V[1] * x + V[5] * y + V[9] * z + V[13];
+      const vz = V[2] * x + V[6] * y + V[10] * z + V[14];
+      corners.push([vx, vy, vz]);
+      need = Math.max(need, fx * Math.abs(vx) / ax + vz, f * Math.abs(vy) / ay + vz);
+    }
+    const k = Math.max(0.05, 1 + need / D);
+    const shift = (k - 1) * D;
+    // (the size it is drawn at: the diagonal of its box on screen, in pixels)
+    let sx = 0, sy = 0;
+    for (const [vx, vy, vz] of corners) {
+      const depth = -(vz - shift);
+      sx = Math.max(sx, fx * Math.abs(vx) / depth * w / 2);
+      sy = Math.max(sy, f * Math.abs(vy) / depth * h / 2);
+    }
+    const size = Math.hypot(sx, sy);
+    const eye = {x: cam.center.x + k * (cam.eye.x - cam.center.x),
+                 y: cam.center.y + k * (cam.eye.y - cam.center.y),
+                 z: cam.center.z + k * (cam.eye.z - cam.center.z)};
+    return {camera: {...JSON.parse(JSON.stringify(cam)), eye}, size};
+  }
+
+  const work = gd.parentElement, targetTitle = work.querySelector('.dt-title:last-child');
+  let stacked = null;
+
+  // Stacked or side by side, whichever draws the smaller of the two meshes larger, and
+  // the cameras (from `cams`, the current views by default) fitted to those scenes.
+  function arrangement(cams) {
+    const W = gd.clientWidth, H = gd.clientHeight;
+    const boxes = {false: [[0.495 * W, H], [0.495 * W, H]],
+                   true: [[W, 0.49 * H], [W, 0.49 * H]]};
+    const out = {};
+    for (const tall of [false, true]) {
+      const fits = SIDES.map((side, j) => fitted(side, cams[SCENE[side]], ...boxes[tall][j]));
+      out[tall] = {size: Math.min(...fits.map(q => q.size)),
+                   cameras: {'scene.camera': fits[0].camera, 'scene2.camera': fits[1].camera}};
+    }
+    // (a margin keeps a window near the balance from flipping to and fro)
+    const tall = stacked === null ? out.true.size > out.false.size
+      : stacked ? out.true.size > 0.9 * out.false.size : out.true.size > 1.1 * out.false.size;
+    return {tall, cameras: out[tall].cameras};
+  }
+
+  // Fit the views to the scenes (`reset`: from the initial directions, as R does).
+  function fit(reset) {
+    if (!gd.clientWidth || !gd.clientHeight) return Promise.resolve();
+    const cams = reset || stacked === null ? initial : {
+      scene: gd._fullLayout.scene.camera, scene2: gd._fullLayout.scene2.camera};
+    const {tall, cameras} = arrangement(cams);
+    hover = null;
+    label(null);
+    targetTitle.style.top = tall ? `${gd.offsetTop + 0.51 * gd.clientHeight}px` : '';
+    work.classList.toggle('dt-stacked', tall);
+    const update = {...cameras};
+    if (tall !== stacked) Object.assign(update, domains[tall]);
+    stacked = tall;
+    const r = gd.getBoundingClientRect(), L = gd._fullLayout;  // (plotly keeps fractions)
+    const resize = Math.abs(r.width - L.width) > 0.5 || Math.abs(r.height - L.height) > 0.5;
+    return (resize ? Plotly.Plots.resize(gd) : Promise.resolve())
+      .then(() => Plotly.relayout(gd, update));
+  }
+  let sized = null;
+  new ResizeObserver(() => {
+    const size = `${gd.clientWidth}x${gd.clientHeight}`;
+    if (size !== sized) { sized = size; fit(false); }
+  }).observe(gd);
+
+  // ------------------------------------------------------------------------------------
   // Events
 
   guard();
-  const initial = JSON.parse(JSON.stringify({scene: gd.layout.scene.camera,
-                                             scene2: gd.layout.scene2.camera}));
-  const views = {stacked: null};  // the cameras of the stacked scenes
 
   const onModebar = ev => ev.target.closest && ev.target.closest('.modebar');
   gd.addEventListener('mousemove', ev => {
@@ -583,8 +938,9 @@ whenPlotted.push(gd => {
     const side = onModebar(ev) ? null : sideAt(mouse);
     hover = side ? hit(side, mouse) : null;
     label(hover);
+    heat(side ? labelAt(side, ...mouse) : null);
   });
-  gd.addEventListener('mouseleave', () => { mouse = null; hover = null; label(null); });
+  gd.addEventListener('mouseleave', () => { mouse = null; hover = null; label(null); heat(null); });
   gd.addEventListener('wheel', () => { hover = null; label(null); }, {passive: true});
   gd.on('plotly_relayouting', () => { hover = null; label(null); });
   gd.addEventListener('pointerdown', ev => {
@@ -597,67 +953,32 @@ whenPlotted.push(gd => {
     if (moved >= 5) return;
     mouse = [ev.clientX, ev.clientY];
     const side = sideAt(mouse);
-    const h = side ? hit(side, mouse) : null;
-    if (h) pick(h);
+    if (!side) return;
+    const h = hit(side, mouse);
+    const q = labelAt(side, ...mouse);
+    // A label selects its pair with Shift, or when no pickable vertex is there.
+    if (q && q.k >= 0 && (ev.shiftKey || !h || h.v === undefined)) {
+      select(q.k === selected ? -1 : q.k);
+    } else if (h && h.v !== undefined) {
+      pick(h);
+    } else if (h) {
+      say(`${PARTS[side].names[h.blocked]} is not pickable: tick its "pick" box in Parts ` +
+          '(or untick "show") to pick there', true);
+    }
   }, true);
-  // The scenes follow the size of their box (which the header and footer leave), not
-  // only the window's. In a box taller than wide (a narrow window) the target goes
-  // under the source, and each camera moves in until its mesh fills 85% of its scene
-  // (the cameras are made for the scenes side by side); R goes back to these views.
-  const work = gd.parentElement, targetTitle = work.querySelector('.dt-title:last-child');
-  let stacked = false;
-  const domains = {
-    false: {'scene.domain': {x: [0, 0.495], y: [0, 1]}, 'scene2.domain': {x: [0.505, 1], y: [0, 1]}},
-    true: {'scene.domain': {x: [0, 1], y: [0.51, 1]}, 'scene2.domain': {x: [0, 1], y: [0, 0.49]}},
-  };
 
-  function filled() {
-    const cameras = {};
-    for (const side of SIDES) {
-      const p = projection(side), r = p.rect;
-      let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
-      for (let v = 0; v < p.X.length; ++v) {
-        x0 = Math.min(x0, p.X[v]); x1 = Math.max(x1, p.X[v]);
-        y0 = Math.min(y0, p.Y[v]); y1 = Math.max(y1, p.Y[v]);
-      }
-      // (the view is not centred on the mesh: its farthest side from the middle counts)
-      const cx = r.left + r.width / 2, cy = r.top + r.height / 2;
-      const share = Math.max(Math.max(cx - x0, x1 - cx) / r.width,
-                             Math.max(cy - y0, y1 - cy) / r.height) * 2 / 0.85;
-      const cam = JSON.parse(JSON.stringify(initial[SCENE[side]]));
-      for (const c of 'xyz') cam.eye[c] *= share;
-      cameras[SCENE[side] + '.camera'] = cam;
-    }
-    return cameras;
+  function toggleLabels() {
+    showLabels = !showLabels;
+    $('labels').setAttribute('aria-pressed', String(showLabels));
+    overlay.classList.toggle('off', !showLabels);
+    placeLabels();
   }
-
-  function fit() {
-    const L = gd._fullLayout;
-    const tall = gd.clientWidth < gd.clientHeight;
-    targetTitle.style.top = tall ? `${gd.offsetTop + 0.51 * gd.clientHeight}px` : '';
-    if (tall === stacked) {
-      const r = gd.getBoundingClientRect();  // (plotly keeps fractions of pixels)
-      if (Math.abs(r.width - L.width) > 0.5 || Math.abs(r.height - L.height) > 0.5) {
-        Plotly.Plots.resize(gd);
-      }
-      return;
-    }
-    stacked = tall;
-    work.classList.toggle('dt-stacked', tall);
-    hover = null;
-    label(null);
-    const side = {'scene.camera': initial.scene, 'scene2.camera': initial.scene2};
-    // (measured once the scenes have been drawn in their new boxes)
-    const frame = () => new Promise(done => requestAnimationFrame(done));
-    Plotly.relayout(gd, {...domains[tall], ...side}).then(frame).then(frame)
-      .then(() => (tall ? Plotly.relayout(gd, views.stacked = filled()) : null));
-  }
-  new ResizeObserver(fit).observe(gd);
 
   $('save').addEventListener('click', save);
   $('undo').addEventListener('click', undo);
   $('delete').addEventListener('click', () => remove(selected));
   $('mirror').addEventListener('click', ev => mirror(ev.shiftKey));
+  $('labels').addEventListener('click', toggleLabels);
   document.addEventListener('keydown', ev => {
     if (ev.target.tagName === 'INPUT' || ev.target.tagName === 'TEXTAREA') return;
     const key = ev.key;
@@ -669,6 +990,7 @@ whenPlotted.push(gd => {
     else if (key === 'Delete' || key === 'Backspace') { remove(selected); ev.preventDefault(); }
     else if (key === 'm' || key === 'M') mirror(ev.shiftKey);
     else if (key === 's' || key === 'S') save();
+    else if (key === 'l' || key === 'L') toggleLabels();
     else if (key === 'ArrowDown' || key === 'ArrowUp') {
       if (!pairs.length) return;
       const step = key === 'ArrowDown' ? 1 : -1;
@@ -676,15 +998,17 @@ whenPlotted.push(gd => {
                           : (selected + step + pairs.length) % pairs.length);
       ev.preventDefault();
     } else if (key === 'r' || key === 'R') {
-      hover = null;
-      label(null);
-      Plotly.relayout(gd, stacked ? views.stacked
-                                  : {'scene.camera': initial.scene, 'scene2.camera': initial.scene2});
+      fit(true);
     }
   });
   window.addEventListener('beforeunload', ev => {
     if (JSON.stringify(pairs) !== saved) { ev.preventDefault(); ev.returnValue = ''; }
   });
+  partsList();
   redraw();
-  gd.dataset.ready = '1';
+  sized = `${gd.clientWidth}x${gd.clientHeight}`;
+  fit(true).then(() => {
+    requestAnimationFrame(follow);
+    gd.dataset.ready = '1';
+  });
 });
