@@ -68,8 +68,8 @@ def run_markers(
         parts_target=target.parts,
     )
     with Staging() as stage:
-        stage.add(out_dir / "plotly.min.js", None, writer=web.write_plotly_js,
-                  replaces=web.is_plotly_js)
+        stage.add(out_dir / "plotly.min.js", web.plotly_js_bytes(),
+                  replaces=web.is_plotly_js, keep_same=True)
         stage.add(out_dir / "markers.html", html.encode())
         report.files = stage.commit()
     report.timings["html"] = time.perf_counter() - t0
