@@ -49,18 +49,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"deftransfer {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    common, out, meshes = _common_flags(), _out_flag(), _meshes_args()
-    html = option_flags(OutputOptions, skip=("formats", "fps", "shapes"))
+    common, out, meshes, strict = _common_flags(), _out_flag(), _meshes_args(), _strict_flag()
+    html = option_flags(OutputOptions, skip=("formats", "fps", "shapes", "rename"))
     fmt = option_flags(OutputOptions, skip=("html",))
     solve, constrain = _solve_flags(), _constraint_flags()
     scale = option_flags(TransferOptions, skip=("solver", "pair_weight"))
-    _add_correspond(sub.add_parser, [common, out, html, meshes, solve])
+    _add_correspond(sub.add_parser, [common, out, html, meshes, solve, strict])
     _add_transfer(sub.add_parser, [common, out, html, option_flags(TransferOptions), constrain,
                                    fmt])
-    _add_run(sub.add_parser, [common, out, html, solve, scale, constrain, fmt])
+    _add_run(sub.add_parser, [common, out, html, solve, scale, constrain, fmt, strict])
     _add_markers(sub.add_parser, [common, meshes])
     _add_demo(sub.add_parser, [common, html, fmt])
     _add_view(sub.add_parser, [common])
+    _add_inspect(sub.add_parser, [common])
     _add_blender(sub.add_parser, [common])
     _add_batch(sub.add_parser, [common, out])
     return parser
@@ -85,9 +86,19 @@ def _out_flag() -> argparse.ArgumentParser:
 
 def _meshes_args() -> argparse.ArgumentParser:
     meshes = argparse.ArgumentParser(add_help=False)
-    meshes.add_argument("source", help="source reference mesh (OBJ or glb)")
-    meshes.add_argument("target", help="target reference mesh (OBJ or glb)")
+    meshes.add_argument("source", help="source reference mesh (OBJ, glb or gltf)")
+    meshes.add_argument("target", help="target reference mesh (OBJ, glb or gltf)")
+    meshes.add_argument("--object", metavar="NAME",
+                        help="read only the mesh (or node) NAME of a glTF scene of several "
+                        "meshes (of each reference that has one), not the whole scene as parts")
     return meshes
+
+
+def _strict_flag() -> argparse.ArgumentParser:
+    strict = argparse.ArgumentParser(add_help=False)
+    strict.add_argument("--strict", action="store_true",
+                        help="make the marker warnings errors (nothing is written)")
+    return strict
 
 
 def _solve_flags() -> argparse.ArgumentParser:
@@ -119,8 +130,6 @@ def _add_correspond(add: AddParser, parents: Parents) -> None:
             description="Compute the triangle correspondence; writes "
             "DIR/correspondence.npz (and DIR/correspondence.html).")
     p.add_argument("markers", help="marker file: YAML, .txt or .cons (0-based source:target)")
-    p.add_argument("--strict", action="store_true",
-                   help="make the marker warnings errors (nothing is written)")
 
 
 def _add_transfer(add: AddParser, parents: Parents) -> None:
@@ -141,8 +150,6 @@ def _add_run(add: AddParser, parents: Parents) -> None:
             description="Run a config (source/target/markers/poses, paths relative "
             "to it).")
     p.add_argument("config", help="YAML config")
-    p.add_argument("--strict", action="store_true",
-                   help="make the marker warnings errors (nothing is written)")
 
 
 def _add_markers(add: AddParser, parents: Parents) -> None:
@@ -175,6 +182,16 @@ def _add_view(add: AddParser, parents: Parents) -> None:
             "and every pose); --open opens it in the default browser.")
     p.add_argument("dir", nargs="?", default=DEFAULT_OUT, help=f"output folder ({DEFAULT_OUT})")
     p.add_argument("--open", action="store_true", help="open it in the default browser")
+
+
+def _add_inspect(add: AddParser, parents: Parents) -> None:
+    p = add("inspect", parents=parents, help="say what deftransfer reads of mesh files",
+            description="One paragraph per file: the mesh deftransfer will read (vertices, "
+            "triangles, parts with their counts, materials), morph targets, animations, "
+            "skins, up axis and units, extensions, and every warning; a file that would be "
+            "refused says why (exit status 1).")
+    p.add_argument("files", nargs="+", metavar="FILE", help="mesh files (OBJ, glb, gltf)")
+    p.add_argument("--object", metavar="NAME", help="describe only the mesh or node NAME")
 
 
 def _add_blender(add: AddParser, parents: Parents) -> None:
@@ -237,11 +254,12 @@ def _files_summary(report) -> str:
 
 
 def _cmd_correspond(args: argparse.Namespace) -> int:
-    from .commands import load_settings, run_correspond
+    from .commands import load_settings, picked_references, run_correspond
 
     settings = load_settings(args.settings, **given(args, Settings))
     output = OutputOptions(**given(args, OutputOptions))
-    report, _ = run_correspond(args.source, args.target, args.markers, out_dir=args.out,
+    source, target = picked_references(args.source, args.target, args.object)
+    report, _ = run_correspond(source, target, args.markers, out_dir=args.out,
                                settings=settings, html=output.html, quiet=args.quiet,
                                strict=args.strict)
     _print_notes(report)
@@ -261,9 +279,10 @@ def _print_part_map(counts: dict) -> None:
 
 
 def _cmd_markers(args: argparse.Namespace) -> int:
-    from .commands import run_markers
+    from .commands import picked_references, run_markers
 
-    report = run_markers(args.source, args.target, args.markers, out_dir=args.out)
+    source, target = picked_references(args.source, args.target, args.object)
+    report = run_markers(source, target, args.markers, out_dir=args.out)
     _print_notes(report)
     c = report.counts
     mirror = "mirror helper on" if c["mirror"] else "no plane of symmetry on both meshes"
@@ -349,6 +368,21 @@ def _cmd_blender(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from .commands import describe
+    from .errors import MeshError
+
+    refused = 0
+    for k, path in enumerate(args.files):
+        try:
+            text = describe(path, args.object)
+        except MeshError as err:
+            refused += 1
+            text = f"refused: {err}"
+        print(("\n" if k else "") + text)
+    return 1 if refused else 0
+
+
 def _cmd_view(args: argparse.Namespace) -> int:
     from .commands import run_view
 
@@ -412,6 +446,7 @@ _COMMANDS = {
     "markers": _cmd_markers,
     "demo": _cmd_demo,
     "view": _cmd_view,
+    "inspect": _cmd_inspect,
     "blender": _cmd_blender,
     "batch": _cmd_batch,
 }

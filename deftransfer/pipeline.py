@@ -18,6 +18,7 @@ import numpy as np
 
 from . import __version__, diagnostics
 from .commands.report import Report, timed
+from .contacts import contact_notes
 from .errors import MeshError
 from .geometry import bbox_diagonal
 from .io import (
@@ -37,6 +38,7 @@ from .io import (
 from .io.commit import Replaces, StagedFile, format_result_for
 from .poses import SourcePoses, evenly_spaced
 from .progress import Progress
+from .rigid import piece_notes
 from .settings import PAGE_FRAMES, POSE_BATCH
 from .transfer import Transfer
 
@@ -101,7 +103,7 @@ def _obj_header(target: Mesh, pose: str, corr_path: Path) -> str:
                          version=__version__)
 
 
-class Kept:
+class KeptPoses:
     """What a streamed transfer keeps of its poses: the evenly spaced sample the pages
     show (:func:`page_sample`), every result with ``keep_results``, and the distances
     to reference results (``compare_with``), summed as the results come."""
@@ -212,7 +214,7 @@ def opened_sinks(stage: Staging, out_dir: Path, writers: Sequence[Format], heade
 
 
 def streamed(solver_: Transfer, V_poses: np.ndarray | Frames, header: PoseHeader,
-              sinks: list[tuple[Format, Sink]], kept: Kept, *, batch: int, progress: Progress,
+              sinks: list[tuple[Format, Sink]], kept: KeptPoses, *, batch: int, progress: Progress,
               report: Report) -> list[tuple[str, str]]:
     """Transfer the poses ``batch`` at a time, each batch written by every sink as it is
     done (on a failure, the sinks are aborted); returns the index's links to the one-file
@@ -235,6 +237,8 @@ def streamed(solver_: Transfer, V_poses: np.ndarray | Frames, header: PoseHeader
                 bar.update(len(V))
         # after the poses: their still vertices may need factorisations of their own
         report.counts.update(poses=P, factorisations=solver_.factorisations)
+        report.notes += piece_notes(solver_.piece_reports[-P:], header.names)
+        report.notes += contact_notes(solver_.contact_reports[-P:], header.names)
         downloads = []
         with timed(report, "write"):
             for fmt, sink in sinks:
@@ -289,7 +293,7 @@ def stage_pose_pages(
     out_dir: Path,
     stored: StoredCorrespondence,
     names: list[str],
-    kept: Kept,
+    kept: KeptPoses,
     progress: Progress,
     downloads: Sequence[tuple[str, str]] = (),
     shapes: bool = False,

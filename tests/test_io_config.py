@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from conftest import put
+from helpers import put
 
 from deftransfer.errors import ConfigError
 from deftransfer.io import read_config
@@ -43,7 +43,8 @@ def test_constraints_section(tmp_path):
     "section, match",
     [
         ("constraints: [1, 2]", r"constraints: expected a mapping with follow:, fixed: or still:"),
-        ("constraints: {fix: [1]}", r"constraints: unknown key 'fix' \(known: fixed, follow, "),
+        ("constraints: {fix: [1]}",
+         r"constraints: unknown key 'fix' \(known: contacts, fixed, follow, "),
         ("constraints: {fixed: [1.5]}", r"constraints\.fixed\[0\]: 1\.5 is not a vertex index"),
         ("constraints: {follow: ['1-2']}", r"constraints\.follow\[0\]"),
         ("constraints: {still: maybe}", r"constraints: constraints still: expected true, false"),
@@ -85,7 +86,7 @@ def test_a_glob_that_matches_nothing_is_an_error(tmp_path):
      r"c\.yml: unknown key 'setting'; the keys are source, target, markers, settings, "
      r"constraints, output"),
     ("source:\n  reference: s.obj\n  pose: [a.obj]\n",
-     r"c\.yml: source: unknown key 'pose'; the keys are reference, poses, pose_scale"),
+     r"c\.yml: source: unknown key 'pose'; the keys are reference, object, poses, pose_scale"),
 ])
 def test_unknown_config_keys_are_refused_with_the_known_ones(tmp_path, text, match):
     base = {"source": "source:\n  reference: s.obj\n", "target": "target:\n  reference: t.obj\n",

@@ -8,7 +8,7 @@ import re
 import numpy as np
 import pytest
 from browser_util import OpenedPage, add_probe, clear_points, hover_text, hovered, wait_frames
-from conftest import (
+from helpers import (
     DATA,
     ROOT,
     icosphere,

@@ -15,7 +15,7 @@ import numpy as np
 from ..errors import ConfigError, MarkerError, quoted
 from ..options import from_mapping, option_names
 from ..settings import Constraints, OutputOptions
-from .files import read_bytes, yaml_value
+from .input_files import read_bytes, yaml_value
 from .markers import names_marker_file, parse_markers, read_markers, vertex_index
 from .registry import output_formats
 
@@ -40,12 +40,16 @@ class Config:
     output: OutputOptions = dataclasses.field(default_factory=OutputOptions)
     #: The marker file the config names (None when the markers are listed in it).
     markers_path: Path | None = None
+    #: ``source: {object}``, ``target: {object}``: the mesh (or node) of a glTF scene
+    #: read as the reference, instead of the whole scene as parts.
+    source_object: str | None = None
+    target_object: str | None = None
 
 
 #: The keys a config may have, at the top and in its sections (anything else is a typo).
 CONFIG_KEYS = ("source", "target", "markers", "settings", "constraints", "output")
-SECTION_KEYS = {"source": ("reference", "poses", "pose_scale"),
-                "target": ("reference", "poses")}
+SECTION_KEYS = {"source": ("reference", "object", "poses", "pose_scale"),
+                "target": ("reference", "object", "poses")}
 
 
 def _natural_key(path: str) -> list:
@@ -76,7 +80,8 @@ def read_yaml_mapping(path: str | os.PathLike, error: type[Exception] = ConfigEr
 def read_config(path: str | os.PathLike) -> Config:
     """Read a job config (the layout of ``../shared/data/*/markers-*.yml``).
 
-    ``source: {reference, poses, pose_scale}``, ``target: {reference, poses}``,
+    ``source: {reference, object, poses, pose_scale}``, ``target: {reference, object,
+    poses}``,
     ``markers: [...]`` and an optional ``settings: {...}`` mapping. Relative paths
     are relative to the config file.
 
@@ -109,7 +114,18 @@ def read_config(path: str | os.PathLike) -> Config:
         constraints=parse_constraints(obj.get("constraints"), f"{path}: constraints"),
         output=output_section(obj.get("output"), path),
         markers_path=markers_path,
+        source_object=_object(src, "source", path),
+        target_object=_object(tgt, "target", path),
     )
+
+
+def _object(section: Mapping, name: str, path: Path) -> str | None:
+    """A section's ``object:``, a mesh or node name (None when it names none)."""
+    value = section.get("object")
+    if value is not None and (not isinstance(value, str) or not value):
+        raise ConfigError(f"{path}: {name}.object: expected the name of a mesh or node of "
+                          f"the glTF scene, found {value!r}")
+    return value
 
 
 def _section(obj: Mapping, name: str, path: Path) -> Mapping:
@@ -197,7 +213,9 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
     """Vertex constraints from a parsed YAML value (a config's ``constraints:``).
 
     ``follow: ["s:t", ...]`` (source vertex s, target vertex t; any marker entry
-    form), ``fixed: [t, ...]``, ``still: true | false | tolerance``.
+    form), ``fixed: [t, ...]``, ``still: true | false | tolerance``, ``rigid: [part, ...]``
+    and ``not_rigid: [part, ...]`` (part names, :mod:`deftransfer.rigid`), ``contacts: true |
+    false`` (:mod:`deftransfer.contacts`).
 
     Raises
     ------
@@ -223,7 +241,9 @@ def parse_constraints(obj: Any, where: str = "constraints") -> Constraints:
     except MarkerError as err:
         raise ConfigError(str(err)) from None
     try:
-        return Constraints(follow=follow, fixed=fixed, still=obj.get("still"))
+        return Constraints(follow=follow, fixed=fixed, still=obj.get("still"),
+                           rigid=obj.get("rigid") or (), not_rigid=obj.get("not_rigid") or (),
+                           contacts=obj.get("contacts"))
     except ConfigError as err:
         raise ConfigError(f"{where}: {err}") from None
 

@@ -43,7 +43,7 @@ from ..geometry import vertex_components
 from ..mesh import Parts
 from ..settings import INNER_PART_SIZE
 from . import figures as fg
-from .shell import DIV_ID, Markup, figure_dict, fill, fill_each, plot_page
+from .templates import DIV_ID, Markup, figure_dict, fill, fill_each, plot_page
 
 __all__ = ["PickerParts", "markers_html", "picker_parts"]
 
