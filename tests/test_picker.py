@@ -685,8 +685,11 @@ def test_layout_holds_in_narrow_windows(picker, width, height):
     page.mouse.up()
     page.mouse.wheel(0, -600)
     wait_frames(page, 10)
-    page.keyboard.press("r")
-    wait_frames(page, 10)
+    page.evaluate(f"""() => new Promise(done => {{  // R, and its relayout done
+        {GD}.once('plotly_relayout', done);
+        document.dispatchEvent(new KeyboardEvent('keydown', {{key: 'r'}}));
+    }})""")
+    wait_frames(page, 5)
     whole(page.evaluate(BOXES))
     assert opened.errors == []
 
