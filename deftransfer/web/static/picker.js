@@ -1008,6 +1008,8 @@ whenPlotted.push(gd => {
   redraw();
   sized = `${gd.clientWidth}x${gd.clientHeight}`;
   fit(true).then(() => {
+    placeLabels();  // (for the fitted views: no re-placing after the page is ready)
+    for (const side of SIDES) keys[side] = cameraKey(side);
     requestAnimationFrame(follow);
     gd.dataset.ready = '1';
   });
