@@ -14,7 +14,6 @@ from ..io import (
     CORRESPONDENCE_NAME,
     Frames,
     Mesh,
-    Staging,
     StoredCorrespondence,
     load_correspondence,
     mesh_from_arrays,
@@ -23,7 +22,8 @@ from ..io import (
     read_rename,
     reread_mesh,
 )
-from ..io.commit import Replaces, refuse_early, result_for
+from ..output import Staging
+from ..output.commit import Replaces, refuse_early, result_for
 from ..pipeline import (
     KeptPoses,
     Within,

@@ -7,11 +7,8 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import struct
-import tempfile
 from collections.abc import Iterable
-from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
@@ -88,16 +85,10 @@ COPY_BYTES = 1 << 22
 
 def scratch(fh: BinaryIO) -> BinaryIO:
     """A scratch file for the binary chunk: the staged file's own (in its staging folder,
-    written as it is: see :meth:`~deftransfer.io.atomic.StagedFile.scratch`), beside ``fh``
-    when it is another file on disk (removed when closed), else in memory."""
-    own = getattr(fh, "scratch", None)
-    if callable(own):
-        return own()
-    where = getattr(fh, "name", None)
-    if isinstance(where, (str, Path)):
-        return tempfile.TemporaryFile(dir=os.path.dirname(os.path.abspath(where)),
-                                      prefix=".glb-part-")
-    return io.BytesIO()
+    written as it is: see :meth:`~deftransfer.output.atomic.StagedFile.scratch`), else in
+    memory."""
+    scratch = getattr(fh, "scratch", None)
+    return scratch() if callable(scratch) else io.BytesIO()
 
 
 def weights_animation(chunks: Chunks, P: int, fps: float, *, node: int) -> dict:

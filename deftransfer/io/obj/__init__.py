@@ -7,7 +7,7 @@ file's own layout (:mod:`.write`).
 ``read``       :func:`read_obj`, :func:`reread_obj`, :func:`read_obj_pose`: meshes,
                parts (``o``/``g``/``usemtl``) and poses
 ``surface``    :class:`ObjExtra` (the file's lines) and its UVs and materials
-``write``      :func:`obj_bytes`, :func:`write_obj`, the streamed ``obj`` results
+``write``      :func:`obj_bytes`, the streamed ``obj`` results
 =============  ======================================================================
 """
 
@@ -24,7 +24,6 @@ from .write import (
     result_header,
     result_target,
     with_materials_for,
-    write_obj,
 )
 
 __all__ = [
@@ -46,5 +45,4 @@ __all__ = [
     "result_header",
     "result_target",
     "with_materials_for",
-    "write_obj",
 ]

@@ -14,7 +14,6 @@ import numpy as np
 from ...errors import printable
 from ...geometry import recomputed_normals
 from ...mesh import Mesh, PoseHeader, PoseSet
-from ..atomic import write_bytes_atomic
 from ..sinks import Counter, NewFile, Sink, written_files
 from .surface import ObjExtra
 
@@ -153,11 +152,6 @@ def with_materials_for(mesh: Mesh, out_dir: str | os.PathLike) -> Mesh:
     if changed is None:
         return mesh
     return dataclasses.replace(mesh, extra=dataclasses.replace(layout, lines=changed))
-
-
-def write_obj(path: str | os.PathLike, mesh: Mesh, V: np.ndarray, header: str = "") -> None:
-    """Write ``mesh`` with vertex positions ``V`` to ``path`` atomically (see :func:`obj_bytes`)."""
-    write_bytes_atomic(path, obj_bytes(mesh, V, header))
 
 
 def _in_threads(fn, items):
