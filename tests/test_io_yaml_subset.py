@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import DATA, ROOT
+from helpers import DATA, ROOT
 
 from deftransfer.io.yaml_subset import YamlSubsetError, subset_yaml_value
 
