@@ -293,3 +293,13 @@ def test_io_holds_only_formats():
                 found.append(f"{module}:{node.lineno}: {node.func.value.id}.{node.func.attr}")
     assert not found, "io is for formats only:\n" + "\n".join(found)
     assert {f"{PACKAGE}.output.atomic", f"{PACKAGE}.output.commit"} <= set(modules)
+
+
+def test_tests_take_their_builders_from_helpers_not_conftest():
+    """Shared builders live in tests/helpers.py, a plain module; conftest.py holds only
+    fixtures, which pytest hands out: importing it by name makes a second copy of it."""
+    found = [f"{path.name}:{node.lineno}" for path in sorted((ROOT / "tests").glob("*.py"))
+             for node in ast.walk(parsed(path))
+             if isinstance(node, ast.ImportFrom) and node.module == "conftest"
+             or isinstance(node, ast.Import) and any(a.name == "conftest" for a in node.names)]
+    assert not found, "import from helpers instead: " + ", ".join(found)
