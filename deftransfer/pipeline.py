@@ -588,10 +588,10 @@ def _source_shape_keys(source: Path, where: str = "no poses given") -> list[Path
     ConfigError
         The source reference is of a format without morph targets (OBJ).
     """
-    if source.name and pose_format(source).name == "glb":
+    if source.name and pose_format(source).shape_keys:
         return [source]
     raise ConfigError(f"{where}; give the source poses to transfer (without poses, only a "
-                      "glb source reference's morph targets (shape keys) can be the poses)",
+                      "glb, USD or FBX source reference's shape keys can be the poses)",
                       parameter="poses")
 
 

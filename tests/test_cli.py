@@ -53,8 +53,8 @@ def test_transfer_without_poses_of_an_obj_source_says_to_give_them(inputs, tmp_p
     code, _, err = run_cli(["transfer", "--out", tmp_path / "corr"], capsys)
     assert code != 0 and err.count("\n") == 1
     assert err.startswith("deftransfer: error: no poses given; give the source poses to "
-                          "transfer (without poses, only a glb source reference's morph "
-                          "targets (shape keys) can be the poses) with --poses FILE")
+                          "transfer (without poses, only a glb, USD or FBX source "
+                          "reference's shape keys can be the poses) with --poses FILE")
 
 
 def test_debug_shows_traceback(tmp_path, capsys):

@@ -286,8 +286,8 @@ def test_a_glb_source_without_poses_gives_its_morph_targets_as_shapes(inputs, tm
 def test_transfer_without_poses_needs_a_glb_source(inputs, tmp_path):
     shutil.copytree(inputs / "corr", tmp_path / "corr")
     with pytest.raises(ConfigError, match=r"no poses given; give the source poses to "
-                       r"transfer \(without poses, only a glb source reference's morph "
-                       r"targets \(shape keys\) can be the poses\)"):
+                       r"transfer \(without poses, only a glb, USD or FBX source "
+                       r"reference's shape keys can be the poses\)"):
         run_transfer([], out_dir=tmp_path / "corr", html=False)
 
 

@@ -18,6 +18,8 @@ kind whose message names the file and the entry.
 ``glb``                    binary glTF: meshes (node transforms applied, welded), morph
                            targets, weights animation, materials
 ``pointcache``             the ``pc2`` and ``mdd`` point caches
+``usd``                    USD stages (usd-core, an extra): the target with blend shapes
+                           or a clip out; meshes (as parts) and poses in
 ``frames``                 poses read lazily (a chunk of frames at a time)
 ``sinks``                  the streaming writers' interface (a chunk of poses at a time)
 ``mtl``                    material libraries (base colours)
@@ -83,6 +85,7 @@ from .registry import (
     reread_mesh,
 )
 from .sinks import Sink
+from .usd import read_usd, reread_usd, usd_poses
 
 #: The name this function had before ``io`` became a package.
 obj_layout = obj_polygon_arrays
@@ -149,6 +152,9 @@ __all__ = [
     "reread_glb",
     "reread_mesh",
     "reread_obj",
+    "read_usd",
+    "reread_usd",
+    "usd_poses",
     "result_header",
     "result_target",
     "stored_correspondence",

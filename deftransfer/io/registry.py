@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import ConfigError, quoted
 from ..mesh import Mesh, PoseHeader, PoseSet
-from . import glb, npz, obj, pointcache
+from . import glb, npz, obj, pointcache, usd
 from .frames import Frames
 from .sinks import NewFile, Opener
 
@@ -65,6 +65,9 @@ class Format:
     read_mesh: MeshReader | None = None
     reread_mesh: MeshRereader | None = None
     open: Opener | None = None
+    #: Its poses are its reference's own shape keys (glb morph targets, USD and FBX blend
+    #: shapes): without poses given, a source reference of this format gives them.
+    shape_keys: bool = False
 
 
 #: Format of results and pose files when none is named.
@@ -79,7 +82,7 @@ FORMATS: dict[str, Format] = {fmt.name: fmt for fmt in (
     Format(name="glb", suffix=".glb", description="one binary glTF 2.0 file: the target with a "
            "morph target per pose (named after it) and, for a sequence, a weights animation",
            write=glb.glb_files, read=glb.glb_poses, read_mesh=glb.read_glb,
-           reread_mesh=glb.reread_glb, open=glb.glb_sink),
+           reread_mesh=glb.reread_glb, open=glb.glb_sink, shape_keys=True),
     Format(name="npz", suffix=".npz", description="a NumPy archive: poses (P, n, 3), names "
            "(P,), F, fps", write=npz.npz_files, read=npz.npz_poses, open=npz.npz_sink),
     Format(name="pc2", suffix=".pc2", description="a PC2 point cache of the sequence "
@@ -88,6 +91,14 @@ FORMATS: dict[str, Format] = {fmt.name: fmt for fmt in (
     Format(name="mdd", suffix=".mdd", description="an MDD point cache of the sequence "
            "(Blender: Mesh Cache modifier or the MDD importer)", write=pointcache.mdd_files,
            read=pointcache.mdd_poses, open=pointcache.mdd_sink),
+    *(Format(name=kind, suffix=suffix, description=description, write=usd.usd_files(kind),
+             read=usd.usd_poses, read_mesh=usd.read_usd, reread_mesh=usd.reread_usd,
+             open=usd.usd_opener(kind), shape_keys=True) for kind, suffix, description in (
+        ("usd", ".usd", "a USD stage (crate): the target, a UsdSkel blend shape per pose for "
+         "shapes, else its points' time samples at --fps (extra: usd)"),
+        ("usdc", ".usdc", "as usd, with the crate suffix"),
+        ("usda", ".usda", "as usd, as text (written in memory)"),
+        ("usdz", ".usdz", "as usd, packed as usdz (RealityKit, visionOS)"))),
 )}
 
 
