@@ -18,6 +18,7 @@ kind whose message names the file and the entry.
 ``glb``                    binary glTF: meshes (node transforms applied, welded), morph
                            targets, weights animation, materials
 ``pointcache``             the ``pc2`` and ``mdd`` point caches
+``fbx``, ``fbx_scene``      FBX in (ufbx, an extra, in a child process): meshes, blend shapes
 ``usd``                    USD stages (usd-core, an extra): the target with blend shapes
                            or a clip out; meshes (as parts) and poses in
 ``frames``                 poses read lazily (a chunk of frames at a time)
@@ -50,6 +51,7 @@ from .correspondence_file import (
     load_correspondence,
     stored_correspondence,
 )
+from .fbx import fbx_poses, read_fbx, reread_fbx
 from .frames import Frames
 from .glb import glb_bytes, glb_poses, read_glb, reread_glb
 from .markers import markers_yaml, parse_markers, read_markers
@@ -117,6 +119,7 @@ __all__ = [
     "correspondence_bytes",
     "correspondence_meta",
     "correspondence_target",
+    "fbx_poses",
     "glb_bytes",
     "glb_poses",
     "is_addon_zip",
@@ -140,6 +143,7 @@ __all__ = [
     "pc2_poses",
     "pose_format",
     "read_config",
+    "read_fbx",
     "read_glb",
     "read_markers",
     "read_mesh",
@@ -149,6 +153,7 @@ __all__ = [
     "read_yaml_mapping",
     "recomputed_normals",
     "register",
+    "reread_fbx",
     "reread_glb",
     "reread_mesh",
     "reread_obj",

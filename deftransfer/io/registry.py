@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import ConfigError, quoted
 from ..mesh import Mesh, PoseHeader, PoseSet
-from . import glb, npz, obj, pointcache, usd
+from . import fbx, glb, npz, obj, pointcache, usd
 from .frames import Frames
 from .sinks import NewFile, Opener
 
@@ -99,6 +99,9 @@ FORMATS: dict[str, Format] = {fmt.name: fmt for fmt in (
         ("usdc", ".usdc", "as usd, with the crate suffix"),
         ("usda", ".usda", "as usd, as text (written in memory)"),
         ("usdz", ".usdz", "as usd, packed as usdz (RealityKit, visionOS)"))),
+    Format(name="fbx", suffix=".fbx", description="FBX, read only: its meshes (Y-up metres) "
+           "and blend shape channels as poses (extra: fbx)", read=fbx.fbx_poses,
+           read_mesh=fbx.read_fbx, reread_mesh=fbx.reread_fbx, shape_keys=True),
 )}
 
 
