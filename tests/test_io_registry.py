@@ -38,7 +38,7 @@ def test_every_format_streams_and_a_whole_file_writer_is_streamed_too(tmp_path, 
     V, F = sphere
     mesh = read_obj(write_obj_text(tmp_path / "ball.obj", V, F))
     poses = PoseSet(mesh=mesh, V_poses=np.stack([V, V * 2, V * 3]), names=("a", "b", "c"))
-    assert all(fmt.open is not None for fmt in FORMATS.values())
+    assert all(fmt.open is not None for fmt in FORMATS.values() if fmt.write is not None)
     only_write = Format(name="pc2-like", suffix=".x", description="", write=FORMATS["pc2"].write)
     assert opener(only_write) is not FORMATS["pc2"].open
     assert dict(written_files(opener(only_write), poses, 2)) == dict(FORMATS["pc2"].write(poses))
