@@ -17,7 +17,7 @@ import dataclasses
 import hashlib
 import os
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -485,11 +485,35 @@ def with_materials_for(mesh: Mesh, out_dir: str | os.PathLike) -> Mesh:
     Mesh
         ``mesh`` itself when nothing changes.
     """
-    layout = mesh.layout
-    if layout is None or mesh.path is None:
+    if mesh.layout is None or mesh.path is None:
         return mesh
     base = Path(os.path.abspath(mesh.path)).parent
     out = Path(os.path.abspath(out_dir))
+
+    def linked(name: str) -> str:
+        original = base / name
+        if Path(name).is_absolute() or not original.is_file():
+            return name
+        try:
+            return Path(os.path.relpath(original, out)).as_posix()
+        except ValueError:  # another drive: no relative path
+            return original.as_posix()
+
+    return with_mtllib_renamed(mesh, linked)
+
+
+def with_mtllib_renamed(mesh: Mesh, rename: Callable[[str], str]) -> Mesh:
+    """``mesh`` with every material library its ``mtllib`` lines name, ``name``, named
+    ``rename(name)`` instead (the line's other words and its ending kept).
+
+    Returns
+    -------
+    Mesh
+        ``mesh`` itself when nothing changes (or it has no OBJ layout).
+    """
+    layout = mesh.layout
+    if layout is None:
+        return mesh
     lines = layout.lines
     starts = np.char.startswith(lines.astype(bytes), b"mtllib")
     changed = None
@@ -499,17 +523,7 @@ def with_materials_for(mesh: Mesh, out_dir: str | os.PathLike) -> Mesh:
         words = line.rstrip(b"\r").split()
         if words[0] != b"mtllib" or len(words) < 2:
             continue
-        names = []
-        for word in words[1:]:
-            name = word.decode("utf-8", errors="surrogateescape")
-            original = base / name
-            if Path(name).is_absolute() or not original.is_file():
-                names.append(name)
-                continue
-            try:
-                names.append(Path(os.path.relpath(original, out)).as_posix())
-            except ValueError:  # another drive: no relative path
-                names.append(original.as_posix())
+        names = [rename(word.decode("utf-8", errors="surrogateescape")) for word in words[1:]]
         new = ("mtllib " + " ".join(names)).encode("utf-8", errors="surrogateescape")
         new += b"\r" if cr else b""
         if new != line:
