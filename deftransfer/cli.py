@@ -215,10 +215,15 @@ def _format_flags() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentParser(add_help=False)
     fmt.add_argument("--format", action="append", metavar="FMT[,FMT]", dest="formats",
                      help="result formats, repeatable or comma-separated: obj (default), glb, "
-                     "pc2, mdd, npz")
+                     "pc2, mdd, npz, usd, usdc, usda, usdz")
     fmt.add_argument("--fps", type=_positive, metavar="N",
-                     help="frame rate of the glb animation and the MDD times (default 30), "
+                     help="frame rate of the glb animation, the USD time codes and the MDD times "
+                     "(default 30), "
                      "and the animation page's speed")
+    fmt.add_argument("--link-materials", action="store_true",
+                     help="OBJ results name the target's .mtl files where they are (a path "
+                     "relative to the results) instead of copying them and their textures "
+                     "into the results folder")
     fmt.add_argument("--shapes", action="store_true", default=None,
                      help="the poses are independent shapes (blendshapes), not frames: no "
                      "animation, a page with a weight slider per shape, and --still on")
@@ -244,8 +249,8 @@ def _add_correspond(add: AddParser, parents: Parents) -> None:
             help="triangle correspondence between a source and a target mesh",
             description="Compute the triangle correspondence; writes "
             "DIR/correspondence.npz (and DIR/correspondence.html).")
-    p.add_argument("source", help="source reference mesh (OBJ or glb)")
-    p.add_argument("target", help="target reference mesh (OBJ or glb)")
+    p.add_argument("source", help="source reference mesh (OBJ, glb, USD or FBX)")
+    p.add_argument("target", help="target reference mesh (OBJ, glb, USD or FBX)")
     p.add_argument("markers", help="marker file: YAML, .txt or .cons (0-based source:target)")
     p.add_argument("--strict", action="store_true",
                    help="make the marker warnings errors (nothing is written)")
@@ -284,8 +289,8 @@ def _add_markers(add: AddParser, parents: Parents) -> None:
             description="Write DIR/markers.html: the two rest meshes side by side; "
             "click a vertex on each to add a marker pair, then Save downloads "
             "markers.yml. Works offline (plotly.min.js is written beside it).")
-    p.add_argument("source", help="source reference mesh (OBJ or glb)")
-    p.add_argument("target", help="target reference mesh (OBJ or glb)")
+    p.add_argument("source", help="source reference mesh (OBJ, glb, USD or FBX)")
+    p.add_argument("target", help="target reference mesh (OBJ, glb, USD or FBX)")
     p.add_argument("--markers", metavar="FILE",
                    help="start from this marker file (YAML, .txt or .cons) to fix or extend it")
     p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
@@ -435,7 +440,8 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
                              html=not args.no_html, quiet=args.quiet,
                              constraints=_constraints(args), formats=args.formats,
                              fps=args.fps, shapes=bool(args.shapes),
-                             pair_weight=args.pair_weight, keep_results=False)
+                             pair_weight=args.pair_weight, keep_results=False,
+                             link_materials=args.link_materials)
     _print_notes(report)
     _print_transfer(report)
     return 0
@@ -454,6 +460,7 @@ def _cmd_run(args: argparse.Namespace, config: str | Path | None = None) -> int:
         formats=getattr(args, "formats", None), fps=getattr(args, "fps", None),
         shapes=getattr(args, "shapes", None),
         strict=getattr(args, "strict", False),
+        link_materials=getattr(args, "link_materials", False),
     )
     _print_notes(rep_c)
     c = rep_c.counts

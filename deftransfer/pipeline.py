@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import filecmp
 import os
 import platform
+import shutil
 import time
 import warnings
 from collections.abc import Iterator, Sequence
@@ -54,6 +56,7 @@ from .io import (
     result_header,
     stored_correspondence,
     with_materials_for,
+    with_mtllib_renamed,
 )
 from .io.commit import (
     Replaces,
@@ -64,6 +67,7 @@ from .io.commit import (
     refuse_early,
     result_for,
 )
+from .io.mtl import LibraryCopy, copied_library, library_copy
 from .poses import SourcePoses, evenly_spaced, read_poses, scaled_poses
 from .progress import Progress
 from .settings import (
@@ -451,6 +455,7 @@ def run_transfer(
     keep_results: bool = True,
     batch: int = POSE_BATCH,
     compare_with: Sequence[Path] = (),
+    link_materials: bool = False,
 ) -> tuple[Report, np.ndarray | None]:
     """``deftransfer transfer``: write ``out_dir/<pose>.obj`` for every pose (and pages).
 
@@ -477,6 +482,10 @@ def run_transfer(
     as a (P, n, 3) array, with ``keep_results`` (else None). The pages show at most
     :data:`~deftransfer.settings.PAGE_FRAMES` poses. ``compare_with``, reference
     results, one per pose, gives ``report.comparison``.
+
+    OBJ results written into another folder than their target's get a copy of its
+    material libraries and the textures they name (a results folder that travels);
+    with ``link_materials`` they name the target's own by a relative path instead.
     """
     if name is not None and html:
         raise ValueError("run_transfer: the pages are made for a folder of one result; "
@@ -514,7 +523,8 @@ def run_transfer(
     kept = _Kept(len(read.names), shown=html, keep_results=keep_results,
                  compare_with=compare_with, V_target=stored.V_target)
     with _staging(shared, inputs, report) as stage:
-        sinks = _opened_sinks(stage, out_dir, writers, header, obj_replaces, obj_dir=obj_dir)
+        sinks = _opened_sinks(stage, out_dir, writers, header, obj_replaces, obj_dir=obj_dir,
+                              link_materials=link_materials)
         downloads = _streamed(solver_, V_poses, header, sinks, kept, batch=batch,
                               progress=progress, report=report)
         if html:
@@ -728,17 +738,20 @@ def _posed_header(
 
 
 def _opened_sinks(stage: Staging, out_dir: Path, writers: Sequence[Format], header: PoseHeader,
-                  obj_replaces: Replaces, *,
-                  obj_dir: Path | None = None) -> list[tuple[Format, Sink]]:
+                  obj_replaces: Replaces, *, obj_dir: Path | None = None,
+                  link_materials: bool = False) -> list[tuple[Format, Sink]]:
     """A streaming writer per format, writing into files staged in ``stage`` (the OBJs
-    in ``obj_dir``, default ``out_dir``)."""
+    in ``obj_dir``, default ``out_dir``, with the target's materials copied beside them,
+    or linked with ``link_materials``)."""
     sinks = []
     obj_dir = obj_dir or out_dir
     for fmt in writers:
         replaces = format_result_for(fmt, header.mesh, obj_replaces)
         posed, folder = header, out_dir
         if fmt.name == "obj":  # OBJ files name the target's material files from the folder
-            posed = dataclasses.replace(header, mesh=with_materials_for(header.mesh, obj_dir))
+            mesh = (with_materials_for(header.mesh, obj_dir) if link_materials
+                    else _with_copied_materials(stage, header.mesh, obj_dir))
+            posed = dataclasses.replace(header, mesh=mesh)
             folder = obj_dir
 
         def new_file(name: str, replaces: Replaces | None = replaces,
@@ -747,6 +760,48 @@ def _opened_sinks(stage: Staging, out_dir: Path, writers: Sequence[Format], head
 
         sinks.append((fmt, opener(fmt)(new_file, posed)))
     return sinks
+
+
+def _with_copied_materials(stage: Staging, mesh: Mesh, obj_dir: Path) -> Mesh:
+    """``mesh`` with its material libraries (and the textures they name) copied into
+    ``obj_dir``, staged in ``stage``, when that is not the target's own folder; its
+    ``mtllib`` lines name the copies. A copy replaces only a copy deftransfer made (or
+    a texture file of the same bytes)."""
+    if mesh.path is None or mesh.layout is None:
+        return mesh
+    folder = Path(os.path.abspath(mesh.path)).parent
+    if folder == Path(os.path.abspath(obj_dir)):
+        return mesh
+    copied: dict[str, str] = {}
+
+    def copy(name: str) -> str:
+        if name not in copied:
+            library = library_copy(folder, name)
+            copied[name] = name if library is None else library.name
+            if library is not None:
+                _stage_library(stage, library, obj_dir)
+        return copied[name]
+
+    return with_mtllib_renamed(mesh, copy)
+
+
+def _stage_library(stage: Staging, library: LibraryCopy, obj_dir: Path) -> None:
+    mtl = obj_dir / library.name
+    named = {os.path.normcase(os.path.abspath(obj_dir / name)) for name, _ in library.textures}
+
+    def ours(path: Path) -> bool:  # a texture a copied library there names, or the same bytes
+        if copied_library(mtl) and os.path.normcase(os.path.abspath(path)) in named:
+            return True
+        return False
+
+    stage.add(mtl, library.data, replaces=copied_library)
+    for name, source in dict(library.textures).items():
+        target = obj_dir / name
+        if target.exists() and os.path.samefile(target, source):
+            continue  # the texture itself (results in its folder): nothing to copy
+        with stage.open(target, replaces=lambda p, s=source: ours(p) or filecmp.cmp(
+                p, s, shallow=False)) as fh, open(source, "rb") as src:
+            shutil.copyfileobj(src, fh, 1 << 22)
 
 
 def _streamed(solver_: Transfer, V_poses: np.ndarray | Frames, header: PoseHeader,
@@ -808,6 +863,7 @@ def run_config(
     fps: float | None = None,
     shapes: bool | None = None,
     strict: bool = False,
+    link_materials: bool = False,
 ) -> tuple[Report, Report, dict]:
     """``deftransfer run``: correspond and transfer a config's poses in one go.
 
@@ -851,6 +907,7 @@ def run_config(
                                            else config.constraints, constraints),
             formats=formats or config.formats, fps=fps or config.fps,
             shapes=as_shapes, keep_results=False, compare_with=config.target_poses,
+            link_materials=link_materials,
         )
         files = stage.commit()
     if not config.source_poses:

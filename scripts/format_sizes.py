@@ -58,7 +58,8 @@ def main() -> int:
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
-    names = sorted(FORMATS, key=lambda n: (n != "obj", n))
+    names = sorted((n for n, f in FORMATS.items() if f.write is not None),
+                   key=lambda n: (n != "obj", n))
     print("| job | poses | " + " | ".join(names) + " |")
     print("|---|---:|" + "---:|" * len(names))
     for label, config, scale in jobs(args.data):

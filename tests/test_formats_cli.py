@@ -101,8 +101,9 @@ def test_unknown_format_names_the_flag(job, corresponded, capsys):
     code, stdout, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
                              str(corresponded), "-q", "--format", "obj,fbx"], capsys)
     assert code == 2 and stdout == ""
-    assert err.strip() == ("deftransfer: error: unknown output format 'fbx'; choose from obj, "
-                           "glb, mdd, npz, pc2 (--format)")
+    assert err.strip() == ("deftransfer: error: deftransfer reads, but does not write, the "
+                           "format 'fbx'; choose from obj, glb, mdd, npz, pc2, usd, usda, usdc, "
+                           "usdz (--format)")
     assert not (corresponded / "p1.obj").exists()
 
 

@@ -7,9 +7,11 @@ from deftransfer.io import PoseSet, output_format, pose_format, read_obj
 
 
 def test_unknown_output_format_lists_the_known_ones():
-    with pytest.raises(ConfigError, match=r"unknown output format 'fbx'; choose from obj") as e:
-        output_format("fbx")
+    with pytest.raises(ConfigError, match=r"unknown output format 'abc'; choose from obj") as e:
+        output_format("abc")
     assert e.value.parameter == "formats"
+    with pytest.raises(ConfigError, match=r"reads, but does not write, the format 'fbx'"):
+        output_format("fbx")
 
 
 def test_pose_files_are_read_by_suffix_obj_otherwise(tmp_path, sphere):

@@ -4,6 +4,7 @@ writes nothing."""
 import os
 import shutil
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -336,3 +337,62 @@ def test_a_named_transfer_writes_one_clip_among_others(inputs, tmp_path):
             (tmp_path / "alone" / pose).read_bytes()
     with pytest.raises(ValueError, match="pass html=False with name"):
         run_transfer(poses, out_dir=tmp_path / "x", correspondence=corr, name="walk")
+
+
+def travelling_target(d: Path) -> Path:
+    """A target naming two material libraries: one beside it whose texture is inside its
+    folder and whose bump map leads out of it, and one in another folder (``../``) whose
+    texture is named by an absolute path."""
+    V, F = icosphere(2)
+    (d / "tgt" / "tex").mkdir(parents=True)
+    (d / "common").mkdir()
+    (d / "tgt" / "tex" / "skin.png").write_bytes(b"\x89PNG skin")
+    (d / "bump.png").write_bytes(b"\x89PNG bump")
+    (d / "common" / "cloth.png").write_bytes(b"\x89PNG cloth")
+    (d / "tgt" / "tgt.mtl").write_text("newmtl skin\nKd 0.8 0.5 0.3\nmap_Kd -s 1 1 1 "
+                                       "tex/skin.png\nmap_Bump -bm 0.5 ../bump.png\n")
+    (d / "common" / "extra.mtl").write_text(f"newmtl cloth\nmap_Kd {d / 'common' / 'cloth.png'}\n")
+    return write_obj_text(d / "tgt" / "tgt.obj", V * [1.0, 1.6, 0.7], F,
+                          extra="mtllib tgt.mtl ../common/extra.mtl\nusemtl skin\n")
+
+
+def test_the_results_folder_travels_with_the_targets_materials(inputs, tmp_path):
+    """OBJ results in another folder get copies of the target's material libraries and
+    their textures: the folder opens from anywhere; a second run replaces the copies."""
+    from deftransfer.io.mtl import texture_names
+
+    target = travelling_target(tmp_path)
+    out = tmp_path / "out"
+    run_correspond(inputs / "src.obj", target, inputs / "m.yml", out_dir=out, html=False)
+    for _ in range(2):
+        run_transfer([inputs / "p1.obj"], out_dir=out, html=False)
+    (tmp_path / "elsewhere").mkdir()
+    moved = shutil.move(str(out), str(tmp_path / "elsewhere" / "out"))
+    shutil.rmtree(tmp_path / "tgt")
+    shutil.rmtree(tmp_path / "common")
+    (tmp_path / "bump.png").unlink()
+    result = Path(moved) / "p1.obj"
+    (line,) = [ln for ln in result.read_text().splitlines() if ln.startswith("mtllib")]
+    assert line == "mtllib tgt.mtl extra.mtl"
+    found = []
+    for name in line.split()[1:]:
+        library = result.parent / name
+        assert library.read_bytes().startswith(b"# deftransfer: copied from ")
+        found += [(library.parent / t).read_bytes() for _, t in
+                  texture_names(library.read_bytes())]
+    assert found == [b"\x89PNG skin", b"\x89PNG bump", b"\x89PNG cloth"]
+    assert (Path(moved) / "tex" / "skin.png").is_file()  # kept where the .mtl names it
+
+
+def test_a_users_file_where_a_material_copy_goes_is_kept(inputs, tmp_path, capsys):
+    target = travelling_target(tmp_path)
+    out = tmp_path / "out"
+    run_correspond(inputs / "src.obj", target, inputs / "m.yml", out_dir=out, html=False)
+    (out / "tgt.mtl").write_text("newmtl mine\n")
+    with pytest.raises(OutputError, match="tgt.mtl"):
+        run_transfer([inputs / "p1.obj"], out_dir=out, html=False)
+    assert (out / "tgt.mtl").read_text() == "newmtl mine\n" and not (out / "p1.obj").exists()
+    # Linked instead of copied, the run needs no file there.
+    run_transfer([inputs / "p1.obj"], out_dir=out, html=False, link_materials=True)
+    assert "mtllib ../tgt/tgt.mtl ../common/extra.mtl" in (out / "p1.obj").read_text()
+    assert not (out / "extra.mtl").exists()

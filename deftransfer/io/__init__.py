@@ -70,6 +70,7 @@ from .obj import (
     result_header,
     result_target,
     with_materials_for,
+    with_mtllib_renamed,
     write_obj,
 )
 from .pointcache import mdd_bytes, mdd_poses, pc2_bytes, pc2_poses
@@ -164,6 +165,7 @@ __all__ = [
     "result_target",
     "stored_correspondence",
     "with_materials_for",
+    "with_mtllib_renamed",
     "write_bytes_atomic",
     "write_obj",
     "write_text_atomic",

@@ -160,8 +160,9 @@ def output_format(name: str) -> Format:
     if fmt is None or fmt.write is None:
         known = ", ".join(sorted((n for n, f in FORMATS.items() if f.write is not None),
                                  key=lambda n: (n != DEFAULT_FORMAT, n)))
-        raise ConfigError(f"unknown output format {quoted(name)}; choose from {known}",
-                          parameter="formats")
+        what = ("unknown output format" if fmt is None else "deftransfer reads, but does "
+                "not write, the format")
+        raise ConfigError(f"{what} {quoted(name)}; choose from {known}", parameter="formats")
     return fmt
 
 

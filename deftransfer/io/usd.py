@@ -62,6 +62,12 @@ SUFFIXES = {"usd": ".usd", "usdc": ".usdc", "usda": ".usda", "usdz": ".usdz"}
 #: Bytes copied at a time from the scratch file into the result.
 _COPY_BYTES = 1 << 22
 
+#: Bytes of samples held before the scratch crate file is saved again: each save appends
+#: them and rewrites the file's table of contents, so a save per batch of poses would
+#: cost time that grows with the clip (2000 frames of 22k points: 25 s saved every 16
+#: frames, 7.6 s every 64).
+SAVE_BYTES = 1 << 26
+
 #: usdz packages align every file's data to this many bytes (the usdz rules).
 _USDZ_ALIGN = 64
 
@@ -178,6 +184,7 @@ class _UsdSink:
         self.pxr = pxr = pxr_modules(f"--format {kind}", ConfigError)
         self.fh, self.name, self.header, self.kind = fh, name, header, kind
         self.count = Counter(header)
+        self.unsaved = 0
         self.shapes = header.fps is None
         self.scratch = _scratch_dir(fh)
         layer_suffix = ".usda" if kind == "usda" else ".usdc"
@@ -320,8 +327,10 @@ class _UsdSink:
                 mesh.GetPointsAttr().Set(_vec3f(pxr, Vk), time)
                 mesh.GetNormalsAttr().Set(_vec3f(pxr, self.surface.normals(Vk)), time)
                 mesh.GetExtentAttr().Set(_extent(pxr, Vk), time)
-        if self.kind != "usda":
-            self.layer.Save()  # the crate file appends the chunk; its samples leave memory
+        self.unsaved += V.size * 8  # float32 points and normals
+        if self.kind != "usda" and self.unsaved >= SAVE_BYTES:
+            self.layer.Save()  # the crate file appends the samples, which leave memory
+            self.unsaved = 0
 
     def _shape(self, shape: Any, Vk: np.ndarray) -> None:
         pxr = self.pxr
