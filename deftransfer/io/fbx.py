@@ -18,6 +18,7 @@ channel. Materials, UVs, normals, skins and animation are not read.
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
 import os
 import subprocess
@@ -29,7 +30,7 @@ import numpy as np
 
 from ..errors import MeshError, PoseError, printable
 from ..mesh import Mesh, Parts
-from .files import open_input
+from .files import file_sha256, open_input
 from .frames import ArrayFrames, Frames
 from .obj import fan_corners
 
@@ -123,9 +124,10 @@ def read_fbx(path: str | os.PathLike) -> Mesh:
         V.append(n["V"])
         part_of.append(np.full(len(tri), names.index(str(n["name"]))))
         offset += len(n["V"])
-    stat = os.stat(path)
-    return Mesh(np.concatenate(V), np.concatenate(F).astype(np.int64), path=path,
-                sha256=f"{stat.st_size}:{stat.st_mtime_ns}",
+    F_all = np.concatenate(F).astype(np.int64)
+    return Mesh(np.concatenate(V), F_all, path=path,
+                faces_digest=hashlib.sha1(F_all.astype("<i8").tobytes()).hexdigest(),
+                sha256=file_sha256(path, MeshError, "FBX"),
                 parts=Parts(names, np.concatenate(part_of), kind="object")
                 if len(nodes) > 1 else None)
 
@@ -133,6 +135,8 @@ def read_fbx(path: str | os.PathLike) -> Mesh:
 def reread_fbx(path: str | os.PathLike, *, V: np.ndarray, F: np.ndarray, sha256: str,
                layout=None) -> Mesh | None:
     """The mesh of an unchanged FBX file read before, else None (it changed)."""
+    if file_sha256(Path(path), MeshError, "FBX") != sha256:
+        return None
     mesh = read_fbx(path)
     same = mesh.V.shape == np.shape(V) and np.array_equal(mesh.F, F)
     return mesh if same and np.array_equal(mesh.V, V) else None

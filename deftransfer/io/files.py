@@ -10,6 +10,7 @@ file may stand for at most :data:`MAX_YAML_VALUES` values once its aliases
 
 from __future__ import annotations
 
+import hashlib
 import os
 import stat
 from pathlib import Path
@@ -232,3 +233,21 @@ def yaml_value(text: str, path: Path, error: type[Exception]) -> Any:
         raise error(f"{path}: not valid YAML: {_clip(str(err))}; fix the value") from err
     except RecursionError as err:
         raise error(f"{path}: not valid YAML: nested too deeply") from err
+
+
+def file_sha256(path: Path, error: type[Exception], what: str) -> str:
+    """The SHA-256 of the file ``path`` (hex), read a block at a time (any size).
+
+    Raises
+    ------
+    ``error``
+        The file cannot be read.
+    """
+    digest = hashlib.sha256()
+    with open_input(path, error, what, limited=False) as fh:
+        try:
+            while block := fh.read(1 << 22):
+                digest.update(block)
+        except OSError as err:
+            raise error(f"{path}: cannot read ({err.strerror or err})") from err
+    return digest.hexdigest()

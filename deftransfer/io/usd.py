@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import os
 import shutil
 import tempfile
@@ -50,7 +51,7 @@ from .. import __version__
 from ..errors import ConfigError, MeshError, PoseError, printable
 from ..geometry import vertex_normals
 from ..mesh import Mesh, Parts, PoseHeader, PoseSet
-from .files import open_input
+from .files import file_sha256, open_input
 from .frames import ArrayFrames, Frames
 from .mtl import DEFAULT_COLOR, read_mtl
 from .obj import fan_corners, obj_surface, recomputed_normals
@@ -225,10 +226,9 @@ class _UsdSink:
         mesh.CreateFaceVertexIndicesAttr(pxr.Vt.IntArray.FromNumpy(surface.corner_v))
         mesh.CreatePointsAttr(_vec3f(pxr, self.V0))
         mesh.CreateExtentAttr(_extent(pxr, self.V0))
-        normals = mesh.CreateNormalsAttr(_vec3f(pxr, self.N0))
+        mesh.CreateNormalsAttr(_vec3f(pxr, self.N0))
         mesh.SetNormalsInterpolation(UsdGeom.Tokens.faceVarying if surface.face_varying
                                      else UsdGeom.Tokens.vertex)
-        del normals
         self._uvs(mesh)
         self._materials(mesh, root_path, taken)
         if not self.shapes:
@@ -551,23 +551,12 @@ def _joined(parts: list[_StageMesh], path: Path) -> Mesh:
         F.append(p.corners[tri] + offset)
         part_of.append(np.full(len(tri), names.index(p.name)))
         offset += len(p.points)
-    F_all = np.concatenate(F) if F else np.zeros((0, 3), np.int64)
-    digest = _digest(parts)
-    stat = os.stat(path)
-    return Mesh(np.concatenate(V), F_all.astype(np.int64), path=path, faces_digest=digest,
-                sha256=f"{stat.st_size}:{stat.st_mtime_ns}",
+    F_all = (np.concatenate(F) if F else np.zeros((0, 3))).astype(np.int64)
+    return Mesh(np.concatenate(V), F_all, path=path,
+                faces_digest=hashlib.sha1(F_all.astype("<i8").tobytes()).hexdigest(),
+                sha256=file_sha256(path, MeshError, "USD"),
                 parts=Parts(names, np.concatenate(part_of), kind="mesh")
                 if len(parts) > 1 else None)
-
-
-def _digest(parts: list[_StageMesh]) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    for p in parts:
-        h.update(np.ascontiguousarray(p.sizes, np.int64).tobytes())
-        h.update(np.ascontiguousarray(p.corners, np.int64).tobytes())
-    return h.hexdigest()
 
 
 def read_usd(path: str | os.PathLike) -> Mesh:
@@ -593,10 +582,11 @@ def read_usd(path: str | os.PathLike) -> Mesh:
 def reread_usd(path: str | os.PathLike, *, V: np.ndarray, F: np.ndarray, sha256: str,
                layout: Any = None) -> Mesh | None:
     """The mesh of an unchanged USD file read before, else None (it changed)."""
-    mesh = read_usd(path)
-    if mesh.V.shape != np.shape(V) or not np.array_equal(mesh.F, F):
+    if file_sha256(Path(path), MeshError, "USD") != sha256:
         return None
-    return mesh if np.array_equal(mesh.V, V) else None
+    mesh = read_usd(path)
+    same = mesh.V.shape == np.shape(V) and np.array_equal(mesh.F, F)
+    return mesh if same and np.array_equal(mesh.V, V) else None
 
 
 def usd_poses(path: Path, reference: Mesh) -> tuple[list[str], Frames]:
