@@ -46,3 +46,14 @@ def test_every_format_streams_and_a_whole_file_writer_is_streamed_too(tmp_path, 
     assert dict(written_files(opener(only_write), poses, 2)) == dict(FORMATS["pc2"].write(poses))
     with pytest.raises(ConfigError, match="format reader-only writes no results"):
         opener(Format(name="reader-only", suffix=".y", description=""))
+
+
+def test_a_format_whose_extra_is_missing_is_refused_with_the_fix(monkeypatch):
+    from deftransfer.io import FORMATS, Format
+
+    monkeypatch.setitem(FORMATS, "needy", Format(
+        name="needy", suffix=".needy", description="", write=FORMATS["pc2"].write,
+        requires=("deftransfer_no_such_module", "needy")))
+    with pytest.raises(ConfigError, match=r"^format needy needs the extra needy, which is not "
+                       r"installed: pip install 'deftransfer\[needy\]'"):
+        output_format("needy")

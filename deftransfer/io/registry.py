@@ -23,6 +23,7 @@ Examples
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import os
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -68,6 +69,9 @@ class Format:
     #: Its poses are its reference's own shape keys (glb morph targets, USD and FBX blend
     #: shapes): without poses given, a source reference of this format gives them.
     shape_keys: bool = False
+    #: The optional module it needs (an extra) and the extra's name: a format named for
+    #: results is refused at once, with the fix, where the module is not installed.
+    requires: tuple[str, str] | None = None
 
 
 #: Format of results and pose files when none is named.
@@ -93,7 +97,8 @@ FORMATS: dict[str, Format] = {fmt.name: fmt for fmt in (
            read=pointcache.mdd_poses, open=pointcache.mdd_sink),
     *(Format(name=kind, suffix=suffix, description=description, write=usd.usd_files(kind),
              read=usd.usd_poses, read_mesh=usd.read_usd, reread_mesh=usd.reread_usd,
-             open=usd.usd_opener(kind), shape_keys=True) for kind, suffix, description in (
+             open=usd.usd_opener(kind), shape_keys=True, requires=("pxr", "usd"))
+      for kind, suffix, description in (
         ("usd", ".usd", "a USD stage (crate): the target, a UsdSkel blend shape per pose for "
          "shapes, else its points' time samples at --fps (extra: usd)"),
         ("usdc", ".usdc", "as usd, with the crate suffix"),
@@ -101,7 +106,8 @@ FORMATS: dict[str, Format] = {fmt.name: fmt for fmt in (
         ("usdz", ".usdz", "as usd, packed as usdz (RealityKit, visionOS)"))),
     Format(name="fbx", suffix=".fbx", description="FBX, read only: its meshes (Y-up metres) "
            "and blend shape channels as poses (extra: fbx)", read=fbx.fbx_poses,
-           read_mesh=fbx.read_fbx, reread_mesh=fbx.reread_fbx, shape_keys=True),
+           read_mesh=fbx.read_fbx, reread_mesh=fbx.reread_fbx, shape_keys=True,
+           requires=("ufbx", "fbx")),
 )}
 
 
@@ -163,6 +169,10 @@ def output_format(name: str) -> Format:
         what = ("unknown output format" if fmt is None else "deftransfer reads, but does "
                 "not write, the format")
         raise ConfigError(f"{what} {quoted(name)}; choose from {known}", parameter="formats")
+    if fmt.requires is not None and importlib.util.find_spec(fmt.requires[0]) is None:
+        raise ConfigError(f"format {fmt.name} needs the extra {fmt.requires[1]}, which is not "
+                          f"installed: pip install 'deftransfer[{fmt.requires[1]}]'",
+                          parameter="formats")
     return fmt
 
 

@@ -63,11 +63,12 @@ SUFFIXES = {"usd": ".usd", "usdc": ".usdc", "usda": ".usda", "usdz": ".usdz"}
 #: Bytes copied at a time from the scratch file into the result.
 _COPY_BYTES = 1 << 22
 
-#: Bytes of samples held before the scratch crate file is saved again: each save appends
-#: them and rewrites the file's table of contents, so a save per batch of poses would
-#: cost time that grows with the clip (2000 frames of 22k points: 25 s saved every 16
-#: frames, 7.6 s every 64).
-SAVE_BYTES = 1 << 26
+#: Bytes of samples held before the scratch crate file is saved again (each save appends
+#: them and rewrites the file's table of contents): a few batches of poses, so that saves
+#: are not made for every small batch (2000 frames of 22k points: 16.2 s saved every 16
+#: frames, 14.2 s every 48) and memory stays low (the samples held, and the copy a save
+#: packs, are the clip's only memory that grows between saves).
+SAVE_BYTES = 1 << 24
 
 #: usdz packages align every file's data to this many bytes (the usdz rules).
 _USDZ_ALIGN = 64
