@@ -68,13 +68,13 @@ def cli(args: list) -> None:
 
 
 def errors_of(path: Path) -> list[str]:
-    """What every validator usd-core registers finds in ``path``: error messages."""
+    """What every validator usd-core registers finds in ``path`` (errors, warnings and
+    notes alike)."""
     registry = UsdValidation.ValidationRegistry()
     validators = registry.GetOrLoadAllValidators()
     assert len(validators) >= 25  # all of them: usdGeom, usdSkel, usdShade, usdUtils (usdz)...
     found = UsdValidation.ValidationContext(validators).Validate(Usd.Stage.Open(str(path)))
-    return [f"{e.GetName()}: {e.GetMessage()}" for e in found
-            if e.GetType() == UsdValidation.ValidationErrorType.Error]
+    return [f"{e.GetType()} {e.GetName()}: {e.GetMessage()}" for e in found]
 
 
 @pytest.fixture(scope="module")
@@ -363,3 +363,20 @@ def test_blender_reads_the_shape_keys_and_frames_equal_to_the_obj_results(case, 
         else:
             assert got["range"].tolist() == [1, 6]
             assert close(got["frames"], case["want"]["clip"], V) < 1e-6, path
+
+
+def test_an_aborted_result_leaves_no_scratch_file(case, tmp_path):
+    """A failed run aborts its sinks: the scratch crate beside the staged file goes, and
+    the staged file is closed (the staging removes it)."""
+    from deftransfer.io.usd import usd_opener
+    from deftransfer.mesh import PoseHeader
+
+    target = case["target"]
+    for kind in KINDS:
+        staged = open(tmp_path / f"target.{kind}", "wb")
+        sink = usd_opener(kind)(lambda name, fh=staged: fh,
+                                PoseHeader(mesh=target, names=("a", "b"), fps=24))
+        sink.write(target.V[None], ("a",), ("",))
+        assert list(tmp_path.glob(".usd-part-*"))
+        sink.abort()
+        assert staged.closed and not list(tmp_path.glob(".usd-part-*"))
