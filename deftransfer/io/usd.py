@@ -128,7 +128,7 @@ def identifier(name: str, taken: set[str]) -> str:
     >>> identifier("mouth smile", set()), identifier("1st", {"_1st"})
     ('mouth_smile', '_1st_1')
     """
-    base = "".join(c if c.isalnum() or c == "_" else "_" for c in name) or "_"
+    base = "".join(c if (c.isascii() and c.isalnum()) or c == "_" else "_" for c in name) or "_"
     if base[0].isdigit():
         base = "_" + base
     out, k = base, 0
