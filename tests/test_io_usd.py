@@ -190,10 +190,9 @@ def test_the_targets_quads_uvs_normals_and_materials_are_carried(case):
         assert uv.shape == ((rings - 1) * segments * 4, 2)
         np.testing.assert_allclose(uv[:4], [[0, 0], [1 / 12, 0], [1 / 12, 1 / 8], [0, 1 / 8]],
                                    atol=1e-6)
-        # The OBJ's vn layout for a clip (face-varying); vertex normals for blend shapes,
-        # whose normal offsets are per point.
-        assert mesh.GetNormalsInterpolation() == ("vertex" if what == "shapes"
-                                                  else "faceVarying")
+        # One vn record per vertex: vertex normals (blend shapes' normal offsets are per
+        # point in any case).
+        assert mesh.GetNormalsInterpolation() == "vertex"
         subsets = UsdGeom.Subset.GetGeomSubsets(mesh, "face", "materialBind")
         assert [s.GetPrim().GetName() for s in subsets] == ["skin", "cloth"]
         half = (rings - 1) // 2 * segments
@@ -202,6 +201,30 @@ def test_the_targets_quads_uvs_normals_and_materials_are_carried(case):
         shader = material.ComputeSurfaceSource()[0]
         assert shader.GetInput("diffuseColor").Get() == Gf.Vec3f(0.1, 0.2, 0.9)
         assert shader.GetInput("opacity").Get() == 0.5
+
+
+def test_a_clip_of_a_flat_shaded_target_keeps_its_hard_edges(tmp_path):
+    """The OBJ's own normal layout (a vn per face of the cube), face-varying, recomputed
+    for every frame as the OBJ results' normals are."""
+    from conftest import QUAD_OBJ
+
+    from deftransfer.io import recomputed_normals
+    from deftransfer.io.usd import usd_files
+    from deftransfer.mesh import PoseSet
+
+    (tmp_path / "cube.obj").write_text(QUAD_OBJ)
+    cube = read_obj(tmp_path / "cube.obj")
+    frames = np.stack([cube.V, cube.V * [1, 2, 1]])
+    (name, data), = usd_files("usda")(PoseSet(mesh=cube, V_poses=frames, names=("a", "b"),
+                                              name="cube"))
+    (tmp_path / name).write_bytes(data)
+    stage = Usd.Stage.Open(str(tmp_path / name))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/cube/cube_mesh"))
+    assert mesh.GetNormalsInterpolation() == "faceVarying"
+    want = recomputed_normals(cube, frames[1])[cube.corner_vn]
+    want /= np.linalg.norm(want, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.array(mesh.GetNormalsAttr().Get(2)), want, atol=1e-6)
+    assert errors_of(tmp_path / name) == []
 
 
 def UsdShadeBound(prim):

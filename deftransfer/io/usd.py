@@ -151,8 +151,12 @@ class _Surface:
         corners[tri_corners] = mesh.F
         self.corner_v = corners.astype(np.int32)
         self.uv, self.corner_vt = surface.uv, surface.corner_vt
+        # The OBJ's normal layout for a clip, face-varying, unless it is one record per
+        # vertex (``vn`` k at vertex k: the camel), which is vertex normals, six times smaller.
         self.face_varying = bool(face_varying_normals and mesh.n_normals
-                                 and (mesh.corner_vn >= 0).all())
+                                 and (mesh.corner_vn >= 0).all()
+                                 and not (mesh.n_normals == len(mesh.V)
+                                          and np.array_equal(mesh.corner_vn, corners)))
         self.polygon_material = surface.polygon_material
         self.material_names = surface.material_names
         self.material_libraries = surface.material_libraries
