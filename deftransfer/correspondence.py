@@ -5,6 +5,13 @@ Paper Sec. 5. The source is deformed by minimising
 target marker vertex), with progressive closest-point iterations (w_C from 0 up
 the schedule). Triangles of the deformed source and the target are then matched
 by centroid distance with compatible normals, both ways.
+
+A mesh of many connected pieces (a whole head: skin, eyeballs, teeth, lashes)
+needs markers only on the pieces the user chooses (commonly the face): the
+marked pieces are deformed with the markers, each pulled only towards the target
+pieces its markers land on; every other source piece is carried along with the
+marked surface around it, paired with a target piece (:mod:`deftransfer.pieces`),
+fitted to that piece alone and matched with its triangles only.
 """
 
 from __future__ import annotations
@@ -25,14 +32,26 @@ from .geometry import (
     surface_size,
     triangle_adjacency,
     triangle_centroids,
-    vertex_components,
     vertex_normals,
 )
 from .linalg import FixedSolver
+from .mesh import Parts
 from .operators import expand3, frame_operator, pair_laplacian, stacked_transposes
+from .pieces import (
+    MeshPieces,
+    PieceMap,
+    carried_pieces,
+    covered_pieces,
+    marked_pairs,
+    mesh_pieces,
+    piece_map,
+    piece_shapes,
+    single_piece_map,
+)
 from .settings import (
     DEGENERATE_AREA,
     MATCH_CANDIDATES,
+    PIECE_HOLD,
     WARM_START_BACKENDS,
     WARM_START_MIN_SIZE,
     WARM_START_MIN_WEIGHT,
@@ -67,6 +86,11 @@ class Correspondence:
     timings : dict
         Seconds spent deforming and matching (not recorded in files, which stay
         byte-identical for equal inputs).
+    pieces : PieceMap or None
+        Which connected piece of the source is which of the target
+        (:class:`deftransfer.pieces.PieceMap`: per-vertex piece labels on both
+        sides, the ``(source piece, target piece)`` pairs, names, warnings); every
+        triangle pair joins a source piece with its counterpart.
     """
 
     pairs: np.ndarray
@@ -76,6 +100,7 @@ class Correspondence:
     stats: dict
     similarity: Similarity = dataclasses.field(default_factory=Similarity)
     timings: dict = dataclasses.field(default_factory=dict)
+    pieces: PieceMap | None = None
 
 
 def _workers(n_queries: int) -> int:
@@ -104,13 +129,25 @@ class ClosestPointSurface:
     tree: object  # cKDTree of the vertices
     centroid_tree: object  # cKDTree of the triangle centroids
     radii: np.ndarray  # distance from each centroid to its farthest corner
+    #: Per triangle (and vertex) the group a query point must belong to, to find its
+    #: closest point there (pieces paired with pieces); None: any point anywhere.
+    groups: np.ndarray | None = None
+    vertex_groups: np.ndarray | None = None
 
 
-def closest_point_surface(V: np.ndarray, F: np.ndarray) -> ClosestPointSurface:
-    """The target (its valid triangles ``F``) made ready for :func:`closest_valid_points`."""
+def closest_point_surface(
+    V: np.ndarray, F: np.ndarray, groups: np.ndarray | None = None
+) -> ClosestPointSurface:
+    """The target (its valid triangles ``F``) made ready for :func:`closest_valid_points`;
+    ``groups`` (m,) int: each triangle's group (see :func:`closest_valid_points`)."""
     from scipy.spatial import cKDTree  # here: the transfer step never needs it (0.1 s import)
 
     centroids = triangle_centroids(V, F)
+    vertex_groups = None
+    if groups is not None:
+        groups = np.asarray(groups, np.int64)
+        vertex_groups = np.full(len(V), -2, np.int64)  # -2: in no triangle, no group
+        vertex_groups[F.ravel()] = np.repeat(groups, 3)
     return ClosestPointSurface(
         V=V,
         F=F,
@@ -119,6 +156,8 @@ def closest_point_surface(V: np.ndarray, F: np.ndarray) -> ClosestPointSurface:
         tree=cKDTree(V, **_TREE),
         centroid_tree=cKDTree(centroids, **_TREE),
         radii=np.linalg.norm(V[F] - centroids[:, None, :], axis=2).max(axis=1),
+        groups=groups,
+        vertex_groups=vertex_groups,
     )
 
 
@@ -130,6 +169,7 @@ def closest_valid_points(
     mode: str = "surface",
     neighbours: int = Settings.closest_point_neighbours,
     min_cos: float = 0.0,
+    groups: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Closest points on the target with a compatible normal, for points ``P``.
 
@@ -145,6 +185,10 @@ def closest_valid_points(
         cost). "vertex": the nearest compatible target vertex (the original).
     min_cos : float
         A candidate is valid if ``dot(normal, N) > min_cos``.
+    groups : (k,) int array, optional
+        Each point's group: a candidate is valid only in the same group (the
+        surface's ``groups``), so a tooth's points find their closest points on its
+        counterpart only. Needs a surface made with groups.
 
     Returns
     -------
@@ -159,6 +203,8 @@ def closest_valid_points(
         nearest = nearest.reshape(len(P), k)
         cos = np.einsum("ikj,ij->ik", surface.vertex_normals[nearest], N)
         good = cos > min_cos
+        if groups is not None:
+            good &= surface.vertex_groups[nearest] == groups[:, None]
         first = np.argmax(good, axis=1)
         ok = good[np.arange(len(P)), first]
         C = np.where(ok[:, None], surface.V[nearest[np.arange(len(P)), first]], P)
@@ -171,6 +217,8 @@ def closest_valid_points(
     dist, faces = surface.centroid_tree.query(P, k=k, workers=_workers(len(P)))
     dist, faces = dist.reshape(len(P), k), faces.reshape(len(P), k)
     good = np.einsum("ikj,ij->ik", surface.normals[faces], N) > min_cos
+    if groups is not None:
+        good &= surface.groups[faces] == groups[:, None]
     rows = np.arange(len(P))
     first = np.argmax(good, axis=1)
     ok = good[rows, first]
@@ -195,7 +243,8 @@ def closest_valid_points(
     lost = np.flatnonzero(~ok)
     if len(lost) and k < min(len(surface.F), _MAX_CANDIDATES):
         C[lost], ok[lost] = closest_valid_points(
-            P[lost], N[lost], surface, mode=mode, neighbours=4 * k, min_cos=min_cos
+            P[lost], N[lost], surface, mode=mode, neighbours=4 * k, min_cos=min_cos,
+            groups=None if groups is None else groups[lost],
         )
     return C, ok
 
@@ -280,6 +329,8 @@ def correspond(
     progress: Progress | None = None,
     names: tuple[str, str] = ("source", "target"),
     warm_start: bool | None = None,
+    parts_source: Parts | None = None,
+    parts_target: Parts | None = None,
 ) -> Correspondence:
     """Compute the triangle correspondence between a source and a target mesh.
 
@@ -291,6 +342,7 @@ def correspond(
     F_target : (m_t, 3) int array
     markers : (k, 2) int array
         ``(source vertex, target vertex)`` pairs, 0-based; at least 3, not all on a line.
+        They may all lie on one piece of a mesh of many (the face of a whole head).
     settings : Settings, optional
     progress : callable, optional
         Called as ``progress(done, total, message)`` after each iteration.
@@ -300,16 +352,21 @@ def correspond(
         Solve the later closest-point steps by warm-started PCG (see
         :func:`deformed_source`); default: where it pays (SuperLU, from
         :data:`~deftransfer.settings.WARM_START_MIN_SIZE` unknowns).
+    parts_source, parts_target : Parts, optional
+        The meshes' named parts (:attr:`deftransfer.mesh.Mesh.parts`): their names
+        pair the unmarked pieces where both sides use them.
 
     Returns
     -------
     Correspondence
+        With its :class:`~deftransfer.pieces.PieceMap`; the map's warnings (parts
+        without counterpart, ties) are the caller's to show.
 
     Raises
     ------
     MeshError, MarkerError
         Malformed arrays, markers out of range or degenerate (fewer than 3, or on
-        one line), or a part of the source mesh without any marker.
+        one line), or no marker on a triangle of the source.
 
     Notes
     -----
@@ -319,6 +376,19 @@ def correspond(
     either mesh's frame or units); :func:`deformed_source` then runs the
     progressive closest-point iterations; :func:`match_triangles` pairs the
     triangles. Markers are hard constraints, eliminated from the unknowns.
+
+    On a mesh of several connected pieces the source pieces holding markers are
+    deformed so, each pulled only towards the target pieces its markers land on (and
+    the target pieces left without counterpart that its surface covers,
+    :func:`deftransfer.pieces.covered_pieces`: a target cut in two where the source
+    is one surface; the deformation is then solved again with them).
+    Every other piece is then carried by the similarity of the marked surface
+    around it (:func:`deftransfer.pieces.carried_pieces`), paired with a target
+    piece (:func:`deftransfer.pieces.piece_map`), scaled and moved onto it, and
+    fitted to it alone by the same closest-point iterations (those with ``w_C > 0``;
+    its carried shape is E_I's reference). Triangles are matched within each pair
+    of pieces only: a tooth's with a tooth's. A single surface on both sides takes
+    exactly the one-surface path.
     """
     settings = settings or Settings()
     V_source, F_source = checked_mesh(V_source, F_source, names[0])
@@ -335,25 +405,56 @@ def correspond(
                 f"{DEGENERATE_AREA:g} of its longest edge); deftransfer needs a surface"
             )
     Fs, Ft = F_source[keep_s], F_target[keep_t]
-    _check_markers_anchor(len(V_source), Fs, markers)
+    src = mesh_pieces(len(V_source), F_source, keep_s, _checked_parts(parts_source, F_source))
+    tgt = mesh_pieces(len(V_target), F_target, keep_t, _checked_parts(parts_target, F_target))
+    if (src.labels[markers[:, 0]] < 0).all():
+        raise MarkerError(
+            f"markers: none of the {len(markers)} source marker vertices lies on a triangle of "
+            f"{names[0]}; put markers on the surface"
+        )
     rest = rest_similarity(V_source[markers[:, 0]], V_target[markers[:, 1]],
                            rotation=settings.rotation)
     similarity = rest.similarity
-
-    V_deformed, history, timings = deformed_source(
-        V_source=similarity.apply(V_source), F_source=Fs, V_target=V_target, F_target=Ft,
-        markers=markers, settings=settings, progress=progress, warm_start=warm_start,
-    )
+    V_aligned = similarity.apply(V_source)
+    # The marked pieces, each with the target pieces its markers land on.
+    by_markers = marked_pairs(src, tgt, markers)
+    marked = np.zeros(src.count, bool)
+    marked[src.labels[markers[:, 0]][src.labels[markers[:, 0]] >= 0]] = True
+    single = src.count == 1 and tgt.count == 1
+    on_marked = marked[src.of_triangle[keep_s]]
+    covered = np.zeros((0, 2), np.int64)
+    for attempt in range(2):  # again only if target pieces joined the marked surface
+        groups = (None if single
+                  else paired_groups(src, tgt, np.concatenate([by_markers, covered]), Ft))
+        # Lengths are in units of the marked surface's counterpart (the whole target for
+        # one surface): a part the target has and the source lacks (a hat) changes nothing
+        # else.
+        size = surface_size(V_target, Ft if single else Ft[groups[1] >= 0])
+        V_deformed, history, timings = deformed_source(
+            V_source=V_aligned, F_source=Fs[on_marked], V_target=V_target, F_target=Ft,
+            markers=markers[src.labels[markers[:, 0]] >= 0], settings=settings,
+            progress=progress if attempt == 0 else None, warm_start=warm_start, groups=groups,
+            size=size,
+        )
+        if single:
+            pieces = single_piece_map(src, tgt)
+            break
+        V_deformed, pieces, fit_history = _fitted_pieces(
+            V_aligned=V_aligned, V_deformed=V_deformed, F_source=F_source, keep_s=keep_s,
+            V_target=V_target, F_target=F_target, keep_t=keep_t, src=src, tgt=tgt,
+            markers=markers, marked=marked, settings=settings, size=size, covered=covered,
+        )
+        history = history + fit_history
+        if attempt == 0:
+            covered = covered_pieces(V_source=V_aligned, F_source=F_source, source=src,
+                                     marked=marked, V_target=V_target, F_target=F_target,
+                                     target=tgt, lone=np.flatnonzero(pieces.target_piece_map < 0))
+        if not len(covered):
+            break
     t_match = time.perf_counter()
-    pairs_kept = match_triangles(
-        V_source=V_deformed,
-        F_source=Fs,
-        V_target=V_target,
-        F_target=Ft,
-        max_distance=settings.match_max_distance * surface_size(V_target, Ft),
-        min_cos=float(np.cos(np.radians(settings.max_normal_angle))),
-    )
-    pairs = np.stack([keep_s[pairs_kept[:, 0]], keep_t[pairs_kept[:, 1]]], axis=1)
+    pairs = _piece_triangle_pairs(pieces, V_deformed=V_deformed, F_source=F_source,
+                                  keep_s=keep_s, src=src, V_target=V_target, F_target=F_target,
+                                  keep_t=keep_t, tgt=tgt, settings=settings, size=size)
     timings.update(deformation=t_match - t0, matching=time.perf_counter() - t_match)
     stats = {
         "iterations": history,
@@ -369,10 +470,109 @@ def correspond(
         "similarity": {"scale": similarity.scale, "rotation_degrees": similarity.angle_degrees},
         "rotation": rest.to_dict(),
     }
+    if not single:
+        stats["pieces"] = {"summary": pieces.summary(), "source": src.count,
+                           "target": tgt.count, "warnings": list(pieces.warnings)}
     return Correspondence(
         pairs=pairs, V_source_deformed=V_deformed, markers=markers, settings=settings,
-        stats=stats, similarity=similarity, timings=timings,
+        stats=stats, similarity=similarity, timings=timings, pieces=pieces,
     )
+
+
+def _checked_parts(parts: Parts | None, F: np.ndarray) -> Parts | None:
+    if parts is not None and len(parts.of_triangle) != len(F):
+        raise MeshError(f"the parts name {len(parts.of_triangle)} triangles, the mesh has "
+                        f"{len(F)}")
+    return parts
+
+
+def paired_groups(src: MeshPieces, tgt: MeshPieces, pairs: np.ndarray, Ft: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Groups of paired pieces (the connected sets of the piece pairs ``pairs``): each
+    source vertex's and each target triangle's (of ``Ft``) group, -1 for pieces no pair
+    joins. A source vertex finds its closest points in its group only."""
+    from scipy.sparse.csgraph import connected_components
+
+    p_s = src.count
+    n = p_s + tgt.count
+    graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], p_s + pairs[:, 1])), shape=(n, n))
+    _, group = connected_components(graph, directed=False)
+    paired = np.zeros(n, bool)
+    paired[pairs[:, 0]] = True
+    paired[p_s + pairs[:, 1]] = True
+    group = np.where(paired, group, -1)
+    vertex = np.where(src.labels >= 0, group[np.maximum(src.labels, 0)], -1)
+    triangle = group[p_s + tgt.labels[Ft[:, 0]]]
+    return vertex, triangle
+
+
+def _fitted_pieces(
+    *, V_aligned: np.ndarray, V_deformed: np.ndarray, F_source: np.ndarray,
+    keep_s: np.ndarray, V_target: np.ndarray, F_target: np.ndarray, keep_t: np.ndarray,
+    src: MeshPieces, tgt: MeshPieces, markers: np.ndarray, marked: np.ndarray,
+    settings: Settings, size: float, covered: np.ndarray,
+) -> tuple[np.ndarray, PieceMap, list[dict]]:
+    """The unmarked source pieces carried, paired and fitted to their counterparts
+    (see :func:`correspond`'s Notes): the deformed source, the piece map, and the
+    fit's closest-point records."""
+    Fs, Ft = F_source[keep_s], F_target[keep_t]
+    on_marked = marked[src.of_triangle[keep_s]]
+    surface = np.unique(Fs[on_marked])
+    unmarked = np.flatnonzero(~marked)
+    V, _ = carried_pieces(V_rest=V_aligned, V_deformed=V_deformed, pieces=src,
+                          moving=unmarked, surface_vertices=surface, F=F_source)
+    pieces = piece_map(source=src, target=tgt, V_source=V, F_source=F_source,
+                       V_target=V_target, F_target=F_target, markers=markers, covered=covered)
+    fitted = pieces.pairs[~pieces.marked[pieces.pairs[:, 0]]]
+    if not len(fitted):
+        return V, pieces, []
+    # Each piece scaled and moved onto its counterpart (centroid and size), then fitted.
+    cs, rs = piece_shapes(V, F_source, src.of_triangle, src.count)
+    ct, rt = piece_shapes(V_target, F_target, tgt.of_triangle, tgt.count)
+    for p, q in fitted.tolist():  # one per piece pair
+        at = src.vertices(p)
+        V[at] = ct[q] + (rt[q] / rs[p]) * (V[at] - cs[p])
+    on_fitted = np.isin(src.of_triangle[keep_s], fitted[:, 0])
+    schedule = tuple(w for w in settings.w_closest if w > 0)
+    V_fit, history, _ = deformed_source(
+        V_source=V, F_source=Fs[on_fitted], V_target=V_target, F_target=Ft,
+        markers=np.zeros((0, 2), np.int64), settings=settings,
+        groups=paired_groups(src, tgt, fitted, Ft), schedule=schedule, warm_start=False,
+        size=size,
+    )
+    moved = np.isin(src.labels, fitted[:, 0])
+    V[moved] = V_fit[moved]
+    for record in history:
+        record["pieces"] = True
+    return V, pieces, history
+
+
+def _piece_triangle_pairs(
+    pieces: PieceMap, *, V_deformed: np.ndarray, F_source: np.ndarray, keep_s: np.ndarray,
+    src: MeshPieces, V_target: np.ndarray, F_target: np.ndarray, keep_t: np.ndarray,
+    tgt: MeshPieces, settings: Settings, size: float,
+) -> np.ndarray:
+    """The triangle pairs, matched within each group of paired pieces (source pieces
+    that share a counterpart are matched together), as indices into the full meshes."""
+    match = {
+        "max_distance": settings.match_max_distance * size,
+        "min_cos": float(np.cos(np.radians(settings.max_normal_angle))),
+    }
+    if len(pieces.pairs) == 0:
+        return np.zeros((0, 2), np.int64)
+    vertex_group, t_group = paired_groups(src, tgt, pieces.pairs, F_target[keep_t])
+    s_group = vertex_group[F_source[keep_s, 0]]
+    paired = np.unique(t_group[t_group >= 0])
+    out = []
+    for g in paired.tolist():  # one matching per group of pieces
+        s_tri, t_tri = keep_s[s_group == g], keep_t[t_group == g]
+        if not len(s_tri) or not len(t_tri):
+            continue
+        found = match_triangles(V_source=V_deformed, F_source=F_source[s_tri],
+                                V_target=V_target, F_target=F_target[t_tri], **match)
+        out.append(np.stack([s_tri[found[:, 0]], t_tri[found[:, 1]]], axis=1))
+    pairs = np.concatenate(out) if out else np.zeros((0, 2), np.int64)
+    return np.unique(pairs, axis=0) if len(pairs) else pairs.reshape(0, 2)
 
 
 def correspondence_energy(
@@ -416,6 +616,9 @@ def deformed_source(
     settings: Settings,
     progress: Progress | None = None,
     warm_start: bool | None = None,
+    groups: tuple[np.ndarray, np.ndarray] | None = None,
+    schedule: tuple[float, ...] | None = None,
+    size: float | None = None,
 ) -> tuple[np.ndarray, list[dict], dict]:
     """The source deformed into the target's shape: progressive closest points (paper Sec. 5).
 
@@ -434,6 +637,18 @@ def deformed_source(
         Default: where the backend is one of
         :data:`~deftransfer.settings.WARM_START_BACKENDS` and the system has at least
         :data:`~deftransfer.settings.WARM_START_MIN_SIZE` unknowns.
+    groups : ((n,), (len(F_target),)) int arrays, optional
+        Where closest points may lie: each source vertex's group and each target
+        triangle's (:func:`paired_groups`); a vertex looks only on its group's
+        triangles, one of group -1 is not pulled. Default: everywhere.
+    schedule : tuple of float, optional
+        The closest-point weights, default ``settings.w_closest``. Without markers
+        (pieces fitted alone) it must start above 0, and a weak pull
+        (:data:`~deftransfer.settings.PIECE_HOLD`) to the start keeps a piece that
+        finds no closest point where it is.
+    size : float, optional
+        The length E_C's weights are in units of; default: the target's size
+        (:func:`~deftransfer.geometry.surface_size`).
 
     Returns
     -------
@@ -458,19 +673,36 @@ def deformed_source(
     n = len(V_source)
     Q, b = correspondence_energy(V_source, F_source, settings)
     active, moving, values, X = _deformation_unknowns(V_source, F_source, V_target, markers)
-    surface = closest_point_surface(V_target, F_target)
+    size = surface_size(V_target, F_target) if size is None else size
+    scale = 1.0 / size**2  # E_C in units of the target's size
+    if groups is None:
+        surface = closest_point_surface(V_target, F_target)
+        pulled, pulled_groups = moving, None
+    else:
+        surface = closest_point_surface(V_target, F_target, groups[1])
+        pulled = moving[groups[0][moving] >= 0]
+        pulled_groups = groups[0][pulled]
+    hold = None
+    if not len(markers):  # nothing pins a piece that finds no closest point
+        hold = np.zeros(len(X))
+        hold[moving] = PIECE_HOLD * scale
     solver: FixedSolver | None = None
     history, iterations = [], []
     solve_time = slowest = 0.0
     w_factored = 0.0  # the weight of the last factorised matrix
     t_loop = time.perf_counter()
-    schedule = settings.w_closest
+    schedule = settings.w_closest if schedule is None else schedule
+    start = X.copy()
     for it, w_c in enumerate(schedule):
         diagonal, rhs = None, b
         if w_c > 0:
-            diagonal, rhs, record = _closest_point_term(X[:n], F_source, b, moving, surface,
-                                                        w_closest=w_c, settings=settings)
+            diagonal, rhs, record = _closest_point_term(
+                X[:n], F_source, b, pulled, surface, groups=pulled_groups, scale=scale,
+                w_closest=w_c, settings=settings)
             history.append(record)
+        if hold is not None:
+            diagonal = hold if diagonal is None else diagonal + hold
+            rhs = rhs + hold[:, None] * start
         t_solve = time.perf_counter()
         lazily = (solver is not None and WARM_START_MIN_WEIGHT <= w_factored
                   and w_c <= WARM_START_RATIO * w_factored
@@ -544,10 +776,17 @@ def _refactored(
 
 def _closest_point_term(
     V: np.ndarray, F: np.ndarray, b: np.ndarray, moving: np.ndarray,
-    surface: ClosestPointSurface, *, w_closest: float, settings: Settings,
+    surface: ClosestPointSurface, *, groups: np.ndarray | None, scale: float,
+    w_closest: float, settings: Settings,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """E_C at weight ``w_closest`` for the deformed source ``V``: each moving vertex pulled
-    to its closest valid point on the target (paper Eq. 13).
+    to its closest valid point on the target (paper Eq. 13), in its group (``groups``,
+    per moving vertex) where there are groups.
+
+    Parameters
+    ----------
+    scale : float
+        ``1 / size**2`` of the target (E_C in units of its size).
 
     Returns
     -------
@@ -559,7 +798,6 @@ def _closest_point_term(
         The iteration's weight, the fraction of vertices with a valid closest point and
         their mean distance, in units of the target's size.
     """
-    scale = 1.0 / surface_size(surface.V, surface.F) ** 2  # E_C in units of the target's size
     C, ok = closest_valid_points(
         V[moving],
         vertex_normals(V, F)[moving],
@@ -567,6 +805,7 @@ def _closest_point_term(
         mode=settings.closest_point,
         neighbours=settings.closest_point_neighbours,
         min_cos=float(np.cos(np.radians(settings.max_normal_angle))),
+        groups=groups,
     )
     weight = w_closest * scale * ok
     diagonal = np.zeros(len(b))
@@ -580,21 +819,3 @@ def _closest_point_term(
         "mean_distance": float(dist.mean()) * np.sqrt(scale) if len(dist) else 0.0,
     }
     return diagonal, rhs, record
-
-
-def _check_markers_anchor(n: int, F: np.ndarray, markers: np.ndarray) -> None:
-    """Every connected part of the source needs a marker, or it floats (singular system)."""
-    count, labels = vertex_components(n, F)
-    in_faces = np.zeros(n, bool)
-    in_faces[F.ravel()] = True
-    has_marker = np.zeros(count, bool)
-    has_marker[labels[markers[:, 0]]] = True
-    orphan = np.unique(labels[in_faces][~has_marker[labels[in_faces]]])
-    if len(orphan):
-        part = labels == orphan[0]
-        example = int(np.flatnonzero(part & in_faces)[0])
-        raise MarkerError(
-            f"markers: {len(orphan)} of the source mesh's {len(np.unique(labels[in_faces]))} "
-            f"connected parts have no marker (e.g. the part with {int(part.sum())} vertices "
-            f"around vertex {example}); add at least one marker on every part"
-        )
