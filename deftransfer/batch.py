@@ -182,13 +182,12 @@ def current_record(job: CorrespondenceJob | TransferJob) -> dict | None:
 # Tasks (run on the workers)
 
 
-def _commit_record(folder: Path, name: str, job: dict, files: list[Path], frames: int) -> None:
-    """Commit the record of a result whose files ``files`` are in place."""
-    sizes = {f.relative_to(folder).as_posix(): f.stat().st_size for f in files}
-    with Staging() as stage:
-        stage.add(record_path(folder, name), batch_record_bytes(job=job, files=sizes,
-                                                                frames=frames))
-        stage.commit()
+def _stage_record(stage: Staging, folder: Path, name: str, job: dict, frames: int) -> None:
+    """Stage the record of the result whose files ``stage`` holds, in the same commit,
+    renamed after every one of them (a record in place means its files are)."""
+    sizes = {f.relative_to(folder).as_posix(): size for f, size in stage.sizes().items()}
+    record = batch_record_bytes(job=job, files=sizes, frames=frames)
+    stage.add(record_path(folder, name), None, last=lambda: record)
 
 
 def correspondence_task(job: CorrespondenceJob) -> Outcome:
@@ -229,8 +228,8 @@ def transfer_task(job: TransferJob, correspondence: Outcome) -> Outcome:
 
 def _committed(job: CorrespondenceJob | TransferJob, row: str, run) -> Outcome:
     """Finish what a killed run left in the job's folders, run a pipeline command into
-    one staging (``run(stage) -> (report, frames)``), commit its files, then their
-    record; the outcome says how it went, with the command's warnings and notes."""
+    one staging (``run(stage) -> (report, frames)``), commit its files and their record
+    together; the outcome says how it went, with the command's warnings and notes."""
     from .commands import finish_interrupted
 
     t0 = time.perf_counter()
@@ -242,8 +241,8 @@ def _committed(job: CorrespondenceJob | TransferJob, row: str, run) -> Outcome:
                 [job.folder / job.clip] if isinstance(job, TransferJob) else []))
             with Staging([("manifest", job.manifest)]) as stage:
                 report, frames = run(stage)
-                files = stage.commit()
-            _commit_record(job.folder, row, job.description(), files, frames)
+                _stage_record(stage, job.folder, row, job.description(), frames)
+                stage.commit()
             notes = (*finished, *report.notes)
         except DeftransferError as err:
             failed, frames = str(err), 0
@@ -331,6 +330,28 @@ def run_batch(
     # what killed runs left half-committed comes first, once per folder
     report.notes += finish_interrupted(*(f for job in transfer_jobs
                                          for f in (job.folder, job.folder / job.clip)))
+    todo_corr, todo, outcomes = _left_to_do(corr_jobs, transfer_jobs, force)
+    if todo_corr or todo:
+        with dask_client(workers, scheduler) as client:
+            report.workers = len(client.scheduler_info()["workers"])
+            outcomes |= _run_tasks(client, todo_corr, todo, Progress(quiet))
+    order = [(job.target, CORRESPONDENCE_ROW) for job in corr_jobs]
+    order += [(job.target, job.clip) for job in transfer_jobs]
+    report.rows = [outcomes[key] for key in order]
+    for row in report.rows:
+        for message in row.warnings:
+            warnings.warn(f"{row.target}/{row.clip}: {message}", DeftransferWarning,
+                          stacklevel=2)
+    report.notes += dict.fromkeys(note for row in report.rows for note in row.notes)
+    report.seconds = time.perf_counter() - t0
+    return report
+
+
+def _left_to_do(corr_jobs: list[CorrespondenceJob], transfer_jobs: list[TransferJob],
+                force: bool) -> tuple[list[CorrespondenceJob], list[TransferJob],
+                                      dict[tuple[str, str], Outcome]]:
+    """The jobs whose results are not up to date (all of them with ``force``; every
+    transfer of a target whose correspondence is redone), and the up-to-date rows."""
     outcomes: dict[tuple[str, str], Outcome] = {}
     todo_corr, todo = [], []
     for job in corr_jobs:
@@ -349,20 +370,7 @@ def run_batch(
             outcomes[(job.target, job.clip)] = Outcome(
                 target=job.target, clip=job.clip, status="up to date",
                 frames=frames if isinstance(frames, int) else 0)
-    if todo_corr or todo:
-        with dask_client(workers, scheduler) as client:
-            report.workers = len(client.scheduler_info()["workers"])
-            outcomes |= _run_tasks(client, todo_corr, todo, Progress(quiet))
-    order = [(job.target, CORRESPONDENCE_ROW) for job in corr_jobs]
-    order += [(job.target, job.clip) for job in transfer_jobs]
-    report.rows = [outcomes[key] for key in order]
-    for row in report.rows:
-        for message in row.warnings:
-            warnings.warn(f"{row.target}/{row.clip}: {message}", DeftransferWarning,
-                          stacklevel=2)
-    report.notes += dict.fromkeys(note for row in report.rows for note in row.notes)
-    report.seconds = time.perf_counter() - t0
-    return report
+    return todo_corr, todo, outcomes
 
 
 def _run_tasks(client, corr_jobs: list[CorrespondenceJob], transfer_jobs: list[TransferJob],

@@ -36,7 +36,6 @@ from .geometry import (
 )
 from .linalg import FixedSolver
 from .mesh import Parts
-from .operators import expand3, frame_operator, pair_laplacian, stacked_transposes
 from .pieces import (
     MeshPieces,
     PieceMap,
@@ -59,6 +58,7 @@ from .settings import (
     Settings,
 )
 from .similarity import Similarity, rest_similarity
+from .sparse_operators import expand3, frame_operator, pair_laplacian, stacked_transposes
 from .validate import checked_markers, checked_mesh
 
 #: Progress callback: ``(done, total, message)``.

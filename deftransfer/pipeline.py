@@ -20,6 +20,7 @@ import numpy as np
 
 from . import __version__, diagnostics
 from .commands.report import Report, timed
+from .contacts import contact_notes
 from .errors import MeshError
 from .geometry import bbox_diagonal
 from .io import (
@@ -39,8 +40,10 @@ from .io import (
 )
 from .io.commit import Replaces, StagedFile, format_result_for
 from .io.mtl import LibraryCopy, copied_library, library_copy
+from .io.obj import ObjExtra
 from .poses import SourcePoses, evenly_spaced
 from .progress import Progress
+from .rigid import piece_notes
 from .settings import PAGE_FRAMES, POSE_BATCH
 from .transfer import Transfer
 
@@ -105,7 +108,7 @@ def _obj_header(target: Mesh, pose: str, corr_path: Path) -> str:
                          version=__version__)
 
 
-class Kept:
+class KeptPoses:
     """What a streamed transfer keeps of its poses: the evenly spaced sample the pages
     show (:func:`page_sample`), every result with ``keep_results``, and the distances
     to reference results (``compare_with``), summed as the results come."""
@@ -194,23 +197,26 @@ def opened_sinks(stage: Staging, out_dir: Path, writers: Sequence[Format], heade
                  link_materials: bool = False) -> list[tuple[Format, Sink]]:
     """A streaming writer per format, writing into files staged in ``stage`` (the OBJs
     in ``obj_dir``, default ``out_dir``, with the target's materials copied beside them,
-    or linked with ``link_materials``)."""
+    or linked with ``link_materials``); one that fails to open aborts those before it."""
     sinks = []
     obj_dir = obj_dir or out_dir
-    for fmt in writers:
-        replaces = format_result_for(fmt, header.mesh, obj_replaces)
-        posed, folder = header, out_dir
-        if fmt.name == "obj":  # OBJ files name the target's material files from the folder
-            mesh = (with_materials_for(header.mesh, obj_dir) if link_materials
-                    else _with_copied_materials(stage, header.mesh, obj_dir))
-            posed = dataclasses.replace(header, mesh=mesh)
-            folder = obj_dir
+    with contextlib.ExitStack() as failed:
+        for fmt in writers:
+            replaces = format_result_for(fmt, header.mesh, obj_replaces)
+            posed, folder = header, out_dir
+            if fmt.name == "obj":  # OBJ files name the target's material files from the folder
+                mesh = (with_materials_for(header.mesh, obj_dir) if link_materials
+                        else _with_copied_materials(stage, header.mesh, obj_dir))
+                posed = dataclasses.replace(header, mesh=mesh)
+                folder = obj_dir
 
-        def new_file(name: str, replaces: Replaces | None = replaces,
-                     folder: Path = folder) -> StagedFile:
-            return stage.open(folder / name, replaces=replaces)
+            def new_file(name: str, replaces: Replaces | None = replaces,
+                         folder: Path = folder) -> StagedFile:
+                return stage.open(folder / name, replaces=replaces)
 
-        sinks.append((fmt, opener(fmt)(new_file, posed)))
+            sinks.append((fmt, opener(fmt)(new_file, posed)))
+            failed.callback(sinks[-1][1].abort)
+        failed.pop_all()
     return sinks
 
 
@@ -219,7 +225,7 @@ def _with_copied_materials(stage: Staging, mesh: Mesh, obj_dir: Path) -> Mesh:
     ``obj_dir``, staged in ``stage``, when that is not the target's own folder; its
     ``mtllib`` lines name the copies. A copy replaces only a copy deftransfer made (or
     a texture file of the same bytes)."""
-    if mesh.path is None or mesh.layout is None:
+    if mesh.path is None or not isinstance(mesh.extra, ObjExtra):
         return mesh
     folder = Path(os.path.abspath(mesh.path)).parent
     if folder == Path(os.path.abspath(obj_dir)):
@@ -258,7 +264,7 @@ def _stage_library(stage: Staging, library: LibraryCopy, obj_dir: Path) -> None:
 
 
 def streamed(solver_: Transfer, V_poses: np.ndarray | Frames, header: PoseHeader,
-              sinks: list[tuple[Format, Sink]], kept: Kept, *, batch: int, progress: Progress,
+              sinks: list[tuple[Format, Sink]], kept: KeptPoses, *, batch: int, progress: Progress,
               report: Report) -> list[tuple[str, str]]:
     """Transfer the poses ``batch`` at a time, each batch written by every sink as it is
     done (on a failure, the sinks are aborted); returns the index's links to the one-file
@@ -279,15 +285,17 @@ def streamed(solver_: Transfer, V_poses: np.ndarray | Frames, header: PoseHeader
                         sink.write(R, header.names[i : i + batch], comments[i : i + batch])
                 kept.add(i, V, R)
                 bar.update(len(V))
-        failed.pop_all()  # every pose written: the sinks are closed below
-    # after the poses: their still vertices may need factorisations of their own
-    report.counts.update(poses=P, factorisations=solver_.factorisations)
-    downloads = []
-    with timed(report, "write"):
-        for fmt, sink in sinks:
-            for name, size in sink.close():
-                if fmt.name != "obj":
-                    downloads.append((f"{name} ({size / 1e6:.2f} MB)", name))
+        # after the poses: their still vertices may need factorisations of their own
+        report.counts.update(poses=P, factorisations=solver_.factorisations)
+        report.notes += piece_notes(solver_.piece_reports[-P:], header.names)
+        report.notes += contact_notes(solver_.contact_reports[-P:], header.names)
+        downloads = []
+        with timed(report, "write"):
+            for fmt, sink in sinks:
+                for name, size in sink.close():
+                    if fmt.name != "obj":
+                        downloads.append((f"{name} ({size / 1e6:.2f} MB)", name))
+        failed.pop_all()  # every sink closed
     return downloads
 
 
@@ -310,8 +318,8 @@ def stage_correspondence_page(stage: Staging, out_dir: Path, stored: StoredCorre
                                marker_fit: diagnostics.MarkerFit | None = None):
     from . import web
 
-    stage.add(out_dir / "plotly.min.js", None, writer=web.write_plotly_js,
-              replaces=web.is_plotly_js)
+    stage.add(out_dir / "plotly.min.js", web.plotly_js_bytes(), replaces=web.is_plotly_js,
+              keep_same=True)
     worst = None
     if marker_fit is not None:
         ks = marker_fit.worst(3)
@@ -335,7 +343,7 @@ def stage_pose_pages(
     out_dir: Path,
     stored: StoredCorrespondence,
     names: list[str],
-    kept: Kept,
+    kept: KeptPoses,
     progress: Progress,
     downloads: Sequence[tuple[str, str]] = (),
     shapes: bool = False,
@@ -349,8 +357,8 @@ def stage_pose_pages(
     clip's speed), and no page per pose (the index says so)."""
     from . import web
 
-    stage.add(out_dir / "plotly.min.js", None, writer=web.write_plotly_js,
-              replaces=web.is_plotly_js)
+    stage.add(out_dir / "plotly.min.js", web.plotly_js_bytes(), replaces=web.is_plotly_js,
+              keep_same=True)
     frame = stored.similarity.rotation
     links = [("Reference pair", "reference.html")]
     stage.add(out_dir / "reference.html", web.pose_html(

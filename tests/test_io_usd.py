@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, bend, run_cli
+from helpers import ROOT, bend, run_cli
 
 from deftransfer.errors import MeshError, PoseError
 from deftransfer.geometry import bbox_diagonal
@@ -206,13 +206,14 @@ def test_the_targets_quads_uvs_normals_and_materials_are_carried(case):
 def test_a_clip_of_a_flat_shaded_target_keeps_its_hard_edges(tmp_path):
     """The OBJ's own normal layout (a vn per face of the cube), face-varying, recomputed
     for every frame as the OBJ results' normals are."""
-    from conftest import QUAD_OBJ
+    from helpers import QUAD_OBJ
 
     from deftransfer.io import recomputed_normals
     from deftransfer.io.usd import usd_files
     from deftransfer.mesh import PoseSet
 
     (tmp_path / "cube.obj").write_text(QUAD_OBJ)
+    (tmp_path / "cube.mtl").write_text("newmtl skin\nKd 0.8 0.6 0.5\n")
     cube = read_obj(tmp_path / "cube.obj")
     frames = np.stack([cube.V, cube.V * [1, 2, 1]])
     (name, data), = usd_files("usda")(PoseSet(mesh=cube, V_poses=frames, names=("a", "b"),

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from conftest import icosphere
+from helpers import icosphere
 from scipy.sparse.linalg import spsolve
 
 from deftransfer import linalg
@@ -16,7 +16,7 @@ from deftransfer.linalg import (
     backend_available,
     resolve_backend,
 )
-from deftransfer.operators import pair_laplacian
+from deftransfer.sparse_operators import pair_laplacian
 
 
 def backend_params():
@@ -129,6 +129,23 @@ def test_equals_the_dense_elimination(rng, backend):
     np.testing.assert_array_equal(solver.known, known)
     np.testing.assert_allclose(solver.solve(b, values), eliminated(Q, b, known, values),
                                atol=1e-10)
+
+
+@pytest.mark.parametrize("backend", backend_params())
+def test_a_known_set_in_another_solvers_order_equals_the_dense_elimination(rng, backend):
+    """Still sets of blendshapes: factorised in the first solver's order, no analysis."""
+    Q = mesh_matrix(rng, 2)
+    first = FixedSolver(Q, [0], backend=backend, many_solves=True)
+    rank = first.ranks()
+    ordered = backend in linalg.ORDERED_BACKENDS
+    assert (rank is not None) == ordered
+    known = np.unique(rng.integers(0, Q.shape[0], 60))
+    b, values = rng.normal(size=(Q.shape[0], 3)), rng.normal(size=(len(known), 3))
+    solver = FixedSolver(Q, known, backend=backend, many_solves=True, rank=rank)
+    np.testing.assert_allclose(solver.solve(b, values), eliminated(Q, b, known, values),
+                               atol=1e-10)
+    if ordered:  # the free unknowns are taken in the first solver's order
+        assert (np.diff(rank[solver.free]) > 0).all()
 
 
 def test_refactor_with_a_diagonal_equals_a_fresh_solver(rng):

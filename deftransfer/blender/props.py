@@ -14,6 +14,8 @@ from bpy.props import (
     StringProperty,
 )
 
+from . import engine_box
+
 
 def is_mesh(self, obj) -> bool:
     return obj.type == "MESH"
@@ -120,11 +122,13 @@ class DeftransferPreferences(bpy.types.AddonPreferences):
                 "temporary folder")])
     executable: StringProperty(
         name="deftransfer executable", subtype="FILE_PATH", default="",
-        description="The deftransfer command to run (empty: the one on PATH)")
+        description="The deftransfer command to run (empty: the one on PATH, else in an "
+                    "active venv, pipx's or uv's folders or a venv in the home folder)")
 
     def draw(self, context) -> None:
         self.layout.prop(self, "engine")
         self.layout.prop(self, "executable")
+        engine_box.draw_engine(self.layout, context, self, full=True)
 
 
 def preferences(context):

@@ -8,6 +8,7 @@ transfer      :func:`run_transfer`, :func:`transfer_arrays`  :mod:`.transfer`
 run, demo     :func:`run_config`, :func:`run_demo`        :mod:`.run`, :mod:`.demo`
 markers       :func:`run_markers`                         :mod:`.markers`
 view          :func:`run_view`                            :mod:`.view`
+inspect       :func:`describe`                            :mod:`.inspect`
 blender       :func:`run_blender_addon`                   :mod:`.addon`
 batch         :func:`deftransfer.batch.run_batch`         :mod:`deftransfer.batch`
 ============  ==========================================  ================================
@@ -16,7 +17,8 @@ Each reads and checks all its inputs first, computes, then stages all its output
 temporary files and renames them into place together (:mod:`deftransfer.io.commit`): a
 failure leaves no result behind and never destroys an earlier one. What they share is
 below them: the report and its notes (:mod:`.report`), the staging, the streaming loop
-and the pages (:mod:`deftransfer.pipeline`). They take the option groups of
+and the pages (:mod:`deftransfer.pipeline`), the reference meshes picked by name
+(:mod:`.references`). They take the option groups of
 :mod:`deftransfer.settings`; progress goes to :mod:`deftransfer.progress`.
 
 The names are imported on first use (``deftransfer --help`` loads none of them).
@@ -37,6 +39,8 @@ _LAZY = {
     "DEMO_CONFIG": "demo",
     "run_markers": "markers",
     "run_view": "view",
+    "describe": "inspect",
+    "picked_references": "references",
     "run_blender_addon": "addon",
     "Report": "report",
     "Within": "transfer",

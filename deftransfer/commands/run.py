@@ -14,7 +14,7 @@ from ..progress import Progress
 from ..settings import Given, Settings, TransferOptions
 from .correspond import load_settings, run_correspond
 from .report import FAST_HINT, Report, finish_interrupted
-from .transfer import run_transfer, shape_keys_note, source_shape_keys
+from .transfer import renamed_poses, run_transfer, shape_keys_note, source_shape_keys
 
 
 def run_config(
@@ -44,8 +44,13 @@ def run_config(
     settings = given.over(load_settings(settings_file, base=base))
     options = given.over(TransferOptions(pose_scale=config.pose_scale))
     # Check the poses before the expensive step; commit nothing until all is done.
-    source = read_mesh(config.source_reference)
+    source = read_mesh(config.source_reference, config.source_object)
+    target = (config.target_reference if config.target_object is None
+              else read_mesh(config.target_reference, config.target_object))
     poses = read_poses(source_poses, source, Progress(quiet))
+    if output.rename is not None:  # before the expensive step, and only once
+        poses = renamed_poses(poses, output.rename)
+        output = dataclasses.replace(output, rename=None)
     inputs = [("config", config.path), ("source mesh", config.source_reference),
               ("target mesh", config.target_reference), ("marker file", config.markers_path),
               ("settings file", settings_file),
@@ -58,7 +63,7 @@ def run_config(
         refuse_early(stage, [(Path(out_dir) / f"{name}.obj", lambda path: True)
                              for name in poses.names])
         rep_c, stored = run_correspond(
-            source, config.target_reference, config.markers,
+            source, target, config.markers,
             out_dir=out_dir, settings=settings, html=output.html, quiet=quiet,
             markers_name=f"{config.path}: markers", strict=strict, within=Within(stage=stage),
         )

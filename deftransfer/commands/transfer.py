@@ -20,12 +20,22 @@ from ..io import (
     mesh_from_arrays,
     output_formats,
     pose_format,
+    read_rename,
     reread_mesh,
 )
 from ..io.commit import Replaces, refuse_early, result_for
-from ..pipeline import Kept, Within, opened_sinks, posed_header, stage_pose_pages, staging, streamed
+from ..pipeline import (
+    KeptPoses,
+    Within,
+    opened_sinks,
+    posed_header,
+    stage_pose_pages,
+    staging,
+    streamed,
+)
 from ..poses import SourcePoses, read_poses, scaled_poses
 from ..progress import Progress
+from ..rename import RENAME_RULES, renamed_shapes
 from ..settings import DEFAULT_FPS, POSE_BATCH, Constraints, OutputOptions, TransferOptions
 from ..transfer import Transfer
 from .report import Report, finish_interrupted, slow_factorisation_notes, timed
@@ -66,7 +76,8 @@ def run_transfer(
         report.notes += finish_interrupted(out_dir, *_folder_of(correspondence), obj_dir)
     writers = output_formats(output.formats)
     with timed(report, "load"):
-        got = _read_inputs(poses, correspondence, out_dir, within, progress, report)
+        got = _read_inputs(poses, correspondence, out_dir, within, progress, report,
+                           rename=output.rename)
         output = dataclasses.replace(output, shapes=output.shapes or got.shapes)
         if any(fmt.name == "obj" for fmt in writers):  # before the expensive steps
             refuse_early(within.stage or Staging(got.inputs),
@@ -78,7 +89,7 @@ def run_transfer(
     header = posed_header(got.target, got.read, got.stored.path,
                           fps=None if output.shapes else (output.fps or DEFAULT_FPS),
                           name=within.clip)
-    kept = Kept(len(got.read.names), shown=output.html, keep_results=within.keep_results,
+    kept = KeptPoses(len(got.read.names), shown=output.html, keep_results=within.keep_results,
                 compare_with=within.compare_with, V_target=got.stored.V_target)
     with staging(within.stage, got.inputs, report) as stage:
         sinks = opened_sinks(stage, out_dir, writers, header, got.obj_replaces, obj_dir=obj_dir,
@@ -116,9 +127,11 @@ class _Inputs:
 
 def _read_inputs(poses: Sequence[str | os.PathLike],
                  correspondence: str | os.PathLike | StoredCorrespondence | None,
-                 out_dir: Path, within: Within, progress: Progress, report: Report) -> _Inputs:
+                 out_dir: Path, within: Within, progress: Progress, report: Report, *,
+                 rename: str | os.PathLike | None = None) -> _Inputs:
     """The correspondence, the meshes and the poses (without ``poses``, a glb source
-    reference's morph targets, as shapes: ``report`` notes it)."""
+    reference's morph targets, as shapes: ``report`` notes it), renamed by ``rename``
+    before anything is written (a bad mapping writes nothing)."""
     stored = _given_correspondence(correspondence, out_dir)
     shapes = not poses
     if shapes:
@@ -127,9 +140,21 @@ def _read_inputs(poses: Sequence[str | os.PathLike],
     target, source = _target_mesh(stored), _source_reference(stored)
     pose_paths = [Path(os.path.abspath(p)) for p in poses]
     read = within.poses or read_poses(pose_paths, source, progress)
+    if rename is not None:
+        read = renamed_poses(read, rename)
     return _Inputs(stored=stored, target=target, source=source, pose_paths=pose_paths,
                    read=read, inputs=_transfer_inputs(correspondence, stored, target, pose_paths),
                    obj_replaces=result_for(target.path), shapes=shapes)
+
+
+def renamed_poses(read: SourcePoses, rename: str | os.PathLike) -> SourcePoses:
+    """The poses with their names renamed: by a rule of
+    :data:`deftransfer.rename.RENAME_RULES` (``arkit``, ``ict``), or by a rename file
+    (:func:`deftransfer.io.read_rename`)."""
+    if str(rename) in RENAME_RULES:
+        return dataclasses.replace(read, names=renamed_shapes(read.names, str(rename)))
+    names = renamed_shapes(read.names, read_rename(rename), where=str(rename))
+    return dataclasses.replace(read, names=names)
 
 
 def transfer_arrays(
@@ -197,7 +222,7 @@ def _factorised(
             V_source=stored.V_source, F_source=stored.F_source, V_target=target.V,
             F_target=target.F, pairs=stored.pairs, markers=stored.markers,
             similarity=stored.similarity, constraints=constraints, solver=backend,
-            pair_weight=weighting,
+            pair_weight=weighting, target_parts=target.parts,
         )
     report.counts.update(backend=solver_.backend, pair_weight=weighting)
     report.notes += slow_factorisation_notes(report.timings["factorisation"], solver_.backend)

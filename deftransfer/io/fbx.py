@@ -29,10 +29,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import MeshError, PoseError, printable
+from ..geometry import fan_corners
 from ..mesh import Mesh, Parts
-from .files import file_sha256, open_input
 from .frames import ArrayFrames, Frames
-from .obj import fan_corners
+from .input_files import file_sha256, open_input
 
 #: Seconds a child process may take to read one FBX file.
 READ_TIMEOUT = 600

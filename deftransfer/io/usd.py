@@ -49,12 +49,10 @@ import numpy as np
 
 from .. import __version__
 from ..errors import ConfigError, MeshError, PoseError, printable
-from ..geometry import vertex_normals
+from ..geometry import fan_corners, recomputed_normals, vertex_normals
 from ..mesh import Mesh, Parts, PoseHeader, PoseSet
-from .files import file_sha256, open_input
 from .frames import ArrayFrames, Frames
-from .mtl import DEFAULT_COLOR, read_mtl
-from .obj import fan_corners, obj_surface, recomputed_normals
+from .input_files import file_sha256, open_input
 from .sinks import Counter, NewFile, Sink, aborted, written_files
 
 #: The file suffixes of USD, by format name (``usd`` is a crate, binary, file).
@@ -144,13 +142,13 @@ class _Surface:
 
     def __init__(self, mesh: Mesh, *, face_varying_normals: bool) -> None:
         self.mesh = mesh
-        surface = obj_surface(mesh)
+        surface = mesh.surface
         self.sizes = np.asarray(mesh.polygon_sizes, np.int32)
         _, tri_corners = fan_corners(mesh.polygon_sizes)
         corners = np.empty(int(self.sizes.sum()), np.int64)
         corners[tri_corners] = mesh.F
         self.corner_v = corners.astype(np.int32)
-        self.uv, self.corner_vt = surface.uv, surface.corner_vt
+        self.uv, self.corner_vt = surface.uv, surface.corner_uv
         # The OBJ's normal layout for a clip, face-varying, unless it is one record per
         # vertex (``vn`` k at vertex k: the camel), which is vertex normals, six times smaller.
         self.face_varying = bool(face_varying_normals and mesh.n_normals
@@ -159,7 +157,7 @@ class _Surface:
                                           and np.array_equal(mesh.corner_vn, corners)))
         self.polygon_material = surface.polygon_material
         self.material_names = surface.material_names
-        self.material_libraries = surface.material_libraries
+        self.material_colors = surface.material_colors
 
     def normals(self, V: np.ndarray) -> np.ndarray:
         """Unit normals for positions V: one per corner (the file's layout), else per vertex."""
@@ -259,20 +257,16 @@ class _UsdSink:
             return
         pxr = self.pxr
         UsdGeom, UsdShade, Sdf = pxr.UsdGeom, pxr.UsdShade, pxr.Sdf
-        colors: dict[str, np.ndarray] = {}
-        for lib in s.material_libraries:
-            if lib.is_file():  # a missing library: default colours (the glb writer warns)
-                colors.update(read_mtl(lib))
         scope = UsdGeom.Scope.Define(self.stage, root_path.AppendChild(
             identifier("materials", taken)))
         names: set[str] = set()
         subsets: set[str] = set()
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim())
-        for m, material_name in enumerate(s.material_names):
+        for m, (material_name, rgba) in enumerate(zip(s.material_names, s.material_colors,
+                                                      strict=True)):
             faces = np.flatnonzero(s.polygon_material == m).astype(np.int32)
             if not len(faces):
                 continue
-            rgba = colors.get(material_name, DEFAULT_COLOR)
             path = scope.GetPath().AppendChild(identifier(material_name, names))
             material = UsdShade.Material.Define(self.stage, path)
             shader = UsdShade.Shader.Define(self.stage, path.AppendChild("surface"))
@@ -397,23 +391,54 @@ def _usdz(fh: BinaryIO, layer_path: str) -> None:
     pad = -(start + header + 4) % _USDZ_ALIGN
     # An unknown extra field (id 0x1986) of ``pad`` bytes puts the data on the boundary.
     info.extra = (0x1986).to_bytes(2, "little") + pad.to_bytes(2, "little") + b"\0" * pad
-    with zipfile.ZipFile(_Unclosed(fh), "w", zipfile.ZIP_STORED, allowZip64=True) as z:
-        with z.open(info, "w", force_zip64=size > 0xFFFFFFFF) as dst, \
-                open(layer_path, "rb") as src:
-            shutil.copyfileobj(src, dst, _COPY_BYTES)
+    out = _Unclosed(fh)
+    try:
+        with zipfile.ZipFile(out, "w", zipfile.ZIP_STORED, allowZip64=True) as z:
+            with z.open(info, "w", force_zip64=size > 0xFFFFFFFF) as dst, \
+                    open(layer_path, "rb") as src:
+                shutil.copyfileobj(src, dst, _COPY_BYTES)
+    except Exception:
+        if out.failed is not None:  # the write that failed, not zipfile's tidying after it
+            raise out.failed from None
+        raise
 
 
 class _Unclosed:
-    """``fh`` as zipfile sees it: closing the zip leaves the file open."""
+    """``fh`` as zipfile sees it: closing the zip leaves the file open; after a call
+    fails, every later one raises that same error (zipfile goes on writing its end
+    records as it unwinds)."""
 
     def __init__(self, fh: BinaryIO) -> None:
         self.fh = fh
+        self.failed: BaseException | None = None
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.fh, name)
 
+    def _call(self, method: str, *args: Any) -> Any:
+        if self.failed is not None:
+            raise self.failed
+        try:
+            return getattr(self.fh, method)(*args)
+        except Exception as err:
+            self.failed = err
+            raise
+
+    def write(self, data: Any) -> int:
+        return self._call("write", data)
+
+    def seek(self, *args: Any) -> int:
+        return self._call("seek", *args)
+
+    def tell(self) -> int:
+        return self._call("tell")
+
+    def flush(self) -> None:
+        self._call("flush")
+
     def close(self) -> None:
-        self.fh.flush()
+        if self.failed is None:
+            self.flush()
 
 
 def usd_opener(kind: str):
