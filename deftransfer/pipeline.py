@@ -2,7 +2,7 @@
 the streaming loop that transfers and writes the poses a batch at a time, and the pages.
 
 Every command stages all its outputs as temporary files and renames them into place
-together (:mod:`deftransfer.io.commit`): a failure leaves no result behind and never
+together (:mod:`deftransfer.output.commit`): a failure leaves no result behind and never
 destroys an earlier one.
 """
 
@@ -30,7 +30,6 @@ from .io import (
     Mesh,
     PoseHeader,
     Sink,
-    Staging,
     StoredCorrespondence,
     opener,
     read_mesh,
@@ -38,9 +37,10 @@ from .io import (
     with_materials_for,
     with_mtllib_renamed,
 )
-from .io.commit import Replaces, StagedFile, format_result_for
 from .io.mtl import LibraryCopy, copied_library, library_copy
 from .io.obj import ObjExtra
+from .output import Staging
+from .output.commit import Replaces, StagedFile, format_result_for
 from .poses import SourcePoses, evenly_spaced
 from .progress import Progress
 from .rigid import piece_notes

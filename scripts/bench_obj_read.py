@@ -4,7 +4,7 @@
     python scripts/bench_obj_read.py [--data ../shared/data] [--repeat 7] [--keep DIR]
                                      [--against OTHER_TREE]
 
-It writes the case once (with ``write_obj``, as the benchmarks do) into a temporary
+It writes the case once (``obj_bytes`` written atomically, as the benchmarks do) into a temporary
 folder, or ``--keep DIR`` to reuse it. ``--against`` loads the deftransfer package of
 another work tree too (another checkout: the reader before a change) and alternates
 the two readers' reads in one process, in CPU time, so a busy machine slows both alike.
@@ -27,7 +27,8 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 from bench import subdivide  # noqa: E402
 
-from deftransfer.io import mesh_from_arrays, read_config, read_obj, write_obj  # noqa: E402
+from deftransfer.io import mesh_from_arrays, obj_bytes, read_config, read_obj  # noqa: E402
+from deftransfer.output import write_bytes_atomic  # noqa: E402
 
 
 def camel_701k(data: Path, folder: Path) -> Path:
@@ -37,7 +38,7 @@ def camel_701k(data: Path, folder: Path) -> Path:
         config = read_config(data / "sumner" / "markers-horse-camel.yml")
         target = read_obj(config.target_reference)
         V, F = subdivide(target.V, target.F, 2)
-        write_obj(path, mesh_from_arrays(V, F), V)
+        write_bytes_atomic(path, obj_bytes(mesh_from_arrays(V, F), V))
     return path
 
 

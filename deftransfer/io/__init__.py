@@ -1,14 +1,11 @@
-"""Files in and out: every file deftransfer reads or writes is parsed or made here.
+"""File formats: every file deftransfer reads or writes is parsed or made here (as
+bytes: writing them into an output folder is :mod:`deftransfer.output`'s).
 
 Everything returned is plain numpy arrays, a :class:`~deftransfer.mesh.Mesh`, or
 small frozen dataclasses; every problem is raised as a :mod:`deftransfer.errors`
 kind whose message names the file and the entry.
 
 =========================  =====================================================
-``addon``                  the Blender add-on's installable zip
-``atomic``                 atomic writes of single files (temporary file, then rename)
-``commit``                 all-or-nothing :class:`Staging` of a command's results into
-                           its output folder, and what they may replace
 ``files``                  reading bytes and YAML with errors that name the file
 ``obj``                    OBJ meshes (reader, layout-keeping writer, parts, wild syntax)
 ``markers``                marker files and lists
@@ -45,9 +42,6 @@ from ..mesh import (
     Surface,
     mesh_from_arrays,
 )
-from .addon import ADDON_NAME, ZIP_NAME, addon_zip_bytes, is_addon_zip
-from .atomic import write_bytes_atomic, write_text_atomic
-from .commit import Staging
 from .config import Config, read_config, read_yaml_mapping
 from .correspondence_file import (
     ARRAYS,
@@ -81,7 +75,6 @@ from .obj import (
     result_target,
     with_materials_for,
     with_mtllib_renamed,
-    write_obj,
 )
 from .pointcache import mdd_bytes, mdd_poses, pc2_bytes, pc2_poses
 from .registry import (
@@ -107,7 +100,6 @@ from .usd import read_usd, reread_usd, usd_poses
 obj_layout = obj_polygon_arrays
 
 __all__ = [
-    "ADDON_NAME",
     "ARRAYS",
     "CORRESPONDENCE_NAME",
     "Config",
@@ -128,10 +120,7 @@ __all__ = [
     "Surface",
     "opener",
     "SIGNIFICANT_DIGITS",
-    "Staging",
     "StoredCorrespondence",
-    "ZIP_NAME",
-    "addon_zip_bytes",
     "correspondence_bytes",
     "correspondence_meta",
     "correspondence_target",
@@ -139,7 +128,6 @@ __all__ = [
     "glb_bytes",
     "glb_poses",
     "gltf_poses",
-    "is_addon_zip",
     "load_correspondence",
     "markers_yaml",
     "mdd_bytes",
@@ -186,7 +174,4 @@ __all__ = [
     "stored_correspondence",
     "with_materials_for",
     "with_mtllib_renamed",
-    "write_bytes_atomic",
-    "write_obj",
-    "write_text_atomic",
 ]

@@ -7,7 +7,7 @@ file's own layout (:mod:`.write`).
 ``read``       :func:`read_obj`, :func:`reread_obj`, :func:`read_obj_pose`: meshes,
                parts (``o``/``g``/``usemtl``) and poses
 ``surface``    :class:`ObjExtra` (the file's lines) and its UVs and materials
-``write``      :func:`obj_bytes`, :func:`write_obj`, the streamed ``obj`` results
+``write``      :func:`obj_bytes`, the streamed ``obj`` results
 =============  ======================================================================
 """
 
@@ -25,7 +25,6 @@ from .write import (
     result_target,
     with_materials_for,
     with_mtllib_renamed,
-    write_obj,
 )
 
 __all__ = [
@@ -48,5 +47,4 @@ __all__ = [
     "result_target",
     "with_materials_for",
     "with_mtllib_renamed",
-    "write_obj",
 ]
