@@ -57,7 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     common, out, meshes, strict = _common_flags(), _out_flag(), _meshes_args(), _strict_flag()
-    html = option_flags(OutputOptions, skip=("formats", "fps", "shapes", "rename"))
+    html = option_flags(OutputOptions,
+                        skip=("formats", "fps", "shapes", "rename", "link_materials"))
     fmt = option_flags(OutputOptions, skip=("html",))
     solve, constrain = _solve_flags(), _constraint_flags()
     scale = option_flags(TransferOptions, skip=("solver", "pair_weight"))
@@ -95,8 +96,8 @@ def _out_flag() -> argparse.ArgumentParser:
 
 def _meshes_args() -> argparse.ArgumentParser:
     meshes = argparse.ArgumentParser(add_help=False)
-    meshes.add_argument("source", help="source reference mesh (OBJ, glb or gltf)")
-    meshes.add_argument("target", help="target reference mesh (OBJ, glb or gltf)")
+    meshes.add_argument("source", help="source reference mesh (OBJ, glb, gltf, USD or FBX)")
+    meshes.add_argument("target", help="target reference mesh (OBJ, glb, gltf, USD or FBX)")
     meshes.add_argument("--object", metavar="NAME",
                         help="read only the mesh (or node) NAME of a glTF scene of several "
                         "meshes (of each reference that has one), not the whole scene as parts")

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import filecmp
 import os
+import shutil
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -33,7 +35,10 @@ from .io import (
     read_mesh,
     result_header,
     with_materials_for,
+    with_mtllib_renamed,
 )
+from .io.mtl import LibraryCopy, copied_library, library_copy
+from .io.obj import ObjExtra
 from .output import Staging
 from .output.commit import Replaces, StagedFile, format_result_for
 from .poses import SourcePoses, evenly_spaced
@@ -188,10 +193,11 @@ def posed_header(
 
 
 def opened_sinks(stage: Staging, out_dir: Path, writers: Sequence[Format], header: PoseHeader,
-                  obj_replaces: Replaces, *,
-                  obj_dir: Path | None = None) -> list[tuple[Format, Sink]]:
+                 obj_replaces: Replaces, *, obj_dir: Path | None = None,
+                 link_materials: bool = False) -> list[tuple[Format, Sink]]:
     """A streaming writer per format, writing into files staged in ``stage`` (the OBJs
-    in ``obj_dir``, default ``out_dir``); one that fails to open aborts those before it."""
+    in ``obj_dir``, default ``out_dir``, with the target's materials copied beside them,
+    or linked with ``link_materials``); one that fails to open aborts those before it."""
     sinks = []
     obj_dir = obj_dir or out_dir
     with contextlib.ExitStack() as failed:
@@ -199,8 +205,9 @@ def opened_sinks(stage: Staging, out_dir: Path, writers: Sequence[Format], heade
             replaces = format_result_for(fmt, header.mesh, obj_replaces)
             posed, folder = header, out_dir
             if fmt.name == "obj":  # OBJ files name the target's material files from the folder
-                posed = dataclasses.replace(header, mesh=with_materials_for(header.mesh,
-                                                                            obj_dir))
+                mesh = (with_materials_for(header.mesh, obj_dir) if link_materials
+                        else _with_copied_materials(stage, header.mesh, obj_dir))
+                posed = dataclasses.replace(header, mesh=mesh)
                 folder = obj_dir
 
             def new_file(name: str, replaces: Replaces | None = replaces,
@@ -211,6 +218,49 @@ def opened_sinks(stage: Staging, out_dir: Path, writers: Sequence[Format], heade
             failed.callback(sinks[-1][1].abort)
         failed.pop_all()
     return sinks
+
+
+def _with_copied_materials(stage: Staging, mesh: Mesh, obj_dir: Path) -> Mesh:
+    """``mesh`` with its material libraries (and the textures they name) copied into
+    ``obj_dir``, staged in ``stage``, when that is not the target's own folder; its
+    ``mtllib`` lines name the copies. A copy replaces only a copy deftransfer made (or
+    a texture file of the same bytes)."""
+    if mesh.path is None or not isinstance(mesh.extra, ObjExtra):
+        return mesh
+    folder = Path(os.path.abspath(mesh.path)).parent
+    if folder == Path(os.path.abspath(obj_dir)):
+        return mesh
+    copied: dict[str, str] = {}
+
+    def copy(name: str) -> str:
+        if name not in copied:
+            library = library_copy(folder, name)
+            copied[name] = name if library is None else library.name
+            if library is not None:
+                _stage_library(stage, library, obj_dir)
+        return copied[name]
+
+    return with_mtllib_renamed(mesh, copy)
+
+
+def _stage_library(stage: Staging, library: LibraryCopy, obj_dir: Path) -> None:
+    mtl = obj_dir / library.name
+    named = {os.path.normcase(os.path.abspath(obj_dir / name)) for name, _ in library.textures}
+
+    def ours(path: Path, source: Path) -> bool:
+        """A texture a copied library there names, or one of the same bytes."""
+        if copied_library(mtl) and os.path.normcase(os.path.abspath(path)) in named:
+            return True
+        return filecmp.cmp(path, source, shallow=False)
+
+    stage.add(mtl, library.data, replaces=copied_library)
+    for name, source in dict(library.textures).items():
+        target = obj_dir / name
+        if target.exists() and os.path.samefile(target, source):
+            continue  # the texture itself (results in its folder): nothing to copy
+        with stage.open(target, replaces=lambda p, s=source: ours(p, s)) as fh, \
+                open(source, "rb") as src:
+            shutil.copyfileobj(src, fh, 1 << 22)
 
 
 def streamed(solver_: Transfer, V_poses: np.ndarray | Frames, header: PoseHeader,

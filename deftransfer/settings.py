@@ -536,11 +536,12 @@ class OutputOptions:
     """
 
     formats: tuple[str, ...] | None = option(
-        None, "result formats, repeatable or comma-separated: obj, glb, pc2, mdd, npz",
+        None, "result formats, repeatable or comma-separated: obj, glb, pc2, mdd, npz, usd, "
+        "usdc, usda, usdz",
         shown="obj", flags=(Flag("--format", parse=words, metavar="FMT[,FMT]", repeat=True),))
     fps: float | None = option(
-        None, "frame rate of the glb animation and the MDD times, and the animation "
-        "page's speed", unit="frames per second", shown=f"{DEFAULT_FPS:g}",
+        None, "frame rate of the glb animation, the USD time codes and the MDD times, and "
+        "the animation page's speed", unit="frames per second", shown=f"{DEFAULT_FPS:g}",
         flags=(Flag("--fps", parse=positive, metavar="N"),))
     shapes: bool = option(
         False, "the poses are independent shapes (blendshapes), not frames: no animation, "
@@ -553,6 +554,10 @@ class OutputOptions:
         None, "rename the shapes in every output: arkit (eyeBlink_L -> eyeBlinkLeft), ict "
         "(the other way), or a YAML file of old: new names", shown="",
         flags=(Flag("--rename", parse=str, metavar="arkit|ict|FILE"),))
+    link_materials: bool = option(
+        False, "OBJ results name the target's .mtl files where they are (a path relative to "
+        "the results) instead of copying them and their textures into the results folder",
+        shown="", flags=(Flag("--link-materials", const=True),))
 
     def __post_init__(self) -> None:
         formats = self.formats
@@ -573,7 +578,7 @@ class OutputOptions:
         if self.rename is not None and not isinstance(self.rename, (str, os.PathLike)):
             raise ConfigError(f"rename: expected arkit, ict or a rename file, found "
                               f"{quoted(self.rename)}")
-        for name in ("shapes", "html"):
+        for name in ("shapes", "html", "link_materials"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name}: expected true or false, found "
                                   f"{quoted(getattr(self, name))}")

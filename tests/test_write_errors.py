@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import importlib.util
 import os
 import shutil
 import subprocess
@@ -63,6 +64,9 @@ def cases(inputs: Path) -> dict[str, list]:
         "transfer-formats": ["transfer", "--poses", *poses, "--format", "glb,pc2,mdd,npz",
                              "--correspondence", inputs / "corr" / "correspondence.npz",
                              "--out", "OUT"],
+        "transfer-usd": ["transfer", "--poses", *poses, "--format", "usd,usda,usdz",
+                         "--correspondence", inputs / "corr" / "correspondence.npz",
+                         "--out", "OUT"],
         "correspond": ["correspond", inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml",
                        "--out", "OUT"],
         "run": ["run", inputs / "job.yml", "--out", "OUT", "--format", "obj,npz", "--no-html"],
@@ -132,8 +136,12 @@ def fault_cases(capsys, monkeypatch, argv: list, earlier: Path, work: Path) -> i
     return runs
 
 
-@pytest.mark.parametrize("case", ["transfer", "transfer-formats", "correspond", "run",
-                                  "markers", "blender"])
+@pytest.mark.parametrize("case", [
+    "transfer", "transfer-formats",
+    pytest.param("transfer-usd", marks=pytest.mark.skipif(
+        importlib.util.find_spec("pxr") is None, reason="the usd extra (usd-core) is not "
+        "installed: its sinks are not tried")),
+    "correspond", "run", "markers", "blender"])
 def test_every_failing_call_of_a_command_is_one_line_and_changes_nothing(
         case, inputs, earlier, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(atomic, "REPLACE_PATIENCE", 0.0)  # EACCES: no held file to wait for

@@ -92,7 +92,8 @@ def run_transfer(
     kept = KeptPoses(len(got.read.names), shown=output.html, keep_results=within.keep_results,
                 compare_with=within.compare_with, V_target=got.stored.V_target)
     with staging(within.stage, got.inputs, report) as stage:
-        sinks = opened_sinks(stage, out_dir, writers, header, got.obj_replaces, obj_dir=obj_dir)
+        sinks = opened_sinks(stage, out_dir, writers, header, got.obj_replaces, obj_dir=obj_dir,
+                             link_materials=output.link_materials)
         downloads = streamed(solver_, V_poses, header, sinks, kept, batch=within.batch,
                              progress=progress, report=report)
         if output.html:
@@ -229,17 +230,18 @@ def _factorised(
 
 
 def source_shape_keys(source: Path, where: str = "no poses given") -> list[Path]:
-    """The source reference as the pose file, when it holds morph targets (a glb).
+    """The source reference as the pose file, when it holds shape keys (glb morph
+    targets, USD or FBX blend shapes).
 
     Raises
     ------
     ConfigError
-        The source reference is of a format without morph targets (OBJ).
+        The source reference is of a format without shape keys (OBJ).
     """
-    if source.name and pose_format(source).name == "glb":
+    if source.name and pose_format(source).shape_keys:
         return [source]
     raise ConfigError(f"{where}; give the source poses to transfer (without poses, only a "
-                      "glb source reference's morph targets (shape keys) can be the poses)",
+                      "glb, USD or FBX source reference's shape keys can be the poses)",
                       parameter="poses")
 
 

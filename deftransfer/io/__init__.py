@@ -16,6 +16,9 @@ kind whose message names the file and the entry.
                            transforms, skins, extensions), morph targets, weights
                            animation, materials
 ``pointcache``             the ``pc2`` and ``mdd`` point caches
+``fbx``, ``fbx_scene``      FBX in (ufbx, an extra, in a child process): meshes, blend shapes
+``usd``                    USD stages (usd-core, an extra): the target with blend shapes
+                           or a clip out; meshes (as parts) and poses in
 ``frames``                 poses read lazily (a chunk of frames at a time)
 ``sinks``                  the streaming writers' interface (a chunk of poses at a time)
 ``mtl``                    material libraries (base colours)
@@ -52,6 +55,7 @@ from .correspondence_file import (
     load_correspondence,
     stored_correspondence,
 )
+from .fbx import fbx_poses, read_fbx, reread_fbx
 from .frames import Frames
 from .gltf import glb_bytes, glb_poses, gltf_poses, read_glb, read_gltf, reread_glb
 from .markers import markers_yaml, parse_markers, read_markers
@@ -70,6 +74,7 @@ from .obj import (
     result_header,
     result_target,
     with_materials_for,
+    with_mtllib_renamed,
 )
 from .pointcache import mdd_bytes, mdd_poses, pc2_bytes, pc2_poses
 from .registry import (
@@ -89,6 +94,7 @@ from .registry import (
 )
 from .rename_file import read_rename
 from .sinks import Sink
+from .usd import read_usd, reread_usd, usd_poses
 
 #: The name this function had before ``io`` became a package.
 obj_layout = obj_polygon_arrays
@@ -118,6 +124,7 @@ __all__ = [
     "correspondence_bytes",
     "correspondence_meta",
     "correspondence_target",
+    "fbx_poses",
     "glb_bytes",
     "glb_poses",
     "gltf_poses",
@@ -143,6 +150,7 @@ __all__ = [
     "pc2_poses",
     "pose_format",
     "read_config",
+    "read_fbx",
     "read_glb",
     "read_gltf",
     "read_markers",
@@ -154,11 +162,16 @@ __all__ = [
     "read_yaml_mapping",
     "recomputed_normals",
     "register",
+    "reread_fbx",
     "reread_glb",
     "reread_mesh",
     "reread_obj",
+    "read_usd",
+    "reread_usd",
+    "usd_poses",
     "result_header",
     "result_target",
     "stored_correspondence",
     "with_materials_for",
+    "with_mtllib_renamed",
 ]

@@ -10,6 +10,7 @@ file may stand for at most :data:`MAX_YAML_VALUES` values once its aliases
 
 from __future__ import annotations
 
+import hashlib
 import os
 import stat
 from pathlib import Path
@@ -262,3 +263,21 @@ def _pyyaml_value(yaml: Any, text: str, path: Path, error: type[Exception]) -> A
         if "nesting depth" in problem:  # libyaml's limit; the Python parser recurses instead
             raise error(f"{path}: not valid YAML: nested too deeply") from err
         raise error(_not_valid(path, None if mark is None else mark.line, problem)) from err
+
+
+def file_sha256(path: Path, error: type[Exception], what: str) -> str:
+    """The SHA-256 of the file ``path`` (hex), read a block at a time (any size).
+
+    Raises
+    ------
+    ``error``
+        The file cannot be read.
+    """
+    digest = hashlib.sha256()
+    with open_input(path, error, what, limited=False) as fh:
+        try:
+            while block := fh.read(1 << 22):
+                digest.update(block)
+        except OSError as err:
+            raise error(f"{path}: cannot read ({err.strerror or err})") from err
+    return digest.hexdigest()

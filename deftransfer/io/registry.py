@@ -23,6 +23,7 @@ Examples
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import os
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -31,7 +32,7 @@ import numpy as np
 
 from ..errors import ConfigError, MeshError, quoted
 from ..mesh import Mesh, PoseHeader, PoseSet
-from . import gltf, npz, obj, pointcache
+from . import fbx, gltf, npz, obj, pointcache, usd
 from .frames import Frames
 from .sinks import NewFile, Opener
 
@@ -70,6 +71,12 @@ class Format:
     open: Opener | None = None
     objects: Callable[[Path], tuple[str, ...]] | None = None
     facts: Callable[..., list[str]] | None = None
+    #: Its poses are its reference's own shape keys (glb morph targets, USD and FBX blend
+    #: shapes): without poses given, a source reference of this format gives them.
+    shape_keys: bool = False
+    #: The optional module it needs (an extra) and the extra's name: a format named for
+    #: results is refused at once, with the fix, where the module is not installed.
+    requires: tuple[str, str] | None = None
 
 
 #: Format of results and pose files when none is named.
@@ -85,7 +92,7 @@ FORMATS: dict[str, Format] = {fmt.name: fmt for fmt in (
            "morph target per pose (named after it) and, for a sequence, a weights animation",
            write=gltf.glb_files, read=gltf.gltf_poses, read_mesh=gltf.read_gltf,
            reread_mesh=gltf.reread_gltf, open=gltf.glb_sink, objects=gltf.gltf_objects,
-           facts=gltf.gltf_facts),
+           facts=gltf.gltf_facts, shape_keys=True),
     Format(name="gltf", suffix=".gltf", description="glTF 2.0 JSON with its .bin buffers or "
            "data: URIs (read only: results are written as glb)", read=gltf.gltf_poses,
            read_mesh=gltf.read_gltf, reread_mesh=gltf.reread_gltf, objects=gltf.gltf_objects,
@@ -98,6 +105,19 @@ FORMATS: dict[str, Format] = {fmt.name: fmt for fmt in (
     Format(name="mdd", suffix=".mdd", description="an MDD point cache of the sequence "
            "(Blender: Mesh Cache modifier or the MDD importer)", write=pointcache.mdd_files,
            read=pointcache.mdd_poses, open=pointcache.mdd_sink),
+    *(Format(name=kind, suffix=suffix, description=description, write=usd.usd_files(kind),
+             read=usd.usd_poses, read_mesh=usd.read_usd, reread_mesh=usd.reread_usd,
+             open=usd.usd_opener(kind), shape_keys=True, requires=("pxr", "usd"))
+      for kind, suffix, description in (
+        ("usd", ".usd", "a USD stage (crate): the target, a UsdSkel blend shape per pose for "
+         "shapes, else its points' time samples at --fps (extra: usd)"),
+        ("usdc", ".usdc", "as usd, with the crate suffix"),
+        ("usda", ".usda", "as usd, as text (written in memory)"),
+        ("usdz", ".usdz", "as usd, packed as usdz (RealityKit, visionOS)"))),
+    Format(name="fbx", suffix=".fbx", description="FBX, read only: its meshes (Y-up metres) "
+           "and blend shape channels as poses (extra: fbx)", read=fbx.fbx_poses,
+           read_mesh=fbx.read_fbx, reread_mesh=fbx.reread_fbx, shape_keys=True,
+           requires=("ufbx", "fbx")),
 )}
 
 
@@ -156,7 +176,12 @@ def output_format(name: str) -> Format:
     if fmt is None or fmt.write is None:
         known = ", ".join(sorted((n for n, f in FORMATS.items() if f.write is not None),
                                  key=lambda n: (n != DEFAULT_FORMAT, n)))
-        raise ConfigError(f"unknown output format {quoted(name)}; choose from {known}",
+        what = ("unknown output format" if fmt is None else "deftransfer reads, but does "
+                "not write, the format")
+        raise ConfigError(f"{what} {quoted(name)}; choose from {known}", parameter="formats")
+    if fmt.requires is not None and importlib.util.find_spec(fmt.requires[0]) is None:
+        raise ConfigError(f"format {fmt.name} needs the extra {fmt.requires[1]}, which is not "
+                          f"installed: pip install 'deftransfer[{fmt.requires[1]}]'",
                           parameter="formats")
     return fmt
 

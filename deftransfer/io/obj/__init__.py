@@ -24,6 +24,7 @@ from .write import (
     result_header,
     result_target,
     with_materials_for,
+    with_mtllib_renamed,
 )
 
 __all__ = [
@@ -45,4 +46,5 @@ __all__ = [
     "result_header",
     "result_target",
     "with_materials_for",
+    "with_mtllib_renamed",
 ]

@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -115,11 +115,37 @@ def with_materials_for(mesh: Mesh, out_dir: str | os.PathLike) -> Mesh:
     Mesh
         ``mesh`` itself when nothing changes.
     """
-    layout = mesh.extra
-    if not isinstance(layout, ObjExtra) or mesh.path is None:
+    if not isinstance(mesh.extra, ObjExtra) or mesh.path is None:
         return mesh
     base = Path(os.path.abspath(mesh.path)).parent
     out = Path(os.path.abspath(out_dir))
+
+    def linked(name: str) -> str:
+        original = base / name
+        if Path(name).is_absolute() or not original.is_file():
+            return name
+        try:
+            return Path(os.path.relpath(original, out)).as_posix()
+        except ValueError:  # another drive: no relative path
+            return original.as_posix()
+
+    return with_mtllib_renamed(mesh, linked)
+
+
+def with_mtllib_renamed(mesh: Mesh, rename: Callable[[str], str]) -> Mesh:
+    """``mesh`` with every material library its ``mtllib`` lines name, ``name``, named
+    ``rename(name)`` instead (the line's ending kept). A line whose whole rest names a
+    file beside the mesh is one name with spaces (``mtllib my materials.mtl``).
+
+    Returns
+    -------
+    Mesh
+        ``mesh`` itself when nothing changes (or it has no OBJ lines).
+    """
+    layout = mesh.extra
+    if not isinstance(layout, ObjExtra):
+        return mesh
+    base = Path(os.path.abspath(mesh.path)).parent if mesh.path is not None else None
     lines = layout.lines
     starts = np.char.startswith(lines.astype(bytes), b"mtllib")
     changed = None
@@ -130,19 +156,9 @@ def with_materials_for(mesh: Mesh, out_dir: str | os.PathLike) -> Mesh:
         if words[0] != b"mtllib" or len(words) < 2:
             continue
         whole = line.rstrip(b"\r").split(maxsplit=1)[1].strip()
-        if (base / whole.decode("utf-8", errors="surrogateescape")).is_file():
+        if base is not None and (base / whole.decode("utf-8", errors="surrogateescape")).is_file():
             words = [b"mtllib", whole]  # one name with spaces (mtllib my materials.mtl)
-        names = []
-        for word in words[1:]:
-            name = word.decode("utf-8", errors="surrogateescape")
-            original = base / name
-            if Path(name).is_absolute() or not original.is_file():
-                names.append(name)
-                continue
-            try:
-                names.append(Path(os.path.relpath(original, out)).as_posix())
-            except ValueError:  # another drive: no relative path
-                names.append(original.as_posix())
+        names = [rename(word.decode("utf-8", errors="surrogateescape")) for word in words[1:]]
         new = ("mtllib " + " ".join(names)).encode("utf-8", errors="surrogateescape")
         new += b"\r" if cr else b""
         if new != line:
