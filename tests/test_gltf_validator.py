@@ -97,6 +97,9 @@ def _config_inputs_missing(config: Path) -> str | None:
 @pytest.mark.data
 @pytest.mark.skipif(_config_inputs_missing(FACE_CONFIG) is not None,
                     reason=f"{_config_inputs_missing(FACE_CONFIG)}")
+# A lid contact on the re-meshed face closes part way (closing it fully would fold a
+# triangle: tests/test_contacts.py pins that warning); this test is about the glb.
+@pytest.mark.filterwarnings("ignore:pose .*a contact closes only:UserWarning")
 def test_face_config_writes_a_valid_blendshape_glb(tmp_path):
     """The ICT FaceKit's 12 expressions transferred still to another face
     (scripts/face_case.py), one morph target each."""
