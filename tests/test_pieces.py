@@ -1,5 +1,7 @@
 """Meshes of many pieces (deftransfer.pieces, through correspond): a synthetic head."""
 
+import json
+import re
 import sys
 import time
 
@@ -183,9 +185,13 @@ def test_the_cli_takes_a_whole_head_with_face_markers_only(heads, tmp_path, caps
     stored = load_correspondence(tmp_path / "out" / "correspondence.npz")
     assert {tuple(p) for p in stored.pieces.pairs.tolist()} == EXPECTED
     assert stored.pieces.target_names == ("face", "tooth", "tooth", "tooth", "eye")
+    # The page's JSON escapes <, > and non-ASCII or not, as plotly's encoder (orjson or
+    # json) does: the annotation's text is read back as JSON.
     page = (tmp_path / "out" / "correspondence.html").read_text(encoding="utf-8")
-    assert ("part map (source → target)\\u003cbr\\u003eface → face, by markers\\u003cbr\\u003e"
-            "eye → eye, by name\\u003cbr\\u003etooth (3) → tooth (3), by name+place") in page
+    (text,) = re.findall(r'"(part map[^"]*)"', page)
+    assert json.loads(f'"{text}"') == (
+        "part map (source → target)<br>face → face, by markers<br>"
+        "eye → eye, by name<br>tooth (3) → tooth (3), by name+place")
 
 
 # ---------------------------------------------------------------------------------------

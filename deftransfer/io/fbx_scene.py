@@ -17,6 +17,7 @@ imports nothing of deftransfer, so the child starts in a fraction of a second.
 
 from __future__ import annotations
 
+import gc
 import os
 import sys
 
@@ -71,9 +72,11 @@ def scene_arrays(path: str) -> dict[str, np.ndarray]:
             flipped = np.where(within == 0, 0, np.repeat(sizes, sizes) - within)
             corners = corners[np.repeat(offsets, sizes) + flipped]
         names, shapes = [], []
+        _KEPT.extend((node, mesh))
         for deformer in mesh.blend_deformers:
             for channel in deformer.channels:
                 shape = _full_weight(channel)
+                _KEPT.extend((deformer, channel, shape))
                 X = V.copy()
                 if shape is not None and shape.num_offsets:
                     rows = np.asarray(shape.offset_vertices, np.int64)
@@ -93,6 +96,10 @@ def scene_arrays(path: str) -> dict[str, np.ndarray]:
 
 def main(argv: list[str]) -> None:
     path, target = argv
+    # Nor may the cyclic garbage collector free any of them: in a fresh environment the
+    # imports of np.savez (no bytecode cached yet) set it off, and ufbx's objects then
+    # crash in their deallocation (seen in a new venv; the process ends with os._exit).
+    gc.disable()
     try:
         arrays = scene_arrays(path)
     except Exception as err:  # ufbx's own error (a damaged file): one line for the parent
