@@ -251,9 +251,15 @@ PATIENCE = 120_000
 
 def ready(page) -> None:
     """Wait until the picker has drawn; load the probe."""
-    page.wait_for_function(f"() => {GD}.dataset.ready === '1'", timeout=PATIENCE)
+    settled(page)
     add_probe(page)
     wait_frames(page, 3)
+
+
+def settled(page) -> None:
+    """Wait until the picker's views are fitted and its labels placed (after a load, a
+    resize or R)."""
+    page.wait_for_function(f"() => {GD}.dataset.ready === '1'", timeout=PATIENCE)
 
 
 @pytest.fixture
@@ -645,12 +651,7 @@ def overlap(a, b) -> bool:
 @browser_only
 @pytest.mark.parametrize(("width", "height"), [
     (1280, 800),
-    # A known bug, left open in issue 31: at 800x700 the demo's source is sometimes drawn
-    # up to 30 px past its scene's left edge (seen on a quiet machine after the last
-    # merges; it passed in the picker's own runs and in the first CI run of main).
-    pytest.param(800, 700, marks=pytest.mark.xfail(
-        reason="800x700: the demo's source sometimes drawn past its scene's edge (issue 31)",
-        strict=False)),
+    (800, 700),
     (700, 600), (640, 800)])
 @on("demo")
 def test_layout_holds_in_narrow_windows(picker, width, height):
@@ -665,9 +666,9 @@ def test_layout_holds_in_narrow_windows(picker, width, height):
     page.wait_for_function(f"""([w, h]) => {{
         const r = {GD}.getBoundingClientRect(), L = {GD}._fullLayout;
         return window.innerWidth === w && window.innerHeight === h
-            && Math.abs(r.width - L.width) < 1 && Math.abs(r.height - L.height) < 1;
+            && Math.abs(r.width - L.width) < 1 && Math.abs(r.height - L.height) < 1
+            && {GD}.dataset.ready === '1';
     }}""", arg=[width, height])
-    wait_frames(page, 8)
     page.mouse.move(width * 0.3, height * 0.5)  # shows plotly's toolbar
     assert "selected" not in page.inner_text("#status")
     before = page.evaluate(BOXES)
@@ -693,11 +694,8 @@ def test_layout_holds_in_narrow_windows(picker, width, height):
     page.mouse.up()
     page.mouse.wheel(0, -600)
     wait_frames(page, 10)
-    page.evaluate(f"""() => new Promise(done => {{  // R, and its relayout done
-        {GD}.once('plotly_relayout', done);
-        document.dispatchEvent(new KeyboardEvent('keydown', {{key: 'r'}}));
-    }})""")
-    wait_frames(page, 5)
+    page.keyboard.press("r")
+    settled(page)
     whole(page.evaluate(BOXES))
     assert opened.errors == []
 

@@ -920,10 +920,41 @@ whenPlotted.push(gd => {
     return (resize ? Plotly.Plots.resize(gd) : Promise.resolve())
       .then(() => Plotly.relayout(gd, update));
   }
+  // Fits run one after another, and the page is ready (gd.dataset.ready) only once the
+  // last has settled: its relayout done, two frames drawn (so that a resize its new
+  // arrangement caused has been observed, and queued its own fit) and the labels placed
+  // for the final views. (Two fits at once, or labels placed for a view about to be
+  // fitted again, drew a mesh past its scene's edge and labels away from their points.)
+  // (A scene draws a new camera some frames after its relayout, hundreds of ms later on
+  // a slow machine: `onScreen` waits for the drawn view to be the layout's.)
+  let fits = Promise.resolve(), queued = 0;
+  const frame = () => new Promise(done => requestAnimationFrame(() => done()));
+  const isDrawn = side => {
+    const L = gd._fullLayout[SCENE[side]], {eye, center, up} = L.camera;
+    const want = lookAt(eye, center, up), have = L._scene.glplot.cameraParams.view;
+    return want.every((w, j) => Math.abs(w - have[j]) <= 1e-4 * (1 + Math.abs(w)));
+  };
+  const onScreen = () => new Promise(done => {
+    let left = 600;  // frames (a camera plotly never draws is not waited for forever)
+    const step = () => (SIDES.every(isDrawn) || !--left ? done() : requestAnimationFrame(step));
+    step();
+  });
+  function refit(reset) {
+    ++queued;
+    delete gd.dataset.ready;
+    fits = fits.then(() => fit(reset)).then(onScreen).then(frame).then(frame).then(() => {
+      if (--queued) return;
+      placeLabels();
+      for (const side of SIDES) keys[side] = cameraKey(side);
+      overlay.classList.remove('dt-moving');
+      gd.dataset.ready = '1';
+    });
+    return fits;
+  }
   let sized = null;
   new ResizeObserver(() => {
     const size = `${gd.clientWidth}x${gd.clientHeight}`;
-    if (size !== sized) { sized = size; fit(false); }
+    if (size !== sized) { sized = size; refit(false); }
   }).observe(gd);
 
   // ------------------------------------------------------------------------------------
@@ -998,7 +1029,7 @@ whenPlotted.push(gd => {
                           : (selected + step + pairs.length) % pairs.length);
       ev.preventDefault();
     } else if (key === 'r' || key === 'R') {
-      fit(true);
+      refit(true);
     }
   });
   window.addEventListener('beforeunload', ev => {
@@ -1007,10 +1038,5 @@ whenPlotted.push(gd => {
   partsList();
   redraw();
   sized = `${gd.clientWidth}x${gd.clientHeight}`;
-  fit(true).then(() => {
-    placeLabels();  // (for the fitted views: no re-placing after the page is ready)
-    for (const side of SIDES) keys[side] = cameraKey(side);
-    requestAnimationFrame(follow);
-    gd.dataset.ready = '1';
-  });
+  refit(true).then(() => requestAnimationFrame(follow));
 });
