@@ -17,7 +17,7 @@ from collections import OrderedDict
 import numpy as np
 import scipy.sparse as sp
 
-from .linalg import FixedSolver
+from .linalg import FixedSolver, OrderedBlocks
 from .settings import Constraints
 
 #: Factorisations kept for pose-dependent constraint sets (``still``); each is one
@@ -69,7 +69,9 @@ class ConstraintSets:
         self.base = FixedSolver(M, np.flatnonzero(self.base_known[0]), active=in_faces,
                                 backend=backend, many_solves=True)
         self._cache: OrderedDict[bytes, FixedSolver] = OrderedDict()
-        self._rank: np.ndarray | None = None  # the base factorisation's order, when needed
+        # The matrix in the base factorisation's order, when needed (False: the backend
+        # does not tell its order).
+        self._blocks: OrderedBlocks | bool | None = None
         #: Factorise the pose-dependent sets in the base factorisation's order (True), or
         #: each in an order of its own (False: the same results to round-off, twice the
         #: time; for checks and benchmarks).
@@ -110,10 +112,13 @@ class ConstraintSets:
         key = known.tobytes()
         if key not in self._cache:
             # In the base factorisation's order: only the free block's numeric factorisation.
-            if self._rank is None and self.share_order:
-                self._rank = self.base.ranks()
+            if self._blocks is None and self.share_order:
+                rank = self.base.ranks()
+                self._blocks = False if rank is None else OrderedBlocks(self._M, rank,
+                                                                        self._in_faces)
+            blocks = self._blocks if self.share_order else None
             solver = FixedSolver(self._M, known, active=self._in_faces, backend=self._backend,
-                                 many_solves=True, rank=self._rank if self.share_order else None)
+                                 many_solves=True, blocks=blocks or None)
             self._cache[key] = solver
             self.factorisations += solver.factor is not None  # none if nothing is free
             if len(self._cache) > SOLVER_CACHE:

@@ -236,6 +236,11 @@ class FixedSolver:
         :meth:`ranks` of a solver of the same ``Q`` with fewer known unknowns: the free
         unknowns are factorised in this order, without an ordering step of their own
         (backends of :data:`ORDERED_BACKENDS`). The result is the same to round-off.
+    blocks : OrderedBlocks, optional
+        ``Q`` already in such an order (:class:`OrderedBlocks` of ``Q``, ``rank`` and
+        ``active``): the free block is cut from it by masks, with no sparse indexing
+        (for many known sets of one matrix); it stands for ``Q``, ``rank`` and
+        ``active``, and the result is the same bit for bit.
 
     Notes
     -----
@@ -255,7 +260,10 @@ class FixedSolver:
         diagonal: np.ndarray | None = None,
         many_solves: bool = False,
         rank: np.ndarray | None = None,
+        blocks: OrderedBlocks | None = None,
     ) -> None:
+        if blocks is not None:
+            Q, active = blocks.Q, blocks.active
         Q = sp.csr_matrix(Q, dtype=np.float64)
         n = Q.shape[0]
         self.n = n
@@ -263,13 +271,18 @@ class FixedSolver:
         is_known[np.asarray(known, np.int64).ravel()] = True
         active = np.ones(n, bool) if active is None else np.asarray(active, bool)
         self.known = np.flatnonzero(is_known & active)
-        self.free = np.flatnonzero(~is_known & active)
-        self._ordered = rank is not None
-        if rank is not None:  # the free unknowns in the given order
-            self.free = self.free[np.argsort(np.asarray(rank)[self.free], kind="stable")]
-        self._Q_ff = Q[self.free][:, self.free].tocsc()
-        self._Q_ff.sort_indices()
-        self._Q_fk = Q[self.free][:, self.known].tocsr()
+        self._ordered = rank is not None or blocks is not None
+        self._Q = self._Q_fk = None
+        if blocks is not None:
+            self.free, self._Q_ff = blocks.block(~is_known & active)
+            self._Q = Q  # b_f - Q_fk x_k as (Q x)_f with x zero but on the known
+        else:
+            self.free = np.flatnonzero(~is_known & active)
+            if rank is not None:  # the free unknowns in the given order
+                self.free = self.free[np.argsort(np.asarray(rank)[self.free], kind="stable")]
+            self._Q_ff = Q[self.free][:, self.free].tocsc()
+            self._Q_ff.sort_indices()
+            self._Q_fk = Q[self.free][:, self.known].tocsr()
         self._diag = _diagonal_positions(self._Q_ff)
         self.factor: Factor | None = None
         self._backend = backend
@@ -339,7 +352,10 @@ class FixedSolver:
                 raise ValueError(f"{len(self.known)} known unknowns need values of shape "
                                  f"{(len(self.known),) + rhs.shape[1:]}")
             X[self.known] = fixed
-            b = b - (self._Q_fk @ fixed.reshape(len(self.known), -1)).reshape(b.shape)
+            if self._Q_fk is not None:
+                b = b - (self._Q_fk @ fixed.reshape(len(self.known), -1)).reshape(b.shape)
+            else:  # each row's products in the same column order, plus exact zeros
+                b = b - (self._Q @ X.reshape(self.n, -1))[self.free].reshape(b.shape)
         if len(self.free):
             X[self.free] = self._free_solution(b, None if start is None else start[self.free])
         return X
@@ -358,6 +374,48 @@ class FixedSolver:
             self.factor.refactor(self._pending)  # no start, or PCG did not converge
             self._pending = None
         return self.factor.solve(b)
+
+
+class OrderedBlocks:
+    """One symmetric matrix in one fill-reducing order, to cut principal sub-blocks from.
+
+    :class:`FixedSolver` with many known sets of one matrix (the transfer's `still`
+    sets, a blendshape each) factorises each free block in the order of the first
+    factorisation. Cutting a block by sparse fancy indexing (rows, then columns, then
+    CSC, then sorting) took 7 ms of the ICT head's 26.7k unknowns; here the matrix is
+    permuted once and each block is a mask over its entries: its rows stay sorted, so it
+    is the same CSC matrix, bit for bit.
+
+    Parameters
+    ----------
+    Q : (n, n) sparse matrix
+    rank : (n,) int array
+        Every unknown's place in the order (:meth:`FixedSolver.ranks`).
+    active : (n,) bool array
+        The unknowns that take part (:class:`FixedSolver`'s ``active``).
+    """
+
+    def __init__(self, Q: sp.spmatrix, rank: np.ndarray, active: np.ndarray) -> None:
+        self.Q = sp.csr_matrix(Q, dtype=np.float64)
+        self.active = np.asarray(active, bool)
+        #: The active unknowns in the order.
+        self.order = np.flatnonzero(self.active)
+        self.order = self.order[np.argsort(np.asarray(rank)[self.order], kind="stable")]
+        P = self.Q[self.order][:, self.order].tocsc()
+        P.sort_indices()
+        self._data, self._rows, self._cols = P.data, P.indices, entry_columns(P)
+
+    def block(self, free: np.ndarray) -> tuple[np.ndarray, sp.csc_matrix]:
+        """The unknowns of the ``free`` mask (n,) in the order, and their block (CSC)."""
+        keep_v = free[self.order]
+        new = np.cumsum(keep_v) - 1
+        keep = keep_v[self._rows] & keep_v[self._cols]
+        m = int(keep_v.sum())
+        indptr = np.zeros(m + 1, np.int64)
+        np.cumsum(np.bincount(new[self._cols[keep]], minlength=m), out=indptr[1:])
+        B = sp.csc_matrix((self._data[keep], new[self._rows[keep]], indptr), shape=(m, m))
+        B.has_sorted_indices = True
+        return self.order[keep_v], B
 
 
 def preconditioned_cg(

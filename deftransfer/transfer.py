@@ -226,6 +226,8 @@ class Transfer:
         self._F_src = self.F_source[self._src_tris]
         self._frames_to_gradients = frame_gradient_operator(
             frame_inverses(self._V_aligned, self._F_src))
+        self._blocks: list[tuple[int, sp.csr_matrix]] = []
+        self._blocks_step = 0
         borrow.indices = np.searchsorted(self._src_tris, borrow.indices)
         self._borrow = sp.csr_matrix((borrow.data, borrow.indices, borrow.indptr),
                                      shape=(len(used), len(self._src_tris)))
@@ -325,11 +327,21 @@ class Transfer:
         # A block of triangles at a time, so its frames are still in the cache for the
         # product (1.6 instead of 2.5 ms per camel pose in batches of 64).
         step = max(16, _CACHED_VALUES // (9 * max(P, 1)))
-        for s in range(0, k, step):
-            e = min(s + step, k)
-            W = self._frames_to_gradients[3 * s:3 * e, 3 * s:3 * e]
+        for s, W in self._gradient_blocks(step):
+            e = s + W.shape[0] // 3
             out[3 * s:3 * e] = W @ frame_columns(aligned, self._F_src[s:e]).reshape(3 * (e - s), -1)
         return out
+
+    def _gradient_blocks(self, step: int) -> list[tuple[int, sp.csr_matrix]]:
+        """The frame-to-gradient operator's diagonal blocks of ``step`` triangles, with
+        their first triangles: cut once per block size (cutting them in every call cost
+        0.6 ms per pose of the ICT head's 52k triangles in batches of 16)."""
+        if self._blocks_step != step:
+            k, W = len(self._F_src), self._frames_to_gradients
+            self._blocks = [(s, W[3 * s:3 * min(s + step, k), 3 * s:3 * min(s + step, k)])
+                            for s in range(0, k, step)]
+            self._blocks_step = step
+        return self._blocks
 
     def transfer(self, V_pose: np.ndarray) -> np.ndarray:
         """The target in the source's pose ``V_pose`` (n_s, 3) -> (n_t, 3)."""

@@ -148,6 +148,27 @@ def test_a_known_set_in_another_solvers_order_equals_the_dense_elimination(rng, 
         assert (np.diff(rank[solver.free]) > 0).all()
 
 
+@pytest.mark.parametrize("backend", [b for b in linalg.ORDERED_BACKENDS
+                                     if backend_available(b)])
+def test_a_block_cut_by_masks_equals_the_indexed_one_bit_for_bit(rng, backend):
+    """OrderedBlocks (many still sets of one matrix) gives the solver that rank gives."""
+    Q = mesh_matrix(rng, 2)
+    active = np.ones(Q.shape[0], bool)
+    active[[5, 17]] = False
+    Q = sp.diags(active.astype(float)) @ Q @ sp.diags(active.astype(float))
+    first = FixedSolver(Q, [0], backend=backend, many_solves=True, active=active)
+    blocks = linalg.OrderedBlocks(Q, first.ranks(), active)
+    b = rng.normal(size=(Q.shape[0], 3))
+    for _ in range(3):
+        known = np.unique(rng.integers(0, Q.shape[0], 60))
+        values = rng.normal(size=(len(np.setdiff1d(known, [5, 17])), 3))
+        cut = FixedSolver(Q, known, backend=backend, many_solves=True, blocks=blocks)
+        indexed = FixedSolver(Q, known, backend=backend, many_solves=True, active=active,
+                              rank=first.ranks())
+        np.testing.assert_array_equal(cut.free, indexed.free)
+        np.testing.assert_array_equal(cut.solve(b, values), indexed.solve(b, values))
+
+
 def test_refactor_with_a_diagonal_equals_a_fresh_solver(rng):
     Q = spd(rng)
     known = np.array([0, 5])
