@@ -90,12 +90,19 @@ class Contacts:
 
     def detect(self, pose: np.ndarray) -> np.ndarray:
         """Source vertex pairs ``(i, j)`` the pose brings into contact: (k, 2)."""
-        moving = np.flatnonzero(np.linalg.norm(pose - self.V_source, axis=1) > self._still)
+        # A pair closes by at least (1 - CONTACT_GAP_RATIO) of a rest width of at least
+        # CONTACT_MIN_WIDTH, so one of its ends moves by half that or more (a lid may
+        # close onto one that stays): only those ends are searched around (the ICT head's
+        # 26.7k vertices: a fifth of them, and 4-10x fewer candidate pairs, most of them
+        # neighbours at rest). The trees are built for one search: unbalanced and without
+        # shrunk nodes (half the time to build and search here, the same pairs).
+        reach = max(self._still, (1 - CONTACT_GAP_RATIO) * CONTACT_MIN_WIDTH * self._size / 2)
+        moving = np.flatnonzero(np.linalg.norm(pose - self.V_source, axis=1) > reach)
         if not len(moving):
             return np.zeros((0, 2), np.int64)
-        # Pairs with a moving end (a lid may close onto one that stays).
-        close = cKDTree(pose[moving]).sparse_distance_matrix(
-            cKDTree(pose), CONTACT_DISTANCE * self._size, output_type="ndarray")
+        quick = dict(balanced_tree=False, compact_nodes=False)
+        close = cKDTree(pose[moving], **quick).sparse_distance_matrix(
+            cKDTree(pose, **quick), CONTACT_DISTANCE * self._size, output_type="ndarray")
         i, j = moving[close["i"]], close["j"]
         gap = np.linalg.norm(pose[i] - pose[j], axis=1)
         width = np.linalg.norm(self.V_source[i] - self.V_source[j], axis=1)
@@ -104,10 +111,11 @@ class Contacts:
         i, j, gap = i[keep], j[keep], gap[keep]
         if not len(i):
             return np.zeros((0, 2), np.int64)
-        # Each vertex with its nearest partner only.
+        # Each vertex with its nearest partner only (ties to the lower index, whatever
+        # order the search found them in).
         ends = np.r_[i, j]
         partner = np.r_[j, i]
-        order = np.lexsort((np.r_[gap, gap], ends))
+        order = np.lexsort((partner, np.r_[gap, gap], ends))
         first = np.r_[True, ends[order][1:] != ends[order][:-1]]
         chosen, at = np.unique(np.sort(np.c_[ends[order][first], partner[order][first]], axis=1),
                                axis=0, return_index=True)

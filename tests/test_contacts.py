@@ -6,8 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from deftransfer import contacts as module
 from deftransfer.errors import DeftransferWarning
-from deftransfer.settings import Constraints
+from deftransfer.geometry import surface_size
+from deftransfer.settings import (
+    CONTACT_DISTANCE,
+    CONTACT_GAP_RATIO,
+    CONTACT_MIN_WIDTH,
+    Constraints,
+)
 from deftransfer.transfer import Transfer
 
 ROWS, COLS, SLIT_ROW, SLIT_COLS = 12, 25, 5, (6, 18)
@@ -92,3 +99,27 @@ def test_a_contact_that_would_fold_a_triangle_closes_what_it_can_with_a_warning(
         solver.transfer(pose)
     closed = solver.contact_reports[0].closed
     assert 0.5 < closed.min() < 1
+
+
+def test_detection_finds_the_pairs_a_search_over_every_vertex_pair_finds(slit, monkeypatch):
+    """Only ends that move by half the least closing are searched around: the pairs are
+    those of the rule applied to every pair of vertices (spacing off), each vertex with
+    its nearest partner, ties to the lower index."""
+    kw, pose, _ = slit
+    monkeypatch.setattr(module, "CONTACT_SPACING", 0.0)
+    V = kw["V_source"]
+    s = surface_size(V, kw["F_source"])
+    contacts = module.Contacts(V_source=V, F_source=kw["F_source"], V_target=kw["V_target"],
+                               F_target=kw["F_target"], pairs=kw["pairs"], size_source=s,
+                               still_tolerance=1e-6 * s)
+    gap = np.linalg.norm(pose[:, None] - pose[None], axis=2)
+    width = np.linalg.norm(V[:, None] - V[None], axis=2)
+    moved = np.linalg.norm(pose - V, axis=1) > 1e-6 * s
+    ok = ((gap <= CONTACT_DISTANCE * s) & (gap <= CONTACT_GAP_RATIO * width)
+          & (width >= CONTACT_MIN_WIDTH * s) & (moved[:, None] | moved[None]))
+    cost = np.where(ok, gap, np.inf)
+    ends = np.flatnonzero(ok.any(axis=1))
+    nearest = np.argmin(cost[ends], axis=1)  # the first of equal gaps: the lower index
+    expected = np.unique(np.sort(np.c_[ends, nearest], axis=1), axis=0)
+    assert len(expected) >= 10  # the slit's middle closes
+    np.testing.assert_array_equal(contacts.detect(pose), expected)
