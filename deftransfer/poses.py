@@ -16,7 +16,7 @@ import numpy as np
 
 from .errors import ConfigError, DeftransferWarning
 from .io import Mesh, pose_format
-from .io.frames import ArrayFrames, Frames, StackedFrames
+from .io.frames import ArrayFrames, FileSequenceFrames, Frames, StackedFrames
 from .progress import Progress
 
 #: Poses whose best-fit scale to the reference is outside this range get a warning.
@@ -24,6 +24,12 @@ POSE_SCALE_TOLERANCE = (0.8, 1.25)
 
 #: At most this many poses, evenly spaced, are measured by :func:`pose_scale_estimate`.
 POSE_SCALE_SAMPLE = 64
+
+#: Poses of one file each (OBJ) stay in memory as their check read them while they take
+#: at most this many bytes together (the horse's ten poses, 0.2 MB each, are read once
+#: instead of three times: 0.5 s of a 7 s horse -> camel job); past it they are let go
+#: as they are read, and read again from their files when they are needed.
+HELD_POSE_BYTES = 256 * 2**20
 
 
 def pose_scale_sample(count: int) -> np.ndarray:
@@ -107,6 +113,8 @@ def read_poses(
     labels: list[str] = []
     blocks: list[Frames] = []
     seen: dict[str, Path] = {}
+    holding: list[FileSequenceFrames] = []  # poses held as their check read them
+    held = 0  # and their bytes
     with progress.bar(len(paths), "reading poses") as bar:
         for p in paths:
             p = Path(p)
@@ -123,6 +131,13 @@ def read_poses(
             names += got
             labels += [p.name] if len(got) == 1 else [f"{p.name} ({n})" for n in got]
             blocks.append(V if isinstance(V, Frames) else ArrayFrames(V))
+            if isinstance(V, FileSequenceFrames):
+                holding.append(V)
+                held += V.held_bytes
+            if held > HELD_POSE_BYTES:  # from here on each is let go as it is read
+                for frames in holding:
+                    frames.release()
+                holding.clear()
             bar.update()
     return SourcePoses(V=StackedFrames(blocks, len(reference.V)), names=tuple(names),
                        labels=tuple(labels))

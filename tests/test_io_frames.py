@@ -34,3 +34,16 @@ def test_a_file_cut_during_the_transfer_is_a_pose_error(tmp_path):
     with pytest.raises(PoseError, match=r"v\.bin: cannot be read any more \(it ends early\); "
                        "it changed while the poses were transferred"):
         frames[2:4]
+
+
+def test_held_file_frames_come_from_memory_until_released(rng):
+    V = rng.normal(size=(2, 5, 3))
+    read = []
+    frames = FileSequenceFrames(["a", "b"], 5, lambda p: read.append(p) or np.zeros((5, 3)),
+                                held=V)
+    np.testing.assert_array_equal(frames[0:2], V)
+    assert frames.held_bytes == V.nbytes and not read
+    frames.release()
+    assert frames.held_bytes == 0
+    np.testing.assert_array_equal(frames[1], np.zeros((5, 3)))  # from its file now
+    assert read == ["b"]

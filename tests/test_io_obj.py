@@ -321,9 +321,11 @@ def test_streamed_objs_and_lazy_obj_poses(tmp_path, sphere):
     for chunk in (1, 3):
         assert dict(written_files(obj_sink, poses, chunk)) == one_by_one
     pose = write_obj_text(tmp_path / "p.obj", bend(V, 0.5), F)
-    names, frames = obj_poses(pose, mesh)  # checked now, read again when asked for
+    names, frames = obj_poses(pose, mesh)  # checked now and held as read ...
     write_obj_text(pose, bend(V, -0.5), F)
     assert names == ["p"] and frames.shape == (1, len(V), 3)
+    np.testing.assert_allclose(frames[0], bend(V, 0.5), atol=1e-6)
+    frames.release()  # ... until let go: then read again when asked for
     np.testing.assert_allclose(frames[0], bend(V, -0.5), atol=1e-6)
 
 

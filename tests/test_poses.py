@@ -53,6 +53,28 @@ def test_read_poses_names_labels_and_refuses_a_name_twice(tmp_path):
     assert read_poses([], reference, Progress(True)).V.shape == (0, len(V), 3)
 
 
+@pytest.mark.parametrize("budget, reads", [(10**9, 0), (1, 3)])
+def test_pose_files_are_held_as_checked_within_a_memory_budget(tmp_path, monkeypatch,
+                                                                budget, reads):
+    """OBJ poses are read once (their check) while they fit HELD_POSE_BYTES; past it each
+    is let go as it is read and read again from its file when it is needed."""
+    from deftransfer import poses as module
+    from deftransfer.io.obj import read as obj_read
+
+    V, F = icosphere(1)
+    reference = read_obj(write_obj_text(tmp_path / "ref.obj", V, F))
+    paths = [write_obj_text(tmp_path / f"p{k}.obj", bend(V, 0.1 * k), F) for k in range(3)]
+    monkeypatch.setattr(module, "HELD_POSE_BYTES", budget)
+    read = read_poses(paths, reference, Progress(True))
+    counted = []
+    original = obj_read.read_obj_pose
+    monkeypatch.setattr(obj_read, "read_obj_pose",
+                        lambda *a: counted.append(a[0]) or original(*a))
+    np.testing.assert_array_equal(np.asarray(read.V),
+                                  np.stack([read_obj(p).V for p in paths]))
+    assert len(counted) == reads
+
+
 def test_a_long_clip_s_scale_is_measured_on_an_even_sample_of_its_lazy_frames():
     from deftransfer.io.frames import ArrayFrames
     from deftransfer.poses import POSE_SCALE_SAMPLE, pose_scale_sample

@@ -192,14 +192,31 @@ class ZipMemberFrames(Frames):
 
 
 class FileSequenceFrames(Frames):
-    """One pose per file, read by ``read_one(path) -> (n, 3)`` when it is asked for."""
+    """One pose per file, read by ``read_one(path) -> (n, 3)`` when it is asked for.
+
+    ``held`` (len(paths), n, 3) are the poses already read (when they were checked): they
+    are given from memory until :meth:`release` (the reader of many files lets go of them
+    past a memory budget, so a long sequence of files is not held).
+    """
 
     def __init__(self, paths: Sequence[Path], n: int,
-                 read_one: Callable[[Path], np.ndarray]) -> None:
+                 read_one: Callable[[Path], np.ndarray], held: np.ndarray | None = None) -> None:
         super().__init__(len(paths), n)
         self.paths, self.read_one = list(paths), read_one
+        self._held = held
+
+    @property
+    def held_bytes(self) -> int:
+        """Bytes of the poses held in memory."""
+        return 0 if self._held is None else self._held.nbytes
+
+    def release(self) -> None:
+        """Read the poses from their files from now on."""
+        self._held = None
 
     def _read(self, start: int, stop: int) -> np.ndarray:
+        if self._held is not None:
+            return self._held[start:stop].copy()
         out = np.empty((stop - start, self._n, 3))
         for k, path in enumerate(self.paths[start:stop]):
             out[k] = self.read_one(path)

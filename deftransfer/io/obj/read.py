@@ -190,10 +190,12 @@ def read_obj_pose(path: str | os.PathLike, reference: Mesh) -> np.ndarray:
 
 def obj_poses(path: Path, reference: Mesh) -> tuple[list[str], FileSequenceFrames]:
     """One pose, named after the file: ``([stem], (1, n, 3) frames)``, checked now and
-    read again when its frame is asked for (a sequence of OBJs is not held in memory)."""
-    read_obj_pose(path, reference)
+    held as read, until the reader of the poses releases it (a long sequence of OBJs is
+    not held in memory: :func:`deftransfer.poses.read_poses`); then read again when its
+    frame is asked for."""
+    V = read_obj_pose(path, reference)
     return [Path(path).stem], FileSequenceFrames(
-        [Path(path)], len(reference.V), lambda p: read_obj_pose(p, reference))
+        [Path(path)], len(reference.V), lambda p: read_obj_pose(p, reference), held=V[None])
 
 
 
