@@ -23,7 +23,7 @@ import time  # noqa: E402
 from collections import defaultdict  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from deftransfer import Settings, correspond, correspondence, linalg  # noqa: E402
+from deftransfer import Settings, correspond, correspondence, deformation, linalg  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench import scale_case  # noqa: E402
@@ -58,8 +58,8 @@ def main() -> None:
     parser.add_argument("--solver", default="auto")
     args = parser.parse_args()
     Vs, Fs, _, Vt, Ft, markers = scale_case(args.data, args.case)
-    timed(correspondence, "correspondence_energy", "energy (E_S + E_I)")
-    timed(correspondence, "closest_valid_points", "closest-point searches")
+    timed(deformation, "correspondence_energy", "energy (E_S + E_I)")
+    timed(deformation, "closest_valid_points", "closest-point searches")
     timed(correspondence, "match_triangles", "matching")
     timed(linalg.Factor, "_factorise", "numeric factorisations")
     timed(linalg.Factor, "solve", "solves")

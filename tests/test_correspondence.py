@@ -2,12 +2,9 @@ import numpy as np
 import pytest
 from helpers import ROOT, bend, icosphere, needs_data, sphere_to_ellipsoid
 
-from deftransfer import Settings, correspond, correspondence
-from deftransfer.correspondence import (
-    closest_point_surface,
-    closest_valid_points,
-    match_triangles,
-)
+from deftransfer import Settings, correspond, deformation
+from deftransfer.closest_points import closest_point_surface, closest_valid_points
+from deftransfer.correspondence import match_triangles
 from deftransfer.errors import MeshError
 from deftransfer.geometry import (
     bbox_diagonal,
@@ -164,9 +161,9 @@ def test_by_default_only_large_superlu_systems_are_warm_started(rng, monkeypatch
         return [i for i, n in enumerate(corr.stats["pcg_iterations"]) if n is not None]
 
     assert pcg_steps() == []  # a few hundred unknowns: below WARM_START_MIN_SIZE
-    monkeypatch.setattr(correspondence, "WARM_START_MIN_SIZE", 0)
+    monkeypatch.setattr(deformation, "WARM_START_MIN_SIZE", 0)
     assert pcg_steps() == [5, 6, 7]  # from the w_C = 1000 factorisation on
-    monkeypatch.setattr(correspondence, "WARM_START_BACKENDS", ("splu-metis",))
+    monkeypatch.setattr(deformation, "WARM_START_BACKENDS", ("splu-metis",))
     assert pcg_steps() == []
 
 
