@@ -692,7 +692,10 @@ whenPlotted.push(gd => {
         placed[side].push({side, k: e.k, v: e.v, box, el, text: e.text, full: e.full});
       }
     }
+    // (the label under the cursor, if any, shows its whole pair again)
     hot = null;
+    const side = mouse && sideAt(mouse);
+    if (side) heat(labelAt(side, ...mouse));
   }
 
   // The label (or a labelled point) under (x, y) on a side, or null.
@@ -731,14 +734,22 @@ whenPlotted.push(gd => {
   }
 
   // The labels follow the cameras: hidden while a view moves, placed again once it
-  // has stood still for a moment (a camera's matrices are compared on every frame).
+  // has stood still for a moment (a camera's matrices are compared on every frame, to
+  // a rounding error: plotly sets a scene's camera again when a trace is restyled, its
+  // view matrix then differing in the 16th digit, and labels placed again for that
+  // flickered after every click and dropped the label under the cursor).
   const keys = {source: '', target: ''};
+  const sameView = (a, b) => {
+    const x = a.split(','), y = b.split(',');
+    return x.length === y.length &&
+      x.every((u, j) => Math.abs(u - y[j]) <= 1e-9 * (1 + Math.abs(u)));
+  };
   let still = 0;
   function follow() {
     let moved = false;
     for (const side of SIDES) {
       const key = cameraKey(side);
-      if (key !== keys[side]) { keys[side] = key; moved = true; }
+      if (!sameView(key, keys[side])) { keys[side] = key; moved = true; }
     }
     if (moved) {
       overlay.classList.add('dt-moving');
