@@ -12,7 +12,7 @@ import scipy.sparse as sp
 
 from .closest_points import ClosestPointSurface, closest_point_surface, closest_valid_points
 from .geometry import frame_inverses, surface_size, triangle_adjacency, vertex_normals
-from .linalg import FixedSolver
+from .linalg import FixedSolver, resolve_backend
 from .settings import (
     PIECE_HOLD,
     WARM_START_BACKENDS,
@@ -220,7 +220,8 @@ def _refactored(
     """The system factorised with E_C's ``diagonal``: ``solver`` refactorised (the pattern
     is the same; ``lazily``: see :meth:`FixedSolver.refactor`), or the first factorisation
     when there is none yet."""
-    if solver is None:
+    if solver is None:  # in the backend for a matrix refactorised on one pattern
+        backend = resolve_backend(backend, int(active.sum()), refactors=True)
         return FixedSolver(Q, known, active=active, diagonal=diagonal, backend=backend)
     solver.refactor(diagonal, lazily=lazily)
     return solver

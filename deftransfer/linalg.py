@@ -62,6 +62,12 @@ from .settings import SOLVERS as BACKENDS
 #: for a 0.08 s factorisation of the camel's 22k unknowns).
 METIS_MIN_SIZE = 50_000
 
+#: ... and from this many for a matrix refactorised on one pattern (the correspondence's
+#: closest-point steps), where the one ordering serves every factorisation: the
+#: 16.8k-triangle horse's 25k unknowns refactorise in 0.12-0.14 s instead of 0.19 s
+#: (0.1 s more for the ordering; the cat's 21.6k: 0.09-0.10 against 0.13-0.14 s).
+METIS_REFACTOR_MIN_SIZE = 20_000
+
 #: The Python module each optional backend imports, and how to install it.
 _NEEDS = {
     "cvxopt": ("cvxopt", "pip install cvxopt"),
@@ -89,7 +95,8 @@ def cholmod_available() -> bool:
     return backend_available("cholmod")
 
 
-def resolve_backend(name: str, n: int | None = None, *, many_solves: bool = False) -> str:
+def resolve_backend(name: str, n: int | None = None, *, many_solves: bool = False,
+                    refactors: bool = False) -> str:
     """The backend that ``name`` means for an ``n``-unknown matrix.
 
     ``"auto"`` -> ``"cvxopt"`` when cvxopt is importable, else ``"cholmod"`` when
@@ -99,7 +106,9 @@ def resolve_backend(name: str, n: int | None = None, *, many_solves: bool = Fals
     sides, like the transfer's poses) scikit-sparse's ``"cholmod"`` comes first: cvxopt
     solves one column at a time, 1.5x slower per pose on the camel and 2.5x on the
     701k-triangle camel; and ``"pardiso"`` is not taken (its solves are 2-3x slower than
-    SuperLU's). Any other name is checked and returned.
+    SuperLU's). With ``refactors`` (a matrix factorised again and again on one pattern)
+    METIS orders from :data:`METIS_REFACTOR_MIN_SIZE` unknowns. Any other name is checked
+    and returned.
 
     Raises
     ------
@@ -113,7 +122,8 @@ def resolve_backend(name: str, n: int | None = None, *, many_solves: bool = Fals
         for fast in order:
             if backend_available(fast):
                 return fast
-        if backend_available("splu-metis") and (n is None or n >= METIS_MIN_SIZE):
+        least = METIS_REFACTOR_MIN_SIZE if refactors else METIS_MIN_SIZE
+        if backend_available("splu-metis") and (n is None or n >= least):
             return "splu-metis"
         return "splu"
     if not backend_available(name):

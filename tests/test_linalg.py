@@ -83,6 +83,10 @@ def test_auto_prefers_cvxopt_cholmod_pardiso_then_metis_for_large_systems(monkey
     have.discard("pardiso")
     assert resolve_backend("auto", linalg.METIS_MIN_SIZE) == "splu-metis"
     assert resolve_backend("auto", linalg.METIS_MIN_SIZE - 1) == "splu"
+    # One ordering for many refactorisations pays from fewer unknowns.
+    assert resolve_backend("auto", linalg.METIS_REFACTOR_MIN_SIZE, refactors=True) \
+        == "splu-metis"
+    assert resolve_backend("auto", linalg.METIS_REFACTOR_MIN_SIZE - 1, refactors=True) == "splu"
     have.discard("splu-metis")
     assert resolve_backend("auto", 10**6) == "splu"
     with pytest.raises(ConfigError, match=r"qdldl.*pip install qdldl"):
