@@ -11,7 +11,8 @@ the symbolic analysis, the index maps of the pattern). Backends (``solver``):
 ``splu-metis``
     SuperLU on the matrix symmetrically permuted by a METIS nested-dissection
     ordering (``pymetis``, a wheel), computed once. The default without CHOLMOD for
-    matrices of :data:`METIS_MIN_SIZE` unknowns or more: 4 s for the same 350k.
+    matrices of :data:`METIS_MIN_SIZE` unknowns or more (:data:`METIS_REFACTOR_MIN_SIZE`
+    for one refactorised again and again): 4 s for the same 350k.
 ``qdldl``
     LDLᵀ with AMD (``qdldl``, a wheel); numeric refactorisation on the fixed pattern.
 ``cholespy``

@@ -12,7 +12,7 @@ unknowns, the markers eliminated, w_C = 0, 10, 50, 250, 1000, 2000, 3000, 5000 i
 of the target's size, a fresh ``splu`` per step), matches triangles by their centroids
 (compatible normals, both ways), factorises the transfer once and writes the target in
 every pose as OBJ files in OUT_DIR. Everything is vectorised: it is a fair opponent,
-not a straw man. ``scripts/bench.py --prototype`` runs it beside deftransfer.
+not a straw man. ``scripts/bench_prototype.py`` runs it beside deftransfer.
 """
 
 from __future__ import annotations
