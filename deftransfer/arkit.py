@@ -204,3 +204,18 @@ def head_misfit(P_template: np.ndarray, P_target: np.ndarray) -> float:
     moved = fit.apply(Q)
     spread = np.sqrt(((P - P.mean(0)) ** 2).sum(1).mean())
     return float(np.sqrt(((moved - P) ** 2).sum(1).mean()) / spread)
+
+
+def landmark_order(V_template: np.ndarray, landmarks: np.ndarray) -> list[int]:
+    """The order the guided picker asks for the template's landmarks in on a symmetric
+    pair of heads: those on the face's right (-x) and middle first, then the left, each
+    side in the landmarks' own order, so that after one side the mirror helper places the
+    other.
+
+    >>> V = np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [2, 0, 0]])
+    >>> landmark_order(V, np.array([0, 1, 2, 3]))
+    [1, 2, 0, 3]
+    """
+    x = np.asarray(V_template, np.float64)[np.asarray(landmarks, np.int64), 0]
+    middle = float(np.ptp(np.asarray(V_template, np.float64)[:, 0])) * 1e-3
+    return np.argsort(x > middle, kind="stable").tolist()

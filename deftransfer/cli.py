@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_transfer(sub.add_parser, [common, out, html, option_flags(TransferOptions), constrain,
                                    fmt])
     _add_run(sub.add_parser, [common, out, html, solve, scale, constrain, fmt, strict])
-    _add_markers(sub.add_parser, [common, meshes])
+    _add_markers(sub.add_parser, [common, _meshes_args(source_optional=True)])
     _add_arkit(sub.add_parser, [common, out, html, solve, constrain, option_flags(TemplateOptions),
                                 option_flags(OutputOptions, skip=("html", "shapes", "fps"))])
     _add_demo(sub.add_parser, [common, html, fmt])
@@ -94,9 +94,11 @@ def _out_flag() -> argparse.ArgumentParser:
     return out
 
 
-def _meshes_args() -> argparse.ArgumentParser:
+def _meshes_args(*, source_optional: bool = False) -> argparse.ArgumentParser:
     meshes = argparse.ArgumentParser(add_help=False)
-    meshes.add_argument("source", help="source reference mesh (OBJ, glb, gltf, USD or FBX)")
+    meshes.add_argument("source", help="source reference mesh (OBJ, glb, gltf, USD or FBX)"
+                        + ("; left out with --template" if source_optional else ""),
+                        **({"nargs": "?"} if source_optional else {}))
     meshes.add_argument("target", help="target reference mesh (OBJ, glb, gltf, USD or FBX)")
     meshes.add_argument("--object", metavar="NAME",
                         help="read only the mesh (or node) NAME of a glTF scene of several "
@@ -182,6 +184,10 @@ def _add_markers(add: AddParser, parents: Parents) -> None:
             "markers.yml. Works offline (plotly.min.js is written beside it).")
     p.add_argument("--markers", metavar="FILE",
                    help="start from this marker file (YAML, .txt or .cons) to fix or extend it")
+    p.add_argument("--template", metavar="NAME",
+                   help="the bundled template head as the source (arkit): give only TARGET; "
+                   "the page asks for the target's counterpart of each of its 68 landmarks "
+                   "in turn, for deftransfer arkit")
     p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
                    help=f"output folder (default: ./{DEFAULT_OUT})")
     p.add_argument("--open", action="store_true", help="open the page in the default browser")
@@ -303,13 +309,22 @@ def _print_part_map(counts: dict) -> None:
 def _cmd_markers(args: argparse.Namespace) -> int:
     from .commands import picked_references, run_markers
 
-    source, target = picked_references(args.source, args.target, args.object)
-    report = run_markers(source, target, args.markers, out_dir=args.out)
+    if args.template is not None:
+        source, target = args.source, args.target
+        if args.object is not None:
+            from .io import read_mesh
+
+            target = read_mesh(target, args.object)
+    else:
+        source, target = picked_references(args.source, args.target, args.object)
+    report = run_markers(source, target, args.markers, out_dir=args.out,
+                         template=args.template)
     _print_notes(report)
     c = report.counts
     mirror = "mirror helper on" if c["mirror"] else "no plane of symmetry on both meshes"
     pairs = f"{c['markers']} pair{'' if c['markers'] == 1 else 's'}"
-    print(f"markers: {pairs} loaded, {mirror}; open {report.index.resolve()}")
+    guided = f", {c['landmarks']} template landmarks to place" if "landmarks" in c else ""
+    print(f"markers: {pairs} loaded, {mirror}{guided}; open {report.index.resolve()}")
     if args.open:
         import webbrowser
 

@@ -144,6 +144,28 @@ f -8/1/6 -4/2/6 -1/3/6 -5/4/6
 """
 
 
+def head_with_parts(path: Path) -> Path:
+    """A small head to pick on, written as OBJ groups: its skin (an ellipsoid, 642
+    vertices), two eyes and four teeth inside it; symmetric in x (the face looks +z), with
+    no other plane of symmetry."""
+    V, F = icosphere(3)
+    v, f = icosphere(1)
+    parts = [("skin", V * [0.8, 1.0, 0.9], F)]
+    parts += [(f"eye {side}", v * 0.13 + [x, 0.25, 0.62], f)
+              for side, x in (("L", 0.3), ("R", -0.3))]
+    teeth = [v * [0.05, 0.07, 0.04] + [x, -0.4, 0.7 - abs(x) / 2]
+             for x in (-0.15, -0.05, 0.05, 0.15)]
+    parts.append(("teeth", np.vstack(teeth), np.vstack([f + k * len(v) for k in range(4)])))
+    lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for _, P, _ in parts for x, y, z in P]
+    n = 0
+    for name, P, Fp in parts:
+        lines.append(f"g {name}")
+        lines += ["f " + " ".join(str(i + 1 + n) for i in face) for face in Fp]
+        n += len(P)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
 def write_obj_text(path: Path, V: np.ndarray, F: np.ndarray, extra: str = "") -> Path:
     lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in V]
     lines += ["f " + " ".join(str(i + 1) for i in f) for f in F]

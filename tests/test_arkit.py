@@ -43,3 +43,26 @@ def test_ict_names_keep_the_halves():
     assert len(s.missing) == 52 and "eyeBlink_R" in s.missing and s.missing[-1] == "tongueOut"
     with pytest.raises(ValueError, match="'arkit' or 'ict'"):
         arkit_shapes({}, names="mh")
+
+
+def test_the_guided_order_asks_one_side_and_the_middle_and_the_mirror_gives_the_rest():
+    """The template's 68 landmarks: its mirror map takes each to its counterpart landmark
+    (the picker's mirror helper places the left from the right), and the guided order
+    asks the right side and the middle (39) before the left (29), each in iBUG order."""
+    from deftransfer.arkit import landmark_order
+    from deftransfer.io.template import read_template
+    from deftransfer.symmetry import mirror_symmetry
+
+    head = read_template()
+    L = head.landmarks
+    mirror = mirror_symmetry(head.mesh.V).mirror
+    counterpart = {int(v): k for k, v in enumerate(L)}
+    to = [counterpart.get(int(mirror[v])) for v in L]
+    assert None not in to and all(to[to[k]] == k for k in range(68))
+    assert sum(to[k] == k for k in range(68)) == 10  # chin, nose bridge, lips' middles
+    order = landmark_order(head.mesh.V, L)
+    first, then = order[:39], order[39:]
+    assert first == sorted(first) and then == sorted(then) and sorted(order) == list(range(68))
+    assert all(head.mesh.V[L[k], 0] <= 1e-6 for k in first)
+    assert all("left" in head.landmark_names[k] for k in then)
+    assert sorted(to[k] for k in then) == [k for k in first if to[k] != k]

@@ -11,6 +11,7 @@ from browser_util import OpenedPage, add_probe, clear_points, hover_text, hovere
 from helpers import (
     DATA,
     ROOT,
+    head_with_parts,
     icosphere,
     needs_data,
     plotly_array,
@@ -19,9 +20,11 @@ from helpers import (
 )
 
 from deftransfer import web
+from deftransfer.arkit import landmark_order, marker_shortfall
 from deftransfer.cli import main
 from deftransfer.errors import MarkerError, MeshError
-from deftransfer.io import read_markers, read_obj
+from deftransfer.io import read_markers, read_mesh, read_obj
+from deftransfer.io.template import read_template
 from deftransfer.mesh import Parts
 from deftransfer.symmetry import mirror_symmetry
 from deftransfer.web.picker import picker_parts
@@ -212,21 +215,31 @@ def coarse(tmp_path_factory):
     return d
 
 
+@pytest.fixture(scope="module")
+def small_head(tmp_path_factory):
+    """A small symmetric head with eyes and teeth inside it (OBJ groups)."""
+    return head_with_parts(tmp_path_factory.mktemp("head") / "head.obj")
+
+
 #: What the coarse page says about its files.
 HINT, WARNING = "Save downloads markers.yml: move it to ./x", "look <1>-based"
 
 
 @pytest.fixture(scope="module")
-def picker_page(request, chromium, tmp_path_factory, coarse):
+def picker_page(request, chromium, tmp_path_factory, coarse, small_head):
     """The picker page the test names (``on(name)``), opened, once it has drawn, with
     tests/browser/probe.js; closed when a test asks for the other one.
 
     ``coarse``: the coarse meshes with no pairs and no mirror maps, the target's file in
     another frame (Z-up: the page draws it turned back by ``frame``), a source name to
     escape, a save hint and a warning. ``demo``: what ``deftransfer markers`` writes for
-    the demo and its markers (the mirror helper on)."""
+    the demo and its markers (the mirror helper on). ``guided``: what ``deftransfer
+    markers --template arkit`` writes for the small head with parts."""
     out = tmp_path_factory.mktemp(f"{request.param}-page")
-    if request.param == "coarse":
+    if request.param == "guided":
+        assert main(["markers", "--template", "arkit", str(small_head), "--out", str(out),
+                     "-q"]) == 0
+    elif request.param == "coarse":
         source, target = read_obj(coarse / "source.obj"), read_obj(coarse / "target.obj")
         web.write_plotly_js(out)
         web.write_page(out / "markers.html", web.markers_html(
@@ -734,3 +747,143 @@ def test_markers_command_replaces_its_page_but_not_a_users_file(tmp_path, capsys
     assert main(args) == 2
     assert "markers.html" in capsys.readouterr().err
     assert (tmp_path / "markers.html").read_text() == "my notes"
+
+
+# --------------------------------------------------------------------------------------
+# The guided flow: deftransfer markers --template arkit TARGET
+
+
+def test_the_template_command_guides_through_the_templates_landmarks(small_head, tmp_path,
+                                                                     capsys):
+    """The page has the template as its source and its 68 landmarks to ask for, one side
+    and the middle first on a symmetric target (the mirror helper is on), and says to run
+    deftransfer arkit with the saved file."""
+    out = tmp_path / "o"
+    assert main(["markers", "--template", "arkit", str(small_head), "--out", str(out)]) == 0
+    assert "mirror helper on, 68 template landmarks to place" in capsys.readouterr().out
+    html = (out / "markers.html").read_text()
+    data, fig = payload(html, "picker"), payload(html, "figure")
+    head = read_template()
+    assert data["guide"] == {"vertices": head.landmarks.tolist(),
+                             "names": list(head.landmark_names),
+                             "order": landmark_order(head.mesh.V, head.landmarks)}
+    assert len(plotly_array(fig["data"][0]["x"])) == len(head.mesh.V)
+    assert data["markers"] == [] and data["mirror"] is not None
+    # The target's eyes and teeth (its groups) start shown but not pickable.
+    assert data["parts"]["target"]["names"] == ["skin", "eye L", "eye R", "teeth"]
+    assert data["parts"]["target"]["inner"] == [False, True, True, True]
+    assert f"then run: deftransfer arkit {small_head} --markers {out.resolve()}" in html
+    assert "Pick the template&#x27;s landmarks" in html or "Pick the template's" in html
+
+
+def test_the_template_command_takes_only_a_target(small_head, tmp_path, capsys):
+    for argv, match in (
+            (["--template", "arkit", str(small_head), str(small_head)],
+             "the template is the source; give only the target"),
+            ([str(small_head)], "give a source and a target mesh (or --template arkit"),
+            (["--template", "cat", str(small_head)], "unknown template 'cat'")):
+        assert main(["markers", *argv, "--out", str(tmp_path / "o")]) == 2
+        (line,) = capsys.readouterr().err.splitlines()
+        assert match in line, line
+    assert not (tmp_path / "o").exists()
+    with pytest.raises(MeshError, match="guide: the order must list each"):
+        web.Guide([0, 1], ["a", "b"], [0, 0]).page_data(5)
+    with pytest.raises(MeshError, match="guide: expected landmark vertices"):
+        web.Guide([0, 9], ["a", "b"]).page_data(5)
+
+
+def status(page) -> str:
+    return page.inner_text("#status")
+
+
+def click_target(page, x: float, y: float, vertex: int, count: int) -> None:
+    """Click the target at (x, y), on ``vertex``, and wait for the list to hold ``count``
+    pairs."""
+    page.mouse.move(x, y)
+    page.mouse.down()
+    page.mouse.up()
+    page.wait_for_function("n => document.querySelectorAll('#pairs li').length === n", arg=count)
+    assert rows(page)[-1].split(" → ")[1].split(" ")[0] == str(vertex)
+
+
+@browser_only
+@on("guided")
+def test_guided_picking_places_the_68_with_two_skipped_and_the_mirror(picker, small_head,
+                                                                     tmp_path):
+    """The flow on a symmetric head with eyes and teeth: the page asks for each landmark's
+    counterpart in turn (one side and the middle first); a click on the target places it,
+    N skips one; Shift+M mirrors the placed ones onto the other side; the page then asks
+    for the counterparts of the two skipped; a click on a target vertex in a pair already
+    is flagged and undone; Save writes the 66 pairs, each named, that deftransfer arkit
+    takes."""
+    page = picker.page
+    head = read_template()
+    L, names = head.landmarks.tolist(), head.landmark_names
+    order = landmark_order(head.mesh.V, head.landmarks)
+    first = order[:39]  # the right side and the middle
+    skipped = [first[5], first[25]]  # two on the right
+    target_mirror = mirror_symmetry(read_mesh(small_head).V).mirror
+    source_mirror = mirror_symmetry(head.mesh.V).mirror
+    counterpart = {v: k for k, v in enumerate(L)}
+    spots = iter(clear_points(page, "scene2", 1, 40, seed=21))
+    placed: dict[int, int] = {}  # landmark -> target vertex
+    expected: list[list[int]] = []
+    assert page.is_visible("#skip") and page.is_visible("#landmarks")
+    for k in first:
+        assert status(page).startswith(f"Click the target's {names[k]} ({k + 1} of 68)"), \
+            status(page)
+        if k in skipped:
+            page.keyboard.press("n")
+            continue
+        x, y, best = next(spots)
+        click_target(page, x, y, best["vertex"], len(expected) + 1)
+        placed[k] = best["vertex"]
+        expected.append([L[k], best["vertex"]])
+    assert rows(page) == [f"{s} → {t}" for s, t in expected]
+    assert "37 of 68 placed, 2 skipped" in page.inner_text("#guide-count")
+    assert "Shift+M mirrors the placed ones onto the other side" in status(page)
+    page.keyboard.press("Shift+M")
+    assert "27 mirrored pairs added (37–63): check them" in status(page)
+    for k in first:  # in the order of the pairs
+        j = counterpart[int(source_mirror[L[k]])]
+        if k in placed and j != k:
+            expected.append([L[j], int(target_mirror[placed[k]])])
+    assert rows(page) == [f"{s} → {t}" + (" ⚠" if [t for _, t in expected].count(t) > 1
+                                           else "") for s, t in expected]
+    # Left: the counterparts of the two skipped, asked for in turn.
+    page.keyboard.press("Escape")
+    left = sorted(counterpart[int(source_mirror[L[k]])] for k in skipped)
+    assert status(page).startswith(f"Click the target's {names[left[0]]} ({left[0] + 1} of 68)")
+    # A target vertex that is in a pair already: placed, and flagged; undo asks again.
+    x, y = page.evaluate("a => probe.vertexXY(...a)", ["scene2", 1, expected[0][1]])
+    click_target(page, x, y, expected[0][1], len(expected) + 1)
+    assert "is in pair 0 too" in status(page)
+    assert rows(page)[-1].endswith("⚠") and rows(page)[0].endswith("⚠")
+    page.keyboard.press("Control+z")
+    assert status(page).startswith(f"undone: Click the target's {names[left[0]]}")
+    for j in left:
+        x, y, best = next(spots)
+        click_target(page, x, y, best["vertex"], len(expected) + 1)
+        expected.append([L[j], best["vertex"]])
+    assert status(page).startswith("66 of 68 placed, 2 skipped: click a skipped landmark")
+    states = page.evaluate("() => Object.fromEntries(Array.from(document.querySelectorAll("
+                           "'#landmarks li')).map(e => [e.dataset.landmark, e.className]))")
+    assert sorted(int(k) for k, c in states.items() if c == "skipped") == sorted(skipped)
+    assert page.is_disabled("#skip")
+    # A skipped one's row asks for it again (and N skips it once more).
+    page.locator(f'#landmarks li[data-landmark="{skipped[1]}"]').click()
+    assert status(page).startswith(f"Click the target's {names[skipped[1]]}")
+    page.keyboard.press("n")
+    with page.expect_download() as info:
+        page.keyboard.press("s")
+    path = tmp_path / "guided.yml"
+    info.value.save_as(path)
+    M = read_markers(path)
+    np.testing.assert_array_equal(M, expected)
+    text = path.read_text()
+    assert f'  - "{L[first[0]]}:{placed[first[0]]}"  # 0 {names[first[0]]} (landmark ' \
+        f'{first[0] + 1})\n' in text
+    assert "# source: the arkit template (26719 vertices)" in text
+    assert marker_shortfall(M, V_template=head.mesh.V, landmarks=head.landmarks,
+                            landmark_names=names, minimum=20) is None
+    assert picker.errors == []

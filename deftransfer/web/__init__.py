@@ -10,7 +10,7 @@ import plotly.
 
 from .figures import UNMATCHED_COLOR, correspondence_colors, correspondence_vertex_colors
 from .pages import animation_html, blendshapes_html, correspondence_html, pose_html
-from .picker import markers_html
+from .picker import Guide, markers_html
 from .site import (
     SITE_PAGES,
     index_html,
@@ -25,6 +25,7 @@ from .templates import DIV_ID, PLOTLY_JS
 
 __all__ = [
     "DIV_ID",
+    "Guide",
     "PLOTLY_JS",
     "SITE_PAGES",
     "UNMATCHED_COLOR",

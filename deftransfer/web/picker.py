@@ -23,7 +23,14 @@ camera, and lets the user build the marker list by clicking:
   :func:`deftransfer.symmetry.mirror_symmetry`), M adds the mirror image of the
   selected pair and Shift+M of every pair that has none yet;
 - "Save" downloads ``markers.yml`` (0-based indices, source first, the format
-  :func:`deftransfer.io.read_markers` reads); the page says where to put it.
+  :func:`deftransfer.io.read_markers` reads); the page says where to put it;
+- with a :class:`Guide` (``deftransfer markers --template arkit``: the template's 68
+  landmarks), the source's landmarks are drawn from the start and the page asks for the
+  target's counterpart of each in turn ("Click the target's right mouth corner (49 of
+  68)"): a click on the target pairs it, N skips it, the list shows which are placed,
+  skipped and left (a row makes its landmark the one asked for); everything else (moving
+  an end, mirror, undo, the warnings) works as without it, and the saved file names each
+  landmark in its comment.
 
 The page computes nothing but the display: positions, mirror maps and the
 initial markers are given. Its behaviour is ``static/picker.js`` (which also says
@@ -45,7 +52,52 @@ from ..settings import INNER_PART_SIZE
 from . import figures as fg
 from .templates import DIV_ID, Markup, figure_dict, fill, fill_each, plot_page
 
-__all__ = ["PickerParts", "markers_html", "picker_parts"]
+__all__ = ["Guide", "PickerParts", "markers_html", "picker_parts"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Guide:
+    """Source landmarks that the picker asks for on the target, one after another.
+
+    Attributes
+    ----------
+    vertices : sequence of int
+        Each landmark's source vertex.
+    names : sequence of str
+        Each landmark's name, as the page asks for it ("right mouth corner").
+    order : sequence of int, optional
+        The order to ask in (landmark indices, each once); by default as given.
+    """
+
+    vertices: Sequence[int]
+    names: Sequence[str]
+    order: Sequence[int] | None = None
+
+    def page_data(self, n_source: int) -> dict:
+        """What picker.js reads (``PAGE.picker.guide``), checked against the source.
+
+        Raises
+        ------
+        MeshError
+            A vertex out of range, or names or order that do not match the vertices.
+        """
+        v = np.asarray(self.vertices)
+        if v.ndim != 1 or (len(v) and (v.dtype.kind not in "iu" or v.min() < 0
+                                       or v.max() >= n_source)):
+            raise MeshError(f"guide: expected landmark vertices of the source's {n_source}, "
+                            f"got {v.dtype} {v.shape}")
+        if len(set(v.tolist())) != len(v) or len(self.names) != len(v):
+            raise MeshError(f"guide: {len(v)} landmarks need as many distinct vertices and "
+                            f"names (got {len(set(v.tolist()))} and {len(self.names)})")
+        order = list(range(len(v))) if self.order is None else [int(i) for i in self.order]
+        if sorted(order) != list(range(len(v))):
+            raise MeshError(f"guide: the order must list each of the {len(v)} landmarks once")
+        return {"vertices": v.tolist(), "names": [str(n) for n in self.names], "order": order}
+
+
+#: The colour of a guide's landmarks not placed yet (the one asked for is the pending
+#: colour).
+LANDMARK_COLOR = "#8c939d"
 
 
 def markers_html(
@@ -65,6 +117,7 @@ def markers_html(
     frame: np.ndarray | None = None,
     parts_source: Parts | None = None,
     parts_target: Parts | None = None,
+    guide: Guide | None = None,
 ) -> str:
     """The marker picker page for a source and a target rest mesh.
 
@@ -95,6 +148,8 @@ def markers_html(
     parts_source, parts_target : Parts, optional
         The meshes' named parts (:attr:`deftransfer.mesh.Mesh.parts`); without them the
         page lists each mesh's connected pieces (:func:`picker_parts`).
+    guide : Guide, optional
+        Source landmarks to ask for on the target in turn (the template's).
 
     Returns
     -------
@@ -129,8 +184,10 @@ def markers_html(
         "parts": {side: dataclasses.asdict(p) | {"of_triangle": p.of_triangle.tolist()}
                   for side, p in parts.items()},
         "header": "".join(f"# {h}\n" for h in header),
+        "guide": None if guide is None else guide.page_data(len(Vs)),
         "colors": {"source": fg.SOURCE_MARKER_COLOR, "target": fg.TARGET_MARKER_COLOR,
-                   "selected": fg.SELECTED_MARKER_COLOR, "pending": fg.PENDING_MARKER_COLOR},
+                   "selected": fg.SELECTED_MARKER_COLOR, "pending": fg.PENDING_MARKER_COLOR,
+                   "landmark": LANDMARK_COLOR},
     }
     R = fg.frame_rotation(frame)
     figure = _picker_figure(fg.plot_coords(Vs), Fs, fg.plot_coords(fg.turned(Vt, R)), Ft,

@@ -3,7 +3,8 @@
 // PAGE.picker: {markers (the pairs to start from), mirror ({source, target}: the
 // vertex each vertex mirrors to, or null), n (vertex counts), parts ({source, target}:
 // names, of_triangle, kind, pieces, triangles, inner: see deftransfer.web.picker_parts),
-// header (of the saved file), colors}. Traces: 0, 1 the source and target meshes (in
+// header (of the saved file), guide ({vertices, names, order}: the source's landmarks to
+// ask for on the target in turn, or null), colors}. Traces: 0, 1 the source and target meshes (in
 // scenes 'scene' and 'scene2'), 2, 3 their marker points.
 //
 // A click on a mesh always picks the vertex under the cursor. The pair numbers are
@@ -28,6 +29,7 @@
 (function () {
   const $ = id => document.getElementById(id);
   if (!PAGE.picker.mirror) $('mirror').title = 'no plane of mirror symmetry found on both meshes';
+  if (PAGE.picker.guide) $('skip').hidden = $('guide').hidden = false;
   // The scenes at the screen's resolution: plotly draws 3D scenes at twice the CSS
   // pixels by default, four times the pixels to shade on a standard screen (the
   // canvases keep WebGL's antialiasing).
@@ -46,7 +48,7 @@ whenPlotted.push(gd => {
   let pending = null;      // {side, v}: one end of a new pair
   let selected = -1;       // index of the selected pair
   let hover = null;        // {side, v}: the vertex under the cursor
-  let history = [];
+  let history = [];         // snapshots to undo to (see `snapshot`)
   let saved = JSON.stringify(pairs);
   let down = null;         // where the left button went down: [x, y]
   let mouse = null;        // the last mouse position: [x, y]
@@ -79,6 +81,117 @@ whenPlotted.push(gd => {
     },
   };
 
+  // ------------------------------------------------------------------------------------
+  // The guided flow: the source's landmarks (PICKER.guide), asked for on the target one
+  // after another in the guide's order. A landmark is placed when a pair starts at its
+  // vertex (however that pair was made: a click on the target while it is asked for, the
+  // usual two clicks, the mirror helper), skipped when N passed it (until it is placed or
+  // chosen again), and left otherwise. `current` is the one asked for (-1: none left).
+
+  const G = PICKER.guide;
+  const guide = G && {current: -1, skipped: new Set(),
+                      of: new Map(G.vertices.map((v, i) => [v, i]))};
+
+  function isPlaced(i) {
+    return usedBy('source', G.vertices[i], -1) >= 0;
+  }
+
+  // The first landmark after `after` (in the guide's order, round to the start) neither
+  // placed nor skipped, or -1.
+  function nextLandmark(after) {
+    const n = G.order.length, at = G.order.indexOf(after);
+    for (let j = 1; j <= n; ++j) {
+      const i = G.order[(at + j) % n];
+      if (!isPlaced(i) && !guide.skipped.has(i)) return i;
+    }
+    return -1;
+  }
+
+  // After any change: a landmark placed is passed, and one left is asked for.
+  function settleGuide() {
+    if (G && (guide.current < 0 || isPlaced(guide.current))) {
+      guide.current = nextLandmark(guide.current);
+    }
+  }
+
+  function tally() {
+    const n = G.vertices.length;
+    const placed = G.vertices.filter((_, i) => isPlaced(i)).length;
+    const skipped = [...guide.skipped].filter(i => !isPlaced(i)).length;
+    return {n, placed, skipped, left: n - placed - skipped};
+  }
+
+  if (G) {
+    const free = steps.nextStep;
+    steps.nextStep = () => {
+      if (pending || selected >= 0) return free();
+      const {n, placed, skipped} = tally();
+      const done = `${placed} of ${n} placed` + (skipped ? `, ${skipped} skipped` : '');
+      const c = guide.current;
+      if (c < 0) {
+        return skipped ? `${done}: click a skipped landmark in the list to place it, or Save (S)`
+                       : `all ${n} landmarks placed: check them, then Save (S)`;
+      }
+      // (the mirror helper places the counterparts of the landmarks placed)
+      const mirrorable = PICKER.mirror && pairs.some(p => {
+        const j = guide.of.get(PICKER.mirror.source[p[0]]);
+        return guide.of.has(p[0]) && j !== undefined && !isPlaced(j);
+      });
+      return `Click the target's ${G.names[c]} (${c + 1} of ${n}) · N skips it · ${done}` +
+        (mirrorable ? ' · Shift+M mirrors the placed ones onto the other side' : '');
+    };
+  }
+
+  function skip() {
+    if (!G) return;
+    if (guide.current < 0) { say('no landmark left to skip', true); return; }
+    remember();
+    const c = guide.current;
+    guide.skipped.add(c);
+    guide.current = nextLandmark(c);
+    pending = null;
+    selected = -1;
+    redraw();
+  }
+
+  // A row of the landmarks list: ask for that landmark (or select its pair).
+  function choose(i) {
+    if (isPlaced(i)) { select(usedBy('source', G.vertices[i], -1)); return; }
+    remember();
+    guide.skipped.delete(i);
+    guide.current = i;
+    pending = null;
+    selected = -1;
+    redraw();
+  }
+
+  function guideList() {
+    if (!G) return;
+    const ol = $('landmarks');
+    ol.innerHTML = '';
+    for (const i of G.order) {
+      const placed = isPlaced(i), skipped = !placed && guide.skipped.has(i);
+      const state = placed ? 'placed' : skipped ? 'skipped' : i === guide.current ? 'current'
+        : 'left';
+      const li = document.createElement('li');
+      li.dataset.landmark = i;
+      li.className = state;
+      li.title = `${i + 1} of ${G.names.length}: ${G.names[i]} (${state})`;
+      li.innerHTML = `<span class="k">${i + 1}</span><span class="pair"></span>` +
+        `<span class="state">${placed ? '✓' : skipped ? 'skipped' : state === 'current'
+          ? '◀' : ''}</span>`;
+      li.querySelector('.pair').textContent = G.names[i];
+      li.addEventListener('click', () => choose(i));
+      ol.appendChild(li);
+    }
+    const {n, placed, skipped, left} = tally();
+    $('guide-count').textContent = `Landmarks: ${placed} of ${n} placed` +
+      (skipped ? `, ${skipped} skipped` : '') + (left ? `, ${left} left` : '');
+    $('skip').disabled = guide.current < 0;
+    const cur = ol.querySelector('li.current');
+    if (cur) cur.scrollIntoView({block: 'nearest'});
+  }
+
   function prompt() {
     say(steps.nextStep());
   }
@@ -87,8 +200,22 @@ whenPlotted.push(gd => {
     return `${n} ${what}${n === 1 ? '' : 's'}`;
   }
 
+  // What undo goes back to: the pairs (and the guide's state).
+  function snapshot() {
+    return JSON.stringify(G ? {pairs, current: guide.current, skipped: [...guide.skipped]}
+                            : pairs);
+  }
+
+  function restore(text) {
+    const state = JSON.parse(text);
+    if (!G) { pairs = state; return; }
+    pairs = state.pairs;
+    guide.current = state.current;
+    guide.skipped = new Set(state.skipped);
+  }
+
   function remember() {
-    history.push(JSON.stringify(pairs));
+    history.push(snapshot());
     if (history.length > 200) history.shift();
   }
 
@@ -128,6 +255,7 @@ whenPlotted.push(gd => {
     $('mirror').disabled = !PICKER.mirror || pairs.length === 0;
     const sel = ol.querySelector('li.selected');
     if (sel) sel.scrollIntoView({block: 'nearest'});
+    guideList();
   }
 
   // ------------------------------------------------------------------------------------
@@ -274,14 +402,26 @@ whenPlotted.push(gd => {
   const none = JSON.stringify([[], [], [], []]);
   const drawn = {source: none, target: none};  // what each marker trace shows
 
-  // The ends of the pairs on a side (and the pending end): [{k, v, text, full}], k the
-  // pair's index (-1: the pending end).
+  // The ends of the pairs on a side (and the pending end, and a guide's landmarks not
+  // placed): [{k, v, text, full, color?, size?, rank?}], k the pair's index (-1: the
+  // pending end, -2: a landmark; only the one asked for is labelled, by its number).
   function ends(side) {
     const c = side === 'source' ? 0 : 1;
+    const named = p => (G && guide.of.has(p[0]) ? ` (${G.names[guide.of.get(p[0])]})` : '');
     const out = pairs.map((p, k) => ({k, v: p[c], text: String(k),
-                                      full: `${k}: ${p[0]} → ${p[1]}`}));
+                                      full: `${k}: ${p[0]} → ${p[1]}${named(p)}`}));
     if (pending && pending.side === side) {
       out.push({k: -1, v: pending.v, text: 'new', full: `new pair: ${side} v ${pending.v}`});
+    }
+    if (G && side === 'source') {
+      for (const i of G.order) {
+        if (isPlaced(i)) continue;
+        const asked = i === guide.current;
+        out.push({k: -2, v: G.vertices[i], text: asked ? String(i + 1) : '',
+                  full: `${i + 1}: ${G.names[i]}` + (guide.skipped.has(i) ? ' (skipped)' : ''),
+                  color: asked ? C.pending : C.landmark, size: asked ? 8 : 4,
+                  rank: asked ? 2 : 0});
+      }
     }
     return out;
   }
@@ -291,11 +431,13 @@ whenPlotted.push(gd => {
     const update = {x: [], y: [], z: [], hovertext: [], 'marker.color': [], 'marker.size': []};
     for (const side of SIDES) {
       // (an end on a hidden part is not drawn; the pair stays)
-      const es = ends(side).filter(e => vertState[side][e.v] > 0);
+      const es = (G && side === 'source' ? guidePoints() : ends(side))
+        .filter(e => vertState[side][e.v] > 0);
       const vs = es.map(e => e.v);
       const hov = es.map(e => e.full);
-      const col = es.map(e => (e.k < 0 ? C.pending : e.k === selected ? C.selected : C[side]));
-      const size = es.map(e => (e.k < 0 || e.k === selected ? 8 : 5));
+      const col = es.map(e => e.color ||
+        (e.k < 0 ? C.pending : e.k === selected ? C.selected : C[side]));
+      const size = es.map(e => e.size || (e.k < 0 || e.k === selected ? 8 : 5));
       const key = JSON.stringify([vs, hov, col, size]);
       if (key === drawn[side]) continue;
       drawn[side] = key;
@@ -310,8 +452,24 @@ whenPlotted.push(gd => {
     if (changed.length) restyle(update, changed);
   }
 
+  // The source's points in the guided flow: every landmark, placed or not, in one colour
+  // (the labels tell which is placed and which is asked for: so a click on the target
+  // does not draw the source scene again, a 50k-triangle head on software WebGL), then
+  // the source ends of the other pairs and the pending end.
+  function guidePoints() {
+    const out = G.vertices.map((v, i) => {
+      const k = usedBy('source', v, -1);
+      const big = k >= 0 && k === selected;
+      return {k: -2, v, full: `${i + 1}: ${G.names[i]}`, size: big ? 8 : 5,
+              color: big ? C.selected : C.landmark};
+    });
+    const others = ends('source').filter(e => e.k === -1 || (e.k >= 0 && !guide.of.has(e.v)));
+    return out.concat(others);
+  }
+
   // Show the pairs (and the pending end); `message` replaces the prompt.
   function redraw(message) {
+    settleGuide();
     markers();
     list();
     placeLabels();
@@ -369,6 +527,10 @@ whenPlotted.push(gd => {
       return;
     }
     const {side, v} = h;
+    if (G && side === 'target' && selected < 0 && guide.current >= 0) {
+      add(G.vertices[guide.current], v);  // the landmark asked for
+      return;
+    }
     if (selected >= 0) {
       const c = side === 'source' ? 0 : 1;
       if (side === 'source' && usedBy('source', v, selected) >= 0) {
@@ -444,16 +606,18 @@ whenPlotted.push(gd => {
 
   function undo() {
     if (!history.length) return;
-    pairs = JSON.parse(history.pop());
+    restore(history.pop());
     selected = -1;
     pending = null;
     redraw();
-    say('undone');
+    say(`undone: ${steps.nextStep()}`);
   }
 
   function yaml() {
+    const named = p => (G && guide.of.has(p[0])
+      ? ` ${G.names[guide.of.get(p[0])]} (landmark ${guide.of.get(p[0]) + 1})` : '');
     return PICKER.header + 'markers:\n' +
-      pairs.map((p, k) => `  - "${p[0]}:${p[1]}"  # ${k}\n`).join('');
+      pairs.map((p, k) => `  - "${p[0]}:${p[1]}"  # ${k}${named(p)}\n`).join('');
   }
 
   function save() {
@@ -634,6 +798,7 @@ whenPlotted.push(gd => {
   // one that finds no place is left out (its point stays), and a far one is faded.
 
   const overlay = $('marker-labels');
+  const askedEl = $('asked');
   const placed = {source: [], target: []};  // [{k, v, box: [x0, y0, x1, y1], el, full}]
   const LABEL_H = 14;
   const measure = document.createElement('canvas').getContext('2d');
@@ -647,6 +812,7 @@ whenPlotted.push(gd => {
 
   function placeLabels() {
     overlay.textContent = '';
+    overlay.appendChild(askedEl);
     for (const side of SIDES) placed[side] = [];
     if (!showLabels) return;
     for (const side of SIDES) {
@@ -654,12 +820,17 @@ whenPlotted.push(gd => {
       const es = ends(side).filter(e => e.v < p.X.length && visible(side, p, e.v) &&
         p.X[e.v] >= r.left && p.X[e.v] <= r.right && p.Y[e.v] >= r.top && p.Y[e.v] <= r.bottom);
       // the pending end and the selected pair first, then nearest first
-      const rank = e => (e.k < 0 ? 2 : e.k === selected ? 1 : 0);
+      const rank = e => (e.rank !== undefined ? e.rank : e.k < 0 ? 2 : e.k === selected ? 1 : 0);
       es.sort((a, b) => rank(b) - rank(a) || p.iW[b.v] - p.iW[a.v]);
       // (every point is kept clear too: a label does not cover another's point)
       const dots = es.map(e => [p.X[e.v] - 3, p.Y[e.v] - 3, p.X[e.v] + 3, p.Y[e.v] + 3]);
       const span = Math.max(p.far - p.near, 1e-9);
       for (const e of es) {
+        if (!e.text) {  // (a guide's landmark: its point shows its name on hover)
+          placed[side].push({side, k: e.k, v: e.v, box: null, el: null, text: e.text,
+                             full: e.full, color: e.color});
+          continue;
+        }
         const x = p.X[e.v], y = p.Y[e.v], w = widthOf(e.text), h = LABEL_H;
         const tries = [[-w / 2, -h - 4], [5, -h / 2], [-w - 5, -h / 2], [-w / 2, 4],
                        [4, -h - 2], [-w - 4, -h - 2], [4, 2], [-w - 4, 2]];
@@ -683,7 +854,7 @@ whenPlotted.push(gd => {
         el.dataset.side = side;
         el.dataset.pair = e.k;
         el.textContent = e.text;
-        el.style.color = e.k < 0 ? C.pending : C[side];
+        el.style.color = e.color || (e.k < 0 ? C.pending : C[side]);
         el.style.transform = `translate(${box[0]}px, ${box[1]}px)`;
         // nearest fully opaque, the far side of the mesh at 35 %
         const depth = (1 / p.iW[e.v] - p.near) / span;
@@ -693,6 +864,18 @@ whenPlotted.push(gd => {
       }
     }
     hot = null;
+    askedRing();
+  }
+
+  // A ring around the landmark asked for (where it is seen).
+  function askedRing() {
+    const el = $('asked');
+    const v = G && guide.current >= 0 ? G.vertices[guide.current] : -1;
+    const p = v >= 0 && showLabels ? projection('source') : null;
+    if (!p || !visible('source', p, v)) { el.style.display = 'none'; return; }
+    el.style.borderColor = C.pending;
+    el.style.transform = `translate(${p.X[v]}px, ${p.Y[v]}px)`;
+    el.style.display = 'block';
   }
 
   // The label (or a labelled point) under (x, y) on a side, or null.
@@ -722,7 +905,7 @@ whenPlotted.push(gd => {
       const p = projected[q.side];
       q.el = document.createElement('span');
       q.el.className = 'dt-label';
-      q.el.style.color = q.k < 0 ? C.pending : C[q.side];
+      q.el.style.color = q.color || (q.k < 0 ? C.pending : C[q.side]);
       q.el.style.transform = `translate(${p.X[q.v] + 6}px, ${p.Y[q.v] - LABEL_H - 2}px)`;
       overlay.appendChild(q.el);
     }
@@ -1009,6 +1192,7 @@ whenPlotted.push(gd => {
   $('undo').addEventListener('click', undo);
   $('delete').addEventListener('click', () => remove(selected));
   $('mirror').addEventListener('click', ev => mirror(ev.shiftKey));
+  $('skip').addEventListener('click', skip);
   $('labels').addEventListener('click', toggleLabels);
   document.addEventListener('keydown', ev => {
     if (ev.target.tagName === 'INPUT' || ev.target.tagName === 'TEXTAREA') return;
@@ -1022,6 +1206,7 @@ whenPlotted.push(gd => {
     else if (key === 'm' || key === 'M') mirror(ev.shiftKey);
     else if (key === 's' || key === 'S') save();
     else if (key === 'l' || key === 'L') toggleLabels();
+    else if (key === 'n' || key === 'N') skip();
     else if (key === 'ArrowDown' || key === 'ArrowUp') {
       if (!pairs.length) return;
       const step = key === 'ArrowDown' ? 1 : -1;
