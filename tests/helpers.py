@@ -410,3 +410,35 @@ def rel_error(A: np.ndarray, B: np.ndarray, scale_of: np.ndarray | None = None) 
     from deftransfer.geometry import bbox_diagonal
 
     return float(np.abs(A - B).max() / bbox_diagonal(B if scale_of is None else scale_of))
+
+
+def usd_validation_errors(path: Path) -> list[str]:
+    """What every validator usd-core registers finds in ``path`` (errors, warnings and
+    notes alike); needs usd-core (pxr)."""
+    from pxr import Usd, UsdValidation
+
+    registry = UsdValidation.ValidationRegistry()
+    validators = registry.GetOrLoadAllValidators()
+    assert len(validators) >= 25  # all of them: usdGeom, usdSkel, usdShade, usdUtils (usdz)...
+    found = UsdValidation.ValidationContext(validators).Validate(Usd.Stage.Open(str(path)))
+    return [f"{e.GetType()} {e.GetName()}: {e.GetMessage()}" for e in found]
+
+
+def template_markers(head: Path, path: Path) -> Path:
+    """A marker file for ``deftransfer arkit`` on :func:`head_with_parts`'s head: each
+    template landmark paired with the skin vertex nearest it once the template's face is
+    fitted into the skin's box (and brought to its front)."""
+    from deftransfer.io import read_mesh
+    from deftransfer.io.template import read_template
+
+    template, target = read_template(), read_mesh(head)
+    skin = np.unique(target.F[target.parts.of_triangle == 0])
+    face = template.mesh.V[np.unique(template.mesh.F)]
+    Q = target.V[skin]
+    X = (template.mesh.V[template.landmarks] - face.mean(0)) / np.ptp(face, 0) * np.ptp(Q, 0) \
+        + Q.mean(0) + [0, 0, 1]
+    nearest = skin[np.argmin(((X[:, None] - Q[None]) ** 2).sum(-1), axis=1)]
+    path.write_text("markers:\n" + "".join(
+        f'  - "{a}:{b}"\n' for a, b in zip(template.landmarks.tolist(), nearest.tolist(),
+                                           strict=True)))
+    return path

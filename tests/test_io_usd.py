@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import ROOT, bend, run_cli
+from helpers import ROOT, bend, run_cli, usd_validation_errors
 
 from deftransfer.errors import MeshError, PoseError
 from deftransfer.geometry import bbox_diagonal
@@ -18,7 +18,7 @@ from deftransfer.io import read_obj, read_usd, usd_poses
 
 pxr = pytest.importorskip("pxr", reason="usd-core is not installed: pip install "
                           "'deftransfer[usd]'")
-from pxr import Gf, Usd, UsdGeom, UsdSkel, UsdValidation  # noqa: E402
+from pxr import Gf, Usd, UsdGeom, UsdSkel  # noqa: E402
 
 KINDS = ("usd", "usda", "usdz")
 FPS = 24
@@ -67,16 +67,6 @@ def cli(args: list) -> None:
     assert main([*map(str, args), "--quiet"]) == 0
 
 
-def errors_of(path: Path) -> list[str]:
-    """What every validator usd-core registers finds in ``path`` (errors, warnings and
-    notes alike)."""
-    registry = UsdValidation.ValidationRegistry()
-    validators = registry.GetOrLoadAllValidators()
-    assert len(validators) >= 25  # all of them: usdGeom, usdSkel, usdShade, usdUtils (usdz)...
-    found = UsdValidation.ValidationContext(validators).Validate(Usd.Stage.Open(str(path)))
-    return [f"{e.GetType()} {e.GetName()}: {e.GetMessage()}" for e in found]
-
-
 @pytest.fixture(scope="module")
 def case(tmp_path_factory) -> dict:
     """A tube source with 3 shapes (one moving only its top) and a 6-frame clip, a wider,
@@ -122,7 +112,7 @@ def close(got, want, V) -> float:
 
 def test_every_result_passes_all_of_usd_cores_validators(case):
     for _, path in results(case):
-        assert errors_of(path) == [], path
+        assert usd_validation_errors(path) == [], path
 
 
 def test_the_usdz_is_one_stored_crate_file_aligned_to_64_bytes(case):
@@ -225,7 +215,7 @@ def test_a_clip_of_a_flat_shaded_target_keeps_its_hard_edges(tmp_path):
     want = recomputed_normals(cube, frames[1])[cube.corner_vn]
     want /= np.linalg.norm(want, axis=1, keepdims=True)
     np.testing.assert_allclose(np.array(mesh.GetNormalsAttr().Get(2)), want, atol=1e-6)
-    assert errors_of(tmp_path / name) == []
+    assert usd_validation_errors(tmp_path / name) == []
 
 
 def UsdShadeBound(prim):
@@ -307,7 +297,7 @@ def test_a_z_up_usd_target_gets_z_up_results_in_its_units(case, tmp_path):
                     out, "--no-html"])
     stage = Usd.Stage.Open(str(out / "zup.usda"))
     assert UsdGeom.GetStageUpAxis(stage) == "Z" and UsdGeom.GetStageMetersPerUnit(stage) == 0.01
-    assert errors_of(out / "zup.usda") == []
+    assert usd_validation_errors(out / "zup.usda") == []
     names, poses = usd_poses(out / "zup.usda", read_usd(out / "zup.usda"))
     assert close(poses[0], read_obj(out / "bend.obj").V, V) < 1e-6
 

@@ -861,8 +861,10 @@ def test_guided_picking_places_the_68_with_two_skipped_and_the_mirror(picker, sm
     assert rows(page)[-1].endswith("⚠") and rows(page)[0].endswith("⚠")
     page.keyboard.press("Control+z")
     assert status(page).startswith(f"undone: Click the target's {names[left[0]]}")
+    used = {t for _, t in expected}
+    fresh = (q for q in spots if q[2]["vertex"] not in used)
     for j in left:
-        x, y, best = next(spots)
+        x, y, best = next(fresh)
         click_target(page, x, y, best["vertex"], len(expected) + 1)
         expected.append([L[j], best["vertex"]])
     assert status(page).startswith("66 of 68 placed, 2 skipped: click a skipped landmark")
