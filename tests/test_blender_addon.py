@@ -20,7 +20,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import ROOT, bend, icosphere, run_cli, write_obj_text
+from helpers import (
+    ROOT,
+    bend,
+    head_with_parts,
+    icosphere,
+    run_cli,
+    template_markers,
+    write_obj_text,
+)
 
 from deftransfer.blender import engine, install
 from deftransfer.blender.packaging import ADDON_NAME, ZIP_NAME, addon_zip_bytes
@@ -82,8 +90,15 @@ def scene_data(tmp_path_factory) -> tuple[Path, dict]:
         write_obj_text(d / f"{name}.obj", V, Fs)
     M = np.stack([np.arange(12), np.arange(12)], axis=1)
     (d / "markers.yml").write_text(markers_yaml(M))
+    # A head for the ARKit button (float32, as Blender holds it) and its template markers.
+    parts = head_with_parts(d / "parts.obj")
+    head_markers = template_markers(parts, d / "head-markers.yml")
+    head = read_obj(parts)
+    write_obj_text(d / "head.obj", np.float32(head.V).astype(np.float64), head.F)
     data = dict(Vs=Vs, Fs=np.concatenate(Fs), Fs_sizes=[len(f) for f in Fs], Vt=Vt, Ft=Ft,
-                shapes=shapes, shape_names=names, markers=str(d / "markers.yml"))
+                shapes=shapes, shape_names=names, markers=str(d / "markers.yml"),
+                head_V=read_obj(d / "head.obj").V, head_F=head.F,
+                head_markers=str(head_markers))
     return d, data
 
 
@@ -504,3 +519,45 @@ def test_the_status_says_which_engine_or_what_is_missing(monkeypatch, tmp_path):
     monkeypatch.setattr(engine, "library_available", lambda: True)
     assert engine.engine_status("AUTO").text.startswith("the deftransfer library (SciPy ")
     assert engine.engine_status("EXECUTABLE").engine == "EXECUTABLE"
+
+
+@pytest.fixture(scope="module")
+def cli_arkit(scene_data) -> tuple[list[str], np.ndarray]:
+    """``deftransfer arkit`` on the head, as .npz shapes."""
+    from deftransfer.errors import caught_warnings
+    from deftransfer.io import npz_poses
+
+    d, data = scene_data
+    with caught_warnings():  # (the head is not the template's shape)
+        cli("arkit", str(d / "head.obj"), "--markers", data["head_markers"], "--out",
+            str(d / "arkit"), "--format", "npz", "--no-html")
+    names, frames = npz_poses(d / "arkit" / "head.npz", read_obj(d / "head.obj"))
+    return list(names), np.asarray(frames)
+
+
+@needs_bpy
+def test_the_arkit_button_makes_the_clis_shapes_and_updates_a_clashing_key(
+        scene_data, cli_arkit, in_blender):
+    """"ARKit Shapes from Template" on the active mesh equals deftransfer arkit; its shape
+    key jawOpen is updated in place (not doubled), and the report says so; a marker file
+    that is not there is one line."""
+    d, data = scene_data
+    names, want = cli_arkit
+    got = in_blender["arkit_names"].tolist()
+    assert got[:3] == ["Basis", "jawOpen", "smirk"]  # the ones there first, in place
+    assert sorted(got[3:]) == sorted(n for n in names if n != "jawOpen")
+    assert got.count("jawOpen") == 1 and len(got) == len(names) + 2
+    co = dict(zip(got, in_blender["arkit_co"], strict=True))
+    np.testing.assert_array_equal(co["Basis"], np.float32(data["head_V"]))
+    assert_close_to_size(np.stack([co[n] for n in names]), want, data["head_V"])
+    assert np.abs(co["jawOpen"] - co["Basis"]).max() > 1e-3  # the template's jawOpen now
+    lines = in_blender["stdout"].splitlines()
+    assert "Info: 16 shapes from the template (ARKit names) onto head (the deftransfer " \
+        "library)" \
+        in lines, lines[-20:]
+    assert "Warning: head: 1 shape keys of those names were there and are updated in " \
+        "place: jawOpen" in lines
+    (error,) = in_blender["arkit_errors"].tolist()
+    assert "missing.yml: not a marker file; choose the one deftransfer markers --template " \
+        "arkit saved" in error
+    assert in_blender["arkit_icon"]

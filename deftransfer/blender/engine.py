@@ -5,7 +5,8 @@ Python when it can import it, else by a ``deftransfer`` executable.
 Both engines keep a correspondence in a folder of its own, named by
 :func:`cache_key` (the meshes and the markers), as ``correspondence.npz``: the add-on
 corresponds again only when the meshes or the markers change. The executable also
-finds its input OBJs and the marker file there.
+finds its input OBJs and the marker file there. ``arkit`` (the template's shapes on a
+target, as ``deftransfer arkit``) works in a scratch folder, removed after.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from deftransfer.errors import DeftransferError, caught_warnings
 from deftransfer.io import (
     CORRESPONDENCE_NAME,
     markers_yaml,
+    npz_poses,
     obj_bytes,
     pc2_poses,
     read_obj,
@@ -238,6 +240,40 @@ class LibraryEngine:
         return results
 
 
+    def arkit(self, target: Mesh, markers: Path, *, names: str,
+              messages: Messages) -> tuple[list[str], np.ndarray]:
+        """The bundled template's shapes on ``target`` (``deftransfer arkit``, with the
+        marker file ``markers``: template vertex first), named as ``names`` says ("arkit"
+        or "ict"): their names and the target in each, (K, n, 3)."""
+        from deftransfer.commands import run_arkit
+        from deftransfer.settings import OutputOptions, TemplateOptions
+
+        with _scratch_folder() as tmp:
+            path = _target_file(Path(tmp), target)
+            with caught_warnings() as caught:
+                _, report = run_arkit(path, markers, out_dir=Path(tmp) / "out",
+                                      template=TemplateOptions(names=names),
+                                      output=OutputOptions(formats=("npz",), html=False))
+            for warning in caught:
+                messages.warning(warning)
+            for note in report.notes:
+                messages.info(note)
+            return _shapes_read(Path(tmp) / "out", target)
+
+
+def _target_file(folder: Path, target: Mesh) -> Path:
+    """``target`` written as ``folder/target.obj`` for ``arkit``."""
+    path = folder / "target.obj"
+    write_bytes_atomic(path, obj_bytes(target, target.V, "deftransfer add-on: target"))
+    return path
+
+
+def _shapes_read(out: Path, target: Mesh) -> tuple[list[str], np.ndarray]:
+    """The shapes ``arkit`` wrote to ``out/target.npz``, read now (the folder goes)."""
+    names, frames = npz_poses(out / "target.npz", target)
+    return list(names), np.asarray(frames)
+
+
 class ExecutableEngine:
     """A ``deftransfer`` executable, with the meshes, markers and poses as files."""
 
@@ -299,6 +335,17 @@ class ExecutableEngine:
             (cache,) = out.glob("*.pc2")
             _, frames = pc2_poses(cache, target)
             return np.asarray(frames)  # read now: the folder goes with the block
+
+
+    def arkit(self, target: Mesh, markers: Path, *, names: str,
+              messages: Messages) -> tuple[list[str], np.ndarray]:
+        """The template's shapes on ``target`` (see :meth:`LibraryEngine.arkit`)."""
+        with _scratch_folder() as tmp:
+            path = _target_file(Path(tmp), target)
+            self._run(["arkit", str(path), "--markers", str(markers), "--out",
+                       str(Path(tmp) / "out"), "--format", "npz", "--no-html", "--names",
+                       names], messages)
+            return _shapes_read(Path(tmp) / "out", target)
 
 
 @contextlib.contextmanager

@@ -20,7 +20,7 @@ from typing import Any
 
 import bpy
 import numpy as np
-from bpy.props import IntProperty, StringProperty
+from bpy.props import EnumProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from deftransfer.errors import DeftransferError
@@ -437,6 +437,54 @@ class DEFTRANSFER_OT_transfer_animation(_Transfer, bpy.types.Operator):
         return Path(bpy.path.abspath("//"))
 
 
+class DEFTRANSFER_OT_arkit_shapes(_Transfer, bpy.types.Operator, ImportHelper):
+    """Make the bundled template head's shapes on the active mesh, as shape keys named as
+    ARKit's blendshapes (deftransfer arkit), from a marker file of the template's landmarks
+    on it (deftransfer markers --template arkit); shape keys of those names are updated"""
+
+    bl_idname = "deftransfer.arkit_shapes"
+    bl_label = "ARKit Shapes from Template"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filter_glob: StringProperty(default="*.yml;*.yaml;*.txt;*.cons", options={"HIDDEN"})
+    names: EnumProperty(
+        name="Names", default="arkit",
+        items=[("arkit", "ARKit", "ARKit's 52 names (the template's halves of browInnerUp "
+                "and cheekPuff summed)"),
+               ("ict", "ICT", "the template's own names, _L/_R")])
+
+    def job(self, context) -> _Job:
+        obj = context.active_object
+        target = meshdata.mesh_of(obj)  # (not a mesh: says so)
+        markers = Path(bpy.path.abspath(self.filepath)) if self.filepath else None
+        if markers is None or not markers.is_file():
+            raise DeftransferError(f"{self.filepath or 'no file'}: not a marker file; choose "
+                                   "the one deftransfer markers --template arkit saved "
+                                   "(template vertex first)")
+        names, target_name = self.names, obj.name
+        compute, messages = _engine(context), engine.Messages()
+
+        def work(step):
+            return compute.arkit(target, markers, names=names, messages=messages)
+
+        def finish(context, made):
+            shapes, results = made
+            obj = bpy.data.objects.get(target_name)
+            if obj is None:
+                raise DeftransferError(f"{target_name}: the target was deleted meanwhile")
+            keys = obj.data.shape_keys
+            had = [n for n in shapes if keys is not None and n in keys.key_blocks]
+            meshdata.set_shape_keys(obj, shapes, results)
+            messages.info(f"{len(shapes)} shapes from the template ("
+                          f"{'ARKit' if names == 'arkit' else 'ICT'} names) onto {obj.name} "
+                          f"({compute.name})")
+            if had:
+                messages.warning(f"{obj.name}: {len(had)} shape keys of those names were "
+                                 f"there and are updated in place: {', '.join(had)}")
+
+        return _Job(steps=1, compute=work, finish=finish, messages=messages)
+
+
 def _write_pc2(path: Path, target: Mesh, results: np.ndarray) -> Path:
     """Write the frames to ``path`` through the staged commit (it replaces only a point
     cache of this target's vertex count)."""
@@ -561,7 +609,8 @@ class DEFTRANSFER_OT_uninstall_solver(_Reported, bpy.types.Operator):
 CLASSES = (DEFTRANSFER_OT_install_solver, DEFTRANSFER_OT_uninstall_solver,
            DEFTRANSFER_OT_add_pair, DEFTRANSFER_OT_remove_pair, DEFTRANSFER_OT_load_markers,
            DEFTRANSFER_OT_save_markers, DEFTRANSFER_OT_mirror_pairs,
-           DEFTRANSFER_OT_transfer_shape_keys, DEFTRANSFER_OT_transfer_animation)
+           DEFTRANSFER_OT_transfer_shape_keys, DEFTRANSFER_OT_transfer_animation,
+           DEFTRANSFER_OT_arkit_shapes)
 
 
 def register() -> None:

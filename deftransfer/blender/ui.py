@@ -68,6 +68,9 @@ class DEFTRANSFER_PT_panel(bpy.types.Panel):
         col.prop(settings, "cache_folder", text="PC2")
         op = col.operator("deftransfer.transfer_animation", icon="MOD_MESHDEFORM")
         op.frame_start, op.frame_end = context.scene.frame_start, context.scene.frame_end
+        # (on the active mesh, from a marker file of the template's landmarks)
+        transfers.separator()
+        transfers.operator("deftransfer.arkit_shapes", icon="USER")
 
 
 # The overlay -------------------------------------------------------------------------

@@ -12,7 +12,9 @@ the .blend, the PC2 and saved markers) and ``mode``:
   transferred (twice, and again after a marker changed: the correspondences made are
   counted), and the animation of frames 2-5 (shape key values, a twist modifier and
   an armature, keyed) transferred; the target's shape keys and the source's and target's
-  evaluated frames are saved;
+  evaluated frames are saved; then ``head_V, head_F`` (a head) made the active object,
+  with a shape key ``jawOpen`` already, and "ARKit Shapes from Template" pressed with the
+  marker file ``head_markers`` (its shape keys saved);
 * ``zip``: ``in.npz``'s ``zip`` installed with ``bpy.ops.preferences.addon_install``
   and enabled with ``addon_utils`` in a Python that cannot import deftransfer (so the
   add-on uses the zip's copy), its preferences set to the executable ``exe``; the
@@ -220,6 +222,23 @@ def repo(data, folder, out):
     settings.markers[0].target_vertex -= 1
 
     transfer_animation(source, target, folder, out)
+    arkit_shapes(data, out)
+
+
+def arkit_shapes(data, out):
+    """The ARKit button on a head that has a shape key of one of the names already."""
+    head = mesh_object("head", data["head_V"], data["head_F"])
+    head.shape_key_add(name="Basis", from_mix=False)
+    head.shape_key_add(name="jawOpen", from_mix=False).data[0].co.x += 1.0
+    head.shape_key_add(name="smirk", from_mix=False)
+    bpy.context.view_layer.objects.active = head
+    out["arkit_errors"] = [refused(bpy.ops.deftransfer.arkit_shapes,
+                                   filepath=str(data["folder"]) + "/missing.yml")]
+    finished(bpy.ops.deftransfer.arkit_shapes(filepath=str(data["head_markers"])))
+    out["arkit_names"], out["arkit_co"] = key_positions(head)
+    # The panel's icon for the button is one Blender has.
+    icons = bpy.types.UILayout.bl_rna.functions["operator"].parameters["icon"].enum_items
+    out["arkit_icon"] = "USER" in icons.keys()
 
 
 def from_zip(data, folder, out):
