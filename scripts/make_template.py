@@ -4,8 +4,9 @@
 
 Writes, from the folder's files only (README "Licenses and data" credits them):
 
-- ``neutral.obj`` + ``ICTFaceModelMaterial.mtl``: the neutral whole head exactly as shipped
-  (26,719 vertices, 56 parts, a material each, texture coordinates);
+- ``neutral.obj.xz`` + ``ICTFaceModelMaterial.mtl``: the neutral whole head's OBJ file exactly
+  as shipped (26,719 vertices, 56 parts, a material each, texture coordinates), xz-compressed
+  (2.56 MB -> 452 KB; :func:`deftransfer.io.template.read_template` reads it in 35 ms);
 - ``shapes.npz``: every expression as sparse float32 offsets from the neutral (``<name>.index``
   int32 vertex numbers, ``<name>.offset`` (k, 3) float32); offsets under ``DROP`` in every
   coordinate are left out, so each shape is within 1e-5 of the original;
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import lzma
 import shutil
 import sys
 from pathlib import Path
@@ -107,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         arrays[f"{name}.offset"] = D[keep].astype(np.float32)
     np.savez_compressed(out / "shapes.npz", **arrays)
 
-    shutil.copyfile(src / "generic_neutral_mesh.obj", out / "neutral.obj")
+    (out / "neutral.obj.xz").write_bytes(lzma.compress(
+        (src / "generic_neutral_mesh.obj").read_bytes(), preset=9 | lzma.PRESET_EXTREME))
     shutil.copyfile(src / "ICTFaceModelMaterial.mtl", out / "ICTFaceModelMaterial.mtl")
     shutil.copyfile(src / "LICENSE", out / "LICENSE")
     meta = {

@@ -47,6 +47,9 @@ def test_every_shape_round_trips_the_originals_within_1e_5(template):
     neutral = read_obj(ICT / "generic_neutral_mesh.obj")
     assert np.array_equal(template.mesh.V, neutral.V)
     assert np.array_equal(template.mesh.F, neutral.F)
+    # Kept xz-compressed, the neutral is the folder's OBJ file byte for byte.
+    assert template.mesh.sha256 == neutral.sha256
+    assert template.mesh.parts.names == neutral.parts.names
     given = [n for n in template.offsets if n not in template.derived]
     assert len(given) == 12
     for name in given:
@@ -59,3 +62,9 @@ def test_every_shape_round_trips_the_originals_within_1e_5(template):
 def test_an_unknown_template_is_one_line():
     with pytest.raises(MeshError, match="unknown template 'mh'; the package has: arkit"):
         template_folder("mh")
+
+
+def test_no_file_of_the_template_is_over_2_mb(template):
+    sizes = {p.name: p.stat().st_size for p in template.folder.iterdir() if p.is_file()}
+    assert "neutral.obj.xz" in sizes and max(sizes.values()) < 2_000_000, sizes
+    assert template.mesh.path.name == "neutral.obj"

@@ -95,7 +95,7 @@ def run_arkit(
             head.mesh, target, markers, out_dir=out_dir, settings=settings, html=output.html,
             quiet=quiet, within=Within(stage=stage))
         rep_t, _ = run_transfer(
-            [head.folder / "neutral.obj"], out_dir=out_dir, correspondence=stored,
+            [head.mesh.path], out_dir=out_dir, correspondence=stored,
             options=TransferOptions(), constraints=constraints, output=output, quiet=quiet,
             within=Within(stage=stage, poses=poses, keep_results=False))
         files = stage.commit()

@@ -51,7 +51,7 @@ def run_markers(
                               f"the target (not {printable(source_path)} too)",
                               parameter="template")
         head = read_template(template)
-        source_path = head.folder / "neutral.obj"
+        source_path = head.mesh.path
     elif source_path is None:
         raise ConfigError("give a source and a target mesh (or --template arkit and a target)")
     source = head.mesh if head is not None else (

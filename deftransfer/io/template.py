@@ -2,7 +2,8 @@
 
 The ICT FaceKit's whole neutral head (MIT, USC Institute for Creative Technologies; the
 folder's ``LICENSE``) with its expression shapes, built by ``scripts/make_template.py``:
-``neutral.obj`` (+ its ``.mtl``), ``shapes.npz`` (sparse float32 offsets: ``<name>.index``,
+``neutral.obj.xz`` (the head's OBJ file as shipped, xz-compressed: 452 KB for 2.56 MB,
+read in 35 ms; + its ``.mtl``), ``shapes.npz`` (sparse float32 offsets: ``<name>.index``,
 ``<name>.offset``) and ``template.json`` (shape order, derived shapes, the 68 iBUG landmarks
 and their names, the credit). Read with :func:`read_template`.
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import lzma
 from importlib import resources
 from pathlib import Path
 
@@ -22,6 +24,9 @@ from .obj import read_obj
 
 #: The templates the package ships: name -> folder in the package.
 TEMPLATES = {"arkit": "template"}
+#: A template's neutral head in its folder: its OBJ file, xz-compressed (the mesh read from
+#: it is named ``neutral.obj``).
+NEUTRAL = "neutral.obj.xz"
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -94,10 +99,11 @@ def read_template(name: str = "arkit") -> Template:
     folder = template_folder(name)
     try:
         meta = json.loads((folder / "template.json").read_text(encoding="utf-8"))
-        mesh = read_obj(folder / "neutral.obj")
+        data = lzma.decompress((folder / NEUTRAL).read_bytes())
+        mesh = read_obj(folder / NEUTRAL.removesuffix(".xz"), data=data)
         with np.load(folder / "shapes.npz") as z:
             arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError, KeyError) as err:
+    except (OSError, ValueError, KeyError, lzma.LZMAError) as err:
         raise MeshError(f"{folder}: the {name} template is unreadable ({err}); "
                         "reinstall deftransfer") from err
     n = len(mesh.V)

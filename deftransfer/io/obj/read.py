@@ -27,12 +27,14 @@ from .records import ObjLines, corner_indices, keyword_lines, record_floats, res
 from .surface import ObjExtra, obj_surface
 
 
-def read_obj(path: str | os.PathLike) -> Mesh:
+def read_obj(path: str | os.PathLike, *, data: bytes | None = None) -> Mesh:
     """Read an OBJ file, keeping its vertex order; polygons are fan-triangulated.
 
     Parameters
     ----------
     path : str or path-like
+    data : bytes, optional
+        The file's bytes, read already (a file kept compressed): ``path`` only names it.
 
     Returns
     -------
@@ -47,7 +49,7 @@ def read_obj(path: str | os.PathLike) -> Mesh:
         non-finite coordinate.
     """
     path = Path(path)
-    obj = split_obj(path)
+    obj = split_obj(path, data)
     v_lines, vn_lines, f_lines = obj.numbers(1), obj.numbers(2), obj.numbers(3)
     if not len(v_lines):
         raise MeshError(f"{path}: no vertices ('v' lines); is this an OBJ mesh?")

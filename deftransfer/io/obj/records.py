@@ -67,8 +67,9 @@ def _text(data: bytes, path: Path) -> bytes:
     return data
 
 
-def split_obj(path: Path) -> ObjLines:
-    raw = read_bytes(path, MeshError, "mesh")
+def split_obj(path: Path, data: bytes | None = None) -> ObjLines:
+    """The lines of the OBJ file ``path`` (or of its bytes ``data``, already read)."""
+    raw = read_bytes(path, MeshError, "mesh") if data is None else data
     data = _text(raw, path)
     if not data.strip():
         raise MeshError(f"{path}: the file is empty; an OBJ mesh needs 'v' and 'f' lines")
