@@ -30,6 +30,7 @@ from helpers import (
     write_obj_text,
 )
 
+from deftransfer.arkit import ARKIT_NAMES
 from deftransfer.blender import engine, install
 from deftransfer.blender.packaging import ADDON_NAME, ZIP_NAME, addon_zip_bytes
 from deftransfer.errors import DeftransferError
@@ -561,3 +562,21 @@ def test_the_arkit_button_makes_the_clis_shapes_and_updates_a_clashing_key(
     assert "missing.yml: not a marker file; choose the one deftransfer markers --template " \
         "arkit saved" in error
     assert in_blender["arkit_icon"]
+
+
+def test_the_executable_engine_makes_the_arkit_shapes_of_the_cli(scene_data, cli_arkit):
+    """Without the library in Blender, the button runs ``deftransfer arkit`` (no bpy
+    here: the engine alone): the same shapes, the template's notes in the report."""
+    import shutil
+
+    exe = shutil.which("deftransfer")
+    if exe is None:
+        pytest.skip("no deftransfer executable on PATH")
+    d, data = scene_data
+    messages = engine.Messages()
+    names, got = engine.ExecutableEngine(exe).arkit(
+        read_obj(d / "head.obj"), Path(data["head_markers"]), names="arkit", messages=messages)
+    assert names == cli_arkit[0]
+    assert_close_to_size(got, cli_arkit[1], data["head_V"], 1e-7)  # (the OBJ it reads)
+    assert ("INFO", "the template lacks 36 of the set: " + ", ".join(
+        n for n in ARKIT_NAMES if n not in names)) in messages.lines

@@ -773,7 +773,7 @@ def test_the_template_command_guides_through_the_templates_landmarks(small_head,
     assert data["parts"]["target"]["names"] == ["skin", "eye L", "eye R", "teeth"]
     assert data["parts"]["target"]["inner"] == [False, True, True, True]
     assert f"then run: deftransfer arkit {small_head} --markers {out.resolve()}" in html
-    assert "Pick the template&#x27;s landmarks" in html or "Pick the template's" in html
+    assert "<h1>Pick the template&#x27;s landmarks</h1>" in html
 
 
 def test_the_template_command_takes_only_a_target(small_head, tmp_path, capsys):

@@ -74,8 +74,9 @@ def run_markers(
                          mirror=bool(sym_s is not None and sym_t is not None))
     dest = Path(os.path.abspath(markers)) if markers is not None else (
         Path(os.path.abspath(out_dir)) / "markers.yml")
-    then = (f"deftransfer arkit {target_path} --markers {dest}" if head is not None else
-            f"deftransfer correspond {source_path} {target_path} {dest}")
+    src, tgt = (p.path if isinstance(p, Mesh) else p for p in (source_path, target_path))
+    then = (f"deftransfer arkit {tgt} --markers {dest}" if head is not None else
+            f"deftransfer correspond {src} {tgt} {dest}")
     hint = (f"Save downloads markers.yml to your browser's downloads folder: move it to "
             f"{dest}{' (replacing the file you loaded, if you mean to)' if markers else ''}, "
             f"then run: {then}")
