@@ -144,6 +144,28 @@ f -8/1/6 -4/2/6 -1/3/6 -5/4/6
 """
 
 
+def head_with_parts(path: Path) -> Path:
+    """A small head to pick on, written as OBJ groups: its skin (an ellipsoid, 642
+    vertices), two eyes and four teeth inside it; symmetric in x (the face looks +z), with
+    no other plane of symmetry."""
+    V, F = icosphere(3)
+    v, f = icosphere(1)
+    parts = [("skin", V * [0.8, 1.0, 0.9], F)]
+    parts += [(f"eye {side}", v * 0.13 + [x, 0.25, 0.62], f)
+              for side, x in (("L", 0.3), ("R", -0.3))]
+    teeth = [v * [0.05, 0.07, 0.04] + [x, -0.4, 0.7 - abs(x) / 2]
+             for x in (-0.15, -0.05, 0.05, 0.15)]
+    parts.append(("teeth", np.vstack(teeth), np.vstack([f + k * len(v) for k in range(4)])))
+    lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for _, P, _ in parts for x, y, z in P]
+    n = 0
+    for name, P, Fp in parts:
+        lines.append(f"g {name}")
+        lines += ["f " + " ".join(str(i + 1 + n) for i in face) for face in Fp]
+        n += len(P)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
 def write_obj_text(path: Path, V: np.ndarray, F: np.ndarray, extra: str = "") -> Path:
     lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in V]
     lines += ["f " + " ".join(str(i + 1) for i in f) for f in F]
@@ -388,3 +410,35 @@ def rel_error(A: np.ndarray, B: np.ndarray, scale_of: np.ndarray | None = None) 
     from deftransfer.geometry import bbox_diagonal
 
     return float(np.abs(A - B).max() / bbox_diagonal(B if scale_of is None else scale_of))
+
+
+def usd_validation_errors(path: Path) -> list[str]:
+    """What every validator usd-core registers finds in ``path`` (errors, warnings and
+    notes alike); needs usd-core (pxr)."""
+    from pxr import Usd, UsdValidation
+
+    registry = UsdValidation.ValidationRegistry()
+    validators = registry.GetOrLoadAllValidators()
+    assert len(validators) >= 25  # all of them: usdGeom, usdSkel, usdShade, usdUtils (usdz)...
+    found = UsdValidation.ValidationContext(validators).Validate(Usd.Stage.Open(str(path)))
+    return [f"{e.GetType()} {e.GetName()}: {e.GetMessage()}" for e in found]
+
+
+def template_markers(head: Path, path: Path) -> Path:
+    """A marker file for ``deftransfer arkit`` on :func:`head_with_parts`'s head: each
+    template landmark paired with the skin vertex nearest it once the template's face is
+    fitted into the skin's box (and brought to its front)."""
+    from deftransfer.io import read_mesh
+    from deftransfer.io.template import read_template
+
+    template, target = read_template(), read_mesh(head)
+    skin = np.unique(target.F[target.parts.of_triangle == 0])
+    face = template.mesh.V[np.unique(template.mesh.F)]
+    Q = target.V[skin]
+    X = (template.mesh.V[template.landmarks] - face.mean(0)) / np.ptp(face, 0) * np.ptp(Q, 0) \
+        + Q.mean(0) + [0, 0, 1]
+    nearest = skin[np.argmin(((X[:, None] - Q[None]) ** 2).sum(-1), axis=1)]
+    path.write_text("markers:\n" + "".join(
+        f'  - "{a}:{b}"\n' for a, b in zip(template.landmarks.tolist(), nearest.tolist(),
+                                           strict=True)))
+    return path
