@@ -1,6 +1,7 @@
 """Closest valid points on a target surface (paper Sec. 5's E_C): a KD-tree of the
 target's triangle centroids, candidates tested with their normals and the exact
-point-triangle distance, seeded by the nearest centroid (the slides' appendix)."""
+point-triangle distance (the slides' appendix), pruned by a lower bound of each
+candidate's distance."""
 
 from __future__ import annotations
 
@@ -21,6 +22,10 @@ def query_workers(n_queries: int) -> int:
 #: The closest-point search looks no further than this many triangles for a point.
 _MAX_CANDIDATES = 1024
 
+#: Rounds of one candidate per point (in the order of their distance bounds) before the
+#: rest that may still be nearer are tested at once.
+_ROUNDS = 4
+
 #: KD-tree options: sliding-midpoint splits without node compaction build and
 #: query faster on mesh points than the defaults (24 vs 35 ms for the horse's
 #: vertices against the camel's triangles); results are the same.
@@ -37,6 +42,7 @@ class ClosestPointSurface:
     vertex_normals: np.ndarray
     tree: object  # cKDTree of the vertices
     centroid_tree: object  # cKDTree of the triangle centroids
+    centroids: np.ndarray
     radii: np.ndarray  # distance from each centroid to its farthest corner
     #: Per triangle (and vertex) the group a query point must belong to, to find its
     #: closest point there (pieces paired with pieces); None: any point anywhere.
@@ -64,6 +70,7 @@ def closest_point_surface(
         vertex_normals=vertex_normals(V, F),
         tree=cKDTree(V, **TREE_OPTIONS),
         centroid_tree=cKDTree(centroids, **TREE_OPTIONS),
+        centroids=centroids,
         radii=np.linalg.norm(V[F] - centroids[:, None, :], axis=2).max(axis=1),
         groups=groups,
         vertex_groups=vertex_groups,
@@ -91,7 +98,8 @@ def closest_valid_points(
         nearest centroids (KD-tree); each is tested with its normal and the closest
         point on it is computed exactly (the slides' appendix, seeded by centroids
         rather than vertices: as exact on the paper's meshes at a third of the
-        cost). "vertex": the nearest compatible target vertex (the original).
+        cost); the nearest wins (of equals, the nearer centroid's). "vertex": the
+        nearest compatible target vertex (the original).
     min_cos : float
         A candidate is valid if ``dot(normal, N) > min_cos``.
     groups : (k,) int array, optional
@@ -118,35 +126,50 @@ def closest_valid_points(
         ok = good[np.arange(len(P)), first]
         C = np.where(ok[:, None], surface.V[nearest[np.arange(len(P)), first]], P)
         return C, ok
-    # Candidates: the k triangles with the nearest centroids. The closest point on
-    # the first valid one bounds the distance; a candidate whose centroid distance
-    # minus its radius is beyond that bound cannot be closer and is skipped, so the
-    # result is exact over the k candidates at a fraction of the tests.
+    # Candidates: the k triangles with the nearest centroids; the result is the valid
+    # one whose exact closest point is nearest (of equals, the one of the nearer
+    # centroid). Each candidate's distance is bounded below (_distance_bounds); they are
+    # tested in the order of their bounds, a few rounds of one per point, then at once
+    # all whose bound does not exceed the nearest distance so far: the rest cannot win.
     k = min(neighbours, len(surface.F))
     dist, faces = surface.centroid_tree.query(P, k=k, workers=query_workers(len(P)))
     dist, faces = dist.reshape(len(P), k), faces.reshape(len(P), k)
-    good = np.einsum("ikj,ij->ik", surface.normals[faces], N) > min_cos
+    normals = surface.normals[faces]
+    good = np.einsum("ikj,ij->ik", normals, N) > min_cos
     if groups is not None:
         good &= surface.groups[faces] == groups[:, None]
+    lower = _distance_bounds(P, dist, faces, normals, surface)
+    lower[~good] = np.inf
+    order = np.argsort(lower, axis=1, kind="stable")
+    d = np.full((len(P), k), np.inf)  # the tested candidates' distances
+    at = np.zeros((len(P), k), np.int64)  # and where their closest points are in Q
+    Q, tested = [], 0
+    best = np.full(len(P), np.finfo(float).max)  # above any bound but inf (invalid)
+
+    def test(i: np.ndarray, j: np.ndarray) -> None:
+        nonlocal tested
+        Qi = _closest_on(surface, P[i], faces[i, j])
+        d[i, j] = np.linalg.norm(Qi - P[i], axis=1)
+        at[i, j] = tested + np.arange(len(i))
+        Q.append(Qi)
+        tested += len(i)
+        best[i] = np.minimum(best[i], d[i, j])  # i: each point once
+
     rows = np.arange(len(P))
-    first = np.argmax(good, axis=1)
-    ok = good[rows, first]
+    for r in range(min(k, _ROUNDS)):
+        j = order[:, r]
+        i = rows[lower[rows, j] <= best]
+        test(i, j[i])
+    if k > _ROUNDS:
+        rest = np.zeros((len(P), k), bool)
+        rest[rows[:, None], order[:, _ROUNDS:]] = True
+        i, j = np.nonzero(rest & (lower <= best[:, None]))
+        test(i, j)
+    ok = good[rows, order[:, 0]]
     seed = rows[ok]
-    Q0 = _closest_on(surface, P[seed], faces[seed, first[seed]])
-    bound = np.full(len(P), -np.inf)
-    bound[seed] = np.linalg.norm(Q0 - P[seed], axis=1)
-    maybe = good & (dist - surface.radii[faces] < bound[:, None])
-    maybe[rows, first] = False
-    pi, pj = np.nonzero(maybe)
-    Q1 = _closest_on(surface, P[pi], faces[pi, pj])
-    owner = np.r_[seed, pi]
-    Q = np.vstack([Q0, Q1])
-    d = np.r_[bound[seed], np.linalg.norm(Q1 - P[pi], axis=1)]
-    order = np.lexsort((d, owner))
-    owner, Q = owner[order], Q[order]
-    win = np.r_[True, owner[1:] != owner[:-1]] if len(owner) else np.zeros(0, bool)
+    win = np.argmin(d[seed], axis=1)  # the first of equals: the nearest centroid
     C = P.copy()
-    C[owner[win]] = Q[win]
+    C[seed] = np.concatenate(Q)[at[seed, win]]
     # No valid candidate (e.g. near a thin part whose nearest side faces away): look
     # further, four times as many candidates at a time.
     lost = np.flatnonzero(~ok)
@@ -163,3 +186,18 @@ def _closest_on(surface: ClosestPointSurface, P: np.ndarray, faces: np.ndarray) 
     return closest_points_on_triangles(
         P, surface.V[tri[:, 0]], surface.V[tri[:, 1]], surface.V[tri[:, 2]]
     )
+
+
+def _distance_bounds(
+    P: np.ndarray, dist: np.ndarray, faces: np.ndarray, normals: np.ndarray,
+    surface: ClosestPointSurface,
+) -> np.ndarray:
+    """(k, c) lower bounds of the distances from ``P`` to their candidate triangles
+    ``faces``: the distance to the disk in the triangle's plane around its centroid
+    (at ``dist``) that holds its corners, less a margin for rounding."""
+    off_plane = np.abs(np.einsum("ikj,ikj->ik", P[:, None, :] - surface.centroids[faces],
+                                 normals))
+    in_plane = np.sqrt(np.maximum(dist * dist - off_plane * off_plane, 0.0))
+    radii = surface.radii[faces]
+    outside = np.maximum(in_plane - radii, 0.0)
+    return np.sqrt(off_plane * off_plane + outside * outside) - 1e-9 * (dist + radii)

@@ -65,6 +65,53 @@ def test_closest_valid_points_against_brute_force(rng):
     assert exact >= 0.95 * len(P)
 
 
+def plain_closest_valid_points(P, N, V, F, *, neighbours=16, groups=None, point_groups=None):
+    """The search's definition, one point at a time: of the ``neighbours`` triangles with
+    the nearest centroids (four times as many while none is valid, up to 1024), the valid
+    one whose exact closest point is nearest, the nearer centroid's of equals."""
+    centroids, normals = triangle_centroids(V, F), face_normals(V, F)
+    C, ok = P.copy(), np.zeros(len(P), bool)
+    for i in range(len(P)):
+        k = min(neighbours, len(F))
+        while True:
+            near = np.argsort(np.linalg.norm(centroids - P[i], axis=1), kind="stable")[:k]
+            valid = near[normals[near] @ N[i] > 0]
+            if groups is not None:
+                valid = valid[groups[valid] == point_groups[i]]
+            if len(valid) or k >= min(len(F), 1024):
+                break
+            k = min(4 * k, len(F))
+        if len(valid):
+            Q = closest_points_on_triangles(np.broadcast_to(P[i], (len(valid), 3)),
+                                            *(V[F[valid, c]] for c in range(3)))
+            C[i], ok[i] = Q[np.argmin(np.linalg.norm(Q - P[i], axis=1))], True
+    return C, ok
+
+
+@pytest.mark.parametrize("grouped", [False, True])
+def test_closest_valid_points_equal_the_plain_search(rng, grouped):
+    """The pruned search (candidates in the order of their distance bounds) finds what
+    testing every candidate finds: near the surface, where many bounds are close to the
+    answer, and further off, with normals that leave few or no valid candidates nearby."""
+    V, F = icosphere(3)
+    V = bend(V * [1.0, 1.4, 0.8], 0.4)
+    normals = vertex_normals(V, F)
+    near = V + rng.normal(scale=0.02, size=V.shape)
+    far = rng.standard_normal((200, 3)) * 0.9
+    P = np.vstack([near, far])
+    N = np.vstack([normals, far / np.linalg.norm(far, axis=1, keepdims=True)])
+    N[::5] *= -1  # looking inward: the valid points are on the far side
+    groups = (triangle_centroids(V, F)[:, 0] > 0).astype(np.int64) if grouped else None
+    point_groups = rng.integers(0, 2, len(P)) if grouped else None
+    C, ok = closest_valid_points(P, N, closest_point_surface(V, F, groups),
+                                 groups=point_groups)
+    C_plain, ok_plain = plain_closest_valid_points(P, N, V, F, groups=groups,
+                                                   point_groups=point_groups)
+    np.testing.assert_array_equal(ok, ok_plain)
+    assert ok.mean() > 0.9
+    np.testing.assert_allclose(C, C_plain, rtol=0, atol=1e-14)
+
+
 def test_correspondence_of_a_mesh_with_itself_is_the_identity():
     V, F = icosphere(2)
     markers = np.stack([np.arange(0, 162, 20)] * 2, axis=1)
