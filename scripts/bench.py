@@ -7,6 +7,8 @@
     python scripts/bench.py --horse [--solvers cholmod] [--pair-weights count,area]
     python scripts/bench.py --pose-stages [--pose-batch 64] [--rounds 3] [--against CHECKOUT]
     python scripts/bench.py --batch [--frames 100] [--repeat 3]
+    python scripts/bench.py --table [--rounds 3] [--frames 100] [--formats pc2,mdd,npz,glb,obj]
+                                    [--shapes 52]
 
 ``--scale`` builds scan-sized meshes from the horse and camel by midpoint subdivision
 (markers kept: the original vertices keep their indices), writes them as OBJ files and
@@ -22,6 +24,15 @@ to a shared machine's load than wall time), with the wall and CPU time per pose,
 runs the same in a process per round for another checkout's ``deftransfer`` too,
 interleaved with this one's, and prints the two side by side (a checkout whose Transfer
 has no ``timings`` gives totals only).
+
+``--table`` is issue 29's table, in CPU seconds of the default install (cvxopt,
+scikit-sparse and pypardiso hidden): the horse -> camel whole job beside the prototype
+(scripts/bench_prototype.py's processes, --rounds interleaved rounds, medians), the job's
+parts in one process (reading, the correspondence beside the prototype's, the transfer's
+factorisation, --frames clip poses in process), a --frames-frame gallop per format through
+``deftransfer transfer`` (the whole process per frame, and per frame beyond a one-frame
+run: the start-up, reading and factorisation taken out) and --shapes blendshapes on the ICT
+head (scripts/bench_shapes.py's case).
 
 ``--pair-weights count,area`` transfers with each ``pair_weight`` setting: an error column
 per weighting (reference data), a row per weighting (``--face``, ``--horse``: the horse onto
@@ -611,6 +622,144 @@ def batch_main(args) -> None:
               f"{cpu[n]:.1f} s | {rss} ({max(idle[n]):.0f} MiB) |")
 
 
+# --------------------------------------------------------------------------------------
+# --table: issue 29's table, the prototype beside us in the same run
+
+#: The modules the default install lacks (``pip install deftransfer``), hidden from its runs.
+DEFAULT_INSTALL_HIDDEN = ("cvxopt", "sksparse", "pypardiso")
+
+
+def table_parts(data: Path, frames: int, shapes: int) -> dict:
+    """CPU seconds of the horse -> camel job's parts in this process (the parent hides the
+    modules the default install lacks), of the prototype's correspondence, of ``frames``
+    clip poses in process, and of ``shapes`` blendshapes on the ICT head (if there)."""
+    import prototype
+    from bench_shapes import head_case, timed
+
+    from deftransfer.settings import POSE_BATCH, Constraints
+
+    cpu = time.process_time
+    row: dict = {}
+    config = read_config(data / "sumner" / "markers-horse-camel.yml")
+    t = cpu()
+    source, target = read_obj(config.source_reference), read_obj(config.target_reference)
+    poses = np.stack([read_obj_pose(p, source) for p in config.source_poses])
+    row["reading"] = cpu() - t
+    t = cpu()
+    corr = correspond(V_source=source.V, F_source=source.F, V_target=target.V,
+                      F_target=target.F, markers=config.markers,
+                      settings=Settings.from_mapping(config.settings))
+    row["correspondence"] = cpu() - t
+    t = cpu()
+    prototype.match(prototype.correspond(source.V, source.F, target.V, target.F,
+                                         config.markers), source.F, target.V, target.F)
+    row["prototype correspondence"] = cpu() - t
+    t = cpu()
+    solver = Transfer(V_source=source.V, F_source=source.F, V_target=target.V,
+                      F_target=target.F, pairs=corr.pairs, markers=corr.markers,
+                      similarity=corr.similarity)
+    row["factorisation"], row["backend"] = cpu() - t, solver.backend
+    clip = clip_poses(poses, frames)
+    t = cpu()
+    for i in range(0, frames, POSE_BATCH):
+        solver.transfer_many(clip[i:i + POSE_BATCH])
+    row["per pose"] = (cpu() - t) / frames
+    if (data / "ict-head").is_dir():
+        V, F, V_t, head_shapes, _, markers, _, _, src = head_case(data / "ict-head", shapes)
+        same = np.c_[np.arange(len(F)), np.arange(len(F))]
+        t = cpu()
+        shape_solver = Transfer(V_source=V, F_source=F, V_target=V_t, F_target=F, pairs=same,
+                                markers=markers, constraints=Constraints().for_shapes(),
+                                source_parts=src.parts, target_parts=src.parts)
+        row["head factorisation"] = cpu() - t
+        row["per shape"] = timed(shape_solver, head_shapes)[1] / len(head_shapes)
+        row["head"] = f"{len(V)} vertices, {len(head_shapes)} shapes"
+    return row
+
+
+def table_main(args: argparse.Namespace) -> None:
+    """The whole job beside the prototype (interleaved rounds, CPU medians), the job's
+    parts in process, a clip per format through the CLI and a blendshape set: all in CPU
+    seconds of the default install, one BLAS thread."""
+    import json
+    import statistics
+
+    sys.path.insert(0, str(ROOT / "scripts"))  # the child is run by path
+    from bench_clip import correspondence as clip_correspondence
+    from bench_clip import write_gallop
+    from bench_prototype import deftransfer_argv, deftransfer_command
+    from bench_prototype import timed as timed_process
+
+    if args.json:  # the parts, for the parent
+        print(json.dumps(table_parts(args.data, args.frames, args.shapes)))
+        return
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(ROOT / "deftransfer")],
+                   check=True, env=dict(os.environ, PYTHONDONTWRITEBYTECODE=""))
+    load = [os.getloadavg()[0]]
+    config = args.data / "sumner" / "markers-horse-camel.yml"
+    jobs: dict[str, list[float]] = {"prototype": [], "deftransfer": []}
+    cli: dict[tuple[int, str], float] = {}
+    formats = args.formats.split(",")
+    hide = "".join(f"sys.modules[{m!r}] = None; " for m in DEFAULT_INSTALL_HIDDEN)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        for r in range(args.rounds):
+            runs = (("prototype", [sys.executable, str(ROOT / "scripts" / "prototype.py"),
+                                   str(config), str(folder / f"p{r}")]),
+                    ("deftransfer", deftransfer_command("default", config, folder / f"d{r}")))
+            for name, command in runs if r % 2 == 0 else runs[::-1]:
+                jobs[name].append(timed_process(command)[1])
+            print(f"  whole job, round {r + 1} done", file=sys.stderr)
+        child = subprocess.run(
+            [sys.executable, "-c", f"import runpy, sys; {hide}sys.argv = sys.argv[1:]; "
+             "runpy.run_path(sys.argv[0], run_name='__main__')", str(Path(__file__).resolve()),
+             "--table", "--json", "--data", str(args.data), "--frames", str(args.frames),
+             "--shapes", str(args.shapes)], capture_output=True, text=True, cwd=ROOT)
+        if child.returncode:
+            raise SystemExit(f"the parts' process failed:\n{child.stderr}")
+        parts = json.loads(child.stdout)
+        print("  parts done", file=sys.stderr)
+        corr = clip_correspondence(args.data, folder, False, False)
+        for frames in (1, args.frames):  # one frame: the start-up, factorisation, reading
+            clip = folder / f"gallop-{frames}.pc2"
+            write_gallop(args.data, frames, clip)
+            for fmt in formats:
+                out = folder / "out"
+                cli[frames, fmt] = timed_process(deftransfer_argv("default", [
+                    "transfer", "--poses", str(clip), "--correspondence", str(corr),
+                    "--out", str(out), "--format", fmt, "-q", "--no-html"]))[1]
+                shutil.rmtree(out)
+        print("  clips done", file=sys.stderr)
+    load.append(os.getloadavg()[0])
+    proto, ours = (statistics.median(jobs[k]) for k in ("prototype", "deftransfer"))
+    print(f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}, numpy {np.__version__}, one BLAS thread; "
+          f"default install ({parts['backend']}); load {load[0]:.1f} -> {load[1]:.1f}; CPU "
+          "time\n")
+    rows = [("horse -> camel whole job, 10 poses, OBJ out, no pages (median of "
+             f"{args.rounds}, interleaved)", f"{proto:.2f} s", f"{ours:.2f} s",
+             f"{ours / proto:.2f}"),
+            ("reading the meshes and 10 poses", "", f"{parts['reading']:.2f} s", ""),
+            ("correspondence (in process)", f"{parts['prototype correspondence']:.2f} s",
+             f"{parts['correspondence']:.2f} s",
+             f"{parts['correspondence'] / parts['prototype correspondence']:.2f}"),
+            ("transfer's factorisation", "", f"{parts['factorisation']:.2f} s", ""),
+            (f"a pose in process ({args.frames} clip poses)", "",
+             f"{1e3 * parts['per pose']:.1f} ms", "")]
+    for fmt in formats:
+        whole, extra = cli[args.frames, fmt], cli[args.frames, fmt] - cli[1, fmt]
+        rows.append((f"a pose through the CLI, {fmt} ({args.frames} frames: whole process; "
+                     "beyond a 1-frame run)", "", f"{1e3 * whole / args.frames:.1f} ms; "
+                     f"{1e3 * extra / (args.frames - 1):.1f} ms", ""))
+    if "per shape" in parts:
+        rows += [(f"blendshapes on the ICT head ({parts['head']}): factorisation", "",
+                  f"{parts['head factorisation']:.2f} s", ""),
+                 ("blendshapes: a shape", "", f"{1e3 * parts['per shape']:.1f} ms", "")]
+    print("| | prototype | deftransfer | ratio |\n|---|---|---|---|")
+    for row in rows:
+        print("| " + " | ".join(row) + " |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
@@ -635,22 +784,32 @@ def main() -> None:
     parser.add_argument("--batch", action="store_true",
                         help="deftransfer batch of 2 targets x 4 clips on 1 and 2 workers")
     parser.add_argument("--frames", type=int, default=100,
-                        help="--batch: frames per clip (default 100)")
+                        help="--batch, --table: frames per clip (default 100)")
     parser.add_argument("--html", action="store_true", help="also time the HTML pages")
     parser.add_argument("--pose-stages", action="store_true",
                         help="split the in-process transfer of a pose into its stages")
     parser.add_argument("--pose-batch", type=int, default=64,
                         help="--pose-stages: poses per transfer_many call (default 64)")
     parser.add_argument("--rounds", type=int, default=3,
-                        help="--pose-stages: rounds; the best is reported (default 3)")
+                        help="--pose-stages: rounds, the best reported; --table: whole-job "
+                        "rounds, the median reported (default 3)")
     parser.add_argument("--against", type=Path,
                         help="--pose-stages: also measure this checkout's deftransfer, "
                         "interleaved (a folder holding deftransfer/)")
+    parser.add_argument("--table", action="store_true",
+                        help="issue 29's table: the whole job beside the prototype, its parts, "
+                        "a clip per format through the CLI, a blendshape set")
+    parser.add_argument("--formats", default="pc2,mdd,npz,glb,obj",
+                        help="--table: the clip's formats (default pc2,mdd,npz,glb,obj)")
+    parser.add_argument("--shapes", type=int, default=52,
+                        help="--table: blendshapes on the ICT head (default 52)")
     parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--only", help="run only datasets whose name contains this")
     parser.add_argument("--repeat", type=int, default=3,
                         help="whole jobs per dataset; the best time is reported (default 3)")
     args = parser.parse_args()
+    if args.table:
+        return table_main(args)
     if args.pose_stages:
         return pose_stages_main(args)
     if args.batch:

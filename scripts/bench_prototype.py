@@ -33,11 +33,15 @@ HIDDEN = {"default": ("cvxopt", "sksparse", "pypardiso"), "fast": ("sksparse", "
           "all": ()}
 
 
-def deftransfer_command(install: str, config: Path, out: Path) -> list[str]:
+def deftransfer_argv(install: str, args: list[str]) -> list[str]:
+    """``deftransfer ARGS`` as a process of the ``install`` (its hidden modules)."""
     hide = "".join(f"sys.modules[{m!r}] = None; " for m in HIDDEN[install])
     return [sys.executable, "-c", f"import runpy, sys; {hide}runpy.run_module('deftransfer', "
-            "run_name='__main__', alter_sys=True)", "run", str(config), "--no-html", "-q",
-            "--out", str(out)]
+            "run_name='__main__', alter_sys=True)", *args]
+
+
+def deftransfer_command(install: str, config: Path, out: Path) -> list[str]:
+    return deftransfer_argv(install, ["run", str(config), "--no-html", "-q", "--out", str(out)])
 
 
 def timed(command: list[str]) -> tuple[float, float]:
