@@ -270,7 +270,7 @@ def test_every_number_outside_settings_says_what_it_is():
 
 
 #: The output transaction and what runs the commands: no file format imports them.
-ABOVE_THE_FORMATS = ("output", "commands", "pipeline", "batch", "cli", "blender", "web")
+ABOVE_THE_FORMATS = ("output", "commands", "batch", "cli", "blender", "web")
 #: The calls that put files into a folder: the output transaction's alone.
 WRITING_CALLS = {"replace", "rename", "fsync", "link", "mkstemp", "TemporaryFile"}
 
@@ -303,3 +303,18 @@ def test_tests_take_their_builders_from_helpers_not_conftest():
              if isinstance(node, ast.ImportFrom) and node.module == "conftest"
              or isinstance(node, ast.Import) and any(a.name == "conftest" for a in node.names)]
     assert not found, "import from helpers instead: " + ", ".join(found)
+
+
+#: What the commands share, below them: none of these imports a command's module.
+BELOW_THE_COMMANDS = ("report", "streaming", "pages", "references")
+
+
+def test_what_the_commands_share_imports_no_command():
+    graph = import_graph()
+    commands = f"{PACKAGE}.commands"
+    shared = {f"{commands}.{name}" for name in BELOW_THE_COMMANDS}
+    assert shared <= set(graph), "a shared module of the commands is gone: update the list"
+    found = [f"{module} imports {other}" for module in sorted(shared)
+             for other in sorted(graph[module])
+             if other.startswith(f"{commands}.") and other not in shared]
+    assert not found, "a command imports what it shares, not the other way:\n" + "\n".join(found)

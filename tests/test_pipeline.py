@@ -11,7 +11,7 @@ import pytest
 from helpers import icosphere, put, write_obj_text
 
 from deftransfer import diagnostics
-from deftransfer.commands import run_config, run_correspond, run_transfer
+from deftransfer.commands import Within, run_config, run_correspond, run_transfer
 from deftransfer.errors import (
     ConfigError,
     CorrespondenceError,
@@ -21,7 +21,6 @@ from deftransfer.errors import (
     PoseError,
 )
 from deftransfer.io import read_obj
-from deftransfer.pipeline import Within
 from deftransfer.settings import Given, OutputOptions
 
 
@@ -188,13 +187,13 @@ def test_results_stream_byte_identical_whatever_the_batch(inputs, clip, tmp_path
 
 def test_a_long_clip_s_pages_show_an_even_sample_and_say_so(inputs, clip, tmp_path,
                                                            monkeypatch):
-    from deftransfer import pipeline
+    from deftransfer.commands import streaming
 
-    monkeypatch.setattr(pipeline, "PAGE_FRAMES", 4)
+    monkeypatch.setattr(streaming, "PAGE_FRAMES", 4)
     report, _ = run_transfer([clip], out_dir=tmp_path / "o",
                              correspondence=inputs / "corr" / "correspondence.npz",
                              output=OutputOptions(fps=24), within=Within(batch=5))
-    assert pipeline.page_sample(13).tolist() == [0, 4, 8, 12]
+    assert streaming.page_sample(13).tolist() == [0, 4, 8, 12]
     names = {p.name for p in report.files}
     assert not any(n.startswith("walk-") and n.endswith(".html") for n in names)
     page = (tmp_path / "o" / "animation.html").read_text()

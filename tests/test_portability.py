@@ -130,7 +130,8 @@ def test_the_stand_in_has_what_windows_has_and_lacks_what_it_lacks(windows_like,
 
 def test_the_package_imports_without_posix(windows_like):
     done = python(windows_like, "-c", "import deftransfer.io, deftransfer.output.commit, "
-                  "deftransfer.output.atomic, deftransfer.cli, deftransfer.pipeline; print('ok')")
+                  "deftransfer.output.atomic, deftransfer.cli, deftransfer.commands.streaming; "
+                  "print('ok')")
     assert (done.returncode, done.stdout, done.stderr) == (0, "ok\n", "")
 
 

@@ -17,10 +17,11 @@ batch         :func:`deftransfer.batch.run_batch`         :mod:`deftransfer.batc
 Each reads and checks all its inputs first, computes, then stages all its outputs as
 temporary files and renames them into place together (:mod:`deftransfer.output.commit`): a
 failure leaves no result behind and never destroys an earlier one. What they share is
-below them: the report and its notes (:mod:`.report`), the staging, the streaming loop
-and the pages (:mod:`deftransfer.pipeline`), the reference meshes picked by name
-(:mod:`.references`). They take the option groups of
-:mod:`deftransfer.settings`; progress goes to :mod:`deftransfer.progress`.
+below them, in modules that import no command: the report and its notes
+(:mod:`.report`), the staging and the streaming loop (:mod:`.streaming`), the pages
+(:mod:`.pages`), the reference meshes picked by name (:mod:`.references`). They take
+the option groups of :mod:`deftransfer.settings`; progress goes to
+:mod:`deftransfer.progress`.
 
 The names are imported on first use (``deftransfer --help`` loads none of them).
 """
@@ -45,7 +46,7 @@ _LAZY = {
     "picked_references": "references",
     "run_blender_addon": "addon",
     "Report": "report",
-    "Within": "transfer",
+    "Within": "streaming",
     "finish_interrupted": "report",
     "slow_factorisation_notes": "report",
 }

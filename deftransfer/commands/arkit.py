@@ -21,7 +21,6 @@ from ..io.frames import ArrayFrames
 from ..io.markers import read_markers
 from ..io.template import read_template
 from ..output import Staging
-from ..pipeline import Within
 from ..poses import SourcePoses
 from ..settings import (
     TEMPLATE_HEAD_MISFIT,
@@ -34,6 +33,7 @@ from ..settings import (
 )
 from .correspond import run_correspond
 from .report import Report, finish_interrupted
+from .streaming import Within
 from .transfer import run_transfer
 
 

@@ -23,13 +23,14 @@ from ..io import (
     stored_correspondence,
 )
 from ..output.commit import correspondence_for
-from ..pipeline import Within, stage_correspondence_page, staging
 from ..progress import Progress
 from ..settings import Settings
 from ..similarity import SNAP_NOTE_DEGREES, Similarity, rotation_text
 from ..validate import checked_markers
+from .pages import stage_correspondence_page
 from .references import parts_read
 from .report import Report, finish_interrupted, slow_factorisation_notes, timed, warn_findings
+from .streaming import Within, staging
 
 
 def load_settings(

@@ -9,12 +9,12 @@ from pathlib import Path
 from ..io import read_config, read_mesh
 from ..output import Staging
 from ..output.commit import refuse_early
-from ..pipeline import Within
 from ..poses import read_poses
 from ..progress import Progress
 from ..settings import Given, Settings, TransferOptions
 from .correspond import load_settings, run_correspond
 from .report import FAST_HINT, Report, finish_interrupted
+from .streaming import Within
 from .transfer import renamed_poses, run_transfer, shape_keys_note, source_shape_keys
 
 

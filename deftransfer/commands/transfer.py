@@ -24,21 +24,14 @@ from ..io import (
 )
 from ..output import Staging
 from ..output.commit import Replaces, refuse_early, result_for
-from ..pipeline import (
-    KeptPoses,
-    Within,
-    opened_sinks,
-    posed_header,
-    stage_pose_pages,
-    staging,
-    streamed,
-)
 from ..poses import SourcePoses, read_poses, scaled_poses
 from ..progress import Progress
 from ..rename import RENAME_RULES, renamed_shapes
 from ..settings import DEFAULT_FPS, POSE_BATCH, Constraints, OutputOptions, TransferOptions
 from ..transfer import Transfer
+from .pages import stage_pose_pages
 from .report import Report, finish_interrupted, slow_factorisation_notes, timed
+from .streaming import KeptPoses, Within, opened_sinks, posed_header, staging, streamed
 
 
 def run_transfer(

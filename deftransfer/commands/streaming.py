@@ -1,5 +1,5 @@
-"""What the commands (:mod:`deftransfer.commands`) share below them: their staging,
-the streaming loop that transfers and writes the poses a batch at a time, and the pages.
+"""What the commands that transfer poses share below them: where they stage their
+outputs, and the streaming loop that transfers and writes the poses a batch at a time.
 
 Every command stages all its outputs as temporary files and renames them into place
 together (:mod:`deftransfer.output.commit`): a failure leaves no result behind and never
@@ -18,34 +18,33 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, diagnostics
-from .commands.report import Report, timed
-from .contacts import contact_notes
-from .errors import MeshError
-from .geometry import bbox_diagonal
-from .io import (
+from .. import __version__
+from ..contacts import contact_notes
+from ..errors import MeshError
+from ..geometry import bbox_diagonal
+from ..io import (
     CORRESPONDENCE_NAME,
     Format,
     Frames,
     Mesh,
     PoseHeader,
     Sink,
-    StoredCorrespondence,
     opener,
     read_mesh,
     result_header,
     with_materials_for,
     with_mtllib_renamed,
 )
-from .io.mtl import LibraryCopy, copied_library, library_copy
-from .io.obj import ObjExtra
-from .output import Staging
-from .output.commit import Replaces, StagedFile, format_result_for
-from .poses import SourcePoses, evenly_spaced
-from .progress import Progress
-from .rigid import piece_notes
-from .settings import PAGE_FRAMES, POSE_BATCH
-from .transfer import Transfer
+from ..io.mtl import LibraryCopy, copied_library, library_copy
+from ..io.obj import ObjExtra
+from ..output import Staging
+from ..output.commit import Replaces, StagedFile, format_result_for
+from ..poses import SourcePoses, evenly_spaced
+from ..progress import Progress
+from ..rigid import piece_notes
+from ..settings import PAGE_FRAMES, POSE_BATCH
+from ..transfer import Transfer
+from .report import Report, timed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,10 +81,6 @@ class Within:
     batch: int = POSE_BATCH
 
 
-# --------------------------------------------------------------------------------------
-# Staging and streaming
-
-
 @contextlib.contextmanager
 def staging(
     shared: Staging | None, inputs: Sequence[tuple[str, str | os.PathLike | None]],
@@ -116,6 +111,7 @@ class KeptPoses:
     def __init__(self, count: int, *, shown: bool, keep_results: bool,
                  compare_with: Sequence[Path], V_target: np.ndarray) -> None:
         self.count = count
+        self.limit = PAGE_FRAMES  # the most poses the pages show
         self.sample = page_sample(count) if shown else np.zeros(0, np.int64)
         self.source: np.ndarray | None = None
         self.target: np.ndarray | None = None
@@ -302,138 +298,8 @@ def streamed(solver_: Transfer, V_poses: np.ndarray | Frames, header: PoseHeader
 def _results_name(target: Mesh) -> str:
     """File name (no suffix) of the one-file formats: the target's, or "poses" (made safe
     as a link of the index, as page names are)."""
-    from .web import page_name
+    from ..web import page_name
 
     stem = target.path.stem if target.path else "poses"
     stem = f"{stem}-poses" if stem == Path(CORRESPONDENCE_NAME).stem else stem
     return page_name(stem)[: -len(".html")]
-
-
-# --------------------------------------------------------------------------------------
-# HTML pages (web turns arrays into pages; this decides which and where)
-
-
-def stage_correspondence_page(stage: Staging, out_dir: Path, stored: StoredCorrespondence,
-                               fit: diagnostics.FitReport | None = None,
-                               marker_fit: diagnostics.MarkerFit | None = None):
-    from . import web
-
-    stage.add(out_dir / "plotly.min.js", web.plotly_js_bytes(), replaces=web.is_plotly_js,
-              keep_same=True)
-    worst = None
-    if marker_fit is not None:
-        ks = marker_fit.worst(3)
-        worst = [(int(k), *map(int, stored.markers[k]), float(marker_fit.residuals[k]))
-                 for k in ks]
-    html = web.correspondence_html(
-        V_source_deformed=stored.V_source_deformed, F_source=stored.F_source,
-        V_target=stored.V_target, F_target=stored.F_target, pairs=stored.pairs,
-        markers=stored.markers,
-        similarity=stored.meta["stats"].get("rotation", {}).get("summary")
-        or stored.similarity.summary(),
-        target_distance=None if fit is None else fit.target_distance, worst_markers=worst,
-        frame=stored.similarity.rotation,
-        part_map=stored.pieces.by_name() if stored.pieces is not None else (),
-    )
-    stage.add(out_dir / "correspondence.html", html.encode())
-
-
-def stage_pose_pages(
-    stage: Staging,
-    out_dir: Path,
-    stored: StoredCorrespondence,
-    names: list[str],
-    kept: KeptPoses,
-    progress: Progress,
-    downloads: Sequence[tuple[str, str]] = (),
-    shapes: bool = False,
-    fps: float | None = None,
-) -> Path:
-    """Stage the reference pair's page, the animation (not for independent shapes) and a
-    page per pose; the index, linking them, is built at commit time. Returns its path.
-
-    A clip of more than :data:`~deftransfer.settings.PAGE_FRAMES` poses gets an
-    animation of that many, evenly spaced (``kept.sample``; it says so and plays at the
-    clip's speed), and no page per pose (the index says so)."""
-    from . import web
-
-    stage.add(out_dir / "plotly.min.js", web.plotly_js_bytes(), replaces=web.is_plotly_js,
-              keep_same=True)
-    frame = stored.similarity.rotation
-    links = [("Reference pair", "reference.html")]
-    stage.add(out_dir / "reference.html", web.pose_html(
-        V_source=stored.V_source, F_source=stored.F_source, V_target=stored.V_target,
-        F_target=stored.F_target, title="Reference pair", markers=stored.markers,
-        frame=frame).encode())
-    with_correspondence = stage.has(out_dir / "correspondence.html")
-    shown = [names[k] for k in kept.sample]
-    every = len(shown) == len(names)
-    with progress.bar(len(shown) * every + (not shapes), "writing HTML") as bar:
-        if not shapes:  # independent shapes are no sequence to play
-            title, speed = "Animation", fps
-            if not every:
-                title = f"Animation (showing {len(shown)} of {len(names)} frames, evenly spaced)"
-                speed = None if fps is None else fps * len(shown) / len(names)
-            links.append(("Animation of all poses" if every else
-                          f"Animation of {len(shown)} of the {len(names)} poses", "animation.html"))
-            stage.add(out_dir / "animation.html", web.animation_html(
-                F_source=stored.F_source, F_target=stored.F_target, source_frames=kept.source,
-                target_frames=kept.target, names=shown, fps=speed, frame=frame,
-                title=title).encode())
-            bar.update()
-        for name, Vs, Vt in zip(shown, kept.source, kept.target, strict=True):
-            if not every:
-                break
-            page = web.page_name(name)
-            stage.add(out_dir / page, web.pose_html(
-                V_source=Vs, F_source=stored.F_source, V_target=Vt, F_target=stored.F_target,
-                title=name, frame=frame).encode())
-            links.append((name, page))
-            bar.update()
-
-    stage.add(out_dir / "index.html", None, last=lambda: _index_page(
-        out_dir, stored, names, links, with_correspondence=with_correspondence,
-        downloads=downloads, shapes=shapes, results=kept.target, shown=shown))
-    return out_dir / "index.html"
-
-
-def _index_page(
-    out_dir: Path, stored: StoredCorrespondence, names: list[str],
-    links: list[tuple[str, str]], *, with_correspondence: bool,
-    downloads: Sequence[tuple[str, str]], shapes: bool, results: np.ndarray,
-    shown: list[str],
-) -> bytes:
-    """The index, built at commit time, under the folder lock: it links this run's pages
-    (``links``, the reference pair's first) and what is in the folder, including what
-    other runs wrote meanwhile; for independent shapes, it shows them (``results``, the
-    poses ``shown``)."""
-    from . import web
-
-    frame = stored.similarity.rotation
-    have = links[:1]
-    if with_correspondence or (out_dir / "correspondence.html").is_file():
-        have.append(("Correspondence", "correspondence.html"))
-    have += links[1:]
-    earlier = []  # poses that earlier (or concurrent) transfers wrote into this folder
-    for obj in sorted(out_dir.glob("*.obj")):
-        page = web.page_name(obj.stem)
-        if obj.stem not in names and (out_dir / page).is_file():
-            earlier.append((f"{obj.stem} (earlier transfer)", page))
-    kind = "shapes" if shapes else "poses"
-    summary = (f"{len(names)} {kind} transferred; target {len(stored.V_target)} vertices, "
-               f"{len(stored.F_target)} triangles")
-    if earlier:
-        summary += f"; {len(earlier)} poses from earlier transfers into this folder"
-    if len(shown) < len(names):
-        summary += (f"; no page per pose for more than {PAGE_FRAMES} {kind} (the "
-                    f"{'page shows' if shapes else 'animation shows'} {len(shown)} of them, "
-                    "evenly spaced)")
-    every = have + earlier + list(downloads)
-    if shapes:  # independent shapes: the index mixes them, a weight slider per shape
-        page = web.blendshapes_html(
-            V_target=stored.V_target, F_target=stored.F_target, shapes=results,
-            names=shown, title="deftransfer blendshapes", links=every, summary=summary,
-            frame=frame)
-    else:
-        page = web.index_html(title="deftransfer results", links=every, summary=summary)
-    return page.encode()
