@@ -1,5 +1,5 @@
 """File systems that fail on purpose, put in place of the library's seam
-(:data:`deftransfer.output.atomic.FILES`) by the tests of write errors."""
+(:data:`deftransfer.output.filesystem.FILES`) by the tests of write errors."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import collections
 import errno
 import os
 
-from deftransfer.output import atomic
+from deftransfer.output import filesystem
 
 #: The calls of the seam that write (or rename) and can fail.
 OPERATIONS = ("open", "write", "fsync", "close", "mkdir", "link", "replace", "rename")
@@ -22,7 +22,7 @@ CAUSES = {
 }
 
 
-class Counting(atomic.FileSystem):
+class Counting(filesystem.FileSystem):
     """Counts the calls of each operation."""
 
     def __init__(self) -> None:
@@ -39,7 +39,7 @@ class Counting(atomic.FileSystem):
 _ON_PATHS = ("open", "mkdir", "link", "replace", "rename")
 
 
-class Failing(atomic.FileSystem):
+class Failing(filesystem.FileSystem):
     """Fails the ``n``-th call of ``operation`` with ``OSError(cause)``, and every later
     one on the same path (the file is left as a real failure would: a failed close
     still closes the descriptor)."""

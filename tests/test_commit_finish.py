@@ -4,7 +4,7 @@ and index of that run, never a mix of two runs.
 
 The committing process kills itself (SIGKILL) right after its k-th rename, for every k
 (0: once its commit record is written, before any rename), through the library's
-file-system seam (:data:`deftransfer.output.atomic.FILES`, replaced in the child). The runs are
+file-system seam (:data:`deftransfer.output.filesystem.FILES`, replaced in the child). The runs are
 forked from the pre-imported parent of tests/zygote.py (real processes, without an
 interpreter's start-up each).
 """

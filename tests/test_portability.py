@@ -28,7 +28,7 @@ from helpers import ROOT, bend, icosphere, write_obj_text, write_sphere_job
 from deftransfer.cli import main
 from deftransfer.errors import OutputError
 from deftransfer.io import read_obj
-from deftransfer.output import atomic
+from deftransfer.output import atomic, filesystem
 from deftransfer.output.commit import Staging, finish_interrupted_commits
 
 WINDOWS_LIKE = textwrap.dedent('''
@@ -314,7 +314,7 @@ def test_a_destination_held_open_is_tried_again_then_named(tmp_path, monkeypatch
         stage.commit()
     assert (tmp_path / "a.obj").read_bytes() == b"# deftransfer a" and len(calls) == 3
 
-    monkeypatch.setattr(atomic, "REPLACE_PATIENCE", 0.2)
+    monkeypatch.setattr(filesystem, "REPLACE_PATIENCE", 0.2)
     monkeypatch.setattr(os, "replace", lambda a, b: (_ for _ in ()).throw(
         PermissionError(13, "Permission denied")))
     with pytest.raises(OutputError) as caught, Staging() as stage:
@@ -361,7 +361,7 @@ def test_no_folder_sync_where_folders_cannot_be_opened(tmp_path, monkeypatch):
     real = os.open
     monkeypatch.setattr(os, "open", lambda path, *a, **k: (opened.append(path),
                                                            real(path, *a, **k))[1])
-    monkeypatch.setattr(atomic, "FOLDER_SYNC", False)
-    atomic.sync_folder(tmp_path)
+    monkeypatch.setattr(filesystem, "FOLDER_SYNC", False)
+    filesystem.sync_folder(tmp_path)
     assert opened == []
     shutil.rmtree(tmp_path, ignore_errors=True)

@@ -2,7 +2,7 @@
 
 The faults are made real two ways: a small tmpfs really fills up (mounted by the test,
 when it runs as root and may mount), and the library's file-system seam
-(:data:`deftransfer.output.atomic.FILES`, see tests/faults.py) fails the n-th open, write,
+(:data:`deftransfer.output.filesystem.FILES`, see tests/faults.py) fails the n-th open, write,
 fsync, close, mkdir, link, replace or rename of a run, for every n, in every command and
 every format's sink: ENOSPC, EDQUOT, EIO, EROFS and EACCES in turn. After each: exit
 status 2, one line ``deftransfer: error: <file>: cannot write (<cause>); <fix>``, the
@@ -26,7 +26,7 @@ from faults import CAUSES, OPERATIONS, Counting, Failing
 from helpers import bend, icosphere, run_cli, write_manifest, write_obj_text
 
 from deftransfer.commands import run_correspond, run_transfer
-from deftransfer.output import atomic
+from deftransfer.output import atomic, filesystem
 from deftransfer.output.commit import finish_interrupted_commits
 from deftransfer.settings import OutputOptions
 
@@ -80,12 +80,12 @@ def argv_into(argv: list, out: Path) -> list:
 
 
 @contextlib.contextmanager
-def seam(monkeypatch, files: atomic.FileSystem):
-    monkeypatch.setattr(atomic, "FILES", files)
+def seam(monkeypatch, files: filesystem.FileSystem):
+    monkeypatch.setattr(filesystem, "FILES", files)
     try:
         yield files
     finally:
-        monkeypatch.setattr(atomic, "FILES", atomic.FileSystem())
+        monkeypatch.setattr(filesystem, "FILES", filesystem.FileSystem())
 
 
 def assert_write_error(code: int, stdout: str, stderr: str, cause: int, out: Path) -> None:
@@ -144,7 +144,7 @@ def fault_cases(capsys, monkeypatch, argv: list, earlier: Path, work: Path) -> i
     "correspond", "run", "markers", "blender"])
 def test_every_failing_call_of_a_command_is_one_line_and_changes_nothing(
         case, inputs, earlier, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(atomic, "REPLACE_PATIENCE", 0.0)  # EACCES: no held file to wait for
+    monkeypatch.setattr(filesystem, "REPLACE_PATIENCE", 0.0)  # EACCES: no held file to wait for
     runs = fault_cases(capsys, monkeypatch, cases(inputs)[case], earlier, tmp_path)
     assert runs >= 10, runs
 

@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 #: With "kill" {"renames": k} a child kills itself (SIGKILL) right after its commit's k-th
 #: rename of a result into place (0: once its commit records are written, before the
 #: first), with {"records": j} right after it wrote j commit records: exact points inside
-#: a commit, reached through the library's file-system seam (deftransfer.output.atomic.FILES).
+#: a commit, reached through the library's file-system seam (deftransfer.output.filesystem.FILES).
 #: With "call", a pickle file of (function, args), the child calls that instead of main().
 ZYGOTE = r"""
 import contextlib, importlib, json, os, pickle, pkgutil, signal, sys, traceback
@@ -38,9 +38,9 @@ for name in ("concurrent.futures", "plotly.graph_objects", "plotly.io", "plotly.
     with contextlib.suppress(ImportError):
         importlib.import_module(name)
 from deftransfer.cli import main
-from deftransfer.output import atomic
+from deftransfer.output import atomic, filesystem
 
-class Killing(atomic.FileSystem):
+class Killing(filesystem.FileSystem):
     def __init__(self, renames=None, records=None):
         self.renames, self.records, self.done, self.written = renames, records, 0, 0
 
@@ -73,7 +73,7 @@ def child(request, ready):
     os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
     os.environ.update(request["env"])
     if request["kill"] is not None:
-        atomic.FILES = Killing(**request["kill"])
+        filesystem.FILES = Killing(**request["kill"])
     os.write(ready, b"ready")
     os.close(ready)
     try:

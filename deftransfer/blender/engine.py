@@ -35,7 +35,7 @@ from deftransfer.io import (
 )
 from deftransfer.mesh import Mesh
 from deftransfer.output import write_bytes_atomic, write_text_atomic
-from deftransfer.output.atomic import unwritable
+from deftransfer.output.filesystem import unwritable
 
 #: What messages call the markers of the add-on's list.
 MARKERS_NAME = "the panel's markers"

@@ -10,38 +10,44 @@ removes every staging folder whose lock it can take (its owner died), and the
 
 Portable to Windows: nothing POSIX-only is imported at module level; locks are
 ``fcntl.flock`` where it exists (Linux, macOS) and ``msvcrt.locking`` elsewhere
-(Windows); folders are flushed to disk only where the system can open them
-(:func:`sync_folder`); a destination that another program holds open (Windows
-refuses to replace it) is tried again for a moment (:func:`replace_file`).
+(Windows).
 
 :func:`write_bytes_atomic` writes one file this way (the format writers'
 ``write_*`` functions use it). A command's output folder is written only through
 :mod:`deftransfer.output.commit`, which stages all of a run's files in these folders
 and commits them together.
 
-Every call that writes a file or renames one goes through :data:`FILES` (a
-:class:`FileSystem`): the one seam where a test makes a write fail or a process stop
-at an exact call (a full disk, a kill during a commit). A failed write is one
-:class:`~deftransfer.errors.OutputError` naming the file, its cause and the fix
-(:func:`write_error`).
+Every call that writes a file or renames one goes through
+:data:`deftransfer.output.filesystem.FILES`, the one seam where a test makes a write
+fail or a process stop at an exact call; a failed write is one
+:class:`~deftransfer.errors.OutputError` naming the file, its cause and the fix.
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
-import io
 import json
 import os
 import re
 import secrets
 import shutil
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
 
 from ..errors import OutputError
+from . import filesystem
+from .filesystem import (
+    NO_SPACE,
+    ScratchFile,
+    replace_file,
+    sync_folder,
+    unwritable,
+    write_error,
+    write_synced,
+)
 
 #: Mode requested for temporary (and so result) files. The kernel takes the umask
 #: off when the file is created, as for ``open()``: results are readable by others
@@ -67,85 +73,6 @@ _RECORD_LIMIT = 64 << 20  # bytes read of a record (a rename is a few dozen)
 _LEFTOVER_AGE = 60.0
 
 
-class FileSystem:
-    """The file-system calls that write results: those of :mod:`os`, one method each.
-
-    Everything this module and :mod:`deftransfer.output.commit` write, flush, close or rename
-    goes through :data:`FILES`, an instance of this class, so that a test can put a
-    subclass in its place (``monkeypatch.setattr(atomic, "FILES", ...)``) that fails the
-    n-th write with ``ENOSPC`` or kills the process after a commit's k-th rename. Nothing
-    else replaces it.
-    """
-
-    def open(self, path, flags: int, mode: int = 0o777) -> int:
-        return os.open(path, flags, mode)
-
-    def write(self, fd: int, data) -> int:
-        return os.write(fd, data)
-
-    def read(self, fd: int, size: int) -> bytes:
-        return os.read(fd, size)
-
-    def fsync(self, fd: int) -> None:
-        os.fsync(fd)
-
-    def close(self, fd: int) -> None:
-        os.close(fd)
-
-    def mkdir(self, path, mode: int = 0o777) -> None:
-        os.mkdir(path, mode)
-
-    def link(self, src, dst, *, follow_symlinks: bool = True) -> None:
-        os.link(src, dst, follow_symlinks=follow_symlinks)
-
-    def unlink(self, path) -> None:
-        os.unlink(path)
-
-    def replace(self, src, dst) -> None:
-        """Put a file in place, replacing what is there (``os.replace``)."""
-        os.replace(src, dst)
-
-    def rename(self, src, dst) -> None:
-        """Rename to a new name (``os.rename``)."""
-        os.rename(src, dst)
-
-
-#: The file-system calls of every write (see :class:`FileSystem`).
-FILES = FileSystem()
-
-
-#: The fix a write error's message gives, by its cause (``errno``); others: the default.
-_FIXES = {
-    errno.ENOSPC: "free some space or choose another output folder",
-    getattr(errno, "EDQUOT", errno.ENOSPC): "free some space or choose another output folder",
-    errno.EROFS: "the file system is read-only: choose another output folder",
-    errno.EACCES: "check the folder's permissions or choose another output folder",
-    errno.EPERM: "check the folder's permissions or choose another output folder",
-    errno.EIO: "the disk reported an error: check it, or choose another output folder",
-}
-_FIX = "choose another output folder"
-#: Causes of a failed write that another try would not mend.
-_NO_SPACE = {errno.ENOSPC, getattr(errno, "EDQUOT", errno.ENOSPC), errno.EIO, errno.EROFS}
-
-
-def write_error(path: str | os.PathLike, err: OSError) -> OutputError:
-    """The one-line error of a write, flush, close or rename of ``path`` that failed
-    with ``err``: the file, the cause and the fix.
-
-    >>> print(write_error("a", OSError(errno.ENOSPC, "No space left on device")))
-    a: cannot write (No space left on device); free some space or choose another output folder
-    """
-    return OutputError(f"{path}: cannot write ({err.strerror or err}); "
-                       f"{_FIXES.get(err.errno, _FIX)}", parameter="out_dir")
-
-
-def write_all(fd: int, data) -> None:
-    """Write all of ``data`` to ``fd`` (``os.write`` may write only a part)."""
-    view = memoryview(data).cast("B")
-    while view:
-        view = view[FILES.write(fd, view):]
-
-
 def folder_for(path: Path) -> Path:
     """Create ``path``'s folder (and its parents) if needed."""
     folder = path.parent
@@ -161,13 +88,6 @@ def folder_for(path: Path) -> Path:
     except OSError as err:
         raise unwritable(folder, err) from err
     return folder
-
-
-def unwritable(folder: Path, err: OSError) -> OutputError:
-    """The error for a folder in which ``err`` stopped a file being made."""
-    fix = _FIXES.get(err.errno, _FIX).replace("another output folder", "another one")
-    return OutputError(f"{folder}: cannot write to this folder ({err.strerror or err}); {fix}",
-                       parameter="out_dir")
 
 
 # --------------------------------------------------------------------------------------
@@ -282,7 +202,7 @@ class StagingFolder:
         for _ in range(100):
             new = folder / f"{_NEW_PREFIX}{secrets.token_hex(6)}"
             try:
-                FILES.mkdir(new, 0o700)
+                filesystem.FILES.mkdir(new, 0o700)
                 return new
             except FileExistsError:
                 continue
@@ -295,17 +215,18 @@ class StagingFolder:
         or None if a clean-up removed the folder meanwhile (only on Windows)."""
         fd = None
         try:
-            fd = FILES.open(new / _OWNER_LOCK, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
+            fd = filesystem.FILES.open(new / _OWNER_LOCK, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
             lock_file(fd)
             try:
-                FILES.rename(new, self.path)  # only now can a clean-up see it, and it is locked
+                # only now can a clean-up see it, and it is locked
+                filesystem.FILES.rename(new, self.path)
             except PermissionError:
                 # Windows renames no folder holding an open file: let go of the lock for
                 # the rename, then take it again. A clean-up may remove the folder in
                 # between (it looks dead): then the caller starts again.
                 os.close(fd)
                 fd = None
-                FILES.rename(new, self.path)
+                filesystem.FILES.rename(new, self.path)
                 try:
                     fd = os.open(self.path / _OWNER_LOCK, os.O_RDWR)
                 except FileNotFoundError:
@@ -330,7 +251,7 @@ class StagingFolder:
         tmp = self.path / f"{self._count}-{name}"
         flags = _TEMP_FLAGS & ~os.O_WRONLY | os.O_RDWR if readable else _TEMP_FLAGS
         try:
-            return FILES.open(tmp, flags, REQUESTED_MODE), tmp
+            return filesystem.FILES.open(tmp, flags, REQUESTED_MODE), tmp
         except OSError as err:
             raise unwritable(self.path.parent, err) from err
 
@@ -373,9 +294,9 @@ class StagingFolder:
         write_synced(fd, json.dumps(obj).encode(), self.path.parent / COMMIT_RECORD)
         try:
             if os.path.lexists(self.path / name):  # (os.rename replaces nothing on Windows)
-                FILES.replace(tmp, self.path / name)
+                filesystem.FILES.replace(tmp, self.path / name)
             else:
-                FILES.rename(tmp, self.path / name)
+                filesystem.FILES.rename(tmp, self.path / name)
         except OSError as err:
             raise write_error(self.path.parent / COMMIT_RECORD, err) from err
         sync_folder(self.path)
@@ -397,9 +318,9 @@ class StagingFolder:
                 continue
             name = f"{tmp.name}.replaced"
             try:
-                FILES.link(dest, self.path / name, follow_symlinks=False)
+                filesystem.FILES.link(dest, self.path / name, follow_symlinks=False)
             except (NotImplementedError, OSError) as err:
-                if isinstance(err, OSError) and err.errno in _NO_SPACE:
+                if isinstance(err, OSError) and err.errno in NO_SPACE:
                     raise write_error(dest, err) from err
                 return None
             kept[dest] = name
@@ -490,211 +411,6 @@ def taken_over(staging: Path) -> Iterator[bool]:
         yield lock_file(fd, wait=False)
     finally:
         os.close(fd)
-
-
-def write_synced(fd: int, data: bytes, path: Path) -> None:
-    """Write ``data`` to ``fd`` and flush it to the disk, then close ``fd``.
-
-    Raises
-    ------
-    OutputError
-        A write, the flush or the close failed (:func:`write_error`, naming ``path``).
-    """
-    try:
-        write_all(fd, data)
-        FILES.fsync(fd)
-    except OSError as err:
-        with contextlib.suppress(OSError):
-            os.close(fd)
-        raise write_error(path, err) from err
-    try:
-        FILES.close(fd)
-    except OSError as err:
-        raise write_error(path, err) from err
-
-
-class _Raw(io.RawIOBase):
-    """An open file descriptor whose writes, reads and close go through :data:`FILES`."""
-
-    def __init__(self, fd: int, close: Callable[[int], None] | None = None) -> None:
-        self._fd, self._close = fd, close
-
-    def fileno(self) -> int:
-        return self._fd
-
-    def readable(self) -> bool:
-        return True
-
-    def writable(self) -> bool:
-        return True
-
-    def seekable(self) -> bool:
-        return True
-
-    def write(self, data) -> int:
-        return FILES.write(self._fd, data)
-
-    def readinto(self, buffer) -> int:
-        data = FILES.read(self._fd, len(buffer))
-        buffer[: len(data)] = data
-        return len(data)
-
-    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
-        return os.lseek(self._fd, offset, whence)
-
-    def tell(self) -> int:
-        return os.lseek(self._fd, 0, os.SEEK_CUR)
-
-    def close(self) -> None:
-        if self.closed:
-            return
-        try:
-            (self._close or FILES.close)(self._fd)  # the descriptor is gone even if this fails
-        finally:
-            super().close()
-
-
-class _Guarded:
-    """A buffered file of a result ``path`` whose every failed write, read, seek, flush
-    or close is :func:`write_error` (after which the file is closed, unfinished)."""
-
-    path: Path
-    raw: _Raw
-
-    def _failed(self, err: OSError) -> OutputError:
-        self.discard()
-        return write_error(self.path, err)
-
-    def write(self, data) -> int:
-        try:
-            return super().write(data)
-        except OSError as err:
-            raise self._failed(err) from err
-
-    def read(self, size: int = -1) -> bytes:
-        try:
-            return super().read(size)
-        except OSError as err:
-            raise self._failed(err) from err
-
-    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
-        try:
-            return super().seek(offset, whence)
-        except OSError as err:
-            raise self._failed(err) from err
-
-    def flush(self) -> None:
-        try:
-            super().flush()
-        except OSError as err:
-            raise self._failed(err) from err
-
-    def discard(self) -> None:
-        """Close without flushing (the run failed: the file is removed with its folder)."""
-        if not self.raw.closed:
-            with contextlib.suppress(OSError):
-                self.raw.close()
-
-
-class StagedFile(_Guarded, io.BufferedWriter):
-    """A staged result file (:meth:`deftransfer.output.commit.Staging.open`), open for binary
-    writing: ``close`` flushes it to the disk; a failed write, flush or close raises
-    :class:`OutputError` naming the result. ``name`` is the temporary file's path (in
-    the staging folder); :meth:`scratch` gives a scratch file beside it."""
-
-    def __init__(self, fd: int, tmp: Path, path: Path, staging: StagingFolder) -> None:
-        super().__init__(_Raw(fd), buffer_size=1 << 20)
-        self.tmp, self.path, self._staging = tmp, path, staging
-
-    @property
-    def name(self) -> str:  # the raw file's would be the descriptor
-        return str(self.tmp)
-
-    def scratch(self) -> BinaryIO:
-        """A scratch file for this result's parts (see :meth:`StagingFolder.scratch`)."""
-        return self._staging.scratch(self.path.name)
-
-    def close(self) -> None:
-        if self.closed:
-            return
-        try:
-            self.flush()
-            FILES.fsync(self.fileno())
-            super().close()
-        except OSError as err:
-            raise self._failed(err) from err
-
-
-class ScratchFile(_Guarded, io.BufferedRandom):
-    """A scratch file of :meth:`StagingFolder.scratch`, read and written; its failures
-    name the result it is for (``path``)."""
-
-    def __init__(self, fd: int, tmp: Path, path: Path) -> None:
-        # (closed by os.close: what it held is read back before, so a failing close
-        # loses nothing)
-        super().__init__(_Raw(fd, close=os.close), buffer_size=1 << 20)
-        self.tmp, self.path = tmp, path
-
-    def close(self) -> None:
-        if self.closed:
-            return
-        self.discard()  # nothing of it is kept
-        with contextlib.suppress(OSError):
-            FILES.unlink(self.tmp)
-        super().close()
-
-
-#: Whether a folder can be opened to flush its entries (Windows opens no folder with
-#: ``os.open``, and its file systems need no such flush).
-FOLDER_SYNC = os.name != "nt"
-
-
-def sync_folder(folder: Path) -> None:
-    """Make the renames in ``folder`` durable (where the system allows it)."""
-    if not FOLDER_SYNC:
-        return
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-#: How long (seconds) :func:`replace_file` keeps trying a destination another program
-#: holds open, and the pause between tries.
-REPLACE_PATIENCE = 2.0
-_REPLACE_PAUSE = 0.1  # (seconds, see above)
-
-
-def replace_file(tmp: Path, path: Path) -> None:
-    """``os.replace(tmp, path)``; a destination that another program has open (Windows
-    refuses to replace it: PermissionError) is tried again for up to
-    :data:`REPLACE_PATIENCE` seconds.
-
-    Raises
-    ------
-    OutputError
-        One line naming ``path``, the problem and the fix.
-    """
-    deadline = time.monotonic() + REPLACE_PATIENCE
-    while True:
-        try:
-            FILES.replace(tmp, path)
-            return
-        except PermissionError as err:
-            if time.monotonic() >= deadline:
-                raise OutputError(
-                    f"{path}: cannot be replaced ({err.strerror or err}); if another program "
-                    "has it open (a viewer, an editor, a file sync), close it and run the "
-                    "command again, else check the folder's permissions") from err
-            time.sleep(_REPLACE_PAUSE)
-        except OSError as err:
-            raise write_error(path, err) from err
 
 
 # --------------------------------------------------------------------------------------

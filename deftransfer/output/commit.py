@@ -21,7 +21,7 @@ live here too. :class:`Staging` does this for a whole run:
 - **Write errors are one line, and undone.** A full disk (or a quota, a read-only or
   failing disk, a file that cannot be flushed or closed) stops the run with an
   :class:`~deftransfer.errors.OutputError` naming the file, the cause and the fix
-  (:func:`~deftransfer.output.atomic.write_error`). Before the record, the staging folder
+  (:func:`~deftransfer.output.filesystem.write_error`). Before the record, the staging folder
   is removed; a rename that fails after it is undone with the renames before it (the
   files they replaced are kept as hard links until the commit is done), so the folder
   is as it was before the run.
@@ -53,23 +53,18 @@ from typing import TYPE_CHECKING
 from ..errors import DeftransferError, OutputError, printable
 from ..io.correspondence_file import correspondence_target
 from ..io.obj import result_target
-from . import atomic
+from . import filesystem
 from .atomic import (
     REQUESTED_MODE,
-    StagedFile,
     StagingFolder,
     commit_record,
     folder_for,
     lock_file,
     read_record,
-    replace_file,
     staging_folders,
-    sync_folder,
     taken_over,
-    unwritable,
-    write_error,
-    write_synced,
 )
+from .filesystem import StagedFile, replace_file, sync_folder, unwritable, write_error, write_synced
 
 if TYPE_CHECKING:
     from ..mesh import Mesh
@@ -429,7 +424,7 @@ class Staging:
         path = Path(path)
         self.check(path, replaces)
         fd, tmp = self._new_temp(path, replaces)
-        staged = StagedFile(fd, tmp, path, self._staging[path.parent])
+        staged = StagedFile(fd, tmp, path, self._staging[path.parent].scratch)
         self._open[path] = staged
         return staged
 
@@ -557,7 +552,7 @@ def finish_interrupted_commits(folder: str | os.PathLike) -> list[Path]:
     Raises
     ------
     OutputError
-        A rename failed (see :func:`~deftransfer.output.atomic.replace_file`).
+        A rename failed (see :func:`~deftransfer.output.filesystem.replace_file`).
     """
     if not any(commit_record(staging) is not None for staging in staging_folders(folder)):
         return []
@@ -608,7 +603,7 @@ def _apply(folder: Path, staging: Path, record: dict, *, undo: bool) -> list[Pat
             copy = (record["replaced"] or {}).get(name)
             if copy is None:  # a file the commit added
                 try:
-                    atomic.FILES.unlink(folder / name)
+                    filesystem.FILES.unlink(folder / name)
                 except FileNotFoundError:
                     pass
                 except OSError as err:

@@ -85,7 +85,7 @@ COPY_BYTES = 1 << 22
 
 def scratch(fh: BinaryIO) -> BinaryIO:
     """A scratch file for the binary chunk: the staged file's own (in its staging folder,
-    written as it is: see :meth:`~deftransfer.output.atomic.StagedFile.scratch`), else in
+    written as it is: see :meth:`~deftransfer.output.filesystem.StagedFile.scratch`), else in
     memory."""
     scratch = getattr(fh, "scratch", None)
     return scratch() if callable(scratch) else io.BytesIO()
