@@ -40,7 +40,7 @@ def test_umask_is_never_changed(tmp_path, monkeypatch):
 
 def test_a_result_obj_is_replaced_only_for_its_own_target(tmp_path):
     from deftransfer.io import result_header
-    from deftransfer.output.commit import result_for
+    from deftransfer.output.replace_rules import result_for
 
     target, other = tmp_path / "lion.obj", tmp_path / "cat.obj"
     header = result_header(target=target, pose="walk_01", correspondence="c.npz", version="1")
@@ -56,7 +56,7 @@ def test_a_result_obj_is_replaced_only_for_its_own_target(tmp_path):
 def test_one_file_formats_are_replaced_when_their_reader_reads_them_for_the_target(
         tmp_path, sphere):
     from deftransfer.io import PoseSet, mesh_from_arrays, output_format
-    from deftransfer.output.commit import format_result_for
+    from deftransfer.output.replace_rules import format_result_for
 
     V, F = sphere
     target = mesh_from_arrays(V, F)

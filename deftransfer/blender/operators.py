@@ -33,7 +33,7 @@ from deftransfer.io import (
 )
 from deftransfer.mesh import Mesh
 from deftransfer.output import Staging, write_text_atomic
-from deftransfer.output.commit import format_result_for
+from deftransfer.output.replace_rules import format_result_for
 from deftransfer.validate import checked_markers, unique_markers
 
 from . import engine, install, meshdata, props

@@ -22,7 +22,7 @@ from ..io import (
     read_yaml_mapping,
     stored_correspondence,
 )
-from ..output.commit import correspondence_for
+from ..output.replace_rules import correspondence_for
 from ..progress import Progress
 from ..settings import Settings
 from ..similarity import SNAP_NOTE_DEGREES, Similarity, rotation_text

@@ -37,8 +37,8 @@ from ..io import (
 )
 from ..io.mtl import LibraryCopy, copied_library, library_copy
 from ..io.obj import ObjExtra
-from ..output import Staging
-from ..output.commit import Replaces, StagedFile, format_result_for
+from ..output import StagedFile, Staging
+from ..output.replace_rules import Replaces, format_result_for
 from ..poses import SourcePoses, evenly_spaced
 from ..progress import Progress
 from ..rigid import piece_notes

@@ -23,7 +23,8 @@ from ..io import (
     reread_mesh,
 )
 from ..output import Staging
-from ..output.commit import Replaces, refuse_early, result_for
+from ..output.commit import refuse_early
+from ..output.replace_rules import Replaces, result_for
 from ..poses import SourcePoses, read_poses, scaled_poses
 from ..progress import Progress
 from ..rename import RENAME_RULES, renamed_shapes

@@ -1,15 +1,16 @@
 """The output transaction: the only code that writes a command's output folder (``--out``).
 
-==============  =====================================================================
-``filesystem``  the one file-system seam every write goes through
-                (:data:`filesystem.FILES`), write errors as one line, result files
-                open for writing, flushes, renames into place
-``atomic``      staging folders and their owner locks, commit records, atomic writes
-                of single files
-``commit``      all-or-nothing :class:`Staging` of a run's files into their folders,
-                folder locks, finishing (or undoing) a commit a run left half done,
-                and what a result may replace
-==============  =====================================================================
+=================  ==================================================================
+``filesystem``     the one file-system seam every write goes through
+                   (:data:`filesystem.FILES`), write errors as one line, result files
+                   open for writing, flushes, renames into place
+``atomic``         staging folders and their owner locks, commit records, atomic
+                   writes of single files
+``replace_rules``  what a result may replace (never an input; only a previous result)
+``commit``         all-or-nothing :class:`Staging` of a run's files into their
+                   folders, folder locks, finishing (or undoing) a commit a run left
+                   half done
+=================  ==================================================================
 
 Only the commands (:mod:`deftransfer.commands`, :mod:`deftransfer.batch`, the pages'
 helpers and the Blender add-on's engine) use it; the file formats (:mod:`deftransfer.io`)

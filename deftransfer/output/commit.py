@@ -2,8 +2,9 @@
 
 This is the only code that touches the output folder: every command stages its
 files here (each written to a temporary file by :mod:`deftransfer.output.atomic`) and
-commits them together, and the rules for which existing files a result may replace
-live here too. :class:`Staging` does this for a whole run:
+commits them together, applying the rules of
+:mod:`deftransfer.output.replace_rules` to every existing file it would replace.
+:class:`Staging` does this for a whole run:
 
 - **All or nothing.** An error, Ctrl-C or SIGTERM before the commit leaves the
   destination folder as it was (the staging folder is removed). A crash (kill -9,
@@ -44,15 +45,11 @@ import contextlib
 import os
 import shutil
 import signal
-import stat
 import threading
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-from ..errors import DeftransferError, OutputError, printable
-from ..io.correspondence_file import correspondence_target
-from ..io.obj import result_target
+from ..errors import OutputError
 from . import filesystem
 from .atomic import (
     REQUESTED_MODE,
@@ -65,123 +62,10 @@ from .atomic import (
     taken_over,
 )
 from .filesystem import StagedFile, replace_file, sync_folder, unwritable, write_error, write_synced
-
-if TYPE_CHECKING:
-    from ..mesh import Mesh
+from .replace_rules import Replaces, check_replaceable, file_identity
 
 #: The lock file :func:`folder_lock` keeps in an output folder while it is held.
 LOCK_NAME = ".deftransfer.lock"
-
-#: How much of an existing file :func:`previous_result` reads.
-_HEAD_BYTES = 64 * 1024
-_SIGNATURE = b"deftransfer"
-
-#: ``replaces(path)``: may the existing file at ``path`` be replaced by this run?
-Replaces = Callable[[Path], bool]
-
-
-# --------------------------------------------------------------------------------------
-# What may be replaced
-
-
-def previous_result(path: Path) -> bool:
-    """True if the file at ``path`` was written by this tool (it says so near its start)."""
-    try:
-        with open(path, "rb") as fh:
-            return _SIGNATURE in fh.read(_HEAD_BYTES)
-    except OSError:
-        return False
-
-
-def _identity(st: os.stat_result) -> tuple[int, int]:
-    return st.st_dev, st.st_ino
-
-
-def check_replaceable(
-    path: Path, *, inputs: dict[tuple[int, int], tuple[str, Path]], replaces: Replaces | None
-) -> None:
-    """Raise :class:`OutputError` unless writing ``path`` destroys nothing of the user's.
-
-    ``inputs`` maps (device, inode) to (role, path) of the run's input files.
-    """
-    try:
-        st = os.stat(path)
-    except (FileNotFoundError, NotADirectoryError):  # a new file (or its folder cannot be)
-        if os.path.islink(path):
-            raise OutputError(
-                f"{path}: is a symbolic link to a missing file, not a result of deftransfer; "
-                "move it away or choose another output folder", parameter="out_dir") from None
-        return
-    except OSError as err:
-        raise OutputError(f"{path}: cannot check this file ({err.strerror or err})",
-                          parameter="out_dir") from err
-    hit = inputs.get(_identity(st))
-    if hit is not None:
-        role, source = hit
-        same = "" if Path(os.path.abspath(source)) == Path(os.path.abspath(path)) else (
-            " (the same file)")
-        raise OutputError(
-            f"{path}: is the input {role} {source}{same}; writing the result there would "
-            "replace it: choose another output folder", parameter="out_dir")
-    if not stat.S_ISREG(st.st_mode):
-        raise OutputError(f"{path}: exists and is not a regular file; move it away or choose "
-                          "another output folder", parameter="out_dir")
-    if not (replaces or previous_result)(path):
-        raise OutputError(
-            f"{path}: exists and is not a result of deftransfer for this target; move it "
-            "away or choose another output folder", parameter="out_dir")
-
-
-# What a result may replace: a previous result of this tool for the same target
-# (check_replaceable refuses inputs and everything else).
-
-
-def result_for(target_path: Path | None) -> Replaces:
-    """``replaces`` for result OBJs: the header names the same target."""
-
-    def replaces(path: Path) -> bool:
-        named = result_target(path)
-        if named is None:
-            return False
-        if target_path is None:
-            return True
-        if os.path.isabs(named):  # "/…" here, "C:\\…" on Windows
-            return named == printable(os.path.abspath(target_path))
-        return named == printable(Path(target_path).name)  # written by an older version
-
-    return replaces
-
-
-def correspondence_for(target_path: Path | None) -> Replaces:
-    """``replaces`` for correspondence files: one made for the same target (or a damaged
-    one of this tool, whose target cannot be read)."""
-    want = os.path.abspath(target_path) if target_path else ""
-
-    def replaces(path: Path) -> bool:
-        recorded = correspondence_target(path)
-        return previous_result(path) if recorded is None else recorded == want
-
-    return replaces
-
-
-def format_result_for(fmt, target: Mesh, obj_replaces: Replaces) -> Replaces | None:
-    """``replaces`` for the files of result format ``fmt`` (a :class:`~deftransfer.io.Format`):
-    OBJs by their header; a one-file format if its own reader reads it as poses of this
-    target."""
-    if fmt.name == "obj":
-        return obj_replaces
-    if fmt.read is None:
-        return None  # the staging layer's default: the file says "deftransfer"
-
-    def replaces(path: Path) -> bool:
-        try:
-            fmt.read(path, target)
-        except DeftransferError:
-            return False
-        return True
-
-    return replaces
-
 
 # --------------------------------------------------------------------------------------
 # Locks and signals
@@ -248,7 +132,7 @@ def _locked_file(lock_path: str, folder: Path) -> int:
         try:
             lock_file(fd)
             try:
-                same = _identity(os.stat(lock_path)) == _identity(os.fstat(fd))
+                same = file_identity(os.stat(lock_path)) == file_identity(os.fstat(fd))
             except FileNotFoundError:
                 same = False
         except BaseException:
@@ -358,7 +242,7 @@ class Staging:
                 st = os.stat(path)
             except (OSError, ValueError):
                 continue
-            self._inputs.setdefault(_identity(st), (role, Path(path)))
+            self._inputs.setdefault(file_identity(st), (role, Path(path)))
 
     def has(self, path: str | os.PathLike) -> bool:
         path = Path(path)
