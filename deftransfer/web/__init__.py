@@ -1,15 +1,18 @@
 """Plotly HTML previews of a deformation transfer, from plain arrays.
 
 ``figures`` makes the plotly parts (scenes, cameras, traces, colours); ``pages``
-the preview pages (correspondence, pose, animation, blendshapes); ``picker`` the
+the preview pages (pose, animation, blendshapes), ``correspondence_page`` the
+correspondence's (coloured by ``correspondence_colors``); ``picker`` the
 marker picker; ``site`` the results folder (page names, links, the index page,
 plotly.js, writing); ``templates`` fills the templates of ``static/`` (HTML, CSS and
 JavaScript as files) with a page's one JSON blob. Importing this package does not
 import plotly.
 """
 
-from .figures import UNMATCHED_COLOR, correspondence_colors, correspondence_vertex_colors
-from .pages import animation_html, blendshapes_html, correspondence_html, pose_html
+from .correspondence_colors import correspondence_colors, correspondence_vertex_colors
+from .correspondence_page import correspondence_html
+from .figures import UNMATCHED_COLOR
+from .pages import animation_html, blendshapes_html, pose_html
 from .picker import markers_html
 from .site import (
     SITE_PAGES,

@@ -1,5 +1,5 @@
-"""The preview pages of a transfer, from plain arrays: correspondence, pose, animation,
-blendshapes.
+"""The preview pages of a transfer, from plain arrays: pose, animation, blendshapes (the
+correspondence's page: :mod:`.correspondence_page`).
 
 Each function returns one standalone HTML page (write it beside ``plotly.min.js``,
 :func:`deftransfer.web.write_plotly_js`). The module computes nothing but what
@@ -35,241 +35,17 @@ from html import escape
 
 import numpy as np
 
-from ..errors import CorrespondenceError, MeshError, PoseError
-from ..validate import checked_index_pairs
+from ..errors import PoseError
 from . import figures as fg
 from .site import relative_link
-from .templates import DIV_ID, figure_dict, fill, plot_page
+from .templates import DIV_ID, figure_dict, figure_page, fill, plot_page
 
-__all__ = ["animation_html", "blendshapes_html", "correspondence_html", "pose_html"]
+__all__ = ["animation_html", "blendshapes_html", "pose_html"]
 
 #: Time each pose is shown when playing, when the poses have no frame rate of their own.
 FRAME_MS = 700
 #: The frame-rate box accepts up to this many poses per second.
 MAX_FPS = 120
-
-
-def _page(kind: str, title: str, data: list[dict], layout: dict) -> str:
-    """A page that is its figure alone (plotly's own buttons, no script of its own)."""
-    return plot_page(title=title, kind=kind, body=fill("plot.html", div=DIV_ID),
-                     figure=figure_dict(data, layout), styles=["page.css"], scripts=[])
-
-
-# --------------------------------------------------------------------------------------
-# Correspondence
-
-
-def correspondence_html(
-    *,
-    V_source_deformed: np.ndarray,
-    F_source: np.ndarray,
-    V_target: np.ndarray,
-    F_target: np.ndarray,
-    pairs: np.ndarray,
-    markers: np.ndarray,
-    title: str = "Correspondence",
-    unmatched_color: str = fg.UNMATCHED_COLOR,
-    similarity: str = "",
-    target_distance: np.ndarray | None = None,
-    worst_markers: Sequence[tuple[int, int, int, float]] | None = None,
-    frame: np.ndarray | None = None,
-    part_map: Sequence[str] = (),
-) -> str:
-    """A page showing the triangle correspondence between source and target.
-
-    The target and the source as deformed by the last correspondence iteration
-    (already in the target's shape) are shown side by side; a button switches to
-    an overlay, with the deformed source drawn as a translucent shell over the
-    target. Triangles are coloured by :func:`~deftransfer.web.figures.correspondence_colors`,
-    so corresponding regions share a colour; target triangles with no pair are drawn
-    in ``unmatched_color`` and counted in a note. Markers are labelled points
-    ``"k: s→t"`` on both meshes.
-
-    Parameters
-    ----------
-    V_source_deformed : (n_s, 3) float array
-        Source vertices after the last correspondence iteration.
-    F_source : (m_s, 3) int array
-        Source triangles.
-    V_target : (n_t, 3) float array
-        Target vertices.
-    F_target : (m_t, 3) int array
-        Target triangles.
-    pairs : (k, 2) int array
-        ``(source triangle, target triangle)`` pairs.
-    markers : (j, 2) int array
-        ``(source vertex, target vertex)`` marker pairs (may be empty).
-    title : str
-        Page and plot title.
-    unmatched_color : str
-        Colour of target triangles without a pair.
-    similarity : str
-        The rest-pose similarity in words (``Similarity.summary()``), for the subtitle.
-    target_distance : (n_t,) float array, optional
-        Each target vertex's distance to the deformed source, as a fraction of the
-        target's size (:func:`deftransfer.diagnostics.fit_findings`): a "Fit
-        distance" button shows the target as a heat map of it, with a colour bar.
-    worst_markers : sequence of (k, source vertex, target vertex, residual), optional
-        The markers that fit the rest-pose similarity worst (residual as a fraction
-        of the target's size), listed in the page's note.
-    frame : (3, 3) float array, optional
-        The rotation of the rest-pose similarity (source -> target frame). Both
-        meshes (in the target's frame) are drawn turned back by it, so the page looks at the
-        target from the source's front (a Z-up target is not seen from below);
-        hovering shows their true coordinates.
-    part_map : sequence of str
-        The part map of meshes of several pieces, a line per source part
-        (:meth:`deftransfer.pieces.PieceMap.by_name`), listed at the scene's top left.
-
-    Returns
-    -------
-    str
-        The HTML page; write it beside ``plotly.min.js``.
-
-    Raises
-    ------
-    MeshError, CorrespondenceError, MarkerError
-        If an array has the wrong shape or an index is out of range.
-
-    Notes
-    -----
-    The meshes are coloured per vertex
-    (:func:`~deftransfer.web.figures.correspondence_vertex_colors`), so hovering shows
-    the vertex under the cursor, not a triangle number.
-    """
-    Vs = fg.page_vertices(V_source_deformed, "V_source_deformed")
-    Fs = fg.page_faces(F_source, len(Vs), "F_source")
-    Vt = fg.page_vertices(V_target, "V_target")
-    Ft = fg.page_faces(F_target, len(Vt), "F_target")
-    pairs = checked_index_pairs(pairs, (len(Fs), len(Ft)), "pairs", CorrespondenceError,
-                                ("source triangle", "target triangle"))
-    markers = fg.page_markers(markers, len(Vs), len(Vt))
-    R = fg.frame_rotation(frame)
-    Ps, Pt = fg.plot_coords(fg.turned(Vs, R)), fg.plot_coords(fg.turned(Vt, R))
-    side = fg.Side([Ps], [Pt])
-    data = _correspondence_traces(Vs, Fs, Vt, Ft, Ps, Pt, side, pairs, markers,
-                                  unmatched_color, turned=R is not None)
-    # Side by side (the initial state), overlay: which traces each button shows.
-    views = [("Side by side", [True, True, True, True, False, False]),
-             ("Overlay", [True, True, False, False, True, True])]
-    if target_distance is not None:
-        data.append(_fit_distance_trace(target_distance, Vt, Pt, Ft, side, turned=R is not None))
-        views = [(label, [*shown, False]) for label, shown in views]
-        views.append(("Fit distance", [False, True, True, True, False, False, True]))
-    unmatched = fg.unmatched_triangles(pairs, len(Ft))
-    subtitle = (
-        f"source {len(Vs):,} vertices, "
-        f"{fg.count(len(Fs), 'triangle')}; target {len(Vt):,} vertices, "
-        f"{fg.count(len(Ft), 'triangle')}; {fg.count(len(pairs), 'triangle pair')}, "
-        f"{fg.count(len(markers), 'marker')}"
-        + (f"; target = source × {escape(similarity)}" if similarity else "")
-    )
-    # Buttons and the note sit in the bottom margin, below the scene.
-    layout = fg.layout(title, subtitle, fg.scene(side), bottom=80 if worst_markers else 64)
-    layout["updatemenus"] = [{
-        "type": "buttons",
-        "direction": "right",
-        "active": 0,
-        "x": 0.01, "xanchor": "left", "y": 0.0, "yanchor": "top",
-        "pad": {"t": 14},
-        "bgcolor": "#ffffff",
-        "buttons": [{"label": label, "method": "restyle", "args": [{"visible": shown}]}
-                    for label, shown in views],
-    }]
-    layout["annotations"] = [_correspondence_note(unmatched, len(markers), unmatched_color,
-                                                  worst_markers)]
-    if part_map:
-        layout["annotations"].append({
-            "xref": "paper", "yref": "paper", "x": 0.0, "y": 1.0, "xanchor": "left",
-            "yanchor": "top", "align": "left", "showarrow": False, "font": {"size": 11},
-            "bgcolor": "rgba(255,255,255,0.85)",
-            "text": "part map (source → target)<br>" + "<br>".join(
-                escape(line.replace(" -> ", " → ")) for line in part_map),
-        })
-    return _page("correspondence", title, data, layout)
-
-
-def _correspondence_traces(Vs, Fs, Vt, Ft, Ps, Pt, side: fg.Side, pairs, markers,
-                           unmatched_color: str, *, turned: bool) -> list[dict]:
-    """Target, its markers, the deformed source beside it and its markers, then the
-    overlay copies of the source (hidden): six traces, coloured per vertex."""
-    src_colors, tgt_colors = fg.correspondence_vertex_colors(
-        V_source_deformed=Vs, F_source=Fs, n_target=len(Vt), F_target=Ft, pairs=pairs,
-        unmatched_color=unmatched_color,
-    )
-    light = side.light()
-    labels = fg.marker_labels(markers)
-    Ms, Mt = Ps[markers[:, 0]], Pt[markers[:, 1]]
-    # Hover shows true positions: of the shifted axis, or all three when drawn turned.
-    true_s, true_ms = (Vs, Vs[markers[:, 0]]) if turned else (Ps[:, side.axis],
-                                                              Ms[:, side.axis])
-    return [
-        fg.mesh_trace(Pt, Ft, name="target", vertexcolor=tgt_colors, light=light,
-                      customdata=Vt if turned else None,
-                      hovertemplate=side.hover("target", true_all=turned)),
-        fg.marker_trace(Mt, labels, name="target markers", color=fg.TARGET_MARKER_COLOR,
-                        side=side, true_all=Vt[markers[:, 1]] if turned else None),
-        fg.mesh_trace(side.shifted(Ps), Fs, name="deformed source", vertexcolor=src_colors,
-                      light=light, customdata=true_s,
-                      hovertemplate=side.hover("deformed source", true_axis=True,
-                                               true_all=turned)),
-        fg.marker_trace(side.shifted(Ms), labels, name="source markers",
-                        color=fg.SOURCE_MARKER_COLOR, side=side,
-                        true_axis=None if turned else true_ms,
-                        true_all=true_ms if turned else None),
-        fg.mesh_trace(Ps, Fs, name="deformed source (overlay)", color=fg.OVERLAY_COLOR,
-                      opacity=0.35, light=light, customdata=Vs if turned else None,
-                      hovertemplate=side.hover("deformed source", true_all=turned),
-                      visible=False),
-        fg.marker_trace(Ms, labels, name="source markers (overlay)",
-                        color=fg.SOURCE_MARKER_COLOR, side=side,
-                        true_all=true_ms if turned else None, visible=False),
-    ]
-
-
-def _fit_distance_trace(target_distance, Vt, Pt, Ft, side: fg.Side, *, turned: bool) -> dict:
-    """The target as a heat map of its distance to the deformed source (hidden)."""
-    d = np.asarray(target_distance, np.float64).reshape(-1)
-    if d.shape != (len(Vt),) or not np.isfinite(d).all():
-        raise MeshError(f"target_distance: expected {len(Vt)} finite distances, got {d.shape}")
-    percent = (100.0 * d).astype(np.float32)
-    top = float(max(np.percentile(percent, 99), 1.5))
-    return fg.mesh_trace(
-        Pt, Ft, name="target (fit distance)", light=side.light(), visible=False,
-        customdata=np.column_stack([Vt, percent]) if turned else percent,
-        hovertemplate=side.hover("target", true_all=turned, note="<br>fit distance %{customdata"
-                                 + ("[3]" if turned else "") + ":.2f} %"),
-        intensity={
-            "intensity": percent, "cmin": 0.0, "cmax": round(top, 2),
-            "colorscale": "YlOrRd",
-            "colorbar": {"title": {"text": "distance to the<br>deformed source<br>"
-                                   "(% of target size)"},
-                         "len": 0.6, "thickness": 14, "x": 0.99, "xanchor": "right"},
-        })
-
-
-def _correspondence_note(unmatched: np.ndarray, n_markers: int, unmatched_color: str,
-                         worst_markers: Sequence[tuple[int, int, int, float]] | None) -> dict:
-    """The annotation under the scene: unpaired triangles, what the colours mean, markers."""
-    n_un, m_t = int(unmatched.sum()), len(unmatched)
-    worst = ""
-    if worst_markers:
-        worst = ("<br>worst rest-pose fit (% of target size): "
-                 + ", ".join(f"{k}: {s}→{t} {100 * r:.1f} %" for k, s, t, r in worst_markers))
-    return {
-        "xref": "paper", "yref": "paper", "x": 0.99, "y": 0.0,
-        "xanchor": "right", "yanchor": "top", "align": "right", "showarrow": False,
-        "bgcolor": "rgba(255,255,255,0.85)",
-        "text": (
-            f"<span style='color:{unmatched_color}'>■</span> target triangles with no pair: "
-            f"{n_un:,} of {m_t:,} ({100.0 * n_un / m_t:.1f}%)<br>"
-            "colour = position on the deformed source; a target triangle takes the mean "
-            "colour of its source partners<br>"
-            + ("markers: k: source vertex → target vertex" if n_markers <= fg.FULL_MARKER_LABELS
-               else "markers: k (hover one for k: source vertex → target vertex)")
-            + worst
-        ),
-    }
 
 
 # --------------------------------------------------------------------------------------
@@ -313,24 +89,19 @@ def pose_html(
         target-frame meshes are drawn turned back by it, so the page looks at the
         target from the source's front (a Z-up target is not seen from below);
         hovering shows their true coordinates.
-    part_map : sequence of str
-        The part map of meshes of several pieces, a line per source part
-        (:meth:`deftransfer.pieces.PieceMap.by_name`), listed at the scene's top left.
 
     Returns
     -------
     str
-        The HTML page; write it beside ``plotly.min.js``.
+        The pose page; write it beside ``plotly.min.js``.
 
     Raises
     ------
     MeshError, MarkerError
-        If an array has the wrong shape or an index is out of range.
+        If an array has the wrong shape, or a triangle or marker names a missing vertex.
     """
-    Vs = fg.page_vertices(V_source, "V_source")
-    Fs = fg.page_faces(F_source, len(Vs), "F_source")
-    Vt = fg.page_vertices(V_target, "V_target")
-    Ft = fg.page_faces(F_target, len(Vt), "F_target")
+    Vs, Fs, Vt, Ft = fg.page_pair(V_source=V_source, F_source=F_source, V_target=V_target,
+                                  F_target=F_target)
     R = fg.frame_rotation(frame)
     Ps, Pt = fg.plot_coords(Vs), fg.plot_coords(fg.turned(Vt, R))
     side = fg.Side([Ps], [Pt])
@@ -357,7 +128,7 @@ def pose_html(
                             true_all=None if R is None else Vt[markers[:, 1]]),
         ]
         subtitle += f"; {fg.count(len(markers), 'marker')}"
-    return _page("pose", title, data, fg.layout(title, subtitle, fg.scene(side)))
+    return figure_page("pose", title, data, fg.layout(title, subtitle, fg.scene(side)))
 
 
 # --------------------------------------------------------------------------------------
@@ -415,7 +186,7 @@ def animation_html(
     Returns
     -------
     str
-        The HTML page; write it beside ``plotly.min.js``.
+        The animation page; write it beside ``plotly.min.js``.
 
     Raises
     ------
@@ -580,7 +351,7 @@ def blendshapes_html(
     Returns
     -------
     str
-        The HTML page; write it beside ``plotly.min.js``.
+        The blendshapes page; write it beside ``plotly.min.js``.
 
     Raises
     ------

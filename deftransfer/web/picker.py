@@ -99,7 +99,7 @@ def markers_html(
     Returns
     -------
     str
-        The HTML page; write it beside ``plotly.min.js``
+        The picker page; write it beside ``plotly.min.js``
         (:func:`deftransfer.web.write_plotly_js`).
 
     Raises
@@ -107,10 +107,8 @@ def markers_html(
     MeshError, MarkerError
         If an array has the wrong shape or an index is out of range.
     """
-    Vs = fg.page_vertices(V_source, "V_source")
-    Fs = fg.page_faces(F_source, len(Vs), "F_source")
-    Vt = fg.page_vertices(V_target, "V_target")
-    Ft = fg.page_faces(F_target, len(Vt), "F_target")
+    Vs, Fs, Vt, Ft = fg.page_pair(V_source=V_source, F_source=F_source, V_target=V_target,
+                                  F_target=F_target)
     M = fg.page_markers(markers, len(Vs), len(Vt))
     mirror = None
     if mirror_source is not None and mirror_target is not None:

@@ -30,8 +30,8 @@ from functools import cache
 from html import escape
 from importlib import resources
 
-__all__ = ["CONFIG", "DATA_ID", "DIV_ID", "PLOTLY_JS", "Markup", "figure_dict", "fill", "fill_each",
-           "json_blob", "plot_page", "static_text"]
+__all__ = ["CONFIG", "DATA_ID", "DIV_ID", "PLOTLY_JS", "Markup", "figure_dict", "figure_page",
+           "fill", "fill_each", "json_blob", "plot_page", "static_text"]
 
 #: Id of the plot ``<div>`` in every page (fixed, so output is deterministic).
 DIV_ID = "deftransfer-plot"
@@ -140,3 +140,8 @@ def plot_page(*, title: str, kind: str, body: Markup, figure: dict, styles: list
         script=Markup("\n".join(static_text(s) for s in ["plot.js", *scripts])),
     )
 
+
+def figure_page(kind: str, title: str, data: list[dict], layout: dict) -> str:
+    """A page that is its figure alone (plotly's own buttons, no script of its own)."""
+    return plot_page(title=title, kind=kind, body=fill("plot.html", div=DIV_ID),
+                     figure=figure_dict(data, layout), styles=["page.css"], scripts=[])
