@@ -33,7 +33,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from deftransfer import diagnostics  # noqa: E402
+from deftransfer import diagnostics, settings  # noqa: E402
 from deftransfer.geometry import surface_size  # noqa: E402
 from deftransfer.io import read_markers, read_obj  # noqa: E402
 
@@ -108,8 +108,8 @@ def main() -> int:
     def pct(a, b):
         return f"{100 * a / b:.1f} %" if b else "-"
 
-    print(f"OUTLIER_MAD {diagnostics.OUTLIER_MAD}, OUTLIER_RATIO {diagnostics.OUTLIER_RATIO}, "
-          f"OUTLIER_RATIO_SPREAD {diagnostics.OUTLIER_RATIO_SPREAD}, {args.draws} draws per size")
+    print(f"OUTLIER_MAD {settings.OUTLIER_MAD}, OUTLIER_RATIO {settings.OUTLIER_RATIO}, "
+          f"OUTLIER_RATIO_SPREAD {settings.OUTLIER_RATIO_SPREAD}, {args.draws} draws per size")
     print("| file | pairs | false (good subsets that warn) | far wrong pair caught | "
           "any wrong pair caught |")
     print("|---|---|---|---|---|")

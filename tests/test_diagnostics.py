@@ -17,7 +17,7 @@ from deftransfer.correspondence import correspond
 from deftransfer.errors import DeftransferWarning, MarkerError
 from deftransfer.geometry import surface_size
 from deftransfer.io import read_markers, read_obj
-from deftransfer.settings import MIN_CHECKED_PAIRS, MIRROR_SIDE
+from deftransfer.settings import FAR_P95_WARN, MIN_CHECKED_PAIRS, MIRROR_SIDE
 from deftransfer.similarity import fit_similarity
 from deftransfer.symmetry import mirror_symmetry
 
@@ -152,7 +152,7 @@ def mirrored():
     idx = rng.choice(len(V), 30, replace=False)
     M = np.stack([new_s[idx], new_t[idx]], axis=1)
     mirror_t = new_t[mirror[order_t]]  # in the target's order
-    side = np.abs(V[idx, 0]) / diagnostics.surface_size(V, F)
+    side = np.abs(V[idx, 0]) / surface_size(V, F)
     return V[order_s], new_s[F], Vt[order_t], new_t[F], M, mirror_t, side
 
 
@@ -169,7 +169,7 @@ def test_a_left_right_mix_up_is_named_with_its_mirror_vertex(mirrored):
             f"and right mixed up?); its mirror vertex {M[k, 1]} fits")
     # The fit alone calls them outliers: named as the mix-up instead, not also.
     fit = diagnostics.marker_fit(V_source=V, V_target=Vt, markers=W,
-                                 size=diagnostics.surface_size(Vt, Ft))
+                                 size=surface_size(Vt, Ft))
     assert set(fit.outliers) == set(far)
 
 
@@ -177,7 +177,7 @@ def test_a_good_file_on_a_symmetric_mesh_has_no_left_right_mix_up(mirrored):
     V, F, Vt, Ft, M, _, side = mirrored
     assert (side > 2 * MIRROR_SIDE).sum() >= 10  # most pairs clearly on one side
     fit = diagnostics.marker_fit(V_source=V, V_target=Vt, markers=M,
-                                 size=diagnostics.surface_size(Vt, Ft))
+                                 size=surface_size(Vt, Ft))
     found = diagnostics.left_right_mixups(V_source=V, F_source=F, V_target=Vt, markers=M,
                                           fit=fit, symmetry_source=mirror_symmetry(V),
                                           symmetry_target=mirror_symmetry(Vt))
@@ -223,7 +223,7 @@ def test_fit_findings_name_unmatched_triangles_and_a_far_fit(sphere):
     assert f"t.obj: {bad.unmatched} of {len(F)} target triangles" in bad.findings[0].message
     assert "mean" in bad.findings[1].message and "95th percentile" in bad.findings[1].message
     # Target vertices are 0.1 from the scaled sphere (radius 1): 0.1 / size of the target.
-    size = diagnostics.surface_size(V, F)
+    size = surface_size(V, F)
     assert np.abs(bad.target_distance - 0.1 / size).max() < 0.01 / size
 
 
@@ -364,7 +364,7 @@ def test_good_markers_on_the_data_give_no_warning_after_correspond(marker_file, 
     report = diagnostics.fit_findings(V_source_deformed=corr.V_source_deformed, F_source=src.F,
                                       V_target=tgt.V, F_target=tgt.F, pairs=corr.pairs)
     assert report.findings == []
-    assert report.source_p95 < 0.5 * diagnostics.FAR_P95_WARN
+    assert report.source_p95 < 0.5 * FAR_P95_WARN
 
 
 @pytest.mark.data
