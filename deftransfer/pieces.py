@@ -438,6 +438,39 @@ def _rival(cost: np.ndarray, rows: np.ndarray, cols: np.ndarray, r: int, c: int)
     return int(np.argmin(np.where(ok, swapped, np.inf))) if ok.any() else -1
 
 
+def _name_groups(source: MeshPieces, target: MeshPieces, free_s: np.ndarray,
+                 free_t: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, str]]:
+    """The free pieces, ``(source pieces, target pieces, name)`` by a part name both sides
+    use, then all the others together (name "")."""
+    s_names = {source.names[i] for i in free_s}
+    t_names = {target.names[j] for j in free_t}
+    shared = sorted((s_names & t_names) - {""})
+    groups = [(np.array([i for i in free_s if source.names[i] == n], np.int64),
+               np.array([j for j in free_t if target.names[j] == n], np.int64), n)
+              for n in shared]
+    groups.append((np.array([i for i in free_s if source.names[i] not in shared], np.int64),
+                   np.array([j for j in free_t if target.names[j] not in shared], np.int64),
+                   ""))
+    return groups
+
+
+def _lone_notes(source: MeshPieces, target: MeshPieces, pairs: np.ndarray) -> list[str]:
+    """A note for the source pieces, and one for the target pieces, that ``pairs`` leaves
+    without a counterpart."""
+    notes, s_text, t_text = [], source.labels_text, target.labels_text
+    lone_s = np.setdiff1d(np.arange(source.count), pairs[:, 0])
+    lone_t = np.setdiff1d(np.arange(target.count), pairs[:, 1])
+    if len(lone_s):
+        notes.append(f"{len(lone_s)} source part(s) have no counterpart on the target: "
+                     + ", ".join(s_text[i] for i in lone_s.tolist())
+                     + "; they follow the surface they sit on and pair no triangles")
+    if len(lone_t):
+        notes.append(f"{len(lone_t)} target part(s) have no counterpart on the source: "
+                     + ", ".join(t_text[j] for j in lone_t.tolist())
+                     + "; they pair no triangles and follow the surface they sit on")
+    return notes
+
+
 def piece_map(
     *, source: MeshPieces, target: MeshPieces, V_source: np.ndarray, F_source: np.ndarray,
     V_target: np.ndarray, F_target: np.ndarray, markers: np.ndarray,
@@ -479,17 +512,7 @@ def piece_map(
     claimed[covered[:, 1]] = True
     cs, rs = piece_shapes(V_source, F_source, source.of_triangle, source.count)
     ct, rt = piece_shapes(V_target, F_target, target.of_triangle, target.count)
-    free_s = np.flatnonzero(~marked)
-    free_t = np.flatnonzero(~claimed)
-    s_names = {source.names[i] for i in free_s}
-    t_names = {target.names[j] for j in free_t}
-    shared = sorted((s_names & t_names) - {""})
-    groups = [(np.array([i for i in free_s if source.names[i] == n], np.int64),
-               np.array([j for j in free_t if target.names[j] == n], np.int64), n)
-              for n in shared]
-    groups.append((np.array([i for i in free_s if source.names[i] not in shared], np.int64),
-                   np.array([j for j in free_t if target.names[j] not in shared], np.int64),
-                   ""))
+    groups = _name_groups(source, target, np.flatnonzero(~marked), np.flatnonzero(~claimed))
     pairs = [by_markers, covered]
     how = ["markers"] * len(by_markers) + ["surface"] * len(covered)
     notes = []
@@ -519,16 +542,7 @@ def piece_map(
     order = np.lexsort((pairs_arr[:, 1], pairs_arr[:, 0]))
     pairs_arr = pairs_arr[order]
     how_sorted = tuple(how[i] for i in order.tolist())
-    lone_s = np.setdiff1d(np.arange(source.count), pairs_arr[:, 0])
-    lone_t = np.setdiff1d(np.arange(target.count), pairs_arr[:, 1])
-    if len(lone_s):
-        notes.append(f"{len(lone_s)} source part(s) have no counterpart on the target: "
-                     + ", ".join(s_text[i] for i in lone_s.tolist())
-                     + "; they follow the surface they sit on and pair no triangles")
-    if len(lone_t):
-        notes.append(f"{len(lone_t)} target part(s) have no counterpart on the source: "
-                     + ", ".join(t_text[j] for j in lone_t.tolist())
-                     + "; they pair no triangles and follow the surface they sit on")
+    notes += _lone_notes(source, target, pairs_arr)
     return PieceMap(
         source_labels=source.labels, target_labels=target.labels,
         source_names=source.names, target_names=target.names, pairs=pairs_arr,

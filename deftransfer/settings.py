@@ -3,6 +3,11 @@
 A :class:`Settings` is recorded in each correspondence file, so a result can be
 reproduced. Override it from a YAML ``settings:`` mapping (a config's or a
 ``--settings`` file's) or from command-line flags.
+
+(Over 600 lines, on purpose: it is the one place every default, tolerance and option is
+declared, each with the measurement or reason behind it, and nearly all of it is those
+declarations and their documentation; split, a reader would look in several files for
+a default. tests/test_architecture.py lists it among the sizes it allows.)
 """
 
 from __future__ import annotations

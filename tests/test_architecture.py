@@ -318,3 +318,86 @@ def test_what_the_commands_share_imports_no_command():
              for other in sorted(graph[module])
              if other.startswith(f"{commands}.") and other not in shared]
     assert not found, "a command imports what it shares, not the other way:\n" + "\n".join(found)
+
+
+#: The most lines a module may have, a function's body (its docstring aside) and the
+#: parameters a function may take (``self`` and ``cls`` aside): units a newcomer can
+#: hold in their head (issue 28). Static web files are not Python, so not counted.
+MODULE_LINES, FUNCTION_LINES, PARAMETERS = 600, 60, 8
+#: The units allowed to be larger, each with why (``module`` or ``module:function``,
+#: ``module:Class.method``). An entry that is no longer needed fails the test, so the
+#: list stays true.
+LARGER_UNITS = {
+    "settings": "the one place every default and option is declared, each with its "
+                "reason (its docstring says so)",
+    "correspondence": "being split by issue 29 (the closest-point search and the "
+                      "iterations into modules of their own)",
+    "correspondence:correspond": "the public API: the meshes, markers and every weight "
+                                 "as keywords (issue 29 splits its body)",
+    "correspondence:deformed_source": "the paper's Sec. 5 solve as the public API's "
+                                      "keywords (issue 29 splits its body)",
+    "correspondence:_fitted_pieces": "issue 29 reworks the correspondence's helpers",
+    "correspondence:_piece_triangle_pairs": "issue 29 reworks the correspondence's helpers",
+    "correspondence:_closest_point_term": "issue 29 reworks the correspondence's helpers",
+    "transfer:Transfer.__init__": "the public API: the target, the correspondence and "
+                                  "every solver option as keywords",
+    "transfer:Transfer._checked": "checks the constructor's inputs, one per keyword",
+    "rigid:RigidPieces.__init__": "the target's arrays and each kind of rigid part as "
+                                  "keywords, as Transfer takes them",
+    "rigid:RigidPieces._overrides": "the per-piece rules, one keyword each",
+    "pieces:place_costs": "both sides' pieces, arrays and shapes, passed by keyword",
+    "io.correspondence_file:stored_correspondence": "one keyword per array of the file",
+    "web.figures:mesh_trace": "plotly's mesh3d attributes, each an optional keyword",
+    "web.correspondence_page:correspondence_html": "the public API: the arrays of a "
+                                                   "correspondence, each a keyword",
+    "web.correspondence_page:_correspondence_traces": "the page's arrays, already checked",
+    "web.pages:animation_html": "the public API: both frame stacks and their faces",
+    "web.picker:markers_html": "the public API: both meshes, the markers and the "
+                               "picker's options, each a keyword",
+    "blender.ui:DEFTRANSFER_UL_markers.draw_item": "Blender's UIList.draw_item signature",
+    "commands.correspond:run_correspond": "the command's files and option groups as "
+                                          "keywords (the public API)",
+    "commands.transfer:_scaled_and_factorised": "the solver's inputs, read by the "
+                                                "command, passed on by keyword",
+    "commands.pages:stage_pose_pages": "the pages' inputs, each a keyword",
+    "commands.pages:_index_page": "what the index links and shows, each a keyword",
+}
+
+
+def unit_sizes() -> Iterator[tuple[str, int, int, str]]:
+    """``(unit, lines, parameters, where)`` of every module and function of the package."""
+    for module, path in module_files(ROOT / PACKAGE).items():
+        tree = parsed(path)
+        yield module, len(path.read_text(encoding="utf-8").splitlines()), 0, str(path)
+        scopes = [(node, "") for node in tree.body]
+        while scopes:
+            node, prefix = scopes.pop()
+            if isinstance(node, ast.ClassDef):
+                scopes += [(child, f"{prefix}{node.name}.") for child in node.body]
+            if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            body = node.body
+            if (isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+                    and isinstance(body[0].value.value, str)):
+                body = body[1:] or body
+            lines = node.end_lineno - body[0].lineno + 1
+            a = node.args
+            named = [*a.posonlyargs, *a.args, *a.kwonlyargs]
+            count = len(named) + (a.vararg is not None) + (a.kwarg is not None)
+            count -= bool(named) and named[0].arg in ("self", "cls")
+            yield (f"{module}:{prefix}{node.name}", lines, count,
+                   f"{path.relative_to(ROOT)}:{node.lineno}")
+
+
+def test_no_unit_is_larger_than_a_newcomer_can_hold_unless_it_says_why():
+    larger, allowed = [], []
+    for unit, lines, params, where in unit_sizes():
+        big = lines > (FUNCTION_LINES if ":" in unit else MODULE_LINES) or params > PARAMETERS
+        if big and unit in LARGER_UNITS:
+            allowed.append(unit)
+        elif big:
+            larger.append(f"{where} {unit}: {lines} lines, {params} parameters")
+    assert not larger, ("split these, or add them to LARGER_UNITS with why:\n"
+                        + "\n".join(larger))
+    stale = sorted(set(LARGER_UNITS) - set(allowed))
+    assert not stale, "no longer larger: take them off LARGER_UNITS: " + ", ".join(stale)

@@ -125,26 +125,11 @@ def correspondence_html(
     )
     # Buttons and the note sit in the bottom margin, below the scene.
     layout = fg.layout(title, subtitle, fg.scene(side), bottom=80 if worst_markers else 64)
-    layout["updatemenus"] = [{
-        "type": "buttons",
-        "direction": "right",
-        "active": 0,
-        "x": 0.01, "xanchor": "left", "y": 0.0, "yanchor": "top",
-        "pad": {"t": 14},
-        "bgcolor": "#ffffff",
-        "buttons": [{"label": label, "method": "restyle", "args": [{"visible": shown}]}
-                    for label, shown in views],
-    }]
+    layout["updatemenus"] = [_view_buttons(views)]
     layout["annotations"] = [_correspondence_note(unmatched, len(markers), unmatched_color,
                                                   worst_markers)]
     if part_map:
-        layout["annotations"].append({
-            "xref": "paper", "yref": "paper", "x": 0.0, "y": 1.0, "xanchor": "left",
-            "yanchor": "top", "align": "left", "showarrow": False, "font": {"size": 11},
-            "bgcolor": "rgba(255,255,255,0.85)",
-            "text": "part map (source → target)<br>" + "<br>".join(
-                escape(line.replace(" -> ", " → ")) for line in part_map),
-        })
+        layout["annotations"].append(_part_map_note(part_map))
     return figure_page("correspondence", title, data, layout)
 
 
@@ -228,4 +213,29 @@ def _correspondence_note(unmatched: np.ndarray, n_markers: int, unmatched_color:
                else "markers: k (hover one for k: source vertex → target vertex)")
             + worst
         ),
+    }
+
+
+def _view_buttons(views: list[tuple[str, list[bool]]]) -> dict:
+    """A row of buttons, one per view: its label and which traces it shows."""
+    return {
+        "type": "buttons",
+        "direction": "right",
+        "active": 0,
+        "x": 0.01, "xanchor": "left", "y": 0.0, "yanchor": "top",
+        "pad": {"t": 14},
+        "bgcolor": "#ffffff",
+        "buttons": [{"label": label, "method": "restyle", "args": [{"visible": shown}]}
+                    for label, shown in views],
+    }
+
+
+def _part_map_note(part_map: Sequence[str]) -> dict:
+    """The part map, a line per source part, at the scene's top left."""
+    return {
+        "xref": "paper", "yref": "paper", "x": 0.0, "y": 1.0, "xanchor": "left",
+        "yanchor": "top", "align": "left", "showarrow": False, "font": {"size": 11},
+        "bgcolor": "rgba(255,255,255,0.85)",
+        "text": "part map (source → target)<br>" + "<br>".join(
+            escape(line.replace(" -> ", " → ")) for line in part_map),
     }
