@@ -57,19 +57,20 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     common, out, meshes, strict = _common_flags(), _out_flag(), _meshes_args(), _strict_flag()
-    html = option_flags(OutputOptions,
-                        skip=("formats", "fps", "shapes", "rename", "link_materials"))
-    fmt = option_flags(OutputOptions, skip=("html",))
     solve, constrain = _solve_flags(), _constraint_flags()
-    scale = option_flags(TransferOptions, skip=("solver", "pair_weight"))
-    _add_correspond(sub.add_parser, [common, out, html, meshes, solve, strict])
-    _add_transfer(sub.add_parser, [common, out, html, option_flags(TransferOptions), constrain,
-                                   fmt])
-    _add_run(sub.add_parser, [common, out, html, solve, scale, constrain, fmt, strict])
+
+    def output(command: str) -> argparse.ArgumentParser:
+        return option_flags(OutputOptions, command=command)
+
+    _add_correspond(sub.add_parser, [common, out, output("correspond"), meshes, solve, strict])
+    _add_transfer(sub.add_parser, [common, out, output("transfer"),
+                                   option_flags(TransferOptions, command="transfer"), constrain])
+    _add_run(sub.add_parser, [common, out, output("run"), solve,
+                              option_flags(TransferOptions, command="run"), constrain, strict])
     _add_markers(sub.add_parser, [common, meshes])
-    _add_arkit(sub.add_parser, [common, out, html, solve, constrain, option_flags(TemplateOptions),
-                                option_flags(OutputOptions, skip=("html", "shapes", "fps"))])
-    _add_demo(sub.add_parser, [common, html, fmt])
+    _add_arkit(sub.add_parser, [common, out, output("arkit"), solve, constrain,
+                                option_flags(TemplateOptions)])
+    _add_demo(sub.add_parser, [common, output("demo")])
     _add_view(sub.add_parser, [common])
     _add_inspect(sub.add_parser, [common])
     _add_blender(sub.add_parser, [common])

@@ -9,7 +9,7 @@ command line set, by name, ready for the group's constructor or
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any
 
 from .errors import ConfigError
@@ -33,11 +33,12 @@ def _dest(group: type, name: str, k: int) -> str:
     return f"option:{group.__name__}:{name}:{k}"
 
 
-def option_flags(group: type, *, skip: Sequence[str] = ()) -> argparse.ArgumentParser:
-    """A parent parser with the flags of every option of ``group`` (but ``skip``)."""
+def option_flags(group: type, *, command: str | None = None) -> argparse.ArgumentParser:
+    """A parent parser with the flags of every option of ``group`` that ``command``
+    takes (the option's ``commands``; default: every option)."""
     parser = argparse.ArgumentParser(add_help=False)
     for field in option_fields(group):
-        if field.name in skip:
+        if not declared(field).for_command(command):
             continue
         for k, flag in enumerate(declared(field).flags):
             _add_flag(parser, flag, dest=_dest(group, field.name, k),

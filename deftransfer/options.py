@@ -66,23 +66,32 @@ class Flag:
 @dataclasses.dataclass(frozen=True)
 class Declared:
     """What :func:`option` records of an option: its help, unit, flags and whether a
-    config file may set it (``config``); ``shown`` is the default as help shows it."""
+    config file may set it (``config``); ``shown`` is the default as help shows it;
+    ``commands``, the commands whose command line has its flags (None: every command
+    that takes its group)."""
 
     help: str
     unit: str = ""
     flags: tuple[Flag, ...] = ()
     config: bool = True
     shown: str | None = None
+    commands: tuple[str, ...] | None = None
+
+    def for_command(self, command: str | None) -> bool:
+        """Whether ``command`` (None: any) has this option's flags."""
+        return command is None or self.commands is None or command in self.commands
 
 
 def option(default: Any = None, help: str = "", *, unit: str = "",
            flags: tuple[Flag, ...] = (), config: bool = True, shown: str | None = None,
-           factory: Callable[[], Any] | None = None) -> Any:
+           factory: Callable[[], Any] | None = None,
+           commands: tuple[str, ...] | None = None) -> Any:
     """A field of an option group: its default (or a ``factory`` of it), one line of
-    ``help``, its ``unit``, its command-line ``flags`` and whether a config file's
-    section may set it (``config``); ``shown`` replaces the default in the help."""
+    ``help``, its ``unit``, its command-line ``flags``, the ``commands`` that take them
+    (default: every command that takes the group) and whether a config file's section
+    may set it (``config``); ``shown`` replaces the default in the help."""
     metadata = {_KEY: Declared(help=help, unit=unit, flags=tuple(flags), config=config,
-                               shown=shown)}
+                               shown=shown, commands=commands)}
     if factory is not None:
         return dataclasses.field(default_factory=factory, metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)

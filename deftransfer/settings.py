@@ -496,6 +496,12 @@ class Constraints:
                 "not_rigid": list(self.not_rigid), "contacts": self.contacts}
 
 
+#: The commands that write results, and those of them that write poses (an option's
+#: ``commands``: which command lines have its flags).
+RESULTS = ("transfer", "run", "demo", "arkit")
+POSES = ("transfer", "run", "demo")
+
+
 @dataclasses.dataclass(frozen=True)
 class TransferOptions:
     """How a transfer solves, over what its correspondence records.
@@ -503,7 +509,9 @@ class TransferOptions:
     A config sets ``pose_scale`` as ``source.pose_scale`` (a manifest also per clip);
     ``solver`` and ``pair_weight`` override the correspondence's :class:`Settings`
     (neither changes the pairs: the one the factorisation, the other the transfer's
-    matrix), which a config's ``settings:`` sets.
+    matrix), which a config's ``settings:`` sets: on the command line, ``transfer``
+    alone has them as its own flags (the commands that correspond take
+    :class:`Settings`' flags of the same names).
     """
 
     pose_scale: float | str | None = option(
@@ -511,11 +519,11 @@ class TransferOptions:
         flags=(Flag("--pose-scale", parse=scale_or_auto, metavar="S|auto"),))
     solver: str | None = option(
         None, "sparse factorisation", shown="as recorded in the correspondence",
-        flags=(Flag("--solver", parse=str, choices=SOLVERS),))
+        flags=(Flag("--solver", parse=str, choices=SOLVERS),), commands=("transfer",))
     pair_weight: str | None = option(
         None, "weigh each target triangle by its pairs' count or by its area",
         shown="as recorded in the correspondence",
-        flags=(Flag("--pair-weight", parse=str, choices=PAIR_WEIGHTS),))
+        flags=(Flag("--pair-weight", parse=str, choices=PAIR_WEIGHTS),), commands=("transfer",))
 
     def __post_init__(self) -> None:
         scale = self.pose_scale
@@ -543,26 +551,27 @@ class OutputOptions:
     formats: tuple[str, ...] | None = option(
         None, "result formats, repeatable or comma-separated: obj, glb, pc2, mdd, npz, usd, "
         "usdc, usda, usdz",
-        shown="obj", flags=(Flag("--format", parse=words, metavar="FMT[,FMT]", repeat=True),))
+        shown="obj", flags=(Flag("--format", parse=words, metavar="FMT[,FMT]", repeat=True),),
+        commands=RESULTS)
     fps: float | None = option(
         None, "frame rate of the glb animation, the USD time codes and the MDD times, and "
         "the animation page's speed", unit="frames per second", shown=f"{DEFAULT_FPS:g}",
-        flags=(Flag("--fps", parse=positive, metavar="N"),))
+        flags=(Flag("--fps", parse=positive, metavar="N"),), commands=POSES)
     shapes: bool = option(
         False, "the poses are independent shapes (blendshapes), not frames: no animation, "
         "a page with a weight slider per shape, and --still on", shown="",
-        flags=(Flag("--shapes", const=True),))
+        flags=(Flag("--shapes", const=True),), commands=POSES)
     html: bool = option(
         True, "write the HTML previews",
         flags=(Flag("--no-html", const=False, help="do not write the HTML previews"),))
     rename: str | None = option(
         None, "rename the shapes in every output: arkit (eyeBlink_L -> eyeBlinkLeft), ict "
         "(the other way), or a YAML file of old: new names", shown="",
-        flags=(Flag("--rename", parse=str, metavar="arkit|ict|FILE"),))
+        flags=(Flag("--rename", parse=str, metavar="arkit|ict|FILE"),), commands=RESULTS)
     link_materials: bool = option(
         False, "OBJ results name the target's .mtl files where they are (a path relative to "
         "the results) instead of copying them and their textures into the results folder",
-        shown="", flags=(Flag("--link-materials", const=True),))
+        shown="", flags=(Flag("--link-materials", const=True),), commands=RESULTS)
 
     def __post_init__(self) -> None:
         formats = self.formats

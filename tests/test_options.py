@@ -9,7 +9,13 @@ from deftransfer.cli import build_parser
 from deftransfer.errors import ConfigError
 from deftransfer.flags import given, option_flags
 from deftransfer.options import Flag, declared, from_mapping, option, option_fields, positive
-from deftransfer.settings import Constraints, OutputOptions, Settings, TransferOptions
+from deftransfer.settings import (
+    Constraints,
+    OutputOptions,
+    Settings,
+    TemplateOptions,
+    TransferOptions,
+)
 
 GROUPS = (Settings, TransferOptions, OutputOptions, Constraints)
 
@@ -53,16 +59,28 @@ def _flags(command: str) -> set[str]:
     return {s for a in sub.choices[command]._actions for s in a.option_strings}
 
 
-@pytest.mark.parametrize(("command", "groups", "skip"), [
-    ("correspond", (Settings,), ()),
-    ("transfer", (TransferOptions, Constraints, OutputOptions), ()),
-    ("run", (Settings, TransferOptions, Constraints, OutputOptions), ()),
-    ("demo", (OutputOptions,), ()),
+@pytest.mark.parametrize(("command", "groups"), [
+    ("correspond", (Settings, OutputOptions)),
+    ("transfer", (TransferOptions, Constraints, OutputOptions)),
+    ("run", (Settings, TransferOptions, Constraints, OutputOptions)),
+    ("demo", (OutputOptions,)),
+    ("arkit", (Settings, Constraints, TemplateOptions, OutputOptions)),
 ])
-def test_each_command_offers_every_flag_of_its_groups(command, groups, skip):
-    expected = {f.name for g in groups for field in option_fields(g)
-                for f in declared(field).flags}
-    assert expected <= _flags(command)
+def test_each_command_offers_the_flags_its_groups_declare_for_it(command, groups):
+    """An option's ``commands`` say which command lines have its flags: those have them
+    all, the others none (but a flag another of their groups declares)."""
+    offered = {f.name for g in groups for field in option_fields(g)
+               if declared(field).for_command(command) for f in declared(field).flags}
+    others = {f.name for g in groups for field in option_fields(g)
+              if not declared(field).for_command(command) for f in declared(field).flags}
+    assert offered <= _flags(command)
+    assert not (others - offered) & _flags(command)
+
+
+def test_an_option_s_commands_choose_its_command_lines():
+    assert "--format" not in _flags("correspond") and "--no-html" in _flags("correspond")
+    assert "--shapes" not in _flags("arkit") and "--rename" in _flags("arkit")
+    assert "--pair-weight" in _flags("transfer") and "--pose-scale" in _flags("run")
 
 
 def test_the_config_takes_every_option_of_its_sections(tmp_path):
