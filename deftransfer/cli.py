@@ -16,7 +16,7 @@ import sys
 import time
 import traceback
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 
 from . import __version__
 from .errors import DeftransferError, DeftransferWarning, printable
@@ -62,19 +62,19 @@ def build_parser() -> argparse.ArgumentParser:
     def output(command: str) -> argparse.ArgumentParser:
         return option_flags(OutputOptions, command=command)
 
-    _add_correspond(sub.add_parser, [common, out, output("correspond"), meshes, solve, strict])
-    _add_transfer(sub.add_parser, [common, out, output("transfer"),
-                                   option_flags(TransferOptions, command="transfer"), constrain])
-    _add_run(sub.add_parser, [common, out, output("run"), solve,
-                              option_flags(TransferOptions, command="run"), constrain, strict])
-    _add_markers(sub.add_parser, [common, meshes])
-    _add_arkit(sub.add_parser, [common, out, output("arkit"), solve, constrain,
-                                option_flags(TemplateOptions)])
-    _add_demo(sub.add_parser, [common, output("demo")])
-    _add_view(sub.add_parser, [common])
-    _add_inspect(sub.add_parser, [common])
-    _add_blender(sub.add_parser, [common])
-    _add_batch(sub.add_parser, [common, out])
+    groups = {
+        "correspond": [common, out, output("correspond"), meshes, solve, strict],
+        "transfer": [common, out, output("transfer"),
+                     option_flags(TransferOptions, command="transfer"), constrain],
+        "run": [common, out, output("run"), solve, option_flags(TransferOptions, command="run"),
+                constrain, strict],
+        "markers": [common, meshes],
+        "arkit": [common, out, output("arkit"), solve, constrain, option_flags(TemplateOptions)],
+        "demo": [common, output("demo")],
+        "batch": [common, out],
+    }
+    for name in SUBCOMMANDS:
+        _add_subcommand(sub, name, groups.get(name, [common]))
     return parser
 
 
@@ -90,8 +90,8 @@ def _common_flags() -> argparse.ArgumentParser:
 
 def _out_flag() -> argparse.ArgumentParser:
     out = argparse.ArgumentParser(add_help=False)
-    out.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
-                     help=f"output folder (default: ./{DEFAULT_OUT})")
+    names, keywords = _out(DEFAULT_OUT, f"./{DEFAULT_OUT}")
+    out.add_argument(*names, **keywords)
     return out
 
 
@@ -130,116 +130,106 @@ def _constraint_flags() -> argparse.ArgumentParser:
 
 # Subcommands
 
-#: ``add_parser`` of the subcommands (name and options -> the subcommand's parser).
-AddParser = Callable[..., argparse.ArgumentParser]
-Parents = list[argparse.ArgumentParser]
+#: A subcommand's own argument: its names and ``add_argument``'s keywords.
+Argument = tuple[tuple[str, ...], dict]
 
 
-def _add_correspond(add: AddParser, parents: Parents) -> None:
-    p = add("correspond", parents=parents,
-            help="triangle correspondence between a source and a target mesh",
-            description="Compute the triangle correspondence; writes "
-            "DIR/correspondence.npz (and DIR/correspondence.html).")
-    p.add_argument("markers", help="marker file: YAML, .txt or .cons (0-based source:target)")
+def _arg(*names: str, **keywords) -> Argument:
+    return names, keywords
 
 
-def _add_transfer(add: AddParser, parents: Parents) -> None:
-    p = add("transfer", parents=parents,
-            help="transfer source poses to the target",
-            description="Write DIR/<pose>.obj (and HTML previews) for every pose.")
-    p.add_argument("--poses", nargs="+", metavar="POSE",
-                   help="source pose files (the source reference re-posed): OBJ, or glb "
-                   "morph targets, pc2, mdd or npz holding several poses (default: a glb "
-                   "source reference's own morph targets, as --shapes)")
-    p.add_argument("--correspondence", metavar="FILE",
-                   help="correspondence file (default: DIR/correspondence.npz)")
+def _out(default: str, shown: str) -> Argument:
+    return _arg("--out", default=default, metavar="DIR", help=f"output folder (default: {shown})")
 
 
-def _add_run(add: AddParser, parents: Parents) -> None:
-    p = add("run", parents=parents,
-            help="correspond and transfer a config's poses in one go",
-            description="Run a config (source/target/markers/poses, paths relative "
-            "to it).")
-    p.add_argument("config", help="YAML config")
+#: The subcommands, in the order ``deftransfer --help`` lists them: the line it gives
+#: each, the subcommand's description (its own --help) and its own arguments (what it
+#: shares with others comes from the flag groups, :func:`build_parser`).
+SUBCOMMANDS: dict[str, tuple[str, str, tuple[Argument, ...]]] = {
+    "correspond": (
+        "triangle correspondence between a source and a target mesh",
+        "Compute the triangle correspondence; writes DIR/correspondence.npz (and "
+        "DIR/correspondence.html).",
+        (_arg("markers", help="marker file: YAML, .txt or .cons (0-based source:target)"),)),
+    "transfer": (
+        "transfer source poses to the target",
+        "Write DIR/<pose>.obj (and HTML previews) for every pose.",
+        (_arg("--poses", nargs="+", metavar="POSE",
+              help="source pose files (the source reference re-posed): OBJ, or glb morph "
+              "targets, pc2, mdd or npz holding several poses (default: a glb source "
+              "reference's own morph targets, as --shapes)"),
+         _arg("--correspondence", metavar="FILE",
+              help="correspondence file (default: DIR/correspondence.npz)"))),
+    "run": (
+        "correspond and transfer a config's poses in one go",
+        "Run a config (source/target/markers/poses, paths relative to it).",
+        (_arg("config", help="YAML config"),)),
+    "markers": (
+        "pick marker pairs in the browser (writes DIR/markers.html)",
+        "Write DIR/markers.html: the two rest meshes side by side; click a vertex on each "
+        "to add a marker pair, then Save downloads markers.yml. Works offline "
+        "(plotly.min.js is written beside it).",
+        (_arg("--markers", metavar="FILE",
+              help="start from this marker file (YAML, .txt or .cons) to fix or extend it"),
+         _out(DEFAULT_OUT, f"./{DEFAULT_OUT}"),
+         _arg("--open", action="store_true", help="open the page in the default browser"))),
+    "arkit": (
+        "the bundled template head's shapes on a head, as ARKit blendshapes",
+        "Correspond the bundled template head (the ICT FaceKit's, MIT) with TARGET from the "
+        "marker file's pairs (template vertex first: its 68 landmarks), then write TARGET "
+        "with every template shape as an ARKit-named blendshape (glb morph targets by "
+        "default) and the blendshapes page.",
+        (_arg("target", help="target head mesh (OBJ or glb)"),
+         _arg("--markers", metavar="FILE", required=True,
+              help="marker file: template vertex, then target vertex (0-based)"))),
+    "demo": (
+        "run the bundled demo (two generated creatures, a walk cycle)",
+        "Transfer the bundled demo's 16-pose walk from a long, low creature to a tall, "
+        "long-necked one (models shipped with deftransfer) and write the results with "
+        "their pages; prints DIR/index.html.",
+        (_out("deftransfer-demo", "./deftransfer-demo"),)),
+    "view": (
+        "print (and open) DIR/index.html",
+        "Print the path of a results folder's DIR/index.html (the page linking the "
+        "reference pair, the correspondence, the animation and every pose); --open opens "
+        "it in the default browser.",
+        (_arg("dir", nargs="?", default=DEFAULT_OUT, help=f"output folder ({DEFAULT_OUT})"),
+         _arg("--open", action="store_true", help="open it in the default browser"))),
+    "inspect": (
+        "say what deftransfer reads of mesh files",
+        "One paragraph per file: the mesh deftransfer will read (vertices, triangles, "
+        "parts with their counts, materials), morph targets, animations, skins, up axis "
+        "and units, extensions, and every warning; a file that would be refused says why "
+        "(exit status 1).",
+        (_arg("files", nargs="+", metavar="FILE", help="mesh files (OBJ, glb, gltf)"),
+         _arg("--object", metavar="NAME", help="describe only the mesh or node NAME"))),
+    "blender": (
+        "write the Blender add-on's zip",
+        "Write DIR/deftransfer_blender.zip, the add-on for Blender 4.2 to 5.x: install it "
+        "with Edit > Preferences > Add-ons > Install from Disk (docs/blender.md).",
+        (_out(".", "the current folder"),)),
+    "batch": (
+        "every clip of a manifest onto every target, on Dask",
+        "Run a batch manifest (a source, its clips, the targets; paths relative to it) on "
+        "a Dask cluster: DIR/<target>/correspondence.npz once per target, then "
+        "DIR/<target>/<clip>.<suffix> (OBJs in DIR/<target>/<clip>/) per clip. Up-to-date "
+        "results are skipped. Needs pip install \"deftransfer[batch]\"; docs/batch.md "
+        "describes the manifest.",
+        (_arg("manifest", help="YAML batch manifest"),
+         _arg("--workers", type=_count, metavar="N",
+              help="worker processes of the local cluster (default: one per core)"),
+         _arg("--scheduler", metavar="ADDRESS",
+              help="use the running Dask cluster at ADDRESS (tcp://host:8786) instead of a "
+              "local one; its workers need deftransfer and the same paths"),
+         _arg("--force", action="store_true", help="redo the results that are up to date"))),
+}
 
 
-def _add_arkit(add: AddParser, parents: Parents) -> None:
-    p = add("arkit", parents=parents,
-            help="the bundled template head's shapes on a head, as ARKit blendshapes",
-            description="Correspond the bundled template head (the ICT FaceKit's, MIT) with "
-            "TARGET from the marker file's pairs (template vertex first: its 68 landmarks), "
-            "then write TARGET with every template shape as an ARKit-named blendshape "
-            "(glb morph targets by default) and the blendshapes page.")
-    p.add_argument("target", help="target head mesh (OBJ or glb)")
-    p.add_argument("--markers", metavar="FILE", required=True,
-                   help="marker file: template vertex, then target vertex (0-based)")
-
-
-def _add_markers(add: AddParser, parents: Parents) -> None:
-    p = add("markers", parents=parents,
-            help="pick marker pairs in the browser (writes DIR/markers.html)",
-            description="Write DIR/markers.html: the two rest meshes side by side; "
-            "click a vertex on each to add a marker pair, then Save downloads "
-            "markers.yml. Works offline (plotly.min.js is written beside it).")
-    p.add_argument("--markers", metavar="FILE",
-                   help="start from this marker file (YAML, .txt or .cons) to fix or extend it")
-    p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
-                   help=f"output folder (default: ./{DEFAULT_OUT})")
-    p.add_argument("--open", action="store_true", help="open the page in the default browser")
-
-
-def _add_demo(add: AddParser, parents: Parents) -> None:
-    p = add("demo", parents=parents,
-            help="run the bundled demo (two generated creatures, a walk cycle)",
-            description="Transfer the bundled demo's 16-pose walk from a long, low "
-            "creature to a tall, long-necked one (models shipped with deftransfer) "
-            "and write the results with their pages; prints DIR/index.html.")
-    p.add_argument("--out", default="deftransfer-demo", metavar="DIR",
-                   help="output folder (default: ./deftransfer-demo)")
-
-
-def _add_view(add: AddParser, parents: Parents) -> None:
-    p = add("view", parents=parents, help="print (and open) DIR/index.html",
-            description="Print the path of a results folder's DIR/index.html (the "
-            "page linking the reference pair, the correspondence, the animation "
-            "and every pose); --open opens it in the default browser.")
-    p.add_argument("dir", nargs="?", default=DEFAULT_OUT, help=f"output folder ({DEFAULT_OUT})")
-    p.add_argument("--open", action="store_true", help="open it in the default browser")
-
-
-def _add_inspect(add: AddParser, parents: Parents) -> None:
-    p = add("inspect", parents=parents, help="say what deftransfer reads of mesh files",
-            description="One paragraph per file: the mesh deftransfer will read (vertices, "
-            "triangles, parts with their counts, materials), morph targets, animations, "
-            "skins, up axis and units, extensions, and every warning; a file that would be "
-            "refused says why (exit status 1).")
-    p.add_argument("files", nargs="+", metavar="FILE", help="mesh files (OBJ, glb, gltf)")
-    p.add_argument("--object", metavar="NAME", help="describe only the mesh or node NAME")
-
-
-def _add_blender(add: AddParser, parents: Parents) -> None:
-    p = add("blender", parents=parents, help="write the Blender add-on's zip",
-            description="Write DIR/deftransfer_blender.zip, the add-on for Blender 4.2 to 5.x: "
-            "install it with Edit > Preferences > Add-ons > Install from Disk (docs/blender.md).")
-    p.add_argument("--out", default=".", metavar="DIR",
-                   help="output folder (default: the current folder)")
-
-
-def _add_batch(add: AddParser, parents: Parents) -> None:
-    p = add("batch", parents=parents,
-            help="every clip of a manifest onto every target, on Dask",
-            description="Run a batch manifest (a source, its clips, the targets; paths "
-            "relative to it) on a Dask cluster: DIR/<target>/correspondence.npz once per "
-            "target, then DIR/<target>/<clip>.<suffix> (OBJs in DIR/<target>/<clip>/) per "
-            "clip. Up-to-date results are skipped. Needs pip install \"deftransfer[batch]\"; "
-            "docs/batch.md describes the manifest.")
-    p.add_argument("manifest", help="YAML batch manifest")
-    p.add_argument("--workers", type=_count, metavar="N",
-                   help="worker processes of the local cluster (default: one per core)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="use the running Dask cluster at ADDRESS (tcp://host:8786) instead of "
-                   "a local one; its workers need deftransfer and the same paths")
-    p.add_argument("--force", action="store_true", help="redo the results that are up to date")
+def _add_subcommand(sub, name: str, parents: list[argparse.ArgumentParser]) -> None:
+    help_, description, arguments = SUBCOMMANDS[name]
+    parser = sub.add_parser(name, parents=parents, help=help_, description=description)
+    for names, keywords in arguments:
+        parser.add_argument(*names, **keywords)
 
 
 @contextlib.contextmanager
