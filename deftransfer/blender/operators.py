@@ -247,13 +247,49 @@ class _Job:
     done: int = 0
 
 
-class _Transfer(_Reported):
+class _InThread:
+    """An operator whose work runs in a thread while a modal timer keeps Blender
+    responsive and shows the progress (:meth:`progress_step`, :meth:`tick`); when the
+    thread ends, :meth:`thread_done` reports its outcome."""
+
+    _thread: threading.Thread | None = None
+
+    def start_thread(self, context, work: Callable[[], None], *, interval: float):
+        """Run ``work`` in a thread, a timer looking at it every ``interval`` seconds."""
+        self._thread = threading.Thread(target=work, daemon=True)
+        self._thread.start()
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(interval, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def progress_step(self) -> int:
+        raise NotImplementedError
+
+    def tick(self, context) -> None:
+        """What the timer does besides the progress (nothing)."""
+
+    def thread_done(self, context):
+        raise NotImplementedError
+
+    def modal(self, context, event):
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        wm = context.window_manager
+        wm.progress_update(self.progress_step())
+        self.tick(context)
+        if self._thread.is_alive():
+            return {"RUNNING_MODAL"}
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        return self.thread_done(context)
+
+
+class _Transfer(_InThread, _Reported):
     """A long operator: :meth:`job` reads Blender's data; the computing then runs in a
     thread while a modal timer keeps Blender responsive and shows the progress, and the
     result is written when it ends. In background mode (scripts, tests) it all runs
     synchronously, in ``execute``."""
-
-    _thread: threading.Thread | None = None
 
     def run(self, context):
         job = self.job(context)
@@ -275,21 +311,12 @@ class _Transfer(_Reported):
             except Exception as err:  # reported in the main thread
                 self._outcome["error"] = err
 
-        self._thread = threading.Thread(target=work, daemon=True)
-        self._thread.start()
-        self._timer = wm.event_timer_add(0.2, window=context.window)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
+        return self.start_thread(context, work, interval=0.2)
 
-    def modal(self, context, event):
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        wm = context.window_manager
-        wm.progress_update(self._job.done)
-        if self._thread.is_alive():
-            return {"RUNNING_MODAL"}
-        wm.event_timer_remove(self._timer)
-        wm.progress_end()
+    def progress_step(self) -> int:
+        return self._job.done
+
+    def thread_done(self, context):
         error = self._outcome.get("error")
         try:
             if error is not None:
@@ -473,15 +500,13 @@ def _redraw(context) -> None:
                 area.tag_redraw()
 
 
-class DEFTRANSFER_OT_install_solver(bpy.types.Operator):
+class DEFTRANSFER_OT_install_solver(_InThread, bpy.types.Operator):
     """Install SciPy and the rest of what the deftransfer library needs into Blender's own
     Python, for this user and this Blender version (from the package index: about a
     minute, 150 MB), so that the add-on computes without anything else"""
 
     bl_idname = "deftransfer.install_solver"
     bl_label = "Install SciPy"
-
-    _thread: threading.Thread | None = None
 
     def execute(self, context):
         progress = install.progress
@@ -505,24 +530,16 @@ class DEFTRANSFER_OT_install_solver(bpy.types.Operator):
         if bpy.app.background or context.window is None:
             work()
             return self._finish(context)
-        self._thread = threading.Thread(target=work, daemon=True)
-        self._thread.start()
-        wm = context.window_manager
-        wm.progress_begin(0, 40)
-        self._timer = wm.event_timer_add(0.25, window=context.window)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
+        context.window_manager.progress_begin(0, 40)
+        return self.start_thread(context, work, interval=0.25)
 
-    def modal(self, context, event):
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        wm = context.window_manager
-        wm.progress_update(min(install.progress.steps, 40))
+    def progress_step(self) -> int:
+        return min(install.progress.steps, 40)
+
+    def tick(self, context) -> None:
         _redraw(context)
-        if self._thread.is_alive():
-            return {"RUNNING_MODAL"}
-        wm.event_timer_remove(self._timer)
-        wm.progress_end()
+
+    def thread_done(self, context):
         return self._finish(context)
 
     def _finish(self, context):

@@ -32,7 +32,7 @@ from ..errors import MeshError, PoseError, printable
 from ..geometry import fan_corners
 from ..mesh import Mesh, Parts
 from .frames import ArrayFrames, Frames
-from .input_files import file_sha256, open_input
+from .input_files import file_sha256, open_input, reread_unchanged
 
 #: Seconds a child process may take to read one FBX file.
 READ_TIMEOUT = 600
@@ -135,11 +135,8 @@ def read_fbx(path: str | os.PathLike) -> Mesh:
 def reread_fbx(path: str | os.PathLike, *, V: np.ndarray, F: np.ndarray, sha256: str,
                layout=None) -> Mesh | None:
     """The mesh of an unchanged FBX file read before, else None (it changed)."""
-    if file_sha256(Path(path), MeshError, "FBX") != sha256:
-        return None
-    mesh = read_fbx(path)
-    same = mesh.V.shape == np.shape(V) and np.array_equal(mesh.F, F)
-    return mesh if same and np.array_equal(mesh.V, V) else None
+    return reread_unchanged(path, read_fbx, V=V, F=F, sha256=sha256, what="FBX",
+                            error=MeshError)
 
 
 def fbx_poses(path: Path, reference: Mesh) -> tuple[list[str], Frames]:

@@ -13,8 +13,11 @@ from __future__ import annotations
 import hashlib
 import os
 import stat
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, BinaryIO
+
+import numpy as np
 
 from ..errors import QUOTE_LIMIT, printable, quoted
 
@@ -281,3 +284,16 @@ def file_sha256(path: Path, error: type[Exception], what: str) -> str:
         except OSError as err:
             raise error(f"{path}: cannot read ({err.strerror or err})") from err
     return digest.hexdigest()
+
+
+def reread_unchanged(path: str | os.PathLike, read: Callable[[str | os.PathLike], Any], *,
+                     V: np.ndarray, F: np.ndarray, sha256: str, what: str,
+                     error: type[Exception]) -> Any:
+    """``read(path)``, the mesh of a file read before (``V``, ``F`` and the file's
+    ``sha256`` from then), if the file is unchanged: the same bytes, and the same arrays
+    read again; else None."""
+    if file_sha256(Path(path), error, what) != sha256:
+        return None
+    mesh = read(path)
+    same = mesh.V.shape == np.shape(V) and np.array_equal(mesh.F, F)
+    return mesh if same and np.array_equal(mesh.V, V) else None

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -122,13 +123,9 @@ def record_floats(records: list[bytes], path: Path, what: str, lines: np.ndarray
                     f"found {quoted(r.decode(errors='replace').strip())}"
                 )
         raise MeshError(f"{path}: malformed {what} records")  # pragma: no cover
-    bad = ~np.isfinite(X).all(axis=1)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise MeshError(
-            f"{path}: line {lines[i] + 1}: a {what} coordinate is not finite "
-            f"({quoted(records[i].decode(errors='replace').strip())}); fix or remove it"
-        )
+    refuse_first(~np.isfinite(X).all(axis=1), path, lines, lambda i: (
+        f"a {what} coordinate is not finite "
+        f"({quoted(records[i].decode(errors='replace').strip())}); fix or remove it"))
     return X
 
 
@@ -213,17 +210,22 @@ def _corner_indices_slow(
     return np.array(v, np.int64), np.array(vn, np.int64), np.array(vt, np.int64)
 
 
+def refuse_first(bad: np.ndarray, path: Path, line: np.ndarray,
+                 problem: Callable[[int], str]) -> None:
+    """Raise :class:`MeshError` at the first record ``bad`` marks: its file line (``line``
+    of it, 0-based) and ``problem(i)``, what is wrong with record ``i``."""
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise MeshError(f"{path}: line {line[i] + 1}: {problem(i)}")
+
+
 def resolve(
     raw: np.ndarray, defined_before: np.ndarray, total: int, path: Path, what: str,
     corner_line: np.ndarray,
 ) -> np.ndarray:
     """OBJ indices (1-based, negative = relative to what is defined so far) -> 0-based."""
     idx = np.where(raw < 0, defined_before + raw, raw - 1)
-    bad = (raw == 0) | (idx < 0) | (idx >= total)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise MeshError(
-            f"{path}: line {corner_line[i] + 1}: {what} index {int(raw[i])} is out of range "
-            f"(the file has {total} {what} records; OBJ indices start at 1)"
-        )
+    refuse_first((raw == 0) | (idx < 0) | (idx >= total), path, corner_line, lambda i: (
+        f"{what} index {int(raw[i])} is out of range "
+        f"(the file has {total} {what} records; OBJ indices start at 1)"))
     return idx

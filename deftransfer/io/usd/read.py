@@ -15,7 +15,7 @@ from ...errors import MeshError, PoseError
 from ...geometry import fan_corners
 from ...mesh import Mesh, Parts
 from ..frames import ArrayFrames, Frames
-from ..input_files import file_sha256, open_input
+from ..input_files import file_sha256, open_input, reread_unchanged
 from .library import pxr_modules, usd_errors
 
 
@@ -144,11 +144,8 @@ def read_usd(path: str | os.PathLike) -> Mesh:
 def reread_usd(path: str | os.PathLike, *, V: np.ndarray, F: np.ndarray, sha256: str,
                layout: Any = None) -> Mesh | None:
     """The mesh of an unchanged USD file read before, else None (it changed)."""
-    if file_sha256(Path(path), MeshError, "USD") != sha256:
-        return None
-    mesh = read_usd(path)
-    same = mesh.V.shape == np.shape(V) and np.array_equal(mesh.F, F)
-    return mesh if same and np.array_equal(mesh.V, V) else None
+    return reread_unchanged(path, read_usd, V=V, F=F, sha256=sha256, what="USD",
+                            error=MeshError)
 
 
 def usd_poses(path: Path, reference: Mesh) -> tuple[list[str], Frames]:
