@@ -150,9 +150,8 @@ def left_right_mixups(
 
     Parameters
     ----------
-    V_source : (n_s, 3) float array
-    F_source : (m_s, 3) int array
-    V_target : (n_t, 3) float array
+    V_source, F_source, V_target : (n_s, 3) float, (m_s, 3) int, (n_t, 3) float arrays
+        The source's vertices and triangles, the target's vertices.
     markers : (k, 2) int array
     fit : MarkerFit
         The markers' fit (:func:`marker_fit`).
@@ -221,10 +220,8 @@ def marker_findings(
 
     Parameters
     ----------
-    V_source : (n_s, 3) float array
-    F_source : (m_s, 3) int array
-    V_target : (n_t, 3) float array
-    F_target : (m_t, 3) int array
+    V_source, F_source, V_target, F_target : (n, 3) float and (m, 3) int arrays
+        The rest meshes, source and target: vertices and triangles.
     markers : (k, 2) int array
         ``(source vertex, target vertex)``, checked to be in range.
     where : str
