@@ -385,7 +385,7 @@ def _print_run(rep_c, rep_t, comparison: dict, *, seconds: float) -> int:
 
 
 def _cmd_blender(args: argparse.Namespace) -> int:
-    from .commands import run_blender_addon
+    from .blender.packaging import run_blender_addon
 
     report = run_blender_addon(args.out)
     _print_notes(report)

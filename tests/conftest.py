@@ -152,6 +152,42 @@ def zygote(tmp_path_factory):
     parent.close()
 
 
+@pytest.fixture(scope="session")
+def clip_job(tmp_path_factory) -> dict:
+    """A sphere job: its correspondence and two poses transferred in ``earlier/``, 16
+    more poses (the runs the tests of the commit and of the signals kill and stop)."""
+    from deftransfer.commands import run_correspond, run_transfer
+
+    d = write_sphere_job(tmp_path_factory.mktemp("clip"),
+                         poses={f"poses/k{i:02d}": 0.05 * i for i in range(16)})
+    poses = [d / "poses" / f"k{i:02d}.obj" for i in range(16)]
+    earlier = d / "earlier"
+    run_correspond(d / "src.obj", d / "tgt.obj", d / "m.txt", out_dir=earlier)
+    run_transfer(poses[:2], out_dir=earlier)
+    return {"dir": d, "earlier": earlier, "poses": poses}
+
+
+@pytest.fixture(scope="session")
+def run_seconds(clip_job, zygote, tmp_path_factory) -> float:
+    """How long a child takes to transfer the 16 poses, at the shortest of two runs (the
+    signals' moments are drawn as seeded fractions of it, to come while the run works)."""
+    import shutil
+    import time
+
+    from helpers import transfer_argv
+
+    times = []
+    for _ in range(2):
+        out = tmp_path_factory.mktemp("timed") / "out"
+        shutil.copytree(clip_job["earlier"], out)
+        t0 = time.perf_counter()
+        child = zygote.spawn(transfer_argv(out, clip_job["poses"]))
+        _, err = child.communicate(timeout=60)
+        assert child.returncode == 0, err
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
 # --------------------------------------------------------------------------------------
 # deftransfer batch: the bundled demo as a small cast, and a real Dask cluster
 

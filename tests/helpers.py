@@ -388,3 +388,48 @@ def rel_error(A: np.ndarray, B: np.ndarray, scale_of: np.ndarray | None = None) 
     from deftransfer.geometry import bbox_diagonal
 
     return float(np.abs(A - B).max() / bbox_diagonal(B if scale_of is None else scale_of))
+
+
+# --------------------------------------------------------------------------------------
+# A results folder after a crash, a signal or concurrent runs (tests of the commit and
+# of the signals)
+
+
+def links(index: Path) -> list[str]:
+    """The links of an index page."""
+    import html
+    import re
+
+    return [html.unescape(h) for h in re.findall(r'<a href="([^"]*)"', index.read_text())]
+
+
+def temporaries(folder: Path) -> list[str]:
+    """What a run's staging leaves in ``folder`` while it is unfinished."""
+    return sorted(p.name for p in folder.iterdir()
+                  if p.name.startswith(".deftransfer") or p.name.endswith(".part"))
+
+
+def assert_consistent(out: Path, old_index: bytes, new_poses: list[str]) -> str:
+    """The folder invariant after a crash: ``index.html`` is the one from before the run
+    (byte-identical) or a complete new one listing the run's poses; every link of it is
+    a file; every result file is complete. Returns "old" or "new" (which index is there)."""
+    from deftransfer.io import read_obj
+
+    index = out / "index.html"
+    data = index.read_bytes()
+    which = "old" if data == old_index else "new"
+    hrefs = links(index)
+    assert hrefs and all((out / h).is_file() for h in hrefs), (which, hrefs)
+    if which == "new":
+        assert {f"{p}.html" for p in new_poses} <= set(hrefs)
+        assert data.endswith(b"</html>\n")
+    for page in out.glob("*.html"):
+        assert page.read_bytes().endswith(b"</html>\n"), page
+    for obj in out.glob("*.obj"):
+        assert len(read_obj(obj).V) == 162, obj
+    return which
+
+
+def transfer_argv(out: Path, poses: list[Path]) -> list[str]:
+    """``deftransfer transfer`` of ``poses`` into ``out``, quietly."""
+    return [str(a) for a in ["transfer", "--poses", *poses, "--out", out, "-q"]]

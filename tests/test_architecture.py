@@ -320,6 +320,19 @@ def test_what_the_commands_share_imports_no_command():
     assert not found, "a command imports what it shares, not the other way:\n" + "\n".join(found)
 
 
+
+#: What drives the commands (front ends and the batch): no command imports them.
+ABOVE_THE_COMMANDS = ("cli", "batch", "blender")
+
+
+def test_no_command_imports_what_drives_it():
+    graph = import_graph()
+    above = tuple(f"{PACKAGE}.{name}" for name in ABOVE_THE_COMMANDS)
+    found = [f"{module} imports {other}" for module in sorted(graph)
+             if module.startswith(f"{PACKAGE}.commands")
+             for other in sorted(graph[module]) if other.startswith(above)]
+    assert not found, "an import that runs back up:\n" + "\n".join(found)
+
 #: The most lines a module may have, a function's body (its docstring aside) and the
 #: parameters a function may take (``self`` and ``cls`` aside): units a newcomer can
 #: hold in their head (issue 28). Static web files are not Python, so not counted.

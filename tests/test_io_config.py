@@ -1,6 +1,9 @@
 import numpy as np
 import pytest
+from fuzzing import FUZZ, MARKERS_TXT, mutated, only_own_errors, write
 from helpers import put
+from hypothesis import given
+from hypothesis import strategies as st
 
 from deftransfer.errors import ConfigError
 from deftransfer.io import read_config
@@ -126,3 +129,22 @@ BAD_CONFIGS = [
 def test_a_bad_config_is_refused_naming_the_file_and_key(tmp_path, content, match):
     with pytest.raises(ConfigError, match=match):
         read_config(put(tmp_path / "job.yml", content))
+
+
+# Fed mutated configs, the reader raises the project's own errors only (hypothesis)
+CONFIG_YML = (
+    "source:\n  reference: src.obj\n  poses: [p1.obj, p2.obj]\n  pose_scale: auto\n"
+    "target:\n  reference: tgt.obj\n  poses: []\n"
+    "markers: ['0:1', '2:3']\nsettings:\n  w_identity: 0.01\n"
+)
+CONFIG_WITH_FILE_YML = (
+    'source: {reference: "src.obj", poses: "p1.obj"}\ntarget: {reference: tgt.obj}\n'
+    "markers: m.txt\n"
+)
+
+
+@FUZZ
+@given(seed=st.sampled_from([CONFIG_YML, CONFIG_WITH_FILE_YML]), data=st.data())
+def test_config_reader_fuzz(tmp_path, seed, data):
+    write(tmp_path, "m.txt", MARKERS_TXT)
+    only_own_errors(read_config, write(tmp_path, "job.yml", data.draw(mutated(seed.encode()))))

@@ -3,7 +3,11 @@ import sys
 
 import numpy as np
 import pytest
+import yaml
+from fuzzing import FAST, FUZZ, MARKERS_TXT, mutated, only_own_errors, write
 from helpers import FOLDER, put
+from hypothesis import given
+from hypothesis import strategies as st
 
 from deftransfer.errors import MarkerError
 from deftransfer.io import parse_markers, read_markers
@@ -147,3 +151,102 @@ def test_markers_yaml_reads_back(yaml_reader, tmp_path):
     path.write_text(markers_yaml(M, "two lines\nof header"))
     np.testing.assert_array_equal(read_markers(path), M)
     assert path.read_text().startswith("# two lines\n# of header\nmarkers:\n")
+
+
+# --------------------------------------------------------------------------------------
+# Property-based: every accepted form, and junk (hypothesis, derandomized)
+
+pairs_unique_sources = st.dictionaries(
+    st.integers(0, 10**6), st.integers(0, 10**6), min_size=1, max_size=12
+).map(lambda d: np.array(list(d.items()), np.int64).reshape(-1, 2))
+
+
+def as_form(M: np.ndarray, form: str, separators: list[str]):
+    items = M.tolist()
+    if form == "strings":
+        return [f"{s}{separators[i % len(separators)]}{t}" for i, (s, t) in enumerate(items)]
+    if form == "pairs":
+        return [[s, t] for s, t in items]
+    if form == "mappings":
+        return [{s: t} for s, t in items]
+    if form == "mapping":
+        return dict(items)
+    # A list mixing the three entry forms.
+    return [[f"{s}:{t}", [s, t], {s: t}][i % 3] for i, (s, t) in enumerate(items)]
+
+
+@FAST
+@given(
+    M=pairs_unique_sources,
+    form=st.sampled_from(["strings", "pairs", "mappings", "mapping", "mixed"]),
+    separators=st.lists(st.sampled_from([":", ": ", " : ", ",", ", ", " ", "\t"]),
+                        min_size=1, max_size=3),
+    repeat=st.booleans(),
+)
+def test_marker_forms_parse_to_the_array(tmp_path, M, form, separators, repeat):
+    obj = as_form(M, form, separators)
+    if repeat and isinstance(obj, list):
+        obj = obj + obj[:2]  # exact repeats are dropped, keeping the first occurrence
+    np.testing.assert_array_equal(parse_markers(obj, "m"), M)
+    # The same through a file: YAML (bare and under markers:), .txt and .cons.
+    text = yaml.safe_dump({"markers": obj} if form != "mapping" else obj, sort_keys=False)
+    np.testing.assert_array_equal(read_markers(write(tmp_path, "m.yml", text)), M)
+    txt = "# source target\n" + "".join(f"{s}{separators[0]}{t}  # c\n" for s, t in M)
+    np.testing.assert_array_equal(read_markers(write(tmp_path, "m.txt", txt)), M)
+    cons = f"{len(M)}\n" + "".join(f"{s}, {t}\n" for s, t in M)
+    np.testing.assert_array_equal(read_markers(write(tmp_path, "m.cons", cons)), M)
+
+
+@FAST
+@given(M=pairs_unique_sources, data=st.data())
+def test_two_targets_for_one_source_is_refused(M, data):
+    s, t = M[data.draw(st.integers(0, len(M) - 1))]
+    other = data.draw(st.integers(0, 10**6).filter(lambda x: x != t))
+    entries = [f"{a}:{b}" for a, b in M] + [f"{s}:{other}"]
+    with pytest.raises(MarkerError, match=rf"source vertex {s} is given 2 different targets"):
+        parse_markers(entries, "m")
+
+
+junk_scalars = st.one_of(
+    st.none(), st.booleans(), st.integers(-(10**30), 10**30),
+    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=12),
+    st.binary(max_size=6), st.sampled_from(["1:2", "3, 4", "-1:2", "1.5:2", "1:", ":", "1:2:3"]),
+)
+junk = st.recursive(
+    junk_scalars,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4),
+        st.tuples(inner, inner),
+        st.dictionaries(st.one_of(st.integers(-5, 5), st.text(max_size=3), st.none()), inner,
+                        max_size=3),
+    ),
+    max_leaves=12,
+)
+
+
+@FUZZ
+@given(obj=junk)
+def test_marker_junk_raises_marker_error_only(obj):
+    try:
+        M = parse_markers(obj, "m")
+    except MarkerError as err:
+        assert str(err).startswith("m")
+        return
+    # Junk that happens to be valid must give a valid array.
+    assert M.dtype == np.int64 and M.ndim == 2 and M.shape[1] == 2 and len(M)
+    assert (M >= 0).all() and len(np.unique(M[:, 0])) == len(M)
+
+
+MARKERS_YML = 'markers:\n  - "0:1"\n  - [2, 3]\n  - {4: 5}\n'
+MARKERS_CONS = "3\n0, 1\n2, 3\n4, 5\n"
+
+
+@FUZZ
+@given(
+    case=st.sampled_from([("m.yml", MARKERS_YML), ("m.txt", MARKERS_TXT),
+                          ("m.cons", MARKERS_CONS), ("m.yaml", MARKERS_TXT)]),
+    data=st.data(),
+)
+def test_marker_reader_fuzz(tmp_path, case, data):
+    name, seed = case
+    only_own_errors(read_markers, write(tmp_path, name, data.draw(mutated(seed.encode()))))

@@ -1,9 +1,15 @@
+import math
+
 import numpy as np
 import pytest
+from fuzzing import FAST, FUZZ, mutated, only_own_errors, write
 from helpers import FOLDER, QUAD_OBJ, bend, icosphere, put, write_obj_text
+from hypothesis import given
+from hypothesis import strategies as st
 
 from deftransfer.errors import MeshError, PoseError
 from deftransfer.io import (
+    SIGNIFICANT_DIGITS,
     obj_bytes,
     read_obj,
     read_obj_pose,
@@ -382,3 +388,137 @@ def test_a_file_of_points_and_lines_says_what_it_holds(tmp_path):
     with pytest.raises(MeshError, match=r"curve\.obj: no faces \('f' lines\): it holds 4 "
                        r"vertices and 2 polylines \('l' lines\); deftransfer needs a surface"):
         read_obj(put(tmp_path / "curve.obj", SQUARE + "l 1 2\nl 3 4\n"))
+
+
+# --------------------------------------------------------------------------------------
+# Property-based: the OBJ round trip (hypothesis, derandomized)
+
+
+@st.composite
+def obj_meshes(draw):
+    """An OBJ file's text and what it holds: vertices, polygons, optional vt/vn/negatives."""
+    n = draw(st.integers(3, 10))
+    exponent = draw(st.integers(-9, 9))  # the mesh's overall scale (its units)
+    mantissas = draw(
+        st.lists(st.floats(-1, 1, allow_nan=False, width=64), min_size=3 * n, max_size=3 * n)
+    )
+    # Per-vertex magnitudes spread over a few decades inside the mesh.
+    spread = draw(st.lists(st.integers(-4, 0), min_size=n, max_size=n))
+    V = np.array(mantissas).reshape(n, 3) * (10.0 ** np.array(spread))[:, None] * 10.0**exponent
+    polygons = draw(
+        st.lists(
+            st.lists(st.integers(0, n - 1), min_size=3, max_size=6), min_size=1, max_size=8
+        )
+    )
+    layout = draw(st.sampled_from(["v", "v/vt", "v//vn", "v/vt/vn"]))
+    negative = draw(st.sampled_from(["none", "all", "some"]))
+    n_vt = n_vn = 0
+    lines = ["# a random mesh", "o thing"]
+    lines += ["v " + " ".join(repr(float(x)) for x in row) for row in V]
+    if "vt" in layout:
+        n_vt = draw(st.integers(1, 4))
+        lines += [f"vt {i / 4} {1 - i / 4}" for i in range(n_vt)]
+    if "vn" in layout:
+        n_vn = draw(st.integers(1, 4))
+        lines += [f"vn 0 {i % 2} {1 - i % 2}" for i in range(n_vn)]
+    lines.append("g part\nusemtl skin\ns 1")
+    flags = draw(st.lists(st.booleans(), min_size=6 * len(polygons), max_size=6 * len(polygons)))
+    k = 0
+    for poly in polygons:
+        corners = []
+        for j, v in enumerate(poly):
+            rel = negative == "all" or (negative == "some" and flags[k])
+            k += 1
+            vi = str(v - n) if rel else str(v + 1)  # every v line comes before the faces
+            t = str(j % n_vt + 1) if n_vt else ""
+            nn = str(-(j % n_vn) - 1 if rel else j % n_vn + 1) if n_vn else ""
+            corners.append({"v": vi, "v/vt": f"{vi}/{t}", "v//vn": f"{vi}//{nn}",
+                            "v/vt/vn": f"{vi}/{t}/{nn}"}[layout])
+        lines.append("f " + " ".join(corners))
+    eol = draw(st.sampled_from(["\n", "\r\n"]))
+    F = np.array([[p[0], p[j], p[j + 1]] for p in polygons for j in range(1, len(p) - 1)])
+    return eol.join(lines) + eol, V, F, polygons
+
+
+def precision(V: np.ndarray) -> float:
+    """The documented round-trip precision: half a unit in the 9th significant digit of
+    the largest coordinate magnitude (plus float rounding)."""
+    top = float(np.abs(V).max())
+    if top == 0:
+        return 0.0
+    unit = 10.0 ** (math.floor(math.log10(top)) + 1 - SIGNIFICANT_DIGITS)
+    return 0.5 * unit * (1 + 1e-6) + 4 * np.spacing(top)
+
+
+@FAST
+@given(case=obj_meshes())
+def test_obj_round_trip(tmp_path, case):
+    text, V, F, polygons = case
+    mesh = read_obj(write(tmp_path, "m.obj", text))
+    np.testing.assert_array_equal(mesh.V, V)  # repr() of a float64 reads back exactly
+    np.testing.assert_array_equal(mesh.F, F)
+    assert mesh.polygon_sizes.tolist() == [len(p) for p in polygons]
+
+    data = obj_bytes(mesh, mesh.V)
+    again = read_obj(write(tmp_path, "again.obj", data))
+    np.testing.assert_array_equal(again.F, mesh.F)
+    assert again.polygon_sizes.tolist() == mesh.polygon_sizes.tolist()
+    err = float(np.abs(again.V - V).max())
+    assert err <= precision(V), (err, precision(V), float(np.abs(V).max()))
+    # Everything but v/vn records is kept byte for byte (faces, vt, groups, line endings).
+    def rest(b: bytes) -> list[bytes]:
+        return [ln for ln in b.split(b"\n") if not ln.startswith((b"v ", b"vn "))]
+
+    assert rest(data) == rest(text.encode())
+    # Writing depends on the positions given, not on the mesh's own: the mesh as first
+    # read and as read back (other positions, the same layout) write the same bytes.
+    assert obj_bytes(mesh, again.V) == obj_bytes(again, again.V)
+
+
+@FAST
+@given(
+    exponent=st.integers(-12, 15),
+    digits=st.lists(st.integers(-(10**9), 10**9), min_size=9, max_size=9),
+)
+def test_writer_precision_is_relative_at_every_scale(tmp_path, exponent, digits):
+    """Whatever the units, coordinates keep 9 significant digits of the largest one."""
+    V = np.array(digits, float).reshape(3, 3) * 10.0 ** (exponent - 9)
+    if not np.abs(V).max():
+        V[0, 0] = 10.0**exponent
+    mesh = read_obj(write(tmp_path, "m.obj", "v " + "\nv ".join(
+        " ".join(repr(float(x)) for x in row) for row in V) + "\nf 1 2 3\n"))
+    again = read_obj(write(tmp_path, "again.obj", obj_bytes(mesh, V)))
+    assert float(np.abs(again.V - V).max()) <= precision(V)
+
+
+# --------------------------------------------------------------------------------------
+# Fed mutated files, the readers raise the project's own errors only
+
+# The cube of helpers.QUAD_OBJ (quads, vt, vn, a material, negative indices) with its faces in
+# every corner form: v, v/vt, v//vn, v/vt/vn, mixed within the file.
+CUBE_OBJ = QUAD_OBJ[: QUAD_OBJ.index("usemtl")] + """\
+usemtl skin
+s off
+f 1/1/1 4/2/1 3/3/1 2/1/1
+f 5/1/2 6/2/2 7/3/2 8/1/2
+f 1//1 2//1 6//1 5//1
+g side
+f 2 3 7 6
+f 3/1 4/2 8/3 7/1
+f -8 -4 -1 -5
+"""
+@FUZZ
+@given(data=mutated(CUBE_OBJ.encode()))
+def test_obj_reader_fuzz(tmp_path, data):
+    only_own_errors(read_obj, write(tmp_path, "m.obj", data))
+
+
+@pytest.fixture(scope="module")
+def cube_reference(tmp_path_factory):
+    return read_obj(write(tmp_path_factory.mktemp("ref"), "ref.obj", CUBE_OBJ))
+
+
+@FUZZ
+@given(data=mutated(CUBE_OBJ.encode()))
+def test_pose_reader_fuzz(tmp_path, cube_reference, data):
+    only_own_errors(lambda p: read_obj_pose(p, cube_reference), write(tmp_path, "p.obj", data))

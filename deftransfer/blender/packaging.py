@@ -7,14 +7,22 @@ version of the deftransfer package's Python files. Blender's own Python lacks Sc
 so the vendored copy serves the file formats (NumPy only) while a ``deftransfer``
 executable computes; a deftransfer installed into Blender's Python is used instead of
 the copy. The archive is deterministic: the same package gives the same bytes.
+
+:func:`run_blender_addon` is the command: like the add-on, a front end of the library
+(it uses the commands' report and the output transaction; no command imports it).
 """
 
 from __future__ import annotations
 
 import io
+import os
 import zipfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from deftransfer.commands.report import Report
 
 #: The add-on's module name in Blender (the zip's one folder).
 ADDON_NAME = "deftransfer_blender"
@@ -54,3 +62,19 @@ def is_addon_zip(path: Path) -> bool:
             return archive.comment == _COMMENT
     except (OSError, zipfile.BadZipFile):
         return False
+
+
+def run_blender_addon(out_dir: str | os.PathLike) -> Report:
+    """``deftransfer blender``: write ``out_dir/deftransfer_blender.zip``, the add-on to
+    install in Blender (Edit > Preferences > Add-ons > Install from Disk). It replaces
+    only an add-on zip this command wrote."""
+    from deftransfer.commands.report import Report, finish_interrupted
+    from deftransfer.output import Staging
+
+    out_dir = Path(out_dir)
+    report = Report(out_dir=out_dir)
+    report.notes += finish_interrupted(out_dir)
+    with Staging() as stage:
+        stage.add(out_dir / ZIP_NAME, addon_zip_bytes(), replaces=is_addon_zip)
+        report.files = stage.commit()
+    return report

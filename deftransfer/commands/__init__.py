@@ -10,13 +10,15 @@ markers       :func:`run_markers`                         :mod:`.markers`
 arkit         :func:`run_arkit`                           :mod:`.arkit`
 view          :func:`run_view`                            :mod:`.view`
 inspect       :func:`describe`                            :mod:`.inspect`
-blender       :func:`run_blender_addon`                   :mod:`.addon`
+blender       ``run_blender_addon``                       :mod:`deftransfer.blender.packaging`
 batch         :func:`deftransfer.batch.run_batch`         :mod:`deftransfer.batch`
 ============  ==========================================  ================================
 
 Each reads and checks all its inputs first, computes, then stages all its outputs as
 temporary files and renames them into place together (:mod:`deftransfer.output.commit`): a
-failure leaves no result behind and never destroys an earlier one. What they share is
+failure leaves no result behind and never destroys an earlier one. ``blender`` and
+``batch`` live with what they drive, above the commands (a front end, as the CLI and
+the add-on are, and Dask's tasks). What the commands share is
 below them, in modules that import no command: the report and its notes
 (:mod:`.report`), the staging and the streaming loop (:mod:`.streaming`), the pages
 (:mod:`.pages`), the reference meshes picked by name (:mod:`.references`). They take
@@ -44,7 +46,6 @@ _LAZY = {
     "run_view": "view",
     "describe": "inspect",
     "picked_references": "references",
-    "run_blender_addon": "addon",
     "Report": "report",
     "Within": "streaming",
     "finish_interrupted": "report",

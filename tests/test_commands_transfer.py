@@ -1,99 +1,38 @@
-"""The commands as library calls: what they check before writing, and that a refusal
-writes nothing."""
+"""deftransfer transfer: what it checks before writing, that a refusal writes nothing, the
+streaming of its poses (commands.streaming, commands.pages), and its result formats,
+frame rate and shapes, end to end (the CLI's --format, --fps, --shapes and a config's
+output section)."""
 
+import json
 import os
 import shutil
-import time
+import struct
 from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import icosphere, put, write_obj_text
+from helpers import icosphere, run_cli, write_obj_text
 
-from deftransfer import diagnostics
 from deftransfer.commands import Within, run_config, run_correspond, run_transfer
 from deftransfer.errors import (
     ConfigError,
     CorrespondenceError,
-    MarkerError,
-    MeshError,
     OutputError,
     PoseError,
 )
-from deftransfer.io import read_obj
+from deftransfer.io import (
+    PoseSet,
+    glb_bytes,
+    glb_poses,
+    mdd_bytes,
+    mdd_poses,
+    npz_pose_bytes,
+    npz_poses,
+    pc2_bytes,
+    pc2_poses,
+    read_obj,
+)
 from deftransfer.settings import Given, OutputOptions
-
-
-def test_the_checks_time_counts_the_marker_checks_before_the_correspondence(
-        tmp_path, monkeypatch):
-    V, F = icosphere(2)
-    source = write_obj_text(tmp_path / "s.obj", V, F)
-    target = write_obj_text(tmp_path / "t.obj", V * [1.2, 0.9, 0.8], F)
-    real = diagnostics.marker_findings
-
-    def slow(**kwargs):
-        time.sleep(0.3)
-        return real(**kwargs)
-
-    monkeypatch.setattr(diagnostics, "marker_findings", slow)
-    report, _ = run_correspond(source, target, np.stack([np.arange(12)] * 2, axis=1),
-                               out_dir=tmp_path / "out", html=False)
-    assert report.timings["checks"] >= 0.3
-    assert set(report.timings) >= {"load", "checks", "correspondence", "deformation", "matching"}
-    assert [p.name for p in report.files] == ["correspondence.npz"]
-
-
-@pytest.mark.parametrize(("name", "content", "match"), [
-    pytest.param("m.yml", "markers: ['0:0', '1:1', '900:2']\n",
-                 r"m\.yml: markers\[2\]: source vertex 900 is out of range \(the source mesh has "
-                 r"162 vertices; indices are 0-based\)", id="source"),
-    pytest.param("m.yml", "markers: ['0:0', '1:162']\n",
-                 r"m\.yml: markers\[1\]: target vertex 162 is out of range \(the target mesh has "
-                 r"162 vertices; indices are 0-based\)", id="target"),
-    pytest.param("m.txt", "0 0\n1 1\n2 5000\n",
-                 r"m\.txt: markers\[2\]: target vertex 5000 is out of range", id="txt"),
-    pytest.param("m.cons", "2\n0, 0\n999, 1\n",
-                 r"m\.cons: markers\[1\]: source vertex 999 is out of range", id="cons"),
-])
-def test_an_out_of_range_marker_names_its_file_and_entry_and_writes_nothing(
-        inputs, tmp_path, name, content, match):
-    with pytest.raises(MarkerError, match=match):
-        run_correspond(inputs / "src.obj", inputs / "tgt.obj", put(tmp_path / name, content),
-                       out_dir=tmp_path / "o", html=False)
-    assert not (tmp_path / "o").exists()
-
-
-def job_with(inputs, folder, config: str):
-    for name in ("src.obj", "tgt.obj", "p1.obj", "m.yml"):
-        shutil.copy(inputs / name, folder / name)
-    write_obj_text(folder / "src2.obj", *icosphere(1))
-    return put(folder / "job.yml", config)
-
-
-JOB = ("source: {reference: src.obj, poses: [p1.obj]}\ntarget: {reference: tgt.obj}\n"
-       "markers: m.yml\n")
-
-
-@pytest.mark.parametrize(("config", "error", "match"), [
-    pytest.param(JOB.replace("src.obj,", "nope.obj,"), MeshError,
-                 r"nope\.obj: no such mesh file", id="no-mesh"),
-    pytest.param(JOB.replace("[p1.obj]", "[p1.obj, gone.obj]"), MeshError,
-                 r"gone\.obj: no such mesh file", id="no-pose"),  # every pose read first
-    pytest.param(JOB.replace("[p1.obj]", "[p1.obj, src2.obj]"), PoseError,
-                 r"src2\.obj: has 42 vertices, the source reference \(src\.obj\) has 162",
-                 id="bad-pose"),
-    pytest.param(JOB.replace("markers: m.yml", "markers: ['0:0', '1:999']"), MarkerError,
-                 r"job\.yml: markers\[1\]: target vertex 999 is out of range \(the target mesh "
-                 r"has 162 vertices; indices are 0-based\)", id="marker-out-of-range"),
-    pytest.param(JOB + "settings: {w_smoth: 2}\n", ConfigError,
-                 r"job\.yml: settings: unknown setting 'w_smoth'", id="unknown-setting"),
-])
-def test_a_config_whose_files_do_not_fit_is_refused_before_anything_is_written(
-        inputs, tmp_path, config, error, match):
-    with pytest.raises(error, match=match):
-        run_config(job_with(inputs, tmp_path, config), out_dir=tmp_path / "o",
-                   given=Given(output={"html": False}))
-    assert not (tmp_path / "o").exists()
 
 
 @pytest.fixture(scope="module")
@@ -410,3 +349,171 @@ def test_a_users_file_where_a_material_copy_goes_is_kept(inputs, tmp_path, capsy
                  output=OutputOptions(html=False, link_materials=True))
     assert "mtllib ../tgt/tgt.mtl ../common/extra.mtl" in (out / "p1.obj").read_text()
     assert not (out / "extra.mtl").exists()
+
+
+# --------------------------------------------------------------------------------------
+# --format, --fps, --shapes and pose files holding several poses, end to end (the CLI)
+
+
+def glb_times(path) -> list[float]:
+    """The times of a glb's pose animation (its sampler input's bounds: first, last)."""
+    data = path.read_bytes()
+    doc = json.loads(data[20 : 20 + struct.unpack_from("<I", data, 12)[0]])
+    accessor = doc["accessors"][doc["animations"][0]["samplers"][0]["input"]]
+    return [accessor["min"][0], accessor["max"][0]]
+
+
+def mdd_times(path) -> np.ndarray:
+    frames = struct.unpack_from(">i", path.read_bytes())[0]
+    return np.frombuffer(path.read_bytes(), ">f4", frames, 8)
+
+
+READERS = {"glb": glb_poses, "pc2": pc2_poses, "mdd": mdd_poses, "npz": npz_poses}
+WRITERS = {"glb": glb_bytes, "pc2": pc2_bytes, "mdd": mdd_bytes, "npz": npz_pose_bytes}
+
+
+@pytest.fixture
+def corresponded(job, tmp_path, capsys):
+    out = tmp_path / "out"
+    code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+                        str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"], capsys)
+    assert code == 0, err
+    return out
+
+
+def test_every_format_reads_back_as_the_obj_results(job, corresponded, capsys):
+    out = corresponded
+    code, stdout, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"),
+                             str(job / "poses" / "p2.obj"), "--out", str(out), "--no-html", "-q",
+                             "--format", "glb,pc2", "--format", "mdd", "--format", "npz,obj",
+                             "--fps", "12"], capsys)
+    assert code == 0, err
+    target = read_obj(job / "tgt.obj")
+    obj = np.stack([read_obj(out / f"{p}.obj").V for p in ("p1", "p2")])
+    for fmt, read in READERS.items():
+        names, V = read(out / f"tgt.{fmt}", target)
+        expected = ["p1", "p2"] if fmt in ("glb", "npz") else ["tgt-0001", "tgt-0002"]
+        assert names == expected, fmt
+        # float32 formats: within float32 rounding of the coordinates (|x| < 2)
+        np.testing.assert_allclose(V, obj, rtol=0, atol=2e-6 if fmt != "npz" else 1e-8)
+    # --fps: the glb's animation and the MDD's frame times (PC2 has frames, no times).
+    np.testing.assert_allclose(glb_times(out / "tgt.glb"), [0, 1 / 12], rtol=1e-6)
+    np.testing.assert_allclose(mdd_times(out / "tgt.mdd"), [0, 1 / 12], rtol=1e-6)
+
+
+def test_default_is_obj_only(job, corresponded, capsys):
+    code, _, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
+                        str(corresponded), "--no-html", "-q"], capsys)
+    assert code == 0, err
+    assert sorted(p.name for p in corresponded.iterdir()) == ["correspondence.npz", "p1.obj"]
+
+
+@pytest.mark.parametrize("fmt", ["glb", "pc2", "mdd", "npz"])
+def test_source_poses_from_one_file(job, corresponded, tmp_path, capsys, fmt):
+    """A source animation in one glb/pc2/mdd/npz transfers as its OBJ frames do."""
+    source = read_obj(job / "src.obj")
+    frames = np.stack([read_obj(job / "poses" / f"p{i}.obj").V for i in (1, 2)])
+    cache = tmp_path / f"walk.{fmt}"
+    cache.write_bytes(WRITERS[fmt](PoseSet(mesh=source, V_poses=frames, names=("p1", "p2"))))
+    code, _, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"),
+                        str(job / "poses" / "p2.obj"), "--out", str(corresponded), "--no-html",
+                        "-q", "--format", "npz"], capsys)
+    assert code == 0, err
+    _, expected = npz_poses(corresponded / "tgt.npz", read_obj(job / "tgt.obj"))
+    out = tmp_path / "from-cache"
+    code, stdout, err = run_cli(["transfer", "--poses", str(cache), "--correspondence",
+                             str(corresponded / "correspondence.npz"), "--out", str(out),
+                             "--no-html", "-q", "--format", "npz"], capsys)
+    assert code == 0, err
+    assert "2 poses" in stdout
+    names, V = npz_poses(out / "tgt.npz", read_obj(job / "tgt.obj"))
+    assert names == (["p1", "p2"] if fmt in ("glb", "npz") else ["walk-0001", "walk-0002"])
+    np.testing.assert_allclose(V, expected, rtol=0, atol=1e-5)
+
+
+def test_unknown_format_names_the_flag(job, corresponded, capsys):
+    code, stdout, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
+                             str(corresponded), "-q", "--format", "obj,fbx"], capsys)
+    assert code == 2 and stdout == ""
+    assert err.strip() == ("deftransfer: error: deftransfer reads, but does not write, the "
+                           "format 'fbx'; choose from obj, glb, mdd, npz, pc2, usd, usda, usdc, "
+                           "usdz (--format)")
+    assert not (corresponded / "p1.obj").exists()
+
+
+def test_pose_names_must_be_unique_across_files(job, corresponded, tmp_path, capsys):
+    source = read_obj(job / "src.obj")
+    cache = tmp_path / "both.npz"
+    cache.write_bytes(npz_pose_bytes(PoseSet(mesh=source, V_poses=source.V[None],
+                                             names=("p1",))))
+    code, _, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"), str(cache),
+                        "--out", str(corresponded), "-q"], capsys)
+    assert code == 2
+    assert "both.npz: pose 'p1' has the same name as one of" in err
+
+
+def test_config_output_section(job, tmp_path, capsys):
+    (job / "job.yml").write_text((job / "job.yml").read_text()
+                                 + "output:\n  formats: [glb, obj]\n  fps: 10\n")
+    out = tmp_path / "o"
+    code, _, err = run_cli(["run", str(job / "job.yml"), "--out", str(out), "--no-html", "-q"],
+                       capsys)
+    assert code == 0, err
+    assert {"tgt.glb", "p1.obj", "p2.obj"} <= {p.name for p in out.iterdir()}
+    np.testing.assert_allclose(glb_times(out / "tgt.glb"), [0, 1 / 10], rtol=1e-6)  # fps: 10
+    code, _, err = run_cli(["run", str(job / "job.yml"), "--out", str(tmp_path / "o2"),
+                        "--no-html", "-q", "--format", "pc2"], capsys)
+    assert code == 0, err
+    assert sorted(p.name for p in (tmp_path / "o2").iterdir()) == ["correspondence.npz",
+                                                                    "tgt.pc2"]
+
+
+def _one_sided_shape(job, tmp_path):
+    """A blendshape that moves the top of the source sphere only (y > 0.3)."""
+    source = read_obj(job / "src.obj")
+    V = source.V.copy()
+    V[V[:, 1] > 0.3] += [0.0, 0.15, 0.05]
+    write_obj_text(tmp_path / "raise.obj", V, source.F)
+    return tmp_path / "raise.obj"
+
+
+@pytest.mark.parametrize("flags, still", [([], True), (["--no-still"], False)])
+def test_shapes_turn_still_on_and_write_no_animation(job, corresponded, tmp_path, capsys,
+                                                     flags, still):
+    shape = _one_sided_shape(job, tmp_path)
+    code, stdout, err = run_cli(["transfer", "--poses", str(shape), "--out", str(corresponded),
+                             "-q", "--shapes", *flags], capsys)
+    assert code == 0, err
+    target = read_obj(job / "tgt.obj")
+    # OBJ results are exact to their printed precision (9 significant digits).
+    at_rest = (np.abs(read_obj(corresponded / "raise.obj").V - target.V) < 1e-8).all(axis=1)
+    # With still, the bottom of the target stays at rest; without, nothing but the
+    # pinned vertex does.
+    assert (at_rest.mean() > 0.3) if still else (at_rest.mean() < 0.05), at_rest.mean()
+    assert not (corresponded / "animation.html").exists()
+    assert (corresponded / "raise.html").exists()
+    assert "animation.html" not in (corresponded / "index.html").read_text()
+
+
+def test_config_shapes_turn_still_on_unless_the_config_says_false(job, tmp_path, capsys):
+    shape = _one_sided_shape(job, tmp_path)
+    base = (f"source:\n  reference: src.obj\n  poses: [{shape}]\n"
+            "target:\n  reference: tgt.obj\nmarkers: markers.yml\noutput:\n  shapes: true\n")
+    target = read_obj(job / "tgt.obj")
+    for extra, still in (("", True), ("constraints:\n  still: false\n", False)):
+        (job / "shapes.yml").write_text(base + extra)
+        out = tmp_path / f"out-{still}"
+        code, stdout, err = run_cli(["run", str(job / "shapes.yml"), "--out", str(out), "-q",
+                                 "--no-html", "--format", "glb"], capsys)
+        assert code == 0, err
+        assert "1 file in" in stdout  # the glb alone (the correspondence is counted apart)
+        _, V = glb_poses(out / "tgt.glb", target)
+        at_rest = (np.abs(V[0] - target.V) < 1e-6).all(axis=1)  # float32 in a glb
+        assert (at_rest.mean() > 0.3) if still else (at_rest.mean() < 0.05), at_rest.mean()
+
+
+def test_no_still_contradicts_still(job, corresponded, capsys):
+    code, stdout, err = run_cli(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--out",
+                             str(corresponded), "-q", "--still", "--no-still"], capsys)
+    assert code == 2 and stdout == ""
+    assert "--no-still and --still (or --still-tolerance) contradict" in err
