@@ -61,12 +61,13 @@ def cases(inputs: Path) -> dict[str, list]:
     return {
         "transfer": ["transfer", "--poses", *poses, "--correspondence",
                      inputs / "corr" / "correspondence.npz", "--out", "OUT"],
+        # (the pages' every call fails in "transfer": these are for the formats' sinks)
         "transfer-formats": ["transfer", "--poses", *poses, "--format", "glb,pc2,mdd,npz",
                              "--correspondence", inputs / "corr" / "correspondence.npz",
-                             "--out", "OUT"],
+                             "--out", "OUT", "--no-html"],
         "transfer-usd": ["transfer", "--poses", *poses, "--format", "usd,usda,usdz",
                          "--correspondence", inputs / "corr" / "correspondence.npz",
-                         "--out", "OUT"],
+                         "--out", "OUT", "--no-html"],
         "correspond": ["correspond", inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml",
                        "--out", "OUT"],
         "run": ["run", inputs / "job.yml", "--out", "OUT", "--format", "obj,npz", "--no-html"],
