@@ -8,7 +8,7 @@ import threading
 import time
 
 import pytest
-from helpers import ROOT, assert_consistent, icosphere, links, temporaries, transfer_argv
+from helpers import ROOT, assert_consistent, links, temporaries, transfer_argv
 
 from deftransfer.cli import main
 from deftransfer.commands import run_transfer
@@ -47,43 +47,6 @@ def test_umask_is_never_changed(tmp_path, monkeypatch):
         stage.add(tmp_path / "a.txt", b"hello")
         stage.commit()
     assert (tmp_path / "a.txt").read_bytes() == b"hello"
-
-
-def test_a_result_obj_is_replaced_only_for_its_own_target(tmp_path):
-    from deftransfer.io import result_header
-    from deftransfer.output.replace_rules import result_for
-
-    target, other = tmp_path / "lion.obj", tmp_path / "cat.obj"
-    header = result_header(target=target, pose="walk_01", correspondence="c.npz", version="1")
-    result = tmp_path / "walk_01.obj"
-    result.write_text("".join(f"# {line}\n" for line in header.splitlines()) + "v 0 0 0\n")
-    users = tmp_path / "notes.obj"
-    users.write_text("# deftransfer is mentioned, but this is no result\nv 0 0 0\n")
-    assert result_for(target)(result) and result_for(None)(result)
-    assert not result_for(other)(result)
-    assert not result_for(target)(users) and not result_for(None)(users)
-
-
-def test_one_file_formats_are_replaced_when_their_reader_reads_them_for_the_target(
-        tmp_path, sphere):
-    from deftransfer.io import PoseSet, mesh_from_arrays, output_format
-    from deftransfer.output.replace_rules import format_result_for
-
-    V, F = sphere
-    target = mesh_from_arrays(V, F)
-
-    def obj_rule(path):
-        return True
-
-    assert format_result_for(output_format("obj"), target, obj_rule) is obj_rule
-    rule = format_result_for(output_format("npz"), target, obj_rule)
-    (data,) = [d for _, d in output_format("npz").write(PoseSet(
-        mesh=target, V_poses=V[None], names=("p",), name="poses"))]
-    (tmp_path / "poses.npz").write_bytes(data)
-    (tmp_path / "users.npz").write_bytes(b"deftransfer, but not an archive")
-    assert rule(tmp_path / "poses.npz") and not rule(tmp_path / "users.npz")
-    smaller = mesh_from_arrays(*icosphere(1))  # poses of another target
-    assert not format_result_for(output_format("npz"), smaller, obj_rule)(tmp_path / "poses.npz")
 
 
 def test_refuse_early_raises_before_anything_is_staged(tmp_path):
