@@ -68,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
                      option_flags(TransferOptions, command="transfer"), constrain],
         "run": [common, out, output("run"), solve, option_flags(TransferOptions, command="run"),
                 constrain, strict],
-        "markers": [common, meshes],
+        "markers": [common, _meshes_args(source_optional=True)],
         "arkit": [common, out, output("arkit"), solve, constrain, option_flags(TemplateOptions)],
         "demo": [common, output("demo")],
         "batch": [common, out],
@@ -95,9 +95,11 @@ def _out_flag() -> argparse.ArgumentParser:
     return out
 
 
-def _meshes_args() -> argparse.ArgumentParser:
+def _meshes_args(*, source_optional: bool = False) -> argparse.ArgumentParser:
     meshes = argparse.ArgumentParser(add_help=False)
-    meshes.add_argument("source", help="source reference mesh (OBJ, glb, gltf, USD or FBX)")
+    meshes.add_argument("source", help="source reference mesh (OBJ, glb, gltf, USD or FBX)"
+                        + ("; left out with --template" if source_optional else ""),
+                        **({"nargs": "?"} if source_optional else {}))
     meshes.add_argument("target", help="target reference mesh (OBJ, glb, gltf, USD or FBX)")
     meshes.add_argument("--object", metavar="NAME",
                         help="read only the mesh (or node) NAME of a glTF scene of several "
@@ -171,6 +173,10 @@ SUBCOMMANDS: dict[str, tuple[str, str, tuple[Argument, ...]]] = {
         "(plotly.min.js is written beside it).",
         (_arg("--markers", metavar="FILE",
               help="start from this marker file (YAML, .txt or .cons) to fix or extend it"),
+         _arg("--template", metavar="NAME",
+              help="the bundled template head as the source (arkit): give only TARGET; the "
+              "page asks for the target's counterpart of each of its 68 landmarks in turn, "
+              "for deftransfer arkit"),
          _out(DEFAULT_OUT, f"./{DEFAULT_OUT}"),
          _arg("--open", action="store_true", help="open the page in the default browser"))),
     "arkit": (
@@ -294,13 +300,22 @@ def _print_part_map(counts: dict) -> None:
 def _cmd_markers(args: argparse.Namespace) -> int:
     from .commands import picked_references, run_markers
 
-    source, target = picked_references(args.source, args.target, args.object)
-    report = run_markers(source, target, args.markers, out_dir=args.out)
+    if args.template is not None:
+        source, target = args.source, args.target
+        if args.object is not None:
+            from .io import read_mesh
+
+            target = read_mesh(target, args.object)
+    else:
+        source, target = picked_references(args.source, args.target, args.object)
+    report = run_markers(source, target, args.markers, out_dir=args.out,
+                         template=args.template)
     _print_notes(report)
     c = report.counts
     mirror = "mirror helper on" if c["mirror"] else "no plane of symmetry on both meshes"
     pairs = f"{c['markers']} pair{'' if c['markers'] == 1 else 's'}"
-    print(f"markers: {pairs} loaded, {mirror}; open {report.index.resolve()}")
+    guided = f", {c['landmarks']} template landmarks to place" if "landmarks" in c else ""
+    print(f"markers: {pairs} loaded, {mirror}{guided}; open {report.index.resolve()}")
     if args.open:
         import webbrowser
 

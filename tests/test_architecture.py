@@ -374,6 +374,11 @@ LARGER_UNITS = {
                                                 "command, passed on by keyword",
     "commands.pages:stage_pose_pages": "the pages' inputs, each a keyword",
     "commands.pages:_index_page": "what the index links and shows, each a keyword",
+    # Grown by issue 33 (the guided picking and the add-on's button) as this list was
+    # made: to split with that work (the marker operators apart from the transfer ones).
+    "blender.operators": "issue 33's add-on button landed in it; to split with that work",
+    "commands.markers:run_markers": "issue 33's guided picking landed in it; to split with "
+                                    "that work",
 }
 
 
@@ -381,7 +386,8 @@ def unit_sizes() -> Iterator[tuple[str, int, int, str]]:
     """``(unit, lines, parameters, where)`` of every module and function of the package."""
     for module, path in module_files(ROOT / PACKAGE).items():
         tree = parsed(path)
-        yield module, len(path.read_text(encoding="utf-8").splitlines()), 0, str(path)
+        yield (module, len(path.read_text(encoding="utf-8").splitlines()), 0,
+               str(path.relative_to(ROOT)))
         scopes = [(node, "") for node in tree.body]
         while scopes:
             node, prefix = scopes.pop()

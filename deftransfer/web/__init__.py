@@ -13,7 +13,7 @@ from .correspondence_colors import correspondence_colors, correspondence_vertex_
 from .correspondence_page import correspondence_html
 from .figures import UNMATCHED_COLOR
 from .pages import animation_html, blendshapes_html, pose_html
-from .picker import markers_html
+from .picker import Guide, markers_html
 from .site import (
     SITE_PAGES,
     index_html,
@@ -28,6 +28,7 @@ from .templates import DIV_ID, PLOTLY_JS
 
 __all__ = [
     "DIV_ID",
+    "Guide",
     "PLOTLY_JS",
     "SITE_PAGES",
     "UNMATCHED_COLOR",
