@@ -270,7 +270,7 @@ def test_every_number_outside_settings_says_what_it_is():
 
 
 #: The output transaction and what runs the commands: no file format imports them.
-ABOVE_THE_FORMATS = ("output", "commands", "pipeline", "batch", "cli", "blender", "web")
+ABOVE_THE_FORMATS = ("output", "commands", "batch", "cli", "blender", "web")
 #: The calls that put files into a folder: the output transaction's alone.
 WRITING_CALLS = {"replace", "rename", "fsync", "link", "mkstemp", "TemporaryFile"}
 
@@ -303,3 +303,120 @@ def test_tests_take_their_builders_from_helpers_not_conftest():
              if isinstance(node, ast.ImportFrom) and node.module == "conftest"
              or isinstance(node, ast.Import) and any(a.name == "conftest" for a in node.names)]
     assert not found, "import from helpers instead: " + ", ".join(found)
+
+
+#: What the commands share, below them: none of these imports a command's module.
+BELOW_THE_COMMANDS = ("report", "streaming", "pages", "references")
+
+
+def test_what_the_commands_share_imports_no_command():
+    graph = import_graph()
+    commands = f"{PACKAGE}.commands"
+    shared = {f"{commands}.{name}" for name in BELOW_THE_COMMANDS}
+    assert shared <= set(graph), "a shared module of the commands is gone: update the list"
+    found = [f"{module} imports {other}" for module in sorted(shared)
+             for other in sorted(graph[module])
+             if other.startswith(f"{commands}.") and other not in shared]
+    assert not found, "a command imports what it shares, not the other way:\n" + "\n".join(found)
+
+
+
+#: What drives the commands (front ends and the batch): no command imports them.
+ABOVE_THE_COMMANDS = ("cli", "batch", "blender")
+
+
+def test_no_command_imports_what_drives_it():
+    graph = import_graph()
+    above = tuple(f"{PACKAGE}.{name}" for name in ABOVE_THE_COMMANDS)
+    found = [f"{module} imports {other}" for module in sorted(graph)
+             if module.startswith(f"{PACKAGE}.commands")
+             for other in sorted(graph[module]) if other.startswith(above)]
+    assert not found, "an import that runs back up:\n" + "\n".join(found)
+
+#: The most lines a module may have, a function's body (its docstring aside) and the
+#: parameters a function may take (``self`` and ``cls`` aside): units a newcomer can
+#: hold in their head (issue 28). Static web files are not Python, so not counted.
+MODULE_LINES, FUNCTION_LINES, PARAMETERS = 600, 60, 8
+#: The units allowed to be larger, each with why (``module`` or ``module:function``,
+#: ``module:Class.method``). An entry that is no longer needed fails the test, so the
+#: list stays true.
+LARGER_UNITS = {
+    "settings": "the one place every default and option is declared, each with its "
+                "reason (its docstring says so)",
+    "correspondence": "being split by issue 29 (the closest-point search and the "
+                      "iterations into modules of their own)",
+    "correspondence:correspond": "the public API: the meshes, markers and every weight "
+                                 "as keywords (issue 29 splits its body)",
+    "correspondence:deformed_source": "the paper's Sec. 5 solve as the public API's "
+                                      "keywords (issue 29 splits its body)",
+    "correspondence:_fitted_pieces": "issue 29 reworks the correspondence's helpers",
+    "correspondence:_piece_triangle_pairs": "issue 29 reworks the correspondence's helpers",
+    "correspondence:_closest_point_term": "issue 29 reworks the correspondence's helpers",
+    "transfer:Transfer.__init__": "the public API: the target, the correspondence and "
+                                  "every solver option as keywords",
+    "transfer:Transfer._checked": "checks the constructor's inputs, one per keyword",
+    "rigid:RigidPieces.__init__": "the target's arrays and each kind of rigid part as "
+                                  "keywords, as Transfer takes them",
+    "rigid:RigidPieces._overrides": "the per-piece rules, one keyword each",
+    "pieces:place_costs": "both sides' pieces, arrays and shapes, passed by keyword",
+    "io.correspondence_file:stored_correspondence": "one keyword per array of the file",
+    "web.figures:mesh_trace": "plotly's mesh3d attributes, each an optional keyword",
+    "web.correspondence_page:correspondence_html": "the public API: the arrays of a "
+                                                   "correspondence, each a keyword",
+    "web.correspondence_page:_correspondence_traces": "the page's arrays, already checked",
+    "web.pages:animation_html": "the public API: both frame stacks and their faces",
+    "web.picker:markers_html": "the public API: both meshes, the markers and the "
+                               "picker's options, each a keyword",
+    "blender.ui:DEFTRANSFER_UL_markers.draw_item": "Blender's UIList.draw_item signature",
+    "commands.correspond:run_correspond": "the command's files and option groups as "
+                                          "keywords (the public API)",
+    "commands.transfer:_scaled_and_factorised": "the solver's inputs, read by the "
+                                                "command, passed on by keyword",
+    "commands.pages:stage_pose_pages": "the pages' inputs, each a keyword",
+    "commands.pages:_index_page": "what the index links and shows, each a keyword",
+    # Grown by issue 33 (the guided picking and the add-on's button) as this list was
+    # made: to split with that work (the marker operators apart from the transfer ones).
+    "blender.operators": "issue 33's add-on button landed in it; to split with that work",
+    "commands.markers:run_markers": "issue 33's guided picking landed in it; to split with "
+                                    "that work",
+}
+
+
+def unit_sizes() -> Iterator[tuple[str, int, int, str]]:
+    """``(unit, lines, parameters, where)`` of every module and function of the package."""
+    for module, path in module_files(ROOT / PACKAGE).items():
+        tree = parsed(path)
+        yield (module, len(path.read_text(encoding="utf-8").splitlines()), 0,
+               str(path.relative_to(ROOT)))
+        scopes = [(node, "") for node in tree.body]
+        while scopes:
+            node, prefix = scopes.pop()
+            if isinstance(node, ast.ClassDef):
+                scopes += [(child, f"{prefix}{node.name}.") for child in node.body]
+            if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            body = node.body
+            if (isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+                    and isinstance(body[0].value.value, str)):
+                body = body[1:] or body
+            lines = node.end_lineno - body[0].lineno + 1
+            a = node.args
+            named = [*a.posonlyargs, *a.args, *a.kwonlyargs]
+            count = len(named) + (a.vararg is not None) + (a.kwarg is not None)
+            count -= bool(named) and named[0].arg in ("self", "cls")
+            yield (f"{module}:{prefix}{node.name}", lines, count,
+                   f"{path.relative_to(ROOT)}:{node.lineno}")
+
+
+def test_no_unit_is_larger_than_a_newcomer_can_hold_unless_it_says_why():
+    larger, allowed = [], []
+    for unit, lines, params, where in unit_sizes():
+        big = lines > (FUNCTION_LINES if ":" in unit else MODULE_LINES) or params > PARAMETERS
+        if big and unit in LARGER_UNITS:
+            allowed.append(unit)
+        elif big:
+            larger.append(f"{where} {unit}: {lines} lines, {params} parameters")
+    assert not larger, ("split these, or add them to LARGER_UNITS with why:\n"
+                        + "\n".join(larger))
+    stale = sorted(set(LARGER_UNITS) - set(allowed))
+    assert not stale, "no longer larger: take them off LARGER_UNITS: " + ", ".join(stale)

@@ -2,7 +2,7 @@
 
 The faults are made real two ways: a small tmpfs really fills up (mounted by the test,
 when it runs as root and may mount), and the library's file-system seam
-(:data:`deftransfer.output.atomic.FILES`, see tests/faults.py) fails the n-th open, write,
+(:data:`deftransfer.output.filesystem.FILES`, see tests/faults.py) fails the n-th open, write,
 fsync, close, mkdir, link, replace or rename of a run, for every n, in every command and
 every format's sink: ENOSPC, EDQUOT, EIO, EROFS and EACCES in turn. After each: exit
 status 2, one line ``deftransfer: error: <file>: cannot write (<cause>); <fix>``, the
@@ -26,7 +26,7 @@ from faults import CAUSES, OPERATIONS, Counting, Failing
 from helpers import bend, icosphere, run_cli, write_manifest, write_obj_text
 
 from deftransfer.commands import run_correspond, run_transfer
-from deftransfer.output import atomic
+from deftransfer.output import atomic, filesystem
 from deftransfer.output.commit import finish_interrupted_commits
 from deftransfer.settings import OutputOptions
 
@@ -61,12 +61,13 @@ def cases(inputs: Path) -> dict[str, list]:
     return {
         "transfer": ["transfer", "--poses", *poses, "--correspondence",
                      inputs / "corr" / "correspondence.npz", "--out", "OUT"],
+        # (the pages' every call fails in "transfer": these are for the formats' sinks)
         "transfer-formats": ["transfer", "--poses", *poses, "--format", "glb,pc2,mdd,npz",
                              "--correspondence", inputs / "corr" / "correspondence.npz",
-                             "--out", "OUT"],
+                             "--out", "OUT", "--no-html"],
         "transfer-usd": ["transfer", "--poses", *poses, "--format", "usd,usda,usdz",
                          "--correspondence", inputs / "corr" / "correspondence.npz",
-                         "--out", "OUT"],
+                         "--out", "OUT", "--no-html"],
         "correspond": ["correspond", inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml",
                        "--out", "OUT"],
         "run": ["run", inputs / "job.yml", "--out", "OUT", "--format", "obj,npz", "--no-html"],
@@ -80,12 +81,12 @@ def argv_into(argv: list, out: Path) -> list:
 
 
 @contextlib.contextmanager
-def seam(monkeypatch, files: atomic.FileSystem):
-    monkeypatch.setattr(atomic, "FILES", files)
+def seam(monkeypatch, files: filesystem.FileSystem):
+    monkeypatch.setattr(filesystem, "FILES", files)
     try:
         yield files
     finally:
-        monkeypatch.setattr(atomic, "FILES", atomic.FileSystem())
+        monkeypatch.setattr(filesystem, "FILES", filesystem.FileSystem())
 
 
 def assert_write_error(code: int, stdout: str, stderr: str, cause: int, out: Path) -> None:
@@ -144,7 +145,7 @@ def fault_cases(capsys, monkeypatch, argv: list, earlier: Path, work: Path) -> i
     "correspond", "run", "markers", "blender"])
 def test_every_failing_call_of_a_command_is_one_line_and_changes_nothing(
         case, inputs, earlier, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(atomic, "REPLACE_PATIENCE", 0.0)  # EACCES: no held file to wait for
+    monkeypatch.setattr(filesystem, "REPLACE_PATIENCE", 0.0)  # EACCES: no held file to wait for
     runs = fault_cases(capsys, monkeypatch, cases(inputs)[case], earlier, tmp_path)
     assert runs >= 10, runs
 

@@ -10,17 +10,20 @@ markers       :func:`run_markers`                         :mod:`.markers`
 arkit         :func:`run_arkit`                           :mod:`.arkit`
 view          :func:`run_view`                            :mod:`.view`
 inspect       :func:`describe`                            :mod:`.inspect`
-blender       :func:`run_blender_addon`                   :mod:`.addon`
+blender       ``run_blender_addon``                       :mod:`deftransfer.blender.packaging`
 batch         :func:`deftransfer.batch.run_batch`         :mod:`deftransfer.batch`
 ============  ==========================================  ================================
 
 Each reads and checks all its inputs first, computes, then stages all its outputs as
 temporary files and renames them into place together (:mod:`deftransfer.output.commit`): a
-failure leaves no result behind and never destroys an earlier one. What they share is
-below them: the report and its notes (:mod:`.report`), the staging, the streaming loop
-and the pages (:mod:`deftransfer.pipeline`), the reference meshes picked by name
-(:mod:`.references`). They take the option groups of
-:mod:`deftransfer.settings`; progress goes to :mod:`deftransfer.progress`.
+failure leaves no result behind and never destroys an earlier one. ``blender`` and
+``batch`` live with what they drive, above the commands (a front end, as the CLI and
+the add-on are, and Dask's tasks). What the commands share is
+below them, in modules that import no command: the report and its notes
+(:mod:`.report`), the staging and the streaming loop (:mod:`.streaming`), the pages
+(:mod:`.pages`), the reference meshes picked by name (:mod:`.references`). They take
+the option groups of :mod:`deftransfer.settings`; progress goes to
+:mod:`deftransfer.progress`.
 
 The names are imported on first use (``deftransfer --help`` loads none of them).
 """
@@ -43,9 +46,8 @@ _LAZY = {
     "run_view": "view",
     "describe": "inspect",
     "picked_references": "references",
-    "run_blender_addon": "addon",
     "Report": "report",
-    "Within": "transfer",
+    "Within": "streaming",
     "finish_interrupted": "report",
     "slow_factorisation_notes": "report",
 }
