@@ -343,15 +343,17 @@ MODULE_LINES, FUNCTION_LINES, PARAMETERS = 600, 60, 8
 LARGER_UNITS = {
     "settings": "the one place every default and option is declared, each with its "
                 "reason (its docstring says so)",
-    "correspondence": "being split by issue 29 (the closest-point search and the "
-                      "iterations into modules of their own)",
     "correspondence:correspond": "the public API: the meshes, markers and every weight "
-                                 "as keywords (issue 29 splits its body)",
-    "correspondence:deformed_source": "the paper's Sec. 5 solve as the public API's "
-                                      "keywords (issue 29 splits its body)",
-    "correspondence:_fitted_pieces": "issue 29 reworks the correspondence's helpers",
-    "correspondence:_piece_triangle_pairs": "issue 29 reworks the correspondence's helpers",
-    "correspondence:_closest_point_term": "issue 29 reworks the correspondence's helpers",
+                                 "as keywords; its body the steps in order (pieces, "
+                                 "deformation, fitted pieces, matching, stats)",
+    "deformation:deformed_source": "the paper's Sec. 5 solve as the public API's "
+                                   "keywords",
+    "correspondence:_fitted_pieces": "the correspondence's state at that step, each a "
+                                     "keyword (both meshes, their pieces, the markers)",
+    "correspondence:_piece_triangle_pairs": "the matching's inputs for each piece pair, "
+                                            "each a keyword",
+    "deformation:_closest_point_term": "one closest-point step's inputs: the deformed "
+                                       "source, the target's surface and the weights",
     "transfer:Transfer.__init__": "the public API: the target, the correspondence and "
                                   "every solver option as keywords",
     "transfer:Transfer._checked": "checks the constructor's inputs, one per keyword",
