@@ -138,6 +138,26 @@ def closest_valid_points(
     good = np.einsum("ikj,ij->ik", normals, N) > min_cos
     if groups is not None:
         good &= surface.groups[faces] == groups[:, None]
+    C, ok = _nearest_candidates(P, dist, faces, normals, good, surface)
+    # No valid candidate (e.g. near a thin part whose nearest side faces away): look
+    # further, four times as many candidates at a time.
+    lost = np.flatnonzero(~ok)
+    if len(lost) and k < min(len(surface.F), _MAX_CANDIDATES):
+        C[lost], ok[lost] = closest_valid_points(
+            P[lost], N[lost], surface, mode=mode, neighbours=4 * k, min_cos=min_cos,
+            groups=None if groups is None else groups[lost],
+        )
+    return C, ok
+
+
+def _nearest_candidates(
+    P: np.ndarray, dist: np.ndarray, faces: np.ndarray, normals: np.ndarray, good: np.ndarray,
+    surface: ClosestPointSurface,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per point, the closest point on the nearest of its ``good`` candidate triangles
+    ``faces`` (centroids at ``dist``; of equals, the first) -> ``(C, ok)`` as
+    :func:`closest_valid_points`, testing only those that bounds do not rule out."""
+    k = faces.shape[1]
     lower = _distance_bounds(P, dist, faces, normals, surface)
     lower[~good] = np.inf
     order = np.argsort(lower, axis=1, kind="stable")
@@ -170,14 +190,6 @@ def closest_valid_points(
     win = np.argmin(d[seed], axis=1)  # the first of equals: the nearest centroid
     C = P.copy()
     C[seed] = np.concatenate(Q)[at[seed, win]]
-    # No valid candidate (e.g. near a thin part whose nearest side faces away): look
-    # further, four times as many candidates at a time.
-    lost = np.flatnonzero(~ok)
-    if len(lost) and k < min(len(surface.F), _MAX_CANDIDATES):
-        C[lost], ok[lost] = closest_valid_points(
-            P[lost], N[lost], surface, mode=mode, neighbours=4 * k, min_cos=min_cos,
-            groups=None if groups is None else groups[lost],
-        )
     return C, ok
 
 
