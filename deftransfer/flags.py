@@ -9,6 +9,7 @@ command line set, by name, ready for the group's constructor or
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -80,3 +81,54 @@ def given(args: argparse.Namespace, group: type) -> dict[str, Any]:
         valued = [value for flag, value in set_ if flag.parse is not None]
         out[field.name] = valued[-1] if valued else set_[-1][1]
     return out
+
+
+def flags_of(options: Any, *, command: str | None = None) -> list[str]:
+    """The command line that sets the options of the group ``options`` (an instance)
+    that differ from the group's defaults, for ``command`` (its flags only): the inverse
+    of :func:`given` (the Blender add-on's executable engine runs the CLI with them).
+
+    A value a switch sets (``--no-still``) is that switch, any other is the option's first
+    flag that takes a value, as its ``parse`` reads it back (numbers exactly: ``repr``).
+
+    >>> from deftransfer.settings import Settings
+    >>> flags_of(Settings(w_identity=0.01, w_closest=(0, 10)))
+    ['--w-identity', '0.01', '--w-closest', '0.0,10.0']
+    """
+    out = []
+    for field in option_fields(options):
+        d = declared(field)
+        value = getattr(options, field.name)
+        default = (field.default_factory() if field.default is dataclasses.MISSING
+                   else field.default)
+        if not d.for_command(command) or _same(value, default):
+            continue
+        switch = [f for f in d.flags if f.parse is None and isinstance(value, bool)
+                  and f.const is value]
+        valued = [f for f in d.flags if f.parse is not None]
+        if switch:
+            out.append(switch[0].name)
+        elif valued and value is not None:
+            out += [valued[0].name, _flag_text(value)]
+        else:
+            raise ValueError(f"{field.name}={value!r}: no flag of the option says it")
+    return out
+
+
+def _same(a: Any, b: Any) -> bool:
+    import numpy as np
+
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.array_equal(np.asarray(a), np.asarray(b))
+    return type(a) is type(b) and a == b
+
+
+def _flag_text(value: Any) -> str:
+    """A value as its flag's text: lists comma-separated, pairs of a (k, 2) array as
+    ``S:T``, numbers by ``repr`` (so they parse back exactly)."""
+    if hasattr(value, "ndim") and value.ndim == 2:
+        return ",".join(":".join(map(str, row)) for row in value.tolist())
+    if isinstance(value, (tuple, list)) or hasattr(value, "ndim"):
+        return ",".join(_flag_text(v) for v in (value.tolist() if hasattr(value, "ndim")
+                                                else value))
+    return repr(value) if isinstance(value, float) else str(value)

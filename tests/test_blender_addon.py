@@ -31,7 +31,7 @@ from helpers import (
 )
 
 from deftransfer.arkit import ARKIT_NAMES
-from deftransfer.blender import engine, install
+from deftransfer.blender import engine, install, option_properties
 from deftransfer.blender.packaging import ADDON_NAME, ZIP_NAME, addon_zip_bytes
 from deftransfer.errors import DeftransferError
 from deftransfer.geometry import bbox_diagonal
@@ -133,7 +133,12 @@ def cli_shapes(scene_data) -> tuple[Path, np.ndarray]:
 @pytest.fixture(scope="module")
 def in_blender(scene_data, tmp_path_factory) -> dict:
     d, data = scene_data
-    return run_blender(tmp_path_factory.mktemp("repo"), data, "repo")
+    return run_blender(tmp_path_factory.mktemp("repo"), data, "repo",
+                       option_w_identity=OPTION_W_IDENTITY)
+
+
+#: The panel's option the Blender scenario sets (its CLI flag: --w-identity).
+OPTION_W_IDENTITY = 0.01
 
 
 def assert_close_to_size(got: np.ndarray, want: np.ndarray, V_target: np.ndarray,
@@ -164,10 +169,11 @@ def test_transfer_shape_keys_equals_the_cli(scene_data, cli_shapes, in_blender):
     # Transferred twice with the same meshes and markers, then after a marker changed:
     # the correspondence is made again only then.
     assert in_blender["correspondences"] == 2
-    # The summary and the marker checks' warnings (for the changed marker) are reported.
+    # The summary and the marker checks' warnings (for the changed marker) are reported
+    # (and the transfer with a panel option's: 4).
     lines = in_blender["stdout"].splitlines()
     assert lines.count("Info: 3 shape keys transferred from source onto target (the "
-                       "deftransfer library)") == 3
+                       "deftransfer library)") == 4
     assert "Info: correspondence: the target's, unchanged meshes and markers" in lines
     assert [line for line in lines if line.startswith(
         "Warning: the panel's markers: target vertex 1 is the partner of 2 source vertices")]
@@ -188,6 +194,29 @@ def test_transfer_animation_plays_the_cli_frames(scene_data, cli_shapes, in_blen
     _, cached = pc2_poses(pc2, mesh_from_arrays(data["Vt"], data["Ft"]))
     assert_close_to_size(cached, want, data["Vt"])
     assert in_blender["modifier_first"]
+
+
+@needs_bpy
+def test_a_panel_option_changes_the_transfer_as_its_cli_flag(scene_data, in_blender, tmp_path):
+    """The panel's options are the declared ones, at their defaults; w_identity set in the
+    panel gives what ``--w-identity`` gives the CLI (a new correspondence: it is one of its
+    settings); a text option that does not read says which and why."""
+    d, data = scene_data
+    assert in_blender["option_names"].tolist() == sorted(
+        p.name for p in option_properties.addon_properties())
+    assert in_blender["option_defaults"]
+    assert "the panel's options: fixed: 'x' is not a vertex index" in str(
+        in_blender["option_error"])
+    cli("correspond", str(d / "source.obj"), str(d / "target.obj"), str(d / "markers.yml"),
+        "--out", str(tmp_path), "--no-html", "--w-identity", str(OPTION_W_IDENTITY))
+    cli("transfer", "--poses", *(str(d / f"{n}.obj") for n in data["shape_names"]),
+        "--shapes", "--correspondence", str(tmp_path / "correspondence.npz"), "--out",
+        str(tmp_path), "--no-html")
+    want = np.stack([read_obj(tmp_path / f"{n}.obj").V for n in data["shape_names"]])
+    assert_close_to_size(in_blender["option_key_co"], want, data["Vt"], tolerance=1e-6)
+    assert in_blender["option_correspondences"] == 1
+    default = in_blender["key_co"][1:]  # the option changes the result
+    assert np.abs(in_blender["option_key_co"] - default).max() > 1e-3
 
 
 @needs_bpy
@@ -580,3 +609,81 @@ def test_the_executable_engine_makes_the_arkit_shapes_of_the_cli(scene_data, cli
     assert_close_to_size(got, cli_arkit[1], data["head_V"], 1e-7)  # (the OBJ it reads)
     assert ("INFO", "the template lacks 36 of the set: " + ", ".join(
         n for n in ARKIT_NAMES if n not in names)) in messages.lines
+
+
+# The panel's options (option_properties.py imports no bpy) -----------------------------
+
+
+def test_the_panels_options_are_the_declared_ones_the_add_on_takes():
+    """Every option of the groups the add-on takes is a property of that name (but those
+    left out, with why in option_properties), and an option added to a group is one too,
+    of the kind its declaration says; untouched, they are the declared defaults."""
+    from deftransfer.options import Flag, option, option_fields, positive, vertex_pair
+    from deftransfer.options import listed as listed_
+    from deftransfer.settings import Constraints, Settings
+
+    names = [p.name for p in option_properties.addon_properties()]
+    assert names == [f.name for f in option_fields(Settings)] + [
+        f.name for f in option_fields(Constraints) if f.name not in ("rigid", "not_rigid")]
+    assert "name" not in names  # (a Blender PropertyGroup's own)
+    assert option_properties.options_from(option_properties.defaults())[0] == Settings()
+    import dataclasses
+
+    @dataclasses.dataclass(frozen=True)
+    class Grown:
+        size: float = option(2.0, "how big", flags=(Flag("--size", parse=positive),))
+        pairs: tuple = option((), "pairs", flags=(Flag("--pairs", parse=listed_(vertex_pair),
+                                                       metavar="S:T"),))
+        loud: bool | None = option(None, "say more", flags=(Flag("--loud", const=True),
+                                                            Flag("--no-loud", const=False)))
+
+    made = {p.name: p for p in option_properties.properties(Grown)}
+    assert [(n, p.kind, p.default) for n, p in made.items()] == [
+        ("size", "float", 2.0), ("pairs", "text", ""), ("loud", "switch", "DEFAULT")]
+    assert made["pairs"].parse("1:2, 3:4") == [(1, 2), (3, 4)]
+    assert made["size"].description == "how big (default 2)"
+
+
+def test_a_panel_option_that_does_not_read_or_check_is_one_line():
+    values = {**option_properties.defaults(), "w_closest": "0, ten"}
+    with pytest.raises(DeftransferError, match=r"^the panel's options: w_closest: expected "
+                       r"comma-separated weights like 0,10,50,250, got '0, ten'$"):
+        option_properties.options_from(values)
+    values = {**option_properties.defaults(), "rotation": "sideways"}
+    with pytest.raises(DeftransferError, match=r"^the panel's options: setting rotation: "):
+        option_properties.options_from(values)
+
+
+def test_both_engines_transfer_with_the_panels_options_as_the_cli(scene_data, cli_shapes,
+                                                                  tmp_path):
+    """The panel's options (a weight of the correspondence, constraints, still set off)
+    give the library engine and the executable (as flags) what the same flags give
+    ``deftransfer correspond`` and ``transfer``."""
+    import shutil
+
+    d, data = scene_data
+    values = {**option_properties.defaults(), "w_identity": 0.01, "fixed": "0, 5,7",
+              "still": "OFF"}
+    settings, constraints = option_properties.options_from(values)
+    cli("correspond", str(d / "source.obj"), str(d / "target.obj"), str(d / "markers.yml"),
+        "--out", str(tmp_path / "cli"), "--no-html", "--w-identity", "0.01")
+    cli("transfer", "--poses", *(str(d / f"{n}.obj") for n in data["shape_names"]),
+        "--shapes", "--fixed", "0,5,7", "--no-still", "--correspondence",
+        str(tmp_path / "cli" / "correspondence.npz"), "--out", str(tmp_path / "cli"),
+        "--no-html")
+    want = np.stack([read_obj(tmp_path / "cli" / f"{n}.obj").V for n in data["shape_names"]])
+    assert np.abs(want - cli_shapes[1]).max() > 1e-2  # (the options change the result)
+    engines = [engine.LibraryEngine()]
+    exe = shutil.which("deftransfer")
+    if exe is not None:  # (without one: the library's alone)
+        engines.append(engine.ExecutableEngine(exe))
+    source, target = read_obj(d / "source.obj"), read_obj(d / "target.obj")
+    for k, compute in enumerate(engines):
+        folder, messages = tmp_path / f"engine-{k}", engine.Messages()
+        compute.correspond(source, target, read_markers(data["markers"]), folder, messages,
+                           settings=settings)
+        got = compute.transfer(folder, data["shapes"], shapes=True, messages=messages,
+                               constraints=constraints)
+        assert_close_to_size(got, want, data["Vt"], tolerance=1e-7)  # (OBJ digits)
+        np.testing.assert_array_equal(got[:, [0, 5, 7]], np.broadcast_to(
+            data["Vt"][[0, 5, 7]], (len(got), 3, 3)))

@@ -7,7 +7,7 @@ import pytest
 
 from deftransfer.cli import build_parser
 from deftransfer.errors import ConfigError
-from deftransfer.flags import given, option_flags
+from deftransfer.flags import flags_of, given, option_flags
 from deftransfer.options import Flag, declared, from_mapping, option, option_fields, positive
 from deftransfer.settings import (
     Constraints,
@@ -140,3 +140,23 @@ def test_the_blender_engine_passes_only_declared_flags():
     assert "--shapes" in used["transfer"] and "--no-html" in used["correspond"]
     for command, flags in used.items():
         assert flags <= _flags(command), (command, flags - _flags(command))
+
+
+@pytest.mark.parametrize("options", [
+    Settings(w_identity=0.0123456789, w_closest=(0.0, 10.0, 77.5), closest_point="vertex",
+             closest_point_neighbours=9, solver="splu", rotation="x90,y180"),
+    Constraints(follow=[[1, 2], [3, 4]], fixed=[5, 6], still=False, rigid=("teeth", "eyes"),
+                contacts=True),
+    Constraints(still=2.5e-5, contacts=False),
+    OutputOptions(formats=("glb", "pc2"), fps=24.0, shapes=True, html=False),
+], ids=["settings", "constraints", "still-tolerance", "output"])
+def test_flags_of_is_the_command_line_that_gives_the_options_back(options):
+    """flags_of (the add-on's executable engine's command line) parses back exactly, and
+    says only the options off their defaults."""
+    group = type(options)
+    flags = flags_of(options)
+    back = group(**given(option_flags(group).parse_args(flags), group))
+    as_dict = getattr(options, "to_dict", lambda: dataclasses.asdict(options))
+    assert repr(getattr(back, "to_dict", lambda: dataclasses.asdict(back))()) == repr(as_dict())
+    assert flags_of(group()) == []
+    assert "--shapes" not in flags_of(OutputOptions(shapes=True), command="arkit")

@@ -27,6 +27,7 @@ import numpy as np
 
 from deftransfer import __version__
 from deftransfer.errors import DeftransferError, caught_warnings
+from deftransfer.flags import flags_of
 from deftransfer.io import (
     CORRESPONDENCE_NAME,
     markers_yaml,
@@ -38,6 +39,7 @@ from deftransfer.io import (
 from deftransfer.mesh import Mesh
 from deftransfer.output import write_bytes_atomic, write_text_atomic
 from deftransfer.output.filesystem import unwritable
+from deftransfer.settings import Constraints, Settings
 
 #: What messages call the markers of the add-on's list.
 MARKERS_NAME = "the panel's markers"
@@ -57,10 +59,12 @@ class Messages:
         self.lines.append(("WARNING", text))
 
 
-def cache_key(source: Mesh, target: Mesh, markers: np.ndarray) -> str:
-    """A name for the correspondence of these meshes and markers (changes with any of
-    them, and with deftransfer's version)."""
+def cache_key(source: Mesh, target: Mesh, markers: np.ndarray,
+              settings: Settings | None = None) -> str:
+    """A name for the correspondence of these meshes, markers and ``settings`` (changes
+    with any of them, and with deftransfer's version)."""
     digest = hashlib.sha256(__version__.encode())
+    digest.update(repr(sorted((settings or Settings()).to_dict().items())).encode())
     for array, dtype in ((source.V, "<f8"), (source.F, "<i8"), (target.V, "<f8"),
                          (target.F, "<i8"), (markers, "<i8")):
         a = np.ascontiguousarray(array, dtype)
@@ -206,13 +210,14 @@ class LibraryEngine:
     name = "the deftransfer library"
 
     def correspond(self, source: Mesh, target: Mesh, markers: np.ndarray, folder: Path,
-                   messages: Messages) -> None:
-        """Write ``folder/correspondence.npz``; warnings and notes go to ``messages``."""
+                   messages: Messages, settings: Settings | None = None) -> None:
+        """Write ``folder/correspondence.npz`` with ``settings`` (the panel's options);
+        warnings and notes go to ``messages``."""
         from deftransfer.commands import run_correspond
 
         with caught_warnings() as caught:
             report, _ = run_correspond(source, target, markers, out_dir=folder, html=False,
-                                       markers_name=MARKERS_NAME)
+                                       markers_name=MARKERS_NAME, settings=settings)
         for warning in caught:
             messages.warning(warning)
         for note in report.notes:
@@ -223,15 +228,17 @@ class LibraryEngine:
                       f"source x {c['similarity']}")
 
     def transfer(self, folder: Path, V_poses: np.ndarray, *, shapes: bool,
-                 messages: Messages) -> np.ndarray:
+                 messages: Messages, constraints: Constraints | None = None) -> np.ndarray:
         """The target in every pose of ``V_poses`` (P, n, 3), by the correspondence in
-        ``folder``; ``shapes``: independent shapes (``still`` on), else frames."""
+        ``folder``; ``shapes``: independent shapes (``still`` on), else frames;
+        ``constraints``: the panel's."""
         from deftransfer.commands import transfer_arrays
         from deftransfer.io import load_correspondence
 
         stored = load_correspondence(folder / CORRESPONDENCE_NAME)
         with caught_warnings() as caught:
             report, results = transfer_arrays(stored, V_poses, shapes=shapes,
+                                              constraints=constraints,
                                               where="the source's poses")
         for warning in caught:
             messages.warning(warning)
@@ -304,8 +311,9 @@ class ExecutableEngine:
         return done.stdout
 
     def correspond(self, source: Mesh, target: Mesh, markers: np.ndarray, folder: Path,
-                   messages: Messages) -> None:
-        """Write ``folder/correspondence.npz`` (see :meth:`LibraryEngine.correspond`)."""
+                   messages: Messages, settings: Settings | None = None) -> None:
+        """Write ``folder/correspondence.npz`` (see :meth:`LibraryEngine.correspond`):
+        ``settings`` as the CLI's flags."""
         try:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as err:
@@ -315,13 +323,14 @@ class ExecutableEngine:
         write_bytes_atomic(files[1], obj_bytes(target, target.V, "deftransfer add-on: target"))
         write_text_atomic(files[2], markers_yaml(markers, f"deftransfer add-on: "
                                                  f"{MARKERS_NAME}"))
-        out = self._run(["correspond", *map(str, files), "--out", str(folder), "--no-html"],
-                        messages)
+        out = self._run(["correspond", *map(str, files), "--out", str(folder), "--no-html",
+                         *flags_of(settings or Settings(), command="correspond")], messages)
         messages.info(out.strip().rsplit(";", 2)[0])
 
     def transfer(self, folder: Path, V_poses: np.ndarray, *, shapes: bool,
-                 messages: Messages) -> np.ndarray:
-        """The target in every pose (see :meth:`LibraryEngine.transfer`)."""
+                 messages: Messages, constraints: Constraints | None = None) -> np.ndarray:
+        """The target in every pose (see :meth:`LibraryEngine.transfer`): ``constraints``
+        as the CLI's flags."""
         source, target = read_obj(folder / "source.obj"), read_obj(folder / "target.obj")
         with _scratch_folder() as tmp:
             poses = []
@@ -331,7 +340,8 @@ class ExecutableEngine:
             out = Path(tmp) / "out"
             self._run(["transfer", "--poses", *map(str, poses), "--correspondence",
                        str(folder / CORRESPONDENCE_NAME), "--format", "pc2", "--no-html",
-                       "--out", str(out), *(["--shapes"] if shapes else [])], messages)
+                       "--out", str(out), *(["--shapes"] if shapes else []),
+                       *flags_of(constraints or Constraints(), command="transfer")], messages)
             (cache,) = out.glob("*.pc2")
             _, frames = pc2_poses(cache, target)
             return np.asarray(frames)  # read now: the folder goes with the block

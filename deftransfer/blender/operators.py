@@ -34,6 +34,7 @@ from deftransfer.io import (
 from deftransfer.mesh import Mesh
 from deftransfer.output import Staging, write_text_atomic
 from deftransfer.output.replace_rules import format_result_for
+from deftransfer.settings import Constraints, Settings
 from deftransfer.validate import checked_markers, unique_markers
 
 from . import engine, install, meshdata, props
@@ -331,7 +332,8 @@ class _Transfer(_InThread, _Reported):
 
 @dataclasses.dataclass
 class _Planned:
-    """The correspondence a transfer needs: its folder, and whether it must be made."""
+    """The correspondence a transfer needs: its folder, and whether it must be made
+    (with the panel's ``settings``); the panel's ``constraints`` for the transfer."""
 
     folder: Path
     source: Mesh
@@ -340,13 +342,16 @@ class _Planned:
     key: str
     cached: bool
     target_name: str
+    settings: Settings
+    constraints: Constraints
 
     def make(self, compute, messages: engine.Messages) -> None:
         """Make it unless cached (touches no Blender data)."""
         if self.cached:
             messages.info("correspondence: the target's, unchanged meshes and markers")
         else:
-            compute.correspond(self.source, self.target, self.markers, self.folder, messages)
+            compute.correspond(self.source, self.target, self.markers, self.folder, messages,
+                               settings=self.settings)
 
     def remember(self) -> bpy.types.Object:
         """The target object, told which correspondence it has now."""
@@ -358,21 +363,23 @@ class _Planned:
 
 
 def _planned(context) -> _Planned:
-    """The correspondence of the panel's meshes and markers: the target's cached one
-    while they are unchanged, else a new one to make."""
+    """The correspondence of the panel's meshes, markers and options: the target's cached
+    one while they are unchanged, else a new one to make."""
     settings = _settings(context)
+    options, constraints = props.options_of(settings)
     source, target = _source_target(settings)
     M = props.marker_array(settings)
     if not len(M):
         raise DeftransferError("no marker pairs; add some (or Load Markers) in the deftransfer "
                                "panel")
     M = _checked(M, settings, engine.MARKERS_NAME)
-    key = engine.cache_key(source, target, M)
+    key = engine.cache_key(source, target, M, options)
     folder = Path(bpy.app.tempdir or bpy.utils.user_resource("SCRIPTS")) / "deftransfer" / key
     cached = settings.target.get(CACHE_PROPERTY) == key and (
         folder / CORRESPONDENCE_NAME).is_file()
     return _Planned(folder=folder, source=source, target=target, markers=M, key=key,
-                    cached=cached, target_name=settings.target.name)
+                    cached=cached, target_name=settings.target.name, settings=options,
+                    constraints=constraints)
 
 
 class DEFTRANSFER_OT_transfer_shape_keys(_Transfer, bpy.types.Operator):
@@ -394,7 +401,8 @@ class DEFTRANSFER_OT_transfer_shape_keys(_Transfer, bpy.types.Operator):
         def work(step):
             plan.make(compute, messages)
             step(1)
-            return compute.transfer(plan.folder, V_poses, shapes=True, messages=messages)
+            return compute.transfer(plan.folder, V_poses, shapes=True, messages=messages,
+                                    constraints=plan.constraints)
 
         def finish(context, results):
             target = plan.remember()
@@ -442,7 +450,8 @@ class DEFTRANSFER_OT_transfer_animation(_Transfer, bpy.types.Operator):
         def work(step):
             plan.make(compute, messages)
             step(1)
-            results = compute.transfer(plan.folder, V_frames, shapes=False, messages=messages)
+            results = compute.transfer(plan.folder, V_frames, shapes=False, messages=messages,
+                                       constraints=plan.constraints)
             step(2)
             return _write_pc2(out / f"{pc2_name}.pc2", plan.target, results)
 

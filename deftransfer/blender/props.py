@@ -1,5 +1,6 @@
-"""The add-on's data: ``scene.deftransfer`` (source, target, marker pairs) and its
-preferences (which engine computes)."""
+"""The add-on's data: ``scene.deftransfer`` (source, target, marker pairs, and the
+transfer's options, ``scene.deftransfer.options``, made from their declarations: see
+:mod:`.option_properties`) and its preferences (which engine computes)."""
 
 from __future__ import annotations
 
@@ -9,12 +10,13 @@ from bpy.props import (
     BoolProperty,
     CollectionProperty,
     EnumProperty,
+    FloatProperty,
     IntProperty,
     PointerProperty,
     StringProperty,
 )
 
-from . import engine_box
+from . import engine_box, option_properties
 
 
 def is_mesh(self, obj) -> bool:
@@ -90,6 +92,43 @@ class DeftransferPair(bpy.types.PropertyGroup):
                                description="Vertex index on the target mesh (0-based)")
 
 
+def _blender_property(p: option_properties.Property):
+    """The Blender property of one option (see :class:`option_properties.Property`)."""
+    common = dict(name=p.label, description=p.description)
+    if p.kind == "bool":
+        return BoolProperty(default=p.default, **common)
+    if p.kind == "int":
+        return IntProperty(default=p.default, **common,
+                           **({} if p.minimum is None else {"min": p.minimum}))
+    if p.kind == "float":
+        return FloatProperty(default=p.default, precision=4, **common)
+    if p.kind == "enum":
+        return EnumProperty(items=[(v, v, "") for v in p.items], default=p.default, **common)
+    if p.kind == "switch":
+        said = {option_properties.DEFAULT: "Default", option_properties.ON: "On",
+                option_properties.OFF: "Off"}
+        return EnumProperty(items=[(v, said[v], "") for v in p.items], default=p.default,
+                            **common)
+    return StringProperty(default=p.default, **common)
+
+
+#: ``scene.deftransfer.options``: a property per option of :mod:`.option_properties`,
+#: made from the declarations when the add-on loads.
+DeftransferOptions = type("DeftransferOptions", (bpy.types.PropertyGroup,), {
+    "__doc__": "The transfer's options, as the CLI's flags of the same names",
+    "__annotations__": {p.name: _blender_property(p)
+                        for p in option_properties.addon_properties()},
+})
+
+
+def options_of(settings):
+    """The Settings and Constraints the panel's options say (a ConfigError names a
+    wrong one)."""
+    values = settings.options
+    return option_properties.options_from(
+        {p.name: getattr(values, p.name) for p in option_properties.addon_properties()})
+
+
 class DeftransferSettings(bpy.types.PropertyGroup):
     """``scene.deftransfer``: what the panel edits."""
 
@@ -105,6 +144,9 @@ class DeftransferSettings(bpy.types.PropertyGroup):
     cache_folder: StringProperty(
         name="Point cache folder", subtype="DIR_PATH", default="",
         description="Where Transfer Animation writes its PC2 (empty: beside the .blend file)")
+    options: PointerProperty(name="Options", type=DeftransferOptions)
+    show_options: BoolProperty(name="Options", default=False,
+                               description="Show the transfer's options")
 
 
 class DeftransferPreferences(bpy.types.AddonPreferences):
@@ -138,7 +180,7 @@ def preferences(context):
     return None if addon is None else addon.preferences
 
 
-CLASSES = (DeftransferPair, DeftransferSettings, DeftransferPreferences)
+CLASSES = (DeftransferPair, DeftransferOptions, DeftransferSettings, DeftransferPreferences)
 
 
 def register() -> None:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import bpy
 
-from . import engine, engine_box, props
+from . import engine, engine_box, option_properties, props
 
 
 def status(context) -> engine.EngineStatus:
@@ -58,6 +58,7 @@ class DEFTRANSFER_PT_panel(bpy.types.Panel):
         row.operator("deftransfer.load_markers", text="Load", icon="FILE_FOLDER")
         row.operator("deftransfer.save_markers", text="Save", icon="FILE_TICK")
         layout.prop(settings, "show_markers")
+        draw_options(layout, settings)
         layout.separator()
         # Before Transfer: what computes, or what is missing and the button that fixes it.
         engine_box.draw_engine(layout, context, props.preferences(context))
@@ -71,6 +72,25 @@ class DEFTRANSFER_PT_panel(bpy.types.Panel):
         # (on the active mesh, from a marker file of the template's landmarks)
         transfers.separator()
         transfers.operator("deftransfer.arkit_shapes", icon="USER")
+
+
+def draw_options(layout, settings) -> None:
+    """The collapsible "Options" box: a row per option of
+    :func:`option_properties.addon_properties`, by group (the correspondence's, then the
+    constraints), named as the CLI's flags."""
+    box = layout.box()
+    box.prop(settings, "show_options", emboss=False,
+             icon="TRIA_DOWN" if settings.show_options else "TRIA_RIGHT")
+    if not settings.show_options:
+        return
+    titles = {"Settings": "Correspondence", "Constraints": "Constraints"}
+    group = None
+    col = box.column(align=True)
+    for p in option_properties.addon_properties():
+        if p.group is not group:
+            group = p.group
+            col.label(text=titles.get(group.__name__, group.__name__))
+        col.prop(settings.options, p.name)
 
 
 # The overlay -------------------------------------------------------------------------

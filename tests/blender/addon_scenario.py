@@ -14,7 +14,9 @@ the .blend, the PC2 and saved markers) and ``mode``:
   an armature, keyed) transferred; the target's shape keys and the source's and target's
   evaluated frames are saved; then ``head_V, head_F`` (a head) made the active object,
   with a shape key ``jawOpen`` already, and "ARKit Shapes from Template" pressed with the
-  marker file ``head_markers`` (its shape keys saved);
+  marker file ``head_markers`` (its shape keys saved); then the panel's option
+  ``w_identity`` set to ``option_w_identity`` and the shape keys transferred again, and
+  a text option that does not read refused;
 * ``zip``: ``in.npz``'s ``zip`` installed with ``bpy.ops.preferences.addon_install``
   and enabled with ``addon_utils`` in a Python that cannot import deftransfer (so the
   add-on uses the zip's copy), its preferences set to the executable ``exe``; the
@@ -223,6 +225,29 @@ def repo(data, folder, out):
 
     transfer_animation(source, target, folder, out)
     arkit_shapes(data, out)
+    with_an_option(data, settings, target, calls, out)
+
+
+def with_an_option(data, settings, target, calls, out):
+    """The panel's options (scene.deftransfer.options): one set to a non-default value
+    changes the transfer as its CLI flag does (a new correspondence: it is one of its
+    settings); a text that does not read as its flag is refused."""
+    from deftransfer.blender import props
+    from deftransfer.settings import Constraints, Settings
+
+    out["option_names"] = sorted(p.identifier for p in settings.options.bl_rna.properties
+                                 if p.identifier not in ("rna_type", "name"))
+    options, constraints = props.options_of(settings)  # untouched: the declared defaults
+    out["option_defaults"] = options == Settings() and repr(constraints.to_dict()) == repr(
+        Constraints().to_dict())
+    settings.options.fixed = "1, x"
+    out["option_error"] = refused(bpy.ops.deftransfer.transfer_shape_keys)
+    settings.options.fixed = ""
+    settings.options.w_identity = float(data["option_w_identity"])
+    before = len(calls)
+    finished(bpy.ops.deftransfer.transfer_shape_keys())
+    out["option_key_co"] = key_positions(target)[1][1:]  # (not the basis)
+    out["option_correspondences"] = len(calls) - before
 
 
 def arkit_shapes(data, out):
