@@ -8,7 +8,8 @@ of help and how the command line spells it (:class:`Flag`). From that one declar
 - a config file's keys are the field names (:func:`option_names`, :func:`from_mapping`);
 - the CLI's flags are built by :func:`deftransfer.cli_options.add_options` from the
   fields' :class:`Flag` s, their help from :func:`option_help`;
-- the Blender add-on's properties are checked against the fields by a test.
+- the Blender add-on's properties are made from the fields by
+  :mod:`deftransfer.blender.option_properties` (for the groups the add-on takes).
 
 Adding an option is adding a field (docs/development.md, "Adding an option").
 

@@ -205,6 +205,9 @@ def test_a_panel_option_changes_the_transfer_as_its_cli_flag(scene_data, in_blen
     assert in_blender["option_names"].tolist() == sorted(
         p.name for p in option_properties.addon_properties())
     assert in_blender["option_defaults"]
+    names = [p.name for p in option_properties.addon_properties()]
+    assert in_blender["options_drawn"].tolist() == [  # the Options box, closed and open
+        "show_options", ",".join(["show_options", *names])]
     assert "the panel's options: fixed: 'x' is not a vertex index" in str(
         in_blender["option_error"])
     cli("correspond", str(d / "source.obj"), str(d / "target.obj"), str(d / "markers.yml"),

@@ -228,6 +228,29 @@ def repo(data, folder, out):
     with_an_option(data, settings, target, calls, out)
 
 
+class Layout:
+    """What the panel's draw code asks of a layout, recorded: the properties it shows."""
+
+    def __init__(self, shown):
+        self.shown = shown
+
+    def __getattr__(self, name):  # box, column, row, label, separator: more of the same
+        return lambda *a, **k: self
+
+    def prop(self, data, name, **k):
+        self.shown.append(name)
+
+
+def drawn_options(settings, shown):
+    """The properties the panel's Options box shows, open (``shown``) or closed."""
+    from deftransfer.blender import ui
+
+    settings.show_options, drawn = shown, []
+    ui.draw_options(Layout(drawn), settings)
+    settings.show_options = False
+    return ",".join(drawn)
+
+
 def with_an_option(data, settings, target, calls, out):
     """The panel's options (scene.deftransfer.options): one set to a non-default value
     changes the transfer as its CLI flag does (a new correspondence: it is one of its
@@ -238,6 +261,7 @@ def with_an_option(data, settings, target, calls, out):
     out["option_names"] = sorted(p.identifier for p in settings.options.bl_rna.properties
                                  if p.identifier not in ("rna_type", "name"))
     options, constraints = props.options_of(settings)  # untouched: the declared defaults
+    out["options_drawn"] = [drawn_options(settings, shown) for shown in (False, True)]
     out["option_defaults"] = options == Settings() and repr(constraints.to_dict()) == repr(
         Constraints().to_dict())
     settings.options.fixed = "1, x"
