@@ -32,7 +32,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from deftransfer.errors import ConfigError
-from deftransfer.options import declared, default_text, option_fields, option_help
+from deftransfer.options import count, declared, default_text, option_fields, option_help
 from deftransfer.settings import Constraints, Settings
 
 #: The groups the add-on takes, and the options of each it leaves out (see above).
@@ -90,7 +90,7 @@ def _property(group: type, field: dataclasses.Field) -> Property:
     if isinstance(default, bool):
         return Property(kind="bool", default=default, **base)
     if isinstance(default, int):
-        counts = bool(valued) and getattr(valued[0].parse, "__name__", "") == "count"
+        counts = bool(valued) and valued[0].parse is count
         return Property(kind="int", default=default, minimum=1 if counts else None, **base)
     if isinstance(default, float):
         return Property(kind="float", default=default, **base)
