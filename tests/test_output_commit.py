@@ -8,7 +8,7 @@ import threading
 import time
 
 import pytest
-from helpers import ROOT, assert_consistent, links, temporaries, transfer_argv
+from helpers import ROOT, assert_consistent, links, temporaries, transfer_argv, write_sphere_job
 
 from deftransfer.cli import main
 from deftransfer.commands import run_transfer
@@ -188,6 +188,65 @@ def test_folder_lock_serialises_processes(tmp_path):
     waited = float(child.communicate(timeout=30)[0])
     assert waited > 0.4
     assert sorted(os.listdir(tmp_path)) == []  # the lock file goes with the last holder
+
+
+def test_a_stop_as_the_lock_is_taken_leaves_no_lock_file(clip_job, tmp_path, capsys,
+                                                         monkeypatch):
+    """SIGTERM the moment a run takes its folder's lock is raised once the lock is
+    counted: the run stops with its one line and lets go of the lock, file and all (a
+    stop raised before the ``finally`` left ``.deftransfer.lock`` behind)."""
+    from deftransfer.output import commit
+
+    real = commit.lock_file
+
+    def taken_then_stopped(fd, **kwargs):
+        taken = real(fd, **kwargs)
+        os.kill(os.getpid(), signal.SIGTERM)
+        return taken
+
+    monkeypatch.setattr(commit, "lock_file", taken_then_stopped)
+    out = tmp_path / "out"
+    shutil.copytree(clip_job["earlier"], out)
+    poses = clip_job["poses"][2:4]
+    code = main(["transfer", "--poses", *map(str, poses), "--out", str(out), "-q", "--no-html"])
+    assert code == 143
+    assert capsys.readouterr() == ("", "deftransfer: terminated (SIGTERM)\n")
+    assert temporaries(out) == []
+
+
+def test_a_stop_ends_the_wait_for_another_runs_lock(tmp_path):
+    """SIGTERM while a run waits for the lock another process holds stops it at once,
+    with its one line, and leaves the holder's lock file to the holder."""
+    from deftransfer.output.commit import LOCK_NAME, folder_lock
+
+    code = ("import sys; from deftransfer.cli import main\n"
+            "from deftransfer.output import commit\n"
+            "real = commit.lock_file\n"
+            "def told(fd, **kw):\n"
+            "    got = real(fd, **kw)\n"
+            "    if not got: print('waiting', flush=True)\n"
+            "    return got\n"
+            "commit.lock_file = told\n"
+            "sys.exit(main(['correspond', *sys.argv[1:]]))\n")
+    job = write_sphere_job(tmp_path / "job")
+    out = tmp_path / "out"
+    out.mkdir()
+    with folder_lock(out):
+        child = subprocess.Popen(
+            [sys.executable, "-c", code, str(job / "src.obj"), str(job / "tgt.obj"),
+             str(job / "m.txt"), "--out", str(out), "-q"],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        guard = threading.Timer(60, child.kill)  # (a child that never waits fails, not hangs)
+        guard.start()
+        try:
+            assert child.stdout.readline() == "waiting\n"
+        finally:
+            guard.cancel()
+        child.send_signal(signal.SIGTERM)
+        _, err = child.communicate(timeout=60)
+        assert (child.returncode, err) == (143, "deftransfer: terminated (SIGTERM)\n")
+        assert sorted(os.listdir(out)) == [LOCK_NAME]  # the holder's
+    assert sorted(os.listdir(out)) == []
 
 
 def test_results_are_flushed_before_they_are_renamed(tmp_path, monkeypatch):

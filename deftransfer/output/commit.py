@@ -46,6 +46,7 @@ import os
 import shutil
 import signal
 import threading
+import time
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
@@ -63,6 +64,10 @@ from .atomic import (
 )
 from .filesystem import StagedFile, replace_file, sync_folder, unwritable, write_error, write_synced
 from .replace_rules import Replaces, check_replaceable, file_identity
+
+#: How often a run waiting for another's folder lock tries it again (seconds): soon
+#: enough to follow a commit (tens of ms), rare enough to cost nothing.
+LOCK_POLL = 0.02
 
 #: The lock file :func:`folder_lock` keeps in an output folder while it is held.
 LOCK_NAME = ".deftransfer.lock"
@@ -95,18 +100,29 @@ def folder_lock(folder: str | os.PathLike) -> Iterator[None]:
     with _REGISTRY:
         rlock = _THREAD_LOCKS.setdefault(key, threading.RLock())
     with rlock:
-        held = _HELD.get(key)
-        if held is None:
-            fd = _locked_file(lock_path, Path(folder))
-            held = _HELD[key] = [fd, 0]
-        held[1] += 1
+        # (A stop is held back while the lock is taken and counted, and while it is let
+        # go: one raised between creating the file and the ``finally`` left the file
+        # behind. A stop that comes while another run's lock is waited for ends the
+        # wait: the lock is polled, not waited for in the system call.)
+        held, counted = _HELD.get(key), False
         try:
+            while not counted:  # (again if a stop came and its handler did not raise)
+                with _signals_held() as stops:
+                    if held is None:
+                        fd = _locked_file(lock_path, Path(folder), stops)
+                        if fd is not None:
+                            held = _HELD[key] = [fd, 0]
+                    if held is not None:
+                        held[1] += 1
+                        counted = True
             yield
         finally:
-            held[1] -= 1
-            if held[1] == 0:
-                del _HELD[key]
-                _release(held[0], lock_path)
+            if counted:
+                with _signals_held():
+                    held[1] -= 1
+                    if held[1] == 0:
+                        del _HELD[key]
+                        _release(held[0], lock_path)
 
 
 def _release(fd: int, lock_path: str) -> None:
@@ -123,14 +139,20 @@ def _release(fd: int, lock_path: str) -> None:
     os.close(fd)  # releases the lock; a waiter sees the file gone and locks a new one
 
 
-def _locked_file(lock_path: str, folder: Path) -> int:
+def _locked_file(lock_path: str, folder: Path, stops: list[int]) -> int | None:
+    """The open, locked lock file (under :func:`_signals_held`), or None if a stop came
+    (``stops``) while another holder had it."""
     while True:
         try:
             fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, REQUESTED_MODE)
         except OSError as err:
             raise unwritable(folder, err) from err
         try:
-            lock_file(fd)
+            while not lock_file(fd, wait=False):
+                if stops:
+                    os.close(fd)  # (the holder removes the file when it lets go)
+                    return None
+                time.sleep(LOCK_POLL)
             try:
                 same = file_identity(os.stat(lock_path)) == file_identity(os.fstat(fd))
             except FileNotFoundError:
@@ -149,18 +171,19 @@ HELD_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM")
 
 
 @contextlib.contextmanager
-def _signals_held() -> Iterator[None]:
+def _signals_held() -> Iterator[list[int]]:
     """Hold SIGINT and SIGTERM back (in the main thread) until the block ends, then
-    deliver the first one that came to the handler that was there before."""
+    deliver the first one that came to the handler that was there before; the block
+    gets the list of those that came."""
     if threading.current_thread() is not threading.main_thread():
-        yield
+        yield []
         return
     pending: list[int] = []
     previous = {}
     for s in HELD_SIGNALS:
         previous[s] = signal.signal(s, lambda signum, frame: pending.append(signum))
     try:
-        yield
+        yield pending
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
