@@ -31,7 +31,6 @@ import dataclasses
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 from .geometry import face_normals, vertex_components
 from .settings import CONTACT_DISTANCE, CONTACT_GAP_RATIO, CONTACT_MIN_WIDTH, CONTACT_SPACING
@@ -100,6 +99,8 @@ class Contacts:
         moving = np.flatnonzero(np.linalg.norm(pose - self.V_source, axis=1) > reach)
         if not len(moving):
             return np.zeros((0, 2), np.int64)
+        from scipy.spatial import cKDTree  # here: a transfer without contacts needs none
+
         quick = dict(balanced_tree=False, compact_nodes=False)
         close = cKDTree(pose[moving], **quick).sparse_distance_matrix(
             cKDTree(pose, **quick), CONTACT_DISTANCE * self._size, output_type="ndarray")
@@ -159,6 +160,8 @@ class Contacts:
 def _spaced(points: np.ndarray, gap: np.ndarray, spacing: float) -> np.ndarray:
     """Indices of a subset of ``points`` at least ``spacing`` apart, the closest contacts
     (smallest ``gap``) first: the constraints between them hold the rest closed."""
+    from scipy.spatial import cKDTree
+
     tree = cKDTree(points)
     taken = np.zeros(len(points), bool)
     blocked = np.zeros(len(points), bool)

@@ -24,6 +24,7 @@ Adding an option is adding a field (docs/development.md, "Adding an option").
 from __future__ import annotations
 
 import dataclasses
+import re
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -257,3 +258,28 @@ def listed(item: Callable[[str], Any]) -> Callable[[str], list]:
 def words(text: str) -> list[str]:
     """Text -> its comma-separated words (``glb,pc2``)."""
     return [v.strip() for v in text.split(",") if v.strip()]
+
+
+def axis_turns(spec: str) -> list[tuple[int, float]]:
+    """A rotation text such as ``x90``, ``y-90`` or ``x90,y180`` -> its turns, as
+    (axis 0, 1 or 2, degrees) in the order written (the matrix:
+    :func:`deftransfer.similarity.axis_rotation`).
+
+    >>> axis_turns("x90, Y-45.5")
+    [(0, 90.0), (1, -45.5)]
+
+    Raises
+    ------
+    ConfigError
+        A text that is not such a list.
+    """
+    turns = []
+    for item in str(spec).split(","):
+        match = re.fullmatch(r"\s*([xyzXYZ])\s*([+-]?\d+(?:\.\d*)?)\s*", item)
+        if not match:
+            raise ConfigError(
+                f"rotation {quoted(spec)}: expected 'auto', 'markers', 'none' or turns about "
+                "axes such as 'x90', 'y-90' or 'x90,y180'"
+            )
+        turns.append(("xyz".index(match[1].lower()), float(match[2])))
+    return turns

@@ -30,7 +30,6 @@ import dataclasses
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from .errors import ConfigError, quoted
 from .mesh import Parts
@@ -294,6 +293,8 @@ class RigidPieces:
             self.orphans = orphans[:0]
             self._support = sp.csr_matrix((0, len(self.V_target)))
             return
+        from scipy.spatial import cKDTree  # here: most transfers have no orphan (0.1 s import)
+
         tree = cKDTree(self.V_target[on_covered])
         rows, cols = [], []
         k = min(ORPHAN_SUPPORT, len(on_covered))

@@ -15,13 +15,12 @@ from __future__ import annotations
 import dataclasses
 import os
 from collections.abc import Mapping
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from .errors import ConfigError, quoted
 from .options import (
     Flag,
+    axis_turns,
     count,
     from_mapping,
     listed,
@@ -35,7 +34,9 @@ from .options import (
     vertex_pair,
     words,
 )
-from .similarity import AXIS_SNAP_DEGREES, axis_rotation
+
+if TYPE_CHECKING:  # NumPy is imported where it is used: --help and --version need none
+    import numpy as np
 
 #: A triangle with ``2 * area < DEGENERATE_AREA * longest_edge**2`` has no usable
 #: frame and is left out of every energy (relative, so it does not depend on units).
@@ -54,6 +55,14 @@ DEGENERATE_AREA = 1e-3
 #: gradient dominated by the non-affine part of the pose (its error grows like
 #: 1 / height): in the transfer it takes the mean gradient of its regular neighbours.
 SLIVER_AREA = 1e-2
+
+#: ``rotation: auto`` uses the axis-aligned rotation nearest the markers' fit when
+#: the fit lies within this angle of it. Characters modelled in one frame give fits
+#: that are off by their difference in proportions only: 1.4 deg (cat -> lion), 8.4
+#: (horse -> camel), 12.3 (low-poly cat -> dog), 18.5 (the demo); the face case,
+#: truly turned 30 deg off an axis, fits 30.05 deg from the nearest one. 25 sits
+#: between, with a margin on both sides (docs/reference: every pair's figure).
+AXIS_SNAP_DEGREES = 25.0
 
 #: Triangle matching asks this many nearest centroids first, and more only for
 #: the triangles none of them fits (the result does not depend on it).
@@ -353,7 +362,7 @@ class Settings:
             raise bad("rotation", "'auto', 'markers', 'none' or turns such as 'x90'")
         if self.rotation not in ("auto", "markers", "none"):
             try:
-                axis_rotation(self.rotation)
+                axis_turns(self.rotation)
             except ConfigError:
                 raise bad("rotation", "'auto', 'markers', 'none' or turns such as 'x90' or "
                           "'x90,y180'") from None
@@ -382,6 +391,13 @@ class Settings:
         d = dataclasses.asdict(self)
         d["w_closest"] = list(self.w_closest)
         return d
+
+
+def _no_vertices(shape: int | tuple[int, int]) -> np.ndarray:
+    """An empty array of vertex indices (NumPy imported here, see the imports)."""
+    import numpy as np
+
+    return np.zeros(shape, np.int64)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -418,12 +434,12 @@ class Constraints:
     # `run`'s CONFIG.
     follow: np.ndarray = option(
         help="target vertex T moves as source vertex S (e.g. a foot)",
-        factory=lambda: np.zeros((0, 2), np.int64),
+        factory=lambda: _no_vertices((0, 2)),
         flags=(Flag("--follow", parse=listed(vertex_pair), metavar="S:T[,S:T...]",
                     repeat=True),))
     fixed: np.ndarray = option(
         help="target vertices kept at rest in every pose",
-        factory=lambda: np.zeros(0, np.int64),
+        factory=lambda: _no_vertices(0),
         flags=(Flag("--fixed", parse=listed(vertex), metavar="T[,T...]", repeat=True),))
     still: float | None = option(
         None, "keep target vertices at rest where the matched source does not move",
@@ -456,6 +472,8 @@ class Constraints:
         if self.contacts is not None and not isinstance(self.contacts, bool):
             raise ConfigError(f"constraints contacts: expected true or false, found "
                               f"{quoted(self.contacts)}")
+        import numpy as np
+
         for name, shape in (("follow", (-1, 2)), ("fixed", (-1,))):
             value = np.asarray(getattr(self, name))
             if value.size and not np.issubdtype(value.dtype, np.integer):

@@ -13,24 +13,17 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import re
 
 import numpy as np
 
-from .errors import ConfigError, MarkerError, quoted
+from .errors import MarkerError
+from .options import axis_turns
+from .settings import AXIS_SNAP_DEGREES
 
 #: Markers whose spread across their second principal direction is below this
 #: fraction of the first are taken as collinear: the rotation about that line is
 #: then undetermined (its error grows like the inverse of this ratio).
 COLLINEAR = 1e-3
-
-#: ``rotation: auto`` uses the axis-aligned rotation nearest the markers' fit when
-#: the fit lies within this angle of it. Characters modelled in one frame give fits
-#: that are off by their difference in proportions only: 1.4 deg (cat -> lion), 8.4
-#: (horse -> camel), 12.3 (low-poly cat -> dog), 18.5 (the demo); the face case,
-#: truly turned 30 deg off an axis, fits 30.05 deg from the nearest one. 25 sits
-#: between, with a margin on both sides (docs/reference: every pair's figure).
-AXIS_SNAP_DEGREES = 25.0
 
 #: Snapping that moves the rotation by more than this is said in one line (a target
 #: truly turned by a yaw near a quarter turn would be snapped too).
@@ -274,16 +267,7 @@ def axis_rotation(spec: str) -> np.ndarray:
     [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
     """
     R = np.eye(3)
-    items = str(spec).split(",")
-    for item in items:
-        match = re.fullmatch(r"\s*([xyzXYZ])\s*([+-]?\d+(?:\.\d*)?)\s*", item)
-        if not match:
-            raise ConfigError(
-                f"rotation {quoted(spec)}: expected 'auto', 'markers', 'none' or turns about "
-                "axes such as 'x90', 'y-90' or 'x90,y180'"
-            )
-        k = "xyz".index(match[1].lower())
-        degrees = float(match[2])
+    for k, degrees in axis_turns(spec):
         quarter = degrees / 90.0
         if quarter == round(quarter):  # exact: no cos(90 deg) = 6e-17
             c, s = [(1, 0), (0, 1), (-1, 0), (0, -1)][int(round(quarter)) % 4]

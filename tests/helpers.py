@@ -8,6 +8,8 @@ import base64
 import os
 import re
 import shutil
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -204,6 +206,26 @@ def run_cli(argv: list, capsys) -> tuple[int, str, str]:
     code = main([str(a) for a in argv])
     out, err = capsys.readouterr()
     return code, out, err
+
+
+#: ``python -c PROBE LISTING ARGS...`` runs ``deftransfer ARGS`` as ``python -m deftransfer``
+#: does and, at exit, writes the names of every module it imported to LISTING.
+_PROBE = """\
+import atexit, pathlib, runpy, sys
+listing = pathlib.Path(sys.argv[1])
+atexit.register(lambda: listing.write_text("\\n".join(sorted(sys.modules))))
+sys.argv = ["deftransfer", *sys.argv[2:]]
+runpy.run_module("deftransfer", run_name="__main__", alter_sys=True)
+"""
+
+
+def imported_by_cli(argv: list, listing: Path) -> set[str]:
+    """The modules a ``deftransfer ARGV`` process (of this checkout) has imported when it
+    exits; it must succeed. ``listing``: a file for the list."""
+    done = subprocess.run([sys.executable, "-c", _PROBE, str(listing), *map(str, argv)],
+                          cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    return set(listing.read_text().split())
 
 
 #: Icosahedron corners: the same places on every icosphere.

@@ -12,6 +12,7 @@ from helpers import (
     assert_fails_cleanly,
     assert_one_line_error,
     icosphere,
+    imported_by_cli,
     put,
     run_cli,
     snapshot,
@@ -192,14 +193,14 @@ def test_index_keeps_poses_of_earlier_transfers(inputs, tmp_path, capsys):
     assert "p1 (earlier transfer)" in index
 
 
-def test_version_and_help_do_not_load_scipy():
-    import sys
-
-    code = ("import sys; from deftransfer.cli import build_parser; build_parser(); "
-            "print('scipy' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True)
-    assert out.stdout.strip() == "False"
+@pytest.mark.parametrize("argv", [["--version"], ["--help"], ["correspond", "--help"],
+                                  ["transfer", "--help"]])
+def test_version_and_help_import_no_numpy_scipy_or_plotly(argv, tmp_path):
+    # They answer at once: NumPy and SciPy are imported by what computes, plotly by what
+    # draws pages (docs/benchmarks.md, "Start-up").
+    modules = imported_by_cli(argv, tmp_path / "modules.txt")
+    assert "deftransfer.cli" in modules
+    assert not {"numpy", "scipy", "plotly"} & modules
 
 
 def test_transfer_with_vertex_constraints(job, tmp_path, capsys):

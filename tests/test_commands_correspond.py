@@ -5,7 +5,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import icosphere, put, write_obj_text
+from helpers import icosphere, imported_by_cli, put, write_obj_text
 
 from deftransfer import diagnostics
 from deftransfer.commands import run_correspond
@@ -51,3 +51,13 @@ def test_an_out_of_range_marker_names_its_file_and_entry_and_writes_nothing(
         run_correspond(inputs / "src.obj", inputs / "tgt.obj", put(tmp_path / name, content),
                        out_dir=tmp_path / "o", html=False)
     assert not (tmp_path / "o").exists()
+
+
+def test_correspond_without_pages_imports_no_plotly(job, tmp_path):
+    out = tmp_path / "out"
+    modules = imported_by_cli(["correspond", job / "src.obj", job / "tgt.obj",
+                               job / "markers.yml", "--out", out, "--no-html", "-q"],
+                              tmp_path / "modules.txt")
+    assert (out / "correspondence.npz").is_file()
+    assert "deftransfer.correspondence" in modules
+    assert not {"plotly", "deftransfer.web.pages", "deftransfer.web.figures"} & modules

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import icosphere, run_cli, write_obj_text
+from helpers import icosphere, imported_by_cli, run_cli, write_obj_text
 
 from deftransfer.commands import Within, run_config, run_correspond, run_transfer
 from deftransfer.errors import (
@@ -517,3 +517,12 @@ def test_no_still_contradicts_still(job, corresponded, capsys):
                              str(corresponded), "-q", "--still", "--no-still"], capsys)
     assert code == 2 and stdout == ""
     assert "--no-still and --still (or --still-tolerance) contradict" in err
+
+
+def test_transfer_without_pages_imports_no_plotly(inputs, tmp_path):
+    out = shutil.copytree(inputs / "corr", tmp_path / "out")
+    modules = imported_by_cli(["transfer", "--poses", inputs / "p1.obj", "--out", out,
+                               "--no-html", "-q"], tmp_path / "modules.txt")
+    assert (out / "p1.obj").is_file()
+    assert "deftransfer.transfer" in modules
+    assert not {"plotly", "deftransfer.web.pages", "deftransfer.web.figures"} & modules

@@ -5,45 +5,47 @@ the preview pages (pose, animation, blendshapes), ``correspondence_page`` the
 correspondence's (coloured by ``correspondence_colors``); ``picker`` the
 marker picker; ``site`` the results folder (page names, links, the index page,
 plotly.js, writing); ``templates`` fills the templates of ``static/`` (HTML, CSS and
-JavaScript as files) with a page's one JSON blob. Importing this package does not
-import plotly.
+JavaScript as files) with a page's one JSON blob. Importing this package imports
+nothing more: each name below imports its module on first use (a transfer without
+pages only names its files with ``page_name``), and plotly only where a page is made.
 """
 
-from .correspondence_colors import correspondence_colors, correspondence_vertex_colors
-from .correspondence_page import correspondence_html
-from .figures import UNMATCHED_COLOR
-from .pages import animation_html, blendshapes_html, pose_html
-from .picker import Guide, markers_html
-from .site import (
-    SITE_PAGES,
-    index_html,
-    is_plotly_js,
-    page_name,
-    plotly_js_bytes,
-    relative_link,
-    write_page,
-    write_plotly_js,
-)
-from .templates import DIV_ID, PLOTLY_JS
+from __future__ import annotations
 
-__all__ = [
-    "DIV_ID",
-    "Guide",
-    "PLOTLY_JS",
-    "SITE_PAGES",
-    "UNMATCHED_COLOR",
-    "animation_html",
-    "blendshapes_html",
-    "correspondence_colors",
-    "correspondence_html",
-    "correspondence_vertex_colors",
-    "index_html",
-    "is_plotly_js",
-    "markers_html",
-    "page_name",
-    "plotly_js_bytes",
-    "pose_html",
-    "relative_link",
-    "write_page",
-    "write_plotly_js",
-]
+import importlib
+from typing import Any
+
+#: Each public name -> the module of this package that defines it.
+_MODULES = {
+    "correspondence_colors": "correspondence_colors",
+    "correspondence_vertex_colors": "correspondence_colors",
+    "correspondence_html": "correspondence_page",
+    "UNMATCHED_COLOR": "figures",
+    "animation_html": "pages",
+    "blendshapes_html": "pages",
+    "pose_html": "pages",
+    "Guide": "picker",
+    "markers_html": "picker",
+    "SITE_PAGES": "site",
+    "index_html": "site",
+    "is_plotly_js": "site",
+    "page_name": "site",
+    "plotly_js_bytes": "site",
+    "relative_link": "site",
+    "write_page": "site",
+    "write_plotly_js": "site",
+    "DIV_ID": "templates",
+    "PLOTLY_JS": "templates",
+}
+
+__all__ = sorted(_MODULES)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _MODULES:
+        return getattr(importlib.import_module(f".{_MODULES[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_MODULES])
