@@ -7,7 +7,10 @@ and median of ``--runs``, and, from one more run that lists ``sys.modules`` at e
 how many modules it imported and whether NumPy, SciPy (its submodules), plotly and
 the web code were among them. ``python -c pass`` is the floor every process pays.
 
-    python scripts/bench_startup.py [--data ../shared/data] [--runs 7]
+    python scripts/bench_startup.py [--data ../shared/data] [--runs 7] [--checkout DIR]
+
+``--checkout``: the deftransfer source tree to run (default this one; another
+worktree, such as main's, for the figures before a change).
 
 The machine is shared: quote the best figures and the load (printed first).
 """
@@ -35,11 +38,11 @@ PROBE = (
 )
 
 
-def cpu_seconds(command: list[str]) -> tuple[float, float]:
-    """(CPU, wall) seconds of one run of ``command`` as a child process."""
+def cpu_seconds(command: list[str], checkout: Path) -> tuple[float, float]:
+    """(CPU, wall) seconds of one run of ``command`` as a child process in ``checkout``."""
     t0 = time.perf_counter()
     child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                             cwd=ROOT)
+                             cwd=checkout)
     _, status, usage = os.wait4(child.pid, 0)
     wall = time.perf_counter() - t0
     child.returncode = os.waitstatus_to_exitcode(status)
@@ -48,9 +51,9 @@ def cpu_seconds(command: list[str]) -> tuple[float, float]:
     return usage.ru_utime + usage.ru_stime, wall
 
 
-def imported(args: list[str], tmp: Path) -> list[str]:
+def imported(args: list[str], tmp: Path, checkout: Path) -> list[str]:
     listing = tmp / "modules.txt"
-    subprocess.run([sys.executable, "-c", PROBE, str(listing), *args], check=True, cwd=ROOT,
+    subprocess.run([sys.executable, "-c", PROBE, str(listing), *args], check=True, cwd=checkout,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return listing.read_text().split()
 
@@ -71,11 +74,13 @@ def main() -> int:
     parser.add_argument("--data", default=os.environ.get("DEFTRANSFER_DATA",
                                                           ROOT.parent / "shared" / "data"))
     parser.add_argument("--runs", type=int, default=7)
+    parser.add_argument("--checkout", type=Path, default=ROOT)
     args = parser.parse_args()
     low = Path(args.data) / "lowpoly"
     cat, dog = low / "cat" / "cat_reference.obj", low / "dog" / "dog_reference.obj"
     poses = sorted((low / "cat" / "animation").glob("*.obj"))[:5]
-    print(f"load average {os.getloadavg()[0]:.1f}, {args.runs} runs each")
+    print(f"{args.checkout.resolve()}: load average {os.getloadavg()[0]:.1f}, "
+          f"{args.runs} runs each")
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         out = tmp / "out"
@@ -98,10 +103,11 @@ def main() -> int:
         for name, cli in cases.items():
             command = [sys.executable, "-c", "pass"] if cli is None else [
                 sys.executable, "-m", "deftransfer", *cli]
-            cpu_seconds(command)  # warm-up (and the correspondence the transfer reads)
-            runs = [cpu_seconds(command) for _ in range(args.runs)]
+            # a warm-up run (and the correspondence the transfer reads)
+            cpu_seconds(command, args.checkout)
+            runs = [cpu_seconds(command, args.checkout) for _ in range(args.runs)]
             cpus = [c for c, _ in runs]
-            modules = [] if cli is None else imported(cli, tmp)
+            modules = [] if cli is None else imported(cli, tmp, args.checkout)
             print(f"| {name} | {min(cpus):.3f} s | {statistics.median(cpus):.3f} s | "
                   f"{min(w for _, w in runs):.3f} s | {len(modules) or ''} | "
                   f"{summary(modules) if cli else ''} |")

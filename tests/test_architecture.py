@@ -96,7 +96,7 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_the_graph_sees_every_kind_of_import():
     graph = import_graph()
-    assert "deftransfer.io.obj" in graph["deftransfer.io.registry"]  # from . import obj
+    assert "deftransfer.output.filesystem" in graph["deftransfer.output.commit"]  # from . import
     assert "deftransfer.mesh" in graph["deftransfer.io.obj.read"]  # from ...mesh import Mesh
     assert "deftransfer.commands" in graph["deftransfer.cli"]  # inside a function
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]

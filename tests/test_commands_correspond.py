@@ -53,7 +53,7 @@ def test_an_out_of_range_marker_names_its_file_and_entry_and_writes_nothing(
     assert not (tmp_path / "o").exists()
 
 
-def test_correspond_without_pages_imports_no_plotly(job, tmp_path):
+def test_correspond_without_pages_imports_no_plotly_nor_other_formats(job, tmp_path):
     out = tmp_path / "out"
     modules = imported_by_cli(["correspond", job / "src.obj", job / "tgt.obj",
                                job / "markers.yml", "--out", out, "--no-html", "-q"],
@@ -61,3 +61,7 @@ def test_correspond_without_pages_imports_no_plotly(job, tmp_path):
     assert (out / "correspondence.npz").is_file()
     assert "deftransfer.correspondence" in modules
     assert not {"plotly", "deftransfer.web.pages", "deftransfer.web.figures"} & modules
+    # the registry imports a format where it is read or written: OBJ in, npz out
+    assert "deftransfer.io.obj" in modules
+    assert not {"deftransfer.io.gltf", "deftransfer.io.usd", "deftransfer.io.fbx",
+                "deftransfer.io.pointcache"} & modules

@@ -26,78 +26,77 @@ kind whose message names the file and the entry.
                            format modules; none of them imports it)
 =========================  =====================================================
 
-This package only re-exports the modules' public names: importing it registers
-nothing and runs nothing.
+This package only re-exports the modules' public names, each module imported when one
+of its names is first used (``from deftransfer.io import read_obj`` imports the OBJ
+reader, not glTF's): importing it registers nothing and runs nothing.
 """
 
 from __future__ import annotations
 
-from ..mesh import (
-    DEFAULT_FPS,
-    Mesh,
-    Parts,
-    Polygons,
-    PoseHeader,
-    PoseSet,
-    Surface,
-    mesh_from_arrays,
-)
-from .config import Config, read_config, read_yaml_mapping
-from .correspondence_file import (
-    ARRAYS,
-    CORRESPONDENCE_NAME,
-    FORMAT,
-    FORMAT_VERSION,
-    StoredCorrespondence,
-    correspondence_bytes,
-    correspondence_meta,
-    correspondence_target,
-    load_correspondence,
-    stored_correspondence,
-)
-from .fbx import fbx_poses, read_fbx, reread_fbx
-from .frames import Frames
-from .gltf import glb_bytes, glb_poses, gltf_poses, read_glb, read_gltf, reread_glb
-from .markers import markers_yaml, parse_markers, read_markers
-from .mtl import read_mtl
-from .npz import npz_bytes, npz_pose_bytes, npz_poses
-from .obj import (
-    SIGNIFICANT_DIGITS,
-    ObjSurface,
-    obj_bytes,
-    obj_polygon_arrays,
-    obj_surface,
-    read_obj,
-    read_obj_pose,
-    recomputed_normals,
-    reread_obj,
-    result_header,
-    result_target,
-    with_materials_for,
-    with_mtllib_renamed,
-)
-from .pointcache import mdd_bytes, mdd_poses, pc2_bytes, pc2_poses
-from .registry import (
-    DEFAULT_FORMAT,
-    FORMATS,
-    Format,
-    mesh_facts,
-    mesh_format,
-    mesh_objects,
-    opener,
-    output_format,
-    output_formats,
-    pose_format,
-    read_mesh,
-    register,
-    reread_mesh,
-)
-from .rename_file import read_rename
-from .sinks import Sink
-from .usd import read_usd, reread_usd, usd_poses
+import importlib
+from typing import Any
 
-#: The name this function had before ``io`` became a package.
-obj_layout = obj_polygon_arrays
+#: Each public name -> the module that defines it (relative to this package).
+_MODULES = {name: module for module, names in {
+    "..mesh": (
+        "DEFAULT_FPS", "Mesh", "Parts", "Polygons", "PoseHeader", "PoseSet",
+        "Surface", "mesh_from_arrays",
+    ),
+    ".config": (
+        "Config", "read_config", "read_yaml_mapping",
+    ),
+    ".correspondence_file": (
+        "ARRAYS", "CORRESPONDENCE_NAME", "FORMAT", "FORMAT_VERSION",
+        "StoredCorrespondence", "correspondence_bytes", "correspondence_meta",
+        "correspondence_target", "load_correspondence", "stored_correspondence",
+    ),
+    ".fbx": (
+        "fbx_poses", "read_fbx", "reread_fbx",
+    ),
+    ".frames": (
+        "Frames",
+    ),
+    ".gltf": (
+        "glb_bytes", "glb_poses", "gltf_poses", "read_glb", "read_gltf", "reread_glb",
+    ),
+    ".markers": (
+        "markers_yaml", "parse_markers", "read_markers",
+    ),
+    ".mtl": (
+        "read_mtl",
+    ),
+    ".npz": (
+        "npz_bytes", "npz_pose_bytes", "npz_poses",
+    ),
+    ".obj": (
+        "SIGNIFICANT_DIGITS", "ObjSurface", "obj_bytes", "obj_polygon_arrays",
+        "obj_surface", "read_obj", "read_obj_pose", "recomputed_normals",
+        "reread_obj", "result_header", "result_target", "with_materials_for",
+        "with_mtllib_renamed",
+    ),
+    ".pointcache": (
+        "mdd_bytes", "mdd_poses", "pc2_bytes", "pc2_poses",
+    ),
+    ".registry": (
+        "DEFAULT_FORMAT", "FORMATS", "Format", "mesh_facts", "mesh_format",
+        "mesh_objects", "opener", "output_format", "output_formats", "pose_format",
+        "read_mesh", "register", "reread_mesh",
+    ),
+    ".rename_file": (
+        "read_rename",
+    ),
+    ".sinks": (
+        "Sink",
+    ),
+    ".usd": (
+        "read_usd", "reread_usd", "usd_poses",
+    ),
+}.items() for name in names}
+
+#: Names kept for old callers -> (module, the name there).
+_ALIASES = {
+    "obj_layout": (".obj", "obj_polygon_arrays"),  # its name before ``io`` became a package
+}
 
 __all__ = [
     "ARRAYS",
@@ -175,3 +174,15 @@ __all__ = [
     "with_materials_for",
     "with_mtllib_renamed",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module, attribute = _ALIASES.get(name, (_MODULES.get(name), name))
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = globals()[name] = getattr(importlib.import_module(module, __name__), attribute)
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_MODULES, *_ALIASES])

@@ -5,10 +5,11 @@ transferred poses (a :class:`~deftransfer.mesh.PoseSet`) into files, a streaming
 writer (an opener, :mod:`deftransfer.io.sinks`) that writes them a chunk of poses
 at a time, and/or a reader, that turns a pose file into named poses of a
 reference :class:`~deftransfer.mesh.Mesh`, read lazily
-(:class:`~deftransfer.io.frames.Frames`). This module imports those modules and lists
-them in :data:`FORMATS` (trimesh's ``exchange`` shape): the format modules know
-nothing of it, and the pipeline and the CLI only look formats up here. Adding a
-format is adding its module and a row to :data:`FORMATS`.
+(:class:`~deftransfer.io.frames.Frames`). This module lists those modules in
+:data:`FORMATS` (trimesh's ``exchange`` shape), each imported when one of its functions
+is first called (a command imports only the formats it reads or writes): the format
+modules know nothing of it, and the pipeline and the CLI only look formats up here.
+Adding a format is adding its module and a row to :data:`FORMATS`.
 
 Examples
 --------
@@ -23,16 +24,17 @@ Examples
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import importlib.util
 import os
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ..errors import ConfigError, MeshError, quoted
 from ..mesh import Mesh, PoseHeader, PoseSet
-from . import fbx, gltf, npz, obj, pointcache, usd
 from .frames import Frames
 from .sinks import NewFile, Opener
 
@@ -79,6 +81,34 @@ class Format:
     requires: tuple[str, str] | None = None
 
 
+class _Later:
+    """The format module ``name`` of this package, imported when one of its functions is
+    first called (``obj.read_obj(path)``): a command imports only the formats it reads
+    or writes. ``later(function, *args)`` stands for ``function(*args)``, a factory's
+    product, made at the first call too."""
+
+    def __init__(self, name: str) -> None:
+        self._name = name
+
+    def __getattr__(self, function: str) -> Callable[..., Any]:
+        return self.later(function)
+
+    def later(self, function: str, *args: Any) -> Callable[..., Any]:
+        made: list[Callable[..., Any]] = []
+
+        def call(*a: Any, **k: Any) -> Any:
+            if not made:
+                found = getattr(importlib.import_module(f".{self._name}", __package__), function)
+                made.append(found(*args) if args else found)
+            return made[0](*a, **k)
+
+        call.__qualname__ = call.__name__ = f"{self._name}.{function}"
+        return call
+
+
+fbx, gltf, npz, obj, pointcache, usd = map(_Later, ("fbx", "gltf", "npz", "obj", "pointcache",
+                                                  "usd"))
+
 #: Format of results and pose files when none is named.
 DEFAULT_FORMAT = "obj"
 
@@ -105,9 +135,9 @@ FORMATS: dict[str, Format] = {fmt.name: fmt for fmt in (
     Format(name="mdd", suffix=".mdd", description="an MDD point cache of the sequence "
            "(Blender: Mesh Cache modifier or the MDD importer)", write=pointcache.mdd_files,
            read=pointcache.mdd_poses, open=pointcache.mdd_sink),
-    *(Format(name=kind, suffix=suffix, description=description, write=usd.usd_files(kind),
+    *(Format(name=kind, suffix=suffix, description=description, write=usd.later("usd_files", kind),
              read=usd.usd_poses, read_mesh=usd.read_usd, reread_mesh=usd.reread_usd,
-             open=usd.usd_opener(kind), shape_keys=True, requires=("pxr", "usd"))
+             open=usd.later("usd_opener", kind), shape_keys=True, requires=("pxr", "usd"))
       for kind, suffix, description in (
         ("usd", ".usd", "a USD stage (crate): the target, a UsdSkel blend shape per pose for "
          "shapes, else its points' time samples at --fps (extra: usd)"),
