@@ -62,10 +62,11 @@ def summary(modules: list[str]) -> str:
     names = set(modules)
     scipy = sorted({m.split(".")[1] for m in names if m.startswith("scipy.")
                     and not m.split(".")[1].startswith("_")})
+    web = sorted(m.split(".")[2] for m in names if m.startswith("deftransfer.web."))
     parts = [f"numpy {'yes' if 'numpy' in names else 'no'}",
              f"scipy {'(' + ', '.join(scipy) + ')' if scipy else 'no'}",
              f"plotly {'yes' if 'plotly' in names else 'no'}",
-             f"web {'yes' if 'deftransfer.web' in names else 'no'}"]
+             "web " + ("(" + ", ".join(web) + ")" if web else "no")]
     return "; ".join(parts)
 
 
