@@ -197,7 +197,8 @@ def test_markers_command_takes_a_file_too_short_to_check(tmp_path, capsys, pairs
 
 
 # --------------------------------------------------------------------------------------
-# In the browser: two pages, one open at a time (the tests of each follow each other)
+# In the browser: three pages, one open at a time (the tests of each follow each other in
+# this file, so that each page opens once)
 
 #: The rotation of a target exported Z-up (the coarse page's target is turned by it).
 Z_UP = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
@@ -276,12 +277,15 @@ def settled(page) -> None:
 
 
 @pytest.fixture
-def picker(picker_page):
+def picker(request, picker_page):
     """The picker page; afterwards what the test changed is undone (and the page is
-    reloaded if that does not bring its pairs back), so no test sees another's pairs."""
+    reloaded if that does not bring its pairs back), so no test sees another's pairs.
+    After the last test on the page (it is closed then) nothing is undone."""
     page = picker_page.page
     start = rows(page)
     yield picker_page
+    if not page_used_later(request):
+        return
     for _ in range(100):
         if page.is_disabled("#undo"):
             break
@@ -291,6 +295,15 @@ def picker(picker_page):
     if rows(page) != start:
         page.reload()
         ready(page)
+
+
+def page_used_later(request) -> bool:
+    """Whether a test collected after this one opens the same picker page."""
+    name = request.node.callspec.params["picker_page"]
+    items = request.session.items
+    later = items[items.index(request.node) + 1:]
+    return any(getattr(item, "callspec", None) is not None
+               and item.callspec.params.get("picker_page") == name for item in later)
 
 
 def on(name: str):
@@ -418,73 +431,6 @@ def test_a_picked_source_pairs_with_a_target_vertex_that_has_a_marker(picker):
     assert opened.errors == []
 
 
-def labels(page, side: str) -> list[dict]:
-    """The pair labels drawn over a side's scene: pair index, text and box."""
-    return page.evaluate("""side => Array.from(document.querySelectorAll(
-        `#marker-labels .dt-label[data-side="${side}"]`)).map(e => {
-            const r = e.getBoundingClientRect();
-            return {pair: Number(e.dataset.pair), text: e.textContent,
-                    box: [r.left, r.top, r.right, r.bottom],
-                    opacity: Number(getComputedStyle(e).opacity)};
-        })""", side)
-
-
-@browser_only
-@on("demo")
-def test_a_click_on_a_label_picks_the_vertex_under_it(picker):
-    """The 40 demo pairs' labels overlap none another and never take a click: a click on
-    one picks the mesh's vertex under the cursor; Shift+click selects its pair; the
-    label under the cursor shows the whole pair; L hides them."""
-    opened = picker
-    page = opened.page
-    clicked, last = 0, None
-    for side, scene, trace in (("source", "scene", 0), ("target", "scene2", 1)):
-        drawn = labels(page, side)
-        assert len(drawn) >= 15, drawn
-        boxes = [d["box"] for d in drawn]
-        assert not any(overlap(a, b) for j, a in enumerate(boxes) for b in boxes[j + 1:])
-        assert max(d["opacity"] for d in drawn) - min(d["opacity"] for d in drawn) > 0.1
-        over = 0
-        spots = [(d, (d["box"][0] * (1 - f) + d["box"][2] * f, (d["box"][1] + d["box"][3]) / 2))
-                 for d in drawn for f in (0.5, 0.25, 0.75)]
-        for d, (x, y) in spots:
-            if over and d["pair"] == last:
-                continue
-            best = page.evaluate("a => probe.frontCorner(...a)", [scene, trace, x, y])
-            if best is None or best["cornerGap"] < 1 or best["margin"] < 0.5:
-                continue  # off the mesh, or too near an edge to know the vertex
-            last = d["pair"]
-            page.mouse.move(x, y)
-            assert page.evaluate("() => document.querySelector('.dt-label.hot').textContent") \
-                == f"{d['pair']}: " + " → ".join(rows(page)[d["pair"]].split(" → "))
-            page.mouse.down()
-            page.mouse.up()
-            wait_frames(page, 2)
-            assert re.search(rf"\b{side} v {best['vertex']}\b", page.inner_text("#status")), \
-                (d, best, page.inner_text("#status"))
-            page.keyboard.press("Escape")
-            over += 1
-            if over == 6:
-                break
-        clicked += over
-        if side == "target":  # Shift+click on the last one selects its pair
-            page.keyboard.down("Shift")
-            page.mouse.move(x, y)
-            page.mouse.down()
-            page.mouse.up()
-            page.keyboard.up("Shift")
-            assert f"pair {d['pair']} (" in page.inner_text("#status")
-            page.keyboard.press("Escape")
-    assert clicked >= 6
-    page.keyboard.press("l")
-    assert page.evaluate("() => getComputedStyle(document.getElementById('marker-labels'))"
-                         ".display") == "none"
-    assert page.get_attribute("#labels", "aria-pressed") == "false"
-    page.keyboard.press("l")
-    assert len(labels(page, "source")) >= 15
-    assert opened.errors == []
-
-
 @browser_only
 @on("coarse")
 def test_a_hidden_part_is_not_pickable_and_the_pairs_stay(picker, tmp_path):
@@ -567,6 +513,73 @@ def test_without_symmetry_the_mirror_helper_is_off_and_says_why(picker):
         page.keyboard.press(key)
         assert "no plane of mirror symmetry was found" in page.inner_text("#status")
     assert picker.errors == []
+
+
+def labels(page, side: str) -> list[dict]:
+    """The pair labels drawn over a side's scene: pair index, text and box."""
+    return page.evaluate("""side => Array.from(document.querySelectorAll(
+        `#marker-labels .dt-label[data-side="${side}"]`)).map(e => {
+            const r = e.getBoundingClientRect();
+            return {pair: Number(e.dataset.pair), text: e.textContent,
+                    box: [r.left, r.top, r.right, r.bottom],
+                    opacity: Number(getComputedStyle(e).opacity)};
+        })""", side)
+
+
+@browser_only
+@on("demo")
+def test_a_click_on_a_label_picks_the_vertex_under_it(picker):
+    """The 40 demo pairs' labels overlap none another and never take a click: a click on
+    one picks the mesh's vertex under the cursor; Shift+click selects its pair; the
+    label under the cursor shows the whole pair; L hides them."""
+    opened = picker
+    page = opened.page
+    clicked, last = 0, None
+    for side, scene, trace in (("source", "scene", 0), ("target", "scene2", 1)):
+        drawn = labels(page, side)
+        assert len(drawn) >= 15, drawn
+        boxes = [d["box"] for d in drawn]
+        assert not any(overlap(a, b) for j, a in enumerate(boxes) for b in boxes[j + 1:])
+        assert max(d["opacity"] for d in drawn) - min(d["opacity"] for d in drawn) > 0.1
+        over = 0
+        spots = [(d, (d["box"][0] * (1 - f) + d["box"][2] * f, (d["box"][1] + d["box"][3]) / 2))
+                 for d in drawn for f in (0.5, 0.25, 0.75)]
+        for d, (x, y) in spots:
+            if over and d["pair"] == last:
+                continue
+            best = page.evaluate("a => probe.frontCorner(...a)", [scene, trace, x, y])
+            if best is None or best["cornerGap"] < 1 or best["margin"] < 0.5:
+                continue  # off the mesh, or too near an edge to know the vertex
+            last = d["pair"]
+            page.mouse.move(x, y)
+            assert page.evaluate("() => document.querySelector('.dt-label.hot').textContent") \
+                == f"{d['pair']}: " + " → ".join(rows(page)[d["pair"]].split(" → "))
+            page.mouse.down()
+            page.mouse.up()
+            wait_frames(page, 2)
+            assert re.search(rf"\b{side} v {best['vertex']}\b", page.inner_text("#status")), \
+                (d, best, page.inner_text("#status"))
+            page.keyboard.press("Escape")
+            over += 1
+            if over == 6:
+                break
+        clicked += over
+        if side == "target":  # Shift+click on the last one selects its pair
+            page.keyboard.down("Shift")
+            page.mouse.move(x, y)
+            page.mouse.down()
+            page.mouse.up()
+            page.keyboard.up("Shift")
+            assert f"pair {d['pair']} (" in page.inner_text("#status")
+            page.keyboard.press("Escape")
+    assert clicked >= 6
+    page.keyboard.press("l")
+    assert page.evaluate("() => getComputedStyle(document.getElementById('marker-labels'))"
+                         ".display") == "none"
+    assert page.get_attribute("#labels", "aria-pressed") == "false"
+    page.keyboard.press("l")
+    assert len(labels(page, "source")) >= 15
+    assert opened.errors == []
 
 
 @browser_only
