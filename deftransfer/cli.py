@@ -69,7 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
         "run": [common, out, output("run"), solve, option_flags(TransferOptions, command="run"),
                 constrain, strict],
         "markers": [common, _meshes_args(source_optional=True)],
-        "arkit": [common, out, output("arkit"), solve, constrain, option_flags(TemplateOptions)],
+        # (no --no-constraints: arkit reads no config whose constraints it could ignore)
+        "arkit": [common, out, output("arkit"), solve, option_flags(Constraints),
+                  option_flags(TemplateOptions)],
         "demo": [common, output("demo")],
         "batch": [common, out],
     }

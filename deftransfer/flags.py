@@ -43,7 +43,7 @@ def option_flags(group: type, *, command: str | None = None) -> argparse.Argumen
             continue
         for k, flag in enumerate(declared(field).flags):
             _add_flag(parser, flag, dest=_dest(group, field.name, k),
-                      help=flag.help or option_help(field))
+                      help=flag.help or option_help(field, command))
     return parser
 
 

@@ -68,15 +68,15 @@ class Flag:
 @dataclasses.dataclass(frozen=True)
 class Declared:
     """What :func:`option` records of an option: its help, unit, flags and whether a
-    config file may set it (``config``); ``shown`` is the default as help shows it;
-    ``commands``, the commands whose command line has its flags (None: every command
-    that takes its group)."""
+    config file may set it (``config``); ``shown`` is the default as help shows it (or
+    per command, a mapping with None for the others); ``commands``, the commands whose
+    command line has its flags (None: every command that takes its group)."""
 
     help: str
     unit: str = ""
     flags: tuple[Flag, ...] = ()
     config: bool = True
-    shown: str | None = None
+    shown: str | Mapping[str | None, str] | None = None
     commands: tuple[str, ...] | None = None
 
     def for_command(self, command: str | None) -> bool:
@@ -85,7 +85,8 @@ class Declared:
 
 
 def option(default: Any = None, help: str = "", *, unit: str = "",
-           flags: tuple[Flag, ...] = (), config: bool = True, shown: str | None = None,
+           flags: tuple[Flag, ...] = (), config: bool = True,
+           shown: str | Mapping[str | None, str] | None = None,
            factory: Callable[[], Any] | None = None,
            commands: tuple[str, ...] | None = None) -> Any:
     """A field of an option group: its default (or a ``factory`` of it), one line of
@@ -129,11 +130,13 @@ def default_text(value: Any) -> str:
     return str(value)
 
 
-def option_help(field: dataclasses.Field) -> str:
-    """An option's line of help: what it is, its unit and its default."""
+def option_help(field: dataclasses.Field, command: str | None = None) -> str:
+    """An option's line of help: what it is, its unit and its default (for ``command``)."""
     d = declared(field)
     text = d.help + (f", in {d.unit}" if d.unit else "")
     default = d.shown
+    if isinstance(default, Mapping):
+        default = default.get(command, default.get(None))
     if default is None and field.default is not dataclasses.MISSING and field.default is not None:
         default = default_text(field.default)
     return f"{text} (default {default})" if default else text

@@ -569,7 +569,8 @@ class OutputOptions:
     formats: tuple[str, ...] | None = option(
         None, "result formats, repeatable or comma-separated: obj, glb, pc2, mdd, npz, usd, "
         "usdc, usda, usdz",
-        shown="obj", flags=(Flag("--format", parse=words, metavar="FMT[,FMT]", repeat=True),),
+        shown={None: "obj", "arkit": "glb"},
+        flags=(Flag("--format", parse=words, metavar="FMT[,FMT]", repeat=True),),
         commands=RESULTS)
     fps: float | None = option(
         None, "frame rate of the glb animation, the USD time codes and the MDD times, and "

@@ -83,6 +83,19 @@ def test_an_option_s_commands_choose_its_command_lines():
     assert "--pair-weight" in _flags("transfer") and "--pose-scale" in _flags("run")
 
 
+def _help(command: str, flag: str) -> str:
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    return next(a.help for a in sub.choices[command]._actions if flag in a.option_strings)
+
+
+def test_a_default_is_shown_as_each_command_has_it():
+    """arkit writes glb unless told (morph targets), the others obj; and arkit, which
+    reads no config, offers no --no-constraints."""
+    assert _help("arkit", "--format").endswith("(default glb)")
+    assert _help("transfer", "--format").endswith("(default obj)")
+    assert "--no-constraints" not in _flags("arkit") and "--no-constraints" in _flags("run")
+
+
 def test_the_config_takes_every_option_of_its_sections(tmp_path):
     from deftransfer.io import read_config
     from deftransfer.options import option_names
