@@ -33,8 +33,7 @@ reader, not glTF's): importing it registers nothing and runs nothing.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from ..lazy import lazy_attributes
 
 #: Each public name -> the module that defines it (relative to this package).
 _MODULES = {name: module for module, names in {
@@ -176,13 +175,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    module, attribute = _ALIASES.get(name, (_MODULES.get(name), name))
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = globals()[name] = getattr(importlib.import_module(module, __name__), attribute)
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_MODULES, *_ALIASES])
+__getattr__, __dir__ = lazy_attributes(__name__, globals(), _MODULES, _ALIASES)

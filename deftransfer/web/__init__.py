@@ -12,8 +12,7 @@ pages only names its files with ``page_name``), and plotly only where a page is 
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from ..lazy import lazy_attributes
 
 #: Each public name -> the module of this package that defines it.
 _MODULES = {
@@ -41,13 +40,4 @@ _MODULES = {
 __all__ = sorted(_MODULES)
 
 
-def __getattr__(name: str) -> Any:
-    if name in _MODULES:
-        value = globals()[name] = getattr(importlib.import_module(f".{_MODULES[name]}",
-                                                                 __name__), name)
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_MODULES])
+__getattr__, __dir__ = lazy_attributes(__name__, globals(), _MODULES)

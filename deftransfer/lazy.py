@@ -1,0 +1,40 @@
+"""Package attributes imported on first use (PEP 562): a package's ``__getattr__`` and
+``__dir__`` made from a table of its public names, so that importing the package (and
+``deftransfer --help``) loads none of the modules behind them.
+
+>>> ns = {}
+>>> getattr_, dir_ = lazy_attributes("deftransfer", ns, {"ConfigError": "errors"})
+>>> getattr_("ConfigError").__name__, "ConfigError" in ns, "ConfigError" in dir_()
+('ConfigError', True, True)
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Mapping
+from typing import Any
+
+
+def lazy_attributes(
+    package: str, namespace: dict[str, Any], modules: Mapping[str, str],
+    aliases: Mapping[str, tuple[str, str]] | None = None,
+) -> tuple[Callable[[str], Any], Callable[[], list[str]]]:
+    """The ``__getattr__`` and ``__dir__`` of ``package`` (whose globals are
+    ``namespace``): each name of ``modules`` is imported from its module (relative to
+    ``package``, e.g. ``"transfer"`` or ``"..mesh"``) when first asked for, and kept in
+    ``namespace``; ``aliases`` give other names to ``(module, attribute)``."""
+    aliases = dict(aliases or {})
+
+    def __getattr__(name: str) -> Any:
+        module, attribute = aliases.get(name, (modules.get(name), name))
+        if module is None:
+            raise AttributeError(f"module {package!r} has no attribute {name!r}")
+        if not module.startswith("."):
+            module = f".{module}"
+        value = namespace[name] = getattr(importlib.import_module(module, package), attribute)
+        return value
+
+    def __dir__() -> list[str]:
+        return sorted({*namespace, *modules, *aliases})
+
+    return __getattr__, __dir__
