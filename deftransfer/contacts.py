@@ -93,22 +93,30 @@ class Contacts:
         # CONTACT_MIN_WIDTH, so one of its ends moves by half that or more (a lid may
         # close onto one that stays): only those ends are searched around (the ICT head's
         # 26.7k vertices: a fifth of them, and 4-10x fewer candidate pairs, most of them
-        # neighbours at rest). The trees are built for one search: unbalanced and without
-        # shrunk nodes (half the time to build and search here, the same pairs).
+        # neighbours at rest), and only among the pieces they are in (a pair is of one
+        # piece: a look moves an eyeball, 770 of the 26.7k). The trees are built for one
+        # search: unbalanced and without shrunk nodes (half the time to build and search
+        # here, the same pairs).
         reach = max(self._still, (1 - CONTACT_GAP_RATIO) * CONTACT_MIN_WIDTH * self._size / 2)
         moving = np.flatnonzero(np.linalg.norm(pose - self.V_source, axis=1) > reach)
         if not len(moving):
             return np.zeros((0, 2), np.int64)
         from scipy.spatial import cKDTree  # here: a transfer without contacts needs none
 
+        touched = np.zeros(self._s_piece.max() + 1, bool)
+        touched[self._s_piece[moving]] = True
+        among = np.flatnonzero(touched[self._s_piece])
         quick = dict(balanced_tree=False, compact_nodes=False)
         close = cKDTree(pose[moving], **quick).sparse_distance_matrix(
-            cKDTree(pose, **quick), CONTACT_DISTANCE * self._size, output_type="ndarray")
-        i, j = moving[close["i"]], close["j"]
-        gap = np.linalg.norm(pose[i] - pose[j], axis=1)
+            cKDTree(pose[among], **quick), CONTACT_DISTANCE * self._size, output_type="ndarray")
+        i, j = moving[close["i"]], among[close["j"]]
+        # Most candidates are neighbours at rest: the width goes first, and the rest of
+        # the rule only over the few that are wide enough.
         width = np.linalg.norm(self.V_source[i] - self.V_source[j], axis=1)
-        keep = ((gap <= CONTACT_GAP_RATIO * width) & (width >= CONTACT_MIN_WIDTH * self._size)
-                & (self._s_piece[i] == self._s_piece[j]))
+        wide = np.flatnonzero(width >= CONTACT_MIN_WIDTH * self._size)
+        i, j, width = i[wide], j[wide], width[wide]
+        gap = np.linalg.norm(pose[i] - pose[j], axis=1)
+        keep = (gap <= CONTACT_GAP_RATIO * width) & (self._s_piece[i] == self._s_piece[j])
         i, j, gap = i[keep], j[keep], gap[keep]
         if not len(i):
             return np.zeros((0, 2), np.int64)

@@ -8,7 +8,7 @@ import pytest
 
 from deftransfer import contacts as module
 from deftransfer.errors import DeftransferWarning
-from deftransfer.geometry import surface_size
+from deftransfer.geometry import surface_size, vertex_components
 from deftransfer.settings import (
     CONTACT_DISTANCE,
     CONTACT_GAP_RATIO,
@@ -102,21 +102,30 @@ def test_a_contact_that_would_fold_a_triangle_closes_what_it_can_with_a_warning(
 
 
 def test_detection_finds_the_pairs_a_search_over_every_vertex_pair_finds(slit, monkeypatch):
-    """Only ends that move by half the least closing are searched around: the pairs are
-    those of the rule applied to every pair of vertices (spacing off), each vertex with
-    its nearest partner, ties to the lower index."""
+    """Only ends that move by half the least closing are searched around, among the
+    pieces they are in: the pairs are those of the rule applied to every pair of
+    vertices (spacing off), each vertex with its nearest partner, ties to the lower
+    index. A still piece listed first lies on the lower lip, where the upper one closes:
+    its vertices are near enough and were wide enough apart, but of another piece."""
     kw, pose, _ = slit
     monkeypatch.setattr(module, "CONTACT_SPACING", 0.0)
-    V = kw["V_source"]
-    s = surface_size(V, kw["F_source"])
-    contacts = module.Contacts(V_source=V, F_source=kw["F_source"], V_target=kw["V_target"],
-                               F_target=kw["F_target"], pairs=kw["pairs"], size_source=s,
+    lip = SLIT_ROW * COLS + np.arange(SLIT_COLS[0] + 4, SLIT_COLS[0] + 7)
+    extra = kw["V_source"][np.r_[lip, lip - COLS]] + [0, 0, 1e-4]  # a strip of 2 x 3
+    V = np.r_[extra, kw["V_source"]]
+    F = np.r_[[[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4]], kw["F_source"] + len(extra)]
+    pose = np.r_[extra, pose]
+    s = surface_size(V, F)
+    contacts = module.Contacts(V_source=V, F_source=F, V_target=V, F_target=F,
+                               pairs=np.c_[np.arange(len(F)), np.arange(len(F))], size_source=s,
                                still_tolerance=1e-6 * s)
     gap = np.linalg.norm(pose[:, None] - pose[None], axis=2)
     width = np.linalg.norm(V[:, None] - V[None], axis=2)
     moved = np.linalg.norm(pose - V, axis=1) > 1e-6 * s
-    ok = ((gap <= CONTACT_DISTANCE * s) & (gap <= CONTACT_GAP_RATIO * width)
-          & (width >= CONTACT_MIN_WIDTH * s) & (moved[:, None] | moved[None]))
+    near = ((gap <= CONTACT_DISTANCE * s) & (gap <= CONTACT_GAP_RATIO * width)
+            & (width >= CONTACT_MIN_WIDTH * s) & (moved[:, None] | moved[None]))
+    assert near[: len(extra)].any()  # the still piece would be in contact but for the piece
+    _, piece = vertex_components(len(V), F)
+    ok = near & (piece[:, None] == piece[None])
     cost = np.where(ok, gap, np.inf)
     ends = np.flatnonzero(ok.any(axis=1))
     nearest = np.argmin(cost[ends], axis=1)  # the first of equal gaps: the lower index
