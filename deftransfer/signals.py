@@ -31,7 +31,11 @@ STOPS = {getattr(signal, name): stop for name, stop in
 
 
 #: How soon a stop that came inside an import is tried again (seconds).
-_RETRY_STOP = 0.02
+RETRY_STOP = 0.02
+
+#: Of each :func:`stop_on_signals` block, innermost last: raise the stop that came
+#: inside an import and waits, if one does (:func:`raise_waiting_stop`).
+_WAITING_STOPS: list = []
 
 
 #: importlib's own modules (frozen ones are named so until ``importlib`` is imported).
@@ -54,7 +58,7 @@ def stop_on_signals() -> Iterator[None]:
     ignored, so the clean-up finishes); the previous handlers come back afterwards.
 
     A signal that comes while a module is being imported is raised once the import is
-    over (tried again every :data:`_RETRY_STOP` seconds, and at the latest when the
+    over (tried again every :data:`RETRY_STOP` seconds, and at the latest when the
     block ends): an exception raised inside an import can crash the process. orjson's
     module initialisation (plotly's JSON engine, imported as the first page is written)
     does not check the imports it makes itself, and a stop raised inside its import of
@@ -82,19 +86,26 @@ def stop_on_signals() -> Iterator[None]:
                 waiting.append(signum)
             if not scheduled.is_set():
                 scheduled.set()
-                timers.append(threading.Timer(_RETRY_STOP, retry))
+                timers.append(threading.Timer(RETRY_STOP, retry))
                 timers[-1].daemon = True
                 timers[-1].start()
             return
         stopped.append(signum)
         raise Stopped(waiting[0] if waiting else signum)
 
+    def raise_waiting() -> None:
+        if waiting and not stopped and not closing:
+            stopped.append(waiting[0])
+            raise Stopped(waiting[0])
+
     previous = {s: signal.signal(s, handler) for s in STOPS}
+    _WAITING_STOPS.append(raise_waiting)
     ok = False
     try:
         yield
         ok = True
     finally:
+        _WAITING_STOPS.remove(raise_waiting)
         try:
             closing = True
             for timer in timers:
@@ -105,6 +116,15 @@ def stop_on_signals() -> Iterator[None]:
         finally:
             for s, h in previous.items():
                 signal.signal(s, h)
+
+
+def raise_waiting_stop() -> None:
+    """Raise now the stop that came inside an import and waits for it to end, if one
+    does (in the main thread, within :func:`stop_on_signals`). A commit calls it before
+    anything is renamed, so a run told to stop writes nothing and prints nothing, however
+    soon it gets there after the import (its retry comes :data:`RETRY_STOP` later)."""
+    if _WAITING_STOPS and threading.current_thread() is threading.main_thread():
+        _WAITING_STOPS[-1]()
 
 
 def stop_in_chain(err: BaseException) -> BaseException | None:

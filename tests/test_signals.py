@@ -81,8 +81,11 @@ def test_a_signal_during_an_import_stops_the_run_after_the_import(clip_job, tmp_
     """SIGTERM while a module is imported is raised once the import is over, never inside
     it: orjson's initialisation (plotly's JSON engine, imported by the first page) reads a
     null pointer if the import it makes of zoneinfo fails, and a stop raised there killed
-    the run with SIGSEGV (exit -11, no message)."""
-    from deftransfer import commands
+    the run with SIGSEGV (exit -11, no message). The stop is raised before the commit,
+    however long its retry would take: nothing is written or printed."""
+    from deftransfer import commands, signals
+
+    monkeypatch.setattr(signals, "RETRY_STOP", 60.0)  # (the run is over long before)
 
     (tmp_path / "stop_probe.py").write_text(
         "import signal\nsignal.raise_signal(signal.SIGTERM)\nfinished = True\n")

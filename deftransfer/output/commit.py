@@ -51,6 +51,7 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 from ..errors import OutputError
+from ..signals import raise_waiting_stop
 from . import filesystem
 from .atomic import (
     REQUESTED_MODE,
@@ -357,6 +358,7 @@ class Staging:
         unfinished = [str(p) for p, fh in self._open.items() if not fh.closed]
         if unfinished:
             raise RuntimeError(f"staged files still being written: {', '.join(unfinished)}")
+        raise_waiting_stop()  # (a stop that came inside an import: nothing is committed)
         folders = sorted({p.parent for p in (*self._temps, *self._last)})
         with contextlib.ExitStack() as locks:
             for folder in folders:
