@@ -94,16 +94,10 @@ def datasets(data: Path) -> list[tuple[str, Path, str | None]]:
 
 def run_cli(args: list[str]) -> tuple[float, float]:
     """Run ``python -m deftransfer ARGS``; returns (wall seconds, peak RSS in MiB)."""
-    t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "deftransfer", *args],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
-    wall = time.perf_counter() - t0
-    err = proc.stderr.read().decode()
-    proc.stderr.close()
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise SystemExit(f"deftransfer {' '.join(args)} failed:\n{err}")
-    return wall, usage.ru_maxrss / 1024
+    from bench_prototype import process_usage
+
+    wall, _, rss = process_usage([sys.executable, "-m", "deftransfer", *args], cwd=None)
+    return wall, rss
 
 
 def folder_size(path: Path) -> float:

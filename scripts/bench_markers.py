@@ -22,18 +22,11 @@ from deftransfer.commands import run_markers  # noqa: E402
 
 
 def pairs(data: Path) -> dict[str, tuple[Path, Path, Path]]:
-    demo = ROOT / "deftransfer" / "demo"
-    su, low = data / "sumner", data / "lowpoly"
-    found = {
-        "demo": (demo / "source.obj", demo / "target.obj", demo / "markers.yml"),
-        "cat-dog": (low / "cat/cat_reference.obj", low / "dog/dog_reference.obj",
-                    low / "markers-cat-dog.yml"),
-        "cat-lion": (su / "cat-poses/cat-reference.obj", su / "lion-poses/lion-reference.obj",
-                     su / "markers-cat-lion.yml"),
-        "horse-camel": (su / "horse-poses/horse-reference.obj",
-                        su / "camel-poses/camel-reference.obj", su / "markers-horse-camel.yml"),
-    }
-    return {k: v for k, v in found.items() if all(p.is_file() for p in v)}
+    """The reference marker files (outlier_rates.marker_files' YAML ones)."""
+    from outlier_rates import marker_files
+
+    wanted = ("demo", "cat-dog", "cat-lion", "horse-camel")
+    return {k: v for k, v in marker_files(data).items() if k in wanted}
 
 
 def main() -> int:

@@ -44,18 +44,24 @@ def deftransfer_command(install: str, config: Path, out: Path) -> list[str]:
     return deftransfer_argv(install, ["run", str(config), "--no-html", "-q", "--out", str(out)])
 
 
-def timed(command: list[str]) -> tuple[float, float]:
-    """(wall, CPU) seconds of a process; its failure stops the benchmark."""
+def process_usage(command: list[str], cwd: Path | None = ROOT) -> tuple[float, float, float]:
+    """(wall seconds, CPU seconds, peak RSS in MiB) of a process; its failure stops the
+    benchmark."""
     t = time.perf_counter()
     proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            cwd=ROOT)
+                            cwd=cwd)
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t
     err = proc.stderr.read().decode()
     proc.stderr.close()
     if os.waitstatus_to_exitcode(status) != 0:
-        raise SystemExit(f"{' '.join(command[:3])} ... failed:\n{err}")
-    return wall, usage.ru_utime + usage.ru_stime
+        raise SystemExit(f"{' '.join(command[:4])} ... failed:\n{err}")
+    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024
+
+
+def timed(command: list[str]) -> tuple[float, float]:
+    """(wall, CPU) seconds of a process (:func:`process_usage`)."""
+    return process_usage(command)[:2]
 
 
 def main(argv=None) -> int:
