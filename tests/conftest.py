@@ -124,6 +124,32 @@ def face_job():
 
 
 @pytest.fixture(scope="session")
+def arkit_head(tmp_path_factory) -> Path:
+    """``deftransfer arkit`` on :func:`~helpers.head_with_parts`'s head (its coordinates
+    float32, as Blender holds them) with :func:`~helpers.template_markers`: the folder
+    with ``head.obj``, ``markers.yml`` and the run's ``out/`` (correspondence.npz and the
+    shapes as head.glb, head.npz and, with usd-core, head.usd). The template's
+    correspondence is the slow step (its 26.7k vertices): made once for the whole run
+    (:func:`~helpers.made_once`), for test_commands_arkit and test_blender_addon."""
+    import importlib.util
+
+    from helpers import head_with_parts, made_once, template_markers
+
+    from deftransfer.cli import main
+    from deftransfer.errors import caught_warnings
+
+    def build(d: Path) -> None:
+        head = head_with_parts(d / "head.obj", float32=True)
+        markers = template_markers(head, d / "markers.yml")
+        formats = "glb,npz" + (",usd" if importlib.util.find_spec("pxr") else "")
+        with caught_warnings():  # (not a head as the template's: its proportions, markers)
+            assert main(["arkit", str(head), "--markers", str(markers), "--out",
+                         str(d / "out"), "--format", formats, "--no-html", "-q"]) == 0
+
+    return made_once(tmp_path_factory, "arkit-head", build)
+
+
+@pytest.fixture(scope="session")
 def chromium():
     """One headless Chromium (browser_util.launch) for the session's browser tests; they
     open pages through browser_util.OpenedPage, which reuses the tabs closed pages gave

@@ -146,10 +146,11 @@ f -8/1/6 -4/2/6 -1/3/6 -5/4/6
 """
 
 
-def head_with_parts(path: Path) -> Path:
+def head_with_parts(path: Path, *, float32: bool = False) -> Path:
     """A small head to pick on, written as OBJ groups: its skin (an ellipsoid, 642
     vertices), two eyes and four teeth inside it; symmetric in x (the face looks +z), with
-    no other plane of symmetry."""
+    no other plane of symmetry. ``float32``: its coordinates rounded to float32 (as
+    Blender holds them)."""
     V, F = icosphere(3)
     v, f = icosphere(1)
     parts = [("skin", V * [0.8, 1.0, 0.9], F)]
@@ -158,7 +159,8 @@ def head_with_parts(path: Path) -> Path:
     teeth = [v * [0.05, 0.07, 0.04] + [x, -0.4, 0.7 - abs(x) / 2]
              for x in (-0.15, -0.05, 0.05, 0.15)]
     parts.append(("teeth", np.vstack(teeth), np.vstack([f + k * len(v) for k in range(4)])))
-    lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for _, P, _ in parts for x, y, z in P]
+    round_ = (lambda P: np.float32(P).astype(np.float64)) if float32 else (lambda P: P)
+    lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for _, P, _ in parts for x, y, z in round_(P)]
     n = 0
     for name, P, Fp in parts:
         lines.append(f"g {name}")
@@ -166,6 +168,33 @@ def head_with_parts(path: Path) -> Path:
         n += len(P)
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def made_once(tmp_path_factory, name: str, build) -> Path:
+    """The folder ``name`` that ``build(folder)`` fills, made once for the whole test run:
+    in the base folder the pytest-xdist workers share (their own base folders' parent), so
+    a worker that needs it while another builds it waits for it (the folder's lock) and
+    then reads it. A build that fails leaves nothing (the next one tries again)."""
+    from deftransfer.output.commit import folder_lock
+
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent
+    shared = root / "made-once"
+    shared.mkdir(exist_ok=True)
+    folder = shared / name
+    with folder_lock(shared):
+        if not folder.is_dir():
+            building = shared / f"{name}.building"
+            shutil.rmtree(building, ignore_errors=True)
+            building.mkdir()
+            try:
+                build(building)
+            except BaseException:
+                shutil.rmtree(building, ignore_errors=True)
+                raise
+            building.rename(folder)
+    return folder
 
 
 def write_obj_text(path: Path, V: np.ndarray, F: np.ndarray, extra: str = "") -> Path:

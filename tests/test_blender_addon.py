@@ -23,10 +23,8 @@ import pytest
 from helpers import (
     ROOT,
     bend,
-    head_with_parts,
     icosphere,
     run_cli,
-    template_markers,
     write_obj_text,
 )
 
@@ -68,10 +66,10 @@ def cli(*args: str) -> None:
 
 
 @pytest.fixture(scope="module")
-def scene_data(tmp_path_factory) -> tuple[Path, dict]:
+def scene_data(tmp_path_factory, arkit_head) -> tuple[Path, dict]:
     """An ellipsoid source (triangles and quads) with 3 shape keys, another ellipsoid
-    target, 12 markers; as arrays for
-    Blender and as OBJ files (and a marker file) for the CLI."""
+    target, 12 markers, and the ``arkit_head`` fixture's head for the ARKit button; as
+    arrays for Blender and as OBJ files (and a marker file) for the CLI."""
     d = tmp_path_factory.mktemp("addon")
     Vs, Fs = icosphere(2)
     Vt, Ft = icosphere(3)
@@ -92,14 +90,10 @@ def scene_data(tmp_path_factory) -> tuple[Path, dict]:
     M = np.stack([np.arange(12), np.arange(12)], axis=1)
     (d / "markers.yml").write_text(markers_yaml(M))
     # A head for the ARKit button (float32, as Blender holds it) and its template markers.
-    parts = head_with_parts(d / "parts.obj")
-    head_markers = template_markers(parts, d / "head-markers.yml")
-    head = read_obj(parts)
-    write_obj_text(d / "head.obj", np.float32(head.V).astype(np.float64), head.F)
+    head = read_obj(arkit_head / "head.obj")
     data = dict(Vs=Vs, Fs=np.concatenate(Fs), Fs_sizes=[len(f) for f in Fs], Vt=Vt, Ft=Ft,
                 shapes=shapes, shape_names=names, markers=str(d / "markers.yml"),
-                head_V=read_obj(d / "head.obj").V, head_F=head.F,
-                head_markers=str(head_markers))
+                head_V=head.V, head_F=head.F, head_markers=str(arkit_head / "markers.yml"))
     return d, data
 
 
@@ -555,16 +549,13 @@ def test_the_status_says_which_engine_or_what_is_missing(monkeypatch, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def cli_arkit(scene_data) -> tuple[list[str], np.ndarray]:
-    """``deftransfer arkit`` on the head, as .npz shapes."""
-    from deftransfer.errors import caught_warnings
+def cli_arkit(arkit_head) -> tuple[list[str], np.ndarray]:
+    """``deftransfer arkit`` on the head (the ``arkit_head`` fixture's run), as .npz
+    shapes."""
     from deftransfer.io import npz_poses
 
-    d, data = scene_data
-    with caught_warnings():  # (the head is not the template's shape)
-        cli("arkit", str(d / "head.obj"), "--markers", data["head_markers"], "--out",
-            str(d / "arkit"), "--format", "npz", "--no-html")
-    names, frames = npz_poses(d / "arkit" / "head.npz", read_obj(d / "head.obj"))
+    names, frames = npz_poses(arkit_head / "out" / "head.npz",
+                              read_obj(arkit_head / "head.obj"))
     return list(names), np.asarray(frames)
 
 
@@ -596,7 +587,8 @@ def test_the_arkit_button_makes_the_clis_shapes_and_updates_a_clashing_key(
     assert in_blender["arkit_icon"]
 
 
-def test_the_executable_engine_makes_the_arkit_shapes_of_the_cli(scene_data, cli_arkit):
+def test_the_executable_engine_makes_the_arkit_shapes_of_the_cli(scene_data, cli_arkit,
+                                                                 arkit_head):
     """Without the library in Blender, the button runs ``deftransfer arkit`` (no bpy
     here: the engine alone): the same shapes, the template's notes in the report."""
     import shutil
@@ -604,10 +596,11 @@ def test_the_executable_engine_makes_the_arkit_shapes_of_the_cli(scene_data, cli
     exe = shutil.which("deftransfer")
     if exe is None:
         pytest.skip("no deftransfer executable on PATH")
-    d, data = scene_data
+    _, data = scene_data
     messages = engine.Messages()
     names, got = engine.ExecutableEngine(exe).arkit(
-        read_obj(d / "head.obj"), Path(data["head_markers"]), names="arkit", messages=messages)
+        read_obj(arkit_head / "head.obj"), Path(data["head_markers"]), names="arkit",
+        messages=messages)
     assert names == cli_arkit[0]
     assert_close_to_size(got, cli_arkit[1], data["head_V"], 1e-7)  # (the OBJ it reads)
     assert ("INFO", "the template lacks 36 of the set: " + ", ".join(

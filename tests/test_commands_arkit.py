@@ -4,7 +4,7 @@ import sys
 
 import numpy as np
 import pytest
-from helpers import DATA, ROOT, head_with_parts, needs_data, run_cli, template_markers
+from helpers import DATA, ROOT, needs_data, run_cli
 
 from deftransfer.arkit import ARKIT_FROM_ICT, head_misfit
 from deftransfer.io.template import read_template
@@ -122,25 +122,12 @@ def test_every_arkit_shape_the_template_can_make_is_made(template):
                               "mouthSmileLeft"}
 
 
-@pytest.fixture(scope="module")
-def small_head_results(tmp_path_factory):
-    """``deftransfer arkit`` on a small head with eyes and teeth, as glb and USD at once."""
-    from deftransfer.cli import main
-    from deftransfer.errors import caught_warnings
-
-    d = tmp_path_factory.mktemp("arkit-usd")
-    head = head_with_parts(d / "head.obj")
-    markers = template_markers(head, d / "markers.yml")
-    with caught_warnings():  # (not a head as the template's: its proportions, its markers)
-        assert main(["arkit", str(head), "--markers", str(markers), "--out", str(d / "out"),
-                     "--format", "glb,usd", "--no-html", "-q"]) == 0
-    return d
-
-
-def test_glb_and_usd_together_carry_the_arkit_names_and_the_same_shapes(small_head_results):
-    """One run writes both: the USD passes every usd-core validator, its blend shapes are
-    the ARKit names the template makes (bound to the target's mesh in a SkelRoot), the glb
-    has the same morph targets, and both read back as the same shapes and rest mesh."""
+def test_glb_and_usd_together_carry_the_arkit_names_and_the_same_shapes(arkit_head):
+    """One run (``arkit --format glb,npz,usd`` on a small head with eyes and teeth: the
+    ``arkit_head`` fixture) writes them all: the USD passes every usd-core validator, its
+    blend shapes are the ARKit names the template makes (bound to the target's mesh in a
+    SkelRoot), the glb has the same morph targets, and both read back as the same shapes
+    and rest mesh."""
     pytest.importorskip("pxr", reason="usd-core is not installed: pip install 'deftransfer[usd]'")
     from helpers import usd_validation_errors
     from pxr import Usd, UsdGeom, UsdSkel
@@ -148,13 +135,13 @@ def test_glb_and_usd_together_carry_the_arkit_names_and_the_same_shapes(small_he
     from deftransfer.arkit import ARKIT_NAMES, arkit_shapes
     from deftransfer.io import glb_poses, read_glb, read_mesh, read_usd, usd_poses
 
-    d = small_head_results
+    d = arkit_head
     template = read_template()
     names = list(arkit_shapes(template.offsets, derived=template.derived).names)
     assert len(names) == 16 and set(names) <= set(ARKIT_NAMES) and "jawOpen" in names
     usd, glb = d / "out" / "head.usd", d / "out" / "head.glb"
     assert sorted(p.name for p in (d / "out").iterdir()) == [
-        "correspondence.npz", "head.glb", "head.usd"]
+        "correspondence.npz", "head.glb", "head.npz", "head.usd"]
     assert usd_validation_errors(usd) == []
     stage = Usd.Stage.Open(str(usd))
     assert stage.GetDefaultPrim().IsA(UsdSkel.Root)
