@@ -23,6 +23,34 @@ from helpers import (
 # them for doctests.
 collect_ignore_glob = ["blender/*.py"]
 
+#: The test files that take longest (Chromium pages, Blender, the ARKit template, the
+#: reference meshes, a Dask cluster, killed runs), longest first: they run first, so that
+#: with ``-n auto --dist loadfile`` the shorter files fill in around them and the run ends
+#: with short ones on every worker. (xdist's own order, the files with the most tests
+#: first, started several of these last, one worker working on alone for 20-30 s.) The
+#: arkit_head fixture's builder, test_blender_addon, comes well before the other reader.
+LONGEST_FIRST = (
+    "test_picker.py", "test_blender_addon.py", "test_data.py", "test_batch.py",
+    "test_browser.py", "test_write_errors.py", "test_commands_arkit.py",
+    "test_commit_finish.py", "test_diagnostics.py", "test_cli.py", "test_pieces.py",
+    "test_io_input_files.py", "test_portability.py", "test_correspondence.py",
+    "test_browser_blendshapes.py", "test_blender.py", "test_commands.py", "test_transfer.py",
+    "test_output_commit.py",
+)
+
+
+def pytest_configure(config):
+    # (keep the order of pytest_collection_modifyitems: xdist would sort the files by
+    # their number of tests)
+    if getattr(config.option, "loadscopereorder", None):
+        config.option.loadscopereorder = False
+
+
+def pytest_collection_modifyitems(config, items):
+    """The files of LONGEST_FIRST first, in its order; each file's tests in their order."""
+    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
 
 @pytest.fixture
 def sphere():
@@ -263,37 +291,55 @@ def dask_cluster(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def horse_camel_corr():
+def horse_camel_corr(tmp_path_factory):
     """Horse -> camel (../shared/data/sumner): its config, both meshes and their
     correspondence with the default settings, every step solved directly (no warm-started
-    PCG, whichever backend ``auto`` picks). Request it from tests marked with
-    ``needs_data`` for these files."""
+    PCG, whichever backend ``auto`` picks; made once for the whole run:
+    :func:`~helpers.made_once`). Request it from tests marked with ``needs_data`` for
+    these files."""
+    import pickle
     from types import SimpleNamespace
+
+    from helpers import made_once
 
     from deftransfer import correspond
     from deftransfer.io import read_config, read_obj
 
     config = read_config(DATA / "sumner" / "markers-horse-camel.yml")
     horse, camel = read_obj(config.source_reference), read_obj(config.target_reference)
-    corr = correspond(V_source=horse.V, F_source=horse.F, V_target=camel.V, F_target=camel.F,
-                      markers=config.markers, warm_start=False)
+
+    def build(d: Path) -> None:
+        corr = correspond(V_source=horse.V, F_source=horse.F, V_target=camel.V,
+                          F_target=camel.F, markers=config.markers, warm_start=False)
+        (d / "correspondence.pickle").write_bytes(pickle.dumps(corr))
+
+    made = made_once(tmp_path_factory, "horse-camel", build)
+    corr = pickle.loads((made / "correspondence.pickle").read_bytes())
     return SimpleNamespace(config=config, horse=horse, camel=camel, corr=corr)
 
 
 @pytest.fixture(scope="session")
 def cat_lion_run(tmp_path_factory):
     """``run_config`` of cat -> lion (../shared/data/sumner) with the default settings:
-    its folder ``out``, its ``comparison`` with the paper's lion poses, and the
-    correspondence it wrote (``stored``, a StoredCorrespondence). Request it from tests
-    marked with ``needs_data`` for these files."""
+    its folder ``out`` (read only), its ``comparison`` with the paper's lion poses, and
+    the correspondence it wrote (``stored``, a StoredCorrespondence); made once for the
+    whole run (:func:`~helpers.made_once`). Request it from tests marked with
+    ``needs_data`` for these files."""
+    import json
     from types import SimpleNamespace
+
+    from helpers import made_once
 
     from deftransfer.commands import run_config
     from deftransfer.io import load_correspondence
     from deftransfer.settings import Given
 
-    out = tmp_path_factory.mktemp("cat-lion")
-    _, _, comparison = run_config(DATA / "sumner" / "markers-cat-lion.yml", out_dir=out,
-                                  given=Given(output={"html": False}))
-    return SimpleNamespace(out=out, comparison=comparison,
-                           stored=load_correspondence(out / "correspondence.npz"))
+    def build(d: Path) -> None:
+        _, _, comparison = run_config(DATA / "sumner" / "markers-cat-lion.yml",
+                                      out_dir=d / "out", given=Given(output={"html": False}))
+        (d / "comparison.json").write_text(json.dumps(comparison))
+
+    made = made_once(tmp_path_factory, "cat-lion", build)
+    return SimpleNamespace(out=made / "out",
+                           comparison=json.loads((made / "comparison.json").read_text()),
+                           stored=load_correspondence(made / "out" / "correspondence.npz"))
