@@ -190,9 +190,14 @@ def clear_points(page, scene: str, trace: int, count: int, seed: int,
     triangle and nearest corner are unambiguous, each at a different vertex: ``(x, y,
     frontCorner)`` (probe.js; ``options`` go to probe.samples). Needs :func:`add_probe`."""
     points: list[tuple[float, float, dict]] = []
-    for x, y in page.evaluate("a => probe.samples(...a)",
-                              [scene, trace, 10 * count, seed, options]):
-        best = page.evaluate("a => probe.frontCorner(...a)", [scene, trace, x, y])
+    # (every sample's front corner in one call, from one projection of the mesh: a call
+    # and a projection per sample took 1.4 s for 40 points)
+    found = page.evaluate("""([scene, trace, count, seed, options]) => {
+        const drawn = probe.screen(scene, trace);
+        return probe.samples(scene, trace, count, seed, options).map(
+            ([x, y]) => [x, y, probe.frontCorner(scene, trace, x, y, drawn)]);
+    }""", [scene, trace, 10 * count, seed, options])
+    for x, y, best in found:
         if (best and best["margin"] > 2 and best["cornerGap"] > 2 and best["depthGap"] > 1e-4
                 and all(p[2]["vertex"] != best["vertex"] for p in points)):
             points.append((x, y, best))

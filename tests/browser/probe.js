@@ -87,9 +87,10 @@
   // the triangles that contain it on screen) and that triangle's corner nearest the
   // cursor; with how far the cursor is from the triangle's edges (margin), how clear
   // the nearest corner is (cornerGap) and the front-most triangle (depthGap), so that
-  // ambiguous positions can be skipped.
-  function frontCorner(scene, trace, cx, cy) {
-    const {X, Y, Z, t} = screen(scene, trace);
+  // ambiguous positions can be skipped. (`drawn`: screen(scene, trace), when the caller
+  // has it already.)
+  function frontCorner(scene, trace, cx, cy, drawn = screen(scene, trace)) {
+    const {X, Y, Z, t} = drawn;
     let best = null, second = Infinity;
     for (let f = 0; f < t.i.length; ++f) {
       const c = [t.i[f], t.j[f], t.k[f]];
