@@ -172,21 +172,30 @@ def test_index_merges_a_run_that_committed_while_another_was_computing(clip_job,
     assert {f"{p.stem}.html" for p in clip_job["poses"][2:5] + clip_job["poses"][9:12]} <= hrefs
 
 
+#: A child's first lines: it prints "waiting" each time its folder's lock is held by
+#: another (commit.lock_file refuses it), so that a test waits for that state.
+TELLS_WAITING = ("from deftransfer.output import commit\n"
+                 "real = commit.lock_file\n"
+                 "def told(fd, **kw):\n"
+                 "    got = real(fd, **kw)\n"
+                 "    if not got: print('waiting', flush=True)\n"
+                 "    return got\n"
+                 "commit.lock_file = told\n")
+
+
 def test_folder_lock_serialises_processes(tmp_path):
-    """A second process waits for the lock the first holds."""
+    """A second process is refused the lock the first holds, waits, and takes it once the
+    first lets go."""
     from deftransfer.output.commit import folder_lock
 
-    code = ("import sys, time; from deftransfer.output.commit import folder_lock\n"
-            "print('waiting', flush=True); t = time.perf_counter()\n"
-            "with folder_lock(sys.argv[1]): print(time.perf_counter() - t)\n")
+    code = TELLS_WAITING + ("import sys\n"
+                            "with commit.folder_lock(sys.argv[1]): print('locked', flush=True)\n")
     with folder_lock(tmp_path):
         child = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], cwd=ROOT,
                                  stdout=subprocess.PIPE, text=True)
-        assert child.stdout.readline() == "waiting\n"
-        time.sleep(0.8)
-        assert child.poll() is None  # still waiting
-    waited = float(child.communicate(timeout=30)[0])
-    assert waited > 0.4
+        assert child.stdout.readline() == "waiting\n"  # refused while this one holds it
+    *waited, last = child.communicate(timeout=30)[0].splitlines()
+    assert child.returncode == 0 and last == "locked" and set(waited) <= {"waiting"}
     assert sorted(os.listdir(tmp_path)) == []  # the lock file goes with the last holder
 
 
@@ -219,15 +228,8 @@ def test_a_stop_ends_the_wait_for_another_runs_lock(tmp_path):
     with its one line, and leaves the holder's lock file to the holder."""
     from deftransfer.output.commit import LOCK_NAME, folder_lock
 
-    code = ("import sys; from deftransfer.cli import main\n"
-            "from deftransfer.output import commit\n"
-            "real = commit.lock_file\n"
-            "def told(fd, **kw):\n"
-            "    got = real(fd, **kw)\n"
-            "    if not got: print('waiting', flush=True)\n"
-            "    return got\n"
-            "commit.lock_file = told\n"
-            "sys.exit(main(['correspond', *sys.argv[1:]]))\n")
+    code = TELLS_WAITING + ("import sys; from deftransfer.cli import main\n"
+                            "sys.exit(main(['correspond', *sys.argv[1:]]))\n")
     job = write_sphere_job(tmp_path / "job")
     out = tmp_path / "out"
     out.mkdir()
