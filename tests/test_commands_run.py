@@ -1,10 +1,14 @@
 """deftransfer run as a library call: a config whose files do not fit is refused before
 anything is written."""
 
+import os
 import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
-from helpers import icosphere, put, write_obj_text
+from helpers import ROOT, icosphere, put, run_cli, snapshot, write_obj_text
 
 from deftransfer.commands import run_config
 from deftransfer.errors import (
@@ -47,3 +51,19 @@ def test_a_config_whose_files_do_not_fit_is_refused_before_anything_is_written(
         run_config(job_with(inputs, tmp_path, config), out_dir=tmp_path / "o",
                    given=Given(output={"html": False}))
     assert not (tmp_path / "o").exists()
+
+
+def test_outputs_are_deterministic(inputs, tmp_path, capsys):
+    """Same inputs, byte-identical OBJ and npz: twice in this process and once in another
+    (another hash seed)."""
+    def job(out: Path) -> list:
+        return ["run", inputs / "job.yml", "--out", out, "--no-html", "-q"]
+
+    for name in ("a", "b"):
+        assert run_cli(job(tmp_path / name), capsys)[0] == 0
+    env = {**os.environ, "PYTHONHASHSEED": "12345"}
+    subprocess.run([sys.executable, "-m", "deftransfer", *map(str, job(tmp_path / "c"))],
+                   check=True, env=env, cwd=ROOT, capture_output=True)
+    runs = [snapshot(tmp_path / name) for name in ("a", "b", "c")]
+    assert sorted(runs[0]) == ["correspondence.npz", "p1.obj", "p2.obj"]
+    assert runs[0] == runs[1] == runs[2]

@@ -11,7 +11,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import icosphere, imported_by_cli, run_cli, write_obj_text
+from helpers import (
+    MARKERS,
+    bend,
+    icosphere,
+    imported_by_cli,
+    run_cli,
+    transfer_files,
+    write_obj_text,
+)
 
 from deftransfer.commands import Within, run_config, run_correspond, run_transfer
 from deftransfer.errors import (
@@ -20,10 +28,12 @@ from deftransfer.errors import (
     OutputError,
     PoseError,
 )
+from deftransfer.geometry import bbox_diagonal
 from deftransfer.io import (
     PoseSet,
     glb_bytes,
     glb_poses,
+    load_correspondence,
     mdd_bytes,
     mdd_poses,
     npz_pose_bytes,
@@ -526,3 +536,31 @@ def test_transfer_without_pages_imports_no_plotly(inputs, tmp_path):
     assert (out / "p1.obj").is_file()
     assert "deftransfer.transfer" in modules
     assert not {"plotly", "deftransfer.web.pages", "deftransfer.web.figures"} & modules
+
+
+def units_job(folder: Path, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """A sphere -> (finer, offset) ellipsoid job with every input scaled by ``scale``."""
+    Vs, Fs = icosphere(2)
+    Vt, Ft = icosphere(3)
+    Vt = Vt * [1.0, 1.6, 0.7] + [3.0, -2.0, 1.0]
+    poses = [bend(Vs, 0.5), bend(Vs, -0.9) + [0.5, 0.0, 0.0]]
+    results, messages = transfer_files(
+        folder, source=(Vs * scale, Fs), target=(Vt * scale, Ft),
+        markers=[(i, i) for i in MARKERS], poses=[P * scale for P in poses],
+    )
+    assert not messages
+    return results, load_correspondence(folder / "out" / "correspondence.npz").pairs
+
+
+@pytest.mark.parametrize("scale", [1000.0, 0.001])
+def test_units_do_not_matter(tmp_path, scale):
+    """Scaling every input by 1000 or 1/1000 scales the result and changes nothing else."""
+    base, base_pairs = units_job(tmp_path / "one", 1.0)
+    scaled, pairs = units_job(tmp_path / "scaled", scale)
+    np.testing.assert_array_equal(pairs, base_pairs)
+    diag = bbox_diagonal(base[0])
+    assert float(np.abs(scaled / scale - base).max()) < 1e-6 * diag
+    # And through the written files (9 significant digits).
+    for i in range(2):
+        written = read_obj(tmp_path / "scaled" / "out" / f"pose{i}.obj").V
+        assert float(np.abs(written / scale - base[i]).max()) < 1e-6 * diag

@@ -1,9 +1,22 @@
 import math
+import re
 
 import numpy as np
 import pytest
 from fuzzing import FAST, FUZZ, mutated, only_own_errors, write
-from helpers import FOLDER, QUAD_OBJ, bend, icosphere, put, write_obj_text
+from helpers import (
+    FOLDER,
+    MARKERS,
+    QUAD_OBJ,
+    bend,
+    cylinder,
+    icosphere,
+    obj_text,
+    put,
+    rel_error,
+    transfer_files,
+    write_obj_text,
+)
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -524,3 +537,66 @@ def cube_reference(tmp_path_factory):
 @given(data=mutated(CUBE_OBJ.encode()))
 def test_pose_reader_fuzz(tmp_path, cube_reference, data):
     only_own_errors(lambda p: read_obj_pose(p, cube_reference), write(tmp_path, "p.obj", data))
+
+
+# --------------------------------------------------------------------------------------
+# Polygons and v/vt/vn corners through a transfer: read as their fan, written as they were
+
+
+def tube_polygons(rings: int = 6, segments: int = 8):
+    """A closed tube of quads with an n-gon cap at each end."""
+    V, _ = cylinder(rings, segments)
+    quads = [[r * segments + s, (r + 1) * segments + s, (r + 1) * segments + (s + 1) % segments,
+              r * segments + (s + 1) % segments] for r in range(rings - 1) for s in range(segments)]
+    bottom = list(range(segments))
+    top = list(range((rings - 1) * segments, rings * segments))[::-1]
+    return V, quads + [bottom, top]
+
+
+def test_quads_and_ngons(tmp_path):
+    """Polygon files transfer like their fan triangulation, and stay polygons."""
+    V, polygons = tube_polygons()
+    P = bend(V, 0.8)
+    markers = [(0, 0), (4, 4), (40, 40), (44, 44)]
+    poly_dir, tri_dir = tmp_path / "poly", tmp_path / "tri"
+    (Rp,), messages = transfer_files(poly_dir, source=(V, polygons), target=(V, polygons),
+                                     markers=markers, poses=[P])
+    assert not messages
+    F = read_obj(poly_dir / "src.obj").F
+    assert len(F) == 5 * 8 * 2 + 2 * 6  # quads -> 2 triangles, octagons -> 6
+    (Rt,), _ = transfer_files(tri_dir, source=(V, F), target=(V, F), markers=markers, poses=[P])
+    np.testing.assert_allclose(Rp, Rt, rtol=0, atol=1e-12)
+    assert rel_error(Rp, P) < 1e-9  # to itself: the pose comes back
+    out = (poly_dir / "out" / "pose0.obj").read_text().splitlines()
+    faces = [ln for ln in out if ln.startswith("f ")]
+    assert faces == [ln for ln in (poly_dir / "tgt.obj").read_text().splitlines()
+                     if ln.startswith("f ")]
+    assert {len(f.split()) - 1 for f in faces} == {4, 8}
+
+
+def test_vt_vn_and_negative_indices(tmp_path):
+    """``v/vt/vn`` corners and negative indices read (and transfer) like plain ones."""
+    Vs, Fs = icosphere(2)
+    Vt = Vs * [1.0, 1.6, 0.7]
+    P = bend(Vs, 0.8)
+    markers = [(i, i) for i in MARKERS]
+    (plain,), _ = transfer_files(tmp_path / "plain", source=(Vs, Fs), target=(Vt, Fs),
+                                 markers=markers, poses=[P])
+    fancy_src = obj_text(Vs, Fs, vt=True, vn=True, negative=True)
+    fancy_tgt = obj_text(Vt, Fs, vt=True, vn=True, negative=True)
+    assert re.search(r"^f -\d+/-\d+/-\d+ -\d+/-\d+/-\d+ ", fancy_src, re.M)
+    (fancy,), messages = transfer_files(tmp_path / "fancy", source=(Vs, Fs), target=(Vt, Fs),
+                                        markers=markers, poses=[P], source_text=fancy_src,
+                                        target_text=fancy_tgt)
+    np.testing.assert_array_equal(fancy, plain)
+    assert not messages
+    out = (tmp_path / "fancy" / "out" / "pose0.obj").read_text().splitlines()
+    kept = [ln for ln in fancy_tgt.splitlines() if ln.startswith(("vt ", "f ", "usemtl"))]
+    assert [ln for ln in out if ln.startswith(("vt ", "f ", "usemtl"))] == kept
+    # The normals are recomputed for the new shape: unit length, pointing outward.
+    mesh = read_obj(tmp_path / "fancy" / "out" / "pose0.obj")
+    N = np.array([[float(x) for x in ln.split()[1:]] for ln in out if ln.startswith("vn ")])
+    assert len(N) == len(Vt)
+    np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1, atol=1e-6)
+    outward = mesh.V - mesh.V.mean(0)
+    assert (np.einsum("ij,ij->i", N, outward) > 0).mean() > 0.9

@@ -1,11 +1,16 @@
 import os
+import shutil
 import time
+from pathlib import Path
 
 import pytest
+from helpers import assert_one_line_error, run_cli, snapshot
 
+from deftransfer.commands import run_transfer
 from deftransfer.errors import OutputError
 from deftransfer.output import write_bytes_atomic, write_text_atomic
 from deftransfer.output.atomic import STAGING_PREFIX, remove_stale_temporaries
+from deftransfer.settings import OutputOptions
 
 
 def test_atomic_writes_replace_a_file_whole_and_leave_no_temporary(tmp_path):
@@ -60,3 +65,60 @@ def test_stale_temporaries_are_removed_and_live_ones_kept(tmp_path):
         os.close(fd)
     assert remove_stale_temporaries(tmp_path) == 1  # its owner is gone now
     assert not live.exists()
+
+
+def commands(inputs: Path) -> dict[str, list]:
+    return {
+        "correspond": ["correspond", inputs / "src.obj", inputs / "tgt.obj", inputs / "m.yml"],
+        "transfer": ["transfer", "--poses", inputs / "p1.obj", "--correspondence",
+                     inputs / "corr" / "correspondence.npz"],
+        "run": ["run", inputs / "job.yml"],
+    }
+
+
+@pytest.mark.parametrize(("command", "where"), [("correspond", "is-a-file"),
+                                                ("transfer", "under-a-file"),
+                                                ("run", "is-a-file"), ("run", "under-a-file")])
+def test_output_folder_cannot_be_created(inputs, tmp_path, capsys, command, where):
+    blocker = tmp_path / "results"
+    blocker.write_text("a regular file, not a folder\n")
+    out = blocker if where == "is-a-file" else blocker / "sub" / "dir"
+    match = (r"results: is a file, not a folder; choose another output folder with --out"
+             if where == "is-a-file" else
+             r"results/sub/dir: cannot be created: .*results is a file, not a folder; choose "
+             r"another output folder with --out")
+    code, stdout, err = run_cli([*commands(inputs)[command], "--out", out, "-q"], capsys)
+    assert_one_line_error(code, stdout, err, match)
+    assert blocker.read_text() == "a regular file, not a folder\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]  # no stray temp files
+
+
+def test_read_only_output_folder(inputs, earlier, tmp_path, capsys):
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    kept.chmod(0o555)
+    writable = os.access(kept, os.W_OK)
+    kept.chmod(0o755)
+    if writable:  # before copying the earlier results in
+        pytest.skip("running as root: a read-only folder is still writable")
+    shutil.copytree(earlier, kept, dirs_exist_ok=True)
+    before = snapshot(kept)
+    kept.chmod(0o555)
+    try:
+        code, stdout, err = run_cli([*commands(inputs)["transfer"], "--out", kept, "-q"], capsys)
+        assert_one_line_error(code, stdout, err, r"kept: cannot write to this folder \("
+                              r"Permission denied\); choose another one with --out")
+    finally:
+        kept.chmod(0o755)
+    assert snapshot(kept) == before
+
+
+def test_results_are_readable_by_others(inputs, tmp_path):
+    """Results get the usual permissions (0o666 less the umask), not mkstemp's 0o600."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    out = tmp_path / "o"
+    run_transfer([inputs / "p1.obj"], out_dir=out,
+                 correspondence=inputs / "corr" / "correspondence.npz",
+                 output=OutputOptions(html=False))
+    assert (out / "p1.obj").stat().st_mode & 0o777 == 0o666 & ~mask

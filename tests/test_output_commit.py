@@ -8,10 +8,22 @@ import threading
 import time
 
 import pytest
-from helpers import ROOT, assert_consistent, links, temporaries, transfer_argv, write_sphere_job
+from helpers import (
+    ROOT,
+    assert_consistent,
+    assert_one_line_error,
+    links,
+    restore,
+    run_cli,
+    snapshot,
+    temporaries,
+    transfer_argv,
+    write_sphere_job,
+)
 
 from deftransfer.cli import main
 from deftransfer.commands import run_transfer
+from deftransfer.errors import OutputError
 from deftransfer.output import Staging
 
 
@@ -274,3 +286,31 @@ def test_interrupted_staging_leaves_nothing(tmp_path):
         stage.add(tmp_path / "out" / "a.obj", b"x")
         raise KeyboardInterrupt
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("failing", ["pose_html", "index_html", "plotly_js_bytes"])
+def test_failure_while_writing_leaves_earlier_results(inputs, earlier, tmp_path, capsys,
+                                                      monkeypatch, failing):
+    """An error after some results are staged (a page, the shared plotly.js) writes nothing."""
+    from deftransfer import web
+
+    calls = []
+
+    def broken(*args, **kwargs):
+        calls.append(failing)
+        if failing != "pose_html" or len(calls) == 2:  # the second pose page fails
+            raise OutputError("disk full (simulated)")
+        return original(*args, **kwargs)
+
+    original = getattr(web, failing)
+    monkeypatch.setattr(web, failing, broken)
+    before = snapshot(earlier)
+    # New names, so any result that got through would show up as a new file.
+    poses = [shutil.copy(inputs / p, tmp_path / q) for p, q in (("p2.obj", "q1.obj"),
+                                                                ("p1.obj", "q2.obj"))]
+    code, stdout, err = run_cli(["transfer", "--poses", *poses, "--out", earlier, "-q"], capsys)
+    after = snapshot(earlier)
+    if after != before:  # put back for the next tests, then fail
+        restore(earlier, before)
+    assert_one_line_error(code, stdout, err, r"disk full \(simulated\)")
+    assert calls and after == before

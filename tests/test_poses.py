@@ -2,9 +2,10 @@ import warnings
 
 import numpy as np
 import pytest
-from helpers import bend, icosphere, random_rotation, write_obj_text
+from helpers import bend, icosphere, random_rotation, rel_error, run_cli, write_obj_text
 
 from deftransfer.errors import ConfigError, DeftransferWarning
+from deftransfer.geometry import bbox_diagonal
 from deftransfer.io import mesh_from_arrays, read_obj
 from deftransfer.poses import pose_scale_estimate, read_poses, scaled_poses
 from deftransfer.progress import Progress
@@ -91,3 +92,34 @@ def test_a_long_clip_s_scale_is_measured_on_an_even_sample_of_its_lazy_frames():
     assert pose_scale_estimate(V, F, ArrayFrames(short)) == pose_scale_estimate(V, F, short)
     got, used = scaled_poses(ArrayFrames(short), mesh_from_arrays(V, F), "auto", "poses")
     assert used == pytest.approx(2.0, rel=0.01) and np.array_equal(got[3:5], short[3:5] * used)
+
+
+def test_pose_scale_mismatch_warns_and_auto_fixes(inputs, tmp_path, capsys):
+    """Poses exported at 1/10 the reference's size: a warning naming --pose-scale, and
+    ``--pose-scale auto`` gives results of the right size (a given factor: above)."""
+    Vs, Fs = icosphere(2)
+    small = [write_obj_text(tmp_path / f"s{i}.obj", bend(Vs, 0.4 * i) / 10, Fs) for i in (1, 2)]
+    corr = inputs / "corr" / "correspondence.npz"
+    base = ["transfer", "--correspondence", corr, "--no-html", "-q"]
+
+    code, _, err = run_cli([*base, "--poses", inputs / "p1.obj", inputs / "p2.obj", "--out",
+                            tmp_path / "ref"], capsys)
+    assert code == 0 and err == ""
+    ref = [read_obj(tmp_path / "ref" / f"p{i}.obj").V for i in (1, 2)]
+    diag = bbox_diagonal(ref[0])
+
+    code, _, err = run_cli([*base, "--poses", *small, "--out", tmp_path / "warned"], capsys)
+    assert code == 0
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("deftransfer: warning: "), err
+    assert "--pose-scale" in lines[0] and "about 0.1 times the size" in lines[0]
+    shrunk = read_obj(tmp_path / "warned" / "s1.obj").V
+    assert 0.08 < bbox_diagonal(shrunk) / diag < 0.12  # without the fix: a tiny target
+
+    code, _, err = run_cli([*base, "--poses", *small, "--out", tmp_path / "auto",
+                            "--pose-scale", "auto"], capsys)
+    assert code == 0 and err == ""
+    for i in (1, 2):
+        fixed = read_obj(tmp_path / "auto" / f"s{i}.obj").V
+        assert abs(bbox_diagonal(fixed) / bbox_diagonal(ref[i - 1]) - 1) < 0.05
+        assert rel_error(fixed, ref[i - 1]) < 0.05

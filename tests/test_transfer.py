@@ -3,12 +3,16 @@ import pytest
 import scipy.sparse as sp
 from helpers import (
     DATA,
+    MARKERS,
     bend,
     cylinder,
     icosphere,
     needs_data,
     random_rotation,
+    rel_error,
     sphere_to_ellipsoid,
+    split_face,
+    transfer_files,
 )
 from scipy.sparse.linalg import spsolve
 
@@ -615,3 +619,93 @@ def test_bad_constraints_are_refused(constraints, match):
         Transfer(V_source=V, F_source=F, V_target=V, F_target=F,
                  pairs=np.stack([np.arange(len(F))] * 2, 1), markers=identity_markers(V, 5),
                  constraints=constraints)
+
+
+# --------------------------------------------------------------------------------------
+# Odd but valid meshes, through correspond and transfer on files: degenerate and sliver
+# triangles, duplicated faces, non-manifold and boundary edges
+
+
+def sphere_with_split_face(height: float, *, face: int = 10):
+    """The icosphere with triangle ``face`` split at a new vertex ``height`` (relative)
+    above the midpoint of one edge: the piece on that edge is a sliver (zero-area for 0).
+    A face with a repeated index is added too. Returns V, F (the new vertex is last)."""
+    V, F = icosphere(2)
+    a, b, _ = F[face]
+    V2, F2 = split_face(V, F, face, height)
+    return V2, np.vstack([F2, [[a, a, b]]])
+
+
+def defect_case(where: str, defective: tuple, clean: tuple):
+    """(source, target) meshes with the defect on one side or both."""
+    return {"both": (defective, defective), "source": (defective, clean),
+            "target": (clean, defective)}[where]
+
+
+def check_defect_transfer(tmp_path, where, defective, clean, *, tol, tol_extra):
+    """Transfer a bend with the defective mesh as source, target or both.
+
+    The clean mesh's vertices are a prefix of the defective one's, so identity
+    markers apply and the result must reproduce the pose (exactly with no defect):
+    vertices of the clean mesh within ``tol``, the defect's extra vertices within
+    ``tol_extra`` (relative to the bounding-box diagonal).
+    """
+    source, target = defect_case(where, defective, clean)
+    n = len(clean[0])
+    P = bend(source[0], 0.8)
+    (R,), messages = transfer_files(tmp_path, source=source, target=target,
+                                    markers=[(i, i) for i in MARKERS], poses=[P])
+    expected = bend(target[0], 0.8)
+    assert rel_error(R[:n], expected[:n]) < tol
+    assert rel_error(R, expected) < tol_extra
+    return R
+
+
+@pytest.mark.parametrize("where", ["both", "source", "target"])
+@pytest.mark.parametrize("height", [0.0, 1e-13])
+def test_zero_area_triangles(tmp_path, where, height):
+    """Exactly and numerically zero-area triangles (and a repeated index) are left out."""
+    check_defect_transfer(tmp_path, where, sphere_with_split_face(height), icosphere(2),
+                          tol=1e-3, tol_extra=1e-2)
+
+
+@pytest.mark.parametrize("where", ["both", "source", "target"])
+@pytest.mark.parametrize("height", [1e-3, 1e-6, 1e-10])
+def test_sliver_triangles(tmp_path, where, height):
+    check_defect_transfer(tmp_path, where, sphere_with_split_face(height), icosphere(2),
+                          tol=1e-3, tol_extra=1e-2)
+
+
+def sphere_with_duplicate_and_fin(face: int = 10):
+    """The icosphere plus a copy of one face with the opposite orientation, and a fin
+    triangle on one of its edges (an edge with three faces: non-manifold)."""
+    V, F = icosphere(2)
+    a, b, c = F[face]
+    normal = np.cross(V[b] - V[a], V[c] - V[a])
+    tip = (V[a] + V[b]) / 2 + 0.3 * normal / np.linalg.norm(normal)
+    return np.vstack([V, tip]), np.vstack([F, [[a, c, b], [a, b, len(V)]]])
+
+
+@pytest.mark.parametrize("where", ["both", "source", "target"])
+def test_duplicate_faces_and_non_manifold_edges(tmp_path, where):
+    check_defect_transfer(tmp_path, where, sphere_with_duplicate_and_fin(), icosphere(2),
+                          tol=1e-2, tol_extra=0.1)
+
+
+def test_open_mesh_with_boundary_edges(tmp_path):
+    """Tubes open at both ends: to itself exactly, and to a wider, finer tube."""
+    Vs, Fs = cylinder(6, 10)
+    P = bend(Vs, 0.8)
+    ends = [(0, 0), (5, 5), (50, 50), (55, 55)]
+    (R,), messages = transfer_files(tmp_path / "same", source=(Vs, Fs), target=(Vs, Fs),
+                                    markers=ends, poses=[P])
+    assert rel_error(R, P) < 1e-9 and not messages
+    Vt, Ft = cylinder(9, 14)
+    Vt = Vt * [1.2, 1.0, 1.2]
+    # Rings 0 and 5 (resp. 8) are the ends; segments 0 and 5 (resp. 7) are opposite.
+    (R,), messages = transfer_files(tmp_path / "other", source=(Vs, Fs), target=(Vt, Ft),
+                                    markers=[(0, 0), (5, 7), (50, 112), (55, 119)], poses=[P])
+    expected = bend(Vt, 0.8)  # the same bend of the wider tube
+    assert rel_error(Vt, expected) > 0.3  # the bend is large...
+    assert rel_error(R, expected) < 0.05  # ...and the result follows it closely
+    assert not messages
