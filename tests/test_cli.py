@@ -1,14 +1,18 @@
+"""The command line (deftransfer.cli): its arguments parsed into options (paths from the
+working folder, a settings file under the flags, the parameters a library error names
+given as their flags), exit codes and one-line errors, --debug, --help and --version
+without NumPy, and the streams' error handler; what a command does is its own file's
+(tests/test_commands_<command>.py)."""
+
 import json
 import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from helpers import (
-    ROOT,
     assert_fails_cleanly,
     assert_one_line_error,
     icosphere,
@@ -22,7 +26,6 @@ from helpers import (
 from deftransfer.cli import main
 from deftransfer.errors import MeshError
 from deftransfer.io import load_correspondence, npz_bytes, read_obj
-from deftransfer.similarity import axis_rotation
 
 
 @pytest.mark.parametrize("markers", ["markers.yml", "markers.txt", "markers.cons"])
@@ -46,15 +49,6 @@ def test_correspond_then_transfer(job, tmp_path, capsys, monkeypatch, markers):
         mesh = read_obj(out / f"{name}.obj")
         assert mesh.V.shape == (642, 3) and np.isfinite(mesh.V).all()
         assert (out / f"{name}.obj").read_text().startswith("# deftransfer")
-
-
-def test_run_writes_the_correspondence_and_every_pose(job, tmp_path, capsys):
-    code, stdout, err = run_cli(["run", str(job / "job.yml"), "--out", str(tmp_path / "o"),
-                                 "--no-html", "-q"], capsys)
-    assert code == 0, err
-    assert "done in" in stdout
-    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["correspondence.npz",
-                                                                   "p1.obj", "p2.obj"]
 
 
 def test_usage_errors_are_argparse_errors_exit_2(capsys):
@@ -100,43 +94,6 @@ def test_settings_file_and_flags_are_recorded(job, tmp_path, capsys):
     assert code == 2 and "unknown setting 'w_idnetity'" in err
 
 
-def test_pair_weight_is_recorded_and_transfer_uses_it_unless_overridden(job, tmp_path, capsys):
-    from deftransfer import Transfer
-    from deftransfer.io import load_correspondence
-
-    out = tmp_path / "out"
-    (job / "s.yml").write_text("settings:\n  pair_weight: area\n")
-    pose = job / "poses" / "p1.obj"
-    for how in (["--settings", str(job / "s.yml")], ["--pair-weight", "area"]):
-        code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
-                            str(job / "markers.yml"), "--out", str(out), "--no-html", "-q",
-                            *how], capsys)
-        assert code == 0, err
-        stored = load_correspondence(out / "correspondence.npz")
-        assert stored.settings.pair_weight == "area"
-    expected = {}
-    for weight in ("count", "area"):
-        expected[weight] = Transfer(
-            V_source=stored.V_source, F_source=stored.F_source, V_target=stored.V_target,
-            F_target=stored.F_target, pairs=stored.pairs, markers=stored.markers,
-            similarity=stored.similarity, pair_weight=weight,
-        ).transfer(read_obj(pose).V)
-    assert np.abs(expected["area"] - expected["count"]).max() > 1e-4
-    for flag, weight in (([], "area"), (["--pair-weight", "count"], "count")):
-        code, stdout, err = run_cli(["transfer", "--poses", str(pose), "--out", str(out),
-                                 "--no-html", "-q", *flag], capsys)
-        assert code == 0, err
-        assert ("pairs weighted by area" in stdout) == (weight == "area")
-        np.testing.assert_allclose(read_obj(out / "p1.obj").V, expected[weight], atol=1e-6)
-    code, _, err = run_cli(["run", str(job / "job.yml"), "--out", str(tmp_path / "run"),
-                        "--no-html", "-q", "--pair-weight", "area"], capsys)
-    assert code == 0, err
-    assert load_correspondence(tmp_path / "run" / "correspondence.npz").settings.pair_weight \
-        == "area"
-    np.testing.assert_allclose(read_obj(tmp_path / "run" / "p1.obj").V, expected["area"],
-                               atol=1e-6)
-
-
 def test_a_bad_pair_weight_is_one_line(job, tmp_path, capsys):
     (job / "bad.yml").write_text("settings:\n  pair_weight: volume\n")
     code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
@@ -148,51 +105,6 @@ def test_a_bad_pair_weight_is_one_line(job, tmp_path, capsys):
     assert exc.value.code == 2 and "invalid choice: 'volume'" in capsys.readouterr().err
 
 
-def test_configs_point_into_models():
-    import os
-
-    import yaml
-
-    from deftransfer.io import read_config
-
-    # The data configs' files exist only after scripts/get_data.py: check their paths only.
-    configs = sorted((ROOT / "configs").glob("*.yaml"))
-    assert configs, ROOT / "configs"
-    for path in configs:
-        cfg = yaml.safe_load(path.read_text())
-        paths = [cfg["source"]["reference"], cfg["target"]["reference"], cfg["markers"],
-                 *cfg["source"]["poses"], *(cfg["target"].get("poses") or [])]
-        for p in paths:
-            full = os.path.normpath(path.parent / p)
-            assert full.startswith(str(ROOT / "models") + os.sep), (path.name, p)
-    demo = read_config(ROOT / "deftransfer" / "demo" / "demo.yaml")
-    assert demo.source_reference.is_file() and len(demo.source_poses) >= 12
-    assert all(p.is_file() for p in demo.source_poses) and len(demo.markers) >= 20
-    assert [p.name for p in demo.source_poses][:3] == ["walk_00.obj", "walk_01.obj",
-                                                        "walk_02.obj"]
-
-
-def test_demo_runs_from_any_folder_and_view_finds_it(tmp_path, capsys, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    code, stdout, err = run_cli(["demo", "--out", "d", "-q", "--no-html"], capsys)
-    assert code == 0, err
-    assert len(list((tmp_path / "d").glob("walk_*.obj"))) == 16
-    code, _, err = run_cli(["view", "d"], capsys)
-    assert code == 2 and "no results page here" in err
-
-
-def test_index_keeps_poses_of_earlier_transfers(inputs, tmp_path, capsys):
-    import shutil
-
-    out = shutil.copytree(inputs / "corr", tmp_path / "out")  # a correspondence, no pages
-    for pose in ("p1", "p2"):
-        assert main(["transfer", "--poses", str(inputs / f"{pose}.obj"), "--out",
-                     str(out), "-q"]) == 0
-    index = (out / "index.html").read_text()
-    assert 'href="p2.html"' in index and 'href="p1.html"' in index
-    assert "p1 (earlier transfer)" in index
-
-
 @pytest.mark.parametrize("argv", [["--version"], ["--help"], ["correspond", "--help"],
                                   ["transfer", "--help"]])
 def test_version_and_help_import_no_numpy_scipy_or_plotly(argv, tmp_path):
@@ -201,100 +113,6 @@ def test_version_and_help_import_no_numpy_scipy_or_plotly(argv, tmp_path):
     modules = imported_by_cli(argv, tmp_path / "modules.txt")
     assert "deftransfer.cli" in modules
     assert not {"numpy", "scipy", "plotly"} & modules
-
-
-def test_transfer_with_vertex_constraints(job, tmp_path, capsys):
-    out = tmp_path / "out"
-    code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
-                        str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"], capsys)
-    assert code == 0, err
-    source = read_obj(job / "src.obj")
-    pose = source.V.copy()
-    pose[source.V[:, 1] > 0.3] += [0.0, 0.15, 0.05]  # the top moves, the bottom stays
-    write_obj_text(job / "top.obj", pose, source.F)
-    code, stdout, err = run_cli(["transfer", "--poses", str(job / "top.obj"), "--out", str(out),
-                             "--no-html", "-q", "--follow", "4:9", "--fixed", "11,12",
-                             "--still"], capsys)
-    assert code == 0, err
-    target = read_obj(job / "tgt.obj").V
-    result = read_obj(out / "top.obj").V
-    # fixed: at rest; follow: target vertex 9 moves as source vertex 4, scaled and turned;
-    # still: the bottom stays at rest (OBJ results to their printed precision).
-    np.testing.assert_allclose(result[[11, 12]], target[[11, 12]], atol=1e-7)
-    similarity = load_correspondence(out / "correspondence.npz").similarity
-    np.testing.assert_allclose(result[9] - target[9],
-                               similarity.apply_vectors(pose[4] - source.V[4]), atol=1e-7)
-    assert "(+1 for poses' still vertices)" in stdout
-    at_rest = (np.abs(result - target) < 1e-7).all(axis=1)
-    at_rest[[11, 12]] = False  # fixed, wherever they are
-    assert at_rest[target[:, 1] < -0.8].all() and not at_rest[target[:, 1] > 1.2].any()
-    with pytest.raises(SystemExit) as exc:
-        main(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--follow", "4-9"])
-    assert exc.value.code == 2 and "expected SOURCE:TARGET" in capsys.readouterr().err
-
-
-def test_run_constraint_flags_before_the_config_and_switching_them_off(job, tmp_path, capsys):
-    source = read_obj(job / "src.obj")
-    top = source.V.copy()
-    top[source.V[:, 1] > 0.3] += [0.0, 0.15, 0.05]  # the top moves, the bottom stays
-    write_obj_text(job / "top.obj", top, source.F)
-    config = job / "job.yml"
-    config.write_text(config.read_text().replace("poses/p2.obj", "top.obj")
-                      + "constraints: {fixed: [11]}\n")
-    target = read_obj(job / "tgt.obj").V
-    bottom = target[:, 1] < -0.8
-    close = dict(atol=1e-7)  # OBJ files keep 8 significant digits here
-
-    def run(name, *flags):
-        """The results for p1 (a bend: every vertex moves) and for top."""
-        code, _, err = run_cli(["run", *flags, str(config), "--out", str(tmp_path / name),
-                                "--no-html", "-q"], capsys)
-        assert code == 0, err
-        return [read_obj(tmp_path / name / f"{pose}.obj").V for pose in ("p1", "top")]
-
-    bent, raised = run("a", "--still", "--fixed", "12")
-    np.testing.assert_allclose(bent[12], target[12], **close)  # the flag replaces the config's
-    assert not np.allclose(bent[11], target[11], **close)
-    np.testing.assert_allclose(raised[bottom], target[bottom], **close)  # --still is taken too
-    bent, raised = run("b", "--no-constraints")
-    assert not np.allclose(bent[11], target[11], **close)
-    assert not np.allclose(raised[bottom], target[bottom], **close)
-    bent, raised = run("c")
-    np.testing.assert_allclose(bent[11], target[11], **close)
-    assert not np.allclose(raised[bottom], target[bottom], **close)
-
-
-def test_demo_runs_after_a_plain_install(tmp_path):
-    """``pip install .`` (not editable) ships the demo's models and config in the package."""
-    import os
-    import shutil
-    import sys
-
-    from helpers import ROOT
-
-    src = tmp_path / "src"
-    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
-        ".git", "build", "*.egg-info", "__pycache__", "models", "docs", ".pytest_cache"))
-    site = tmp_path / "site"
-    # pip builds in an isolated environment, fetching the build backend from the index.
-    built = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
-                            "--no-compile", "--disable-pip-version-check",
-                            "--target", str(site), str(src)], capture_output=True, text=True)
-    if built.returncode != 0:
-        if "setuptools" in built.stderr and ("connection" in built.stderr.lower()
-                                             or "No matching distribution" in built.stderr):
-            pytest.skip("pip cannot fetch setuptools to build the package (no network)")
-        raise AssertionError(built.stderr)
-    shutil.rmtree(src)  # nothing may be read from the source tree
-    env = {**os.environ, "PYTHONPATH": str(site)}
-    done = subprocess.run([sys.executable, "-m", "deftransfer", "demo", "--out", "d", "-q"],
-                          cwd=tmp_path, env=env, capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    assert str(site) in subprocess.run(
-        [sys.executable, "-c", "import deftransfer; print(deftransfer.__file__)"],
-        cwd=tmp_path, env=env, capture_output=True, text=True, check=True).stdout
-    assert len(list((tmp_path / "d").glob("walk_*.obj"))) == 16
-    assert "12 fps" in (tmp_path / "d" / "animation.html").read_text()
 
 
 @pytest.mark.parametrize(("command", "says"), [
@@ -308,31 +126,6 @@ def test_every_command_help_has_a_description(capsys, command, says):
         main([command, "--help"])
     assert done.value.code == 0
     assert says in " ".join(capsys.readouterr().out.split())
-
-
-def test_correspond_says_when_it_snaps_the_rotation_and_how_to_keep_the_fit(job, tmp_path,
-                                                                           capsys):
-    tgt = read_obj(job / "tgt.obj")
-    turn = axis_rotation("x90") @ axis_rotation("z10")  # a Z-up export, tilted 10 deg
-    write_obj_text(job / "turned.obj", tgt.V @ turn.T, tgt.F)
-    args = ["correspond", str(job / "src.obj"), str(job / "turned.obj"), str(job / "markers.yml"),
-            "--out", str(tmp_path / "o"), "--no-html", "-q"]
-    code, out, err = run_cli([*args, "--strict"], capsys)  # a note is no warning
-    assert code == 0, err
-    assert "rotation 90.0 deg about x (axis-aligned; the markers' fit" in out
-    (note,) = err.splitlines()
-    assert note.startswith("deftransfer: note: ") and "deg away" in note
-    assert note.endswith("keep the fit with rotation: markers (--rotation markers)")
-    code, out, err = run_cli([*args, "--rotation", "markers"], capsys)
-    assert code == 0 and err == ""
-    assert "(the markers' fit)" in out
-    code, out, err = run_cli([*args, "--rotation", "z10,x90"], capsys)
-    assert code == 0 and err == ""
-    assert "(given as z10,x90; the markers' fit" in out
-    code, out, err = run_cli([*args, "--rotation", "up"], capsys)
-    assert code == 2 and out == ""
-    assert err.startswith("deftransfer: error: setting rotation: expected 'auto', 'markers', "
-                          "'none' or turns such as 'x90'")
 
 
 # --------------------------------------------------------------------------------------
@@ -455,3 +248,12 @@ def test_transfer_without_a_correspondence_says_to_run_correspond_first(inputs, 
     assert not out.exists()
 
 
+# --------------------------------------------------------------------------------------
+# Consoles
+
+
+def test_main_restores_the_streams_error_handler(capsys):
+    before = (sys.stdout.errors, sys.stderr.errors)
+    assert main(["view", "/nonexistent-folder → here"]) == 2
+    assert (sys.stdout.errors, sys.stderr.errors) == before
+    assert "→ here" in capsys.readouterr().err  # a UTF-8 stream writes it as it is

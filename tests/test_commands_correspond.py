@@ -5,13 +5,15 @@ import time
 
 import numpy as np
 import pytest
-from helpers import icosphere, imported_by_cli, put, write_obj_text
+from helpers import icosphere, imported_by_cli, put, run_cli, write_obj_text
 
 from deftransfer import diagnostics
 from deftransfer.commands import run_correspond
 from deftransfer.errors import (
     MarkerError,
 )
+from deftransfer.io import read_obj
+from deftransfer.similarity import axis_rotation
 
 
 def test_the_checks_time_counts_the_marker_checks_before_the_correspondence(
@@ -65,3 +67,28 @@ def test_correspond_without_pages_imports_no_plotly_nor_other_formats(job, tmp_p
     assert "deftransfer.io.obj" in modules
     assert not {"deftransfer.io.gltf", "deftransfer.io.usd", "deftransfer.io.fbx",
                 "deftransfer.io.pointcache"} & modules
+
+
+def test_correspond_says_when_it_snaps_the_rotation_and_how_to_keep_the_fit(job, tmp_path,
+                                                                           capsys):
+    tgt = read_obj(job / "tgt.obj")
+    turn = axis_rotation("x90") @ axis_rotation("z10")  # a Z-up export, tilted 10 deg
+    write_obj_text(job / "turned.obj", tgt.V @ turn.T, tgt.F)
+    args = ["correspond", str(job / "src.obj"), str(job / "turned.obj"), str(job / "markers.yml"),
+            "--out", str(tmp_path / "o"), "--no-html", "-q"]
+    code, out, err = run_cli([*args, "--strict"], capsys)  # a note is no warning
+    assert code == 0, err
+    assert "rotation 90.0 deg about x (axis-aligned; the markers' fit" in out
+    (note,) = err.splitlines()
+    assert note.startswith("deftransfer: note: ") and "deg away" in note
+    assert note.endswith("keep the fit with rotation: markers (--rotation markers)")
+    code, out, err = run_cli([*args, "--rotation", "markers"], capsys)
+    assert code == 0 and err == ""
+    assert "(the markers' fit)" in out
+    code, out, err = run_cli([*args, "--rotation", "z10,x90"], capsys)
+    assert code == 0 and err == ""
+    assert "(given as z10,x90; the markers' fit" in out
+    code, out, err = run_cli([*args, "--rotation", "up"], capsys)
+    assert code == 2 and out == ""
+    assert err.startswith("deftransfer: error: setting rotation: expected 'auto', 'markers', "
+                          "'none' or turns such as 'x90'")

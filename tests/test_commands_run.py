@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from helpers import ROOT, icosphere, put, run_cli, snapshot, write_obj_text
 
@@ -17,6 +18,7 @@ from deftransfer.errors import (
     MeshError,
     PoseError,
 )
+from deftransfer.io import read_obj
 from deftransfer.settings import Given
 
 
@@ -67,3 +69,43 @@ def test_outputs_are_deterministic(inputs, tmp_path, capsys):
     runs = [snapshot(tmp_path / name) for name in ("a", "b", "c")]
     assert sorted(runs[0]) == ["correspondence.npz", "p1.obj", "p2.obj"]
     assert runs[0] == runs[1] == runs[2]
+
+
+def test_run_writes_the_correspondence_and_every_pose(job, tmp_path, capsys):
+    code, stdout, err = run_cli(["run", str(job / "job.yml"), "--out", str(tmp_path / "o"),
+                                 "--no-html", "-q"], capsys)
+    assert code == 0, err
+    assert "done in" in stdout
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["correspondence.npz",
+                                                                   "p1.obj", "p2.obj"]
+
+
+def test_run_constraint_flags_before_the_config_and_switching_them_off(job, tmp_path, capsys):
+    source = read_obj(job / "src.obj")
+    top = source.V.copy()
+    top[source.V[:, 1] > 0.3] += [0.0, 0.15, 0.05]  # the top moves, the bottom stays
+    write_obj_text(job / "top.obj", top, source.F)
+    config = job / "job.yml"
+    config.write_text(config.read_text().replace("poses/p2.obj", "top.obj")
+                      + "constraints: {fixed: [11]}\n")
+    target = read_obj(job / "tgt.obj").V
+    bottom = target[:, 1] < -0.8
+    close = dict(atol=1e-7)  # OBJ files keep 8 significant digits here
+
+    def run(name, *flags):
+        """The results for p1 (a bend: every vertex moves) and for top."""
+        code, _, err = run_cli(["run", *flags, str(config), "--out", str(tmp_path / name),
+                                "--no-html", "-q"], capsys)
+        assert code == 0, err
+        return [read_obj(tmp_path / name / f"{pose}.obj").V for pose in ("p1", "top")]
+
+    bent, raised = run("a", "--still", "--fixed", "12")
+    np.testing.assert_allclose(bent[12], target[12], **close)  # the flag replaces the config's
+    assert not np.allclose(bent[11], target[11], **close)
+    np.testing.assert_allclose(raised[bottom], target[bottom], **close)  # --still is taken too
+    bent, raised = run("b", "--no-constraints")
+    assert not np.allclose(bent[11], target[11], **close)
+    assert not np.allclose(raised[bottom], target[bottom], **close)
+    bent, raised = run("c")
+    np.testing.assert_allclose(bent[11], target[11], **close)
+    assert not np.allclose(raised[bottom], target[bottom], **close)

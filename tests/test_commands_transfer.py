@@ -21,6 +21,7 @@ from helpers import (
     write_obj_text,
 )
 
+from deftransfer.cli import main
 from deftransfer.commands import Within, run_config, run_correspond, run_transfer
 from deftransfer.errors import (
     ConfigError,
@@ -564,3 +565,70 @@ def test_units_do_not_matter(tmp_path, scale):
     for i in range(2):
         written = read_obj(tmp_path / "scaled" / "out" / f"pose{i}.obj").V
         assert float(np.abs(written / scale - base[i]).max()) < 1e-6 * diag
+
+
+def test_pair_weight_is_recorded_and_transfer_uses_it_unless_overridden(job, tmp_path, capsys):
+    from deftransfer import Transfer
+    from deftransfer.io import load_correspondence
+
+    out = tmp_path / "out"
+    (job / "s.yml").write_text("settings:\n  pair_weight: area\n")
+    pose = job / "poses" / "p1.obj"
+    for how in (["--settings", str(job / "s.yml")], ["--pair-weight", "area"]):
+        code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+                            str(job / "markers.yml"), "--out", str(out), "--no-html", "-q",
+                            *how], capsys)
+        assert code == 0, err
+        stored = load_correspondence(out / "correspondence.npz")
+        assert stored.settings.pair_weight == "area"
+    expected = {}
+    for weight in ("count", "area"):
+        expected[weight] = Transfer(
+            V_source=stored.V_source, F_source=stored.F_source, V_target=stored.V_target,
+            F_target=stored.F_target, pairs=stored.pairs, markers=stored.markers,
+            similarity=stored.similarity, pair_weight=weight,
+        ).transfer(read_obj(pose).V)
+    assert np.abs(expected["area"] - expected["count"]).max() > 1e-4
+    for flag, weight in (([], "area"), (["--pair-weight", "count"], "count")):
+        code, stdout, err = run_cli(["transfer", "--poses", str(pose), "--out", str(out),
+                                 "--no-html", "-q", *flag], capsys)
+        assert code == 0, err
+        assert ("pairs weighted by area" in stdout) == (weight == "area")
+        np.testing.assert_allclose(read_obj(out / "p1.obj").V, expected[weight], atol=1e-6)
+    code, _, err = run_cli(["run", str(job / "job.yml"), "--out", str(tmp_path / "run"),
+                        "--no-html", "-q", "--pair-weight", "area"], capsys)
+    assert code == 0, err
+    assert load_correspondence(tmp_path / "run" / "correspondence.npz").settings.pair_weight \
+        == "area"
+    np.testing.assert_allclose(read_obj(tmp_path / "run" / "p1.obj").V, expected["area"],
+                               atol=1e-6)
+
+
+def test_transfer_with_vertex_constraints(job, tmp_path, capsys):
+    out = tmp_path / "out"
+    code, _, err = run_cli(["correspond", str(job / "src.obj"), str(job / "tgt.obj"),
+                        str(job / "markers.yml"), "--out", str(out), "--no-html", "-q"], capsys)
+    assert code == 0, err
+    source = read_obj(job / "src.obj")
+    pose = source.V.copy()
+    pose[source.V[:, 1] > 0.3] += [0.0, 0.15, 0.05]  # the top moves, the bottom stays
+    write_obj_text(job / "top.obj", pose, source.F)
+    code, stdout, err = run_cli(["transfer", "--poses", str(job / "top.obj"), "--out", str(out),
+                             "--no-html", "-q", "--follow", "4:9", "--fixed", "11,12",
+                             "--still"], capsys)
+    assert code == 0, err
+    target = read_obj(job / "tgt.obj").V
+    result = read_obj(out / "top.obj").V
+    # fixed: at rest; follow: target vertex 9 moves as source vertex 4, scaled and turned;
+    # still: the bottom stays at rest (OBJ results to their printed precision).
+    np.testing.assert_allclose(result[[11, 12]], target[[11, 12]], atol=1e-7)
+    similarity = load_correspondence(out / "correspondence.npz").similarity
+    np.testing.assert_allclose(result[9] - target[9],
+                               similarity.apply_vectors(pose[4] - source.V[4]), atol=1e-7)
+    assert "(+1 for poses' still vertices)" in stdout
+    at_rest = (np.abs(result - target) < 1e-7).all(axis=1)
+    at_rest[[11, 12]] = False  # fixed, wherever they are
+    assert at_rest[target[:, 1] < -0.8].all() and not at_rest[target[:, 1] > 1.2].any()
+    with pytest.raises(SystemExit) as exc:
+        main(["transfer", "--poses", str(job / "poses" / "p1.obj"), "--follow", "4-9"])
+    assert exc.value.code == 2 and "expected SOURCE:TARGET" in capsys.readouterr().err

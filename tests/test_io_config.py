@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 from fuzzing import FUZZ, MARKERS_TXT, mutated, only_own_errors, write
-from helpers import put
+from helpers import ROOT, put
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -148,3 +148,27 @@ CONFIG_WITH_FILE_YML = (
 def test_config_reader_fuzz(tmp_path, seed, data):
     write(tmp_path, "m.txt", MARKERS_TXT)
     only_own_errors(read_config, write(tmp_path, "job.yml", data.draw(mutated(seed.encode()))))
+
+
+def test_configs_point_into_models():
+    import os
+
+    import yaml
+
+    from deftransfer.io import read_config
+
+    # The data configs' files exist only after scripts/get_data.py: check their paths only.
+    configs = sorted((ROOT / "configs").glob("*.yaml"))
+    assert configs, ROOT / "configs"
+    for path in configs:
+        cfg = yaml.safe_load(path.read_text())
+        paths = [cfg["source"]["reference"], cfg["target"]["reference"], cfg["markers"],
+                 *cfg["source"]["poses"], *(cfg["target"].get("poses") or [])]
+        for p in paths:
+            full = os.path.normpath(path.parent / p)
+            assert full.startswith(str(ROOT / "models") + os.sep), (path.name, p)
+    demo = read_config(ROOT / "deftransfer" / "demo" / "demo.yaml")
+    assert demo.source_reference.is_file() and len(demo.source_poses) >= 12
+    assert all(p.is_file() for p in demo.source_poses) and len(demo.markers) >= 20
+    assert [p.name for p in demo.source_poses][:3] == ["walk_00.obj", "walk_01.obj",
+                                                        "walk_02.obj"]

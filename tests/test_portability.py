@@ -246,13 +246,6 @@ def test_a_console_without_utf8_gets_escapes_not_a_crash(windows_like, windows_d
     assert done.stderr.count("\n") == 1 and "nowhere \\u2192 ×" in done.stderr
 
 
-def test_main_restores_the_streams_error_handler(capsys):
-    before = (sys.stdout.errors, sys.stderr.errors)
-    assert main(["view", "/nonexistent-folder → here"]) == 2
-    assert (sys.stdout.errors, sys.stderr.errors) == before
-    assert "→ here" in capsys.readouterr().err  # a UTF-8 stream writes it as it is
-
-
 # --------------------------------------------------------------------------------------
 # CRLF line ends in every text input
 
