@@ -1,11 +1,16 @@
 """File systems that fail on purpose, put in place of the library's seam
-(:data:`deftransfer.output.filesystem.FILES`) by the tests of write errors."""
+(:data:`deftransfer.output.filesystem.FILES`) by the tests of write errors
+(test_output_filesystem, and the demo's, the batch's and the add-on engines' in their
+files), and what those tests share: the seam swapped in, a folder's whole state, the
+one-line write error."""
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import errno
 import os
+from pathlib import Path
 
 from deftransfer.output import filesystem
 
@@ -20,6 +25,8 @@ CAUSES = {
     errno.EROFS: "the file system is read-only: choose another output folder",
     errno.EACCES: "check the folder's permissions or choose another output folder",
 }
+#: The causes, taken in turn.
+ERRNOS = tuple(CAUSES)
 
 
 class Counting(filesystem.FileSystem):
@@ -67,3 +74,36 @@ class Failing(filesystem.FileSystem):
             return method(*args, **kwargs)
 
         return call
+
+
+@contextlib.contextmanager
+def seam(monkeypatch, files: filesystem.FileSystem):
+    """Put ``files`` in place of the seam for the block (then a plain one again)."""
+    monkeypatch.setattr(filesystem, "FILES", files)
+    try:
+        yield files
+    finally:
+        monkeypatch.setattr(filesystem, "FILES", filesystem.FileSystem())
+
+
+def folder_state(folder: Path) -> dict[str, bytes]:
+    """Every file and folder under ``folder`` (hidden ones included) -> its bytes (None
+    for a folder)."""
+    if not folder.exists():
+        return {}
+    return {p.relative_to(folder).as_posix(): p.read_bytes() if p.is_file() else None
+            for p in sorted(folder.rglob("*"))}
+
+
+def assert_write_error(code: int, stdout: str, stderr: str, cause: int, out: Path) -> None:
+    """Exit 2 and one line naming a file of ``out`` (or ``out``), the cause and its fix."""
+    assert code == 2, stderr
+    assert stdout == "" and stderr.count("\n") == 1 and "Traceback" not in stderr, stderr
+    line = stderr.rstrip("\n")
+    assert line.startswith(f"deftransfer: error: {out}"), line
+    assert f"({os.strerror(cause)})" in line, line
+    if "cannot be replaced" not in line:  # (a held file's own message: tried again first)
+        fix = CAUSES[cause]
+        if "cannot write to this folder" in line:
+            fix = fix.replace("another output folder", "another one")
+        assert line.endswith(f"; {fix} with --out"), line

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from faults import ERRNOS, Counting, Failing, folder_state, seam
 from helpers import DEMO, ROOT, free_port, run_cli, write_manifest
 
 from deftransfer import batch
@@ -206,3 +207,31 @@ def test_without_dask_batch_says_how_to_get_it(tmp_path):
     assert done.stderr.strip().splitlines() == [
         'deftransfer: error: deftransfer batch needs Dask (dask.distributed): '
         'pip install "deftransfer[batch]"']
+
+
+def test_a_failing_write_of_a_transfer_task_is_its_rows_one_line(tmp_path, monkeypatch):
+    """A batch's transfer task whose every write, fsync or replace fails in turn
+    (tests/faults.py): its error is its row's one line, and its folder (results and
+    record) stays as it was."""
+    from deftransfer.batch import Outcome, batch_jobs, correspondence_task, transfer_task
+    from deftransfer.io.manifest import read_manifest
+
+    manifest = write_manifest(tmp_path / "in", {"run": 3}, targets=("tall",))
+    (corr_job,), (job,) = batch_jobs(read_manifest(manifest), tmp_path / "out")
+    done = Outcome(target="tall", clip="correspondence", status="done")
+    assert correspondence_task(corr_job).status == "done"
+    assert transfer_task(job, done).status == "done"
+    before = folder_state(tmp_path / "out")
+    with seam(monkeypatch, Counting()) as counting:
+        assert transfer_task(job, done).status == "done"
+    runs = 0
+    for operation in ("write", "fsync", "replace"):
+        for n in range(1, counting.calls[operation] + 1):
+            cause = ERRNOS[runs % len(ERRNOS)]
+            with seam(monkeypatch, Failing(operation, n, cause)):
+                outcome = transfer_task(job, done)
+            assert outcome.status == "failed", (operation, n)
+            assert f"({os.strerror(cause)})" in outcome.error and "\n" not in outcome.error
+            assert folder_state(tmp_path / "out") == before, (operation, n)
+            runs += 1
+    assert runs >= 10

@@ -3,9 +3,11 @@ plain install too, and a failing write into its folder."""
 
 from __future__ import annotations
 
+import errno
 import subprocess
 
 import pytest
+from faults import Failing, assert_write_error, seam
 from helpers import run_cli
 
 
@@ -49,3 +51,12 @@ def test_demo_runs_after_a_plain_install(tmp_path):
         cwd=tmp_path, env=env, capture_output=True, text=True, check=True).stdout
     assert len(list((tmp_path / "d").glob("walk_*.obj"))) == 16
     assert "12 fps" in (tmp_path / "d" / "animation.html").read_text()
+
+
+def test_a_failing_write_is_one_line_and_leaves_no_folder(tmp_path, capsys, monkeypatch):
+    """The demo (a run of its config): a write that fails is one line (tests/faults.py),
+    and the folder it would have made is not there."""
+    with seam(monkeypatch, Failing("write", 2, errno.EDQUOT)):
+        assert_write_error(*run_cli(["demo", "--out", tmp_path / "demo", "-q"], capsys),
+                           errno.EDQUOT, tmp_path / "demo")
+    assert not (tmp_path / "demo").exists()

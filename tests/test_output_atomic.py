@@ -8,8 +8,9 @@ from helpers import assert_one_line_error, run_cli, snapshot
 
 from deftransfer.commands import run_transfer
 from deftransfer.errors import OutputError
-from deftransfer.output import write_bytes_atomic, write_text_atomic
+from deftransfer.output import atomic, write_bytes_atomic, write_text_atomic
 from deftransfer.output.atomic import STAGING_PREFIX, remove_stale_temporaries
+from deftransfer.output.commit import Staging
 from deftransfer.settings import OutputOptions
 
 
@@ -122,3 +123,23 @@ def test_results_are_readable_by_others(inputs, tmp_path):
                  correspondence=inputs / "corr" / "correspondence.npz",
                  output=OutputOptions(html=False))
     assert (out / "p1.obj").stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+def test_a_staging_folder_that_cannot_be_renamed_while_locked(tmp_path, monkeypatch):
+    real, refused = os.rename, []
+
+    def windows_rename(a, b):
+        if Path(a).name.startswith(".deftransfer-new-") and not refused:
+            refused.append(a)  # the first time: its lock file is open
+            raise PermissionError(13, "Access is denied")
+        return real(a, b)
+
+    monkeypatch.setattr(os, "rename", windows_rename)
+    with Staging() as stage:
+        stage.add(tmp_path / "a.obj", b"# deftransfer a")
+        (staging,) = atomic.staging_folders(tmp_path)
+        with atomic.taken_over(staging) as dead:
+            assert not dead  # locked again after the rename
+        stage.commit()
+    assert refused and (tmp_path / "a.obj").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.obj"]

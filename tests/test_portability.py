@@ -8,8 +8,11 @@ folder descriptors as on Windows, and provides an ``msvcrt`` whose ``locking`` c
 between open files as Windows' locks do (built on ``flock``). The CLI then runs every
 command there: forked from one pre-imported stand-in (tests/zygote.py), but for the runs
 that need an interpreter of their own (the imports, the demo, the consoles). Text inputs
-with CRLF line ends, a destination another program holds open and a folder that cannot
-be renamed while a file in it is open are tested in this process.
+with CRLF line ends, read by every reader of a job, are tested in this process. What
+Windows refuses, emulated in process, is tested in the module that copes with it: a
+destination another program holds open and folders that cannot be opened in
+test_output_filesystem, a staging folder that cannot be renamed while a file in it is
+open in test_output_atomic; the streams' error handler in test_cli.
 """
 
 from __future__ import annotations
@@ -26,10 +29,7 @@ import pytest
 from helpers import ROOT, bend, icosphere, write_obj_text, write_sphere_job
 
 from deftransfer.cli import main
-from deftransfer.errors import OutputError
 from deftransfer.io import read_obj
-from deftransfer.output import atomic, filesystem
-from deftransfer.output.commit import Staging, finish_interrupted_commits
 
 WINDOWS_LIKE = textwrap.dedent('''
     """Stands in for Windows (tests/test_portability.py)."""
@@ -286,75 +286,3 @@ def test_crlf_inputs_read_as_lf_ones(tmp_path, capsys):
     capsys.readouterr()
     np.testing.assert_array_equal(read_obj(cr / "o" / "p1.obj").V, read_obj(lf / "o" / "p1.obj").V)
     assert b"\r\n" in (cr / "o" / "p1.obj").read_bytes()  # the target's line ends are kept
-
-
-# --------------------------------------------------------------------------------------
-# What Windows refuses: replacing an open file, renaming a folder with an open file
-
-
-def test_a_destination_held_open_is_tried_again_then_named(tmp_path, monkeypatch):
-    real, calls = os.replace, []
-
-    def busy_twice(a, b):
-        calls.append(b)
-        if len(calls) <= 2:
-            raise PermissionError(13, "Permission denied")
-        return real(a, b)
-
-    monkeypatch.setattr(os, "replace", busy_twice)
-    with Staging() as stage:
-        stage.add(tmp_path / "a.obj", b"# deftransfer a")
-        stage.commit()
-    assert (tmp_path / "a.obj").read_bytes() == b"# deftransfer a" and len(calls) == 3
-
-    monkeypatch.setattr(filesystem, "REPLACE_PATIENCE", 0.2)
-    monkeypatch.setattr(os, "replace", lambda a, b: (_ for _ in ()).throw(
-        PermissionError(13, "Permission denied")))
-    with pytest.raises(OutputError) as caught, Staging() as stage:
-        stage.add(tmp_path / "b.obj", b"# deftransfer b")
-        stage.add(tmp_path / "index.html", None, last=lambda: b"deftransfer index")
-        stage.commit()
-    message = str(caught.value)
-    assert message == (f"{tmp_path / 'b.obj'}: cannot be replaced (Permission denied); if "
-                       "another program has it open (a viewer, an editor, a file sync), close "
-                       "it and run the command again, else check the folder's permissions")
-    # the commit is undone: the folder is as it was, and nothing is left to finish
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.obj"]
-    assert finish_interrupted_commits(tmp_path) == []
-    monkeypatch.setattr(os, "replace", real)  # the program let go of the file: run again
-    with Staging() as stage:
-        stage.add(tmp_path / "b.obj", b"# deftransfer b")
-        stage.add(tmp_path / "index.html", None, last=lambda: b"deftransfer index")
-        stage.commit()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.obj", "b.obj", "index.html"]
-
-
-def test_a_staging_folder_that_cannot_be_renamed_while_locked(tmp_path, monkeypatch):
-    real, refused = os.rename, []
-
-    def windows_rename(a, b):
-        if Path(a).name.startswith(".deftransfer-new-") and not refused:
-            refused.append(a)  # the first time: its lock file is open
-            raise PermissionError(13, "Access is denied")
-        return real(a, b)
-
-    monkeypatch.setattr(os, "rename", windows_rename)
-    with Staging() as stage:
-        stage.add(tmp_path / "a.obj", b"# deftransfer a")
-        (staging,) = atomic.staging_folders(tmp_path)
-        with atomic.taken_over(staging) as dead:
-            assert not dead  # locked again after the rename
-        stage.commit()
-    assert refused and (tmp_path / "a.obj").is_file()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.obj"]
-
-
-def test_no_folder_sync_where_folders_cannot_be_opened(tmp_path, monkeypatch):
-    opened = []
-    real = os.open
-    monkeypatch.setattr(os, "open", lambda path, *a, **k: (opened.append(path),
-                                                           real(path, *a, **k))[1])
-    monkeypatch.setattr(filesystem, "FOLDER_SYNC", False)
-    filesystem.sync_folder(tmp_path)
-    assert opened == []
-    shutil.rmtree(tmp_path, ignore_errors=True)

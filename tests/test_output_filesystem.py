@@ -1,4 +1,5 @@
-"""A write that fails is one line, and the output folder is left exactly as it was.
+"""The file-system seam (deftransfer.output.filesystem): a write that fails is one line,
+and the output folder is left exactly as it was; what Windows refuses is coped with.
 
 The faults are made real two ways: a small tmpfs really fills up (mounted by the test,
 when it runs as root and may mount), and the library's file-system seam
@@ -6,7 +7,10 @@ when it runs as root and may mount), and the library's file-system seam
 fsync, close, mkdir, link, replace or rename of a run, for every n, in every command and
 every format's sink: ENOSPC, EDQUOT, EIO, EROFS and EACCES in turn. After each: exit
 status 2, one line ``deftransfer: error: <file>: cannot write (<cause>); <fix>``, the
-folder byte for byte as before, no staging folder left, and nothing left to finish.
+folder byte for byte as before, no staging folder left, and nothing left to finish (the
+demo's, a batch task's and the add-on engines' write errors are in their own files, with
+the same faults). A destination another program holds open is tried again, then named;
+where folders cannot be opened (Windows), they are not synced.
 """
 
 from __future__ import annotations
@@ -22,15 +26,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from faults import CAUSES, OPERATIONS, Counting, Failing
-from helpers import bend, icosphere, run_cli, write_manifest, write_obj_text
+from faults import (
+    ERRNOS,
+    OPERATIONS,
+    Counting,
+    Failing,
+    assert_write_error,
+    folder_state,
+    seam,
+)
+from helpers import bend, icosphere, run_cli, write_obj_text
 
 from deftransfer.commands import run_correspond, run_transfer
+from deftransfer.errors import OutputError
 from deftransfer.output import atomic, filesystem
-from deftransfer.output.commit import finish_interrupted_commits
+from deftransfer.output.commit import Staging, finish_interrupted_commits
 from deftransfer.settings import OutputOptions
-
-ERRNOS = tuple(CAUSES)
 
 
 @pytest.fixture(scope="module")
@@ -43,15 +54,6 @@ def earlier(inputs, tmp_path_factory) -> Path:
                  output=OutputOptions(formats=("obj", "glb", "pc2", "mdd", "npz")))
     shutil.copy(inputs / "p2.obj", inputs.parent / "q2.obj")  # a new pose name
     return out
-
-
-def snapshot(folder: Path) -> dict[str, bytes]:
-    """Every file and folder under ``folder`` (hidden ones included) -> its bytes (None
-    for a folder)."""
-    if not folder.exists():
-        return {}
-    return {p.relative_to(folder).as_posix(): p.read_bytes() if p.is_file() else None
-            for p in sorted(folder.rglob("*"))}
 
 
 def cases(inputs: Path) -> dict[str, list]:
@@ -80,29 +82,6 @@ def argv_into(argv: list, out: Path) -> list:
     return [out if a == "OUT" else a for a in argv] + ["-q"] * (argv[0] != "blender")
 
 
-@contextlib.contextmanager
-def seam(monkeypatch, files: filesystem.FileSystem):
-    monkeypatch.setattr(filesystem, "FILES", files)
-    try:
-        yield files
-    finally:
-        monkeypatch.setattr(filesystem, "FILES", filesystem.FileSystem())
-
-
-def assert_write_error(code: int, stdout: str, stderr: str, cause: int, out: Path) -> None:
-    """Exit 2 and one line naming a file of ``out`` (or ``out``), the cause and its fix."""
-    assert code == 2, stderr
-    assert stdout == "" and stderr.count("\n") == 1 and "Traceback" not in stderr, stderr
-    line = stderr.rstrip("\n")
-    assert line.startswith(f"deftransfer: error: {out}"), line
-    assert f"({os.strerror(cause)})" in line, line
-    if "cannot be replaced" not in line:  # (a held file's own message: tried again first)
-        fix = CAUSES[cause]
-        if "cannot write to this folder" in line:
-            fix = fix.replace("another output folder", "another one")
-        assert line.endswith(f"; {fix} with --out"), line
-
-
 def fault_cases(capsys, monkeypatch, argv: list, earlier: Path, work: Path) -> int:
     """Run ``argv`` into a copy of ``earlier`` once counting the seam's calls, then once
     per call with that call failing; returns the number of failing runs."""
@@ -121,7 +100,7 @@ def fault_cases(capsys, monkeypatch, argv: list, earlier: Path, work: Path) -> i
             causes = ERRNOS if operation != "link" else ERRNOS[:-1]
             cause = causes[runs % len(causes)]
             shutil.copytree(earlier, out)
-            before = snapshot(out)
+            before = folder_state(out)
             with seam(monkeypatch, Failing(operation, n, cause)) as failing:
                 result = run_cli(argv_into(argv, out), capsys)
             assert failing.failed, (operation, n)
@@ -130,7 +109,7 @@ def fault_cases(capsys, monkeypatch, argv: list, earlier: Path, work: Path) -> i
                     assert_write_error(*result, cause, out)
                 except AssertionError as err:
                     raise AssertionError(f"{argv[0]}: {operation} #{n}: {err}") from None
-            assert snapshot(out) == before, (operation, n, argv[0])
+            assert folder_state(out) == before, (operation, n, argv[0])
             assert atomic.staging_folders(out) == [] and finish_interrupted_commits(out) == []
             shutil.rmtree(out)
             runs += 1
@@ -168,7 +147,7 @@ def test_without_hard_links_a_commit_goes_on_and_a_failed_rename_is_finished_lat
     reference = tmp_path / "reference"
     shutil.copytree(earlier, reference)
     assert run_cli(argv_into(cases(inputs)["transfer"], reference), capsys)[0] == 0
-    assert snapshot(out) == snapshot(reference)
+    assert folder_state(out) == folder_state(reference)
 
 
 def test_a_failing_write_into_a_new_folder_leaves_no_folder(inputs, tmp_path, capsys,
@@ -178,38 +157,6 @@ def test_a_failing_write_into_a_new_folder_leaves_no_folder(inputs, tmp_path, ca
     with seam(monkeypatch, Failing("write", 3, errno.ENOSPC)):
         assert_write_error(*run_cli(argv, capsys), errno.ENOSPC, out)
     assert not (tmp_path / "new").exists()
-
-
-def test_the_demo_and_the_batch_tasks_too(inputs, tmp_path, capsys, monkeypatch):
-    """The demo (a run of its config) and a batch's transfer task, whose error is its
-    row's one line, and whose folder (results and record) stays as it was."""
-    with seam(monkeypatch, Failing("write", 2, errno.EDQUOT)):
-        assert_write_error(*run_cli(["demo", "--out", tmp_path / "demo", "-q"], capsys),
-                           errno.EDQUOT, tmp_path / "demo")
-    assert not (tmp_path / "demo").exists()
-
-    from deftransfer.batch import Outcome, batch_jobs, correspondence_task, transfer_task
-    from deftransfer.io.manifest import read_manifest
-
-    manifest = write_manifest(tmp_path / "in", {"run": 3}, targets=("tall",))
-    (corr_job,), (job,) = batch_jobs(read_manifest(manifest), tmp_path / "out")
-    done = Outcome(target="tall", clip="correspondence", status="done")
-    assert correspondence_task(corr_job).status == "done"
-    assert transfer_task(job, done).status == "done"
-    before = snapshot(tmp_path / "out")
-    with seam(monkeypatch, Counting()) as counting:
-        assert transfer_task(job, done).status == "done"
-    runs = 0
-    for operation in ("write", "fsync", "replace"):
-        for n in range(1, counting.calls[operation] + 1):
-            cause = ERRNOS[runs % len(ERRNOS)]
-            with seam(monkeypatch, Failing(operation, n, cause)):
-                outcome = transfer_task(job, done)
-            assert outcome.status == "failed", (operation, n)
-            assert f"({os.strerror(cause)})" in outcome.error and "\n" not in outcome.error
-            assert snapshot(tmp_path / "out") == before, (operation, n)
-            runs += 1
-    assert runs >= 10
 
 
 # --------------------------------------------------------------------------------------
@@ -259,42 +206,73 @@ def test_a_full_disk_is_one_line_and_changes_nothing(inputs, earlier, small_disk
     corr = inputs / "corr" / "correspondence.npz"
     out = small_disk / "out"
     shutil.copytree(earlier, out)
-    before = snapshot(out)
+    before = folder_state(out)
     filler = fill(small_disk, 3 << 20)
     for folder in (out, small_disk / "new" / "sub"):
         code, stdout, err = run_cli(["transfer", "--poses", clip, "--correspondence", corr,
                                      "--out", folder, "-q"], capsys)
         assert_write_error(code, stdout, err, errno.ENOSPC, folder)
-    assert snapshot(out) == before and not (small_disk / "new").exists()
+    assert folder_state(out) == before and not (small_disk / "new").exists()
     filler.unlink()
     filler = fill(small_disk, 16 << 10)
     one = tmp_path / "one.obj"
     write_obj_text(one, bend(Vs, 0.3), Fs)
     argv = ["transfer", "--poses", one, "--correspondence", corr, "--out", out, "-q"]
     assert_write_error(*run_cli(argv, capsys), errno.ENOSPC, out)
-    assert snapshot(out) == before and atomic.staging_folders(out) == []
+    assert folder_state(out) == before and atomic.staging_folders(out) == []
     filler.unlink()  # room again
     code, _, err = run_cli(argv, capsys)
     assert code == 0, err
     assert (out / "one.obj").is_file() and (out / "one.html").is_file()
 
 
-def test_the_blender_add_ons_engines_raise_one_line(inputs, tmp_path, monkeypatch):
-    """Both engines of the add-on (the library in process; the executable, whose input
-    files the engine writes first): the error the add-on reports is one line."""
-    from helpers import MARKERS
+# --------------------------------------------------------------------------------------
+# What Windows refuses: replacing an open file, opening a folder
 
-    from deftransfer.blender.engine import ExecutableEngine, LibraryEngine, Messages
-    from deftransfer.errors import OutputError
-    from deftransfer.io import read_obj
 
-    source, target = read_obj(inputs / "src.obj"), read_obj(inputs / "tgt.obj")
-    markers = np.array([[i, i] for i in MARKERS])
-    for engine in (LibraryEngine(), ExecutableEngine(sys.executable)):
-        folder = tmp_path / type(engine).__name__
-        with seam(monkeypatch, Failing("write", 1, errno.ENOSPC)), pytest.raises(
-                OutputError, match=r"cannot write \(No space left on device\); free some "
-                "space") as caught:
-            engine.correspond(source, target, markers, folder, Messages())
-        assert "\n" not in str(caught.value)
-        assert not folder.exists() or not any(folder.rglob("*"))
+def test_a_destination_held_open_is_tried_again_then_named(tmp_path, monkeypatch):
+    real, calls = os.replace, []
+
+    def busy_twice(a, b):
+        calls.append(b)
+        if len(calls) <= 2:
+            raise PermissionError(13, "Permission denied")
+        return real(a, b)
+
+    monkeypatch.setattr(os, "replace", busy_twice)
+    with Staging() as stage:
+        stage.add(tmp_path / "a.obj", b"# deftransfer a")
+        stage.commit()
+    assert (tmp_path / "a.obj").read_bytes() == b"# deftransfer a" and len(calls) == 3
+
+    monkeypatch.setattr(filesystem, "REPLACE_PATIENCE", 0.2)
+    monkeypatch.setattr(os, "replace", lambda a, b: (_ for _ in ()).throw(
+        PermissionError(13, "Permission denied")))
+    with pytest.raises(OutputError) as caught, Staging() as stage:
+        stage.add(tmp_path / "b.obj", b"# deftransfer b")
+        stage.add(tmp_path / "index.html", None, last=lambda: b"deftransfer index")
+        stage.commit()
+    message = str(caught.value)
+    assert message == (f"{tmp_path / 'b.obj'}: cannot be replaced (Permission denied); if "
+                       "another program has it open (a viewer, an editor, a file sync), close "
+                       "it and run the command again, else check the folder's permissions")
+    # the commit is undone: the folder is as it was, and nothing is left to finish
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.obj"]
+    assert finish_interrupted_commits(tmp_path) == []
+    monkeypatch.setattr(os, "replace", real)  # the program let go of the file: run again
+    with Staging() as stage:
+        stage.add(tmp_path / "b.obj", b"# deftransfer b")
+        stage.add(tmp_path / "index.html", None, last=lambda: b"deftransfer index")
+        stage.commit()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.obj", "b.obj", "index.html"]
+
+
+def test_no_folder_sync_where_folders_cannot_be_opened(tmp_path, monkeypatch):
+    opened = []
+    real = os.open
+    monkeypatch.setattr(os, "open", lambda path, *a, **k: (opened.append(path),
+                                                           real(path, *a, **k))[1])
+    monkeypatch.setattr(filesystem, "FOLDER_SYNC", False)
+    filesystem.sync_folder(tmp_path)
+    assert opened == []
+    shutil.rmtree(tmp_path, ignore_errors=True)
