@@ -1,4 +1,9 @@
-"""The paper's own meshes and results (../shared/data); skipped when absent."""
+"""The real-data checks, end to end: the paper's cat -> lion against its own lion poses
+(and in a Z-up frame), horse -> camel (and with its hooves held), the low-poly cat -> dog
+at another pose scale, and the ICT face's expressions on another identity, from
+../shared/data; skipped when absent. A module's own checks on these meshes are in its
+file (marked ``data``: the .cons reader in test_io_markers, the rotation snap of every
+same-frame pair in test_similarity, the area weighting on the horse in test_transfer)."""
 
 import contextlib
 import io
@@ -16,16 +21,14 @@ from deftransfer.geometry import bbox_diagonal
 from deftransfer.io import (
     load_correspondence,
     read_config,
-    read_markers,
     read_obj,
     read_obj_pose,
 )
-from deftransfer.settings import Constraints, Given, OutputOptions, Settings
-from deftransfer.similarity import Similarity, axis_rotation, rest_similarity
+from deftransfer.settings import Constraints, Given, OutputOptions
+from deftransfer.similarity import Similarity, axis_rotation
 
 sys.path.insert(0, str(ROOT / "scripts"))
 from face_case import face_errors  # noqa: E402
-from horse_case import build_horse_case, truth_errors  # noqa: E402
 
 pytestmark = pytest.mark.data
 
@@ -109,13 +112,6 @@ def test_horse_to_camel_runs_and_stays_finite(horse_camel):
         assert np.linalg.norm(d_camel.mean(0) - d_horse.mean(0)) < 0.08, p.stem
 
 
-@needs_data("sumner/horse-camel.cons", "sumner/horse-poses/horse-reference.obj")
-def test_cons_markers_of_another_implementation_fit():
-    M = read_markers(SUMNER / "horse-camel.cons")
-    assert M.shape == (107, 2)
-    assert M[:, 0].max() < 8431 and M[:, 1].max() < 21887
-
-
 @needs_data("lowpoly/markers-cat-dog.yml", "lowpoly/dog/dog_reference.obj")
 def test_lowpoly_cat_to_dog_with_pose_scale(tmp_path, capsys):
     code = main(["run", str(DATA / "lowpoly" / "markers-cat-dog.yml"), "--out", str(tmp_path),
@@ -187,51 +183,6 @@ def test_face_blendshapes_onto_another_identity(face_job):
             < 0.2 * errors[None, "count"]["still_drift_max_percent"])
     assert (errors[None, "area"]["still_drift_max_percent"]
             < 0.7 * errors[None, "count"]["still_drift_max_percent"])
-
-
-@needs_data("sumner/markers-horse-camel.yml", "sumner/horse-poses/horse-10.obj")
-def test_horse_onto_itself_re_meshed_is_closer_to_the_truth_weighted_by_area():
-    # The horse's triangle areas span 400x (1st to 99th percentile): under "count" its
-    # finely meshed parts outweigh its coarse ones. Measured RMS / max: 0.323 / 2.25 % with
-    # count, 0.292 / 2.51 % with area (the worst vertex is worse; see docs/settings.md).
-    case = build_horse_case(SUMNER, levels=0)
-    corr = correspond(V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
-                      F_target=case.F_target, markers=case.markers)
-    errors = {
-        weight: truth_errors(Transfer(
-            V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
-            F_target=case.F_target, pairs=corr.pairs, markers=corr.markers,
-            similarity=corr.similarity, pair_weight=weight,
-        ).transfer_many(case.source_poses), case)
-        for weight in ("count", "area")
-    }
-    assert errors["count"]["rms_percent"] < 0.33
-    assert errors["area"]["rms_percent"] < 0.95 * errors["count"]["rms_percent"]
-    assert errors["area"]["max_percent"] < 3.0
-
-
-#: Every pair in the repository whose characters were modelled in one frame, and the
-#: angle of the markers' rotation fit, a difference of proportions only.
-SAME_FRAME = [("sumner/markers-horse-camel.yml", 8.37), ("sumner/markers-cat-lion.yml", 1.38),
-              ("lowpoly/markers-cat-dog.yml", 12.25), ("demo", 18.48)]
-
-
-@pytest.mark.parametrize("config, fit_degrees", SAME_FRAME)
-def test_same_frame_pairs_are_not_tilted_by_default(config, fit_degrees):
-    path = ROOT / "deftransfer" / "demo" / "demo.yaml" if config == "demo" else DATA / config
-    if not path.is_file():
-        pytest.skip(f"{path} not found (the reference data in ../shared/data)")
-    job = read_config(path)
-    P = read_obj(job.source_reference).V[job.markers[:, 0]]
-    Q = read_obj(job.target_reference).V[job.markers[:, 1]]
-    rest = rest_similarity(P, Q, rotation=Settings().rotation)
-    assert rest.choice == "axis-aligned"
-    assert rest.fit.angle_degrees == pytest.approx(fit_degrees, abs=0.01)
-    none = rest_similarity(P, Q, rotation="none").similarity
-    # Exactly the similarity of rotation none: every later step is then the same.
-    np.testing.assert_array_equal(rest.similarity.rotation, np.eye(3))
-    assert rest.similarity.scale == none.scale
-    np.testing.assert_array_equal(rest.similarity.translation, none.translation)
 
 
 @needs_data("sumner/markers-cat-lion.yml", "sumner/lion-poses/lion-09.obj")

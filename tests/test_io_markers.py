@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import yaml
 from fuzzing import FAST, FUZZ, MARKERS_TXT, mutated, only_own_errors, write
-from helpers import FOLDER, put
+from helpers import DATA, FOLDER, needs_data, put
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -250,3 +250,11 @@ MARKERS_CONS = "3\n0, 1\n2, 3\n4, 5\n"
 def test_marker_reader_fuzz(tmp_path, case, data):
     name, seed = case
     only_own_errors(read_markers, write(tmp_path, name, data.draw(mutated(seed.encode()))))
+
+
+@pytest.mark.data
+@needs_data("sumner/horse-camel.cons", "sumner/horse-poses/horse-reference.obj")
+def test_cons_markers_of_another_implementation_fit():
+    M = read_markers(DATA / "sumner" / "horse-camel.cons")
+    assert M.shape == (107, 2)
+    assert M[:, 0].max() < 8431 and M[:, 1].max() < 21887

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import random_rotation
+from helpers import DATA, ROOT, random_rotation
 from scipy.spatial.transform import Rotation
 
 from deftransfer.errors import ConfigError, MarkerError
+from deftransfer.io import read_config, read_obj
+from deftransfer.settings import Settings
 from deftransfer.similarity import (
     AXIS_ROTATIONS,
     AXIS_SNAP_DEGREES,
@@ -172,3 +174,28 @@ def test_fit_with_rotation_fits_scale_and_translation_only(rng):
     half_turn = Similarity(1.0, np.diag([-1.0, -1, 1])).apply(P)
     with pytest.raises(MarkerError, match="do not face the same way: use rotation 'auto'"):
         rest_similarity(P, half_turn, rotation="none")
+
+
+#: Every pair in the repository whose characters were modelled in one frame, and the
+#: angle of the markers' rotation fit, a difference of proportions only.
+SAME_FRAME = [("sumner/markers-horse-camel.yml", 8.37), ("sumner/markers-cat-lion.yml", 1.38),
+              ("lowpoly/markers-cat-dog.yml", 12.25), ("demo", 18.48)]
+
+
+@pytest.mark.data
+@pytest.mark.parametrize("config, fit_degrees", SAME_FRAME)
+def test_same_frame_pairs_are_not_tilted_by_default(config, fit_degrees):
+    path = ROOT / "deftransfer" / "demo" / "demo.yaml" if config == "demo" else DATA / config
+    if not path.is_file():
+        pytest.skip(f"{path} not found (the reference data in ../shared/data)")
+    job = read_config(path)
+    P = read_obj(job.source_reference).V[job.markers[:, 0]]
+    Q = read_obj(job.target_reference).V[job.markers[:, 1]]
+    rest = rest_similarity(P, Q, rotation=Settings().rotation)
+    assert rest.choice == "axis-aligned"
+    assert rest.fit.angle_degrees == pytest.approx(fit_degrees, abs=0.01)
+    none = rest_similarity(P, Q, rotation="none").similarity
+    # Exactly the similarity of rotation none: every later step is then the same.
+    np.testing.assert_array_equal(rest.similarity.rotation, np.eye(3))
+    assert rest.similarity.scale == none.scale
+    np.testing.assert_array_equal(rest.similarity.translation, none.translation)

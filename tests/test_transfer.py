@@ -1,9 +1,12 @@
+import sys
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
 from helpers import (
     DATA,
     MARKERS,
+    ROOT,
     bend,
     cylinder,
     icosphere,
@@ -709,3 +712,33 @@ def test_open_mesh_with_boundary_edges(tmp_path):
     assert rel_error(Vt, expected) > 0.3  # the bend is large...
     assert rel_error(R, expected) < 0.05  # ...and the result follows it closely
     assert not messages
+
+
+# --------------------------------------------------------------------------------------
+# The pair weights on real data (../shared/data)
+
+
+@pytest.mark.data
+@needs_data("sumner/markers-horse-camel.yml", "sumner/horse-poses/horse-10.obj")
+def test_horse_onto_itself_re_meshed_is_closer_to_the_truth_weighted_by_area():
+    # The horse's triangle areas span 400x (1st to 99th percentile): under "count" its
+    # finely meshed parts outweigh its coarse ones. Measured RMS / max: 0.323 / 2.25 % with
+    # count, 0.292 / 2.51 % with area (the worst vertex is worse; see docs/settings.md).
+    if str(ROOT / "scripts") not in sys.path:
+        sys.path.insert(0, str(ROOT / "scripts"))
+    from horse_case import build_horse_case, truth_errors
+
+    case = build_horse_case(DATA / "sumner", levels=0)
+    corr = correspond(V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
+                      F_target=case.F_target, markers=case.markers)
+    errors = {
+        weight: truth_errors(Transfer(
+            V_source=case.V_source, F_source=case.F_source, V_target=case.V_target,
+            F_target=case.F_target, pairs=corr.pairs, markers=corr.markers,
+            similarity=corr.similarity, pair_weight=weight,
+        ).transfer_many(case.source_poses), case)
+        for weight in ("count", "area")
+    }
+    assert errors["count"]["rms_percent"] < 0.33
+    assert errors["area"]["rms_percent"] < 0.95 * errors["count"]["rms_percent"]
+    assert errors["area"]["max_percent"] < 3.0
