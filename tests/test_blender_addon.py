@@ -690,3 +690,27 @@ def test_both_engines_transfer_with_the_panels_options_as_the_cli(scene_data, cl
         assert_close_to_size(got, want, data["Vt"], tolerance=1e-7)  # (OBJ digits)
         np.testing.assert_array_equal(got[:, [0, 5, 7]], np.broadcast_to(
             data["Vt"][[0, 5, 7]], (len(got), 3, 3)))
+
+
+def test_the_arkit_buttons_options_are_template_options_declared():
+    """The ARKit button has a property per option of TemplateOptions (deftransfer arkit's
+    --names), made from its declaration, and reads back as that group."""
+    from deftransfer.options import option_fields
+    from deftransfer.settings import TEMPLATE_NAMES, TemplateOptions
+
+    made = option_properties.template_properties()
+    assert [p.name for p in made] == [f.name for f in option_fields(TemplateOptions)]
+    (names,) = made
+    assert (names.kind, names.default, names.items) == ("enum", "arkit", TEMPLATE_NAMES)
+    assert "ARKit's 52" in names.description
+    assert option_properties.template_from({"names": "ict"}) == TemplateOptions(names="ict")
+    with pytest.raises(DeftransferError, match=r"^the ARKit button's options: names: "
+                       r"expected one of arkit, ict, found 'face'$"):
+        option_properties.template_from({"names": "face"})
+
+
+@needs_bpy
+def test_the_arkit_button_in_blender_has_the_declared_options(in_blender):
+    want = [f"{p.name}={p.default}:{','.join(p.items)}"
+            for p in option_properties.template_properties()]
+    assert in_blender["arkit_options"].tolist() == want

@@ -20,7 +20,7 @@ from typing import Any
 
 import bpy
 import numpy as np
-from bpy.props import EnumProperty, IntProperty, StringProperty
+from bpy.props import IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from deftransfer.errors import DeftransferError
@@ -37,7 +37,7 @@ from deftransfer.output.replace_rules import format_result_for
 from deftransfer.settings import Constraints, Settings
 from deftransfer.validate import checked_markers, unique_markers
 
-from . import engine, install, meshdata, props
+from . import engine, install, meshdata, option_properties, props
 
 #: The custom property of the target that names the correspondence it was given last.
 CACHE_PROPERTY = "deftransfer_correspondence"
@@ -483,11 +483,10 @@ class DEFTRANSFER_OT_arkit_shapes(_Transfer, bpy.types.Operator, ImportHelper):
     bl_options = {"REGISTER", "UNDO"}
 
     filter_glob: StringProperty(default="*.yml;*.yaml;*.txt;*.cons", options={"HIDDEN"})
-    names: EnumProperty(
-        name="Names", default="arkit",
-        items=[("arkit", "ARKit", "ARKit's 52 names (the template's halves of browInnerUp "
-                "and cheekPuff summed)"),
-               ("ict", "ICT", "the template's own names, _L/_R")])
+    # A property per option of deftransfer arkit's TemplateOptions (names), made from its
+    # declaration as the panel's options are (option_properties.template_properties).
+    __annotations__.update({p.name: props.blender_property(p)
+                            for p in option_properties.template_properties()})
 
     def job(self, context) -> _Job:
         obj = context.active_object
@@ -497,7 +496,9 @@ class DEFTRANSFER_OT_arkit_shapes(_Transfer, bpy.types.Operator, ImportHelper):
             raise DeftransferError(f"{self.filepath or 'no file'}: not a marker file; choose "
                                    "the one deftransfer markers --template arkit saved "
                                    "(template vertex first)")
-        names, target_name = self.names, obj.name
+        template = option_properties.template_from(
+            {p.name: getattr(self, p.name) for p in option_properties.template_properties()})
+        names, target_name = template.names, obj.name
         compute, messages = _engine(context), engine.Messages()
 
         def work(step):

@@ -21,8 +21,10 @@ the add-on's meshes do not carry yet); :class:`~deftransfer.settings.TransferOpt
 (``pose_scale``: the poses are the source's own mesh, in its units; ``solver`` and
 ``pair_weight`` are the Settings' options of those names, which the correspondence
 records); :class:`~deftransfer.settings.OutputOptions` (the add-on writes shape keys and
-a point cache itself; ``shapes`` is which button is pressed); and
-:class:`~deftransfer.settings.TemplateOptions` (the ARKit button's own ``names``).
+a point cache itself; ``shapes`` is which button is pressed).
+:class:`~deftransfer.settings.TemplateOptions` (``deftransfer arkit``'s ``names``) are
+the ARKit button's own properties, made the same way (:func:`template_properties`,
+read back by :func:`template_from`).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from typing import Any
 
 from deftransfer.errors import ConfigError
 from deftransfer.options import count, declared, default_text, option_fields, option_help
-from deftransfer.settings import Constraints, Settings
+from deftransfer.settings import Constraints, Settings, TemplateOptions
 
 #: The groups the add-on takes, and the options of each it leaves out (see above).
 GROUPS: tuple[tuple[type, tuple[str, ...]], ...] = (
@@ -116,21 +118,38 @@ def options_from(values: Mapping[str, Any]) -> tuple[Settings, Constraints]:
         A text does not read as its flag, or a group's check refuses a value; the message
         names the option.
     """
-    made = []
-    for group, left in GROUPS:
-        given = {}
-        for p in properties(group, left):
-            value = _value(p, values[p.name])
-            if value is not None:
-                given[p.name] = value
-        try:
-            made.append(group(**given))
-        except ConfigError as err:
-            raise ConfigError(f"the panel's options: {err}") from None
-    return made[0], made[1]
+    settings, constraints = (_group_from(group, left, values, "the panel's options")
+                             for group, left in GROUPS)
+    return settings, constraints
 
 
-def _value(p: Property, raw: Any) -> Any:
+def template_properties() -> tuple[Property, ...]:
+    """The ARKit button's properties: one per option of
+    :class:`~deftransfer.settings.TemplateOptions`."""
+    return properties(TemplateOptions)
+
+
+def template_from(values: Mapping[str, Any]) -> TemplateOptions:
+    """The TemplateOptions the ARKit button's properties say (``values`` by name); a
+    ConfigError as :func:`options_from`'s."""
+    return _group_from(TemplateOptions, (), values, "the ARKit button's options")
+
+
+def _group_from(group: type, leave_out: tuple[str, ...], values: Mapping[str, Any],
+                where: str) -> Any:
+    """The option group ``group`` the properties of its options (but ``leave_out``) say."""
+    given = {}
+    for p in properties(group, leave_out):
+        value = _value(p, values[p.name], where)
+        if value is not None:
+            given[p.name] = value
+    try:
+        return group(**given)
+    except ConfigError as err:
+        raise ConfigError(f"{where}: {err}") from None
+
+
+def _value(p: Property, raw: Any, where: str) -> Any:
     """A property's value as its option's (None: the option's default)."""
     if p.kind == "float":
         import numpy as np
@@ -145,7 +164,7 @@ def _value(p: Property, raw: Any) -> Any:
         try:
             return p.parse(text)
         except ValueError as err:
-            raise ConfigError(f"the panel's options: {p.name}: {err}") from None
+            raise ConfigError(f"{where}: {p.name}: {err}") from None
     return raw
 
 

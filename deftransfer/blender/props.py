@@ -92,7 +92,7 @@ class DeftransferPair(bpy.types.PropertyGroup):
                                description="Vertex index on the target mesh (0-based)")
 
 
-def _blender_property(p: option_properties.Property):
+def blender_property(p: option_properties.Property):
     """The Blender property of one option (see :class:`option_properties.Property`)."""
     common = dict(name=p.label, description=p.description)
     if p.kind == "bool":
@@ -116,7 +116,7 @@ def _blender_property(p: option_properties.Property):
 #: made from the declarations when the add-on loads.
 DeftransferOptions = type("DeftransferOptions", (bpy.types.PropertyGroup,), {
     "__doc__": "The transfer's options, as the CLI's flags of the same names",
-    "__annotations__": {p.name: _blender_property(p)
+    "__annotations__": {p.name: blender_property(p)
                         for p in option_properties.addon_properties()},
 })
 

@@ -285,6 +285,11 @@ def arkit_shapes(data, out):
                                    filepath=str(data["folder"]) + "/missing.yml")]
     finished(bpy.ops.deftransfer.arkit_shapes(filepath=str(data["head_markers"])))
     out["arkit_names"], out["arkit_co"] = key_positions(head)
+    # The button's own options as Blender registered them: name, default, choices.
+    rna = bpy.ops.deftransfer.arkit_shapes.get_rna_type().properties
+    out["arkit_options"] = [
+        f"{p.identifier}={p.default}:{','.join(i.identifier for i in p.enum_items)}"
+        for p in rna if p.identifier not in ("rna_type", "filepath", "filter_glob")]
     # The panel's icon for the button is one Blender has.
     icons = bpy.types.UILayout.bl_rna.functions["operator"].parameters["icon"].enum_items
     out["arkit_icon"] = "USER" in icons.keys()
