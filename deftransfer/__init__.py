@@ -30,21 +30,19 @@ The names below are imported on first use, so ``deftransfer --help`` and
 
 from __future__ import annotations
 
-from .lazy import lazy_attributes
+from .lazy import lazy_attributes, public_names
 
 __version__ = "0.1.0"
 
+#: Each module -> the public names it defines.
 _LAZY = {
-    "Correspondence": "correspondence",
-    "correspond": "correspondence",
-    "DeftransferError": "errors",
-    "DeftransferWarning": "errors",
-    "Settings": "settings",
-    "Transfer": "transfer",
-    "transfer_poses": "transfer",
+    "correspondence": ("Correspondence", "correspond"),
+    "errors": ("DeftransferError", "DeftransferWarning"),
+    "settings": ("Settings",),
+    "transfer": ("Transfer", "transfer_poses"),
 }
 
-__all__ = [*_LAZY, "__version__"]
+__all__ = [*public_names(_LAZY), "__version__"]
 
 
 __getattr__, __dir__ = lazy_attributes(__name__, globals(), _LAZY)

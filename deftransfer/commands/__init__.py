@@ -30,28 +30,24 @@ The names are imported on first use (``deftransfer --help`` loads none of them).
 
 from __future__ import annotations
 
-from ..lazy import lazy_attributes
+from ..lazy import lazy_attributes, public_names
 
+#: Each command module (of this package) -> the public names it defines.
 _LAZY = {
-    "run_correspond": "correspond",
-    "load_settings": "correspond",
-    "run_transfer": "transfer",
-    "transfer_arrays": "transfer",
-    "run_config": "run",
-    "run_demo": "demo",
-    "DEMO_CONFIG": "demo",
-    "run_markers": "markers",
-    "run_arkit": "arkit",
-    "run_view": "view",
-    "describe": "inspect",
-    "picked_references": "references",
-    "Report": "report",
-    "Within": "streaming",
-    "finish_interrupted": "report",
-    "slow_factorisation_notes": "report",
+    "correspond": ("run_correspond", "load_settings"),
+    "transfer": ("run_transfer", "transfer_arrays"),
+    "run": ("run_config",),
+    "demo": ("run_demo", "DEMO_CONFIG"),
+    "markers": ("run_markers",),
+    "arkit": ("run_arkit",),
+    "view": ("run_view",),
+    "inspect": ("describe",),
+    "references": ("picked_references",),
+    "report": ("Report", "finish_interrupted", "slow_factorisation_notes"),
+    "streaming": ("Within",),
 }
 
-__all__ = list(_LAZY)
+__all__ = public_names(_LAZY)
 
 
 __getattr__, __dir__ = lazy_attributes(__name__, globals(), _LAZY)

@@ -35,8 +35,8 @@ from __future__ import annotations
 
 from ..lazy import lazy_attributes
 
-#: Each public name -> the module that defines it (relative to this package).
-_MODULES = {name: module for module, names in {
+#: Each module (relative to this package) -> the public names it defines.
+_MODULES = {
     "..mesh": (
         "DEFAULT_FPS", "Mesh", "Parts", "Polygons", "PoseHeader", "PoseSet",
         "Surface", "mesh_from_arrays",
@@ -90,7 +90,7 @@ _MODULES = {name: module for module, names in {
     ".usd": (
         "read_usd", "reread_usd", "usd_poses",
     ),
-}.items() for name in names}
+}
 
 #: Names kept for old callers -> (module, the name there).
 _ALIASES = {

@@ -12,32 +12,21 @@ pages only names its files with ``page_name``), and plotly only where a page is 
 
 from __future__ import annotations
 
-from ..lazy import lazy_attributes
+from ..lazy import lazy_attributes, public_names
 
-#: Each public name -> the module of this package that defines it.
+#: Each module of this package -> the public names it defines.
 _MODULES = {
-    "correspondence_colors": "correspondence_colors",
-    "correspondence_vertex_colors": "correspondence_colors",
-    "correspondence_html": "correspondence_page",
-    "UNMATCHED_COLOR": "figures",
-    "animation_html": "pages",
-    "blendshapes_html": "pages",
-    "pose_html": "pages",
-    "Guide": "picker",
-    "markers_html": "picker",
-    "SITE_PAGES": "site",
-    "index_html": "site",
-    "is_plotly_js": "site",
-    "page_name": "site",
-    "plotly_js_bytes": "site",
-    "relative_link": "site",
-    "write_page": "site",
-    "write_plotly_js": "site",
-    "DIV_ID": "templates",
-    "PLOTLY_JS": "templates",
+    "correspondence_colors": ("correspondence_colors", "correspondence_vertex_colors"),
+    "correspondence_page": ("correspondence_html",),
+    "figures": ("UNMATCHED_COLOR",),
+    "pages": ("animation_html", "blendshapes_html", "pose_html"),
+    "picker": ("Guide", "markers_html"),
+    "site": ("SITE_PAGES", "index_html", "is_plotly_js", "page_name", "plotly_js_bytes",
+             "relative_link", "write_page", "write_plotly_js"),
+    "templates": ("DIV_ID", "PLOTLY_JS"),
 }
 
-__all__ = sorted(_MODULES)
+__all__ = sorted(public_names(_MODULES))
 
 
 __getattr__, __dir__ = lazy_attributes(__name__, globals(), _MODULES)
