@@ -123,10 +123,8 @@ def markers_html(
 
     Parameters
     ----------
-    V_source : (n_s, 3) float array
-    F_source : (m_s, 3) int array
-    V_target : (n_t, 3) float array
-    F_target : (m_t, 3) int array
+    V_source, V_target : (n_s, 3) and (n_t, 3) float arrays
+    F_source, F_target : (m_s, 3) and (m_t, 3) int arrays
     markers : (k, 2) int array, optional
         Marker pairs ``(source vertex, target vertex)`` to start from (a file to fix).
     mirror_source, mirror_target : (n_s,) and (n_t,) int arrays, optional
