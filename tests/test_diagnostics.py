@@ -44,10 +44,10 @@ def pair():
     return V[order_s], new_s[F], Vt[order_t], new_t[F], M
 
 
-def findings(pair, M):
+def findings(pair, M, **kw):
     V, F, Vt, Ft = pair[:4]
     return diagnostics.marker_findings(V_source=V, F_source=F, V_target=Vt, F_target=Ft,
-                                       markers=M, where="m.yml: markers")
+                                       markers=M, where="m.yml: markers", **kw)
 
 
 def test_good_markers_give_no_warning(pair):
@@ -92,6 +92,19 @@ def test_an_outlier_pair_is_named_with_its_residual(pair):
     assert kinds(found) == ["outlier"]
     assert f"markers[4] {M[4, 0]}:{far}" in found[0].message
     assert "1 marker pair does not fit the others" in found[0].message
+    assert found[0].message.endswith("check it with deftransfer markers SOURCE TARGET "
+                                     "--markers FILE")
+
+
+def test_the_messages_suggest_the_callers_review_command(pair):
+    """``deftransfer arkit`` has no SOURCE to name: its messages give the template's."""
+    V, F, Vt, Ft, M = pair
+    M = M.copy()
+    M[4, 1] = np.argmax(np.linalg.norm(Vt - Vt[M[4, 1]], axis=1))
+    review = "deftransfer markers --template arkit TARGET --markers FILE"
+    assert findings(pair, M, review=review)[0].message.endswith(f"with {review}")
+    few = findings(pair, M[:MIN_CHECKED_PAIRS - 1] + 1, review=review)
+    assert few[0].kind == "unchecked" and few[0].message.endswith(f"with {review}")
 
 
 def test_too_few_markers_on_a_part(pair):

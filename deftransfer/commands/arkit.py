@@ -36,6 +36,10 @@ from .report import Report, finish_interrupted
 from .streaming import Within
 from .transfer import run_transfer
 
+#: The command that shows a marker file on the template and the target (the marker
+#: checks' messages suggest it).
+REVIEW = "deftransfer markers --template arkit TARGET --markers FILE"
+
 
 def run_arkit(
     target_path: str | os.PathLike,
@@ -93,7 +97,7 @@ def run_arkit(
     with Staging(inputs) as stage:
         rep_c, stored = run_correspond(
             head.mesh, target, markers, out_dir=out_dir, settings=settings, html=output.html,
-            quiet=quiet, within=Within(stage=stage))
+            quiet=quiet, within=Within(stage=stage, review=REVIEW))
         rep_t, _ = run_transfer(
             [head.mesh.path], out_dir=out_dir, correspondence=stored,
             options=TransferOptions(), constraints=constraints, output=output, quiet=quiet,

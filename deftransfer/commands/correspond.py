@@ -69,7 +69,8 @@ def run_correspond(  # 10 parameters: the three inputs, where, how, and two call
     ``strict`` they raise a MarkerError instead and nothing is written. Their notes (too
     few pairs to check), like the rotation's, go into ``Report.notes``.
     """
-    progress, out_dir, shared = Progress(quiet), Path(out_dir), (within or Within()).stage
+    within = within or Within()
+    progress, out_dir, shared = Progress(quiet), Path(out_dir), within.stage
     report = Report(out_dir=out_dir)
     if shared is None:  # else the caller, who commits, has finished the folder
         report.notes += finish_interrupted(out_dir)
@@ -84,7 +85,7 @@ def run_correspond(  # 10 parameters: the three inputs, where, how, and two call
     with timed(report, "checks"):
         findings = diagnostics.marker_findings(V_source=source.V, F_source=source.F,
                                                V_target=target.V, F_target=target.F, markers=M,
-                                               where=where)
+                                               where=where, review=within.review)
         report.notes += warn_findings(findings, strict, where)
     corr = _corresponded(source, target, M, settings, progress, report)
     piece_notes = corr.pieces.warnings if corr.pieces is not None else ()

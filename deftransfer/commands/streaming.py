@@ -20,6 +20,7 @@ import numpy as np
 
 from .. import __version__
 from ..contacts import contact_notes
+from ..diagnostics.marker_checks import REVIEW_COMMAND
 from ..errors import MeshError
 from ..geometry import bbox_diagonal
 from ..io import (
@@ -71,6 +72,9 @@ class Within:
         Reference results, one per pose: they give ``report.comparison``.
     batch : int
         Poses read, transferred and written at a time.
+    review : str
+        The command that shows the markers on both meshes, which the marker checks'
+        messages suggest (the template's own under ``deftransfer arkit``).
     """
 
     stage: Staging | None = None
@@ -79,6 +83,7 @@ class Within:
     keep_results: bool = True
     compare_with: Sequence[Path] = ()
     batch: int = POSE_BATCH
+    review: str = REVIEW_COMMAND
 
 
 @contextlib.contextmanager

@@ -26,6 +26,9 @@ from ..settings import (
 from ..similarity import COLLINEAR, Similarity, fit_similarity, similarity_residuals
 from .findings import Finding
 
+#: The command that shows a marker file on both meshes, which the messages suggest.
+REVIEW_COMMAND = "deftransfer markers SOURCE TARGET --markers FILE"
+
 if TYPE_CHECKING:
     from ..symmetry import Symmetry
 
@@ -215,6 +218,7 @@ def marker_findings(
     markers: np.ndarray,
     where: str = "markers",
     symmetries: tuple[Symmetry | None, Symmetry | None] | None = None,
+    review: str = REVIEW_COMMAND,
 ) -> list[Finding]:
     """The mistakes visible in the markers and the rest meshes alone (cheap).
 
@@ -230,6 +234,9 @@ def marker_findings(
         The source's and the target's planes of mirror symmetry
         (:func:`deftransfer.symmetry.mirror_symmetry`), when the caller has them;
         found here otherwise.
+    review : str
+        The command that shows the markers on both meshes, which messages suggest
+        (:data:`REVIEW_COMMAND`; the template's own for ``deftransfer arkit``).
 
     Returns
     -------
@@ -255,17 +262,19 @@ def marker_findings(
     if not (_fits(V_source[M[:, 0]]) and _fits(V_target[M[:, 1]])):
         return []
     size = surface_size(V_target, np.asarray(F_target))
-    out, notes = _reading_findings(V_source, V_target, M, size, where)
+    out, notes = _reading_findings(V_source, V_target, M, size, where, review)
     out += _duplicate_target_findings(M, where)
     out += _few_marker_findings(V_source, F_source, M, where)
     if not any(f.kind in ("one-based", "swapped") for f in out):
         # (a file read the wrong way has no meaningful residuals per pair)
-        out += _pair_fit_findings(V_source, F_source, V_target, M, size, where, symmetries)
+        out += _pair_fit_findings(V_source, F_source, V_target, M, size, where, symmetries,
+                                  review)
     return out + notes
 
 
 def _reading_findings(
-    V_source: np.ndarray, V_target: np.ndarray, M: np.ndarray, size: float, where: str
+    V_source: np.ndarray, V_target: np.ndarray, M: np.ndarray, size: float, where: str,
+    review: str,
 ) -> tuple[list[Finding], list[Finding]]:
     """The file read 1-based or with its columns swapped, when that fits far better; or
     the note that it has too few pairs to tell."""
@@ -282,8 +291,7 @@ def _reading_findings(
                                           ("the columns swapped", swappable)) if x)
         notes.append(Finding("unchecked", (
             f"{where}: too few pairs to check {what} ({len(M)}; the comparison needs "
-            f"{MIN_CHECKED_PAIRS} or more); look at them with deftransfer markers SOURCE "
-            "TARGET --markers FILE"
+            f"{MIN_CHECKED_PAIRS} or more); look at them with {review}"
         )))
         return out, notes
     if not (one_based or swappable):
@@ -355,7 +363,7 @@ def _few_marker_findings(
 def _pair_fit_findings(
     V_source: np.ndarray, F_source: np.ndarray, V_target: np.ndarray, M: np.ndarray,
     size: float, where: str,
-    symmetries: tuple[Symmetry | None, Symmetry | None] | None,
+    symmetries: tuple[Symmetry | None, Symmetry | None] | None, review: str,
 ) -> list[Finding]:
     """Pairs with left and right mixed up, and pairs that do not fit the others."""
     fit = marker_fit(V_source=V_source, V_target=V_target, markers=M, size=size)
@@ -380,8 +388,7 @@ def _pair_fit_findings(
             f"{where}: {len(ks)} marker pair{'s do' if len(ks) > 1 else ' does'} not fit the "
             f"others: {_pairs_text(M, ks, fit.residuals)} of the target's size from where "
             f"the rest-pose fit puts {'them' if len(ks) > 1 else 'it'} (typical "
-            f"{100 * fit.typical:.1f} %); check {'them' if len(ks) > 1 else 'it'} with "
-            "deftransfer markers SOURCE TARGET --markers FILE"
+            f"{100 * fit.typical:.1f} %); check {'them' if len(ks) > 1 else 'it'} with {review}"
         )))
     return out
 
