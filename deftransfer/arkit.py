@@ -195,11 +195,21 @@ def head_misfit(P_template: np.ndarray, P_target: np.ndarray) -> float:
     """How far the marked target points are from the template's after the best similarity:
     the rms residual over the template points' rms spread (0: the same shape, any frame).
 
+    The pairs that do not fit the others (the marker checks' outliers, which get their
+    own warning) are left out: one wrong pair among 68 is a wrong pair, not a target
+    that is no head.
+
     >>> P = np.random.default_rng(0).normal(size=(10, 3))
     >>> round(head_misfit(P, 3 * P + 1), 9)
     0.0
     """
+    from .diagnostics.marker_checks import marker_fit
+
     P, Q = np.asarray(P_template, np.float64), np.asarray(P_target, np.float64)
+    pairs = np.repeat(np.arange(len(P))[:, None], 2, axis=1)
+    fit = marker_fit(V_source=Q, V_target=P, markers=pairs, size=1.0)
+    if fit is not None:
+        P, Q = P[fit.inliers], Q[fit.inliers]
     fit = fit_similarity(Q, P)  # the target into the template's frame and size
     moved = fit.apply(Q)
     spread = np.sqrt(((P - P.mean(0)) ** 2).sum(1).mean())

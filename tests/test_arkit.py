@@ -66,3 +66,21 @@ def test_the_guided_order_asks_one_side_and_the_middle_and_the_mirror_gives_the_
     assert all(head.mesh.V[L[k], 0] <= 1e-6 for k in first)
     assert all("left" in head.landmark_names[k] for k in then)
     assert sorted(to[k] for k in then) == [k for k in first if to[k] != k]
+
+
+def test_one_wrong_pair_does_not_make_a_head_look_like_no_head():
+    """The marker checks name the wrong pair; the head's misfit leaves it out (it was 28 %
+    of the spread, over the 25 % of "no head", for one of the ICT identity's 68 pairs
+    moved to a far vertex)."""
+    from deftransfer.arkit import head_misfit
+    from deftransfer.io.template import read_template
+    from deftransfer.settings import TEMPLATE_HEAD_MISFIT
+
+    template = read_template()
+    P = template.mesh.V[template.landmarks]
+    Q = 2 * P + 1
+    Q[10] = Q[40] + np.ptp(Q, axis=0)
+    assert head_misfit(P, Q) < 1e-9 < TEMPLATE_HEAD_MISFIT
+    rng = np.random.default_rng(0)  # the wrong pair left out, not the misfit of all
+    Q += 0.2 * np.ptp(Q, axis=0) * rng.normal(size=Q.shape)
+    assert head_misfit(P, Q) > TEMPLATE_HEAD_MISFIT
