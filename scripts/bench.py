@@ -242,20 +242,21 @@ def write_scale_case(data: Path, case: int, folder: Path) -> tuple[list[str], in
     return [str(p) for p in paths], len(Fs), len(Ft)
 
 
-#: ``--scale`` pseudo-solvers: ``auto`` in a process that cannot import these modules.
-#: ``auto-fast`` is what ``pip install "deftransfer[fast]"`` runs (cvxopt, no scikit-sparse);
-#: ``auto-default-install`` what ``pip install deftransfer`` runs (neither: SuperLU).
+#: ``--scale`` pseudo-solvers: ``auto`` in a process of an install
+#: (:data:`bench_prototype.HIDDEN`: the modules it cannot import). ``auto-fast`` is what
+#: ``pip install "deftransfer[fast]"`` runs (cvxopt, no scikit-sparse nor pypardiso);
+#: ``auto-default-install`` what ``pip install deftransfer`` runs (none: SuperLU).
 #: ``auto-without-cholmod``, the same as the default install, is its name of earlier tables.
-HIDDEN = {"auto-fast": ("sksparse",), "auto-default-install": ("cvxopt", "sksparse"),
-          "auto-without-cholmod": ("cvxopt", "sksparse")}
+INSTALLS = {"auto-fast": "fast", "auto-default-install": "default",
+            "auto-without-cholmod": "default"}
 
 
 def cli_command(solver: str) -> tuple[list[str], str]:
     """The command that runs deftransfer for a ``--solvers`` entry, and its --solver."""
-    if solver in HIDDEN:
-        hide = "".join(f"sys.modules[{m!r}] = None; " for m in HIDDEN[solver])
-        return [sys.executable, "-c", f"import runpy, sys; {hide}runpy.run_module("
-                "'deftransfer', run_name='__main__', alter_sys=True)"], "auto"
+    from bench_prototype import deftransfer_argv
+
+    if solver in INSTALLS:
+        return deftransfer_argv(INSTALLS[solver], []), "auto"
     return [sys.executable, "-m", "deftransfer"], solver
 
 
@@ -619,10 +620,6 @@ def batch_main(args) -> None:
 # --------------------------------------------------------------------------------------
 # --table: issue 29's table, the prototype beside us in the same run
 
-#: The modules the default install lacks (``pip install deftransfer``), hidden from its runs.
-DEFAULT_INSTALL_HIDDEN = ("cvxopt", "sksparse", "pypardiso")
-
-
 def table_parts(data: Path, frames: int, shapes: int) -> dict:
     """CPU seconds of the horse -> camel job's parts in this process (the parent hides the
     modules the default install lacks), of the prototype's correspondence, of ``frames``
@@ -681,7 +678,7 @@ def table_main(args: argparse.Namespace) -> None:
     sys.path.insert(0, str(ROOT / "scripts"))  # the child is run by path
     from bench_clip import correspondence as clip_correspondence
     from bench_clip import write_gallop
-    from bench_prototype import deftransfer_argv, deftransfer_command
+    from bench_prototype import deftransfer_argv, deftransfer_command, hiding
     from bench_prototype import timed as timed_process
 
     if args.json:  # the parts, for the parent
@@ -694,7 +691,7 @@ def table_main(args: argparse.Namespace) -> None:
     jobs: dict[str, list[float]] = {"prototype": [], "deftransfer": []}
     cli: dict[tuple[int, str], float] = {}
     formats = args.formats.split(",")
-    hide = "".join(f"sys.modules[{m!r}] = None; " for m in DEFAULT_INSTALL_HIDDEN)
+    hide = hiding("default")  # the modules the default install lacks
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         for r in range(args.rounds):
@@ -813,7 +810,7 @@ def main() -> None:
         return scale_main(args)
     # In-process stages: real backends only, those installed.
     args.solvers = ",".join(s for s in (args.solvers or "cvxopt,splu,cholmod").split(",")
-                            if s not in HIDDEN and backend_available(s))
+                            if s not in INSTALLS and backend_available(s))
     args.pair_weights = tuple(w.strip() for w in args.pair_weights.split(",") if w.strip())
     for weight in args.pair_weights:  # a bad name fails here, not after a run
         Settings(pair_weight=weight)

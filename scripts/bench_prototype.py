@@ -33,11 +33,15 @@ HIDDEN = {"default": ("cvxopt", "sksparse", "pypardiso"), "fast": ("sksparse", "
           "all": ()}
 
 
+def hiding(install: str) -> str:
+    """Python statements that hide the modules the ``install`` lacks from a process."""
+    return "".join(f"sys.modules[{m!r}] = None; " for m in HIDDEN[install])
+
+
 def deftransfer_argv(install: str, args: list[str]) -> list[str]:
     """``deftransfer ARGS`` as a process of the ``install`` (its hidden modules)."""
-    hide = "".join(f"sys.modules[{m!r}] = None; " for m in HIDDEN[install])
-    return [sys.executable, "-c", f"import runpy, sys; {hide}runpy.run_module('deftransfer', "
-            "run_name='__main__', alter_sys=True)", *args]
+    return [sys.executable, "-c", f"import runpy, sys; {hiding(install)}runpy.run_module("
+            "'deftransfer', run_name='__main__', alter_sys=True)", *args]
 
 
 def deftransfer_command(install: str, config: Path, out: Path) -> list[str]:
