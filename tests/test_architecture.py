@@ -422,3 +422,20 @@ def test_no_unit_is_larger_than_a_newcomer_can_hold_unless_it_says_why():
                         + "\n".join(larger))
     stale = sorted(set(LARGER_UNITS) - set(allowed))
     assert not stale, "no longer larger: take them off LARGER_UNITS: " + ", ".join(stale)
+
+
+def test_no_package_exports_a_name_that_is_also_one_of_its_modules():
+    """Once anything imports a package's module, Python sets the package's attribute of
+    that name to the module, over a name the package exports (lazily, deftransfer.lazy):
+    ``deftransfer.web.correspondence_colors`` was the function or its module, depending
+    on which ran first."""
+    import importlib
+
+    modules = module_files(ROOT / PACKAGE, (PACKAGE,))
+    packages = [m for m, path in modules.items() if path.name == "__init__.py"]
+    clashes = []
+    for package in packages:
+        exported = set(getattr(importlib.import_module(package), "__all__", ()))
+        inside = {m.rpartition(".")[2] for m in modules if m.rpartition(".")[0] == package}
+        clashes += [f"{package}.{name}" for name in sorted(exported & inside)]
+    assert len(packages) >= 8 and not clashes, clashes

@@ -2,7 +2,7 @@
 
 ``figures`` makes the plotly parts (scenes, cameras, traces, colours); ``pages``
 the preview pages (pose, animation, blendshapes), ``correspondence_page`` the
-correspondence's (coloured by ``correspondence_colors``); ``picker`` the
+correspondence's (coloured by ``pair_colors``); ``picker`` the
 marker picker; ``site`` the results folder (page names, links, the index page,
 plotly.js, writing); ``templates`` fills the templates of ``static/`` (HTML, CSS and
 JavaScript as files) with a page's one JSON blob. Importing this package imports
@@ -16,7 +16,7 @@ from ..lazy import lazy_attributes, public_names
 
 #: Each module of this package -> the public names it defines.
 _MODULES = {
-    "correspondence_colors": ("correspondence_colors", "correspondence_vertex_colors"),
+    "pair_colors": ("correspondence_colors", "correspondence_vertex_colors"),
     "correspondence_page": ("correspondence_html",),
     "figures": ("UNMATCHED_COLOR",),
     "pages": ("animation_html", "blendshapes_html", "pose_html"),

@@ -1,6 +1,6 @@
 """The correspondence's page, from plain arrays: the target beside the source as the
 correspondence deformed it, coloured so that matching regions share a colour
-(:mod:`.correspondence_colors`), with an overlay and the fit's heat map (see
+(:mod:`.pair_colors`), with an overlay and the fit's heat map (see
 :mod:`.pages` for the labels, frames and sizes all pages share)."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 from ..errors import CorrespondenceError, MeshError
 from ..validate import checked_index_pairs
 from . import figures as fg
-from .correspondence_colors import correspondence_vertex_colors, unmatched_triangles
+from .pair_colors import correspondence_vertex_colors, unmatched_triangles
 from .templates import figure_page
 
 __all__ = ["correspondence_html"]
@@ -41,7 +41,7 @@ def correspondence_html(
     (already in the target's shape) are shown side by side; a button switches to
     an overlay, with the deformed source drawn as a translucent shell over the
     target. Triangles are coloured by
-    :func:`~deftransfer.web.correspondence_colors.correspondence_colors`, so
+    :func:`~deftransfer.web.pair_colors.correspondence_colors`, so
     corresponding regions share a colour; target triangles with no pair are drawn in
     ``unmatched_color`` and counted in a note. Markers are labelled points
     ``"k: s→t"`` on both meshes.
@@ -95,7 +95,7 @@ def correspondence_html(
     Notes
     -----
     The meshes are coloured per vertex
-    (:func:`~deftransfer.web.correspondence_colors.correspondence_vertex_colors`), so
+    (:func:`~deftransfer.web.pair_colors.correspondence_vertex_colors`), so
     hovering shows the vertex under the cursor, not a triangle number.
     """
     Vs, Fs, Vt, Ft = fg.page_pair(V_source=V_source_deformed, F_source=F_source, V_target=V_target,

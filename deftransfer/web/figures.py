@@ -1,5 +1,5 @@
 """Plotly figure parts from plain arrays: scenes, cameras, traces, hover templates, colours
-(the correspondence's own colours: :mod:`.correspondence_colors`).
+(the correspondence's own colours: :mod:`.pair_colors`).
 
 Everything here is a plain ``dict`` or ``list`` for plotly.js; the pages
 (:mod:`.pages`, :mod:`.picker`) assemble them and :mod:`.templates` writes them into
