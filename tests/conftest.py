@@ -27,15 +27,16 @@ collect_ignore_glob = ["blender/*.py"]
 #: reference meshes, a Dask cluster, killed runs), longest first: they run first, so that
 #: with ``-n auto --dist loadfile`` the shorter files fill in around them and the run ends
 #: with short ones on every worker. (xdist's own order, the files with the most tests
-#: first, started several of these last, one worker working on alone for 20-30 s.) The
-#: arkit_head fixture's builder, test_blender_addon, comes well before the other reader.
+#: first, put most of these in the second half: test_commands_arkit, 6 tests, was the
+#: 42nd file of 95.) The arkit_head fixture's builder, test_blender_addon, comes well
+#: before its other reader. A file not named here keeps its place after them.
 LONGEST_FIRST = (
-    "test_picker.py", "test_blender_addon.py", "test_data.py", "test_batch.py",
-    "test_browser.py", "test_write_errors.py", "test_commands_arkit.py",
-    "test_commit_finish.py", "test_diagnostics.py", "test_cli.py", "test_pieces.py",
-    "test_io_input_files.py", "test_portability.py", "test_correspondence.py",
-    "test_browser_blendshapes.py", "test_blender.py", "test_commands.py", "test_transfer.py",
-    "test_output_commit.py",
+    "test_picker.py", "test_blender_addon.py", "test_output_filesystem.py", "test_batch.py",
+    "test_browser.py", "test_data.py", "test_commands_arkit.py", "test_commit_finish.py",
+    "test_portability.py", "test_commands_demo.py", "test_diagnostics.py", "test_cli.py",
+    "test_pieces.py", "test_correspondence.py", "test_output_commit.py",
+    "test_browser_blendshapes.py", "test_blender.py", "test_io_input_files.py",
+    "test_commands_transfer.py", "test_transfer.py", "test_linalg.py",
 )
 
 
