@@ -264,6 +264,12 @@ ORDERED = {
     "cholmod": lambda M: _Cholmod(M, "simplicial", "natural"),
 }
 
+#: The backends of :data:`ORDERED_BACKENDS` whose ordered factorisation reads only the
+#: lower triangle of its matrix (CHOLMOD's, as scikit-sparse gives it): a block for them
+#: can be cut as its lower triangle alone (``Factor(..., lower=True)``), half the entries
+#: to cut and to analyse, and the same factor bit for bit.
+LOWER_BACKENDS = ("cholmod", "cholmod-supernodal", "cholmod-simplicial")
+
 IMPLEMENTATIONS = {
     "cvxopt": _CvxoptCholmod,
     "splu": lambda M: _SuperLU(M, "mmd"),

@@ -53,7 +53,13 @@ import importlib.util
 import numpy as np
 import scipy.sparse as sp
 
-from .backends import IMPLEMENTATIONS, ORDERED, ORDERED_BACKENDS, entry_columns
+from .backends import (
+    IMPLEMENTATIONS,
+    LOWER_BACKENDS,
+    ORDERED,
+    ORDERED_BACKENDS,
+    entry_columns,
+)
 from .errors import ConfigError, SolverError
 from .settings import PCG_MAX_ITERATIONS, PCG_RTOL
 from .settings import SOLVERS as BACKENDS
@@ -151,6 +157,10 @@ class Factor:
         ``M`` is already in a fill-reducing order (a sub-block of a matrix in the order
         another factorisation chose, :attr:`ordering`): the backends of
         :data:`ORDERED_BACKENDS` then factorise it as it is, without an ordering step.
+    lower : bool
+        ``M`` holds only its lower triangle (with ``ordered``, for the backends of
+        :data:`LOWER_BACKENDS`, which read no more): half the entries to cut and to
+        analyse, the same factor bit for bit.
 
     Attributes
     ----------
@@ -165,10 +175,13 @@ class Factor:
     """
 
     def __init__(self, M: sp.spmatrix, backend: str = "auto", *,
-                 many_solves: bool = False, ordered: bool = False) -> None:
+                 many_solves: bool = False, ordered: bool = False, lower: bool = False) -> None:
         M = _canonical(M)
         self.shape = M.shape
         self.backend = resolve_backend(backend, M.shape[0], many_solves=many_solves)
+        if lower and not (ordered and self.backend in LOWER_BACKENDS):
+            raise ValueError(f"the {self.backend} backend needs the whole matrix, not its "
+                             "lower triangle")
         self._indptr, self._indices = M.indptr, M.indices
         if ordered and self.backend in ORDERED_BACKENDS:
             self._impl = ORDERED[self.backend.split("-")[0]](M)
@@ -251,7 +264,9 @@ class FixedSolver:
         ``Q`` already in such an order (:class:`OrderedBlocks` of ``Q``, ``rank`` and
         ``active``): the free block is cut from it by masks, with no sparse indexing
         (for many known sets of one matrix); it stands for ``Q``, ``rank`` and
-        ``active``, and the result is the same bit for bit.
+        ``active``, and the result is the same bit for bit. For a backend of
+        :data:`LOWER_BACKENDS` only the block's lower triangle is cut (and a lazy
+        :meth:`refactor` factorises at once: PCG needs the whole block).
 
     Notes
     -----
@@ -283,10 +298,18 @@ class FixedSolver:
         active = np.ones(n, bool) if active is None else np.asarray(active, bool)
         self.known = np.flatnonzero(is_known & active)
         self._ordered = rank is not None or blocks is not None
-        self._Q = self._Q_fk = None
+        self._Q_fk = self._Q_touch = None
+        #: The free block is held as its lower triangle (a block cut for a backend of
+        #: :data:`LOWER_BACKENDS`).
+        self._lower = False
         if blocks is not None:
-            self.free, self._Q_ff = blocks.block(~is_known & active)
-            self._Q = Q  # b_f - Q_fk x_k as (Q x)_f with x zero but on the known
+            free = ~is_known & active
+            self._lower = resolve_backend(backend, int(free.sum()),
+                                          many_solves=many_solves) in LOWER_BACKENDS
+            self.free, self._Q_ff, self._touch = blocks.block(free, lower=self._lower)
+            # b_f - Q_fk x_k as (Q x)_f with x zero but on the known, over the rows of
+            # the free unknowns that share an entry with a known one (the others' are 0).
+            self._Q_touch = Q[self.free[self._touch]]
         else:
             self.free = np.flatnonzero(~is_known & active)
             if rank is not None:  # the free unknowns in the given order
@@ -339,8 +362,8 @@ class FixedSolver:
         self._pending = None
         if self.factor is None:
             self.factor = Factor(M, self._backend, many_solves=self._many_solves,
-                                 ordered=self._ordered)
-        elif lazily:
+                                 ordered=self._ordered, lower=self._lower)
+        elif lazily and not self._lower:  # PCG multiplies by the whole block
             self._pending = M
         else:
             self.factor.refactor(M)
@@ -366,7 +389,8 @@ class FixedSolver:
             if self._Q_fk is not None:
                 b = b - (self._Q_fk @ fixed.reshape(len(self.known), -1)).reshape(b.shape)
             else:  # each row's products in the same column order, plus exact zeros
-                b = b - (self._Q @ X.reshape(self.n, -1))[self.free].reshape(b.shape)
+                b[self._touch] -= (self._Q_touch @ X.reshape(self.n, -1)).reshape(
+                    (len(self._touch),) + b.shape[1:])
         if len(self.free):
             X[self.free] = self._free_solution(b, None if start is None else start[self.free])
         return X
@@ -414,19 +438,30 @@ class OrderedBlocks:
         self.order = self.order[np.argsort(np.asarray(rank)[self.order], kind="stable")]
         P = self.Q[self.order][:, self.order].tocsc()
         P.sort_indices()
-        self._data, self._rows, self._cols = P.data, P.indices, entry_columns(P)
+        rows, cols = P.indices, entry_columns(P)
+        lower = rows >= cols
+        self._entries = {False: (P.data, rows, cols),
+                         True: (P.data[lower], rows[lower], cols[lower])}
 
-    def block(self, free: np.ndarray) -> tuple[np.ndarray, sp.csc_matrix]:
-        """The unknowns of the ``free`` mask (n,) in the order, and their block (CSC)."""
+    def block(self, free: np.ndarray, *,
+              lower: bool = False) -> tuple[np.ndarray, sp.csc_matrix, np.ndarray]:
+        """The unknowns of the ``free`` mask (n,) in the order; their block (CSC), with
+        ``lower`` only its lower triangle; and the places among them of those that share
+        an entry with an active unknown outside the mask (increasing)."""
+        data, rows, cols = self._entries[lower]
         keep_v = free[self.order]
         new = np.cumsum(keep_v) - 1
-        keep = keep_v[self._rows] & keep_v[self._cols]
+        keep_r, keep_c = keep_v[rows], keep_v[cols]
+        keep = keep_r & keep_c
         m = int(keep_v.sum())
         indptr = np.zeros(m + 1, np.int64)
-        np.cumsum(np.bincount(new[self._cols[keep]], minlength=m), out=indptr[1:])
-        B = sp.csc_matrix((self._data[keep], new[self._rows[keep]], indptr), shape=(m, m))
+        np.cumsum(np.bincount(new[cols[keep]], minlength=m), out=indptr[1:])
+        B = sp.csc_matrix((data[keep], new[rows[keep]], indptr), shape=(m, m))
         B.has_sorted_indices = True
-        return self.order[keep_v], B
+        touch = np.zeros(len(keep_v), bool)
+        touch[cols[keep_c > keep_r]] = True
+        touch[rows[keep_r > keep_c]] = True
+        return self.order[keep_v], B, new[touch & keep_v]
 
 
 def preconditioned_cg(

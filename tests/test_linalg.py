@@ -70,6 +70,14 @@ def test_refactor_needs_the_same_pattern(rng):
         factor.refactor(M[:-1, :-1])
 
 
+def test_a_lower_triangle_is_refused_by_a_backend_that_reads_the_whole_matrix(rng):
+    M = sp.tril(mesh_matrix(rng, subdivisions=1), format="csc")
+    with pytest.raises(ValueError, match="splu backend needs the whole matrix"):
+        Factor(M, "splu", ordered=True, lower=True)
+    with pytest.raises(ValueError, match="whole matrix"):  # only a block in a given order
+        Factor(M, "splu", lower=True)
+
+
 def test_auto_prefers_cvxopt_cholmod_pardiso_then_metis_for_large_systems(monkeypatch):
     have = set(BACKENDS)
     monkeypatch.setattr(linalg, "backend_available", lambda name: name in have)
