@@ -100,10 +100,12 @@ class ConstraintSets:
             return (self.base_known, np.zeros(P, np.int64),
                     np.broadcast_to(self.base_held, (P, self._n_parts)))
         known, held_part = self.known(self.still(moves, tolerance))
-        _, first, group = np.unique(np.packbits(known, axis=1), axis=0,
-                                    return_index=True, return_inverse=True)
-        order = np.argsort(first)  # sets in the order of their first pose
-        return known[np.sort(first)], np.argsort(order)[group.ravel()], held_part
+        # Each set numbered at its first pose, by its bits (np.unique over the rows sorted
+        # them: 7 ms a batch of 16 of the ICT head's shapes).
+        sets: dict[bytes, int] = {}
+        group = np.array([sets.setdefault(row.tobytes(), len(sets))
+                          for row in np.packbits(known, axis=1)], np.int64)
+        return known[np.unique(group, return_index=True)[1]], group, held_part
 
     def solver(self, known: np.ndarray) -> FixedSolver:
         """The factorisation for a known set: the base one, or one of a few recent ones."""
@@ -132,7 +134,9 @@ class ConstraintSets:
         ``tolerance`` times the source's size; a target vertex when every triangle around
         it is matched, and only to source triangles whose vertices are all still. Counts
         through incidence matrices, so exact."""
-        moving_v = np.sqrt((moves * moves).sum(axis=2)) > tolerance * self._size_source
+        # The squared lengths summed as sum(axis=2) sums them, 8x faster than it.
+        x, y, z = moves[..., 0], moves[..., 1], moves[..., 2]
+        moving_v = np.sqrt(x * x + y * y + z * z) > tolerance * self._size_source
         moving_s = self._src_incidence @ moving_v.T.astype(np.float64)
         bad_t = ((self._pair_incidence @ (moving_s > 0)) > 0) | ~self._covered[:, None]
         return ((self._vt @ bad_t.astype(np.float64)) == 0).T & self._in_faces
