@@ -181,6 +181,26 @@ def test_a_block_cut_by_masks_equals_the_indexed_one_bit_for_bit(rng, backend):
         np.testing.assert_array_equal(cut.solve(b, values), indexed.solve(b, values))
 
 
+def test_a_block_cut_as_its_lower_triangle_with_the_free_unknowns_that_touch_known_ones(rng):
+    """OrderedBlocks.block: the lower triangle of the whole cut, bit for bit, and the places
+    of the free unknowns that share an entry with a known active one, inactive ones aside."""
+    Q = mesh_matrix(rng, 2)
+    n = Q.shape[0]
+    active = np.ones(n, bool)
+    active[[5, 17]] = False
+    blocks = linalg.OrderedBlocks(Q, rng.permutation(n), active)
+    free = active.copy()
+    free[rng.choice(np.flatnonzero(active), 60, replace=False)] = False
+    order, whole, touch = blocks.block(free)
+    _, lower, touch_lower = blocks.block(free, lower=True)
+    assert (sp.tril(whole, format="csc") != lower).nnz == 0
+    np.testing.assert_array_equal(lower.data, sp.tril(whole, format="csc").data)
+    np.testing.assert_array_equal(touch, touch_lower)
+    known_active = active & ~free
+    near = (abs(Q) @ known_active.astype(float)) > 0
+    np.testing.assert_array_equal(touch, np.flatnonzero(near[order]))
+
+
 def test_refactor_with_a_diagonal_equals_a_fresh_solver(rng):
     Q = spd(rng)
     known = np.array([0, 5])
