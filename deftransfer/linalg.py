@@ -274,6 +274,9 @@ class FixedSolver:
     need a factorisation of their free block. With the first solver's :meth:`ranks`
     that costs only the block's numeric factorisation: CHOLMOD's ordering and analysis
     of a new block cost as much again (the ICT head's shapes: 15 instead of 32 ms).
+    Sharing more than the order (pieces' factors, the base factor's untouched columns, a
+    supernodal CHOLMOD, a nested-dissection order) measured no cheaper: docs/benchmarks.md,
+    "Blendshapes on a whole head".
     """
 
     def __init__(
