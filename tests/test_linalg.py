@@ -162,7 +162,7 @@ def test_a_known_set_in_another_solvers_order_equals_the_dense_elimination(rng, 
 
 @pytest.mark.parametrize("backend", [b for b in linalg.ORDERED_BACKENDS
                                      if backend_available(b)])
-def test_a_block_cut_by_masks_equals_the_indexed_one_bit_for_bit(rng, backend):
+def test_a_block_cut_by_masks_equals_the_indexed_one_bit_for_bit(rng, backend, monkeypatch):
     """OrderedBlocks (many still sets of one matrix) gives the solver that rank gives."""
     Q = mesh_matrix(rng, 2)
     active = np.ones(Q.shape[0], bool)
@@ -178,7 +178,15 @@ def test_a_block_cut_by_masks_equals_the_indexed_one_bit_for_bit(rng, backend):
         indexed = FixedSolver(Q, known, backend=backend, many_solves=True, active=active,
                               rank=first.ranks())
         np.testing.assert_array_equal(cut.free, indexed.free)
-        np.testing.assert_array_equal(cut.solve(b, values), indexed.solve(b, values))
+        X = cut.solve(b, values)
+        np.testing.assert_array_equal(X, indexed.solve(b, values))
+    # A lazy refactor runs PCG on the whole block, which a lower-triangle cut does not
+    # hold: it factorises at once instead.
+    runs = []
+    monkeypatch.setattr(linalg, "preconditioned_cg", lambda *args: runs.append(args))
+    cut.refactor(lazily=True)
+    np.testing.assert_array_equal(cut.solve(b, values, start=X), X)
+    assert len(runs) == (backend not in linalg.LOWER_BACKENDS)
 
 
 def test_a_block_cut_as_its_lower_triangle_with_the_free_unknowns_that_touch_known_ones(rng):
