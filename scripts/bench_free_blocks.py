@@ -29,12 +29,21 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def measure(data: Path, shapes: int, out: Path) -> None:
-    """One child's run: the figures to ``out``.json and the results to ``out``.npy."""
+def measure(checkout: Path, data: Path, shapes: int, out: Path) -> None:
+    """One child's run of ``checkout``'s deftransfer: the figures to ``out``.json and the
+    results to ``out``.npy."""
+    # Python put this script's folder first, and bench_shapes puts its own checkout first.
+    here = Path(__file__).resolve().parent
+    sys.path[:] = [str(checkout / "scripts"), str(checkout)] + [
+        p for p in sys.path if Path(p or ".").resolve() != here]
     from bench_shapes import head_case
 
+    import deftransfer
     from deftransfer.settings import POSE_BATCH, Constraints
     from deftransfer.transfer import Transfer
+
+    if Path(deftransfer.__file__).resolve().parent.parent != checkout:
+        raise SystemExit(f"measured {deftransfer.__file__}, not {checkout}'s deftransfer")
 
     V, F, V_t, poses, _, markers, _, _, src = head_case(data, shapes)
     pairs = np.c_[np.arange(len(F)), np.arange(len(F))]
@@ -62,10 +71,10 @@ def main(argv=None) -> int:
     parser.add_argument("--shapes", type=int, default=52)
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--against", type=Path, help="another deftransfer checkout")
-    parser.add_argument("--child", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--child", type=Path, nargs=2, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
-        measure(args.data, args.shapes, args.child)
+        measure(args.child[0].resolve(), args.data, args.shapes, args.child[1])
         return 0
     checkouts = [ROOT] + ([args.against.resolve()] if args.against else [])
     runs: dict[Path, list[dict]] = {c: [] for c in checkouts}
@@ -76,11 +85,9 @@ def main(argv=None) -> int:
             for i, checkout in enumerate(checkouts):
                 loads.append(os.getloadavg()[0])
                 out = Path(tmp) / f"run{r}_{i}"
-                env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-                    [str(checkout), str(checkout / "scripts")]))
                 subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child",
-                                str(out), "--data", str(args.data), "--shapes",
-                                str(args.shapes)], check=True, env=env, cwd=checkout)
+                                str(checkout), str(out), "--data", str(args.data.resolve()),
+                                "--shapes", str(args.shapes)], check=True, cwd=checkout)
                 runs[checkout].append(json.loads(out.with_suffix(".json").read_text()))
                 results[checkout] = np.load(out.with_suffix(".npy"))
     print(f"{args.shapes} shapes, {args.rounds} rounds, load average "
