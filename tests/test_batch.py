@@ -7,6 +7,7 @@ Every batch result is compared byte for byte with ``deftransfer correspond`` and
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import signal
 import subprocess
@@ -22,7 +23,9 @@ from deftransfer import batch
 from deftransfer.batch import CORRESPONDENCE_ROW, run_batch
 from deftransfer.output.atomic import STAGING_PREFIX
 
-pytest.importorskip("distributed")
+# (found, not imported: the worker that does not run this file does not import Dask)
+pytestmark = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
+                                reason='Dask is not installed: pip install "deftransfer[batch]"')
 
 
 @pytest.fixture(scope="module")
