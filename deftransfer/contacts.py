@@ -105,11 +105,20 @@ class Contacts:
 
         touched = np.zeros(self._s_piece.max() + 1, bool)
         touched[self._s_piece[moving]] = True
-        among = np.flatnonzero(touched[self._s_piece])
+        others = touched[self._s_piece]
+        others[moving] = False
+        others = np.flatnonzero(others)
+        # The moving ends among themselves once each (no pair twice, none with itself: a
+        # third of the candidates), then with the others of their pieces.
         quick = dict(balanced_tree=False, compact_nodes=False)
-        close = cKDTree(pose[moving], **quick).sparse_distance_matrix(
-            cKDTree(pose[among], **quick), CONTACT_DISTANCE * self._size, output_type="ndarray")
-        i, j = moving[close["i"]], among[close["j"]]
+        radius = CONTACT_DISTANCE * self._size
+        tree = cKDTree(pose[moving], **quick)
+        both = tree.query_pairs(radius, output_type="ndarray")
+        i, j = moving[both[:, 0]], moving[both[:, 1]]
+        if len(others):
+            close = tree.sparse_distance_matrix(cKDTree(pose[others], **quick), radius,
+                                                output_type="ndarray")
+            i, j = np.r_[i, moving[close["i"]]], np.r_[j, others[close["j"]]]
         # Most candidates are neighbours at rest: the width goes first, and the rest of
         # the rule only over the few that are wide enough.
         width = np.linalg.norm(self.V_source[i] - self.V_source[j], axis=1)
