@@ -87,8 +87,12 @@ class Contacts:
             (np.ones(3 * m_t), (np.repeat(np.arange(m_t), 3), F_target.ravel())),
             shape=(m_t, n_t))
 
-    def detect(self, pose: np.ndarray) -> np.ndarray:
-        """Source vertex pairs ``(i, j)`` the pose brings into contact: (k, 2)."""
+    def detect(self, pose: np.ndarray, distance: np.ndarray | None = None) -> np.ndarray:
+        """Source vertex pairs ``(i, j)`` the pose brings into contact: (k, 2).
+
+        ``distance`` (n_s,) is each vertex's distance from its rest position, when the
+        caller has it (``np.linalg.norm(pose - V_source, axis=1)``).
+        """
         # A pair closes by at least (1 - CONTACT_GAP_RATIO) of a rest width of at least
         # CONTACT_MIN_WIDTH, so one of its ends moves by half that or more (a lid may
         # close onto one that stays): only those ends are searched around (the ICT head's
@@ -98,7 +102,9 @@ class Contacts:
         # search: unbalanced and without shrunk nodes (half the time to build and search
         # here, the same pairs).
         reach = max(self._still, (1 - CONTACT_GAP_RATIO) * CONTACT_MIN_WIDTH * self._size / 2)
-        moving = np.flatnonzero(np.linalg.norm(pose - self.V_source, axis=1) > reach)
+        if distance is None:
+            distance = np.linalg.norm(pose - self.V_source, axis=1)
+        moving = np.flatnonzero(distance > reach)
         if not len(moving):
             return np.zeros((0, 2), np.int64)
         from scipy.spatial import cKDTree  # here: a transfer without contacts needs none
@@ -157,11 +163,12 @@ class Contacts:
             return np.zeros((0, 2), np.int64), np.zeros(0, np.int64), empty, empty
         ends, at = np.unique(source_pairs, return_inverse=True)
         weights = (self._to_target_triangles[ends] @ self._target_corners).tocsr()
+        # The argmax of each sparse row (the first of equal weights in the row's order).
         heaviest = np.full(len(ends), -1)
-        for row in range(len(ends)):  # the argmax of each sparse row
-            lo, hi = weights.indptr[row], weights.indptr[row + 1]
-            if hi > lo:
-                heaviest[row] = weights.indices[lo + np.argmax(weights.data[lo:hi])]
+        row = np.repeat(np.arange(len(ends)), np.diff(weights.indptr))
+        order = np.lexsort((np.arange(len(row)), -weights.data, row))
+        first = order[np.r_[True, row[order][1:] != row[order][:-1]]] if len(row) else order
+        heaviest[row[first]] = weights.indices[first]
         at = at.reshape(-1, 2)
         a, b = heaviest[at[:, 0]], heaviest[at[:, 1]]
         ok = (a >= 0) & (b >= 0) & (a != b)

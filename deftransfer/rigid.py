@@ -309,16 +309,20 @@ class RigidPieces:
             (np.ones(sum(map(len, rows))), (np.concatenate(rows), np.concatenate(cols))),
             shape=(len(orphans), len(self.V_target)))
 
-    def apply(self, X: np.ndarray, poses: np.ndarray) -> list[PieceReport]:
+    def apply(self, X: np.ndarray, poses: np.ndarray,
+              distance: np.ndarray | None = None) -> list[PieceReport]:
         """Move the target pieces of the solved poses ``X`` (P, n_t, 3, changed in place)
         rigidly, or keep them at rest, as their source counterparts move in ``poses``
-        (P, n_s, 3); then carry the orphan pieces. Returns one report per pose."""
+        (P, n_s, 3); then carry the orphan pieces. Returns one report per pose.
+        ``distance`` (P, n_s) is each source vertex's distance from rest, when the caller
+        has it."""
         P = len(X)
         still = np.zeros((P, len(self.pieces)), bool)
         rigid = np.zeros((P, len(self.pieces)), bool)
         if len(self.pieces):
-            moves = np.linalg.norm(poses - self.V_source, axis=2)
-            moving = (moves > self._still_tolerance).astype(np.float64)
+            if distance is None:
+                distance = np.linalg.norm(poses - self.V_source, axis=2)
+            moving = (distance > self._still_tolerance).astype(np.float64)
             still = ((self._W @ moving.T) == 0).T & ~self._never
             for j, g in enumerate(self.pieces):
                 at = np.flatnonzero(still[:, j])

@@ -372,19 +372,23 @@ class Transfer:
         clock = self._lap("rhs", clock)
         known, group, held_part = self._sets.per_pose(moves)
         clock = self._lap("still", clock)
-        X = self._solved(rhs, poses, motion, known, group)
+        # Each source vertex's distance from rest, for contacts and pieces (computed once).
+        distance = (np.linalg.norm(moves, axis=2)
+                    if self._contacts is not None or len(self._pieces.pieces) else None)
+        X = self._solved(rhs, poses, motion, known, group, distance)
         clock = self._lap("solve", clock)
         out = self._placement.placed(X, motion, held_part)
         # Constrained vertices outside every kept triangle take their values too.
         outside = np.flatnonzero(self._sets.static & ~self._in_faces)
         if len(outside):
             out[:, outside] = self._sets.values(outside, motion, self.V_target)
-        self.piece_reports.extend(self._pieces.apply(out, poses))
+        self.piece_reports.extend(self._pieces.apply(out, poses, distance))
         self._lap("placement", clock)
         return out
 
     def _solved(self, rhs: np.ndarray, poses: np.ndarray, motion: np.ndarray,
-                known: np.ndarray, group: np.ndarray) -> np.ndarray:
+                known: np.ndarray, group: np.ndarray,
+                distance: np.ndarray | None) -> np.ndarray:
         """Back-substitute each pose with its constraint set's factorisation, and close
         its contacts: (P, n_t, 3)."""
         P = len(poses)
@@ -396,7 +400,8 @@ class Transfer:
             values = self._sets.values(solver.known, motion[members], self.V_target)
             for p, value in zip(members, values, strict=True):
                 X[p] = solver.solve(rhs[p], value)
-                reports[p] = self._closed(X[p], poses[p], solver)
+                reports[p] = self._closed(X[p], poses[p], solver,
+                                          None if distance is None else distance[p])
         for p, report in enumerate(reports):
             if report.count and report.closed.min() < 1.0:
                 worst = int(np.argmin(report.closed))
@@ -409,11 +414,12 @@ class Transfer:
         self.contact_reports.extend(reports)
         return X
 
-    def _closed(self, X: np.ndarray, pose: np.ndarray, solver: FixedSolver) -> ContactReport:
+    def _closed(self, X: np.ndarray, pose: np.ndarray, solver: FixedSolver,
+                distance: np.ndarray | None) -> ContactReport:
         """Close the pose's contacts on the solved target ``X`` (n_t, 3; in place)."""
         if self._contacts is None:
             return ContactReport(np.zeros((0, 2), np.int64))
-        source_pairs = self._contacts.detect(pose)
+        source_pairs = self._contacts.detect(pose, distance)
         target_pairs, which, W_a, W_b = self._contacts.counterparts(source_pairs)
         if not len(target_pairs):
             return ContactReport(target_pairs)
