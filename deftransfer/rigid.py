@@ -121,15 +121,98 @@ def rigid_fits(W: sp.csr_matrix, V: np.ndarray, poses: np.ndarray, *,
         var_b[p] = (W @ (B * B).sum(axis=1)) / weight - (c_pose[p] * c_pose[p]).sum(axis=1)
         D = B - A
         msd[p] = (W @ (D * D).sum(axis=1)) / weight
+    if not precise:
+        return _fits(H, c_rest + origin, c_pose + origin, var_a, var_b, msd)
+    R = _rotations(H)[0]
+    residual = _residuals(W, R, A, c_rest, poses - origin, c_pose, weight)
+    return RigidFits(R, c_rest + origin, c_pose + origin, np.sqrt(np.maximum(residual, 0.0)),
+                     np.sqrt(np.maximum(var_a, 0.0)), np.sqrt(np.maximum(msd, 0.0)))
+
+
+def _fits(H: np.ndarray, c_rest: np.ndarray, c_pose: np.ndarray, var_a: np.ndarray,
+          var_b: np.ndarray, msd: np.ndarray) -> RigidFits:
+    """The fits from the groups' moments: cross moments H (P, G, 3, 3), centroids, the
+    variances of the rest and posed vertices about them and the mean squared displacement;
+    the residual from the moments, ``var_a + var_b - 2 tr(R H)``."""
     R, s, D = _rotations(H)
-    if precise:
-        residual = _residuals(W, R, A, c_rest, poses - origin, c_pose, weight)
-    else:
-        residual = var_a + var_b - 2 * (s * D).sum(axis=2)
-    residual = np.sqrt(np.maximum(residual, 0.0))
-    displacement = np.sqrt(np.maximum(msd, 0.0))
-    return RigidFits(R, c_rest + origin, c_pose + origin, residual,
-                     np.sqrt(np.maximum(var_a, 0.0)), displacement)
+    residual = var_a + var_b - 2 * (s * D).sum(axis=2)
+    return RigidFits(R, c_rest, c_pose, np.sqrt(np.maximum(residual, 0.0)),
+                     np.sqrt(np.maximum(var_a, 0.0)), np.sqrt(np.maximum(msd, 0.0)))
+
+
+class MovingFits:
+    """:func:`rigid_fits` of fixed vertex groups from fixed rest positions, to poses that
+    move some of the vertices: the rest moments are summed once, and a pose adds only what
+    its moving vertices change (a blendshape leaves 25-97 % of a head's vertices exactly
+    where they are). The same fits to round-off.
+
+    Parameters
+    ----------
+    W : (G, n) sparse 0/1 matrix
+        Row g marks the vertices of group g (groups may overlap).
+    V : (n, 3) float array
+        The rest positions.
+    """
+
+    def __init__(self, W: sp.csr_matrix, V: np.ndarray) -> None:
+        W = sp.csr_matrix(W)
+        W.sum_duplicates()
+        self.V = np.asarray(V, np.float64)
+        G = W.shape[0]
+        self._group = np.repeat(np.arange(G), np.diff(W.indptr))  # of each entry, in order
+        self._vertex = W.indices.astype(np.int64)
+        self._weight = np.maximum(np.diff(W.indptr), 1).astype(np.float64)
+        # Offsets from each group's own rest centroid keep its moments well scaled.
+        self.centroid = np.zeros((G, 3))
+        np.add.at(self.centroid, self._group, self.V[self._vertex])
+        self.centroid /= self._weight[:, None]
+        A = self.V[self._vertex] - self.centroid[self._group]
+        self._A = A
+        self._sums = self._summed(np.c_[A, (A[:, :, None] * A[:, None, :]).reshape(-1, 9),
+                                        (A * A).sum(axis=1)], np.arange(len(A)))  # (G, 13)
+
+    def _summed(self, X: np.ndarray, entries: np.ndarray) -> np.ndarray:
+        """Per group, the sums of the rows X (k, c) of its ``entries`` (k,), in order."""
+        G = len(self._weight)
+        counts = np.bincount(self._group[entries], minlength=G)
+        S = sp.csr_matrix((np.ones(len(entries)), np.arange(len(entries)),
+                           np.r_[0, np.cumsum(counts)]), shape=(G, len(entries)))
+        return S @ X
+
+    def fits(self, poses: np.ndarray, distance: np.ndarray | None = None) -> RigidFits:
+        """The groups' fits to each pose (P, n, 3), as :func:`rigid_fits` gives them;
+        ``distance`` (P, n) is each vertex's distance from rest, if the caller has it."""
+        P, G = len(poses), len(self._weight)
+        if distance is None:
+            distance = np.linalg.norm(poses - self.V, axis=2)
+        w = self._weight
+        S_A, S_AA, S_A2 = self._sums[:, :3], self._sums[:, 3:12], self._sums[:, 12]
+        c_a = S_A / w[:, None]  # zero to round-off
+        H = np.empty((P, G, 3, 3))
+        c_pose = np.empty((P, G, 3))
+        var_b = np.empty((P, G))
+        msd = np.empty((P, G))
+        for p in range(P):  # B = A + d: only the moving entries add to the sums
+            moving = np.flatnonzero(distance[p][self._vertex] > 0)
+            at = self._vertex[moving]
+            d = poses[p][at] - self.V[at]
+            A = self._A[moving]
+            X = np.empty((len(moving), 14))  # d, A d^T, 2 A.d + |d|^2, |d|^2
+            X[:, :3] = d
+            for i in range(3):
+                np.multiply(A[:, i, None], d, out=X[:, 3 + 3 * i:6 + 3 * i])
+            dd = np.einsum("ij,ij->i", d, d)
+            X[:, 12] = 2 * np.einsum("ij,ij->i", A, d) + dd
+            X[:, 13] = dd
+            S = self._summed(X, moving)
+            c_b = (S_A + S[:, :3]) / w[:, None]
+            H[p] = ((S_AA + S[:, 3:12]) / w[:, None]).reshape(G, 3, 3) \
+                - c_a[:, :, None] * c_b[:, None, :]
+            var_b[p] = (S_A2 + S[:, 12]) / w - (c_b * c_b).sum(axis=1)
+            msd[p] = S[:, 13] / w
+            c_pose[p] = self.centroid + c_b
+        var_a = S_A2 / w - (c_a * c_a).sum(axis=1)
+        return _fits(H, self.centroid + c_a, c_pose, var_a, var_b, msd)
 
 
 def _rotations(H: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -237,6 +320,7 @@ class RigidPieces:
         W = (link[self.pieces] @ s_members).tocsr()
         W.data[:] = 1.0
         self._W = W
+        self._fits = MovingFits(W, V_source)
         self._members = [np.flatnonzero(t_piece == g) for g in range(n_tp)]
         if target_parts is not None or source_parts is None:
             self.names = _piece_names(target_parts, t_piece[F_target[:, 0]], n_tp)
@@ -330,7 +414,10 @@ class RigidPieces:
                     X[np.ix_(at, self._members[g])] = self.V_target[self._members[g]]
             # Only the pieces that move in some pose are fitted (a shape moves few).
             fitted = np.flatnonzero(~still.all(axis=0) & ~self._never)
-            fits = rigid_fits(self._W[fitted], self.V_source, poses)
+            fits = self._fits.fits(poses, distance)
+            fits = RigidFits(fits.rotation[:, fitted], fits.centroid_rest[fitted],
+                             fits.centroid_pose[:, fitted], fits.residual[:, fitted],
+                             fits.radius[fitted], fits.displacement[:, fitted])
             deviation = fits.residual <= RIGID_TOLERANCE * fits.radius
             share = fits.residual <= RIGID_SHARE * fits.displacement
             rigid[:, fitted] = ~still[:, fitted] & (self._forced[fitted] | (deviation & share))

@@ -10,7 +10,7 @@ from helpers import bend, icosphere, random_rotation, run_cli
 
 from deftransfer.errors import ConfigError
 from deftransfer.mesh import Parts
-from deftransfer.rigid import rigid_fits
+from deftransfer.rigid import MovingFits, rigid_fits
 from deftransfer.settings import Constraints
 from deftransfer.similarity import Similarity
 from deftransfer.transfer import Transfer
@@ -102,6 +102,28 @@ def test_rigid_fits_find_a_turn_exactly_and_measure_a_bend(rng):
     assert fits.residual[1, 0] > 0.05
     assert np.isclose(fits.residual[1, 0], precise.residual[1, 0], rtol=1e-9)
     assert np.allclose(fits.centroid_pose[0, 0], V.mean(0) + 3.0)
+
+
+
+def test_moving_fits_are_rigid_fits_and_each_poses_own(case, rng):
+    """The fits summed from the rest and the vertices a pose moves are rigid_fits' (to
+    round-off), for overlapping groups and poses that leave some of them still; and each
+    pose's fits are the same, bit for bit, in any batch."""
+    V, _, _, pieces, _, _ = case
+    groups = [pieces["face"], pieces["eye"], np.r_[pieces["eye"], pieces["tooth"]]]
+    W = sp.csr_matrix((np.ones(sum(map(len, groups))),
+                       (np.repeat(np.arange(3), [len(g) for g in groups]),
+                        np.concatenate(groups))), shape=(3, len(V)))
+    poses = np.r_[poses_of(V, pieces), (V + 1e-3 * rng.standard_normal(V.shape))[None]]
+    moving = MovingFits(W, V)
+    fits, expected = moving.fits(poses), rigid_fits(W, V, poses)
+    assert not (poses[1][pieces["eye"]] - V[pieces["eye"]]).any()  # pose 1: the eye still
+    for name in ("rotation", "centroid_rest", "centroid_pose", "radius", "displacement"):
+        np.testing.assert_allclose(getattr(fits, name), getattr(expected, name), atol=1e-12)
+    np.testing.assert_allclose(fits.residual, expected.residual, atol=1e-7)
+    alone = moving.fits(poses[2:])
+    np.testing.assert_array_equal(alone.rotation[0], fits.rotation[2])
+    np.testing.assert_array_equal(alone.residual[0], fits.residual[2])
 
 
 @pytest.mark.parametrize("move", ["none", "source", "target", "both"])
