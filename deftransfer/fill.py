@@ -46,6 +46,8 @@ class HarmonicFill:
         uncovered = np.flatnonzero(~covered)
         self.isolated_count = 0
         self._factor = None
+        #: The source triangles (columns of ``mean``) whose gradients :meth:`rhs` reads.
+        self.reads = np.zeros(0, np.int64)
         if not len(uncovered):
             return
         L = pair_laplacian(triangle_adjacency(F), len(F))
@@ -60,13 +62,22 @@ class HarmonicFill:
             L_uu = (L_uu + sp.diags(self._isolated.astype(float))).tocsc()
         rows3 = (3 * uncovered[:, None] + np.arange(3)).ravel()
         self._factor = Factor(L_uu, backend)
-        self._from_covered = (-L_uc @ mean[covered]).tocsr()
+        from_covered = (-L_uc @ mean[covered]).tocsr()
+        from_covered.sum_duplicates()
+        self.reads = np.unique(from_covered.indices).astype(np.int64)
+        self._from_covered = from_covered[:, self.reads].tocsr()
         self._GtK_u = GtK[:, rows3].tocsr()
 
+    @property
+    def active(self) -> bool:
+        """Whether some triangle is uncovered (else :meth:`rhs` is 0)."""
+        return self._factor is not None
+
     def rhs(self, stacked: np.ndarray, P: int) -> np.ndarray | float:
-        """The uncovered triangles' part of the right-hand side for stacked source gradients
-        (3k, 3P) of P poses: (n, 3P), or 0 when every triangle is covered. One solve per
-        pose, so a pose's result does not depend on the others."""
+        """The uncovered triangles' part of the right-hand side for the stacked source
+        gradients of the triangles :attr:`reads` (3 len(reads), 3P) in P poses: (n, 3P), or
+        0 when every triangle is covered. One solve per pose, so a pose's result does not
+        depend on the others."""
         if self._factor is None:
             return 0.0
         k = stacked.shape[0] // 3

@@ -226,8 +226,6 @@ class Transfer:
         self._F_src = self.F_source[self._src_tris]
         self._frames_to_gradients = frame_gradient_operator(
             frame_inverses(self._V_aligned, self._F_src))
-        self._blocks: list[tuple[int, sp.csr_matrix]] = []
-        self._blocks_step = 0
         borrow.indices = np.searchsorted(self._src_tris, borrow.indices)
         self._borrow = sp.csr_matrix((borrow.data, borrow.indices, borrow.indptr),
                                      shape=(len(used), len(self._src_tris)))
@@ -261,6 +259,11 @@ class Transfer:
         self._rhs_covered = (GtK @ sp.kron(mean, sp.identity(3))).tocsr()
         self.uncovered_target_triangles = keep_t[~covered]
         self._fill = HarmonicFill(Ft, covered, mean, GtK, self._solver_name)
+        # The right-hand side from the source's frame columns, and the fill's gradients.
+        self._rhs_frames = (self._rhs_covered @ self._frames_to_gradients).tocsr()
+        self._fill_rows = (3 * self._fill.reads[:, None] + np.arange(3)).ravel()
+        W = self._frames_to_gradients[self._fill_rows]
+        self._fill_gradients = W[:, self._fill_rows].tocsr()
         self.isolated_uncovered = self._fill.isolated_count
         self._keep_t, self._Ft, self._covered = keep_t, Ft, covered
         self._tgt_local = tgt_local
@@ -315,33 +318,24 @@ class Transfer:
         """Deformation gradients, in the target's frame, of the source triangles the pairs
         use: (k, 3, 3)."""
         poses = checked_poses(np.asarray(V_pose)[None], len(self.V_source))
-        return np.transpose(self._stacked_gradients(poses).reshape(-1, 3, 3), (0, 2, 1))
+        stacked = self._frames_to_gradients @ self._frame_columns(poses)
+        return np.transpose(stacked.reshape(-1, 3, 3), (0, 2, 1))
 
-    def _stacked_gradients(self, poses: np.ndarray) -> np.ndarray:
-        """Transposed deformation gradients (3k, 3P) of ``poses`` (P, n_s, 3): row 3 s + r
-        holds row r of ``S_s^T``, column i P + p pose p's coordinate i. The source's
-        edges are taken in the target's frame (the similarity's translation cancels)."""
+    def _frame_columns(self, poses: np.ndarray) -> np.ndarray:
+        """The used source triangles' frame columns (3k, 3P) in ``poses`` (P, n_s, 3), in
+        the target's frame (the similarity's translation cancels): row 3 s + j holds
+        column j of triangle s's frame, column i P + p pose p's coordinate i. The
+        frame-to-gradient operator takes them to the rows of the transposed gradients."""
         aligned = np.ascontiguousarray(self.similarity.apply_vectors(poses).transpose(1, 2, 0))
         k, P = len(self._F_src), len(poses)
         out = np.empty((3 * k, 3 * P))
-        # A block of triangles at a time, so its frames are still in the cache for the
-        # product (1.6 instead of 2.5 ms per camel pose in batches of 64).
+        # A block of triangles at a time, so each step's arrays stay in the cache (3.5
+        # against 2.0 ms a pose for the ICT head's 52k triangles in batches of 16).
         step = max(16, _CACHED_VALUES // (9 * max(P, 1)))
-        for s, W in self._gradient_blocks(step):
-            e = s + W.shape[0] // 3
-            out[3 * s:3 * e] = W @ frame_columns(aligned, self._F_src[s:e]).reshape(3 * (e - s), -1)
+        for s in range(0, k, step):
+            e = min(s + step, k)
+            out[3 * s:3 * e] = frame_columns(aligned, self._F_src[s:e]).reshape(3 * (e - s), -1)
         return out
-
-    def _gradient_blocks(self, step: int) -> list[tuple[int, sp.csr_matrix]]:
-        """The frame-to-gradient operator's diagonal blocks of ``step`` triangles, with
-        their first triangles: cut once per block size (cutting them in every call cost
-        0.6 ms per pose of the ICT head's 52k triangles in batches of 16)."""
-        if self._blocks_step != step:
-            k, W = len(self._F_src), self._frames_to_gradients
-            self._blocks = [(s, W[3 * s:3 * min(s + step, k), 3 * s:3 * min(s + step, k)])
-                            for s in range(0, k, step)]
-            self._blocks_step = step
-        return self._blocks
 
     def transfer(self, V_pose: np.ndarray) -> np.ndarray:
         """The target in the source's pose ``V_pose`` (n_s, 3) -> (n_t, 3)."""
@@ -364,10 +358,13 @@ class Transfer:
         moves = poses - self.V_source
         # Source motion in the target's frame, per pose: s R (pose - reference).
         motion = self.similarity.apply_vectors(moves)
-        stacked = self._stacked_gradients(poses)
+        frames = self._frame_columns(poses)
         clock = self._lap("frames", clock)
-        rhs = self._rhs_covered @ stacked + self._fill.rhs(stacked, P)
-        del stacked  # the largest array of a call: 9 values per source triangle and pose
+        # One product from the frames: the gradients' operator is folded into the matrix.
+        rhs = self._rhs_frames @ frames
+        if self._fill.active:  # the gradients of the few triangles the fill reads
+            rhs += self._fill.rhs(self._fill_gradients @ frames[self._fill_rows], P)
+        del frames  # the largest array of a call: 9 values per source triangle and pose
         rhs = _pose_major(rhs.reshape(n_t, 3, P))
         clock = self._lap("rhs", clock)
         known, group, held_part = self._sets.per_pose(moves)
@@ -447,7 +444,7 @@ class Transfer:
 
 
 
-#: Values per block of :meth:`Transfer._stacked_gradients` (a block of triangles' frame
+#: Values per block of :meth:`Transfer._frame_columns` (a block of triangles' frame
 #: columns in every pose of the call): 72k doubles, a few hundred kB, stay in the cache.
 _CACHED_VALUES = 72 * 1024
 
