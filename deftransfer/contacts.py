@@ -113,11 +113,11 @@ class Contacts:
         touched[self._s_piece[moving]] = True
         others = touched[self._s_piece]
         others[moving] = False
-        others = np.flatnonzero(others)
-        # The moving ends among themselves once each (no pair twice, none with itself: a
-        # third of the candidates), then with the others of their pieces.
-        quick = dict(balanced_tree=False, compact_nodes=False)
         radius = CONTACT_DISTANCE * self._size
+        others = _near(pose, moving, np.flatnonzero(others), radius)
+        # The moving ends among themselves once each (no pair twice, none with itself: a
+        # third of the candidates), then with the others of their pieces near them.
+        quick = dict(balanced_tree=False, compact_nodes=False)
         tree = cKDTree(pose[moving], **quick)
         both = tree.query_pairs(radius, output_type="ndarray")
         i, j = moving[both[:, 0]], moving[both[:, 1]]
@@ -179,6 +179,37 @@ class Contacts:
         return (np.c_[a[which], b[which]], which,
                 sp.csr_matrix((one, (np.arange(k), a[which])), shape=(k, n_t)),
                 sp.csr_matrix((one, (np.arange(k), b[which])), shape=(k, n_t)))
+
+
+#: Cells per side, at most, of the grid :func:`_near` marks the moving vertices in.
+NEAR_CELLS = 64
+
+
+def _near(points: np.ndarray, centres: np.ndarray, candidates: np.ndarray,
+          radius: float) -> np.ndarray:
+    """The ``candidates`` (indices into ``points``) that may lie within ``radius`` of a
+    point ``centres``: in a cell of a grid over the centres' bounding box grown by the
+    radius (cells of at least the radius) next to one a centre is in. A superset
+    of those within the radius (most of a head's still vertices are far from a blink),
+    so the search among them finds the same pairs."""
+    near = points[centres]
+    lo, hi = near.min(axis=0) - radius, near.max(axis=0) + radius
+    # A hair over the radius: two points the radius apart are in cells at most one apart.
+    cell = max(radius * (1 + 1e-9), (hi - lo).max() / NEAR_CELLS)
+    dims = (np.floor((hi - lo) / cell) + 1).astype(np.int64)
+    occupied = np.zeros(tuple(dims), bool)
+    occupied[tuple(np.floor((near - lo) / cell).astype(np.int64).T)] = True
+    for axis in range(3):  # grown by one cell each way (a cube grows axis by axis)
+        grown = occupied.copy()
+        ahead, behind = [slice(None)] * 3, [slice(None)] * 3
+        ahead[axis], behind[axis] = slice(1, None), slice(None, -1)
+        grown[tuple(ahead)] |= occupied[tuple(behind)]
+        grown[tuple(behind)] |= occupied[tuple(ahead)]
+        occupied = grown
+    where = np.floor((points[candidates] - lo) / cell)
+    keep = ((where >= 0) & (where < dims)).all(axis=1)
+    keep[keep] = occupied[tuple(where[keep].astype(np.int64).T)]
+    return candidates[keep]
 
 
 def _spaced(points: np.ndarray, gap: np.ndarray, spacing: float) -> np.ndarray:
