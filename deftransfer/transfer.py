@@ -156,9 +156,11 @@ class Transfer:
         #: The contacts (:mod:`deftransfer.contacts`) of every pose transferred so far.
         self.contact_reports: list[ContactReport] = []
         #: Seconds spent in each stage of :meth:`transfer_many` so far: "frames" (pose
-        #: checks, the source's motion, frames and gradients), "rhs" (right-hand sides),
-        #: "still" (pose-dependent constraint sets), "solve" (back-substitutions and
-        #: contacts), "placement" (parts, rigid pieces and orphans).
+        #: checks, the source's motion and frames), "rhs" (right-hand sides), "still"
+        #: (pose-dependent constraint sets), "factorisation" (of the sets not factorised
+        #: yet), "solve" (back-substitutions), "contacts" (detected and closed),
+        #: "placement" (parts and orphan vertices), "pieces" (rigid, still and orphan
+        #: pieces).
         self.timings: dict[str, float] = {}
         #: The clock :attr:`timings` reads: wall time; ``time.process_time`` for CPU time.
         self.clock = time.perf_counter
@@ -373,14 +375,15 @@ class Transfer:
         distance = (np.linalg.norm(moves, axis=2)
                     if self._contacts is not None or len(self._pieces.pieces) else None)
         X = self._solved(rhs, poses, motion, known, group, distance)
-        clock = self._lap("solve", clock)
+        clock = self.clock()  # _solved laps its own stages
         out = self._placement.placed(X, motion, held_part)
         # Constrained vertices outside every kept triangle take their values too.
         outside = np.flatnonzero(self._sets.static & ~self._in_faces)
         if len(outside):
             out[:, outside] = self._sets.values(outside, motion, self.V_target)
+        clock = self._lap("placement", clock)
         self.piece_reports.extend(self._pieces.apply(out, poses, distance))
-        self._lap("placement", clock)
+        self._lap("pieces", clock)
         return out
 
     def _solved(self, rhs: np.ndarray, poses: np.ndarray, motion: np.ndarray,
@@ -391,14 +394,18 @@ class Transfer:
         P = len(poses)
         X = np.empty((P, len(self.V_target), 3))
         reports = [ContactReport(np.zeros((0, 2), np.int64))] * P
+        clock = self.clock()
         for g in range(len(known)):
             solver = self._sets.solver(np.flatnonzero(known[g]))
+            clock = self._lap("factorisation", clock)
             members = np.flatnonzero(group == g)
             values = self._sets.values(solver.known, motion[members], self.V_target)
             for p, value in zip(members, values, strict=True):
                 X[p] = solver.solve(rhs[p], value)
+                clock = self._lap("solve", clock)
                 reports[p] = self._closed(X[p], poses[p], solver,
                                           None if distance is None else distance[p])
+                clock = self._lap("contacts", clock)
         for p, report in enumerate(reports):
             if report.count and report.closed.min() < 1.0:
                 worst = int(np.argmin(report.closed))

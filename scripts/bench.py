@@ -446,7 +446,8 @@ def horse_main(args) -> None:
 #: (name, config) of the --pose-stages cases, under --data.
 POSE_STAGE_CASES = (("horse → camel", "sumner/markers-horse-camel.yml"),
                     ("cat → lion", "sumner/markers-cat-lion.yml"))
-POSE_STAGES = ("frames", "rhs", "still", "solve", "placement")
+POSE_STAGES = ("frames", "rhs", "still", "factorisation", "solve", "contacts", "placement",
+               "pieces")
 
 
 def clip_poses(poses: np.ndarray, count: int) -> np.ndarray:
@@ -528,9 +529,9 @@ def pose_stages_main(args: argparse.Namespace) -> None:
         print(f"| {case} | {code} | {best['backend']} | " + " | ".join(cells)
               + f" | {wall:.2f} ms | {best['cpu']:.2f} ms |")
     print("\nms per pose; the stages are CPU time, of the round with the least: frames (pose "
-          "checks, the source's motion, frames and gradients), rhs (right-hand sides), still "
-          "(constraint sets), solve (back-substitutions), placement (parts and orphans); wall: "
-          "the best round's")
+          "checks, the source's motion and frames), rhs (right-hand sides), still (constraint "
+          "sets), factorisation (of still sets), solve (back-substitutions), contacts, "
+          "placement (parts and orphans), pieces (rigid and still); wall: the best round's")
 
 
 def write_batch_case(data: Path, folder: Path, frames: int) -> Path:

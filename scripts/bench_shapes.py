@@ -11,7 +11,8 @@ centre, and mixes of two expressions at random weights, up to ``--shapes``: each
 has its own still set, so each needs a factorisation of its free block.
 
 It times every shape through ``Transfer.transfer_many`` in batches of POSE_BATCH
-(CPU and wall seconds; the machine is shared, so CPU time is the steadier figure),
+(CPU and wall seconds, and each stage's CPU time, ``Transfer.timings``; the machine is
+shared, so CPU time is the steadier figure),
 with the still sets factorised in the base factorisation's order (now) and each in
 an order of its own (before), and checks that they agree. Then the figures:
 lower teeth in jawOpen and the turned eyeball (RMS deviation from their best rigid
@@ -108,12 +109,13 @@ def main(argv=None) -> int:
                          ("now: in the base factorisation's order", True)):
         solver = Transfer(**kw)
         solver.share_order = share
+        solver.clock = time.process_time  # the stages in CPU time, as the totals
         X, cpu, wall = timed(solver, poses)
         rows[share] = X
         print(f"{label}: {1000 * cpu / len(poses):.1f} ms CPU a shape "
               f"({1000 * wall / len(poses):.1f} ms wall), {cpu:.2f} s CPU for all; "
-              f"{solver.factorisations} factorisations; stages (wall): "
-              + ", ".join(f"{k} {v:.2f}" for k, v in solver.timings.items()))
+              f"{solver.factorisations} factorisations; stages (CPU ms a shape): "
+              + ", ".join(f"{k} {1000 * v / len(poses):.1f}" for k, v in solver.timings.items()))
     print(f"largest difference between the two: {np.abs(rows[True] - rows[False]).max():.1e}")
     X = rows[True]
     truth = V_t + poses - V
