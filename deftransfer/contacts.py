@@ -32,7 +32,7 @@ import dataclasses
 import numpy as np
 import scipy.sparse as sp
 
-from .geometry import face_normals, vertex_components
+from .geometry import face_normals, lengths, vertex_components
 from .settings import CONTACT_DISTANCE, CONTACT_GAP_RATIO, CONTACT_MIN_WIDTH, CONTACT_SPACING
 
 #: Bisection steps for the fraction of a contact correction that folds no triangle.
@@ -103,7 +103,7 @@ class Contacts:
         # here, the same pairs).
         reach = max(self._still, (1 - CONTACT_GAP_RATIO) * CONTACT_MIN_WIDTH * self._size / 2)
         if distance is None:
-            distance = np.linalg.norm(pose - self.V_source, axis=1)
+            distance = lengths(pose - self.V_source)
         moving = np.flatnonzero(distance > reach)
         if not len(moving):
             return np.zeros((0, 2), np.int64)

@@ -32,6 +32,21 @@ def bbox_diagonal(V: np.ndarray) -> float:
     return float(np.linalg.norm(V.max(axis=0) - V.min(axis=0))) if len(V) else 0.0
 
 
+def lengths(D: np.ndarray) -> np.ndarray:
+    """The lengths of 3-vectors ``D`` (..., 3): (...,), bit for bit
+    ``np.linalg.norm(D, axis=-1)`` (the same squares summed in the same order), in a third
+    of its time on a pose's vertices (a reduction over a last axis of three is slow).
+
+    Examples
+    --------
+    >>> lengths(np.array([[3.0, 4.0, 0.0], [0.0, 0.0, 2.0]])).tolist()
+    [5.0, 2.0]
+    """
+    D = np.asarray(D, np.float64)
+    x, y, z = D[..., 0], D[..., 1], D[..., 2]
+    return np.sqrt(x * x + y * y + z * z)
+
+
 def surface_size(V: np.ndarray, F: np.ndarray) -> float:
     """A length for the surface's size that does not depend on its frame: ``4.5 r``.
 

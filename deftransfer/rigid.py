@@ -32,6 +32,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from .errors import ConfigError, quoted
+from .geometry import lengths
 from .mesh import Parts
 from .settings import RIGID_SHARE, RIGID_TOLERANCE
 
@@ -184,7 +185,7 @@ class MovingFits:
         ``distance`` (P, n) is each vertex's distance from rest, if the caller has it."""
         P, G = len(poses), len(self._weight)
         if distance is None:
-            distance = np.linalg.norm(poses - self.V, axis=2)
+            distance = lengths(poses - self.V)
         w = self._weight
         S_A, S_AA, S_A2 = self._sums[:, :3], self._sums[:, 3:12], self._sums[:, 12]
         c_a = S_A / w[:, None]  # zero to round-off
@@ -405,7 +406,7 @@ class RigidPieces:
         rigid = np.zeros((P, len(self.pieces)), bool)
         if len(self.pieces):
             if distance is None:
-                distance = np.linalg.norm(poses - self.V_source, axis=2)
+                distance = lengths(poses - self.V_source)
             moving = (distance > self._still_tolerance).astype(np.float64)
             still = ((self._W @ moving.T) == 0).T & ~self._never
             for j, g in enumerate(self.pieces):

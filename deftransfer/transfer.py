@@ -33,6 +33,7 @@ from .geometry import (
     face_normals,
     frame_columns,
     frame_inverses,
+    lengths,
     relative_areas,
     surface_size,
     triangle_adjacency,
@@ -372,7 +373,7 @@ class Transfer:
         known, group, held_part = self._sets.per_pose(moves)
         clock = self._lap("still", clock)
         # Each source vertex's distance from rest, for contacts and pieces (computed once).
-        distance = (np.linalg.norm(moves, axis=2)
+        distance = (lengths(moves)
                     if self._contacts is not None or len(self._pieces.pieces) else None)
         X = self._solved(rhs, poses, motion, known, group, distance)
         clock = self.clock()  # _solved laps its own stages

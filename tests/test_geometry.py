@@ -10,6 +10,7 @@ from deftransfer.geometry import (
     face_normals,
     frame_columns,
     frame_inverses,
+    lengths,
     triangle_adjacency,
     triangle_frames,
     vertex_components,
@@ -57,6 +58,12 @@ def test_frame_columns_of_many_poses_are_each_poses_frames_bit_for_bit(rng):
     # The columns of a few poses are those of each pose alone, in any company.
     np.testing.assert_array_equal(
         frame_columns(np.ascontiguousarray(poses[1:3].transpose(1, 2, 0)), F), E[..., 1:3])
+
+
+def test_lengths_are_numpys_norms_bit_for_bit(rng):
+    D = rng.standard_normal((4, 500, 3)) * 10.0 ** rng.integers(-8, 8, (4, 500, 1))
+    np.testing.assert_array_equal(lengths(D), np.linalg.norm(D, axis=-1))
+    np.testing.assert_array_equal(lengths(D[1]), np.linalg.norm(D[1], axis=1))
 
 
 def test_adjacency_lists_nonmanifold_pairs_once():
