@@ -301,6 +301,14 @@ def test_every_constraint_and_fill_path_is_bit_identical_however_poses_are_chunk
     assert solver.factorisations == 2  # poses 2-4 hold a still set of their own
 
 
+def test_timings_name_every_stage_a_pose_goes_through():
+    solver, poses = _every_path_case()
+    solver.transfer_many(poses[:3])
+    assert set(solver.timings) == {"frames", "rhs", "still", "factorisation", "solve",
+                                   "contacts", "placement", "pieces"}
+    assert min(solver.timings.values()) >= 0
+
+
 def _assert_chunking_changes_nothing(solver, poses, sizes):
     whole = solver.transfer_many(poses)
     assert np.isfinite(whole).all()
