@@ -127,10 +127,10 @@ class Contacts:
             i, j = np.r_[i, moving[close["i"]]], np.r_[j, others[close["j"]]]
         # Most candidates are neighbours at rest: the width goes first, and the rest of
         # the rule only over the few that are wide enough.
-        width = np.linalg.norm(self.V_source[i] - self.V_source[j], axis=1)
+        width = lengths(self.V_source[i] - self.V_source[j])
         wide = np.flatnonzero(width >= CONTACT_MIN_WIDTH * self._size)
         i, j, width = i[wide], j[wide], width[wide]
-        gap = np.linalg.norm(pose[i] - pose[j], axis=1)
+        gap = lengths(pose[i] - pose[j])
         keep = (gap <= CONTACT_GAP_RATIO * width) & (self._s_piece[i] == self._s_piece[j])
         i, j, gap = i[keep], j[keep], gap[keep]
         if not len(i):
