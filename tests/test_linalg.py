@@ -70,6 +70,14 @@ def test_refactor_needs_the_same_pattern(rng):
         factor.refactor(M[:-1, :-1])
 
 
+def test_a_lower_triangle_is_refused_by_a_backend_that_reads_the_whole_matrix(rng):
+    M = sp.tril(mesh_matrix(rng, subdivisions=1), format="csc")
+    with pytest.raises(ValueError, match="splu backend needs the whole matrix"):
+        Factor(M, "splu", ordered=True, lower=True)
+    with pytest.raises(ValueError, match="whole matrix"):  # only a block in a given order
+        Factor(M, "splu", lower=True)
+
+
 def test_auto_prefers_cvxopt_cholmod_pardiso_then_metis_for_large_systems(monkeypatch):
     have = set(BACKENDS)
     monkeypatch.setattr(linalg, "backend_available", lambda name: name in have)
@@ -154,7 +162,7 @@ def test_a_known_set_in_another_solvers_order_equals_the_dense_elimination(rng, 
 
 @pytest.mark.parametrize("backend", [b for b in linalg.ORDERED_BACKENDS
                                      if backend_available(b)])
-def test_a_block_cut_by_masks_equals_the_indexed_one_bit_for_bit(rng, backend):
+def test_a_block_cut_by_masks_equals_the_indexed_one_bit_for_bit(rng, backend, monkeypatch):
     """OrderedBlocks (many still sets of one matrix) gives the solver that rank gives."""
     Q = mesh_matrix(rng, 2)
     active = np.ones(Q.shape[0], bool)
@@ -170,7 +178,35 @@ def test_a_block_cut_by_masks_equals_the_indexed_one_bit_for_bit(rng, backend):
         indexed = FixedSolver(Q, known, backend=backend, many_solves=True, active=active,
                               rank=first.ranks())
         np.testing.assert_array_equal(cut.free, indexed.free)
-        np.testing.assert_array_equal(cut.solve(b, values), indexed.solve(b, values))
+        X = cut.solve(b, values)
+        np.testing.assert_array_equal(X, indexed.solve(b, values))
+    # A lazy refactor runs PCG on the whole block, which a lower-triangle cut does not
+    # hold: it factorises at once instead.
+    runs = []
+    monkeypatch.setattr(linalg, "preconditioned_cg", lambda *args: runs.append(args))
+    cut.refactor(lazily=True)
+    np.testing.assert_array_equal(cut.solve(b, values, start=X), X)
+    assert len(runs) == (backend not in linalg.LOWER_BACKENDS)
+
+
+def test_a_block_cut_as_its_lower_triangle_with_the_free_unknowns_that_touch_known_ones(rng):
+    """OrderedBlocks.block: the lower triangle of the whole cut, bit for bit, and the places
+    of the free unknowns that share an entry with a known active one, inactive ones aside."""
+    Q = mesh_matrix(rng, 2)
+    n = Q.shape[0]
+    active = np.ones(n, bool)
+    active[[5, 17]] = False
+    blocks = linalg.OrderedBlocks(Q, rng.permutation(n), active)
+    free = active.copy()
+    free[rng.choice(np.flatnonzero(active), 60, replace=False)] = False
+    order, whole, touch = blocks.block(free)
+    _, lower, touch_lower = blocks.block(free, lower=True)
+    assert (sp.tril(whole, format="csc") != lower).nnz == 0
+    np.testing.assert_array_equal(lower.data, sp.tril(whole, format="csc").data)
+    np.testing.assert_array_equal(touch, touch_lower)
+    known_active = active & ~free
+    near = (abs(Q) @ known_active.astype(float)) > 0
+    np.testing.assert_array_equal(touch, np.flatnonzero(near[order]))
 
 
 def test_refactor_with_a_diagonal_equals_a_fresh_solver(rng):
