@@ -18,6 +18,7 @@ placed, oriented or scaled.
 
 from __future__ import annotations
 
+import threading
 import time
 import warnings
 
@@ -165,6 +166,7 @@ class Transfer:
         self.timings: dict[str, float] = {}
         #: The clock :attr:`timings` reads: wall time; ``time.process_time`` for CPU time.
         self.clock = time.perf_counter
+        self._kept = threading.local()  # arrays a thread's calls reuse (_frame_columns)
         self.factor = self._sets.base.factor
         self.backend = self._sets.base.backend
 
@@ -331,7 +333,14 @@ class Transfer:
         frame-to-gradient operator takes them to the rows of the transposed gradients."""
         aligned = np.ascontiguousarray(self.similarity.apply_vectors(poses).transpose(1, 2, 0))
         k, P = len(self._F_src), len(poses)
-        out = np.empty((3 * k, 3 * P))
+        # Into an array this thread keeps between calls: a fresh one (60 MB for a batch of
+        # the ICT head's shapes) is fresh pages from the system every call, whose faults
+        # cost 5-12 against 3-5 ms a shape. Every value is written anew.
+        out = getattr(self._kept, "frames", None)
+        if out is None or out.shape != (3 * k, 3 * P):
+            out = np.empty((3 * k, 3 * P))
+            if out.nbytes <= _KEPT_FRAMES:
+                self._kept.frames = out
         # A block of triangles at a time, so each step's arrays stay in the cache (3.5
         # against 2.0 ms a pose for the ICT head's 52k triangles in batches of 16).
         step = max(16, _CACHED_VALUES // (9 * max(P, 1)))
@@ -455,6 +464,10 @@ class Transfer:
 #: Values per block of :meth:`Transfer._frame_columns` (a block of triangles' frame
 #: columns in every pose of the call): 72k doubles, a few hundred kB, stay in the cache.
 _CACHED_VALUES = 72 * 1024
+
+#: Bytes of frame columns, at most, that :meth:`Transfer._frame_columns` keeps between
+#: calls (a scan-sized target's batch is left to the allocator).
+_KEPT_FRAMES = 256 * 2**20
 
 #: Rows per block of :func:`_pose_major`: its blocks stay in the cache.
 _TRANSPOSE_ROWS = 256
