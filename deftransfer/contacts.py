@@ -32,7 +32,7 @@ import dataclasses
 import numpy as np
 import scipy.sparse as sp
 
-from .geometry import face_normals, vertex_components
+from .geometry import face_normals, lengths, vertex_components
 from .settings import CONTACT_DISTANCE, CONTACT_GAP_RATIO, CONTACT_MIN_WIDTH, CONTACT_SPACING
 
 #: Bisection steps for the fraction of a contact correction that folds no triangle.
@@ -87,8 +87,12 @@ class Contacts:
             (np.ones(3 * m_t), (np.repeat(np.arange(m_t), 3), F_target.ravel())),
             shape=(m_t, n_t))
 
-    def detect(self, pose: np.ndarray) -> np.ndarray:
-        """Source vertex pairs ``(i, j)`` the pose brings into contact: (k, 2)."""
+    def detect(self, pose: np.ndarray, distance: np.ndarray | None = None) -> np.ndarray:
+        """Source vertex pairs ``(i, j)`` the pose brings into contact: (k, 2).
+
+        ``distance`` (n_s,) is each vertex's distance from its rest position, when the
+        caller has it (``np.linalg.norm(pose - V_source, axis=1)``).
+        """
         # A pair closes by at least (1 - CONTACT_GAP_RATIO) of a rest width of at least
         # CONTACT_MIN_WIDTH, so one of its ends moves by half that or more (a lid may
         # close onto one that stays): only those ends are searched around (the ICT head's
@@ -98,24 +102,35 @@ class Contacts:
         # search: unbalanced and without shrunk nodes (half the time to build and search
         # here, the same pairs).
         reach = max(self._still, (1 - CONTACT_GAP_RATIO) * CONTACT_MIN_WIDTH * self._size / 2)
-        moving = np.flatnonzero(np.linalg.norm(pose - self.V_source, axis=1) > reach)
+        if distance is None:
+            distance = lengths(pose - self.V_source)
+        moving = np.flatnonzero(distance > reach)
         if not len(moving):
             return np.zeros((0, 2), np.int64)
         from scipy.spatial import cKDTree  # here: a transfer without contacts needs none
 
         touched = np.zeros(self._s_piece.max() + 1, bool)
         touched[self._s_piece[moving]] = True
-        among = np.flatnonzero(touched[self._s_piece])
+        others = touched[self._s_piece]
+        others[moving] = False
+        radius = CONTACT_DISTANCE * self._size
+        others = _near(pose, moving, np.flatnonzero(others), radius)
+        # The moving ends among themselves once each (no pair twice, none with itself: a
+        # third of the candidates), then with the others of their pieces near them.
         quick = dict(balanced_tree=False, compact_nodes=False)
-        close = cKDTree(pose[moving], **quick).sparse_distance_matrix(
-            cKDTree(pose[among], **quick), CONTACT_DISTANCE * self._size, output_type="ndarray")
-        i, j = moving[close["i"]], among[close["j"]]
+        tree = cKDTree(pose[moving], **quick)
+        both = tree.query_pairs(radius, output_type="ndarray")
+        i, j = moving[both[:, 0]], moving[both[:, 1]]
+        if len(others):
+            close = tree.sparse_distance_matrix(cKDTree(pose[others], **quick), radius,
+                                                output_type="ndarray")
+            i, j = np.r_[i, moving[close["i"]]], np.r_[j, others[close["j"]]]
         # Most candidates are neighbours at rest: the width goes first, and the rest of
         # the rule only over the few that are wide enough.
-        width = np.linalg.norm(self.V_source[i] - self.V_source[j], axis=1)
+        width = lengths(self.V_source[i] - self.V_source[j])
         wide = np.flatnonzero(width >= CONTACT_MIN_WIDTH * self._size)
         i, j, width = i[wide], j[wide], width[wide]
-        gap = np.linalg.norm(pose[i] - pose[j], axis=1)
+        gap = lengths(pose[i] - pose[j])
         keep = (gap <= CONTACT_GAP_RATIO * width) & (self._s_piece[i] == self._s_piece[j])
         i, j, gap = i[keep], j[keep], gap[keep]
         if not len(i):
@@ -148,11 +163,12 @@ class Contacts:
             return np.zeros((0, 2), np.int64), np.zeros(0, np.int64), empty, empty
         ends, at = np.unique(source_pairs, return_inverse=True)
         weights = (self._to_target_triangles[ends] @ self._target_corners).tocsr()
+        # The argmax of each sparse row (the first of equal weights in the row's order).
         heaviest = np.full(len(ends), -1)
-        for row in range(len(ends)):  # the argmax of each sparse row
-            lo, hi = weights.indptr[row], weights.indptr[row + 1]
-            if hi > lo:
-                heaviest[row] = weights.indices[lo + np.argmax(weights.data[lo:hi])]
+        row = np.repeat(np.arange(len(ends)), np.diff(weights.indptr))
+        order = np.lexsort((np.arange(len(row)), -weights.data, row))
+        first = order[np.r_[True, row[order][1:] != row[order][:-1]]] if len(row) else order
+        heaviest[row[first]] = weights.indices[first]
         at = at.reshape(-1, 2)
         a, b = heaviest[at[:, 0]], heaviest[at[:, 1]]
         ok = (a >= 0) & (b >= 0) & (a != b)
@@ -163,6 +179,37 @@ class Contacts:
         return (np.c_[a[which], b[which]], which,
                 sp.csr_matrix((one, (np.arange(k), a[which])), shape=(k, n_t)),
                 sp.csr_matrix((one, (np.arange(k), b[which])), shape=(k, n_t)))
+
+
+#: Cells per side, at most, of the grid :func:`_near` marks the moving vertices in.
+NEAR_CELLS = 64
+
+
+def _near(points: np.ndarray, centres: np.ndarray, candidates: np.ndarray,
+          radius: float) -> np.ndarray:
+    """The ``candidates`` (indices into ``points``) that may lie within ``radius`` of a
+    point ``centres``: in a cell of a grid over the centres' bounding box grown by the
+    radius (cells of at least the radius) next to one a centre is in. A superset
+    of those within the radius (most of a head's still vertices are far from a blink),
+    so the search among them finds the same pairs."""
+    near = points[centres]
+    lo, hi = near.min(axis=0) - radius, near.max(axis=0) + radius
+    # A hair over the radius: two points the radius apart are in cells at most one apart.
+    cell = max(radius * (1 + 1e-9), (hi - lo).max() / NEAR_CELLS)
+    dims = (np.floor((hi - lo) / cell) + 1).astype(np.int64)
+    occupied = np.zeros(tuple(dims), bool)
+    occupied[tuple(np.floor((near - lo) / cell).astype(np.int64).T)] = True
+    for axis in range(3):  # grown by one cell each way (a cube grows axis by axis)
+        grown = occupied.copy()
+        ahead, behind = [slice(None)] * 3, [slice(None)] * 3
+        ahead[axis], behind[axis] = slice(1, None), slice(None, -1)
+        grown[tuple(ahead)] |= occupied[tuple(behind)]
+        grown[tuple(behind)] |= occupied[tuple(ahead)]
+        occupied = grown
+    where = np.floor((points[candidates] - lo) / cell)
+    keep = ((where >= 0) & (where < dims)).all(axis=1)
+    keep[keep] = occupied[tuple(where[keep].astype(np.int64).T)]
+    return candidates[keep]
 
 
 def _spaced(points: np.ndarray, gap: np.ndarray, spacing: float) -> np.ndarray:

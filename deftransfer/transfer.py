@@ -18,6 +18,7 @@ placed, oriented or scaled.
 
 from __future__ import annotations
 
+import threading
 import time
 import warnings
 
@@ -33,6 +34,7 @@ from .geometry import (
     face_normals,
     frame_columns,
     frame_inverses,
+    lengths,
     relative_areas,
     surface_size,
     triangle_adjacency,
@@ -156,12 +158,15 @@ class Transfer:
         #: The contacts (:mod:`deftransfer.contacts`) of every pose transferred so far.
         self.contact_reports: list[ContactReport] = []
         #: Seconds spent in each stage of :meth:`transfer_many` so far: "frames" (pose
-        #: checks, the source's motion, frames and gradients), "rhs" (right-hand sides),
-        #: "still" (pose-dependent constraint sets), "solve" (back-substitutions and
-        #: contacts), "placement" (parts, rigid pieces and orphans).
+        #: checks, the source's motion and frames), "rhs" (right-hand sides), "still"
+        #: (pose-dependent constraint sets), "factorisation" (of the sets not factorised
+        #: yet), "solve" (back-substitutions), "contacts" (detected and closed),
+        #: "placement" (parts and orphan vertices), "pieces" (rigid, still and orphan
+        #: pieces).
         self.timings: dict[str, float] = {}
         #: The clock :attr:`timings` reads: wall time; ``time.process_time`` for CPU time.
         self.clock = time.perf_counter
+        self._kept = threading.local()  # arrays a thread's calls reuse (_frame_columns)
         self.factor = self._sets.base.factor
         self.backend = self._sets.base.backend
 
@@ -226,8 +231,6 @@ class Transfer:
         self._F_src = self.F_source[self._src_tris]
         self._frames_to_gradients = frame_gradient_operator(
             frame_inverses(self._V_aligned, self._F_src))
-        self._blocks: list[tuple[int, sp.csr_matrix]] = []
-        self._blocks_step = 0
         borrow.indices = np.searchsorted(self._src_tris, borrow.indices)
         self._borrow = sp.csr_matrix((borrow.data, borrow.indices, borrow.indptr),
                                      shape=(len(used), len(self._src_tris)))
@@ -261,6 +264,11 @@ class Transfer:
         self._rhs_covered = (GtK @ sp.kron(mean, sp.identity(3))).tocsr()
         self.uncovered_target_triangles = keep_t[~covered]
         self._fill = HarmonicFill(Ft, covered, mean, GtK, self._solver_name)
+        # The right-hand side from the source's frame columns, and the fill's gradients.
+        self._rhs_frames = (self._rhs_covered @ self._frames_to_gradients).tocsr()
+        self._fill_rows = (3 * self._fill.reads[:, None] + np.arange(3)).ravel()
+        W = self._frames_to_gradients[self._fill_rows]
+        self._fill_gradients = W[:, self._fill_rows].tocsr()
         self.isolated_uncovered = self._fill.isolated_count
         self._keep_t, self._Ft, self._covered = keep_t, Ft, covered
         self._tgt_local = tgt_local
@@ -315,33 +323,31 @@ class Transfer:
         """Deformation gradients, in the target's frame, of the source triangles the pairs
         use: (k, 3, 3)."""
         poses = checked_poses(np.asarray(V_pose)[None], len(self.V_source))
-        return np.transpose(self._stacked_gradients(poses).reshape(-1, 3, 3), (0, 2, 1))
+        stacked = self._frames_to_gradients @ self._frame_columns(poses)
+        return np.transpose(stacked.reshape(-1, 3, 3), (0, 2, 1))
 
-    def _stacked_gradients(self, poses: np.ndarray) -> np.ndarray:
-        """Transposed deformation gradients (3k, 3P) of ``poses`` (P, n_s, 3): row 3 s + r
-        holds row r of ``S_s^T``, column i P + p pose p's coordinate i. The source's
-        edges are taken in the target's frame (the similarity's translation cancels)."""
+    def _frame_columns(self, poses: np.ndarray) -> np.ndarray:
+        """The used source triangles' frame columns (3k, 3P) in ``poses`` (P, n_s, 3), in
+        the target's frame (the similarity's translation cancels): row 3 s + j holds
+        column j of triangle s's frame, column i P + p pose p's coordinate i. The
+        frame-to-gradient operator takes them to the rows of the transposed gradients."""
         aligned = np.ascontiguousarray(self.similarity.apply_vectors(poses).transpose(1, 2, 0))
         k, P = len(self._F_src), len(poses)
-        out = np.empty((3 * k, 3 * P))
-        # A block of triangles at a time, so its frames are still in the cache for the
-        # product (1.6 instead of 2.5 ms per camel pose in batches of 64).
+        # Into an array this thread keeps between calls: a fresh one (60 MB for a batch of
+        # the ICT head's shapes) is fresh pages from the system every call, whose faults
+        # cost 5-12 against 3-5 ms a shape. Every value is written anew.
+        out = getattr(self._kept, "frames", None)
+        if out is None or out.shape != (3 * k, 3 * P):
+            out = np.empty((3 * k, 3 * P))
+            if out.nbytes <= _KEPT_FRAMES:
+                self._kept.frames = out
+        # A block of triangles at a time, so each step's arrays stay in the cache (3.5
+        # against 2.0 ms a pose for the ICT head's 52k triangles in batches of 16).
         step = max(16, _CACHED_VALUES // (9 * max(P, 1)))
-        for s, W in self._gradient_blocks(step):
-            e = s + W.shape[0] // 3
-            out[3 * s:3 * e] = W @ frame_columns(aligned, self._F_src[s:e]).reshape(3 * (e - s), -1)
+        for s in range(0, k, step):
+            e = min(s + step, k)
+            out[3 * s:3 * e] = frame_columns(aligned, self._F_src[s:e]).reshape(3 * (e - s), -1)
         return out
-
-    def _gradient_blocks(self, step: int) -> list[tuple[int, sp.csr_matrix]]:
-        """The frame-to-gradient operator's diagonal blocks of ``step`` triangles, with
-        their first triangles: cut once per block size (cutting them in every call cost
-        0.6 ms per pose of the ICT head's 52k triangles in batches of 16)."""
-        if self._blocks_step != step:
-            k, W = len(self._F_src), self._frames_to_gradients
-            self._blocks = [(s, W[3 * s:3 * min(s + step, k), 3 * s:3 * min(s + step, k)])
-                            for s in range(0, k, step)]
-            self._blocks_step = step
-        return self._blocks
 
     def transfer(self, V_pose: np.ndarray) -> np.ndarray:
         """The target in the source's pose ``V_pose`` (n_s, 3) -> (n_t, 3)."""
@@ -364,39 +370,52 @@ class Transfer:
         moves = poses - self.V_source
         # Source motion in the target's frame, per pose: s R (pose - reference).
         motion = self.similarity.apply_vectors(moves)
-        stacked = self._stacked_gradients(poses)
+        frames = self._frame_columns(poses)
         clock = self._lap("frames", clock)
-        rhs = self._rhs_covered @ stacked + self._fill.rhs(stacked, P)
-        del stacked  # the largest array of a call: 9 values per source triangle and pose
+        # One product from the frames: the gradients' operator is folded into the matrix.
+        rhs = self._rhs_frames @ frames
+        if self._fill.active:  # the gradients of the few triangles the fill reads
+            rhs += self._fill.rhs(self._fill_gradients @ frames[self._fill_rows], P)
+        del frames  # the largest array of a call: 9 values per source triangle and pose
         rhs = _pose_major(rhs.reshape(n_t, 3, P))
         clock = self._lap("rhs", clock)
         known, group, held_part = self._sets.per_pose(moves)
         clock = self._lap("still", clock)
-        X = self._solved(rhs, poses, motion, known, group)
-        clock = self._lap("solve", clock)
+        # Each source vertex's distance from rest, for contacts and pieces (computed once).
+        distance = (lengths(moves)
+                    if self._contacts is not None or len(self._pieces.pieces) else None)
+        X = self._solved(rhs, poses, motion, known, group, distance)
+        clock = self.clock()  # _solved laps its own stages
         out = self._placement.placed(X, motion, held_part)
         # Constrained vertices outside every kept triangle take their values too.
         outside = np.flatnonzero(self._sets.static & ~self._in_faces)
         if len(outside):
             out[:, outside] = self._sets.values(outside, motion, self.V_target)
-        self.piece_reports.extend(self._pieces.apply(out, poses))
-        self._lap("placement", clock)
+        clock = self._lap("placement", clock)
+        self.piece_reports.extend(self._pieces.apply(out, poses, distance))
+        self._lap("pieces", clock)
         return out
 
     def _solved(self, rhs: np.ndarray, poses: np.ndarray, motion: np.ndarray,
-                known: np.ndarray, group: np.ndarray) -> np.ndarray:
+                known: np.ndarray, group: np.ndarray,
+                distance: np.ndarray | None) -> np.ndarray:
         """Back-substitute each pose with its constraint set's factorisation, and close
         its contacts: (P, n_t, 3)."""
         P = len(poses)
         X = np.empty((P, len(self.V_target), 3))
         reports = [ContactReport(np.zeros((0, 2), np.int64))] * P
+        clock = self.clock()
         for g in range(len(known)):
             solver = self._sets.solver(np.flatnonzero(known[g]))
+            clock = self._lap("factorisation", clock)
             members = np.flatnonzero(group == g)
             values = self._sets.values(solver.known, motion[members], self.V_target)
             for p, value in zip(members, values, strict=True):
                 X[p] = solver.solve(rhs[p], value)
-                reports[p] = self._closed(X[p], poses[p], solver)
+                clock = self._lap("solve", clock)
+                reports[p] = self._closed(X[p], poses[p], solver,
+                                          None if distance is None else distance[p])
+                clock = self._lap("contacts", clock)
         for p, report in enumerate(reports):
             if report.count and report.closed.min() < 1.0:
                 worst = int(np.argmin(report.closed))
@@ -409,11 +428,12 @@ class Transfer:
         self.contact_reports.extend(reports)
         return X
 
-    def _closed(self, X: np.ndarray, pose: np.ndarray, solver: FixedSolver) -> ContactReport:
+    def _closed(self, X: np.ndarray, pose: np.ndarray, solver: FixedSolver,
+                distance: np.ndarray | None) -> ContactReport:
         """Close the pose's contacts on the solved target ``X`` (n_t, 3; in place)."""
         if self._contacts is None:
             return ContactReport(np.zeros((0, 2), np.int64))
-        source_pairs = self._contacts.detect(pose)
+        source_pairs = self._contacts.detect(pose, distance)
         target_pairs, which, W_a, W_b = self._contacts.counterparts(source_pairs)
         if not len(target_pairs):
             return ContactReport(target_pairs)
@@ -441,9 +461,13 @@ class Transfer:
 
 
 
-#: Values per block of :meth:`Transfer._stacked_gradients` (a block of triangles' frame
+#: Values per block of :meth:`Transfer._frame_columns` (a block of triangles' frame
 #: columns in every pose of the call): 72k doubles, a few hundred kB, stay in the cache.
 _CACHED_VALUES = 72 * 1024
+
+#: Bytes of frame columns, at most, that :meth:`Transfer._frame_columns` keeps between
+#: calls (a scan-sized target's batch is left to the allocator).
+_KEPT_FRAMES = 256 * 2**20
 
 #: Rows per block of :func:`_pose_major`: its blocks stay in the cache.
 _TRANSPOSE_ROWS = 256
