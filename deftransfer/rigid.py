@@ -73,7 +73,8 @@ class RigidFits:
 
 def rigid_fits(W: sp.csr_matrix, V: np.ndarray, poses: np.ndarray, *,
                precise: bool = False) -> RigidFits:
-    """Least-squares rigid motions (Kabsch) of vertex groups from ``V`` to each pose.
+    """Least-squares rigid motions (Kabsch) of vertex groups from ``V`` to each pose: the
+    fits of :class:`MovingFits` (of many poses of one rest, build that once).
 
     Parameters
     ----------
@@ -86,12 +87,6 @@ def rigid_fits(W: sp.csr_matrix, V: np.ndarray, poses: np.ndarray, *,
         moments (``var_a + var_b - 2 tr(R H)``, which cancels to about 1e-8 of the
         radius: enough to tell a rigid piece, not to measure one).
 
-    Notes
-    -----
-    One sparse product per moment over all groups, a pose at a time, then a batched
-    3x3 SVD: no loop over groups. A reflection is never fitted (the sign of the
-    smallest singular value's axis is flipped instead).
-
     Examples
     --------
     >>> V = np.eye(3)
@@ -100,34 +95,7 @@ def rigid_fits(W: sp.csr_matrix, V: np.ndarray, poses: np.ndarray, *,
     >>> bool(np.allclose(fits.rotation[0, 0], turn)), bool(fits.residual[0, 0] < 1e-7)
     (True, True)
     """
-    used = np.unique(W.indices)  # only the vertices some group holds are read
-    W = W[:, used]
-    V, poses = np.asarray(V, np.float64)[used], np.asarray(poses, np.float64)[:, used]
-    P, n, G = poses.shape[0], len(V), W.shape[0]
-    weight = np.maximum(np.asarray(W.sum(axis=1)).ravel(), 1.0)
-    origin = V.mean(axis=0) if n else np.zeros(3)
-    A = V - origin  # offsets from one origin keep the moments well scaled
-    c_rest = (W @ A) / weight[:, None]
-    var_a = (W @ (A * A).sum(axis=1)) / weight - (c_rest * c_rest).sum(axis=1)
-    c_pose = np.empty((P, G, 3))
-    H = np.empty((P, G, 3, 3))
-    msd = np.empty((P, G))
-    var_b = np.empty((P, G))
-    for p in range(P):  # a pose at a time: its (n, 9) moments stay small
-        B = poses[p] - origin
-        c_pose[p] = (W @ B) / weight[:, None]
-        AB = (A[:, :, None] * B[:, None, :]).reshape(n, 9)
-        H[p] = ((W @ AB) / weight[:, None]).reshape(G, 3, 3) \
-            - c_rest[:, :, None] * c_pose[p][:, None, :]
-        var_b[p] = (W @ (B * B).sum(axis=1)) / weight - (c_pose[p] * c_pose[p]).sum(axis=1)
-        D = B - A
-        msd[p] = (W @ (D * D).sum(axis=1)) / weight
-    if not precise:
-        return _fits(H, c_rest + origin, c_pose + origin, var_a, var_b, msd)
-    R = _rotations(H)[0]
-    residual = _residuals(W, R, A, c_rest, poses - origin, c_pose, weight)
-    return RigidFits(R, c_rest + origin, c_pose + origin, np.sqrt(np.maximum(residual, 0.0)),
-                     np.sqrt(np.maximum(var_a, 0.0)), np.sqrt(np.maximum(msd, 0.0)))
+    return MovingFits(W, V).fits(np.asarray(poses, np.float64), precise=precise)
 
 
 def _fits(H: np.ndarray, c_rest: np.ndarray, c_pose: np.ndarray, var_a: np.ndarray,
@@ -142,10 +110,15 @@ def _fits(H: np.ndarray, c_rest: np.ndarray, c_pose: np.ndarray, var_a: np.ndarr
 
 
 class MovingFits:
-    """:func:`rigid_fits` of fixed vertex groups from fixed rest positions, to poses that
-    move some of the vertices: the rest moments are summed once, and a pose adds only what
-    its moving vertices change (a blendshape leaves 25-97 % of a head's vertices exactly
-    where they are). The same fits to round-off.
+    """Least-squares rigid motions (Kabsch) of fixed vertex groups from fixed rest
+    positions to poses: the rest moments are summed once, and a pose adds only what its
+    moving vertices change (a blendshape leaves 25-97 % of a head's vertices exactly
+    where they are). Each pose's fits are its own, bit for bit, in any batch.
+
+    Moments are taken about each group's rest centroid (well scaled), one sparse
+    product per pose over all groups, then a batched 3x3 SVD: no loop over groups. A
+    reflection is never fitted (the sign of the smallest singular value's axis is
+    flipped instead).
 
     Parameters
     ----------
@@ -180,9 +153,10 @@ class MovingFits:
                            np.r_[0, np.cumsum(counts)]), shape=(G, len(entries)))
         return S @ X
 
-    def fits(self, poses: np.ndarray, distance: np.ndarray | None = None) -> RigidFits:
-        """The groups' fits to each pose (P, n, 3), as :func:`rigid_fits` gives them;
-        ``distance`` (P, n) is each vertex's distance from rest, if the caller has it."""
+    def fits(self, poses: np.ndarray, distance: np.ndarray | None = None, *,
+             precise: bool = False) -> RigidFits:
+        """The groups' fits to each pose (P, n, 3); ``distance`` (P, n) is each vertex's
+        distance from rest, if the caller has it; ``precise``: see :func:`rigid_fits`."""
         P, G = len(poses), len(self._weight)
         if distance is None:
             distance = lengths(poses - self.V)
@@ -213,7 +187,11 @@ class MovingFits:
             msd[p] = S[:, 13] / w
             c_pose[p] = self.centroid + c_b
         var_a = S_A2 / w - (c_a * c_a).sum(axis=1)
-        return _fits(H, self.centroid + c_a, c_pose, var_a, var_b, msd)
+        fits = _fits(H, self.centroid + c_a, c_pose, var_a, var_b, msd)
+        if precise:
+            residual = _residuals(self._group, self._vertex, fits, self.V, poses, w)
+            fits = dataclasses.replace(fits, residual=np.sqrt(np.maximum(residual, 0.0)))
+        return fits
 
 
 def _rotations(H: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -227,17 +205,16 @@ def _rotations(H: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.matmul(Vtt * D[..., None, :], Ut), s, D
 
 
-def _residuals(W: sp.csr_matrix, R: np.ndarray, A: np.ndarray, c_rest: np.ndarray,
-               B: np.ndarray, c_pose: np.ndarray, weight: np.ndarray) -> np.ndarray:
-    """Mean squared residuals (P, G) of the fitted motions, vertex by vertex over W's
-    (group, vertex) entries, from rest ``A`` (n, 3) to poses ``B`` (P, n, 3)."""
-    Wc = W.tocoo()
-    offsets = A[Wc.col] - c_rest[Wc.row]
-    out = np.empty((len(B), W.shape[0]))
-    for p in range(len(B)):
-        error = (np.einsum("kij,kj->ki", R[p][Wc.row], offsets)
-                 - (B[p][Wc.col] - c_pose[p][Wc.row]))
-        out[p] = np.bincount(Wc.row, (error * error).sum(axis=1), minlength=W.shape[0]) / weight
+def _residuals(group: np.ndarray, vertex: np.ndarray, fits: RigidFits, V: np.ndarray,
+               poses: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Mean squared residuals (P, G) of the fitted motions, vertex by vertex over the
+    groups' ``(group, vertex)`` entries, from rest ``V`` (n, 3) to ``poses`` (P, n, 3)."""
+    offsets = V[vertex] - fits.centroid_rest[group]
+    out = np.empty((len(poses), len(weight)))
+    for p in range(len(poses)):
+        error = (np.einsum("kij,kj->ki", fits.rotation[p][group], offsets)
+                 - (poses[p][vertex] - fits.centroid_pose[p][group]))
+        out[p] = np.bincount(group, (error * error).sum(axis=1), minlength=len(weight)) / weight
     return out
 
 
@@ -376,7 +353,6 @@ class RigidPieces:
         on_covered = np.intersect1d(on_covered, np.unique(F_target))
         if not len(orphans) or len(on_covered) < 3:
             self.orphans = orphans[:0]
-            self._support = sp.csr_matrix((0, len(self.V_target)))
             return
         from scipy.spatial import cKDTree  # here: most transfers have no orphan (0.1 s import)
 
@@ -390,9 +366,10 @@ class RigidPieces:
             support = np.unique(np.r_[np.ravel(near), np.ravel(around)])
             rows.append(np.full(len(support), row))
             cols.append(on_covered[support])
-        self._support = sp.csr_matrix(
+        support = sp.csr_matrix(
             (np.ones(sum(map(len, rows))), (np.concatenate(rows), np.concatenate(cols))),
             shape=(len(orphans), len(self.V_target)))
+        self._support_fits = MovingFits(support, self.V_target)
 
     def apply(self, X: np.ndarray, poses: np.ndarray,
               distance: np.ndarray | None = None) -> list[PieceReport]:
@@ -456,7 +433,7 @@ class RigidPieces:
     def _carry_orphans(self, X: np.ndarray) -> dict[str, int]:
         if not len(self.orphans):
             return {}
-        fits = rigid_fits(self._support, self.V_target, X)
+        fits = self._support_fits.fits(X)
         for j, g in enumerate(self.orphans):
             members = self._members[g]
             rest = self.V_target[members] - fits.centroid_rest[j]

@@ -105,9 +105,18 @@ def test_rigid_fits_find_a_turn_exactly_and_measure_a_bend(rng):
 
 
 
-def test_moving_fits_are_rigid_fits_and_each_poses_own(case, rng):
-    """The fits summed from the rest and the vertices a pose moves are rigid_fits' (to
-    round-off), for overlapping groups and poses that leave some of them still; and each
+def kabsch(A, B):
+    """The reference: one group's least-squares rigid motion, from its points' SVD."""
+    a, b = A.mean(0), B.mean(0)
+    U, _, Vt = np.linalg.svd((A - a).T @ (B - b))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return R, a, b, np.sqrt((((A - a) @ R.T - (B - b)) ** 2).sum(1).mean())
+
+
+def test_moving_fits_are_each_groups_kabsch_and_each_poses_own(case, rng):
+    """The fits summed from the rest and the vertices a pose moves are each group's own
+    Kabsch fit, for overlapping groups and poses that leave some of them still; and each
     pose's fits are the same, bit for bit, in any batch."""
     V, _, _, pieces, _, _ = case
     groups = [pieces["face"], pieces["eye"], np.r_[pieces["eye"], pieces["tooth"]]]
@@ -116,11 +125,20 @@ def test_moving_fits_are_rigid_fits_and_each_poses_own(case, rng):
                         np.concatenate(groups))), shape=(3, len(V)))
     poses = np.r_[poses_of(V, pieces), (V + 1e-3 * rng.standard_normal(V.shape))[None]]
     moving = MovingFits(W, V)
-    fits, expected = moving.fits(poses), rigid_fits(W, V, poses)
+    fits, precise = moving.fits(poses), moving.fits(poses, precise=True)
     assert not (poses[1][pieces["eye"]] - V[pieces["eye"]]).any()  # pose 1: the eye still
-    for name in ("rotation", "centroid_rest", "centroid_pose", "radius", "displacement"):
-        np.testing.assert_allclose(getattr(fits, name), getattr(expected, name), atol=1e-12)
-    np.testing.assert_allclose(fits.residual, expected.residual, atol=1e-7)
+    for p, pose in enumerate(poses):
+        for g, members in enumerate(groups):
+            R, a, b, residual = kabsch(V[members], pose[members])
+            np.testing.assert_allclose(fits.rotation[p, g], R, atol=1e-9)
+            np.testing.assert_allclose(fits.centroid_rest[g], a, atol=1e-12)
+            np.testing.assert_allclose(fits.centroid_pose[p, g], b, atol=1e-12)
+            assert abs(precise.residual[p, g] - residual) < 1e-12
+            assert abs(fits.residual[p, g] - residual) < 1e-7
+            A, B = V[members], pose[members]
+            assert np.isclose(fits.radius[g], np.sqrt(((A - a) ** 2).sum(1).mean()), rtol=1e-12)
+            assert np.isclose(fits.displacement[p, g], np.sqrt(((B - A) ** 2).sum(1).mean()),
+                              rtol=1e-12, atol=1e-15)
     alone = moving.fits(poses[2:])
     np.testing.assert_array_equal(alone.rotation[0], fits.rotation[2])
     np.testing.assert_array_equal(alone.residual[0], fits.residual[2])
