@@ -161,7 +161,13 @@ def test_a_worker_killed_mid_task_is_survived(tmp_path, dask_cluster, capsys,
                 break
             time.sleep(0.05)
         assert busy, "the long clip never ran"
-        time.sleep(0.3)  # well into it
+        # Into it: its results are being written to the staging folder (a state, not a
+        # time: about 0.7 s before its commit here, more on a busy machine).
+        staged = tmp_path / "out" / "tall"
+        while time.monotonic() < deadline and not any(
+                staged.glob(f"{STAGING_PREFIX}*/*long.pc2")):
+            time.sleep(0.01)
+        assert any(staged.glob(f"{STAGING_PREFIX}*/*long.pc2")), "the long clip wrote nothing"
         os.kill(client.run(os.getpid, workers=busy)[busy[0]], signal.SIGKILL)
         assert not (tmp_path / "out" / "tall" / "long.pc2").exists()  # killed before its commit
         out, err = batch.communicate(timeout=120)
