@@ -48,6 +48,21 @@ class ClosestPointSurface:
     #: closest point there (pieces paired with pieces); None: any point anywhere.
     groups: np.ndarray | None = None
     vertex_groups: np.ndarray | None = None
+    #: Per group, its triangles and a cKDTree of their centroids (made when first asked
+    #: for: :func:`group_tree`).
+    group_trees: dict = dataclasses.field(default_factory=dict, compare=False, repr=False)
+
+
+def group_tree(surface: ClosestPointSurface, group: int) -> tuple[np.ndarray, object | None]:
+    """The triangles of ``group`` on the surface, and a cKDTree of their centroids (None:
+    the group has none)."""
+    if group not in surface.group_trees:
+        from scipy.spatial import cKDTree
+
+        faces = np.flatnonzero(surface.groups == group)
+        tree = cKDTree(surface.centroids[faces], **TREE_OPTIONS) if len(faces) else None
+        surface.group_trees[group] = (faces, tree)
+    return surface.group_trees[group]
 
 
 def closest_point_surface(
@@ -140,13 +155,42 @@ def closest_valid_points(
         good &= surface.groups[faces] == groups[:, None]
     C, ok = _nearest_candidates(P, dist, faces, normals, good, surface)
     # No valid candidate (e.g. near a thin part whose nearest side faces away): look
-    # further, four times as many candidates at a time.
+    # further, four times as many candidates at a time; among the point's own group's
+    # triangles only, when it has one (a template's eyelid behind a target's eyeball:
+    # the nearest triangles of other groups are never candidates, however many).
     lost = np.flatnonzero(~ok)
     if len(lost) and k < min(len(surface.F), _MAX_CANDIDATES):
-        C[lost], ok[lost] = closest_valid_points(
-            P[lost], N[lost], surface, mode=mode, neighbours=4 * k, min_cos=min_cos,
-            groups=None if groups is None else groups[lost],
-        )
+        if groups is None:
+            C[lost], ok[lost] = closest_valid_points(
+                P[lost], N[lost], surface, mode=mode, neighbours=4 * k, min_cos=min_cos)
+        else:
+            C[lost], ok[lost] = _within_groups(P[lost], N[lost], surface, groups[lost],
+                                               4 * k, min_cos)
+    return C, ok
+
+
+def _within_groups(P: np.ndarray, N: np.ndarray, surface: ClosestPointSurface,
+                   groups: np.ndarray, neighbours: int, min_cos: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`closest_valid_points` among each point's own group's triangles: of the
+    ``neighbours`` with the nearest centroids, four times as many while none is valid (up
+    to :data:`_MAX_CANDIDATES`, or the whole group). A loop over the groups the points
+    are in (pieces lost near other pieces: a few), each vectorised."""
+    C, ok = P.copy(), np.zeros(len(P), bool)
+    for g in np.unique(groups):
+        faces_g, tree = group_tree(surface, int(g))
+        todo, k = np.flatnonzero(groups == g), neighbours
+        while tree is not None and len(todo):
+            k = min(k, len(faces_g))
+            dist, near = tree.query(P[todo], k=k, workers=query_workers(len(todo)))
+            dist, faces = dist.reshape(len(todo), k), faces_g[near.reshape(len(todo), k)]
+            normals = surface.normals[faces]
+            good = np.einsum("ikj,ij->ik", normals, N[todo]) > min_cos
+            C[todo], ok[todo] = _nearest_candidates(P[todo], dist, faces, normals, good,
+                                                    surface)
+            if k >= min(len(faces_g), _MAX_CANDIDATES):
+                break
+            todo, k = todo[~ok[todo]], 4 * k
     return C, ok
 
 

@@ -67,20 +67,25 @@ def test_closest_valid_points_against_brute_force(rng):
 
 def plain_closest_valid_points(P, N, V, F, *, neighbours=16, groups=None, point_groups=None):
     """The search's definition, one point at a time: of the ``neighbours`` triangles with
-    the nearest centroids (four times as many while none is valid, up to 1024), the valid
-    one whose exact closest point is nearest, the nearer centroid's of equals."""
+    the nearest centroids (then, while none is valid, four times as many, up to 1024; of
+    the point's own group only, when there are groups), the valid one whose exact closest
+    point is nearest, the nearer centroid's of equals."""
     centroids, normals = triangle_centroids(V, F), face_normals(V, F)
     C, ok = P.copy(), np.zeros(len(P), bool)
     for i in range(len(P)):
+        pool = np.arange(len(F))
         k = min(neighbours, len(F))
         while True:
-            near = np.argsort(np.linalg.norm(centroids - P[i], axis=1), kind="stable")[:k]
+            order = np.argsort(np.linalg.norm(centroids[pool] - P[i], axis=1), kind="stable")
+            near = pool[order[:k]]
             valid = near[normals[near] @ N[i] > 0]
             if groups is not None:
                 valid = valid[groups[valid] == point_groups[i]]
-            if len(valid) or k >= min(len(F), 1024):
+            if len(valid) or k >= min(len(pool), 1024):
                 break
-            k = min(4 * k, len(F))
+            if groups is not None:  # look further among the point's own group only
+                pool = np.flatnonzero(groups == point_groups[i])
+            k = min(4 * k, len(pool))
         if len(valid):
             Q = closest_points_on_triangles(np.broadcast_to(P[i], (len(valid), 3)),
                                             *(V[F[valid, c]] for c in range(3)))
