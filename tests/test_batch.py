@@ -23,8 +23,10 @@ from deftransfer import batch
 from deftransfer.batch import CORRESPONDENCE_ROW, run_batch
 from deftransfer.output.atomic import STAGING_PREFIX
 
-# (found, not imported: the worker that does not run this file does not import Dask)
-pytestmark = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
+# For the tests that run Dask (those on the module's cluster skip in its fixture); the
+# others run without it. Found, not imported: the worker that does not run this file does
+# not import Dask.
+needs_dask = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
                                 reason='Dask is not installed: pip install "deftransfer[batch]"')
 
 
@@ -179,6 +181,7 @@ def test_a_worker_killed_mid_task_is_survived(tmp_path, dask_cluster, capsys,
     assert_same_results(tmp_path / "out", seq, clips, targets=("tall",), objs=False)
 
 
+@needs_dask
 def test_local_cluster(tmp_path):
     manifest = write_manifest(tmp_path / "in", {"run": 2}, targets=("tall",), formats=("pc2",))
     # One worker, not the default of one per core: the count is the one asked for.
@@ -196,6 +199,7 @@ def test_workers_are_for_a_local_cluster_only(tmp_path, capsys):
         "by its scheduler has its own workers: give one or the other (--workers, --scheduler)")
 
 
+@needs_dask
 def test_an_unreachable_scheduler_is_one_line(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(batch, "CONNECT_TIMEOUT", 0.5)
     manifest = write_manifest(tmp_path / "in", {"run": 2}, targets=("tall",))
