@@ -90,16 +90,17 @@ class ConstraintSets:
         known[pose, self._anchor[part]] = True
         return known, held_part
 
-    def per_pose(self, moves: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The distinct known sets of the poses with ``moves = pose - V_source`` (P, n_s,
-        3), in the order of their first pose (G, n_t); each pose's set (P,); and the parts
-        each pose's constraints hold (P, n_parts)."""
-        P = len(moves)
+    def per_pose(self, P: int, distance: np.ndarray | None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The distinct known sets of P poses whose source vertices are ``distance`` (P,
+        n_s) from rest (needed only with a still tolerance), in the order of their first
+        pose (G, n_t); each pose's set (P,); and the parts each pose's constraints hold
+        (P, n_parts)."""
         tolerance = self.constraints.still_tolerance
         if tolerance is None:
             return (self.base_known, np.zeros(P, np.int64),
                     np.broadcast_to(self.base_held, (P, self._n_parts)))
-        known, held_part = self.known(self.still(moves, tolerance))
+        known, held_part = self.known(self.still(distance, tolerance))
         # Each set numbered at its first pose, by its bits (np.unique over the rows sorted
         # them: 7 ms a batch of 16 of the ICT head's shapes).
         sets: dict[bytes, int] = {}
@@ -128,15 +129,14 @@ class ConstraintSets:
         self._cache.move_to_end(key)
         return self._cache[key]
 
-    def still(self, moves: np.ndarray, tolerance: float) -> np.ndarray:
-        """Target vertices at rest in each pose (P, n_t) bool, from its moves ``pose -
-        V_source`` (P, n_s, 3): a source vertex is still when it moves less than
-        ``tolerance`` times the source's size; a target vertex when every triangle around
-        it is matched, and only to source triangles whose vertices are all still. Counts
-        through incidence matrices, so exact."""
-        # The squared lengths summed as sum(axis=2) sums them, 8x faster than it.
-        x, y, z = moves[..., 0], moves[..., 1], moves[..., 2]
-        moving_v = np.sqrt(x * x + y * y + z * z) > tolerance * self._size_source
+    def still(self, distance: np.ndarray, tolerance: float) -> np.ndarray:
+        """Target vertices at rest in each pose (P, n_t) bool, from its source vertices'
+        ``distance`` (P, n_s) from rest (:func:`deftransfer.geometry.lengths` of ``pose -
+        V_source``): a source vertex is still when it moves less than ``tolerance`` times
+        the source's size; a target vertex when every triangle around it is matched, and
+        only to source triangles whose vertices are all still. Counts through incidence
+        matrices, so exact."""
+        moving_v = distance > tolerance * self._size_source
         moving_s = self._src_incidence @ moving_v.T.astype(np.float64)
         bad_t = ((self._pair_incidence @ (moving_s > 0)) > 0) | ~self._covered[:, None]
         return ((self._vt @ bad_t.astype(np.float64)) == 0).T & self._in_faces

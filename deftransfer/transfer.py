@@ -311,7 +311,7 @@ class Transfer:
         matched, and matched only to source triangles whose vertices are all still.
         """
         poses = checked_poses(np.asarray(V_pose)[None], len(self.V_source))
-        return self._sets.still(poses - self.V_source, tolerance)[0]
+        return self._sets.still(lengths(poses - self.V_source), tolerance)[0]
 
     # ----------------------------------------------------------------------------------
     # Per pose: every step is one operation over all the poses of a call (and the same
@@ -379,11 +379,12 @@ class Transfer:
         del frames  # the largest array of a call: 9 values per source triangle and pose
         rhs = _pose_major(rhs.reshape(n_t, 3, P))
         clock = self._lap("rhs", clock)
-        known, group, held_part = self._sets.per_pose(moves)
+        # Each source vertex's distance from rest, for the still sets, contacts and pieces
+        # (computed once).
+        distance = (lengths(moves) if self.constraints.still_tolerance is not None
+                    or self._contacts is not None or len(self._pieces.pieces) else None)
+        known, group, held_part = self._sets.per_pose(P, distance)
         clock = self._lap("still", clock)
-        # Each source vertex's distance from rest, for contacts and pieces (computed once).
-        distance = (lengths(moves)
-                    if self._contacts is not None or len(self._pieces.pieces) else None)
         X = self._solved(rhs, poses, motion, known, group, distance)
         clock = self.clock()  # _solved laps its own stages
         out = self._placement.placed(X, motion, held_part)
