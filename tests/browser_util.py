@@ -13,6 +13,7 @@ for the README pictures::
 
 from __future__ import annotations
 
+import base64
 import os
 import shutil
 import struct
@@ -234,6 +235,21 @@ def screenshot(html_path: str | os.PathLike, png_path: str | os.PathLike, width:
             browser.close()
     write_bytes_atomic(png_path, data)
     return Path(png_path)
+
+
+def pixels(page) -> np.ndarray:
+    """The page's viewport as drawn, an (h, w, 3) int array of RGB.
+
+    Asked of Chromium's DevTools with ``optimizeForSpeed``: the same pixels as
+    ``page.screenshot``, but a PNG whose rows all use the "up" filter, which
+    :func:`png_pixels` undoes with numpy (a default screenshot's Paeth rows are undone
+    byte by byte in Python: 0.3 s for 900 x 560 pixels, against 7 ms)."""
+    session = page.context.new_cdp_session(page)
+    try:
+        shot = session.send("Page.captureScreenshot", {"format": "png", "optimizeForSpeed": True})
+    finally:
+        session.detach()
+    return png_pixels(base64.b64decode(shot["data"]))[..., :3].astype(int)
 
 
 def png_pixels(data: bytes) -> np.ndarray:

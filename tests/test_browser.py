@@ -18,7 +18,7 @@ from browser_util import (
     hover_text,
     hovered,
     missing_reason,
-    png_pixels,
+    pixels,
     wait_frames,
 )
 from helpers import icosphere
@@ -30,7 +30,11 @@ pytestmark = [
     pytest.mark.skipif(missing_reason() is not None, reason=f"browser tests: {missing_reason()}"),
 ]
 
-WIDTH, HEIGHT = 900, 560
+#: The window a page opens in (CSS pixels): SwiftShader's cost of a draw follows its
+#: pixels, so 720 x 450 (0.64 of the pixels of 900 x 560), except where the hover test
+#: aims inside the correspondence's triangles, which needs them larger.
+WINDOW = (720, 450)
+WINDOWS = {"correspondence.html": (900, 560)}
 GD = "document.getElementById('deftransfer-plot')"
 #: The rest-pose rotation of a target exported Z-up (the pages draw it turned back).
 Z_UP = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
@@ -88,7 +92,8 @@ def opened(request, chromium, site):
     a page follow each other in this file; the page is closed when a test asks for
     another, so each page opens once, one at a time, in a reused tab (a new tab costs
     twice as much)."""
-    page = OpenedPage(chromium, site["dir"] / request.param, width=WIDTH, height=HEIGHT)
+    width, height = WINDOWS.get(request.param, WINDOW)
+    page = OpenedPage(chromium, site["dir"] / request.param, width=width, height=height)
     yield page
     page.close()
 
@@ -96,10 +101,6 @@ def opened(request, chromium, site):
 def on(name: str):
     """Run the test on the site's page ``name`` (the ``opened`` fixture)."""
     return pytest.mark.parametrize("opened", [name], indirect=True)
-
-
-def pixels(page) -> np.ndarray:
-    return png_pixels(page.screenshot(type="png"))[..., :3].astype(int)
 
 
 def mask_target(px: np.ndarray) -> np.ndarray:
@@ -155,7 +156,7 @@ def test_pose_page_shows_source_left_of_target(opened):
     cols = np.arange(px.shape[1])
     src_x = (src.sum(0) * cols).sum() / src.sum()
     tgt_x = (tgt.sum(0) * cols).sum() / tgt.sum()
-    assert src_x < WIDTH / 2 < tgt_x
+    assert src_x < px.shape[1] / 2 < tgt_x
 
 
 @on("reference.html")

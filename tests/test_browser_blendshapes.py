@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from browser_util import OpenedPage, missing_reason, png_pixels, wait_frames
+from browser_util import OpenedPage, missing_reason, pixels, wait_frames
 from helpers import bend, icosphere
 
 from deftransfer import web
@@ -27,7 +27,9 @@ def page(chromium, tmp_path_factory):
         V_target=V, F_target=F, shapes=shapes, names=["bend", "tall", "up"],
         links=[("Animation", "animation.html"), ("Reference", "reference.html")],
         summary="3 shapes\n\nsecond paragraph"))
-    opened = OpenedPage(chromium, out / "index.html", width=1100, height=600)
+    # (small: SwiftShader's cost of a draw follows its pixels; the tests need the mesh
+    # drawn, not large)
+    opened = OpenedPage(chromium, out / "index.html", width=800, height=450)
     yield opened, V, shapes
     opened.close()
 
@@ -63,7 +65,7 @@ def test_sliders_mix_the_shapes_and_reset(page):
 
 def test_page_draws_the_mesh_and_lists_the_links(page):
     opened, _, _ = page
-    px = png_pixels(opened.page.screenshot(type="png"))[..., :3].astype(int)
+    px = pixels(opened.page)
     r, g, b = px[..., 0], px[..., 1], px[..., 2]
     assert ((r > b + 45) & (r > 60) & (g > b)).mean() > 0.02  # the orange target is drawn
     assert opened.page.locator("aside a[href='animation.html']").count() == 1

@@ -250,13 +250,22 @@ def picker_page(request, chromium, tmp_path_factory, coarse, small_head):
     else:
         assert main(["markers", str(DEMO / "source.obj"), str(DEMO / "target.obj"),
                      "--markers", str(DEMO / "markers.yml"), "--out", str(out), "-q"]) == 0
-    opened = OpenedPage(chromium, out / "markers.html", width=1200, height=700,
+    width, height = WINDOWS[request.param]
+    opened = OpenedPage(chromium, out / "markers.html", width=width, height=height,
                         timeout_ms=PATIENCE)
     opened.page.set_default_timeout(PATIENCE)
     ready(opened.page)
     yield opened
     opened.close()
 
+
+#: Each page's window (CSS pixels). Every draw of a scene costs SwiftShader in proportion
+#: to its pixels, so a page is no larger than its tests need: the coarse meshes need
+#: 1200 x 700 for enough triangles large enough to aim inside (30 clear points, 15 of
+#: them on the source's head); the demo's labels (24 and 26 of its 40, 15 needed) and
+#: the guided target's clear points (80, 40 needed) hold at 960 x 560, which draws 0.64
+#: of the pixels.
+WINDOWS = {"coarse": (1200, 700), "demo": (960, 560), "guided": (960, 560)}
 
 #: How long the browser tests wait for a page (ms): a machine shared by many jobs takes
 #: far longer than a quiet one (a few seconds).
