@@ -667,6 +667,51 @@ def test_mirror_all_counts_in_words(picker):
     assert picker.errors == []
 
 
+@browser_only
+@on("demo")
+def test_labels_hide_while_a_view_turns_and_follow_it(picker):
+    """While a scene turns its labels are hidden; once it stands still they are placed
+    again beside their points, where these are drawn now (R then fits the views again)."""
+    page = picker.page
+    # Each source label: its pair, its centre and how far that is from its point.
+    placed = """() => Array.from(document.querySelectorAll(
+        '#marker-labels .dt-label[data-side="source"]')).map(e => {
+            const r = e.getBoundingClientRect(), k = Number(e.dataset.pair);
+            const v = Number(document.querySelectorAll('#pairs li .pair')[k]
+                .textContent.split(' ')[0]);
+            const [x, y] = probe.vertexXY('scene', 0, v), cx = (r.left + r.right) / 2,
+                  cy = (r.top + r.bottom) / 2;
+            return [k, [cx, cy, Math.hypot(cx - x, cy - y)]];
+        })"""
+    page.evaluate("""() => {
+        const overlay = document.getElementById('marker-labels');
+        window.moving = [];  // the overlay's state at each change of its class
+        new MutationObserver(() => moving.push(overlay.classList.contains('dt-moving')))
+            .observe(overlay, {attributes: true, attributeFilter: ['class']});
+    }""")
+    before = dict(page.evaluate(placed))
+    assert len(before) >= 15 and max(d for _, _, d in before.values()) < 40, before
+    # The source's view turned 40 degrees about its up axis (as a drag turns it; plotly's
+    # drag turns by an amount that depends on the timing of the mouse's events).
+    page.evaluate(f"""() => {{
+        const c = {GD}._fullLayout.scene.camera, a = 40 * Math.PI / 180;
+        const [x, y] = [c.eye.x - c.center.x, c.eye.y - c.center.y];
+        const eye = {{x: c.center.x + x * Math.cos(a) - y * Math.sin(a),
+                      y: c.center.y + x * Math.sin(a) + y * Math.cos(a), z: c.eye.z}};
+        return Plotly.relayout({GD}, {{'scene.camera': {{...c, eye}}}});
+    }}""")
+    # Hidden while it turned, shown again since: whenever this test gets to look.
+    page.wait_for_function("() => moving.includes(true) && moving[moving.length - 1] === false")
+    after = dict(page.evaluate(placed))
+    assert len(after) >= 10 and max(d for _, _, d in after.values()) < 40, after
+    moved = [np.hypot(after[k][0] - before[k][0], after[k][1] - before[k][1])
+             for k in after.keys() & before.keys()]
+    assert np.median(moved) > 5, moved  # they followed the turn
+    page.keyboard.press("r")
+    settled(page)
+    assert picker.errors == []
+
+
 # What the layout test measures: boxes of the page's parts, and each mesh's box on screen.
 BOXES = f"""() => {{
     const box = el => {{ const r = el.getBoundingClientRect();

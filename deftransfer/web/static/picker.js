@@ -665,20 +665,39 @@ whenPlotted.push(gd => {
     return out;
   }
 
-  function cameraKey(side) {
+  // What a side's view is drawn from, as numbers: its camera's matrices, its data scale
+  // and where its canvas is (into `out`, so that `follow` allocates nothing a frame).
+  const VIEW_SIZE = 16 * 3 + 3 + 4;
+  function viewOf(side, out = new Float64Array(VIEW_SIZE)) {
     const sc = gd._fullLayout[SCENE[side]]._scene;
     const cam = sc.glplot.cameraParams, s = sc.dataScale;
     const r = sc.glplot.canvas.getBoundingClientRect();
-    return [...cam.projection, ...cam.view, ...cam.model, ...s, r.left, r.top, r.width,
-            r.height].join(',');
+    out.set(cam.projection, 0);
+    out.set(cam.view, 16);
+    out.set(cam.model, 32);
+    out.set(s, 48);
+    out[51] = r.left;
+    out[52] = r.top;
+    out[53] = r.width;
+    out[54] = r.height;
+    return out;
+  }
+
+  // Whether two views are the same, to within `tolerance` (relative; 0: exactly).
+  function sameView(a, b, tolerance) {
+    if (!a || a.length !== b.length) return false;
+    for (let j = 0; j < a.length; ++j) {
+      if (Math.abs(a[j] - b[j]) > tolerance * (1 + Math.abs(a[j]))) return false;
+    }
+    return true;
   }
 
   function projection(side) {
     const sc = gd._fullLayout[SCENE[side]]._scene;
     const cam = sc.glplot.cameraParams, s = sc.dataScale;
     const r = sc.glplot.canvas.getBoundingClientRect();
-    const key = cameraKey(side);
-    if (projected[side] && projected[side].key === key) return projected[side];
+    const view = viewOf(side);
+    if (projected[side] && sameView(projected[side].view, view, 0)) return projected[side];
     // M = projection . view . model (column-major), applied to (x s0, y s1, z s2, 1).
     const M = mul(cam.projection, mul(cam.view, cam.model));
     const P = positions[side], n = P.x.length;
@@ -692,7 +711,7 @@ whenPlotted.push(gd => {
     }
     let lo = Infinity, hi = -Infinity;
     for (let v = 0; v < n; ++v) { lo = Math.min(lo, 1 / iW[v]); hi = Math.max(hi, 1 / iW[v]); }
-    projected[side] = {key, X, Y, iW, rect: r, near: lo, far: hi,
+    projected[side] = {view, X, Y, iW, rect: r, near: lo, far: hi,
                        depthTolerance: 0.01 * (hi - lo) + 1e-9};
     return projected[side];
   }
@@ -920,19 +939,21 @@ whenPlotted.push(gd => {
   // has stood still for a moment (a camera's matrices are compared on every frame, to
   // a rounding error: plotly sets a scene's camera again when a trace is restyled, its
   // view matrix then differing in the 16th digit, and labels placed again for that
-  // flickered after every click and dropped the label under the cursor).
-  const keys = {source: '', target: ''};
-  const sameView = (a, b) => {
-    const x = a.split(','), y = b.split(',');
-    return x.length === y.length &&
-      x.every((u, j) => Math.abs(u - y[j]) <= 1e-9 * (1 + Math.abs(u)));
-  };
-  let still = 0;
+  // flickered after every click and dropped the label under the cursor). A view moves
+  // only on input (a drag, the wheel), a relayout or a resize, so `follow` runs from
+  // any of them (`wake`) until the views have stood still and each scene draws its
+  // layout's camera, and sleeps in between (a page left open compares no cameras;
+  // plotly's own loop still asks for every frame).
+  const views = {source: null, target: null};
+  const now = new Float64Array(VIEW_SIZE);
+  let still = 0, following = false;
   function follow() {
     let moved = false;
     for (const side of SIDES) {
-      const key = cameraKey(side);
-      if (!sameView(key, keys[side])) { keys[side] = key; moved = true; }
+      if (!sameView(viewOf(side, now), views[side], 1e-9)) {
+        views[side] = now.slice();
+        moved = true;
+      }
     }
     if (moved) {
       overlay.classList.add('dt-moving');
@@ -941,7 +962,17 @@ whenPlotted.push(gd => {
       placeLabels();
       overlay.classList.remove('dt-moving');
     }
-    requestAnimationFrame(follow);
+    // (a relayout's camera is drawn some frames later: until then the view will move)
+    following = still < 6 || !SIDES.every(isDrawn);
+    if (following) requestAnimationFrame(follow);
+  }
+
+  function wake() {
+    still = 0;
+    if (!following && views.source) {  // (from the first fit's end: `refit`)
+      following = true;
+      requestAnimationFrame(follow);
+    }
   }
 
   // ------------------------------------------------------------------------------------
@@ -1139,7 +1170,7 @@ whenPlotted.push(gd => {
     fits = fits.then(() => fit(reset)).then(onScreen).then(frame).then(frame).then(() => {
       if (--queued) return;
       placeLabels();
-      for (const side of SIDES) keys[side] = cameraKey(side);
+      for (const side of SIDES) views[side] = viewOf(side);
       overlay.classList.remove('dt-moving');
       gd.dataset.ready = '1';
     });
@@ -1168,6 +1199,11 @@ whenPlotted.push(gd => {
   gd.addEventListener('mouseleave', () => { mouse = null; hover = null; label(null); heat(null); });
   gd.addEventListener('wheel', () => { hover = null; label(null); }, {passive: true});
   gd.on('plotly_relayouting', () => { hover = null; label(null); });
+  for (const type of ['pointerdown', 'pointermove', 'pointerup', 'wheel', 'keydown', 'scroll']) {
+    window.addEventListener(type, wake, {capture: true, passive: true});
+  }
+  window.addEventListener('resize', wake);
+  for (const type of ['plotly_relayouting', 'plotly_relayout', 'plotly_restyle']) gd.on(type, wake);
   gd.addEventListener('pointerdown', ev => {
     down = ev.button === 0 && !onModebar(ev) ? [ev.clientX, ev.clientY] : null;
   }, true);
@@ -1234,5 +1270,5 @@ whenPlotted.push(gd => {
   partsList();
   redraw();
   sized = `${gd.clientWidth}x${gd.clientHeight}`;
-  refit(true).then(() => requestAnimationFrame(follow));
+  refit(true).then(wake);
 });
