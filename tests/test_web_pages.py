@@ -199,6 +199,31 @@ def test_pages_are_deterministic(pages, page, meshes, corr, poses):
     assert again == pages[page]
 
 
+def test_every_kind_of_figure_is_what_plotly_validates(meshes, corr, poses, monkeypatch):
+    """The figures are written without plotly.py's validators (figure_dict): each kind
+    of page holds the figure they make, property for property (and they accept it: a
+    property plotly does not know would raise here)."""
+    from deftransfer.web import templates
+
+    Vs, Fs, Vt, Ft = meshes
+    S, T, names = poses
+    kinds = {
+        "correspondence": lambda: web.correspondence_html(**corr[0]),
+        "pose": lambda: web.pose_html(V_source=Vs, F_source=Fs, V_target=Vt, F_target=Ft,
+                                      title="Reference pair", markers=corr[0]["markers"]),
+        "animation": lambda: web.animation_html(F_source=Fs, F_target=Ft, source_frames=S,
+                                                target_frames=T, names=names, fps=12),
+        "blendshapes": lambda: web.blendshapes_html(V_target=Vt, F_target=Ft, shapes=T,
+                                                    names=names, title="Shapes"),
+        "markers": lambda: web.markers_html(V_source=Vs, F_source=Fs, V_target=Vt,
+                                            F_target=Ft, markers=corr[0]["markers"]),
+    }
+    plain = {kind: blob(make()) for kind, make in kinds.items()}
+    monkeypatch.setattr(templates, "VALIDATE", True)
+    for kind, make in kinds.items():
+        assert blob(make()) == plain[kind], kind
+
+
 @pytest.mark.parametrize("page", PLOT_PAGES)
 def test_scene_is_equal_aspect_with_y_up_and_shaded(pages, page):
     fig = figure(pages[page])

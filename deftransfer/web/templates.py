@@ -97,14 +97,46 @@ def json_blob(payload: dict) -> str:
     return key.join(parts)
 
 
+#: Validate every property of every figure with plotly.py's validators (off: see
+#: :func:`figure_dict`; tests/test_web_pages.py turns it on to check each kind of page).
+VALIDATE = False
+
+
 def figure_dict(data: list[dict], layout: dict, frames: list[dict] | None = None) -> dict:
-    """The figure as plotly.py validates it (named templates resolved, arrays checked)."""
+    """The figure as plotly.py writes it: its arrays as plotly's (typed arrays in the
+    versions whose plotly.js reads them), a named template resolved.
+
+    Its properties are not validated one by one (unless :data:`VALIDATE`): the figures
+    are the package's own, the same for every input, and a test checks each kind of
+    page against plotly's validation (the same figure, property for property);
+    validating took about 60% of a small mesh's page (10 of 16 ms).
+    """
     import plotly.graph_objects as go
 
-    fig = go.Figure(data=data, layout=layout, frames=frames).to_plotly_json()
+    if VALIDATE:
+        fig = go.Figure(data=data, layout=layout, frames=frames).to_plotly_json()
+    else:
+        if isinstance(layout.get("template"), str):
+            layout = {**layout, "template": _template(layout["template"])}
+        fig = go.Figure(data=data, layout=layout, frames=frames,
+                        _validate=False).to_plotly_json()  # (plotly's own switch)
     if not frames:
         fig.pop("frames", None)
     return fig
+
+
+def _template(name: str) -> dict:
+    """plotly's template ``name`` as a figure's layout holds it once validated."""
+    import copy
+
+    return copy.deepcopy(_templates(name))
+
+
+@cache
+def _templates(name: str) -> dict:
+    import plotly.graph_objects as go
+
+    return go.Layout(template=name).to_plotly_json()["template"]
 
 
 def plot_page(*, title: str, kind: str, body: Markup, figure: dict, styles: list[str],
