@@ -91,96 +91,6 @@ def statuses(report) -> dict:
     return {(row.target, row.clip): row.status for row in report.rows}
 
 
-def test_batch_on_a_cluster_equals_the_commands_run_alone(tmp_path, dask_cluster, capsys,
-                                                         demo_correspondence):
-    clips = {"run": 5, "walk": 4}
-    manifest = write_manifest(tmp_path / "in", clips)
-    code, out, err = run_cli(["batch", manifest, "--out", tmp_path / "out", "--scheduler",
-                              dask_cluster], capsys)
-    assert code == 0, err
-    assert "batch: 6/6 tasks" in err  # one bar over the tasks (plain lines off a terminal)
-    assert out.splitlines()[0].split() == ["target", "clip", "status", "frames", "seconds"]
-    assert "tall    run             done         5" in out
-    assert "batch: 6 done, 0 up to date, 0 failed (2 workers)" in out
-    assert_same_results(tmp_path / "out", sequential(tmp_path, manifest, clips, capsys,
-                                                       demo_correspondence), clips)
-
-
-def test_rerun_skips_what_is_done_and_touching_an_input_redoes_it(tmp_path, dask_cluster):
-    manifest = write_manifest(tmp_path / "in", {"run": 3, "jump": 2}, targets=("tall",),
-                              formats=("pc2",))
-    out = tmp_path / "out"
-    first = run_batch(manifest, out_dir=out, scheduler=dask_cluster)
-    assert set(statuses(first).values()) == {"done"}
-    again = run_batch(manifest, out_dir=out, scheduler=dask_cluster)
-    assert set(statuses(again).values()) == {"up to date"} and again.workers == 0
-    assert [row.frames for row in again.rows] == [0, 3, 2]  # from the records
-    os.utime(manifest.parent / "jump.pc2")  # newer than its result: redone alone
-    (out / "tall" / "run.pc2").unlink()  # a recorded file gone
-    redone = run_batch(manifest, out_dir=out, scheduler=dask_cluster)
-    assert statuses(redone) == {("tall", CORRESPONDENCE_ROW): "up to date",
-                                ("tall", "run"): "done", ("tall", "jump"): "done"}
-    forced = run_batch(manifest, out_dir=out, scheduler=dask_cluster, force=True)
-    assert set(statuses(forced).values()) == {"done"}
-
-
-def test_a_failing_clip_is_reported_and_the_others_go_on(tmp_path, dask_cluster, capsys):
-    manifest = write_manifest(tmp_path / "in", {"run": 2, "bad": -2}, targets=("tall",),
-                              formats=("pc2",))
-    code, out, err = run_cli(["batch", manifest, "--out", tmp_path / "out", "--scheduler",
-                              dask_cluster, "-q"], capsys)
-    assert code == 2
-    assert [line for line in err.splitlines() if "error" in line] == [
-        f"deftransfer: error: tall/bad: {manifest.parent / 'bad.pc2'}: has 10 vertices, "
-        "the source reference (source.obj) has 2036; a point cache must be of the reference mesh"]
-    assert "tall    bad             failed" in out and "tall    run             done" in out
-    assert (tmp_path / "out" / "tall" / "run.pc2").is_file()
-    assert not (tmp_path / "out" / "tall" / "bad.pc2").exists()
-
-
-@pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="kills a worker with SIGKILL")
-def test_a_worker_killed_mid_task_is_survived(tmp_path, dask_cluster, capsys,
-                                              demo_correspondence):
-    import distributed
-
-    clips = {"long": 300, "run": 3}
-    manifest = write_manifest(tmp_path / "in", clips, targets=("tall",), formats=("pc2",))
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    batch = subprocess.Popen(
-        [sys.executable, "-m", "deftransfer", "batch", str(manifest), "--out",
-         str(tmp_path / "out"), "--scheduler", dask_cluster, "-q"], env=env,
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    def executing(dask_worker) -> list[str]:  # nested: sent by value, the workers run it
-        """The keys a worker runs now (not those queued on it)."""
-        return [str(task.key) for task in dask_worker.state.executing]
-
-    with distributed.Client(dask_cluster) as client:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:  # a worker running the long clip
-            busy = [w for w, keys in client.run(executing).items()
-                    if any(k.startswith("transfer-tall-long-") for k in keys)]
-            if busy:
-                break
-            time.sleep(0.05)
-        assert busy, "the long clip never ran"
-        # Into it: its results are being written to the staging folder (a state, not a
-        # time: about 0.7 s before its commit here, more on a busy machine).
-        staged = tmp_path / "out" / "tall"
-        while time.monotonic() < deadline and not any(
-                staged.glob(f"{STAGING_PREFIX}*/*long.pc2")):
-            time.sleep(0.01)
-        assert any(staged.glob(f"{STAGING_PREFIX}*/*long.pc2")), "the long clip wrote nothing"
-        os.kill(client.run(os.getpid, workers=busy)[busy[0]], signal.SIGKILL)
-        assert not (tmp_path / "out" / "tall" / "long.pc2").exists()  # killed before its commit
-        out, err = batch.communicate(timeout=120)
-        assert batch.returncode == 0, err
-        client.wait_for_workers(2, timeout=60)  # the nanny restarts it, for the next tests
-    assert "tall    long            done       300" in out
-    seq = sequential(tmp_path, manifest, clips, capsys, demo_correspondence,
-                     targets=("tall",), formats="pc2")
-    assert_same_results(tmp_path / "out", seq, clips, targets=("tall",), objs=False)
-
-
 @needs_dask
 def test_local_cluster(tmp_path):
     manifest = write_manifest(tmp_path / "in", {"run": 2}, targets=("tall",), formats=("pc2",))
@@ -248,3 +158,109 @@ def test_a_failing_write_of_a_transfer_task_is_its_rows_one_line(tmp_path, monke
             assert folder_state(tmp_path / "out") == before, (operation, n)
             runs += 1
     assert runs >= 10
+
+
+# --------------------------------------------------------------------------------------
+# On the module's cluster (started by the first of these; the killed worker's test last)
+
+
+def test_batch_on_a_cluster_equals_the_commands_run_alone(tmp_path, dask_cluster, capsys,
+                                                         demo_correspondence):
+    clips = {"run": 5, "walk": 4}
+    manifest = write_manifest(tmp_path / "in", clips)
+    code, out, err = run_cli(["batch", manifest, "--out", tmp_path / "out", "--scheduler",
+                              dask_cluster], capsys)
+    assert code == 0, err
+    assert "batch: 6/6 tasks" in err  # one bar over the tasks (plain lines off a terminal)
+    assert out.splitlines()[0].split() == ["target", "clip", "status", "frames", "seconds"]
+    assert "tall    run             done         5" in out
+    assert "batch: 6 done, 0 up to date, 0 failed (2 workers)" in out
+    assert_same_results(tmp_path / "out", sequential(tmp_path, manifest, clips, capsys,
+                                                       demo_correspondence), clips)
+
+
+def test_rerun_skips_what_is_done_and_touching_an_input_redoes_it(tmp_path, dask_cluster):
+    manifest = write_manifest(tmp_path / "in", {"run": 3, "jump": 2}, targets=("tall",),
+                              formats=("pc2",))
+    out = tmp_path / "out"
+    first = run_batch(manifest, out_dir=out, scheduler=dask_cluster)
+    assert set(statuses(first).values()) == {"done"}
+    again = run_batch(manifest, out_dir=out, scheduler=dask_cluster)
+    assert set(statuses(again).values()) == {"up to date"} and again.workers == 0
+    assert [row.frames for row in again.rows] == [0, 3, 2]  # from the records
+    os.utime(manifest.parent / "jump.pc2")  # newer than its result: redone alone
+    (out / "tall" / "run.pc2").unlink()  # a recorded file gone
+    redone = run_batch(manifest, out_dir=out, scheduler=dask_cluster)
+    assert statuses(redone) == {("tall", CORRESPONDENCE_ROW): "up to date",
+                                ("tall", "run"): "done", ("tall", "jump"): "done"}
+    forced = run_batch(manifest, out_dir=out, scheduler=dask_cluster, force=True)
+    assert set(statuses(forced).values()) == {"done"}
+
+
+def test_a_failing_clip_is_reported_and_the_others_go_on(tmp_path, dask_cluster, capsys):
+    manifest = write_manifest(tmp_path / "in", {"run": 2, "bad": -2}, targets=("tall",),
+                              formats=("pc2",))
+    code, out, err = run_cli(["batch", manifest, "--out", tmp_path / "out", "--scheduler",
+                              dask_cluster, "-q"], capsys)
+    assert code == 2
+    assert [line for line in err.splitlines() if "error" in line] == [
+        f"deftransfer: error: tall/bad: {manifest.parent / 'bad.pc2'}: has 10 vertices, "
+        "the source reference (source.obj) has 2036; a point cache must be of the reference mesh"]
+    assert "tall    bad             failed" in out and "tall    run             done" in out
+    assert (tmp_path / "out" / "tall" / "run.pc2").is_file()
+    assert not (tmp_path / "out" / "tall" / "bad.pc2").exists()
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="kills a worker with SIGKILL")
+def test_a_worker_killed_mid_task_is_survived(tmp_path, dask_cluster, capsys,
+                                              demo_correspondence):
+    """The batch runs here (the CLI in process); a thread watches the cluster and kills
+    the worker running the long clip once its results are in the staging folder. (The
+    last test on the cluster: its nanny restarts the worker for nobody.)"""
+    import threading
+
+    import distributed
+
+    clips = {"long": 300, "run": 3}
+    manifest = write_manifest(tmp_path / "in", clips, targets=("tall",), formats=("pc2",))
+    staged = tmp_path / "out" / "tall"
+    killed: dict = {}
+
+    def executing(dask_worker) -> list[str]:  # nested: sent by value, the workers run it
+        """The keys a worker runs now (not those queued on it)."""
+        return [str(task.key) for task in dask_worker.state.executing]
+
+    def kill_the_long_clips_worker() -> None:
+        with distributed.Client(dask_cluster) as client:
+            deadline = time.monotonic() + 60
+            busy = []
+            while time.monotonic() < deadline and not busy:  # a worker running the long clip
+                busy = [w for w, keys in client.run(executing).items()
+                        if any(k.startswith("transfer-tall-long-") for k in keys)]
+                time.sleep(0.02)
+            killed["busy"] = bool(busy)
+            # Into it: its results are being written to the staging folder (a state, not
+            # a time: about 0.7 s before its commit here, more on a busy machine).
+            while busy and time.monotonic() < deadline and not any(
+                    staged.glob(f"{STAGING_PREFIX}*/*long.pc2")):
+                time.sleep(0.01)
+            killed["staged"] = any(staged.glob(f"{STAGING_PREFIX}*/*long.pc2"))
+            if killed["busy"] and killed["staged"]:
+                os.kill(client.run(os.getpid, workers=busy)[busy[0]], signal.SIGKILL)
+                killed["committed"] = (staged / "long.pc2").exists()
+
+    watcher = threading.Thread(target=kill_the_long_clips_worker)
+    watcher.start()
+    try:
+        code, out, err = run_cli(["batch", manifest, "--out", tmp_path / "out", "--scheduler",
+                                  dask_cluster, "-q"], capsys)
+    finally:
+        watcher.join(timeout=120)
+    assert killed["busy"], "the long clip never ran"
+    assert killed["staged"], "the long clip wrote nothing"
+    assert killed["committed"] is False  # killed before its commit
+    assert code == 0, err
+    assert "tall    long            done       300" in out
+    seq = sequential(tmp_path, manifest, clips, capsys, demo_correspondence,
+                     targets=("tall",), formats="pc2")
+    assert_same_results(tmp_path / "out", seq, clips, targets=("tall",), objs=False)
