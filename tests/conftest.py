@@ -262,10 +262,11 @@ def dask_cluster(tmp_path_factory):
     address = f"tcp://127.0.0.1:{free_port()}"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
         [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]),
-        "DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL": "1s"}
+        "DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL": "1s",
+        "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False"}
     commands = [["scheduler", "--host", "127.0.0.1", "--port", address.rsplit(":", 1)[1]]]
     commands += [["worker", address, "--nthreads", "1", "--host", "127.0.0.1",
-                  "--memory-limit", "0", "--local-directory", str(logs / f"w{i}")]
+                  "--memory-limit", "0", "--no-nanny", "--local-directory", str(logs / f"w{i}")]
                  for i in range(2)]
     procs = []
     try:
