@@ -253,7 +253,10 @@ def dask_cluster(tmp_path_factory):
     processes on localhost (one thread each, no dashboard, no memory limit as in
     batch's local cluster), importing this checkout's deftransfer; stopped after the
     module's tests. Their event loops' health tick is 1 s, not 20 ms: idle, the three
-    processes then use about half the CPU (it only times warnings of a blocked loop)."""
+    processes then use about half the CPU (it only times warnings of a blocked loop). The
+    workers have no nanny (no test needs one restarted: the killed worker's test is the
+    module's last on the cluster) and no profiler (it samples their threads every 10 ms
+    for the dashboard: idle, 35 ms CPU a second a worker, 5 ms without)."""
     import subprocess
     import sys
 
