@@ -26,6 +26,8 @@ ROOT = Path(__file__).resolve().parent.parent
 #: first), with {"records": j} right after it wrote j commit records: exact points inside
 #: a commit, reached through the library's file-system seam (deftransfer.output.filesystem.FILES).
 #: With "call", a pickle file of (function, args), the child calls that instead of main().
+#: The parent makes a page of each kind once before it forks (plotly's figure classes
+#: are built on first use: about 70 ms a child that writes pages otherwise).
 ZYGOTE = r"""
 import contextlib, importlib, json, os, pickle, pkgutil, signal, sys, traceback
 import deftransfer
@@ -39,6 +41,18 @@ for name in ("concurrent.futures", "plotly.graph_objects", "plotly.io", "plotly.
         importlib.import_module(name)
 from deftransfer.cli import main
 from deftransfer.output import atomic, filesystem
+# plotly builds its figure classes on first use (about 70 ms): once here, not in every
+# child that writes pages
+import numpy as _np
+from deftransfer import web as _web
+_V = _np.eye(4, 3)
+_F = _np.array([[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]])
+_web.pose_html(V_source=_V, F_source=_F, V_target=_V, F_target=_F, title="warm",
+               markers=_np.array([[0, 0]]))
+_web.animation_html(F_source=_F, F_target=_F, source_frames=_V[None], target_frames=_V[None],
+                    names=["warm"])
+_web.correspondence_html(V_source_deformed=_V, F_source=_F, V_target=_V, F_target=_F,
+                         pairs=_np.array([[0, 0]]), markers=_np.array([[0, 0]]))
 
 class Killing(filesystem.FileSystem):
     def __init__(self, renames=None, records=None):
