@@ -27,7 +27,9 @@ from deftransfer.commands import run_correspond, run_transfer
 from deftransfer.output import atomic
 from deftransfer.output.commit import Staging, finish_interrupted_commits
 
-POSES = ("p0", "p1", "p2", "p3")  # the earlier run had the first three
+# The earlier run had the first two: the commits replace two results and add one, so a
+# kill comes between two replacements and between a replacement and a new file.
+POSES = ("p0", "p1", "p2")
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +41,7 @@ def job(tmp_path_factory) -> dict:
         for folder, amount in (("old", 0.05), ("new", 0.3)) for i, name in enumerate(POSES)})
     earlier = d / "earlier"
     run_correspond(d / "src.obj", d / "tgt.obj", d / "m.txt", out_dir=earlier)
-    run_transfer([d / "old" / f"{n}.obj" for n in POSES[:3]], out_dir=earlier)
+    run_transfer([d / "old" / f"{n}.obj" for n in POSES[:-1]], out_dir=earlier)
     reference = d / "reference"
     shutil.copytree(earlier, reference)
     assert main(transfer_argv(d, reference)) == 0
