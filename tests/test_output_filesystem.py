@@ -92,6 +92,7 @@ def fault_cases(capsys, monkeypatch, argv: list, earlier: Path, work: Path) -> i
     assert code == 0, err
     calls = counting.calls
     shutil.rmtree(out)
+    before = folder_state(earlier)  # what each copy holds before its run
     runs = 0
     for operation in OPERATIONS:
         for n in range(1, calls[operation] + 1):
@@ -100,7 +101,6 @@ def fault_cases(capsys, monkeypatch, argv: list, earlier: Path, work: Path) -> i
             causes = ERRNOS if operation != "link" else ERRNOS[:-1]
             cause = causes[runs % len(causes)]
             shutil.copytree(earlier, out)
-            before = folder_state(out)
             with seam(monkeypatch, Failing(operation, n, cause)) as failing:
                 result = run_cli(argv_into(argv, out), capsys)
             assert failing.failed, (operation, n)
