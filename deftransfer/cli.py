@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import sys
 import time
 import traceback
@@ -46,9 +47,13 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"deftransfer: error: {printable(message)}\n")
 
 
+@functools.cache
 def build_parser() -> argparse.ArgumentParser:
     """The ``deftransfer`` parser: a subcommand per command, each with its flag groups
-    (the options' flags made from their declarations, :mod:`deftransfer.flags`)."""
+    (the options' flags made from their declarations, :mod:`deftransfer.flags`).
+
+    Made once a process (8 ms): :func:`main` called again (a script, the tests) parses
+    with the same parser, which parsing leaves as it was."""
     parser = _Parser(
         prog="deftransfer",
         description="Deformation transfer for triangle meshes (Sumner & Popovic 2004).",
