@@ -26,8 +26,8 @@ ROOT = Path(__file__).resolve().parent.parent
 #: first), with {"records": j} right after it wrote j commit records: exact points inside
 #: a commit, reached through the library's file-system seam (deftransfer.output.filesystem.FILES).
 #: With "call", a pickle file of (function, args), the child calls that instead of main().
-#: The parent makes a page of each kind once before it forks (plotly's figure classes
-#: are built on first use: about 70 ms a child that writes pages otherwise).
+#: The parent makes a page of each kind once before it forks (a process's first pages
+#: cost about 25 ms more than the next: in every child that writes pages otherwise).
 ZYGOTE = r"""
 import contextlib, importlib, json, os, pickle, pkgutil, signal, sys, traceback
 import deftransfer
@@ -41,8 +41,8 @@ for name in ("concurrent.futures", "plotly.graph_objects", "plotly.io", "plotly.
         importlib.import_module(name)
 from deftransfer.cli import main
 from deftransfer.output import atomic, filesystem
-# plotly builds its figure classes on first use (about 70 ms): once here, not in every
-# child that writes pages
+# a process's first pages cost more than the next ones (imports, first calls: about
+# 25 ms a child): made once here, not in every child that writes pages
 import numpy as _np
 from deftransfer import web as _web
 _V = _np.eye(4, 3)

@@ -25,10 +25,13 @@ no time stamps).
 
 from __future__ import annotations
 
+import base64
 import string
 from functools import cache
 from html import escape
 from importlib import resources
+
+import numpy as np
 
 __all__ = ["CONFIG", "DATA_ID", "DIV_ID", "PLOTLY_JS", "Markup", "figure_dict", "figure_page",
            "fill", "fill_each", "json_blob", "plot_page", "static_text"]
@@ -97,46 +100,89 @@ def json_blob(payload: dict) -> str:
     return key.join(parts)
 
 
-#: Validate every property of every figure with plotly.py's validators (off: see
-#: :func:`figure_dict`; tests/test_web_pages.py turns it on to check each kind of page).
+#: Make every figure through plotly.py's graph objects, validating each property (off:
+#: see :func:`figure_dict`; tests/test_web_pages.py turns it on to check each kind of
+#: page against it).
 VALIDATE = False
+
+#: plotly's empty template (``"none"``) as plotly.py writes it into a figure.
+NO_TEMPLATE = {"data": {"scatter": [{"type": "scatter"}]}}
+
+#: plotly.js's short names of the dtypes it reads as typed arrays.
+_TYPED = {"int8": "i1", "uint8": "u1", "int16": "i2", "uint16": "u2", "int32": "i4",
+          "uint32": "u4", "float32": "f4", "float64": "f8"}
+#: Keys whose arrays plotly.py leaves as lists.
+_UNTYPED_KEYS = ("geojson", "layer", "layers", "range")
 
 
 def figure_dict(data: list[dict], layout: dict, frames: list[dict] | None = None) -> dict:
-    """The figure as plotly.py writes it: its arrays as plotly's (typed arrays in the
-    versions whose plotly.js reads them), a named template resolved.
+    """The figure as plotly.py writes it (``Figure(...).to_plotly_json()``), without its
+    graph objects: NumPy arrays as plotly.js typed arrays where plotly.py writes them so
+    (6 and later), the empty template resolved.
 
-    Its properties are not validated one by one (unless :data:`VALIDATE`): the figures
-    are the package's own, the same for every input, and a test checks each kind of
-    page against plotly's validation (the same figure, property for property);
-    validating took about 60% of a small mesh's page (10 of 16 ms).
+    plotly.py's objects validate every property and are built on first use: a process's
+    first page took 120-170 ms, the next ones 3-9 ms each, for figures that are the
+    package's own; a test checks each kind of page against them (:data:`VALIDATE`),
+    property for property.
     """
-    import plotly.graph_objects as go
-
     if VALIDATE:
+        import plotly.graph_objects as go
+
         fig = go.Figure(data=data, layout=layout, frames=frames).to_plotly_json()
-    else:
-        if isinstance(layout.get("template"), str):
-            layout = {**layout, "template": _template(layout["template"])}
-        fig = go.Figure(data=data, layout=layout, frames=frames,
-                        _validate=False).to_plotly_json()  # (plotly's own switch)
-    if not frames:
-        fig.pop("frames", None)
-    return fig
+        if not frames:
+            fig.pop("frames", None)
+        return fig
+    template = layout.get("template")
+    if template == "none":
+        layout = {**layout, "template": NO_TEMPLATE}
+    elif isinstance(template, str):  # (none of the package's figures)
+        import plotly.io as pio
+
+        layout = {**layout, "template": pio.templates[template].to_plotly_json()}
+    fig = {"data": data, "layout": layout}
+    if frames:
+        fig["frames"] = frames
+    return _typed_arrays(fig) if _plotly_major() >= 6 else fig
 
 
-def _template(name: str) -> dict:
-    """plotly's template ``name`` as a figure's layout holds it once validated."""
-    import copy
+def _typed_arrays(value):
+    """A copy of ``value`` whose NumPy arrays (values of a dict, not under
+    :data:`_UNTYPED_KEYS`) are plotly.js typed arrays, as plotly.py 6 makes them."""
+    if isinstance(value, dict):
+        return {k: v if k in _UNTYPED_KEYS else
+                _typed_array(v) if isinstance(v, np.ndarray) else _typed_arrays(v)
+                for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_typed_arrays(v) for v in value]
+    return value
 
-    return copy.deepcopy(_templates(name))
+
+def _typed_array(v: np.ndarray):
+    """``{"dtype", "bdata"[, "shape"]}`` of ``v`` (64-bit integers narrowed to the
+    smallest type holding them); ``v`` itself if empty or of no such type."""
+    if v.size == 0:
+        return v
+    if v.dtype.kind in "iu" and v.dtype.itemsize == 8:
+        lo, hi = v.min(), v.max()
+        for bits in (8, 16, 32):
+            dtype = np.dtype(f"{v.dtype.kind}{bits // 8}")
+            if lo >= np.iinfo(dtype).min and hi <= np.iinfo(dtype).max:
+                v = v.astype(dtype)
+                break
+    name = _TYPED.get(str(v.dtype))
+    if name is None:
+        return v
+    typed = {"dtype": name, "bdata": base64.b64encode(np.ascontiguousarray(v)).decode("ascii")}
+    if v.ndim > 1:
+        typed["shape"] = str(v.shape)[1:-1]
+    return typed
 
 
 @cache
-def _templates(name: str) -> dict:
-    import plotly.graph_objects as go
+def _plotly_major() -> int:
+    from importlib.metadata import version
 
-    return go.Layout(template=name).to_plotly_json()["template"]
+    return int(version("plotly").split(".")[0])
 
 
 def plot_page(*, title: str, kind: str, body: Markup, figure: dict, styles: list[str],
