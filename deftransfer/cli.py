@@ -189,7 +189,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, tuple[Argument, ...]]] = {
         "default) and the blendshapes page.",
         (_arg("target", help="target head mesh (OBJ or glb)"),
          _arg("--markers", metavar="FILE", required=True,
-              help="marker file: template vertex, then target vertex (0-based)"))),
+              help="marker file: template vertex, then target vertex (0-based)"),
+         _arg("--correspondence", metavar="FILE",
+              help="reuse the correspondence.npz of an earlier run on this target with these "
+              "markers: only the shapes are transferred (the correspondence is the slow "
+              "step)"))),
     "demo": (
         "run the bundled demo (two generated creatures, a walk cycle)",
         "Transfer the bundled demo's 16-pose walk from a long, low creature to a tall, "
@@ -331,6 +335,7 @@ def _cmd_arkit(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     settings = load_settings(args.settings, **given(args, Settings))
     rep_c, rep_t = run_arkit(args.target, args.markers, out_dir=args.out,
+                             correspondence=args.correspondence,
                              template=TemplateOptions(**given(args, TemplateOptions)),
                              settings=settings, constraints=_constraints(args),
                              output=OutputOptions(**given(args, OutputOptions)),
@@ -386,10 +391,13 @@ def _print_run(rep_c, rep_t, comparison: dict, *, seconds: float) -> int:
     config's target poses, the transfer."""
     _print_notes(rep_c)
     c = rep_c.counts
-    print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "
-          f"{c['target_triangles']} target triangles unmatched, target = source x "
-          f"{c['similarity']}; {rep_c.timings['correspondence']:.2f} s")
-    _print_part_map(c)
+    if "reused" in c:  # (arkit --correspondence)
+        print(f"correspondence: reused {printable(c['reused'])}")
+    else:
+        print(f"correspondence: {c['pairs']} triangle pairs, {c['target_unmatched']} of "
+              f"{c['target_triangles']} target triangles unmatched, target = source x "
+              f"{c['similarity']}; {rep_c.timings['correspondence']:.2f} s")
+        _print_part_map(c)
     if comparison:
         print(f"compared with the config's target poses: mean RMS "
               f"{comparison['mean_rms_percent']:.2f} %, mean max "

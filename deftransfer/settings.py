@@ -622,6 +622,10 @@ class OutputOptions:
 #: the target is warned not to look like a head.
 TEMPLATE_MIN_MARKERS = 20
 TEMPLATE_HEAD_MISFIT = 0.25
+#: ``deftransfer arkit --correspondence``: the target is the one corresponded when its faces
+#: are and its vertices are within this fraction of its bbox diagonal (a mesh written to
+#: an OBJ file and read back, or held as float32 as Blender does, moves by 1e-8 of it).
+TEMPLATE_REUSE_TOLERANCE = 1e-6
 #: The shape name sets of ``deftransfer arkit --names``.
 TEMPLATE_NAMES = ("arkit", "ict")
 

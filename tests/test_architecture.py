@@ -372,6 +372,8 @@ LARGER_UNITS = {
     "blender.ui:DEFTRANSFER_UL_markers.draw_item": "Blender's UIList.draw_item signature",
     "commands.correspond:run_correspond": "the command's files and option groups as "
                                           "keywords (the public API)",
+    "commands.arkit:run_arkit": "the command's files (a correspondence to reuse among "
+                                "them) and option groups as keywords (the public API)",
     "commands.transfer:_scaled_and_factorised": "the solver's inputs, read by the "
                                                 "command, passed on by keyword",
     "commands.pages:stage_pose_pages": "the pages' inputs, each a keyword",

@@ -68,7 +68,8 @@ def cli(*args: str) -> None:
 @pytest.fixture(scope="module")
 def scene_data(tmp_path_factory, arkit_head) -> tuple[Path, dict]:
     """An ellipsoid source (triangles and quads) with 3 shape keys, another ellipsoid
-    target, 12 markers, and the ``arkit_head`` fixture's head for the ARKit button; as
+    target, 12 markers, and the ``arkit_head`` fixture's head (and its correspondence) for
+    the ARKit button; as
     arrays for Blender and as OBJ files (and a marker file) for the CLI."""
     d = tmp_path_factory.mktemp("addon")
     Vs, Fs = icosphere(2)
@@ -93,7 +94,8 @@ def scene_data(tmp_path_factory, arkit_head) -> tuple[Path, dict]:
     head = read_obj(arkit_head / "head.obj")
     data = dict(Vs=Vs, Fs=np.concatenate(Fs), Fs_sizes=[len(f) for f in Fs], Vt=Vt, Ft=Ft,
                 shapes=shapes, shape_names=names, markers=str(d / "markers.yml"),
-                head_V=head.V, head_F=head.F, head_markers=str(arkit_head / "markers.yml"))
+                head_V=head.V, head_F=head.F, head_markers=str(arkit_head / "markers.yml"),
+                head_correspondence=str(arkit_head / "out" / "correspondence.npz"))
     return d, data
 
 
@@ -563,8 +565,9 @@ def cli_arkit(arkit_head) -> tuple[list[str], np.ndarray]:
 def test_the_arkit_button_makes_the_clis_shapes_and_updates_a_clashing_key(
         scene_data, cli_arkit, in_blender):
     """"ARKit Shapes from Template" on the active mesh equals deftransfer arkit; its shape
-    key jawOpen is updated in place (not doubled), and the report says so; a marker file
-    that is not there is one line."""
+    key jawOpen is updated in place (not doubled), and the report says so; it uses the
+    template's correspondence kept for this head and markers (the CLI's, put where a
+    first press keeps it); a marker file that is not there is one line."""
     d, data = scene_data
     names, want = cli_arkit
     got = in_blender["arkit_names"].tolist()
@@ -581,6 +584,7 @@ def test_the_arkit_button_makes_the_clis_shapes_and_updates_a_clashing_key(
         in lines, lines[-20:]
     assert "Warning: head: 1 shape keys of those names were there and are updated in " \
         "place: jawOpen" in lines
+    assert f"Info: {engine.TEMPLATE_REUSED}" in lines
     (error,) = in_blender["arkit_errors"].tolist()
     assert "missing.yml: not a marker file; choose the one deftransfer markers --template " \
         "arkit saved" in error
@@ -588,23 +592,33 @@ def test_the_arkit_button_makes_the_clis_shapes_and_updates_a_clashing_key(
 
 
 def test_the_executable_engine_makes_the_arkit_shapes_of_the_cli(scene_data, cli_arkit,
-                                                                 arkit_head):
+                                                                 arkit_head, tmp_path):
     """Without the library in Blender, the button runs ``deftransfer arkit`` (no bpy
-    here: the engine alone): the same shapes, the template's notes in the report."""
+    here: the engine alone): the same shapes, the template's notes in the report, the
+    template's correspondence kept in the folder; pressed again, that one is reused (the
+    same shapes, to the bit) and said so."""
     import shutil
 
     exe = shutil.which("deftransfer")
     if exe is None:
         pytest.skip("no deftransfer executable on PATH")
     _, data = scene_data
-    messages = engine.Messages()
-    names, got = engine.ExecutableEngine(exe).arkit(
-        read_obj(arkit_head / "head.obj"), Path(data["head_markers"]), names="arkit",
-        messages=messages)
-    assert names == cli_arkit[0]
+    head, folder = read_obj(arkit_head / "head.obj"), tmp_path / "kept"
+    presses = []
+    for _ in range(2):
+        messages = engine.Messages()
+        presses.append((*engine.ExecutableEngine(exe).arkit(
+            head, Path(data["head_markers"]), folder, names="arkit", messages=messages),
+            messages.lines))
+    (names, got, said), (names_again, got_again, said_again) = presses
+    assert names == names_again == cli_arkit[0]
     assert_close_to_size(got, cli_arkit[1], data["head_V"], 1e-7)  # (the OBJ it reads)
     assert ("INFO", "the template lacks 36 of the set: " + ", ".join(
-        n for n in ARKIT_NAMES if n not in names)) in messages.lines
+        n for n in ARKIT_NAMES if n not in names)) in said
+    assert (folder / "correspondence.npz").is_file()
+    assert ("INFO", engine.TEMPLATE_REUSED) not in said
+    assert ("INFO", engine.TEMPLATE_REUSED) in said_again
+    np.testing.assert_array_equal(got_again, got)
 
 
 # The panel's options (option_properties.py imports no bpy) -----------------------------

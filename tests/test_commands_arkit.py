@@ -160,3 +160,34 @@ def test_glb_and_usd_together_carry_the_arkit_names_and_the_same_shapes(arkit_he
     # jawOpen moves the chin down; it is no still pose.
     jaw = shapes[".usd"][names.index("jawOpen")] - target.V
     assert np.abs(jaw).max() > 1e-3
+
+
+def test_a_correspondence_of_this_head_is_reused_and_another_is_refused(arkit_head, tmp_path,
+                                                                          capsys):
+    """``arkit --correspondence`` with the earlier run's file (the ``arkit_head``
+    fixture's) transfers only: the same shapes to the bit, no correspondence written;
+    the file of another target, or with other markers, is one line."""
+    d = arkit_head
+    kept = d / "out" / "correspondence.npz"
+    code, out, _ = run_cli(["arkit", d / "head.obj", "--markers", d / "markers.yml",
+                            "--correspondence", kept, "--out", tmp_path / "again", "--format",
+                            "npz", "--no-html", "-q"], capsys)
+    assert code == 0 and f"correspondence: reused {kept}\n" in out
+    assert sorted(p.name for p in (tmp_path / "again").iterdir()) == ["head.npz"]
+    with np.load(d / "out" / "head.npz") as was, np.load(tmp_path / "again" / "head.npz") as z:
+        assert z.files == was.files and all(np.array_equal(z[k], was[k]) for k in z.files)
+    moved = tmp_path / "moved.obj"  # another target: the head, a vertex moved
+    lines = (d / "head.obj").read_text().splitlines()
+    lines[0] = "v 9 9 9"
+    moved.write_text("\n".join(lines) + "\n")
+    fewer = tmp_path / "fewer.yml"  # other markers: one left out
+    fewer.write_text("".join((d / "markers.yml").read_text().splitlines(keepends=True)[:-1]))
+    for target, markers, why in ((moved, d / "markers.yml", "made for another target than "),
+                                 (d / "head.obj", fewer, "made with other markers than these")):
+        code, out, err = run_cli(["arkit", target, "--markers", markers, "--correspondence",
+                                  kept, "--out", tmp_path / "refused", "-q"], capsys)
+        (error,) = [e for e in err.splitlines() if e.startswith("deftransfer: error: ")]
+        assert code != 0 and out == "", err
+        assert f"{kept}: {why}" in error and "run deftransfer arkit without --correspondence" \
+            in error
+    assert not (tmp_path / "refused").exists()

@@ -6,7 +6,10 @@ Both engines keep a correspondence in a folder of its own, named by
 :func:`cache_key` (the meshes and the markers), as ``correspondence.npz``: the add-on
 corresponds again only when the meshes or the markers change. The executable also
 finds its input OBJs and the marker file there. ``arkit`` (the template's shapes on a
-target, as ``deftransfer arkit``) works in a scratch folder, removed after.
+target, as ``deftransfer arkit``) keeps the template's correspondence with the target
+the same way (:func:`cache_key` of the template, the target and the markers: the
+ARKit button corresponds once per head and markers) and writes the shapes in a scratch
+folder, removed after.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import shutil
 import subprocess
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -59,14 +62,22 @@ class Messages:
         self.lines.append(("WARNING", text))
 
 
-def cache_key(source: Mesh, target: Mesh, markers: np.ndarray,
+#: What :func:`cache_key` takes for the source of ``deftransfer arkit``: the bundled
+#: template (deftransfer's version names its mesh).
+TEMPLATE_SOURCE = "arkit template"
+
+
+def cache_key(source: Mesh | str, target: Mesh, markers: np.ndarray,
               settings: Settings | None = None) -> str:
     """A name for the correspondence of these meshes, markers and ``settings`` (changes
-    with any of them, and with deftransfer's version)."""
+    with any of them, and with deftransfer's version); ``source`` :data:`TEMPLATE_SOURCE`
+    for the template's (the ARKit button's)."""
     digest = hashlib.sha256(__version__.encode())
     digest.update(repr(sorted((settings or Settings()).to_dict().items())).encode())
-    for array, dtype in ((source.V, "<f8"), (source.F, "<i8"), (target.V, "<f8"),
-                         (target.F, "<i8"), (markers, "<i8")):
+    sources = [] if isinstance(source, str) else [(source.V, "<f8"), (source.F, "<i8")]
+    if isinstance(source, str):
+        digest.update(source.encode())
+    for array, dtype in (*sources, (target.V, "<f8"), (target.F, "<i8"), (markers, "<i8")):
         a = np.ascontiguousarray(array, dtype)
         digest.update(repr(a.shape).encode() + a.tobytes())
     return digest.hexdigest()[:20]
@@ -247,38 +258,55 @@ class LibraryEngine:
         return results
 
 
-    def arkit(self, target: Mesh, markers: Path, *, names: str,
+    def arkit(self, target: Mesh, markers: Path, folder: Path, *, names: str,
               messages: Messages) -> tuple[list[str], np.ndarray]:
         """The bundled template's shapes on ``target`` (``deftransfer arkit``, with the
         marker file ``markers``: template vertex first), named as ``names`` says ("arkit"
-        or "ict"): their names and the target in each, (K, n, 3)."""
+        or "ict"): their names and the target in each, (K, n, 3). The template's
+        correspondence with ``target`` is ``folder``'s (named by :func:`cache_key`) when
+        it has one, else made and kept there."""
         from deftransfer.commands import run_arkit
         from deftransfer.settings import OutputOptions, TemplateOptions
 
-        with _scratch_folder() as tmp:
-            path = _target_file(Path(tmp), target)
+        def run(path: Path, out: Path, correspondence: Path | None) -> None:
             with caught_warnings() as caught:
-                _, report = run_arkit(path, markers, out_dir=Path(tmp) / "out",
+                _, report = run_arkit(path, markers, out_dir=out, correspondence=correspondence,
                                       template=TemplateOptions(names=names),
                                       output=OutputOptions(formats=("npz",), html=False))
             for warning in caught:
                 messages.warning(warning)
             for note in report.notes:
                 messages.info(note)
-            return _shapes_read(Path(tmp) / "out", target)
+
+        return _template_shapes(run, target, folder, messages)
 
 
-def _target_file(folder: Path, target: Mesh) -> Path:
-    """``target`` written as ``folder/target.obj`` for ``arkit``."""
+#: What the ARKit button says when it reuses the template's correspondence.
+TEMPLATE_REUSED = "correspondence: the template's, unchanged mesh and markers"
+
+
+def _template_shapes(run: Callable[[Path, Path, Path | None], None], target: Mesh,
+                     folder: Path, messages: Messages) -> tuple[list[str], np.ndarray]:
+    """``arkit`` of either engine: ``run(target_file, out, correspondence)`` runs
+    ``deftransfer arkit`` into ``out``, reusing ``correspondence`` (None: making it);
+    the target's file and a correspondence made are kept in ``folder``."""
+    kept = folder / CORRESPONDENCE_NAME
+    reuse = kept.is_file()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise unwritable(folder, err) from err
     path = folder / "target.obj"
     write_bytes_atomic(path, obj_bytes(target, target.V, "deftransfer add-on: target"))
-    return path
-
-
-def _shapes_read(out: Path, target: Mesh) -> tuple[list[str], np.ndarray]:
-    """The shapes ``arkit`` wrote to ``out/target.npz``, read now (the folder goes)."""
-    names, frames = npz_poses(out / "target.npz", target)
-    return list(names), np.asarray(frames)
+    with _scratch_folder() as tmp:
+        out = Path(tmp) / "out"
+        run(path, out, kept if reuse else None)
+        if reuse:
+            messages.info(TEMPLATE_REUSED)
+        else:
+            write_bytes_atomic(kept, (out / CORRESPONDENCE_NAME).read_bytes())
+        names, frames = npz_poses(out / "target.npz", target)
+        return list(names), np.asarray(frames)  # read now: the folder goes
 
 
 class ExecutableEngine:
@@ -347,15 +375,16 @@ class ExecutableEngine:
             return np.asarray(frames)  # read now: the folder goes with the block
 
 
-    def arkit(self, target: Mesh, markers: Path, *, names: str,
+    def arkit(self, target: Mesh, markers: Path, folder: Path, *, names: str,
               messages: Messages) -> tuple[list[str], np.ndarray]:
         """The template's shapes on ``target`` (see :meth:`LibraryEngine.arkit`)."""
-        with _scratch_folder() as tmp:
-            path = _target_file(Path(tmp), target)
-            self._run(["arkit", str(path), "--markers", str(markers), "--out",
-                       str(Path(tmp) / "out"), "--format", "npz", "--no-html", "--names",
-                       names], messages)
-            return _shapes_read(Path(tmp) / "out", target)
+
+        def run(path: Path, out: Path, correspondence: Path | None) -> None:
+            reuse = ["--correspondence", str(correspondence)] if correspondence else []
+            self._run(["arkit", str(path), "--markers", str(markers), *reuse, "--out",
+                       str(out), "--format", "npz", "--no-html", "--names", names], messages)
+
+        return _template_shapes(run, target, folder, messages)
 
 
 @contextlib.contextmanager

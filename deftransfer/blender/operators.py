@@ -362,6 +362,19 @@ class _Planned:
         return obj
 
 
+def _cache_folder(key: str) -> Path:
+    """Where the correspondence named ``key`` (:func:`engine.cache_key`) is kept: in
+    Blender's temporary folder (this session's), else the user's scripts folder."""
+    return Path(bpy.app.tempdir or bpy.utils.user_resource("SCRIPTS")) / "deftransfer" / key
+
+
+def template_folder(target: Mesh, markers: Path) -> Path:
+    """Where the ARKit button keeps the template's correspondence with ``target`` and the
+    marker file ``markers`` (the template's default settings: the button has no others)."""
+    key = engine.cache_key(engine.TEMPLATE_SOURCE, target, read_markers(markers), Settings())
+    return _cache_folder(key)
+
+
 def _planned(context) -> _Planned:
     """The correspondence of the panel's meshes, markers and options: the target's cached
     one while they are unchanged, else a new one to make."""
@@ -374,7 +387,7 @@ def _planned(context) -> _Planned:
                                "panel")
     M = _checked(M, settings, engine.MARKERS_NAME)
     key = engine.cache_key(source, target, M, options)
-    folder = Path(bpy.app.tempdir or bpy.utils.user_resource("SCRIPTS")) / "deftransfer" / key
+    folder = _cache_folder(key)
     cached = settings.target.get(CACHE_PROPERTY) == key and (
         folder / CORRESPONDENCE_NAME).is_file()
     return _Planned(folder=folder, source=source, target=target, markers=M, key=key,
@@ -500,9 +513,12 @@ class DEFTRANSFER_OT_arkit_shapes(_Transfer, bpy.types.Operator, ImportHelper):
             {p.name: getattr(self, p.name) for p in option_properties.template_properties()})
         names, target_name = template.names, obj.name
         compute, messages = _engine(context), engine.Messages()
+        # The template's correspondence with this mesh and markers, made once (the slow
+        # step): a second click, or the other names, transfers only.
+        folder = template_folder(target, markers)
 
         def work(step):
-            return compute.arkit(target, markers, names=names, messages=messages)
+            return compute.arkit(target, markers, folder, names=names, messages=messages)
 
         def finish(context, made):
             shapes, results = made

@@ -5,6 +5,9 @@ its correspondence with the target from the marker file's pairs (template vertex
 the template's 68 landmarks are the ones to give), then its shapes, named as ARKit's
 (:mod:`deftransfer.arkit`), transferred as ``transfer --shapes`` does (one factorisation,
 still vertices kept still), written as glb morph targets by default, with the blendshapes page.
+A correspondence it made before for the same target and markers (``--correspondence``) is
+reused: only the shapes are transferred (the correspondence is the slow step, the
+template's 26.7k vertices).
 """
 
 from __future__ import annotations
@@ -14,17 +17,22 @@ import os
 import warnings
 from pathlib import Path
 
+import numpy as np
+
 from ..arkit import arkit_shapes, head_misfit, marker_shortfall
-from ..errors import DeftransferWarning, MarkerError
-from ..io import read_mesh
+from ..errors import CorrespondenceError, DeftransferWarning, MarkerError
+from ..geometry import bbox_diagonal
+from ..io import StoredCorrespondence, load_correspondence, obj_polygon_arrays, read_mesh
 from ..io.frames import ArrayFrames
 from ..io.markers import read_markers
-from ..io.template import read_template
+from ..io.template import Template, read_template
+from ..mesh import Mesh
 from ..output import Staging
 from ..poses import SourcePoses
 from ..settings import (
     TEMPLATE_HEAD_MISFIT,
     TEMPLATE_MIN_MARKERS,
+    TEMPLATE_REUSE_TOLERANCE,
     Constraints,
     OutputOptions,
     Settings,
@@ -46,6 +54,7 @@ def run_arkit(
     markers: str | os.PathLike,
     *,
     out_dir: str | os.PathLike,
+    correspondence: str | os.PathLike | None = None,
     template: TemplateOptions | None = None,
     settings: Settings | None = None,
     constraints: Constraints | None = None,
@@ -59,12 +68,16 @@ def run_arkit(
     face. ``output.formats`` defaults to glb (morph targets named after the shapes);
     ``template.names`` picks ARKit's names or the template's own. The shapes the
     template lacks are listed in the transfer report's notes (and ``counts["missing"]``).
-    Both steps are committed together: a failure leaves nothing behind.
+    Both steps are committed together: a failure leaves nothing behind. ``correspondence``:
+    the file of an earlier run on this target with these markers, reused (the report of
+    the correspondence then has ``counts["reused"]``, its path, and no timings).
 
     Raises
     ------
     MarkerError
         Too few markers, or none on one side of the face (one line, naming what is missing).
+    CorrespondenceError
+        ``correspondence`` is not the template's with this target and these markers.
     """
     template = template or TemplateOptions()
     output = dataclasses.replace(output or OutputOptions(), shapes=True)
@@ -93,11 +106,16 @@ def run_arkit(
     shapes = arkit_shapes(head.offsets, derived=head.derived, names=template.names)
     poses = SourcePoses(V=ArrayFrames(head.mesh.V[None] + shapes.offsets), names=shapes.names,
                         labels=tuple(f"template {n}" for n in shapes.names))
-    inputs = [("target mesh", target.path), ("marker file", markers)]
+    inputs = [("target mesh", target.path), ("marker file", markers),
+              ("correspondence file", correspondence)]
     with Staging(inputs) as stage:
-        rep_c, stored = run_correspond(
-            head.mesh, target, markers, out_dir=out_dir, settings=settings, html=output.html,
-            quiet=quiet, within=Within(stage=stage, review=REVIEW))
+        if correspondence is None:
+            rep_c, stored = run_correspond(
+                head.mesh, target, markers, out_dir=out_dir, settings=settings,
+                html=output.html, quiet=quiet, within=Within(stage=stage, review=REVIEW))
+        else:
+            stored = reused_correspondence(correspondence, head, target, M)
+            rep_c = Report(out_dir=Path(out_dir), counts={"reused": str(correspondence)})
         rep_t, _ = run_transfer(
             [head.mesh.path], out_dir=out_dir, correspondence=stored,
             options=TransferOptions(), constraints=constraints, output=output, quiet=quiet,
@@ -116,3 +134,37 @@ def run_arkit(
     rep_c.files = [f for f in files if f.name.startswith("correspondence")]
     rep_t.files = [f for f in files if f not in rep_c.files]
     return rep_c, rep_t
+
+
+def reused_correspondence(path: str | os.PathLike, head: Template, target: Mesh,
+                          markers: np.ndarray) -> StoredCorrespondence:
+    """The correspondence file ``path``, checked to be the template's with ``target`` (its
+    faces, and its vertices to :data:`~deftransfer.settings.TEMPLATE_REUSE_TOLERANCE` of its
+    size) and ``markers``; it then holds ``target`` as given (its file, positions, layout).
+
+    Raises
+    ------
+    CorrespondenceError
+        Another source, target or markers: one line, saying to run without it.
+    """
+    stored = load_correspondence(path)
+    again = "; run deftransfer arkit without --correspondence to make this one's"
+    if not (stored.V_source.shape == head.mesh.V.shape
+            and np.array_equal(stored.F_source, head.mesh.F)):
+        raise CorrespondenceError(f"{path}: not the arkit template's correspondence (its source "
+                                  f"has {len(stored.V_source)} vertices, the template "
+                                  f"{len(head.mesh.V)}){again}", parameter="correspondence")
+    same_target = (stored.V_target.shape == target.V.shape
+                   and np.array_equal(stored.F_target, target.F)
+                   and np.abs(stored.V_target - target.V).max()
+                   <= TEMPLATE_REUSE_TOLERANCE * bbox_diagonal(target.V))
+    if not same_target:
+        raise CorrespondenceError(f"{path}: made for another target than {target.path} (or "
+                                  f"before it changed){again}", parameter="correspondence")
+    if not np.array_equal(stored.markers, markers):
+        raise CorrespondenceError(f"{path}: made with other markers than these{again}",
+                                  parameter="correspondence")
+    meta = {**stored.meta, "target_path": os.path.abspath(target.path) if target.path else "",
+            "target_sha256": target.sha256}
+    return dataclasses.replace(stored, meta=meta, V_target=target.V,
+                               layout=obj_polygon_arrays(target))

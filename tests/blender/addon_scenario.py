@@ -28,6 +28,7 @@ the .blend, the PC2 and saved markers) and ``mode``:
 """
 
 import importlib.util
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -283,6 +284,14 @@ def arkit_shapes(data, out):
     bpy.context.view_layer.objects.active = head
     out["arkit_errors"] = [refused(bpy.ops.deftransfer.arkit_shapes,
                                    filepath=str(data["folder"]) + "/missing.yml")]
+    # The template's correspondence with this head and markers, as a first press keeps
+    # it: the CLI's (making one is the executable engine's test; here, in Blender's
+    # Python without CHOLMOD, it takes 16 s of CPU).
+    from deftransfer.blender import meshdata, operators
+
+    kept = operators.template_folder(meshdata.mesh_of(head), Path(str(data["head_markers"])))
+    kept.mkdir(parents=True, exist_ok=True)
+    shutil.copy(str(data["head_correspondence"]), kept)
     finished(bpy.ops.deftransfer.arkit_shapes(filepath=str(data["head_markers"])))
     out["arkit_names"], out["arkit_co"] = key_positions(head)
     # The button's own options as Blender registered them: name, default, choices.
