@@ -1,9 +1,10 @@
 """A real client: Blender imports the glb and plays the PC2 and MDD point caches.
 
 Needs Blender (Debian: ``apt-get install blender python3-numpy``; .ci/run installs
-them) and runs it headless on tests/blender/check_formats.py. Debian's Blender
-3.4 glTF importer uses ``np.bool``, which NumPy 1.24 removed: that script
-aliases it before the importer loads. Skipped with the reason without Blender.
+them) and runs it headless on tests/blender/formats.py (the module's first look, both
+fixtures' jobs, in one Blender start). Debian's Blender 3.4 glTF importer uses
+``np.bool``, which NumPy 1.24 removed: that script aliases it before the importer loads.
+Skipped with the reason without Blender.
 """
 
 from __future__ import annotations
@@ -14,14 +15,14 @@ import subprocess
 
 import numpy as np
 import pytest
-from helpers import ROOT, needs_data
+from helpers import DATA, ROOT, needs_data
 
 from deftransfer.commands import run_config
 from deftransfer.io import PoseSet, glb_bytes, read_obj
 from deftransfer.settings import Given
 
 BLENDER = shutil.which("blender")
-SCRIPT = ROOT / "tests" / "blender" / "check_formats.py"
+SCRIPT = ROOT / "tests" / "blender" / "formats.py"
 
 pytestmark = pytest.mark.skipif(
     BLENDER is None, reason="Blender is not installed (apt-get install blender python3-numpy)")
@@ -33,9 +34,19 @@ def blender_z_up(X: np.ndarray) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def seen(tmp_path_factory):
-    """Blender's view of the demo's glb, pc2 and mdd (and the OBJ results)."""
-    out = tmp_path_factory.mktemp("demo")
+def first_look(tmp_path_factory) -> tuple[list[tuple], list[dict]]:
+    """The jobs of :func:`seen` and :func:`exported` and what Blender saved of them, done
+    in one Blender start."""
+    made = [_demo_job(tmp_path_factory.mktemp("demo")),
+            _export_job(tmp_path_factory.mktemp("exported"))]
+    made += [_ict_job(made[1][1] / "ict")] if all((DATA / p).is_file() for p in ICT_FACE) else []
+    return made, in_blender(*(job for job, _ in made))
+
+
+def _demo_job(out):
+    """The demo's results (OBJ, glb, PC2, MDD) and a glb of sparse deltas, in ``out``: the
+    job for Blender, and ``out``, the target, the pose names, the results and the sparse
+    ones."""
     _, _, _ = run_config(ROOT / "deftransfer" / "demo" / "demo.yaml", out_dir=out,
                          given=Given(output={"html": False, "formats": ["obj", "glb", "pc2", "mdd"],
                                              "fps": 30}))
@@ -53,18 +64,14 @@ def seen(tmp_path_factory):
              poses=len(names),
              glb=str(out / "target.glb"), pc2=str(out / "target.pc2"),
              mdd=str(out / "target.mdd"), exported=str(out / "exported.glb"))
-    # Debian's Blender embeds the system Python and finds its home through PATH: a
-    # pyenv or venv python3 first on PATH would hide the system's NumPy from it.
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
-    env["PATH"] = os.pathsep.join([os.path.dirname(BLENDER), "/usr/bin", "/bin"])
-    done = subprocess.run([BLENDER, "-b", "--factory-startup", "--python", str(SCRIPT), "--",
-                           str(out / "in.npz"), str(out / "seen.npz")],
-                          capture_output=True, text=True, timeout=600, env=env)
-    assert done.returncode == 0 and (out / "seen.npz").is_file(), done.stdout + done.stderr
-    with np.load(out / "seen.npz") as z:
-        got = {k: z[k] for k in z.files}
-    got["exported"] = out / "exported.glb"
-    got["sparse"] = sparse
+    return (out / "in.npz", out / "seen.npz"), (out, target, names, results, sparse)
+
+
+@pytest.fixture(scope="module")
+def seen(first_look):
+    """Blender's view of the demo's glb, pc2 and mdd (and the OBJ results)."""
+    (_, (out, target, names, results, sparse)), got = first_look[0][0], dict(first_look[1][0])
+    got["exported"], got["sparse"] = out / "exported.glb", sparse
     return got, target, names, results
 
 
@@ -130,15 +137,27 @@ ICT_EXPRESSIONS = ["browDown_L", "eyeBlink_R"]
 
 
 @pytest.fixture(scope="module")
-def exported(tmp_path_factory):
+def exported(first_look):
     """A sphere source with three shape keys and an ellipsoid target, as a Blender user
     exports them: OBJs imported into Blender (the Y-up to Z-up turn in each object's
     rotation), shape keys added, each object exported as glb; and the same as OBJs.
     In the same Blender run, when the reference data has it, the ICT face with two
     expressions as shape keys: ``ict/face.glb`` (None without the data)."""
-    from helpers import DATA, MARKERS, bend, icosphere, write_obj_text
+    made, saved = first_look
+    d = made[1][1]
+    ict = made[2][1] if len(made) > 2 else None
+    return d, EXPORTED_NAMES, saved[1]["rotation"], ict and ict / "face.glb"
 
-    d = tmp_path_factory.mktemp("exported")
+
+#: The poses of :func:`_export_job`'s source, its shape keys.
+EXPORTED_NAMES = ["bend", "back", "far"]
+
+
+def _export_job(d):
+    """The source, target and poses of :func:`exported` as OBJs in ``d``: the job for
+    Blender and ``d``."""
+    from helpers import MARKERS, bend, icosphere, write_obj_text
+
     Vs, Fs = icosphere(2)
     Vt, Ft = icosphere(3)
     Vt = Vt * [1.0, 1.6, 0.7] + [0.3, 2.0, -0.5]
@@ -155,7 +174,7 @@ def exported(tmp_path_factory):
             + "vt 0 0\nvt 1 0\nvt 0 1\n" * len(F)
             + "".join(f"usemtl {'east' if e else 'west'}\n{f}" for e, f
                       in zip(east, faces, strict=True)))
-    names = ["bend", "back", "far"]
+    names = EXPORTED_NAMES
     poses = np.stack([bend(Vs, a) for a in (0.4, -0.6, 1.1)])
     for name, V in zip(names, poses, strict=True):
         write_obj_text(d / f"{name}.obj", V, Fs)
@@ -163,30 +182,30 @@ def exported(tmp_path_factory):
     np.savez(d / "in.npz", source=str(d / "src.obj"), target=str(d / "tgt.obj"), poses=poses,
              names=np.array(names), source_glb=str(d / "src.glb"),
              target_glb=str(d / "tgt.glb"))
-    jobs = [(d / "in.npz", d / "out.npz")]
+    return (d / "in.npz", d / "out.npz"), d
+
+
+def _ict_job(ict):
+    """The ICT face with two expressions as shape keys, to export as ``ict/face.glb``: the
+    job for Blender and ``ict``."""
     face = DATA / "ict-face"
-    ict = None
-    if all((DATA / p).is_file() for p in ICT_FACE):
-        ict = d / "ict"
-        ict.mkdir()
-        np.savez(ict / "in.npz", source=str(face / "generic_neutral_mesh.obj"),
-                 target=str(face / "generic_neutral_mesh.obj"),
-                 poses=np.stack([read_obj(face / f"{n}.obj").V for n in ICT_EXPRESSIONS]),
-                 names=np.array(ICT_EXPRESSIONS), source_glb=str(ict / "face.glb"),
-                 target_glb=str(ict / "same.glb"))
-        jobs.append((ict / "in.npz", ict / "out.npz"))
-    rotation = in_blender(*jobs)[0]["rotation"]
-    return d, names, rotation, ict and ict / "face.glb"
+    ict.mkdir()
+    np.savez(ict / "in.npz", source=str(face / "generic_neutral_mesh.obj"),
+             target=str(face / "generic_neutral_mesh.obj"),
+             poses=np.stack([read_obj(face / f"{n}.obj").V for n in ICT_EXPRESSIONS]),
+             names=np.array(ICT_EXPRESSIONS), source_glb=str(ict / "face.glb"),
+             target_glb=str(ict / "same.glb"))
+    return (ict / "in.npz", ict / "out.npz"), ict
 
 
 def in_blender(*jobs: tuple[os.PathLike, os.PathLike]) -> list[dict]:
-    """What tests/blender/export_glb.py saves for each job (its arguments, the file it
+    """What tests/blender/formats.py saves for each job (its arguments, the file it
     saves), all run in one Blender."""
     # Debian's Blender embeds the system Python and finds its home through PATH.
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
     env["PATH"] = os.pathsep.join([os.path.dirname(BLENDER), "/usr/bin", "/bin"])
     done = subprocess.run([BLENDER, "-b", "--factory-startup", "--python",
-                           str(ROOT / "tests" / "blender" / "export_glb.py"), "--",
+                           str(SCRIPT), "--",
                            *(str(p) for job in jobs for p in job)],
                           capture_output=True, text=True, timeout=600, env=env)
     assert done.returncode == 0 and all(os.path.isfile(out) for _, out in jobs), (
