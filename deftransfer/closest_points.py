@@ -202,8 +202,10 @@ def _nearest_candidates(
     ``faces`` (centroids at ``dist``; of equals, the first) -> ``(C, ok)`` as
     :func:`closest_valid_points`, testing only those that bounds do not rule out."""
     k = faces.shape[1]
-    lower = _distance_bounds(P, dist, faces, normals, surface)
-    lower[~good] = np.inf
+    lower = np.full(good.shape, np.inf)  # bounds of the good ones only: inf rules out
+    gi, gj = np.nonzero(good)
+    lower[gi, gj] = _distance_bounds(P[gi], dist[gi, gj], faces[gi, gj], normals[gi, gj],
+                                     surface)
     order = np.argsort(lower, axis=1, kind="stable")
     d = np.full((len(P), k), np.inf)  # the tested candidates' distances
     at = np.zeros((len(P), k), np.int64)  # and where their closest points are in Q
@@ -248,11 +250,11 @@ def _distance_bounds(
     P: np.ndarray, dist: np.ndarray, faces: np.ndarray, normals: np.ndarray,
     surface: ClosestPointSurface,
 ) -> np.ndarray:
-    """(k, c) lower bounds of the distances from ``P`` to their candidate triangles
-    ``faces``: the distance to the disk in the triangle's plane around its centroid
-    (at ``dist``) that holds its corners, less a margin for rounding."""
-    off_plane = np.abs(np.einsum("ikj,ikj->ik", P[:, None, :] - surface.centroids[faces],
-                                 normals))
+    """Lower bounds of the distances from points ``P`` (c, 3) to their candidate
+    triangles ``faces`` (c,) of ``normals`` (c, 3): the distance to the disk in the
+    triangle's plane around its centroid (at ``dist``) that holds its corners, less a
+    margin for rounding."""
+    off_plane = np.abs(np.einsum("ij,ij->i", P - surface.centroids[faces], normals))
     in_plane = np.sqrt(np.maximum(dist * dist - off_plane * off_plane, 0.0))
     radii = surface.radii[faces]
     outside = np.maximum(in_plane - radii, 0.0)
