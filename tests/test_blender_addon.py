@@ -28,6 +28,7 @@ from helpers import (
     write_obj_text,
 )
 
+from deftransfer import __version__
 from deftransfer.arkit import ARKIT_NAMES
 from deftransfer.blender import engine, install, option_properties
 from deftransfer.blender.packaging import ADDON_NAME, ZIP_NAME, addon_zip_bytes
@@ -494,6 +495,27 @@ def test_an_install_that_does_not_import_is_not_moved_in(tmp_path):
                        r"failed to import\); run by hand: "):
         install.install(folder, python=python, numpy_version="1.26.4")
     assert_nothing_left(folder.parent)
+
+
+@posix_only
+def test_an_executable_older_than_the_add_on_is_told_to_update(tmp_path):
+    """A flag the executable does not know (argparse's error) is one line that says to
+    update it; its other errors are as it says them."""
+    exe = tmp_path / "deftransfer"
+    V, F = icosphere(1)
+    mesh = mesh_from_arrays(V, F)
+    for said, want in (("unrecognized arguments: --w-new 1",
+                        r"unrecognized arguments: --w-new 1; it is older than the add-on "
+                        rf"\(deftransfer {re.escape(__version__)}\): update it \(pip install -U "
+                        r"deftransfer\)$"),
+                       ("x.obj: no such file", r"x\.obj: no such file$")):
+        exe.write_text(f"#!/bin/sh\necho 'usage: deftransfer ...' >&2\n"
+                       f"echo 'deftransfer: error: {said}' >&2\nexit 2\n")
+        exe.chmod(0o755)
+        with pytest.raises(DeftransferError, match=r"^deftransfer correspond failed: " + want):
+            engine.ExecutableEngine(str(exe)).correspond(
+                mesh, mesh, np.array([[0, 0], [1, 1], [2, 2]]), tmp_path / "c",
+                engine.Messages())
 
 
 def test_the_install_runs_this_python_not_the_first_on_path():

@@ -335,6 +335,9 @@ class ExecutableEngine:
                     add(line[len(prefix):])
         if done.returncode != 0:
             detail = errors[0] if errors else (done.stderr.strip().splitlines() or ["?"])[-1]
+            if detail.startswith(("unrecognized arguments", "argument COMMAND: invalid choice")):
+                detail += (f"; it is older than the add-on (deftransfer {__version__}): update "
+                           "it (pip install -U deftransfer)")
             raise DeftransferError(f"{Path(self.executable).name} {args[0]} failed: {detail}")
         return done.stdout
 
