@@ -74,10 +74,12 @@ def cache_key(source: Mesh | str, target: Mesh, markers: np.ndarray,
     for the template's (the ARKit button's)."""
     digest = hashlib.sha256(__version__.encode())
     digest.update(repr(sorted((settings or Settings()).to_dict().items())).encode())
-    sources = [] if isinstance(source, str) else [(source.V, "<f8"), (source.F, "<i8")]
+    arrays = [(target.V, "<f8"), (target.F, "<i8"), (markers, "<i8")]
     if isinstance(source, str):
         digest.update(source.encode())
-    for array, dtype in (*sources, (target.V, "<f8"), (target.F, "<i8"), (markers, "<i8")):
+    else:
+        arrays[:0] = [(source.V, "<f8"), (source.F, "<i8")]
+    for array, dtype in arrays:
         a = np.ascontiguousarray(array, dtype)
         digest.update(repr(a.shape).encode() + a.tobytes())
     return digest.hexdigest()[:20]
