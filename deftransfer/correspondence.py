@@ -30,6 +30,7 @@ from .geometry import (
     face_normals,
     surface_size,
     triangle_centroids,
+    unique_pairs,
 )
 from .mesh import Parts
 from .pieces import (
@@ -145,7 +146,7 @@ def match_triangles(
     s1, t1 = one_way(Cs, Ns, Ct, Nt, cKDTree(Ct, **TREE_OPTIONS))
     t2, s2 = one_way(Ct, Nt, Cs, Ns, cKDTree(Cs, **TREE_OPTIONS))
     pairs = np.stack([np.r_[s1, s2], np.r_[t1, t2]], axis=1).astype(np.int64)
-    return np.unique(pairs, axis=0) if len(pairs) else pairs.reshape(0, 2)
+    return unique_pairs(pairs)
 
 
 def correspond(
@@ -402,4 +403,4 @@ def _piece_triangle_pairs(
                                 V_target=V_target, F_target=F_target[t_tri], **match)
         out.append(np.stack([s_tri[found[:, 0]], t_tri[found[:, 1]]], axis=1))
     pairs = np.concatenate(out) if out else np.zeros((0, 2), np.int64)
-    return np.unique(pairs, axis=0) if len(pairs) else pairs.reshape(0, 2)
+    return unique_pairs(pairs)

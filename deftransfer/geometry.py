@@ -381,7 +381,22 @@ def triangle_adjacency(F: np.ndarray) -> np.ndarray:
     P = np.concatenate(pairs)
     P.sort(axis=1)
     P = P[P[:, 0] != P[:, 1]]
-    key = np.unique(P[:, 0] * np.int64(m) + P[:, 1])  # 1-D unique: much faster than axis=0
+    return unique_pairs(P)
+
+
+def unique_pairs(P: np.ndarray) -> np.ndarray:
+    """The distinct rows of ``P`` ((k, 2) non-negative ints), sorted: ``np.unique(P,
+    axis=0)`` through a unique of one int64 key per row, 4-10x faster (the template's
+    240k edges: 0.16 -> 0.045 s).
+
+    >>> unique_pairs(np.array([[2, 0], [0, 1], [2, 0]])).tolist()
+    [[0, 1], [2, 0]]
+    """
+    P = np.asarray(P, np.int64).reshape(-1, 2)
+    if not len(P):
+        return P
+    m = int(P[:, 1].max()) + 1
+    key = np.unique(P[:, 0] * np.int64(m) + P[:, 1])
     return np.stack([key // m, key % m], axis=1)
 
 

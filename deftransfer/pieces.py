@@ -25,6 +25,7 @@ from .geometry import (
     closest_points_on_triangles,
     face_normals,
     triangle_centroids,
+    unique_pairs,
     vertex_components,
 )
 from .mesh import Parts
@@ -296,7 +297,7 @@ def marked_pairs(source: MeshPieces, target: MeshPieces, markers: np.ndarray) ->
     t = target.labels[markers[:, 1]]
     ok = (s >= 0) & (t >= 0)
     pairs = np.stack([s[ok], t[ok]], axis=1)
-    return np.unique(pairs, axis=0) if len(pairs) else np.zeros((0, 2), np.int64)
+    return unique_pairs(pairs)
 
 
 def piece_shapes(V: np.ndarray, F: np.ndarray, of_triangle: np.ndarray, count: int

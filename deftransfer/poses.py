@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError, DeftransferWarning
+from .geometry import unique_pairs
 from .io import Mesh, pose_format
 from .io.frames import ArrayFrames, FileSequenceFrames, Frames, StackedFrames
 from .progress import Progress
@@ -80,7 +81,7 @@ def pose_scale_estimate(V_reference: np.ndarray, F: np.ndarray,
     interpolated from the horse's poses, ``scripts/bench_clip.py``, the sample gives
     1.0163 and the whole clip 1.0167).
     """
-    E = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), 1), axis=0)
+    E = unique_pairs(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), 1))
     ref = np.linalg.norm(V_reference[E[:, 0]] - V_reference[E[:, 1]], axis=1)
     sample = pose_scale_sample(len(poses))
     measured = poses if len(sample) == len(poses) else poses[sample]
