@@ -9,6 +9,7 @@ their figures, are :mod:`deftransfer.linalg`'s.
 from __future__ import annotations
 
 import contextlib
+import os
 
 import numpy as np
 import scipy.sparse as sp
@@ -194,7 +195,7 @@ class _Pardiso:
     symbolic factorisation), then numeric factorisations on it (22) and solves (33)."""
 
     def __init__(self, M: sp.csc_matrix) -> None:
-        from pypardiso import PyPardisoSolver
+        from pypardiso import PyPardisoSolver, ps
 
         # Where each value of triu(M), in CSR order, comes from in M.data.
         positions = sp.csc_matrix((np.arange(1, len(M.indices) + 1, dtype=np.float64),
@@ -203,6 +204,7 @@ class _Pardiso:
         U.sort_indices()
         self._gather = U.data.astype(np.int64) - 1
         self._U = U
+        _keep_mkl_rt(ps)  # (the solver pypardiso made on import: it found the library)
         self._solver = PyPardisoSolver(mtype=2)
         self._analysed = False
 
@@ -232,6 +234,18 @@ class _Pardiso:
         # PARDISO's factor lives in MKL's memory until it is released (phase -1).
         with contextlib.suppress(Exception):
             self._solver.free_memory(everything=True)
+
+
+def _keep_mkl_rt(solver) -> None:
+    """Name the MKL runtime ``solver`` loaded in ``PYPARDISO_MKL_RT`` (pypardiso's own
+    setting for where it is), unless it is set: each PyPardisoSolver otherwise looks for
+    it again, through ``find_library`` (a subprocess) and then a recursive glob of
+    ``sys.prefix`` (all of site-packages): 0.5 CPU-s per factorisation object in our
+    venv, where a transfer makes 2 and a correspondence one a step. The next ones load
+    the same library by its path. (Children, which inherit it, skip the search too.)"""
+    name = getattr(getattr(solver, "libmkl", None), "_name", None)
+    if name:
+        os.environ.setdefault("PYPARDISO_MKL_RT", name)
 
 
 def _metis_ordering(M: sp.csc_matrix) -> np.ndarray:
