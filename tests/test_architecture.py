@@ -36,6 +36,17 @@ def syntax_tree(source: bytes, name: str) -> ast.Module:
     return ast.parse(source, name)
 
 
+def walked(path: Path) -> tuple[ast.AST, ...]:
+    """Every node of :func:`parsed`'s tree, in :func:`ast.walk`'s order (walked once for
+    all the checks while the file is unchanged)."""
+    return _walked(path.read_bytes(), str(path))
+
+
+@functools.cache
+def _walked(source: bytes, name: str) -> tuple[ast.AST, ...]:
+    return tuple(ast.walk(syntax_tree(source, name)))
+
+
 def imported_from(module: str, path: Path, node: ast.ImportFrom) -> str:
     """The absolute name of the module a ``from ... import`` in ``module`` reads."""
     if not node.level:
@@ -47,7 +58,7 @@ def imported_from(module: str, path: Path, node: ast.ImportFrom) -> str:
 
 def imports(module: str, path: Path) -> Iterator[tuple[str, list[str], int]]:
     """``(module imported, names taken from it, line)`` for every import in ``path``."""
-    for node in ast.walk(parsed(path)):
+    for node in walked(path):
         if isinstance(node, ast.Import):
             for alias in node.names:
                 yield alias.name, [], node.lineno
@@ -126,9 +137,8 @@ def private_names(module: str, path: Path) -> list[str]:
 def private_attributes(module: str, path: Path) -> list[str]:
     """``file:line: X._name`` for every private attribute ``path`` reads from something it
     imported from the package (``from deftransfer import linalg`` ... ``linalg._solve``)."""
-    tree = parsed(path)
     bound: dict[str, str] = {}  # local name -> what it is in the package
-    for node in ast.walk(tree):
+    for node in walked(path):
         if isinstance(node, ast.ImportFrom):
             source = imported_from(module, path, node)
             if source.split(".")[0] == PACKAGE:
@@ -137,7 +147,7 @@ def private_attributes(module: str, path: Path) -> list[str]:
             bound |= {a.asname: a.name for a in node.names
                       if a.asname and a.name.split(".")[0] == PACKAGE}
     return [f"{path.name}:{node.lineno}: {bound[node.value.id]}.{node.attr}"
-            for node in ast.walk(tree)
+            for node in walked(path)
             if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
             and node.value.id in bound and node.attr.startswith("_")
             and not node.attr.endswith("__")]
@@ -183,7 +193,7 @@ ONE_SYSTEM_ONLY = {"fcntl", "termios", "tty", "pty", "pwd", "grp", "resource", "
 def module_level_imports(path: Path) -> Iterator[tuple[str, int]]:
     """``(module, line)`` of the imports that run when ``path`` is imported: at module
     level, in class bodies and under ``if``/``try`` there, not inside functions."""
-    todo = list(ast.parse(path.read_bytes(), str(path)).body)
+    todo = list(parsed(path).body)
     while todo:
         node = todo.pop()
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
@@ -285,7 +295,7 @@ def test_io_holds_only_formats():
     found = [f"{module} imports {other}" for module in sorted(fmt)
              for other in sorted(graph[module]) if other.startswith(above)]
     for module in fmt:
-        for node in ast.walk(parsed(modules[module])):
+        for node in walked(modules[module]):
             if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
                     and node.func.attr in WRITING_CALLS
                     and isinstance(node.func.value, ast.Name)
@@ -299,7 +309,7 @@ def test_tests_take_their_builders_from_helpers_not_conftest():
     """Shared builders live in tests/helpers.py, a plain module; conftest.py holds only
     fixtures, which pytest hands out: importing it by name makes a second copy of it."""
     found = [f"{path.name}:{node.lineno}" for path in sorted((ROOT / "tests").glob("*.py"))
-             for node in ast.walk(parsed(path))
+             for node in walked(path)
              if isinstance(node, ast.ImportFrom) and node.module == "conftest"
              or isinstance(node, ast.Import) and any(a.name == "conftest" for a in node.names)]
     assert not found, "import from helpers instead: " + ", ".join(found)
