@@ -152,13 +152,13 @@ def scaled_poses(
     ``pose_scale`` is the factor, or ``"auto"`` for :func:`pose_scale_estimate`;
     with None the poses are kept as they are, with a warning (naming ``where``)
     when the estimate says they are of another size. Lazy frames stay lazy (scaled
-    as they are read).
+    as they are read). A factor given is used as it is: nothing is measured.
     """
+    if pose_scale is not None and pose_scale != "auto":
+        return _times(poses, float(pose_scale)), float(pose_scale)
     estimate = pose_scale_estimate(reference.V, reference.F, poses)
     if pose_scale == "auto":
         return _times(poses, estimate), estimate
-    if pose_scale is not None:
-        return _times(poses, float(pose_scale)), float(pose_scale)
     lo, hi = POSE_SCALE_TOLERANCE
     if not lo <= estimate <= hi:
         warnings.warn(
@@ -173,4 +173,6 @@ def scaled_poses(
 
 
 def _times(poses: np.ndarray | Frames, factor: float) -> np.ndarray | Frames:
+    if factor == 1.0:  # (x * 1.0 is x, to the bit)
+        return poses
     return poses.scaled(factor) if isinstance(poses, Frames) else poses * factor

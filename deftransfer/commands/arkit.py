@@ -116,9 +116,12 @@ def run_arkit(
         else:
             stored = reused_correspondence(correspondence, head, target, M)
             rep_c = Report(out_dir=Path(out_dir), counts={"reused": str(correspondence)})
+        # (the template's own shapes are at its size: no pose scale to measure, 0.4 CPU-s
+        # on its 80k edges and 52 shapes)
         rep_t, _ = run_transfer(
             [head.mesh.path], out_dir=out_dir, correspondence=stored,
-            options=TransferOptions(), constraints=constraints, output=output, quiet=quiet,
+            options=TransferOptions(pose_scale=1.0), constraints=constraints, output=output,
+            quiet=quiet,
             within=Within(stage=stage, poses=poses, keep_results=False))
         files = stage.commit()
     rep_c.notes[:0] = notes
