@@ -351,9 +351,11 @@ def test_each_mistake_on_the_data_gets_its_named_warning(marker_file, name):
     made = _mistakes().mistakes(case.M, len(src.V), len(tgt.V))
     assert set(made) == {"good", "one-based", "swapped", "duplicate-target", "outlier",
                          "few-markers"}, made.keys()
+    planes = diagnostics.marker_symmetries(src.V, tgt.V)  # what each call finds: found once
     for mistake, M in made.items():
         found = kinds(f for f in diagnostics.marker_findings(
-            V_source=src.V, F_source=src.F, V_target=tgt.V, F_target=tgt.F, markers=M)
+            V_source=src.V, F_source=src.F, V_target=tgt.V, F_target=tgt.F, markers=M,
+            symmetries=planes)
             if not f.note)  # the 6 few-markers pairs are too few to compare readings
         if mistake == "few-markers":  # named after a poor fit, which the next test checks
             found += kinds(diagnostics.coverage_findings(V_source=src.V, F_source=src.F,
