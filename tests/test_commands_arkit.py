@@ -96,9 +96,9 @@ def ict_identity(tmp_path_factory):
 
 @pytest.mark.data
 @needs_data("ict-head/generic_neutral_mesh.obj", "ict-head/vertex_indices.json")
-def test_an_ict_identity_gets_every_template_shape_close_to_its_truth(ict_identity):
+def test_an_ict_identity_gets_every_template_shape_close_to_its_truth(ict_identity, template):
     case, results, report = ict_identity
-    assert set(results) == set(read_template().offsets)
+    assert set(results) == set(template.offsets)
     assert report.counts["missing"][-1] == "tongueOut"
     diag = np.linalg.norm(np.ptp(case.V_target, axis=0))
     for p, name in enumerate(case.names[:12]):
@@ -122,7 +122,7 @@ def test_every_arkit_shape_the_template_can_make_is_made(template):
                               "mouthSmileLeft"}
 
 
-def test_glb_and_usd_together_carry_the_arkit_names_and_the_same_shapes(arkit_head):
+def test_glb_and_usd_together_carry_the_arkit_names_and_the_same_shapes(arkit_head, template):
     """One run (``arkit --format glb,npz,usd`` on a small head with eyes and teeth: the
     ``arkit_head`` fixture) writes them all: the USD passes every usd-core validator, its
     blend shapes are the ARKit names the template makes (bound to the target's mesh in a
@@ -136,7 +136,6 @@ def test_glb_and_usd_together_carry_the_arkit_names_and_the_same_shapes(arkit_he
     from deftransfer.io import glb_poses, read_glb, read_mesh, read_usd, usd_poses
 
     d = arkit_head
-    template = read_template()
     names = list(arkit_shapes(template.offsets, derived=template.derived).names)
     assert len(names) == 16 and set(names) <= set(ARKIT_NAMES) and "jawOpen" in names
     usd, glb = d / "out" / "head.usd", d / "out" / "head.glb"
