@@ -240,9 +240,9 @@ def _keep_mkl_rt(solver) -> None:
     """Name the MKL runtime ``solver`` loaded in ``PYPARDISO_MKL_RT`` (pypardiso's own
     setting for where it is), unless it is set: each PyPardisoSolver otherwise looks for
     it again, through ``find_library`` (a subprocess) and then a recursive glob of
-    ``sys.prefix`` (all of site-packages): 0.5 CPU-s per factorisation object in our
-    venv, where a transfer makes 2 and a correspondence one a step. The next ones load
-    the same library by its path. (Children, which inherit it, skip the search too.)"""
+    ``sys.prefix`` (all of site-packages): 0.5 CPU-s for every factor made in our venv.
+    The next ones load the same library by its path. (Children, which inherit it, skip
+    the search too.)"""
     name = getattr(getattr(solver, "libmkl", None), "_name", None)
     if name:
         os.environ.setdefault("PYPARDISO_MKL_RT", name)
