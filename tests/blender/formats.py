@@ -67,6 +67,15 @@ def evaluated(obj):
     return co.reshape(-1, 3)
 
 
+def shape_keys(obj):
+    """The names of ``obj``'s shape keys, and each key's positions (K, n, 3)."""
+    keys = obj.data.shape_keys.key_blocks
+    co = np.empty((len(keys), 3 * len(obj.data.vertices)))
+    for i, k in enumerate(keys):
+        k.data.foreach_get("co", co[i])
+    return np.array([k.name for k in keys]), co.reshape(len(keys), -1, 3)
+
+
 def played(inp, path):
     """Imports a glb with Blender's own glTF importer and plays a PC2 and an MDD file
     through the Mesh Cache modifier on the imported target OBJ, then saves what
@@ -86,12 +95,7 @@ def played(inp, path):
     scene.render.fps = int(inp["fps"])
     bpy.ops.import_scene.gltf(filepath=str(inp["glb"]))
     obj = next(o for o in scene.objects if o.type == "MESH")
-    keys = obj.data.shape_keys.key_blocks
-    out["key_names"] = np.array([k.name for k in keys])
-    co = np.empty((len(keys), 3 * len(obj.data.vertices)))
-    for i, k in enumerate(keys):
-        k.data.foreach_get("co", co[i])
-    out["key_co"] = co.reshape(len(keys), -1, 3)
+    out["key_names"], out["key_co"] = shape_keys(obj)
     action = obj.data.shape_keys.animation_data.action
     out["fcurve_paths"] = np.array([fc.data_path for fc in action.fcurves])
     out["fcurve_frames"] = np.array([[kp.co[0] for kp in fc.keyframe_points]
@@ -114,12 +118,7 @@ def played(inp, path):
     before = set(scene.objects)
     bpy.ops.import_scene.gltf(filepath=str(inp["sparse_glb"]))
     (sparse,) = [o for o in set(scene.objects) - before if o.type == "MESH"]
-    keys = sparse.data.shape_keys.key_blocks
-    out["sparse_key_names"] = np.array([k.name for k in keys])
-    co = np.empty((len(keys), 3 * len(sparse.data.vertices)))
-    for i, k in enumerate(keys):
-        k.data.foreach_get("co", co[i])
-    out["sparse_key_co"] = co.reshape(len(keys), -1, 3)
+    out["sparse_key_names"], out["sparse_key_co"] = shape_keys(sparse)
 
     for fmt in ("pc2", "mdd"):
         # The target OBJ as a user imports it: Blender's importer keeps the vertex order
