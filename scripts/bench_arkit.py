@@ -14,7 +14,8 @@
    finite; a vertex whose template counterpart does not move stays exactly still; the
    rest where nothing moves is the target exactly; each shape's largest motion against the
    template's, scaled to the target.
-3. Wall and process CPU time of the whole command (correspondence and every shape) on each.
+3. Wall and process CPU time of the whole command (correspondence and every shape) on each,
+   and on the identity again with its correspondence reused (``--correspondence``).
 """
 
 from __future__ import annotations
@@ -44,16 +45,20 @@ from deftransfer.io.template import read_template  # noqa: E402
 from deftransfer.settings import OutputOptions, TemplateOptions  # noqa: E402
 
 
-def arkit_results(case, folder: Path) -> tuple[dict, float, float, list[str]]:
-    """``run_arkit --names ict`` on the case's target: shape -> (n_t, 3), wall s, CPU s."""
-    write_head_case(case, folder)
+def arkit_results(case, folder: Path, correspondence: Path | None = None
+                  ) -> tuple[dict, float, float, list[str]]:
+    """``run_arkit --names ict`` on the case's target: shape -> (n_t, 3), wall s, CPU s;
+    ``correspondence``: an earlier run's, reused (``--correspondence``), into ``out2``."""
+    if correspondence is None:
+        write_head_case(case, folder)
+    out = folder / ("out" if correspondence is None else "out2")
     t0, c0 = time.perf_counter(), time.process_time()
     with caught_warnings() as seen:
-        run_arkit(folder / "target.obj", folder / "markers.yml", out_dir=folder / "out",
-                  template=TemplateOptions(names="ict"),
+        run_arkit(folder / "target.obj", folder / "markers.yml", out_dir=out,
+                  correspondence=correspondence, template=TemplateOptions(names="ict"),
                   output=OutputOptions(formats=("npz",), html=False))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    names, frames = npz_poses(folder / "out" / "target.npz", read_mesh(folder / "target.obj"))
+    names, frames = npz_poses(out / "target.npz", read_mesh(folder / "target.obj"))
     return dict(zip(names, np.asarray(frames), strict=True)), wall, cpu, list(seen)
 
 
@@ -146,6 +151,12 @@ def main() -> None:
               f"{wall:.1f} s wall, {cpu:.1f} s CPU")
         for key, value in (identity_figures(case, results) if results else {}).items():
             print(f"  {key}: {value}")
+        if results:
+            again, wall, cpu, _ = arkit_results(case, base / "identity",
+                                                base / "identity" / "out" / "correspondence.npz")
+            same = all(np.array_equal(again[n], results[n]) for n in results)
+            print(f"  again with --correspondence (the shapes only): {wall:.1f} s wall, "
+                  f"{cpu:.1f} s CPU; the same shapes to the bit: {same}")
         other = warped(case)
         results, wall, cpu, seen = arkit_results(other, base / "warped")
         print(f"warped head ({len(other.V_target)} vertices): {wall:.1f} s wall, {cpu:.1f} s CPU")
