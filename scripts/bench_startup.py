@@ -1,7 +1,8 @@
 """Start-up of the CLI: CPU time and what each command imports.
 
 For ``--version``, ``--help``, ``correspond --help`` and a real ``correspond`` and
-``transfer`` (the low-poly cat onto the dog, five poses, ``--no-html``), whole
+``transfer`` (the low-poly cat onto the dog, five poses, ``--no-html``, and the transfer
+again with its pages), whole
 processes: CPU time (user + sys, the kernel's accounting of the finished child) best
 and median of ``--runs``, and, from one more run that lists ``sys.modules`` at exit,
 how many modules it imported and whether NumPy, SciPy (its submodules), plotly and
@@ -97,6 +98,8 @@ def main() -> int:
                 "--out", str(out), "--no-html", "-q"]
             cases["transfer (5 poses, --no-html)"] = [
                 "transfer", "--poses", *map(str, poses), "--out", str(out), "--no-html", "-q"]
+            cases["transfer (5 poses, with their pages)"] = [
+                "transfer", "--poses", *map(str, poses), "--out", str(out), "-q"]
         else:
             print(f"(no {low}: the real commands are left out)")
         print("| command | CPU best | CPU median | wall best | modules | imported |")
