@@ -198,7 +198,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, tuple[Argument, ...]]] = {
          _arg("--correspondence", metavar="FILE",
               help="reuse the correspondence.npz of an earlier run on this target with these "
               "markers: only the shapes are transferred (the correspondence is the slow "
-              "step)"))),
+              "step), with its own settings (no correspondence settings with it)"))),
     "demo": (
         "run the bundled demo (two generated creatures, a walk cycle)",
         "Transfer the bundled demo's 16-pose walk from a long, low creature to a tall, "
@@ -338,7 +338,8 @@ def _cmd_arkit(args: argparse.Namespace) -> int:
     from .commands import load_settings, run_arkit
 
     t0 = time.perf_counter()
-    settings = load_settings(args.settings, **given(args, Settings))
+    asked = given(args, Settings)  # none: the defaults, or a reused file's own
+    settings = load_settings(args.settings, **asked) if args.settings or asked else None
     rep_c, rep_t = run_arkit(args.target, args.markers, out_dir=args.out,
                              correspondence=args.correspondence,
                              template=TemplateOptions(**given(args, TemplateOptions)),

@@ -165,7 +165,8 @@ def test_a_correspondence_of_this_head_is_reused_and_another_is_refused(arkit_he
                                                                           capsys):
     """``arkit --correspondence`` with the earlier run's file (the ``arkit_head``
     fixture's) transfers only: the same shapes to the bit, no correspondence written;
-    the file of another target, or with other markers, is one line."""
+    the file of another target, or with other markers, or with correspondence settings
+    (which it would ignore), is one line."""
     d = arkit_head
     kept = d / "out" / "correspondence.npz"
     code, out, _ = run_cli(["arkit", d / "head.obj", "--markers", d / "markers.yml",
@@ -181,10 +182,14 @@ def test_a_correspondence_of_this_head_is_reused_and_another_is_refused(arkit_he
     moved.write_text("\n".join(lines) + "\n")
     fewer = tmp_path / "fewer.yml"  # other markers: one left out
     fewer.write_text("".join((d / "markers.yml").read_text().splitlines(keepends=True)[:-1]))
-    for target, markers, why in ((moved, d / "markers.yml", "made for another target than "),
-                                 (d / "head.obj", fewer, "made with other markers than these")):
+    for target, markers, why, *more in (
+            (moved, d / "markers.yml", "made for another target than "),
+            (d / "head.obj", fewer, "made with other markers than these"),
+            (d / "head.obj", d / "markers.yml", "a correspondence to reuse is used as it was "
+             "made, so it takes no correspondence settings (--w-identity 0.01): leave them "
+             "out", "--w-identity", "0.01")):
         code, out, err = run_cli(["arkit", target, "--markers", markers, "--correspondence",
-                                  kept, "--out", tmp_path / "refused", "-q"], capsys)
+                                  kept, "--out", tmp_path / "refused", "-q", *more], capsys)
         (error,) = [e for e in err.splitlines() if e.startswith("deftransfer: error: ")]
         assert code != 0 and out == "", err
         assert f"{kept}: {why}" in error and "run deftransfer arkit without --correspondence" \

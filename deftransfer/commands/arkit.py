@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from ..arkit import arkit_shapes, head_misfit, marker_shortfall
-from ..errors import CorrespondenceError, DeftransferWarning, MarkerError
+from ..errors import ConfigError, CorrespondenceError, DeftransferWarning, MarkerError
+from ..flags import flags_of
 from ..geometry import bbox_diagonal
 from ..io import StoredCorrespondence, load_correspondence, obj_polygon_arrays, read_mesh
 from ..io.frames import ArrayFrames
@@ -78,7 +79,17 @@ def run_arkit(
         Too few markers, or none on one side of the face (one line, naming what is missing).
     CorrespondenceError
         ``correspondence`` is not the template's with this target and these markers.
+    ConfigError
+        ``settings`` given with ``correspondence`` (the file's are used: they would be
+        ignored).
     """
+    if correspondence is not None and settings is not None:
+        # (they would be ignored: the file's correspondence is reused as it was made)
+        asked = " ".join(flags_of(settings))
+        raise ConfigError(f"{correspondence}: a correspondence to reuse is used as it was "
+                          f"made, so it takes no correspondence settings"
+                          f"{f' ({asked})' if asked else ''}: leave them out, or run deftransfer "
+                          f"arkit without --correspondence to make a new one with them")
     template = template or TemplateOptions()
     output = dataclasses.replace(output or OutputOptions(), shapes=True)
     if output.formats is None:
