@@ -32,9 +32,9 @@ collect_ignore_glob = ["blender/*.py"]
 #: before its other reader. A file not named here keeps its place after them.
 LONGEST_FIRST = (
     "test_picker.py", "test_blender_addon.py", "test_output_filesystem.py", "test_batch.py",
-    "test_browser.py", "test_data.py", "test_commands_arkit.py", "test_commit_finish.py",
+    "test_browser.py", "test_data.py", "test_commands_arkit.py", "test_output_commit.py",
     "test_portability.py", "test_commands_demo.py", "test_diagnostics.py", "test_cli.py",
-    "test_pieces.py", "test_correspondence.py", "test_output_commit.py",
+    "test_pieces.py", "test_correspondence.py",
     "test_browser_blendshapes.py", "test_blender.py", "test_io_input_files.py",
     "test_commands_transfer.py", "test_transfer.py", "test_linalg.py",
 )

@@ -538,3 +538,14 @@ def template_markers(head: Path, path: Path) -> Path:
         f'  - "{a}:{b}"\n' for a, b in zip(template.landmarks.tolist(), nearest.tolist(),
                                            strict=True)))
     return path
+
+
+def parts_mesh(sphere):
+    """Two spheres side by side, a material each, named parts (as a glTF scene reads)."""
+    from deftransfer.mesh import Mesh, Parts
+
+    V, F = sphere
+    of = np.repeat([0, 1], len(F))
+    return Mesh(np.vstack([V, V + [3, 0, 0]]), np.vstack([F, F + len(V)]),
+                parts=Parts(("left", "right"), of, "mesh"),
+                materials=Parts(("metal", "glass"), of, "material"))

@@ -146,7 +146,7 @@ def test_a_result_in_a_glb_targets_structure_is_valid(tmp_path):
 
 @needs_validator
 def test_a_glb_of_a_mesh_of_parts_is_valid(tmp_path, sphere):
-    from test_io_glb import parts_mesh
+    from helpers import parts_mesh
 
     from deftransfer.io import PoseSet, glb_bytes
 

@@ -3,7 +3,7 @@ import struct
 
 import numpy as np
 import pytest
-from helpers import QUAD_OBJ, bend, write_obj_text
+from helpers import QUAD_OBJ, bend, parts_mesh, write_obj_text
 
 from deftransfer.errors import PoseError
 from deftransfer.io import PoseSet, glb_bytes, glb_poses, read_obj
@@ -489,17 +489,6 @@ def test_a_glb_target_with_external_buffers_is_refused_for_results(tmp_path, sph
     with pytest.raises(MeshError, match=r"ext\.glb: keeps data in other files \(buffer URIs\); "
                        r"export it as one glb"):
         glb_template(read_glb(tmp_path / "ext.glb"))
-
-
-def parts_mesh(sphere):
-    """Two spheres side by side, a material each, named parts (as a glTF scene reads)."""
-    from deftransfer.mesh import Mesh, Parts
-
-    V, F = sphere
-    of = np.repeat([0, 1], len(F))
-    return Mesh(np.vstack([V, V + [3, 0, 0]]), np.vstack([F, F + len(V)]),
-                parts=Parts(("left", "right"), of, "mesh"),
-                materials=Parts(("metal", "glass"), of, "material"))
 
 
 def test_a_mesh_of_parts_gets_a_primitive_per_material(tmp_path, sphere):
