@@ -10,7 +10,7 @@ import pytest
 from browser_util import OpenedPage, add_probe, clear_points, hover_text, hovered, wait_frames
 from helpers import (
     DATA,
-    ROOT,
+    DEMO,
     head_with_parts,
     icosphere,
     needs_data,
@@ -29,7 +29,6 @@ from deftransfer.mesh import Parts
 from deftransfer.symmetry import mirror_symmetry
 from deftransfer.web.picker import picker_parts
 
-DEMO = ROOT / "deftransfer" / "demo"
 GD = "document.getElementById('deftransfer-plot')"
 # Tests that drive Chromium (the browser fixture skips them without it).
 browser_only = pytest.mark.browser
