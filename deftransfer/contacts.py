@@ -32,7 +32,8 @@ import dataclasses
 import numpy as np
 import scipy.sparse as sp
 
-from .geometry import face_normals, lengths, vertex_components
+from .geometry import face_normals, lengths
+from .pieces import PairedMeshes
 from .settings import CONTACT_DISTANCE, CONTACT_GAP_RATIO, CONTACT_MIN_WIDTH, CONTACT_SPACING
 
 #: Bisection steps for the fraction of a contact correction that folds no triangle.
@@ -58,24 +59,24 @@ class Contacts:
 
     Parameters
     ----------
-    V_source, F_source, V_target, F_target : arrays
-    pairs : (k, 2) int array
-        Correspondence pairs ``(source triangle, target triangle)``.
+    meshes : PairedMeshes
+        The source and target references and their kept pairs.
     size_source : float
         The source's size (:func:`deftransfer.geometry.surface_size`).
     still_tolerance : float
         Source vertices moving less than this (absolute) take no part.
     """
 
-    def __init__(self, *, V_source: np.ndarray, F_source: np.ndarray, V_target: np.ndarray,
-                 F_target: np.ndarray, pairs: np.ndarray, size_source: float,
+    def __init__(self, meshes: PairedMeshes, *, size_source: float,
                  still_tolerance: float) -> None:
+        V_source, F_source, F_target = meshes.V_source, meshes.F_source, meshes.F_target
+        pairs = meshes.pairs
         self.V_source, self.F_target = V_source, F_target
-        n_s, n_t = len(V_source), len(V_target)
+        n_s, n_t = len(V_source), len(meshes.V_target)
         self._size = size_source
         self._still = still_tolerance
-        _, self._s_piece = vertex_components(n_s, F_source)
-        _, self._t_piece = vertex_components(n_t, F_target)
+        _, self._s_piece = meshes.source_components
+        _, self._t_piece = meshes.target_components
         m_s = len(F_source)
         vt_s = sp.csr_matrix((np.ones(3 * m_s), (F_source.ravel(), np.repeat(np.arange(m_s), 3))),
                              shape=(n_s, m_s))

@@ -95,6 +95,44 @@ class MeshPieces:
         return tuple(out)
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class PairedMeshes:
+    """A source and a target mesh with their correspondence, as a transfer holds them.
+
+    What a transfer's rigid pieces (:mod:`deftransfer.rigid`) and contacts
+    (:mod:`deftransfer.contacts`) both start from; each mesh's connected pieces are
+    found once for both.
+
+    Attributes
+    ----------
+    V_source, F_source, V_target, F_target : arrays
+        The reference meshes.
+    pairs : (k, 2) int array
+        The kept correspondence pairs ``(source triangle, target triangle)``.
+    source_parts, target_parts : Parts or None
+        The meshes' named parts.
+    """
+
+    V_source: np.ndarray
+    F_source: np.ndarray
+    V_target: np.ndarray
+    F_target: np.ndarray
+    pairs: np.ndarray
+    source_parts: Parts | None = None
+    target_parts: Parts | None = None
+
+    @functools.cached_property
+    def source_components(self) -> tuple[int, np.ndarray]:
+        """The source's pieces over all its triangles: their count and every vertex's
+        (:func:`deftransfer.geometry.vertex_components`)."""
+        return vertex_components(len(self.V_source), self.F_source)
+
+    @functools.cached_property
+    def target_components(self) -> tuple[int, np.ndarray]:
+        """The target's pieces, as :attr:`source_components`."""
+        return vertex_components(len(self.V_target), self.F_target)
+
+
 def mesh_pieces(n: int, F: np.ndarray, keep: np.ndarray, parts: Parts | None) -> MeshPieces:
     """The connected pieces of the triangles ``F[keep]`` of a mesh with ``n`` vertices.
 

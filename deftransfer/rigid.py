@@ -34,6 +34,7 @@ from scipy.sparse.csgraph import connected_components
 from .errors import ConfigError, quoted
 from .geometry import lengths
 from .mesh import Parts
+from .pieces import PairedMeshes
 from .settings import RIGID_SHARE, RIGID_TOLERANCE
 
 #: Vertices of the covered pieces an orphan piece (one with no source counterpart)
@@ -234,18 +235,15 @@ class RigidPieces:
 
     Parameters
     ----------
-    V_source, F_source, V_target, F_target : arrays
-        The meshes (the source and target references).
-    pairs : (k, 2) int array
-        The kept correspondence pairs ``(source triangle, target triangle)``.
+    meshes : PairedMeshes
+        The source and target references, their kept pairs and their named parts
+        (for ``rigid``/``not_rigid`` and the reports).
     rotation : (3, 3) float array
         The rest similarity's rotation (source -> target frame).
     held : (n_t,) bool array
         Target vertices constraints hold (their pieces are left alone).
     marked : (n_t,) bool array
         Target marker vertices (a marked piece without pairs is placed by them).
-    source_parts, target_parts : Parts, optional
-        The meshes' named parts, for ``rigid``/``not_rigid`` and the reports.
     rigid, not_rigid : sequence of str
         Part names (of either mesh) whose pieces are always, or never, rigid.
     still_tolerance : float
@@ -259,29 +257,23 @@ class RigidPieces:
 
     def __init__(
         self,
+        meshes: PairedMeshes,
         *,
-        V_source: np.ndarray,
-        F_source: np.ndarray,
-        V_target: np.ndarray,
-        F_target: np.ndarray,
-        pairs: np.ndarray,
         rotation: np.ndarray,
         held: np.ndarray,
         marked: np.ndarray,
-        source_parts: Parts | None = None,
-        target_parts: Parts | None = None,
         rigid: tuple[str, ...] = (),
         not_rigid: tuple[str, ...] = (),
         still_tolerance: float,
     ) -> None:
-        from .geometry import vertex_components
-
-        self.V_source, self.V_target = V_source, V_target
+        V_source, F_source, F_target = meshes.V_source, meshes.F_source, meshes.F_target
+        pairs, source_parts, target_parts = meshes.pairs, meshes.source_parts, meshes.target_parts
+        self.V_source, self.V_target = V_source, meshes.V_target
         self._rotation = np.asarray(rotation, np.float64)
         self._still_tolerance = still_tolerance
-        n_s, n_t = len(V_source), len(V_target)
-        n_sp, s_piece = vertex_components(n_s, F_source)
-        n_tp, t_piece = vertex_components(n_t, F_target)
+        n_s = len(V_source)
+        n_sp, s_piece = meshes.source_components
+        n_tp, t_piece = meshes.target_components
         self._t_piece = t_piece
         has_faces = np.zeros(n_tp, bool)
         has_faces[t_piece[F_target[:, 0]]] = True

@@ -42,6 +42,7 @@ from .geometry import (
 )
 from .linalg import FixedSolver
 from .mesh import Parts
+from .pieces import PairedMeshes
 from .placement import Placement
 from .rigid import PieceReport, RigidPieces
 from .settings import (
@@ -141,19 +142,17 @@ class Transfer:
         self._setup_parts(pairs)
         still = self.constraints.still_tolerance
         still = (STILL_TOLERANCE if still is None else still) * self._size_source
+        meshes = PairedMeshes(self.V_source, self.F_source, self.V_target, self.F_target,
+                              pairs, source_parts, target_parts)
         self._pieces = RigidPieces(
-            V_source=self.V_source, F_source=self.F_source, V_target=self.V_target,
-            F_target=self.F_target, pairs=pairs, rotation=self.similarity.rotation,
-            held=self._sets.static, marked=np.isin(np.arange(len(self.V_target)),
-                                                   self.markers[:, 1]),
-            source_parts=source_parts, target_parts=target_parts,
+            meshes, rotation=self.similarity.rotation, held=self._sets.static,
+            marked=np.isin(np.arange(len(self.V_target)), self.markers[:, 1]),
             rigid=self.constraints.rigid, not_rigid=self.constraints.not_rigid,
             still_tolerance=still)
         #: What :mod:`deftransfer.rigid` did in every pose transferred so far, in order.
         self.piece_reports: list[PieceReport] = []
         self._contacts = Contacts(
-            V_source=self.V_source, F_source=self.F_source, V_target=self.V_target,
-            F_target=self.F_target, pairs=pairs, size_source=self._size_source,
+            meshes, size_source=self._size_source,
             still_tolerance=still) if self.constraints.contacts else None
         #: The contacts (:mod:`deftransfer.contacts`) of every pose transferred so far.
         self.contact_reports: list[ContactReport] = []

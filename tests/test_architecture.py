@@ -367,8 +367,6 @@ LARGER_UNITS = {
     "transfer:Transfer.__init__": "the public API: the target, the correspondence and "
                                   "every solver option as keywords",
     "transfer:Transfer._checked": "checks the constructor's inputs, one per keyword",
-    "rigid:RigidPieces.__init__": "the target's arrays and each kind of rigid part as "
-                                  "keywords, as Transfer takes them",
     "rigid:RigidPieces._overrides": "the per-piece rules, one keyword each",
     "pieces:place_costs": "both sides' pieces, arrays and shapes, passed by keyword",
     "io.correspondence_file:stored_correspondence": "one keyword per array of the file",

@@ -9,6 +9,7 @@ import pytest
 from deftransfer import contacts as module
 from deftransfer.errors import DeftransferWarning
 from deftransfer.geometry import surface_size, vertex_components
+from deftransfer.pieces import PairedMeshes
 from deftransfer.settings import (
     CONTACT_DISTANCE,
     CONTACT_GAP_RATIO,
@@ -115,8 +116,8 @@ def test_detection_finds_the_pairs_a_search_over_every_vertex_pair_finds(slit, m
     F = np.r_[[[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4]], kw["F_source"] + len(extra)]
     pose = np.r_[extra, pose]
     s = surface_size(V, F)
-    contacts = module.Contacts(V_source=V, F_source=F, V_target=V, F_target=F,
-                               pairs=np.c_[np.arange(len(F)), np.arange(len(F))], size_source=s,
+    same = np.c_[np.arange(len(F)), np.arange(len(F))]
+    contacts = module.Contacts(PairedMeshes(V, F, V, F, same), size_source=s,
                                still_tolerance=1e-6 * s)
     gap = np.linalg.norm(pose[:, None] - pose[None], axis=2)
     width = np.linalg.norm(V[:, None] - V[None], axis=2)
